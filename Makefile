@@ -1,0 +1,27 @@
+# Two set-up commands (README): `make demo` runs the main job, `make test` runs the tests.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e ".[test]"
+	touch $(STAMP)
+
+.PHONY: install demo test test-fast bench
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/atcbias demo
+
+test: $(STAMP)
+	bash scripts/services.sh
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow and not service" $(PYTEST_ARGS)
+
+bench: $(STAMP)
+	$(BIN)/python -m bench

@@ -1,0 +1,20 @@
+"""Sub-commands of ``atcbias``; each module owns its commands and exposes ``register(app)``."""
+
+from __future__ import annotations
+
+import importlib
+
+import typer
+
+MODULES = ("atcbias.commands.estimate", "simulator.cli", "atcbias.commands.service")
+
+
+def register_all(app: typer.Typer) -> None:
+    for name in MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # the module is not written yet
+                continue
+            raise
+        module.register(app)

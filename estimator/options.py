@@ -1,0 +1,50 @@
+"""Options of an estimation run (validated at the top of :func:`estimator.estimate`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, asdict
+from typing import Any, Literal
+
+
+@dataclass(frozen=True)
+class EstimationOptions:
+    mode: Literal["staged", "joint"] = "staged"
+    """``staged``: radar first, then ADS-B and WAM (paper Fig. 1); ``joint``: one filter per aircraft."""
+    iterations: int = 3
+    """Gauss-Newton passes (correct, re-project, re-estimate) of the radar stage."""
+    estimate_noise: bool = True
+    """Re-estimate each channel's range/azimuth noise from the residuals (paper Table 1)."""
+    transponder_delay_sigma_m: float = 30.0
+    """Prior 1-sigma of one aircraft's transponder delay (per reply mode), fleet mean zero."""
+    min_segment_duration_s: float = 60.0
+    """Shortest constant-velocity segment used."""
+    min_segment_plots: int = 8
+    """Fewest plots of one channel that make that channel's part of a segment usable."""
+    segment_significance: float = 1e-3
+    """False-alarm probability of the chi-square test that ends a constant-velocity segment."""
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("staged", "joint"):
+            raise ValueError(f"mode must be 'staged' or 'joint', not {self.mode!r}")
+        if not (1 <= self.iterations <= 20):
+            raise ValueError("iterations must be within 1..20")
+        if not (self.transponder_delay_sigma_m > 0):
+            raise ValueError("transponder_delay_sigma_m must be > 0")
+        if not (self.min_segment_duration_s > 0):
+            raise ValueError("min_segment_duration_s must be > 0")
+        if self.min_segment_plots < 3:
+            raise ValueError("min_segment_plots must be >= 3")
+        if not (0 < self.segment_significance < 0.5):
+            raise ValueError("segment_significance must be within (0, 0.5)")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> "EstimationOptions":
+        values = dict(values or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown option(s): {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
