@@ -1,0 +1,129 @@
+"""Monte Carlo check of the radar estimator against the simulator's truth.
+
+For each seed: simulate the preset, estimate, and compare every channel term and transponder delay
+with its true value. Printed per term: RMS error, mean reported sigma, mean CRLB sigma, the ratio
+RMS error / CRLB sigma, the RMS of normalised errors (≈ 1 when sigmas are honest) and the coverage
+of the 95% band.
+
+    python -m bench.montecarlo --preset paper --seeds 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.types import RADAR_TERMS
+
+SCALE = {"range_bias_m": (1.0, "m"), "range_gain": (1e6, "ppm"), "azimuth_bias_deg": (1.0, "deg"),
+         "eccentricity_sin_deg": (1.0, "deg"), "eccentricity_cos_deg": (1.0, "deg"), "time_bias_s": (1.0, "s")}
+
+
+@dataclass
+class TermStats:
+    errors: list = field(default_factory=list)
+    sigmas: list = field(default_factory=list)
+    crlbs: list = field(default_factory=list)
+    observable: list = field(default_factory=list)
+
+    def add(self, err: float, sigma: float, crlb: float | None, observable: bool) -> None:
+        self.errors.append(err)
+        self.sigmas.append(sigma)
+        self.crlbs.append(np.nan if crlb is None else crlb)
+        self.observable.append(observable)
+
+    def summary(self) -> dict:
+        e = np.asarray(self.errors)
+        s = np.asarray(self.sigmas)
+        c = np.asarray(self.crlbs)
+        return {"n": int(e.size), "rms_error": float(np.sqrt(np.mean(e ** 2))),
+                "mean_sigma": float(np.mean(s)), "mean_crlb": float(np.nanmean(c)),
+                "rms_over_crlb": float(np.sqrt(np.mean(e ** 2)) / np.nanmean(c)),
+                "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2))),
+                "coverage95": float(np.mean(np.abs(e) <= 1.959963984540054 * s)),
+                "observable_fraction": float(np.mean(self.observable))}
+
+
+def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None = None,
+                   verbose: bool = False) -> dict:
+    """Statistics per (sensor-channel, term), per term over all channels, and for transponder delays."""
+    import estimator
+    from simulator import simulate
+
+    per_channel: dict[tuple[str, str, str], TermStats] = {}
+    per_term: dict[str, TermStats] = {}
+    delays = TermStats()
+    times = []
+    for seed in seeds:
+        sim = simulate(preset, seed=seed)
+        truth = sim.truth.to_json()
+        t0 = time.perf_counter()
+        report = estimator.estimate(sim.recording, options)
+        times.append(time.perf_counter() - t0)
+        tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
+        for ch in report.sensors:
+            if ch.channel not in ("psr", "ssr", "modes"):
+                continue
+            true = tv[(ch.sensor, ch.channel)]
+            for name in RADAR_TERMS:
+                term = ch.terms[name]
+                err = term.estimate - true[name]
+                per_channel.setdefault((ch.sensor, ch.channel, name), TermStats()).add(
+                    err, term.sigma, term.crlb_sigma, term.observable)
+                per_term.setdefault(name, TermStats()).add(err, term.sigma, term.crlb_sigma, term.observable)
+        tt = {t["target"]: t for t in truth["targets"]}
+        for tg in report.targets:
+            for name, term in tg.terms.items():
+                if not name.endswith("transponder_delay_m") or not term.observable:
+                    continue
+                true = tt[tg.target].get(name)
+                if true is None:
+                    continue
+                delays.add(term.estimate - true, term.sigma, term.crlb_sigma, term.observable)
+        if verbose:
+            print(f"seed {seed}: {times[-1]:.2f} s", flush=True)
+    return {"preset": preset, "seeds": len(times), "median_estimate_s": float(np.median(times)),
+            "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
+            "per_term": {n: v.summary() for n, v in per_term.items()},
+            "transponder_delays": delays.summary() if delays.errors else None}
+
+
+def format_summary(result: dict) -> str:
+    lines = [f"preset {result['preset']}, {result['seeds']} seeds, median estimate time "
+             f"{result['median_estimate_s']:.2f} s",
+             f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms z':>7}{'cov95':>7}"]
+    for key, s in result["per_channel"].items():
+        lines.append(f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
+                     f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}")
+    lines.append("all channels per term:")
+    for key, s in result["per_term"].items():
+        lines.append(f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
+                     f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}")
+    d = result.get("transponder_delays")
+    if d:
+        lines.append(f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
+                     f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--preset", default="paper")
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--options", default=None, help="estimation options as JSON")
+    ap.add_argument("--json", default=None, help="also write the statistics here")
+    args = ap.parse_args(argv)
+    result = run_montecarlo(args.preset, range(args.seeds), json.loads(args.options) if args.options else None,
+                            verbose=True)
+    print(format_summary(result))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""Radar sensor bias (paper 3.3) and target bias (paper 3.4) estimation by information fusion.
+
+The paper's sensor stage is a Kalman filter that takes each track estimate as a measurement of the
+biases of the sensors feeding it, with the range terms re-interpreted as range bias plus an unknown
+transponder delay (inflated, correlated uncertainty). Done literally, each track's wide prior
+``C_sensor`` would be counted once per track (estimation note 2). Here the fusion is exact: the track
+stage returns information without any prior, the information of all aircraft is summed, the priors
+are added once, and the transponder delays are kept as explicit parameters ``d_j^ssr, d_j^modes``
+with their physical prior N(0, σ_tr²). Marginalising the delays is exactly the paper's inflated and
+correlated range-term covariance; keeping them gives the target stage (3.4) from the same solve,
+with the uncertainty of the sensor biases propagated into every delay.
+
+Unobservable directions are fixed by the contract's conventions as hard linear constraints
+(estimation note 3): the fleet-mean transponder delay of each reply mode is zero, and the mean of
+the radar channels' time biases is zero (only differences of time biases are observable).
+
+The joint information at the final estimate is the Fisher information of the whole batch problem
+(all segments and biases; segment kinematics eliminated by Schur complement), so its constrained
+inverse is the Cramér-Rao bound of this data set (note 9).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
+from estimator.radar_track import TrackPart
+
+PRIOR_SIGMA = np.array([1000.0, 1e-2, 2.0, 2.0, 2.0, 30.0])
+"""Wide prior 1-sigma of each radar term (C_sensor of paper 3.1), RADAR_TERMS order."""
+
+OBSERVABLE_VARIANCE_RATIO = 0.25
+"""A term is observable when the data cut its prior variance at least fourfold."""
+
+
+@dataclass
+class FusionResult:
+    x: np.ndarray            # (P,) new joint estimate
+    step: np.ndarray         # (P,) Gauss–Newton correction applied
+    sigma: np.ndarray        # (P,) 1-sigma of the constrained posterior (CRLB at the estimate)
+    theta_cov: np.ndarray    # (6C, 6C) covariance of the channel terms
+    active: np.ndarray       # (P,) bool: parameter carried by data
+    observable: np.ndarray   # (P,) bool
+    prior_sigma: np.ndarray  # (P,)
+
+
+def assemble_information(size: int, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of the aircraft's information blocks: Λ (P,P), η (P,)."""
+    Lam = np.zeros((size, size))
+    eta = np.zeros(size)
+    for part in parts:
+        for blk in part.blocks:
+            Lam[np.ix_(blk.index, blk.index)] += blk.info
+            eta[blk.index] += blk.vector
+    return Lam, eta
+
+
+def prior_sigmas(problem: RadarProblem) -> np.ndarray:
+    idx = problem.index
+    return np.concatenate([np.tile(PRIOR_SIGMA, idx.n_channels),
+                           np.full(2 * idx.n_tracks, problem.options.transponder_delay_sigma_m)])
+
+
+def constraint_matrix(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
+    """Rows of the linear conventions ``Cx = 0`` over the full parameter vector.
+
+    - mean time bias of the radar channels = 0 (no ADS-B reference in the radar stage);
+    - for each reply mode, the sum of the active delays of that mode = 0 (fleet mean delay zero).
+    """
+    idx = problem.index
+    rows = []
+    t_cols = np.array([N_TERMS * c + 5 for c in range(idx.n_channels)])
+    t_cols = t_cols[active[t_cols]]
+    if t_cols.size:
+        r = np.zeros(idx.size)
+        r[t_cols] = 1.0 / t_cols.size
+        rows.append(r)
+    for mode in (0, 1):
+        cols = np.asarray(idx.delay(np.arange(idx.n_tracks), mode))
+        cols = cols[active[cols]]
+        if cols.size:
+            r = np.zeros(idx.size)
+            r[cols] = 1.0 / cols.size
+            rows.append(r)
+    return np.array(rows).reshape(len(rows), idx.size)
+
+
+def constrained_gaussian(Lam: np.ndarray, eta: np.ndarray, C: np.ndarray, c0: np.ndarray):
+    """Maximiser and covariance of the Gaussian with information (Λ, η) subject to ``C δ = c0``.
+
+    δ = P η − P Cᵀ (C P Cᵀ)⁻¹ (C P η − c0),  P_c = P − P Cᵀ (C P Cᵀ)⁻¹ C P,  P = Λ⁻¹.
+    Shapes: Λ (p,p) positive definite, η (p,), C (q,p), c0 (q,).
+    """
+    cho = scipy.linalg.cho_factor(Lam, lower=True, check_finite=False)
+    P = scipy.linalg.cho_solve(cho, np.eye(Lam.shape[0]), check_finite=False)
+    delta = P @ eta
+    if C.shape[0]:
+        PC = P @ C.T
+        S = C @ PC
+        delta = delta - PC @ np.linalg.solve(S, C @ delta - c0)
+        P = P - PC @ np.linalg.solve(S, PC.T)
+    return delta, 0.5 * (P + P.T)
+
+
+def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> FusionResult:
+    """Sensor + target stage: one Gauss–Newton step of the joint radar parameters.
+
+    The track information is about corrections δ to the current estimate ``x``; the priors N(0, σ²)
+    apply to x + δ, hence ``η − Λ_prior x``. Parameters without data (delays of reply modes an
+    aircraft never used) are left out of the solve and keep their prior.
+    """
+    idx = problem.index
+    Lam_d, eta_d = assemble_information(idx.size, parts)
+    psig = prior_sigmas(problem)
+    active = np.diag(Lam_d) > 0
+    # a delay is active only if its aircraft has plots of that reply mode
+    a = np.flatnonzero(active)
+    Lam = Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2)
+    eta = eta_d[a] - x[a] / psig[a] ** 2
+    C_full = constraint_matrix(problem, active)
+    C = C_full[:, a]
+    c0 = -C_full @ x
+    delta_a, P_a = constrained_gaussian(Lam, eta, C, c0)
+    step = np.zeros(idx.size)
+    step[a] = delta_a
+    sigma = psig.copy()
+    sigma[a] = np.sqrt(np.maximum(np.diag(P_a), 0.0))
+    nt = N_TERMS * idx.n_channels
+    theta_cov = np.diag(psig[:nt] ** 2)
+    ta = a[a < nt]
+    theta_cov[np.ix_(ta, ta)] = P_a[: ta.size, : ta.size]
+    observable = active & (sigma ** 2 < OBSERVABLE_VARIANCE_RATIO * psig ** 2)
+    return FusionResult(x=x + step, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
+                        observable=observable, prior_sigma=psig)
+
+
+def delay_modes_of_tracks(problem: RadarProblem) -> np.ndarray:
+    """(T, 2) bool: aircraft j has used plots of reply mode ssr (0) / modes (1)."""
+    out = np.zeros((problem.index.n_tracks, 2), dtype=bool)
+    mode = problem.channel_mode[problem.channel]
+    for m in (0, 1):
+        out[np.unique(problem.track[mode == m]), m] = True
+    return out
+
+
+__all__ = ["FusionResult", "fuse_radar", "assemble_information", "constrained_gaussian", "constraint_matrix",
+           "prior_sigmas", "delay_modes_of_tracks", "MODE_NONE"]

@@ -1,0 +1,208 @@
+"""Radar track bias estimation (paper section 3.2) in information form.
+
+For each aircraft, every plot is corrected with the current bias estimates, re-projected on the
+system plane (f_Radar, eq. 2), and enters the batch least squares of its constant-velocity segment
+with the bias projection H_b of eq. (18) evaluated at the segment's velocity (estimation note 7).
+What one pass returns per aircraft is its track bias information ``(Λ_j, η_j)`` about corrections
+to the current estimates (Gauss–Newton step), already mapped to the joint parameters: each
+secondary channel's range column measures ``ΔR_c + ΔR_j`` (range bias plus this aircraft's
+transponder delay for that reply mode, paper 3.2), which is what makes the sensor-level fusion's
+range terms correlated across channels (paper 3.3, estimation note 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator import geodesy
+from estimator.information import accumulate_group_information, eliminate_kinematics, inverse_2x2, KIN
+from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
+
+
+@dataclass
+class TrackBlock:
+    """Information of one aircraft about corrections to the joint parameters at ``index``."""
+
+    track: int
+    index: np.ndarray   # (p,) indices into the joint parameter vector
+    info: np.ndarray    # (p, p)
+    vector: np.ndarray  # (p,)
+
+
+@dataclass
+class TrackPart:
+    """What :func:`track_pass` returns for one chunk of aircraft (picklable plain data)."""
+
+    blocks: list[TrackBlock]
+    segments: np.ndarray          # (S_chunk,) segment ids of the chunk
+    segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
+    residual_sums: np.ndarray     # (C, 5): Σ dR², Σ dθ², plots, dof used, Σ rᵀWr
+    plots: int
+
+
+def corrected_measurements(problem: RadarProblem, x: np.ndarray, sel: np.ndarray):
+    """Plots ``sel`` corrected with the current estimate ``x`` of the joint parameters.
+
+    Inverts the error model of recording.md: range = (1+K)·R + ΔR + ΔR_j, azimuth = θ + Δθ +
+    Δθ₁ sin θ + Δθ₂ cos θ, time = t + Δt. Returns (range_m, azimuth_deg, time), each (n,).
+    """
+    idx = problem.index
+    c = problem.channel[sel]
+    theta = x[: N_TERMS * idx.n_channels].reshape(idx.n_channels, N_TERMS)[c]
+    mode = problem.channel_mode[c]
+    delay = np.where(mode != MODE_NONE, x[idx.delay(problem.track[sel], np.maximum(mode, 0))], 0.0)
+    rng = (problem.range_m[sel] - theta[:, 0] - delay) / (1.0 + theta[:, 1])
+    az = problem.azimuth_deg[sel]
+    a = az - theta[:, 2]
+    for _ in range(2):  # fixed point for the eccentricity terms, which depend on the ideal azimuth
+        ar = np.radians(a)
+        a = az - theta[:, 2] - theta[:, 3] * np.sin(ar) - theta[:, 4] * np.cos(ar)
+    t = problem.time[sel] - theta[:, 5]
+    return rng, np.mod(a, 360.0), t
+
+
+def project_plots(problem: RadarProblem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray):
+    """Plane positions (n,2) and Jacobians d(x,y)/d(range, azimuth) (n,2,2) of plots ``sel``."""
+    xy = np.empty((rng.shape[0], 2))
+    J = np.empty((rng.shape[0], 2, 2))
+    radar = problem.channel_radar[problem.channel[sel]]
+    h = problem.height_m[sel]
+    for r, geom in enumerate(problem.geometries):
+        m = radar == r
+        if m.any():
+            xy[m], J[m] = geom.project(rng[m], az[m], h[m])
+    return xy, J
+
+
+def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
+               tracks: np.ndarray) -> TrackPart:
+    """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
+
+    ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
+    ``segment_velocity`` (S,2) velocities for the time-bias columns of H_b.
+    """
+    tracks = np.asarray(tracks, dtype=np.int64)
+    C = problem.index.n_channels
+    sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
+        if tracks.size else np.zeros(0, dtype=np.int64)
+    residual_sums = np.zeros((C, 5))
+    if sel.size == 0:
+        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0)
+    rng, az, t = corrected_measurements(problem, x, sel)
+    z, J = project_plots(problem, sel, rng, az)
+    seg = problem.segment[sel]
+    ch = problem.channel[sel]
+    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[seg])
+    R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
+    W = inverse_2x2(R)
+    dt = t - problem.segment_tref[seg]
+
+    # one group per (segment, channel); sorted keys keep a segment's groups contiguous
+    key = seg * C + ch
+    gkeys, group = np.unique(key, return_inverse=True)
+    G, g = accumulate_group_information(group, dt, H, W, z, gkeys.shape[0])
+    g_seg, g_ch = gkeys // C, gkeys % C
+
+    seg_ids = np.unique(seg)
+    seg_first = np.searchsorted(g_seg, seg_ids)
+    seg_last = np.searchsorted(g_seg, seg_ids, side="right")
+    s_hat = np.zeros((seg_ids.shape[0], KIN))
+    blocks: list[TrackBlock] = []
+    current_track = -1
+    acc = TrackAccumulator({}, {})
+
+    def flush(track: int) -> None:
+        if track >= 0 and acc:
+            blocks.append(_track_block(problem, track, acc))
+
+    for i, sid in enumerate(seg_ids):
+        a, b = seg_first[i], seg_last[i]
+        chans = g_ch[a:b]
+        m = len(chans)
+        I_ss = G[a:b, :KIN, :KIN].sum(axis=0)
+        y_s = g[a:b, :KIN].sum(axis=0)
+        I_sb = np.concatenate([G[q, :KIN, KIN:] for q in range(a, b)], axis=1)
+        I_bb = np.zeros((N_TERMS * m, N_TERMS * m))
+        for k, q in enumerate(range(a, b)):
+            I_bb[N_TERMS * k:N_TERMS * (k + 1), N_TERMS * k:N_TERMS * (k + 1)] = G[q, KIN:, KIN:]
+        y_b = np.concatenate([g[q, KIN:] for q in range(a, b)])
+        Lam, eta, _, s0 = eliminate_kinematics(I_ss, I_sb, I_bb, y_s, y_b)
+        s_hat[i] = s0
+        track = int(problem.segment_track[sid])
+        if track != current_track:
+            flush(current_track)
+            acc = TrackAccumulator({}, {})
+            current_track = track
+        _add_segment(acc, chans, Lam, eta)
+    flush(current_track)
+
+    # residuals at the current estimate (bias corrections zero), converted to range/azimuth
+    pos = np.searchsorted(seg_ids, seg)
+    s_p = s_hat[pos]
+    r = z - s_p[:, :2] - dt[:, None] * s_p[:, 2:]
+    d_polar = np.linalg.solve(J, r[:, :, None])[:, :, 0]
+    seg_plots = np.bincount(pos, minlength=seg_ids.shape[0])
+    dof_used = 2.0 / seg_plots[pos]  # the 4 kinematic parameters of a segment spread over its 2n residuals
+    chi = np.einsum("ni,nij,nj->n", r, W, r)
+    residual_sums[:, 0] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
+    residual_sums[:, 1] = np.bincount(ch, weights=d_polar[:, 1] ** 2, minlength=C)
+    residual_sums[:, 2] = np.bincount(ch, minlength=C)
+    residual_sums[:, 3] = np.bincount(ch, weights=dof_used, minlength=C)
+    residual_sums[:, 4] = np.bincount(ch, weights=chi, minlength=C)
+    return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
+                     residual_sums=residual_sums, plots=int(sel.size))
+
+
+def _add_segment(acc: "TrackAccumulator", chans: np.ndarray, Lam: np.ndarray, eta: np.ndarray) -> None:
+    """Accumulate a segment's bias information into the aircraft's per-channel(-pair) blocks."""
+    for i, ci in enumerate(chans):
+        si = slice(N_TERMS * i, N_TERMS * (i + 1))
+        ci = int(ci)
+        acc.vector[ci] = acc.vector.get(ci, 0.0) + eta[si]
+        for j, cj in enumerate(chans):
+            key = (ci, int(cj))
+            acc.info[key] = acc.info.get(key, 0.0) + Lam[si, slice(N_TERMS * j, N_TERMS * (j + 1))]
+
+
+@dataclass
+class TrackAccumulator:
+    """Bias information of one aircraft, per channel (vector) and channel pair (matrix)."""
+
+    vector: dict
+    info: dict
+
+    def __bool__(self) -> bool:
+        return bool(self.vector)
+
+
+def _track_block(problem: RadarProblem, track: int, acc: TrackAccumulator) -> TrackBlock:
+    """Map an aircraft's track bias information β_c (6 per channel) to the joint parameters.
+
+    β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary channel measures range bias plus
+    the aircraft's delay for that reply mode (paper 3.2). With the mapping matrix A (6m × p),
+    the joint information is Aᵀ Λ_β A and Aᵀ η_β.
+    """
+    chans = sorted(acc.vector)
+    m = len(chans)
+    Lb = np.zeros((N_TERMS * m, N_TERMS * m))
+    eb = np.zeros(N_TERMS * m)
+    for i, ci in enumerate(chans):
+        eb[N_TERMS * i:N_TERMS * (i + 1)] = acc.vector[ci]
+        for j, cj in enumerate(chans):
+            blk = acc.info.get((ci, cj))
+            if blk is not None:
+                Lb[N_TERMS * i:N_TERMS * (i + 1), N_TERMS * j:N_TERMS * (j + 1)] = blk
+    modes = sorted({int(problem.channel_mode[c]) for c in chans if problem.channel_mode[c] != MODE_NONE})
+    p = N_TERMS * m + len(modes)
+    A = np.zeros((N_TERMS * m, p))
+    A[:, :N_TERMS * m] = np.eye(N_TERMS * m)
+    for i, c in enumerate(chans):
+        mode = int(problem.channel_mode[c])
+        if mode != MODE_NONE:
+            A[N_TERMS * i, N_TERMS * m + modes.index(mode)] = 1.0
+    index = np.concatenate([problem.index.theta(c) for c in chans]
+                           + [np.array([problem.index.delay(track, mode) for mode in modes], dtype=np.int64)])
+    info = A.T @ Lb @ A
+    return TrackBlock(track=track, index=index.astype(np.int64), info=0.5 * (info + info.T), vector=A.T @ eb)
