@@ -1,0 +1,85 @@
+"""``atcbias simulate``: write a simulated recording and its truth to a directory.
+
+``atcbias simulate OUT_DIR [--preset paper|small] [--seed N] [--format csv|csv.gz|parquet] [--no-noise]``
+writes ``OUT_DIR/sensors.json``, the radar table (through ``recording.write_recording``) and
+``OUT_DIR/truth.json`` (format in :mod:`simulator.truth`), then prints a one-line summary.
+
+Output formats are looked up in :data:`FORMAT_WRITERS` (name → ``writer(recording, out_dir)`` returning
+the path(s) written); adding a format is one entry there, e.g.
+``FORMAT_WRITERS["asterix"] = lambda rec, d: recording.asterix.write_asterix(rec, d)``.
+``sensors.json`` and ``truth.json`` are written for every format.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import typer
+
+from estimator.types import Recording
+from simulator.presets import PRESETS
+
+TRUTH_FILENAME = "truth.json"
+SENSORS_FILENAME = "sensors.json"
+
+
+def _write_table_format(fmt: str) -> Callable[[Recording, Path], object]:
+    def write(recording: Recording, out_dir: Path) -> object:
+        from recording import write_recording
+
+        return write_recording(recording, out_dir, fmt)
+
+    return write
+
+
+FORMAT_WRITERS: dict[str, Callable[[Recording, Path], object]] = {
+    "csv": _write_table_format("csv"),
+    "csv.gz": _write_table_format("csv.gz"),
+    "parquet": _write_table_format("parquet"),
+}
+"""Measurement-table writers by ``--format`` name: ``writer(recording, out_dir)``."""
+
+
+def write_simulation(result, out_dir: Path, fmt: str) -> list[Path]:
+    """Write sensors.json, the measurement tables in ``fmt`` and truth.json; returns the paths written."""
+    from recording.sensors import write_sensors_json
+
+    if fmt not in FORMAT_WRITERS:
+        raise ValueError(f"unknown format {fmt!r}; choose one of {sorted(FORMAT_WRITERS)}")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = [Path(write_sensors_json(result.recording.setup, out_dir / SENSORS_FILENAME))]
+    written = FORMAT_WRITERS[fmt](result.recording, out_dir)
+    if isinstance(written, (str, Path)):
+        written = [written]
+    for p in written or ():
+        if Path(p) not in paths:
+            paths.append(Path(p))
+    truth_path = out_dir / TRUTH_FILENAME
+    truth_path.write_text(result.truth.to_json() + "\n", encoding="utf-8")
+    paths.append(truth_path)
+    return paths
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("simulate")
+    def simulate_command(
+        out_dir: Path = typer.Argument(..., help="Directory to write sensors.json, the radar table and truth.json"),
+        preset: str = typer.Option("paper", "--preset", help=f"Scenario preset: {' | '.join(PRESETS)}"),
+        seed: int = typer.Option(1, "--seed", help="Random seed (same seed, same output)"),
+        fmt: str = typer.Option("csv", "--format", help=f"Table format: {' | '.join(FORMAT_WRITERS)}"),
+        no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free plots (biases and delays only)"),
+    ) -> None:
+        """Simulate radar traffic with known biases and write it as a recording plus truth.json."""
+        from simulator.core import simulate
+
+        if preset not in PRESETS:
+            raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}",
+                                     param_hint="--preset")
+        if fmt not in FORMAT_WRITERS:
+            raise typer.BadParameter(f"unknown format {fmt!r}; choose one of {', '.join(FORMAT_WRITERS)}",
+                                     param_hint="--format")
+        result = simulate(preset, seed=seed, noise=not no_noise)
+        write_simulation(result, out_dir, fmt)
+        typer.echo(f"{result.summary()} -> {out_dir}")
