@@ -29,6 +29,9 @@ class TrackBlock:
     index: np.ndarray   # (p,) indices into the joint parameter vector
     info: np.ndarray    # (p, p)
     vector: np.ndarray  # (p,)
+    channels: np.ndarray     # (m,) channels of the aircraft, the order of the β blocks
+    beta_info: np.ndarray    # (6m, 6m) track bias information about β (paper 3.2 state, no prior)
+    beta_vector: np.ndarray  # (6m,)
 
 
 @dataclass
@@ -77,11 +80,16 @@ def project_plots(problem: RadarProblem, sel: np.ndarray, rng: np.ndarray, az: n
 
 
 def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               tracks: np.ndarray) -> TrackPart:
+               tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
     ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
     ``segment_velocity`` (S,2) velocities for the time-bias columns of H_b.
+
+    ``kinematic_prior = (σ_pos, σ_vel)`` adds the paper's segment initialisation (eq. 5: position of the
+    segment's first plot, the segment's rough velocity, C₀₀) as a prior on each segment's kinematics,
+    which makes the result identical to the coupled Kalman filter's; the default (None) is the flat
+    prior of the batch problem, where only the plots inform the kinematics.
     """
     tracks = np.asarray(tracks, dtype=np.int64)
     C = problem.index.n_channels
@@ -128,6 +136,10 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
         for k, q in enumerate(range(a, b)):
             I_bb[N_TERMS * k:N_TERMS * (k + 1), N_TERMS * k:N_TERMS * (k + 1)] = G[q, KIN:, KIN:]
         y_b = np.concatenate([g[q, KIN:] for q in range(a, b)])
+        if kinematic_prior is not None:
+            I_prior, y_prior = _segment_prior(problem, sid, sel, seg, z, t, segment_velocity, kinematic_prior)
+            I_ss = I_ss + I_prior
+            y_s = y_s + y_prior
         Lam, eta, _, s0 = eliminate_kinematics(I_ss, I_sb, I_bb, y_s, y_b)
         s_hat[i] = s0
         track = int(problem.segment_track[sid])
@@ -153,6 +165,23 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     residual_sums[:, 4] = np.bincount(ch, weights=chi, minlength=C)
     return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
                      residual_sums=residual_sums, plots=int(sel.size))
+
+
+def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,
+                   t: np.ndarray, segment_velocity: np.ndarray, kinematic_prior: tuple[float, float]):
+    """Information of eq. (5)'s initialisation, moved from the first plot's time t₀ to the reference time.
+
+    Prior s(t₀) ~ N(m, C₀₀), m = (z_first, v_seg); with F = F(t_ref − t₀) of eq. (6) it is
+    s(t_ref) ~ N(F m, F C₀₀ Fᵀ). Returns (information (4,4), information vector (4,)).
+    """
+    first = int(np.flatnonzero(seg == sid)[0])
+    sp, sv = kinematic_prior
+    C00 = np.diag([sp ** 2, sp ** 2, sv ** 2, sv ** 2])
+    T = problem.segment_tref[sid] - t[first]
+    F = np.array([[1.0, 0, T, 0], [0, 1.0, 0, T], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
+    m = F @ np.r_[z[first], segment_velocity[sid]]
+    info = np.linalg.inv(F @ C00 @ F.T)
+    return info, info @ m
 
 
 def _add_segment(acc: "TrackAccumulator", chans: np.ndarray, Lam: np.ndarray, eta: np.ndarray) -> None:
@@ -205,4 +234,5 @@ def _track_block(problem: RadarProblem, track: int, acc: TrackAccumulator) -> Tr
     index = np.concatenate([problem.index.theta(c) for c in chans]
                            + [np.array([problem.index.delay(track, mode) for mode in modes], dtype=np.int64)])
     info = A.T @ Lb @ A
-    return TrackBlock(track=track, index=index.astype(np.int64), info=0.5 * (info + info.T), vector=A.T @ eb)
+    return TrackBlock(track=track, index=index.astype(np.int64), info=0.5 * (info + info.T), vector=A.T @ eb,
+                      channels=np.asarray(chans, dtype=np.int64), beta_info=Lb, beta_vector=eb)

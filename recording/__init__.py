@@ -1,0 +1,26 @@
+"""Reading and writing recordings in the contract formats (shared/contract/recording.md).
+
+``sensors.json`` (:mod:`recording.sensors`), measurement tables in CSV, CSV.gz and Parquet
+(:mod:`recording.tables`, :mod:`recording.writers`), whole recordings (:mod:`recording.load`); binary
+surveillance formats live in :mod:`recording.asterix`.
+"""
+
+from .errors import RecordingError, RecordingErrors
+from .load import load_recording, load_recording_dir
+from .sensors import load_sensors, parse_sensors, sensors_to_json, write_sensors_json
+from .tables import read_table
+from .writers import write_recording, write_table
+
+__all__ = [
+    "RecordingError",
+    "RecordingErrors",
+    "load_recording",
+    "load_recording_dir",
+    "load_sensors",
+    "parse_sensors",
+    "read_table",
+    "sensors_to_json",
+    "write_recording",
+    "write_sensors_json",
+    "write_table",
+]

@@ -1,0 +1,130 @@
+"""Loading a whole recording: ``sensors.json`` plus measurement files, all or nothing.
+
+Every measurement file is read and checked against the sensor setup; if any file has a problem, nothing is
+returned and one :class:`RecordingError` / :class:`RecordingErrors` lists the problems of all files (each
+failing file is represented). Files of the same table kind are concatenated in the order given.
+
+Routing by file: a suffix ``.ast``, ``.asterix``, ``.raw``, ``.bin``, ``.pcap`` or ``.pcapng`` (anywhere in the
+name, e.g. ``x.pcap.gz``), or content that is neither text, gzip nor Parquet, goes to
+``recording.asterix.read_asterix``; everything else to :func:`recording.tables.read_table`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from estimator.types import AdsbReports, RadarPlots, Recording, SensorSetup, WamReports
+
+from .errors import MAX_ERRORS, RecordingError, RecordingErrors
+from .sensors import SENSORS_FILENAME, load_sensors
+from .tables import TABLE_TYPES, Table, read_table, sniff_format, table_kind_of
+
+__all__ = ["load_recording", "load_recording_dir", "ASTERIX_SUFFIXES", "TABLE_SUFFIXES", "is_binary_surveillance"]
+
+ASTERIX_SUFFIXES = frozenset({".ast", ".asterix", ".raw", ".bin", ".pcap", ".pcapng"})
+TABLE_SUFFIXES = frozenset({".csv", ".gz", ".parquet", ".pq"})
+
+
+def is_binary_surveillance(path: Path) -> bool:
+    """True if ``path`` goes to the ASTERIX reader (by suffix, or by content that is no table format)."""
+    if {s.lower() for s in path.suffixes} & ASTERIX_SUFFIXES:
+        return True
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False  # read_table reports the problem
+    return sniff_format(head) == "binary"
+
+
+def _read_asterix(path: Path, setup: SensorSetup) -> list[Table]:
+    try:
+        from recording.asterix import read_asterix
+    except ImportError as exc:
+        if exc.name != "recording.asterix":  # a problem inside the reader itself is not the user's
+            raise
+        raise RecordingError(path.name, "ASTERIX input is not available in this installation (the ASTERIX reader "
+                             "is missing); upload CSV, CSV.gz or Parquet tables instead") from None
+    tables = read_asterix(path, setup)
+    for t in tables:
+        if not isinstance(t, (RadarPlots, AdsbReports, WamReports)):
+            raise TypeError(f"read_asterix returned a {type(t).__name__}, not a measurement table")
+    return list(tables)
+
+
+def _combine(errors: list[RecordingError]) -> RecordingError:
+    """One error for several failing files: each file gets a share of the MAX_ERRORS kept errors."""
+    if len(errors) == 1:
+        return errors[0]
+    per_file = [e.errors if isinstance(e, RecordingErrors) else [e] for e in errors]
+    total = sum(e.total if isinstance(e, RecordingErrors) else 1 for e in errors)
+    quota = max(1, MAX_ERRORS // len(per_file))
+    kept = [lst[:quota] for lst in per_file]
+    room = MAX_ERRORS - sum(len(k) for k in kept)
+    for i, lst in enumerate(per_file):  # fill the remaining room in file order
+        extra = lst[quota:quota + max(room, 0)]
+        kept[i] += extra
+        room -= len(extra)
+    return RecordingErrors([e for k in kept for e in k][:MAX_ERRORS], total=total)
+
+
+def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | Path]) -> Recording:
+    """Read ``sensors.json`` and every measurement file into one :class:`~estimator.types.Recording`.
+
+    All or nothing: any problem in any file raises (naming file, row/offset, column, reason), and no partial
+    recording is returned. Several files of one table kind are concatenated in the order given; a table kind
+    without files is ``None``.
+    """
+    setup = load_sensors(sensors_path)
+    paths = [Path(p) for p in measurement_paths]
+    if not paths:
+        raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
+    found: dict[str, list[Table]] = {k: [] for k in TABLE_TYPES}
+    errors: list[RecordingError] = []
+    for p in paths:
+        try:
+            tables = _read_asterix(p, setup) if is_binary_surveillance(p) else [read_table(p, setup)]
+        except RecordingError as exc:
+            errors.append(exc)
+            continue
+        for t in tables:
+            found[table_kind_of(t)].append(t)
+    if errors:
+        raise _combine(errors)
+    out: dict[str, Table | None] = {}
+    for kind, tables in found.items():
+        if not tables:
+            out[kind] = None
+        elif len(tables) == 1:
+            out[kind] = tables[0]
+        else:
+            out[kind] = TABLE_TYPES[kind].concat(tables)
+    return Recording(setup=setup, **out)
+
+
+def load_recording_dir(directory: str | Path) -> Recording:
+    """Load ``directory/sensors.json`` and every table or binary surveillance file next to it.
+
+    Files are taken in name order; those whose name starts with ``.`` and those with a suffix that is neither a
+    table format (``.csv``, ``.csv.gz``, ``.parquet``, ``.pq``) nor a binary surveillance one
+    (:data:`ASTERIX_SUFFIXES`) are left out (e.g. a simulator's ``truth.json``); subdirectories are not read.
+    """
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise RecordingError(directory.name, "not a directory")
+    sensors = directory / SENSORS_FILENAME
+    if not sensors.is_file():
+        raise RecordingError(SENSORS_FILENAME, f"file not found in directory {directory.name}")
+    files = []
+    for p in sorted(directory.iterdir()):
+        if p.name == SENSORS_FILENAME or p.name.startswith(".") or not p.is_file():
+            continue
+        suffixes = {s.lower() for s in p.suffixes}
+        if suffixes & (TABLE_SUFFIXES | ASTERIX_SUFFIXES):
+            files.append(p)
+    if not files:
+        raise RecordingError(directory.name, "no measurement files (.csv, .csv.gz, .parquet or ASTERIX/pcap) in "
+                             "the directory")
+    return load_recording(sensors, files)
+

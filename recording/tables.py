@@ -1,0 +1,752 @@
+"""Reading and checking measurement tables (CSV, CSV.gz, Parquet) of shared/contract/recording.md.
+
+:func:`read_table` returns a :class:`~estimator.types.RadarPlots`, :class:`~estimator.types.AdsbReports` or
+:class:`~estimator.types.WamReports`; any problem raises :class:`RecordingError` (one) or
+:class:`RecordingErrors` (several; the first 20 by row are kept, all are counted), each naming file, data row
+(1-based, the header is not a row), file line (CSV) and column.
+
+Format detection is by content: ``PAR1`` at the start is Parquet, the gzip magic ``1f 8b`` is gzip-compressed
+CSV, UTF-8 text is CSV (comma separated, header row on line 1, empty lines skipped, cells must not contain line
+breaks). Empty cell = missing value; white space around a cell is ignored.
+
+Table kind (decided by the header, then by the sensors named):
+
+1. a ``range_m`` or ``azimuth_deg`` column makes a ``radar`` table;
+2. otherwise a ``lat_deg`` or ``lon_deg`` column makes an ADS-B or WAM table: a ``nacp`` column (ADS-B only)
+   makes it ``adsb``, a ``mode3a`` column (WAM only) makes it ``wam`` (both at once is an error); failing
+   that, the kind of the sensor of the first row that names a known ADS-B or WAM sensor decides; failing that
+   (no such row), the setup decides if it has only one of the two kinds, else the file is rejected.
+   Rows whose sensor is of another kind than the table's are errors: ADS-B and WAM go in separate files.
+3. anything else is rejected.
+
+Columns not in the contract table of that kind are rejected (a misspelt ``flight_lvl`` would otherwise be
+dropped silently); so are duplicate column names.
+
+Row checks (each an error naming row, line and column): empty required cell; unparsable number; NaN or
+infinity; unknown sensor id; sensor of the wrong kind; ``channel`` not psr/ssr/modes or not among that radar's
+channels (case-insensitive, stored lower case); ``azimuth_deg`` outside [0, 360); negative ``range_m``;
+``lat_deg`` outside [-90, 90]; ``lon_deg`` outside [-180, 180]; ``flight_level`` outside [-20, 1000];
+``nacp`` not an integer 0..11; ``mode3a`` not 4 octal digits; ``address`` not 6 hex digits (stored upper case);
+time of a row more than one rotation period (radar) or 1 s (ADS-B, WAM) earlier than an earlier row of the
+same sensor in file order. Rows need not be sorted otherwise.
+
+Everything is vectorised: pyarrow parses the file with explicit column types, numpy checks whole columns,
+string checks run on the distinct values only. Python loops run per distinct value, per sensor, or to format
+the first few errors.
+"""
+
+from __future__ import annotations
+
+import difflib
+import gzip
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.csv as pv
+import pyarrow.parquet as pq
+
+from estimator.types import RADAR_CHANNELS, AdsbReports, RadarPlots, SensorSetup, WamReports
+
+from .errors import MAX_ERRORS, RecordingError, RecordingErrors
+
+__all__ = [
+    "TableKind", "TABLE_TYPES", "TABLE_COLUMNS", "REQUIRED_COLUMNS", "NUMERIC_COLUMNS", "STRING_COLUMNS",
+    "read_table", "sniff_format", "table_kind_of",
+]
+
+TableKind = Literal["radar", "adsb", "wam"]
+Table = RadarPlots | AdsbReports | WamReports
+
+TABLE_TYPES: dict[str, type] = {"radar": RadarPlots, "adsb": AdsbReports, "wam": WamReports}
+TABLE_COLUMNS: dict[str, tuple[str, ...]] = {k: t.columns() for k, t in TABLE_TYPES.items()}
+REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
+    "radar": ("time", "sensor", "channel", "range_m", "azimuth_deg"),
+    "adsb": ("time", "sensor", "address", "lat_deg", "lon_deg"),
+    "wam": ("time", "sensor", "lat_deg", "lon_deg"),
+}
+NUMERIC_COLUMNS = frozenset({"time", "range_m", "azimuth_deg", "flight_level", "lat_deg", "lon_deg", "nacp"})
+STRING_COLUMNS = frozenset({"sensor", "channel", "mode3a", "address", "track"})
+
+FLIGHT_LEVEL_RANGE = (-20.0, 1000.0)
+NACP_RANGE = (0, 11)
+TIME_TOLERANCE_NON_RADAR_S = 1.0
+
+_FLOAT_RE = r"^[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)$"
+_MODE3A_RE = re.compile(r"[0-7]{4}")
+_ADDRESS_RE = re.compile(r"[0-9A-F]{6}")
+
+
+def table_kind_of(table: Table) -> TableKind:
+    for kind, t in TABLE_TYPES.items():
+        if isinstance(table, t):
+            return kind  # type: ignore[return-value]
+    raise TypeError(f"not a measurement table: {type(table).__name__}")
+
+
+# --------------------------------------------------------------------------------------------
+# Format detection
+# --------------------------------------------------------------------------------------------
+
+
+def sniff_format(head: bytes) -> Literal["parquet", "gzip", "text", "binary", "empty"]:
+    """Classify a file by its first bytes (a few KiB are enough).
+
+    Text is anything without NUL bytes or other control characters than tab, CR, LF and FF; it need not be
+    valid UTF-8 (a Latin-1 CSV is still meant as a table, and the CSV reader names the offending line).
+    Binary surveillance data (ASTERIX blocks, pcap headers) always holds such bytes within a few KiB.
+    """
+    if not head:
+        return "empty"
+    if head[:4] == b"PAR1":
+        return "parquet"
+    if head[:2] == b"\x1f\x8b":
+        return "gzip"
+    controls = head.translate(None, _TEXT_BYTES)
+    return "binary" if controls else "text"
+
+
+_TEXT_BYTES = bytes(b for b in range(256) if b >= 32 or b in (9, 10, 12, 13))
+
+
+def _read_head(path: Path, n: int = 4096) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(n)
+
+
+# --------------------------------------------------------------------------------------------
+# Error collection
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Check:
+    rows: np.ndarray  # 0-based table row indices (sorted), all violations
+    column: str
+    reason: Callable[[int], str]  # reason for the row index
+
+
+@dataclass
+class _Errors:
+    """Collects vectorised checks; formats only the first MAX_ERRORS by (row, column order)."""
+
+    file: str
+    columns: list[str]
+    header: list[RecordingError] = field(default_factory=list)
+    checks: list[_Check] = field(default_factory=list)
+
+    def add(self, mask_or_rows: np.ndarray, column: str, reason: Callable[[int], str]) -> None:
+        rows = np.asarray(mask_or_rows)
+        if rows.dtype == bool:
+            rows = np.flatnonzero(rows)
+        if rows.size:
+            self.checks.append(_Check(np.sort(rows), column, reason))
+
+    def __bool__(self) -> bool:
+        return bool(self.header or self.checks)
+
+    def total(self) -> int:
+        return len(self.header) + sum(c.rows.size for c in self.checks)
+
+    def raise_if_any(self, line_of: Callable[[np.ndarray], np.ndarray | None]) -> None:
+        if not self:
+            return
+        order = {c: i for i, c in enumerate(self.columns)}
+        cand = []
+        for k, c in enumerate(self.checks):
+            for r in c.rows[:MAX_ERRORS]:
+                cand.append((int(r), order.get(c.column, len(order)), k))
+        cand.sort()
+        cand = cand[: max(0, MAX_ERRORS - len(self.header))]
+        rows = np.array([r for r, _, _ in cand], dtype=np.int64)
+        lines = line_of(rows) if rows.size else None
+        errors = list(self.header)
+        for j, (r, _, k) in enumerate(cand):
+            c = self.checks[k]
+            errors.append(RecordingError(
+                self.file, c.reason(r), row=r + 1, line=None if lines is None else int(lines[j]), column=c.column))
+        total = self.total()
+        if total == 1:
+            raise errors[0]
+        raise RecordingErrors(errors, total=total)
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def _q(x) -> str:
+    return repr(str(x))
+
+
+_KIND_NAME = {"radar": "radar", "adsb": "ADS-B", "wam": "WAM"}
+_A_KIND = {"radar": "a radar", "adsb": "an ADS-B", "wam": "a WAM"}
+
+
+# --------------------------------------------------------------------------------------------
+# Raw reading: a pyarrow table of the file's columns plus row -> line mapping
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Raw:
+    names: list[str]
+    table: pa.Table
+    line_of: Callable[[np.ndarray], np.ndarray | None]  # 0-based data rows -> 1-based file lines
+    header_line: int | None  # 1 for CSV, None for Parquet
+
+
+def _open_binary(path: Path, gz: bool):
+    return gzip.open(path, "rb") if gz else open(path, "rb")
+
+
+def _data_row_lines(path: Path, gz: bool) -> np.ndarray:
+    """1-based file line of every data row (0-based index), skipping empty lines as the CSV parser does.
+
+    Error path only; reads the decompressed file in chunks and works on newline positions with numpy.
+    """
+    nl_parts, cr_parts = [], []
+    offset = 0
+    prev = -1
+    with _open_binary(path, gz) as f:
+        while True:
+            chunk = f.read(1 << 24)
+            if not chunk:
+                break
+            a = np.frombuffer(chunk, dtype=np.uint8)
+            idx = np.flatnonzero(a == 10)
+            before = np.empty(idx.size, dtype=np.int16)
+            inner = idx > 0
+            before[inner] = a[idx[inner] - 1]
+            before[~inner] = prev
+            nl_parts.append(idx + offset)
+            cr_parts.append(before == 13)
+            offset += a.size
+            prev = int(a[-1])
+    nl = np.concatenate(nl_parts) if nl_parts else np.zeros(0, dtype=np.int64)
+    cr = np.concatenate(cr_parts) if cr_parts else np.zeros(0, dtype=bool)
+    starts = np.concatenate([[0], nl + 1])
+    ends = np.concatenate([nl, [offset]])
+    cr = np.concatenate([cr, [prev == 13]])
+    length = ends - starts
+    empty = (length == 0) | ((length == 1) & cr)
+    return np.flatnonzero(~empty[1:]) + 2
+
+
+class _CsvLines:
+    """Maps 0-based data rows to 1-based file lines; the file is scanned on first use (error path only)."""
+
+    def __init__(self, path: Path, gz: bool) -> None:
+        self.path, self.gz = path, gz
+        self._lines: np.ndarray | None = None
+
+    def lines(self) -> np.ndarray:
+        if self._lines is None:
+            self._lines = _data_row_lines(self.path, self.gz)
+        return self._lines
+
+    def __call__(self, rows: np.ndarray) -> np.ndarray:
+        lines = self.lines()
+        rows = np.asarray(rows, dtype=np.int64)
+        out = rows + 2  # the line if no empty line came before (used only past the scanned end)
+        inside = rows < lines.size
+        out[inside] = lines[rows[inside]]
+        return out
+
+
+def _read_header(path: Path, gz: bool, name: str) -> list[str]:
+    import csv
+
+    try:
+        with _open_binary(path, gz) as f:
+            first = f.readline(1 << 20)
+    except (OSError, EOFError) as exc:
+        raise RecordingError(name, f"cannot read the file: {exc}") from None
+    if not first.strip():
+        raise RecordingError(name, "line 1 must be the header row (column names); it is empty"
+                             if first else "the file is empty; expected a header row and data rows", line=1)
+    try:
+        text = first.decode("utf-8-sig").rstrip("\r\n")
+    except UnicodeDecodeError:
+        raise RecordingError(name, "the header row is not UTF-8 text", line=1) from None
+    names = [c.strip() for c in next(csv.reader([text]))]
+    return names
+
+
+def _check_header_names(names: list[str], name: str, line: int | None) -> None:
+    errors = []
+    seen = set()
+    for i, c in enumerate(names):
+        if c == "":
+            errors.append(RecordingError(name, f"column {i + 1} of the header has no name"
+                                         + (" (trailing comma?)" if i == len(names) - 1 else ""), line=line))
+        elif c in seen:
+            errors.append(RecordingError(name, f"column name {c!r} appears twice in the header", line=line,
+                                         column=c))
+        seen.add(c)
+    if errors:
+        raise errors[0] if len(errors) == 1 else RecordingErrors(errors)
+
+
+def _csv_read(path: Path, gz: bool, names: list[str], types: dict[str, pa.DataType], *, threads: bool = True,
+              on_invalid: Callable | None = None) -> pa.Table:
+    # a stream, not a path: pyarrow would pick the compression from the suffix instead of the content
+    source = pa.CompressedInputStream(pa.OSFile(str(path)), "gzip") if gz else pa.OSFile(str(path))
+    return pv.read_csv(
+        source,
+        read_options=pv.ReadOptions(column_names=names, skip_rows=1, use_threads=threads),
+        parse_options=pv.ParseOptions(delimiter=",", newlines_in_values=False, invalid_row_handler=on_invalid),
+        convert_options=pv.ConvertOptions(column_types=types, null_values=[""], strings_can_be_null=True,
+                                          quoted_strings_can_be_null=True, check_utf8=True),
+    )
+
+
+def _read_csv(path: Path, gz: bool, name: str) -> _Raw:
+    names = _read_header(path, gz, name)
+    _check_header_names(names, name, 1)
+    _check_columns_known(names, name, 1)
+    line_of = _CsvLines(path, gz)
+
+    invalid: list = []
+
+    def on_invalid(row) -> str:
+        invalid.append(row)
+        return "skip"
+
+    types = {c: (pa.float64() if c in NUMERIC_COLUMNS else pa.string()) for c in names}
+    try:
+        table = _csv_read(path, gz, names, types, on_invalid=on_invalid)
+    except pa.ArrowInvalid:
+        # a cell that is no number (or bad bytes): read everything as text and check the cells one column
+        # at a time, which finds every bad cell rather than the first
+        invalid.clear()
+        try:
+            table = _csv_read(path, gz, names, {c: pa.string() for c in names}, on_invalid=on_invalid)
+        except pa.ArrowInvalid as exc:
+            raise _locate_text_problem(path, gz, name, line_of, str(exc)) from None
+    except (OSError, EOFError) as exc:
+        raise RecordingError(name, f"cannot read the file: {exc}") from None
+    if invalid:
+        _raise_invalid_rows(path, gz, name, names, len(invalid), line_of)
+    return _Raw(names=names, table=table, line_of=line_of, header_line=1)
+
+
+def _raise_invalid_rows(path: Path, gz: bool, name: str, names: list[str], count: int, line_of: _CsvLines) -> None:
+    """Rows with the wrong number of cells: re-read single-threaded, where the parser numbers them."""
+    rows: list = []
+
+    def keep(row) -> str:
+        if len(rows) < MAX_ERRORS:
+            rows.append(row)
+        return "skip"
+
+    _csv_read(path, gz, names, {c: pa.string() for c in names}, threads=False, on_invalid=keep)
+    data_rows = np.array([r.number - 2 if r.number is not None else -1 for r in rows], dtype=np.int64)
+    lines = line_of(np.maximum(data_rows, 0))
+    errors = [
+        RecordingError(name, f"has {r.actual_columns} cell{'s' if r.actual_columns != 1 else ''}, the header has "
+                       f"{r.expected_columns}", row=int(d) + 1 if d >= 0 else None,
+                       line=int(ln) if d >= 0 else None)
+        for r, d, ln in zip(rows, data_rows, lines)
+    ]
+    if count == 1:
+        raise errors[0]
+    raise RecordingErrors(errors, total=count)
+
+
+def _locate_text_problem(path: Path, gz: bool, name: str, line_of: _CsvLines, message: str) -> RecordingError:
+    """Find the first line that is not UTF-8 (the usual reason a text read fails)."""
+    with _open_binary(path, gz) as f:
+        for lineno, raw in enumerate(f, start=1):
+            try:
+                raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                rows = np.flatnonzero(line_of.lines() == lineno)
+                return RecordingError(name, f"not UTF-8 text (byte {exc.start + 1} of the line); save the file as "
+                                      "UTF-8", row=int(rows[0]) + 1 if rows.size else None, line=lineno)
+    return RecordingError(name, f"cannot parse the file as CSV: {message}")
+
+
+def _read_parquet(path: Path, name: str) -> _Raw:
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError) as exc:
+        raise RecordingError(name, f"cannot read the Parquet file: {exc}") from None
+    names = list(table.column_names)
+    _check_header_names(names, name, None)
+    _check_columns_known(names, name, None)
+    return _Raw(names=names, table=table, line_of=lambda rows: None, header_line=None)
+
+
+# --------------------------------------------------------------------------------------------
+# Table kind
+# --------------------------------------------------------------------------------------------
+
+
+_ALL_COLUMNS = frozenset(c for cols in TABLE_COLUMNS.values() for c in cols)
+
+
+def _header_family(names: list[str]) -> Literal["radar", "latlon"] | None:
+    s = set(names)
+    if s & {"range_m", "azimuth_deg"}:
+        return "radar"
+    if s & {"lat_deg", "lon_deg"}:
+        return "latlon"
+    return None
+
+
+def _check_columns_known(names: list[str], name: str, line: int | None) -> None:
+    family = _header_family(names)
+    if family is None:
+        hint = ""
+        if len(names) == 1 and any(sep in names[0] for sep in ";\t|"):
+            hint = " The header seems to use another separator than ','; CSV files must be comma separated."
+        raise RecordingError(
+            name, "cannot tell the table kind: a radar table needs range_m and azimuth_deg columns, an ADS-B or WAM "
+            f"table lat_deg and lon_deg columns; the header has {', '.join(names)}.{hint}", line=line)
+    allowed = TABLE_COLUMNS["radar"] if family == "radar" else TABLE_COLUMNS["adsb"] + tuple(
+        c for c in TABLE_COLUMNS["wam"] if c not in TABLE_COLUMNS["adsb"])
+    what = "a radar table" if family == "radar" else "an ADS-B or WAM table"
+    errors = []
+    for c in names:
+        if c not in allowed:
+            close = difflib.get_close_matches(c, allowed, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            errors.append(RecordingError(
+                name, f"unknown column {c!r}{hint} for {what}; its columns are {', '.join(allowed)}; unknown "
+                "columns are rejected so that a misspelt column is not silently ignored", line=line, column=c))
+    if family == "latlon" and "nacp" in names and "mode3a" in names:
+        errors.append(RecordingError(
+            name, "the table has both nacp (ADS-B only) and mode3a (WAM only) columns; ADS-B and WAM reports go "
+            "in separate files", line=line, column="mode3a"))
+    if errors:
+        raise errors[0] if len(errors) == 1 else RecordingErrors(errors)
+
+
+def _sensor_kinds(setup: SensorSetup) -> dict[str, str]:
+    out = {r.id: "radar" for r in setup.radars}
+    out.update({a.id: "adsb" for a in setup.adsb})
+    out.update({w.id: "wam" for w in setup.wam})
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Column conversion
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Num:
+    values: np.ndarray  # float64, nan where missing or bad
+    missing: np.ndarray  # bool, empty cell
+    bad_text: np.ndarray  # bool, not a number
+    nonfinite: np.ndarray  # bool, nan/inf written in the file
+    text: Callable[[int], str]  # original cell text, for messages
+
+
+@dataclass
+class _Str:
+    uniq: np.ndarray  # <U, distinct stripped values
+    codes: np.ndarray  # int64 index into uniq, -1 where missing
+
+    _column: np.ndarray | None = None
+
+    def set_uniq(self, uniq: np.ndarray) -> None:
+        """Replace the distinct values (e.g. normalised case); the rows keep their codes."""
+        self.uniq = uniq
+        self._column = None
+
+    def column(self) -> np.ndarray:
+        """The full column (n,) with "" where missing (computed once)."""
+        if self._column is None:
+            vals = np.append(self.uniq, np.array([""], dtype=self.uniq.dtype if self.uniq.size else "<U1"))
+            self._column = vals[self.codes]
+        return self._column
+
+    @property
+    def missing(self) -> np.ndarray:
+        return self.codes < 0
+
+    def rows_where(self, bad_uniq: np.ndarray) -> np.ndarray:
+        """Rows whose value is one of the distinct values flagged in ``bad_uniq`` (bool per uniq)."""
+        ext = np.append(np.asarray(bad_uniq, dtype=bool), False)
+        return ext[self.codes]
+
+
+def _to_numeric(col: pa.ChunkedArray, name: str, column: str) -> _Num:
+    n = len(col)
+    t = col.type
+    if pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_null(t):
+        arr = col.cast(pa.float64()) if not pa.types.is_float64(t) else col
+        missing = arr.is_null().to_numpy(zero_copy_only=False) if arr.null_count else np.zeros(n, dtype=bool)
+        values = pc.fill_null(arr, np.nan).to_numpy() if arr.null_count else arr.to_numpy()
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        nonfinite = ~np.isfinite(values) & ~missing
+        if nonfinite.any():
+            values = values.copy()
+            values[nonfinite] = np.nan
+        return _Num(values, missing, np.zeros(n, dtype=bool), nonfinite, lambda i: _fmt(col[i].as_py()))
+    if pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_dictionary(t):
+        s = col.cast(pa.string()) if not pa.types.is_string(t) else col
+        s = pc.utf8_trim_whitespace(s)
+        missing = pc.fill_null(pc.equal(s, ""), True).to_numpy(zero_copy_only=False)
+        ok = pc.fill_null(pc.match_substring_regex(s, _FLOAT_RE, ignore_case=True), False)
+        ok_np = ok.to_numpy(zero_copy_only=False)
+        bad_text = ~ok_np & ~missing
+        vals = pc.cast(pc.if_else(ok, s, pa.scalar(None, pa.string())), pa.float64())
+        values = np.array(pc.fill_null(vals, np.nan).to_numpy(), dtype=np.float64)  # a writable copy
+        nonfinite = ~np.isfinite(values) & ok_np
+        values[nonfinite] = np.nan
+        return _Num(values, missing, bad_text, nonfinite, lambda i: str(col[i].as_py()))
+    raise RecordingError(name, f"column {column} must hold numbers, its type is {t}", column=column)
+
+
+def _to_strings(col: pa.ChunkedArray, name: str, column: str, *, allow_integers: bool = False) -> _Str:
+    t = col.type
+    if pa.types.is_null(t):
+        return _Str(np.zeros(0, dtype="<U1"), np.full(len(col), -1, dtype=np.int64))
+    if pa.types.is_dictionary(t) or pa.types.is_large_string(t) or (allow_integers and pa.types.is_integer(t)):
+        col = col.cast(pa.string())
+    elif not pa.types.is_string(t):
+        raise RecordingError(name, f"column {column} must hold text, its type is {t}", column=column)
+    uniq = pc.unique(col).drop_null()
+    codes = pc.fill_null(pc.index_in(col, value_set=uniq), -1).to_numpy()
+    codes = np.asarray(codes, dtype=np.int64)
+    stripped = pc.utf8_trim_whitespace(uniq).to_numpy(zero_copy_only=False)
+    vals = np.asarray(stripped, dtype=str) if len(stripped) else np.zeros(0, dtype="<U1")
+    empty = vals == ""
+    if empty.any():
+        codes = np.where(np.append(empty, True)[codes], -1, codes)
+    return _Str(vals, codes)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------------
+
+
+def read_table(path: str | Path, setup: SensorSetup) -> Table:
+    """Read and check one measurement table (CSV, CSV.gz or Parquet, detected by content).
+
+    Returns the table of the kind given by its columns (module docstring). Raises :class:`RecordingError`
+    or :class:`RecordingErrors` naming the file (base name), row, line and column of each problem.
+    """
+    path = Path(path)
+    name = path.name
+    try:
+        head = _read_head(path)
+    except FileNotFoundError:
+        raise RecordingError(name, "file not found") from None
+    except IsADirectoryError:
+        raise RecordingError(name, "is a directory, not a table file") from None
+    fmt = sniff_format(head)
+    if fmt == "parquet":
+        raw = _read_parquet(path, name)
+    elif fmt in ("gzip", "text"):
+        raw = _read_csv(path, fmt == "gzip", name)
+    elif fmt == "empty":
+        raise RecordingError(name, "the file is empty; expected a header row and data rows")
+    else:
+        raise RecordingError(name, "not a CSV, CSV.gz or Parquet file (binary content that is neither gzip nor "
+                             "Parquet)")
+    return _build(raw, setup, name)
+
+
+def _build(raw: _Raw, setup: SensorSetup, name: str) -> Table:
+    names = raw.names
+    tbl = raw.table
+    n = tbl.num_rows
+    kinds_by_id = _sensor_kinds(setup)
+    family = _header_family(names)
+    errs = _Errors(name, names)
+
+    sensor = _to_strings(tbl["sensor"], name, "sensor") if "sensor" in names else None
+    sensor_kind_u = (np.array([kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5")
+                     if sensor is not None else None)
+
+    # --- decide the table kind
+    decided_by = ""
+    label: str | None = None  # "a radar", "an ADS-B or WAM", ... for messages about missing columns
+    if family == "radar":
+        kind = "radar"
+        decided_by = ""
+    elif "nacp" in names:
+        kind, decided_by = "adsb", "it has a nacp column"
+    elif "mode3a" in names:
+        kind, decided_by = "wam", "it has a mode3a column"
+    elif "sensor" not in names:
+        # undecidable without sensors: report the columns required of both kinds (wam's are a subset of adsb's)
+        kind, decided_by, label = "wam", "", "an ADS-B or WAM"
+    else:
+        kind = None
+        if n:
+            row_kind = np.append(sensor_kind_u, "")[sensor.codes]
+            hit = np.flatnonzero((row_kind == "adsb") | (row_kind == "wam"))
+            if hit.size:
+                r = int(hit[0])
+                kind = str(row_kind[r])
+                decided_by = f"row {r + 1} names {_KIND_NAME[kind]} sensor {_q(sensor.uniq[sensor.codes[r]])}"
+        if kind is None:
+            have = [k for k in ("adsb", "wam") if getattr(setup, k)]
+            if len(have) == 1:
+                other = "wam" if have[0] == "adsb" else "adsb"
+                kind = have[0]
+                decided_by = f"sensors.json has {_KIND_NAME[kind]} but no {_KIND_NAME[other]} sensors"
+            else:
+                named = ", ".join(repr(str(v)) for v in sensor.uniq[:10]) or "none"
+                raise RecordingError(
+                    name, "cannot tell whether this is an ADS-B or a WAM table: no row names a known ADS-B or WAM "
+                    f"sensor (sensors named: {named}; add a nacp column for ADS-B or a mode3a column for WAM)",
+                    line=raw.header_line)
+
+    label = label or _A_KIND[kind]
+    missing_cols = [c for c in REQUIRED_COLUMNS[kind] if c not in names]
+    if missing_cols:
+        header_errors = [RecordingError(name, f"required column {c!r} of {label} table is missing; the required "
+                                        f"columns are {', '.join(REQUIRED_COLUMNS[kind])}", line=raw.header_line,
+                                        column=c) for c in missing_cols]
+        raise header_errors[0] if len(header_errors) == 1 else RecordingErrors(header_errors)
+    assert sensor is not None and sensor_kind_u is not None
+
+    # --- convert columns
+    nums: dict[str, _Num] = {}
+    strs: dict[str, _Str] = {"sensor": sensor}
+    for c in names:
+        if c in NUMERIC_COLUMNS:
+            nums[c] = _to_numeric(tbl[c], name, c)
+        elif c != "sensor":
+            strs[c] = _to_strings(tbl[c], name, c, allow_integers=(c == "track"))
+
+    required = set(REQUIRED_COLUMNS[kind])
+    for c, v in nums.items():
+        if c in required:
+            errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
+        errs.add(v.bad_text, c, lambda i, v=v: f"{v.text(i)!r} is not a number")
+        errs.add(v.nonfinite, c, lambda i, v=v: f"{v.text(i)} is not a finite number (a missing value is an empty "
+                 "cell, in Parquet a null)")
+    for c, v in strs.items():
+        if c in required:
+            if c == "address" and kind == "adsb":
+                errs.add(v.missing, c, lambda i: "empty cell; every ADS-B report needs its 24-bit ICAO address")
+            else:
+                errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
+
+    # --- sensors
+    known_ids = ", ".join(setup.sensor_ids)
+    unknown_u = sensor_kind_u == ""
+    errs.add(sensor.rows_where(unknown_u), "sensor",
+             lambda i: f"sensor {_q(sensor.column()[i])} is not in sensors.json (its sensors: {known_ids})")
+    wrong_u = (sensor_kind_u != kind) & ~unknown_u
+    def wrong_kind(i: int) -> str:
+        sid = str(sensor.column()[i])
+        return (f"sensor {sid!r} is {_A_KIND[kinds_by_id[sid]]} sensor, but this is {_A_KIND[kind]} table"
+                + (f" ({decided_by})" if decided_by else "")
+                + ("; ADS-B and WAM reports go in separate files" if kind != "radar" else ""))
+
+    errs.add(sensor.rows_where(wrong_u), "sensor", wrong_kind)
+    good_sensor_u = sensor_kind_u == kind
+
+    # --- channel
+    if kind == "radar":
+        ch = strs["channel"]
+        if ch.uniq.size:
+            ch.set_uniq(np.char.lower(ch.uniq))
+        invalid_u = ~np.isin(ch.uniq, RADAR_CHANNELS)
+        errs.add(ch.rows_where(invalid_u), "channel",
+                 lambda i: f"channel {_q(ch.column()[i])} is not one of {', '.join(RADAR_CHANNELS)}")
+        # allowed[sensor_u, channel_u]
+        allowed = np.zeros((sensor.uniq.size + 1, ch.uniq.size + 1), dtype=bool)
+        allowed[-1, :] = True
+        allowed[:, -1] = True
+        for k, sid in enumerate(sensor.uniq):
+            if good_sensor_u[k]:
+                allowed[k, :-1] = np.isin(ch.uniq, setup.radar(str(sid)).channels) | invalid_u
+            else:
+                allowed[k, :] = True
+        not_allowed = ~allowed[sensor.codes, ch.codes]
+        def not_a_channel(i: int) -> str:
+            sid = str(sensor.column()[i])
+            return (f"channel {_q(ch.column()[i])} is not a channel of radar {sid!r} in sensors.json (its channels: "
+                    f"{', '.join(setup.radar(sid).channels)})")
+
+        errs.add(not_allowed, "channel", not_a_channel)
+
+    # --- ranges of numeric values
+    def out_of(column: str, bad: Callable[[np.ndarray], np.ndarray], text: str) -> None:
+        if column in nums:
+            v = nums[column].values
+            with np.errstate(invalid="ignore"):
+                mask = bad(v) & np.isfinite(v)
+            errs.add(mask, column, lambda i: f"{_fmt(v[i])} {text}")
+
+    out_of("azimuth_deg", lambda v: (v < 0.0) | (v >= 360.0), "is outside [0, 360)")
+    out_of("range_m", lambda v: v < 0.0, "is negative; a slant range is >= 0")
+    out_of("lat_deg", lambda v: (v < -90.0) | (v > 90.0), "is outside [-90, 90]")
+    out_of("lon_deg", lambda v: (v < -180.0) | (v > 180.0), "is outside [-180, 180]")
+    lo, hi = FLIGHT_LEVEL_RANGE
+    out_of("flight_level", lambda v: (v < lo) | (v > hi), f"is outside [{lo:g}, {hi:g}] (flight levels, 100 ft)")
+    out_of("nacp", lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
+           f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}")
+
+    # --- codes
+    if "mode3a" in strs:
+        m = strs["mode3a"]
+        bad_u = np.array([_MODE3A_RE.fullmatch(s) is None for s in m.uniq.tolist()], dtype=bool)
+        errs.add(m.rows_where(bad_u), "mode3a",
+                 lambda i: f"{_q(m.column()[i])} is not a Mode 3/A code (4 octal digits)")
+    if "address" in strs:
+        a = strs["address"]
+        if a.uniq.size:
+            a.set_uniq(np.char.upper(a.uniq))
+        bad_u = np.array([_ADDRESS_RE.fullmatch(s) is None for s in a.uniq.tolist()], dtype=bool)
+        errs.add(a.rows_where(bad_u), "address",
+                 lambda i: f"{_q(a.column()[i])} is not an ICAO 24-bit address (6 hex digits)")
+
+    # --- time order within each sensor (file order)
+    t = nums["time"].values
+    for k, sid in enumerate(sensor.uniq.tolist()):
+        if not good_sensor_u[k]:
+            continue
+        rows = np.flatnonzero((sensor.codes == k) & np.isfinite(t))
+        if rows.size < 2:
+            continue
+        ts = t[rows]
+        runmax = np.maximum.accumulate(ts)
+        tol = setup.radar(sid).rotation_period_s if kind == "radar" else TIME_TOLERANCE_NON_RADAR_S
+        back = np.flatnonzero(runmax - ts > tol)
+        if back.size:
+            errs.add(rows[back], "time", _time_reason(rows, ts, runmax, sid, tol, kind))
+
+    errs.raise_if_any(raw.line_of)
+
+    # --- build
+    out: dict[str, np.ndarray] = {}
+    for c in TABLE_COLUMNS[kind]:
+        if c in nums:
+            out[c] = nums[c].values
+        elif c in strs:
+            out[c] = strs[c].column()
+        elif c in NUMERIC_COLUMNS:
+            out[c] = np.full(n, np.nan)
+        else:
+            out[c] = np.full(n, "", dtype="<U1")
+    return TABLE_TYPES[kind](**out)
+
+
+def _time_reason(rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float,
+                 kind: str) -> Callable[[int], str]:
+    what = "one rotation period" if kind == "radar" else "1 s"
+
+    def reason(i: int) -> str:
+        j = int(np.searchsorted(rows, i))
+        earlier = int(rows[int(np.argmax(ts[: j + 1] == runmax[j]))])
+        return (f"time {_fmt(ts[j])} is {runmax[j] - ts[j]:.6g} s earlier than row {earlier + 1} of sensor {sid!r} "
+                f"(time {_fmt(runmax[j])}); within one sensor, rows may go back in time by at most {what} "
+                f"({tol:g} s)")
+
+    return reason
