@@ -60,7 +60,7 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
     times = []
     for seed in seeds:
         sim = simulate(preset, seed=seed)
-        truth = sim.truth.to_json()
+        truth = sim.truth.to_dict()
         t0 = time.perf_counter()
         report = estimator.estimate(sim.recording, options)
         times.append(time.perf_counter() - t0)

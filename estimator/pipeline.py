@@ -105,8 +105,9 @@ def fuse(problem: RadarProblem, state: State, parts: list[TrackPart]) -> State:
     if problem.options.estimate_noise and state.iteration >= 1:
         noise = _updated_noise(problem, state.noise, residual_sums)
     it = state.iteration + 1
-    norm_step = float(np.max(np.abs(result.step[result.active]) / result.sigma[result.active])) \
-        if result.active.any() else 0.0
+    determined = result.active & (result.sigma > 0)
+    norm_step = float(np.max(np.abs(result.step[determined]) / result.sigma[determined])) \
+        if determined.any() else 0.0
     done = it >= problem.options.iterations
     timings = dict(state.timings)
     timings["radar_sensor"] = timings.get("radar_sensor", 0.0) + _time.perf_counter() - t0

@@ -29,11 +29,13 @@ import scipy.linalg
 from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
 from estimator.radar_track import TrackPart
 
-PRIOR_SIGMA = np.array([1000.0, 1e-2, 2.0, 2.0, 2.0, 30.0])
+PRIOR_SIGMA = np.array([1000.0, 1e-3, 2.0, 0.5, 0.5, 10.0])
 """Wide prior 1-sigma of each radar term (C_sensor of paper 3.1), RADAR_TERMS order."""
 
-OBSERVABLE_VARIANCE_RATIO = 0.25
-"""A term is observable when the data cut its prior variance at least fourfold."""
+OBSERVABLE_VARIANCE_RATIO_WIDE = 0.01
+"""A channel term (uninformative prior) is observable when the data cut its prior variance 100-fold."""
+OBSERVABLE_VARIANCE_RATIO_DELAY = 0.5
+"""A transponder delay (physical prior N(0, σ_tr²)) is observable when the data carry most of its information."""
 
 
 @dataclass
@@ -105,6 +107,25 @@ def constrained_gaussian(Lam: np.ndarray, eta: np.ndarray, C: np.ndarray, c0: np
     return delta, 0.5 * (P + P.T)
 
 
+def _data_determined(P_post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """Which parameters the data determine: posterior variance < ratio × constrained prior variance.
+
+    ``ratio`` (p,): :data:`OBSERVABLE_VARIANCE_RATIO_WIDE` for channel terms, whose priors are wide
+    on purpose, :data:`OBSERVABLE_VARIANCE_RATIO_DELAY` for transponder delays.
+
+    The constrained prior (priors and conventions, no data) is P₀ − P₀Cᵀ(CP₀Cᵀ)⁻¹CP₀ with P₀ = diag(σ²).
+    A parameter that the conventions alone fix (e.g. the time bias of the only radar channel: zero by
+    definition) has no prior variance left and is reported as not observable, not as exact.
+    """
+    P0 = prior_sigma ** 2
+    v0 = P0.copy()
+    if C.shape[0]:
+        PC = P0[:, None] * C.T
+        v0 = P0 - np.einsum("ij,jk,ik->i", PC, np.linalg.inv(C @ PC), PC)
+    post = np.diag(P_post)
+    return (v0 > 1e-12 * P0) & (post < ratio * v0)
+
+
 def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> FusionResult:
     """Sensor + target stage: one Gauss–Newton step of the joint radar parameters.
 
@@ -115,8 +136,11 @@ def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> 
     idx = problem.index
     Lam_d, eta_d = assemble_information(idx.size, parts)
     psig = prior_sigmas(problem)
-    active = np.diag(Lam_d) > 0
-    # a delay is active only if its aircraft has plots of that reply mode
+    # parameters that some plot depends on (a delay only if its aircraft has plots of that reply mode)
+    active = np.zeros(idx.size, dtype=bool)
+    for part in parts:
+        for blk in part.blocks:
+            active[blk.index] = True
     a = np.flatnonzero(active)
     Lam = Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2)
     eta = eta_d[a] - x[a] / psig[a] ** 2
@@ -132,7 +156,10 @@ def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> 
     theta_cov = np.diag(psig[:nt] ** 2)
     ta = a[a < nt]
     theta_cov[np.ix_(ta, ta)] = P_a[: ta.size, : ta.size]
-    observable = active & (sigma ** 2 < OBSERVABLE_VARIANCE_RATIO * psig ** 2)
+    observable = np.zeros(idx.size, dtype=bool)
+    ratio = np.where(np.arange(idx.size) < N_TERMS * idx.n_channels, OBSERVABLE_VARIANCE_RATIO_WIDE,
+                     OBSERVABLE_VARIANCE_RATIO_DELAY)
+    observable[a] = _data_determined(P_a, psig[a], C, ratio[a])
     return FusionResult(x=x + step, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
                         observable=observable, prior_sigma=psig)
 
