@@ -57,6 +57,7 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
     per_channel: dict[tuple[str, str, str], TermStats] = {}
     per_term: dict[str, TermStats] = {}
     delays = TermStats()
+    noise_ratio: dict[tuple[str, str], list] = {}
     times = []
     for seed in seeds:
         sim = simulate(preset, seed=seed)
@@ -69,6 +70,8 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
             if ch.channel not in ("psr", "ssr", "modes"):
                 continue
             true = tv[(ch.sensor, ch.channel)]
+            noise_ratio.setdefault((ch.sensor, ch.channel), []).append(
+                (ch.noise["range_m"] / true["noise"]["range_m"], ch.noise["azimuth_deg"] / true["noise"]["azimuth_deg"]))
             for name in RADAR_TERMS:
                 term = ch.terms[name]
                 err = term.estimate - true[name]
@@ -89,7 +92,8 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
     return {"preset": preset, "seeds": len(times), "median_estimate_s": float(np.median(times)),
             "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
             "per_term": {n: v.summary() for n, v in per_term.items()},
-            "transponder_delays": delays.summary() if delays.errors else None}
+            "transponder_delays": delays.summary() if delays.errors else None,
+            "noise_ratio": {f"{s}-{c}": np.mean(v, axis=0).tolist() for (s, c), v in noise_ratio.items()}}
 
 
 def format_summary(result: dict) -> str:
@@ -107,6 +111,9 @@ def format_summary(result: dict) -> str:
     if d:
         lines.append(f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
                      f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}")
+    if result.get("noise_ratio"):
+        lines.append("estimated / true noise (mean over seeds): "
+                     + ", ".join(f"{k} {r:.3f}/{a:.3f}" for k, (r, a) in result["noise_ratio"].items()))
     return "\n".join(lines)
 
 

@@ -22,7 +22,7 @@ from estimator.options import EstimationOptions
 from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
 from estimator.problem import prepare as _prepare
 from estimator.radar_sensor import FusionResult, fuse_radar
-from estimator.radar_track import TrackPart
+from estimator.radar_track import RESIDUAL_COLUMNS, RS, TrackPart
 from estimator.radar_track import track_pass as _track_pass
 from estimator.results import ChannelResult, EstimationReport, TargetResult, Term
 from estimator.types import RADAR_TERMS, Recording
@@ -80,15 +80,23 @@ def track_pass(problem: RadarProblem, state: State, chunk: np.ndarray) -> TrackP
     return _track_pass(problem, state.x, state.noise, state.segment_velocity, chunk)
 
 
-def _updated_noise(problem: RadarProblem, noise: np.ndarray, residual_sums: np.ndarray) -> np.ndarray:
-    """σ² = Σ residual² / (n − dof used by the segment kinematics), per channel and coordinate."""
+def _updated_noise(noise: np.ndarray, residual_sums: np.ndarray) -> np.ndarray:
+    """Unbiased noise variances from the residuals, per channel and coordinate.
+
+    With the kinematic fit's leverage q_k = [J⁻¹ A P Aᵀ J⁻ᵀ]_ii, E[dR_k²] = σ_R² − q_k, hence
+    σ_R² = (Σ dR² + Σ q) / n (the same for azimuth).
+    """
     out = noise.copy()
-    n = residual_sums[:, 2]
-    dof = n - residual_sums[:, 3]
-    ok = (n >= MIN_NOISE_PLOTS) & (dof > 0)
-    out[ok, 0] = np.sqrt(residual_sums[ok, 0] / dof[ok])
-    out[ok, 1] = np.sqrt(residual_sums[ok, 1] / dof[ok])
+    n = residual_sums[:, RS["plots"]]
+    ok = n >= MIN_NOISE_PLOTS
+    out[ok, 0] = np.sqrt((residual_sums[ok, RS["sum_dr2"]] + residual_sums[ok, RS["leverage_r"]]) / n[ok])
+    out[ok, 1] = np.sqrt((residual_sums[ok, RS["sum_da2"]] + residual_sums[ok, RS["leverage_a"]]) / n[ok])
     return out
+
+
+def _chi2_dof(residual_sums: np.ndarray) -> np.ndarray:
+    """(C,) degrees of freedom of the residual χ²: 2 per plot less the kinematic fit's leverage."""
+    return 2 * residual_sums[:, RS["plots"]] - residual_sums[:, RS["leverage"]]
 
 
 def fuse(problem: RadarProblem, state: State, parts: list[TrackPart]) -> State:
@@ -96,14 +104,14 @@ def fuse(problem: RadarProblem, state: State, parts: list[TrackPart]) -> State:
     t0 = _time.perf_counter()
     result: FusionResult = fuse_radar(problem, state.x, parts)
     velocity = state.segment_velocity.copy()
-    residual_sums = np.zeros((problem.index.n_channels, 5))
+    residual_sums = np.zeros((problem.index.n_channels, len(RESIDUAL_COLUMNS)))
     for part in parts:
         velocity[part.segments] = part.segment_velocity
         residual_sums += part.residual_sums
     # residuals of the first pass still contain the uncorrected biases: noise from later passes only
     noise = state.noise
     if problem.options.estimate_noise and state.iteration >= 1:
-        noise = _updated_noise(problem, state.noise, residual_sums)
+        noise = _updated_noise(state.noise, residual_sums)
     it = state.iteration + 1
     determined = result.active & (result.sigma > 0)
     norm_step = float(np.max(np.abs(result.step[determined]) / result.sigma[determined])) \
@@ -112,9 +120,8 @@ def fuse(problem: RadarProblem, state: State, parts: list[TrackPart]) -> State:
     timings = dict(state.timings)
     timings["radar_sensor"] = timings.get("radar_sensor", 0.0) + _time.perf_counter() - t0
     history = state.history + [{"iteration": it, "max_step_sigma": norm_step,
-                                "chi2_per_dof": float(residual_sums[:, 4].sum()
-                                                      / max(2 * residual_sums[:, 2].sum()
-                                                            - 2 * residual_sums[:, 3].sum(), 1.0))}]
+                                "chi2_per_dof": float(residual_sums[:, RS["chi2"]].sum()
+                                                      / max(_chi2_dof(residual_sums).sum(), 1.0))}]
     return replace(state, iteration=it, x=result.x, noise=noise, segment_velocity=velocity, done=done,
                    stage="report" if done else "radar_track", progress=it / problem.options.iterations,
                    sigma=result.sigma, observable=result.observable, active=result.active,
@@ -123,8 +130,8 @@ def fuse(problem: RadarProblem, state: State, parts: list[TrackPart]) -> State:
 
 def _chi2_inflation(residual_sums: np.ndarray) -> np.ndarray:
     """(C,) sqrt(max(1, χ²/dof)) per channel: widens sigmas where residuals exceed the noise model."""
-    dof = 2 * residual_sums[:, 2] - 2 * residual_sums[:, 3]
-    ratio = np.where(dof > 0, residual_sums[:, 4] / np.maximum(dof, 1.0), 1.0)
+    dof = _chi2_dof(residual_sums)
+    ratio = np.where(dof > 0, residual_sums[:, RS["chi2"]] / np.maximum(dof, 1.0), 1.0)
     return np.sqrt(np.maximum(ratio, 1.0))
 
 
@@ -143,14 +150,14 @@ def finish(problem: RadarProblem, state: State) -> EstimationReport:
             i = N_TERMS * c + k
             terms[name] = Term(estimate=float(state.x[i]), sigma=float(state.sigma[i] * infl[c]),
                                crlb_sigma=float(state.sigma[i]), observable=bool(state.observable[i]))
-        rs = state.residual_sums[c]
-        dof = 2 * rs[2] - 2 * rs[3]
+        chi2 = state.residual_sums[c, RS["chi2"]]
+        dof = _chi2_dof(state.residual_sums)[c]
         sensors.append(ChannelResult(
             sensor=sensor, channel=channel, plots=int(problem.channel_plots[c]), targets=int(targets_ch[c]),
             terms=terms, noise={"range_m": float(state.noise[c, 0]), "azimuth_deg": float(state.noise[c, 1])},
             extra={"plots_used": int(used_ch[c]),
                    "plots_excluded": {r: int(v[c]) for r, v in problem.excluded.items()},
-                   "chi2_per_dof": float(rs[4] / dof) if dof > 0 else None}))
+                   "chi2_per_dof": float(chi2 / dof) if dof > 0 else None}))
     targets = []
     modes_used = np.zeros((idx.n_tracks, 2), dtype=bool)
     mode_p = problem.channel_mode[problem.channel]

@@ -21,6 +21,13 @@ from estimator.information import accumulate_group_information, eliminate_kinema
 from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
 
 
+RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "leverage", "chi2")
+"""Per-channel residual statistics of a pass: Σ dR² (m²), Σ dθ² (deg²), plot count, Σ of the kinematic
+fit's leverage on dR² (m²) and on dθ² (deg²) (what the fit removes from E[dR²], E[dθ²]), Σ of the
+leverage in χ² units (degrees of freedom used), Σ rᵀ W r."""
+RS = {name: i for i, name in enumerate(RESIDUAL_COLUMNS)}
+
+
 @dataclass
 class TrackBlock:
     """Information of one aircraft about corrections to the joint parameters at ``index``."""
@@ -41,7 +48,7 @@ class TrackPart:
     blocks: list[TrackBlock]
     segments: np.ndarray          # (S_chunk,) segment ids of the chunk
     segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
-    residual_sums: np.ndarray     # (C, 5): Σ dR², Σ dθ², plots, dof used, Σ rᵀWr
+    residual_sums: np.ndarray     # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
 
 
@@ -95,7 +102,7 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     C = problem.index.n_channels
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
         if tracks.size else np.zeros(0, dtype=np.int64)
-    residual_sums = np.zeros((C, 5))
+    residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
     if sel.size == 0:
         return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0)
     rng, az, t = corrected_measurements(problem, x, sel)
@@ -117,6 +124,7 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     seg_first = np.searchsorted(g_seg, seg_ids)
     seg_last = np.searchsorted(g_seg, seg_ids, side="right")
     s_hat = np.zeros((seg_ids.shape[0], KIN))
+    P_ss = np.zeros((seg_ids.shape[0], KIN, KIN))
     blocks: list[TrackBlock] = []
     current_track = -1
     acc = TrackAccumulator({}, {})
@@ -142,6 +150,7 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
             y_s = y_s + y_prior
         Lam, eta, _, s0 = eliminate_kinematics(I_ss, I_sb, I_bb, y_s, y_b)
         s_hat[i] = s0
+        P_ss[i] = np.linalg.inv(I_ss)
         track = int(problem.segment_track[sid])
         if track != current_track:
             flush(current_track)
@@ -154,15 +163,21 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     pos = np.searchsorted(seg_ids, seg)
     s_p = s_hat[pos]
     r = z - s_p[:, :2] - dt[:, None] * s_p[:, 2:]
-    d_polar = np.linalg.solve(J, r[:, :, None])[:, :, 0]
-    seg_plots = np.bincount(pos, minlength=seg_ids.shape[0])
-    dof_used = 2.0 / seg_plots[pos]  # the 4 kinematic parameters of a segment spread over its 2n residuals
+    Jinv = np.linalg.inv(J)
+    d_polar = (Jinv @ r[:, :, None])[:, :, 0]
+    # leverage of the kinematic fit: Cov(r) = R − A P Aᵀ with A = [I, dt I], P = I_ss⁻¹ of the segment
+    P = P_ss[pos]
+    APA = (P[:, :2, :2] + dt[:, None, None] * (P[:, :2, 2:] + P[:, 2:, :2])
+           + dt[:, None, None] ** 2 * P[:, 2:, 2:])
+    lev_polar = Jinv @ APA @ np.transpose(Jinv, (0, 2, 1))
     chi = np.einsum("ni,nij,nj->n", r, W, r)
-    residual_sums[:, 0] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
-    residual_sums[:, 1] = np.bincount(ch, weights=d_polar[:, 1] ** 2, minlength=C)
-    residual_sums[:, 2] = np.bincount(ch, minlength=C)
-    residual_sums[:, 3] = np.bincount(ch, weights=dof_used, minlength=C)
-    residual_sums[:, 4] = np.bincount(ch, weights=chi, minlength=C)
+    residual_sums[:, RS["sum_dr2"]] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
+    residual_sums[:, RS["sum_da2"]] = np.bincount(ch, weights=d_polar[:, 1] ** 2, minlength=C)
+    residual_sums[:, RS["plots"]] = np.bincount(ch, minlength=C)
+    residual_sums[:, RS["leverage_r"]] = np.bincount(ch, weights=lev_polar[:, 0, 0], minlength=C)
+    residual_sums[:, RS["leverage_a"]] = np.bincount(ch, weights=lev_polar[:, 1, 1], minlength=C)
+    residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=np.einsum("nij,nji->n", W, APA), minlength=C)
+    residual_sums[:, RS["chi2"]] = np.bincount(ch, weights=chi, minlength=C)
     return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
                      residual_sums=residual_sums, plots=int(sel.size))
 
