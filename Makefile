@@ -8,6 +8,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e ".[test]" --config-settings editable_mode=compat
+	# test-only reference decoder (GPL): kept in its own folder, never on the product's import path
+	$(BIN)/python -m pip install -q --no-deps --target $(VENV)/asterix-decoder asterix-decoder==0.7.11
 	touch $(STAMP)
 
 .PHONY: install demo test test-fast bench
