@@ -121,3 +121,70 @@ def eliminate_kinematics(I_ss: np.ndarray, I_sb: np.ndarray, I_bb: np.ndarray, y
     Lam = I_bb - Kc[:, :-1].T @ Kc[:, :-1]
     eta = y_b - Kc[:, :-1].T @ Kc[:, -1]
     return 0.5 * (Lam + Lam.T), eta, K, s0
+
+
+@njit(cache=True)
+def _eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, prior_info, prior_vec, n_owner, n_slots,
+                        m):  # pragma: no cover - compiled
+    d = KIN + m
+    nb = n_slots * m
+    Lam = np.zeros((n_owner, nb, nb))
+    eta = np.zeros((n_owner, nb))
+    s_hat = np.zeros((seg_first.shape[0], KIN))
+    P_ss = np.zeros((seg_first.shape[0], KIN, KIN))
+    for i in range(seg_first.shape[0]):
+        a = seg_first[i]
+        b = seg_last[i]
+        I_ss = prior_info[i].copy()
+        y_s = prior_vec[i].copy()
+        for q in range(a, b):
+            I_ss += G[q, :KIN, :KIN]
+            y_s += g[q, :KIN]
+        P = np.linalg.inv(I_ss)
+        P = 0.5 * (P + P.T)
+        P_ss[i] = P
+        s_hat[i] = P @ y_s
+        o = seg_owner[i]
+        # K_q = P I_s,q (4×m) for every group q of the segment
+        for q in range(a, b):
+            sq = group_slot[q] * m
+            Kq = P @ np.ascontiguousarray(G[q, :KIN, KIN:d])
+            for u in range(m):
+                eta[o, sq + u] += g[q, KIN + u]
+                for k in range(KIN):
+                    eta[o, sq + u] -= G[q, KIN + u, k] * s_hat[i, k]
+                for v in range(m):
+                    Lam[o, sq + u, sq + v] += G[q, KIN + u, KIN + v]
+            for r in range(a, b):
+                sr = group_slot[r] * m
+                # − I_b,r,s K_q  (I_b,r,s = G[r, KIN:, :KIN])
+                for u in range(m):
+                    for v in range(m):
+                        acc = 0.0
+                        for k in range(KIN):
+                            acc += G[r, KIN + u, k] * Kq[k, v]
+                        Lam[o, sr + u, sq + v] -= acc
+    return Lam, eta, s_hat, P_ss
+
+
+def eliminate_segments(G: np.ndarray, g: np.ndarray, seg_first: np.ndarray, seg_last: np.ndarray,
+                       group_slot: np.ndarray, seg_owner: np.ndarray, n_owner: int, n_slots: int,
+                       prior_info: np.ndarray | None = None, prior_vec: np.ndarray | None = None):
+    """Kinematic elimination of every segment, summed per owner (aircraft) — vectorised ``eliminate_kinematics``.
+
+    Groups ``seg_first[i]:seg_last[i]`` of G (n_groups, 4+m, 4+m), g (n_groups, 4+m) belong to segment i;
+    ``group_slot`` (n_groups,) is the group's channel slot within its owner's bias vector (n_slots slots of
+    m terms), ``seg_owner`` (S,) the owner of each segment. Optional kinematic priors per segment
+    (S,4,4), (S,4) are added to I_ss. Returns Λ (n_owner, n_slots·m, n_slots·m), η (n_owner, n_slots·m)
+    (Schur complements, eq. of :func:`eliminate_kinematics`, summed over the owner's segments),
+    ŝ (S,4) the kinematics at zero bias correction and P_ss (S,4,4) = I_ss⁻¹.
+    """
+    S = seg_first.shape[0]
+    m = G.shape[1] - KIN
+    if prior_info is None:
+        prior_info = np.zeros((S, KIN, KIN))
+        prior_vec = np.zeros((S, KIN))
+    return _eliminate_segments(G, g, np.asarray(seg_first, np.int64), np.asarray(seg_last, np.int64),
+                               np.asarray(group_slot, np.int64), np.asarray(seg_owner, np.int64),
+                               np.ascontiguousarray(prior_info, dtype=np.float64),
+                               np.ascontiguousarray(prior_vec, dtype=np.float64), int(n_owner), int(n_slots), m)

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator import geodesy
-from estimator.information import accumulate_group_information, eliminate_kinematics, inverse_2x2, KIN
+from estimator.information import accumulate_group_information, eliminate_segments, inverse_2x2, KIN
 from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
 
 
@@ -86,6 +86,22 @@ def project_plots(problem: RadarProblem, sel: np.ndarray, rng: np.ndarray, az: n
     return xy, J
 
 
+def plot_model(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
+               sel: np.ndarray):
+    """The linearised measurement model of plots ``sel`` at the estimate ``x``.
+
+    Returns z (n,2) corrected plots on the plane (eq. 2), R (n,2,2) their covariance (G_R diag(σ²) G_Rᵀ),
+    H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
+    J (n,2,2) = ∂(x,y)/∂(range, azimuth).
+    """
+    rng, az, t = corrected_measurements(problem, x, sel)
+    z, J = project_plots(problem, sel, rng, az)
+    ch = problem.channel[sel]
+    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[problem.segment[sel]])
+    R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
+    return z, R, H, t, J
+
+
 def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
                tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
@@ -105,12 +121,9 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
     if sel.size == 0:
         return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0)
-    rng, az, t = corrected_measurements(problem, x, sel)
-    z, J = project_plots(problem, sel, rng, az)
+    z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel)
     seg = problem.segment[sel]
     ch = problem.channel[sel]
-    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[seg])
-    R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
     W = inverse_2x2(R)
     dt = t - problem.segment_tref[seg]
 
@@ -123,41 +136,28 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     seg_ids = np.unique(seg)
     seg_first = np.searchsorted(g_seg, seg_ids)
     seg_last = np.searchsorted(g_seg, seg_ids, side="right")
-    s_hat = np.zeros((seg_ids.shape[0], KIN))
-    P_ss = np.zeros((seg_ids.shape[0], KIN, KIN))
-    blocks: list[TrackBlock] = []
-    current_track = -1
-    acc = TrackAccumulator({}, {})
-
-    def flush(track: int) -> None:
-        if track >= 0 and acc:
-            blocks.append(_track_block(problem, track, acc))
-
-    for i, sid in enumerate(seg_ids):
-        a, b = seg_first[i], seg_last[i]
-        chans = g_ch[a:b]
-        m = len(chans)
-        I_ss = G[a:b, :KIN, :KIN].sum(axis=0)
-        y_s = g[a:b, :KIN].sum(axis=0)
-        I_sb = np.concatenate([G[q, :KIN, KIN:] for q in range(a, b)], axis=1)
-        I_bb = np.zeros((N_TERMS * m, N_TERMS * m))
-        for k, q in enumerate(range(a, b)):
-            I_bb[N_TERMS * k:N_TERMS * (k + 1), N_TERMS * k:N_TERMS * (k + 1)] = G[q, KIN:, KIN:]
-        y_b = np.concatenate([g[q, KIN:] for q in range(a, b)])
-        if kinematic_prior is not None:
-            I_prior, y_prior = _segment_prior(problem, sid, sel, seg, z, t, segment_velocity, kinematic_prior)
-            I_ss = I_ss + I_prior
-            y_s = y_s + y_prior
-        Lam, eta, _, s0 = eliminate_kinematics(I_ss, I_sb, I_bb, y_s, y_b)
-        s_hat[i] = s0
-        P_ss[i] = np.linalg.inv(I_ss)
-        track = int(problem.segment_track[sid])
-        if track != current_track:
-            flush(current_track)
-            acc = TrackAccumulator({}, {})
-            current_track = track
-        _add_segment(acc, chans, Lam, eta)
-    flush(current_track)
+    # owners = aircraft of the chunk; slot = rank of the channel among the aircraft's channels
+    g_track = problem.segment_track[g_seg]
+    owners, g_owner = np.unique(g_track, return_inverse=True)
+    pairs, pair_index = np.unique(g_owner * C + g_ch, return_inverse=True)
+    pair_owner, pair_ch = pairs // C, pairs % C
+    first_pair = np.searchsorted(pair_owner, np.arange(owners.size))
+    slot_of_pair = np.arange(pairs.size) - first_pair[pair_owner]
+    group_slot = slot_of_pair[pair_index]
+    n_slots = int(slot_of_pair.max()) + 1
+    seg_owner = np.searchsorted(owners, problem.segment_track[seg_ids])
+    prior_info = prior_vec = None
+    if kinematic_prior is not None:
+        priors = [_segment_prior(problem, sid, sel, seg, z, t, segment_velocity, kinematic_prior) for sid in seg_ids]
+        prior_info = np.array([p[0] for p in priors])
+        prior_vec = np.array([p[1] for p in priors])
+    Lam, eta, s_hat, P_ss = eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, owners.size,
+                                               n_slots, prior_info, prior_vec)
+    blocks = []
+    for o, track in enumerate(owners):
+        chans = pair_ch[pair_owner == o]
+        k = N_TERMS * chans.size
+        blocks.append(_track_block(problem, int(track), chans, Lam[o, :k, :k], eta[o, :k]))
 
     # residuals at the current estimate (bias corrections zero), converted to range/azimuth
     pos = np.searchsorted(seg_ids, seg)
@@ -199,45 +199,14 @@ def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.nda
     return info, info @ m
 
 
-def _add_segment(acc: "TrackAccumulator", chans: np.ndarray, Lam: np.ndarray, eta: np.ndarray) -> None:
-    """Accumulate a segment's bias information into the aircraft's per-channel(-pair) blocks."""
-    for i, ci in enumerate(chans):
-        si = slice(N_TERMS * i, N_TERMS * (i + 1))
-        ci = int(ci)
-        acc.vector[ci] = acc.vector.get(ci, 0.0) + eta[si]
-        for j, cj in enumerate(chans):
-            key = (ci, int(cj))
-            acc.info[key] = acc.info.get(key, 0.0) + Lam[si, slice(N_TERMS * j, N_TERMS * (j + 1))]
-
-
-@dataclass
-class TrackAccumulator:
-    """Bias information of one aircraft, per channel (vector) and channel pair (matrix)."""
-
-    vector: dict
-    info: dict
-
-    def __bool__(self) -> bool:
-        return bool(self.vector)
-
-
-def _track_block(problem: RadarProblem, track: int, acc: TrackAccumulator) -> TrackBlock:
-    """Map an aircraft's track bias information β_c (6 per channel) to the joint parameters.
+def _track_block(problem: RadarProblem, track: int, chans: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
+    """Map an aircraft's track bias information β_c (6 per channel ``chans``) to the joint parameters.
 
     β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary channel measures range bias plus
     the aircraft's delay for that reply mode (paper 3.2). With the mapping matrix A (6m × p),
     the joint information is Aᵀ Λ_β A and Aᵀ η_β.
     """
-    chans = sorted(acc.vector)
     m = len(chans)
-    Lb = np.zeros((N_TERMS * m, N_TERMS * m))
-    eb = np.zeros(N_TERMS * m)
-    for i, ci in enumerate(chans):
-        eb[N_TERMS * i:N_TERMS * (i + 1)] = acc.vector[ci]
-        for j, cj in enumerate(chans):
-            blk = acc.info.get((ci, cj))
-            if blk is not None:
-                Lb[N_TERMS * i:N_TERMS * (i + 1), N_TERMS * j:N_TERMS * (j + 1)] = blk
     modes = sorted({int(problem.channel_mode[c]) for c in chans if problem.channel_mode[c] != MODE_NONE})
     p = N_TERMS * m + len(modes)
     A = np.zeros((N_TERMS * m, p))

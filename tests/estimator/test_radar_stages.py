@@ -15,12 +15,11 @@ import pytest
 import scipy.linalg
 
 import estimator
-from estimator import geodesy
 from estimator.filters import TrackMeasurements, run_coupled_filter, full_state
 from estimator.pipeline import initial_state, prepare
 from estimator.problem import MODE_NONE, N_TERMS
 from estimator.radar_sensor import PRIOR_SIGMA, constraint_matrix, fuse_radar, prior_sigmas
-from estimator.radar_track import corrected_measurements, project_plots, track_pass
+from estimator.radar_track import plot_model, track_pass
 from estimator.types import RADAR_TERMS
 from simulator import simulate
 
@@ -33,12 +32,8 @@ def small():
 
 
 def _plot_model(problem, state, sel):
-    """Per-plot z (n,2), R (n,2,2), H (n,2,6), corrected times — computed as the track pass does."""
-    rng, az, t = corrected_measurements(problem, state.x, sel)
-    z, J = project_plots(problem, sel, rng, az)
-    H = geodesy.track_bias_jacobian(J, rng, az, state.segment_velocity[problem.segment[sel]])
-    ch = problem.channel[sel]
-    R = geodesy.measurement_covariance(J, state.noise[ch, 0], state.noise[ch, 1])
+    """Per-plot z (n,2), R (n,2,2), H (n,2,6), corrected times — as the track pass computes them."""
+    z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, sel)
     return z, R, H, t
 
 
