@@ -1,20 +1,27 @@
-"""Radar traffic simulator: the independent reference for the estimator.
+"""Traffic simulator (radar, ADS-B, WAM): the independent reference for the estimator.
 
-Pure computation: :func:`simulate` returns an :class:`estimator.types.Recording` (radar plots with the
-contract's error model) together with the :class:`~simulator.truth.Truth` that produced it and the
-ideal (error-free) value of every plot. Files are written by ``atcbias simulate`` (:mod:`simulator.cli`).
+Pure computation: :func:`simulate` returns an :class:`estimator.types.Recording` (radar plots, ADS-B and
+WAM reports with the contract's error models) together with the :class:`~simulator.truth.Truth` that
+produced it, the ideal (error-free) value of every row and the true aircraft of every row. Files are
+written by ``atcbias simulate`` (:mod:`simulator.cli`).
 
-Modules: :mod:`~simulator.scenario` (configuration), :mod:`~simulator.presets` (``paper``, ``small``),
-:mod:`~simulator.trajectories` (analytic legs and turns), :mod:`~simulator.geometry` (stereographic
-plane, ECEF, ENU, radar horizon; pyproj only, independent of ``estimator.geodesy``),
-:mod:`~simulator.radar` (beam crossings, coverage, error model), :mod:`~simulator.truth` (truth and its
-JSON file), :mod:`~simulator.core` (``simulate``).
+Modules: :mod:`~simulator.scenario` (configuration), :mod:`~simulator.presets` (``paper``, ``small``,
+``full``, ``small_full``), :mod:`~simulator.trajectories` (analytic legs and turns),
+:mod:`~simulator.geometry` (stereographic plane, ECEF, ENU, radar horizon; pyproj only, independent of
+``estimator.geodesy``), :mod:`~simulator.radar` (beam crossings, coverage, error model, clutter),
+:mod:`~simulator.adsb` (ADS-B latency and NACp noise), :mod:`~simulator.wam` (WAM bias field, cells),
+:mod:`~simulator.truth` (truth and its JSON file), :mod:`~simulator.core` (``simulate``).
 """
 
+from simulator.adsb import ReportIdeal
 from simulator.core import SimulationResult, simulate
 from simulator.presets import PRESETS, preset
-from simulator.scenario import ChannelConfig, FleetConfig, RadarConfig, Scenario
-from simulator.truth import ChannelTruth, PlotIdeal, TargetTruth, Truth, ideal_plots
+from simulator.scenario import (AdsbConfig, AssociationConfig, ChannelConfig, FleetConfig, RadarConfig, Scenario,
+                                ScriptedAircraft, WamBump, WamConfig)
+from simulator.truth import (AdsbTruth, ChannelTruth, PlotIdeal, TargetTruth, Truth, WamTruth, ideal_plots)
+from simulator.wam import CellTruth
 
 __all__ = ["simulate", "SimulationResult", "preset", "PRESETS", "Scenario", "RadarConfig", "ChannelConfig",
-           "FleetConfig", "Truth", "ChannelTruth", "TargetTruth", "PlotIdeal", "ideal_plots"]
+           "FleetConfig", "AdsbConfig", "WamConfig", "WamBump", "ScriptedAircraft", "AssociationConfig",
+           "Truth", "ChannelTruth", "TargetTruth", "AdsbTruth", "WamTruth", "CellTruth", "PlotIdeal",
+           "ReportIdeal", "ideal_plots"]

@@ -12,13 +12,26 @@ R1 Paracuellos (PSR, terminal), R2 north (Somosierra/Valdespina side), R3 east (
 R4 south (Montes de Toledo / Ciudad Real), R5 west (Sierra de Gredos / Ávila).
 
 ``small``: two radars (RA psr+ssr, RB ssr+modes), 8 aircraft, 15 minutes — for fast tests.
+
+``full`` and ``small_full``: ``paper`` and ``small`` (same radars, same random fleet draw) plus ADS-B
+(sensor ``ADSB``: 90% of the Mode S fleet, 1 s, Pd 0.95, 350 km coverage, latencies N(0.2 s, 0.1 s²) with
+5% outliers at 0.8–1.3 s), WAM (sensor ``WAM``: 1 s, Pd 0.9, 20 km cells, a quadratic field plus three
+Gaussian bumps of 10–40 m, noise 15 m at the centre growing to 40 m at the edge, time bias 0.15 s before
+the shift), and the hard association cases: 5 false plots per PSR scan, reused Mode 3/A codes (7000 and
+2000 on several Mode A/C aircraft at once, and a scripted pair squawking 7000 side by side 2.5 km apart,
+1000 ft apart in height), squawk changes, and a scripted pair crossing at the same flight level (one Mode S,
+one Mode A/C) whose positions pass the crossing point :data:`CROSSING_DT_S` apart.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from datetime import datetime, timezone
 
-from simulator.scenario import ChannelConfig, FleetConfig, RadarConfig, Scenario
+import numpy as np
+
+from simulator.scenario import (AdsbConfig, AssociationConfig, ChannelConfig, FleetConfig, RadarConfig, Scenario,
+                                ScriptedAircraft, WamBump, WamConfig)
 
 PAPER_START = datetime(2026, 12, 4, 8, 0, 0, tzinfo=timezone.utc)
 
@@ -97,7 +110,78 @@ def small() -> Scenario:
                     duration_s=900.0, radars=radars, fleet=fleet, date="2026-12-04")
 
 
-PRESETS = {"paper": paper, "small": small}
+CROSSING_DT_S = 3.0
+"""In the ``full`` presets the second aircraft of the crossing pair passes the crossing point this long
+after the first."""
+
+
+def crossing_pair(point_m: tuple[float, float], t_cross_s: float, flight_level: float,
+                  courses_deg: tuple[float, float], speeds_mps: tuple[float, float], half_duration_s: float,
+                  dt_s: float = CROSSING_DT_S, transponders: tuple[str, str] = ("modes", "ssr"),
+                  tag: str = "crossing") -> tuple[ScriptedAircraft, ScriptedAircraft]:
+    """Two straight flights at the same flight level through ``point_m``: the first at ``t_cross_s``, the
+    second at ``t_cross_s + dt_s``; each flies ``half_duration_s`` before and after its passage."""
+    out = []
+    for k, (course, speed) in enumerate(zip(courses_deg, speeds_mps)):
+        tc = t_cross_s + k * dt_s
+        c = np.radians(course)
+        vx, vy = speed * np.sin(c), speed * np.cos(c)
+        out.append(ScriptedAircraft(t_start_s=tc - half_duration_s, x_m=float(point_m[0] - vx * half_duration_s),
+                                    y_m=float(point_m[1] - vy * half_duration_s), speed_mps=speed, course_deg=course,
+                                    flight_level=flight_level, segments=((2.0 * half_duration_s, 0.0),),
+                                    transponder=transponders[k], tag=tag))
+    return out[0], out[1]
+
+
+def close_pair(start_m: tuple[float, float], t_start_s: float, course_deg: float, speed_mps: float,
+               separation_m: float, flight_levels: tuple[float, float], duration_s: float,
+               mode3a: str = "7000") -> tuple[ScriptedAircraft, ScriptedAircraft]:
+    """Two Mode A/C aircraft squawking the same code side by side: parallel straight tracks
+    ``separation_m`` apart (the second to the right of the first), same speed and time."""
+    c = np.radians(course_deg)
+    right = (np.cos(c), -np.sin(c))  # unit vector to the right of the course
+    return tuple(ScriptedAircraft(t_start_s=t_start_s, x_m=float(start_m[0] + k * separation_m * right[0]),
+                                  y_m=float(start_m[1] + k * separation_m * right[1]), speed_mps=speed_mps,
+                                  course_deg=course_deg, flight_level=fl, segments=((duration_s, 0.0),),
+                                  transponder="ssr", mode3a=mode3a, tag="close_pair")
+                 for k, fl in enumerate(flight_levels))
+
+
+def full() -> Scenario:
+    base = paper()
+    adsb = AdsbConfig(id="ADSB", sac=20, sic=200, coverage_center_m=(0.0, 0.0), coverage_radius_m=350_000.0)
+    wam = WamConfig(id="WAM", sac=20, sic=100, cell_size_m=20_000.0, center_m=(0.0, 0.0), radius_m=100_000.0,
+                    time_bias_s=0.15, noise_centre_m=15.0, noise_edge_m=40.0,
+                    x_poly=(8.0, 6.0, -4.0, 3.0, -2.0, 1.5), y_poly=(-5.0, 3.0, 7.0, -2.0, 2.5, -3.0),
+                    bumps=(WamBump(40_000.0, 30_000.0, 25_000.0, 18.0, -10.0),
+                           WamBump(-50_000.0, -20_000.0, 30_000.0, -12.0, 20.0),
+                           WamBump(10_000.0, -60_000.0, 20_000.0, 10.0, 12.0)))
+    scripted = (*crossing_pair((25_000.0, -15_000.0), 2700.0, 250.0, (45.0, 145.0), (200.0, 180.0), 600.0),
+                *close_pair((60_000.0, 10_000.0), 2400.0, 270.0, 140.0, 2500.0, (65.0, 75.0), 900.0))
+    return dataclasses.replace(base, name="full", adsb=adsb, wam=wam, scripted=scripted,
+                               association=AssociationConfig(reused_codes=(("7000", 4), ("2000", 3)),
+                                                             squawk_changes=3),
+                               clutter_per_scan=5.0)
+
+
+def small_full() -> Scenario:
+    base = small()
+    adsb = AdsbConfig(id="ADSB", sac=20, sic=210, coverage_center_m=(0.0, 0.0), coverage_radius_m=350_000.0)
+    wam = WamConfig(id="WAM", sac=20, sic=110, cell_size_m=20_000.0, center_m=(0.0, 0.0), radius_m=80_000.0,
+                    time_bias_s=0.15, noise_centre_m=15.0, noise_edge_m=40.0,
+                    x_poly=(8.0, 6.0, -4.0, 3.0, -2.0, 1.5), y_poly=(-5.0, 3.0, 7.0, -2.0, 2.5, -3.0),
+                    bumps=(WamBump(30_000.0, 20_000.0, 20_000.0, 18.0, -10.0),
+                           WamBump(-35_000.0, -15_000.0, 25_000.0, -12.0, 20.0),
+                           WamBump(5_000.0, -45_000.0, 15_000.0, 10.0, 12.0)))
+    scripted = (*crossing_pair((0.0, 0.0), 450.0, 200.0, (60.0, 160.0), (180.0, 200.0), 300.0),
+                *close_pair((30_000.0, -20_000.0), 200.0, 300.0, 130.0, 2500.0, (65.0, 75.0), 600.0))
+    return dataclasses.replace(base, name="small_full", adsb=adsb, wam=wam, scripted=scripted,
+                               association=AssociationConfig(reused_codes=(("7000", 2), ("2000", 1)),
+                                                             squawk_changes=1),
+                               clutter_per_scan=5.0)
+
+
+PRESETS = {"paper": paper, "small": small, "full": full, "small_full": small_full}
 
 
 def preset(name: str) -> Scenario:

@@ -209,3 +209,33 @@ def quantise_flight_level(fl: np.ndarray, channel: str) -> np.ndarray:
     if channel == "modes":
         return np.floor(4.0 * fl + 0.5) / 4.0
     return np.full(np.shape(fl), np.nan)
+
+
+CLUTTER_MIN_RANGE_M = 500.0
+"""False plots are drawn at slant ranges of at least this."""
+
+
+def clutter(radar: RadarConfig, max_range_m: float, duration_s: float, per_scan: float,
+            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """False PSR plots uniform over the coverage disc of one channel.
+
+    Scan s covers ``t ∈ [s T, (s + 1) T)``; it holds N_s ~ Poisson(``per_scan``) false plots, each at
+    ``t = (s + u) T`` (u ~ U(0, 1)) on the azimuth the antenna points at then,
+    ``wrap360(phase_deg + 360 t / T)`` (hence uniform in azimuth), at slant range
+    ``sqrt(U(r_min², R²))`` (uniform per unit area of the disc), R = ``max_range_m``,
+    r_min = :data:`CLUTTER_MIN_RANGE_M`. Plots with t ≥ ``duration_s`` are dropped.
+    Returns (t (seconds since the scenario start), range_m, azimuth_deg), shapes (n,), time order.
+    """
+    period = float(radar.rotation_period_s)
+    n_scans = int(np.ceil(duration_s / period))
+    counts = rng.poisson(per_scan, size=n_scans)
+    scan = np.repeat(np.arange(n_scans), counts)
+    u = rng.random(scan.size)
+    rng_m = np.sqrt(rng.uniform(CLUTTER_MIN_RANGE_M ** 2, max_range_m ** 2, size=scan.size))
+    t = (scan + u) * period
+    keep = t < duration_s
+    t, rng_m = t[keep], rng_m[keep]
+    order = np.argsort(t, kind="stable")
+    t, rng_m = t[order], rng_m[order]
+    az = geo.wrap360(radar.phase_deg + 360.0 * t / period)
+    return t, rng_m, az

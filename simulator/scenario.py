@@ -12,16 +12,24 @@ plot of aircraft j with ideal slant range ``R_id``, ideal azimuth ``θ_id`` and 
     time    = t_id + time_bias_s
 
 The reply mode is the channel (``ssr`` or ``modes``); ``psr`` has no delay. The channel time biases given
-here are shifted by the simulator so that their mean over all radar channels is zero (the contract's
-convention without ADS-B); the truth records the shifted values.
+here are shifted by the simulator to the contract's time reference (below); the truth records the shifted
+values.
 
-The optional ``adsb`` and ``wam`` sections of :class:`Scenario` are reserved for ADS-B and WAM sensors
-(``None``: absent).
+Optional sections of :class:`Scenario`: ``adsb`` (:class:`AdsbConfig`, error model in
+:mod:`simulator.adsb`), ``wam`` (:class:`WamConfig`, :mod:`simulator.wam`), ``scripted`` (aircraft with
+explicit trajectories, :class:`ScriptedAircraft`), ``association`` (reused Mode 3/A codes and squawk
+changes, :class:`AssociationConfig`) and ``clutter_per_scan`` (false PSR plots, :func:`simulator.radar.clutter`).
+
+Time reference (contract): with ADS-B every configured time bias (radar channels, ADS-B per aircraft, WAM)
+is shifted by the mean ADS-B latency over the equipped aircraft, so that the recorded ADS-B fleet mean is
+exactly zero; without ADS-B by the mean over the radar channels (WAM included in the shift).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from estimator.types import DEFAULT_NOISE, RADAR_CHANNELS, ChannelNoise
 
@@ -154,19 +162,201 @@ class Scenario:
     radars: tuple[RadarConfig, ...]
     fleet: FleetConfig
     date: str | None = None
-    adsb: object | None = None  # reserved: ADS-B section
-    wam: object | None = None  # reserved: WAM section
+    adsb: AdsbConfig | None = None
+    wam: WamConfig | None = None
+    scripted: tuple[ScriptedAircraft, ...] = ()
+    association: AssociationConfig | None = None
+    clutter_per_scan: float = 0.0  # mean number of false plots per scan of each PSR channel (Poisson)
 
     def __post_init__(self) -> None:
         ids = [r.id for r in self.radars]
+        if self.adsb is not None:
+            ids.append(self.adsb.id)
+        if self.wam is not None:
+            ids.append(self.wam.id)
         if len(set(ids)) != len(ids):
-            raise ValueError(f"duplicate radar ids {ids}")
+            raise ValueError(f"duplicate sensor ids {ids}")
+        if not self.radars:
+            raise ValueError("a scenario needs at least one radar")
         if self.duration_s < self.fleet.flight_duration_s[0]:
             raise ValueError("duration_s shorter than the shortest flight")
-        if self.adsb is not None or self.wam is not None:
-            raise NotImplementedError("ADS-B and WAM simulation are not available yet")
+        if self.adsb is not None and not isinstance(self.adsb, AdsbConfig):
+            raise TypeError("adsb must be an AdsbConfig")
+        if self.wam is not None and not isinstance(self.wam, WamConfig):
+            raise TypeError("wam must be a WamConfig")
+        if self.clutter_per_scan < 0:
+            raise ValueError("clutter_per_scan must be >= 0")
+        for k, a in enumerate(self.scripted):
+            if a.t_start_s < 0 or a.t_end_s > self.duration_s + 1e-9:
+                raise ValueError(f"scripted[{k}] flies outside the scenario window [0, {self.duration_s}] s")
 
     @property
     def channels(self) -> list[tuple[str, str]]:
         """(sensor, channel) of every radar channel, in configuration order."""
         return [(r.id, c.channel) for r in self.radars for c in r.channels]
+
+
+NACP_BOUND_95_M: dict[int, float] = {7: 185.2, 8: 92.6, 9: 30.0, 10: 10.0, 11: 3.0}
+"""Horizontal 95% containment bound (EPU) of each ADS-B navigation accuracy category NACp, metres."""
+
+RAYLEIGH_95 = float(np.sqrt(2.0 * np.log(20.0)))
+"""95% radius of a circular Gaussian in units of its per-axis sigma: P(r ≤ kσ) = 1 − exp(−k²/2) = 0.95,
+k = sqrt(2 ln 20) ≈ 2.4477. Per-axis ADS-B noise sigma = NACp bound / k."""
+
+
+@dataclass(frozen=True)
+class AdsbConfig:
+    """The ADS-B ground network (one virtual sensor, contract id e.g. ``"ADSB"``).
+
+    Equipped aircraft: an exact share ``equipped_fraction`` (rounded) of the Mode S fleet. Each broadcasts
+    every ``period_s``; a report reaches the ground with probability ``detection_probability`` when the
+    aircraft is within ``coverage_radius_m`` of ``coverage_center_m`` on the system plane (the union of the
+    ground stations' coverage). Per aircraft: NACp drawn from ``nacp_values`` with ``nacp_probabilities``;
+    latency (time bias) ~ N(time_bias_mean_s, time_bias_sigma_s²), except ``ceil(outlier_fraction · n)``
+    aircraft (at least one when the fraction is > 0) with U(outlier_time_bias_s). Latencies are given
+    here against GPS time; the simulator shifts them (and every other time bias) to zero fleet mean.
+    """
+
+    id: str = "ADSB"
+    sac: int | None = None
+    sic: int | None = None
+    equipped_fraction: float = 0.9
+    period_s: float = 1.0
+    detection_probability: float = 0.95
+    coverage_radius_m: float = 350_000.0
+    coverage_center_m: tuple[float, float] = (0.0, 0.0)
+    nacp_values: tuple[int, ...] = (8, 9, 10)
+    nacp_probabilities: tuple[float, ...] = (0.2, 0.5, 0.3)
+    time_bias_mean_s: float = 0.2
+    time_bias_sigma_s: float = 0.1
+    outlier_fraction: float = 0.05
+    outlier_time_bias_s: tuple[float, float] = (0.8, 1.3)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.equipped_fraction <= 1.0:
+            raise ValueError("adsb: equipped_fraction must be in (0, 1]")
+        if self.period_s <= 0 or self.coverage_radius_m <= 0:
+            raise ValueError("adsb: period_s and coverage_radius_m must be > 0")
+        if not 0.0 <= self.detection_probability <= 1.0:
+            raise ValueError("adsb: detection_probability must be in [0, 1]")
+        if len(self.nacp_values) != len(self.nacp_probabilities) or not self.nacp_values:
+            raise ValueError("adsb: nacp_values and nacp_probabilities must have the same, non-zero length")
+        if any(v not in NACP_BOUND_95_M for v in self.nacp_values):
+            raise ValueError(f"adsb: nacp_values must be among {sorted(NACP_BOUND_95_M)}")
+        if abs(sum(self.nacp_probabilities) - 1.0) > 1e-9 or min(self.nacp_probabilities) < 0:
+            raise ValueError("adsb: nacp_probabilities must be >= 0 and sum to 1")
+        if not 0.0 <= self.outlier_fraction <= 1.0 or self.time_bias_sigma_s < 0:
+            raise ValueError("adsb: outlier_fraction must be in [0, 1] and time_bias_sigma_s >= 0")
+
+
+@dataclass(frozen=True)
+class WamBump:
+    """A broad Gaussian bump of the WAM bias field: adds ``(x_amp_m, y_amp_m) · exp(−r² / (2 sigma_m²))``,
+    r = distance of the plane point from ``(x_m, y_m)``."""
+
+    x_m: float
+    y_m: float
+    sigma_m: float
+    x_amp_m: float
+    y_amp_m: float
+
+
+@dataclass(frozen=True)
+class WamConfig:
+    """A wide-area multilateration system (one virtual sensor).
+
+    Coverage: the disc of ``radius_m`` around ``center_m`` (system plane). Every aircraft inside is
+    reported every ``period_s`` with probability ``detection_probability`` (address for Mode S, Mode 3/A
+    for all). Error model (:mod:`simulator.wam`)::
+
+        (x, y) = p_id(time − time_bias_s) + b(p_id) + σ(d) (ε_x, ε_y),
+        b(p) = (Σ_k x_poly[k] m_k(u, v), Σ_k y_poly[k] m_k(u, v)) + Σ_bumps (x_amp, y_amp) exp(−|p − c|² / 2s²)
+
+    with monomials ``m = (1, u, v, u², u v, v²)`` of ``u = (x − cx) / radius_m``, ``v = (y − cy) / radius_m``,
+    and ``σ(d) = noise_centre_m + (noise_edge_m − noise_centre_m) · min(d / radius_m, 1)²``, d = distance of
+    the true position from the centre. ``time_bias_s`` is given against GPS time (shifted by the simulator).
+    """
+
+    id: str = "WAM"
+    sac: int | None = None
+    sic: int | None = None
+    cell_size_m: float = 20_000.0
+    center_m: tuple[float, float] = (0.0, 0.0)
+    radius_m: float = 100_000.0
+    period_s: float = 1.0
+    detection_probability: float = 0.9
+    time_bias_s: float = 0.15
+    noise_centre_m: float = 15.0
+    noise_edge_m: float = 40.0
+    x_poly: tuple[float, ...] = (8.0, 6.0, -4.0, 3.0, -2.0, 1.5)
+    y_poly: tuple[float, ...] = (-5.0, 3.0, 7.0, -2.0, 2.5, -3.0)
+    bumps: tuple[WamBump, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.cell_size_m <= 0 or self.radius_m <= 0 or self.period_s <= 0:
+            raise ValueError("wam: cell_size_m, radius_m and period_s must be > 0")
+        if not 0.0 <= self.detection_probability <= 1.0:
+            raise ValueError("wam: detection_probability must be in [0, 1]")
+        if self.noise_centre_m < 0 or self.noise_edge_m < 0:
+            raise ValueError("wam: noise sigmas must be >= 0")
+        if len(self.x_poly) != 6 or len(self.y_poly) != 6:
+            raise ValueError("wam: x_poly and y_poly take 6 coefficients (1, u, v, u², uv, v²)")
+
+
+@dataclass(frozen=True)
+class ScriptedAircraft:
+    """An aircraft with an explicit trajectory, appended to the random fleet (labels after it).
+
+    Starts at ``t_start_s`` at plane point (x_m, y_m) flying ``course_deg`` (clockwise from grid north,
+    i.e. the plane's +y axis) at ``speed_mps``, then flies ``segments``: ``(duration_s, turn_rate_deg_s)``
+    each (0 = straight, > 0 = left turn). ``transponder``: ``"modes"`` or ``"ssr"`` (Mode A/C only);
+    ``mode3a``: 4 octal digits, or ``None`` for a unique code drawn by the simulator. ``tag`` names the
+    case (e.g. ``"crossing"``) and is kept in the truth.
+    """
+
+    t_start_s: float
+    x_m: float
+    y_m: float
+    speed_mps: float
+    course_deg: float
+    flight_level: float
+    segments: tuple[tuple[float, float], ...]
+    transponder: str = "ssr"
+    mode3a: str | None = None
+    tag: str = ""
+
+    def __post_init__(self) -> None:
+        if self.transponder not in ("modes", "ssr"):
+            raise ValueError(f"scripted aircraft: transponder must be 'modes' or 'ssr', got {self.transponder!r}")
+        if not self.segments or any(d <= 0 for d, _ in self.segments):
+            raise ValueError("scripted aircraft: segments need positive durations")
+        if self.mode3a is not None and (len(self.mode3a) != 4 or set(self.mode3a) - set("01234567")):
+            raise ValueError(f"scripted aircraft: mode3a must be 4 octal digits, got {self.mode3a!r}")
+        if self.speed_mps <= 0:
+            raise ValueError("scripted aircraft: speed_mps must be > 0")
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + sum(d for d, _ in self.segments)
+
+
+@dataclass(frozen=True)
+class AssociationConfig:
+    """Hard identity cases drawn on the random fleet (scripted aircraft keep their own codes).
+
+    ``reused_codes``: ``(code, count)`` pairs — ``count`` Mode A/C aircraft of the random fleet squawk
+    ``code`` (e.g. 7000, 2000) instead of a unique code; they are drawn among the Mode A/C aircraft
+    airborne at the instant when most of them are, so that they fly at once. ``squawk_changes``: that many
+    further aircraft (Mode A/C first) change to a new unique code at a time drawn uniformly in the middle
+    60% of their flight; plots whose true time is at or after the change carry the new code.
+    """
+
+    reused_codes: tuple[tuple[str, int], ...] = (("7000", 3), ("2000", 2))
+    squawk_changes: int = 3
+
+    def __post_init__(self) -> None:
+        for code, count in self.reused_codes:
+            if len(code) != 4 or set(code) - set("01234567") or count < 1:
+                raise ValueError(f"association: bad reused code entry {(code, count)!r}")
+        if self.squawk_changes < 0:
+            raise ValueError("association: squawk_changes must be >= 0")

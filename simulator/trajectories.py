@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulator.scenario import FleetConfig
+from simulator.scenario import FleetConfig, ScriptedAircraft
 
 
 @dataclass(frozen=True)
@@ -216,3 +216,19 @@ def generate_legs(fleet: FleetConfig, duration_s: float, rng: np.random.Generato
                 break
         out.append(tuple(legs))
     return out, fls
+
+
+def scripted_legs(a: ScriptedAircraft) -> tuple[Leg, ...]:
+    """Legs of a scripted aircraft: start state ``v0 = speed (sin c, cos c)`` (course c clockwise from grid
+    north), then each ``(duration_s, turn_rate_deg_s)`` segment from the end state of the previous one."""
+    c = np.radians(a.course_deg)
+    x, y = float(a.x_m), float(a.y_m)
+    vx, vy = a.speed_mps * float(np.sin(c)), a.speed_mps * float(np.cos(c))
+    t = float(a.t_start_s)
+    legs = []
+    for duration, rate in a.segments:
+        leg = Leg(t, t + float(duration), "turn" if rate != 0.0 else "straight", x, y, vx, vy, float(rate))
+        legs.append(leg)
+        t = t + float(duration)
+        x, y, vx, vy = (float(v[0]) for v in leg.state(np.array([t])))
+    return tuple(legs)

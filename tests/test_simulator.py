@@ -1,4 +1,5 @@
-"""Tests of the radar traffic simulator against closed forms and an independent coordinate chain.
+"""Tests of the traffic simulator (radar, ADS-B, WAM, association cases) against closed forms and an
+independent coordinate chain.
 
 The independent chain used here: trajectories evaluated with complex arithmetic
 (``p = p0 + v0 (e^{iωτ} − 1) / (iω)``), the stereographic inverse through a pyproj CRS-to-CRS
@@ -514,3 +515,426 @@ def test_cli_writes_recording_and_truth(tmp_path):
         assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), col
     bad = CliRunner().invoke(app, ["simulate", str(out), "--preset", "nope"])
     assert bad.exit_code != 0 and "unknown preset" in bad.output
+
+
+# ==================================================================================== ADS-B, WAM, association
+
+
+def lonlat_to_plane(center, lon, lat):
+    """Inverse of :func:`plane_to_lonlat` through a pyproj CRS-to-CRS transformer (independent chain)."""
+    sterea = CRS.from_proj4(f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 "
+                            "+ellps=WGS84 +units=m")
+    tr = Transformer.from_crs(sterea.geodetic_crs, sterea, always_xy=True)
+    x, y = tr.transform(lon, lat)
+    return np.asarray(x), np.asarray(y)
+
+
+def field_from_json(w: dict, x, y):
+    """The WAM bias field written out from the truth JSON parameters (module docstring of simulator.wam)."""
+    cx, cy = w["center_m"]
+    u, v = (x - cx) / w["radius_m"], (y - cy) / w["radius_m"]
+    mono = [np.ones_like(u), u, v, u * u, u * v, v * v]
+    bx = sum(c * m for c, m in zip(w["field"]["x_poly"], mono))
+    by = sum(c * m for c, m in zip(w["field"]["y_poly"], mono))
+    for b in w["field"]["bumps"]:
+        g = np.exp(-((x - b["x_m"]) ** 2 + (y - b["y_m"]) ** 2) / (2.0 * b["sigma_m"] ** 2))
+        bx, by = bx + b["x_amp_m"] * g, by + b["y_amp_m"] * g
+    return bx, by
+
+
+def sensor_entry(truth_dict, channel):
+    (entry,) = [s for s in truth_dict["sensors"] if s["channel"] == channel]
+    return entry
+
+
+def rows_aircraft(truth, labels):
+    index = truth.target_index()
+    return np.array([index[str(t)] for t in labels], dtype=np.int64)
+
+
+@pytest.fixture(scope="module")
+def sf_clean():
+    return simulate("small_full", seed=11, noise=False)
+
+
+@pytest.fixture(scope="module")
+def sf_noisy():
+    return simulate("small_full", seed=11, noise=True)
+
+
+@pytest.fixture(scope="module")
+def full_noisy():
+    return simulate("full", seed=5)
+
+
+def test_noise_free_adsb_reports_follow_the_error_model_exactly(sf_clean):
+    truth, rec = sf_clean.truth, sf_clean.recording
+    a = rec.adsb
+    assert len(a) > 1000 and np.all(a.sensor == "ADSB") and np.all(np.diff(a.time) >= 0)
+    ac = rows_aircraft(truth, a.track)
+    bias = np.array([truth.targets[j].adsb_time_bias_s for j in ac], dtype=float)
+    t_pos = (a.time - truth.epoch_s) - bias  # the reported position is where the aircraft was b before the stamp
+    x, y, _, _ = traj_state(truth, ac, t_pos)
+    xr, yr = lonlat_to_plane(truth.projection_center, a.lon_deg, a.lat_deg)
+    # absolute stamps carry ~1e-7 s of float64 rounding: at 250 m/s that is < 1e-4 m
+    assert np.max(np.hypot(xr - x, yr - y)) < 1e-3
+    assert np.max(np.abs(sf_clean.adsb_ideal.t_rel - t_pos)) < 1e-6
+    fl = np.array([truth.targets[j].flight_level for j in ac])
+    assert np.array_equal(a.flight_level, np.floor(4.0 * fl + 0.5) / 4.0)
+    assert np.array_equal(a.nacp, np.array([truth.targets[j].nacp for j in ac], dtype=float))
+    assert all(truth.targets[j].address == s for j, s in zip(ac, a.address))
+    # broadcasts every second: consecutive reports of one aircraft are whole seconds apart
+    for j in np.unique(ac):
+        dt = np.diff(t_pos[ac == j])
+        assert np.all(dt > 0.5) and np.max(np.abs(dt - np.round(dt))) < 1e-6
+    # equipage: an exact 90% share (rounded) of the Mode S fleet, Mode S only
+    modes = [t for t in truth.targets if t.transponder == "modes"]
+    equipped = [t for t in truth.targets if t.adsb_time_bias_s is not None]
+    assert len(equipped) == round(0.9 * len(modes)) and all(t.transponder == "modes" for t in equipped)
+    assert all(t.nacp in (8, 9, 10) for t in equipped)
+    assert all(t.nacp is None for t in truth.targets if t.adsb_time_bias_s is None)
+    assert set(a.track) == {t.target for t in equipped}
+    # coverage disc of 350 km around the plane origin
+    assert np.max(np.hypot(x, y)) <= 350_000.0
+
+
+def test_adsb_noise_has_the_nacp_sigma(sf_noisy, sf_clean):
+    a, b, truth = sf_noisy.recording.adsb, sf_clean.recording.adsb, sf_noisy.truth
+    for col in ("time", "sensor", "address", "flight_level", "nacp", "track"):
+        assert np.array_equal(getattr(a, col), getattr(b, col))
+    xa, ya = lonlat_to_plane(truth.projection_center, a.lon_deg, a.lat_deg)
+    xb, yb = lonlat_to_plane(truth.projection_center, b.lon_deg, b.lat_deg)
+    bound = {8: 92.6, 9: 30.0, 10: 10.0}
+    sigma = np.array([bound[int(v)] for v in a.nacp]) / np.sqrt(-2.0 * np.log(0.05))  # 95% radius = 2.4477 σ
+    z = np.concatenate([(xa - xb) / sigma, (ya - yb) / sigma])
+    n = z.size
+    assert abs(z.std() - 1.0) < 5.0 / np.sqrt(2 * n) and abs(z.mean()) < 5.0 / np.sqrt(n)
+
+
+def test_noise_free_wam_reports_follow_the_error_model_exactly(sf_clean):
+    truth, rec = sf_clean.truth, sf_clean.recording
+    w = rec.wam
+    wt = sensor_entry(truth.to_dict(), "wam")
+    assert len(w) > 2000 and np.all(w.sensor == "WAM") and np.all(np.diff(w.time) >= 0)
+    ac = rows_aircraft(truth, w.track)
+    t_pos = (w.time - truth.epoch_s) - wt["time_bias_s"]  # position = position_id(time − time_bias)
+    x, y, _, _ = traj_state(truth, ac, t_pos)
+    xr, yr = lonlat_to_plane(truth.projection_center, w.lon_deg, w.lat_deg)
+    bx, by = field_from_json(wt, x, y)
+    assert np.max(np.abs(xr - x - bx)) < 1e-3 and np.max(np.abs(yr - y - by)) < 1e-3
+    amp = np.hypot(bx, by)
+    assert 5.0 < np.median(amp) and np.max(amp) < 60.0 and np.ptp(bx) > 10.0 and np.ptp(by) > 10.0
+    # coverage: true positions inside the 80 km disc around the centre, and reaching close to its edge
+    d = np.hypot(x - wt["center_m"][0], y - wt["center_m"][1])
+    assert np.max(d) <= wt["radius_m"] and np.max(d) > 0.95 * wt["radius_m"]
+    # identities: address for Mode S, the Mode 3/A code in force at the true time for all
+    for j, addr, code, t, fl in zip(ac, w.address, w.mode3a, t_pos, w.flight_level):
+        tg = truth.targets[j]
+        assert addr == tg.address and code == tg.mode3a_at(t)
+        q = np.floor(4.0 * tg.flight_level + 0.5) / 4.0 if tg.transponder == "modes" else np.floor(tg.flight_level + 0.5)
+        assert fl == q
+    # every aircraft of the fleet that enters the disc is reported, Mode A/C ones included
+    assert {truth.targets[j].transponder for j in np.unique(ac)} == {"modes", "ssr"}
+
+
+def test_wam_noise_grows_from_centre_to_edge(sf_noisy, sf_clean):
+    a, b, truth = sf_noisy.recording.wam, sf_clean.recording.wam, sf_noisy.truth
+    wt = sensor_entry(truth.to_dict(), "wam")
+    assert np.array_equal(a.track, b.track) and np.array_equal(a.time, b.time)
+    xa, ya = lonlat_to_plane(truth.projection_center, a.lon_deg, a.lat_deg)
+    xb, yb = lonlat_to_plane(truth.projection_center, b.lon_deg, b.lat_deg)
+    ac = rows_aircraft(truth, b.track)
+    x, y, _, _ = traj_state(truth, ac, (b.time - truth.epoch_s) - wt["time_bias_s"])
+    q = np.minimum(np.hypot(x - wt["center_m"][0], y - wt["center_m"][1]) / wt["radius_m"], 1.0)
+    sigma = 15.0 + (40.0 - 15.0) * q * q
+    z = np.concatenate([(xa - xb) / sigma, (ya - yb) / sigma])
+    n = z.size
+    assert abs(z.std() - 1.0) < 5.0 / np.sqrt(2 * n) and abs(z.mean()) < 5.0 / np.sqrt(n)
+
+
+def test_wam_cell_truth_is_the_mean_field_over_its_reports(sf_noisy):
+    truth, w = sf_noisy.truth, sf_noisy.recording.wam
+    d = truth.to_dict()
+    wt = sensor_entry(d, "wam")
+    L = wt["cell_size_m"]
+    assert L == 20_000.0 and sf_noisy.recording.setup.wam[0].cell_size_m == L
+    xr, yr = lonlat_to_plane(truth.projection_center, w.lon_deg, w.lat_deg)
+    ci, cj = np.floor(xr / L).astype(int), np.floor(yr / L).astype(int)  # cell of the reported position
+    ac = rows_aircraft(truth, w.track)
+    x, y, _, _ = traj_state(truth, ac, (w.time - truth.epoch_s) - wt["time_bias_s"])
+    bx, by = field_from_json(wt, x, y)
+    cells = d["cells"]
+    assert len(cells) >= 20 and sum(c["plots"] for c in cells) == len(w)
+    assert len({tuple(c["cell"]) for c in cells}) == len(cells)
+    for c in cells:
+        i, j = c["cell"]
+        m = (ci == i) & (cj == j)
+        assert c["sensor"] == "WAM" and c["plots"] == m.sum() > 0
+        # true positions recomputed from the float64 stamps (~1e-7 s rounding) move the field by < 1e-8 m
+        assert abs(c["x_bias_m"] - bx[m].mean()) < 1e-6 and abs(c["y_bias_m"] - by[m].mean()) < 1e-6
+        fx, fy = field_from_json(wt, np.array([(i + 0.5) * L]), np.array([(j + 0.5) * L]))
+        assert abs(c["x_bias_centre_m"] - fx[0]) < 1e-9 and abs(c["y_bias_centre_m"] - fy[0]) < 1e-9
+        lon, lat = plane_to_lonlat(truth.projection_center, np.array([(i + 0.5) * L]), np.array([(j + 0.5) * L]))
+        assert abs(c["center_lat_deg"] - lat[0]) < 1e-9 and abs(c["center_lon_deg"] - lon[0]) < 1e-9
+    # a smooth field: inside a 20 km cell the mean over reports and the centre value differ by a few metres
+    diff = [np.hypot(c["x_bias_m"] - c["x_bias_centre_m"], c["y_bias_m"] - c["y_bias_centre_m"])
+            for c in cells if c["plots"] >= 50]
+    assert np.median(diff) < 5.0
+
+
+def test_time_biases_take_the_mean_adsb_latency_as_zero(sf_clean, full_noisy):
+    for res, given_wam in ((sf_clean, 0.15), (full_noisy, 0.15)):
+        truth, sc = res.truth, res.scenario
+        d = truth.to_dict()
+        lat = np.array([t.adsb_time_bias_s for t in truth.targets if t.adsb_time_bias_s is not None])
+        assert abs(lat.mean()) < 1e-12
+        assert sensor_entry(d, "adsb")["time_bias_s"] == 0.0 and sensor_entry(d, "adsb")["sensor"] == "ADSB"
+        assert d["time_reference"]["convention"] == "adsb"
+        shift = d["time_reference"]["shift_s"]
+        given = np.array([sc.radars[[r.id for r in sc.radars].index(s)].channel(c).time_bias_s
+                          for s, c in sc.channels])
+        recorded = np.array([truth.channel(s, c).time_bias_s for s, c in sc.channels])
+        assert np.allclose(recorded, given - shift, rtol=0, atol=1e-15)
+        assert abs(sensor_entry(d, "wam")["time_bias_s"] - (given_wam - shift)) < 1e-15
+        # the raw latencies (recorded + shift) are mostly ~N(0.2, 0.1) with a few outliers at 0.8–1.3 s
+        raw = lat + shift
+        out = (raw >= 0.8) & (raw <= 1.3)
+        assert 1 <= out.sum() <= max(2, int(np.ceil(0.05 * raw.size)) + 1)
+        assert np.all(np.abs(raw[~out] - 0.2) < 0.5)
+        # the shift is the mean raw latency, and the radar stamps use the shifted biases (checked exactly in
+        # the radar error-model test); radar channel biases no longer average to zero
+        assert abs(shift - raw.mean()) < 1e-12 and abs(recorded.mean()) > 1e-3
+    raw_full = np.array([t.adsb_time_bias_s for t in full_noisy.truth.targets
+                         if t.adsb_time_bias_s is not None]) + full_noisy.truth.time_shift_s
+    core = raw_full[raw_full < 0.8]
+    assert abs(np.median(core) - 0.2) < 0.08 and 0.05 < core.std() < 0.16
+
+
+def test_without_adsb_the_radar_mean_is_the_time_reference():
+    sc = dataclasses.replace(preset("small_full"), adsb=None)
+    res = simulate(sc, seed=3, noise=False)
+    truth = res.truth
+    recorded = np.array([c.time_bias_s for c in truth.sensors])
+    given = np.array([r.channel(c).time_bias_s for r in sc.radars for c in r.channel_names])
+    assert abs(recorded.mean()) < 1e-15 and truth.time_reference == "radar"
+    assert abs(truth.wam.time_bias_s - (0.15 - given.mean())) < 1e-15
+    assert res.recording.adsb is None and all(t.adsb_time_bias_s is None for t in truth.targets)
+    assert "adsb" not in {s["channel"] for s in truth.to_dict()["sensors"]}
+
+
+def test_radar_error_model_holds_in_the_full_scenario(sf_clean):
+    """Target plots of small_full (shifted time biases, squawk changes, scripted aircraft) still follow the
+    radar error model exactly; clutter rows are left out."""
+    res, truth = sf_clean, sf_clean.truth
+    rec = res.recording.radar
+    rows = np.flatnonzero(res.truth_labels["radar"] != "")
+    geom, _ = independent_polar(res, rows)
+    for ch in truth.sensors:
+        m = (rec.sensor[rows] == ch.sensor) & (rec.channel[rows] == ch.channel)
+        r = rows[m]
+        delay = (np.zeros(r.size) if ch.channel == "psr"
+                 else np.array([truth.target(t).delay_m(ch.channel) for t in rec.track[r]], dtype=float))
+        assert np.max(np.abs(rec.range_m[r] - geom["range"][m] - (ch.range_gain * geom["range"][m] + ch.range_bias_m
+                                                                  + delay))) < 1e-6
+        assert np.max(np.abs((rec.time[r] - truth.epoch_s - ch.time_bias_s) - res.ideal.t_rel[r])) < 1e-6
+        if ch.channel != "psr":
+            t = res.ideal.t_rel[r]
+            assert all(truth.target(lab).mode3a_at(tt) == code for lab, tt, code in zip(rec.track[r], t, rec.mode3a[r]))
+
+
+def test_unlabelled_recording_keeps_the_truth_labels(sf_noisy):
+    bare = simulate("small_full", seed=11, noise=True, labels=False)
+    assert bare.truth == sf_noisy.truth and not bare.labelled and sf_noisy.labelled
+    for table in ("radar", "adsb", "wam"):
+        a, b = getattr(bare.recording, table), getattr(sf_noisy.recording, table)
+        assert np.all(a.track == "") and len(a) == len(b) > 0
+        for col in a.columns():
+            if col != "track":
+                x, y = getattr(a, col), getattr(b, col)
+                assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), (table, col)
+        # the truth labels are what the labelled run writes, in both runs
+        assert np.array_equal(bare.truth_labels[table], b.track)
+        assert np.array_equal(sf_noisy.truth_labels[table], b.track)
+    assert np.count_nonzero(bare.truth_labels["radar"] == "") > 0  # clutter has no aircraft
+
+
+def test_clutter_lies_inside_psr_coverage_and_carries_nothing(sf_noisy):
+    res = sf_noisy
+    rec, ideal, sc = res.recording.radar, res.ideal, res.scenario
+    cl = res.truth_labels["radar"] == ""
+    assert np.array_equal(cl, ideal.target == -1)
+    assert np.all(rec.channel[cl] == "psr") and set(rec.sensor[cl]) == {"RA"}
+    assert np.all(rec.mode3a[cl] == "") and np.all(rec.address[cl] == "") and np.all(np.isnan(rec.flight_level[cl]))
+    ra = sc.radars[0]
+    psr = ra.channel("psr")
+    assert np.all((rec.range_m[cl] >= 500.0) & (rec.range_m[cl] <= psr.max_range_m))
+    assert np.all((rec.azimuth_deg[cl] >= 0.0) & (rec.azimuth_deg[cl] < 360.0))
+    # each false plot lies where the antenna points at its time, stamped like the channel's plots
+    beam = ra.phase_deg + 360.0 * ideal.t_rel[cl] / ra.rotation_period_s
+    assert np.max(np.abs(wrap180(beam - rec.azimuth_deg[cl]))) < 1e-8
+    tb = res.truth.channel("RA", "psr").time_bias_s
+    assert np.max(np.abs(rec.time[cl] - res.truth.epoch_s - tb - ideal.t_rel[cl])) < 1e-6
+    # Poisson(5) per scan: the count within 5 standard deviations; uniform per unit area (r² uniform)
+    scans = sc.duration_s / ra.rotation_period_s
+    assert abs(cl.sum() - 5.0 * scans) < 5.0 * np.sqrt(5.0 * scans)
+    # ideal values recomputed from the truth: the target rows agree, the clutter rows have no aircraft
+    again = ideal_plots(res.truth, res.recording.setup, rec.sensor, res.truth_labels["radar"], ideal.t_rel)
+    assert np.array_equal(again.target, ideal.target) and np.all(np.isnan(again.range_m[cl]))
+    assert np.max(np.abs(again.range_m[~cl] - ideal.range_m[~cl])) < 1e-6
+    r2 = (rec.range_m[cl] ** 2 - 500.0 ** 2) / (psr.max_range_m ** 2 - 500.0 ** 2)
+    assert abs(r2.mean() - 0.5) < 5.0 * np.sqrt(1.0 / 12.0 / cl.sum())
+    assert abs(np.mean(np.cos(np.radians(rec.azimuth_deg[cl])))) < 5.0 * np.sqrt(0.5 / cl.sum())
+
+
+def test_clutter_override_leaves_target_plots_unchanged():
+    base = simulate("small", seed=3)
+    more = simulate("small", seed=3, clutter=2.0)
+    none = simulate("small_full", seed=3, clutter=0)
+    assert np.all(none.truth_labels["radar"] != "")
+    keep = more.truth_labels["radar"] != ""
+    for col in base.recording.radar.columns():
+        x, y = getattr(more.recording.radar, col)[keep], getattr(base.recording.radar, col)
+        assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), col
+    assert more.truth == base.truth
+    scans = 900.0 / 4.0
+    assert abs((~keep).sum() - 2.0 * scans) < 5.0 * np.sqrt(2.0 * scans)
+    with pytest.raises(ValueError, match="clutter"):
+        simulate("small", seed=3, clutter=-1.0)
+
+
+def test_reused_codes_and_squawk_changes(full_noisy, sf_noisy):
+    for res, n_reused, n_changes in ((full_noisy, 7, 3), (sf_noisy, 3, 1)):
+        truth, rec = res.truth, res.recording.radar
+        reused = [t for t in truth.targets if "reused_code" in t.tags]
+        pair = [t for t in truth.targets if "close_pair" in t.tags]
+        assert len(reused) == n_reused and len(pair) == 2
+        assert all(t.transponder == "ssr" and t.mode3a in ("7000", "2000") for t in reused + pair)
+        # several aircraft squawk 7000 at once: count those airborne at the busiest instant
+        sq = [t for t in truth.targets if t.mode3a == "7000"]
+        starts = np.array([t.t_start for t in sq])
+        at_once = max(sum(s.t_start <= t0 <= s.t_end for s in sq) for t0 in starts)
+        assert at_once >= 3
+        # the radar table shows the code on several true aircraft, and 2000 too
+        for code, least in (("7000", 3), ("2000", 1)):
+            m = rec.mode3a == code
+            assert len(set(res.truth_labels["radar"][m])) >= least
+        # the close pair flies side by side 2.5 km apart, 1000 ft apart in height, at the same time
+        a, b = pair
+        t = np.linspace(max(a.t_start, b.t_start), min(a.t_end, b.t_end), 50)
+        xa, ya, _, _ = traj_state(truth, np.full(t.size, truth.target_index()[a.target]), t)
+        xb, yb, _, _ = traj_state(truth, np.full(t.size, truth.target_index()[b.target]), t)
+        assert np.allclose(np.hypot(xa - xb, ya - yb), 2500.0, atol=1e-6)
+        assert abs(a.flight_level - b.flight_level) == 10.0
+        # squawk changes: one label, the old code before and the new code after, both in the radar table
+        changed = [t for t in truth.targets if t.mode3a_changes]
+        assert len(changed) == n_changes and all("squawk_change" in t.tags for t in changed)
+        others = {t.mode3a for t in truth.targets}
+        for tg in changed:
+            ((tc, new),) = tg.mode3a_changes
+            assert tg.t_start < tc < tg.t_end and new != tg.mode3a and new not in others
+            m = (res.truth_labels["radar"] == tg.target) & (rec.channel != "psr")
+            before = res.ideal.t_rel[m] < tc
+            assert before.any() and (~before).any()
+            assert set(rec.mode3a[m][before]) == {tg.mode3a} and set(rec.mode3a[m][~before]) == {new}
+            assert set(rec.track[m]) == {tg.target}
+
+
+def test_crossing_pair_crosses_at_the_same_height(full_noisy, sf_noisy):
+    from simulator.presets import CROSSING_DT_S
+
+    for res in (full_noisy, sf_noisy):
+        truth = res.truth
+        a, b = [t for t in truth.targets if "crossing" in t.tags]
+        assert a.flight_level == b.flight_level and {a.transponder, b.transponder} == {"modes", "ssr"}
+        idx = truth.target_index()
+        t = np.arange(max(a.t_start, b.t_start), min(a.t_end, b.t_end), 0.05)
+        xa, ya, vxa, vya = traj_state(truth, np.full(t.size, idx[a.target]), t)
+        xb, yb, vxb, vyb = traj_state(truth, np.full(t.size, idx[b.target]), t)
+        d = np.hypot(xa - xb, ya - yb)
+        k = int(np.argmin(d))
+        # closest approach under 600 m, near the middle of both flights, on courses 100° apart
+        assert d[k] < 600.0 and abs(t[k] - 0.5 * (a.t_start + a.t_end)) < 10.0
+        cross = abs(wrap180(np.degrees(np.arctan2(vya[k], vxa[k]) - np.arctan2(vyb[k], vxb[k]))))
+        assert 90.0 <= cross <= 110.0
+        # the straight tracks intersect at one point, passed CROSSING_DT_S apart
+        pa, va = np.array([xa[0], ya[0]]), np.array([vxa[0], vya[0]])
+        pb, vb = np.array([xb[0], yb[0]]), np.array([vxb[0], vyb[0]])
+        s = np.linalg.solve(np.stack([va, -vb], axis=1), pb - pa)
+        assert abs((t[0] + s[1]) - (t[0] + s[0]) - CROSSING_DT_S) < 1e-6
+        # the radars do see both around the crossing, with the same reported flight level
+        rec = res.recording.radar
+        for tg in (a, b):
+            m = (res.truth_labels["radar"] == tg.target) & (np.abs(res.ideal.t_rel - t[k]) < 30.0)
+            assert m.sum() >= 3
+            assert set(rec.flight_level[m & (rec.channel == "ssr")]) <= {np.floor(tg.flight_level + 0.5)}
+
+
+def test_full_presets_layout(full_noisy, sf_noisy):
+    setup = full_noisy.recording.setup
+    paper_setup = preset("paper")
+    assert [r.id for r in setup.radars] == [r.id for r in paper_setup.radars]
+    assert [(s.id, s.sac, s.sic) for s in setup.adsb] == [("ADSB", 20, 200)]
+    assert [(s.id, s.sac, s.sic, s.cell_size_m) for s in setup.wam] == [("WAM", 20, 100, 20_000.0)]
+    counts = full_noisy.recording.table_counts()
+    assert counts["radar"] > 50_000 and counts["adsb"] > 20_000 and counts["wam"] > 20_000
+    assert len(full_noisy.truth.targets) == 65
+    wam = full_noisy.scenario.wam
+    assert wam.radius_m == 100_000.0 and np.hypot(*wam.center_m) == 0.0
+    # the random fleet is the paper one: same trajectories for the first 61 aircraft
+    paper_clean = simulate("paper", seed=5, noise=False)
+    assert [t.legs for t in full_noisy.truth.targets[:61]] == [t.legs for t in paper_clean.truth.targets]
+    assert [t.legs for t in sf_noisy.truth.targets[:8]] == [t.legs for t in simulate("small", 11).truth.targets]
+    assert [r.channels for r in sf_noisy.recording.setup.radars] == [("psr", "ssr"), ("ssr", "modes")]
+
+
+def test_truth_json_round_trip_with_adsb_wam_and_cells(sf_noisy):
+    text = sf_noisy.truth.to_json()
+    back = Truth.from_json(text)
+    assert back == sf_noisy.truth and len(back.cells) > 0 and back.wam is not None and back.adsb is not None
+    d = json.loads(text)
+    assert sensor_entry(d, "adsb") | {} == {**sensor_entry(d, "adsb"), "sensor": "ADSB", "time_bias_s": 0.0}
+    assert set(d["cells"][0]) >= {"sensor", "cell", "x_bias_m", "y_bias_m", "x_bias_centre_m", "y_bias_centre_m",
+                                  "plots"}
+    for t in d["targets"]:
+        assert ("adsb_time_bias_s" in t) and (t["adsb_time_bias_s"] is None or t["transponder"] == "modes")
+    # a radar-only truth reads back and has no ADS-B/WAM entries
+    small = simulate("small", 2).truth
+    assert Truth.from_json(small.to_json()) == small and small.cells == () and small.adsb is None
+    bad = json.loads(text)
+    del bad["cells"][1]["plots"]
+    with pytest.raises(ValueError, match=r"cells\[1\]"):
+        Truth.from_dict(bad)
+
+
+def test_cli_writes_full_unlabelled_recording(tmp_path):
+    from typer.testing import CliRunner
+
+    from atcbias.cli import app
+    from recording import load_recording_dir, read_table
+    from recording.sensors import load_sensors
+
+    out = tmp_path / "sim"
+    result = CliRunner().invoke(app, ["simulate", str(out), "--preset", "small_full", "--seed", "4", "--no-labels"])
+    assert result.exit_code == 0, result.output
+    assert "unlabelled" in result.output and "ADS-B" in result.output and "WAM" in result.output
+    ref = simulate("small_full", 4, labels=False)
+    setup = load_sensors(out / "sensors.json")
+    assert setup == ref.recording.setup
+    assert Truth.from_json((out / "truth.json").read_text()) == ref.truth
+    for table in ("radar", "adsb", "wam"):
+        got, want = read_table(out / f"{table}.csv", setup), getattr(ref.recording, table)
+        for col in want.columns():
+            x, y = getattr(got, col), getattr(want, col)
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), (table, col)
+    lines = (out / "truth" / "truth_labels.csv").read_text().splitlines()
+    assert lines[0] == "table,row,target"
+    rows = [line.split(",") for line in lines[1:]]
+    for table in ("radar", "adsb", "wam"):
+        mine = [r for r in rows if r[0] == table]
+        assert [int(r[1]) for r in mine] == list(range(len(ref.truth_labels[table])))
+        assert [r[2] for r in mine] == list(ref.truth_labels[table])
+    # the labels file is not taken for a measurement table
+    loaded = load_recording_dir(out)
+    assert loaded.table_counts() == ref.recording.table_counts()
+    res = CliRunner().invoke(app, ["simulate", str(tmp_path / "c"), "--preset", "small", "--clutter", "1"])
+    assert res.exit_code == 0 and "clutter plots" in res.output
