@@ -155,6 +155,9 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
     labelled = plots.track != ""
     excluded["unlabelled"] += np.bincount(channel_all[~labelled], minlength=C)
     rows = np.flatnonzero(labelled)
+    if rows.size == 0:
+        raise ValueError(f"none of the {len(plots)} radar plots carries a track label: the recording must be "
+                         "associated first (rows without `track` need measurement-to-aircraft association)")
     tracks, track_all = np.unique(plots.track[rows], return_inverse=True)
     time_all = plots.time[rows]
     order = np.lexsort((time_all, track_all))

@@ -39,10 +39,17 @@ def _write_table_format(fmt: str) -> Callable[[Recording, Path], object]:
     return write
 
 
+def _write_asterix(recording: Recording, out_dir: Path) -> object:
+    from recording.asterix import write_asterix
+
+    return write_asterix(recording, out_dir)
+
+
 FORMAT_WRITERS: dict[str, Callable[[Recording, Path], object]] = {
     "csv": _write_table_format("csv"),
     "csv.gz": _write_table_format("csv.gz"),
     "parquet": _write_table_format("parquet"),
+    "asterix": _write_asterix,
 }
 """Measurement-table writers by ``--format`` name: ``writer(recording, out_dir)``."""
 
