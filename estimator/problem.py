@@ -24,25 +24,75 @@ EXCLUSION_REASONS = ("unlabelled", "no_height", "outside_segment")
 
 @dataclass(frozen=True)
 class ParameterIndex:
-    """Layout of the joint radar parameter vector.
+    """Layout of the joint parameter vector.
 
-    ``[θ_0 (6), θ_1 (6), …, θ_{C−1} (6), d_0^ssr, d_0^modes, d_1^ssr, …]``: six bias terms per
-    channel in the order of :data:`estimator.types.RADAR_TERMS`, then two transponder delays per
-    aircraft (reply modes ssr and modes).
+    ``[θ_0 (6), …, θ_{C−1} (6) | d_0^ssr, d_0^modes, d_1^ssr, … | Δt_0^adsb, … | ΔX_0, ΔY_0, ΔX_1, … | Δt_0^wam, …]``:
+    six bias terms per radar channel in the order of :data:`estimator.types.RADAR_TERMS`, two
+    transponder delays per aircraft (reply modes ssr and modes), one ADS-B time bias per aircraft
+    (when the recording has ADS-B), X/Y biases per WAM cell, one time bias per WAM sensor.
+    The radar parameters come first: ``radar_size`` of them.
     """
 
     n_channels: int
     n_tracks: int
+    n_adsb: int = 0   # aircraft slots of ADS-B time biases (0 or n_tracks)
+    n_cells: int = 0
+    n_wam: int = 0
+
+    @property
+    def radar_size(self) -> int:
+        return N_TERMS * self.n_channels + 2 * self.n_tracks
 
     @property
     def size(self) -> int:
-        return N_TERMS * self.n_channels + 2 * self.n_tracks
+        return self.radar_size + self.n_adsb + 2 * self.n_cells + self.n_wam
 
     def theta(self, c: int) -> np.ndarray:
         return np.arange(N_TERMS * c, N_TERMS * (c + 1))
 
     def delay(self, track: np.ndarray | int, mode: np.ndarray | int) -> np.ndarray | int:
         return N_TERMS * self.n_channels + 2 * np.asarray(track) + np.asarray(mode)
+
+    def adsb_time(self, track: np.ndarray | int) -> np.ndarray | int:
+        return self.radar_size + np.asarray(track)
+
+    def cell(self, k: np.ndarray | int, axis: np.ndarray | int) -> np.ndarray | int:
+        return self.radar_size + self.n_adsb + 2 * np.asarray(k) + np.asarray(axis)
+
+    def wam_time(self, w: np.ndarray | int) -> np.ndarray | int:
+        return self.radar_size + self.n_adsb + 2 * self.n_cells + np.asarray(w)
+
+
+@dataclass
+class AuxReports:
+    """ADS-B and WAM reports inside the aircraft's constant-velocity segments. Shapes (m,), xy (m,2).
+
+    ``kind`` 0 ADS-B / 1 WAM; ``cell`` global WAM cell index (−1 for ADS-B); ``wam`` WAM sensor index
+    (−1 for ADS-B); ``sigma`` prior per-axis noise sigma (NACp for ADS-B).
+    """
+
+    kind: np.ndarray
+    row: np.ndarray
+    track: np.ndarray
+    segment: np.ndarray
+    time: np.ndarray
+    xy: np.ndarray
+    sigma: np.ndarray
+    cell: np.ndarray
+    wam: np.ndarray
+    # WAM cells: (K,) sensor, (K,2) cell (i, j), every report of the recording counted per cell
+    cell_sensor: np.ndarray
+    cell_ij: np.ndarray
+    cell_reports: np.ndarray
+    # counts of the tables
+    adsb_reports: dict[str, int]
+    wam_reports: dict[str, int]
+    adsb_labels: np.ndarray   # labels of aircraft with ADS-B reports (any, in segments or not)
+    cell_size: np.ndarray     # (K,) cell size of the cell's sensor
+
+    @property
+    def n(self) -> int:
+        return int(self.row.shape[0])
 
 
 @dataclass
@@ -83,6 +133,7 @@ class RadarProblem:
     # accounting
     channel_plots: np.ndarray                   # (C,) plots of the channel in the recording
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
+    aux: AuxReports | None = None               # ADS-B and WAM reports (None without either)
 
     @property
     def n_plots(self) -> int:
@@ -213,14 +264,19 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
     track_address = np.array([_most_common(address_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
     track_mode3a = np.array([_most_common(mode3a_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
 
+    aux = _aux_reports(recording, plane, tracks, segment_track, segment_u, time_u)
+    index = ParameterIndex(C, T)
+    if aux is not None:
+        n_adsb = T if (aux.kind == 0).any() else 0
+        index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(aux.cell_sensor.shape[0]), n_wam=len(setup.wam))
     return RadarProblem(
         recording=recording, options=options, plane=plane, radars=radars, geometries=geometries,
         channels=channels, channel_radar=channel_radar, channel_mode=channel_mode, prior_noise=prior_noise,
         tracks=tracks, track_address=track_address, track_mode3a=track_mode3a,
-        index=ParameterIndex(C, T), row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
+        index=index, row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
         range_m=plots.range_m[rows_u], azimuth_deg=plots.azimuth_deg[rows_u], height_m=h_u,
         segment_track=segment_track, segment_tref=segment_tref, segment_velocity=seg_velocity,
-        track_start=track_start, channel_plots=channel_plots, excluded=excluded)
+        track_start=track_start, channel_plots=channel_plots, excluded=excluded, aux=aux)
 
 
 def _most_common(values: np.ndarray) -> str:
@@ -229,3 +285,124 @@ def _most_common(values: np.ndarray) -> str:
         return ""
     u, c = np.unique(values, return_counts=True)
     return str(u[np.argmax(c)])
+
+
+NACP_EPU_95_M = {11: 3.0, 10: 10.0, 9: 30.0, 8: 92.6, 7: 185.2, 6: 555.6, 5: 926.0, 4: 1852.0,
+                 3: 3704.0, 2: 7408.0, 1: 18520.0}
+"""95% horizontal position bound (EPU) of each NACp value (RTCA DO-260B)."""
+RAYLEIGH_95 = float(np.sqrt(2.0 * np.log(20.0)))
+"""Radius containing 95% of a circular 2-D Gaussian, in per-axis sigmas."""
+DEFAULT_ADSB_SIGMA_M = 30.0
+"""Per-axis sigma of an ADS-B report without NACp (its noise scale is re-estimated)."""
+DEFAULT_WAM_SIGMA_M = 30.0
+"""Prior per-axis sigma of WAM reports (re-estimated from the residuals)."""
+
+
+def nacp_sigma_m(nacp: np.ndarray) -> np.ndarray:
+    """Per-axis sigma (m) of reports with NACp ``nacp`` (n,): EPU / sqrt(2 ln 20); nan for NACp 0 / missing."""
+    nacp = np.asarray(nacp, dtype=np.float64)
+    out = np.full(nacp.shape, np.nan)
+    for k, epu in NACP_EPU_95_M.items():
+        out[nacp == k] = epu / RAYLEIGH_95
+    return out
+
+
+def wam_cells(xy: np.ndarray, cell_size_m: float) -> np.ndarray:
+    """Cell (i, j) of plane positions (n,2): cell (i, j) covers [iL, (i+1)L) × [jL, (j+1)L). Shape (n,2) int."""
+    return np.floor(np.asarray(xy) / cell_size_m).astype(np.int64)
+
+
+def assign_to_segments(segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray,
+                       track: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Segment of each report (track (m,), t (m,)) whose radar time span contains it, or −1.
+
+    A segment's span is [first, last] stamp of its radar plots (``segment``, ``time`` (n,)).
+    """
+    S = segment_track.shape[0]
+    start = np.full(S, np.inf)
+    end = np.full(S, -np.inf)
+    np.minimum.at(start, segment, time)
+    np.maximum.at(end, segment, time)
+    order = np.lexsort((start, segment_track))
+    w_track, w_start, w_end = segment_track[order], start[order], end[order]
+    out = np.full(track.shape[0], -1, dtype=np.int64)
+    ok_rows = track >= 0
+    if not ok_rows.any() or S == 0:
+        return out
+    lo = np.searchsorted(w_track, track[ok_rows], side="left")
+    hi = np.searchsorted(w_track, track[ok_rows], side="right")
+    rows = np.flatnonzero(ok_rows)
+    tt = t[ok_rows]
+    for j in np.unique(track[ok_rows]):
+        m = track[rows] == j
+        a, b = lo[m][0], hi[m][0]
+        if a == b:
+            continue
+        k = np.searchsorted(w_start[a:b], tt[m], side="right") - 1  # windows sorted by (track, start)
+        good = (k >= 0) & (tt[m] <= w_end[a:b][np.maximum(k, 0)])
+        out[rows[m][good]] = order[a:b][k[good]]
+    return out
+
+
+def _aux_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks: np.ndarray,
+                 segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray) -> AuxReports | None:
+    """ADS-B and WAM reports mapped to the radar aircraft (by ``track`` label) and segments."""
+    adsb, wam = recording.adsb, recording.wam
+    if (adsb is None or len(adsb) == 0) and (wam is None or len(wam) == 0):
+        return None
+
+    def track_index(labels: np.ndarray) -> np.ndarray:
+        if tracks.shape[0] == 0:
+            return np.full(labels.shape[0], -1)
+        pos = np.minimum(np.searchsorted(tracks, labels), tracks.shape[0] - 1)
+        return np.where((tracks[pos] == labels) & (labels != ""), pos, -1)
+
+    parts = []
+    adsb_counts, wam_counts = {}, {}
+    adsb_labels = np.zeros(0, dtype="<U1")
+    if adsb is not None and len(adsb):
+        sigma = nacp_sigma_m(adsb.nacp)
+        sigma = np.where(np.isfinite(sigma), sigma, DEFAULT_ADSB_SIGMA_M)
+        tr = track_index(adsb.track)
+        xy = plane.to_plane(adsb.lat_deg, adsb.lon_deg)
+        parts.append((np.zeros(len(adsb), np.int64), np.arange(len(adsb)), tr, adsb.time, xy, sigma,
+                      np.full(len(adsb), -1), np.full(len(adsb), -1)))
+        adsb_counts = {s.id: int((adsb.sensor == s.id).sum()) for s in recording.setup.adsb}
+        adsb_labels = np.unique(adsb.track[adsb.track != ""])
+    cell_sensor = np.zeros(0, np.int64)
+    cell_ij = np.zeros((0, 2), np.int64)
+    cell_reports = np.zeros(0, np.int64)
+    cell_size = np.zeros(0)
+    if wam is not None and len(wam):
+        xy = plane.to_plane(wam.lat_deg, wam.lon_deg)
+        wam_idx = np.full(len(wam), -1, dtype=np.int64)
+        cell = np.full(len(wam), -1, dtype=np.int64)
+        offset = 0
+        sensors, ijs, reps, sizes = [], [], [], []
+        for w, sensor in enumerate(recording.setup.wam):
+            rows = np.flatnonzero(wam.sensor == sensor.id)
+            wam_counts[sensor.id] = int(rows.size)
+            if rows.size == 0:
+                continue
+            ij = wam_cells(xy[rows], sensor.cell_size_m)
+            keys, inv, cnt = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
+            wam_idx[rows] = w
+            cell[rows] = offset + inv.reshape(-1)
+            offset += keys.shape[0]
+            sensors.append(np.full(keys.shape[0], w))
+            ijs.append(keys)
+            reps.append(cnt)
+            sizes.append(np.full(keys.shape[0], sensor.cell_size_m))
+        if sensors:
+            cell_sensor, cell_ij = np.concatenate(sensors), np.concatenate(ijs)
+            cell_reports, cell_size = np.concatenate(reps), np.concatenate(sizes)
+        tr = track_index(wam.track)
+        parts.append((np.ones(len(wam), np.int64), np.arange(len(wam)), tr, wam.time, xy,
+                      np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
+    kind, row, tr, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(8))
+    seg = assign_to_segments(segment_track, segment, time, tr, t)
+    keep = seg >= 0
+    return AuxReports(kind=kind[keep], row=row[keep], track=tr[keep], segment=seg[keep], time=t[keep],
+                      xy=xy[keep], sigma=sigma[keep], cell=cell[keep], wam=wam_i[keep], cell_sensor=cell_sensor,
+                      cell_ij=cell_ij, cell_reports=cell_reports, adsb_reports=adsb_counts,
+                      wam_reports=wam_counts, adsb_labels=adsb_labels, cell_size=cell_size)

@@ -47,6 +47,8 @@ class FusionResult:
     active: np.ndarray       # (P,) bool: parameter carried by data
     observable: np.ndarray   # (P,) bool
     prior_sigma: np.ndarray  # (P,)
+    crlb: np.ndarray | None = None  # (P,) sigma of the joint problem's Cramér-Rao bound
+    shift_s: float = 0.0     # time-reference shift applied to every time bias
 
 
 def assemble_information(size: int, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
@@ -60,22 +62,48 @@ def assemble_information(size: int, parts: list[TrackPart]) -> tuple[np.ndarray,
     return Lam, eta
 
 
+PRIOR_TIME_SIGMA_S = 10.0
+"""Wide prior 1-sigma of an ADS-B or WAM time bias."""
+PRIOR_CELL_SIGMA_M = 500.0
+"""Wide prior 1-sigma of a WAM cell's X/Y bias."""
+MIN_CELL_REPORTS = 20
+"""Fewest WAM reports inside segments for a cell's bias to count as observable."""
+
+
 def prior_sigmas(problem: RadarProblem) -> np.ndarray:
+    """(P,) prior 1-sigma of every parameter (all zero-mean)."""
     idx = problem.index
     return np.concatenate([np.tile(PRIOR_SIGMA, idx.n_channels),
-                           np.full(2 * idx.n_tracks, problem.options.transponder_delay_sigma_m)])
+                           np.full(2 * idx.n_tracks, problem.options.transponder_delay_sigma_m),
+                           np.full(idx.n_adsb, PRIOR_TIME_SIGMA_S), np.full(2 * idx.n_cells, PRIOR_CELL_SIGMA_M),
+                           np.full(idx.n_wam, PRIOR_TIME_SIGMA_S)])
+
+
+def time_columns(problem: RadarProblem) -> np.ndarray:
+    """Indices of every time-bias parameter (radar channels, ADS-B aircraft, WAM sensors)."""
+    idx = problem.index
+    return np.concatenate([N_TERMS * np.arange(idx.n_channels) + 5, idx.adsb_time(np.arange(idx.n_adsb)),
+                           idx.wam_time(np.arange(idx.n_wam))]).astype(np.int64)
+
+
+def adsb_columns(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
+    cols = np.asarray(problem.index.adsb_time(np.arange(problem.index.n_adsb)), dtype=np.int64)
+    return cols[active[cols]]
 
 
 def constraint_matrix(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
     """Rows of the linear conventions ``Cx = 0`` over the full parameter vector.
 
-    - mean time bias of the radar channels = 0 (no ADS-B reference in the radar stage);
+    - time reference: the mean ADS-B latency of the aircraft with ADS-B information is zero when any
+      ADS-B time bias is estimated (GPS time), otherwise the mean time bias of the radar channels is zero;
     - for each reply mode, the sum of the active delays of that mode = 0 (fleet mean delay zero).
     """
     idx = problem.index
     rows = []
-    t_cols = np.array([N_TERMS * c + 5 for c in range(idx.n_channels)])
-    t_cols = t_cols[active[t_cols]]
+    t_cols = adsb_columns(problem, active)
+    if t_cols.size == 0:
+        t_cols = np.array([N_TERMS * c + 5 for c in range(idx.n_channels)])
+        t_cols = t_cols[active[t_cols]]
     if t_cols.size:
         r = np.zeros(idx.size)
         r[t_cols] = 1.0 / t_cols.size
@@ -157,11 +185,102 @@ def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> 
     ta = a[a < nt]
     theta_cov[np.ix_(ta, ta)] = P_a[: ta.size, : ta.size]
     observable = np.zeros(idx.size, dtype=bool)
-    ratio = np.where(np.arange(idx.size) < N_TERMS * idx.n_channels, OBSERVABLE_VARIANCE_RATIO_WIDE,
-                     OBSERVABLE_VARIANCE_RATIO_DELAY)
-    observable[a] = _data_determined(P_a, psig[a], C, ratio[a])
+    observable[a] = _data_determined(P_a, psig[a], C, observability_ratio(problem)[a])
+    observable &= _enough_cell_reports(problem)
     return FusionResult(x=x + step, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
-                        observable=observable, prior_sigma=psig)
+                        observable=observable, prior_sigma=psig, crlb=sigma.copy())
+
+
+def observability_ratio(problem: RadarProblem) -> np.ndarray:
+    idx = problem.index
+    ratio = np.full(idx.size, OBSERVABLE_VARIANCE_RATIO_WIDE)
+    ratio[N_TERMS * idx.n_channels: idx.radar_size] = OBSERVABLE_VARIANCE_RATIO_DELAY
+    return ratio
+
+
+def _enough_cell_reports(problem: RadarProblem) -> np.ndarray:
+    """(P,) False for the X/Y biases of WAM cells with fewer than MIN_CELL_REPORTS reports in segments."""
+    idx = problem.index
+    ok = np.ones(idx.size, dtype=bool)
+    if idx.n_cells and problem.aux is not None:
+        counts = np.bincount(problem.aux.cell[problem.aux.cell >= 0], minlength=idx.n_cells)
+        few = np.flatnonzero(counts < MIN_CELL_REPORTS)
+        ok[idx.cell(few, 0)] = False
+        ok[idx.cell(few, 1)] = False
+    return ok
+
+
+def fuse_aux_staged(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray,
+                    radar_sigma: np.ndarray) -> FusionResult:
+    """ADS-B/WAM sensor and target stages with the radar biases fixed (paper 3.5–3.9, staged mode).
+
+    One Gauss–Newton step of the aux parameters a (ADS-B time biases, WAM cells, WAM time biases) on
+    the radar-corrected data: δ_a = Λ_aa⁻¹ (η_a − Λ_prior x_a). The radar estimate r is not revisited,
+    but its uncertainty is carried over (consider covariance): with S = −Λ_aa⁻¹ Λ_ar,
+    Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ, Cov(a, r) = S P_r (P_r: θ block, delays' marginal variances).
+    Then the time reference of the contract: every time bias is shifted by μ, the mean latency of the
+    ADS-B aircraft, with Var(x_i − μ) = Var(x_i) − 2 Cov(x_i, μ) + Var(μ).
+    ``crlb`` is the bound of the joint problem (all sensors at once), for comparison.
+    """
+    idx = problem.index
+    Lam_d, eta_d = assemble_information(idx.size, parts)
+    psig = prior_sigmas(problem)
+    active = np.zeros(idx.size, dtype=bool)
+    for part in parts:
+        for blk in part.blocks:
+            active[blk.index] = True
+    nr = idx.radar_size
+    aux_a = np.flatnonzero(active[nr:]) + nr
+    rad_a = np.flatnonzero(active[:nr])
+    L_aa = Lam_d[np.ix_(aux_a, aux_a)] + np.diag(psig[aux_a] ** -2)
+    e_a = eta_d[aux_a] - x[aux_a] / psig[aux_a] ** 2
+    cho = scipy.linalg.cho_factor(L_aa, lower=True)
+    delta = scipy.linalg.cho_solve(cho, e_a)
+    Pinv = scipy.linalg.cho_solve(cho, np.eye(aux_a.size))
+    S = -Pinv @ Lam_d[np.ix_(aux_a, rad_a)]
+    nt = N_TERMS * idx.n_channels
+    P_r = np.diag(radar_sigma[rad_a] ** 2)
+    th = rad_a < nt
+    P_r[np.ix_(th, th)] = theta_cov[np.ix_(rad_a[th], rad_a[th])]
+    cov_aa = Pinv + S @ P_r @ S.T
+    cov_ar = S @ P_r
+    x_new = x.copy()
+    x_new[aux_a] += delta
+    var = radar_sigma ** 2
+    var[aux_a] = np.diag(cov_aa)
+    adsb = adsb_columns(problem, active)
+    shift_s = 0.0
+    if adsb.size:
+        ia = np.searchsorted(aux_a, adsb)
+        shift_s = float(x_new[adsb].mean())
+        var_mu = float(cov_aa[np.ix_(ia, ia)].mean())
+        tcols = time_columns(problem)
+        tcols = tcols[active[tcols]]
+        for i in tcols:
+            if i >= nr:
+                cov_i_mu = float(cov_aa[np.searchsorted(aux_a, i), ia].mean())
+            else:
+                cov_i_mu = float(cov_ar[ia, np.searchsorted(rad_a, i)].mean())
+            var[i] = var[i] - 2.0 * cov_i_mu + var_mu
+        x_new[tcols] -= shift_s
+    sigma = np.sqrt(np.maximum(var, 0.0))
+    sigma[~active] = psig[~active]
+    # the joint bound, for comparison with what the staged estimator achieves
+    a = np.flatnonzero(active)
+    C = constraint_matrix(problem, active)[:, a]
+    _, P_joint = constrained_gaussian(Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C,
+                                      np.zeros(C.shape[0]))
+    crlb = psig.copy()
+    crlb[a] = np.sqrt(np.maximum(np.diag(P_joint), 0.0))
+    observable = np.zeros(idx.size, dtype=bool)
+    prior_var = psig[aux_a] ** 2
+    observable[aux_a] = np.diag(cov_aa) < observability_ratio(problem)[aux_a] * prior_var
+    observable[:nr] = False  # filled from the radar stage by the caller
+    observable &= _enough_cell_reports(problem)
+    step = np.zeros(idx.size)
+    step[aux_a] = delta
+    return FusionResult(x=x_new, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
+                        observable=observable, prior_sigma=psig, crlb=crlb, shift_s=shift_s)
 
 
 def delay_modes_of_tracks(problem: RadarProblem) -> np.ndarray:
@@ -173,5 +292,5 @@ def delay_modes_of_tracks(problem: RadarProblem) -> np.ndarray:
     return out
 
 
-__all__ = ["FusionResult", "fuse_radar", "assemble_information", "constrained_gaussian", "constraint_matrix",
+__all__ = ["FusionResult", "fuse_radar", "fuse_aux_staged", "time_columns", "assemble_information", "constrained_gaussian", "constraint_matrix",
            "prior_sigmas", "delay_modes_of_tracks", "MODE_NONE"]

@@ -50,6 +50,7 @@ class TrackPart:
     segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
     residual_sums: np.ndarray     # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
+    aux_sums: np.ndarray | None = None  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
 
 
 def corrected_measurements(problem: RadarProblem, x: np.ndarray, sel: np.ndarray):
@@ -102,8 +103,43 @@ def plot_model(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     return z, R, H, t, J
 
 
+def aux_model(problem: RadarProblem, x: np.ndarray, aux_noise: np.ndarray, segment_velocity: np.ndarray,
+              rows: np.ndarray):
+    """Linearised model of ADS-B/WAM reports ``rows`` of ``problem.aux`` at the estimate ``x``.
+
+    ADS-B (eq. 19): t_c = t − Δt_j, H time column −V. WAM (eq. 20): z_c = z − (ΔX, ΔY)(cell),
+    t_c = t − Δt_wam, H = [I | −V] on (ΔX, ΔY, Δt). Bias columns are laid out in the 6-column radar
+    layout (0, 1: X/Y; 5: time). ``aux_noise`` = (ADS-B noise scale, WAM sigma in m).
+    Returns z (m,2), W (m,2,2), H (m,2,6), t_c (m,), slot key (m,): C for ADS-B, C+1+k for WAM cell k.
+    """
+    aux, idx = problem.aux, problem.index
+    kind = aux.kind[rows]
+    t = aux.time[rows].copy()
+    z = aux.xy[rows].copy()
+    is_a = kind == 0
+    is_w = ~is_a
+    if is_a.any():
+        t[is_a] -= x[idx.adsb_time(aux.track[rows][is_a])]
+    if is_w.any():
+        cell = aux.cell[rows][is_w]
+        z[is_w, 0] -= x[idx.cell(cell, 0)]
+        z[is_w, 1] -= x[idx.cell(cell, 1)]
+        t[is_w] -= x[idx.wam_time(aux.wam[rows][is_w])]
+    sigma = aux.sigma[rows] * np.where(is_a, aux_noise[0], 1.0)
+    sigma = np.where(is_w, aux_noise[1], sigma)
+    W = np.zeros((rows.size, 2, 2))
+    W[:, 0, 0] = W[:, 1, 1] = sigma ** -2
+    H = np.zeros((rows.size, 2, N_TERMS))
+    H[:, :, 5] = -segment_velocity[aux.segment[rows]]
+    H[is_w, 0, 0] = H[is_w, 1, 1] = 1.0
+    C = idx.n_channels
+    key = np.where(is_a, C, C + 1 + np.maximum(aux.cell[rows], 0))
+    return z, W, H, t, key
+
+
 def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None) -> TrackPart:
+               tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None,
+               aux_noise: np.ndarray | None = None) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
     ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
@@ -113,73 +149,99 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     segment's first plot, the segment's rough velocity, C₀₀) as a prior on each segment's kinematics,
     which makes the result identical to the coupled Kalman filter's; the default (None) is the flat
     prior of the batch problem, where only the plots inform the kinematics.
+
+    ``aux_noise`` (ADS-B noise scale, WAM sigma): when given, the aircraft's ADS-B and WAM reports join
+    the same segments with their bias terms (ADS-B time bias, WAM cell X/Y and time bias), so the
+    blocks carry the joint information of every sensor of the aircraft.
     """
     tracks = np.asarray(tracks, dtype=np.int64)
-    C = problem.index.n_channels
+    idx = problem.index
+    C = idx.n_channels
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
         if tracks.size else np.zeros(0, dtype=np.int64)
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
+    aux_sums = np.zeros((2, 3))
     if sel.size == 0:
-        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0)
+        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0, aux_sums)
     z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel)
     seg = problem.segment[sel]
     ch = problem.channel[sel]
     W = inverse_2x2(R)
-    dt = t - problem.segment_tref[seg]
-
-    # one group per (segment, channel); sorted keys keep a segment's groups contiguous
-    key = seg * C + ch
-    gkeys, group = np.unique(key, return_inverse=True)
-    G, g = accumulate_group_information(group, dt, H, W, z, gkeys.shape[0])
-    g_seg, g_ch = gkeys // C, gkeys % C
-
+    prior_info = prior_vec = None
     seg_ids = np.unique(seg)
+    if kinematic_prior is not None:
+        priors = [_segment_prior(problem, sid, sel, seg, z, t, segment_velocity, kinematic_prior) for sid in seg_ids]
+        prior_info = np.array([p[0] for p in priors])
+        prior_vec = np.array([p[1] for p in priors])
+    n_radar = sel.size
+    Q = C
+    key_all, z_all, W_all, H_all, t_all, seg_all = ch, z, W, H, t, seg
+    aux_rows = np.zeros(0, dtype=np.int64)
+    if aux_noise is not None and problem.aux is not None and problem.aux.n:
+        aux_rows = np.flatnonzero(np.isin(problem.aux.track, tracks) & np.isin(problem.aux.segment, seg_ids))
+        Q = C + 1 + idx.n_cells
+        if aux_rows.size:
+            za, Wa, Ha, ta, ka = aux_model(problem, x, aux_noise, segment_velocity, aux_rows)
+            key_all = np.concatenate([ch, ka])
+            z_all, W_all, H_all = np.concatenate([z, za]), np.concatenate([W, Wa]), np.concatenate([H, Ha])
+            t_all = np.concatenate([t, ta])
+            seg_all = np.concatenate([seg, problem.aux.segment[aux_rows]])
+    dt = t_all - problem.segment_tref[seg_all]
+
+    # one group per (segment, slot key); sorted keys keep a segment's groups contiguous
+    key = seg_all * Q + key_all
+    gkeys, group = np.unique(key, return_inverse=True)
+    G, g = accumulate_group_information(group, dt, H_all, W_all, z_all, gkeys.shape[0])
+    g_seg, g_key = gkeys // Q, gkeys % Q
+
     seg_first = np.searchsorted(g_seg, seg_ids)
     seg_last = np.searchsorted(g_seg, seg_ids, side="right")
-    # owners = aircraft of the chunk; slot = rank of the channel among the aircraft's channels
+    # owners = aircraft of the chunk; slot = rank of the key among the aircraft's keys
     g_track = problem.segment_track[g_seg]
     owners, g_owner = np.unique(g_track, return_inverse=True)
-    pairs, pair_index = np.unique(g_owner * C + g_ch, return_inverse=True)
-    pair_owner, pair_ch = pairs // C, pairs % C
+    pairs, pair_index = np.unique(g_owner * Q + g_key, return_inverse=True)
+    pair_owner, pair_key = pairs // Q, pairs % Q
     first_pair = np.searchsorted(pair_owner, np.arange(owners.size))
     slot_of_pair = np.arange(pairs.size) - first_pair[pair_owner]
     group_slot = slot_of_pair[pair_index]
     n_slots = int(slot_of_pair.max()) + 1
     seg_owner = np.searchsorted(owners, problem.segment_track[seg_ids])
-    prior_info = prior_vec = None
-    if kinematic_prior is not None:
-        priors = [_segment_prior(problem, sid, sel, seg, z, t, segment_velocity, kinematic_prior) for sid in seg_ids]
-        prior_info = np.array([p[0] for p in priors])
-        prior_vec = np.array([p[1] for p in priors])
     Lam, eta, s_hat, P_ss = eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, owners.size,
                                                n_slots, prior_info, prior_vec)
     blocks = []
     for o, track in enumerate(owners):
-        chans = pair_ch[pair_owner == o]
-        k = N_TERMS * chans.size
-        blocks.append(_track_block(problem, int(track), chans, Lam[o, :k, :k], eta[o, :k]))
+        keys = pair_key[pair_owner == o]
+        k = N_TERMS * keys.size
+        blocks.append(_track_block(problem, int(track), keys, Lam[o, :k, :k], eta[o, :k]))
 
-    # residuals at the current estimate (bias corrections zero), converted to range/azimuth
-    pos = np.searchsorted(seg_ids, seg)
-    s_p = s_hat[pos]
-    r = z - s_p[:, :2] - dt[:, None] * s_p[:, 2:]
+    # residuals at the current estimate (bias corrections zero)
+    pos_all = np.searchsorted(seg_ids, seg_all)
+    s_p = s_hat[pos_all]
+    r_all = z_all - s_p[:, :2] - dt[:, None] * s_p[:, 2:]
+    P = P_ss[pos_all]
+    APA_all = (P[:, :2, :2] + dt[:, None, None] * (P[:, :2, 2:] + P[:, 2:, :2])
+               + dt[:, None, None] ** 2 * P[:, 2:, 2:])
+    chi_all = np.einsum("ni,nij,nj->n", r_all, W_all, r_all)
+    lev_all = np.einsum("nij,nji->n", W_all, APA_all)
+    r, APA, chi = r_all[:n_radar], APA_all[:n_radar], chi_all[:n_radar]
+    # radar residuals in range/azimuth; leverage of the kinematic fit: Cov(r) = R − A P Aᵀ
     Jinv = np.linalg.inv(J)
     d_polar = (Jinv @ r[:, :, None])[:, :, 0]
-    # leverage of the kinematic fit: Cov(r) = R − A P Aᵀ with A = [I, dt I], P = I_ss⁻¹ of the segment
-    P = P_ss[pos]
-    APA = (P[:, :2, :2] + dt[:, None, None] * (P[:, :2, 2:] + P[:, 2:, :2])
-           + dt[:, None, None] ** 2 * P[:, 2:, 2:])
     lev_polar = Jinv @ APA @ np.transpose(Jinv, (0, 2, 1))
-    chi = np.einsum("ni,nij,nj->n", r, W, r)
     residual_sums[:, RS["sum_dr2"]] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
     residual_sums[:, RS["sum_da2"]] = np.bincount(ch, weights=d_polar[:, 1] ** 2, minlength=C)
     residual_sums[:, RS["plots"]] = np.bincount(ch, minlength=C)
     residual_sums[:, RS["leverage_r"]] = np.bincount(ch, weights=lev_polar[:, 0, 0], minlength=C)
     residual_sums[:, RS["leverage_a"]] = np.bincount(ch, weights=lev_polar[:, 1, 1], minlength=C)
-    residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=np.einsum("nij,nji->n", W, APA), minlength=C)
+    residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=lev_all[:n_radar], minlength=C)
     residual_sums[:, RS["chi2"]] = np.bincount(ch, weights=chi, minlength=C)
+    if aux_rows.size:
+        kind = problem.aux.kind[aux_rows]
+        aux_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)
+        aux_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)
+        aux_sums[:, 2] = np.bincount(kind, minlength=2)
     return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
-                     residual_sums=residual_sums, plots=int(sel.size))
+                     residual_sums=residual_sums, plots=int(sel.size), aux_sums=aux_sums)
 
 
 def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,
@@ -199,24 +261,34 @@ def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.nda
     return info, info @ m
 
 
-def _track_block(problem: RadarProblem, track: int, chans: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
-    """Map an aircraft's track bias information β_c (6 per channel ``chans``) to the joint parameters.
+def _track_block(problem: RadarProblem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
+    """Map an aircraft's track bias information (6 columns per slot ``keys``) to the joint parameters.
 
-    β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary channel measures range bias plus
-    the aircraft's delay for that reply mode (paper 3.2). With the mapping matrix A (6m × p),
-    the joint information is Aᵀ Λ_β A and Aᵀ η_β.
+    Slot keys: a radar channel c < C (β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary
+    channel measures range bias plus the aircraft's delay for that reply mode, paper 3.2); C: the
+    aircraft's ADS-B time bias (column 5); C+1+k: WAM cell k (columns 0, 1: ΔX, ΔY; column 5: the WAM
+    sensor's time bias). With the 0/1 mapping matrix A (6m × p) the joint information is Aᵀ Λ A, Aᵀ η.
     """
-    m = len(chans)
-    modes = sorted({int(problem.channel_mode[c]) for c in chans if problem.channel_mode[c] != MODE_NONE})
-    p = N_TERMS * m + len(modes)
-    A = np.zeros((N_TERMS * m, p))
-    A[:, :N_TERMS * m] = np.eye(N_TERMS * m)
-    for i, c in enumerate(chans):
-        mode = int(problem.channel_mode[c])
-        if mode != MODE_NONE:
-            A[N_TERMS * i, N_TERMS * m + modes.index(mode)] = 1.0
-    index = np.concatenate([problem.index.theta(c) for c in chans]
-                           + [np.array([problem.index.delay(track, mode) for mode in modes], dtype=np.int64)])
+    idx = problem.index
+    C = idx.n_channels
+    entries: list[tuple[int, int]] = []  # (local row, global parameter)
+    for i, key in enumerate(int(k) for k in keys):
+        base = N_TERMS * i
+        if key < C:
+            entries += [(base + q, N_TERMS * key + q) for q in range(N_TERMS)]
+            mode = int(problem.channel_mode[key])
+            if mode != MODE_NONE:
+                entries.append((base, int(idx.delay(track, mode))))
+        elif key == C:
+            entries.append((base + 5, int(idx.adsb_time(track))))
+        else:
+            k = key - C - 1
+            entries += [(base, int(idx.cell(k, 0))), (base + 1, int(idx.cell(k, 1))),
+                        (base + 5, int(idx.wam_time(problem.aux.cell_sensor[k])))]
+    index = np.array(sorted({gidx for _, gidx in entries}), dtype=np.int64)
+    A = np.zeros((Lb.shape[0], index.size))
+    for row, gidx in entries:
+        A[row, np.searchsorted(index, gidx)] = 1.0
     info = A.T @ Lb @ A
-    return TrackBlock(track=track, index=index.astype(np.int64), info=0.5 * (info + info.T), vector=A.T @ eb,
-                      channels=np.asarray(chans, dtype=np.int64), beta_info=Lb, beta_vector=eb)
+    return TrackBlock(track=track, index=index, info=0.5 * (info + info.T), vector=A.T @ eb,
+                      channels=np.asarray(keys, dtype=np.int64), beta_info=Lb, beta_vector=eb)
