@@ -111,7 +111,9 @@ class RadarProblem:
     channels: tuple[tuple[str, str], ...]       # (sensor, channel) per virtual sensor c
     channel_radar: np.ndarray                   # (C,) radar index of the channel
     channel_mode: np.ndarray                    # (C,) MODE_NONE | MODE_SSR | MODE_MODES
-    prior_noise: np.ndarray                     # (C, 2) prior sigma (range_m, azimuth_deg)
+    prior_noise: np.ndarray                     # (C, 2) initial sigma (range_m, azimuth_deg): second differences
+    declared_noise: np.ndarray                  # (C, 2) the sensors.json (or default) noise
+    noise_triplets: np.ndarray                  # (C,) plot triplets behind the initial noise
     tracks: np.ndarray                          # (T,) labels
     track_address: np.ndarray                   # (T,)
     track_mode3a: np.ndarray                    # (T,)
@@ -162,6 +164,45 @@ def _psr_heights(track: np.ndarray, time: np.ndarray, height: np.ndarray, is_sec
         else:
             out[a:b][need] = np.nan
     return out
+
+
+MIN_NOISE_TRIPLETS = 30
+"""Fewest equally spaced plot triplets of a channel for its initial noise to come from the data."""
+
+
+def second_difference_noise(track: np.ndarray, channel: np.ndarray, time: np.ndarray, xy: np.ndarray,
+                            J: np.ndarray, period: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Initial per-channel noise from second differences of consecutive plots on the plane.
+
+    For three consecutive plots of one aircraft and channel, equally spaced in time (consecutive scans,
+    spacing within 10% of each other and below 1.5 rotation periods), the second difference
+    d = z₊ − 2z + z₋ cancels constant-velocity motion exactly; J⁻¹d of the middle plot is then
+    N(0, 6 diag(σ_R², σ_θ²)) up to the slow change of J. Turns contaminate a minority of triplets, so
+    σ = 1.4826 · MAD(J⁻¹d) / √6 per coordinate (robust). Shapes: plots (n,) sorted by (track, time),
+    ``period``/``fallback`` per channel (C,), (C,2). Channels with fewer than MIN_NOISE_TRIPLETS triplets
+    keep ``fallback``. Returns (noise (C,2), triplets (C,)).
+    """
+    C = fallback.shape[0]
+    out = fallback.copy()
+    counts = np.zeros(C, dtype=np.int64)
+    order = np.lexsort((time, channel, track))
+    tr, ch, t, z, Jo = track[order], channel[order], time[order], xy[order], J[order]
+    same = (tr[2:] == tr[:-2]) & (ch[2:] == ch[:-2]) & (tr[1:-1] == tr[:-2]) & (ch[1:-1] == ch[:-2])
+    d1, d2 = t[1:-1] - t[:-2], t[2:] - t[1:-1]
+    c = ch[1:-1]
+    ok = same & (d1 > 0) & (np.abs(d2 - d1) < 0.1 * d1) & (d1 < 1.5 * period[c])
+    if not ok.any():
+        return out, counts
+    dd = (z[2:] - 2 * z[1:-1] + z[:-2])[ok]
+    u = np.linalg.solve(Jo[1:-1][ok], dd[:, :, None])[:, :, 0]
+    c = c[ok]
+    for k in range(C):
+        m = c == k
+        counts[k] = int(m.sum())
+        if counts[k] >= MIN_NOISE_TRIPLETS:
+            v = u[m]
+            out[k] = 1.4826 * np.median(np.abs(v - np.median(v, axis=0)), axis=0) / np.sqrt(6.0)
+    return out, counts
 
 
 def prepare(recording: Recording, options: EstimationOptions | None = None) -> RadarProblem:
@@ -225,15 +266,16 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
     rng_m = plots.range_m[rows]
     az = plots.azimuth_deg[rows]
     xy = np.empty((rows.shape[0], 2))
-    cov = np.empty((rows.shape[0], 2, 2))
+    J_all = np.empty((rows.shape[0], 2, 2))
     radar_r = channel_radar[channel_r]
     for r, geom in enumerate(geometries):
         sel = radar_r == r
-        if not sel.any():
-            continue
-        xy[sel], J = geom.project(rng_m[sel], az[sel], height[sel])
-        cr = channel_r[sel]
-        cov[sel] = geodesy.measurement_covariance(J, prior_noise[cr, 0], prior_noise[cr, 1])
+        if sel.any():
+            xy[sel], J_all[sel] = geom.project(rng_m[sel], az[sel], height[sel])
+    periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
+    initial_noise, noise_triplets = second_difference_noise(track_all, channel_r, time_all, xy, J_all, periods,
+                                                            prior_noise)
+    cov = geodesy.measurement_covariance(J_all, initial_noise[channel_r, 0], initial_noise[channel_r, 1])
 
     max_period = max((r.rotation_period_s for r in setup.radars), default=4.0)
     seg_opts = SegmentationOptions(significance=options.segment_significance,
@@ -271,7 +313,8 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
         index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(aux.cell_sensor.shape[0]), n_wam=len(setup.wam))
     return RadarProblem(
         recording=recording, options=options, plane=plane, radars=radars, geometries=geometries,
-        channels=channels, channel_radar=channel_radar, channel_mode=channel_mode, prior_noise=prior_noise,
+        channels=channels, channel_radar=channel_radar, channel_mode=channel_mode, prior_noise=initial_noise,
+        declared_noise=prior_noise, noise_triplets=noise_triplets,
         tracks=tracks, track_address=track_address, track_mode3a=track_mode3a,
         index=index, row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
         range_m=plots.range_m[rows_u], azimuth_deg=plots.azimuth_deg[rows_u], height_m=h_u,
