@@ -70,6 +70,16 @@ MIN_CELL_REPORTS = 20
 """Fewest WAM reports inside segments for a cell's bias to count as observable."""
 
 
+def active_parameters(size: int, parts: list[TrackPart]) -> np.ndarray:
+    """(P,) bool: parameters some measurement depends on (a delay only if its aircraft has plots of that
+    reply mode, a cell only if reports of it lie in a segment)."""
+    active = np.zeros(size, dtype=bool)
+    for part in parts:
+        for blk in part.blocks:
+            active[blk.index] = True
+    return active
+
+
 def prior_sigmas(problem: RadarProblem) -> np.ndarray:
     """(P,) prior 1-sigma of every parameter (all zero-mean)."""
     idx = problem.index
@@ -164,11 +174,7 @@ def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> 
     idx = problem.index
     Lam_d, eta_d = assemble_information(idx.size, parts)
     psig = prior_sigmas(problem)
-    # parameters that some plot depends on (a delay only if its aircraft has plots of that reply mode)
-    active = np.zeros(idx.size, dtype=bool)
-    for part in parts:
-        for blk in part.blocks:
-            active[blk.index] = True
+    active = active_parameters(idx.size, parts)
     a = np.flatnonzero(active)
     Lam = Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2)
     eta = eta_d[a] - x[a] / psig[a] ** 2
@@ -225,10 +231,7 @@ def fuse_aux_staged(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]
     idx = problem.index
     Lam_d, eta_d = assemble_information(idx.size, parts)
     psig = prior_sigmas(problem)
-    active = np.zeros(idx.size, dtype=bool)
-    for part in parts:
-        for blk in part.blocks:
-            active[blk.index] = True
+    active = active_parameters(idx.size, parts)
     nr = idx.radar_size
     aux_a = np.flatnonzero(active[nr:]) + nr
     rad_a = np.flatnonzero(active[:nr])
