@@ -11,10 +11,4 @@ MODULES = ("atcbias.commands.estimate", "simulator.cli", "atcbias.commands.servi
 
 def register_all(app: typer.Typer) -> None:
     for name in MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:  # the module is not written yet
-                continue
-            raise
-        module.register(app)
+        importlib.import_module(name).register(app)

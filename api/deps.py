@@ -1,0 +1,72 @@
+"""Typed FastAPI dependencies: settings, database session, storage, Celery client, the caller's API key."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from celery import Celery
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session, sessionmaker
+
+from api.errors import ApiError, ErrorCode
+from atcbias.db import access
+from atcbias.db.models import ApiKey
+from atcbias.settings import Settings
+from atcbias.storage import LocalStorage, S3Storage
+
+
+def get_settings(request: Request) -> Settings:
+    return request.app.state.settings
+
+
+def get_sessionmaker(request: Request) -> sessionmaker[Session]:
+    return request.app.state.sessions
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A session for one request; handlers commit what they change, anything else is rolled back."""
+    session = request.app.state.sessions()
+    try:
+        yield session
+    finally:
+        session.close()
+
+
+def get_storage(request: Request) -> LocalStorage | S3Storage:
+    return request.app.state.storage
+
+
+def get_celery(request: Request) -> Celery:
+    return request.app.state.celery
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+SessionDep = Annotated[Session, Depends(get_session)]
+SessionMakerDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
+StorageDep = Annotated[LocalStorage | S3Storage, Depends(get_storage)]
+CeleryDep = Annotated[Celery, Depends(get_celery)]
+
+_BEARER = {"WWW-Authenticate": "Bearer"}
+
+
+def current_key(request: Request, session: SessionDep) -> ApiKey:
+    """The API key of ``Authorization: Bearer <key>`` (401 missing/unknown, 403 revoked). The lookup's
+    transaction is ended at once (SQLite: it must not hold the write lock during a long upload)."""
+    header = request.headers.get("authorization", "")
+    scheme, _, token = header.partition(" ")
+    if not header:
+        raise ApiError(ErrorCode.missing_api_key, "send the API key as 'Authorization: Bearer <key>' "
+                       "(create one with 'atcbias keys create NAME')", headers=_BEARER)
+    if scheme.lower() != "bearer" or not token.strip():
+        raise ApiError(ErrorCode.invalid_api_key, "the Authorization header must be 'Bearer <key>'", headers=_BEARER)
+    key = access.authenticate_api_key(session, token=token)
+    session.commit()
+    if key is None:
+        raise ApiError(ErrorCode.invalid_api_key, "unknown API key", headers=_BEARER)
+    if key.revoked_at is not None:
+        raise ApiError(ErrorCode.revoked_api_key, f"API key {key.name!r} was revoked at {key.revoked_at.isoformat()}")
+    return key
+
+
+CurrentKeyDep = Annotated[ApiKey, Depends(current_key)]

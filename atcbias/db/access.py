@@ -1,0 +1,380 @@
+"""Data-access functions (keyword-only arguments). Each runs inside the caller's session/transaction;
+the caller commits. Functions named ``lock_*`` take the row lock (``SELECT ... FOR UPDATE``; on SQLite the
+immediate transaction already holds the database write lock)."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import math
+import secrets
+from collections.abc import Sequence
+from datetime import timedelta
+from typing import Any
+
+from sqlalchemy import delete, func, insert, select, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.orm import Session
+
+from atcbias.db.models import (STATE_CHUNK, TRANSITIONS, ApiKey, CellResult, Job, JobArtifact, JobReport, JobStatus,
+                               RecordingRow, SensorResult, TargetResult, new_id, utcnow)
+
+KEY_PREFIX = "atc"
+ACTIVE = (JobStatus.queued.value, JobStatus.running.value)
+
+
+class InvalidTransition(Exception):
+    """A job state change that the state machine does not allow."""
+
+    def __init__(self, job_id: str, current: str, wanted: str) -> None:
+        super().__init__(f"job {job_id}: cannot go from {current} to {wanted}")
+        self.job_id, self.current, self.wanted = job_id, current, wanted
+
+
+# --------------------------------------------------------------------------------------------------
+# API keys
+# --------------------------------------------------------------------------------------------------
+
+
+def _hash_secret(secret: str) -> str:
+    return hashlib.sha256(secret.encode("utf-8")).hexdigest()
+
+
+def create_api_key(session: Session, *, name: str) -> tuple[ApiKey, str]:
+    """A new key named ``name``; returns the row and the key text ``atc_<id>_<secret>`` (shown once:
+    only the SHA-256 of the 256-bit random secret is stored)."""
+    name = name.strip()
+    if not name:
+        raise ValueError("an API key needs a non-empty name")
+    secret = secrets.token_urlsafe(32)
+    row = ApiKey(id=new_id(), name=name, secret_hash=_hash_secret(secret), created_at=utcnow())
+    session.add(row)
+    session.flush()
+    return row, f"{KEY_PREFIX}_{row.id}_{secret}"
+
+
+def authenticate_api_key(session: Session, *, token: str) -> ApiKey | None:
+    """The key row that ``token`` belongs to, or None (unknown id or wrong secret; constant-time compare).
+    A revoked key is returned as is: the caller decides (403)."""
+    parts = token.strip().split("_", 2)
+    if len(parts) != 3 or parts[0] != KEY_PREFIX or len(parts[1]) != 32:
+        return None
+    row = session.get(ApiKey, parts[1])
+    expected = row.secret_hash if row is not None else _hash_secret("")
+    ok = hmac.compare_digest(expected, _hash_secret(parts[2]))
+    return row if (row is not None and ok) else None
+
+
+def list_api_keys(session: Session) -> Sequence[ApiKey]:
+    return session.scalars(select(ApiKey).order_by(ApiKey.created_at)).all()
+
+
+def revoke_api_key(session: Session, *, key_id: str) -> ApiKey | None:
+    row = session.get(ApiKey, key_id)
+    if row is not None and row.revoked_at is None:
+        row.revoked_at = utcnow()
+    return row
+
+
+# --------------------------------------------------------------------------------------------------
+# Recordings
+# --------------------------------------------------------------------------------------------------
+
+
+def create_recording(session: Session, *, recording_id: str, api_key_id: str, storage_prefix: str,
+                     sensors_key: str, file_keys: list[dict[str, Any]], sensors: list[str],
+                     tables: dict[str, int], total_bytes: int) -> RecordingRow:
+    row = RecordingRow(id=recording_id, api_key_id=api_key_id, created_at=utcnow(), storage_prefix=storage_prefix,
+                       sensors_key=sensors_key, file_keys=file_keys, sensors=list(sensors), tables=dict(tables),
+                       radar_rows=int(tables.get("radar", 0)), adsb_rows=int(tables.get("adsb", 0)),
+                       wam_rows=int(tables.get("wam", 0)), total_bytes=int(total_bytes))
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get_recording(session: Session, *, recording_id: str, api_key_id: str | None) -> RecordingRow | None:
+    """The recording, or None when it does not exist or belongs to another key (``api_key_id=None``: any)."""
+    stmt = select(RecordingRow).where(RecordingRow.id == recording_id)
+    if api_key_id is not None:
+        stmt = stmt.where(RecordingRow.api_key_id == api_key_id)
+    return session.scalars(stmt).one_or_none()
+
+
+def list_recordings(session: Session, *, api_key_id: str, limit: int, offset: int) -> tuple[Sequence[RecordingRow], int]:
+    """One page of the key's recordings, newest first, and the total count."""
+    where = RecordingRow.api_key_id == api_key_id
+    total = session.scalar(select(func.count()).select_from(RecordingRow).where(where)) or 0
+    rows = session.scalars(select(RecordingRow).where(where)
+                           .order_by(RecordingRow.created_at.desc(), RecordingRow.id.desc())
+                           .limit(limit).offset(offset)).all()
+    return rows, int(total)
+
+
+def delete_recording(session: Session, *, recording_id: str, api_key_id: str) -> list[str] | None:
+    """Delete the recording with its jobs, artifacts and results (database cascade); returns the ids of the
+    deleted jobs (their stored files are the caller's to remove), or None when not found."""
+    row = get_recording(session, recording_id=recording_id, api_key_id=api_key_id)
+    if row is None:
+        return None
+    job_ids = list(session.scalars(select(Job.id).where(Job.recording_id == recording_id)))
+    session.execute(delete(RecordingRow).where(RecordingRow.id == recording_id))
+    session.expunge(row)
+    return job_ids
+
+
+# --------------------------------------------------------------------------------------------------
+# Jobs
+# --------------------------------------------------------------------------------------------------
+
+
+def create_job(session: Session, *, api_key_id: str, recording_id: str, options: dict[str, Any],
+               chunks: int) -> Job:
+    now = utcnow()
+    job = Job(id=new_id(), api_key_id=api_key_id, recording_id=recording_id, status=JobStatus.queued.value,
+              options=dict(options), chunks=int(chunks), iteration=0, progress=0.0, created_at=now,
+              heartbeat_at=now, dispatches=1)
+    session.add(job)
+    session.flush()
+    return job
+
+
+def get_job(session: Session, *, job_id: str, api_key_id: str | None) -> Job | None:
+    stmt = select(Job).where(Job.id == job_id)
+    if api_key_id is not None:
+        stmt = stmt.where(Job.api_key_id == api_key_id)
+    return session.scalars(stmt).one_or_none()
+
+
+def lock_job(session: Session, *, job_id: str, api_key_id: str | None = None) -> Job | None:
+    """The job row, locked for the rest of the transaction (``SELECT ... FOR UPDATE``)."""
+    stmt = select(Job).where(Job.id == job_id).with_for_update().execution_options(populate_existing=True)
+    if api_key_id is not None:
+        stmt = stmt.where(Job.api_key_id == api_key_id)
+    return session.scalars(stmt).one_or_none()
+
+
+def list_jobs(session: Session, *, api_key_id: str, limit: int, offset: int,
+              recording_id: str | None = None, status: str | None = None) -> tuple[Sequence[Job], int]:
+    """One page of the key's jobs, newest first, and the total count."""
+    conds = [Job.api_key_id == api_key_id]
+    if recording_id is not None:
+        conds.append(Job.recording_id == recording_id)
+    if status is not None:
+        conds.append(Job.status == status)
+    total = session.scalar(select(func.count()).select_from(Job).where(*conds)) or 0
+    rows = session.scalars(select(Job).where(*conds).order_by(Job.created_at.desc(), Job.id.desc())
+                           .limit(limit).offset(offset)).all()
+    return rows, int(total)
+
+
+def count_active_jobs(session: Session, *, api_key_id: str) -> int:
+    return int(session.scalar(select(func.count()).select_from(Job)
+                              .where(Job.api_key_id == api_key_id, Job.status.in_(ACTIVE))) or 0)
+
+
+def transition_job(job: Job, *, to: JobStatus, **changes: Any) -> None:
+    """Move a (locked) job to ``to`` if the state machine allows it, applying ``changes``; stamps
+    ``started_at`` / ``finished_at``. Raises :class:`InvalidTransition` otherwise."""
+    current = JobStatus(job.status)
+    if to not in TRANSITIONS[current]:
+        raise InvalidTransition(job.id, current.value, to.value)
+    now = utcnow()
+    job.status = to.value
+    if to is JobStatus.running and job.started_at is None:
+        job.started_at = now
+    if to.terminal:
+        job.finished_at = now
+    job.heartbeat_at = now
+    for name, value in changes.items():
+        setattr(job, name, value)
+
+
+def cancel_job(session: Session, *, job_id: str, api_key_id: str) -> Job | None:
+    """Cancel a queued or running job (idempotent: a finished job is returned unchanged). None: not found."""
+    job = lock_job(session, job_id=job_id, api_key_id=api_key_id)
+    if job is None:
+        return None
+    if not job.job_status.terminal:
+        transition_job(job, to=JobStatus.cancelled)
+        clear_artifact_data(session, job_id=job_id)
+    return job
+
+
+def fail_job(session: Session, *, job_id: str, code: str, message: str) -> Job | None:
+    """Mark a queued/running job failed with ``error = {code, message}``; a finished job stays as it is."""
+    job = lock_job(session, job_id=job_id)
+    if job is None or job.job_status.terminal:
+        return job
+    transition_job(job, to=JobStatus.failed, error={"code": code, "message": message[:4000]})
+    clear_artifact_data(session, job_id=job_id)
+    return job
+
+
+def touch_job(session: Session, *, job_id: str, worker: str, stage: str | None = None,
+              progress: float | None = None) -> bool:
+    """Stamp the heartbeat of an active job (and its stage/progress; progress never goes backwards).
+    Returns False when the job is no longer active (cancelled, failed, gone)."""
+    values: dict[str, Any] = {"heartbeat_at": utcnow(), "worker": worker}
+    if stage is not None:
+        values["stage"] = stage
+    if progress is not None:
+        p = min(max(float(progress), 0.0), 1.0)
+        values["progress"] = func.max(Job.progress, p) if _dialect(session) == "sqlite" else func.greatest(Job.progress, p)
+    res = session.execute(update(Job).where(Job.id == job_id, Job.status.in_(ACTIVE)).values(**values))
+    return bool(res.rowcount)
+
+
+def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 20) -> list[tuple[str, int]]:
+    """Active jobs whose heartbeat is older than ``stale_after`` (their worker died or their messages were
+    lost): stamps them (so that other sweepers leave them alone), counts the dispatch and returns
+    ``[(job_id, dispatches)]``: the caller sends each a resume message carrying that count after commit."""
+    cutoff = utcnow() - stale_after
+    stmt = (select(Job).where(Job.status.in_(ACTIVE), Job.heartbeat_at < cutoff)
+            .order_by(Job.heartbeat_at).limit(limit).with_for_update(skip_locked=True))
+    out = []
+    for job in session.scalars(stmt):
+        job.heartbeat_at = utcnow()
+        job.dispatches += 1
+        out.append((job.id, job.dispatches))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Job artifacts (intermediate estimator state and track-pass parts)
+# --------------------------------------------------------------------------------------------------
+
+
+def _dialect(session: Session) -> str:
+    return session.get_bind().dialect.name
+
+
+def put_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes, worker: str,
+                 seconds: float = 0.0) -> bool:
+    """Store an artifact once: a second write of the same ``(job, iteration, chunk)`` is ignored (the
+    estimator is deterministic, so both writers computed the same bytes). Returns True if this call wrote it."""
+    values = dict(job_id=job_id, iteration=int(iteration), chunk=int(chunk), data=data, nbytes=len(data),
+                  worker=worker, seconds=float(seconds), created_at=utcnow())
+    dialect = _dialect(session)
+    if dialect == "postgresql":
+        stmt = postgresql.insert(JobArtifact).values(**values).on_conflict_do_nothing()
+    elif dialect == "sqlite":
+        stmt = sqlite.insert(JobArtifact).values(**values).on_conflict_do_nothing()
+    else:  # pragma: no cover - other databases are not supported
+        raise NotImplementedError(dialect)
+    # RETURNING yields the row only if it was inserted (rowcount is not reliable for ON CONFLICT DO NOTHING)
+    return session.execute(stmt.returning(JobArtifact.chunk)).first() is not None
+
+
+def get_artifact(session: Session, *, job_id: str, iteration: int, chunk: int) -> bytes | None:
+    return session.scalar(select(JobArtifact.data).where(JobArtifact.job_id == job_id,
+                                                          JobArtifact.iteration == iteration,
+                                                          JobArtifact.chunk == chunk))
+
+
+def artifact_chunks(session: Session, *, job_id: str, iteration: int) -> set[int]:
+    """Chunks of ``iteration`` whose parts are stored."""
+    return set(session.scalars(select(JobArtifact.chunk).where(
+        JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk != STATE_CHUNK,
+        JobArtifact.data.is_not(None))))
+
+
+def get_parts(session: Session, *, job_id: str, iteration: int) -> dict[int, bytes]:
+    rows = session.execute(select(JobArtifact.chunk, JobArtifact.data).where(
+        JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk != STATE_CHUNK,
+        JobArtifact.data.is_not(None)))
+    return {int(c): d for c, d in rows}
+
+
+def list_artifacts(session: Session, *, job_id: str) -> Sequence[JobArtifact]:
+    """Every artifact row of a job (with its blob deferred by the caller's use), by iteration and chunk."""
+    return session.scalars(select(JobArtifact).where(JobArtifact.job_id == job_id)
+                           .order_by(JobArtifact.iteration, JobArtifact.chunk)).all()
+
+
+def clear_artifact_data(session: Session, *, job_id: str) -> None:
+    """Drop the blobs of a finished job's artifacts (the rows stay as the record of who computed what)."""
+    session.execute(update(JobArtifact).where(JobArtifact.job_id == job_id).values(data=None))
+
+
+# --------------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------------
+
+
+def _num(v: Any) -> float | None:
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def _terms(row: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
+    return [(k, v) for k, v in row.items() if isinstance(v, dict) and "estimate" in v]
+
+
+def _term_values(term: str, t: dict[str, Any]) -> dict[str, Any]:
+    ci = t.get("ci95") or [None, None]
+    return dict(term=term, estimate=_num(t.get("estimate")), sigma=_num(t.get("sigma")), ci_low=_num(ci[0]),
+                ci_high=_num(ci[1]), crlb_sigma=_num(t.get("crlb_sigma")), observable=bool(t.get("observable", True)))
+
+
+def store_results(session: Session, *, job_id: str, report: dict[str, Any]) -> dict[str, int]:
+    """Write the report JSON and its one-row-per-term tables. Call inside the transaction that holds the job
+    lock and moves the job to succeeded (the unique constraints make a second write fail loudly).
+    Returns the number of rows written per table."""
+    session.add(JobReport(job_id=job_id, report=report, created_at=utcnow()))
+    sensor_rows, target_rows, cell_rows = [], [], []
+    for s in report.get("sensors", []):
+        noise = s.get("noise") or {}
+        for term, t in _terms(s):
+            sensor_rows.append(dict(job_id=job_id, sensor=s["sensor"], channel=s["channel"], plots=int(s["plots"]),
+                                    targets=int(s["targets"]), noise_range_m=_num(noise.get("range_m")),
+                                    noise_azimuth_deg=_num(noise.get("azimuth_deg")), **_term_values(term, t)))
+    for tg in report.get("targets", []):
+        plots = tg.get("plots")
+        for term, t in _terms(tg):
+            target_rows.append(dict(job_id=job_id, target=tg["target"], address=tg.get("address") or None,
+                                    mode3a=tg.get("mode3a") or None,
+                                    plots=int(plots) if isinstance(plots, (int, float)) else None,
+                                    **_term_values(term, t)))
+    for c in report.get("cells", []):
+        cx, cy = c["cell"]
+        for term, t in _terms(c):
+            cell_rows.append(dict(job_id=job_id, sensor=c["sensor"], cell_x=int(cx), cell_y=int(cy),
+                                  center_lat_deg=float(c["center_lat_deg"]), center_lon_deg=float(c["center_lon_deg"]),
+                                  plots=int(c["plots"]), **_term_values(term, t)))
+    for model, rows in ((SensorResult, sensor_rows), (TargetResult, target_rows), (CellResult, cell_rows)):
+        if rows:
+            session.execute(insert(model), rows)
+    session.flush()
+    return {"sensor_results": len(sensor_rows), "target_results": len(target_rows), "cell_results": len(cell_rows)}
+
+
+def get_report(session: Session, *, job_id: str) -> dict[str, Any] | None:
+    return session.scalar(select(JobReport.report).where(JobReport.job_id == job_id))
+
+
+def result_counts(session: Session, *, job_id: str) -> dict[str, int]:
+    """Rows per result table of a job (reports, sensor/target/cell result rows)."""
+    out = {}
+    for name, model in (("job_reports", JobReport), ("sensor_results", SensorResult),
+                        ("target_results", TargetResult), ("cell_results", CellResult)):
+        out[name] = int(session.scalar(select(func.count()).select_from(model).where(model.job_id == job_id)) or 0)
+    return out
+
+
+def sensor_results(session: Session, *, job_id: str) -> Sequence[SensorResult]:
+    return session.scalars(select(SensorResult).where(SensorResult.job_id == job_id)
+                           .order_by(SensorResult.sensor, SensorResult.channel, SensorResult.term)).all()
+
+
+def target_results(session: Session, *, job_id: str) -> Sequence[TargetResult]:
+    return session.scalars(select(TargetResult).where(TargetResult.job_id == job_id)
+                           .order_by(TargetResult.target, TargetResult.term)).all()
+
+
+def cell_results(session: Session, *, job_id: str) -> Sequence[CellResult]:
+    return session.scalars(select(CellResult).where(CellResult.job_id == job_id)
+                           .order_by(CellResult.sensor, CellResult.cell_x, CellResult.cell_y, CellResult.term)).all()
+

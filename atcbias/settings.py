@@ -1,0 +1,145 @@
+"""Service settings: one :class:`Settings` read from ``ATCBIAS_*`` environment variables.
+
+The defaults are the embedded service: everything under ``ATCBIAS_DATA_DIR`` (``./data``), a SQLite
+database, Celery's SQLAlchemy broker transport on a SQLite file and Celery's database result backend on
+another SQLite file, so that ``atcbias serve`` needs no server installed by hand. Production sets
+``ATCBIAS_DATABASE_URL=postgresql+psycopg://...``, ``ATCBIAS_BROKER_URL=redis://...``,
+``ATCBIAS_RESULT_BACKEND=redis://...`` and possibly ``ATCBIAS_STORAGE_URL=s3://bucket/prefix``: the code paths
+are the same, only the URLs differ.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+TASK_ADVANCE_JOB = "atcbias.advance_job"
+"""Task that starts a queued job or resumes a lost one (the only task the API sends, by name)."""
+
+
+class Settings(BaseSettings):
+    """All service settings (environment prefix ``ATCBIAS_``)."""
+
+    model_config = SettingsConfigDict(env_prefix="ATCBIAS_", extra="ignore")
+
+    data_dir: Path = Path("data")
+    """Root of every file of the embedded service (SQLite files, local storage)."""
+    database_url: str | None = None
+    """SQLAlchemy URL of the service database; default ``sqlite:///<data_dir>/atcbias.sqlite``."""
+    broker_url: str | None = None
+    """Celery broker; default ``sqla+sqlite:///<data_dir>/broker.sqlite`` (no server needed)."""
+    result_backend: str | None = None
+    """Celery result backend (chords need one); default ``db+sqlite:///<data_dir>/celery-results.sqlite``."""
+    storage_url: str | None = None
+    """Where uploads and results live: a local directory (default ``<data_dir>/storage``) or ``s3://bucket/prefix``."""
+    s3_endpoint_url: str | None = None
+    """Endpoint of an S3-compatible store (MinIO, Ceph, ...); empty for AWS."""
+    s3_region: str | None = None
+    s3_access_key_id: str | None = None
+    s3_secret_access_key: str | None = None
+
+    max_upload_bytes: int = Field(default=2 * 1024**3, gt=0)
+    """Largest accepted upload (all parts together); beyond it the API answers 413."""
+    upload_chunk_bytes: int = Field(default=1024 * 1024, gt=0)
+    """Size of the pieces in which uploads are written to storage."""
+    queue: str = Field(default="atcbias", min_length=1, max_length=100)
+    """The Celery queue of every service task (API and workers of one deployment must agree)."""
+    chunks: int = Field(default=4, ge=1, le=256)
+    """Number of track chunks per iteration (each one Celery task, run in parallel by the workers)."""
+    max_active_jobs_per_key: int = Field(default=20, ge=1)
+    """Queued + running jobs one API key may have; beyond it job creation answers 429."""
+    task_max_retries: int = Field(default=5, ge=0)
+    """Retries of a task after a transient failure (database, broker, storage), with exponential backoff."""
+    task_retry_backoff_s: float = Field(default=2.0, gt=0)
+    heartbeat_interval_s: float = Field(default=5.0, gt=0)
+    """How often a worker busy with a job stamps the job row."""
+    stale_after_s: float = Field(default=60.0, gt=0)
+    """A queued/running job whose heartbeat is older than this is taken as lost and dispatched again."""
+    sweep_interval_s: float = Field(default=15.0, gt=0)
+    """How often each worker looks for lost jobs."""
+    broker_visibility_timeout_s: int = Field(default=3600, gt=0)
+    """Redis broker: an unacknowledged message is delivered again after this long."""
+    worker_concurrency: int = Field(default=1, ge=1)
+    """Processes of one worker (the estimator is CPU-bound: scale with more workers or this)."""
+    worker_pool: str = "prefork"
+    auto_migrate: bool = True
+    """Apply database migrations when the API starts."""
+    log_level: str = "info"
+
+    @field_validator("worker_pool")
+    @classmethod
+    def _pool(cls, v: str) -> str:
+        if v not in ("prefork", "solo", "threads"):
+            raise ValueError("worker_pool must be prefork, solo or threads")
+        return v
+
+    @property
+    def data_path(self) -> Path:
+        return self.data_dir.expanduser().resolve()
+
+    @property
+    def effective_database_url(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_path / 'atcbias.sqlite'}"
+
+    @property
+    def effective_broker_url(self) -> str:
+        return self.broker_url or f"sqla+sqlite:///{self.data_path / 'broker.sqlite'}"
+
+    @property
+    def effective_result_backend(self) -> str:
+        return self.result_backend or f"db+sqlite:///{self.data_path / 'celery-results.sqlite'}"
+
+    @property
+    def effective_storage_url(self) -> str:
+        return self.storage_url or str(self.data_path / "storage")
+
+    def celery_config(self) -> dict[str, Any]:
+        """Celery configuration shared by the API's client app and the worker app (same broker, backend,
+        serialisation, delivery guarantees)."""
+        broker = self.effective_broker_url
+        backend = self.effective_result_backend
+        cfg: dict[str, Any] = {
+            "broker_url": broker,
+            "result_backend": backend,
+            "task_serializer": "json",
+            "result_serializer": "json",
+            "accept_content": ["json"],
+            "task_default_queue": self.queue,
+            "task_acks_late": True,
+            "task_reject_on_worker_lost": True,
+            "worker_prefetch_multiplier": 1,
+            "broker_connection_retry_on_startup": True,
+            "result_expires": 24 * 3600,
+            "result_chord_retry_interval": 1.0,
+            "task_ignore_result": False,
+            "worker_hijack_root_logger": False,
+            "worker_send_task_events": False,
+        }
+        if broker.startswith("sqla+"):
+            # the SQL transport of the embedded service (atcbias.db.broker): same URL minus the prefix
+            cfg["broker_url"] = broker[len("sqla+"):]
+            cfg["broker_transport"] = "atcbias.db.broker:Transport"
+            cfg["broker_transport_options"] = {"connect_args": {"timeout": 60}} if "sqlite" in broker else {}
+            cfg["result_chord_retry_interval"] = 0.25
+        if broker.startswith(("redis://", "rediss://")):
+            cfg["broker_transport_options"] = {"visibility_timeout": self.broker_visibility_timeout_s}
+        if backend.startswith(("redis://", "rediss://")):
+            cfg["result_backend_transport_options"] = {"visibility_timeout": self.broker_visibility_timeout_s}
+        if backend.startswith("db+"):
+            cfg["database_short_lived_sessions"] = True
+            cfg["database_engine_options"] = {"connect_args": {"timeout": 60}} if "sqlite" in backend else {}
+        return cfg
+
+    def ensure_dirs(self) -> None:
+        """Create the data directory (the SQLite files and local storage live there)."""
+        self.data_path.mkdir(parents=True, exist_ok=True)
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process-wide settings (read once from the environment)."""
+    return Settings()

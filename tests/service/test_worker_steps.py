@@ -1,0 +1,185 @@
+"""The job steps of ``worker.jobs`` called directly (no queue), on SQLite and PostgreSQL: the chunked run
+reproduces the one-process estimate, every step is idempotent, cancel stops the work, a lost job resumes."""
+
+from __future__ import annotations
+
+import shutil
+from datetime import timedelta
+from pathlib import Path
+
+import pyarrow.csv as pacsv
+import pytest
+
+import estimator
+from atcbias.db import access
+from atcbias.db.models import STATE_CHUNK, JobStatus
+from atcbias.settings import Settings
+from atcbias.storage import LocalStorage, StorageError
+from tests.service.conftest import recording_files
+from worker import jobs
+from worker.runtime import Runtime
+from worker.tasks import error_code
+
+OPTIONS = {"iterations": 2}
+CHUNKS = 3
+
+
+@pytest.fixture
+def rt(db_url, tmp_path) -> Runtime:
+    settings = Settings(_env_file=None, data_dir=tmp_path / "data", database_url=db_url)
+    jobs.clear_caches()
+    return Runtime(settings=settings, storage=LocalStorage(tmp_path / "storage"), worker="test-worker")
+
+
+def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str:
+    """Store the recording in ``directory`` (as the API does) and create a queued job on it."""
+    sensors, files = recording_files(directory)
+    rid = access.new_id()
+    prefix = f"recordings/{rid}"
+    rt.storage.put_file(f"{prefix}/sensors.json", sensors)
+    file_keys = []
+    for f in files:
+        rt.storage.put_file(f"{prefix}/files/{f.name}", f)
+        file_keys.append({"name": f.name, "key": f"{prefix}/files/{f.name}", "bytes": f.stat().st_size})
+    with rt.session() as s:
+        key = access.create_api_key(s, name="steps")[0]
+        access.create_recording(s, recording_id=rid, api_key_id=key.id, storage_prefix=prefix,
+                                sensors_key=f"{prefix}/sensors.json", file_keys=file_keys, sensors=["RA", "RB"],
+                                tables={"radar": 1}, total_bytes=1)
+        return access.create_job(s, api_key_id=key.id, recording_id=rid, options=options, chunks=chunks).id
+
+
+def get_job(rt: Runtime, job_id: str):
+    with rt.session() as s:
+        return access.get_job(s, job_id=job_id, api_key_id=None)
+
+
+def counts(rt: Runtime, job_id: str) -> dict[str, int]:
+    with rt.session() as s:
+        return access.result_counts(s, job_id=job_id)
+
+
+def assert_same_report(got: dict, want: dict) -> None:
+    """Equal structure; numbers equal to 1e-9 relative (the same arithmetic in the same order)."""
+    assert type(got) is type(want)
+    if isinstance(want, dict):
+        assert got.keys() == want.keys()
+        for k in want:
+            assert_same_report(got[k], want[k])
+    elif isinstance(want, list):
+        assert len(got) == len(want)
+        for a, b in zip(got, want):
+            assert_same_report(a, b)
+    elif isinstance(want, float):
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+    else:
+        assert got == want
+
+
+def test_chunked_run_reproduces_the_one_process_estimate(rt, small_dir, small_sim):
+    job_id = new_job(rt, small_dir)
+    jobs.run_inline(rt, job_id)
+    job = get_job(rt, job_id)
+    assert job.status == "succeeded" and job.progress == 1.0 and job.iteration == OPTIONS["iterations"]
+    assert job.stage is None and job.error is None and job.finished_at >= job.started_at
+    with rt.session() as s:
+        report = access.get_report(s, job_id=job_id)
+        artifacts = access.list_artifacts(s, job_id=job_id)
+    want = jobs.json_safe(estimator.estimate(small_sim.recording, estimator.EstimationOptions.from_dict(OPTIONS),
+                                             n_chunks=CHUNKS).to_json())
+    for section in ("sensors", "targets", "cells"):
+        assert_same_report(report[section], want[section])
+    # one state per iteration (0..2) and CHUNKS parts per fused iteration; blobs dropped at the end
+    n = len(estimator.track_chunks(estimator.prepare(small_sim.recording, OPTIONS), CHUNKS))
+    assert sorted((a.iteration, a.chunk) for a in artifacts) == sorted(
+        [(i, STATE_CHUNK) for i in range(3)] + [(i, k) for i in range(2) for k in range(n)])
+    assert all(a.data is None and a.worker == "test-worker" for a in artifacts)
+    # corrected table: the recording's rows and columns plus the corrected ones
+    path = rt.storage.local_path(job.result_keys["corrected"]["radar"], rt.cache_dir)
+    table = pacsv.read_csv(path)
+    assert table.num_rows == len(small_sim.recording.radar)
+    assert {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"} <= set(table.column_names)
+    assert table.column_names[:len(small_sim.recording.radar.columns())] == list(small_sim.recording.radar.columns())
+
+
+def test_steps_are_idempotent(rt, small_dir):
+    job_id = new_job(rt, small_dir)
+    token = get_job(rt, job_id).dispatches
+    nxt = jobs.advance(rt, job_id, token)
+    assert nxt.kind == "iterate" and nxt.iteration == 0
+    assert jobs.advance(rt, job_id, token) is None  # a duplicate start message changes nothing
+    for k in nxt.chunks:
+        assert jobs.run_chunk(rt, job_id, 0, k)
+        assert not jobs.run_chunk(rt, job_id, 0, k)
+    first = jobs.fuse_iteration(rt, job_id, 0)
+    assert first.kind == "iterate" and first.iteration == 1
+    assert jobs.fuse_iteration(rt, job_id, 0) is None  # iteration 0 is fused already
+    assert not jobs.run_chunk(rt, job_id, 0, 0)  # a late chunk of a fused iteration
+    for k in first.chunks:
+        jobs.run_chunk(rt, job_id, 1, k)
+    last = jobs.fuse_iteration(rt, job_id, 1)
+    assert last.kind == "finish" and last.iteration == 2
+    assert jobs.finish(rt, job_id, 2)
+    once = counts(rt, job_id)
+    assert once["job_reports"] == 1 and once["sensor_results"] > 0
+    assert not jobs.finish(rt, job_id, 2)  # a second finish writes nothing
+    assert counts(rt, job_id) == once
+    assert get_job(rt, job_id).status == "succeeded"
+
+
+def test_a_lost_job_resumes_with_what_is_stored(rt, small_dir):
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    jobs.run_chunk(rt, job_id, 0, nxt.chunks[0])  # then the worker "dies"
+    with rt.session() as s:
+        job = access.lock_job(s, job_id=job_id)
+        job.heartbeat_at = access.utcnow() - timedelta(minutes=10)
+    with rt.session() as s:
+        [(claimed, token)] = access.claim_stale_jobs(s, stale_after=timedelta(minutes=1))
+    assert claimed == job_id
+    assert jobs.advance(rt, job_id, token - 1) is None  # an older message does not resume it
+    jobs.clear_caches()  # a fresh worker process
+    resumed = jobs.advance(rt, job_id, token)
+    assert resumed.kind == "iterate" and resumed.iteration == 0 and resumed.chunks == nxt.chunks[1:]
+    assert jobs.advance(rt, job_id, token) is None  # the resume message is consumed
+    for k in resumed.chunks:
+        jobs.run_chunk(rt, job_id, 0, k)
+    step = jobs.fuse_iteration(rt, job_id, 0)
+    while step.kind != "finish":
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    assert jobs.finish(rt, job_id, step.iteration)
+    assert counts(rt, job_id)["job_reports"] == 1
+
+
+def test_cancel_stops_further_chunks(rt, small_dir):
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    assert jobs.run_chunk(rt, job_id, 0, nxt.chunks[0])
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        access.cancel_job(s, job_id=job_id, api_key_id=job.api_key_id)
+    assert not jobs.run_chunk(rt, job_id, 0, nxt.chunks[1])
+    assert jobs.fuse_iteration(rt, job_id, 0) is None
+    assert not jobs.finish(rt, job_id, 0)
+    job = get_job(rt, job_id)
+    assert job.status == "cancelled" and job.result_keys is None
+    assert counts(rt, job_id) == {"job_reports": 0, "sensor_results": 0, "target_results": 0, "cell_results": 0}
+    with rt.session() as s:
+        assert access.get_parts(s, job_id=job_id, iteration=0) == {}  # blobs dropped
+
+
+def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
+    job_id = new_job(rt, small_dir)
+    with rt.session() as s:
+        rec = access.get_recording(s, recording_id=get_job(rt, job_id).recording_id, api_key_id=None)
+    shutil.rmtree(rt.storage.root / rec.storage_prefix)
+    with pytest.raises(StorageError) as exc:
+        jobs.advance(rt, job_id, None)
+    assert error_code(exc.value) == "storage_error"
+    jobs.fail(rt, job_id, code=error_code(exc.value), message=str(exc.value))
+    job = get_job(rt, job_id)
+    assert job.status == "failed" and job.error["code"] == "storage_error" and "sensors.json" in job.error["message"]
+    assert jobs.advance(rt, job_id, job.dispatches) is None
+    assert job.job_status is JobStatus.failed

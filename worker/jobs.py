@@ -1,0 +1,397 @@
+"""The steps of an estimation job as plain functions; ``worker.tasks`` wraps each in a Celery task.
+
+A job runs the estimator's chunked form (``estimator/__init__.py``)::
+
+    advance  : queued -> running; problem = prepare(recording, options); state_0 = initial_state(problem)
+    run_chunk: part_(i,k) = track_pass(problem, state_i, track_chunks(problem, n)[k])     (k = 0..n-1, in parallel)
+    fuse     : state_(i+1) = fuse(problem, state_i, [part_(i,0) .. part_(i,n-1)])          (once all parts are in)
+    finish   : report = finish(problem, state_i); corrected = correct(recording, report)  -> results, succeeded
+
+Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
+worker on any host can run any step; every worker prepares the problem itself (``prepare`` is deterministic).
+Artifacts ``(job, iteration, chunk)`` are written insert-or-ignore, so a step run twice (a redelivered message,
+a recovery dispatch) computes the same bytes and changes nothing. State changes of the job row happen in short
+transactions holding its row lock and are guarded by the state machine and ``jobs.iteration``; the results of a
+job are written in the one transaction that moves it to ``succeeded``, so they exist exactly once.
+
+Each step returns what has to happen next (:class:`Next`); the caller (a task, or :func:`run_inline`) dispatches it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import pickle
+import tempfile
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from atcbias.db import access
+from atcbias.db.models import STATE_CHUNK, JobStatus
+from worker.runtime import Runtime
+
+log = logging.getLogger("atcbias.worker")
+
+TABLES = ("radar", "adsb", "wam")
+
+
+@dataclass(frozen=True)
+class Next:
+    """What to dispatch after a step: the missing track chunks of an iteration, its fuse, or the finish."""
+
+    kind: Literal["iterate", "fuse", "finish"]
+    job_id: str
+    iteration: int
+    chunks: tuple[int, ...] = ()
+
+
+# --------------------------------------------------------------------------------------------------
+# Per-process caches: the prepared problem of the last jobs and the last states (both derive from data in
+# storage and the database, so a cache miss only costs time).
+# --------------------------------------------------------------------------------------------------
+
+_LOCK = threading.Lock()
+_PROBLEMS: OrderedDict[str, tuple[Any, Any, int]] = OrderedDict()  # job -> (recording, problem, chunks)
+_STATES: OrderedDict[tuple[str, int], Any] = OrderedDict()
+
+
+def _remember(cache: OrderedDict, key: Any, value: Any, size: int) -> None:
+    with _LOCK:
+        cache[key] = value
+        cache.move_to_end(key)
+        while len(cache) > size:
+            cache.popitem(last=False)
+
+
+def clear_caches() -> None:
+    with _LOCK:
+        _PROBLEMS.clear()
+        _STATES.clear()
+
+
+def load_recording(rt: Runtime, *, recording_id: str):
+    """Read a stored recording through the contract parser (``recording.load_recording``)."""
+    import recording as recording_io
+
+    with rt.session() as s:
+        row = access.get_recording(s, recording_id=recording_id, api_key_id=None)
+        if row is None:
+            raise LookupError(f"recording {recording_id} is gone")
+        sensors_key, file_keys = row.sensors_key, list(row.file_keys)
+    sensors = rt.storage.local_path(sensors_key, rt.cache_dir / recording_id)
+    files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in file_keys]
+    return recording_io.load_recording(sensors, files)
+
+
+def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
+    """``(recording, problem, chunks)`` of a job: the recording loaded from storage and
+    ``estimator.prepare(recording, options)`` (cached per process)."""
+    with _LOCK:
+        hit = _PROBLEMS.get(job_id)
+    if hit is not None:
+        return hit
+    import estimator
+
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        if job is None:
+            raise LookupError(f"job {job_id} is gone")
+        recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
+    rec = load_recording(rt, recording_id=recording_id)
+    problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
+    value = (rec, problem, chunks)
+    _remember(_PROBLEMS, job_id, value, 2)
+    return value
+
+
+def state_for(rt: Runtime, job_id: str, iteration: int) -> Any:
+    """The estimator state after ``iteration`` fused iterations (artifact ``(job, iteration, -1)``)."""
+    with _LOCK:
+        hit = _STATES.get((job_id, iteration))
+    if hit is not None:
+        return hit
+    with rt.session() as s:
+        blob = access.get_artifact(s, job_id=job_id, iteration=iteration, chunk=STATE_CHUNK)
+    if blob is None:
+        raise LookupError(f"job {job_id}: the state of iteration {iteration} is not stored")
+    state = pickle.loads(blob)
+    _remember(_STATES, (job_id, iteration), state, 4)
+    return state
+
+
+def _active(rt: Runtime, job_id: str, iteration: int | None = None) -> Any | None:
+    """The job if it is queued/running (and, given ``iteration``, has fused exactly that many iterations)."""
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+    if job is None or job.job_status.terminal:
+        return None
+    if iteration is not None and job.iteration != iteration:
+        return None
+    return job
+
+
+@contextmanager
+def heartbeat(rt: Runtime, job_id: str) -> Iterator[dict[str, bool]]:
+    """Stamp the job's heartbeat every ``heartbeat_interval_s`` while the block runs (so that a long chunk is
+    not taken for a lost one). The yielded dict's ``active`` turns False once the job is no longer active
+    (cancelled): the caller then drops its result."""
+    status = {"active": True}
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.wait(rt.settings.heartbeat_interval_s):
+            try:
+                with rt.session() as s:
+                    status["active"] = access.touch_job(s, job_id=job_id, worker=rt.worker)
+            except Exception:  # the next beat tries again; a lost job is recovered by the sweep
+                log.warning("heartbeat of job %s failed", job_id, exc_info=True)
+
+    thread = threading.Thread(target=beat, name=f"heartbeat-{job_id}", daemon=True)
+    thread.start()
+    try:
+        yield status
+    finally:
+        stop.set()
+        thread.join()
+
+
+def _touch(rt: Runtime, job_id: str, *, stage: str | None = None, progress: float | None = None) -> bool:
+    with rt.session() as s:
+        return access.touch_job(s, job_id=job_id, worker=rt.worker, stage=stage, progress=progress)
+
+
+def _after_state(rt: Runtime, job_id: str, iteration: int, state: Any, problem: Any, chunks: int) -> Next:
+    """What follows a stored state: finish when the estimator is done, else the chunks still missing."""
+    if state.done:
+        return Next("finish", job_id, iteration)
+    import estimator
+
+    n = len(estimator.track_chunks(problem, chunks))
+    with rt.session() as s:
+        have = access.artifact_chunks(s, job_id=job_id, iteration=iteration)
+    missing = tuple(k for k in range(n) if k not in have)
+    return Next("iterate", job_id, iteration, missing) if missing else Next("fuse", job_id, iteration)
+
+
+# --------------------------------------------------------------------------------------------------
+# Steps
+# --------------------------------------------------------------------------------------------------
+
+
+def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
+    """Start a queued job, or resume a running one that the sweep found lost.
+
+    ``token`` is the job's ``dispatches`` count when the message was sent. A queued job starts on any message;
+    a running job is resumed only by the latest dispatch (``token == jobs.dispatches``), so that duplicate
+    messages do not run the same iteration twice. Either way the count is bumped (the message is consumed).
+    """
+    import estimator
+
+    with rt.session() as s:
+        job = access.lock_job(s, job_id=job_id)
+        if job is None or job.job_status.terminal:
+            return None
+        if job.job_status is JobStatus.queued:
+            access.transition_job(job, to=JobStatus.running, stage="preparing", worker=rt.worker)
+        elif token != job.dispatches:
+            return None
+        else:
+            job.heartbeat_at, job.worker = access.utcnow(), rt.worker
+            log.info("job %s: resuming at iteration %d (dispatch %d)", job_id, job.iteration, token)
+        job.dispatches += 1
+        iteration = job.iteration
+    with heartbeat(rt, job_id) as hb:
+        _rec, problem, chunks = problem_for(rt, job_id)
+        try:
+            state = state_for(rt, job_id, iteration)
+        except LookupError:
+            if iteration != 0:
+                raise
+            state = estimator.initial_state(problem)
+            if not hb["active"]:
+                return None
+            with rt.session() as s:
+                access.put_artifact(s, job_id=job_id, iteration=0, chunk=STATE_CHUNK, data=pickle.dumps(state),
+                                    worker=rt.worker)
+            _remember(_STATES, (job_id, 0), state, 4)
+    _touch(rt, job_id, stage=state.stage, progress=state.progress)
+    return _after_state(rt, job_id, iteration, state, problem, chunks)
+
+
+def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
+    """Track pass of one chunk of iteration ``iteration``; stores part ``(job, iteration, chunk)``.
+    Returns True if this call stored it (False: already there, job no longer active, iteration over)."""
+    if _active(rt, job_id, iteration) is None:
+        return False
+    with rt.session() as s:
+        if chunk in access.artifact_chunks(s, job_id=job_id, iteration=iteration):
+            return False
+    import estimator
+
+    with heartbeat(rt, job_id) as hb:
+        _rec, problem, chunks = problem_for(rt, job_id)
+        state = state_for(rt, job_id, iteration)
+        descriptors = estimator.track_chunks(problem, chunks)
+        t0 = time.perf_counter()
+        part = estimator.track_pass(problem, state, descriptors[chunk])
+        seconds = time.perf_counter() - t0
+        if not hb["active"]:
+            return False
+    with rt.session() as s:
+        wrote = access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=chunk, data=pickle.dumps(part),
+                                    worker=rt.worker, seconds=seconds)
+        access.touch_job(s, job_id=job_id, worker=rt.worker, stage=state.stage, progress=state.progress)
+    return wrote
+
+
+def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
+    """Fuse the parts of ``iteration`` into the next state and store it (once: guarded by ``jobs.iteration``
+    under the row lock). A part that is missing (its chunk task lost) is computed here."""
+    if _active(rt, job_id, iteration) is None:
+        return None
+    import estimator
+
+    with heartbeat(rt, job_id) as hb:
+        _rec, problem, chunks = problem_for(rt, job_id)
+        state = state_for(rt, job_id, iteration)
+        descriptors = estimator.track_chunks(problem, chunks)
+        with rt.session() as s:
+            blobs = access.get_parts(s, job_id=job_id, iteration=iteration)
+        parts = []
+        for k, descriptor in enumerate(descriptors):
+            if k in blobs:
+                parts.append(pickle.loads(blobs[k]))
+                continue
+            log.warning("job %s: part %d of iteration %d missing at fuse; computing it here", job_id, k, iteration)
+            t0 = time.perf_counter()
+            part = estimator.track_pass(problem, state, descriptor)
+            with rt.session() as s:
+                access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=pickle.dumps(part),
+                                    worker=rt.worker, seconds=time.perf_counter() - t0)
+            parts.append(part)
+        new_state = estimator.fuse(problem, state, parts)
+        blob = pickle.dumps(new_state)
+        if not hb["active"]:
+            return None
+    with rt.session() as s:
+        job = access.lock_job(s, job_id=job_id)
+        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
+            return None
+        access.put_artifact(s, job_id=job_id, iteration=iteration + 1, chunk=STATE_CHUNK, data=blob, worker=rt.worker)
+        job.iteration = iteration + 1
+        job.stage = new_state.stage
+        job.progress = max(job.progress, min(float(new_state.progress), 1.0))
+        job.heartbeat_at, job.worker = access.utcnow(), rt.worker
+    _remember(_STATES, (job_id, iteration + 1), new_state, 4)
+    return _after_state(rt, job_id, iteration + 1, new_state, problem, chunks)
+
+
+def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
+    """Final report and corrected tables of a job whose state ``iteration`` is done; writes the results and
+    moves the job to ``succeeded`` in one transaction under the row lock. Returns True if this call did."""
+    if _active(rt, job_id, iteration) is None:
+        return False
+    import estimator
+
+    with heartbeat(rt, job_id) as hb:
+        rec, problem, _chunks = problem_for(rt, job_id)
+        state = state_for(rt, job_id, iteration)
+        _touch(rt, job_id, stage="finishing")
+        report = estimator.finish(problem, state)
+        report_json = json_safe(report.to_json())
+        _touch(rt, job_id, stage="correcting")
+        corrected = estimator.correct(rec, report)
+        keys: dict[str, Any] = {"report": f"jobs/{job_id}/report.json", "corrected": {}}
+        with rt.storage.writer(keys["report"]) as fh:
+            fh.write(json.dumps(report_json, allow_nan=False).encode("utf-8"))
+        from recording import write_table
+
+        scratch = rt.settings.data_path / "tmp"
+        scratch.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+            for table in TABLES:
+                columns = corrected.get(table)
+                rows = getattr(rec, table)
+                if columns is None or rows is None or not len(rows):
+                    continue
+                key = f"jobs/{job_id}/corrected/{table}.csv"
+                path = write_table(rows, Path(tmp) / f"{table}.csv", fmt="csv", extra_columns=columns)
+                rt.storage.put_file(key, path, move=True)
+                keys["corrected"][table] = key
+        if not hb["active"]:
+            rt.storage.delete_prefix(f"jobs/{job_id}")
+            return False
+    with rt.session() as s:
+        job = access.lock_job(s, job_id=job_id)
+        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
+            done = job is not None and job.job_status is JobStatus.succeeded
+        else:
+            counts = access.store_results(s, job_id=job_id, report=report_json)
+            access.transition_job(job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys,
+                                  worker=rt.worker)
+            access.clear_artifact_data(s, job_id=job_id)
+            log.info("job %s succeeded: %s", job_id, counts)
+            return True
+    if not done:  # cancelled or failed meanwhile: its files go
+        rt.storage.delete_prefix(f"jobs/{job_id}")
+    return False
+
+
+def fail(rt: Runtime, job_id: str, *, code: str, message: str) -> None:
+    """Record why a job failed (``error = {code, message}``); a finished job is left as it is."""
+    with rt.session() as s:
+        access.fail_job(s, job_id=job_id, code=code, message=message)
+
+
+def run_inline(rt: Runtime, job_id: str) -> None:
+    """Run a job to the end in this process, step by step, exactly as the workers do (chunks one after the
+    other). Used by tests of the steps and by command-line use without a queue."""
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        token = job.dispatches if job is not None else None
+    nxt = advance(rt, job_id, token)
+    while nxt is not None:
+        if nxt.kind == "iterate":
+            for k in nxt.chunks:
+                run_chunk(rt, job_id, nxt.iteration, k)
+            nxt = fuse_iteration(rt, job_id, nxt.iteration)
+        elif nxt.kind == "fuse":
+            nxt = fuse_iteration(rt, job_id, nxt.iteration)
+        else:
+            finish(rt, job_id, nxt.iteration)
+            nxt = None
+
+
+# --------------------------------------------------------------------------------------------------
+# Helpers
+# --------------------------------------------------------------------------------------------------
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with numpy scalars/arrays turned into Python numbers/lists and non-finite floats into None
+    (JSON has no NaN; PostgreSQL rejects it)."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, np.str_):
+        return str(value)
+    return value

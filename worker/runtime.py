@@ -1,0 +1,54 @@
+"""What the job functions need from the outside world: settings, database sessions, storage, a name."""
+
+from __future__ import annotations
+
+import os
+import socket
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sqlalchemy.orm import Session
+
+from atcbias.db.engine import session_factory
+from atcbias.settings import Settings, get_settings
+from atcbias.storage import LocalStorage, S3Storage, open_storage
+
+
+@dataclass
+class Runtime:
+    settings: Settings
+    storage: LocalStorage | S3Storage
+    worker: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
+
+    @contextmanager
+    def session(self) -> Iterator[Session]:
+        """One short transaction (committed at the end of the block)."""
+        session = session_factory(self.settings.effective_database_url)()
+        try:
+            yield session
+            session.commit()
+        except BaseException:
+            session.rollback()
+            raise
+        finally:
+            session.close()
+
+    @property
+    def cache_dir(self) -> Path:
+        """Local copies of stored objects (S3 storage only)."""
+        return self.settings.data_path / "cache"
+
+
+_RUNTIMES: dict[int, Runtime] = {}
+
+
+def get_runtime() -> Runtime:
+    """The runtime of this process (built from the environment's settings on first use)."""
+    rt = _RUNTIMES.get(os.getpid())
+    if rt is None:
+        settings = get_settings()
+        settings.ensure_dirs()
+        rt = _RUNTIMES[os.getpid()] = Runtime(settings=settings, storage=open_storage(settings))
+    return rt

@@ -1,0 +1,121 @@
+"""Celery tasks: thin wrappers around :mod:`worker.jobs`.
+
+Per iteration a chord: a group of ``atcbias.track_pass`` tasks (one per track chunk, spread over all workers)
+whose callback ``atcbias.fuse`` stores the next state and dispatches the next iteration or ``atcbias.finish``.
+
+Failures: transient ones (database, broker, storage connection) are retried with exponential backoff
+(``ATCBIAS_TASK_MAX_RETRIES``, ``ATCBIAS_TASK_RETRY_BACKOFF_S``); anything else, or a transient failure after
+the last retry, fails the job with ``error = {code, message}``. Every step is idempotent, so a message
+delivered twice (late acknowledgement, redelivery after a lost worker) changes nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any
+
+import kombu.exceptions
+import sqlalchemy.exc
+from celery import chord
+
+from atcbias.settings import TASK_ADVANCE_JOB
+from atcbias.storage import StorageError
+from worker import jobs
+from worker.app import app
+from worker.runtime import get_runtime
+
+log = logging.getLogger("atcbias.worker")
+
+CHORD_UNLOCK_MAX_RETRIES = 6 * 3600
+"""Result backends without native chords poll the chord once a second: give up after about six hours."""
+
+
+def _transient_errors() -> tuple[type[BaseException], ...]:
+    errors: list[type[BaseException]] = [sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError,
+                                         kombu.exceptions.OperationalError, ConnectionError, TimeoutError]
+    try:
+        import botocore.exceptions
+
+        errors += [botocore.exceptions.ConnectionError, botocore.exceptions.HTTPClientError]
+    except ImportError:  # pragma: no cover - boto3 is a dependency
+        pass
+    return tuple(errors)
+
+
+TRANSIENT = _transient_errors()
+
+
+def error_code(exc: BaseException) -> str:
+    """The job error code for a permanent failure."""
+    try:
+        from recording import RecordingError
+
+        if isinstance(exc, RecordingError):
+            return "invalid_recording"
+    except ImportError:  # pragma: no cover - recording is part of the product
+        pass
+    if isinstance(exc, StorageError):
+        return "storage_error"
+    if isinstance(exc, (ValueError, ArithmeticError)):
+        return "estimation_failed"
+    return "internal_error"
+
+
+def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
+    """Run one step; retry transient failures with backoff, record permanent ones in the job."""
+    rt = get_runtime()
+    try:
+        return step()
+    except TRANSIENT as exc:
+        retries = task.request.retries
+        if retries < rt.settings.task_max_retries:
+            countdown = min(rt.settings.task_retry_backoff_s * 2 ** retries, 300.0)
+            log.warning("job %s: %s failed transiently (%r); retry %d in %.1f s", job_id, task.name, exc,
+                        retries + 1, countdown)
+            raise task.retry(exc=exc, countdown=countdown, max_retries=rt.settings.task_max_retries) from exc
+        log.exception("job %s: %s failed after %d retries", job_id, task.name, retries)
+        jobs.fail(rt, job_id, code="worker_error", message=f"{task.name} failed after {retries} retries: {exc!r}")
+    except LookupError as exc:
+        log.warning("job %s: %s skipped: %s", job_id, task.name, exc)  # job or recording deleted meanwhile
+    except Exception as exc:
+        log.exception("job %s: %s failed", job_id, task.name)
+        jobs.fail(rt, job_id, code=error_code(exc), message=f"{type(exc).__name__}: {exc}")
+    return None
+
+
+def dispatch(nxt: jobs.Next | None) -> None:
+    """Send the tasks of the next step."""
+    if nxt is None:
+        return
+    if nxt.kind == "iterate":
+        header = [track_pass.si(nxt.job_id, nxt.iteration, k) for k in nxt.chunks]
+        chord(header, fuse.si(nxt.job_id, nxt.iteration)).apply_async(max_retries=CHORD_UNLOCK_MAX_RETRIES)
+    elif nxt.kind == "fuse":
+        fuse.delay(nxt.job_id, nxt.iteration)
+    else:
+        finish.delay(nxt.job_id, nxt.iteration)
+
+
+@app.task(name=TASK_ADVANCE_JOB, bind=True, ignore_result=True)
+def advance_job(self, job_id: str, token: int | None = None) -> None:
+    """Start a queued job / resume a lost one (sent by the API and by the sweep)."""
+    dispatch(_run(self, job_id, lambda: jobs.advance(get_runtime(), job_id, token)))
+
+
+@app.task(name="atcbias.track_pass", bind=True)
+def track_pass(self, job_id: str, iteration: int, chunk: int) -> bool:
+    """One track chunk of one iteration."""
+    return bool(_run(self, job_id, lambda: jobs.run_chunk(get_runtime(), job_id, iteration, chunk)))
+
+
+@app.task(name="atcbias.fuse", bind=True, ignore_result=True)
+def fuse(self, job_id: str, iteration: int) -> None:
+    """Fuse an iteration's parts, then dispatch the next iteration or the finish."""
+    dispatch(_run(self, job_id, lambda: jobs.fuse_iteration(get_runtime(), job_id, iteration)))
+
+
+@app.task(name="atcbias.finish", bind=True, ignore_result=True)
+def finish(self, job_id: str, iteration: int) -> bool:
+    """Report, corrected tables, results; the job succeeds."""
+    return bool(_run(self, job_id, lambda: jobs.finish(get_runtime(), job_id, iteration)))
