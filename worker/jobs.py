@@ -8,7 +8,8 @@ A job runs the estimator's chunked form (``estimator/__init__.py``)::
     finish   : report = finish(problem, state_i); corrected = correct(recording, report)  -> results, succeeded
 
 Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
-worker on any host can run any step; every worker prepares the problem itself (``prepare`` is deterministic).
+worker on any host can run any step. The worker that starts a job prepares the problem once and stores it;
+the others read it from storage.
 Artifacts ``(job, iteration, chunk)`` are written insert-or-ignore, so a step run twice (a redelivered message,
 a recovery dispatch) computes the same bytes and changes nothing. State changes of the job row happen in short
 transactions holding its row lock and are guarded by the state machine and ``jobs.iteration``; the results of a
@@ -92,9 +93,17 @@ def load_recording(rt: Runtime, *, recording_id: str):
     return recording_io.load_recording(sensors, files)
 
 
+def problem_key(job_id: str) -> str:
+    """Storage key of a job's prepared problem (shared by its workers, removed when the job ends)."""
+    return f"jobs/{job_id}/work/problem.pickle"
+
+
 def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
-    """``(recording, problem, chunks)`` of a job: the recording loaded from storage and
-    ``estimator.prepare(recording, options)`` (cached per process)."""
+    """``(recording, problem, chunks)`` of a job (cached per process).
+
+    The first worker loads the recording and runs ``estimator.prepare(recording, options)`` (projection,
+    heights, segmentation: the serial part of a job) and stores the pickled problem; every other worker
+    reads it from storage instead of preparing again, so extra workers only add track-pass capacity."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is not None:
@@ -106,8 +115,15 @@ def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
         if job is None:
             raise LookupError(f"job {job_id} is gone")
         recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
-    rec = load_recording(rt, recording_id=recording_id)
-    problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
+    key = problem_key(job_id)
+    if rt.storage.exists(key):  # prepared once by the worker that started the job
+        problem = pickle.loads(b"".join(rt.storage.read_chunks(key)))
+        rec = problem.recording
+    else:
+        rec = load_recording(rt, recording_id=recording_id)
+        problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
+        with rt.storage.writer(key) as fh:  # atomic: readers see the whole file or none
+            pickle.dump(problem, fh, protocol=pickle.HIGHEST_PROTOCOL)
     value = (rec, problem, chunks)
     _remember(_PROBLEMS, job_id, value, 2)
     return value
@@ -330,6 +346,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         if not hb["active"]:
             rt.storage.delete_prefix(f"jobs/{job_id}")
             return False
+    finished_here = False
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
         if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
@@ -340,7 +357,10 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                                   worker=rt.worker)
             access.clear_artifact_data(s, job_id=job_id)
             log.info("job %s succeeded: %s", job_id, counts)
-            return True
+            finished_here = done = True
+    if finished_here:
+        rt.storage.delete_prefix(f"jobs/{job_id}/work")  # the shared problem is no longer needed
+        return True
     if not done:  # cancelled or failed meanwhile: its files go
         rt.storage.delete_prefix(f"jobs/{job_id}")
     return False

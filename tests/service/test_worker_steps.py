@@ -183,3 +183,27 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     assert job.status == "failed" and job.error["code"] == "storage_error" and "sensors.json" in job.error["message"]
     assert jobs.advance(rt, job_id, job.dispatches) is None
     assert job.job_status is JobStatus.failed
+
+
+def test_the_problem_is_prepared_once_and_shared(rt, small_dir, monkeypatch):
+    """The worker that starts a job prepares it; another worker process reads the stored problem instead of
+    preparing again (prepare is the serial part of a job), and the shared copy goes when the job ends."""
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    assert rt.storage.exists(jobs.problem_key(job_id))
+    jobs.clear_caches()  # another worker process
+
+    def no_prepare(*args, **kwargs):
+        raise AssertionError("a second worker must not prepare the problem again")
+
+    monkeypatch.setattr(estimator, "prepare", no_prepare)
+    for k in nxt.chunks:
+        assert jobs.run_chunk(rt, job_id, 0, k)
+    step = jobs.fuse_iteration(rt, job_id, 0)
+    while step.kind != "finish":
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    assert jobs.finish(rt, job_id, step.iteration)
+    assert not rt.storage.exists(jobs.problem_key(job_id))
+    assert get_job(rt, job_id).job_status is JobStatus.succeeded
