@@ -87,6 +87,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--chunks", type=int, default=8)
     parser.add_argument("--production", action="store_true", help="PostgreSQL + Redis instead of the embedded default")
+    parser.add_argument("--aircraft", type=int, default=61,
+                        help="fleet size of the paper scenario (61 is the paper's; larger jobs show what workers add)")
     args = parser.parse_args(argv)
 
     import simulator
@@ -94,7 +96,12 @@ def main(argv: list[str] | None = None) -> None:
 
     with tempfile.TemporaryDirectory(prefix="atcbias-bench-") as tmp_name:
         tmp = Path(tmp_name)
-        sim = simulator.simulate("paper", 1)
+        import dataclasses
+
+        scenario = simulator.preset("paper")
+        if args.aircraft != scenario.fleet.n_aircraft:
+            scenario = dataclasses.replace(scenario, fleet=dataclasses.replace(scenario.fleet, n_aircraft=args.aircraft))
+        sim = simulator.simulate(scenario, 1)
         rec_dir = tmp / "paper"
         write_simulation(sim, rec_dir, "csv")
         print(f"paper scenario: {sim.summary()}")
