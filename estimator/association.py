@@ -22,8 +22,14 @@ Stamps are corrected first, ``time - time_offsets[(sensor, channel)]`` (and rang
    covers a manoeuvre of acceleration ``a_max`` at 2 sigma), accepted when ``nu^T S^-1 nu <= chi2_2(1 -
    p_track)``, Mode C within ``height_gate_m + vertical_rate_mps * dt`` of the track's extrapolated height,
    and at most one row per antenna scan (``dt >= rotation_period / 2``). Competing tracks are ranked by
-   ``nu^T S^-1 nu + ln det S`` (the negative log-likelihood). An address seen in two places at once thus
-   gives two strands (one per place), never one. Each strand is then smoothed by a Rauch-Tung-Striebel
+   ``nu^T S^-1 nu + ln det S`` (twice the negative log-likelihood, up to a constant). An address seen
+   in two places at once thus gives two strands (one per place), never one. A row that fits two
+   confirmed same-identity tracks with costs closer than ``track_ambiguity_margin`` is an *encounter*
+   (two same-code aircraft too close to tell apart, e.g. crossing at one height): both tracks end
+   there, and in every sensor the same-code strands passing within 3 km of it lose their rows within
+   one scan of it (reported ``ambiguous``) and are cut there (:func:`_cut_at_encounters`), so that no
+   strand carries, or bridges, two aircraft. A swap that no tracker noticed is cut afterwards from the
+   other sensors' evidence (:func:`_split_swaps`). Each strand is then smoothed by a Rauch-Tung-Striebel
    smoother on a nearly-constant-acceleration model (:func:`_smooth_strands`), which gives the
    trajectory ``x(t)`` and its covariance ``P(t)`` used by every later gate (cubic Hermite interpolation
    between smoothed states, constant-velocity extrapolation up to ``max_extrapolation_s``).
@@ -60,8 +66,9 @@ Stamps are corrected first, ``time - time_offsets[(sensor, channel)]`` (and rang
       Codes shared by many aircraft (7000, 2000, reuse) are separated by position, velocity and Mode C.
    d. continuity: an aircraft that ends and one that starts within ``continuity_gap_s`` (a squawk change,
       a coverage gap) are joined when each one's end/start state, extrapolated to the other, is inside a
-      ``chi2_2`` gate with the bias tolerances and a manoeuvre term, heights agree, and the pairing is
-      mutual and unique.
+      ``chi2_2`` gate with the bias tolerances and a manoeuvre term, the cubic path joining them needs a
+      plausible acceleration, heights agree, and the pairing is mutual and unique; two aircraft that met
+      at an encounter are re-paired only when one pairing is clearly more likely (:func:`_continuity`).
 
    Aircraft with fewer than ``min_aircraft_rows`` rows or shorter than ``min_aircraft_duration_s`` are
    dissolved (``too_short``).
@@ -94,7 +101,7 @@ from numba import njit
 from scipy.stats import chi2
 
 from estimator import geodesy
-from estimator.types import AdsbReports, RadarPlots, Recording, WamReports
+from estimator.types import Recording
 
 __all__ = ["AssociationOptions", "AssociationResult", "AssociationReport", "ChannelAssociation", "REASONS",
            "associate"]
@@ -104,8 +111,9 @@ REASONS: tuple[str, ...] = ("associated", "labelled", "no_gate", "ambiguous", "c
 """Status of a row after :func:`associate` (``AssociationResult.status`` holds indices into this tuple).
 
 ``associated``: given a label here; ``labelled``: labelled in the input (kept); the others are left out:
-``no_gate`` (in no aircraft's gate), ``ambiguous`` (in several without a clear winner, or conflicting
-with another row of the same sensor and scan), ``clutter_or_primary_only`` (a primary plot near no
+``no_gate`` (in no aircraft's gate), ``ambiguous`` (in several without a clear winner, conflicting
+with another row of the same sensor and scan, or inside an encounter of two same-code aircraft),
+``clutter_or_primary_only`` (a primary plot near no
 secondary-built trajectory), ``too_short`` (a local track too short to form an aircraft and in no gate),
 ``no_position`` (missing or impossible range/azimuth/position)."""
 
@@ -161,6 +169,11 @@ class AssociationOptions:
     """Vertical-rate allowance added to the height gate per second of extrapolation (local tracks)."""
     max_acceleration_mps2: float = 15.0
     """Manoeuvre acceleration covered at 2 sigma by the extrapolation gates."""
+    typical_acceleration_mps2: float = 2.0
+    """Acceleration sigma used to choose between the two pairings of two same-code aircraft that met."""
+    track_ambiguity_margin: float = 4.0
+    """Cost (-2 log-likelihood) by which a row's best local track must beat a second confirmed one; closer
+    is an ambiguous encounter of two same-code aircraft and both tracks end (no track carries two)."""
     gate_probability: float = 1e-3
     """Probability that a correct row falls outside the plot/link gate (chi-square, 2 dof)."""
     track_gate_probability: float = 1e-4
@@ -203,9 +216,10 @@ class AssociationOptions:
     def __post_init__(self) -> None:
         positive = ("max_speed_mps", "noise_scale", "range_bias_m", "azimuth_bias_deg", "time_bias_s",
                     "adsb_time_bias_s", "wam_time_bias_s", "wam_bias_m", "bias_bound_sigmas", "adsb_sigma_m",
-                    "wam_sigma_m", "height_gate_m", "max_acceleration_mps2", "continuity_gap_s",
-                    "max_extrapolation_s", "nominal_height_m", "max_height_m", "track_process_noise",
-                    "smoother_process_noise", "interpolation_process_noise", "grid_cell_m", "grid_bucket_s", "min_aircraft_duration_s")
+                    "wam_sigma_m", "height_gate_m", "max_acceleration_mps2", "typical_acceleration_mps2",
+                    "continuity_gap_s", "max_extrapolation_s", "nominal_height_m", "max_height_m",
+                    "track_process_noise", "smoother_process_noise", "interpolation_process_noise", "grid_cell_m",
+                    "grid_bucket_s", "min_aircraft_duration_s")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -223,7 +237,7 @@ class AssociationOptions:
                              "max(3, link_min_points)")
         if self.min_aircraft_rows < 2:
             raise ValueError("association option min_aircraft_rows must be >= 2")
-        if self.ambiguity_margin < 0 or self.plot_ambiguity_margin < 0:
+        if self.ambiguity_margin < 0 or self.plot_ambiguity_margin < 0 or self.track_ambiguity_margin < 0:
             raise ValueError("association ambiguity margins must be >= 0")
         if self.max_height_m <= self.nominal_height_m:
             raise ValueError("association option max_height_m must exceed nominal_height_m")
@@ -390,7 +404,7 @@ def _factorize(arr: np.ndarray) -> tuple[list[str], np.ndarray]:
     with np.errstate(over="ignore"):
         for k in range(cp.shape[1]):
             h = h * np.uint64(1_000_003) + cp[:, k] + np.uint64(1)
-    uh, first, inv = np.unique(h, return_index=True, return_inverse=True)
+    _, first, inv = np.unique(h, return_index=True, return_inverse=True)
     reps = np.asarray(arr)[first]
     if not np.all(np.asarray(arr) == reps[inv]):
         # practically impossible; fall back to an exact string factorisation
@@ -430,8 +444,6 @@ class _Rows:
 
     channels: list[_Channel]
     table_offset: dict[str, int]
-    tab: np.ndarray
-    trow: np.ndarray
     ch: np.ndarray
     kind: np.ndarray
     t: np.ndarray
@@ -439,8 +451,7 @@ class _Rows:
     y: np.ndarray
     h: np.ndarray
     cov: np.ndarray
-    gr: np.ndarray                 # ground distance from the radar site on the plane (0 for ADS-B/WAM)
-    ux: np.ndarray                 # radial unit vector from the site
+    ux: np.ndarray                 # radial unit vector from the radar site on the plane (0 for ADS-B/WAM)
     uy: np.ndarray
     rng: np.ndarray                # slant range (radar), nan otherwise
     hnom: np.ndarray               # height used to place a row without height, nan otherwise
@@ -479,10 +490,8 @@ def _collect(recording: Recording, options: AssociationOptions, time_offsets: di
     k_sig = 1.0 / options.bias_bound_sigmas
     channels: list[_Channel] = []
     ch_index: dict[tuple[str, str, str], int] = {}
-    site_xy = {}
     for r in setup.radars:
         sxy = plane.to_plane(r.lat_deg, r.lon_deg)[0]
-        site_xy[r.id] = sxy
         for c in r.channels:
             ch_index[("radar", r.id, c)] = len(channels)
             channels.append(_Channel("radar", r.id, c, _RADAR_KIND[c], site_x=float(sxy[0]), site_y=float(sxy[1]),
@@ -548,7 +557,6 @@ def _collect(recording: Recording, options: AssociationOptions, time_offsets: di
         y = np.full(n, np.nan)
         h = geodesy.flight_level_to_height_m(tbl.flight_level)
         cov = np.zeros((n, 3))
-        gr = np.zeros(n)
         ux = np.zeros(n)
         uy = np.zeros(n)
         rng = np.full(n, np.nan)
@@ -582,7 +590,7 @@ def _collect(recording: Recording, options: AssociationOptions, time_offsets: di
                 x[sel], y[sel] = xy[:, 0], xy[:, 1]
                 dx, dy = xy[:, 0] - c.site_x, xy[:, 1] - c.site_y
                 g = np.maximum(np.hypot(dx, dy), 1.0)
-                gr[sel], ux[sel], uy[sel] = g, dx / g, dy / g
+                ux[sel], uy[sel] = dx / g, dy / g
                 rng[sel] = r_m
                 noise = site.channel_noise(c.channel)
                 s_r = options.noise_scale * noise.range_m * np.minimum(r_m / g, 5.0)
@@ -609,8 +617,7 @@ def _collect(recording: Recording, options: AssociationOptions, time_offsets: di
         track = np.asarray(tbl.track)
         labelled = track != ""
         label_parts.append(track[labelled])
-        parts[tname] = dict(tab=np.full(n, TABLES.index(tname), dtype=np.int8), trow=np.arange(n, dtype=np.int64),
-                            ch=chan, kind=kind, t=t, x=x, y=y, h=h, cov=cov, gr=gr, ux=ux, uy=uy, rng=rng,
+        parts[tname] = dict(ch=chan, kind=kind, t=t, x=x, y=y, h=h, cov=cov, ux=ux, uy=uy, rng=rng,
                             hnom=hnom, addr=addr, code=code, ok=ok, needs_h=needs_h, labelled=labelled)
 
     if label_parts:
@@ -626,8 +633,8 @@ def _collect(recording: Recording, options: AssociationOptions, time_offsets: di
         pos += m
         p["lab"] = lab
         del p["labelled"]
-    names = ["tab", "trow", "ch", "kind", "t", "x", "y", "h", "cov", "gr", "ux", "uy", "rng", "hnom", "addr", "code",
-             "lab", "ok", "needs_h"]
+    names = ["ch", "kind", "t", "x", "y", "h", "cov", "ux", "uy", "rng", "hnom", "addr", "code", "lab", "ok",
+             "needs_h"]
     if parts:
         cat = {k: np.concatenate([p[k] for p in parts.values()]) for k in names}
     else:
@@ -774,12 +781,17 @@ def _inv_spd(A, d, out, L, M):
 
 
 @njit(cache=True)
-def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, gate, q, sv0, amax, hgate, vrate, out):
+def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, recent, gate, q, sv0, amax, hgate, vrate, amb,
+                  out):
     """Nearest-neighbour constant-velocity tracking of each identity group (module docstring, step 1).
 
     ``order``: row indices sorted by (group, time); group g is ``order[gstart[g]:gstart[g+1]]``.
     Per row: ``revisit`` (shortest interval of two rows of one track), ``max_gap`` (a track silent longer
-    ends). Writes the local track id of every row to ``out`` and returns the number of ids.
+    ends). A row that fits two confirmed tracks (two rows or more, both updated within ``recent``) whose
+    costs differ by less than ``amb`` is an ambiguous encounter of two same-identity aircraft: both tracks
+    end there and the row starts a new one, so that no track carries two aircraft (a stale track next to
+    a fresh one is a lost track of the same aircraft, not an encounter). Writes the local track id of every
+    row to ``out``; returns the number of ids and the rows at which ambiguous encounters were found.
     """
     cap = 16
     X = np.zeros((cap, 4))
@@ -797,6 +809,8 @@ def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, gate, q, sv0
     Pp = np.zeros((4, 4))
     K0 = np.zeros(4)
     K1 = np.zeros(4)
+    enc = np.empty(16, dtype=np.int64)
+    ne = 0
     nxt = 0
     for g in range(gstart.shape[0] - 1):
         na = 0
@@ -808,6 +822,8 @@ def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, gate, q, sv0
             r11 = cov[i, 2]
             best = -1
             bcost = np.inf
+            second = -1
+            scost = np.inf
             k = 0
             while k < na:
                 dt = ti - tl[k]
@@ -846,9 +862,33 @@ def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, gate, q, sv0
                     if d2 <= gate:
                         cost = d2 + math.log(det)
                         if cost < bcost:
+                            if best >= 0 and nu[best] >= 2 and ti - tl[best] <= recent[i]:
+                                second = best
+                                scost = bcost
                             bcost = cost
                             best = k
+                        elif nu[k] >= 2 and dt <= recent[i] and cost < scost:
+                            second = k
+                            scost = cost
                 k += 1
+            if best >= 0 and second >= 0 and nu[best] >= 2 and ti - tl[best] <= recent[i] and scost - bcost < amb:
+                # ambiguous encounter: end both tracks (the higher index first), start afresh
+                if ne == enc.shape[0]:
+                    enc = np.concatenate((enc, np.empty(ne, dtype=np.int64)))
+                enc[ne] = i
+                ne += 1
+                for kk in (max(best, second), min(best, second)):
+                    na -= 1
+                    if kk != na:
+                        X[kk] = X[na]
+                        P[kk] = P[na]
+                        tl[kk] = tl[na]
+                        hl[kk] = hl[na]
+                        ht[kk] = ht[na]
+                        hd[kk] = hd[na]
+                        nu[kk] = nu[na]
+                        sid[kk] = sid[na]
+                best = -1
             if best >= 0:
                 k = best
                 dt = ti - tl[k]
@@ -902,7 +942,7 @@ def _track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, gate, q, sv0
                 out[i] = nxt
                 nxt += 1
                 na += 1
-    return nxt
+    return nxt, enc[:ne]
 
 
 @njit(cache=True)
@@ -1152,12 +1192,51 @@ def _bias_at(kind, sx, sy, sig_r, sig_a, sig_p, px, py, out):
 
 
 @njit(cache=True)
+def _row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
+              ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb):
+    """Row ``j`` of strand ``a`` against the trajectory of strand ``b``: -1 not covered, else
+    ``d^2 = d^T S^-1 d`` with ``S = R_j + P_b(t_j) + B_a + B_b + (s_ta^2 + s_tb^2) v v^T``, or ``+inf`` when
+    both heights are known and differ by more than ``hgate``."""
+    if not _eval_traj(b, st[j], sptr, st, ox, oy, ovx, ovy, op, ov, rh, ext, qi, amax, res):
+        return -1.0
+    ca = s_ch[a]
+    cb = s_ch[b]
+    st2 = ch_st[ca] * ch_st[ca] + ch_st[cb] * ch_st[cb]
+    _bias_at(ch_kind[ca], ch_sx[ca], ch_sy[ca], ch_sr[ca], ch_sa[ca], ch_sp[ca], rx[j], ry[j], ba)
+    _bias_at(ch_kind[cb], ch_sx[cb], ch_sy[cb], ch_sr[cb], ch_sa[cb], ch_sp[cb], res[0], res[1], bb)
+    vx = res[2]
+    vy = res[3]
+    s00 = rcov[j, 0] + res[4] + ba[0] + bb[0] + st2 * vx * vx
+    s01 = rcov[j, 1] + res[5] + ba[1] + bb[1] + st2 * vx * vy
+    s11 = rcov[j, 2] + res[6] + ba[2] + bb[2] + st2 * vy * vy
+    det = s00 * s11 - s01 * s01
+    if det <= 0.0:
+        return -1.0
+    if not np.isnan(rh[j]) and not np.isnan(res[7]) and abs(rh[j] - res[7]) > hgate:
+        return np.inf
+    dx = rx[j] - res[0]
+    dy = ry[j] - res[1]
+    return (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det
+
+
+@njit(cache=True)
+def _overlap_rows(a, b, sptr, st, ext):
+    """Rows ``[i0, i1)`` of strand ``a`` within the span of strand ``b`` widened by ``ext``."""
+    lo = sptr[a]
+    hi = sptr[a + 1]
+    i0 = _search(st, st[sptr[b]] - ext, lo, hi)
+    i1 = _search(st, st[sptr[b + 1] - 1] + ext + 1e-9, lo, hi)
+    return i0, i1
+
+
+@njit(cache=True)
 def _pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
                 ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, max_points, out_n, out_in, out_score):
     """Rows of strand ``pa[p]`` against the trajectory of strand ``pb[p]`` (module docstring, step 2).
 
-    For each pair: ``out_n`` rows compared, ``out_in`` inside the gate ``d^T S^-1 d <= g2`` with heights
-    within ``hgate``, ``out_score`` = sum of ``min(d^2, g2)`` (``g2`` for a row outside).
+    For each pair: ``out_n`` rows compared (at most ``max_points``, evenly spread over the overlap),
+    ``out_in`` inside the gate (:func:`_row_test` ``<= g2``), ``out_score`` = sum of ``min(d^2, g2)``
+    (``g2`` for a row outside).
     """
     res = np.zeros(8)
     ba = np.zeros(3)
@@ -1165,46 +1244,24 @@ def _pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy,
     for p in range(pa.shape[0]):
         a = pa[p]
         b = pb[p]
-        lo = sptr[a]
-        hi = sptr[a + 1]
-        tb0 = st[sptr[b]] - ext
-        tb1 = st[sptr[b + 1] - 1] + ext
-        i0 = _search(st, tb0, lo, hi)
-        i1 = _search(st, tb1 + 1e-9, lo, hi)
-        m = i1 - i0
         out_n[p] = 0
         out_in[p] = 0
         out_score[p] = 0.0
+        i0, i1 = _overlap_rows(a, b, sptr, st, ext)
+        m = i1 - i0
         if m <= 0:
             continue
         stride = (m + max_points - 1) // max_points
-        ca = s_ch[a]
-        cb = s_ch[b]
-        st2 = ch_st[ca] * ch_st[ca] + ch_st[cb] * ch_st[cb]
         n = 0
         nin = 0
         sc = 0.0
         for j in range(i0, i1, stride):
-            if not _eval_traj(b, st[j], sptr, st, ox, oy, ovx, ovy, op, ov, rh, ext, qi, amax, res):
+            d2 = _row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp,
+                           ch_st, ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb)
+            if d2 < 0.0:
                 continue
-            _bias_at(ch_kind[ca], ch_sx[ca], ch_sy[ca], ch_sr[ca], ch_sa[ca], ch_sp[ca], rx[j], ry[j], ba)
-            _bias_at(ch_kind[cb], ch_sx[cb], ch_sy[cb], ch_sr[cb], ch_sa[cb], ch_sp[cb], res[0], res[1], bb)
-            vx = res[2]
-            vy = res[3]
-            s00 = rcov[j, 0] + res[4] + ba[0] + bb[0] + st2 * vx * vx
-            s01 = rcov[j, 1] + res[5] + ba[1] + bb[1] + st2 * vx * vy
-            s11 = rcov[j, 2] + res[6] + ba[2] + bb[2] + st2 * vy * vy
-            det = s00 * s11 - s01 * s01
-            if det <= 0.0:
-                continue
-            dx = rx[j] - res[0]
-            dy = ry[j] - res[1]
-            d2 = (s11 * dx * dx - 2.0 * s01 * dx * dy + s00 * dy * dy) / det
             n += 1
-            inside = d2 <= g2
-            if inside and not np.isnan(rh[j]) and not np.isnan(res[7]) and abs(rh[j] - res[7]) > hgate:
-                inside = False
-            if inside:
+            if d2 <= g2:
                 nin += 1
                 sc += d2
             else:
@@ -1212,6 +1269,33 @@ def _pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy,
         out_n[p] = n
         out_in[p] = nin
         out_score[p] = sc
+
+
+@njit(cache=True)
+def _pair_profiles(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
+                   ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate):
+    """Every overlapping row of strand ``pa[p]`` against strand ``pb[p]``: ``(ptr (P+1,), row (N,), flag (N,))``
+    with flag 1 inside the gate, 0 outside, -1 not covered; pair p's rows are ``ptr[p]:ptr[p+1]``."""
+    P = pa.shape[0]
+    ptr = np.zeros(P + 1, dtype=np.int64)
+    for p in range(P):
+        i0, i1 = _overlap_rows(pa[p], pb[p], sptr, st, ext)
+        ptr[p + 1] = ptr[p] + max(i1 - i0, 0)
+    row = np.empty(ptr[P], dtype=np.int64)
+    flag = np.empty(ptr[P], dtype=np.int8)
+    res = np.zeros(8)
+    ba = np.zeros(3)
+    bb = np.zeros(3)
+    for p in range(P):
+        i0, i1 = _overlap_rows(pa[p], pb[p], sptr, st, ext)
+        k = ptr[p]
+        for j in range(i0, i1):
+            d2 = _row_test(j, pa[p], pb[p], sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa,
+                           ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb)
+            row[k] = j
+            flag[k] = -1 if d2 < 0.0 else (1 if d2 <= g2 else 0)
+            k += 1
+    return ptr, row, flag
 
 
 @njit(cache=True)
@@ -1315,7 +1399,8 @@ def _gate_rows(q_t, q_x, q_y, q_h, q_cov, q_ux, q_uy, q_rng, q_hnom, q_ch, q_add
     trajectory is the cluster's first strand (by source priority) covering the row's time. A row
     without height is moved along its radial direction by the ground-arc change to the candidate's
     height, with the height's uncertainty (``hgate / 2``) added radially. Outputs per row: gates
-    passed, best cluster, best and second-best ``d^2``.
+    passed, best cluster, best and second-best ``d^2``. A row with an ICAO address is only compared
+    with aircraft of that address.
     """
     res = np.zeros(8)
     ba = np.zeros(3)
@@ -1370,7 +1455,7 @@ def _gate_rows(q_t, q_x, q_y, q_h, q_cov, q_ux, q_uy, q_rng, q_hnom, q_ch, q_add
         kq = ch_kind[chq]
         for u in range(nc):
             c = cand[u]
-            if q_addr[i] >= 0 and c_addr[c] >= 0 and q_addr[i] != c_addr[c]:
+            if q_addr[i] >= 0 and q_addr[i] != c_addr[c]:
                 continue
             ref = -1
             for kk in range(cptr[c], cptr[c + 1]):
@@ -1581,15 +1666,15 @@ def _channel_arrays(rows: _Rows) -> dict[str, np.ndarray]:
     }
 
 
-def _build_strands(rows: _Rows, free: np.ndarray, options: AssociationOptions, cha: dict) -> tuple[_Strands, np.ndarray]:
-    """Local tracks of the unlabelled secondary rows (tracker) and of the labelled rows (by label and channel).
-
-    Returns the strands and the rows the tracker left alone (single-row tracks), to be gated one by one.
-    """
+def _track_ids(rows: _Rows, free: np.ndarray, options: AssociationOptions,
+               cha: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Local track id of every row (-1: none): the tracker's ids for the unlabelled secondary rows
+    (single-row tracks dropped, their rows are gated one by one later; encounters cut out,
+    :func:`_cut_at_encounters`), then one id per (label, channel) for the labelled rows. Returns the ids
+    and the mask of the encounter rows."""
     n = rows.n
     secondary = rows.ok & ~rows.needs_h & (rows.kind != KIND_PSR)
-    trackable = free & secondary
-    idx = np.flatnonzero(trackable)
+    idx = np.flatnonzero(free & secondary)
     ident = np.where(rows.addr >= 0, rows.addr,
                      np.where(rows.code >= 0, (1 << 24) + rows.code, (1 << 24) + 4096))
     gkey = rows.ch * (1 << 25) + ident
@@ -1599,30 +1684,98 @@ def _build_strands(rows: _Rows, free: np.ndarray, options: AssociationOptions, c
     gstart = np.r_[gstart, order.size].astype(np.int64)
     revisit = cha["rev"][rows.ch]
     max_gap = np.maximum(3.5 * cha["period"][rows.ch], options.max_extrapolation_s)
-    local = np.full(n, -1, dtype=np.int64)
+    recent = np.maximum(1.5 * cha["period"][rows.ch], 3.0)
+    sid = np.full(n, -1, dtype=np.int64)
     n_local = 0
+    enc = np.zeros(0, dtype=np.int64)
     if order.size:
-        n_local = _track_groups(order.astype(np.int64), gstart, rows.t, rows.x, rows.y, rows.h, rows.cov, revisit,
-                                max_gap, options.track_gate, options.track_process_noise, options.max_speed_mps / 2.5,
-                                options.max_acceleration_mps2, options.height_gate_m, options.vertical_rate_mps, local)
-    counts = np.bincount(local[local >= 0], minlength=n_local)
-    single = (local >= 0) & (counts[np.maximum(local, 0)] == 1)
-    singles = np.flatnonzero(single)
-    local[single] = -1
-
-    sid = local.copy()
+        n_local, enc = _track_groups(order.astype(np.int64), gstart, rows.t, rows.x, rows.y, rows.h, rows.cov, revisit,
+                                     max_gap, recent, options.track_gate, options.track_process_noise,
+                                     options.max_speed_mps / 2.5, options.max_acceleration_mps2, options.height_gate_m,
+                                     options.vertical_rate_mps, options.track_ambiguity_margin, sid)
+    zone = np.zeros(n, dtype=bool)
+    if enc.size:
+        n_local, zone = _cut_at_encounters(rows, sid, enc, n_local, cha, options)
+    counts = np.bincount(sid[sid >= 0], minlength=n_local)
+    sid[(sid >= 0) & (counts[np.maximum(sid, 0)] == 1)] = -1
     lab_rows = np.flatnonzero((rows.lab >= 0) & secondary)
     if lab_rows.size:
         lk = rows.lab[lab_rows] * len(rows.channels) + rows.ch[lab_rows]
         _, linv = np.unique(lk, return_inverse=True)
         sid[lab_rows] = n_local + linv
+    return sid, zone
+
+
+ENCOUNTER_RADIUS_M = 3000.0
+"""Distance from an ambiguous encounter within which every same-code local track is cut (:func:`_cut_at_encounters`)."""
+
+
+def _cut_at_encounters(rows: _Rows, sid: np.ndarray, enc: np.ndarray, n_local: int, cha: dict,
+                       options: AssociationOptions) -> tuple[int, np.ndarray]:
+    """Take encounters out of every same-code local track (module docstring, step 1).
+
+    An encounter found by one sensor's tracker at row ``e`` (two same-code aircraft too close to tell
+    apart) marks the local tracks of that code, in every sensor, with a row within half a scan (at least
+    3 s) of ``t_e``, within ``ENCOUNTER_RADIUS_M`` of its position and ``height_gate_m`` of its height.
+    Their rows within the longest rotation period of any encounter time form the encounter zone: they
+    leave the tracks (``sid = -1``) and are reported ``ambiguous``; the rows before and after each zone
+    become separate tracks, so that nothing bridges two aircraft. Address groups are never cut (an
+    address names one aircraft). In place on ``sid``; returns the new number of ids and the zone mask.
+    """
+    zone = np.zeros(rows.n, dtype=bool)
+    code_rows = np.flatnonzero((sid >= 0) & (rows.addr < 0) & (rows.code >= 0))
+    if code_rows.size == 0:
+        return n_local, zone
+    order = code_rows[np.lexsort((rows.t[code_rows], rows.code[code_rows]))]
+    t_ref = float(rows.t[order].min())
+    w = max(0.5 * float(cha["period"].max()), 3.0)
+    span = float(rows.t[order].max()) - t_ref + 4.0 * w + 1.0
+    keys = rows.code[order].astype(np.float64) * span + (rows.t[order] - t_ref)
+    cut_times: dict[int, list[float]] = defaultdict(list)
+    for i in enc.tolist():
+        if rows.addr[i] >= 0 or rows.code[i] < 0:
+            continue
+        k0 = rows.code[i] * span + (rows.t[i] - t_ref)
+        lo, hi = np.searchsorted(keys, k0 - w), np.searchsorted(keys, k0 + w)
+        near = order[lo:hi]
+        d = np.hypot(rows.x[near] - rows.x[i], rows.y[near] - rows.y[i])
+        dh = np.abs(rows.h[near] - rows.h[i])
+        near = near[(d <= ENCOUNTER_RADIUS_M) & ~(dh > options.height_gate_m)]
+        for s in np.unique(sid[near]).tolist():
+            cut_times[s].append(float(rows.t[i]))
+    if not cut_times:
+        return n_local, zone
+    half = float(cha["period"].max())
+    affected = np.flatnonzero(np.isin(sid, np.array(list(cut_times))))
+    affected = affected[np.lexsort((rows.t[affected], sid[affected]))]
+    bounds = np.flatnonzero(np.r_[True, sid[affected][1:] != sid[affected][:-1], True])
+    for g0, g1 in zip(bounds[:-1], bounds[1:]):
+        rr = affected[g0:g1]
+        times = np.unique(cut_times[int(sid[rr[0]])])
+        tt = rows.t[rr]
+        j = np.clip(np.searchsorted(times, tt), 1, times.size) - 1
+        near_t = np.minimum(np.abs(tt - times[j]), np.abs(tt - times[np.minimum(j + 1, times.size - 1)]))
+        z = near_t <= half
+        zone[rr[z]] = True
+        sid[rr[z]] = -1
+        piece = np.cumsum(np.r_[0, np.diff(z.astype(np.int64)) == -1])  # a new piece after each zone
+        for k in range(1, int(piece.max()) + 1):
+            sel = (piece == k) & ~z
+            if sel.any():
+                sid[rr[sel]] = n_local
+                n_local += 1
+    return n_local, zone
+
+
+def _strands_from_ids(rows: _Rows, sid: np.ndarray, options: AssociationOptions) -> _Strands:
+    """Strands of the rows with ``sid >= 0`` (ids compacted, rows sorted by time), smoothed."""
     have = np.flatnonzero(sid >= 0)
     _, compact = np.unique(sid[have], return_inverse=True)
-    srow = have[np.lexsort((rows.t[have], compact))]
-    sc = np.sort(compact)
+    order = np.lexsort((rows.t[have], compact))
+    srow = have[order]
+    sc = compact[order]
     S = int(sc[-1]) + 1 if sc.size else 0
     sptr = np.r_[0, np.cumsum(np.bincount(sc, minlength=S))].astype(np.int64)
-
     first = sptr[:-1]
     last = sptr[1:] - 1
     t = rows.t[srow]
@@ -1633,18 +1786,166 @@ def _build_strands(rows: _Rows, free: np.ndarray, options: AssociationOptions, c
         s_code = np.where(cmax < 0, -1, np.where(cmin == cmax, cmin, -2)).astype(np.int64)
         s_addr = np.maximum.reduceat(rows.addr[srow], first).astype(np.int64)
         s_lab = np.maximum.reduceat(rows.lab[srow], first).astype(np.int64)
+        s_ch, s_kind, t0, t1 = rows.ch[srow[first]], rows.kind[srow[first]], t[first], t[last]
     else:
-        s_code = s_addr = s_lab = np.zeros(0, dtype=np.int64)
-    st = _Strands(srow=srow, sptr=sptr, ch=rows.ch[srow[first]] if S else np.zeros(0, np.int64),
-                  kind=rows.kind[srow[first]] if S else np.zeros(0, np.int64), t0=t[first] if S else np.zeros(0),
-                  t1=t[last] if S else np.zeros(0), n=np.diff(sptr), addr=s_addr, code=s_code, lab=s_lab, t=t,
-                  x=rows.x[srow], y=rows.y[srow], cov=np.ascontiguousarray(rows.cov[srow]), h=rows.h[srow],
-                  rcode=code_r, ox=np.empty(srow.size), oy=np.empty(srow.size), ovx=np.empty(srow.size),
-                  ovy=np.empty(srow.size), op=np.empty((srow.size, 3)), ov=np.empty((srow.size, 3)))
+        s_code = s_addr = s_lab = s_ch = s_kind = np.zeros(0, dtype=np.int64)
+        t0 = t1 = np.zeros(0)
+    st = _Strands(srow=srow, sptr=sptr, ch=s_ch, kind=s_kind, t0=t0, t1=t1, n=np.diff(sptr), addr=s_addr,
+                  code=s_code, lab=s_lab, t=t, x=rows.x[srow], y=rows.y[srow],
+                  cov=np.ascontiguousarray(rows.cov[srow]), h=rows.h[srow], rcode=code_r,
+                  ox=np.empty(srow.size), oy=np.empty(srow.size), ovx=np.empty(srow.size), ovy=np.empty(srow.size),
+                  op=np.empty((srow.size, 3)), ov=np.empty((srow.size, 3)))
     if S:
         _smooth_strands(sptr, st.t, st.x, st.y, st.cov, 3, options.smoother_process_noise, 300.0, 20.0,
                         st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov)
-    return st, singles
+    return st
+
+
+def _kernel_args(st: _Strands, cha: dict, options: AssociationOptions) -> tuple:
+    """Common arguments of :func:`_pair_tests` / :func:`_pair_profiles` after the pair arrays."""
+    return (st.sptr, st.t, st.x, st.y, st.cov, st.h, st.ch, cha["kind"], cha["sx"], cha["sy"], cha["sr"], cha["sa"],
+            cha["sp"], cha["st"], st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, options.max_extrapolation_s,
+            options.interpolation_process_noise, options.max_acceleration_mps2, options.gate, options.height_gate_m)
+
+
+@dataclass
+class _Links:
+    """Tested strand pairs (P,): strands ``a < b``, identity class, rows side, compared rows, rows inside,
+    score; and the grid occupancy of the strands."""
+
+    okey: np.ndarray
+    ostr: np.ndarray
+    pa: np.ndarray
+    pb: np.ndarray
+    cls: np.ndarray
+    ra: np.ndarray
+    rb: np.ndarray
+    n: np.ndarray
+    inside: np.ndarray
+    score: np.ndarray
+
+
+def _links(st: _Strands, cha: dict, grid: "_Grid", options: AssociationOptions) -> _Links:
+    """Candidate pairs from the grid, their identity class, and the link test of each compatible pair."""
+    S = st.size
+    ext = options.max_extrapolation_s
+    okey, ostr = _strand_occupancy(st, grid)
+    pa, pb = _candidate_pairs(okey, ostr, grid, max(S, 1))
+    keep = (st.ch[pa] != st.ch[pb]) & (np.minimum(st.t1[pa], st.t1[pb]) - np.maximum(st.t0[pa], st.t0[pb]) >= -ext)
+    pa, pb = pa[keep], pb[keep]
+    cls = _pair_identity(pa, pb, st.addr, st.code, st.lab, st.t0, st.t1, st.sptr, st.t, st.rcode, 60.0)
+    keep = cls >= 0
+    pa, pb, cls = pa[keep], pb[keep], cls[keep]
+    rate = st.n / np.maximum(st.t1 - st.t0, 1.0)
+    swap = rate[pb] < rate[pa]
+    ra, rb = np.where(swap, pb, pa), np.where(swap, pa, pb)
+    pn = np.zeros(pa.size, dtype=np.int64)
+    pin = np.zeros(pa.size, dtype=np.int64)
+    psc = np.zeros(pa.size)
+    args = _kernel_args(st, cha, options)
+    _pair_tests(ra, rb, *args, options.max_link_points, pn, pin, psc)
+    return _Links(okey=okey, ostr=ostr, pa=pa, pb=pb, cls=cls, ra=ra, rb=rb, n=pn, inside=pin, score=psc)
+
+
+SPLIT_MIN_ROWS = 4
+"""Fewest rows on each side of a split of a local track (:func:`_split_swaps`)."""
+SPLIT_AGREEMENT = 0.9
+"""Fraction of a profile that a single in-gate/out-of-gate step must explain for a split."""
+
+
+def _split_swaps(rows: _Rows, st: _Strands, lk: _Links, sid: np.ndarray, cha: dict,
+                 options: AssociationOptions) -> np.ndarray | None:
+    """Cut Mode 3/A local tracks where the tracker swapped two same-code aircraft (a crossing at one height).
+
+    A swapped track agrees with another sensor's track of one aircraft up to the swap and not after (or
+    the reverse). For every pair with a code-only strand that neither passes nor is cleanly rejected
+    (``0.15 <= inside/compared < link_min_fraction``, at least ``2 SPLIT_MIN_ROWS`` rows compared), each
+    side's rows are profiled against the other side's trajectory (:func:`_pair_profiles`); when one step
+    ``1...1 0...0`` or ``0...0 1...1`` explains ``SPLIT_AGREEMENT`` of the profile with at least
+    ``SPLIT_MIN_ROWS`` rows on each side, the code-only strand is cut between the two rows at the step —
+    unless its rows agree with another strand on both sides of the step (at least ``SPLIT_MIN_ROWS`` rows
+    and a fraction ``link_min_fraction`` inside on each side): then the partner is the swapped one, not
+    this strand. Returns the new local track ids, or ``None`` if nothing is cut.
+    """
+    if lk.pa.size == 0:
+        return None
+    loose = (st.addr < 0) & (st.lab < 0)
+    frac = lk.inside / np.maximum(lk.n, 1)
+    part = (lk.n >= 2 * SPLIT_MIN_ROWS) & (frac >= 0.15) & (frac < options.link_min_fraction) \
+        & (loose[lk.pa] | loose[lk.pb])
+    if not part.any():
+        return None
+    a = np.r_[lk.pa[part], lk.pb[part]]
+    b = np.r_[lk.pb[part], lk.pa[part]]
+    keep = loose[a]
+    a, b = a[keep], b[keep]
+    ptr, prow, flag = _pair_profiles(a, b, *_kernel_args(st, cha, options))
+    cuts: dict[int, list[float]] = defaultdict(list)
+    for p in range(a.size):
+        f = flag[ptr[p]:ptr[p + 1]]
+        r = prow[ptr[p]:ptr[p + 1]]
+        cov = f >= 0
+        f, r = f[cov].astype(np.int64), r[cov]
+        m = f.size
+        if m < 2 * SPLIT_MIN_ROWS:
+            continue
+        c = np.r_[0, np.cumsum(f)]
+        k = np.arange(SPLIT_MIN_ROWS, m - SPLIT_MIN_ROWS + 1)
+        in_out = c[k] + (m - k) - (c[m] - c[k])
+        out_in = (k - c[k]) + (c[m] - c[k])
+        best = np.maximum(in_out, out_in)
+        i = int(np.argmax(best))
+        if best[i] >= SPLIT_AGREEMENT * m:
+            kk = int(k[i])
+            cuts[int(a[p])].append(0.5 * (st.t[r[kk - 1]] + st.t[r[kk]]))
+    if not cuts:
+        return None
+    # a strand consistent with another one on both sides of the step is not the swapped one
+    ok_pair = (lk.n >= options.link_min_points) & (lk.inside >= options.link_min_fraction * lk.n)
+    o_lo = np.maximum(st.t0[lk.pa], st.t0[lk.pb])
+    o_hi = np.minimum(st.t1[lk.pa], st.t1[lk.pb])
+    ca, cb, ct = [], [], []
+    for i in np.flatnonzero(ok_pair).tolist():
+        for s_, o_ in ((int(lk.pa[i]), int(lk.pb[i])), (int(lk.pb[i]), int(lk.pa[i]))):
+            for tc in cuts.get(s_, ()):
+                if o_lo[i] < tc < o_hi[i]:
+                    ca.append(s_)
+                    cb.append(o_)
+                    ct.append(tc)
+    if ca:
+        ptr2, prow2, flag2 = _pair_profiles(np.array(ca), np.array(cb), *_kernel_args(st, cha, options))
+        protected = set()
+        for p in range(len(ca)):
+            f = flag2[ptr2[p]:ptr2[p + 1]]
+            tt = st.t[prow2[ptr2[p]:ptr2[p + 1]]]
+            cov_ = f >= 0
+            before, after = f[cov_ & (tt < ct[p])], f[cov_ & (tt > ct[p])]
+            if (before.size >= SPLIT_MIN_ROWS and after.size >= SPLIT_MIN_ROWS
+                    and before.mean() >= options.link_min_fraction and after.mean() >= options.link_min_fraction):
+                protected.add((ca[p], ct[p]))
+        for s_ in list(cuts):
+            kept = [tc for tc in cuts[s_] if (s_, tc) not in protected]
+            if kept:
+                cuts[s_] = kept
+            else:
+                del cuts[s_]
+    if not cuts:
+        return None
+    new = sid.copy()
+    nxt = int(sid.max()) + 1
+    for s, times in cuts.items():
+        times = np.sort(np.array(times))
+        # one cut per cluster of nearby cut times (several partners see the same swap)
+        groups = np.split(times, np.flatnonzero(np.diff(times) > 3.0 * cha["period"][st.ch[s]]) + 1)
+        rr = st.srow[st.sptr[s]:st.sptr[s + 1]]
+        tt = rows.t[rr]
+        piece = np.searchsorted(np.array([float(np.median(g)) for g in groups]), tt)
+        for k in range(1, piece.max() + 1 if piece.size else 1):
+            sel = piece == k
+            if sel.any():
+                new[rr[sel]] = nxt
+                nxt += 1
+    return new
 
 
 # --------------------------------------------------------------------------------------------
@@ -1725,8 +2026,10 @@ def _candidate_pairs(okey: np.ndarray, ostr: np.ndarray, grid: _Grid, S: int) ->
 
 
 class _Clusters:
-    """Union-find of strands; a merge is refused when the two clusters would hold two overlapping strands
-    of one channel, two different input labels or addresses, or a pair that failed the link test."""
+    """Union-find of strands; a merge is refused when the two clusters would hold two strands of one
+    channel overlapping by more than half a scan (one aircraft gives one row per scan; an edge overlap
+    of half a scan is left to a cut made one row off), two different input labels or addresses, or a
+    pair that failed the link test."""
 
     def __init__(self, st: _Strands, rev: np.ndarray):
         self.parent = list(range(st.size))
@@ -1767,7 +2070,7 @@ class _Clusters:
                 return True
             ci = self.ch[i]
             for j in B:
-                if self.ch[j] == ci and min(self.t1[i], self.t1[j]) - max(self.t0[i], self.t0[j]) > -self.rev[ci]:
+                if self.ch[j] == ci and min(self.t1[i], self.t1[j]) - max(self.t0[i], self.t0[j]) > self.rev[ci]:
                     return True
         return False
 
@@ -1848,31 +2151,22 @@ def associate(recording: Recording, options: AssociationOptions | None = None,
     fallback = np.full(n, R_NO_GATE, dtype=np.int8)  # reason if a row ends in no aircraft
     fallback[rows.kind == KIND_PSR] = R_CLUTTER
 
-    g2 = options.gate
-    ext = options.max_extrapolation_s
-    qi = options.interpolation_process_noise
-    st, singles = _build_strands(rows, free, options, cha)
+    sid, zone = _track_ids(rows, free, options, cha)
+    status[zone] = R_AMBIGUOUS
+    st = _strands_from_ids(rows, sid, options)
     S = st.size
     lap("local_tracks")
 
     # ---------------------------------------------------------------- candidate strand pairs and link tests
     grid = _make_grid(rows, options)
-    okey, ostr = _strand_occupancy(st, grid)
-    pa, pb = _candidate_pairs(okey, ostr, grid, max(S, 1))
-    keep = (st.ch[pa] != st.ch[pb]) & (np.minimum(st.t1[pa], st.t1[pb]) - np.maximum(st.t0[pa], st.t0[pb]) >= -ext)
-    pa, pb = pa[keep], pb[keep]
-    cls = _pair_identity(pa, pb, st.addr, st.code, st.lab, st.t0, st.t1, st.sptr, st.t, st.rcode, 60.0)
-    keep = cls >= 0
-    pa, pb, cls = pa[keep], pb[keep], cls[keep]
-    rate = st.n / np.maximum(st.t1 - st.t0, 1.0)
-    swap = rate[pb] < rate[pa]
-    ra_, rb_ = np.where(swap, pb, pa), np.where(swap, pa, pb)
-    pn = np.zeros(pa.size, dtype=np.int64)
-    pin = np.zeros(pa.size, dtype=np.int64)
-    psc = np.zeros(pa.size)
-    _pair_tests(ra_, rb_, st.sptr, st.t, st.x, st.y, st.cov, st.h, st.ch, cha["kind"], cha["sx"], cha["sy"],
-                cha["sr"], cha["sa"], cha["sp"], cha["st"], st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, ext, qi,
-                options.max_acceleration_mps2, g2, options.height_gate_m, options.max_link_points, pn, pin, psc)
+    lk = _links(st, cha, grid, options)
+    new_sid = _split_swaps(rows, st, lk, sid, cha, options)
+    if new_sid is not None:
+        st = _strands_from_ids(rows, new_sid, options)
+        S = st.size
+        lk = _links(st, cha, grid, options)
+    okey, ostr, pa, pb, cls = lk.okey, lk.ostr, lk.pa, lk.pb, lk.cls
+    pn, pin, psc = lk.n, lk.inside, lk.score
     ppass = (pn >= options.link_min_points) & (pin >= options.link_min_fraction * pn)
     pcannot = (pn >= 3) & (pin < options.cannot_link_fraction * pn)
     pmean = psc / np.maximum(pn, 1)
@@ -1996,7 +2290,7 @@ def associate(recording: Recording, options: AssociationOptions | None = None,
     fallback[short_rows] = R_TOO_SHORT
 
     # ---------------------------------------------------------------- (3) plot-level gates
-    query = free & (row_cluster < 0)
+    query = free & (row_cluster < 0) & ~zone
     query[amb_rows] = False
     qi_rows = np.flatnonzero(query)
     if C and qi_rows.size:
@@ -2062,12 +2356,23 @@ def _continuity(st: _Strands, uf: _Clusters, rows: _Rows, cha: dict, options: As
                 ambiguous_strand: np.ndarray) -> None:
     """Join aircraft across a short gap (module docstring, step 2d), in place on ``uf``.
 
-    For an aircraft A ending at ``t_A`` and B starting at ``t_B`` (``-overlap <= t_B - t_A <=
-    continuity_gap_s``): A's smoothed end state extrapolated by ``D = t_B - t_A`` must match B's start
-    state, ``d^2 = (p_B - p_A - v_A D)^T S^-1 (...) <= g`` with ``S = P_A + D^2 P_vA + (a_max D^2 / 4)^2 I
-    + P_B`` plus both sensors' bias tolerances and time-bias terms; velocities must agree,
-    ``(v_B - v_A)^T (P_vA + P_vB + ((a_max |D| / 2)^2 + 25) I)^-1 (...) <= g``; heights within
-    ``height_gate_m + vertical_rate_mps |D|``. Only mutual, unique matches are joined.
+    For an aircraft A ending at ``t_A`` and B starting at ``t_B`` (``-overlap <= D = t_B - t_A <=
+    continuity_gap_s``, overlap = longest rotation period + 2 s):
+
+    * position: A's smoothed end state extrapolated by ``D`` (for ``D <= 0``: A's trajectory at ``t_B``)
+      must match B's start state, ``d^2 = (p_B - p_A - v_A D)^T S^-1 (...) <= g`` with ``S = P_A + D^2 P_vA
+      + (a_max D^2 / 4)^2 I + P_B`` plus both sensors' bias tolerances and time-bias terms;
+    * velocity: ``(v_B - v_A)^T (P_vA + P_vB + ((a_max |D| / 2)^2 + 25) I)^-1 (...) <= g``;
+    * for a gap (``D > 1 s``) the cubic path joining the two states must be flyable: its end
+      accelerations ``a_0 = (6 dp - D (4 v_A + 2 v_B)) / D^2`` and ``a_1 = -(6 dp - D (2 v_A + 4 v_B)) /
+      D^2`` (``dp = p_B - p_A``) each satisfy ``a^T (C_a + (a_max / bias_bound_sigmas)^2 I)^-1 a <= g``,
+      ``C_a`` propagated from the states' covariances and the bias tolerances;
+    * heights within ``height_gate_m + vertical_rate_mps |D|``.
+
+    Mutual, unique matches are joined. Two aircraft that ended and two that began at an encounter, with
+    all four joins passing, are joined by the pairing whose summed cost (position ``d^2`` plus the
+    cubic's end accelerations under ``typical_acceleration_mps2``) is lower by ``ambiguity_margin``;
+    otherwise they stay apart.
     """
     S = st.size
     if S < 2:
@@ -2112,35 +2417,97 @@ def _continuity(st: _Strands, uf: _Clusters, rows: _Rows, cha: dict, options: As
     ja = st.sptr[last[A] + 1] - 1
     jb = st.sptr[first[B]]
     D = st.t[jb] - st.t[ja]
-    px = st.ox[ja] + st.ovx[ja] * D
-    py = st.oy[ja] + st.ovy[ja] * D
-    man2 = (0.25 * options.max_acceleration_mps2 * D * D) ** 2
+    # A's state at its end, or (overlap, D <= 0) A's trajectory at B's start time
+    pax, pay, vax, vay = st.ox[ja].copy(), st.oy[ja].copy(), st.ovx[ja].copy(), st.ovy[ja].copy()
+    pxx, pxy, pyy = st.op[ja, 0].copy(), st.op[ja, 1].copy(), st.op[ja, 2].copy()
+    ovl = D <= 0.0
+    if ovl.any():
+        ok_e, res = _eval_many(last[A][ovl], st.t[jb][ovl], st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op,
+                               st.ov, st.h, options.max_extrapolation_s, options.interpolation_process_noise,
+                               options.max_acceleration_mps2)
+        ii = np.flatnonzero(ovl)[ok_e]
+        pax[ii], pay[ii], vax[ii], vay[ii] = res[ok_e, 0], res[ok_e, 1], res[ok_e, 2], res[ok_e, 3]
+        pxx[ii], pxy[ii], pyy[ii] = res[ok_e, 4], res[ok_e, 5], res[ok_e, 6]
+        Dx = np.where(ovl, 0.0, D)
+    else:
+        Dx = D
+    px = pax + vax * Dx
+    py = pay + vay * Dx
+    man2 = (0.25 * options.max_acceleration_mps2 * Dx * Dx) ** 2
     ca, cb = st.ch[last[A]], st.ch[first[B]]
     kind = cha["kind"]
     bax, bay, bayy = _bias_np(kind[ca], cha["sx"][ca], cha["sy"][ca], cha["sr"][ca], cha["sa"][ca], cha["sp"][ca],
                               st.ox[jb], st.oy[jb])
     bbx, bby, bbyy = _bias_np(kind[cb], cha["sx"][cb], cha["sy"][cb], cha["sr"][cb], cha["sa"][cb], cha["sp"][cb],
                               st.ox[jb], st.oy[jb])
+    bxx, bxy, byy = bax + bbx, bay + bby, bayy + bbyy
     st2 = cha["st"][ca] ** 2 + cha["st"][cb] ** 2
-    vx, vy = st.ovx[ja], st.ovy[ja]
-    sxx = st.op[ja, 0] + D * D * st.ov[ja, 0] + man2 + st.op[jb, 0] + bax + bbx + st2 * vx * vx
-    sxy = st.op[ja, 1] + D * D * st.ov[ja, 1] + st.op[jb, 1] + bay + bby + st2 * vx * vy
-    syy = st.op[ja, 2] + D * D * st.ov[ja, 2] + man2 + st.op[jb, 2] + bayy + bbyy + st2 * vy * vy
+    sxx = pxx + Dx * Dx * st.ov[ja, 0] + man2 + st.op[jb, 0] + bxx + st2 * vax * vax
+    sxy = pxy + Dx * Dx * st.ov[ja, 1] + st.op[jb, 1] + bxy + st2 * vax * vay
+    syy = pyy + Dx * Dx * st.ov[ja, 2] + man2 + st.op[jb, 2] + byy + st2 * vay * vay
     g2 = options.gate
     d2p = _d2(st.ox[jb] - px, st.oy[jb] - py, sxx, sxy, syy)
-    vm = (0.5 * options.max_acceleration_mps2 * np.abs(D)) ** 2 + 25.0
-    d2v = _d2(st.ovx[jb] - vx, st.ovy[jb] - vy, st.ov[ja, 0] + st.ov[jb, 0] + vm, st.ov[ja, 1] + st.ov[jb, 1],
+    vm = (0.5 * options.max_acceleration_mps2 * np.abs(Dx)) ** 2 + 25.0
+    d2v = _d2(st.ovx[jb] - vax, st.ovy[jb] - vay, st.ov[ja, 0] + st.ov[jb, 0] + vm, st.ov[ja, 1] + st.ov[jb, 1],
               st.ov[ja, 2] + st.ov[jb, 2] + vm)
+    # a gap: the cubic joining the two states needs end accelerations
+    # a0 = (6 dp - 2 D (2 vA + vB)) / D^2, a1 = (-6 dp + 2 D (vA + 2 vB)) / D^2, within a_max (2 sigma)
+    d2a = np.zeros(D.size)
+    cost = np.zeros(D.size)  # -2 log-likelihood of the join under the typical acceleration (2x2 encounters)
+    gapm = D > 1.0
+    if gapm.any():
+        Dg = D[gapm]
+        dpx, dpy = (st.ox[jb] - pax)[gapm], (st.oy[jb] - pay)[gapm]
+        vAx, vAy, vBx, vBy = vax[gapm], vay[gapm], st.ovx[jb][gapm], st.ovy[jb][gapm]
+        sa2 = (options.max_acceleration_mps2 / options.bias_bound_sigmas) ** 2
+        st2a = options.typical_acceleration_mps2 ** 2
+        pcx = pxx[gapm] + st.op[jb, 0][gapm] + bxx[gapm]
+        pcxy = pxy[gapm] + st.op[jb, 1][gapm] + bxy[gapm]
+        pcy = pyy[gapm] + st.op[jb, 2][gapm] + byy[gapm]
+        for wa, wb, sgn in ((4.0, 2.0, 1.0), (2.0, 4.0, -1.0)):
+            ax = sgn * (6.0 * dpx - Dg * (wa * vAx + wb * vBx)) / Dg ** 2
+            ay = sgn * (6.0 * dpy - Dg * (wa * vAy + wb * vBy)) / Dg ** 2
+            k4, kv_a, kv_b = 36.0 / Dg ** 4, (wa / Dg) ** 2, (wb / Dg) ** 2
+            cxx = k4 * pcx + kv_a * st.ov[ja, 0][gapm] + kv_b * st.ov[jb, 0][gapm] + sa2
+            cxy = k4 * pcxy + kv_a * st.ov[ja, 1][gapm] + kv_b * st.ov[jb, 1][gapm]
+            cyy = k4 * pcy + kv_a * st.ov[ja, 2][gapm] + kv_b * st.ov[jb, 2][gapm] + sa2
+            d2a[gapm] = np.maximum(d2a[gapm], _d2(ax, ay, cxx, cxy, cyy))
+            cost[gapm] += _d2(ax, ay, cxx - sa2 + st2a, cxy, cyy - sa2 + st2a)
     ha = np.array([_last_finite(st.h, st.sptr[s], st.sptr[s + 1], True) for s in last[A]])
     hb = np.array([_last_finite(st.h, st.sptr[s], st.sptr[s + 1], False) for s in first[B]])
     h_ok = ~(np.isfinite(ha) & np.isfinite(hb)) | (np.abs(ha - hb) <= options.height_gate_m
                                                    + options.vertical_rate_mps * np.abs(D))
-    ok = (d2p <= g2) & (d2v <= g2) & h_ok
-    A, B = A[ok], B[ok]
+    ok = (d2p <= g2) & (d2v <= g2) & (d2a <= g2) & h_ok
+    A, B, cost = A[ok], B[ok], (cost + d2p)[ok]
     na = np.bincount(A, minlength=R.size)
     nb = np.bincount(B, minlength=R.size)
     for a, b in zip(A.tolist(), B.tolist()):
         if na[a] == 1 and nb[b] == 1:
+            uf.union(int(first[a]), int(first[b]))
+    # two aircraft that met (same code, same height): two endings, two beginnings, all four joins possible;
+    # take the pairing that is more likely by ambiguity_margin, else leave them apart
+    succ: dict[int, dict[int, float]] = defaultdict(dict)
+    pred: dict[int, set[int]] = defaultdict(set)
+    for a, b, c in zip(A.tolist(), B.tolist(), cost.tolist()):
+        succ[a][b] = c
+        pred[b].add(a)
+    done = set()
+    for a1, bs in succ.items():
+        if len(bs) != 2 or a1 in done:
+            continue
+        b1, b2 = sorted(bs)
+        if pred[b1] != pred[b2] or len(pred[b1]) != 2:
+            continue
+        a2 = next(iter(pred[b1] - {a1}))
+        if set(succ[a2]) != {b1, b2}:
+            continue
+        straight = succ[a1][b1] + succ[a2][b2]
+        crossed = succ[a1][b2] + succ[a2][b1]
+        done.update((a1, a2))
+        if abs(straight - crossed) < options.ambiguity_margin:
+            continue
+        pairs = ((a1, b1), (a2, b2)) if straight < crossed else ((a1, b2), (a2, b1))
+        for a, b in pairs:
             uf.union(int(first[a]), int(first[b]))
 
 
@@ -2264,7 +2631,8 @@ def _cluster_names(rows: _Rows, st: _Strands, strand_cluster: np.ndarray, row_cl
     return names
 
 
-def _report(rows: _Rows, status: np.ndarray, names: list[str], C: int, options: AssociationOptions) -> AssociationReport:
+def _report(rows: _Rows, status: np.ndarray, names: list[str], C: int,
+            options: AssociationOptions) -> AssociationReport:
     nch = len(rows.channels)
     counts = np.bincount(rows.ch * len(REASONS) + status, minlength=nch * len(REASONS)).reshape(nch, len(REASONS))
     chans = []
