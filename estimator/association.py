@@ -1697,7 +1697,8 @@ def _track_ids(rows: _Rows, free: np.ndarray, options: AssociationOptions,
     if enc.size:
         n_local, zone = _cut_at_encounters(rows, sid, enc, n_local, cha, options)
     counts = np.bincount(sid[sid >= 0], minlength=n_local)
-    sid[(sid >= 0) & (counts[np.maximum(sid, 0)] == 1)] = -1
+    if counts.size:  # single-row local tracks carry no kinematics: released
+        sid[(sid >= 0) & (counts[np.maximum(sid, 0)] == 1)] = -1
     lab_rows = np.flatnonzero((rows.lab >= 0) & secondary)
     if lab_rows.size:
         lk = rows.lab[lab_rows] * len(rows.channels) + rows.ch[lab_rows]

@@ -22,6 +22,8 @@ class EstimationOptions:
     """Fewest plots of one channel that make that channel's part of a segment usable."""
     segment_significance: float = 1e-3
     """False-alarm probability of the chi-square test that ends a constant-velocity segment."""
+    associate: bool = True
+    """Associate rows without a ``track`` label first (off when the caller has associated already)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("staged", "joint"):

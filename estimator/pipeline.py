@@ -62,10 +62,33 @@ class State:
     aux_sums: np.ndarray | None = None
 
 
+def has_unlabelled_rows(recording: Recording) -> bool:
+    return any(t is not None and len(t) and bool((t.track == "").any())
+               for t in (recording.radar, recording.adsb, recording.wam))
+
+
+def associated(recording: Recording):
+    """``(recording with every associable row labelled, association report or None)``.
+
+    Rows without ``track`` are associated (:func:`estimator.association.associate`); a recording whose rows
+    all carry labels is returned as it is. Deterministic, so every worker gets the same labels."""
+    if not has_unlabelled_rows(recording):
+        return recording, None
+    from estimator.association import associate
+
+    result = associate(recording)
+    return result.recording, result.report
+
+
 def prepare(recording: Recording, options: EstimationOptions | dict | None = None) -> RadarProblem:
+    """The estimation problem of ``recording``; unlabelled rows are associated first (``problem.recording``
+    is then the associated recording, ``problem.association`` its report)."""
     if not isinstance(options, EstimationOptions):
         options = EstimationOptions.from_dict(options)
-    return _prepare(recording, options)
+    labelled, report = associated(recording) if options.associate else (recording, None)
+    problem = _prepare(labelled, options)
+    problem.association = report
+    return problem
 
 
 def initial_state(problem: RadarProblem) -> State:
@@ -300,12 +323,15 @@ def finish(problem: RadarProblem, state: State) -> EstimationReport:
                     center_lon_deg=float(lon_c[k]), plots=int(aux.cell_reports[k]),
                     terms={"x_bias_m": _term(state, int(idx.cell(k, 0))),
                            "y_bias_m": _term(state, int(idx.cell(k, 1)))}))
+    association = getattr(problem, "association", None)
     diagnostics = {"mode": problem.options.mode, "iterations": state.iteration, "history": state.history,
                    "timings_s": state.timings, "plots_used": problem.n_plots,
                    "segments": int(problem.segment_track.shape[0]), "aircraft": int(idx.n_tracks),
                    "time_reference": time_reference}
     if state.time_shift_s:
         diagnostics["radar_frame_shift_s"] = state.time_shift_s
+    if association is not None:
+        diagnostics["association"] = association.to_json()
     return EstimationReport(sensors=sensors, targets=targets, cells=cells, diagnostics=diagnostics)
 
 
@@ -331,8 +357,12 @@ def estimate(recording: Recording, options: EstimationOptions | dict | None = No
     return finish(problem, state)
 
 
-def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[str, np.ndarray]]:
-    """Corrected columns of every table from the report's estimates.
+def correct(recording: Recording, report: EstimationReport, associate: bool = True
+            ) -> dict[str, dict[str, np.ndarray]]:
+    """Corrected columns of every table from the report's estimates (rows in the order of ``recording``).
+
+    Per-aircraft terms follow the ``track`` labels; rows without one are associated first unless
+    ``associate`` is False (the recording is then taken as already associated).
 
     Radar:
 
@@ -341,6 +371,8 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
     Rows of channels or aircraft without an estimate keep the terms that exist (others count as 0).
     """
     out: dict[str, dict[str, np.ndarray]] = {}
+    if associate:
+        recording, _ = associated(recording)
     plots = recording.radar
     if plots is None:
         return out

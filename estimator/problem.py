@@ -136,6 +136,7 @@ class RadarProblem:
     channel_plots: np.ndarray                   # (C,) plots of the channel in the recording
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
     aux: AuxReports | None = None               # ADS-B and WAM reports (None without either)
+    association: object | None = None           # AssociationReport when unlabelled rows were associated
 
     @property
     def n_plots(self) -> int:

@@ -325,7 +325,8 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         report = estimator.finish(problem, state)
         report_json = json_safe(report.to_json())
         _touch(rt, job_id, stage="correcting")
-        corrected = estimator.correct(rec, report)
+        rec = problem.recording  # as associated by prepare: rows carry the labels the estimates refer to
+        corrected = estimator.correct(rec, report, associate=False)
         keys: dict[str, Any] = {"report": f"jobs/{job_id}/report.json", "corrected": {}}
         with rt.storage.writer(keys["report"]) as fh:
             fh.write(json.dumps(report_json, allow_nan=False).encode("utf-8"))
