@@ -24,6 +24,9 @@ class EstimationOptions:
     """False-alarm probability of the chi-square test that ends a constant-velocity segment."""
     associate: bool = True
     """Associate rows without a ``track`` label first (off when the caller has associated already)."""
+    reassociate: bool = True
+    """After associating, estimate the radar biases once and associate again on corrected data (time and
+    range/azimuth offsets); the second association is kept when it changes assignments."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("staged", "joint"):

@@ -86,9 +86,57 @@ def prepare(recording: Recording, options: EstimationOptions | dict | None = Non
     if not isinstance(options, EstimationOptions):
         options = EstimationOptions.from_dict(options)
     labelled, report = associated(recording) if options.associate else (recording, None)
+    changes = None
+    if report is not None and options.reassociate:
+        labelled, report, changes = _reassociated(recording, labelled, report, options)
     problem = _prepare(labelled, options)
     problem.association = report
+    problem.reassociation_changes = changes
     return problem
+
+
+def _reassociated(recording: Recording, labelled: Recording, report, options: EstimationOptions):
+    """Association re-run on data corrected by a first radar estimate (two Gauss–Newton passes).
+
+    The radar time biases and range/azimuth biases of that estimate steer the second association
+    (``time_offsets``, ``position_offsets``). Returns (recording, report, rows whose assignment changed);
+    the second association is used when it changes anything."""
+    from estimator.association import associate
+
+    quick = _prepare(labelled, replace(options, mode="staged"))
+    x = np.zeros(quick.index.size)
+    velocity = quick.segment_velocity
+    tracks = np.arange(quick.index.n_tracks)
+    for _ in range(2):
+        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks)
+        x = fuse_radar(quick, x, [part]).x
+        velocity = velocity.copy()
+        velocity[part.segments] = part.segment_velocity
+    theta = x[: N_TERMS * quick.index.n_channels].reshape(-1, N_TERMS)
+    time_offsets = {key: float(theta[c, 5]) for c, key in enumerate(quick.channels)}
+    position_offsets = {key: (float(theta[c, 0]), float(theta[c, 2])) for c, key in enumerate(quick.channels)}
+    second = associate(recording, time_offsets=time_offsets, position_offsets=position_offsets)
+    changed = sum(_assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
+                  for t in ("radar", "adsb", "wam") if getattr(labelled, t) is not None)
+    if changed:
+        return second.recording, second.report, changed
+    return labelled, report, 0
+
+
+def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
+    """Rows whose aircraft differs between two labellings of the same rows (labels are arbitrary names:
+    each first-pass aircraft is matched to the second-pass label most of its rows carry)."""
+    both = (first != "") & (second != "")
+    changed = int(np.sum((first != "") != (second != "")))
+    if both.any():
+        pairs, counts = np.unique(np.char.add(np.char.add(first[both].astype(str), "\x1f"),
+                                              second[both].astype(str)), return_counts=True)
+        owner = np.array([p.split("\x1f")[0] for p in pairs])
+        best = {}
+        for o, c in zip(owner, counts):
+            best[o] = max(best.get(o, 0), int(c))
+        changed += int(both.sum()) - sum(best.values())
+    return changed
 
 
 def initial_state(problem: RadarProblem) -> State:
@@ -332,6 +380,7 @@ def finish(problem: RadarProblem, state: State) -> EstimationReport:
         diagnostics["radar_frame_shift_s"] = state.time_shift_s
     if association is not None:
         diagnostics["association"] = association.to_json()
+        diagnostics["reassociation_changed_rows"] = getattr(problem, "reassociation_changes", None)
     return EstimationReport(sensors=sensors, targets=targets, cells=cells, diagnostics=diagnostics)
 
 

@@ -137,6 +137,7 @@ class RadarProblem:
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
     aux: AuxReports | None = None               # ADS-B and WAM reports (None without either)
     association: object | None = None           # AssociationReport when unlabelled rows were associated
+    reassociation_changes: int | None = None    # rows whose assignment the re-association on corrected data changed
 
     @property
     def n_plots(self) -> int:
