@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import os
 import socket
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from sqlalchemy.orm import Session
 
-from atcbias.db.engine import session_factory
+from atcbias.db.engine import session_scope
 from atcbias.settings import Settings, get_settings
 from atcbias.storage import LocalStorage, S3Storage, open_storage
 
@@ -22,18 +21,9 @@ class Runtime:
     storage: LocalStorage | S3Storage
     worker: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
 
-    @contextmanager
-    def session(self) -> Iterator[Session]:
-        """One short transaction (committed at the end of the block)."""
-        session = session_factory(self.settings.effective_database_url)()
-        try:
-            yield session
-            session.commit()
-        except BaseException:
-            session.rollback()
-            raise
-        finally:
-            session.close()
+    def session(self) -> AbstractContextManager[Session]:
+        """One short transaction (committed at the end of the block, rolled back on error)."""
+        return session_scope(self.settings.effective_database_url)
 
     @property
     def cache_dir(self) -> Path:

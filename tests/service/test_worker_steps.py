@@ -54,6 +54,15 @@ def get_job(rt: Runtime, job_id: str):
         return access.get_job(s, job_id=job_id, api_key_id=None)
 
 
+def finish_job(rt: Runtime, job_id: str, step) -> bool:
+    """Run the chunk and fuse steps from ``step`` on, then finish; returns what ``finish`` returned."""
+    while step.kind != "finish":
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    return jobs.finish(rt, job_id, step.iteration)
+
+
 def counts(rt: Runtime, job_id: str) -> dict[str, int]:
     with rt.session() as s:
         return access.result_counts(s, job_id=job_id)
@@ -144,12 +153,7 @@ def test_a_lost_job_resumes_with_what_is_stored(rt, small_dir):
     assert jobs.advance(rt, job_id, token) is None  # the resume message is consumed
     for k in resumed.chunks:
         jobs.run_chunk(rt, job_id, 0, k)
-    step = jobs.fuse_iteration(rt, job_id, 0)
-    while step.kind != "finish":
-        for k in step.chunks:
-            jobs.run_chunk(rt, job_id, step.iteration, k)
-        step = jobs.fuse_iteration(rt, job_id, step.iteration)
-    assert jobs.finish(rt, job_id, step.iteration)
+    assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
     assert counts(rt, job_id)["job_reports"] == 1
 
 
@@ -199,11 +203,6 @@ def test_the_problem_is_prepared_once_and_shared(rt, small_dir, monkeypatch):
     monkeypatch.setattr(estimator, "prepare", no_prepare)
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
-    step = jobs.fuse_iteration(rt, job_id, 0)
-    while step.kind != "finish":
-        for k in step.chunks:
-            jobs.run_chunk(rt, job_id, step.iteration, k)
-        step = jobs.fuse_iteration(rt, job_id, step.iteration)
-    assert jobs.finish(rt, job_id, step.iteration)
+    assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
     assert not rt.storage.exists(jobs.problem_key(job_id))
     assert get_job(rt, job_id).job_status is JobStatus.succeeded
