@@ -19,10 +19,10 @@ from typing import Callable
 import numpy as np
 
 from estimator.options import EstimationOptions
-from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
+from estimator.problem import N_TERMS, RadarProblem
 from estimator.problem import prepare as _prepare
 from estimator.problem import DEFAULT_WAM_SIGMA_M
-from estimator.radar_sensor import FusionResult, fuse_aux_staged, fuse_radar, time_columns
+from estimator.radar_sensor import FusionResult, delay_modes_of_tracks, fuse_aux_staged, fuse_radar, time_columns
 from estimator.radar_track import RESIDUAL_COLUMNS, RS, TrackPart
 from estimator.radar_track import track_pass as _track_pass
 from estimator.results import CellResult, ChannelResult, EstimationReport, TargetResult, Term
@@ -302,10 +302,7 @@ def finish(problem: RadarProblem, state: State) -> EstimationReport:
                    "chi2_per_dof": float(chi2 / dof) if dof > 0 else None}))
     targets = []
     by_label: dict[str, TargetResult] = {}
-    modes_used = np.zeros((idx.n_tracks, 2), dtype=bool)
-    mode_p = problem.channel_mode[problem.channel]
-    for m in (0, 1):
-        modes_used[np.unique(problem.track[mode_p == m]), m] = True
+    modes_used = delay_modes_of_tracks(problem)
     mode_infl = [max([infl[c] for c in range(idx.n_channels) if problem.channel_mode[c] == m] or [1.0])
                  for m in (0, 1)]
     for j, label in enumerate(problem.tracks):
@@ -490,4 +487,4 @@ def _corrected_wam(recording: Recording, report: EstimationReport) -> dict[str, 
 
 
 __all__ = ["State", "prepare", "initial_state", "track_chunks", "track_pass", "fuse", "finish", "estimate",
-           "correct", "MODE_NONE"]
+           "correct", "associated"]
