@@ -368,24 +368,23 @@ def assign_to_segments(segment_track: np.ndarray, segment: np.ndarray, time: np.
     end = np.full(S, -np.inf)
     np.minimum.at(start, segment, time)
     np.maximum.at(end, segment, time)
-    order = np.lexsort((start, segment_track))
-    w_track, w_start, w_end = segment_track[order], start[order], end[order]
     out = np.full(track.shape[0], -1, dtype=np.int64)
-    ok_rows = track >= 0
-    if not ok_rows.any() or S == 0:
+    rows = np.flatnonzero(track >= 0)
+    if rows.size == 0 or S == 0:
         return out
-    lo = np.searchsorted(w_track, track[ok_rows], side="left")
-    hi = np.searchsorted(w_track, track[ok_rows], side="right")
-    rows = np.flatnonzero(ok_rows)
-    tt = t[ok_rows]
-    for j in np.unique(track[ok_rows]):
-        m = track[rows] == j
-        a, b = lo[m][0], hi[m][0]
-        if a == b:
-            continue
-        k = np.searchsorted(w_start[a:b], tt[m], side="right") - 1  # windows sorted by (track, start)
-        good = (k >= 0) & (tt[m] <= w_end[a:b][np.maximum(k, 0)])
-        out[rows[m][good]] = order[a:b][k[good]]
+    # merge windows and reports in (track, time) order, a window before a report at the same instant;
+    # each report's candidate is the last window before it in that order
+    keys_track = np.concatenate([segment_track, track[rows]])
+    keys_time = np.concatenate([start, t[rows]])
+    is_report = np.concatenate([np.zeros(S, dtype=np.int8), np.ones(rows.size, dtype=np.int8)])
+    order = np.lexsort((is_report, keys_time, keys_track))
+    last_window = np.where(order < S, np.arange(order.size), -1)
+    last_window = np.maximum.accumulate(last_window)
+    pos = np.flatnonzero(order >= S)
+    cand = np.where(last_window[pos] >= 0, order[np.maximum(last_window[pos], 0)], -1)
+    r = rows[order[pos] - S]
+    good = (cand >= 0) & (segment_track[np.maximum(cand, 0)] == track[r]) & (t[r] <= end[np.maximum(cand, 0)])
+    out[r[good]] = cand[good]
     return out
 
 
