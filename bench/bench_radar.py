@@ -33,8 +33,8 @@ def main(argv=None) -> dict:
     import estimator
     from estimator import pipeline as pl
     from estimator.filters import TrackMeasurements, run_coupled_filter, run_dense_filter
-    from estimator.radar_sensor import PRIOR_SIGMA
-    from estimator.radar_track import plot_model, track_pass
+    from estimator.sensor_fusion import PRIOR_SIGMA
+    from estimator.track_stage import plot_model, track_pass
     from simulator import simulate
 
     ap = argparse.ArgumentParser(description=__doc__)

@@ -1,7 +1,9 @@
-"""Preparation of the radar bias estimation problem: indexing, heights, projection, segmentation.
+"""Preparation of the estimation problem: indexing, heights, projection, segmentation (paper 3.1).
 
-The output :class:`RadarProblem` is a deterministic function of the recording and the options, so
-every worker that needs it can rebuild it from the recording alone.
+The output :class:`Problem` holds every sensor's measurements that the stages use — radar plots
+(paper 2.1) and the ADS-B and WAM reports (2.2, 2.3) inside the aircraft's constant-velocity segments —
+and is a deterministic function of the recording and the options, so every worker that needs it can
+rebuild it from the recording alone.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator import geodesy
+from estimator.nacp import nacp_sigma_m
 from estimator.options import EstimationOptions
 from estimator.segmentation import SegmentationOptions, segment_tracks
 from estimator.types import RADAR_TERMS, Recording, SECONDARY_CHANNELS
@@ -18,6 +21,8 @@ from estimator.types import RADAR_TERMS, Recording, SECONDARY_CHANNELS
 N_TERMS = len(RADAR_TERMS)
 MODE_NONE, MODE_SSR, MODE_MODES = -1, 0, 1
 """Reply mode of a channel: PSR has no transponder delay; ssr/modes replies carry their own delay."""
+REPORT_ADSB, REPORT_WAM = 0, 1
+"""``AdsbWamReports.kind`` of an ADS-B and of a WAM report."""
 
 EXCLUSION_REASONS = ("unlabelled", "no_height", "outside_segment")
 
@@ -64,10 +69,10 @@ class ParameterIndex:
 
 
 @dataclass
-class AuxReports:
+class AdsbWamReports:
     """ADS-B and WAM reports inside the aircraft's constant-velocity segments. Shapes (m,), xy (m,2).
 
-    ``kind`` 0 ADS-B / 1 WAM; ``cell`` global WAM cell index (−1 for ADS-B); ``wam`` WAM sensor index
+    ``kind`` :data:`REPORT_ADSB` / :data:`REPORT_WAM`; ``cell`` global WAM cell index (−1 for ADS-B); ``wam`` WAM sensor index
     (−1 for ADS-B); ``sigma`` prior per-axis noise sigma (NACp for ADS-B).
     """
 
@@ -96,8 +101,8 @@ class AuxReports:
 
 
 @dataclass
-class RadarProblem:
-    """Everything the radar stages need, plots sorted by (track, segment, time).
+class Problem:
+    """Everything the stages need, radar plots sorted by (track, segment, time).
 
     Per-plot arrays have shape (n,) for the n plots used (inside a constant-velocity segment);
     per-segment arrays (S,); per-track arrays (T,); per-channel arrays (C,).
@@ -135,7 +140,7 @@ class RadarProblem:
     # accounting
     channel_plots: np.ndarray                   # (C,) plots of the channel in the recording
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
-    aux: AuxReports | None = None               # ADS-B and WAM reports (None without either)
+    adsb_wam: AdsbWamReports | None = None      # ADS-B and WAM reports (None without either)
     association: object | None = None           # AssociationReport when unlabelled rows were associated
     reassociation_changes: int | None = None    # rows whose assignment the re-association on corrected data changed
 
@@ -207,7 +212,7 @@ def second_difference_noise(track: np.ndarray, channel: np.ndarray, time: np.nda
     return out, counts
 
 
-def prepare(recording: Recording, options: EstimationOptions | None = None) -> RadarProblem:
+def prepare(recording: Recording, options: EstimationOptions | None = None) -> Problem:
     """Index, project and segment the radar plots of ``recording``.
 
     Steps: map plots to virtual sensors (channels) and aircraft (``track`` labels; unlabelled plots are
@@ -308,12 +313,13 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
     track_address = np.array([_most_common(address_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
     track_mode3a = np.array([_most_common(mode3a_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
 
-    aux = _aux_reports(recording, plane, tracks, segment_track, segment_u, time_u)
+    reports = _adsb_wam_reports(recording, plane, tracks, segment_track, segment_u, time_u)
     index = ParameterIndex(C, T)
-    if aux is not None:
-        n_adsb = T if (aux.kind == 0).any() else 0
-        index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(aux.cell_sensor.shape[0]), n_wam=len(setup.wam))
-    return RadarProblem(
+    if reports is not None:
+        n_adsb = T if (reports.kind == REPORT_ADSB).any() else 0
+        index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(reports.cell_sensor.shape[0]),
+                               n_wam=len(setup.wam))
+    return Problem(
         recording=recording, options=options, plane=plane, radars=radars, geometries=geometries,
         channels=channels, channel_radar=channel_radar, channel_mode=channel_mode, prior_noise=initial_noise,
         declared_noise=prior_noise, noise_triplets=noise_triplets,
@@ -321,7 +327,7 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> R
         index=index, row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
         range_m=plots.range_m[rows_u], azimuth_deg=plots.azimuth_deg[rows_u], height_m=h_u,
         segment_track=segment_track, segment_tref=segment_tref, segment_velocity=seg_velocity,
-        track_start=track_start, channel_plots=channel_plots, excluded=excluded, aux=aux)
+        track_start=track_start, channel_plots=channel_plots, excluded=excluded, adsb_wam=reports)
 
 
 def _most_common(values: np.ndarray) -> str:
@@ -332,24 +338,10 @@ def _most_common(values: np.ndarray) -> str:
     return str(u[np.argmax(c)])
 
 
-NACP_EPU_95_M = {11: 3.0, 10: 10.0, 9: 30.0, 8: 92.6, 7: 185.2, 6: 555.6, 5: 926.0, 4: 1852.0,
-                 3: 3704.0, 2: 7408.0, 1: 18520.0}
-"""95% horizontal position bound (EPU) of each NACp value (RTCA DO-260B)."""
-RAYLEIGH_95 = float(np.sqrt(2.0 * np.log(20.0)))
-"""Radius containing 95% of a circular 2-D Gaussian, in per-axis sigmas."""
 DEFAULT_ADSB_SIGMA_M = 30.0
-"""Per-axis sigma of an ADS-B report without NACp (its noise scale is re-estimated)."""
+"""Per-axis sigma of an ADS-B report without a usable NACp (its noise scale is re-estimated)."""
 DEFAULT_WAM_SIGMA_M = 30.0
 """Prior per-axis sigma of WAM reports (re-estimated from the residuals)."""
-
-
-def nacp_sigma_m(nacp: np.ndarray) -> np.ndarray:
-    """Per-axis sigma (m) of reports with NACp ``nacp`` (n,): EPU / sqrt(2 ln 20); nan for NACp 0 / missing."""
-    nacp = np.asarray(nacp, dtype=np.float64)
-    out = np.full(nacp.shape, np.nan)
-    for k, epu in NACP_EPU_95_M.items():
-        out[nacp == k] = epu / RAYLEIGH_95
-    return out
 
 
 def wam_cells(xy: np.ndarray, cell_size_m: float) -> np.ndarray:
@@ -388,8 +380,8 @@ def assign_to_segments(segment_track: np.ndarray, segment: np.ndarray, time: np.
     return out
 
 
-def _aux_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks: np.ndarray,
-                 segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray) -> AuxReports | None:
+def _adsb_wam_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks: np.ndarray,
+                 segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray) -> AdsbWamReports | None:
     """ADS-B and WAM reports mapped to the radar aircraft (by ``track`` label) and segments."""
     adsb, wam = recording.adsb, recording.wam
     if (adsb is None or len(adsb) == 0) and (wam is None or len(wam) == 0):
@@ -409,7 +401,7 @@ def _aux_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks
         sigma = np.where(np.isfinite(sigma), sigma, DEFAULT_ADSB_SIGMA_M)
         tr = track_index(adsb.track)
         xy = plane.to_plane(adsb.lat_deg, adsb.lon_deg)
-        parts.append((np.zeros(len(adsb), np.int64), np.arange(len(adsb)), tr, adsb.time, xy, sigma,
+        parts.append((np.full(len(adsb), REPORT_ADSB, np.int64), np.arange(len(adsb)), tr, adsb.time, xy, sigma,
                       np.full(len(adsb), -1), np.full(len(adsb), -1)))
         adsb_counts = {s.id: int((adsb.sensor == s.id).sum()) for s in recording.setup.adsb}
         adsb_labels = np.unique(adsb.track[adsb.track != ""])
@@ -441,12 +433,12 @@ def _aux_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks
             cell_sensor, cell_ij = np.concatenate(sensors), np.concatenate(ijs)
             cell_reports, cell_size = np.concatenate(reps), np.concatenate(sizes)
         tr = track_index(wam.track)
-        parts.append((np.ones(len(wam), np.int64), np.arange(len(wam)), tr, wam.time, xy,
+        parts.append((np.full(len(wam), REPORT_WAM, np.int64), np.arange(len(wam)), tr, wam.time, xy,
                       np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
     kind, row, tr, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(8))
     seg = assign_to_segments(segment_track, segment, time, tr, t)
     keep = seg >= 0
-    return AuxReports(kind=kind[keep], row=row[keep], track=tr[keep], segment=seg[keep], time=t[keep],
+    return AdsbWamReports(kind=kind[keep], row=row[keep], track=tr[keep], segment=seg[keep], time=t[keep],
                       xy=xy[keep], sigma=sigma[keep], cell=cell[keep], wam=wam_i[keep], cell_sensor=cell_sensor,
                       cell_ij=cell_ij, cell_reports=cell_reports, adsb_reports=adsb_counts,
                       wam_reports=wam_counts, adsb_labels=adsb_labels, cell_size=cell_size)

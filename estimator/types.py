@@ -9,6 +9,7 @@ with ``nan`` for a missing value.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
+from enum import IntEnum
 
 import numpy as np
 
@@ -27,6 +28,17 @@ RADAR_TERMS: tuple[str, ...] = (
     "time_bias_s",
 )
 """The six bias terms of a radar channel, in the order of the state vector (paper eq. 18)."""
+
+
+class RadarTerm(IntEnum):
+    """Column of each radar bias term in a channel's 6-vector θ_c (the order of :data:`RADAR_TERMS`)."""
+
+    RANGE_BIAS = 0
+    RANGE_GAIN = 1
+    AZIMUTH_BIAS = 2
+    ECCENTRICITY_SIN = 3
+    ECCENTRICITY_COS = 4
+    TIME_BIAS = 5
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,7 +5,7 @@ A job runs the estimator's chunked form (``estimator/__init__.py``)::
     advance  : queued -> running; problem = prepare(recording, options); state_0 = initial_state(problem)
     run_chunk: part_(i,k) = track_pass(problem, state_i, track_chunks(problem, n)[k])     (k = 0..n-1, in parallel)
     fuse     : state_(i+1) = fuse(problem, state_i, [part_(i,0) .. part_(i,n-1)])          (once all parts are in)
-    finish   : report = finish(problem, state_i); corrected = correct(recording, report)  -> results, succeeded
+    finish   : outcome = conclude(problem, state_i)  (report + corrected tables)        -> results, succeeded
 
 Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
 worker on any host can run any step. The worker that starts a job prepares the problem once and stores it;
@@ -321,12 +321,11 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     with heartbeat(rt, job_id) as hb:
         rec, problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
-        _touch(rt, job_id, stage="finishing")
-        report = estimator.finish(problem, state)
-        report_json = json_safe(report.to_json())
-        _touch(rt, job_id, stage="correcting")
-        rec = problem.recording  # as associated by prepare: rows carry the labels the estimates refer to
-        corrected = estimator.correct(rec, report, associate=False)
+        outcome = estimator.conclude(problem, state,
+                                     progress=lambda stage, fraction: _touch(rt, job_id, stage=stage))
+        report_json = json_safe(outcome.report.to_json())
+        rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
+        corrected = outcome.corrected or {}
         keys: dict[str, Any] = {"report": f"jobs/{job_id}/report.json", "corrected": {}}
         with rt.storage.writer(keys["report"]) as fh:
             fh.write(json.dumps(report_json, allow_nan=False).encode("utf-8"))

@@ -35,16 +35,11 @@ def estimate_command(
     def progress(stage: str, fraction: float) -> None:
         typer.echo(f"  {stage:<14}{100 * fraction:5.0f}%", err=True)
 
-    from estimator.pipeline import associated
-
-    rec, association = associated(rec)  # rows without `track` are associated once, here
-    if association is not None:
-        typer.echo(association.summary(), err=True)
-    opts = estimator.EstimationOptions.from_dict({**opts.to_dict(), "associate": False})
-    report = estimator.estimate(rec, opts, progress=progress)
-    data = report.to_json()
-    if association is not None:
-        data["diagnostics"]["association"] = association.to_json()
+    # the one composition of the stages that the workers run too (estimator.pipeline)
+    outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None)
+    data = outcome.report.to_json()
+    if outcome.association is not None:
+        typer.echo(outcome.association.summary(), err=True)
     if out is not None:
         out.write_text(json.dumps(data, indent=2))
     truth_path = truth or (recording_dir / "truth.json")
@@ -52,8 +47,9 @@ def estimate_command(
     typer.echo(format_bias_table(data, truth_json))
     if corrected is not None:
         corrected.mkdir(parents=True, exist_ok=True)
-        for table, columns in estimator.correct(rec, report, associate=False).items():
-            write_table(getattr(rec, table), corrected / f"{table}_corrected.csv", fmt="csv", extra_columns=columns)
+        for table, columns in (outcome.corrected or {}).items():
+            write_table(getattr(outcome.recording, table), corrected / f"{table}_corrected.csv", fmt="csv",
+                        extra_columns=columns)
 
 
 def register(app: typer.Typer) -> None:

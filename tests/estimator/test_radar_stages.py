@@ -18,8 +18,8 @@ import estimator
 from estimator.filters import TrackMeasurements, run_coupled_filter, full_state
 from estimator.pipeline import initial_state, prepare
 from estimator.problem import MODE_NONE, N_TERMS
-from estimator.radar_sensor import PRIOR_SIGMA, constraint_matrix, fuse_radar, prior_sigmas
-from estimator.radar_track import plot_model, track_pass
+from estimator.sensor_fusion import PRIOR_SIGMA, constraint_matrix, fuse_radar, prior_sigmas
+from estimator.track_stage import plot_model, track_pass
 from estimator.types import RADAR_TERMS
 from simulator import simulate
 

@@ -1,8 +1,10 @@
-"""Radar track bias estimation (paper section 3.2) in information form.
+"""Track bias estimation (paper 3.1 with 3.2 radar, 3.5 ADS-B, 3.8 WAM) in information form.
 
 For each aircraft, every plot is corrected with the current bias estimates, re-projected on the
-system plane (f_Radar, eq. 2), and enters the batch least squares of its constant-velocity segment
-with the bias projection H_b of eq. (18) evaluated at the segment's velocity (estimation note 7).
+system plane (f_Radar, eq. 2; :mod:`estimator.measurement_models`), and enters the batch least squares
+of its constant-velocity segment with the bias projection H_b of eq. (18) evaluated at the segment's
+velocity (estimation note 7). ADS-B and WAM reports of the aircraft join the same segments with
+H_b of eqs. (19) and (20) when their stages run (paper 3.5, 3.8).
 What one pass returns per aircraft is its track bias information ``(Λ_j, η_j)`` about corrections
 to the current estimates (Gauss–Newton step), already mapped to the joint parameters: each
 secondary channel's range column measures ``ΔR_c + ΔR_j`` (range bias plus this aircraft's
@@ -16,9 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator import geodesy
-from estimator.information import accumulate_group_information, eliminate_segments, inverse_2x2, KIN
-from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
+from estimator.information import accumulate_group_information, eliminate_segments, inverse_2x2
+from estimator.measurement_models import plot_model, report_model
+from estimator.problem import MODE_NONE, N_TERMS, Problem
+from estimator.types import RadarTerm
 
 
 RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "leverage", "chi2")
@@ -26,6 +29,18 @@ RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "
 fit's leverage on dR² (m²) and on dθ² (deg²) (what the fit removes from E[dR²], E[dθ²]), Σ of the
 leverage in χ² units (degrees of freedom used), Σ rᵀ W r."""
 RS = {name: i for i, name in enumerate(RESIDUAL_COLUMNS)}
+
+
+def chi2_dof(residual_sums: np.ndarray) -> np.ndarray:
+    """(C,) degrees of freedom of the residual χ²: 2 per plot less the kinematic fit's leverage."""
+    return 2 * residual_sums[:, RS["plots"]] - residual_sums[:, RS["leverage"]]
+
+
+def chi2_inflation(residual_sums: np.ndarray) -> np.ndarray:
+    """(C,) sqrt(max(1, χ²/dof)) per channel: widens sigmas where residuals exceed the noise model."""
+    dof = chi2_dof(residual_sums)
+    ratio = np.where(dof > 0, residual_sums[:, RS["chi2"]] / np.maximum(dof, 1.0), 1.0)
+    return np.sqrt(np.maximum(ratio, 1.0))
 
 
 @dataclass
@@ -50,96 +65,12 @@ class TrackPart:
     segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
     residual_sums: np.ndarray     # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
-    aux_sums: np.ndarray | None = None  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
+    adsb_wam_sums: np.ndarray | None = None  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
 
 
-def corrected_measurements(problem: RadarProblem, x: np.ndarray, sel: np.ndarray):
-    """Plots ``sel`` corrected with the current estimate ``x`` of the joint parameters.
-
-    Inverts the error model of recording.md: range = (1+K)·R + ΔR + ΔR_j, azimuth = θ + Δθ +
-    Δθ₁ sin θ + Δθ₂ cos θ, time = t + Δt. Returns (range_m, azimuth_deg, time), each (n,).
-    """
-    idx = problem.index
-    c = problem.channel[sel]
-    theta = x[: N_TERMS * idx.n_channels].reshape(idx.n_channels, N_TERMS)[c]
-    mode = problem.channel_mode[c]
-    delay = np.where(mode != MODE_NONE, x[idx.delay(problem.track[sel], np.maximum(mode, 0))], 0.0)
-    rng = (problem.range_m[sel] - theta[:, 0] - delay) / (1.0 + theta[:, 1])
-    az = problem.azimuth_deg[sel]
-    a = az - theta[:, 2]
-    for _ in range(2):  # fixed point for the eccentricity terms, which depend on the ideal azimuth
-        ar = np.radians(a)
-        a = az - theta[:, 2] - theta[:, 3] * np.sin(ar) - theta[:, 4] * np.cos(ar)
-    t = problem.time[sel] - theta[:, 5]
-    return rng, np.mod(a, 360.0), t
-
-
-def project_plots(problem: RadarProblem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray):
-    """Plane positions (n,2) and Jacobians d(x,y)/d(range, azimuth) (n,2,2) of plots ``sel``."""
-    xy = np.empty((rng.shape[0], 2))
-    J = np.empty((rng.shape[0], 2, 2))
-    radar = problem.channel_radar[problem.channel[sel]]
-    h = problem.height_m[sel]
-    for r, geom in enumerate(problem.geometries):
-        m = radar == r
-        if m.any():
-            xy[m], J[m] = geom.project(rng[m], az[m], h[m])
-    return xy, J
-
-
-def plot_model(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               sel: np.ndarray):
-    """The linearised measurement model of plots ``sel`` at the estimate ``x``.
-
-    Returns z (n,2) corrected plots on the plane (eq. 2), R (n,2,2) their covariance (G_R diag(σ²) G_Rᵀ),
-    H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
-    J (n,2,2) = ∂(x,y)/∂(range, azimuth).
-    """
-    rng, az, t = corrected_measurements(problem, x, sel)
-    z, J = project_plots(problem, sel, rng, az)
-    ch = problem.channel[sel]
-    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[problem.segment[sel]])
-    R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
-    return z, R, H, t, J
-
-
-def aux_model(problem: RadarProblem, x: np.ndarray, aux_noise: np.ndarray, segment_velocity: np.ndarray,
-              rows: np.ndarray):
-    """Linearised model of ADS-B/WAM reports ``rows`` of ``problem.aux`` at the estimate ``x``.
-
-    ADS-B (eq. 19): t_c = t − Δt_j, H time column −V. WAM (eq. 20): z_c = z − (ΔX, ΔY)(cell),
-    t_c = t − Δt_wam, H = [I | −V] on (ΔX, ΔY, Δt). Bias columns are laid out in the 6-column radar
-    layout (0, 1: X/Y; 5: time). ``aux_noise`` = (ADS-B noise scale, WAM sigma in m).
-    Returns z (m,2), W (m,2,2), H (m,2,6), t_c (m,), slot key (m,): C for ADS-B, C+1+k for WAM cell k.
-    """
-    aux, idx = problem.aux, problem.index
-    kind = aux.kind[rows]
-    t = aux.time[rows].copy()
-    z = aux.xy[rows].copy()
-    is_a = kind == 0
-    is_w = ~is_a
-    if is_a.any():
-        t[is_a] -= x[idx.adsb_time(aux.track[rows][is_a])]
-    if is_w.any():
-        cell = aux.cell[rows][is_w]
-        z[is_w, 0] -= x[idx.cell(cell, 0)]
-        z[is_w, 1] -= x[idx.cell(cell, 1)]
-        t[is_w] -= x[idx.wam_time(aux.wam[rows][is_w])]
-    sigma = aux.sigma[rows] * np.where(is_a, aux_noise[0], 1.0)
-    sigma = np.where(is_w, aux_noise[1], sigma)
-    W = np.zeros((rows.size, 2, 2))
-    W[:, 0, 0] = W[:, 1, 1] = sigma ** -2
-    H = np.zeros((rows.size, 2, N_TERMS))
-    H[:, :, 5] = -segment_velocity[aux.segment[rows]]
-    H[is_w, 0, 0] = H[is_w, 1, 1] = 1.0
-    C = idx.n_channels
-    key = np.where(is_a, C, C + 1 + np.maximum(aux.cell[rows], 0))
-    return z, W, H, t, key
-
-
-def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
+def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
                tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None,
-               aux_noise: np.ndarray | None = None) -> TrackPart:
+               adsb_wam_noise: np.ndarray | None = None) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
     ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
@@ -150,7 +81,7 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     which makes the result identical to the coupled Kalman filter's; the default (None) is the flat
     prior of the batch problem, where only the plots inform the kinematics.
 
-    ``aux_noise`` (ADS-B noise scale, WAM sigma): when given, the aircraft's ADS-B and WAM reports join
+    ``adsb_wam_noise`` (ADS-B noise scale, WAM sigma): when given, the aircraft's ADS-B and WAM reports join
     the same segments with their bias terms (ADS-B time bias, WAM cell X/Y and time bias), so the
     blocks carry the joint information of every sensor of the aircraft.
     """
@@ -160,9 +91,9 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
         if tracks.size else np.zeros(0, dtype=np.int64)
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
-    aux_sums = np.zeros((2, 3))
+    adsb_wam_sums = np.zeros((2, 3))
     if sel.size == 0:
-        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0, aux_sums)
+        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0, adsb_wam_sums)
     z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel)
     seg = problem.segment[sel]
     ch = problem.channel[sel]
@@ -176,16 +107,16 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     n_radar = sel.size
     Q = C
     key_all, z_all, W_all, H_all, t_all, seg_all = ch, z, W, H, t, seg
-    aux_rows = np.zeros(0, dtype=np.int64)
-    if aux_noise is not None and problem.aux is not None and problem.aux.n:
-        aux_rows = np.flatnonzero(np.isin(problem.aux.track, tracks) & np.isin(problem.aux.segment, seg_ids))
+    report_rows = np.zeros(0, dtype=np.int64)
+    if adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n:
+        report_rows = np.flatnonzero(np.isin(problem.adsb_wam.track, tracks) & np.isin(problem.adsb_wam.segment, seg_ids))
         Q = C + 1 + idx.n_cells
-        if aux_rows.size:
-            za, Wa, Ha, ta, ka = aux_model(problem, x, aux_noise, segment_velocity, aux_rows)
+        if report_rows.size:
+            za, Wa, Ha, ta, ka = report_model(problem, x, adsb_wam_noise, segment_velocity, report_rows)
             key_all = np.concatenate([ch, ka])
             z_all, W_all, H_all = np.concatenate([z, za]), np.concatenate([W, Wa]), np.concatenate([H, Ha])
             t_all = np.concatenate([t, ta])
-            seg_all = np.concatenate([seg, problem.aux.segment[aux_rows]])
+            seg_all = np.concatenate([seg, problem.adsb_wam.segment[report_rows]])
     dt = t_all - problem.segment_tref[seg_all]
 
     # one group per (segment, slot key); sorted keys keep a segment's groups contiguous
@@ -235,16 +166,16 @@ def track_pass(problem: RadarProblem, x: np.ndarray, noise: np.ndarray, segment_
     residual_sums[:, RS["leverage_a"]] = np.bincount(ch, weights=lev_polar[:, 1, 1], minlength=C)
     residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=lev_all[:n_radar], minlength=C)
     residual_sums[:, RS["chi2"]] = np.bincount(ch, weights=chi, minlength=C)
-    if aux_rows.size:
-        kind = problem.aux.kind[aux_rows]
-        aux_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)
-        aux_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)
-        aux_sums[:, 2] = np.bincount(kind, minlength=2)
+    if report_rows.size:
+        kind = problem.adsb_wam.kind[report_rows]
+        adsb_wam_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)
+        adsb_wam_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)
+        adsb_wam_sums[:, 2] = np.bincount(kind, minlength=2)
     return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
-                     residual_sums=residual_sums, plots=int(sel.size), aux_sums=aux_sums)
+                     residual_sums=residual_sums, plots=int(sel.size), adsb_wam_sums=adsb_wam_sums)
 
 
-def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,
+def _segment_prior(problem: Problem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,
                    t: np.ndarray, segment_velocity: np.ndarray, kinematic_prior: tuple[float, float]):
     """Information of eq. (5)'s initialisation, moved from the first plot's time t₀ to the reference time.
 
@@ -261,7 +192,7 @@ def _segment_prior(problem: RadarProblem, sid: int, sel: np.ndarray, seg: np.nda
     return info, info @ m
 
 
-def _track_block(problem: RadarProblem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
+def _track_block(problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
     """Map an aircraft's track bias information (6 columns per slot ``keys``) to the joint parameters.
 
     Slot keys: a radar channel c < C (β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary
@@ -278,13 +209,13 @@ def _track_block(problem: RadarProblem, track: int, keys: np.ndarray, Lb: np.nda
             entries += [(base + q, N_TERMS * key + q) for q in range(N_TERMS)]
             mode = int(problem.channel_mode[key])
             if mode != MODE_NONE:
-                entries.append((base, int(idx.delay(track, mode))))
+                entries.append((base + RadarTerm.RANGE_BIAS, int(idx.delay(track, mode))))
         elif key == C:
-            entries.append((base + 5, int(idx.adsb_time(track))))
+            entries.append((base + RadarTerm.TIME_BIAS, int(idx.adsb_time(track))))
         else:
             k = key - C - 1
-            entries += [(base, int(idx.cell(k, 0))), (base + 1, int(idx.cell(k, 1))),
-                        (base + 5, int(idx.wam_time(problem.aux.cell_sensor[k])))]
+            entries += [(base + 0, int(idx.cell(k, 0))), (base + 1, int(idx.cell(k, 1))),
+                        (base + RadarTerm.TIME_BIAS, int(idx.wam_time(problem.adsb_wam.cell_sensor[k])))]
     index = np.array(sorted({gidx for _, gidx in entries}), dtype=np.int64)
     A = np.zeros((Lb.shape[0], index.size))
     for row, gidx in entries:

@@ -1,4 +1,5 @@
-"""Radar sensor bias (paper 3.3) and target bias (paper 3.4) estimation by information fusion.
+"""Sensor bias estimation (paper 3.3 radar, 3.6 ADS-B, 3.9 WAM) and the radar target stage (3.4) by
+information fusion.
 
 The paper's sensor stage is a Kalman filter that takes each track estimate as a measurement of the
 biases of the sensors feeding it, with the range terms re-interpreted as range bias plus an unknown
@@ -26,8 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from estimator.problem import MODE_NONE, N_TERMS, RadarProblem
-from estimator.radar_track import TrackPart
+from estimator.problem import MODE_NONE, N_TERMS, Problem
+from estimator.track_stage import TrackPart
+from estimator.types import RadarTerm
 
 PRIOR_SIGMA = np.array([1000.0, 1e-3, 2.0, 0.5, 0.5, 10.0])
 """Wide prior 1-sigma of each radar term (C_sensor of paper 3.1), RADAR_TERMS order."""
@@ -80,7 +82,7 @@ def active_parameters(size: int, parts: list[TrackPart]) -> np.ndarray:
     return active
 
 
-def prior_sigmas(problem: RadarProblem) -> np.ndarray:
+def prior_sigmas(problem: Problem) -> np.ndarray:
     """(P,) prior 1-sigma of every parameter (all zero-mean)."""
     idx = problem.index
     return np.concatenate([np.tile(PRIOR_SIGMA, idx.n_channels),
@@ -89,19 +91,19 @@ def prior_sigmas(problem: RadarProblem) -> np.ndarray:
                            np.full(idx.n_wam, PRIOR_TIME_SIGMA_S)])
 
 
-def time_columns(problem: RadarProblem) -> np.ndarray:
+def time_columns(problem: Problem) -> np.ndarray:
     """Indices of every time-bias parameter (radar channels, ADS-B aircraft, WAM sensors)."""
     idx = problem.index
-    return np.concatenate([N_TERMS * np.arange(idx.n_channels) + 5, idx.adsb_time(np.arange(idx.n_adsb)),
+    return np.concatenate([N_TERMS * np.arange(idx.n_channels) + RadarTerm.TIME_BIAS, idx.adsb_time(np.arange(idx.n_adsb)),
                            idx.wam_time(np.arange(idx.n_wam))]).astype(np.int64)
 
 
-def adsb_columns(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
+def adsb_columns(problem: Problem, active: np.ndarray) -> np.ndarray:
     cols = np.asarray(problem.index.adsb_time(np.arange(problem.index.n_adsb)), dtype=np.int64)
     return cols[active[cols]]
 
 
-def constraint_matrix(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
+def constraint_matrix(problem: Problem, active: np.ndarray) -> np.ndarray:
     """Rows of the linear conventions ``Cx = 0`` over the full parameter vector.
 
     - time reference: the mean ADS-B latency of the aircraft with ADS-B information is zero when any
@@ -112,7 +114,7 @@ def constraint_matrix(problem: RadarProblem, active: np.ndarray) -> np.ndarray:
     rows = []
     t_cols = adsb_columns(problem, active)
     if t_cols.size == 0:
-        t_cols = np.array([N_TERMS * c + 5 for c in range(idx.n_channels)])
+        t_cols = np.array([N_TERMS * c + RadarTerm.TIME_BIAS for c in range(idx.n_channels)])
         t_cols = t_cols[active[t_cols]]
     if t_cols.size:
         r = np.zeros(idx.size)
@@ -164,7 +166,7 @@ def _data_determined(P_post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray,
     return (v0 > 1e-12 * P0) & (post < ratio * v0)
 
 
-def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> FusionResult:
+def fuse_radar(problem: Problem, x: np.ndarray, parts: list[TrackPart]) -> FusionResult:
     """Sensor + target stage: one Gauss–Newton step of the joint radar parameters.
 
     The track information is about corrections δ to the current estimate ``x``; the priors N(0, σ²)
@@ -197,30 +199,30 @@ def fuse_radar(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]) -> 
                         observable=observable, prior_sigma=psig, crlb=sigma.copy())
 
 
-def observability_ratio(problem: RadarProblem) -> np.ndarray:
+def observability_ratio(problem: Problem) -> np.ndarray:
     idx = problem.index
     ratio = np.full(idx.size, OBSERVABLE_VARIANCE_RATIO_WIDE)
     ratio[N_TERMS * idx.n_channels: idx.radar_size] = OBSERVABLE_VARIANCE_RATIO_DELAY
     return ratio
 
 
-def _enough_cell_reports(problem: RadarProblem) -> np.ndarray:
+def _enough_cell_reports(problem: Problem) -> np.ndarray:
     """(P,) False for the X/Y biases of WAM cells with fewer than MIN_CELL_REPORTS reports in segments."""
     idx = problem.index
     ok = np.ones(idx.size, dtype=bool)
-    if idx.n_cells and problem.aux is not None:
-        counts = np.bincount(problem.aux.cell[problem.aux.cell >= 0], minlength=idx.n_cells)
+    if idx.n_cells and problem.adsb_wam is not None:
+        counts = np.bincount(problem.adsb_wam.cell[problem.adsb_wam.cell >= 0], minlength=idx.n_cells)
         few = np.flatnonzero(counts < MIN_CELL_REPORTS)
         ok[idx.cell(few, 0)] = False
         ok[idx.cell(few, 1)] = False
     return ok
 
 
-def fuse_aux_staged(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray,
+def fuse_adsb_wam_staged(problem: Problem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray,
                     radar_sigma: np.ndarray) -> FusionResult:
     """ADS-B/WAM sensor and target stages with the radar biases fixed (paper 3.5–3.9, staged mode).
 
-    One Gauss–Newton step of the aux parameters a (ADS-B time biases, WAM cells, WAM time biases) on
+    One Gauss–Newton step of the ADS-B/WAM parameters a (ADS-B time biases, WAM cells, WAM time biases) on
     the radar-corrected data: δ_a = Λ_aa⁻¹ (η_a − Λ_prior x_a). The radar estimate r is not revisited,
     but its uncertainty is carried over (consider covariance): with S = −Λ_aa⁻¹ Λ_ar,
     Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ, Cov(a, r) = S P_r (P_r: θ block, delays' marginal variances).
@@ -286,14 +288,5 @@ def fuse_aux_staged(problem: RadarProblem, x: np.ndarray, parts: list[TrackPart]
                         observable=observable, prior_sigma=psig, crlb=crlb, shift_s=shift_s)
 
 
-def delay_modes_of_tracks(problem: RadarProblem) -> np.ndarray:
-    """(T, 2) bool: aircraft j has used plots of reply mode ssr (0) / modes (1)."""
-    out = np.zeros((problem.index.n_tracks, 2), dtype=bool)
-    mode = problem.channel_mode[problem.channel]
-    for m in (0, 1):
-        out[np.unique(problem.track[mode == m]), m] = True
-    return out
-
-
-__all__ = ["FusionResult", "fuse_radar", "fuse_aux_staged", "time_columns", "assemble_information", "constrained_gaussian", "constraint_matrix",
-           "prior_sigmas", "delay_modes_of_tracks", "MODE_NONE"]
+__all__ = ["FusionResult", "fuse_radar", "fuse_adsb_wam_staged", "time_columns", "assemble_information", "constrained_gaussian", "constraint_matrix",
+           "prior_sigmas", "MODE_NONE"]

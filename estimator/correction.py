@@ -1,0 +1,94 @@
+"""Correction of every measurement with the estimated biases (paper 3.3, 3.4, 3.7, 3.9: "biases are
+corrected and all measurements retransformed").
+
+Correcting a measurement subtracts its bias terms (recording.md, sign conventions); rows of channels or
+aircraft without an estimate keep the terms that exist (others count as 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator import geodesy
+from estimator.problem import N_TERMS, wam_cells
+from estimator.results import EstimationReport
+from estimator.types import RADAR_CHANNELS, RADAR_TERMS, RadarTerm, Recording
+
+
+def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[str, np.ndarray]]:
+    """Corrected columns of every table from the report's estimates (rows in the order of ``recording``).
+
+    Per-aircraft terms follow the ``track`` labels as they are: pass the recording the estimation
+    labelled (:attr:`estimator.pipeline.Outcome.recording`, or ``problem.recording``), whose labels the
+    report's targets name. Rows without a label get the sensor terms only.
+
+    Radar:
+
+    range_corrected = (range − ΔR − ΔR_j) / (1 + K); azimuth_corrected solves
+    azimuth = a + Δθ + Δθ₁ sin a + Δθ₂ cos a for a (fixed point); time_corrected = time − Δt.
+    Rows of channels or aircraft without an estimate keep the terms that exist (others count as 0).
+    """
+    out: dict[str, dict[str, np.ndarray]] = {}
+    plots = recording.radar
+    if plots is None:
+        return out
+    n = len(plots)
+    theta = np.zeros((n, N_TERMS))
+    for s in report.sensors:
+        if s.channel not in RADAR_CHANNELS:
+            continue
+        sel = (plots.sensor == s.sensor) & (plots.channel == s.channel)
+        theta[sel] = [s.terms[name].estimate if name in s.terms else 0.0 for name in RADAR_TERMS]
+    delay = np.zeros(n)
+    for t in report.targets:
+        sel = plots.track == t.target
+        for ch, name in (("ssr", "ssr_transponder_delay_m"), ("modes", "modes_transponder_delay_m")):
+            if name in t.terms:
+                m = sel & (plots.channel == ch)
+                delay[m] = t.terms[name].estimate
+    rng = (plots.range_m - theta[:, RadarTerm.RANGE_BIAS] - delay) / (1.0 + theta[:, RadarTerm.RANGE_GAIN])
+    a = plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS]
+    for _ in range(3):
+        ar = np.radians(a)
+        a = (plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS] - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
+             - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar))
+    out["radar"] = {"range_m_corrected": rng, "azimuth_deg_corrected": np.mod(a, 360.0),
+                    "time_corrected": plots.time - theta[:, RadarTerm.TIME_BIAS]}
+    if recording.adsb is not None and len(recording.adsb):
+        out["adsb"] = _corrected_adsb(recording, report)
+    if recording.wam is not None and len(recording.wam):
+        out["wam"] = _corrected_wam(recording, report)
+    return out
+
+
+def _corrected_adsb(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:
+    """time_corrected = time − Δt_j: the instant whose position the report carries."""
+    tab = recording.adsb
+    delay = np.zeros(len(tab))
+    for t in report.targets:
+        term = t.terms.get("adsb_time_bias_s")
+        if term is not None:
+            delay[tab.track == t.target] = term.estimate
+    return {"time_corrected": tab.time - delay}
+
+
+def _corrected_wam(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:
+    """Position minus the bias of its cell (observable cells), time minus the WAM time bias."""
+    tab = recording.wam
+    plane = geodesy.StereographicPlane(*recording.setup.projection_center)
+    xy = plane.to_plane(tab.lat_deg, tab.lon_deg)
+    time_c = tab.time.copy()
+    for sensor in recording.setup.wam:
+        rows = tab.sensor == sensor.id
+        row = next((s for s in report.sensors if s.sensor == sensor.id and s.channel == "wam"), None)
+        if row is not None:
+            time_c[rows] = tab.time[rows] - row.terms["time_bias_s"].estimate
+        cells = wam_cells(xy, sensor.cell_size_m)
+        for c in report.cells:
+            if c.sensor != sensor.id or not c.terms["x_bias_m"].observable:
+                continue
+            m = rows & (cells[:, 0] == c.cell[0]) & (cells[:, 1] == c.cell[1])
+            xy[m, 0] -= c.terms["x_bias_m"].estimate
+            xy[m, 1] -= c.terms["y_bias_m"].estimate
+    lat, lon = plane.to_geodetic(xy)
+    return {"lat_deg_corrected": lat, "lon_deg_corrected": lon, "time_corrected": time_c}

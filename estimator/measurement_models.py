@@ -1,0 +1,103 @@
+"""Measurement models of the stages: corrected, re-projected measurements and their bias Jacobians.
+
+- radar plots (paper 2.1, eqs. 1–3): the error model of recording.md inverted with the current bias
+  estimates, then f_Radar (eq. 2) onto the system plane, the covariance G_R diag(σ²) G_Rᵀ and the bias
+  projection H_b of eq. (18);
+- ADS-B reports (2.2, eq. 19) and WAM reports (2.3, eq. 20): position on the plane, corrected time, and
+  H_b = [−V] (ADS-B time bias) or [I | −V] (WAM cell X/Y bias and WAM time bias).
+
+All functions are pure: arrays of the :class:`~estimator.problem.Problem` and an estimate in, arrays out.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator import geodesy
+from estimator.problem import MODE_NONE, N_TERMS, REPORT_ADSB, Problem
+from estimator.types import RadarTerm
+
+
+def corrected_measurements(problem: Problem, x: np.ndarray, sel: np.ndarray):
+    """Plots ``sel`` corrected with the current estimate ``x`` of the joint parameters.
+
+    Inverts the error model of recording.md: range = (1+K)·R + ΔR + ΔR_j, azimuth = θ + Δθ +
+    Δθ₁ sin θ + Δθ₂ cos θ, time = t + Δt. Returns (range_m, azimuth_deg, time), each (n,).
+    """
+    idx = problem.index
+    c = problem.channel[sel]
+    theta = x[: N_TERMS * idx.n_channels].reshape(idx.n_channels, N_TERMS)[c]
+    mode = problem.channel_mode[c]
+    delay = np.where(mode != MODE_NONE, x[idx.delay(problem.track[sel], np.maximum(mode, 0))], 0.0)
+    rng = (problem.range_m[sel] - theta[:, RadarTerm.RANGE_BIAS] - delay) / (1.0 + theta[:, RadarTerm.RANGE_GAIN])
+    az = problem.azimuth_deg[sel]
+    a = az - theta[:, RadarTerm.AZIMUTH_BIAS]
+    for _ in range(2):  # fixed point for the eccentricity terms, which depend on the ideal azimuth
+        ar = np.radians(a)
+        a = (az - theta[:, RadarTerm.AZIMUTH_BIAS] - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
+             - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar))
+    t = problem.time[sel] - theta[:, RadarTerm.TIME_BIAS]
+    return rng, np.mod(a, 360.0), t
+
+
+def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray):
+    """Plane positions (n,2) and Jacobians d(x,y)/d(range, azimuth) (n,2,2) of plots ``sel``."""
+    xy = np.empty((rng.shape[0], 2))
+    J = np.empty((rng.shape[0], 2, 2))
+    radar = problem.channel_radar[problem.channel[sel]]
+    h = problem.height_m[sel]
+    for r, geom in enumerate(problem.geometries):
+        m = radar == r
+        if m.any():
+            xy[m], J[m] = geom.project(rng[m], az[m], h[m])
+    return xy, J
+
+
+def plot_model(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
+               sel: np.ndarray):
+    """The linearised measurement model of plots ``sel`` at the estimate ``x``.
+
+    Returns z (n,2) corrected plots on the plane (eq. 2), R (n,2,2) their covariance (G_R diag(σ²) G_Rᵀ),
+    H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
+    J (n,2,2) = ∂(x,y)/∂(range, azimuth).
+    """
+    rng, az, t = corrected_measurements(problem, x, sel)
+    z, J = project_plots(problem, sel, rng, az)
+    ch = problem.channel[sel]
+    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[problem.segment[sel]])
+    R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
+    return z, R, H, t, J
+
+
+def report_model(problem: Problem, x: np.ndarray, adsb_wam_noise: np.ndarray, segment_velocity: np.ndarray,
+              rows: np.ndarray):
+    """Linearised model of ADS-B/WAM reports ``rows`` of ``problem.adsb_wam`` (paper eqs. 19, 20) at the estimate ``x``.
+
+    ADS-B (eq. 19): t_c = t − Δt_j, H time column −V. WAM (eq. 20): z_c = z − (ΔX, ΔY)(cell),
+    t_c = t − Δt_wam, H = [I | −V] on (ΔX, ΔY, Δt). Bias columns are laid out in the 6-column radar
+    layout (0, 1: X/Y; 5: time). ``adsb_wam_noise`` = (ADS-B noise scale, WAM sigma in m).
+    Returns z (m,2), W (m,2,2), H (m,2,6), t_c (m,), slot key (m,): C for ADS-B, C+1+k for WAM cell k.
+    """
+    reports, idx = problem.adsb_wam, problem.index
+    kind = reports.kind[rows]
+    t = reports.time[rows].copy()
+    z = reports.xy[rows].copy()
+    is_a = kind == REPORT_ADSB
+    is_w = ~is_a
+    if is_a.any():
+        t[is_a] -= x[idx.adsb_time(reports.track[rows][is_a])]
+    if is_w.any():
+        cell = reports.cell[rows][is_w]
+        z[is_w, 0] -= x[idx.cell(cell, 0)]
+        z[is_w, 1] -= x[idx.cell(cell, 1)]
+        t[is_w] -= x[idx.wam_time(reports.wam[rows][is_w])]
+    sigma = reports.sigma[rows] * np.where(is_a, adsb_wam_noise[0], 1.0)
+    sigma = np.where(is_w, adsb_wam_noise[1], sigma)
+    W = np.zeros((rows.size, 2, 2))
+    W[:, 0, 0] = W[:, 1, 1] = sigma ** -2
+    H = np.zeros((rows.size, 2, N_TERMS))
+    H[:, :, RadarTerm.TIME_BIAS] = -segment_velocity[reports.segment[rows]]
+    H[is_w, 0, 0] = H[is_w, 1, 1] = 1.0
+    C = idx.n_channels
+    key = np.where(is_a, C, C + 1 + np.maximum(reports.cell[rows], 0))
+    return z, W, H, t, key

@@ -1,0 +1,158 @@
+"""The report of a finished estimation: channel, target and cell rows (shared/contract/api.md).
+
+No estimation happens here: every number comes from the final :class:`~estimator.state.State`.
+``sigma`` is the estimator's own, widened by sqrt(max(1, χ²/dof)) of the channel's residuals where they
+exceed the noise model; ``crlb_sigma`` is the Cramér-Rao bound of the joint problem of this data set.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from estimator.problem import N_TERMS, REPORT_ADSB, Problem
+from estimator.results import CellResult, ChannelResult, EstimationReport, TargetResult, Term
+from estimator.state import State
+from estimator.targets import delay_modes_of_tracks, fleet_spread
+from estimator.track_stage import RS, chi2_dof, chi2_inflation
+from estimator.types import RADAR_TERMS
+
+TIME_REFERENCE_RADAR = "mean radar channel time bias = 0"
+TIME_REFERENCE_ADSB = "fleet-mean ADS-B latency = 0 (GPS time)"
+DELAY_TERMS = ((0, "ssr_transponder_delay_m"), (1, "modes_transponder_delay_m"))
+"""Reply mode index and report name of the per-aircraft transponder delays."""
+
+
+def term(state: State, i: int, scale: float = 1.0) -> Term:
+    """Parameter ``i`` of the final state as a reported term, its sigma multiplied by ``scale``."""
+    crlb = state.crlb if state.crlb is not None else state.sigma
+    return Term(estimate=float(state.x[i]), sigma=float(state.sigma[i] * scale), crlb_sigma=float(crlb[i]),
+                observable=bool(state.observable[i]))
+
+
+def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) -> list[ChannelResult]:
+    """One row per radar channel: the six terms of eq. (1)/(3), noise, plot accounting, χ²/dof."""
+    idx = problem.index
+    used_ch = np.bincount(problem.channel, minlength=idx.n_channels)
+    dof = chi2_dof(state.residual_sums)
+    rows = []
+    for c, (sensor, channel) in enumerate(problem.channels):
+        targets = np.unique(problem.track[problem.channel == c]).size
+        chi2 = state.residual_sums[c, RS["chi2"]]
+        rows.append(ChannelResult(
+            sensor=sensor, channel=channel, plots=int(problem.channel_plots[c]), targets=int(targets),
+            terms={name: term(state, N_TERMS * c + k, inflation[c]) for k, name in enumerate(RADAR_TERMS)},
+            noise={"range_m": float(state.noise[c, 0]), "azimuth_deg": float(state.noise[c, 1])},
+            extra={"plots_used": int(used_ch[c]),
+                   "plots_excluded": {r: int(v[c]) for r, v in problem.excluded.items()},
+                   "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None}))
+    return rows
+
+
+def target_rows(problem: Problem, state: State, inflation: np.ndarray) -> list[TargetResult]:
+    """One row per aircraft with its transponder delays (paper 3.4); sigmas widened like the channels of
+    that reply mode."""
+    idx = problem.index
+    modes_used = delay_modes_of_tracks(problem)
+    mode_infl = [max([inflation[c] for c in range(idx.n_channels) if problem.channel_mode[c] == m] or [1.0])
+                 for m in (0, 1)]
+    rows = []
+    for j, label in enumerate(problem.tracks):
+        terms = {name: term(state, int(idx.delay(j, m)), mode_infl[m]) for m, name in DELAY_TERMS if modes_used[j, m]}
+        rows.append(TargetResult(target=str(label), address=problem.track_address[j] or None,
+                                 mode3a=problem.track_mode3a[j] or None, terms=terms,
+                                 extra={"plots": int(problem.track_start[j + 1] - problem.track_start[j])}))
+    return rows
+
+
+def add_adsb_rows(problem: Problem, state: State, sensors: list[ChannelResult],
+                  targets: list[TargetResult]) -> str:
+    """ADS-B time biases per aircraft (3.5–3.7) into ``targets`` and the ADS-B sensor rows into
+    ``sensors``; returns the time reference in force.
+
+    Aircraft with ADS-B reports but no straight segment get the fleet value (zero by the time reference)
+    with the fleet's spread as sigma (:func:`estimator.targets.fleet_spread`), flagged not observable.
+    """
+    idx, reports = problem.index, problem.adsb_wam
+    if reports is None or not idx.n_adsb:
+        return TIME_REFERENCE_RADAR
+    cols = np.asarray(idx.adsb_time(np.arange(idx.n_adsb)))
+    own = np.flatnonzero(state.active[cols])
+    if not own.size:
+        return TIME_REFERENCE_RADAR
+    by_label = {t.target: t for t in targets}
+    spread = fleet_spread(state.x[cols[own]], state.sigma[cols[own]])
+    for j in own:
+        by_label[str(problem.tracks[j])].terms["adsb_time_bias_s"] = term(state, int(cols[j]))
+    for label in reports.adsb_labels:
+        target = by_label.get(str(label))
+        if target is None:
+            target = TargetResult(target=str(label), extra={"plots": 0})
+            targets.append(target)
+            by_label[str(label)] = target
+        if "adsb_time_bias_s" not in target.terms:
+            target.terms["adsb_time_bias_s"] = Term(estimate=0.0, sigma=spread, crlb_sigma=None, observable=False)
+    n_adsb_rows = int((reports.kind == REPORT_ADSB).sum())
+    for sensor, count in reports.adsb_reports.items():
+        sensors.append(ChannelResult(
+            sensor=sensor, channel="adsb", plots=count, targets=int(reports.adsb_labels.size),
+            terms={"time_bias_s": Term(estimate=0.0, sigma=0.0, crlb_sigma=0.0, observable=False)},
+            extra={"plots_used": n_adsb_rows, "noise_scale": float(state.adsb_wam_noise[0]),
+                   "fleet_spread_s": spread, "time_reference": TIME_REFERENCE_ADSB}))
+    return TIME_REFERENCE_ADSB
+
+
+def wam_rows(problem: Problem, state: State) -> tuple[list[ChannelResult], list[CellResult]]:
+    """WAM sensor rows (one time bias each, 3.9) and cell rows (X/Y bias per cell, 3.8–3.9)."""
+    idx, reports = problem.index, problem.adsb_wam
+    sensors: list[ChannelResult] = []
+    cells: list[CellResult] = []
+    if reports is None:
+        return sensors, cells
+    for w, sensor in enumerate(problem.recording.setup.wam):
+        if sensor.id not in reports.wam_reports:
+            continue
+        rows = reports.wam == w
+        sensors.append(ChannelResult(
+            sensor=sensor.id, channel="wam", plots=reports.wam_reports[sensor.id],
+            targets=int(np.unique(reports.track[rows]).size), terms={"time_bias_s": term(state, int(idx.wam_time(w)))},
+            extra={"plots_used": int(rows.sum()), "noise_m": float(state.adsb_wam_noise[1]),
+                   "cells": int((reports.cell_sensor == w).sum())}))
+    if idx.n_cells:
+        centres = (reports.cell_ij + 0.5) * reports.cell_size[:, None]
+        lat_c, lon_c = problem.plane.to_geodetic(centres)
+        for k in range(idx.n_cells):
+            cells.append(CellResult(
+                sensor=problem.recording.setup.wam[int(reports.cell_sensor[k])].id,
+                cell=(int(reports.cell_ij[k, 0]), int(reports.cell_ij[k, 1])), center_lat_deg=float(lat_c[k]),
+                center_lon_deg=float(lon_c[k]), plots=int(reports.cell_reports[k]),
+                terms={"x_bias_m": term(state, int(idx.cell(k, 0))), "y_bias_m": term(state, int(idx.cell(k, 1)))}))
+    return sensors, cells
+
+
+def diagnostics(problem: Problem, state: State, time_reference: str) -> dict:
+    """Mode, passes and their history, stage timings, plot/segment/aircraft counts, association."""
+    out = {"mode": problem.options.mode, "iterations": state.iteration, "history": state.history,
+           "timings_s": state.timings, "plots_used": problem.n_plots,
+           "segments": int(problem.segment_track.shape[0]), "aircraft": int(problem.index.n_tracks),
+           "time_reference": time_reference}
+    if state.time_shift_s:
+        out["radar_frame_shift_s"] = state.time_shift_s
+    if problem.association is not None:
+        out["association"] = problem.association.to_json()
+        out["reassociation_changed_rows"] = problem.reassociation_changes
+    return out
+
+
+def build_report(problem: Problem, state: State) -> EstimationReport:
+    """The report of the final state: channel terms and noise, targets' transponder delays and ADS-B time
+    biases, WAM time biases and cells, diagnostics."""
+    if state.sigma is None:
+        raise ValueError("a report needs a state that has been through fuse()")
+    inflation = chi2_inflation(state.residual_sums)
+    sensors = radar_channel_rows(problem, state, inflation)
+    targets = target_rows(problem, state, inflation)
+    time_reference = add_adsb_rows(problem, state, sensors, targets)
+    wam_sensors, cells = wam_rows(problem, state)
+    sensors += wam_sensors
+    return EstimationReport(sensors=sensors, targets=targets, cells=cells,
+                            diagnostics=diagnostics(problem, state, time_reference))
