@@ -1,29 +1,12 @@
-"""Constant-velocity (CV) segmentation of aircraft trajectories (paper sections 3 and 3.1).
+"""Driver of the constant-velocity (CV) segmentation: options, result type, reason codes, and the per-aircraft
+algorithm that combines the tests (S2), (S3) and (S4) (paper sections 3 and 3.1; the equations are in
+:mod:`estimator.segmentation.lines`, :mod:`~estimator.segmentation.kinks` and
+:mod:`~estimator.segmentation.onset`).
 
-The track bias filter (paper 3.1, eqs. 5-17) has no process noise: over one segment it is the weighted least
-squares of a straight constant-speed line plus the stacked biases (estimation note 1). It may only be fed plots
-taken while the aircraft flies at constant velocity; this module finds those intervals with statistical tests
-on the residuals of CV fits, so that the threshold follows the measurement noise and is set by a false-alarm
-probability (estimation note 10), not by a fixed heading-change limit.
-
-Measurement model
------------------
-For one aircraft, plot ``k`` of channel (virtual sensor) ``c`` at time ``t_k`` is a position ``z_k`` (2,) on the
-system stereographic plane with covariance ``R_k`` (2, 2), ``W_k = R_k^-1``. Before correction each channel
-carries its own position bias, unknown but slowly varying; over one segment it is modelled as a straight line
-in time, which absorbs a constant offset and a slow linear drift (a rotation or gain error seen along a straight
-flight path is linear in position, hence in time). Hence one CV line per channel::
-
-    z_k = p_c + v_c * tau_k + n_k,   tau_k = t_k - t_ref,   n_k ~ N(0, R_k)                      (S1)
-
-and, for an interval ``I``, the weighted least-squares fit of (S1) per channel (normal matrix
-``A_c = sum_k H_k^T W_k H_k``, ``H_k = [I_2, tau_k I_2]``, the ``H_pos``/``F`` structure of eqs. 6 and 10) gives
-the residual statistic::
-
-    T(I) = sum_c sum_{k in c} r_k^T W_k r_k  ~  chi2(dof),   dof = sum_c (2 n_c - 4)              (S2)
-
-under the CV hypothesis. Channels with fewer than ``min_plots`` plots in ``I`` do not contribute (and are not
-used: their plots are marked ``TOO_FEW_PLOTS``).
+Input (n plots of many aircraft, any order): ``track_index`` (n,) aircraft label, ``t`` (n,) s, ``xy`` (n, 2) m
+on the system plane, ``cov`` (n, 2, 2) m² measurement covariance, ``channel`` (n,) virtual sensor. Output
+:class:`SegmentLabels`: per plot a segment index and a reason code, per segment (S,) its span, velocity and
+statistic.
 
 Algorithm (per aircraft, plots in time order)
 ---------------------------------------------
@@ -34,36 +17,25 @@ Algorithm (per aircraft, plots in time order)
    one segment (after step 5). On a straight noisy trajectory this is the only test that can split it, and a
    split also needs the merge test of step 4 to reject: the false split probability is at most the
    significance.
-3. An interval that fails is split at the strongest local change of velocity: for each plot time ``s`` the
-   generalised likelihood ratio (GLR) of a kink (continuous path, velocity change ``dv`` common to all
-   channels) over the plots within ``min_duration_s / 2`` of ``s``, with per-channel lines (S1) fitted in
-   that window::
-
-       z_k = p_c + v_c tau_k + dv g_k,  g_k = (t_k - s)_+,   G(s) = m^T M^-1 m                      (S3)
-
-   ``m = sum_k g_k W_k (z_k - H_k theta_c)`` and ``M = sum_k g_k^2 W_k - sum_c B_c^T A_c^-1 B_c``,
-   ``B_c = sum_{k in c} g_k H_k^T W_k`` (``dv`` eliminated against the channel lines; ``G(s) ~ chi2(2)`` for a
-   fixed ``s`` under CV). Both parts are processed again (binary segmentation) until they pass (S2) or have
-   fewer than 6 plots; parts shorter than ``min_duration_s`` (or without a channel of ``min_plots`` plots)
-   are tested with the channels that have >= 3 plots and split on while they fail.
+3. An interval that fails is split at the maximum of the kink GLR (S3) over the plots within
+   ``min_duration_s / 2`` of each candidate time. Both parts are processed again (binary segmentation,
+   ``_split_atoms``) until they pass (S2) or have fewer than ``_MIN_SPLIT_PLOTS`` (6) plots; parts shorter
+   than ``min_duration_s`` (or without a channel of ``min_plots`` plots) are tested with the channels that
+   have >= 3 plots and split on while they fail.
 4. Merge: adjacent parts are joined, most consistent pair first, while the increment of (S2) on joining,
-   ``T(a u b) - T(a) - T(b) ~ chi2(ddof)`` (same CV lines on both sides), and (S2) of the union pass. This
-   undoes splits that fell inside a straight leg.
-5. Ends: a statistic over a whole long segment hides the first seconds of a manoeuvre at its end. Each end of
-   a segment is tested for a manoeuvre onset over the segment plus the plots beyond that end (up to
-   ``onset_window_s``, and up to the first plot 20 sigma off the segment's line), with an acceleration ``a``
-   common to all channels starting at ``u0`` (``u`` = time counted away from the segment)::
-
-       z_k = p_c + v_c tau_k + a (u_k - u0)_+^2 / 2                                               (S4)
-
-   The GLR (as in (S3), regressor ``(u - u0)_+^2 / 2``) is chi2(2) for a fixed ``u0``; its maximum over the
-   ``N`` candidate onsets (a 1 s grid from ``onset_window_s`` inside the segment to the last plot beyond) is
-   compared with the Bonferroni bound ``-2 ln(significance / N)``. If significant, the segment is cut at the
-   earliest onset whose GLR is within 1 of the maximum (a profile-likelihood bound: the first, nearly
-   invisible seconds of a turn are left out rather than kept); the cut plots are ``MANOEUVRE`` and the
-   shortened part is tested again (steps 2-3). Steps 4-5 repeat until nothing changes.
+   ``T(a u b) - T(a) - T(b) ~ chi2(ddof)`` (same CV lines on both sides), and (S2) of the union pass
+   (``_merge_cost``, cost ``increment / threshold(ddof)``, < 1 to merge). This undoes splits that fell inside
+   a straight leg.
+5. Ends: each end of a segment is tested for a manoeuvre onset (S4) at ``significance`` (Bonferroni over its
+   candidate onsets); the cut plots are ``MANOEUVRE`` and the shortened part is tested again (steps 2-3).
+   Steps 4-5 repeat (at most ``_MAX_ROUNDS`` rounds) until nothing changes.
 6. Parts that pass are segments; the plots of channels with fewer than ``min_plots`` plots in a segment are
-   not used (``TOO_FEW_PLOTS``); parts too short are ``TOO_SHORT`` if consistent with CV, else ``MANOEUVRE``.
+   not used (``TOO_FEW_PLOTS``); parts too short are ``TOO_SHORT`` if consistent with CV, else ``MANOEUVRE``
+   (``_part_reason``). A segment's velocity is the information-weighted mean of its channels' CV velocities.
+
+The parts of a gap-free interval are kept as a doubly linked list of atoms (arrays ``a_lo, a_hi`` (index
+range), ``a_st`` (status ``_ST_*``), ``a_c2, a_df`` ((S2) over channels with >= 3 plots), ``a_cost, a_mst``
+(merge cost with the successor and the union's status), ``a_nxt, a_prv``, ``a_tested`` (ends tested)).
 
 Cost: sorting is O(n log n); per gap-free interval the kink profile is computed once (O(n) with a window of
 bounded size) and the binary segmentation re-evaluates only the candidates near the ends of each part, so
@@ -71,8 +43,8 @@ the work is O(n log n) (depth of the segmentation times n, plus O(n) for the fit
 compiled with numba.
 
 Numerics: times (~1e9 s since the epoch) and positions (~1e5 m) are referred to each track's first plot before
-anything else, every fit refers times to the middle (or the tested end) of its interval and positions to its
-first plot, and statistics are sums of squared residuals computed explicitly (no ``sum z^2 - b^T A^-1 b``).
+anything else; every fit refers times to the middle (or the tested end) of its interval and positions to its
+first plot.
 """
 
 from __future__ import annotations
@@ -82,6 +54,10 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 from scipy import stats
+
+from estimator.segmentation.kinks import kink_profile, kink_split
+from estimator.segmentation.lines import chi2_threshold, fit_stats, mean_velocity, passes_cv
+from estimator.segmentation.onset import end_tests
 
 __all__ = [
     "SegmentationOptions", "SegmentLabels", "segment_track", "segment_tracks",
@@ -105,9 +81,6 @@ REASON_NAMES: tuple[str, ...] = ("in_segment", "manoeuvre", "too_short", "too_fe
 _CHI2_TABLE_MAX = 20000  # exact chi-square quantiles up to this dof, Wilson-Hilferty beyond
 _MIN_SPLIT_PLOTS = 6  # a failing part with fewer plots is not split further (step 3)
 _MAX_ROUNDS = 20  # merge / end-test rounds per gap-free interval (steps 4-5; each round removes plots or parts)
-_BEYOND_NIS = 400.0  # (S4) looks beyond a segment end up to the first plot with r^T W r > 400 (20 sigma)
-_ONSET_STEP = 1.0  # s, grid of candidate onset times of (S4)
-_ONSET_PROFILE = 1.0  # GLR drop from the maximum that bounds the onset estimate of (S4) (about 68 %)
 
 # status of a part (internal)
 _ST_PASS = 0  # long enough, with contributing channels, passes (S2)
@@ -317,481 +290,8 @@ def _empty_labels() -> SegmentLabels:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Compiled core
+# Compiled driver
 # ----------------------------------------------------------------------------------------------------------
-
-
-@nb.njit(cache=True)
-def _chi2_threshold(dof, table, z_alpha):
-    """Upper ``significance`` quantile of chi2(dof): exact table, Wilson-Hilferty beyond it."""
-    if dof <= table.shape[0]:
-        return table[dof - 1]
-    h = 2.0 / (9.0 * dof)
-    return dof * (1.0 - h + z_alpha * np.sqrt(h)) ** 3
-
-
-@nb.njit(cache=True)
-def _onset_threshold(p):
-    """Upper p quantile of chi2(2), the onset GLR for a fixed onset: -2 ln p."""
-    return -2.0 * np.log(p)
-
-
-@nb.njit(cache=True)
-def _inv4(a, out):
-    """Inverse of a symmetric positive definite 4x4 matrix by 2x2 blocks (Schur complement); False if it is
-    (near) singular. ``a = [[P, Q], [Q^T, R]]``: ``S = R - Q^T P^-1 Q``, ``inv = [[P^-1 + X S^-1 X^T, -X S^-1],
-    [-S^-1 X^T, S^-1]]`` with ``X = P^-1 Q``."""
-    p00 = a[0, 0]
-    p01 = a[0, 1]
-    p11 = a[1, 1]
-    scale = abs(a[0, 0]) + abs(a[1, 1]) + abs(a[2, 2]) + abs(a[3, 3])
-    dp = p00 * p11 - p01 * p01
-    if not (p00 > 0.0 and dp > 1e-13 * p00 * p11):
-        return False
-    i00 = p11 / dp
-    i01 = -p01 / dp
-    i11 = p00 / dp
-    q00 = a[0, 2]
-    q01 = a[0, 3]
-    q10 = a[1, 2]
-    q11 = a[1, 3]
-    x00 = i00 * q00 + i01 * q10
-    x01 = i00 * q01 + i01 * q11
-    x10 = i01 * q00 + i11 * q10
-    x11 = i01 * q01 + i11 * q11
-    s00 = a[2, 2] - (q00 * x00 + q10 * x10)
-    s01 = a[2, 3] - (q00 * x01 + q10 * x11)
-    s11 = a[3, 3] - (q01 * x01 + q11 * x11)
-    ds = s00 * s11 - s01 * s01
-    if not (s00 > 1e-13 * scale and s11 > 1e-13 * scale and ds > 1e-13 * s00 * s11):
-        return False
-    j00 = s11 / ds
-    j01 = -s01 / ds
-    j11 = s00 / ds
-    # -X S^-1
-    y00 = -(x00 * j00 + x01 * j01)
-    y01 = -(x00 * j01 + x01 * j11)
-    y10 = -(x10 * j00 + x11 * j01)
-    y11 = -(x10 * j01 + x11 * j11)
-    out[0, 0] = i00 - (y00 * x00 + y01 * x01)
-    out[0, 1] = i01 - (y00 * x10 + y01 * x11)
-    out[1, 1] = i11 - (y10 * x10 + y11 * x11)
-    out[1, 0] = out[0, 1]
-    out[0, 2] = y00
-    out[0, 3] = y01
-    out[1, 2] = y10
-    out[1, 3] = y11
-    out[2, 0] = y00
-    out[3, 0] = y01
-    out[2, 1] = y10
-    out[3, 1] = y11
-    out[2, 2] = j00
-    out[2, 3] = j01
-    out[3, 2] = j01
-    out[3, 3] = j11
-    return True
-
-
-@nb.njit(cache=True)
-def _fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use, tref, xref, yref, theta, ainv, ok, cnt, chi2c, rx, ry):
-    """Per-channel weighted LS of (S1) over plots [lo, hi) of channels with ``use[c]``.
-
-    Fills ``theta`` (C, 4) = (px, py, vx, vy) at ``tref`` (positions relative to ``xref, yref``), ``ainv``
-    (C, 4, 4) = A_c^-1, ``ok`` (fit defined), ``cnt`` (plots), ``chi2c`` (sum r^T W r), and residuals
-    ``rx, ry`` of every used plot.
-    """
-    A = np.zeros((C, 4, 4))
-    bv = np.zeros((C, 4))
-    for c in range(C):
-        cnt[c] = 0
-        chi2c[c] = 0.0
-        ok[c] = False
-    for k in range(lo, hi):
-        c = lch[k]
-        if not use[c]:
-            continue
-        cnt[c] += 1
-        tau = t[k] - tref
-        zx = x[k] - xref
-        zy = y[k] - yref
-        a = wxx[k]
-        b = wxy[k]
-        d = wyy[k]
-        # H^T W H with H = [I, tau I]
-        A[c, 0, 0] += a
-        A[c, 0, 1] += b
-        A[c, 1, 1] += d
-        A[c, 0, 2] += tau * a
-        A[c, 0, 3] += tau * b
-        A[c, 1, 3] += tau * d
-        A[c, 2, 2] += tau * tau * a
-        A[c, 2, 3] += tau * tau * b
-        A[c, 3, 3] += tau * tau * d
-        wzx = a * zx + b * zy
-        wzy = b * zx + d * zy
-        bv[c, 0] += wzx
-        bv[c, 1] += wzy
-        bv[c, 2] += tau * wzx
-        bv[c, 3] += tau * wzy
-    tmp = np.zeros((4, 4))
-    inv = np.zeros((4, 4))
-    for c in range(C):
-        if not use[c] or cnt[c] < 2:
-            continue
-        # A = [[S0, S1], [S1, S2]], S_j = sum tau^j W (symmetric 2x2)
-        for i in range(4):
-            for j in range(i):
-                A[c, i, j] = A[c, j, i]
-        A[c, 1, 2] = A[c, 0, 3]
-        A[c, 2, 1] = A[c, 0, 3]
-        for i in range(4):
-            for j in range(4):
-                tmp[i, j] = A[c, i, j]
-        if _inv4(tmp, inv):
-            ok[c] = True
-            for i in range(4):
-                s = 0.0
-                for j in range(4):
-                    ainv[c, i, j] = inv[i, j]
-                    s += inv[i, j] * bv[c, j]
-                theta[c, i] = s
-    for k in range(lo, hi):
-        c = lch[k]
-        if not use[c] or not ok[c]:
-            continue
-        tau = t[k] - tref
-        r0 = x[k] - xref - theta[c, 0] - tau * theta[c, 2]
-        r1 = y[k] - yref - theta[c, 1] - tau * theta[c, 3]
-        rx[k] = r0
-        ry[k] = r1
-        chi2c[c] += wxx[k] * r0 * r0 + 2.0 * wxy[k] * r0 * r1 + wyy[k] * r1 * r1
-
-
-@nb.njit(cache=True)
-def _glr2(mx, my, m00, m01, m11, d00, d11):
-    """``m^T M^-1 m`` for the 2x2 Schur complement ``M``; -1 when ``M`` is numerically singular, i.e. its
-    smallest eigenvalue is below 1e-9 of the trace of the unprojected ``D`` (regressor nearly a CV line)."""
-    tr = m00 + m11
-    det = m00 * m11 - m01 * m01
-    disc = max(tr * tr - 4.0 * det, 0.0)
-    lam_min = 0.5 * (tr - np.sqrt(disc))
-    if not (lam_min > 1e-9 * (d00 + d11)) or det <= 0.0:
-        return -1.0
-    return (m11 * mx * mx - 2.0 * m01 * mx * my + m00 * my * my) / det
-
-
-@nb.njit(cache=True)
-def _kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp, theta, AB):
-    """Kink GLR (S3) at ``s = t[k]`` over the window plots [w0, w1): per-channel lines fitted in the window
-    (channels with < 3 plots there left out), times referred to ``s`` and positions to plot ``k``. Returns -1
-    when the kink is not determined (e.g. no plots on one side)."""
-    s = t[k]
-    for c in range(C):
-        nc[c] = 0
-        for i in range(4):
-            bv[c, i] = 0.0
-            B[c, i, 0] = 0.0
-            B[c, i, 1] = 0.0
-            for j in range(4):
-                A[c, i, j] = 0.0
-    for kk in range(w0, w1):
-        nc[lch[kk]] += 1
-    x0 = x[k]
-    y0 = y[k]
-    d00 = 0.0
-    d01 = 0.0
-    d11 = 0.0
-    gz0 = 0.0
-    gz1 = 0.0
-    for kk in range(w0, w1):
-        c = lch[kk]
-        if nc[c] < 3:
-            continue
-        tau = t[kk] - s
-        a = wxx[kk]
-        b = wxy[kk]
-        d = wyy[kk]
-        zx = x[kk] - x0
-        zy = y[kk] - y0
-        A[c, 0, 0] += a
-        A[c, 0, 1] += b
-        A[c, 1, 1] += d
-        A[c, 0, 2] += tau * a
-        A[c, 0, 3] += tau * b
-        A[c, 1, 3] += tau * d
-        A[c, 2, 2] += tau * tau * a
-        A[c, 2, 3] += tau * tau * b
-        A[c, 3, 3] += tau * tau * d
-        wzx = a * zx + b * zy
-        wzy = b * zx + d * zy
-        bv[c, 0] += wzx
-        bv[c, 1] += wzy
-        bv[c, 2] += tau * wzx
-        bv[c, 3] += tau * wzy
-        if tau > 0.0:  # kink regressor g = (t - s)_+ = tau
-            B[c, 0, 0] += tau * a
-            B[c, 0, 1] += tau * b
-            B[c, 1, 0] += tau * b
-            B[c, 1, 1] += tau * d
-            B[c, 2, 0] += tau * tau * a
-            B[c, 2, 1] += tau * tau * b
-            B[c, 3, 0] += tau * tau * b
-            B[c, 3, 1] += tau * tau * d
-            d00 += tau * tau * a
-            d01 += tau * tau * b
-            d11 += tau * tau * d
-            gz0 += tau * wzx
-            gz1 += tau * wzy
-    q00 = 0.0
-    q01 = 0.0
-    q11 = 0.0
-    m0 = gz0
-    m1 = gz1
-    usable = True
-    for c in range(C):
-        if nc[c] < 3:
-            continue
-        for i in range(4):
-            for j in range(i):
-                A[c, i, j] = A[c, j, i]
-        A[c, 1, 2] = A[c, 0, 3]
-        A[c, 2, 1] = A[c, 0, 3]
-        for i in range(4):
-            for j in range(4):
-                tmp[i, j] = A[c, i, j]
-        if not _inv4(tmp, ainv):
-            usable = False
-            break
-        for i in range(4):
-            acc = 0.0
-            for j in range(4):
-                acc += ainv[i, j] * bv[c, j]
-            theta[i] = acc
-        for i in range(4):
-            for j in range(2):
-                acc = 0.0
-                for l in range(4):
-                    acc += ainv[i, l] * B[c, l, j]
-                AB[i, j] = acc
-        for i in range(4):
-            q00 += B[c, i, 0] * AB[i, 0]
-            q01 += B[c, i, 0] * AB[i, 1]
-            q11 += B[c, i, 1] * AB[i, 1]
-            m0 -= B[c, i, 0] * theta[i]
-            m1 -= B[c, i, 1] * theta[i]
-    if not usable:
-        return -1.0
-    return _glr2(m0, m1, d00 - q00, d01 - q01, d11 - q11, d00, d11)
-
-
-@nb.njit(cache=True)
-def _kink_profile(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, half_window, out):
-    """``out[k]`` = kink GLR at ``t[k]`` over the plots of [lo, hi) within ``half_window`` of it, for every
-    k in [lo, hi - 1) whose successor has a later time (-1 elsewhere)."""
-    A = np.zeros((C, 4, 4))
-    bv = np.zeros((C, 4))
-    B = np.zeros((C, 4, 2))
-    nc = np.zeros(C, dtype=np.int64)
-    ainv = np.zeros((4, 4))
-    tmp = np.zeros((4, 4))
-    theta = np.zeros(4)
-    AB = np.zeros((4, 2))
-    w0 = lo
-    w1 = lo
-    for k in range(lo, hi):
-        out[k] = -1.0
-        if k == hi - 1 or t[k + 1] == t[k]:
-            continue  # one candidate per distinct time; a split must separate different times
-        while t[w0] < t[k] - half_window:
-            w0 += 1
-        while w1 < hi and t[w1] <= t[k] + half_window:
-            w1 += 1
-        out[k] = _kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp, theta, AB)
-
-
-@nb.njit(cache=True)
-def _kink_split(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, half_window, gk):
-    """Index k of the split [lo, k] | [k+1, hi) at the strongest local velocity change (step 3).
-
-    ``gk`` is the kink profile of the gap-free interval [g0, g1) (``_kink_profile``): a candidate whose window
-    holds no plot outside [lo, hi) keeps that value; the few near the ends of [lo, hi) are evaluated again
-    with their windows clipped to [lo, hi). A local window finds the manoeuvre itself rather than a
-    compromise between several of them. Returns -1 if no candidate is usable.
-    """
-    A = np.zeros((C, 4, 4))
-    bv = np.zeros((C, 4))
-    B = np.zeros((C, 4, 2))
-    nc = np.zeros(C, dtype=np.int64)
-    ainv = np.zeros((4, 4))
-    tmp = np.zeros((4, 4))
-    theta = np.zeros(4)
-    AB = np.zeros((4, 2))
-    best = -1.0
-    best_k = -1
-    w0 = lo
-    w1 = lo
-    t_left = t[lo - 1] if lo > g0 else -1e300  # nearest plots outside [lo, hi)
-    t_right = t[hi] if hi < g1 else 1e300
-    for k in range(lo, hi - 1):
-        if t[k + 1] == t[k]:
-            continue
-        s = t[k]
-        if t_left < s - half_window and t_right > s + half_window:
-            g = gk[k]
-        else:
-            while t[w0] < s - half_window:
-                w0 += 1
-            if w1 < w0:
-                w1 = w0
-            while w1 < hi and t[w1] <= s + half_window:
-                w1 += 1
-            g = _kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp, theta, AB)
-        if g > best:
-            best = g
-            best_k = k
-    return best_k
-
-
-@nb.njit(cache=True)
-def _onset(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edge, window,
-           theta, ainv, ok, cnt, chi2c, rx, ry):
-    """Onset test (S4) for the end of a segment at ``t_edge`` (direction +1: later end, -1: earlier end).
-
-    Domain [dlo, dhi): the segment plus the plots beyond the tested end (see ``_beyond``). Candidate onsets
-    ``u0`` lie on a grid of ``_ONSET_STEP`` seconds from ``window`` seconds inside the segment to the last plot
-    beyond it. Returns (onset estimate, max GLR ~ chi2(2) for a fixed onset, number of usable candidates); the
-    estimate is the earliest onset (deepest into the segment) whose GLR is within ``_ONSET_PROFILE`` of the
-    maximum (a profile-likelihood bound, so that the first, nearly invisible seconds of a manoeuvre are left
-    out rather than kept).
-    """
-    _fit_lines(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, t_edge, x[dlo], y[dlo], theta, ainv, ok, cnt,
-               chi2c, rx, ry)
-    # window plots: u = direction*(t - t_edge) >= -window
-    if direction > 0:
-        w0 = dhi
-        while w0 > dlo and t[w0 - 1] - t_edge >= -window:
-            w0 -= 1
-        w1 = dhi
-    else:
-        w0 = dlo
-        w1 = dlo
-        while w1 < dhi and t_edge - t[w1] >= -window:
-            w1 += 1
-    Bq = np.zeros((C, 4, 2))
-    AB = np.zeros((4, 2))
-    u_lo = -window
-    u_hi = direction * (t[dhi - 1] - t_edge) if direction > 0 else direction * (t[dlo] - t_edge)
-    n_grid = max(int((u_hi - u_lo) / _ONSET_STEP) + 1, 1)
-    g_c = np.empty(n_grid)
-    u_c = np.empty(n_grid)
-    best = -1.0
-    n_cand = 0
-    for j in range(n_grid):
-        u0 = u_lo + j * _ONSET_STEP
-        for c in range(C):
-            for i in range(4):
-                Bq[c, i, 0] = 0.0
-                Bq[c, i, 1] = 0.0
-        mx = 0.0
-        my = 0.0
-        d00 = 0.0
-        d01 = 0.0
-        d11 = 0.0
-        n_after = 0
-        for k in range(w0, w1):
-            c = lch[k]
-            if not use[c] or not ok[c]:
-                continue
-            u = direction * (t[k] - t_edge)
-            if u <= u0:
-                continue
-            n_after += 1
-            q = 0.5 * (u - u0) * (u - u0)
-            tau = t[k] - t_edge
-            a = wxx[k]
-            b = wxy[k]
-            d = wyy[k]
-            mx += q * (a * rx[k] + b * ry[k])
-            my += q * (b * rx[k] + d * ry[k])
-            d00 += q * q * a
-            d01 += q * q * b
-            d11 += q * q * d
-            # B_c = sum H^T W q = [q W; q tau W]
-            Bq[c, 0, 0] += q * a
-            Bq[c, 0, 1] += q * b
-            Bq[c, 1, 0] += q * b
-            Bq[c, 1, 1] += q * d
-            Bq[c, 2, 0] += q * tau * a
-            Bq[c, 2, 1] += q * tau * b
-            Bq[c, 3, 0] += q * tau * b
-            Bq[c, 3, 1] += q * tau * d
-        if n_after == 0:
-            continue
-        q00 = 0.0
-        q01 = 0.0
-        q11 = 0.0
-        for c in range(C):
-            if not use[c] or not ok[c]:
-                continue
-            for i in range(4):
-                for jj in range(2):
-                    acc = 0.0
-                    for l in range(4):
-                        acc += ainv[c, i, l] * Bq[c, l, jj]
-                    AB[i, jj] = acc
-            for i in range(4):
-                q00 += Bq[c, i, 0] * AB[i, 0]
-                q01 += Bq[c, i, 0] * AB[i, 1]
-                q11 += Bq[c, i, 1] * AB[i, 1]
-        g = _glr2(mx, my, d00 - q00, d01 - q01, d11 - q11, d00, d11)
-        if g < 0.0:
-            continue
-        g_c[n_cand] = g
-        u_c[n_cand] = u0
-        n_cand += 1
-        if g > best:
-            best = g
-    u_first = 1e300
-    for i in range(n_cand):
-        if g_c[i] >= best - _ONSET_PROFILE and u_c[i] < u_first:
-            u_first = u_c[i]
-    return t_edge + direction * u_first, best, n_cand
-
-
-
-
-@nb.njit(cache=True)
-def _stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry,
-           contrib, kuse):
-    """Fit (S1) on [lo, hi) (all channels, times referred to the middle) and the sums of (S2).
-
-    Returns (chi2, dof, n_contrib) over channels with >= min_plots plots (``contrib``) and (chi2k, dofk) over
-    channels with >= 3 plots (``kuse``), and the reference time.
-    """
-    tref = 0.5 * (t[lo] + t[hi - 1])
-    _fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use_all, tref, x[lo], y[lo], theta, ainv, ok, cnt, chi2c,
-               rx, ry)
-    chi2 = 0.0
-    dof = 0
-    nc = 0
-    chi2k = 0.0
-    dofk = 0
-    for c in range(C):
-        contrib[c] = ok[c] and cnt[c] >= min_plots
-        kuse[c] = ok[c] and cnt[c] >= 3
-        if contrib[c]:
-            nc += 1
-            chi2 += chi2c[c]
-            dof += 2 * cnt[c] - 4
-        if kuse[c]:
-            chi2k += chi2c[c]
-            dofk += 2 * cnt[c] - 4
-    return chi2, dof, nc, chi2k, dofk, tref
-
-
-@nb.njit(cache=True)
-def _passes(chi2, dof, table, z_alpha):
-    return dof > 0 and chi2 <= _chi2_threshold(dof, table, z_alpha)
 
 
 @nb.njit(cache=True)
@@ -812,18 +312,18 @@ def _split_atoms(t, x, y, wxx, wxy, wyy, lch, lo0, hi0, C, min_plots, min_dur, t
         hi = st_hi[sp]
         if hi <= lo:
             continue
-        chi2, dof, nc, chi2k, dofk, tref = _stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
+        chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
                                                   theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
         if t[hi - 1] - t[lo] < min_dur or nc == 0:
             # too short or too few plots for a segment: split on while it fails, so that its CV parts can
             # still be merged with neighbouring pieces (step 2 of the merge below)
-            if dofk == 0 or _passes(chi2k, dofk, table, z_alpha):
+            if dofk == 0 or passes_cv(chi2k, dofk, table, z_alpha):
                 st = _ST_SHORT_CV if t[hi - 1] - t[lo] < min_dur else _ST_FEW
             elif hi - lo < _MIN_SPLIT_PLOTS:
                 st = _ST_SHORT_MAN
             else:
                 st = _ST_SPLIT
-        elif _passes(chi2, dof, table, z_alpha):
+        elif passes_cv(chi2, dof, table, z_alpha):
             st = _ST_PASS
         else:
             st = _ST_SPLIT
@@ -834,9 +334,9 @@ def _split_atoms(t, x, y, wxx, wxy, wyy, lch, lo0, hi0, C, min_plots, min_dur, t
             n_atoms += 1
             continue
         if not gk_ok[0]:
-            _kink_profile(t, x, y, wxx, wxy, wyy, lch, g0, g1, C, 0.5 * min_dur, gk)
+            kink_profile(t, x, y, wxx, wxy, wyy, lch, g0, g1, C, 0.5 * min_dur, gk)
             gk_ok[0] = True
-        ks = _kink_split(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, 0.5 * min_dur, gk)
+        ks = kink_split(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, 0.5 * min_dur, gk)
         if ks < lo or ks >= hi - 1:
             ks = (lo + hi) // 2 - 1  # no usable kink: halve
             if ks < lo:
@@ -857,19 +357,19 @@ def _merge_cost(t, x, y, wxx, wxy, wyy, lch, lo, mid, hi, C, min_plots, min_dur,
     """Cost of merging the adjacent pieces [lo, mid) and [mid, hi): ``d / thr(ddof)`` for the increment
     ``d = T(union) - T(a) - T(b)`` of (S2) over channels with >= 3 plots (chi2(ddof) if both pieces lie on the
     same CV lines); 1e300 when the increment or the union fails its test. Also returns the union's status."""
-    chi2, dof, nc, chi2k, dofk, tref = _stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
+    chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
                                               theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
     ddof = dofk - dofk_a - dofk_b
     if ddof <= 0:
         return 1e300, _ST_SHORT_MAN
     d = chi2k - chi2k_a - chi2k_b
-    thr = _chi2_threshold(ddof, table, z_alpha)
+    thr = chi2_threshold(ddof, table, z_alpha)
     if d > thr:
         return 1e300, _ST_SHORT_MAN
     if nc > 0:
-        if not _passes(chi2, dof, table, z_alpha):
+        if not passes_cv(chi2, dof, table, z_alpha):
             return 1e300, _ST_SHORT_MAN
-    elif not _passes(chi2k, dofk, table, z_alpha):
+    elif not passes_cv(chi2k, dofk, table, z_alpha):
         return 1e300, _ST_SHORT_MAN
     if t[hi - 1] - t[lo] < min_dur:
         st = _ST_SHORT_CV
@@ -878,58 +378,6 @@ def _merge_cost(t, x, y, wxx, wxy, wyy, lch, lo, mid, hi, C, min_plots, min_dur,
     else:
         st = _ST_PASS
     return max(d, 0.0) / thr, st
-
-
-@nb.njit(cache=True)
-def _beyond(t, x, y, wxx, wxy, wyy, lch, k0, k_stop, step, t_limit, use, theta, tref, xref, yref):
-    """Plots beyond a segment end for the onset test (S4): from ``k0`` in direction ``step`` while within
-    ``t_limit`` and before ``k_stop``, up to and including the first plot (of a ``use`` channel) whose residual
-    from the segment's own line of its channel exceeds ``_BEYOND_NIS`` (r^T W r). Farther plots carry no more
-    information on the onset and would bend the quadratic model (S4) away from the true path. Returns the
-    exclusive end index in direction ``step``."""
-    k = k0
-    while k != k_stop and step * (t[k] - t_limit) <= 0.0:
-        c = lch[k]
-        k += step
-        if use[c]:
-            tau = t[k - step] - tref
-            r0 = x[k - step] - xref - theta[c, 0] - tau * theta[c, 2]
-            r1 = y[k - step] - yref - theta[c, 1] - tau * theta[c, 3]
-            kk = k - step
-            if wxx[kk] * r0 * r0 + 2.0 * wxy[kk] * r0 * r1 + wyy[kk] * r1 * r1 > _BEYOND_NIS:
-                break
-    return k
-
-
-@nb.njit(cache=True)
-def _end_tests(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, min_plots, alpha, window, use_all, theta, ainv,
-               ok, cnt, chi2c, rx, ry, contrib, kuse):
-    """Onset tests (S4) at the later then the earlier end of [lo, hi) (inside the gap-free interval [g0, g1));
-    returns the kept range [new_lo, new_hi)."""
-    new_lo = lo
-    new_hi = hi
-    tref = _stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx,
-                  ry, contrib, kuse)[5]
-    t_e = t[hi - 1]
-    dhi = _beyond(t, x, y, wxx, wxy, wyy, lch, hi, g1, 1, t_e + window, contrib, theta, tref, x[lo], y[lo])
-    t_on, g, n_cand = _onset(t, x, y, wxx, wxy, wyy, lch, lo, dhi, C, contrib, 1, t_e, window, theta, ainv, ok,
-                             cnt, chi2c, rx, ry)
-    if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on < t_e:
-        while new_hi > lo and t[new_hi - 1] > t_on:
-            new_hi -= 1
-    if new_hi - lo < 2:
-        return lo, new_hi
-    t_s = t[lo]
-    tref = _stats(t, x, y, wxx, wxy, wyy, lch, lo, new_hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c,
-                  rx, ry, contrib, kuse)[5]
-    dlo = _beyond(t, x, y, wxx, wxy, wyy, lch, lo - 1, g0 - 1, -1, t_s - window, contrib, theta, tref, x[lo],
-                  y[lo]) + 1
-    t_on, g, n_cand = _onset(t, x, y, wxx, wxy, wyy, lch, dlo, new_hi, C, contrib, -1, t_s, window, theta, ainv,
-                             ok, cnt, chi2c, rx, ry)
-    if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on > t_s:
-        while new_lo < new_hi and t[new_lo] < t_on:
-            new_lo += 1
-    return new_lo, new_hi
 
 
 @nb.njit(cache=True)
@@ -962,6 +410,13 @@ def _set_cost(t, x, y, wxx, wxy, wyy, lch, i, C, min_plots, min_dur, table, z_al
 @nb.njit(cache=True)
 def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_dur, min_plots, max_gap,
                   window, table, z_alpha):
+    """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted plots (n,) with ``n_ch[tr]``
+    channels (``lch`` renumbered 0..C-1 per aircraft); ``table`` holds the chi-square quantiles of (S2).
+
+    Returns per plot ``seg`` (n,) (-1 outside segments, ids in order of discovery) and ``reason`` (n,), per
+    segment (the first ``n_seg`` rows of arrays sized ``n // min_plots + 1``) the track, first/last time,
+    velocity (2,) and its covariance (2, 2), statistic (S2), dof and number of plots, and ``n_seg``.
+    """
     n = t.shape[0]
     seg = -np.ones(n, dtype=np.int64)
     reason = np.zeros(n, dtype=np.int8)
@@ -1029,7 +484,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                 a_nxt[i] = i + 1 if i + 1 < P else -1
                 a_prv[i] = i - 1
                 a_tested[i] = False
-                res = _stats(t, x, y, wxx, wxy, wyy, lch, a_lo[i], a_hi[i], C, min_plots, use_all, theta, ainv, ok,
+                res = fit_stats(t, x, y, wxx, wxy, wyy, lch, a_lo[i], a_hi[i], C, min_plots, use_all, theta, ainv, ok,
                              cnt, chi2c, rx, ry, contrib, kuse)
                 a_c2[i] = res[3]
                 a_df[i] = res[4]
@@ -1058,7 +513,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     a_nxt[bi] = a_nxt[j]
                     if a_nxt[j] >= 0:
                         a_prv[a_nxt[j]] = bi
-                    res = _stats(t, x, y, wxx, wxy, wyy, lch, a_lo[bi], a_hi[bi], C, min_plots, use_all, theta,
+                    res = fit_stats(t, x, y, wxx, wxy, wyy, lch, a_lo[bi], a_hi[bi], C, min_plots, use_all, theta,
                                  ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
                     a_c2[bi] = res[3]
                     a_df[bi] = res[4]
@@ -1080,7 +535,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     a_tested[i] = True
                     lo = a_lo[i]
                     hi = a_hi[i]
-                    new_lo, new_hi = _end_tests(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, min_plots, alpha,
+                    new_lo, new_hi = end_tests(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, min_plots, alpha,
                                                 window, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib,
                                                 kuse)
                     if new_lo == lo and new_hi == hi:
@@ -1116,7 +571,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                         a_hi[k] = b_hi[q]
                         a_st[k] = b_st[q]
                         a_tested[k] = True  # the new ends are the tested ones
-                        res = _stats(t, x, y, wxx, wxy, wyy, lch, b_lo[q], b_hi[q], C, min_plots, use_all, theta,
+                        res = fit_stats(t, x, y, wxx, wxy, wyy, lch, b_lo[q], b_hi[q], C, min_plots, use_all, theta,
                                      ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
                         a_c2[k] = res[3]
                         a_df[k] = res[4]
@@ -1152,7 +607,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     for kk in range(lo, hi):
                         reason[kk] = code
                     continue
-                chi2, dof, nc, chi2k, dofk, tref = _stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots,
+                chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots,
                                                           use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib,
                                                           kuse)
                 t_first = 1e300
@@ -1175,7 +630,7 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                         npl += 1
                     else:
                         reason[kk] = TOO_FEW_PLOTS
-                _velocity(C, contrib, theta, ainv, s_vel[sid], s_vcov[sid])
+                mean_velocity(C, contrib, theta, ainv, s_vel[sid], s_vcov[sid])
                 s_track[sid] = tr
                 s_t0[sid] = t_first
                 s_t1[sid] = t_last
@@ -1184,35 +639,3 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                 s_n[sid] = npl
             g0 = g1
     return seg, reason, s_track, s_t0, s_t1, s_vel, s_vcov, s_chi2, s_dof, s_n, n_seg
-
-
-@nb.njit(cache=True)
-def _velocity(C, use, theta, ainv, vel, vcov):
-    """Information-weighted mean of the per-channel velocities (theta[:, 2:4], covariance ainv[:, 2:4, 2:4])."""
-    i00 = 0.0
-    i01 = 0.0
-    i11 = 0.0
-    j0 = 0.0
-    j1 = 0.0
-    for c in range(C):
-        if not use[c]:
-            continue
-        p00 = ainv[c, 2, 2]
-        p01 = 0.5 * (ainv[c, 2, 3] + ainv[c, 3, 2])
-        p11 = ainv[c, 3, 3]
-        det = p00 * p11 - p01 * p01
-        a00 = p11 / det
-        a01 = -p01 / det
-        a11 = p00 / det
-        i00 += a00
-        i01 += a01
-        i11 += a11
-        j0 += a00 * theta[c, 2] + a01 * theta[c, 3]
-        j1 += a01 * theta[c, 2] + a11 * theta[c, 3]
-    det = i00 * i11 - i01 * i01
-    vcov[0, 0] = i11 / det
-    vcov[0, 1] = -i01 / det
-    vcov[1, 0] = -i01 / det
-    vcov[1, 1] = i00 / det
-    vel[0] = vcov[0, 0] * j0 + vcov[0, 1] * j1
-    vel[1] = vcov[1, 0] * j0 + vcov[1, 1] * j1
