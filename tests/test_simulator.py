@@ -18,7 +18,9 @@ from pyproj import CRS, Geod, Transformer
 
 from estimator.types import DEFAULT_NOISE, RADAR_TERMS
 from simulator import FleetConfig, RadarConfig, Scenario, ChannelConfig, Truth, ideal_plots, preset, simulate
+from simulator import atmosphere as sim_atm
 from simulator import radar as sim_radar
+from simulator.atmosphere import Atmosphere, random_day
 
 WGS84_A = 6378137.0
 WGS84_F = 1.0 / 298.257223563
@@ -938,3 +940,90 @@ def test_cli_writes_full_unlabelled_recording(tmp_path):
     assert loaded.table_counts() == ref.recording.table_counts()
     res = CliRunner().invoke(app, ["simulate", str(tmp_path / "c"), "--preset", "small", "--clutter", "1"])
     assert res.exit_code == 0 and "clutter plots" in res.output
+
+
+# ==================================================================================== heights: the atmosphere
+
+ICAO_PRESSURE_HPA = {0: 1013.25, 5_000: 843.1, 10_000: 696.8, 18_000: 506.0, 30_000: 300.9, 35_000: 238.4,
+                     39_000: 196.8}
+"""ICAO standard atmosphere (Doc 7488; US Standard Atmosphere 1976): pressure at pressure altitudes in feet."""
+
+
+def test_isa_pressure_matches_the_icao_table():
+    ft = np.array(sorted(ICAO_PRESSURE_HPA), dtype=float)
+    p = sim_atm.isa_pressure_hpa(ft * 0.3048)
+    assert np.max(np.abs(p - np.array([ICAO_PRESSURE_HPA[int(f)] for f in ft]))) < 0.05  # the table's rounding
+    assert sim_atm.isa_pressure_hpa(0.0) == 1013.25
+
+
+def _hydrostatic_height(qnh, dt, p_target):
+    """Independent reference: dH/d(ln p) = −R T(H) / g₀ with T(H) = T_ISA(H) + ΔT, integrated from (QNH, H = 0)."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(_, h):
+        temp = (288.15 - 0.0065 * min(h[0], 11_000.0)) + dt
+        return [-287.05287 * temp / 9.80665]
+
+    sol = solve_ivp(rhs, (np.log(qnh), np.log(p_target)), [0.0], method="DOP853", rtol=1e-12, atol=1e-9,
+                    max_step=0.01)
+    return sol.y[0, -1]
+
+
+@pytest.mark.parametrize("qnh,dt", [(1013.25, 0.0), (985.0, -15.0), (1040.0, 20.0), (1031.0, 14.0), (1000.0, -5.0)])
+def test_height_of_a_pressure_level_follows_the_hydrostatic_equation(qnh, dt):
+    for fl in (0.0, 50.0, 100.0, 180.0, 250.0, 330.0, 350.0, 370.0, 390.0, 430.0):
+        hp = fl * 30.48
+        ref = _hydrostatic_height(qnh, dt, float(sim_atm.isa_pressure_hpa(hp)))
+        assert abs(float(sim_atm.geopotential_height_m(hp, qnh, dt)) - ref) < 1e-3, (qnh, dt, fl)
+
+
+def test_height_closed_forms():
+    """QNH 1013.25: H = H_p (T₀ + ΔT) / T₀ in the troposphere; above both tropopauses (isothermal layers) the
+    thickness between two pressure levels is R T / g₀ ln(p₁ / p₂), i.e. (T₁₁ + ΔT) / T₁₁ times the ISA one;
+    the surface level moves by (T₀ + ΔT) / L (1 − (p₀ / QNH)^(R L / g₀)) (≈ 8.4 m per hPa); ISA geopotential →
+    geometric heights of the US Standard Atmosphere 1976 table."""
+    hp = np.array([0.0, 3048.0, 7000.0, 10_000.0])
+    for dt in (-15.0, 0.0, 20.0):
+        assert np.allclose(sim_atm.geopotential_height_m(hp, 1013.25, dt), hp * (288.15 + dt) / 288.15,
+                           rtol=0, atol=1e-9)
+        h1, h2 = sim_atm.geopotential_height_m(np.array([12_500.0, 15_000.0]), 1013.25, dt)
+        assert abs((h2 - h1) - (216.65 + dt) / 216.65 * 2500.0) < 1e-9
+        dp = np.log(sim_atm.isa_pressure_hpa(12_500.0) / sim_atm.isa_pressure_hpa(15_000.0))
+        assert abs((h2 - h1) - 287.05287 * (216.65 + dt) / 9.80665 * dp) < 1e-6
+    for qnh in (985.0, 1040.0):
+        h0 = float(sim_atm.geopotential_height_m(0.0, qnh, 0.0))
+        assert h0 == pytest.approx(288.15 / 0.0065 * (1.0 - (1013.25 / qnh) ** (287.05287 * 0.0065 / 9.80665)),
+                                   abs=1e-9)
+        assert 8.0 < h0 / (qnh - 1013.25) < 8.9
+    # US Standard Atmosphere 1976: geopotential 11 000 m at geometric 11 019.1 m, 20 000 m at 20 063.1 m
+    assert sim_atm.geometric_height_m(np.array([11_000.0, 20_000.0])) == pytest.approx([11_019.1, 20_063.1], abs=0.05)
+
+
+def test_standard_day_is_the_convention_and_a_real_day_moves_the_aircraft():
+    hp = np.array([3048.0, 10_668.0, 11_887.2])
+    assert Atmosphere().standard and np.array_equal(Atmosphere().height_m(hp), hp)
+    # any other day: physical chain h = z(H) + N; ISA with a geoid undulation is z(H_p) + N
+    isa_n = Atmosphere(geoid_undulation_m=50.0)
+    assert not isa_n.standard
+    assert np.allclose(isa_n.height_m(hp), 6_356_766.0 * hp / (6_356_766.0 - hp) + 50.0, rtol=0, atol=1e-9)
+    # a warm, high-pressure day lifts FL350 by hundreds of metres, a cold low one lowers it
+    warm, cold = Atmosphere(1035.0, 20.0, 50.0), Atmosphere(985.0, -15.0, 20.0)
+    assert 800.0 < warm.height_of_flight_level(350.0) - 350.0 * 30.48 < 1100.0
+    assert -700.0 < cold.height_of_flight_level(350.0) - 350.0 * 30.48 < -400.0
+    # heights increase with the flight level on any day
+    fl = np.linspace(0.0, 450.0, 200)
+    for day in (warm, cold, Atmosphere(1031.0, 14.0, 51.0)):
+        assert np.all(np.diff(day.height_of_flight_level(fl)) > 0)
+    with pytest.raises(ValueError, match="qnh_hpa"):
+        Atmosphere(qnh_hpa=2000.0)
+
+
+def test_random_day_draws_in_the_stated_ranges():
+    days = [random_day(s) for s in range(200)]
+    q = np.array([d.qnh_hpa for d in days])
+    dt = np.array([d.temperature_deviation_k for d in days])
+    n = np.array([d.geoid_undulation_m for d in days])
+    assert q.min() >= 985.0 and q.max() <= 1040.0 and dt.min() >= -15.0 and dt.max() <= 20.0
+    assert n.min() >= 20.0 and n.max() <= 55.0
+    assert q.max() - q.min() > 45.0 and dt.max() - dt.min() > 30.0 and n.max() - n.min() > 30.0
+    assert random_day(7) == random_day(7) != random_day(8)
