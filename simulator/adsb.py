@@ -6,12 +6,13 @@ ground station stamps the report ``t_k = τ_k + b_j``, b_j = the aircraft's (shi
 the contract's model ``time = time_id + adsb_time_bias_s(j)``: the reported position is where the aircraft
 was ``b_j`` before the stamp (paper eq. 3: ``x_k = x_id(t_k) − V_X b_j + n_x`` to first order).
 
-Position (system plane, x east / y north)::
+Position (system plane, x east / y north; p_j = the plane image of the true sub-aircraft point)::
 
     (x, y)_k = p_j(τ_k) + σ_j (ε_x, ε_y),      σ_j = NACP_BOUND_95_M[nacp_j] / sqrt(2 ln 20)
 
 (ε standard normal, zero with ``noise=False``), reported as WGS-84 (lat, lon) through the inverse system
-stereographic projection. Flight level: ``floor(4 FL + 1/2) / 4`` (25 ft steps) of the true flight level.
+stereographic projection (the plane's scale factor, 1 + 3e-4 at 350 km, scales the noise negligibly).
+Flight level: ``floor(4 FL + 1/2) / 4`` (25 ft steps) of the true pressure flight level FL(τ_k).
 Coverage: |p_j(τ_k) − coverage_center_m| ≤ coverage_radius_m; each covered report is received with
 probability ``detection_probability`` (a Bernoulli draw independent of the noise draw).
 """
@@ -22,7 +23,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulator import geometry as geo
 from simulator.scenario import NACP_BOUND_95_M, RAYLEIGH_95, AdsbConfig
 from simulator.trajectories import Fleet
 
@@ -33,9 +33,9 @@ class ReportIdeal:
 
     ``t_rel``: the instant whose true position the report carries (seconds since ``Truth.epoch_s``);
     ``stamp_rel``: its time stamp (``t_rel`` + time bias); (x_m, y_m, vx_mps, vy_mps, height_m, lat_deg,
-    lon_deg): true state at ``t_rel``; ``bias_x_m``/``bias_y_m``: the systematic offset added (WAM field at
-    the true position; 0 for ADS-B); ``sigma_m``: per-axis noise sigma; ``cell_i``/``cell_j``: WAM cell of the
-    reported position (0 for ADS-B).
+    lon_deg, flight_level): true state at ``t_rel`` (height above the ellipsoid; unquantised pressure FL);
+    ``bias_x_m``/``bias_y_m``: the systematic offset added (WAM field at the true position; 0 for ADS-B);
+    ``sigma_m``: per-axis noise sigma; ``cell_i``/``cell_j``: WAM cell of the reported position (0 for ADS-B).
     """
 
     target: np.ndarray
@@ -48,6 +48,7 @@ class ReportIdeal:
     height_m: np.ndarray
     lat_deg: np.ndarray
     lon_deg: np.ndarray
+    flight_level: np.ndarray
     bias_x_m: np.ndarray
     bias_y_m: np.ndarray
     sigma_m: np.ndarray
@@ -81,7 +82,7 @@ def nacp_sigma_m(nacp: np.ndarray) -> np.ndarray:
     return np.array([NACP_BOUND_95_M[int(v)] for v in np.atleast_1d(nacp)], dtype=np.float64) / RAYLEIGH_95
 
 
-def simulate_adsb(cfg: AdsbConfig, fleet: Fleet, center: tuple[float, float], aircraft: np.ndarray,
+def simulate_adsb(cfg: AdsbConfig, fleet: Fleet, aircraft: np.ndarray,
                   time_bias_s: np.ndarray, nacp: np.ndarray, phase_s: np.ndarray, det_rng: np.random.Generator,
                   noise_rng: np.random.Generator, noise: bool):
     """Reports of the equipped ``aircraft`` (fleet indices, shape (e,)) with their shifted time biases, NACp
@@ -89,20 +90,22 @@ def simulate_adsb(cfg: AdsbConfig, fleet: Fleet, center: tuple[float, float], ai
     by aircraft (the caller sorts by time stamp)."""
     owner, tau = report_grid(fleet, aircraft, phase_s, cfg.period_s)
     ac = np.asarray(aircraft, dtype=np.int64)[owner]
-    x, y, vx, vy = fleet.state(ac, tau)
-    covered = np.hypot(x - cfg.coverage_center_m[0], y - cfg.coverage_center_m[1]) <= cfg.coverage_radius_m
+    smp = fleet.sample(ac, tau, need_ecef=False, need_velocity=False)
+    covered = (np.hypot(smp.x - cfg.coverage_center_m[0], smp.y - cfg.coverage_center_m[1])
+               <= cfg.coverage_radius_m)
     received = det_rng.random(tau.size) < cfg.detection_probability
     keep = np.flatnonzero(covered & received)
     owner, ac, tau = owner[keep], ac[keep], tau[keep]
-    x, y, vx, vy = x[keep], y[keep], vx[keep], vy[keep]
+    x, y, lat, lon = smp.x[keep], smp.y[keep], smp.lat[keep], smp.lon[keep]
+    vx, vy = fleet.plane_velocity(smp, keep)
     sigma = nacp_sigma_m(np.asarray(nacp)[owner]) if keep.size else np.zeros(0)
     eps = noise_rng.standard_normal((2, keep.size))
     xr = x + (sigma * eps[0] if noise else 0.0)
     yr = y + (sigma * eps[1] if noise else 0.0)
-    lat, lon = geo.plane_to_geodetic(center, x, y)
     zeros = np.zeros(keep.size)
     izeros = np.zeros(keep.size, dtype=np.int64)
     ideal = ReportIdeal(target=ac, t_rel=tau, stamp_rel=tau + np.asarray(time_bias_s)[owner], x_m=x, y_m=y,
-                        vx_mps=vx, vy_mps=vy, height_m=fleet.height_m[ac], lat_deg=lat, lon_deg=lon,
-                        bias_x_m=zeros, bias_y_m=zeros.copy(), sigma_m=sigma, cell_i=izeros, cell_j=izeros.copy())
+                        vx_mps=vx, vy_mps=vy, height_m=smp.h[keep], lat_deg=lat, lon_deg=lon,
+                        flight_level=smp.fl[keep], bias_x_m=zeros, bias_y_m=zeros.copy(), sigma_m=sigma,
+                        cell_i=izeros, cell_j=izeros.copy())
     return ideal, xr, yr

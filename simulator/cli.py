@@ -1,10 +1,10 @@
 """``atcbias simulate``: write a simulated recording and its truth to a directory.
 
-``atcbias simulate OUT_DIR [--preset paper|small|full|small_full] [--seed N] [--format csv|csv.gz|parquet]
-[--no-noise] [--no-labels] [--clutter RATE]`` writes ``OUT_DIR/sensors.json``, the radar, adsb and wam tables
-present (through ``recording.write_recording``) and ``OUT_DIR/truth.json`` (format in
-:mod:`simulator.truth`), then prints a one-line summary. With ``--no-labels`` the tables' ``track`` columns are
-empty and the true aircraft of every row goes to ``OUT_DIR/truth/truth_labels.csv`` (columns
+``atcbias simulate OUT_DIR [--preset paper|small|full|small_full|paper_day|full_day] [--seed N]
+[--format csv|csv.gz|parquet] [--no-noise] [--no-labels] [--clutter RATE]`` writes ``OUT_DIR/sensors.json``,
+the radar, adsb and wam tables present (through ``recording.write_recording``) and ``OUT_DIR/truth.json``
+(format in :mod:`simulator.truth`), then prints a one-line summary. With ``--no-labels`` the tables' ``track``
+columns are empty and the true aircraft of every row goes to ``OUT_DIR/truth/truth_labels.csv`` (columns
 ``table,row,target``; row = 0-based data row of that table file, target ``""`` for clutter). It lies in a
 subdirectory so that ``recording.load_recording_dir(OUT_DIR)`` does not take it for a measurement table.
 

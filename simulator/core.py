@@ -4,8 +4,9 @@ Random streams (``numpy.random.SeedSequence(seed)``, spawned in a fixed order): 
 identities (Mode S share, addresses, Mode 3/A codes), transponder delays, then per radar channel one
 stream for detections and one for noise; then (a second spawn, so that the radar-only output of a
 scenario does not depend on the sections below) scripted aircraft identities, association cases,
-ADS-B, WAM and clutter. Detections do not depend on ``noise``, so a noise-free run has exactly the
-rows of the noisy run with the same seed, without the noise.
+ADS-B, WAM and clutter; then (a third spawn, so that the flight plans stay those of the plane model)
+vertical profiles, speed changes and the random day. Detections do not depend on ``noise``, so a
+noise-free run has exactly the rows of the noisy run with the same seed, without the noise.
 
 Conventions applied here (``shared/contract/recording.md``):
 
@@ -15,7 +16,10 @@ Conventions applied here (``shared/contract/recording.md``):
   mean ADS-B latency over the equipped aircraft when the scenario has ADS-B, else the mean radar channel
   time bias; the stamps are made with the shifted values, so the truth meets the convention exactly;
 - Mode S aircraft are seen by ``modes`` channels, and by ``ssr`` only on radars without ``modes``;
-- clutter (false PSR plots, :func:`simulator.radar.clutter`) carries no codes and no track label.
+- clutter (false PSR plots, :func:`simulator.radar.clutter`) carries no codes and no track label;
+- heights: Mode C (``ssr`` 1 FL, ``modes`` 0.25 FL steps), ADS-B (0.25 FL) and WAM report the quantised
+  true pressure flight level at the instant; every sensor's geometry uses the true height above the
+  ellipsoid (:mod:`simulator.atmosphere`; equal to FL · 30.48 m on the default standard day).
 """
 
 from __future__ import annotations
@@ -26,17 +30,17 @@ import numpy as np
 
 from estimator.types import (AdsbReports, AdsbSensor, ChannelNoise, RadarPlots, RadarSite, Recording, SensorSetup,
                              WamReports, WamSensor)
+from simulator import geodesic_legs, plane_legs
 from simulator import geometry as geo
 from simulator import radar as rad
 from simulator.adsb import ReportIdeal, simulate_adsb
+from simulator.atmosphere import random_day
 from simulator.presets import preset
-from simulator.scenario import AssociationConfig, Scenario
-from simulator.trajectories import Fleet, generate_legs, scripted_legs
+from simulator.scenario import AssociationConfig, FleetConfig, Scenario
+from simulator.trajectories import Fleet
+from simulator.vertical import draw_profile, level_profile
 from simulator.truth import AdsbTruth, ChannelTruth, PlotIdeal, TargetTruth, Truth, WamTruth
 from simulator.wam import cell_truths, simulate_wam
-
-FEET_PER_FL = 100.0
-METRES_PER_FL = 30.48
 
 RESERVED_MODE3A = frozenset({0o0000, 0o1200, 0o2000, 0o7000, 0o7500, 0o7600, 0o7700})
 """Mode 3/A codes not given to simulated aircraft as unique codes (conspicuity, emergency); 7000 and 2000
@@ -104,15 +108,16 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     s_traj, s_ident, s_delay, s_plots = ss.spawn(4)
     channel_seeds = s_plots.spawn(2 * n_channels)
     s_script, s_assoc, s_adsb, s_wam, s_clutter = ss.spawn(5)
+    s_vertical, s_speed, s_day = ss.spawn(3)
 
     # ---------------------------------------------------------------- fleet: random, then scripted
     fc = sc.fleet
-    legs, fls = generate_legs(fc, sc.duration_s, np.random.default_rng(s_traj))
+    center = sc.projection_center
     n_random = fc.n_aircraft
-    legs = list(legs) + [scripted_legs(a) for a in sc.scripted]
-    fls = np.concatenate([fls, np.array([a.flight_level for a in sc.scripted], dtype=np.float64)])
-    height = fls * METRES_PER_FL
-    fleet = Fleet.from_legs(legs, height)
+    legs, fls, vertical = _flights(sc, np.random.default_rng(s_traj), np.random.default_rng(s_speed),
+                                   np.random.default_rng(s_vertical))
+    atmosphere = random_day(np.random.default_rng(s_day)) if sc.random_day else sc.atmosphere
+    fleet = Fleet.build(center, legs, vertical, atmosphere)
     n = len(legs)
 
     r_ident = np.random.default_rng(s_ident)
@@ -209,7 +214,7 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     k = 0
     for r in sc.radars:
         site = rad.SiteFrame.of(r)
-        cross = rad.beam_crossings(r, site, fleet, sc.projection_center)
+        cross = rad.beam_crossings(r, site, fleet)
         cov = rad.in_coverage(r, site, cross)
         m_cross = cross.aircraft.size
         for ch in r.channels:
@@ -234,7 +239,7 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
                 channel=np.full(m, ch.channel),
                 range_m=rng_m,
                 azimuth_deg=az,
-                flight_level=rad.quantise_flight_level(fls[ac], ch.channel),
+                flight_level=rad.quantise_flight_level(c.flight_level, ch.channel),
                 mode3a=_mode3a_at(codes, changes, ac, c.t) if secondary else np.full(m, "", dtype="<U4"),
                 address=address_str[ac] if ch.channel == "modes" else np.full(m, "", dtype="<U6"),
                 track=label_arr[ac],
@@ -243,7 +248,7 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
             ideals.append(PlotIdeal(target=ac, t_rel=c.t, time=sc.start_time_s + c.t, range_m=c.range_m,
                                     azimuth_deg=c.azimuth_deg, elevation_deg=c.elevation_deg, x_m=c.x_m, y_m=c.y_m,
                                     vx_mps=c.vx_mps, vy_mps=c.vy_mps, height_m=c.height_m, lat_deg=c.lat_deg,
-                                    lon_deg=c.lon_deg, transponder_delay_m=delay))
+                                    lon_deg=c.lon_deg, flight_level=c.flight_level, transponder_delay_m=delay))
             if ch.channel == "psr" and clutter_rate > 0.0:
                 t_c, r_c, a_c = rad.clutter(r, ch.max_range_m, sc.duration_s, clutter_rate,
                                             np.random.default_rng(clutter_seeds[k]))
@@ -257,7 +262,8 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
                 ideals.append(PlotIdeal(target=np.full(mc, -1, dtype=np.int64), t_rel=t_c, time=sc.start_time_s + t_c,
                                         range_m=r_c, azimuth_deg=a_c, elevation_deg=nan.copy(), x_m=nan.copy(),
                                         y_m=nan.copy(), vx_mps=nan.copy(), vy_mps=nan.copy(), height_m=nan.copy(),
-                                        lat_deg=nan.copy(), lon_deg=nan.copy(), transponder_delay_m=np.zeros(mc)))
+                                        lat_deg=nan.copy(), lon_deg=nan.copy(), flight_level=nan.copy(),
+                                        transponder_delay_m=np.zeros(mc)))
             k += 1
 
     plots = RadarPlots.concat(tables)
@@ -276,8 +282,8 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     if adsb_cfg is not None:
         adsb_bias[equipped] = latency
         adsb_nacp[equipped] = nacp
-        adsb_ideal, xr, yr = simulate_adsb(adsb_cfg, fleet, sc.projection_center, equipped, latency, nacp,
-                                           adsb_phase, r_adsb_det, r_adsb_noise, noise)
+        adsb_ideal, xr, yr = simulate_adsb(adsb_cfg, fleet, equipped, latency, nacp, adsb_phase, r_adsb_det,
+                                           r_adsb_noise, noise)
         order = np.argsort(adsb_ideal.stamp_rel, kind="stable")
         adsb_ideal, xr, yr = adsb_ideal.take(order), xr[order], yr[order]
         lat, lon = geo.plane_to_geodetic(sc.projection_center, xr, yr)
@@ -285,7 +291,7 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
         m = ac.size
         adsb_table = AdsbReports(
             time=sc.start_time_s + adsb_ideal.stamp_rel, sensor=np.full(m, adsb_cfg.id), address=address_str[ac],
-            lat_deg=lat, lon_deg=lon, flight_level=rad.quantise_flight_level(fls[ac], "modes"),
+            lat_deg=lat, lon_deg=lon, flight_level=rad.quantise_flight_level(adsb_ideal.flight_level, "modes"),
             nacp=adsb_nacp[ac].astype(np.float64), track=label_arr[ac])
         truth_labels["adsb"] = label_arr[ac]
         adsb_truth = AdsbTruth(sensor=adsb_cfg.id, time_bias_s=0.0, detection_probability=adsb_cfg.detection_probability,
@@ -299,15 +305,14 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
         r_wam_cfg, r_wam_det, r_wam_noise = (np.random.default_rng(x) for x in s_wam.spawn(3))
         wam_tb = float(wam_cfg.time_bias_s - shift)
         phase = r_wam_cfg.uniform(0.0, wam_cfg.period_s, size=n)
-        wam_ideal, xr, yr = simulate_wam(wam_cfg, fleet, sc.projection_center, wam_tb, phase, r_wam_det,
-                                         r_wam_noise, noise)
+        wam_ideal, xr, yr = simulate_wam(wam_cfg, fleet, wam_tb, phase, r_wam_det, r_wam_noise, noise)
         order = np.argsort(wam_ideal.stamp_rel, kind="stable")
         wam_ideal, xr, yr = wam_ideal.take(order), xr[order], yr[order]
         lat, lon = geo.plane_to_geodetic(sc.projection_center, xr, yr)
         ac = wam_ideal.target
         m = ac.size
-        fl_w = np.where(is_modes[ac], rad.quantise_flight_level(fls[ac], "modes"),
-                        rad.quantise_flight_level(fls[ac], "ssr"))
+        fl_w = np.where(is_modes[ac], rad.quantise_flight_level(wam_ideal.flight_level, "modes"),
+                        rad.quantise_flight_level(wam_ideal.flight_level, "ssr"))
         wam_table = WamReports(
             time=sc.start_time_s + wam_ideal.stamp_rel, sensor=np.full(m, wam_cfg.id), address=address_str[ac],
             mode3a=_mode3a_at(codes, changes, ac, wam_ideal.t_rel), lat_deg=lat, lon_deg=lon, flight_level=fl_w,
@@ -344,9 +349,10 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
                     transponder="modes" if is_modes[j] else "ssr",
                     ssr_transponder_delay_m=float(ssr_delay[j]),
                     modes_transponder_delay_m=float(modes_delay[j]) if is_modes[j] else None,
-                    height_m=float(height[j]), flight_level=float(fls[j]),
-                    speed_mps=float(np.hypot(legs[j][0].vx_mps, legs[j][0].vy_mps)),
+                    height_m=float(atmosphere.height_of_flight_level(fls[j])), flight_level=float(fls[j]),
+                    speed_mps=_initial_speed(legs[j][0]),
                     t_start=float(fleet.t_start[j]), t_end=float(fleet.t_end[j]), legs=legs[j],
+                    vertical=tuple(vertical[j]),
                     adsb_time_bias_s=None if np.isnan(adsb_bias[j]) else float(adsb_bias[j]),
                     nacp=int(adsb_nacp[j]) if not np.isnan(adsb_bias[j]) else None,
                     mode3a_changes=tuple((float(tc), f"{c:04o}") for tc, c in changes[j]),
@@ -354,10 +360,45 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
         for j in range(n))
     truth = Truth(scenario=sc.name, seed=seed, noise=bool(noise), epoch_s=float(sc.start_time_s),
                   projection_center=setup.projection_center, sensors=tuple(channel_truths), targets=targets,
-                  adsb=adsb_truth, wam=wam_truth, cells=cells, time_reference=time_reference, time_shift_s=shift)
+                  adsb=adsb_truth, wam=wam_truth, cells=cells, time_reference=time_reference, time_shift_s=shift,
+                  trajectories=sc.legs, atmosphere=atmosphere)
     return SimulationResult(recording=Recording(setup=setup, radar=plots, adsb=adsb_table, wam=wam_table),
                             truth=truth, ideal=ideal, scenario=sc, adsb_ideal=adsb_ideal, wam_ideal=wam_ideal,
                             truth_labels=truth_labels, labelled=bool(labels))
+
+
+def _flights(sc: Scenario, rng_traj: np.random.Generator, rng_speed: np.random.Generator,
+             rng_vertical: np.random.Generator) -> tuple[list[tuple], np.ndarray, list[tuple]]:
+    """Legs, initial flight levels (n,) and vertical profiles of the random fleet then the scripted aircraft.
+
+    Plane legs: the former generator, level flight. Geodesic legs: the same flight plans flown on the
+    ellipsoid with speed changes (``rng_speed``), and an exact share ``climb_fraction`` (rounded) of the random
+    fleet, drawn from ``rng_vertical``, with a climbing or descending profile (:func:`simulator.vertical.draw_profile`).
+    """
+    fc: FleetConfig = sc.fleet
+    if sc.legs == "plane":
+        legs, fls = plane_legs.generate_legs(fc, sc.duration_s, rng_traj)
+        legs = list(legs) + [plane_legs.scripted_legs(a) for a in sc.scripted]
+    else:
+        legs, fls = geodesic_legs.generate_legs(fc, sc.duration_s, sc.projection_center, rng_traj, rng_speed)
+        legs = list(legs) + [geodesic_legs.scripted_legs(a, sc.projection_center) for a in sc.scripted]
+    fls = np.concatenate([fls, np.array([a.flight_level for a in sc.scripted], dtype=np.float64)])
+    vertical = [level_profile(lg[0].t_start, lg[-1].t_end, fl) for lg, fl in zip(legs, fls)]
+    if sc.legs == "geodesic" and fc.climb_fraction > 0.0:
+        fl_lo, fl_hi = fc.flight_level
+        levels = np.arange(np.ceil(fl_lo / 10.0) * 10.0, fl_hi + 1e-9, 10.0)
+        n_random = fc.n_aircraft
+        chosen = np.sort(rng_vertical.permutation(n_random)[: int(round(fc.climb_fraction * n_random))])
+        for j in chosen:
+            vertical[j] = draw_profile(legs[j][0].t_start, legs[j][-1].t_end, float(fls[j]), levels,
+                                       fc.vertical_rate_fpm, rng_vertical)
+    return legs, fls, vertical
+
+
+def _initial_speed(leg) -> float:
+    if isinstance(leg, plane_legs.Leg):
+        return float(np.hypot(leg.vx_mps, leg.vy_mps))
+    return float(leg.speed_mps)
 
 
 def _mode3a_at(codes: np.ndarray, changes: list[list[tuple[float, int]]], aircraft: np.ndarray,

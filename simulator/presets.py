@@ -21,6 +21,13 @@ the shift), and the hard association cases: 5 false plots per PSR scan, reused M
 2000 on several Mode A/C aircraft at once, and a scripted pair squawking 7000 side by side 2.5 km apart,
 1000 ft apart in height), squawk changes, and a scripted pair crossing at the same flight level (one Mode S,
 one Mode A/C) whose positions pass the crossing point :data:`CROSSING_DT_S` apart.
+
+Every preset flies geodesic legs with climbs, descents and speed changes (:class:`FleetConfig` defaults) on the
+standard day. ``paper_day`` and ``full_day``: ``paper`` and ``full`` on a random day drawn from the seed
+(``Scenario.random_day``: QNH 985–1040 hPa, ΔT −15…+20 K, geoid undulation 20–55 m,
+:func:`simulator.atmosphere.random_day`); the same traffic and sensors as their base presets with the same seed.
+For another fixed day: ``dataclasses.replace(preset("paper"), atmosphere=Atmosphere(...))``; for the former
+plane trajectories: ``dataclasses.replace(preset(name), legs="plane")``.
 """
 
 from __future__ import annotations
@@ -120,16 +127,15 @@ def crossing_pair(point_m: tuple[float, float], t_cross_s: float, flight_level: 
                   dt_s: float = CROSSING_DT_S, transponders: tuple[str, str] = ("modes", "ssr"),
                   tag: str = "crossing") -> tuple[ScriptedAircraft, ScriptedAircraft]:
     """Two straight flights at the same flight level through ``point_m``: the first at ``t_cross_s``, the
-    second at ``t_cross_s + dt_s``; each flies ``half_duration_s`` before and after its passage."""
+    second at ``t_cross_s + dt_s``; each flies ``half_duration_s`` before and after its passage (anchored at
+    the crossing point, ``ScriptedAircraft.anchor_s``, so that the passage is exact on any trajectory model)."""
     out = []
     for k, (course, speed) in enumerate(zip(courses_deg, speeds_mps)):
         tc = t_cross_s + k * dt_s
-        c = np.radians(course)
-        vx, vy = speed * np.sin(c), speed * np.cos(c)
-        out.append(ScriptedAircraft(t_start_s=tc - half_duration_s, x_m=float(point_m[0] - vx * half_duration_s),
-                                    y_m=float(point_m[1] - vy * half_duration_s), speed_mps=speed, course_deg=course,
-                                    flight_level=flight_level, segments=((2.0 * half_duration_s, 0.0),),
-                                    transponder=transponders[k], tag=tag))
+        out.append(ScriptedAircraft(t_start_s=tc - half_duration_s, x_m=float(point_m[0]), y_m=float(point_m[1]),
+                                    speed_mps=speed, course_deg=course, flight_level=flight_level,
+                                    segments=((2.0 * half_duration_s, 0.0),), transponder=transponders[k], tag=tag,
+                                    anchor_s=float(tc)))
     return out[0], out[1]
 
 
@@ -181,7 +187,16 @@ def small_full() -> Scenario:
                                clutter_per_scan=5.0)
 
 
-PRESETS = {"paper": paper, "small": small, "full": full, "small_full": small_full}
+def paper_day() -> Scenario:
+    return dataclasses.replace(paper(), name="paper_day", random_day=True)
+
+
+def full_day() -> Scenario:
+    return dataclasses.replace(full(), name="full_day", random_day=True)
+
+
+PRESETS = {"paper": paper, "small": small, "full": full, "small_full": small_full, "paper_day": paper_day,
+           "full_day": full_day}
 
 
 def preset(name: str) -> Scenario:

@@ -11,6 +11,9 @@ bracketed on a grid of step T/4 over the aircraft's life, the root is refined by
 aircraft's life or repeat one another (closer than T/2) are discarded. Everything is vectorised over
 all aircraft of a radar.
 
+Trajectories are evaluated by :class:`simulator.trajectories.Fleet` (geodesic or plane legs, vertical
+profile, the day's atmosphere): the radar sees the true position (lat, lon, h) through ECEF.
+
 Coverage. A crossing gives a plot on channel c when: the elevation is ≤ ``max_elevation_deg``; the
 target is within the 4/3-earth radar horizon (:func:`simulator.geometry.horizon_distance`); the ideal
 slant range is ≤ the channel's ``max_range_m``; the channel sees that transponder (``modes``: Mode S
@@ -64,25 +67,29 @@ class Crossings:
     y_m: np.ndarray
     vx_mps: np.ndarray
     vy_mps: np.ndarray
-    height_m: np.ndarray
+    height_m: np.ndarray  # true height above the ellipsoid
     lat_deg: np.ndarray  # sub-aircraft point
     lon_deg: np.ndarray
+    flight_level: np.ndarray  # true pressure flight level (unquantised)
 
     def take(self, index: np.ndarray) -> "Crossings":
         return Crossings(**{k: v[index] for k, v in self.__dict__.items()})
 
 
-def target_polar(fleet: Fleet, center: tuple[float, float], site: SiteFrame, aircraft: np.ndarray,
-                 t: np.ndarray):
-    """Ideal (range, azimuth, elevation, x, y, vx, vy, h) of ``aircraft[i]`` at ``t[i]`` seen from ``site``."""
-    x, y, vx, vy = fleet.state(aircraft, t)
-    h = fleet.height_m[aircraft]
-    ecef = geo.plane_to_ecef(center, x, y, h)
-    r, az, el = geo.polar(site.ecef, site.basis, ecef)
-    return r, az, el, x, y, vx, vy, h
+def target_polar(fleet: Fleet, site: SiteFrame, aircraft: np.ndarray, t: np.ndarray):
+    """Ideal (range, azimuth, elevation) of ``aircraft[i]`` at ``t[i]`` seen from ``site``, and the
+    :class:`~simulator.trajectories.Sample` of the aircraft there."""
+    s = fleet.sample(aircraft, t)
+    r, az, el = geo.polar(site.ecef, site.basis, s.ecef)
+    return r, az, el, s
 
 
-def beam_crossings(radar: RadarConfig, site: SiteFrame, fleet: Fleet, center: tuple[float, float]) -> Crossings:
+def _azimuth(fleet: Fleet, site: SiteFrame, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
+    _, az, _ = geo.polar(site.ecef, site.basis, fleet.ecef(aircraft, t))
+    return az
+
+
+def beam_crossings(radar: RadarConfig, site: SiteFrame, fleet: Fleet) -> Crossings:
     """Every time the beam of ``radar`` sweeps over the true azimuth of each aircraft (module docstring)."""
     period = float(radar.rotation_period_s)
     rate = 360.0 / period
@@ -100,7 +107,7 @@ def beam_crossings(radar: RadarConfig, site: SiteFrame, fleet: Fleet, center: tu
     last = first + counts - 1
     tg[last] = fleet.t_end
 
-    _, th, *_ = target_polar(fleet, center, site, owner, tg)
+    th = _azimuth(fleet, site, owner, tg)
     inc = np.zeros_like(th)
     inc[1:] = geo.wrap180(np.diff(th))
     inc[first] = 0.0
@@ -121,8 +128,7 @@ def beam_crossings(radar: RadarConfig, site: SiteFrame, fleet: Fleet, center: tu
     t_cur = t_lo + (lev - g[i]) / slope
 
     def residual(a, t):
-        _, az, *_ = target_polar(fleet, center, site, a, t)
-        return geo.wrap180(phase + rate * t - az)
+        return geo.wrap180(phase + rate * t - _azimuth(fleet, site, a, t))
 
     # first step with the bracket slope, then secant steps
     t_prev = t_cur
@@ -159,9 +165,8 @@ def beam_crossings(radar: RadarConfig, site: SiteFrame, fleet: Fleet, center: tu
     dup[1:] = (ac[1:] == ac[:-1]) & (np.diff(tc) < 0.5 * period)
     ac, tc = ac[~dup], tc[~dup]
 
-    r, az, el, x, y, vx, vy, h = target_polar(fleet, center, site, ac, tc)
-    lat, lon = geo.plane_to_geodetic(center, x, y)
-    return Crossings(ac, tc, r, az, el, x, y, vx, vy, h, lat, lon)
+    r, az, el, s = target_polar(fleet, site, ac, tc)
+    return Crossings(ac, tc, r, az, el, s.x, s.y, s.vx, s.vy, s.h, s.lat, s.lon, s.fl)
 
 
 def channel_sees(radar: RadarConfig, channel: str, is_modes: np.ndarray) -> np.ndarray:

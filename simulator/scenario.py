@@ -15,6 +15,12 @@ The reply mode is the channel (``ssr`` or ``modes``); ``psr`` has no delay. The 
 here are shifted by the simulator to the contract's time reference (below); the truth records the shifted
 values.
 
+Trajectories (``Scenario.legs``, :mod:`simulator.trajectories`): ``"geodesic"`` (default; WGS-84 geodesic
+legs, turns, speed changes and climbs as drawn by :class:`FleetConfig`) or ``"plane"`` (the former plane
+lines and circles at constant speed and flight level, for regression tests). Heights: ``atmosphere``
+(:class:`simulator.atmosphere.Atmosphere`, default the standard day, h = FL · 30.48 m), or with
+``random_day`` a day drawn from the seed (:func:`simulator.atmosphere.random_day`).
+
 Optional sections of :class:`Scenario`: ``adsb`` (:class:`AdsbConfig`, error model in
 :mod:`simulator.adsb`), ``wam`` (:class:`WamConfig`, :mod:`simulator.wam`), ``scripted`` (aircraft with
 explicit trajectories, :class:`ScriptedAircraft`), ``association`` (reused Mode 3/A codes and squawk
@@ -32,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.types import DEFAULT_NOISE, RADAR_CHANNELS, ChannelNoise
+from simulator.atmosphere import Atmosphere
 
 
 @dataclass(frozen=True)
@@ -115,11 +122,17 @@ class FleetConfig:
     """How the random fleet is drawn (all ranges are uniform ``(low, high)``).
 
     Each aircraft: Mode S with an exact share ``modes_fraction`` of the fleet (rounded), otherwise
-    Mode A/C only; constant speed and constant height ``flight_level * 30.48`` m above the ellipsoid;
-    lives ``flight_duration_s`` inside the scenario window; flies straight legs of ``leg_duration_s``
-    joined by coordinated turns at ``turn_rate_deg_s``. Leg end points aim at random waypoints in
-    the disc of radius ``area_radius_m`` around ``area_center_m`` (stereographic plane).
-    Transponder delays are N(0, transponder_sigma_m²), then shifted to zero fleet mean per reply mode.
+    Mode A/C only; starts at ``speed_mps`` and a cruising ``flight_level``; lives ``flight_duration_s``
+    inside the scenario window; flies straight legs of ``leg_duration_s`` joined by coordinated turns at
+    ``turn_rate_deg_s``. Leg end points aim at random waypoints in the disc of radius ``area_radius_m``
+    around ``area_center_m`` (stereographic plane). Transponder delays are N(0, transponder_sigma_m²),
+    then shifted to zero fleet mean per reply mode.
+
+    Geodesic legs only (``Scenario.legs = "geodesic"``; plane legs keep constant speed and level):
+    an exact share ``climb_fraction`` (rounded) of the random fleet climbs or descends
+    (:mod:`simulator.vertical`, rates ``vertical_rate_fpm``); each straight leg holds, with probability
+    ``speed_change_fraction``, a speed change of ``speed_change_mps`` at an along-track acceleration in
+    ``acceleration_mps2`` lasting ``acceleration_duration_s`` (:mod:`simulator.geodesic_legs`).
     """
 
     n_aircraft: int
@@ -133,18 +146,32 @@ class FleetConfig:
     area_center_m: tuple[float, float] = (0.0, 0.0)
     min_turn_deg: float = 15.0
     transponder_sigma_m: float = 30.0
+    climb_fraction: float = 0.4
+    vertical_rate_fpm: tuple[float, float] = (500.0, 3000.0)
+    speed_change_fraction: float = 0.25
+    speed_change_mps: tuple[float, float] = (10.0, 40.0)
+    acceleration_mps2: tuple[float, float] = (0.3, 1.0)
+    acceleration_duration_s: tuple[float, float] = (20.0, 60.0)
 
     def __post_init__(self) -> None:
         if self.n_aircraft < 1:
             raise ValueError("n_aircraft must be >= 1")
-        if not 0.0 <= self.modes_fraction <= 1.0:
-            raise ValueError("modes_fraction must be in [0, 1]")
-        for name in ("speed_mps", "turn_rate_deg_s", "leg_duration_s", "flight_duration_s", "flight_level"):
+        for name in ("modes_fraction", "climb_fraction", "speed_change_fraction"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1]")
+        for name in ("speed_mps", "turn_rate_deg_s", "leg_duration_s", "flight_duration_s", "flight_level",
+                     "vertical_rate_fpm", "speed_change_mps", "acceleration_mps2", "acceleration_duration_s"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"{name} must satisfy 0 < low <= high, got {(lo, hi)}")
         if self.flight_duration_s[0] < self.leg_duration_s[0]:
             raise ValueError("flight_duration_s low must be >= leg_duration_s low")
+        a_lo, a_hi = self.acceleration_mps2
+        d_lo, d_hi = self.speed_change_mps
+        t_lo, t_hi = self.acceleration_duration_s
+        if any(max(t_lo, dv / a_hi) > min(t_hi, dv / a_lo) for dv in (d_lo, d_hi)):
+            raise ValueError("speed_change_mps, acceleration_mps2 and acceleration_duration_s admit no speed change "
+                             "at both ends of speed_change_mps")
 
 
 @dataclass(frozen=True)
@@ -167,8 +194,15 @@ class Scenario:
     scripted: tuple[ScriptedAircraft, ...] = ()
     association: AssociationConfig | None = None
     clutter_per_scan: float = 0.0  # mean number of false plots per scan of each PSR channel (Poisson)
+    legs: str = "geodesic"  # "geodesic" | "plane" (module docstring)
+    atmosphere: Atmosphere = Atmosphere()
+    random_day: bool = False  # draw the atmosphere from the seed (simulator.atmosphere.random_day)
 
     def __post_init__(self) -> None:
+        if self.legs not in ("geodesic", "plane"):
+            raise ValueError(f"legs must be 'geodesic' or 'plane', got {self.legs!r}")
+        if not isinstance(self.atmosphere, Atmosphere):
+            raise TypeError("atmosphere must be an Atmosphere")
         ids = [r.id for r in self.radars]
         if self.adsb is not None:
             ids.append(self.adsb.id)
@@ -309,7 +343,12 @@ class ScriptedAircraft:
 
     Starts at ``t_start_s`` at plane point (x_m, y_m) flying ``course_deg`` (clockwise from grid north,
     i.e. the plane's +y axis) at ``speed_mps``, then flies ``segments``: ``(duration_s, turn_rate_deg_s)``
-    each (0 = straight, > 0 = left turn). ``transponder``: ``"modes"`` or ``"ssr"`` (Mode A/C only);
+    each (0 = straight, > 0 = left turn). With ``anchor_s`` set, (x_m, y_m) and ``course_deg`` are the
+    position and course at the time ``anchor_s`` on the first segment, which must then be straight (the
+    aircraft passes that point at that time whatever the trajectory model). On geodesic legs the course
+    is converted to the geographic course of that plane direction at that point and the segments are
+    flown on the ellipsoid (:func:`simulator.geodesic_legs.scripted_legs`); the flight level stays
+    constant. ``transponder``: ``"modes"`` or ``"ssr"`` (Mode A/C only);
     ``mode3a``: 4 octal digits, or ``None`` for a unique code drawn by the simulator. ``tag`` names the
     case (e.g. ``"crossing"``) and is kept in the truth.
     """
@@ -324,8 +363,13 @@ class ScriptedAircraft:
     transponder: str = "ssr"
     mode3a: str | None = None
     tag: str = ""
+    anchor_s: float | None = None
 
     def __post_init__(self) -> None:
+        if self.anchor_s is not None:
+            d0, r0 = self.segments[0] if self.segments else (0.0, 0.0)
+            if r0 != 0.0 or not self.t_start_s <= self.anchor_s <= self.t_start_s + d0:
+                raise ValueError("scripted aircraft: anchor_s must lie on a straight first segment")
         if self.transponder not in ("modes", "ssr"):
             raise ValueError(f"scripted aircraft: transponder must be 'modes' or 'ssr', got {self.transponder!r}")
         if not self.segments or any(d <= 0 for d, _ in self.segments):

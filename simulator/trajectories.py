@@ -1,16 +1,35 @@
-"""Analytic aircraft trajectories on the system stereographic plane (x east, y north, metres).
+"""Aircraft trajectories: horizontal legs, vertical profile, and the day's atmosphere, evaluated at any times.
 
-A trajectory is a chain of legs at constant speed and constant height. Leg i starts at time ``t0``
-(seconds since the scenario start) at position ``p0 = (x0, y0)`` with velocity ``v0 = (vx0, vy0)``
-and turns at the constant rate ``ω`` (rad/s, positive = counter-clockwise = left turn; ``ω = 0`` is a
-straight leg). With ``τ = t − t0`` and ``φ = ωτ``::
+Two horizontal models (``Scenario.legs``):
 
-    v(t) = R(φ) v0,                    R(φ) = [[cos φ, −sin φ], [sin φ, cos φ]]
-    p(t) = p0 + ∫₀^τ R(ωs) v0 ds = p0 + (1/ω) [[sin φ, −(1 − cos φ)], [1 − cos φ, sin φ]] v0
+- ``"geodesic"`` (default, :mod:`simulator.geodesic_legs`): WGS-84 geodesic legs at constant ground speed,
+  geodesic legs with a constant along-track acceleration (speed changes), and constant-rate coordinated
+  turns (geodesic circles at constant ground speed), evaluated with pyproj ``Geod.fwd``;
+- ``"plane"`` (:mod:`simulator.plane_legs`): the former model, lines and circles of the system stereographic
+  plane at constant speed and constant flight level, kept for regression tests (bit-for-bit the former
+  output; the vertical-profile and speed-change options are not used).
 
-(``p0 + v0 τ`` for ``ω = 0``; ``1 − cos φ`` is evaluated as ``2 sin²(φ/2)``). Each leg starts where the
-previous one ends, with the same velocity, so position and velocity are continuous; nothing is
-integrated numerically. A coordinated turn at rate ω keeps the speed ``|v0|``.
+Vertically (:mod:`simulator.vertical`) an aircraft flies a pressure flight level FL(t): level segments and
+constant-rate climbs and descents. Its true height above the WGS-84 ellipsoid is
+``h(t) = atmosphere.height_m(FL(t) · 30.48 m)`` (:mod:`simulator.atmosphere`); Mode C, Mode S and ADS-B
+report FL(t) (quantised), and every sensor measures the true position (lat, lon, h).
+
+What the simulator models and the estimator does not (so that the Monte Carlo can see it):
+
+- straight legs are geodesics, not lines of the estimator's stereographic plane: a geodesic whose chord
+  passes at distance d from the plane's centre is bent in the plane with curvature ≈ d / (2R²), so a leg of
+  length L bows ≈ d L² / (16 R²) away from the centre (9.2 m for L = 200 km at d = 150 km, a range-bias
+  sigma), and the plane's scale factor k = 1 + r² / (4R²) makes a constant ground speed non-uniform along
+  the plane line (``paper`` seed 1: 2.4 m RMS, 10 m at most, between the straight legs and the plane
+  lines with the same ends flown at constant speed);
+- aircraft climb and descend (500–3000 ft/min) with level-offs, and change speed on straight legs
+  (0.3–1 m/s² for 20–60 s): pieces a segmentation must cut, which a constant-velocity level model cannot fit;
+- Mode C is pressure altitude: on a non-standard day (QNH, temperature deviation, geoid undulation) the
+  true height above the ellipsoid differs from FL · 30.48 m by up to hundreds of metres, and the radars
+  measure the true geometry;
+- turns are flown at constant ground speed and constant bearing rate about a centre on the ellipsoid.
+
+The geometry comes from pyproj (``Geod``, ``proj=cart``, ``proj=sterea``), never from ``estimator.geodesy``.
 """
 
 from __future__ import annotations
@@ -19,216 +38,142 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simulator.scenario import FleetConfig, ScriptedAircraft
+from simulator import geometry as geo
+from simulator.atmosphere import METRES_PER_FL, Atmosphere
+from simulator.geodesic_legs import GeodesicLeg, GeodesicLegs
+from simulator.plane_legs import Leg, PlaneLegs
+from simulator.vertical import VerticalProfiles, VerticalSegment
+
+TRAJECTORY_MODELS = ("geodesic", "plane")
+
+__all__ = ["Fleet", "Leg", "GeodesicLeg", "VerticalSegment", "Sample", "TRAJECTORY_MODELS"]
 
 
 @dataclass(frozen=True)
-class Leg:
-    """One leg: ``kind`` is ``"straight"`` or ``"turn"``; times in seconds since the scenario start."""
+class Sample:
+    """Everything about ``aircraft[i]`` at ``t[i]``; shapes (n,) (``ecef`` (n, 3)). (x, y, vx, vy): system-plane
+    position and velocity; (lat, lon): sub-aircraft point; h: true height above the ellipsoid; fl: true
+    pressure flight level; (course, speed): geographic course and ground speed (geodesic legs; None on plane
+    legs). ``vx``/``vy``/``ecef`` are None when not asked for (:meth:`Fleet.sample`)."""
 
-    t_start: float
-    t_end: float
-    kind: str
-    x_m: float
-    y_m: float
-    vx_mps: float
-    vy_mps: float
-    turn_rate_deg_s: float  # 0 for straight legs; > 0 left (counter-clockwise), < 0 right
-
-    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, vx, vy) of this leg's motion law at times ``t`` (shape (n,)), also outside the leg."""
-        t = np.asarray(t, dtype=np.float64)
-        n = t.shape
-        return _leg_state(t - self.t_start, np.full(n, self.x_m), np.full(n, self.y_m),
-                          np.full(n, self.vx_mps), np.full(n, self.vy_mps),
-                          np.full(n, np.radians(self.turn_rate_deg_s)))
-
-
-def _leg_state(tau, x0, y0, vx0, vy0, omega):
-    """Closed-form motion (module docstring); all arguments broadcast to the same shape."""
-    turning = omega != 0.0
-    w = np.where(turning, omega, 1.0)
-    phi = omega * tau
-    c, s = np.cos(phi), np.sin(phi)
-    one_minus_c = 2.0 * np.sin(0.5 * phi) ** 2
-    a = np.where(turning, s / w, tau)  # ∫ cos
-    b = np.where(turning, one_minus_c / w, 0.0)  # ∫ sin
-    x = x0 + a * vx0 - b * vy0
-    y = y0 + b * vx0 + a * vy0
-    vx = c * vx0 - s * vy0
-    vy = s * vx0 + c * vy0
-    return x, y, vx, vy
+    x: np.ndarray
+    y: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    h: np.ndarray
+    fl: np.ndarray
+    ecef: np.ndarray | None
+    course: np.ndarray | None = None
+    speed: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
 class Fleet:
-    """All aircraft trajectories as flat leg arrays, for vectorised evaluation.
+    """All aircraft: horizontal legs (one model), vertical profiles, the atmosphere and the plane's centre."""
 
-    Legs of aircraft j are rows ``leg_offset[j] : leg_offset[j + 1]``, sorted by time.
-    Shapes: per-aircraft arrays (n_aircraft,), per-leg arrays (n_legs,).
-    """
+    center: tuple[float, float]
+    horizontal: PlaneLegs | GeodesicLegs
+    vertical: VerticalProfiles
+    atmosphere: Atmosphere
 
-    t_start: np.ndarray  # (n_aircraft,) first leg start
-    t_end: np.ndarray  # (n_aircraft,) last leg end
-    height_m: np.ndarray  # (n_aircraft,)
-    leg_offset: np.ndarray  # (n_aircraft + 1,) int
-    leg_t0: np.ndarray
-    leg_t1: np.ndarray
-    leg_x0: np.ndarray
-    leg_y0: np.ndarray
-    leg_vx0: np.ndarray
-    leg_vy0: np.ndarray
-    leg_omega: np.ndarray  # rad/s
+    @classmethod
+    def build(cls, center: tuple[float, float], legs: list[tuple], vertical: list[tuple[VerticalSegment, ...]],
+              atmosphere: Atmosphere | None = None) -> "Fleet":
+        """From per-aircraft legs (all :class:`Leg` or all :class:`GeodesicLeg`) and vertical profiles; the
+        standard day when ``atmosphere`` is None."""
+        kinds = {type(g) for legs_j in legs for g in legs_j}
+        if kinds == {Leg}:
+            horizontal = PlaneLegs.from_legs(legs)
+        elif kinds == {GeodesicLeg}:
+            horizontal = GeodesicLegs.from_legs(legs)
+        else:
+            raise ValueError("legs must be all plane legs or all geodesic legs")
+        if len(vertical) != horizontal.n_aircraft:
+            raise ValueError("one vertical profile per aircraft")
+        return cls(center=(float(center[0]), float(center[1])), horizontal=horizontal,
+                   vertical=VerticalProfiles.from_segments(vertical),
+                   atmosphere=Atmosphere() if atmosphere is None else atmosphere)
+
+    @property
+    def model(self) -> str:
+        return self.horizontal.model
 
     @property
     def n_aircraft(self) -> int:
-        return int(self.t_start.shape[0])
+        return self.horizontal.n_aircraft
 
-    def legs(self, j: int) -> tuple[Leg, ...]:
-        out = []
-        for k in range(int(self.leg_offset[j]), int(self.leg_offset[j + 1])):
-            w = float(self.leg_omega[k])
-            out.append(Leg(float(self.leg_t0[k]), float(self.leg_t1[k]), "turn" if w != 0.0 else "straight",
-                           float(self.leg_x0[k]), float(self.leg_y0[k]), float(self.leg_vx0[k]),
-                           float(self.leg_vy0[k]), float(np.degrees(w))))
-        return tuple(out)
+    @property
+    def t_start(self) -> np.ndarray:
+        return self.horizontal.t_start
 
-    @classmethod
-    def from_legs(cls, legs_per_aircraft: list[tuple[Leg, ...]], height_m: np.ndarray) -> "Fleet":
-        counts = np.array([len(legs) for legs in legs_per_aircraft], dtype=np.int64)
-        if np.any(counts == 0):
-            raise ValueError("every aircraft needs at least one leg")
-        flat = [leg for legs in legs_per_aircraft for leg in legs]
-        col = lambda name: np.array([getattr(leg, name) for leg in flat], dtype=np.float64)  # noqa: E731
-        return cls(
-            t_start=np.array([legs[0].t_start for legs in legs_per_aircraft], dtype=np.float64),
-            t_end=np.array([legs[-1].t_end for legs in legs_per_aircraft], dtype=np.float64),
-            height_m=np.asarray(height_m, dtype=np.float64),
-            leg_offset=np.concatenate([[0], np.cumsum(counts)]),
-            leg_t0=col("t_start"), leg_t1=col("t_end"), leg_x0=col("x_m"), leg_y0=col("y_m"),
-            leg_vx0=col("vx_mps"), leg_vy0=col("vy_mps"), leg_omega=np.radians(col("turn_rate_deg_s")),
-        )
+    @property
+    def t_end(self) -> np.ndarray:
+        return self.horizontal.t_end
 
-    def leg_index(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """Index of the leg of ``aircraft[i]`` in force at ``t[i]`` (clamped to its first/last leg)."""
-        aircraft = np.asarray(aircraft, dtype=np.int64)
-        t = np.asarray(t, dtype=np.float64)
-        lo = self.leg_offset[aircraft]
-        hi = self.leg_offset[aircraft + 1] - 1
-        leg_aircraft = np.repeat(np.arange(self.n_aircraft), np.diff(self.leg_offset))
-        # lexicographic (aircraft, t0) search: legs are sorted by aircraft, then time
-        span = float(max(np.max(np.abs(self.leg_t0)), np.max(np.abs(self.leg_t1)), np.max(np.abs(t)), 1.0))
-        scale = 4.0 * span
-        keys = leg_aircraft * scale + self.leg_t0
-        k = np.searchsorted(keys, aircraft * scale + t, side="right") - 1
-        return np.clip(k, lo, hi)
+    def flight_level(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """True pressure flight level (unquantised); shapes (n,)."""
+        return self.vertical.flight_level(aircraft, t)
+
+    def height(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """True height above the WGS-84 ellipsoid, m; shapes (n,)."""
+        return self.atmosphere.height_m(self.flight_level(aircraft, t) * METRES_PER_FL)
 
     def state(self, aircraft: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(x, y, vx, vy) of ``aircraft[i]`` at ``t[i]``; shapes (n,)."""
-        k = self.leg_index(aircraft, t)
-        return _leg_state(np.asarray(t, dtype=np.float64) - self.leg_t0[k], self.leg_x0[k], self.leg_y0[k],
-                          self.leg_vx0[k], self.leg_vy0[k], self.leg_omega[k])
+        """System-plane (x, y, vx, vy); shapes (n,)."""
+        s = self.sample(aircraft, t, need_ecef=False)
+        return s.x, s.y, s.vx, s.vy
 
+    def geodetic(self, aircraft: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lat_deg, lon_deg) of the sub-aircraft point; shapes (n,)."""
+        if self.model == "plane":
+            x, y, _, _ = self.horizontal.state(aircraft, t)
+            return geo.plane_to_geodetic(self.center, x, y)
+        lat, lon, _, _ = self.horizontal.motion(aircraft, t)
+        return lat, lon
 
-def _straight_length(remaining: float, u: float, lmin: float, lmax: float, max_turn_s: float) -> float:
-    """Length of the next straight leg: the rest of the flight if it fits in one leg, else
-    ``lmin + u (min(lmax, remaining) − lmin)``, shortened so that one more turn and a leg of at least
-    ``lmin`` still fit."""
-    if remaining <= lmax:
-        return remaining
-    length = lmin + u * (min(lmax, remaining) - lmin)
-    if remaining - length < lmin + max_turn_s:
-        length = remaining - lmin - max_turn_s
-    return length if length >= lmin else remaining
+    def ground_velocity(self, aircraft: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(east, north) ground velocity, m/s, of the geodesic model; shapes (n,)."""
+        if self.model == "plane":
+            raise ValueError("ground_velocity is defined for geodesic legs (plane legs have plane velocities)")
+        _, _, course, speed = self.horizontal.motion(aircraft, t)
+        c = np.radians(course)
+        return speed * np.sin(c), speed * np.cos(c)
 
+    def ecef(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """ECEF (n, 3) of the true positions (the radars' geometry)."""
+        h = self.height(aircraft, t)
+        if self.model == "plane":
+            x, y, _, _ = self.horizontal.state(aircraft, t)
+            return geo.plane_to_ecef(self.center, x, y, h)
+        lat, lon, _, _ = self.horizontal.motion(aircraft, t)
+        return geo.geodetic_to_ecef_many(lat, lon, h)
 
-def _wrap_pi(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    def sample(self, aircraft: np.ndarray, t: np.ndarray, need_ecef: bool = True, need_velocity: bool = True) -> Sample:
+        """:class:`Sample` of ``aircraft[i]`` at ``t[i]`` (plane velocity of geodesic legs:
+        :func:`simulator.geometry.plane_velocity`; :meth:`plane_velocity` adds it to a subset later)."""
+        aircraft = np.asarray(aircraft, dtype=np.int64)
+        t = np.asarray(t, dtype=np.float64)
+        fl = self.flight_level(aircraft, t)
+        h = self.atmosphere.height_m(fl * METRES_PER_FL)
+        if self.model == "plane":
+            x, y, vx, vy = self.horizontal.state(aircraft, t)
+            ecef = geo.plane_to_ecef(self.center, x, y, h) if need_ecef else None
+            lat, lon = geo.plane_to_geodetic(self.center, x, y)
+        else:
+            lat, lon, course, speed = self.horizontal.motion(aircraft, t)
+            x, y = geo.geodetic_to_plane(self.center, lat, lon)
+            vx, vy = geo.plane_velocity(self.center, lat, lon, course, speed) if need_velocity else (None, None)
+            ecef = geo.geodetic_to_ecef_many(lat, lon, h) if need_ecef else None
+            return Sample(x=x, y=y, vx=vx, vy=vy, lat=lat, lon=lon, h=h, fl=fl, ecef=ecef, course=course, speed=speed)
+        return Sample(x=x, y=y, vx=vx, vy=vy, lat=lat, lon=lon, h=h, fl=fl, ecef=ecef)
 
+    def plane_velocity(self, s: Sample, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plane velocity (vx, vy) of the rows ``index`` of a sample (taken with or without velocities)."""
+        if s.vx is not None:
+            return s.vx[index], s.vy[index]
+        return geo.plane_velocity(self.center, s.lat[index], s.lon[index], s.course[index], s.speed[index])
 
-def generate_legs(fleet: FleetConfig, duration_s: float, rng: np.random.Generator) -> tuple[list[tuple[Leg, ...]],
-                                                                                              np.ndarray]:
-    """Draw every aircraft's legs and its flight level.
-
-    Per aircraft: flight time D ~ U(flight_duration_s) (capped at the window), start ~ U(0, window − D),
-    speed ~ U(speed_mps), start point uniform in the area disc. Then alternately a straight leg of
-    L ~ U(leg_duration_s) — aimed at the candidate waypoint whose distance is closest to ``speed · L`` —
-    and a coordinated turn of rate ~ U(turn_rate_deg_s) onto the bearing of the next waypoint (at least
-    ``min_turn_deg``), until D is used. Leg lengths are adjusted so that every straight leg, including
-    the last, lies within ``leg_duration_s`` where the flight time allows; the flight ends on a straight leg.
-
-    Returns (legs per aircraft, flight levels (n_aircraft,)); true flight levels are cruising levels
-    (multiples of 10) plus a U(−0.5, 0.5) FL height-keeping offset.
-    """
-    lmin, lmax = fleet.leg_duration_s
-    rmin, rmax = np.radians(fleet.turn_rate_deg_s[0]), np.radians(fleet.turn_rate_deg_s[1])
-    max_turn_s = np.pi / rmin
-    cx, cy = fleet.area_center_m
-    rad = fleet.area_radius_m
-    out: list[tuple[Leg, ...]] = []
-    fls = np.empty(fleet.n_aircraft)
-    for j in range(fleet.n_aircraft):
-        dur = min(rng.uniform(*fleet.flight_duration_s), duration_s)
-        t = rng.uniform(0.0, duration_s - dur)
-        t_end = t + dur
-        speed = rng.uniform(*fleet.speed_mps)
-        fl_lo, fl_hi = fleet.flight_level
-        levels = np.arange(np.ceil(fl_lo / 10.0) * 10.0, fl_hi + 1e-9, 10.0)
-        fls[j] = (rng.choice(levels) if levels.size else 0.5 * (fl_lo + fl_hi)) + rng.uniform(-0.5, 0.5)
-        r = rad * np.sqrt(rng.uniform())
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        x, y = cx + r * np.cos(a), cy + r * np.sin(a)
-        heading = 0.0  # math angle of velocity (counter-clockwise from east)
-        legs: list[Leg] = []
-        first = True
-        while True:
-            u = rng.uniform()
-            length = _straight_length(t_end - t, u, lmin, lmax, max_turn_s)
-            # waypoint: among candidates, the one at distance closest to speed * length
-            cand_r = rad * np.sqrt(rng.uniform(size=16))
-            cand_a = rng.uniform(0.0, 2.0 * np.pi, size=16)
-            wx, wy = cx + cand_r * np.cos(cand_a), cy + cand_r * np.sin(cand_a)
-            dist = np.hypot(wx - x, wy - y)
-            best = int(np.argmin(np.abs(dist - speed * length)))
-            bearing = float(np.arctan2(wy[best] - y, wx[best] - x))
-            if first:
-                heading = bearing
-                vx, vy = speed * np.cos(heading), speed * np.sin(heading)
-                first = False
-            else:
-                delta = float(_wrap_pi(bearing - heading))
-                min_turn = np.radians(fleet.min_turn_deg)
-                if abs(delta) < min_turn:
-                    delta = min_turn if delta >= 0 else -min_turn
-                rate = rng.uniform(rmin, rmax) * (1.0 if delta > 0 else -1.0)
-                turn_s = min(delta / rate, t_end - t)
-                leg = Leg(t, t + turn_s, "turn", x, y, vx, vy, float(np.degrees(rate)))
-                legs.append(leg)
-                x, y, vx, vy = (float(v[0]) for v in leg.state(np.array([t + turn_s])))
-                t = t + turn_s
-                heading = float(np.arctan2(vy, vx))
-                length = _straight_length(t_end - t, u, lmin, lmax, max_turn_s)
-            leg = Leg(t, t + length, "straight", x, y, vx, vy, 0.0)
-            legs.append(leg)
-            x, y = x + leg.vx_mps * length, y + leg.vy_mps * length
-            t = t + length
-            if t >= t_end - 1e-9:
-                break
-        out.append(tuple(legs))
-    return out, fls
-
-
-def scripted_legs(a: ScriptedAircraft) -> tuple[Leg, ...]:
-    """Legs of a scripted aircraft: start state ``v0 = speed (sin c, cos c)`` (course c clockwise from grid
-    north), then each ``(duration_s, turn_rate_deg_s)`` segment from the end state of the previous one."""
-    c = np.radians(a.course_deg)
-    x, y = float(a.x_m), float(a.y_m)
-    vx, vy = a.speed_mps * float(np.sin(c)), a.speed_mps * float(np.cos(c))
-    t = float(a.t_start_s)
-    legs = []
-    for duration, rate in a.segments:
-        leg = Leg(t, t + float(duration), "turn" if rate != 0.0 else "straight", x, y, vx, vy, float(rate))
-        legs.append(leg)
-        t = t + float(duration)
-        x, y, vx, vy = (float(v[0]) for v in leg.state(np.array([t])))
-    return tuple(legs)
+    def legs(self, j: int) -> tuple:
+        return self.horizontal.legs(j)

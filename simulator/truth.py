@@ -3,10 +3,12 @@
 Truth JSON (``truth.json``, written by ``atcbias simulate``)::
 
     {
-      "format": "atcbias-truth/1",
+      "format": "atcbias-truth/2",
       "scenario": "full", "seed": 1, "noise": true,
       "epoch_s": 1796371200.0,                # scenario start, UTC seconds since the UNIX epoch
       "projection_center": {"lat_deg": 40.4, "lon_deg": -3.7},
+      "trajectories": "geodesic",             # or "plane"
+      "atmosphere": {"qnh_hpa": 1013.25, "temperature_deviation_k": 0.0, "geoid_undulation_m": 0.0},
       "time_reference": {"convention": "adsb", "shift_s": 0.21},
       "sensors": [
         {"sensor": "R1", "channel": "psr",
@@ -29,8 +31,10 @@ Truth JSON (``truth.json``, written by ``atcbias simulate``)::
          "tags": ["squawk_change"],
          "height_m": 10363.2, "flight_level": 340.0, "speed_mps": 210.0,
          "t_start": 120.0, "t_end": 2400.0,
-         "legs": [{"t_start": 120.0, "t_end": 700.0, "kind": "straight", "x_m": 1.0, "y_m": 2.0,
-                   "vx_mps": 150.0, "vy_mps": 146.0, "turn_rate_deg_s": 0.0}]}
+         "legs": [{"t_start": 120.0, "t_end": 700.0, "kind": "straight", "lat_deg": 40.1, "lon_deg": -3.2,
+                   "course_deg": 45.7, "speed_mps": 210.0, "acceleration_mps2": 0.0, "turn_rate_deg_s": 0.0}],
+         "vertical": [{"t_start": 120.0, "t_end": 900.0, "flight_level": 340.0, "rate_fpm": 0.0},
+                      {"t_start": 900.0, "t_end": 1500.0, "flight_level": 340.0, "rate_fpm": -1500.0}, ...]}
       ],
       "cells": [
         {"sensor": "WAM", "cell": [1, -2], "x_bias_m": 12.1, "y_bias_m": -8.0, "x_bias_centre_m": 12.3,
@@ -52,11 +56,16 @@ Truth JSON (``truth.json``, written by ``atcbias simulate``)::
   squawk changes (a plot whose true time is ≥ ``t`` carries the new code).
 - ``cells``: WAM cells holding reports (:mod:`simulator.wam`): ``x_bias_m``/``y_bias_m`` are the mean of
   the bias field over the cell's reports, ``*_centre_m`` the field at the cell centre, ``plots`` the count.
-- Times in ``t_start``/``t_end``, ``mode3a_changes`` and the legs are seconds since ``epoch_s`` (UTC stamp =
-  epoch_s + t; kept relative so that trajectories evaluate to full float64 precision). Legs follow the
-  closed form of :mod:`simulator.trajectories` (``turn_rate_deg_s`` > 0 turns left, counter-clockwise,
-  0 = straight), in the system stereographic plane at constant ``height_m`` = ``flight_level`` · 30.48 m
-  above WGS-84.
+- Times in ``t_start``/``t_end``, ``mode3a_changes``, the legs and the vertical segments are seconds since
+  ``epoch_s`` (UTC stamp = epoch_s + t; kept relative so that trajectories evaluate to full float64 precision).
+  ``trajectories`` names the leg model (:mod:`simulator.trajectories`): ``"geodesic"`` legs
+  (:mod:`simulator.geodesic_legs`: start point, geographic course and ground speed at ``t_start``,
+  along-track acceleration of ``speed_change`` legs, ``turn_rate_deg_s`` > 0 turns left) or ``"plane"`` legs
+  (:mod:`simulator.plane_legs`: ``x_m, y_m, vx_mps, vy_mps`` on the system plane). ``vertical`` is the
+  pressure flight-level profile (:mod:`simulator.vertical`); the true height above WGS-84 is
+  ``atmosphere`` applied to it (:mod:`simulator.atmosphere`). ``flight_level``, ``height_m`` and
+  ``speed_mps`` are the values at ``t_start``.
+- Format ``atcbias-truth/1`` (plane legs, level flight at ``flight_level``, standard atmosphere) still reads.
 - The true aircraft of every table row (``""`` for clutter) is ``SimulationResult.truth_labels``; written
   as ``truth/truth_labels.csv`` (columns ``table,row,target``, row = 0-based row of that table) for
   recordings without track labels.
@@ -70,13 +79,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from estimator.types import RADAR_TERMS, ChannelNoise, SensorSetup
-from simulator.geometry import plane_to_geodetic
+from simulator.atmosphere import Atmosphere
 from simulator.radar import SiteFrame, target_polar
 from simulator.scenario import WamBump
-from simulator.trajectories import Fleet, Leg
+from simulator.trajectories import Fleet, GeodesicLeg, Leg
+from simulator.vertical import VerticalSegment, level_profile
 from simulator.wam import CellTruth, bias_field
 
-TRUTH_FORMAT = "atcbias-truth/1"
+TRUTH_FORMAT = "atcbias-truth/2"
+READABLE_FORMATS = ("atcbias-truth/1", TRUTH_FORMAT)
+
+_PLANE_LEG_FIELDS = ("t_start", "t_end", "kind", "x_m", "y_m", "vx_mps", "vy_mps", "turn_rate_deg_s")
+_GEODESIC_LEG_FIELDS = ("t_start", "t_end", "kind", "lat_deg", "lon_deg", "course_deg", "speed_mps",
+                        "acceleration_mps2", "turn_rate_deg_s")
 
 
 def _pair(v) -> tuple[float, float]:
@@ -144,7 +159,10 @@ class WamTruth:
 
 @dataclass(frozen=True)
 class TargetTruth:
-    """One aircraft. ``legs``: its trajectory, each leg with ``t_start``, ``t_end``, ``kind``.
+    """One aircraft. ``legs``: its horizontal trajectory, each leg with ``t_start``, ``t_end``, ``kind``
+    (:class:`~simulator.plane_legs.Leg` or :class:`~simulator.geodesic_legs.GeodesicLeg`); ``vertical``: its
+    flight-level profile (empty = level at ``flight_level``). ``flight_level``/``height_m``/``speed_mps``:
+    values at ``t_start`` (pressure FL, true height above the ellipsoid, ground speed).
 
     ``mode3a`` is the code at ``t_start``; ``mode3a_changes`` lists later ``(t, code)`` squawk changes (plots
     whose true time is ≥ t carry the new code). ``adsb_time_bias_s``/``nacp``: ADS-B latency (shifted to the
@@ -163,11 +181,17 @@ class TargetTruth:
     speed_mps: float
     t_start: float
     t_end: float
-    legs: tuple[Leg, ...]
+    legs: tuple[Leg, ...] | tuple[GeodesicLeg, ...]
     adsb_time_bias_s: float | None = None
     nacp: int | None = None
     mode3a_changes: tuple[tuple[float, str], ...] = ()
     tags: tuple[str, ...] = ()
+    vertical: tuple[VerticalSegment, ...] = ()
+
+    @property
+    def profile(self) -> tuple[VerticalSegment, ...]:
+        """The vertical profile (level at ``flight_level`` when none is stored)."""
+        return self.vertical or level_profile(self.t_start, self.t_end, self.flight_level)
 
     def mode3a_at(self, t: float) -> str:
         """The Mode 3/A code squawked at time ``t`` (seconds since the epoch of the truth)."""
@@ -203,6 +227,8 @@ class Truth:
     cells: tuple[CellTruth, ...] = ()
     time_reference: str = "radar"  # "adsb": mean ADS-B latency = 0; "radar": mean radar channel time bias = 0
     time_shift_s: float = 0.0  # subtracted from every configured time bias to meet the convention
+    trajectories: str = "geodesic"  # leg model: "geodesic" | "plane"
+    atmosphere: Atmosphere = Atmosphere()
 
     def channel(self, sensor: str, channel: str) -> ChannelTruth:
         for c in self.sensors:
@@ -225,7 +251,8 @@ class Truth:
 
     def fleet(self) -> Fleet:
         """The trajectories as a vectorised :class:`~simulator.trajectories.Fleet` (targets' order)."""
-        return Fleet.from_legs([t.legs for t in self.targets], np.array([t.height_m for t in self.targets]))
+        return Fleet.build(self.projection_center, [t.legs for t in self.targets],
+                           [t.profile for t in self.targets], self.atmosphere)
 
     # ---------------------------------------------------------------------------------------- JSON
     def to_dict(self) -> dict:
@@ -257,6 +284,8 @@ class Truth:
             "noise": self.noise,
             "epoch_s": self.epoch_s,
             "projection_center": {"lat_deg": self.projection_center[0], "lon_deg": self.projection_center[1]},
+            "trajectories": self.trajectories,
+            "atmosphere": self.atmosphere.to_dict(),
             "time_reference": {"convention": self.time_reference, "shift_s": self.time_shift_s},
             "sensors": sensors,
             "targets": [
@@ -268,9 +297,10 @@ class Truth:
                  "tags": list(t.tags),
                  "height_m": t.height_m, "flight_level": t.flight_level, "speed_mps": t.speed_mps,
                  "t_start": t.t_start, "t_end": t.t_end,
-                 "legs": [{"t_start": g.t_start, "t_end": g.t_end, "kind": g.kind, "x_m": g.x_m, "y_m": g.y_m,
-                           "vx_mps": g.vx_mps, "vy_mps": g.vy_mps, "turn_rate_deg_s": g.turn_rate_deg_s}
-                          for g in t.legs]}
+                 "legs": [{k: getattr(g, k) for k in (_PLANE_LEG_FIELDS if isinstance(g, Leg)
+                                                      else _GEODESIC_LEG_FIELDS)} for g in t.legs],
+                 "vertical": [{"t_start": v.t_start, "t_end": v.t_end, "flight_level": v.flight_level,
+                               "rate_fpm": v.rate_fpm} for v in t.vertical]}
                 for t in self.targets
             ],
             "cells": [
@@ -287,8 +317,15 @@ class Truth:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Truth":
-        if d.get("format") != TRUTH_FORMAT:
+        if d.get("format") not in READABLE_FORMATS:
             raise ValueError(f"truth: expected format {TRUTH_FORMAT!r}, got {d.get('format')!r}")
+        model = str(d.get("trajectories", "plane" if d["format"] == READABLE_FORMATS[0] else None))
+        if model not in ("geodesic", "plane"):
+            raise ValueError(f"truth: trajectories must be 'geodesic' or 'plane', got {model!r}")
+        try:
+            atmosphere = Atmosphere.from_dict(d["atmosphere"]) if "atmosphere" in d else Atmosphere()
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"truth: atmosphere: bad or missing field: {exc}") from exc
         sensors = []
         adsb = wam = None
         for i, s in enumerate(d["sensors"]):
@@ -321,9 +358,15 @@ class Truth:
         targets = []
         for i, t in enumerate(d["targets"]):
             try:
-                legs = tuple(Leg(float(g["t_start"]), float(g["t_end"]), str(g["kind"]), float(g["x_m"]),
-                                 float(g["y_m"]), float(g["vx_mps"]), float(g["vy_mps"]),
-                                 float(g["turn_rate_deg_s"])) for g in t["legs"])
+                if model == "plane":
+                    legs = tuple(Leg(float(g["t_start"]), float(g["t_end"]), str(g["kind"]), float(g["x_m"]),
+                                     float(g["y_m"]), float(g["vx_mps"]), float(g["vy_mps"]),
+                                     float(g["turn_rate_deg_s"])) for g in t["legs"])
+                else:
+                    legs = tuple(GeodesicLeg(*(str(g[k]) if k == "kind" else float(g[k]) for k in _GEODESIC_LEG_FIELDS))
+                                 for g in t["legs"])
+                vertical = tuple(VerticalSegment(float(v["t_start"]), float(v["t_end"]), float(v["flight_level"]),
+                                                 float(v["rate_fpm"])) for v in t.get("vertical", ()))
                 opt = lambda v: None if v is None else float(v)  # noqa: E731
                 targets.append(TargetTruth(
                     target=str(t["target"]), address=str(t["address"]), mode3a=str(t["mode3a"]),
@@ -334,7 +377,7 @@ class Truth:
                     adsb_time_bias_s=opt(t.get("adsb_time_bias_s")),
                     nacp=None if t.get("nacp") is None else int(t["nacp"]),
                     mode3a_changes=tuple((float(c["t"]), str(c["mode3a"])) for c in t.get("mode3a_changes", ())),
-                    tags=tuple(str(g) for g in t.get("tags", ()))))
+                    tags=tuple(str(g) for g in t.get("tags", ())), vertical=vertical))
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"truth: targets[{i}]: bad or missing field: {exc}") from exc
         cells = []
@@ -353,7 +396,8 @@ class Truth:
         return cls(scenario=str(d["scenario"]), seed=int(d["seed"]), noise=bool(d["noise"]),
                    epoch_s=float(d["epoch_s"]), projection_center=(float(pc["lat_deg"]), float(pc["lon_deg"])),
                    sensors=tuple(sensors), targets=tuple(targets), adsb=adsb, wam=wam, cells=tuple(cells),
-                   time_reference=str(tref["convention"]), time_shift_s=float(tref["shift_s"]))
+                   time_reference=str(tref["convention"]), time_shift_s=float(tref["shift_s"]),
+                   trajectories=model, atmosphere=atmosphere)
 
     @classmethod
     def from_json(cls, text: str) -> "Truth":
@@ -365,7 +409,9 @@ class PlotIdeal:
     """Ideal (error-free) values of each plot, row-aligned with ``Recording.radar``. Shapes (n,).
 
     ``t_rel``: true detection time in seconds since ``Truth.epoch_s`` (full precision; ``time`` is the
-    same as UTC epoch seconds). ``transponder_delay_m``: the delay added to that plot (0 for PSR).
+    same as UTC epoch seconds). (x_m, y_m, vx_mps, vy_mps): system-plane state; ``height_m``: true height above
+    the ellipsoid; ``flight_level``: true (unquantised) pressure flight level. ``transponder_delay_m``: the
+    delay added to that plot (0 for PSR).
     """
 
     target: np.ndarray  # int, index into Truth.targets
@@ -381,6 +427,7 @@ class PlotIdeal:
     height_m: np.ndarray
     lat_deg: np.ndarray
     lon_deg: np.ndarray
+    flight_level: np.ndarray
     transponder_delay_m: np.ndarray
 
     def __len__(self) -> int:
@@ -403,18 +450,15 @@ def ideal_plots(truth: Truth, setup: SensorSetup, sensor: np.ndarray, track: np.
     aircraft = np.array([index[str(t)] if str(t) else -1 for t in track], dtype=np.int64)
     t_rel = np.asarray(t_rel, dtype=np.float64)
     n = t_rel.shape[0]
-    out = {k: np.full(n, np.nan) for k in ("range_m", "azimuth_deg", "elevation_deg", "x_m", "y_m", "vx_mps",
-                                          "vy_mps", "height_m")}
+    names = ("range_m", "azimuth_deg", "elevation_deg", "x_m", "y_m", "vx_mps", "vy_mps", "height_m", "lat_deg",
+             "lon_deg", "flight_level")
+    out = {k: np.full(n, np.nan) for k in names}
     for radar in setup.radars:
         m = (np.asarray(sensor) == radar.id) & (aircraft >= 0)
         if not m.any():
             continue
-        site = SiteFrame.of(radar)
-        vals = target_polar(fleet, truth.projection_center, site, aircraft[m], t_rel[m])
-        for k, v in zip(("range_m", "azimuth_deg", "elevation_deg", "x_m", "y_m", "vx_mps", "vy_mps", "height_m"),
-                        vals):
+        r, az, el, smp = target_polar(fleet, SiteFrame.of(radar), aircraft[m], t_rel[m])
+        for k, v in zip(names, (r, az, el, smp.x, smp.y, smp.vx, smp.vy, smp.h, smp.lat, smp.lon, smp.fl)):
             out[k][m] = v
-    lat, lon = plane_to_geodetic(truth.projection_center, out["x_m"], out["y_m"])
-    return PlotIdeal(target=aircraft, t_rel=t_rel, time=truth.epoch_s + t_rel, lat_deg=lat, lon_deg=lon,
+    return PlotIdeal(target=aircraft, t_rel=t_rel, time=truth.epoch_s + t_rel,
                      transponder_delay_m=np.full(n, np.nan), **out)
-

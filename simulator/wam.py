@@ -4,7 +4,7 @@ Report times as for ADS-B (:func:`simulator.adsb.report_grid`): aircraft j is lo
 ``τ_k = t_start_j + φ_j + k P`` and the report is stamped ``t_k = τ_k + b_WAM`` (b_WAM = the sensor's
 shifted time bias). Position on the system plane (x east, y north; paper eq. 4, contract WAM model)::
 
-    (x, y)_k = p_j(τ_k) + b(p_j(τ_k)) + σ(d_k) (ε_x, ε_y)
+    (x, y)_k = p_j(τ_k) + b(p_j(τ_k)) + σ(d_k) (ε_x, ε_y)        (p_j: plane image of the true position)
 
 with the bias field b of :func:`bias_field` (a quadratic polynomial in the normalised offsets from the
 centre plus Gaussian bumps, see :class:`simulator.scenario.WamConfig`), d_k = |p_j(τ_k) − centre| and
@@ -16,7 +16,8 @@ belongs to the cell of its *reported* position (what any user of the recording c
 ``i = floor(x_k / L)``, ``j = floor(y_k / L)``. Truth per cell (:func:`cell_truths`): the mean of b over the
 true positions of the cell's reports (``x_bias_m``, ``y_bias_m``: what a cell-constant model fitted to those
 reports estimates) and b at the cell centre ``((i + ½) L, (j + ½) L)`` (``x_bias_centre_m``, ...).
-Flight level: Mode S aircraft in 0.25 FL steps, Mode A/C in 1 FL steps (as the radar channels).
+Flight level (true pressure FL at τ_k): Mode S aircraft in 0.25 FL steps, Mode A/C in 1 FL steps (as the radar
+channels).
 """
 
 from __future__ import annotations
@@ -69,27 +70,29 @@ def cell_of(x_m: np.ndarray, y_m: np.ndarray, cell_size_m: float) -> tuple[np.nd
             np.floor(np.asarray(y_m) / cell_size_m).astype(np.int64))
 
 
-def simulate_wam(cfg: WamConfig, fleet: Fleet, center: tuple[float, float], time_bias_s: float,
+def simulate_wam(cfg: WamConfig, fleet: Fleet, time_bias_s: float,
                  phase_s: np.ndarray, det_rng: np.random.Generator, noise_rng: np.random.Generator, noise: bool):
     """Reports of every aircraft of ``fleet`` (phases ``phase_s`` (n_aircraft,)). Returns (ReportIdeal,
     reported x (n,), reported y (n,)), rows grouped by aircraft."""
     aircraft = np.arange(fleet.n_aircraft)
     owner, tau = report_grid(fleet, aircraft, phase_s, cfg.period_s)
     ac = aircraft[owner]
-    x, y, vx, vy = fleet.state(ac, tau)
-    d = np.hypot(x - cfg.center_m[0], y - cfg.center_m[1])
+    smp = fleet.sample(ac, tau, need_ecef=False, need_velocity=False)
+    d = np.hypot(smp.x - cfg.center_m[0], smp.y - cfg.center_m[1])
     received = det_rng.random(tau.size) < cfg.detection_probability
     keep = np.flatnonzero((d <= cfg.radius_m) & received)
-    ac, tau, x, y, vx, vy, d = ac[keep], tau[keep], x[keep], y[keep], vx[keep], vy[keep], d[keep]
+    ac, tau, d = ac[keep], tau[keep], d[keep]
+    x, y, lat, lon = smp.x[keep], smp.y[keep], smp.lat[keep], smp.lon[keep]
+    vx, vy = fleet.plane_velocity(smp, keep)
     bx, by = config_field(cfg, x, y)
     sigma = noise_sigma_m(cfg, d)
     eps = noise_rng.standard_normal((2, keep.size))
     xr = x + bx + (sigma * eps[0] if noise else 0.0)
     yr = y + by + (sigma * eps[1] if noise else 0.0)
     ci, cj = cell_of(xr, yr, cfg.cell_size_m)
-    lat, lon = geo.plane_to_geodetic(center, x, y)
     ideal = ReportIdeal(target=ac, t_rel=tau, stamp_rel=tau + float(time_bias_s), x_m=x, y_m=y, vx_mps=vx,
-                        vy_mps=vy, height_m=fleet.height_m[ac], lat_deg=lat, lon_deg=lon, bias_x_m=bx, bias_y_m=by,
+                        vy_mps=vy, height_m=smp.h[keep], lat_deg=lat, lon_deg=lon, flight_level=smp.fl[keep],
+                        bias_x_m=bx, bias_y_m=by,
                         sigma_m=sigma, cell_i=ci, cell_j=cj)
     return ideal, xr, yr
 

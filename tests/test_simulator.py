@@ -1,9 +1,12 @@
-"""Tests of the traffic simulator (radar, ADS-B, WAM, association cases) against closed forms and an
-independent coordinate chain.
+"""Tests of the traffic simulator (radar, ADS-B, WAM, association cases, trajectories, atmosphere) against
+closed forms and an independent coordinate chain.
 
-The independent chain used here: trajectories evaluated with complex arithmetic
-(``p = p0 + v0 (e^{iωτ} − 1) / (iω)``), the stereographic inverse through a pyproj CRS-to-CRS
-transformer, WGS-84 geodetic → ECEF and ENU written out in numpy (no ``proj=cart``, nothing from
+The independent chain used here: plane legs evaluated with complex arithmetic
+(``p = p0 + v0 (e^{iωτ} − 1) / (iω)``); geodesic legs evaluated from their definition with a separately
+built ``Geod(a, f)`` (straight legs: the direct problem at ``s = v0 τ + a τ²/2``; turns: a rotation about the
+centre in a pyproj azimuthal-equidistant CRS); plane velocities of geodesic legs by central differences of
+positions; the vertical profile written out from the truth segments; the stereographic plane through pyproj
+CRS-to-CRS transformers; WGS-84 geodetic → ECEF and ENU written out in numpy (no ``proj=cart``, nothing from
 ``simulator.geometry``).
 """
 
@@ -11,26 +14,31 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from functools import lru_cache
 
 import numpy as np
 import pytest
 from pyproj import CRS, Geod, Transformer
 
 from estimator.types import DEFAULT_NOISE, RADAR_TERMS
-from simulator import FleetConfig, RadarConfig, Scenario, ChannelConfig, Truth, ideal_plots, preset, simulate
+from simulator import (Atmosphere, FleetConfig, GeodesicLeg, RadarConfig, Scenario, ChannelConfig, Truth, ideal_plots,
+                       preset, random_day, simulate)
 from simulator import atmosphere as sim_atm
+from simulator import geometry as sim_geo
 from simulator import radar as sim_radar
-from simulator.atmosphere import Atmosphere, random_day
 
 WGS84_A = 6378137.0
 WGS84_F = 1.0 / 298.257223563
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+GEOD = Geod(a=WGS84_A, f=WGS84_F)
 
 
 # ------------------------------------------------------------------------------------ independent chain
 
 
 def traj_state(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
-    """(x, y, vx, vy) from the truth legs with complex arithmetic (independent of simulator code)."""
+    """(x, y, vx, vy) from plane truth legs with complex arithmetic (independent of simulator code)."""
+    assert truth.trajectories == "plane"
     x = np.full(t.shape, np.nan)
     y, vx, vy = x.copy(), x.copy(), x.copy()
     for j in np.unique(aircraft):
@@ -53,6 +61,96 @@ def traj_state(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
     return x, y, vx, vy
 
 
+def turn_radius(speed, rate_deg_s, lat_deg):
+    """ρ with R_G sin(ρ / R_G) |ω| = v, R_G = √(M N) = a √(1 − e²) / (1 − e² sin² φ) (geodesic-circle speed)."""
+    rg = WGS84_A * np.sqrt(1.0 - WGS84_E2) / (1.0 - WGS84_E2 * np.sin(np.radians(lat_deg)) ** 2)
+    return rg * np.arcsin(speed / (np.radians(abs(rate_deg_s)) * rg))
+
+
+@lru_cache(maxsize=4096)
+def _aeqd(lat_deg: float, lon_deg: float):
+    crs = CRS.from_proj4(f"+proj=aeqd +lat_0={lat_deg!r} +lon_0={lon_deg!r} +ellps=WGS84 +units=m")
+    return (Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True),
+            Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True))
+
+
+def geodesic_leg_position(g: GeodesicLeg, t: np.ndarray):
+    """(lat, lon) of a geodesic leg's motion law at times t, from its definition (module docstring)."""
+    tau = np.asarray(t, dtype=float) - g.t_start
+    if g.kind != "turn":
+        s = g.speed_mps * tau + 0.5 * g.acceleration_mps2 * tau * tau
+        lon, lat, _ = GEOD.fwd(np.full(tau.shape, g.lon_deg), np.full(tau.shape, g.lat_deg),
+                               np.full(tau.shape, g.course_deg), s)
+        return np.asarray(lat), np.asarray(lon)
+    rho = turn_radius(g.speed_mps, g.turn_rate_deg_s, g.lat_deg)
+    clon, clat, _ = GEOD.fwd(g.lon_deg, g.lat_deg, g.course_deg - 90.0 * np.sign(g.turn_rate_deg_s), rho)
+    fwd, inv = _aeqd(float(clat), float(clon))
+    x0, y0 = fwd.transform(g.lon_deg, g.lat_deg)
+    p = complex(x0, y0) * np.exp(1j * np.radians(g.turn_rate_deg_s) * tau)  # left = counter-clockwise
+    lon, lat = inv.transform(p.real, p.imag)
+    return np.asarray(lat), np.asarray(lon)
+
+
+def leg_of(legs, t):
+    starts = np.array([g.t_start for g in legs])
+    return np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(legs) - 1)
+
+
+def geodesic_position(truth: Truth, aircraft: np.ndarray, t: np.ndarray, dt: float = 0.0):
+    """(lat, lon) of aircraft[i] at t[i] + dt on the leg in force at t[i] (independent evaluation)."""
+    lat, lon = np.full(t.shape, np.nan), np.full(t.shape, np.nan)
+    for j in np.unique(aircraft):
+        m = np.flatnonzero(aircraft == j)
+        legs = truth.targets[j].legs
+        k = leg_of(legs, t[m])
+        for kk in np.unique(k):
+            mm = m[k == kk]
+            lat[mm], lon[mm] = geodesic_leg_position(legs[kk], t[mm] + dt)
+    return lat, lon
+
+
+def flight_level_at(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
+    """True pressure FL from the truth's vertical segments, FL = FL0 + rate_fpm / 6000 (t − t0)."""
+    fl = np.full(t.shape, np.nan)
+    for j in np.unique(aircraft):
+        m = np.flatnonzero(aircraft == j)
+        tg = truth.targets[j]
+        segs = tg.vertical
+        if not segs:
+            fl[m] = tg.flight_level
+            continue
+        k = leg_of(segs, t[m])
+        fl[m] = (np.array([segs[i].flight_level for i in k])
+                 + np.array([segs[i].rate_fpm for i in k]) / 6000.0 * (t[m] - np.array([segs[i].t_start for i in k])))
+    return fl
+
+
+def true_state(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
+    """Independent true state: plane (x, y, vx, vy), (lat, lon), height above the ellipsoid h, pressure FL."""
+    aircraft = np.asarray(aircraft)
+    t = np.asarray(t, dtype=float)
+    center = truth.projection_center
+    if truth.trajectories == "plane":
+        x, y, vx, vy = traj_state(truth, aircraft, t)
+        lon, lat = plane_to_lonlat(center, x, y)
+    else:
+        lat, lon = geodesic_position(truth, aircraft, t)
+        x, y = lonlat_to_plane(center, lon, lat)
+        # five-point central difference, h = 0.05 s: truncation ~ v ω⁴ h⁴ / 30 < 1e-9 m/s, rounding of the
+        # positions (~1e-9 m) / h ~ 1e-7 m/s
+        h = 0.05
+        pts = []
+        for dt in (2 * h, h, -h, -2 * h):
+            la, lo = geodesic_position(truth, aircraft, t, dt)
+            pts.append(lonlat_to_plane(center, lo, la))
+        (x2, y2), (x1, y1), (xm1, ym1), (xm2, ym2) = pts
+        vx = (8.0 * (x1 - xm1) - (x2 - xm2)) / (12.0 * h)
+        vy = (8.0 * (y1 - ym1) - (y2 - ym2)) / (12.0 * h)
+    fl = flight_level_at(truth, aircraft, t)
+    height = truth.atmosphere.height_m(fl * 30.48)  # the height model is tested against the ICAO table below
+    return dict(x=x, y=y, vx=vx, vy=vy, lat=lat, lon=lon, h=height, fl=fl)
+
+
 def geodetic_to_ecef(lat_deg, lon_deg, h):
     e2 = WGS84_F * (2.0 - WGS84_F)
     p, l = np.radians(lat_deg), np.radians(lon_deg)
@@ -69,6 +167,25 @@ def plane_to_lonlat(center, x, y):
     return np.asarray(lon), np.asarray(lat)
 
 
+def lonlat_to_plane(center, lon, lat):
+    """Inverse of :func:`plane_to_lonlat` through a pyproj CRS-to-CRS transformer (independent chain)."""
+    sterea = CRS.from_proj4(f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 "
+                            "+ellps=WGS84 +units=m")
+    tr = Transformer.from_crs(sterea.geodetic_crs, sterea, always_xy=True)
+    x, y = tr.transform(lon, lat)
+    return np.asarray(x), np.asarray(y)
+
+
+def true_xy(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
+    """Independent true system-plane position (x, y) of aircraft[i] at t[i]."""
+    aircraft, t = np.asarray(aircraft), np.asarray(t, dtype=float)
+    if truth.trajectories == "plane":
+        x, y, _, _ = traj_state(truth, aircraft, t)
+        return x, y
+    lat, lon = geodesic_position(truth, aircraft, t)
+    return lonlat_to_plane(truth.projection_center, lon, lat)
+
+
 def independent_polar(result, rows=None):
     """Ideal (range, azimuth, elevation, ground distance) of every radar row, recomputed from the truth."""
     truth, rec, ideal = result.truth, result.recording, result.ideal
@@ -76,10 +193,9 @@ def independent_polar(result, rows=None):
     t = ideal.t_rel[rows]
     aircraft = np.array([int(s[1:]) for s in rec.radar.track[rows]])
     assert all(truth.targets[j].target == rec.radar.track[r] for j, r in zip(aircraft, rows))
-    x, y, vx, vy = traj_state(truth, aircraft, t)
-    h = np.array([truth.targets[j].height_m for j in aircraft])
-    lon, lat = plane_to_lonlat(truth.projection_center, x, y)
-    p = geodetic_to_ecef(lat, lon, h)
+    state = true_state(truth, aircraft, t)
+    lat, lon = state["lat"], state["lon"]
+    p = geodetic_to_ecef(lat, lon, state["h"])
     out = {k: np.full(rows.size, np.nan) for k in ("range", "azimuth", "elevation", "ground")}
     for site in rec.setup.radars:
         m = rec.radar.sensor[rows] == site.id
@@ -93,10 +209,9 @@ def independent_polar(result, rows=None):
         out["range"][m] = np.linalg.norm(d, axis=1)
         out["azimuth"][m] = np.mod(np.degrees(np.arctan2(e, n)), 360.0)
         out["elevation"][m] = np.degrees(np.arctan2(u, np.hypot(e, n)))
-        _, _, dist = Geod(a=WGS84_A, f=WGS84_F).inv(np.full(m.sum(), site.lon_deg), np.full(m.sum(), site.lat_deg),
-                                                    lon[m], lat[m])
+        _, _, dist = GEOD.inv(np.full(m.sum(), site.lon_deg), np.full(m.sum(), site.lat_deg), lon[m], lat[m])
         out["ground"][m] = dist
-    return out, dict(x=x, y=y, vx=vx, vy=vy, h=h)
+    return out, state
 
 
 def wrap180(a):
@@ -126,18 +241,35 @@ def paper_noisy():
     return simulate("paper", seed=5, noise=True)
 
 
+@pytest.fixture(scope="module")
+def paper_plane_clean():
+    return simulate(dataclasses.replace(preset("paper"), legs="plane"), seed=5, noise=False)
+
+
+DAY = Atmosphere(qnh_hpa=1031.0, temperature_deviation_k=14.0, geoid_undulation_m=51.0)
+
+
+@pytest.fixture(scope="module")
+def small_day_clean():
+    return simulate(dataclasses.replace(preset("small"), atmosphere=DAY), seed=11, noise=False)
+
+
 # ------------------------------------------------------------------------------------ error model
 
 
-@pytest.mark.parametrize("name", ["small_clean", "paper_clean"])
+@pytest.mark.parametrize("name", ["small_clean", "paper_clean", "paper_plane_clean", "small_day_clean"])
 def test_noise_free_plots_follow_the_error_model_exactly(name, request):
     res = request.getfixturevalue(name)
     rec, truth, ideal = res.recording.radar, res.truth, res.ideal
     geom, state = independent_polar(res)
-    # the ideal bundle agrees with the independent chain
+    # the ideal bundle agrees with the independent chain (geodesic plane velocities by differences, see true_state)
     assert np.max(np.abs(geom["range"] - ideal.range_m)) < 1e-6
     assert np.max(np.abs(wrap180(geom["azimuth"] - ideal.azimuth_deg))) < 1e-9
-    assert np.max(np.abs(state["x"] - ideal.x_m)) < 1e-6 and np.max(np.abs(state["vy"] - ideal.vy_mps)) < 1e-9
+    v_tol = 1e-9 if truth.trajectories == "plane" else 1e-6
+    assert np.max(np.abs(state["x"] - ideal.x_m)) < 1e-6 and np.max(np.abs(state["vy"] - ideal.vy_mps)) < v_tol
+    assert np.max(np.abs(state["vx"] - ideal.vx_mps)) < v_tol
+    assert np.max(np.abs(state["h"] - ideal.height_m)) < 1e-9
+    assert np.max(np.abs(state["fl"] - ideal.flight_level)) < 1e-9
 
     for ch in truth.sensors:
         m = (rec.sensor == ch.sensor) & (rec.channel == ch.channel)
@@ -157,8 +289,8 @@ def test_noise_free_plots_follow_the_error_model_exactly(name, request):
         # time = time_id + time_bias (absolute stamps carry float64 rounding of ~1e-7 s)
         assert np.max(np.abs((rec.time[m] - truth.epoch_s - ch.time_bias_s) - ideal.t_rel[m])) < 1e-6
         assert np.max(np.abs(ideal.transponder_delay_m[m] - delay)) == 0.0
-        # flight level: quantised true FL on secondary channels, missing on PSR
-        fl = np.array([truth.target(t).flight_level for t in rec.track[m]])
+        # flight level: quantised true (pressure) FL at the detection time on secondary channels, missing on PSR
+        fl = state["fl"][m]
         if ch.channel == "psr":
             assert np.all(np.isnan(rec.flight_level[m]))
         elif ch.channel == "ssr":
@@ -186,7 +318,7 @@ def test_no_scan_is_missed_including_across_north(paper_clean):
     truth, sc = paper_clean.truth, paper_clean.scenario
     fleet = truth.fleet()
     for r in sc.radars:
-        cross = sim_radar.beam_crossings(r, sim_radar.SiteFrame.of(r), fleet, sc.projection_center)
+        cross = sim_radar.beam_crossings(r, sim_radar.SiteFrame.of(r), fleet)
         T = r.rotation_period_s
         same = cross.aircraft[1:] == cross.aircraft[:-1]
         low = (cross.elevation_deg[1:] < 30.0) & (cross.elevation_deg[:-1] < 30.0)
@@ -241,11 +373,12 @@ def test_time_biases_are_shifted_to_zero_mean(paper_clean):
     assert abs(given.mean()) > 1e-3  # the shift is real in this preset
 
 
-# ------------------------------------------------------------------------------------ trajectories
+# ------------------------------------------------------------------------------------ trajectories: plane legs
 
 
-def test_turns_have_constant_rate_and_straight_legs_constant_velocity(paper_clean):
-    truth = paper_clean.truth
+def test_plane_turns_have_constant_rate_and_straight_legs_constant_velocity(paper_plane_clean):
+    truth = paper_plane_clean.truth
+    assert truth.trajectories == "plane"
     for tgt in truth.targets:
         speed = tgt.speed_mps
         assert 120.0 <= speed <= 250.0
@@ -275,11 +408,13 @@ def test_turns_have_constant_rate_and_straight_legs_constant_velocity(paper_clea
         assert kinds[0] == kinds[-1] == "straight" and len(kinds) >= 3
         assert all(a != b for a, b in zip(kinds[:-1], kinds[1:]))
         assert 0.0 <= tgt.t_start and tgt.t_end <= 5400.0 + 1e-6
+        # plane legs fly level, at FL · 30.48 m on the standard day
         assert tgt.height_m == pytest.approx(tgt.flight_level * 30.48, abs=1e-9)
+        assert [v.rate_fpm for v in tgt.vertical] == [0.0]
 
 
-def test_trajectories_are_continuous_at_leg_joins(paper_clean):
-    for tgt in paper_clean.truth.targets:
+def test_plane_trajectories_are_continuous_at_leg_joins(paper_plane_clean):
+    for tgt in paper_plane_clean.truth.targets:
         for a, b in zip(tgt.legs[:-1], tgt.legs[1:]):
             assert a.t_end == b.t_start
             sa = np.array(a.state(np.array([a.t_end]))).ravel()
@@ -289,14 +424,243 @@ def test_trajectories_are_continuous_at_leg_joins(paper_clean):
 
 
 def test_vectorised_fleet_matches_legs(small_clean):
-    truth = small_clean.truth
-    fleet = truth.fleet()
+    plane = simulate(dataclasses.replace(preset("small"), legs="plane"), seed=11, noise=False).truth
     rng = np.random.default_rng(0)
-    aircraft = rng.integers(0, fleet.n_aircraft, 500)
-    t = rng.uniform(fleet.t_start[aircraft], fleet.t_end[aircraft])
-    got = np.array(fleet.state(aircraft, t))
-    ref = np.array(traj_state(truth, aircraft, t))
-    assert np.max(np.abs(got - ref)) < 1e-6
+    for truth in (plane, small_clean.truth):
+        fleet = truth.fleet()
+        aircraft = rng.integers(0, fleet.n_aircraft, 500)
+        t = rng.uniform(fleet.t_start[aircraft], fleet.t_end[aircraft])
+        if truth.trajectories == "plane":
+            got = np.array(fleet.state(aircraft, t))
+            ref = np.array(traj_state(truth, aircraft, t))
+            assert np.max(np.abs(got - ref)) < 1e-6
+        else:
+            lat, lon = fleet.geodetic(aircraft, t)
+            lat_r, lon_r = geodesic_position(truth, aircraft, t)
+            _, _, d = GEOD.inv(lon, lat, lon_r, lat_r)
+            assert np.max(d) < 1e-6
+        assert np.max(np.abs(fleet.flight_level(aircraft, t) - flight_level_at(truth, aircraft, t))) < 1e-9
+
+
+# the former output (plane legs) of small seed 3, recorded with the code before geodesic legs existed
+FORMER_SMALL_3_COUNTS = {("RA", "psr"): 1366, ("RA", "ssr"): 1454, ("RB", "modes"): 526, ("RB", "ssr"): 466}
+FORMER_SMALL_3_ROWS = {  # row: (time − epoch, range_m, azimuth_deg, track, flight_level)
+    0: (5.466595, 108193.74825056951, 159.81389014165094, "T006", 180.0),
+    1000: (234.4023552, 31735.143219247948, 269.66071521927864, "T003", 270.0),
+    3811: (898.6902735, 86551.94827526693, 268.9027529972058, "T006", np.nan),
+}
+FORMER_SMALL_3_T000_LEGS = (  # (t_start, t_end, kind, x_m, y_m, vx_mps, vy_mps, turn_rate_deg_s)
+    (72.94282198164824, 285.5428241717881, "straight", -12742.2810712197, 41286.171212779074, -98.41595372504739,
+     -215.53981576209586, 0.0),
+    (285.5428241717881, 301.58854068499016, "turn", -33665.51304870947, -4537.5940903048395, -98.41595372504739,
+     -215.53981576209586, 2.5875631867172584),
+    (301.58854068499016, 490.51807635757723, "straight", -33910.833674927555, -8248.811320992017, 69.18817289032158,
+     -226.6188625389949, 0.0),
+    (490.51807635757723, 540.3742142714264, "turn", -20839.144296724422, -51063.80779513416, 69.18817289032158,
+     -226.6188625389949, 2.284673841012457),
+    (540.3742142714264, 780.3180746722738, "straight", -11266.679026909827, -53821.2803537164, 179.14261413261357,
+     155.08396412299507, 0.0),
+)
+FORMER_SMALL_3_RANGE_SUM_M = 244977488.3519529
+FORMER_SMALL_FULL_4 = {"radar": 6055, "adsb": 2705, "wam": 7104, "adsb_lat_sum": 110178.33247825158,
+                       "wam_lon_sum": -28433.290566253316}
+
+
+def test_plane_legs_reproduce_the_former_output():
+    """``legs="plane"`` is the former simulator: same rows, trajectories and values. (Checked bit-for-bit against
+    the former code's saved output when the geodesic model was introduced; pinned here by counts, the legs of one
+    aircraft, sample rows and sums, to 1e-9 relative so that another platform's last-bit rounding passes.)"""
+    res = simulate(dataclasses.replace(preset("small"), legs="plane"), seed=3)
+    rec, truth = res.recording.radar, res.truth
+    assert res.plot_counts() == FORMER_SMALL_3_COUNTS
+    legs = truth.targets[0].legs
+    assert [g.kind for g in legs] == [r[2] for r in FORMER_SMALL_3_T000_LEGS]
+    got = np.array([[g.t_start, g.t_end, g.x_m, g.y_m, g.vx_mps, g.vy_mps, g.turn_rate_deg_s] for g in legs])
+    want = np.array([[r[0], r[1], *r[3:]] for r in FORMER_SMALL_3_T000_LEGS])
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-9)
+    for k, (t, r, a, track, fl) in FORMER_SMALL_3_ROWS.items():
+        assert abs(rec.time[k] - truth.epoch_s - t) < 1e-6 and abs(rec.range_m[k] - r) < 1e-6
+        assert abs(rec.azimuth_deg[k] - a) < 1e-9 and rec.track[k] == track
+        assert rec.flight_level[k] == fl or (np.isnan(fl) and np.isnan(rec.flight_level[k]))
+    assert rec.range_m.sum() == pytest.approx(FORMER_SMALL_3_RANGE_SUM_M, rel=1e-12)
+    full = simulate(dataclasses.replace(preset("small_full"), legs="plane"), seed=4).recording
+    assert full.table_counts() == {k: FORMER_SMALL_FULL_4[k] for k in ("radar", "adsb", "wam")}
+    assert full.adsb.lat_deg.sum() == pytest.approx(FORMER_SMALL_FULL_4["adsb_lat_sum"], rel=1e-13)
+    assert full.wam.lon_deg.sum() == pytest.approx(FORMER_SMALL_FULL_4["wam_lon_sum"], rel=1e-13)
+
+
+# ------------------------------------------------------------------------------------ trajectories: geodesic legs
+
+
+def _legs(res, kinds):
+    return [(tgt, g) for tgt in res.truth.targets for g in tgt.legs if g.kind in kinds]
+
+
+def test_geodesic_straight_legs_lie_on_the_geodesic_between_their_ends(paper_clean):
+    """Positions of straight and speed-change legs lie on the WGS-84 geodesic between the leg's ends (inverse
+    distances add up, no cross-track offset), at the distance s = v0 τ + a τ²/2 from the start; straight legs
+    fly at constant ground speed (successive inverse distances / Δt)."""
+    legs = _legs(paper_clean, ("straight", "speed_change"))
+    assert paper_clean.truth.trajectories == "geodesic" and len(legs) > 200
+    for _, g in legs:
+        t = np.linspace(g.t_start, g.t_end, 9)
+        lat, lon, course, speed = g.state(t)
+        n = t.size
+        lon0, lat0 = np.full(n, lon[0]), np.full(n, lat[0])
+        lon1, lat1 = np.full(n, lon[-1]), np.full(n, lat[-1])
+        az_0p, _, d_0p = GEOD.inv(lon0, lat0, lon, lat)
+        az_p1, _, d_p1 = GEOD.inv(lon, lat, lon1, lat1)
+        az_01, _, d_01 = GEOD.inv(lon0, lat0, lon1, lat1)
+        assert np.max(d_0p + d_p1 - d_01) < 1e-6
+        cross = d_0p[1:] * np.sin(np.radians(az_0p[1:] - az_01[1:]))
+        assert np.max(np.abs(cross)) < 1e-6
+        tau = t - g.t_start
+        assert np.max(np.abs(d_0p - (g.speed_mps * tau + 0.5 * g.acceleration_mps2 * tau ** 2))) < 1e-6
+        assert np.max(np.abs(speed - (g.speed_mps + g.acceleration_mps2 * tau))) < 1e-9
+        # the course is the geodesic's azimuth at the point
+        assert np.max(np.abs(wrap180(course[:-1] - az_p1[:-1]))) < 1e-7
+        if g.kind == "straight":
+            _, _, step = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+            assert np.max(np.abs(step / np.diff(t) - g.speed_mps)) < 1e-8
+
+
+def test_geodesic_leg_bows_away_from_the_plane_line_by_the_closed_form():
+    """A geodesic whose chord lies at distance d from the centre of the stereographic plane bows away from the
+    chord by d L² / (16 R²). Derivation: the plane is conformal with scale k = 1 + r² / (4R²) (stereographic
+    projection of the conformal sphere of radius R = √(M N) at the centre, k₀ = 1); the image of a geodesic has
+    plane curvature κ = ∂(ln k)/∂n = (p · n) / (2R²), which along a line at distance d from the centre is the
+    constant d / (2R²) (to first order); an arc of length L and curvature κ lies κ L² / 8 from its chord:
+    d L² / (16 R²) = 9.23 m for L = 200 km, d = 150 km at 40.4° N."""
+    center = (40.4, -3.7)
+    p = np.radians(center[0])
+    R = WGS84_A * np.sqrt(1.0 - WGS84_E2) / (1.0 - WGS84_E2 * np.sin(p) ** 2)
+    d, L, v = 150e3, 200e3, 200.0
+    closed = d * L ** 2 / (16.0 * R ** 2)
+    assert 9.2 < closed < 9.25
+    for bearing in (0.0, 60.0, 135.0, 250.0):
+        b = np.radians(bearing)
+        mx, my = d * np.sin(b), d * np.cos(b)  # chord midpoint, bearing clockwise from +y
+        # a leg of length L through the image of the midpoint, perpendicular to the radius there
+        lat_m, lon_m = plane_to_lonlat(center, np.array([mx]), np.array([my]))[::-1]
+        course = sim_geo.grid_to_true_course(center, np.array([mx]), np.array([my]), np.array([bearing + 90.0]))[0]
+        lon_s, lat_s, back = GEOD.fwd(lon_m[0], lat_m[0], course, -L / 2)
+        leg = GeodesicLeg(0.0, L / v, "straight", float(lat_s), float(lon_s), float(back + 180.0) % 360.0, v)
+        t = np.linspace(0.0, L / v, 401)
+        lat, lon, _, _ = leg.state(t)
+        x, y = lonlat_to_plane(center, lon, lat)
+        p0, p1 = np.array([x[0], y[0]]), np.array([x[-1], y[-1]])
+        u = (p1 - p0) / np.linalg.norm(p1 - p0)
+        off = (x - p0[0]) * u[1] - (y - p0[1]) * u[0]  # signed distance from the chord
+        away = np.sign(p0[0] * u[1] - p0[1] * u[0])  # the chord's side of the centre
+        assert abs(np.max(np.abs(off)) - closed) < 0.01 * closed
+        assert np.sign(off[200]) == away  # bows away from the centre
+        # and the same leg, sampled by the fleet, differs from the plane line with the same ends by that bow
+        line = p0 + np.outer(t / t[-1], p1 - p0)
+        assert abs(np.max(np.hypot(x - line[:, 0], y - line[:, 1])) - closed) < 0.05 * closed + 0.1
+
+
+def test_geodesic_turns_keep_ground_speed_and_turn_rate(paper_clean):
+    """Turns: constant ground speed (successive inverse distances, and the path length v T to 1 cm), bearing rate
+    ω: the azimuth of the velocity changes as dα/dt = −ω + v sin α tan φ / N (a constant turn against the
+    parallel-transported frame plus the meridians' convergence; turn_rate_deg_s > 0 turns left)."""
+    turns = _legs(paper_clean, ("turn",))
+    assert len(turns) > 100
+    for _, g in turns:
+        assert 1.0 <= abs(g.turn_rate_deg_s) <= 3.0 and g.acceleration_mps2 == 0.0
+        dt = 0.05
+        t = np.append(np.arange(g.t_start, g.t_end, dt), g.t_end)
+        lat, lon, course, speed = g.state(t)
+        assert np.all(speed == g.speed_mps)
+        _, _, step = GEOD.inv(lon[:-1], lat[:-1], lon[1:], lat[1:])
+        full = np.diff(t) > 0.5 * dt
+        # a chord of an arc of angle ω Δt is shorter by (ω Δt)² / 24 relative: < 1e-7
+        assert np.max(np.abs(step[full] / np.diff(t)[full] - g.speed_mps)) < 1e-4
+        assert abs(step.sum() - g.speed_mps * (g.t_end - g.t_start)) < 0.01
+        phi = np.radians(lat)
+        n_radius = WGS84_A / np.sqrt(1.0 - WGS84_E2 * np.sin(phi) ** 2)
+        transport = np.degrees(g.speed_mps * np.sin(np.radians(course)) * np.tan(phi) / n_radius)
+        rate = np.diff(np.unwrap(course, period=360.0)) / np.diff(t)
+        mid = 0.5 * (transport[1:] + transport[:-1])
+        assert np.max(np.abs(rate[full] - (-g.turn_rate_deg_s + mid[full]))) < 1e-4
+
+
+def test_geodesic_trajectories_are_continuous_at_leg_joins(paper_clean):
+    for tgt in paper_clean.truth.targets:
+        kinds = [g.kind for g in tgt.legs]
+        assert kinds[0] == kinds[-1] == "straight" and "turn" in kinds
+        assert all(not (a == b == "turn") for a, b in zip(kinds[:-1], kinds[1:]))
+        for a, b in zip(tgt.legs[:-1], tgt.legs[1:]):
+            assert a.t_end == b.t_start
+            la, lo, ca, va = (v[0] for v in a.state(np.array([a.t_end])))
+            lb, lob, cb, vb = (v[0] for v in b.state(np.array([b.t_start])))
+            _, _, gap = GEOD.inv(lo, la, lob, lb)
+            assert gap < 1e-6 and abs(wrap180(ca - cb)) < 1e-9 and abs(va - vb) < 1e-9
+
+
+def test_vertical_profiles_climb_and_descend_within_the_rates_with_level_offs(paper_clean):
+    truth, fc = paper_clean.truth, paper_clean.scenario.fleet
+    profiles = [t.vertical for t in truth.targets]
+    climbing = [p for p in profiles if len(p) > 1]
+    assert len(climbing) == round(fc.climb_fraction * fc.n_aircraft) == 24
+    n_changes = 0
+    for tgt, prof in zip(truth.targets, profiles):
+        assert prof[0].t_start == tgt.t_start and prof[-1].t_end == tgt.t_end
+        assert prof[0].rate_fpm == 0.0 and prof[-1].rate_fpm == 0.0
+        assert prof[0].flight_level == tgt.flight_level
+        offset = tgt.flight_level - 10.0 * round(tgt.flight_level / 10.0)
+        for a, b in zip(prof[:-1], prof[1:]):
+            assert a.t_end == b.t_start and abs(a.flight_level_end - b.flight_level) < 1e-9
+        for k, s in enumerate(prof):
+            assert 99.5 <= s.flight_level <= 390.5 and s.t_end > s.t_start
+            if s.rate_fpm == 0.0:
+                # level flight at a cruising level plus the aircraft's height-keeping offset
+                assert abs(s.flight_level - offset - 10.0 * round((s.flight_level - offset) / 10.0)) < 1e-9
+                continue
+            n_changes += 1
+            assert 500.0 <= abs(s.rate_fpm) <= 3000.0
+            assert abs(s.flight_level_end - s.flight_level) >= 20.0 - 1e-9
+            # a level-off follows every climb or descent, and level flight precedes it, for at least 60 s
+            before, after = prof[k - 1], prof[k + 1]
+            assert before.rate_fpm == 0.0 and after.rate_fpm == 0.0
+            assert before.t_end - before.t_start >= 60.0 - 1e-9 and after.t_end - after.t_start >= 60.0 - 1e-9
+    assert n_changes >= 24
+    # the radars see the climb: ideal flight levels of one climbing aircraft change at its rate
+    j = next(i for i, p in enumerate(profiles) if len(p) > 1)
+    seg = next(s for s in profiles[j] if s.rate_fpm != 0.0)
+    ideal = paper_clean.ideal
+    m = (ideal.target == j) & (ideal.t_rel > seg.t_start) & (ideal.t_rel < seg.t_end)
+    assert m.sum() > 5
+    slope = np.polyfit(ideal.t_rel[m], ideal.flight_level[m], 1)[0]
+    assert slope * 6000.0 == pytest.approx(seg.rate_fpm, rel=1e-9)
+
+
+def test_speed_changes_accelerate_along_track_within_the_stated_ranges(paper_clean):
+    fc = paper_clean.scenario.fleet
+    n_runs = n_changes = 0
+    for tgt in paper_clean.truth.targets:
+        legs = tgt.legs
+        for k, g in enumerate(legs):
+            assert fc.speed_mps[0] - 1e-9 <= g.speed_mps <= fc.speed_mps[1] + 1e-9
+            if g.kind == "straight" and (k == 0 or legs[k - 1].kind == "turn"):
+                n_runs += 1
+            if g.kind != "speed_change":
+                assert g.acceleration_mps2 == 0.0
+                continue
+            n_changes += 1
+            dur = g.t_end - g.t_start
+            assert 0.3 - 1e-12 <= abs(g.acceleration_mps2) <= 1.0 + 1e-12
+            assert 20.0 - 1e-9 <= dur <= 60.0 + 1e-9
+            assert 10.0 - 1e-9 <= abs(g.acceleration_mps2) * dur <= 40.0 + 1e-9
+            # inside a straight run: constant-speed cruise of at least 30 s on either side, the new speed after
+            before, after = legs[k - 1], legs[k + 1]
+            assert before.kind == after.kind == "straight"
+            assert before.t_end - before.t_start >= 30.0 - 1e-9 and after.t_end - after.t_start >= 30.0 - 1e-9
+            assert after.speed_mps == pytest.approx(g.speed_mps + g.acceleration_mps2 * dur, abs=1e-9)
+            assert after.speed_mps == pytest.approx(before.speed_mps + g.acceleration_mps2 * dur, abs=1e-9)
+    # about speed_change_fraction of the straight runs (fewer where the leg is too short or the speed range
+    # leaves no room); binomial bound of 5 sigma above
+    p = fc.speed_change_fraction
+    assert 0.3 * p * n_runs < n_changes <= p * n_runs + 5.0 * np.sqrt(n_runs * p * (1 - p))
 
 
 # ------------------------------------------------------------------------------------ coverage and visibility
@@ -333,7 +697,7 @@ def test_horizon_and_max_range_cut_plots():
     sc = res.scenario
     r = sc.radars[0]
     site = sim_radar.SiteFrame.of(r)
-    cross = sim_radar.beam_crossings(r, site, truth.fleet(), sc.projection_center)
+    cross = sim_radar.beam_crossings(r, site, truth.fleet())
     ae = 4.0 / 3.0 * 6_371_008.8
     horizon = ae * (np.arccos(ae / (ae + 10.0)) + np.arccos(ae / (ae + cross.height_m)))
     _, _, ground = _geod_inv(r, cross)
@@ -456,19 +820,49 @@ def test_same_seed_same_output_different_seed_different():
             or not np.array_equal(a.recording.radar.range_m, c.recording.radar.range_m))
 
 
-def test_truth_json_round_trip(small_clean, paper_clean):
-    for res in (small_clean, paper_clean):
+def test_truth_json_round_trip(small_clean, paper_clean, paper_plane_clean):
+    for res in (small_clean, paper_clean, paper_plane_clean):
         text = res.truth.to_json()
         back = Truth.from_json(text)
         assert back == res.truth
         d = json.loads(text)
+        assert d["format"] == "atcbias-truth/2" and d["trajectories"] == res.scenario.legs
         assert set(d["sensors"][0]) >= set(RADAR_TERMS) | {"sensor", "channel", "noise"}
         assert set(d["targets"][0]) >= {"target", "address", "mode3a", "ssr_transponder_delay_m",
-                                        "modes_transponder_delay_m", "legs"}
+                                        "modes_transponder_delay_m", "legs", "vertical"}
+        leg_keys = {"x_m", "vx_mps"} if res.scenario.legs == "plane" else {"lat_deg", "course_deg", "acceleration_mps2"}
+        assert set(d["targets"][0]["legs"][0]) >= leg_keys
     bad = json.loads(small_clean.truth.to_json())
     del bad["targets"][2]["legs"][0]["kind"]
     with pytest.raises(ValueError, match=r"targets\[2\]"):
         Truth.from_dict(bad)
+    bad = json.loads(small_clean.truth.to_json())
+    bad["targets"][1]["legs"][0]["kind"] = "loop"
+    with pytest.raises(ValueError, match=r"targets\[1\]"):
+        Truth.from_dict(bad)
+    bad = json.loads(small_clean.truth.to_json())
+    del bad["atmosphere"]["qnh_hpa"]
+    with pytest.raises(ValueError, match="atmosphere"):
+        Truth.from_dict(bad)
+
+
+def test_former_truth_files_still_read(paper_plane_clean):
+    """A format-1 truth (plane legs, no profile, standard day) reads as plane legs flying level."""
+    truth = paper_plane_clean.truth
+    d = json.loads(truth.to_json())
+    d["format"] = "atcbias-truth/1"
+    del d["trajectories"], d["atmosphere"]
+    for t in d["targets"]:
+        del t["vertical"]
+    old = Truth.from_dict(d)
+    assert old.trajectories == "plane" and old.atmosphere == Atmosphere()
+    assert [t.legs for t in old.targets] == [t.legs for t in truth.targets]
+    fa, fb = old.fleet(), truth.fleet()
+    rng = np.random.default_rng(1)
+    ac = rng.integers(0, fa.n_aircraft, 300)
+    t = rng.uniform(fa.t_start[ac], fa.t_end[ac])
+    sa, sb = fa.sample(ac, t), fb.sample(ac, t)
+    assert np.array_equal(sa.ecef, sb.ecef) and np.array_equal(sa.fl, sb.fl)
 
 
 def test_ideal_plots_recomputed_from_truth(small_noisy):
@@ -488,6 +882,19 @@ def test_scenario_validation():
         dataclasses.replace(preset("small").radars[0], channels=preset("small").radars[0].channels * 2)
     with pytest.raises(ValueError, match="unknown preset"):
         simulate("nope", 1)
+    with pytest.raises(ValueError, match="legs"):
+        dataclasses.replace(preset("small"), legs="great_circle")
+    with pytest.raises(TypeError, match="atmosphere"):
+        dataclasses.replace(preset("small"), atmosphere=(1013.25, 0.0, 0.0))
+    with pytest.raises(ValueError, match="climb_fraction"):
+        dataclasses.replace(preset("small").fleet, climb_fraction=1.5)
+    with pytest.raises(ValueError, match="speed change"):
+        dataclasses.replace(preset("small").fleet, acceleration_mps2=(0.3, 0.4), acceleration_duration_s=(20.0, 30.0))
+    a = preset("full").scripted[0]
+    with pytest.raises(ValueError, match="anchor_s"):
+        dataclasses.replace(a, anchor_s=a.t_start_s + 2.0 * a.segments[0][0])
+    with pytest.raises(ValueError, match="anchor_s"):
+        dataclasses.replace(a, segments=((100.0, 2.0),), anchor_s=a.t_start_s)
 
 
 # ------------------------------------------------------------------------------------ CLI
@@ -520,15 +927,6 @@ def test_cli_writes_recording_and_truth(tmp_path):
 
 
 # ==================================================================================== ADS-B, WAM, association
-
-
-def lonlat_to_plane(center, lon, lat):
-    """Inverse of :func:`plane_to_lonlat` through a pyproj CRS-to-CRS transformer (independent chain)."""
-    sterea = CRS.from_proj4(f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 "
-                            "+ellps=WGS84 +units=m")
-    tr = Transformer.from_crs(sterea.geodetic_crs, sterea, always_xy=True)
-    x, y = tr.transform(lon, lat)
-    return np.asarray(x), np.asarray(y)
 
 
 def field_from_json(w: dict, x, y):
@@ -576,13 +974,15 @@ def test_noise_free_adsb_reports_follow_the_error_model_exactly(sf_clean):
     ac = rows_aircraft(truth, a.track)
     bias = np.array([truth.targets[j].adsb_time_bias_s for j in ac], dtype=float)
     t_pos = (a.time - truth.epoch_s) - bias  # the reported position is where the aircraft was b before the stamp
-    x, y, _, _ = traj_state(truth, ac, t_pos)
+    x, y = true_xy(truth, ac, t_pos)
     xr, yr = lonlat_to_plane(truth.projection_center, a.lon_deg, a.lat_deg)
     # absolute stamps carry ~1e-7 s of float64 rounding: at 250 m/s that is < 1e-4 m
     assert np.max(np.hypot(xr - x, yr - y)) < 1e-3
     assert np.max(np.abs(sf_clean.adsb_ideal.t_rel - t_pos)) < 1e-6
-    fl = np.array([truth.targets[j].flight_level for j in ac])
+    # barometric altitude: the true pressure FL at the position's instant, in 25 ft steps
+    fl = flight_level_at(truth, ac, sf_clean.adsb_ideal.t_rel)
     assert np.array_equal(a.flight_level, np.floor(4.0 * fl + 0.5) / 4.0)
+    assert np.max(np.abs(sf_clean.adsb_ideal.height_m - truth.atmosphere.height_m(fl * 30.48))) < 1e-9
     assert np.array_equal(a.nacp, np.array([truth.targets[j].nacp for j in ac], dtype=float))
     assert all(truth.targets[j].address == s for j, s in zip(ac, a.address))
     # broadcasts every second: consecutive reports of one aircraft are whole seconds apart
@@ -620,20 +1020,31 @@ def test_noise_free_wam_reports_follow_the_error_model_exactly(sf_clean):
     assert len(w) > 2000 and np.all(w.sensor == "WAM") and np.all(np.diff(w.time) >= 0)
     ac = rows_aircraft(truth, w.track)
     t_pos = (w.time - truth.epoch_s) - wt["time_bias_s"]  # position = position_id(time − time_bias)
-    x, y, _, _ = traj_state(truth, ac, t_pos)
+    x, y = true_xy(truth, ac, t_pos)
     xr, yr = lonlat_to_plane(truth.projection_center, w.lon_deg, w.lat_deg)
     bx, by = field_from_json(wt, x, y)
     assert np.max(np.abs(xr - x - bx)) < 1e-3 and np.max(np.abs(yr - y - by)) < 1e-3
     amp = np.hypot(bx, by)
     assert 5.0 < np.median(amp) and np.max(amp) < 60.0 and np.ptp(bx) > 10.0 and np.ptp(by) > 10.0
-    # coverage: true positions inside the 80 km disc around the centre, and reaching close to its edge
+    # coverage: true positions inside the 80 km disc around the centre, and reaching as far out as the traffic
+    # inside the disc does (all aircraft sampled every second; Pd 0.9 at 1 s: within 1 km)
     d = np.hypot(x - wt["center_m"][0], y - wt["center_m"][1])
-    assert np.max(d) <= wt["radius_m"] and np.max(d) > 0.95 * wt["radius_m"]
+    fleet = truth.fleet()
+    ts = np.arange(0.0, sf_clean.scenario.duration_s, 1.0)
+    every = np.repeat(np.arange(fleet.n_aircraft), ts.size)
+    tt = np.tile(ts, fleet.n_aircraft)
+    alive = (tt >= fleet.t_start[every]) & (tt <= fleet.t_end[every])
+    xs, ys = true_xy(truth, every[alive], tt[alive])
+    ds = np.hypot(xs - wt["center_m"][0], ys - wt["center_m"][1])
+    reach = np.max(ds[ds <= wt["radius_m"]])
+    assert np.max(d) <= wt["radius_m"] and np.max(d) > reach - 1000.0 and reach > 0.9 * wt["radius_m"]
     # identities: address for Mode S, the Mode 3/A code in force at the true time for all
-    for j, addr, code, t, fl in zip(ac, w.address, w.mode3a, t_pos, w.flight_level):
+    fl_true = flight_level_at(truth, ac, sf_clean.wam_ideal.t_rel)
+    assert np.max(np.abs(sf_clean.wam_ideal.t_rel - t_pos)) < 1e-6
+    for j, addr, code, t, fl, ft in zip(ac, w.address, w.mode3a, t_pos, w.flight_level, fl_true):
         tg = truth.targets[j]
         assert addr == tg.address and code == tg.mode3a_at(t)
-        q = np.floor(4.0 * tg.flight_level + 0.5) / 4.0 if tg.transponder == "modes" else np.floor(tg.flight_level + 0.5)
+        q = np.floor(4.0 * ft + 0.5) / 4.0 if tg.transponder == "modes" else np.floor(ft + 0.5)
         assert fl == q
     # every aircraft of the fleet that enters the disc is reported, Mode A/C ones included
     assert {truth.targets[j].transponder for j in np.unique(ac)} == {"modes", "ssr"}
@@ -646,7 +1057,7 @@ def test_wam_noise_grows_from_centre_to_edge(sf_noisy, sf_clean):
     xa, ya = lonlat_to_plane(truth.projection_center, a.lon_deg, a.lat_deg)
     xb, yb = lonlat_to_plane(truth.projection_center, b.lon_deg, b.lat_deg)
     ac = rows_aircraft(truth, b.track)
-    x, y, _, _ = traj_state(truth, ac, (b.time - truth.epoch_s) - wt["time_bias_s"])
+    x, y = true_xy(truth, ac, (b.time - truth.epoch_s) - wt["time_bias_s"])
     q = np.minimum(np.hypot(x - wt["center_m"][0], y - wt["center_m"][1]) / wt["radius_m"], 1.0)
     sigma = 15.0 + (40.0 - 15.0) * q * q
     z = np.concatenate([(xa - xb) / sigma, (ya - yb) / sigma])
@@ -663,7 +1074,7 @@ def test_wam_cell_truth_is_the_mean_field_over_its_reports(sf_noisy):
     xr, yr = lonlat_to_plane(truth.projection_center, w.lon_deg, w.lat_deg)
     ci, cj = np.floor(xr / L).astype(int), np.floor(yr / L).astype(int)  # cell of the reported position
     ac = rows_aircraft(truth, w.track)
-    x, y, _, _ = traj_state(truth, ac, (w.time - truth.epoch_s) - wt["time_bias_s"])
+    x, y = true_xy(truth, ac, (w.time - truth.epoch_s) - wt["time_bias_s"])
     bx, by = field_from_json(wt, x, y)
     cells = d["cells"]
     assert len(cells) >= 20 and sum(c["plots"] for c in cells) == len(w)
@@ -820,13 +1231,21 @@ def test_reused_codes_and_squawk_changes(full_noisy, sf_noisy):
         for code, least in (("7000", 3), ("2000", 1)):
             m = rec.mode3a == code
             assert len(set(res.truth_labels["radar"][m])) >= least
-        # the close pair flies side by side 2.5 km apart, 1000 ft apart in height, at the same time
+        # the close pair flies side by side 2.5 km apart, 1000 ft apart in height, at the same time: on the plane
+        # exactly with plane legs; with geodesic legs (same start points and grid course) the two geodesics
+        # converge by ~0.3 m over their 100+ km, and ground distances differ from plane ones by the scale factor
         a, b = pair
         t = np.linspace(max(a.t_start, b.t_start), min(a.t_end, b.t_end), 50)
-        xa, ya, _, _ = traj_state(truth, np.full(t.size, truth.target_index()[a.target]), t)
-        xb, yb, _, _ = traj_state(truth, np.full(t.size, truth.target_index()[b.target]), t)
-        assert np.allclose(np.hypot(xa - xb, ya - yb), 2500.0, atol=1e-6)
+        ia, ib = np.full(t.size, truth.target_index()[a.target]), np.full(t.size, truth.target_index()[b.target])
+        lat_a, lon_a = geodesic_position(truth, ia, t)
+        lat_b, lon_b = geodesic_position(truth, ib, t)
+        assert np.allclose(GEOD.inv(lon_a, lat_a, lon_b, lat_b)[2], 2500.0, atol=1.0)
         assert abs(a.flight_level - b.flight_level) == 10.0
+        if res is sf_noisy:
+            plane = simulate(dataclasses.replace(sf_noisy.scenario, legs="plane"), seed=11, noise=False).truth
+            xa, ya, _, _ = traj_state(plane, ia, t)
+            xb, yb, _, _ = traj_state(plane, ib, t)
+            assert np.allclose(np.hypot(xa - xb, ya - yb), 2500.0, atol=1e-6)
         # squawk changes: one label, the old code before and the new code after, both in the radar table
         changed = [t for t in truth.targets if t.mode3a_changes]
         assert len(changed) == n_changes and all("squawk_change" in t.tags for t in changed)
@@ -844,25 +1263,33 @@ def test_reused_codes_and_squawk_changes(full_noisy, sf_noisy):
 def test_crossing_pair_crosses_at_the_same_height(full_noisy, sf_noisy):
     from simulator.presets import CROSSING_DT_S
 
-    for res in (full_noisy, sf_noisy):
+    plane_sf = simulate(dataclasses.replace(sf_noisy.scenario, legs="plane"), seed=11, noise=False)
+    for res in (full_noisy, sf_noisy, plane_sf):
         truth = res.truth
         a, b = [t for t in truth.targets if "crossing" in t.tags]
         assert a.flight_level == b.flight_level and {a.transponder, b.transponder} == {"modes", "ssr"}
         idx = truth.target_index()
         t = np.arange(max(a.t_start, b.t_start), min(a.t_end, b.t_end), 0.05)
-        xa, ya, vxa, vya = traj_state(truth, np.full(t.size, idx[a.target]), t)
-        xb, yb, vxb, vyb = traj_state(truth, np.full(t.size, idx[b.target]), t)
-        d = np.hypot(xa - xb, ya - yb)
+        sa = true_state(truth, np.full(t.size, idx[a.target]), t)
+        sb = true_state(truth, np.full(t.size, idx[b.target]), t)
+        d = np.hypot(sa["x"] - sb["x"], sa["y"] - sb["y"])
         k = int(np.argmin(d))
         # closest approach under 600 m, near the middle of both flights, on courses 100° apart
         assert d[k] < 600.0 and abs(t[k] - 0.5 * (a.t_start + a.t_end)) < 10.0
-        cross = abs(wrap180(np.degrees(np.arctan2(vya[k], vxa[k]) - np.arctan2(vyb[k], vxb[k]))))
+        cross = abs(wrap180(np.degrees(np.arctan2(sa["vy"][k], sa["vx"][k]) - np.arctan2(sb["vy"][k], sb["vx"][k]))))
         assert 90.0 <= cross <= 110.0
-        # the straight tracks intersect at one point, passed CROSSING_DT_S apart
-        pa, va = np.array([xa[0], ya[0]]), np.array([vxa[0], vya[0]])
-        pb, vb = np.array([xb[0], yb[0]]), np.array([vxb[0], vyb[0]])
-        s = np.linalg.solve(np.stack([va, -vb], axis=1), pb - pa)
-        assert abs((t[0] + s[1]) - (t[0] + s[0]) - CROSSING_DT_S) < 1e-6
+        # both pass the crossing point, CROSSING_DT_S apart
+        sc_a, sc_b = [s for s in res.scenario.scripted if s.tag == "crossing"]
+        assert (sc_a.x_m, sc_a.y_m) == (sc_b.x_m, sc_b.y_m) and sc_b.anchor_s - sc_a.anchor_s == CROSSING_DT_S
+        for tg, s in ((a, sc_a), (b, sc_b)):
+            x, y = true_xy(truth, np.array([idx[tg.target]]), np.array([s.anchor_s]))
+            assert np.hypot(x[0] - s.x_m, y[0] - s.y_m) < 1e-6
+        if truth.trajectories == "plane":
+            # the straight tracks intersect at one point, passed CROSSING_DT_S apart
+            pa, va = np.array([sa["x"][0], sa["y"][0]]), np.array([sa["vx"][0], sa["vy"][0]])
+            pb, vb = np.array([sb["x"][0], sb["y"][0]]), np.array([sb["vx"][0], sb["vy"][0]])
+            s = np.linalg.solve(np.stack([va, -vb], axis=1), pb - pa)
+            assert abs((t[0] + s[1]) - (t[0] + s[0]) - CROSSING_DT_S) < 1e-6
         # the radars do see both around the crossing, with the same reported flight level
         rec = res.recording.radar
         for tg in (a, b):
@@ -885,6 +1312,7 @@ def test_full_presets_layout(full_noisy, sf_noisy):
     # the random fleet is the paper one: same trajectories for the first 61 aircraft
     paper_clean = simulate("paper", seed=5, noise=False)
     assert [t.legs for t in full_noisy.truth.targets[:61]] == [t.legs for t in paper_clean.truth.targets]
+    assert [t.vertical for t in full_noisy.truth.targets[:61]] == [t.vertical for t in paper_clean.truth.targets]
     assert [t.legs for t in sf_noisy.truth.targets[:8]] == [t.legs for t in simulate("small", 11).truth.targets]
     assert [r.channels for r in sf_noisy.recording.setup.radars] == [("psr", "ssr"), ("ssr", "modes")]
 
@@ -1012,7 +1440,7 @@ def test_standard_day_is_the_convention_and_a_real_day_moves_the_aircraft():
     assert -700.0 < cold.height_of_flight_level(350.0) - 350.0 * 30.48 < -400.0
     # heights increase with the flight level on any day
     fl = np.linspace(0.0, 450.0, 200)
-    for day in (warm, cold, Atmosphere(1031.0, 14.0, 51.0)):
+    for day in (warm, cold, DAY):
         assert np.all(np.diff(day.height_of_flight_level(fl)) > 0)
     with pytest.raises(ValueError, match="qnh_hpa"):
         Atmosphere(qnh_hpa=2000.0)
@@ -1027,3 +1455,41 @@ def test_random_day_draws_in_the_stated_ranges():
     assert n.min() >= 20.0 and n.max() <= 55.0
     assert q.max() - q.min() > 45.0 and dt.max() - dt.min() > 30.0 and n.max() - n.min() > 30.0
     assert random_day(7) == random_day(7) != random_day(8)
+
+
+def test_non_standard_day_reports_pressure_altitude_and_measures_true_heights(small_day_clean):
+    """Mode C and ADS-B report the pressure FL; the radars measure the true geometry (error model test above
+    with the same scenario); the truth records the day."""
+    res = small_day_clean
+    truth, ideal = res.truth, res.ideal
+    assert truth.atmosphere == DAY and Truth.from_json(truth.to_json()).atmosphere == DAY
+    assert json.loads(truth.to_json())["atmosphere"] == {"qnh_hpa": 1031.0, "temperature_deviation_k": 14.0,
+                                                         "geoid_undulation_m": 51.0}
+    rows = ideal.target >= 0
+    lift = ideal.height_m[rows] - ideal.flight_level[rows] * 30.48
+    assert np.all(lift > 51.0 + 100.0)  # 18 hPa above standard and 14 K warmer: well above FL · 30.48 + N
+    assert np.allclose(ideal.height_m[rows], DAY.height_of_flight_level(ideal.flight_level[rows]), rtol=0, atol=1e-9)
+    for tgt in truth.targets:
+        assert tgt.height_m == pytest.approx(float(DAY.height_of_flight_level(tgt.flight_level)), abs=1e-9)
+    # same traffic as on the standard day, same reported flight levels for the same aircraft and scans
+    std = simulate("small", seed=11, noise=False)
+    assert [t.legs for t in std.truth.targets] == [t.legs for t in truth.targets]
+    def key(r):
+        rec = r.recording.radar
+        m = rec.channel != "psr"
+        return set(zip(rec.sensor[m], rec.channel[m], rec.track[m], np.round(r.ideal.t_rel[m], 3), rec.flight_level[m]))
+
+    assert len(key(std) & key(res)) > 0.9 * len(key(std))
+
+
+def test_random_day_is_drawn_from_the_seed_and_recorded():
+    sc = dataclasses.replace(preset("small"), random_day=True)
+    a, b, c = simulate(sc, 2, noise=False), simulate(sc, 2, noise=False), simulate(sc, 3, noise=False)
+    day = a.truth.atmosphere
+    assert day == b.truth.atmosphere != c.truth.atmosphere and not day.standard
+    assert 985.0 <= day.qnh_hpa <= 1040.0 and -15.0 <= day.temperature_deviation_k <= 20.0
+    assert 20.0 <= day.geoid_undulation_m <= 55.0
+    # the day does not change the traffic drawn from the same seed
+    assert [t.legs for t in a.truth.targets] == [t.legs for t in simulate("small", 2, noise=False).truth.targets]
+    assert preset("paper_day") == dataclasses.replace(preset("paper"), name="paper_day", random_day=True)
+    assert preset("full_day") == dataclasses.replace(preset("full"), name="full_day", random_day=True)
