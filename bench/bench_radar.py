@@ -56,19 +56,21 @@ def main(argv=None) -> dict:
         state = pl.fuse(problem, state, [pl.track_pass(problem, state, c) for c in pl.track_chunks(problem, 1)])
     all_tracks = np.arange(problem.index.n_tracks)
     n_used = problem.n_plots
-    t_track = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, all_tracks),
+    t_track = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, all_tracks,
+                                                segment_position=state.segment_position),
                            args.repeats)
 
     # the same aircraft through the information form and through both Kalman filters
     plots_per_track = np.diff(problem.track_start)
     chosen = np.argsort(plots_per_track)[::-1][: args.kf_tracks]
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in chosen])
-    t_info_sub = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, chosen),
+    t_info_sub = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, chosen,
+                                                   segment_position=state.segment_position),
                               args.repeats)
     inputs = []
     for j in chosen:
         s = np.arange(problem.track_start[j], problem.track_start[j + 1])
-        z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, s)
+        z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, s, state.segment_position)
         seg_ids, seg_local = np.unique(problem.segment[s], return_inverse=True)
         order = np.lexsort((t, seg_local))  # the filters take plots in corrected-time order
         z, R, H, t, seg_local, s = z[order], R[order], H[order], t[order], seg_local[order], s[order]

@@ -6,6 +6,7 @@ RMS error / CRLB sigma, the RMS of normalised errors (≈ 1 when sigmas are hone
 of the 95% band.
 
     python -m bench.montecarlo --preset paper --seeds 20
+    python -m bench.montecarlo --preset paper --seeds 4 --noise-scale 0.2     # systematic errors show at low noise
 """
 
 from __future__ import annotations
@@ -48,11 +49,33 @@ class TermStats:
                 "observable_fraction": float(np.mean(self.observable))}
 
 
+def scaled_noise(preset: str, noise_scale: float):
+    """The preset's scenario with every radar channel's range/azimuth noise (true and declared) scaled."""
+    from dataclasses import replace
+
+    from estimator.types import ChannelNoise
+    from simulator import preset as make_preset
+
+    sc = make_preset(preset)
+    if noise_scale == 1.0:
+        return sc
+
+    def scale(ch):
+        declared = ch.declared_noise
+        return replace(ch, range_noise_m=ch.range_noise_m * noise_scale,
+                       azimuth_noise_deg=ch.azimuth_noise_deg * noise_scale,
+                       prior_noise=ChannelNoise(declared.range_m * noise_scale, declared.azimuth_deg * noise_scale))
+
+    return replace(sc, radars=tuple(replace(r, channels=tuple(scale(ch) for ch in r.channels)) for r in sc.radars))
+
+
 def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None = None,
-                   verbose: bool = False) -> dict:
+                   verbose: bool = False, noise_scale: float = 1.0) -> dict:
     """Statistics per (sensor-channel, term), per term over all channels, and for transponder delays."""
     import estimator
     from simulator import simulate
+
+    scenario = scaled_noise(preset, noise_scale)
 
     per_channel: dict[tuple[str, str, str], TermStats] = {}
     per_term: dict[str, TermStats] = {}
@@ -60,7 +83,7 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
     noise_ratio: dict[tuple[str, str], list] = {}
     times = []
     for seed in seeds:
-        sim = simulate(preset, seed=seed)
+        sim = simulate(scenario, seed=seed)
         truth = sim.truth.to_dict()
         t0 = time.perf_counter()
         report = estimator.estimate(sim.recording, options)
@@ -89,7 +112,7 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
                 delays.add(term.estimate - true, term.sigma, term.crlb_sigma, term.observable)
         if verbose:
             print(f"seed {seed}: {times[-1]:.2f} s", flush=True)
-    return {"preset": preset, "seeds": len(times), "median_estimate_s": float(np.median(times)),
+    return {"preset": preset, "noise_scale": noise_scale, "seeds": len(times), "median_estimate_s": float(np.median(times)),
             "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
             "per_term": {n: v.summary() for n, v in per_term.items()},
             "transponder_delays": delays.summary() if delays.errors else None,
@@ -97,7 +120,8 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
 
 
 def format_summary(result: dict) -> str:
-    lines = [f"preset {result['preset']}, {result['seeds']} seeds, median estimate time "
+    lines = [f"preset {result['preset']} (noise x{result.get('noise_scale', 1.0)}), {result['seeds']} seeds, "
+             f"median estimate time "
              f"{result['median_estimate_s']:.2f} s",
              f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms z':>7}{'cov95':>7}"]
     for key, s in result["per_channel"].items():
@@ -122,10 +146,13 @@ def main(argv=None) -> None:
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--options", default=None, help="estimation options as JSON")
+    ap.add_argument("--noise-scale", type=float, default=1.0, help="scale every radar channel's noise")
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the statistics here")
     args = ap.parse_args(argv)
-    result = run_montecarlo(args.preset, range(args.seeds), json.loads(args.options) if args.options else None,
-                            verbose=True)
+    result = run_montecarlo(args.preset, range(args.first_seed, args.first_seed + args.seeds),
+                            json.loads(args.options) if args.options else None, verbose=True,
+                            noise_scale=args.noise_scale)
     print(format_summary(result))
     if args.json:
         with open(args.json, "w") as f:

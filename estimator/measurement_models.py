@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from estimator import geodesy
+from estimator.kinematics import geodesic_offsets
 from estimator.problem import MODE_NONE, N_TERMS, REPORT_ADSB, Problem
 from estimator.types import RadarTerm
 
@@ -53,11 +54,25 @@ def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.nda
     return xy, J
 
 
+def geodesic_offset(problem: Problem, segment_position: np.ndarray | None, segment_velocity: np.ndarray,
+                    segment: np.ndarray, time: np.ndarray) -> np.ndarray:
+    """(n,2) geodesic offset δ of rows (``segment``, corrected ``time`` (n,)) at the segments' current CV
+    estimate (:mod:`estimator.kinematics`); zero for ``kinematics="plane"`` or without a position estimate."""
+    if segment_position is None or problem.options.kinematics == "plane" or segment.size == 0:
+        return np.zeros((segment.shape[0], 2))
+    segs, local = np.unique(segment, return_inverse=True)
+    return geodesic_offsets(problem.plane, segment_position[segs], segment_velocity[segs],
+                            problem.segment_tref[segs], problem.segment_start[segs], problem.segment_end[segs],
+                            local.reshape(-1), time)
+
+
 def plot_model(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               sel: np.ndarray):
+               sel: np.ndarray, segment_position: np.ndarray | None = None):
     """The linearised measurement model of plots ``sel`` at the estimate ``x``.
 
-    Returns z (n,2) corrected plots on the plane (eq. 2), R (n,2,2) their covariance (G_R diag(σ²) G_Rᵀ),
+    Returns z (n,2) corrected plots on the plane (eq. 2) less the geodesic offset of their segment when
+    ``segment_position`` (S,2) is given (so that z follows the CV line of the plane), R (n,2,2) their
+    covariance (G_R diag(σ²) G_Rᵀ),
     H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
     J (n,2,2) = ∂(x,y)/∂(range, azimuth).
     """
@@ -66,11 +81,12 @@ def plot_model(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     ch = problem.channel[sel]
     H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[problem.segment[sel]])
     R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
+    z = z - geodesic_offset(problem, segment_position, segment_velocity, problem.segment[sel], t)
     return z, R, H, t, J
 
 
 def report_model(problem: Problem, x: np.ndarray, adsb_wam_noise: np.ndarray, segment_velocity: np.ndarray,
-              rows: np.ndarray):
+                 rows: np.ndarray, segment_position: np.ndarray | None = None):
     """Linearised model of ADS-B/WAM reports ``rows`` of ``problem.adsb_wam`` (paper eqs. 19, 20) at the estimate ``x``.
 
     ADS-B (eq. 19): t_c = t − Δt_j, H time column −V. WAM (eq. 20): z_c = z − (ΔX, ΔY)(cell),
@@ -100,4 +116,5 @@ def report_model(problem: Problem, x: np.ndarray, adsb_wam_noise: np.ndarray, se
     H[is_w, 0, 0] = H[is_w, 1, 1] = 1.0
     C = idx.n_channels
     key = np.where(is_a, C, C + 1 + np.maximum(reports.cell[rows], 0))
+    z = z - geodesic_offset(problem, segment_position, segment_velocity, reports.segment[rows], t)
     return z, W, H, t, key

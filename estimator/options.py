@@ -22,8 +22,14 @@ class EstimationOptions:
     """Fewest plots of one channel that make that channel's part of a segment usable."""
     segment_significance: float = 1e-3
     """False-alarm probability of the chi-square test that ends a constant-velocity segment."""
+    gof_significance: float = 1e-3
+    """False-alarm probability of the per-segment serial-correlation test of the residuals
+    (:mod:`estimator.goodness_of_fit`); segments that fail it leave the later passes. 0 switches it off."""
     associate: bool = True
     """Associate rows without a ``track`` label first (off when the caller has associated already)."""
+    kinematics: Literal["geodesic", "plane"] = "geodesic"
+    """Motion of a constant-velocity segment: ``geodesic`` (a WGS-84 geodesic flown at constant ground speed,
+    :mod:`estimator.kinematics`) or ``plane`` (a straight line of the system plane; regression tests only)."""
     reassociate: bool = True
     """After associating, estimate the radar biases once and associate again on corrected data (time and
     range/azimuth offsets); the second association is kept when it changes assignments."""
@@ -37,8 +43,12 @@ class EstimationOptions:
             raise ValueError("transponder_delay_sigma_m must be > 0")
         if not (self.min_segment_duration_s > 0):
             raise ValueError("min_segment_duration_s must be > 0")
+        if self.kinematics not in ("geodesic", "plane"):
+            raise ValueError(f"kinematics must be 'geodesic' or 'plane', not {self.kinematics!r}")
         if self.min_segment_plots < 3:
             raise ValueError("min_segment_plots must be >= 3")
+        if not (0 <= self.gof_significance < 0.5):
+            raise ValueError("gof_significance must be within [0, 0.5)")
         if not (0 < self.segment_significance < 0.5):
             raise ValueError("segment_significance must be within (0, 0.5)")
 

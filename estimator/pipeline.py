@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
+import scipy.stats
 
 from estimator.correction import correct
 from estimator.options import EstimationOptions
@@ -92,13 +93,14 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
 
     quick = _prepare(labelled, replace(options, mode="staged"))
     x = np.zeros(quick.index.size)
-    velocity = quick.segment_velocity
+    velocity, position = quick.segment_velocity, quick.segment_position
     tracks = np.arange(quick.index.n_tracks)
     for _ in range(2):
-        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks)
+        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
         x = fuse_radar(quick, x, [part]).x
-        velocity = velocity.copy()
+        velocity, position = velocity.copy(), position.copy()
         velocity[part.segments] = part.segment_velocity
+        position[part.segments] = part.segment_position
     theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
     time_offsets = {key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)}
     position_offsets = {key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
@@ -129,7 +131,7 @@ def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
 
 def initial_state(problem: Problem) -> State:
     return State(iteration=0, x=np.zeros(problem.index.size), noise=problem.prior_noise.copy(),
-                 segment_velocity=problem.segment_velocity.copy())
+                 segment_velocity=problem.segment_velocity.copy(), segment_position=problem.segment_position.copy())
 
 
 def track_chunks(problem: Problem, n_chunks: int) -> list[np.ndarray]:
@@ -151,7 +153,39 @@ def _uses_adsb_wam(problem: Problem, state: State) -> bool:
 def track_pass(problem: Problem, state: State, chunk: np.ndarray) -> TrackPart:
     """The track-level work of one pass for the aircraft ``chunk`` (what workers run in parallel)."""
     adsb_wam_noise = state.adsb_wam_noise if _uses_adsb_wam(problem, state) else None
-    return _track_pass(problem, state.x, state.noise, state.segment_velocity, chunk, adsb_wam_noise=adsb_wam_noise)
+    return _track_pass(problem, state.x, state.noise, state.segment_velocity, chunk, adsb_wam_noise=adsb_wam_noise,
+                       segment_position=state.segment_position, rejected=state.segment_rejected)
+
+
+def segment_kinematics(state: State, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
+    """(S,2) velocities and (S,2) positions of the segments after a pass: the parts' fits where they have
+    them, the state's elsewhere."""
+    velocity, position = state.segment_velocity.copy(), state.segment_position.copy()
+    for part in parts:
+        velocity[part.segments] = part.segment_velocity
+        position[part.segments] = part.segment_position
+    return velocity, position
+
+
+GOF_PASS = 1
+"""The goodness-of-fit test judges the residuals of the pass after this many fused passes (the first pass's
+residuals still carry the uncorrected biases)."""
+
+
+def rejected_segments(problem: Problem, state: State, parts: list[TrackPart]) -> np.ndarray | None:
+    """(S,) bool: segments left out from now on — those rejected before, and at pass :data:`GOF_PASS` those
+    whose residuals fail the serial-correlation test (:mod:`estimator.goodness_of_fit`)."""
+    alpha = problem.options.gof_significance
+    if alpha <= 0 or state.iteration != GOF_PASS or state.phase != "radar":
+        return state.segment_rejected
+    rejected = np.zeros(problem.segment_track.shape[0], dtype=bool) if state.segment_rejected is None \
+        else state.segment_rejected.copy()
+    z_max = float(scipy.stats.norm.isf(alpha / 2))
+    chi2_max = float(scipy.stats.chi2.isf(alpha / 2, 2))
+    for part in parts:
+        if part.segment_gof_z is not None:
+            rejected[part.segments] |= (part.segment_gof_z > z_max) | (part.segment_curvature > chi2_max)
+    return rejected
 
 
 def _updated_noise(noise: np.ndarray, residual_sums: np.ndarray) -> np.ndarray:
@@ -190,9 +224,7 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     x_radar_frame[time_columns(problem)] += state.time_shift_s  # undo the previous shift
     result = fuse_adsb_wam_staged(problem, x_radar_frame, parts, state.theta_cov, state.radar_sigma)
     adsb_wam_noise, adsb_wam_sums = _updated_adsb_wam_noise(state.adsb_wam_noise, parts)
-    velocity = state.segment_velocity.copy()
-    for part in parts:
-        velocity[part.segments] = part.segment_velocity
+    velocity, position = segment_kinematics(state, parts)
     nr = problem.index.radar_size
     observable = result.observable.copy()
     observable[:nr] = state.radar_observable[:nr]
@@ -204,6 +236,7 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     return replace(state, x=result.x, sigma=result.sigma, crlb=result.crlb, observable=observable,
                    active=result.active | state.active, adsb_wam_noise=adsb_wam_noise, adsb_wam_sums=adsb_wam_sums,
                    adsb_wam_iteration=it, done=done, time_shift_s=result.shift_s, segment_velocity=velocity,
+                   segment_position=position,
                    stage="report" if done else "adsb_wam", progress=min(1.0, 0.9 + 0.1 * it / ADSB_WAM_ITERATIONS),
                    timings=timings, history=history)
 
@@ -214,10 +247,9 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
         return _fuse_adsb_wam(problem, state, parts)
     t0 = _time.perf_counter()
     result: FusionResult = fuse_radar(problem, state.x, parts)
-    velocity = state.segment_velocity.copy()
+    velocity, position = segment_kinematics(state, parts)
     residual_sums = np.zeros((problem.index.n_channels, len(RESIDUAL_COLUMNS)))
     for part in parts:
-        velocity[part.segments] = part.segment_velocity
         residual_sums += part.residual_sums
     # residuals of the first pass still contain the uncorrected biases: noise from later passes only
     noise = state.noise
@@ -242,7 +274,8 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
                                                       / max(chi2_dof(residual_sums).sum(), 1.0))}]
     stage = "report" if done else ("adsb_wam" if staged_adsb_wam else "radar_track")
     progress = it / problem.options.iterations * (0.9 if problem.adsb_wam is not None and problem.options.mode == "staged" else 1.0)
-    return replace(state, iteration=it, x=result.x, noise=noise, segment_velocity=velocity, done=done,
+    return replace(state, iteration=it, x=result.x, noise=noise, segment_velocity=velocity,
+                   segment_position=position, segment_rejected=rejected_segments(problem, state, parts), done=done,
                    stage=stage, progress=progress, phase=phase,
                    sigma=result.sigma, observable=result.observable, active=result.active,
                    theta_cov=result.theta_cov, residual_sums=residual_sums, timings=timings, history=history,

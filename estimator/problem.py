@@ -136,6 +136,9 @@ class Problem:
     segment_track: np.ndarray                   # (S,)
     segment_tref: np.ndarray                    # (S,) reference time of the kinematic state
     segment_velocity: np.ndarray                # (S, 2) rough velocity from segmentation
+    segment_position: np.ndarray                # (S, 2) rough position at segment_tref (mean of its plots)
+    segment_start: np.ndarray                   # (S,) first radar stamp of the segment
+    segment_end: np.ndarray                     # (S,) last radar stamp of the segment
     track_start: np.ndarray                     # (T+1,) plots of track j are [track_start[j], track_start[j+1])
     # accounting
     channel_plots: np.ndarray                   # (C,) plots of the channel in the recording
@@ -297,14 +300,22 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     # renumber segments compactly, sort plots by (track, segment, time)
     seg_ids, segment_u = np.unique(segment_all[used], return_inverse=True)
     rows_u, track_u, time_u, ch_u, h_u = rows[used], track_all[used], time_all[used], channel_r[used], height[used]
+    xy_u = xy[used]
     order = np.lexsort((time_u, segment_u, track_u))
-    rows_u, track_u, time_u, ch_u, h_u, segment_u = (a[order] for a in (rows_u, track_u, time_u, ch_u, h_u, segment_u))
+    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u = (a[order] for a in (rows_u, track_u, time_u, ch_u, h_u,
+                                                                                 segment_u, xy_u))
     S = seg_ids.shape[0]
     seg_velocity = np.asarray(seg.velocity, dtype=np.float64)[seg_ids]
     segment_track = np.zeros(S, dtype=np.int64)
     segment_track[segment_u] = track_u
     counts = np.bincount(segment_u, minlength=S)
     segment_tref = np.bincount(segment_u, weights=time_u, minlength=S) / np.maximum(counts, 1)
+    segment_position = np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S)
+                                        for k in (0, 1)]) / np.maximum(counts, 1)[:, None]
+    segment_start = np.full(S, np.inf)
+    segment_end = np.full(S, -np.inf)
+    np.minimum.at(segment_start, segment_u, time_u)
+    np.maximum.at(segment_end, segment_u, time_u)
     T = tracks.shape[0]
     track_start = np.searchsorted(track_u, np.arange(T + 1))
 
@@ -327,6 +338,7 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
         index=index, row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
         range_m=plots.range_m[rows_u], azimuth_deg=plots.azimuth_deg[rows_u], height_m=h_u,
         segment_track=segment_track, segment_tref=segment_tref, segment_velocity=seg_velocity,
+        segment_position=segment_position, segment_start=segment_start, segment_end=segment_end,
         track_start=track_start, channel_plots=channel_plots, excluded=excluded, adsb_wam=reports)
 
 

@@ -29,10 +29,19 @@ def term(state: State, i: int, scale: float = 1.0) -> Term:
                 observable=bool(state.observable[i]))
 
 
+def rejected_plots(problem: Problem, state: State) -> np.ndarray:
+    """(n,) bool: plots of segments that failed the goodness-of-fit test (:mod:`estimator.goodness_of_fit`)."""
+    if state.segment_rejected is None:
+        return np.zeros(problem.n_plots, dtype=bool)
+    return state.segment_rejected[problem.segment]
+
+
 def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) -> list[ChannelResult]:
     """One row per radar channel: the six terms of eq. (1)/(3), noise, plot accounting, χ²/dof."""
     idx = problem.index
-    used_ch = np.bincount(problem.channel, minlength=idx.n_channels)
+    misfit = rejected_plots(problem, state)
+    used_ch = np.bincount(problem.channel[~misfit], minlength=idx.n_channels)
+    misfit_ch = np.bincount(problem.channel[misfit], minlength=idx.n_channels)
     dof = chi2_dof(state.residual_sums)
     rows = []
     for c, (sensor, channel) in enumerate(problem.channels):
@@ -43,7 +52,8 @@ def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) ->
             terms={name: term(state, N_TERMS * c + k, inflation[c]) for k, name in enumerate(RADAR_TERMS)},
             noise={"range_m": float(state.noise[c, 0]), "azimuth_deg": float(state.noise[c, 1])},
             extra={"plots_used": int(used_ch[c]),
-                   "plots_excluded": {r: int(v[c]) for r, v in problem.excluded.items()},
+                   "plots_excluded": {**{r: int(v[c]) for r, v in problem.excluded.items()},
+                                      "model_misfit": int(misfit_ch[c])},
                    "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None}))
     return rows
 
@@ -131,9 +141,11 @@ def wam_rows(problem: Problem, state: State) -> tuple[list[ChannelResult], list[
 
 def diagnostics(problem: Problem, state: State, time_reference: str) -> dict:
     """Mode, passes and their history, stage timings, plot/segment/aircraft counts, association."""
+    rejected = 0 if state.segment_rejected is None else int(state.segment_rejected.sum())
     out = {"mode": problem.options.mode, "iterations": state.iteration, "history": state.history,
-           "timings_s": state.timings, "plots_used": problem.n_plots,
-           "segments": int(problem.segment_track.shape[0]), "aircraft": int(problem.index.n_tracks),
+           "timings_s": state.timings, "plots_used": int(problem.n_plots - rejected_plots(problem, state).sum()),
+           "segments": int(problem.segment_track.shape[0]), "segments_rejected_model_misfit": rejected,
+           "aircraft": int(problem.index.n_tracks), "kinematics": problem.options.kinematics,
            "time_reference": time_reference}
     if state.time_shift_s:
         out["radar_frame_shift_s"] = state.time_shift_s

@@ -26,6 +26,8 @@ class State:
     x: np.ndarray                  # (P,) joint parameters (radar, then ADS-B/WAM)
     noise: np.ndarray              # (C,2) sigma range_m, azimuth_deg used as weights
     segment_velocity: np.ndarray   # (S,2) plane velocity of each segment for the time-bias columns of H_b
+    segment_position: np.ndarray   # (S,2) plane position of each segment at its reference time
+    segment_rejected: np.ndarray | None = None  # (S,) bool: failed the goodness-of-fit test, left out
     done: bool = False
     stage: str = "radar_track"     # stage that runs next (radar_track | adsb_wam | report)
     progress: float = 0.0

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from estimator.goodness_of_fit import curvature_chi2, serial_correlation_z
 from estimator.information import accumulate_group_information, eliminate_segments, inverse_2x2
 from estimator.measurement_models import plot_model, report_model
 from estimator.problem import MODE_NONE, N_TERMS, Problem
@@ -63,18 +64,24 @@ class TrackPart:
     blocks: list[TrackBlock]
     segments: np.ndarray          # (S_chunk,) segment ids of the chunk
     segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
+    segment_position: np.ndarray  # (S_chunk, 2) fitted position at the segment's reference time
     residual_sums: np.ndarray     # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
-    adsb_wam_sums: np.ndarray | None = None  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
+    adsb_wam_sums: np.ndarray | None = None
+    segment_gof_z: np.ndarray | None = None  # (S_chunk,) serial-correlation score of the radar residuals
+    segment_curvature: np.ndarray | None = None  # (S_chunk,) quadratic-term χ²₂ of the radar residuals  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
 
 
 def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
                tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None,
-               adsb_wam_noise: np.ndarray | None = None) -> TrackPart:
+               adsb_wam_noise: np.ndarray | None = None, segment_position: np.ndarray | None = None,
+               rejected: np.ndarray | None = None) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
     ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
-    ``segment_velocity`` (S,2) velocities for the time-bias columns of H_b.
+    ``segment_velocity`` (S,2) velocities for the time-bias columns of H_b; ``segment_position`` (S,2) the
+    segments' current positions at their reference times, which place each segment's geodesic
+    (:mod:`estimator.kinematics`: measurements enter less their geodesic offset; None: lines of the plane).
 
     ``kinematic_prior = (σ_pos, σ_vel)`` adds the paper's segment initialisation (eq. 5: position of the
     segment's first plot, the segment's rough velocity, C₀₀) as a prior on each segment's kinematics,
@@ -84,17 +91,23 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     ``adsb_wam_noise`` (ADS-B noise scale, WAM sigma): when given, the aircraft's ADS-B and WAM reports join
     the same segments with their bias terms (ADS-B time bias, WAM cell X/Y and time bias), so the
     blocks carry the joint information of every sensor of the aircraft.
+
+    ``rejected`` (S,) bool: segments left out (their plots and reports do not enter), e.g. those that failed
+    the goodness-of-fit test (:mod:`estimator.goodness_of_fit`).
     """
     tracks = np.asarray(tracks, dtype=np.int64)
     idx = problem.index
     C = idx.n_channels
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
         if tracks.size else np.zeros(0, dtype=np.int64)
+    if rejected is not None and rejected.any():
+        sel = sel[~rejected[problem.segment[sel]]]
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
     adsb_wam_sums = np.zeros((2, 3))
     if sel.size == 0:
-        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), residual_sums, 0, adsb_wam_sums)
-    z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel)
+        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), residual_sums, 0,
+                         adsb_wam_sums)
+    z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel, segment_position)
     seg = problem.segment[sel]
     ch = problem.channel[sel]
     W = inverse_2x2(R)
@@ -112,7 +125,8 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
         report_rows = np.flatnonzero(np.isin(problem.adsb_wam.track, tracks) & np.isin(problem.adsb_wam.segment, seg_ids))
         Q = C + 1 + idx.n_cells
         if report_rows.size:
-            za, Wa, Ha, ta, ka = report_model(problem, x, adsb_wam_noise, segment_velocity, report_rows)
+            za, Wa, Ha, ta, ka = report_model(problem, x, adsb_wam_noise, segment_velocity, report_rows,
+                                          segment_position)
             key_all = np.concatenate([ch, ka])
             z_all, W_all, H_all = np.concatenate([z, za]), np.concatenate([W, Wa]), np.concatenate([H, Ha])
             t_all = np.concatenate([t, ta])
@@ -155,6 +169,8 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     chi_all = np.einsum("ni,nij,nj->n", r_all, W_all, r_all)
     lev_all = np.einsum("nij,nji->n", W_all, APA_all)
     r, APA, chi = r_all[:n_radar], APA_all[:n_radar], chi_all[:n_radar]
+    gof_z = serial_correlation_z(pos_all[:n_radar], r, W_all[:n_radar], seg_ids.size)
+    curvature = curvature_chi2(pos_all[:n_radar], dt[:n_radar], r, W_all[:n_radar], seg_ids.size)
     # radar residuals in range/azimuth; leverage of the kinematic fit: Cov(r) = R − A P Aᵀ
     Jinv = np.linalg.inv(J)
     d_polar = (Jinv @ r[:, :, None])[:, :, 0]
@@ -172,7 +188,8 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
         adsb_wam_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)
         adsb_wam_sums[:, 2] = np.bincount(kind, minlength=2)
     return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
-                     residual_sums=residual_sums, plots=int(sel.size), adsb_wam_sums=adsb_wam_sums)
+                     segment_position=s_hat[:, :2].copy(), residual_sums=residual_sums, plots=int(sel.size),
+                     adsb_wam_sums=adsb_wam_sums, segment_gof_z=gof_z, segment_curvature=curvature)
 
 
 def _segment_prior(problem: Problem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,

@@ -33,7 +33,7 @@ def small():
 
 def _plot_model(problem, state, sel):
     """Per-plot z (n,2), R (n,2,2), H (n,2,6), corrected times — as the track pass computes them."""
-    z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, sel)
+    z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, sel, state.segment_position)
     return z, R, H, t
 
 
@@ -57,7 +57,7 @@ def test_track_pass_equals_coupled_kalman_filter(small):
     x_kf, P_kf, keys = full_state(kf)
 
     part = track_pass(problem, state.x, state.noise, state.segment_velocity, np.array([best]),
-                      kinematic_prior=(sigma_pos, sigma_vel))
+                      kinematic_prior=(sigma_pos, sigma_vel), segment_position=state.segment_position)
     (blk,) = part.blocks
     prior_info = np.diag(np.tile(PRIOR_SIGMA ** -2, blk.channels.size))
     P_info = np.linalg.inv(blk.beta_info + prior_info)
@@ -127,7 +127,8 @@ def _dense_batch_step(problem, state):
 def test_fused_step_equals_dense_joint_batch(small):
     _, problem = small
     state = initial_state(problem)
-    parts = [track_pass(problem, state.x, state.noise, state.segment_velocity, chunk)
+    parts = [track_pass(problem, state.x, state.noise, state.segment_velocity, chunk,
+                        segment_position=state.segment_position)
              for chunk in estimator.track_chunks(problem, 3)]
     fused = fuse_radar(problem, state.x, parts)
     step_ref, sd_ref, used = _dense_batch_step(problem, state)
