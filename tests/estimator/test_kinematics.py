@@ -100,10 +100,10 @@ def test_curvature_test_is_chi_square_on_lines_and_sees_a_bow_and_an_acceleratio
     T = np.asarray(T)
     assert abs(T.mean() - 2.0) < 0.12
     assert abs(np.mean(T > scipy.stats.chi2.isf(1e-2, 2)) - 1e-2) < 0.006
-    # a 15 m bow (0.75 sigma) and a 0.02 m/s^2 acceleration: chi2/dof barely moves, the test rejects
+    # a 15 m bow (0.75 sigma) and a 4e-4 m/s^2 acceleration (16 m off the best line over 800 s): chi2/dof barely moves, the test rejects
     f = (t - t[0]) / (t[-1] - t[0])
     for extra in (np.column_stack([np.zeros(n), 60.0 * f * (1 - f)]),
-                  np.column_stack([0.5 * 0.02 * (t - t[0]) ** 2, np.zeros(n)])):
+                  np.column_stack([0.5 * 4e-4 * (t - t[0]) ** 2, np.zeros(n)])):
         r, tau = _cv_residuals(t, rng.standard_normal((n, 2)) * sigma + extra, sigma)
         assert float(np.sum(r ** 2)) / sigma ** 2 / (2 * n - 4) < 1.3
         assert curvature_chi2(np.zeros(n, dtype=np.int64), tau, r, W, 1)[0] > scipy.stats.chi2.isf(1e-3, 2)
