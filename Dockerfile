@@ -26,6 +26,7 @@ COPY recording ./recording
 COPY atcbias ./atcbias
 COPY api ./api
 COPY worker ./worker
+COPY cli ./cli
 RUN pip install --no-deps -e . \
     && useradd --create-home --uid 10001 atc \
     && mkdir -p /data \

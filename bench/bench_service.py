@@ -22,7 +22,7 @@ from pathlib import Path
 
 import httpx
 
-from atcbias.commands.service import _stop, follow_job, free_port, upload_recording, wait_healthy
+from cli.commands.service import _stop, follow_job, free_port, upload_recording, wait_healthy
 
 
 def _env(data: Path, extra: dict[str, str]) -> dict[str, str]:
@@ -34,12 +34,12 @@ def _env(data: Path, extra: dict[str, str]) -> dict[str, str]:
 
 def _start(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     with open(log, "ab") as fh:
-        return subprocess.Popen([sys.executable, "-m", "atcbias.cli", *args], env=env, stdout=fh,
+        return subprocess.Popen([sys.executable, "-m", "cli.main", *args], env=env, stdout=fh,
                                 stderr=subprocess.STDOUT, start_new_session=True)
 
 
 def _create_key(env: dict[str, str]) -> str:
-    out = subprocess.run([sys.executable, "-m", "atcbias.cli", "keys", "create", "bench"], env=env, check=True,
+    out = subprocess.run([sys.executable, "-m", "cli.main", "keys", "create", "bench"], env=env, check=True,
                          capture_output=True, text=True).stdout
     return out.strip().splitlines()[-1]
 

@@ -6,7 +6,7 @@ import json
 
 from typer.testing import CliRunner
 
-from atcbias.cli import app
+from cli.main import app
 from estimator.types import RADAR_TERMS
 
 runner = CliRunner()

@@ -497,7 +497,7 @@ def test_cli_writes_recording_and_truth(tmp_path):
         pytest.skip("recording.write_recording is not available yet")
     from typer.testing import CliRunner
 
-    from atcbias.cli import app
+    from cli.main import app
     from recording.sensors import load_sensors
 
     out = tmp_path / "sim"
@@ -909,7 +909,7 @@ def test_truth_json_round_trip_with_adsb_wam_and_cells(sf_noisy):
 def test_cli_writes_full_unlabelled_recording(tmp_path):
     from typer.testing import CliRunner
 
-    from atcbias.cli import app
+    from cli.main import app
     from recording import load_recording_dir, read_table
     from recording.sensors import load_sensors
 

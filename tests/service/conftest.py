@@ -218,7 +218,7 @@ class Proc:
             os.kill(self.popen.pid, signal.SIGTERM)
 
     def stop(self) -> None:
-        from atcbias.commands.service import _stop
+        from cli.commands.service import _stop
 
         _stop(self.popen, timeout=60.0)
         self._fh.close()
@@ -237,7 +237,7 @@ class Service:
         self.base: str | None = None
 
     def start(self, *command: str, name: str) -> Proc:
-        proc = Proc([sys.executable, "-m", "atcbias.cli", *command], self.env, self.tmp / f"{name}.log")
+        proc = Proc([sys.executable, "-m", "cli.main", *command], self.env, self.tmp / f"{name}.log")
         self.procs.append(proc)
         return proc
 
@@ -245,7 +245,7 @@ class Service:
         return self.start("worker", name=name)
 
     def api(self) -> Proc:
-        from atcbias.commands.service import free_port
+        from cli.commands.service import free_port
 
         port = free_port()
         proc = self.start("api", "--port", str(port), name="api")
@@ -254,7 +254,7 @@ class Service:
         return proc
 
     def serve(self) -> Proc:
-        from atcbias.commands.service import free_port
+        from cli.commands.service import free_port
 
         port = free_port()
         proc = self.start("serve", "--port", str(port), name="serve")
@@ -263,7 +263,7 @@ class Service:
         return proc
 
     def wait_healthy(self, proc: Proc, timeout: float = 60.0) -> None:
-        from atcbias.commands.service import wait_healthy
+        from cli.commands.service import wait_healthy
 
         try:
             wait_healthy(self.base, proc.popen, timeout)

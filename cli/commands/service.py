@@ -193,7 +193,7 @@ def _die_with_parent() -> None:
 
 def start_worker_process() -> subprocess.Popen:
     """``atcbias worker`` as a child process in its own process group, ended when this process ends."""
-    return subprocess.Popen([sys.executable, "-m", "atcbias.cli", "worker"], env=os.environ.copy(),
+    return subprocess.Popen([sys.executable, "-m", "cli.main", "worker"], env=os.environ.copy(),
                             start_new_session=True,
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
 
@@ -300,7 +300,7 @@ def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator
     import httpx
 
     import simulator
-    from atcbias.display import format_bias_table
+    from cli.display import format_bias_table
     from simulator.cli import write_simulation
 
     with tempfile.TemporaryDirectory(prefix="atcbias-demo-") as tmp:
@@ -311,7 +311,7 @@ def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator
         log_path = settings.data_path / "service.log"
         typer.echo(f"starting the embedded service on {base} (data: {settings.data_path}, log: {log_path})")
         with open(log_path, "ab") as log:
-            proc = subprocess.Popen([sys.executable, "-m", "atcbias.cli", "serve", "--port", str(port)],
+            proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--port", str(port)],
                                     env=os.environ.copy(), stdout=log, stderr=subprocess.STDOUT,
                                     start_new_session=True)
         try:

@@ -18,7 +18,7 @@ def estimate_command(
 ) -> None:
     """Estimate the biases of a recording and print a table like the paper's Table 1."""
     import estimator
-    from atcbias.display import format_bias_table
+    from cli.display import format_bias_table
     from recording import RecordingError, load_recording_dir, write_table
 
     try:
