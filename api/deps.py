@@ -1,4 +1,5 @@
-"""Typed FastAPI dependencies: settings, database session, storage, Celery client, the caller's API key."""
+"""Typed FastAPI dependencies: settings, database session, storage, Celery client, the caller's API key and the
+recording or job of the path that belongs to it (404 otherwise)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,12 @@ from celery import Celery
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session, sessionmaker
 
-from api.errors import ApiError, ErrorCode
+from api.errors import ApiError, not_found
 from atcbias.db import access
-from atcbias.db.models import ApiKey
+from atcbias.db.models import ApiKey, Job, RecordingRow
+from atcbias.enums import ErrorCode
 from atcbias.settings import Settings
-from atcbias.storage import LocalStorage, S3Storage
+from atcbias.storage import StorageBackend
 
 
 def get_settings(request: Request) -> Settings:
@@ -33,7 +35,7 @@ def get_session(request: Request) -> Iterator[Session]:
         session.close()
 
 
-def get_storage(request: Request) -> LocalStorage | S3Storage:
+def get_storage(request: Request) -> StorageBackend:
     return request.app.state.storage
 
 
@@ -44,7 +46,7 @@ def get_celery(request: Request) -> Celery:
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 SessionMakerDep = Annotated[sessionmaker[Session], Depends(get_sessionmaker)]
-StorageDep = Annotated[LocalStorage | S3Storage, Depends(get_storage)]
+StorageDep = Annotated[StorageBackend, Depends(get_storage)]
 CeleryDep = Annotated[Celery, Depends(get_celery)]
 
 _BEARER = {"WWW-Authenticate": "Bearer"}
@@ -70,3 +72,23 @@ def current_key(request: Request, session: SessionDep) -> ApiKey:
 
 
 CurrentKeyDep = Annotated[ApiKey, Depends(current_key)]
+
+
+def owned_recording(recording_id: str, key: CurrentKeyDep, session: SessionDep) -> RecordingRow:
+    """The recording ``{recording_id}`` of the path if it belongs to the caller's key; 404 otherwise."""
+    row = access.get_recording(session, recording_id=recording_id, api_key_id=key.id)
+    if row is None:
+        raise not_found("recording", recording_id)
+    return row
+
+
+def owned_job(job_id: str, key: CurrentKeyDep, session: SessionDep) -> Job:
+    """The job ``{job_id}`` of the path if it belongs to the caller's key; 404 otherwise."""
+    job = access.get_job(session, job_id=job_id, api_key_id=key.id)
+    if job is None:
+        raise not_found("job", job_id)
+    return job
+
+
+RecordingDep = Annotated[RecordingRow, Depends(owned_recording)]
+JobDep = Annotated[Job, Depends(owned_job)]

@@ -1,12 +1,12 @@
-"""Errors of the HTTP API: one exception type (:class:`ApiError`) with a code enum and one handler that turns
-it, FastAPI's request validation errors, unknown routes and unexpected failures into the contract's shape::
+"""Errors of the HTTP API: one exception type (:class:`ApiError`) with a code of
+:class:`atcbias.enums.ErrorCode` and one handler that turns it, FastAPI's request validation errors, unknown
+routes and unexpected failures into the contract's shape::
 
     {"error": {"code": "<machine_code>", "message": "<what is wrong and how to fix it>", "details": {...}}}
 """
 
 from __future__ import annotations
 
-import enum
 import logging
 from typing import Any
 
@@ -16,36 +16,14 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from atcbias.enums import ErrorCode
+
+__all__ = ["HTTP_STATUS", "ApiError", "install_error_handler", "not_found"]
+
 log = logging.getLogger("atcbias.api")
 
 
-class ErrorCode(str, enum.Enum):
-    """Machine codes of API errors, each with its HTTP status."""
-
-    bad_request = "bad_request"
-    invalid_upload = "invalid_upload"
-    invalid_recording = "invalid_recording"
-    missing_api_key = "missing_api_key"
-    invalid_api_key = "invalid_api_key"
-    revoked_api_key = "revoked_api_key"
-    not_found = "not_found"
-    method_not_allowed = "method_not_allowed"
-    job_not_finished = "job_not_finished"
-    upload_too_large = "upload_too_large"
-    unsupported_media_type = "unsupported_media_type"
-    invalid_request = "invalid_request"
-    invalid_options = "invalid_options"
-    too_many_active_jobs = "too_many_active_jobs"
-    service_unavailable = "service_unavailable"
-    broker_unavailable = "broker_unavailable"
-    internal_error = "internal_error"
-
-    @property
-    def status(self) -> int:
-        return _STATUS[self]
-
-
-_STATUS: dict[ErrorCode, int] = {
+HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.bad_request: 400,
     ErrorCode.invalid_upload: 400,
     ErrorCode.invalid_recording: 422,
@@ -64,6 +42,7 @@ _STATUS: dict[ErrorCode, int] = {
     ErrorCode.broker_unavailable: 503,
     ErrorCode.internal_error: 500,
 }
+"""HTTP status of every code the API answers with (the job-only codes of :class:`ErrorCode` are absent)."""
 
 
 class ApiError(Exception):
@@ -81,7 +60,11 @@ class ApiError(Exception):
         return {"error": {"code": self.code.value, "message": self.message, "details": jsonable_encoder(self.details)}}
 
     def response(self) -> JSONResponse:
-        return JSONResponse(self.body(), status_code=self.code.status, headers=self.headers)
+        return JSONResponse(self.body(), status_code=self.status, headers=self.headers)
+
+    @property
+    def status(self) -> int:
+        return HTTP_STATUS.get(self.code, 500)
 
 
 def not_found(what: str, ident: str) -> ApiError:

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
 from atcbias.db.models import Job, RecordingRow
+from atcbias.enums import ErrorCode, JobStatus
 
 
 class StoredFile(BaseModel):
@@ -24,7 +25,7 @@ class RecordingOut(BaseModel):
     bytes: int = Field(description="size of the upload (all files)")
 
     @classmethod
-    def of(cls, row: RecordingRow) -> "RecordingOut":
+    def of(cls, row: RecordingRow) -> RecordingOut:
         return cls(id=row.id, tables=dict(row.tables), sensors=list(row.sensors), created_at=row.created_at,
                    files=[StoredFile(name=f["name"], bytes=f["bytes"]) for f in row.file_keys],
                    bytes=row.total_bytes)
@@ -38,14 +39,14 @@ class JobCreate(BaseModel):
 
 
 class JobError(BaseModel):
-    code: str
+    code: ErrorCode
     message: str
 
 
 class JobOut(BaseModel):
     id: str
     recording_id: str
-    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
+    status: JobStatus
     stage: str | None
     progress: float = Field(ge=0.0, le=1.0)
     error: JobError | None
@@ -57,7 +58,7 @@ class JobOut(BaseModel):
     chunks: int = Field(description="track chunks per iteration (spread over the workers)")
 
     @classmethod
-    def of(cls, job: Job) -> "JobOut":
+    def of(cls, job: Job) -> JobOut:
         return cls(id=job.id, recording_id=job.recording_id, status=job.status, stage=job.stage,
                    progress=min(max(job.progress, 0.0), 1.0),
                    error=JobError(**job.error) if job.error else None, created_at=job.created_at,

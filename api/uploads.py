@@ -18,7 +18,8 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 
-from api.errors import ApiError, ErrorCode
+from api.errors import ApiError
+from atcbias.enums import ErrorCode
 
 FIELDS = ("sensors", "files")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")

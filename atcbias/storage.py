@@ -17,9 +17,9 @@ import re
 import shutil
 import tempfile
 from collections.abc import Iterator
-from contextlib import AbstractContextManager, contextmanager
+from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO, Protocol
+from typing import Any, BinaryIO
 from urllib.parse import urlparse
 
 from atcbias.settings import Settings
@@ -35,32 +35,6 @@ def check_key(key: str) -> str:
     if not _KEY.match(key) or any(part in (".", "..") for part in key.split("/")):
         raise ValueError(f"invalid storage key {key!r}")
     return key
-
-
-class Storage(Protocol):
-    url: str
-
-    def writer(self, key: str) -> AbstractContextManager[BinaryIO]:
-        """A binary file to write ``key`` into; the object exists once the block ends without error."""
-
-    def put_file(self, key: str, path: Path, *, move: bool = False) -> int:
-        """Store the local file ``path`` as ``key`` (``move``: the file may be consumed); returns its size."""
-
-    def read_chunks(self, key: str, chunk_size: int = 1024 * 1024) -> Iterator[bytes]:
-        """The bytes of ``key`` in pieces of at most ``chunk_size``."""
-
-    def local_path(self, key: str, cache_dir: Path) -> Path:
-        """A local file holding ``key`` (the object itself for local storage, a cached download for S3)."""
-
-    def exists(self, key: str) -> bool: ...
-
-    def size(self, key: str) -> int: ...
-
-    def delete_prefix(self, prefix: str) -> int:
-        """Delete every object under ``prefix/``; returns how many."""
-
-    def check(self) -> None:
-        """Raise :class:`StorageError` if the store cannot be reached."""
 
 
 class LocalStorage:
@@ -145,7 +119,8 @@ class LocalStorage:
 class S3Storage:
     """Objects in an S3 bucket below ``prefix`` (any S3-compatible endpoint)."""
 
-    def __init__(self, bucket: str, prefix: str, client) -> None:  # noqa: ANN001 - boto3 client
+    def __init__(self, bucket: str, prefix: str, client: Any) -> None:
+        """``client``: a boto3 S3 client."""
         self.bucket = bucket
         self.prefix = prefix.strip("/")
         self.client = client
@@ -243,13 +218,21 @@ class S3Storage:
             raise StorageError(f"bucket {self.bucket} is not reachable: {exc}") from exc
 
 
-def open_storage(settings: Settings) -> LocalStorage | S3Storage:
+StorageBackend = LocalStorage | S3Storage
+"""Either backend: both have ``url``, ``writer``, ``put_file``, ``read_chunks``, ``local_path``, ``exists``,
+``size``, ``delete_prefix`` and ``check``, with the same behaviour (``tests/service/test_storage.py``)."""
+
+
+def open_storage(settings: Settings) -> StorageBackend:
     """The storage that ``settings.effective_storage_url`` names."""
     url = settings.effective_storage_url
     parsed = urlparse(url)
     if parsed.scheme == "s3":
-        import boto3
-
+        try:
+            import boto3
+        except ImportError as exc:
+            raise ValueError(f"ATCBIAS_STORAGE_URL {url!r} needs boto3: install the product with its [s3] "
+                             "extra") from exc
         if not parsed.netloc:
             raise ValueError(f"ATCBIAS_STORAGE_URL {url!r} names no bucket (s3://bucket/prefix)")
         client = boto3.client("s3", endpoint_url=settings.s3_endpoint_url or None,

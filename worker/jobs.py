@@ -20,7 +20,6 @@ Each step returns what has to happen next (:class:`Next`); the caller (a task, o
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import pickle
@@ -37,7 +36,8 @@ from typing import Any, Literal
 import numpy as np
 
 from atcbias.db import access
-from atcbias.db.models import STATE_CHUNK, JobStatus
+from atcbias.db.models import STATE_CHUNK
+from atcbias.enums import ErrorCode, JobStatus
 from worker.runtime import Runtime
 
 log = logging.getLogger("atcbias.worker")
@@ -148,7 +148,7 @@ def _active(rt: Runtime, job_id: str, iteration: int | None = None) -> Any | Non
     """The job if it is queued/running (and, given ``iteration``, has fused exactly that many iterations)."""
     with rt.session() as s:
         job = access.get_job(s, job_id=job_id, api_key_id=None)
-    if job is None or job.job_status.terminal:
+    if job is None or job.status.terminal:
         return None
     if iteration is not None and job.iteration != iteration:
         return None
@@ -214,9 +214,9 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
 
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status.terminal:
+        if job is None or job.status.terminal:
             return None
-        if job.job_status is JobStatus.queued:
+        if job.status is JobStatus.queued:
             access.transition_job(job, to=JobStatus.running, stage="preparing", worker=rt.worker)
         elif token != job.dispatches:
             return None
@@ -300,7 +300,7 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
             return None
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
+        if job is None or job.status is not JobStatus.running or job.iteration != iteration:
             return None
         access.put_artifact(s, job_id=job_id, iteration=iteration + 1, chunk=STATE_CHUNK, data=blob, worker=rt.worker)
         job.iteration = iteration + 1
@@ -327,9 +327,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         _touch(rt, job_id, stage="correcting")
         rec = problem.recording  # as associated by prepare: rows carry the labels the estimates refer to
         corrected = estimator.correct(rec, report, associate=False)
-        keys: dict[str, Any] = {"report": f"jobs/{job_id}/report.json", "corrected": {}}
-        with rt.storage.writer(keys["report"]) as fh:
-            fh.write(json.dumps(report_json, allow_nan=False).encode("utf-8"))
+        keys: dict[str, Any] = {"corrected": {}}
         from recording import write_table
 
         scratch = rt.settings.data_path / "tmp"
@@ -350,14 +348,16 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     finished_here = False
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
-            done = job is not None and job.job_status is JobStatus.succeeded
+        if job is None or job.status is not JobStatus.running or job.iteration != iteration:
+            done = job is not None and job.status is JobStatus.succeeded
         else:
-            counts = access.store_results(s, job_id=job_id, report=report_json)
+            access.store_report(s, job_id=job_id, report=report_json)
             access.transition_job(job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys,
                                   worker=rt.worker)
             access.clear_artifact_data(s, job_id=job_id)
-            log.info("job %s succeeded: %s", job_id, counts)
+            log.info("job %s succeeded: %d sensor rows, %d targets, %d cells", job_id,
+                     len(report_json.get("sensors", [])), len(report_json.get("targets", [])),
+                     len(report_json.get("cells", [])))
             finished_here = done = True
     if finished_here:
         rt.storage.delete_prefix(f"jobs/{job_id}/work")  # the shared problem is no longer needed
@@ -367,7 +367,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     return False
 
 
-def fail(rt: Runtime, job_id: str, *, code: str, message: str) -> None:
+def fail(rt: Runtime, job_id: str, *, code: ErrorCode, message: str) -> None:
     """Record why a job failed (``error = {code, message}``); a finished job is left as it is."""
     with rt.session() as s:
         access.fail_job(s, job_id=job_id, code=code, message=message)

@@ -12,13 +12,13 @@ from sqlalchemy.orm import Session
 
 from atcbias.db.engine import session_scope
 from atcbias.settings import Settings, get_settings
-from atcbias.storage import LocalStorage, S3Storage, open_storage
+from atcbias.storage import StorageBackend, open_storage
 
 
 @dataclass
 class Runtime:
     settings: Settings
-    storage: LocalStorage | S3Storage
+    storage: StorageBackend
     worker: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
 
     def session(self) -> AbstractContextManager[Session]:

@@ -19,6 +19,7 @@ import kombu.exceptions
 import sqlalchemy.exc
 from celery import chord
 
+from atcbias.enums import ErrorCode
 from atcbias.settings import TASK_ADVANCE_JOB
 from atcbias.storage import StorageError
 from worker import jobs
@@ -38,7 +39,7 @@ def _transient_errors() -> tuple[type[BaseException], ...]:
         import botocore.exceptions
 
         errors += [botocore.exceptions.ConnectionError, botocore.exceptions.HTTPClientError]
-    except ImportError:  # pragma: no cover - boto3 is a dependency
+    except ImportError:  # boto3 is the optional [s3] extra: no S3 storage, no S3 errors
         pass
     return tuple(errors)
 
@@ -46,20 +47,17 @@ def _transient_errors() -> tuple[type[BaseException], ...]:
 TRANSIENT = _transient_errors()
 
 
-def error_code(exc: BaseException) -> str:
+def error_code(exc: BaseException) -> ErrorCode:
     """The job error code for a permanent failure."""
-    try:
-        from recording import RecordingError
+    from recording import RecordingError
 
-        if isinstance(exc, RecordingError):
-            return "invalid_recording"
-    except ImportError:  # pragma: no cover - recording is part of the product
-        pass
+    if isinstance(exc, RecordingError):
+        return ErrorCode.invalid_recording
     if isinstance(exc, StorageError):
-        return "storage_error"
+        return ErrorCode.storage_error
     if isinstance(exc, (ValueError, ArithmeticError)):
-        return "estimation_failed"
-    return "internal_error"
+        return ErrorCode.estimation_failed
+    return ErrorCode.internal_error
 
 
 def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
@@ -75,7 +73,7 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
                         retries + 1, countdown)
             raise task.retry(exc=exc, countdown=countdown, max_retries=rt.settings.task_max_retries) from exc
         log.exception("job %s: %s failed after %d retries", job_id, task.name, retries)
-        jobs.fail(rt, job_id, code="worker_error", message=f"{task.name} failed after {retries} retries: {exc!r}")
+        jobs.fail(rt, job_id, code=ErrorCode.worker_error, message=f"{task.name} failed after {retries} retries: {exc!r}")
     except LookupError as exc:
         log.warning("job %s: %s skipped: %s", job_id, task.name, exc)  # job or recording deleted meanwhile
     except Exception as exc:

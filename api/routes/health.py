@@ -6,9 +6,10 @@ from fastapi import APIRouter
 from sqlalchemy import text
 from starlette.concurrency import run_in_threadpool
 
-from api.errors import ApiError, ErrorCode
+from api.errors import ApiError
 from api.queue import check_url
 from api.deps import SessionMakerDep, SettingsDep, StorageDep
+from atcbias.enums import ErrorCode
 
 router = APIRouter(tags=["health"])
 

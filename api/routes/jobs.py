@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import logging
-from typing import Annotated, Literal
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 
-from api.errors import ApiError, ErrorCode, not_found
+from api.deps import CeleryDep, CurrentKeyDep, JobDep, SessionDep, SettingsDep
+from api.errors import ApiError, not_found
+from api.pagination import PageDep
 from api.queue import enqueue_job
-from api.routes.recordings import LimitQ, OffsetQ, page_headers
 from api.schemas import JobCreate, JobOut
-from api.deps import CeleryDep, CurrentKeyDep, SessionDep, SettingsDep
 from atcbias.db import access
+from atcbias.enums import ErrorCode, JobStatus
 
 router = APIRouter(tags=["jobs"])
 log = logging.getLogger("atcbias.api")
@@ -24,7 +25,7 @@ def json_type(value: object) -> str:
             type(None): "null"}.get(type(value), type(value).__name__)
 
 
-def validated_options(options: dict | None) -> dict:
+def validated_options(options: dict[str, Any] | None) -> dict[str, Any]:
     """The options as ``EstimationOptions.from_dict`` accepts them (all fields filled in); 422 otherwise."""
     from estimator.options import EstimationOptions
 
@@ -75,23 +76,18 @@ def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, setting
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut)
-def get_job(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JobOut:
-    job = access.get_job(session, job_id=job_id, api_key_id=key.id)
-    if job is None:
-        raise not_found("job", job_id)
+def get_job(job: JobDep) -> JobOut:
     return JobOut.of(job)
 
 
 @router.get("/jobs", response_model=list[JobOut], summary="List jobs, newest first")
-def list_jobs(request: Request, response: Response, key: CurrentKeyDep, session: SessionDep,
-              limit: LimitQ = 50, offset: OffsetQ = 0,
-              status: Annotated[Literal["queued", "running", "succeeded", "failed", "cancelled"] | None,
-                                Query(description="only jobs in this state")] = None,
+def list_jobs(request: Request, response: Response, key: CurrentKeyDep, session: SessionDep, page: PageDep,
+              status: Annotated[JobStatus | None, Query(description="only jobs in this state")] = None,
               recording_id: Annotated[str | None, Query(description="only jobs of this recording")] = None,
               ) -> list[JobOut]:
-    rows, total = access.list_jobs(session, api_key_id=key.id, limit=limit, offset=offset, status=status,
+    rows, total = access.list_jobs(session, api_key_id=key.id, limit=page.limit, offset=page.offset, status=status,
                                    recording_id=recording_id)
-    page_headers(response, request, total=total, limit=limit, offset=offset)
+    page.headers(response, request, total=total)
     return [JobOut.of(j) for j in rows]
 
 

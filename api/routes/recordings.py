@@ -4,22 +4,26 @@ from __future__ import annotations
 
 import shutil
 import uuid
-from typing import Annotated
+from typing import TYPE_CHECKING
 
-from fastapi import APIRouter, Query, Request, Response
+from fastapi import APIRouter, Request, Response
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
-from api.errors import ApiError, ErrorCode, not_found
+from api.deps import CurrentKeyDep, RecordingDep, SessionDep, SessionMakerDep, SettingsDep, StorageDep
+from api.errors import ApiError, not_found
+from api.pagination import PageDep
 from api.schemas import RecordingOut
 from api.uploads import StagedUpload, receive_upload, rename_paths
-from api.deps import CurrentKeyDep, SessionDep, SessionMakerDep, SettingsDep, StorageDep
 from atcbias.db import access
 from atcbias.db.models import new_id
+from atcbias.enums import ErrorCode
+from atcbias.storage import StorageBackend
+
+if TYPE_CHECKING:
+    from estimator.types import Recording
 
 router = APIRouter(tags=["recordings"])
-
-LimitQ = Annotated[int, Query(ge=1, le=500, description="page size")]
-OffsetQ = Annotated[int, Query(ge=0, description="rows to skip")]
 
 _UPLOAD_DOC = {
     "requestBody": {
@@ -35,15 +39,7 @@ _UPLOAD_DOC = {
 }
 
 
-def page_headers(response: Response, request: Request, *, total: int, limit: int, offset: int) -> None:
-    """``X-Total-Count`` and an RFC 8288 ``Link: <...>; rel="next"`` while more rows follow."""
-    response.headers["X-Total-Count"] = str(total)
-    if offset + limit < total:
-        url = request.url.include_query_params(limit=limit, offset=offset + limit)
-        response.headers["Link"] = f'<{url}>; rel="next"'
-
-
-def _validate(staged: StagedUpload):
+def _validate(staged: StagedUpload) -> Recording:
     """Parse the staged files with the contract parser; RecordingError -> 422 naming file, row, column."""
     import recording as recording_io
 
@@ -70,7 +66,8 @@ async def upload_recording(request: Request, key: CurrentKeyDep, settings: Setti
         await run_in_threadpool(shutil.rmtree, staging, True)
 
 
-def _store(staged: StagedUpload, rec, api_key_id: str, storage, sessions) -> RecordingOut:  # noqa: ANN001
+def _store(staged: StagedUpload, rec: Recording, api_key_id: str, storage: StorageBackend,
+           sessions: sessionmaker[Session]) -> RecordingOut:
     """Move the validated files into storage, then insert the row; on any failure nothing stays behind."""
     rid = new_id()
     prefix = f"recordings/{rid}"
@@ -95,18 +92,15 @@ def _store(staged: StagedUpload, rec, api_key_id: str, storage, sessions) -> Rec
 
 
 @router.get("/recordings/{recording_id}", response_model=RecordingOut)
-def get_recording(recording_id: str, key: CurrentKeyDep, session: SessionDep) -> RecordingOut:
-    row = access.get_recording(session, recording_id=recording_id, api_key_id=key.id)
-    if row is None:
-        raise not_found("recording", recording_id)
+def get_recording(row: RecordingDep) -> RecordingOut:
     return RecordingOut.of(row)
 
 
 @router.get("/recordings", response_model=list[RecordingOut], summary="List recordings, newest first")
 def list_recordings(request: Request, response: Response, key: CurrentKeyDep, session: SessionDep,
-                    limit: LimitQ = 50, offset: OffsetQ = 0) -> list[RecordingOut]:
-    rows, total = access.list_recordings(session, api_key_id=key.id, limit=limit, offset=offset)
-    page_headers(response, request, total=total, limit=limit, offset=offset)
+                    page: PageDep) -> list[RecordingOut]:
+    rows, total = access.list_recordings(session, api_key_id=key.id, limit=page.limit, offset=page.offset)
+    page.headers(response, request, total=total)
     return [RecordingOut.of(r) for r in rows]
 
 

@@ -4,35 +4,40 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Callable
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, Response, StreamingResponse
+from sqlalchemy.orm import Session
 
-from api.errors import ApiError, ErrorCode, not_found
+from api.deps import CurrentKeyDep, SessionDep, StorageDep, owned_job
+from api.errors import ApiError
 from api.schemas import JobOut, ReportOut
-from api.deps import CurrentKeyDep, SessionDep, StorageDep
 from atcbias.db import access
-from atcbias.db.models import Job, JobStatus
+from atcbias.db.models import ApiKey, Job
+from atcbias.enums import ErrorCode, JobStatus
 
 router = APIRouter(tags=["results"])
 
 FormatQ = Annotated[Literal["json", "csv"], Query(description="json (default) or csv")]
 
 
-def succeeded_job(session, *, job_id: str, api_key_id: str) -> Job:  # noqa: ANN001
-    job = access.get_job(session, job_id=job_id, api_key_id=api_key_id)
-    if job is None:
-        raise not_found("job", job_id)
-    if job.status != JobStatus.succeeded.value:
-        hint = {"queued": "it has not started yet", "running": "it is still running",
-                "failed": "it failed (see its error)", "cancelled": "it was cancelled"}[job.status]
-        raise ApiError(ErrorCode.job_not_finished, f"job {job_id} has no results: {hint}",
-                       {"status": job.status, "error": job.error})
+NOT_FINISHED = {JobStatus.queued: "it has not started yet", JobStatus.running: "it is still running",
+                JobStatus.failed: "it failed (see its error)", JobStatus.cancelled: "it was cancelled"}
+
+
+def succeeded_job(job_id: str, key: ApiKey, session: Session) -> Job:
+    """The caller's job ``job_id`` if it has succeeded (404 not found, 409 no results yet or ever). Called in
+    the handlers rather than as a dependency, so that an invalid query or path value is answered 422 first."""
+    job = owned_job(job_id, key, session)
+    if job.status is not JobStatus.succeeded:
+        raise ApiError(ErrorCode.job_not_finished, f"job {job.id} has no results: {NOT_FINISHED[job.status]}",
+                       {"status": job.status.value, "error": job.error})
     return job
 
 
-def _report(session, job: Job) -> dict[str, Any]:  # noqa: ANN001
+def _report(session: Session, job: Job) -> dict[str, Any]:
     report = access.get_report(session, job_id=job.id)
     if report is None:  # succeeded always comes with its report (same transaction)
         raise ApiError(ErrorCode.internal_error, f"job {job.id} succeeded but its report is missing")
@@ -79,19 +84,19 @@ def to_csv(rows: list[dict[str, Any]]) -> str:
 
 @router.get("/jobs/{job_id}/report", response_model=ReportOut, summary="The full bias report")
 def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> dict[str, Any]:
-    job = succeeded_job(session, job_id=job_id, api_key_id=key.id)
+    job = succeeded_job(job_id, key, session)
     report = _report(session, job)
     return {"job": JobOut.of(job), "sensors": report.get("sensors", []), "targets": report.get("targets", []),
             "cells": report.get("cells", []), "diagnostics": report.get("diagnostics", {})}
 
 
-def _rows(section: str):  # noqa: ANN202
+def _rows(section: str) -> Callable[..., Response]:
     def endpoint(job_id: str, key: CurrentKeyDep, session: SessionDep, format: FormatQ = "json") -> Response:
-        job = succeeded_job(session, job_id=job_id, api_key_id=key.id)
+        job = succeeded_job(job_id, key, session)
         rows = _report(session, job).get(section, [])
         if format == "csv":
             return Response(to_csv(rows), media_type="text/csv; charset=utf-8",
-                            headers={"Content-Disposition": f'attachment; filename="{job_id}-{section}.csv"'})
+                            headers={"Content-Disposition": f'attachment; filename="{job.id}-{section}.csv"'})
         return JSONResponse(rows)
 
     endpoint.__name__ = f"get_{section}"
@@ -110,11 +115,11 @@ for _section, _what in (("sensors", "per virtual sensor"), ("targets", "per airc
             summary="The recording's rows with the biases removed (CSV)")
 def get_corrected(job_id: str, table: Literal["radar", "adsb", "wam"], key: CurrentKeyDep, session: SessionDep,
                   storage: StorageDep) -> StreamingResponse:
-    job = succeeded_job(session, job_id=job_id, api_key_id=key.id)
+    job = succeeded_job(job_id, key, session)
     stored = ((job.result_keys or {}).get("corrected") or {}).get(table)
     session.commit()  # no transaction stays open while the file streams
     if stored is None:
-        raise ApiError(ErrorCode.not_found, f"the recording of job {job_id} has no {table} table",
+        raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table",
                        {"table": table})
     return StreamingResponse(storage.read_chunks(stored), media_type="text/csv; charset=utf-8",
-                             headers={"Content-Disposition": f'attachment; filename="{job_id}-{table}-corrected.csv"'})
+                             headers={"Content-Disposition": f'attachment; filename="{job.id}-{table}-corrected.csv"'})

@@ -6,29 +6,37 @@ from __future__ import annotations
 
 import hashlib
 import hmac
-import math
 import secrets
 from collections.abc import Sequence
 from datetime import timedelta
-from typing import Any
+from typing import Any, TypeVar
 
-from sqlalchemy import delete, func, insert, select, update
+from sqlalchemy import ColumnElement, Select, delete, func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from atcbias.db.models import (STATE_CHUNK, TRANSITIONS, ApiKey, CellResult, Job, JobArtifact, JobReport, JobStatus,
-                               RecordingRow, SensorResult, TargetResult, new_id, utcnow)
+from atcbias.db.models import STATE_CHUNK, ApiKey, Job, JobArtifact, JobReport, RecordingRow, new_id, utcnow
+from atcbias.enums import ACTIVE, TRANSITIONS, ErrorCode, JobStatus
 
 KEY_PREFIX = "atc"
-ACTIVE = (JobStatus.queued.value, JobStatus.running.value)
+Row = TypeVar("Row", RecordingRow, Job)
 
 
 class InvalidTransition(Exception):
     """A job state change that the state machine does not allow."""
 
-    def __init__(self, job_id: str, current: str, wanted: str) -> None:
+    def __init__(self, job_id: str, current: JobStatus, wanted: JobStatus) -> None:
         super().__init__(f"job {job_id}: cannot go from {current} to {wanted}")
         self.job_id, self.current, self.wanted = job_id, current, wanted
+
+
+def _page(session: Session, stmt: Select[tuple[Row]], *conds: ColumnElement[bool], limit: int,
+          offset: int) -> tuple[Sequence[Row], int]:
+    """Rows ``offset .. offset + limit - 1`` of ``stmt`` filtered by ``conds`` (ordered by the caller), and the
+    total count of the filtered rows."""
+    stmt = stmt.where(*conds)
+    total = session.scalar(select(func.count()).select_from(stmt.order_by(None).subquery())) or 0
+    return session.scalars(stmt.limit(limit).offset(offset)).all(), int(total)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -86,8 +94,7 @@ def create_recording(session: Session, *, recording_id: str, api_key_id: str, st
                      tables: dict[str, int], total_bytes: int) -> RecordingRow:
     row = RecordingRow(id=recording_id, api_key_id=api_key_id, created_at=utcnow(), storage_prefix=storage_prefix,
                        sensors_key=sensors_key, file_keys=file_keys, sensors=list(sensors), tables=dict(tables),
-                       radar_rows=int(tables.get("radar", 0)), adsb_rows=int(tables.get("adsb", 0)),
-                       wam_rows=int(tables.get("wam", 0)), total_bytes=int(total_bytes))
+                       total_bytes=int(total_bytes))
     session.add(row)
     session.flush()
     return row
@@ -103,12 +110,8 @@ def get_recording(session: Session, *, recording_id: str, api_key_id: str | None
 
 def list_recordings(session: Session, *, api_key_id: str, limit: int, offset: int) -> tuple[Sequence[RecordingRow], int]:
     """One page of the key's recordings, newest first, and the total count."""
-    where = RecordingRow.api_key_id == api_key_id
-    total = session.scalar(select(func.count()).select_from(RecordingRow).where(where)) or 0
-    rows = session.scalars(select(RecordingRow).where(where)
-                           .order_by(RecordingRow.created_at.desc(), RecordingRow.id.desc())
-                           .limit(limit).offset(offset)).all()
-    return rows, int(total)
+    newest_first = select(RecordingRow).order_by(RecordingRow.created_at.desc(), RecordingRow.id.desc())
+    return _page(session, newest_first, RecordingRow.api_key_id == api_key_id, limit=limit, offset=offset)
 
 
 def delete_recording(session: Session, *, recording_id: str, api_key_id: str) -> list[str] | None:
@@ -131,7 +134,7 @@ def delete_recording(session: Session, *, recording_id: str, api_key_id: str) ->
 def create_job(session: Session, *, api_key_id: str, recording_id: str, options: dict[str, Any],
                chunks: int) -> Job:
     now = utcnow()
-    job = Job(id=new_id(), api_key_id=api_key_id, recording_id=recording_id, status=JobStatus.queued.value,
+    job = Job(id=new_id(), api_key_id=api_key_id, recording_id=recording_id, status=JobStatus.queued,
               options=dict(options), chunks=int(chunks), iteration=0, progress=0.0, created_at=now,
               heartbeat_at=now, dispatches=1)
     session.add(job)
@@ -155,17 +158,15 @@ def lock_job(session: Session, *, job_id: str, api_key_id: str | None = None) ->
 
 
 def list_jobs(session: Session, *, api_key_id: str, limit: int, offset: int,
-              recording_id: str | None = None, status: str | None = None) -> tuple[Sequence[Job], int]:
+              recording_id: str | None = None, status: JobStatus | None = None) -> tuple[Sequence[Job], int]:
     """One page of the key's jobs, newest first, and the total count."""
     conds = [Job.api_key_id == api_key_id]
     if recording_id is not None:
         conds.append(Job.recording_id == recording_id)
     if status is not None:
         conds.append(Job.status == status)
-    total = session.scalar(select(func.count()).select_from(Job).where(*conds)) or 0
-    rows = session.scalars(select(Job).where(*conds).order_by(Job.created_at.desc(), Job.id.desc())
-                           .limit(limit).offset(offset)).all()
-    return rows, int(total)
+    newest_first = select(Job).order_by(Job.created_at.desc(), Job.id.desc())
+    return _page(session, newest_first, *conds, limit=limit, offset=offset)
 
 
 def count_active_jobs(session: Session, *, api_key_id: str) -> int:
@@ -176,11 +177,10 @@ def count_active_jobs(session: Session, *, api_key_id: str) -> int:
 def transition_job(job: Job, *, to: JobStatus, **changes: Any) -> None:
     """Move a (locked) job to ``to`` if the state machine allows it, applying ``changes``; stamps
     ``started_at`` / ``finished_at``. Raises :class:`InvalidTransition` otherwise."""
-    current = JobStatus(job.status)
-    if to not in TRANSITIONS[current]:
-        raise InvalidTransition(job.id, current.value, to.value)
+    if to not in TRANSITIONS[job.status]:
+        raise InvalidTransition(job.id, job.status, to)
     now = utcnow()
-    job.status = to.value
+    job.status = to
     if to is JobStatus.running and job.started_at is None:
         job.started_at = now
     if to.terminal:
@@ -195,18 +195,18 @@ def cancel_job(session: Session, *, job_id: str, api_key_id: str) -> Job | None:
     job = lock_job(session, job_id=job_id, api_key_id=api_key_id)
     if job is None:
         return None
-    if not job.job_status.terminal:
+    if not job.status.terminal:
         transition_job(job, to=JobStatus.cancelled)
         clear_artifact_data(session, job_id=job_id)
     return job
 
 
-def fail_job(session: Session, *, job_id: str, code: str, message: str) -> Job | None:
+def fail_job(session: Session, *, job_id: str, code: ErrorCode, message: str) -> Job | None:
     """Mark a queued/running job failed with ``error = {code, message}``; a finished job stays as it is."""
     job = lock_job(session, job_id=job_id)
-    if job is None or job.job_status.terminal:
+    if job is None or job.status.terminal:
         return job
-    transition_job(job, to=JobStatus.failed, error={"code": code, "message": message[:4000]})
+    transition_job(job, to=JobStatus.failed, error={"code": ErrorCode(code).value, "message": message[:4000]})
     clear_artifact_data(session, job_id=job_id)
     return job
 
@@ -302,79 +302,12 @@ def clear_artifact_data(session: Session, *, job_id: str) -> None:
 # --------------------------------------------------------------------------------------------------
 
 
-def _num(v: Any) -> float | None:
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
-def _terms(row: dict[str, Any]) -> list[tuple[str, dict[str, Any]]]:
-    return [(k, v) for k, v in row.items() if isinstance(v, dict) and "estimate" in v]
-
-
-def _term_values(term: str, t: dict[str, Any]) -> dict[str, Any]:
-    ci = t.get("ci95") or [None, None]
-    return dict(term=term, estimate=_num(t.get("estimate")), sigma=_num(t.get("sigma")), ci_low=_num(ci[0]),
-                ci_high=_num(ci[1]), crlb_sigma=_num(t.get("crlb_sigma")), observable=bool(t.get("observable", True)))
-
-
-def store_results(session: Session, *, job_id: str, report: dict[str, Any]) -> dict[str, int]:
-    """Write the report JSON and its one-row-per-term tables. Call inside the transaction that holds the job
-    lock and moves the job to succeeded (the unique constraints make a second write fail loudly).
-    Returns the number of rows written per table."""
+def store_report(session: Session, *, job_id: str, report: dict[str, Any]) -> None:
+    """Write the report JSON of a job. Call inside the transaction that holds the job lock and moves the job
+    to succeeded (the primary key makes a second write fail loudly)."""
     session.add(JobReport(job_id=job_id, report=report, created_at=utcnow()))
-    sensor_rows, target_rows, cell_rows = [], [], []
-    for s in report.get("sensors", []):
-        noise = s.get("noise") or {}
-        for term, t in _terms(s):
-            sensor_rows.append(dict(job_id=job_id, sensor=s["sensor"], channel=s["channel"], plots=int(s["plots"]),
-                                    targets=int(s["targets"]), noise_range_m=_num(noise.get("range_m")),
-                                    noise_azimuth_deg=_num(noise.get("azimuth_deg")), **_term_values(term, t)))
-    for tg in report.get("targets", []):
-        plots = tg.get("plots")
-        for term, t in _terms(tg):
-            target_rows.append(dict(job_id=job_id, target=tg["target"], address=tg.get("address") or None,
-                                    mode3a=tg.get("mode3a") or None,
-                                    plots=int(plots) if isinstance(plots, (int, float)) else None,
-                                    **_term_values(term, t)))
-    for c in report.get("cells", []):
-        cx, cy = c["cell"]
-        for term, t in _terms(c):
-            cell_rows.append(dict(job_id=job_id, sensor=c["sensor"], cell_x=int(cx), cell_y=int(cy),
-                                  center_lat_deg=float(c["center_lat_deg"]), center_lon_deg=float(c["center_lon_deg"]),
-                                  plots=int(c["plots"]), **_term_values(term, t)))
-    for model, rows in ((SensorResult, sensor_rows), (TargetResult, target_rows), (CellResult, cell_rows)):
-        if rows:
-            session.execute(insert(model), rows)
     session.flush()
-    return {"sensor_results": len(sensor_rows), "target_results": len(target_rows), "cell_results": len(cell_rows)}
 
 
 def get_report(session: Session, *, job_id: str) -> dict[str, Any] | None:
     return session.scalar(select(JobReport.report).where(JobReport.job_id == job_id))
-
-
-def result_counts(session: Session, *, job_id: str) -> dict[str, int]:
-    """Rows per result table of a job (reports, sensor/target/cell result rows)."""
-    out = {}
-    for name, model in (("job_reports", JobReport), ("sensor_results", SensorResult),
-                        ("target_results", TargetResult), ("cell_results", CellResult)):
-        out[name] = int(session.scalar(select(func.count()).select_from(model).where(model.job_id == job_id)) or 0)
-    return out
-
-
-def sensor_results(session: Session, *, job_id: str) -> Sequence[SensorResult]:
-    return session.scalars(select(SensorResult).where(SensorResult.job_id == job_id)
-                           .order_by(SensorResult.sensor, SensorResult.channel, SensorResult.term)).all()
-
-
-def target_results(session: Session, *, job_id: str) -> Sequence[TargetResult]:
-    return session.scalars(select(TargetResult).where(TargetResult.job_id == job_id)
-                           .order_by(TargetResult.target, TargetResult.term)).all()
-
-
-def cell_results(session: Session, *, job_id: str) -> Sequence[CellResult]:
-    return session.scalars(select(CellResult).where(CellResult.job_id == job_id)
-                           .order_by(CellResult.sensor, CellResult.cell_x, CellResult.cell_y, CellResult.term)).all()
-

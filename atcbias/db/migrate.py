@@ -7,15 +7,19 @@ from pathlib import Path
 from alembic import command
 from alembic.config import Config
 
+import migrations
 from atcbias.db.engine import normalize_url
 
-ROOT = Path(__file__).resolve().parents[2]
-"""Repository root: holds ``alembic.ini`` and ``migrations/``."""
+SCRIPT_LOCATION = Path(migrations.__file__).resolve().parent
+"""The ``migrations`` package (installed with the product, so a wheel install migrates as a checkout does)."""
 
 
 def alembic_config(database_url: str) -> Config:
-    cfg = Config(str(ROOT / "alembic.ini"))
-    cfg.set_main_option("script_location", str(ROOT / "migrations"))
+    """Alembic's configuration for ``database_url`` (no ``alembic.ini`` needed: that file only serves the
+    ``alembic`` command run by hand in a checkout)."""
+    cfg = Config()
+    cfg.set_main_option("script_location", str(SCRIPT_LOCATION))
+    cfg.set_main_option("path_separator", "os")
     cfg.attributes["database_url"] = normalize_url(database_url)
     return cfg
 

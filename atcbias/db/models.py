@@ -1,9 +1,10 @@
-"""Database models (SQLAlchemy 2, typed ``Mapped[...]``): API keys, recordings, jobs, job artifacts, results.
+"""Database models (SQLAlchemy 2, typed ``Mapped[...]``): API keys, recordings, jobs, job artifacts, reports.
 
-The result tables hold ONE ROW PER TERM so that dashboards can query them with plain SQL, e.g.::
+A succeeded job's results are its report JSON (``job_reports.report``, the contract's shape); the API serves
+the report and its sensor/target/cell rows from it. On PostgreSQL it can be queried with plain SQL, e.g.::
 
-    SELECT sensor, channel, estimate, sigma FROM sensor_results
-     WHERE job_id = :job AND term = 'range_bias_m';
+    SELECT s->>'sensor', s->>'channel', s->'range_bias_m'->>'estimate'
+      FROM job_reports, json_array_elements(report->'sensors') AS s WHERE job_id = :job;
 
 The same schema is created on PostgreSQL (production) and SQLite (embedded default) by the Alembic
 migrations in ``migrations/``.
@@ -11,14 +12,15 @@ migrations in ``migrations/``.
 
 from __future__ import annotations
 
-import enum
 import uuid
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import (JSON, BigInteger, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary,
-                        MetaData, String, TypeDecorator, UniqueConstraint)
+from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, MetaData, String
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
+
+from atcbias.enums import JobStatus
 
 NAMING = {
     "ix": "ix_%(table_name)s_%(column_0_N_name)s",
@@ -59,26 +61,19 @@ class UTCDateTime(TypeDecorator[datetime]):
         return value.astimezone(timezone.utc)
 
 
-class JobStatus(str, enum.Enum):
-    queued = "queued"
-    running = "running"
-    succeeded = "succeeded"
-    failed = "failed"
-    cancelled = "cancelled"
+class JobStatusType(TypeDecorator[JobStatus]):
+    """:class:`~atcbias.enums.JobStatus` stored as its value in a ``VARCHAR(16)`` (no database enum type, so
+    that a new state needs no type migration)."""
 
-    @property
-    def terminal(self) -> bool:
-        return self in (JobStatus.succeeded, JobStatus.failed, JobStatus.cancelled)
+    impl = String(16)
+    cache_ok = True
 
+    def process_bind_param(self, value: JobStatus | str | None, dialect: Any) -> str | None:
+        return None if value is None else JobStatus(value).value
 
-TRANSITIONS: dict[JobStatus, frozenset[JobStatus]] = {
-    JobStatus.queued: frozenset({JobStatus.running, JobStatus.failed, JobStatus.cancelled}),
-    JobStatus.running: frozenset({JobStatus.succeeded, JobStatus.failed, JobStatus.cancelled}),
-    JobStatus.succeeded: frozenset(),
-    JobStatus.failed: frozenset(),
-    JobStatus.cancelled: frozenset(),
-}
-"""The job state machine: queued -> running -> succeeded | failed | cancelled (and queued -> failed|cancelled)."""
+    def process_result_value(self, value: str | None, dialect: Any) -> JobStatus | None:
+        return None if value is None else JobStatus(value)
+
 
 STATE_CHUNK = -1
 """``job_artifacts.chunk`` of the estimator state after an iteration (chunks >= 0 are track-pass parts)."""
@@ -86,7 +81,7 @@ STATE_CHUNK = -1
 
 class Base(DeclarativeBase):
     metadata = MetaData(naming_convention=NAMING)
-    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON, datetime: UTCDateTime}
+    type_annotation_map = {dict[str, Any]: JSON, list[Any]: JSON, datetime: UTCDateTime, JobStatus: JobStatusType}
 
 
 class ApiKey(Base):
@@ -118,14 +113,11 @@ class RecordingRow(Base):
     """Sensor ids of ``sensors.json`` in file order."""
     tables: Mapped[dict[str, Any]] = mapped_column()
     """Rows per measurement table, ``{"radar": n, "adsb": n, "wam": n}`` (tables present only)."""
-    radar_rows: Mapped[int] = mapped_column(BigInteger, default=0)
-    adsb_rows: Mapped[int] = mapped_column(BigInteger, default=0)
-    wam_rows: Mapped[int] = mapped_column(BigInteger, default=0)
     total_bytes: Mapped[int] = mapped_column(BigInteger)
 
 
 class Job(Base):
-    """One estimation run over a recording (state machine :data:`TRANSITIONS`)."""
+    """One estimation run over a recording (state machine :data:`atcbias.enums.TRANSITIONS`)."""
 
     __tablename__ = "jobs"
     __table_args__ = (Index("ix_jobs_status_heartbeat_at", "status", "heartbeat_at"),)
@@ -133,7 +125,7 @@ class Job(Base):
     id: Mapped[str] = mapped_column(String(32), primary_key=True, default=new_id)
     recording_id: Mapped[str] = mapped_column(ForeignKey("recordings.id", ondelete="CASCADE"), index=True)
     api_key_id: Mapped[str] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True)
-    status: Mapped[str] = mapped_column(String(16), default=JobStatus.queued.value)
+    status: Mapped[JobStatus] = mapped_column(default=JobStatus.queued)
     stage: Mapped[str | None] = mapped_column(String(100), default=None)
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     error: Mapped[dict[str, Any] | None] = mapped_column(default=None)
@@ -153,11 +145,7 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(default=None)
     heartbeat_at: Mapped[datetime] = mapped_column(default=utcnow)
     result_keys: Mapped[dict[str, Any] | None] = mapped_column(default=None)
-    """Storage keys of the results: ``{"report": key, "corrected": {table: key}}``."""
-
-    @property
-    def job_status(self) -> JobStatus:
-        return JobStatus(self.status)
+    """Storage keys of the corrected tables: ``{"corrected": {table: key}}``."""
 
 
 class JobArtifact(Base):
@@ -185,61 +173,3 @@ class JobReport(Base):
     job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
     report: Mapped[dict[str, Any]] = mapped_column()
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
-
-
-class _TermColumns:
-    """Columns shared by the three result tables (one row per estimated term)."""
-
-    term: Mapped[str] = mapped_column(String(64))
-    estimate: Mapped[float | None] = mapped_column(Float)
-    sigma: Mapped[float | None] = mapped_column(Float)
-    ci_low: Mapped[float | None] = mapped_column(Float)
-    ci_high: Mapped[float | None] = mapped_column(Float)
-    crlb_sigma: Mapped[float | None] = mapped_column(Float, default=None)
-    observable: Mapped[bool] = mapped_column(Boolean, default=True)
-
-
-class SensorResult(_TermColumns, Base):
-    """One bias term of one virtual sensor (radar channel, ADS-B, WAM)."""
-
-    __tablename__ = "sensor_results"
-    __table_args__ = (UniqueConstraint("job_id", "sensor", "channel", "term"),)
-
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
-    sensor: Mapped[str] = mapped_column(String(100))
-    channel: Mapped[str] = mapped_column(String(16))
-    plots: Mapped[int] = mapped_column(BigInteger)
-    targets: Mapped[int] = mapped_column(Integer)
-    noise_range_m: Mapped[float | None] = mapped_column(Float, default=None)
-    noise_azimuth_deg: Mapped[float | None] = mapped_column(Float, default=None)
-
-
-class TargetResult(_TermColumns, Base):
-    """One bias term of one aircraft (transponder delay per reply mode, ADS-B time bias)."""
-
-    __tablename__ = "target_results"
-    __table_args__ = (UniqueConstraint("job_id", "target", "term"),)
-
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
-    target: Mapped[str] = mapped_column(String(100))
-    address: Mapped[str | None] = mapped_column(String(6), default=None)
-    mode3a: Mapped[str | None] = mapped_column(String(4), default=None)
-    plots: Mapped[int | None] = mapped_column(BigInteger, default=None)
-
-
-class CellResult(_TermColumns, Base):
-    """One bias term (``x_bias_m``/``y_bias_m``) of one WAM cell."""
-
-    __tablename__ = "cell_results"
-    __table_args__ = (UniqueConstraint("job_id", "sensor", "cell_x", "cell_y", "term"),)
-
-    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
-    sensor: Mapped[str] = mapped_column(String(100))
-    cell_x: Mapped[int] = mapped_column(Integer)
-    cell_y: Mapped[int] = mapped_column(Integer)
-    center_lat_deg: Mapped[float] = mapped_column(Float)
-    center_lon_deg: Mapped[float] = mapped_column(Float)
-    plots: Mapped[int] = mapped_column(BigInteger)

@@ -22,6 +22,8 @@ from typing import Optional
 
 import typer
 
+from atcbias.enums import JobStatus
+
 db_app = typer.Typer(help="The service database.", no_args_is_help=True)
 keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
 
@@ -283,7 +285,7 @@ def follow_job(client, job_id: str, echo, timeout: float = 1800.0, interval: flo
             echo(f"  {job['status']:<10} stage={job['stage'] or '-':<12} iteration={job['iteration']} "
                  f"progress={100 * job['progress']:5.1f}%")
             seen = now
-        if job["status"] in ("succeeded", "failed", "cancelled"):
+        if JobStatus(job["status"]).terminal:
             return job
         if time.monotonic() > deadline:
             raise RuntimeError(f"job {job_id} did not finish within {timeout:.0f} s")

@@ -7,6 +7,7 @@ from datetime import timedelta
 
 import pytest
 import sqlalchemy.exc
+import sqlalchemy.orm
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import func, select, text
@@ -14,14 +15,14 @@ from sqlalchemy import func, select, text
 from atcbias.db import access
 from atcbias.db.engine import get_engine
 from atcbias.db.migrate import current_revision, downgrade, upgrade
-from atcbias.db.models import (STATE_CHUNK, Base, CellResult, Job, JobArtifact, JobReport, JobStatus, RecordingRow,
-                               SensorResult, TargetResult, utcnow)
+from atcbias.db.models import STATE_CHUNK, Base, Job, JobArtifact, JobReport, RecordingRow, utcnow
+from atcbias.enums import ErrorCode, JobStatus
 from worker.jobs import json_safe
 
 
 @pytest.fixture(scope="module")
 def small_report(full_sim) -> dict:
-    """The report JSON of the estimator on the small_full preset (radar, ADS-B, WAM: every result table)."""
+    """The report JSON of the estimator on the small_full preset (radar, ADS-B, WAM: every result section)."""
     import estimator
 
     return json_safe(estimator.estimate(full_sim.recording).to_json())
@@ -47,8 +48,11 @@ def job(db_session, key) -> Job:
     return access.create_job(db_session, api_key_id=key.id, recording_id=rec.id, options={"iterations": 2}, chunks=3)
 
 
+HEAD = "0002"
+
+
 def test_migrations_match_the_models(db_url):
-    assert current_revision(db_url) == "0001"
+    assert current_revision(db_url) == HEAD
     with get_engine(db_url).connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)
     assert diff == []
@@ -63,7 +67,23 @@ def test_migrations_down_and_up(tmp_path):
         tables = {r[0] for r in conn.execute(text("SELECT name FROM sqlite_master WHERE type='table'"))}
     assert tables <= {"alembic_version"}
     upgrade(url)
-    assert current_revision(url) == "0001"
+    assert current_revision(url) == HEAD
+
+
+def test_dropping_the_row_counts_keeps_them_in_tables_and_the_downgrade_restores_them(tmp_path):
+    url = f"sqlite:///{tmp_path / 'm.sqlite'}"
+    upgrade(url, "0001")
+    with get_engine(url).begin() as conn:
+        conn.execute(text("INSERT INTO api_keys (id, name, secret_hash, created_at) VALUES ('k', 'k', 'h', '2026-01-01')"))
+        conn.execute(text("INSERT INTO recordings (id, api_key_id, created_at, storage_prefix, sensors_key, file_keys, "
+                          "sensors, tables, radar_rows, adsb_rows, wam_rows, total_bytes) VALUES ('r', 'k', "
+                          "'2026-01-01', 'p', 'p/s', '[]', '[]', '{\"radar\": 7, \"wam\": 3}', 7, 0, 3, 1)"))
+    upgrade(url)
+    with get_engine(url).connect() as conn:
+        assert conn.execute(text("SELECT tables FROM recordings")).scalar_one() == '{"radar": 7, "wam": 3}'
+    downgrade(url, "0001")
+    with get_engine(url).connect() as conn:
+        assert conn.execute(text("SELECT radar_rows, adsb_rows, wam_rows FROM recordings")).one() == (7, 0, 3)
 
 
 def test_api_keys_hash_and_compare(db_session):
@@ -119,13 +139,13 @@ def test_cancel_is_idempotent_and_fail_keeps_finished_jobs(db_session, job, key)
     finished = first.finished_at
     second = access.cancel_job(db_session, job_id=job.id, api_key_id=key.id)
     assert second.status == "cancelled" and second.finished_at == finished
-    access.fail_job(db_session, job_id=job.id, code="x", message="y")
+    access.fail_job(db_session, job_id=job.id, code=ErrorCode.internal_error, message="y")
     assert access.get_job(db_session, job_id=job.id, api_key_id=None).status == "cancelled"
     assert access.cancel_job(db_session, job_id=job.id, api_key_id="someone-else") is None
 
 
 def test_fail_records_the_error(db_session, job):
-    access.fail_job(db_session, job_id=job.id, code="estimation_failed", message="ValueError: singular")
+    access.fail_job(db_session, job_id=job.id, code=ErrorCode.estimation_failed, message="ValueError: singular")
     row = access.get_job(db_session, job_id=job.id, api_key_id=None)
     assert row.status == "failed" and row.error == {"code": "estimation_failed", "message": "ValueError: singular"}
 
@@ -136,7 +156,7 @@ def test_touch_keeps_progress_monotone_and_stops_for_inactive_jobs(db_session, j
     db_session.expire_all()
     row = access.get_job(db_session, job_id=job.id, api_key_id=None)
     assert row.progress == pytest.approx(0.5) and row.stage == "radar_track" and row.worker == "w"
-    access.fail_job(db_session, job_id=job.id, code="c", message="m")
+    access.fail_job(db_session, job_id=job.id, code=ErrorCode.worker_error, message="m")
     assert not access.touch_job(db_session, job_id=job.id, worker="w", progress=0.9)
 
 
@@ -166,47 +186,43 @@ def test_stale_jobs_are_claimed_once(db_session, job):
     assert access.claim_stale_jobs(db_session, stale_after=timedelta(minutes=1)) == []  # finished jobs stay
 
 
-def test_results_one_row_per_term_written_once(db_session, job, small_report):
-    counts = access.store_results(db_session, job_id=job.id, report=small_report)
-    terms = lambda rows: [(r, k) for r in rows for k, v in r.items() if isinstance(v, dict) and "estimate" in v]
-    sensor_terms, target_terms = terms(small_report["sensors"]), terms(small_report["targets"])
-    assert counts == {"sensor_results": len(sensor_terms), "target_results": len(target_terms),
-                      "cell_results": len(terms(small_report["cells"]))}
-    assert counts["sensor_results"] > 0 and counts["target_results"] > 0 and counts["cell_results"] > 0
-    assert access.result_counts(db_session, job_id=job.id) == {"job_reports": 1, **counts}
+def test_the_report_is_written_once(db_session, job, small_report):
+    access.store_report(db_session, job_id=job.id, report=small_report)
     assert access.get_report(db_session, job_id=job.id) == small_report
-    by_key = {(r.sensor, r.channel, r.term): r for r in access.sensor_results(db_session, job_id=job.id)}
-    for row, term in sensor_terms:
-        db_row = by_key[(row["sensor"], row["channel"], term)]
-        t = row[term]
-        assert (db_row.estimate, db_row.sigma, [db_row.ci_low, db_row.ci_high]) == (t["estimate"], t["sigma"], t["ci95"])
-        assert db_row.crlb_sigma == t.get("crlb_sigma") and db_row.observable == t.get("observable", True)
-        assert db_row.plots == row["plots"] and db_row.targets == row["targets"]
-        assert db_row.noise_range_m == row.get("noise", {}).get("range_m")
-    by_target = {(r.target, r.term): r for r in access.target_results(db_session, job_id=job.id)}
-    for row, term in target_terms:
-        assert by_target[(row["target"], term)].estimate == row[term]["estimate"]
-        assert by_target[(row["target"], term)].address == row.get("address")
-    by_cell = {(r.sensor, r.cell_x, r.cell_y, r.term): r for r in access.cell_results(db_session, job_id=job.id)}
-    for row, term in terms(small_report["cells"]):
-        db_row = by_cell[(row["sensor"], *row["cell"], term)]
-        assert (db_row.estimate, db_row.sigma, db_row.plots) == (row[term]["estimate"], row[term]["sigma"], row["plots"])
-        assert (db_row.center_lat_deg, db_row.center_lon_deg) == (row["center_lat_deg"], row["center_lon_deg"])
-    # dashboards query with SQL
-    n = db_session.scalar(select(func.count()).select_from(SensorResult)
-                          .where(SensorResult.job_id == job.id, SensorResult.term == "range_bias_m"))
-    assert n == sum("range_bias_m" in row for row in small_report["sensors"]) > 0
+    assert small_report["sensors"] and small_report["targets"] and small_report["cells"]
     with pytest.raises(sqlalchemy.exc.IntegrityError):
         with db_session.begin_nested():
-            access.store_results(db_session, job_id=job.id, report=small_report)
+            access.store_report(db_session, job_id=job.id, report=small_report)
+
+
+@pytest.mark.service
+def test_the_report_answers_plain_sql_on_postgresql(pg_url, small_report):
+    """The query of the models' docstring: sensor rows of a report straight from SQL."""
+    engine = get_engine(pg_url)
+    with engine.connect() as conn, conn.begin() as outer:
+        session = sqlalchemy.orm.Session(bind=conn, join_transaction_mode="create_savepoint")
+        key = access.create_api_key(session, name="sql")[0]
+        rec = make_recording(session, key.id)
+        job = access.create_job(session, api_key_id=key.id, recording_id=rec.id, options={}, chunks=1)
+        access.store_report(session, job_id=job.id, report=small_report)
+        rows = conn.execute(text(
+            "SELECT s->>'sensor', s->>'channel', (s->'range_bias_m'->>'estimate')::float "
+            "FROM job_reports, json_array_elements(report->'sensors') AS s "
+            "WHERE job_id = :job AND s->'range_bias_m' IS NOT NULL"),
+            {"job": job.id}).all()
+        session.close()
+        outer.rollback()
+    want = [(r["sensor"], r["channel"], r["range_bias_m"]["estimate"]) for r in small_report["sensors"]
+            if "range_bias_m" in r]
+    assert sorted(rows) == sorted(want) and want
 
 
 def test_deleting_a_recording_removes_its_jobs_and_results(db_session, job, key, small_report):
     access.put_artifact(db_session, job_id=job.id, iteration=0, chunk=0, data=b"x", worker="w")
-    access.store_results(db_session, job_id=job.id, report=small_report)
+    access.store_report(db_session, job_id=job.id, report=small_report)
     assert access.delete_recording(db_session, recording_id=job.recording_id, api_key_id=key.id) == [job.id]
     db_session.flush()
-    for model in (Job, JobArtifact, JobReport, SensorResult, TargetResult, CellResult):
+    for model in (Job, JobArtifact, JobReport):
         assert db_session.scalar(select(func.count()).select_from(model).where(model.job_id == job.id
                                                                               if model is not Job
                                                                               else Job.id == job.id)) == 0

@@ -54,15 +54,13 @@ def direct_estimate(sim, options: dict, chunks: int) -> dict:
                                         n_chunks=chunks).to_json())
 
 
-def term_rows(rows: list[dict]) -> int:
-    return sum(1 for r in rows for v in r.values() if isinstance(v, dict) and "estimate" in v)
-
-
 def assert_results_once(svc, job_id: str, report: dict) -> None:
+    """The job's one stored report (primary key job_id) is the one the API served."""
     with svc.db() as s:
-        got = access.result_counts(s, job_id=job_id)
-    assert got == {"job_reports": 1, "sensor_results": term_rows(report["sensors"]),
-                   "target_results": term_rows(report["targets"]), "cell_results": term_rows(report["cells"])}
+        stored = access.get_report(s, job_id=job_id)
+    assert stored is not None
+    for section in ("sensors", "targets", "cells"):
+        assert stored[section] == report[section]
 
 
 def chunk_workers(svc, job_id: str) -> dict[str, int]:
@@ -212,7 +210,7 @@ def test_cancel_stops_a_running_job(make_service, small_dir):
         assert c.post(f"/jobs/{job['id']}/cancel").json() == after
     with svc.db() as s:
         artifacts = access.list_artifacts(s, job_id=job["id"])
-        assert access.result_counts(s, job_id=job["id"])["job_reports"] == 0
+        assert access.get_report(s, job_id=job["id"]) is None
     assert len(artifacts) <= n_at_cancel + 1  # at most the chunk that was running when it was cancelled
     assert all(a.data is None for a in artifacts)
 

@@ -10,8 +10,9 @@ import tracemalloc
 import pytest
 from starlette.requests import Request
 
-from api.errors import ApiError, ErrorCode
+from api.errors import ApiError
 from api.uploads import receive_upload, safe_name
+from atcbias.enums import ErrorCode
 
 BOUNDARY = "----atcbias-test-boundary"
 PIECE = 64 * 1024

@@ -12,7 +12,8 @@ import pytest
 
 import estimator
 from atcbias.db import access
-from atcbias.db.models import STATE_CHUNK, JobStatus
+from atcbias.db.models import STATE_CHUNK
+from atcbias.enums import JobStatus
 from atcbias.settings import Settings
 from atcbias.storage import LocalStorage, StorageError
 from tests.service.conftest import recording_files
@@ -63,9 +64,9 @@ def finish_job(rt: Runtime, job_id: str, step) -> bool:
     return jobs.finish(rt, job_id, step.iteration)
 
 
-def counts(rt: Runtime, job_id: str) -> dict[str, int]:
+def stored_report(rt: Runtime, job_id: str) -> dict | None:
     with rt.session() as s:
-        return access.result_counts(s, job_id=job_id)
+        return access.get_report(s, job_id=job_id)
 
 
 def assert_same_report(got: dict, want: dict) -> None:
@@ -129,10 +130,10 @@ def test_steps_are_idempotent(rt, small_dir):
     last = jobs.fuse_iteration(rt, job_id, 1)
     assert last.kind == "finish" and last.iteration == 2
     assert jobs.finish(rt, job_id, 2)
-    once = counts(rt, job_id)
-    assert once["job_reports"] == 1 and once["sensor_results"] > 0
+    once = stored_report(rt, job_id)
+    assert once is not None and once["sensors"]
     assert not jobs.finish(rt, job_id, 2)  # a second finish writes nothing
-    assert counts(rt, job_id) == once
+    assert stored_report(rt, job_id) == once
     assert get_job(rt, job_id).status == "succeeded"
 
 
@@ -154,7 +155,7 @@ def test_a_lost_job_resumes_with_what_is_stored(rt, small_dir):
     for k in resumed.chunks:
         jobs.run_chunk(rt, job_id, 0, k)
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
-    assert counts(rt, job_id)["job_reports"] == 1
+    assert stored_report(rt, job_id) is not None
 
 
 def test_cancel_stops_further_chunks(rt, small_dir):
@@ -169,7 +170,7 @@ def test_cancel_stops_further_chunks(rt, small_dir):
     assert not jobs.finish(rt, job_id, 0)
     job = get_job(rt, job_id)
     assert job.status == "cancelled" and job.result_keys is None
-    assert counts(rt, job_id) == {"job_reports": 0, "sensor_results": 0, "target_results": 0, "cell_results": 0}
+    assert stored_report(rt, job_id) is None
     with rt.session() as s:
         assert access.get_parts(s, job_id=job_id, iteration=0) == {}  # blobs dropped
 
@@ -186,7 +187,7 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     job = get_job(rt, job_id)
     assert job.status == "failed" and job.error["code"] == "storage_error" and "sensors.json" in job.error["message"]
     assert jobs.advance(rt, job_id, job.dispatches) is None
-    assert job.job_status is JobStatus.failed
+    assert job.status is JobStatus.failed
 
 
 def test_the_problem_is_prepared_once_and_shared(rt, small_dir, monkeypatch):
@@ -205,4 +206,4 @@ def test_the_problem_is_prepared_once_and_shared(rt, small_dir, monkeypatch):
         assert jobs.run_chunk(rt, job_id, 0, k)
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
     assert not rt.storage.exists(jobs.problem_key(job_id))
-    assert get_job(rt, job_id).job_status is JobStatus.succeeded
+    assert get_job(rt, job_id).status is JobStatus.succeeded

@@ -1,0 +1,1 @@
+"""Revision scripts, oldest first (``0001_...``, ``0002_...``)."""
