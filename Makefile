@@ -7,12 +7,12 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test]" --config-settings editable_mode=compat
+	$(BIN)/python -m pip install -q -e ".[test,dev]" --config-settings editable_mode=compat
 	# test-only reference decoder (GPL): kept in its own folder, never on the product's import path
 	$(BIN)/python -m pip install -q --no-deps --target $(VENV)/asterix-decoder asterix-decoder==0.7.11
 	touch $(STAMP)
 
-.PHONY: install demo test test-fast bench
+.PHONY: install demo test test-fast lint bench
 install: $(STAMP)
 
 demo: $(STAMP)
@@ -24,6 +24,12 @@ test: $(STAMP)
 
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow and not service" $(PYTEST_ARGS)
+
+# ruff over the whole tree (pyproject.toml lists the per-path exceptions), mypy over the service layer and the
+# estimator's public API (pyproject.toml [tool.mypy] files)
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

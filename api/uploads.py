@@ -10,9 +10,9 @@ into storage.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import TYPE_CHECKING, Any, BinaryIO
 
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
@@ -20,6 +20,9 @@ from starlette.requests import Request
 
 from api.errors import ApiError
 from atcbias.enums import ErrorCode
+
+if TYPE_CHECKING:
+    from python_multipart.multipart import MultipartCallbacks
 
 FIELDS = ("sensors", "files")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
@@ -68,7 +71,7 @@ class _Receiver:
         self._fh: BinaryIO | None = None
         self._names: set[tuple[str, str]] = set()
 
-    def callbacks(self) -> dict[str, Any]:
+    def callbacks(self) -> MultipartCallbacks:
         return {"on_part_begin": self.part_begin, "on_header_field": self.header_field,
                 "on_header_value": self.header_value, "on_header_end": self.header_end,
                 "on_headers_finished": self.headers_finished, "on_part_data": self.part_data,

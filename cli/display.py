@@ -29,7 +29,8 @@ def format_bias_table(report: dict[str, Any], truth: dict[str, Any] | None = Non
     """
     tv = _truth_index(truth)
     lines = []
-    head = f"{'sensor':<10}{'noise':>8}{'est.noise':>10}{'range bias':>12}{'estimate':>10}{'95% band':>10}{'crlb σ':>9}  obs"
+    head = (f"{'sensor':<10}{'noise':>8}{'est.noise':>10}{'range bias':>12}{'estimate':>10}{'95% band':>10}"
+            f"{'crlb σ':>9}  obs")
     lines.append("Range noise and range bias (m)")
     lines.append(head)
     for s in report["sensors"]:

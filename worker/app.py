@@ -31,14 +31,14 @@ app = make_app()
 
 
 @signals.worker_ready.connect
-def _start_sweeper(sender=None, **_kwargs) -> None:  # noqa: ANN001
+def _start_sweeper(sender: object = None, **_kwargs: object) -> None:
     from worker.sweeper import start_sweeper
 
     start_sweeper(app)
 
 
 @signals.worker_shutting_down.connect
-def _stop_sweeper(**_kwargs) -> None:
+def _stop_sweeper(**_kwargs: object) -> None:
     from worker.sweeper import stop_sweeper
 
     stop_sweeper()

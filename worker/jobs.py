@@ -31,7 +31,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -39,6 +39,9 @@ from atcbias.db import access
 from atcbias.db.models import STATE_CHUNK
 from atcbias.enums import ErrorCode, JobStatus
 from worker.runtime import Runtime
+
+if TYPE_CHECKING:
+    from estimator.types import Recording
 
 log = logging.getLogger("atcbias.worker")
 
@@ -79,7 +82,7 @@ def clear_caches() -> None:
         _STATES.clear()
 
 
-def load_recording(rt: Runtime, *, recording_id: str):
+def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     """Read a stored recording through the contract parser (``recording.load_recording``)."""
     import recording as recording_io
 

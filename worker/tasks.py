@@ -17,7 +17,7 @@ from typing import Any
 
 import kombu.exceptions
 import sqlalchemy.exc
-from celery import chord
+from celery import Task, chord
 
 from atcbias.enums import ErrorCode
 from atcbias.settings import TASK_ADVANCE_JOB
@@ -73,7 +73,8 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
                         retries + 1, countdown)
             raise task.retry(exc=exc, countdown=countdown, max_retries=rt.settings.task_max_retries) from exc
         log.exception("job %s: %s failed after %d retries", job_id, task.name, retries)
-        jobs.fail(rt, job_id, code=ErrorCode.worker_error, message=f"{task.name} failed after {retries} retries: {exc!r}")
+        jobs.fail(rt, job_id, code=ErrorCode.worker_error,
+                  message=f"{task.name} failed after {retries} retries: {exc!r}")
     except LookupError as exc:
         log.warning("job %s: %s skipped: %s", job_id, task.name, exc)  # job or recording deleted meanwhile
     except Exception as exc:
@@ -96,24 +97,24 @@ def dispatch(nxt: jobs.Next | None) -> None:
 
 
 @app.task(name=TASK_ADVANCE_JOB, bind=True, ignore_result=True)
-def advance_job(self, job_id: str, token: int | None = None) -> None:
+def advance_job(self: Task, job_id: str, token: int | None = None) -> None:
     """Start a queued job / resume a lost one (sent by the API and by the sweep)."""
     dispatch(_run(self, job_id, lambda: jobs.advance(get_runtime(), job_id, token)))
 
 
 @app.task(name="atcbias.track_pass", bind=True)
-def track_pass(self, job_id: str, iteration: int, chunk: int) -> bool:
+def track_pass(self: Task, job_id: str, iteration: int, chunk: int) -> bool:
     """One track chunk of one iteration."""
     return bool(_run(self, job_id, lambda: jobs.run_chunk(get_runtime(), job_id, iteration, chunk)))
 
 
 @app.task(name="atcbias.fuse", bind=True, ignore_result=True)
-def fuse(self, job_id: str, iteration: int) -> None:
+def fuse(self: Task, job_id: str, iteration: int) -> None:
     """Fuse an iteration's parts, then dispatch the next iteration or the finish."""
     dispatch(_run(self, job_id, lambda: jobs.fuse_iteration(get_runtime(), job_id, iteration)))
 
 
 @app.task(name="atcbias.finish", bind=True, ignore_result=True)
-def finish(self, job_id: str, iteration: int) -> bool:
+def finish(self: Task, job_id: str, iteration: int) -> bool:
     """Report, corrected tables, results; the job succeeds."""
     return bool(_run(self, job_id, lambda: jobs.finish(get_runtime(), job_id, iteration)))

@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from fastapi import APIRouter
 from sqlalchemy import text
 from starlette.concurrency import run_in_threadpool
 
+from api.deps import SessionMakerDep, SettingsDep, StorageDep
 from api.errors import ApiError
 from api.queue import check_url
-from api.deps import SessionMakerDep, SettingsDep, StorageDep
 from atcbias.enums import ErrorCode
 
 router = APIRouter(tags=["health"])
 
 
-def _probe(fn) -> str:  # noqa: ANN001
+def _probe(fn: Callable[[], object]) -> str:
     try:
         fn()
         return "ok"

@@ -9,11 +9,12 @@ import hmac
 import secrets
 from collections.abc import Sequence
 from datetime import timedelta
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
-from sqlalchemy import ColumnElement, Select, delete, func, select, update
+from sqlalchemy import ColumnElement, CursorResult, Select, delete, func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
+from sqlalchemy.sql.dml import Insert
 
 from atcbias.db.models import STATE_CHUNK, ApiKey, Job, JobArtifact, JobReport, RecordingRow, new_id, utcnow
 from atcbias.enums import ACTIVE, TRANSITIONS, ErrorCode, JobStatus
@@ -30,7 +31,7 @@ class InvalidTransition(Exception):
         self.job_id, self.current, self.wanted = job_id, current, wanted
 
 
-def _page(session: Session, stmt: Select[tuple[Row]], *conds: ColumnElement[bool], limit: int,
+def _page(session: Session, stmt: Select[Row], *conds: ColumnElement[bool], limit: int,
           offset: int) -> tuple[Sequence[Row], int]:
     """Rows ``offset .. offset + limit - 1`` of ``stmt`` filtered by ``conds`` (ordered by the caller), and the
     total count of the filtered rows."""
@@ -108,7 +109,8 @@ def get_recording(session: Session, *, recording_id: str, api_key_id: str | None
     return session.scalars(stmt).one_or_none()
 
 
-def list_recordings(session: Session, *, api_key_id: str, limit: int, offset: int) -> tuple[Sequence[RecordingRow], int]:
+def list_recordings(session: Session, *, api_key_id: str, limit: int,
+                    offset: int) -> tuple[Sequence[RecordingRow], int]:
     """One page of the key's recordings, newest first, and the total count."""
     newest_first = select(RecordingRow).order_by(RecordingRow.created_at.desc(), RecordingRow.id.desc())
     return _page(session, newest_first, RecordingRow.api_key_id == api_key_id, limit=limit, offset=offset)
@@ -220,9 +222,10 @@ def touch_job(session: Session, *, job_id: str, worker: str, stage: str | None =
         values["stage"] = stage
     if progress is not None:
         p = min(max(float(progress), 0.0), 1.0)
-        values["progress"] = func.max(Job.progress, p) if _dialect(session) == "sqlite" else func.greatest(Job.progress, p)
-    res = session.execute(update(Job).where(Job.id == job_id, Job.status.in_(ACTIVE)).values(**values))
-    return bool(res.rowcount)
+        larger = func.max if _dialect(session) == "sqlite" else func.greatest  # SQLite's two-argument max
+        values["progress"] = larger(Job.progress, p)
+    stmt = update(Job).where(Job.id == job_id, Job.status.in_(ACTIVE)).values(**values)
+    return bool(cast(CursorResult[Any], session.execute(stmt)).rowcount)
 
 
 def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 20) -> list[tuple[str, int]]:
@@ -256,6 +259,7 @@ def put_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, d
     values = dict(job_id=job_id, iteration=int(iteration), chunk=int(chunk), data=data, nbytes=len(data),
                   worker=worker, seconds=float(seconds), created_at=utcnow())
     dialect = _dialect(session)
+    stmt: Insert
     if dialect == "postgresql":
         stmt = postgresql.insert(JobArtifact).values(**values).on_conflict_do_nothing()
     elif dialect == "sqlite":
@@ -283,7 +287,7 @@ def get_parts(session: Session, *, job_id: str, iteration: int) -> dict[int, byt
     rows = session.execute(select(JobArtifact.chunk, JobArtifact.data).where(
         JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk != STATE_CHUNK,
         JobArtifact.data.is_not(None)))
-    return {int(c): d for c, d in rows}
+    return {int(c): d for c, d in rows if d is not None}
 
 
 def list_artifacts(session: Session, *, job_id: str) -> Sequence[JobArtifact]:

@@ -20,10 +20,11 @@ from __future__ import annotations
 import time
 from json import loads
 from queue import Empty
+from typing import Any
 
 from kombu.transport import sqlalchemy as kombu_sqla
 from kombu.utils.encoding import bytes_to_str
-from sqlalchemy import event, text
+from sqlalchemy import Engine, event, text
 from sqlalchemy.exc import OperationalError
 
 POLLING_INTERVAL_S = 0.1
@@ -31,18 +32,18 @@ OPEN_ATTEMPTS = 10
 
 
 class Channel(kombu_sqla.Channel):
-    def _engine_from_config(self):  # noqa: ANN202
+    def _engine_from_config(self) -> Engine:
         engine = super()._engine_from_config()
         if engine.dialect.name == "sqlite":
             @event.listens_for(engine, "connect")
-            def _sqlite_pragmas(dbapi_connection, _record):  # noqa: ANN001
+            def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
                 cur = dbapi_connection.cursor()
                 cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA journal_mode=WAL")
                 cur.close()
         return engine
 
-    def _open(self):  # noqa: ANN202
+    def _open(self) -> Any:
         for attempt in range(OPEN_ATTEMPTS):
             try:
                 return super()._open()
@@ -51,7 +52,7 @@ class Channel(kombu_sqla.Channel):
                     raise
                 time.sleep(0.1 * (attempt + 1))
 
-    def _get(self, queue: str):  # noqa: ANN202
+    def _get(self, queue: str, timeout: float | None = None) -> Any:
         obj = self._get_or_create(queue)
         if self.session.bind.name == "sqlite":
             self.session.execute(text("BEGIN IMMEDIATE TRANSACTION"))

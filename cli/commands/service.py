@@ -17,18 +17,25 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Optional
+from types import FrameType
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from atcbias.enums import JobStatus
 
+if TYPE_CHECKING:
+    import httpx
+
+    from atcbias.settings import Settings
+
 db_app = typer.Typer(help="The service database.", no_args_is_help=True)
 keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
 
 
-def _settings(data_dir: Optional[Path] = None):  # noqa: ANN202
+def _settings(data_dir: Path | None = None) -> Settings:
     """The settings, with ``--data-dir`` exported so that child processes see the same files."""
     from atcbias.settings import get_settings
 
@@ -40,7 +47,7 @@ def _settings(data_dir: Optional[Path] = None):  # noqa: ANN202
     return settings
 
 
-def _upgrade(settings) -> None:  # noqa: ANN001
+def _upgrade(settings: Settings) -> None:
     """Migrate the database; an SQL broker gets its tables too (before several processes open it)."""
     from atcbias.db.migrate import upgrade
 
@@ -59,7 +66,7 @@ DataDirOpt = typer.Option(None, "--data-dir", help="ATCBIAS_DATA_DIR (default ./
 
 
 @db_app.command("upgrade")
-def db_upgrade(revision: str = typer.Argument("head"), data_dir: Optional[Path] = DataDirOpt) -> None:
+def db_upgrade(revision: str = typer.Argument("head"), data_dir: Path | None = DataDirOpt) -> None:
     """Apply the database migrations (ATCBIAS_DATABASE_URL)."""
     from atcbias.db.migrate import current_revision, upgrade
 
@@ -69,7 +76,7 @@ def db_upgrade(revision: str = typer.Argument("head"), data_dir: Optional[Path] 
 
 
 @db_app.command("current")
-def db_current(data_dir: Optional[Path] = DataDirOpt) -> None:
+def db_current(data_dir: Path | None = DataDirOpt) -> None:
     """Print the database's migration revision."""
     from atcbias.db.migrate import current_revision
 
@@ -81,7 +88,7 @@ def db_current(data_dir: Optional[Path] = DataDirOpt) -> None:
 # --------------------------------------------------------------------------------------------------
 
 
-def create_key(settings, name: str) -> str:  # noqa: ANN001
+def create_key(settings: Settings, name: str) -> str:
     """A new API key named ``name`` in the settings' database (migrated first); returns the key text."""
     from atcbias.db import access
     from atcbias.db.engine import session_scope
@@ -94,19 +101,19 @@ def create_key(settings, name: str) -> str:  # noqa: ANN001
 
 @keys_app.command("create")
 def keys_create(name: str = typer.Argument(..., help="who or what the key is for"),
-                data_dir: Optional[Path] = DataDirOpt) -> None:
+                data_dir: Path | None = DataDirOpt) -> None:
     """Create an API key; the key is printed alone on the last line (it is not stored, only its hash)."""
     try:
         token = create_key(_settings(data_dir), name)
     except ValueError as exc:
         typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2)
+        raise typer.Exit(2) from None
     typer.echo(f"API key {name!r} created; send it as 'Authorization: Bearer <key>'. It is shown only once:")
     typer.echo(token)
 
 
 @keys_app.command("list")
-def keys_list(data_dir: Optional[Path] = DataDirOpt) -> None:
+def keys_list(data_dir: Path | None = DataDirOpt) -> None:
     """List the API keys (ids and names; the keys themselves are not stored)."""
     from atcbias.db import access
     from atcbias.db.engine import session_scope
@@ -121,7 +128,7 @@ def keys_list(data_dir: Optional[Path] = DataDirOpt) -> None:
 
 @keys_app.command("revoke")
 def keys_revoke(key_id: str = typer.Argument(..., help="the key id (from 'atcbias keys list')"),
-                data_dir: Optional[Path] = DataDirOpt) -> None:
+                data_dir: Path | None = DataDirOpt) -> None:
     """Revoke an API key (its requests are refused with 403 from then on)."""
     from atcbias.db import access
     from atcbias.db.engine import session_scope
@@ -140,7 +147,7 @@ def keys_revoke(key_id: str = typer.Argument(..., help="the key id (from 'atcbia
 # --------------------------------------------------------------------------------------------------
 
 
-def _run_api(settings, host: str, port: int) -> None:  # noqa: ANN001
+def _run_api(settings: Settings, host: str, port: int) -> None:
     import uvicorn
 
     from api.app import create_app
@@ -149,15 +156,15 @@ def _run_api(settings, host: str, port: int) -> None:  # noqa: ANN001
 
 
 def api_command(host: str = typer.Option("127.0.0.1", "--host"), port: int = typer.Option(8000, "--port"),
-                data_dir: Optional[Path] = DataDirOpt) -> None:
+                data_dir: Path | None = DataDirOpt) -> None:
     """Run the HTTP API (uvicorn); migrations are applied at start (ATCBIAS_AUTO_MIGRATE)."""
     _run_api(_settings(data_dir), host, port)
 
 
-def worker_command(concurrency: Optional[int] = typer.Option(None, "--concurrency", "-c",
+def worker_command(concurrency: int | None = typer.Option(None, "--concurrency", "-c",
                                                                help="processes (ATCBIAS_WORKER_CONCURRENCY)"),
-                   pool: Optional[str] = typer.Option(None, "--pool", help="prefork | solo | threads"),
-                   data_dir: Optional[Path] = DataDirOpt) -> None:
+                   pool: str | None = typer.Option(None, "--pool", help="prefork | solo | threads"),
+                   data_dir: Path | None = DataDirOpt) -> None:
     """Run a Celery worker (scale by starting more of them, on any host sharing database, broker, storage)."""
     settings = _settings(data_dir)
     from worker.app import app
@@ -200,12 +207,12 @@ def start_worker_process() -> subprocess.Popen:
                             preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
 
 
-def _exit_on_sigterm(signum: int, _frame) -> None:  # noqa: ANN001
+def _exit_on_sigterm(signum: int, _frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
 def serve_command(port: int = typer.Option(8000, "--port"), host: str = typer.Option("127.0.0.1", "--host"),
-                  data_dir: Optional[Path] = DataDirOpt) -> None:
+                  data_dir: Path | None = DataDirOpt) -> None:
     """The embedded service: API and one worker on this machine, every file under ATCBIAS_DATA_DIR."""
     settings = _settings(data_dir)
     _upgrade(settings)
@@ -259,12 +266,12 @@ def wait_healthy(base: str, proc: subprocess.Popen, timeout: float = 120.0) -> N
     raise RuntimeError(f"the service did not become healthy within {timeout:.0f} s: {last}")
 
 
-def upload_recording(client, files: list[Path], sensors: Path) -> dict:  # noqa: ANN001
+def upload_recording(client: httpx.Client, files: list[Path], sensors: Path) -> dict[str, Any]:
     """POST /recordings with ``sensors`` and ``files`` (streamed from disk)."""
     handles = [open(p, "rb") for p in [sensors, *files]]
     try:
         parts = [("sensors", (sensors.name, handles[0], "application/json"))]
-        parts += [("files", (p.name, h, "application/octet-stream")) for p, h in zip(files, handles[1:])]
+        parts += [("files", (p.name, h, "application/octet-stream")) for p, h in zip(files, handles[1:], strict=True)]
         r = client.post("/recordings", files=parts)
     finally:
         for h in handles:
@@ -274,7 +281,8 @@ def upload_recording(client, files: list[Path], sensors: Path) -> dict:  # noqa:
     return r.json()
 
 
-def follow_job(client, job_id: str, echo, timeout: float = 1800.0, interval: float = 0.5) -> dict:  # noqa: ANN001
+def follow_job(client: httpx.Client, job_id: str, echo: Callable[[str], object], timeout: float = 1800.0,
+               interval: float = 0.5) -> dict[str, Any]:
     """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/progress change."""
     deadline = time.monotonic() + timeout
     seen = None
@@ -295,7 +303,7 @@ def follow_job(client, job_id: str, echo, timeout: float = 1800.0, interval: flo
 def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator preset (paper | small)"),
                  seed: int = typer.Option(1, "--seed"),
                  port: int = typer.Option(0, "--port", help="API port (0: a free one)"),
-                 data_dir: Optional[Path] = typer.Option(None, "--data-dir",
+                 data_dir: Path | None = typer.Option(None, "--data-dir",
                                                          help="keep the service's files here (default: a "
                                                               "temporary directory, removed afterwards)")) -> None:
     """Start the embedded service, simulate a scenario, upload it over HTTP, follow the job, print the biases."""
@@ -351,6 +359,6 @@ def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator
             if log_path.exists():
                 tail = log_path.read_text(errors="replace").splitlines()[-40:]
                 typer.echo("last lines of the service log:\n" + "\n".join(tail), err=True)
-            raise typer.Exit(1)
+            raise typer.Exit(1) from exc
         finally:
             _stop(proc, timeout=60.0)

@@ -1,14 +1,13 @@
 """Initial schema: API keys, recordings, jobs, job artifacts, reports and per-term result tables.
 
 Revision ID: 0001
-Revises: 
+Revises:
 Create Date: 2026-12-13
 """
 from __future__ import annotations
 
 import sqlalchemy as sa
 from alembic import op
-
 
 revision = '0001'
 down_revision = None

@@ -18,6 +18,7 @@ import sys
 import time
 import uuid
 from collections.abc import Iterator
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import httpx
@@ -28,6 +29,7 @@ from sqlalchemy.orm import Session
 from atcbias.db import access
 from atcbias.db.engine import get_engine, normalize_url
 from atcbias.db.migrate import upgrade
+from atcbias.settings import Settings
 
 PG_ADMIN_URL = os.environ.get("ATCBIAS_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 REDIS_URL = os.environ.get("ATCBIAS_TEST_REDIS_URL", "redis://127.0.0.1:6379/14")
@@ -54,7 +56,7 @@ def pg_url() -> Iterator[str]:
     try:
         with admin.connect() as conn:
             conn.execute(text(f'CREATE DATABASE "{name}"'))
-    except Exception as exc:  # noqa: BLE001 - reported as skip/fail right below
+    except Exception as exc:  # reported as skip/fail right below
         admin.dispose()
         _unavailable(f"PostgreSQL at {PG_ADMIN_URL}", exc)
     url = normalize_url(PG_ADMIN_URL).rsplit("/", 1)[0] + f"/{name}"
@@ -77,7 +79,7 @@ def redis_url() -> Iterator[str]:
     client = redis.Redis.from_url(REDIS_URL, socket_connect_timeout=3)
     try:
         client.ping()
-    except Exception as exc:  # noqa: BLE001
+    except Exception as exc:
         client.close()
         _unavailable(f"Redis at {REDIS_URL}", exc)
     try:
@@ -271,12 +273,10 @@ class Service:
             raise AssertionError(f"{exc}\n{proc.tail()}") from exc
 
     @property
-    def settings(self):  # noqa: ANN201
-        from atcbias.settings import Settings
-
+    def settings(self) -> Settings:
         return Settings(_env_file=None, **{k[8:].lower(): v for k, v in self.env.items() if k.startswith("ATCBIAS_")})
 
-    def db(self):  # noqa: ANN201
+    def db(self) -> AbstractContextManager[Session]:
         """A session on the deployment's database (committed at the end of the block)."""
         from atcbias.db.engine import session_scope
 

@@ -74,7 +74,8 @@ def test_dropping_the_row_counts_keeps_them_in_tables_and_the_downgrade_restores
     url = f"sqlite:///{tmp_path / 'm.sqlite'}"
     upgrade(url, "0001")
     with get_engine(url).begin() as conn:
-        conn.execute(text("INSERT INTO api_keys (id, name, secret_hash, created_at) VALUES ('k', 'k', 'h', '2026-01-01')"))
+        conn.execute(text("INSERT INTO api_keys (id, name, secret_hash, created_at) "
+                          "VALUES ('k', 'k', 'h', '2026-01-01')"))
         conn.execute(text("INSERT INTO recordings (id, api_key_id, created_at, storage_prefix, sensors_key, file_keys, "
                           "sensors, tables, radar_rows, adsb_rows, wam_rows, total_bytes) VALUES ('r', 'k', "
                           "'2026-01-01', 'p', 'p/s', '[]', '[]', '{\"radar\": 7, \"wam\": 3}', 7, 0, 3, 1)"))

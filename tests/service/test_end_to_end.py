@@ -84,7 +84,8 @@ def test_upload_job_report(deployment, full_dir, full_sim):
         job = start_job(c, rec["id"], {"iterations": 2})
         seen = []
         done = wait_job(c, job["id"], service=svc,
-                        until=lambda j: seen.append((j["iteration"], j["progress"])) or j["status"] in ("succeeded", "failed"))
+                        until=lambda j: seen.append((j["iteration"], j["progress"]))
+                        or j["status"] in ("succeeded", "failed"))
         assert done["status"] == "succeeded", (done, svc.logs())
         assert done["progress"] == 1.0 and done["error"] is None and done["started_at"] and done["finished_at"]
         assert done["iteration"] >= 2 and seen == sorted(seen)  # iterations and progress only go forward

@@ -78,7 +78,7 @@ def assert_same_report(got: dict, want: dict) -> None:
             assert_same_report(got[k], want[k])
     elif isinstance(want, list):
         assert len(got) == len(want)
-        for a, b in zip(got, want):
+        for a, b in zip(got, want, strict=True):
             assert_same_report(a, b)
     elif isinstance(want, float):
         assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
