@@ -1,8 +1,13 @@
-"""The command line: simulate → estimate, report JSON, corrected tables, and a clear error for bad files."""
+"""The command line: simulate → estimate, report JSON against the simulator's truth, corrected tables, a clear
+error for bad files, and the base install (no [service] extra) running the estimator and the CLI."""
 
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -10,6 +15,15 @@ from cli.main import app
 from estimator.types import RADAR_TERMS
 
 runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+
+MAX_Z = 4.0
+"""Every observable radar term of the seeded run lies within this many of its sigmas of the truth (the seed-3
+run's largest |z| is about 3, the Mode S range bias; with honest sigmas |z| > 4 has probability 6e-5)."""
+
+SERVICE_PACKAGES = ("fastapi", "starlette", "uvicorn", "python_multipart", "celery", "kombu", "redis", "sqlalchemy",
+                    "alembic", "psycopg", "httpx", "pydantic_settings", "boto3", "botocore")
+"""Top-level modules of the [service] and [s3] extras."""
 
 
 def test_simulate_then_estimate(tmp_path):
@@ -23,14 +37,20 @@ def test_simulate_then_estimate(tmp_path):
     assert "Range noise and range bias" in r.output
     report = json.loads(out.read_text())
     truth = json.loads((rec_dir / "truth.json").read_text())
+    true_terms = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
     radar_rows = [s for s in report["sensors"] if s["channel"] in ("psr", "ssr", "modes")]
     assert {(s["sensor"], s["channel"]) for s in radar_rows} == \
-        {(s["sensor"], s["channel"]) for s in truth["sensors"] if s["channel"] in ("psr", "ssr", "modes")}
+        {key for key in true_terms if key[1] in ("psr", "ssr", "modes")}
+    checked = 0
     for s in radar_rows:
         for name in RADAR_TERMS:
             term = s[name]
-            assert term["ci95"][0] <= term["estimate"] <= term["ci95"][1]
             assert term["crlb_sigma"] > 0 or term.get("observable") is False
+            if term.get("observable", True):
+                z = (term["estimate"] - true_terms[(s["sensor"], s["channel"])][name]) / term["sigma"]
+                assert abs(z) <= MAX_Z, (s["sensor"], s["channel"], name, term, z)
+                checked += 1
+    assert checked >= 4 * len(radar_rows)  # at least range, azimuth and eccentricity biases of each channel
     assert report["cells"] and any("adsb_time_bias_s" in t for t in report["targets"])
     header = (corrected / "radar_corrected.csv").read_text().splitlines()[0].split(",")
     assert {"range_m", "range_m_corrected", "azimuth_deg_corrected", "time_corrected"} <= set(header)
@@ -51,3 +71,44 @@ def test_estimate_names_the_bad_file_row_and_column(tmp_path):
     assert r.exit_code == 2
     assert "radar.csv" in r.output and "row 5" in r.output and "azimuth_deg" in r.output
     assert "Range noise" not in r.output  # the run stops before any estimation
+
+
+def _python(code: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=600, env=env)
+
+
+def test_the_estimator_imports_nothing_of_the_service(tmp_path):
+    r = _python("import json, sys, estimator, simulator, recording\n"
+                f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {SERVICE_PACKAGES!r})))",
+                tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout) == []
+
+
+BLOCK_SERVICE = f"""
+import importlib.abc, sys
+class NotInstalled(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in {SERVICE_PACKAGES!r}:
+            raise ModuleNotFoundError("No module named " + repr(name) + " (no [service] extra)")
+sys.meta_path.insert(0, NotInstalled())
+from cli.main import app
+"""
+"""Python code run before the CLI: every module of the service extras fails to import, as when not installed."""
+
+
+def test_the_cli_simulates_and_estimates_without_the_service_extra(tmp_path):
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        return _python(BLOCK_SERVICE + f"app({list(args)!r})\n", tmp_path)
+
+    r = cli("simulate", "rec", "--preset", "small", "--seed", "2")
+    assert r.returncode == 0, r.stdout + r.stderr
+    r = cli("estimate", "rec", "--out", "report.json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Range noise and range bias" in r.stdout
+    sensors = json.loads((tmp_path / "rec" / "sensors.json").read_text())
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert {s["sensor"] for s in report["sensors"]} == {s["id"] for s in sensors["sensors"]}
+    r = cli("db", "upgrade")  # the blocker works: a service command cannot run
+    assert r.returncode != 0 and "no [service] extra" in r.stderr
