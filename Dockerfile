@@ -11,23 +11,23 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 
-# dependencies first (layer cache): the pinned list of pyproject.toml, installed without the sources
-COPY pyproject.toml README.md ./
-RUN python -c "import tomllib; d = tomllib.load(open('pyproject.toml', 'rb'))['project']; \
-print('\n'.join(d['dependencies']))" > /tmp/requirements.txt \
-    && pip install -r /tmp/requirements.txt
+# dependencies first (layer cache): the exact versions of requirements.lock (the product's dependencies with
+# its [service] and [s3] extras; no test or lint tools)
+COPY requirements.lock ./
+RUN pip install -r requirements.lock
 
-# the product (editable install keeps alembic.ini and migrations/ next to the packages)
-COPY alembic.ini ./
-COPY migrations ./migrations
-COPY estimator ./estimator
-COPY simulator ./simulator
-COPY recording ./recording
-COPY atcbias ./atcbias
-COPY api ./api
-COPY worker ./worker
-COPY cli ./cli
-RUN pip install --no-deps -e . \
+# the product: a wheel install without dependencies (the migrations are a package of it); the sources go after
+COPY pyproject.toml README.md /tmp/src/
+COPY migrations /tmp/src/migrations
+COPY estimator /tmp/src/estimator
+COPY simulator /tmp/src/simulator
+COPY recording /tmp/src/recording
+COPY atcbias /tmp/src/atcbias
+COPY api /tmp/src/api
+COPY worker /tmp/src/worker
+COPY cli /tmp/src/cli
+RUN pip install --no-deps /tmp/src \
+    && rm -rf /tmp/src \
     && useradd --create-home --uid 10001 atc \
     && mkdir -p /data \
     && chown atc:atc /data

@@ -4,15 +4,18 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-$(STAMP): pyproject.toml
+# The exact versions of requirements-dev.lock (the product's requirements.lock plus test and lint tools), then
+# the product itself without dependencies, as the image does (there: requirements.lock and a wheel install).
+$(STAMP): pyproject.toml requirements.lock requirements-dev.lock
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e ".[test,dev]" --config-settings editable_mode=compat
+	$(BIN)/python -m pip install -q -r requirements-dev.lock
+	$(BIN)/python -m pip install -q --no-deps -e . --config-settings editable_mode=compat
 	# test-only reference decoder (GPL): kept in its own folder, never on the product's import path
 	$(BIN)/python -m pip install -q --no-deps --target $(VENV)/asterix-decoder asterix-decoder==0.7.11
 	touch $(STAMP)
 
-.PHONY: install demo test test-fast lint bench
+.PHONY: install demo test test-fast lint lock bench
 install: $(STAMP)
 
 demo: $(STAMP)
@@ -30,6 +33,10 @@ test-fast: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+
+# rewrite requirements.lock / requirements-dev.lock from the versions installed in .venv (upgrade there first)
+lock:
+	$(BIN)/python scripts/lock.py
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
