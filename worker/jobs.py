@@ -20,7 +20,6 @@ Each step returns what has to happen next (:class:`Next`); the caller (a task, o
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import pickle
@@ -32,13 +31,17 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from atcbias.db import access
-from atcbias.db.models import STATE_CHUNK, JobStatus
+from atcbias.db.models import STATE_CHUNK
+from atcbias.enums import ErrorCode, JobStatus
 from worker.runtime import Runtime
+
+if TYPE_CHECKING:
+    from estimator.types import Recording
 
 log = logging.getLogger("atcbias.worker")
 
@@ -79,7 +82,7 @@ def clear_caches() -> None:
         _STATES.clear()
 
 
-def load_recording(rt: Runtime, *, recording_id: str):
+def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     """Read a stored recording through the contract parser (``recording.load_recording``)."""
     import recording as recording_io
 
@@ -148,7 +151,7 @@ def _active(rt: Runtime, job_id: str, iteration: int | None = None) -> Any | Non
     """The job if it is queued/running (and, given ``iteration``, has fused exactly that many iterations)."""
     with rt.session() as s:
         job = access.get_job(s, job_id=job_id, api_key_id=None)
-    if job is None or job.job_status.terminal:
+    if job is None or job.status.terminal:
         return None
     if iteration is not None and job.iteration != iteration:
         return None
@@ -214,9 +217,9 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
 
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status.terminal:
+        if job is None or job.status.terminal:
             return None
-        if job.job_status is JobStatus.queued:
+        if job.status is JobStatus.queued:
             access.transition_job(job, to=JobStatus.running, stage="preparing", worker=rt.worker)
         elif token != job.dispatches:
             return None
@@ -300,7 +303,7 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
             return None
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
+        if job is None or job.status is not JobStatus.running or job.iteration != iteration:
             return None
         access.put_artifact(s, job_id=job_id, iteration=iteration + 1, chunk=STATE_CHUNK, data=blob, worker=rt.worker)
         job.iteration = iteration + 1
@@ -326,9 +329,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         report_json = json_safe(outcome.report.to_json())
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
         corrected = outcome.corrected or {}
-        keys: dict[str, Any] = {"report": f"jobs/{job_id}/report.json", "corrected": {}}
-        with rt.storage.writer(keys["report"]) as fh:
-            fh.write(json.dumps(report_json, allow_nan=False).encode("utf-8"))
+        keys: dict[str, Any] = {"corrected": {}}
         from recording import write_table
 
         scratch = rt.settings.data_path / "tmp"
@@ -349,14 +350,16 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     finished_here = False
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
-        if job is None or job.job_status is not JobStatus.running or job.iteration != iteration:
-            done = job is not None and job.job_status is JobStatus.succeeded
+        if job is None or job.status is not JobStatus.running or job.iteration != iteration:
+            done = job is not None and job.status is JobStatus.succeeded
         else:
-            counts = access.store_results(s, job_id=job_id, report=report_json)
+            access.store_report(s, job_id=job_id, report=report_json)
             access.transition_job(job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys,
                                   worker=rt.worker)
             access.clear_artifact_data(s, job_id=job_id)
-            log.info("job %s succeeded: %s", job_id, counts)
+            log.info("job %s succeeded: %d sensor rows, %d targets, %d cells", job_id,
+                     len(report_json.get("sensors", [])), len(report_json.get("targets", [])),
+                     len(report_json.get("cells", [])))
             finished_here = done = True
     if finished_here:
         rt.storage.delete_prefix(f"jobs/{job_id}/work")  # the shared problem is no longer needed
@@ -366,7 +369,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     return False
 
 
-def fail(rt: Runtime, job_id: str, *, code: str, message: str) -> None:
+def fail(rt: Runtime, job_id: str, *, code: ErrorCode, message: str) -> None:
     """Record why a job failed (``error = {code, message}``); a finished job is left as it is."""
     with rt.session() as s:
         access.fail_job(s, job_id=job_id, code=code, message=message)

@@ -39,7 +39,7 @@ def late_unlabelled(tmp_path_factory):
 
 
 def _cli_report(directory, tmp_path) -> dict:
-    from atcbias.cli import app
+    from cli.main import app
 
     out = tmp_path / "cli-report.json"
     result = CliRunner().invoke(app, ["estimate", str(directory), "--out", str(out)])
