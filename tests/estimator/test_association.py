@@ -23,8 +23,9 @@ import scipy.linalg
 from scipy.stats import chi2
 
 import estimator
-import estimator.association as A
 from estimator.association import REASONS, AssociationOptions, associate
+from estimator.association import gates, kalman, links, swaps, tracks, trajectory
+from estimator.association.rows import KIND_ADSB, KIND_SSR
 from estimator.types import RadarPlots, Recording
 from simulator import simulate
 
@@ -343,7 +344,7 @@ def test_estimate_on_associated_tables_matches_the_labelled_run():
 def _ca_matrices(dt: float, q: float):
     F = np.zeros((6, 6))
     Q = np.zeros((6, 6))
-    A._fq(dt, 3, q, F, Q)
+    kalman.motion_model(dt, 3, q, F, Q)
     return F, Q
 
 
@@ -357,7 +358,7 @@ def test_rts_smoother_equals_dense_batch_least_squares():
     cov = np.column_stack([rng.uniform(3e3, 9e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(3e3, 9e3, n)])
     q, sv0, sa0 = 2.0, 300.0, 20.0
     out = [np.empty(n) for _ in range(4)] + [np.empty((n, 3)), np.empty((n, 3))]
-    A._smooth_strands(np.array([0, n]), t, x, y, cov, 3, q, sv0, sa0, *out)
+    kalman.smooth_strands(np.array([0, n]), t, x, y, cov, 3, q, sv0, sa0, *out)
     # dense batch: unknowns X_0..X_{n-1} (6 each); prior on X_0, dynamics residuals, measurements
     d = 6 * n
     rows, rhs, w = [], [], []
@@ -411,17 +412,17 @@ def test_hermite_interpolation_is_exact_on_a_cubic_and_extrapolation_is_linear()
     args = (np.array([0, n]), t, pos(cx, t), pos(cy, t), vel(cx, t), vel(cy, t), op, ov, np.full(n, 3000.0))
     res = np.zeros(8)
     for tq in (1.0, 7.3, 15.0, 19.9):
-        assert A._eval_traj(0, tq, *args, 20.0, 0.0, 0.0, res)
+        assert trajectory.eval_trajectory(0, tq, *args, 20.0, 0.0, 0.0, res)
         assert res[0] == pytest.approx(pos(cx, tq), abs=1e-9)
         assert res[1] == pytest.approx(pos(cy, tq), abs=1e-9)
         assert res[4] == pytest.approx(100.0) and res[7] == 3000.0
     # beyond the end: x + v dt, P + dt^2 Pv + q |dt|^3 / 3 + (a dt^2 / 4)^2
     dt = 6.0
-    assert A._eval_traj(0, t[-1] + dt, *args, 20.0, 3.0, 10.0, res)
+    assert trajectory.eval_trajectory(0, t[-1] + dt, *args, 20.0, 3.0, 10.0, res)
     assert res[0] == pytest.approx(pos(cx, t[-1]) + vel(cx, t[-1]) * dt)
     assert res[4] == pytest.approx(100.0 + dt * dt * 4.0 + 3.0 * dt ** 3 / 3 + (0.25 * 10.0 * dt * dt) ** 2)
     assert res[5] == pytest.approx(10.0 + dt * dt * 0.5)
-    assert not A._eval_traj(0, t[-1] + 20.5, *args, 20.0, 3.0, 10.0, res)
+    assert not trajectory.eval_trajectory(0, t[-1] + 20.5, *args, 20.0, 3.0, 10.0, res)
 
 
 def test_bias_tolerance_closed_form():
@@ -429,15 +430,15 @@ def test_bias_tolerance_closed_form():
     # radar at (1000, 2000), target due east-north-east
     px, py = 1000.0 + 30e3, 2000.0 + 40e3
     sr, sa = 100.0, math.radians(0.1)
-    A._bias_at(1, 1000.0, 2000.0, sr, sa, 0.0, px, py, out)
+    trajectory.bias_tolerance(1, 1000.0, 2000.0, sr, sa, 0.0, px, py, out)
     e = np.array([0.6, 0.8])
     c = np.array([0.8, -0.6])
     g = 50e3
     expect = sr ** 2 * np.outer(e, e) + (g * sa) ** 2 * np.outer(c, c)
     np.testing.assert_allclose(out, [expect[0, 0], expect[0, 1], expect[1, 1]], rtol=1e-12)
-    A._bias_at(4, 0.0, 0.0, 0.0, 0.0, 50.0, px, py, out)
+    trajectory.bias_tolerance(4, 0.0, 0.0, 0.0, 0.0, 50.0, px, py, out)
     np.testing.assert_allclose(out, [2500.0, 0.0, 2500.0])
-    A._bias_at(3, 0.0, 0.0, 0.0, 0.0, 50.0, px, py, out)
+    trajectory.bias_tolerance(3, 0.0, 0.0, 0.0, 0.0, 50.0, px, py, out)
     np.testing.assert_allclose(out, 0.0)
 
 
@@ -462,7 +463,7 @@ def test_link_test_d2_matches_hand_computation():
     rcov[5] = [90.0 ** 2, 0.0, 400.0 ** 2]
     h = np.full(6, 9000.0)
     s_ch = np.array([1, 0])
-    ch_kind = np.array([A.KIND_SSR, A.KIND_ADSB])
+    ch_kind = np.array([KIND_SSR, KIND_ADSB])
     ch_sx = np.array([0.0, 0.0])
     ch_sy = np.array([0.0, 0.0])
     ch_sr = np.array([100.0, 0.0])
@@ -471,8 +472,8 @@ def test_link_test_d2_matches_hand_computation():
     ch_st = np.array([0.5, 0.75])
     pn, pin, psc = np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1)
     g2 = chi2.ppf(0.999, 2)
-    A._pair_tests(np.array([1]), np.array([0]), sptr, tt, rx, ry, rcov, h, s_ch, ch_kind, ch_sx, ch_sy, ch_sr,
-                  ch_sa, ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, 20.0, 0.0, 0.0, g2, 120.0, 40, pn, pin, psc)
+    links.pair_tests(np.array([1]), np.array([0]), sptr, tt, rx, ry, rcov, h, s_ch, ch_kind, ch_sx, ch_sy, ch_sr,
+                     ch_sa, ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, 20.0, 0.0, 0.0, g2, 120.0, 40, pn, pin, psc)
     d = np.array([300.0, -200.0])
     row = np.array([700.0, 50e3 - 200.0])  # the radar's tolerance is taken at the row's measured position
     e = row / np.hypot(*row)
@@ -509,9 +510,10 @@ def test_tracker_follows_turns_and_separates_a_close_same_code_pair():
     xm, ym, cov = _radar_track(t, x, y)
     n = t.size
     out = np.full(n, -1, np.int64)
-    k, _ = A._track_groups(np.arange(n), np.array([0, n]), t, xm, ym, np.full(n, 9000.0), cov, np.full(n, period / 2),
-                        np.full(n, 3.5 * period), np.full(n, 1.5 * period), o.track_gate, o.track_process_noise, 160.0,
-                        o.max_acceleration_mps2, o.height_gate_m, o.vertical_rate_mps, o.track_ambiguity_margin, out)
+    k, _ = tracks.track_groups(np.arange(n), np.array([0, n]), t, xm, ym, np.full(n, 9000.0), cov,
+                               np.full(n, period / 2), np.full(n, 3.5 * period), np.full(n, 1.5 * period),
+                               o.track_gate, o.track_process_noise, 160.0, o.max_acceleration_mps2, o.height_gate_m,
+                               o.vertical_rate_mps, o.track_ambiguity_margin, out)
     assert k == 1
     # two aircraft 2.5 km apart side by side, same code, 1000 ft apart in height
     x2 = np.r_[100e3 + 140.0 * t, 100e3 + 140.0 * t]
@@ -521,10 +523,10 @@ def test_tracker_follows_turns_and_separates_a_close_same_code_pair():
     xm, ym, cov = _radar_track(t2, x2, y2, seed=2)
     h2 = np.r_[np.full(n, 65 * 30.48), np.full(n, 75 * 30.48)]
     out = np.full(2 * n, -1, np.int64)
-    k, _ = A._track_groups(o2, np.array([0, 2 * n]), t2, xm, ym, h2, cov, np.full(2 * n, period / 2),
-                        np.full(2 * n, 3.5 * period), np.full(2 * n, 1.5 * period), o.track_gate,
-                        o.track_process_noise, 160.0,
-                        o.max_acceleration_mps2, o.height_gate_m, o.vertical_rate_mps, o.track_ambiguity_margin, out)
+    k, _ = tracks.track_groups(o2, np.array([0, 2 * n]), t2, xm, ym, h2, cov, np.full(2 * n, period / 2),
+                               np.full(2 * n, 3.5 * period), np.full(2 * n, 1.5 * period), o.track_gate,
+                               o.track_process_noise, 160.0, o.max_acceleration_mps2, o.height_gate_m,
+                               o.vertical_rate_mps, o.track_ambiguity_margin, out)
     assert k == 2
     assert np.unique(out[:n]).size == 1 and np.unique(out[n:]).size == 1 and out[0] != out[n]
 
@@ -536,8 +538,8 @@ def test_ground_arc_and_gates_follow_the_stated_statistics():
     # ground arc on the sphere: law of cosines
     rho, hs, h, r = 6.37e6, 700.0, 9000.0, 150e3
     phi = math.acos(((rho + hs) ** 2 + (rho + h) ** 2 - r * r) / (2 * (rho + hs) * (rho + h)))
-    assert A._ground_arc(r, hs, rho, h) == pytest.approx(rho * phi, rel=1e-9)
-    assert math.isnan(A._ground_arc(5000.0, hs, rho, 9000.0))
+    assert gates.ground_arc(r, hs, rho, h) == pytest.approx(rho * phi, rel=1e-9)
+    assert math.isnan(gates.ground_arc(5000.0, hs, rho, 9000.0))
 
 
 def _same_code_crossing(angle_deg: float, seed: int):
@@ -574,6 +576,6 @@ def test_same_code_crossing_at_one_height_never_mixes_the_two(monkeypatch):
     sec = (res.recording.radar.channel != "psr") & np.isin(tl, pair)
     assert np.mean(res.recording.radar.track[sec] != "") > 0.9  # split at the encounter, not dropped
     # without the encounter rule and the swap repair the tracker's swaps mix them
-    monkeypatch.setattr(A, "_split_swaps", lambda *args, **kw: None)
+    monkeypatch.setattr(swaps, "split_swaps", lambda *args, **kw: None)
     res = associate(sim.recording, AssociationOptions(track_ambiguity_margin=0.0))
     assert _mixed_labels(sim, res) > 0.1

@@ -1,0 +1,129 @@
+"""The association driver: :func:`associate` runs the steps of :mod:`estimator.association` in order.
+
+1. rows on the plane (:func:`~estimator.association.rows.collect_rows`); statuses start as ``labelled``
+   (input label), ``no_position`` or, provisionally, ``no_gate``;
+2. local tracks and encounters (:func:`~estimator.association.tracks.track_ids`), smoothed strands
+   (:func:`~estimator.association.tracks.strands_from_ids`);
+3. candidate pairs and link tests (:func:`~estimator.association.links.link_tests`); swapped strands cut
+   (:func:`~estimator.association.swaps.split_swaps`) and, if any, strands and links made again;
+4. aircraft: (a) labels and addresses, (b) codes to aircraft, (c) Mode A/C-only aircraft, (d) continuity
+   (:mod:`estimator.association.clusters`), too-short aircraft dissolved;
+5. plot-level gates for the rows still without aircraft (:func:`~estimator.association.gates.gate_plots`);
+6. statuses settled (a row in no aircraft keeps its reason, else ``clutter_or_primary_only`` for PSR,
+   ``too_short`` for a dissolved strand, ``no_gate``), labels named and written, report
+   (:mod:`estimator.association.report`).
+
+Seconds per step are in ``AssociationReport.timings``.
+"""
+
+from __future__ import annotations
+
+import time as _time
+
+import numpy as np
+
+from estimator.association import swaps
+from estimator.association.clusters import (Clusters, aircraft_of_strands, join_codes_to_aircraft, join_continuity,
+                                            join_labels_and_addresses, join_modeac)
+from estimator.association.gates import gate_plots
+from estimator.association.grid import make_grid
+from estimator.association.links import link_tests
+from estimator.association.options import AssociationOptions
+from estimator.association.report import (R_AMBIGUOUS, R_ASSOCIATED, R_CLUTTER, R_LABELLED, R_NO_GATE,
+                                          R_NO_POSITION, R_TOO_SHORT, AssociationResult, aircraft_names,
+                                          build_report, output_tables)
+from estimator.association.rows import KIND_PSR, channel_arrays, collect_rows
+from estimator.association.tracks import strands_from_ids, track_ids
+from estimator.types import Recording
+
+__all__ = ["associate"]
+
+
+def associate(recording: Recording, options: AssociationOptions | None = None,
+              time_offsets: dict[tuple[str, str], float] | None = None, *,
+              position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None) -> AssociationResult:
+    """Group the unlabelled rows of ``recording`` into aircraft (:mod:`estimator.association` for the method).
+
+    ``time_offsets``: seconds subtracted from the stamps of a sensor, keyed ``(sensor, channel)`` with
+    channel ``psr``/``ssr``/``modes`` for radars, ``adsb``/``wam`` for those sensors (e.g. the estimated
+    radar time biases); ``position_offsets``: ``(range_bias_m, azimuth_bias_deg)`` subtracted from a radar
+    channel's plots. Both only steer the association; the returned tables keep the input values.
+
+    Returns an :class:`~estimator.association.report.AssociationResult`: the tables with ``track`` filled
+    for every associated row (rows labelled in the input keep their label; new aircraft get ``A0001``,
+    ``A0002``, ... in order of first appearance, skipping labels already used), the per-row status and
+    the report.
+    """
+    options = options or AssociationOptions()
+    if not isinstance(options, AssociationOptions):
+        raise TypeError("options must be an AssociationOptions")
+    timings: dict[str, float] = {}
+    clock = _time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = _time.perf_counter()
+        timings[name] = round(now - clock, 4)
+        clock = now
+
+    rows = collect_rows(recording, options, time_offsets, position_offsets)
+    cha = channel_arrays(rows)
+    lap("project")
+    n = rows.n
+    status = np.full(n, R_NO_GATE, dtype=np.int8)
+    status[rows.lab >= 0] = R_LABELLED
+    free = (rows.lab < 0) & rows.ok
+    status[(rows.lab < 0) & ~rows.ok] = R_NO_POSITION
+    fallback = np.full(n, R_NO_GATE, dtype=np.int8)  # reason if a row ends in no aircraft
+    fallback[rows.kind == KIND_PSR] = R_CLUTTER
+
+    sid, zone = track_ids(rows, free, options, cha)
+    status[zone] = R_AMBIGUOUS
+    st = strands_from_ids(rows, sid, options)
+    lap("local_tracks")
+
+    grid = make_grid(rows, options)
+    lk = link_tests(st, cha, grid, options)
+    new_sid = swaps.split_swaps(rows, st, lk, sid, cha, options)
+    if new_sid is not None:
+        st = strands_from_ids(rows, new_sid, options)
+        lk = link_tests(st, cha, grid, options)
+    lap("link_tests")
+
+    uf = Clusters(st, cha["rev"], lk)
+    join_labels_and_addresses(st, lk, uf, options)
+    lap("addresses")
+    ambiguous_strand, anchored = join_codes_to_aircraft(st, lk, uf, options)
+    lap("codes_to_aircraft")
+    join_modeac(st, lk, uf, anchored, ambiguous_strand)
+    lap("modeac_aircraft")
+    join_continuity(st, uf, cha, options, ambiguous_strand)
+    lap("continuity")
+
+    strand_cluster, C, too_short_strand = aircraft_of_strands(st, uf, ambiguous_strand, options)
+    S = st.size
+    row_cluster = np.full(n, -1, dtype=np.int64)
+    strand_of_row = np.repeat(np.arange(S, dtype=np.int64), st.n)
+    row_cluster[st.srow] = strand_cluster[strand_of_row]
+    amb_rows = st.srow[ambiguous_strand[strand_of_row]] if S else np.zeros(0, np.int64)
+    short_rows = st.srow[too_short_strand[strand_of_row]] if S else np.zeros(0, np.int64)
+    status[amb_rows[rows.lab[amb_rows] < 0]] = R_AMBIGUOUS
+    fallback[short_rows] = R_TOO_SHORT
+
+    query = free & (row_cluster < 0) & ~zone
+    query[amb_rows] = False
+    qi_rows = np.flatnonzero(query)
+    if C and qi_rows.size:
+        gate_plots(rows, st, cha, grid, lk.okey, lk.ostr, strand_cluster, C, qi_rows, row_cluster, status, options)
+    lap("plot_gates")
+
+    assigned = free & (row_cluster >= 0)
+    status[assigned] = R_ASSOCIATED
+    left = free & (row_cluster < 0) & (status == R_NO_GATE)
+    status[left] = fallback[left]
+    names = aircraft_names(rows, st, strand_cluster, row_cluster, C)
+    new_rec, status_by_table = output_tables(recording, rows, row_cluster, names, status)
+    report = build_report(rows, status, names, C, options)
+    lap("output")
+    report.timings = timings
+    return AssociationResult(recording=new_rec, report=report, status=status_by_table)
