@@ -42,6 +42,11 @@ One module per part, each with its equations and array shapes:
 :mod:`estimator.association.driver`            :func:`associate`: the steps in order
 =============================================  =================================================================
 
+The numba kernels read their data as a few named tuples of arrays (numba passes them as they are and
+resolves each field at compile time): the strands (:class:`~estimator.association.tracks.Strands`), the
+channels (:class:`~estimator.association.rows.ChannelArrays`), the gate constants
+(:class:`~estimator.association.trajectory.GateModel`), the search grid, and per kernel its input rows.
+
 Scale: every step is sort-based or a numba loop (``cache=True``) over sorted rows: projection, tracking
 and smoothing are O(n) with a small number of live tracks per identity group, candidate pairs come from
 one sort-merge join on (time bucket, grid cell) keys.

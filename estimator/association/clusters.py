@@ -38,9 +38,9 @@ import numpy as np
 
 from estimator.association.links import Links
 from estimator.association.options import AssociationOptions
-from estimator.association.rows import KIND_MODES
+from estimator.association.rows import KIND_MODES, ChannelArrays
 from estimator.association.tracks import Strands
-from estimator.association.trajectory import bias_tolerance_np, eval_trajectories
+from estimator.association.trajectory import bias_tolerance_np, eval_trajectories, gate_model
 
 __all__ = ["Clusters", "join_labels_and_addresses", "join_codes_to_aircraft", "join_modeac", "join_continuity",
            "aircraft_of_strands"]
@@ -70,6 +70,7 @@ class Clusters:
                 self.cannot[b].add(a)
 
     def find(self, i: int) -> int:
+        """Root of strand ``i`` (path compression)."""
         p = self.parent
         r = i
         while p[r] != r:
@@ -79,9 +80,11 @@ class Clusters:
         return r
 
     def group(self, r: int) -> list[int]:
+        """Strands of the cluster of root ``r``."""
         return self.members.get(r, [r])
 
     def conflict(self, ra: int, rb: int) -> bool:
+        """Whether the clusters of roots ``ra`` and ``rb`` cannot be one aircraft (class docstring)."""
         la, lb = self.lab.get(ra, -1), self.lab.get(rb, -1)
         if la >= 0 and lb >= 0 and la != lb:
             return True
@@ -102,6 +105,8 @@ class Clusters:
         return False
 
     def union(self, a: int, b: int, force: bool = False) -> bool:
+        """Join the clusters of strands ``a`` and ``b`` unless they conflict (``force``: regardless);
+        returns whether they are one cluster now."""
         ra, rb = self.find(a), self.find(b)
         if ra == rb:
             return True
@@ -120,6 +125,7 @@ class Clusters:
         return True
 
     def roots(self) -> np.ndarray:
+        """Root of every strand (S,)."""
         return np.array([self.find(i) for i in range(len(self.parent))], dtype=np.int64)
 
 
@@ -130,12 +136,15 @@ def _agg(keys: np.ndarray, *values: np.ndarray):
 
 
 def _d2(dx, dy, sxx, sxy, syy):
+    """``d^T S^-1 d`` of 2-D residuals ``d = (dx, dy)`` and covariances ``[[sxx, sxy], [sxy, syy]]`` (n,);
+    ``inf`` where ``S`` is not positive definite."""
     det = sxx * syy - sxy * sxy
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(det > 0, (syy * dx * dx - 2 * sxy * dx * dy + sxx * dy * dy) / det, np.inf)
 
 
 def _last_finite(h: np.ndarray, lo: int, hi: int, from_end: bool) -> float:
+    """Last (``from_end``) or first finite value of ``h[lo:hi]``; nan if none."""
     seg = h[lo:hi]
     f = np.flatnonzero(np.isfinite(seg))
     if f.size == 0:
@@ -271,7 +280,7 @@ def aircraft_of_strands(st: Strands, uf: Clusters, ambiguous_strand: np.ndarray,
     return strand_cluster, int(cl_roots.size), too_short_strand
 
 
-def join_continuity(st: Strands, uf: Clusters, cha: dict, options: AssociationOptions,
+def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: AssociationOptions,
                     ambiguous_strand: np.ndarray) -> None:
     """Join aircraft across a short gap (module docstring), in place on ``uf``.
 
@@ -313,7 +322,7 @@ def join_continuity(st: Strands, uf: Clusters, cha: dict, options: AssociationOp
     t_end = st.t1[last]
     has_addr = np.array([uf.addr.get(int(r), -1) >= 0 for r in R], dtype=bool)
     has_lab = np.array([uf.lab.get(int(r), -1) >= 0 for r in R], dtype=bool)
-    radar_periods = cha["period"][cha["kind"] <= KIND_MODES]
+    radar_periods = cha.period[cha.kind <= KIND_MODES]
     overlap = (float(radar_periods.max()) if radar_periods.size else 1.0) + 2.0
     gap = options.continuity_gap_s
     ob = np.argsort(t_beg, kind="stable")
@@ -341,9 +350,7 @@ def join_continuity(st: Strands, uf: Clusters, cha: dict, options: AssociationOp
     pxx, pxy, pyy = st.op[ja, 0].copy(), st.op[ja, 1].copy(), st.op[ja, 2].copy()
     ovl = D <= 0.0
     if ovl.any():
-        ok_e, res = eval_trajectories(last[A][ovl], st.t[jb][ovl], st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op,
-                                      st.ov, st.h, options.max_extrapolation_s, options.interpolation_process_noise,
-                                      options.max_acceleration_mps2)
+        ok_e, res = eval_trajectories(last[A][ovl], st.t[jb][ovl], st, gate_model(options))
         ii = np.flatnonzero(ovl)[ok_e]
         pax[ii], pay[ii], vax[ii], vay[ii] = res[ok_e, 0], res[ok_e, 1], res[ok_e, 2], res[ok_e, 3]
         pxx[ii], pxy[ii], pyy[ii] = res[ok_e, 4], res[ok_e, 5], res[ok_e, 6]
@@ -354,13 +361,12 @@ def join_continuity(st: Strands, uf: Clusters, cha: dict, options: AssociationOp
     py = pay + vay * Dx
     man2 = (0.25 * options.max_acceleration_mps2 * Dx * Dx) ** 2
     ca, cb = st.ch[last[A]], st.ch[first[B]]
-    kind = cha["kind"]
-    bax, bay, bayy = bias_tolerance_np(kind[ca], cha["sx"][ca], cha["sy"][ca], cha["sr"][ca], cha["sa"][ca],
-                                       cha["sp"][ca], st.ox[jb], st.oy[jb])
-    bbx, bby, bbyy = bias_tolerance_np(kind[cb], cha["sx"][cb], cha["sy"][cb], cha["sr"][cb], cha["sa"][cb],
-                                       cha["sp"][cb], st.ox[jb], st.oy[jb])
+    bax, bay, bayy = bias_tolerance_np(cha.kind[ca], cha.sx[ca], cha.sy[ca], cha.sr[ca], cha.sa[ca], cha.sp[ca],
+                                       st.ox[jb], st.oy[jb])
+    bbx, bby, bbyy = bias_tolerance_np(cha.kind[cb], cha.sx[cb], cha.sy[cb], cha.sr[cb], cha.sa[cb], cha.sp[cb],
+                                       st.ox[jb], st.oy[jb])
     bxx, bxy, byy = bax + bbx, bay + bby, bayy + bbyy
-    st2 = cha["st"][ca] ** 2 + cha["st"][cb] ** 2
+    st2 = cha.st[ca] ** 2 + cha.st[cb] ** 2
     sxx = pxx + Dx * Dx * st.ov[ja, 0] + man2 + st.op[jb, 0] + bxx + st2 * vax * vax
     sxy = pxy + Dx * Dx * st.ov[ja, 1] + st.op[jb, 1] + bxy + st2 * vax * vay
     syy = pyy + Dx * Dx * st.ov[ja, 2] + man2 + st.op[jb, 2] + byy + st2 * vay * vay

@@ -90,7 +90,7 @@ def associate(recording: Recording, options: AssociationOptions | None = None,
         lk = link_tests(st, cha, grid, options)
     lap("link_tests")
 
-    uf = Clusters(st, cha["rev"], lk)
+    uf = Clusters(st, cha.rev, lk)
     join_labels_and_addresses(st, lk, uf, options)
     lap("addresses")
     ambiguous_strand, anchored = join_codes_to_aircraft(st, lk, uf, options)

@@ -20,11 +20,15 @@ link test (:func:`gate_rows`). A row inside no gate is left out (``clutter_or_pr
 ``ambiguous``; a row joining an aircraft that already has a row of that sensor within half a scan is
 ``ambiguous``, and two plots of one sensor joining one aircraft in the same scan keep the better one only
 if it wins by that margin (:func:`gate_plots`).
+
+The kernel :func:`gate_rows` reads the rows to gate as one :class:`PlotQueries`, the aircraft as one
+:class:`ClusterIndex`, and the strands, channels, grid and gate constants as their structures.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -32,11 +36,17 @@ from numba import njit
 from estimator.association.grid import Grid
 from estimator.association.options import AssociationOptions
 from estimator.association.report import R_AMBIGUOUS
-from estimator.association.rows import SOURCE_PRIORITY, Rows
+from estimator.association.rows import SOURCE_PRIORITY, ChannelArrays, Rows
 from estimator.association.tracks import Strands
-from estimator.association.trajectory import bias_tolerance, eval_trajectory, height_near, search_sorted
+from estimator.association.trajectory import bias_tolerance, eval_trajectory, gate_model, height_near, search_sorted
 
-__all__ = ["ground_arc", "ground_arc_np", "strand_code_at", "cluster_code_ok", "gate_rows", "gate_plots"]
+__all__ = ["SEARCH_MARGIN_M", "CODE_WINDOW_S", "ground_arc", "ground_arc_np", "PlotQueries", "ClusterIndex",
+           "strand_code_at", "cluster_code_ok", "gate_rows", "gate_plots"]
+
+SEARCH_MARGIN_M = 5000.0
+"""Margin around a row's search box when looking up candidate aircraft in the grid."""
+CODE_WINDOW_S = 60.0
+"""Time within which a strand's coded row tells its Mode 3/A code (:func:`strand_code_at`)."""
 
 
 @njit(cache=True)
@@ -53,37 +63,80 @@ def ground_arc(r, hs, rho, h):
 
 
 def ground_arc_np(r, hs, rho, h):
+    """Vectorised :func:`ground_arc` over arrays (n,)."""
     num = r * r - (h - hs) ** 2
     v = num / (4.0 * (rho + hs) * (rho + h))
     with np.errstate(invalid="ignore"):
         return np.where((num >= 0) & (v <= 1), rho * 2.0 * np.arcsin(np.sqrt(np.clip(v, 0, 1))), np.nan)
 
 
+class PlotQueries(NamedTuple):
+    """The rows gated one by one (m,) (``cov`` (m, 3)): time, plane position, Mode C height (nan none),
+    noise, radial unit vector ``ux, uy`` from the radar site (0 for ADS-B/WAM), slant range ``rng`` and
+    nominal height ``hnom`` (nan unless ``needs``), channel, address and code (-1 none), ``needs`` (placed
+    at ``hnom``, moved to the candidate's height), and the search box along the radial direction,
+    ``slo``/``shi`` = ground-arc offsets of heights 0 and ``max_height_m`` from ``hnom`` (0 unless
+    ``needs``)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    h: np.ndarray
+    cov: np.ndarray
+    ux: np.ndarray
+    uy: np.ndarray
+    rng: np.ndarray
+    hnom: np.ndarray
+    ch: np.ndarray
+    addr: np.ndarray
+    code: np.ndarray
+    needs: np.ndarray
+    slo: np.ndarray
+    shi: np.ndarray
+
+
+class ClusterIndex(NamedTuple):
+    """The aircraft as the gate kernel reads them: ``key``/``cluster`` (K,) the distinct (grid key,
+    aircraft) entries of their strands sorted by key; ``strand`` (V,) their strands grouped by aircraft,
+    each group in source priority order (:data:`~estimator.association.rows.SOURCE_PRIORITY`, then most rows
+    first), aircraft ``c`` being ``strand[ptr[c]:ptr[c+1]]`` (``ptr`` (C + 1,)); ``addr`` (C,) the
+    aircraft's ICAO address (-1 none)."""
+
+    key: np.ndarray
+    cluster: np.ndarray
+    ptr: np.ndarray
+    strand: np.ndarray
+    addr: np.ndarray
+
+
 @njit(cache=True)
-def strand_code_at(s, tq, sptr, st, s_code, scode, window):
-    """Mode 3/A code of strand ``s`` near ``tq``: -1 unknown; the strand's code or its nearest coded row."""
+def strand_code_at(s, tq, st, window):
+    """Mode 3/A code of strand ``s`` of ``st`` near ``tq`` (within ``window`` s): -1 unknown; the strand's
+    code or that of its nearest coded row."""
+    sptr, t, scode = st.sptr, st.t, st.rcode
     lo = sptr[s]
     hi = sptr[s + 1]
-    if st[lo] - window > tq or st[hi - 1] + window < tq:
+    if t[lo] - window > tq or t[hi - 1] + window < tq:
         return -1
-    if s_code[s] >= 0:
-        return s_code[s]
-    if s_code[s] == -1:
+    if st.code[s] >= 0:
+        return st.code[s]
+    if st.code[s] == -1:
         return -1
-    k = search_sorted(st, tq, lo, hi)
+    k = search_sorted(t, tq, lo, hi)
     for off in range(0, 64):
         for j in (k - 1 - off, k + off):
-            if lo <= j < hi and scode[j] >= 0 and abs(st[j] - tq) <= window:
+            if lo <= j < hi and scode[j] >= 0 and abs(t[j] - tq) <= window:
                 return scode[j]
     return -1
 
 
 @njit(cache=True)
-def cluster_code_ok(c, tq, code, cptr, cstr, sptr, st, s_code, scode, window):
-    """True when some strand of cluster ``c`` squawks ``code`` near ``tq``, or none has a code there."""
+def cluster_code_ok(c, tq, code, ci, st, window):
+    """True when some strand of aircraft ``c`` (:class:`ClusterIndex` ``ci``) squawks ``code`` near ``tq``,
+    or none has a code there."""
     seen = False
-    for kk in range(cptr[c], cptr[c + 1]):
-        v = strand_code_at(cstr[kk], tq, sptr, st, s_code, scode, window)
+    for kk in range(ci.ptr[c], ci.ptr[c + 1]):
+        v = strand_code_at(ci.strand[kk], tq, st, window)
         if v >= 0:
             seen = True
             if v == code:
@@ -92,46 +145,52 @@ def cluster_code_ok(c, tq, code, cptr, cstr, sptr, st, s_code, scode, window):
 
 
 @njit(cache=True)
-def gate_rows(q_t, q_x, q_y, q_h, q_cov, q_ux, q_uy, q_rng, q_hnom, q_ch, q_addr, q_code, q_needs, q_slo, q_shi,
-              ckey, ccl, cptr, cstr, c_addr, sptr, st, s_code, scode, sh, s_ch, ch_kind, ch_sx, ch_sy, ch_alt,
-              ch_rho, ch_sr, ch_sa, ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, t_origin, bucket, gx0, gy0, cell, nx,
-              ny, nb, ext, qi, amax, g2, hgate, margin, code_window, out_n, out_best, out_d1, out_d2):
+def gate_rows(q, ci, st, cha, grid, gm, search_margin, code_window):
     """Plot-level gate of single rows against the aircraft nearby (module docstring).
 
-    Candidates: clusters sharing a (time bucket, grid cell) key with the row's search box (the radial
-    segment of heights ``[0, max_height]`` for a row without height, widened by ``margin``). The
-    trajectory is the cluster's first strand (by source priority) covering the row's time. A row
-    without height is moved along its radial direction by the ground-arc change to the candidate's
-    height, with the height's uncertainty (``hgate / 2``) added radially. Outputs per row: gates
-    passed, best cluster, best and second-best ``d^2``. A row with an ICAO address is only compared
-    with aircraft of that address.
+    ``q``: :class:`PlotQueries` (m,); ``ci``: :class:`ClusterIndex`; ``st``: the strands; ``cha``: the
+    channels; ``grid``: :class:`~estimator.association.grid.Grid`; ``gm``:
+    :class:`~estimator.association.trajectory.GateModel`. Candidates: aircraft sharing a (time bucket, grid
+    cell) key with the row's search box (the radial segment of heights ``[0, max_height]`` for a row
+    without height), widened by ``search_margin`` m. The trajectory is the aircraft's first strand (by
+    source priority) covering the row's time. A row without height is moved along its radial direction by
+    the ground-arc change to the candidate's height, with the height's uncertainty (``hgate / 2``) added
+    radially. A row with an ICAO address is only compared with aircraft of that address, a row with a code
+    only with aircraft squawking it within ``code_window`` s (or without code there).
+
+    Returns ``(n, best, d1, d2)`` (m,): gates passed, best aircraft (-1 none), best and second-best ``d^2``.
     """
+    sptr, t, sh = st.sptr, st.t, st.h
+    ckey, ccl, cptr, cstr, c_addr = ci.key, ci.cluster, ci.ptr, ci.strand, ci.addr
+    t_origin, bucket, gx0, gy0, cell = grid.t_origin, grid.bucket, grid.x0, grid.y0, grid.cell
+    nx, ny, nb = grid.nx, grid.ny, grid.nb
+    ext, g2, hgate = gm.ext, gm.g2, gm.hgate
     res = np.zeros(8)
     ba = np.zeros(3)
     bb = np.zeros(3)
     cand = np.empty(512, dtype=np.int64)
-    nq = q_t.shape[0]
+    nq = q.t.shape[0]
+    out_n = np.zeros(nq, dtype=np.int64)
+    out_best = np.full(nq, -1, dtype=np.int64)
+    out_d1 = np.full(nq, np.inf)
+    out_d2 = np.full(nq, np.inf)
     for i in range(nq):
-        out_n[i] = 0
-        out_best[i] = -1
-        out_d1[i] = np.inf
-        out_d2[i] = np.inf
-        tb = (q_t[i] - t_origin) / bucket
+        tb = (q.t[i] - t_origin) / bucket
         b0 = int(math.floor(tb))
         b1 = b0 - 1 if tb - b0 < 0.5 else b0 + 1
-        xa = q_x[i]
-        ya = q_y[i]
+        xa = q.x[i]
+        ya = q.y[i]
         xb = xa
         yb = ya
-        if q_needs[i]:
-            xa = q_x[i] + q_ux[i] * q_slo[i]
-            ya = q_y[i] + q_uy[i] * q_slo[i]
-            xb = q_x[i] + q_ux[i] * q_shi[i]
-            yb = q_y[i] + q_uy[i] * q_shi[i]
-        ix0 = int(math.floor((min(xa, xb) - margin - gx0) / cell))
-        ix1 = int(math.floor((max(xa, xb) + margin - gx0) / cell))
-        iy0 = int(math.floor((min(ya, yb) - margin - gy0) / cell))
-        iy1 = int(math.floor((max(ya, yb) + margin - gy0) / cell))
+        if q.needs[i]:
+            xa = q.x[i] + q.ux[i] * q.slo[i]
+            ya = q.y[i] + q.uy[i] * q.slo[i]
+            xb = q.x[i] + q.ux[i] * q.shi[i]
+            yb = q.y[i] + q.uy[i] * q.shi[i]
+        ix0 = int(math.floor((min(xa, xb) - search_margin - gx0) / cell))
+        ix1 = int(math.floor((max(xa, xb) + search_margin - gx0) / cell))
+        iy0 = int(math.floor((min(ya, yb) - search_margin - gy0) / cell))
+        iy1 = int(math.floor((max(ya, yb) + search_margin - gy0) / cell))
         ix0 = max(ix0, 0)
         iy0 = max(iy0, 0)
         ix1 = min(ix1, nx - 1)
@@ -155,70 +214,69 @@ def gate_rows(q_t, q_x, q_y, q_h, q_cov, q_ux, q_uy, q_rng, q_hnom, q_ch, q_addr
                             cand[nc] = c
                             nc += 1
                         lo += 1
-        chq = q_ch[i]
-        kq = ch_kind[chq]
+        chq = q.ch[i]
+        kq = cha.kind[chq]
         for u in range(nc):
             c = cand[u]
-            if q_addr[i] >= 0 and q_addr[i] != c_addr[c]:
+            if q.addr[i] >= 0 and q.addr[i] != c_addr[c]:
                 continue
             ref = -1
             for kk in range(cptr[c], cptr[c + 1]):
                 s = cstr[kk]
-                if st[sptr[s]] - ext <= q_t[i] <= st[sptr[s + 1] - 1] + ext:
+                if t[sptr[s]] - ext <= q.t[i] <= t[sptr[s + 1] - 1] + ext:
                     ref = s
                     break
             if ref < 0:
                 continue
-            if q_code[i] >= 0 and not cluster_code_ok(c, q_t[i], q_code[i], cptr, cstr, sptr, st, s_code, scode,
-                                                      code_window):
+            if q.code[i] >= 0 and not cluster_code_ok(c, q.t[i], q.code[i], ci, st, code_window):
                 continue
-            if not eval_trajectory(ref, q_t[i], sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, res):
+            if not eval_trajectory(ref, q.t[i], st, gm, res):
                 continue
-            zx = q_x[i]
-            zy = q_y[i]
+            zx = q.x[i]
+            zy = q.y[i]
             er2 = 0.0
-            if q_needs[i]:
+            if q.needs[i]:
                 hc = res[7]
                 if np.isnan(hc):
                     for kk in range(cptr[c], cptr[c + 1]):
                         s2 = cstr[kk]
                         lo2 = sptr[s2]
                         hi2 = sptr[s2 + 1]
-                        if st[lo2] - ext <= q_t[i] <= st[hi2 - 1] + ext:
-                            j2 = min(max(search_sorted(st, q_t[i], lo2, hi2), lo2), hi2 - 1)
+                        if t[lo2] - ext <= q.t[i] <= t[hi2 - 1] + ext:
+                            j2 = min(max(search_sorted(t, q.t[i], lo2, hi2), lo2), hi2 - 1)
                             hc = height_near(j2, lo2, hi2, sh)
                             if not np.isnan(hc):
                                 break
                 if np.isnan(hc):
                     continue
-                hs = ch_alt[chq]
-                rho = ch_rho[chq]
-                a0 = ground_arc(q_rng[i], hs, rho, q_hnom[i])
-                a1 = ground_arc(q_rng[i], hs, rho, hc)
+                hs = cha.alt[chq]
+                rho = cha.rho[chq]
+                a0 = ground_arc(q.rng[i], hs, rho, q.hnom[i])
+                a1 = ground_arc(q.rng[i], hs, rho, hc)
                 if np.isnan(a0) or np.isnan(a1):
                     continue
-                zx += q_ux[i] * (a1 - a0)
-                zy += q_uy[i] * (a1 - a0)
-                ap = ground_arc(q_rng[i], hs, rho, hc + 10.0)
-                am = ground_arc(q_rng[i], hs, rho, hc - 10.0)
+                zx += q.ux[i] * (a1 - a0)
+                zy += q.uy[i] * (a1 - a0)
+                ap = ground_arc(q.rng[i], hs, rho, hc + 10.0)
+                am = ground_arc(q.rng[i], hs, rho, hc - 10.0)
                 if not (np.isnan(ap) or np.isnan(am)):
                     dsdh = (ap - am) / 20.0
                     er2 = (dsdh * 0.5 * hgate) ** 2
                 else:
                     er2 = (0.5 * hgate) ** 2
-            elif not np.isnan(q_h[i]) and not np.isnan(res[7]) and abs(q_h[i] - res[7]) > hgate:
+            elif not np.isnan(q.h[i]) and not np.isnan(res[7]) and abs(q.h[i] - res[7]) > hgate:
                 continue
-            cr = s_ch[ref]
-            bias_tolerance(kq, ch_sx[chq], ch_sy[chq], ch_sr[chq], ch_sa[chq], ch_sp[chq], zx, zy, ba)
-            bias_tolerance(ch_kind[cr], ch_sx[cr], ch_sy[cr], ch_sr[cr], ch_sa[cr], ch_sp[cr], res[0], res[1], bb)
-            st2 = ch_st[chq] * ch_st[chq] + ch_st[cr] * ch_st[cr]
+            cr = st.ch[ref]
+            bias_tolerance(kq, cha.sx[chq], cha.sy[chq], cha.sr[chq], cha.sa[chq], cha.sp[chq], zx, zy, ba)
+            bias_tolerance(cha.kind[cr], cha.sx[cr], cha.sy[cr], cha.sr[cr], cha.sa[cr], cha.sp[cr], res[0], res[1], bb)
+            st2 = cha.st[chq] * cha.st[chq] + cha.st[cr] * cha.st[cr]
             vx = res[2]
             vy = res[3]
-            ux = q_ux[i]
-            uy = q_uy[i]
-            s00 = q_cov[i, 0] + er2 * ux * ux + res[4] + ba[0] + bb[0] + st2 * vx * vx
-            s01 = q_cov[i, 1] + er2 * ux * uy + res[5] + ba[1] + bb[1] + st2 * vx * vy
-            s11 = q_cov[i, 2] + er2 * uy * uy + res[6] + ba[2] + bb[2] + st2 * vy * vy
+            ux = q.ux[i]
+            uy = q.uy[i]
+            s00 = q.cov[i, 0] + er2 * ux * ux + res[4] + ba[0] + bb[0] + st2 * vx * vx
+            s01 = q.cov[i, 1] + er2 * ux * uy + res[5] + ba[1] + bb[1] + st2 * vx * vy
+            s11 = q.cov[i, 2] + er2 * uy * uy + res[6] + ba[2] + bb[2] + st2 * vy * vy
             det = s00 * s11 - s01 * s01
             if det <= 0.0:
                 continue
@@ -233,12 +291,17 @@ def gate_rows(q_t, q_x, q_y, q_h, q_cov, q_ux, q_uy, q_rng, q_hnom, q_ch, q_addr
                     out_best[i] = c
                 elif d2 < out_d2[i]:
                     out_d2[i] = d2
+    return out_n, out_best, out_d1, out_d2
 
 
-def gate_plots(rows: Rows, st: Strands, cha: dict, grid: Grid, okey: np.ndarray, ostr: np.ndarray,
+def gate_plots(rows: Rows, st: Strands, cha: ChannelArrays, grid: Grid, okey: np.ndarray, ostr: np.ndarray,
                strand_cluster: np.ndarray, C: int, q: np.ndarray, row_cluster: np.ndarray, status: np.ndarray,
                options: AssociationOptions) -> None:
-    """Gate the rows ``q`` one by one (module docstring); writes ``row_cluster`` and ``status`` in place."""
+    """Gate the rows ``q`` one by one (module docstring); writes ``row_cluster`` and ``status`` (n,) in place.
+
+    ``okey``/``ostr``: the strands' grid occupancy (:func:`~estimator.association.grid.strand_occupancy`);
+    ``strand_cluster`` (S,): aircraft of every strand (-1 none), ``C`` aircraft.
+    """
     K = grid.nb * grid.nx * grid.ny
     sel = strand_cluster[ostr] >= 0
     u = np.unique(strand_cluster[ostr[sel]] * K + okey[sel])
@@ -254,7 +317,7 @@ def gate_plots(rows: Rows, st: Strands, cha: dict, grid: Grid, okey: np.ndarray,
 
     ch = rows.ch[q]
     needs = rows.needs_h[q]
-    hs, rho = cha["alt"][ch], cha["rho"][ch]
+    hs, rho = cha.alt[ch], cha.rho[ch]
     rng, hnom = rows.rng[q], rows.hnom[q]
     with np.errstate(invalid="ignore"):
         a_nom = ground_arc_np(rng, hs, rho, hnom)
@@ -263,19 +326,12 @@ def gate_plots(rows: Rows, st: Strands, cha: dict, grid: Grid, okey: np.ndarray,
         a_hi = ground_arc_np(rng, hs, rho, h_hi)
     slo = np.where(needs & np.isfinite(a_lo - a_nom), a_lo - a_nom, 0.0)
     shi = np.where(needs & np.isfinite(a_hi - a_nom), a_hi - a_nom, 0.0)
-    m = q.size
-    out_n = np.zeros(m, dtype=np.int64)
-    out_best = np.full(m, -1, dtype=np.int64)
-    out_d1 = np.full(m, np.inf)
-    out_d2 = np.full(m, np.inf)
-    gate_rows(rows.t[q], rows.x[q], rows.y[q], rows.h[q], np.ascontiguousarray(rows.cov[q]), rows.ux[q], rows.uy[q],
-              rng, hnom, ch, rows.addr[q], rows.code[q], needs, slo, shi, ckey, ccl, cptr, cstr, c_addr, st.sptr, st.t,
-              st.code, st.rcode, st.h, st.ch, cha["kind"], cha["sx"], cha["sy"], cha["alt"], cha["rho"], cha["sr"],
-              cha["sa"], cha["sp"], cha["st"], st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, grid.t_origin,
-              grid.bucket, grid.x0, grid.y0, grid.cell, grid.nx, grid.ny, grid.nb, options.max_extrapolation_s,
-              options.interpolation_process_noise, options.max_acceleration_mps2, options.gate, options.height_gate_m,
-              5000.0, 60.0,
-              out_n, out_best, out_d1, out_d2)
+    queries = PlotQueries(t=rows.t[q], x=rows.x[q], y=rows.y[q], h=rows.h[q], cov=np.ascontiguousarray(rows.cov[q]),
+                          ux=rows.ux[q], uy=rows.uy[q], rng=rng, hnom=hnom, ch=ch, addr=rows.addr[q],
+                          code=rows.code[q], needs=needs, slo=slo, shi=shi)
+    ci = ClusterIndex(key=ckey, cluster=ccl, ptr=cptr, strand=cstr, addr=c_addr)
+    out_n, out_best, out_d1, out_d2 = gate_rows(queries, ci, st, cha, grid, gate_model(options), SEARCH_MARGIN_M,
+                                                CODE_WINDOW_S)
     margin = options.plot_ambiguity_margin
     with np.errstate(invalid="ignore"):
         amb = (out_n >= 2) & (out_d2 - out_d1 < margin)
@@ -286,7 +342,7 @@ def gate_plots(rows: Rows, st: Strands, cha: dict, grid: Grid, okey: np.ndarray,
         return
     # one row per aircraft, sensor and scan: against the aircraft's own strand rows of that sensor ...
     nch = len(rows.channels)
-    rev = cha["rev"]
+    rev = cha.rev
     t_min = float(rows.t[rows.ok].min())
     span = float(rows.t[rows.ok].max()) - t_min + 10.0 * float(rev.max()) + 10.0
     srows_ok = strand_cluster[np.repeat(np.arange(st.size), st.n)] >= 0

@@ -13,7 +13,7 @@ is O(entries log entries) rather than O(S^2).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -25,8 +25,10 @@ from estimator.association.tracks import Strands
 __all__ = ["Grid", "make_grid", "strand_occupancy", "candidate_pairs", "grid_join"]
 
 
-@dataclass
-class Grid:
+class Grid(NamedTuple):
+    """The search grid (module docstring): time origin and bucket (s), plane origin and cell (m), and the
+    number of cells along x and y and of buckets. Passed as is to the numba gate kernel."""
+
     t_origin: float
     bucket: float
     x0: float
@@ -37,6 +39,7 @@ class Grid:
     nb: int
 
     def keys(self, t: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Keys (n,) of positions ``(t, x, y)`` (n,) each, clipped to the grid."""
         b = np.clip(np.floor((t - self.t_origin) / self.bucket).astype(np.int64), 0, self.nb - 1)
         ix = np.clip(np.floor((x - self.x0) / self.cell).astype(np.int64), 0, self.nx - 1)
         iy = np.clip(np.floor((y - self.y0) / self.cell).astype(np.int64), 0, self.ny - 1)
@@ -44,9 +47,10 @@ class Grid:
 
 
 def make_grid(rows: Rows, options: AssociationOptions) -> Grid:
+    """The grid over the usable rows of ``rows``, widened by three cells and one bucket on each side."""
     ok = rows.ok
     if not ok.any():
-        return Grid(0.0, options.grid_bucket_s, 0.0, 0.0, options.grid_cell_m, 1, 1, 1)
+        return Grid(0.0, float(options.grid_bucket_s), 0.0, 0.0, float(options.grid_cell_m), 1, 1, 1)
     cell = options.grid_cell_m
     x0 = float(np.min(rows.x[ok])) - 3 * cell
     y0 = float(np.min(rows.y[ok])) - 3 * cell
@@ -54,7 +58,7 @@ def make_grid(rows: Rows, options: AssociationOptions) -> Grid:
     ny = int((float(np.max(rows.y[ok])) - y0) // cell) + 4
     t0 = float(np.min(rows.t[ok])) - options.grid_bucket_s
     nb = int((float(np.max(rows.t[ok])) - t0) // options.grid_bucket_s) + 3
-    return Grid(t0, options.grid_bucket_s, x0, y0, cell, nx, ny, nb)
+    return Grid(t0, float(options.grid_bucket_s), x0, y0, float(cell), nx, ny, nb)
 
 
 def strand_occupancy(st: Strands, grid: Grid) -> tuple[np.ndarray, np.ndarray]:

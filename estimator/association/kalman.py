@@ -153,15 +153,19 @@ def inv_spd(A, d, out, L, M):
 
 
 @njit(cache=True)
-def smooth_strands(sptr, t, x, y, cov, m, q, sv0, sa0, ox, oy, ovx, ovy, op, ov):
-    """Rauch-Tung-Striebel smoothing of every strand (rows ``sptr[s]:sptr[s+1]``, sorted by time).
+def smooth_strands(st, m, q, sv0, sa0):
+    """Rauch-Tung-Striebel smoothing of every strand of ``st`` (:class:`~estimator.association.tracks.Strands`;
+    rows ``sptr[s]:sptr[s+1]``, sorted by time).
 
-    Forward Kalman filter on the white-noise model of order ``m`` (:func:`motion_model`) from a diffuse start
-    (position sigma 1e5 m, velocity ``sv0``, acceleration ``sa0``), then
+    Forward Kalman filter on the white-noise model of order ``m`` (:func:`motion_model`, density ``q``)
+    from the first measured position ``x, y`` with a diffuse start (position sigma 1e5 m, velocity
+    ``sv0``, acceleration ``sa0``), updated with every row's ``x, y`` of noise ``cov``, then
     ``C_k = P_k|k F^T P_k+1|k^-1``, ``x_k|n = x_k|k + C_k (x_k+1|n - x_k+1|k)``,
-    ``P_k|n = P_k|k + C_k (P_k+1|n - P_k+1|k) C_k^T``. Writes smoothed position, velocity and their
-    covariances ``[xx, xy, yy]`` per row.
+    ``P_k|n = P_k|k + C_k (P_k+1|n - P_k+1|k) C_k^T``. Writes the smoothed position ``ox, oy``, velocity
+    ``ovx, ovy`` and their covariances ``op``, ``ov`` ``[xx, xy, yy]`` (N, 3) of every row in place.
     """
+    sptr, t, x, y, cov = st.sptr, st.t, st.x, st.y, st.cov
+    ox, oy, ovx, ovy, op, ov = st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov
     d = 2 * m
     S = sptr.shape[0] - 1
     maxn = 1

@@ -22,6 +22,11 @@ pair *passes* when at least ``link_min_points`` rows were compared and a fractio
 of them lies inside the gate (a correct pair fails a row with probability ``p_gate`` plus manoeuvre
 outliers); it *conflicts* (cannot be one aircraft) when at least three rows were compared and fewer than
 ``cannot_link_fraction`` lie inside. The pair's score is the mean of ``min(d_k^2, g)``.
+
+The kernels read the strands (:class:`~estimator.association.tracks.Strands`), the channels
+(:class:`~estimator.association.rows.ChannelArrays`) and the gate constants
+(:class:`~estimator.association.trajectory.GateModel`) as three structures; the results of all pairs are
+collected in :class:`Links`.
 """
 
 from __future__ import annotations
@@ -33,26 +38,29 @@ from numba import njit
 
 from estimator.association.grid import Grid, candidate_pairs, strand_occupancy
 from estimator.association.options import AssociationOptions
+from estimator.association.rows import ChannelArrays
 from estimator.association.tracks import Strands
-from estimator.association.trajectory import bias_tolerance, eval_trajectory, search_sorted
+from estimator.association.trajectory import bias_tolerance, eval_trajectory, gate_model, search_sorted
 
 __all__ = ["row_test", "overlap_rows", "pair_tests", "pair_profiles", "strand_has_code", "pair_identity", "Links",
            "link_tests"]
 
 
 @njit(cache=True)
-def row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
-             ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb):
-    """Row ``j`` of strand ``a`` against the trajectory of strand ``b``: -1 not covered, else
-    ``d^2 = d^T S^-1 d`` with ``S = R_j + P_b(t_j) + B_a + B_b + (s_ta^2 + s_tb^2) v v^T``, or ``+inf`` when
-    both heights are known and differ by more than ``hgate``."""
-    if not eval_trajectory(b, st[j], sptr, st, ox, oy, ovx, ovy, op, ov, rh, ext, qi, amax, res):
+def row_test(j, a, b, st, cha, gm, res, ba, bb):
+    """Row ``j`` (strand-row index) of strand ``a`` against the trajectory of strand ``b`` of ``st``
+    (:class:`~estimator.association.tracks.Strands`; channels ``cha``, :class:`ChannelArrays`; ``gm``,
+    :class:`GateModel`): -1 not covered, else ``d^2 = d^T S^-1 d`` with
+    ``S = R_j + P_b(t_j) + B_a + B_b + (s_ta^2 + s_tb^2) v v^T``, or ``+inf`` when both heights are known
+    and differ by more than ``hgate``. ``res`` (8,), ``ba``, ``bb`` (3,) are scratch."""
+    if not eval_trajectory(b, st.t[j], st, gm, res):
         return -1.0
-    ca = s_ch[a]
-    cb = s_ch[b]
-    st2 = ch_st[ca] * ch_st[ca] + ch_st[cb] * ch_st[cb]
-    bias_tolerance(ch_kind[ca], ch_sx[ca], ch_sy[ca], ch_sr[ca], ch_sa[ca], ch_sp[ca], rx[j], ry[j], ba)
-    bias_tolerance(ch_kind[cb], ch_sx[cb], ch_sy[cb], ch_sr[cb], ch_sa[cb], ch_sp[cb], res[0], res[1], bb)
+    rx, ry, rcov, rh = st.x, st.y, st.cov, st.h
+    ca = st.ch[a]
+    cb = st.ch[b]
+    st2 = cha.st[ca] * cha.st[ca] + cha.st[cb] * cha.st[cb]
+    bias_tolerance(cha.kind[ca], cha.sx[ca], cha.sy[ca], cha.sr[ca], cha.sa[ca], cha.sp[ca], rx[j], ry[j], ba)
+    bias_tolerance(cha.kind[cb], cha.sx[cb], cha.sy[cb], cha.sr[cb], cha.sa[cb], cha.sp[cb], res[0], res[1], bb)
     vx = res[2]
     vy = res[3]
     s00 = rcov[j, 0] + res[4] + ba[0] + bb[0] + st2 * vx * vx
@@ -61,7 +69,7 @@ def row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, c
     det = s00 * s11 - s01 * s01
     if det <= 0.0:
         return -1.0
-    if not np.isnan(rh[j]) and not np.isnan(res[7]) and abs(rh[j] - res[7]) > hgate:
+    if not np.isnan(rh[j]) and not np.isnan(res[7]) and abs(rh[j] - res[7]) > gm.hgate:
         return np.inf
     dx = rx[j] - res[0]
     dy = ry[j] - res[1]
@@ -69,34 +77,36 @@ def row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, c
 
 
 @njit(cache=True)
-def overlap_rows(a, b, sptr, st, ext):
+def overlap_rows(a, b, st, ext):
     """Rows ``[i0, i1)`` of strand ``a`` within the span of strand ``b`` widened by ``ext``."""
+    sptr, t = st.sptr, st.t
     lo = sptr[a]
     hi = sptr[a + 1]
-    i0 = search_sorted(st, st[sptr[b]] - ext, lo, hi)
-    i1 = search_sorted(st, st[sptr[b + 1] - 1] + ext + 1e-9, lo, hi)
+    i0 = search_sorted(t, t[sptr[b]] - ext, lo, hi)
+    i1 = search_sorted(t, t[sptr[b + 1] - 1] + ext + 1e-9, lo, hi)
     return i0, i1
 
 
 @njit(cache=True)
-def pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
-               ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, max_points, out_n, out_in, out_score):
-    """Rows of strand ``pa[p]`` against the trajectory of strand ``pb[p]`` (module docstring).
+def pair_tests(pa, pb, st, cha, gm, max_points):
+    """Rows of strand ``pa[p]`` against the trajectory of strand ``pb[p]`` (module docstring), pairs (P,).
 
-    For each pair: ``out_n`` rows compared (at most ``max_points``, evenly spread over the overlap),
-    ``out_in`` inside the gate (:func:`row_test` ``<= g2``), ``out_score`` = sum of ``min(d^2, g2)``
-    (``g2`` for a row outside).
+    Returns ``(n, inside, score)`` (P,): rows compared (at most ``max_points``, evenly spread over the
+    overlap), rows inside the gate (:func:`row_test` ``<= g2``), and the sum of ``min(d^2, g2)`` (``g2`` for
+    a row outside).
     """
+    g2 = gm.g2
+    P = pa.shape[0]
+    out_n = np.zeros(P, dtype=np.int64)
+    out_in = np.zeros(P, dtype=np.int64)
+    out_score = np.zeros(P)
     res = np.zeros(8)
     ba = np.zeros(3)
     bb = np.zeros(3)
-    for p in range(pa.shape[0]):
+    for p in range(P):
         a = pa[p]
         b = pb[p]
-        out_n[p] = 0
-        out_in[p] = 0
-        out_score[p] = 0.0
-        i0, i1 = overlap_rows(a, b, sptr, st, ext)
+        i0, i1 = overlap_rows(a, b, st, gm.ext)
         m = i1 - i0
         if m <= 0:
             continue
@@ -105,8 +115,7 @@ def pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, 
         nin = 0
         sc = 0.0
         for j in range(i0, i1, stride):
-            d2 = row_test(j, a, b, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp,
-                          ch_st, ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb)
+            d2 = row_test(j, a, b, st, cha, gm, res, ba, bb)
             if d2 < 0.0:
                 continue
             n += 1
@@ -118,17 +127,17 @@ def pair_tests(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, 
         out_n[p] = n
         out_in[p] = nin
         out_score[p] = sc
+    return out_n, out_in, out_score
 
 
 @njit(cache=True)
-def pair_profiles(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa, ch_sp, ch_st,
-                  ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate):
+def pair_profiles(pa, pb, st, cha, gm):
     """Every overlapping row of strand ``pa[p]`` against strand ``pb[p]``: ``(ptr (P+1,), row (N,), flag (N,))``
     with flag 1 inside the gate, 0 outside, -1 not covered; pair p's rows are ``ptr[p]:ptr[p+1]``."""
     P = pa.shape[0]
     ptr = np.zeros(P + 1, dtype=np.int64)
     for p in range(P):
-        i0, i1 = overlap_rows(pa[p], pb[p], sptr, st, ext)
+        i0, i1 = overlap_rows(pa[p], pb[p], st, gm.ext)
         ptr[p + 1] = ptr[p] + max(i1 - i0, 0)
     row = np.empty(ptr[P], dtype=np.int64)
     flag = np.empty(ptr[P], dtype=np.int8)
@@ -136,30 +145,30 @@ def pair_profiles(pa, pb, sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_s
     ba = np.zeros(3)
     bb = np.zeros(3)
     for p in range(P):
-        i0, i1 = overlap_rows(pa[p], pb[p], sptr, st, ext)
+        i0, i1 = overlap_rows(pa[p], pb[p], st, gm.ext)
         k = ptr[p]
         for j in range(i0, i1):
-            d2 = row_test(j, pa[p], pb[p], sptr, st, rx, ry, rcov, rh, s_ch, ch_kind, ch_sx, ch_sy, ch_sr, ch_sa,
-                          ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, ext, qi, amax, g2, hgate, res, ba, bb)
+            d2 = row_test(j, pa[p], pb[p], st, cha, gm, res, ba, bb)
             row[k] = j
-            flag[k] = -1 if d2 < 0.0 else (1 if d2 <= g2 else 0)
+            flag[k] = -1 if d2 < 0.0 else (1 if d2 <= gm.g2 else 0)
             k += 1
     return ptr, row, flag
 
 
 @njit(cache=True)
-def strand_has_code(s, code, t0, t1, sptr, st, s_code, scode):
+def strand_has_code(s, code, t0, t1, st):
     """Whether strand ``s`` has no code information in ``[t0, t1]`` or squawks ``code`` there."""
-    if s_code[s] >= 0:
-        return s_code[s] == code
-    if s_code[s] == -1:
+    if st.code[s] >= 0:
+        return st.code[s] == code
+    if st.code[s] == -1:
         return True
-    lo = sptr[s]
-    hi = sptr[s + 1]
-    i0 = search_sorted(st, t0, lo, hi)
+    t, scode = st.t, st.rcode
+    lo = st.sptr[s]
+    hi = st.sptr[s + 1]
+    i0 = search_sorted(t, t0, lo, hi)
     seen = False
     for j in range(i0, hi):
-        if st[j] > t1:
+        if t[j] > t1:
             break
         if scode[j] >= 0:
             seen = True
@@ -169,9 +178,11 @@ def strand_has_code(s, code, t0, t1, sptr, st, s_code, scode):
 
 
 @njit(cache=True)
-def pair_identity(pa, pb, s_addr, s_code, s_lab, s_t0, s_t1, sptr, st, scode, margin):
-    """Identity class of each strand pair: -1 incompatible/skip, 0 same address, 1 address vs no address
-    (code compatible), 2 equal codes, 3 kinematic only (a side without code)."""
+def pair_identity(pa, pb, st, margin):
+    """Identity class of each strand pair (P,): -1 incompatible/skip, 0 same address, 1 address vs no
+    address (code compatible within the overlap widened by ``margin`` s), 2 equal codes, 3 kinematic only
+    (a side without code)."""
+    s_addr, s_code, s_lab, s_t0, s_t1 = st.addr, st.code, st.lab, st.t0, st.t1
     n = pa.shape[0]
     out = np.empty(n, dtype=np.int64)
     for p in range(n):
@@ -188,7 +199,7 @@ def pair_identity(pa, pb, s_addr, s_code, s_lab, s_t0, s_t1, sptr, st, scode, ma
         if s_addr[a] >= 0 or s_addr[b] >= 0:
             w = a if s_addr[a] >= 0 else b
             o = b if w == a else a
-            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, sptr, st, s_code, scode):
+            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, st):
                 out[p] = -1
             elif s_code[o] == -2:
                 out[p] = -1 if s_lab[o] < 0 else 1
@@ -205,21 +216,14 @@ def pair_identity(pa, pb, s_addr, s_code, s_lab, s_t0, s_t1, sptr, st, scode, ma
             # a labelled strand with several codes against a code strand
             w = a if ca == -2 else b
             o = b if w == a else a
-            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, sptr, st, s_code, scode):
+            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, st):
                 out[p] = -1
             else:
                 out[p] = 2
     return out
 
 
-def kernel_args(st: Strands, cha: dict, options: AssociationOptions) -> tuple:
-    """Common arguments of :func:`pair_tests` / :func:`pair_profiles` after the pair arrays."""
-    return (st.sptr, st.t, st.x, st.y, st.cov, st.h, st.ch, cha["kind"], cha["sx"], cha["sy"], cha["sr"], cha["sa"],
-            cha["sp"], cha["st"], st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, options.max_extrapolation_s,
-            options.interpolation_process_noise, options.max_acceleration_mps2, options.gate, options.height_gate_m)
-
-
-@dataclass
+@dataclass(frozen=True)
 class Links:
     """Tested strand pairs (P,): strands ``a < b``, identity class, rows side, compared rows, rows inside,
     score; and the grid occupancy of the strands."""
@@ -242,7 +246,7 @@ class Links:
     """``score / max(n, 1)``."""
 
 
-def link_tests(st: Strands, cha: dict, grid: "Grid", options: AssociationOptions) -> Links:
+def link_tests(st: Strands, cha: ChannelArrays, grid: Grid, options: AssociationOptions) -> Links:
     """Candidate pairs from the grid, their identity class, and the link test of each compatible pair."""
     S = st.size
     ext = options.max_extrapolation_s
@@ -250,17 +254,13 @@ def link_tests(st: Strands, cha: dict, grid: "Grid", options: AssociationOptions
     pa, pb = candidate_pairs(okey, ostr, grid, max(S, 1))
     keep = (st.ch[pa] != st.ch[pb]) & (np.minimum(st.t1[pa], st.t1[pb]) - np.maximum(st.t0[pa], st.t0[pb]) >= -ext)
     pa, pb = pa[keep], pb[keep]
-    cls = pair_identity(pa, pb, st.addr, st.code, st.lab, st.t0, st.t1, st.sptr, st.t, st.rcode, 60.0)
+    cls = pair_identity(pa, pb, st, 60.0)
     keep = cls >= 0
     pa, pb, cls = pa[keep], pb[keep], cls[keep]
     rate = st.n / np.maximum(st.t1 - st.t0, 1.0)
     swap = rate[pb] < rate[pa]
     ra, rb = np.where(swap, pb, pa), np.where(swap, pa, pb)
-    pn = np.zeros(pa.size, dtype=np.int64)
-    pin = np.zeros(pa.size, dtype=np.int64)
-    psc = np.zeros(pa.size)
-    args = kernel_args(st, cha, options)
-    pair_tests(ra, rb, *args, options.max_link_points, pn, pin, psc)
+    pn, pin, psc = pair_tests(ra, rb, st, cha, gate_model(options), options.max_link_points)
     return Links(okey=okey, ostr=ostr, pa=pa, pb=pb, cls=cls, ra=ra, rb=rb, n=pn, inside=pin, score=psc,
                  passes=(pn >= options.link_min_points) & (pin >= options.link_min_fraction * pn),
                  conflicts=(pn >= 3) & (pin < options.cannot_link_fraction * pn), mean=psc / np.maximum(pn, 1))

@@ -24,7 +24,8 @@ __all__ = ["REASONS", "R_ASSOCIATED", "R_LABELLED", "R_NO_GATE", "R_AMBIGUOUS", 
 
 REASONS: tuple[str, ...] = ("associated", "labelled", "no_gate", "ambiguous", "clutter_or_primary_only",
                             "too_short", "no_position")
-"""Status of a row after :func:`estimator.association.associate` (``AssociationResult.status`` holds indices into this tuple).
+"""Status of a row after :func:`estimator.association.associate` (``AssociationResult.status`` holds
+indices into this tuple).
 
 ``associated``: given a label here; ``labelled``: labelled in the input (kept); the others are left out:
 ``no_gate`` (in no aircraft's gate), ``ambiguous`` (in several without a clear winner, conflicting
@@ -79,6 +80,7 @@ class AssociationReport:
         return out
 
     def channel(self, table: str, sensor: str, channel: str) -> ChannelAssociation:
+        """The account of one channel (``KeyError`` if it has no rows)."""
         for c in self.channels:
             if (c.table, c.sensor, c.channel) == (table, sensor, channel):
                 return c
@@ -140,6 +142,8 @@ def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_clus
 
 def build_report(rows: Rows, status: np.ndarray, names: list[str], C: int,
                  options: AssociationOptions) -> AssociationReport:
+    """The account: status counts (n,) per channel with rows, the number of aircraft (input labels and the
+    ``names`` of the ``C`` aircraft made or extended here) and the gates used. Timings are set by the caller."""
     nch = len(rows.channels)
     counts = np.bincount(rows.ch * len(REASONS) + status, minlength=nch * len(REASONS)).reshape(nch, len(REASONS))
     chans = []

@@ -21,12 +21,15 @@ Rows (:class:`Rows`, every array of shape (n,), n = rows of all tables, table af
 * identity: ICAO address (6 hex digits) and Mode 3/A code (4 octal digits) as integers, ``-1`` missing;
   input label as an index into ``Rows.labels``, ``-1`` unlabelled; ``ok`` false for rows without a
   usable position. Bad strings raise :class:`ValueError` naming table, row and column.
+
+The channels reach the numba kernels as :class:`ChannelArrays` (one array (C,) per property).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,7 +38,7 @@ from estimator.association.options import AssociationOptions
 from estimator.types import Recording
 
 __all__ = ["KIND_PSR", "KIND_SSR", "KIND_MODES", "KIND_ADSB", "KIND_WAM", "SOURCE_PRIORITY", "TABLES",
-           "NACP_EPU_95_M", "Channel", "Rows", "collect_rows", "channel_arrays"]
+           "NACP_EPU_95_M", "Channel", "Rows", "collect_rows", "ChannelArrays", "channel_arrays"]
 
 KIND_PSR, KIND_SSR, KIND_MODES, KIND_ADSB, KIND_WAM = range(5)
 _RADAR_KIND = {"psr": KIND_PSR, "ssr": KIND_SSR, "modes": KIND_MODES}
@@ -117,7 +120,7 @@ def _factorize(arr: np.ndarray) -> tuple[list[str], np.ndarray]:
     return [str(s) for s in reps], inv.astype(np.int64)
 
 
-@dataclass
+@dataclass(frozen=True)
 class Channel:
     """One virtual sensor. Bias tolerances are sigmas (bound / bias_bound_sigmas); angles in radians."""
 
@@ -137,7 +140,7 @@ class Channel:
     sig_p: float = 0.0
 
 
-@dataclass
+@dataclass(frozen=True)
 class Rows:
     """All rows of all tables, flat, shape (n,) each; ``cov`` is the plane noise ``[xx, xy, yy]`` (n, 3)."""
 
@@ -163,10 +166,12 @@ class Rows:
 
     @property
     def n(self) -> int:
+        """Number of rows."""
         return int(self.t.shape[0])
 
 
 def _mean_radius(lat_deg: float) -> float:
+    """Gaussian mean radius of curvature ``sqrt(M N)`` of the WGS84 ellipsoid at latitude ``lat_deg``."""
     s = math.sin(math.radians(lat_deg))
     w2 = 1.0 - geodesy.WGS84_E2 * s * s
     n = geodesy.WGS84_A / math.sqrt(w2)
@@ -175,6 +180,7 @@ def _mean_radius(lat_deg: float) -> float:
 
 
 def _check_offsets(name: str, offsets: dict | None, known: set[tuple[str, str]]) -> dict:
+    """``offsets`` keyed by ``(sensor, channel)`` tuples; a :class:`ValueError` names any unknown key."""
     offsets = dict(offsets or {})
     bad = sorted(k for k in offsets if tuple(k) not in known)
     if bad:
@@ -184,6 +190,8 @@ def _check_offsets(name: str, offsets: dict | None, known: set[tuple[str, str]])
 
 def collect_rows(recording: Recording, options: AssociationOptions, time_offsets: dict | None,
                  position_offsets: dict | None) -> Rows:
+    """Every row of ``recording`` on the plane (module docstring), stamps and radar plots corrected by the
+    offsets (keyed ``(sensor, channel)``; :class:`ValueError` for unknown keys, sensors or bad strings)."""
     setup = recording.setup
     plane = geodesy.StereographicPlane(*setup.projection_center)
     k_sig = 1.0 / options.bias_bound_sigmas
@@ -341,18 +349,41 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
     return Rows(channels=channels, table_offset=table_offset, labels=labels, **cat)
 
 
-def channel_arrays(rows: Rows) -> dict[str, np.ndarray]:
+class ChannelArrays(NamedTuple):
+    """The channels as arrays (C,) for the numba kernels, indexed by a row's or strand's channel.
+
+    ``kind`` (int64, ``KIND_*``); radar site ``sx, sy`` on the plane, height ``alt`` and mean radius of
+    curvature ``rho`` (0, 0, 0 and the WGS84 semi-major axis for ADS-B/WAM); bias tolerance sigmas
+    ``sr`` (range, m), ``sa`` (azimuth, rad), ``sp`` (WAM position, m), ``st`` (time, s); ``rev`` shortest
+    interval between two rows of one aircraft, ``period`` nominal update interval (s).
+    """
+
+    kind: np.ndarray
+    sx: np.ndarray
+    sy: np.ndarray
+    alt: np.ndarray
+    rho: np.ndarray
+    sr: np.ndarray
+    sa: np.ndarray
+    sp: np.ndarray
+    st: np.ndarray
+    rev: np.ndarray
+    period: np.ndarray
+
+
+def channel_arrays(rows: Rows) -> ChannelArrays:
+    """:class:`ChannelArrays` of ``rows.channels``."""
     chs = rows.channels
-    return {
-        "kind": np.array([c.kind for c in chs], dtype=np.int64),
-        "sx": np.array([c.site_x if c.kind <= KIND_MODES else 0.0 for c in chs]),
-        "sy": np.array([c.site_y if c.kind <= KIND_MODES else 0.0 for c in chs]),
-        "alt": np.array([c.site_alt if c.kind <= KIND_MODES else 0.0 for c in chs]),
-        "rho": np.array([c.rho if c.kind <= KIND_MODES else geodesy.WGS84_A for c in chs]),
-        "sr": np.array([c.sig_r for c in chs]),
-        "sa": np.array([c.sig_a for c in chs]),
-        "sp": np.array([c.sig_p for c in chs]),
-        "st": np.array([c.sig_t for c in chs]),
-        "rev": np.array([c.revisit for c in chs]),
-        "period": np.array([c.period for c in chs]),
-    }
+    return ChannelArrays(
+        kind=np.array([c.kind for c in chs], dtype=np.int64),
+        sx=np.array([c.site_x if c.kind <= KIND_MODES else 0.0 for c in chs]),
+        sy=np.array([c.site_y if c.kind <= KIND_MODES else 0.0 for c in chs]),
+        alt=np.array([c.site_alt if c.kind <= KIND_MODES else 0.0 for c in chs]),
+        rho=np.array([c.rho if c.kind <= KIND_MODES else geodesy.WGS84_A for c in chs]),
+        sr=np.array([c.sig_r for c in chs]),
+        sa=np.array([c.sig_a for c in chs]),
+        sp=np.array([c.sig_p for c in chs]),
+        st=np.array([c.sig_t for c in chs]),
+        rev=np.array([c.revisit for c in chs]),
+        period=np.array([c.period for c in chs]),
+    )

@@ -21,10 +21,11 @@ from collections import defaultdict
 
 import numpy as np
 
-from estimator.association.links import Links, kernel_args, pair_profiles
+from estimator.association.links import Links, pair_profiles
 from estimator.association.options import AssociationOptions
-from estimator.association.rows import Rows
+from estimator.association.rows import ChannelArrays, Rows
 from estimator.association.tracks import Strands
+from estimator.association.trajectory import gate_model
 
 __all__ = ["SPLIT_MIN_ROWS", "SPLIT_AGREEMENT", "split_swaps"]
 
@@ -35,19 +36,20 @@ SPLIT_AGREEMENT = 0.9
 """Fraction of a profile that a single in-gate/out-of-gate step must explain for a split."""
 
 
-def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: dict,
+def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: ChannelArrays,
                 options: AssociationOptions) -> np.ndarray | None:
     """Cut Mode 3/A local tracks where the tracker swapped two same-code aircraft (a crossing at one height).
 
     A swapped track agrees with another sensor's track of one aircraft up to the swap and not after (or
     the reverse). For every pair with a code-only strand that neither passes nor is cleanly rejected
     (``0.15 <= inside/compared < link_min_fraction``, at least ``2 SPLIT_MIN_ROWS`` rows compared), each
-    side's rows are profiled against the other side's trajectory (:func:`~estimator.association.links.pair_profiles`); when one step
-    ``1...1 0...0`` or ``0...0 1...1`` explains ``SPLIT_AGREEMENT`` of the profile with at least
-    ``SPLIT_MIN_ROWS`` rows on each side, the code-only strand is cut between the two rows at the step —
-    unless its rows agree with another strand on both sides of the step (at least ``SPLIT_MIN_ROWS`` rows
-    and a fraction ``link_min_fraction`` inside on each side): then the partner is the swapped one, not
-    this strand. Returns the new local track ids, or ``None`` if nothing is cut.
+    side's rows are profiled against the other side's trajectory
+    (:func:`~estimator.association.links.pair_profiles`); when one step ``1...1 0...0`` or ``0...0 1...1``
+    explains ``SPLIT_AGREEMENT`` of the profile with at least ``SPLIT_MIN_ROWS`` rows on each side, the
+    code-only strand is cut between the two rows at the step — unless its rows agree with another strand
+    on both sides of the step (at least ``SPLIT_MIN_ROWS`` rows and a fraction ``link_min_fraction`` inside
+    on each side): then the partner is the swapped one, not this strand. Returns the new local track ids
+    (n,), or ``None`` if nothing is cut.
     """
     if lk.pa.size == 0:
         return None
@@ -61,7 +63,7 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: dict,
     b = np.r_[lk.pb[part], lk.pa[part]]
     keep = loose[a]
     a, b = a[keep], b[keep]
-    ptr, prow, flag = pair_profiles(a, b, *kernel_args(st, cha, options))
+    ptr, prow, flag = pair_profiles(a, b, st, cha, gate_model(options))
     cuts: dict[int, list[float]] = defaultdict(list)
     for p in range(a.size):
         f = flag[ptr[p]:ptr[p + 1]]
@@ -95,7 +97,7 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: dict,
                     cb.append(o_)
                     ct.append(tc)
     if ca:
-        ptr2, prow2, flag2 = pair_profiles(np.array(ca), np.array(cb), *kernel_args(st, cha, options))
+        ptr2, prow2, flag2 = pair_profiles(np.array(ca), np.array(cb), st, cha, gate_model(options))
         protected = set()
         for p in range(len(ca)):
             f = flag2[ptr2[p]:ptr2[p + 1]]
@@ -118,7 +120,7 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: dict,
     for s, times in cuts.items():
         times = np.sort(np.array(times))
         # one cut per cluster of nearby cut times (several partners see the same swap)
-        groups = np.split(times, np.flatnonzero(np.diff(times) > 3.0 * cha["period"][st.ch[s]]) + 1)
+        groups = np.split(times, np.flatnonzero(np.diff(times) > 3.0 * cha.period[st.ch[s]]) + 1)
         rr = st.srow[st.sptr[s]:st.sptr[s + 1]]
         tt = rows.t[rr]
         piece = np.searchsorted(np.array([float(np.median(g)) for g in groups]), tt)

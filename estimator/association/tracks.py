@@ -22,40 +22,86 @@ Each strand is then smoothed by a Rauch-Tung-Striebel smoother on a nearly-const
 (:func:`estimator.association.kalman.smooth_strands`), which gives the trajectory ``x(t)`` and its
 covariance ``P(t)`` used by every later gate (:mod:`estimator.association.trajectory`).
 
+The tracker reads its rows as one :class:`TrackRows` and its constants as one :class:`TrackerModel`.
 :class:`Strands` holds, per strand (S,), its channel, kind, time span, row count, address, code and input
 label, and per strand row (N, strand after strand, each sorted by time; strand ``s`` is rows
-``sptr[s]:sptr[s+1]``) the measured and the smoothed positions with their covariances.
+``sptr[s]:sptr[s+1]``) the measured and the smoothed positions with their covariances; it is the one
+structure every later kernel reads (a named tuple of arrays, which numba passes as it is).
 """
 
 from __future__ import annotations
 
 import math
 from collections import defaultdict
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from estimator.association.kalman import motion_model, predict, smooth_strands, update
 from estimator.association.options import AssociationOptions
-from estimator.association.rows import KIND_PSR, Rows
+from estimator.association.rows import KIND_PSR, ChannelArrays, Rows
 
-__all__ = ["track_groups", "Strands", "track_ids", "ENCOUNTER_RADIUS_M", "cut_at_encounters", "strands_from_ids"]
+__all__ = ["TrackRows", "TrackerModel", "tracker_model", "track_groups", "Strands", "track_ids", "ENCOUNTER_RADIUS_M",
+           "cut_at_encounters", "strands_from_ids"]
+
+
+class TrackRows(NamedTuple):
+    """The rows as the local tracker sees them, every array (n,) (``cov`` (n, 3), ``[xx, xy, yy]``).
+
+    ``t, x, y, h, cov``: time, plane position, Mode C height (nan: none) and noise; ``revisit``: shortest
+    interval of two rows of one track (half a scan); ``max_gap``: a track silent longer ends; ``recent``: a
+    track updated within this is *confirmed* for the encounter test.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    h: np.ndarray
+    cov: np.ndarray
+    revisit: np.ndarray
+    max_gap: np.ndarray
+    recent: np.ndarray
+
+
+class TrackerModel(NamedTuple):
+    """Constants of the local tracker (module docstring): ``gate`` on ``nu^T S^-1 nu``, white-acceleration
+    density ``q`` (m^2/s^3), initial velocity sigma ``sv0`` (m/s), manoeuvre ``amax`` (m/s^2), height gate
+    ``hgate`` (m) and vertical rate ``vrate`` (m/s), encounter margin ``amb`` on the cost."""
+
+    gate: float
+    q: float
+    sv0: float
+    amax: float
+    hgate: float
+    vrate: float
+    amb: float
+
+
+def tracker_model(options: AssociationOptions) -> TrackerModel:
+    """:class:`TrackerModel` of ``options`` (initial velocity sigma ``max_speed_mps / 2.5``)."""
+    return TrackerModel(gate=float(options.track_gate), q=float(options.track_process_noise),
+                        sv0=float(options.max_speed_mps / 2.5), amax=float(options.max_acceleration_mps2),
+                        hgate=float(options.height_gate_m), vrate=float(options.vertical_rate_mps),
+                        amb=float(options.track_ambiguity_margin))
 
 
 @njit(cache=True)
-def track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, recent, gate, q, sv0, amax, hgate, vrate, amb,
-                 out):
+def track_groups(order, gstart, rows, model, out):
     """Nearest-neighbour constant-velocity tracking of each identity group (module docstring).
 
-    ``order``: row indices sorted by (group, time); group g is ``order[gstart[g]:gstart[g+1]]``.
-    Per row: ``revisit`` (shortest interval of two rows of one track), ``max_gap`` (a track silent longer
-    ends). A row that fits two confirmed tracks (two rows or more, both updated within ``recent``) whose
-    costs differ by less than ``amb`` is an ambiguous encounter of two same-identity aircraft: both tracks
-    end there and the row starts a new one, so that no track carries two aircraft (a stale track next to
-    a fresh one is a lost track of the same aircraft, not an encounter). Writes the local track id of every
-    row to ``out``; returns the number of ids and the rows at which ambiguous encounters were found.
+    ``order``: row indices sorted by (group, time); group g is ``order[gstart[g]:gstart[g+1]]``;
+    ``rows``: :class:`TrackRows`; ``model``: :class:`TrackerModel`. A row that fits two confirmed tracks
+    (two rows or more, both updated within ``recent``) whose costs differ by less than ``amb`` is an
+    ambiguous encounter of two same-identity aircraft: both tracks end there and the row starts a new one,
+    so that no track carries two aircraft (a stale track next to a fresh one is a lost track of the same
+    aircraft, not an encounter). Writes the local track id of every row to ``out`` (n,); returns the
+    number of ids and the rows at which ambiguous encounters were found.
     """
+    t, x, y, h, cov = rows.t, rows.x, rows.y, rows.h, rows.cov
+    revisit, max_gap, recent = rows.revisit, rows.max_gap, rows.recent
+    gate, q, sv0, amax = model.gate, model.q, model.sv0, model.amax
+    hgate, vrate, amb = model.hgate, model.vrate, model.amb
     cap = 16
     X = np.zeros((cap, 4))
     P = np.zeros((cap, 4, 4))
@@ -208,11 +254,16 @@ def track_groups(order, gstart, t, x, y, h, cov, revisit, max_gap, recent, gate,
     return nxt, enc[:ne]
 
 
-@dataclass
-class Strands:
-    """Local tracks. Per strand (S,): channel, kind, first/last time, rows, address, code (>= 0 one code,
-    -1 none, -2 several), input label. Rows in strand order (N,): global row, time, measured position,
-    noise, height, code; smoothed position/velocity and their covariances."""
+class Strands(NamedTuple):
+    """Local tracks and their smoothed trajectories, the structure every later kernel reads.
+
+    Per strand (S,): ``sptr`` (S + 1,) row offsets, channel ``ch``, ``kind``, first/last time ``t0, t1``,
+    row count ``n``, ``addr`` (-1 none), ``code`` (>= 0 one code, -1 none, -2 several), input label
+    ``lab`` (-1 none). Per strand row (N,), strand ``s`` being rows ``sptr[s]:sptr[s+1]`` sorted by time:
+    global row ``srow``, time ``t``, measured position ``x, y`` and noise ``cov`` (N, 3), Mode C height
+    ``h``, code ``rcode``; smoothed position ``ox, oy``, velocity ``ovx, ovy`` and their covariances
+    ``op``, ``ov`` (N, 3), ``[xx, xy, yy]``.
+    """
 
     srow: np.ndarray
     sptr: np.ndarray
@@ -239,11 +290,12 @@ class Strands:
 
     @property
     def size(self) -> int:
+        """Number of strands S."""
         return int(self.ch.shape[0])
 
 
 def track_ids(rows: Rows, free: np.ndarray, options: AssociationOptions,
-              cha: dict) -> tuple[np.ndarray, np.ndarray]:
+              cha: ChannelArrays) -> tuple[np.ndarray, np.ndarray]:
     """Local track id of every row (-1: none): the tracker's ids for the unlabelled secondary rows
     (single-row tracks dropped, their rows are gated one by one later; encounters cut out,
     :func:`cut_at_encounters`), then one id per (label, channel) for the labelled rows. Returns the ids
@@ -258,17 +310,14 @@ def track_ids(rows: Rows, free: np.ndarray, options: AssociationOptions,
     gs = gkey[order]
     gstart = np.flatnonzero(np.r_[True, gs[1:] != gs[:-1]]) if order.size else np.zeros(0, dtype=np.int64)
     gstart = np.r_[gstart, order.size].astype(np.int64)
-    revisit = cha["rev"][rows.ch]
-    max_gap = np.maximum(3.5 * cha["period"][rows.ch], options.max_extrapolation_s)
-    recent = np.maximum(1.5 * cha["period"][rows.ch], 3.0)
+    tr = TrackRows(t=rows.t, x=rows.x, y=rows.y, h=rows.h, cov=rows.cov, revisit=cha.rev[rows.ch],
+                   max_gap=np.maximum(3.5 * cha.period[rows.ch], options.max_extrapolation_s),
+                   recent=np.maximum(1.5 * cha.period[rows.ch], 3.0))
     sid = np.full(n, -1, dtype=np.int64)
     n_local = 0
     enc = np.zeros(0, dtype=np.int64)
     if order.size:
-        n_local, enc = track_groups(order.astype(np.int64), gstart, rows.t, rows.x, rows.y, rows.h, rows.cov, revisit,
-                                    max_gap, recent, options.track_gate, options.track_process_noise,
-                                    options.max_speed_mps / 2.5, options.max_acceleration_mps2, options.height_gate_m,
-                                    options.vertical_rate_mps, options.track_ambiguity_margin, sid)
+        n_local, enc = track_groups(order.astype(np.int64), gstart, tr, tracker_model(options), sid)
     zone = np.zeros(n, dtype=bool)
     if enc.size:
         n_local, zone = cut_at_encounters(rows, sid, enc, n_local, cha, options)
@@ -287,7 +336,7 @@ ENCOUNTER_RADIUS_M = 3000.0
 """Distance from an ambiguous encounter within which every same-code local track is cut (:func:`cut_at_encounters`)."""
 
 
-def cut_at_encounters(rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int, cha: dict,
+def cut_at_encounters(rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int, cha: ChannelArrays,
                       options: AssociationOptions) -> tuple[int, np.ndarray]:
     """Take encounters out of every same-code local track (module docstring).
 
@@ -305,7 +354,7 @@ def cut_at_encounters(rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int
         return n_local, zone
     order = code_rows[np.lexsort((rows.t[code_rows], rows.code[code_rows]))]
     t_ref = float(rows.t[order].min())
-    w = max(0.5 * float(cha["period"].max()), 3.0)
+    w = max(0.5 * float(cha.period.max()), 3.0)
     span = float(rows.t[order].max()) - t_ref + 4.0 * w + 1.0
     keys = rows.code[order].astype(np.float64) * span + (rows.t[order] - t_ref)
     cut_times: dict[int, list[float]] = defaultdict(list)
@@ -322,7 +371,7 @@ def cut_at_encounters(rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int
             cut_times[s].append(float(rows.t[i]))
     if not cut_times:
         return n_local, zone
-    half = float(cha["period"].max())
+    half = float(cha.period.max())
     affected = np.flatnonzero(np.isin(sid, np.array(list(cut_times))))
     affected = affected[np.lexsort((rows.t[affected], sid[affected]))]
     bounds = np.flatnonzero(np.r_[True, sid[affected][1:] != sid[affected][:-1], True])
@@ -373,6 +422,5 @@ def strands_from_ids(rows: Rows, sid: np.ndarray, options: AssociationOptions) -
                  ox=np.empty(srow.size), oy=np.empty(srow.size), ovx=np.empty(srow.size), ovy=np.empty(srow.size),
                  op=np.empty((srow.size, 3)), ov=np.empty((srow.size, 3)))
     if S:
-        smooth_strands(sptr, st.t, st.x, st.y, st.cov, 3, options.smoother_process_noise, 300.0, 20.0,
-                       st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov)
+        smooth_strands(st, 3, float(options.smoother_process_noise), 300.0, 20.0)
     return st

@@ -22,19 +22,42 @@ The height is that of the nearest rows with Mode C (interpolated between the two
 Bias tolerance of a sensor at a plane position (:func:`bias_tolerance`), covariance ``[xx, xy, yy]``:
 radar ``sig_r^2 e e^T + (g sig_a)^2 c c^T`` (``e`` radial unit vector from the site, ``c`` its normal,
 ``g`` ground distance); WAM ``sig_p^2 I``; ADS-B 0.
+
+The constants of the trajectories and gates travel together as one :class:`GateModel`.
 """
 
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
+from estimator.association.options import AssociationOptions
 from estimator.association.rows import KIND_MODES, KIND_WAM
 
-__all__ = ["search_sorted", "height_near", "eval_trajectory", "eval_trajectories", "bias_tolerance",
-           "bias_tolerance_np"]
+__all__ = ["GateModel", "gate_model", "search_sorted", "height_near", "eval_trajectory", "eval_trajectories",
+           "bias_tolerance", "bias_tolerance_np"]
+
+
+class GateModel(NamedTuple):
+    """Constants of the trajectories and gates: ``ext`` = ``max_extrapolation_s``, ``qi`` =
+    ``interpolation_process_noise`` (m^2/s^3), ``amax`` = ``max_acceleration_mps2``, ``g2`` = the
+    plot/link gate ``chi2_2(1 - gate_probability)``, ``hgate`` = ``height_gate_m``."""
+
+    ext: float
+    qi: float
+    amax: float
+    g2: float
+    hgate: float
+
+
+def gate_model(options: AssociationOptions) -> GateModel:
+    """:class:`GateModel` of ``options``."""
+    return GateModel(ext=float(options.max_extrapolation_s), qi=float(options.interpolation_process_noise),
+                     amax=float(options.max_acceleration_mps2), g2=float(options.gate),
+                     hgate=float(options.height_gate_m))
 
 
 @njit(cache=True)
@@ -51,6 +74,8 @@ def search_sorted(a, v, lo, hi):
 
 @njit(cache=True)
 def height_near(j, lo, hi, sh):
+    """Height of row ``j`` of ``sh`` or, if nan, of the nearest of the 7 rows on each side within ``[lo, hi)``
+    that has one (the earlier first at equal distance); nan if none."""
     if not np.isnan(sh[j]):
         return sh[j]
     for k in range(1, 8):
@@ -62,22 +87,26 @@ def height_near(j, lo, hi, sh):
 
 
 @njit(cache=True)
-def eval_trajectory(s, tq, sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, res):
-    """Trajectory of strand ``s`` at time ``tq`` into ``res`` = [x, y, vx, vy, Pxx, Pxy, Pyy, h].
+def eval_trajectory(s, tq, st, gm, res):
+    """Trajectory of strand ``s`` of ``st`` (:class:`~estimator.association.tracks.Strands`) at time ``tq``
+    into ``res`` (8,) = [x, y, vx, vy, Pxx, Pxy, Pyy, h] (module docstring).
 
-    Between two smoothed states (gap <= 2 ext): cubic Hermite on positions and velocities, linear
-    covariance plus ``qi tau^3 / 3`` (``tau`` = time to the nearer state); beyond the ends (<= ext) or
-    next to a long gap: constant-velocity extrapolation ``x + v dt``, ``P + dt^2 P_v + qi |dt|^3 / 3``
-    plus the manoeuvre term ``(amax dt^2 / 4)^2 I``.
+    ``gm``: :class:`GateModel` (``ext``, ``qi``, ``amax``). Between two smoothed states (gap <= 2 ext):
+    cubic Hermite on positions and velocities, linear covariance plus ``qi tau^3 / 3`` (``tau`` = time to
+    the nearer state); beyond the ends (<= ext) or next to a long gap: constant-velocity extrapolation
+    ``x + v dt``, ``P + dt^2 P_v + qi |dt|^3 / 3`` plus the manoeuvre term ``(amax dt^2 / 4)^2 I``.
     Returns False where the strand does not cover ``tq``.
     """
+    sptr, t, sh = st.sptr, st.t, st.h
+    ox, oy, ovx, ovy, op, ov = st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov
+    ext, qi, amax = gm.ext, gm.qi, gm.amax
     lo = sptr[s]
     hi = sptr[s + 1]
     if hi <= lo:
         return False
-    if tq < st[lo] - ext or tq > st[hi - 1] + ext:
+    if tq < t[lo] - ext or tq > t[hi - 1] + ext:
         return False
-    k = search_sorted(st, tq, lo, hi)
+    k = search_sorted(t, tq, lo, hi)
     j = -1
     if k == lo:
         j = lo
@@ -86,15 +115,15 @@ def eval_trajectory(s, tq, sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax
     else:
         j0 = k - 1
         j1 = k
-        dd = st[j1] - st[j0]
+        dd = t[j1] - t[j0]
         if dd > 2.0 * ext:
-            j = j0 if tq - st[j0] <= st[j1] - tq else j1
-            if abs(tq - st[j]) > ext:
+            j = j0 if tq - t[j0] <= t[j1] - tq else j1
+            if abs(tq - t[j]) > ext:
                 return False
         elif dd <= 0.0:
             j = j1
         else:
-            u = (tq - st[j0]) / dd
+            u = (tq - t[j0]) / dd
             u2 = u * u
             u3 = u2 * u
             h00 = 2.0 * u3 - 3.0 * u2 + 1.0
@@ -119,7 +148,7 @@ def eval_trajectory(s, tq, sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax
             else:
                 res[7] = (1.0 - u) * h0 + u * h1
             return True
-    dt = tq - st[j]
+    dt = tq - t[j]
     res[0] = ox[j] + ovx[j] * dt
     res[1] = oy[j] + ovy[j] * dt
     res[2] = ovx[j]
@@ -164,14 +193,14 @@ def bias_tolerance(kind, sx, sy, sig_r, sig_a, sig_p, px, py, out):
 
 
 @njit(cache=True)
-def eval_trajectories(strands, times, sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax):
-    """:func:`eval_trajectory` over arrays (n,): returns ``(ok (n,), res (n, 8))``."""
+def eval_trajectories(strands, times, st, gm):
+    """:func:`eval_trajectory` of strands ``strands`` (n,) at ``times`` (n,): returns ``(ok (n,), res (n, 8))``."""
     n = strands.shape[0]
     ok = np.zeros(n, dtype=np.bool_)
     res = np.full((n, 8), np.nan)
     buf = np.zeros(8)
     for i in range(n):
-        if eval_trajectory(strands[i], times[i], sptr, st, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, buf):
+        if eval_trajectory(strands[i], times[i], st, gm, buf):
             ok[i] = True
             res[i] = buf
     return ok, res

@@ -25,7 +25,9 @@ from scipy.stats import chi2
 import estimator
 from estimator.association import REASONS, AssociationOptions, associate
 from estimator.association import gates, kalman, links, swaps, tracks, trajectory
-from estimator.association.rows import KIND_ADSB, KIND_SSR
+from estimator.association.rows import KIND_ADSB, KIND_SSR, ChannelArrays
+from estimator.association.tracks import Strands, TrackerModel, TrackRows
+from estimator.association.trajectory import GateModel
 from estimator.types import RadarPlots, Recording
 from simulator import simulate
 
@@ -341,6 +343,27 @@ def test_estimate_on_associated_tables_matches_the_labelled_run():
 # --------------------------------------------------------------------------------------------
 
 
+_PER_STRAND = ("ch", "kind", "t0", "t1", "n", "addr", "code", "lab")
+_INTEGER = ("srow", "ch", "kind", "n", "addr", "code", "lab", "rcode")
+
+
+def _strands(**given: np.ndarray) -> Strands:
+    """Strands holding the ``given`` arrays, every other field zero (per strand (S,), per row (N,) or (N, 3))."""
+    S, N = given["sptr"].size - 1, given["t"].size
+    fill = {}
+    for f in Strands._fields:
+        if f not in given:
+            shape = (S,) if f in _PER_STRAND else ((N, 3) if f in ("cov", "op", "ov") else (N,))
+            fill[f] = np.zeros(shape, dtype=np.int64 if f in _INTEGER else np.float64)
+    return Strands(**given, **fill)
+
+
+def _channels(**given: np.ndarray) -> ChannelArrays:
+    """ChannelArrays holding the ``given`` arrays (C,), every other field zero."""
+    C = next(iter(given.values())).size
+    return ChannelArrays(**given, **{f: np.zeros(C) for f in ChannelArrays._fields if f not in given})
+
+
 def _ca_matrices(dt: float, q: float):
     F = np.zeros((6, 6))
     Q = np.zeros((6, 6))
@@ -357,8 +380,9 @@ def test_rts_smoother_equals_dense_batch_least_squares():
     y = -500.0 + 40.0 * t + 0.2 * t * t + rng.normal(0, 80, n)
     cov = np.column_stack([rng.uniform(3e3, 9e3, n), rng.uniform(-1e3, 1e3, n), rng.uniform(3e3, 9e3, n)])
     q, sv0, sa0 = 2.0, 300.0, 20.0
-    out = [np.empty(n) for _ in range(4)] + [np.empty((n, 3)), np.empty((n, 3))]
-    kalman.smooth_strands(np.array([0, n]), t, x, y, cov, 3, q, sv0, sa0, *out)
+    st = _strands(sptr=np.array([0, n]), t=t, x=x, y=y, cov=cov)
+    kalman.smooth_strands(st, 3, q, sv0, sa0)
+    out = [st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov]
     # dense batch: unknowns X_0..X_{n-1} (6 each); prior on X_0, dynamics residuals, measurements
     d = 6 * n
     rows, rhs, w = [], [], []
@@ -409,20 +433,26 @@ def test_hermite_interpolation_is_exact_on_a_cubic_and_extrapolation_is_linear()
     n = t.size
     op = np.tile([100.0, 10.0, 200.0], (n, 1))
     ov = np.tile([4.0, 0.5, 9.0], (n, 1))
-    args = (np.array([0, n]), t, pos(cx, t), pos(cy, t), vel(cx, t), vel(cy, t), op, ov, np.full(n, 3000.0))
+    st = _strands(sptr=np.array([0, n]), t=t, ox=pos(cx, t), oy=pos(cy, t), ovx=vel(cx, t), ovy=vel(cy, t), op=op,
+                  ov=ov, h=np.full(n, 3000.0))
+    o = AssociationOptions()
+
+    def model(ext, qi, amax):
+        return GateModel(ext=ext, qi=qi, amax=amax, g2=o.gate, hgate=o.height_gate_m)
+
     res = np.zeros(8)
     for tq in (1.0, 7.3, 15.0, 19.9):
-        assert trajectory.eval_trajectory(0, tq, *args, 20.0, 0.0, 0.0, res)
+        assert trajectory.eval_trajectory(0, tq, st, model(20.0, 0.0, 0.0), res)
         assert res[0] == pytest.approx(pos(cx, tq), abs=1e-9)
         assert res[1] == pytest.approx(pos(cy, tq), abs=1e-9)
         assert res[4] == pytest.approx(100.0) and res[7] == 3000.0
     # beyond the end: x + v dt, P + dt^2 Pv + q |dt|^3 / 3 + (a dt^2 / 4)^2
     dt = 6.0
-    assert trajectory.eval_trajectory(0, t[-1] + dt, *args, 20.0, 3.0, 10.0, res)
+    assert trajectory.eval_trajectory(0, t[-1] + dt, st, model(20.0, 3.0, 10.0), res)
     assert res[0] == pytest.approx(pos(cx, t[-1]) + vel(cx, t[-1]) * dt)
     assert res[4] == pytest.approx(100.0 + dt * dt * 4.0 + 3.0 * dt ** 3 / 3 + (0.25 * 10.0 * dt * dt) ** 2)
     assert res[5] == pytest.approx(10.0 + dt * dt * 0.5)
-    assert not trajectory.eval_trajectory(0, t[-1] + 20.5, *args, 20.0, 3.0, 10.0, res)
+    assert not trajectory.eval_trajectory(0, t[-1] + 20.5, st, model(20.0, 3.0, 10.0), res)
 
 
 def test_bias_tolerance_closed_form():
@@ -470,10 +500,11 @@ def test_link_test_d2_matches_hand_computation():
     ch_sa = np.array([math.radians(0.1), 0.0])
     ch_sp = np.zeros(2)
     ch_st = np.array([0.5, 0.75])
-    pn, pin, psc = np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros(1)
     g2 = chi2.ppf(0.999, 2)
-    links.pair_tests(np.array([1]), np.array([0]), sptr, tt, rx, ry, rcov, h, s_ch, ch_kind, ch_sx, ch_sy, ch_sr,
-                     ch_sa, ch_sp, ch_st, ox, oy, ovx, ovy, op, ov, 20.0, 0.0, 0.0, g2, 120.0, 40, pn, pin, psc)
+    st = _strands(sptr=sptr, t=tt, x=rx, y=ry, cov=rcov, h=h, ch=s_ch, ox=ox, oy=oy, ovx=ovx, ovy=ovy, op=op, ov=ov)
+    cha = _channels(kind=ch_kind, sx=ch_sx, sy=ch_sy, sr=ch_sr, sa=ch_sa, sp=ch_sp, st=ch_st)
+    gm = GateModel(ext=20.0, qi=0.0, amax=0.0, g2=g2, hgate=120.0)
+    pn, pin, psc = links.pair_tests(np.array([1]), np.array([0]), st, cha, gm, 40)
     d = np.array([300.0, -200.0])
     row = np.array([700.0, 50e3 - 200.0])  # the radar's tolerance is taken at the row's measured position
     e = row / np.hypot(*row)
@@ -509,11 +540,17 @@ def test_tracker_follows_turns_and_separates_a_close_same_code_pair():
     y = 250.0 * np.where(t < 150.0, 0.0, (1 - np.cos(w * tt)) / w)
     xm, ym, cov = _radar_track(t, x, y)
     n = t.size
+    model = TrackerModel(gate=o.track_gate, q=o.track_process_noise, sv0=160.0, amax=o.max_acceleration_mps2,
+                         hgate=o.height_gate_m, vrate=o.vertical_rate_mps, amb=o.track_ambiguity_margin)
+
+    def track_rows(t, x, y, h, cov):
+        m = t.size
+        return TrackRows(t=t, x=x, y=y, h=h, cov=cov, revisit=np.full(m, period / 2), max_gap=np.full(m, 3.5 * period),
+                         recent=np.full(m, 1.5 * period))
+
     out = np.full(n, -1, np.int64)
-    k, _ = tracks.track_groups(np.arange(n), np.array([0, n]), t, xm, ym, np.full(n, 9000.0), cov,
-                               np.full(n, period / 2), np.full(n, 3.5 * period), np.full(n, 1.5 * period),
-                               o.track_gate, o.track_process_noise, 160.0, o.max_acceleration_mps2, o.height_gate_m,
-                               o.vertical_rate_mps, o.track_ambiguity_margin, out)
+    k, _ = tracks.track_groups(np.arange(n), np.array([0, n]), track_rows(t, xm, ym, np.full(n, 9000.0), cov), model,
+                               out)
     assert k == 1
     # two aircraft 2.5 km apart side by side, same code, 1000 ft apart in height
     x2 = np.r_[100e3 + 140.0 * t, 100e3 + 140.0 * t]
@@ -523,10 +560,7 @@ def test_tracker_follows_turns_and_separates_a_close_same_code_pair():
     xm, ym, cov = _radar_track(t2, x2, y2, seed=2)
     h2 = np.r_[np.full(n, 65 * 30.48), np.full(n, 75 * 30.48)]
     out = np.full(2 * n, -1, np.int64)
-    k, _ = tracks.track_groups(o2, np.array([0, 2 * n]), t2, xm, ym, h2, cov, np.full(2 * n, period / 2),
-                               np.full(2 * n, 3.5 * period), np.full(2 * n, 1.5 * period), o.track_gate,
-                               o.track_process_noise, 160.0, o.max_acceleration_mps2, o.height_gate_m,
-                               o.vertical_rate_mps, o.track_ambiguity_margin, out)
+    k, _ = tracks.track_groups(o2, np.array([0, 2 * n]), track_rows(t2, xm, ym, h2, cov), model, out)
     assert k == 2
     assert np.unique(out[:n]).size == 1 and np.unique(out[n:]).size == 1 and out[0] != out[n]
 
