@@ -46,6 +46,12 @@ The numba kernels read their data as a few named tuples of arrays (numba passes 
 resolves each field at compile time): the strands (:class:`~estimator.association.tracks.Strands`), the
 channels (:class:`~estimator.association.rows.ChannelArrays`), the gate constants
 (:class:`~estimator.association.trajectory.GateModel`), the search grid, and per kernel its input rows.
+The small helpers those kernels call once per row or candidate take the few arrays they read instead:
+numba pays for every field of a named tuple handed to a callee, on every call.
+
+numba's cache (``cache=True``) is keyed on the file of the kernel called from Python only: after editing a
+helper kernel in another module of this package (``kalman``, ``trajectory``), remove the package's
+``__pycache__`` so that the kernels calling it are compiled again.
 
 Scale: every step is sort-based or a numba loop (``cache=True``) over sorted rows: projection, tracking
 and smoothing are O(n) with a small number of live tracks per identity group, candidate pairs come from

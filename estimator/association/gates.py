@@ -38,7 +38,7 @@ from estimator.association.options import AssociationOptions
 from estimator.association.report import R_AMBIGUOUS
 from estimator.association.rows import SOURCE_PRIORITY, ChannelArrays, Rows
 from estimator.association.tracks import Strands
-from estimator.association.trajectory import bias_tolerance, eval_trajectory, gate_model, height_near, search_sorted
+from estimator.association.trajectory import bias_tolerance, gate_model, height_near, search_sorted, trajectory_at
 
 __all__ = ["SEARCH_MARGIN_M", "CODE_WINDOW_S", "ground_arc", "ground_arc_np", "PlotQueries", "ClusterIndex",
            "strand_code_at", "cluster_code_ok", "gate_rows", "gate_plots"]
@@ -110,17 +110,18 @@ class ClusterIndex(NamedTuple):
 
 
 @njit(cache=True)
-def strand_code_at(s, tq, st, window):
-    """Mode 3/A code of strand ``s`` of ``st`` near ``tq`` (within ``window`` s): -1 unknown; the strand's
-    code or that of its nearest coded row."""
-    sptr, t, scode = st.sptr, st.t, st.rcode
+def strand_code_at(s, tq, sptr, t, s_code, scode, window):
+    """Mode 3/A code of strand ``s`` near ``tq`` (within ``window`` s): -1 unknown; the strand's code or that
+    of its nearest coded row. Arrays of :class:`~estimator.association.tracks.Strands`: ``sptr``, ``t``,
+    ``s_code`` = ``code`` (S,), ``scode`` = ``rcode`` (N,) (arrays rather than the named tuple: this is
+    called per candidate, see :func:`~estimator.association.trajectory.eval_trajectory`)."""
     lo = sptr[s]
     hi = sptr[s + 1]
     if t[lo] - window > tq or t[hi - 1] + window < tq:
         return -1
-    if st.code[s] >= 0:
-        return st.code[s]
-    if st.code[s] == -1:
+    if s_code[s] >= 0:
+        return s_code[s]
+    if s_code[s] == -1:
         return -1
     k = search_sorted(t, tq, lo, hi)
     for off in range(0, 64):
@@ -131,12 +132,12 @@ def strand_code_at(s, tq, st, window):
 
 
 @njit(cache=True)
-def cluster_code_ok(c, tq, code, ci, st, window):
-    """True when some strand of aircraft ``c`` (:class:`ClusterIndex` ``ci``) squawks ``code`` near ``tq``,
-    or none has a code there."""
+def cluster_code_ok(c, tq, code, cptr, cstr, sptr, t, s_code, scode, window):
+    """True when some strand of aircraft ``c`` (``cstr[cptr[c]:cptr[c+1]]``, :class:`ClusterIndex` ``ptr``
+    and ``strand``) squawks ``code`` near ``tq`` (:func:`strand_code_at`), or none has a code there."""
     seen = False
-    for kk in range(ci.ptr[c], ci.ptr[c + 1]):
-        v = strand_code_at(ci.strand[kk], tq, st, window)
+    for kk in range(cptr[c], cptr[c + 1]):
+        v = strand_code_at(cstr[kk], tq, sptr, t, s_code, scode, window)
         if v >= 0:
             seen = True
             if v == code:
@@ -161,10 +162,12 @@ def gate_rows(q, ci, st, cha, grid, gm, search_margin, code_window):
     Returns ``(n, best, d1, d2)`` (m,): gates passed, best aircraft (-1 none), best and second-best ``d^2``.
     """
     sptr, t, sh = st.sptr, st.t, st.h
+    ox, oy, ovx, ovy, op, ov = st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov
+    s_code, scode = st.code, st.rcode
     ckey, ccl, cptr, cstr, c_addr = ci.key, ci.cluster, ci.ptr, ci.strand, ci.addr
     t_origin, bucket, gx0, gy0, cell = grid.t_origin, grid.bucket, grid.x0, grid.y0, grid.cell
     nx, ny, nb = grid.nx, grid.ny, grid.nb
-    ext, g2, hgate = gm.ext, gm.g2, gm.hgate
+    ext, qi, amax, g2, hgate = gm.ext, gm.qi, gm.amax, gm.g2, gm.hgate
     res = np.zeros(8)
     ba = np.zeros(3)
     bb = np.zeros(3)
@@ -228,9 +231,10 @@ def gate_rows(q, ci, st, cha, grid, gm, search_margin, code_window):
                     break
             if ref < 0:
                 continue
-            if q.code[i] >= 0 and not cluster_code_ok(c, q.t[i], q.code[i], ci, st, code_window):
+            if q.code[i] >= 0 and not cluster_code_ok(c, q.t[i], q.code[i], cptr, cstr, sptr, t, s_code, scode,
+                                                      code_window):
                 continue
-            if not eval_trajectory(ref, q.t[i], st, gm, res):
+            if not trajectory_at(ref, q.t[i], sptr, t, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, res):
                 continue
             zx = q.x[i]
             zy = q.y[i]

@@ -40,7 +40,7 @@ from estimator.association.grid import Grid, candidate_pairs, strand_occupancy
 from estimator.association.options import AssociationOptions
 from estimator.association.rows import ChannelArrays
 from estimator.association.tracks import Strands
-from estimator.association.trajectory import bias_tolerance, eval_trajectory, gate_model, search_sorted
+from estimator.association.trajectory import bias_tolerance, gate_model, search_sorted, trajectory_at
 
 __all__ = ["row_test", "overlap_rows", "pair_tests", "pair_profiles", "strand_has_code", "pair_identity", "Links",
            "link_tests"]
@@ -53,7 +53,8 @@ def row_test(j, a, b, st, cha, gm, res, ba, bb):
     :class:`GateModel`): -1 not covered, else ``d^2 = d^T S^-1 d`` with
     ``S = R_j + P_b(t_j) + B_a + B_b + (s_ta^2 + s_tb^2) v v^T``, or ``+inf`` when both heights are known
     and differ by more than ``hgate``. ``res`` (8,), ``ba``, ``bb`` (3,) are scratch."""
-    if not eval_trajectory(b, st.t[j], st, gm, res):
+    if not trajectory_at(b, st.t[j], st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi,
+                         gm.amax, res):
         return -1.0
     rx, ry, rcov, rh = st.x, st.y, st.cov, st.h
     ca = st.ch[a]
@@ -156,15 +157,16 @@ def pair_profiles(pa, pb, st, cha, gm):
 
 
 @njit(cache=True)
-def strand_has_code(s, code, t0, t1, st):
-    """Whether strand ``s`` has no code information in ``[t0, t1]`` or squawks ``code`` there."""
-    if st.code[s] >= 0:
-        return st.code[s] == code
-    if st.code[s] == -1:
+def strand_has_code(s, code, t0, t1, sptr, t, s_code, scode):
+    """Whether strand ``s`` has no code information in ``[t0, t1]`` or squawks ``code`` there. Arrays of
+    :class:`~estimator.association.tracks.Strands`: ``sptr``, ``t``, ``s_code`` = ``code`` (S,), ``scode`` =
+    ``rcode`` (N,) (called per pair: arrays rather than the named tuple)."""
+    if s_code[s] >= 0:
+        return s_code[s] == code
+    if s_code[s] == -1:
         return True
-    t, scode = st.t, st.rcode
-    lo = st.sptr[s]
-    hi = st.sptr[s + 1]
+    lo = sptr[s]
+    hi = sptr[s + 1]
     i0 = search_sorted(t, t0, lo, hi)
     seen = False
     for j in range(i0, hi):
@@ -183,6 +185,7 @@ def pair_identity(pa, pb, st, margin):
     address (code compatible within the overlap widened by ``margin`` s), 2 equal codes, 3 kinematic only
     (a side without code)."""
     s_addr, s_code, s_lab, s_t0, s_t1 = st.addr, st.code, st.lab, st.t0, st.t1
+    sptr, t, scode = st.sptr, st.t, st.rcode
     n = pa.shape[0]
     out = np.empty(n, dtype=np.int64)
     for p in range(n):
@@ -199,7 +202,7 @@ def pair_identity(pa, pb, st, margin):
         if s_addr[a] >= 0 or s_addr[b] >= 0:
             w = a if s_addr[a] >= 0 else b
             o = b if w == a else a
-            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, st):
+            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, sptr, t, s_code, scode):
                 out[p] = -1
             elif s_code[o] == -2:
                 out[p] = -1 if s_lab[o] < 0 else 1
@@ -216,7 +219,7 @@ def pair_identity(pa, pb, st, margin):
             # a labelled strand with several codes against a code strand
             w = a if ca == -2 else b
             o = b if w == a else a
-            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, st):
+            if s_code[o] >= 0 and not strand_has_code(w, s_code[o], t0, t1, sptr, t, s_code, scode):
                 out[p] = -1
             else:
                 out[p] = 2

@@ -37,8 +37,8 @@ from numba import njit
 from estimator.association.options import AssociationOptions
 from estimator.association.rows import KIND_MODES, KIND_WAM
 
-__all__ = ["GateModel", "gate_model", "search_sorted", "height_near", "eval_trajectory", "eval_trajectories",
-           "bias_tolerance", "bias_tolerance_np"]
+__all__ = ["GateModel", "gate_model", "search_sorted", "height_near", "eval_trajectory", "trajectory_at",
+           "eval_trajectories", "bias_tolerance", "bias_tolerance_np"]
 
 
 class GateModel(NamedTuple):
@@ -89,17 +89,27 @@ def height_near(j, lo, hi, sh):
 @njit(cache=True)
 def eval_trajectory(s, tq, st, gm, res):
     """Trajectory of strand ``s`` of ``st`` (:class:`~estimator.association.tracks.Strands`) at time ``tq``
-    into ``res`` (8,) = [x, y, vx, vy, Pxx, Pxy, Pyy, h] (module docstring).
+    into ``res`` (8,) = [x, y, vx, vy, Pxx, Pxy, Pyy, h] (module docstring); ``gm``: :class:`GateModel`
+    (``ext``, ``qi``, ``amax``). Returns False where the strand does not cover ``tq``.
 
-    ``gm``: :class:`GateModel` (``ext``, ``qi``, ``amax``). Between two smoothed states (gap <= 2 ext):
-    cubic Hermite on positions and velocities, linear covariance plus ``qi tau^3 / 3`` (``tau`` = time to
-    the nearer state); beyond the ends (<= ext) or next to a long gap: constant-velocity extrapolation
-    ``x + v dt``, ``P + dt^2 P_v + qi |dt|^3 / 3`` plus the manoeuvre term ``(amax dt^2 / 4)^2 I``.
-    Returns False where the strand does not cover ``tq``.
+    The kernels' inner loops call :func:`trajectory_at` with the arrays directly: numba pays for every
+    field of a named tuple handed to a callee, per call.
     """
-    sptr, t, sh = st.sptr, st.t, st.h
-    ox, oy, ovx, ovy, op, ov = st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov
-    ext, qi, amax = gm.ext, gm.qi, gm.amax
+    return trajectory_at(s, tq, st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi,
+                         gm.amax, res)
+
+
+@njit(cache=True)
+def trajectory_at(s, tq, sptr, t, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, res):
+    """:func:`eval_trajectory` on the strand arrays (``Strands`` fields ``sptr, t, ox, oy, ovx, ovy, op, ov,
+    h``) and the constants ``ext``, ``qi``, ``amax``.
+
+    Between two smoothed states (gap <= 2 ext): cubic Hermite on positions and velocities, linear
+    covariance plus ``qi tau^3 / 3`` (``tau`` = time to the nearer state); beyond the ends (<= ext) or
+    next to a long gap: constant-velocity extrapolation ``x + v dt``, ``P + dt^2 P_v + qi |dt|^3 / 3``
+    plus the manoeuvre term ``(amax dt^2 / 4)^2 I``. (The order of the arguments matters to numba's
+    reference-count pruning: with ``sh`` before ``ox`` every call costs four times the reference counting.)
+    """
     lo = sptr[s]
     hi = sptr[s + 1]
     if hi <= lo:
@@ -195,12 +205,13 @@ def bias_tolerance(kind, sx, sy, sig_r, sig_a, sig_p, px, py, out):
 @njit(cache=True)
 def eval_trajectories(strands, times, st, gm):
     """:func:`eval_trajectory` of strands ``strands`` (n,) at ``times`` (n,): returns ``(ok (n,), res (n, 8))``."""
+    sptr, t, ox, oy, ovx, ovy, op, ov, sh = st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h
     n = strands.shape[0]
     ok = np.zeros(n, dtype=np.bool_)
     res = np.full((n, 8), np.nan)
     buf = np.zeros(8)
     for i in range(n):
-        if eval_trajectory(strands[i], times[i], st, gm, buf):
+        if trajectory_at(strands[i], times[i], sptr, t, ox, oy, ovx, ovy, op, ov, sh, gm.ext, gm.qi, gm.amax, buf):
             ok[i] = True
             res[i] = buf
     return ok, res
