@@ -49,9 +49,10 @@ channels (:class:`~estimator.association.rows.ChannelArrays`), the gate constant
 The small helpers those kernels call once per row or candidate take the few arrays they read instead:
 numba pays for every field of a named tuple handed to a callee, on every call.
 
-numba's cache (``cache=True``) is keyed on the file of the kernel called from Python only: after editing a
-helper kernel in another module of this package (``kalman``, ``trajectory``), remove the package's
-``__pycache__`` so that the kernels calling it are compiled again.
+numba's cache (``cache=True``) is invalidated only by edits of the file defining the cached kernel: after
+editing a helper kernel that other modules call (``kalman``'s from ``tracks``, ``trajectory``'s from
+``links``, ``gates`` and ``clusters``), remove the package's ``__pycache__`` so that its callers are
+compiled again.
 
 Scale: every step is sort-based or a numba loop (``cache=True``) over sorted rows: projection, tracking
 and smoothing are O(n) with a small number of live tracks per identity group, candidate pairs come from

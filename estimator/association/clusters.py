@@ -12,9 +12,9 @@ b. Mode 3/A strands (SSR, WAM without address) join the aircraft built in (a) (a
    labelled in the input) when their code is that aircraft's code at that time (from its Mode S/WAM
    replies; an aircraft without code information accepts any code) and the test aggregated over the
    aircraft's strands passes (summed compared rows ``n``, rows inside, score; no conflict). Several
-   passing aircraft: the best is taken only if its mean ``d^2`` times the smaller ``n`` is lower by
-   ``ambiguity_margin`` (a log-likelihood ratio of ``margin / 2``), else the strand is left out as
-   ``ambiguous`` (:func:`join_codes_to_aircraft`).
+   passing aircraft: the best is taken only if the difference of the two mean ``d^2``, times the smaller
+   ``n``, reaches ``ambiguity_margin`` (a log-likelihood ratio of ``margin / 2``), else the strand is left
+   out as ``ambiguous`` (:func:`join_codes_to_aircraft`).
 c. remaining Mode 3/A strands (Mode A/C-only aircraft) are joined among themselves by passing pairs of
    equal code (strands without code by kinematics alone), best score first, with the same constraints
    (:func:`join_modeac`). Codes shared by many aircraft (7000, 2000, reuse) are separated by position,

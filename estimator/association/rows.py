@@ -41,6 +41,7 @@ __all__ = ["KIND_PSR", "KIND_SSR", "KIND_MODES", "KIND_ADSB", "KIND_WAM", "SOURC
            "NACP_EPU_95_M", "Channel", "Rows", "collect_rows", "ChannelArrays", "channel_arrays"]
 
 KIND_PSR, KIND_SSR, KIND_MODES, KIND_ADSB, KIND_WAM = range(5)
+"""Kind of a channel; the radar kinds are ``<= KIND_MODES``."""
 _RADAR_KIND = {"psr": KIND_PSR, "ssr": KIND_SSR, "modes": KIND_MODES}
 SOURCE_PRIORITY = {KIND_ADSB: 0, KIND_WAM: 1, KIND_MODES: 2, KIND_SSR: 3, KIND_PSR: 4}
 """Preferred trajectory source when several strands of one aircraft cover a time (densest/most precise first)."""
@@ -48,7 +49,9 @@ SOURCE_PRIORITY = {KIND_ADSB: 0, KIND_WAM: 1, KIND_MODES: 2, KIND_SSR: 3, KIND_P
 TABLES: tuple[str, ...] = ("radar", "adsb", "wam")
 
 NACP_EPU_95_M = np.array([18520.0, 18520.0, 7408.0, 3704.0, 1852.0, 926.0, 555.6, 185.2, 92.6, 30.0, 10.0, 3.0])
-"""ADS-B NACp 0..11 -> estimated position uncertainty (95% horizontal radius, metres; DO-260B)."""
+"""ADS-B NACp 0..11 -> estimated position uncertainty (95% horizontal radius, metres; DO-260B), indexed by
+NACp (0 and 1 both 10 NM). The association's only NACp table, used as it always was; the estimator keeps
+its own (:data:`estimator.problem.NACP_EPU_95_M`)."""
 _EPU_TO_SIGMA = 1.0 / 2.4477
 """95% radius of a circular 2-D Gaussian is 2.4477 sigma."""
 

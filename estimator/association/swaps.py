@@ -1,7 +1,8 @@
 """Step 1, repaired from step 2: cutting Mode 3/A local tracks where the tracker swapped two aircraft.
 
 Two same-code aircraft crossing at one height can make a local tracker follow the wrong one after the
-crossing without noticing (no encounter: one of them was briefly unseen). A swapped strand agrees with
+crossing without an encounter being declared (the two costs differed by more than
+``track_ambiguity_margin``, or the other track was not confirmed then). A swapped strand agrees with
 another sensor's strand of one aircraft up to the swap and not after (or the reverse), so the evidence
 is in the link tests of :mod:`estimator.association.links`.
 
