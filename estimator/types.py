@@ -82,10 +82,28 @@ class WamSensor:
 
 
 @dataclass(frozen=True)
+class Atmosphere:
+    """What is known of the day's atmosphere, for turning pressure altitude into geometric height.
+
+    ``qnh_hpa``: sea-level pressure (hPa); ``temperature_deviation_k``: temperature offset from the ISA
+    profile (K). The defaults are the ISA standard day.
+    """
+
+    qnh_hpa: float = 1013.25
+    temperature_deviation_k: float = 0.0
+
+
+ISA = Atmosphere()
+"""The ISA standard atmosphere (QNH 1013.25 hPa, no temperature deviation)."""
+
+
+@dataclass(frozen=True)
 class SensorSetup:
     """The sensor configuration of a recording.
 
     ``projection_center`` is always resolved (the reader fills the default: mean of radar sites).
+    ``geoid_undulation_m``: mean height of the geoid above the WGS-84 ellipsoid over the area (metres);
+    ``atmosphere``: the day's atmosphere (ISA when ``sensors.json`` gives none).
     """
 
     projection_center: tuple[float, float]  # (lat_deg, lon_deg)
@@ -93,6 +111,8 @@ class SensorSetup:
     adsb: tuple[AdsbSensor, ...] = ()
     wam: tuple[WamSensor, ...] = ()
     date: str | None = None  # "YYYY-MM-DD", UTC day for time-of-day formats
+    atmosphere: Atmosphere = field(default=ISA, kw_only=True)
+    geoid_undulation_m: float = field(default=0.0, kw_only=True)
 
     def radar(self, sensor_id: str) -> RadarSite:
         for r in self.radars:
@@ -111,12 +131,19 @@ class SensorSetup:
 
 
 class _Table:
-    """Mixin for column tables: equal-length 1-D arrays, one per dataclass field."""
+    """Mixin for column tables: equal-length 1-D arrays, one per dataclass field.
+
+    Optional columns (keyword-only fields defaulting to ``None``) are filled with ``nan`` of the table's
+    length when not given.
+    """
 
     def __post_init__(self) -> None:
         n = None
         for f in fields(self):  # type: ignore[arg-type]
             a = getattr(self, f.name)
+            if a is None and f.kw_only and n is not None:
+                a = np.full(n, np.nan)
+                object.__setattr__(self, f.name, a)
             if not isinstance(a, np.ndarray) or a.ndim != 1:
                 raise TypeError(f"{type(self).__name__}.{f.name} must be a 1-D numpy array")
             if n is None:
@@ -172,6 +199,8 @@ class AdsbReports(_Table):
     flight_level: np.ndarray
     nacp: np.ndarray  # float64, nan where missing
     track: np.ndarray
+    geometric_height_m: np.ndarray = field(default=None, kw_only=True)  # float64, GNSS height above the
+    # WGS-84 ellipsoid (CAT021 I140), nan where missing
 
 
 @dataclass(frozen=True)
@@ -186,6 +215,8 @@ class WamReports(_Table):
     lon_deg: np.ndarray
     flight_level: np.ndarray
     track: np.ndarray
+    geometric_height_m: np.ndarray = field(default=None, kw_only=True)  # float64, height above the WGS-84
+    # ellipsoid (CAT020 I105), nan where missing
 
 
 @dataclass(frozen=True)

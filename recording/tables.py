@@ -24,11 +24,33 @@ dropped silently); so are duplicate column names.
 
 Row checks (each an error naming row, line and column): empty required cell; unparsable number; NaN or
 infinity; unknown sensor id; sensor of the wrong kind; ``channel`` not psr/ssr/modes or not among that radar's
-channels (case-insensitive, stored lower case); ``azimuth_deg`` outside [0, 360); negative ``range_m``;
-``lat_deg`` outside [-90, 90]; ``lon_deg`` outside [-180, 180]; ``flight_level`` outside [-20, 1000];
-``nacp`` not an integer 0..11; ``mode3a`` not 4 octal digits; ``address`` not 6 hex digits (stored upper case);
-time of a row more than one rotation period (radar) or 1 s (ADS-B, WAM) earlier than an earlier row of the
-same sensor in file order. Rows need not be sorted otherwise.
+channels (case-insensitive, stored lower case); a value outside its plausible range (table below); ``mode3a``
+not 4 octal digits; ``address`` not 6 hex digits (stored upper case); time of a row more than one rotation
+period (radar) or 1 s (ADS-B, WAM) earlier than an earlier row of the same sensor in file order. Rows need not
+be sorted otherwise.
+
+Plausible ranges (:data:`PLAUSIBLE`; a value outside is an error, not clipped: it is a unit mix-up, a corrupt
+file or hostile input, and it would otherwise reach the estimator as an enormous residual):
+
+======================  ===========================================  ==================================================
+column                  accepted                                     why
+======================  ===========================================  ==================================================
+time                    finite; with a ``date`` in sensors.json      UTC seconds since the epoch; a recording covers
+                        within [midnight of that day - 2 d,          about a day, and the margin takes time zones,
+                        midnight + 3 d), else within                 sensor clock errors and recordings running past
+                        [1970-01-01, 2100-01-01)                     midnight
+range_m                 (0, 3,000,000] m                             slant range; the radio horizon of an aircraft at
+                                                                     FL 1000 is about 700 km
+azimuth_deg             [0, 360)                                     degrees clockwise from north
+flight_level            [-15, 1000]                                  FL -15 = -1,500 ft (below-sea-level airfields
+                                                                     under high pressure); FL 1000 = 100,000 ft
+lat_deg                 [-90, 90]                                    WGS-84 latitude
+lon_deg                 [-180, 180]                                  WGS-84 longitude
+nacp                    integer 0..11                                the NACp codes of DO-260B (12-15 are reserved)
+geometric_height_m      [-1,000, 30,000] m                           height above the ellipsoid (geoid down to
+                                                                     -106 m, lowest land -430 m); 30 km is above
+                                                                     FL 1000
+======================  ===========================================  ==================================================
 
 Everything is vectorised: pyarrow parses the file with explicit column types, numpy checks whole columns,
 string checks run on the distinct values only. Python loops run per distinct value, per sensor, or to format
@@ -37,6 +59,7 @@ the first few errors.
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import gzip
 import re
@@ -57,6 +80,7 @@ from .errors import MAX_ERRORS, RecordingError, RecordingErrors
 
 __all__ = [
     "TableKind", "TABLE_TYPES", "TABLE_COLUMNS", "REQUIRED_COLUMNS", "NUMERIC_COLUMNS", "STRING_COLUMNS",
+    "OPTIONAL_COLUMNS", "PLAUSIBLE", "time_window",
     "read_table", "sniff_format", "table_kind_of",
 ]
 
@@ -70,11 +94,31 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "adsb": ("time", "sensor", "address", "lat_deg", "lon_deg"),
     "wam": ("time", "sensor", "lat_deg", "lon_deg"),
 }
-NUMERIC_COLUMNS = frozenset({"time", "range_m", "azimuth_deg", "flight_level", "lat_deg", "lon_deg", "nacp"})
+NUMERIC_COLUMNS = frozenset({"time", "range_m", "azimuth_deg", "flight_level", "lat_deg", "lon_deg", "nacp",
+                             "geometric_height_m"})
 STRING_COLUMNS = frozenset({"sensor", "channel", "mode3a", "address", "track"})
+OPTIONAL_COLUMNS: dict[str, tuple[str, ...]] = {
+    k: tuple(f.name for f in dataclasses.fields(t) if f.kw_only) for k, t in TABLE_TYPES.items()}
+"""Columns added to the contract later (``geometric_height_m``): written only where they hold a value."""
 
-FLIGHT_LEVEL_RANGE = (-20.0, 1000.0)
+FLIGHT_LEVEL_RANGE = (-15.0, 1000.0)
 NACP_RANGE = (0, 11)
+RANGE_M_MAX = 3_000_000.0
+GEOMETRIC_HEIGHT_RANGE_M = (-1000.0, 30_000.0)
+TIME_RANGE_NO_DATE_S = (0.0, 4_102_444_800.0)  # [1970-01-01, 2100-01-01) UTC
+DATE_MARGIN_S = 2 * 86400.0
+PLAUSIBLE: dict[str, str] = {
+    "time": "finite; [midnight of the sensors.json date - 2 d, midnight + 3 d), without a date "
+            "[1970-01-01, 2100-01-01)",
+    "range_m": f"(0, {RANGE_M_MAX:.0f}] m",
+    "azimuth_deg": "[0, 360)",
+    "flight_level": f"[{FLIGHT_LEVEL_RANGE[0]:g}, {FLIGHT_LEVEL_RANGE[1]:g}]",
+    "lat_deg": "[-90, 90]",
+    "lon_deg": "[-180, 180]",
+    "nacp": f"integer {NACP_RANGE[0]}..{NACP_RANGE[1]}",
+    "geometric_height_m": f"[{GEOMETRIC_HEIGHT_RANGE_M[0]:g}, {GEOMETRIC_HEIGHT_RANGE_M[1]:g}] m",
+}
+"""Accepted values per numeric column (the table of the module docstring)."""
 TIME_TOLERANCE_NON_RADAR_S = 1.0
 
 _FLOAT_RE = r"^[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)$"
@@ -685,13 +729,20 @@ def _build(raw: _Raw, setup: SensorSetup, name: str) -> Table:
             errs.add(mask, column, lambda i: f"{_fmt(v[i])} {text}")
 
     out_of("azimuth_deg", lambda v: (v < 0.0) | (v >= 360.0), "is outside [0, 360)")
-    out_of("range_m", lambda v: v < 0.0, "is negative; a slant range is >= 0")
+    out_of("range_m", lambda v: v <= 0.0, "is not positive; a slant range is > 0")
+    out_of("range_m", lambda v: v > RANGE_M_MAX, f"is beyond {RANGE_M_MAX / 1000:.0f} km; a slant range in metres "
+           "is at most a few hundred km")
     out_of("lat_deg", lambda v: (v < -90.0) | (v > 90.0), "is outside [-90, 90]")
     out_of("lon_deg", lambda v: (v < -180.0) | (v > 180.0), "is outside [-180, 180]")
     lo, hi = FLIGHT_LEVEL_RANGE
     out_of("flight_level", lambda v: (v < lo) | (v > hi), f"is outside [{lo:g}, {hi:g}] (flight levels, 100 ft)")
     out_of("nacp", lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
            f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}")
+    lo, hi = GEOMETRIC_HEIGHT_RANGE_M
+    out_of("geometric_height_m", lambda v: (v < lo) | (v > hi),
+           f"is outside [{lo:g}, {hi:g}] (metres above the WGS-84 ellipsoid)")
+    t_lo, t_hi, window = time_window(setup)
+    out_of("time", lambda v: (v < t_lo) | (v >= t_hi), f"is outside {window}")
 
     # --- codes
     if "mode3a" in strs:
@@ -709,10 +760,12 @@ def _build(raw: _Raw, setup: SensorSetup, name: str) -> Table:
 
     # --- time order within each sensor (file order)
     t = nums["time"].values
+    with np.errstate(invalid="ignore"):
+        t_ok = (t >= t_lo) & (t < t_hi)  # implausible times are reported above, not compared with others
     for k, sid in enumerate(sensor.uniq.tolist()):
         if not good_sensor_u[k]:
             continue
-        rows = np.flatnonzero((sensor.codes == k) & np.isfinite(t))
+        rows = np.flatnonzero((sensor.codes == k) & t_ok)
         if rows.size < 2:
             continue
         ts = t[rows]
@@ -736,6 +789,24 @@ def _build(raw: _Raw, setup: SensorSetup, name: str) -> Table:
         else:
             out[c] = np.full(n, "", dtype="<U1")
     return TABLE_TYPES[kind](**out)
+
+
+def time_window(setup: SensorSetup) -> tuple[float, float, str]:
+    """Accepted measurement times ``[lo, hi)`` (UTC epoch seconds) and their description (module docstring)."""
+    import datetime as dt
+
+    def iso(t: float) -> str:
+        return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d")
+
+    if setup.date is None:
+        lo, hi = TIME_RANGE_NO_DATE_S
+        return lo, hi, (f"[{iso(lo)}, {iso(hi)}) UTC (seconds since 1970-01-01; give the date in sensors.json "
+                        "for a tighter check)")
+    d = dt.date.fromisoformat(setup.date)
+    midnight = dt.datetime(d.year, d.month, d.day, tzinfo=dt.timezone.utc).timestamp()
+    lo, hi = midnight - DATE_MARGIN_S, midnight + 86400.0 + DATE_MARGIN_S
+    return lo, hi, (f"[{iso(lo)}, {iso(hi)}) UTC: the sensors.json date {setup.date} +- 2 days (UTC seconds since "
+                    "1970-01-01)")
 
 
 def _time_reason(rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float,

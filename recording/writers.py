@@ -2,7 +2,8 @@
 
 Floats are written at round-trip precision (the shortest decimal that reads back to the same float64), so
 ``read_table(write_table(t))`` reproduces every array exactly. Missing values (``nan`` in numeric columns, ``""``
-in text columns) are written as empty CSV cells or Parquet nulls.
+in text columns) are written as empty CSV cells or Parquet nulls. Optional columns (``geometric_height_m``) are
+written only when some row has a value (reading a table without them gives ``nan``).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import pyarrow.parquet as pq
 from estimator.types import Recording
 
 from .sensors import SENSORS_FILENAME, write_sensors_json
-from .tables import NUMERIC_COLUMNS, TABLE_COLUMNS, Table, table_kind_of
+from .tables import NUMERIC_COLUMNS, OPTIONAL_COLUMNS, TABLE_COLUMNS, Table, table_kind_of
 
 __all__ = ["write_table", "write_recording", "FORMAT_SUFFIX"]
 
@@ -51,7 +52,9 @@ def _arrow_table(table: Table, extra_columns: dict[str, np.ndarray] | None) -> p
     kind = table_kind_of(table)
     cols = TABLE_COLUMNS[kind]
     n = len(table)
-    arrays = {c: _arrow_column(getattr(table, c), c, c in NUMERIC_COLUMNS) for c in cols}
+    optional = OPTIONAL_COLUMNS[kind]
+    arrays = {c: _arrow_column(getattr(table, c), c, c in NUMERIC_COLUMNS) for c in cols
+              if c not in optional or not np.isnan(getattr(table, c)).all()}
     for name, values in (extra_columns or {}).items():
         if name in arrays:
             raise ValueError(f"extra column {name!r} has the name of a {kind} table column")

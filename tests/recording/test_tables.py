@@ -28,7 +28,9 @@ WAM_HEADER = "time,sensor,address,mode3a,lat_deg,lon_deg,flight_level,track\n"
 # --------------------------------------------------------------------------------------------
 
 
-def make_setup() -> SensorSetup:
+def make_setup(date: str | None = None) -> SensorSetup:
+    """Two radars, one ADS-B, two WAM sensors; no date by default (times of the test tables are anywhere
+    from 1970 on)."""
     return SensorSetup(
         projection_center=(46.6, 7.9),
         radars=(
@@ -39,7 +41,7 @@ def make_setup() -> SensorSetup:
         ),
         adsb=(AdsbSensor(id="ADSB", sac=20, sic=200),),
         wam=(WamSensor(id="WAM", sac=20, sic=100), WamSensor(id="WAM2", cell_size_m=10_000.0)),
-        date="2026-12-04",
+        date=date,
     )
 
 
@@ -62,14 +64,14 @@ def make_radar(rng, n=200, tracks=("", "T1", "T2", "0042")) -> RadarPlots:
                        np.array(["ssr", "modes"])[rng.integers(0, 2, n)])
     plots = RadarPlots(
         time=time, sensor=sensor, channel=channel, range_m=_floats(rng, n, 0.0, 250_000.0),
-        azimuth_deg=_floats(rng, n, 0.0, 360.0), flight_level=_floats(rng, n, -20.0, 1000.0, 0.3),
+        azimuth_deg=_floats(rng, n, 0.0, 360.0), flight_level=_floats(rng, n, -15.0, 1000.0, 0.3),
         mode3a=_codes(rng, n, "{:04o}", 4096), address=_codes(rng, n, "{:06X}", 1 << 24),
         track=np.array(tracks)[rng.integers(0, len(tracks), n)],
     )
     # boundary values and floats that need all 17 significant digits
-    plots.range_m[:3] = [0.0, 1 / 3, 5e-324]
+    plots.range_m[:3] = [3e6, 1 / 3, 5e-324]
     plots.azimuth_deg[:3] = [0.0, np.nextafter(360.0, 0.0), 0.1 + 0.2]
-    plots.flight_level[:3] = [-20.0, 1000.0, np.nan]
+    plots.flight_level[:3] = [-15.0, 1000.0, np.nan]
     plots.time[0] = np.nextafter(plots.time[0], -np.inf)
     return plots
 
@@ -143,7 +145,7 @@ def test_csv_cells_are_plain_when_no_quotes_are_needed(tmp_path):
     assert '"' not in path.read_text()
     first = lines[1].split(",")
     assert float(first[0]) == table.time[0] and first[1] == table.sensor[0]
-    assert first[5] == "20" or float(first[5]) == -20.0
+    assert float(first[5]) == -15.0
 
 
 def test_empty_tables_round_trip(tmp_path):
@@ -283,9 +285,16 @@ RADAR_CASES = [
     (dict(azimuth_deg="360"), "azimuth_deg", "360.0 is outside [0, 360)"),
     (dict(azimuth_deg="361.2"), "azimuth_deg", "361.2 is outside [0, 360)"),
     (dict(azimuth_deg="-0.001"), "azimuth_deg", "-0.001 is outside [0, 360)"),
-    (dict(range_m="-0.5"), "range_m", "-0.5 is negative"),
-    (dict(flight_level="1000.5"), "flight_level", "1000.5 is outside [-20, 1000]"),
-    (dict(flight_level="-20.01"), "flight_level", "-20.01 is outside [-20, 1000]"),
+    (dict(range_m="-0.5"), "range_m", "-0.5 is not positive"),
+    (dict(range_m="0"), "range_m", "0.0 is not positive"),
+    (dict(range_m="1e12"), "range_m", "1000000000000.0 is beyond 3000 km"),
+    (dict(range_m="1e308"), "range_m", "1e+308 is beyond 3000 km"),
+    (dict(range_m="inf"), "range_m", "inf is not a finite number"),
+    (dict(flight_level="1000.5"), "flight_level", "1000.5 is outside [-15, 1000]"),
+    (dict(flight_level="-15.01"), "flight_level", "-15.01 is outside [-15, 1000]"),
+    (dict(flight_level="1e308"), "flight_level", "1e+308 is outside [-15, 1000]"),
+    (dict(time="1e300"), "time", "1e+300 is outside [1970-01-01, 2100-01-01) UTC"),
+    (dict(time="-1"), "time", "-1.0 is outside [1970-01-01, 2100-01-01) UTC"),
     (dict(mode3a="7778"), "mode3a", "'7778' is not a Mode 3/A code (4 octal digits)"),
     (dict(mode3a="123"), "mode3a", "'123' is not a Mode 3/A code"),
     (dict(mode3a="12345"), "mode3a", "not a Mode 3/A code"),
@@ -307,7 +316,7 @@ def test_radar_row_error_names_row_line_and_column(tmp_path, cells, column, text
 
 def test_valid_values_at_the_limits_are_accepted(tmp_path):
     rows = [GOOD,
-            _radar_row(time="96", azimuth_deg="359.9999999", flight_level="-20", range_m="0", mode3a="0000",
+            _radar_row(time="96", azimuth_deg="359.9999999", flight_level="-15", range_m="1e-3", mode3a="0000",
                        address="abcdef"),  # 4 s back = one rotation period: allowed
             _radar_row(time="97", sensor=" RB ", channel="MODES", flight_level="1000", mode3a="7777",
                        address="  "),
@@ -318,7 +327,7 @@ def test_valid_values_at_the_limits_are_accepted(tmp_path):
     assert t.sensor.tolist() == ["RA", "RA", "RB", "RB", "RA"]
     assert t.channel.tolist() == ["psr", "ssr", "modes", "ssr", "ssr"]
     assert t.time.tolist() == [100.0, 96.0, 97.0, 85.0, 150.0]
-    assert np.isnan(t.flight_level[[0, 4]]).all() and t.flight_level[1] == -20.0
+    assert np.isnan(t.flight_level[[0, 4]]).all() and t.flight_level[1] == -15.0
     assert t.azimuth_deg[4] == 0.5 and t.mode3a[1] == "0000"
 
 
@@ -476,7 +485,7 @@ ADSB_CASES = [
     (dict(lon_deg="180.5"), "lon_deg", "180.5 is outside [-180, 180]"),
     (dict(lon_deg="-181"), "lon_deg", "-181.0 is outside [-180, 180]"),
     (dict(lon_deg=""), "lon_deg", "empty cell; lon_deg is required"),
-    (dict(flight_level="1001"), "flight_level", "outside [-20, 1000]"),
+    (dict(flight_level="1001"), "flight_level", "outside [-15, 1000]"),
     (dict(nacp="12"), "nacp", "12.0 is not an integer 0..11"),
     (dict(nacp="7.5"), "nacp", "7.5 is not an integer 0..11"),
     (dict(nacp="x"), "nacp", "'x' is not a number"),
@@ -555,3 +564,74 @@ def test_parquet_with_other_column_types(tmp_path):
     pq.write_table(tbl.append_column("mode3a", pa.array([1234, 1234, 1234, 1234])), p)
     err = _one(p)
     assert err.column == "mode3a" and "must hold text" in err.reason
+
+
+# --------------------------------------------------------------------------------------------
+# Plausible ranges (hostile or mixed-up values) and the optional geometric height
+# --------------------------------------------------------------------------------------------
+
+
+def test_times_must_lie_within_two_days_of_the_sensors_json_date(tmp_path):
+    setup = make_setup(date="2026-12-04")
+    midnight = 1796342400.0  # 2026-12-04T00:00:00Z
+    ok = [midnight - 2 * 86400, midnight + 3 * 86400 - 1e-3]
+    bad = [midnight - 2 * 86400 - 1e-3, midnight + 3 * 86400, 1e300, 1.7e9]
+    rows = "".join(f"{t!r},ADSB,ABCDEF,46,7,,,\n" for t in ok + bad)
+    errors = _all(_write(tmp_path, ADSB_HEADER + rows, "a.csv"), setup)
+    assert [(e.row, e.column) for e in errors] == [(3, "time"), (4, "time"), (5, "time"), (6, "time")]
+    assert all("outside [2026-12-02, 2026-12-07) UTC: the sensors.json date 2026-12-04 +- 2 days" in e.reason
+               for e in errors), errors[0].reason
+    assert errors[2].reason.startswith("1e+300 is outside")
+    # implausible times are not also reported as going back in time against each other
+    assert not any("earlier than" in e.reason for e in errors)
+    t = read_table(_write(tmp_path, ADSB_HEADER + "".join(f"{x!r},ADSB,ABCDEF,46,7,,,\n" for x in ok), "b.csv"),
+                   setup)
+    assert t.time.tolist() == ok
+
+
+def test_huge_values_in_parquet_are_rejected_like_in_csv(tmp_path):
+    n = 4
+    tbl = pa.table({"time": [100.0, 1e300, 101.0, np.inf], "sensor": ["RA"] * n, "channel": ["ssr"] * n,
+                    "range_m": [1e12, 1000.0, 1e308, 1000.0], "azimuth_deg": [1.0] * n})
+    p = tmp_path / "radar.parquet"
+    pq.write_table(tbl, p)
+    errors = _all(p)
+    got = [(e.row, e.column) for e in errors]
+    assert got == [(1, "range_m"), (2, "time"), (3, "range_m"), (4, "time")]
+    assert "beyond 3000 km" in errors[0].reason and "inf is not a finite number" in errors[3].reason
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+@pytest.mark.parametrize("kind", ["adsb", "wam"])
+def test_geometric_height_round_trips_and_is_optional(tmp_path, kind, fmt):
+    rng = np.random.default_rng(11)
+    table = MAKERS[kind](rng)
+    assert np.isnan(table.geometric_height_m).all() and table.geometric_height_m.shape == (len(table),)
+    path = write_table(table, tmp_path / f"plain.{fmt}", fmt)
+    back = read_table(path, make_setup())
+    assert "geometric_height_m" not in _header_of(path, fmt)  # absent values: the column is not written
+    assert_tables_equal(table, back)
+    h = rng.uniform(-1000.0, 30000.0, len(table))
+    h[:3] = [-1000.0, 30000.0, np.nan]
+    with_h = table.replace(geometric_height_m=h)
+    path = write_table(with_h, tmp_path / f"h.{fmt}", fmt)
+    assert "geometric_height_m" in _header_of(path, fmt)
+    assert_tables_equal(with_h, read_table(path, make_setup()))
+
+
+def _header_of(path, fmt) -> list[str]:
+    if fmt == "parquet":
+        return pq.read_schema(path).names
+    opener = gzip.open if fmt == "csv.gz" else open
+    with opener(path, "rt") as f:
+        return f.readline().strip().split(",")
+
+
+def test_geometric_height_range(tmp_path):
+    header = "time,sensor,address,lat_deg,lon_deg,nacp,geometric_height_m\n"
+    rows = "100,ADSB,ABCDEF,46,7,,-1000.5\n101,ADSB,ABCDEF,46,7,,30000.5\n102,ADSB,ABCDEF,46,7,,\n"
+    errors = _all(_write(tmp_path, header + rows, "a.csv"))
+    assert [(e.row, e.column) for e in errors] == [(1, "geometric_height_m"), (2, "geometric_height_m")]
+    assert "-1000.5 is outside [-1000, 30000] (metres above the WGS-84 ellipsoid)" == errors[0].reason
+    err = _one(_write(tmp_path, RADAR_HEADER.strip() + ",geometric_height_m\n" + GOOD.strip() + ",1\n"))
+    assert err.column == "geometric_height_m" and "unknown column" in err.reason
