@@ -19,6 +19,13 @@ Rules beyond the types:
   averaged, longitudes averaged after unwrapping them around the first site so that sites either side of the
   antimeridian average correctly); without radars it is required.
 - ``date`` is an ISO calendar date ``YYYY-MM-DD``.
+- hostile input: at most :data:`MAX_BYTES` (1 MiB), arrays and objects nested at most :data:`MAX_DEPTH` (32)
+  deep and number literals of at most :data:`MAX_NUMBER_DIGITS` (100) characters, checked before or while
+  parsing; anything else the JSON parser cannot take is a :class:`RecordingError` too, never an uncaught
+  exception.
+- ``geoid_undulation_m`` (geoid height above the ellipsoid over the area, metres) in [-120, 120], default 0.
+- ``atmosphere``: ``qnh_hpa`` in [900, 1100] (default 1013.25) and ``temperature_deviation_k`` (offset from
+  the ISA temperature profile) in [-60, 60] (default 0); absent: the ISA standard day.
 """
 
 from __future__ import annotations
@@ -31,9 +38,11 @@ import re
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
+
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from estimator.types import AdsbSensor, ChannelNoise, RadarSite, SensorSetup, WamSensor
+from estimator.types import ISA, AdsbSensor, Atmosphere, ChannelNoise, RadarSite, SensorSetup, WamSensor
 
 from .errors import RecordingError, raise_collected
 
@@ -91,9 +100,16 @@ _MODELS: dict[str, type[_SensorBase]] = {"radar": _Radar, "adsb": _Adsb, "wam": 
 _KIND_OF: dict[type[BaseModel], str] = {m: k for k, m in _MODELS.items()}
 
 
+class _Atmosphere(_Strict):
+    qnh_hpa: float = Field(default=ISA.qnh_hpa, ge=900.0, le=1100.0)
+    temperature_deviation_k: float = Field(default=ISA.temperature_deviation_k, ge=-60.0, le=60.0)
+
+
 class _File(_Strict):
     projection_center: _Center | None = None
     date: str | None = None
+    geoid_undulation_m: float = Field(default=0.0, ge=-120.0, le=120.0)
+    atmosphere: _Atmosphere | None = None
     sensors: list[Any] = Field(min_length=1)
 
 
@@ -123,6 +139,8 @@ def _model_at(loc: tuple, sensor_model: type[BaseModel] | None) -> type[BaseMode
         return _File
     if parent == ("projection_center",):
         return _Center
+    if parent == ("atmosphere",):
+        return _Atmosphere
     if len(parent) == 2 and parent[0] == "sensors":
         return sensor_model
     if len(parent) == 4 and parent[0] == "sensors" and parent[2] == "noise":
@@ -198,13 +216,63 @@ class _DuplicateKey(Exception):
         self.key = key
 
 
+MAX_BYTES = 1 << 20
+"""Largest ``sensors.json`` accepted (octets): a national network of a few hundred sensors needs < 200 KB."""
+MAX_DEPTH = 32
+"""Deepest nesting of arrays and objects accepted (the contract needs 5: sensors[i].noise.psr)."""
+MAX_NUMBER_DIGITS = 100
+"""Longest number literal accepted (characters)."""
+
+_STRING_RE = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"', re.S)
+
+
+def _check_shape(text: str, filename: str) -> None:
+    """Size and nesting depth, checked before parsing (a deep document would exhaust the parser's stack).
+
+    Depth is counted on the text with string literals blanked out: ``cumsum([ or {  minus  ] or })``.
+    """
+    size = len(text.encode("utf-8", "surrogatepass")) if len(text) * 4 > MAX_BYTES else len(text)
+    if size > MAX_BYTES:
+        raise RecordingError(filename, f"the file has {size} bytes; a sensors.json may have at most {MAX_BYTES} "
+                             "(1 MiB)")
+    bare = _STRING_RE.sub('""', text).encode("utf-8", "surrogatepass")
+    b = np.frombuffer(bare, dtype=np.uint8)
+    step = ((b == ord("[")) | (b == ord("{"))).astype(np.int32) - ((b == ord("]")) | (b == ord("}")))
+    depth = np.cumsum(step)
+    if depth.size and depth.max() > MAX_DEPTH:
+        k = int(np.argmax(depth > MAX_DEPTH))
+        line = int(np.count_nonzero(b[:k] == 10)) + 1
+        raise RecordingError(filename, f"arrays and objects nested more than {MAX_DEPTH} deep; "
+                             "a sensors.json needs at most 5 levels", line=line)
+
+
+def _number(kind):
+    def parse(literal: str):
+        if len(literal) > MAX_NUMBER_DIGITS:
+            raise _BadNumber(literal)
+        return kind(literal)
+
+    return parse
+
+
+class _BadNumber(Exception):
+    def __init__(self, literal: str) -> None:
+        self.literal = literal
+
+
 def _decode(data: bytes | str | dict, filename: str) -> Any:
     if isinstance(data, dict):
         try:  # normalise tuples to lists and reject what JSON cannot hold, as if read from a file
-            return json.loads(json.dumps(data), object_pairs_hook=_no_duplicate_keys)
+            text = json.dumps(data)
         except TypeError as exc:
             raise RecordingError(filename, f"not representable as JSON: {exc}") from None
-    if isinstance(data, bytes):
+        except (RecursionError, ValueError) as exc:
+            raise RecordingError(filename, f"not representable as JSON: {type(exc).__name__}: "
+                                 f"{str(exc)[:200]}") from None
+    elif isinstance(data, bytes):
+        if len(data) > MAX_BYTES:
+            raise RecordingError(filename, f"the file has {len(data)} bytes; a sensors.json may have at most "
+                                 f"{MAX_BYTES} (1 MiB)")
         try:
             text = data.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
@@ -213,13 +281,20 @@ def _decode(data: bytes | str | dict, filename: str) -> Any:
         text = data
     else:
         raise TypeError(f"parse_sensors takes bytes, str or dict, not {type(data).__name__}")
+    _check_shape(text, filename)
     try:
-        return json.loads(text, object_pairs_hook=_no_duplicate_keys)
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys, parse_int=_number(int),
+                          parse_float=_number(float))
     except json.JSONDecodeError as exc:
         raise RecordingError(filename, f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
                              line=exc.lineno) from None
     except _DuplicateKey as exc:
         raise RecordingError(filename, f"key {exc.key!r} appears twice in one object; keep one") from None
+    except _BadNumber as exc:
+        raise RecordingError(filename, f"a number of {len(exc.literal)} characters ({exc.literal[:20]}...); numbers "
+                             f"may have at most {MAX_NUMBER_DIGITS}") from None
+    except (RecursionError, ValueError) as exc:  # not expected after the checks above; never uncaught
+        raise RecordingError(filename, f"cannot parse the JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
 
 
 _DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
@@ -296,6 +371,10 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
         wam=tuple(WamSensor(id=s.id, sac=s.sac, sic=s.sic, cell_size_m=float(s.cell_size_m))
                   for s in sensors if isinstance(s, _Wam)),
         date=date,
+        atmosphere=(Atmosphere(qnh_hpa=float(top.atmosphere.qnh_hpa),
+                               temperature_deviation_k=float(top.atmosphere.temperature_deviation_k))
+                    if top.atmosphere is not None else ISA),
+        geoid_undulation_m=float(top.geoid_undulation_m),
     )
 
 
@@ -385,11 +464,15 @@ def load_sensors(path: str | Path) -> SensorSetup:
     """Read and check ``sensors.json`` at ``path`` (errors name the file by its base name)."""
     path = Path(path)
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as f:
+            data = f.read(MAX_BYTES + 1)  # a larger file is refused without reading it all
     except FileNotFoundError:
         raise RecordingError(path.name, "file not found") from None
     except IsADirectoryError:
         raise RecordingError(path.name, "is a directory, not a sensors.json file") from None
+    if len(data) > MAX_BYTES:
+        raise RecordingError(path.name, f"the file has more than {MAX_BYTES} bytes; a sensors.json may have at most "
+                             f"{MAX_BYTES} (1 MiB)")
     return parse_sensors(data, filename=path.name)
 
 
@@ -436,6 +519,11 @@ def sensors_to_json(setup: SensorSetup) -> dict:
     }
     if setup.date is not None:
         doc["date"] = setup.date
+    if setup.geoid_undulation_m != 0.0:
+        doc["geoid_undulation_m"] = _num(setup.geoid_undulation_m)
+    if setup.atmosphere != ISA:
+        doc["atmosphere"] = {"qnh_hpa": _num(setup.atmosphere.qnh_hpa),
+                             "temperature_deviation_k": _num(setup.atmosphere.temperature_deviation_k)}
     doc["sensors"] = sensors
     return doc
 

@@ -8,7 +8,7 @@ import pickle
 
 import pytest
 
-from estimator.types import AdsbSensor, ChannelNoise, RadarSite, SensorSetup, WamSensor
+from estimator.types import ISA, AdsbSensor, Atmosphere, ChannelNoise, RadarSite, SensorSetup, WamSensor
 from recording import RecordingError, load_sensors, parse_sensors
 from recording.errors import RecordingErrors
 from recording.sensors import sensors_to_json, write_sensors_json
@@ -376,3 +376,104 @@ def test_write_refuses_an_invalid_setup(tmp_path):
     with pytest.raises(RecordingError) as info:
         write_sensors_json(bad, tmp_path / "sensors.json")
     assert info.value.column == "sensors[1].id" and not (tmp_path / "sensors.json").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# Heights: geoid undulation and the day's atmosphere
+# --------------------------------------------------------------------------------------------
+
+
+def test_atmosphere_and_geoid_default_to_isa_and_zero():
+    setup = parse_sensors(example())
+    assert setup.atmosphere == Atmosphere(qnh_hpa=1013.25, temperature_deviation_k=0.0) == ISA
+    assert setup.geoid_undulation_m == 0.0
+    assert "atmosphere" not in sensors_to_json(setup) and "geoid_undulation_m" not in sensors_to_json(setup)
+
+
+def test_atmosphere_and_geoid_round_trip(tmp_path):
+    doc = example()
+    doc["geoid_undulation_m"] = 49.5
+    doc["atmosphere"] = {"qnh_hpa": 1030, "temperature_deviation_k": -12.5}
+    setup = parse_sensors(doc)
+    assert setup.geoid_undulation_m == 49.5
+    assert setup.atmosphere == Atmosphere(qnh_hpa=1030.0, temperature_deviation_k=-12.5)
+    assert isinstance(setup.atmosphere.qnh_hpa, float)
+    assert load_sensors(write_sensors_json(setup, tmp_path / "sensors.json")) == setup
+    doc["atmosphere"] = {"qnh_hpa": 990.0}  # one key given: the other keeps its ISA value
+    assert parse_sensors(doc).atmosphere == Atmosphere(qnh_hpa=990.0, temperature_deviation_k=0.0)
+
+
+@pytest.mark.parametrize("key, value, column", [
+    ("geoid_undulation_m", 120.5, "geoid_undulation_m"),
+    ("geoid_undulation_m", -121, "geoid_undulation_m"),
+    ("geoid_undulation_m", "12", "geoid_undulation_m"),
+    ("atmosphere", {"qnh_hpa": 899.9}, "atmosphere.qnh_hpa"),
+    ("atmosphere", {"qnh_hpa": 1100.1}, "atmosphere.qnh_hpa"),
+    ("atmosphere", {"temperature_deviation_k": 60.5}, "atmosphere.temperature_deviation_k"),
+    ("atmosphere", {"temperature_deviation_k": -61}, "atmosphere.temperature_deviation_k"),
+    ("atmosphere", {"qnh": 1000}, "atmosphere.qnh"),
+])
+def test_atmosphere_and_geoid_ranges(key, value, column):
+    doc = example()
+    doc[key] = value
+    err = one_error(doc)
+    assert err.column == column
+    if column == "atmosphere.qnh":
+        assert "did you mean 'qnh_hpa'?" in err.reason
+    for boundary in ({"qnh_hpa": 900, "temperature_deviation_k": -60}, {"qnh_hpa": 1100, "temperature_deviation_k": 60}):
+        ok = example()
+        ok["atmosphere"], ok["geoid_undulation_m"] = boundary, (120 if boundary["qnh_hpa"] > 1000 else -120)
+        parse_sensors(ok)
+
+
+# --------------------------------------------------------------------------------------------
+# Hostile input: always a RecordingError, never an uncaught exception
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("text", ["[" * 200_000, '{"a":' * 200_000, '{"sensors": ' + "[" * 33 + "]" * 33 + "}"])
+def test_deep_nesting_is_refused_before_parsing(text):
+    err = one_error(text)
+    assert err.file == "sensors.json" and "nested more than 32 deep" in err.reason and err.line == 1
+
+
+def test_nesting_inside_strings_does_not_count():
+    doc = example()
+    doc["sensors"][0]["id"] = "[{" * 40 + '\\"'
+    assert parse_sensors(json.dumps(doc)).radars[0].id == "[{" * 40 + '\\"'
+    deep = json.dumps(example(), indent=1).replace('"sensors": [', '"sensors": [\n' + "[" * 40 + "]" * 40 + ",")
+    err = one_error(deep)
+    line = 1 + next(i for i, text in enumerate(deep.splitlines()) if text.startswith("[["))
+    assert err.line == line and "nested" in err.reason  # the line where the limit is passed
+
+
+def test_deeply_nested_dict_is_a_recording_error():
+    doc = example()
+    inner: dict = {}
+    doc["sensors"][0]["noise"] = inner
+    for _ in range(100_000):
+        inner["x"] = {}
+        inner = inner["x"]
+    err = one_error(doc)
+    assert "not representable as JSON" in err.reason and "Recursion" in err.reason
+
+
+@pytest.mark.parametrize("literal", ["1" * 5000, "-" + "9" * 101, "0." + "1" * 200, "1e" + "0" * 150])
+def test_long_numbers_are_refused(literal):
+    text = json.dumps(example()).replace('"alt_m": 420.0', '"alt_m": ' + literal)
+    err = one_error(text)
+    assert f"a number of {len(literal)} characters" in err.reason and "at most 100" in err.reason
+
+
+def test_file_size_is_capped(tmp_path):
+    doc = example()
+    doc["sensors"][0]["id"] = "R" * (1 << 20)
+    big = json.dumps(doc).encode()
+    err = one_error(big)
+    assert "at most 1048576 (1 MiB)" in err.reason
+    p = tmp_path / "sensors.json"
+    p.write_bytes(big)
+    with pytest.raises(RecordingError) as info:
+        load_sensors(p)
+    assert info.value.file == "sensors.json" and "more than 1048576 bytes" in info.value.reason
+    assert "at most 1048576" in one_error(big.decode()).reason  # text is measured in UTF-8 octets
