@@ -16,6 +16,9 @@ Pipeline of :func:`decode_asterix`:
    (CAT048/034 radars, CAT021 ADS-B, CAT020 WAM); unmatched records are counted and dropped;
 6. tables with the contract's columns; everything dropped is counted in :class:`AsterixSummary`.
 
+Heights: ADS-B ``geometric_height_m`` from I021/140 and WAM ``geometric_height_m`` from I020/105 (both
+6.25 ft, above the WGS-84 ellipsoid; converted with 1 ft = 0.3048 m), empty where the item is absent.
+
 Radar channel from I048/020 TYP: 1 -> psr; 2, 3 (PSR+SSR combined) -> ssr; 4-7 (Mode S all-call /
 roll-call, alone or with PSR) -> modes; TYP 0 (no detection) carries no plot. Range = RHO * 1852 m,
 azimuth = THETA. Reports flagged simulated (SIM) or test (TST) are dropped; garbled (G) Mode 3/A codes and
@@ -34,7 +37,7 @@ import numpy as np
 from estimator.types import AdsbReports, RadarPlots, SensorSetup, WamReports
 from recording.asterix import walker
 from recording.asterix.capture import DEFAULT_DEDUP_WINDOW_S, Segments, open_container
-from recording.asterix.extract import EXTRACTORS, FIELDS, NM_M
+from recording.asterix.extract import EXTRACTORS, FIELDS, FT_M, NM_M
 from recording.asterix.specs import EDITIONS, layout
 from recording.errors import RecordingError
 
@@ -298,6 +301,12 @@ def _match(fields: dict[str, np.ndarray], table: dict[int, str], ids: list[str])
     for code, sid in table.items():
         out[key == code] = ids.index(sid)
     return out
+
+
+def _height_m(gh_ft: np.ndarray) -> np.ndarray:
+    """Geometric height in metres; the raw value 0x7FFF (I021/140: "greater than 150,000 ft") is no
+    measurement and is left empty."""
+    return np.where(gh_ft == 0x7FFF * 6.25, np.nan, gh_ft * FT_M)
 
 
 def _hex_addresses(addr: np.ndarray) -> np.ndarray:
@@ -608,7 +617,7 @@ def _adsb_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary,
     table = AdsbReports(
         time=f["time"][idx], sensor=sensor.astype(str), address=_hex_addresses(f["address"][idx]),
         lat_deg=lat[idx], lon_deg=lon[idx], flight_level=f["fl"][idx], nacp=nacp,
-        track=np.full(len(idx), "", dtype="<U1"),
+        track=np.full(len(idx), "", dtype="<U1"), geometric_height_m=_height_m(f["gh_ft"][idx]),
     )
     diag["adsb"] = _diag(f, idx, ("atp", "nic", "pa"))
     diag["adsb"]["time_source"] = src
@@ -646,7 +655,7 @@ def _wam_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary, 
         time=f["time"][idx], sensor=sensor.astype(str), address=_hex_addresses(f["address"][idx]),
         mode3a=_codes(f["m3a"][idx], f["m3a_g"][idx] != 1), lat_deg=lat[idx], lon_deg=lon[idx],
         flight_level=np.where(f["fl_g"][idx] != 1, f["fl"][idx], np.nan),
-        track=np.full(len(idx), "", dtype="<U1"),
+        track=np.full(len(idx), "", dtype="<U1"), geometric_height_m=_height_m(f["gh_ft"][idx]),
     )
     diag["wam"] = _diag(f, idx, ("ssr", "ms"))
     summary.rows["wam"] = len(table)

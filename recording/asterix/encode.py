@@ -9,6 +9,8 @@ time, consecutive records of one sensor and category packed into a data block (a
   of one file less than 12 h apart, so that the reader's roll-over rule restores the day;
 * I048/040 RHO 1/256 NM (range < 256 NM), THETA 360/2^16 deg; I048/090, I020/090 1/4 FL (14 bit
   signed), I021/145 1/4 FL (16 bit); I021/131 180/2^30 deg; I020/041 180/2^25 deg;
+* I021/140 and I020/105 geometric height 6.25 ft (16 bit signed), written where ``geometric_height_m`` is
+  known (|height| < 62,423 m);
 * I048/020 TYP: psr -> 1 (single PSR), ssr -> 2 (single SSR), modes -> 5 (Mode S roll-call);
 * I048/161, I021/161, I020/161: rows sharing a ``track`` label get the same track number (1..4095,
   in order of first appearance, cycling) — ASTERIX has no room for the label itself.
@@ -42,6 +44,7 @@ CAT021_EDITION = "2.6"
 CAT020_EDITION = "1.10"
 TYP_OF_CHANNEL = {"psr": 1, "ssr": 2, "modes": 5}
 MAX_GAP_S = 43200.0
+FT_M = 0.3048
 
 
 def _midnight(setup: SensorSetup) -> float:
@@ -130,6 +133,14 @@ def _fl_raw(fl: np.ndarray, bits: int, what: str, column: str = "flight_level") 
     raw = np.where(ok, np.round(np.where(ok, fl, 0.0) * 4.0), 0.0)
     _check_range(np.where(ok, raw, np.nan), -half, half, what, column + " (in 1/4 FL)")
     return np.where(ok, raw.astype(np.int64) & ((1 << bits) - 1), -1)
+
+
+def _height_raw(h_m: np.ndarray, what: str) -> np.ndarray:
+    """Two's complement raw geometric heights (6.25 ft, 16 bit); -1 where ``h_m`` is nan."""
+    ok = np.isfinite(h_m)
+    raw = np.where(ok, np.round(np.where(ok, h_m, 0.0) / (6.25 * FT_M)), 0.0)
+    _check_range(np.where(ok, raw, np.nan), -32768, 32767, what, "geometric_height_m (in 6.25 ft)")
+    return np.where(ok, raw.astype(np.int64) & 0xFFFF, -1)
 
 
 def _latlon_raw(v: np.ndarray, lsb: float, bits: int, what: str, column: str) -> np.ndarray:
@@ -223,7 +234,7 @@ def _cat021_rows(t: AdsbReports, setup: SensorSetup, midnight: float) -> dict[st
         "lat": _latlon_raw(t.lat_deg, 180.0 / 2**30, 32, what, "lat_deg"),
         "lon": _latlon_raw(t.lon_deg, 180.0 / 2**30, 32, what, "lon_deg"),
         "address": _hex(t.address, what), "fl": _fl_raw(t.flight_level, 16, what), "nacp": nacp,
-        "track_number": _track_numbers(t.track),
+        "track_number": _track_numbers(t.track), "gh": _height_raw(t.geometric_height_m, what),
     }
 
 
@@ -240,6 +251,7 @@ def _cat020_rows(t: WamReports, setup: SensorSetup, midnight: float) -> dict[str
         "lon": _latlon_raw(t.lon_deg, 180.0 / 2**25, 32, what, "lon_deg"),
         "address": address, "m3a": _octal(t.mode3a, what), "fl": _fl_raw(t.flight_level, 14, what),
         "ms": (address >= 0).astype(np.int64), "track_number": _track_numbers(t.track),
+        "gh": _height_raw(t.geometric_height_m, what),
     }
 
 
@@ -287,6 +299,8 @@ def _items021(r: dict) -> dict:
         items["080"] = r["address"]
     if r["fl"] >= 0:
         items["145"] = r["fl"]
+    if r["gh"] >= 0:
+        items["140"] = r["gh"]
     if r["nacp"] >= 0:
         items["090"] = ((("NUCRNACV", 0), ("NUCPNIC", 0), None),
                         (("NICBARO", 0), ("SIL", 0), ("NACP", r["nacp"]), None))
@@ -306,6 +320,8 @@ def _items020(r: dict) -> dict:
         items["090"] = (("V", 0), ("G", 0), ("FL", r["fl"]))
     if r["address"] >= 0:
         items["220"] = r["address"]
+    if r["gh"] >= 0:
+        items["105"] = r["gh"]
     return items
 
 
@@ -398,6 +414,8 @@ def _pack_record(cat: int, r: dict) -> bytes:
         put(7, (r["lat"] << 32) | r["lon"], 8)
         if r["address"] >= 0:
             put(11, r["address"], 3)
+        if r["gh"] >= 0:
+            put(16, r["gh"], 2)
         if r["nacp"] >= 0:
             items.append((17, bytes([0x01, r["nacp"] << 1])))
         if r["fl"] >= 0:
@@ -414,6 +432,8 @@ def _pack_record(cat: int, r: dict) -> bytes:
             put(10, r["fl"], 2)
         if r["address"] >= 0:
             put(12, r["address"], 3)
+        if r["gh"] >= 0:
+            put(15, r["gh"], 2)
     items.sort()
     nfspec = (items[-1][0] + 6) // 7
     fspec = bytearray(nfspec)

@@ -14,6 +14,8 @@ flight level    1/4 FL (signed)        I048/090 (14 bit), I020/090, I021/145 (16
 WGS-84          180/2^23, 180/2^25,    I021/130 (2.x; 0.23), I021/130 (0.24-0.26),
                 180/2^30 deg           I020/041 (180/2^25), I021/131 (180/2^30)
 Cartesian       1/2 m                  I020/042
+geometric       6.25 ft (signed)       I021/140, I020/105 (kept in ft, as libasterix
+height                                 gives it; the tables convert to metres)
 ==============  =====================  ==========================================
 
 The field names and meanings are listed in :data:`FIELDS`.
@@ -59,6 +61,7 @@ FIELDS: dict[int, dict[str, str]] = {
         "lat_hr_deg": "I021/131 latitude [deg] (2.x)", "lon_hr_deg": "I021/131 longitude [deg] (2.x)",
         "fl": "I021/145 flight level [FL]", "nic": "I021/090 NUCp/NIC (2.x)",
         "nacp": "I021/090 NACp (2.x, second extent)", "pa": "I021/090 PA (0.2x figure of merit)",
+        "gh_ft": "I021/140 geometric height above the WGS-84 ellipsoid [ft]",
     },
     20: {
         "sac": "I020/010 SAC", "sic": "I020/010 SIC", "ssr": "I020/020 SSR", "ms": "I020/020 MS",
@@ -68,6 +71,7 @@ FIELDS: dict[int, dict[str, str]] = {
         "m3a": "I020/070 Mode 3/A code", "m3a_v": "I020/070 V", "m3a_g": "I020/070 G", "m3a_l": "I020/070 L",
         "fl": "I020/090 flight level [FL]", "fl_v": "I020/090 V", "fl_g": "I020/090 G",
         "address": "I020/220 target address", "track_number": "I020/161 track number",
+        "gh_ft": "I020/105 geometric height above the WGS-84 ellipsoid [ft]",
     },
 }
 
@@ -123,6 +127,11 @@ def _cols(buf, off, ln, columns):
 def _sac_sic(out: dict, it: _Item) -> None:
     out["sac"] = it.ints(it.uint(1, 0))
     out["sic"] = it.ints(it.uint(1, 1))
+
+
+def _height_ft(it: _Item) -> np.ndarray:
+    """I021/140, I020/105: 16-bit two's complement, LSB 6.25 ft."""
+    return it.floats(_signed(it.uint(2), 16) * 6.25)
 
 
 def _tod(it: _Item) -> np.ndarray:
@@ -236,6 +245,7 @@ def cat021_v2(buf: np.ndarray, off: np.ndarray, ln: np.ndarray, columns: tuple[s
         q1[has_ext] = _uint(buf, it.off[has_ext], 1, 1)
     out["nacp"] = it.ints((q1 >> 1) & 0x0F, has_ext)
     out["pa"] = np.full(it.n, -1, dtype=np.int64)
+    out["gh_ft"] = _height_ft(c["140"])
     return out
 
 
@@ -265,6 +275,7 @@ def _cat021_v0(buf, off, ln, columns, pos_bytes: int, pos_lsb: float) -> dict[st
     it = c["090"]
     # I021/090 figure of merit: AC(2) MN(2) DC(2) spare(6) PA(4); libasterix reads PA as signed 4 bit
     out["pa"] = it.ints(_signed(it.uint(2) & 0x0F, 4))
+    out["gh_ft"] = _height_ft(c["140"])
     return out
 
 
@@ -301,6 +312,7 @@ def cat020(buf: np.ndarray, off: np.ndarray, ln: np.ndarray, columns: tuple[str,
     _fl14(out, c["090"])
     out["address"] = c["220"].ints(c["220"].uint(3))
     out["track_number"] = c["161"].ints(c["161"].uint(2) & 0x0FFF)
+    out["gh_ft"] = _height_ft(c["105"])
     return out
 
 

@@ -20,7 +20,7 @@ from recording.asterix.specs import spec_class
 
 _FLOAT = {"tod", "rho_nm", "theta_deg", "fl", "sector_deg", "rotation_s", "height_m", "lat_deg", "lon_deg",
           "coll_range_nm", "coll_azimuth_deg", "t_position", "t_reception", "t_transmission", "lat_hr_deg",
-          "lon_hr_deg", "x_m", "y_m"}
+          "lon_hr_deg", "x_m", "y_m", "gh_ft"}
 
 
 @dataclass
@@ -92,6 +92,7 @@ def _ref021_v2(r) -> dict:
         "lat_deg": _q(i130, "°", "LAT"), "lon_deg": _q(i130, "°", "LON"),
         "lat_hr_deg": _q(i131, "°", "LAT"), "lon_hr_deg": _q(i131, "°", "LON"),
         "fl": _q(r.get_item("145"), "FL"), "nic": _u(i090, "NUCPNIC"), "nacp": _u(i090, "NACP"), "pa": -1,
+        "gh_ft": _q(r.get_item("140"), "ft"),
     }
 
 
@@ -105,6 +106,7 @@ def _ref021_v0(r) -> dict:
         "lat_deg": _q(i130, "°", "LAT"), "lon_deg": _q(i130, "°", "LON"), "lat_hr_deg": nan, "lon_hr_deg": nan,
         "fl": _q(r.get_item("145"), "FL"), "nic": -1, "nacp": -1,
         "pa": -1 if i090 is None else int(round(_q(i090, "", "PA"))),
+        "gh_ft": _q(r.get_item("140"), "ft"),
     }
 
 
@@ -119,6 +121,7 @@ def _ref020(r) -> dict:
         "m3a_v": _u(i070, "V"), "m3a_g": _u(i070, "G"), "m3a_l": _u(i070, "L"),
         "fl": _q(i090, "FL", "FL"), "fl_v": _u(i090, "V"), "fl_g": _u(i090, "G"),
         "address": _u(r.get_item("220")), "track_number": _u(r.get_item("161"), "TRN"),
+        "gh_ft": _q(r.get_item("105"), "ft"),
     }
 
 

@@ -77,6 +77,7 @@ def _recording(n: int = 400, seed: int = 3) -> Recording:
         flight_level=np.round(rng.uniform(-10, 450, m) * 4) / 4,
         nacp=np.where(rng.random(m) < 0.8, rng.integers(0, 12, m), np.nan).astype(float),
         track=np.full(m, ""),
+        geometric_height_m=np.where(rng.random(m) < 0.7, rng.uniform(-400, 15000, m), np.nan),
     )
     wam = WamReports(
         time=ta, sensor=np.full(m, "WAM"),
@@ -84,6 +85,7 @@ def _recording(n: int = 400, seed: int = 3) -> Recording:
         mode3a=np.array([f"{c:04o}" for c in rng.integers(0, 4096, m)]),
         lat_deg=rng.uniform(44, 49, m), lon_deg=rng.uniform(5, 11, m),
         flight_level=np.round(rng.uniform(0, 450, m) * 4) / 4, track=np.full(m, ""),
+        geometric_height_m=np.where(rng.random(m) < 0.5, rng.uniform(-400, 15000, m), np.nan),
     )
     return Recording(setup=setup, radar=radar, adsb=adsb, wam=wam)
 

@@ -1,7 +1,8 @@
 """Recording -> write_asterix -> read_asterix: the same values within ASTERIX quantisation.
 
 Tolerances are half an LSB (rounding to nearest): time 1/256 s, range 1852/512 m, azimuth 360/2^17 deg,
-flight level 1/8 FL, I021/131 90/2^30 deg, I020/041 90/2^25 deg.
+flight level 1/8 FL, I021/131 90/2^30 deg, I020/041 90/2^25 deg, geometric height (I021/140, I020/105)
+3.125 ft = 0.9525 m.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ HALF_T = 1 / 256
 HALF_RANGE = 1852 / 512
 HALF_AZ = 360 / 2**17
 HALF_FL = 1 / 8
+HALF_HEIGHT_M = 3.125 * 0.3048
 
 
 def _assert_radar_close(a: RadarPlots, b: RadarPlots) -> None:
@@ -92,6 +94,7 @@ def test_adsb_and_wam_round_trip(tmp_path):
     assert np.max(np.abs(a.flight_level - adsb.flight_level)) <= HALF_FL
     assert np.array_equal(a.nacp, adsb.nacp, equal_nan=True)
     assert np.array_equal(a.address, adsb.address) and np.all(adsb.sensor == "ADSB")
+    _assert_heights_close(a.geometric_height_m, adsb.geometric_height_m)
     (wam,) = read_asterix(paths["wam.ast"], rec.setup)
     w = rec.wam.take(np.argsort(rec.wam.time, kind="stable"))
     assert np.max(np.abs(w.time - wam.time)) <= HALF_T
@@ -100,6 +103,15 @@ def test_adsb_and_wam_round_trip(tmp_path):
     assert np.max(np.abs(w.flight_level - wam.flight_level)) <= HALF_FL
     for c in ("address", "mode3a"):
         assert np.array_equal(getattr(w, c), getattr(wam, c)), c
+    _assert_heights_close(w.geometric_height_m, wam.geometric_height_m)
+
+
+def _assert_heights_close(want: np.ndarray, got: np.ndarray) -> None:
+    assert np.array_equal(np.isnan(want), np.isnan(got)) and 0 < np.count_nonzero(np.isnan(got)) < len(got)
+    assert np.nanmax(np.abs(want - got)) <= HALF_HEIGHT_M + 1e-9
+    # decoded values are whole multiples of the LSB
+    k = got[np.isfinite(got)] / (6.25 * 0.3048)
+    assert np.max(np.abs(k - np.round(k))) < 1e-9
 
 
 def test_fast_encoder_is_byte_identical_to_libasterix(tmp_path):
@@ -127,6 +139,10 @@ def test_values_asterix_cannot_carry_are_rejected(tmp_path):
     high = rec.adsb.replace(flight_level=np.where(np.arange(len(rec.adsb)) == 3, 8192.0, rec.adsb.flight_level))
     with pytest.raises(ValueError, match="adsb table row 3, column flight_level"):
         write_asterix(replace(rec, adsb=high), tmp_path)
+    tall = rec.adsb.replace(geometric_height_m=np.where(np.arange(len(rec.adsb)) == 5, 62_500.0,
+                                                        rec.adsb.geometric_height_m))
+    with pytest.raises(ValueError, match="adsb table row 5, column geometric_height_m"):
+        write_asterix(replace(rec, adsb=tall), tmp_path)
     with pytest.raises(ValueError, match="setup.date"):
         write_asterix(replace(rec, setup=replace(rec.setup, date=None)), tmp_path)
     setup = demo_setup()
