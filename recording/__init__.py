@@ -1,17 +1,22 @@
 """Reading and writing recordings in the contract formats (shared/contract/recording.md).
 
 ``sensors.json`` (:mod:`recording.sensors`), measurement tables in CSV, CSV.gz and Parquet
-(:mod:`recording.tables`, :mod:`recording.writers`), whole recordings (:mod:`recording.load`); binary
-surveillance formats live in :mod:`recording.asterix`.
+(:mod:`recording.tables`, :mod:`recording.tablefiles`, :mod:`recording.writers`), whole recordings
+(:mod:`recording.load`); binary surveillance formats live in :mod:`recording.asterix`. Every reader takes
+per-file :class:`Limits` (:mod:`recording.limits`) and enforces them while streaming its input.
 """
 
-from .errors import RecordingError, RecordingErrors
+from .errors import LimitExceeded, RecordingError, RecordingErrors
+from .limits import DEFAULT_LIMITS, Limits
 from .load import load_recording, load_recording_dir
 from .sensors import load_sensors, parse_sensors, sensors_to_json, write_sensors_json
 from .tables import read_table
 from .writers import write_recording, write_table
 
 __all__ = [
+    "DEFAULT_LIMITS",
+    "LimitExceeded",
+    "Limits",
     "RecordingError",
     "RecordingErrors",
     "load_recording",

@@ -26,7 +26,11 @@ class RecordingError(ValueError):
     column: column name; for ``sensors.json`` the JSON path (``"sensors[2].channels"``); or ``None``.
     reason: what is wrong, in words.
     offset: byte offset in a binary file (ASTERIX, pcap), or ``None``.
+    code:   machine-readable kind of problem for the few that callers treat apart (``"limit_exceeded"``),
+            or ``None``.
     """
+
+    code: str | None = None
 
     def __init__(
         self,
@@ -37,6 +41,7 @@ class RecordingError(ValueError):
         line: int | None = None,
         column: str | None = None,
         offset: int | None = None,
+        code: str | None = None,
     ) -> None:
         self.file = file
         self.row = row
@@ -44,6 +49,8 @@ class RecordingError(ValueError):
         self.column = column
         self.reason = reason
         self.offset = offset
+        if code is not None:
+            self.code = code
         super().__init__(self._format())
 
     def _location(self) -> str:
@@ -69,8 +76,8 @@ class RecordingError(ValueError):
         return (_rebuild_error, (type(self), self.__dict__.copy()))
 
     def to_details(self) -> dict[str, Any]:
-        """JSON-ready description for the API's error ``details``."""
-        return {
+        """JSON-ready description for the API's error ``details`` (``code`` only where there is one)."""
+        d: dict[str, Any] = {
             "file": self.file,
             "row": self.row,
             "line": self.line,
@@ -78,6 +85,21 @@ class RecordingError(ValueError):
             "offset": self.offset,
             "reason": self.reason,
         }
+        if self.code is not None:
+            d["code"] = self.code
+        return d
+
+
+class LimitExceeded(RecordingError):
+    """A file is larger than a configured limit (:class:`recording.limits.Limits`); ``code`` is
+    ``"limit_exceeded"``, ``limit`` the name of the limit and ``value`` its setting."""
+
+    code = "limit_exceeded"
+
+    def __init__(self, file: str, limit: str, value: int, reason: str, **where: Any) -> None:
+        self.limit = limit
+        self.value = value
+        super().__init__(file, reason, **where)
 
 
 def _rebuild_error(cls, state):

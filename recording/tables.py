@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import gzip
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -71,12 +70,12 @@ from typing import Literal
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.csv as pv
-import pyarrow.parquet as pq
 
 from estimator.types import RADAR_CHANNELS, AdsbReports, RadarPlots, SensorSetup, WamReports
 
 from .errors import MAX_ERRORS, RecordingError, RecordingErrors
+from .limits import DEFAULT_LIMITS, Limits
+from .tablefiles import Raw, read_csv_raw, read_head, read_parquet_raw, sniff_format
 
 __all__ = [
     "TableKind", "TABLE_TYPES", "TABLE_COLUMNS", "REQUIRED_COLUMNS", "NUMERIC_COLUMNS", "STRING_COLUMNS",
@@ -131,36 +130,6 @@ def table_kind_of(table: Table) -> TableKind:
         if isinstance(table, t):
             return kind  # type: ignore[return-value]
     raise TypeError(f"not a measurement table: {type(table).__name__}")
-
-
-# --------------------------------------------------------------------------------------------
-# Format detection
-# --------------------------------------------------------------------------------------------
-
-
-def sniff_format(head: bytes) -> Literal["parquet", "gzip", "text", "binary", "empty"]:
-    """Classify a file by its first bytes (a few KiB are enough).
-
-    Text is anything without NUL bytes or other control characters than tab, CR, LF and FF; it need not be
-    valid UTF-8 (a Latin-1 CSV is still meant as a table, and the CSV reader names the offending line).
-    Binary surveillance data (ASTERIX blocks, pcap headers) always holds such bytes within a few KiB.
-    """
-    if not head:
-        return "empty"
-    if head[:4] == b"PAR1":
-        return "parquet"
-    if head[:2] == b"\x1f\x8b":
-        return "gzip"
-    controls = head.translate(None, _TEXT_BYTES)
-    return "binary" if controls else "text"
-
-
-_TEXT_BYTES = bytes(b for b in range(256) if b >= 32 or b in (9, 10, 12, 13))
-
-
-def _read_head(path: Path, n: int = 4096) -> bytes:
-    with open(path, "rb") as f:
-        return f.read(n)
 
 
 # --------------------------------------------------------------------------------------------
@@ -233,93 +202,8 @@ _A_KIND = {"radar": "a radar", "adsb": "an ADS-B", "wam": "a WAM"}
 
 
 # --------------------------------------------------------------------------------------------
-# Raw reading: a pyarrow table of the file's columns plus row -> line mapping
+# Header checks
 # --------------------------------------------------------------------------------------------
-
-
-@dataclass
-class _Raw:
-    names: list[str]
-    table: pa.Table
-    line_of: Callable[[np.ndarray], np.ndarray | None]  # 0-based data rows -> 1-based file lines
-    header_line: int | None  # 1 for CSV, None for Parquet
-
-
-def _open_binary(path: Path, gz: bool):
-    return gzip.open(path, "rb") if gz else open(path, "rb")
-
-
-def _data_row_lines(path: Path, gz: bool) -> np.ndarray:
-    """1-based file line of every data row (0-based index), skipping empty lines as the CSV parser does.
-
-    Error path only; reads the decompressed file in chunks and works on newline positions with numpy.
-    """
-    nl_parts, cr_parts = [], []
-    offset = 0
-    prev = -1
-    with _open_binary(path, gz) as f:
-        while True:
-            chunk = f.read(1 << 24)
-            if not chunk:
-                break
-            a = np.frombuffer(chunk, dtype=np.uint8)
-            idx = np.flatnonzero(a == 10)
-            before = np.empty(idx.size, dtype=np.int16)
-            inner = idx > 0
-            before[inner] = a[idx[inner] - 1]
-            before[~inner] = prev
-            nl_parts.append(idx + offset)
-            cr_parts.append(before == 13)
-            offset += a.size
-            prev = int(a[-1])
-    nl = np.concatenate(nl_parts) if nl_parts else np.zeros(0, dtype=np.int64)
-    cr = np.concatenate(cr_parts) if cr_parts else np.zeros(0, dtype=bool)
-    starts = np.concatenate([[0], nl + 1])
-    ends = np.concatenate([nl, [offset]])
-    cr = np.concatenate([cr, [prev == 13]])
-    length = ends - starts
-    empty = (length == 0) | ((length == 1) & cr)
-    return np.flatnonzero(~empty[1:]) + 2
-
-
-class _CsvLines:
-    """Maps 0-based data rows to 1-based file lines; the file is scanned on first use (error path only)."""
-
-    def __init__(self, path: Path, gz: bool) -> None:
-        self.path, self.gz = path, gz
-        self._lines: np.ndarray | None = None
-
-    def lines(self) -> np.ndarray:
-        if self._lines is None:
-            self._lines = _data_row_lines(self.path, self.gz)
-        return self._lines
-
-    def __call__(self, rows: np.ndarray) -> np.ndarray:
-        lines = self.lines()
-        rows = np.asarray(rows, dtype=np.int64)
-        out = rows + 2  # the line if no empty line came before (used only past the scanned end)
-        inside = rows < lines.size
-        out[inside] = lines[rows[inside]]
-        return out
-
-
-def _read_header(path: Path, gz: bool, name: str) -> list[str]:
-    import csv
-
-    try:
-        with _open_binary(path, gz) as f:
-            first = f.readline(1 << 20)
-    except (OSError, EOFError) as exc:
-        raise RecordingError(name, f"cannot read the file: {exc}") from None
-    if not first.strip():
-        raise RecordingError(name, "line 1 must be the header row (column names); it is empty"
-                             if first else "the file is empty; expected a header row and data rows", line=1)
-    try:
-        text = first.decode("utf-8-sig").rstrip("\r\n")
-    except UnicodeDecodeError:
-        raise RecordingError(name, "the header row is not UTF-8 text", line=1) from None
-    names = [c.strip() for c in next(csv.reader([text]))]
-    return names
 
 
 def _check_header_names(names: list[str], name: str, line: int | None) -> None:
@@ -335,96 +219,6 @@ def _check_header_names(names: list[str], name: str, line: int | None) -> None:
         seen.add(c)
     if errors:
         raise errors[0] if len(errors) == 1 else RecordingErrors(errors)
-
-
-def _csv_read(path: Path, gz: bool, names: list[str], types: dict[str, pa.DataType], *, threads: bool = True,
-              on_invalid: Callable | None = None) -> pa.Table:
-    # a stream, not a path: pyarrow would pick the compression from the suffix instead of the content
-    source = pa.CompressedInputStream(pa.OSFile(str(path)), "gzip") if gz else pa.OSFile(str(path))
-    return pv.read_csv(
-        source,
-        read_options=pv.ReadOptions(column_names=names, skip_rows=1, use_threads=threads),
-        parse_options=pv.ParseOptions(delimiter=",", newlines_in_values=False, invalid_row_handler=on_invalid),
-        convert_options=pv.ConvertOptions(column_types=types, null_values=[""], strings_can_be_null=True,
-                                          quoted_strings_can_be_null=True, check_utf8=True),
-    )
-
-
-def _read_csv(path: Path, gz: bool, name: str) -> _Raw:
-    names = _read_header(path, gz, name)
-    _check_header_names(names, name, 1)
-    _check_columns_known(names, name, 1)
-    line_of = _CsvLines(path, gz)
-
-    invalid: list = []
-
-    def on_invalid(row) -> str:
-        invalid.append(row)
-        return "skip"
-
-    types = {c: (pa.float64() if c in NUMERIC_COLUMNS else pa.string()) for c in names}
-    try:
-        table = _csv_read(path, gz, names, types, on_invalid=on_invalid)
-    except pa.ArrowInvalid:
-        # a cell that is no number (or bad bytes): read everything as text and check the cells one column
-        # at a time, which finds every bad cell rather than the first
-        invalid.clear()
-        try:
-            table = _csv_read(path, gz, names, {c: pa.string() for c in names}, on_invalid=on_invalid)
-        except pa.ArrowInvalid as exc:
-            raise _locate_text_problem(path, gz, name, line_of, str(exc)) from None
-    except (OSError, EOFError) as exc:
-        raise RecordingError(name, f"cannot read the file: {exc}") from None
-    if invalid:
-        _raise_invalid_rows(path, gz, name, names, len(invalid), line_of)
-    return _Raw(names=names, table=table, line_of=line_of, header_line=1)
-
-
-def _raise_invalid_rows(path: Path, gz: bool, name: str, names: list[str], count: int, line_of: _CsvLines) -> None:
-    """Rows with the wrong number of cells: re-read single-threaded, where the parser numbers them."""
-    rows: list = []
-
-    def keep(row) -> str:
-        if len(rows) < MAX_ERRORS:
-            rows.append(row)
-        return "skip"
-
-    _csv_read(path, gz, names, {c: pa.string() for c in names}, threads=False, on_invalid=keep)
-    data_rows = np.array([r.number - 2 if r.number is not None else -1 for r in rows], dtype=np.int64)
-    lines = line_of(np.maximum(data_rows, 0))
-    errors = [
-        RecordingError(name, f"has {r.actual_columns} cell{'s' if r.actual_columns != 1 else ''}, the header has "
-                       f"{r.expected_columns}", row=int(d) + 1 if d >= 0 else None,
-                       line=int(ln) if d >= 0 else None)
-        for r, d, ln in zip(rows, data_rows, lines)
-    ]
-    if count == 1:
-        raise errors[0]
-    raise RecordingErrors(errors, total=count)
-
-
-def _locate_text_problem(path: Path, gz: bool, name: str, line_of: _CsvLines, message: str) -> RecordingError:
-    """Find the first line that is not UTF-8 (the usual reason a text read fails)."""
-    with _open_binary(path, gz) as f:
-        for lineno, raw in enumerate(f, start=1):
-            try:
-                raw.decode("utf-8")
-            except UnicodeDecodeError as exc:
-                rows = np.flatnonzero(line_of.lines() == lineno)
-                return RecordingError(name, f"not UTF-8 text (byte {exc.start + 1} of the line); save the file as "
-                                      "UTF-8", row=int(rows[0]) + 1 if rows.size else None, line=lineno)
-    return RecordingError(name, f"cannot parse the file as CSV: {message}")
-
-
-def _read_parquet(path: Path, name: str) -> _Raw:
-    try:
-        table = pq.read_table(path)
-    except (pa.ArrowException, OSError) as exc:
-        raise RecordingError(name, f"cannot read the Parquet file: {exc}") from None
-    names = list(table.column_names)
-    _check_header_names(names, name, None)
-    _check_columns_known(names, name, None)
-    return _Raw(names=names, table=table, line_of=lambda rows: None, header_line=None)
 
 
 # --------------------------------------------------------------------------------------------
@@ -574,25 +368,32 @@ def _to_strings(col: pa.ChunkedArray, name: str, column: str, *, allow_integers:
 # --------------------------------------------------------------------------------------------
 
 
-def read_table(path: str | Path, setup: SensorSetup) -> Table:
+def read_table(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT_LIMITS) -> Table:
     """Read and check one measurement table (CSV, CSV.gz or Parquet, detected by content).
 
     Returns the table of the kind given by its columns (module docstring). Raises :class:`RecordingError`
-    or :class:`RecordingErrors` naming the file (base name), row, line and column of each problem.
+    or :class:`RecordingErrors` naming the file (base name), row, line and column of each problem, and
+    :class:`~recording.errors.LimitExceeded` for a file past ``limits`` (:mod:`recording.limits`; checked while
+    the file is read, see :mod:`recording.tablefiles`).
     """
     path = Path(path)
     name = path.name
     try:
-        head = _read_head(path)
+        head = read_head(path)
     except FileNotFoundError:
         raise RecordingError(name, "file not found") from None
     except IsADirectoryError:
         raise RecordingError(name, "is a directory, not a table file") from None
     fmt = sniff_format(head)
+
+    def check_names(names: list[str], line: int | None) -> None:
+        _check_header_names(names, name, line)
+        _check_columns_known(names, name, line)
+
     if fmt == "parquet":
-        raw = _read_parquet(path, name)
+        raw = read_parquet_raw(path, name, limits, check_names)
     elif fmt in ("gzip", "text"):
-        raw = _read_csv(path, fmt == "gzip", name)
+        raw = read_csv_raw(path, fmt == "gzip", name, limits, check_names, NUMERIC_COLUMNS)
     elif fmt == "empty":
         raise RecordingError(name, "the file is empty; expected a header row and data rows")
     else:
@@ -601,7 +402,7 @@ def read_table(path: str | Path, setup: SensorSetup) -> Table:
     return _build(raw, setup, name)
 
 
-def _build(raw: _Raw, setup: SensorSetup, name: str) -> Table:
+def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
     names = raw.names
     tbl = raw.table
     n = tbl.num_rows

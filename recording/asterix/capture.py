@@ -54,17 +54,66 @@ class Segments:
     packets: int = 0
     datagrams: int = 0
     duplicates: int = 0
-    problems: list[tuple[int, str]] = field(default_factory=list)  # (file offset, reason) of skipped packets
+    problems: "Problems" = field(default_factory=lambda: Problems())  # (file offset, reason) of skipped packets
+    identity: bool = False  # buffer positions are file offsets (an uncompressed raw file)
 
     def file_offset(self, pos: np.ndarray | int) -> np.ndarray | int:
         """File offset of buffer positions ``pos``."""
-        if self.container == "raw":
+        if self.identity:
             return pos
         p = np.asarray(pos)
         seg = np.searchsorted(self.seg_start, p, side="right") - 1
         seg = np.clip(seg, 0, max(len(self.seg_start) - 1, 0))
         out = self.seg_file_offset[seg] + (p - self.seg_start[seg]) if len(self.seg_start) else p
         return int(out) if np.ndim(out) == 0 else out
+
+
+MAX_LISTED_PROBLEMS = 1000
+"""How many packet problems a capture lists one by one (all are counted, per reason)."""
+
+
+class Problems(list):
+    """``(file offset, reason)`` of skipped packets: the first :data:`MAX_LISTED_PROBLEMS` listed, all counted
+    (``total``, ``by_reason``), so that a capture of millions of bad packets costs no more memory than a few."""
+
+    def __init__(self, keep: int = MAX_LISTED_PROBLEMS) -> None:
+        super().__init__()
+        self.keep = keep
+        self.total = 0
+        self.by_reason: dict[str, int] = {}
+
+    def append(self, item: tuple[int, str]) -> None:
+        self.total += 1
+        self.by_reason[item[1]] = self.by_reason.get(item[1], 0) + 1
+        if len(self) < self.keep:
+            super().append(item)
+
+    def add_many(self, offsets: np.ndarray, reason: str) -> None:
+        """The same problem at each of ``offsets`` (in order), as that many :meth:`append` calls would."""
+        n = len(offsets)
+        if not n:
+            return
+        self.total += n
+        self.by_reason[reason] = self.by_reason.get(reason, 0) + n
+        room = self.keep - len(self)
+        if room > 0:
+            self.extend((int(o), reason) for o in offsets[:room].tolist())
+
+
+def _short_frame_rule(linktype: int) -> tuple[int, str] | None:
+    """(shortest frame the link layer can parse, reason given for a shorter one), as in ``_UdpCollector.frame``;
+    used to skip such frames in bulk (a capture of millions of empty packets)."""
+    if linktype == LINKTYPE_ETHERNET:
+        return 14, "Ethernet frame shorter than its header"
+    if linktype == LINKTYPE_LINUX_SLL:
+        return 16, "Linux cooked header truncated"
+    if linktype == LINKTYPE_LINUX_SLL2:
+        return 20, "Linux cooked v2 header truncated"
+    if linktype in LINKTYPE_RAW or linktype in (LINKTYPE_IPV4, LINKTYPE_IPV6):
+        return 1, "empty packet"
+    if linktype == LINKTYPE_NULL:
+        return 4, "loopback header truncated"
+    return 1 << 62, f"unsupported link type {linktype}"
 
 
 def detect_container(data: bytes) -> str:
@@ -87,36 +136,51 @@ def open_container(data: bytes, dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S) 
         m = 1 if n else 0
         return Segments(container="raw", buf=file_buf, seg_start=np.zeros(m, np.int64),
                         seg_end=np.full(m, n, np.int64), seg_time=np.full(m, np.nan),
-                        seg_file_offset=np.zeros(m, np.int64), resync=np.ones(m, bool))
+                        seg_file_offset=np.zeros(m, np.int64), resync=np.ones(m, bool), identity=True)
     py = _UdpCollector()
     if kind == "pcap":
-        fast = _read_pcap(data, file_buf, py)
+        idx, ps, ln, t, n_packets = _read_pcap(data, file_buf, py)
+        fast = FastPayloads(file_buf, idx, ps, ln, t, ps, n_packets)
     else:
-        _read_pcapng(data, py)
-        fast = None
-    return _finish(kind, file_buf, fast, py, dedup_window_s)
+        PcapngReader(py).feed(data, 0, final=True)
+        fast = FastPayloads.none(py.packets)
+    return finish(kind, fast, py, dedup_window_s)
 
 
-def _finish(kind: str, file_buf: np.ndarray, fast, py: "_UdpCollector", window: float) -> Segments:
+@dataclass
+class FastPayloads:
+    """UDP payloads found by the numba path: ``src[off:off + ln]``, packet index ``idx`` (capture order),
+    capture time ``t`` and file offset ``foff`` of each; ``packets`` counts every packet of the capture."""
+
+    src: np.ndarray
+    idx: np.ndarray
+    off: np.ndarray
+    ln: np.ndarray
+    t: np.ndarray
+    foff: np.ndarray
+    packets: int
+
+    @staticmethod
+    def none(packets: int) -> "FastPayloads":
+        z = np.zeros(0, np.int64)
+        return FastPayloads(np.zeros(0, np.uint8), z, z, z, np.zeros(0), z, packets)
+
+
+def finish(kind: str, fast: FastPayloads, py: "_UdpCollector", window: float) -> Segments:
     """Merge the fast-path and Python-path payloads in capture order, drop duplicates, lay them end to end."""
-    if fast is not None:
-        f_idx, f_off, f_len, f_t, n_packets = fast
-    else:
-        f_idx = f_off = f_len = np.zeros(0, np.int64)
-        f_t = np.zeros(0)
-        n_packets = py.packets
-    src = file_buf
+    src = fast.src
     p_len = np.fromiter((len(p) for p in py.payloads), dtype=np.int64, count=len(py.payloads))
     p_off = np.zeros(0, np.int64)
     if len(p_len):
         extra = np.frombuffer(b"".join(py.payloads), dtype=np.uint8)
-        p_off = len(file_buf) + np.cumsum(p_len) - p_len
-        src = np.concatenate([file_buf, extra])
-    idx = np.concatenate([f_idx, np.asarray(py.order, np.int64)])
-    off = np.concatenate([f_off, p_off])
-    ln = np.concatenate([f_len, p_len])
-    t = np.concatenate([f_t, np.asarray(py.times, np.float64)])
-    foff = np.concatenate([f_off, np.asarray(py.offsets, np.int64)])
+        p_off = len(src) + np.cumsum(p_len) - p_len
+        src = np.concatenate([src, extra])
+    n_packets = fast.packets
+    idx = np.concatenate([fast.idx, np.asarray(py.order, np.int64)])
+    off = np.concatenate([fast.off, p_off])
+    ln = np.concatenate([fast.ln, p_len])
+    t = np.concatenate([fast.t, np.asarray(py.times, np.float64)])
+    foff = np.concatenate([fast.foff, np.asarray(py.offsets, np.int64)])
     order = np.argsort(idx, kind="stable")
     off, ln, t, foff = off[order], ln[order], t[order], foff[order]
     keep = _dedup(src, off, ln, t, float(window))
@@ -253,10 +317,11 @@ def _fast_udp(b, p0, end, linktype):
 
 
 @nb.njit(cache=True)
-def _scan_pcap(b, little, tick, linktype):
-    """Packet records of a classic pcap: per packet its data offset, included and original length, time,
-    and the UDP payload range when :func:`_fast_udp` handles it (``ok`` 0 otherwise). Also returns the
-    offset and kind (1 truncated header, 2 data past the end) of a bad last record, or (-1, 0)."""
+def _scan_pcap(b, little, tick, linktype, o0):
+    """Packet records of a classic pcap from offset ``o0`` of ``b`` (24 after the file header): per packet
+    its data offset, included and original length, time, and the UDP payload range when :func:`_fast_udp`
+    handles it (``ok`` 0 otherwise). Also returns the offset and kind (1 truncated header, 2 data past the
+    end) of a bad last record, or (-1, 0)."""
     n = b.shape[0]
     cap = max(16, n // 64)
     start = np.empty(cap, np.int64)
@@ -267,7 +332,7 @@ def _scan_pcap(b, little, tick, linktype):
     ps = np.empty(cap, np.int64)
     pe = np.empty(cap, np.int64)
     k = 0
-    o = 24
+    o = o0
     bad_off = -1
     bad_kind = 0
     while o < n:
@@ -326,7 +391,7 @@ class _UdpCollector:
         self.order: list[int] = []  # packet index of each payload (capture order)
         self.packets = 0
         self.index = 0
-        self.problems: list[tuple[int, str]] = []
+        self.problems = Problems()
         self._fragments: dict[tuple, dict] = {}
 
     # ---- link layer -------------------------------------------------------------------------------
@@ -444,50 +509,107 @@ class _Skip(Exception):
     """A packet that carries no usable UDP payload (the reason is recorded, the capture goes on)."""
 
 
-def _read_pcap(data: bytes, buf: np.ndarray, out: _UdpCollector):
-    """Classic pcap: the common UDP packets through :func:`_scan_pcap`, the others through ``out``.
-
-    Returns the fast path's payloads as (packet index, offset, length, time, number of packets)."""
+def pcap_header(data: bytes) -> tuple[str, float, int]:
+    """(struct endian, time tick in s, link type) of a classic pcap file header (24 octets)."""
     endian, tick = PCAP_MAGIC[data[:4]]
     _snaplen, linktype = struct.unpack(endian + "II", data[16:24])
-    linktype &= 0x0FFFFFFF
-    start, incl, orig, t, ok, ps, pe, bad_off, bad_kind = _scan_pcap(buf, endian == "<", tick, linktype)
-    for k in np.flatnonzero(~ok).tolist():
-        s0, n = int(start[k]), int(incl[k])
-        out.index = k
-        out.frame(linktype, data[s0:s0 + n], float(t[k]), s0, n < int(orig[k]))
-    if bad_kind == 1:
-        out.problems.append((int(bad_off), "truncated pcap packet header at the end of the file"))
-    elif bad_kind == 2:
-        out.problems.append((int(bad_off), "pcap packet runs past the end of the file"))
+    return endian, tick, linktype & 0x0FFFFFFF
+
+
+def scan_pcap_records(buf: np.ndarray, o0: int, endian: str, tick: float, linktype: int, out: _UdpCollector,
+                      base: int = 0, first_packet: int = 0):
+    """Packet records of ``buf`` from ``o0``: the common UDP packets through :func:`_scan_pcap`, the others
+    through ``out`` (file offsets are ``base`` + buffer positions, packet indices start at ``first_packet``).
+
+    Returns the fast path's payloads as (packet index, buffer position, length, time), the number of
+    packets, and the buffer position and kind of a bad last record (-1, 0 if none)."""
+    start, incl, orig, t, ok, ps, pe, bad_off, bad_kind = _scan_pcap(buf, endian == "<", tick, linktype, o0)
+    bad = np.flatnonzero(~ok)
+    min_len, reason = _short_frame_rule(linktype)
+    short = (incl[bad] < min_len) & (incl[bad] >= orig[bad])  # unparsable and not truncated: no Python needed
+    cuts = np.flatnonzero(np.diff(short.astype(np.int8))) + 1
+    for lo, hi in zip(np.concatenate([[0], cuts]).tolist(), np.concatenate([cuts, [len(bad)]]).tolist()):
+        if hi <= lo:
+            continue
+        if short[lo]:
+            out.packets += hi - lo
+            out.problems.add_many(base + start[bad[lo:hi]], reason)
+            continue
+        for k in bad[lo:hi].tolist():
+            s0, n = int(start[k]), int(incl[k])
+            out.index = first_packet + k
+            out.frame(linktype, buf[s0:s0 + n].tobytes(), float(t[k]), base + s0, n < int(orig[k]))
     idx = np.flatnonzero(ok & (pe > ps))
     # Python-path payloads are tagged with index + 1 (frame() increments); align the fast ones likewise
-    return idx + 1, ps[idx], (pe - ps)[idx], t[idx], len(start)
+    return (first_packet + idx + 1, ps[idx], (pe - ps)[idx], t[idx]), len(start), int(bad_off), int(bad_kind)
 
 
-def _read_pcapng(data: bytes, out: _UdpCollector) -> None:
-    o, n = 0, len(data)
-    endian = "<"
-    interfaces: list[tuple[int, float, float]] = []  # (linktype, tick, offset_s)
-    while o < n:
-        if n - o < 12:
-            out.problems.append((o, "truncated pcapng block at the end of the file"))
-            break
-        if data[o:o + 4] == PCAPNG_MAGIC:
-            bom = data[o + 8:o + 12]
-            if bom == b"\x4d\x3c\x2b\x1a":
-                endian = "<"
-            elif bom == b"\x1a\x2b\x3c\x4d":
-                endian = ">"
-            else:
-                out.problems.append((o, "pcapng section header with an unknown byte-order magic"))
+def report_bad_pcap_end(out: _UdpCollector, offset: int, kind: int) -> None:
+    if kind == 1:
+        out.problems.append((offset, "truncated pcap packet header at the end of the file"))
+    elif kind == 2:
+        out.problems.append((offset, "pcap packet runs past the end of the file"))
+
+
+def _read_pcap(data: bytes, buf: np.ndarray, out: _UdpCollector):
+    """Classic pcap: returns the fast path's payloads as (packet index, offset, length, time, number of packets)."""
+    endian, tick, linktype = pcap_header(data)
+    (idx, ps, ln, t), n_packets, bad_off, bad_kind = scan_pcap_records(buf, 24, endian, tick, linktype, out)
+    report_bad_pcap_end(out, bad_off, bad_kind)
+    return idx, ps, ln, t, n_packets
+
+
+MAX_BLOCK = 1 << 26
+"""Longest pcap packet record or pcapng block read from a streamed (gzip) capture: far above any snap length
+(262,144 octets); a longer one is taken as damage and ends the capture."""
+
+
+class PcapngReader:
+    """pcapng blocks fed in pieces (:meth:`feed`): section headers, interface descriptions, enhanced, simple
+    and obsolete packet blocks; UDP payloads go to ``out``. State (byte order, interfaces) carries over."""
+
+    def __init__(self, out: _UdpCollector) -> None:
+        self.out = out
+        self.endian = "<"
+        self.interfaces: list[tuple[int, float, float]] = []  # (linktype, tick, offset_s)
+        self.stopped = False
+
+    def feed(self, data: bytes, base: int, final: bool) -> int:
+        """Read the whole blocks of ``data`` (file offset ``base``); returns how many octets were consumed
+        (the rest, an incomplete block, is to be fed again with more data unless ``final``)."""
+        out = self.out
+        o, n = 0, len(data)
+        while o < n and not self.stopped:
+            if n - o < 12:
+                if not final:
+                    return o
+                out.problems.append((base + o, "truncated pcapng block at the end of the file"))
                 break
-            interfaces = []
-        btype, blen = struct.unpack_from(endian + "II", data, o)
-        if blen < 12 or blen % 4 or o + blen > n:
-            out.problems.append((o, f"pcapng block length {blen} invalid"))
-            break
-        body = data[o + 8:o + blen - 4]
+            if data[o:o + 4] == PCAPNG_MAGIC:
+                bom = data[o + 8:o + 12]
+                if bom == b"\x4d\x3c\x2b\x1a":
+                    self.endian = "<"
+                elif bom == b"\x1a\x2b\x3c\x4d":
+                    self.endian = ">"
+                else:
+                    out.problems.append((base + o, "pcapng section header with an unknown byte-order magic"))
+                    break
+                self.interfaces = []
+            endian = self.endian
+            btype, blen = struct.unpack_from(endian + "II", data, o)
+            if blen < 12 or blen % 4 or (o + blen > n and (final or blen > MAX_BLOCK)):
+                out.problems.append((base + o, f"pcapng block length {blen} invalid"))
+                break
+            if o + blen > n:
+                return o
+            self._block(btype, data[o + 8:o + blen - 4], base + o)
+            o += blen
+        if o < n:  # a fatal problem: the rest of the capture is not read
+            self.stopped = True
+        return n
+
+    def _block(self, btype: int, body: bytes, o: int) -> None:
+        out, endian, interfaces = self.out, self.endian, self.interfaces
         if btype == 1:  # interface description
             linktype = struct.unpack_from(endian + "H", body, 0)[0] if len(body) >= 8 else -1
             tick, tsoff = 1e-6, 0.0
@@ -505,17 +627,12 @@ def _read_pcapng(data: bytes, out: _UdpCollector) -> None:
                 p += 4 + (length + 3) // 4 * 4
             interfaces.append((linktype, tick, tsoff))
         elif btype in (6, 2):  # enhanced packet / obsolete packet
+            if len(body) < 20:
+                out.problems.append((o, "truncated enhanced packet block" if btype == 6 else "truncated packet block"))
+                return
             if btype == 6:
-                if len(body) < 20:
-                    out.problems.append((o, "truncated enhanced packet block"))
-                    o += blen
-                    continue
                 iface, hi, lo, incl, orig = struct.unpack_from(endian + "IIIII", body, 0)
             else:
-                if len(body) < 20:
-                    out.problems.append((o, "truncated packet block"))
-                    o += blen
-                    continue
                 iface, _drops, hi, lo, incl, orig = struct.unpack_from(endian + "HHIIII", body, 0)
             if iface >= len(interfaces):
                 out.problems.append((o, f"packet of undeclared interface {iface}"))
@@ -532,4 +649,3 @@ def _read_pcapng(data: bytes, out: _UdpCollector) -> None:
                 out.frame(interfaces[0][0], pkt, float("nan"), o + 12, len(pkt) < orig)
             else:
                 out.problems.append((o, "simple packet block without interface"))
-        o += blen

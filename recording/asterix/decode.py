@@ -28,7 +28,7 @@ flight levels are left empty; PSR plots carry neither.
 from __future__ import annotations
 
 import datetime as _dt
-import zlib
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,10 +36,13 @@ import numpy as np
 
 from estimator.types import AdsbReports, RadarPlots, SensorSetup, WamReports
 from recording.asterix import walker
-from recording.asterix.capture import DEFAULT_DEDUP_WINDOW_S, Segments, open_container
+from recording.asterix.capture import DEFAULT_DEDUP_WINDOW_S, Segments
+from recording.asterix.stream import GZIP_MAGIC, Loaded, load_gzip, load_plain
 from recording.asterix.extract import EXTRACTORS, FIELDS, FT_M, NM_M
 from recording.asterix.specs import EDITIONS, layout
 from recording.errors import RecordingError
+from recording.limits import DEFAULT_LIMITS, Limits
+from recording.tablefiles import bytes_exceeded, rows_exceeded
 
 HANDLED_CATEGORIES = (20, 21, 34, 48)
 MAX_LISTED_SKIPS = 1000
@@ -108,7 +111,9 @@ class AsterixSummary:
     packets: int = 0
     datagrams: int = 0
     duplicate_datagrams: int = 0
-    capture_problems: list[tuple[int, str]] = field(default_factory=list)
+    capture_problems: list[tuple[int, str]] = field(default_factory=list)  # the first 1000
+    capture_problems_total: int = 0  # all packet problems (and a gzip problem)
+    capture_problems_by_reason: dict[str, int] = field(default_factory=dict)
     blocks: int = 0
     blocks_decoded: dict[int, int] = field(default_factory=dict)
     records: dict[int, int] = field(default_factory=dict)
@@ -130,15 +135,13 @@ class AsterixSummary:
 
     def set_skipped(self, skips: "_Skips") -> None:
         """Fill the skip fields: all counted, the first :data:`MAX_LISTED_SKIPS` by offset listed."""
-        off, cat, length, reason, err = skips.arrays()
-        self.skipped_total = int(len(off))
-        self.skipped_bytes = int(length.sum())
-        ids, counts = np.unique(reason, return_counts=True)
-        self.skipped_by_reason = {skips.reasons[i]: int(n) for i, n in zip(ids.tolist(), counts.tolist())}
-        first = np.argsort(off, kind="stable")[:MAX_LISTED_SKIPS]
+        off, cat, length, reason, err = skips.listed()
+        self.skipped_total = int(sum(skips.counts.values()))
+        self.skipped_bytes = int(skips.octets)
+        self.skipped_by_reason = {skips.reasons[i]: n for i, n in sorted(skips.counts.items())}
         self.skipped = [SkippedBlock(int(off[i]), None if cat[i] < 0 else int(cat[i]), int(length[i]),
                                      skips.reasons[int(reason[i])], None if err[i] < 0 else int(err[i]))
-                        for i in first.tolist()]
+                        for i in range(len(off))]
 
     def drop(self, reason: str, n: int) -> None:
         if n:
@@ -153,8 +156,9 @@ class AsterixSummary:
                          f"duplicates dropped {self.duplicate_datagrams}")
         for off, reason in self.capture_problems[:10]:
             lines.append(f"  offset {off}: {reason}")
-        if len(self.capture_problems) > 10:
-            lines.append(f"  ... {len(self.capture_problems) - 10} more packet problems")
+        more = max(self.capture_problems_total, len(self.capture_problems)) - 10
+        if more > 0:
+            lines.append(f"  ... {more} more packet problems")
         lines.append(f"  data blocks {self.blocks}, decoded {dict(sorted(self.blocks_decoded.items()))}, "
                      f"records {dict(sorted(self.records.items()))}, editions {self.editions}")
         lines.append(f"  rows {self.rows}")
@@ -177,12 +181,15 @@ class AsterixSummary:
 
 
 class _Skips:
-    """Skipped data gathered as arrays (a damaged file can have millions of bad blocks)."""
+    """Skipped data, counted per reason; the first :data:`MAX_LISTED_SKIPS` by offset kept (a damaged file can
+    have millions of bad blocks: the memory stays that of the listed ones)."""
 
     def __init__(self) -> None:
         self.reasons: list[str] = []
         self._ids: dict[str, int] = {}
-        self._parts: list[tuple[np.ndarray, ...]] = []
+        self.counts: dict[int, int] = {}
+        self.octets = 0
+        self._listed: tuple[np.ndarray, ...] = tuple(np.zeros(0, np.int64) for _ in range(5))
 
     def add(self, offset, category, length, reason: str, error_offset=None) -> None:
         rid = self._ids.setdefault(reason, len(self.reasons))
@@ -190,13 +197,19 @@ class _Skips:
             self.reasons.append(reason)
         off = np.atleast_1d(np.asarray(offset, np.int64))
         n = len(off)
+        if not n:
+            return
         full = (lambda v: np.broadcast_to(np.asarray(-1 if v is None else v, np.int64), (n,)))
-        self._parts.append((off, full(category), full(length), np.full(n, rid, np.int64), full(error_offset)))
+        part = (off, full(category), full(length), np.full(n, rid, np.int64), full(error_offset))
+        self.counts[rid] = self.counts.get(rid, 0) + n
+        self.octets += int(part[2].sum())
+        merged = tuple(np.concatenate([a, b]) for a, b in zip(self._listed, part))
+        first = np.argsort(merged[0], kind="stable")[:MAX_LISTED_SKIPS]
+        self._listed = tuple(a[first] for a in merged)
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        if not self._parts:
-            return tuple(np.zeros(0, np.int64) for _ in range(5))
-        return tuple(np.concatenate([p[k] for p in self._parts]) for k in range(5))
+    def listed(self) -> tuple[np.ndarray, ...]:
+        """(offset, category, length, reason id, error offset) of the first skips by offset."""
+        return self._listed
 
 
 @dataclass
@@ -334,12 +347,13 @@ def decode_asterix(
     dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S,
     engine: str = "fast",
     wam_reference: dict[str, tuple[float, float]] | None = None,
+    limits: Limits = DEFAULT_LIMITS,
 ) -> AsterixResult:
     """Decode an ASTERIX file's bytes (raw data blocks, pcap or pcapng) into measurement tables.
 
     Parameters
     ----------
-    data:      file content (gzip-compressed content is decompressed first).
+    data:      file content (gzip-compressed content is decompressed as a stream, :mod:`.stream`).
     setup:     sensor configuration; ``setup.date`` is the UTC day of the first record (without it the
                capture time stamps of a pcap resolve the day; a raw file without date is an error).
     filename:  name used in the summary and errors.
@@ -352,39 +366,57 @@ def decode_asterix(
     wam_reference: WAM sensor id -> (lat_deg, lon_deg) of its system reference point, needed to place
                CAT020 reports that carry only I020/042 (Cartesian, taken on the stereographic plane tangent
                at that point).
+    limits:    :class:`recording.limits.Limits` (decompressed octets; blocks, records and packets).
 
     Returns an :class:`AsterixResult`; never raises for bad content (everything skipped is in the
-    summary). Raises :class:`RecordingError` only for an unusable ``date``, and ``ValueError`` for an
+    summary). Raises :class:`RecordingError` only for an unusable ``date``,
+    :class:`~recording.errors.LimitExceeded` for a file past ``limits``, and ``ValueError`` for an
     unknown ``engine`` or edition.
     """
+    _check_options(engine, editions)
+    if data[:2] == GZIP_MAGIC:
+        loaded = load_gzip(io.BytesIO(data), len(data), filename, limits, dedup_window_s, HANDLED_CATEGORIES)
+    else:
+        loaded = load_plain(data, filename, limits, dedup_window_s)
+    return _decode_loaded(loaded, setup, filename, editions, engine, wam_reference, limits)
+
+
+def _check_options(engine: str, editions: dict[int, str] | None) -> None:
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {sorted(ENGINES)}, not {engine!r}")
-    eds = {c: EDITIONS[c][0] for c in EDITIONS}
-    fixed21 = editions is not None and 21 in editions
     if editions:
         for c, e in editions.items():
             if c not in EDITIONS:
                 raise ValueError(f"category {c} is not decoded")
             if (c, e) not in EXTRACTORS:
                 raise ValueError(f"CAT{c:03d} edition {e} is not a parsing edition; use one of {EDITIONS[c]}")
-            eds[c] = e
-    size = len(data)
-    gz_problem = None
-    compression = None
-    if data[:2] == b"\x1f\x8b":
-        data, gz_problem = _gunzip(data)
-        compression = "gzip"
-    seg = open_container(data, dedup_window_s)
-    summary = AsterixSummary(file=filename, container=seg.container, size=size, packets=seg.packets,
+
+
+def _decode_loaded(loaded: Loaded, setup: SensorSetup, filename: str, editions: dict[int, str] | None,
+                   engine: str, wam_reference: dict[str, tuple[float, float]] | None,
+                   limits: Limits) -> AsterixResult:
+    eds = {c: EDITIONS[c][0] for c in EDITIONS}
+    eds.update(editions or {})
+    fixed21 = editions is not None and 21 in editions
+    seg = loaded.seg
+    summary = AsterixSummary(file=filename, container=seg.container, size=loaded.size, packets=seg.packets,
                              datagrams=seg.datagrams, duplicate_datagrams=seg.duplicates,
-                             capture_problems=list(seg.problems), compression=compression)
-    if gz_problem is not None:
-        summary.capture_problems.append((len(data), gz_problem))
+                             capture_problems=list(seg.problems), compression=loaded.compression,
+                             capture_problems_total=seg.problems.total,
+                             capture_problems_by_reason=dict(seg.problems.by_reason))
+    if loaded.gz_problem is not None:
+        summary.capture_problems.append((loaded.octets, loaded.gz_problem))
+        summary.capture_problems_total += 1
+        summary.capture_problems_by_reason[loaded.gz_problem] = 1
     buf = seg.buf
     bs, be, bseg, pp, pc, pk = walker.split_blocks(buf, seg.seg_start, seg.seg_end, seg.resync,
                                                    np.array(HANDLED_CATEGORIES, dtype=np.uint8))
-    summary.blocks = int(len(bs))
+    summary.blocks = int(loaded.blocks or len(bs))
+    if summary.blocks > limits.max_rows:
+        raise rows_exceeded(filename, limits, "data blocks")
     skips = _Skips()
+    for sk in loaded.skips:
+        skips.add(sk.offset, sk.category, sk.length, sk.reason)
     for code in np.unique(pc).tolist():
         m = pc == code
         p = pp[m]
@@ -418,6 +450,8 @@ def decode_asterix(
         ok = best.blk_status == 0
         summary.blocks_decoded[cat] = int(np.count_nonzero(ok))
         summary.records[cat] = int(len(best.rec_pos))
+        if sum(summary.records.values()) > limits.max_rows:
+            raise rows_exceeded(filename, limits, "records")
         for code in np.unique(best.blk_status[~ok]).tolist():
             k = np.flatnonzero(best.blk_status == code)
             b = sel[k]
@@ -437,30 +471,6 @@ def decode_asterix(
         _rotation(decoded[34].fields, setup, summary)
     return AsterixResult(radar=radar, adsb=adsb, wam=wam, summary=summary, diagnostics=diagnostics,
                          fields={c: d.fields for c, d in decoded.items()})
-
-
-def _gunzip(data: bytes, chunk: int = 1 << 16) -> tuple[bytes, str | None]:
-    """Decompress a gzip file (several members allowed); on a corrupt or truncated stream keep what was
-    decompressed before the damage and return the reason as well (offsets then refer to the decompressed
-    data)."""
-    out: list[bytes] = []
-    rest = data
-    while rest:
-        d = zlib.decompressobj(wbits=31)
-        try:
-            for k in range(0, len(rest), chunk):
-                out.append(d.decompress(rest[k:k + chunk]))
-                if d.eof:
-                    break
-            out.append(d.flush())
-        except zlib.error as e:
-            return b"".join(out), f"gzip stream corrupt after {sum(map(len, out))} decompressed octets ({e})"
-        if not d.eof:
-            return b"".join(out), f"gzip stream truncated after {sum(map(len, out))} decompressed octets"
-        rest = d.unused_data
-        if rest[:2] != b"\x1f\x8b":
-            break
-    return b"".join(out), None
 
 
 def _plausibility(d: _Decoded, setup: SensorSetup) -> tuple[int, int]:
@@ -737,11 +747,32 @@ def read_asterix(path: str | Path, setup: SensorSetup, **options) -> list[RadarP
     return result.tables()
 
 
-def read_asterix_result(path: str | Path, setup: SensorSetup, **options) -> AsterixResult:
-    """Like :func:`read_asterix` but returns the whole :class:`AsterixResult` (summary, diagnostics)."""
+def read_asterix_result(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT_LIMITS,
+                        editions: dict[int, str] | None = None, dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S,
+                        engine: str = "fast", wam_reference: dict[str, tuple[float, float]] | None = None,
+                        ) -> AsterixResult:
+    """Like :func:`read_asterix` but returns the whole :class:`AsterixResult` (summary, diagnostics).
+
+    A gzip file is decompressed as a stream, never whole (:mod:`.stream`); an uncompressed one larger than
+    ``limits.max_decompressed_bytes`` is refused before it is read.
+    """
+    _check_options(engine, editions)
     p = Path(path)
-    data = p.read_bytes()
-    result = decode_asterix(data, setup, p.name, **options)
+    try:
+        with open(p, "rb") as f:
+            if f.read(2) == GZIP_MAGIC:
+                f.seek(0)
+                loaded = load_gzip(f, p.stat().st_size, p.name, limits, dedup_window_s, HANDLED_CATEGORIES)
+            else:
+                if p.stat().st_size > limits.max_decompressed_bytes:
+                    raise bytes_exceeded(p.name, limits, "the file has")
+                f.seek(0)
+                loaded = load_plain(f.read(), p.name, limits, dedup_window_s)
+    except FileNotFoundError:
+        raise RecordingError(p.name, "file not found") from None
+    except IsADirectoryError:
+        raise RecordingError(p.name, "is a directory, not an ASTERIX file") from None
+    result = _decode_loaded(loaded, setup, p.name, editions, engine, wam_reference, limits)
     s = result.summary
     if any(s.records.values()) and not any(s.rows.values()) and s.unmatched:
         names = "; ".join(f"CAT{c:03d} SAC/SIC {a}/{b} ({n} records)" for (c, a, b), n in sorted(s.unmatched.items()))
@@ -757,7 +788,8 @@ def read_asterix_result(path: str | Path, setup: SensorSetup, **options) -> Aste
         elif s.container != "raw" and not s.datagrams:
             reason = f"the {s.container} capture holds no UDP datagram"
             if s.capture_problems:
-                reason += f" ({len(s.capture_problems)} packets skipped, first: {s.capture_problems[0][1]})"
+                n = max(s.capture_problems_total, len(s.capture_problems))
+                reason += f" ({n} packets skipped, first: {s.capture_problems[0][1]})"
             offset = s.capture_problems[0][0] if s.capture_problems else None
         else:
             reason = "no ASTERIX data block found (empty file)"

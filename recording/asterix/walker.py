@@ -246,6 +246,122 @@ def split_blocks(buf, seg_start, seg_end, resync, known_cats):
     return bs[:nb_], be[:nb_], bg[:nb_], pp[:npb], pc[:npb], pk[:npb]
 
 
+RESYNC_LOOKAHEAD = 3 + 65535 + 3 + 65535
+"""Octets after a candidate position that the resync rule of :func:`split_blocks` may read."""
+
+
+@nb.njit(cache=True)
+def split_raw_window(buf, base, final, pend_pos, pend_code, pend_cat, known_cats):
+    """:func:`split_blocks` of a raw file read in windows (a gzip stream): the same blocks and problems.
+
+    ``buf`` holds the file from offset ``base`` on (the unconsumed rest of the previous window, then new data;
+    ``final`` if it reaches the end of the file). A problem whose resync search was still running at the end of
+    the previous window is passed in as ``pend_pos`` (its file offset), ``pend_code`` (0: none) and
+    ``pend_cat`` (the octet at its start); the search goes on at ``buf[0]``. In a window that is not
+    ``final`` only what the data in hand decides is taken: a block header or block that runs past the end,
+    and resync candidates closer than :data:`RESYNC_LOOKAHEAD` to the end, wait for the next window.
+
+    Returns ``(blk_start, blk_end, bad_pos, bad_code, bad_skip, bad_cat, stop, pend_pos, pend_code,
+    pend_cat)``: block ranges in ``buf``; problems by file offset, code, skipped octets and first octet;
+    the position of ``buf`` the next window starts at and the pending problem.
+    """
+    end = buf.shape[0]
+    is_known = np.zeros(256, np.bool_)
+    for k in range(known_cats.shape[0]):
+        is_known[known_cats[k]] = True
+    cap = 1024
+    bs = np.empty(cap, np.int64)
+    be = np.empty(cap, np.int64)
+    nb_ = 0
+    pcap = 16
+    pp = np.empty(pcap, np.int64)
+    pc = np.empty(pcap, np.int32)
+    pk = np.empty(pcap, np.int64)
+    pt = np.empty(pcap, np.int64)
+    npb = 0
+    pos = 0
+    while True:
+        if pend_code == 0:
+            if pos >= end:
+                break
+            code = 0
+            n = 0
+            if end - pos < 3:
+                if not final:
+                    break
+                code = ERR_HEADER_TRUNCATED
+            else:
+                n = (np.int64(buf[pos + 1]) << 8) | np.int64(buf[pos + 2])
+                if n < 3:
+                    code = ERR_BAD_LEN
+                elif pos + n > end:
+                    if not final:
+                        break
+                    code = ERR_BLOCK_TRUNCATED
+            if code == 0:
+                if nb_ == cap:
+                    cap *= 2
+                    bs2 = np.empty(cap, np.int64)
+                    be2 = np.empty(cap, np.int64)
+                    bs2[:nb_] = bs[:nb_]
+                    be2[:nb_] = be[:nb_]
+                    bs, be = bs2, be2
+                bs[nb_] = pos
+                be[nb_] = pos + n
+                nb_ += 1
+                pos += n
+                continue
+            pend_pos = base + pos
+            pend_code = code
+            pend_cat = np.int64(buf[pos])
+            q = pos + 1
+        else:
+            q = pos
+        found = False
+        waiting = False
+        q_stop = end - 2  # candidates q with q + 3 <= end
+        if not final and end - RESYNC_LOOKAHEAD + 1 < q_stop:
+            q_stop = end - RESYNC_LOOKAHEAD + 1  # the rest waits for the next window
+            waiting = True
+        while q < q_stop:
+            if is_known[buf[q]]:
+                m = (np.int64(buf[q + 1]) << 8) | np.int64(buf[q + 2])
+                if m >= 4 and q + m <= end:
+                    r = q + m
+                    if r == end:
+                        found = True
+                        break
+                    if r + 3 <= end:
+                        m2 = (np.int64(buf[r + 1]) << 8) | np.int64(buf[r + 2])
+                        if m2 >= 3 and r + m2 <= end:
+                            found = True
+                            break
+            q += 1
+        if not found and (waiting or not final):
+            pos = q
+            break
+        nxt = q if found else end
+        if npb == pcap:
+            pcap *= 2
+            pp2 = np.empty(pcap, np.int64)
+            pc2 = np.empty(pcap, np.int32)
+            pk2 = np.empty(pcap, np.int64)
+            pt2 = np.empty(pcap, np.int64)
+            pp2[:npb] = pp[:npb]
+            pc2[:npb] = pc[:npb]
+            pk2[:npb] = pk[:npb]
+            pt2[:npb] = pt[:npb]
+            pp, pc, pk, pt = pp2, pc2, pk2, pt2
+        pp[npb] = pend_pos
+        pc[npb] = pend_code
+        pk[npb] = base + nxt - pend_pos
+        pt[npb] = pend_cat
+        npb += 1
+        pend_code = 0
+        pos = nxt
+    return (bs[:nb_], be[:nb_], pp[:npb], pc[:npb], pk[:npb], pt[:npb], pos, pend_pos, pend_code, pend_cat)
+
+
 @nb.njit(cache=True)
 def walk_records(buf, blk_start, blk_end, uap, fspec_max, want, ncols, nodes, ext_nbytes, ext_fx, comp_children):
     """Walk the records of data blocks of one category edition.
