@@ -8,19 +8,24 @@ per-file :class:`Limits` (:mod:`recording.limits`) and enforces them while strea
 
 from .errors import LimitExceeded, RecordingError, RecordingErrors
 from .limits import DEFAULT_LIMITS, Limits
-from .load import load_recording, load_recording_dir
+from .ingest import FileIngest, IngestSummary
+from .load import load_recording, load_recording_dir, load_recording_dir_with_summary, load_recording_with_summary
 from .sensors import load_sensors, parse_sensors, sensors_to_json, write_sensors_json
 from .tables import read_table
 from .writers import write_recording, write_table
 
 __all__ = [
     "DEFAULT_LIMITS",
+    "FileIngest",
+    "IngestSummary",
     "LimitExceeded",
     "Limits",
     "RecordingError",
     "RecordingErrors",
     "load_recording",
     "load_recording_dir",
+    "load_recording_dir_with_summary",
+    "load_recording_with_summary",
     "load_sensors",
     "parse_sensors",
     "read_table",

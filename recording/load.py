@@ -6,7 +6,11 @@ failing file is represented). Files of the same table kind are concatenated in t
 
 Routing by file: a suffix ``.ast``, ``.asterix``, ``.raw``, ``.bin``, ``.pcap`` or ``.pcapng`` (anywhere in the
 name, e.g. ``x.pcap.gz``), or content that is neither text, gzip nor Parquet, goes to
-``recording.asterix.read_asterix``; everything else to :func:`recording.tables.read_table`.
+``recording.asterix.read_asterix_result``; everything else to :func:`recording.tables.read_table`.
+
+Every file is read within ``limits`` (:class:`recording.limits.Limits`). :func:`load_recording_with_summary`
+and :func:`load_recording_dir_with_summary` also return the :class:`~recording.ingest.IngestSummary`: per file
+what was read, kept and skipped, and warnings (sensors without data, SAC/SIC codes no sensor claims).
 """
 
 from __future__ import annotations
@@ -17,10 +21,14 @@ from pathlib import Path
 from estimator.types import AdsbReports, RadarPlots, Recording, SensorSetup, WamReports
 
 from .errors import MAX_ERRORS, RecordingError, RecordingErrors
+from .ingest import FileIngest, IngestSummary, asterix_file, summarise, table_file
+from .limits import DEFAULT_LIMITS, Limits
 from .sensors import SENSORS_FILENAME, load_sensors
+from .tablefiles import read_head
 from .tables import TABLE_TYPES, Table, read_table, sniff_format, table_kind_of
 
-__all__ = ["load_recording", "load_recording_dir", "ASTERIX_SUFFIXES", "TABLE_SUFFIXES", "is_binary_surveillance"]
+__all__ = ["load_recording", "load_recording_dir", "load_recording_with_summary", "load_recording_dir_with_summary",
+           "ASTERIX_SUFFIXES", "TABLE_SUFFIXES", "is_binary_surveillance"]
 
 ASTERIX_SUFFIXES = frozenset({".ast", ".asterix", ".raw", ".bin", ".pcap", ".pcapng"})
 TABLE_SUFFIXES = frozenset({".csv", ".gz", ".parquet", ".pq"})
@@ -38,19 +46,29 @@ def is_binary_surveillance(path: Path) -> bool:
     return sniff_format(head) == "binary"
 
 
-def _read_asterix(path: Path, setup: SensorSetup) -> list[Table]:
+def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[Table], FileIngest]:
     try:
-        from recording.asterix import read_asterix
+        from recording.asterix import read_asterix_result
     except ImportError as exc:
         if exc.name != "recording.asterix":  # a problem inside the reader itself is not the user's
             raise
         raise RecordingError(path.name, "ASTERIX input is not available in this installation (the ASTERIX reader "
                              "is missing); upload CSV, CSV.gz or Parquet tables instead") from None
-    tables = read_asterix(path, setup)
+    result = read_asterix_result(path, setup, limits=limits)
+    tables = result.tables()
     for t in tables:
         if not isinstance(t, (RadarPlots, AdsbReports, WamReports)):
-            raise TypeError(f"read_asterix returned a {type(t).__name__}, not a measurement table")
-    return list(tables)
+            raise TypeError(f"read_asterix_result returned a {type(t).__name__}, not a measurement table")
+    return list(tables), asterix_file(result.summary)
+
+
+_TABLE_FORMAT = {"parquet": "parquet", "gzip": "csv.gz", "text": "csv"}
+
+
+def _read_table(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[Table], FileIngest]:
+    table = read_table(path, setup, limits=limits)
+    fmt = _TABLE_FORMAT.get(sniff_format(read_head(path)), "table")
+    return [table], table_file(path.name, fmt, len(table))
 
 
 def _combine(errors: list[RecordingError]) -> RecordingError:
@@ -69,25 +87,35 @@ def _combine(errors: list[RecordingError]) -> RecordingError:
     return RecordingErrors([e for k in kept for e in k][:MAX_ERRORS], total=total)
 
 
-def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | Path]) -> Recording:
+def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | Path], *,
+                   limits: Limits = DEFAULT_LIMITS) -> Recording:
     """Read ``sensors.json`` and every measurement file into one :class:`~estimator.types.Recording`.
 
     All or nothing: any problem in any file raises (naming file, row/offset, column, reason), and no partial
     recording is returned. Several files of one table kind are concatenated in the order given; a table kind
-    without files is ``None``.
+    without files is ``None``. Each file is read within ``limits``.
     """
+    return load_recording_with_summary(sensors_path, measurement_paths, limits=limits)[0]
+
+
+def load_recording_with_summary(sensors_path: str | Path, measurement_paths: Sequence[str | Path], *,
+                                limits: Limits = DEFAULT_LIMITS) -> tuple[Recording, IngestSummary]:
+    """:func:`load_recording`, and the :class:`~recording.ingest.IngestSummary` of what was read and dropped."""
     setup = load_sensors(sensors_path)
     paths = [Path(p) for p in measurement_paths]
     if not paths:
         raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
     found: dict[str, list[Table]] = {k: [] for k in TABLE_TYPES}
     errors: list[RecordingError] = []
+    files: list[FileIngest] = []
     for p in paths:
         try:
-            tables = _read_asterix(p, setup) if is_binary_surveillance(p) else [read_table(p, setup)]
+            reader = _read_asterix if is_binary_surveillance(p) else _read_table
+            tables, ingest = reader(p, setup, limits)
         except RecordingError as exc:
             errors.append(exc)
             continue
+        files.append(ingest)
         for t in tables:
             found[table_kind_of(t)].append(t)
     if errors:
@@ -100,16 +128,23 @@ def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | P
             out[kind] = tables[0]
         else:
             out[kind] = TABLE_TYPES[kind].concat(tables)
-    return Recording(setup=setup, **out)
+    recording = Recording(setup=setup, **out)
+    return recording, summarise(recording, files)
 
 
-def load_recording_dir(directory: str | Path) -> Recording:
+def load_recording_dir(directory: str | Path, *, limits: Limits = DEFAULT_LIMITS) -> Recording:
     """Load ``directory/sensors.json`` and every table or binary surveillance file next to it.
 
     Files are taken in name order; those whose name starts with ``.`` and those with a suffix that is neither a
     table format (``.csv``, ``.csv.gz``, ``.parquet``, ``.pq``) nor a binary surveillance one
     (:data:`ASTERIX_SUFFIXES`) are left out (e.g. a simulator's ``truth.json``); subdirectories are not read.
     """
+    return load_recording_dir_with_summary(directory, limits=limits)[0]
+
+
+def load_recording_dir_with_summary(directory: str | Path, *,
+                                    limits: Limits = DEFAULT_LIMITS) -> tuple[Recording, IngestSummary]:
+    """:func:`load_recording_dir`, and the :class:`~recording.ingest.IngestSummary`."""
     directory = Path(directory)
     if not directory.is_dir():
         raise RecordingError(directory.name, "not a directory")
@@ -126,5 +161,5 @@ def load_recording_dir(directory: str | Path) -> Recording:
     if not files:
         raise RecordingError(directory.name, "no measurement files (.csv, .csv.gz, .parquet or ASTERIX/pcap) in "
                              "the directory")
-    return load_recording(sensors, files)
+    return load_recording_with_summary(sensors, files, limits=limits)
 

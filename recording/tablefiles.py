@@ -112,8 +112,10 @@ class CountingReader(io.RawIOBase):
 
     def __init__(self, path: Path, gz: bool, name: str, limits: Limits, *, count_lines: bool = True) -> None:
         super().__init__()
-        f = pa.OSFile(str(path))
-        self._raw = pa.CompressedInputStream(f, "gzip") if gz else f
+        # Python's open, not pyarrow's: it takes every file name the OS does (pyarrow refuses names that are
+        # not valid UTF-8)
+        self._file = open(path, "rb")
+        self._raw = pa.CompressedInputStream(pa.PythonFile(self._file, mode="r"), "gzip") if gz else self._file
         self.name, self.limits, self.count_lines = name, limits, count_lines
         self.octets = 0
         self.lines = 0
@@ -124,8 +126,8 @@ class CountingReader(io.RawIOBase):
     def _take(self, data: bytes) -> bytes:
         self.octets += len(data)
         if self.octets > self.limits.max_decompressed_bytes:
-            raise bytes_exceeded(self.name, self.limits, "the file decompresses to" if isinstance(
-                self._raw, pa.CompressedInputStream) else "the file has")
+            raise bytes_exceeded(self.name, self.limits, "the file decompresses to" if self._raw is not self._file
+                                 else "the file has")
         if self.count_lines:
             self.lines += data.count(b"\n")
             if self.lines > self.limits.max_rows + 1:
@@ -148,6 +150,7 @@ class CountingReader(io.RawIOBase):
     def close(self) -> None:
         if not self.closed:
             self._raw.close()
+            self._file.close()
         super().close()
 
 
@@ -371,14 +374,15 @@ def _text_octets(col: pa.ChunkedArray) -> int:
 def read_parquet_raw(path: Path, name: str, limits: Limits, check_names: CheckNames) -> Raw:
     """Read a Parquet file within ``limits`` (module docstring); text columns come back as plain strings."""
     try:
-        with pq.ParquetFile(path) as pf:
-            schema, n = pf.schema_arrow, pf.metadata.num_rows
-        return _read_parquet(path, schema, n, name, limits, check_names)
+        with open(path, "rb") as f:
+            with pq.ParquetFile(f) as pf:
+                schema, n = pf.schema_arrow, pf.metadata.num_rows
+            return _read_parquet(f, schema, n, name, limits, check_names)
     except (pa.ArrowException, OSError) as exc:
         raise RecordingError(name, f"cannot read the Parquet file: {exc}") from None
 
 
-def _read_parquet(path: Path, schema: pa.Schema, n: int, name: str, limits: Limits, check_names: CheckNames) -> Raw:
+def _read_parquet(fh, schema: pa.Schema, n: int, name: str, limits: Limits, check_names: CheckNames) -> Raw:
     names = list(schema.names)
     check_names(names, None)
     if n > limits.max_rows:
@@ -395,7 +399,8 @@ def _read_parquet(path: Path, schema: pa.Schema, n: int, name: str, limits: Limi
     if fixed > limits.max_decompressed_bytes:
         raise bytes_exceeded(name, limits, "the table decodes to", f" ({fixed} octets of numbers for {n} rows)")
     text = [f.name for f in schema if _is_text(f.type)]
-    with pq.ParquetFile(path, read_dictionary=text) as pf:
+    fh.seek(0)
+    with pq.ParquetFile(fh, read_dictionary=text) as pf:
         table = pf.read()
     size = fixed + sum(_text_octets(table[c]) for c in text)
     if size > limits.max_decompressed_bytes:
