@@ -56,7 +56,7 @@ def _arrow_table(table: Table, extra_columns: dict[str, np.ndarray] | None) -> p
     arrays = {c: _arrow_column(getattr(table, c), c, c in NUMERIC_COLUMNS) for c in cols
               if c not in optional or not np.isnan(getattr(table, c)).all()}
     for name, values in (extra_columns or {}).items():
-        if name in arrays:
+        if name in cols:
             raise ValueError(f"extra column {name!r} has the name of a {kind} table column")
         if not name or any(ch in name for ch in ',"\r\n'):
             raise ValueError(f"extra column name {name!r} is empty or holds a CSV special character")

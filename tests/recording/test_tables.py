@@ -182,6 +182,9 @@ def test_extra_columns_are_written(tmp_path):
         write_table(table, tmp_path / "x.csv", extra_columns={"range_m": corrected})
     with pytest.raises(ValueError):
         write_table(table, tmp_path / "x.csv", extra_columns={"short": corrected[:3]})
+    adsb = make_adsb(np.random.default_rng(5), n=20)  # no heights: the optional column is not written, but
+    with pytest.raises(ValueError, match="has the name of a adsb table column"):  # its name stays taken
+        write_table(adsb, tmp_path / "x.csv", extra_columns={"geometric_height_m": adsb.lat_deg})
 
 
 # --------------------------------------------------------------------------------------------
