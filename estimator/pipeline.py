@@ -278,7 +278,10 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
                    segment_position=position, segment_rejected=rejected_segments(problem, state, parts), done=done,
                    stage=stage, progress=progress, phase=phase,
                    sigma=result.sigma, observable=result.observable, active=result.active,
-                   theta_cov=result.theta_cov, residual_sums=residual_sums, timings=timings, history=history,
+                   theta_cov=result.theta_cov, residual_sums=residual_sums,
+                   first_residual_sums=(residual_sums if state.first_residual_sums is None
+                                        else state.first_residual_sums),
+                   timings=timings, history=history,
                    radar_sigma=result.sigma.copy(), radar_observable=result.observable.copy(), crlb=result.crlb,
                    adsb_wam_noise=adsb_wam_noise, adsb_wam_sums=adsb_wam_sums)
 

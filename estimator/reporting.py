@@ -7,6 +7,9 @@ exceed the noise model; ``crlb_sigma`` is the Cramér-Rao bound of the joint pro
 
 from __future__ import annotations
 
+from datetime import datetime, timezone
+from importlib import metadata
+
 import numpy as np
 
 from estimator.problem import N_TERMS, REPORT_ADSB, Problem
@@ -54,7 +57,9 @@ def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) ->
             extra={"plots_used": int(used_ch[c]),
                    "plots_excluded": {**{r: int(v[c]) for r, v in problem.excluded.items()},
                                       "model_misfit": int(misfit_ch[c])},
-                   "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None}))
+                   "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None,
+                   "accuracy": {"before_correction": accuracy_block(state.first_residual_sums, c),
+                                "after_correction": accuracy_block(state.residual_sums, c)}}))
     return rows
 
 
@@ -105,7 +110,7 @@ def add_adsb_rows(problem: Problem, state: State, sensors: list[ChannelResult],
     for sensor, count in reports.adsb_reports.items():
         sensors.append(ChannelResult(
             sensor=sensor, channel="adsb", plots=count, targets=int(reports.adsb_labels.size),
-            terms={"time_bias_s": Term(estimate=0.0, sigma=0.0, crlb_sigma=0.0, observable=False)},
+            terms={"time_bias_s": Term(estimate=0.0, sigma=0.0, crlb_sigma=0.0, observable=True, reference=True)},
             extra={"plots_used": n_adsb_rows, "noise_scale": float(state.adsb_wam_noise[0]),
                    "fleet_spread_s": spread, "time_reference": TIME_REFERENCE_ADSB}))
     return TIME_REFERENCE_ADSB
@@ -155,6 +160,81 @@ def diagnostics(problem: Problem, state: State, time_reference: str) -> dict:
     return out
 
 
+SCHEMA_VERSION = 2
+"""Version of the report's JSON layout (1: the first contract; 2: header block, every term with the same keys,
+``reference`` terms, per-channel ``accuracy``)."""
+
+UNITS = {
+    "range_bias_m": "m", "range_gain": "1 (dimensionless: 1e-6 = 1 ppm = 0.1 m at 100 km)",
+    "azimuth_bias_deg": "deg", "eccentricity_sin_deg": "deg", "eccentricity_cos_deg": "deg", "time_bias_s": "s",
+    "ssr_transponder_delay_m": "m", "modes_transponder_delay_m": "m", "adsb_time_bias_s": "s",
+    "x_bias_m": "m (east on the system plane)", "y_bias_m": "m (north on the system plane)",
+}
+"""Unit of every reported term (also in its name)."""
+
+SIGMA_DEFINITION = ("sigma: the estimator's 1-sigma, = crlb_sigma x sqrt(max(1, chi2/dof)) of the channel's "
+                    "residuals for radar terms and transponder delays, and the staged ADS-B/WAM posterior with "
+                    "the radar's uncertainty carried in (consider covariance) for ADS-B/WAM terms; crlb_sigma: "
+                    "the Cramer-Rao bound of the joint problem of this data set (all sensors and segments).")
+
+
+def software_version() -> str:
+    """Installed version of the product, or ``unknown`` when it runs from a source tree without metadata."""
+    try:
+        return metadata.version("atc-bias-estimator")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _utc(t: float) -> str:
+    return datetime.fromtimestamp(float(t), tz=timezone.utc).isoformat().replace("+00:00", "Z")
+
+
+def recording_block(problem: Problem) -> dict:
+    """The recording as the estimator saw it: time span (ISO 8601 UTC) per table and overall, sensors."""
+    rec = problem.recording
+    spans = {}
+    for name in ("radar", "adsb", "wam"):
+        table = getattr(rec, name)
+        if table is not None and len(table):
+            t = table.time[np.isfinite(table.time)]
+            if t.size:
+                spans[name] = [_utc(t.min()), _utc(t.max())]
+    starts = [v[0] for v in spans.values()]
+    ends = [v[1] for v in spans.values()]
+    setup = rec.setup
+    sensors = ([{"id": r.id, "kind": "radar", "lat_deg": r.lat_deg, "lon_deg": r.lon_deg, "alt_m": r.alt_m,
+                 "channels": list(r.channels), "rotation_period_s": r.rotation_period_s, "sac": r.sac, "sic": r.sic}
+                for r in setup.radars]
+               + [{"id": a.id, "kind": "adsb", "sac": a.sac, "sic": a.sic} for a in setup.adsb]
+               + [{"id": w.id, "kind": "wam", "sac": w.sac, "sic": w.sic, "cell_size_m": w.cell_size_m}
+                  for w in setup.wam])
+    return {"span_utc": [min(starts), max(ends)] if starts else None, "table_spans_utc": spans,
+            "projection_center": {"lat_deg": setup.projection_center[0], "lon_deg": setup.projection_center[1]},
+            "date": setup.date, "sensors": sensors, "tables": rec.table_counts()}
+
+
+def accuracy_block(sums: np.ndarray | None, c: int) -> dict | None:
+    """Residuals of channel ``c`` against the fused reference (each segment's trajectory fitted to all sensors
+    of the aircraft): count, mean and RMS of range (m), azimuth (deg), along- and across-track (m)."""
+    if sums is None or sums[c, RS["plots"]] <= 0:
+        return None
+    n = float(sums[c, RS["plots"]])
+    out: dict = {"plots": int(n)}
+    for label, first, second in (("range_m", "sum_dr", "sum_dr2"), ("azimuth_deg", "sum_da", "sum_da2"),
+                                 ("along_track_m", "sum_along", "sum_along2"),
+                                 ("across_track_m", "sum_across", "sum_across2")):
+        out[label] = {"mean": float(sums[c, RS[first]] / n), "rms": float(np.sqrt(sums[c, RS[second]] / n))}
+    return out
+
+
+def header(problem: Problem) -> dict:
+    return {"schema_version": SCHEMA_VERSION,
+            "software": {"name": "atc-bias-estimator", "version": software_version()},
+            "options": problem.options.to_dict(), "recording": recording_block(problem), "units": UNITS,
+            "sigma_definition": SIGMA_DEFINITION}
+
+
 def build_report(problem: Problem, state: State) -> EstimationReport:
     """The report of the final state: channel terms and noise, targets' transponder delays and ADS-B time
     biases, WAM time biases and cells, diagnostics."""
@@ -167,4 +247,4 @@ def build_report(problem: Problem, state: State) -> EstimationReport:
     wam_sensors, cells = wam_rows(problem, state)
     sensors += wam_sensors
     return EstimationReport(sensors=sensors, targets=targets, cells=cells,
-                            diagnostics=diagnostics(problem, state, time_reference))
+                            diagnostics=diagnostics(problem, state, time_reference), header=header(problem))

@@ -12,12 +12,16 @@ Z95 = 1.959963984540054
 
 @dataclass(frozen=True)
 class Term:
-    """One estimated quantity: estimate, 1-sigma, 95% band, Cramér-Rao bound sigma, observability."""
+    """One estimated quantity: estimate, 1-sigma, 95% band, Cramér-Rao bound sigma, observability.
+
+    ``reference``: the term is fixed by a convention, not estimated (e.g. the ADS-B time bias, which is the
+    time reference: zero by definition). Every term serialises with the same keys."""
 
     estimate: float
     sigma: float
     crlb_sigma: float | None = None
     observable: bool = True
+    reference: bool = False
 
     @property
     def ci95(self) -> tuple[float, float]:
@@ -29,10 +33,9 @@ class Term:
             "sigma": _finite(self.sigma),
             "ci95": [_finite(v) for v in self.ci95],
         }
-        if self.crlb_sigma is not None:
-            out["crlb_sigma"] = _finite(self.crlb_sigma)
-        if not self.observable:
-            out["observable"] = False
+        out["crlb_sigma"] = None if self.crlb_sigma is None else _finite(self.crlb_sigma)
+        out["observable"] = bool(self.observable)
+        out["reference"] = bool(self.reference)
         return out
 
 
@@ -111,9 +114,11 @@ class EstimationReport:
     targets: list[TargetResult] = field(default_factory=list)
     cells: list[CellResult] = field(default_factory=list)
     diagnostics: dict[str, Any] = field(default_factory=dict)  # stage timings, plot counts, iterations
+    header: dict[str, Any] = field(default_factory=dict)  # schema/software version, units, options, recording
 
     def to_json(self) -> dict[str, Any]:
         return {
+            **self.header,
             "sensors": [s.to_json() for s in self.sensors],
             "targets": [t.to_json() for t in self.targets],
             "cells": [c.to_json() for c in self.cells],

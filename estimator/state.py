@@ -36,6 +36,7 @@ class State:
     active: np.ndarray | None = None           # (P,) bool: carried by data
     theta_cov: np.ndarray | None = None        # (6C,6C) covariance of the channel terms
     residual_sums: np.ndarray | None = None    # (C, len(RESIDUAL_COLUMNS)) of the latest radar pass
+    first_residual_sums: np.ndarray | None = None  # the same of the first pass (no correction yet)
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
     phase: str = "radar"                       # one of PHASES

@@ -25,10 +25,14 @@ from estimator.problem import MODE_NONE, N_TERMS, Problem
 from estimator.types import RadarTerm
 
 
-RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "leverage", "chi2")
+RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "leverage", "chi2",
+                    "sum_dr", "sum_da", "sum_along", "sum_across", "sum_along2", "sum_across2")
 """Per-channel residual statistics of a pass: Σ dR² (m²), Σ dθ² (deg²), plot count, Σ of the kinematic
 fit's leverage on dR² (m²) and on dθ² (deg²) (what the fit removes from E[dR²], E[dθ²]), Σ of the
-leverage in χ² units (degrees of freedom used), Σ rᵀ W r."""
+leverage in χ² units (degrees of freedom used), Σ rᵀ W r; Σ dR (m), Σ dθ (deg), and the plane residual's
+along- and across-track components (m, along the segment's velocity and 90° to its left) and their squares.
+Residuals are against the segment's fitted trajectory (the fused reference of all sensors of the aircraft)
+at the pass's current estimate."""
 RS = {name: i for i, name in enumerate(RESIDUAL_COLUMNS)}
 
 
@@ -182,6 +186,12 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     residual_sums[:, RS["leverage_a"]] = np.bincount(ch, weights=lev_polar[:, 1, 1], minlength=C)
     residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=lev_all[:n_radar], minlength=C)
     residual_sums[:, RS["chi2"]] = np.bincount(ch, weights=chi, minlength=C)
+    heading = s_p[:n_radar, 2:] / np.maximum(np.linalg.norm(s_p[:n_radar, 2:], axis=1), 1e-9)[:, None]
+    along = np.einsum("nd,nd->n", r, heading)
+    across = heading[:, 0] * r[:, 1] - heading[:, 1] * r[:, 0]
+    for name, values in (("sum_dr", d_polar[:, 0]), ("sum_da", d_polar[:, 1]), ("sum_along", along),
+                         ("sum_across", across), ("sum_along2", along ** 2), ("sum_across2", across ** 2)):
+        residual_sums[:, RS[name]] = np.bincount(ch, weights=values, minlength=C)
     if report_rows.size:
         kind = problem.adsb_wam.kind[report_rows]
         adsb_wam_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)

@@ -49,10 +49,10 @@ channels (:class:`~estimator.association.rows.ChannelArrays`), the gate constant
 The small helpers those kernels call once per row or candidate take the few arrays they read instead:
 numba pays for every field of a named tuple handed to a callee, on every call.
 
-numba's cache (``cache=True``) is invalidated only by edits of the file defining the cached kernel: after
-editing a helper kernel that other modules call (``kalman``'s from ``tracks``, ``trajectory``'s from
-``links``, ``gates`` and ``clusters``), remove the package's ``__pycache__`` so that its callers are
-compiled again.
+numba's cache (``cache=True``) is keyed by default on the file defining a cached kernel only, while a
+caller's cached code holds its callees from other modules (``kalman``'s from ``tracks``, ``trajectory``'s
+from ``links``, ``gates`` and ``clusters``): :func:`estimator.numba_cache.stamp_kernel_caches` keys every
+kernel of the package on all its sources, so any edit recompiles them all.
 
 Scale: every step is sort-based or a numba loop (``cache=True``) over sorted rows: projection, tracking
 and smoothing are O(n) with a small number of live tracks per identity group, candidate pairs come from
@@ -61,9 +61,14 @@ one sort-merge join on (time bucket, grid cell) keys.
 
 from __future__ import annotations
 
+from estimator.association import (clusters, driver, gates, grid, kalman, links, options, report, rows, swaps,
+                                   trajectory, tracks)
 from estimator.association.driver import associate
 from estimator.association.options import AssociationOptions
 from estimator.association.report import REASONS, AssociationReport, AssociationResult, ChannelAssociation
+from estimator.numba_cache import stamp_kernel_caches
+
+stamp_kernel_caches((clusters, driver, gates, grid, kalman, links, options, report, rows, swaps, trajectory, tracks))
 
 __all__ = ["AssociationOptions", "AssociationResult", "AssociationReport", "ChannelAssociation", "REASONS",
            "associate"]

@@ -16,7 +16,7 @@ Rows (:class:`Rows`, every array of shape (n,), n = rows of all tables, table af
   (``ux, uy``) and ``c`` its normal, ``s_r = k sigma_range min(r / g, 5)``, ``s_c = k sigma_az g`` and
   ``cov = s_r^2 e e^T + s_c^2 c c^T`` (``k = noise_scale``, sigmas from ``sensors.json``);
 * ADS-B and WAM: latitude/longitude through :meth:`estimator.geodesy.StereographicPlane.to_plane`, noise
-  ``k^2 sigma^2 I`` with ``sigma = max(EPU_95(NACp) / 2.4477, 3 m)`` (:data:`NACP_EPU_95_M`) or
+  ``k^2 sigma^2 I`` with ``sigma = max(EPU_95(NACp) / 2.4477, 3 m)`` (:func:`estimator.nacp.nacp_sigma_m`) or
   ``adsb_sigma_m`` without NACp, ``wam_sigma_m`` for WAM;
 * identity: ICAO address (6 hex digits) and Mode 3/A code (4 octal digits) as integers, ``-1`` missing;
   input label as an index into ``Rows.labels``, ``-1`` unlabelled; ``ok`` false for rows without a
@@ -35,10 +35,11 @@ import numpy as np
 
 from estimator import geodesy
 from estimator.association.options import AssociationOptions
+from estimator.nacp import nacp_sigma_m
 from estimator.types import Recording
 
 __all__ = ["KIND_PSR", "KIND_SSR", "KIND_MODES", "KIND_ADSB", "KIND_WAM", "SOURCE_PRIORITY", "TABLES",
-           "NACP_EPU_95_M", "Channel", "Rows", "collect_rows", "ChannelArrays", "channel_arrays"]
+           "MIN_ADSB_SIGMA_M", "Channel", "Rows", "collect_rows", "ChannelArrays", "channel_arrays"]
 
 KIND_PSR, KIND_SSR, KIND_MODES, KIND_ADSB, KIND_WAM = range(5)
 """Kind of a channel; the radar kinds are ``<= KIND_MODES``."""
@@ -48,12 +49,8 @@ SOURCE_PRIORITY = {KIND_ADSB: 0, KIND_WAM: 1, KIND_MODES: 2, KIND_SSR: 3, KIND_P
 
 TABLES: tuple[str, ...] = ("radar", "adsb", "wam")
 
-NACP_EPU_95_M = np.array([18520.0, 18520.0, 7408.0, 3704.0, 1852.0, 926.0, 555.6, 185.2, 92.6, 30.0, 10.0, 3.0])
-"""ADS-B NACp 0..11 -> estimated position uncertainty (95% horizontal radius, metres; DO-260B), indexed by
-NACp (0 and 1 both 10 NM). The association's only NACp table, used as it always was; the estimator keeps
-its own (:data:`estimator.problem.NACP_EPU_95_M`)."""
-_EPU_TO_SIGMA = 1.0 / 2.4477
-"""95% radius of a circular 2-D Gaussian is 2.4477 sigma."""
+MIN_ADSB_SIGMA_M = 3.0
+"""Floor of an ADS-B report's per-axis sigma in the association's gates."""
 
 
 def _codepoints(arr: np.ndarray) -> np.ndarray:
@@ -315,10 +312,8 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
                 xy = plane.to_plane(tbl.lat_deg[ok], tbl.lon_deg[ok])
                 x[ok], y[ok] = xy[:, 0], xy[:, 1]
             if tname == "adsb":
-                nacp = np.asarray(tbl.nacp, dtype=np.float64)
-                have = np.isfinite(nacp)
-                idx = np.clip(np.where(have, nacp, 0), 0, 11).astype(np.int64)
-                sig = np.where(have, np.maximum(NACP_EPU_95_M[idx] * _EPU_TO_SIGMA, 3.0), options.adsb_sigma_m)
+                sig = nacp_sigma_m(tbl.nacp)  # the estimator's one NACp table; nan for NACp 0 or missing
+                sig = np.where(np.isfinite(sig), np.maximum(sig, MIN_ADSB_SIGMA_M), options.adsb_sigma_m)
             else:
                 sig = np.full(n, options.wam_sigma_m)
             sig = sig * options.noise_scale

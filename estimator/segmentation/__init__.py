@@ -32,8 +32,7 @@ Modules
   segmentation, merge, end tests).
 """
 
-import hashlib
-
+from estimator.numba_cache import stamp_kernel_caches
 from estimator.segmentation import core, kinks, lines, onset
 from estimator.segmentation.core import (GAP, IN_SEGMENT, MANOEUVRE, REASON_NAMES, TOO_FEW_PLOTS, TOO_SHORT,
                                          SegmentationOptions, SegmentLabels, segment_track, segment_tracks)
@@ -44,25 +43,4 @@ __all__ = [
 ]
 
 
-def _stamp_kernel_caches(modules) -> None:
-    """Key the on-disk cache of every compiled kernel of ``modules`` on all their sources.
-
-    numba keys a cached kernel on its own file only, yet the cached object code of a caller holds its
-    callees from the other modules (numba issue 1833): after an edit of ``lines.py`` the cached kernels of
-    ``core.py`` would keep running the old fits. One stamp (SHA-256 of the sources) for every kernel makes any
-    edit invalidate them all. Without numba's ``_cache._cache_file._source_stamp`` (another numba version)
-    the per-file default stays.
-    """
-    digest = hashlib.sha256()
-    for module in modules:
-        with open(module.__file__, "rb") as f:
-            digest.update(f.read())
-    stamp = digest.digest()
-    for module in modules:
-        for obj in vars(module).values():
-            cache_file = getattr(getattr(obj, "_cache", None), "_cache_file", None)
-            if cache_file is not None and hasattr(cache_file, "_source_stamp"):
-                cache_file._source_stamp = stamp
-
-
-_stamp_kernel_caches((lines, kinks, onset, core))
+stamp_kernel_caches((lines, kinks, onset, core))
