@@ -17,6 +17,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.stats
 
 from estimator.types import RADAR_TERMS
 
@@ -69,6 +70,33 @@ def scaled_noise(preset: str, noise_scale: float):
     return replace(sc, radars=tuple(replace(r, channels=tuple(scale(ch) for ch in r.channels)) for r in sc.radars))
 
 
+def estimate_with_nees(recording, options, truth: dict):
+    """The report (the one composition, :func:`estimator.pipeline.run`'s steps) and the NEES of the radar
+    channel terms: eᵀ P⁺ e over the channel terms the data determine, P the fused covariance of the channel
+    terms widened per channel like the reported sigmas, P⁺ its pseudo-inverse (the time-reference convention
+    removes one direction: dof = rank of P)."""
+    from estimator import pipeline
+    from estimator.track_stage import chi2_inflation
+
+    problem = pipeline.prepare(recording, options)
+    state = pipeline.initial_state(problem)
+    while not state.done:
+        state = pipeline.fuse(problem, state, [pipeline.track_pass(problem, state, c)
+                                               for c in pipeline.track_chunks(problem, 1)])
+    report = pipeline.finish(problem, state)
+    tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
+    err = np.concatenate([[report.channel(sensor, ch).terms[n].estimate - tv[(sensor, ch)][n] for n in RADAR_TERMS]
+                          for sensor, ch in problem.channels])
+    observable = np.concatenate([[report.channel(sensor, ch).terms[n].observable for n in RADAR_TERMS]
+                                 for sensor, ch in problem.channels])
+    scale = np.repeat(chi2_inflation(state.residual_sums), len(RADAR_TERMS))
+    P = state.theta_cov * np.outer(scale, scale)
+    keep = np.flatnonzero(observable)
+    Pk = P[np.ix_(keep, keep)]
+    dof = int(np.linalg.matrix_rank(Pk, tol=1e-9 * np.max(np.abs(np.diag(Pk)))))
+    return report, float(err[keep] @ np.linalg.pinv(Pk, rcond=1e-9, hermitian=True) @ err[keep]), dof
+
+
 def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None = None,
                    verbose: bool = False, noise_scale: float = 1.0) -> dict:
     """Statistics per (sensor-channel, term), per term over all channels, and for transponder delays."""
@@ -82,12 +110,14 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
     delays = TermStats()
     noise_ratio: dict[tuple[str, str], list] = {}
     times = []
+    nees: list[tuple[float, int]] = []
     for seed in seeds:
         sim = simulate(scenario, seed=seed)
         truth = sim.truth.to_dict()
         t0 = time.perf_counter()
-        report = estimator.estimate(sim.recording, options)
+        report, nees_value, nees_dof = estimate_with_nees(sim.recording, options, truth)
         times.append(time.perf_counter() - t0)
+        nees.append((nees_value, nees_dof))
         tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
         for ch in report.sensors:
             if ch.channel not in ("psr", "ssr", "modes"):
@@ -112,7 +142,11 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
                 delays.add(term.estimate - true, term.sigma, term.crlb_sigma, term.observable)
         if verbose:
             print(f"seed {seed}: {times[-1]:.2f} s", flush=True)
-    return {"preset": preset, "noise_scale": noise_scale, "seeds": len(times), "median_estimate_s": float(np.median(times)),
+    total, dof = sum(v for v, _ in nees), sum(d for _, d in nees)
+    nees_block = {"mean": total / max(len(nees), 1), "dof_per_seed": dof / max(len(nees), 1),
+                  "interval95": [float(scipy.stats.chi2.ppf(0.025, dof)) / max(len(nees), 1),
+                                 float(scipy.stats.chi2.ppf(0.975, dof)) / max(len(nees), 1)]}
+    return {"preset": preset, "noise_scale": noise_scale, "seeds": len(times), "nees": nees_block, "median_estimate_s": float(np.median(times)),
             "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
             "per_term": {n: v.summary() for n, v in per_term.items()},
             "transponder_delays": delays.summary() if delays.errors else None,
@@ -131,6 +165,10 @@ def format_summary(result: dict) -> str:
     for key, s in result["per_term"].items():
         lines.append(f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
                      f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}")
+    nb = result.get("nees")
+    if nb:
+        lines.append(f"NEES of the channel terms: mean {nb['mean']:.1f} per seed (dof {nb['dof_per_seed']:.1f}); "
+                     f"95% interval of the mean [{nb['interval95'][0]:.1f}, {nb['interval95'][1]:.1f}]")
     d = result.get("transponder_delays")
     if d:
         lines.append(f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"

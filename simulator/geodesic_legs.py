@@ -35,7 +35,7 @@ import numpy as np
 from pyproj import Geod
 
 from simulator import geometry as geo
-from simulator.plane_legs import _straight_length, _wrap_pi
+from simulator.plane_legs import _straight_length, _wrap_pi, draw_flight
 from simulator.scenario import FleetConfig, ScriptedAircraft
 from simulator.segments import segment_index
 
@@ -225,16 +225,8 @@ def generate_legs(fleet: FleetConfig, duration_s: float, center: tuple[float, fl
     out: list[tuple[GeodesicLeg, ...]] = []
     fls = np.empty(fleet.n_aircraft)
     for j in range(fleet.n_aircraft):
-        dur = min(rng.uniform(*fleet.flight_duration_s), duration_s)
-        t = rng.uniform(0.0, duration_s - dur)
-        t_end = t + dur
-        speed = rng.uniform(*fleet.speed_mps)
-        fl_lo, fl_hi = fleet.flight_level
-        levels = np.arange(np.ceil(fl_lo / 10.0) * 10.0, fl_hi + 1e-9, 10.0)
-        fls[j] = (rng.choice(levels) if levels.size else 0.5 * (fl_lo + fl_hi)) + rng.uniform(-0.5, 0.5)
-        r = rad * np.sqrt(rng.uniform())
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        plat, plon = geo.plane_to_geodetic(center, np.array([cx + r * np.cos(a)]), np.array([cy + r * np.sin(a)]))
+        t, t_end, speed, fls[j], (x0, y0) = draw_flight(fleet, duration_s, rng)
+        plat, plon = geo.plane_to_geodetic(center, np.array([x0]), np.array([y0]))
         lat, lon = float(plat[0]), float(plon[0])
         course = 0.0
         legs: list[GeodesicLeg] = []

@@ -139,6 +139,22 @@ def _wrap_pi(a):
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def draw_flight(fleet: FleetConfig, duration_s: float, rng: np.random.Generator):
+    """One aircraft's flight plan draws, in the order both leg models use (so they fly the same traffic):
+    ``(t_start, t_end, speed_mps, flight_level, start point (x, y) on the plane)``; the flight level is a
+    cruising level (a multiple of 10) plus a U(−0.5, 0.5) FL height-keeping offset."""
+    dur = min(rng.uniform(*fleet.flight_duration_s), duration_s)
+    t = rng.uniform(0.0, duration_s - dur)
+    speed = rng.uniform(*fleet.speed_mps)
+    fl_lo, fl_hi = fleet.flight_level
+    levels = np.arange(np.ceil(fl_lo / 10.0) * 10.0, fl_hi + 1e-9, 10.0)
+    fl = (rng.choice(levels) if levels.size else 0.5 * (fl_lo + fl_hi)) + rng.uniform(-0.5, 0.5)
+    r = fleet.area_radius_m * np.sqrt(rng.uniform())
+    a = rng.uniform(0.0, 2.0 * np.pi)
+    cx, cy = fleet.area_center_m
+    return t, t + dur, speed, fl, (cx + r * np.cos(a), cy + r * np.sin(a))
+
+
 def generate_legs(fleet: FleetConfig, duration_s: float, rng: np.random.Generator) -> tuple[list[tuple[Leg, ...]],
                                                                                               np.ndarray]:
     """Draw every aircraft's legs and its flight level.
@@ -161,16 +177,7 @@ def generate_legs(fleet: FleetConfig, duration_s: float, rng: np.random.Generato
     out: list[tuple[Leg, ...]] = []
     fls = np.empty(fleet.n_aircraft)
     for j in range(fleet.n_aircraft):
-        dur = min(rng.uniform(*fleet.flight_duration_s), duration_s)
-        t = rng.uniform(0.0, duration_s - dur)
-        t_end = t + dur
-        speed = rng.uniform(*fleet.speed_mps)
-        fl_lo, fl_hi = fleet.flight_level
-        levels = np.arange(np.ceil(fl_lo / 10.0) * 10.0, fl_hi + 1e-9, 10.0)
-        fls[j] = (rng.choice(levels) if levels.size else 0.5 * (fl_lo + fl_hi)) + rng.uniform(-0.5, 0.5)
-        r = rad * np.sqrt(rng.uniform())
-        a = rng.uniform(0.0, 2.0 * np.pi)
-        x, y = cx + r * np.cos(a), cy + r * np.sin(a)
+        t, t_end, speed, fls[j], (x, y) = draw_flight(fleet, duration_s, rng)
         heading = 0.0  # math angle of velocity (counter-clockwise from east)
         legs: list[Leg] = []
         first = True

@@ -87,6 +87,22 @@ def tracker_model(options: AssociationOptions) -> TrackerModel:
 
 
 @njit(cache=True)
+def _drop_live(k, na, X, P, tl, hl, ht, hd, nu, sid):
+    """Remove live track ``k`` of the ``na`` live ones (the last takes its place); returns the new count."""
+    na -= 1
+    if k != na:
+        X[k] = X[na]
+        P[k] = P[na]
+        tl[k] = tl[na]
+        hl[k] = hl[na]
+        ht[k] = ht[na]
+        hd[k] = hd[na]
+        nu[k] = nu[na]
+        sid[k] = sid[na]
+    return na
+
+
+@njit(cache=True)
 def track_groups(order, gstart, rows, model, out):
     """Nearest-neighbour constant-velocity tracking of each identity group (module docstring).
 
@@ -137,16 +153,7 @@ def track_groups(order, gstart, rows, model, out):
             while k < na:
                 dt = ti - tl[k]
                 if dt > max_gap[i]:
-                    na -= 1
-                    if k != na:
-                        X[k] = X[na]
-                        P[k] = P[na]
-                        tl[k] = tl[na]
-                        hl[k] = hl[na]
-                        ht[k] = ht[na]
-                        hd[k] = hd[na]
-                        nu[k] = nu[na]
-                        sid[k] = sid[na]
+                    na = _drop_live(k, na, X, P, tl, hl, ht, hd, nu, sid)
                     continue
                 if dt < revisit[i]:
                     k += 1
@@ -187,16 +194,7 @@ def track_groups(order, gstart, rows, model, out):
                 enc[ne] = i
                 ne += 1
                 for kk in (max(best, second), min(best, second)):
-                    na -= 1
-                    if kk != na:
-                        X[kk] = X[na]
-                        P[kk] = P[na]
-                        tl[kk] = tl[na]
-                        hl[kk] = hl[na]
-                        ht[kk] = ht[na]
-                        hd[kk] = hd[na]
-                        nu[kk] = nu[na]
-                        sid[kk] = sid[na]
+                    na = _drop_live(kk, na, X, P, tl, hl, ht, hd, nu, sid)
                 best = -1
             if best >= 0:
                 k = best

@@ -1,14 +1,22 @@
-"""Monte Carlo acceptance of the radar estimator on the paper scenario (Table 1), 20 seeds.
+"""Monte Carlo acceptance of the radar estimator on the paper scenario (Table 1), 20 seeds, on the simulator's
+WGS-84 geodesic legs with climbs, descents and speed changes (what the estimator must not assume).
 
-Thresholds (the product's acceptance): range biases inside their 95% band in at least 90% of the
-cases; RMS range-bias error below 8 m; RMS azimuth-bias error below 0.003°; RMS error / CRLB sigma at
-most 1.5 for every term; normalised errors of honest sigmas (RMS of (est − true)/σ below 1.3).
+Thresholds (the product's acceptance): every term class's 95 % band holds in 93–97 % of the cases (the seeds
+are fixed, so the figure is reproducible); RMS error / CRLB sigma at most 1.2 per term class; RMS range-bias
+error at most 3 m and azimuth-bias error at most 0.0015°; normalised errors of honest sigmas (RMS of
+(est − true)/σ below 1.2); the NEES of the channel terms inside its 95 % chi-square interval; estimated noise
+within 5 % of the truth.
+
+At one fifth of the noise (systematic errors do not hide there), the plane model's misfit of geodesic legs
+is seen by the goodness-of-fit test and the geodesic model's is not.
 """
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from bench.montecarlo import format_summary, run_montecarlo
+from bench.montecarlo import format_summary, run_montecarlo, scaled_noise
 
 
 @pytest.mark.slow
@@ -18,15 +26,51 @@ def test_paper_scenario_twenty_seeds():
     terms = result["per_term"]
     rb = terms["range_bias_m"]
     assert rb["n"] == 20 * 7
-    assert rb["coverage95"] >= 0.90
-    assert rb["rms_error"] < 8.0
-    assert terms["azimuth_bias_deg"]["rms_error"] < 0.003
+    assert rb["rms_error"] <= 3.0
+    assert terms["azimuth_bias_deg"]["rms_error"] <= 0.0015
     for name, s in terms.items():
-        assert s["rms_over_crlb"] <= 1.5, name
-        assert s["rms_normalised"] < 1.3, name
-        assert s["coverage95"] >= 0.85, name
+        assert 0.93 <= s["coverage95"] <= 0.97, name
+        assert s["rms_over_crlb"] <= 1.2, name
+        assert s["rms_normalised"] < 1.2, name
     delays = result["transponder_delays"]
-    assert delays["coverage95"] >= 0.90 and delays["rms_normalised"] < 1.3
+    assert 0.93 <= delays["coverage95"] <= 0.97 and delays["rms_normalised"] < 1.2
+    low, high = result["nees"]["interval95"]
+    assert low <= result["nees"]["mean"] <= high
     for key, (r, a) in result["noise_ratio"].items():  # estimated noise within 5% of the truth
         assert abs(r - 1) < 0.05 and abs(a - 1) < 0.05, key
     assert np.isfinite(result["median_estimate_s"])
+
+
+def _rejected(scenario, seed, options, centre_shift_deg=0.0):
+    import estimator
+    from simulator import simulate
+
+    sim = simulate(scenario, seed=seed)
+    setup = sim.recording.setup
+    lat, lon = setup.projection_center
+    recording = replace(sim.recording, setup=replace(setup, projection_center=(lat + centre_shift_deg, lon)))
+    report = estimator.estimate(recording, options)
+    return report.diagnostics["segments_rejected_model_misfit"], report.diagnostics["segments"]
+
+
+@pytest.mark.slow
+def test_goodness_of_fit_sees_the_plane_model_on_geodesic_legs_at_low_noise():
+    """Legs are geodesics; the system plane's tangent point 220 km from the traffic makes them bow by up to
+    ~15 m: the plane model leaves curved residuals that the curvature / serial-correlation tests reject, the
+    geodesic model leaves white residuals (rejections at the false-alarm rate)."""
+    scenario = scaled_noise("paper", 0.2)
+    plane, n = _rejected(scenario, 1, {"kinematics": "plane"}, centre_shift_deg=2.0)
+    geodesic, _ = _rejected(scenario, 1, {"kinematics": "geodesic"}, centre_shift_deg=2.0)
+    assert plane >= 5
+    assert geodesic <= max(2, int(0.01 * n))
+
+
+@pytest.mark.slow
+def test_goodness_of_fit_flags_legs_that_are_lines_of_the_plane():
+    """Legs flown as straight lines of the system plane (not how aircraft fly) do not fit the geodesic model:
+    flagged by the goodness-of-fit test instead of biasing the estimates."""
+    scenario = replace(scaled_noise("paper", 0.2), legs="plane")
+    geodesic, n = _rejected(scenario, 1, {"kinematics": "geodesic"})
+    plane, _ = _rejected(scenario, 1, {"kinematics": "plane"})
+    assert geodesic >= 5
+    assert plane <= max(2, int(0.01 * n))
