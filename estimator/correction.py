@@ -15,6 +15,17 @@ from estimator.results import EstimationReport
 from estimator.types import RADAR_CHANNELS, RADAR_TERMS, RadarTerm, Recording
 
 
+def lookup(keys: np.ndarray, table: dict, default: float = 0.0) -> np.ndarray:
+    """(n,) ``table[keys[i]]`` (``default`` where absent), in O(n log n): one dictionary look-up per distinct key.
+
+    ``keys`` (n,) of any sortable dtype; for composite keys pass a structured or string array."""
+    if keys.shape[0] == 0:
+        return np.zeros(0)
+    uniq, inverse = np.unique(keys, return_inverse=True)
+    values = np.array([table.get(k.item() if hasattr(k, "item") else k, default) for k in uniq], dtype=np.float64)
+    return values[inverse.reshape(-1)]
+
+
 def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[str, np.ndarray]]:
     """Corrected columns of every table from the report's estimates (rows in the order of ``recording``).
 
@@ -33,19 +44,16 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
     if plots is None:
         return out
     n = len(plots)
+    channel_key = np.char.add(np.char.add(plots.sensor.astype(str), "\x1f"), plots.channel.astype(str))
     theta = np.zeros((n, N_TERMS))
-    for s in report.sensors:
-        if s.channel not in RADAR_CHANNELS:
-            continue
-        sel = (plots.sensor == s.sensor) & (plots.channel == s.channel)
-        theta[sel] = [s.terms[name].estimate if name in s.terms else 0.0 for name in RADAR_TERMS]
+    for k, name in enumerate(RADAR_TERMS):
+        theta[:, k] = lookup(channel_key, {f"{s.sensor}\x1f{s.channel}": s.terms[name].estimate
+                                           for s in report.sensors if s.channel in RADAR_CHANNELS and name in s.terms})
     delay = np.zeros(n)
-    for t in report.targets:
-        sel = plots.track == t.target
-        for ch, name in (("ssr", "ssr_transponder_delay_m"), ("modes", "modes_transponder_delay_m")):
-            if name in t.terms:
-                m = sel & (plots.channel == ch)
-                delay[m] = t.terms[name].estimate
+    for ch, name in (("ssr", "ssr_transponder_delay_m"), ("modes", "modes_transponder_delay_m")):
+        rows = np.flatnonzero(plots.channel == ch)
+        delay[rows] = lookup(plots.track[rows], {t.target: t.terms[name].estimate for t in report.targets
+                                                 if name in t.terms})
     rng = (plots.range_m - theta[:, RadarTerm.RANGE_BIAS] - delay) / (1.0 + theta[:, RadarTerm.RANGE_GAIN])
     a = plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS]
     for _ in range(3):
@@ -64,11 +72,8 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
 def _corrected_adsb(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:
     """time_corrected = time − Δt_j: the instant whose position the report carries."""
     tab = recording.adsb
-    delay = np.zeros(len(tab))
-    for t in report.targets:
-        term = t.terms.get("adsb_time_bias_s")
-        if term is not None:
-            delay[tab.track == t.target] = term.estimate
+    delay = lookup(tab.track, {t.target: t.terms["adsb_time_bias_s"].estimate for t in report.targets
+                               if "adsb_time_bias_s" in t.terms})
     return {"time_corrected": tab.time - delay}
 
 
@@ -83,12 +88,11 @@ def _corrected_wam(recording: Recording, report: EstimationReport) -> dict[str, 
         row = next((s for s in report.sensors if s.sensor == sensor.id and s.channel == "wam"), None)
         if row is not None:
             time_c[rows] = tab.time[rows] - row.terms["time_bias_s"].estimate
-        cells = wam_cells(xy, sensor.cell_size_m)
-        for c in report.cells:
-            if c.sensor != sensor.id or not c.terms["x_bias_m"].observable:
-                continue
-            m = rows & (cells[:, 0] == c.cell[0]) & (cells[:, 1] == c.cell[1])
-            xy[m, 0] -= c.terms["x_bias_m"].estimate
-            xy[m, 1] -= c.terms["y_bias_m"].estimate
+        idx = np.flatnonzero(rows)
+        cells = wam_cells(xy[idx], sensor.cell_size_m)
+        keys = np.char.add(np.char.add(cells[:, 0].astype(str), ","), cells[:, 1].astype(str))
+        mine = [c for c in report.cells if c.sensor == sensor.id and c.terms["x_bias_m"].observable]
+        for axis, name in ((0, "x_bias_m"), (1, "y_bias_m")):
+            xy[idx, axis] -= lookup(keys, {f"{c.cell[0]},{c.cell[1]}": c.terms[name].estimate for c in mine})
     lat, lon = plane.to_geodetic(xy)
     return {"lat_deg_corrected": lat, "lon_deg_corrected": lon, "time_corrected": time_c}

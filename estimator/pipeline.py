@@ -266,7 +266,7 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
     phase = state.phase
     staged_adsb_wam = done and problem.adsb_wam is not None and problem.options.mode == "staged"
     if staged_adsb_wam:
-        done, phase = False, "reference"
+        done, phase = False, "adsb_wam"
     timings = dict(state.timings)
     timings["radar_sensor"] = timings.get("radar_sensor", 0.0) + _time.perf_counter() - t0
     history = state.history + [{"iteration": it, "max_step_sigma": norm_step,

@@ -65,11 +65,21 @@ def test_goodness_of_fit_sees_the_plane_model_on_geodesic_legs_at_low_noise():
     assert geodesic <= max(2, int(0.01 * n))
 
 
+def _far_plane(scenario, shift_deg: float):
+    """The scenario with its system plane's tangent point ``shift_deg`` north of where it was and the traffic
+    kept over the radars (the traffic area's centre moved south on the plane by the same distance)."""
+    lat, lon = scenario.projection_center
+    fleet = replace(scenario.fleet, area_center_m=(scenario.fleet.area_center_m[0],
+                                                   scenario.fleet.area_center_m[1] - shift_deg * 111_000.0))
+    return replace(scenario, projection_center=(lat + shift_deg, lon), fleet=fleet)
+
+
 @pytest.mark.slow
 def test_goodness_of_fit_flags_legs_that_are_lines_of_the_plane():
-    """Legs flown as straight lines of the system plane (not how aircraft fly) do not fit the geodesic model:
+    """Legs flown as straight lines of the system plane (not how aircraft fly; here a plane whose tangent
+    point is 220 km from the traffic, so its lines bow against the geodesics) do not fit the geodesic model:
     flagged by the goodness-of-fit test instead of biasing the estimates."""
-    scenario = replace(scaled_noise("paper", 0.2), legs="plane")
+    scenario = replace(_far_plane(scaled_noise("paper", 0.2), 2.0), legs="plane")
     geodesic, n = _rejected(scenario, 1, {"kinematics": "geodesic"})
     plane, _ = _rejected(scenario, 1, {"kinematics": "plane"})
     assert geodesic >= 5
