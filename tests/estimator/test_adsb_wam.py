@@ -56,9 +56,17 @@ def test_estimates_against_truth(small_full, reports):
         assert np.sqrt(np.mean(np.square(z))) < 1.5 and np.max(np.abs(z)) < 4.5, mode
 
 
-def test_joint_mode_sharpens_the_radar_terms(reports):
+@pytest.fixture(scope="module")
+def reports_same_segments(small_full):
+    """Both modes on the same segments: the goodness-of-fit test (which may reject a segment in one mode and
+    not in the other, their residuals being against different trajectories) switched off."""
+    return {mode: estimator.estimate(small_full.recording, {"mode": mode, "gof_significance": 0.0})
+            for mode in ("staged", "joint")}
+
+
+def test_joint_mode_sharpens_the_radar_terms(reports_same_segments):
     """ADS-B as the absolute reference: radar range and azimuth biases get smaller sigmas in joint mode."""
-    staged, joint = reports["staged"], reports["joint"]
+    staged, joint = reports_same_segments["staged"], reports_same_segments["joint"]
     for s in staged.sensors:
         if s.channel not in ("psr", "ssr", "modes"):
             continue
