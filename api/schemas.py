@@ -1,25 +1,64 @@
-"""Response and request bodies of the API (shapes of ``shared/contract/api.md``)."""
+"""Response and request bodies of the API (the shapes of ``docs/api.md``; ``docs/openapi.json`` is generated
+from them).
+
+The result models (:class:`Term`, :class:`SensorRow`, :class:`TargetRow`, :class:`CellRow`,
+:class:`ReportOut`) describe the report JSON that :meth:`estimator.EstimationReport.to_json` writes and the
+workers store: the routes return that JSON as stored (no re-serialisation), and the tests validate the
+estimator's output and every response against these models and the OpenAPI document. They allow fields not
+listed here (``additionalProperties``), so that a report of a newer schema version still validates; a test
+holds every field that the estimator writes to a declared, described field.
+"""
 
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
 
 from atcbias.db.models import Job, RecordingRow
 from atcbias.enums import ErrorCode, JobStatus
 
+OPTIONS_REF = {"allOf": [{"$ref": "#/components/schemas/EstimationOptions"}]}
+"""The options' schema (:data:`api.options.OptionsModel`, registered as a component by :mod:`api.app`)."""
+
+OptionsField = Annotated[dict[str, Any], WithJsonSchema(OPTIONS_REF)]
+
+
+# --------------------------------------------------------------------------------------------------
+# Errors
+# --------------------------------------------------------------------------------------------------
+
+
+class ErrorDetail(BaseModel):
+    code: ErrorCode = Field(description="machine-readable error code (docs/api.md lists each with its status)")
+    message: str = Field(description="what is wrong and how to fix it")
+    details: dict[str, Any] = Field(default_factory=dict,
+                                    description="structured context: file, row, column, option, limits, ...")
+
+
+class ErrorResponse(BaseModel):
+    """Every error answer of the API."""
+
+    error: ErrorDetail
+
+
+# --------------------------------------------------------------------------------------------------
+# Recordings and jobs
+# --------------------------------------------------------------------------------------------------
+
 
 class StoredFile(BaseModel):
-    name: str
-    bytes: int
+    name: str = Field(description="the file name as uploaded")
+    bytes: int = Field(description="size in bytes")
 
 
 class RecordingOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
     id: str
-    tables: dict[str, int] = Field(description="rows per measurement table present")
-    sensors: list[str]
+    tables: dict[str, int] = Field(description="rows per measurement table present (radar, adsb, wam)")
+    sensors: list[str] = Field(description="sensor ids of sensors.json, in file order")
     created_at: datetime
     files: list[StoredFile] = Field(default_factory=list, description="the uploaded measurement files")
     bytes: int = Field(description="size of the upload (all files)")
@@ -34,12 +73,13 @@ class RecordingOut(BaseModel):
 class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    recording_id: str
-    options: dict[str, Any] | None = Field(default=None, description="estimator.EstimationOptions fields")
+    recording_id: str = Field(description="id of a recording of this API key")
+    options: OptionsField | None = Field(default=None, description="estimation options (all optional); "
+                                         "unknown options, wrong types and out-of-range values answer 422")
 
 
 class JobError(BaseModel):
-    code: ErrorCode
+    code: ErrorCode = Field(description="storage_error, estimation_failed, worker_error, ...")
     message: str
 
 
@@ -47,13 +87,13 @@ class JobOut(BaseModel):
     id: str
     recording_id: str
     status: JobStatus
-    stage: str | None
+    stage: str | None = Field(description="stage running or next (preparing, radar_track, adsb_wam, report, ...)")
     progress: float = Field(ge=0.0, le=1.0)
-    error: JobError | None
+    error: JobError | None = Field(description="why a failed job failed; null otherwise")
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None
-    options: dict[str, Any]
+    options: OptionsField = Field(description="the options in force (every field, defaults filled in)")
     iteration: int = Field(description="estimator iterations fused so far")
     chunks: int = Field(description="track chunks per iteration (spread over the workers)")
 
@@ -66,9 +106,178 @@ class JobOut(BaseModel):
                    iteration=job.iteration, chunks=job.chunks)
 
 
+# --------------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------------
+
+Num = float | None
+"""A number, or null where it is not finite (no estimate could be formed)."""
+
+_OPEN = ConfigDict(extra="allow")
+
+
+class Term(BaseModel):
+    """One estimated quantity, in the unit of its name (``_m`` metres, ``_deg`` degrees, ``_s`` seconds,
+    ``range_gain`` dimensionless)."""
+
+    model_config = _OPEN
+
+    estimate: Num = Field(description="the estimate")
+    sigma: Num = Field(description="1-sigma of the estimate (docs/report.md: sigma = crlb_sigma × "
+                       "sqrt(max(1, χ²/dof)) for radar terms)")
+    ci95: tuple[Num, Num] = Field(description="95% band: estimate ∓ 1.96 sigma")
+    crlb_sigma: Num = Field(default=None, description="Cramér-Rao bound 1-sigma of this term for this recording's "
+                            "sensors and traffic (the joint problem); null where not computed")
+    observable: bool = Field(default=True, description="false: the data cannot determine this term; estimate "
+                             "and sigma are then the prior's (do not use the number)")
+    reference: bool = Field(default=False, description="true: fixed by a convention, not estimated (e.g. the "
+                            "ADS-B time bias, which is the time reference: zero by definition)")
+
+
+class Noise(BaseModel):
+    model_config = _OPEN
+
+    range_m: Num = Field(description="1-sigma range noise, metres")
+    azimuth_deg: Num = Field(description="1-sigma azimuth noise, degrees")
+
+
+class ResidualStats(BaseModel):
+    mean: float = Field(description="mean residual (measured − fused reference)")
+    rms: float = Field(description="root mean square residual")
+
+
+class ChannelAccuracy(BaseModel):
+    """Residuals of one radar channel against the fused reference trajectory (each segment fitted to all
+    sensors of the aircraft), over the plots used."""
+
+    model_config = _OPEN
+
+    plots: int = Field(description="plots counted")
+    range_m: ResidualStats = Field(description="slant range residual, metres")
+    azimuth_deg: ResidualStats = Field(description="azimuth residual, degrees")
+    along_track_m: ResidualStats = Field(description="position residual along the track, metres")
+    across_track_m: ResidualStats = Field(description="position residual across the track, metres")
+
+
+class Accuracy(BaseModel):
+    model_config = _OPEN
+
+    before_correction: ChannelAccuracy | None = Field(description="first pass: biases not yet removed")
+    after_correction: ChannelAccuracy | None = Field(description="last pass: estimated biases removed")
+
+
+class SensorRow(BaseModel):
+    """One virtual sensor: a radar channel (``psr``, ``ssr``, ``modes``), an ADS-B or a WAM sensor."""
+
+    model_config = _OPEN
+
+    sensor: str = Field(description="sensor id of sensors.json")
+    channel: Literal["psr", "ssr", "modes", "adsb", "wam"] = Field(description="radar channel, or adsb / wam")
+    plots: int = Field(description="rows of this virtual sensor in the recording")
+    targets: int = Field(description="aircraft seen by it")
+    noise: Noise | None = Field(default=None, description="radar: estimated 1-sigma measurement noise")
+    range_bias_m: Term | None = Field(default=None, description="radar: range offset, metres")
+    range_gain: Term | None = Field(default=None, description="radar: range scale error, dimensionless "
+                                    "(1e-6 = 1 ppm = 0.1 m at 100 km)")
+    azimuth_bias_deg: Term | None = Field(default=None, description="radar: azimuth offset, degrees")
+    eccentricity_sin_deg: Term | None = Field(default=None, description="radar: azimuth eccentricity, "
+                                              "coefficient of sin(azimuth), degrees")
+    eccentricity_cos_deg: Term | None = Field(default=None, description="radar: azimuth eccentricity, "
+                                              "coefficient of cos(azimuth), degrees")
+    time_bias_s: Term | None = Field(default=None, description="how late the sensor's time stamps are, seconds, "
+                                     "relative to the time reference (ADS-B row: the reference itself)")
+    plots_used: int | None = Field(default=None, description="rows that entered the estimation")
+    plots_excluded: dict[str, int] | None = Field(default=None, description="radar: rows left out by reason "
+                                                  "(unlabelled, no_height, outside_segment, model_misfit)")
+    chi2_per_dof: Num = Field(default=None, description="radar: χ²/dof of the channel's residuals under its "
+                              "noise model (≈ 1 when the model fits; sigmas are widened by sqrt of it when > 1)")
+    accuracy: Accuracy | None = Field(default=None, description="radar: residuals before and after correction")
+    noise_scale: Num = Field(default=None, description="ADS-B: estimated noise as a multiple of the NACp sigma")
+    fleet_spread_s: Num = Field(default=None, description="ADS-B: spread of the aircraft's ADS-B time biases, "
+                                "seconds (the sigma given to aircraft whose own bias is not observable)")
+    time_reference: str | None = Field(default=None, description="ADS-B: the time reference in force")
+    noise_m: Num = Field(default=None, description="WAM: estimated 1-sigma position noise per axis, metres")
+    cells: int | None = Field(default=None, description="WAM: cells with an X/Y bias estimate")
+
+
+class TargetRow(BaseModel):
+    """One aircraft; it carries only the terms that apply to it."""
+
+    model_config = _OPEN
+
+    target: str = Field(description="aircraft label (the recording's track label, or one made by association)")
+    address: str | None = Field(default=None, description="ICAO 24-bit address, 6 hex digits")
+    mode3a: str | None = Field(default=None, description="Mode 3/A code, 4 octal digits")
+    ssr_transponder_delay_m: Term | None = Field(default=None, description="transponder delay in SSR (Mode A/C) "
+                                                 "replies, as range, metres (fleet mean zero)")
+    modes_transponder_delay_m: Term | None = Field(default=None, description="transponder delay in Mode S "
+                                                   "replies, as range, metres (fleet mean zero)")
+    adsb_time_bias_s: Term | None = Field(default=None, description="ADS-B latency of this aircraft, seconds: "
+                                          "its reported position is where it was this long before the stamp")
+    plots: int | None = Field(default=None, description="radar plots of this aircraft used")
+
+
+class CellRow(BaseModel):
+    """X/Y bias of one WAM cell (x east, y north on the system stereographic plane)."""
+
+    model_config = _OPEN
+
+    sensor: str = Field(description="WAM sensor id")
+    cell: tuple[int, int] = Field(description="cell indices (i, j): the cell spans [i, i+1) × [j, j+1) times "
+                                  "cell_size_m on the system plane")
+    center_lat_deg: float = Field(description="latitude of the cell centre, WGS-84 degrees")
+    center_lon_deg: float = Field(description="longitude of the cell centre, WGS-84 degrees")
+    plots: int = Field(description="WAM reports in the cell")
+    x_bias_m: Term = Field(description="east bias, metres")
+    y_bias_m: Term = Field(description="north bias, metres")
+
+
+class Software(BaseModel):
+    model_config = _OPEN
+
+    name: str
+    version: str = Field(description="installed version of the product (unknown from a bare source tree)")
+
+
+class ProjectionCenter(BaseModel):
+    lat_deg: float
+    lon_deg: float
+
+
+class RecordingSummary(BaseModel):
+    """The recording as the estimator saw it."""
+
+    model_config = _OPEN
+
+    span_utc: tuple[str, str] | None = Field(description="first and last time stamp of any table, ISO 8601 UTC")
+    table_spans_utc: dict[str, tuple[str, str]] = Field(description="first and last time stamp per table")
+    projection_center: ProjectionCenter = Field(description="tangent point of the system stereographic plane")
+    date: str | None = Field(description="the UTC day of sensors.json (ASTERIX time of day), or null")
+    sensors: list[dict[str, Any]] = Field(description="the sensors of sensors.json: id, kind, site, channels, "
+                                          "sac/sic, ...")
+    tables: dict[str, int] = Field(description="rows per table")
+
+
 class ReportOut(BaseModel):
+    """The full report of a succeeded job."""
+
+    model_config = _OPEN
+
     job: JobOut
-    sensors: list[dict[str, Any]]
-    targets: list[dict[str, Any]]
-    cells: list[dict[str, Any]]
-    diagnostics: dict[str, Any] = Field(default_factory=dict)
+    schema_version: int | None = Field(default=None, description="version of the report layout (2: this one)")
+    software: Software | None = Field(default=None, description="what produced the report")
+    options: OptionsField | None = Field(default=None, description="the estimation options in force")
+    recording: RecordingSummary | None = None
+    units: dict[str, str] | None = Field(default=None, description="unit of every term name")
+    sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")
+    sensors: list[SensorRow]
+    targets: list[TargetRow]
+    cells: list[CellRow]
+    diagnostics: dict[str, Any] = Field(default_factory=dict, description="mode, iterations and their history, "
+                                        "stage timings, plot/segment/aircraft counts, time reference, association")
+
+
+REPORT_SECTIONS: dict[str, type[BaseModel]] = {"sensors": SensorRow, "targets": TargetRow, "cells": CellRow}
+"""Row model of each result section (``GET /jobs/{id}/{section}``)."""
+SECTION_LISTS: dict[str, Any] = {"sensors": list[SensorRow], "targets": list[TargetRow], "cells": list[CellRow]}
+"""The response type of each section's route (a JSON array of its rows)."""

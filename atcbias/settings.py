@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 TASK_ADVANCE_JOB = "atcbias.advance_job"
 """Task that starts a queued job or resumes a lost one (the only task the API sends, by name)."""
@@ -137,6 +137,36 @@ class Settings(BaseSettings):
     def ensure_dirs(self) -> None:
         """Create the data directory (the SQLite files and local storage live there)."""
         self.data_path.mkdir(parents=True, exist_ok=True)
+
+    # ----------------------------------------------------------------------------------------------
+    # Operations of the HTTP API: logs, CORS, compression, metrics (read by api/app.py, api/logs.py,
+    # api/metrics.py)
+    # ----------------------------------------------------------------------------------------------
+
+    log_format: Literal["text", "json"] = "text"
+    """``text`` (one human-readable line per record) or ``json`` (one JSON object per line: ``time``, ``level``,
+    ``logger``, ``message`` and, for the access log, ``method``, ``path``, ``status``, ``duration_ms``, ...)."""
+    access_log: bool = True
+    """Log one line per HTTP request (logger ``atcbias.access``: method, path, status, duration, bytes)."""
+    cors_origins: Annotated[list[str], NoDecode] = Field(default_factory=list)
+    """Origins allowed to call the API from a browser (CORS), comma-separated or a JSON list, e.g.
+    ``https://dashboard.example.org,https://ops.example.org``; ``*`` allows any; empty (default): none."""
+    gzip_min_bytes: int = Field(default=4096, ge=1)
+    """Responses at least this large are gzip-compressed for clients that send ``Accept-Encoding: gzip``."""
+    metrics_enabled: bool = True
+    """Serve Prometheus metrics at ``/metrics`` (no API key: expose it only on the operations network)."""
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _origins(cls, v: Any) -> Any:
+        if isinstance(v, str):
+            text = v.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [o.strip() for o in text.split(",") if o.strip()]
+        return v
 
 
 @lru_cache(maxsize=1)

@@ -10,50 +10,51 @@ from fastapi.responses import JSONResponse
 
 from api.deps import CeleryDep, CurrentKeyDep, JobDep, SessionDep, SettingsDep
 from api.errors import ApiError, not_found
+from api.options import OptionsError, validate_options
 from api.pagination import PageDep
 from api.queue import enqueue_job
 from api.schemas import JobCreate, JobOut
 from atcbias.db import access
+from atcbias.db.models import RecordingRow
 from atcbias.enums import ErrorCode, JobStatus
 
 router = APIRouter(tags=["jobs"])
 log = logging.getLogger("atcbias.api")
 
 
-def json_type(value: object) -> str:
-    return {bool: "boolean", int: "number", float: "number", str: "string", list: "array", dict: "object",
-            type(None): "null"}.get(type(value), type(value).__name__)
-
-
 def validated_options(options: dict[str, Any] | None) -> dict[str, Any]:
-    """The options as ``EstimationOptions.from_dict`` accepts them (all fields filled in); 422 otherwise."""
-    from estimator.options import EstimationOptions
-
-    if options is not None and not isinstance(options, dict):
-        raise ApiError(ErrorCode.invalid_options, "options must be a JSON object")
-    defaults = EstimationOptions().to_dict()
-    for name, value in (options or {}).items():
-        if name not in defaults:
-            continue  # from_dict names every unknown option
-        want = type(defaults[name])
-        ok = (isinstance(value, bool) if want is bool else
-              isinstance(value, (int, float)) and not isinstance(value, bool) if want is float else
-              isinstance(value, want) and not isinstance(value, bool))
-        if not ok:
-            raise ApiError(ErrorCode.invalid_options, f"invalid options: {name} must be a {want.__name__}, "
-                           f"not {json_type(value)}", {"option": name, "value": value})
+    """The options as ``EstimationOptions.from_dict`` accepts them (all fields filled in); 422 otherwise
+    (:func:`api.options.validate_options`: unknown options named, types strict, ranges, no NaN/Infinity)."""
     try:
-        return EstimationOptions.from_dict(options).to_dict()
-    except (ValueError, TypeError) as exc:
-        raise ApiError(ErrorCode.invalid_options, f"invalid options: {exc}", {"options": options}) from exc
+        return validate_options(options)
+    except OptionsError as exc:
+        raise ApiError(ErrorCode.invalid_options, exc.message, exc.details) from None
 
 
-@router.post("/jobs", status_code=202, response_model=JobOut, summary="Start an estimation job")
+def usable_recording(recording: RecordingRow) -> None:
+    """422 unless the estimator can run on the recording: it needs radar plots (ADS-B and WAM are estimated
+    against the radar-derived trajectories; they cannot be used alone). Checked from the stored table counts."""
+    tables = {name: int(n) for name, n in (recording.tables or {}).items() if n}
+    if not tables.get("radar"):
+        have = ", ".join(f"{name}: {n} rows" for name, n in tables.items()) or "no rows"
+        raise ApiError(ErrorCode.invalid_recording,
+                       f"recording {recording.id} cannot be estimated: it has no radar plots ({have}). The "
+                       "estimator needs a radar table (CSV/Parquet with range_m/azimuth_deg, or ASTERIX CAT048) "
+                       "with the radars declared in sensors.json; ADS-B and WAM are estimated against the radar "
+                       "trajectories and cannot be used alone", {"recording_id": recording.id, "tables": tables,
+                                                                  "missing": ["radar"]})
+
+
+@router.post("/jobs", status_code=202, response_model=JobOut, summary="Start an estimation job",
+             responses={202: {"headers": {"Location": {"description": "/jobs/{id} of the new job",
+                                                       "schema": {"type": "string"}}}}})
 def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, settings: SettingsDep,
                celery: CeleryDep) -> JSONResponse:
     options = validated_options(body.options)
-    if access.get_recording(session, recording_id=body.recording_id, api_key_id=key.id) is None:
+    recording = access.get_recording(session, recording_id=body.recording_id, api_key_id=key.id)
+    if recording is None:
         raise not_found("recording", body.recording_id)
+    usable_recording(recording)
     active = access.count_active_jobs(session, api_key_id=key.id)
     if active >= settings.max_active_jobs_per_key:
         raise ApiError(ErrorCode.too_many_active_jobs,
@@ -75,7 +76,7 @@ def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, setting
                         headers={"Location": f"/jobs/{job.id}"})
 
 
-@router.get("/jobs/{job_id}", response_model=JobOut)
+@router.get("/jobs/{job_id}", response_model=JobOut, summary="A job: status, stage, progress, error")
 def get_job(job: JobDep) -> JobOut:
     return JobOut.of(job)
 

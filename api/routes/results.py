@@ -1,27 +1,38 @@
-"""Results of a succeeded job: report, sensor/target/cell rows (JSON or CSV), corrected tables (CSV)."""
+"""Results of a succeeded job: report, sensor/target/cell rows (JSON, CSV or Parquet), corrected tables (CSV or
+Parquet)."""
 
 from __future__ import annotations
 
 import csv
 import io
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 
-from api.deps import CurrentKeyDep, SessionDep, StorageDep, owned_job
+from api.deps import CurrentKeyDep, SessionDep, SettingsDep, StorageDep, owned_job
 from api.errors import ApiError
-from api.schemas import JobOut, ReportOut
+from api.schemas import REPORT_SECTIONS, SECTION_LISTS, JobOut, ReportOut
 from atcbias.db import access
 from atcbias.db.models import ApiKey, Job
 from atcbias.enums import ErrorCode, JobStatus
+from atcbias.storage import StorageBackend
 
 router = APIRouter(tags=["results"])
 
-FormatQ = Annotated[Literal["json", "csv"], Query(description="json (default) or csv")]
+RowFormat = Literal["json", "csv", "parquet"]
+TableFormat = Literal["csv", "parquet"]
+FormatQ = Annotated[RowFormat, Query(description="json (default), csv or parquet (flat columns as in CSV)")]
+TableFormatQ = Annotated[TableFormat, Query(description="csv (default) or parquet")]
 
+PARQUET = "application/vnd.apache.parquet"
+CSV = "text/csv; charset=utf-8"
+_TABLE_CONTENT = {"text/csv": {"schema": {"type": "string"}},
+                  PARQUET: {"schema": {"type": "string", "format": "binary"}}}
 
 NOT_FINISHED = {JobStatus.queued: "it has not started yet", JobStatus.running: "it is still running",
                 JobStatus.failed: "it failed (see its error)", JobStatus.cancelled: "it was cancelled"}
@@ -46,7 +57,8 @@ def _report(session: Session, job: Job) -> dict[str, Any]:
 
 def flatten(row: dict[str, Any]) -> dict[str, Any]:
     """One CSV row of a report row: a term ``t`` becomes ``t, t_sigma, t_ci95_low, t_ci95_high, t_crlb_sigma,
-    t_observable``; other objects ``a: {b: v}`` become ``a_b``; ``cell: [x, y]`` becomes ``cell_x, cell_y``."""
+    t_observable, t_reference``; other objects ``a: {b: v}`` become ``a_b``; ``cell: [x, y]`` becomes
+    ``cell_x, cell_y``."""
     out: dict[str, Any] = {}
     for name, value in row.items():
         if isinstance(value, dict) and "estimate" in value:
@@ -56,6 +68,7 @@ def flatten(row: dict[str, Any]) -> dict[str, Any]:
             out[f"{name}_ci95_low"], out[f"{name}_ci95_high"] = ci[0], ci[1]
             out[f"{name}_crlb_sigma"] = value.get("crlb_sigma")
             out[f"{name}_observable"] = value.get("observable", True)
+            out[f"{name}_reference"] = value.get("reference", False)
         elif isinstance(value, dict):
             for sub, v in flatten(value).items():
                 out[f"{name}_{sub}"] = v
@@ -69,25 +82,51 @@ def flatten(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def to_csv(rows: list[dict[str, Any]]) -> str:
+def flat_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]]:
+    """The columns (in order of first appearance) and the flattened rows, each with every column."""
     flat = [flatten(r) for r in rows]
     columns: dict[str, None] = {}
     for r in flat:
         columns.update(dict.fromkeys(r))
+    return list(columns), [{c: r.get(c) for c in columns} for r in flat]
+
+
+def to_csv(rows: list[dict[str, Any]]) -> str:
+    columns, flat = flat_rows(rows)
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
     for r in flat:
         writer.writerow({k: ("" if v is None else v) for k, v in r.items()})
     return buf.getvalue()
 
 
+def to_parquet(rows: list[dict[str, Any]]) -> bytes:
+    """The flattened rows as one Parquet file (the CSV's columns; numbers float64 or int64, flags boolean)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    _, flat = flat_rows(rows)
+    table = pa.Table.from_pylist(flat)
+    buf = io.BytesIO()
+    pq.write_table(table, buf)
+    return buf.getvalue()
+
+
+def _attachment(name: str) -> dict[str, str]:
+    return {"Content-Disposition": f'attachment; filename="{name}"'}
+
+
 @router.get("/jobs/{job_id}/report", response_model=ReportOut, summary="The full bias report")
-def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> dict[str, Any]:
+def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JSONResponse:
+    """The report as the estimator wrote it (docs/report.md explains every field), with the job in front."""
     job = succeeded_job(job_id, key, session)
     report = _report(session, job)
-    return {"job": JobOut.of(job), "sensors": report.get("sensors", []), "targets": report.get("targets", []),
-            "cells": report.get("cells", []), "diagnostics": report.get("diagnostics", {})}
+    body = {"job": JobOut.of(job).model_dump(mode="json"), **report}
+    for section in REPORT_SECTIONS:
+        body.setdefault(section, [])
+    body.setdefault("diagnostics", {})
+    return JSONResponse(body)
 
 
 def _rows(section: str) -> Callable[..., Response]:
@@ -95,8 +134,10 @@ def _rows(section: str) -> Callable[..., Response]:
         job = succeeded_job(job_id, key, session)
         rows = _report(session, job).get(section, [])
         if format == "csv":
-            return Response(to_csv(rows), media_type="text/csv; charset=utf-8",
-                            headers={"Content-Disposition": f'attachment; filename="{job.id}-{section}.csv"'})
+            return Response(to_csv(rows), media_type=CSV, headers=_attachment(f"{job.id}-{section}.csv"))
+        if format == "parquet":
+            return Response(to_parquet(rows), media_type=PARQUET,
+                            headers=_attachment(f"{job.id}-{section}.parquet"))
         return JSONResponse(rows)
 
     endpoint.__name__ = f"get_{section}"
@@ -105,21 +146,54 @@ def _rows(section: str) -> Callable[..., Response]:
 
 for _section, _what in (("sensors", "per virtual sensor"), ("targets", "per aircraft"), ("cells", "per WAM cell")):
     router.add_api_route(f"/jobs/{{job_id}}/{_section}", _rows(_section), methods=["GET"],
-                         summary=f"Bias rows {_what} (JSON array, or CSV with ?format=csv)",
-                         response_model=list[dict[str, Any]],
-                         responses={200: {"content": {"text/csv": {}}}})
+                         summary=f"Bias rows {_what} (JSON array; CSV or Parquet with ?format=)",
+                         response_model=SECTION_LISTS[_section],
+                         responses={200: {"content": _TABLE_CONTENT}})
+
+
+def corrected_parquet(storage: StorageBackend, csv_key: str, scratch: Path) -> str:
+    """The storage key of the Parquet form of the corrected CSV at ``csv_key``, converted (streaming, block by
+    block) and stored next to it on first request."""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    from recording.tables import STRING_COLUMNS
+
+    key = csv_key.rsplit(".", 1)[0] + ".parquet"
+    if storage.exists(key):
+        return key
+    scratch.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        source = storage.local_path(csv_key, Path(tmp))
+        with open(source, encoding="utf-8") as fh:
+            header = next(csv.reader([fh.readline()]))
+        types = {c: (pa.string() if c in STRING_COLUMNS else pa.float64()) for c in header}
+        reader = pacsv.open_csv(source, convert_options=pacsv.ConvertOptions(column_types=types,
+                                                                            strings_can_be_null=True))
+        out = Path(tmp) / "table.parquet"
+        with pq.ParquetWriter(out, reader.schema) as writer:
+            for batch in reader:
+                writer.write_batch(batch)
+        storage.put_file(key, out, move=True)
+    return key
 
 
 @router.get("/jobs/{job_id}/corrected/{table}", response_class=StreamingResponse,
-            responses={200: {"content": {"text/csv": {}}}},
-            summary="The recording's rows with the biases removed (CSV)")
+            responses={200: {"content": _TABLE_CONTENT}},
+            summary="The recording's rows with the biases removed (CSV, or Parquet with ?format=parquet)")
 def get_corrected(job_id: str, table: Literal["radar", "adsb", "wam"], key: CurrentKeyDep, session: SessionDep,
-                  storage: StorageDep) -> StreamingResponse:
+                  storage: StorageDep, settings: SettingsDep, format: TableFormatQ = "csv") -> StreamingResponse:
     job = succeeded_job(job_id, key, session)
     stored = ((job.result_keys or {}).get("corrected") or {}).get(table)
     session.commit()  # no transaction stays open while the file streams
     if stored is None:
         raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table",
                        {"table": table})
-    return StreamingResponse(storage.read_chunks(stored), media_type="text/csv; charset=utf-8",
-                             headers={"Content-Disposition": f'attachment; filename="{job.id}-{table}-corrected.csv"'})
+    if format == "parquet":
+        parquet_key = corrected_parquet(storage, stored, settings.data_path / "tmp")
+        return StreamingResponse(storage.read_chunks(parquet_key), media_type=PARQUET,
+                                 headers=_attachment(f"{job.id}-{table}-corrected.parquet"))
+    return StreamingResponse(storage.read_chunks(stored), media_type=CSV,
+                             headers=_attachment(f"{job.id}-{table}-corrected.csv"))
+
