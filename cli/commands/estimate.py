@@ -1,56 +1,118 @@
-"""``atcbias estimate``: run the estimator on a recording directory, no server needed."""
+"""``atcbias estimate``: run the estimator on a recording directory, no server needed.
+
+Output: the bias tables (:func:`cli.display.format_bias_table`) on stdout; progress, the ingest summary (what
+each file gave, warnings such as a sensor without data) and where outputs went on stderr. With ``--json`` (or
+``--out -``) stdout carries the report JSON alone and the tables go to stderr. Exit codes: :data:`cli.conventions.
+EXIT_CODES` (2 for anything the user can fix: an invalid recording or options, a recording the estimator
+cannot use).
+"""
 
 from __future__ import annotations
 
+import enum
 import json
+import sys
 from pathlib import Path
-from typing import Optional
+from typing import Any, Literal
 
 import typer
 
+from cli.conventions import EPILOG, fail
+
+
+class CorrectedFormat(enum.StrEnum):
+    csv = "csv"
+    csv_gz = "csv.gz"
+    parquet = "parquet"
+
+
+def unusable(tables: dict[str, int]) -> str | None:
+    """Why the estimator cannot run on a recording with these table counts, or None (it needs radar plots)."""
+    if tables.get("radar"):
+        return None
+    have = ", ".join(f"{name}: {n} rows" for name, n in tables.items() if n) or "no rows at all"
+    return (f"the recording has no radar plots ({have}). The estimator needs a radar table (CSV/Parquet with "
+            "range_m and azimuth_deg, or ASTERIX CAT048) of the radars in sensors.json; ADS-B and WAM are estimated "
+            "against the radar trajectories and cannot be used alone. If the radars are in an ASTERIX file, check "
+            "their sac/sic in sensors.json against the warnings above")
+
 
 def estimate_command(
-    recording_dir: Path = typer.Argument(..., exists=True, file_okay=False, help="directory with sensors.json and tables"),
-    out: Optional[Path] = typer.Option(None, "--out", help="write the report JSON here"),
-    truth: Optional[Path] = typer.Option(None, "--truth", help="truth JSON (default: RECORDING_DIR/truth.json if present)"),
-    corrected: Optional[Path] = typer.Option(None, "--corrected", help="write corrected tables into this directory"),
-    options: Optional[str] = typer.Option(None, "--options", help='estimation options as JSON, e.g. \'{"iterations": 4}\''),
+    recording_dir: Path = typer.Argument(..., exists=True, file_okay=False,
+                                         help="directory with sensors.json and the measurement files"),
+    out: Path | None = typer.Option(None, "--out", help="write the report JSON here ('-': to stdout)"),
+    truth: Path | None = typer.Option(None, "--truth",
+                                      help="truth JSON (default: RECORDING_DIR/truth.json if present)"),
+    corrected: Path | None = typer.Option(None, "--corrected", help="write the corrected tables into this directory"),
+    corrected_format: CorrectedFormat = typer.Option(CorrectedFormat.csv, "--format",
+                                                     help="format of the corrected tables"),
+    options: str | None = typer.Option(None, "--options",
+                                       help='estimation options as JSON, e.g. \'{"iterations": 4}\' '
+                                            "(atcbias options lists them)"),
+    as_json: bool = typer.Option(False, "--json", help="the report JSON on stdout, everything else on stderr"),
 ) -> None:
     """Estimate the biases of a recording and print a table like the paper's Table 1."""
     import estimator
+    from api.options import OptionsError, validate_options
     from cli.display import format_bias_table
-    from recording import RecordingError, load_recording_dir, write_table
+    from recording import RecordingError, load_recording_dir_with_summary, write_table
+
+    machine = as_json or str(out) == "-"
+
+    def info(text: str) -> None:
+        typer.echo(text, err=True)
 
     try:
-        rec = load_recording_dir(recording_dir)
-    except RecordingError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2)
+        opts = estimator.EstimationOptions.from_dict(validate_options(json.loads(options) if options else None))
+    except json.JSONDecodeError as exc:
+        raise fail(f"--options is not valid JSON: {exc}") from None
+    except OptionsError as exc:
+        raise fail(f"--options: {exc.message}") from None
     try:
-        opts = estimator.EstimationOptions.from_dict(json.loads(options) if options else None)
-    except (ValueError, TypeError) as exc:
-        typer.echo(f"error: --options: {exc}", err=True)
-        raise typer.Exit(2)
+        rec, ingest = load_recording_dir_with_summary(recording_dir)
+    except RecordingError as exc:
+        raise fail(str(exc)) from None
+    described = ingest.describe()
+    if described:
+        info(described)
+    problem = unusable(rec.table_counts())
+    if problem:
+        raise fail(problem)
 
     def progress(stage: str, fraction: float) -> None:
-        typer.echo(f"  {stage:<14}{100 * fraction:5.0f}%", err=True)
+        info(f"  {stage:<14}{100 * min(max(fraction, 0.0), 1.0):5.0f}%")
 
-    # the one composition of the stages that the workers run too (estimator.pipeline)
-    outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None)
+    try:  # the one composition of the stages that the workers run too (estimator.pipeline)
+        outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None)
+    except ValueError as exc:  # the estimator's word on data it cannot use
+        raise fail(f"the estimator cannot use this recording: {exc}") from None
     data = outcome.report.to_json()
     if outcome.association is not None:
-        typer.echo(outcome.association.summary(), err=True)
-    if out is not None:
+        info(outcome.association.summary())
+
+    written: list[str] = []
+    if out is not None and str(out) != "-":
+        out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(data, indent=2))
-    truth_path = truth or (recording_dir / "truth.json")
-    truth_json = json.loads(truth_path.read_text()) if truth_path.exists() else None
-    typer.echo(format_bias_table(data, truth_json))
+        written.append(f"report: {out}")
     if corrected is not None:
         corrected.mkdir(parents=True, exist_ok=True)
+        fmt: Literal["csv", "csv.gz", "parquet"] = corrected_format.value
         for table, columns in (outcome.corrected or {}).items():
-            write_table(getattr(outcome.recording, table), corrected / f"{table}_corrected.csv", fmt="csv",
-                        extra_columns=columns)
+            path = write_table(getattr(outcome.recording, table), corrected / f"{table}_corrected.{fmt}", fmt=fmt,
+                               extra_columns=columns)
+            written.append(f"corrected {table}: {path}")
+    truth_path = truth or (recording_dir / "truth.json")
+    truth_json: dict[str, Any] | None = json.loads(truth_path.read_text()) if truth_path.exists() else None
+    table = format_bias_table(data, truth_json)
+    if machine:
+        info(table)
+        sys.stdout.write(json.dumps(data, indent=2) + "\n")
+    else:
+        typer.echo(table)
+    for line in written:
+        info(f"wrote {line}")
 
 
 def register(app: typer.Typer) -> None:
-    app.command("estimate")(estimate_command)
+    app.command("estimate", epilog=EPILOG)(estimate_command)
