@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements.lock requirements-dev.lock
 	$(BIN)/python -m pip install -q --no-deps --target $(VENV)/asterix-decoder asterix-decoder==0.7.11
 	touch $(STAMP)
 
-.PHONY: install demo test test-fast lint lock bench
+.PHONY: install demo test test-fast lint lock bench docs
 install: $(STAMP)
 
 demo: $(STAMP)
@@ -37,6 +37,10 @@ lint: $(STAMP)
 # rewrite requirements.lock / requirements-dev.lock from the versions installed in .venv (upgrade there first)
 lock:
 	$(BIN)/python scripts/lock.py
+
+# rewrite docs/openapi.json and the generated sections of docs/*.md from the code (tests/docs checks them)
+docs: $(STAMP)
+	$(BIN)/python scripts/gen_docs.py
 
 bench: $(STAMP)
 	$(BIN)/python -m bench

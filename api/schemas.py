@@ -263,16 +263,17 @@ class ReportOut(BaseModel):
 
     model_config = _OPEN
 
-    job: JobOut
+    job: JobOut = Field(description="the job that produced the report (GET /jobs/{id})")
     schema_version: int | None = Field(default=None, description="version of the report layout (2: this one)")
     software: Software | None = Field(default=None, description="what produced the report")
     options: OptionsField | None = Field(default=None, description="the estimation options in force")
-    recording: RecordingSummary | None = None
+    recording: RecordingSummary | None = Field(default=None, description="the recording as the estimator saw "
+                                               "it: time span, sensors, rows per table")
     units: dict[str, str] | None = Field(default=None, description="unit of every term name")
     sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")
-    sensors: list[SensorRow]
-    targets: list[TargetRow]
-    cells: list[CellRow]
+    sensors: list[SensorRow] = Field(description="one row per virtual sensor (radar channel, ADS-B, WAM)")
+    targets: list[TargetRow] = Field(description="one row per aircraft")
+    cells: list[CellRow] = Field(description="one row per WAM cell")
     diagnostics: dict[str, Any] = Field(default_factory=dict, description="mode, iterations and their history, "
                                         "stage timings, plot/segment/aircraft counts, time reference, association")
 
