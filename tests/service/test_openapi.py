@@ -188,6 +188,7 @@ def test_every_response_matches_its_documented_schema(service):
     assert api("post", "/jobs", json={"recording": "x"}, headers=h).status_code == 422
     err = api("post", "/jobs", json={"recording_id": other["id"]}, headers=h)
     assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_recording"
+    assert err.json()["error"]["details"]["missing"] == ["radar"] and "no radar plots" in err.json()["error"]["message"]
     err = api("post", "/jobs", content=b'{"recording_id": "%s", "options": {"transponder_delay_sigma_m": NaN}}'
               % rec["id"].encode(), headers={**h, "Content-Type": "application/json"})
     assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_options", err.text
@@ -257,6 +258,10 @@ def test_document_security_error_model_and_route_table(service):
         for status, codes in statuses.items():
             assert all(HTTP_STATUS[ErrorCode(c)] == status for c in codes), (method, path, status, codes)
             assert str(status) in doc["paths"][path][method]["responses"]
+    import tomllib
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[2] / "pyproject.toml").read_text())
+    assert doc["info"]["version"] == pyproject["project"]["version"]
     options = doc["components"]["schemas"]["EstimationOptions"]
     assert options["additionalProperties"] is False
     assert options["properties"]["mode"]["enum"] == ["staged", "joint"]
@@ -289,7 +294,7 @@ def test_option_ranges_match_the_estimator(name):
     kind = {f.name: f.type for f in fields(EstimationOptions)}[name]
     step = 1 if kind == "int" else 1e-9
     probes = []
-    for op, bound in BOUNDS[name].items():
+    for bound in BOUNDS[name].values():
         bound = int(bound) if kind == "int" else float(bound)
         probes += [bound, bound - step, bound + step]
     for value in probes:
@@ -399,7 +404,8 @@ def test_parquet_downloads_have_the_csv_columns_and_keep_codes_as_text(service):
     assert str(table.schema.field("mode3a").type) == "string" and str(table.schema.field("range_m").type) == "double"
     header = csv_text.splitlines()[0].split(",")
     first = csv_text.splitlines()[1].split(",")
-    assert table.column("range_m_corrected")[0].as_py() == pytest.approx(float(first[header.index("range_m_corrected")]))
+    column = header.index("range_m_corrected")
+    assert table.column("range_m_corrected")[0].as_py() == pytest.approx(float(first[column]))
 
 
 def test_cors_only_for_the_listed_origins(tmp_path):
