@@ -29,10 +29,11 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow and not service" $(PYTEST_ARGS)
 
 # ruff over the whole tree (pyproject.toml lists the per-path exceptions), mypy over the service layer and the
-# estimator's public API (pyproject.toml [tool.mypy] files)
+# estimator's public API (pyproject.toml [tool.mypy] files), and the generated docs up to date (make docs)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/python scripts/gen_docs.py --check
 
 # rewrite requirements.lock / requirements-dev.lock from the versions installed in .venv (upgrade there first)
 lock:
