@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml requirements.lock requirements-dev.lock
 	$(BIN)/python -m pip install -q --no-deps --target $(VENV)/asterix-decoder asterix-decoder==0.7.11
 	touch $(STAMP)
 
-.PHONY: install demo test test-fast lint lock bench
+.PHONY: install demo test test-fast lint lock bench docs
 install: $(STAMP)
 
 demo: $(STAMP)
@@ -29,14 +29,19 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow and not service" $(PYTEST_ARGS)
 
 # ruff over the whole tree (pyproject.toml lists the per-path exceptions), mypy over the service layer and the
-# estimator's public API (pyproject.toml [tool.mypy] files)
+# estimator's public API (pyproject.toml [tool.mypy] files), and the generated docs up to date (make docs)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/python scripts/gen_docs.py --check
 
 # rewrite requirements.lock / requirements-dev.lock from the versions installed in .venv (upgrade there first)
 lock:
 	$(BIN)/python scripts/lock.py
+
+# rewrite docs/openapi.json and the generated sections of docs/*.md from the code (tests/docs checks them)
+docs: $(STAMP)
+	$(BIN)/python scripts/gen_docs.py
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
