@@ -10,6 +10,7 @@ from fastapi import FastAPI
 from starlette.concurrency import run_in_threadpool
 
 from api.errors import install_error_handler
+from api.guards import install_guards
 from api.queue import make_client
 from api.routes import health, jobs, recordings, results
 from atcbias.db.engine import session_factory
@@ -50,6 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.storage = open_storage(settings)
     app.state.celery = make_client(settings)
     install_error_handler(app)
+    install_guards(app)
     for module in (recordings, jobs, results, health):
         app.include_router(module.router)
     return app

@@ -3,20 +3,29 @@
 routes and unexpected failures into the contract's shape::
 
     {"error": {"code": "<machine_code>", "message": "<what is wrong and how to fix it>", "details": {...}}}
+
+The body is always encodable: details are made JSON-safe (non-finite numbers as their text, long strings and
+lists cut short), so that a hostile value echoed back cannot turn a 4xx into a 500. A database that does not
+answer is 503 ``database_unavailable`` and full or unreachable storage 503 ``storage_unavailable`` (with
+``Retry-After``), never 500.
 """
 
 from __future__ import annotations
 
+import errno
 import logging
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from sqlalchemy import exc as sa_exc
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from atcbias.enums import ErrorCode
+from atcbias.storage import StorageError
 
 __all__ = ["HTTP_STATUS", "ApiError", "install_error_handler", "not_found"]
 
@@ -38,11 +47,47 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.invalid_request: 422,
     ErrorCode.invalid_options: 422,
     ErrorCode.too_many_active_jobs: 429,
+    ErrorCode.too_many_recordings: 429,
+    ErrorCode.storage_quota_exceeded: 413,
     ErrorCode.service_unavailable: 503,
     ErrorCode.broker_unavailable: 503,
+    ErrorCode.database_unavailable: 503,
+    ErrorCode.storage_unavailable: 503,
     ErrorCode.internal_error: 500,
 }
 """HTTP status of every code the API answers with (the job-only codes of :class:`ErrorCode` are absent)."""
+
+MAX_DETAIL_STRING = 500
+MAX_DETAIL_ITEMS = 50
+MAX_DETAIL_DEPTH = 8
+RETRY_AFTER_S = "5"
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+
+
+def json_safe_details(value: Any, depth: int = 0) -> Any:
+    """``value`` as plain JSON: non-finite floats as their text (``"nan"``, ``"inf"``), strings cut at
+    :data:`MAX_DETAIL_STRING` characters, lists and objects at :data:`MAX_DETAIL_ITEMS` items and
+    :data:`MAX_DETAIL_DEPTH` levels, anything else as its ``repr`` (cut as well)."""
+    if depth > MAX_DETAIL_DEPTH:
+        return "..."
+    if value is None or isinstance(value, bool):
+        return value
+    if isinstance(value, int):
+        return value if abs(value) < 1 << 63 else f"{str(value)[:20]}...({len(str(value))} digits)"
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, str):
+        return value if len(value) <= MAX_DETAIL_STRING else value[:MAX_DETAIL_STRING] + "..."
+    if isinstance(value, dict):
+        items = list(value.items())[:MAX_DETAIL_ITEMS]
+        return {str(json_safe_details(k, depth + 1)): json_safe_details(v, depth + 1) for k, v in items}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return [json_safe_details(v, depth + 1) for v in list(value)[:MAX_DETAIL_ITEMS]]
+    try:
+        encoded = jsonable_encoder(value)  # dates, enums, pydantic models: primitives, lists and dicts
+    except Exception:
+        encoded = repr(value)
+    return json_safe_details(encoded, depth + 1)
 
 
 class ApiError(Exception):
@@ -57,7 +102,9 @@ class ApiError(Exception):
         self.headers = headers
 
     def body(self) -> dict[str, Any]:
-        return {"error": {"code": self.code.value, "message": self.message, "details": jsonable_encoder(self.details)}}
+        limit = 4 * MAX_DETAIL_STRING
+        message = self.message if len(self.message) <= limit else self.message[:limit] + "..."
+        return {"error": {"code": self.code.value, "message": message, "details": json_safe_details(self.details)}}
 
     def response(self) -> JSONResponse:
         return JSONResponse(self.body(), status_code=self.status, headers=self.headers)
@@ -92,20 +139,58 @@ def _from_validation(exc: RequestValidationError) -> ApiError:
     return ApiError(ErrorCode.invalid_request, f"invalid request: {summary}", {"errors": problems})
 
 
+def _database_down_types() -> tuple[type[Exception], ...]:
+    types: list[type[Exception]] = [sa_exc.OperationalError, sa_exc.InterfaceError, sa_exc.DisconnectionError,
+                                    sa_exc.TimeoutError]
+    try:
+        import psycopg
+
+        types.append(psycopg.OperationalError)
+    except ImportError:  # pragma: no cover - psycopg is a dependency of the service
+        pass
+    return tuple(types)
+
+
+_DATABASE_DOWN = _database_down_types()
+
+
+def unavailable(exc: BaseException) -> ApiError | None:
+    """503 for a database that does not answer and for full or unreachable storage; None for anything else."""
+    if isinstance(exc, _DATABASE_DOWN):
+        return ApiError(ErrorCode.database_unavailable, "the service database is not reachable right now; try "
+                        "again later", headers={"Retry-After": RETRY_AFTER_S})
+    if isinstance(exc, OSError) and exc.errno in FULL_DISK:
+        return ApiError(ErrorCode.storage_unavailable, "the service's storage is full; nothing was stored, try "
+                        "again later", headers={"Retry-After": RETRY_AFTER_S})
+    if isinstance(exc, StorageError):
+        return ApiError(ErrorCode.storage_unavailable, "the service's storage is not usable right now; try again "
+                        "later", headers={"Retry-After": RETRY_AFTER_S})
+    return None
+
+
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
+    down = None if isinstance(exc, (ApiError, StarletteHTTPException, RequestValidationError)) else unavailable(exc)
     if isinstance(exc, ApiError):
         err = exc
     elif isinstance(exc, RequestValidationError):
         err = _from_validation(exc)
     elif isinstance(exc, StarletteHTTPException):
         err = _from_http(exc)
+    elif down is not None:
+        log.warning("%s %s: %s (%s: %s)", request.method, request.url.path, down.code.value, type(exc).__name__,
+                    exc)
+        err = down
     else:
         log.exception("unexpected error on %s %s", request.method, request.url.path)
         err = ApiError(ErrorCode.internal_error, f"internal error ({type(exc).__name__}); the server log has details")
     return err.response()
 
 
+_UNAVAILABLE = (*_DATABASE_DOWN, OSError, StorageError)
+"""Handled like ApiError (not as a server error that Starlette logs and re-raises): each becomes 503 or 500."""
+
+
 def install_error_handler(app: FastAPI) -> None:
     """Register :func:`_handle` for every exception type the API can raise."""
-    for exc_type in (ApiError, RequestValidationError, StarletteHTTPException, Exception):
+    for exc_type in (ApiError, RequestValidationError, StarletteHTTPException, *_UNAVAILABLE, Exception):
         app.add_exception_handler(exc_type, _handle)

@@ -10,6 +10,9 @@ from fastapi import Depends, Query, Request, Response
 
 DEFAULT_LIMIT = 50
 MAX_LIMIT = 500
+MAX_OFFSET = 1_000_000_000
+"""Largest ``offset`` (beyond every list a key can have; bounded so that no database sees an integer it cannot
+hold: ``2**63`` would overflow SQLite's and PostgreSQL's 64-bit OFFSET)."""
 
 
 @dataclass(frozen=True)
@@ -28,7 +31,7 @@ class Page:
 
 
 def page(limit: Annotated[int, Query(ge=1, le=MAX_LIMIT, description="page size")] = DEFAULT_LIMIT,
-         offset: Annotated[int, Query(ge=0, description="rows to skip")] = 0) -> Page:
+         offset: Annotated[int, Query(ge=0, le=MAX_OFFSET, description="rows to skip")] = 0) -> Page:
     return Page(limit=limit, offset=offset)
 
 

@@ -5,14 +5,22 @@ straight to a staging directory in pieces of ``ATCBIAS_UPLOAD_CHUNK_BYTES``: no 
 memory, and the upload is cut off with 413 as soon as it exceeds ``ATCBIAS_MAX_UPLOAD_BYTES``. The staged files
 are then validated by the contract parser (``recording.load_recording``) and only a valid recording is moved
 into storage.
+
+File names: the part headers are taken as bytes. ``filename="..."`` is read as UTF-8 (what browsers and HTTP
+libraries send, RFC 7578 §4.2; Latin-1 if it is not valid UTF-8), and an RFC 5987 ``filename*=UTF-8''...``
+parameter, which some clients add, takes precedence. The client's name is kept for display; the stored name
+is a safe ASCII version of it (:func:`safe_name`), made unique within the upload.
 """
 
 from __future__ import annotations
 
 import re
+import shutil
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
+from urllib.parse import unquote
 
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
@@ -26,6 +34,9 @@ if TYPE_CHECKING:
 
 FIELDS = ("sensors", "files")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+_EXTENDED_FILENAME = re.compile(r";\s*filename\*\s*=\s*([^;]*)", re.IGNORECASE)
+MAX_STORED_NAME = 120
+"""Longest stored file name (file systems allow 255 octets; the suffixes are kept)."""
 
 
 @dataclass
@@ -53,8 +64,39 @@ def safe_name(name: str) -> str:
     base = name.replace("\\", "/").rsplit("/", 1)[-1].strip()
     safe = _UNSAFE.sub("_", base).lstrip(".")
     if not safe:
-        raise ApiError(ErrorCode.invalid_upload, f"file name {name!r} is not usable", {"file": name})
+        raise ApiError(ErrorCode.invalid_upload, f"file name {name!r} is not usable", {"file": name[:200]})
+    if len(safe) > MAX_STORED_NAME:
+        stem, dot, suffixes = safe.partition(".")
+        suffixes = suffixes[-40:]
+        safe = stem[:MAX_STORED_NAME - len(suffixes) - 1] + dot + suffixes
     return safe
+
+
+def _decode_filename(raw: bytes) -> str:
+    """``filename="..."``: UTF-8 as clients send it, Latin-1 when it is not valid UTF-8."""
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
+def extended_filename(disposition: str) -> str | None:
+    """The RFC 5987 / RFC 8187 ``filename*=charset'language'percent-encoded`` of a Content-Disposition header
+    (given as its octets decoded as Latin-1), or None when there is none."""
+    match = _EXTENDED_FILENAME.search(disposition)
+    if match is None:
+        return None
+    value = match.group(1).strip().strip('"')
+    charset, quote1, rest = value.partition("'")
+    _language, quote2, encoded = rest.partition("'")
+    if not (quote1 and quote2):
+        raise ApiError(ErrorCode.invalid_upload, "filename* must be charset'language'percent-encoded-name "
+                       "(RFC 5987), e.g. filename*=UTF-8''%C5%81%C3%B3d%C5%BA.csv", {"filename*": value[:200]})
+    try:
+        return unquote(encoded, encoding=charset or "utf-8", errors="strict")
+    except (LookupError, UnicodeDecodeError) as exc:
+        raise ApiError(ErrorCode.invalid_upload, f"filename* is not valid {charset or 'utf-8'}: {exc}",
+                       {"filename*": value[:200]}) from exc
 
 
 class _Receiver:
@@ -70,6 +112,7 @@ class _Receiver:
         self._current: StagedFile | None = None
         self._fh: BinaryIO | None = None
         self._names: set[tuple[str, str]] = set()
+        self._originals: set[tuple[str, str]] = set()
 
     def callbacks(self) -> MultipartCallbacks:
         return {"on_part_begin": self.part_begin, "on_header_field": self.header_field,
@@ -87,14 +130,18 @@ class _Receiver:
         self._value += data[start:end]
 
     def header_end(self) -> None:
-        self._headers[self._field.decode("latin-1").lower()] = self._value.decode("utf-8", "replace")
+        # octets as Latin-1 characters, one each: parse_options_header gives the octets back unchanged
+        self._headers[self._field.decode("latin-1").lower()] = self._value.decode("latin-1")
         self._field.clear()
         self._value.clear()
 
     def headers_finished(self) -> None:
-        disposition, params = parse_options_header(self._headers.get("content-disposition", ""))
+        header = self._headers.get("content-disposition", "")
+        disposition, params = parse_options_header(header)
         name = params.get(b"name", b"").decode("utf-8", "replace")
-        filename = params.get(b"filename")
+        plain = params.get(b"filename")
+        extended = extended_filename(header)
+        filename = extended if extended is not None else None if plain is None else _decode_filename(plain)
         if disposition != b"form-data" or not name:
             raise ApiError(ErrorCode.invalid_upload, "every multipart part needs 'Content-Disposition: form-data; "
                            "name=...; filename=...'")
@@ -104,10 +151,15 @@ class _Receiver:
         if filename is None:
             raise ApiError(ErrorCode.invalid_upload, f"form field {name!r} must be a file (with a filename)",
                            {"field": name})
-        original = filename.decode("utf-8", "replace")
-        stored = safe_name(original)
-        if (name, stored) in self._names:
+        original = filename
+        if (name, original) in self._originals:
             raise ApiError(ErrorCode.invalid_upload, f"file {original!r} is sent twice", {"file": original})
+        self._originals.add((name, original))
+        stored = safe_name(original)
+        n = 1
+        while (name, stored) in self._names:  # two names with the same safe version (e.g. non-ASCII letters)
+            n += 1
+            stored = f"{n}-{safe_name(original)}"
         self._names.add((name, stored))
         path = self.staging / name / stored
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -193,3 +245,24 @@ def rename_paths(value: Any, names: dict[str, str]) -> Any:
     if isinstance(value, (list, tuple)):
         return [rename_paths(v, names) for v in value]
     return value
+
+
+def sweep_staging(root: Path, max_age_s: float, now: float | None = None) -> int:
+    """Remove the staging folders below ``root`` in which nothing changed for ``max_age_s`` (left by an upload
+    that a crash interrupted: a live upload writes into its folder all the time); returns how many."""
+    if not root.is_dir():
+        return 0
+    now = time.time() if now is None else now
+    removed = 0
+    for folder in root.iterdir():
+        try:
+            newest = max([folder.stat().st_mtime] + [p.stat().st_mtime for p in folder.rglob("*")])
+        except FileNotFoundError:  # finished meanwhile
+            continue
+        if now - newest > max_age_s:
+            if folder.is_dir():
+                shutil.rmtree(folder, ignore_errors=True)
+            else:
+                folder.unlink(missing_ok=True)
+            removed += 1
+    return removed

@@ -70,6 +70,35 @@ class Settings(BaseSettings):
     """Apply database migrations when the API starts."""
     log_level: str = "info"
 
+    # --- hostile input, quotas and recovery (what one upload, one key or one lost process may cost) ---
+    max_decompressed_bytes: int = Field(default=8 * 1024**3, gt=0)
+    """Largest decompressed size of one measurement file (gzip expanded; Parquet decoded): 413 beyond it."""
+    max_rows_per_file: int = Field(default=200_000_000, gt=0)
+    """Most rows (CSV lines, Parquet rows, ASTERIX records) of one measurement file: 413 beyond it."""
+    max_upload_decompressed_bytes: int = Field(default=16 * 1024**3, gt=0)
+    """Largest decompressed size of all measurement files of one upload together."""
+    max_upload_rows: int = Field(default=400_000_000, gt=0)
+    """Most rows of all measurement files of one upload together."""
+    validation_max_memory_bytes: int = Field(default=16 * 1024**3, gt=0)
+    """Address-space limit of the process that parses an upload (the API process itself never parses one):
+    a file that needs more is refused with 413 instead of growing the API."""
+    validation_timeout_s: float = Field(default=3600.0, gt=0)
+    """Longest time the parsing of one upload may take."""
+    max_recordings_per_key: int = Field(default=1000, ge=1)
+    """Recordings one API key may keep; beyond it an upload answers 429 (delete some first)."""
+    max_stored_bytes_per_key: int = Field(default=200 * 1024**3, gt=0)
+    """Upload bytes one API key may keep in storage; an upload that would pass it answers 413."""
+    staging_max_age_s: float = Field(default=24 * 3600.0, gt=0)
+    """Staging folders of uploads (``<data_dir>/staging``) untouched this long are left over from a crash:
+    removed when the API starts and every ``staging_sweep_interval_s``."""
+    staging_sweep_interval_s: float = Field(default=3600.0, gt=0)
+    supervise_interval_s: float = Field(default=1.0, gt=0)
+    """``atcbias serve``: how often the worker process and its pool are checked (a dead or jammed worker is
+    restarted)."""
+    jammed_after_s: float = Field(default=300.0, gt=0)
+    """``atcbias serve``: active jobs but no job heartbeat for this long while the worker lives: the worker is
+    taken as jammed and restarted."""
+
     @field_validator("worker_pool")
     @classmethod
     def _pool(cls, v: str) -> str:

@@ -1,8 +1,23 @@
-"""``/healthz``: database, broker, result backend and storage reachable (no API key needed)."""
+"""``/healthz``: database, broker, result backend, storage and workers (no API key needed).
+
+Anonymous callers get status words only, one per dependency (``"ok"`` or ``"down"``; the workers also
+``"idle"``), and the age of the oldest queued job: no host, port or exception text. What went wrong is
+written to the log.
+
+Workers are judged from the job rows (every worker stamps the heartbeat of the job it works on, every
+``ATCBIAS_HEARTBEAT_INTERVAL_S``):
+
+- ``ok``: active jobs, and some worker stamped one of them within ``ATCBIAS_STALE_AFTER_S``;
+- ``idle``: no queued or running job (nothing tells whether a worker is there; the next job will);
+- ``down``: active jobs, but no worker stamped any of them for ``ATCBIAS_STALE_AFTER_S`` and the oldest
+  queued job has waited that long too: no worker consumes (dead or jammed). Then the answer is 503.
+"""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
+from typing import Any
 
 from fastapi import APIRouter
 from sqlalchemy import text
@@ -11,36 +26,61 @@ from starlette.concurrency import run_in_threadpool
 from api.deps import SessionMakerDep, SettingsDep, StorageDep
 from api.errors import ApiError
 from api.queue import check_url
+from atcbias.db import access
 from atcbias.enums import ErrorCode
+from atcbias.settings import Settings
 
 router = APIRouter(tags=["health"])
+log = logging.getLogger("atcbias.api")
 
 
-def _probe(fn: Callable[[], object]) -> str:
+def _probe(name: str, fn: Callable[[], object]) -> str:
     try:
         fn()
         return "ok"
     except Exception as exc:
-        return f"down: {type(exc).__name__}: {exc}"[:300]
+        log.warning("healthz: %s down: %s: %s", name, type(exc).__name__, exc)
+        return "down"
+
+
+def workers_state(health: access.WorkHealth, settings: Settings) -> str:
+    """``ok`` / ``idle`` / ``down`` of the workers from the job rows (module docstring)."""
+    if health.active == 0:
+        return "idle"
+    limit = settings.stale_after_s
+    beat_recent = health.last_heartbeat_s is not None and health.last_heartbeat_s < limit
+    queue_young = health.oldest_queued_s is None or health.oldest_queued_s < limit
+    return "ok" if beat_recent or queue_young else "down"
 
 
 @router.get("/healthz", summary="Service health",
-            responses={503: {"description": "a dependency is down; details name which"}})
-async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: StorageDep) -> dict[str, str]:
-    def database() -> None:
-        with sessions() as s:
-            s.execute(text("SELECT 1"))
+            responses={503: {"description": "a dependency is down; the details say which (status words only)"}})
+async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: StorageDep) -> dict[str, Any]:
+    def checks() -> dict[str, Any]:
+        health: list[access.WorkHealth] = []
 
-    def checks() -> dict[str, str]:
-        out = {"database": _probe(database), "broker": _probe(lambda: check_url(settings.effective_broker_url))}
+        def database() -> None:
+            with sessions() as s:
+                s.execute(text("SELECT 1"))
+                health.append(access.work_health(s))
+
+        out: dict[str, Any] = {"database": _probe("database", database),
+                               "broker": _probe("broker", lambda: check_url(settings.effective_broker_url))}
         if settings.effective_result_backend != settings.effective_broker_url:
-            out["result_backend"] = _probe(lambda: check_url(settings.effective_result_backend))
-        out["storage"] = _probe(storage.check)
+            out["result_backend"] = _probe("result backend", lambda: check_url(settings.effective_result_backend))
+        out["storage"] = _probe("storage", storage.check)
+        if health:
+            out["workers"] = workers_state(health[0], settings)
+            oldest = health[0].oldest_queued_s
+            out["oldest_queued_s"] = None if oldest is None else round(oldest, 1)
+            if out["workers"] == "down":
+                log.warning("healthz: workers down: %d active jobs, last heartbeat %.0f s ago, oldest queued "
+                            "job %.0f s old", health[0].active, health[0].last_heartbeat_s or 0.0, oldest or 0.0)
         return out
 
     status = await run_in_threadpool(checks)
-    down = [name for name, state in status.items() if state != "ok"]
+    down = [name for name, state in status.items() if state == "down"]
     if down:
-        raise ApiError(ErrorCode.service_unavailable, f"{', '.join(down)} down: "
-                       + "; ".join(f"{n}: {status[n][6:]}" for n in down), status)
+        raise ApiError(ErrorCode.service_unavailable, f"{', '.join(down)} down (the server log has details)",
+                       status)
     return status

@@ -1,12 +1,22 @@
-"""``/recordings``: upload (multipart, all-or-nothing), get, list, delete."""
+"""``/recordings``: upload (multipart, all-or-nothing), get, list, delete.
+
+An upload is staged in ``<data_dir>/staging/<random>``, measured (decompressed sizes and rows, 413 beyond
+the limits), parsed in a memory-bounded child process (:mod:`api.upload_check`) and only then moved into
+storage. Per-key quotas: ``ATCBIAS_MAX_RECORDINGS_PER_KEY`` (429) and ``ATCBIAS_MAX_STORED_BYTES_PER_KEY``
+(413). Staging folders left behind by a crash are removed at start-up and every
+``ATCBIAS_STAGING_SWEEP_INTERVAL_S`` once older than ``ATCBIAS_STAGING_MAX_AGE_S``.
+"""
 
 from __future__ import annotations
 
+import asyncio
+import logging
 import shutil
 import uuid
-from typing import TYPE_CHECKING
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager, suppress
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, FastAPI, Request, Response
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
@@ -14,16 +24,43 @@ from api.deps import CurrentKeyDep, RecordingDep, SessionDep, SessionMakerDep, S
 from api.errors import ApiError, not_found
 from api.pagination import PageDep
 from api.schemas import RecordingOut
-from api.uploads import StagedUpload, receive_upload, rename_paths
+from api.upload_check import Parsed, parse_staged, precheck
+from api.uploads import StagedUpload, receive_upload, sweep_staging
 from atcbias.db import access
 from atcbias.db.models import new_id
 from atcbias.enums import ErrorCode
+from atcbias.settings import Settings
 from atcbias.storage import StorageBackend
 
-if TYPE_CHECKING:
-    from estimator.types import Recording
+log = logging.getLogger("atcbias.api")
 
-router = APIRouter(tags=["recordings"])
+
+@asynccontextmanager
+async def staging_sweeper(app: FastAPI) -> AsyncIterator[None]:
+    """Remove stale staging folders at start-up, then every ``staging_sweep_interval_s`` in the background."""
+    settings: Settings = app.state.settings
+    root = settings.data_path / "staging"
+
+    async def sweep_forever() -> None:
+        while True:
+            try:
+                removed = await run_in_threadpool(sweep_staging, root, settings.staging_max_age_s)
+                if removed:
+                    log.warning("removed %d staging folders left by interrupted uploads", removed)
+            except Exception:
+                log.exception("sweeping the staging folders failed")
+            await asyncio.sleep(settings.staging_sweep_interval_s)
+
+    task = asyncio.create_task(sweep_forever())
+    try:
+        yield
+    finally:
+        task.cancel()
+        with suppress(asyncio.CancelledError):
+            await task
+
+
+router = APIRouter(tags=["recordings"], lifespan=staging_sweeper)
 
 _UPLOAD_DOC = {
     "requestBody": {
@@ -39,38 +76,56 @@ _UPLOAD_DOC = {
 }
 
 
-def _validate(staged: StagedUpload) -> Recording:
-    """Parse the staged files with the contract parser; RecordingError -> 422 naming file, row, column."""
-    import recording as recording_io
+def check_quota(session: Session, settings: Settings, *, api_key_id: str, adding_bytes: int) -> None:
+    """429 when the key keeps ``max_recordings_per_key`` recordings already; 413 when ``adding_bytes`` more
+    would take it past ``max_stored_bytes_per_key``."""
+    count, stored = access.key_usage(session, api_key_id=api_key_id)
+    if count >= settings.max_recordings_per_key:
+        raise ApiError(ErrorCode.too_many_recordings, f"this key keeps {count} recordings (limit "
+                       f"{settings.max_recordings_per_key}, ATCBIAS_MAX_RECORDINGS_PER_KEY); delete some first",
+                       {"recordings": count, "max": settings.max_recordings_per_key})
+    if stored + adding_bytes > settings.max_stored_bytes_per_key:
+        raise ApiError(ErrorCode.storage_quota_exceeded, f"this key stores {stored} octets of recordings; "
+                       f"{adding_bytes} more would pass its quota of {settings.max_stored_bytes_per_key} "
+                       "(ATCBIAS_MAX_STORED_BYTES_PER_KEY); delete some recordings first",
+                       {"stored_bytes": stored, "upload_bytes": adding_bytes,
+                        "max": settings.max_stored_bytes_per_key})
 
-    try:
-        return recording_io.load_recording(staged.sensors.path, [f.path for f in staged.files])
-    except recording_io.RecordingError as exc:
-        names = staged.display_names()
-        raise ApiError(ErrorCode.invalid_recording, rename_paths(str(exc), names),
-                       rename_paths(exc.to_details(), names)) from exc
+
+def _validate(staged: StagedUpload, settings: Settings) -> Parsed:
+    """Measure (413 beyond the limits), then parse in a memory-bounded child (422 naming file, row, column)."""
+    precheck(staged, settings)
+    return parse_staged(staged, settings)
 
 
 @router.post("/recordings", status_code=201, response_model=RecordingOut, openapi_extra=_UPLOAD_DOC,
+             responses={413: {"description": "beyond a size limit or the key's storage quota"},
+                        429: {"description": "the key keeps its maximum number of recordings"}},
              summary="Upload a recording (sensors.json + measurement files)")
 async def upload_recording(request: Request, key: CurrentKeyDep, settings: SettingsDep, storage: StorageDep,
-                           sessions: SessionMakerDep) -> RecordingOut:
+                           sessions: SessionMakerDep, session: SessionDep) -> RecordingOut:
+    length = request.headers.get("content-length", "")
+    declared = int(length) if length.isdigit() and len(length) < 20 else 0
+    check_quota(session, settings, api_key_id=key.id, adding_bytes=min(declared, settings.max_upload_bytes))
+    session.commit()  # no transaction stays open during the upload
     staging = settings.data_path / "staging" / uuid.uuid4().hex
     staging.mkdir(parents=True)
     try:
         staged = await receive_upload(request, staging=staging, max_bytes=settings.max_upload_bytes,
                                       chunk_bytes=settings.upload_chunk_bytes)
-        rec = await run_in_threadpool(_validate, staged)
-        return await run_in_threadpool(_store, staged, rec, key.id, storage, sessions)
+        parsed = await run_in_threadpool(_validate, staged, settings)
+        return await run_in_threadpool(_store, staged, parsed, key.id, storage, sessions, settings)
     finally:
         await run_in_threadpool(shutil.rmtree, staging, True)
 
 
-def _store(staged: StagedUpload, rec: Recording, api_key_id: str, storage: StorageBackend,
-           sessions: sessionmaker[Session]) -> RecordingOut:
+def _store(staged: StagedUpload, rec: Parsed, api_key_id: str, storage: StorageBackend,
+           sessions: sessionmaker[Session], settings: Settings) -> RecordingOut:
     """Move the validated files into storage, then insert the row; on any failure nothing stays behind."""
     rid = new_id()
     prefix = f"recordings/{rid}"
+    with sessions() as session:
+        check_quota(session, settings, api_key_id=api_key_id, adding_bytes=staged.total_bytes)
     try:
         sensors_key = f"{prefix}/sensors.json"
         storage.put_file(sensors_key, staged.sensors.path, move=True)
@@ -82,7 +137,7 @@ def _store(staged: StagedUpload, rec: Recording, api_key_id: str, storage: Stora
         with sessions() as session, session.begin():
             row = access.create_recording(session, recording_id=rid, api_key_id=api_key_id, storage_prefix=prefix,
                                           sensors_key=sensors_key, file_keys=file_keys,
-                                          sensors=list(rec.setup.sensor_ids), tables=rec.table_counts(),
+                                          sensors=rec.sensors, tables=rec.tables,
                                           total_bytes=staged.total_bytes)
             out = RecordingOut.of(row)
     except BaseException:

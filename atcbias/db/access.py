@@ -8,10 +8,11 @@ import hashlib
 import hmac
 import secrets
 from collections.abc import Sequence
-from datetime import timedelta
+from dataclasses import dataclass
+from datetime import UTC, datetime, timedelta
 from typing import Any, TypeVar, cast
 
-from sqlalchemy import ColumnElement, CursorResult, Select, delete, func, select, update
+from sqlalchemy import ColumnElement, CursorResult, Select, case, delete, func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.sql.dml import Insert
@@ -243,6 +244,69 @@ def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 2
     return out
 
 
+@dataclass(frozen=True)
+class WorkHealth:
+    """What the job rows say about the workers (``/healthz``, the embedded supervisor)."""
+
+    active: int
+    """Queued + running jobs."""
+    oldest_queued_s: float | None
+    """Age of the oldest queued job (None: none queued)."""
+    last_heartbeat_s: float | None
+    """Seconds since any worker last stamped an active job (None: no active job)."""
+
+
+def work_health(session: Session) -> WorkHealth:
+    """Counts and ages of the active jobs, in one query."""
+    row = session.execute(select(func.count(), func.min(case((Job.status == JobStatus.queued, Job.created_at))),
+                                 func.max(Job.heartbeat_at)).where(Job.status.in_(ACTIVE))).one()
+    now = utcnow()
+
+    def age(value: Any) -> float | None:
+        if value is None:
+            return None
+        if isinstance(value, str):  # SQLite returns aggregates of timestamps as text
+            value = datetime.fromisoformat(value)
+        if value.tzinfo is None:
+            value = value.replace(tzinfo=UTC)
+        return max((now - value).total_seconds(), 0.0)
+
+    return WorkHealth(active=int(row[0] or 0), oldest_queued_s=age(row[1]), last_heartbeat_s=age(row[2]))
+
+
+def active_jobs_of_workers(session: Session, *, workers: Sequence[str]) -> list[str]:
+    """Ids of the active jobs last stamped by one of ``workers``."""
+    if not workers:
+        return []
+    return list(session.scalars(select(Job.id).where(Job.status.in_(ACTIVE), Job.worker.in_(list(workers)))))
+
+
+def claim_jobs(session: Session, *, job_ids: Sequence[str]) -> list[tuple[str, int]]:
+    """Like :func:`claim_stale_jobs` for the given active jobs (their worker is known to be dead)."""
+    if not job_ids:
+        return []
+    stmt = (select(Job).where(Job.id.in_(list(job_ids)), Job.status.in_(ACTIVE))
+            .order_by(Job.heartbeat_at).with_for_update(skip_locked=True))
+    out = []
+    for job in session.scalars(stmt):
+        job.heartbeat_at = utcnow()
+        job.dispatches += 1
+        out.append((job.id, job.dispatches))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Quotas
+# --------------------------------------------------------------------------------------------------
+
+
+def key_usage(session: Session, *, api_key_id: str) -> tuple[int, int]:
+    """``(recordings, stored upload bytes)`` of a key."""
+    row = session.execute(select(func.count(), func.coalesce(func.sum(RecordingRow.total_bytes), 0))
+                          .where(RecordingRow.api_key_id == api_key_id)).one()
+    return int(row[0] or 0), int(row[1] or 0)
+
+
 # --------------------------------------------------------------------------------------------------
 # Job artifacts (intermediate estimator state and track-pass parts)
 # --------------------------------------------------------------------------------------------------
@@ -250,6 +314,12 @@ def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 2
 
 def _dialect(session: Session) -> str:
     return session.get_bind().dialect.name
+
+
+def replace_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes) -> None:
+    """Overwrite the blob of a stored artifact (one written in a format this version cannot read, recomputed)."""
+    session.execute(update(JobArtifact).where(JobArtifact.job_id == job_id, JobArtifact.iteration == iteration,
+                                              JobArtifact.chunk == chunk).values(data=data, nbytes=len(data)))
 
 
 def put_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes, worker: str,
