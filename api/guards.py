@@ -6,26 +6,22 @@ are refused with a ValueError. A JSON body (``application/json`` or ``+json``) i
 of those is answered 422 ``invalid_request`` naming where it is (``body.options.gate``) before a route, a
 schema or the estimator's options model sees it. Bodies beyond :data:`MAX_JSON_BODY` octets are 413.
 
-**CSV downloads without formulas.** A cell that starts with ``=``, ``+``, ``-``, ``@``, a tab or a carriage
-return is run as a formula by spreadsheet programs (CSV injection: a track label ``=1+2`` or worse). Every
-``text/csv`` response is rewritten as it streams: such a cell gets a leading ``'`` unless it is a plain
-number (``-12.5`` stays as it is). Records are cut at line breaks outside quotes, so a streamed corrected
-table is rewritten piece by piece in bounded memory.
+**CSV downloads without formulas.** Every ``text/csv`` response is rewritten as it streams by
+:class:`atcbias.csv_safety.CsvNeutraliser`: a cell that a spreadsheet would run as a formula (it starts with
+``=``, ``+``, ``-``, ``@``, a tab or a carriage return and is no number) gets a leading ``'``.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
-import re
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 
 from fastapi import FastAPI
 
 from api.errors import ApiError
+from atcbias.csv_safety import CsvNeutraliser
 from atcbias.enums import ErrorCode
 
 Scope = MutableMapping[str, Any]
@@ -37,9 +33,6 @@ ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
 MAX_JSON_BODY = 1024 * 1024
 MAX_JSON_DEPTH = 64
 MAX_INT_DIGITS = 30
-FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
-_SUSPECT = re.compile(rb'(?:^|,)"?[=+\-@\t\r]', re.MULTILINE)
-csv.field_size_limit(1 << 30)  # a long cell must not escape the rewrite by making the reader fail
 
 
 # --------------------------------------------------------------------------------------------------
@@ -162,57 +155,6 @@ class StrictJsonBodies:
 # --------------------------------------------------------------------------------------------------
 # CSV responses
 # --------------------------------------------------------------------------------------------------
-
-
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
-
-
-def safe_cell(cell: str) -> str:
-    """``cell`` with a leading ``'`` if a spreadsheet would take it for a formula (numbers stay)."""
-    if cell.startswith(FORMULA_START) and not _is_number(cell):
-        return "'" + cell
-    return cell
-
-
-def neutralise_records(block: bytes) -> bytes:
-    """Whole CSV records (``block`` ends at a record boundary) with every formula cell neutralised; a block
-    without any suspect cell is returned as it is."""
-    if not _SUSPECT.search(block):
-        return block
-    text = block.decode("utf-8", "surrogateescape")
-    terminator = "\r\n" if "\r\n" in text else "\n"
-    out = io.StringIO()
-    writer = csv.writer(out, lineterminator=terminator)
-    for row in csv.reader(io.StringIO(text, newline="")):
-        writer.writerow([safe_cell(c) for c in row])
-    return out.getvalue().encode("utf-8", "surrogateescape")
-
-
-class CsvNeutraliser:
-    """Incremental :func:`neutralise_records` over a byte stream cut anywhere."""
-
-    def __init__(self) -> None:
-        self._pending = b""
-
-    def feed(self, data: bytes) -> bytes:
-        buf = self._pending + data
-        end = buf.rfind(b"\n")
-        while end >= 0 and buf.count(b'"', 0, end) % 2:  # that line break is inside a quoted cell
-            end = buf.rfind(b"\n", 0, end)
-        if end < 0:
-            self._pending = buf
-            return b""
-        self._pending = buf[end + 1:]
-        return neutralise_records(buf[:end + 1])
-
-    def close(self) -> bytes:
-        rest, self._pending = self._pending, b""
-        return neutralise_records(rest) if rest else b""
 
 
 class NeutraliseCsv:

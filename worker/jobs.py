@@ -8,8 +8,11 @@ A job runs the estimator's chunked form (``estimator/__init__.py``)::
     finish   : outcome = conclude(problem, state_i)  (report + corrected tables)        -> results, succeeded
 
 Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
-worker on any host can run any step. The worker that starts a job prepares the problem once and stores it;
-the others read it from storage.
+worker on any host can run any step. The prepared problem is a deterministic function of the recording and
+the options (``estimator.prepare``): every worker process prepares it once per job and keeps it in memory
+(on the ``paper`` preset about 0.7 s, plus reading the recording), so nothing but plain data travels between
+workers. States and track-pass parts are stored as :mod:`worker.artifacts` (NumPy archives read without
+pickle, versioned); one of another format is recomputed, never misread.
 Artifacts ``(job, iteration, chunk)`` are written insert-or-ignore, so a step run twice (a redelivered message,
 a recovery dispatch) computes the same bytes and changes nothing. State changes of the job row happen in short
 transactions holding its row lock and are guarded by the state machine and ``jobs.iteration``; the results of a
@@ -22,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-import pickle
 import tempfile
 import threading
 import time
@@ -35,9 +37,12 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from atcbias.csv_safety import neutralise_csv_file
 from atcbias.db import access
 from atcbias.db.models import STATE_CHUNK
 from atcbias.enums import ErrorCode, JobStatus
+from worker import artifacts
+from worker.artifacts import ArtifactFormatError
 from worker.runtime import Runtime
 
 if TYPE_CHECKING:
@@ -83,8 +88,10 @@ def clear_caches() -> None:
 
 
 def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
-    """Read a stored recording through the contract parser (``recording.load_recording``)."""
+    """Read a stored recording through the contract parser (``recording.load_recording``, within the
+    settings' per-file limits when the parser takes them)."""
     import recording as recording_io
+    from atcbias.limits import loader_kwargs
 
     with rt.session() as s:
         row = access.get_recording(s, recording_id=recording_id, api_key_id=None)
@@ -93,20 +100,15 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
         sensors_key, file_keys = row.sensors_key, list(row.file_keys)
     sensors = rt.storage.local_path(sensors_key, rt.cache_dir / recording_id)
     files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in file_keys]
-    return recording_io.load_recording(sensors, files)
-
-
-def problem_key(job_id: str) -> str:
-    """Storage key of a job's prepared problem (shared by its workers, removed when the job ends)."""
-    return f"jobs/{job_id}/work/problem.pickle"
+    return recording_io.load_recording(sensors, files, **loader_kwargs(rt.settings))
 
 
 def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
     """``(recording, problem, chunks)`` of a job (cached per process).
 
-    The first worker loads the recording and runs ``estimator.prepare(recording, options)`` (projection,
-    heights, segmentation: the serial part of a job) and stores the pickled problem; every other worker
-    reads it from storage instead of preparing again, so extra workers only add track-pass capacity."""
+    Loads the recording and runs ``estimator.prepare(recording, options)`` (projection, heights,
+    segmentation: the serial part of a job) once per process and job; the result is deterministic, so
+    every worker derives the same problem from the stored recording."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is not None:
@@ -118,15 +120,8 @@ def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
         if job is None:
             raise LookupError(f"job {job_id} is gone")
         recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
-    key = problem_key(job_id)
-    if rt.storage.exists(key):  # prepared once by the worker that started the job
-        problem = pickle.loads(b"".join(rt.storage.read_chunks(key)))
-        rec = problem.recording
-    else:
-        rec = load_recording(rt, recording_id=recording_id)
-        problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
-        with rt.storage.writer(key) as fh:  # atomic: readers see the whole file or none
-            pickle.dump(problem, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    rec = load_recording(rt, recording_id=recording_id)
+    problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
     value = (rec, problem, chunks)
     _remember(_PROBLEMS, job_id, value, 2)
     return value
@@ -142,9 +137,44 @@ def state_for(rt: Runtime, job_id: str, iteration: int) -> Any:
         blob = access.get_artifact(s, job_id=job_id, iteration=iteration, chunk=STATE_CHUNK)
     if blob is None:
         raise LookupError(f"job {job_id}: the state of iteration {iteration} is not stored")
-    state = pickle.loads(blob)
+    from estimator.state import State
+
+    try:
+        state = artifacts.loads(blob, State)
+    except ArtifactFormatError as exc:
+        log.warning("job %s: the stored state of iteration %d is unreadable (%s); recomputing it", job_id,
+                    iteration, exc)
+        state = recompute_state(rt, job_id, iteration)
+        with rt.session() as s:
+            access.replace_artifact(s, job_id=job_id, iteration=iteration, chunk=STATE_CHUNK,
+                                    data=artifacts.dumps(state))
     _remember(_STATES, (job_id, iteration), state, 4)
     return state
+
+
+def recompute_state(rt: Runtime, job_id: str, iteration: int) -> Any:
+    """The state after ``iteration`` fused iterations, computed again from the initial state in this process
+    (the estimator is deterministic: the same as the one a worker stored)."""
+    import estimator
+
+    _rec, problem, chunks = problem_for(rt, job_id)
+    state = estimator.initial_state(problem)
+    for _ in range(iteration):
+        descriptors = estimator.track_chunks(problem, chunks)
+        state = estimator.fuse(problem, state, [estimator.track_pass(problem, state, d) for d in descriptors])
+    return state
+
+
+def read_part(blob: bytes, job_id: str, iteration: int, chunk: int) -> Any | None:
+    """A stored track-pass part, or None when it is in a format this version does not read."""
+    from estimator.track_stage import TrackPart
+
+    try:
+        return artifacts.loads(blob, TrackPart)
+    except ArtifactFormatError as exc:
+        log.warning("job %s: part %d of iteration %d is unreadable (%s); recomputing it", job_id, chunk,
+                    iteration, exc)
+        return None
 
 
 def _active(rt: Runtime, job_id: str, iteration: int | None = None) -> Any | None:
@@ -239,8 +269,8 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
             if not hb["active"]:
                 return None
             with rt.session() as s:
-                access.put_artifact(s, job_id=job_id, iteration=0, chunk=STATE_CHUNK, data=pickle.dumps(state),
-                                    worker=rt.worker)
+                access.put_artifact(s, job_id=job_id, iteration=0, chunk=STATE_CHUNK,
+                                    data=artifacts.dumps(state), worker=rt.worker)
             _remember(_STATES, (job_id, 0), state, 4)
     _touch(rt, job_id, stage=state.stage, progress=state.progress)
     return _after_state(rt, job_id, iteration, state, problem, chunks)
@@ -266,8 +296,8 @@ def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
         if not hb["active"]:
             return False
     with rt.session() as s:
-        wrote = access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=chunk, data=pickle.dumps(part),
-                                    worker=rt.worker, seconds=seconds)
+        wrote = access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=chunk,
+                                    data=artifacts.dumps(part), worker=rt.worker, seconds=seconds)
         access.touch_job(s, job_id=job_id, worker=rt.worker, stage=state.stage, progress=state.progress)
     return wrote
 
@@ -287,18 +317,25 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
             blobs = access.get_parts(s, job_id=job_id, iteration=iteration)
         parts = []
         for k, descriptor in enumerate(descriptors):
-            if k in blobs:
-                parts.append(pickle.loads(blobs[k]))
+            stored = read_part(blobs[k], job_id, iteration, k) if k in blobs else None
+            if stored is not None:
+                parts.append(stored)
                 continue
-            log.warning("job %s: part %d of iteration %d missing at fuse; computing it here", job_id, k, iteration)
+            if k not in blobs:
+                log.warning("job %s: part %d of iteration %d missing at fuse; computing it here", job_id, k,
+                            iteration)
             t0 = time.perf_counter()
             part = estimator.track_pass(problem, state, descriptor)
+            data = artifacts.dumps(part)
             with rt.session() as s:
-                access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=pickle.dumps(part),
-                                    worker=rt.worker, seconds=time.perf_counter() - t0)
+                if k in blobs:
+                    access.replace_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=data)
+                else:
+                    access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=data, worker=rt.worker,
+                                        seconds=time.perf_counter() - t0)
             parts.append(part)
         new_state = estimator.fuse(problem, state, parts)
-        blob = pickle.dumps(new_state)
+        blob = artifacts.dumps(new_state)
         if not hb["active"]:
             return None
     with rt.session() as s:
@@ -342,6 +379,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                     continue
                 key = f"jobs/{job_id}/corrected/{table}.csv"
                 path = write_table(rows, Path(tmp) / f"{table}.csv", fmt="csv", extra_columns=columns)
+                path = neutralise_csv_file(path)
                 rt.storage.put_file(key, path, move=True)
                 keys["corrected"][table] = key
         if not hb["active"]:
@@ -362,7 +400,6 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                      len(report_json.get("cells", [])))
             finished_here = done = True
     if finished_here:
-        rt.storage.delete_prefix(f"jobs/{job_id}/work")  # the shared problem is no longer needed
         return True
     if not done:  # cancelled or failed meanwhile: its files go
         rt.storage.delete_prefix(f"jobs/{job_id}")
@@ -370,9 +407,16 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
 
 
 def fail(rt: Runtime, job_id: str, *, code: ErrorCode, message: str) -> None:
-    """Record why a job failed (``error = {code, message}``); a finished job is left as it is."""
+    """Record why a job failed (``error = {code, message}``) and remove whatever it had stored (partly written
+    corrected tables); a finished job is left as it is."""
     with rt.session() as s:
-        access.fail_job(s, job_id=job_id, code=code, message=message)
+        job = access.fail_job(s, job_id=job_id, code=code, message=message)
+        failed_here = job is not None and job.status is JobStatus.failed
+    if failed_here:
+        try:
+            rt.storage.delete_prefix(f"jobs/{job_id}")
+        except Exception:  # the failure is recorded; leftovers go with the recording
+            log.warning("job %s: removing its stored files failed", job_id, exc_info=True)
 
 
 def run_inline(rt: Runtime, job_id: str) -> None:

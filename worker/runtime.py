@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import socket
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,6 +10,7 @@ from pathlib import Path
 from sqlalchemy.orm import Session
 
 from atcbias.db.engine import session_scope
+from atcbias.procs import worker_name
 from atcbias.settings import Settings, get_settings
 from atcbias.storage import StorageBackend, open_storage
 
@@ -19,7 +19,8 @@ from atcbias.storage import StorageBackend, open_storage
 class Runtime:
     settings: Settings
     storage: StorageBackend
-    worker: str = field(default_factory=lambda: f"{socket.gethostname()}:{os.getpid()}")
+    worker: str = field(default_factory=worker_name)
+    """``<host>:<pid>``, stamped on the jobs this process works on (:func:`atcbias.procs.worker_name`)."""
 
     def session(self) -> AbstractContextManager[Session]:
         """One short transaction (committed at the end of the block, rolled back on error)."""

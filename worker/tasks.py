@@ -11,6 +11,7 @@ delivered twice (late acknowledgement, redelivery after a lost worker) changes n
 
 from __future__ import annotations
 
+import errno
 import logging
 from collections.abc import Callable
 from typing import Any
@@ -53,11 +54,18 @@ def error_code(exc: BaseException) -> ErrorCode:
 
     if isinstance(exc, RecordingError):
         return ErrorCode.invalid_recording
-    if isinstance(exc, StorageError):
+    if isinstance(exc, StorageError) or isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
         return ErrorCode.storage_error
     if isinstance(exc, (ValueError, ArithmeticError)):
         return ErrorCode.estimation_failed
     return ErrorCode.internal_error
+
+
+def failure_message(exc: BaseException) -> str:
+    """The job error message for a permanent failure."""
+    if isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"the storage is full ({exc.strerror or exc}); free space and start the job again"
+    return f"{type(exc).__name__}: {exc}"
 
 
 def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
@@ -79,7 +87,7 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
         log.warning("job %s: %s skipped: %s", job_id, task.name, exc)  # job or recording deleted meanwhile
     except Exception as exc:
         log.exception("job %s: %s failed", job_id, task.name)
-        jobs.fail(rt, job_id, code=error_code(exc), message=f"{type(exc).__name__}: {exc}")
+        jobs.fail(rt, job_id, code=error_code(exc), message=failure_message(exc))
     return None
 
 

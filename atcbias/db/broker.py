@@ -10,6 +10,10 @@ with two changes that matter for a job queue.
   then close the channel it is about to publish on). :func:`ensure_broker_tables` creates them up front.
 - A delivered message is deleted instead of being kept with ``visible = false`` forever (the stock transport
   never reads such rows again either), so the broker file does not grow without end.
+- Declaring a queue is idempotent across processes: the stock transport serialises its check-then-insert
+  with a lock of its own process only, so an API and a worker declaring the same new queue at once could
+  make the worker die at start-up on ``UNIQUE constraint failed: kombu_queue.name``. Here the loser of that
+  race reads the winner's row. ``atcbias serve`` also declares the queue before it starts the worker.
 
 Selected by ``ATCBIAS_BROKER_URL=sqla+<sqlalchemy url>`` (see :meth:`atcbias.settings.Settings.celery_config`).
 Message loss when a worker dies holding a message is covered by the job sweep (``worker/sweeper.py``).
@@ -25,10 +29,11 @@ from typing import Any
 from kombu.transport import sqlalchemy as kombu_sqla
 from kombu.utils.encoding import bytes_to_str
 from sqlalchemy import Engine, event, text
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import IntegrityError, OperationalError
 
 POLLING_INTERVAL_S = 0.1
 OPEN_ATTEMPTS = 10
+DECLARE_ATTEMPTS = 5
 
 
 class Channel(kombu_sqla.Channel):
@@ -51,6 +56,30 @@ class Channel(kombu_sqla.Channel):
                 if attempt == OPEN_ATTEMPTS - 1:
                     raise
                 time.sleep(0.1 * (attempt + 1))
+
+    def _lookup_queue(self, queue: str) -> Any:
+        return self.session.query(self.queue_cls).filter(self.queue_cls.name == queue).first()
+
+    def _get_or_create(self, queue: str) -> Any:
+        """The queue's row, created if missing; another process creating it at the same moment is fine."""
+        for attempt in range(DECLARE_ATTEMPTS):
+            obj = self._lookup_queue(queue)
+            if obj is not None:
+                return obj
+            obj = self.queue_cls(queue)
+            self.session.add(obj)
+            try:
+                self.session.commit()
+                return obj
+            except IntegrityError:  # created by another process since the lookup: read its row
+                self.session.rollback()
+            except OperationalError:  # locked: try again
+                self.session.rollback()
+                time.sleep(0.05 * (attempt + 1))
+        obj = self._lookup_queue(queue)
+        if obj is None:
+            raise OperationalError(f"declare queue {queue}", {}, RuntimeError("the queue row could not be created"))
+        return obj
 
     def _get(self, queue: str, timeout: float | None = None) -> Any:
         obj = self._get_or_create(queue)
@@ -76,9 +105,13 @@ class Transport(kombu_sqla.Transport):
     polling_interval = POLLING_INTERVAL_S
 
 
-def ensure_broker_tables(broker_url: str) -> None:
-    """Create the broker's tables (``broker_url`` = ``sqla+<sqlalchemy url>``) before processes share it."""
+def ensure_broker_tables(broker_url: str, queues: tuple[str, ...] = ()) -> None:
+    """Create the broker's tables (``broker_url`` = ``sqla+<sqlalchemy url>``) and the rows of ``queues``
+    before processes share it."""
     from kombu import Connection
 
     with Connection(broker_url.removeprefix("sqla+"), transport=Transport) as conn:
-        conn.default_channel._open()
+        channel = conn.default_channel
+        channel._open()
+        for queue in queues:
+            channel._get_or_create(queue)

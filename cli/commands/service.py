@@ -3,19 +3,25 @@
 
 ``atcbias serve`` is the embedded service: the API (uvicorn) and one worker on one machine, with every file
 under ``ATCBIAS_DATA_DIR`` (SQLite database, SQLAlchemy broker transport, database result backend, local
-storage) — the production code paths with other URLs. ``atcbias demo`` starts it, simulates the paper
+storage) — the production code paths with other URLs. A supervisor thread (:class:`WorkerSupervisor`)
+restarts the worker when it dies, when one of its pool processes dies (the SQL transport cannot hand the
+message that process held to another one: the worker would hold its only prefetch slot for ever) or when
+it is jammed (active jobs, no heartbeat for ``ATCBIAS_JAMMED_AFTER_S``), and dispatches the jobs of the
+dead processes again at once. ``atcbias demo`` starts it, simulates the paper
 scenario, uploads it over HTTP with a fresh key, follows the job and prints the bias table with the truth.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -55,7 +61,7 @@ def _upgrade(settings: Settings) -> None:
     if settings.effective_broker_url.startswith("sqla+"):
         from atcbias.db.broker import ensure_broker_tables
 
-        ensure_broker_tables(settings.effective_broker_url)
+        ensure_broker_tables(settings.effective_broker_url, (settings.queue,))
 
 
 DataDirOpt = typer.Option(None, "--data-dir", help="ATCBIAS_DATA_DIR (default ./data)")
@@ -177,8 +183,13 @@ def worker_command(concurrency: int | None = typer.Option(None, "--concurrency",
 
 def _stop(proc: subprocess.Popen, timeout: float = 20.0) -> None:
     """Stop a child started in its own process group: SIGTERM to the child itself (a Celery worker then
-    shuts its pool down in order; signalling the pool processes too can hang that), then SIGKILL to the group."""
+    shuts its pool down in order; signalling the pool processes too can hang that), then SIGKILL to the group.
+    A child that already exited gets its group killed (pool processes it left behind)."""
     if proc.poll() is not None:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
         return
     try:
         os.kill(proc.pid, signal.SIGTERM)
@@ -211,6 +222,102 @@ def _exit_on_sigterm(signum: int, _frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
+class WorkerSupervisor:
+    """Keeps the embedded worker alive (module docstring): checks every ``supervise_interval_s``."""
+
+    def __init__(self, settings: Settings, start: Callable[[], subprocess.Popen] = start_worker_process) -> None:
+        self.settings = settings
+        self._start = start
+        self.proc: subprocess.Popen | None = None
+        self.pool: set[int] = set()
+        self.restarts = 0
+        self.started_at = 0.0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._log = logging.getLogger("atcbias.serve")
+
+    def start(self) -> subprocess.Popen:
+        self.proc = self._start()
+        self.pool = set()
+        self.started_at = time.monotonic()
+        return self.proc
+
+    def run_in_background(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="atcbias-worker-supervisor", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=30)
+        if self.proc is not None:
+            _stop(self.proc)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.settings.supervise_interval_s):
+            try:
+                self.check()
+            except Exception:  # the next round tries again
+                self._log.exception("supervising the worker failed")
+
+    def problem(self) -> tuple[str, list[str], float] | None:
+        """``(why the worker must be restarted, names of the dead processes, seconds it may take to stop)``, or
+        None while it is well (a worker whose pool process died cannot finish that task: no long grace)."""
+        from atcbias.procs import children, worker_name
+
+        assert self.proc is not None
+        if self.proc.poll() is not None:
+            dead = [self.proc.pid, *self.pool]
+            return f"the worker exited with {self.proc.returncode}", [worker_name(p) for p in dead], 0.0
+        now = children(self.proc.pid)
+        lost, self.pool = self.pool - now, self.pool | now
+        self.pool -= lost
+        if lost:
+            return (f"pool process(es) {sorted(lost)} of the worker died",
+                    [worker_name(p) for p in sorted(lost)] + [worker_name(self.proc.pid)], 3.0)
+        up = time.monotonic() - self.started_at
+        if up > self.settings.jammed_after_s:
+            from atcbias.db import access
+            from atcbias.db.engine import session_scope
+
+            with session_scope(self.settings.effective_database_url) as s:
+                health = access.work_health(s)
+            silent = health.last_heartbeat_s
+            if health.active and silent is not None and silent > self.settings.jammed_after_s:
+                return (f"the worker is jammed: {health.active} active jobs, none stamped for {silent:.0f} s",
+                        [worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)], 10.0)
+        return None
+
+    def check(self) -> bool:
+        """Restart the worker if :meth:`problem` says so; returns True if it did."""
+        found = self.problem()
+        if found is None or self._stop.is_set():
+            return False
+        reason, dead, grace = found
+        self.restarts += 1
+        self._log.error("%s: restarting it (restart %d)", reason, self.restarts)
+        assert self.proc is not None
+        _stop(self.proc, timeout=grace)
+        if self.restarts > 3:  # dying again and again: do not spin
+            self._stop.wait(min(2.0 ** (self.restarts - 3), 60.0))
+        if self._stop.is_set():
+            return False
+        self.start()
+        self.redispatch(dead)
+        return True
+
+    def redispatch(self, dead: list[str]) -> list[str]:
+        """Dispatch the active jobs of the dead processes again (their messages died with them)."""
+        from api.queue import enqueue_job, make_client
+        from atcbias.storage import open_storage
+        from worker.runtime import Runtime
+        from worker.sweeper import redispatch_jobs_of
+
+        client = make_client(self.settings)
+        rt = Runtime(settings=self.settings, storage=open_storage(self.settings), worker="atcbias-serve")
+        return redispatch_jobs_of(rt, lambda job_id, token: enqueue_job(client, job_id=job_id, token=token), dead)
+
+
 def serve_command(port: int = typer.Option(8000, "--port"), host: str = typer.Option("127.0.0.1", "--host"),
                   data_dir: Path | None = DataDirOpt) -> None:
     """The embedded service: API and one worker on this machine, every file under ATCBIAS_DATA_DIR."""
@@ -220,11 +327,13 @@ def serve_command(port: int = typer.Option(8000, "--port"), host: str = typer.Op
     # uvicorn shuts down gracefully on SIGTERM and then raises the signal again: as SystemExit here, so that
     # the worker is stopped below instead of the process ending on the spot
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
-    worker = start_worker_process()
+    supervisor = WorkerSupervisor(settings)
+    supervisor.start()
+    supervisor.run_in_background()
     try:
         _run_api(settings, host, port)
     finally:
-        _stop(worker)
+        supervisor.stop()
 
 
 def register(app: typer.Typer) -> None:

@@ -190,20 +190,30 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     assert job.status is JobStatus.failed
 
 
-def test_the_problem_is_prepared_once_and_shared(rt, small_dir, monkeypatch):
-    """The worker that starts a job prepares it; another worker process reads the stored problem instead of
-    preparing again (prepare is the serial part of a job), and the shared copy goes when the job ends."""
+def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, monkeypatch):
+    """Every worker process prepares the job's problem once from the stored recording (deterministic) and keeps it
+    in memory: nothing of it goes to storage, and only plain-data artifacts (no pickles) go to the database."""
+    from estimator.state import State
+    from estimator.track_stage import TrackPart
+    from worker import artifacts
+
+    calls = []
+    real_prepare = estimator.prepare
+    monkeypatch.setattr(estimator, "prepare", lambda *a, **kw: calls.append(1) or real_prepare(*a, **kw))
     job_id = new_job(rt, small_dir)
     nxt = jobs.advance(rt, job_id, None)
-    assert rt.storage.exists(jobs.problem_key(job_id))
+    assert len(calls) == 1
+    assert not (rt.storage.root / "jobs" / job_id).exists()
     jobs.clear_caches()  # another worker process
-
-    def no_prepare(*args, **kwargs):
-        raise AssertionError("a second worker must not prepare the problem again")
-
-    monkeypatch.setattr(estimator, "prepare", no_prepare)
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
+    assert len(calls) == 2  # prepared again there, once
+    with rt.session() as s:
+        rows = access.list_artifacts(s, job_id=job_id)
+        blobs = {(a.iteration, a.chunk): a.data for a in rows}
+    assert set(blobs) == {(0, STATE_CHUNK), *((0, k) for k in nxt.chunks)}
+    assert isinstance(artifacts.loads(blobs[0, STATE_CHUNK]), State)
+    assert all(isinstance(artifacts.loads(blobs[0, k]), TrackPart) for k in nxt.chunks)
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
-    assert not rt.storage.exists(jobs.problem_key(job_id))
     assert get_job(rt, job_id).status is JobStatus.succeeded
+    assert sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file()) == ["radar.csv"]

@@ -1,0 +1,218 @@
+"""Artifacts between workers (estimator states, track-pass parts) in a format that cannot run code.
+
+An artifact is a NumPy ``.npz`` archive (a zip of ``.npy`` arrays, read with ``allow_pickle=False``): every
+array of the value is one member ``a<i>``, and member ``header`` holds UTF-8 JSON::
+
+    {"format": "atcbias-artifact", "version": 1, "value": <tree>}
+
+where ``<tree>`` describes the value generically, walking dataclass fields, so a field added to an
+estimator type is carried without a change here:
+
+==============================  ===================================================================
+value                           tree
+==============================  ===================================================================
+None, bool, int, str            itself; float as itself, or ``{"t": "float", "v": "nan"|"inf"|"-inf"}``
+numpy array (no object dtype)   ``{"t": "array", "a": i}`` (member ``a<i>``)
+numpy scalar                    ``{"t": "scalar", "a": i}`` (a 0-d array)
+list / tuple                    ``{"t": "list" | "tuple", "v": [...]}``
+dict                            ``{"t": "dict", "k": [key trees], "v": [value trees]}``
+enum member                     ``{"t": "enum", "type": "module:qualname", "v": value}``
+dataclass instance              ``{"t": "dataclass", "type": "module:qualname", "f": {field: tree}}``
+==============================  ===================================================================
+
+Reading resolves ``type`` only to dataclasses and enums of the allowed modules (``estimator`` and below)
+and builds them from their fields: nothing else is imported or called. An archive of another ``format`` or
+``version``, damaged data, a type outside the allowed modules or a field the type does not have raise
+:class:`ArtifactFormatError` (the worker then recomputes the artifact instead of misreading it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import importlib
+import io
+import json
+import math
+import zipfile
+from typing import Any
+
+import numpy as np
+
+__all__ = ["FORMAT", "VERSION", "ArtifactFormatError", "dumps", "loads"]
+
+FORMAT = "atcbias-artifact"
+VERSION = 1
+ALLOWED_MODULES = ("estimator",)
+"""Packages whose dataclasses and enums an artifact may hold."""
+
+
+class ArtifactFormatError(ValueError):
+    """The bytes are not an artifact this version writes (other format or version, damaged, foreign type)."""
+
+
+def _type_name(tp: type) -> str:
+    return f"{tp.__module__}:{tp.__qualname__}"
+
+
+def _allowed(module: str) -> bool:
+    return any(module == m or module.startswith(m + ".") for m in ALLOWED_MODULES)
+
+
+class _Writer:
+    def __init__(self) -> None:
+        self.arrays: dict[str, np.ndarray] = {}
+
+    def array(self, a: np.ndarray) -> int:
+        if a.dtype.hasobject:
+            raise TypeError("arrays of Python objects cannot be stored as artifacts")
+        i = len(self.arrays)
+        self.arrays[f"a{i}"] = a
+        return i
+
+    def tree(self, value: Any) -> Any:
+        if value is None or isinstance(value, (bool, str)):
+            return value
+        if isinstance(value, enum.Enum):
+            return {"t": "enum", "type": _type_name(type(value)), "v": self.tree(value.value)}
+        if isinstance(value, int):
+            return value
+        if isinstance(value, float):
+            return value if math.isfinite(value) else {"t": "float", "v": repr(value)}
+        if isinstance(value, np.ndarray):
+            return {"t": "array", "a": self.array(value)}
+        if isinstance(value, np.generic):
+            return {"t": "scalar", "a": self.array(np.asarray(value))}
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {"t": "dataclass", "type": _type_name(type(value)),
+                    "f": {f.name: self.tree(getattr(value, f.name)) for f in dataclasses.fields(value)}}
+        if isinstance(value, (list, tuple)):
+            return {"t": "list" if isinstance(value, list) else "tuple", "v": [self.tree(v) for v in value]}
+        if isinstance(value, dict):
+            return {"t": "dict", "k": [self.tree(k) for k in value], "v": [self.tree(v) for v in value.values()]}
+        raise TypeError(f"cannot store a {type(value).__module__}.{type(value).__qualname__} in an artifact")
+
+
+def dumps(value: Any) -> bytes:
+    """The artifact bytes of ``value`` (see the module docstring for what it may contain)."""
+    writer = _Writer()
+    header = {"format": FORMAT, "version": VERSION, "value": writer.tree(value)}
+    buf = io.BytesIO()
+    members: dict[str, Any] = {"header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
+                               **writer.arrays}
+    np.savez(buf, **members)
+    return buf.getvalue()
+
+
+def _resolve(name: Any) -> type:
+    if not isinstance(name, str) or ":" not in name:
+        raise ArtifactFormatError(f"invalid type name {name!r}")
+    module, _, qualname = name.partition(":")
+    if not _allowed(module):
+        raise ArtifactFormatError(f"type {name} is outside the modules an artifact may hold ({ALLOWED_MODULES})")
+    try:
+        obj: Any = importlib.import_module(module)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+    except (ImportError, AttributeError) as exc:
+        raise ArtifactFormatError(f"type {name} does not exist in this version") from exc
+    if not isinstance(obj, type) or not (dataclasses.is_dataclass(obj) or issubclass(obj, enum.Enum)):
+        raise ArtifactFormatError(f"{name} is neither a dataclass nor an enum")
+    return obj
+
+
+class _Reader:
+    def __init__(self, archive: Any) -> None:
+        self.archive = archive
+
+    def array(self, i: Any) -> np.ndarray:
+        if not isinstance(i, int) or f"a{i}" not in self.archive.files:
+            raise ArtifactFormatError(f"array member {i!r} is missing")
+        return self.archive[f"a{i}"]
+
+    def value(self, tree: Any) -> Any:
+        if tree is None or isinstance(tree, (bool, int, float, str)):
+            return tree
+        if not isinstance(tree, dict) or "t" not in tree:
+            raise ArtifactFormatError(f"invalid value tree {str(tree)[:100]}")
+        kind = tree["t"]
+        if kind == "float":
+            if tree.get("v") not in ("nan", "inf", "-inf"):
+                raise ArtifactFormatError(f"invalid float {tree.get('v')!r}")
+            return float(tree["v"])
+        if kind == "array":
+            return self.array(tree.get("a"))
+        if kind == "scalar":
+            return self.array(tree.get("a"))[()]
+        if kind in ("list", "tuple"):
+            items = [self.value(v) for v in tree.get("v", [])]
+            return items if kind == "list" else tuple(items)
+        if kind == "dict":
+            keys, values = tree.get("k", []), tree.get("v", [])
+            if len(keys) != len(values):
+                raise ArtifactFormatError("dict keys and values differ in number")
+            return {self.value(k): self.value(v) for k, v in zip(keys, values, strict=True)}
+        if kind == "enum":
+            tp = _resolve(tree.get("type"))
+            if not issubclass(tp, enum.Enum):
+                raise ArtifactFormatError(f"{tree.get('type')} is not an enum")
+            try:
+                return tp(self.value(tree.get("v")))
+            except ValueError as exc:
+                raise ArtifactFormatError(str(exc)) from exc
+        if kind == "dataclass":
+            return self.dataclass(tree)
+        raise ArtifactFormatError(f"unknown value kind {kind!r}")
+
+    def dataclass(self, tree: dict[str, Any]) -> Any:
+        tp = _resolve(tree.get("type"))
+        if not dataclasses.is_dataclass(tp):
+            raise ArtifactFormatError(f"{tree.get('type')} is not a dataclass")
+        stored = tree.get("f")
+        if not isinstance(stored, dict):
+            raise ArtifactFormatError(f"{tree.get('type')}: no fields")
+        fields = {f.name: f for f in dataclasses.fields(tp)}
+        unknown = sorted(set(stored) - set(fields))
+        if unknown:
+            raise ArtifactFormatError(f"{tree.get('type')} has no fields {unknown} in this version")
+        values = {name: self.value(v) for name, v in stored.items()}
+        init = {k: v for k, v in values.items() if fields[k].init}
+        try:
+            obj = tp(**init)
+        except TypeError as exc:  # a required field this artifact lacks
+            raise ArtifactFormatError(f"{tree.get('type')}: {exc}") from exc
+        for k, v in values.items():
+            if not fields[k].init:
+                object.__setattr__(obj, k, v)
+        return obj
+
+
+def loads(data: bytes, expected: type | None = None) -> Any:
+    """The value of artifact bytes ``data`` (optionally checked to be an ``expected`` instance)."""
+    try:
+        archive = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+        raise ArtifactFormatError(f"not an {FORMAT} archive ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(archive, np.lib.npyio.NpzFile):
+        raise ArtifactFormatError(f"not an {FORMAT} archive (a single array)")
+    with archive:
+        try:
+            if "header" not in archive.files:
+                raise ArtifactFormatError(f"not an {FORMAT} archive (no header)")
+            header = json.loads(archive["header"].tobytes().decode("utf-8"))
+        except (ValueError, UnicodeDecodeError, zipfile.BadZipFile, OSError) as exc:
+            raise ArtifactFormatError(f"damaged artifact header ({exc})") from exc
+        if not isinstance(header, dict) or header.get("format") != FORMAT:
+            raise ArtifactFormatError(f"not an {FORMAT} archive")
+        if header.get("version") != VERSION:
+            raise ArtifactFormatError(f"artifact format version {header.get('version')!r}; this version reads "
+                                      f"{VERSION} only")
+        try:
+            value = _Reader(archive).value(header.get("value"))
+        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+            if isinstance(exc, ArtifactFormatError):
+                raise
+            raise ArtifactFormatError(f"damaged artifact ({type(exc).__name__}: {exc})") from exc
+    if expected is not None and not isinstance(value, expected):
+        raise ArtifactFormatError(f"expected a {expected.__qualname__}, found a {type(value).__qualname__}")
+    return value
