@@ -144,6 +144,17 @@ def precheck(staged: StagedUpload, settings: Settings) -> list[Measure]:
     return out
 
 
+_MEMORY_WORDS = (b"MemoryError", b"Out of memory", b"out of memory", b"bad_alloc", b"Cannot allocate memory")
+
+
+def out_of_memory(returncode: int, stderr: bytes) -> bool:
+    """True if the parser child ended for want of memory: killed outright (the kernel's OOM killer), or it
+    stopped (Python's MemoryError, Arrow's abort on a failed allocation) saying so."""
+    if returncode == -signal.SIGKILL:
+        return True
+    return any(word in stderr for word in _MEMORY_WORDS)
+
+
 def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
     """Run the contract parser over the staged files in a memory-bounded child process.
     RecordingError -> 422 naming file, row, column (413 for a parser limit); out of memory -> 413."""
@@ -169,7 +180,7 @@ def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
     except ValueError:
         out = None
     if not isinstance(out, dict):
-        if proc.returncode == -signal.SIGKILL or b"MemoryError" in proc.stderr:  # out of memory, or killed for it
+        if out_of_memory(proc.returncode, proc.stderr):
             raise too_big
         raise RuntimeError(f"the upload parser exited with {proc.returncode}: "
                            f"{proc.stderr.decode('utf-8', 'replace')[-2000:]}")

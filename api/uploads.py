@@ -14,6 +14,7 @@ is a safe ASCII version of it (:func:`safe_name`), made unique within the upload
 
 from __future__ import annotations
 
+import codecs
 import re
 import shutil
 import time
@@ -93,6 +94,7 @@ def extended_filename(disposition: str) -> str | None:
         raise ApiError(ErrorCode.invalid_upload, "filename* must be charset'language'percent-encoded-name "
                        "(RFC 5987), e.g. filename*=UTF-8''%C5%81%C3%B3d%C5%BA.csv", {"filename*": value[:200]})
     try:
+        codecs.lookup(charset or "utf-8")
         return unquote(encoded, encoding=charset or "utf-8", errors="strict")
     except (LookupError, UnicodeDecodeError) as exc:
         raise ApiError(ErrorCode.invalid_upload, f"filename* is not valid {charset or 'utf-8'}: {exc}",
