@@ -3,6 +3,7 @@ recording or job of the path that belongs to it (404 otherwise)."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -17,6 +18,8 @@ from atcbias.enums import ErrorCode
 from atcbias.settings import Settings
 from atcbias.storage import StorageBackend
 
+log = logging.getLogger("atcbias.api")
+
 
 def get_settings(request: Request) -> Settings:
     return request.app.state.settings
@@ -27,12 +30,22 @@ def get_sessionmaker(request: Request) -> sessionmaker[Session]:
 
 
 def get_session(request: Request) -> Iterator[Session]:
-    """A session for one request; handlers commit what they change, anything else is rolled back."""
+    """A session for one request; handlers commit what they change, anything else is rolled back. A
+    connection lost meanwhile (database restarted) is dropped quietly here: the request itself has already
+    been answered (503 when it needed the database)."""
     session = request.app.state.sessions()
     try:
         yield session
     finally:
-        session.close()
+        try:
+            session.close()
+        except Exception as exc:  # the rollback of close() on a dead connection
+            log.warning("closing a database session failed (%s: %s); its connection is dropped",
+                        type(exc).__name__, exc)
+            try:
+                session.invalidate()
+            except Exception:
+                pass
 
 
 def get_storage(request: Request) -> StorageBackend:

@@ -1,0 +1,447 @@
+"""Fault injection (``faults``): real service processes, killed or cut off by PID in the middle of a job. Each
+case ends with the job succeeded once (or failed with a clear reason), later jobs running and nothing left
+behind (no staging folder, no scratch file, no work files, artifact blobs cleared).
+
+- the embedded service (``atcbias serve``): ``kill -9`` of the worker's pool process (what the kernel's OOM
+  killer does), then of the worker process itself;
+- production (PostgreSQL + Redis): ``kill -9`` of a worker while a chord of track chunks is in flight;
+- a Redis restart: a Redis server of the test's own (started as ``scripts/services.sh`` starts one, on a free
+  port) killed and started again, its data lost;
+- a PostgreSQL outage: the service reaches PostgreSQL through a TCP relay of the test, which drops every
+  connection and refuses new ones for a while, then lets them through again. (The PostgreSQL server itself is
+  shared by every test running on the machine, so it is not restarted: for the service the relay's outage is
+  indistinguishable from a server restart);
+- a full disk: the storage layer raising ``ENOSPC``, for an upload and for a job's corrected tables.
+
+Recovery times are printed (``pytest -s``) and kept as ``record_property`` entries of the test report.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import shutil
+import signal
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func
+from sqlalchemy import select as sql_select
+
+from atcbias.db import access
+from atcbias.db.models import STATE_CHUNK, JobArtifact
+from atcbias.procs import children
+from tests.service.conftest import wait_job
+from tests.service.test_end_to_end import assert_results_once, start_job, upload
+
+pytestmark = pytest.mark.faults
+
+
+# --------------------------------------------------------------------------------------------------
+# Helpers
+
+
+def wait_until(predicate, timeout: float, what: str, interval: float = 0.1):
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"not within {timeout:.0f} s: {what}")
+        time.sleep(interval)
+
+
+def progressed(client, job_id: str, beyond: int):
+    job = client.get(f"/jobs/{job_id}").json()
+    return job if job["iteration"] > beyond or job["status"] in ("succeeded", "failed") else None
+
+
+def assert_no_leftovers(svc, job_ids: list[str]) -> None:
+    data = svc.settings.data_path
+    for sub in ("staging", "tmp"):
+        left = [p for p in (data / sub).rglob("*") if p.is_file()] if (data / sub).exists() else []
+        assert left == [], (sub, left)
+    storage = data / "storage" / "jobs"
+    for job_id in job_ids:
+        assert not (storage / job_id / "work").exists()
+    with svc.db() as s:
+        blobs = s.scalar(sql_select(func.count()).select_from(JobArtifact).where(
+            JobArtifact.job_id.in_(job_ids), JobArtifact.data.is_not(None)))
+    assert blobs == 0, "artifact blobs of finished jobs must be cleared"
+
+
+def assert_succeeded_once(svc, client, job_id: str, iterations: int) -> dict:
+    done = wait_job(client, job_id, timeout=300, service=svc)
+    assert done["status"] == "succeeded", (done, svc.logs())
+    report = client.get(f"/jobs/{job_id}/report").json()
+    assert_results_once(svc, job_id, report)
+    with svc.db() as s:
+        states = s.scalar(sql_select(func.count()).select_from(JobArtifact).where(
+            JobArtifact.job_id == job_id, JobArtifact.chunk == STATE_CHUNK))
+    assert states <= iterations + 1  # one stored state per fused iteration: no iteration was fused twice
+    return done
+
+
+def note(record_property, name: str, seconds: float) -> None:
+    record_property(name, round(seconds, 1))
+    print(f"\n{name}: {seconds:.1f} s")
+
+
+# --------------------------------------------------------------------------------------------------
+# Embedded: the pool process, then the worker, killed
+
+
+def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record_property):
+    svc = make_service(chunks="4", jammed_after_s="60")
+    serve = svc.serve()
+    with svc.client(svc.key()) as c:
+        rec = upload(c, small_dir)
+        # 1. the pool process running the job's tasks
+        job = start_job(c, rec["id"], {"iterations": 10})
+        at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] != "running" and
+                      j["status"] != "queued", service=svc)
+        worker = wait_until(lambda: children(serve.pid), 10, "the worker process")
+        (worker_pid,) = worker
+        pool = wait_until(lambda: children(worker_pid), 10, "the pool process")
+        t0 = time.monotonic()
+        for pid in pool:
+            os.kill(pid, signal.SIGKILL)
+        wait_until(lambda: progressed(c, job["id"], at["iteration"]), 180, "progress after the pool kill")
+        note(record_property, "recovery after kill -9 of the pool process", time.monotonic() - t0)
+        assert_succeeded_once(svc, c, job["id"], 10)
+        new_worker = children(serve.pid)
+        assert new_worker and new_worker != worker, "the supervisor restarted the worker"
+        # 2. the worker process itself
+        second = start_job(c, rec["id"], {"iterations": 10})
+        at = wait_job(c, second["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+                      service=svc)
+        (worker_pid,) = children(serve.pid)
+        t0 = time.monotonic()
+        os.kill(worker_pid, signal.SIGKILL)
+        wait_until(lambda: progressed(c, second["id"], at["iteration"]), 180, "progress after the worker kill")
+        note(record_property, "recovery after kill -9 of the embedded worker", time.monotonic() - t0)
+        assert_succeeded_once(svc, c, second["id"], 10)
+        # 3. a later job runs as usual, and the service says so
+        third = start_job(c, rec["id"], {"iterations": 2})
+        assert_succeeded_once(svc, c, third["id"], 2)
+        health = c.get("/healthz").json()
+        assert health["workers"] == "idle" and health["oldest_queued_s"] is None
+    assert "restarting it" in serve.tail(400)
+    assert_no_leftovers(svc, [job["id"], second["id"], third["id"]])
+
+
+# --------------------------------------------------------------------------------------------------
+# Production: a worker killed mid-chord
+
+
+def production(request, make_service, **settings):
+    pg, redis = request.getfixturevalue("pg_url"), request.getfixturevalue("redis_url")
+    return make_service(**{"database_url": pg, "broker_url": redis, "result_backend": redis, **settings})
+
+
+def chord_in_flight(svc, job_id: str):
+    """True while some, not all, track chunks of the job's current iteration are stored."""
+    with svc.db() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        if job is None or job.iteration < 1:
+            return False
+        have = access.artifact_chunks(s, job_id=job_id, iteration=job.iteration)
+    return 0 < len(have) < job.chunks
+
+
+@pytest.mark.service
+def test_production_worker_killed_mid_chord(request, make_service, small_dir, record_property):
+    svc = production(request, make_service, chunks="8")
+    svc.api()
+    doomed = svc.worker("worker-a")
+    svc.worker("worker-b")
+    with svc.client(svc.key()) as c:
+        rec = upload(c, small_dir)
+        job = start_job(c, rec["id"], {"iterations": 8})
+        wait_until(lambda: chord_in_flight(svc, job["id"]), 180, "a chord in flight", interval=0.02)
+        at = c.get(f"/jobs/{job['id']}").json()
+        t0 = time.monotonic()
+        doomed.kill()  # SIGKILL to the worker and its pool
+        wait_until(lambda: progressed(c, job["id"], at["iteration"]), 180, "progress after the kill")
+        note(record_property, "recovery after kill -9 of a production worker mid-chord", time.monotonic() - t0)
+        assert_succeeded_once(svc, c, job["id"], 8)
+        later = start_job(c, rec["id"], {"iterations": 2})
+        assert_succeeded_once(svc, c, later["id"], 2)
+    assert_no_leftovers(svc, [job["id"], later["id"]])
+
+
+# --------------------------------------------------------------------------------------------------
+# Redis restarted (its data lost)
+
+
+class RedisServer:
+    """A Redis server of the test's own, started as scripts/services.sh starts one (no persistence)."""
+
+    def __init__(self, tmp: Path) -> None:
+        from cli.commands.service import free_port
+
+        self.binary = shutil.which("redis-server")
+        self.port = free_port()
+        self.tmp = tmp
+        self.proc: subprocess.Popen | None = None
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
+
+    def start(self) -> None:
+        import redis
+
+        self.proc = subprocess.Popen([self.binary, "--bind", "127.0.0.1", "--port", str(self.port), "--save", "",
+                                      "--appendonly", "no", "--dir", str(self.tmp)],
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        client = redis.Redis.from_url(self.url, socket_connect_timeout=1)
+
+        def pong() -> bool:
+            try:
+                return bool(client.ping())
+            except redis.ConnectionError:
+                return False
+
+        wait_until(pong, 20, "redis-server to answer")
+        client.close()
+
+    def kill(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+@pytest.fixture
+def own_redis(tmp_path):
+    server = RedisServer(tmp_path)
+    if server.binary is None:
+        if os.environ.get("CI"):
+            pytest.fail("redis-server is not installed; CI is set, so the fault tests must not be skipped")
+        pytest.skip("redis-server is not installed")
+    server.start()
+    try:
+        yield server
+    finally:
+        server.kill()
+
+
+@pytest.mark.service
+def test_redis_restart_mid_job(request, make_service, own_redis, small_dir, record_property):
+    pg = request.getfixturevalue("pg_url")
+    svc = make_service(chunks="4", database_url=pg, broker_url=own_redis.url, result_backend=own_redis.url)
+    svc.api()
+    svc.worker()
+    with svc.client(svc.key()) as c:
+        rec = upload(c, small_dir)
+        job = start_job(c, rec["id"], {"iterations": 8})
+        at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+                      service=svc)
+        own_redis.kill()
+        t0 = time.monotonic()
+        r = c.post("/jobs", json={"recording_id": rec["id"]})
+        assert r.status_code == 503 and r.json()["error"]["code"] == "broker_unavailable", r.text
+        health = c.get("/healthz")
+        assert health.status_code == 503 and health.json()["error"]["details"]["broker"] == "down"
+        time.sleep(2.0)
+        own_redis.start()  # empty: every message and chord counter is gone
+        wait_until(lambda: progressed(c, job["id"], at["iteration"]), 180, "progress after the Redis restart")
+        note(record_property, "recovery after a Redis restart", time.monotonic() - t0)
+        assert_succeeded_once(svc, c, job["id"], 8)
+        later = start_job(c, rec["id"], {"iterations": 2})
+        assert_succeeded_once(svc, c, later["id"], 2)
+        with svc.db() as s:
+            assert access.count_active_jobs(s, api_key_id=access.get_job(s, job_id=later["id"],
+                                                                           api_key_id=None).api_key_id) == 0
+    assert_no_leftovers(svc, [job["id"], later["id"]])
+
+
+# --------------------------------------------------------------------------------------------------
+# PostgreSQL unreachable for a while
+
+
+class TcpRelay:
+    """Forwards 127.0.0.1:<port> to a target port; :meth:`down` drops every connection and refuses new ones
+    until :meth:`up`."""
+
+    def __init__(self, target_port: int) -> None:
+        from cli.commands.service import free_port
+
+        self.port = free_port()
+        self.target = target_port
+        self.conns: list[socket.socket] = []
+        self.listener: socket.socket | None = None
+        self.lock = threading.Lock()
+
+    def up(self) -> None:
+        listener = socket.socket()
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", self.port))
+        listener.listen(64)
+        self.listener = listener
+        threading.Thread(target=self._accept, args=(listener,), daemon=True).start()
+
+    def down(self) -> None:
+        with self.lock:
+            if self.listener is not None:
+                self.listener.close()
+                self.listener = None
+            for s in self.conns:
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass
+                s.close()
+            self.conns.clear()
+
+    def _accept(self, listener: socket.socket) -> None:
+        while True:
+            try:
+                client, _ = listener.accept()
+            except OSError:
+                return
+            try:
+                upstream = socket.create_connection(("127.0.0.1", self.target), timeout=5)
+            except OSError:
+                client.close()
+                continue
+            with self.lock:
+                if self.listener is not listener:
+                    client.close()
+                    upstream.close()
+                    return
+                self.conns += [client, upstream]
+            threading.Thread(target=self._pump, args=(client, upstream), daemon=True).start()
+
+    @staticmethod
+    def _pump(a: socket.socket, b: socket.socket) -> None:
+        try:
+            while True:
+                ready, _, _ = select.select([a, b], [], [], 1.0)
+                for s in ready:
+                    data = s.recv(65536)
+                    if not data:
+                        raise OSError("closed")
+                    (b if s is a else a).sendall(data)
+        except (OSError, ValueError):
+            for s in (a, b):
+                try:
+                    s.close()
+                except OSError:
+                    pass
+
+
+@pytest.mark.service
+def test_postgresql_outage_mid_job(request, make_service, small_dir, record_property):
+    from sqlalchemy.engine import make_url
+
+    pg = make_url(request.getfixturevalue("pg_url"))
+    relay = TcpRelay(pg.port or 5432)
+    relay.up()
+    try:
+        svc = production(request, make_service, chunks="4", database_url=pg.set(port=relay.port).render_as_string(
+            hide_password=False), task_retry_backoff_s="1")
+        svc.api()
+        svc.worker()
+        with svc.client(svc.key()) as c:
+            rec = upload(c, small_dir)
+            job = start_job(c, rec["id"], {"iterations": 8})
+            at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+                          service=svc)
+            relay.down()
+            t0 = time.monotonic()
+            for path in (f"/jobs/{job['id']}", "/recordings", "/jobs"):
+                r = c.get(path)
+                assert r.status_code == 503 and r.json()["error"]["code"] == "database_unavailable", (path, r.text)
+            health = c.get("/healthz")
+            assert health.status_code == 503 and health.json()["error"]["details"]["database"] == "down"
+            assert str(relay.port) not in health.text
+            time.sleep(max(0.0, 6.0 - (time.monotonic() - t0)))
+            relay.up()
+            wait_until(lambda: progressed(c, job["id"], at["iteration"]), 180, "progress after the outage")
+            note(record_property, "recovery after a 6 s PostgreSQL outage", time.monotonic() - t0)
+            assert_succeeded_once(svc, c, job["id"], 8)
+            later = start_job(c, rec["id"], {"iterations": 2})
+            assert_succeeded_once(svc, c, later["id"], 2)
+        assert_no_leftovers(svc, [job["id"], later["id"]])
+    finally:
+        relay.down()
+
+
+# --------------------------------------------------------------------------------------------------
+# Disk full (simulated at the storage layer)
+
+
+class FullDisk:
+    """A storage backend whose writes fail with ENOSPC once ``after`` more writes succeeded (reads work)."""
+
+    def __init__(self, inner, after: int = 0) -> None:
+        self.inner, self.after, self.full = inner, after, True
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def _write(self) -> None:
+        if self.full:
+            if self.after <= 0:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            self.after -= 1
+
+    def put_file(self, key, path, *, move=False):
+        self._write()
+        return self.inner.put_file(key, path, move=move)
+
+    def writer(self, key):
+        self._write()
+        return self.inner.writer(key)
+
+
+def test_disk_full_on_upload_and_on_a_job(tmp_path, small_dir):
+    from api.app import create_app
+    from atcbias.storage import LocalStorage
+    from tests.service.test_api import _assert_nothing_stored, assert_error, auth, make_settings, new_key
+    from tests.service.test_api import upload as api_upload
+    from worker import jobs
+    from worker.runtime import Runtime
+    from worker.tasks import error_code, failure_message
+
+    settings = make_settings(tmp_path)
+    app = create_app(settings)
+    healthy = app.state.storage
+    with TestClient(app, raise_server_exceptions=False) as c:
+        key = new_key(settings)
+        app.state.storage = FullDisk(healthy, after=1)  # sensors.json fits, the radar table does not
+        err = assert_error(api_upload(c, key, small_dir), 503, "storage_unavailable")
+        assert "full" in err["message"]
+        _assert_nothing_stored(settings)
+        app.state.storage = healthy
+        rec = api_upload(c, key, small_dir).json()
+        job = c.post("/jobs", json={"recording_id": rec["id"], "options": {"iterations": 1}}, headers=auth(key)).json()
+
+        rt = Runtime(settings=settings, storage=FullDisk(LocalStorage(settings.data_path / "storage")), worker="w")
+        jobs.clear_caches()
+        try:  # what the task wrapper does with a permanent failure
+            jobs.run_inline(rt, job["id"])
+            pytest.fail("the corrected tables cannot have been written")
+        except OSError as exc:
+            jobs.fail(rt, job["id"], code=error_code(exc), message=failure_message(exc))
+        failed = c.get(f"/jobs/{job['id']}", headers=auth(key)).json()
+        assert failed["status"] == "failed" and failed["error"]["code"] == "storage_error"
+        assert "storage is full" in failed["error"]["message"]
+        assert not (settings.data_path / "storage" / "jobs" / job["id"]).exists()
+        scratch = settings.data_path / "tmp"
+        assert not scratch.exists() or not any(scratch.iterdir())
+
+        rt.storage.full = False  # space again: a later job runs
+        later = c.post("/jobs", json={"recording_id": rec["id"], "options": {"iterations": 1}},
+                       headers=auth(key)).json()
+        jobs.run_inline(rt, later["id"])
+        assert c.get(f"/jobs/{later['id']}", headers=auth(key)).json()["status"] == "succeeded"
+        assert c.get(f"/jobs/{later['id']}/corrected/radar", headers=auth(key)).status_code == 200
