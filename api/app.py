@@ -26,6 +26,7 @@ from api.errors import ApiError, install_error_handler
 from api.logs import configure_logging
 from api.metrics import Metrics, RequestObserver, render
 from api.openapi import build_openapi
+from api.guards import install_guards
 from api.queue import make_client
 from api.routes import health, jobs, recordings, results
 from atcbias.db.engine import session_factory
@@ -131,6 +132,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.celery = make_client(settings)
     app.state.metrics = metrics = Metrics(app.state.sessions)
     install_error_handler(app)
+    install_guards(app)
     for module in (recordings, jobs, results, health):
         app.include_router(module.router)
     if settings.metrics_enabled:
