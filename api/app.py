@@ -23,10 +23,10 @@ from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 
 from api.errors import ApiError, install_error_handler
+from api.guards import install_guards
 from api.logs import configure_logging
 from api.metrics import Metrics, RequestObserver, render
 from api.openapi import build_openapi
-from api.guards import install_guards
 from api.queue import make_client
 from api.routes import health, jobs, recordings, results
 from atcbias.db.engine import session_factory
