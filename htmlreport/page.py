@@ -101,7 +101,8 @@ svg .trk.rejected{stroke:#d62728}
 svg .trk.outside{stroke:#b0b0b0;stroke-dasharray:2 2}
 svg .cellgrid{fill:#e9e4f5;stroke:#b9b0d6;stroke-width:.5}
 svg .cell{stroke:#fff;stroke-width:.4}
-svg .site path{fill:#111}
+svg .site path{fill:#111;stroke:#fff;stroke-width:1}
+svg .site text{font-weight:600;paint-order:stroke;stroke:#fff;stroke-width:3px;stroke-linejoin:round}
 svg .scalebar{stroke:#111;stroke-width:2}
 footer{color:var(--muted);padding:10px 24px;border-top:1px solid var(--line)}
 @media print{
