@@ -41,11 +41,17 @@ def main(argv: list[str] | None = None) -> int:
         if args.figures_out:
             args.figures_out.write_text(json.dumps(figures))
     else:
-        try:
-            report = json.loads(args.report.read_text())
-            figures = json.loads(args.figures.read_text()) if args.figures else None
-        except (OSError, json.JSONDecodeError) as exc:
-            print(f"error: {exc}", file=sys.stderr)
+        loaded = []
+        for path in (args.report, args.figures):
+            try:
+                loaded.append(json.loads(path.read_text(encoding="utf-8")) if path is not None else None)
+            except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+                print(f"error: {path}: {exc}", file=sys.stderr)
+                return 2
+        report, figures = loaded
+        if not isinstance(report, dict) or not (figures is None or isinstance(figures, dict)):
+            print(f"error: {args.report if not isinstance(report, dict) else args.figures}: not a JSON object",
+                  file=sys.stderr)
             return 2
     args.out.write_text(render_report(report, figures), encoding="utf-8")
     return 0

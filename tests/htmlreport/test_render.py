@@ -286,3 +286,21 @@ def test_bad_input_is_a_clear_error():
         render_report([])  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="figures"):
         render_report({}, "x")  # type: ignore[arg-type]
+
+
+def test_command_line_writes_the_page(report, figures, tmp_path, capsys):
+    import json
+
+    from htmlreport.__main__ import main
+
+    (tmp_path / "r.json").write_text(json.dumps(report))
+    (tmp_path / "f.json").write_text(json.dumps(figures))
+    assert main([str(tmp_path / "r.json"), "--figures", str(tmp_path / "f.json"), "-o", str(tmp_path / "r.html")]) == 0
+    assert (tmp_path / "r.html").read_text(encoding="utf-8") == render_report(report, figures)
+    (tmp_path / "bad.json").write_text("{not json")
+    assert main([str(tmp_path / "bad.json"), "-o", str(tmp_path / "x.html")]) == 2
+    assert "bad.json" in capsys.readouterr().err
+    (tmp_path / "list.json").write_text("[]")
+    assert main([str(tmp_path / "list.json"), "-o", str(tmp_path / "x.html")]) == 2
+    assert "list.json: not a JSON object" in capsys.readouterr().err
+    assert not (tmp_path / "x.html").exists()
