@@ -19,6 +19,11 @@ Size and speed do not depend on the recording: the figure data (:mod:`estimator.
 residuals per channel, at most 20,000 track vertices, 72 coverage vertices per channel), and what grows
 with the traffic is the per-aircraft table, whose numbers are never thinned. No URL appears in the page:
 no script, style, font or image is fetched, so it opens the same in an air-gapped room.
+
+Measured (headless Chromium 156, navigation start to the end of the load event, median of fresh browsers,
+on a shared 2-core machine): ``paper`` 0.68 MB, 0.56 s; ``full`` 0.87 MB, 0.65 s; ``full`` replicated to a
+day of 2,015 flights / 6.65 M rows (``bench.bench_association.replicate``, labelled) 1.91 MB, 1.0 s
+(1.28 MB, 0.8 s without figure data).
 """
 
 from __future__ import annotations
