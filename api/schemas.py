@@ -96,14 +96,18 @@ class JobOut(BaseModel):
     options: OptionsField = Field(description="the options in force (every field, defaults filled in)")
     iteration: int = Field(description="estimator iterations fused so far")
     chunks: int = Field(description="track chunks per iteration (spread over the workers)")
+    links: dict[str, str] = Field(default_factory=dict, description="where the results are, once succeeded: "
+                                  "report (JSON), report_html (the self-contained HTML page)")
 
     @classmethod
     def of(cls, job: Job) -> JobOut:
+        links = {"report": f"/jobs/{job.id}/report", "report_html": f"/jobs/{job.id}/report.html"} \
+            if job.status is JobStatus.succeeded else {}
         return cls(id=job.id, recording_id=job.recording_id, status=job.status, stage=job.stage,
                    progress=min(max(job.progress, 0.0), 1.0),
                    error=JobError(**job.error) if job.error else None, created_at=job.created_at,
                    started_at=job.started_at, finished_at=job.finished_at, options=dict(job.options),
-                   iteration=job.iteration, chunks=job.chunks)
+                   iteration=job.iteration, chunks=job.chunks, links=links)
 
 
 # --------------------------------------------------------------------------------------------------

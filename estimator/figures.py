@@ -450,31 +450,3 @@ def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
         "delay_modes": {"ssr": int(np.sum(problem.channel_mode == 0)), "modes": int(np.sum(problem.channel_mode == 1)),
                         "none": int(np.sum(problem.channel_mode == MODE_NONE))},
     }
-
-
-def run_with_figures(recording, options=None, progress=None):
-    """``(report JSON, figure data)`` of the whole estimation of ``recording``: the loop of
-    :func:`estimator.pipeline.run` (its public stage functions), keeping the problem and final state for
-    :func:`figure_data`."""
-    import time as _time
-
-    from estimator import pipeline
-
-    t0 = _time.perf_counter()
-    problem = pipeline.prepare(recording, options)
-    t_prep = _time.perf_counter() - t0
-    state = pipeline.initial_state(problem)
-    while not state.done:
-        if progress:
-            progress(state.stage, state.progress)
-        t1 = _time.perf_counter()
-        parts = [pipeline.track_pass(problem, state, chunk) for chunk in pipeline.track_chunks(problem, 1)]
-        dt = _time.perf_counter() - t1
-        state = pipeline.fuse(problem, state, parts)
-        state.timings["radar_track"] = state.timings.get("radar_track", 0.0) + dt
-    state.timings["prepare"] = t_prep
-    report = pipeline.finish(problem, state)
-    t2 = _time.perf_counter()
-    figures = figure_data(problem, state, report)
-    figures["timings_s"] = {"figure_data": _time.perf_counter() - t2}
-    return report.to_json(), figures

@@ -295,6 +295,7 @@ class Outcome:
     recording: Recording
     corrected: dict[str, dict[str, np.ndarray]] | None = None
     association: object | None = None   # AssociationReport when unlabelled rows were associated
+    figures: dict | None = None         # bounded plot data of the HTML report (estimator.figures), when asked for
 
 
 def finish(problem: Problem, state: State) -> EstimationReport:
@@ -302,21 +303,29 @@ def finish(problem: Problem, state: State) -> EstimationReport:
     return build_report(problem, state)
 
 
-def conclude(problem: Problem, state: State, corrected: bool = True, progress: ProgressFn | None = None) -> Outcome:
+def conclude(problem: Problem, state: State, corrected: bool = True, progress: ProgressFn | None = None,
+             figures: bool = False) -> Outcome:
     """The end of every estimation (CLI, workers, benchmarks): report, then the corrected columns of the
-    recording as associated by :func:`prepare`."""
+    recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``."""
     report_progress = progress or (lambda stage, fraction: None)
     report_progress("report", 1.0)
     report = finish(problem, state)
+    figure_data = None
+    if figures:
+        from estimator.figures import figure_data as make_figures
+
+        report_progress("figures", 1.0)
+        figure_data = make_figures(problem, state, report)
     columns = None
     if corrected:
         report_progress("correcting", 1.0)
         columns = correct(problem.recording, report)
-    return Outcome(report=report, recording=problem.recording, corrected=columns, association=problem.association)
+    return Outcome(report=report, recording=problem.recording, corrected=columns, association=problem.association,
+                   figures=figure_data)
 
 
 def run(recording: Recording, options: EstimationOptions | dict | None = None, progress: ProgressFn | None = None,
-        n_chunks: int = 1, corrected: bool = True) -> Outcome:
+        n_chunks: int = 1, corrected: bool = True, figures: bool = False) -> Outcome:
     """The whole staged estimation of ``recording`` in one process: the chunked form of the module
     docstring, chunk by chunk."""
     report_progress = progress or (lambda stage, fraction: None)
@@ -333,7 +342,7 @@ def run(recording: Recording, options: EstimationOptions | dict | None = None, p
         state = fuse(problem, state, parts)
         state.timings["radar_track"] = state.timings.get("radar_track", 0.0) + dt
     state.timings["prepare"] = t_prep
-    return conclude(problem, state, corrected=corrected, progress=progress)
+    return conclude(problem, state, corrected=corrected, progress=progress, figures=figures)
 
 
 def estimate(recording: Recording, options: EstimationOptions | dict | None = None,

@@ -23,6 +23,7 @@ Each step returns what has to happen next (:class:`Next`); the caller (a task, o
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import tempfile
@@ -361,12 +362,14 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     with heartbeat(rt, job_id) as hb:
         rec, problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
-        outcome = estimator.conclude(problem, state,
+        outcome = estimator.conclude(problem, state, figures=True,
                                      progress=lambda stage, fraction: _touch(rt, job_id, stage=stage))
         report_json = json_safe(outcome.report.to_json())
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
         corrected = outcome.corrected or {}
-        keys: dict[str, Any] = {"corrected": {}}
+        keys: dict[str, Any] = {"corrected": {}, "figures": f"jobs/{job_id}/figures.json"}
+        with rt.storage.writer(keys["figures"]) as fh:  # the HTML report's plot data (bounded size)
+            fh.write(json.dumps(json_safe(outcome.figures), allow_nan=False).encode("utf-8"))
         from recording import write_table
 
         scratch = rt.settings.data_path / "tmp"

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
-from fastapi.responses import JSONResponse, Response, StreamingResponse
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from sqlalchemy.orm import Session
 
 from api.deps import CurrentKeyDep, SessionDep, SettingsDep, StorageDep, owned_job
@@ -127,6 +127,26 @@ def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JSONResp
         body.setdefault(section, [])
     body.setdefault("diagnostics", {})
     return JSONResponse(body)
+
+
+@router.get("/jobs/{job_id}/report.html", response_class=HTMLResponse,
+            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}}},
+            summary="The report as one self-contained HTML page (plots and tables; opens with no network)")
+def get_report_html(job_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> HTMLResponse:
+    """The page of docs/report.md's fields with its plots; the numbers are those of ``GET /jobs/{id}/report``."""
+    import json
+
+    from htmlreport import render_report
+
+    job = succeeded_job(job_id, key, session)
+    body = {"job": JobOut.of(job).model_dump(mode="json"), **_report(session, job)}
+    figures_key = (job.result_keys or {}).get("figures")
+    session.commit()
+    figures = None
+    if figures_key and storage.exists(figures_key):
+        figures = json.loads(b"".join(storage.read_chunks(figures_key)).decode("utf-8"))
+    return HTMLResponse(render_report(body, figures), headers={"Content-Security-Policy": "default-src 'none'; "
+                        "img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"})
 
 
 def _rows(section: str) -> Callable[..., Response]:

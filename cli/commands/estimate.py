@@ -50,6 +50,9 @@ def estimate_command(
                                        help='estimation options as JSON, e.g. \'{"iterations": 4}\' '
                                             "(atcbias options lists them)"),
     as_json: bool = typer.Option(False, "--json", help="the report JSON on stdout, everything else on stderr"),
+    html: Path | None = typer.Option(None, "--html", help="write the self-contained HTML report here"),
+    figures_out: Path | None = typer.Option(None, "--figures", help="write the HTML report's figure data (JSON) "
+                                            "here, for `atcbias report` later"),
 ) -> None:
     """Estimate the biases of a recording and print a table like the paper's Table 1."""
     import estimator
@@ -83,7 +86,8 @@ def estimate_command(
         info(f"  {stage:<14}{100 * min(max(fraction, 0.0), 1.0):5.0f}%")
 
     try:  # the one composition of the stages that the workers run too (estimator.pipeline)
-        outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None)
+        outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None,
+                                figures=html is not None or figures_out is not None)
     except ValueError as exc:  # the estimator's word on data it cannot use
         raise fail(f"the estimator cannot use this recording: {exc}") from None
     data = outcome.report.to_json()
@@ -102,6 +106,16 @@ def estimate_command(
             path = write_table(getattr(outcome.recording, table), corrected / f"{table}_corrected.{fmt}", fmt=fmt,
                                extra_columns=columns)
             written.append(f"corrected {table}: {path}")
+    if figures_out is not None:
+        figures_out.parent.mkdir(parents=True, exist_ok=True)
+        figures_out.write_text(json.dumps(outcome.figures))
+        written.append(f"figure data: {figures_out}")
+    if html is not None:
+        from htmlreport import render_report
+
+        html.parent.mkdir(parents=True, exist_ok=True)
+        html.write_text(render_report(json.loads(json.dumps(data)), outcome.figures), encoding="utf-8")
+        written.append(f"HTML report: {html}")
     truth_path = truth or (recording_dir / "truth.json")
     truth_json: dict[str, Any] | None = json.loads(truth_path.read_text()) if truth_path.exists() else None
     table = format_bias_table(data, truth_json)
@@ -114,5 +128,21 @@ def estimate_command(
         info(f"wrote {line}")
 
 
+def report_command(
+    report: Path = typer.Argument(..., exists=True, dir_okay=False, help="a report JSON written by --out"),
+    html: Path = typer.Option(..., "--html", help="the HTML file to write"),
+    figures: Path | None = typer.Option(None, "--figures", help="figure data written by `estimate --figures` "
+                                        "(without it: the plots that need only the report)"),
+) -> None:
+    """Render a saved report as one self-contained HTML page (opens with no network access)."""
+    from htmlreport.__main__ import render_files
+
+    error = render_files(report, figures, html)
+    if error:
+        raise fail(error)
+    typer.echo(f"wrote HTML report: {html}", err=True)
+
+
 def register(app: typer.Typer) -> None:
     app.command("estimate", epilog=EPILOG)(estimate_command)
+    app.command("report", epilog=EPILOG)(report_command)
