@@ -62,12 +62,15 @@ class RecordingOut(BaseModel):
     created_at: datetime
     files: list[StoredFile] = Field(default_factory=list, description="the uploaded measurement files")
     bytes: int = Field(description="size of the upload (all files)")
+    ingest: dict[str, Any] | None = Field(default=None, description="what each file gave: per file "
+                                          "{file, format, records_read, rows_kept, skipped: {reason: count}}, and "
+                                          "warnings (sensors without data, SAC/SIC in the data without a sensor)")
 
     @classmethod
     def of(cls, row: RecordingRow) -> RecordingOut:
         return cls(id=row.id, tables=dict(row.tables), sensors=list(row.sensors), created_at=row.created_at,
                    files=[StoredFile(name=f["name"], bytes=f["bytes"]) for f in row.file_keys],
-                   bytes=row.total_bytes)
+                   bytes=row.total_bytes, ingest=row.ingest)
 
 
 class JobCreate(BaseModel):
@@ -275,6 +278,8 @@ class ReportOut(BaseModel):
                                                "it: time span, sensors, rows per table")
     units: dict[str, str] | None = Field(default=None, description="unit of every term name")
     sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")
+    ingest: dict[str, Any] | None = Field(default=None, description="the ingest summary of the recording's upload "
+                                          "(as in POST /recordings): what each file gave, skips, warnings")
     sensors: list[SensorRow] = Field(description="one row per virtual sensor (radar channel, ADS-B, WAM)")
     targets: list[TargetRow] = Field(description="one row per aircraft")
     cells: list[CellRow] = Field(description="one row per WAM cell")

@@ -352,6 +352,14 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
     return _after_state(rt, job_id, iteration + 1, new_state, problem, chunks)
 
 
+def recording_ingest(rt: Runtime, job_id: str) -> dict[str, Any] | None:
+    """The ingest summary of the job's recording (what each file gave, warnings), as stored at upload."""
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        row = access.get_recording(s, recording_id=job.recording_id, api_key_id=None) if job is not None else None
+        return dict(row.ingest) if row is not None and row.ingest else None
+
+
 def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     """Final report and corrected tables of a job whose state ``iteration`` is done; writes the results and
     moves the job to ``succeeded`` in one transaction under the row lock. Returns True if this call did."""
@@ -365,6 +373,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         outcome = estimator.conclude(problem, state, figures=True,
                                      progress=lambda stage, fraction: _touch(rt, job_id, stage=stage))
         report_json = json_safe(outcome.report.to_json())
+        report_json["ingest"] = recording_ingest(rt, job_id)
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
         corrected = outcome.corrected or {}
         keys: dict[str, Any] = {"corrected": {}, "figures": f"jobs/{job_id}/figures.json"}

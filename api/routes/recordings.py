@@ -138,7 +138,7 @@ def _store(staged: StagedUpload, rec: Parsed, api_key_id: str, storage: StorageB
             row = access.create_recording(session, recording_id=rid, api_key_id=api_key_id, storage_prefix=prefix,
                                           sensors_key=sensors_key, file_keys=file_keys,
                                           sensors=rec.sensors, tables=rec.tables,
-                                          total_bytes=staged.total_bytes)
+                                          total_bytes=staged.total_bytes, ingest=rec.ingest)
             out = RecordingOut.of(row)
     except BaseException:
         storage.delete_prefix(prefix)

@@ -93,10 +93,10 @@ def revoke_api_key(session: Session, *, key_id: str) -> ApiKey | None:
 
 def create_recording(session: Session, *, recording_id: str, api_key_id: str, storage_prefix: str,
                      sensors_key: str, file_keys: list[dict[str, Any]], sensors: list[str],
-                     tables: dict[str, int], total_bytes: int) -> RecordingRow:
+                     tables: dict[str, int], total_bytes: int, ingest: dict[str, Any] | None = None) -> RecordingRow:
     row = RecordingRow(id=recording_id, api_key_id=api_key_id, created_at=utcnow(), storage_prefix=storage_prefix,
                        sensors_key=sensors_key, file_keys=file_keys, sensors=list(sensors), tables=dict(tables),
-                       total_bytes=int(total_bytes))
+                       total_bytes=int(total_bytes), ingest=ingest)
     session.add(row)
     session.flush()
     return row

@@ -114,6 +114,9 @@ class RecordingRow(Base):
     tables: Mapped[dict[str, Any]] = mapped_column()
     """Rows per measurement table, ``{"radar": n, "adsb": n, "wam": n}`` (tables present only)."""
     total_bytes: Mapped[int] = mapped_column(BigInteger)
+    ingest: Mapped[dict[str, Any] | None] = mapped_column(default=None)
+    """The parser's ingest summary of the upload: per file ``{file, format, records_read, rows_kept, skipped}``
+    and ``warnings`` (sensors without data, SAC/SIC without a sensor, ...); None for older recordings."""
 
 
 class Job(Base):

@@ -91,6 +91,7 @@ def estimate_command(
     except ValueError as exc:  # the estimator's word on data it cannot use
         raise fail(f"the estimator cannot use this recording: {exc}") from None
     data = outcome.report.to_json()
+    data["ingest"] = ingest.to_dict()
     if outcome.association is not None:
         info(outcome.association.summary())
 

@@ -1,0 +1,25 @@
+"""Recordings keep the ingest summary of their upload (what each file gave, skips with reasons, warnings).
+
+Revision ID: 0003
+Revises: 0002
+Create Date: 2026-12-16
+"""
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = "0003"
+down_revision = "0002"
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("recordings", schema=None) as batch_op:
+        batch_op.add_column(sa.Column("ingest", sa.JSON(), nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("recordings", schema=None) as batch_op:
+        batch_op.drop_column("ingest")
