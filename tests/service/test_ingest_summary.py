@@ -4,7 +4,6 @@ reported in the upload response, on the recording, in the job's report and by th
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 from typer.testing import CliRunner
