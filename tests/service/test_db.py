@@ -48,7 +48,7 @@ def job(db_session, key) -> Job:
     return access.create_job(db_session, api_key_id=key.id, recording_id=rec.id, options={"iterations": 2}, chunks=3)
 
 
-HEAD = "0002"
+HEAD = "0003"
 
 
 def test_migrations_match_the_models(db_url):
