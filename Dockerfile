@@ -26,6 +26,7 @@ COPY atcbias /tmp/src/atcbias
 COPY api /tmp/src/api
 COPY worker /tmp/src/worker
 COPY cli /tmp/src/cli
+COPY htmlreport /tmp/src/htmlreport
 RUN pip install --no-deps /tmp/src \
     && rm -rf /tmp/src \
     && useradd --create-home --uid 10001 atc \

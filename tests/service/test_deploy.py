@@ -201,7 +201,7 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
     site = str(deploy_venv.parent / "lib")
     assert all(path.startswith(site) for path in where), where
 
-    assert "revision 0002" in _run([atcbias, "db", "upgrade"], cwd=run_dir, env=env, timeout=300).stdout
+    assert "revision 0003" in _run([atcbias, "db", "upgrade"], cwd=run_dir, env=env, timeout=300).stdout
     key = _run([atcbias, "keys", "create", "deploy"], cwd=run_dir, env=env, timeout=120).stdout.splitlines()[-1]
 
     port = free_port()
@@ -214,7 +214,10 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
             wait_healthy(base, procs[0].popen, timeout=120)
         except RuntimeError as exc:
             raise AssertionError(f"{exc}\n{procs[0].tail()}") from exc
-        assert httpx.get(f"{base}/healthz", timeout=10).json() == {"database": "ok", "broker": "ok", "storage": "ok"}
+        health = httpx.get(f"{base}/healthz", timeout=10).json()
+        assert {k: health[k] for k in ("database", "broker", "storage")} == {"database": "ok", "broker": "ok",
+                                                                            "storage": "ok"}
+        assert health["workers"] == "idle" and health["oldest_queued_s"] is None  # no job yet
         with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=120) as client:
             r = client.post("/recordings", files=multipart(*recording_files(small_dir)))
             assert r.status_code == 201, r.text
