@@ -466,7 +466,20 @@ class RadarGeometry:
         xy = self.plane.to_plane(lat / _DEG, lon / _DEG)
         return xy, self._jacobian_from(r, th, h, el, lat, lon)
 
-    def _jacobian_from(self, r, th, h, el, lat, lon) -> np.ndarray:
+    def project_with_height(self, range_m, azimuth_deg, h_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`project` plus ``d(x, y) / dh`` at fixed range and azimuth, shape ``(n, 2)`` (per metre).
+
+        A change of the target height at fixed slant range and azimuth moves the elevation only:
+        ``dp = R u_el d(el)`` with ``n . dp = dh``, so ``dp/dh = u_el / (n . u_el)``; then the same chain to
+        (lat, lon) and the plane as :meth:`jacobian`. Height errors move the plot along the line of sight
+        on the ground by about ``-dh h / rho``.
+        """
+        r, th, h, el, lat, lon = self._solve(range_m, azimuth_deg, h_m)
+        xy = self.plane.to_plane(lat / _DEG, lon / _DEG)
+        J, Jh = self._jacobian_from(r, th, h, el, lat, lon, with_height=True)
+        return xy, J, Jh
+
+    def _jacobian_from(self, r, th, h, el, lat, lon, with_height: bool = False):
         E, N, U = self._enu
         st, ct, se, ce = np.sin(th), np.cos(th), np.sin(el), np.cos(el)
 
@@ -501,7 +514,12 @@ class RadarGeometry:
         J[:, 0, 1] = x_lat * lat_th + x_lon * lon_th
         J[:, 1, 0] = y_lat * lat_r + y_lon * lon_r
         J[:, 1, 1] = y_lat * lat_th + y_lon * lon_th
-        return J
+        if not with_height:
+            return J
+        p_h = tuple(u_el[i] / n_uel for i in range(3))
+        lat_h, lon_h = dot(north, p_h) * inv_m, dot(east, p_h) * inv_n
+        Jh = np.column_stack([x_lat * lat_h + x_lon * lon_h, y_lat * lat_h + y_lon * lon_h])
+        return J, Jh
 
 
 # --------------------------------------------------------------------------------------------

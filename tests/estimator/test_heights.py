@@ -109,3 +109,27 @@ def test_agrees_with_simulator_atmosphere_on_a_grid():
                 ours = hm.ellipsoidal_height_m(hp, q, dt, n)
                 worst = max(worst, float(np.max(np.abs(ours - day.height_m(hp)))))
     assert worst < 0.5
+
+
+# ------------------------------------------------------------------ d(x, y)/dh of the radar projection
+
+def test_projection_height_jacobian_matches_finite_differences():
+    from estimator.geodesy import RadarGeometry, StereographicPlane
+
+    plane = StereographicPlane(40.4, -3.7)
+    radar = RadarGeometry(41.0, -3.2, 900.0, plane)
+    rng = np.random.default_rng(7)
+    n = 400
+    r, az, h = rng.uniform(20e3, 300e3, n), rng.uniform(0.0, 360.0, n), rng.uniform(1000.0, 12_500.0, n)
+    xy, J, Jh = radar.project_with_height(r, az, h)
+    xy0, J0 = radar.project(r, az, h)
+    np.testing.assert_array_equal(xy, xy0)
+    np.testing.assert_array_equal(J, J0)
+    dh = 1.0
+    fd = (radar.to_plane(r, az, h + dh) - radar.to_plane(r, az, h - dh)) / (2 * dh)
+    err = np.linalg.norm(Jh - fd, axis=1) / np.linalg.norm(fd, axis=1)
+    assert err.max() < 1e-4
+    # size: about (h - h_site + rho^2 / 2R) / rho per metre of height (spherical earth, small elevation)
+    rho = np.hypot(*(xy - plane.to_plane(41.0, -3.2)[0]).T)
+    mag = np.linalg.norm(Jh, axis=1)
+    np.testing.assert_allclose(mag, (h - 900.0 + rho ** 2 / (2 * 6.371e6)) / rho, rtol=0.05, atol=0.002)
