@@ -411,17 +411,12 @@ def sites(problem: Problem) -> dict:
 
 
 def recording_span(problem: Problem) -> dict:
-    """UTC span of every table of the recording and overall (ISO 8601), row counts."""
-    rec = problem.recording
-    spans = {}
-    for name in ("radar", "adsb", "wam"):
-        table = getattr(rec, name)
-        if table is not None and len(table):
-            t = table.time[np.isfinite(table.time)]
-            if t.size:
-                spans[name] = [_utc(t.min()), _utc(t.max())]
-    overall = [min(v[0] for v in spans.values()), max(v[1] for v in spans.values())] if spans else None
-    return {"span_utc": overall, "table_spans_utc": spans, "tables": rec.table_counts()}
+    """UTC span of every table of the recording and overall (ISO 8601), row counts: the report's own
+    :func:`estimator.reporting.recording_block` without the sensors."""
+    from estimator.reporting import recording_block
+
+    block = recording_block(problem)
+    return {k: block[k] for k in ("span_utc", "table_spans_utc", "tables")}
 
 
 def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
