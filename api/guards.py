@@ -99,11 +99,12 @@ def check_json(body: bytes) -> None:
 
 
 def _is_json(scope: Scope) -> bool:
+    """A JSON body, or a body without Content-Type (which FastAPI parses as JSON too)."""
     for name, value in scope.get("headers", ()):
         if name == b"content-type":
             mime = value.split(b";", 1)[0].strip().lower()
             return mime == b"application/json" or mime.endswith(b"+json")
-    return False
+    return scope.get("method") in ("POST", "PUT", "PATCH")
 
 
 class StrictJsonBodies:

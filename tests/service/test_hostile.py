@@ -64,6 +64,8 @@ def test_non_finite_option_values_are_422_with_an_encodable_body(client, setting
     err = assert_error(r, 422, "invalid_request")  # r.json() parsed: the body is valid JSON
     assert "body.options." in err["message"] and "finite" in err["message"], err
     json.loads(r.text, parse_constant=lambda c: pytest.fail(f"{c} in the response body"))  # strict JSON
+    without_type = client.post("/jobs", content=body, headers=auth(key))  # FastAPI reads such a body as JSON too
+    assert_error(without_type, 422, "invalid_request")
     assert job_count(settings) == 0
 
 
