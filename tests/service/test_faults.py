@@ -445,3 +445,73 @@ def test_disk_full_on_upload_and_on_a_job(tmp_path, small_dir):
         jobs.run_inline(rt, later["id"])
         assert c.get(f"/jobs/{later['id']}", headers=auth(key)).json()["status"] == "succeeded"
         assert c.get(f"/jobs/{later['id']}/corrected/radar", headers=auth(key)).status_code == 200
+
+
+# --------------------------------------------------------------------------------------------------
+# The sweep's rules, in-process
+
+
+@pytest.fixture
+def sweep_rt(tmp_path):
+    from atcbias.db.migrate import upgrade
+    from atcbias.settings import Settings
+    from atcbias.storage import LocalStorage
+    from worker.runtime import Runtime
+
+    settings = Settings(_env_file=None, data_dir=tmp_path / "data", stale_after_s=60)
+    upgrade(settings.effective_database_url)
+    return Runtime(settings=settings, storage=LocalStorage(tmp_path / "storage"), worker="sweeper")
+
+
+def _jobs(rt, n: int, *, silent_s: float, worker: str | None = None) -> list[str]:
+    from datetime import timedelta
+
+    from atcbias.db.models import utcnow
+
+    with rt.session() as s:
+        key = access.create_api_key(s, name="k")[0]
+        rid = access.new_id()
+        access.create_recording(s, recording_id=rid, api_key_id=key.id, storage_prefix=f"recordings/{rid}",
+                                sensors_key="x", file_keys=[], sensors=[], tables={}, total_bytes=0)
+        ids = []
+        for _ in range(n):
+            job = access.create_job(s, api_key_id=key.id, recording_id=rid, options={}, chunks=1)
+            job.heartbeat_at = utcnow() - timedelta(seconds=silent_s)
+            job.worker = worker
+            ids.append(job.id)
+    return ids
+
+
+def test_a_busy_queue_delays_the_sweep_only_while_someone_works(sweep_rt):
+    from worker.sweeper import BUSY_QUEUE_FACTOR, stale_limit, sweep_once
+
+    assert stale_limit(sweep_rt, 0, None) == 60
+    assert stale_limit(sweep_rt, 5, 10.0) == 60 * BUSY_QUEUE_FACTOR  # work goes on: a long queue is waited for
+    assert stale_limit(sweep_rt, 5, 100.0) == 60  # nobody works: waiting messages are no excuse
+    lost = _jobs(sweep_rt, 2, silent_s=100)
+    sent: list[tuple[str, int]] = []
+    assert sorted(sweep_once(sweep_rt, lambda j, t: sent.append((j, t)), queued_messages=7)) == sorted(lost)
+    assert sorted(j for j, _ in sent) == sorted(lost)
+    assert sweep_once(sweep_rt, lambda j, t: sent.append((j, t)), queued_messages=7) == []  # claimed: stamped
+
+
+def test_jobs_of_a_dead_pool_process_are_dispatched_at_once(sweep_rt):
+    from atcbias.procs import worker_name
+    from worker.sweeper import PoolWatch, redispatch_jobs_of
+
+    child = subprocess.Popen(["sleep", "60"])
+    try:
+        watch = PoolWatch()
+        assert child.pid in watch.seen
+        mine = _jobs(sweep_rt, 2, silent_s=1, worker=worker_name(child.pid))
+        other = _jobs(sweep_rt, 1, silent_s=1, worker=worker_name(1))
+        child.kill()
+        child.wait()
+        dead = watch.gone()
+        assert dead == [worker_name(child.pid)]
+    finally:
+        if child.poll() is None:
+            child.kill()
+    sent: list[tuple[str, int]] = []
+    assert sorted(redispatch_jobs_of(sweep_rt, lambda j, t: sent.append((j, t)), dead)) == sorted(mine)
+    assert other[0] not in [j for j, _ in sent] and all(t == 2 for _, t in sent)  # dispatch counted once more
