@@ -26,8 +26,9 @@ _AUTH = {401: ["missing_api_key", "invalid_api_key"], 403: ["revoked_api_key"]}
 _QUERY = {422: ["invalid_request"]}
 _RESULTS = {**_AUTH, 404: ["not_found"], 409: ["job_not_finished"], **_QUERY}
 ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
-    ("post", "/recordings"): {**_AUTH, 400: ["invalid_upload", "bad_request"], 413: ["upload_too_large"],
-                              415: ["unsupported_media_type"], 422: ["invalid_recording", "invalid_request"]},
+    ("post", "/recordings"): {**_AUTH, 400: ["invalid_upload", "bad_request"],
+                              413: ["upload_too_large", "storage_quota_exceeded"], 415: ["unsupported_media_type"],
+                              422: ["invalid_recording", "invalid_request"], 429: ["too_many_recordings"]},
     ("get", "/recordings"): {**_AUTH, **_QUERY},
     ("get", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
     ("delete", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
@@ -37,6 +38,7 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
     ("get", "/jobs/{job_id}"): {**_AUTH, 404: ["not_found"]},
     ("post", "/jobs/{job_id}/cancel"): {**_AUTH, 404: ["not_found"]},
     ("get", "/jobs/{job_id}/report"): {**_AUTH, 404: ["not_found"], 409: ["job_not_finished"]},
+    ("get", "/jobs/{job_id}/report.html"): {**_AUTH, 404: ["not_found"], 409: ["job_not_finished"]},
     ("get", "/jobs/{job_id}/sensors"): _RESULTS,
     ("get", "/jobs/{job_id}/targets"): _RESULTS,
     ("get", "/jobs/{job_id}/cells"): _RESULTS,
@@ -53,7 +55,7 @@ STATUS_TEXT = {
     409: "The job has no results (not finished, failed or cancelled)", 413: "The upload exceeds the size limit",
     415: "The upload is not multipart/form-data",
     422: "Invalid parameters, body or options, an invalid recording, or a recording the estimator cannot use",
-    429: "Too many queued/running jobs for this API key (Retry-After)",
+    429: "Too many queued/running jobs, or too many recordings, for this API key",
     503: "A dependency (database, broker, storage) is not reachable, or an optional package is missing",
 }
 

@@ -99,8 +99,6 @@ def _validate(staged: StagedUpload, settings: Settings) -> Parsed:
 
 
 @router.post("/recordings", status_code=201, response_model=RecordingOut, openapi_extra=_UPLOAD_DOC,
-             responses={413: {"description": "beyond a size limit or the key's storage quota"},
-                        429: {"description": "the key keeps its maximum number of recordings"}},
              summary="Upload a recording (sensors.json + measurement files)")
 async def upload_recording(request: Request, key: CurrentKeyDep, settings: SettingsDep, storage: StorageDep,
                            sessions: SessionMakerDep, session: SessionDep) -> RecordingOut:

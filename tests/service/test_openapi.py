@@ -191,7 +191,9 @@ def test_every_response_matches_its_documented_schema(service):
     assert err.json()["error"]["details"]["missing"] == ["radar"] and "no radar plots" in err.json()["error"]["message"]
     err = api("post", "/jobs", content=b'{"recording_id": "%s", "options": {"transponder_delay_sigma_m": NaN}}'
               % rec["id"].encode(), headers={**h, "Content-Type": "application/json"})
-    assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_options", err.text
+    # refused by the strict JSON reader before the options model (api/guards.py), naming where
+    assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_request", err.text
+    assert err.json()["error"]["details"]["errors"][0]["location"] == "body.options.transponder_delay_sigma_m"
     assert api("post", f"/jobs/{job['id']}/cancel", headers=h).json()["status"] == "succeeded"  # unchanged
     assert api("post", "/jobs/nope/cancel", headers=h).status_code == 404
 
@@ -200,6 +202,10 @@ def test_every_response_matches_its_documented_schema(service):
     assert report["job"]["id"] == job["id"] and report["sensors"] and report["targets"] and report["cells"]
     assert api("get", f"/jobs/{queued['id']}/report", headers=h).status_code == 409
     assert api("get", "/jobs/nope/report", headers=h).status_code == 404
+    page = api("get", f"/jobs/{job['id']}/report.html", headers=h)
+    assert page.status_code == 200 and "<svg" in page.text
+    assert api("get", f"/jobs/{queued['id']}/report.html", headers=h).status_code == 409
+    assert api("get", "/jobs/nope/report.html", headers=h).status_code == 404
     for section in REPORT_SECTIONS:
         for fmt in ("json", "csv", "parquet"):
             assert api("get", f"/jobs/{job['id']}/{section}", params={"format": fmt}, headers=h).status_code == 200
