@@ -216,4 +216,6 @@ def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, mon
     assert all(isinstance(artifacts.loads(blobs[0, k]), TrackPart) for k in nxt.chunks)
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
     assert get_job(rt, job_id).status is JobStatus.succeeded
-    assert sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file()) == ["figures.json", "radar.csv"]  # the corrected table and the HTML report's figure data
+    # what stays of a finished job: the corrected table and the HTML report's figure data
+    kept = sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file())
+    assert kept == ["figures.json", "radar.csv"]
