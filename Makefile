@@ -28,10 +28,11 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow and not service" $(PYTEST_ARGS)
 
-# ruff over the whole tree (pyproject.toml lists the per-path exceptions), mypy over the service layer and the
+# ruff check and ruff format --check over the whole tree (pyproject.toml lists the per-path exceptions), mypy over the service layer and the
 # estimator's public API (pyproject.toml [tool.mypy] files), and the generated docs up to date (make docs)
 lint: $(STAMP)
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 	$(BIN)/python scripts/gen_docs.py --check
 

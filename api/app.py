@@ -61,9 +61,12 @@ def docs_assets() -> Path | None:
 
 
 def _missing(package: str, what: str) -> ApiError:
-    return ApiError(ErrorCode.service_unavailable, f"{what} needs the Python package {package!r} (part of the "
-                    "[service] extra); install it, e.g. pip install 'atc-bias-estimator[service]'",
-                    {"package": package})
+    return ApiError(
+        ErrorCode.service_unavailable,
+        f"{what} needs the Python package {package!r} (part of the "
+        "[service] extra); install it, e.g. pip install 'atc-bias-estimator[service]'",
+        {"package": package},
+    )
 
 
 def _add_docs(app: FastAPI) -> None:
@@ -76,26 +79,37 @@ def _add_docs(app: FastAPI) -> None:
         if assets is None:
             raise _missing("fastapi-offline", "/docs")
         root = request.scope.get("root_path", "")
-        return get_swagger_ui_html(openapi_url=f"{root}/openapi.json", title=f"{app.title} — API",
-                                   swagger_js_url=f"{root}{ASSETS_URL}/swagger-ui-bundle.js",
-                                   swagger_css_url=f"{root}{ASSETS_URL}/swagger-ui.css",
-                                   swagger_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
-                                   swagger_ui_parameters={"persistAuthorization": True})
+        return get_swagger_ui_html(
+            openapi_url=f"{root}/openapi.json",
+            title=f"{app.title} — API",
+            swagger_js_url=f"{root}{ASSETS_URL}/swagger-ui-bundle.js",
+            swagger_css_url=f"{root}{ASSETS_URL}/swagger-ui.css",
+            swagger_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
+            swagger_ui_parameters={"persistAuthorization": True},
+        )
 
     @app.get("/redoc", include_in_schema=False)
     async def redoc(request: Request) -> HTMLResponse:
         if assets is None:
             raise _missing("fastapi-offline", "/redoc")
         root = request.scope.get("root_path", "")
-        return get_redoc_html(openapi_url=f"{root}/openapi.json", title=f"{app.title} — API",
-                              redoc_js_url=f"{root}{ASSETS_URL}/redoc.standalone.js",
-                              redoc_favicon_url=f"{root}{ASSETS_URL}/favicon.png", with_google_fonts=False)
+        return get_redoc_html(
+            openapi_url=f"{root}/openapi.json",
+            title=f"{app.title} — API",
+            redoc_js_url=f"{root}{ASSETS_URL}/redoc.standalone.js",
+            redoc_favicon_url=f"{root}{ASSETS_URL}/favicon.png",
+            with_google_fonts=False,
+        )
 
 
 def _add_metrics(app: FastAPI, metrics: Metrics) -> None:
-    @app.get("/metrics", tags=["health"], summary="Prometheus metrics (no API key)",
-             response_class=Response, responses={200: {"content": {"text/plain": {}},
-                                                       "description": "Prometheus text exposition format"}})
+    @app.get(
+        "/metrics",
+        tags=["health"],
+        summary="Prometheus metrics (no API key)",
+        response_class=Response,
+        responses={200: {"content": {"text/plain": {}}, "description": "Prometheus text exposition format"}},
+    )
     async def get_metrics() -> Response:
         try:
             body, content_type = await run_in_threadpool(render, metrics)
@@ -124,8 +138,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await run_in_threadpool(ensure_broker_tables, settings.effective_broker_url)
         yield
 
-    app = FastAPI(title="atc-bias-estimator", version=VERSION, description=DESCRIPTION, lifespan=lifespan,
-                  docs_url=None, redoc_url=None)
+    app = FastAPI(
+        title="atc-bias-estimator",
+        version=VERSION,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        docs_url=None,
+        redoc_url=None,
+    )
     app.state.settings = settings
     app.state.sessions = session_factory(settings.effective_database_url)
     app.state.storage = open_storage(settings)
@@ -147,7 +167,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.openapi = openapi  # type: ignore[method-assign]
     app.add_middleware(GZipMiddleware, minimum_size=settings.gzip_min_bytes)
     if settings.cors_origins:
-        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_methods=["*"],
-                           allow_headers=["Authorization", "Content-Type"], expose_headers=EXPOSED_HEADERS)
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.cors_origins,
+            allow_methods=["*"],
+            allow_headers=["Authorization", "Content-Type"],
+            expose_headers=EXPOSED_HEADERS,
+        )
     app.add_middleware(RequestObserver, metrics=metrics, access_log=settings.access_log)
     return app

@@ -40,8 +40,9 @@ def get_session(request: Request) -> Iterator[Session]:
         try:
             session.close()
         except Exception as exc:  # the rollback of close() on a dead connection
-            log.warning("closing a database session failed (%s: %s); its connection is dropped",
-                        type(exc).__name__, exc)
+            log.warning(
+                "closing a database session failed (%s: %s); its connection is dropped", type(exc).__name__, exc
+            )
             try:
                 session.invalidate()
             except Exception:
@@ -71,8 +72,11 @@ def current_key(request: Request, session: SessionDep) -> ApiKey:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if not header:
-        raise ApiError(ErrorCode.missing_api_key, "send the API key as 'Authorization: Bearer <key>' "
-                       "(create one with 'atcbias keys create NAME')", headers=_BEARER)
+        raise ApiError(
+            ErrorCode.missing_api_key,
+            "send the API key as 'Authorization: Bearer <key>' (create one with 'atcbias keys create NAME')",
+            headers=_BEARER,
+        )
     if scheme.lower() != "bearer" or not token.strip():
         raise ApiError(ErrorCode.invalid_api_key, "the Authorization header must be 'Bearer <key>'", headers=_BEARER)
     key = access.authenticate_api_key(session, token=token)

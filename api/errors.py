@@ -93,8 +93,13 @@ def json_safe_details(value: Any, depth: int = 0) -> Any:
 class ApiError(Exception):
     """The one error type of the API."""
 
-    def __init__(self, code: ErrorCode, message: str, details: dict[str, Any] | None = None,
-                 headers: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        code: ErrorCode,
+        message: str,
+        details: dict[str, Any] | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> None:
         super().__init__(message)
         self.code = code
         self.message = message
@@ -122,11 +127,17 @@ def _from_http(exc: StarletteHTTPException) -> ApiError:
     if exc.status_code == 404:
         return ApiError(ErrorCode.not_found, "no such resource; see /openapi.json for the endpoints")
     if exc.status_code == 405:
-        return ApiError(ErrorCode.method_not_allowed, f"method not allowed: {exc.detail}",
-                        headers=dict(exc.headers or {}))
-    code = {400: ErrorCode.bad_request, 401: ErrorCode.invalid_api_key, 413: ErrorCode.upload_too_large,
-            415: ErrorCode.unsupported_media_type, 422: ErrorCode.invalid_request,
-            503: ErrorCode.service_unavailable}.get(exc.status_code, ErrorCode.internal_error)
+        return ApiError(
+            ErrorCode.method_not_allowed, f"method not allowed: {exc.detail}", headers=dict(exc.headers or {})
+        )
+    code = {
+        400: ErrorCode.bad_request,
+        401: ErrorCode.invalid_api_key,
+        413: ErrorCode.upload_too_large,
+        415: ErrorCode.unsupported_media_type,
+        422: ErrorCode.invalid_request,
+        503: ErrorCode.service_unavailable,
+    }.get(exc.status_code, ErrorCode.internal_error)
     return ApiError(code, str(exc.detail), headers=dict(exc.headers or {}))
 
 
@@ -140,8 +151,12 @@ def _from_validation(exc: RequestValidationError) -> ApiError:
 
 
 def _database_down_types() -> tuple[type[Exception], ...]:
-    types: list[type[Exception]] = [sa_exc.OperationalError, sa_exc.InterfaceError, sa_exc.DisconnectionError,
-                                    sa_exc.TimeoutError]
+    types: list[type[Exception]] = [
+        sa_exc.OperationalError,
+        sa_exc.InterfaceError,
+        sa_exc.DisconnectionError,
+        sa_exc.TimeoutError,
+    ]
     try:
         import psycopg
 
@@ -157,14 +172,23 @@ _DATABASE_DOWN = _database_down_types()
 def unavailable(exc: BaseException) -> ApiError | None:
     """503 for a database that does not answer and for full or unreachable storage; None for anything else."""
     if isinstance(exc, _DATABASE_DOWN):
-        return ApiError(ErrorCode.database_unavailable, "the service database is not reachable right now; try "
-                        "again later", headers={"Retry-After": RETRY_AFTER_S})
+        return ApiError(
+            ErrorCode.database_unavailable,
+            "the service database is not reachable right now; try again later",
+            headers={"Retry-After": RETRY_AFTER_S},
+        )
     if isinstance(exc, OSError) and exc.errno in FULL_DISK:
-        return ApiError(ErrorCode.storage_unavailable, "the service's storage is full; nothing was stored, try "
-                        "again later", headers={"Retry-After": RETRY_AFTER_S})
+        return ApiError(
+            ErrorCode.storage_unavailable,
+            "the service's storage is full; nothing was stored, try again later",
+            headers={"Retry-After": RETRY_AFTER_S},
+        )
     if isinstance(exc, StorageError):
-        return ApiError(ErrorCode.storage_unavailable, "the service's storage is not usable right now; try again "
-                        "later", headers={"Retry-After": RETRY_AFTER_S})
+        return ApiError(
+            ErrorCode.storage_unavailable,
+            "the service's storage is not usable right now; try again later",
+            headers={"Retry-After": RETRY_AFTER_S},
+        )
     return None
 
 
@@ -177,8 +201,7 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
     elif isinstance(exc, StarletteHTTPException):
         err = _from_http(exc)
     elif down is not None:
-        log.warning("%s %s: %s (%s: %s)", request.method, request.url.path, down.code.value, type(exc).__name__,
-                    exc)
+        log.warning("%s %s: %s (%s: %s)", request.method, request.url.path, down.code.value, type(exc).__name__, exc)
         err = down
     else:
         log.exception("unexpected error on %s %s", request.method, request.url.path)

@@ -57,8 +57,11 @@ def _check(value: Any, path: str, depth: int) -> None:
     if depth > MAX_JSON_DEPTH:
         raise _Refused(f"nested deeper than {MAX_JSON_DEPTH} levels", path)
     if isinstance(value, float) and not math.isfinite(value):
-        raise _Refused("a number that is not finite (NaN, Infinity or beyond the float range, e.g. 1e400); JSON "
-                       "numbers must be finite", path)
+        raise _Refused(
+            "a number that is not finite (NaN, Infinity or beyond the float range, e.g. 1e400); JSON "
+            "numbers must be finite",
+            path,
+        )
     if isinstance(value, dict):
         for k, v in value.items():
             _check(v, f"{path}.{k}", depth + 1)
@@ -127,8 +130,11 @@ class StrictJsonBodies:
             chunk = message.get("body", b"")
             size += len(chunk)
             if size > MAX_JSON_BODY:
-                err = ApiError(ErrorCode.upload_too_large, f"a JSON body may have at most {MAX_JSON_BODY} octets",
-                               {"max_bytes": MAX_JSON_BODY})
+                err = ApiError(
+                    ErrorCode.upload_too_large,
+                    f"a JSON body may have at most {MAX_JSON_BODY} octets",
+                    {"max_bytes": MAX_JSON_BODY},
+                )
                 await err.response()(scope, receive, send)
                 return
             chunks.append(chunk)
@@ -137,8 +143,11 @@ class StrictJsonBodies:
         try:
             check_json(body)
         except _Refused as exc:
-            err = ApiError(ErrorCode.invalid_request, f"invalid request: {exc.location}: {exc.message}",
-                           {"errors": [{"location": exc.location, "message": exc.message, "type": "json_refused"}]})
+            err = ApiError(
+                ErrorCode.invalid_request,
+                f"invalid request: {exc.location}: {exc.message}",
+                {"errors": [{"location": exc.location, "message": exc.message, "type": "json_refused"}]},
+            )
             await err.response()(scope, receive, send)
             return
         replayed = False

@@ -97,26 +97,34 @@ class Metrics:
 
     def _read_finished(self, session: Session) -> None:
         """Fold the reports and ends of jobs finished since the last scrape into the histograms."""
-        rows = session.execute(select(JobReport.created_at, JobReport.report)
-                               .where(JobReport.created_at > self._reports_after)
-                               .order_by(JobReport.created_at).limit(REPORT_BATCH)).all()
+        rows = session.execute(
+            select(JobReport.created_at, JobReport.report)
+            .where(JobReport.created_at > self._reports_after)
+            .order_by(JobReport.created_at)
+            .limit(REPORT_BATCH)
+        ).all()
         for created, report in rows:
             timings = ((report or {}).get("diagnostics") or {}).get("timings_s") or {}
             for stage, seconds in timings.items():
                 if isinstance(seconds, (int, float)):
                     self.stages.setdefault(stage, Histogram(JOB_BUCKETS)).observe(float(seconds))
             self._reports_after = max(self._reports_after, created)
-        ended = session.execute(select(Job.status, Job.created_at, Job.started_at, Job.finished_at)
-                                .where(Job.finished_at > self._jobs_after)
-                                .order_by(Job.finished_at).limit(REPORT_BATCH)).all()
+        ended = session.execute(
+            select(Job.status, Job.created_at, Job.started_at, Job.finished_at)
+            .where(Job.finished_at > self._jobs_after)
+            .order_by(Job.finished_at)
+            .limit(REPORT_BATCH)
+        ).all()
         for status, created, started, finished in ended:
             if finished is None:
                 continue
             if started is not None:
                 self.jobs.setdefault(("wait", status.value), Histogram(JOB_BUCKETS)).observe(
-                    max((started - created).total_seconds(), 0.0))
+                    max((started - created).total_seconds(), 0.0)
+                )
                 self.jobs.setdefault(("run", status.value), Histogram(JOB_BUCKETS)).observe(
-                    max((finished - started).total_seconds(), 0.0))
+                    max((finished - started).total_seconds(), 0.0)
+                )
             self._jobs_after = max(self._jobs_after, finished)
 
     def snapshot(self) -> dict[str, Any]:
@@ -126,12 +134,17 @@ class Metrics:
             by_status = dict(session.execute(select(Job.status, func.count()).group_by(Job.status)).all())
             oldest = session.scalar(select(func.min(Job.created_at)).where(Job.status == JobStatus.queued))
             recordings, stored = session.execute(
-                select(func.count(), func.coalesce(func.sum(RecordingRow.total_bytes), 0))).one()
+                select(func.count(), func.coalesce(func.sum(RecordingRow.total_bytes), 0))
+            ).one()
         if isinstance(oldest, datetime) and oldest.tzinfo is None:
             oldest = oldest.replace(tzinfo=UTC)
         age = (datetime.now(UTC) - oldest).total_seconds() if oldest is not None else 0.0
-        return {"jobs": {s.value: int(by_status.get(s, 0)) for s in JobStatus},
-                "queue_oldest_age_s": max(age, 0.0), "recordings": int(recordings), "recording_bytes": int(stored)}
+        return {
+            "jobs": {s.value: int(by_status.get(s, 0)) for s in JobStatus},
+            "queue_oldest_age_s": max(age, 0.0),
+            "recordings": int(recordings),
+            "recording_bytes": int(stored),
+        }
 
 
 def _families(metrics: Metrics) -> Iterator[Any]:
@@ -142,27 +155,47 @@ def _families(metrics: Metrics) -> Iterator[Any]:
     for status, n in snap["jobs"].items():
         jobs.add_metric([status], n)
     yield jobs
-    yield GaugeMetricFamily("atcbias_queue_depth", "Jobs queued for a worker (database)",
-                            value=snap["jobs"][JobStatus.queued.value])
-    yield GaugeMetricFamily("atcbias_queue_oldest_age_seconds", "Age of the oldest queued job, 0 if none",
-                            value=snap["queue_oldest_age_s"])
+    yield GaugeMetricFamily(
+        "atcbias_queue_depth", "Jobs queued for a worker (database)", value=snap["jobs"][JobStatus.queued.value]
+    )
+    yield GaugeMetricFamily(
+        "atcbias_queue_oldest_age_seconds", "Age of the oldest queued job, 0 if none", value=snap["queue_oldest_age_s"]
+    )
     yield GaugeMetricFamily("atcbias_recordings", "Recordings stored (database)", value=snap["recordings"])
-    yield GaugeMetricFamily("atcbias_recording_bytes", "Bytes of the recordings stored (database)",
-                            value=snap["recording_bytes"])
-    yield CounterMetricFamily("atcbias_upload_bytes", "Bytes of upload bodies received by this process",
-                              value=metrics.upload_bytes)
-    requests = CounterMetricFamily("atcbias_http_requests", "HTTP requests answered by this process",
-                                   labels=["method", "route", "status"])
+    yield GaugeMetricFamily(
+        "atcbias_recording_bytes", "Bytes of the recordings stored (database)", value=snap["recording_bytes"]
+    )
+    yield CounterMetricFamily(
+        "atcbias_upload_bytes", "Bytes of upload bodies received by this process", value=metrics.upload_bytes
+    )
+    requests = CounterMetricFamily(
+        "atcbias_http_requests", "HTTP requests answered by this process", labels=["method", "route", "status"]
+    )
     for request_key, n in sorted(metrics.requests.items()):
         requests.add_metric(list(request_key), n)
     yield requests
     histograms: list[tuple[str, str, list[str], dict[tuple[str, ...], Histogram]]] = [
-        ("atcbias_http_request_duration_seconds", "HTTP request duration", ["method", "route"],
-         dict(metrics.durations)),
-        ("atcbias_stage_duration_seconds", "Estimator stage durations of the jobs that succeeded since this "
-         "process started (report diagnostics.timings_s)", ["stage"], {(k,): v for k, v in metrics.stages.items()}),
-        ("atcbias_job_duration_seconds", "Wait (created to started) and run (started to finished) time of the "
-         "jobs that ended since this process started", ["phase", "status"], dict(metrics.jobs))]
+        (
+            "atcbias_http_request_duration_seconds",
+            "HTTP request duration",
+            ["method", "route"],
+            dict(metrics.durations),
+        ),
+        (
+            "atcbias_stage_duration_seconds",
+            "Estimator stage durations of the jobs that succeeded since this "
+            "process started (report diagnostics.timings_s)",
+            ["stage"],
+            {(k,): v for k, v in metrics.stages.items()},
+        ),
+        (
+            "atcbias_job_duration_seconds",
+            "Wait (created to started) and run (started to finished) time of the "
+            "jobs that ended since this process started",
+            ["phase", "status"],
+            dict(metrics.jobs),
+        ),
+    ]
     for name, doc, labels, table in histograms:
         family = HistogramMetricFamily(name, doc, labels=labels)
         for key, hist in sorted(table.items()):
@@ -229,6 +262,21 @@ class RequestObserver:
                 where = f"{client[0]}:{client[1]}" if client else "-"
                 query = scope.get("query_string", b"").decode("latin-1")
                 path = scope["path"] + (f"?{query}" if query else "")
-                access_log.info('%s "%s %s" %d %.1f ms %d B', where, method, path, status, 1e3 * seconds, sent,
-                                extra={"method": method, "path": path, "route": template, "status": status,
-                                       "duration_ms": round(1e3 * seconds, 3), "bytes": sent, "client": where})
+                access_log.info(
+                    '%s "%s %s" %d %.1f ms %d B',
+                    where,
+                    method,
+                    path,
+                    status,
+                    1e3 * seconds,
+                    sent,
+                    extra={
+                        "method": method,
+                        "path": path,
+                        "route": template,
+                        "status": status,
+                        "duration_ms": round(1e3 * seconds, 3),
+                        "bytes": sent,
+                        "client": where,
+                    },
+                )

@@ -26,14 +26,24 @@ _AUTH = {401: ["missing_api_key", "invalid_api_key"], 403: ["revoked_api_key"]}
 _QUERY = {422: ["invalid_request"]}
 _RESULTS = {**_AUTH, 404: ["not_found"], 409: ["job_not_finished"], **_QUERY}
 ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
-    ("post", "/recordings"): {**_AUTH, 400: ["invalid_upload", "bad_request"],
-                              413: ["upload_too_large", "storage_quota_exceeded"], 415: ["unsupported_media_type"],
-                              422: ["invalid_recording", "invalid_request"], 429: ["too_many_recordings"]},
+    ("post", "/recordings"): {
+        **_AUTH,
+        400: ["invalid_upload", "bad_request"],
+        413: ["upload_too_large", "storage_quota_exceeded"],
+        415: ["unsupported_media_type"],
+        422: ["invalid_recording", "invalid_request"],
+        429: ["too_many_recordings"],
+    },
     ("get", "/recordings"): {**_AUTH, **_QUERY},
     ("get", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
     ("delete", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
-    ("post", "/jobs"): {**_AUTH, 404: ["not_found"], 422: ["invalid_options", "invalid_recording", "invalid_request"],
-                        429: ["too_many_active_jobs"], 503: ["broker_unavailable"]},
+    ("post", "/jobs"): {
+        **_AUTH,
+        404: ["not_found"],
+        422: ["invalid_options", "invalid_recording", "invalid_request"],
+        429: ["too_many_active_jobs"],
+        503: ["broker_unavailable"],
+    },
     ("get", "/jobs"): {**_AUTH, **_QUERY},
     ("get", "/jobs/{job_id}"): {**_AUTH, 404: ["not_found"]},
     ("post", "/jobs/{job_id}/cancel"): {**_AUTH, 404: ["not_found"]},
@@ -50,9 +60,12 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
 code has that status in :data:`api.errors.HTTP_STATUS`, and that no route answers an undocumented status)."""
 
 STATUS_TEXT = {
-    400: "Malformed request (multipart form)", 401: "No API key, or an unknown one",
-    403: "The API key was revoked", 404: "No such recording or job for this API key (or no such table)",
-    409: "The job has no results (not finished, failed or cancelled)", 413: "The upload exceeds the size limit",
+    400: "Malformed request (multipart form)",
+    401: "No API key, or an unknown one",
+    403: "The API key was revoked",
+    404: "No such recording or job for this API key (or no such table)",
+    409: "The job has no results (not finished, failed or cancelled)",
+    413: "The upload exceeds the size limit",
     415: "The upload is not multipart/form-data",
     422: "Invalid parameters, body or options, an invalid recording, or a recording the estimator cannot use",
     429: "Too many queued/running jobs, or too many recordings, for this API key",
@@ -62,15 +75,17 @@ STATUS_TEXT = {
 
 def _error_response(status: int, codes: list[str]) -> dict[str, Any]:
     example = {"error": {"code": codes[0], "message": STATUS_TEXT.get(status, ""), "details": {}}}
-    return {"description": f"{STATUS_TEXT.get(status, 'Error')}. Codes: {', '.join(codes)}.",
-            "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"},
-                                             "example": example}}}
+    return {
+        "description": f"{STATUS_TEXT.get(status, 'Error')}. Codes: {', '.join(codes)}.",
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"}, "example": example}},
+    }
 
 
 def build_openapi(app: FastAPI) -> dict[str, Any]:
     """The document of ``app`` with security, error model and error responses filled in."""
-    doc = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes,
-                      tags=app.openapi_tags)
+    doc = get_openapi(
+        title=app.title, version=app.version, description=app.description, routes=app.routes, tags=app.openapi_tags
+    )
     schemas = doc.setdefault("components", {}).setdefault("schemas", {})
     schemas.pop("HTTPValidationError", None)
     schemas.pop("ValidationError", None)
@@ -79,9 +94,13 @@ def build_openapi(app: FastAPI) -> dict[str, Any]:
         schemas[name] = sub
     schemas["ErrorResponse"] = error_schema
     schemas["EstimationOptions"] = OptionsModel.model_json_schema(ref_template="#/components/schemas/{model}")
-    doc["components"]["securitySchemes"] = {SECURITY_SCHEME: {
-        "type": "http", "scheme": "bearer",
-        "description": "An API key: `atcbias keys create NAME` prints one (shown once)."}}
+    doc["components"]["securitySchemes"] = {
+        SECURITY_SCHEME: {
+            "type": "http",
+            "scheme": "bearer",
+            "description": "An API key: `atcbias keys create NAME` prints one (shown once).",
+        }
+    }
     for path, item in doc["paths"].items():
         for method, op in item.items():
             if path not in ANONYMOUS:

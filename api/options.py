@@ -52,8 +52,13 @@ def attribute_docs(cls: type) -> dict[str, str]:
     body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
     out: dict[str, str] = {}
     for node, after in zip(body, body[1:], strict=False):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) and isinstance(after, ast.Expr)
-                and isinstance(after.value, ast.Constant) and isinstance(after.value.value, str)):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
             text = " ".join(inspect.cleandoc(after.value.value).split())
             out[node.target.id] = _ROLE.sub(r"`\1`", text).replace("``", "`")
     return out
@@ -69,10 +74,17 @@ def _build_model() -> type[BaseModel]:
         definitions[f.name] = (hints[f.name], Field(default, description=docs.get(f.name), **bounds))
     model: type[BaseModel] = create_model(
         "EstimationOptions",
-        __config__=ConfigDict(extra="forbid", strict=True, allow_inf_nan=False,
-                              json_schema_extra={"description": "Options of an estimation run; every field is "
-                                                 "optional (its default applies). Unknown options are refused."}),
-        **definitions)
+        __config__=ConfigDict(
+            extra="forbid",
+            strict=True,
+            allow_inf_nan=False,
+            json_schema_extra={
+                "description": "Options of an estimation run; every field is "
+                "optional (its default applies). Unknown options are refused."
+            },
+        ),
+        **definitions,
+    )
     return model
 
 
@@ -116,8 +128,9 @@ def validate_options(values: Any) -> dict[str, Any]:
         parts = []
         if unknown:
             parts.append(f"unknown option(s): {', '.join(unknown)}; known: {', '.join(known)}")
-        parts += [f"{e['option']}: {e['message']} (got {e['value']!r})" for e in errors
-                  if e["message"] != "unknown option"]
+        parts += [
+            f"{e['option']}: {e['message']} (got {e['value']!r})" for e in errors if e["message"] != "unknown option"
+        ]
         raise OptionsError("invalid options: " + "; ".join(parts), {"errors": errors, "known": known}) from None
     try:
         return EstimationOptions.from_dict(model.model_dump()).to_dict()
@@ -130,10 +143,20 @@ def _allowed(schema: dict[str, Any]) -> str:
         return " | ".join(str(v) for v in schema["enum"])
     if schema.get("type") == "boolean":
         return "true | false"
-    low = (f"≥ {schema['minimum']}" if "minimum" in schema else
-           f"> {schema['exclusiveMinimum']}" if "exclusiveMinimum" in schema else None)
-    high = (f"≤ {schema['maximum']}" if "maximum" in schema else
-            f"< {schema['exclusiveMaximum']}" if "exclusiveMaximum" in schema else None)
+    low = (
+        f"≥ {schema['minimum']}"
+        if "minimum" in schema
+        else f"> {schema['exclusiveMinimum']}"
+        if "exclusiveMinimum" in schema
+        else None
+    )
+    high = (
+        f"≤ {schema['maximum']}"
+        if "maximum" in schema
+        else f"< {schema['exclusiveMaximum']}"
+        if "exclusiveMaximum" in schema
+        else None
+    )
     return ", ".join(p for p in (low, high) if p) or "any"
 
 
@@ -144,6 +167,13 @@ def option_table() -> list[dict[str, Any]]:
     rows = []
     for name, prop in schema["properties"].items():
         kind = prop.get("type") or ("string" if "enum" in prop else "any")
-        rows.append({"name": name, "type": kind, "default": prop.get("default"), "allowed": _allowed(prop),
-                     "description": prop.get("description") or ""})
+        rows.append(
+            {
+                "name": name,
+                "type": kind,
+                "default": prop.get("default"),
+                "allowed": _allowed(prop),
+                "description": prop.get("description") or "",
+            }
+        )
     return rows

@@ -31,8 +31,9 @@ def parse(request: dict[str, Any]) -> dict[str, Any]:
         else:
             rec = recording.load_recording(request["sensors"], request["files"], **kwargs)
     except recording.RecordingError as exc:
-        return {"recording_error": {"message": str(exc), "details": exc.to_details(),
-                                    "code": getattr(exc, "code", None)}}
+        return {
+            "recording_error": {"message": str(exc), "details": exc.to_details(), "code": getattr(exc, "code", None)}
+        }
     except MemoryError as exc:
         return {"memory_error": str(exc) or "out of memory"}
     ingest = summary.to_dict() if summary is not None and hasattr(summary, "to_dict") else None

@@ -22,8 +22,13 @@ def make_client(settings: Settings) -> Celery:
 
 def enqueue_job(client: Celery, *, job_id: str, token: int) -> None:
     """Ask the workers to start job ``job_id`` (``token``: its dispatch count)."""
-    client.send_task(TASK_ADVANCE_JOB, args=[job_id, token], ignore_result=True,
-                     retry=True, retry_policy={"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5})
+    client.send_task(
+        TASK_ADVANCE_JOB,
+        args=[job_id, token],
+        ignore_result=True,
+        retry=True,
+        retry_policy={"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5},
+    )
 
 
 @lru_cache(maxsize=8)
@@ -46,7 +51,7 @@ def check_url(url: str) -> None:
         return
     for prefix in ("sqla+", "db+"):
         if url.startswith(prefix):
-            with _plain_engine(url[len(prefix):]).connect() as conn:
+            with _plain_engine(url[len(prefix) :]).connect() as conn:
                 conn.execute(text("SELECT 1"))
             return
     from kombu import Connection

@@ -33,8 +33,9 @@ OptionsField = Annotated[dict[str, Any], WithJsonSchema(OPTIONS_REF)]
 class ErrorDetail(BaseModel):
     code: ErrorCode = Field(description="machine-readable error code (docs/api.md lists each with its status)")
     message: str = Field(description="what is wrong and how to fix it")
-    details: dict[str, Any] = Field(default_factory=dict,
-                                    description="structured context: file, row, column, option, limits, ...")
+    details: dict[str, Any] = Field(
+        default_factory=dict, description="structured context: file, row, column, option, limits, ..."
+    )
 
 
 class ErrorResponse(BaseModel):
@@ -62,23 +63,35 @@ class RecordingOut(BaseModel):
     created_at: datetime
     files: list[StoredFile] = Field(default_factory=list, description="the uploaded measurement files")
     bytes: int = Field(description="size of the upload (all files)")
-    ingest: dict[str, Any] | None = Field(default=None, description="what each file gave: per file "
-                                          "{file, format, records_read, rows_kept, skipped: {reason: count}}, and "
-                                          "warnings (sensors without data, SAC/SIC in the data without a sensor)")
+    ingest: dict[str, Any] | None = Field(
+        default=None,
+        description="what each file gave: per file "
+        "{file, format, records_read, rows_kept, skipped: {reason: count}}, and "
+        "warnings (sensors without data, SAC/SIC in the data without a sensor)",
+    )
 
     @classmethod
     def of(cls, row: RecordingRow) -> RecordingOut:
-        return cls(id=row.id, tables=dict(row.tables), sensors=list(row.sensors), created_at=row.created_at,
-                   files=[StoredFile(name=f["name"], bytes=f["bytes"]) for f in row.file_keys],
-                   bytes=row.total_bytes, ingest=row.ingest)
+        return cls(
+            id=row.id,
+            tables=dict(row.tables),
+            sensors=list(row.sensors),
+            created_at=row.created_at,
+            files=[StoredFile(name=f["name"], bytes=f["bytes"]) for f in row.file_keys],
+            bytes=row.total_bytes,
+            ingest=row.ingest,
+        )
 
 
 class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     recording_id: str = Field(description="id of a recording of this API key")
-    options: OptionsField | None = Field(default=None, description="estimation options (all optional); "
-                                         "unknown options, wrong types and out-of-range values answer 422")
+    options: OptionsField | None = Field(
+        default=None,
+        description="estimation options (all optional); "
+        "unknown options, wrong types and out-of-range values answer 422",
+    )
 
 
 class JobError(BaseModel):
@@ -99,18 +112,33 @@ class JobOut(BaseModel):
     options: OptionsField = Field(description="the options in force (every field, defaults filled in)")
     iteration: int = Field(description="estimator iterations fused so far")
     chunks: int = Field(description="track chunks per iteration (spread over the workers)")
-    links: dict[str, str] = Field(default_factory=dict, description="where the results are, once succeeded: "
-                                  "report (JSON), report_html (the self-contained HTML page)")
+    links: dict[str, str] = Field(
+        default_factory=dict,
+        description="where the results are, once succeeded: report (JSON), report_html (the self-contained HTML page)",
+    )
 
     @classmethod
     def of(cls, job: Job) -> JobOut:
-        links = {"report": f"/jobs/{job.id}/report", "report_html": f"/jobs/{job.id}/report.html"} \
-            if job.status is JobStatus.succeeded else {}
-        return cls(id=job.id, recording_id=job.recording_id, status=job.status, stage=job.stage,
-                   progress=min(max(job.progress, 0.0), 1.0),
-                   error=JobError(**job.error) if job.error else None, created_at=job.created_at,
-                   started_at=job.started_at, finished_at=job.finished_at, options=dict(job.options),
-                   iteration=job.iteration, chunks=job.chunks, links=links)
+        links = (
+            {"report": f"/jobs/{job.id}/report", "report_html": f"/jobs/{job.id}/report.html"}
+            if job.status is JobStatus.succeeded
+            else {}
+        )
+        return cls(
+            id=job.id,
+            recording_id=job.recording_id,
+            status=job.status,
+            stage=job.stage,
+            progress=min(max(job.progress, 0.0), 1.0),
+            error=JobError(**job.error) if job.error else None,
+            created_at=job.created_at,
+            started_at=job.started_at,
+            finished_at=job.finished_at,
+            options=dict(job.options),
+            iteration=job.iteration,
+            chunks=job.chunks,
+            links=links,
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -130,15 +158,26 @@ class Term(BaseModel):
     model_config = _OPEN
 
     estimate: Num = Field(description="the estimate")
-    sigma: Num = Field(description="1-sigma of the estimate (docs/report.md: sigma = crlb_sigma × "
-                       "sqrt(max(1, χ²/dof)) for radar terms)")
+    sigma: Num = Field(
+        description="1-sigma of the estimate (docs/report.md: sigma = crlb_sigma × "
+        "sqrt(max(1, χ²/dof)) for radar terms)"
+    )
     ci95: tuple[Num, Num] = Field(description="95% band: estimate ∓ 1.96 sigma")
-    crlb_sigma: Num = Field(default=None, description="Cramér-Rao bound 1-sigma of this term for this recording's "
-                            "sensors and traffic (the joint problem); null where not computed")
-    observable: bool = Field(default=True, description="false: the data cannot determine this term; estimate "
-                             "and sigma are then the prior's (do not use the number)")
-    reference: bool = Field(default=False, description="true: fixed by a convention, not estimated (e.g. the "
-                            "ADS-B time bias, which is the time reference: zero by definition)")
+    crlb_sigma: Num = Field(
+        default=None,
+        description="Cramér-Rao bound 1-sigma of this term for this recording's "
+        "sensors and traffic (the joint problem); null where not computed",
+    )
+    observable: bool = Field(
+        default=True,
+        description="false: the data cannot determine this term; estimate "
+        "and sigma are then the prior's (do not use the number)",
+    )
+    reference: bool = Field(
+        default=False,
+        description="true: fixed by a convention, not estimated (e.g. the "
+        "ADS-B time bias, which is the time reference: zero by definition)",
+    )
 
 
 class Noise(BaseModel):
@@ -184,24 +223,38 @@ class SensorRow(BaseModel):
     targets: int = Field(description="aircraft seen by it")
     noise: Noise | None = Field(default=None, description="radar: estimated 1-sigma measurement noise")
     range_bias_m: Term | None = Field(default=None, description="radar: range offset, metres")
-    range_gain: Term | None = Field(default=None, description="radar: range scale error, dimensionless "
-                                    "(1e-6 = 1 ppm = 0.1 m at 100 km)")
+    range_gain: Term | None = Field(
+        default=None, description="radar: range scale error, dimensionless (1e-6 = 1 ppm = 0.1 m at 100 km)"
+    )
     azimuth_bias_deg: Term | None = Field(default=None, description="radar: azimuth offset, degrees")
-    eccentricity_sin_deg: Term | None = Field(default=None, description="radar: azimuth eccentricity, "
-                                              "coefficient of sin(azimuth), degrees")
-    eccentricity_cos_deg: Term | None = Field(default=None, description="radar: azimuth eccentricity, "
-                                              "coefficient of cos(azimuth), degrees")
-    time_bias_s: Term | None = Field(default=None, description="how late the sensor's time stamps are, seconds, "
-                                     "relative to the time reference (ADS-B row: the reference itself)")
+    eccentricity_sin_deg: Term | None = Field(
+        default=None, description="radar: azimuth eccentricity, coefficient of sin(azimuth), degrees"
+    )
+    eccentricity_cos_deg: Term | None = Field(
+        default=None, description="radar: azimuth eccentricity, coefficient of cos(azimuth), degrees"
+    )
+    time_bias_s: Term | None = Field(
+        default=None,
+        description="how late the sensor's time stamps are, seconds, "
+        "relative to the time reference (ADS-B row: the reference itself)",
+    )
     plots_used: int | None = Field(default=None, description="rows that entered the estimation")
-    plots_excluded: dict[str, int] | None = Field(default=None, description="radar: rows left out by reason "
-                                                  "(unlabelled, no_height, outside_segment, model_misfit)")
-    chi2_per_dof: Num = Field(default=None, description="radar: χ²/dof of the channel's residuals under its "
-                              "noise model (≈ 1 when the model fits; sigmas are widened by sqrt of it when > 1)")
+    plots_excluded: dict[str, int] | None = Field(
+        default=None,
+        description="radar: rows left out by reason (unlabelled, no_height, outside_segment, model_misfit)",
+    )
+    chi2_per_dof: Num = Field(
+        default=None,
+        description="radar: χ²/dof of the channel's residuals under its "
+        "noise model (≈ 1 when the model fits; sigmas are widened by sqrt of it when > 1)",
+    )
     accuracy: Accuracy | None = Field(default=None, description="radar: residuals before and after correction")
     noise_scale: Num = Field(default=None, description="ADS-B: estimated noise as a multiple of the NACp sigma")
-    fleet_spread_s: Num = Field(default=None, description="ADS-B: spread of the aircraft's ADS-B time biases, "
-                                "seconds (the sigma given to aircraft whose own bias is not observable)")
+    fleet_spread_s: Num = Field(
+        default=None,
+        description="ADS-B: spread of the aircraft's ADS-B time biases, "
+        "seconds (the sigma given to aircraft whose own bias is not observable)",
+    )
     time_reference: str | None = Field(default=None, description="ADS-B: the time reference in force")
     noise_m: Num = Field(default=None, description="WAM: estimated 1-sigma position noise per axis, metres")
     cells: int | None = Field(default=None, description="WAM: cells with an X/Y bias estimate")
@@ -215,12 +268,17 @@ class TargetRow(BaseModel):
     target: str = Field(description="aircraft label (the recording's track label, or one made by association)")
     address: str | None = Field(default=None, description="ICAO 24-bit address, 6 hex digits")
     mode3a: str | None = Field(default=None, description="Mode 3/A code, 4 octal digits")
-    ssr_transponder_delay_m: Term | None = Field(default=None, description="transponder delay in SSR (Mode A/C) "
-                                                 "replies, as range, metres (fleet mean zero)")
-    modes_transponder_delay_m: Term | None = Field(default=None, description="transponder delay in Mode S "
-                                                   "replies, as range, metres (fleet mean zero)")
-    adsb_time_bias_s: Term | None = Field(default=None, description="ADS-B latency of this aircraft, seconds: "
-                                          "its reported position is where it was this long before the stamp")
+    ssr_transponder_delay_m: Term | None = Field(
+        default=None, description="transponder delay in SSR (Mode A/C) replies, as range, metres (fleet mean zero)"
+    )
+    modes_transponder_delay_m: Term | None = Field(
+        default=None, description="transponder delay in Mode S replies, as range, metres (fleet mean zero)"
+    )
+    adsb_time_bias_s: Term | None = Field(
+        default=None,
+        description="ADS-B latency of this aircraft, seconds: "
+        "its reported position is where it was this long before the stamp",
+    )
     plots: int | None = Field(default=None, description="radar plots of this aircraft used")
 
 
@@ -230,8 +288,9 @@ class CellRow(BaseModel):
     model_config = _OPEN
 
     sensor: str = Field(description="WAM sensor id")
-    cell: tuple[int, int] = Field(description="cell indices (i, j): the cell spans [i, i+1) × [j, j+1) times "
-                                  "cell_size_m on the system plane")
+    cell: tuple[int, int] = Field(
+        description="cell indices (i, j): the cell spans [i, i+1) × [j, j+1) times cell_size_m on the system plane"
+    )
     center_lat_deg: float = Field(description="latitude of the cell centre, WGS-84 degrees")
     center_lon_deg: float = Field(description="longitude of the cell centre, WGS-84 degrees")
     plots: int = Field(description="WAM reports in the cell")
@@ -260,8 +319,9 @@ class RecordingSummary(BaseModel):
     table_spans_utc: dict[str, tuple[str, str]] = Field(description="first and last time stamp per table")
     projection_center: ProjectionCenter = Field(description="tangent point of the system stereographic plane")
     date: str | None = Field(description="the UTC day of sensors.json (ASTERIX time of day), or null")
-    sensors: list[dict[str, Any]] = Field(description="the sensors of sensors.json: id, kind, site, channels, "
-                                          "sac/sic, ...")
+    sensors: list[dict[str, Any]] = Field(
+        description="the sensors of sensors.json: id, kind, site, channels, sac/sic, ..."
+    )
     tables: dict[str, int] = Field(description="rows per table")
 
 
@@ -274,17 +334,24 @@ class ReportOut(BaseModel):
     schema_version: int | None = Field(default=None, description="version of the report layout (2: this one)")
     software: Software | None = Field(default=None, description="what produced the report")
     options: OptionsField | None = Field(default=None, description="the estimation options in force")
-    recording: RecordingSummary | None = Field(default=None, description="the recording as the estimator saw "
-                                               "it: time span, sensors, rows per table")
+    recording: RecordingSummary | None = Field(
+        default=None, description="the recording as the estimator saw it: time span, sensors, rows per table"
+    )
     units: dict[str, str] | None = Field(default=None, description="unit of every term name")
     sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")
-    ingest: dict[str, Any] | None = Field(default=None, description="the ingest summary of the recording's upload "
-                                          "(as in POST /recordings): what each file gave, skips, warnings")
+    ingest: dict[str, Any] | None = Field(
+        default=None,
+        description="the ingest summary of the recording's upload "
+        "(as in POST /recordings): what each file gave, skips, warnings",
+    )
     sensors: list[SensorRow] = Field(description="one row per virtual sensor (radar channel, ADS-B, WAM)")
     targets: list[TargetRow] = Field(description="one row per aircraft")
     cells: list[CellRow] = Field(description="one row per WAM cell")
-    diagnostics: dict[str, Any] = Field(default_factory=dict, description="mode, iterations and their history, "
-                                        "stage timings, plot/segment/aircraft counts, time reference, association")
+    diagnostics: dict[str, Any] = Field(
+        default_factory=dict,
+        description="mode, iterations and their history, "
+        "stage timings, plot/segment/aircraft counts, time reference, association",
+    )
 
 
 REPORT_SECTIONS: dict[str, type[BaseModel]] = {"sensors": SensorRow, "targets": TargetRow, "cells": CellRow}

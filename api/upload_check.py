@@ -57,8 +57,11 @@ class Parsed:
 
 
 def _too_large(file: str, what: str, limit: int, setting: str) -> ApiError:
-    return ApiError(ErrorCode.upload_too_large, f"{file}: more than {limit} {what} ({setting}); split the "
-                    "recording into smaller uploads", {"file": file, "limit": setting, "max": limit})
+    return ApiError(
+        ErrorCode.upload_too_large,
+        f"{file}: more than {limit} {what} ({setting}); split the recording into smaller uploads",
+        {"file": file, "limit": setting, "max": limit},
+    )
 
 
 def _is_text_table(name: str) -> bool:
@@ -133,12 +136,17 @@ def precheck(staged: StagedUpload, settings: Settings) -> list[Measure]:
     """:func:`measure_file` of every measurement file, then the upload's totals (413 beyond a limit)."""
     out = []
     for f in staged.files:
-        out.append(measure_file(f.path, f.name, max_bytes=settings.max_decompressed_bytes,
-                                max_rows=settings.max_rows_per_file))
+        out.append(
+            measure_file(f.path, f.name, max_bytes=settings.max_decompressed_bytes, max_rows=settings.max_rows_per_file)
+        )
     total_bytes, total_rows = sum(m.bytes for m in out), sum(m.rows for m in out)
     if total_bytes > settings.max_upload_decompressed_bytes:
-        raise _too_large("the upload", "octets once decompressed", settings.max_upload_decompressed_bytes,
-                         "ATCBIAS_MAX_UPLOAD_DECOMPRESSED_BYTES")
+        raise _too_large(
+            "the upload",
+            "octets once decompressed",
+            settings.max_upload_decompressed_bytes,
+            "ATCBIAS_MAX_UPLOAD_DECOMPRESSED_BYTES",
+        )
     if total_rows > settings.max_upload_rows:
         raise _too_large("the upload", "rows", settings.max_upload_rows, "ATCBIAS_MAX_UPLOAD_ROWS")
     return out
@@ -159,21 +167,38 @@ def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
     """Run the contract parser over the staged files in a memory-bounded child process.
     RecordingError -> 422 naming file, row, column (413 for a parser limit); out of memory -> 413."""
     names = staged.display_names()
-    request = {"sensors": str(staged.sensors.path), "files": [str(f.path) for f in staged.files],
-               "settings": {"max_decompressed_bytes": settings.max_decompressed_bytes,
-                            "max_rows_per_file": settings.max_rows_per_file},
-               "max_memory_bytes": settings.validation_max_memory_bytes}
+    request = {
+        "sensors": str(staged.sensors.path),
+        "files": [str(f.path) for f in staged.files],
+        "settings": {
+            "max_decompressed_bytes": settings.max_decompressed_bytes,
+            "max_rows_per_file": settings.max_rows_per_file,
+        },
+        "max_memory_bytes": settings.validation_max_memory_bytes,
+    }
     memory = settings.validation_max_memory_bytes
-    too_big = ApiError(ErrorCode.upload_too_large, f"parsing this upload needs more than {memory} octets of memory "
-                       "(ATCBIAS_VALIDATION_MAX_MEMORY_BYTES); split the recording into smaller uploads",
-                       {"limit": "ATCBIAS_VALIDATION_MAX_MEMORY_BYTES", "max": memory})
+    too_big = ApiError(
+        ErrorCode.upload_too_large,
+        f"parsing this upload needs more than {memory} octets of memory "
+        "(ATCBIAS_VALIDATION_MAX_MEMORY_BYTES); split the recording into smaller uploads",
+        {"limit": "ATCBIAS_VALIDATION_MAX_MEMORY_BYTES", "max": memory},
+    )
     try:
-        proc = subprocess.run([sys.executable, "-m", "api.parse_upload"], input=json.dumps(request).encode(),
-                              capture_output=True, timeout=settings.validation_timeout_s, env=_child_env())
+        proc = subprocess.run(
+            [sys.executable, "-m", "api.parse_upload"],
+            input=json.dumps(request).encode(),
+            capture_output=True,
+            timeout=settings.validation_timeout_s,
+            env=_child_env(),
+        )
     except subprocess.TimeoutExpired as exc:
-        raise ApiError(ErrorCode.upload_too_large, f"parsing this upload takes longer than "
-                       f"{settings.validation_timeout_s:.0f} s (ATCBIAS_VALIDATION_TIMEOUT_S); split the recording "
-                       "into smaller uploads", {"limit": "ATCBIAS_VALIDATION_TIMEOUT_S"}) from exc
+        raise ApiError(
+            ErrorCode.upload_too_large,
+            f"parsing this upload takes longer than "
+            f"{settings.validation_timeout_s:.0f} s (ATCBIAS_VALIDATION_TIMEOUT_S); split the recording "
+            "into smaller uploads",
+            {"limit": "ATCBIAS_VALIDATION_TIMEOUT_S"},
+        ) from exc
     lines = proc.stdout.decode("utf-8", "replace").strip().splitlines()
     try:
         out = json.loads(lines[-1]) if lines else None
@@ -182,8 +207,9 @@ def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
     if not isinstance(out, dict):
         if out_of_memory(proc.returncode, proc.stderr):
             raise too_big
-        raise RuntimeError(f"the upload parser exited with {proc.returncode}: "
-                           f"{proc.stderr.decode('utf-8', 'replace')[-2000:]}")
+        raise RuntimeError(
+            f"the upload parser exited with {proc.returncode}: {proc.stderr.decode('utf-8', 'replace')[-2000:]}"
+        )
     if "memory_error" in out:
         raise too_big
     if "recording_error" in out:

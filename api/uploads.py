@@ -69,7 +69,7 @@ def safe_name(name: str) -> str:
     if len(safe) > MAX_STORED_NAME:
         stem, dot, suffixes = safe.partition(".")
         suffixes = suffixes[-40:]
-        safe = stem[:MAX_STORED_NAME - len(suffixes) - 1] + dot + suffixes
+        safe = stem[: MAX_STORED_NAME - len(suffixes) - 1] + dot + suffixes
     return safe
 
 
@@ -91,14 +91,19 @@ def extended_filename(disposition: str) -> str | None:
     charset, quote1, rest = value.partition("'")
     _language, quote2, encoded = rest.partition("'")
     if not (quote1 and quote2):
-        raise ApiError(ErrorCode.invalid_upload, "filename* must be charset'language'percent-encoded-name "
-                       "(RFC 5987), e.g. filename*=UTF-8''%C5%81%C3%B3d%C5%BA.csv", {"filename*": value[:200]})
+        raise ApiError(
+            ErrorCode.invalid_upload,
+            "filename* must be charset'language'percent-encoded-name "
+            "(RFC 5987), e.g. filename*=UTF-8''%C5%81%C3%B3d%C5%BA.csv",
+            {"filename*": value[:200]},
+        )
     try:
         codecs.lookup(charset or "utf-8")
         return unquote(encoded, encoding=charset or "utf-8", errors="strict")
     except (LookupError, UnicodeDecodeError) as exc:
-        raise ApiError(ErrorCode.invalid_upload, f"filename* is not valid {charset or 'utf-8'}: {exc}",
-                       {"filename*": value[:200]}) from exc
+        raise ApiError(
+            ErrorCode.invalid_upload, f"filename* is not valid {charset or 'utf-8'}: {exc}", {"filename*": value[:200]}
+        ) from exc
 
 
 class _Receiver:
@@ -117,10 +122,15 @@ class _Receiver:
         self._originals: set[tuple[str, str]] = set()
 
     def callbacks(self) -> MultipartCallbacks:
-        return {"on_part_begin": self.part_begin, "on_header_field": self.header_field,
-                "on_header_value": self.header_value, "on_header_end": self.header_end,
-                "on_headers_finished": self.headers_finished, "on_part_data": self.part_data,
-                "on_part_end": self.part_end}
+        return {
+            "on_part_begin": self.part_begin,
+            "on_header_field": self.header_field,
+            "on_header_value": self.header_value,
+            "on_header_end": self.header_end,
+            "on_headers_finished": self.headers_finished,
+            "on_part_data": self.part_data,
+            "on_part_end": self.part_end,
+        }
 
     def part_begin(self) -> None:
         self._headers = {}
@@ -145,14 +155,21 @@ class _Receiver:
         extended = extended_filename(header)
         filename = extended if extended is not None else None if plain is None else _decode_filename(plain)
         if disposition != b"form-data" or not name:
-            raise ApiError(ErrorCode.invalid_upload, "every multipart part needs 'Content-Disposition: form-data; "
-                           "name=...; filename=...'")
+            raise ApiError(
+                ErrorCode.invalid_upload,
+                "every multipart part needs 'Content-Disposition: form-data; name=...; filename=...'",
+            )
         if name not in FIELDS:
-            raise ApiError(ErrorCode.invalid_upload, f"unexpected form field {name!r}; send 'sensors' (sensors.json) "
-                           "and 'files' (one or more measurement files)", {"field": name})
+            raise ApiError(
+                ErrorCode.invalid_upload,
+                f"unexpected form field {name!r}; send 'sensors' (sensors.json) "
+                "and 'files' (one or more measurement files)",
+                {"field": name},
+            )
         if filename is None:
-            raise ApiError(ErrorCode.invalid_upload, f"form field {name!r} must be a file (with a filename)",
-                           {"field": name})
+            raise ApiError(
+                ErrorCode.invalid_upload, f"form field {name!r} must be a file (with a filename)", {"field": name}
+            )
         original = filename
         if (name, original) in self._originals:
             raise ApiError(ErrorCode.invalid_upload, f"file {original!r} is sent twice", {"file": original})
@@ -191,14 +208,19 @@ async def receive_upload(request: Request, *, staging: Path, max_bytes: int, chu
     """Stream the multipart body of ``request`` into ``staging`` (created by the caller, removed by the caller)."""
     mime, params = parse_options_header(request.headers.get("content-type", ""))
     if mime != b"multipart/form-data":
-        raise ApiError(ErrorCode.unsupported_media_type,
-                       "upload recordings as multipart/form-data with parts 'sensors' and 'files'",
-                       {"content_type": request.headers.get("content-type")})
+        raise ApiError(
+            ErrorCode.unsupported_media_type,
+            "upload recordings as multipart/form-data with parts 'sensors' and 'files'",
+            {"content_type": request.headers.get("content-type")},
+        )
     boundary = params.get(b"boundary")
     if not boundary:
         raise ApiError(ErrorCode.invalid_upload, "multipart/form-data without boundary")
-    too_large = ApiError(ErrorCode.upload_too_large, f"the upload is larger than the limit of {max_bytes} bytes "
-                         "(ATCBIAS_MAX_UPLOAD_BYTES)", {"max_bytes": max_bytes})
+    too_large = ApiError(
+        ErrorCode.upload_too_large,
+        f"the upload is larger than the limit of {max_bytes} bytes (ATCBIAS_MAX_UPLOAD_BYTES)",
+        {"max_bytes": max_bytes},
+    )
     length = request.headers.get("content-length")
     if length is not None and length.isdigit() and int(length) > max_bytes:
         raise too_large

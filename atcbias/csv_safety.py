@@ -67,13 +67,12 @@ class CsvNeutraliser:
         if end < 0:
             self._pending = buf
             return b""
-        self._pending = buf[end + 1:]
-        return neutralise_records(buf[:end + 1])
+        self._pending = buf[end + 1 :]
+        return neutralise_records(buf[: end + 1])
 
     def close(self) -> bytes:
         rest, self._pending = self._pending, b""
         return neutralise_records(rest) if rest else b""
-
 
 
 def neutralise_csv_file(path: Path, chunk_bytes: int = 1024 * 1024) -> Path:

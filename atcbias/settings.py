@@ -150,7 +150,7 @@ class Settings(BaseSettings):
         }
         if broker.startswith("sqla+"):
             # the SQL transport of the embedded service (atcbias.db.broker): same URL minus the prefix
-            cfg["broker_url"] = broker[len("sqla+"):]
+            cfg["broker_url"] = broker[len("sqla+") :]
             cfg["broker_transport"] = "atcbias.db.broker:Transport"
             cfg["broker_transport_options"] = {"connect_args": {"timeout": 60}} if "sqlite" in broker else {}
             cfg["result_chord_retry_interval"] = 0.25

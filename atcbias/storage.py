@@ -231,14 +231,18 @@ def open_storage(settings: Settings) -> StorageBackend:
         try:
             import boto3
         except ImportError as exc:
-            raise ValueError(f"ATCBIAS_STORAGE_URL {url!r} needs boto3: install the product with its [s3] "
-                             "extra") from exc
+            raise ValueError(
+                f"ATCBIAS_STORAGE_URL {url!r} needs boto3: install the product with its [s3] extra"
+            ) from exc
         if not parsed.netloc:
             raise ValueError(f"ATCBIAS_STORAGE_URL {url!r} names no bucket (s3://bucket/prefix)")
-        client = boto3.client("s3", endpoint_url=settings.s3_endpoint_url or None,
-                              region_name=settings.s3_region or None,
-                              aws_access_key_id=settings.s3_access_key_id or None,
-                              aws_secret_access_key=settings.s3_secret_access_key or None)
+        client = boto3.client(
+            "s3",
+            endpoint_url=settings.s3_endpoint_url or None,
+            region_name=settings.s3_region or None,
+            aws_access_key_id=settings.s3_access_key_id or None,
+            aws_secret_access_key=settings.s3_secret_access_key or None,
+        )
         return S3Storage(parsed.netloc, parsed.path, client)
     if parsed.scheme == "file":
         return LocalStorage(Path(parsed.path))

@@ -36,8 +36,15 @@ def replicate(preset: str, seed: int, aircraft: int, hours: float):
     span = max(hours * 3600.0 - duration, 0.0)
     shifts = np.arange(k) * (span / max(k - 1, 1))
     rec = sim.recording
-    addresses = sorted({a for t in ("radar", "adsb", "wam") if getattr(rec, t) is not None
-                        for a in np.unique(getattr(rec, t).address).tolist() if a})
+    addresses = sorted(
+        {
+            a
+            for t in ("radar", "adsb", "wam")
+            if getattr(rec, t) is not None
+            for a in np.unique(getattr(rec, t).address).tolist()
+            if a
+        }
+    )
     index = {a: i for i, a in enumerate(addresses)}
     if k * len(addresses) > 0xEFFFFF:
         raise ValueError("too many copies for unique 24-bit addresses")
@@ -49,8 +56,9 @@ def replicate(preset: str, seed: int, aircraft: int, hours: float):
         ua, inv = np.unique(tbl.address, return_inverse=True)
         addr_idx = np.array([index.get(a, -1) for a in ua.tolist()], dtype=np.int64)[inv]
         for i, sh in enumerate(shifts):
-            table = np.array([f"{0x100000 + i * len(addresses) + j:06X}" for j in range(len(addresses))] or [""],
-                             dtype="<U6")
+            table = np.array(
+                [f"{0x100000 + i * len(addresses) + j:06X}" for j in range(len(addresses))] or [""], dtype="<U6"
+            )
             new_addr = np.where(addr_idx >= 0, table[np.maximum(addr_idx, 0)], "")
             parts.append(tbl.replace(time=tbl.time + sh, address=new_addr.astype("<U6")))
             labs.append(np.where(labels != "", np.char.add(f"{i}:", labels), ""))
@@ -101,8 +109,10 @@ def _scores(result, truth) -> dict[str, tuple[float, float]]:
         pure = (maj_truth[ia[s_as]] == it[s_as]) & real[s_as]
         s_real = sel & real
         comp = has[s_real] & (own_label[it[s_real]] == ia[s_real])
-        out[name] = (float(pure.mean()) if pure.size else float("nan"),
-                     float(comp.mean()) if comp.size else float("nan"))
+        out[name] = (
+            float(pure.mean()) if pure.size else float("nan"),
+            float(comp.mean()) if comp.size else float("nan"),
+        )
     return out
 
 
@@ -119,8 +129,10 @@ def main(argv: list[str] | None = None) -> None:
     t_gen = time.perf_counter() - t0
     counts = rec.table_counts()
     rows = sum(counts.values())
-    print(f"load: {flights} flights over {args.hours:g} h from preset {args.preset!r}, {rows:,} rows "
-          f"({', '.join(f'{k} {v:,}' for k, v in counts.items())}); made in {t_gen:.1f} s")
+    print(
+        f"load: {flights} flights over {args.hours:g} h from preset {args.preset!r}, {rows:,} rows "
+        f"({', '.join(f'{k} {v:,}' for k, v in counts.items())}); made in {t_gen:.1f} s"
+    )
     # first call compiles (or loads the numba cache); time a second, warm call on a small slice
     small = Recording(setup=rec.setup, radar=rec.radar.take(np.arange(min(2000, len(rec.radar)))))
     associate(small)

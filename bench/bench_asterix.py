@@ -31,8 +31,8 @@ def _best(fn, repeat: int = 3) -> tuple[float, object]:
 def _datagrams(data: bytes) -> list[bytes]:
     out, o = [], 0
     while o < len(data):
-        n = int.from_bytes(data[o + 1:o + 3], "big")
-        out.append(data[o:o + n])
+        n = int.from_bytes(data[o + 1 : o + 3], "big")
+        out.append(data[o : o + n])
         o += n
     return out
 
@@ -44,8 +44,19 @@ def _pcap(datagrams: list[bytes], t0: float) -> bytes:
     for k, dg in enumerate(datagrams):
         for lan in (1, 2):
             udp = struct.pack(">HHHH", 5000, 8600, 8 + len(dg), 0) + dg
-            ip = struct.pack(">BBHHHBBH4s4s", 0x45, 0, 20 + len(udp), k & 0xFFFF, 0, 64, 17, 0,
-                             bytes([10, 0, lan, 1]), bytes([232, lan, 1, 1]))
+            ip = struct.pack(
+                ">BBHHHBBH4s4s",
+                0x45,
+                0,
+                20 + len(udp),
+                k & 0xFFFF,
+                0,
+                64,
+                17,
+                0,
+                bytes([10, 0, lan, 1]),
+                bytes([232, lan, 1, 1]),
+            )
             frame = b"\x01\x00\x5e\x01\x01\x01\x00\x11\x22\x33\x44\x55\x08\x00" + ip + udp
             t = t0 + 0.001 * k + 0.0002 * lan
             sec = int(t)
@@ -108,15 +119,23 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         "encode_libasterix_records_per_s": 3000 / t_enc_lib,
     }
     print(f"ASTERIX decoding, {copies} x paper scenario ({n_plots} plots + north markers each), one core:")
-    print(f"  fast path, raw file ({len(data) / 1e6:.1f} MB): {n_raw:,} records in {t_raw:.3f} s = "
-          f"{figures['fast_raw_records_per_s']:,.0f} records/s (target >= 200,000)")
-    print(f"  fast path, pcap of 2 redundant LANs ({len(cap) / 1e6:.1f} MB, {res_cap.summary.packets:,} packets): "
-          f"{n_cap:,} records in {t_cap:.3f} s = {figures['fast_pcap_records_per_s']:,.0f} records/s")
-    print(f"  libasterix reference: {n_lib:,} records in {t_lib:.3f} s = {figures['libasterix_records_per_s']:,.0f} "
-          f"records/s (fast path {figures['speedup']:.0f}x faster)")
+    print(
+        f"  fast path, raw file ({len(data) / 1e6:.1f} MB): {n_raw:,} records in {t_raw:.3f} s = "
+        f"{figures['fast_raw_records_per_s']:,.0f} records/s (target >= 200,000)"
+    )
+    print(
+        f"  fast path, pcap of 2 redundant LANs ({len(cap) / 1e6:.1f} MB, {res_cap.summary.packets:,} packets): "
+        f"{n_cap:,} records in {t_cap:.3f} s = {figures['fast_pcap_records_per_s']:,.0f} records/s"
+    )
+    print(
+        f"  libasterix reference: {n_lib:,} records in {t_lib:.3f} s = {figures['libasterix_records_per_s']:,.0f} "
+        f"records/s (fast path {figures['speedup']:.0f}x faster)"
+    )
     print(f"  identical to libasterix: {identical:,} of {n_lib:,} records (every field)")
-    print(f"  encoding: fast {figures['encode_fast_records_per_s']:,.0f} plots/s, libasterix "
-          f"{figures['encode_libasterix_records_per_s']:,.0f} plots/s")
+    print(
+        f"  encoding: fast {figures['encode_fast_records_per_s']:,.0f} plots/s, libasterix "
+        f"{figures['encode_libasterix_records_per_s']:,.0f} plots/s"
+    )
     return figures
 
 

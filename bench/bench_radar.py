@@ -56,17 +56,23 @@ def main(argv=None) -> dict:
         state = pl.fuse(problem, state, [pl.track_pass(problem, state, c) for c in pl.track_chunks(problem, 1)])
     all_tracks = np.arange(problem.index.n_tracks)
     n_used = problem.n_plots
-    t_track = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, all_tracks,
-                                                segment_position=state.segment_position),
-                           args.repeats)
+    t_track = _median_time(
+        lambda: track_pass(
+            problem, state.x, state.noise, state.segment_velocity, all_tracks, segment_position=state.segment_position
+        ),
+        args.repeats,
+    )
 
     # the same aircraft through the information form and through both Kalman filters
     plots_per_track = np.diff(problem.track_start)
     chosen = np.argsort(plots_per_track)[::-1][: args.kf_tracks]
     sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in chosen])
-    t_info_sub = _median_time(lambda: track_pass(problem, state.x, state.noise, state.segment_velocity, chosen,
-                                                   segment_position=state.segment_position),
-                              args.repeats)
+    t_info_sub = _median_time(
+        lambda: track_pass(
+            problem, state.x, state.noise, state.segment_velocity, chosen, segment_position=state.segment_position
+        ),
+        args.repeats,
+    )
     inputs = []
     for j in chosen:
         s = np.arange(problem.track_start[j], problem.track_start[j + 1])
@@ -74,10 +80,17 @@ def main(argv=None) -> dict:
         seg_ids, seg_local = np.unique(problem.segment[s], return_inverse=True)
         order = np.lexsort((t, seg_local))  # the filters take plots in corrected-time order
         z, R, H, t, seg_local, s = z[order], R[order], H[order], t[order], seg_local[order], s[order]
-        tm = TrackMeasurements(t=t, z=z, R=R, key=problem.channel[s].astype(object), H_b=H,
-                               sizes=np.full(s.size, N_TERMS), segment=seg_local,
-                               segment_velocity=state.segment_velocity[seg_ids])
-        priors = {int(c): np.diag(PRIOR_SIGMA ** 2) for c in np.unique(problem.channel[s])}
+        tm = TrackMeasurements(
+            t=t,
+            z=z,
+            R=R,
+            key=problem.channel[s].astype(object),
+            H_b=H,
+            sizes=np.full(s.size, N_TERMS),
+            segment=seg_local,
+            segment_velocity=state.segment_velocity[seg_ids],
+        )
+        priors = {int(c): np.diag(PRIOR_SIGMA**2) for c in np.unique(problem.channel[s])}
         inputs.append((tm, priors))
     kf_repeats = max(1, args.repeats // 2)
     t_coupled = _median_time(lambda: [run_coupled_filter(tm, None, 500.0, 50.0, p) for tm, p in inputs], kf_repeats)
@@ -85,24 +98,35 @@ def main(argv=None) -> dict:
 
     n_sub = sel.size
     out = {
-        "plots_in_recording": n_in, "plots_used": n_used,
-        "whole_pipeline_plots_per_s": n_in / t_whole, "whole_pipeline_s": t_whole,
-        "track_stage_plots_per_s": n_used / t_track, "track_stage_s": t_track,
+        "plots_in_recording": n_in,
+        "plots_used": n_used,
+        "whole_pipeline_plots_per_s": n_in / t_whole,
+        "whole_pipeline_s": t_whole,
+        "track_stage_plots_per_s": n_used / t_track,
+        "track_stage_s": t_track,
         "subset_plots": int(n_sub),
         "subset_information_plots_per_s": n_sub / t_info_sub,
         "subset_coupled_kf_plots_per_s": n_sub / t_coupled,
         "subset_dense_kf_plots_per_s": n_sub / t_dense,
     }
-    print(f"radar pipeline, preset {args.preset} seed {args.seed}: {n_in} plots ({n_used} in segments), "
-          f"medians of {args.repeats}")
+    print(
+        f"radar pipeline, preset {args.preset} seed {args.seed}: {n_in} plots ({n_used} in segments), "
+        f"medians of {args.repeats}"
+    )
     print(f"  whole pipeline (estimate)          {t_whole:8.3f} s   {out['whole_pipeline_plots_per_s']:12,.0f} plots/s")
     print(f"  track-bias stage, one pass         {t_track:8.3f} s   {out['track_stage_plots_per_s']:12,.0f} plots/s")
     print(f"  same {len(chosen)} aircraft ({n_sub} plots):")
-    print(f"    information form (track stage)   {t_info_sub:8.3f} s   {out['subset_information_plots_per_s']:12,.0f} plots/s")
-    print(f"    coupled Kalman filter (paper)    {t_coupled:8.3f} s   {out['subset_coupled_kf_plots_per_s']:12,.0f} plots/s"
-          f"   information form ×{t_coupled / t_info_sub:,.0f} faster")
-    print(f"    dense stacked Kalman filter      {t_dense:8.3f} s   {out['subset_dense_kf_plots_per_s']:12,.0f} plots/s"
-          f"   information form ×{t_dense / t_info_sub:,.0f} faster")
+    print(
+        f"    information form (track stage)   {t_info_sub:8.3f} s   {out['subset_information_plots_per_s']:12,.0f} plots/s"
+    )
+    print(
+        f"    coupled Kalman filter (paper)    {t_coupled:8.3f} s   {out['subset_coupled_kf_plots_per_s']:12,.0f} plots/s"
+        f"   information form ×{t_coupled / t_info_sub:,.0f} faster"
+    )
+    print(
+        f"    dense stacked Kalman filter      {t_dense:8.3f} s   {out['subset_dense_kf_plots_per_s']:12,.0f} plots/s"
+        f"   information form ×{t_dense / t_info_sub:,.0f} faster"
+    )
     return out
 
 

@@ -20,8 +20,17 @@ from recording import RecordingError, read_table, write_table
 
 def synthetic(n: int, seed: int = 1) -> tuple[SensorSetup, RadarPlots]:
     rng = np.random.default_rng(seed)
-    radars = tuple(RadarSite(id=f"R{k}", lat_deg=46.0 + k, lon_deg=7.0, alt_m=400.0, rotation_period_s=4.0,
-                             channels=("psr", "ssr", "modes")) for k in range(3))
+    radars = tuple(
+        RadarSite(
+            id=f"R{k}",
+            lat_deg=46.0 + k,
+            lon_deg=7.0,
+            alt_m=400.0,
+            rotation_period_s=4.0,
+            channels=("psr", "ssr", "modes"),
+        )
+        for k in range(3)
+    )
     setup = SensorSetup(projection_center=(47.0, 7.0), radars=radars)
     codes = rng.integers(0, 300, n)
     plots = RadarPlots(

@@ -27,20 +27,36 @@ from cli.commands.service import _stop, follow_job, free_port, upload_recording,
 
 def _env(data: Path, extra: dict[str, str]) -> dict[str, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("ATCBIAS_")}
-    env.update({"ATCBIAS_DATA_DIR": str(data), "ATCBIAS_QUEUE": f"atcbias-bench-{uuid.uuid4().hex[:8]}",
-                "ATCBIAS_LOG_LEVEL": "warning", **extra})
+    env.update(
+        {
+            "ATCBIAS_DATA_DIR": str(data),
+            "ATCBIAS_QUEUE": f"atcbias-bench-{uuid.uuid4().hex[:8]}",
+            "ATCBIAS_LOG_LEVEL": "warning",
+            **extra,
+        }
+    )
     return env
 
 
 def _start(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
     with open(log, "ab") as fh:
-        return subprocess.Popen([sys.executable, "-m", "cli.main", *args], env=env, stdout=fh,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        return subprocess.Popen(
+            [sys.executable, "-m", "cli.main", *args],
+            env=env,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
 
 def _create_key(env: dict[str, str]) -> str:
-    out = subprocess.run([sys.executable, "-m", "cli.main", "keys", "create", "bench"], env=env, check=True,
-                         capture_output=True, text=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "cli.main", "keys", "create", "bench"],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     return out.strip().splitlines()[-1]
 
 
@@ -78,8 +94,13 @@ def run(workers: int, rec_dir: Path, repeat: int, chunks: int, extra: dict[str, 
     finally:
         for p in reversed(procs):
             _stop(p)
-    return {"workers": workers, "size_mb": size_mb, "upload_mb_s": statistics.median(uploads),
-            "job_s": statistics.median(jobs), "job_s_all": jobs}
+    return {
+        "workers": workers,
+        "size_mb": size_mb,
+        "upload_mb_s": statistics.median(uploads),
+        "job_s": statistics.median(jobs),
+        "job_s_all": jobs,
+    }
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -87,8 +108,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--chunks", type=int, default=8)
     parser.add_argument("--production", action="store_true", help="PostgreSQL + Redis instead of the embedded default")
-    parser.add_argument("--aircraft", type=int, default=61,
-                        help="fleet size of the paper scenario (61 is the paper's; larger jobs show what workers add)")
+    parser.add_argument(
+        "--aircraft",
+        type=int,
+        default=61,
+        help="fleet size of the paper scenario (61 is the paper's; larger jobs show what workers add)",
+    )
     args = parser.parse_args(argv)
 
     import simulator
@@ -100,7 +125,9 @@ def main(argv: list[str] | None = None) -> None:
 
         scenario = simulator.preset("paper")
         if args.aircraft != scenario.fleet.n_aircraft:
-            scenario = dataclasses.replace(scenario, fleet=dataclasses.replace(scenario.fleet, n_aircraft=args.aircraft))
+            scenario = dataclasses.replace(
+                scenario, fleet=dataclasses.replace(scenario.fleet, n_aircraft=args.aircraft)
+            )
         sim = simulator.simulate(scenario, 1)
         rec_dir = tmp / "paper"
         write_simulation(sim, rec_dir, "csv")
@@ -133,8 +160,14 @@ def _backend(production: bool):  # noqa: ANN202
     with admin.connect() as conn:
         conn.execute(text(f'CREATE DATABASE "{name}"'))
     try:
-        yield ({"ATCBIAS_DATABASE_URL": admin_url.rsplit("/", 1)[0] + f"/{name}", "ATCBIAS_BROKER_URL": redis_url,
-                "ATCBIAS_RESULT_BACKEND": redis_url}, "production (PostgreSQL, Redis, local storage)")
+        yield (
+            {
+                "ATCBIAS_DATABASE_URL": admin_url.rsplit("/", 1)[0] + f"/{name}",
+                "ATCBIAS_BROKER_URL": redis_url,
+                "ATCBIAS_RESULT_BACKEND": redis_url,
+            },
+            "production (PostgreSQL, Redis, local storage)",
+        )
     finally:
         with admin.connect() as conn:
             conn.execute(text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))

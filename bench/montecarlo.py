@@ -21,8 +21,14 @@ import scipy.stats
 
 from estimator.types import RADAR_TERMS
 
-SCALE = {"range_bias_m": (1.0, "m"), "range_gain": (1e6, "ppm"), "azimuth_bias_deg": (1.0, "deg"),
-         "eccentricity_sin_deg": (1.0, "deg"), "eccentricity_cos_deg": (1.0, "deg"), "time_bias_s": (1.0, "s")}
+SCALE = {
+    "range_bias_m": (1.0, "m"),
+    "range_gain": (1e6, "ppm"),
+    "azimuth_bias_deg": (1.0, "deg"),
+    "eccentricity_sin_deg": (1.0, "deg"),
+    "eccentricity_cos_deg": (1.0, "deg"),
+    "time_bias_s": (1.0, "s"),
+}
 
 
 @dataclass
@@ -42,12 +48,16 @@ class TermStats:
         e = np.asarray(self.errors)
         s = np.asarray(self.sigmas)
         c = np.asarray(self.crlbs)
-        return {"n": int(e.size), "rms_error": float(np.sqrt(np.mean(e ** 2))),
-                "mean_sigma": float(np.mean(s)), "mean_crlb": float(np.nanmean(c)),
-                "rms_over_crlb": float(np.sqrt(np.mean(e ** 2)) / np.nanmean(c)),
-                "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2))),
-                "coverage95": float(np.mean(np.abs(e) <= 1.959963984540054 * s)),
-                "observable_fraction": float(np.mean(self.observable))}
+        return {
+            "n": int(e.size),
+            "rms_error": float(np.sqrt(np.mean(e**2))),
+            "mean_sigma": float(np.mean(s)),
+            "mean_crlb": float(np.nanmean(c)),
+            "rms_over_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(c)),
+            "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2))),
+            "coverage95": float(np.mean(np.abs(e) <= 1.959963984540054 * s)),
+            "observable_fraction": float(np.mean(self.observable)),
+        }
 
 
 def scaled_noise(preset: str, noise_scale: float):
@@ -63,9 +73,12 @@ def scaled_noise(preset: str, noise_scale: float):
 
     def scale(ch):
         declared = ch.declared_noise
-        return replace(ch, range_noise_m=ch.range_noise_m * noise_scale,
-                       azimuth_noise_deg=ch.azimuth_noise_deg * noise_scale,
-                       prior_noise=ChannelNoise(declared.range_m * noise_scale, declared.azimuth_deg * noise_scale))
+        return replace(
+            ch,
+            range_noise_m=ch.range_noise_m * noise_scale,
+            azimuth_noise_deg=ch.azimuth_noise_deg * noise_scale,
+            prior_noise=ChannelNoise(declared.range_m * noise_scale, declared.azimuth_deg * noise_scale),
+        )
 
     return replace(sc, radars=tuple(replace(r, channels=tuple(scale(ch) for ch in r.channels)) for r in sc.radars))
 
@@ -81,14 +94,20 @@ def estimate_with_nees(recording, options, truth: dict):
     problem = pipeline.prepare(recording, options)
     state = pipeline.initial_state(problem)
     while not state.done:
-        state = pipeline.fuse(problem, state, [pipeline.track_pass(problem, state, c)
-                                               for c in pipeline.track_chunks(problem, 1)])
+        state = pipeline.fuse(
+            problem, state, [pipeline.track_pass(problem, state, c) for c in pipeline.track_chunks(problem, 1)]
+        )
     report = pipeline.finish(problem, state)
     tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
-    err = np.concatenate([[report.channel(sensor, ch).terms[n].estimate - tv[(sensor, ch)][n] for n in RADAR_TERMS]
-                          for sensor, ch in problem.channels])
-    observable = np.concatenate([[report.channel(sensor, ch).terms[n].observable for n in RADAR_TERMS]
-                                 for sensor, ch in problem.channels])
+    err = np.concatenate(
+        [
+            [report.channel(sensor, ch).terms[n].estimate - tv[(sensor, ch)][n] for n in RADAR_TERMS]
+            for sensor, ch in problem.channels
+        ]
+    )
+    observable = np.concatenate(
+        [[report.channel(sensor, ch).terms[n].observable for n in RADAR_TERMS] for sensor, ch in problem.channels]
+    )
     scale = np.repeat(chi2_inflation(state.residual_sums), len(RADAR_TERMS))
     P = state.theta_cov * np.outer(scale, scale)
     keep = np.flatnonzero(observable)
@@ -97,8 +116,9 @@ def estimate_with_nees(recording, options, truth: dict):
     return report, float(err[keep] @ np.linalg.pinv(Pk, rcond=1e-9, hermitian=True) @ err[keep]), dof
 
 
-def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None = None,
-                   verbose: bool = False, noise_scale: float = 1.0) -> dict:
+def run_montecarlo(
+    preset: str = "paper", seeds=range(20), options: dict | None = None, verbose: bool = False, noise_scale: float = 1.0
+) -> dict:
     """Statistics per (sensor-channel, term), per term over all channels, and for transponder delays."""
     import estimator
     from simulator import simulate
@@ -124,12 +144,14 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
                 continue
             true = tv[(ch.sensor, ch.channel)]
             noise_ratio.setdefault((ch.sensor, ch.channel), []).append(
-                (ch.noise["range_m"] / true["noise"]["range_m"], ch.noise["azimuth_deg"] / true["noise"]["azimuth_deg"]))
+                (ch.noise["range_m"] / true["noise"]["range_m"], ch.noise["azimuth_deg"] / true["noise"]["azimuth_deg"])
+            )
             for name in RADAR_TERMS:
                 term = ch.terms[name]
                 err = term.estimate - true[name]
                 per_channel.setdefault((ch.sensor, ch.channel, name), TermStats()).add(
-                    err, term.sigma, term.crlb_sigma, term.observable)
+                    err, term.sigma, term.crlb_sigma, term.observable
+                )
                 per_term.setdefault(name, TermStats()).add(err, term.sigma, term.crlb_sigma, term.observable)
         tt = {t["target"]: t for t in truth["targets"]}
         for tg in report.targets:
@@ -143,39 +165,62 @@ def run_montecarlo(preset: str = "paper", seeds=range(20), options: dict | None 
         if verbose:
             print(f"seed {seed}: {times[-1]:.2f} s", flush=True)
     total, dof = sum(v for v, _ in nees), sum(d for _, d in nees)
-    nees_block = {"mean": total / max(len(nees), 1), "dof_per_seed": dof / max(len(nees), 1),
-                  "interval95": [float(scipy.stats.chi2.ppf(0.025, dof)) / max(len(nees), 1),
-                                 float(scipy.stats.chi2.ppf(0.975, dof)) / max(len(nees), 1)]}
-    return {"preset": preset, "noise_scale": noise_scale, "seeds": len(times), "nees": nees_block, "median_estimate_s": float(np.median(times)),
-            "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
-            "per_term": {n: v.summary() for n, v in per_term.items()},
-            "transponder_delays": delays.summary() if delays.errors else None,
-            "noise_ratio": {f"{s}-{c}": np.mean(v, axis=0).tolist() for (s, c), v in noise_ratio.items()}}
+    nees_block = {
+        "mean": total / max(len(nees), 1),
+        "dof_per_seed": dof / max(len(nees), 1),
+        "interval95": [
+            float(scipy.stats.chi2.ppf(0.025, dof)) / max(len(nees), 1),
+            float(scipy.stats.chi2.ppf(0.975, dof)) / max(len(nees), 1),
+        ],
+    }
+    return {
+        "preset": preset,
+        "noise_scale": noise_scale,
+        "seeds": len(times),
+        "nees": nees_block,
+        "median_estimate_s": float(np.median(times)),
+        "per_channel": {f"{s}-{c}:{n}": v.summary() for (s, c, n), v in per_channel.items()},
+        "per_term": {n: v.summary() for n, v in per_term.items()},
+        "transponder_delays": delays.summary() if delays.errors else None,
+        "noise_ratio": {f"{s}-{c}": np.mean(v, axis=0).tolist() for (s, c), v in noise_ratio.items()},
+    }
 
 
 def format_summary(result: dict) -> str:
-    lines = [f"preset {result['preset']} (noise x{result.get('noise_scale', 1.0)}), {result['seeds']} seeds, "
-             f"median estimate time "
-             f"{result['median_estimate_s']:.2f} s",
-             f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms z':>7}{'cov95':>7}"]
+    lines = [
+        f"preset {result['preset']} (noise x{result.get('noise_scale', 1.0)}), {result['seeds']} seeds, "
+        f"median estimate time "
+        f"{result['median_estimate_s']:.2f} s",
+        f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms z':>7}{'cov95':>7}",
+    ]
     for key, s in result["per_channel"].items():
-        lines.append(f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-                     f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}")
+        lines.append(
+            f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+        )
     lines.append("all channels per term:")
     for key, s in result["per_term"].items():
-        lines.append(f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-                     f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}")
+        lines.append(
+            f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+        )
     nb = result.get("nees")
     if nb:
-        lines.append(f"NEES of the channel terms: mean {nb['mean']:.1f} per seed (dof {nb['dof_per_seed']:.1f}); "
-                     f"95% interval of the mean [{nb['interval95'][0]:.1f}, {nb['interval95'][1]:.1f}]")
+        lines.append(
+            f"NEES of the channel terms: mean {nb['mean']:.1f} per seed (dof {nb['dof_per_seed']:.1f}); "
+            f"95% interval of the mean [{nb['interval95'][0]:.1f}, {nb['interval95'][1]:.1f}]"
+        )
     d = result.get("transponder_delays")
     if d:
-        lines.append(f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
-                     f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}")
+        lines.append(
+            f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
+            f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}"
+        )
     if result.get("noise_ratio"):
-        lines.append("estimated / true noise (mean over seeds): "
-                     + ", ".join(f"{k} {r:.3f}/{a:.3f}" for k, (r, a) in result["noise_ratio"].items()))
+        lines.append(
+            "estimated / true noise (mean over seeds): "
+            + ", ".join(f"{k} {r:.3f}/{a:.3f}" for k, (r, a) in result["noise_ratio"].items())
+        )
     return "\n".join(lines)
 
 
@@ -188,9 +233,13 @@ def main(argv=None) -> None:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the statistics here")
     args = ap.parse_args(argv)
-    result = run_montecarlo(args.preset, range(args.first_seed, args.first_seed + args.seeds),
-                            json.loads(args.options) if args.options else None, verbose=True,
-                            noise_scale=args.noise_scale)
+    result = run_montecarlo(
+        args.preset,
+        range(args.first_seed, args.first_seed + args.seeds),
+        json.loads(args.options) if args.options else None,
+        verbose=True,
+        noise_scale=args.noise_scale,
+    )
     print(format_summary(result))
     if args.json:
         with open(args.json, "w") as f:

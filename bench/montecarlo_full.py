@@ -69,8 +69,19 @@ def run(preset: str = "full", seeds=range(10), modes=("staged", "joint"), verbos
     import estimator
     from simulator import simulate
 
-    stats = {m: {"adsb_err": [], "adsb_z": [], "cell_err": [], "cell_z": [], "wam_time_z": [], "radar": {},
-                 "resid": {}, "time": []} for m in modes}
+    stats = {
+        m: {
+            "adsb_err": [],
+            "adsb_z": [],
+            "cell_err": [],
+            "cell_z": [],
+            "wam_time_z": [],
+            "radar": {},
+            "resid": {},
+            "time": [],
+        }
+        for m in modes
+    }
     for seed in seeds:
         sim = simulate(preset, seed=seed)
         truth = sim.truth.to_dict()
@@ -118,23 +129,40 @@ def run(preset: str = "full", seeds=range(10), modes=("staged", "joint"), verbos
         radar = {}
         for name, v in st["radar"].items():
             v = np.array(v, dtype=float)
-            radar[name] = {"rms_error": float(np.sqrt(np.mean(v[:, 0] ** 2))),
-                           "rms_over_crlb": float(np.sqrt(np.mean(v[:, 0] ** 2)) / np.mean(v[:, 2])),
-                           "coverage95": float(np.mean(np.abs(v[:, 0]) <= Z95 * v[:, 1]))}
+            radar[name] = {
+                "rms_error": float(np.sqrt(np.mean(v[:, 0] ** 2))),
+                "rms_over_crlb": float(np.sqrt(np.mean(v[:, 0] ** 2)) / np.mean(v[:, 2])),
+                "coverage95": float(np.mean(np.abs(v[:, 0]) <= Z95 * v[:, 1])),
+            }
         out[mode] = {
             "median_estimate_s": float(np.median(st["time"])),
-            "adsb": {"n": int(e.size), "rms_error_s": float(np.sqrt(np.mean(e ** 2))),
-                     "rms_normalised": float(np.sqrt(np.mean(z ** 2))), "coverage95": float(np.mean(np.abs(z) <= Z95))},
-            "cells": {"n": int(ce.size // 2), "rms_error_m": float(np.sqrt(np.mean(ce ** 2))),
-                      "rms_normalised": float(np.sqrt(np.mean(cz ** 2))), "coverage95": float(np.mean(np.abs(cz) <= Z95))},
-            "wam_time": {"n": int(wz.size), "max_abs_z": float(np.max(np.abs(wz))),
-                         "coverage95": float(np.mean(np.abs(wz) <= Z95))},
+            "adsb": {
+                "n": int(e.size),
+                "rms_error_s": float(np.sqrt(np.mean(e**2))),
+                "rms_normalised": float(np.sqrt(np.mean(z**2))),
+                "coverage95": float(np.mean(np.abs(z) <= Z95)),
+            },
+            "cells": {
+                "n": int(ce.size // 2),
+                "rms_error_m": float(np.sqrt(np.mean(ce**2))),
+                "rms_normalised": float(np.sqrt(np.mean(cz**2))),
+                "coverage95": float(np.mean(np.abs(cz) <= Z95)),
+            },
+            "wam_time": {
+                "n": int(wz.size),
+                "max_abs_z": float(np.max(np.abs(wz))),
+                "coverage95": float(np.mean(np.abs(wz) <= Z95)),
+            },
             "radar": radar,
-            "residuals": {k: {"mean_range_m": float(np.mean([r for r, _ in v])),
-                              "mean_azimuth_deg": float(np.mean([a for _, a in v])),
-                              "max_abs_range_m": float(np.max(np.abs([r for r, _ in v]))),
-                              "max_abs_azimuth_deg": float(np.max(np.abs([a for _, a in v])))}
-                          for k, v in st["resid"].items()},
+            "residuals": {
+                k: {
+                    "mean_range_m": float(np.mean([r for r, _ in v])),
+                    "mean_azimuth_deg": float(np.mean([a for _, a in v])),
+                    "max_abs_range_m": float(np.max(np.abs([r for r, _ in v]))),
+                    "max_abs_azimuth_deg": float(np.max(np.abs([a for _, a in v]))),
+                }
+                for k, v in st["resid"].items()
+            },
         }
     return out
 
@@ -144,18 +172,25 @@ def format_result(res: dict) -> str:
     for mode, r in res.items():
         a, c, w = r["adsb"], r["cells"], r["wam_time"]
         lines.append(f"[{mode}] median estimate {r['median_estimate_s']:.2f} s")
-        lines.append(f"  ADS-B time bias: {a['n']} aircraft-runs, RMS error {a['rms_error_s']:.4f} s, "
-                     f"RMS z {a['rms_normalised']:.2f}, 95% coverage {a['coverage95']:.2f}")
-        lines.append(f"  WAM cells: {c['n']} cell-runs, RMS error {c['rms_error_m']:.2f} m, RMS z "
-                     f"{c['rms_normalised']:.2f}, 95% coverage {c['coverage95']:.2f}")
+        lines.append(
+            f"  ADS-B time bias: {a['n']} aircraft-runs, RMS error {a['rms_error_s']:.4f} s, "
+            f"RMS z {a['rms_normalised']:.2f}, 95% coverage {a['coverage95']:.2f}"
+        )
+        lines.append(
+            f"  WAM cells: {c['n']} cell-runs, RMS error {c['rms_error_m']:.2f} m, RMS z "
+            f"{c['rms_normalised']:.2f}, 95% coverage {c['coverage95']:.2f}"
+        )
         lines.append(f"  WAM time bias: max |z| {w['max_abs_z']:.2f}, 95% coverage {w['coverage95']:.2f}")
         for name, s in r["radar"].items():
-            lines.append(f"  radar {name:<22} RMS error {s['rms_error']:.4g}  RMS/CRLB {s['rms_over_crlb']:.2f}"
-                         f"  coverage {s['coverage95']:.2f}")
+            lines.append(
+                f"  radar {name:<22} RMS error {s['rms_error']:.4g}  RMS/CRLB {s['rms_over_crlb']:.2f}"
+                f"  coverage {s['coverage95']:.2f}"
+            )
         worst_r = max((abs(v["max_abs_range_m"]) for v in r["residuals"].values()), default=float("nan"))
         worst_a = max((abs(v["max_abs_azimuth_deg"]) for v in r["residuals"].values()), default=float("nan"))
-        lines.append(f"  corrected radar − corrected ADS-B, worst per-channel mean over runs: "
-                     f"{worst_r:.2f} m, {worst_a:.4f} deg")
+        lines.append(
+            f"  corrected radar − corrected ADS-B, worst per-channel mean over runs: {worst_r:.2f} m, {worst_a:.4f} deg"
+        )
     return "\n".join(lines)
 
 

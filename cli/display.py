@@ -70,8 +70,13 @@ def _header(report: dict[str, Any]) -> list[str]:
 
 def _range_table(radar: list[dict[str, Any]], tv: dict) -> list[str]:
     truth = bool(tv)
-    head = f"{'sensor':<12}" + (f"{'noise':>8}" if truth else "") + f"{'est.noise':>10}" + \
-        (f"{'true bias':>11}" if truth else "") + f"{'estimate':>10}{'95% band':>11}{'crlb σ':>9}  obs"
+    head = (
+        f"{'sensor':<12}"
+        + (f"{'noise':>8}" if truth else "")
+        + f"{'est.noise':>10}"
+        + (f"{'true bias':>11}" if truth else "")
+        + f"{'estimate':>10}{'95% band':>11}{'crlb σ':>9}  obs"
+    )
     lines = ["Range noise and range bias (m)", head]
     for s in radar:
         t = tv.get((s["sensor"], s["channel"]), {})
@@ -83,39 +88,54 @@ def _range_table(radar: list[dict[str, Any]], tv: dict) -> list[str]:
         line += _fmt((s.get("noise") or {}).get("range_m"), "{:10.2f}", 10)
         if truth:
             line += _fmt(t.get("range_bias_m"), "{:11.2f}", 11)
-        line += (_fmt(rb.get("estimate"), "{:10.2f}", 10) + _fmt(Z95 * sigma if sigma is not None else None,
-                                                                "  ±{:8.1f}", 11)
-                 + _fmt(rb.get("crlb_sigma"), "{:9.2f}", 9) + f"  {'yes' if _observable(rb) else 'NO'}")
+        line += (
+            _fmt(rb.get("estimate"), "{:10.2f}", 10)
+            + _fmt(Z95 * sigma if sigma is not None else None, "  ±{:8.1f}", 11)
+            + _fmt(rb.get("crlb_sigma"), "{:9.2f}", 9)
+            + f"  {'yes' if _observable(rb) else 'NO'}"
+        )
         lines.append(line)
     return lines
 
 
 def _terms_table(radar: list[dict[str, Any]], tv: dict) -> list[str]:
     width = 26 if tv else 18
-    lines = ["All radar terms: estimate ± 1σ" + (" [true]" if tv else "") + "  (* not observable: prior-sized)",
-             f"{'sensor':<12}" + "".join(f"{name + ' ' + unit:>{width}}" for name, unit, _ in TERM_UNITS.values())]
+    lines = [
+        "All radar terms: estimate ± 1σ" + (" [true]" if tv else "") + "  (* not observable: prior-sized)",
+        f"{'sensor':<12}" + "".join(f"{name + ' ' + unit:>{width}}" for name, unit, _ in TERM_UNITS.values()),
+    ]
     for s in radar:
         t = tv.get((s["sensor"], s["channel"]), {})
         cells = []
         for k, (_, _, scale) in TERM_UNITS.items():
             term = s.get(k)
-            cells.append(f"{'-':>{width}}" if term is None else
-                         f"{_term_text(term, scale, t.get(k) if tv else None):>{width}}")
+            cells.append(
+                f"{'-':>{width}}" if term is None else f"{_term_text(term, scale, t.get(k) if tv else None):>{width}}"
+            )
         lines.append(f"{_label(s):<12}" + "".join(cells))
     return lines
 
 
 def _adsb_wam_table(rows: list[dict[str, Any]], tv: dict) -> list[str]:
-    lines = ["ADS-B and WAM sensors: time bias (ms) ± 1σ" + (" [true]" if tv else ""),
-             f"{'sensor':<12}{'reports':>9}{'used':>9}{'time bias ms':>26}  noise"]
+    lines = [
+        "ADS-B and WAM sensors: time bias (ms) ± 1σ" + (" [true]" if tv else ""),
+        f"{'sensor':<12}{'reports':>9}{'used':>9}{'time bias ms':>26}  noise",
+    ]
     for s in rows:
         t = tv.get((s["sensor"], s["channel"]), {})
         term = s.get("time_bias_s") or {}
-        noise = (f"{s['noise_scale']:.2f} × NACp σ" if s.get("noise_scale") is not None else
-                 f"{s['noise_m']:.1f} m per axis" if s.get("noise_m") is not None else "-")
-        lines.append(f"{_label(s):<12}{s.get('plots', 0):>9}{s.get('plots_used') or 0:>9}"
-                     f"{_term_text(term, 1e3, t.get('time_bias_s') if tv and not term.get('reference') else None):>26}"
-                     f"  {noise}")
+        noise = (
+            f"{s['noise_scale']:.2f} × NACp σ"
+            if s.get("noise_scale") is not None
+            else f"{s['noise_m']:.1f} m per axis"
+            if s.get("noise_m") is not None
+            else "-"
+        )
+        lines.append(
+            f"{_label(s):<12}{s.get('plots', 0):>9}{s.get('plots_used') or 0:>9}"
+            f"{_term_text(term, 1e3, t.get('time_bias_s') if tv and not term.get('reference') else None):>26}"
+            f"  {noise}"
+        )
     return lines
 
 
@@ -133,12 +153,16 @@ def _summaries(report: dict[str, Any], truth: dict | None) -> list[str]:
     true_targets = {t["target"]: t for t in (truth or {}).get("targets", [])}
     adsb = [t for t in targets if "adsb_time_bias_s" in t]
     if adsb:
-        obs = [t for t in adsb
-               if _observable(t["adsb_time_bias_s"]) and t["adsb_time_bias_s"].get("estimate") is not None]
+        obs = [
+            t for t in adsb if _observable(t["adsb_time_bias_s"]) and t["adsb_time_bias_s"].get("estimate") is not None
+        ]
         est = [1e3 * t["adsb_time_bias_s"]["estimate"] for t in obs]
         line = f"ADS-B time bias per aircraft (ms): {len(obs)} of {len(adsb)} observable; {_spread(est)}"
-        err = [1e3 * (t["adsb_time_bias_s"]["estimate"] - true_targets[t["target"]]["adsb_time_bias_s"])
-               for t in obs if (true_targets.get(t["target"]) or {}).get("adsb_time_bias_s") is not None]
+        err = [
+            1e3 * (t["adsb_time_bias_s"]["estimate"] - true_targets[t["target"]]["adsb_time_bias_s"])
+            for t in obs
+            if (true_targets.get(t["target"]) or {}).get("adsb_time_bias_s") is not None
+        ]
         if err:
             line += f"; error vs truth {_spread(err)}"
         lines.append(line)
@@ -147,16 +171,25 @@ def _summaries(report: dict[str, Any], truth: dict | None) -> list[str]:
         true_cells = {(c["sensor"], tuple(c["cell"])): c for c in (truth or {}).get("cells", [])}
         for axis in ("x_bias_m", "y_bias_m"):
             obs = [c for c in cells if _observable(c[axis]) and c[axis].get("estimate") is not None]
-            line = (f"WAM cells {axis} (m): {len(obs)} of {len(cells)} observable; "
-                    f"{_spread([c[axis]['estimate'] for c in obs])}")
-            err = [c[axis]["estimate"] - true_cells[(c["sensor"], tuple(c["cell"]))][axis] for c in obs
-                   if (c["sensor"], tuple(c["cell"])) in true_cells]
+            line = (
+                f"WAM cells {axis} (m): {len(obs)} of {len(cells)} observable; "
+                f"{_spread([c[axis]['estimate'] for c in obs])}"
+            )
+            err = [
+                c[axis]["estimate"] - true_cells[(c["sensor"], tuple(c["cell"]))][axis]
+                for c in obs
+                if (c["sensor"], tuple(c["cell"])) in true_cells
+            ]
             if err:
                 line += f"; error vs truth {_spread(err)}"
             lines.append(line)
     if targets:
-        n_obs = sum(1 for t in targets for k in ("ssr_transponder_delay_m", "modes_transponder_delay_m")
-                    if k in t and _observable(t[k]))
+        n_obs = sum(
+            1
+            for t in targets
+            for k in ("ssr_transponder_delay_m", "modes_transponder_delay_m")
+            if k in t and _observable(t[k])
+        )
         lines.append(f"{len(targets)} aircraft, {n_obs} observable transponder delays")
     return lines
 

@@ -33,14 +33,22 @@ def _print_version(value: bool) -> None:
         raise typer.Exit(0)
 
 
-app = typer.Typer(help="Estimate and correct ATC surveillance sensor biases.", no_args_is_help=True,
-                  add_completion=False, epilog=EPILOG, rich_markup_mode=None)
+app = typer.Typer(
+    help="Estimate and correct ATC surveillance sensor biases.",
+    no_args_is_help=True,
+    add_completion=False,
+    epilog=EPILOG,
+    rich_markup_mode=None,
+)
 
 
 @app.callback()
-def main(ctx: typer.Context,
-         show_version: bool = typer.Option(False, "--version", callback=_print_version, is_eager=True,
-                                           help="Print the version and exit.")) -> None:
+def main(
+    ctx: typer.Context,
+    show_version: bool = typer.Option(
+        False, "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
     """Estimate and correct ATC surveillance sensor biases (radar, ADS-B, WAM) from recordings of traffic."""
     if ctx.invoked_subcommand in SERVICE_COMMANDS:
         from api.logs import configure_logging

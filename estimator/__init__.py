@@ -44,21 +44,63 @@ segments, association              :mod:`estimator.segmentation`, :mod:`estimato
 
 from estimator.options import EstimationOptions
 from estimator.results import CellResult, ChannelResult, EstimationReport, TargetResult, Term
-from estimator.types import (AdsbReports, AdsbSensor, ChannelNoise, RadarPlots, RadarSite, Recording,
-                             SensorSetup, WamReports, WamSensor)
+from estimator.types import (
+    AdsbReports,
+    AdsbSensor,
+    ChannelNoise,
+    RadarPlots,
+    RadarSite,
+    Recording,
+    SensorSetup,
+    WamReports,
+    WamSensor,
+)
 
 __all__ = [
-    "EstimationOptions", "EstimationReport", "ChannelResult", "TargetResult", "CellResult", "Term",
-    "Recording", "SensorSetup", "RadarSite", "AdsbSensor", "WamSensor", "ChannelNoise",
-    "RadarPlots", "AdsbReports", "WamReports",
-    "estimate", "run", "correct", "prepare", "initial_state", "track_chunks", "track_pass", "fuse", "finish",
-    "conclude", "Outcome",
+    "EstimationOptions",
+    "EstimationReport",
+    "ChannelResult",
+    "TargetResult",
+    "CellResult",
+    "Term",
+    "Recording",
+    "SensorSetup",
+    "RadarSite",
+    "AdsbSensor",
+    "WamSensor",
+    "ChannelNoise",
+    "RadarPlots",
+    "AdsbReports",
+    "WamReports",
+    "estimate",
+    "run",
+    "correct",
+    "prepare",
+    "initial_state",
+    "track_chunks",
+    "track_pass",
+    "fuse",
+    "finish",
+    "conclude",
+    "Outcome",
 ]
 
 
 def __getattr__(name):  # lazy: keeps ``import estimator`` cheap for the API process
-    if name in ("estimate", "run", "correct", "prepare", "initial_state", "track_chunks", "track_pass", "fuse",
-                "finish", "conclude", "Outcome"):
+    if name in (
+        "estimate",
+        "run",
+        "correct",
+        "prepare",
+        "initial_state",
+        "track_chunks",
+        "track_pass",
+        "fuse",
+        "finish",
+        "conclude",
+        "Outcome",
+    ):
         from estimator import pipeline
+
         return getattr(pipeline, name)
     raise AttributeError(name)

@@ -47,21 +47,35 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
     channel_key = np.char.add(np.char.add(plots.sensor.astype(str), "\x1f"), plots.channel.astype(str))
     theta = np.zeros((n, N_TERMS))
     for k, name in enumerate(RADAR_TERMS):
-        theta[:, k] = lookup(channel_key, {f"{s.sensor}\x1f{s.channel}": s.terms[name].estimate
-                                           for s in report.sensors if s.channel in RADAR_CHANNELS and name in s.terms})
+        theta[:, k] = lookup(
+            channel_key,
+            {
+                f"{s.sensor}\x1f{s.channel}": s.terms[name].estimate
+                for s in report.sensors
+                if s.channel in RADAR_CHANNELS and name in s.terms
+            },
+        )
     delay = np.zeros(n)
     for ch, name in (("ssr", "ssr_transponder_delay_m"), ("modes", "modes_transponder_delay_m")):
         rows = np.flatnonzero(plots.channel == ch)
-        delay[rows] = lookup(plots.track[rows], {t.target: t.terms[name].estimate for t in report.targets
-                                                 if name in t.terms})
+        delay[rows] = lookup(
+            plots.track[rows], {t.target: t.terms[name].estimate for t in report.targets if name in t.terms}
+        )
     rng = (plots.range_m - theta[:, RadarTerm.RANGE_BIAS] - delay) / (1.0 + theta[:, RadarTerm.RANGE_GAIN])
     a = plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS]
     for _ in range(3):
         ar = np.radians(a)
-        a = (plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS] - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
-             - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar))
-    out["radar"] = {"range_m_corrected": rng, "azimuth_deg_corrected": np.mod(a, 360.0),
-                    "time_corrected": plots.time - theta[:, RadarTerm.TIME_BIAS]}
+        a = (
+            plots.azimuth_deg
+            - theta[:, RadarTerm.AZIMUTH_BIAS]
+            - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
+            - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar)
+        )
+    out["radar"] = {
+        "range_m_corrected": rng,
+        "azimuth_deg_corrected": np.mod(a, 360.0),
+        "time_corrected": plots.time - theta[:, RadarTerm.TIME_BIAS],
+    }
     if recording.adsb is not None and len(recording.adsb):
         out["adsb"] = _corrected_adsb(recording, report)
     if recording.wam is not None and len(recording.wam):
@@ -72,8 +86,10 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
 def _corrected_adsb(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:
     """time_corrected = time − Δt_j: the instant whose position the report carries."""
     tab = recording.adsb
-    delay = lookup(tab.track, {t.target: t.terms["adsb_time_bias_s"].estimate for t in report.targets
-                               if "adsb_time_bias_s" in t.terms})
+    delay = lookup(
+        tab.track,
+        {t.target: t.terms["adsb_time_bias_s"].estimate for t in report.targets if "adsb_time_bias_s" in t.terms},
+    )
     return {"time_corrected": tab.time - delay}
 
 

@@ -152,8 +152,11 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
     and after correction against range, azimuth and time; also the along/across-track figures against
     ADS-B and the time-binned track vertices (both need the same per-plot pass)."""
     x0 = np.zeros_like(state.x)
-    rejected = np.zeros(problem.segment_track.shape[0], dtype=bool) if state.segment_rejected is None \
+    rejected = (
+        np.zeros(problem.segment_track.shape[0], dtype=bool)
+        if state.segment_rejected is None
         else state.segment_rejected
+    )
     n = problem.n_plots
     res = {k: np.full(n, np.nan, dtype=np.float32) for k in ("dr0", "da0", "dr1", "da1")}
     xy = {"0": np.zeros((n, 2)), "1": np.zeros((n, 2))}
@@ -178,12 +181,17 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
         axes = {"range_m": [0.0, r_max], "azimuth_deg": [0.0, 360.0], "time_s": [t_lo, max(t_hi, t_lo + 1.0)]}
         xs = {"range_m": rng, "azimuth_deg": az, "time_s": tt}
         entry: dict[str, Any] = {
-            "sensor": sensor, "channel": channel, "plots": int(m.sum()),
+            "sensor": sensor,
+            "channel": channel,
+            "plots": int(m.sum()),
             "plots_rejected": int(((problem.channel == c) & ~used).sum()),
             "noise": {"range_m": sig_r, "azimuth_deg": sig_a},
-            "limits": {"range_m": lim_r, "azimuth_deg": lim_a}, "axes": axes,
-            "stats": {"before": {"range_m": _stats(dr0), "azimuth_deg": _stats(da0)},
-                      "after": {"range_m": _stats(dr1), "azimuth_deg": _stats(da1)}},
+            "limits": {"range_m": lim_r, "azimuth_deg": lim_a},
+            "axes": axes,
+            "stats": {
+                "before": {"range_m": _stats(dr0), "azimuth_deg": _stats(da0)},
+                "after": {"range_m": _stats(dr1), "azimuth_deg": _stats(da1)},
+            },
             "density": {},
         }
         for phase, (dr, da) in (("before", (dr0, da0)), ("after", (dr1, da1))):
@@ -191,16 +199,23 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
                 for ax, xv in xs.items():
                     entry["density"][f"{phase}:{res_name}:{ax}"] = _hist2d(xv, v, tuple(axes[ax]), (-lim, lim))
         if m.sum() <= SCATTER_LIMIT:
-            entry["points"] = {"range_m": _round(rng, 0), "azimuth_deg": _round(az, 4), "time_s": _round(tt, 1),
-                               "before:range_m": _round(dr0, 2), "before:azimuth_deg": _round(da0, 5),
-                               "after:range_m": _round(dr1, 2), "after:azimuth_deg": _round(da1, 5)}
+            entry["points"] = {
+                "range_m": _round(rng, 0),
+                "azimuth_deg": _round(az, 4),
+                "time_s": _round(tt, 1),
+                "before:range_m": _round(dr0, 2),
+                "before:azimuth_deg": _round(da0, 5),
+                "after:range_m": _round(dr1, 2),
+                "after:azimuth_deg": _round(da1, 5),
+            }
         out.append(entry)
     extras = {"xy": xy["1"], "xy0": xy["0"], "t": t1, "used": used}
     return out, extras
 
 
-def adsb_reference(problem: Problem, state: State, xy0: np.ndarray, xy1: np.ndarray, t1: np.ndarray,
-                   used: np.ndarray) -> list[dict]:
+def adsb_reference(
+    problem: Problem, state: State, xy0: np.ndarray, xy1: np.ndarray, t1: np.ndarray, used: np.ndarray
+) -> list[dict]:
     """Per radar channel: along/across-track differences to the interpolated ADS-B position (module
     docstring), before and after correction; empty without ADS-B. ``xy0``/``xy1`` (n,2) the plots' plane
     positions uncorrected/corrected, ``t1`` (n,) their corrected times, ``used`` (n,) bool."""
@@ -264,10 +279,11 @@ def _outside_plots(problem: Problem):
     in_problem[problem.row] = True
     lab = np.flatnonzero(~in_problem & (rec.track != "") & np.isfinite(rec.flight_level))
     track = np.searchsorted(problem.tracks, rec.track[lab])
-    ok = (track < problem.tracks.size)
+    ok = track < problem.tracks.size
     ok[ok] &= problem.tracks[track[ok]] == rec.track[lab][ok]
     lab, track = lab[ok], track[ok]
     from estimator.geodesy import flight_level_to_height_m
+
     xy = np.full((lab.size, 2), np.nan)
     radars = {r: i for i, r in enumerate(problem.radars)}
     sensor = rec.sensor[lab]
@@ -309,16 +325,26 @@ def track_polylines(problem: Problem, xy: np.ndarray, used: np.ndarray) -> dict:
     cnt = np.bincount(inv)
     mx = np.bincount(inv, weights=pos[:, 0]) / cnt
     my = np.bincount(inv, weights=pos[:, 1]) / cnt
-    st = np.argmax(np.stack([np.bincount(inv, weights=(status == s).astype(float), minlength=ukey.size)
-                             for s in range(len(STATUS))]), axis=0)
+    st = np.argmax(
+        np.stack(
+            [np.bincount(inv, weights=(status == s).astype(float), minlength=ukey.size) for s in range(len(STATUS))]
+        ),
+        axis=0,
+    )
     lat, lon = problem.plane.to_geodetic(np.column_stack([mx, my]))
     k_track = ukey // nb
     tracks = []
     starts = np.flatnonzero(np.r_[True, k_track[1:] != k_track[:-1]])
     ends = np.r_[starts[1:], k_track.size]
     for a, e in zip(starts, ends):
-        tracks.append({"target": str(problem.tracks[k_track[a]]), "lat": _round(lat[a:e], 5),
-                       "lon": _round(lon[a:e], 5), "status": st[a:e].astype(int).tolist()})
+        tracks.append(
+            {
+                "target": str(problem.tracks[k_track[a]]),
+                "lat": _round(lat[a:e], 5),
+                "lon": _round(lon[a:e], 5),
+                "status": st[a:e].astype(int).tolist(),
+            }
+        )
     return {"bin_s": width, "status": list(STATUS), "tracks": tracks}
 
 
@@ -351,8 +377,17 @@ def coverage(problem: Problem) -> list[dict]:
                 lat[ok], lon[ok] = geom.polar_to_geodetic(r99[ok], centres[ok], h[ok])
             except (ValueError, RuntimeError):
                 pass
-        out.append({"sensor": sensor, "channel": channel, "sector_deg": width, "counts": counts.astype(int).tolist(),
-                    "range_p99_m": _round(r99, 0), "lat": _round(lat, 5), "lon": _round(lon, 5)})
+        out.append(
+            {
+                "sensor": sensor,
+                "channel": channel,
+                "sector_deg": width,
+                "counts": counts.astype(int).tolist(),
+                "range_p99_m": _round(r99, 0),
+                "lat": _round(lat, 5),
+                "lon": _round(lon, 5),
+            }
+        )
     return out
 
 
@@ -369,8 +404,15 @@ def cell_outlines(problem: Problem) -> list[dict]:
         s = float(rep.cell_size[k])
         corners = np.array([[i, j], [i + 1, j], [i + 1, j + 1], [i, j + 1]], dtype=np.float64) * s
         lat, lon = problem.plane.to_geodetic(corners)
-        out.append({"sensor": wam[int(rep.cell_sensor[k])].id, "cell": [i, j], "size_m": s,
-                    "lat": _round(lat, 5), "lon": _round(lon, 5)})
+        out.append(
+            {
+                "sensor": wam[int(rep.cell_sensor[k])].id,
+                "cell": [i, j],
+                "size_m": s,
+                "lat": _round(lat, 5),
+                "lon": _round(lon, 5),
+            }
+        )
     return out
 
 
@@ -387,10 +429,13 @@ def segment_statistics(problem: Problem, state: State) -> dict:
         h, edges = np.histogram(v, bins=HIST_BINS // 2, range=(0.0, max(hi, 1.0)))
         return {"counts": h.astype(int).tolist(), "edges": _round(edges, 3)}
 
-    return {"segments": int(S), "rejected": rejected,
-            "duration_s": {**_stats(dur.astype(float)), "hist": hist(dur.astype(float))},
-            "plots": {**_stats(plots.astype(float)), "hist": hist(plots.astype(float))},
-            "per_aircraft": _stats(per_track.astype(float))}
+    return {
+        "segments": int(S),
+        "rejected": rejected,
+        "duration_s": {**_stats(dur.astype(float)), "hist": hist(dur.astype(float))},
+        "plots": {**_stats(plots.astype(float)), "hist": hist(plots.astype(float))},
+        "per_aircraft": _stats(per_track.astype(float)),
+    }
 
 
 def sites(problem: Problem) -> dict:
@@ -400,14 +445,30 @@ def sites(problem: Problem) -> dict:
     noise = {}
     for c, (sensor, channel) in enumerate(problem.channels):
         noise[f"{sensor}/{channel}"] = {
-            "declared": {"range_m": float(problem.declared_noise[c, 0]), "azimuth_deg": float(problem.declared_noise[c, 1])},
+            "declared": {
+                "range_m": float(problem.declared_noise[c, 0]),
+                "azimuth_deg": float(problem.declared_noise[c, 1]),
+            },
             "initial": {"range_m": float(problem.prior_noise[c, 0]), "azimuth_deg": float(problem.prior_noise[c, 1])},
-            "initial_triplets": int(problem.noise_triplets[c])}
-    return {"projection_center": {"lat_deg": setup.projection_center[0], "lon_deg": setup.projection_center[1]},
-            "radars": [{"id": r.id, "lat_deg": r.lat_deg, "lon_deg": r.lon_deg, "alt_m": r.alt_m,
-                        "channels": list(r.channels), "rotation_period_s": r.rotation_period_s} for r in setup.radars],
-            "adsb": [a.id for a in setup.adsb], "wam": [{"id": w.id, "cell_size_m": w.cell_size_m} for w in setup.wam],
-            "noise": noise}
+            "initial_triplets": int(problem.noise_triplets[c]),
+        }
+    return {
+        "projection_center": {"lat_deg": setup.projection_center[0], "lon_deg": setup.projection_center[1]},
+        "radars": [
+            {
+                "id": r.id,
+                "lat_deg": r.lat_deg,
+                "lon_deg": r.lon_deg,
+                "alt_m": r.alt_m,
+                "channels": list(r.channels),
+                "rotation_period_s": r.rotation_period_s,
+            }
+            for r in setup.radars
+        ],
+        "adsb": [a.id for a in setup.adsb],
+        "wam": [{"id": w.id, "cell_size_m": w.cell_size_m} for w in setup.wam],
+        "noise": noise,
+    }
 
 
 def recording_span(problem: Problem) -> dict:
@@ -427,8 +488,9 @@ def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
     """
     if report is not None:
         data = report.to_json() if hasattr(report, "to_json") else report
-        radar = {(s["sensor"], s["channel"]) for s in data.get("sensors", [])
-                 if s.get("channel") in ("psr", "ssr", "modes")}
+        radar = {
+            (s["sensor"], s["channel"]) for s in data.get("sensors", []) if s.get("channel") in ("psr", "ssr", "modes")
+        }
         if radar and radar != set(problem.channels):
             raise ValueError(f"report channels {sorted(radar)} are not the problem's {sorted(problem.channels)}")
     residuals, extra = residual_figures(problem, state)
@@ -442,6 +504,9 @@ def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
         "coverage": coverage(problem),
         "cells": cell_outlines(problem),
         "segments": segment_statistics(problem, state),
-        "delay_modes": {"ssr": int(np.sum(problem.channel_mode == 0)), "modes": int(np.sum(problem.channel_mode == 1)),
-                        "none": int(np.sum(problem.channel_mode == MODE_NONE))},
+        "delay_modes": {
+            "ssr": int(np.sum(problem.channel_mode == 0)),
+            "modes": int(np.sum(problem.channel_mode == 1)),
+            "none": int(np.sum(problem.channel_mode == MODE_NONE)),
+        },
     }

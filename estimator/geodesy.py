@@ -34,10 +34,19 @@ import numpy as np
 import pyproj
 
 __all__ = [
-    "WGS84_A", "WGS84_F", "WGS84_E2", "METRES_PER_FL",
-    "wrap_deg", "flight_level_to_height_m", "geodetic_to_ecef", "ecef_to_geodetic",
-    "StereographicPlane", "RadarGeometry",
-    "radar_bias_jacobian", "track_bias_jacobian", "measurement_covariance",
+    "WGS84_A",
+    "WGS84_F",
+    "WGS84_E2",
+    "METRES_PER_FL",
+    "wrap_deg",
+    "flight_level_to_height_m",
+    "geodetic_to_ecef",
+    "ecef_to_geodetic",
+    "StereographicPlane",
+    "RadarGeometry",
+    "radar_bias_jacobian",
+    "track_bias_jacobian",
+    "measurement_covariance",
 ]
 
 WGS84_A = 6378137.0
@@ -199,8 +208,9 @@ class StereographicPlane:
         self.lon0_deg = float(lon0_deg)
         if not (np.isfinite(self.lat0_deg) and np.isfinite(self.lon0_deg) and abs(self.lat0_deg) < 90.0):
             raise ValueError(f"projection centre must be finite with |lat| < 90, got ({lat0_deg}, {lon0_deg})")
-        self.proj_string = (f"+proj=sterea +lat_0={self.lat0_deg} +lon_0={self.lon0_deg} "
-                            "+k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
+        self.proj_string = (
+            f"+proj=sterea +lat_0={self.lat0_deg} +lon_0={self.lon0_deg} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+        )
         self._transformer = _plane_transformer(self.proj_string)
         # constants of PROJ's sterea (gauss.cpp pj_gauss_ini, PJ_sterea.cpp setup), for the derivative
         e2 = WGS84_E2
@@ -208,7 +218,7 @@ class StereographicPlane:
         phi0 = self.lat0_deg * _DEG
         sphi, cphi = np.sin(phi0), np.cos(phi0)
         self._e = e
-        self._c = np.sqrt(1.0 + e2 * cphi ** 4 / (1.0 - e2))
+        self._c = np.sqrt(1.0 + e2 * cphi**4 / (1.0 - e2))
         chi0 = np.arcsin(sphi / self._c)
         self._sinc0, self._cosc0 = np.sin(chi0), np.cos(chi0)
         self._r2a = 2.0 * WGS84_A * np.sqrt(1.0 - e2) / (1.0 - e2 * sphi * sphi)  # 2 R a, k_0 = 1
@@ -231,8 +241,9 @@ class StereographicPlane:
     def to_geodetic(self, xy) -> tuple[np.ndarray, np.ndarray]:
         """Plane ``(n, 2)`` metres -> ``(lat_deg, lon_deg)``, each ``(n,)``."""
         p = _points(xy, 2, "xy")
-        lon, lat = self._transformer.transform(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]),
-                                               direction="INVERSE")
+        lon, lat = self._transformer.transform(
+            np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]), direction="INVERSE"
+        )
         return np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)
 
     def _derivative(self, lat_rad: np.ndarray, dlon_rad: np.ndarray):
@@ -286,8 +297,12 @@ class RadarGeometry:
         self.lat_deg = float(lat_deg)
         self.lon_deg = float(lon_deg)
         self.alt_m = float(alt_m)
-        if not (np.isfinite(self.lat_deg) and np.isfinite(self.lon_deg) and np.isfinite(self.alt_m)
-                and abs(self.lat_deg) < 90.0):
+        if not (
+            np.isfinite(self.lat_deg)
+            and np.isfinite(self.lon_deg)
+            and np.isfinite(self.alt_m)
+            and abs(self.lat_deg) < 90.0
+        ):
             raise ValueError(f"radar site must be finite with |lat| < 90, got ({lat_deg}, {lon_deg}, {alt_m})")
         if not isinstance(plane, StereographicPlane):
             raise TypeError("plane must be a StereographicPlane")
@@ -295,9 +310,7 @@ class RadarGeometry:
         phi, lam = self.lat_deg * _DEG, self.lon_deg * _DEG
         sp, cp, sl, cl = np.sin(phi), np.cos(phi), np.sin(lam), np.cos(lam)
         # rows: east, north, up unit vectors in ECEF
-        self._enu = np.array([[-sl, cl, 0.0],
-                              [-sp * cl, -sp * sl, cp],
-                              [cp * cl, cp * sl, sp]])
+        self._enu = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
         self._site = np.array(_ecef_closed_form(phi, lam, self.alt_m), dtype=np.float64)
         n, m = _radii(np.array(sp))
         self._n_site, self._m_site = float(n), float(m)
@@ -346,7 +359,8 @@ class RadarGeometry:
             i = idx[0]
             raise ValueError(
                 f"{idx.size} of {n} rows are geometrically impossible: slant range must be > 0 and >= "
-                f"|height - site height ({hs} m)| (first: row {i}, range_m={r[i]}, azimuth_deg={az[i]}, h_m={h[i]})")
+                f"|height - site height ({hs} m)| (first: row {i}, range_m={r[i]}, azimuth_deg={az[i]}, h_m={h[i]})"
+            )
 
         st, ct = np.sin(th), np.cos(th)
         # spherical start, radius of curvature along the azimuth at the site (Euler)
@@ -374,8 +388,10 @@ class RadarGeometry:
             done = np.abs(dh) < NEWTON_TOL_M
             if it >= NEWTON_MAX_ITER and not done.all():
                 k = int((~done).sum())
-                raise RuntimeError(f"elevation solve did not converge for {k} of {n} rows "
-                                   f"after {it} iterations (max |dh| = {np.abs(dh).max():.3g} m)")
+                raise RuntimeError(
+                    f"elevation solve did not converge for {k} of {n} rows "
+                    f"after {it} iterations (max |dh| = {np.abs(dh).max():.3g} m)"
+                )
             # dh/del = R n . du/del, n = ellipsoid normal at the current point
             ge, gn, gu = -se * sa, -se * ca, ce
             gx = ge * E[0] + gn * N[0] + gu * U[0]

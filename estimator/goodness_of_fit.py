@@ -37,7 +37,7 @@ def whiten(r: np.ndarray, W: np.ndarray) -> np.ndarray:
     """(n,2) u = Lᵀ r with W = L Lᵀ (Cholesky of each 2×2 weight, W (n,2,2), r (n,2)): uᵀu = rᵀ W r."""
     l00 = np.sqrt(W[:, 0, 0])
     l10 = W[:, 1, 0] / l00
-    l11 = np.sqrt(np.maximum(W[:, 1, 1] - l10 ** 2, 0.0))
+    l11 = np.sqrt(np.maximum(W[:, 1, 1] - l10**2, 0.0))
     return np.column_stack([l00 * r[:, 0] + l10 * r[:, 1], l11 * r[:, 1]])
 
 
@@ -72,16 +72,16 @@ def curvature_chi2(segment: np.ndarray, tau: np.ndarray, r: np.ndarray, W: np.nd
     if segment.size == 0:
         return out
     scale = np.maximum(np.abs(tau).max(), 1.0)
-    t = tau / scale                                   # conditioning: τ in units of the longest half-span
+    t = tau / scale  # conditioning: τ in units of the longest half-span
     M = np.zeros((5, n_segments, 2, 2))
     for j in range(5):
         for a in range(2):
             for b in range(2):
-                M[j, :, a, b] = np.bincount(segment, weights=t ** j * W[:, a, b], minlength=n_segments)
+                M[j, :, a, b] = np.bincount(segment, weights=t**j * W[:, a, b], minlength=n_segments)
     Wr = np.einsum("nab,nb->na", W, r)
-    g = np.column_stack([np.bincount(segment, weights=t ** 2 * Wr[:, a], minlength=n_segments) for a in (0, 1)])
-    A = np.block([[M[0], M[1]], [M[1], M[2]]])        # (S,4,4)
-    B = np.concatenate([M[2], M[3]], axis=1)          # (S,4,2)
+    g = np.column_stack([np.bincount(segment, weights=t**2 * Wr[:, a], minlength=n_segments) for a in (0, 1)])
+    A = np.block([[M[0], M[1]], [M[1], M[2]]])  # (S,4,4)
+    B = np.concatenate([M[2], M[3]], axis=1)  # (S,4,2)
     n = np.bincount(segment, minlength=n_segments)
     ok = n >= 4
     ok[ok] = np.linalg.cond(A[ok]) < 1e12

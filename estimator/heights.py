@@ -100,8 +100,9 @@ def _day(pressure_altitude_m, qnh_hpa, temperature_deviation_k):
     return H, dH_dT, dH_dQ
 
 
-def geopotential_height_m(pressure_altitude_m, qnh_hpa: float = P0_HPA,
-                          temperature_deviation_k: float = 0.0) -> np.ndarray:
+def geopotential_height_m(
+    pressure_altitude_m, qnh_hpa: float = P0_HPA, temperature_deviation_k: float = 0.0
+) -> np.ndarray:
     """Geopotential height H (m above mean sea level) of pressure altitudes on the day (module docstring)."""
     return _day(pressure_altitude_m, qnh_hpa, temperature_deviation_k)[0]
 
@@ -112,18 +113,21 @@ def geometric_from_geopotential_m(geopotential_m) -> np.ndarray:
     return R0_GEOPOTENTIAL_M * h / (R0_GEOPOTENTIAL_M - h)
 
 
-def ellipsoidal_height_m(pressure_altitude_m, qnh_hpa: float = P0_HPA, temperature_deviation_k: float = 0.0,
-                         geoid_undulation_m: float = 0.0) -> np.ndarray:
+def ellipsoidal_height_m(
+    pressure_altitude_m, qnh_hpa: float = P0_HPA, temperature_deviation_k: float = 0.0, geoid_undulation_m: float = 0.0
+) -> np.ndarray:
     """h = z(H(H_p; ΔT, Q)) + N: height above the WGS-84 ellipsoid of pressure altitudes (any shape)."""
-    return geometric_from_geopotential_m(geopotential_height_m(pressure_altitude_m, qnh_hpa,
-                                                               temperature_deviation_k)) + geoid_undulation_m
+    return (
+        geometric_from_geopotential_m(geopotential_height_m(pressure_altitude_m, qnh_hpa, temperature_deviation_k))
+        + geoid_undulation_m
+    )
 
 
-def ellipsoidal_height_and_gradient(pressure_altitude_m, qnh_hpa: float = P0_HPA,
-                                    temperature_deviation_k: float = 0.0, geoid_undulation_m: float = 0.0):
+def ellipsoidal_height_and_gradient(
+    pressure_altitude_m, qnh_hpa: float = P0_HPA, temperature_deviation_k: float = 0.0, geoid_undulation_m: float = 0.0
+):
     """(h (n,), ∂h/∂(ΔT [K], Q [hPa]) (n, 2)) for pressure altitudes (n,) (module docstring)."""
-    H, dT, dQ = _day(np.atleast_1d(np.asarray(pressure_altitude_m, dtype=np.float64)), qnh_hpa,
-                     temperature_deviation_k)
+    H, dT, dQ = _day(np.atleast_1d(np.asarray(pressure_altitude_m, dtype=np.float64)), qnh_hpa, temperature_deviation_k)
     s = (R0_GEOPOTENTIAL_M / (R0_GEOPOTENTIAL_M - H)) ** 2
     return geometric_from_geopotential_m(H) + geoid_undulation_m, np.column_stack([s * dT, s * dQ])
 

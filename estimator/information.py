@@ -73,8 +73,9 @@ def _accumulate(group, dt, H, W, z, n_groups):  # pragma: no cover - compiled
     return G, g
 
 
-def accumulate_group_information(group: np.ndarray, dt: np.ndarray, H: np.ndarray, W: np.ndarray,
-                                 z: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+def accumulate_group_information(
+    group: np.ndarray, dt: np.ndarray, H: np.ndarray, W: np.ndarray, z: np.ndarray, n_groups: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Sum ``M_kᵀ W_k M_k`` and ``M_kᵀ W_k z_k`` per group.
 
     Shapes: group (n,) int in [0, n_groups), dt (n,) seconds from the segment's reference time,
@@ -83,14 +84,18 @@ def accumulate_group_information(group: np.ndarray, dt: np.ndarray, H: np.ndarra
     """
     group = np.ascontiguousarray(group, dtype=np.int64)
     n = group.shape[0]
-    if not (dt.shape == (n,) and H.ndim == 3 and H.shape[:2] == (n, 2) and W.shape == (n, 2, 2)
-            and z.shape == (n, 2)):
+    if not (dt.shape == (n,) and H.ndim == 3 and H.shape[:2] == (n, 2) and W.shape == (n, 2, 2) and z.shape == (n, 2)):
         raise ValueError("accumulate_group_information: inconsistent shapes")
     if n and (group.min() < 0 or group.max() >= n_groups):
         raise ValueError("group index out of range")
-    return _accumulate(group, np.ascontiguousarray(dt, dtype=np.float64),
-                       np.ascontiguousarray(H, dtype=np.float64), np.ascontiguousarray(W, dtype=np.float64),
-                       np.ascontiguousarray(z, dtype=np.float64), int(n_groups))
+    return _accumulate(
+        group,
+        np.ascontiguousarray(dt, dtype=np.float64),
+        np.ascontiguousarray(H, dtype=np.float64),
+        np.ascontiguousarray(W, dtype=np.float64),
+        np.ascontiguousarray(z, dtype=np.float64),
+        int(n_groups),
+    )
 
 
 def inverse_2x2(R: np.ndarray) -> np.ndarray:
@@ -106,8 +111,9 @@ def inverse_2x2(R: np.ndarray) -> np.ndarray:
     return out
 
 
-def eliminate_kinematics(I_ss: np.ndarray, I_sb: np.ndarray, I_bb: np.ndarray, y_s: np.ndarray,
-                         y_b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def eliminate_kinematics(
+    I_ss: np.ndarray, I_sb: np.ndarray, I_bb: np.ndarray, y_s: np.ndarray, y_b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Schur complement of the segment kinematics (estimation note 9).
 
     Shapes: I_ss (4,4), I_sb (4,p), I_bb (p,p), y_s (4,), y_b (p,).
@@ -124,8 +130,9 @@ def eliminate_kinematics(I_ss: np.ndarray, I_sb: np.ndarray, I_bb: np.ndarray, y
 
 
 @njit(cache=True)
-def _eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, prior_info, prior_vec, n_owner, n_slots,
-                        m):  # pragma: no cover - compiled
+def _eliminate_segments(
+    G, g, seg_first, seg_last, group_slot, seg_owner, prior_info, prior_vec, n_owner, n_slots, m
+):  # pragma: no cover - compiled
     d = KIN + m
     nb = n_slots * m
     Lam = np.zeros((n_owner, nb, nb))
@@ -167,9 +174,18 @@ def _eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, prior_
     return Lam, eta, s_hat, P_ss
 
 
-def eliminate_segments(G: np.ndarray, g: np.ndarray, seg_first: np.ndarray, seg_last: np.ndarray,
-                       group_slot: np.ndarray, seg_owner: np.ndarray, n_owner: int, n_slots: int,
-                       prior_info: np.ndarray | None = None, prior_vec: np.ndarray | None = None):
+def eliminate_segments(
+    G: np.ndarray,
+    g: np.ndarray,
+    seg_first: np.ndarray,
+    seg_last: np.ndarray,
+    group_slot: np.ndarray,
+    seg_owner: np.ndarray,
+    n_owner: int,
+    n_slots: int,
+    prior_info: np.ndarray | None = None,
+    prior_vec: np.ndarray | None = None,
+):
     """Kinematic elimination of every segment, summed per owner (aircraft) — vectorised ``eliminate_kinematics``.
 
     Groups ``seg_first[i]:seg_last[i]`` of G (n_groups, 4+m, 4+m), g (n_groups, 4+m) belong to segment i;
@@ -184,7 +200,16 @@ def eliminate_segments(G: np.ndarray, g: np.ndarray, seg_first: np.ndarray, seg_
     if prior_info is None:
         prior_info = np.zeros((S, KIN, KIN))
         prior_vec = np.zeros((S, KIN))
-    return _eliminate_segments(G, g, np.asarray(seg_first, np.int64), np.asarray(seg_last, np.int64),
-                               np.asarray(group_slot, np.int64), np.asarray(seg_owner, np.int64),
-                               np.ascontiguousarray(prior_info, dtype=np.float64),
-                               np.ascontiguousarray(prior_vec, dtype=np.float64), int(n_owner), int(n_slots), m)
+    return _eliminate_segments(
+        G,
+        g,
+        np.asarray(seg_first, np.int64),
+        np.asarray(seg_last, np.int64),
+        np.asarray(group_slot, np.int64),
+        np.asarray(seg_owner, np.int64),
+        np.ascontiguousarray(prior_info, dtype=np.float64),
+        np.ascontiguousarray(prior_vec, dtype=np.float64),
+        int(n_owner),
+        int(n_slots),
+        m,
+    )

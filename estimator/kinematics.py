@@ -51,8 +51,9 @@ def _lagrange_basis(f: np.ndarray) -> np.ndarray:
     return out
 
 
-def segment_ends(position: np.ndarray, velocity: np.ndarray, t_ref: np.ndarray, t_start: np.ndarray,
-                 t_end: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def segment_ends(
+    position: np.ndarray, velocity: np.ndarray, t_ref: np.ndarray, t_start: np.ndarray, t_end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Plane positions (S,2) of the CV estimate at each segment's first and last stamp: p + v (t − t_ref)."""
     a = position + velocity * (t_start - t_ref)[:, None]
     b = position + velocity * (t_end - t_ref)[:, None]
@@ -70,8 +71,12 @@ def geodesic_offset_nodes(plane: StereographicPlane, start: np.ndarray, end: np.
     az, _, dist = _GEOD.inv(lon_a, lat_a, lon_b, lat_b)
     az, dist = np.asarray(az, dtype=np.float64), np.asarray(dist, dtype=np.float64)
     inner = OFFSET_NODES[1:-1]
-    lon_k, lat_k, _ = _GEOD.fwd(np.repeat(lon_a, inner.size), np.repeat(lat_a, inner.size),
-                                np.repeat(az, inner.size), (dist[:, None] * inner[None, :]).ravel())
+    lon_k, lat_k, _ = _GEOD.fwd(
+        np.repeat(lon_a, inner.size),
+        np.repeat(lat_a, inner.size),
+        np.repeat(az, inner.size),
+        (dist[:, None] * inner[None, :]).ravel(),
+    )
     g = plane.to_plane(np.asarray(lat_k), np.asarray(lon_k)).reshape(S, inner.size, 2)
     chord = start[:, None, :] + inner[None, :, None] * (end - start)[:, None, :]
     out = np.zeros((S, OFFSET_NODES.size, 2))
@@ -79,8 +84,9 @@ def geodesic_offset_nodes(plane: StereographicPlane, start: np.ndarray, end: np.
     return out
 
 
-def offsets_at(nodes: np.ndarray, segment: np.ndarray, time: np.ndarray, t_start: np.ndarray,
-               t_end: np.ndarray) -> np.ndarray:
+def offsets_at(
+    nodes: np.ndarray, segment: np.ndarray, time: np.ndarray, t_start: np.ndarray, t_end: np.ndarray
+) -> np.ndarray:
     """(n,2) geodesic offsets of rows at ``time`` (n,) in segments ``segment`` (n,), from the node values
     ``nodes`` (S,K,2) of :func:`geodesic_offset_nodes` (degree-4 interpolation in f; rows slightly outside
     the segment's span extrapolate smoothly)."""
@@ -90,8 +96,16 @@ def offsets_at(nodes: np.ndarray, segment: np.ndarray, time: np.ndarray, t_start
     return np.einsum("nk,nkd->nd", basis, nodes[segment])
 
 
-def geodesic_offsets(plane: StereographicPlane, position: np.ndarray, velocity: np.ndarray, t_ref: np.ndarray,
-                     t_start: np.ndarray, t_end: np.ndarray, segment: np.ndarray, time: np.ndarray) -> np.ndarray:
+def geodesic_offsets(
+    plane: StereographicPlane,
+    position: np.ndarray,
+    velocity: np.ndarray,
+    t_ref: np.ndarray,
+    t_start: np.ndarray,
+    t_end: np.ndarray,
+    segment: np.ndarray,
+    time: np.ndarray,
+) -> np.ndarray:
     """(n,2) geodesic offset δ of every row (``segment``, ``time`` (n,)) for segments whose CV estimate is
     ``position``/``velocity`` (S,2) at ``t_ref`` (S,), spanning [``t_start``, ``t_end``] (S,)."""
     a, b = segment_ends(position, velocity, t_ref, t_start, t_end)

@@ -35,8 +35,12 @@ def corrected_measurements(problem: Problem, x: np.ndarray, sel: np.ndarray):
     a = az - theta[:, RadarTerm.AZIMUTH_BIAS]
     for _ in range(2):  # fixed point for the eccentricity terms, which depend on the ideal azimuth
         ar = np.radians(a)
-        a = (az - theta[:, RadarTerm.AZIMUTH_BIAS] - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
-             - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar))
+        a = (
+            az
+            - theta[:, RadarTerm.AZIMUTH_BIAS]
+            - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
+            - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar)
+        )
     t = problem.time[sel] - theta[:, RadarTerm.TIME_BIAS]
     return rng, np.mod(a, 360.0), t
 
@@ -54,20 +58,38 @@ def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.nda
     return xy, J
 
 
-def geodesic_offset(problem: Problem, segment_position: np.ndarray | None, segment_velocity: np.ndarray,
-                    segment: np.ndarray, time: np.ndarray) -> np.ndarray:
+def geodesic_offset(
+    problem: Problem,
+    segment_position: np.ndarray | None,
+    segment_velocity: np.ndarray,
+    segment: np.ndarray,
+    time: np.ndarray,
+) -> np.ndarray:
     """(n,2) geodesic offset δ of rows (``segment``, corrected ``time`` (n,)) at the segments' current CV
     estimate (:mod:`estimator.kinematics`); zero for ``kinematics="plane"`` or without a position estimate."""
     if segment_position is None or problem.options.kinematics == "plane" or segment.size == 0:
         return np.zeros((segment.shape[0], 2))
     segs, local = np.unique(segment, return_inverse=True)
-    return geodesic_offsets(problem.plane, segment_position[segs], segment_velocity[segs],
-                            problem.segment_tref[segs], problem.segment_start[segs], problem.segment_end[segs],
-                            local.reshape(-1), time)
+    return geodesic_offsets(
+        problem.plane,
+        segment_position[segs],
+        segment_velocity[segs],
+        problem.segment_tref[segs],
+        problem.segment_start[segs],
+        problem.segment_end[segs],
+        local.reshape(-1),
+        time,
+    )
 
 
-def plot_model(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               sel: np.ndarray, segment_position: np.ndarray | None = None):
+def plot_model(
+    problem: Problem,
+    x: np.ndarray,
+    noise: np.ndarray,
+    segment_velocity: np.ndarray,
+    sel: np.ndarray,
+    segment_position: np.ndarray | None = None,
+):
     """The linearised measurement model of plots ``sel`` at the estimate ``x``.
 
     Returns z (n,2) corrected plots on the plane (eq. 2) less the geodesic offset of their segment when
@@ -85,8 +107,14 @@ def plot_model(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     return z, R, H, t, J
 
 
-def report_model(problem: Problem, x: np.ndarray, adsb_wam_noise: np.ndarray, segment_velocity: np.ndarray,
-                 rows: np.ndarray, segment_position: np.ndarray | None = None):
+def report_model(
+    problem: Problem,
+    x: np.ndarray,
+    adsb_wam_noise: np.ndarray,
+    segment_velocity: np.ndarray,
+    rows: np.ndarray,
+    segment_position: np.ndarray | None = None,
+):
     """Linearised model of ADS-B/WAM reports ``rows`` of ``problem.adsb_wam`` (paper eqs. 19, 20) at the estimate ``x``.
 
     ADS-B (eq. 19): t_c = t − Δt_j, H time column −V. WAM (eq. 20): z_c = z − (ΔX, ΔY)(cell),
@@ -110,7 +138,7 @@ def report_model(problem: Problem, x: np.ndarray, adsb_wam_noise: np.ndarray, se
     sigma = reports.sigma[rows] * np.where(is_a, adsb_wam_noise[0], 1.0)
     sigma = np.where(is_w, adsb_wam_noise[1], sigma)
     W = np.zeros((rows.size, 2, 2))
-    W[:, 0, 0] = W[:, 1, 1] = sigma ** -2
+    W[:, 0, 0] = W[:, 1, 1] = sigma**-2
     H = np.zeros((rows.size, 2, N_TERMS))
     H[:, :, RadarTerm.TIME_BIAS] = -segment_velocity[reports.segment[rows]]
     H[is_w, 0, 0] = H[is_w, 1, 1] = 1.0

@@ -51,8 +51,10 @@ MIN_NOISE_PLOTS = 30
 
 
 def has_unlabelled_rows(recording: Recording) -> bool:
-    return any(t is not None and len(t) and bool((t.track == "").any())
-               for t in (recording.radar, recording.adsb, recording.wam))
+    return any(
+        t is not None and len(t) and bool((t.track == "").any())
+        for t in (recording.radar, recording.adsb, recording.wam)
+    )
 
 
 def associated(recording: Recording):
@@ -103,11 +105,16 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
         position[part.segments] = part.segment_position
     theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
     time_offsets = {key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)}
-    position_offsets = {key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
-                        for c, key in enumerate(quick.channels)}
+    position_offsets = {
+        key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
+        for c, key in enumerate(quick.channels)
+    }
     second = associate(recording, time_offsets=time_offsets, position_offsets=position_offsets)
-    changed = sum(_assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
-                  for t in ("radar", "adsb", "wam") if getattr(labelled, t) is not None)
+    changed = sum(
+        _assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
+        for t in ("radar", "adsb", "wam")
+        if getattr(labelled, t) is not None
+    )
     if changed:
         return second.recording, second.report, changed
     return labelled, report, 0
@@ -119,8 +126,9 @@ def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
     both = (first != "") & (second != "")
     changed = int(np.sum((first != "") != (second != "")))
     if both.any():
-        pairs, counts = np.unique(np.char.add(np.char.add(first[both].astype(str), "\x1f"),
-                                              second[both].astype(str)), return_counts=True)
+        pairs, counts = np.unique(
+            np.char.add(np.char.add(first[both].astype(str), "\x1f"), second[both].astype(str)), return_counts=True
+        )
         owner = np.array([p.split("\x1f")[0] for p in pairs])
         best = {}
         for o, c in zip(owner, counts):
@@ -130,8 +138,13 @@ def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
 
 
 def initial_state(problem: Problem) -> State:
-    return State(iteration=0, x=np.zeros(problem.index.size), noise=problem.prior_noise.copy(),
-                 segment_velocity=problem.segment_velocity.copy(), segment_position=problem.segment_position.copy())
+    return State(
+        iteration=0,
+        x=np.zeros(problem.index.size),
+        noise=problem.prior_noise.copy(),
+        segment_velocity=problem.segment_velocity.copy(),
+        segment_position=problem.segment_position.copy(),
+    )
 
 
 def track_chunks(problem: Problem, n_chunks: int) -> list[np.ndarray]:
@@ -153,8 +166,16 @@ def _uses_adsb_wam(problem: Problem, state: State) -> bool:
 def track_pass(problem: Problem, state: State, chunk: np.ndarray) -> TrackPart:
     """The track-level work of one pass for the aircraft ``chunk`` (what workers run in parallel)."""
     adsb_wam_noise = state.adsb_wam_noise if _uses_adsb_wam(problem, state) else None
-    return _track_pass(problem, state.x, state.noise, state.segment_velocity, chunk, adsb_wam_noise=adsb_wam_noise,
-                       segment_position=state.segment_position, rejected=state.segment_rejected)
+    return _track_pass(
+        problem,
+        state.x,
+        state.noise,
+        state.segment_velocity,
+        chunk,
+        adsb_wam_noise=adsb_wam_noise,
+        segment_position=state.segment_position,
+        rejected=state.segment_rejected,
+    )
 
 
 def segment_kinematics(state: State, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
@@ -178,8 +199,11 @@ def rejected_segments(problem: Problem, state: State, parts: list[TrackPart]) ->
     alpha = problem.options.gof_significance
     if alpha <= 0 or state.iteration != GOF_PASS or state.phase != "radar":
         return state.segment_rejected
-    rejected = np.zeros(problem.segment_track.shape[0], dtype=bool) if state.segment_rejected is None \
+    rejected = (
+        np.zeros(problem.segment_track.shape[0], dtype=bool)
+        if state.segment_rejected is None
         else state.segment_rejected.copy()
+    )
     z_max = float(scipy.stats.norm.isf(alpha / 2))
     chi2_max = float(scipy.stats.chi2.isf(alpha / 2, 2))
     for part in parts:
@@ -233,12 +257,25 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     timings = dict(state.timings)
     timings["adsb_wam"] = timings.get("adsb_wam", 0.0) + _time.perf_counter() - t0
     history = state.history + [{"stage": "adsb_wam", "iteration": it, "adsb_wam_noise": adsb_wam_noise.tolist()}]
-    return replace(state, x=result.x, sigma=result.sigma, crlb=result.crlb, observable=observable,
-                   active=result.active | state.active, adsb_wam_noise=adsb_wam_noise, adsb_wam_sums=adsb_wam_sums,
-                   adsb_wam_iteration=it, done=done, time_shift_s=result.shift_s, segment_velocity=velocity,
-                   segment_position=position,
-                   stage="report" if done else "adsb_wam", progress=min(1.0, 0.9 + 0.1 * it / ADSB_WAM_ITERATIONS),
-                   timings=timings, history=history)
+    return replace(
+        state,
+        x=result.x,
+        sigma=result.sigma,
+        crlb=result.crlb,
+        observable=observable,
+        active=result.active | state.active,
+        adsb_wam_noise=adsb_wam_noise,
+        adsb_wam_sums=adsb_wam_sums,
+        adsb_wam_iteration=it,
+        done=done,
+        time_shift_s=result.shift_s,
+        segment_velocity=velocity,
+        segment_position=position,
+        stage="report" if done else "adsb_wam",
+        progress=min(1.0, 0.9 + 0.1 * it / ADSB_WAM_ITERATIONS),
+        timings=timings,
+        history=history,
+    )
 
 
 def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
@@ -257,8 +294,7 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
         noise = _updated_noise(state.noise, residual_sums)
     it = state.iteration + 1
     determined = result.active & (result.sigma > 0)
-    norm_step = float(np.max(np.abs(result.step[determined]) / result.sigma[determined])) \
-        if determined.any() else 0.0
+    norm_step = float(np.max(np.abs(result.step[determined]) / result.sigma[determined])) if determined.any() else 0.0
     adsb_wam_noise, adsb_wam_sums = state.adsb_wam_noise, state.adsb_wam_sums
     if _uses_adsb_wam(problem, state) and state.iteration >= 1:
         adsb_wam_noise, adsb_wam_sums = _updated_adsb_wam_noise(state.adsb_wam_noise, parts)
@@ -269,21 +305,45 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
         done, phase = False, "adsb_wam"
     timings = dict(state.timings)
     timings["radar_sensor"] = timings.get("radar_sensor", 0.0) + _time.perf_counter() - t0
-    history = state.history + [{"iteration": it, "max_step_sigma": norm_step,
-                                "chi2_per_dof": float(residual_sums[:, RS["chi2"]].sum()
-                                                      / max(chi2_dof(residual_sums).sum(), 1.0))}]
+    history = state.history + [
+        {
+            "iteration": it,
+            "max_step_sigma": norm_step,
+            "chi2_per_dof": float(residual_sums[:, RS["chi2"]].sum() / max(chi2_dof(residual_sums).sum(), 1.0)),
+        }
+    ]
     stage = "report" if done else ("adsb_wam" if staged_adsb_wam else "radar_track")
-    progress = it / problem.options.iterations * (0.9 if problem.adsb_wam is not None and problem.options.mode == "staged" else 1.0)
-    return replace(state, iteration=it, x=result.x, noise=noise, segment_velocity=velocity,
-                   segment_position=position, segment_rejected=rejected_segments(problem, state, parts), done=done,
-                   stage=stage, progress=progress, phase=phase,
-                   sigma=result.sigma, observable=result.observable, active=result.active,
-                   theta_cov=result.theta_cov, residual_sums=residual_sums,
-                   first_residual_sums=(residual_sums if state.first_residual_sums is None
-                                        else state.first_residual_sums),
-                   timings=timings, history=history,
-                   radar_sigma=result.sigma.copy(), radar_observable=result.observable.copy(), crlb=result.crlb,
-                   adsb_wam_noise=adsb_wam_noise, adsb_wam_sums=adsb_wam_sums)
+    progress = (
+        it
+        / problem.options.iterations
+        * (0.9 if problem.adsb_wam is not None and problem.options.mode == "staged" else 1.0)
+    )
+    return replace(
+        state,
+        iteration=it,
+        x=result.x,
+        noise=noise,
+        segment_velocity=velocity,
+        segment_position=position,
+        segment_rejected=rejected_segments(problem, state, parts),
+        done=done,
+        stage=stage,
+        progress=progress,
+        phase=phase,
+        sigma=result.sigma,
+        observable=result.observable,
+        active=result.active,
+        theta_cov=result.theta_cov,
+        residual_sums=residual_sums,
+        first_residual_sums=(residual_sums if state.first_residual_sums is None else state.first_residual_sums),
+        timings=timings,
+        history=history,
+        radar_sigma=result.sigma.copy(),
+        radar_observable=result.observable.copy(),
+        crlb=result.crlb,
+        adsb_wam_noise=adsb_wam_noise,
+        adsb_wam_sums=adsb_wam_sums,
+    )
 
 
 @dataclass
@@ -294,8 +354,8 @@ class Outcome:
     report: EstimationReport
     recording: Recording
     corrected: dict[str, dict[str, np.ndarray]] | None = None
-    association: object | None = None   # AssociationReport when unlabelled rows were associated
-    figures: dict | None = None         # bounded plot data of the HTML report (estimator.figures), when asked for
+    association: object | None = None  # AssociationReport when unlabelled rows were associated
+    figures: dict | None = None  # bounded plot data of the HTML report (estimator.figures), when asked for
 
 
 def finish(problem: Problem, state: State) -> EstimationReport:
@@ -303,8 +363,9 @@ def finish(problem: Problem, state: State) -> EstimationReport:
     return build_report(problem, state)
 
 
-def conclude(problem: Problem, state: State, corrected: bool = True, progress: ProgressFn | None = None,
-             figures: bool = False) -> Outcome:
+def conclude(
+    problem: Problem, state: State, corrected: bool = True, progress: ProgressFn | None = None, figures: bool = False
+) -> Outcome:
     """The end of every estimation (CLI, workers, benchmarks): report, then the corrected columns of the
     recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``."""
     report_progress = progress or (lambda stage, fraction: None)
@@ -320,12 +381,23 @@ def conclude(problem: Problem, state: State, corrected: bool = True, progress: P
     if corrected:
         report_progress("correcting", 1.0)
         columns = correct(problem.recording, report)
-    return Outcome(report=report, recording=problem.recording, corrected=columns, association=problem.association,
-                   figures=figure_data)
+    return Outcome(
+        report=report,
+        recording=problem.recording,
+        corrected=columns,
+        association=problem.association,
+        figures=figure_data,
+    )
 
 
-def run(recording: Recording, options: EstimationOptions | dict | None = None, progress: ProgressFn | None = None,
-        n_chunks: int = 1, corrected: bool = True, figures: bool = False) -> Outcome:
+def run(
+    recording: Recording,
+    options: EstimationOptions | dict | None = None,
+    progress: ProgressFn | None = None,
+    n_chunks: int = 1,
+    corrected: bool = True,
+    figures: bool = False,
+) -> Outcome:
     """The whole staged estimation of ``recording`` in one process: the chunked form of the module
     docstring, chunk by chunk."""
     report_progress = progress or (lambda stage, fraction: None)
@@ -345,11 +417,28 @@ def run(recording: Recording, options: EstimationOptions | dict | None = None, p
     return conclude(problem, state, corrected=corrected, progress=progress, figures=figures)
 
 
-def estimate(recording: Recording, options: EstimationOptions | dict | None = None,
-             progress: ProgressFn | None = None, n_chunks: int = 1) -> EstimationReport:
+def estimate(
+    recording: Recording,
+    options: EstimationOptions | dict | None = None,
+    progress: ProgressFn | None = None,
+    n_chunks: int = 1,
+) -> EstimationReport:
     """The report of the whole staged estimation of ``recording`` (:func:`run` without corrections)."""
     return run(recording, options, progress=progress, n_chunks=n_chunks, corrected=False).report
 
 
-__all__ = ["State", "Outcome", "prepare", "initial_state", "track_chunks", "track_pass", "fuse", "finish",
-           "conclude", "run", "estimate", "correct", "associated"]
+__all__ = [
+    "State",
+    "Outcome",
+    "prepare",
+    "initial_state",
+    "track_chunks",
+    "track_pass",
+    "fuse",
+    "finish",
+    "conclude",
+    "run",
+    "estimate",
+    "correct",
+    "associated",
+]

@@ -40,7 +40,7 @@ class ParameterIndex:
 
     n_channels: int
     n_tracks: int
-    n_adsb: int = 0   # aircraft slots of ADS-B time biases (0 or n_tracks)
+    n_adsb: int = 0  # aircraft slots of ADS-B time biases (0 or n_tracks)
     n_cells: int = 0
     n_wam: int = 0
 
@@ -92,8 +92,8 @@ class AdsbWamReports:
     # counts of the tables
     adsb_reports: dict[str, int]
     wam_reports: dict[str, int]
-    adsb_labels: np.ndarray   # labels of aircraft with ADS-B reports (any, in segments or not)
-    cell_size: np.ndarray     # (K,) cell size of the cell's sensor
+    adsb_labels: np.ndarray  # labels of aircraft with ADS-B reports (any, in segments or not)
+    cell_size: np.ndarray  # (K,) cell size of the cell's sensor
 
     @property
     def n(self) -> int:
@@ -111,41 +111,41 @@ class Problem:
     recording: Recording
     options: EstimationOptions
     plane: geodesy.StereographicPlane
-    radars: tuple[str, ...]                     # radar ids, index r
+    radars: tuple[str, ...]  # radar ids, index r
     geometries: tuple[geodesy.RadarGeometry, ...]
-    channels: tuple[tuple[str, str], ...]       # (sensor, channel) per virtual sensor c
-    channel_radar: np.ndarray                   # (C,) radar index of the channel
-    channel_mode: np.ndarray                    # (C,) MODE_NONE | MODE_SSR | MODE_MODES
-    prior_noise: np.ndarray                     # (C, 2) initial sigma (range_m, azimuth_deg): second differences
-    declared_noise: np.ndarray                  # (C, 2) the sensors.json (or default) noise
-    noise_triplets: np.ndarray                  # (C,) plot triplets behind the initial noise
-    tracks: np.ndarray                          # (T,) labels
-    track_address: np.ndarray                   # (T,)
-    track_mode3a: np.ndarray                    # (T,)
+    channels: tuple[tuple[str, str], ...]  # (sensor, channel) per virtual sensor c
+    channel_radar: np.ndarray  # (C,) radar index of the channel
+    channel_mode: np.ndarray  # (C,) MODE_NONE | MODE_SSR | MODE_MODES
+    prior_noise: np.ndarray  # (C, 2) initial sigma (range_m, azimuth_deg): second differences
+    declared_noise: np.ndarray  # (C, 2) the sensors.json (or default) noise
+    noise_triplets: np.ndarray  # (C,) plot triplets behind the initial noise
+    tracks: np.ndarray  # (T,) labels
+    track_address: np.ndarray  # (T,)
+    track_mode3a: np.ndarray  # (T,)
     index: ParameterIndex
     # plots used
-    row: np.ndarray                             # (n,) row in recording.radar
-    track: np.ndarray                           # (n,) track index
-    channel: np.ndarray                         # (n,) channel index
-    segment: np.ndarray                         # (n,) global segment index
-    time: np.ndarray                            # (n,) stamp as recorded
+    row: np.ndarray  # (n,) row in recording.radar
+    track: np.ndarray  # (n,) track index
+    channel: np.ndarray  # (n,) channel index
+    segment: np.ndarray  # (n,) global segment index
+    time: np.ndarray  # (n,) stamp as recorded
     range_m: np.ndarray
     azimuth_deg: np.ndarray
     height_m: np.ndarray
     # segments
-    segment_track: np.ndarray                   # (S,)
-    segment_tref: np.ndarray                    # (S,) reference time of the kinematic state
-    segment_velocity: np.ndarray                # (S, 2) rough velocity from segmentation
-    segment_position: np.ndarray                # (S, 2) rough position at segment_tref (mean of its plots)
-    segment_start: np.ndarray                   # (S,) first radar stamp of the segment
-    segment_end: np.ndarray                     # (S,) last radar stamp of the segment
-    track_start: np.ndarray                     # (T+1,) plots of track j are [track_start[j], track_start[j+1])
+    segment_track: np.ndarray  # (S,)
+    segment_tref: np.ndarray  # (S,) reference time of the kinematic state
+    segment_velocity: np.ndarray  # (S, 2) rough velocity from segmentation
+    segment_position: np.ndarray  # (S, 2) rough position at segment_tref (mean of its plots)
+    segment_start: np.ndarray  # (S,) first radar stamp of the segment
+    segment_end: np.ndarray  # (S,) last radar stamp of the segment
+    track_start: np.ndarray  # (T+1,) plots of track j are [track_start[j], track_start[j+1])
     # accounting
-    channel_plots: np.ndarray                   # (C,) plots of the channel in the recording
+    channel_plots: np.ndarray  # (C,) plots of the channel in the recording
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
-    adsb_wam: AdsbWamReports | None = None      # ADS-B and WAM reports (None without either)
-    association: object | None = None           # AssociationReport when unlabelled rows were associated
-    reassociation_changes: int | None = None    # rows whose assignment the re-association on corrected data changed
+    adsb_wam: AdsbWamReports | None = None  # ADS-B and WAM reports (None without either)
+    association: object | None = None  # AssociationReport when unlabelled rows were associated
+    reassociation_changes: int | None = None  # rows whose assignment the re-association on corrected data changed
 
     @property
     def n_plots(self) -> int:
@@ -180,8 +180,15 @@ MIN_NOISE_TRIPLETS = 30
 """Fewest equally spaced plot triplets of a channel for its initial noise to come from the data."""
 
 
-def second_difference_noise(track: np.ndarray, channel: np.ndarray, time: np.ndarray, xy: np.ndarray,
-                            J: np.ndarray, period: np.ndarray, fallback: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def second_difference_noise(
+    track: np.ndarray,
+    channel: np.ndarray,
+    time: np.ndarray,
+    xy: np.ndarray,
+    J: np.ndarray,
+    period: np.ndarray,
+    fallback: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Initial per-channel noise from second differences of consecutive plots on the plane.
 
     For three consecutive plots of one aircraft and channel, equally spaced in time (consecutive scans,
@@ -235,10 +242,16 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     ch_lookup = {key: c for c, key in enumerate(channels)}
     radar_lookup = {rid: i for i, rid in enumerate(radars)}
     channel_radar = np.array([radar_lookup[s] for s, _ in channels], dtype=np.int64)
-    channel_mode = np.array([SECONDARY_CHANNELS.index(ch) if ch in SECONDARY_CHANNELS else MODE_NONE
-                             for _, ch in channels], dtype=np.int64)
-    prior_noise = np.array([[setup.radar(s).channel_noise(ch).range_m, setup.radar(s).channel_noise(ch).azimuth_deg]
-                            for s, ch in channels], dtype=np.float64)
+    channel_mode = np.array(
+        [SECONDARY_CHANNELS.index(ch) if ch in SECONDARY_CHANNELS else MODE_NONE for _, ch in channels], dtype=np.int64
+    )
+    prior_noise = np.array(
+        [
+            [setup.radar(s).channel_noise(ch).range_m, setup.radar(s).channel_noise(ch).azimuth_deg]
+            for s, ch in channels
+        ],
+        dtype=np.float64,
+    )
     C = len(channels)
 
     # channel index of every row
@@ -258,8 +271,10 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     excluded["unlabelled"] += np.bincount(channel_all[~labelled], minlength=C)
     rows = np.flatnonzero(labelled)
     if rows.size == 0:
-        raise ValueError(f"none of the {len(plots)} radar plots carries a track label: the recording must be "
-                         "associated first (rows without `track` need measurement-to-aircraft association)")
+        raise ValueError(
+            f"none of the {len(plots)} radar plots carries a track label: the recording must be "
+            "associated first (rows without `track` need measurement-to-aircraft association)"
+        )
     tracks, track_all = np.unique(plots.track[rows], return_inverse=True)
     time_all = plots.time[rows]
     order = np.lexsort((time_all, track_all))
@@ -283,15 +298,18 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
         if sel.any():
             xy[sel], J_all[sel] = geom.project(rng_m[sel], az[sel], height[sel])
     periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
-    initial_noise, noise_triplets = second_difference_noise(track_all, channel_r, time_all, xy, J_all, periods,
-                                                            prior_noise)
+    initial_noise, noise_triplets = second_difference_noise(
+        track_all, channel_r, time_all, xy, J_all, periods, prior_noise
+    )
     cov = geodesy.measurement_covariance(J_all, initial_noise[channel_r, 0], initial_noise[channel_r, 1])
 
     max_period = max((r.rotation_period_s for r in setup.radars), default=4.0)
-    seg_opts = SegmentationOptions(significance=options.segment_significance,
-                                   min_duration_s=options.min_segment_duration_s,
-                                   min_plots=options.min_segment_plots,
-                                   max_gap_s=max(3.0 * max_period, 20.0))
+    seg_opts = SegmentationOptions(
+        significance=options.segment_significance,
+        min_duration_s=options.min_segment_duration_s,
+        min_plots=options.min_segment_plots,
+        max_gap_s=max(3.0 * max_period, 20.0),
+    )
     seg = segment_tracks(track_all, time_all, xy, cov, channel_r, seg_opts)
     segment_all = np.asarray(seg.segment, dtype=np.int64)
     used = segment_all >= 0
@@ -302,16 +320,19 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     rows_u, track_u, time_u, ch_u, h_u = rows[used], track_all[used], time_all[used], channel_r[used], height[used]
     xy_u = xy[used]
     order = np.lexsort((time_u, segment_u, track_u))
-    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u = (a[order] for a in (rows_u, track_u, time_u, ch_u, h_u,
-                                                                                 segment_u, xy_u))
+    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u = (
+        a[order] for a in (rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u)
+    )
     S = seg_ids.shape[0]
     seg_velocity = np.asarray(seg.velocity, dtype=np.float64)[seg_ids]
     segment_track = np.zeros(S, dtype=np.int64)
     segment_track[segment_u] = track_u
     counts = np.bincount(segment_u, minlength=S)
     segment_tref = np.bincount(segment_u, weights=time_u, minlength=S) / np.maximum(counts, 1)
-    segment_position = np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S)
-                                        for k in (0, 1)]) / np.maximum(counts, 1)[:, None]
+    segment_position = (
+        np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S) for k in (0, 1)])
+        / np.maximum(counts, 1)[:, None]
+    )
     segment_start = np.full(S, np.inf)
     segment_end = np.full(S, -np.inf)
     np.minimum.at(segment_start, segment_u, time_u)
@@ -321,25 +342,49 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
 
     bounds = np.searchsorted(track_all, np.arange(T + 1))  # rows are sorted by track here
     address_r, mode3a_r = plots.address[rows], plots.mode3a[rows]
-    track_address = np.array([_most_common(address_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
-    track_mode3a = np.array([_most_common(mode3a_r[bounds[j]:bounds[j + 1]]) for j in range(T)], dtype=object)
+    track_address = np.array([_most_common(address_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=object)
+    track_mode3a = np.array([_most_common(mode3a_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=object)
 
     reports = _adsb_wam_reports(recording, plane, tracks, segment_track, segment_u, time_u)
     index = ParameterIndex(C, T)
     if reports is not None:
         n_adsb = T if (reports.kind == REPORT_ADSB).any() else 0
-        index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(reports.cell_sensor.shape[0]),
-                               n_wam=len(setup.wam))
+        index = ParameterIndex(C, T, n_adsb=n_adsb, n_cells=int(reports.cell_sensor.shape[0]), n_wam=len(setup.wam))
     return Problem(
-        recording=recording, options=options, plane=plane, radars=radars, geometries=geometries,
-        channels=channels, channel_radar=channel_radar, channel_mode=channel_mode, prior_noise=initial_noise,
-        declared_noise=prior_noise, noise_triplets=noise_triplets,
-        tracks=tracks, track_address=track_address, track_mode3a=track_mode3a,
-        index=index, row=rows_u, track=track_u, channel=ch_u, segment=segment_u, time=time_u,
-        range_m=plots.range_m[rows_u], azimuth_deg=plots.azimuth_deg[rows_u], height_m=h_u,
-        segment_track=segment_track, segment_tref=segment_tref, segment_velocity=seg_velocity,
-        segment_position=segment_position, segment_start=segment_start, segment_end=segment_end,
-        track_start=track_start, channel_plots=channel_plots, excluded=excluded, adsb_wam=reports)
+        recording=recording,
+        options=options,
+        plane=plane,
+        radars=radars,
+        geometries=geometries,
+        channels=channels,
+        channel_radar=channel_radar,
+        channel_mode=channel_mode,
+        prior_noise=initial_noise,
+        declared_noise=prior_noise,
+        noise_triplets=noise_triplets,
+        tracks=tracks,
+        track_address=track_address,
+        track_mode3a=track_mode3a,
+        index=index,
+        row=rows_u,
+        track=track_u,
+        channel=ch_u,
+        segment=segment_u,
+        time=time_u,
+        range_m=plots.range_m[rows_u],
+        azimuth_deg=plots.azimuth_deg[rows_u],
+        height_m=h_u,
+        segment_track=segment_track,
+        segment_tref=segment_tref,
+        segment_velocity=seg_velocity,
+        segment_position=segment_position,
+        segment_start=segment_start,
+        segment_end=segment_end,
+        track_start=track_start,
+        channel_plots=channel_plots,
+        excluded=excluded,
+        adsb_wam=reports,
+    )
 
 
 def _most_common(values: np.ndarray) -> str:
@@ -361,8 +406,9 @@ def wam_cells(xy: np.ndarray, cell_size_m: float) -> np.ndarray:
     return np.floor(np.asarray(xy) / cell_size_m).astype(np.int64)
 
 
-def assign_to_segments(segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray,
-                       track: np.ndarray, t: np.ndarray) -> np.ndarray:
+def assign_to_segments(
+    segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray, track: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Segment of each report (track (m,), t (m,)) whose radar time span contains it, or −1.
 
     A segment's span is [first, last] stamp of its radar plots (``segment``, ``time`` (n,)).
@@ -392,8 +438,14 @@ def assign_to_segments(segment_track: np.ndarray, segment: np.ndarray, time: np.
     return out
 
 
-def _adsb_wam_reports(recording: Recording, plane: geodesy.StereographicPlane, tracks: np.ndarray,
-                 segment_track: np.ndarray, segment: np.ndarray, time: np.ndarray) -> AdsbWamReports | None:
+def _adsb_wam_reports(
+    recording: Recording,
+    plane: geodesy.StereographicPlane,
+    tracks: np.ndarray,
+    segment_track: np.ndarray,
+    segment: np.ndarray,
+    time: np.ndarray,
+) -> AdsbWamReports | None:
     """ADS-B and WAM reports mapped to the radar aircraft (by ``track`` label) and segments."""
     adsb, wam = recording.adsb, recording.wam
     if (adsb is None or len(adsb) == 0) and (wam is None or len(wam) == 0):
@@ -413,8 +465,18 @@ def _adsb_wam_reports(recording: Recording, plane: geodesy.StereographicPlane, t
         sigma = np.where(np.isfinite(sigma), sigma, DEFAULT_ADSB_SIGMA_M)
         tr = track_index(adsb.track)
         xy = plane.to_plane(adsb.lat_deg, adsb.lon_deg)
-        parts.append((np.full(len(adsb), REPORT_ADSB, np.int64), np.arange(len(adsb)), tr, adsb.time, xy, sigma,
-                      np.full(len(adsb), -1), np.full(len(adsb), -1)))
+        parts.append(
+            (
+                np.full(len(adsb), REPORT_ADSB, np.int64),
+                np.arange(len(adsb)),
+                tr,
+                adsb.time,
+                xy,
+                sigma,
+                np.full(len(adsb), -1),
+                np.full(len(adsb), -1),
+            )
+        )
         adsb_counts = {s.id: int((adsb.sensor == s.id).sum()) for s in recording.setup.adsb}
         adsb_labels = np.unique(adsb.track[adsb.track != ""])
     cell_sensor = np.zeros(0, np.int64)
@@ -445,12 +507,36 @@ def _adsb_wam_reports(recording: Recording, plane: geodesy.StereographicPlane, t
             cell_sensor, cell_ij = np.concatenate(sensors), np.concatenate(ijs)
             cell_reports, cell_size = np.concatenate(reps), np.concatenate(sizes)
         tr = track_index(wam.track)
-        parts.append((np.full(len(wam), REPORT_WAM, np.int64), np.arange(len(wam)), tr, wam.time, xy,
-                      np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
+        parts.append(
+            (
+                np.full(len(wam), REPORT_WAM, np.int64),
+                np.arange(len(wam)),
+                tr,
+                wam.time,
+                xy,
+                np.full(len(wam), DEFAULT_WAM_SIGMA_M),
+                cell,
+                wam_idx,
+            )
+        )
     kind, row, tr, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(8))
     seg = assign_to_segments(segment_track, segment, time, tr, t)
     keep = seg >= 0
-    return AdsbWamReports(kind=kind[keep], row=row[keep], track=tr[keep], segment=seg[keep], time=t[keep],
-                      xy=xy[keep], sigma=sigma[keep], cell=cell[keep], wam=wam_i[keep], cell_sensor=cell_sensor,
-                      cell_ij=cell_ij, cell_reports=cell_reports, adsb_reports=adsb_counts,
-                      wam_reports=wam_counts, adsb_labels=adsb_labels, cell_size=cell_size)
+    return AdsbWamReports(
+        kind=kind[keep],
+        row=row[keep],
+        track=tr[keep],
+        segment=seg[keep],
+        time=t[keep],
+        xy=xy[keep],
+        sigma=sigma[keep],
+        cell=cell[keep],
+        wam=wam_i[keep],
+        cell_sensor=cell_sensor,
+        cell_ij=cell_ij,
+        cell_reports=cell_reports,
+        adsb_reports=adsb_counts,
+        wam_reports=wam_counts,
+        adsb_labels=adsb_labels,
+        cell_size=cell_size,
+    )

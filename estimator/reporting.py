@@ -28,8 +28,12 @@ DELAY_TERMS = ((0, "ssr_transponder_delay_m"), (1, "modes_transponder_delay_m"))
 def term(state: State, i: int, scale: float = 1.0) -> Term:
     """Parameter ``i`` of the final state as a reported term, its sigma multiplied by ``scale``."""
     crlb = state.crlb if state.crlb is not None else state.sigma
-    return Term(estimate=float(state.x[i]), sigma=float(state.sigma[i] * scale), crlb_sigma=float(crlb[i]),
-                observable=bool(state.observable[i]))
+    return Term(
+        estimate=float(state.x[i]),
+        sigma=float(state.sigma[i] * scale),
+        crlb_sigma=float(crlb[i]),
+        observable=bool(state.observable[i]),
+    )
 
 
 def rejected_plots(problem: Problem, state: State) -> np.ndarray:
@@ -50,16 +54,28 @@ def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) ->
     for c, (sensor, channel) in enumerate(problem.channels):
         targets = np.unique(problem.track[problem.channel == c]).size
         chi2 = state.residual_sums[c, RS["chi2"]]
-        rows.append(ChannelResult(
-            sensor=sensor, channel=channel, plots=int(problem.channel_plots[c]), targets=int(targets),
-            terms={name: term(state, N_TERMS * c + k, inflation[c]) for k, name in enumerate(RADAR_TERMS)},
-            noise={"range_m": float(state.noise[c, 0]), "azimuth_deg": float(state.noise[c, 1])},
-            extra={"plots_used": int(used_ch[c]),
-                   "plots_excluded": {**{r: int(v[c]) for r, v in problem.excluded.items()},
-                                      "model_misfit": int(misfit_ch[c])},
-                   "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None,
-                   "accuracy": {"before_correction": accuracy_block(state.first_residual_sums, c),
-                                "after_correction": accuracy_block(state.residual_sums, c)}}))
+        rows.append(
+            ChannelResult(
+                sensor=sensor,
+                channel=channel,
+                plots=int(problem.channel_plots[c]),
+                targets=int(targets),
+                terms={name: term(state, N_TERMS * c + k, inflation[c]) for k, name in enumerate(RADAR_TERMS)},
+                noise={"range_m": float(state.noise[c, 0]), "azimuth_deg": float(state.noise[c, 1])},
+                extra={
+                    "plots_used": int(used_ch[c]),
+                    "plots_excluded": {
+                        **{r: int(v[c]) for r, v in problem.excluded.items()},
+                        "model_misfit": int(misfit_ch[c]),
+                    },
+                    "chi2_per_dof": float(chi2 / dof[c]) if dof[c] > 0 else None,
+                    "accuracy": {
+                        "before_correction": accuracy_block(state.first_residual_sums, c),
+                        "after_correction": accuracy_block(state.residual_sums, c),
+                    },
+                },
+            )
+        )
     return rows
 
 
@@ -68,19 +84,25 @@ def target_rows(problem: Problem, state: State, inflation: np.ndarray) -> list[T
     that reply mode."""
     idx = problem.index
     modes_used = delay_modes_of_tracks(problem)
-    mode_infl = [max([inflation[c] for c in range(idx.n_channels) if problem.channel_mode[c] == m] or [1.0])
-                 for m in (0, 1)]
+    mode_infl = [
+        max([inflation[c] for c in range(idx.n_channels) if problem.channel_mode[c] == m] or [1.0]) for m in (0, 1)
+    ]
     rows = []
     for j, label in enumerate(problem.tracks):
         terms = {name: term(state, int(idx.delay(j, m)), mode_infl[m]) for m, name in DELAY_TERMS if modes_used[j, m]}
-        rows.append(TargetResult(target=str(label), address=problem.track_address[j] or None,
-                                 mode3a=problem.track_mode3a[j] or None, terms=terms,
-                                 extra={"plots": int(problem.track_start[j + 1] - problem.track_start[j])}))
+        rows.append(
+            TargetResult(
+                target=str(label),
+                address=problem.track_address[j] or None,
+                mode3a=problem.track_mode3a[j] or None,
+                terms=terms,
+                extra={"plots": int(problem.track_start[j + 1] - problem.track_start[j])},
+            )
+        )
     return rows
 
 
-def add_adsb_rows(problem: Problem, state: State, sensors: list[ChannelResult],
-                  targets: list[TargetResult]) -> str:
+def add_adsb_rows(problem: Problem, state: State, sensors: list[ChannelResult], targets: list[TargetResult]) -> str:
     """ADS-B time biases per aircraft (3.5–3.7) into ``targets`` and the ADS-B sensor rows into
     ``sensors``; returns the time reference in force.
 
@@ -108,11 +130,21 @@ def add_adsb_rows(problem: Problem, state: State, sensors: list[ChannelResult],
             target.terms["adsb_time_bias_s"] = Term(estimate=0.0, sigma=spread, crlb_sigma=None, observable=False)
     n_adsb_rows = int((reports.kind == REPORT_ADSB).sum())
     for sensor, count in reports.adsb_reports.items():
-        sensors.append(ChannelResult(
-            sensor=sensor, channel="adsb", plots=count, targets=int(reports.adsb_labels.size),
-            terms={"time_bias_s": Term(estimate=0.0, sigma=0.0, crlb_sigma=0.0, observable=True, reference=True)},
-            extra={"plots_used": n_adsb_rows, "noise_scale": float(state.adsb_wam_noise[0]),
-                   "fleet_spread_s": spread, "time_reference": TIME_REFERENCE_ADSB}))
+        sensors.append(
+            ChannelResult(
+                sensor=sensor,
+                channel="adsb",
+                plots=count,
+                targets=int(reports.adsb_labels.size),
+                terms={"time_bias_s": Term(estimate=0.0, sigma=0.0, crlb_sigma=0.0, observable=True, reference=True)},
+                extra={
+                    "plots_used": n_adsb_rows,
+                    "noise_scale": float(state.adsb_wam_noise[0]),
+                    "fleet_spread_s": spread,
+                    "time_reference": TIME_REFERENCE_ADSB,
+                },
+            )
+        )
     return TIME_REFERENCE_ADSB
 
 
@@ -127,31 +159,52 @@ def wam_rows(problem: Problem, state: State) -> tuple[list[ChannelResult], list[
         if sensor.id not in reports.wam_reports:
             continue
         rows = reports.wam == w
-        sensors.append(ChannelResult(
-            sensor=sensor.id, channel="wam", plots=reports.wam_reports[sensor.id],
-            targets=int(np.unique(reports.track[rows]).size), terms={"time_bias_s": term(state, int(idx.wam_time(w)))},
-            extra={"plots_used": int(rows.sum()), "noise_m": float(state.adsb_wam_noise[1]),
-                   "cells": int((reports.cell_sensor == w).sum())}))
+        sensors.append(
+            ChannelResult(
+                sensor=sensor.id,
+                channel="wam",
+                plots=reports.wam_reports[sensor.id],
+                targets=int(np.unique(reports.track[rows]).size),
+                terms={"time_bias_s": term(state, int(idx.wam_time(w)))},
+                extra={
+                    "plots_used": int(rows.sum()),
+                    "noise_m": float(state.adsb_wam_noise[1]),
+                    "cells": int((reports.cell_sensor == w).sum()),
+                },
+            )
+        )
     if idx.n_cells:
         centres = (reports.cell_ij + 0.5) * reports.cell_size[:, None]
         lat_c, lon_c = problem.plane.to_geodetic(centres)
         for k in range(idx.n_cells):
-            cells.append(CellResult(
-                sensor=problem.recording.setup.wam[int(reports.cell_sensor[k])].id,
-                cell=(int(reports.cell_ij[k, 0]), int(reports.cell_ij[k, 1])), center_lat_deg=float(lat_c[k]),
-                center_lon_deg=float(lon_c[k]), plots=int(reports.cell_reports[k]),
-                terms={"x_bias_m": term(state, int(idx.cell(k, 0))), "y_bias_m": term(state, int(idx.cell(k, 1)))}))
+            cells.append(
+                CellResult(
+                    sensor=problem.recording.setup.wam[int(reports.cell_sensor[k])].id,
+                    cell=(int(reports.cell_ij[k, 0]), int(reports.cell_ij[k, 1])),
+                    center_lat_deg=float(lat_c[k]),
+                    center_lon_deg=float(lon_c[k]),
+                    plots=int(reports.cell_reports[k]),
+                    terms={"x_bias_m": term(state, int(idx.cell(k, 0))), "y_bias_m": term(state, int(idx.cell(k, 1)))},
+                )
+            )
     return sensors, cells
 
 
 def diagnostics(problem: Problem, state: State, time_reference: str) -> dict:
     """Mode, passes and their history, stage timings, plot/segment/aircraft counts, association."""
     rejected = 0 if state.segment_rejected is None else int(state.segment_rejected.sum())
-    out = {"mode": problem.options.mode, "iterations": state.iteration, "history": state.history,
-           "timings_s": state.timings, "plots_used": int(problem.n_plots - rejected_plots(problem, state).sum()),
-           "segments": int(problem.segment_track.shape[0]), "segments_rejected_model_misfit": rejected,
-           "aircraft": int(problem.index.n_tracks), "kinematics": problem.options.kinematics,
-           "time_reference": time_reference}
+    out = {
+        "mode": problem.options.mode,
+        "iterations": state.iteration,
+        "history": state.history,
+        "timings_s": state.timings,
+        "plots_used": int(problem.n_plots - rejected_plots(problem, state).sum()),
+        "segments": int(problem.segment_track.shape[0]),
+        "segments_rejected_model_misfit": rejected,
+        "aircraft": int(problem.index.n_tracks),
+        "kinematics": problem.options.kinematics,
+        "time_reference": time_reference,
+    }
     if state.time_shift_s:
         out["radar_frame_shift_s"] = state.time_shift_s
     if problem.association is not None:
@@ -165,17 +218,26 @@ SCHEMA_VERSION = 2
 ``reference`` terms, per-channel ``accuracy``)."""
 
 UNITS = {
-    "range_bias_m": "m", "range_gain": "1 (dimensionless: 1e-6 = 1 ppm = 0.1 m at 100 km)",
-    "azimuth_bias_deg": "deg", "eccentricity_sin_deg": "deg", "eccentricity_cos_deg": "deg", "time_bias_s": "s",
-    "ssr_transponder_delay_m": "m", "modes_transponder_delay_m": "m", "adsb_time_bias_s": "s",
-    "x_bias_m": "m (east on the system plane)", "y_bias_m": "m (north on the system plane)",
+    "range_bias_m": "m",
+    "range_gain": "1 (dimensionless: 1e-6 = 1 ppm = 0.1 m at 100 km)",
+    "azimuth_bias_deg": "deg",
+    "eccentricity_sin_deg": "deg",
+    "eccentricity_cos_deg": "deg",
+    "time_bias_s": "s",
+    "ssr_transponder_delay_m": "m",
+    "modes_transponder_delay_m": "m",
+    "adsb_time_bias_s": "s",
+    "x_bias_m": "m (east on the system plane)",
+    "y_bias_m": "m (north on the system plane)",
 }
 """Unit of every reported term (also in its name)."""
 
-SIGMA_DEFINITION = ("sigma: the estimator's 1-sigma, = crlb_sigma x sqrt(max(1, chi2/dof)) of the channel's "
-                    "residuals for radar terms and transponder delays, and the staged ADS-B/WAM posterior with "
-                    "the radar's uncertainty carried in (consider covariance) for ADS-B/WAM terms; crlb_sigma: "
-                    "the Cramer-Rao bound of the joint problem of this data set (all sensors and segments).")
+SIGMA_DEFINITION = (
+    "sigma: the estimator's 1-sigma, = crlb_sigma x sqrt(max(1, chi2/dof)) of the channel's "
+    "residuals for radar terms and transponder delays, and the staged ADS-B/WAM posterior with "
+    "the radar's uncertainty carried in (consider covariance) for ADS-B/WAM terms; crlb_sigma: "
+    "the Cramer-Rao bound of the joint problem of this data set (all sensors and segments)."
+)
 
 
 def software_version() -> str:
@@ -203,15 +265,32 @@ def recording_block(problem: Problem) -> dict:
     starts = [v[0] for v in spans.values()]
     ends = [v[1] for v in spans.values()]
     setup = rec.setup
-    sensors = ([{"id": r.id, "kind": "radar", "lat_deg": r.lat_deg, "lon_deg": r.lon_deg, "alt_m": r.alt_m,
-                 "channels": list(r.channels), "rotation_period_s": r.rotation_period_s, "sac": r.sac, "sic": r.sic}
-                for r in setup.radars]
-               + [{"id": a.id, "kind": "adsb", "sac": a.sac, "sic": a.sic} for a in setup.adsb]
-               + [{"id": w.id, "kind": "wam", "sac": w.sac, "sic": w.sic, "cell_size_m": w.cell_size_m}
-                  for w in setup.wam])
-    return {"span_utc": [min(starts), max(ends)] if starts else None, "table_spans_utc": spans,
-            "projection_center": {"lat_deg": setup.projection_center[0], "lon_deg": setup.projection_center[1]},
-            "date": setup.date, "sensors": sensors, "tables": rec.table_counts()}
+    sensors = (
+        [
+            {
+                "id": r.id,
+                "kind": "radar",
+                "lat_deg": r.lat_deg,
+                "lon_deg": r.lon_deg,
+                "alt_m": r.alt_m,
+                "channels": list(r.channels),
+                "rotation_period_s": r.rotation_period_s,
+                "sac": r.sac,
+                "sic": r.sic,
+            }
+            for r in setup.radars
+        ]
+        + [{"id": a.id, "kind": "adsb", "sac": a.sac, "sic": a.sic} for a in setup.adsb]
+        + [{"id": w.id, "kind": "wam", "sac": w.sac, "sic": w.sic, "cell_size_m": w.cell_size_m} for w in setup.wam]
+    )
+    return {
+        "span_utc": [min(starts), max(ends)] if starts else None,
+        "table_spans_utc": spans,
+        "projection_center": {"lat_deg": setup.projection_center[0], "lon_deg": setup.projection_center[1]},
+        "date": setup.date,
+        "sensors": sensors,
+        "tables": rec.table_counts(),
+    }
 
 
 def accuracy_block(sums: np.ndarray | None, c: int) -> dict | None:
@@ -221,18 +300,25 @@ def accuracy_block(sums: np.ndarray | None, c: int) -> dict | None:
         return None
     n = float(sums[c, RS["plots"]])
     out: dict = {"plots": int(n)}
-    for label, first, second in (("range_m", "sum_dr", "sum_dr2"), ("azimuth_deg", "sum_da", "sum_da2"),
-                                 ("along_track_m", "sum_along", "sum_along2"),
-                                 ("across_track_m", "sum_across", "sum_across2")):
+    for label, first, second in (
+        ("range_m", "sum_dr", "sum_dr2"),
+        ("azimuth_deg", "sum_da", "sum_da2"),
+        ("along_track_m", "sum_along", "sum_along2"),
+        ("across_track_m", "sum_across", "sum_across2"),
+    ):
         out[label] = {"mean": float(sums[c, RS[first]] / n), "rms": float(np.sqrt(sums[c, RS[second]] / n))}
     return out
 
 
 def header(problem: Problem) -> dict:
-    return {"schema_version": SCHEMA_VERSION,
-            "software": {"name": "atc-bias-estimator", "version": software_version()},
-            "options": problem.options.to_dict(), "recording": recording_block(problem), "units": UNITS,
-            "sigma_definition": SIGMA_DEFINITION}
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "software": {"name": "atc-bias-estimator", "version": software_version()},
+        "options": problem.options.to_dict(),
+        "recording": recording_block(problem),
+        "units": UNITS,
+        "sigma_definition": SIGMA_DEFINITION,
+    }
 
 
 def build_report(problem: Problem, state: State) -> EstimationReport:
@@ -246,5 +332,10 @@ def build_report(problem: Problem, state: State) -> EstimationReport:
     time_reference = add_adsb_rows(problem, state, sensors, targets)
     wam_sensors, cells = wam_rows(problem, state)
     sensors += wam_sensors
-    return EstimationReport(sensors=sensors, targets=targets, cells=cells,
-                            diagnostics=diagnostics(problem, state, time_reference), header=header(problem))
+    return EstimationReport(
+        sensors=sensors,
+        targets=targets,
+        cells=cells,
+        diagnostics=diagnostics(problem, state, time_reference),
+        header=header(problem),
+    )

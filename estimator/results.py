@@ -57,8 +57,12 @@ class ChannelResult:
     extra: dict[str, Any] = field(default_factory=dict)  # diagnostics (chi2 per dof, ...)
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"sensor": self.sensor, "channel": self.channel,
-                               "plots": self.plots, "targets": self.targets}
+        out: dict[str, Any] = {
+            "sensor": self.sensor,
+            "channel": self.channel,
+            "plots": self.plots,
+            "targets": self.targets,
+        }
         if self.noise is not None:
             out["noise"] = {k: _finite(v) for k, v in self.noise.items()}
         for name, term in self.terms.items():
@@ -74,12 +78,13 @@ class TargetResult:
     target: str
     address: str | None = None
     mode3a: str | None = None
-    terms: dict[str, Term] = field(default_factory=dict)  # ssr_transponder_delay_m, modes_transponder_delay_m, adsb_time_bias_s
+    terms: dict[str, Term] = field(
+        default_factory=dict
+    )  # ssr_transponder_delay_m, modes_transponder_delay_m, adsb_time_bias_s
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"target": self.target, "address": self.address or None,
-                               "mode3a": self.mode3a or None}
+        out: dict[str, Any] = {"target": self.target, "address": self.address or None, "mode3a": self.mode3a or None}
         for name, term in self.terms.items():
             out[name] = term.to_json()
         out.update(self.extra)
@@ -98,9 +103,13 @@ class CellResult:
     terms: dict[str, Term] = field(default_factory=dict)  # x_bias_m, y_bias_m
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"sensor": self.sensor, "cell": list(self.cell),
-                               "center_lat_deg": self.center_lat_deg,
-                               "center_lon_deg": self.center_lon_deg, "plots": self.plots}
+        out: dict[str, Any] = {
+            "sensor": self.sensor,
+            "cell": list(self.cell),
+            "center_lat_deg": self.center_lat_deg,
+            "center_lon_deg": self.center_lon_deg,
+            "plots": self.plots,
+        }
         for name, term in self.terms.items():
             out[name] = term.to_json()
         return out

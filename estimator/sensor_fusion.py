@@ -42,15 +42,15 @@ OBSERVABLE_VARIANCE_RATIO_DELAY = 0.5
 
 @dataclass
 class FusionResult:
-    x: np.ndarray            # (P,) new joint estimate
-    step: np.ndarray         # (P,) Gauss–Newton correction applied
-    sigma: np.ndarray        # (P,) 1-sigma of the constrained posterior (CRLB at the estimate)
-    theta_cov: np.ndarray    # (6C, 6C) covariance of the channel terms
-    active: np.ndarray       # (P,) bool: parameter carried by data
-    observable: np.ndarray   # (P,) bool
+    x: np.ndarray  # (P,) new joint estimate
+    step: np.ndarray  # (P,) Gauss–Newton correction applied
+    sigma: np.ndarray  # (P,) 1-sigma of the constrained posterior (CRLB at the estimate)
+    theta_cov: np.ndarray  # (6C, 6C) covariance of the channel terms
+    active: np.ndarray  # (P,) bool: parameter carried by data
+    observable: np.ndarray  # (P,) bool
     prior_sigma: np.ndarray  # (P,)
     crlb: np.ndarray | None = None  # (P,) sigma of the joint problem's Cramér-Rao bound
-    shift_s: float = 0.0     # time-reference shift applied to every time bias
+    shift_s: float = 0.0  # time-reference shift applied to every time bias
 
 
 def assemble_information(size: int, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
@@ -85,17 +85,27 @@ def active_parameters(size: int, parts: list[TrackPart]) -> np.ndarray:
 def prior_sigmas(problem: Problem) -> np.ndarray:
     """(P,) prior 1-sigma of every parameter (all zero-mean)."""
     idx = problem.index
-    return np.concatenate([np.tile(PRIOR_SIGMA, idx.n_channels),
-                           np.full(2 * idx.n_tracks, problem.options.transponder_delay_sigma_m),
-                           np.full(idx.n_adsb, PRIOR_TIME_SIGMA_S), np.full(2 * idx.n_cells, PRIOR_CELL_SIGMA_M),
-                           np.full(idx.n_wam, PRIOR_TIME_SIGMA_S)])
+    return np.concatenate(
+        [
+            np.tile(PRIOR_SIGMA, idx.n_channels),
+            np.full(2 * idx.n_tracks, problem.options.transponder_delay_sigma_m),
+            np.full(idx.n_adsb, PRIOR_TIME_SIGMA_S),
+            np.full(2 * idx.n_cells, PRIOR_CELL_SIGMA_M),
+            np.full(idx.n_wam, PRIOR_TIME_SIGMA_S),
+        ]
+    )
 
 
 def time_columns(problem: Problem) -> np.ndarray:
     """Indices of every time-bias parameter (radar channels, ADS-B aircraft, WAM sensors)."""
     idx = problem.index
-    return np.concatenate([N_TERMS * np.arange(idx.n_channels) + RadarTerm.TIME_BIAS, idx.adsb_time(np.arange(idx.n_adsb)),
-                           idx.wam_time(np.arange(idx.n_wam))]).astype(np.int64)
+    return np.concatenate(
+        [
+            N_TERMS * np.arange(idx.n_channels) + RadarTerm.TIME_BIAS,
+            idx.adsb_time(np.arange(idx.n_adsb)),
+            idx.wam_time(np.arange(idx.n_wam)),
+        ]
+    ).astype(np.int64)
 
 
 def adsb_columns(problem: Problem, active: np.ndarray) -> np.ndarray:
@@ -157,7 +167,7 @@ def _data_determined(P_post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray,
     A parameter that the conventions alone fix (e.g. the time bias of the only radar channel: zero by
     definition) has no prior variance left and is reported as not observable, not as exact.
     """
-    P0 = prior_sigma ** 2
+    P0 = prior_sigma**2
     v0 = P0.copy()
     if C.shape[0]:
         PC = P0[:, None] * C.T
@@ -195,14 +205,22 @@ def fuse_radar(problem: Problem, x: np.ndarray, parts: list[TrackPart]) -> Fusio
     observable = np.zeros(idx.size, dtype=bool)
     observable[a] = _data_determined(P_a, psig[a], C, observability_ratio(problem)[a])
     observable &= _enough_cell_reports(problem)
-    return FusionResult(x=x + step, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
-                        observable=observable, prior_sigma=psig, crlb=sigma.copy())
+    return FusionResult(
+        x=x + step,
+        step=step,
+        sigma=sigma,
+        theta_cov=theta_cov,
+        active=active,
+        observable=observable,
+        prior_sigma=psig,
+        crlb=sigma.copy(),
+    )
 
 
 def observability_ratio(problem: Problem) -> np.ndarray:
     idx = problem.index
     ratio = np.full(idx.size, OBSERVABLE_VARIANCE_RATIO_WIDE)
-    ratio[N_TERMS * idx.n_channels: idx.radar_size] = OBSERVABLE_VARIANCE_RATIO_DELAY
+    ratio[N_TERMS * idx.n_channels : idx.radar_size] = OBSERVABLE_VARIANCE_RATIO_DELAY
     return ratio
 
 
@@ -218,8 +236,9 @@ def _enough_cell_reports(problem: Problem) -> np.ndarray:
     return ok
 
 
-def fuse_adsb_wam_staged(problem: Problem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray,
-                    radar_sigma: np.ndarray) -> FusionResult:
+def fuse_adsb_wam_staged(
+    problem: Problem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray, radar_sigma: np.ndarray
+) -> FusionResult:
     """ADS-B/WAM sensor and target stages with the radar biases fixed (paper 3.5–3.9, staged mode).
 
     One Gauss–Newton step of the ADS-B/WAM parameters a (ADS-B time biases, WAM cells, WAM time biases) on
@@ -251,7 +270,7 @@ def fuse_adsb_wam_staged(problem: Problem, x: np.ndarray, parts: list[TrackPart]
     cov_ar = S @ P_r
     x_new = x.copy()
     x_new[aux_a] += delta
-    var = radar_sigma ** 2
+    var = radar_sigma**2
     var[aux_a] = np.diag(cov_aa)
     adsb = adsb_columns(problem, active)
     shift_s = 0.0
@@ -273,8 +292,9 @@ def fuse_adsb_wam_staged(problem: Problem, x: np.ndarray, parts: list[TrackPart]
     # the joint bound, for comparison with what the staged estimator achieves
     a = np.flatnonzero(active)
     C = constraint_matrix(problem, active)[:, a]
-    _, P_joint = constrained_gaussian(Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C,
-                                      np.zeros(C.shape[0]))
+    _, P_joint = constrained_gaussian(
+        Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C, np.zeros(C.shape[0])
+    )
     crlb = psig.copy()
     crlb[a] = np.sqrt(np.maximum(np.diag(P_joint), 0.0))
     observable = np.zeros(idx.size, dtype=bool)
@@ -284,9 +304,27 @@ def fuse_adsb_wam_staged(problem: Problem, x: np.ndarray, parts: list[TrackPart]
     observable &= _enough_cell_reports(problem)
     step = np.zeros(idx.size)
     step[aux_a] = delta
-    return FusionResult(x=x_new, step=step, sigma=sigma, theta_cov=theta_cov, active=active,
-                        observable=observable, prior_sigma=psig, crlb=crlb, shift_s=shift_s)
+    return FusionResult(
+        x=x_new,
+        step=step,
+        sigma=sigma,
+        theta_cov=theta_cov,
+        active=active,
+        observable=observable,
+        prior_sigma=psig,
+        crlb=crlb,
+        shift_s=shift_s,
+    )
 
 
-__all__ = ["FusionResult", "fuse_radar", "fuse_adsb_wam_staged", "time_columns", "assemble_information", "constrained_gaussian", "constraint_matrix",
-           "prior_sigmas", "MODE_NONE"]
+__all__ = [
+    "FusionResult",
+    "fuse_radar",
+    "fuse_adsb_wam_staged",
+    "time_columns",
+    "assemble_information",
+    "constrained_gaussian",
+    "constraint_matrix",
+    "prior_sigmas",
+    "MODE_NONE",
+]

@@ -39,4 +39,4 @@ def fleet_spread(estimates: np.ndarray, sigmas: np.ndarray) -> float:
     if x.size == 0:
         return 0.0
     mad = MAD_TO_SIGMA * np.median(np.abs(x - np.median(x))) if x.size > 2 else float(np.std(x))
-    return float(np.sqrt(max(mad ** 2 - float(np.mean(s ** 2)), 0.0)))
+    return float(np.sqrt(max(mad**2 - float(np.mean(s**2)), 0.0)))

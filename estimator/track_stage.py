@@ -25,8 +25,21 @@ from estimator.problem import MODE_NONE, N_TERMS, Problem
 from estimator.types import RadarTerm
 
 
-RESIDUAL_COLUMNS = ("sum_dr2", "sum_da2", "plots", "leverage_r", "leverage_a", "leverage", "chi2",
-                    "sum_dr", "sum_da", "sum_along", "sum_across", "sum_along2", "sum_across2")
+RESIDUAL_COLUMNS = (
+    "sum_dr2",
+    "sum_da2",
+    "plots",
+    "leverage_r",
+    "leverage_a",
+    "leverage",
+    "chi2",
+    "sum_dr",
+    "sum_da",
+    "sum_along",
+    "sum_across",
+    "sum_along2",
+    "sum_across2",
+)
 """Per-channel residual statistics of a pass: Σ dR² (m²), Σ dθ² (deg²), plot count, Σ of the kinematic
 fit's leverage on dR² (m²) and on dθ² (deg²) (what the fit removes from E[dR²], E[dθ²]), Σ of the
 leverage in χ² units (degrees of freedom used), Σ rᵀ W r; Σ dR (m), Σ dθ (deg), and the plane residual's
@@ -53,11 +66,11 @@ class TrackBlock:
     """Information of one aircraft about corrections to the joint parameters at ``index``."""
 
     track: int
-    index: np.ndarray   # (p,) indices into the joint parameter vector
-    info: np.ndarray    # (p, p)
+    index: np.ndarray  # (p,) indices into the joint parameter vector
+    info: np.ndarray  # (p, p)
     vector: np.ndarray  # (p,)
-    channels: np.ndarray     # (m,) channels of the aircraft, the order of the β blocks
-    beta_info: np.ndarray    # (6m, 6m) track bias information about β (paper 3.2 state, no prior)
+    channels: np.ndarray  # (m,) channels of the aircraft, the order of the β blocks
+    beta_info: np.ndarray  # (6m, 6m) track bias information about β (paper 3.2 state, no prior)
     beta_vector: np.ndarray  # (6m,)
 
 
@@ -66,20 +79,29 @@ class TrackPart:
     """What :func:`track_pass` returns for one chunk of aircraft (picklable plain data)."""
 
     blocks: list[TrackBlock]
-    segments: np.ndarray          # (S_chunk,) segment ids of the chunk
+    segments: np.ndarray  # (S_chunk,) segment ids of the chunk
     segment_velocity: np.ndarray  # (S_chunk, 2) fitted velocity on corrected data
     segment_position: np.ndarray  # (S_chunk, 2) fitted position at the segment's reference time
-    residual_sums: np.ndarray     # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
+    residual_sums: np.ndarray  # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
     adsb_wam_sums: np.ndarray | None = None
     segment_gof_z: np.ndarray | None = None  # (S_chunk,) serial-correlation score of the radar residuals
-    segment_curvature: np.ndarray | None = None  # (S_chunk,) quadratic-term χ²₂ of the radar residuals  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
+    segment_curvature: np.ndarray | None = (
+        None  # (S_chunk,) quadratic-term χ²₂ of the radar residuals  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
+    )
 
 
-def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_velocity: np.ndarray,
-               tracks: np.ndarray, kinematic_prior: tuple[float, float] | None = None,
-               adsb_wam_noise: np.ndarray | None = None, segment_position: np.ndarray | None = None,
-               rejected: np.ndarray | None = None) -> TrackPart:
+def track_pass(
+    problem: Problem,
+    x: np.ndarray,
+    noise: np.ndarray,
+    segment_velocity: np.ndarray,
+    tracks: np.ndarray,
+    kinematic_prior: tuple[float, float] | None = None,
+    adsb_wam_noise: np.ndarray | None = None,
+    segment_position: np.ndarray | None = None,
+    rejected: np.ndarray | None = None,
+) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
     ``x`` (P,) current joint estimate, ``noise`` (C,2) channel noise sigmas (range_m, azimuth_deg),
@@ -102,15 +124,19 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     tracks = np.asarray(tracks, dtype=np.int64)
     idx = problem.index
     C = idx.n_channels
-    sel = np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks]) \
-        if tracks.size else np.zeros(0, dtype=np.int64)
+    sel = (
+        np.concatenate([np.arange(problem.track_start[j], problem.track_start[j + 1]) for j in tracks])
+        if tracks.size
+        else np.zeros(0, dtype=np.int64)
+    )
     if rejected is not None and rejected.any():
         sel = sel[~rejected[problem.segment[sel]]]
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
     adsb_wam_sums = np.zeros((2, 3))
     if sel.size == 0:
-        return TrackPart([], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), residual_sums, 0,
-                         adsb_wam_sums)
+        return TrackPart(
+            [], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), residual_sums, 0, adsb_wam_sums
+        )
     z, R, H, t, J = plot_model(problem, x, noise, segment_velocity, sel, segment_position)
     seg = problem.segment[sel]
     ch = problem.channel[sel]
@@ -126,11 +152,14 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     key_all, z_all, W_all, H_all, t_all, seg_all = ch, z, W, H, t, seg
     report_rows = np.zeros(0, dtype=np.int64)
     if adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n:
-        report_rows = np.flatnonzero(np.isin(problem.adsb_wam.track, tracks) & np.isin(problem.adsb_wam.segment, seg_ids))
+        report_rows = np.flatnonzero(
+            np.isin(problem.adsb_wam.track, tracks) & np.isin(problem.adsb_wam.segment, seg_ids)
+        )
         Q = C + 1 + idx.n_cells
         if report_rows.size:
-            za, Wa, Ha, ta, ka = report_model(problem, x, adsb_wam_noise, segment_velocity, report_rows,
-                                          segment_position)
+            za, Wa, Ha, ta, ka = report_model(
+                problem, x, adsb_wam_noise, segment_velocity, report_rows, segment_position
+            )
             key_all = np.concatenate([ch, ka])
             z_all, W_all, H_all = np.concatenate([z, za]), np.concatenate([W, Wa]), np.concatenate([H, Ha])
             t_all = np.concatenate([t, ta])
@@ -155,8 +184,9 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     group_slot = slot_of_pair[pair_index]
     n_slots = int(slot_of_pair.max()) + 1
     seg_owner = np.searchsorted(owners, problem.segment_track[seg_ids])
-    Lam, eta, s_hat, P_ss = eliminate_segments(G, g, seg_first, seg_last, group_slot, seg_owner, owners.size,
-                                               n_slots, prior_info, prior_vec)
+    Lam, eta, s_hat, P_ss = eliminate_segments(
+        G, g, seg_first, seg_last, group_slot, seg_owner, owners.size, n_slots, prior_info, prior_vec
+    )
     blocks = []
     for o, track in enumerate(owners):
         keys = pair_key[pair_owner == o]
@@ -168,8 +198,7 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     s_p = s_hat[pos_all]
     r_all = z_all - s_p[:, :2] - dt[:, None] * s_p[:, 2:]
     P = P_ss[pos_all]
-    APA_all = (P[:, :2, :2] + dt[:, None, None] * (P[:, :2, 2:] + P[:, 2:, :2])
-               + dt[:, None, None] ** 2 * P[:, 2:, 2:])
+    APA_all = P[:, :2, :2] + dt[:, None, None] * (P[:, :2, 2:] + P[:, 2:, :2]) + dt[:, None, None] ** 2 * P[:, 2:, 2:]
     chi_all = np.einsum("ni,nij,nj->n", r_all, W_all, r_all)
     lev_all = np.einsum("nij,nji->n", W_all, APA_all)
     r, APA, chi = r_all[:n_radar], APA_all[:n_radar], chi_all[:n_radar]
@@ -189,21 +218,43 @@ def track_pass(problem: Problem, x: np.ndarray, noise: np.ndarray, segment_veloc
     heading = s_p[:n_radar, 2:] / np.maximum(np.linalg.norm(s_p[:n_radar, 2:], axis=1), 1e-9)[:, None]
     along = np.einsum("nd,nd->n", r, heading)
     across = heading[:, 0] * r[:, 1] - heading[:, 1] * r[:, 0]
-    for name, values in (("sum_dr", d_polar[:, 0]), ("sum_da", d_polar[:, 1]), ("sum_along", along),
-                         ("sum_across", across), ("sum_along2", along ** 2), ("sum_across2", across ** 2)):
+    for name, values in (
+        ("sum_dr", d_polar[:, 0]),
+        ("sum_da", d_polar[:, 1]),
+        ("sum_along", along),
+        ("sum_across", across),
+        ("sum_along2", along**2),
+        ("sum_across2", across**2),
+    ):
         residual_sums[:, RS[name]] = np.bincount(ch, weights=values, minlength=C)
     if report_rows.size:
         kind = problem.adsb_wam.kind[report_rows]
         adsb_wam_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)
         adsb_wam_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)
         adsb_wam_sums[:, 2] = np.bincount(kind, minlength=2)
-    return TrackPart(blocks=blocks, segments=seg_ids, segment_velocity=s_hat[:, 2:].copy(),
-                     segment_position=s_hat[:, :2].copy(), residual_sums=residual_sums, plots=int(sel.size),
-                     adsb_wam_sums=adsb_wam_sums, segment_gof_z=gof_z, segment_curvature=curvature)
+    return TrackPart(
+        blocks=blocks,
+        segments=seg_ids,
+        segment_velocity=s_hat[:, 2:].copy(),
+        segment_position=s_hat[:, :2].copy(),
+        residual_sums=residual_sums,
+        plots=int(sel.size),
+        adsb_wam_sums=adsb_wam_sums,
+        segment_gof_z=gof_z,
+        segment_curvature=curvature,
+    )
 
 
-def _segment_prior(problem: Problem, sid: int, sel: np.ndarray, seg: np.ndarray, z: np.ndarray,
-                   t: np.ndarray, segment_velocity: np.ndarray, kinematic_prior: tuple[float, float]):
+def _segment_prior(
+    problem: Problem,
+    sid: int,
+    sel: np.ndarray,
+    seg: np.ndarray,
+    z: np.ndarray,
+    t: np.ndarray,
+    segment_velocity: np.ndarray,
+    kinematic_prior: tuple[float, float],
+):
     """Information of eq. (5)'s initialisation, moved from the first plot's time t₀ to the reference time.
 
     Prior s(t₀) ~ N(m, C₀₀), m = (z_first, v_seg); with F = F(t_ref − t₀) of eq. (6) it is
@@ -211,7 +262,7 @@ def _segment_prior(problem: Problem, sid: int, sel: np.ndarray, seg: np.ndarray,
     """
     first = int(np.flatnonzero(seg == sid)[0])
     sp, sv = kinematic_prior
-    C00 = np.diag([sp ** 2, sp ** 2, sv ** 2, sv ** 2])
+    C00 = np.diag([sp**2, sp**2, sv**2, sv**2])
     T = problem.segment_tref[sid] - t[first]
     F = np.array([[1.0, 0, T, 0], [0, 1.0, 0, T], [0, 0, 1.0, 0], [0, 0, 0, 1.0]])
     m = F @ np.r_[z[first], segment_velocity[sid]]
@@ -241,12 +292,22 @@ def _track_block(problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray,
             entries.append((base + RadarTerm.TIME_BIAS, int(idx.adsb_time(track))))
         else:
             k = key - C - 1
-            entries += [(base + 0, int(idx.cell(k, 0))), (base + 1, int(idx.cell(k, 1))),
-                        (base + RadarTerm.TIME_BIAS, int(idx.wam_time(problem.adsb_wam.cell_sensor[k])))]
+            entries += [
+                (base + 0, int(idx.cell(k, 0))),
+                (base + 1, int(idx.cell(k, 1))),
+                (base + RadarTerm.TIME_BIAS, int(idx.wam_time(problem.adsb_wam.cell_sensor[k]))),
+            ]
     index = np.array(sorted({gidx for _, gidx in entries}), dtype=np.int64)
     A = np.zeros((Lb.shape[0], index.size))
     for row, gidx in entries:
         A[row, np.searchsorted(index, gidx)] = 1.0
     info = A.T @ Lb @ A
-    return TrackBlock(track=track, index=index, info=0.5 * (info + info.T), vector=A.T @ eb,
-                      channels=np.asarray(keys, dtype=np.int64), beta_info=Lb, beta_vector=eb)
+    return TrackBlock(
+        track=track,
+        index=index,
+        info=0.5 * (info + info.T),
+        vector=A.T @ eb,
+        channels=np.asarray(keys, dtype=np.int64),
+        beta_info=Lb,
+        beta_vector=eb,
+    )

@@ -252,5 +252,6 @@ class Recording:
 def empty_radar_plots() -> RadarPlots:
     f = np.zeros(0, dtype=np.float64)
     s = np.zeros(0, dtype="<U1")
-    return RadarPlots(time=f, sensor=s, channel=s, range_m=f, azimuth_deg=f, flight_level=f,
-                      mode3a=s, address=s, track=s)
+    return RadarPlots(
+        time=f, sensor=s, channel=s, range_m=f, azimuth_deg=f, flight_level=f, mode3a=s, address=s, track=s
+    )

@@ -26,8 +26,14 @@ TERMS: dict[str, tuple[str, str, float]] = {
 }
 """Report term name → (label, display unit, display value per report unit)."""
 
-SENSOR_TERMS = ("range_bias_m", "range_gain", "azimuth_bias_deg", "eccentricity_sin_deg", "eccentricity_cos_deg",
-                "time_bias_s")
+SENSOR_TERMS = (
+    "range_bias_m",
+    "range_gain",
+    "azimuth_bias_deg",
+    "eccentricity_sin_deg",
+    "eccentricity_cos_deg",
+    "time_bias_s",
+)
 TARGET_TERMS = ("ssr_transponder_delay_m", "modes_transponder_delay_m", "adsb_time_bias_s")
 
 ICAO_DELAY_TOLERANCE_M = 74.9481145
@@ -68,7 +74,7 @@ def fmt(v: Any, digits: int = 2) -> str:
             return "–"
         if abs(v) >= 1e9:
             return f"{v:.{max(digits, 2)}e}"
-        if abs(v) < 0.5 * 10 ** -digits:
+        if abs(v) < 0.5 * 10**-digits:
             v = 0.0
         return f"{v:,.{digits}f}"
     return escape(str(v))
@@ -108,16 +114,24 @@ def cell(v: Any, digits: int = 2, scale: float = 1.0, cls: str = "num") -> Cell:
     return Cell(fmt(f * scale, digits), f, cls)
 
 
-def table(key: str, header: Sequence[str], rows: Sequence[Sequence[Cell | Any]], sortable: bool = False,
-          caption: str = "", cls: str = "numbers") -> str:
+def table(
+    key: str,
+    header: Sequence[str],
+    rows: Sequence[Sequence[Cell | Any]],
+    sortable: bool = False,
+    caption: str = "",
+    cls: str = "numbers",
+) -> str:
     head = "".join(f"<th>{escape(h)}</th>" for h in header)
     body = []
     for r in rows:
         cells = [c if isinstance(c, Cell) else Cell(c) for c in r]
         body.append("<tr>" + "".join(c.render() for c in cells) + "</tr>")
     cap = f"<caption>{escape(caption)}</caption>" if caption else ""
-    return (f'<table class="{cls}{" sortable" if sortable else ""}" data-table="{escape(key, quote=True)}">{cap}'
-            f'<thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>')
+    return (
+        f'<table class="{cls}{" sortable" if sortable else ""}" data-table="{escape(key, quote=True)}">{cap}'
+        f"<thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    )
 
 
 def kv_table(key: str, items: dict, caption: str = "") -> str:
@@ -135,7 +149,7 @@ def kv_table(key: str, items: dict, caption: str = "") -> str:
 
 
 def channel_key(s: dict) -> str:
-    return f'{s.get("sensor", "?")}/{s.get("channel", "?")}'
+    return f"{s.get('sensor', '?')}/{s.get('channel', '?')}"
 
 
 def radar_channels(report: dict) -> list[dict]:

@@ -53,9 +53,11 @@ class Projection:
         length = max(m * step for m in (1, 2, 5) if m * step <= target)
         w = length / km_per_px
         y = height - 12
-        return (f'<path class="scalebar" d="M12 {svg.px(y)}h{svg.px(w)}"/>'
-                f'<text class="tick" x="12" y="{svg.px(y - 4)}">'
-                f'{length:g} km</text>')
+        return (
+            f'<path class="scalebar" d="M12 {svg.px(y)}h{svg.px(w)}"/>'
+            f'<text class="tick" x="12" y="{svg.px(y - 4)}">'
+            f"{length:g} km</text>"
+        )
 
 
 def sites_of(report: dict, figures: dict | None) -> list[dict]:
@@ -72,8 +74,11 @@ def cell_geometry(report: dict, figures: dict | None) -> list[dict]:
     report's WAM sensors, else the closest spacing of the centres)."""
     cells = report.get("cells") or []
     outlines = {(c["sensor"], tuple(c["cell"])): c for c in (figures or {}).get("cells") or []}
-    sizes = {s.get("id"): s.get("cell_size_m") for s in ((report.get("recording") or {}).get("sensors") or [])
-             if s.get("kind") == "wam"}
+    sizes = {
+        s.get("id"): s.get("cell_size_m")
+        for s in ((report.get("recording") or {}).get("sensors") or [])
+        if s.get("kind") == "wam"
+    }
     out = []
     for c in cells:
         o = outlines.get((c.get("sensor"), tuple(c.get("cell") or ())))
@@ -84,8 +89,12 @@ def cell_geometry(report: dict, figures: dict | None) -> list[dict]:
             size = finite(sizes.get(c.get("sensor"))) or _spacing_m(cells)
             dlat = size / 2 / 111_320.0
             dlon = dlat / max(math.cos(math.radians(lat)), 1e-6)
-            corners = [(lat - dlat, lon - dlon), (lat - dlat, lon + dlon), (lat + dlat, lon + dlon),
-                       (lat + dlat, lon - dlon)]
+            corners = [
+                (lat - dlat, lon - dlon),
+                (lat - dlat, lon + dlon),
+                (lat + dlat, lon + dlon),
+                (lat + dlat, lon - dlon),
+            ]
         else:
             continue
         out.append({"row": c, "corners": corners})
@@ -125,9 +134,11 @@ def main_map(report: dict, figures: dict | None, sites: list[dict], colour: dict
         key = channel_key(c)
         pts = [pr(a, b) for a, b in zip(c["lat"], c["lon"], strict=True) if a is not None and b is not None]
         d = "M" + "L".join(f"{svg.px(x)} {svg.px(y)}" for x, y in pts) + "Z"
-        parts.append(f'<path class="coverage" data-key="{escape(key, quote=True)}" '
-                     f'stroke="{colour.get(key, "#555")}" d="{d}">'
-                     f'<title>coverage of {escape(key)} (99th percentile range per 5° sector)</title></path>')
+        parts.append(
+            f'<path class="coverage" data-key="{escape(key, quote=True)}" '
+            f'stroke="{colour.get(key, "#555")}" d="{d}">'
+            f"<title>coverage of {escape(key)} (99th percentile range per 5° sector)</title></path>"
+        )
     by_status: dict[int, list[str]] = {0: [], 1: [], 2: []}
     vertices = {0: 0, 1: 0, 2: 0}
     for t in tracks:
@@ -153,13 +164,22 @@ def main_map(report: dict, figures: dict | None, sites: list[dict], colour: dict
             parts.append(f'<path class="trk {STATUS_CLASS[s]}" data-vertices="{vertices[s]}" d="{"".join(paths)}"/>')
     for s in sites:
         x, y = pr(s["lat_deg"], s["lon_deg"])
-        parts.append(f'<g class="site" data-id="{escape(str(s.get("id")), quote=True)}" '
-                     f'data-lat="{svg.num(s["lat_deg"])}" '
-                     f'data-lon="{svg.num(s["lon_deg"])}"><path d="M{svg.px(x)} {svg.px(y - 7)}l6 11h-12z"/>'
-                     f'<text x="{svg.px(x + 8)}" y="{svg.px(y + 4)}">{escape(str(s.get("id")))}</text></g>')
+        parts.append(
+            f'<g class="site" data-id="{escape(str(s.get("id")), quote=True)}" '
+            f'data-lat="{svg.num(s["lat_deg"])}" '
+            f'data-lon="{svg.num(s["lon_deg"])}"><path d="M{svg.px(x)} {svg.px(y - 7)}l6 11h-12z"/>'
+            f'<text x="{svg.px(x + 8)}" y="{svg.px(y + 4)}">{escape(str(s.get("id")))}</text></g>'
+        )
     parts.append(pr.scalebar(H))
-    legend = [("segment used", STATUS_COLOUR["used"]), ("segment rejected (misfit)", STATUS_COLOUR["rejected"]),
-              ("outside segments", STATUS_COLOUR["outside"])] if tracks else []
+    legend = (
+        [
+            ("segment used", STATUS_COLOUR["used"]),
+            ("segment rejected (misfit)", STATUS_COLOUR["rejected"]),
+            ("outside segments", STATUS_COLOUR["outside"]),
+        ]
+        if tracks
+        else []
+    )
     legend += [(f"coverage {channel_key(c)}", colour.get(channel_key(c), "#555")) for c in cov]
     parts.append(svg.legend(W - 190, 20, legend))
     parts.append("</g>")
@@ -196,29 +216,47 @@ def cell_maps(report: dict, figures: dict | None) -> str:
                 fill = hex_colour(ramp(DIVERGING, 0.5 + 0.5 * v / top))
             d = "M" + "L".join(f"{svg.px(x)} {svg.px(y)}" for x, y in (pr(a, b) for a, b in c["corners"])) + "Z"
             tx, ty = r.get("x_bias_m") or {}, r.get("y_bias_m") or {}
-            tip = (f"{r.get('sensor')} cell {r.get('cell')}: ΔX {svg.tick_label(tx.get('estimate') or 0)} ± "
-                   f"{svg.tick_label(tx.get('sigma') or 0)} m, ΔY {svg.tick_label(ty.get('estimate') or 0)} ± "
-                   f"{svg.tick_label(ty.get('sigma') or 0)} m, {r.get('plots')} reports")
+            tip = (
+                f"{r.get('sensor')} cell {r.get('cell')}: ΔX {svg.tick_label(tx.get('estimate') or 0)} ± "
+                f"{svg.tick_label(tx.get('sigma') or 0)} m, ΔY {svg.tick_label(ty.get('estimate') or 0)} ± "
+                f"{svg.tick_label(ty.get('sigma') or 0)} m, {r.get('plots')} reports"
+            )
             ij = r.get("cell") or [0, 0]
-            parts.append(f'<path class="cell" data-cell="{escape(str(r.get("sensor")), quote=True)}:{ij[0]}:{ij[1]}" '
-                         f'data-value="{svg.num(v) if v is not None else ""}" fill="{fill}" '
-                         f'd="{d}"><title>{escape(tip)}</title></path>')
+            parts.append(
+                f'<path class="cell" data-cell="{escape(str(r.get("sensor")), quote=True)}:{ij[0]}:{ij[1]}" '
+                f'data-value="{svg.num(v) if v is not None else ""}" fill="{fill}" '
+                f'd="{d}"><title>{escape(tip)}</title></path>'
+            )
         parts.append("</g>")
         lo_lab = "0" if name == "sigma" else f"−{top:.3g}"
         stops = VIRIDIS if name == "sigma" else DIVERGING
-        grad = "".join(f'<rect x="{svg.px(12 + 20 * i)}" y="{H - 22}" width="20" height="8" '
-                       f'fill="{hex_colour(ramp(stops, i / 9))}"/>' for i in range(10))
-        parts.append(f'<text class="ptitle" x="12" y="14">{escape(label)}</text>{grad}'
-                     f'<text class="tick" x="12" y="{H - 4}">{lo_lab}</text>'
-                     f'<text class="tick" x="212" y="{H - 4}" text-anchor="end">{top:.3g}</text>')
+        grad = "".join(
+            f'<rect x="{svg.px(12 + 20 * i)}" y="{H - 22}" width="20" height="8" '
+            f'fill="{hex_colour(ramp(stops, i / 9))}"/>'
+            for i in range(10)
+        )
+        parts.append(
+            f'<text class="ptitle" x="12" y="14">{escape(label)}</text>{grad}'
+            f'<text class="tick" x="12" y="{H - 4}">{lo_lab}</text>'
+            f'<text class="tick" x="212" y="{H - 4}" text-anchor="end">{top:.3g}</text>'
+        )
         out.append(svg.svg(W, H, "".join(parts), f"WAM cells: {label}", key=f"cells:{name}", cls="chart cellmap"))
     return "".join(out)
 
 
 def sites_table(sites: list[dict]) -> str:
-    rows = [[Cell(str(s.get("id")), str(s.get("id"))), Cell(str(s.get("kind", "radar"))), cell(s.get("lat_deg"), 4),
-             cell(s.get("lon_deg"), 4), cell(s.get("alt_m"), 0), Cell(", ".join(s.get("channels") or [])),
-             cell(s.get("rotation_period_s"), 2)] for s in sites]
+    rows = [
+        [
+            Cell(str(s.get("id")), str(s.get("id"))),
+            Cell(str(s.get("kind", "radar"))),
+            cell(s.get("lat_deg"), 4),
+            cell(s.get("lon_deg"), 4),
+            cell(s.get("alt_m"), 0),
+            Cell(", ".join(s.get("channels") or [])),
+            cell(s.get("rotation_period_s"), 2),
+        ]
+        for s in sites
+    ]
     return table("sites", ["site", "kind", "lat (°)", "lon (°)", "alt (m)", "channels", "period (s)"], rows)
 
 
@@ -229,12 +267,21 @@ def coverage_table(figures: dict | None) -> str:
     rows = []
     for c in cov:
         r = [v for v, n in zip(c["range_p99_m"], c["counts"], strict=True) if n and v is not None]
-        rows.append([Cell(channel_key(c), channel_key(c)), cell(sum(c["counts"])),
-                     cell(sum(1 for n in c["counts"] if n)), cell(max(r) if r else None, 1, 1e-3),
-                     cell(sorted(r)[len(r) // 2] if r else None, 1, 1e-3)])
-    return table("coverage", ["channel", "plots", "5° sectors with plots", "max p99 range (km)",
-                              "median p99 range (km)"],
-                 rows, caption="Coverage")
+        rows.append(
+            [
+                Cell(channel_key(c), channel_key(c)),
+                cell(sum(c["counts"])),
+                cell(sum(1 for n in c["counts"] if n)),
+                cell(max(r) if r else None, 1, 1e-3),
+                cell(sorted(r)[len(r) // 2] if r else None, 1, 1e-3),
+            ]
+        )
+    return table(
+        "coverage",
+        ["channel", "plots", "5° sectors with plots", "max p99 range (km)", "median p99 range (km)"],
+        rows,
+        caption="Coverage",
+    )
 
 
 def tracks_table(figures: dict | None) -> str:
@@ -248,8 +295,12 @@ def tracks_table(figures: dict | None) -> str:
             counts[s] += 1
     labels = ("in used segments", "in rejected segments", "outside segments")
     rows = [[Cell(lab), cell(n)] for lab, n in zip(labels, counts, strict=True)]
-    return table("tracks", ["track vertices", "count"], rows,
-                 caption=f"{len(tracks):,} tracks, mean position per {tr.get('bin_s', 0):.0f} s")
+    return table(
+        "tracks",
+        ["track vertices", "count"],
+        rows,
+        caption=f"{len(tracks):,} tracks, mean position per {tr.get('bin_s', 0):.0f} s",
+    )
 
 
 def cells_table(report: dict) -> str:
@@ -260,12 +311,30 @@ def cells_table(report: dict) -> str:
     for c in cells:
         ij = c.get("cell") or [None, None]
         tx, ty = c.get("x_bias_m") or {}, c.get("y_bias_m") or {}
-        rows.append([Cell(str(c.get("sensor"))), cell(ij[0]), cell(ij[1]), cell(c.get("center_lat_deg"), 4),
-                     cell(c.get("center_lon_deg"), 4), cell(c.get("plots")), cell(tx.get("estimate"), 1),
-                     cell(tx.get("sigma"), 1), cell(ty.get("estimate"), 1), cell(ty.get("sigma"), 1)])
-    return ('<details class="tablebox"><summary>WAM cells table</summary>'
-            + table("cells", ["sensor", "i", "j", "lat", "lon", "reports", "ΔX (m)", "σ ΔX", "ΔY (m)", "σ ΔY"], rows,
-                    sortable=True) + "</details>")
+        rows.append(
+            [
+                Cell(str(c.get("sensor"))),
+                cell(ij[0]),
+                cell(ij[1]),
+                cell(c.get("center_lat_deg"), 4),
+                cell(c.get("center_lon_deg"), 4),
+                cell(c.get("plots")),
+                cell(tx.get("estimate"), 1),
+                cell(tx.get("sigma"), 1),
+                cell(ty.get("estimate"), 1),
+                cell(ty.get("sigma"), 1),
+            ]
+        )
+    return (
+        '<details class="tablebox"><summary>WAM cells table</summary>'
+        + table(
+            "cells",
+            ["sensor", "i", "j", "lat", "lon", "reports", "ΔX (m)", "σ ΔX", "ΔY (m)", "σ ΔY"],
+            rows,
+            sortable=True,
+        )
+        + "</details>"
+    )
 
 
 def render(report: dict, figures: dict | None) -> str:
@@ -276,8 +345,12 @@ def render(report: dict, figures: dict | None) -> str:
     m = main_map(report, figures, sites, colour)
     cm = cell_maps(report, figures)
     if not m and not cm:
-        return section("map", "Map", '<p class="muted">No site positions or cells in this report (the figure data '
-                                     'of the estimation adds sites, coverage and tracks).</p>')
+        return section(
+            "map",
+            "Map",
+            '<p class="muted">No site positions or cells in this report (the figure data '
+            "of the estimation adds sites, coverage and tracks).</p>",
+        )
     note = "" if figures else ('<p class="muted">Coverage and tracks need the figure data of the estimation.</p>')
     body = figure(m, sites_table(sites) + coverage_table(figures) + tracks_table(figures)) if m else ""
     if cm:

@@ -33,9 +33,14 @@ from html import escape
 
 from htmlreport import diagnostics, maps, residuals, sensors, summary, targets
 
-SECTIONS = (("summary", "Summary", summary.render), ("sensors", "Sensor biases", sensors.render),
-            ("residuals", "Residuals", residuals.render), ("map", "Map", maps.render),
-            ("targets", "Targets", targets.render), ("diagnostics", "Diagnostics", diagnostics.render))
+SECTIONS = (
+    ("summary", "Summary", summary.render),
+    ("sensors", "Sensor biases", sensors.render),
+    ("residuals", "Residuals", residuals.render),
+    ("map", "Map", maps.render),
+    ("targets", "Targets", targets.render),
+    ("diagnostics", "Diagnostics", diagnostics.render),
+)
 
 CSS = """
 :root{--fg:#1b1f24;--muted:#6a737d;--line:#d0d7de;--bg:#fff;--head:#f3f5f7;--accent:#0b5cad}
@@ -173,12 +178,14 @@ def render_report(report_json: dict, figures: dict | None = None) -> str:
     software = report_json.get("software")
     version = (software.get("version") if isinstance(software, dict) else software) or "unknown"
     meta = json.dumps({"figures": figures is not None, "schema_version": report_json.get("schema_version")})
-    return ("<!DOCTYPE html>\n"
-            f'<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, '
-            f'initial-scale=1"><title>{escape(title)}</title><style>{CSS}</style></head>'
-            f'<body data-report="{escape(meta, quote=True)}"><header class="top"><h1>{escape(title)}</h1>'
-            f'<div class="muted">atc-bias-estimator {escape(str(version))}; '
-            f'{"with" if figures is not None else "without"} figure data</div></header>'
-            f'<nav class="toc">{nav}</nav><main>{body}</main>'
-            f'<footer>Self-contained page: no network access needed. Printed or saved as PDF, each section starts '
-            f'a new page.</footer><script>{JS}</script></body></html>\n')
+    return (
+        "<!DOCTYPE html>\n"
+        f'<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, '
+        f'initial-scale=1"><title>{escape(title)}</title><style>{CSS}</style></head>'
+        f'<body data-report="{escape(meta, quote=True)}"><header class="top"><h1>{escape(title)}</h1>'
+        f'<div class="muted">atc-bias-estimator {escape(str(version))}; '
+        f"{'with' if figures is not None else 'without'} figure data</div></header>"
+        f'<nav class="toc">{nav}</nav><main>{body}</main>'
+        f"<footer>Self-contained page: no network access needed. Printed or saved as PDF, each section starts "
+        f"a new page.</footer><script>{JS}</script></body></html>\n"
+    )

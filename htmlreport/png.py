@@ -28,8 +28,12 @@ def encode_rgba(pixels: list[list[tuple[int, int, int, int]]]) -> bytes:
         for r, g, b, a in row:
             raw += bytes((r, g, b, a))
     header = struct.pack(">IIBBBBB", width, height, 8, 6, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + _chunk(b"IHDR", header) + _chunk(b"IDAT", zlib.compress(bytes(raw), 9)) \
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + _chunk(b"IHDR", header)
+        + _chunk(b"IDAT", zlib.compress(bytes(raw), 9))
         + _chunk(b"IEND", b"")
+    )
 
 
 def data_uri(png: bytes) -> str:
@@ -42,8 +46,8 @@ def decode_rgba(png: bytes) -> list[list[tuple[int, int, int, int]]]:
         raise ValueError("not a PNG")
     pos, width, height, idat = 8, 0, 0, b""
     while pos < len(png):
-        (n,) = struct.unpack(">I", png[pos:pos + 4])
-        kind, data = png[pos + 4:pos + 8], png[pos + 8:pos + 8 + n]
+        (n,) = struct.unpack(">I", png[pos : pos + 4])
+        kind, data = png[pos + 4 : pos + 8], png[pos + 8 : pos + 8 + n]
         pos += 12 + n
         if kind == b"IHDR":
             width, height = struct.unpack(">II", data[:8])
@@ -55,8 +59,8 @@ def decode_rgba(png: bytes) -> list[list[tuple[int, int, int, int]]]:
     stride = 1 + 4 * width
     rows = []
     for y in range(height):
-        line = raw[y * stride:(y + 1) * stride]
+        line = raw[y * stride : (y + 1) * stride]
         if line[0] != 0:
             raise ValueError("only filter type 0 is read")
-        rows.append([tuple(line[1 + 4 * x:5 + 4 * x]) for x in range(width)])
+        rows.append([tuple(line[1 + 4 * x : 5 + 4 * x]) for x in range(width)])
     return rows

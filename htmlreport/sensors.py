@@ -54,8 +54,17 @@ def term_panel(name: str, sensors: list[dict], colour: dict[str, str]) -> str:
     n = max(len(rows), 1)
     width = max(200.0, 70.0 + 30.0 * n)
     height = 230.0
-    p = svg.Panel(0, 0, width, height, (0, n), svg.padded(min(vals), max(vals), zero=True),
-                  title=f"{label} ({unit})", key=name, margin=(22, 6, 62, 56))
+    p = svg.Panel(
+        0,
+        0,
+        width,
+        height,
+        (0, n),
+        svg.padded(min(vals), max(vals), zero=True),
+        title=f"{label} ({unit})",
+        key=name,
+        margin=(22, 6, 62, 56),
+    )
     bw = min(18.0, (p.x1 - p.x0) / n * 0.6)
     p.add(f'<line class="zero" x1="{svg.px(p.x0)}" x2="{svg.px(p.x1)}" y1="{svg.px(p.sy(0))}" y2="{svg.px(p.sy(0))}"/>')
     labels = []
@@ -67,15 +76,34 @@ def term_panel(name: str, sensors: list[dict], colour: dict[str, str]) -> str:
         xc = p.sx(i + 0.5)
         key = f"{channel_key(s)}:{name}"
         obs = t.get("observable", True) is not False
-        tip = (f"{channel_key(s)} {label}: {svg.tick_label((e or 0) * scale)} {unit}, 95 % band "
-               f"[{svg.tick_label((lo or 0) * scale)}, {svg.tick_label((hi or 0) * scale)}]"
-               + ("" if obs else " (not observable)") + (" (reference)" if t.get("reference") else ""))
-        p.add(svg.bar_with_band(p, xc, bw, e, lo, hi, scale, colour[channel_key(s)], key,
-                                extra_lo=None if c is None or e is None else e - Z95 * c,
-                                extra_hi=None if c is None or e is None else e + Z95 * c, muted=not obs, tip=tip))
+        tip = (
+            f"{channel_key(s)} {label}: {svg.tick_label((e or 0) * scale)} {unit}, 95 % band "
+            f"[{svg.tick_label((lo or 0) * scale)}, {svg.tick_label((hi or 0) * scale)}]"
+            + ("" if obs else " (not observable)")
+            + (" (reference)" if t.get("reference") else "")
+        )
+        p.add(
+            svg.bar_with_band(
+                p,
+                xc,
+                bw,
+                e,
+                lo,
+                hi,
+                scale,
+                colour[channel_key(s)],
+                key,
+                extra_lo=None if c is None or e is None else e - Z95 * c,
+                extra_hi=None if c is None or e is None else e + Z95 * c,
+                muted=not obs,
+                tip=tip,
+            )
+        )
         if not obs or t.get("reference"):
-            p.add(f'<text class="flagtxt" x="{svg.px(xc)}" y="{svg.px(p.y0 + 10)}" text-anchor="middle">'
-                  f'{"ref" if t.get("reference") else "n/o"}</text>')
+            p.add(
+                f'<text class="flagtxt" x="{svg.px(xc)}" y="{svg.px(p.y0 + 10)}" text-anchor="middle">'
+                f"{'ref' if t.get('reference') else 'n/o'}</text>"
+            )
         labels.append(channel_key(s))
     ticks = [i + 0.5 for i in range(len(rows))]
     body = p.render(xticks=ticks, xtick_labels=labels, rotate=True)
@@ -120,12 +148,24 @@ def channel_table(s: dict, names: list[str]) -> str:
         sig, crlb = finite(t.get("sigma")), finite(t.get("crlb_sigma"))
         ratio = sig / crlb if sig is not None and crlb else None
         obs = t.get("observable", True) is not False
-        rows.append([Cell(label, n), Cell(unit), cell(t.get("estimate"), d, scale), cell(sig, d, scale),
-                     cell(lo, d, scale), cell(hi, d, scale), cell(crlb, d, scale), cell(ratio, 2),
-                     Cell("reference" if t.get("reference") else ("yes" if obs else "no"),
-                          cls="" if obs else "flag")])
-    return table(f"channel:{channel_key(s)}", ["term", "unit", "estimate", "σ", "95 % low", "95 % high", "CRLB σ",
-                                               "σ / CRLB", "observable"], rows)
+        rows.append(
+            [
+                Cell(label, n),
+                Cell(unit),
+                cell(t.get("estimate"), d, scale),
+                cell(sig, d, scale),
+                cell(lo, d, scale),
+                cell(hi, d, scale),
+                cell(crlb, d, scale),
+                cell(ratio, 2),
+                Cell("reference" if t.get("reference") else ("yes" if obs else "no"), cls="" if obs else "flag"),
+            ]
+        )
+    return table(
+        f"channel:{channel_key(s)}",
+        ["term", "unit", "estimate", "σ", "95 % low", "95 % high", "CRLB σ", "σ / CRLB", "observable"],
+        rows,
+    )
 
 
 def noise_table(s: dict, figures: dict | None) -> str:
@@ -138,15 +178,25 @@ def noise_table(s: dict, figures: dict | None) -> str:
             continue
         dec = (fnoise.get("declared") or {}).get(coord)
         ini = (fnoise.get("initial") or {}).get(coord)
-        rows.append([Cell(f"{coord.split('_')[0]} ({unit})"), cell(dec, 2, scale), cell(ini, 2, scale),
-                     cell(est.get(coord), 2, scale)])
+        rows.append(
+            [
+                Cell(f"{coord.split('_')[0]} ({unit})"),
+                cell(dec, 2, scale),
+                cell(ini, 2, scale),
+                cell(est.get(coord), 2, scale),
+            ]
+        )
     if not rows:
         extra = [(k, v) for k, v in s.items() if k in ("noise_scale", "noise_m", "fleet_spread_s")]
         if not extra:
             return ""
         return table(f"noise:{key}", ["noise", "value"], [[Cell(k), cell(v, 4)] for k, v in extra])
-    return table(f"noise:{key}", ["noise 1σ", "declared", "initial (2nd differences)", "estimated"], rows,
-                 caption="Measurement noise")
+    return table(
+        f"noise:{key}",
+        ["noise 1σ", "declared", "initial (2nd differences)", "estimated"],
+        rows,
+        caption="Measurement noise",
+    )
 
 
 def other_table(s: dict) -> str:
@@ -157,8 +207,11 @@ def other_table(s: dict) -> str:
         if k in skip or is_term(v) or isinstance(v, (dict, list)):
             continue
         rows.append([Cell(k), cell(v, 4) if isinstance(v, (int, float)) and not isinstance(v, bool) else Cell(str(v))])
-    rows = [[Cell("plots"), cell(s.get("plots"))], [Cell("plots used"), cell(s.get("plots_used"))],
-            [Cell("aircraft"), cell(s.get("targets"))]] + rows
+    rows = [
+        [Cell("plots"), cell(s.get("plots"))],
+        [Cell("plots used"), cell(s.get("plots_used"))],
+        [Cell("aircraft"), cell(s.get("targets"))],
+    ] + rows
     return table(f"other:{channel_key(s)}", ["item", "value"], rows, cls="kv")
 
 
@@ -176,8 +229,9 @@ def accuracy_table(s: dict) -> str:
                 rows.append([Cell(phase.replace("_", " ")), Cell(k), cell(v.get("mean"), 4), cell(v.get("rms"), 4)])
     if not rows:
         return ""
-    return table(f"accuracy:{channel_key(s)}", ["", "residual", "mean", "RMS"], rows,
-                 caption="Accuracy (from the report)")
+    return table(
+        f"accuracy:{channel_key(s)}", ["", "residual", "mean", "RMS"], rows, caption="Accuracy (from the report)"
+    )
 
 
 def render(report: dict, figures: dict | None) -> str:
@@ -187,16 +241,26 @@ def render(report: dict, figures: dict | None) -> str:
     names = term_names(sensors)
     colour = colours(sensors)
     panels = "".join(term_panel(n, sensors, colour) for n in names)
-    chart = figure(f'<div class="multiples">{panels}</div>', matrix_table(sensors, names),
-                   "Bars: estimate; error bars: 95 % band; light boxes: ±1.96 CRLB σ around the estimate; "
-                   "grey bars: not observable; “ref”: fixed by the time reference.", cls="wide")
+    chart = figure(
+        f'<div class="multiples">{panels}</div>',
+        matrix_table(sensors, names),
+        "Bars: estimate; error bars: 95 % band; light boxes: ±1.96 CRLB σ around the estimate; "
+        "grey bars: not observable; “ref”: fixed by the time reference.",
+        cls="wide",
+    )
     cards = []
     for s in sensors:
         key = channel_key(s)
-        cards.append(f'<div class="card" data-channel="{escape(key, quote=True)}">'
-                     f'<h3><span class="sw" style="background:{colour[key]}"></span>{escape(key)}</h3>'
-                     f'{channel_table(s, names)}<div class="cols">{noise_table(s, figures)}{other_table(s)}'
-                     f'{accuracy_table(s)}</div></div>')
-    return section("sensors", "Sensor biases", chart + "".join(cards),
-                   "Every term of every virtual sensor (radar channel, ADS-B, WAM) with its 95 % band and its "
-                   "Cramér–Rao bound; σ / CRLB near 1 means the estimate is as precise as the data allow.")
+        cards.append(
+            f'<div class="card" data-channel="{escape(key, quote=True)}">'
+            f'<h3><span class="sw" style="background:{colour[key]}"></span>{escape(key)}</h3>'
+            f'{channel_table(s, names)}<div class="cols">{noise_table(s, figures)}{other_table(s)}'
+            f"{accuracy_table(s)}</div></div>"
+        )
+    return section(
+        "sensors",
+        "Sensor biases",
+        chart + "".join(cards),
+        "Every term of every virtual sensor (radar channel, ADS-B, WAM) with its 95 % band and its "
+        "Cramér–Rao bound; σ / CRLB near 1 means the estimate is as precise as the data allow.",
+    )

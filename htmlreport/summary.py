@@ -36,8 +36,13 @@ def ingest_warnings(report: dict) -> list:
     """Ingest warnings wherever the report carries them (``ingest``, ``recording.ingest``, ``job.ingest``,
     ``warnings``)."""
     out = []
-    for path in (("ingest", "warnings"), ("recording", "ingest", "warnings"), ("job", "ingest", "warnings"),
-                 ("warnings",), ("recording", "warnings")):
+    for path in (
+        ("ingest", "warnings"),
+        ("recording", "ingest", "warnings"),
+        ("job", "ingest", "warnings"),
+        ("warnings",),
+        ("recording", "warnings"),
+    ):
         w = _get(report, *path)
         if isinstance(w, list):
             out += w
@@ -58,9 +63,15 @@ def render(report: dict, figures: dict | None) -> str:
             rows.append([Cell(f"  {name} span"), Cell(f"{_second(spans[0])} – {_second(spans[1])}", cls="mono")])
     for name, n in (rec.get("tables") or {}).items():
         rows.append([Cell(f"{name} rows"), cell(n)])
-    for label, key in (("Mode", "mode"), ("Gauss–Newton passes", "iterations"), ("Time reference", "time_reference"),
-                       ("Aircraft", "aircraft"), ("Segments", "segments"), ("Plots used", "plots_used"),
-                       ("Segments rejected (model misfit)", "segments_rejected_model_misfit")):
+    for label, key in (
+        ("Mode", "mode"),
+        ("Gauss–Newton passes", "iterations"),
+        ("Time reference", "time_reference"),
+        ("Aircraft", "aircraft"),
+        ("Segments", "segments"),
+        ("Plots used", "plots_used"),
+        ("Segments rejected (model misfit)", "segments_rejected_model_misfit"),
+    ):
         if key in diag:
             v = diag[key]
             rows.append([Cell(label), cell(v) if isinstance(v, (int, float)) else Cell(str(v))])
@@ -70,8 +81,15 @@ def render(report: dict, figures: dict | None) -> str:
             rows.append([Cell(f"job {k}"), Cell(str(job[k]), cls="mono")])
     software = report.get("software")
     if isinstance(software, dict):
-        rows.append([Cell("Software"), Cell(" ".join(str(software.get(k, "")) for k in ("name", "version")).strip()
-                                            or json.dumps(software), cls="mono")])
+        rows.append(
+            [
+                Cell("Software"),
+                Cell(
+                    " ".join(str(software.get(k, "")) for k in ("name", "version")).strip() or json.dumps(software),
+                    cls="mono",
+                ),
+            ]
+        )
     elif software is not None:
         rows.append([Cell("Software"), Cell(str(software), cls="mono")])
     else:
@@ -83,44 +101,63 @@ def render(report: dict, figures: dict | None) -> str:
     sensors = report.get("sensors") or []
     reasons: list[str] = []
     for s in sensors:
-        for r in (s.get("plots_excluded") or {}):
+        for r in s.get("plots_excluded") or {}:
             if r not in reasons:
                 reasons.append(r)
     srows = []
     for s in sensors:
         ex = s.get("plots_excluded") or {}
-        srows.append([Cell(channel_key(s), channel_key(s)), cell(s.get("plots")), cell(s.get("plots_used")),
-                      cell(s.get("targets"))] + [cell(ex.get(r)) for r in reasons]
-                     + [cell(s.get("chi2_per_dof"), 3)])
-    stable = table("plots", ["sensor/channel", "plots", "used", "aircraft"] + [f"excluded: {r}" for r in reasons]
-                   + ["χ²/dof"], srows, sortable=True,
-                   caption="Plots per sensor and channel: used and excluded, by reason")
+        srows.append(
+            [
+                Cell(channel_key(s), channel_key(s)),
+                cell(s.get("plots")),
+                cell(s.get("plots_used")),
+                cell(s.get("targets")),
+            ]
+            + [cell(ex.get(r)) for r in reasons]
+            + [cell(s.get("chi2_per_dof"), 3)]
+        )
+    stable = table(
+        "plots",
+        ["sensor/channel", "plots", "used", "aircraft"] + [f"excluded: {r}" for r in reasons] + ["χ²/dof"],
+        srows,
+        sortable=True,
+        caption="Plots per sensor and channel: used and excluded, by reason",
+    )
 
     warnings = ingest_warnings(report)
     if warnings:
-        items = "".join(f"<li>{escape(w if isinstance(w, str) else json.dumps(w, sort_keys=True))}</li>"
-                        for w in warnings)
-        warn = (f'<div class="warnings" data-warnings="{len(warnings)}"><h3>Ingest warnings ({len(warnings)})</h3>'
-                f'<ul>{items}</ul></div>')
+        items = "".join(
+            f"<li>{escape(w if isinstance(w, str) else json.dumps(w, sort_keys=True))}</li>" for w in warnings
+        )
+        warn = (
+            f'<div class="warnings" data-warnings="{len(warnings)}"><h3>Ingest warnings ({len(warnings)})</h3>'
+            f"<ul>{items}</ul></div>"
+        )
     else:
         warn = '<p class="muted" data-warnings="0">No ingest warnings in this report.</p>'
     options = report.get("options")
     if options is None:
         options = (report.get("job") or {}).get("options")
-    opts = kv_table("options", options, caption="Estimation options") if isinstance(options, dict) and options \
+    opts = (
+        kv_table("options", options, caption="Estimation options")
+        if isinstance(options, dict) and options
         else '<p class="muted">Estimation options: not in this report.</p>'
+    )
     units = report.get("units")
     extra = ""
     if isinstance(units, dict):
         extra += kv_table("units", units, caption="Units of the report's terms")
     if report.get("sigma_definition"):
         extra += f'<p class="note">{escape(str(report["sigma_definition"]))}</p>'
-    body = (f'<div class="cols"><div>{overview}</div><div>{opts}</div></div>{stable}{warn}{extra}')
+    body = f'<div class="cols"><div>{overview}</div><div>{opts}</div></div>{stable}{warn}{extra}'
     return section("summary", "Summary", body, fmt_intro(report))
 
 
 def fmt_intro(report: dict) -> str:
     n_radar = sum(1 for s in report.get("sensors") or [] if s.get("channel") in ("psr", "ssr", "modes"))
     n_other = len(report.get("sensors") or []) - n_radar
-    return (f"{n_radar} radar channels, {n_other} other sensors, {fmt(len(report.get('targets') or []))} aircraft, "
-            f"{fmt(len(report.get('cells') or []))} WAM cells.")
+    return (
+        f"{n_radar} radar channels, {n_other} other sensors, {fmt(len(report.get('targets') or []))} aircraft, "
+        f"{fmt(len(report.get('cells') or []))} WAM cells."
+    )

@@ -87,8 +87,12 @@ def target_table(targets: list[dict]) -> tuple[str, dict]:
     rows = []
     for t in targets:
         label = str(t.get("target", ""))
-        r = [Cell(label, label), Cell(t.get("address") or "", t.get("address") or "", cls="mono"),
-             Cell(t.get("mode3a") or "", t.get("mode3a") or "", cls="mono"), cell(t.get("plots"))]
+        r = [
+            Cell(label, label),
+            Cell(t.get("address") or "", t.get("address") or "", cls="mono"),
+            Cell(t.get("mode3a") or "", t.get("mode3a") or "", cls="mono"),
+            cell(t.get("plots")),
+        ]
         for n in present:
             term = t.get(n)
             _, unit, scale = TERMS[n]
@@ -108,9 +112,14 @@ def target_table(targets: list[dict]) -> tuple[str, dict]:
             lo_s, hi_s = (fmt(v * scale if v is not None else None) for v in (lo, hi))
             r += [ecell, Cell(f"{lo_s} … {hi_s}", lo, cls="num"), Cell(text, f, cls="flag" if f else "")]
         rows.append(r)
-    return table("targets", header, rows, sortable=True,
-                 caption="Click a column heading to sort. Flags: transponder delay outside the ICAO tolerance "
-                         "±0.5 µs (±75 m); ADS-B time bias with a robust z-score above 3.5."), counts
+    return table(
+        "targets",
+        header,
+        rows,
+        sortable=True,
+        caption="Click a column heading to sort. Flags: transponder delay outside the ICAO tolerance "
+        "±0.5 µs (±75 m); ADS-B time bias with a robust z-score above 3.5.",
+    ), counts
 
 
 def histogram(name: str, targets: list[dict]) -> tuple[str, str]:
@@ -127,8 +136,18 @@ def histogram(name: str, targets: list[dict]) -> tuple[str, str]:
     for x in v:
         k = min(int((x - lo) / (hi - lo) * HIST_BINS), HIST_BINS - 1)
         counts[k] += 1
-    p = svg.Panel(0, 0, 380, 200, (lo * scale, hi * scale), (0, max(counts) * 1.1), title=f"{label} ({unit})",
-                  xlabel=unit, ylabel="aircraft", key=name)
+    p = svg.Panel(
+        0,
+        0,
+        380,
+        200,
+        (lo * scale, hi * scale),
+        (0, max(counts) * 1.1),
+        title=f"{label} ({unit})",
+        xlabel=unit,
+        ylabel="aircraft",
+        key=name,
+    )
     p.add(svg.histogram_bars(p, [e * scale for e in edges], counts, "#4c78a8", key=name))
     if name.endswith("delay_m"):
         for s in (-1, 1):
@@ -137,9 +156,13 @@ def histogram(name: str, targets: list[dict]) -> tuple[str, str]:
     plot = svg.svg(380, 200, p.render(), f"Histogram of {label}", key=f"hist:{name}")
     mean = statistics.fmean(v)
     sd = statistics.pstdev(v) if len(v) > 1 else 0.0
-    rows = [[Cell("observable aircraft"), cell(len(v))], [Cell(f"mean ({unit})"), cell(mean, 2, scale)],
-            [Cell(f"std ({unit})"), cell(sd, 2, scale)], [Cell(f"min ({unit})"), cell(min(v), 2, scale)],
-            [Cell(f"max ({unit})"), cell(max(v), 2, scale)]]
+    rows = [
+        [Cell("observable aircraft"), cell(len(v))],
+        [Cell(f"mean ({unit})"), cell(mean, 2, scale)],
+        [Cell(f"std ({unit})"), cell(sd, 2, scale)],
+        [Cell(f"min ({unit})"), cell(min(v), 2, scale)],
+        [Cell(f"max ({unit})"), cell(max(v), 2, scale)],
+    ]
     return plot, table(f"hist-stats:{name}", ["", "value"], rows, cls="kv")
 
 
@@ -153,9 +176,17 @@ def render(report: dict, figures: dict | None) -> str:
         plot, side = histogram(n, targets)
         if plot:
             hists.append(figure(plot, side))
-    summary = table("flag-counts", ["term", "flagged aircraft"],
-                    [[Cell(TERMS[n][0], n), cell(c)] for n, c in flagged.items()], cls="kv")
+    summary = table(
+        "flag-counts",
+        ["term", "flagged aircraft"],
+        [[Cell(TERMS[n][0], n), cell(c)] for n, c in flagged.items()],
+        cls="kv",
+    )
     body = f'<div class="cols">{"".join(hists)}</div>{summary}<div class="tablebox wide">{tab}</div>'
-    return section("targets", "Targets", body,
-                   f"{len(targets):,} aircraft. A delay is the extra range of that aircraft's replies in that "
-                   "reply mode (fleet mean zero); an ADS-B time bias is how late its reports are stamped.")
+    return section(
+        "targets",
+        "Targets",
+        body,
+        f"{len(targets):,} aircraft. A delay is the extra range of that aircraft's replies in that "
+        "reply mode (fleet mean zero); an ADS-B time bias is how late its reports are stamped.",
+    )

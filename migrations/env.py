@@ -39,8 +39,9 @@ def run_migrations_online() -> None:
             connection.execute(text("SELECT pg_advisory_lock(:k)"), {"k": MIGRATION_LOCK})
             connection.commit()
         try:
-            context.configure(connection=connection, target_metadata=target_metadata, render_as_batch=True,
-                              compare_type=True)
+            context.configure(
+                connection=connection, target_metadata=target_metadata, render_as_batch=True, compare_type=True
+            )
             with context.begin_transaction():
                 context.run_migrations()
             connection.commit()

@@ -49,8 +49,13 @@ class FileIngest:
     unconfigured_channels: dict[tuple[str, str], int] = field(default_factory=dict)  # (radar, channel) -> plots
 
     def to_dict(self) -> dict[str, Any]:
-        return {"file": self.file, "format": self.format, "records_read": int(self.records_read),
-                "rows_kept": int(self.rows_kept), "skipped": {k: int(v) for k, v in self.skipped.items()}}
+        return {
+            "file": self.file,
+            "format": self.format,
+            "records_read": int(self.records_read),
+            "rows_kept": int(self.rows_kept),
+            "skipped": {k: int(v) for k, v in self.skipped.items()},
+        }
 
 
 @dataclass
@@ -93,9 +98,15 @@ def asterix_file(summary) -> FileIngest:
     for reason, n in summary.dropped.items():
         if "(kept the plot)" not in reason:
             add(f"records dropped: {reason}", n)
-    return FileIngest(file=summary.file, format=fmt, records_read=sum(summary.records.values()),
-                      rows_kept=sum(summary.rows.values()), skipped=skipped, unmatched=dict(summary.unmatched),
-                      unconfigured_channels=dict(summary.unconfigured_channels))
+    return FileIngest(
+        file=summary.file,
+        format=fmt,
+        records_read=sum(summary.records.values()),
+        rows_kept=sum(summary.rows.values()),
+        skipped=skipped,
+        unmatched=dict(summary.unmatched),
+        unconfigured_channels=dict(summary.unconfigured_channels),
+    )
 
 
 def table_file(name: str, fmt: str, rows: int) -> FileIngest:
@@ -138,40 +149,77 @@ def summarise(recording: Recording, files: list[FileIngest]) -> IngestSummary:
                 if KIND_OF_CATEGORY.get(cat) == kind and sac >= 0:
                     strays.setdefault((sac, sic), []).append(f"{v['records']} CAT{cat:03d}")
             if strays:
-                listed = ", ".join(f"{sac}/{sic} ({' and '.join(parts)} records)"
-                                   for (sac, sic), parts in list(strays.items())[:5])
-                msg += (f"; the files hold {_KIND_NAME[kind]} records of SAC/SIC that no sensor claims: {listed} - "
-                        "if they are this sensor's, correct its sac/sic in sensors.json")
-            warnings.append({"kind": "sensor_without_data", "sensor": s.id, "sensor_kind": kind, "sac": s.sac,
-                             "sic": s.sic, "message": msg})
+                listed = ", ".join(
+                    f"{sac}/{sic} ({' and '.join(parts)} records)" for (sac, sic), parts in list(strays.items())[:5]
+                )
+                msg += (
+                    f"; the files hold {_KIND_NAME[kind]} records of SAC/SIC that no sensor claims: {listed} - "
+                    "if they are this sensor's, correct its sac/sic in sensors.json"
+                )
+            warnings.append(
+                {
+                    "kind": "sensor_without_data",
+                    "sensor": s.id,
+                    "sensor_kind": kind,
+                    "sac": s.sac,
+                    "sic": s.sic,
+                    "message": msg,
+                }
+            )
 
     for r in setup.radars:
         if r.id not in present["radar"]:
             continue
         for ch in r.channels:
             if ch not in channels.get(r.id, set()):
-                warnings.append({"kind": "channel_without_data", "sensor": r.id, "channel": ch,
-                                 "message": f"radar {r.id!r} has data, but none on its configured channel {ch!r}"})
+                warnings.append(
+                    {
+                        "kind": "channel_without_data",
+                        "sensor": r.id,
+                        "channel": ch,
+                        "message": f"radar {r.id!r} has data, but none on its configured channel {ch!r}",
+                    }
+                )
 
     for (cat, sac, sic), u in sorted(unmatched.items()):
         kind = KIND_OF_CATEGORY.get(cat, "")
         files_txt = ", ".join(u["files"])
         if sac < 0:
-            msg = (f"{u['records']} CAT{cat:03d} records without SAC/SIC (I{cat:03d}/010) in {files_txt} were "
-                   "dropped: they name no sensor")
+            msg = (
+                f"{u['records']} CAT{cat:03d} records without SAC/SIC (I{cat:03d}/010) in {files_txt} were "
+                "dropped: they name no sensor"
+            )
         else:
-            msg = (f"{u['records']} CAT{cat:03d} records of SAC/SIC {sac}/{sic} in {files_txt} name no sensor of "
-                   f"sensors.json and were dropped; add a {_KIND_NAME.get(kind, kind)} sensor with \"sac\": {sac}, "
-                   f"\"sic\": {sic} or correct the sac/sic of an existing one")
-        warnings.append({"kind": "unmatched_sac_sic", "category": cat, "sac": sac, "sic": sic,
-                         "records": u["records"], "files": list(u["files"]), "message": msg})
+            msg = (
+                f"{u['records']} CAT{cat:03d} records of SAC/SIC {sac}/{sic} in {files_txt} name no sensor of "
+                f'sensors.json and were dropped; add a {_KIND_NAME.get(kind, kind)} sensor with "sac": {sac}, '
+                f'"sic": {sic} or correct the sac/sic of an existing one'
+            )
+        warnings.append(
+            {
+                "kind": "unmatched_sac_sic",
+                "category": cat,
+                "sac": sac,
+                "sic": sic,
+                "records": u["records"],
+                "files": list(u["files"]),
+                "message": msg,
+            }
+        )
 
     configured: dict[tuple[str, str], int] = {}
     for f in files:
         for key, n in f.unconfigured_channels.items():
             configured[key] = configured.get(key, 0) + int(n)
     for (sid, ch), n in sorted(configured.items(), key=lambda x: (x[0][0], RADAR_CHANNELS.index(x[0][1]))):
-        warnings.append({"kind": "channel_not_configured", "sensor": sid, "channel": ch, "plots": n,
-                         "message": f"{n} ASTERIX plots of radar {sid!r} are on channel {ch!r}, which sensors.json "
-                         "does not list for it (the plots are kept); list the channel in sensors.json if the radar has it"})
+        warnings.append(
+            {
+                "kind": "channel_not_configured",
+                "sensor": sid,
+                "channel": ch,
+                "plots": n,
+                "message": f"{n} ASTERIX plots of radar {sid!r} are on channel {ch!r}, which sensors.json "
+                "does not list for it (the plots are kept); list the channel in sensors.json if the radar has it",
+            }
+        )
     return IngestSummary(files=files, warnings=warnings)

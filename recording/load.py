@@ -27,8 +27,15 @@ from .sensors import SENSORS_FILENAME, load_sensors
 from .tablefiles import read_head
 from .tables import TABLE_TYPES, Table, read_table, sniff_format, table_kind_of
 
-__all__ = ["load_recording", "load_recording_dir", "load_recording_with_summary", "load_recording_dir_with_summary",
-           "ASTERIX_SUFFIXES", "TABLE_SUFFIXES", "is_binary_surveillance"]
+__all__ = [
+    "load_recording",
+    "load_recording_dir",
+    "load_recording_with_summary",
+    "load_recording_dir_with_summary",
+    "ASTERIX_SUFFIXES",
+    "TABLE_SUFFIXES",
+    "is_binary_surveillance",
+]
 
 ASTERIX_SUFFIXES = frozenset({".ast", ".asterix", ".raw", ".bin", ".pcap", ".pcapng"})
 TABLE_SUFFIXES = frozenset({".csv", ".gz", ".parquet", ".pq"})
@@ -52,8 +59,11 @@ def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[
     except ImportError as exc:
         if exc.name != "recording.asterix":  # a problem inside the reader itself is not the user's
             raise
-        raise RecordingError(path.name, "ASTERIX input is not available in this installation (the ASTERIX reader "
-                             "is missing); upload CSV, CSV.gz or Parquet tables instead") from None
+        raise RecordingError(
+            path.name,
+            "ASTERIX input is not available in this installation (the ASTERIX reader "
+            "is missing); upload CSV, CSV.gz or Parquet tables instead",
+        ) from None
     result = read_asterix_result(path, setup, limits=limits)
     tables = result.tables()
     for t in tables:
@@ -81,14 +91,15 @@ def _combine(errors: list[RecordingError]) -> RecordingError:
     kept = [lst[:quota] for lst in per_file]
     room = MAX_ERRORS - sum(len(k) for k in kept)
     for i, lst in enumerate(per_file):  # fill the remaining room in file order
-        extra = lst[quota:quota + max(room, 0)]
+        extra = lst[quota : quota + max(room, 0)]
         kept[i] += extra
         room -= len(extra)
     return RecordingErrors([e for k in kept for e in k][:MAX_ERRORS], total=total)
 
 
-def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | Path], *,
-                   limits: Limits = DEFAULT_LIMITS) -> Recording:
+def load_recording(
+    sensors_path: str | Path, measurement_paths: Sequence[str | Path], *, limits: Limits = DEFAULT_LIMITS
+) -> Recording:
     """Read ``sensors.json`` and every measurement file into one :class:`~estimator.types.Recording`.
 
     All or nothing: any problem in any file raises (naming file, row/offset, column, reason), and no partial
@@ -98,8 +109,9 @@ def load_recording(sensors_path: str | Path, measurement_paths: Sequence[str | P
     return load_recording_with_summary(sensors_path, measurement_paths, limits=limits)[0]
 
 
-def load_recording_with_summary(sensors_path: str | Path, measurement_paths: Sequence[str | Path], *,
-                                limits: Limits = DEFAULT_LIMITS) -> tuple[Recording, IngestSummary]:
+def load_recording_with_summary(
+    sensors_path: str | Path, measurement_paths: Sequence[str | Path], *, limits: Limits = DEFAULT_LIMITS
+) -> tuple[Recording, IngestSummary]:
     """:func:`load_recording`, and the :class:`~recording.ingest.IngestSummary` of what was read and dropped."""
     setup = load_sensors(sensors_path)
     paths = [Path(p) for p in measurement_paths]
@@ -142,8 +154,9 @@ def load_recording_dir(directory: str | Path, *, limits: Limits = DEFAULT_LIMITS
     return load_recording_dir_with_summary(directory, limits=limits)[0]
 
 
-def load_recording_dir_with_summary(directory: str | Path, *,
-                                    limits: Limits = DEFAULT_LIMITS) -> tuple[Recording, IngestSummary]:
+def load_recording_dir_with_summary(
+    directory: str | Path, *, limits: Limits = DEFAULT_LIMITS
+) -> tuple[Recording, IngestSummary]:
     """:func:`load_recording_dir`, and the :class:`~recording.ingest.IngestSummary`."""
     directory = Path(directory)
     if not directory.is_dir():
@@ -159,7 +172,7 @@ def load_recording_dir_with_summary(directory: str | Path, *,
         if suffixes & (TABLE_SUFFIXES | ASTERIX_SUFFIXES):
             files.append(p)
     if not files:
-        raise RecordingError(directory.name, "no measurement files (.csv, .csv.gz, .parquet or ASTERIX/pcap) in "
-                             "the directory")
+        raise RecordingError(
+            directory.name, "no measurement files (.csv, .csv.gz, .parquet or ASTERIX/pcap) in the directory"
+        )
     return load_recording_with_summary(sensors, files, limits=limits)
-

@@ -167,9 +167,9 @@ def _reason(err: dict, sensor_model: type[BaseModel] | None = None) -> str:
         return "required key is missing"
     msg = err["msg"]
     if msg.startswith("Input should be"):
-        msg = "must be" + msg[len("Input should be"):]
+        msg = "must be" + msg[len("Input should be") :]
     elif msg.startswith("Value should"):
-        msg = "must" + msg[len("Value should"):]
+        msg = "must" + msg[len("Value should") :]
     value = err.get("input")
     if isinstance(value, (dict, list)):
         return msg
@@ -184,8 +184,9 @@ def _jsonable(value: Any) -> bool:
         return False
 
 
-def _pydantic_errors(exc: ValidationError, filename: str, prefix: tuple = (),
-                     sensor_model: type[BaseModel] | None = None) -> list[RecordingError]:
+def _pydantic_errors(
+    exc: ValidationError, filename: str, prefix: tuple = (), sensor_model: type[BaseModel] | None = None
+) -> list[RecordingError]:
     out = []
     for err in exc.errors():
         loc = prefix + tuple(err["loc"])
@@ -233,8 +234,9 @@ def _check_shape(text: str, filename: str) -> None:
     """
     size = len(text.encode("utf-8", "surrogatepass")) if len(text) * 4 > MAX_BYTES else len(text)
     if size > MAX_BYTES:
-        raise RecordingError(filename, f"the file has {size} bytes; a sensors.json may have at most {MAX_BYTES} "
-                             "(1 MiB)")
+        raise RecordingError(
+            filename, f"the file has {size} bytes; a sensors.json may have at most {MAX_BYTES} (1 MiB)"
+        )
     bare = _STRING_RE.sub('""', text).encode("utf-8", "surrogatepass")
     b = np.frombuffer(bare, dtype=np.uint8)
     step = ((b == ord("[")) | (b == ord("{"))).astype(np.int32) - ((b == ord("]")) | (b == ord("}")))
@@ -242,8 +244,11 @@ def _check_shape(text: str, filename: str) -> None:
     if depth.size and depth.max() > MAX_DEPTH:
         k = int(np.argmax(depth > MAX_DEPTH))
         line = int(np.count_nonzero(b[:k] == 10)) + 1
-        raise RecordingError(filename, f"arrays and objects nested more than {MAX_DEPTH} deep; "
-                             "a sensors.json needs at most 5 levels", line=line)
+        raise RecordingError(
+            filename,
+            f"arrays and objects nested more than {MAX_DEPTH} deep; a sensors.json needs at most 5 levels",
+            line=line,
+        )
 
 
 def _number(kind):
@@ -267,12 +272,14 @@ def _decode(data: bytes | str | dict, filename: str) -> Any:
         except TypeError as exc:
             raise RecordingError(filename, f"not representable as JSON: {exc}") from None
         except (RecursionError, ValueError) as exc:
-            raise RecordingError(filename, f"not representable as JSON: {type(exc).__name__}: "
-                                 f"{str(exc)[:200]}") from None
+            raise RecordingError(
+                filename, f"not representable as JSON: {type(exc).__name__}: {str(exc)[:200]}"
+            ) from None
     elif isinstance(data, bytes):
         if len(data) > MAX_BYTES:
-            raise RecordingError(filename, f"the file has {len(data)} bytes; a sensors.json may have at most "
-                                 f"{MAX_BYTES} (1 MiB)")
+            raise RecordingError(
+                filename, f"the file has {len(data)} bytes; a sensors.json may have at most {MAX_BYTES} (1 MiB)"
+            )
         try:
             text = data.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
@@ -283,16 +290,21 @@ def _decode(data: bytes | str | dict, filename: str) -> Any:
         raise TypeError(f"parse_sensors takes bytes, str or dict, not {type(data).__name__}")
     _check_shape(text, filename)
     try:
-        return json.loads(text, object_pairs_hook=_no_duplicate_keys, parse_int=_number(int),
-                          parse_float=_number(float))
+        return json.loads(
+            text, object_pairs_hook=_no_duplicate_keys, parse_int=_number(int), parse_float=_number(float)
+        )
     except json.JSONDecodeError as exc:
-        raise RecordingError(filename, f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})",
-                             line=exc.lineno) from None
+        raise RecordingError(
+            filename, f"invalid JSON: {exc.msg} (line {exc.lineno}, column {exc.colno})", line=exc.lineno
+        ) from None
     except _DuplicateKey as exc:
         raise RecordingError(filename, f"key {exc.key!r} appears twice in one object; keep one") from None
     except _BadNumber as exc:
-        raise RecordingError(filename, f"a number of {len(exc.literal)} characters ({exc.literal[:20]}...); numbers "
-                             f"may have at most {MAX_NUMBER_DIGITS}") from None
+        raise RecordingError(
+            filename,
+            f"a number of {len(exc.literal)} characters ({exc.literal[:20]}...); numbers "
+            f"may have at most {MAX_NUMBER_DIGITS}",
+        ) from None
     except (RecursionError, ValueError) as exc:  # not expected after the checks above; never uncaught
         raise RecordingError(filename, f"cannot parse the JSON: {type(exc).__name__}: {str(exc)[:200]}") from None
 
@@ -341,14 +353,19 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
             except ValueError:
                 ok = False
         if not ok:
-            errors.append(RecordingError(filename, f"must be an ISO date YYYY-MM-DD, got {json.dumps(date)}",
-                                         column="date"))
+            errors.append(
+                RecordingError(filename, f"must be an ISO date YYYY-MM-DD, got {json.dumps(date)}", column="date")
+            )
     radars = [s for s in sensors if isinstance(s, _Radar)]
     if center is None:
         if not any(isinstance(item, dict) and item.get("kind") == "radar" for item in top.sensors):
-            errors.append(RecordingError(
-                filename, "required when there are no radars (the default is the mean of the radar sites)",
-                column="projection_center"))
+            errors.append(
+                RecordingError(
+                    filename,
+                    "required when there are no radars (the default is the mean of the radar sites)",
+                    column="projection_center",
+                )
+            )
     raise_collected(errors)
 
     if center is not None:
@@ -359,21 +376,36 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
         projection_center=pc,
         radars=tuple(
             RadarSite(
-                id=s.id, lat_deg=float(s.lat_deg), lon_deg=float(s.lon_deg), alt_m=float(s.alt_m),
-                rotation_period_s=float(s.rotation_period_s), channels=tuple(s.channels),
-                noise={ch: ChannelNoise(range_m=float(n.range_m), azimuth_deg=float(n.azimuth_deg))
-                       for ch, n in (s.noise or {}).items()},
-                sac=s.sac, sic=s.sic,
+                id=s.id,
+                lat_deg=float(s.lat_deg),
+                lon_deg=float(s.lon_deg),
+                alt_m=float(s.alt_m),
+                rotation_period_s=float(s.rotation_period_s),
+                channels=tuple(s.channels),
+                noise={
+                    ch: ChannelNoise(range_m=float(n.range_m), azimuth_deg=float(n.azimuth_deg))
+                    for ch, n in (s.noise or {}).items()
+                },
+                sac=s.sac,
+                sic=s.sic,
             )
             for s in radars
         ),
         adsb=tuple(AdsbSensor(id=s.id, sac=s.sac, sic=s.sic) for s in sensors if isinstance(s, _Adsb)),
-        wam=tuple(WamSensor(id=s.id, sac=s.sac, sic=s.sic, cell_size_m=float(s.cell_size_m))
-                  for s in sensors if isinstance(s, _Wam)),
+        wam=tuple(
+            WamSensor(id=s.id, sac=s.sac, sic=s.sic, cell_size_m=float(s.cell_size_m))
+            for s in sensors
+            if isinstance(s, _Wam)
+        ),
         date=date,
-        atmosphere=(Atmosphere(qnh_hpa=float(top.atmosphere.qnh_hpa),
-                               temperature_deviation_k=float(top.atmosphere.temperature_deviation_k))
-                    if top.atmosphere is not None else ISA),
+        atmosphere=(
+            Atmosphere(
+                qnh_hpa=float(top.atmosphere.qnh_hpa),
+                temperature_deviation_k=float(top.atmosphere.temperature_deviation_k),
+            )
+            if top.atmosphere is not None
+            else ISA
+        ),
         geoid_undulation_m=float(top.geoid_undulation_m),
     )
 
@@ -390,12 +422,16 @@ def _check_sensor_list(raw: list, filename: str) -> tuple[list[_SensorBase], lis
             continue
         kind = item.get("kind")
         if kind is None:
-            errors.append(RecordingError(filename, "required key is missing (radar, adsb or wam)",
-                                         column=col + ".kind"))
+            errors.append(
+                RecordingError(filename, "required key is missing (radar, adsb or wam)", column=col + ".kind")
+            )
             continue
         if kind not in KINDS:
-            errors.append(RecordingError(filename, f"must be one of radar, adsb, wam, got {json.dumps(kind)}",
-                                         column=col + ".kind"))
+            errors.append(
+                RecordingError(
+                    filename, f"must be one of radar, adsb, wam, got {json.dumps(kind)}", column=col + ".kind"
+                )
+            )
             continue
         model = _MODELS[kind]
         try:
@@ -412,18 +448,27 @@ def _check_sensor_list(raw: list, filename: str) -> tuple[list[_SensorBase], lis
     seen_pair: dict[tuple[int, int], int] = {}
     for s, i in zip(sensors, where):
         if s.id in seen_id:
-            errors.append(RecordingError(
-                filename, f"sensor id {s.id!r} is already used by sensors[{seen_id[s.id]}]; ids must be unique",
-                column=f"sensors[{i}].id"))
+            errors.append(
+                RecordingError(
+                    filename,
+                    f"sensor id {s.id!r} is already used by sensors[{seen_id[s.id]}]; ids must be unique",
+                    column=f"sensors[{i}].id",
+                )
+            )
         else:
             seen_id[s.id] = i
         if s.sac is not None and s.sic is not None:
             pair = (s.sac, s.sic)
             if pair in seen_pair:
                 j = seen_pair[pair]
-                errors.append(RecordingError(
-                    filename, f"(sac, sic) = ({s.sac}, {s.sic}) is already used by sensors[{j}]; "
-                    "binary formats could not tell the two sensors apart", column=f"sensors[{i}].sic"))
+                errors.append(
+                    RecordingError(
+                        filename,
+                        f"(sac, sic) = ({s.sac}, {s.sic}) is already used by sensors[{j}]; "
+                        "binary formats could not tell the two sensors apart",
+                        column=f"sensors[{i}].sic",
+                    )
+                )
             else:
                 seen_pair[pair] = i
     errors.sort(key=lambda e: _sort_key(e.column))
@@ -439,24 +484,34 @@ def _check_one(s: _SensorBase, i: int, filename: str) -> list[RecordingError]:
     col = f"sensors[{i}]"
     errors = []
     if s.id != s.id.strip():
-        errors.append(RecordingError(filename, f"sensor id {s.id!r} must not start or end with white space",
-                                     column=col + ".id"))
+        errors.append(
+            RecordingError(filename, f"sensor id {s.id!r} must not start or end with white space", column=col + ".id")
+        )
     if (s.sac is None) != (s.sic is None):
         given, missing = ("sac", "sic") if s.sic is None else ("sic", "sac")
-        errors.append(RecordingError(filename, f"{given} is given without {missing}; give both or neither",
-                                     column=f"{col}.{missing}"))
+        errors.append(
+            RecordingError(
+                filename, f"{given} is given without {missing}; give both or neither", column=f"{col}.{missing}"
+            )
+        )
     if isinstance(s, _Radar):
         seen = set()
         for k, ch in enumerate(s.channels):
             if ch in seen:
-                errors.append(RecordingError(filename, f"channel {ch!r} is listed twice",
-                                             column=f"{col}.channels[{k}]"))
+                errors.append(
+                    RecordingError(filename, f"channel {ch!r} is listed twice", column=f"{col}.channels[{k}]")
+                )
             seen.add(ch)
-        for ch in (s.noise or {}):
+        for ch in s.noise or {}:
             if ch not in s.channels:
-                errors.append(RecordingError(
-                    filename, f"noise given for channel {ch!r}, which is not among this radar's channels "
-                    f"({', '.join(s.channels)})", column=f"{col}.noise.{ch}"))
+                errors.append(
+                    RecordingError(
+                        filename,
+                        f"noise given for channel {ch!r}, which is not among this radar's channels "
+                        f"({', '.join(s.channels)})",
+                        column=f"{col}.noise.{ch}",
+                    )
+                )
     return errors
 
 
@@ -471,8 +526,9 @@ def load_sensors(path: str | Path) -> SensorSetup:
     except IsADirectoryError:
         raise RecordingError(path.name, "is a directory, not a sensors.json file") from None
     if len(data) > MAX_BYTES:
-        raise RecordingError(path.name, f"the file has more than {MAX_BYTES} bytes; a sensors.json may have at most "
-                             f"{MAX_BYTES} (1 MiB)")
+        raise RecordingError(
+            path.name, f"the file has more than {MAX_BYTES} bytes; a sensors.json may have at most {MAX_BYTES} (1 MiB)"
+        )
     return parse_sensors(data, filename=path.name)
 
 
@@ -490,6 +546,7 @@ def _num(x: float) -> float | int:
 
 def sensors_to_json(setup: SensorSetup) -> dict:
     """The ``sensors.json`` document of ``setup`` (``parse_sensors(sensors_to_json(s)) == s``)."""
+
     def ids(s) -> dict:
         d = {}
         if s.sac is not None:
@@ -501,29 +558,36 @@ def sensors_to_json(setup: SensorSetup) -> dict:
     sensors: list[dict] = []
     for r in setup.radars:
         d: dict[str, Any] = {
-            "id": r.id, "kind": "radar", "lat_deg": _num(r.lat_deg), "lon_deg": _num(r.lon_deg),
-            "alt_m": _num(r.alt_m), "rotation_period_s": _num(r.rotation_period_s), "channels": list(r.channels),
+            "id": r.id,
+            "kind": "radar",
+            "lat_deg": _num(r.lat_deg),
+            "lon_deg": _num(r.lon_deg),
+            "alt_m": _num(r.alt_m),
+            "rotation_period_s": _num(r.rotation_period_s),
+            "channels": list(r.channels),
         }
         d.update(ids(r))
         if r.noise:
-            d["noise"] = {ch: {"range_m": _num(n.range_m), "azimuth_deg": _num(n.azimuth_deg)}
-                          for ch, n in r.noise.items()}
+            d["noise"] = {
+                ch: {"range_m": _num(n.range_m), "azimuth_deg": _num(n.azimuth_deg)} for ch, n in r.noise.items()
+            }
         sensors.append(d)
     for a in setup.adsb:
         sensors.append({"id": a.id, "kind": "adsb", **ids(a)})
     for w in setup.wam:
         sensors.append({"id": w.id, "kind": "wam", **ids(w), "cell_size_m": _num(w.cell_size_m)})
     doc: dict[str, Any] = {
-        "projection_center": {"lat_deg": _num(setup.projection_center[0]),
-                              "lon_deg": _num(setup.projection_center[1])},
+        "projection_center": {"lat_deg": _num(setup.projection_center[0]), "lon_deg": _num(setup.projection_center[1])},
     }
     if setup.date is not None:
         doc["date"] = setup.date
     if setup.geoid_undulation_m != 0.0:
         doc["geoid_undulation_m"] = _num(setup.geoid_undulation_m)
     if setup.atmosphere != ISA:
-        doc["atmosphere"] = {"qnh_hpa": _num(setup.atmosphere.qnh_hpa),
-                             "temperature_deviation_k": _num(setup.atmosphere.temperature_deviation_k)}
+        doc["atmosphere"] = {
+            "qnh_hpa": _num(setup.atmosphere.qnh_hpa),
+            "temperature_deviation_k": _num(setup.atmosphere.temperature_deviation_k),
+        }
     doc["sensors"] = sensors
     return doc
 

@@ -84,21 +84,31 @@ def octets(n: int) -> str:
     return f"{n} octets"
 
 
-def bytes_exceeded(name: str, limits: Limits, what: str = "the file decompresses to", detail: str = "",
-                   **where) -> LimitExceeded:
+def bytes_exceeded(
+    name: str, limits: Limits, what: str = "the file decompresses to", detail: str = "", **where
+) -> LimitExceeded:
     """The error for a file past ``max_decompressed_bytes``."""
     n = limits.max_decompressed_bytes
-    return LimitExceeded(name, "max_decompressed_bytes", n,
-                         f"{what} more than {octets(n)}{detail}, the limit max_decompressed_bytes; split the "
-                         "recording into several files", **where)
+    return LimitExceeded(
+        name,
+        "max_decompressed_bytes",
+        n,
+        f"{what} more than {octets(n)}{detail}, the limit max_decompressed_bytes; split the "
+        "recording into several files",
+        **where,
+    )
 
 
 def rows_exceeded(name: str, limits: Limits, what: str = "rows", **where) -> LimitExceeded:
     """The error for a file past ``max_rows``."""
     n = limits.max_rows
-    return LimitExceeded(name, "max_rows", n,
-                         f"the file has more than {n} {what}, the limit max_rows; split the recording into several "
-                         "files", **where)
+    return LimitExceeded(
+        name,
+        "max_rows",
+        n,
+        f"the file has more than {n} {what}, the limit max_rows; split the recording into several files",
+        **where,
+    )
 
 
 class CountingReader(io.RawIOBase):
@@ -126,8 +136,9 @@ class CountingReader(io.RawIOBase):
     def _take(self, data: bytes) -> bytes:
         self.octets += len(data)
         if self.octets > self.limits.max_decompressed_bytes:
-            raise bytes_exceeded(self.name, self.limits, "the file decompresses to" if self._raw is not self._file
-                                 else "the file has")
+            raise bytes_exceeded(
+                self.name, self.limits, "the file decompresses to" if self._raw is not self._file else "the file has"
+            )
         if self.count_lines:
             self.lines += data.count(b"\n")
             if self.lines > self.limits.max_rows + 1:
@@ -144,7 +155,7 @@ class CountingReader(io.RawIOBase):
 
     def readinto(self, b) -> int:
         data = self.read(len(b))
-        b[:len(data)] = data
+        b[: len(data)] = data
         return len(data)
 
     def close(self) -> None:
@@ -238,8 +249,13 @@ def _read_header(path: Path, gz: bool, name: str, limits: Limits) -> list[str]:
     except (OSError, EOFError) as exc:
         raise RecordingError(name, f"cannot read the file: {exc}") from None
     if not first.strip():
-        raise RecordingError(name, "line 1 must be the header row (column names); it is empty"
-                             if first else "the file is empty; expected a header row and data rows", line=1)
+        raise RecordingError(
+            name,
+            "line 1 must be the header row (column names); it is empty"
+            if first
+            else "the file is empty; expected a header row and data rows",
+            line=1,
+        )
     try:
         text = first.decode("utf-8-sig").rstrip("\r\n")
     except UnicodeDecodeError:
@@ -247,21 +263,36 @@ def _read_header(path: Path, gz: bool, name: str, limits: Limits) -> list[str]:
     return [c.strip() for c in next(csv.reader([text]))]
 
 
-def _csv_read(path: Path, gz: bool, name: str, limits: Limits, names: list[str], types: dict[str, pa.DataType],
-              *, threads: bool = True, on_invalid: Callable | None = None) -> pa.Table:
+def _csv_read(
+    path: Path,
+    gz: bool,
+    name: str,
+    limits: Limits,
+    names: list[str],
+    types: dict[str, pa.DataType],
+    *,
+    threads: bool = True,
+    on_invalid: Callable | None = None,
+) -> pa.Table:
     # a stream, not a path: pyarrow would pick the compression from the suffix instead of the content
     with CountingReader(path, gz, name, limits) as source:
         return pv.read_csv(
             source,
             read_options=pv.ReadOptions(column_names=names, skip_rows=1, use_threads=threads),
             parse_options=pv.ParseOptions(delimiter=",", newlines_in_values=False, invalid_row_handler=on_invalid),
-            convert_options=pv.ConvertOptions(column_types=types, null_values=[""], strings_can_be_null=True,
-                                              quoted_strings_can_be_null=True, check_utf8=True),
+            convert_options=pv.ConvertOptions(
+                column_types=types,
+                null_values=[""],
+                strings_can_be_null=True,
+                quoted_strings_can_be_null=True,
+                check_utf8=True,
+            ),
         )
 
 
-def read_csv_raw(path: Path, gz: bool, name: str, limits: Limits, check_names: CheckNames,
-                 numeric: frozenset[str]) -> Raw:
+def read_csv_raw(
+    path: Path, gz: bool, name: str, limits: Limits, check_names: CheckNames, numeric: frozenset[str]
+) -> Raw:
     """Parse a CSV or CSV.gz file: columns in ``numeric`` as float64, the others as text (see module docstring).
 
     A cell that is no number makes the whole file be read as text (the caller then finds every bad cell);
@@ -297,8 +328,9 @@ def read_csv_raw(path: Path, gz: bool, name: str, limits: Limits, check_names: C
     return Raw(names=names, table=table, line_of=line_of, header_line=1)
 
 
-def _raise_invalid_rows(path: Path, gz: bool, name: str, limits: Limits, names: list[str], count: int,
-                        line_of: _CsvLines) -> None:
+def _raise_invalid_rows(
+    path: Path, gz: bool, name: str, limits: Limits, names: list[str], count: int, line_of: _CsvLines
+) -> None:
     """Rows with the wrong number of cells: re-read single-threaded, where the parser numbers them."""
     rows: list = []
 
@@ -311,9 +343,12 @@ def _raise_invalid_rows(path: Path, gz: bool, name: str, limits: Limits, names: 
     data_rows = np.array([r.number - 2 if r.number is not None else -1 for r in rows], dtype=np.int64)
     lines = line_of(np.maximum(data_rows, 0))
     errors = [
-        RecordingError(name, f"has {r.actual_columns} cell{'s' if r.actual_columns != 1 else ''}, the header has "
-                       f"{r.expected_columns}", row=int(d) + 1 if d >= 0 else None,
-                       line=int(ln) if d >= 0 else None)
+        RecordingError(
+            name,
+            f"has {r.actual_columns} cell{'s' if r.actual_columns != 1 else ''}, the header has {r.expected_columns}",
+            row=int(d) + 1 if d >= 0 else None,
+            line=int(ln) if d >= 0 else None,
+        )
         for r, d, ln in zip(rows, data_rows, lines)
     ]
     if count == 1:
@@ -321,8 +356,9 @@ def _raise_invalid_rows(path: Path, gz: bool, name: str, limits: Limits, names: 
     raise RecordingErrors(errors, total=count)
 
 
-def _locate_text_problem(path: Path, gz: bool, name: str, limits: Limits, line_of: _CsvLines,
-                         message: str) -> RecordingError:
+def _locate_text_problem(
+    path: Path, gz: bool, name: str, limits: Limits, line_of: _CsvLines, message: str
+) -> RecordingError:
     """Find the first line that is not UTF-8 (the usual reason a text read fails)."""
     with _open_text(path, gz, name, limits) as f:
         for lineno, raw in enumerate(f, start=1):
@@ -330,8 +366,12 @@ def _locate_text_problem(path: Path, gz: bool, name: str, limits: Limits, line_o
                 raw.decode("utf-8")
             except UnicodeDecodeError as exc:
                 rows = np.flatnonzero(line_of.lines() == lineno)
-                return RecordingError(name, f"not UTF-8 text (byte {exc.start + 1} of the line); save the file as "
-                                      "UTF-8", row=int(rows[0]) + 1 if rows.size else None, line=lineno)
+                return RecordingError(
+                    name,
+                    f"not UTF-8 text (byte {exc.start + 1} of the line); save the file as UTF-8",
+                    row=int(rows[0]) + 1 if rows.size else None,
+                    line=lineno,
+                )
     return RecordingError(name, f"cannot parse the file as CSV: {message}")
 
 
@@ -393,8 +433,9 @@ def _read_parquet(fh, schema: pa.Schema, n: int, name: str, limits: Limits, chec
             continue
         w = _width(f.type)
         if w is None:
-            raise RecordingError(name, f"column {f.name} must hold numbers or text, its Parquet type is {f.type}",
-                                 column=f.name)
+            raise RecordingError(
+                name, f"column {f.name} must hold numbers or text, its Parquet type is {f.type}", column=f.name
+            )
         fixed += 8 * n  # every numeric column becomes float64
     if fixed > limits.max_decompressed_bytes:
         raise bytes_exceeded(name, limits, "the table decodes to", f" ({fixed} octets of numbers for {n} rows)")

@@ -78,9 +78,18 @@ from .limits import DEFAULT_LIMITS, Limits
 from .tablefiles import Raw, read_csv_raw, read_head, read_parquet_raw, sniff_format
 
 __all__ = [
-    "TableKind", "TABLE_TYPES", "TABLE_COLUMNS", "REQUIRED_COLUMNS", "NUMERIC_COLUMNS", "STRING_COLUMNS",
-    "OPTIONAL_COLUMNS", "PLAUSIBLE", "time_window",
-    "read_table", "sniff_format", "table_kind_of",
+    "TableKind",
+    "TABLE_TYPES",
+    "TABLE_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "NUMERIC_COLUMNS",
+    "STRING_COLUMNS",
+    "OPTIONAL_COLUMNS",
+    "PLAUSIBLE",
+    "time_window",
+    "read_table",
+    "sniff_format",
+    "table_kind_of",
 ]
 
 TableKind = Literal["radar", "adsb", "wam"]
@@ -93,11 +102,13 @@ REQUIRED_COLUMNS: dict[str, tuple[str, ...]] = {
     "adsb": ("time", "sensor", "address", "lat_deg", "lon_deg"),
     "wam": ("time", "sensor", "lat_deg", "lon_deg"),
 }
-NUMERIC_COLUMNS = frozenset({"time", "range_m", "azimuth_deg", "flight_level", "lat_deg", "lon_deg", "nacp",
-                             "geometric_height_m"})
+NUMERIC_COLUMNS = frozenset(
+    {"time", "range_m", "azimuth_deg", "flight_level", "lat_deg", "lon_deg", "nacp", "geometric_height_m"}
+)
 STRING_COLUMNS = frozenset({"sensor", "channel", "mode3a", "address", "track"})
 OPTIONAL_COLUMNS: dict[str, tuple[str, ...]] = {
-    k: tuple(f.name for f in dataclasses.fields(t) if f.kw_only) for k, t in TABLE_TYPES.items()}
+    k: tuple(f.name for f in dataclasses.fields(t) if f.kw_only) for k, t in TABLE_TYPES.items()
+}
 """Columns added to the contract later (``geometric_height_m``): written only where they hold a value."""
 
 FLIGHT_LEVEL_RANGE = (-15.0, 1000.0)
@@ -108,7 +119,7 @@ TIME_RANGE_NO_DATE_S = (0.0, 4_102_444_800.0)  # [1970-01-01, 2100-01-01) UTC
 DATE_MARGIN_S = 2 * 86400.0
 PLAUSIBLE: dict[str, str] = {
     "time": "finite; [midnight of the sensors.json date - 2 d, midnight + 3 d), without a date "
-            "[1970-01-01, 2100-01-01)",
+    "[1970-01-01, 2100-01-01)",
     "range_m": f"(0, {RANGE_M_MAX:.0f}] m",
     "azimuth_deg": "[0, 360)",
     "flight_level": f"[{FLIGHT_LEVEL_RANGE[0]:g}, {FLIGHT_LEVEL_RANGE[1]:g}]",
@@ -181,8 +192,11 @@ class _Errors:
         errors = list(self.header)
         for j, (r, _, k) in enumerate(cand):
             c = self.checks[k]
-            errors.append(RecordingError(
-                self.file, c.reason(r), row=r + 1, line=None if lines is None else int(lines[j]), column=c.column))
+            errors.append(
+                RecordingError(
+                    self.file, c.reason(r), row=r + 1, line=None if lines is None else int(lines[j]), column=c.column
+                )
+            )
         total = self.total()
         if total == 1:
             raise errors[0]
@@ -211,11 +225,15 @@ def _check_header_names(names: list[str], name: str, line: int | None) -> None:
     seen = set()
     for i, c in enumerate(names):
         if c == "":
-            errors.append(RecordingError(name, f"column {i + 1} of the header has no name"
-                                         + (" (trailing comma?)" if i == len(names) - 1 else ""), line=line))
+            errors.append(
+                RecordingError(
+                    name,
+                    f"column {i + 1} of the header has no name" + (" (trailing comma?)" if i == len(names) - 1 else ""),
+                    line=line,
+                )
+            )
         elif c in seen:
-            errors.append(RecordingError(name, f"column name {c!r} appears twice in the header", line=line,
-                                         column=c))
+            errors.append(RecordingError(name, f"column name {c!r} appears twice in the header", line=line, column=c))
         seen.add(c)
     if errors:
         raise errors[0] if len(errors) == 1 else RecordingErrors(errors)
@@ -245,23 +263,41 @@ def _check_columns_known(names: list[str], name: str, line: int | None) -> None:
         if len(names) == 1 and any(sep in names[0] for sep in ";\t|"):
             hint = " The header seems to use another separator than ','; CSV files must be comma separated."
         raise RecordingError(
-            name, "cannot tell the table kind: a radar table needs range_m and azimuth_deg columns, an ADS-B or WAM "
-            f"table lat_deg and lon_deg columns; the header has {', '.join(names)}.{hint}", line=line)
-    allowed = TABLE_COLUMNS["radar"] if family == "radar" else TABLE_COLUMNS["adsb"] + tuple(
-        c for c in TABLE_COLUMNS["wam"] if c not in TABLE_COLUMNS["adsb"])
+            name,
+            "cannot tell the table kind: a radar table needs range_m and azimuth_deg columns, an ADS-B or WAM "
+            f"table lat_deg and lon_deg columns; the header has {', '.join(names)}.{hint}",
+            line=line,
+        )
+    allowed = (
+        TABLE_COLUMNS["radar"]
+        if family == "radar"
+        else TABLE_COLUMNS["adsb"] + tuple(c for c in TABLE_COLUMNS["wam"] if c not in TABLE_COLUMNS["adsb"])
+    )
     what = "a radar table" if family == "radar" else "an ADS-B or WAM table"
     errors = []
     for c in names:
         if c not in allowed:
             close = difflib.get_close_matches(c, allowed, n=1)
             hint = f" (did you mean {close[0]!r}?)" if close else ""
-            errors.append(RecordingError(
-                name, f"unknown column {c!r}{hint} for {what}; its columns are {', '.join(allowed)}; unknown "
-                "columns are rejected so that a misspelt column is not silently ignored", line=line, column=c))
+            errors.append(
+                RecordingError(
+                    name,
+                    f"unknown column {c!r}{hint} for {what}; its columns are {', '.join(allowed)}; unknown "
+                    "columns are rejected so that a misspelt column is not silently ignored",
+                    line=line,
+                    column=c,
+                )
+            )
     if family == "latlon" and "nacp" in names and "mode3a" in names:
-        errors.append(RecordingError(
-            name, "the table has both nacp (ADS-B only) and mode3a (WAM only) columns; ADS-B and WAM reports go "
-            "in separate files", line=line, column="mode3a"))
+        errors.append(
+            RecordingError(
+                name,
+                "the table has both nacp (ADS-B only) and mode3a (WAM only) columns; ADS-B and WAM reports go "
+                "in separate files",
+                line=line,
+                column="mode3a",
+            )
+        )
     if errors:
         raise errors[0] if len(errors) == 1 else RecordingErrors(errors)
 
@@ -397,8 +433,9 @@ def read_table(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT
     elif fmt == "empty":
         raise RecordingError(name, "the file is empty; expected a header row and data rows")
     else:
-        raise RecordingError(name, "not a CSV, CSV.gz or Parquet file (binary content that is neither gzip nor "
-                             "Parquet)")
+        raise RecordingError(
+            name, "not a CSV, CSV.gz or Parquet file (binary content that is neither gzip nor Parquet)"
+        )
     return _build(raw, setup, name)
 
 
@@ -411,8 +448,9 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
     errs = _Errors(name, names)
 
     sensor = _to_strings(tbl["sensor"], name, "sensor") if "sensor" in names else None
-    sensor_kind_u = (np.array([kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5")
-                     if sensor is not None else None)
+    sensor_kind_u = (
+        np.array([kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5") if sensor is not None else None
+    )
 
     # --- decide the table kind
     decided_by = ""
@@ -445,16 +483,25 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
             else:
                 named = ", ".join(repr(str(v)) for v in sensor.uniq[:10]) or "none"
                 raise RecordingError(
-                    name, "cannot tell whether this is an ADS-B or a WAM table: no row names a known ADS-B or WAM "
+                    name,
+                    "cannot tell whether this is an ADS-B or a WAM table: no row names a known ADS-B or WAM "
                     f"sensor (sensors named: {named}; add a nacp column for ADS-B or a mode3a column for WAM)",
-                    line=raw.header_line)
+                    line=raw.header_line,
+                )
 
     label = label or _A_KIND[kind]
     missing_cols = [c for c in REQUIRED_COLUMNS[kind] if c not in names]
     if missing_cols:
-        header_errors = [RecordingError(name, f"required column {c!r} of {label} table is missing; the required "
-                                        f"columns are {', '.join(REQUIRED_COLUMNS[kind])}", line=raw.header_line,
-                                        column=c) for c in missing_cols]
+        header_errors = [
+            RecordingError(
+                name,
+                f"required column {c!r} of {label} table is missing; the required "
+                f"columns are {', '.join(REQUIRED_COLUMNS[kind])}",
+                line=raw.header_line,
+                column=c,
+            )
+            for c in missing_cols
+        ]
         raise header_errors[0] if len(header_errors) == 1 else RecordingErrors(header_errors)
     assert sensor is not None and sensor_kind_u is not None
 
@@ -472,8 +519,11 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
         if c in required:
             errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
         errs.add(v.bad_text, c, lambda i, v=v: f"{v.text(i)!r} is not a number")
-        errs.add(v.nonfinite, c, lambda i, v=v: f"{v.text(i)} is not a finite number (a missing value is an empty "
-                 "cell, in Parquet a null)")
+        errs.add(
+            v.nonfinite,
+            c,
+            lambda i, v=v: f"{v.text(i)} is not a finite number (a missing value is an empty cell, in Parquet a null)",
+        )
     for c, v in strs.items():
         if c in required:
             if c == "address" and kind == "adsb":
@@ -484,14 +534,20 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
     # --- sensors
     known_ids = ", ".join(setup.sensor_ids)
     unknown_u = sensor_kind_u == ""
-    errs.add(sensor.rows_where(unknown_u), "sensor",
-             lambda i: f"sensor {_q(sensor.column()[i])} is not in sensors.json (its sensors: {known_ids})")
+    errs.add(
+        sensor.rows_where(unknown_u),
+        "sensor",
+        lambda i: f"sensor {_q(sensor.column()[i])} is not in sensors.json (its sensors: {known_ids})",
+    )
     wrong_u = (sensor_kind_u != kind) & ~unknown_u
+
     def wrong_kind(i: int) -> str:
         sid = str(sensor.column()[i])
-        return (f"sensor {sid!r} is {_A_KIND[kinds_by_id[sid]]} sensor, but this is {_A_KIND[kind]} table"
-                + (f" ({decided_by})" if decided_by else "")
-                + ("; ADS-B and WAM reports go in separate files" if kind != "radar" else ""))
+        return (
+            f"sensor {sid!r} is {_A_KIND[kinds_by_id[sid]]} sensor, but this is {_A_KIND[kind]} table"
+            + (f" ({decided_by})" if decided_by else "")
+            + ("; ADS-B and WAM reports go in separate files" if kind != "radar" else "")
+        )
 
     errs.add(sensor.rows_where(wrong_u), "sensor", wrong_kind)
     good_sensor_u = sensor_kind_u == kind
@@ -502,8 +558,11 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
         if ch.uniq.size:
             ch.set_uniq(np.char.lower(ch.uniq))
         invalid_u = ~np.isin(ch.uniq, RADAR_CHANNELS)
-        errs.add(ch.rows_where(invalid_u), "channel",
-                 lambda i: f"channel {_q(ch.column()[i])} is not one of {', '.join(RADAR_CHANNELS)}")
+        errs.add(
+            ch.rows_where(invalid_u),
+            "channel",
+            lambda i: f"channel {_q(ch.column()[i])} is not one of {', '.join(RADAR_CHANNELS)}",
+        )
         # allowed[sensor_u, channel_u]
         allowed = np.zeros((sensor.uniq.size + 1, ch.uniq.size + 1), dtype=bool)
         allowed[-1, :] = True
@@ -514,10 +573,13 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
             else:
                 allowed[k, :] = True
         not_allowed = ~allowed[sensor.codes, ch.codes]
+
         def not_a_channel(i: int) -> str:
             sid = str(sensor.column()[i])
-            return (f"channel {_q(ch.column()[i])} is not a channel of radar {sid!r} in sensors.json (its channels: "
-                    f"{', '.join(setup.radar(sid).channels)})")
+            return (
+                f"channel {_q(ch.column()[i])} is not a channel of radar {sid!r} in sensors.json (its channels: "
+                f"{', '.join(setup.radar(sid).channels)})"
+            )
 
         errs.add(not_allowed, "channel", not_a_channel)
 
@@ -531,17 +593,26 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
 
     out_of("azimuth_deg", lambda v: (v < 0.0) | (v >= 360.0), "is outside [0, 360)")
     out_of("range_m", lambda v: v <= 0.0, "is not positive; a slant range is > 0")
-    out_of("range_m", lambda v: v > RANGE_M_MAX, f"is beyond {RANGE_M_MAX / 1000:.0f} km; a slant range in metres "
-           "is at most a few hundred km")
+    out_of(
+        "range_m",
+        lambda v: v > RANGE_M_MAX,
+        f"is beyond {RANGE_M_MAX / 1000:.0f} km; a slant range in metres is at most a few hundred km",
+    )
     out_of("lat_deg", lambda v: (v < -90.0) | (v > 90.0), "is outside [-90, 90]")
     out_of("lon_deg", lambda v: (v < -180.0) | (v > 180.0), "is outside [-180, 180]")
     lo, hi = FLIGHT_LEVEL_RANGE
     out_of("flight_level", lambda v: (v < lo) | (v > hi), f"is outside [{lo:g}, {hi:g}] (flight levels, 100 ft)")
-    out_of("nacp", lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
-           f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}")
+    out_of(
+        "nacp",
+        lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
+        f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}",
+    )
     lo, hi = GEOMETRIC_HEIGHT_RANGE_M
-    out_of("geometric_height_m", lambda v: (v < lo) | (v > hi),
-           f"is outside [{lo:g}, {hi:g}] (metres above the WGS-84 ellipsoid)")
+    out_of(
+        "geometric_height_m",
+        lambda v: (v < lo) | (v > hi),
+        f"is outside [{lo:g}, {hi:g}] (metres above the WGS-84 ellipsoid)",
+    )
     t_lo, t_hi, window = time_window(setup)
     out_of("time", lambda v: (v < t_lo) | (v >= t_hi), f"is outside {window}")
 
@@ -549,15 +620,19 @@ def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
     if "mode3a" in strs:
         m = strs["mode3a"]
         bad_u = np.array([_MODE3A_RE.fullmatch(s) is None for s in m.uniq.tolist()], dtype=bool)
-        errs.add(m.rows_where(bad_u), "mode3a",
-                 lambda i: f"{_q(m.column()[i])} is not a Mode 3/A code (4 octal digits)")
+        errs.add(
+            m.rows_where(bad_u), "mode3a", lambda i: f"{_q(m.column()[i])} is not a Mode 3/A code (4 octal digits)"
+        )
     if "address" in strs:
         a = strs["address"]
         if a.uniq.size:
             a.set_uniq(np.char.upper(a.uniq))
         bad_u = np.array([_ADDRESS_RE.fullmatch(s) is None for s in a.uniq.tolist()], dtype=bool)
-        errs.add(a.rows_where(bad_u), "address",
-                 lambda i: f"{_q(a.column()[i])} is not an ICAO 24-bit address (6 hex digits)")
+        errs.add(
+            a.rows_where(bad_u),
+            "address",
+            lambda i: f"{_q(a.column()[i])} is not an ICAO 24-bit address (6 hex digits)",
+        )
 
     # --- time order within each sensor (file order)
     t = nums["time"].values
@@ -601,24 +676,36 @@ def time_window(setup: SensorSetup) -> tuple[float, float, str]:
 
     if setup.date is None:
         lo, hi = TIME_RANGE_NO_DATE_S
-        return lo, hi, (f"[{iso(lo)}, {iso(hi)}) UTC (seconds since 1970-01-01; give the date in sensors.json "
-                        "for a tighter check)")
+        return (
+            lo,
+            hi,
+            (
+                f"[{iso(lo)}, {iso(hi)}) UTC (seconds since 1970-01-01; give the date in sensors.json "
+                "for a tighter check)"
+            ),
+        )
     d = dt.date.fromisoformat(setup.date)
     midnight = dt.datetime(d.year, d.month, d.day, tzinfo=dt.timezone.utc).timestamp()
     lo, hi = midnight - DATE_MARGIN_S, midnight + 86400.0 + DATE_MARGIN_S
-    return lo, hi, (f"[{iso(lo)}, {iso(hi)}) UTC: the sensors.json date {setup.date} +- 2 days (UTC seconds since "
-                    "1970-01-01)")
+    return (
+        lo,
+        hi,
+        (f"[{iso(lo)}, {iso(hi)}) UTC: the sensors.json date {setup.date} +- 2 days (UTC seconds since 1970-01-01)"),
+    )
 
 
-def _time_reason(rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float,
-                 kind: str) -> Callable[[int], str]:
+def _time_reason(
+    rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float, kind: str
+) -> Callable[[int], str]:
     what = "one rotation period" if kind == "radar" else "1 s"
 
     def reason(i: int) -> str:
         j = int(np.searchsorted(rows, i))
         earlier = int(rows[int(np.argmax(ts[: j + 1] == runmax[j]))])
-        return (f"time {_fmt(ts[j])} is {runmax[j] - ts[j]:.6g} s earlier than row {earlier + 1} of sensor {sid!r} "
-                f"(time {_fmt(runmax[j])}); within one sensor, rows may go back in time by at most {what} "
-                f"({tol:g} s)")
+        return (
+            f"time {_fmt(ts[j])} is {runmax[j] - ts[j]:.6g} s earlier than row {earlier + 1} of sensor {sid!r} "
+            f"(time {_fmt(runmax[j])}); within one sensor, rows may go back in time by at most {what} "
+            f"({tol:g} s)"
+        )
 
     return reason

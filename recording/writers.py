@@ -53,8 +53,11 @@ def _arrow_table(table: Table, extra_columns: dict[str, np.ndarray] | None) -> p
     cols = TABLE_COLUMNS[kind]
     n = len(table)
     optional = OPTIONAL_COLUMNS[kind]
-    arrays = {c: _arrow_column(getattr(table, c), c, c in NUMERIC_COLUMNS) for c in cols
-              if c not in optional or not np.isnan(getattr(table, c)).all()}
+    arrays = {
+        c: _arrow_column(getattr(table, c), c, c in NUMERIC_COLUMNS)
+        for c in cols
+        if c not in optional or not np.isnan(getattr(table, c)).all()
+    }
     for name, values in (extra_columns or {}).items():
         if name in cols:
             raise ValueError(f"extra column {name!r} has the name of a {kind} table column")
@@ -67,8 +70,9 @@ def _arrow_table(table: Table, extra_columns: dict[str, np.ndarray] | None) -> p
     return pa.table(arrays)
 
 
-def write_table(table: Table, path: str | Path, fmt: Format = "csv",
-                extra_columns: dict[str, np.ndarray] | None = None) -> Path:
+def write_table(
+    table: Table, path: str | Path, fmt: Format = "csv", extra_columns: dict[str, np.ndarray] | None = None
+) -> Path:
     """Write ``table`` (RadarPlots, AdsbReports or WamReports) to ``path`` as CSV, gzip CSV or Parquet.
 
     The contract columns come first, in the order of recording.md, then ``extra_columns`` (name -> 1-D array of

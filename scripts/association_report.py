@@ -76,9 +76,13 @@ def channel_scores(recording, truth_labels: dict[str, np.ndarray]) -> dict[str, 
         ma, mr = m & has, m & real
         pure = (owner[ia[ma]] == it[ma]) & real[ma]
         comp = has[mr] & (label[it[mr]] == ia[mr])
-        out[str(c)] = {"purity": float(pure.mean()) if pure.size else float("nan"),
-                       "completeness": float(comp.mean()) if comp.size else float("nan"),
-                       "associated": int(ma.sum()), "real": int(mr.sum()), "clutter": int((m & ~real).sum())}
+        out[str(c)] = {
+            "purity": float(pure.mean()) if pure.size else float("nan"),
+            "completeness": float(comp.mean()) if comp.size else float("nan"),
+            "associated": int(ma.sum()),
+            "real": int(mr.sum()),
+            "clutter": int((m & ~real).sum()),
+        }
     return out
 
 
@@ -98,16 +102,22 @@ def collapse_codes(recording, truth_labels, pool: int, rng: np.random.Generator)
     out, pos = {}, 0
     for t, k in keyed.items():
         tbl = getattr(recording, t)
-        m = mapped[pos:pos + k.size]
+        m = mapped[pos : pos + k.size]
         pos += k.size
         out[t] = tbl.replace(mode3a=np.where(tbl.mode3a != "", m, "").astype("<U4"))
     from estimator.types import Recording
-    return Recording(setup=recording.setup, radar=out.get("radar", recording.radar), adsb=recording.adsb,
-                     wam=out.get("wam", recording.wam))
+
+    return Recording(
+        setup=recording.setup,
+        radar=out.get("radar", recording.radar),
+        adsb=recording.adsb,
+        wam=out.get("wam", recording.wam),
+    )
 
 
 def bias_errors(report, truth) -> dict[str, list[float]]:
     from estimator.types import RADAR_TERMS
+
     out: dict[str, list[float]] = {k: [] for k in RADAR_TERMS}
     for ct in truth.sensors:
         c = report.channel(ct.sensor, ct.channel)
@@ -147,16 +157,27 @@ def main(argv: list[str] | None = None) -> int:
             sel = [v for c, v in sc.items() if c.endswith("/psr") == (kind == "primary")]
             a = sum(v["associated"] for v in sel)
             r = sum(v["real"] for v in sel)
-            totals[kind].append((sum(v["purity"] * v["associated"] for v in sel) / max(a, 1),
-                                 sum(v["completeness"] * v["real"] for v in sel) / max(r, 1)))
-        print(f"seed {seed:2d}: {sum(rec.table_counts().values()):,} rows, {res.report.aircraft} aircraft "
-              f"(truth {len(sim.truth.targets)}), {t_assoc[-1]:.2f} s", flush=True)
+            totals[kind].append(
+                (
+                    sum(v["purity"] * v["associated"] for v in sel) / max(a, 1),
+                    sum(v["completeness"] * v["real"] for v in sel) / max(r, 1),
+                )
+            )
+        print(
+            f"seed {seed:2d}: {sum(rec.table_counts().values()):,} rows, {res.report.aircraft} aircraft "
+            f"(truth {len(sim.truth.targets)}), {t_assoc[-1]:.2f} s",
+            flush=True,
+        )
 
-    print(f"\npreset {args.preset!r}, seeds 1..{args.seeds}"
-          + (f", clutter {args.clutter:g}/scan" if args.clutter is not None else "")
-          + (f", codes collapsed onto {args.code_pool}" if args.code_pool else ""))
-    print(f"{'channel':12} {'purity mean':>12} {'min':>8} {'complete mean':>14} {'min':>8} {'rows/seed':>10} "
-          f"{'clutter/seed':>12}")
+    print(
+        f"\npreset {args.preset!r}, seeds 1..{args.seeds}"
+        + (f", clutter {args.clutter:g}/scan" if args.clutter is not None else "")
+        + (f", codes collapsed onto {args.code_pool}" if args.code_pool else "")
+    )
+    print(
+        f"{'channel':12} {'purity mean':>12} {'min':>8} {'complete mean':>14} {'min':>8} {'rows/seed':>10} "
+        f"{'clutter/seed':>12}"
+    )
     ok = True
     for c in sorted(per):
         v = per[c]
@@ -164,15 +185,21 @@ def main(argv: list[str] | None = None) -> int:
         q = np.array([x["completeness"] for x in v])
         need = 0.97 if c.endswith("/psr") else 0.99
         ok &= bool(p.min() >= need and q.min() >= need)
-        print(f"{c:12} {100 * p.mean():11.3f}% {100 * p.min():7.3f}% {100 * q.mean():13.3f}% {100 * q.min():7.3f}% "
-              f"{np.mean([x['real'] for x in v]):10.0f} {np.mean([x['clutter'] for x in v]):12.0f}")
+        print(
+            f"{c:12} {100 * p.mean():11.3f}% {100 * p.min():7.3f}% {100 * q.mean():13.3f}% {100 * q.min():7.3f}% "
+            f"{np.mean([x['real'] for x in v]):10.0f} {np.mean([x['clutter'] for x in v]):12.0f}"
+        )
     for kind, v in totals.items():
         if v:
             a = np.array(v)
-            print(f"{kind:12} {100 * a[:, 0].mean():11.3f}% {100 * a[:, 0].min():7.3f}% {100 * a[:, 1].mean():13.3f}% "
-                  f"{100 * a[:, 1].min():7.3f}%")
-    print(f"targets (>= 99% secondary, >= 97% primary, every seed and channel): {'met' if ok else 'NOT met'}; "
-          f"association {np.mean(t_assoc):.2f} s per seed")
+            print(
+                f"{kind:12} {100 * a[:, 0].mean():11.3f}% {100 * a[:, 0].min():7.3f}% {100 * a[:, 1].mean():13.3f}% "
+                f"{100 * a[:, 1].min():7.3f}%"
+            )
+    print(
+        f"targets (>= 99% secondary, >= 97% primary, every seed and channel): {'met' if ok else 'NOT met'}; "
+        f"association {np.mean(t_assoc):.2f} s per seed"
+    )
 
     if args.estimate_seeds > 0:
         print(f"\nbias estimates, labelled vs associated ({args.estimate_seeds} seeds of {args.preset!r}):")

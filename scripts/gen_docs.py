@@ -30,8 +30,9 @@ DOCS = ROOT / "docs"
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-MARKER = re.compile(r"(<!-- BEGIN GENERATED: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- END GENERATED: (?P=name) -->)",
-                    re.DOTALL)
+MARKER = re.compile(
+    r"(<!-- BEGIN GENERATED: (?P<name>[a-z-]+) -->\n)(?P<body>.*?)(<!-- END GENERATED: (?P=name) -->)", re.DOTALL
+)
 
 
 def _cell(text: Any) -> str:
@@ -57,9 +58,13 @@ def openapi_document() -> str:
 def options_section() -> str:
     from api.options import option_table
 
-    return table(["option", "type", "default", "allowed", "meaning"],
-                 [[f"`{r['name']}`", r["type"], f"`{json.dumps(r['default'])}`", r["allowed"], r["description"]]
-                  for r in option_table()])
+    return table(
+        ["option", "type", "default", "allowed", "meaning"],
+        [
+            [f"`{r['name']}`", r["type"], f"`{json.dumps(r['default'])}`", r["allowed"], r["description"]]
+            for r in option_table()
+        ],
+    )
 
 
 SETTING_NOTES = {
@@ -81,10 +86,23 @@ def settings_section() -> str:
     rows = []
     for name, field in Settings.model_fields.items():
         default = field.get_default(call_default_factory=True)
-        shown = ("" if default is None or default == [] else json.dumps(default) if isinstance(default, bool)
-                 else ",".join(default) if isinstance(default, list) else str(default))
-        rows.append([f"`ATCBIAS_{name.upper()}`", _field_type(field.annotation), f"`{shown}`" if shown else "",
-                     docs.get(name, "")])
+        shown = (
+            ""
+            if default is None or default == []
+            else json.dumps(default)
+            if isinstance(default, bool)
+            else ",".join(default)
+            if isinstance(default, list)
+            else str(default)
+        )
+        rows.append(
+            [
+                f"`ATCBIAS_{name.upper()}`",
+                _field_type(field.annotation),
+                f"`{shown}`" if shown else "",
+                docs.get(name, ""),
+            ]
+        )
     return table(["variable", "type", "default", "meaning"], rows)
 
 
@@ -97,27 +115,43 @@ def _field_type(annotation: Any) -> str:
     if origin is typing.Literal:
         return " | ".join(str(a) for a in args)
     if args and origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
-        return " or ".join(_field_type(a) for a in args if a is not type(None)) + \
-            (" or null" if type(None) in args else "")
+        return " or ".join(_field_type(a) for a in args if a is not type(None)) + (
+            " or null" if type(None) in args else ""
+        )
     if args:
         return f"{getattr(origin, '__name__', str(origin))}[{', '.join(_field_type(a) for a in args)}]"
-    return {float: "number", int: "integer", str: "string", bool: "boolean", Path: "path"}.get(annotation,
-                                                                                getattr(annotation, "__name__",
-                                                                                        str(annotation)))
+    return {float: "number", int: "integer", str: "string", bool: "boolean", Path: "path"}.get(
+        annotation, getattr(annotation, "__name__", str(annotation))
+    )
 
 
 def report_fields_section() -> str:
     from api import schemas
 
     out = []
-    for model in (schemas.ReportOut, schemas.RecordingSummary, schemas.SensorRow, schemas.Noise,
-                  schemas.Accuracy, schemas.ChannelAccuracy, schemas.ResidualStats, schemas.TargetRow,
-                  schemas.CellRow, schemas.Term):
+    for model in (
+        schemas.ReportOut,
+        schemas.RecordingSummary,
+        schemas.SensorRow,
+        schemas.Noise,
+        schemas.Accuracy,
+        schemas.ChannelAccuracy,
+        schemas.ResidualStats,
+        schemas.TargetRow,
+        schemas.CellRow,
+        schemas.Term,
+    ):
         doc = " ".join((model.__doc__ or "").split()).replace("``", "`")
         out.append(f"#### `{model.__name__}`\n\n" + (f"{doc}\n\n" if doc else ""))
-        out.append(table(["field", "type", "meaning"],
-                         [[f"`{name}`", _field_type(f.annotation), f.description or ""]
-                          for name, f in model.model_fields.items()]))
+        out.append(
+            table(
+                ["field", "type", "meaning"],
+                [
+                    [f"`{name}`", _field_type(f.annotation), f.description or ""]
+                    for name, f in model.model_fields.items()
+                ],
+            )
+        )
         out.append("\n")
     return "".join(out).rstrip("\n") + "\n"
 
@@ -131,10 +165,16 @@ def error_codes_section() -> str:
 def route_errors_section() -> str:
     from api.openapi import ROUTE_ERRORS
 
-    return table(["route", "error statuses (codes)"],
-                 [[f"`{method.upper()} {path}`",
-                   "; ".join(f"{status} ({', '.join(codes)})" for status, codes in sorted(errors.items()))]
-                  for (method, path), errors in ROUTE_ERRORS.items()])
+    return table(
+        ["route", "error statuses (codes)"],
+        [
+            [
+                f"`{method.upper()} {path}`",
+                "; ".join(f"{status} ({', '.join(codes)})" for status, codes in sorted(errors.items())),
+            ]
+            for (method, path), errors in ROUTE_ERRORS.items()
+        ],
+    )
 
 
 def plausible_section() -> str:
@@ -146,11 +186,19 @@ def plausible_section() -> str:
 def columns_section() -> str:
     from recording.tables import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, TABLE_COLUMNS
 
-    return table(["table", "required columns", "optional columns"],
-                 [[f"`{kind}`", ", ".join(f"`{c}`" for c in REQUIRED_COLUMNS[kind]),
-                   ", ".join(f"`{c}`" for c in (*TABLE_COLUMNS[kind], *OPTIONAL_COLUMNS[kind])
-                             if c not in REQUIRED_COLUMNS[kind])]
-                  for kind in TABLE_COLUMNS])
+    return table(
+        ["table", "required columns", "optional columns"],
+        [
+            [
+                f"`{kind}`",
+                ", ".join(f"`{c}`" for c in REQUIRED_COLUMNS[kind]),
+                ", ".join(
+                    f"`{c}`" for c in (*TABLE_COLUMNS[kind], *OPTIONAL_COLUMNS[kind]) if c not in REQUIRED_COLUMNS[kind]
+                ),
+            ]
+            for kind in TABLE_COLUMNS
+        ],
+    )
 
 
 def exit_codes_section() -> str:
@@ -160,9 +208,14 @@ def exit_codes_section() -> str:
 
 
 SECTIONS: dict[str, Callable[[], str]] = {
-    "options": options_section, "settings": settings_section, "report-fields": report_fields_section,
-    "error-codes": error_codes_section, "route-errors": route_errors_section, "plausible": plausible_section,
-    "columns": columns_section, "exit-codes": exit_codes_section,
+    "options": options_section,
+    "settings": settings_section,
+    "report-fields": report_fields_section,
+    "error-codes": error_codes_section,
+    "route-errors": route_errors_section,
+    "plausible": plausible_section,
+    "columns": columns_section,
+    "exit-codes": exit_codes_section,
 }
 
 

@@ -21,14 +21,48 @@ from simulator.adsb import ReportIdeal
 from simulator.atmosphere import Atmosphere, random_day
 from simulator.core import SimulationResult, simulate
 from simulator.presets import PRESETS, preset
-from simulator.scenario import (AdsbConfig, AssociationConfig, ChannelConfig, FleetConfig, RadarConfig, Scenario,
-                                ScriptedAircraft, WamBump, WamConfig)
+from simulator.scenario import (
+    AdsbConfig,
+    AssociationConfig,
+    ChannelConfig,
+    FleetConfig,
+    RadarConfig,
+    Scenario,
+    ScriptedAircraft,
+    WamBump,
+    WamConfig,
+)
 from simulator.trajectories import Fleet, GeodesicLeg, Leg, VerticalSegment
-from simulator.truth import (AdsbTruth, ChannelTruth, PlotIdeal, TargetTruth, Truth, WamTruth, ideal_plots)
+from simulator.truth import AdsbTruth, ChannelTruth, PlotIdeal, TargetTruth, Truth, WamTruth, ideal_plots
 from simulator.wam import CellTruth
 
-__all__ = ["simulate", "SimulationResult", "preset", "PRESETS", "Scenario", "RadarConfig", "ChannelConfig",
-           "FleetConfig", "AdsbConfig", "WamConfig", "WamBump", "ScriptedAircraft", "AssociationConfig",
-           "Truth", "ChannelTruth", "TargetTruth", "AdsbTruth", "WamTruth", "CellTruth", "PlotIdeal",
-           "ReportIdeal", "ideal_plots", "Atmosphere", "random_day", "Fleet", "Leg", "GeodesicLeg",
-           "VerticalSegment"]
+__all__ = [
+    "simulate",
+    "SimulationResult",
+    "preset",
+    "PRESETS",
+    "Scenario",
+    "RadarConfig",
+    "ChannelConfig",
+    "FleetConfig",
+    "AdsbConfig",
+    "WamConfig",
+    "WamBump",
+    "ScriptedAircraft",
+    "AssociationConfig",
+    "Truth",
+    "ChannelTruth",
+    "TargetTruth",
+    "AdsbTruth",
+    "WamTruth",
+    "CellTruth",
+    "PlotIdeal",
+    "ReportIdeal",
+    "ideal_plots",
+    "Atmosphere",
+    "random_day",
+    "Fleet",
+    "Leg",
+    "GeodesicLeg",
+    "VerticalSegment",
+]

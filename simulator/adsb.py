@@ -82,17 +82,24 @@ def nacp_sigma_m(nacp: np.ndarray) -> np.ndarray:
     return np.array([NACP_BOUND_95_M[int(v)] for v in np.atleast_1d(nacp)], dtype=np.float64) / RAYLEIGH_95
 
 
-def simulate_adsb(cfg: AdsbConfig, fleet: Fleet, aircraft: np.ndarray,
-                  time_bias_s: np.ndarray, nacp: np.ndarray, phase_s: np.ndarray, det_rng: np.random.Generator,
-                  noise_rng: np.random.Generator, noise: bool):
+def simulate_adsb(
+    cfg: AdsbConfig,
+    fleet: Fleet,
+    aircraft: np.ndarray,
+    time_bias_s: np.ndarray,
+    nacp: np.ndarray,
+    phase_s: np.ndarray,
+    det_rng: np.random.Generator,
+    noise_rng: np.random.Generator,
+    noise: bool,
+):
     """Reports of the equipped ``aircraft`` (fleet indices, shape (e,)) with their shifted time biases, NACp
     and broadcast phases (shapes (e,)). Returns (ReportIdeal, reported x (n,), reported y (n,)), rows grouped
     by aircraft (the caller sorts by time stamp)."""
     owner, tau = report_grid(fleet, aircraft, phase_s, cfg.period_s)
     ac = np.asarray(aircraft, dtype=np.int64)[owner]
     smp = fleet.sample(ac, tau, need_ecef=False, need_velocity=False)
-    covered = (np.hypot(smp.x - cfg.coverage_center_m[0], smp.y - cfg.coverage_center_m[1])
-               <= cfg.coverage_radius_m)
+    covered = np.hypot(smp.x - cfg.coverage_center_m[0], smp.y - cfg.coverage_center_m[1]) <= cfg.coverage_radius_m
     received = det_rng.random(tau.size) < cfg.detection_probability
     keep = np.flatnonzero(covered & received)
     owner, ac, tau = owner[keep], ac[keep], tau[keep]
@@ -104,8 +111,22 @@ def simulate_adsb(cfg: AdsbConfig, fleet: Fleet, aircraft: np.ndarray,
     yr = y + (sigma * eps[1] if noise else 0.0)
     zeros = np.zeros(keep.size)
     izeros = np.zeros(keep.size, dtype=np.int64)
-    ideal = ReportIdeal(target=ac, t_rel=tau, stamp_rel=tau + np.asarray(time_bias_s)[owner], x_m=x, y_m=y,
-                        vx_mps=vx, vy_mps=vy, height_m=smp.h[keep], lat_deg=lat, lon_deg=lon,
-                        flight_level=smp.fl[keep], bias_x_m=zeros, bias_y_m=zeros.copy(), sigma_m=sigma,
-                        cell_i=izeros, cell_j=izeros.copy())
+    ideal = ReportIdeal(
+        target=ac,
+        t_rel=tau,
+        stamp_rel=tau + np.asarray(time_bias_s)[owner],
+        x_m=x,
+        y_m=y,
+        vx_mps=vx,
+        vy_mps=vy,
+        height_m=smp.h[keep],
+        lat_deg=lat,
+        lon_deg=lon,
+        flight_level=smp.fl[keep],
+        bias_x_m=zeros,
+        bias_y_m=zeros.copy(),
+        sigma_m=sigma,
+        cell_i=izeros,
+        cell_j=izeros.copy(),
+    )
     return ideal, xr, yr

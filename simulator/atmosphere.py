@@ -73,8 +73,9 @@ def isa_pressure_hpa(pressure_altitude_m) -> np.ndarray:
     return np.where(hp <= H_TROPOPAUSE_M, tropo, strato)
 
 
-def geopotential_height_m(pressure_altitude_m, qnh_hpa: float = P0_HPA,
-                          temperature_deviation_k: float = 0.0) -> np.ndarray:
+def geopotential_height_m(
+    pressure_altitude_m, qnh_hpa: float = P0_HPA, temperature_deviation_k: float = 0.0
+) -> np.ndarray:
     """Geopotential height H (m above mean sea level) of the pressure level p(H_p) on a day with sea-level
     pressure ``qnh_hpa`` and temperature deviation ``temperature_deviation_k`` (module docstring); any shape."""
     hp = np.asarray(pressure_altitude_m, dtype=np.float64)
@@ -84,8 +85,11 @@ def geopotential_height_m(pressure_altitude_m, qnh_hpa: float = P0_HPA,
     p_day11 = float(qnh_hpa) * (1.0 - LAPSE_K_PER_M * H_TROPOPAUSE_M / (T0_K + dt)) ** _EXP
     below = p >= p_day11
     # troposphere of the day: the closed form through the ISA troposphere (exact for H_p ≤ H₁₁)
-    x = np.where(hp <= H_TROPOPAUSE_M, 1.0 - LAPSE_K_PER_M * np.minimum(hp, H_TROPOPAUSE_M) / T0_K,
-                 np.power(np.maximum(p, 1e-300) / P0_HPA, 1.0 / _EXP))
+    x = np.where(
+        hp <= H_TROPOPAUSE_M,
+        1.0 - LAPSE_K_PER_M * np.minimum(hp, H_TROPOPAUSE_M) / T0_K,
+        np.power(np.maximum(p, 1e-300) / P0_HPA, 1.0 / _EXP),
+    )
     h_tropo = (T0_K + dt) / LAPSE_K_PER_M * (1.0 - x * ratio)
     h_strato = H_TROPOPAUSE_M + R_AIR * (T_TROPOPAUSE_K + dt) / G0 * np.log(p_day11 / np.maximum(p, 1e-300))
     return np.where(below, h_tropo, h_strato)
@@ -110,17 +114,16 @@ class Atmosphere:
         if not 900.0 <= self.qnh_hpa <= 1100.0:
             raise ValueError(f"atmosphere: qnh_hpa must be in [900, 1100] hPa, got {self.qnh_hpa}")
         if not -60.0 <= self.temperature_deviation_k <= 60.0:
-            raise ValueError(f"atmosphere: temperature_deviation_k must be in [-60, 60] K, got "
-                             f"{self.temperature_deviation_k}")
+            raise ValueError(
+                f"atmosphere: temperature_deviation_k must be in [-60, 60] K, got {self.temperature_deviation_k}"
+            )
         if not -150.0 <= self.geoid_undulation_m <= 150.0:
-            raise ValueError(f"atmosphere: geoid_undulation_m must be in [-150, 150] m, got "
-                             f"{self.geoid_undulation_m}")
+            raise ValueError(f"atmosphere: geoid_undulation_m must be in [-150, 150] m, got {self.geoid_undulation_m}")
 
     @property
     def standard(self) -> bool:
         """True for the default day (1013.25 hPa, 0 K, 0 m), where heights follow the convention h = H_p."""
-        return (self.qnh_hpa == P0_HPA and self.temperature_deviation_k == 0.0
-                and self.geoid_undulation_m == 0.0)
+        return self.qnh_hpa == P0_HPA and self.temperature_deviation_k == 0.0 and self.geoid_undulation_m == 0.0
 
     def height_m(self, pressure_altitude_m) -> np.ndarray:
         """True height above the WGS-84 ellipsoid (m) of aircraft at pressure altitudes ``pressure_altitude_m``
@@ -128,16 +131,21 @@ class Atmosphere:
         hp = np.asarray(pressure_altitude_m, dtype=np.float64)
         if self.standard:
             return hp
-        return geometric_height_m(geopotential_height_m(hp, self.qnh_hpa, self.temperature_deviation_k)) \
+        return (
+            geometric_height_m(geopotential_height_m(hp, self.qnh_hpa, self.temperature_deviation_k))
             + self.geoid_undulation_m
+        )
 
     def height_of_flight_level(self, flight_level) -> np.ndarray:
         """:meth:`height_m` of flight levels (FL · 30.48 m)."""
         return self.height_m(np.asarray(flight_level, dtype=np.float64) * METRES_PER_FL)
 
     def to_dict(self) -> dict:
-        return {"qnh_hpa": self.qnh_hpa, "temperature_deviation_k": self.temperature_deviation_k,
-                "geoid_undulation_m": self.geoid_undulation_m}
+        return {
+            "qnh_hpa": self.qnh_hpa,
+            "temperature_deviation_k": self.temperature_deviation_k,
+            "geoid_undulation_m": self.geoid_undulation_m,
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> "Atmosphere":

@@ -100,20 +100,24 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(1, "--seed", help="Random seed (same seed, same output)"),
         fmt: str = typer.Option("csv", "--format", help=f"Table format: {' | '.join(FORMAT_WRITERS)}"),
         no_noise: bool = typer.Option(False, "--no-noise", help="Noise-free plots (biases and delays only)"),
-        no_labels: bool = typer.Option(False, "--no-labels",
-                                       help="Empty track columns; true labels in truth/truth_labels.csv"),
-        clutter: Optional[float] = typer.Option(None, "--clutter", min=0.0,
-                                                help="False PSR plots per scan (default: the preset's)"),
+        no_labels: bool = typer.Option(
+            False, "--no-labels", help="Empty track columns; true labels in truth/truth_labels.csv"
+        ),
+        clutter: Optional[float] = typer.Option(
+            None, "--clutter", min=0.0, help="False PSR plots per scan (default: the preset's)"
+        ),
     ) -> None:
         """Simulate traffic (radar, ADS-B, WAM) with known biases and write it as a recording plus truth.json."""
         from simulator.core import simulate
 
         if preset not in PRESETS:
-            raise typer.BadParameter(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}",
-                                     param_hint="--preset")
+            raise typer.BadParameter(
+                f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}", param_hint="--preset"
+            )
         if fmt not in FORMAT_WRITERS:
-            raise typer.BadParameter(f"unknown format {fmt!r}; choose one of {', '.join(FORMAT_WRITERS)}",
-                                     param_hint="--format")
+            raise typer.BadParameter(
+                f"unknown format {fmt!r}; choose one of {', '.join(FORMAT_WRITERS)}", param_hint="--format"
+            )
         result = simulate(preset, seed=seed, noise=not no_noise, labels=not no_labels, clutter=clutter)
         write_simulation(result, out_dir, fmt)
         typer.echo(f"{result.summary()} -> {out_dir}")

@@ -28,8 +28,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from estimator.types import (AdsbReports, AdsbSensor, ChannelNoise, RadarPlots, RadarSite, Recording, SensorSetup,
-                             WamReports, WamSensor)
+from estimator.types import (
+    AdsbReports,
+    AdsbSensor,
+    ChannelNoise,
+    RadarPlots,
+    RadarSite,
+    Recording,
+    SensorSetup,
+    WamReports,
+    WamSensor,
+)
 from simulator import geodesic_legs, plane_legs
 from simulator import geometry as geo
 from simulator import radar as rad
@@ -67,8 +76,9 @@ class SimulationResult:
     def plot_counts(self) -> dict[tuple[str, str], int]:
         """Number of plots per (sensor, channel), in the scenario's channel order."""
         radar = self.recording.radar
-        return {(s, c): int(np.count_nonzero((radar.sensor == s) & (radar.channel == c)))
-                for s, c in self.scenario.channels}
+        return {
+            (s, c): int(np.count_nonzero((radar.sensor == s) & (radar.channel == c))) for s, c in self.scenario.channels
+        }
 
     def summary(self) -> str:
         n_modes = sum(t.transponder == "modes" for t in self.truth.targets)
@@ -82,14 +92,17 @@ class SimulationResult:
         clutter = int(np.count_nonzero(self.truth_labels.get("radar", np.zeros(0, "<U1")) == ""))
         if clutter:
             extra += f"; {clutter} clutter plots"
-        return (f"{self.scenario.name} seed={self.truth.seed}{'' if self.truth.noise else ' noise-free'}"
-                f"{'' if self.labelled else ' unlabelled'}: "
-                f"{len(self.recording.radar)} plots ({per}){extra}; "
-                f"{n} aircraft ({n_modes} Mode S, {n - n_modes} Mode A/C)")
+        return (
+            f"{self.scenario.name} seed={self.truth.seed}{'' if self.truth.noise else ' noise-free'}"
+            f"{'' if self.labelled else ' unlabelled'}: "
+            f"{len(self.recording.radar)} plots ({per}){extra}; "
+            f"{n} aircraft ({n_modes} Mode S, {n - n_modes} Mode A/C)"
+        )
 
 
-def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, labels: bool = True,
-             clutter: float | None = None) -> SimulationResult:
+def simulate(
+    preset_or_scenario: str | Scenario, seed: int, noise: bool = True, labels: bool = True, clutter: float | None = None
+) -> SimulationResult:
     """Simulate a scenario (or a preset by name, see :mod:`simulator.presets`).
 
     Returns a :class:`SimulationResult`. Plot errors follow :func:`simulator.radar.measure`,
@@ -114,8 +127,9 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     fc = sc.fleet
     center = sc.projection_center
     n_random = fc.n_aircraft
-    legs, fls, vertical = _flights(sc, np.random.default_rng(s_traj), np.random.default_rng(s_speed),
-                                   np.random.default_rng(s_vertical))
+    legs, fls, vertical = _flights(
+        sc, np.random.default_rng(s_traj), np.random.default_rng(s_speed), np.random.default_rng(s_vertical)
+    )
     atmosphere = random_day(np.random.default_rng(s_day)) if sc.random_day else sc.atmosphere
     fleet = Fleet.build(center, legs, vertical, atmosphere)
     n = len(legs)
@@ -150,18 +164,17 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
 
     changes: list[list[tuple[float, int]]] = [[] for _ in range(n)]
     if sc.association is not None:
-        _association_cases(sc.association, fleet, n_random, is_modes, codes, codes_ok, changes, tags,
-                           np.random.default_rng(s_assoc))
+        _association_cases(
+            sc.association, fleet, n_random, is_modes, codes, codes_ok, changes, tags, np.random.default_rng(s_assoc)
+        )
 
     label_list = [f"T{j:03d}" for j in range(n)]
     address_str = np.array([f"{a:06X}" if m else "" for a, m in zip(addresses, is_modes)], dtype="<U6")
     label_arr = np.array(label_list)
 
     r_delay = np.random.default_rng(s_delay)
-    ssr_delay = np.concatenate([r_delay.normal(0.0, fc.transponder_sigma_m, size=n_random),
-                                np.zeros(n - n_random)])
-    modes_delay = np.concatenate([r_delay.normal(0.0, fc.transponder_sigma_m, size=n_random),
-                                  np.zeros(n - n_random)])
+    ssr_delay = np.concatenate([r_delay.normal(0.0, fc.transponder_sigma_m, size=n_random), np.zeros(n - n_random)])
+    modes_delay = np.concatenate([r_delay.normal(0.0, fc.transponder_sigma_m, size=n_random), np.zeros(n - n_random)])
     if n > n_random:
         ssr_delay[n_random:] = r_script.normal(0.0, fc.transponder_sigma_m, size=n - n_random)
         modes_delay[n_random:] = r_script.normal(0.0, fc.transponder_sigma_m, size=n - n_random)
@@ -198,12 +211,21 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     k = 0
     for r in sc.radars:
         for ch in r.channels:
-            channel_truths.append(ChannelTruth(
-                sensor=r.id, channel=ch.channel, range_bias_m=ch.range_bias_m, range_gain=ch.range_gain,
-                azimuth_bias_deg=ch.azimuth_bias_deg, eccentricity_sin_deg=ch.eccentricity_sin_deg,
-                eccentricity_cos_deg=ch.eccentricity_cos_deg, time_bias_s=float(tb[k]),
-                noise=ChannelNoise(ch.range_noise_m, ch.azimuth_noise_deg), max_range_m=ch.max_range_m,
-                detection_probability=ch.detection_probability))
+            channel_truths.append(
+                ChannelTruth(
+                    sensor=r.id,
+                    channel=ch.channel,
+                    range_bias_m=ch.range_bias_m,
+                    range_gain=ch.range_gain,
+                    azimuth_bias_deg=ch.azimuth_bias_deg,
+                    eccentricity_sin_deg=ch.eccentricity_sin_deg,
+                    eccentricity_cos_deg=ch.eccentricity_cos_deg,
+                    time_bias_s=float(tb[k]),
+                    noise=ChannelNoise(ch.range_noise_m, ch.azimuth_noise_deg),
+                    max_range_m=ch.max_range_m,
+                    detection_probability=ch.detection_probability,
+                )
+            )
             k += 1
 
     # ---------------------------------------------------------------- radar plots
@@ -233,37 +255,78 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
             rng_m, az = rad.measure(ch, c.range_m, c.azimuth_deg, delay, eps[0, keep], eps[1, keep], noise)
             m = keep.size
             secondary = ch.channel != "psr"
-            tables.append(RadarPlots(
-                time=sc.start_time_s + (c.t + tb[k]),
-                sensor=np.full(m, r.id),
-                channel=np.full(m, ch.channel),
-                range_m=rng_m,
-                azimuth_deg=az,
-                flight_level=rad.quantise_flight_level(c.flight_level, ch.channel),
-                mode3a=_mode3a_at(codes, changes, ac, c.t) if secondary else np.full(m, "", dtype="<U4"),
-                address=address_str[ac] if ch.channel == "modes" else np.full(m, "", dtype="<U6"),
-                track=label_arr[ac],
-            ))
+            tables.append(
+                RadarPlots(
+                    time=sc.start_time_s + (c.t + tb[k]),
+                    sensor=np.full(m, r.id),
+                    channel=np.full(m, ch.channel),
+                    range_m=rng_m,
+                    azimuth_deg=az,
+                    flight_level=rad.quantise_flight_level(c.flight_level, ch.channel),
+                    mode3a=_mode3a_at(codes, changes, ac, c.t) if secondary else np.full(m, "", dtype="<U4"),
+                    address=address_str[ac] if ch.channel == "modes" else np.full(m, "", dtype="<U6"),
+                    track=label_arr[ac],
+                )
+            )
             truth_radar.append(label_arr[ac])
-            ideals.append(PlotIdeal(target=ac, t_rel=c.t, time=sc.start_time_s + c.t, range_m=c.range_m,
-                                    azimuth_deg=c.azimuth_deg, elevation_deg=c.elevation_deg, x_m=c.x_m, y_m=c.y_m,
-                                    vx_mps=c.vx_mps, vy_mps=c.vy_mps, height_m=c.height_m, lat_deg=c.lat_deg,
-                                    lon_deg=c.lon_deg, flight_level=c.flight_level, transponder_delay_m=delay))
+            ideals.append(
+                PlotIdeal(
+                    target=ac,
+                    t_rel=c.t,
+                    time=sc.start_time_s + c.t,
+                    range_m=c.range_m,
+                    azimuth_deg=c.azimuth_deg,
+                    elevation_deg=c.elevation_deg,
+                    x_m=c.x_m,
+                    y_m=c.y_m,
+                    vx_mps=c.vx_mps,
+                    vy_mps=c.vy_mps,
+                    height_m=c.height_m,
+                    lat_deg=c.lat_deg,
+                    lon_deg=c.lon_deg,
+                    flight_level=c.flight_level,
+                    transponder_delay_m=delay,
+                )
+            )
             if ch.channel == "psr" and clutter_rate > 0.0:
-                t_c, r_c, a_c = rad.clutter(r, ch.max_range_m, sc.duration_s, clutter_rate,
-                                            np.random.default_rng(clutter_seeds[k]))
+                t_c, r_c, a_c = rad.clutter(
+                    r, ch.max_range_m, sc.duration_s, clutter_rate, np.random.default_rng(clutter_seeds[k])
+                )
                 mc = t_c.size
                 nan = np.full(mc, np.nan)
-                tables.append(RadarPlots(
-                    time=sc.start_time_s + (t_c + tb[k]), sensor=np.full(mc, r.id), channel=np.full(mc, "psr"),
-                    range_m=r_c, azimuth_deg=a_c, flight_level=nan.copy(), mode3a=np.full(mc, "", dtype="<U4"),
-                    address=np.full(mc, "", dtype="<U6"), track=np.full(mc, "", dtype=label_arr.dtype)))
+                tables.append(
+                    RadarPlots(
+                        time=sc.start_time_s + (t_c + tb[k]),
+                        sensor=np.full(mc, r.id),
+                        channel=np.full(mc, "psr"),
+                        range_m=r_c,
+                        azimuth_deg=a_c,
+                        flight_level=nan.copy(),
+                        mode3a=np.full(mc, "", dtype="<U4"),
+                        address=np.full(mc, "", dtype="<U6"),
+                        track=np.full(mc, "", dtype=label_arr.dtype),
+                    )
+                )
                 truth_radar.append(np.full(mc, "", dtype=label_arr.dtype))
-                ideals.append(PlotIdeal(target=np.full(mc, -1, dtype=np.int64), t_rel=t_c, time=sc.start_time_s + t_c,
-                                        range_m=r_c, azimuth_deg=a_c, elevation_deg=nan.copy(), x_m=nan.copy(),
-                                        y_m=nan.copy(), vx_mps=nan.copy(), vy_mps=nan.copy(), height_m=nan.copy(),
-                                        lat_deg=nan.copy(), lon_deg=nan.copy(), flight_level=nan.copy(),
-                                        transponder_delay_m=np.zeros(mc)))
+                ideals.append(
+                    PlotIdeal(
+                        target=np.full(mc, -1, dtype=np.int64),
+                        t_rel=t_c,
+                        time=sc.start_time_s + t_c,
+                        range_m=r_c,
+                        azimuth_deg=a_c,
+                        elevation_deg=nan.copy(),
+                        x_m=nan.copy(),
+                        y_m=nan.copy(),
+                        vx_mps=nan.copy(),
+                        vy_mps=nan.copy(),
+                        height_m=nan.copy(),
+                        lat_deg=nan.copy(),
+                        lon_deg=nan.copy(),
+                        flight_level=nan.copy(),
+                        transponder_delay_m=np.zeros(mc),
+                    )
+                )
             k += 1
 
     plots = RadarPlots.concat(tables)
@@ -282,21 +345,33 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
     if adsb_cfg is not None:
         adsb_bias[equipped] = latency
         adsb_nacp[equipped] = nacp
-        adsb_ideal, xr, yr = simulate_adsb(adsb_cfg, fleet, equipped, latency, nacp, adsb_phase, r_adsb_det,
-                                           r_adsb_noise, noise)
+        adsb_ideal, xr, yr = simulate_adsb(
+            adsb_cfg, fleet, equipped, latency, nacp, adsb_phase, r_adsb_det, r_adsb_noise, noise
+        )
         order = np.argsort(adsb_ideal.stamp_rel, kind="stable")
         adsb_ideal, xr, yr = adsb_ideal.take(order), xr[order], yr[order]
         lat, lon = geo.plane_to_geodetic(sc.projection_center, xr, yr)
         ac = adsb_ideal.target
         m = ac.size
         adsb_table = AdsbReports(
-            time=sc.start_time_s + adsb_ideal.stamp_rel, sensor=np.full(m, adsb_cfg.id), address=address_str[ac],
-            lat_deg=lat, lon_deg=lon, flight_level=rad.quantise_flight_level(adsb_ideal.flight_level, "modes"),
-            nacp=adsb_nacp[ac].astype(np.float64), track=label_arr[ac])
+            time=sc.start_time_s + adsb_ideal.stamp_rel,
+            sensor=np.full(m, adsb_cfg.id),
+            address=address_str[ac],
+            lat_deg=lat,
+            lon_deg=lon,
+            flight_level=rad.quantise_flight_level(adsb_ideal.flight_level, "modes"),
+            nacp=adsb_nacp[ac].astype(np.float64),
+            track=label_arr[ac],
+        )
         truth_labels["adsb"] = label_arr[ac]
-        adsb_truth = AdsbTruth(sensor=adsb_cfg.id, time_bias_s=0.0, detection_probability=adsb_cfg.detection_probability,
-                               period_s=adsb_cfg.period_s, coverage_radius_m=adsb_cfg.coverage_radius_m,
-                               coverage_center_m=tuple(float(v) for v in adsb_cfg.coverage_center_m))
+        adsb_truth = AdsbTruth(
+            sensor=adsb_cfg.id,
+            time_bias_s=0.0,
+            detection_probability=adsb_cfg.detection_probability,
+            period_s=adsb_cfg.period_s,
+            coverage_radius_m=adsb_cfg.coverage_radius_m,
+            coverage_center_m=tuple(float(v) for v in adsb_cfg.coverage_center_m),
+        )
 
     # ---------------------------------------------------------------- WAM reports
     wam_table = wam_ideal = wam_truth = None
@@ -311,20 +386,37 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
         lat, lon = geo.plane_to_geodetic(sc.projection_center, xr, yr)
         ac = wam_ideal.target
         m = ac.size
-        fl_w = np.where(is_modes[ac], rad.quantise_flight_level(wam_ideal.flight_level, "modes"),
-                        rad.quantise_flight_level(wam_ideal.flight_level, "ssr"))
+        fl_w = np.where(
+            is_modes[ac],
+            rad.quantise_flight_level(wam_ideal.flight_level, "modes"),
+            rad.quantise_flight_level(wam_ideal.flight_level, "ssr"),
+        )
         wam_table = WamReports(
-            time=sc.start_time_s + wam_ideal.stamp_rel, sensor=np.full(m, wam_cfg.id), address=address_str[ac],
-            mode3a=_mode3a_at(codes, changes, ac, wam_ideal.t_rel), lat_deg=lat, lon_deg=lon, flight_level=fl_w,
-            track=label_arr[ac])
+            time=sc.start_time_s + wam_ideal.stamp_rel,
+            sensor=np.full(m, wam_cfg.id),
+            address=address_str[ac],
+            mode3a=_mode3a_at(codes, changes, ac, wam_ideal.t_rel),
+            lat_deg=lat,
+            lon_deg=lon,
+            flight_level=fl_w,
+            track=label_arr[ac],
+        )
         truth_labels["wam"] = label_arr[ac]
         cells = cell_truths(wam_cfg, sc.projection_center, wam_ideal)
-        wam_truth = WamTruth(sensor=wam_cfg.id, time_bias_s=wam_tb, detection_probability=wam_cfg.detection_probability,
-                             period_s=wam_cfg.period_s, cell_size_m=float(wam_cfg.cell_size_m),
-                             center_m=tuple(float(v) for v in wam_cfg.center_m), radius_m=float(wam_cfg.radius_m),
-                             noise_centre_m=float(wam_cfg.noise_centre_m), noise_edge_m=float(wam_cfg.noise_edge_m),
-                             x_poly=tuple(float(v) for v in wam_cfg.x_poly),
-                             y_poly=tuple(float(v) for v in wam_cfg.y_poly), bumps=tuple(wam_cfg.bumps))
+        wam_truth = WamTruth(
+            sensor=wam_cfg.id,
+            time_bias_s=wam_tb,
+            detection_probability=wam_cfg.detection_probability,
+            period_s=wam_cfg.period_s,
+            cell_size_m=float(wam_cfg.cell_size_m),
+            center_m=tuple(float(v) for v in wam_cfg.center_m),
+            radius_m=float(wam_cfg.radius_m),
+            noise_centre_m=float(wam_cfg.noise_centre_m),
+            noise_edge_m=float(wam_cfg.noise_edge_m),
+            x_poly=tuple(float(v) for v in wam_cfg.x_poly),
+            y_poly=tuple(float(v) for v in wam_cfg.y_poly),
+            bumps=tuple(wam_cfg.bumps),
+        )
 
     if not labels:
         plots = plots.replace(track=np.full(len(plots), "", dtype="<U1"))
@@ -335,40 +427,79 @@ def simulate(preset_or_scenario: str | Scenario, seed: int, noise: bool = True, 
 
     setup = SensorSetup(
         projection_center=(float(sc.projection_center[0]), float(sc.projection_center[1])),
-        radars=tuple(RadarSite(id=r.id, lat_deg=r.lat_deg, lon_deg=r.lon_deg, alt_m=r.alt_m,
-                               rotation_period_s=r.rotation_period_s, channels=r.channel_names,
-                               noise={c.channel: c.declared_noise for c in r.channels}, sac=r.sac, sic=r.sic)
-                     for r in sc.radars),
+        radars=tuple(
+            RadarSite(
+                id=r.id,
+                lat_deg=r.lat_deg,
+                lon_deg=r.lon_deg,
+                alt_m=r.alt_m,
+                rotation_period_s=r.rotation_period_s,
+                channels=r.channel_names,
+                noise={c.channel: c.declared_noise for c in r.channels},
+                sac=r.sac,
+                sic=r.sic,
+            )
+            for r in sc.radars
+        ),
         adsb=() if adsb_cfg is None else (AdsbSensor(id=adsb_cfg.id, sac=adsb_cfg.sac, sic=adsb_cfg.sic),),
-        wam=() if wam_cfg is None else (WamSensor(id=wam_cfg.id, sac=wam_cfg.sac, sic=wam_cfg.sic,
-                                                  cell_size_m=float(wam_cfg.cell_size_m)),),
+        wam=()
+        if wam_cfg is None
+        else (WamSensor(id=wam_cfg.id, sac=wam_cfg.sac, sic=wam_cfg.sic, cell_size_m=float(wam_cfg.cell_size_m)),),
         date=sc.date,
     )
     targets = tuple(
-        TargetTruth(target=label_list[j], address=str(address_str[j]), mode3a=f"{codes[j]:04o}",
-                    transponder="modes" if is_modes[j] else "ssr",
-                    ssr_transponder_delay_m=float(ssr_delay[j]),
-                    modes_transponder_delay_m=float(modes_delay[j]) if is_modes[j] else None,
-                    height_m=float(atmosphere.height_of_flight_level(fls[j])), flight_level=float(fls[j]),
-                    speed_mps=_initial_speed(legs[j][0]),
-                    t_start=float(fleet.t_start[j]), t_end=float(fleet.t_end[j]), legs=legs[j],
-                    vertical=tuple(vertical[j]),
-                    adsb_time_bias_s=None if np.isnan(adsb_bias[j]) else float(adsb_bias[j]),
-                    nacp=int(adsb_nacp[j]) if not np.isnan(adsb_bias[j]) else None,
-                    mode3a_changes=tuple((float(tc), f"{c:04o}") for tc, c in changes[j]),
-                    tags=tuple(tags[j]))
-        for j in range(n))
-    truth = Truth(scenario=sc.name, seed=seed, noise=bool(noise), epoch_s=float(sc.start_time_s),
-                  projection_center=setup.projection_center, sensors=tuple(channel_truths), targets=targets,
-                  adsb=adsb_truth, wam=wam_truth, cells=cells, time_reference=time_reference, time_shift_s=shift,
-                  trajectories=sc.legs, atmosphere=atmosphere)
-    return SimulationResult(recording=Recording(setup=setup, radar=plots, adsb=adsb_table, wam=wam_table),
-                            truth=truth, ideal=ideal, scenario=sc, adsb_ideal=adsb_ideal, wam_ideal=wam_ideal,
-                            truth_labels=truth_labels, labelled=bool(labels))
+        TargetTruth(
+            target=label_list[j],
+            address=str(address_str[j]),
+            mode3a=f"{codes[j]:04o}",
+            transponder="modes" if is_modes[j] else "ssr",
+            ssr_transponder_delay_m=float(ssr_delay[j]),
+            modes_transponder_delay_m=float(modes_delay[j]) if is_modes[j] else None,
+            height_m=float(atmosphere.height_of_flight_level(fls[j])),
+            flight_level=float(fls[j]),
+            speed_mps=_initial_speed(legs[j][0]),
+            t_start=float(fleet.t_start[j]),
+            t_end=float(fleet.t_end[j]),
+            legs=legs[j],
+            vertical=tuple(vertical[j]),
+            adsb_time_bias_s=None if np.isnan(adsb_bias[j]) else float(adsb_bias[j]),
+            nacp=int(adsb_nacp[j]) if not np.isnan(adsb_bias[j]) else None,
+            mode3a_changes=tuple((float(tc), f"{c:04o}") for tc, c in changes[j]),
+            tags=tuple(tags[j]),
+        )
+        for j in range(n)
+    )
+    truth = Truth(
+        scenario=sc.name,
+        seed=seed,
+        noise=bool(noise),
+        epoch_s=float(sc.start_time_s),
+        projection_center=setup.projection_center,
+        sensors=tuple(channel_truths),
+        targets=targets,
+        adsb=adsb_truth,
+        wam=wam_truth,
+        cells=cells,
+        time_reference=time_reference,
+        time_shift_s=shift,
+        trajectories=sc.legs,
+        atmosphere=atmosphere,
+    )
+    return SimulationResult(
+        recording=Recording(setup=setup, radar=plots, adsb=adsb_table, wam=wam_table),
+        truth=truth,
+        ideal=ideal,
+        scenario=sc,
+        adsb_ideal=adsb_ideal,
+        wam_ideal=wam_ideal,
+        truth_labels=truth_labels,
+        labelled=bool(labels),
+    )
 
 
-def _flights(sc: Scenario, rng_traj: np.random.Generator, rng_speed: np.random.Generator,
-             rng_vertical: np.random.Generator) -> tuple[list[tuple], np.ndarray, list[tuple]]:
+def _flights(
+    sc: Scenario, rng_traj: np.random.Generator, rng_speed: np.random.Generator, rng_vertical: np.random.Generator
+) -> tuple[list[tuple], np.ndarray, list[tuple]]:
     """Legs, initial flight levels (n,) and vertical profiles of the random fleet then the scripted aircraft.
 
     Plane legs: the former generator, level flight. Geodesic legs: the same flight plans flown on the
@@ -390,8 +521,9 @@ def _flights(sc: Scenario, rng_traj: np.random.Generator, rng_speed: np.random.G
         n_random = fc.n_aircraft
         chosen = np.sort(rng_vertical.permutation(n_random)[: int(round(fc.climb_fraction * n_random))])
         for j in chosen:
-            vertical[j] = draw_profile(legs[j][0].t_start, legs[j][-1].t_end, float(fls[j]), levels,
-                                       fc.vertical_rate_fpm, rng_vertical)
+            vertical[j] = draw_profile(
+                legs[j][0].t_start, legs[j][-1].t_end, float(fls[j]), levels, fc.vertical_rate_fpm, rng_vertical
+            )
     return legs, fls, vertical
 
 
@@ -401,8 +533,9 @@ def _initial_speed(leg) -> float:
     return float(leg.speed_mps)
 
 
-def _mode3a_at(codes: np.ndarray, changes: list[list[tuple[float, int]]], aircraft: np.ndarray,
-               t: np.ndarray) -> np.ndarray:
+def _mode3a_at(
+    codes: np.ndarray, changes: list[list[tuple[float, int]]], aircraft: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Mode 3/A strings ("%04o") squawked by ``aircraft[i]`` at true time ``t[i]``; shapes (m,)."""
     code = codes[aircraft].copy()
     for j, ch in enumerate(changes):
@@ -411,9 +544,17 @@ def _mode3a_at(codes: np.ndarray, changes: list[list[tuple[float, int]]], aircra
     return np.array([f"{c:04o}" for c in code], dtype="<U4")
 
 
-def _association_cases(cfg: AssociationConfig, fleet: Fleet, n_random: int, is_modes: np.ndarray,
-                       codes: np.ndarray, codes_ok: np.ndarray, changes: list, tags: list,
-                       rng: np.random.Generator) -> None:
+def _association_cases(
+    cfg: AssociationConfig,
+    fleet: Fleet,
+    n_random: int,
+    is_modes: np.ndarray,
+    codes: np.ndarray,
+    codes_ok: np.ndarray,
+    changes: list,
+    tags: list,
+    rng: np.random.Generator,
+) -> None:
     """Reused codes and squawk changes on the random fleet (in place; :class:`AssociationConfig`).
 
     Reused codes go to Mode A/C aircraft airborne at t* — the start time of a Mode A/C aircraft at which
@@ -424,8 +565,9 @@ def _association_cases(cfg: AssociationConfig, fleet: Fleet, n_random: int, is_m
     ac_idx = np.flatnonzero(~is_modes[:n_random])
     need = sum(count for _, count in cfg.reused_codes)
     if need > ac_idx.size:
-        raise ValueError(f"association: {need} reused codes need as many Mode A/C aircraft, the fleet has "
-                         f"{ac_idx.size}")
+        raise ValueError(
+            f"association: {need} reused codes need as many Mode A/C aircraft, the fleet has {ac_idx.size}"
+        )
     t0, t1 = fleet.t_start[ac_idx], fleet.t_end[ac_idx]
     alive = (t0[None, :] <= t0[:, None]) & (t1[None, :] >= t0[:, None])  # [instant, aircraft]
     star = int(np.argmax(alive.sum(axis=1)))

@@ -140,18 +140,40 @@ class GeodesicLegs:
         if turn.any():
             lo, la, baz = _GEOD.fwd(lon0[turn], lat0[turn], az0[turn] - 90.0 * np.sign(omega[turn]), rho[turn])
             clat[turn], clon[turn], beta0[turn] = la, lo, baz
-        return cls(t_start=np.array([legs[0].t_start for legs in legs_per_aircraft], dtype=np.float64),
-                   t_end=np.array([legs[-1].t_end for legs in legs_per_aircraft], dtype=np.float64),
-                   leg_offset=np.concatenate([[0], np.cumsum(counts)]), leg_t0=col("t_start"), leg_t1=col("t_end"),
-                   leg_lat0=lat0, leg_lon0=lon0, leg_az0=az0, leg_v0=v0, leg_acc=col("acceleration_mps2"),
-                   leg_omega=omega, leg_clat=clat, leg_clon=clon, leg_rho=rho, leg_beta0=beta0,
-                   kinds=tuple(leg.kind for leg in flat))
+        return cls(
+            t_start=np.array([legs[0].t_start for legs in legs_per_aircraft], dtype=np.float64),
+            t_end=np.array([legs[-1].t_end for legs in legs_per_aircraft], dtype=np.float64),
+            leg_offset=np.concatenate([[0], np.cumsum(counts)]),
+            leg_t0=col("t_start"),
+            leg_t1=col("t_end"),
+            leg_lat0=lat0,
+            leg_lon0=lon0,
+            leg_az0=az0,
+            leg_v0=v0,
+            leg_acc=col("acceleration_mps2"),
+            leg_omega=omega,
+            leg_clat=clat,
+            leg_clon=clon,
+            leg_rho=rho,
+            leg_beta0=beta0,
+            kinds=tuple(leg.kind for leg in flat),
+        )
 
     def legs(self, j: int) -> tuple[GeodesicLeg, ...]:
-        return tuple(GeodesicLeg(float(self.leg_t0[k]), float(self.leg_t1[k]), self.kinds[k], float(self.leg_lat0[k]),
-                                 float(self.leg_lon0[k]), float(self.leg_az0[k]), float(self.leg_v0[k]),
-                                 float(self.leg_acc[k]), float(np.degrees(self.leg_omega[k])))
-                     for k in range(int(self.leg_offset[j]), int(self.leg_offset[j + 1])))
+        return tuple(
+            GeodesicLeg(
+                float(self.leg_t0[k]),
+                float(self.leg_t1[k]),
+                self.kinds[k],
+                float(self.leg_lat0[k]),
+                float(self.leg_lon0[k]),
+                float(self.leg_az0[k]),
+                float(self.leg_v0[k]),
+                float(self.leg_acc[k]),
+                float(np.degrees(self.leg_omega[k])),
+            )
+            for k in range(int(self.leg_offset[j]), int(self.leg_offset[j + 1]))
+        )
 
     def leg_index(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
         return segment_index(self.leg_offset, self.leg_t0, self.leg_t1, aircraft, t)
@@ -176,8 +198,9 @@ class GeodesicLegs:
         return np.asarray(lat), np.asarray(lon), course, speed
 
 
-def _straight_pieces(t: float, length: float, lat: float, lon: float, course: float, speed: float,
-                     fleet: FleetConfig, u: np.ndarray) -> list[GeodesicLeg]:
+def _straight_pieces(
+    t: float, length: float, lat: float, lon: float, course: float, speed: float, fleet: FleetConfig, u: np.ndarray
+) -> list[GeodesicLeg]:
     """A straight leg of ``length`` s, with a speed change inside when ``u[0] < speed_change_fraction``.
 
     Speed change: Δv ~ U(speed_change_mps), duration T ~ U(max(T_lo, Δv / a_hi), min(T_hi, Δv / a_lo)) (so that
@@ -195,8 +218,7 @@ def _straight_pieces(t: float, length: float, lat: float, lon: float, course: fl
     if not v_lo <= speed + sign * dv <= v_hi:
         sign = -sign
     room = length - dur - 2.0 * SPEED_CHANGE_MARGIN_S
-    if (u[0] >= fleet.speed_change_fraction or t_lo > t_hi or room < 0.0
-            or not v_lo <= speed + sign * dv <= v_hi):
+    if u[0] >= fleet.speed_change_fraction or t_lo > t_hi or room < 0.0 or not v_lo <= speed + sign * dv <= v_hi:
         return [GeodesicLeg(t, t + length, "straight", lat, lon, course, speed)]
     t_a = t + SPEED_CHANGE_MARGIN_S + u[4] * room
     first = GeodesicLeg(t, t_a, "straight", lat, lon, course, speed)
@@ -206,8 +228,13 @@ def _straight_pieces(t: float, length: float, lat: float, lon: float, course: fl
     return [first, change, GeodesicLeg(t_a + dur, t + length, "straight", lat, lon, course, speed)]
 
 
-def generate_legs(fleet: FleetConfig, duration_s: float, center: tuple[float, float], rng: np.random.Generator,
-                  rng_speed: np.random.Generator) -> tuple[list[tuple[GeodesicLeg, ...]], np.ndarray]:
+def generate_legs(
+    fleet: FleetConfig,
+    duration_s: float,
+    center: tuple[float, float],
+    rng: np.random.Generator,
+    rng_speed: np.random.Generator,
+) -> tuple[list[tuple[GeodesicLeg, ...]], np.ndarray]:
     """Draw every aircraft's geodesic legs and its (initial) flight level.
 
     The same flight plan as :func:`simulator.plane_legs.generate_legs`, drawn from ``rng`` in the same order
@@ -272,8 +299,11 @@ def scripted_legs(a: ScriptedAircraft, center: tuple[float, float]) -> tuple[Geo
     (x_m, y_m) and the course are those at ``anchor_s`` on the first (straight) segment: the start point is
     reached by flying the geodesic back ``speed · (anchor_s − t_start_s)``."""
     plat, plon = geo.plane_to_geodetic(center, np.array([float(a.x_m)]), np.array([float(a.y_m)]))
-    course = float(geo.grid_to_true_course(center, np.array([float(a.x_m)]), np.array([float(a.y_m)]),
-                                           np.array([float(a.course_deg)]))[0])
+    course = float(
+        geo.grid_to_true_course(
+            center, np.array([float(a.x_m)]), np.array([float(a.y_m)]), np.array([float(a.course_deg)])
+        )[0]
+    )
     lat, lon, speed = float(plat[0]), float(plon[0]), float(a.speed_mps)
     t = float(a.t_start_s)
     if a.anchor_s is not None:

@@ -43,53 +43,62 @@ def sterea_definition(lat_deg: float, lon_deg: float) -> str:
 @lru_cache(maxsize=16)
 def _plane_to_ecef(lat_deg: float, lon_deg: float) -> Transformer:
     return Transformer.from_pipeline(
-        f"+proj=pipeline +step +inv {sterea_definition(lat_deg, lon_deg)} +step +proj=cart +ellps=WGS84")
+        f"+proj=pipeline +step +inv {sterea_definition(lat_deg, lon_deg)} +step +proj=cart +ellps=WGS84"
+    )
 
 
 @lru_cache(maxsize=16)
 def _plane_to_geodetic(lat_deg: float, lon_deg: float) -> Transformer:
     return Transformer.from_pipeline(
-        f"+proj=pipeline +step +inv {sterea_definition(lat_deg, lon_deg)} +step +proj=unitconvert +xy_in=rad +xy_out=deg")
+        f"+proj=pipeline +step +inv {sterea_definition(lat_deg, lon_deg)} +step +proj=unitconvert +xy_in=rad +xy_out=deg"
+    )
 
 
 @lru_cache(maxsize=16)
 def _geodetic_to_plane(lat_deg: float, lon_deg: float) -> Transformer:
     return Transformer.from_pipeline(
-        f"+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step {sterea_definition(lat_deg, lon_deg)}")
+        f"+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step {sterea_definition(lat_deg, lon_deg)}"
+    )
 
 
 @lru_cache(maxsize=1)
 def _geodetic_to_ecef() -> Transformer:
     return Transformer.from_pipeline(
-        "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84")
+        "+proj=pipeline +step +proj=unitconvert +xy_in=deg +xy_out=rad +step +proj=cart +ellps=WGS84"
+    )
 
 
 def plane_to_ecef(center: tuple[float, float], x: np.ndarray, y: np.ndarray, h: np.ndarray) -> np.ndarray:
     """ECEF (n, 3) of plane points (x, y) at ellipsoidal heights h; inputs shape (n,)."""
     X, Y, Z = _plane_to_ecef(float(center[0]), float(center[1])).transform(
-        np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(h, dtype=np.float64))
+        np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), np.asarray(h, dtype=np.float64)
+    )
     return np.stack([np.asarray(X), np.asarray(Y), np.asarray(Z)], axis=-1)
 
 
 def plane_to_geodetic(center: tuple[float, float], x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lat_deg, lon_deg) of plane points; shapes (n,)."""
     lon, lat = _plane_to_geodetic(float(center[0]), float(center[1])).transform(
-        np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64))
+        np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    )
     return np.asarray(lat), np.asarray(lon)
 
 
-def geodetic_to_plane(center: tuple[float, float], lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray,
-                                                                                                 np.ndarray]:
+def geodetic_to_plane(
+    center: tuple[float, float], lat_deg: np.ndarray, lon_deg: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """System-plane (x, y) of geodetic points; shapes (n,)."""
     x, y = _geodetic_to_plane(float(center[0]), float(center[1])).transform(
-        np.asarray(lon_deg, dtype=np.float64), np.asarray(lat_deg, dtype=np.float64))
+        np.asarray(lon_deg, dtype=np.float64), np.asarray(lat_deg, dtype=np.float64)
+    )
     return np.asarray(x), np.asarray(y)
 
 
 def geodetic_to_ecef_many(lat_deg: np.ndarray, lon_deg: np.ndarray, h_m: np.ndarray) -> np.ndarray:
     """ECEF (n, 3) of geodetic points at ellipsoidal heights h; inputs shape (n,)."""
-    X, Y, Z = _geodetic_to_ecef().transform(np.asarray(lon_deg, dtype=np.float64),
-                                            np.asarray(lat_deg, dtype=np.float64), np.asarray(h_m, dtype=np.float64))
+    X, Y, Z = _geodetic_to_ecef().transform(
+        np.asarray(lon_deg, dtype=np.float64), np.asarray(lat_deg, dtype=np.float64), np.asarray(h_m, dtype=np.float64)
+    )
     return np.stack([np.asarray(X), np.asarray(Y), np.asarray(Z)], axis=-1)
 
 
@@ -97,8 +106,9 @@ PLANE_STEP_M = 1.0
 """Half-step ε of the central differences that map directions between the ellipsoid and the plane."""
 
 
-def grid_to_true_course(center: tuple[float, float], x: np.ndarray, y: np.ndarray,
-                        grid_course_deg: np.ndarray) -> np.ndarray:
+def grid_to_true_course(
+    center: tuple[float, float], x: np.ndarray, y: np.ndarray, grid_course_deg: np.ndarray
+) -> np.ndarray:
     """Geographic course (deg, [0, 360)) at plane points (x, y) of the plane direction ``grid_course_deg``
     (clockwise from +y): the tangent at the image of p = (x, y) of the image of the plane line p + s u,
     u = (sin c, cos c), as the mean of the WGS-84 azimuths at p towards the image of p + ε u and away from
@@ -116,8 +126,9 @@ def grid_to_true_course(center: tuple[float, float], x: np.ndarray, y: np.ndarra
     return wrap360(az_pb + 0.5 * wrap180(away - az_pb))
 
 
-def plane_velocity(center: tuple[float, float], lat_deg: np.ndarray, lon_deg: np.ndarray, course_deg: np.ndarray,
-                   speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def plane_velocity(
+    center: tuple[float, float], lat_deg: np.ndarray, lon_deg: np.ndarray, course_deg: np.ndarray, speed_mps: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Plane velocity (vx, vy) of motion at ground speed ``speed_mps`` on geographic course ``course_deg`` through
     geodetic points: speed · (P(+ε) − P(−ε)) / 2ε, P(±ε) = plane image of the point ε metres along the
     geodesic of that course (forward and back); shapes (n,)."""
@@ -146,8 +157,9 @@ def enu_basis(lat_deg: float, lon_deg: float) -> np.ndarray:
     return np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
 
 
-def polar(site_ecef: np.ndarray, basis: np.ndarray, target_ecef: np.ndarray) -> tuple[np.ndarray, np.ndarray,
-                                                                                     np.ndarray]:
+def polar(
+    site_ecef: np.ndarray, basis: np.ndarray, target_ecef: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(slant range m, azimuth deg in [0, 360), elevation deg) of targets (n, 3) seen from a site."""
     d = target_ecef - site_ecef
     enu = d @ basis.T

@@ -42,9 +42,14 @@ class Leg:
         """(x, y, vx, vy) of this leg's motion law at times ``t`` (shape (n,)), also outside the leg."""
         t = np.asarray(t, dtype=np.float64)
         n = t.shape
-        return _leg_state(t - self.t_start, np.full(n, self.x_m), np.full(n, self.y_m),
-                          np.full(n, self.vx_mps), np.full(n, self.vy_mps),
-                          np.full(n, np.radians(self.turn_rate_deg_s)))
+        return _leg_state(
+            t - self.t_start,
+            np.full(n, self.x_m),
+            np.full(n, self.y_m),
+            np.full(n, self.vx_mps),
+            np.full(n, self.vy_mps),
+            np.full(n, np.radians(self.turn_rate_deg_s)),
+        )
 
 
 def _leg_state(tau, x0, y0, vx0, vy0, omega):
@@ -92,9 +97,18 @@ class PlaneLegs:
         out = []
         for k in range(int(self.leg_offset[j]), int(self.leg_offset[j + 1])):
             w = float(self.leg_omega[k])
-            out.append(Leg(float(self.leg_t0[k]), float(self.leg_t1[k]), "turn" if w != 0.0 else "straight",
-                           float(self.leg_x0[k]), float(self.leg_y0[k]), float(self.leg_vx0[k]),
-                           float(self.leg_vy0[k]), float(np.degrees(w))))
+            out.append(
+                Leg(
+                    float(self.leg_t0[k]),
+                    float(self.leg_t1[k]),
+                    "turn" if w != 0.0 else "straight",
+                    float(self.leg_x0[k]),
+                    float(self.leg_y0[k]),
+                    float(self.leg_vx0[k]),
+                    float(self.leg_vy0[k]),
+                    float(np.degrees(w)),
+                )
+            )
         return tuple(out)
 
     @classmethod
@@ -108,8 +122,13 @@ class PlaneLegs:
             t_start=np.array([legs[0].t_start for legs in legs_per_aircraft], dtype=np.float64),
             t_end=np.array([legs[-1].t_end for legs in legs_per_aircraft], dtype=np.float64),
             leg_offset=np.concatenate([[0], np.cumsum(counts)]),
-            leg_t0=col("t_start"), leg_t1=col("t_end"), leg_x0=col("x_m"), leg_y0=col("y_m"),
-            leg_vx0=col("vx_mps"), leg_vy0=col("vy_mps"), leg_omega=np.radians(col("turn_rate_deg_s")),
+            leg_t0=col("t_start"),
+            leg_t1=col("t_end"),
+            leg_x0=col("x_m"),
+            leg_y0=col("y_m"),
+            leg_vx0=col("vx_mps"),
+            leg_vy0=col("vy_mps"),
+            leg_omega=np.radians(col("turn_rate_deg_s")),
         )
 
     def leg_index(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -119,8 +138,14 @@ class PlaneLegs:
     def state(self, aircraft: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(x, y, vx, vy) of ``aircraft[i]`` at ``t[i]``; shapes (n,)."""
         k = self.leg_index(aircraft, t)
-        return _leg_state(np.asarray(t, dtype=np.float64) - self.leg_t0[k], self.leg_x0[k], self.leg_y0[k],
-                          self.leg_vx0[k], self.leg_vy0[k], self.leg_omega[k])
+        return _leg_state(
+            np.asarray(t, dtype=np.float64) - self.leg_t0[k],
+            self.leg_x0[k],
+            self.leg_y0[k],
+            self.leg_vx0[k],
+            self.leg_vy0[k],
+            self.leg_omega[k],
+        )
 
 
 def _straight_length(remaining: float, u: float, lmin: float, lmax: float, max_turn_s: float) -> float:
@@ -155,8 +180,9 @@ def draw_flight(fleet: FleetConfig, duration_s: float, rng: np.random.Generator)
     return t, t + dur, speed, fl, (cx + r * np.cos(a), cy + r * np.sin(a))
 
 
-def generate_legs(fleet: FleetConfig, duration_s: float, rng: np.random.Generator) -> tuple[list[tuple[Leg, ...]],
-                                                                                              np.ndarray]:
+def generate_legs(
+    fleet: FleetConfig, duration_s: float, rng: np.random.Generator
+) -> tuple[list[tuple[Leg, ...]], np.ndarray]:
     """Draw every aircraft's legs and its flight level.
 
     Per aircraft: flight time D ~ U(flight_duration_s) (capped at the window), start ~ U(0, window − D),

@@ -50,8 +50,13 @@ class SiteFrame:
     @classmethod
     def of(cls, radar) -> "SiteFrame":
         """From anything with ``lat_deg``, ``lon_deg``, ``alt_m`` (RadarConfig or estimator RadarSite)."""
-        return cls(geo.geodetic_to_ecef(radar.lat_deg, radar.lon_deg, radar.alt_m),
-                   geo.enu_basis(radar.lat_deg, radar.lon_deg), radar.lat_deg, radar.lon_deg, radar.alt_m)
+        return cls(
+            geo.geodetic_to_ecef(radar.lat_deg, radar.lon_deg, radar.alt_m),
+            geo.enu_basis(radar.lat_deg, radar.lon_deg),
+            radar.lat_deg,
+            radar.lon_deg,
+            radar.alt_m,
+        )
 
 
 @dataclass(frozen=True)
@@ -187,8 +192,15 @@ def in_coverage(radar: RadarConfig, site: SiteFrame, cross: Crossings) -> np.nda
     return los & (cross.elevation_deg <= radar.max_elevation_deg)
 
 
-def measure(ch: ChannelConfig, range_id: np.ndarray, azimuth_id: np.ndarray,
-            delay_m: np.ndarray, eps_range: np.ndarray, eps_azimuth: np.ndarray, noise: bool):
+def measure(
+    ch: ChannelConfig,
+    range_id: np.ndarray,
+    azimuth_id: np.ndarray,
+    delay_m: np.ndarray,
+    eps_range: np.ndarray,
+    eps_azimuth: np.ndarray,
+    noise: bool,
+):
     """Measured (range_m, azimuth_deg) and the time offset of plots, per the contract's error model::
 
         range   = (1 + K) R_id + ΔR + ΔR_j + σ_R ε_R
@@ -202,8 +214,13 @@ def measure(ch: ChannelConfig, range_id: np.ndarray, azimuth_id: np.ndarray,
     rn = ch.range_noise_m * eps_range if noise else 0.0
     an = ch.azimuth_noise_deg * eps_azimuth if noise else 0.0
     rng = (1.0 + ch.range_gain) * range_id + ch.range_bias_m + delay_m + rn
-    az = (azimuth_id + ch.azimuth_bias_deg + ch.eccentricity_sin_deg * np.sin(th)
-          + ch.eccentricity_cos_deg * np.cos(th) + an)
+    az = (
+        azimuth_id
+        + ch.azimuth_bias_deg
+        + ch.eccentricity_sin_deg * np.sin(th)
+        + ch.eccentricity_cos_deg * np.cos(th)
+        + an
+    )
     return rng, geo.wrap360(az)
 
 
@@ -220,8 +237,9 @@ CLUTTER_MIN_RANGE_M = 500.0
 """False plots are drawn at slant ranges of at least this."""
 
 
-def clutter(radar: RadarConfig, max_range_m: float, duration_s: float, per_scan: float,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def clutter(
+    radar: RadarConfig, max_range_m: float, duration_s: float, per_scan: float, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """False PSR plots uniform over the coverage disc of one channel.
 
     Scan s covers ``t ∈ [s T, (s + 1) T)``; it holds N_s ~ Poisson(``per_scan``) false plots, each at
@@ -236,7 +254,7 @@ def clutter(radar: RadarConfig, max_range_m: float, duration_s: float, per_scan:
     counts = rng.poisson(per_scan, size=n_scans)
     scan = np.repeat(np.arange(n_scans), counts)
     u = rng.random(scan.size)
-    rng_m = np.sqrt(rng.uniform(CLUTTER_MIN_RANGE_M ** 2, max_range_m ** 2, size=scan.size))
+    rng_m = np.sqrt(rng.uniform(CLUTTER_MIN_RANGE_M**2, max_range_m**2, size=scan.size))
     t = (scan + u) * period
     keep = t < duration_s
     t, rng_m = t[keep], rng_m[keep]

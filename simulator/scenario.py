@@ -159,8 +159,17 @@ class FleetConfig:
         for name in ("modes_fraction", "climb_fraction", "speed_change_fraction"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1]")
-        for name in ("speed_mps", "turn_rate_deg_s", "leg_duration_s", "flight_duration_s", "flight_level",
-                     "vertical_rate_fpm", "speed_change_mps", "acceleration_mps2", "acceleration_duration_s"):
+        for name in (
+            "speed_mps",
+            "turn_rate_deg_s",
+            "leg_duration_s",
+            "flight_duration_s",
+            "flight_level",
+            "vertical_rate_fpm",
+            "speed_change_mps",
+            "acceleration_mps2",
+            "acceleration_duration_s",
+        ):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
                 raise ValueError(f"{name} must satisfy 0 < low <= high, got {(lo, hi)}")
@@ -170,8 +179,10 @@ class FleetConfig:
         d_lo, d_hi = self.speed_change_mps
         t_lo, t_hi = self.acceleration_duration_s
         if any(max(t_lo, dv / a_hi) > min(t_hi, dv / a_lo) for dv in (d_lo, d_hi)):
-            raise ValueError("speed_change_mps, acceleration_mps2 and acceleration_duration_s admit no speed change "
-                             "at both ends of speed_change_mps")
+            raise ValueError(
+                "speed_change_mps, acceleration_mps2 and acceleration_duration_s admit no speed change "
+                "at both ends of speed_change_mps"
+            )
 
 
 @dataclass(frozen=True)

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def segment_index(offset: np.ndarray, t0: np.ndarray, t1: np.ndarray, aircraft: np.ndarray,
-                  t: np.ndarray) -> np.ndarray:
+def segment_index(
+    offset: np.ndarray, t0: np.ndarray, t1: np.ndarray, aircraft: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Index of the piece of ``aircraft[i]`` in force at ``t[i]``, clamped to its first/last piece.
 
     Pieces of aircraft j are rows ``offset[j] : offset[j + 1]`` of the start/end time arrays ``t0``/``t1``

@@ -79,8 +79,13 @@ class Fleet:
     atmosphere: Atmosphere
 
     @classmethod
-    def build(cls, center: tuple[float, float], legs: list[tuple], vertical: list[tuple[VerticalSegment, ...]],
-              atmosphere: Atmosphere | None = None) -> "Fleet":
+    def build(
+        cls,
+        center: tuple[float, float],
+        legs: list[tuple],
+        vertical: list[tuple[VerticalSegment, ...]],
+        atmosphere: Atmosphere | None = None,
+    ) -> "Fleet":
         """From per-aircraft legs (all :class:`Leg` or all :class:`GeodesicLeg`) and vertical profiles; the
         standard day when ``atmosphere`` is None."""
         kinds = {type(g) for legs_j in legs for g in legs_j}
@@ -92,9 +97,12 @@ class Fleet:
             raise ValueError("legs must be all plane legs or all geodesic legs")
         if len(vertical) != horizontal.n_aircraft:
             raise ValueError("one vertical profile per aircraft")
-        return cls(center=(float(center[0]), float(center[1])), horizontal=horizontal,
-                   vertical=VerticalProfiles.from_segments(vertical),
-                   atmosphere=Atmosphere() if atmosphere is None else atmosphere)
+        return cls(
+            center=(float(center[0]), float(center[1])),
+            horizontal=horizontal,
+            vertical=VerticalProfiles.from_segments(vertical),
+            atmosphere=Atmosphere() if atmosphere is None else atmosphere,
+        )
 
     @property
     def model(self) -> str:

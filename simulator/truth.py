@@ -90,8 +90,17 @@ TRUTH_FORMAT = "atcbias-truth/2"
 READABLE_FORMATS = ("atcbias-truth/1", TRUTH_FORMAT)
 
 _PLANE_LEG_FIELDS = ("t_start", "t_end", "kind", "x_m", "y_m", "vx_mps", "vy_mps", "turn_rate_deg_s")
-_GEODESIC_LEG_FIELDS = ("t_start", "t_end", "kind", "lat_deg", "lon_deg", "course_deg", "speed_mps",
-                        "acceleration_mps2", "turn_rate_deg_s")
+_GEODESIC_LEG_FIELDS = (
+    "t_start",
+    "t_end",
+    "kind",
+    "lat_deg",
+    "lon_deg",
+    "course_deg",
+    "speed_mps",
+    "acceleration_mps2",
+    "turn_rate_deg_s",
+)
 
 
 def _pair(v) -> tuple[float, float]:
@@ -251,32 +260,66 @@ class Truth:
 
     def fleet(self) -> Fleet:
         """The trajectories as a vectorised :class:`~simulator.trajectories.Fleet` (targets' order)."""
-        return Fleet.build(self.projection_center, [t.legs for t in self.targets],
-                           [t.profile for t in self.targets], self.atmosphere)
+        return Fleet.build(
+            self.projection_center, [t.legs for t in self.targets], [t.profile for t in self.targets], self.atmosphere
+        )
 
     # ---------------------------------------------------------------------------------------- JSON
     def to_dict(self) -> dict:
         sensors: list[dict] = [
-            {"sensor": c.sensor, "channel": c.channel, **c.terms,
-             "noise": {"range_m": c.noise.range_m, "azimuth_deg": c.noise.azimuth_deg},
-             "max_range_m": c.max_range_m, "detection_probability": c.detection_probability}
+            {
+                "sensor": c.sensor,
+                "channel": c.channel,
+                **c.terms,
+                "noise": {"range_m": c.noise.range_m, "azimuth_deg": c.noise.azimuth_deg},
+                "max_range_m": c.max_range_m,
+                "detection_probability": c.detection_probability,
+            }
             for c in self.sensors
         ]
         if self.adsb is not None:
             a = self.adsb
-            sensors.append({"sensor": a.sensor, "channel": "adsb", "time_bias_s": a.time_bias_s,
-                            "detection_probability": a.detection_probability, "period_s": a.period_s,
-                            "coverage_radius_m": a.coverage_radius_m,
-                            "coverage_center_m": list(a.coverage_center_m)})
+            sensors.append(
+                {
+                    "sensor": a.sensor,
+                    "channel": "adsb",
+                    "time_bias_s": a.time_bias_s,
+                    "detection_probability": a.detection_probability,
+                    "period_s": a.period_s,
+                    "coverage_radius_m": a.coverage_radius_m,
+                    "coverage_center_m": list(a.coverage_center_m),
+                }
+            )
         if self.wam is not None:
             w = self.wam
-            sensors.append({"sensor": w.sensor, "channel": "wam", "time_bias_s": w.time_bias_s,
-                            "detection_probability": w.detection_probability, "period_s": w.period_s,
-                            "cell_size_m": w.cell_size_m, "center_m": list(w.center_m), "radius_m": w.radius_m,
-                            "noise_centre_m": w.noise_centre_m, "noise_edge_m": w.noise_edge_m,
-                            "field": {"x_poly": list(w.x_poly), "y_poly": list(w.y_poly),
-                                      "bumps": [{"x_m": b.x_m, "y_m": b.y_m, "sigma_m": b.sigma_m,
-                                                 "x_amp_m": b.x_amp_m, "y_amp_m": b.y_amp_m} for b in w.bumps]}})
+            sensors.append(
+                {
+                    "sensor": w.sensor,
+                    "channel": "wam",
+                    "time_bias_s": w.time_bias_s,
+                    "detection_probability": w.detection_probability,
+                    "period_s": w.period_s,
+                    "cell_size_m": w.cell_size_m,
+                    "center_m": list(w.center_m),
+                    "radius_m": w.radius_m,
+                    "noise_centre_m": w.noise_centre_m,
+                    "noise_edge_m": w.noise_edge_m,
+                    "field": {
+                        "x_poly": list(w.x_poly),
+                        "y_poly": list(w.y_poly),
+                        "bumps": [
+                            {
+                                "x_m": b.x_m,
+                                "y_m": b.y_m,
+                                "sigma_m": b.sigma_m,
+                                "x_amp_m": b.x_amp_m,
+                                "y_amp_m": b.y_amp_m,
+                            }
+                            for b in w.bumps
+                        ],
+                    },
+                }
+            )
         return {
             "format": TRUTH_FORMAT,
             "scenario": self.scenario,
@@ -289,24 +332,45 @@ class Truth:
             "time_reference": {"convention": self.time_reference, "shift_s": self.time_shift_s},
             "sensors": sensors,
             "targets": [
-                {"target": t.target, "address": t.address, "mode3a": t.mode3a, "transponder": t.transponder,
-                 "ssr_transponder_delay_m": t.ssr_transponder_delay_m,
-                 "modes_transponder_delay_m": t.modes_transponder_delay_m,
-                 "adsb_time_bias_s": t.adsb_time_bias_s, "nacp": t.nacp,
-                 "mode3a_changes": [{"t": tc, "mode3a": c} for tc, c in t.mode3a_changes],
-                 "tags": list(t.tags),
-                 "height_m": t.height_m, "flight_level": t.flight_level, "speed_mps": t.speed_mps,
-                 "t_start": t.t_start, "t_end": t.t_end,
-                 "legs": [{k: getattr(g, k) for k in (_PLANE_LEG_FIELDS if isinstance(g, Leg)
-                                                      else _GEODESIC_LEG_FIELDS)} for g in t.legs],
-                 "vertical": [{"t_start": v.t_start, "t_end": v.t_end, "flight_level": v.flight_level,
-                               "rate_fpm": v.rate_fpm} for v in t.vertical]}
+                {
+                    "target": t.target,
+                    "address": t.address,
+                    "mode3a": t.mode3a,
+                    "transponder": t.transponder,
+                    "ssr_transponder_delay_m": t.ssr_transponder_delay_m,
+                    "modes_transponder_delay_m": t.modes_transponder_delay_m,
+                    "adsb_time_bias_s": t.adsb_time_bias_s,
+                    "nacp": t.nacp,
+                    "mode3a_changes": [{"t": tc, "mode3a": c} for tc, c in t.mode3a_changes],
+                    "tags": list(t.tags),
+                    "height_m": t.height_m,
+                    "flight_level": t.flight_level,
+                    "speed_mps": t.speed_mps,
+                    "t_start": t.t_start,
+                    "t_end": t.t_end,
+                    "legs": [
+                        {k: getattr(g, k) for k in (_PLANE_LEG_FIELDS if isinstance(g, Leg) else _GEODESIC_LEG_FIELDS)}
+                        for g in t.legs
+                    ],
+                    "vertical": [
+                        {"t_start": v.t_start, "t_end": v.t_end, "flight_level": v.flight_level, "rate_fpm": v.rate_fpm}
+                        for v in t.vertical
+                    ],
+                }
                 for t in self.targets
             ],
             "cells": [
-                {"sensor": c.sensor, "cell": list(c.cell), "x_bias_m": c.x_bias_m, "y_bias_m": c.y_bias_m,
-                 "x_bias_centre_m": c.x_bias_centre_m, "y_bias_centre_m": c.y_bias_centre_m, "plots": c.plots,
-                 "center_lat_deg": c.center_lat_deg, "center_lon_deg": c.center_lon_deg}
+                {
+                    "sensor": c.sensor,
+                    "cell": list(c.cell),
+                    "x_bias_m": c.x_bias_m,
+                    "y_bias_m": c.y_bias_m,
+                    "x_bias_centre_m": c.x_bias_centre_m,
+                    "y_bias_centre_m": c.y_bias_centre_m,
+                    "plots": c.plots,
+                    "center_lat_deg": c.center_lat_deg,
+                    "center_lon_deg": c.center_lon_deg,
+                }
                 for c in self.cells
             ],
         }
@@ -331,73 +395,141 @@ class Truth:
         for i, s in enumerate(d["sensors"]):
             try:
                 if s.get("channel") == "adsb":
-                    adsb = AdsbTruth(sensor=str(s["sensor"]), time_bias_s=float(s["time_bias_s"]),
-                                     detection_probability=float(s["detection_probability"]),
-                                     period_s=float(s["period_s"]), coverage_radius_m=float(s["coverage_radius_m"]),
-                                     coverage_center_m=_pair(s["coverage_center_m"]))
+                    adsb = AdsbTruth(
+                        sensor=str(s["sensor"]),
+                        time_bias_s=float(s["time_bias_s"]),
+                        detection_probability=float(s["detection_probability"]),
+                        period_s=float(s["period_s"]),
+                        coverage_radius_m=float(s["coverage_radius_m"]),
+                        coverage_center_m=_pair(s["coverage_center_m"]),
+                    )
                     continue
                 if s.get("channel") == "wam":
                     f = s["field"]
-                    wam = WamTruth(sensor=str(s["sensor"]), time_bias_s=float(s["time_bias_s"]),
-                                   detection_probability=float(s["detection_probability"]),
-                                   period_s=float(s["period_s"]), cell_size_m=float(s["cell_size_m"]),
-                                   center_m=_pair(s["center_m"]), radius_m=float(s["radius_m"]),
-                                   noise_centre_m=float(s["noise_centre_m"]), noise_edge_m=float(s["noise_edge_m"]),
-                                   x_poly=tuple(float(v) for v in f["x_poly"]),
-                                   y_poly=tuple(float(v) for v in f["y_poly"]),
-                                   bumps=tuple(WamBump(float(b["x_m"]), float(b["y_m"]), float(b["sigma_m"]),
-                                                       float(b["x_amp_m"]), float(b["y_amp_m"])) for b in f["bumps"]))
+                    wam = WamTruth(
+                        sensor=str(s["sensor"]),
+                        time_bias_s=float(s["time_bias_s"]),
+                        detection_probability=float(s["detection_probability"]),
+                        period_s=float(s["period_s"]),
+                        cell_size_m=float(s["cell_size_m"]),
+                        center_m=_pair(s["center_m"]),
+                        radius_m=float(s["radius_m"]),
+                        noise_centre_m=float(s["noise_centre_m"]),
+                        noise_edge_m=float(s["noise_edge_m"]),
+                        x_poly=tuple(float(v) for v in f["x_poly"]),
+                        y_poly=tuple(float(v) for v in f["y_poly"]),
+                        bumps=tuple(
+                            WamBump(
+                                float(b["x_m"]),
+                                float(b["y_m"]),
+                                float(b["sigma_m"]),
+                                float(b["x_amp_m"]),
+                                float(b["y_amp_m"]),
+                            )
+                            for b in f["bumps"]
+                        ),
+                    )
                     continue
-                sensors.append(ChannelTruth(
-                    sensor=str(s["sensor"]), channel=str(s["channel"]),
-                    **{k: float(s[k]) for k in RADAR_TERMS},
-                    noise=ChannelNoise(float(s["noise"]["range_m"]), float(s["noise"]["azimuth_deg"])),
-                    max_range_m=float(s["max_range_m"]), detection_probability=float(s["detection_probability"])))
+                sensors.append(
+                    ChannelTruth(
+                        sensor=str(s["sensor"]),
+                        channel=str(s["channel"]),
+                        **{k: float(s[k]) for k in RADAR_TERMS},
+                        noise=ChannelNoise(float(s["noise"]["range_m"]), float(s["noise"]["azimuth_deg"])),
+                        max_range_m=float(s["max_range_m"]),
+                        detection_probability=float(s["detection_probability"]),
+                    )
+                )
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"truth: sensors[{i}]: bad or missing field: {exc}") from exc
         targets = []
         for i, t in enumerate(d["targets"]):
             try:
                 if model == "plane":
-                    legs = tuple(Leg(float(g["t_start"]), float(g["t_end"]), str(g["kind"]), float(g["x_m"]),
-                                     float(g["y_m"]), float(g["vx_mps"]), float(g["vy_mps"]),
-                                     float(g["turn_rate_deg_s"])) for g in t["legs"])
+                    legs = tuple(
+                        Leg(
+                            float(g["t_start"]),
+                            float(g["t_end"]),
+                            str(g["kind"]),
+                            float(g["x_m"]),
+                            float(g["y_m"]),
+                            float(g["vx_mps"]),
+                            float(g["vy_mps"]),
+                            float(g["turn_rate_deg_s"]),
+                        )
+                        for g in t["legs"]
+                    )
                 else:
-                    legs = tuple(GeodesicLeg(*(str(g[k]) if k == "kind" else float(g[k]) for k in _GEODESIC_LEG_FIELDS))
-                                 for g in t["legs"])
-                vertical = tuple(VerticalSegment(float(v["t_start"]), float(v["t_end"]), float(v["flight_level"]),
-                                                 float(v["rate_fpm"])) for v in t.get("vertical", ()))
+                    legs = tuple(
+                        GeodesicLeg(*(str(g[k]) if k == "kind" else float(g[k]) for k in _GEODESIC_LEG_FIELDS))
+                        for g in t["legs"]
+                    )
+                vertical = tuple(
+                    VerticalSegment(
+                        float(v["t_start"]), float(v["t_end"]), float(v["flight_level"]), float(v["rate_fpm"])
+                    )
+                    for v in t.get("vertical", ())
+                )
                 opt = lambda v: None if v is None else float(v)  # noqa: E731
-                targets.append(TargetTruth(
-                    target=str(t["target"]), address=str(t["address"]), mode3a=str(t["mode3a"]),
-                    transponder=str(t["transponder"]), ssr_transponder_delay_m=opt(t["ssr_transponder_delay_m"]),
-                    modes_transponder_delay_m=opt(t["modes_transponder_delay_m"]), height_m=float(t["height_m"]),
-                    flight_level=float(t["flight_level"]), speed_mps=float(t["speed_mps"]),
-                    t_start=float(t["t_start"]), t_end=float(t["t_end"]), legs=legs,
-                    adsb_time_bias_s=opt(t.get("adsb_time_bias_s")),
-                    nacp=None if t.get("nacp") is None else int(t["nacp"]),
-                    mode3a_changes=tuple((float(c["t"]), str(c["mode3a"])) for c in t.get("mode3a_changes", ())),
-                    tags=tuple(str(g) for g in t.get("tags", ())), vertical=vertical))
+                targets.append(
+                    TargetTruth(
+                        target=str(t["target"]),
+                        address=str(t["address"]),
+                        mode3a=str(t["mode3a"]),
+                        transponder=str(t["transponder"]),
+                        ssr_transponder_delay_m=opt(t["ssr_transponder_delay_m"]),
+                        modes_transponder_delay_m=opt(t["modes_transponder_delay_m"]),
+                        height_m=float(t["height_m"]),
+                        flight_level=float(t["flight_level"]),
+                        speed_mps=float(t["speed_mps"]),
+                        t_start=float(t["t_start"]),
+                        t_end=float(t["t_end"]),
+                        legs=legs,
+                        adsb_time_bias_s=opt(t.get("adsb_time_bias_s")),
+                        nacp=None if t.get("nacp") is None else int(t["nacp"]),
+                        mode3a_changes=tuple((float(c["t"]), str(c["mode3a"])) for c in t.get("mode3a_changes", ())),
+                        tags=tuple(str(g) for g in t.get("tags", ())),
+                        vertical=vertical,
+                    )
+                )
             except (KeyError, TypeError, ValueError) as exc:
                 raise ValueError(f"truth: targets[{i}]: bad or missing field: {exc}") from exc
         cells = []
         for i, c in enumerate(d.get("cells", ())):
             try:
-                cells.append(CellTruth(
-                    sensor=str(c["sensor"]), cell=(int(c["cell"][0]), int(c["cell"][1])),
-                    x_bias_m=float(c["x_bias_m"]), y_bias_m=float(c["y_bias_m"]),
-                    x_bias_centre_m=float(c["x_bias_centre_m"]), y_bias_centre_m=float(c["y_bias_centre_m"]),
-                    plots=int(c["plots"]), center_lat_deg=float(c["center_lat_deg"]),
-                    center_lon_deg=float(c["center_lon_deg"])))
+                cells.append(
+                    CellTruth(
+                        sensor=str(c["sensor"]),
+                        cell=(int(c["cell"][0]), int(c["cell"][1])),
+                        x_bias_m=float(c["x_bias_m"]),
+                        y_bias_m=float(c["y_bias_m"]),
+                        x_bias_centre_m=float(c["x_bias_centre_m"]),
+                        y_bias_centre_m=float(c["y_bias_centre_m"]),
+                        plots=int(c["plots"]),
+                        center_lat_deg=float(c["center_lat_deg"]),
+                        center_lon_deg=float(c["center_lon_deg"]),
+                    )
+                )
             except (KeyError, TypeError, ValueError, IndexError) as exc:
                 raise ValueError(f"truth: cells[{i}]: bad or missing field: {exc}") from exc
         pc = d["projection_center"]
         tref = d.get("time_reference", {"convention": "radar", "shift_s": 0.0})
-        return cls(scenario=str(d["scenario"]), seed=int(d["seed"]), noise=bool(d["noise"]),
-                   epoch_s=float(d["epoch_s"]), projection_center=(float(pc["lat_deg"]), float(pc["lon_deg"])),
-                   sensors=tuple(sensors), targets=tuple(targets), adsb=adsb, wam=wam, cells=tuple(cells),
-                   time_reference=str(tref["convention"]), time_shift_s=float(tref["shift_s"]),
-                   trajectories=model, atmosphere=atmosphere)
+        return cls(
+            scenario=str(d["scenario"]),
+            seed=int(d["seed"]),
+            noise=bool(d["noise"]),
+            epoch_s=float(d["epoch_s"]),
+            projection_center=(float(pc["lat_deg"]), float(pc["lon_deg"])),
+            sensors=tuple(sensors),
+            targets=tuple(targets),
+            adsb=adsb,
+            wam=wam,
+            cells=tuple(cells),
+            time_reference=str(tref["convention"]),
+            time_shift_s=float(tref["shift_s"]),
+            trajectories=model,
+            atmosphere=atmosphere,
+        )
 
     @classmethod
     def from_json(cls, text: str) -> "Truth":
@@ -437,8 +569,9 @@ class PlotIdeal:
         return PlotIdeal(**{k: v[index] for k, v in self.__dict__.items()})
 
 
-def ideal_plots(truth: Truth, setup: SensorSetup, sensor: np.ndarray, track: np.ndarray,
-                t_rel: np.ndarray) -> PlotIdeal:
+def ideal_plots(
+    truth: Truth, setup: SensorSetup, sensor: np.ndarray, track: np.ndarray, t_rel: np.ndarray
+) -> PlotIdeal:
     """Recompute ideal plot values from the truth trajectories for given (sensor, track, t_rel) rows.
 
     Same chain as the simulation (:mod:`simulator.geometry`); ``transponder_delay_m`` is left nan here
@@ -450,8 +583,19 @@ def ideal_plots(truth: Truth, setup: SensorSetup, sensor: np.ndarray, track: np.
     aircraft = np.array([index[str(t)] if str(t) else -1 for t in track], dtype=np.int64)
     t_rel = np.asarray(t_rel, dtype=np.float64)
     n = t_rel.shape[0]
-    names = ("range_m", "azimuth_deg", "elevation_deg", "x_m", "y_m", "vx_mps", "vy_mps", "height_m", "lat_deg",
-             "lon_deg", "flight_level")
+    names = (
+        "range_m",
+        "azimuth_deg",
+        "elevation_deg",
+        "x_m",
+        "y_m",
+        "vx_mps",
+        "vy_mps",
+        "height_m",
+        "lat_deg",
+        "lon_deg",
+        "flight_level",
+    )
     out = {k: np.full(n, np.nan) for k in names}
     for radar in setup.radars:
         m = (np.asarray(sensor) == radar.id) & (aircraft >= 0)
@@ -460,5 +604,6 @@ def ideal_plots(truth: Truth, setup: SensorSetup, sensor: np.ndarray, track: np.
         r, az, el, smp = target_polar(fleet, SiteFrame.of(radar), aircraft[m], t_rel[m])
         for k, v in zip(names, (r, az, el, smp.x, smp.y, smp.vx, smp.vy, smp.h, smp.lat, smp.lon, smp.fl)):
             out[k][m] = v
-    return PlotIdeal(target=aircraft, t_rel=t_rel, time=truth.epoch_s + t_rel,
-                     transponder_delay_m=np.full(n, np.nan), **out)
+    return PlotIdeal(
+        target=aircraft, t_rel=t_rel, time=truth.epoch_s + t_rel, transponder_delay_m=np.full(n, np.nan), **out
+    )

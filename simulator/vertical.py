@@ -49,8 +49,14 @@ def level_profile(t_start: float, t_end: float, flight_level: float) -> tuple[Ve
     return (VerticalSegment(float(t_start), float(t_end), float(flight_level), 0.0),)
 
 
-def draw_profile(t_start: float, t_end: float, flight_level: float, levels: np.ndarray,
-                 rate_fpm: tuple[float, float], rng: np.random.Generator) -> tuple[VerticalSegment, ...]:
+def draw_profile(
+    t_start: float,
+    t_end: float,
+    flight_level: float,
+    levels: np.ndarray,
+    rate_fpm: tuple[float, float],
+    rng: np.random.Generator,
+) -> tuple[VerticalSegment, ...]:
     """A random profile over [t_start, t_end] starting at ``flight_level`` (module docstring); ``levels``: the
     allowed cruising levels (multiples of 10)."""
     base = 10.0 * np.round(flight_level / 10.0)
@@ -95,11 +101,13 @@ class VerticalProfiles:
         if np.any(counts == 0):
             raise ValueError("every aircraft needs a vertical profile")
         flat = [s for p in per_aircraft for s in p]
-        return cls(offset=np.concatenate([[0], np.cumsum(counts)]),
-                   t0=np.array([s.t_start for s in flat], dtype=np.float64),
-                   t1=np.array([s.t_end for s in flat], dtype=np.float64),
-                   fl0=np.array([s.flight_level for s in flat], dtype=np.float64),
-                   rate_fl_s=np.array([s.rate_fpm for s in flat], dtype=np.float64) / FPM_PER_FL_PER_S)
+        return cls(
+            offset=np.concatenate([[0], np.cumsum(counts)]),
+            t0=np.array([s.t_start for s in flat], dtype=np.float64),
+            t1=np.array([s.t_end for s in flat], dtype=np.float64),
+            fl0=np.array([s.flight_level for s in flat], dtype=np.float64),
+            rate_fl_s=np.array([s.rate_fpm for s in flat], dtype=np.float64) / FPM_PER_FL_PER_S,
+        )
 
     def flight_level(self, aircraft: np.ndarray, t: np.ndarray) -> np.ndarray:
         """True pressure flight level of ``aircraft[i]`` at ``t[i]``; shapes (n,)."""

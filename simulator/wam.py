@@ -32,12 +32,19 @@ from simulator.scenario import WamBump, WamConfig
 from simulator.trajectories import Fleet
 
 
-def bias_field(x: np.ndarray, y: np.ndarray, center_m: tuple[float, float], radius_m: float,
-               x_poly: tuple[float, ...], y_poly: tuple[float, ...], bumps: tuple[WamBump, ...]):
+def bias_field(
+    x: np.ndarray,
+    y: np.ndarray,
+    center_m: tuple[float, float],
+    radius_m: float,
+    x_poly: tuple[float, ...],
+    y_poly: tuple[float, ...],
+    bumps: tuple[WamBump, ...],
+):
     """WAM bias field (bx, by) in metres at plane points (x, y), shapes (n,)::
 
-        u = (x − cx) / R, v = (y − cy) / R, m = (1, u, v, u², u v, v²)
-        bx = Σ x_poly[k] m_k + Σ_bumps x_amp exp(−((x − xb)² + (y − yb)²) / (2 s²)), by likewise.
+    u = (x − cx) / R, v = (y − cy) / R, m = (1, u, v, u², u v, v²)
+    bx = Σ x_poly[k] m_k + Σ_bumps x_amp exp(−((x − xb)² + (y − yb)²) / (2 s²)), by likewise.
     """
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
@@ -47,7 +54,7 @@ def bias_field(x: np.ndarray, y: np.ndarray, center_m: tuple[float, float], radi
     bx = sum(c * m for c, m in zip(x_poly, mono))
     by = sum(c * m for c, m in zip(y_poly, mono))
     for b in bumps:
-        g = np.exp(-((x - b.x_m) ** 2 + (y - b.y_m) ** 2) / (2.0 * b.sigma_m ** 2))
+        g = np.exp(-((x - b.x_m) ** 2 + (y - b.y_m) ** 2) / (2.0 * b.sigma_m**2))
         bx = bx + b.x_amp_m * g
         by = by + b.y_amp_m * g
     return np.asarray(bx, dtype=np.float64), np.asarray(by, dtype=np.float64)
@@ -66,12 +73,21 @@ def noise_sigma_m(cfg: WamConfig, d_m: np.ndarray) -> np.ndarray:
 
 def cell_of(x_m: np.ndarray, y_m: np.ndarray, cell_size_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Cell indices (i, j) = (floor(x / L), floor(y / L)), int64 shapes (n,)."""
-    return (np.floor(np.asarray(x_m) / cell_size_m).astype(np.int64),
-            np.floor(np.asarray(y_m) / cell_size_m).astype(np.int64))
+    return (
+        np.floor(np.asarray(x_m) / cell_size_m).astype(np.int64),
+        np.floor(np.asarray(y_m) / cell_size_m).astype(np.int64),
+    )
 
 
-def simulate_wam(cfg: WamConfig, fleet: Fleet, time_bias_s: float,
-                 phase_s: np.ndarray, det_rng: np.random.Generator, noise_rng: np.random.Generator, noise: bool):
+def simulate_wam(
+    cfg: WamConfig,
+    fleet: Fleet,
+    time_bias_s: float,
+    phase_s: np.ndarray,
+    det_rng: np.random.Generator,
+    noise_rng: np.random.Generator,
+    noise: bool,
+):
     """Reports of every aircraft of ``fleet`` (phases ``phase_s`` (n_aircraft,)). Returns (ReportIdeal,
     reported x (n,), reported y (n,)), rows grouped by aircraft."""
     aircraft = np.arange(fleet.n_aircraft)
@@ -90,10 +106,24 @@ def simulate_wam(cfg: WamConfig, fleet: Fleet, time_bias_s: float,
     xr = x + bx + (sigma * eps[0] if noise else 0.0)
     yr = y + by + (sigma * eps[1] if noise else 0.0)
     ci, cj = cell_of(xr, yr, cfg.cell_size_m)
-    ideal = ReportIdeal(target=ac, t_rel=tau, stamp_rel=tau + float(time_bias_s), x_m=x, y_m=y, vx_mps=vx,
-                        vy_mps=vy, height_m=smp.h[keep], lat_deg=lat, lon_deg=lon, flight_level=smp.fl[keep],
-                        bias_x_m=bx, bias_y_m=by,
-                        sigma_m=sigma, cell_i=ci, cell_j=cj)
+    ideal = ReportIdeal(
+        target=ac,
+        t_rel=tau,
+        stamp_rel=tau + float(time_bias_s),
+        x_m=x,
+        y_m=y,
+        vx_mps=vx,
+        vy_mps=vy,
+        height_m=smp.h[keep],
+        lat_deg=lat,
+        lon_deg=lon,
+        flight_level=smp.fl[keep],
+        bias_x_m=bx,
+        bias_y_m=by,
+        sigma_m=sigma,
+        cell_i=ci,
+        cell_j=cj,
+    )
     return ideal, xr, yr
 
 
@@ -126,7 +156,17 @@ def cell_truths(cfg: WamConfig, center: tuple[float, float], ideal: ReportIdeal)
     cxm, cym = (cells[:, 0] + 0.5) * L, (cells[:, 1] + 0.5) * L
     fx, fy = config_field(cfg, cxm, cym)
     lat, lon = geo.plane_to_geodetic(center, cxm, cym)
-    return tuple(CellTruth(sensor=cfg.id, cell=(int(c[0]), int(c[1])), x_bias_m=float(mx[k]), y_bias_m=float(my[k]),
-                           x_bias_centre_m=float(fx[k]), y_bias_centre_m=float(fy[k]), plots=int(counts[k]),
-                           center_lat_deg=float(lat[k]), center_lon_deg=float(lon[k]))
-                 for k, c in enumerate(cells))
+    return tuple(
+        CellTruth(
+            sensor=cfg.id,
+            cell=(int(c[0]), int(c[1])),
+            x_bias_m=float(mx[k]),
+            y_bias_m=float(my[k]),
+            x_bias_centre_m=float(fx[k]),
+            y_bias_centre_m=float(fy[k]),
+            plots=int(counts[k]),
+            center_lat_deg=float(lat[k]),
+            center_lon_deg=float(lon[k]),
+        )
+        for k, c in enumerate(cells)
+    )

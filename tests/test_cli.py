@@ -21,8 +21,22 @@ MAX_Z = 4.0
 """Every observable radar term of the seeded run lies within this many of its sigmas of the truth (the seed-3
 run's largest |z| is about 3, the Mode S range bias; with honest sigmas |z| > 4 has probability 6e-5)."""
 
-SERVICE_PACKAGES = ("fastapi", "starlette", "uvicorn", "python_multipart", "celery", "kombu", "redis", "sqlalchemy",
-                    "alembic", "psycopg", "httpx", "pydantic_settings", "boto3", "botocore")
+SERVICE_PACKAGES = (
+    "fastapi",
+    "starlette",
+    "uvicorn",
+    "python_multipart",
+    "celery",
+    "kombu",
+    "redis",
+    "sqlalchemy",
+    "alembic",
+    "psycopg",
+    "httpx",
+    "pydantic_settings",
+    "boto3",
+    "botocore",
+)
 """Top-level modules of the [service] and [s3] extras."""
 
 
@@ -39,8 +53,9 @@ def test_simulate_then_estimate(tmp_path):
     truth = json.loads((rec_dir / "truth.json").read_text())
     true_terms = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
     radar_rows = [s for s in report["sensors"] if s["channel"] in ("psr", "ssr", "modes")]
-    assert {(s["sensor"], s["channel"]) for s in radar_rows} == \
-        {key for key in true_terms if key[1] in ("psr", "ssr", "modes")}
+    assert {(s["sensor"], s["channel"]) for s in radar_rows} == {
+        key for key in true_terms if key[1] in ("psr", "ssr", "modes")
+    }
     checked = 0
     for s in radar_rows:
         for name in RADAR_TERMS:
@@ -79,9 +94,11 @@ def _python(code: str, cwd: Path) -> subprocess.CompletedProcess[str]:
 
 
 def test_the_estimator_imports_nothing_of_the_service(tmp_path):
-    r = _python("import json, sys, estimator, simulator, recording\n"
-                f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {SERVICE_PACKAGES!r})))",
-                tmp_path)
+    r = _python(
+        "import json, sys, estimator, simulator, recording\n"
+        f"print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in {SERVICE_PACKAGES!r})))",
+        tmp_path,
+    )
     assert r.returncode == 0, r.stderr
     assert json.loads(r.stdout) == []
 

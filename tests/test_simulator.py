@@ -21,8 +21,19 @@ import pytest
 from pyproj import CRS, Geod, Transformer
 
 from estimator.types import DEFAULT_NOISE, RADAR_TERMS
-from simulator import (Atmosphere, FleetConfig, GeodesicLeg, RadarConfig, Scenario, ChannelConfig, Truth, ideal_plots,
-                       preset, random_day, simulate)
+from simulator import (
+    Atmosphere,
+    FleetConfig,
+    GeodesicLeg,
+    RadarConfig,
+    Scenario,
+    ChannelConfig,
+    Truth,
+    ideal_plots,
+    preset,
+    random_day,
+    simulate,
+)
 from simulator import atmosphere as sim_atm
 from simulator import geometry as sim_geo
 from simulator import radar as sim_radar
@@ -70,8 +81,10 @@ def turn_radius(speed, rate_deg_s, lat_deg):
 @lru_cache(maxsize=4096)
 def _aeqd(lat_deg: float, lon_deg: float):
     crs = CRS.from_proj4(f"+proj=aeqd +lat_0={lat_deg!r} +lon_0={lon_deg!r} +ellps=WGS84 +units=m")
-    return (Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True),
-            Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True))
+    return (
+        Transformer.from_crs(crs.geodetic_crs, crs, always_xy=True),
+        Transformer.from_crs(crs, crs.geodetic_crs, always_xy=True),
+    )
 
 
 def geodesic_leg_position(g: GeodesicLeg, t: np.ndarray):
@@ -79,8 +92,9 @@ def geodesic_leg_position(g: GeodesicLeg, t: np.ndarray):
     tau = np.asarray(t, dtype=float) - g.t_start
     if g.kind != "turn":
         s = g.speed_mps * tau + 0.5 * g.acceleration_mps2 * tau * tau
-        lon, lat, _ = GEOD.fwd(np.full(tau.shape, g.lon_deg), np.full(tau.shape, g.lat_deg),
-                               np.full(tau.shape, g.course_deg), s)
+        lon, lat, _ = GEOD.fwd(
+            np.full(tau.shape, g.lon_deg), np.full(tau.shape, g.lat_deg), np.full(tau.shape, g.course_deg), s
+        )
         return np.asarray(lat), np.asarray(lon)
     rho = turn_radius(g.speed_mps, g.turn_rate_deg_s, g.lat_deg)
     clon, clat, _ = GEOD.fwd(g.lon_deg, g.lat_deg, g.course_deg - 90.0 * np.sign(g.turn_rate_deg_s), rho)
@@ -120,8 +134,9 @@ def flight_level_at(truth: Truth, aircraft: np.ndarray, t: np.ndarray):
             fl[m] = tg.flight_level
             continue
         k = leg_of(segs, t[m])
-        fl[m] = (np.array([segs[i].flight_level for i in k])
-                 + np.array([segs[i].rate_fpm for i in k]) / 6000.0 * (t[m] - np.array([segs[i].t_start for i in k])))
+        fl[m] = np.array([segs[i].flight_level for i in k]) + np.array([segs[i].rate_fpm for i in k]) / 6000.0 * (
+            t[m] - np.array([segs[i].t_start for i in k])
+        )
     return fl
 
 
@@ -155,13 +170,15 @@ def geodetic_to_ecef(lat_deg, lon_deg, h):
     e2 = WGS84_F * (2.0 - WGS84_F)
     p, l = np.radians(lat_deg), np.radians(lon_deg)
     n = WGS84_A / np.sqrt(1.0 - e2 * np.sin(p) ** 2)
-    return np.stack([(n + h) * np.cos(p) * np.cos(l), (n + h) * np.cos(p) * np.sin(l),
-                     (n * (1.0 - e2) + h) * np.sin(p)], axis=-1)
+    return np.stack(
+        [(n + h) * np.cos(p) * np.cos(l), (n + h) * np.cos(p) * np.sin(l), (n * (1.0 - e2) + h) * np.sin(p)], axis=-1
+    )
 
 
 def plane_to_lonlat(center, x, y):
-    sterea = CRS.from_proj4(f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 "
-                            "+ellps=WGS84 +units=m")
+    sterea = CRS.from_proj4(
+        f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+    )
     tr = Transformer.from_crs(sterea, sterea.geodetic_crs, always_xy=True)
     lon, lat = tr.transform(x, y)
     return np.asarray(lon), np.asarray(lat)
@@ -169,8 +186,9 @@ def plane_to_lonlat(center, x, y):
 
 def lonlat_to_plane(center, lon, lat):
     """Inverse of :func:`plane_to_lonlat` through a pyproj CRS-to-CRS transformer (independent chain)."""
-    sterea = CRS.from_proj4(f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 "
-                            "+ellps=WGS84 +units=m")
+    sterea = CRS.from_proj4(
+        f"+proj=sterea +lat_0={center[0]} +lon_0={center[1]} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m"
+    )
     tr = Transformer.from_crs(sterea.geodetic_crs, sterea, always_xy=True)
     x, y = tr.transform(lon, lat)
     return np.asarray(x), np.asarray(y)
@@ -282,8 +300,7 @@ def test_noise_free_plots_follow_the_error_model_exactly(name, request):
         expected_dr = ch.range_gain * r_id + ch.range_bias_m + delay
         assert np.max(np.abs((rec.range_m[m] - r_id) - expected_dr)) < 1e-6
         th = np.radians(th_id)
-        expected_da = (ch.azimuth_bias_deg + ch.eccentricity_sin_deg * np.sin(th)
-                       + ch.eccentricity_cos_deg * np.cos(th))
+        expected_da = ch.azimuth_bias_deg + ch.eccentricity_sin_deg * np.sin(th) + ch.eccentricity_cos_deg * np.cos(th)
         assert np.max(np.abs(wrap180(rec.azimuth_deg[m] - th_id) - expected_da)) < 1e-9
         assert np.all((rec.azimuth_deg[m] >= 0.0) & (rec.azimuth_deg[m] < 360.0))
         # time = time_id + time_bias (absolute stamps carry float64 rounding of ~1e-7 s)
@@ -450,20 +467,65 @@ FORMER_SMALL_3_ROWS = {  # row: (time − epoch, range_m, azimuth_deg, track, fl
     3811: (898.6902735, 86551.94827526693, 268.9027529972058, "T006", np.nan),
 }
 FORMER_SMALL_3_T000_LEGS = (  # (t_start, t_end, kind, x_m, y_m, vx_mps, vy_mps, turn_rate_deg_s)
-    (72.94282198164824, 285.5428241717881, "straight", -12742.2810712197, 41286.171212779074, -98.41595372504739,
-     -215.53981576209586, 0.0),
-    (285.5428241717881, 301.58854068499016, "turn", -33665.51304870947, -4537.5940903048395, -98.41595372504739,
-     -215.53981576209586, 2.5875631867172584),
-    (301.58854068499016, 490.51807635757723, "straight", -33910.833674927555, -8248.811320992017, 69.18817289032158,
-     -226.6188625389949, 0.0),
-    (490.51807635757723, 540.3742142714264, "turn", -20839.144296724422, -51063.80779513416, 69.18817289032158,
-     -226.6188625389949, 2.284673841012457),
-    (540.3742142714264, 780.3180746722738, "straight", -11266.679026909827, -53821.2803537164, 179.14261413261357,
-     155.08396412299507, 0.0),
+    (
+        72.94282198164824,
+        285.5428241717881,
+        "straight",
+        -12742.2810712197,
+        41286.171212779074,
+        -98.41595372504739,
+        -215.53981576209586,
+        0.0,
+    ),
+    (
+        285.5428241717881,
+        301.58854068499016,
+        "turn",
+        -33665.51304870947,
+        -4537.5940903048395,
+        -98.41595372504739,
+        -215.53981576209586,
+        2.5875631867172584,
+    ),
+    (
+        301.58854068499016,
+        490.51807635757723,
+        "straight",
+        -33910.833674927555,
+        -8248.811320992017,
+        69.18817289032158,
+        -226.6188625389949,
+        0.0,
+    ),
+    (
+        490.51807635757723,
+        540.3742142714264,
+        "turn",
+        -20839.144296724422,
+        -51063.80779513416,
+        69.18817289032158,
+        -226.6188625389949,
+        2.284673841012457,
+    ),
+    (
+        540.3742142714264,
+        780.3180746722738,
+        "straight",
+        -11266.679026909827,
+        -53821.2803537164,
+        179.14261413261357,
+        155.08396412299507,
+        0.0,
+    ),
 )
 FORMER_SMALL_3_RANGE_SUM_M = 244977488.3519529
-FORMER_SMALL_FULL_4 = {"radar": 6055, "adsb": 2705, "wam": 7104, "adsb_lat_sum": 110178.33247825158,
-                       "wam_lon_sum": -28433.290566253316}
+FORMER_SMALL_FULL_4 = {
+    "radar": 6055,
+    "adsb": 2705,
+    "wam": 7104,
+    "adsb_lat_sum": 110178.33247825158,
+    "wam_lon_sum": -28433.290566253316,
+}
 
 
 def test_plane_legs_reproduce_the_former_output():
@@ -515,7 +577,7 @@ def test_geodesic_straight_legs_lie_on_the_geodesic_between_their_ends(paper_cle
         cross = d_0p[1:] * np.sin(np.radians(az_0p[1:] - az_01[1:]))
         assert np.max(np.abs(cross)) < 1e-6
         tau = t - g.t_start
-        assert np.max(np.abs(d_0p - (g.speed_mps * tau + 0.5 * g.acceleration_mps2 * tau ** 2))) < 1e-6
+        assert np.max(np.abs(d_0p - (g.speed_mps * tau + 0.5 * g.acceleration_mps2 * tau**2))) < 1e-6
         assert np.max(np.abs(speed - (g.speed_mps + g.acceleration_mps2 * tau))) < 1e-9
         # the course is the geodesic's azimuth at the point
         assert np.max(np.abs(wrap180(course[:-1] - az_p1[:-1]))) < 1e-7
@@ -535,7 +597,7 @@ def test_geodesic_leg_bows_away_from_the_plane_line_by_the_closed_form():
     p = np.radians(center[0])
     R = WGS84_A * np.sqrt(1.0 - WGS84_E2) / (1.0 - WGS84_E2 * np.sin(p) ** 2)
     d, L, v = 150e3, 200e3, 200.0
-    closed = d * L ** 2 / (16.0 * R ** 2)
+    closed = d * L**2 / (16.0 * R**2)
     assert 9.2 < closed < 9.25
     for bearing in (0.0, 60.0, 135.0, 250.0):
         b = np.radians(bearing)
@@ -681,13 +743,25 @@ def test_no_plot_beyond_max_range_below_horizon_or_in_the_cone(paper_clean):
 
 def _horizon_scenario() -> Scenario:
     """Low aircraft over a wide area seen by one low radar with unlimited range: the horizon decides."""
-    radar = RadarConfig("H", 40.4, -3.7, 10.0, rotation_period_s=5.0, phase_deg=0.0,
-                        channels=(ChannelConfig("psr", range_noise_m=50.0, azimuth_noise_deg=0.05,
-                                                max_range_m=2.0e6),
-                                  ChannelConfig("ssr", range_noise_m=50.0, azimuth_noise_deg=0.05,
-                                                max_range_m=150_000.0)))
-    fleet = FleetConfig(n_aircraft=12, flight_level=(50.0, 80.0), area_radius_m=450_000.0,
-                        leg_duration_s=(300.0, 900.0), flight_duration_s=(1200.0, 1800.0))
+    radar = RadarConfig(
+        "H",
+        40.4,
+        -3.7,
+        10.0,
+        rotation_period_s=5.0,
+        phase_deg=0.0,
+        channels=(
+            ChannelConfig("psr", range_noise_m=50.0, azimuth_noise_deg=0.05, max_range_m=2.0e6),
+            ChannelConfig("ssr", range_noise_m=50.0, azimuth_noise_deg=0.05, max_range_m=150_000.0),
+        ),
+    )
+    fleet = FleetConfig(
+        n_aircraft=12,
+        flight_level=(50.0, 80.0),
+        area_radius_m=450_000.0,
+        leg_duration_s=(300.0, 900.0),
+        flight_duration_s=(1200.0, 1800.0),
+    )
     return Scenario("horizon", (40.4, -3.7), 1.8e9, 1800.0, (radar,), fleet)
 
 
@@ -764,8 +838,15 @@ def test_fleet_identities(paper_clean):
 
 def test_paper_preset_matches_table_1(paper_clean):
     truth, setup, sc = paper_clean.truth, paper_clean.recording.setup, paper_clean.scenario
-    table1 = {("R1", "psr"): (110, 50), ("R2", "modes"): (74, 0), ("R2", "ssr"): (74, 0), ("R3", "ssr"): (74, 25),
-              ("R4", "ssr"): (74, 25), ("R5", "modes"): (74, 150), ("R5", "ssr"): (74, 150)}
+    table1 = {
+        ("R1", "psr"): (110, 50),
+        ("R2", "modes"): (74, 0),
+        ("R2", "ssr"): (74, 0),
+        ("R3", "ssr"): (74, 25),
+        ("R4", "ssr"): (74, 25),
+        ("R5", "modes"): (74, 150),
+        ("R5", "ssr"): (74, 150),
+    }
     assert {(c.sensor, c.channel) for c in truth.sensors} == set(table1)
     az_noise = {"psr": 0.1, "ssr": 0.08, "modes": 0.06}
     for (s, c), (noise, bias) in table1.items():
@@ -781,8 +862,9 @@ def test_paper_preset_matches_table_1(paper_clean):
     assert truth.epoch_s == 1796371200.0  # 2026-12-04T08:00:00Z
     assert len(truth.targets) == 61
     # sites 100–250 km apart
-    sites = geodetic_to_ecef(np.array([r.lat_deg for r in setup.radars]), np.array([r.lon_deg for r in setup.radars]),
-                             np.zeros(5))
+    sites = geodetic_to_ecef(
+        np.array([r.lat_deg for r in setup.radars]), np.array([r.lon_deg for r in setup.radars]), np.zeros(5)
+    )
     d = np.linalg.norm(sites[:, None] - sites[None], axis=-1)[np.triu_indices(5, 1)]
     assert np.all((d > 85e3) & (d < 260e3))
     # every channel sees most of the aircraft it may see, over a wide azimuth spread
@@ -816,8 +898,9 @@ def test_same_seed_same_output_different_seed_different():
         assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f")
     assert a.truth == b.truth
     assert a.truth != c.truth
-    assert (len(a.recording.radar) != len(c.recording.radar)
-            or not np.array_equal(a.recording.radar.range_m, c.recording.radar.range_m))
+    assert len(a.recording.radar) != len(c.recording.radar) or not np.array_equal(
+        a.recording.radar.range_m, c.recording.radar.range_m
+    )
 
 
 def test_truth_json_round_trip(small_clean, paper_clean, paper_plane_clean):
@@ -828,8 +911,15 @@ def test_truth_json_round_trip(small_clean, paper_clean, paper_plane_clean):
         d = json.loads(text)
         assert d["format"] == "atcbias-truth/2" and d["trajectories"] == res.scenario.legs
         assert set(d["sensors"][0]) >= set(RADAR_TERMS) | {"sensor", "channel", "noise"}
-        assert set(d["targets"][0]) >= {"target", "address", "mode3a", "ssr_transponder_delay_m",
-                                        "modes_transponder_delay_m", "legs", "vertical"}
+        assert set(d["targets"][0]) >= {
+            "target",
+            "address",
+            "mode3a",
+            "ssr_transponder_delay_m",
+            "modes_transponder_delay_m",
+            "legs",
+            "vertical",
+        }
         leg_keys = {"x_m", "vx_mps"} if res.scenario.legs == "plane" else {"lat_deg", "course_deg", "acceleration_mps2"}
         assert set(d["targets"][0]["legs"][0]) >= leg_keys
     bad = json.loads(small_clean.truth.to_json())
@@ -867,8 +957,9 @@ def test_former_truth_files_still_read(paper_plane_clean):
 
 def test_ideal_plots_recomputed_from_truth(small_noisy):
     rec, ideal = small_noisy.recording.radar, small_noisy.ideal
-    again = ideal_plots(Truth.from_json(small_noisy.truth.to_json()), small_noisy.recording.setup,
-                        rec.sensor, rec.track, ideal.t_rel)
+    again = ideal_plots(
+        Truth.from_json(small_noisy.truth.to_json()), small_noisy.recording.setup, rec.sensor, rec.track, ideal.t_rel
+    )
     for f in ("range_m", "x_m", "y_m", "vx_mps", "height_m"):
         assert np.max(np.abs(getattr(again, f) - getattr(ideal, f))) < 1e-6
     assert np.max(np.abs(wrap180(again.azimuth_deg - ideal.azimuth_deg))) < 1e-9
@@ -1090,8 +1181,11 @@ def test_wam_cell_truth_is_the_mean_field_over_its_reports(sf_noisy):
         lon, lat = plane_to_lonlat(truth.projection_center, np.array([(i + 0.5) * L]), np.array([(j + 0.5) * L]))
         assert abs(c["center_lat_deg"] - lat[0]) < 1e-9 and abs(c["center_lon_deg"] - lon[0]) < 1e-9
     # a smooth field: inside a 20 km cell the mean over reports and the centre value differ by a few metres
-    diff = [np.hypot(c["x_bias_m"] - c["x_bias_centre_m"], c["y_bias_m"] - c["y_bias_centre_m"])
-            for c in cells if c["plots"] >= 50]
+    diff = [
+        np.hypot(c["x_bias_m"] - c["x_bias_centre_m"], c["y_bias_m"] - c["y_bias_centre_m"])
+        for c in cells
+        if c["plots"] >= 50
+    ]
     assert np.median(diff) < 5.0
 
 
@@ -1104,8 +1198,7 @@ def test_time_biases_take_the_mean_adsb_latency_as_zero(sf_clean, full_noisy):
         assert sensor_entry(d, "adsb")["time_bias_s"] == 0.0 and sensor_entry(d, "adsb")["sensor"] == "ADSB"
         assert d["time_reference"]["convention"] == "adsb"
         shift = d["time_reference"]["shift_s"]
-        given = np.array([sc.radars[[r.id for r in sc.radars].index(s)].channel(c).time_bias_s
-                          for s, c in sc.channels])
+        given = np.array([sc.radars[[r.id for r in sc.radars].index(s)].channel(c).time_bias_s for s, c in sc.channels])
         recorded = np.array([truth.channel(s, c).time_bias_s for s, c in sc.channels])
         assert np.allclose(recorded, given - shift, rtol=0, atol=1e-15)
         assert abs(sensor_entry(d, "wam")["time_bias_s"] - (given_wam - shift)) < 1e-15
@@ -1117,8 +1210,10 @@ def test_time_biases_take_the_mean_adsb_latency_as_zero(sf_clean, full_noisy):
         # the shift is the mean raw latency, and the radar stamps use the shifted biases (checked exactly in
         # the radar error-model test); radar channel biases no longer average to zero
         assert abs(shift - raw.mean()) < 1e-12 and abs(recorded.mean()) > 1e-3
-    raw_full = np.array([t.adsb_time_bias_s for t in full_noisy.truth.targets
-                         if t.adsb_time_bias_s is not None]) + full_noisy.truth.time_shift_s
+    raw_full = (
+        np.array([t.adsb_time_bias_s for t in full_noisy.truth.targets if t.adsb_time_bias_s is not None])
+        + full_noisy.truth.time_shift_s
+    )
     core = raw_full[raw_full < 0.8]
     assert abs(np.median(core) - 0.2) < 0.08 and 0.05 < core.std() < 0.16
 
@@ -1145,10 +1240,17 @@ def test_radar_error_model_holds_in_the_full_scenario(sf_clean):
     for ch in truth.sensors:
         m = (rec.sensor[rows] == ch.sensor) & (rec.channel[rows] == ch.channel)
         r = rows[m]
-        delay = (np.zeros(r.size) if ch.channel == "psr"
-                 else np.array([truth.target(t).delay_m(ch.channel) for t in rec.track[r]], dtype=float))
-        assert np.max(np.abs(rec.range_m[r] - geom["range"][m] - (ch.range_gain * geom["range"][m] + ch.range_bias_m
-                                                                  + delay))) < 1e-6
+        delay = (
+            np.zeros(r.size)
+            if ch.channel == "psr"
+            else np.array([truth.target(t).delay_m(ch.channel) for t in rec.track[r]], dtype=float)
+        )
+        assert (
+            np.max(
+                np.abs(rec.range_m[r] - geom["range"][m] - (ch.range_gain * geom["range"][m] + ch.range_bias_m + delay))
+            )
+            < 1e-6
+        )
         assert np.max(np.abs((rec.time[r] - truth.epoch_s - ch.time_bias_s) - res.ideal.t_rel[r])) < 1e-6
         if ch.channel != "psr":
             t = res.ideal.t_rel[r]
@@ -1194,7 +1296,7 @@ def test_clutter_lies_inside_psr_coverage_and_carries_nothing(sf_noisy):
     again = ideal_plots(res.truth, res.recording.setup, rec.sensor, res.truth_labels["radar"], ideal.t_rel)
     assert np.array_equal(again.target, ideal.target) and np.all(np.isnan(again.range_m[cl]))
     assert np.max(np.abs(again.range_m[~cl] - ideal.range_m[~cl])) < 1e-6
-    r2 = (rec.range_m[cl] ** 2 - 500.0 ** 2) / (psr.max_range_m ** 2 - 500.0 ** 2)
+    r2 = (rec.range_m[cl] ** 2 - 500.0**2) / (psr.max_range_m**2 - 500.0**2)
     assert abs(r2.mean() - 0.5) < 5.0 * np.sqrt(1.0 / 12.0 / cl.sum())
     assert abs(np.mean(np.cos(np.radians(rec.azimuth_deg[cl])))) < 5.0 * np.sqrt(0.5 / cl.sum())
 
@@ -1323,8 +1425,15 @@ def test_truth_json_round_trip_with_adsb_wam_and_cells(sf_noisy):
     assert back == sf_noisy.truth and len(back.cells) > 0 and back.wam is not None and back.adsb is not None
     d = json.loads(text)
     assert sensor_entry(d, "adsb") | {} == {**sensor_entry(d, "adsb"), "sensor": "ADSB", "time_bias_s": 0.0}
-    assert set(d["cells"][0]) >= {"sensor", "cell", "x_bias_m", "y_bias_m", "x_bias_centre_m", "y_bias_centre_m",
-                                  "plots"}
+    assert set(d["cells"][0]) >= {
+        "sensor",
+        "cell",
+        "x_bias_m",
+        "y_bias_m",
+        "x_bias_centre_m",
+        "y_bias_centre_m",
+        "plots",
+    }
     for t in d["targets"]:
         assert ("adsb_time_bias_s" in t) and (t["adsb_time_bias_s"] is None or t["transponder"] == "modes")
     # a radar-only truth reads back and has no ADS-B/WAM entries
@@ -1372,8 +1481,15 @@ def test_cli_writes_full_unlabelled_recording(tmp_path):
 
 # ==================================================================================== heights: the atmosphere
 
-ICAO_PRESSURE_HPA = {0: 1013.25, 5_000: 843.1, 10_000: 696.8, 18_000: 506.0, 30_000: 300.9, 35_000: 238.4,
-                     39_000: 196.8}
+ICAO_PRESSURE_HPA = {
+    0: 1013.25,
+    5_000: 843.1,
+    10_000: 696.8,
+    18_000: 506.0,
+    30_000: 300.9,
+    35_000: 238.4,
+    39_000: 196.8,
+}
 """ICAO standard atmosphere (Doc 7488; US Standard Atmosphere 1976): pressure at pressure altitudes in feet."""
 
 
@@ -1392,8 +1508,7 @@ def _hydrostatic_height(qnh, dt, p_target):
         temp = (288.15 - 0.0065 * min(h[0], 11_000.0)) + dt
         return [-287.05287 * temp / 9.80665]
 
-    sol = solve_ivp(rhs, (np.log(qnh), np.log(p_target)), [0.0], method="DOP853", rtol=1e-12, atol=1e-9,
-                    max_step=0.01)
+    sol = solve_ivp(rhs, (np.log(qnh), np.log(p_target)), [0.0], method="DOP853", rtol=1e-12, atol=1e-9, max_step=0.01)
     return sol.y[0, -1]
 
 
@@ -1412,16 +1527,18 @@ def test_height_closed_forms():
     geometric heights of the US Standard Atmosphere 1976 table."""
     hp = np.array([0.0, 3048.0, 7000.0, 10_000.0])
     for dt in (-15.0, 0.0, 20.0):
-        assert np.allclose(sim_atm.geopotential_height_m(hp, 1013.25, dt), hp * (288.15 + dt) / 288.15,
-                           rtol=0, atol=1e-9)
+        assert np.allclose(
+            sim_atm.geopotential_height_m(hp, 1013.25, dt), hp * (288.15 + dt) / 288.15, rtol=0, atol=1e-9
+        )
         h1, h2 = sim_atm.geopotential_height_m(np.array([12_500.0, 15_000.0]), 1013.25, dt)
         assert abs((h2 - h1) - (216.65 + dt) / 216.65 * 2500.0) < 1e-9
         dp = np.log(sim_atm.isa_pressure_hpa(12_500.0) / sim_atm.isa_pressure_hpa(15_000.0))
         assert abs((h2 - h1) - 287.05287 * (216.65 + dt) / 9.80665 * dp) < 1e-6
     for qnh in (985.0, 1040.0):
         h0 = float(sim_atm.geopotential_height_m(0.0, qnh, 0.0))
-        assert h0 == pytest.approx(288.15 / 0.0065 * (1.0 - (1013.25 / qnh) ** (287.05287 * 0.0065 / 9.80665)),
-                                   abs=1e-9)
+        assert h0 == pytest.approx(
+            288.15 / 0.0065 * (1.0 - (1013.25 / qnh) ** (287.05287 * 0.0065 / 9.80665)), abs=1e-9
+        )
         assert 8.0 < h0 / (qnh - 1013.25) < 8.9
     # US Standard Atmosphere 1976: geopotential 11 000 m at geometric 11 019.1 m, 20 000 m at 20 063.1 m
     assert sim_atm.geometric_height_m(np.array([11_000.0, 20_000.0])) == pytest.approx([11_019.1, 20_063.1], abs=0.05)
@@ -1463,8 +1580,11 @@ def test_non_standard_day_reports_pressure_altitude_and_measures_true_heights(sm
     res = small_day_clean
     truth, ideal = res.truth, res.ideal
     assert truth.atmosphere == DAY and Truth.from_json(truth.to_json()).atmosphere == DAY
-    assert json.loads(truth.to_json())["atmosphere"] == {"qnh_hpa": 1031.0, "temperature_deviation_k": 14.0,
-                                                         "geoid_undulation_m": 51.0}
+    assert json.loads(truth.to_json())["atmosphere"] == {
+        "qnh_hpa": 1031.0,
+        "temperature_deviation_k": 14.0,
+        "geoid_undulation_m": 51.0,
+    }
     rows = ideal.target >= 0
     lift = ideal.height_m[rows] - ideal.flight_level[rows] * 30.48
     assert np.all(lift > 51.0 + 100.0)  # 18 hPa above standard and 14 K warmer: well above FL · 30.48 + N
@@ -1474,6 +1594,7 @@ def test_non_standard_day_reports_pressure_altitude_and_measures_true_heights(sm
     # same traffic as on the standard day, same reported flight levels for the same aircraft and scans
     std = simulate("small", seed=11, noise=False)
     assert [t.legs for t in std.truth.targets] == [t.legs for t in truth.targets]
+
     def key(r):
         rec = r.recording.radar
         m = rec.channel != "psr"

@@ -22,8 +22,9 @@ def make_app() -> Celery:
     settings.ensure_dirs()
     app = Celery("atcbias-worker")
     app.conf.update(settings.celery_config())
-    app.conf.update(include=["worker.tasks"], worker_concurrency=settings.worker_concurrency,
-                    worker_pool=settings.worker_pool)
+    app.conf.update(
+        include=["worker.tasks"], worker_concurrency=settings.worker_concurrency, worker_pool=settings.worker_pool
+    )
     return app
 
 

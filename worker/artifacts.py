@@ -84,8 +84,11 @@ class _Writer:
         if isinstance(value, np.generic):
             return {"t": "scalar", "a": self.array(np.asarray(value))}
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            return {"t": "dataclass", "type": _type_name(type(value)),
-                    "f": {f.name: self.tree(getattr(value, f.name)) for f in dataclasses.fields(value)}}
+            return {
+                "t": "dataclass",
+                "type": _type_name(type(value)),
+                "f": {f.name: self.tree(getattr(value, f.name)) for f in dataclasses.fields(value)},
+            }
         if isinstance(value, (list, tuple)):
             return {"t": "list" if isinstance(value, list) else "tuple", "v": [self.tree(v) for v in value]}
         if isinstance(value, dict):
@@ -98,8 +101,10 @@ def dumps(value: Any) -> bytes:
     writer = _Writer()
     header = {"format": FORMAT, "version": VERSION, "value": writer.tree(value)}
     buf = io.BytesIO()
-    members: dict[str, Any] = {"header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
-                               **writer.arrays}
+    members: dict[str, Any] = {
+        "header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
+        **writer.arrays,
+    }
     np.savez(buf, **members)
     return buf.getvalue()
 
@@ -205,8 +210,9 @@ def loads(data: bytes, expected: type | None = None) -> Any:
         if not isinstance(header, dict) or header.get("format") != FORMAT:
             raise ArtifactFormatError(f"not an {FORMAT} archive")
         if header.get("version") != VERSION:
-            raise ArtifactFormatError(f"artifact format version {header.get('version')!r}; this version reads "
-                                      f"{VERSION} only")
+            raise ArtifactFormatError(
+                f"artifact format version {header.get('version')!r}; this version reads {VERSION} only"
+            )
         try:
             value = _Reader(archive).value(header.get("value"))
         except (ValueError, OSError, zipfile.BadZipFile) as exc:

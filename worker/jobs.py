@@ -143,12 +143,14 @@ def state_for(rt: Runtime, job_id: str, iteration: int) -> Any:
     try:
         state = artifacts.loads(blob, State)
     except ArtifactFormatError as exc:
-        log.warning("job %s: the stored state of iteration %d is unreadable (%s); recomputing it", job_id,
-                    iteration, exc)
+        log.warning(
+            "job %s: the stored state of iteration %d is unreadable (%s); recomputing it", job_id, iteration, exc
+        )
         state = recompute_state(rt, job_id, iteration)
         with rt.session() as s:
-            access.replace_artifact(s, job_id=job_id, iteration=iteration, chunk=STATE_CHUNK,
-                                    data=artifacts.dumps(state))
+            access.replace_artifact(
+                s, job_id=job_id, iteration=iteration, chunk=STATE_CHUNK, data=artifacts.dumps(state)
+            )
     _remember(_STATES, (job_id, iteration), state, 4)
     return state
 
@@ -173,8 +175,7 @@ def read_part(blob: bytes, job_id: str, iteration: int, chunk: int) -> Any | Non
     try:
         return artifacts.loads(blob, TrackPart)
     except ArtifactFormatError as exc:
-        log.warning("job %s: part %d of iteration %d is unreadable (%s); recomputing it", job_id, chunk,
-                    iteration, exc)
+        log.warning("job %s: part %d of iteration %d is unreadable (%s); recomputing it", job_id, chunk, iteration, exc)
         return None
 
 
@@ -270,8 +271,9 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
             if not hb["active"]:
                 return None
             with rt.session() as s:
-                access.put_artifact(s, job_id=job_id, iteration=0, chunk=STATE_CHUNK,
-                                    data=artifacts.dumps(state), worker=rt.worker)
+                access.put_artifact(
+                    s, job_id=job_id, iteration=0, chunk=STATE_CHUNK, data=artifacts.dumps(state), worker=rt.worker
+                )
             _remember(_STATES, (job_id, 0), state, 4)
     _touch(rt, job_id, stage=state.stage, progress=state.progress)
     return _after_state(rt, job_id, iteration, state, problem, chunks)
@@ -297,8 +299,15 @@ def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
         if not hb["active"]:
             return False
     with rt.session() as s:
-        wrote = access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=chunk,
-                                    data=artifacts.dumps(part), worker=rt.worker, seconds=seconds)
+        wrote = access.put_artifact(
+            s,
+            job_id=job_id,
+            iteration=iteration,
+            chunk=chunk,
+            data=artifacts.dumps(part),
+            worker=rt.worker,
+            seconds=seconds,
+        )
         access.touch_job(s, job_id=job_id, worker=rt.worker, stage=state.stage, progress=state.progress)
     return wrote
 
@@ -323,8 +332,7 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
                 parts.append(stored)
                 continue
             if k not in blobs:
-                log.warning("job %s: part %d of iteration %d missing at fuse; computing it here", job_id, k,
-                            iteration)
+                log.warning("job %s: part %d of iteration %d missing at fuse; computing it here", job_id, k, iteration)
             t0 = time.perf_counter()
             part = estimator.track_pass(problem, state, descriptor)
             data = artifacts.dumps(part)
@@ -332,8 +340,15 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
                 if k in blobs:
                     access.replace_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=data)
                 else:
-                    access.put_artifact(s, job_id=job_id, iteration=iteration, chunk=k, data=data, worker=rt.worker,
-                                        seconds=time.perf_counter() - t0)
+                    access.put_artifact(
+                        s,
+                        job_id=job_id,
+                        iteration=iteration,
+                        chunk=k,
+                        data=data,
+                        worker=rt.worker,
+                        seconds=time.perf_counter() - t0,
+                    )
             parts.append(part)
         new_state = estimator.fuse(problem, state, parts)
         blob = artifacts.dumps(new_state)
@@ -370,8 +385,9 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     with heartbeat(rt, job_id) as hb:
         rec, problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
-        outcome = estimator.conclude(problem, state, figures=True,
-                                     progress=lambda stage, fraction: _touch(rt, job_id, stage=stage))
+        outcome = estimator.conclude(
+            problem, state, figures=True, progress=lambda stage, fraction: _touch(rt, job_id, stage=stage)
+        )
         report_json = json_safe(outcome.report.to_json())
         report_json["ingest"] = recording_ingest(rt, job_id)
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
@@ -404,12 +420,17 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
             done = job is not None and job.status is JobStatus.succeeded
         else:
             access.store_report(s, job_id=job_id, report=report_json)
-            access.transition_job(job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys,
-                                  worker=rt.worker)
+            access.transition_job(
+                job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys, worker=rt.worker
+            )
             access.clear_artifact_data(s, job_id=job_id)
-            log.info("job %s succeeded: %d sensor rows, %d targets, %d cells", job_id,
-                     len(report_json.get("sensors", [])), len(report_json.get("targets", [])),
-                     len(report_json.get("cells", [])))
+            log.info(
+                "job %s succeeded: %d sensor rows, %d targets, %d cells",
+                job_id,
+                len(report_json.get("sensors", [])),
+                len(report_json.get("targets", [])),
+                len(report_json.get("cells", [])),
+            )
             finished_here = done = True
     if finished_here:
         return True

@@ -66,8 +66,9 @@ def redispatch_jobs_of(rt: Runtime, send: Callable[[str, int], None], dead_worke
     with rt.session() as s:
         claimed = access.claim_jobs(s, job_ids=access.active_jobs_of_workers(s, workers=names))
     for job_id, token in claimed:
-        log.warning("job %s: its worker process died (%s), dispatching it again (dispatch %d)", job_id,
-                    ", ".join(names), token)
+        log.warning(
+            "job %s: its worker process died (%s), dispatching it again (dispatch %d)", job_id, ", ".join(names), token
+        )
         send(job_id, token)
     return [job_id for job_id, _ in claimed]
 

@@ -34,8 +34,13 @@ CHORD_UNLOCK_MAX_RETRIES = 6 * 3600
 
 
 def _transient_errors() -> tuple[type[BaseException], ...]:
-    errors: list[type[BaseException]] = [sqlalchemy.exc.OperationalError, sqlalchemy.exc.InterfaceError,
-                                         kombu.exceptions.OperationalError, ConnectionError, TimeoutError]
+    errors: list[type[BaseException]] = [
+        sqlalchemy.exc.OperationalError,
+        sqlalchemy.exc.InterfaceError,
+        kombu.exceptions.OperationalError,
+        ConnectionError,
+        TimeoutError,
+    ]
     try:
         import botocore.exceptions
 
@@ -76,13 +81,15 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
     except TRANSIENT as exc:
         retries = task.request.retries
         if retries < rt.settings.task_max_retries:
-            countdown = min(rt.settings.task_retry_backoff_s * 2 ** retries, 300.0)
-            log.warning("job %s: %s failed transiently (%r); retry %d in %.1f s", job_id, task.name, exc,
-                        retries + 1, countdown)
+            countdown = min(rt.settings.task_retry_backoff_s * 2**retries, 300.0)
+            log.warning(
+                "job %s: %s failed transiently (%r); retry %d in %.1f s", job_id, task.name, exc, retries + 1, countdown
+            )
             raise task.retry(exc=exc, countdown=countdown, max_retries=rt.settings.task_max_retries) from exc
         log.exception("job %s: %s failed after %d retries", job_id, task.name, retries)
-        jobs.fail(rt, job_id, code=ErrorCode.worker_error,
-                  message=f"{task.name} failed after {retries} retries: {exc!r}")
+        jobs.fail(
+            rt, job_id, code=ErrorCode.worker_error, message=f"{task.name} failed after {retries} retries: {exc!r}"
+        )
     except LookupError as exc:
         log.warning("job %s: %s skipped: %s", job_id, task.name, exc)  # job or recording deleted meanwhile
     except Exception as exc:

@@ -53,8 +53,11 @@ def workers_state(health: access.WorkHealth, settings: Settings) -> str:
     return "ok" if beat_recent or queue_young else "down"
 
 
-@router.get("/healthz", summary="Service health",
-            responses={503: {"description": "a dependency is down; the details say which (status words only)"}})
+@router.get(
+    "/healthz",
+    summary="Service health",
+    responses={503: {"description": "a dependency is down; the details say which (status words only)"}},
+)
 async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: StorageDep) -> dict[str, Any]:
     def checks() -> dict[str, Any]:
         health: list[access.WorkHealth] = []
@@ -64,8 +67,10 @@ async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: Sto
                 s.execute(text("SELECT 1"))
                 health.append(access.work_health(s))
 
-        out: dict[str, Any] = {"database": _probe("database", database),
-                               "broker": _probe("broker", lambda: check_url(settings.effective_broker_url))}
+        out: dict[str, Any] = {
+            "database": _probe("database", database),
+            "broker": _probe("broker", lambda: check_url(settings.effective_broker_url)),
+        }
         if settings.effective_result_backend != settings.effective_broker_url:
             out["result_backend"] = _probe("result backend", lambda: check_url(settings.effective_result_backend))
         out["storage"] = _probe("storage", storage.check)
@@ -74,13 +79,16 @@ async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: Sto
             oldest = health[0].oldest_queued_s
             out["oldest_queued_s"] = None if oldest is None else round(oldest, 1)
             if out["workers"] == "down":
-                log.warning("healthz: workers down: %d active jobs, last heartbeat %.0f s ago, oldest queued "
-                            "job %.0f s old", health[0].active, health[0].last_heartbeat_s or 0.0, oldest or 0.0)
+                log.warning(
+                    "healthz: workers down: %d active jobs, last heartbeat %.0f s ago, oldest queued job %.0f s old",
+                    health[0].active,
+                    health[0].last_heartbeat_s or 0.0,
+                    oldest or 0.0,
+                )
         return out
 
     status = await run_in_threadpool(checks)
     down = [name for name, state in status.items() if state == "down"]
     if down:
-        raise ApiError(ErrorCode.service_unavailable, f"{', '.join(down)} down (the server log has details)",
-                       status)
+        raise ApiError(ErrorCode.service_unavailable, f"{', '.join(down)} down (the server log has details)", status)
     return status

@@ -37,19 +37,28 @@ def usable_recording(recording: RecordingRow) -> None:
     tables = {name: int(n) for name, n in (recording.tables or {}).items() if n}
     if not tables.get("radar"):
         have = ", ".join(f"{name}: {n} rows" for name, n in tables.items()) or "no rows"
-        raise ApiError(ErrorCode.invalid_recording,
-                       f"recording {recording.id} cannot be estimated: it has no radar plots ({have}). The "
-                       "estimator needs a radar table (CSV/Parquet with range_m/azimuth_deg, or ASTERIX CAT048) "
-                       "with the radars declared in sensors.json; ADS-B and WAM are estimated against the radar "
-                       "trajectories and cannot be used alone", {"recording_id": recording.id, "tables": tables,
-                                                                  "missing": ["radar"]})
+        raise ApiError(
+            ErrorCode.invalid_recording,
+            f"recording {recording.id} cannot be estimated: it has no radar plots ({have}). The "
+            "estimator needs a radar table (CSV/Parquet with range_m/azimuth_deg, or ASTERIX CAT048) "
+            "with the radars declared in sensors.json; ADS-B and WAM are estimated against the radar "
+            "trajectories and cannot be used alone",
+            {"recording_id": recording.id, "tables": tables, "missing": ["radar"]},
+        )
 
 
-@router.post("/jobs", status_code=202, response_model=JobOut, summary="Start an estimation job",
-             responses={202: {"headers": {"Location": {"description": "/jobs/{id} of the new job",
-                                                       "schema": {"type": "string"}}}}})
-def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, settings: SettingsDep,
-               celery: CeleryDep) -> JSONResponse:
+@router.post(
+    "/jobs",
+    status_code=202,
+    response_model=JobOut,
+    summary="Start an estimation job",
+    responses={
+        202: {"headers": {"Location": {"description": "/jobs/{id} of the new job", "schema": {"type": "string"}}}}
+    },
+)
+def create_job(
+    body: JobCreate, key: CurrentKeyDep, session: SessionDep, settings: SettingsDep, celery: CeleryDep
+) -> JSONResponse:
     options = validated_options(body.options)
     recording = access.get_recording(session, recording_id=body.recording_id, api_key_id=key.id)
     if recording is None:
@@ -57,12 +66,16 @@ def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, setting
     usable_recording(recording)
     active = access.count_active_jobs(session, api_key_id=key.id)
     if active >= settings.max_active_jobs_per_key:
-        raise ApiError(ErrorCode.too_many_active_jobs,
-                       f"this key has {active} queued/running jobs (limit {settings.max_active_jobs_per_key}); "
-                       "wait for some to finish or cancel them", {"active": active},
-                       headers={"Retry-After": "30"})
-    job = access.create_job(session, api_key_id=key.id, recording_id=body.recording_id, options=options,
-                            chunks=settings.chunks)
+        raise ApiError(
+            ErrorCode.too_many_active_jobs,
+            f"this key has {active} queued/running jobs (limit {settings.max_active_jobs_per_key}); "
+            "wait for some to finish or cancel them",
+            {"active": active},
+            headers={"Retry-After": "30"},
+        )
+    job = access.create_job(
+        session, api_key_id=key.id, recording_id=body.recording_id, options=options, chunks=settings.chunks
+    )
     session.commit()
     try:
         enqueue_job(celery, job_id=job.id, token=job.dispatches)
@@ -70,10 +83,13 @@ def create_job(body: JobCreate, key: CurrentKeyDep, session: SessionDep, setting
         log.exception("job %s: could not be queued", job.id)
         session.delete(job)
         session.commit()
-        raise ApiError(ErrorCode.broker_unavailable, f"the job queue is not reachable ({exc!r}); nothing was "
-                       "created, try again later") from exc
-    return JSONResponse(JobOut.of(job).model_dump(mode="json"), status_code=202,
-                        headers={"Location": f"/jobs/{job.id}"})
+        raise ApiError(
+            ErrorCode.broker_unavailable,
+            f"the job queue is not reachable ({exc!r}); nothing was created, try again later",
+        ) from exc
+    return JSONResponse(
+        JobOut.of(job).model_dump(mode="json"), status_code=202, headers={"Location": f"/jobs/{job.id}"}
+    )
 
 
 @router.get("/jobs/{job_id}", response_model=JobOut, summary="A job: status, stage, progress, error")
@@ -82,18 +98,27 @@ def get_job(job: JobDep) -> JobOut:
 
 
 @router.get("/jobs", response_model=list[JobOut], summary="List jobs, newest first")
-def list_jobs(request: Request, response: Response, key: CurrentKeyDep, session: SessionDep, page: PageDep,
-              status: Annotated[JobStatus | None, Query(description="only jobs in this state")] = None,
-              recording_id: Annotated[str | None, Query(description="only jobs of this recording")] = None,
-              ) -> list[JobOut]:
-    rows, total = access.list_jobs(session, api_key_id=key.id, limit=page.limit, offset=page.offset, status=status,
-                                   recording_id=recording_id)
+def list_jobs(
+    request: Request,
+    response: Response,
+    key: CurrentKeyDep,
+    session: SessionDep,
+    page: PageDep,
+    status: Annotated[JobStatus | None, Query(description="only jobs in this state")] = None,
+    recording_id: Annotated[str | None, Query(description="only jobs of this recording")] = None,
+) -> list[JobOut]:
+    rows, total = access.list_jobs(
+        session, api_key_id=key.id, limit=page.limit, offset=page.offset, status=status, recording_id=recording_id
+    )
     page.headers(response, request, total=total)
     return [JobOut.of(j) for j in rows]
 
 
-@router.post("/jobs/{job_id}/cancel", response_model=JobOut,
-             summary="Cancel a job (idempotent; a finished job is returned unchanged)")
+@router.post(
+    "/jobs/{job_id}/cancel",
+    response_model=JobOut,
+    summary="Cancel a job (idempotent; a finished job is returned unchanged)",
+)
 def cancel_job(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JobOut:
     job = access.cancel_job(session, job_id=job_id, api_key_id=key.id)
     if job is None:

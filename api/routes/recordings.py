@@ -65,13 +65,22 @@ router = APIRouter(tags=["recordings"], lifespan=staging_sweeper)
 _UPLOAD_DOC = {
     "requestBody": {
         "required": True,
-        "content": {"multipart/form-data": {"schema": {
-            "type": "object", "required": ["sensors", "files"],
-            "properties": {
-                "sensors": {"type": "string", "format": "binary", "description": "sensors.json (recording.md)"},
-                "files": {"type": "array", "items": {"type": "string", "format": "binary"},
-                          "description": "measurement files: CSV, CSV.gz, Parquet, ASTERIX raw or pcap"},
-            }}}},
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "required": ["sensors", "files"],
+                    "properties": {
+                        "sensors": {"type": "string", "format": "binary", "description": "sensors.json (recording.md)"},
+                        "files": {
+                            "type": "array",
+                            "items": {"type": "string", "format": "binary"},
+                            "description": "measurement files: CSV, CSV.gz, Parquet, ASTERIX raw or pcap",
+                        },
+                    },
+                }
+            }
+        },
     }
 }
 
@@ -81,15 +90,20 @@ def check_quota(session: Session, settings: Settings, *, api_key_id: str, adding
     would take it past ``max_stored_bytes_per_key``."""
     count, stored = access.key_usage(session, api_key_id=api_key_id)
     if count >= settings.max_recordings_per_key:
-        raise ApiError(ErrorCode.too_many_recordings, f"this key keeps {count} recordings (limit "
-                       f"{settings.max_recordings_per_key}, ATCBIAS_MAX_RECORDINGS_PER_KEY); delete some first",
-                       {"recordings": count, "max": settings.max_recordings_per_key})
+        raise ApiError(
+            ErrorCode.too_many_recordings,
+            f"this key keeps {count} recordings (limit "
+            f"{settings.max_recordings_per_key}, ATCBIAS_MAX_RECORDINGS_PER_KEY); delete some first",
+            {"recordings": count, "max": settings.max_recordings_per_key},
+        )
     if stored + adding_bytes > settings.max_stored_bytes_per_key:
-        raise ApiError(ErrorCode.storage_quota_exceeded, f"this key stores {stored} octets of recordings; "
-                       f"{adding_bytes} more would pass its quota of {settings.max_stored_bytes_per_key} "
-                       "(ATCBIAS_MAX_STORED_BYTES_PER_KEY); delete some recordings first",
-                       {"stored_bytes": stored, "upload_bytes": adding_bytes,
-                        "max": settings.max_stored_bytes_per_key})
+        raise ApiError(
+            ErrorCode.storage_quota_exceeded,
+            f"this key stores {stored} octets of recordings; "
+            f"{adding_bytes} more would pass its quota of {settings.max_stored_bytes_per_key} "
+            "(ATCBIAS_MAX_STORED_BYTES_PER_KEY); delete some recordings first",
+            {"stored_bytes": stored, "upload_bytes": adding_bytes, "max": settings.max_stored_bytes_per_key},
+        )
 
 
 def _validate(staged: StagedUpload, settings: Settings) -> Parsed:
@@ -98,10 +112,21 @@ def _validate(staged: StagedUpload, settings: Settings) -> Parsed:
     return parse_staged(staged, settings)
 
 
-@router.post("/recordings", status_code=201, response_model=RecordingOut, openapi_extra=_UPLOAD_DOC,
-             summary="Upload a recording (sensors.json + measurement files)")
-async def upload_recording(request: Request, key: CurrentKeyDep, settings: SettingsDep, storage: StorageDep,
-                           sessions: SessionMakerDep, session: SessionDep) -> RecordingOut:
+@router.post(
+    "/recordings",
+    status_code=201,
+    response_model=RecordingOut,
+    openapi_extra=_UPLOAD_DOC,
+    summary="Upload a recording (sensors.json + measurement files)",
+)
+async def upload_recording(
+    request: Request,
+    key: CurrentKeyDep,
+    settings: SettingsDep,
+    storage: StorageDep,
+    sessions: SessionMakerDep,
+    session: SessionDep,
+) -> RecordingOut:
     length = request.headers.get("content-length", "")
     declared = int(length) if length.isdigit() and len(length) < 20 else 0
     check_quota(session, settings, api_key_id=key.id, adding_bytes=min(declared, settings.max_upload_bytes))
@@ -109,16 +134,23 @@ async def upload_recording(request: Request, key: CurrentKeyDep, settings: Setti
     staging = settings.data_path / "staging" / uuid.uuid4().hex
     staging.mkdir(parents=True)
     try:
-        staged = await receive_upload(request, staging=staging, max_bytes=settings.max_upload_bytes,
-                                      chunk_bytes=settings.upload_chunk_bytes)
+        staged = await receive_upload(
+            request, staging=staging, max_bytes=settings.max_upload_bytes, chunk_bytes=settings.upload_chunk_bytes
+        )
         parsed = await run_in_threadpool(_validate, staged, settings)
         return await run_in_threadpool(_store, staged, parsed, key.id, storage, sessions, settings)
     finally:
         await run_in_threadpool(shutil.rmtree, staging, True)
 
 
-def _store(staged: StagedUpload, rec: Parsed, api_key_id: str, storage: StorageBackend,
-           sessions: sessionmaker[Session], settings: Settings) -> RecordingOut:
+def _store(
+    staged: StagedUpload,
+    rec: Parsed,
+    api_key_id: str,
+    storage: StorageBackend,
+    sessions: sessionmaker[Session],
+    settings: Settings,
+) -> RecordingOut:
     """Move the validated files into storage, then insert the row; on any failure nothing stays behind."""
     rid = new_id()
     prefix = f"recordings/{rid}"
@@ -133,10 +165,18 @@ def _store(staged: StagedUpload, rec: Parsed, api_key_id: str, storage: StorageB
             storage.put_file(key, f.path, move=True)
             file_keys.append({"name": f.name, "key": key, "bytes": f.bytes})
         with sessions() as session, session.begin():
-            row = access.create_recording(session, recording_id=rid, api_key_id=api_key_id, storage_prefix=prefix,
-                                          sensors_key=sensors_key, file_keys=file_keys,
-                                          sensors=rec.sensors, tables=rec.tables,
-                                          total_bytes=staged.total_bytes, ingest=rec.ingest)
+            row = access.create_recording(
+                session,
+                recording_id=rid,
+                api_key_id=api_key_id,
+                storage_prefix=prefix,
+                sensors_key=sensors_key,
+                file_keys=file_keys,
+                sensors=rec.sensors,
+                tables=rec.tables,
+                total_bytes=staged.total_bytes,
+                ingest=rec.ingest,
+            )
             out = RecordingOut.of(row)
     except BaseException:
         storage.delete_prefix(prefix)
@@ -150,15 +190,20 @@ def get_recording(row: RecordingDep) -> RecordingOut:
 
 
 @router.get("/recordings", response_model=list[RecordingOut], summary="List recordings, newest first")
-def list_recordings(request: Request, response: Response, key: CurrentKeyDep, session: SessionDep,
-                    page: PageDep) -> list[RecordingOut]:
+def list_recordings(
+    request: Request, response: Response, key: CurrentKeyDep, session: SessionDep, page: PageDep
+) -> list[RecordingOut]:
     rows, total = access.list_recordings(session, api_key_id=key.id, limit=page.limit, offset=page.offset)
     page.headers(response, request, total=total)
     return [RecordingOut.of(r) for r in rows]
 
 
-@router.delete("/recordings/{recording_id}", status_code=204, response_class=Response,
-               summary="Delete a recording with its jobs and results")
+@router.delete(
+    "/recordings/{recording_id}",
+    status_code=204,
+    response_class=Response,
+    summary="Delete a recording with its jobs and results",
+)
 def delete_recording(recording_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> Response:
     job_ids = access.delete_recording(session, recording_id=recording_id, api_key_id=key.id)
     if job_ids is None:

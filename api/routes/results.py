@@ -31,11 +31,17 @@ TableFormatQ = Annotated[TableFormat, Query(description="csv (default) or parque
 
 PARQUET = "application/vnd.apache.parquet"
 CSV = "text/csv; charset=utf-8"
-_TABLE_CONTENT = {"text/csv": {"schema": {"type": "string"}},
-                  PARQUET: {"schema": {"type": "string", "format": "binary"}}}
+_TABLE_CONTENT = {
+    "text/csv": {"schema": {"type": "string"}},
+    PARQUET: {"schema": {"type": "string", "format": "binary"}},
+}
 
-NOT_FINISHED = {JobStatus.queued: "it has not started yet", JobStatus.running: "it is still running",
-                JobStatus.failed: "it failed (see its error)", JobStatus.cancelled: "it was cancelled"}
+NOT_FINISHED = {
+    JobStatus.queued: "it has not started yet",
+    JobStatus.running: "it is still running",
+    JobStatus.failed: "it failed (see its error)",
+    JobStatus.cancelled: "it was cancelled",
+}
 
 
 def succeeded_job(job_id: str, key: ApiKey, session: Session) -> Job:
@@ -43,8 +49,11 @@ def succeeded_job(job_id: str, key: ApiKey, session: Session) -> Job:
     the handlers rather than as a dependency, so that an invalid query or path value is answered 422 first."""
     job = owned_job(job_id, key, session)
     if job.status is not JobStatus.succeeded:
-        raise ApiError(ErrorCode.job_not_finished, f"job {job.id} has no results: {NOT_FINISHED[job.status]}",
-                       {"status": job.status.value, "error": job.error})
+        raise ApiError(
+            ErrorCode.job_not_finished,
+            f"job {job.id} has no results: {NOT_FINISHED[job.status]}",
+            {"status": job.status.value, "error": job.error},
+        )
     return job
 
 
@@ -129,9 +138,12 @@ def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JSONResp
     return JSONResponse(body)
 
 
-@router.get("/jobs/{job_id}/report.html", response_class=HTMLResponse,
-            responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}}},
-            summary="The report as one self-contained HTML page (plots and tables; opens with no network)")
+@router.get(
+    "/jobs/{job_id}/report.html",
+    response_class=HTMLResponse,
+    responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}}},
+    summary="The report as one self-contained HTML page (plots and tables; opens with no network)",
+)
 def get_report_html(job_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> HTMLResponse:
     """The page of docs/report.md's fields with its plots; the numbers are those of ``GET /jobs/{id}/report``."""
     import json
@@ -145,8 +157,13 @@ def get_report_html(job_id: str, key: CurrentKeyDep, session: SessionDep, storag
     figures = None
     if figures_key and storage.exists(figures_key):
         figures = json.loads(b"".join(storage.read_chunks(figures_key)).decode("utf-8"))
-    return HTMLResponse(render_report(body, figures), headers={"Content-Security-Policy": "default-src 'none'; "
-                        "img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"})
+    return HTMLResponse(
+        render_report(body, figures),
+        headers={
+            "Content-Security-Policy": "default-src 'none'; "
+            "img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
+        },
+    )
 
 
 def _rows(section: str) -> Callable[..., Response]:
@@ -156,8 +173,7 @@ def _rows(section: str) -> Callable[..., Response]:
         if format == "csv":
             return Response(to_csv(rows), media_type=CSV, headers=_attachment(f"{job.id}-{section}.csv"))
         if format == "parquet":
-            return Response(to_parquet(rows), media_type=PARQUET,
-                            headers=_attachment(f"{job.id}-{section}.parquet"))
+            return Response(to_parquet(rows), media_type=PARQUET, headers=_attachment(f"{job.id}-{section}.parquet"))
         return JSONResponse(rows)
 
     endpoint.__name__ = f"get_{section}"
@@ -165,10 +181,14 @@ def _rows(section: str) -> Callable[..., Response]:
 
 
 for _section, _what in (("sensors", "per virtual sensor"), ("targets", "per aircraft"), ("cells", "per WAM cell")):
-    router.add_api_route(f"/jobs/{{job_id}}/{_section}", _rows(_section), methods=["GET"],
-                         summary=f"Bias rows {_what} (JSON array; CSV or Parquet with ?format=)",
-                         response_model=SECTION_LISTS[_section],
-                         responses={200: {"content": _TABLE_CONTENT}})
+    router.add_api_route(
+        f"/jobs/{{job_id}}/{_section}",
+        _rows(_section),
+        methods=["GET"],
+        summary=f"Bias rows {_what} (JSON array; CSV or Parquet with ?format=)",
+        response_model=SECTION_LISTS[_section],
+        responses={200: {"content": _TABLE_CONTENT}},
+    )
 
 
 def corrected_parquet(storage: StorageBackend, csv_key: str, scratch: Path) -> str:
@@ -189,8 +209,9 @@ def corrected_parquet(storage: StorageBackend, csv_key: str, scratch: Path) -> s
         with open(source, encoding="utf-8") as fh:
             header = next(csv.reader([fh.readline()]))
         types = {c: (pa.string() if c in STRING_COLUMNS else pa.float64()) for c in header}
-        reader = pacsv.open_csv(source, convert_options=pacsv.ConvertOptions(column_types=types,
-                                                                            strings_can_be_null=True))
+        reader = pacsv.open_csv(
+            source, convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=True)
+        )
         out = Path(tmp) / "table.parquet"
         with pq.ParquetWriter(out, reader.schema) as writer:
             for batch in reader:
@@ -199,21 +220,33 @@ def corrected_parquet(storage: StorageBackend, csv_key: str, scratch: Path) -> s
     return key
 
 
-@router.get("/jobs/{job_id}/corrected/{table}", response_class=StreamingResponse,
-            responses={200: {"content": _TABLE_CONTENT}},
-            summary="The recording's rows with the biases removed (CSV, or Parquet with ?format=parquet)")
-def get_corrected(job_id: str, table: Literal["radar", "adsb", "wam"], key: CurrentKeyDep, session: SessionDep,
-                  storage: StorageDep, settings: SettingsDep, format: TableFormatQ = "csv") -> StreamingResponse:
+@router.get(
+    "/jobs/{job_id}/corrected/{table}",
+    response_class=StreamingResponse,
+    responses={200: {"content": _TABLE_CONTENT}},
+    summary="The recording's rows with the biases removed (CSV, or Parquet with ?format=parquet)",
+)
+def get_corrected(
+    job_id: str,
+    table: Literal["radar", "adsb", "wam"],
+    key: CurrentKeyDep,
+    session: SessionDep,
+    storage: StorageDep,
+    settings: SettingsDep,
+    format: TableFormatQ = "csv",
+) -> StreamingResponse:
     job = succeeded_job(job_id, key, session)
     stored = ((job.result_keys or {}).get("corrected") or {}).get(table)
     session.commit()  # no transaction stays open while the file streams
     if stored is None:
-        raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table",
-                       {"table": table})
+        raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table", {"table": table})
     if format == "parquet":
         parquet_key = corrected_parquet(storage, stored, settings.data_path / "tmp")
-        return StreamingResponse(storage.read_chunks(parquet_key), media_type=PARQUET,
-                                 headers=_attachment(f"{job.id}-{table}-corrected.parquet"))
-    return StreamingResponse(storage.read_chunks(stored), media_type=CSV,
-                             headers=_attachment(f"{job.id}-{table}-corrected.csv"))
-
+        return StreamingResponse(
+            storage.read_chunks(parquet_key),
+            media_type=PARQUET,
+            headers=_attachment(f"{job.id}-{table}-corrected.parquet"),
+        )
+    return StreamingResponse(
+        storage.read_chunks(stored), media_type=CSV, headers=_attachment(f"{job.id}-{table}-corrected.csv")
+    )

@@ -32,8 +32,9 @@ class InvalidTransition(Exception):
         self.job_id, self.current, self.wanted = job_id, current, wanted
 
 
-def _page(session: Session, stmt: Select[Row], *conds: ColumnElement[bool], limit: int,
-          offset: int) -> tuple[Sequence[Row], int]:
+def _page(
+    session: Session, stmt: Select[Row], *conds: ColumnElement[bool], limit: int, offset: int
+) -> tuple[Sequence[Row], int]:
     """Rows ``offset .. offset + limit - 1`` of ``stmt`` filtered by ``conds`` (ordered by the caller), and the
     total count of the filtered rows."""
     stmt = stmt.where(*conds)
@@ -91,12 +92,31 @@ def revoke_api_key(session: Session, *, key_id: str) -> ApiKey | None:
 # --------------------------------------------------------------------------------------------------
 
 
-def create_recording(session: Session, *, recording_id: str, api_key_id: str, storage_prefix: str,
-                     sensors_key: str, file_keys: list[dict[str, Any]], sensors: list[str],
-                     tables: dict[str, int], total_bytes: int, ingest: dict[str, Any] | None = None) -> RecordingRow:
-    row = RecordingRow(id=recording_id, api_key_id=api_key_id, created_at=utcnow(), storage_prefix=storage_prefix,
-                       sensors_key=sensors_key, file_keys=file_keys, sensors=list(sensors), tables=dict(tables),
-                       total_bytes=int(total_bytes), ingest=ingest)
+def create_recording(
+    session: Session,
+    *,
+    recording_id: str,
+    api_key_id: str,
+    storage_prefix: str,
+    sensors_key: str,
+    file_keys: list[dict[str, Any]],
+    sensors: list[str],
+    tables: dict[str, int],
+    total_bytes: int,
+    ingest: dict[str, Any] | None = None,
+) -> RecordingRow:
+    row = RecordingRow(
+        id=recording_id,
+        api_key_id=api_key_id,
+        created_at=utcnow(),
+        storage_prefix=storage_prefix,
+        sensors_key=sensors_key,
+        file_keys=file_keys,
+        sensors=list(sensors),
+        tables=dict(tables),
+        total_bytes=int(total_bytes),
+        ingest=ingest,
+    )
     session.add(row)
     session.flush()
     return row
@@ -110,8 +130,9 @@ def get_recording(session: Session, *, recording_id: str, api_key_id: str | None
     return session.scalars(stmt).one_or_none()
 
 
-def list_recordings(session: Session, *, api_key_id: str, limit: int,
-                    offset: int) -> tuple[Sequence[RecordingRow], int]:
+def list_recordings(
+    session: Session, *, api_key_id: str, limit: int, offset: int
+) -> tuple[Sequence[RecordingRow], int]:
     """One page of the key's recordings, newest first, and the total count."""
     newest_first = select(RecordingRow).order_by(RecordingRow.created_at.desc(), RecordingRow.id.desc())
     return _page(session, newest_first, RecordingRow.api_key_id == api_key_id, limit=limit, offset=offset)
@@ -134,12 +155,21 @@ def delete_recording(session: Session, *, recording_id: str, api_key_id: str) ->
 # --------------------------------------------------------------------------------------------------
 
 
-def create_job(session: Session, *, api_key_id: str, recording_id: str, options: dict[str, Any],
-               chunks: int) -> Job:
+def create_job(session: Session, *, api_key_id: str, recording_id: str, options: dict[str, Any], chunks: int) -> Job:
     now = utcnow()
-    job = Job(id=new_id(), api_key_id=api_key_id, recording_id=recording_id, status=JobStatus.queued,
-              options=dict(options), chunks=int(chunks), iteration=0, progress=0.0, created_at=now,
-              heartbeat_at=now, dispatches=1)
+    job = Job(
+        id=new_id(),
+        api_key_id=api_key_id,
+        recording_id=recording_id,
+        status=JobStatus.queued,
+        options=dict(options),
+        chunks=int(chunks),
+        iteration=0,
+        progress=0.0,
+        created_at=now,
+        heartbeat_at=now,
+        dispatches=1,
+    )
     session.add(job)
     session.flush()
     return job
@@ -160,8 +190,15 @@ def lock_job(session: Session, *, job_id: str, api_key_id: str | None = None) ->
     return session.scalars(stmt).one_or_none()
 
 
-def list_jobs(session: Session, *, api_key_id: str, limit: int, offset: int,
-              recording_id: str | None = None, status: JobStatus | None = None) -> tuple[Sequence[Job], int]:
+def list_jobs(
+    session: Session,
+    *,
+    api_key_id: str,
+    limit: int,
+    offset: int,
+    recording_id: str | None = None,
+    status: JobStatus | None = None,
+) -> tuple[Sequence[Job], int]:
     """One page of the key's jobs, newest first, and the total count."""
     conds = [Job.api_key_id == api_key_id]
     if recording_id is not None:
@@ -173,8 +210,12 @@ def list_jobs(session: Session, *, api_key_id: str, limit: int, offset: int,
 
 
 def count_active_jobs(session: Session, *, api_key_id: str) -> int:
-    return int(session.scalar(select(func.count()).select_from(Job)
-                              .where(Job.api_key_id == api_key_id, Job.status.in_(ACTIVE))) or 0)
+    return int(
+        session.scalar(
+            select(func.count()).select_from(Job).where(Job.api_key_id == api_key_id, Job.status.in_(ACTIVE))
+        )
+        or 0
+    )
 
 
 def transition_job(job: Job, *, to: JobStatus, **changes: Any) -> None:
@@ -214,8 +255,9 @@ def fail_job(session: Session, *, job_id: str, code: ErrorCode, message: str) ->
     return job
 
 
-def touch_job(session: Session, *, job_id: str, worker: str, stage: str | None = None,
-              progress: float | None = None) -> bool:
+def touch_job(
+    session: Session, *, job_id: str, worker: str, stage: str | None = None, progress: float | None = None
+) -> bool:
     """Stamp the heartbeat of an active job (and its stage/progress; progress never goes backwards).
     Returns False when the job is no longer active (cancelled, failed, gone)."""
     values: dict[str, Any] = {"heartbeat_at": utcnow(), "worker": worker}
@@ -234,8 +276,13 @@ def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 2
     lost): stamps them (so that other sweepers leave them alone), counts the dispatch and returns
     ``[(job_id, dispatches)]``: the caller sends each a resume message carrying that count after commit."""
     cutoff = utcnow() - stale_after
-    stmt = (select(Job).where(Job.status.in_(ACTIVE), Job.heartbeat_at < cutoff)
-            .order_by(Job.heartbeat_at).limit(limit).with_for_update(skip_locked=True))
+    stmt = (
+        select(Job)
+        .where(Job.status.in_(ACTIVE), Job.heartbeat_at < cutoff)
+        .order_by(Job.heartbeat_at)
+        .limit(limit)
+        .with_for_update(skip_locked=True)
+    )
     out = []
     for job in session.scalars(stmt):
         job.heartbeat_at = utcnow()
@@ -258,8 +305,11 @@ class WorkHealth:
 
 def work_health(session: Session) -> WorkHealth:
     """Counts and ages of the active jobs, in one query."""
-    row = session.execute(select(func.count(), func.min(case((Job.status == JobStatus.queued, Job.created_at))),
-                                 func.max(Job.heartbeat_at)).where(Job.status.in_(ACTIVE))).one()
+    row = session.execute(
+        select(
+            func.count(), func.min(case((Job.status == JobStatus.queued, Job.created_at))), func.max(Job.heartbeat_at)
+        ).where(Job.status.in_(ACTIVE))
+    ).one()
     now = utcnow()
 
     def age(value: Any) -> float | None:
@@ -285,8 +335,12 @@ def claim_jobs(session: Session, *, job_ids: Sequence[str]) -> list[tuple[str, i
     """Like :func:`claim_stale_jobs` for the given active jobs (their worker is known to be dead)."""
     if not job_ids:
         return []
-    stmt = (select(Job).where(Job.id.in_(list(job_ids)), Job.status.in_(ACTIVE))
-            .order_by(Job.heartbeat_at).with_for_update(skip_locked=True))
+    stmt = (
+        select(Job)
+        .where(Job.id.in_(list(job_ids)), Job.status.in_(ACTIVE))
+        .order_by(Job.heartbeat_at)
+        .with_for_update(skip_locked=True)
+    )
     out = []
     for job in session.scalars(stmt):
         job.heartbeat_at = utcnow()
@@ -302,8 +356,11 @@ def claim_jobs(session: Session, *, job_ids: Sequence[str]) -> list[tuple[str, i
 
 def key_usage(session: Session, *, api_key_id: str) -> tuple[int, int]:
     """``(recordings, stored upload bytes)`` of a key."""
-    row = session.execute(select(func.count(), func.coalesce(func.sum(RecordingRow.total_bytes), 0))
-                          .where(RecordingRow.api_key_id == api_key_id)).one()
+    row = session.execute(
+        select(func.count(), func.coalesce(func.sum(RecordingRow.total_bytes), 0)).where(
+            RecordingRow.api_key_id == api_key_id
+        )
+    ).one()
     return int(row[0] or 0), int(row[1] or 0)
 
 
@@ -318,16 +375,28 @@ def _dialect(session: Session) -> str:
 
 def replace_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes) -> None:
     """Overwrite the blob of a stored artifact (one written in a format this version cannot read, recomputed)."""
-    session.execute(update(JobArtifact).where(JobArtifact.job_id == job_id, JobArtifact.iteration == iteration,
-                                              JobArtifact.chunk == chunk).values(data=data, nbytes=len(data)))
+    session.execute(
+        update(JobArtifact)
+        .where(JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk == chunk)
+        .values(data=data, nbytes=len(data))
+    )
 
 
-def put_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes, worker: str,
-                 seconds: float = 0.0) -> bool:
+def put_artifact(
+    session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes, worker: str, seconds: float = 0.0
+) -> bool:
     """Store an artifact once: a second write of the same ``(job, iteration, chunk)`` is ignored (the
     estimator is deterministic, so both writers computed the same bytes). Returns True if this call wrote it."""
-    values = dict(job_id=job_id, iteration=int(iteration), chunk=int(chunk), data=data, nbytes=len(data),
-                  worker=worker, seconds=float(seconds), created_at=utcnow())
+    values = dict(
+        job_id=job_id,
+        iteration=int(iteration),
+        chunk=int(chunk),
+        data=data,
+        nbytes=len(data),
+        worker=worker,
+        seconds=float(seconds),
+        created_at=utcnow(),
+    )
     dialect = _dialect(session)
     stmt: Insert
     if dialect == "postgresql":
@@ -341,29 +410,44 @@ def put_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, d
 
 
 def get_artifact(session: Session, *, job_id: str, iteration: int, chunk: int) -> bytes | None:
-    return session.scalar(select(JobArtifact.data).where(JobArtifact.job_id == job_id,
-                                                          JobArtifact.iteration == iteration,
-                                                          JobArtifact.chunk == chunk))
+    return session.scalar(
+        select(JobArtifact.data).where(
+            JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk == chunk
+        )
+    )
 
 
 def artifact_chunks(session: Session, *, job_id: str, iteration: int) -> set[int]:
     """Chunks of ``iteration`` whose parts are stored."""
-    return set(session.scalars(select(JobArtifact.chunk).where(
-        JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk != STATE_CHUNK,
-        JobArtifact.data.is_not(None))))
+    return set(
+        session.scalars(
+            select(JobArtifact.chunk).where(
+                JobArtifact.job_id == job_id,
+                JobArtifact.iteration == iteration,
+                JobArtifact.chunk != STATE_CHUNK,
+                JobArtifact.data.is_not(None),
+            )
+        )
+    )
 
 
 def get_parts(session: Session, *, job_id: str, iteration: int) -> dict[int, bytes]:
-    rows = session.execute(select(JobArtifact.chunk, JobArtifact.data).where(
-        JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk != STATE_CHUNK,
-        JobArtifact.data.is_not(None)))
+    rows = session.execute(
+        select(JobArtifact.chunk, JobArtifact.data).where(
+            JobArtifact.job_id == job_id,
+            JobArtifact.iteration == iteration,
+            JobArtifact.chunk != STATE_CHUNK,
+            JobArtifact.data.is_not(None),
+        )
+    )
     return {int(c): d for c, d in rows if d is not None}
 
 
 def list_artifacts(session: Session, *, job_id: str) -> Sequence[JobArtifact]:
     """Every artifact row of a job (with its blob deferred by the caller's use), by iteration and chunk."""
-    return session.scalars(select(JobArtifact).where(JobArtifact.job_id == job_id)
-                           .order_by(JobArtifact.iteration, JobArtifact.chunk)).all()
+    return session.scalars(
+        select(JobArtifact).where(JobArtifact.job_id == job_id).order_by(JobArtifact.iteration, JobArtifact.chunk)
+    ).all()
 
 
 def clear_artifact_data(session: Session, *, job_id: str) -> None:

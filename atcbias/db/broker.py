@@ -40,12 +40,14 @@ class Channel(kombu_sqla.Channel):
     def _engine_from_config(self) -> Engine:
         engine = super()._engine_from_config()
         if engine.dialect.name == "sqlite":
+
             @event.listens_for(engine, "connect")
             def _sqlite_pragmas(dbapi_connection: Any, _record: Any) -> None:
                 cur = dbapi_connection.cursor()
                 cur.execute("PRAGMA busy_timeout=60000")
                 cur.execute("PRAGMA journal_mode=WAL")
                 cur.close()
+
         return engine
 
     def _open(self) -> Any:
@@ -86,11 +88,16 @@ class Channel(kombu_sqla.Channel):
         if self.session.bind.name == "sqlite":
             self.session.execute(text("BEGIN IMMEDIATE TRANSACTION"))
         try:
-            msg = (self.session.query(self.message_cls).with_for_update()
-                   .filter(self.message_cls.queue_id == obj.id)
-                   .filter(self.message_cls.visible != False)  # noqa: E712 - SQL expression
-                   .order_by(self.message_cls.sent_at).order_by(self.message_cls.id)
-                   .limit(1).first())
+            msg = (
+                self.session.query(self.message_cls)
+                .with_for_update()
+                .filter(self.message_cls.queue_id == obj.id)
+                .filter(self.message_cls.visible != False)  # noqa: E712 - SQL expression
+                .order_by(self.message_cls.sent_at)
+                .order_by(self.message_cls.id)
+                .limit(1)
+                .first()
+            )
             if msg is None:
                 raise Empty()
             payload = msg.payload

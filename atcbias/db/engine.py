@@ -25,9 +25,9 @@ _ENGINES: dict[tuple[str, int], Engine] = {}
 def normalize_url(url: str) -> str:
     """Use the psycopg 3 driver for ``postgresql://`` / ``postgres://`` URLs."""
     if url.startswith("postgres://"):
-        url = "postgresql://" + url[len("postgres://"):]
+        url = "postgresql://" + url[len("postgres://") :]
     if url.startswith("postgresql://"):
-        url = "postgresql+psycopg://" + url[len("postgresql://"):]
+        url = "postgresql+psycopg://" + url[len("postgresql://") :]
     return url
 
 

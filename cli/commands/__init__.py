@@ -6,8 +6,13 @@ import importlib
 
 import typer
 
-MODULES = ("cli.commands.estimate", "cli.commands.check", "cli.commands.options", "simulator.cli",
-           "cli.commands.service")
+MODULES = (
+    "cli.commands.estimate",
+    "cli.commands.check",
+    "cli.commands.options",
+    "simulator.cli",
+    "cli.commands.service",
+)
 
 
 def register_all(app: typer.Typer) -> None:

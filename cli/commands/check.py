@@ -14,8 +14,9 @@ from cli.conventions import EPILOG, fail
 
 
 def check_command(
-    recording_dir: Path = typer.Argument(..., exists=True, file_okay=False,
-                                         help="directory with sensors.json and the measurement files"),
+    recording_dir: Path = typer.Argument(
+        ..., exists=True, file_okay=False, help="directory with sensors.json and the measurement files"
+    ),
     as_json: bool = typer.Option(False, "--json", help="the summary as JSON on stdout"),
 ) -> None:
     """Check a recording directory (files, sensors, SAC/SIC matches) without estimating."""
@@ -35,8 +36,13 @@ def check_command(
             names, counts = np.unique(table.sensor, return_counts=True)
             rows[kind] = {str(n): int(c) for n, c in zip(names, counts, strict=True)}
     problem = unusable(rec.table_counts())
-    summary = {**ingest.to_dict(), "tables": rec.table_counts(), "rows_per_sensor": rows, "usable": problem is None,
-               "problem": problem}
+    summary = {
+        **ingest.to_dict(),
+        "tables": rec.table_counts(),
+        "rows_per_sensor": rows,
+        "usable": problem is None,
+        "problem": problem,
+    }
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
     else:

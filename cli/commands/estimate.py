@@ -31,28 +31,34 @@ def unusable(tables: dict[str, int]) -> str | None:
     if tables.get("radar"):
         return None
     have = ", ".join(f"{name}: {n} rows" for name, n in tables.items() if n) or "no rows at all"
-    return (f"the recording has no radar plots ({have}). The estimator needs a radar table (CSV/Parquet with "
-            "range_m and azimuth_deg, or ASTERIX CAT048) of the radars in sensors.json; ADS-B and WAM are estimated "
-            "against the radar trajectories and cannot be used alone. If the radars are in an ASTERIX file, check "
-            "their sac/sic in sensors.json against the warnings above")
+    return (
+        f"the recording has no radar plots ({have}). The estimator needs a radar table (CSV/Parquet with "
+        "range_m and azimuth_deg, or ASTERIX CAT048) of the radars in sensors.json; ADS-B and WAM are estimated "
+        "against the radar trajectories and cannot be used alone. If the radars are in an ASTERIX file, check "
+        "their sac/sic in sensors.json against the warnings above"
+    )
 
 
 def estimate_command(
-    recording_dir: Path = typer.Argument(..., exists=True, file_okay=False,
-                                         help="directory with sensors.json and the measurement files"),
+    recording_dir: Path = typer.Argument(
+        ..., exists=True, file_okay=False, help="directory with sensors.json and the measurement files"
+    ),
     out: Path | None = typer.Option(None, "--out", help="write the report JSON here ('-': to stdout)"),
-    truth: Path | None = typer.Option(None, "--truth",
-                                      help="truth JSON (default: RECORDING_DIR/truth.json if present)"),
+    truth: Path | None = typer.Option(
+        None, "--truth", help="truth JSON (default: RECORDING_DIR/truth.json if present)"
+    ),
     corrected: Path | None = typer.Option(None, "--corrected", help="write the corrected tables into this directory"),
-    corrected_format: CorrectedFormat = typer.Option(CorrectedFormat.csv, "--format",
-                                                     help="format of the corrected tables"),
-    options: str | None = typer.Option(None, "--options",
-                                       help='estimation options as JSON, e.g. \'{"iterations": 4}\' '
-                                            "(atcbias options lists them)"),
+    corrected_format: CorrectedFormat = typer.Option(
+        CorrectedFormat.csv, "--format", help="format of the corrected tables"
+    ),
+    options: str | None = typer.Option(
+        None, "--options", help="estimation options as JSON, e.g. '{\"iterations\": 4}' (atcbias options lists them)"
+    ),
     as_json: bool = typer.Option(False, "--json", help="the report JSON on stdout, everything else on stderr"),
     html: Path | None = typer.Option(None, "--html", help="write the self-contained HTML report here"),
-    figures_out: Path | None = typer.Option(None, "--figures", help="write the HTML report's figure data (JSON) "
-                                            "here, for `atcbias report` later"),
+    figures_out: Path | None = typer.Option(
+        None, "--figures", help="write the HTML report's figure data (JSON) here, for `atcbias report` later"
+    ),
 ) -> None:
     """Estimate the biases of a recording and print a table like the paper's Table 1."""
     import estimator
@@ -86,8 +92,13 @@ def estimate_command(
         info(f"  {stage:<14}{100 * min(max(fraction, 0.0), 1.0):5.0f}%")
 
     try:  # the one composition of the stages that the workers run too (estimator.pipeline)
-        outcome = estimator.run(rec, opts, progress=progress, corrected=corrected is not None,
-                                figures=html is not None or figures_out is not None)
+        outcome = estimator.run(
+            rec,
+            opts,
+            progress=progress,
+            corrected=corrected is not None,
+            figures=html is not None or figures_out is not None,
+        )
     except ValueError as exc:  # the estimator's word on data it cannot use
         raise fail(f"the estimator cannot use this recording: {exc}") from None
     data = outcome.report.to_json()
@@ -104,8 +115,12 @@ def estimate_command(
         corrected.mkdir(parents=True, exist_ok=True)
         fmt: Literal["csv", "csv.gz", "parquet"] = corrected_format.value
         for table, columns in (outcome.corrected or {}).items():
-            path = write_table(getattr(outcome.recording, table), corrected / f"{table}_corrected.{fmt}", fmt=fmt,
-                               extra_columns=columns)
+            path = write_table(
+                getattr(outcome.recording, table),
+                corrected / f"{table}_corrected.{fmt}",
+                fmt=fmt,
+                extra_columns=columns,
+            )
             written.append(f"corrected {table}: {path}")
     if figures_out is not None:
         figures_out.parent.mkdir(parents=True, exist_ok=True)
@@ -132,8 +147,11 @@ def estimate_command(
 def report_command(
     report: Path = typer.Argument(..., exists=True, dir_okay=False, help="a report JSON written by --out"),
     html: Path = typer.Option(..., "--html", help="the HTML file to write"),
-    figures: Path | None = typer.Option(None, "--figures", help="figure data written by `estimate --figures` "
-                                        "(without it: the plots that need only the report)"),
+    figures: Path | None = typer.Option(
+        None,
+        "--figures",
+        help="figure data written by `estimate --figures` (without it: the plots that need only the report)",
+    ),
 ) -> None:
     """Render a saved report as one self-contained HTML page (opens with no network access)."""
     from htmlreport.__main__ import render_files

@@ -29,8 +29,10 @@ def options_command(as_json: bool = typer.Option(False, "--json", help="the tabl
         typer.echo(json.dumps(rows, indent=2))
         return
     typer.echo(format_options(rows))
-    typer.echo("\nPass them as JSON: atcbias estimate DIR --options '{\"mode\": \"joint\"}', or as \"options\" "
-               "of POST /jobs.", err=True)
+    typer.echo(
+        '\nPass them as JSON: atcbias estimate DIR --options \'{"mode": "joint"}\', or as "options" of POST /jobs.',
+        err=True,
+    )
 
 
 def register(app: typer.Typer) -> None:

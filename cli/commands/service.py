@@ -106,8 +106,9 @@ def create_key(settings: Settings, name: str) -> str:
 
 
 @keys_app.command("create")
-def keys_create(name: str = typer.Argument(..., help="who or what the key is for"),
-                data_dir: Path | None = DataDirOpt) -> None:
+def keys_create(
+    name: str = typer.Argument(..., help="who or what the key is for"), data_dir: Path | None = DataDirOpt
+) -> None:
     """Create an API key; the key is printed alone on the last line (it is not stored, only its hash)."""
     try:
         token = create_key(_settings(data_dir), name)
@@ -133,8 +134,9 @@ def keys_list(data_dir: Path | None = DataDirOpt) -> None:
 
 
 @keys_app.command("revoke")
-def keys_revoke(key_id: str = typer.Argument(..., help="the key id (from 'atcbias keys list')"),
-                data_dir: Path | None = DataDirOpt) -> None:
+def keys_revoke(
+    key_id: str = typer.Argument(..., help="the key id (from 'atcbias keys list')"), data_dir: Path | None = DataDirOpt
+) -> None:
     """Revoke an API key (its requests are refused with 403 from then on)."""
     from atcbias.db import access
     from atcbias.db.engine import session_scope
@@ -161,24 +163,38 @@ def _run_api(settings: Settings, host: str, port: int) -> None:
     uvicorn.run(create_app(settings), host=host, port=port, log_level=settings.log_level, access_log=False)
 
 
-def api_command(host: str = typer.Option("127.0.0.1", "--host"), port: int = typer.Option(8000, "--port"),
-                data_dir: Path | None = DataDirOpt) -> None:
+def api_command(
+    host: str = typer.Option("127.0.0.1", "--host"),
+    port: int = typer.Option(8000, "--port"),
+    data_dir: Path | None = DataDirOpt,
+) -> None:
     """Run the HTTP API (uvicorn); migrations are applied at start (ATCBIAS_AUTO_MIGRATE)."""
     _run_api(_settings(data_dir), host, port)
 
 
-def worker_command(concurrency: int | None = typer.Option(None, "--concurrency", "-c",
-                                                               help="processes (ATCBIAS_WORKER_CONCURRENCY)"),
-                   pool: str | None = typer.Option(None, "--pool", help="prefork | solo | threads"),
-                   data_dir: Path | None = DataDirOpt) -> None:
+def worker_command(
+    concurrency: int | None = typer.Option(None, "--concurrency", "-c", help="processes (ATCBIAS_WORKER_CONCURRENCY)"),
+    pool: str | None = typer.Option(None, "--pool", help="prefork | solo | threads"),
+    data_dir: Path | None = DataDirOpt,
+) -> None:
     """Run a Celery worker (scale by starting more of them, on any host sharing database, broker, storage)."""
     settings = _settings(data_dir)
     from worker.app import app
 
-    app.worker_main(["worker", f"--concurrency={concurrency or settings.worker_concurrency}",
-                     f"--pool={pool or settings.worker_pool}", f"--loglevel={settings.log_level.upper()}",
-                     "-Q", settings.queue, "-n", f"atcbias-{os.getpid()}@%h",
-                     "--without-gossip", "--without-mingle"])
+    app.worker_main(
+        [
+            "worker",
+            f"--concurrency={concurrency or settings.worker_concurrency}",
+            f"--pool={pool or settings.worker_pool}",
+            f"--loglevel={settings.log_level.upper()}",
+            "-Q",
+            settings.queue,
+            "-n",
+            f"atcbias-{os.getpid()}@%h",
+            "--without-gossip",
+            "--without-mingle",
+        ]
+    )
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 20.0) -> None:
@@ -213,9 +229,12 @@ def _die_with_parent() -> None:
 
 def start_worker_process() -> subprocess.Popen:
     """``atcbias worker`` as a child process in its own process group, ended when this process ends."""
-    return subprocess.Popen([sys.executable, "-m", "cli.main", "worker"], env=os.environ.copy(),
-                            start_new_session=True,
-                            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "worker"],
+        env=os.environ.copy(),
+        start_new_session=True,
+        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+    )
 
 
 def _exit_on_sigterm(signum: int, _frame: FrameType | None) -> None:
@@ -273,8 +292,11 @@ class WorkerSupervisor:
         lost, self.pool = self.pool - now, self.pool | now
         self.pool -= lost
         if lost:
-            return (f"pool process(es) {sorted(lost)} of the worker died",
-                    [worker_name(p) for p in sorted(lost)] + [worker_name(self.proc.pid)], 3.0)
+            return (
+                f"pool process(es) {sorted(lost)} of the worker died",
+                [worker_name(p) for p in sorted(lost)] + [worker_name(self.proc.pid)],
+                3.0,
+            )
         up = time.monotonic() - self.started_at
         if up > self.settings.jammed_after_s:
             from atcbias.db import access
@@ -284,8 +306,11 @@ class WorkerSupervisor:
                 health = access.work_health(s)
             silent = health.last_heartbeat_s
             if health.active and silent is not None and silent > self.settings.jammed_after_s:
-                return (f"the worker is jammed: {health.active} active jobs, none stamped for {silent:.0f} s",
-                        [worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)], 10.0)
+                return (
+                    f"the worker is jammed: {health.active} active jobs, none stamped for {silent:.0f} s",
+                    [worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)],
+                    10.0,
+                )
         return None
 
     def check(self) -> bool:
@@ -318,8 +343,11 @@ class WorkerSupervisor:
         return redispatch_jobs_of(rt, lambda job_id, token: enqueue_job(client, job_id=job_id, token=token), dead)
 
 
-def serve_command(port: int = typer.Option(8000, "--port"), host: str = typer.Option("127.0.0.1", "--host"),
-                  data_dir: Path | None = DataDirOpt) -> None:
+def serve_command(
+    port: int = typer.Option(8000, "--port"),
+    host: str = typer.Option("127.0.0.1", "--host"),
+    data_dir: Path | None = DataDirOpt,
+) -> None:
     """The embedded service: API and one worker on this machine, every file under ATCBIAS_DATA_DIR."""
     settings = _settings(data_dir)
     _upgrade(settings)
@@ -390,8 +418,9 @@ def upload_recording(client: httpx.Client, files: list[Path], sensors: Path) -> 
     return r.json()
 
 
-def follow_job(client: httpx.Client, job_id: str, echo: Callable[[str], object], timeout: float = 1800.0,
-               interval: float = 0.5) -> dict[str, Any]:
+def follow_job(
+    client: httpx.Client, job_id: str, echo: Callable[[str], object], timeout: float = 1800.0, interval: float = 0.5
+) -> dict[str, Any]:
     """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/progress change."""
     deadline = time.monotonic() + timeout
     seen = None
@@ -399,8 +428,10 @@ def follow_job(client: httpx.Client, job_id: str, echo: Callable[[str], object],
         job = client.get(f"/jobs/{job_id}").raise_for_status().json()
         now = (job["status"], job["stage"], round(job["progress"], 2), job["iteration"])
         if now != seen:
-            echo(f"  {job['status']:<10} stage={job['stage'] or '-':<12} iteration={job['iteration']} "
-                 f"progress={100 * job['progress']:5.1f}%")
+            echo(
+                f"  {job['status']:<10} stage={job['stage'] or '-':<12} iteration={job['iteration']} "
+                f"progress={100 * job['progress']:5.1f}%"
+            )
             seen = now
         if JobStatus(job["status"]).terminal:
             return job
@@ -409,12 +440,14 @@ def follow_job(client: httpx.Client, job_id: str, echo: Callable[[str], object],
         time.sleep(interval)
 
 
-def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator preset (paper | small)"),
-                 seed: int = typer.Option(1, "--seed"),
-                 port: int = typer.Option(0, "--port", help="API port (0: a free one)"),
-                 data_dir: Path | None = typer.Option(None, "--data-dir",
-                                                         help="keep the service's files here (default: a "
-                                                              "temporary directory, removed afterwards)")) -> None:
+def demo_command(
+    preset: str = typer.Option("paper", "--preset", help="simulator preset (paper | small)"),
+    seed: int = typer.Option(1, "--seed"),
+    port: int = typer.Option(0, "--port", help="API port (0: a free one)"),
+    data_dir: Path | None = typer.Option(
+        None, "--data-dir", help="keep the service's files here (default: a temporary directory, removed afterwards)"
+    ),
+) -> None:
     """Start the embedded service, simulate a scenario, upload it over HTTP, follow the job, print the biases."""
     import httpx
 
@@ -430,9 +463,13 @@ def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator
         log_path = settings.data_path / "service.log"
         typer.echo(f"starting the embedded service on {base} (data: {settings.data_path}, log: {log_path})")
         with open(log_path, "ab") as log:
-            proc = subprocess.Popen([sys.executable, "-m", "cli.main", "serve", "--port", str(port)],
-                                    env=os.environ.copy(), stdout=log, stderr=subprocess.STDOUT,
-                                    start_new_session=True)
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "cli.main", "serve", "--port", str(port)],
+                env=os.environ.copy(),
+                stdout=log,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         try:
             wait_healthy(base, proc)
             key = create_key(settings, "demo")
@@ -447,8 +484,10 @@ def demo_command(preset: str = typer.Option("paper", "--preset", help="simulator
                 t0 = time.perf_counter()
                 rec = upload_recording(client, files, sensors)
                 size = sum(p.stat().st_size for p in [sensors, *files])
-                typer.echo(f"uploaded recording {rec['id']}: {rec['tables']} ({size / 1e6:.1f} MB in "
-                           f"{time.perf_counter() - t0:.1f} s)")
+                typer.echo(
+                    f"uploaded recording {rec['id']}: {rec['tables']} ({size / 1e6:.1f} MB in "
+                    f"{time.perf_counter() - t0:.1f} s)"
+                )
                 r = client.post("/jobs", json={"recording_id": rec["id"]})
                 if r.status_code != 202:
                     raise RuntimeError(f"job creation failed: {r.status_code} {r.text}")

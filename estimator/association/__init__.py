@@ -61,8 +61,20 @@ one sort-merge join on (time bucket, grid cell) keys.
 
 from __future__ import annotations
 
-from estimator.association import (clusters, driver, gates, grid, kalman, links, options, report, rows, swaps,
-                                   trajectory, tracks)
+from estimator.association import (
+    clusters,
+    driver,
+    gates,
+    grid,
+    kalman,
+    links,
+    options,
+    report,
+    rows,
+    swaps,
+    trajectory,
+    tracks,
+)
 from estimator.association.driver import associate
 from estimator.association.options import AssociationOptions
 from estimator.association.report import REASONS, AssociationReport, AssociationResult, ChannelAssociation
@@ -70,5 +82,4 @@ from estimator.numba_cache import stamp_kernel_caches
 
 stamp_kernel_caches((clusters, driver, gates, grid, kalman, links, options, report, rows, swaps, trajectory, tracks))
 
-__all__ = ["AssociationOptions", "AssociationResult", "AssociationReport", "ChannelAssociation", "REASONS",
-           "associate"]
+__all__ = ["AssociationOptions", "AssociationResult", "AssociationReport", "ChannelAssociation", "REASONS", "associate"]

@@ -42,8 +42,14 @@ from estimator.association.rows import KIND_MODES, ChannelArrays
 from estimator.association.tracks import Strands
 from estimator.association.trajectory import bias_tolerance_np, eval_trajectories, gate_model
 
-__all__ = ["Clusters", "join_labels_and_addresses", "join_codes_to_aircraft", "join_modeac", "join_continuity",
-           "aircraft_of_strands"]
+__all__ = [
+    "Clusters",
+    "join_labels_and_addresses",
+    "join_codes_to_aircraft",
+    "join_modeac",
+    "join_continuity",
+    "aircraft_of_strands",
+]
 
 
 class Clusters:
@@ -151,6 +157,7 @@ def _last_finite(h: np.ndarray, lo: int, hi: int, from_end: bool) -> float:
         return math.nan
     return float(seg[f[-1]] if from_end else seg[f[0]])
 
+
 def join_labels_and_addresses(st: Strands, lk: Links, uf: Clusters, options: AssociationOptions) -> None:
     """Step (a), in place on ``uf``: strands of one input label, passing pairs of one address (best mean
     score first), then same-address strands that do not overlap when the gap can be flown."""
@@ -178,7 +185,7 @@ def join_labels_and_addresses(st: Strands, lk: Links, uf: Clusters, options: Ass
             if len(grp) < 2:
                 continue
             for ii, i in enumerate(grp):
-                for j in grp[ii + 1:]:
+                for j in grp[ii + 1 :]:
                     a, b = (i, j) if st.t1[i] <= st.t0[j] else ((j, i) if st.t1[j] <= st.t0[i] else (None, None))
                     if a is None:
                         continue
@@ -190,8 +197,9 @@ def join_labels_and_addresses(st: Strands, lk: Links, uf: Clusters, options: Ass
         uf.union(a, b)
 
 
-def join_codes_to_aircraft(st: Strands, lk: Links, uf: Clusters,
-                           options: AssociationOptions) -> tuple[np.ndarray, np.ndarray]:
+def join_codes_to_aircraft(
+    st: Strands, lk: Links, uf: Clusters, options: AssociationOptions
+) -> tuple[np.ndarray, np.ndarray]:
     """Step (b), in place on ``uf``: each loose Mode 3/A strand joins the one anchored aircraft (address or
     input label) it passes against, aggregated over that aircraft's strands, if no other comes close.
 
@@ -248,8 +256,9 @@ def join_modeac(st: Strands, lk: Links, uf: Clusters, anchored: np.ndarray, ambi
         uf.union(int(pa[p]), int(pb[p]))
 
 
-def aircraft_of_strands(st: Strands, uf: Clusters, ambiguous_strand: np.ndarray,
-                        options: AssociationOptions) -> tuple[np.ndarray, int, np.ndarray]:
+def aircraft_of_strands(
+    st: Strands, uf: Clusters, ambiguous_strand: np.ndarray, options: AssociationOptions
+) -> tuple[np.ndarray, int, np.ndarray]:
     """Aircraft index of every strand after (a)-(d): ``(strand_cluster (S,), C, too_short (S,))``.
 
     An aircraft (a root of ``uf`` over its non-ambiguous strands) is kept when it holds an input label or
@@ -268,8 +277,9 @@ def aircraft_of_strands(st: Strands, uf: Clusters, ambiguous_strand: np.ndarray,
         np.maximum.at(c_t1, rr, st.t1)
         c_lab = np.full(S + 1, -1, dtype=np.int64)
         np.maximum.at(c_lab, rr, st.lab)
-        good_root = (c_lab[:S] >= 0) | ((c_rows >= options.min_aircraft_rows)
-                                        & (c_t1[:S] - c_t0[:S] >= options.min_aircraft_duration_s))
+        good_root = (c_lab[:S] >= 0) | (
+            (c_rows >= options.min_aircraft_rows) & (c_t1[:S] - c_t0[:S] >= options.min_aircraft_duration_s)
+        )
         strand_ok = valid_strand & good_root[roots]
         too_short_strand = valid_strand & ~good_root[roots]
     else:
@@ -280,8 +290,9 @@ def aircraft_of_strands(st: Strands, uf: Clusters, ambiguous_strand: np.ndarray,
     return strand_cluster, int(cl_roots.size), too_short_strand
 
 
-def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: AssociationOptions,
-                    ambiguous_strand: np.ndarray) -> None:
+def join_continuity(
+    st: Strands, uf: Clusters, cha: ChannelArrays, options: AssociationOptions, ambiguous_strand: np.ndarray
+) -> None:
     """Join aircraft across a short gap (module docstring), in place on ``uf``.
 
     For an aircraft A ending at ``t_A`` and B starting at ``t_B`` (``-overlap <= D = t_B - t_A <=
@@ -361,10 +372,12 @@ def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: Asso
     py = pay + vay * Dx
     man2 = (0.25 * options.max_acceleration_mps2 * Dx * Dx) ** 2
     ca, cb = st.ch[last[A]], st.ch[first[B]]
-    bax, bay, bayy = bias_tolerance_np(cha.kind[ca], cha.sx[ca], cha.sy[ca], cha.sr[ca], cha.sa[ca], cha.sp[ca],
-                                       st.ox[jb], st.oy[jb])
-    bbx, bby, bbyy = bias_tolerance_np(cha.kind[cb], cha.sx[cb], cha.sy[cb], cha.sr[cb], cha.sa[cb], cha.sp[cb],
-                                       st.ox[jb], st.oy[jb])
+    bax, bay, bayy = bias_tolerance_np(
+        cha.kind[ca], cha.sx[ca], cha.sy[ca], cha.sr[ca], cha.sa[ca], cha.sp[ca], st.ox[jb], st.oy[jb]
+    )
+    bbx, bby, bbyy = bias_tolerance_np(
+        cha.kind[cb], cha.sx[cb], cha.sy[cb], cha.sr[cb], cha.sa[cb], cha.sp[cb], st.ox[jb], st.oy[jb]
+    )
     bxx, bxy, byy = bax + bbx, bay + bby, bayy + bbyy
     st2 = cha.st[ca] ** 2 + cha.st[cb] ** 2
     sxx = pxx + Dx * Dx * st.ov[ja, 0] + man2 + st.op[jb, 0] + bxx + st2 * vax * vax
@@ -373,8 +386,13 @@ def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: Asso
     g2 = options.gate
     d2p = _d2(st.ox[jb] - px, st.oy[jb] - py, sxx, sxy, syy)
     vm = (0.5 * options.max_acceleration_mps2 * np.abs(Dx)) ** 2 + 25.0
-    d2v = _d2(st.ovx[jb] - vax, st.ovy[jb] - vay, st.ov[ja, 0] + st.ov[jb, 0] + vm, st.ov[ja, 1] + st.ov[jb, 1],
-              st.ov[ja, 2] + st.ov[jb, 2] + vm)
+    d2v = _d2(
+        st.ovx[jb] - vax,
+        st.ovy[jb] - vay,
+        st.ov[ja, 0] + st.ov[jb, 0] + vm,
+        st.ov[ja, 1] + st.ov[jb, 1],
+        st.ov[ja, 2] + st.ov[jb, 2] + vm,
+    )
     # a gap: the cubic joining the two states needs end accelerations
     # a0 = (6 dp - 2 D (2 vA + vB)) / D^2, a1 = (-6 dp + 2 D (vA + 2 vB)) / D^2, within a_max (2 sigma)
     d2a = np.zeros(D.size)
@@ -385,14 +403,14 @@ def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: Asso
         dpx, dpy = (st.ox[jb] - pax)[gapm], (st.oy[jb] - pay)[gapm]
         vAx, vAy, vBx, vBy = vax[gapm], vay[gapm], st.ovx[jb][gapm], st.ovy[jb][gapm]
         sa2 = (options.max_acceleration_mps2 / options.bias_bound_sigmas) ** 2
-        st2a = options.typical_acceleration_mps2 ** 2
+        st2a = options.typical_acceleration_mps2**2
         pcx = pxx[gapm] + st.op[jb, 0][gapm] + bxx[gapm]
         pcxy = pxy[gapm] + st.op[jb, 1][gapm] + bxy[gapm]
         pcy = pyy[gapm] + st.op[jb, 2][gapm] + byy[gapm]
         for wa, wb, sgn in ((4.0, 2.0, 1.0), (2.0, 4.0, -1.0)):
-            ax = sgn * (6.0 * dpx - Dg * (wa * vAx + wb * vBx)) / Dg ** 2
-            ay = sgn * (6.0 * dpy - Dg * (wa * vAy + wb * vBy)) / Dg ** 2
-            k4, kv_a, kv_b = 36.0 / Dg ** 4, (wa / Dg) ** 2, (wb / Dg) ** 2
+            ax = sgn * (6.0 * dpx - Dg * (wa * vAx + wb * vBx)) / Dg**2
+            ay = sgn * (6.0 * dpy - Dg * (wa * vAy + wb * vBy)) / Dg**2
+            k4, kv_a, kv_b = 36.0 / Dg**4, (wa / Dg) ** 2, (wb / Dg) ** 2
             cxx = k4 * pcx + kv_a * st.ov[ja, 0][gapm] + kv_b * st.ov[jb, 0][gapm] + sa2
             cxy = k4 * pcxy + kv_a * st.ov[ja, 1][gapm] + kv_b * st.ov[jb, 1][gapm]
             cyy = k4 * pcy + kv_a * st.ov[ja, 2][gapm] + kv_b * st.ov[jb, 2][gapm] + sa2
@@ -400,8 +418,9 @@ def join_continuity(st: Strands, uf: Clusters, cha: ChannelArrays, options: Asso
             cost[gapm] += _d2(ax, ay, cxx - sa2 + st2a, cxy, cyy - sa2 + st2a)
     ha = np.array([_last_finite(st.h, st.sptr[s], st.sptr[s + 1], True) for s in last[A]])
     hb = np.array([_last_finite(st.h, st.sptr[s], st.sptr[s + 1], False) for s in first[B]])
-    h_ok = ~(np.isfinite(ha) & np.isfinite(hb)) | (np.abs(ha - hb) <= options.height_gate_m
-                                                   + options.vertical_rate_mps * np.abs(D))
+    h_ok = ~(np.isfinite(ha) & np.isfinite(hb)) | (
+        np.abs(ha - hb) <= options.height_gate_m + options.vertical_rate_mps * np.abs(D)
+    )
     ok = (d2p <= g2) & (d2v <= g2) & (d2a <= g2) & h_ok
     A, B, cost = A[ok], B[ok], (cost + d2p)[ok]
     na = np.bincount(A, minlength=R.size)

@@ -23,15 +23,31 @@ import time as _time
 import numpy as np
 
 from estimator.association import swaps
-from estimator.association.clusters import (Clusters, aircraft_of_strands, join_codes_to_aircraft, join_continuity,
-                                            join_labels_and_addresses, join_modeac)
+from estimator.association.clusters import (
+    Clusters,
+    aircraft_of_strands,
+    join_codes_to_aircraft,
+    join_continuity,
+    join_labels_and_addresses,
+    join_modeac,
+)
 from estimator.association.gates import gate_plots
 from estimator.association.grid import make_grid
 from estimator.association.links import link_tests
 from estimator.association.options import AssociationOptions
-from estimator.association.report import (R_AMBIGUOUS, R_ASSOCIATED, R_CLUTTER, R_LABELLED, R_NO_GATE,
-                                          R_NO_POSITION, R_TOO_SHORT, AssociationResult, aircraft_names,
-                                          build_report, output_tables)
+from estimator.association.report import (
+    R_AMBIGUOUS,
+    R_ASSOCIATED,
+    R_CLUTTER,
+    R_LABELLED,
+    R_NO_GATE,
+    R_NO_POSITION,
+    R_TOO_SHORT,
+    AssociationResult,
+    aircraft_names,
+    build_report,
+    output_tables,
+)
 from estimator.association.rows import KIND_PSR, channel_arrays, collect_rows
 from estimator.association.tracks import strands_from_ids, track_ids
 from estimator.types import Recording
@@ -39,9 +55,13 @@ from estimator.types import Recording
 __all__ = ["associate"]
 
 
-def associate(recording: Recording, options: AssociationOptions | None = None,
-              time_offsets: dict[tuple[str, str], float] | None = None, *,
-              position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None) -> AssociationResult:
+def associate(
+    recording: Recording,
+    options: AssociationOptions | None = None,
+    time_offsets: dict[tuple[str, str], float] | None = None,
+    *,
+    position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None,
+) -> AssociationResult:
     """Group the unlabelled rows of ``recording`` into aircraft (:mod:`estimator.association` for the method).
 
     ``time_offsets``: seconds subtracted from the stamps of a sensor, keyed ``(sensor, channel)`` with

@@ -40,8 +40,18 @@ from estimator.association.rows import SOURCE_PRIORITY, ChannelArrays, Rows
 from estimator.association.tracks import Strands
 from estimator.association.trajectory import bias_tolerance, gate_model, height_near, search_sorted, trajectory_at
 
-__all__ = ["SEARCH_MARGIN_M", "CODE_WINDOW_S", "ground_arc", "ground_arc_np", "PlotQueries", "ClusterIndex",
-           "strand_code_at", "cluster_code_ok", "gate_rows", "gate_plots"]
+__all__ = [
+    "SEARCH_MARGIN_M",
+    "CODE_WINDOW_S",
+    "ground_arc",
+    "ground_arc_np",
+    "PlotQueries",
+    "ClusterIndex",
+    "strand_code_at",
+    "cluster_code_ok",
+    "gate_rows",
+    "gate_plots",
+]
 
 SEARCH_MARGIN_M = 5000.0
 """Margin around a row's search box when looking up candidate aircraft in the grid."""
@@ -231,8 +241,9 @@ def gate_rows(q, ci, st, cha, grid, gm, search_margin, code_window):
                     break
             if ref < 0:
                 continue
-            if q.code[i] >= 0 and not cluster_code_ok(c, q.t[i], q.code[i], cptr, cstr, sptr, t, s_code, scode,
-                                                      code_window):
+            if q.code[i] >= 0 and not cluster_code_ok(
+                c, q.t[i], q.code[i], cptr, cstr, sptr, t, s_code, scode, code_window
+            ):
                 continue
             if not trajectory_at(ref, q.t[i], sptr, t, ox, oy, ovx, ovy, op, ov, sh, ext, qi, amax, res):
                 continue
@@ -298,9 +309,20 @@ def gate_rows(q, ci, st, cha, grid, gm, search_margin, code_window):
     return out_n, out_best, out_d1, out_d2
 
 
-def gate_plots(rows: Rows, st: Strands, cha: ChannelArrays, grid: Grid, okey: np.ndarray, ostr: np.ndarray,
-               strand_cluster: np.ndarray, C: int, q: np.ndarray, row_cluster: np.ndarray, status: np.ndarray,
-               options: AssociationOptions) -> None:
+def gate_plots(
+    rows: Rows,
+    st: Strands,
+    cha: ChannelArrays,
+    grid: Grid,
+    okey: np.ndarray,
+    ostr: np.ndarray,
+    strand_cluster: np.ndarray,
+    C: int,
+    q: np.ndarray,
+    row_cluster: np.ndarray,
+    status: np.ndarray,
+    options: AssociationOptions,
+) -> None:
     """Gate the rows ``q`` one by one (module docstring); writes ``row_cluster`` and ``status`` (n,) in place.
 
     ``okey``/``ostr``: the strands' grid occupancy (:func:`~estimator.association.grid.strand_occupancy`);
@@ -330,12 +352,27 @@ def gate_plots(rows: Rows, st: Strands, cha: ChannelArrays, grid: Grid, okey: np
         a_hi = ground_arc_np(rng, hs, rho, h_hi)
     slo = np.where(needs & np.isfinite(a_lo - a_nom), a_lo - a_nom, 0.0)
     shi = np.where(needs & np.isfinite(a_hi - a_nom), a_hi - a_nom, 0.0)
-    queries = PlotQueries(t=rows.t[q], x=rows.x[q], y=rows.y[q], h=rows.h[q], cov=np.ascontiguousarray(rows.cov[q]),
-                          ux=rows.ux[q], uy=rows.uy[q], rng=rng, hnom=hnom, ch=ch, addr=rows.addr[q],
-                          code=rows.code[q], needs=needs, slo=slo, shi=shi)
+    queries = PlotQueries(
+        t=rows.t[q],
+        x=rows.x[q],
+        y=rows.y[q],
+        h=rows.h[q],
+        cov=np.ascontiguousarray(rows.cov[q]),
+        ux=rows.ux[q],
+        uy=rows.uy[q],
+        rng=rng,
+        hnom=hnom,
+        ch=ch,
+        addr=rows.addr[q],
+        code=rows.code[q],
+        needs=needs,
+        slo=slo,
+        shi=shi,
+    )
     ci = ClusterIndex(key=ckey, cluster=ccl, ptr=cptr, strand=cstr, addr=c_addr)
-    out_n, out_best, out_d1, out_d2 = gate_rows(queries, ci, st, cha, grid, gate_model(options), SEARCH_MARGIN_M,
-                                                CODE_WINDOW_S)
+    out_n, out_best, out_d1, out_d2 = gate_rows(
+        queries, ci, st, cha, grid, gate_model(options), SEARCH_MARGIN_M, CODE_WINDOW_S
+    )
     margin = options.plot_ambiguity_margin
     with np.errstate(invalid="ignore"):
         amb = (out_n >= 2) & (out_d2 - out_d1 < margin)
@@ -350,8 +387,9 @@ def gate_plots(rows: Rows, st: Strands, cha: ChannelArrays, grid: Grid, okey: np
     t_min = float(rows.t[rows.ok].min())
     span = float(rows.t[rows.ok].max()) - t_min + 10.0 * float(rev.max()) + 10.0
     srows_ok = strand_cluster[np.repeat(np.arange(st.size), st.n)] >= 0
-    sk = (strand_cluster[np.repeat(np.arange(st.size), st.n)][srows_ok] * nch + rows.ch[st.srow[srows_ok]]) * span \
-        + (st.t[srows_ok] - t_min)
+    sk = (strand_cluster[np.repeat(np.arange(st.size), st.n)][srows_ok] * nch + rows.ch[st.srow[srows_ok]]) * span + (
+        st.t[srows_ok] - t_min
+    )
     sk = np.sort(sk)
     qk = (cc * nch + rows.ch[cr]) * span + (rows.t[cr] - t_min)
     pos = np.searchsorted(sk, qk)

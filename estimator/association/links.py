@@ -42,8 +42,16 @@ from estimator.association.rows import ChannelArrays
 from estimator.association.tracks import Strands
 from estimator.association.trajectory import bias_tolerance, gate_model, search_sorted, trajectory_at
 
-__all__ = ["row_test", "overlap_rows", "pair_tests", "pair_profiles", "strand_has_code", "pair_identity", "Links",
-           "link_tests"]
+__all__ = [
+    "row_test",
+    "overlap_rows",
+    "pair_tests",
+    "pair_profiles",
+    "strand_has_code",
+    "pair_identity",
+    "Links",
+    "link_tests",
+]
 
 
 @njit(cache=True)
@@ -53,8 +61,9 @@ def row_test(j, a, b, st, cha, gm, res, ba, bb):
     :class:`GateModel`): -1 not covered, else ``d^2 = d^T S^-1 d`` with
     ``S = R_j + P_b(t_j) + B_a + B_b + (s_ta^2 + s_tb^2) v v^T``, or ``+inf`` when both heights are known
     and differ by more than ``hgate``. ``res`` (8,), ``ba``, ``bb`` (3,) are scratch."""
-    if not trajectory_at(b, st.t[j], st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi,
-                         gm.amax, res):
+    if not trajectory_at(
+        b, st.t[j], st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi, gm.amax, res
+    ):
         return -1.0
     rx, ry, rcov, rh = st.x, st.y, st.cov, st.h
     ca = st.ch[a]
@@ -264,6 +273,18 @@ def link_tests(st: Strands, cha: ChannelArrays, grid: Grid, options: Association
     swap = rate[pb] < rate[pa]
     ra, rb = np.where(swap, pb, pa), np.where(swap, pa, pb)
     pn, pin, psc = pair_tests(ra, rb, st, cha, gate_model(options), options.max_link_points)
-    return Links(okey=okey, ostr=ostr, pa=pa, pb=pb, cls=cls, ra=ra, rb=rb, n=pn, inside=pin, score=psc,
-                 passes=(pn >= options.link_min_points) & (pin >= options.link_min_fraction * pn),
-                 conflicts=(pn >= 3) & (pin < options.cannot_link_fraction * pn), mean=psc / np.maximum(pn, 1))
+    return Links(
+        okey=okey,
+        ostr=ostr,
+        pa=pa,
+        pb=pb,
+        cls=cls,
+        ra=ra,
+        rb=rb,
+        n=pn,
+        inside=pin,
+        score=psc,
+        passes=(pn >= options.link_min_points) & (pin >= options.link_min_fraction * pn),
+        conflicts=(pn >= 3) & (pin < options.cannot_link_fraction * pn),
+        mean=psc / np.maximum(pn, 1),
+    )

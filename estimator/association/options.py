@@ -94,12 +94,32 @@ class AssociationOptions:
     """Time bucket of the candidate search grid."""
 
     def __post_init__(self) -> None:
-        positive = ("max_speed_mps", "noise_scale", "range_bias_m", "azimuth_bias_deg", "time_bias_s",
-                    "adsb_time_bias_s", "wam_time_bias_s", "wam_bias_m", "bias_bound_sigmas", "adsb_sigma_m",
-                    "wam_sigma_m", "height_gate_m", "max_acceleration_mps2", "typical_acceleration_mps2",
-                    "continuity_gap_s", "max_extrapolation_s", "nominal_height_m", "max_height_m",
-                    "track_process_noise", "smoother_process_noise", "interpolation_process_noise", "grid_cell_m",
-                    "grid_bucket_s", "min_aircraft_duration_s")
+        positive = (
+            "max_speed_mps",
+            "noise_scale",
+            "range_bias_m",
+            "azimuth_bias_deg",
+            "time_bias_s",
+            "adsb_time_bias_s",
+            "wam_time_bias_s",
+            "wam_bias_m",
+            "bias_bound_sigmas",
+            "adsb_sigma_m",
+            "wam_sigma_m",
+            "height_gate_m",
+            "max_acceleration_mps2",
+            "typical_acceleration_mps2",
+            "continuity_gap_s",
+            "max_extrapolation_s",
+            "nominal_height_m",
+            "max_height_m",
+            "track_process_noise",
+            "smoother_process_noise",
+            "interpolation_process_noise",
+            "grid_cell_m",
+            "grid_bucket_s",
+            "min_aircraft_duration_s",
+        )
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -113,8 +133,9 @@ class AssociationOptions:
         if not 0.0 < self.cannot_link_fraction < self.link_min_fraction <= 1.0:
             raise ValueError("association options need 0 < cannot_link_fraction < link_min_fraction <= 1")
         if self.link_min_points < 1 or self.max_link_points < max(3, self.link_min_points):
-            raise ValueError("association options need link_min_points >= 1 and max_link_points >= "
-                             "max(3, link_min_points)")
+            raise ValueError(
+                "association options need link_min_points >= 1 and max_link_points >= max(3, link_min_points)"
+            )
         if self.min_aircraft_rows < 2:
             raise ValueError("association option min_aircraft_rows must be >= 2")
         if self.ambiguity_margin < 0 or self.plot_ambiguity_margin < 0 or self.track_ambiguity_margin < 0:

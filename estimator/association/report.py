@@ -18,12 +18,32 @@ from estimator.association.rows import TABLES, Rows
 from estimator.association.tracks import Strands
 from estimator.types import Recording
 
-__all__ = ["REASONS", "R_ASSOCIATED", "R_LABELLED", "R_NO_GATE", "R_AMBIGUOUS", "R_CLUTTER", "R_TOO_SHORT",
-           "R_NO_POSITION", "ChannelAssociation", "AssociationReport", "AssociationResult", "aircraft_names",
-           "build_report", "output_tables"]
+__all__ = [
+    "REASONS",
+    "R_ASSOCIATED",
+    "R_LABELLED",
+    "R_NO_GATE",
+    "R_AMBIGUOUS",
+    "R_CLUTTER",
+    "R_TOO_SHORT",
+    "R_NO_POSITION",
+    "ChannelAssociation",
+    "AssociationReport",
+    "AssociationResult",
+    "aircraft_names",
+    "build_report",
+    "output_tables",
+]
 
-REASONS: tuple[str, ...] = ("associated", "labelled", "no_gate", "ambiguous", "clutter_or_primary_only",
-                            "too_short", "no_position")
+REASONS: tuple[str, ...] = (
+    "associated",
+    "labelled",
+    "no_gate",
+    "ambiguous",
+    "clutter_or_primary_only",
+    "too_short",
+    "no_position",
+)
 """Status of a row after :func:`estimator.association.associate` (``AssociationResult.status`` holds
 indices into this tuple).
 
@@ -51,8 +71,15 @@ class ChannelAssociation:
     left_out: dict[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return {"table": self.table, "sensor": self.sensor, "channel": self.channel, "rows": self.rows,
-                "labelled": self.labelled, "associated": self.associated, "left_out": dict(self.left_out)}
+        return {
+            "table": self.table,
+            "sensor": self.sensor,
+            "channel": self.channel,
+            "rows": self.rows,
+            "labelled": self.labelled,
+            "associated": self.associated,
+            "left_out": dict(self.left_out),
+        }
 
 
 @dataclass
@@ -72,8 +99,12 @@ class AssociationReport:
     def table(self, name: str) -> dict[str, Any]:
         """Totals of one table: ``rows``, ``labelled``, ``associated`` and ``left_out`` by reason."""
         rows = [c for c in self.channels if c.table == name]
-        out: dict[str, Any] = {"rows": sum(c.rows for c in rows), "labelled": sum(c.labelled for c in rows),
-                               "associated": sum(c.associated for c in rows), "left_out": {}}
+        out: dict[str, Any] = {
+            "rows": sum(c.rows for c in rows),
+            "labelled": sum(c.labelled for c in rows),
+            "associated": sum(c.associated for c in rows),
+            "left_out": {},
+        }
         for c in rows:
             for k, v in c.left_out.items():
                 out["left_out"][k] = out["left_out"].get(k, 0) + v
@@ -87,20 +118,27 @@ class AssociationReport:
         raise KeyError((table, sensor, channel))
 
     def to_json(self) -> dict[str, Any]:
-        return {"channels": [c.to_json() for c in self.channels],
-                "tables": {t: self.table(t) for t in TABLES if any(c.table == t for c in self.channels)},
-                "aircraft": self.aircraft, "new_aircraft": self.new_aircraft, "gates": dict(self.gates),
-                "timings": dict(self.timings)}
+        return {
+            "channels": [c.to_json() for c in self.channels],
+            "tables": {t: self.table(t) for t in TABLES if any(c.table == t for c in self.channels)},
+            "aircraft": self.aircraft,
+            "new_aircraft": self.new_aircraft,
+            "gates": dict(self.gates),
+            "timings": dict(self.timings),
+        }
 
     def summary(self) -> str:
         """A plain-text table of the account."""
         reasons = [r for r in REASONS[2:]]
-        head = f"{'table':6} {'sensor':8} {'channel':7} {'rows':>9} {'labelled':>9} {'assoc.':>9} " + \
-            " ".join(f"{r:>12}" for r in reasons)
+        head = f"{'table':6} {'sensor':8} {'channel':7} {'rows':>9} {'labelled':>9} {'assoc.':>9} " + " ".join(
+            f"{r:>12}" for r in reasons
+        )
         lines = [head]
         for c in self.channels:
-            lines.append(f"{c.table:6} {c.sensor:8} {c.channel:7} {c.rows:9d} {c.labelled:9d} {c.associated:9d} "
-                         + " ".join(f"{c.left_out.get(r, 0):12d}" for r in reasons))
+            lines.append(
+                f"{c.table:6} {c.sensor:8} {c.channel:7} {c.rows:9d} {c.labelled:9d} {c.associated:9d} "
+                + " ".join(f"{c.left_out.get(r, 0):12d}" for r in reasons)
+            )
         lines.append(f"aircraft: {self.aircraft} ({self.new_aircraft} new)")
         return "\n".join(lines)
 
@@ -115,8 +153,7 @@ class AssociationResult:
     status: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_cluster: np.ndarray,
-                   C: int) -> list[str]:
+def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_cluster: np.ndarray, C: int) -> list[str]:
     """Label of every aircraft: its input label, else ``A0001``, ... by first time (skipping used labels)."""
     c_lab = np.full(C, -1, dtype=np.int64)
     vs = np.flatnonzero(strand_cluster >= 0)
@@ -140,8 +177,9 @@ def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_clus
     return names
 
 
-def build_report(rows: Rows, status: np.ndarray, names: list[str], C: int,
-                 options: AssociationOptions) -> AssociationReport:
+def build_report(
+    rows: Rows, status: np.ndarray, names: list[str], C: int, options: AssociationOptions
+) -> AssociationReport:
     """The account: status counts (n,) per channel with rows, the number of aircraft (input labels and the
     ``names`` of the ``C`` aircraft made or extended here) and the gates used. Timings are set by the caller."""
     nch = len(rows.channels)
@@ -152,22 +190,43 @@ def build_report(rows: Rows, status: np.ndarray, names: list[str], C: int,
         total = int(row.sum())
         if total == 0:
             continue
-        chans.append(ChannelAssociation(table=c.table, sensor=c.sensor, channel=c.channel, rows=total,
-                                        labelled=int(row[R_LABELLED]), associated=int(row[R_ASSOCIATED]),
-                                        left_out={REASONS[r]: int(row[r]) for r in range(2, len(REASONS)) if row[r]}))
+        chans.append(
+            ChannelAssociation(
+                table=c.table,
+                sensor=c.sensor,
+                channel=c.channel,
+                rows=total,
+                labelled=int(row[R_LABELLED]),
+                associated=int(row[R_ASSOCIATED]),
+                left_out={REASONS[r]: int(row[r]) for r in range(2, len(REASONS)) if row[r]},
+            )
+        )
     labels_out = set(rows.labels) | set(names)
-    gates = {"plot_and_link_chi2": options.gate, "track_chi2": options.track_gate,
-             "gate_probability": options.gate_probability, "noise_scale": options.noise_scale,
-             "range_bias_bound_m": options.range_bias_m, "azimuth_bias_bound_deg": options.azimuth_bias_deg,
-             "time_bias_bound_s": options.time_bias_s, "adsb_time_bias_bound_s": options.adsb_time_bias_s,
-             "wam_bias_bound_m": options.wam_bias_m, "bias_bound_sigmas": options.bias_bound_sigmas,
-             "height_gate_m": options.height_gate_m, "link_min_fraction": options.link_min_fraction}
-    return AssociationReport(channels=chans, aircraft=len(labels_out),
-                             new_aircraft=sum(1 for nm in names if nm not in set(rows.labels)), gates=gates)
+    gates = {
+        "plot_and_link_chi2": options.gate,
+        "track_chi2": options.track_gate,
+        "gate_probability": options.gate_probability,
+        "noise_scale": options.noise_scale,
+        "range_bias_bound_m": options.range_bias_m,
+        "azimuth_bias_bound_deg": options.azimuth_bias_deg,
+        "time_bias_bound_s": options.time_bias_s,
+        "adsb_time_bias_bound_s": options.adsb_time_bias_s,
+        "wam_bias_bound_m": options.wam_bias_m,
+        "bias_bound_sigmas": options.bias_bound_sigmas,
+        "height_gate_m": options.height_gate_m,
+        "link_min_fraction": options.link_min_fraction,
+    }
+    return AssociationReport(
+        channels=chans,
+        aircraft=len(labels_out),
+        new_aircraft=sum(1 for nm in names if nm not in set(rows.labels)),
+        gates=gates,
+    )
 
 
-def output_tables(recording: Recording, rows: Rows, row_cluster: np.ndarray, names: list[str],
-                  status: np.ndarray) -> tuple[Recording, dict[str, np.ndarray]]:
+def output_tables(
+    recording: Recording, rows: Rows, row_cluster: np.ndarray, names: list[str], status: np.ndarray
+) -> tuple[Recording, dict[str, np.ndarray]]:
     """The input tables with ``track`` set to ``names[row_cluster]`` on every unlabelled row of an aircraft
     (``row_cluster`` (n,), -1 none), and the status (n,) cut per table."""
     out = {}
@@ -182,15 +241,19 @@ def output_tables(recording: Recording, rows: Rows, row_cluster: np.ndarray, nam
             continue
         o = rows.table_offset[tname]
         m = len(tbl)
-        rc = row_cluster[o:o + m]
+        rc = row_cluster[o : o + m]
         track = np.asarray(tbl.track)
         width = max(track.dtype.itemsize // 4, max((len(s) for s in names), default=1), 1)
         new = track.astype(f"<U{width}")
-        sel = (rows.lab[o:o + m] < 0) & (rc >= 0)
+        sel = (rows.lab[o : o + m] < 0) & (rc >= 0)
         if sel.any():
             new[sel] = np.asarray(names, dtype=f"<U{width}")[rc[sel]]
         out[tname] = tbl.replace(track=new)
-        status_by_table[tname] = status[o:o + m].copy()
-    new_rec = Recording(setup=recording.setup, radar=out.get("radar", recording.radar),
-                        adsb=out.get("adsb", recording.adsb), wam=out.get("wam", recording.wam))
+        status_by_table[tname] = status[o : o + m].copy()
+    new_rec = Recording(
+        setup=recording.setup,
+        radar=out.get("radar", recording.radar),
+        adsb=out.get("adsb", recording.adsb),
+        wam=out.get("wam", recording.wam),
+    )
     return new_rec, status_by_table

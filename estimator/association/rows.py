@@ -38,8 +38,21 @@ from estimator.association.options import AssociationOptions
 from estimator.nacp import nacp_sigma_m
 from estimator.types import Recording
 
-__all__ = ["KIND_PSR", "KIND_SSR", "KIND_MODES", "KIND_ADSB", "KIND_WAM", "SOURCE_PRIORITY", "TABLES",
-           "MIN_ADSB_SIGMA_M", "Channel", "Rows", "collect_rows", "ChannelArrays", "channel_arrays"]
+__all__ = [
+    "KIND_PSR",
+    "KIND_SSR",
+    "KIND_MODES",
+    "KIND_ADSB",
+    "KIND_WAM",
+    "SOURCE_PRIORITY",
+    "TABLES",
+    "MIN_ADSB_SIGMA_M",
+    "Channel",
+    "Rows",
+    "collect_rows",
+    "ChannelArrays",
+    "channel_arrays",
+]
 
 KIND_PSR, KIND_SSR, KIND_MODES, KIND_ADSB, KIND_WAM = range(5)
 """Kind of a channel; the radar kinds are ``<= KIND_MODES``."""
@@ -131,9 +144,9 @@ class Channel:
     site_x: float = math.nan
     site_y: float = math.nan
     site_alt: float = math.nan
-    rho: float = math.nan          # mean radius of curvature at the site (sphere of the height shift)
-    revisit: float = 0.0           # shortest interval between two rows of one aircraft
-    period: float = 1.0            # nominal update interval
+    rho: float = math.nan  # mean radius of curvature at the site (sphere of the height shift)
+    revisit: float = 0.0  # shortest interval between two rows of one aircraft
+    period: float = 1.0  # nominal update interval
     sig_t: float = 0.0
     sig_r: float = 0.0
     sig_a: float = 0.0
@@ -153,16 +166,16 @@ class Rows:
     y: np.ndarray
     h: np.ndarray
     cov: np.ndarray
-    ux: np.ndarray                 # radial unit vector from the radar site on the plane (0 for ADS-B/WAM)
+    ux: np.ndarray  # radial unit vector from the radar site on the plane (0 for ADS-B/WAM)
     uy: np.ndarray
-    rng: np.ndarray                # slant range (radar), nan otherwise
-    hnom: np.ndarray               # height used to place a row without height, nan otherwise
-    addr: np.ndarray               # int64, -1 missing
-    code: np.ndarray               # int64, -1 missing
-    lab: np.ndarray                # int64 index into labels, -1 unlabelled
+    rng: np.ndarray  # slant range (radar), nan otherwise
+    hnom: np.ndarray  # height used to place a row without height, nan otherwise
+    addr: np.ndarray  # int64, -1 missing
+    code: np.ndarray  # int64, -1 missing
+    lab: np.ndarray  # int64 index into labels, -1 unlabelled
     labels: list[str]
-    ok: np.ndarray                 # position usable
-    needs_h: np.ndarray            # radar row placed with a nominal height (PSR, no Mode C)
+    ok: np.ndarray  # position usable
+    needs_h: np.ndarray  # radar row placed with a nominal height (PSR, no Mode C)
 
     @property
     def n(self) -> int:
@@ -188,8 +201,9 @@ def _check_offsets(name: str, offsets: dict | None, known: set[tuple[str, str]])
     return {tuple(k): v for k, v in offsets.items()}
 
 
-def collect_rows(recording: Recording, options: AssociationOptions, time_offsets: dict | None,
-                 position_offsets: dict | None) -> Rows:
+def collect_rows(
+    recording: Recording, options: AssociationOptions, time_offsets: dict | None, position_offsets: dict | None
+) -> Rows:
     """Every row of ``recording`` on the plane (module docstring), stamps and radar plots corrected by the
     offsets (keyed ``(sensor, channel)``; :class:`ValueError` for unknown keys, sensors or bad strings)."""
     setup = recording.setup
@@ -201,22 +215,36 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
         sxy = plane.to_plane(r.lat_deg, r.lon_deg)[0]
         for c in r.channels:
             ch_index[("radar", r.id, c)] = len(channels)
-            channels.append(Channel("radar", r.id, c, _RADAR_KIND[c], site_x=float(sxy[0]), site_y=float(sxy[1]),
-                                    site_alt=float(r.alt_m), rho=_mean_radius(r.lat_deg),
-                                    revisit=0.5 * r.rotation_period_s, period=float(r.rotation_period_s),
-                                    sig_t=options.time_bias_s * k_sig, sig_r=options.range_bias_m * k_sig,
-                                    sig_a=math.radians(options.azimuth_bias_deg) * k_sig))
+            channels.append(
+                Channel(
+                    "radar",
+                    r.id,
+                    c,
+                    _RADAR_KIND[c],
+                    site_x=float(sxy[0]),
+                    site_y=float(sxy[1]),
+                    site_alt=float(r.alt_m),
+                    rho=_mean_radius(r.lat_deg),
+                    revisit=0.5 * r.rotation_period_s,
+                    period=float(r.rotation_period_s),
+                    sig_t=options.time_bias_s * k_sig,
+                    sig_r=options.range_bias_m * k_sig,
+                    sig_a=math.radians(options.azimuth_bias_deg) * k_sig,
+                )
+            )
     for a in setup.adsb:
         ch_index[("adsb", a.id, "adsb")] = len(channels)
         channels.append(Channel("adsb", a.id, "adsb", KIND_ADSB, sig_t=options.adsb_time_bias_s * k_sig))
     for w in setup.wam:
         ch_index[("wam", w.id, "wam")] = len(channels)
-        channels.append(Channel("wam", w.id, "wam", KIND_WAM, sig_t=options.wam_time_bias_s * k_sig,
-                                sig_p=options.wam_bias_m * k_sig))
+        channels.append(
+            Channel(
+                "wam", w.id, "wam", KIND_WAM, sig_t=options.wam_time_bias_s * k_sig, sig_p=options.wam_bias_m * k_sig
+            )
+        )
     known = {(s, c) for _, s, c in ch_index}
     t_off = _check_offsets("time_offsets", time_offsets, known)
-    p_off = _check_offsets("position_offsets", position_offsets,
-                           {(s, c) for tb, s, c in ch_index if tb == "radar"})
+    p_off = _check_offsets("position_offsets", position_offsets, {(s, c) for tb, s, c in ch_index if tb == "radar"})
 
     parts: dict[str, dict[str, np.ndarray]] = {}
     label_parts = []
@@ -239,8 +267,10 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
                 key = ("radar", s, c)
                 if key not in ch_index:
                     i = int(np.flatnonzero(pair_key == pk)[0])
-                    raise ValueError(f"radar table, row {i}, columns sensor/channel: {s!r}/{c!r} is not a channel "
-                                     "declared in sensors.json")
+                    raise ValueError(
+                        f"radar table, row {i}, columns sensor/channel: {s!r}/{c!r} is not a channel "
+                        "declared in sensors.json"
+                    )
                 chan[pair_key == pk] = ch_index[key]
         else:
             chan = np.empty(n, dtype=np.int64)
@@ -248,8 +278,9 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
                 key = (tname, s, tname)
                 if key not in ch_index:
                     i = int(np.flatnonzero(s_inv == si)[0])
-                    raise ValueError(f"{tname} table, row {i}, column sensor: {s!r} is not a {tname} sensor declared "
-                                     "in sensors.json")
+                    raise ValueError(
+                        f"{tname} table, row {i}, column sensor: {s!r} is not a {tname} sensor declared in sensors.json"
+                    )
                 chan[s_inv == si] = ch_index[key]
         kind = np.array([c.kind for c in channels], dtype=np.int64)[chan]
         t = np.asarray(tbl.time, dtype=np.float64).copy()
@@ -303,9 +334,9 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
                 s_r = options.noise_scale * noise.range_m * np.minimum(r_m / g, 5.0)
                 s_c = options.noise_scale * np.radians(noise.azimuth_deg) * g
                 ex, ey = dx / g, dy / g
-                cov[sel, 0] = s_r ** 2 * ex * ex + s_c ** 2 * ey * ey
-                cov[sel, 1] = (s_r ** 2 - s_c ** 2) * ex * ey
-                cov[sel, 2] = s_r ** 2 * ey * ey + s_c ** 2 * ex * ex
+                cov[sel, 0] = s_r**2 * ex * ex + s_c**2 * ey * ey
+                cov[sel, 1] = (s_r**2 - s_c**2) * ex * ey
+                cov[sel, 2] = s_r**2 * ey * ey + s_c**2 * ex * ex
         else:
             ok = np.isfinite(tbl.lat_deg) & np.isfinite(tbl.lon_deg) & np.isfinite(t) & (np.abs(tbl.lat_deg) < 90)
             if ok.any():
@@ -317,13 +348,29 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
             else:
                 sig = np.full(n, options.wam_sigma_m)
             sig = sig * options.noise_scale
-            cov[:, 0] = sig ** 2
-            cov[:, 2] = sig ** 2
+            cov[:, 0] = sig**2
+            cov[:, 2] = sig**2
         track = np.asarray(tbl.track)
         labelled = track != ""
         label_parts.append(track[labelled])
-        parts[tname] = dict(ch=chan, kind=kind, t=t, x=x, y=y, h=h, cov=cov, ux=ux, uy=uy, rng=rng,
-                            hnom=hnom, addr=addr, code=code, ok=ok, needs_h=needs_h, labelled=labelled)
+        parts[tname] = dict(
+            ch=chan,
+            kind=kind,
+            t=t,
+            x=x,
+            y=y,
+            h=h,
+            cov=cov,
+            ux=ux,
+            uy=uy,
+            rng=rng,
+            hnom=hnom,
+            addr=addr,
+            code=code,
+            ok=ok,
+            needs_h=needs_h,
+            labelled=labelled,
+        )
 
     if label_parts:
         all_labels = np.concatenate(label_parts) if len(label_parts) > 1 else label_parts[0]
@@ -334,12 +381,11 @@ def collect_rows(recording: Recording, options: AssociationOptions, time_offsets
     for tname, p in parts.items():
         lab = np.full(p["t"].shape[0], -1, dtype=np.int64)
         m = int(p["labelled"].sum())
-        lab[p["labelled"]] = lab_inv[pos:pos + m]
+        lab[p["labelled"]] = lab_inv[pos : pos + m]
         pos += m
         p["lab"] = lab
         del p["labelled"]
-    names = ["ch", "kind", "t", "x", "y", "h", "cov", "ux", "uy", "rng", "hnom", "addr", "code", "lab", "ok",
-             "needs_h"]
+    names = ["ch", "kind", "t", "x", "y", "h", "cov", "ux", "uy", "rng", "hnom", "addr", "code", "lab", "ok", "needs_h"]
     if parts:
         cat = {k: np.concatenate([p[k] for p in parts.values()]) for k in names}
     else:

@@ -37,8 +37,9 @@ SPLIT_AGREEMENT = 0.9
 """Fraction of a profile that a single in-gate/out-of-gate step must explain for a split."""
 
 
-def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: ChannelArrays,
-                options: AssociationOptions) -> np.ndarray | None:
+def split_swaps(
+    rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: ChannelArrays, options: AssociationOptions
+) -> np.ndarray | None:
     """Cut Mode 3/A local tracks where the tracker swapped two same-code aircraft (a crossing at one height).
 
     A swapped track agrees with another sensor's track of one aircraft up to the swap and not after (or
@@ -56,8 +57,12 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: Channe
         return None
     loose = (st.addr < 0) & (st.lab < 0)
     frac = lk.inside / np.maximum(lk.n, 1)
-    part = (lk.n >= 2 * SPLIT_MIN_ROWS) & (frac >= 0.15) & (frac < options.link_min_fraction) \
+    part = (
+        (lk.n >= 2 * SPLIT_MIN_ROWS)
+        & (frac >= 0.15)
+        & (frac < options.link_min_fraction)
         & (loose[lk.pa] | loose[lk.pb])
+    )
     if not part.any():
         return None
     a = np.r_[lk.pa[part], lk.pb[part]]
@@ -67,8 +72,8 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: Channe
     ptr, prow, flag = pair_profiles(a, b, st, cha, gate_model(options))
     cuts: dict[int, list[float]] = defaultdict(list)
     for p in range(a.size):
-        f = flag[ptr[p]:ptr[p + 1]]
-        r = prow[ptr[p]:ptr[p + 1]]
+        f = flag[ptr[p] : ptr[p + 1]]
+        r = prow[ptr[p] : ptr[p + 1]]
         cov = f >= 0
         f, r = f[cov].astype(np.int64), r[cov]
         m = f.size
@@ -101,12 +106,16 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: Channe
         ptr2, prow2, flag2 = pair_profiles(np.array(ca), np.array(cb), st, cha, gate_model(options))
         protected = set()
         for p in range(len(ca)):
-            f = flag2[ptr2[p]:ptr2[p + 1]]
-            tt = st.t[prow2[ptr2[p]:ptr2[p + 1]]]
+            f = flag2[ptr2[p] : ptr2[p + 1]]
+            tt = st.t[prow2[ptr2[p] : ptr2[p + 1]]]
             cov_ = f >= 0
             before, after = f[cov_ & (tt < ct[p])], f[cov_ & (tt > ct[p])]
-            if (before.size >= SPLIT_MIN_ROWS and after.size >= SPLIT_MIN_ROWS
-                and before.mean() >= options.link_min_fraction and after.mean() >= options.link_min_fraction):
+            if (
+                before.size >= SPLIT_MIN_ROWS
+                and after.size >= SPLIT_MIN_ROWS
+                and before.mean() >= options.link_min_fraction
+                and after.mean() >= options.link_min_fraction
+            ):
                 protected.add((ca[p], ct[p]))
         for s_ in list(cuts):
             kept = [tc for tc in cuts[s_] if (s_, tc) not in protected]
@@ -122,7 +131,7 @@ def split_swaps(rows: Rows, st: Strands, lk: Links, sid: np.ndarray, cha: Channe
         times = np.sort(np.array(times))
         # one cut per cluster of nearby cut times (several partners see the same swap)
         groups = np.split(times, np.flatnonzero(np.diff(times) > 3.0 * cha.period[st.ch[s]]) + 1)
-        rr = st.srow[st.sptr[s]:st.sptr[s + 1]]
+        rr = st.srow[st.sptr[s] : st.sptr[s + 1]]
         tt = rows.t[rr]
         piece = np.searchsorted(np.array([float(np.median(g)) for g in groups]), tt)
         for k in range(1, piece.max() + 1 if piece.size else 1):

@@ -42,8 +42,17 @@ from estimator.association.kalman import motion_model, predict, smooth_strands, 
 from estimator.association.options import AssociationOptions
 from estimator.association.rows import KIND_PSR, ChannelArrays, Rows
 
-__all__ = ["TrackRows", "TrackerModel", "tracker_model", "track_groups", "Strands", "track_ids", "ENCOUNTER_RADIUS_M",
-           "cut_at_encounters", "strands_from_ids"]
+__all__ = [
+    "TrackRows",
+    "TrackerModel",
+    "tracker_model",
+    "track_groups",
+    "Strands",
+    "track_ids",
+    "ENCOUNTER_RADIUS_M",
+    "cut_at_encounters",
+    "strands_from_ids",
+]
 
 
 class TrackRows(NamedTuple):
@@ -80,10 +89,15 @@ class TrackerModel(NamedTuple):
 
 def tracker_model(options: AssociationOptions) -> TrackerModel:
     """:class:`TrackerModel` of ``options`` (initial velocity sigma ``max_speed_mps / 2.5``)."""
-    return TrackerModel(gate=float(options.track_gate), q=float(options.track_process_noise),
-                        sv0=float(options.max_speed_mps / 2.5), amax=float(options.max_acceleration_mps2),
-                        hgate=float(options.height_gate_m), vrate=float(options.vertical_rate_mps),
-                        amb=float(options.track_ambiguity_margin))
+    return TrackerModel(
+        gate=float(options.track_gate),
+        q=float(options.track_process_noise),
+        sv0=float(options.max_speed_mps / 2.5),
+        amax=float(options.max_acceleration_mps2),
+        hgate=float(options.height_gate_m),
+        vrate=float(options.vertical_rate_mps),
+        amb=float(options.track_ambiguity_margin),
+    )
 
 
 @njit(cache=True)
@@ -292,8 +306,9 @@ class Strands(NamedTuple):
         return int(self.ch.shape[0])
 
 
-def track_ids(rows: Rows, free: np.ndarray, options: AssociationOptions,
-              cha: ChannelArrays) -> tuple[np.ndarray, np.ndarray]:
+def track_ids(
+    rows: Rows, free: np.ndarray, options: AssociationOptions, cha: ChannelArrays
+) -> tuple[np.ndarray, np.ndarray]:
     """Local track id of every row (-1: none): the tracker's ids for the unlabelled secondary rows
     (single-row tracks dropped, their rows are gated one by one later; encounters cut out,
     :func:`cut_at_encounters`), then one id per (label, channel) for the labelled rows. Returns the ids
@@ -301,16 +316,22 @@ def track_ids(rows: Rows, free: np.ndarray, options: AssociationOptions,
     n = rows.n
     secondary = rows.ok & ~rows.needs_h & (rows.kind != KIND_PSR)
     idx = np.flatnonzero(free & secondary)
-    ident = np.where(rows.addr >= 0, rows.addr,
-                     np.where(rows.code >= 0, (1 << 24) + rows.code, (1 << 24) + 4096))
+    ident = np.where(rows.addr >= 0, rows.addr, np.where(rows.code >= 0, (1 << 24) + rows.code, (1 << 24) + 4096))
     gkey = rows.ch * (1 << 25) + ident
     order = idx[np.lexsort((rows.t[idx], gkey[idx]))]
     gs = gkey[order]
     gstart = np.flatnonzero(np.r_[True, gs[1:] != gs[:-1]]) if order.size else np.zeros(0, dtype=np.int64)
     gstart = np.r_[gstart, order.size].astype(np.int64)
-    tr = TrackRows(t=rows.t, x=rows.x, y=rows.y, h=rows.h, cov=rows.cov, revisit=cha.rev[rows.ch],
-                   max_gap=np.maximum(3.5 * cha.period[rows.ch], options.max_extrapolation_s),
-                   recent=np.maximum(1.5 * cha.period[rows.ch], 3.0))
+    tr = TrackRows(
+        t=rows.t,
+        x=rows.x,
+        y=rows.y,
+        h=rows.h,
+        cov=rows.cov,
+        revisit=cha.rev[rows.ch],
+        max_gap=np.maximum(3.5 * cha.period[rows.ch], options.max_extrapolation_s),
+        recent=np.maximum(1.5 * cha.period[rows.ch], 3.0),
+    )
     sid = np.full(n, -1, dtype=np.int64)
     n_local = 0
     enc = np.zeros(0, dtype=np.int64)
@@ -334,8 +355,9 @@ ENCOUNTER_RADIUS_M = 3000.0
 """Distance from an ambiguous encounter within which every same-code local track is cut (:func:`cut_at_encounters`)."""
 
 
-def cut_at_encounters(rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int, cha: ChannelArrays,
-                      options: AssociationOptions) -> tuple[int, np.ndarray]:
+def cut_at_encounters(
+    rows: Rows, sid: np.ndarray, enc: np.ndarray, n_local: int, cha: ChannelArrays, options: AssociationOptions
+) -> tuple[int, np.ndarray]:
     """Take encounters out of every same-code local track (module docstring).
 
     An encounter found by one sensor's tracker at row ``e`` (two same-code aircraft too close to tell
@@ -414,11 +436,30 @@ def strands_from_ids(rows: Rows, sid: np.ndarray, options: AssociationOptions) -
     else:
         s_code = s_addr = s_lab = s_ch = s_kind = np.zeros(0, dtype=np.int64)
         t0 = t1 = np.zeros(0)
-    st = Strands(srow=srow, sptr=sptr, ch=s_ch, kind=s_kind, t0=t0, t1=t1, n=np.diff(sptr), addr=s_addr,
-                 code=s_code, lab=s_lab, t=t, x=rows.x[srow], y=rows.y[srow],
-                 cov=np.ascontiguousarray(rows.cov[srow]), h=rows.h[srow], rcode=code_r,
-                 ox=np.empty(srow.size), oy=np.empty(srow.size), ovx=np.empty(srow.size), ovy=np.empty(srow.size),
-                 op=np.empty((srow.size, 3)), ov=np.empty((srow.size, 3)))
+    st = Strands(
+        srow=srow,
+        sptr=sptr,
+        ch=s_ch,
+        kind=s_kind,
+        t0=t0,
+        t1=t1,
+        n=np.diff(sptr),
+        addr=s_addr,
+        code=s_code,
+        lab=s_lab,
+        t=t,
+        x=rows.x[srow],
+        y=rows.y[srow],
+        cov=np.ascontiguousarray(rows.cov[srow]),
+        h=rows.h[srow],
+        rcode=code_r,
+        ox=np.empty(srow.size),
+        oy=np.empty(srow.size),
+        ovx=np.empty(srow.size),
+        ovy=np.empty(srow.size),
+        op=np.empty((srow.size, 3)),
+        ov=np.empty((srow.size, 3)),
+    )
     if S:
         smooth_strands(st, 3, float(options.smoother_process_noise), 300.0, 20.0)
     return st

@@ -37,8 +37,17 @@ from numba import njit
 from estimator.association.options import AssociationOptions
 from estimator.association.rows import KIND_MODES, KIND_WAM
 
-__all__ = ["GateModel", "gate_model", "search_sorted", "height_near", "eval_trajectory", "trajectory_at",
-           "eval_trajectories", "bias_tolerance", "bias_tolerance_np"]
+__all__ = [
+    "GateModel",
+    "gate_model",
+    "search_sorted",
+    "height_near",
+    "eval_trajectory",
+    "trajectory_at",
+    "eval_trajectories",
+    "bias_tolerance",
+    "bias_tolerance_np",
+]
 
 
 class GateModel(NamedTuple):
@@ -55,9 +64,13 @@ class GateModel(NamedTuple):
 
 def gate_model(options: AssociationOptions) -> GateModel:
     """:class:`GateModel` of ``options``."""
-    return GateModel(ext=float(options.max_extrapolation_s), qi=float(options.interpolation_process_noise),
-                     amax=float(options.max_acceleration_mps2), g2=float(options.gate),
-                     hgate=float(options.height_gate_m))
+    return GateModel(
+        ext=float(options.max_extrapolation_s),
+        qi=float(options.interpolation_process_noise),
+        amax=float(options.max_acceleration_mps2),
+        g2=float(options.gate),
+        hgate=float(options.height_gate_m),
+    )
 
 
 @njit(cache=True)
@@ -95,8 +108,9 @@ def eval_trajectory(s, tq, st, gm, res):
     The kernels' inner loops call :func:`trajectory_at` with the arrays directly: numba pays for every
     field of a named tuple handed to a callee, per call.
     """
-    return trajectory_at(s, tq, st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi,
-                         gm.amax, res)
+    return trajectory_at(
+        s, tq, st.sptr, st.t, st.ox, st.oy, st.ovx, st.ovy, st.op, st.ov, st.h, gm.ext, gm.qi, gm.amax, res
+    )
 
 
 @njit(cache=True)

@@ -1,5 +1,4 @@
-"""Batch weighted least squares in information form over all segments and biases (reference, note 1).
-"""
+"""Batch weighted least squares in information form over all segments and biases (reference, note 1)."""
 
 from __future__ import annotations
 
@@ -15,15 +14,18 @@ from estimator.filters.measurements import TrackMeasurements, _prepare, sensor_o
 from estimator.filters.models import initial_covariance
 
 
-
 # ----------------------------------------------------------------------------------------------
 # Reference 2: batch weighted least squares, information form
 # ----------------------------------------------------------------------------------------------
 
 
-def batch_information_solution(measurements: TrackMeasurements | Sequence[tuple], segments: Any,
-                               sigma_pos: float, sigma_vel: float, priors: Mapping[Hashable, Any]
-                               ) -> tuple[np.ndarray, np.ndarray]:
+def batch_information_solution(
+    measurements: TrackMeasurements | Sequence[tuple],
+    segments: Any,
+    sigma_pos: float,
+    sigma_vel: float,
+    priors: Mapping[Hashable, Any],
+) -> tuple[np.ndarray, np.ndarray]:
     """Joint weighted least squares of all segments and biases (estimation note 1), fixed ``H_b`` only.
 
     Unknowns ``θ = [s_1, ..., s_G, b_1, ..., b_M]``: ``s_g`` (4,) the kinematics of segment ``g`` at the time
@@ -58,11 +60,11 @@ def batch_information_solution(measurements: TrackMeasurements | Sequence[tuple]
     c00_inv = np.linalg.inv(initial_covariance(sigma_pos, sigma_vel))
     for g, k0 in enumerate(starts):
         mu = np.concatenate([tm.z[k0], tm.segment_velocity[tm.segment[k0]]])
-        Lam[4 * g:4 * g + 4, 4 * g:4 * g + 4] += c00_inv
-        eta[4 * g:4 * g + 4] += c00_inv @ mu
+        Lam[4 * g : 4 * g + 4, 4 * g : 4 * g + 4] += c00_inv
+        eta[4 * g : 4 * g + 4] += c00_inv @ mu
     for kk in keys:  # zero prior mean: no eta term
         o, m = offset[kk], priors[kk].shape[0]
-        Lam[o:o + m, o:o + m] += scipy.linalg.cho_solve(scipy.linalg.cho_factor(priors[kk]), np.eye(m))
+        Lam[o : o + m, o : o + m] += scipy.linalg.cho_solve(scipy.linalg.cho_factor(priors[kk]), np.eye(m))
 
     for k in range(n):
         g = run_of[k]
@@ -88,6 +90,6 @@ def batch_information_solution(measurements: TrackMeasurements | Sequence[tuple]
     # Map to [last kinematics at the last time, biases].
     T_last = tm.t[n - 1] - tm.t[starts[G - 1]]
     A = np.zeros((D - 4 * (G - 1), D))
-    A[:4, 4 * (G - 1):4 * G] = [[1.0, 0.0, T_last, 0.0], [0.0, 1.0, 0.0, T_last], [0, 0, 1, 0], [0, 0, 0, 1]]
-    A[4:, 4 * G:] = np.eye(D - 4 * G)
+    A[:4, 4 * (G - 1) : 4 * G] = [[1.0, 0.0, T_last, 0.0], [0.0, 1.0, 0.0, T_last], [0, 0, 1, 0], [0, 0, 0, 1]]
+    A[4:, 4 * G :] = np.eye(D - 4 * G)
     return A @ theta, A @ cov @ A.T

@@ -1,5 +1,4 @@
-"""The paper's rearranged (coupled) Kalman filter, equations (5)-(17) one by one (paper 3.1, Figures 2-3).
-"""
+"""The paper's rearranged (coupled) Kalman filter, equations (5)-(17) one by one (paper 3.1, Figures 2-3)."""
 
 from __future__ import annotations
 
@@ -12,8 +11,17 @@ import numpy as np
 import scipy.linalg
 
 from estimator.filters.measurements import TrackMeasurements, _prepare
-from estimator.filters.models import BiasProjection, H_POS, _array, _check_key, _finite_scalar, _readonly, _symmetric_positive_definite, initial_covariance, transition_matrix
-
+from estimator.filters.models import (
+    BiasProjection,
+    H_POS,
+    _array,
+    _check_key,
+    _finite_scalar,
+    _readonly,
+    _symmetric_positive_definite,
+    initial_covariance,
+    transition_matrix,
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -70,8 +78,9 @@ def initial_state() -> CoupledState:
     return CoupledState(estimate=(_readonly(np.zeros(4)),), covariance=((_readonly(np.zeros((4, 4))),),))
 
 
-def start_segment(state: CoupledState, t0: float, z0: Any, velocity: Any, sigma_pos: float,
-                  sigma_vel: float) -> CoupledState:
+def start_segment(
+    state: CoupledState, t0: float, z0: Any, velocity: Any, sigma_pos: float, sigma_vel: float
+) -> CoupledState:
     """Start a constant-velocity segment (paper 3.1, eq. 5).
 
     ``estimate[0] = (z0[0], z0[1], velocity[0], velocity[1])`` at time ``t0``; ``covariance[0][0] = C_00``
@@ -86,8 +95,13 @@ def start_segment(state: CoupledState, t0: float, z0: Any, velocity: Any, sigma_
     c00 = initial_covariance(sigma_pos, sigma_vel)
     e0 = _readonly(np.concatenate([z0, velocity]))
     row0 = (c00,) + tuple(_readonly(np.zeros((4, e.shape[0]))) for e in state.estimate[1:])
-    return CoupledState(estimate=(e0,) + state.estimate[1:], covariance=(row0,) + state.covariance[1:],
-                        keys=state.keys, t=t0, n_segments=state.n_segments + 1)
+    return CoupledState(
+        estimate=(e0,) + state.estimate[1:],
+        covariance=(row0,) + state.covariance[1:],
+        keys=state.keys,
+        t=t0,
+        n_segments=state.n_segments + 1,
+    )
 
 
 def add_sensor(state: CoupledState, key: Hashable, prior_cov: Any) -> CoupledState:
@@ -102,11 +116,16 @@ def add_sensor(state: CoupledState, key: Hashable, prior_cov: Any) -> CoupledSta
         raise ValueError(f"sensor {key!r} is already in the state")
     c_sensor = _symmetric_positive_definite(f"prior covariance of sensor {key!r}", prior_cov)
     m = c_sensor.shape[0]
-    covariance = tuple(row + (_readonly(np.zeros((e.shape[0], m))),)
-                       for row, e in zip(state.covariance, state.estimate))
-    return CoupledState(estimate=state.estimate + (_readonly(np.zeros(m)),),
-                        covariance=covariance + ((c_sensor,),), keys=state.keys + (key,), t=state.t,
-                        n_segments=state.n_segments)
+    covariance = tuple(
+        row + (_readonly(np.zeros((e.shape[0], m))),) for row, e in zip(state.covariance, state.estimate)
+    )
+    return CoupledState(
+        estimate=state.estimate + (_readonly(np.zeros(m)),),
+        covariance=covariance + ((c_sensor,),),
+        keys=state.keys + (key,),
+        t=state.t,
+        n_segments=state.n_segments,
+    )
 
 
 def predict(state: CoupledState, t: float) -> CoupledState:
@@ -120,18 +139,23 @@ def predict(state: CoupledState, t: float) -> CoupledState:
         raise ValueError("no segment started: call start_segment before filtering measurements")
     T = t - state.t
     if T < 0.0:
-        raise ValueError(f"time {t} is before the filter time {state.t}: measurements of a segment must be "
-                         "in time order")
+        raise ValueError(
+            f"time {t} is before the filter time {state.t}: measurements of a segment must be in time order"
+        )
     F = transition_matrix(T)
     e0 = _readonly(F @ state.estimate[0])
     row0 = state.covariance[0]
     new_row0 = (_readonly(F @ row0[0] @ F.T),) + tuple(_readonly(F @ c) for c in row0[1:])
-    return CoupledState(estimate=(e0,) + state.estimate[1:], covariance=(new_row0,) + state.covariance[1:],
-                        keys=state.keys, t=t, n_segments=state.n_segments)
+    return CoupledState(
+        estimate=(e0,) + state.estimate[1:],
+        covariance=(new_row0,) + state.covariance[1:],
+        keys=state.keys,
+        t=t,
+        n_segments=state.n_segments,
+    )
 
 
-def residual(z: np.ndarray, estimate0: np.ndarray, H_b: np.ndarray | None,
-             bias: np.ndarray | None) -> np.ndarray:
+def residual(z: np.ndarray, estimate0: np.ndarray, H_b: np.ndarray | None, bias: np.ndarray | None) -> np.ndarray:
     """``res = x_m - H_pos estimate[0] - H_b estimate[n]`` (eq. 11); the ``H_b`` term dropped if ``H_b`` is None.
 
     Shapes: ``z`` (2,), ``estimate0`` (4,), ``H_b`` (2, m), ``bias`` (m,) -> (2,).
@@ -142,8 +166,9 @@ def residual(z: np.ndarray, estimate0: np.ndarray, H_b: np.ndarray | None,
     return res
 
 
-def residual_covariance(covariance: tuple[tuple[np.ndarray, ...], ...], n: int | None,
-                        H_b: np.ndarray | None, R: np.ndarray) -> np.ndarray:
+def residual_covariance(
+    covariance: tuple[tuple[np.ndarray, ...], ...], n: int | None, H_b: np.ndarray | None, R: np.ndarray
+) -> np.ndarray:
     """Residual covariance ``S_res`` of eq. (12). Shape (2, 2).
 
     ``S = H_pos C_00 H_pos^T + H_pos C_{0,n} H_b^T + H_b C_{0,n}^T H_pos^T + H_b C_{n,n} H_b^T + R`` with
@@ -157,8 +182,9 @@ def residual_covariance(covariance: tuple[tuple[np.ndarray, ...], ...], n: int |
     return S + R
 
 
-def cross_covariances(covariance: tuple[tuple[np.ndarray, ...], ...], n: int | None,
-                      H_b: np.ndarray | None) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def cross_covariances(
+    covariance: tuple[tuple[np.ndarray, ...], ...], n: int | None, H_b: np.ndarray | None
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The lists ``B[i]`` (2, m_i) and ``BT[i]`` (m_i, 2), ``0 <= i < N``, of eqs. (13)-(14).
 
     ``B[i] = (H P)[:, block i] = H_pos C_{0,i} + H_b C_{n,i}`` and ``BT[i] = B[i]^T``, written as the paper
@@ -200,9 +226,13 @@ def kalman_gains(BT: list[np.ndarray], S: np.ndarray) -> list[np.ndarray]:
     return [np.linalg.solve(S.T, bt.T).T for bt in BT]
 
 
-def updated_blocks(estimate: tuple[np.ndarray, ...], covariance: tuple[tuple[np.ndarray, ...], ...],
-                   K: list[np.ndarray], B: list[np.ndarray],
-                   res: np.ndarray) -> tuple[tuple[np.ndarray, ...], tuple[tuple[np.ndarray, ...], ...]]:
+def updated_blocks(
+    estimate: tuple[np.ndarray, ...],
+    covariance: tuple[tuple[np.ndarray, ...], ...],
+    K: list[np.ndarray],
+    B: list[np.ndarray],
+    res: np.ndarray,
+) -> tuple[tuple[np.ndarray, ...], tuple[tuple[np.ndarray, ...], ...]]:
     """Filtered ``estimate`` and ``covariance`` (eqs. 16-17), as new read-only blocks.
 
     ``estimate[i] += K[i] res`` (16); ``covariance[i][j] -= K[i] B[i+j]`` for ``0 <= j < N - i`` (17).
@@ -231,8 +261,9 @@ def _bias_projection_matrix(H_b: BiasProjection, estimate0: np.ndarray, m: int, 
     return _array(f"H_b of sensor {key!r}", H_b, (2, m))
 
 
-def update(state: CoupledState, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection,
-           prior_cov: Any = None) -> CoupledState:
+def update(
+    state: CoupledState, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection, prior_cov: Any = None
+) -> CoupledState:
     """Filter one measurement with the rearranged Kalman filter (paper 3.1, eqs. 6-17).
 
     Predicts ``state`` to ``t`` (eqs. 6-9); appends the sensor ``key`` with prior ``prior_cov`` (m, m) if
@@ -252,8 +283,9 @@ def update(state: CoupledState, t: float, z: Any, R: Any, key: Hashable | None, 
     else:
         _check_key(key)
         if H_b is None:
-            raise ValueError(f"measurement of sensor {key!r} has no H_b; use key None for a measurement "
-                             "without bias terms")
+            raise ValueError(
+                f"measurement of sensor {key!r} has no H_b; use key None for a measurement without bias terms"
+            )
         if state.block(key) is None and prior_cov is None:
             raise ValueError(f"sensor {key!r} is new and no prior covariance was given")
 
@@ -271,8 +303,9 @@ def update(state: CoupledState, t: float, z: Any, R: Any, key: Hashable | None, 
     B, BT = cross_covariances(state.covariance, n, Hb)
     K = kalman_gains(BT, S)
     estimate, covariance = updated_blocks(state.estimate, state.covariance, K, B, res)
-    return CoupledState(estimate=estimate, covariance=covariance, keys=state.keys, t=state.t,
-                        n_segments=state.n_segments)
+    return CoupledState(
+        estimate=estimate, covariance=covariance, keys=state.keys, t=state.t, n_segments=state.n_segments
+    )
 
 
 def full_state(state: CoupledState) -> tuple[np.ndarray, np.ndarray, tuple[Hashable, ...]]:
@@ -291,9 +324,9 @@ def full_state(state: CoupledState) -> tuple[np.ndarray, np.ndarray, tuple[Hasha
     for i in range(N):
         for j in range(i, N):
             c = state.covariance[i][j - i]
-            P[offsets[i]:offsets[i + 1], offsets[j]:offsets[j + 1]] = c
+            P[offsets[i] : offsets[i + 1], offsets[j] : offsets[j + 1]] = c
             if j > i:
-                P[offsets[j]:offsets[j + 1], offsets[i]:offsets[i + 1]] = c.T
+                P[offsets[j] : offsets[j + 1], offsets[i] : offsets[i + 1]] = c.T
     return x, P, state.keys
 
 
@@ -306,8 +339,9 @@ class CoupledTrackFilter:
     def __init__(self, state: CoupledState | None = None) -> None:
         self.state = initial_state() if state is None else state
 
-    def start_segment(self, t0: float, z0: Any, velocity: Any, sigma_pos: float,
-                      sigma_vel: float) -> "CoupledTrackFilter":
+    def start_segment(
+        self, t0: float, z0: Any, velocity: Any, sigma_pos: float, sigma_vel: float
+    ) -> "CoupledTrackFilter":
         self.state = start_segment(self.state, t0, z0, velocity, sigma_pos, sigma_vel)
         return self
 
@@ -315,8 +349,9 @@ class CoupledTrackFilter:
         self.state = add_sensor(self.state, key, prior_cov)
         return self
 
-    def update(self, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection,
-               prior_cov: Any = None) -> "CoupledTrackFilter":
+    def update(
+        self, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection, prior_cov: Any = None
+    ) -> "CoupledTrackFilter":
         self.state = update(self.state, t, z, R, key, H_b, prior_cov)
         return self
 
@@ -324,10 +359,13 @@ class CoupledTrackFilter:
         return full_state(self.state)
 
 
-
-
-def run_coupled_filter(measurements: TrackMeasurements | Sequence[tuple], segments: Any, sigma_pos: float,
-                       sigma_vel: float, priors: Mapping[Hashable, Any]) -> CoupledState:
+def run_coupled_filter(
+    measurements: TrackMeasurements | Sequence[tuple],
+    segments: Any,
+    sigma_pos: float,
+    sigma_vel: float,
+    priors: Mapping[Hashable, Any],
+) -> CoupledState:
     """Run the rearranged filter (paper 3.1) over a whole track; returns the final :class:`CoupledState`.
 
     ``measurements``: a :class:`TrackMeasurements` (then ``segments`` must be None), or a sequence of
@@ -344,13 +382,11 @@ def run_coupled_filter(measurements: TrackMeasurements | Sequence[tuple], segmen
     for k in range(len(tm)):
         try:
             if k in starts:
-                state = start_segment(state, tm.t[k], tm.z[k], tm.segment_velocity[tm.segment[k]], sigma_pos,
-                                      sigma_vel)
+                state = start_segment(state, tm.t[k], tm.z[k], tm.segment_velocity[tm.segment[k]], sigma_pos, sigma_vel)
             kk = tm.key[k]
-            state = update(state, tm.t[k], tm.z[k], tm.R[k], kk, tm.bias_projection(k),
-                           priors[kk] if kk is not None else None)
+            state = update(
+                state, tm.t[k], tm.z[k], tm.R[k], kk, tm.bias_projection(k), priors[kk] if kk is not None else None
+            )
         except ValueError as exc:
             raise ValueError(f"measurement {k}: {exc}") from exc
     return state
-
-

@@ -1,5 +1,4 @@
-"""Textbook Kalman filter on the dense stacked state [x, y, vx, vy, biases of every sensor] (reference).
-"""
+"""Textbook Kalman filter on the dense stacked state [x, y, vx, vy, biases of every sensor] (reference)."""
 
 from __future__ import annotations
 
@@ -12,8 +11,14 @@ import numpy as np
 import scipy.linalg
 
 from estimator.filters.measurements import TrackMeasurements, _prepare
-from estimator.filters.models import BiasProjection, _array, _check_key, _finite_scalar, _positive_scalar, _symmetric_positive_definite
-
+from estimator.filters.models import (
+    BiasProjection,
+    _array,
+    _check_key,
+    _finite_scalar,
+    _positive_scalar,
+    _symmetric_positive_definite,
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -51,7 +56,7 @@ class DenseStackedFilter:
         self.x[2:4] = velocity
         self.P[:4, :] = 0.0
         self.P[:, :4] = 0.0
-        self.P[:4, :4] = np.diag([sp ** 2, sp ** 2, sv ** 2, sv ** 2])
+        self.P[:4, :4] = np.diag([sp**2, sp**2, sv**2, sv**2])
         self.t = t0
         self._started = True
 
@@ -82,8 +87,9 @@ class DenseStackedFilter:
         self.P = Phi @ self.P @ Phi.T
         self.t = t
 
-    def update(self, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection,
-               prior_cov: Any = None) -> None:
+    def update(
+        self, t: float, z: Any, R: Any, key: Hashable | None, H_b: BiasProjection, prior_cov: Any = None
+    ) -> None:
         z = _array("z", z, (2,))
         R = _symmetric_positive_definite("R", R, 2)
         if (key is None) != (H_b is None):
@@ -107,9 +113,13 @@ class DenseStackedFilter:
         self.P = (np.eye(D) - K @ H) @ self.P
 
 
-def run_dense_filter(measurements: TrackMeasurements | Sequence[tuple], segments: Any, sigma_pos: float,
-                     sigma_vel: float, priors: Mapping[Hashable, Any]
-                     ) -> tuple[np.ndarray, np.ndarray, tuple[Hashable, ...]]:
+def run_dense_filter(
+    measurements: TrackMeasurements | Sequence[tuple],
+    segments: Any,
+    sigma_pos: float,
+    sigma_vel: float,
+    priors: Mapping[Hashable, Any],
+) -> tuple[np.ndarray, np.ndarray, tuple[Hashable, ...]]:
     """Run :class:`DenseStackedFilter` over a whole track (same inputs as :func:`run_coupled_filter`).
 
     Returns ``x`` (D,), ``P`` (D, D), ``keys`` in the layout of :func:`full_state`.
@@ -126,5 +136,3 @@ def run_dense_filter(measurements: TrackMeasurements | Sequence[tuple], segments
         except ValueError as exc:
             raise ValueError(f"measurement {k}: {exc}") from exc
     return f.x.copy(), f.P.copy(), tuple(f.keys)
-
-

@@ -12,8 +12,14 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from estimator.filters.models import BiasProjection, _array, _finite_scalar, _positive_scalar, _readonly, _symmetric_positive_definite
-
+from estimator.filters.models import (
+    BiasProjection,
+    _array,
+    _finite_scalar,
+    _positive_scalar,
+    _readonly,
+    _symmetric_positive_definite,
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -73,8 +79,9 @@ class TrackMeasurements:
         R = arr("R", self.R, (n, 2, 2))
         sizes_raw = np.asarray(self.sizes)
         if sizes_raw.shape != (n,) or not np.issubdtype(sizes_raw.dtype, np.number):
-            raise ValueError(f"TrackMeasurements.sizes must be ({n},) integers, got {sizes_raw.shape} "
-                             f"{sizes_raw.dtype}")
+            raise ValueError(
+                f"TrackMeasurements.sizes must be ({n},) integers, got {sizes_raw.shape} {sizes_raw.dtype}"
+            )
         sizes = sizes_raw.astype(np.int64)
         if not np.array_equal(sizes, sizes_raw):
             raise ValueError("TrackMeasurements.sizes must hold integers")
@@ -107,21 +114,27 @@ class TrackMeasurements:
         det = R[:, 0, 0] * R[:, 1, 1] - R[:, 0, 1] * R[:, 1, 0]
         bad = np.flatnonzero(asym | ~(R[:, 0, 0] > 0) | ~(det > 0))
         if bad.size:
-            raise ValueError(f"TrackMeasurements.R row {int(bad[0])} is not symmetric positive definite: "
-                             f"{R[bad[0]].tolist()}")
+            raise ValueError(
+                f"TrackMeasurements.R row {int(bad[0])} is not symmetric positive definite: {R[bad[0]].tolist()}"
+            )
         S = velocity.shape[0]
         bad = np.flatnonzero((segment < 0) | (segment >= S))
         if bad.size:
-            raise ValueError(f"TrackMeasurements.segment row {int(bad[0])} = {int(segment[bad[0]])} is outside "
-                             f"[0, {S})")
+            raise ValueError(
+                f"TrackMeasurements.segment row {int(bad[0])} = {int(segment[bad[0]])} is outside [0, {S})"
+            )
         bad = np.flatnonzero(np.diff(segment) < 0)
         if bad.size:
-            raise ValueError(f"TrackMeasurements.segment row {int(bad[0]) + 1} decreases "
-                             f"({int(segment[bad[0]])} -> {int(segment[bad[0] + 1])})")
+            raise ValueError(
+                f"TrackMeasurements.segment row {int(bad[0]) + 1} decreases "
+                f"({int(segment[bad[0]])} -> {int(segment[bad[0] + 1])})"
+            )
         bad = np.flatnonzero((np.diff(t) < 0) & (np.diff(segment) == 0))
         if bad.size:
-            raise ValueError(f"TrackMeasurements.t row {int(bad[0]) + 1} = {t[bad[0] + 1]} is before row "
-                             f"{int(bad[0])} = {t[bad[0]]} of the same segment")
+            raise ValueError(
+                f"TrackMeasurements.t row {int(bad[0]) + 1} = {t[bad[0] + 1]} is before row "
+                f"{int(bad[0])} = {t[bad[0]]} of the same segment"
+            )
         m_max = H_b_raw.shape[2]
         size_of: dict[Hashable, int] = {}
         for k in range(n):
@@ -135,27 +148,45 @@ class TrackMeasurements:
             except TypeError as exc:
                 raise ValueError(f"TrackMeasurements.key row {k}: {kk!r} is not hashable") from exc
             if m == 0:
-                raise ValueError(f"TrackMeasurements row {k}: sensor {kk!r} has no bias terms (sizes 0); use key "
-                                 "None for a measurement without bias terms")
+                raise ValueError(
+                    f"TrackMeasurements row {k}: sensor {kk!r} has no bias terms (sizes 0); use key "
+                    "None for a measurement without bias terms"
+                )
             if not 1 <= m <= m_max:
-                raise ValueError(f"TrackMeasurements.sizes row {k} = {m} must be within 1..{m_max} (H_b width) "
-                                 f"for sensor {kk!r}")
+                raise ValueError(
+                    f"TrackMeasurements.sizes row {k} = {m} must be within 1..{m_max} (H_b width) for sensor {kk!r}"
+                )
             if size_of.setdefault(kk, m) != m:
-                raise ValueError(f"TrackMeasurements.sizes row {k} = {m} differs from the earlier size "
-                                 f"{size_of[kk]} of sensor {kk!r}")
+                raise ValueError(
+                    f"TrackMeasurements.sizes row {k} = {m} differs from the earlier size "
+                    f"{size_of[kk]} of sensor {kk!r}"
+                )
             if self.H_b_fn is None and not np.all(np.isfinite(H_b_raw[k, :, :m])):
                 raise ValueError(f"TrackMeasurements.H_b row {k} is not finite: {H_b_raw[k, :, :m].tolist()}")
 
-        for name, a in (("t", t), ("z", z), ("R", R), ("key", key), ("H_b", H_b_raw), ("sizes", sizes),
-                        ("segment", segment), ("segment_velocity", velocity)):
+        for name, a in (
+            ("t", t),
+            ("z", z),
+            ("R", R),
+            ("key", key),
+            ("H_b", H_b_raw),
+            ("sizes", sizes),
+            ("segment", segment),
+            ("segment_velocity", velocity),
+        ):
             object.__setattr__(self, name, _readonly(a))
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
 
     @classmethod
-    def from_records(cls, records: Sequence[tuple], segment: Any, segment_velocity: Any,
-                     bias_sizes: Mapping[Hashable, int] | None = None) -> "TrackMeasurements":
+    def from_records(
+        cls,
+        records: Sequence[tuple],
+        segment: Any,
+        segment_velocity: Any,
+        bias_sizes: Mapping[Hashable, int] | None = None,
+    ) -> "TrackMeasurements":
         """Build from records ``(t, z (2,), R (2, 2), key, H_b)`` with ``H_b`` a (2, m) array, a callable
         ``H_b(estimate0) -> (2, m)`` or None (then ``key`` None); ``segment`` (n,), ``segment_velocity`` (S, 2).
 
@@ -199,17 +230,26 @@ class TrackMeasurements:
         H_b = np.zeros((n, 2, m_max))
         for k, Ha in enumerate(fixed):
             if Ha is not None:
-                H_b[k, :, :Ha.shape[1]] = Ha
+                H_b[k, :, : Ha.shape[1]] = Ha
         H_b_fn = None
         if fns:
             H_fixed = H_b.copy()
 
             def H_b_fn(k: int, estimate0: np.ndarray) -> np.ndarray:
                 fn = fns.get(k)
-                return fn(estimate0) if fn is not None else H_fixed[k, :, :sizes[k]]
+                return fn(estimate0) if fn is not None else H_fixed[k, :, : sizes[k]]
 
-        return cls(t=t, z=z, R=R, key=key, H_b=H_b, sizes=sizes, segment=segment,
-                   segment_velocity=segment_velocity, H_b_fn=H_b_fn)
+        return cls(
+            t=t,
+            z=z,
+            R=R,
+            key=key,
+            H_b=H_b,
+            sizes=sizes,
+            segment=segment,
+            segment_velocity=segment_velocity,
+            H_b_fn=H_b_fn,
+        )
 
     def bias_projection(self, k: int) -> BiasProjection:
         """``H_b`` of measurement ``k`` as :func:`update` takes it: (2, m) array, callable of estimate0, or None."""
@@ -235,8 +275,13 @@ def sensor_order(measurements: TrackMeasurements) -> tuple[Hashable, ...]:
     return tuple(seen)
 
 
-def _prepare(measurements: TrackMeasurements | Sequence[tuple], segments: Any, sigma_pos: float, sigma_vel: float,
-             priors: Mapping[Hashable, Any]) -> tuple[TrackMeasurements, dict[Hashable, np.ndarray]]:
+def _prepare(
+    measurements: TrackMeasurements | Sequence[tuple],
+    segments: Any,
+    sigma_pos: float,
+    sigma_vel: float,
+    priors: Mapping[Hashable, Any],
+) -> tuple[TrackMeasurements, dict[Hashable, np.ndarray]]:
     """Validate the whole-track inputs shared by the three ``run``/``batch`` functions."""
     _positive_scalar("sigma_pos", sigma_pos)
     _positive_scalar("sigma_vel", sigma_vel)
@@ -244,8 +289,10 @@ def _prepare(measurements: TrackMeasurements | Sequence[tuple], segments: Any, s
         raise ValueError(f"priors must be a mapping sensor key -> (m, m) covariance, got {type(priors).__name__}")
     if isinstance(measurements, TrackMeasurements):
         if segments is not None:
-            raise ValueError("segments must be None when measurements is a TrackMeasurements (it carries "
-                             "segment and segment_velocity)")
+            raise ValueError(
+                "segments must be None when measurements is a TrackMeasurements (it carries "
+                "segment and segment_velocity)"
+            )
         tm = measurements
     else:
         if segments is None or len(segments) != 2:
@@ -259,8 +306,5 @@ def _prepare(measurements: TrackMeasurements | Sequence[tuple], segments: Any, s
             continue
         if kk not in priors:
             raise ValueError(f"measurement {k}: no prior covariance for sensor {kk!r}")
-        checked[kk] = _symmetric_positive_definite(f"prior covariance of sensor {kk!r}", priors[kk],
-                                                   int(tm.sizes[k]))
+        checked[kk] = _symmetric_positive_definite(f"prior covariance of sensor {kk!r}", priors[kk], int(tm.sizes[k]))
     return tm, checked
-
-

@@ -109,5 +109,3 @@ def transition_matrix(T: float) -> np.ndarray:
     F[0, 2] = T
     F[1, 3] = T
     return _readonly(F)
-
-

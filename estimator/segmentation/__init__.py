@@ -34,12 +34,30 @@ Modules
 
 from estimator.numba_cache import stamp_kernel_caches
 from estimator.segmentation import core, kinks, lines, onset
-from estimator.segmentation.core import (GAP, IN_SEGMENT, MANOEUVRE, REASON_NAMES, TOO_FEW_PLOTS, TOO_SHORT,
-                                         SegmentationOptions, SegmentLabels, segment_track, segment_tracks)
+from estimator.segmentation.core import (
+    GAP,
+    IN_SEGMENT,
+    MANOEUVRE,
+    REASON_NAMES,
+    TOO_FEW_PLOTS,
+    TOO_SHORT,
+    SegmentationOptions,
+    SegmentLabels,
+    segment_track,
+    segment_tracks,
+)
 
 __all__ = [
-    "SegmentationOptions", "SegmentLabels", "segment_track", "segment_tracks",
-    "IN_SEGMENT", "MANOEUVRE", "TOO_SHORT", "TOO_FEW_PLOTS", "GAP", "REASON_NAMES",
+    "SegmentationOptions",
+    "SegmentLabels",
+    "segment_track",
+    "segment_tracks",
+    "IN_SEGMENT",
+    "MANOEUVRE",
+    "TOO_SHORT",
+    "TOO_FEW_PLOTS",
+    "GAP",
+    "REASON_NAMES",
 ]
 
 

@@ -60,8 +60,16 @@ from estimator.segmentation.lines import chi2_threshold, fit_stats, mean_velocit
 from estimator.segmentation.onset import end_tests
 
 __all__ = [
-    "SegmentationOptions", "SegmentLabels", "segment_track", "segment_tracks",
-    "IN_SEGMENT", "MANOEUVRE", "TOO_SHORT", "TOO_FEW_PLOTS", "GAP", "REASON_NAMES",
+    "SegmentationOptions",
+    "SegmentLabels",
+    "segment_track",
+    "segment_tracks",
+    "IN_SEGMENT",
+    "MANOEUVRE",
+    "TOO_SHORT",
+    "TOO_FEW_PLOTS",
+    "GAP",
+    "REASON_NAMES",
 ]
 
 IN_SEGMENT = 0
@@ -216,9 +224,24 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
     z_alpha = float(stats.norm.isf(alpha))
 
     seg_s, reason_s, s_track, s_t0, s_t1, s_vel, s_vcov, s_chi2, s_dof, s_n, n_seg = _segment_core(
-        t_rel, x_rel, y_rel, wxx, wxy, wyy, lch, starts, ends, n_ch_track.astype(np.int64),
-        alpha, float(options.min_duration_s), int(options.min_plots), float(options.max_gap_s),
-        float(options.onset_window_s), table, z_alpha)
+        t_rel,
+        x_rel,
+        y_rel,
+        wxx,
+        wxy,
+        wyy,
+        lch,
+        starts,
+        ends,
+        n_ch_track.astype(np.int64),
+        alpha,
+        float(options.min_duration_s),
+        int(options.min_plots),
+        float(options.max_gap_s),
+        float(options.onset_window_s),
+        table,
+        z_alpha,
+    )
 
     # segments in order of (track, time); ids unique across tracks
     s_track, s_t0, s_t1 = s_track[:n_seg], s_t0[:n_seg], s_t1[:n_seg]
@@ -235,11 +258,17 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
     trk = s_track[seg_order]
     base = t_s[starts][trk]  # first time of the segment's track
     return SegmentLabels(
-        segment=segment, reason=reason,
-        t_start=base + s_t0[seg_order], t_end=base + s_t1[seg_order],
-        velocity=s_vel[:n_seg][seg_order], velocity_cov=s_vcov[:n_seg][seg_order],
-        chi2=s_chi2[:n_seg][seg_order], dof=s_dof[:n_seg][seg_order], n_plots=s_n[:n_seg][seg_order],
-        track=tr_s[starts][trk])
+        segment=segment,
+        reason=reason,
+        t_start=base + s_t0[seg_order],
+        t_end=base + s_t1[seg_order],
+        velocity=s_vel[:n_seg][seg_order],
+        velocity_cov=s_vcov[:n_seg][seg_order],
+        chi2=s_chi2[:n_seg][seg_order],
+        dof=s_dof[:n_seg][seg_order],
+        n_plots=s_n[:n_seg][seg_order],
+        track=tr_s[starts][trk],
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -283,10 +312,18 @@ def _validate(track_index, t, xy, cov, channel):
 
 def _empty_labels() -> SegmentLabels:
     f = np.zeros(0)
-    return SegmentLabels(segment=np.zeros(0, dtype=np.int64), reason=np.zeros(0, dtype=np.int8), t_start=f,
-                         t_end=f.copy(), velocity=np.zeros((0, 2)), velocity_cov=np.zeros((0, 2, 2)),
-                         chi2=f.copy(), dof=np.zeros(0, dtype=np.int64), n_plots=np.zeros(0, dtype=np.int64),
-                         track=np.zeros(0, dtype=np.int64))
+    return SegmentLabels(
+        segment=np.zeros(0, dtype=np.int64),
+        reason=np.zeros(0, dtype=np.int8),
+        t_start=f,
+        t_end=f.copy(),
+        velocity=np.zeros((0, 2)),
+        velocity_cov=np.zeros((0, 2, 2)),
+        chi2=f.copy(),
+        dof=np.zeros(0, dtype=np.int64),
+        n_plots=np.zeros(0, dtype=np.int64),
+        track=np.zeros(0, dtype=np.int64),
+    )
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -295,8 +332,40 @@ def _empty_labels() -> SegmentLabels:
 
 
 @nb.njit(cache=True)
-def _split_atoms(t, x, y, wxx, wxy, wyy, lch, lo0, hi0, C, min_plots, min_dur, table, z_alpha, use_all,
-                 theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi, a_st, n_atoms, g0, g1, gk, gk_ok):
+def _split_atoms(
+    t,
+    x,
+    y,
+    wxx,
+    wxy,
+    wyy,
+    lch,
+    lo0,
+    hi0,
+    C,
+    min_plots,
+    min_dur,
+    table,
+    z_alpha,
+    use_all,
+    theta,
+    ainv,
+    ok,
+    cnt,
+    chi2c,
+    rx,
+    ry,
+    contrib,
+    kuse,
+    a_lo,
+    a_hi,
+    a_st,
+    n_atoms,
+    g0,
+    g1,
+    gk,
+    gk_ok,
+):
     """Binary segmentation (steps 2-3) of [lo0, hi0) within the gap-free interval [g0, g1); appends the pieces,
     in time order, to a_lo/a_hi/a_st. ``gk`` caches the kink profile of [g0, g1), computed on first use
     (``gk_ok[0]``)."""
@@ -312,8 +381,29 @@ def _split_atoms(t, x, y, wxx, wxy, wyy, lch, lo0, hi0, C, min_plots, min_dur, t
         hi = st_hi[sp]
         if hi <= lo:
             continue
-        chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
-                                                  theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
+        chi2, dof, nc, chi2k, dofk, tref = fit_stats(
+            t,
+            x,
+            y,
+            wxx,
+            wxy,
+            wyy,
+            lch,
+            lo,
+            hi,
+            C,
+            min_plots,
+            use_all,
+            theta,
+            ainv,
+            ok,
+            cnt,
+            chi2c,
+            rx,
+            ry,
+            contrib,
+            kuse,
+        )
         if t[hi - 1] - t[lo] < min_dur or nc == 0:
             # too short or too few plots for a segment: split on while it fails, so that its CV parts can
             # still be merged with neighbouring pieces (step 2 of the merge below)
@@ -352,13 +442,43 @@ def _split_atoms(t, x, y, wxx, wxy, wyy, lch, lo0, hi0, C, min_plots, min_dur, t
 
 
 @nb.njit(cache=True)
-def _merge_cost(t, x, y, wxx, wxy, wyy, lch, lo, mid, hi, C, min_plots, min_dur, table, z_alpha, use_all,
-                theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, chi2k_a, dofk_a, chi2k_b, dofk_b):
+def _merge_cost(
+    t,
+    x,
+    y,
+    wxx,
+    wxy,
+    wyy,
+    lch,
+    lo,
+    mid,
+    hi,
+    C,
+    min_plots,
+    min_dur,
+    table,
+    z_alpha,
+    use_all,
+    theta,
+    ainv,
+    ok,
+    cnt,
+    chi2c,
+    rx,
+    ry,
+    contrib,
+    kuse,
+    chi2k_a,
+    dofk_a,
+    chi2k_b,
+    dofk_b,
+):
     """Cost of merging the adjacent pieces [lo, mid) and [mid, hi): ``d / thr(ddof)`` for the increment
     ``d = T(union) - T(a) - T(b)`` of (S2) over channels with >= 3 plots (chi2(ddof) if both pieces lie on the
     same CV lines); 1e300 when the increment or the union fails its test. Also returns the union's status."""
-    chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all,
-                                              theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
+    chi2, dof, nc, chi2k, dofk, tref = fit_stats(
+        t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
+    )
     ddof = dofk - dofk_a - dofk_b
     if ddof <= 0:
         return 1e300, _ST_SHORT_MAN
@@ -395,21 +515,81 @@ def _part_reason(t, lo, hi, st, min_dur):
 
 
 @nb.njit(cache=True)
-def _set_cost(t, x, y, wxx, wxy, wyy, lch, i, C, min_plots, min_dur, table, z_alpha, use_all, theta, ainv,
-              ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi, a_st, a_c2, a_df, a_nxt, a_cost, a_mst):
+def _set_cost(
+    t,
+    x,
+    y,
+    wxx,
+    wxy,
+    wyy,
+    lch,
+    i,
+    C,
+    min_plots,
+    min_dur,
+    table,
+    z_alpha,
+    use_all,
+    theta,
+    ainv,
+    ok,
+    cnt,
+    chi2c,
+    rx,
+    ry,
+    contrib,
+    kuse,
+    a_lo,
+    a_hi,
+    a_st,
+    a_c2,
+    a_df,
+    a_nxt,
+    a_cost,
+    a_mst,
+):
     """Merge cost of atom ``i`` with its successor (1e300 if not mergeable)."""
     a_cost[i] = 1e300
     j = a_nxt[i]
     if j < 0 or a_st[i] == _ST_SHORT_MAN or a_st[j] == _ST_SHORT_MAN:
         return
-    a_cost[i], a_mst[i] = _merge_cost(t, x, y, wxx, wxy, wyy, lch, a_lo[i], a_hi[i], a_hi[j], C, min_plots,
-                                      min_dur, table, z_alpha, use_all, theta, ainv, ok, cnt, chi2c, rx, ry,
-                                      contrib, kuse, a_c2[i], a_df[i], a_c2[j], a_df[j])
+    a_cost[i], a_mst[i] = _merge_cost(
+        t,
+        x,
+        y,
+        wxx,
+        wxy,
+        wyy,
+        lch,
+        a_lo[i],
+        a_hi[i],
+        a_hi[j],
+        C,
+        min_plots,
+        min_dur,
+        table,
+        z_alpha,
+        use_all,
+        theta,
+        ainv,
+        ok,
+        cnt,
+        chi2c,
+        rx,
+        ry,
+        contrib,
+        kuse,
+        a_c2[i],
+        a_df[i],
+        a_c2[j],
+        a_df[j],
+    )
 
 
 @nb.njit(cache=True)
-def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_dur, min_plots, max_gap,
-                  window, table, z_alpha):
+def _segment_core(
+    t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_dur, min_plots, max_gap, window, table, z_alpha
+):
     """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted plots (n,) with ``n_ch[tr]``
     channels (``lch`` renumbered 0..C-1 per aircraft); ``table`` holds the chi-square quantiles of (S2).
 
@@ -475,23 +655,105 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                 continue
             # 1. binary segmentation into pieces (a doubly linked list of atoms, in time order)
             gk_ok[0] = False
-            P = _split_atoms(t, x, y, wxx, wxy, wyy, lch, g0, g1, C, min_plots, min_dur, table, z_alpha, use_all,
-                             theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi, a_st, 0, g0, g1, gk,
-                             gk_ok)
+            P = _split_atoms(
+                t,
+                x,
+                y,
+                wxx,
+                wxy,
+                wyy,
+                lch,
+                g0,
+                g1,
+                C,
+                min_plots,
+                min_dur,
+                table,
+                z_alpha,
+                use_all,
+                theta,
+                ainv,
+                ok,
+                cnt,
+                chi2c,
+                rx,
+                ry,
+                contrib,
+                kuse,
+                a_lo,
+                a_hi,
+                a_st,
+                0,
+                g0,
+                g1,
+                gk,
+                gk_ok,
+            )
             n_alloc = P
             head = 0
             for i in range(P):
                 a_nxt[i] = i + 1 if i + 1 < P else -1
                 a_prv[i] = i - 1
                 a_tested[i] = False
-                res = fit_stats(t, x, y, wxx, wxy, wyy, lch, a_lo[i], a_hi[i], C, min_plots, use_all, theta, ainv, ok,
-                             cnt, chi2c, rx, ry, contrib, kuse)
+                res = fit_stats(
+                    t,
+                    x,
+                    y,
+                    wxx,
+                    wxy,
+                    wyy,
+                    lch,
+                    a_lo[i],
+                    a_hi[i],
+                    C,
+                    min_plots,
+                    use_all,
+                    theta,
+                    ainv,
+                    ok,
+                    cnt,
+                    chi2c,
+                    rx,
+                    ry,
+                    contrib,
+                    kuse,
+                )
                 a_c2[i] = res[3]
                 a_df[i] = res[4]
             for i in range(P):
-                _set_cost(t, x, y, wxx, wxy, wyy, lch, i, C, min_plots, min_dur, table, z_alpha, use_all, theta,
-                          ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi, a_st, a_c2, a_df, a_nxt, a_cost,
-                          a_mst)
+                _set_cost(
+                    t,
+                    x,
+                    y,
+                    wxx,
+                    wxy,
+                    wyy,
+                    lch,
+                    i,
+                    C,
+                    min_plots,
+                    min_dur,
+                    table,
+                    z_alpha,
+                    use_all,
+                    theta,
+                    ainv,
+                    ok,
+                    cnt,
+                    chi2c,
+                    rx,
+                    ry,
+                    contrib,
+                    kuse,
+                    a_lo,
+                    a_hi,
+                    a_st,
+                    a_c2,
+                    a_df,
+                    a_nxt,
+                    a_cost,
+                    a_mst,
+                )
             for _round in range(_MAX_ROUNDS):
                 # 2. merge adjacent consistent pieces, most consistent pair first (repairs splits that fell
                 #    inside a straight leg)
@@ -513,15 +775,66 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     a_nxt[bi] = a_nxt[j]
                     if a_nxt[j] >= 0:
                         a_prv[a_nxt[j]] = bi
-                    res = fit_stats(t, x, y, wxx, wxy, wyy, lch, a_lo[bi], a_hi[bi], C, min_plots, use_all, theta,
-                                 ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
+                    res = fit_stats(
+                        t,
+                        x,
+                        y,
+                        wxx,
+                        wxy,
+                        wyy,
+                        lch,
+                        a_lo[bi],
+                        a_hi[bi],
+                        C,
+                        min_plots,
+                        use_all,
+                        theta,
+                        ainv,
+                        ok,
+                        cnt,
+                        chi2c,
+                        rx,
+                        ry,
+                        contrib,
+                        kuse,
+                    )
                     a_c2[bi] = res[3]
                     a_df[bi] = res[4]
                     for i in (a_prv[bi], bi):
                         if i >= 0:
-                            _set_cost(t, x, y, wxx, wxy, wyy, lch, i, C, min_plots, min_dur, table, z_alpha,
-                                      use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi,
-                                      a_st, a_c2, a_df, a_nxt, a_cost, a_mst)
+                            _set_cost(
+                                t,
+                                x,
+                                y,
+                                wxx,
+                                wxy,
+                                wyy,
+                                lch,
+                                i,
+                                C,
+                                min_plots,
+                                min_dur,
+                                table,
+                                z_alpha,
+                                use_all,
+                                theta,
+                                ainv,
+                                ok,
+                                cnt,
+                                chi2c,
+                                rx,
+                                ry,
+                                contrib,
+                                kuse,
+                                a_lo,
+                                a_hi,
+                                a_st,
+                                a_c2,
+                                a_df,
+                                a_nxt,
+                                a_cost,
+                                a_mst,
+                            )
                 # 3. onset tests (S4) at the ends of every untested segment; trimmed ends become manoeuvre
                 #    pieces, the shortened segment is tested (and split) again
                 changed = False
@@ -535,9 +848,33 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     a_tested[i] = True
                     lo = a_lo[i]
                     hi = a_hi[i]
-                    new_lo, new_hi = end_tests(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, min_plots, alpha,
-                                                window, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib,
-                                                kuse)
+                    new_lo, new_hi = end_tests(
+                        t,
+                        x,
+                        y,
+                        wxx,
+                        wxy,
+                        wyy,
+                        lch,
+                        lo,
+                        hi,
+                        g0,
+                        g1,
+                        C,
+                        min_plots,
+                        alpha,
+                        window,
+                        use_all,
+                        theta,
+                        ainv,
+                        ok,
+                        cnt,
+                        chi2c,
+                        rx,
+                        ry,
+                        contrib,
+                        kuse,
+                    )
                     if new_lo == lo and new_hi == hi:
                         i = nxt
                         continue
@@ -553,9 +890,40 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                         b_st[Q] = _ST_SHORT_MAN
                         Q += 1
                     if new_hi > new_lo:
-                        Q = _split_atoms(t, x, y, wxx, wxy, wyy, lch, new_lo, new_hi, C, min_plots, min_dur, table,
-                                         z_alpha, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse,
-                                         b_lo, b_hi, b_st, Q, g0, g1, gk, gk_ok)
+                        Q = _split_atoms(
+                            t,
+                            x,
+                            y,
+                            wxx,
+                            wxy,
+                            wyy,
+                            lch,
+                            new_lo,
+                            new_hi,
+                            C,
+                            min_plots,
+                            min_dur,
+                            table,
+                            z_alpha,
+                            use_all,
+                            theta,
+                            ainv,
+                            ok,
+                            cnt,
+                            chi2c,
+                            rx,
+                            ry,
+                            contrib,
+                            kuse,
+                            b_lo,
+                            b_hi,
+                            b_st,
+                            Q,
+                            g0,
+                            g1,
+                            gk,
+                            gk_ok,
+                        )
                     if hi > new_hi and new_hi >= new_lo:
                         b_lo[Q] = max(new_hi, lo)
                         b_hi[Q] = hi
@@ -571,8 +939,29 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                         a_hi[k] = b_hi[q]
                         a_st[k] = b_st[q]
                         a_tested[k] = True  # the new ends are the tested ones
-                        res = fit_stats(t, x, y, wxx, wxy, wyy, lch, b_lo[q], b_hi[q], C, min_plots, use_all, theta,
-                                     ainv, ok, cnt, chi2c, rx, ry, contrib, kuse)
+                        res = fit_stats(
+                            t,
+                            x,
+                            y,
+                            wxx,
+                            wxy,
+                            wyy,
+                            lch,
+                            b_lo[q],
+                            b_hi[q],
+                            C,
+                            min_plots,
+                            use_all,
+                            theta,
+                            ainv,
+                            ok,
+                            cnt,
+                            chi2c,
+                            rx,
+                            ry,
+                            contrib,
+                            kuse,
+                        )
                         a_c2[k] = res[3]
                         a_df[k] = res[4]
                         a_prv[k] = last
@@ -588,9 +977,39 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     if prv >= 0:
                         k = prv
                     while k >= 0 and k != nxt:
-                        _set_cost(t, x, y, wxx, wxy, wyy, lch, k, C, min_plots, min_dur, table, z_alpha, use_all,
-                                  theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse, a_lo, a_hi, a_st, a_c2,
-                                  a_df, a_nxt, a_cost, a_mst)
+                        _set_cost(
+                            t,
+                            x,
+                            y,
+                            wxx,
+                            wxy,
+                            wyy,
+                            lch,
+                            k,
+                            C,
+                            min_plots,
+                            min_dur,
+                            table,
+                            z_alpha,
+                            use_all,
+                            theta,
+                            ainv,
+                            ok,
+                            cnt,
+                            chi2c,
+                            rx,
+                            ry,
+                            contrib,
+                            kuse,
+                            a_lo,
+                            a_hi,
+                            a_st,
+                            a_c2,
+                            a_df,
+                            a_nxt,
+                            a_cost,
+                            a_mst,
+                        )
                         k = a_nxt[k]
                     i = nxt
                 if not changed:
@@ -607,9 +1026,29 @@ def _segment_core(t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_du
                     for kk in range(lo, hi):
                         reason[kk] = code
                     continue
-                chi2, dof, nc, chi2k, dofk, tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots,
-                                                          use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib,
-                                                          kuse)
+                chi2, dof, nc, chi2k, dofk, tref = fit_stats(
+                    t,
+                    x,
+                    y,
+                    wxx,
+                    wxy,
+                    wyy,
+                    lch,
+                    lo,
+                    hi,
+                    C,
+                    min_plots,
+                    use_all,
+                    theta,
+                    ainv,
+                    ok,
+                    cnt,
+                    chi2c,
+                    rx,
+                    ry,
+                    contrib,
+                    kuse,
+                )
                 t_first = 1e300
                 t_last = -1e300
                 for kk in range(lo, hi):

@@ -28,8 +28,15 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from estimator.segmentation.lines import (add_cv_plot, add_regressor, add_schur, cv_normal_matrix, glr2, inv4,
-                                          line_solution)
+from estimator.segmentation.lines import (
+    add_cv_plot,
+    add_regressor,
+    add_schur,
+    cv_normal_matrix,
+    glr2,
+    inv4,
+    line_solution,
+)
 
 __all__ = ["kink_glr", "kink_profile", "kink_split"]
 
@@ -38,8 +45,16 @@ __all__ = ["kink_glr", "kink_profile", "kink_split"]
 def _kink_scratch(C):
     """Work arrays of :func:`kink_glr` for ``C`` channels: A (C, 4, 4), bv (C, 4), B (C, 4, 2), nc (C,),
     ainv (C, 4, 4), tmp (4, 4), theta (C, 4), AB (4, 2)."""
-    return (np.zeros((C, 4, 4)), np.zeros((C, 4)), np.zeros((C, 4, 2)), np.zeros(C, dtype=np.int64),
-            np.zeros((C, 4, 4)), np.zeros((4, 4)), np.zeros((C, 4)), np.zeros((4, 2)))
+    return (
+        np.zeros((C, 4, 4)),
+        np.zeros((C, 4)),
+        np.zeros((C, 4, 2)),
+        np.zeros(C, dtype=np.int64),
+        np.zeros((C, 4, 4)),
+        np.zeros((4, 4)),
+        np.zeros((C, 4)),
+        np.zeros((4, 2)),
+    )
 
 
 @nb.njit(cache=True)

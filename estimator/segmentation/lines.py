@@ -54,8 +54,22 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["chi2_threshold", "passes_cv", "inv4", "add_cv_plot", "cv_normal_matrix", "line_solution", "line_residual",
-           "nis", "fit_lines", "fit_stats", "mean_velocity", "add_regressor", "add_schur", "glr2"]
+__all__ = [
+    "chi2_threshold",
+    "passes_cv",
+    "inv4",
+    "add_cv_plot",
+    "cv_normal_matrix",
+    "line_solution",
+    "line_residual",
+    "nis",
+    "fit_lines",
+    "fit_stats",
+    "mean_velocity",
+    "add_regressor",
+    "add_schur",
+    "glr2",
+]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -247,8 +261,9 @@ def fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use, tref, xref, yref, the
 
 
 @nb.njit(cache=True)
-def fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry,
-              contrib, kuse):
+def fit_stats(
+    t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
+):
     """Fit (S1) on [lo, hi) (all channels, times referred to the middle, positions to plot ``lo``) and the
     sums of (S2).
 
@@ -257,8 +272,7 @@ def fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta,
     ``ainv``, ``ok``, ``cnt``, ``chi2c``, ``rx``, ``ry`` as by :func:`fit_lines`.
     """
     tref = 0.5 * (t[lo] + t[hi - 1])
-    fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use_all, tref, x[lo], y[lo], theta, ainv, ok, cnt, chi2c,
-              rx, ry)
+    fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use_all, tref, x[lo], y[lo], theta, ainv, ok, cnt, chi2c, rx, ry)
     chi2 = 0.0
     dof = 0
     nc = 0

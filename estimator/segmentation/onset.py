@@ -30,8 +30,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from estimator.segmentation.lines import (add_regressor, add_schur, fit_lines, fit_stats, glr2, line_residual,
-                                          nis)
+from estimator.segmentation.lines import add_regressor, add_schur, fit_lines, fit_stats, glr2, line_residual, nis
 
 __all__ = ["onset_search", "end_tests"]
 
@@ -47,8 +46,9 @@ def _onset_threshold(p):
 
 
 @nb.njit(cache=True)
-def onset_search(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edge, window,
-                 theta, ainv, ok, cnt, chi2c, rx, ry):
+def onset_search(
+    t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edge, window, theta, ainv, ok, cnt, chi2c, rx, ry
+):
     """Onset test (S4) for the end of a segment at ``t_edge`` (direction +1: later end, -1: earlier end).
 
     Domain [dlo, dhi): the segment plus the plots beyond the tested end (see ``_beyond``), channels with
@@ -58,8 +58,9 @@ def onset_search(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edg
     GLR is within ``_ONSET_PROFILE`` of the maximum (a profile-likelihood bound, so that the first, nearly
     invisible seconds of a manoeuvre are left out rather than kept).
     """
-    fit_lines(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, t_edge, x[dlo], y[dlo], theta, ainv, ok, cnt,
-              chi2c, rx, ry)
+    fit_lines(
+        t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, t_edge, x[dlo], y[dlo], theta, ainv, ok, cnt, chi2c, rx, ry
+    )
     # window plots: u = direction*(t - t_edge) >= -window
     if direction > 0:
         w0 = dhi
@@ -103,9 +104,22 @@ def onset_search(t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edg
             a = wxx[k]
             b = wxy[k]
             d = wyy[k]
-            d00, d01, d11, mx, my = add_regressor(Bq, c, 0.5 * (u - u0) * (u - u0), t[k] - t_edge,
-                                                  a * rx[k] + b * ry[k], b * rx[k] + d * ry[k], a, b, d,
-                                                  d00, d01, d11, mx, my)
+            d00, d01, d11, mx, my = add_regressor(
+                Bq,
+                c,
+                0.5 * (u - u0) * (u - u0),
+                t[k] - t_edge,
+                a * rx[k] + b * ry[k],
+                b * rx[k] + d * ry[k],
+                a,
+                b,
+                d,
+                d00,
+                d01,
+                d11,
+                mx,
+                my,
+            )
         if n_after == 0:
             continue
         q00 = 0.0
@@ -150,31 +164,79 @@ def _beyond(t, x, y, wxx, wxy, wyy, lch, k0, k_stop, step, t_limit, use, theta, 
 
 
 @nb.njit(cache=True)
-def end_tests(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, min_plots, alpha, window, use_all, theta, ainv,
-              ok, cnt, chi2c, rx, ry, contrib, kuse):
+def end_tests(
+    t,
+    x,
+    y,
+    wxx,
+    wxy,
+    wyy,
+    lch,
+    lo,
+    hi,
+    g0,
+    g1,
+    C,
+    min_plots,
+    alpha,
+    window,
+    use_all,
+    theta,
+    ainv,
+    ok,
+    cnt,
+    chi2c,
+    rx,
+    ry,
+    contrib,
+    kuse,
+):
     """Onset tests (S4) at the later then the earlier end of the segment [lo, hi) (inside the gap-free
     interval [g0, g1)), each at false-alarm probability ``alpha`` (Bonferroni over its candidates); returns
     the kept range [new_lo, new_hi)."""
     new_lo = lo
     new_hi = hi
-    tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx,
-                     ry, contrib, kuse)[5]
+    tref = fit_stats(
+        t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
+    )[5]
     t_e = t[hi - 1]
     dhi = _beyond(t, x, y, wxx, wxy, wyy, lch, hi, g1, 1, t_e + window, contrib, theta, tref, x[lo], y[lo])
-    t_on, g, n_cand = onset_search(t, x, y, wxx, wxy, wyy, lch, lo, dhi, C, contrib, 1, t_e, window, theta, ainv,
-                                   ok, cnt, chi2c, rx, ry)
+    t_on, g, n_cand = onset_search(
+        t, x, y, wxx, wxy, wyy, lch, lo, dhi, C, contrib, 1, t_e, window, theta, ainv, ok, cnt, chi2c, rx, ry
+    )
     if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on < t_e:
         while new_hi > lo and t[new_hi - 1] > t_on:
             new_hi -= 1
     if new_hi - lo < 2:
         return lo, new_hi
     t_s = t[lo]
-    tref = fit_stats(t, x, y, wxx, wxy, wyy, lch, lo, new_hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c,
-                     rx, ry, contrib, kuse)[5]
-    dlo = _beyond(t, x, y, wxx, wxy, wyy, lch, lo - 1, g0 - 1, -1, t_s - window, contrib, theta, tref, x[lo],
-                  y[lo]) + 1
-    t_on, g, n_cand = onset_search(t, x, y, wxx, wxy, wyy, lch, dlo, new_hi, C, contrib, -1, t_s, window, theta,
-                                   ainv, ok, cnt, chi2c, rx, ry)
+    tref = fit_stats(
+        t,
+        x,
+        y,
+        wxx,
+        wxy,
+        wyy,
+        lch,
+        lo,
+        new_hi,
+        C,
+        min_plots,
+        use_all,
+        theta,
+        ainv,
+        ok,
+        cnt,
+        chi2c,
+        rx,
+        ry,
+        contrib,
+        kuse,
+    )[5]
+    dlo = _beyond(t, x, y, wxx, wxy, wyy, lch, lo - 1, g0 - 1, -1, t_s - window, contrib, theta, tref, x[lo], y[lo]) + 1
+    t_on, g, n_cand = onset_search(
+        t, x, y, wxx, wxy, wyy, lch, dlo, new_hi, C, contrib, -1, t_s, window, theta, ainv, ok, cnt, chi2c, rx, ry
+    )
     if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on > t_s:
         while new_lo < new_hi and t[new_lo] < t_on:
             new_lo += 1

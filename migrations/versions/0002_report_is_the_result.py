@@ -9,6 +9,7 @@ Revision ID: 0002
 Revises: 0001
 Create Date: 2026-12-20
 """
+
 from __future__ import annotations
 
 import sqlalchemy as sa
@@ -52,8 +53,12 @@ def downgrade() -> None:
     with op.batch_alter_table("recordings", schema=None) as batch_op:
         for column in COUNTS:
             batch_op.add_column(sa.Column(column, sa.BigInteger(), nullable=False, server_default="0"))
-    recordings = sa.table("recordings", sa.column("id", sa.String), sa.column("tables", sa.JSON),
-                          *(sa.column(c, sa.BigInteger) for c in COUNTS))
+    recordings = sa.table(
+        "recordings",
+        sa.column("id", sa.String),
+        sa.column("tables", sa.JSON),
+        *(sa.column(c, sa.BigInteger) for c in COUNTS),
+    )
     conn = op.get_bind()
     for rid, tables in conn.execute(sa.select(recordings.c.id, recordings.c.tables)).all():
         counts = {c: int((tables or {}).get(t, 0)) for c, t in COUNTS.items()}
@@ -75,8 +80,14 @@ def downgrade() -> None:
         *_term_columns(),
         _job_fk("cell_results"),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_cell_results")),
-        sa.UniqueConstraint("job_id", "sensor", "cell_x", "cell_y", "term",
-                            name=op.f("uq_cell_results_job_id_sensor_cell_x_cell_y_term")),
+        sa.UniqueConstraint(
+            "job_id",
+            "sensor",
+            "cell_x",
+            "cell_y",
+            "term",
+            name=op.f("uq_cell_results_job_id_sensor_cell_x_cell_y_term"),
+        ),
     )
     op.create_table(
         "sensor_results",
@@ -91,8 +102,9 @@ def downgrade() -> None:
         *_term_columns(),
         _job_fk("sensor_results"),
         sa.PrimaryKeyConstraint("id", name=op.f("pk_sensor_results")),
-        sa.UniqueConstraint("job_id", "sensor", "channel", "term",
-                            name=op.f("uq_sensor_results_job_id_sensor_channel_term")),
+        sa.UniqueConstraint(
+            "job_id", "sensor", "channel", "term", name=op.f("uq_sensor_results_job_id_sensor_channel_term")
+        ),
     )
     op.create_table(
         "target_results",

@@ -134,9 +134,16 @@ def open_container(data: bytes, dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S) 
     if kind == "raw":
         n = len(data)
         m = 1 if n else 0
-        return Segments(container="raw", buf=file_buf, seg_start=np.zeros(m, np.int64),
-                        seg_end=np.full(m, n, np.int64), seg_time=np.full(m, np.nan),
-                        seg_file_offset=np.zeros(m, np.int64), resync=np.ones(m, bool), identity=True)
+        return Segments(
+            container="raw",
+            buf=file_buf,
+            seg_start=np.zeros(m, np.int64),
+            seg_end=np.full(m, n, np.int64),
+            seg_time=np.full(m, np.nan),
+            seg_file_offset=np.zeros(m, np.int64),
+            resync=np.ones(m, bool),
+            identity=True,
+        )
     py = _UdpCollector()
     if kind == "pcap":
         idx, ps, ln, t, n_packets = _read_pcap(data, file_buf, py)
@@ -187,9 +194,17 @@ def finish(kind: str, fast: FastPayloads, py: "_UdpCollector", window: float) ->
     buf, start = _gather(src, off[keep], ln[keep])
     n = int(np.count_nonzero(keep))
     return Segments(
-        container=kind, buf=buf, seg_start=start, seg_end=start + ln[keep], seg_time=t[keep],
-        seg_file_offset=foff[keep], resync=np.zeros(n, bool), packets=int(n_packets),
-        datagrams=int(len(ln)), duplicates=int(len(ln) - n), problems=py.problems,
+        container=kind,
+        buf=buf,
+        seg_start=start,
+        seg_end=start + ln[keep],
+        seg_time=t[keep],
+        seg_file_offset=foff[keep],
+        resync=np.zeros(n, bool),
+        packets=int(n_packets),
+        datagrams=int(len(ln)),
+        duplicates=int(len(ln) - n),
+        problems=py.problems,
     )
 
 
@@ -240,7 +255,7 @@ def _gather(src, off, ln):
         total += ln[i]
     out = np.empty(total, np.uint8)
     for i in range(n):
-        out[start[i]:start[i] + ln[i]] = src[off[i]:off[i] + ln[i]]
+        out[start[i] : start[i] + ln[i]] = src[off[i] : off[i] + ln[i]]
     return out, start
 
 
@@ -409,7 +424,7 @@ class _UdpCollector:
                 while etype in (0x8100, 0x88A8, 0x9100):
                     if len(frame) < p + 4:
                         raise _Skip("truncated VLAN tag")
-                    etype = int.from_bytes(frame[p + 2:p + 4], "big")
+                    etype = int.from_bytes(frame[p + 2 : p + 4], "big")
                     p += 4
                 self._network(etype, frame[p:], t, offset + p)
             elif linktype == LINKTYPE_LINUX_SLL:
@@ -470,7 +485,7 @@ class _UdpCollector:
             if nxt != 17:
                 raise _Skip(f"IPv6 next header {nxt} is not UDP")
             plen = int.from_bytes(pkt[4:6], "big")
-            self._udp(pkt[p:40 + plen], t, offset + p)
+            self._udp(pkt[p : 40 + plen], t, offset + p)
         else:
             raise _Skip(f"ether type 0x{etype & 0xFFFF:04x} is not IP")
 
@@ -516,8 +531,16 @@ def pcap_header(data: bytes) -> tuple[str, float, int]:
     return endian, tick, linktype & 0x0FFFFFFF
 
 
-def scan_pcap_records(buf: np.ndarray, o0: int, endian: str, tick: float, linktype: int, out: _UdpCollector,
-                      base: int = 0, first_packet: int = 0):
+def scan_pcap_records(
+    buf: np.ndarray,
+    o0: int,
+    endian: str,
+    tick: float,
+    linktype: int,
+    out: _UdpCollector,
+    base: int = 0,
+    first_packet: int = 0,
+):
     """Packet records of ``buf`` from ``o0``: the common UDP packets through :func:`_scan_pcap`, the others
     through ``out`` (file offsets are ``base`` + buffer positions, packet indices start at ``first_packet``).
 
@@ -538,7 +561,7 @@ def scan_pcap_records(buf: np.ndarray, o0: int, endian: str, tick: float, linkty
         for k in bad[lo:hi].tolist():
             s0, n = int(start[k]), int(incl[k])
             out.index = first_packet + k
-            out.frame(linktype, buf[s0:s0 + n].tobytes(), float(t[k]), base + s0, n < int(orig[k]))
+            out.frame(linktype, buf[s0 : s0 + n].tobytes(), float(t[k]), base + s0, n < int(orig[k]))
     idx = np.flatnonzero(ok & (pe > ps))
     # Python-path payloads are tagged with index + 1 (frame() increments); align the fast ones likewise
     return (first_packet + idx + 1, ps[idx], (pe - ps)[idx], t[idx]), len(start), int(bad_off), int(bad_kind)
@@ -585,8 +608,8 @@ class PcapngReader:
                     return o
                 out.problems.append((base + o, "truncated pcapng block at the end of the file"))
                 break
-            if data[o:o + 4] == PCAPNG_MAGIC:
-                bom = data[o + 8:o + 12]
+            if data[o : o + 4] == PCAPNG_MAGIC:
+                bom = data[o + 8 : o + 12]
                 if bom == b"\x4d\x3c\x2b\x1a":
                     self.endian = "<"
                 elif bom == b"\x1a\x2b\x3c\x4d":
@@ -602,7 +625,7 @@ class PcapngReader:
                 break
             if o + blen > n:
                 return o
-            self._block(btype, data[o + 8:o + blen - 4], base + o)
+            self._block(btype, data[o + 8 : o + blen - 4], base + o)
             o += blen
         if o < n:  # a fatal problem: the rest of the capture is not read
             self.stopped = True
@@ -616,12 +639,12 @@ class PcapngReader:
             p = 8
             while p + 4 <= len(body):
                 code, length = struct.unpack_from(endian + "HH", body, p)
-                val = body[p + 4:p + 4 + length]
+                val = body[p + 4 : p + 4 + length]
                 if code == 0:
                     break
                 if code == 9 and length >= 1:
                     v = val[0]
-                    tick = 2.0 ** -(v & 0x7F) if v & 0x80 else 10.0 ** -v
+                    tick = 2.0 ** -(v & 0x7F) if v & 0x80 else 10.0**-v
                 elif code == 14 and length >= 8:
                     tsoff = float(struct.unpack(endian + "q", val[:8])[0])
                 p += 4 + (length + 3) // 4 * 4
@@ -641,11 +664,11 @@ class PcapngReader:
             else:
                 linktype, tick, tsoff = interfaces[iface]
                 t = ((hi << 32) | lo) * tick + tsoff
-                out.frame(linktype, body[20:20 + incl], t, o + 28, incl < orig)
+                out.frame(linktype, body[20 : 20 + incl], t, o + 28, incl < orig)
         elif btype == 3:  # simple packet (interface 0, no time stamp)
             if interfaces and len(body) >= 4:
                 orig = struct.unpack_from(endian + "I", body, 0)[0]
-                pkt = body[4:4 + orig]
+                pkt = body[4 : 4 + orig]
                 out.frame(interfaces[0][0], pkt, float("nan"), o + 12, len(pkt) < orig)
             else:
                 out.problems.append((o, "simple packet block without interface"))

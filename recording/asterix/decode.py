@@ -139,9 +139,16 @@ class AsterixSummary:
         self.skipped_total = int(sum(skips.counts.values()))
         self.skipped_bytes = int(skips.octets)
         self.skipped_by_reason = {skips.reasons[i]: n for i, n in sorted(skips.counts.items())}
-        self.skipped = [SkippedBlock(int(off[i]), None if cat[i] < 0 else int(cat[i]), int(length[i]),
-                                     skips.reasons[int(reason[i])], None if err[i] < 0 else int(err[i]))
-                        for i in range(len(off))]
+        self.skipped = [
+            SkippedBlock(
+                int(off[i]),
+                None if cat[i] < 0 else int(cat[i]),
+                int(length[i]),
+                skips.reasons[int(reason[i])],
+                None if err[i] < 0 else int(err[i]),
+            )
+            for i in range(len(off))
+        ]
 
     def drop(self, reason: str, n: int) -> None:
         if n:
@@ -149,18 +156,24 @@ class AsterixSummary:
 
     def describe(self) -> str:
         """Human-readable multi-line summary."""
-        lines = [f"{self.file}: {self.container}{' (' + self.compression + ')' if self.compression else ''}, "
-                 f"{self.size} bytes"]
+        lines = [
+            f"{self.file}: {self.container}{' (' + self.compression + ')' if self.compression else ''}, "
+            f"{self.size} bytes"
+        ]
         if self.container != "raw":
-            lines.append(f"  packets {self.packets}, UDP datagrams {self.datagrams}, "
-                         f"duplicates dropped {self.duplicate_datagrams}")
+            lines.append(
+                f"  packets {self.packets}, UDP datagrams {self.datagrams}, "
+                f"duplicates dropped {self.duplicate_datagrams}"
+            )
         for off, reason in self.capture_problems[:10]:
             lines.append(f"  offset {off}: {reason}")
         more = max(self.capture_problems_total, len(self.capture_problems)) - 10
         if more > 0:
             lines.append(f"  ... {more} more packet problems")
-        lines.append(f"  data blocks {self.blocks}, decoded {dict(sorted(self.blocks_decoded.items()))}, "
-                     f"records {dict(sorted(self.records.items()))}, editions {self.editions}")
+        lines.append(
+            f"  data blocks {self.blocks}, decoded {dict(sorted(self.blocks_decoded.items()))}, "
+            f"records {dict(sorted(self.records.items()))}, editions {self.editions}"
+        )
         lines.append(f"  rows {self.rows}")
         if self.skipped_total:
             lines.append(f"  skipped {self.skipped_total} blocks ({self.skipped_bytes} bytes):")
@@ -173,10 +186,12 @@ class AsterixSummary:
         for (sensor, ch), n in sorted(self.unconfigured_channels.items()):
             lines.append(f"  {n} plots of channel {ch} not configured for {sensor}")
         for key, st in sorted(self.rotation.items()):
-            lines.append(f"  {key}: {st.north_markers} north markers, period {st.period_s:.4f} s "
-                         f"(std {st.period_std_s:.4f} s, {st.missed_markers} missed); {st.sector_crossings} sector "
-                         f"crossings, period {st.sector_period_s:.4f} s; configured {st.configured_period_s:g} s, "
-                         f"declared (I034/041) {st.declared_period_s:g} s")
+            lines.append(
+                f"  {key}: {st.north_markers} north markers, period {st.period_s:.4f} s "
+                f"(std {st.period_std_s:.4f} s, {st.missed_markers} missed); {st.sector_crossings} sector "
+                f"crossings, period {st.sector_period_s:.4f} s; configured {st.configured_period_s:g} s, "
+                f"declared (I034/041) {st.declared_period_s:g} s"
+            )
         return "\n".join(lines)
 
 
@@ -199,7 +214,7 @@ class _Skips:
         n = len(off)
         if not n:
             return
-        full = (lambda v: np.broadcast_to(np.asarray(-1 if v is None else v, np.int64), (n,)))
+        full = lambda v: np.broadcast_to(np.asarray(-1 if v is None else v, np.int64), (n,))
         part = (off, full(category), full(length), np.full(n, rid, np.int64), full(error_offset))
         self.counts[rid] = self.counts.get(rid, 0) + n
         self.octets += int(part[2].sum())
@@ -281,8 +296,7 @@ def _decode_libasterix(buf: np.ndarray, bs: np.ndarray, be: np.ndarray, cat: int
             rows.append(conv(r))
             pos.append(p)
             p += len(r.unparse().to_bytes())
-    fields = {n: np.array([d[n] for d in rows], dtype=np.float64 if n in _FLOAT else np.int64)
-              for n in FIELDS[cat]}
+    fields = {n: np.array([d[n] for d in rows], dtype=np.float64 if n in _FLOAT else np.int64) for n in FIELDS[cat]}
     return _Decoded(fields, np.asarray(pos, np.int64), status, err_pos, {-v: k for k, v in reasons.items()})
 
 
@@ -392,25 +406,39 @@ def _check_options(engine: str, editions: dict[int, str] | None) -> None:
                 raise ValueError(f"CAT{c:03d} edition {e} is not a parsing edition; use one of {EDITIONS[c]}")
 
 
-def _decode_loaded(loaded: Loaded, setup: SensorSetup, filename: str, editions: dict[int, str] | None,
-                   engine: str, wam_reference: dict[str, tuple[float, float]] | None,
-                   limits: Limits) -> AsterixResult:
+def _decode_loaded(
+    loaded: Loaded,
+    setup: SensorSetup,
+    filename: str,
+    editions: dict[int, str] | None,
+    engine: str,
+    wam_reference: dict[str, tuple[float, float]] | None,
+    limits: Limits,
+) -> AsterixResult:
     eds = {c: EDITIONS[c][0] for c in EDITIONS}
     eds.update(editions or {})
     fixed21 = editions is not None and 21 in editions
     seg = loaded.seg
-    summary = AsterixSummary(file=filename, container=seg.container, size=loaded.size, packets=seg.packets,
-                             datagrams=seg.datagrams, duplicate_datagrams=seg.duplicates,
-                             capture_problems=list(seg.problems), compression=loaded.compression,
-                             capture_problems_total=seg.problems.total,
-                             capture_problems_by_reason=dict(seg.problems.by_reason))
+    summary = AsterixSummary(
+        file=filename,
+        container=seg.container,
+        size=loaded.size,
+        packets=seg.packets,
+        datagrams=seg.datagrams,
+        duplicate_datagrams=seg.duplicates,
+        capture_problems=list(seg.problems),
+        compression=loaded.compression,
+        capture_problems_total=seg.problems.total,
+        capture_problems_by_reason=dict(seg.problems.by_reason),
+    )
     if loaded.gz_problem is not None:
         summary.capture_problems.append((loaded.octets, loaded.gz_problem))
         summary.capture_problems_total += 1
         summary.capture_problems_by_reason[loaded.gz_problem] = 1
     buf = seg.buf
-    bs, be, bseg, pp, pc, pk = walker.split_blocks(buf, seg.seg_start, seg.seg_end, seg.resync,
-                                                   np.array(HANDLED_CATEGORIES, dtype=np.uint8))
+    bs, be, bseg, pp, pc, pk = walker.split_blocks(
+        buf, seg.seg_start, seg.seg_end, seg.resync, np.array(HANDLED_CATEGORIES, dtype=np.uint8)
+    )
     summary.blocks = int(loaded.blocks or len(bs))
     if summary.blocks > limits.max_rows:
         raise rows_exceeded(filename, limits, "data blocks")
@@ -420,13 +448,18 @@ def _decode_loaded(loaded: Loaded, setup: SensorSetup, filename: str, editions: 
     for code in np.unique(pc).tolist():
         m = pc == code
         p = pp[m]
-        skips.add(seg.file_offset(p), np.where(p < len(buf), buf[np.minimum(p, len(buf) - 1)], -1), pk[m],
-                  walker.ERRORS[code])
+        skips.add(
+            seg.file_offset(p), np.where(p < len(buf), buf[np.minimum(p, len(buf) - 1)], -1), pk[m], walker.ERRORS[code]
+        )
     cats = buf[bs] if len(bs) else np.zeros(0, np.uint8)
     for c in sorted(set(np.unique(cats).tolist()) - set(HANDLED_CATEGORIES)):
         k = np.flatnonzero(cats == c)
-        skips.add(seg.file_offset(bs[k]), c, be[k] - bs[k],
-                  f"category {c} is not decoded (only {', '.join(map(str, HANDLED_CATEGORIES))})")
+        skips.add(
+            seg.file_offset(bs[k]),
+            c,
+            be[k] - bs[k],
+            f"category {c} is not decoded (only {', '.join(map(str, HANDLED_CATEGORIES))})",
+        )
 
     decode = ENGINES[engine]
     decoded: dict[int, _Decoded] = {}
@@ -455,8 +488,13 @@ def _decode_loaded(loaded: Loaded, setup: SensorSetup, filename: str, editions: 
         for code in np.unique(best.blk_status[~ok]).tolist():
             k = np.flatnonzero(best.blk_status == code)
             b = sel[k]
-            skips.add(seg.file_offset(bs[b]), cat, be[b] - bs[b], f"CAT{cat:03d} {eds[cat]}: {best.reasons[int(code)]}",
-                      seg.file_offset(best.blk_err_pos[k]))
+            skips.add(
+                seg.file_offset(bs[b]),
+                cat,
+                be[b] - bs[b],
+                f"CAT{cat:03d} {eds[cat]}: {best.reasons[int(code)]}",
+                seg.file_offset(best.blk_err_pos[k]),
+            )
     summary.set_skipped(skips)
 
     _resolve_times(decoded, seg, setup, filename, summary)
@@ -469,8 +507,14 @@ def _decode_loaded(loaded: Loaded, setup: SensorSetup, filename: str, editions: 
     wam = _wam_table(decoded.get(20), setup, summary, diagnostics, wam_reference or {})
     if 34 in decoded:
         _rotation(decoded[34].fields, setup, summary)
-    return AsterixResult(radar=radar, adsb=adsb, wam=wam, summary=summary, diagnostics=diagnostics,
-                         fields={c: d.fields for c, d in decoded.items()})
+    return AsterixResult(
+        radar=radar,
+        adsb=adsb,
+        wam=wam,
+        summary=summary,
+        diagnostics=diagnostics,
+        fields={c: d.fields for c, d in decoded.items()},
+    )
 
 
 def _plausibility(d: _Decoded, setup: SensorSetup) -> tuple[int, int]:
@@ -494,8 +538,9 @@ def _record_tod(cat: int, f: dict[str, np.ndarray]) -> np.ndarray:
     return t
 
 
-def _resolve_times(decoded: dict[int, _Decoded], seg: Segments, setup: SensorSetup, filename: str,
-                   summary: AsterixSummary) -> None:
+def _resolve_times(
+    decoded: dict[int, _Decoded], seg: Segments, setup: SensorSetup, filename: str, summary: AsterixSummary
+) -> None:
     """Add ``time`` (UTC epoch seconds, nan without time of day) to every category's fields."""
     if not decoded:
         return
@@ -524,14 +569,18 @@ def _resolve_times(decoded: dict[int, _Decoded], seg: Segments, setup: SensorSet
             t[ok] = seq[ok] + DAY_S * np.round((c[ok] - seq[ok]) / DAY_S)
             time_all[have] = t
         else:
-            raise RecordingError(filename, "sensors.json has no 'date': ASTERIX carries only the time of day, "
-                                 "so the UTC day of the recording is needed", column="date")
+            raise RecordingError(
+                filename,
+                "sensors.json has no 'date': ASTERIX carries only the time of day, "
+                "so the UTC day of the recording is needed",
+                column="date",
+            )
         dt = cap[have] - time_all[have]
         if np.isfinite(dt).any():
             summary.capture_clock_offset_s = float(np.nanmedian(dt))
     start = 0
     for cat, t, _p in parts:
-        decoded[cat].fields["time"] = time_all[start:start + len(t)]
+        decoded[cat].fields["time"] = time_all[start : start + len(t)]
         start += len(t)
 
 
@@ -576,10 +625,12 @@ def _radar_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary
     channel = CHANNEL_OF_TYP[f["typ"][idx]]
     secondary = channel != "psr"
     fl = np.where(secondary & (f["fl_g"][idx] != 1), f["fl"][idx], np.nan)
-    summary.drop("CAT048: garbled flight level left empty (kept the plot)",
-                 np.count_nonzero(secondary & (f["fl_g"][idx] == 1)))
-    summary.drop("CAT048: garbled Mode 3/A code left empty (kept the plot)",
-                 np.count_nonzero(secondary & (f["m3a_g"][idx] == 1)))
+    summary.drop(
+        "CAT048: garbled flight level left empty (kept the plot)", np.count_nonzero(secondary & (f["fl_g"][idx] == 1))
+    )
+    summary.drop(
+        "CAT048: garbled Mode 3/A code left empty (kept the plot)", np.count_nonzero(secondary & (f["m3a_g"][idx] == 1))
+    )
     sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
     table = RadarPlots(
         time=f["time"][idx],
@@ -616,18 +667,31 @@ def _adsb_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary,
     summary.drop("CAT021: no I021/130 or I021/131 position", np.count_nonzero(nopos))
     keep &= ~nopos
     idx = np.flatnonzero(keep)
-    src = np.select([~np.isnan(f["t_position"][idx]), ~np.isnan(f["t_reception"][idx]),
-                     ~np.isnan(f["t_transmission"][idx])], [0, 1, 2], 3)
-    names = ("I021/071 time of applicability", "I021/073 time of reception", "I021/077 time of transmission",
-             "I021/030 time of day")
+    src = np.select(
+        [~np.isnan(f["t_position"][idx]), ~np.isnan(f["t_reception"][idx]), ~np.isnan(f["t_transmission"][idx])],
+        [0, 1, 2],
+        3,
+    )
+    names = (
+        "I021/071 time of applicability",
+        "I021/073 time of reception",
+        "I021/077 time of transmission",
+        "I021/030 time of day",
+    )
     summary.adsb_time_source = {names[k]: int(n) for k, n in zip(*np.unique(src, return_counts=True))}
     nacp = f["nacp"][idx].astype(np.float64)
     nacp[nacp < 0] = np.nan
     sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
     table = AdsbReports(
-        time=f["time"][idx], sensor=sensor.astype(str), address=_hex_addresses(f["address"][idx]),
-        lat_deg=lat[idx], lon_deg=lon[idx], flight_level=f["fl"][idx], nacp=nacp,
-        track=np.full(len(idx), "", dtype="<U1"), geometric_height_m=_height_m(f["gh_ft"][idx]),
+        time=f["time"][idx],
+        sensor=sensor.astype(str),
+        address=_hex_addresses(f["address"][idx]),
+        lat_deg=lat[idx],
+        lon_deg=lon[idx],
+        flight_level=f["fl"][idx],
+        nacp=nacp,
+        track=np.full(len(idx), "", dtype="<U1"),
+        geometric_height_m=_height_m(f["gh_ft"][idx]),
     )
     diag["adsb"] = _diag(f, idx, ("atp", "nic", "pa"))
     diag["adsb"]["time_source"] = src
@@ -635,8 +699,13 @@ def _adsb_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary,
     return table
 
 
-def _wam_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary, diag: dict,
-               reference: dict[str, tuple[float, float]]) -> WamReports | None:
+def _wam_table(
+    d: _Decoded | None,
+    setup: SensorSetup,
+    summary: AsterixSummary,
+    diag: dict,
+    reference: dict[str, tuple[float, float]],
+) -> WamReports | None:
     if d is None:
         return None
     f = d.fields
@@ -653,19 +722,27 @@ def _wam_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary, 
                 rlat, rlon = reference[sid]
                 tr = Transformer.from_crs(
                     f"+proj=sterea +lat_0={rlat} +lon_0={rlon} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m",
-                    "EPSG:4326", always_xy=True)
+                    "EPSG:4326",
+                    always_xy=True,
+                )
                 lon[m], lat[m] = tr.transform(f["x_m"][m], f["y_m"][m])
     nopos = keep & np.isnan(lat)
-    summary.drop("CAT020: no I020/041 position (and no I020/042 with a known WAM reference point)",
-                 np.count_nonzero(nopos))
+    summary.drop(
+        "CAT020: no I020/041 position (and no I020/042 with a known WAM reference point)", np.count_nonzero(nopos)
+    )
     keep &= ~nopos
     idx = np.flatnonzero(keep)
     sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
     table = WamReports(
-        time=f["time"][idx], sensor=sensor.astype(str), address=_hex_addresses(f["address"][idx]),
-        mode3a=_codes(f["m3a"][idx], f["m3a_g"][idx] != 1), lat_deg=lat[idx], lon_deg=lon[idx],
+        time=f["time"][idx],
+        sensor=sensor.astype(str),
+        address=_hex_addresses(f["address"][idx]),
+        mode3a=_codes(f["m3a"][idx], f["m3a_g"][idx] != 1),
+        lat_deg=lat[idx],
+        lon_deg=lon[idx],
         flight_level=np.where(f["fl_g"][idx] != 1, f["fl"][idx], np.nan),
-        track=np.full(len(idx), "", dtype="<U1"), geometric_height_m=_height_m(f["gh_ft"][idx]),
+        track=np.full(len(idx), "", dtype="<U1"),
+        geometric_height_m=_height_m(f["gh_ft"][idx]),
     )
     diag["wam"] = _diag(f, idx, ("ssr", "ms"))
     summary.rows["wam"] = len(table)
@@ -694,13 +771,12 @@ def _rotation(f: dict[str, np.ndarray], setup: SensorSetup, summary: AsterixSumm
         d_t = np.diff(ts)
         ok = (d_az > 0) & (d_t > 0)
         sdt = d_t[ok] * 360.0 / d_az[ok]
-        cfg = (f["cfg_psr"][m] >= 0)
+        cfg = f["cfg_psr"][m] >= 0
         channels = None
         nogo = None
         if cfg.any():
             j = np.flatnonzero(cfg)[-1]
-            names = [n for n, c in (("psr", "cfg_psr"), ("ssr", "cfg_ssr"), ("modes", "cfg_mds"))
-                     if f[c][m][j] == 1]
+            names = [n for n, c in (("psr", "cfg_psr"), ("ssr", "cfg_ssr"), ("modes", "cfg_mds")) if f[c][m][j] == 1]
             channels = tuple(names)
             nogo = None if f["cfg_nogo"][m][j] < 0 else bool(f["cfg_nogo"][m][j])
         pos = None
@@ -718,7 +794,11 @@ def _rotation(f: dict[str, np.ndarray], setup: SensorSetup, summary: AsterixSumm
         if sid is not None:
             configured = float(setup.radar(sid).rotation_period_s)
         summary.rotation[sid if sid is not None else f"SAC/SIC {sac}/{sic}"] = RotationStats(
-            sensor=sid, sac=sac, sic=sic, north_markers=int(len(nm)), sector_crossings=int(np.count_nonzero(sc)),
+            sensor=sid,
+            sac=sac,
+            sic=sic,
+            north_markers=int(len(nm)),
+            sector_crossings=int(np.count_nonzero(sc)),
             period_s=med,
             period_std_s=float(np.std(good)) if len(good) > 1 else float("nan"),
             period_min_s=float(good.min()) if len(good) else float("nan"),
@@ -726,7 +806,11 @@ def _rotation(f: dict[str, np.ndarray], setup: SensorSetup, summary: AsterixSumm
             missed_markers=int(np.count_nonzero(dt >= 1.5 * med)) if len(dt) else 0,
             sector_period_s=float(np.median(sdt)) if len(sdt) else float("nan"),
             declared_period_s=float(np.nanmedian(declared)) if np.isfinite(declared).any() else float("nan"),
-            configured_period_s=configured, channels=channels, nogo=nogo, position=pos, collimation=coll,
+            configured_period_s=configured,
+            channels=channels,
+            nogo=nogo,
+            position=pos,
+            collimation=coll,
         )
 
 
@@ -747,10 +831,16 @@ def read_asterix(path: str | Path, setup: SensorSetup, **options) -> list[RadarP
     return result.tables()
 
 
-def read_asterix_result(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT_LIMITS,
-                        editions: dict[int, str] | None = None, dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S,
-                        engine: str = "fast", wam_reference: dict[str, tuple[float, float]] | None = None,
-                        ) -> AsterixResult:
+def read_asterix_result(
+    path: str | Path,
+    setup: SensorSetup,
+    *,
+    limits: Limits = DEFAULT_LIMITS,
+    editions: dict[int, str] | None = None,
+    dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S,
+    engine: str = "fast",
+    wam_reference: dict[str, tuple[float, float]] | None = None,
+) -> AsterixResult:
     """Like :func:`read_asterix` but returns the whole :class:`AsterixResult` (summary, diagnostics).
 
     A gzip file is decompressed as a stream, never whole (:mod:`.stream`); an uncompressed one larger than
@@ -776,14 +866,17 @@ def read_asterix_result(path: str | Path, setup: SensorSetup, *, limits: Limits 
     s = result.summary
     if any(s.records.values()) and not any(s.rows.values()) and s.unmatched:
         names = "; ".join(f"CAT{c:03d} SAC/SIC {a}/{b} ({n} records)" for (c, a, b), n in sorted(s.unmatched.items()))
-        raise RecordingError(p.name, f"no decoded record names a sensor of sensors.json by its sac/sic: {names}",
-                             column="sac/sic")
+        raise RecordingError(
+            p.name, f"no decoded record names a sensor of sensors.json by its sac/sic: {names}", column="sac/sic"
+        )
     if not any(result.summary.records.values()):
         s = result.summary
         if s.skipped:
             first = s.skipped[0]
-            reason = (f"no ASTERIX record could be decoded: {s.skipped_total} data blocks skipped; first at offset "
-                      f"{first.offset}: {first.reason}")
+            reason = (
+                f"no ASTERIX record could be decoded: {s.skipped_total} data blocks skipped; first at offset "
+                f"{first.offset}: {first.reason}"
+            )
             offset = first.offset
         elif s.container != "raw" and not s.datagrams:
             reason = f"the {s.container} capture holds no UDP datagram"

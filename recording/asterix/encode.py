@@ -172,8 +172,14 @@ def _cat048_rows(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[str
     theta = np.round(np.mod(t.azimuth_deg, 360.0) / 360.0 * 65536.0).astype(np.int64) % 65536
     secondary = t.channel != "psr"
     return {
-        "cat": np.full(len(t), 48), "sac": sac, "sic": sic, "time": t.time,
-        "tod": _raw_tod(t.time, midnight, what), "typ": typ, "rho": rho, "theta": theta,
+        "cat": np.full(len(t), 48),
+        "sac": sac,
+        "sic": sic,
+        "time": t.time,
+        "tod": _raw_tod(t.time, midnight, what),
+        "typ": typ,
+        "rho": rho,
+        "theta": theta,
         "m3a": np.where(secondary, _octal(t.mode3a, what), -1),
         "fl": np.where(secondary, _fl_raw(t.flight_level, 14, what), -1),
         "address": np.where(secondary, _hex(t.address, what), -1),
@@ -207,15 +213,23 @@ def _north_markers(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[s
     rot = np.array([int(round(per[s].rotation_period_s * 128.0)) for s in sensors], dtype=np.int64)
     if np.any(rot > 0xFFFF):
         raise ValueError("rotation_period_s beyond the 512 s that I034/041 can hold")
-    cfg = np.array([sum(1 << k for k, ch in ((2, "psr"), (1, "ssr"), (0, "modes")) if ch in per[s].channels)
-                    for s in sensors], dtype=np.int64)
+    cfg = np.array(
+        [sum(1 << k for k, ch in ((2, "psr"), (1, "ssr"), (0, "modes")) if ch in per[s].channels) for s in sensors],
+        dtype=np.int64,
+    )
     lat = np.array([per[s].lat_deg for s in sensors], dtype=np.float64)
     lon = np.array([per[s].lon_deg for s in sensors], dtype=np.float64)
     hgt = np.array([round(per[s].alt_m) for s in sensors], dtype=np.int64)
     return {
-        "cat": np.full(n, 34), "sac": sac, "sic": sic, "time": time,
-        "tod": _raw_tod(time, midnight, "north markers"), "rotation": rot, "cfg": cfg,
-        "hgt": hgt & 0xFFFF, "lat": _latlon_raw(lat, 180.0 / 2**23, 24, "radar site", "lat_deg"),
+        "cat": np.full(n, 34),
+        "sac": sac,
+        "sic": sic,
+        "time": time,
+        "tod": _raw_tod(time, midnight, "north markers"),
+        "rotation": rot,
+        "cfg": cfg,
+        "hgt": hgt & 0xFFFF,
+        "lat": _latlon_raw(lat, 180.0 / 2**23, 24, "radar site", "lat_deg"),
         "lon": _latlon_raw(lon, 180.0 / 2**23, 24, "radar site", "lon_deg"),
     }
 
@@ -229,12 +243,18 @@ def _cat021_rows(t: AdsbReports, setup: SensorSetup, midnight: float) -> dict[st
     if np.any(~np.isfinite(t.lat_deg)) or np.any(~np.isfinite(t.lon_deg)):
         raise ValueError(f"{what}: lat_deg and lon_deg must be finite")
     return {
-        "cat": np.full(len(t), 21), "sac": sac, "sic": sic, "time": t.time,
+        "cat": np.full(len(t), 21),
+        "sac": sac,
+        "sic": sic,
+        "time": t.time,
         "tod": _raw_tod(t.time, midnight, what),
         "lat": _latlon_raw(t.lat_deg, 180.0 / 2**30, 32, what, "lat_deg"),
         "lon": _latlon_raw(t.lon_deg, 180.0 / 2**30, 32, what, "lon_deg"),
-        "address": _hex(t.address, what), "fl": _fl_raw(t.flight_level, 16, what), "nacp": nacp,
-        "track_number": _track_numbers(t.track), "gh": _height_raw(t.geometric_height_m, what),
+        "address": _hex(t.address, what),
+        "fl": _fl_raw(t.flight_level, 16, what),
+        "nacp": nacp,
+        "track_number": _track_numbers(t.track),
+        "gh": _height_raw(t.geometric_height_m, what),
     }
 
 
@@ -245,12 +265,18 @@ def _cat020_rows(t: WamReports, setup: SensorSetup, midnight: float) -> dict[str
         raise ValueError(f"{what}: lat_deg and lon_deg must be finite")
     address = _hex(t.address, what)
     return {
-        "cat": np.full(len(t), 20), "sac": sac, "sic": sic, "time": t.time,
+        "cat": np.full(len(t), 20),
+        "sac": sac,
+        "sic": sic,
+        "time": t.time,
         "tod": _raw_tod(t.time, midnight, what),
         "lat": _latlon_raw(t.lat_deg, 180.0 / 2**25, 32, what, "lat_deg"),
         "lon": _latlon_raw(t.lon_deg, 180.0 / 2**25, 32, what, "lon_deg"),
-        "address": address, "m3a": _octal(t.mode3a, what), "fl": _fl_raw(t.flight_level, 14, what),
-        "ms": (address >= 0).astype(np.int64), "track_number": _track_numbers(t.track),
+        "address": address,
+        "m3a": _octal(t.mode3a, what),
+        "fl": _fl_raw(t.flight_level, 14, what),
+        "ms": (address >= 0).astype(np.int64),
+        "track_number": _track_numbers(t.track),
         "gh": _height_raw(t.geometric_height_m, what),
     }
 
@@ -261,9 +287,12 @@ def _cat020_rows(t: WamReports, setup: SensorSetup, midnight: float) -> dict[str
 
 
 def _items048(r: dict) -> dict:
-    items = {"010": (("SAC", r["sac"]), ("SIC", r["sic"])), "140": r["tod"],
-             "020": ((("TYP", r["typ"]), ("SIM", 0), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),),
-             "040": (("RHO", r["rho"]), ("THETA", r["theta"]))}
+    items = {
+        "010": (("SAC", r["sac"]), ("SIC", r["sic"])),
+        "140": r["tod"],
+        "020": ((("TYP", r["typ"]), ("SIM", 0), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),),
+        "040": (("RHO", r["rho"]), ("THETA", r["theta"])),
+    }
     if r["m3a"] >= 0:
         items["070"] = (("V", 0), ("G", 0), ("L", 0), 0, ("MODE3A", r["m3a"]))
     if r["fl"] >= 0:
@@ -283,16 +312,34 @@ def _items034(r: dict) -> dict:
     if cfg & 2:
         com["SSR"] = (("ANT", 0), ("CHAB", 1), ("OVL", 0), ("MSC", 0), 0)
     if cfg & 1:
-        com["MDS"] = (("ANT", 0), ("CHAB", 1), ("OVLSUR", 0), ("MSC", 0), ("SCF", 0), ("DLF", 0),
-                      ("OVLSCF", 0), ("OVLDLF", 0), 0)
-    return {"010": (("SAC", r["sac"]), ("SIC", r["sic"])), "000": 1, "030": r["tod"], "041": r["rotation"],
-            "050": com, "120": (("HGT", r["hgt"]), ("LAT", r["lat"]), ("LON", r["lon"]))}
+        com["MDS"] = (
+            ("ANT", 0),
+            ("CHAB", 1),
+            ("OVLSUR", 0),
+            ("MSC", 0),
+            ("SCF", 0),
+            ("DLF", 0),
+            ("OVLSCF", 0),
+            ("OVLDLF", 0),
+            0,
+        )
+    return {
+        "010": (("SAC", r["sac"]), ("SIC", r["sic"])),
+        "000": 1,
+        "030": r["tod"],
+        "041": r["rotation"],
+        "050": com,
+        "120": (("HGT", r["hgt"]), ("LAT", r["lat"]), ("LON", r["lon"])),
+    }
 
 
 def _items021(r: dict) -> dict:
-    items = {"010": (("SAC", r["sac"]), ("SIC", r["sic"])),
-             "040": ((("ATP", 0), ("ARC", 0), ("RC", 0), ("RAB", 0), None),),
-             "071": r["tod"], "131": (("LAT", r["lat"]), ("LON", r["lon"]))}
+    items = {
+        "010": (("SAC", r["sac"]), ("SIC", r["sic"])),
+        "040": ((("ATP", 0), ("ARC", 0), ("RC", 0), ("RAB", 0), None),),
+        "071": r["tod"],
+        "131": (("LAT", r["lat"]), ("LON", r["lon"])),
+    }
     if r["track_number"] >= 0:
         items["161"] = (0, ("TRNUM", r["track_number"]))
     if r["address"] >= 0:
@@ -302,16 +349,22 @@ def _items021(r: dict) -> dict:
     if r["gh"] >= 0:
         items["140"] = r["gh"]
     if r["nacp"] >= 0:
-        items["090"] = ((("NUCRNACV", 0), ("NUCPNIC", 0), None),
-                        (("NICBARO", 0), ("SIL", 0), ("NACP", r["nacp"]), None))
+        items["090"] = (
+            (("NUCRNACV", 0), ("NUCPNIC", 0), None),
+            (("NICBARO", 0), ("SIL", 0), ("NACP", r["nacp"]), None),
+        )
     return items
 
 
 def _items020(r: dict) -> dict:
-    items = {"010": (("SAC", r["sac"]), ("SIC", r["sic"])),
-             "020": ((("SSR", 1 - r["ms"]), ("MS", r["ms"]), ("HF", 0), ("VDL4", 0), ("UAT", 0), ("DME", 0),
-                      ("OT", 0), None),),
-             "140": r["tod"], "041": (("LAT", r["lat"]), ("LON", r["lon"]))}
+    items = {
+        "010": (("SAC", r["sac"]), ("SIC", r["sic"])),
+        "020": (
+            (("SSR", 1 - r["ms"]), ("MS", r["ms"]), ("HF", 0), ("VDL4", 0), ("UAT", 0), ("DME", 0), ("OT", 0), None),
+        ),
+        "140": r["tod"],
+        "041": (("LAT", r["lat"]), ("LON", r["lon"])),
+    }
     if r["track_number"] >= 0:
         items["161"] = (0, ("TRN", r["track_number"]))
     if r["m3a"] >= 0:
@@ -325,8 +378,12 @@ def _items020(r: dict) -> dict:
     return items
 
 
-_ITEMS = {48: (_items048, CAT048_EDITION), 34: (_items034, CAT034_EDITION), 21: (_items021, CAT021_EDITION),
-          20: (_items020, CAT020_EDITION)}
+_ITEMS = {
+    48: (_items048, CAT048_EDITION),
+    34: (_items034, CAT034_EDITION),
+    21: (_items021, CAT021_EDITION),
+    20: (_items020, CAT020_EDITION),
+}
 
 
 def _blocks(parts: list[dict[str, np.ndarray]], per_block: int) -> list[tuple[int, list[tuple[int, int]]]]:
@@ -401,11 +458,16 @@ def _pack_record(cat: int, r: dict) -> bytes:
         put(5, r["rotation"], 2)
         cfg = r["cfg"]
         prim = 0x80 | (0x10 if cfg & 4 else 0) | (0x08 if cfg & 2 else 0) | (0x04 if cfg & 1 else 0)
-        body = bytes([prim, 0]) + (b"\x20" if cfg & 4 else b"") + (b"\x20" if cfg & 2 else b"") + \
-            (b"\x20\x00" if cfg & 1 else b"")
+        body = (
+            bytes([prim, 0])
+            + (b"\x20" if cfg & 4 else b"")
+            + (b"\x20" if cfg & 2 else b"")
+            + (b"\x20\x00" if cfg & 1 else b"")
+        )
         items.append((6, body))
-        items.append((11, int(r["hgt"]).to_bytes(2, "big") + int(r["lat"]).to_bytes(3, "big")
-                      + int(r["lon"]).to_bytes(3, "big")))
+        items.append(
+            (11, int(r["hgt"]).to_bytes(2, "big") + int(r["lat"]).to_bytes(3, "big") + int(r["lon"]).to_bytes(3, "big"))
+        )
     elif cat == 21:
         put(2, 0x00, 1)  # ATP 0 (24-bit ICAO address), ARC 0 (25 ft)
         if r["track_number"] >= 0:

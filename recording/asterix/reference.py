@@ -18,9 +18,27 @@ import numpy as np
 from recording.asterix.extract import FIELDS
 from recording.asterix.specs import spec_class
 
-_FLOAT = {"tod", "rho_nm", "theta_deg", "fl", "sector_deg", "rotation_s", "height_m", "lat_deg", "lon_deg",
-          "coll_range_nm", "coll_azimuth_deg", "t_position", "t_reception", "t_transmission", "lat_hr_deg",
-          "lon_hr_deg", "x_m", "y_m", "gh_ft"}
+_FLOAT = {
+    "tod",
+    "rho_nm",
+    "theta_deg",
+    "fl",
+    "sector_deg",
+    "rotation_s",
+    "height_m",
+    "lat_deg",
+    "lon_deg",
+    "coll_range_nm",
+    "coll_azimuth_deg",
+    "t_position",
+    "t_reception",
+    "t_transmission",
+    "lat_hr_deg",
+    "lon_hr_deg",
+    "x_m",
+    "y_m",
+    "gh_ft",
+}
 
 
 @dataclass
@@ -56,42 +74,73 @@ def _q(item, unit: str, *names) -> float:
 def _ref048(r) -> dict:
     i010, i020, i040, i070, i090 = (r.get_item(k) for k in ("010", "020", "040", "070", "090"))
     return {
-        "sac": _u(i010, "SAC"), "sic": _u(i010, "SIC"), "tod": _q(r.get_item("140"), "s"),
-        "typ": _u(i020, "TYP"), "sim": _u(i020, "SIM"), "rdp": _u(i020, "RDP"), "spi": _u(i020, "SPI"),
-        "rab": _u(i020, "RAB"), "tst": _u(i020, "TST"),
-        "rho_nm": _q(i040, "NM", "RHO"), "theta_deg": _q(i040, "°", "THETA"),
+        "sac": _u(i010, "SAC"),
+        "sic": _u(i010, "SIC"),
+        "tod": _q(r.get_item("140"), "s"),
+        "typ": _u(i020, "TYP"),
+        "sim": _u(i020, "SIM"),
+        "rdp": _u(i020, "RDP"),
+        "spi": _u(i020, "SPI"),
+        "rab": _u(i020, "RAB"),
+        "tst": _u(i020, "TST"),
+        "rho_nm": _q(i040, "NM", "RHO"),
+        "theta_deg": _q(i040, "°", "THETA"),
         "m3a": -1 if i070 is None else int(i070.variation.get_item("MODE3A").variation.content.as_string(), 8),
-        "m3a_v": _u(i070, "V"), "m3a_g": _u(i070, "G"), "m3a_l": _u(i070, "L"),
-        "fl": _q(i090, "FL", "FL"), "fl_v": _u(i090, "V"), "fl_g": _u(i090, "G"),
-        "address": _u(r.get_item("220")), "track_number": _u(r.get_item("161"), "TRN"),
+        "m3a_v": _u(i070, "V"),
+        "m3a_g": _u(i070, "G"),
+        "m3a_l": _u(i070, "L"),
+        "fl": _q(i090, "FL", "FL"),
+        "fl_v": _u(i090, "V"),
+        "fl_g": _u(i090, "G"),
+        "address": _u(r.get_item("220")),
+        "track_number": _u(r.get_item("161"), "TRN"),
     }
 
 
 def _ref034(r) -> dict:
     i010, i050, i120, i090 = (r.get_item(k) for k in ("010", "050", "120", "090"))
-    sub = (lambda name: -1 if i050 is None else int(i050.variation.get_item(name) is not None))
+    sub = lambda name: -1 if i050 is None else int(i050.variation.get_item(name) is not None)
     return {
-        "sac": _u(i010, "SAC"), "sic": _u(i010, "SIC"), "msg_type": _u(r.get_item("000")),
-        "tod": _q(r.get_item("030"), "s"), "sector_deg": _q(r.get_item("020"), "°"),
+        "sac": _u(i010, "SAC"),
+        "sic": _u(i010, "SIC"),
+        "msg_type": _u(r.get_item("000")),
+        "tod": _q(r.get_item("030"), "s"),
+        "sector_deg": _q(r.get_item("020"), "°"),
         "rotation_s": _q(r.get_item("041"), "s"),
-        "cfg_psr": sub("PSR"), "cfg_ssr": sub("SSR"), "cfg_mds": sub("MDS"),
+        "cfg_psr": sub("PSR"),
+        "cfg_ssr": sub("SSR"),
+        "cfg_mds": sub("MDS"),
         "cfg_nogo": _u(i050, "COM", "NOGO") if i050 is not None else -1,
-        "height_m": _q(i120, "m", "HGT"), "lat_deg": _q(i120, "°", "LAT"), "lon_deg": _q(i120, "°", "LON"),
-        "coll_range_nm": _q(i090, "NM", "RNG"), "coll_azimuth_deg": _q(i090, "°", "AZM"),
+        "height_m": _q(i120, "m", "HGT"),
+        "lat_deg": _q(i120, "°", "LAT"),
+        "lon_deg": _q(i120, "°", "LON"),
+        "coll_range_nm": _q(i090, "NM", "RNG"),
+        "coll_azimuth_deg": _q(i090, "°", "AZM"),
     }
 
 
 def _ref021_v2(r) -> dict:
     i010, i040, i130, i131, i090 = (r.get_item(k) for k in ("010", "040", "130", "131", "090"))
     return {
-        "sac": _u(i010, "SAC"), "sic": _u(i010, "SIC"), "atp": _u(i040, "ATP"), "sim": _u(i040, "SIM"),
-        "tst": _u(i040, "TST"), "track_number": _u(r.get_item("161"), "TRNUM"),
-        "t_position": _q(r.get_item("071"), "s"), "t_reception": _q(r.get_item("073"), "s"),
-        "t_transmission": _q(r.get_item("077"), "s"), "tod": float("nan"),
+        "sac": _u(i010, "SAC"),
+        "sic": _u(i010, "SIC"),
+        "atp": _u(i040, "ATP"),
+        "sim": _u(i040, "SIM"),
+        "tst": _u(i040, "TST"),
+        "track_number": _u(r.get_item("161"), "TRNUM"),
+        "t_position": _q(r.get_item("071"), "s"),
+        "t_reception": _q(r.get_item("073"), "s"),
+        "t_transmission": _q(r.get_item("077"), "s"),
+        "tod": float("nan"),
         "address": _u(r.get_item("080")),
-        "lat_deg": _q(i130, "°", "LAT"), "lon_deg": _q(i130, "°", "LON"),
-        "lat_hr_deg": _q(i131, "°", "LAT"), "lon_hr_deg": _q(i131, "°", "LON"),
-        "fl": _q(r.get_item("145"), "FL"), "nic": _u(i090, "NUCPNIC"), "nacp": _u(i090, "NACP"), "pa": -1,
+        "lat_deg": _q(i130, "°", "LAT"),
+        "lon_deg": _q(i130, "°", "LON"),
+        "lat_hr_deg": _q(i131, "°", "LAT"),
+        "lon_hr_deg": _q(i131, "°", "LON"),
+        "fl": _q(r.get_item("145"), "FL"),
+        "nic": _u(i090, "NUCPNIC"),
+        "nacp": _u(i090, "NACP"),
+        "pa": -1,
         "gh_ft": _q(r.get_item("140"), "ft"),
     }
 
@@ -100,11 +149,24 @@ def _ref021_v0(r) -> dict:
     i010, i040, i130, i090 = (r.get_item(k) for k in ("010", "040", "130", "090"))
     nan = float("nan")
     return {
-        "sac": _u(i010, "SAC"), "sic": _u(i010, "SIC"), "atp": _u(i040, "ATP"), "sim": _u(i040, "SIM"),
-        "tst": _u(i040, "TST"), "track_number": -1, "t_position": nan, "t_reception": nan,
-        "t_transmission": nan, "tod": _q(r.get_item("030"), "s"), "address": _u(r.get_item("080")),
-        "lat_deg": _q(i130, "°", "LAT"), "lon_deg": _q(i130, "°", "LON"), "lat_hr_deg": nan, "lon_hr_deg": nan,
-        "fl": _q(r.get_item("145"), "FL"), "nic": -1, "nacp": -1,
+        "sac": _u(i010, "SAC"),
+        "sic": _u(i010, "SIC"),
+        "atp": _u(i040, "ATP"),
+        "sim": _u(i040, "SIM"),
+        "tst": _u(i040, "TST"),
+        "track_number": -1,
+        "t_position": nan,
+        "t_reception": nan,
+        "t_transmission": nan,
+        "tod": _q(r.get_item("030"), "s"),
+        "address": _u(r.get_item("080")),
+        "lat_deg": _q(i130, "°", "LAT"),
+        "lon_deg": _q(i130, "°", "LON"),
+        "lat_hr_deg": nan,
+        "lon_hr_deg": nan,
+        "fl": _q(r.get_item("145"), "FL"),
+        "nic": -1,
+        "nacp": -1,
         "pa": -1 if i090 is None else int(round(_q(i090, "", "PA"))),
         "gh_ft": _q(r.get_item("140"), "ft"),
     }
@@ -113,14 +175,26 @@ def _ref021_v0(r) -> dict:
 def _ref020(r) -> dict:
     i010, i020, i041, i042, i070, i090 = (r.get_item(k) for k in ("010", "020", "041", "042", "070", "090"))
     return {
-        "sac": _u(i010, "SAC"), "sic": _u(i010, "SIC"), "ssr": _u(i020, "SSR"), "ms": _u(i020, "MS"),
-        "sim": _u(i020, "SIM"), "tst": _u(i020, "TST"), "tod": _q(r.get_item("140"), "s"),
-        "lat_deg": _q(i041, "°", "LAT"), "lon_deg": _q(i041, "°", "LON"),
-        "x_m": _q(i042, "m", "X"), "y_m": _q(i042, "m", "Y"),
+        "sac": _u(i010, "SAC"),
+        "sic": _u(i010, "SIC"),
+        "ssr": _u(i020, "SSR"),
+        "ms": _u(i020, "MS"),
+        "sim": _u(i020, "SIM"),
+        "tst": _u(i020, "TST"),
+        "tod": _q(r.get_item("140"), "s"),
+        "lat_deg": _q(i041, "°", "LAT"),
+        "lon_deg": _q(i041, "°", "LON"),
+        "x_m": _q(i042, "m", "X"),
+        "y_m": _q(i042, "m", "Y"),
         "m3a": -1 if i070 is None else int(i070.variation.get_item("MODE3A").variation.content.as_string(), 8),
-        "m3a_v": _u(i070, "V"), "m3a_g": _u(i070, "G"), "m3a_l": _u(i070, "L"),
-        "fl": _q(i090, "FL", "FL"), "fl_v": _u(i090, "V"), "fl_g": _u(i090, "G"),
-        "address": _u(r.get_item("220")), "track_number": _u(r.get_item("161"), "TRN"),
+        "m3a_v": _u(i070, "V"),
+        "m3a_g": _u(i070, "G"),
+        "m3a_l": _u(i070, "L"),
+        "fl": _q(i090, "FL", "FL"),
+        "fl_v": _u(i090, "V"),
+        "fl_g": _u(i090, "G"),
+        "address": _u(r.get_item("220")),
+        "track_number": _u(r.get_item("161"), "TRN"),
         "gh_ft": _q(r.get_item("105"), "ft"),
     }
 
@@ -148,7 +222,7 @@ def iter_blocks(data: bytes) -> Iterable[tuple[int, bytes | None, str]]:
             return
         db, _rest = res
         n = db.get_length()
-        yield o, data[o:o + n], ""
+        yield o, data[o : o + n], ""
         o += n
 
 
@@ -184,7 +258,10 @@ def reference_decode(segments: Iterable[tuple[int, bytes]], editions: dict[int, 
     fields = {}
     for key, lst in rows.items():
         names = FIELDS[key[0]].keys()
-        fields[key] = {n: np.array([d[n] for d in lst], dtype=np.float64 if n in _FLOAT else np.int64)
-                       for n in names}
-    return ReferenceResult(fields=fields, positions={k: np.asarray(v, dtype=np.int64) for k, v in pos.items()},
-                           rejected=rejected, blocks=blocks)
+        fields[key] = {n: np.array([d[n] for d in lst], dtype=np.float64 if n in _FLOAT else np.int64) for n in names}
+    return ReferenceResult(
+        fields=fields,
+        positions={k: np.asarray(v, dtype=np.int64) for k, v in pos.items()},
+        rejected=rejected,
+        blocks=blocks,
+    )

@@ -156,8 +156,9 @@ class _Builder:
         elif issubclass(v, base.Compound):
             if inside_compound:
                 raise NotImplementedError("compound inside compound")
-            children = [-1 if n is None else self.add(_rule_variation(n.cv_rule), inside_compound=True)
-                        for n in v.cv_items_list]
+            children = [
+                -1 if n is None else self.add(_rule_variation(n.cv_rule), inside_compound=True) for n in v.cv_items_list
+            ]
             start = len(self.comp_children)
             self.comp_children.extend(children)
             node = (KIND_COMPOUND, v.cv_fspec_max_bytes, start, len(children))

@@ -184,8 +184,7 @@ class _RawFramer:
 
     def feed(self, pieces: list[bytes], final: bool) -> None:
         buf = _join(self.carry, pieces)
-        bs, be, pp, pc, pk, pt, stop, *pend = walker.split_raw_window(buf, self.base, final, *self.pend,
-                                                                     self.handled)
+        bs, be, pp, pc, pk, pt, stop, *pend = walker.split_raw_window(buf, self.base, final, *self.pend, self.handled)
         self.pend = tuple(int(x) for x in pend)
         self.blocks += len(bs)
         if self.blocks > self.limits.max_rows:
@@ -198,8 +197,9 @@ class _RawFramer:
         if not ok.all():
             for c in np.unique(cats[~ok]).tolist():
                 k = np.flatnonzero(cats == c)
-                self.skips.append(Skip(self.base + bs[k], np.full(len(k), c, np.int64), be[k] - bs[k],
-                                       _not_decoded(c, self.handled)))
+                self.skips.append(
+                    Skip(self.base + bs[k], np.full(len(k), c, np.int64), be[k] - bs[k], _not_decoded(c, self.handled))
+                )
         bs, be = bs[ok], be[ok]
         if len(bs):
             kept, start = _gather(buf, bs, be - bs)
@@ -224,8 +224,15 @@ class _RawFramer:
         foff = np.concatenate(self.run_foff) if self.run_foff else np.zeros(0, np.int64)
         end = np.append(start[1:], len(buf)).astype(np.int64)
         n = len(start)
-        return Segments(container="raw", buf=buf, seg_start=start, seg_end=end, seg_time=np.full(n, np.nan),
-                        seg_file_offset=foff, resync=np.zeros(n, bool))
+        return Segments(
+            container="raw",
+            buf=buf,
+            seg_start=start,
+            seg_end=end,
+            seg_time=np.full(n, np.nan),
+            seg_file_offset=foff,
+            resync=np.zeros(n, bool),
+        )
 
 
 def _not_decoded(c: int, handled: np.ndarray) -> str:
@@ -257,8 +264,9 @@ class _PcapFramer:
             self.header = pcap_header(bytes(raw[:24]))
             o0 = 24
         endian, tick, linktype = self.header
-        (idx, ps, ln, t), n, bad_off, bad_kind = scan_pcap_records(buf, o0, endian, tick, linktype, self.py,
-                                                                    self.base, self.packets)
+        (idx, ps, ln, t), n, bad_off, bad_kind = scan_pcap_records(
+            buf, o0, endian, tick, linktype, self.py, self.base, self.packets
+        )
         self.packets += n
         _check_packets(self.packets, self.name, self.limits)
         if len(idx):
@@ -268,13 +276,21 @@ class _PcapFramer:
             self.kept += len(kept)
         stop = len(buf)
         if bad_kind:
-            incl = int.from_bytes(bytes(raw[bad_off + 8:bad_off + 12]), "little" if endian == "<" else "big") \
-                if bad_kind == 2 else 0
+            incl = (
+                int.from_bytes(bytes(raw[bad_off + 8 : bad_off + 12]), "little" if endian == "<" else "big")
+                if bad_kind == 2
+                else 0
+            )
             if final:
                 report_bad_pcap_end(self.py, self.base + bad_off, bad_kind)
             elif incl > MAX_BLOCK:
-                self.py.problems.append((self.base + bad_off, f"pcap packet of {incl} octets, longer than any "
-                                         "snap length; the rest of the capture is not read"))
+                self.py.problems.append(
+                    (
+                        self.base + bad_off,
+                        f"pcap packet of {incl} octets, longer than any "
+                        "snap length; the rest of the capture is not read",
+                    )
+                )
                 self.stopped = True
             else:
                 stop = bad_off
@@ -282,10 +298,17 @@ class _PcapFramer:
         self.base += stop
 
     def segments(self, window: float) -> Segments:
-        cat = (lambda k, dt: np.concatenate([f[k] for f in self.fast]) if self.fast else np.zeros(0, dt))
+        cat = lambda k, dt: np.concatenate([f[k] for f in self.fast]) if self.fast else np.zeros(0, dt)
         src = np.concatenate(self.parts) if self.parts else np.zeros(0, np.uint8)
-        fast = FastPayloads(src, cat(0, np.int64), cat(1, np.int64), cat(2, np.int64), cat(3, np.float64),
-                            cat(4, np.int64), self.packets)
+        fast = FastPayloads(
+            src,
+            cat(0, np.int64),
+            cat(1, np.int64),
+            cat(2, np.int64),
+            cat(3, np.float64),
+            cat(4, np.int64),
+            self.packets,
+        )
         return finish("pcap", fast, self.py, window)
 
 
@@ -310,8 +333,9 @@ class _PcapngFramer:
         return finish("pcapng", FastPayloads.none(self.py.packets), self.py, window)
 
 
-def load_gzip(f: BinaryIO, size: int, name: str, limits: Limits, dedup_window_s: float,
-              handled: tuple[int, ...]) -> Loaded:
+def load_gzip(
+    f: BinaryIO, size: int, name: str, limits: Limits, dedup_window_s: float, handled: tuple[int, ...]
+) -> Loaded:
     """Stream a gzip-compressed ASTERIX file (module docstring)."""
     problem: list[str] = []
     windows = _windows(gunzip_windows(f, name, limits, problem))
@@ -333,7 +357,14 @@ def load_gzip(f: BinaryIO, size: int, name: str, limits: Limits, dedup_window_s:
         del pieces
     if isinstance(framer, _RawFramer):
         seg = framer.segments()
-        return Loaded(seg=seg, size=size, octets=octets, compression="gzip",
-                      gz_problem=problem[0] if problem else None, skips=framer.skips, blocks=framer.blocks)
+        return Loaded(
+            seg=seg,
+            size=size,
+            octets=octets,
+            compression="gzip",
+            gz_problem=problem[0] if problem else None,
+            skips=framer.skips,
+            blocks=framer.blocks,
+        )
     seg = framer.segments(dedup_window_s)
     return Loaded(seg=seg, size=size, octets=octets, compression="gzip", gz_problem=problem[0] if problem else None)

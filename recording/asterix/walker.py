@@ -459,6 +459,15 @@ def walk_records(buf, blk_start, blk_end, uap, fspec_max, want, ncols, nodes, ex
 def walk(buf: np.ndarray, blk_start: np.ndarray, blk_end: np.ndarray, lay: Layout):
     """:func:`walk_records` for the category edition ``lay``."""
     return walk_records(
-        buf, blk_start.astype(np.int64), blk_end.astype(np.int64), lay.uap, lay.fspec_max, lay.want,
-        len(lay.columns), lay.nodes, lay.ext_nbytes, lay.ext_fx, lay.comp_children,
+        buf,
+        blk_start.astype(np.int64),
+        blk_end.astype(np.int64),
+        lay.uap,
+        lay.fspec_max,
+        lay.want,
+        len(lay.columns),
+        lay.nodes,
+        lay.ext_nbytes,
+        lay.ext_fx,
+        lay.comp_children,
     )

@@ -33,8 +33,9 @@ RUN_TIMEOUT_S = 1800
 def blocks(path: Path) -> list[tuple[str, str, int]]:
     """``(info string, code, line number)`` of every fenced block of a Markdown file."""
     text = path.read_text(encoding="utf-8")
-    return [(m.group("info").strip(), m.group("code"), text.count("\n", 0, m.start()) + 1)
-            for m in FENCE.finditer(text)]
+    return [
+        (m.group("info").strip(), m.group("code"), text.count("\n", 0, m.start()) + 1) for m in FENCE.finditer(text)
+    ]
 
 
 def markdown_files() -> list[Path]:
@@ -142,8 +143,13 @@ def docs_service(tmp_path_factory) -> Iterator[dict[str, str]]:
     wrapper.write_text(f'#!/bin/sh\nexec "{sys.executable}" -m cli.main "$@"\n')
     wrapper.chmod(0o755)
     env = {k: v for k, v in os.environ.items() if not k.startswith("ATCBIAS_")}
-    env.update({"PYTHONPATH": os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
-                "PATH": f"{bindir}{os.pathsep}{env.get('PATH', '')}", "ATCBIAS_DATA_DIR": str(data)})
+    env.update(
+        {
+            "PYTHONPATH": os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep),
+            "PATH": f"{bindir}{os.pathsep}{env.get('PATH', '')}",
+            "ATCBIAS_DATA_DIR": str(data),
+        }
+    )
     port = free_port()
     proc = Proc([sys.executable, "-m", "cli.main", "serve", "--port", str(port)], env, tmp / "serve.log")
     try:
@@ -165,10 +171,13 @@ def test_runnable_examples(doc, docs_service, tmp_path):
     script = tmp_path / "examples.sh"
     script.write_text("\n".join(lines) + "\n")
     env = {k: v for k, v in docs_service.items() if not k.startswith("_")}
-    r = subprocess.run(["bash", str(script)], cwd=tmp_path, env=env, capture_output=True, text=True,
-                       timeout=RUN_TIMEOUT_S)
+    r = subprocess.run(
+        ["bash", str(script)], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S
+    )
     if r.returncode != 0:
         log = Path(docs_service["_log"]).read_text(errors="replace").splitlines()[-30:]
-        raise AssertionError(f"{doc.name}: an example failed (exit {r.returncode})\n--- stderr\n{r.stderr[-4000:]}\n"
-                             f"--- stdout\n{r.stdout[-2000:]}\n--- service log\n" + "\n".join(log))
+        raise AssertionError(
+            f"{doc.name}: an example failed (exit {r.returncode})\n--- stderr\n{r.stderr[-4000:]}\n"
+            f"--- stdout\n{r.stdout[-2000:]}\n--- service log\n" + "\n".join(log)
+        )
     assert r.stderr.count("### ") == sum(info.split()[:2] == ["sh", "run"] for info, _, _ in blocks(doc))

@@ -27,7 +27,9 @@ def test_report_lists_every_channel_target_and_cell(small_full, reports):
         assert ("ADSB", "adsb") in channels and ("WAM", "wam") in channels
         assert {(r.id, ch) for r in rec.setup.radars for ch in r.channels} <= channels
         cells = {tuple(c.cell) for c in rep.cells}
-        xy = estimator.geodesy.StereographicPlane(*rec.setup.projection_center).to_plane(rec.wam.lat_deg, rec.wam.lon_deg)
+        xy = estimator.geodesy.StereographicPlane(*rec.setup.projection_center).to_plane(
+            rec.wam.lat_deg, rec.wam.lon_deg
+        )
         assert cells == {tuple(v) for v in np.floor(xy / rec.setup.wam[0].cell_size_m).astype(int)}
         adsb_labels = set(np.unique(rec.adsb.track))
         with_adsb = {t.target for t in rep.targets if "adsb_time_bias_s" in t.terms}
@@ -50,8 +52,12 @@ def test_estimates_against_truth(small_full, reports):
                 assert abs(term.estimate - tt[tg.target]["adsb_time_bias_s"]) < 4 * term.sigma, (mode, tg.target)
         wam = next(s for s in rep.sensors if s.channel == "wam").terms["time_bias_s"]
         assert abs(wam.estimate - wam_true) < 4 * wam.sigma
-        z = [(c.terms[q].estimate - cells[tuple(c.cell)][q]) / c.terms[q].sigma
-             for c in rep.cells if c.terms["x_bias_m"].observable for q in ("x_bias_m", "y_bias_m")]
+        z = [
+            (c.terms[q].estimate - cells[tuple(c.cell)][q]) / c.terms[q].sigma
+            for c in rep.cells
+            if c.terms["x_bias_m"].observable
+            for q in ("x_bias_m", "y_bias_m")
+        ]
         assert len(z) >= 20
         assert np.sqrt(np.mean(np.square(z))) < 1.5 and np.max(np.abs(z)) < 4.5, mode
 
@@ -60,8 +66,10 @@ def test_estimates_against_truth(small_full, reports):
 def reports_same_segments(small_full):
     """Both modes on the same segments: the goodness-of-fit test (which may reject a segment in one mode and
     not in the other, their residuals being against different trajectories) switched off."""
-    return {mode: estimator.estimate(small_full.recording, {"mode": mode, "gof_significance": 0.0})
-            for mode in ("staged", "joint")}
+    return {
+        mode: estimator.estimate(small_full.recording, {"mode": mode, "gof_significance": 0.0})
+        for mode in ("staged", "joint")
+    }
 
 
 def test_joint_mode_sharpens_the_radar_terms(reports_same_segments):
@@ -80,8 +88,11 @@ def test_joint_mode_sharpens_the_radar_terms(reports_same_segments):
 def test_time_reference_is_the_adsb_fleet(reports):
     for rep in reports.values():
         assert rep.diagnostics["time_reference"].startswith("fleet-mean ADS-B latency")
-        own = [t.terms["adsb_time_bias_s"].estimate for t in rep.targets
-               if "adsb_time_bias_s" in t.terms and t.terms["adsb_time_bias_s"].observable]
+        own = [
+            t.terms["adsb_time_bias_s"].estimate
+            for t in rep.targets
+            if "adsb_time_bias_s" in t.terms and t.terms["adsb_time_bias_s"].observable
+        ]
         assert abs(np.mean(own)) < 1e-9
 
 

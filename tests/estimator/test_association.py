@@ -57,8 +57,11 @@ def scores(recording: Recording, truth: dict[str, np.ndarray]) -> dict[str, tupl
             continue
         assigned = tbl.track.tolist()
         tr = truth[t].tolist()
-        chan = [f"{s}/{c}" for s, c in zip(tbl.sensor.tolist(), tbl.channel.tolist())] if t == "radar" \
+        chan = (
+            [f"{s}/{c}" for s, c in zip(tbl.sensor.tolist(), tbl.channel.tolist())]
+            if t == "radar"
             else [f"{s}/{t}" for s in tbl.sensor.tolist()]
+        )
         for a, x in zip(assigned, tr):
             if a:
                 by_label[a][x] += 1
@@ -105,10 +108,19 @@ def add_clutter(rec: Recording, truth: np.ndarray, per_scan: float, rng: np.rand
             continue
         m = int(per_scan * (t1 - t0) / site.rotation_period_s)
         r = 250e3 * np.sqrt(rng.uniform(0.004, 1.0, m))
-        parts.append(RadarPlots(time=rng.uniform(t0, t1, m), sensor=np.full(m, site.id), channel=np.full(m, "psr"),
-                                range_m=r, azimuth_deg=rng.uniform(0, 360, m), flight_level=np.full(m, np.nan),
-                                mode3a=np.full(m, "", "<U4"), address=np.full(m, "", "<U6"),
-                                track=np.full(m, "", "<U1")))
+        parts.append(
+            RadarPlots(
+                time=rng.uniform(t0, t1, m),
+                sensor=np.full(m, site.id),
+                channel=np.full(m, "psr"),
+                range_m=r,
+                azimuth_deg=rng.uniform(0, 360, m),
+                flight_level=np.full(m, np.nan),
+                mode3a=np.full(m, "", "<U4"),
+                address=np.full(m, "", "<U6"),
+                track=np.full(m, "", "<U1"),
+            )
+        )
         labs.append(np.full(m, "", dtype=truth.dtype))
     return dataclasses.replace(rec, radar=RadarPlots.concat(parts)), np.concatenate(labs)
 
@@ -197,8 +209,10 @@ def test_address_in_two_places_is_split_and_corrupted_addresses_left_out():
     rec = blank(sim.recording)
     truth = sim.recording.radar.track
     ms = [t for t in sim.truth.targets if t.transponder == "modes"]
-    a, b = max(((p, q) for i, p in enumerate(ms) for q in ms[i + 1:]),
-               key=lambda pq: min(pq[0].t_end, pq[1].t_end) - max(pq[0].t_start, pq[1].t_start))
+    a, b = max(
+        ((p, q) for i, p in enumerate(ms) for q in ms[i + 1 :]),
+        key=lambda pq: min(pq[0].t_end, pq[1].t_end) - max(pq[0].t_start, pq[1].t_start),
+    )
     assert min(a.t_end, b.t_end) - max(a.t_start, b.t_start) > 600.0
     address = rec.radar.address.copy()
     address[(truth == b.target) & (address != "")] = a.address
@@ -280,8 +294,9 @@ def test_time_offsets_realign_a_late_radar():
     sim = simulate("small_full", 3, labels=False)
     rec = sim.recording
     late = rec.radar.sensor == "RB"
-    shifted = dataclasses.replace(rec, radar=rec.radar.replace(time=np.where(late, rec.radar.time + 3.0,
-                                                                             rec.radar.time)))
+    shifted = dataclasses.replace(
+        rec, radar=rec.radar.replace(time=np.where(late, rec.radar.time + 3.0, rec.radar.time))
+    )
     bad = scores(associate(shifted).recording, sim.truth_labels)
     good_res = associate(shifted, time_offsets={("RB", "ssr"): 3.0, ("RB", "modes"): 3.0})
     good = scores(good_res.recording, sim.truth_labels)
@@ -296,8 +311,9 @@ def test_position_offsets_realign_a_radar_with_a_large_range_error():
     sim = simulate("small_full", 2, labels=False)
     rec = sim.recording
     sel = (rec.radar.sensor == "RB") & (rec.radar.channel == "ssr")
-    moved = dataclasses.replace(rec, radar=rec.radar.replace(range_m=np.where(sel, rec.radar.range_m + 800.0,
-                                                                             rec.radar.range_m)))
+    moved = dataclasses.replace(
+        rec, radar=rec.radar.replace(range_m=np.where(sel, rec.radar.range_m + 800.0, rec.radar.range_m))
+    )
     bad = scores(associate(moved).recording, sim.truth_labels)
     good = scores(associate(moved, position_offsets={("RB", "ssr"): (800.0, 0.0)}).recording, sim.truth_labels)
     assert bad["RB/ssr"][1] < 0.9  # 800 m is four times the tolerated 200 m
@@ -388,7 +404,7 @@ def test_rts_smoother_equals_dense_batch_least_squares():
     rows, rhs, w = [], [], []
     H = np.zeros((2, 6))
     H[0, 0] = H[1, 3] = 1.0
-    P0 = np.diag([1e10, sv0 ** 2, sa0 ** 2, 1e10, sv0 ** 2, sa0 ** 2])
+    P0 = np.diag([1e10, sv0**2, sa0**2, 1e10, sv0**2, sa0**2])
     m0 = np.zeros(6)
     m0[0], m0[3] = x[0], y[0]
     J = np.zeros((6, d))
@@ -397,12 +413,12 @@ def test_rts_smoother_equals_dense_batch_least_squares():
     for k in range(1, n):
         F, Q = _ca_matrices(t[k] - t[k - 1], q)
         J = np.zeros((6, d))
-        J[:, 6 * k:6 * k + 6] = np.eye(6)
-        J[:, 6 * (k - 1):6 * k] = -F
+        J[:, 6 * k : 6 * k + 6] = np.eye(6)
+        J[:, 6 * (k - 1) : 6 * k] = -F
         rows.append(J), rhs.append(np.zeros(6)), w.append(np.linalg.inv(Q))
     for k in range(n):
         J = np.zeros((2, d))
-        J[:, 6 * k:6 * k + 6] = H
+        J[:, 6 * k : 6 * k + 6] = H
         R = np.array([[cov[k, 0], cov[k, 1]], [cov[k, 1], cov[k, 2]]])
         rows.append(J), rhs.append(np.array([x[k], y[k]])), w.append(np.linalg.inv(R))
     info = sum(J.T @ W @ J for J, W in zip(rows, w))
@@ -414,7 +430,7 @@ def test_rts_smoother_equals_dense_batch_least_squares():
         assert out[1][k] == pytest.approx(sol[6 * k + 3], abs=1e-6)
         assert out[2][k] == pytest.approx(sol[6 * k + 1], abs=1e-7)
         assert out[3][k] == pytest.approx(sol[6 * k + 4], abs=1e-7)
-        Pk = Pall[6 * k:6 * k + 6, 6 * k:6 * k + 6]
+        Pk = Pall[6 * k : 6 * k + 6, 6 * k : 6 * k + 6]
         np.testing.assert_allclose(out[4][k], [Pk[0, 0], Pk[0, 3], Pk[3, 3]], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(out[5][k], [Pk[1, 1], Pk[1, 4], Pk[4, 4]], rtol=1e-6, atol=1e-8)
 
@@ -425,7 +441,7 @@ def test_hermite_interpolation_is_exact_on_a_cubic_and_extrapolation_is_linear()
     cy = (-50.0, 80.0, 1.5, -0.02)
 
     def pos(c, s):
-        return c[0] + c[1] * s + c[2] * s * s + c[3] * s ** 3
+        return c[0] + c[1] * s + c[2] * s * s + c[3] * s**3
 
     def vel(c, s):
         return c[1] + 2 * c[2] * s + 3 * c[3] * s * s
@@ -433,8 +449,17 @@ def test_hermite_interpolation_is_exact_on_a_cubic_and_extrapolation_is_linear()
     n = t.size
     op = np.tile([100.0, 10.0, 200.0], (n, 1))
     ov = np.tile([4.0, 0.5, 9.0], (n, 1))
-    st = _strands(sptr=np.array([0, n]), t=t, ox=pos(cx, t), oy=pos(cy, t), ovx=vel(cx, t), ovy=vel(cy, t), op=op,
-                  ov=ov, h=np.full(n, 3000.0))
+    st = _strands(
+        sptr=np.array([0, n]),
+        t=t,
+        ox=pos(cx, t),
+        oy=pos(cy, t),
+        ovx=vel(cx, t),
+        ovy=vel(cy, t),
+        op=op,
+        ov=ov,
+        h=np.full(n, 3000.0),
+    )
     o = AssociationOptions()
 
     def model(ext, qi, amax):
@@ -450,7 +475,7 @@ def test_hermite_interpolation_is_exact_on_a_cubic_and_extrapolation_is_linear()
     dt = 6.0
     assert trajectory.eval_trajectory(0, t[-1] + dt, st, model(20.0, 3.0, 10.0), res)
     assert res[0] == pytest.approx(pos(cx, t[-1]) + vel(cx, t[-1]) * dt)
-    assert res[4] == pytest.approx(100.0 + dt * dt * 4.0 + 3.0 * dt ** 3 / 3 + (0.25 * 10.0 * dt * dt) ** 2)
+    assert res[4] == pytest.approx(100.0 + dt * dt * 4.0 + 3.0 * dt**3 / 3 + (0.25 * 10.0 * dt * dt) ** 2)
     assert res[5] == pytest.approx(10.0 + dt * dt * 0.5)
     assert not trajectory.eval_trajectory(0, t[-1] + 20.5, st, model(20.0, 3.0, 10.0), res)
 
@@ -464,7 +489,7 @@ def test_bias_tolerance_closed_form():
     e = np.array([0.6, 0.8])
     c = np.array([0.8, -0.6])
     g = 50e3
-    expect = sr ** 2 * np.outer(e, e) + (g * sa) ** 2 * np.outer(c, c)
+    expect = sr**2 * np.outer(e, e) + (g * sa) ** 2 * np.outer(c, c)
     np.testing.assert_allclose(out, [expect[0, 0], expect[0, 1], expect[1, 1]], rtol=1e-12)
     trajectory.bias_tolerance(4, 0.0, 0.0, 0.0, 0.0, 50.0, px, py, out)
     np.testing.assert_allclose(out, [2500.0, 0.0, 2500.0])
@@ -490,7 +515,7 @@ def test_link_test_d2_matches_hand_computation():
     rx = np.r_[ox[:n0], 400.0 + 300.0]
     ry = np.r_[oy[:n0], 50e3 - 200.0]
     rcov = np.tile([0.0, 0.0, 0.0], (6, 1))
-    rcov[5] = [90.0 ** 2, 0.0, 400.0 ** 2]
+    rcov[5] = [90.0**2, 0.0, 400.0**2]
     h = np.full(6, 9000.0)
     s_ch = np.array([1, 0])
     ch_kind = np.array([KIND_SSR, KIND_ADSB])
@@ -509,8 +534,8 @@ def test_link_test_d2_matches_hand_computation():
     row = np.array([700.0, 50e3 - 200.0])  # the radar's tolerance is taken at the row's measured position
     e = row / np.hypot(*row)
     c = np.array([e[1], -e[0]])
-    B = 100.0 ** 2 * np.outer(e, e) + (np.hypot(*row) * math.radians(0.1)) ** 2 * np.outer(c, c)
-    S = np.diag([90.0 ** 2, 400.0 ** 2]) + np.diag([25.0, 25.0]) + B + (0.5 ** 2 + 0.75 ** 2) * np.diag([200.0 ** 2, 0])
+    B = 100.0**2 * np.outer(e, e) + (np.hypot(*row) * math.radians(0.1)) ** 2 * np.outer(c, c)
+    S = np.diag([90.0**2, 400.0**2]) + np.diag([25.0, 25.0]) + B + (0.5**2 + 0.75**2) * np.diag([200.0**2, 0])
     d2 = d @ np.linalg.solve(S, d)
     assert pn[0] == 1 and pin[0] == int(d2 <= g2)
     assert psc[0] == pytest.approx(min(d2, g2) if d2 <= g2 else g2, rel=1e-9)
@@ -524,8 +549,9 @@ def _radar_track(t, x, y, sig_r=90.0, sig_c=300.0, seed=0):
     e1, e2 = rng.normal(0, sig_r, t.size), rng.normal(0, sig_c, t.size)
     xm, ym = x + ux * e1 - uy * e2, y + uy * e1 + ux * e2
     s_r, s_c = 1.5 * sig_r, 1.5 * sig_c
-    cov = np.column_stack([s_r ** 2 * ux ** 2 + s_c ** 2 * uy ** 2, (s_r ** 2 - s_c ** 2) * ux * uy,
-                           s_r ** 2 * uy ** 2 + s_c ** 2 * ux ** 2])
+    cov = np.column_stack(
+        [s_r**2 * ux**2 + s_c**2 * uy**2, (s_r**2 - s_c**2) * ux * uy, s_r**2 * uy**2 + s_c**2 * ux**2]
+    )
     return xm, ym, cov
 
 
@@ -540,17 +566,33 @@ def test_tracker_follows_turns_and_separates_a_close_same_code_pair():
     y = 250.0 * np.where(t < 150.0, 0.0, (1 - np.cos(w * tt)) / w)
     xm, ym, cov = _radar_track(t, x, y)
     n = t.size
-    model = TrackerModel(gate=o.track_gate, q=o.track_process_noise, sv0=160.0, amax=o.max_acceleration_mps2,
-                         hgate=o.height_gate_m, vrate=o.vertical_rate_mps, amb=o.track_ambiguity_margin)
+    model = TrackerModel(
+        gate=o.track_gate,
+        q=o.track_process_noise,
+        sv0=160.0,
+        amax=o.max_acceleration_mps2,
+        hgate=o.height_gate_m,
+        vrate=o.vertical_rate_mps,
+        amb=o.track_ambiguity_margin,
+    )
 
     def track_rows(t, x, y, h, cov):
         m = t.size
-        return TrackRows(t=t, x=x, y=y, h=h, cov=cov, revisit=np.full(m, period / 2), max_gap=np.full(m, 3.5 * period),
-                         recent=np.full(m, 1.5 * period))
+        return TrackRows(
+            t=t,
+            x=x,
+            y=y,
+            h=h,
+            cov=cov,
+            revisit=np.full(m, period / 2),
+            max_gap=np.full(m, 3.5 * period),
+            recent=np.full(m, 1.5 * period),
+        )
 
     out = np.full(n, -1, np.int64)
-    k, _ = tracks.track_groups(np.arange(n), np.array([0, n]), track_rows(t, xm, ym, np.full(n, 9000.0), cov), model,
-                               out)
+    k, _ = tracks.track_groups(
+        np.arange(n), np.array([0, n]), track_rows(t, xm, ym, np.full(n, 9000.0), cov), model, out
+    )
     assert k == 1
     # two aircraft 2.5 km apart side by side, same code, 1000 ft apart in height
     x2 = np.r_[100e3 + 140.0 * t, 100e3 + 140.0 * t]
@@ -578,12 +620,25 @@ def test_ground_arc_and_gates_follow_the_stated_statistics():
 
 def _same_code_crossing(angle_deg: float, seed: int):
     from simulator import presets
-    a, b = presets.crossing_pair((60_000.0, 10_000.0), 400.0, 250.0, (60.0, 60.0 + angle_deg), (200.0, 200.0), 350.0,
-                                 dt_s=0.0, transponders=("ssr", "ssr"), tag="same_code_crossing")
+
+    a, b = presets.crossing_pair(
+        (60_000.0, 10_000.0),
+        400.0,
+        250.0,
+        (60.0, 60.0 + angle_deg),
+        (200.0, 200.0),
+        350.0,
+        dt_s=0.0,
+        transponders=("ssr", "ssr"),
+        tag="same_code_crossing",
+    )
     base = presets.paper()
-    sc = dataclasses.replace(base, scripted=(dataclasses.replace(a, mode3a="7000"),
-                                             dataclasses.replace(b, mode3a="7000")), duration_s=1200.0,
-                             fleet=dataclasses.replace(base.fleet, n_aircraft=6, flight_duration_s=(1200.0, 1200.0)))
+    sc = dataclasses.replace(
+        base,
+        scripted=(dataclasses.replace(a, mode3a="7000"), dataclasses.replace(b, mode3a="7000")),
+        duration_s=1200.0,
+        fleet=dataclasses.replace(base.fleet, n_aircraft=6, flight_duration_s=(1200.0, 1200.0)),
+    )
     return simulate(sc, seed, labels=False)
 
 

@@ -59,7 +59,7 @@ def test_adsb_and_wam_rows_match_the_row_by_row_inversion(corrected):
     moved = 0
     for i in range(0, len(rec.wam), 53):
         sensor = rec.wam.sensor[i]
-        xy = plane.to_plane(rec.wam.lat_deg[i:i + 1], rec.wam.lon_deg[i:i + 1])[0]
+        xy = plane.to_plane(rec.wam.lat_deg[i : i + 1], rec.wam.lon_deg[i : i + 1])[0]
         cell = cells.get((sensor, (int(np.floor(xy[0] / size[sensor])), int(np.floor(xy[1] / size[sensor])))))
         if cell is not None:
             xy = xy - [cell.terms["x_bias_m"].estimate, cell.terms["y_bias_m"].estimate]
@@ -67,6 +67,5 @@ def test_adsb_and_wam_rows_match_the_row_by_row_inversion(corrected):
         lat, lon = plane.to_geodetic(xy[None])
         assert cols["wam"]["lat_deg_corrected"][i] == pytest.approx(lat[0], abs=1e-9)
         assert cols["wam"]["lon_deg_corrected"][i] == pytest.approx(lon[0], abs=1e-9)
-        assert cols["wam"]["time_corrected"][i] == pytest.approx(rec.wam.time[i] - wam_time.get(sensor, 0.0),
-                                                                 abs=1e-9)
+        assert cols["wam"]["time_corrected"][i] == pytest.approx(rec.wam.time[i] - wam_time.get(sensor, 0.0), abs=1e-9)
     assert moved > 10

@@ -14,9 +14,23 @@ import numpy as np
 import pytest
 
 from estimator import filters as flt
-from estimator.filters import (H_POS, CoupledState, CoupledTrackFilter, DenseStackedFilter, TrackMeasurements,
-                               add_sensor, batch_information_solution, full_state, initial_state, predict,
-                               run_coupled_filter, run_dense_filter, sensor_order, start_segment, update)
+from estimator.filters import (
+    H_POS,
+    CoupledState,
+    CoupledTrackFilter,
+    DenseStackedFilter,
+    TrackMeasurements,
+    add_sensor,
+    batch_information_solution,
+    full_state,
+    initial_state,
+    predict,
+    run_coupled_filter,
+    run_dense_filter,
+    sensor_order,
+    start_segment,
+    update,
+)
 
 TOL = 1e-9
 SIGMA_POS = 500.0  # m
@@ -58,12 +72,13 @@ def scenario(seed: int = 1):
     priors = {"R1/ssr": RADAR_PRIOR, "A1": ADSB_PRIOR, "R2/psr": RADAR_PRIOR, "A2": ADSB_PRIOR}
     true_bias = {k: 0.5 * np.sqrt(np.diag(c)) * rng.standard_normal(c.shape[0]) for k, c in priors.items()}
     segs = [  # start position, velocity, schedule of sensors
-        (np.array([5e3, 20e3]), np.array([180.0, -60.0]),
-         ["R1/ssr"] * 8 + ["A1", "R1/ssr"] * 8),
-        (np.array([15e3, 12e3]), np.array([-40.0, -210.0]),
-         ["R1/ssr", "A1"] * 2 + [None] + ["A1", "R1/ssr"] * 2 + ["R1/ssr", "R2/psr", "A1"] * 7),
-        (np.array([9e3, -5e3]), np.array([150.0, 120.0]),
-         [None, "A2"] + ["R2/psr", "A2", "R1/ssr"] * 6),
+        (np.array([5e3, 20e3]), np.array([180.0, -60.0]), ["R1/ssr"] * 8 + ["A1", "R1/ssr"] * 8),
+        (
+            np.array([15e3, 12e3]),
+            np.array([-40.0, -210.0]),
+            ["R1/ssr", "A1"] * 2 + [None] + ["A1", "R1/ssr"] * 2 + ["R1/ssr", "R2/psr", "A1"] * 7,
+        ),
+        (np.array([9e3, -5e3]), np.array([150.0, 120.0]), [None, "A2"] + ["R2/psr", "A2", "R1/ssr"] * 6),
     ]
     fixed, calls, segment, seg_vel = [], [], [], []
     t = 0.0
@@ -79,10 +94,10 @@ def scenario(seed: int = 1):
             elif key.startswith("R"):
                 cols = radar_columns(p, SITES[key])
                 Hf = np.column_stack([cols, -v])
-                Hc = (lambda e0, cols=cols: np.column_stack([cols, -e0[2:4]]))
+                Hc = lambda e0, cols=cols: np.column_stack([cols, -e0[2:4]])
             else:
                 Hf = -v[:, None]
-                Hc = (lambda e0: -e0[2:4, None])
+                Hc = lambda e0: -e0[2:4, None]
             if key is not None:
                 z = z + Hf @ true_bias[key]
             fixed.append((t, z, R, key, Hf))
@@ -123,7 +138,7 @@ def test_start_segment_and_add_sensor_follow_eq5_and_figure3():
     s = initial_state()
     s = start_segment(s, 10.0, [1.0, 2.0], [3.0, 4.0], SIGMA_POS, SIGMA_VEL)
     np.testing.assert_array_equal(s.estimate[0], [1.0, 2.0, 3.0, 4.0])
-    np.testing.assert_array_equal(s.covariance[0][0], np.diag([SIGMA_POS ** 2] * 2 + [SIGMA_VEL ** 2] * 2))
+    np.testing.assert_array_equal(s.covariance[0][0], np.diag([SIGMA_POS**2] * 2 + [SIGMA_VEL**2] * 2))
     s = add_sensor(s, "R", RADAR_PRIOR)
     s = add_sensor(s, "A", ADSB_PRIOR)
     check_layout(s)
@@ -143,7 +158,7 @@ def test_start_segment_and_add_sensor_follow_eq5_and_figure3():
     before = s
     s = start_segment(s, 100.0, [7.0, 8.0], [9.0, 10.0], 200.0, 20.0)
     np.testing.assert_array_equal(s.estimate[0], [7.0, 8.0, 9.0, 10.0])
-    np.testing.assert_array_equal(s.covariance[0][0], np.diag([200.0 ** 2] * 2 + [20.0 ** 2] * 2))
+    np.testing.assert_array_equal(s.covariance[0][0], np.diag([200.0**2] * 2 + [20.0**2] * 2))
     assert all(not np.any(c) for c in s.covariance[0][1:])
     for i in range(1, s.n_blocks):  # biases and their covariances kept
         np.testing.assert_array_equal(s.estimate[i], before.estimate[i])
@@ -178,11 +193,11 @@ def test_cross_covariances_eqs_13_14_are_blocks_of_H_P():
         H = np.zeros((2, x.shape[0]))
         H[:, :4] = H_POS
         if n is not None:
-            H[:, off[n]:off[n + 1]] = Hb
+            H[:, off[n] : off[n + 1]] = Hb
         B, BT = flt.cross_covariances(state.covariance, n, Hb)
         HP = H @ P
         for i in range(state.n_blocks):
-            np.testing.assert_allclose(B[i], HP[:, off[i]:off[i + 1]], rtol=1e-13, atol=1e-13 * np.abs(HP).max())
+            np.testing.assert_allclose(B[i], HP[:, off[i] : off[i + 1]], rtol=1e-13, atol=1e-13 * np.abs(HP).max())
             np.testing.assert_allclose(BT[i], B[i].T, rtol=1e-13, atol=1e-13 * np.abs(HP).max())
         S = flt.residual_covariance(state.covariance, n, Hb, np.eye(2))
         np.testing.assert_allclose(S, H @ P @ H.T + np.eye(2), rtol=1e-13)
@@ -194,13 +209,13 @@ def test_first_update_matches_closed_form_without_bias():
     R = np.array([[900.0, 300.0], [300.0, 1600.0]])
     s = start_segment(initial_state(), 0.0, z0, v, SIGMA_POS, SIGMA_VEL)
     s = update(s, 0.0, z, R, None, None)
-    C = SIGMA_POS ** 2 * np.eye(2)
+    C = SIGMA_POS**2 * np.eye(2)
     P_pos = np.linalg.inv(np.linalg.inv(C) + np.linalg.inv(R))
     x_pos = P_pos @ (np.linalg.solve(C, z0) + np.linalg.solve(R, z))
     np.testing.assert_allclose(s.estimate[0][:2], x_pos, rtol=1e-12)
     np.testing.assert_allclose(s.estimate[0][2:], v, rtol=1e-15)
     np.testing.assert_allclose(s.covariance[0][0][:2, :2], P_pos, rtol=1e-11)
-    np.testing.assert_allclose(s.covariance[0][0][2:, 2:], SIGMA_VEL ** 2 * np.eye(2), rtol=1e-15)
+    np.testing.assert_allclose(s.covariance[0][0][2:, 2:], SIGMA_VEL**2 * np.eye(2), rtol=1e-15)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -263,11 +278,19 @@ def test_whole_track_equivalence_with_explicit_container():
     for k, rec in enumerate(fixed):
         if rec[4] is not None:
             sizes[k] = rec[4].shape[1]
-            H_b[k, :, :sizes[k]] = rec[4]
+            H_b[k, :, : sizes[k]] = rec[4]
     key = np.empty(n, dtype=object)
     key[:] = [r[3] for r in fixed]
-    tm = TrackMeasurements(t=[r[0] for r in fixed], z=[r[1] for r in fixed], R=[r[2] for r in fixed], key=key,
-                           H_b=H_b, sizes=sizes, segment=segment, segment_velocity=seg_vel)
+    tm = TrackMeasurements(
+        t=[r[0] for r in fixed],
+        z=[r[1] for r in fixed],
+        R=[r[2] for r in fixed],
+        key=key,
+        H_b=H_b,
+        sizes=sizes,
+        segment=segment,
+        segment_velocity=seg_vel,
+    )
     x, P, _ = full_state(run_coupled_filter(tm, None, SIGMA_POS, SIGMA_VEL, priors))
     xb, Pb = batch_information_solution(fixed, (segment, seg_vel), SIGMA_POS, SIGMA_VEL, priors)
     assert_same(x, P, xb, Pb)
@@ -281,6 +304,7 @@ def test_callable_H_b_coupled_equals_dense_and_sees_predicted_estimate():
         def wrapped(e0):
             seen.append(np.array(e0))
             return fn(e0)
+
         return wrapped
 
     state = initial_state()
@@ -390,8 +414,9 @@ def test_bad_inputs_are_rejected_with_named_errors():
     with pytest.raises(ValueError, match=r"segment row 30 decreases \(1 -> 0\)"):
         run_coupled_filter(fixed, (seg_bad, seg_vel), SIGMA_POS, SIGMA_VEL, priors)
     with pytest.raises(ValueError, match="no prior covariance for sensor 'A2'"):
-        run_coupled_filter(fixed, (segment, seg_vel), SIGMA_POS, SIGMA_VEL,
-                           {k: v for k, v in priors.items() if k != "A2"})
+        run_coupled_filter(
+            fixed, (segment, seg_vel), SIGMA_POS, SIGMA_VEL, {k: v for k, v in priors.items() if k != "A2"}
+        )
     with pytest.raises(ValueError, match=r"shape \(1, 1\)"):
         batch_information_solution(fixed, (segment, seg_vel), SIGMA_POS, SIGMA_VEL, {**priors, "A1": RADAR_PRIOR})
     tm = TrackMeasurements.from_records(fixed, segment, seg_vel)
@@ -406,10 +431,16 @@ def test_bad_inputs_are_rejected_with_named_errors():
     H_nan = np.zeros((n, 2, 6))
     H_nan[2] = np.nan
     with pytest.raises(ValueError, match="TrackMeasurements.H_b row 2 is not finite"):
-        TrackMeasurements(t=[r[0] for r in fixed], z=[r[1] for r in fixed], R=[r[2] for r in fixed],
-                          key=[r[3] for r in fixed], H_b=H_nan,
-                          sizes=[0 if r[4] is None else r[4].shape[1] for r in fixed],
-                          segment=segment, segment_velocity=seg_vel)
+        TrackMeasurements(
+            t=[r[0] for r in fixed],
+            z=[r[1] for r in fixed],
+            R=[r[2] for r in fixed],
+            key=[r[3] for r in fixed],
+            H_b=H_nan,
+            sizes=[0 if r[4] is None else r[4].shape[1] for r in fixed],
+            segment=segment,
+            segment_velocity=seg_vel,
+        )
     bad = list(fixed)
     t, z, R_, key, Hb = bad[2]
     bad[2] = (t, z, R_, key, Hb[:, :5])
@@ -430,8 +461,7 @@ def chi2_quantile_95(k: int) -> float:
 
 def toy_geometry(rng: np.random.Generator):
     """Linear-Gaussian toy: 2 segments, sensors 'R1' (3 terms), 'A' (1), 'R2' (3) with fixed H_b."""
-    priors = {"R1": np.diag([30.0, 20.0, 10.0]) ** 2, "A": np.array([[0.8 ** 2]]),
-              "R2": np.diag([25.0, 15.0, 10.0]) ** 2}
+    priors = {"R1": np.diag([30.0, 20.0, 10.0]) ** 2, "A": np.array([[0.8**2]]), "R2": np.diag([25.0, 15.0, 10.0]) ** 2}
     means = [np.array([0.0, 0.0, 150.0, 40.0]), np.array([6e3, 3e3, -80.0, 160.0])]
     plan = [["R1"] * 6 + ["A", "R1"] * 6 + [None], [None, "R2"] + ["R2", "A", "R1"] * 6]
     rows = []
@@ -497,7 +527,7 @@ def test_monte_carlo_covariance_matches_error_exact_prior():
     rng = np.random.default_rng(2024)
     priors, means, rows = toy_geometry(rng)
     sigma_pos, sigma_vel = 200.0, 15.0
-    c00 = np.diag([sigma_pos ** 2] * 2 + [sigma_vel ** 2] * 2)
+    c00 = np.diag([sigma_pos**2] * 2 + [sigma_vel**2] * 2)
     M = 800
     errors, P_ref = [], None
     for _ in range(M):
@@ -538,7 +568,7 @@ def test_monte_carlo_paper_initialisation_is_consistent():
         seg_vel = np.array([mu[2:] + rng.normal(0.0, sigma_vel, 2) for mu in means])
         s = run_coupled_filter(meas, (segment, seg_vel), sigma_pos, sigma_vel, priors)
         x, P, keys = full_state(s)
-        t_start = next(t for (seg, t, *_ ) in rows if seg == 1)
+        t_start = next(t for (seg, t, *_) in rows if seg == 1)
         last = truth_kin[-1]
         truth = np.concatenate([last[:2] + last[2:] * (s.t - t_start), last[2:]] + [bias[k] for k in keys])
         errors.append(x - truth)

@@ -12,9 +12,17 @@ import pickle
 import numpy as np
 import pytest
 
-from estimator.geodesy import (RadarGeometry, StereographicPlane, ecef_to_geodetic, flight_level_to_height_m,
-                               geodetic_to_ecef, measurement_covariance, radar_bias_jacobian,
-                               track_bias_jacobian, wrap_deg)
+from estimator.geodesy import (
+    RadarGeometry,
+    StereographicPlane,
+    ecef_to_geodetic,
+    flight_level_to_height_m,
+    geodetic_to_ecef,
+    measurement_covariance,
+    radar_bias_jacobian,
+    track_bias_jacobian,
+    wrap_deg,
+)
 from estimator.types import RADAR_TERMS
 
 A = 6378137.0
@@ -40,8 +48,9 @@ def closed_form_ecef(lat_deg, lon_deg, h):
     """WGS-84 geodetic -> ECEF, written out (independent of the module)."""
     lat, lon = np.radians(lat_deg), np.radians(lon_deg)
     n = A / np.sqrt(1.0 - E2 * np.sin(lat) ** 2)
-    return np.column_stack([(n + h) * np.cos(lat) * np.cos(lon), (n + h) * np.cos(lat) * np.sin(lon),
-                            (n * (1.0 - E2) + h) * np.sin(lat)])
+    return np.column_stack(
+        [(n + h) * np.cos(lat) * np.cos(lon), (n + h) * np.cos(lat) * np.sin(lon), (n * (1.0 - E2) + h) * np.sin(lat)]
+    )
 
 
 def enu_reference(site, lat_deg, lon_deg, h):
@@ -53,8 +62,11 @@ def enu_reference(site, lat_deg, lon_deg, h):
     north = np.array([-np.sin(p) * np.cos(l), -np.sin(p) * np.sin(l), np.cos(p)])
     up = np.array([np.cos(p) * np.cos(l), np.cos(p) * np.sin(l), np.sin(p)])
     de, dn, du = d @ east, d @ north, d @ up
-    return (np.sqrt(de ** 2 + dn ** 2 + du ** 2), np.degrees(np.arctan2(de, dn)) % 360.0,
-            np.degrees(np.arctan2(du, np.hypot(de, dn))))
+    return (
+        np.sqrt(de**2 + dn**2 + du**2),
+        np.degrees(np.arctan2(de, dn)) % 360.0,
+        np.degrees(np.arctan2(du, np.hypot(de, dn))),
+    )
 
 
 def random_targets(seed: int, n: int, max_range_m: float = 300e3, min_range_m: float = 5e3):
@@ -84,10 +96,28 @@ def random_polar(seed: int, n: int):
 
 
 def test_wrap_deg_edge_cases():
-    a = np.array([180.0, -180.0, 540.0, -540.0, 360.0, -360.0, 0.0, 179.999, -179.999, 359.9, -359.9,
-                  1e-12, -1e-12, 720.25, 181.0])
-    want = np.array([180.0, 180.0, 180.0, 180.0, 0.0, 0.0, 0.0, 179.999, -179.999, -0.1, 0.1,
-                     1e-12, -1e-12, 0.25, -179.0])
+    a = np.array(
+        [
+            180.0,
+            -180.0,
+            540.0,
+            -540.0,
+            360.0,
+            -360.0,
+            0.0,
+            179.999,
+            -179.999,
+            359.9,
+            -359.9,
+            1e-12,
+            -1e-12,
+            720.25,
+            181.0,
+        ]
+    )
+    want = np.array(
+        [180.0, 180.0, 180.0, 180.0, 0.0, 0.0, 0.0, 179.999, -179.999, -0.1, 0.1, 1e-12, -1e-12, 0.25, -179.0]
+    )
     got = wrap_deg(a)
     assert got.dtype == np.float64
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-9)
@@ -134,8 +164,7 @@ def test_ecef_round_trip():
 
 
 def test_plane_definition_and_centre(plane):
-    assert plane.proj_string == ("+proj=sterea +lat_0=46.6 +lon_0=7.9 +k_0=1 +x_0=0 +y_0=0 "
-                                 "+ellps=WGS84 +units=m")
+    assert plane.proj_string == ("+proj=sterea +lat_0=46.6 +lon_0=7.9 +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m")
     np.testing.assert_allclose(plane.to_plane(*CENTER), [[0.0, 0.0]], atol=1e-6)
     # due north of the centre lies on the y axis, at the meridian arc length (k_0 = 1 at the centre)
     xy = plane.to_plane(CENTER[0] + 0.01, CENTER[1])
@@ -187,12 +216,14 @@ def test_due_north_and_due_east(radar):
     # azimuth = atan2(sin dl, sin(lat) (1 - cos dl)) (slightly less than 90), range = 2 rho1 sin(dl / 2)
     dl = np.radians(np.array([0.05, 0.5, 2.0]))
     r, az, el = radar.geodetic_to_polar(lat0, lon0 + np.degrees(dl), h0)
-    np.testing.assert_allclose(az, np.degrees(np.arctan2(np.sin(dl), np.sin(phi1) * (1 - np.cos(dl)))),
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        az, np.degrees(np.arctan2(np.sin(dl), np.sin(phi1) * (1 - np.cos(dl)))), rtol=0, atol=1e-9
+    )
     assert np.all(az < 90.0)
     np.testing.assert_allclose(r, 2 * rho1 * np.sin(dl / 2), rtol=0, atol=1e-6)
-    np.testing.assert_allclose(el, np.degrees(np.arcsin(-np.cos(phi1) * rho1 * (1 - np.cos(dl)) / r)),
-                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        el, np.degrees(np.arcsin(-np.cos(phi1) * rho1 * (1 - np.cos(dl)) / r)), rtol=0, atol=1e-9
+    )
     # due south / due west
     assert abs(radar.geodetic_to_polar(lat0 - 1.0, lon0, 5000.0)[1][0] - 180.0) < 1e-9
     assert 270.0 < radar.geodetic_to_polar(lat0, lon0 - 1.0, 5000.0)[1][0] < 271.0
@@ -326,8 +357,10 @@ def test_jacobian_flat_earth_limit():
     r = np.full_like(th, 1e4)
     J = radar.jacobian(r, th, 500.0)
     t = np.radians(th)
-    flat = np.stack([np.stack([np.sin(t), r * np.cos(t) * D2R], axis=1),
-                     np.stack([np.cos(t), -r * np.sin(t) * D2R], axis=1)], axis=1)
+    flat = np.stack(
+        [np.stack([np.sin(t), r * np.cos(t) * D2R], axis=1), np.stack([np.cos(t), -r * np.sin(t) * D2R], axis=1)],
+        axis=1,
+    )
     assert _rel_err(J, flat).max() < 2e-3
     assert _rel_err(J, _fd_polar(radar, r, th, np.full_like(th, 500.0))).max() < 1e-6
 
@@ -361,7 +394,9 @@ def test_radar_bias_jacobian_matches_finite_differences(radar):
         bm = [np.zeros_like(r) for _ in range(6)]
         bp[k] = step
         bm[k] = -step
-        fd = (_project_with_biases(radar, r, az, h, bp) - _project_with_biases(radar, r, az, h, bm)) / (2 * step)[:, None]
+        fd = (_project_with_biases(radar, r, az, h, bp) - _project_with_biases(radar, r, az, h, bm)) / (2 * step)[
+            :, None
+        ]
         # relative to the scale of the column before the sin/cos factor (the eccentricity columns vanish
         # where sin or cos theta does)
         scale = np.linalg.norm(J[:, :, 0 if k < 3 else 1], axis=1) * (r if k == 2 else 1.0)
@@ -387,14 +422,20 @@ def test_measurement_covariance_monte_carlo(radar):
     C1 = measurement_covariance(Jn, np.full(10, sr), np.full(10, sa))
     np.testing.assert_allclose(measurement_covariance(Jn, sr, sa), C1, rtol=1e-12)
     np.testing.assert_allclose(C1, np.transpose(C1, (0, 2, 1)), rtol=1e-12)
-    want = np.einsum("nij,j,nkj->nik", Jn, np.array([sr ** 2, sa ** 2]), Jn)
+    want = np.einsum("nij,j,nkj->nik", Jn, np.array([sr**2, sa**2]), Jn)
     np.testing.assert_allclose(C1, want, rtol=1e-12)
     assert np.all(np.linalg.eigvalsh(C1) > 0)
 
 
 def test_track_bias_jacobian_columns_and_signs(radar):
-    assert RADAR_TERMS == ("range_bias_m", "range_gain", "azimuth_bias_deg", "eccentricity_sin_deg",
-                           "eccentricity_cos_deg", "time_bias_s")
+    assert RADAR_TERMS == (
+        "range_bias_m",
+        "range_gain",
+        "azimuth_bias_deg",
+        "eccentricity_sin_deg",
+        "eccentricity_cos_deg",
+        "time_bias_s",
+    )
     r, az, h = random_polar(91, 500)
     J = radar.jacobian(r, az, h)
     v = np.random.default_rng(92).uniform(-250.0, 250.0, (500, 2))

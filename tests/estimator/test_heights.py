@@ -10,8 +10,18 @@ from scipy.integrate import solve_ivp
 from estimator import heights as hm
 
 # ICAO Doc 7488 / US Standard Atmosphere 1976: geometric altitude (m) -> pressure (hPa)
-ICAO_TABLE = [(0.0, 1013.25), (1000.0, 898.76), (2000.0, 795.01), (3000.0, 701.21), (5000.0, 540.48),
-              (8000.0, 356.51), (10000.0, 265.00), (11000.0, 227.00), (15000.0, 121.11), (20000.0, 55.29)]
+ICAO_TABLE = [
+    (0.0, 1013.25),
+    (1000.0, 898.76),
+    (2000.0, 795.01),
+    (3000.0, 701.21),
+    (5000.0, 540.48),
+    (8000.0, 356.51),
+    (10000.0, 265.00),
+    (11000.0, 227.00),
+    (15000.0, 121.11),
+    (20000.0, 55.29),
+]
 
 
 def test_isa_pressure_matches_icao_table():
@@ -35,8 +45,9 @@ def test_temperature_deviation_scales_troposphere_closed_form():
     # with Q = p0 the troposphere line is H = H_p (T0 + dT) / T0 (altimeter temperature error)
     hp = np.linspace(0.0, 9_500.0, 30)  # below the day's tropopause for every dT here
     for dt in (-15.0, 10.0, 20.0):
-        np.testing.assert_allclose(hm.geopotential_height_m(hp, hm.P0_HPA, dt), hp * (hm.T0_K + dt) / hm.T0_K,
-                                   rtol=0, atol=1e-6)
+        np.testing.assert_allclose(
+            hm.geopotential_height_m(hp, hm.P0_HPA, dt), hp * (hm.T0_K + dt) / hm.T0_K, rtol=0, atol=1e-6
+        )
 
 
 def test_isothermal_layer_closed_form():
@@ -51,9 +62,11 @@ def test_isothermal_layer_closed_form():
 
 def _integrated_height(p_target: float, q: float, dt: float) -> float:
     """Independent reference: integrate dH/dp = -R T(H) / (g0 p) from (p = Q, H = 0) to p_target."""
+
     def rhs(p, H):
         T = hm.T0_K + dt - hm.LAPSE_K_PER_M * min(H[0], hm.H11_M)
         return [-hm.R_AIR * T / (hm.G0 * p)]
+
     sol = solve_ivp(rhs, (q, p_target), [0.0], rtol=1e-10, atol=1e-6, max_step=5.0)
     return float(sol.y[0, -1])
 
@@ -79,8 +92,12 @@ def test_gradient_matches_finite_differences():
     for q, dt in ((1000.0, 12.0), (1035.0, -8.0)):
         _, g = hm.ellipsoidal_height_and_gradient(hp, q, dt, 40.0)
         e = (1e-3, 1e-3)
-        fd_t = (hm.ellipsoidal_height_m(hp, q, dt + e[0], 40.0) - hm.ellipsoidal_height_m(hp, q, dt - e[0], 40.0)) / (2 * e[0])
-        fd_q = (hm.ellipsoidal_height_m(hp, q + e[1], dt, 40.0) - hm.ellipsoidal_height_m(hp, q - e[1], dt, 40.0)) / (2 * e[1])
+        fd_t = (hm.ellipsoidal_height_m(hp, q, dt + e[0], 40.0) - hm.ellipsoidal_height_m(hp, q, dt - e[0], 40.0)) / (
+            2 * e[0]
+        )
+        fd_q = (hm.ellipsoidal_height_m(hp, q + e[1], dt, 40.0) - hm.ellipsoidal_height_m(hp, q - e[1], dt, 40.0)) / (
+            2 * e[1]
+        )
         np.testing.assert_allclose(g[:, 0], fd_t, rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(g[:, 1], fd_q, rtol=1e-6, atol=1e-6)
 
@@ -90,8 +107,9 @@ def test_height_model_convention_and_physical():
     h, g = hm.CONVENTION.heights(hp)
     np.testing.assert_array_equal(h, hp)
     assert not g.any()
-    m = hm.HeightModel(physical=True, estimated=True, qnh_hpa=1020.0, temperature_deviation_k=5.0,
-                       geoid_undulation_m=50.0)
+    m = hm.HeightModel(
+        physical=True, estimated=True, qnh_hpa=1020.0, temperature_deviation_k=5.0, geoid_undulation_m=50.0
+    )
     h1, _ = m.heights(hp, (1.0, -2.0))
     np.testing.assert_allclose(h1, hm.ellipsoidal_height_m(hp, 1018.0, 6.0, 50.0), atol=1e-9)
     assert m.n_parameters == 2 and hm.CONVENTION.n_parameters == 0
@@ -113,6 +131,7 @@ def test_agrees_with_simulator_atmosphere_on_a_grid():
 
 # ------------------------------------------------------------------ d(x, y)/dh of the radar projection
 
+
 def test_projection_height_jacobian_matches_finite_differences():
     from estimator.geodesy import RadarGeometry, StereographicPlane
 
@@ -132,4 +151,4 @@ def test_projection_height_jacobian_matches_finite_differences():
     # size: about (h - h_site + rho^2 / 2R) / rho per metre of height (spherical earth, small elevation)
     rho = np.hypot(*(xy - plane.to_plane(41.0, -3.2)[0]).T)
     mag = np.linalg.norm(Jh, axis=1)
-    np.testing.assert_allclose(mag, (h - 900.0 + rho ** 2 / (2 * 6.371e6)) / rho, rtol=0.05, atol=0.002)
+    np.testing.assert_allclose(mag, (h - 900.0 + rho**2 / (2 * 6.371e6)) / rho, rtol=0.05, atol=0.002)

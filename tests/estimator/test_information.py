@@ -21,8 +21,9 @@ def test_accumulate_matches_dense_sums():
     G, g = accumulate_group_information(group, dt, H, W, z, groups)
     for q in range(groups):
         sel = group == q
-        M = np.concatenate([np.broadcast_to(np.eye(2), (sel.sum(), 2, 2)),
-                            dt[sel, None, None] * np.eye(2), H[sel]], axis=2)
+        M = np.concatenate(
+            [np.broadcast_to(np.eye(2), (sel.sum(), 2, 2)), dt[sel, None, None] * np.eye(2), H[sel]], axis=2
+        )
         G_ref = np.einsum("nki,nkl,nlj->ij", M, W[sel], M)
         g_ref = np.einsum("nki,nkl,nl->i", M, W[sel], z[sel])
         np.testing.assert_allclose(G[q], G_ref, rtol=1e-12, atol=1e-9)

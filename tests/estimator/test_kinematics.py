@@ -26,24 +26,27 @@ def _leg(plane, start_xy, course_deg, length_m, n):
     return plane.to_plane(np.asarray(lat_k), np.asarray(lon_k))
 
 
-@pytest.mark.parametrize("start, course", [((-100_000.0, 150_000.0), 90.0), ((120_000.0, -80_000.0), 20.0),
-                                           ((-150_000.0, -150_000.0), 135.0)])
+@pytest.mark.parametrize(
+    "start, course",
+    [((-100_000.0, 150_000.0), 90.0), ((120_000.0, -80_000.0), 20.0), ((-150_000.0, -150_000.0), 135.0)],
+)
 def test_line_plus_offset_is_the_geodesic_flown_at_constant_ground_speed(start, course):
     plane = StereographicPlane(*CENTRE)
     length, n, duration = 200_000.0, 201, 800.0
-    truth = _leg(plane, start, course, length, n)           # independent reference: Geod.fwd at every point
+    truth = _leg(plane, start, course, length, n)  # independent reference: Geod.fwd at every point
     t = np.linspace(0.0, duration, n)
     a, b = truth[0], truth[-1]
-    velocity = (b - a) / duration                           # the CV line of the plane through the ends
+    velocity = (b - a) / duration  # the CV line of the plane through the ends
     t_ref = 0.5 * duration
     position = a + velocity * t_ref
     seg = np.zeros(n, dtype=np.int64)
-    delta = geodesic_offsets(plane, position[None], velocity[None], np.array([t_ref]), np.array([0.0]),
-                             np.array([duration]), seg, t)
+    delta = geodesic_offsets(
+        plane, position[None], velocity[None], np.array([t_ref]), np.array([0.0]), np.array([duration]), seg, t
+    )
     model = position + velocity * (t - t_ref)[:, None] + delta
-    assert np.max(np.linalg.norm(model - truth, axis=1)) < 1e-3       # 1 mm over a 200 km leg
+    assert np.max(np.linalg.norm(model - truth, axis=1)) < 1e-3  # 1 mm over a 200 km leg
     line_error = np.max(np.linalg.norm(position + velocity * (t - t_ref)[:, None] - truth, axis=1))
-    assert line_error > 1.0                                  # the plane line alone misses by metres
+    assert line_error > 1.0  # the plane line alone misses by metres
 
 
 def test_bow_of_a_geodesic_on_the_stereographic_plane_matches_the_closed_form():
@@ -60,8 +63,8 @@ def test_bow_of_a_geodesic_on_the_stereographic_plane_matches_the_closed_form():
     e2 = 6.69437999014e-3
     phi = np.radians(CENTRE[0])
     w = 1 - e2 * np.sin(phi) ** 2
-    R2 = 6378137.0 ** 2 * (1 - e2) / w ** 2
-    expected = np.mean(np.abs(chord @ normal)) * length ** 2 / (16 * R2)
+    R2 = 6378137.0**2 * (1 - e2) / w**2
+    expected = np.mean(np.abs(chord @ normal)) * length**2 / (16 * R2)
     assert bow == pytest.approx(expected, rel=0.02)
     assert 8.0 < bow < 10.5
 
@@ -91,7 +94,7 @@ def test_curvature_test_is_chi_square_on_lines_and_sees_a_bow_and_an_acceleratio
     rng = np.random.default_rng(6)
     n, sigma = 300, 20.0
     t = np.sort(rng.uniform(0, 800, n))
-    W = np.broadcast_to(np.eye(2) / sigma ** 2, (n, 2, 2)).copy()
+    W = np.broadcast_to(np.eye(2) / sigma**2, (n, 2, 2)).copy()
     # calibration: T ~ chi2_2 on 3000 straight segments
     T = []
     for _ in range(3000):
@@ -102,8 +105,10 @@ def test_curvature_test_is_chi_square_on_lines_and_sees_a_bow_and_an_acceleratio
     assert abs(np.mean(T > scipy.stats.chi2.isf(1e-2, 2)) - 1e-2) < 0.006
     # a 15 m bow (0.75 sigma) and a 4e-4 m/s^2 acceleration (16 m off the best line over 800 s): chi2/dof barely moves, the test rejects
     f = (t - t[0]) / (t[-1] - t[0])
-    for extra in (np.column_stack([np.zeros(n), 60.0 * f * (1 - f)]),
-                  np.column_stack([0.5 * 4e-4 * (t - t[0]) ** 2, np.zeros(n)])):
+    for extra in (
+        np.column_stack([np.zeros(n), 60.0 * f * (1 - f)]),
+        np.column_stack([0.5 * 4e-4 * (t - t[0]) ** 2, np.zeros(n)]),
+    ):
         r, tau = _cv_residuals(t, rng.standard_normal((n, 2)) * sigma + extra, sigma)
-        assert float(np.sum(r ** 2)) / sigma ** 2 / (2 * n - 4) < 1.3
+        assert float(np.sum(r**2)) / sigma**2 / (2 * n - 4) < 1.3
         assert curvature_chi2(np.zeros(n, dtype=np.int64), tau, r, W, 1)[0] > scipy.stats.chi2.isf(1e-3, 2)

@@ -69,8 +69,10 @@ def _far_plane(scenario, shift_deg: float):
     """The scenario with its system plane's tangent point ``shift_deg`` north of where it was and the traffic
     kept over the radars (the traffic area's centre moved south on the plane by the same distance)."""
     lat, lon = scenario.projection_center
-    fleet = replace(scenario.fleet, area_center_m=(scenario.fleet.area_center_m[0],
-                                                   scenario.fleet.area_center_m[1] - shift_deg * 111_000.0))
+    fleet = replace(
+        scenario.fleet,
+        area_center_m=(scenario.fleet.area_center_m[0], scenario.fleet.area_center_m[1] - shift_deg * 111_000.0),
+    )
     return replace(scenario, projection_center=(lat + shift_deg, lon), fleet=fleet)
 
 

@@ -41,25 +41,44 @@ def test_track_pass_equals_coupled_kalman_filter(small):
     _, problem = small
     state = initial_state(problem)
     # the aircraft with the most channels and segments
-    best = max(range(problem.index.n_tracks),
-               key=lambda j: (np.unique(problem.channel[problem.track == j]).size,
-                              np.unique(problem.segment[problem.track == j]).size))
+    best = max(
+        range(problem.index.n_tracks),
+        key=lambda j: (
+            np.unique(problem.channel[problem.track == j]).size,
+            np.unique(problem.segment[problem.track == j]).size,
+        ),
+    )
     sel = np.arange(problem.track_start[best], problem.track_start[best + 1])
     assert np.unique(problem.segment[sel]).size >= 2 and np.unique(problem.channel[sel]).size >= 2
     z, R, H, t = _plot_model(problem, state, sel)
     seg_local = np.unique(problem.segment[sel], return_inverse=True)[1]
     vel = state.segment_velocity[np.unique(problem.segment[sel])]
-    tm = TrackMeasurements(t=t, z=z, R=R, key=problem.channel[sel].astype(object), H_b=H,
-                           sizes=np.full(sel.size, N_TERMS), segment=seg_local, segment_velocity=vel)
+    tm = TrackMeasurements(
+        t=t,
+        z=z,
+        R=R,
+        key=problem.channel[sel].astype(object),
+        H_b=H,
+        sizes=np.full(sel.size, N_TERMS),
+        segment=seg_local,
+        segment_velocity=vel,
+    )
     sigma_pos, sigma_vel = 500.0, 50.0
-    priors = {int(c): np.diag(PRIOR_SIGMA ** 2) for c in np.unique(problem.channel[sel])}
+    priors = {int(c): np.diag(PRIOR_SIGMA**2) for c in np.unique(problem.channel[sel])}
     kf = run_coupled_filter(tm, None, sigma_pos, sigma_vel, priors)
     x_kf, P_kf, keys = full_state(kf)
 
-    part = track_pass(problem, state.x, state.noise, state.segment_velocity, np.array([best]),
-                      kinematic_prior=(sigma_pos, sigma_vel), segment_position=state.segment_position)
+    part = track_pass(
+        problem,
+        state.x,
+        state.noise,
+        state.segment_velocity,
+        np.array([best]),
+        kinematic_prior=(sigma_pos, sigma_vel),
+        segment_position=state.segment_position,
+    )
     (blk,) = part.blocks
-    prior_info = np.diag(np.tile(PRIOR_SIGMA ** -2, blk.channels.size))
+    prior_info = np.diag(np.tile(PRIOR_SIGMA**-2, blk.channels.size))
     P_info = np.linalg.inv(blk.beta_info + prior_info)
     b_info = P_info @ blk.beta_vector
     # reorder the filter's bias blocks (order of first appearance) to the block's channel order
@@ -127,9 +146,12 @@ def _dense_batch_step(problem, state):
 def test_fused_step_equals_dense_joint_batch(small):
     _, problem = small
     state = initial_state(problem)
-    parts = [track_pass(problem, state.x, state.noise, state.segment_velocity, chunk,
-                        segment_position=state.segment_position)
-             for chunk in estimator.track_chunks(problem, 3)]
+    parts = [
+        track_pass(
+            problem, state.x, state.noise, state.segment_velocity, chunk, segment_position=state.segment_position
+        )
+        for chunk in estimator.track_chunks(problem, 3)
+    ]
     fused = fuse_radar(problem, state.x, parts)
     step_ref, sd_ref, used = _dense_batch_step(problem, state)
     np.testing.assert_array_equal(fused.active, used)
@@ -145,7 +167,9 @@ def test_chunking_does_not_change_the_result(small):
     three = estimator.estimate(sim.recording, n_chunks=3)
     for a, b in zip(one.sensors, three.sensors):
         for name in RADAR_TERMS:
-            assert a.terms[name].estimate == pytest.approx(b.terms[name].estimate, rel=1e-9, abs=1e-9 * a.terms[name].sigma)
+            assert a.terms[name].estimate == pytest.approx(
+                b.terms[name].estimate, rel=1e-9, abs=1e-9 * a.terms[name].sigma
+            )
             assert a.terms[name].sigma == pytest.approx(b.terms[name].sigma, rel=1e-9)
 
 
@@ -171,7 +195,7 @@ def test_noise_free_plots_recover_the_true_biases():
             if term.observable:
                 true = tt[tg.target][name]
                 # the delay prior N(0, σ_tr²) shrinks the estimate towards zero by about σ²/σ_tr²
-                shrinkage = term.sigma ** 2 / sigma_tr ** 2 * abs(true)
+                shrinkage = term.sigma**2 / sigma_tr**2 * abs(true)
                 assert abs(term.estimate - true) < shrinkage + 0.2 * term.sigma, (tg.target, name)
 
 
@@ -181,6 +205,7 @@ def test_single_radar_channel_flags_rotation_and_time_as_unobservable():
     keep = (rec.radar.sensor == "RA") & (rec.radar.channel == "ssr")
     setup = rec.setup
     import dataclasses
+
     ra = dataclasses.replace(setup.radar("RA"), channels=("ssr",))
     rec1 = dataclasses.replace(rec, radar=rec.radar.take(keep), setup=dataclasses.replace(setup, radars=(ra,)))
     report = estimator.estimate(rec1)
@@ -205,6 +230,7 @@ def test_single_aircraft_leaves_the_absolute_terms_to_the_conventions():
     rec = sim.recording
     label = rec.radar.track[0]
     import dataclasses
+
     rec1 = dataclasses.replace(rec, radar=rec.radar.take(rec.radar.track == label))
     report = estimator.estimate(rec1)
     truth = sim.truth.to_dict()
@@ -216,6 +242,7 @@ def test_single_aircraft_leaves_the_absolute_terms_to_the_conventions():
         for name in RADAR_TERMS:
             term = ch.terms[name]
             flagged += not term.observable
-            assert abs(term.estimate - tv[(ch.sensor, ch.channel)][name]) < 4.5 * max(term.sigma, 1e-12) \
-                or (term.sigma == 0.0 and not term.observable), (ch.sensor, ch.channel, name)
+            assert abs(term.estimate - tv[(ch.sensor, ch.channel)][name]) < 4.5 * max(term.sigma, 1e-12) or (
+                term.sigma == 0.0 and not term.observable
+            ), (ch.sensor, ch.channel, name)
     assert flagged > 0

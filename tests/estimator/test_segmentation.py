@@ -30,8 +30,18 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from estimator.segmentation import (GAP, IN_SEGMENT, MANOEUVRE, REASON_NAMES, TOO_FEW_PLOTS, TOO_SHORT,
-                                    SegmentationOptions, SegmentLabels, segment_track, segment_tracks)
+from estimator.segmentation import (
+    GAP,
+    IN_SEGMENT,
+    MANOEUVRE,
+    REASON_NAMES,
+    TOO_FEW_PLOTS,
+    TOO_SHORT,
+    SegmentationOptions,
+    SegmentLabels,
+    segment_track,
+    segment_tracks,
+)
 
 EPOCH = 1.78e9  # s, a realistic UNIX time
 FAR = np.array([3.2e5, -2.1e5])  # m, a realistic offset of the plane coordinates
@@ -56,8 +66,9 @@ class Trajectory:
         self.legs = [ph for ph in phases if ph["kind"] == "leg"]
 
     @classmethod
-    def random(cls, rng, n_legs=4, leg_s=(100.0, 300.0), rate_dps=(1.0, 3.0), speed=(120.0, 250.0),
-               turn_deg=(30.0, 120.0)):
+    def random(
+        cls, rng, n_legs=4, leg_s=(100.0, 300.0), rate_dps=(1.0, 3.0), speed=(120.0, 250.0), turn_deg=(30.0, 120.0)
+    ):
         v = rng.uniform(*speed)
         h = rng.uniform(0, 2 * np.pi)
         p = rng.uniform(-80e3, 80e3, 2)
@@ -129,11 +140,19 @@ def sample(rng, position, t_end, n_channels=None, p_detect=0.95, offsets=(50.0, 
     d = truth - sites[channel]
     u = d / np.linalg.norm(d, axis=1)[:, None]  # line of sight
     nrm = np.column_stack([u[:, 1], -u[:, 0]])
-    cov = (sig_r[channel] ** 2)[:, None, None] * u[:, :, None] * u[:, None, :] \
-        + (sig_c[channel] ** 2)[:, None, None] * nrm[:, :, None] * nrm[:, None, :]
+    cov = (sig_r[channel] ** 2)[:, None, None] * u[:, :, None] * u[:, None, :] + (sig_c[channel] ** 2)[
+        :, None, None
+    ] * nrm[:, :, None] * nrm[:, None, :]
     noise = np.einsum("nij,nj->ni", np.linalg.cholesky(cov), rng.standard_normal((t.size, 2)))
-    return dict(t=t, xy=truth + offset[channel] + noise, cov=cov, channel=channel, truth=truth, label=label,
-                sigma_max=sig_c[channel])
+    return dict(
+        t=t,
+        xy=truth + offset[channel] + noise,
+        cov=cov,
+        channel=channel,
+        truth=truth,
+        label=label,
+        sigma_max=sig_c[channel],
+    )
 
 
 def straight(rng, duration, speed=(120.0, 250.0)):
@@ -233,11 +252,13 @@ def test_turning_tracks_segments_lie_in_legs_and_cover_them(turning):
             cover.append(float(np.sum(np.maximum(b - a, 0.0)) / (ph["t1"] - ph["t0"])))
     cover = np.array(cover)
     frac85 = float(np.mean(cover >= 0.85))
-    print(f"\nturning tracks: {N_TURNING} tracks, {cover.size} legs of 100-300 s, {res.n_segments} segments; "
-          f"leg coverage mean {cover.mean():.3f}, 5th percentile {np.percentile(cover, 5):.3f}, "
-          f"min {cover.min():.3f}, fraction of legs covered >= 85 %: {frac85:.3f}; "
-          f"plots of segments inside turns: {n_in_turn} of {int((res.segment >= 0).sum())}, "
-          f"at most {worst_inside:.2f} s inside, deviation at most {worst_dev:.2f} sigma")
+    print(
+        f"\nturning tracks: {N_TURNING} tracks, {cover.size} legs of 100-300 s, {res.n_segments} segments; "
+        f"leg coverage mean {cover.mean():.3f}, 5th percentile {np.percentile(cover, 5):.3f}, "
+        f"min {cover.min():.3f}, fraction of legs covered >= 85 %: {frac85:.3f}; "
+        f"plots of segments inside turns: {n_in_turn} of {int((res.segment >= 0).sum())}, "
+        f"at most {worst_inside:.2f} s inside, deviation at most {worst_dev:.2f} sigma"
+    )
     # measured (seed above): mean 0.96, >= 85 % for 0.97 of the legs, <= 3 s inside a turn, <= 0.3 sigma
     assert cover.mean() >= 0.93
     assert frac85 >= 0.92
@@ -321,15 +342,18 @@ def straight_tracks():
 def test_straight_tracks_false_split_rate(straight_tracks, alpha):
     cat, oracle, _ = straight_tracks
     N = oracle.shape[0]
-    res = segment_tracks(cat["track"], cat["t"], cat["xy"], cat["cov"], cat["channel"],
-                         SegmentationOptions(significance=alpha))
+    res = segment_tracks(
+        cat["track"], cat["t"], cat["xy"], cat["cov"], cat["channel"], SegmentationOptions(significance=alpha)
+    )
     n_seg = np.bincount(res.track, minlength=N)
     split = n_seg != 1
     rejected = oracle[:, 0] > stats.chi2.isf(alpha, oracle[:, 1])  # the whole-track test (S2), oracle
     manoeuvre = np.bincount(cat["track"][res.reason == MANOEUVRE], minlength=N) > 0
     sd = math.sqrt(alpha * (1 - alpha) / N)
-    print(f"\nalpha {alpha}: whole-track test rejects {rejected.mean():.4f}, tracks split {split.mean():.4f}, "
-          f"tracks with plots labelled manoeuvre {manoeuvre.mean():.4f}, plots left out {(res.segment < 0).mean():.5f}")
+    print(
+        f"\nalpha {alpha}: whole-track test rejects {rejected.mean():.4f}, tracks split {split.mean():.4f}, "
+        f"tracks with plots labelled manoeuvre {manoeuvre.mean():.4f}, plots left out {(res.segment < 0).mean():.5f}"
+    )
     # the test (S2) is calibrated: rejection rate = alpha within 4 binomial sd
     assert abs(rejected.mean() - alpha) < 4 * sd
     # a split needs (S2) to reject and the merge test to reject too: rate <= alpha (+ 3 sd);
@@ -339,8 +363,11 @@ def test_straight_tracks_false_split_rate(straight_tracks, alpha):
     # manoeuvre labels need (S2) to reject, or one of the two Bonferroni-bounded onset tests (S4): <= 3 alpha
     assert manoeuvre.mean() <= 3 * alpha + 3 * sd
     # unsplit tracks: the reported statistic equals the oracle's
-    one = ~split & ~manoeuvre & (np.bincount(res.track, weights=res.n_plots, minlength=N)
-                               == np.bincount(cat["track"], minlength=N))
+    one = (
+        ~split
+        & ~manoeuvre
+        & (np.bincount(res.track, weights=res.n_plots, minlength=N) == np.bincount(cat["track"], minlength=N))
+    )
     sid = np.full(N, -1)
     sid[res.track] = np.arange(res.n_segments)
     idx = np.flatnonzero(one)
@@ -393,7 +420,7 @@ def test_gentle_acceleration_is_excluded():
 
         def along(t):
             ramp = np.clip(t - ta, 0.0, tb - ta)
-            return v0 * t + 0.5 * acc * ramp ** 2 + acc * (tb - ta) * np.clip(t - tb, 0.0, None)
+            return v0 * t + 0.5 * acc * ramp**2 + acc * (tb - ta) * np.clip(t - tb, 0.0, None)
 
         def pos(t):
             return p0 + along(t)[:, None] * u, np.where(t < ta, 0, np.where(t >= tb, 1, -1))
@@ -414,9 +441,11 @@ def test_gentle_acceleration_is_excluded():
                 worst_dev = max(worst_dev, float(dev.max()))
         cov_before.append(coverage(res, 0.0, ta))
         cov_after.append(coverage(res, tb, t_end))
-    print(f"\nacceleration: at most {worst_inside:.2f} s of the 30 s ramp in a segment (deviation at most "
-          f"{worst_dev:.2f} sigma); coverage before mean {np.mean(cov_before):.3f} min {np.min(cov_before):.3f},"
-          f" after mean {np.mean(cov_after):.3f} min {np.min(cov_after):.3f}")
+    print(
+        f"\nacceleration: at most {worst_inside:.2f} s of the 30 s ramp in a segment (deviation at most "
+        f"{worst_dev:.2f} sigma); coverage before mean {np.mean(cov_before):.3f} min {np.min(cov_before):.3f},"
+        f" after mean {np.mean(cov_after):.3f} min {np.min(cov_after):.3f}"
+    )
     # measured: <= 9 s of the ramp (its first/last seconds deviate by < 0.75 sigma), coverage ~0.95
     assert worst_inside <= 11.0
     assert worst_dev <= 0.9
@@ -430,8 +459,7 @@ def test_gaps_split_segments():
     t = s["t"]
     # a 60 s gap (> max_gap_s = 40 s) at 150-210 s, a 20 s hole (consecutive plots < 40 s apart) at
     # 300-320 s, and a 35 s stretch isolated by gaps at 440-475 s
-    keep = ~((t > 150) & (t < 210)) & ~((t > 300) & (t < 320)) & ~((t > 400) & (t < 440)) \
-        & ~((t > 475) & (t < 520))
+    keep = ~((t > 150) & (t < 210)) & ~((t > 300) & (t < 320)) & ~((t > 400) & (t < 440)) & ~((t > 475) & (t < 520))
     s = {k: v[keep] for k, v in s.items()}
     t = s["t"]
     res = segment_track(t, s["xy"], s["cov"], s["channel"], SegmentationOptions(max_gap_s=40.0))
@@ -506,9 +534,11 @@ def test_threshold_follows_the_noise():
             s = sample(rng, trj.position, 120.0, n_channels=3, p_detect=1.0, noise_scale=scale)
             res = segment_track(s["t"], s["xy"], s["cov"], s["channel"])
             used[scale].append(np.mean(res.segment >= 0) if res.n_segments <= 1 else 0.0)
-    print(f"\nslow turn, share of plots in one segment: noise x1 mean {np.mean(used[1.0]):.3f} "
-          f"(all plots in {np.mean(np.array(used[1.0]) == 1.0):.2f} of the tracks), "
-          f"noise x0.1 mean {np.mean(used[0.1]):.3f}")
+    print(
+        f"\nslow turn, share of plots in one segment: noise x1 mean {np.mean(used[1.0]):.3f} "
+        f"(all plots in {np.mean(np.array(used[1.0]) == 1.0):.2f} of the tracks), "
+        f"noise x0.1 mean {np.mean(used[0.1]):.3f}"
+    )
     assert np.mean(np.array(used[1.0]) == 1.0) >= 0.85  # measured 0.95 (once the start was cut by (S4))
     assert np.mean(used[1.0]) >= 0.95
     assert max(used[0.1]) == 0.0
@@ -551,7 +581,7 @@ def test_translation_invariance_large_coordinates():
 def test_bad_input_is_named():
     t = np.arange(20.0) * 5.0
     xy = np.column_stack([t * 200.0, t * 0.0])
-    cov = np.tile(np.diag([60.0 ** 2, 100.0 ** 2]), (20, 1, 1))
+    cov = np.tile(np.diag([60.0**2, 100.0**2]), (20, 1, 1))
     ch = np.zeros(20, dtype=int)
     bad_t = t.copy()
     bad_t[3] = np.nan

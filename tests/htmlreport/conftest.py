@@ -68,8 +68,10 @@ def need_chromium() -> None:
     """Skip loudly without Chromium outside CI; fail in CI (env CI set)."""
     if os.path.exists(CHROMIUM):
         return
-    msg = (f"{CHROMIUM} is missing: the browser tests of the HTML report did NOT run "
-           "(install Debian's `chromium` package: apt-get install -y chromium)")
+    msg = (
+        f"{CHROMIUM} is missing: the browser tests of the HTML report did NOT run "
+        "(install Debian's `chromium` package: apt-get install -y chromium)"
+    )
     if os.environ.get("CI"):
         pytest.fail(msg)
     pytest.skip(msg)
@@ -104,8 +106,7 @@ class Element:
         return self.text + "".join(c.all_text() for c in self.children)
 
 
-VOID = {"meta", "br", "img", "input", "link", "hr", "source", "wbr", "col", "area", "base", "embed", "param",
-        "track"}
+VOID = {"meta", "br", "img", "input", "link", "hr", "source", "wbr", "col", "area", "base", "embed", "param", "track"}
 SVG_SELF_CLOSING_OK = True
 
 

@@ -28,8 +28,10 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.repeat):
         with Browser() as b:
             times.append(b.open(url))
-    print(f"{args.page}: {args.page.stat().st_size / 1e6:.2f} MB, load {statistics.median(times):.2f} s "
-          f"(median of {len(times)}: {', '.join(f'{t:.2f}' for t in times)})")
+    print(
+        f"{args.page}: {args.page.stat().st_size / 1e6:.2f} MB, load {statistics.median(times):.2f} s "
+        f"(median of {len(times)}: {', '.join(f'{t:.2f}' for t in times)})"
+    )
     if args.out_prefix is None:
         return 0
     with Browser() as b:
@@ -38,8 +40,10 @@ def main(argv: list[str] | None = None) -> int:
             b.screenshot(f"{args.out_prefix}_{name}.png", w, h)
         for sid in [s for s in args.sections.split(",") if s]:
             b.open(url, 1920, 1080)
-            b.evaluate(f"window.scrollTo(0, document.getElementById('{sid}').getBoundingClientRect().top "
-                       f"+ window.scrollY - 40)")
+            b.evaluate(
+                f"window.scrollTo(0, document.getElementById('{sid}').getBoundingClientRect().top "
+                f"+ window.scrollY - 40)"
+            )
             b.screenshot(f"{args.out_prefix}_{sid}.png", 1920, 1080)
     return 0
 

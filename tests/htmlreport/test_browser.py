@@ -54,8 +54,7 @@ def test_no_network_and_no_errors(browser, page_file):
     load = open_page(browser, page_file)
     urls = [e["params"]["request"]["url"] for e in browser.events if e["method"] == "Network.requestWillBeSent"]
     assert urls and urls[0] == page_file.as_uri()
-    assert all(u == page_file.as_uri() or u.startswith("data:image/png;base64,") for u in urls), \
-        [u[:60] for u in urls]
+    assert all(u == page_file.as_uri() or u.startswith("data:image/png;base64,") for u in urls), [u[:60] for u in urls]
     failed = [e for e in browser.events if e["method"] == "Network.loadingFailed"]
     assert not failed
     assert problems(browser) == []
@@ -65,31 +64,41 @@ def test_no_network_and_no_errors(browser, page_file):
 @pytest.mark.parametrize("width,height", SIZES)
 def test_sections_laid_out(browser, page_file, width, height):
     open_page(browser, page_file, width, height)
-    boxes = browser.evaluate("Array.from(document.querySelectorAll('section')).map(function(s){"
-                             "var r=s.getBoundingClientRect();return [s.id, r.width, r.height];})")
+    boxes = browser.evaluate(
+        "Array.from(document.querySelectorAll('section')).map(function(s){"
+        "var r=s.getBoundingClientRect();return [s.id, r.width, r.height];})"
+    )
     assert [b[0] for b in boxes] == list(SECTIONS)
     for sid, w, h in boxes:
         assert h > 50 and 0 < w <= width, (sid, w, h)
     # every chart has a size and nothing is wider than the window
-    charts = browser.evaluate("Array.from(document.querySelectorAll('svg.chart')).map(function(s){"
-                              "var r=s.getBoundingClientRect();return [r.width, r.height, r.right];})")
+    charts = browser.evaluate(
+        "Array.from(document.querySelectorAll('svg.chart')).map(function(s){"
+        "var r=s.getBoundingClientRect();return [r.width, r.height, r.right];})"
+    )
     assert charts and all(w > 0 and h > 0 for w, h, _ in charts)
     assert max(r for _, _, r in charts) <= width + 1
     assert browser.evaluate("document.documentElement.scrollWidth") <= width + 1
     # residual densities (images) and residuals plot by plot (point paths) are both drawn
-    images = browser.evaluate("Array.from(document.querySelectorAll('image.density')).map(function(i){"
-                              "var r=i.getBoundingClientRect();return r.width*r.height;})")
+    images = browser.evaluate(
+        "Array.from(document.querySelectorAll('image.density')).map(function(i){"
+        "var r=i.getBoundingClientRect();return r.width*r.height;})"
+    )
     assert images and min(images) > 0
     assert browser.evaluate("document.querySelectorAll('path.pts').length") > 0
 
 
 def test_sortable_table_sorts(browser, page_file, report):
     open_page(browser, page_file)
-    col = browser.evaluate("Array.from(document.querySelectorAll('table[data-table=targets] th'))"
-                           ".findIndex(function(th){return th.textContent==='plots';})")
+    col = browser.evaluate(
+        "Array.from(document.querySelectorAll('table[data-table=targets] th'))"
+        ".findIndex(function(th){return th.textContent==='plots';})"
+    )
     assert col >= 0
-    read = (f"Array.from(document.querySelectorAll('table[data-table=targets] tbody tr')).map(function(r){{"
-            f"return [r.cells[0].textContent, Number(r.cells[{col}].getAttribute('data-value'))];}})")
+    read = (
+        f"Array.from(document.querySelectorAll('table[data-table=targets] tbody tr')).map(function(r){{"
+        f"return [r.cells[0].textContent, Number(r.cells[{col}].getAttribute('data-value'))];}})"
+    )
     browser.evaluate(f"document.querySelectorAll('table[data-table=targets] th')[{col}].click()")
     up = browser.evaluate(read)
     browser.evaluate(f"document.querySelectorAll('table[data-table=targets] th')[{col}].click()")
@@ -100,10 +109,12 @@ def test_sortable_table_sorts(browser, page_file, report):
     assert sorted(n for n, _ in up) == sorted(t["target"] for t in report["targets"])
     # a text column sorts as text, empty cells last
     browser.evaluate("document.querySelectorAll('table[data-table=targets] th')[1].click()")
-    addresses = browser.evaluate("Array.from(document.querySelectorAll('table[data-table=targets] tbody tr'))"
-                                 ".map(function(r){return r.cells[1].getAttribute('data-value');})")
+    addresses = browser.evaluate(
+        "Array.from(document.querySelectorAll('table[data-table=targets] tbody tr'))"
+        ".map(function(r){return r.cells[1].getAttribute('data-value');})"
+    )
     filled = [a for a in addresses if a]
-    assert filled == sorted(filled) and addresses[:len(filled)] == filled
+    assert filled == sorted(filled) and addresses[: len(filled)] == filled
 
 
 def test_print_layout(browser, page_file):

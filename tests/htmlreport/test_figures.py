@@ -20,12 +20,12 @@ def test_segment_fit_matches_weighted_lstsq():
     p = rng.normal(0, 1e4, (S, 2))
     v = rng.normal(0, 200, (S, 2))
     A = rng.normal(size=(seg.size, 2, 2))
-    W = np.einsum("nij,nkj->nik", A, A) + 0.5 * np.eye(2)   # symmetric positive definite weights
+    W = np.einsum("nij,nkj->nik", A, A) + 0.5 * np.eye(2)  # symmetric positive definite weights
     z = p[seg] + tau[:, None] * v[seg] + rng.normal(0, 30, (seg.size, 2))
     r = F.segment_fit_residuals(z, W, tau, seg)
     for s in range(S):
         m = seg == s
-        L = np.linalg.cholesky(W[m])                          # W = L Lᵀ, whitening by Lᵀ
+        L = np.linalg.cholesky(W[m])  # W = L Lᵀ, whitening by Lᵀ
         design = np.zeros((m.sum(), 2, 4))
         design[:, 0, 0] = design[:, 1, 1] = 1.0
         design[:, 0, 2] = design[:, 1, 3] = tau[m]
@@ -48,8 +48,10 @@ def test_residuals_after_correction_match_the_estimated_noise(estimation):
         assert after["range_m"]["rms"] == pytest.approx(state.noise[c, 0] * shrink, rel=0.08)
         assert after["azimuth_deg"]["rms"] == pytest.approx(state.noise[c, 1] * shrink, rel=0.08)
         assert entry["stats"]["before"]["range_m"]["rms"] >= 0.99 * after["range_m"]["rms"]
-    worst = max(figures["residuals"], key=lambda e: e["stats"]["before"]["azimuth_deg"]["rms"]
-                / e["stats"]["after"]["azimuth_deg"]["rms"])
+    worst = max(
+        figures["residuals"],
+        key=lambda e: e["stats"]["before"]["azimuth_deg"]["rms"] / e["stats"]["after"]["azimuth_deg"]["rms"],
+    )
     assert worst["stats"]["before"]["azimuth_deg"]["rms"] > 1.2 * worst["stats"]["after"]["azimuth_deg"]["rms"]
 
 
@@ -86,8 +88,9 @@ def test_figure_data_is_json_and_bounded(estimation):
             assert all(len(v) == e["plots"] <= 1000 for v in e["points"].values())  # the fixture's limit
     for c in figures["coverage"]:
         assert len(c["lat"]) == F.COVERAGE_SECTORS
-    assert {(c["sensor"], tuple(c["cell"])) for c in figures["cells"]} == \
-        {(c["sensor"], tuple(c["cell"])) for c in report["cells"]}
+    assert {(c["sensor"], tuple(c["cell"])) for c in figures["cells"]} == {
+        (c["sensor"], tuple(c["cell"])) for c in report["cells"]
+    }
     assert figures["segments"]["segments"] == report["diagnostics"]["segments"]
 
 

@@ -47,8 +47,9 @@ def test_every_section_is_there(page, page_json_only):
 def test_term_bars_match_report(page, report):
     tree = Tree(page)
     rows = channel_rows(report)
-    marks = [m for m in tree.root.by_class("mark")
-             if m.ancestor(lambda e: e.attrs.get("data-plot", "").startswith("terms:"))]
+    marks = [
+        m for m in tree.root.by_class("mark") if m.ancestor(lambda e: e.attrs.get("data-plot", "").startswith("terms:"))
+    ]
     expected = {(k, n) for k, s in rows.items() for n, v in s.items() if isinstance(v, dict) and "estimate" in v}
     seen = set()
     for m in marks:
@@ -69,8 +70,9 @@ def test_term_bars_match_report(page, report):
         # error bar: vertical from the 95 % low to the 95 % high
         d = m.by_class("err")[0].attrs["d"]
         y_a, y_b = (float(v) for v in re.match(r"M[-\d.]+ ([-\d.]+)V([-\d.]+)", d).groups())
-        assert sorted([y_a, y_b]) == pytest.approx(sorted([sy(term["ci95"][0] * scale), sy(term["ci95"][1] * scale)]),
-                                                   abs=PX)
+        assert sorted([y_a, y_b]) == pytest.approx(
+            sorted([sy(term["ci95"][0] * scale), sy(term["ci95"][1] * scale)]), abs=PX
+        )
         if term.get("crlb_sigma") is not None:
             box = m.by_class("crlb")[0]
             lo = (term["estimate"] - Z95 * term["crlb_sigma"]) * scale
@@ -104,8 +106,12 @@ def test_targets_table_and_flags(page, report):
     tab = tables(Tree(page))["targets"]
     targets = report["targets"]
     assert len(tab) == len(targets)
-    header = [h.all_text() for h in Tree(page).root.find_all(
-        lambda e: e.tag == "th" and e.ancestor(lambda a: a.attrs.get("data-table") == "targets") is not None)]
+    header = [
+        h.all_text()
+        for h in Tree(page).root.find_all(
+            lambda e: e.tag == "th" and e.ancestor(lambda a: a.attrs.get("data-table") == "targets") is not None
+        )
+    ]
     by_id = {t["target"]: t for t in targets}
     flagged = 0
     for row in tab:
@@ -132,8 +138,13 @@ def test_targets_table_and_flags(page, report):
 
 def test_latency_outliers_are_flagged():
     """A fleet of latencies near 0.2 s with one at 1.1 s: only that one is an outlier."""
-    targets = [{"target": f"T{i}", "adsb_time_bias_s": {"estimate": 0.2 + 0.01 * ((i * 7) % 5 - 2), "sigma": 0.01,
-                                                         "ci95": [0.0, 0.4]}} for i in range(20)]
+    targets = [
+        {
+            "target": f"T{i}",
+            "adsb_time_bias_s": {"estimate": 0.2 + 0.01 * ((i * 7) % 5 - 2), "sigma": 0.01, "ci95": [0.0, 0.4]},
+        }
+        for i in range(20)
+    ]
     targets[5]["adsb_time_bias_s"] = {"estimate": 1.1, "sigma": 0.01, "ci95": [1.08, 1.12]}
     tab = tables(Tree(render_report({"sensors": [], "targets": targets})))["targets"]
     flags = {r[0].attrs["data-value"]: int(r[-1].attrs["data-value"]) for r in tab}
@@ -143,8 +154,11 @@ def test_latency_outliers_are_flagged():
 def test_histograms_count_the_report(page, report):
     tree = Tree(page)
     for name in ("ssr_transponder_delay_m", "modes_transponder_delay_m", "adsb_time_bias_s"):
-        values = [t[name]["estimate"] for t in report["targets"]
-                  if name in t and t[name].get("observable", True) and t[name]["estimate"] is not None]
+        values = [
+            t[name]["estimate"]
+            for t in report["targets"]
+            if name in t and t[name].get("observable", True) and t[name]["estimate"] is not None
+        ]
         if not values:
             assert f'data-plot="hist:{name}"' not in page
             continue
@@ -190,10 +204,14 @@ def test_scatter_points_where_few_plots(figures, report):
     entry = dict(figures["residuals"][0])
     n = 50
     t0 = entry["axes"]["time_s"][0]
-    entry["points"] = {"range_m": [1000.0 * i for i in range(n)], "azimuth_deg": [7.0 * i for i in range(n)],
-                       "time_s": [t0 + 10.0 * i for i in range(n)]}
-    entry["points"].update({k: [0.0] * n for k in ("before:range_m", "before:azimuth_deg", "after:range_m",
-                                                   "after:azimuth_deg")})
+    entry["points"] = {
+        "range_m": [1000.0 * i for i in range(n)],
+        "azimuth_deg": [7.0 * i for i in range(n)],
+        "time_s": [t0 + 10.0 * i for i in range(n)],
+    }
+    entry["points"].update(
+        {k: [0.0] * n for k in ("before:range_m", "before:azimuth_deg", "after:range_m", "after:azimuth_deg")}
+    )
     html = render_report(report, dict(figures, residuals=[entry]))
     paths = Tree(html).root.by_class("pts")
     assert len(paths) == 12
@@ -231,8 +249,9 @@ def test_map_places_sites_and_cells(page, figures, report):
     assert len(main.by_class("coverage")) == len(figures["coverage"])
     cells = {f"{c['sensor']}:{c['cell'][0]}:{c['cell'][1]}": c for c in report["cells"]}
     for name in ("x_bias_m", "y_bias_m"):
-        drawn = {c.attrs["data-cell"]: float(c.attrs["data-value"])
-                 for c in plot(tree, f"cells:{name}").by_class("cell")}
+        drawn = {
+            c.attrs["data-cell"]: float(c.attrs["data-value"]) for c in plot(tree, f"cells:{name}").by_class("cell")
+        }
         assert drawn == {k: c[name]["estimate"] for k, c in cells.items()}
 
 
@@ -257,11 +276,18 @@ def test_summary_counts_plots_and_exclusions(page, report):
 
 def test_blocks_added_by_others_are_rendered(report):
     """``software``, ``options``, ``recording`` and ingest warnings are shown when a report has them."""
-    extended = dict(report, schema_version=2, software={"name": "atc-bias-estimator", "version": "9.8.7"},
-                    options={"iterations": 4, "mode": "staged"},
-                    recording={"span_utc": ["2026-12-04T08:00:00.5Z", "2026-12-04T09:30:00Z"],
-                               "tables": {"radar": 123}, "ingest": {"warnings": ["sensor RX has no data"]},
-                               "sensors": [{"id": "RA", "kind": "radar", "lat_deg": 46.0, "lon_deg": 7.0}]})
+    extended = dict(
+        report,
+        schema_version=2,
+        software={"name": "atc-bias-estimator", "version": "9.8.7"},
+        options={"iterations": 4, "mode": "staged"},
+        recording={
+            "span_utc": ["2026-12-04T08:00:00.5Z", "2026-12-04T09:30:00Z"],
+            "tables": {"radar": 123},
+            "ingest": {"warnings": ["sensor RX has no data"]},
+            "sensors": [{"id": "RA", "kind": "radar", "lat_deg": 46.0, "lon_deg": 7.0}],
+        },
+    )
     html = render_report(extended)
     tree = Tree(html)
     assert "9.8.7" in html and "2026-12-04T08:00:00Z – 2026-12-04T09:30:00Z" in html
@@ -272,13 +298,20 @@ def test_blocks_added_by_others_are_rendered(report):
     assert [d.attrs["data-id"] for d in tree.root.by_class("site")] == ["RA"]
 
 
-@pytest.mark.parametrize("minimal", [{}, {"sensors": []}, {"sensors": [{"sensor": "R", "channel": "ssr"}]},
-                                     {"targets": [{"target": "T1"}], "cells": [{"sensor": "W"}],
-                                      "diagnostics": {"history": [{"iteration": 1}]}}])
+@pytest.mark.parametrize(
+    "minimal",
+    [
+        {},
+        {"sensors": []},
+        {"sensors": [{"sensor": "R", "channel": "ssr"}]},
+        {"targets": [{"target": "T1"}], "cells": [{"sensor": "W"}], "diagnostics": {"history": [{"iteration": 1}]}},
+    ],
+)
 def test_missing_keys_are_tolerated(minimal):
     html = render_report(minimal)
-    assert [e.attrs["data-section"] for e in Tree(html).root.find_all(lambda e: "data-section" in e.attrs)] \
-        == list(SECTIONS)
+    assert [e.attrs["data-section"] for e in Tree(html).root.find_all(lambda e: "data-section" in e.attrs)] == list(
+        SECTIONS
+    )
 
 
 def test_bad_input_is_a_clear_error():

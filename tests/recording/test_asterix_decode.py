@@ -30,8 +30,9 @@ MIDNIGHT = dt.datetime(2026, 12, 4, tzinfo=dt.timezone.utc).timestamp()
 
 def _fast_fields(data: bytes, cat: int, ed: str):
     buf = np.frombuffer(data, np.uint8)
-    bs, be, _seg, pp, _pc, _pk = split_blocks(buf, np.zeros(1, np.int64), np.array([len(buf)], np.int64),
-                                               np.ones(1, bool), np.array([cat], np.uint8))
+    bs, be, _seg, pp, _pc, _pk = split_blocks(
+        buf, np.zeros(1, np.int64), np.array([len(buf)], np.int64), np.ones(1, bool), np.array([cat], np.uint8)
+    )
     assert len(pp) == 0
     lay = layout(cat, ed)
     rec_pos, _rb, off, ln, status, _ep, _n = walk(buf, bs, be, lay)
@@ -62,7 +63,10 @@ def _recording(n: int = 400, seed: int = 3) -> Recording:
     sensor = np.where(ch == "psr", "RA", np.where(ch == "modes", "RB", rng.choice(["RA", "RB"], n)))
     secondary = ch != "psr"
     radar = RadarPlots(
-        time=t, sensor=sensor, channel=ch, range_m=rng.uniform(1000, 400_000, n),
+        time=t,
+        sensor=sensor,
+        channel=ch,
+        range_m=rng.uniform(1000, 400_000, n),
         azimuth_deg=rng.uniform(0, 360, n),
         flight_level=np.where(secondary, np.round(rng.uniform(10, 450, n) * 4) / 4, np.nan),
         mode3a=np.where(secondary, np.array([f"{c:04o}" for c in rng.integers(0, 4096, n)]), ""),
@@ -72,19 +76,25 @@ def _recording(n: int = 400, seed: int = 3) -> Recording:
     m = n // 2
     ta = np.sort(t0 + rng.uniform(0, 600, m))
     adsb = AdsbReports(
-        time=ta, sensor=np.full(m, "ADSB"), address=np.array([f"{a:06X}" for a in rng.integers(0, 1 << 24, m)]),
-        lat_deg=rng.uniform(44, 49, m), lon_deg=rng.uniform(5, 11, m),
+        time=ta,
+        sensor=np.full(m, "ADSB"),
+        address=np.array([f"{a:06X}" for a in rng.integers(0, 1 << 24, m)]),
+        lat_deg=rng.uniform(44, 49, m),
+        lon_deg=rng.uniform(5, 11, m),
         flight_level=np.round(rng.uniform(-10, 450, m) * 4) / 4,
         nacp=np.where(rng.random(m) < 0.8, rng.integers(0, 12, m), np.nan).astype(float),
         track=np.full(m, ""),
         geometric_height_m=np.where(rng.random(m) < 0.7, rng.uniform(-400, 15000, m), np.nan),
     )
     wam = WamReports(
-        time=ta, sensor=np.full(m, "WAM"),
+        time=ta,
+        sensor=np.full(m, "WAM"),
         address=np.where(rng.random(m) < 0.5, np.array([f"{a:06X}" for a in rng.integers(0, 1 << 24, m)]), ""),
         mode3a=np.array([f"{c:04o}" for c in rng.integers(0, 4096, m)]),
-        lat_deg=rng.uniform(44, 49, m), lon_deg=rng.uniform(5, 11, m),
-        flight_level=np.round(rng.uniform(0, 450, m) * 4) / 4, track=np.full(m, ""),
+        lat_deg=rng.uniform(44, 49, m),
+        lon_deg=rng.uniform(5, 11, m),
+        flight_level=np.round(rng.uniform(0, 450, m) * 4) / 4,
+        track=np.full(m, ""),
         geometric_height_m=np.where(rng.random(m) < 0.5, rng.uniform(-400, 15000, m), np.nan),
     )
     return Recording(setup=setup, radar=radar, adsb=adsb, wam=wam)
@@ -134,8 +144,8 @@ def test_each_kind_lands_in_its_table(written):
 def _datagrams(data: bytes) -> list[bytes]:
     out, o = [], 0
     while o < len(data):
-        n = int.from_bytes(data[o + 1:o + 3], "big")
-        out.append(data[o:o + n])
+        n = int.from_bytes(data[o + 1 : o + 3], "big")
+        out.append(data[o : o + n])
         o += n
     return out
 
@@ -155,15 +165,22 @@ def test_captures_with_redundant_lans_decode_like_the_raw_file(written, containe
         else:
             f = udp_ipv4_frame(dg, vlan=5 if container == "pcap-vlan" else None)
         frames.append((t, f))
-        frames.append((t + 0.0003, udp_ipv4_frame(dg, src="10.0.1.1", dst="232.2.1.1") if container not in (
-            "pcap-raw-ip", "pcap-sll") else f))  # the second LAN
+        frames.append(
+            (
+                t + 0.0003,
+                udp_ipv4_frame(dg, src="10.0.1.1", dst="232.2.1.1")
+                if container not in ("pcap-raw-ip", "pcap-sll")
+                else f,
+            )
+        )  # the second LAN
     frames.append((MIDNIGHT + 3700.0, udp_ipv4_frame(b"", dport=9)))  # empty datagram: ignored
     linktype = {"pcap-raw-ip": 101, "pcap-sll": 113}.get(container, 1)
     if container == "pcapng":
         data = make_pcapng(frames)
     else:
-        data = make_pcap(frames, linktype=linktype, nanos=container == "pcap-ns-be",
-                         endian=">" if container == "pcap-ns-be" else "<")
+        data = make_pcap(
+            frames, linktype=linktype, nanos=container == "pcap-ns-be", endian=">" if container == "pcap-ns-be" else "<"
+        )
     res = decode_asterix(data, rec.setup, "cap")
     n = len(_datagrams(raw))
     assert res.summary.duplicate_datagrams == n
@@ -175,14 +192,17 @@ def test_captures_with_redundant_lans_decode_like_the_raw_file(written, containe
     # file offsets point at the records inside the capture (the first record follows its block header)
     off = int(res.fields[48]["file_offset"][0])
     ref_off = int(ref.fields[48]["file_offset"][0])
-    assert data[off - 3] == 48 and data[off:off + 12] == raw[ref_off:ref_off + 12]
+    assert data[off - 3] == 48 and data[off : off + 12] == raw[ref_off : ref_off + 12]
 
 
 def test_identical_datagrams_further_apart_than_the_window_are_kept(written):
     rec, files = written
     dg = _datagrams(files["radar.ast"].read_bytes())[0]
-    frames = [(MIDNIGHT + 10.0, udp_ipv4_frame(dg)), (MIDNIGHT + 10.5, udp_ipv4_frame(dg)),
-              (MIDNIGHT + 12.0, udp_ipv4_frame(dg))]
+    frames = [
+        (MIDNIGHT + 10.0, udp_ipv4_frame(dg)),
+        (MIDNIGHT + 10.5, udp_ipv4_frame(dg)),
+        (MIDNIGHT + 12.0, udp_ipv4_frame(dg)),
+    ]
     res = decode_asterix(make_pcap(frames), rec.setup, "cap")
     assert res.summary.duplicate_datagrams == 1
     assert res.summary.datagrams == 3
@@ -233,10 +253,17 @@ def read_asterix_result_bytes(data: bytes, setup, name: str = "x.pcap"):
 
 def _plots(times: np.ndarray) -> RadarPlots:
     n = len(times)
-    return RadarPlots(time=times, sensor=np.full(n, "RB"), channel=np.full(n, "modes"),
-                      range_m=np.full(n, 50_000.0), azimuth_deg=np.linspace(0, 359, n),
-                      flight_level=np.full(n, 300.0), mode3a=np.full(n, "1234"), address=np.full(n, "ABCDEF"),
-                      track=np.full(n, ""))
+    return RadarPlots(
+        time=times,
+        sensor=np.full(n, "RB"),
+        channel=np.full(n, "modes"),
+        range_m=np.full(n, 50_000.0),
+        azimuth_deg=np.linspace(0, 359, n),
+        flight_level=np.full(n, 300.0),
+        mode3a=np.full(n, "1234"),
+        address=np.full(n, "ABCDEF"),
+        track=np.full(n, ""),
+    )
 
 
 def test_midnight_rollover_gives_the_next_day(tmp_path):
@@ -373,12 +400,20 @@ def test_cat021_edition_is_detected(tmp_path):
         spec = spec_class(21, ed)
         recs = []
         for k in range(30):
-            recs.append(spec.cv_record.create({
-                "010": (("SAC", 20), ("SIC", 200)), "040": 0, "030": (3600 + k) * 128,
-                "130": (("LAT", int(round(47.0 / lsb))), ("LON", int(round(8.0 / lsb)) + k)),
-                "080": 0x4B1234, "145": 1400, "090": 0x0007,
-            }))
-        data = b"".join(spec.create(recs[i:i + 10]).unparse().to_bytes() for i in range(0, 30, 10))
+            recs.append(
+                spec.cv_record.create(
+                    {
+                        "010": (("SAC", 20), ("SIC", 200)),
+                        "040": 0,
+                        "030": (3600 + k) * 128,
+                        "130": (("LAT", int(round(47.0 / lsb))), ("LON", int(round(8.0 / lsb)) + k)),
+                        "080": 0x4B1234,
+                        "145": 1400,
+                        "090": 0x0007,
+                    }
+                )
+            )
+        data = b"".join(spec.create(recs[i : i + 10]).unparse().to_bytes() for i in range(0, 30, 10))
         res = decode_asterix(data, setup, "a.ast")
         assert res.summary.editions == {21: ed}
         assert len(res.adsb) == 30
@@ -407,17 +442,35 @@ def test_target_report_descriptor_channels_and_flags():
     """TYP 1 -> psr; 2, 3 (SSR + PSR combined) -> ssr; 4-7 -> modes; TYP 0, SIM and TST reports dropped;
     garbled (G) codes and flight levels left empty; PSR plots carry neither."""
     setup = demo_setup()
-    base = {"010": (("SAC", 20), ("SIC", 2)), "140": 128 * 100, "040": (("RHO", 256 * 50), ("THETA", 16384)),
-            "070": (("V", 0), ("G", 0), ("L", 0), 0, ("MODE3A", 0o1234)), "090": (("V", 0), ("G", 0), ("FL", 1400)),
-            "220": 0xABC123}
+    base = {
+        "010": (("SAC", 20), ("SIC", 2)),
+        "140": 128 * 100,
+        "040": (("RHO", 256 * 50), ("THETA", 16384)),
+        "070": (("V", 0), ("G", 0), ("L", 0), 0, ("MODE3A", 0o1234)),
+        "090": (("V", 0), ("G", 0), ("FL", 1400)),
+        "220": 0xABC123,
+    }
     recs = []
     for typ in range(8):
         recs.append({**base, "020": ((("TYP", typ), ("SIM", 0), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),)})
     recs.append({**base, "020": ((("TYP", 5), ("SIM", 1), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),)})
-    recs.append({**base, "020": ((("TYP", 5), ("SIM", 0), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),
-                                 (("TST", 1), ("ERR", 0), ("XPP", 0), ("ME", 0), ("MI", 0), ("FOEFRI", 0), None))})
-    recs.append({**base, "020": ((("TYP", 2), 0, 0, 0, 0, None),),
-                 "070": (("V", 0), ("G", 1), ("L", 0), 0, ("MODE3A", 0o1234)), "090": (("V", 1), ("G", 1), ("FL", 1400))})
+    recs.append(
+        {
+            **base,
+            "020": (
+                (("TYP", 5), ("SIM", 0), ("RDP", 0), ("SPI", 0), ("RAB", 0), None),
+                (("TST", 1), ("ERR", 0), ("XPP", 0), ("ME", 0), ("MI", 0), ("FOEFRI", 0), None),
+            ),
+        }
+    )
+    recs.append(
+        {
+            **base,
+            "020": ((("TYP", 2), 0, 0, 0, 0, None),),
+            "070": (("V", 0), ("G", 1), ("L", 0), 0, ("MODE3A", 0o1234)),
+            "090": (("V", 1), ("G", 1), ("FL", 1400)),
+        }
+    )
     res = decode_asterix(_cat048(recs), setup, "t.ast")
     r = res.radar
     assert r.channel.tolist() == ["psr", "ssr", "ssr", "modes", "modes", "modes", "modes", "ssr"]
@@ -443,15 +496,24 @@ def test_wam_cartesian_position_needs_the_reference_point():
 
     setup = demo_setup()
     spec = spec_class(20, "1.10")
-    recs = [spec.cv_record.create({"010": (("SAC", 20), ("SIC", 100)), "020": (((("SSR", 1)), 0, 0, 0, 0, 0, 0, None),),
-                                   "140": 128 * 50, "042": (("X", 2 * 10_000), ("Y", (-2 * 5_000) & 0xFFFFFF))})]
+    recs = [
+        spec.cv_record.create(
+            {
+                "010": (("SAC", 20), ("SIC", 100)),
+                "020": (((("SSR", 1)), 0, 0, 0, 0, 0, 0, None),),
+                "140": 128 * 50,
+                "042": (("X", 2 * 10_000), ("Y", (-2 * 5_000) & 0xFFFFFF)),
+            }
+        )
+    ]
     data = spec.create(recs).unparse().to_bytes()
     res = decode_asterix(data, setup, "w.ast")
     assert len(res.wam) == 0
     assert res.summary.dropped == {"CAT020: no I020/041 position (and no I020/042 with a known WAM reference point)": 1}
     res = decode_asterix(data, setup, "w.ast", wam_reference={"WAM": (47.0, 8.0)})
-    tr = Transformer.from_crs("EPSG:4326", "+proj=sterea +lat_0=47.0 +lon_0=8.0 +k_0=1 +x_0=0 +y_0=0 "
-                              "+ellps=WGS84 +units=m", always_xy=True)
+    tr = Transformer.from_crs(
+        "EPSG:4326", "+proj=sterea +lat_0=47.0 +lon_0=8.0 +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m", always_xy=True
+    )
     x, y = tr.transform(res.wam.lon_deg[0], res.wam.lat_deg[0])
     assert abs(x - 10_000.0) < 1e-6 and abs(y + 5_000.0) < 1e-6
 
@@ -464,8 +526,9 @@ def test_rotation_statistics_count_missed_north_markers():
     rng = np.random.default_rng(4)
     times = 1000.0 + 4.0 * np.arange(50) + rng.normal(0, 0.002, 50)
     times = np.delete(times, [10, 30])  # two lost markers
-    recs = [spec.cv_record.create({"010": (("SAC", 20), ("SIC", 1)), "000": 1, "030": int(round(t * 128))})
-            for t in times]
+    recs = [
+        spec.cv_record.create({"010": (("SAC", 20), ("SIC", 1)), "000": 1, "030": int(round(t * 128))}) for t in times
+    ]
     res = decode_asterix(spec.create(recs).unparse().to_bytes(), setup, "n.ast")
     st = res.summary.rotation["RA"]
     assert st.north_markers == 48 and st.missed_markers == 2
@@ -503,8 +566,10 @@ def test_capture_order_is_kept_when_packets_take_the_slow_path(written):
     ref = decode_asterix(b"".join(dgs), rec.setup, "r.ast")
     assert res.summary.datagrams == len(dgs)
     for cat in ref.fields:
-        assert_fields_equal({k: v for k, v in res.fields[cat].items() if k != "file_offset"},
-                            {k: v for k, v in ref.fields[cat].items() if k != "file_offset"})
+        assert_fields_equal(
+            {k: v for k, v in res.fields[cat].items() if k != "file_offset"},
+            {k: v for k, v in ref.fields[cat].items() if k != "file_offset"},
+        )
 
 
 def test_gzip_compressed_files(written, tmp_path):

@@ -30,8 +30,12 @@ from tests.recording.test_asterix_support import (
 SCALE = int(os.environ.get("ASTERIX_FUZZ_SCALE", "1"))
 """Example-count multiplier; above 1 (a long local run) the examples are drawn at random, not from the fixed
 seed."""
-SETTINGS = dict(derandomize=SCALE == 1, database=None, deadline=timedelta(seconds=3),
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+SETTINGS = dict(
+    derandomize=SCALE == 1,
+    database=None,
+    deadline=timedelta(seconds=3),
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 
 def _valid_stream() -> bytes:
@@ -57,8 +61,8 @@ SETUP = demo_setup()
 def _blocks(data: bytes) -> list[bytes]:
     out, o = [], 0
     while o + 3 <= len(data):
-        n = int.from_bytes(data[o + 1:o + 3], "big")
-        out.append(data[o:o + n])
+        n = int.from_bytes(data[o + 1 : o + 3], "big")
+        out.append(data[o : o + n])
         o += n
     return out
 
@@ -88,8 +92,11 @@ def test_random_bytes(data):
 
 
 @settings(max_examples=60 * SCALE, **SETTINGS)
-@given(st.lists(st.tuples(st.integers(0, len(VALID) - 1), st.integers(0, 255)), min_size=1, max_size=12),
-       st.integers(0, len(VALID)), st.binary(max_size=40))
+@given(
+    st.lists(st.tuples(st.integers(0, len(VALID) - 1), st.integers(0, 255)), min_size=1, max_size=12),
+    st.integers(0, len(VALID)),
+    st.binary(max_size=40),
+)
 def test_mutated_blocks_fast_path_agrees_with_libasterix(mutations, cut, insert):
     """Byte flips, a cut and an insertion in a valid stream; the fast path and libasterix decode the
     blocks from one splitting, so they must agree on every block and every value."""
@@ -103,18 +110,21 @@ def test_mutated_blocks_fast_path_agrees_with_libasterix(mutations, cut, insert)
     assert fast.summary.records == slow.summary.records
     assert fast.summary.blocks_decoded == slow.summary.blocks_decoded
     assert fast.summary.editions == slow.summary.editions
-    assert [(e.offset, e.category, e.length) for e in fast.summary.skipped] == \
-        [(e.offset, e.category, e.length) for e in slow.summary.skipped]
+    assert [(e.offset, e.category, e.length) for e in fast.summary.skipped] == [
+        (e.offset, e.category, e.length) for e in slow.summary.skipped
+    ]
     for cat in fast.fields:
         assert_fields_equal(fast.fields[cat], slow.fields[cat])
 
 
 @settings(max_examples=80 * SCALE, **SETTINGS)
-@given(st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=10),
-       st.booleans(), st.integers(0, 10**6))
+@given(
+    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=10), st.booleans(), st.integers(0, 10**6)
+)
 def test_mutated_captures(mutations, ng, cut):
-    frames = [(1796342400.0 + 0.01 * k, udp_ipv4_frame(b, vlan=k % 2 or None))
-              for k, b in enumerate(_blocks(VALID)[:15])]
+    frames = [
+        (1796342400.0 + 0.01 * k, udp_ipv4_frame(b, vlan=k % 2 or None)) for k, b in enumerate(_blocks(VALID)[:15])
+    ]
     cap = bytearray(make_pcapng(frames) if ng else make_pcap(frames))
     for pos, val in mutations:
         cap[pos % len(cap)] = val

@@ -139,8 +139,9 @@ def test_values_asterix_cannot_carry_are_rejected(tmp_path):
     high = rec.adsb.replace(flight_level=np.where(np.arange(len(rec.adsb)) == 3, 8192.0, rec.adsb.flight_level))
     with pytest.raises(ValueError, match="adsb table row 3, column flight_level"):
         write_asterix(replace(rec, adsb=high), tmp_path)
-    tall = rec.adsb.replace(geometric_height_m=np.where(np.arange(len(rec.adsb)) == 5, 62_500.0,
-                                                        rec.adsb.geometric_height_m))
+    tall = rec.adsb.replace(
+        geometric_height_m=np.where(np.arange(len(rec.adsb)) == 5, 62_500.0, rec.adsb.geometric_height_m)
+    )
     with pytest.raises(ValueError, match="adsb table row 5, column geometric_height_m"):
         write_asterix(replace(rec, adsb=tall), tmp_path)
     with pytest.raises(ValueError, match="setup.date"):

@@ -32,8 +32,8 @@ def files(tmp_path_factory):
 def _blocks(data: bytes) -> list[bytes]:
     out, o = [], 0
     while o < len(data):
-        n = int.from_bytes(data[o + 1:o + 3], "big")
-        out.append(data[o:o + n])
+        n = int.from_bytes(data[o + 1 : o + 3], "big")
+        out.append(data[o : o + n])
         o += n
     return out
 
@@ -61,9 +61,25 @@ def _damaged_raw(files) -> bytes:
 def _assert_same(a, b) -> None:
     """Two AsterixResults of the same content (one streamed from gzip)."""
     sa, sb = a.summary, b.summary
-    for name in ("container", "blocks", "blocks_decoded", "records", "editions", "skipped_total", "skipped_bytes",
-                 "skipped_by_reason", "skipped", "unmatched", "dropped", "rows", "packets", "datagrams",
-                 "duplicate_datagrams", "capture_problems", "capture_problems_total"):
+    for name in (
+        "container",
+        "blocks",
+        "blocks_decoded",
+        "records",
+        "editions",
+        "skipped_total",
+        "skipped_bytes",
+        "skipped_by_reason",
+        "skipped",
+        "unmatched",
+        "dropped",
+        "rows",
+        "packets",
+        "datagrams",
+        "duplicate_datagrams",
+        "capture_problems",
+        "capture_problems_total",
+    ):
         assert getattr(sa, name) == getattr(sb, name), name
     assert a.fields.keys() == b.fields.keys()
     for cat in a.fields:
@@ -124,7 +140,7 @@ def test_truncated_and_corrupt_gzip_keep_what_was_decompressed(files, tmp_path):
     assert any("gzip stream truncated after" in r for _, r in res.summary.capture_problems)
     assert 0 < sum(res.summary.records.values()) < sum(decode_asterix(raw, rec.setup).summary.records.values())
     bad = bytearray(z)
-    bad[len(z) // 2:len(z) // 2 + 50] = b"\xff" * 50
+    bad[len(z) // 2 : len(z) // 2 + 50] = b"\xff" * 50
     res = decode_asterix(bytes(bad), rec.setup, "bad.ast.gz")
     assert any("gzip stream corrupt after" in r for _, r in res.summary.capture_problems)
 
@@ -143,8 +159,12 @@ def test_gzip_bomb_stops_at_the_decompressed_limit(files, tmp_path):
     with pytest.raises(LimitExceeded) as info:
         read_asterix_result(bomb, rec.setup, limits=limits)
     err = info.value
-    assert (err.file, err.code, err.limit, err.value) == ("bomb.ast.gz", "limit_exceeded", "max_decompressed_bytes",
-                                                          10 << 20)
+    assert (err.file, err.code, err.limit, err.value) == (
+        "bomb.ast.gz",
+        "limit_exceeded",
+        "max_decompressed_bytes",
+        10 << 20,
+    )
     assert "decompresses to more than 10485760 octets (10 MiB)" in err.reason
     assert err.to_details()["code"] == "limit_exceeded"
     # within the limit it is decoded (and is no ASTERIX at all)
@@ -213,9 +233,14 @@ def test_a_gzip_bomb_costs_a_window_not_its_decompressed_size(tmp_path):
     """256 MiB of zeros behind gzip: the peak resident memory of reading it grows by far less than that."""
     size = 256 << 20
     (tmp_path / "bomb.small.ast").write_bytes(b"\x00" * 1000)
-    out = subprocess.run([sys.executable, "-c", _RSS_SCRIPT, str(tmp_path / "bomb.ast.gz"), str(size)],
-                         capture_output=True, text=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"},
-                         timeout=600)
+    out = subprocess.run(
+        [sys.executable, "-c", _RSS_SCRIPT, str(tmp_path / "bomb.ast.gz"), str(size)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin"},
+        timeout=600,
+    )
     assert out.returncode == 0, out.stderr
     m = json.loads(out.stdout)
     assert "no ASTERIX record could be decoded" in m["outcome"]
@@ -235,10 +260,14 @@ def test_unparsable_packets_are_listed_in_capture_order(files):
     truncated = "packet truncated by the capture's snap length"
     short = "Ethernet frame shorter than its header"
     assert s.capture_problems == [
-        (offsets[0], truncated), (offsets[0], "malformed IPv4 header"),
-        (offsets[1], short), (offsets[2], short),
-        (offsets[3], truncated), (offsets[3], "malformed IPv4 header"),
+        (offsets[0], truncated),
+        (offsets[0], "malformed IPv4 header"),
+        (offsets[1], short),
+        (offsets[2], short),
+        (offsets[3], truncated),
+        (offsets[3], "malformed IPv4 header"),
         (offsets[4], short),
-        (offsets[5], truncated), (offsets[5], "ether type 0x0000 is not IP"),
+        (offsets[5], truncated),
+        (offsets[5], "ether type 0x0000 is not IP"),
     ]
     assert s.capture_problems_total == 9 and s.capture_problems_by_reason[short] == 3 and s.packets == 6

@@ -46,10 +46,16 @@ def test_gzip_csv_bomb_stops_at_the_decompressed_limit(tmp_path):
     with pytest.raises(LimitExceeded) as info:
         read_table(p, make_setup(), limits=limits)
     err = info.value
-    assert (err.file, err.code, err.limit, err.value) == ("radar.csv.gz", "limit_exceeded", "max_decompressed_bytes",
-                                                          4 << 20)
-    assert str(err) == ("radar.csv.gz: the file decompresses to more than 4194304 octets (4 MiB), the limit "
-                        "max_decompressed_bytes; split the recording into several files")
+    assert (err.file, err.code, err.limit, err.value) == (
+        "radar.csv.gz",
+        "limit_exceeded",
+        "max_decompressed_bytes",
+        4 << 20,
+    )
+    assert str(err) == (
+        "radar.csv.gz: the file decompresses to more than 4194304 octets (4 MiB), the limit "
+        "max_decompressed_bytes; split the recording into several files"
+    )
     assert err.to_details()["code"] == "limit_exceeded"
     again = pickle.loads(pickle.dumps(err))
     assert isinstance(again, LimitExceeded) and again.limit == "max_decompressed_bytes" and str(again) == str(err)
@@ -91,8 +97,18 @@ def test_plain_csv_larger_than_the_limit_is_refused_before_reading(tmp_path):
 def test_parquet_row_limit_is_checked_from_the_footer(tmp_path):
     n = 1000
     p = tmp_path / "radar.parquet"
-    pq.write_table(pa.table({"time": np.full(n, 100.0), "sensor": ["RA"] * n, "channel": ["psr"] * n,
-                             "range_m": np.full(n, 1000.0), "azimuth_deg": np.full(n, 10.0)}), p)
+    pq.write_table(
+        pa.table(
+            {
+                "time": np.full(n, 100.0),
+                "sensor": ["RA"] * n,
+                "channel": ["psr"] * n,
+                "range_m": np.full(n, 1000.0),
+                "azimuth_deg": np.full(n, 10.0),
+            }
+        ),
+        p,
+    )
     assert len(read_table(p, make_setup(), limits=Limits(max_rows=n))) == n
     with pytest.raises(LimitExceeded, match="more than 999 rows \\(it declares 1000\\)"):
         read_table(p, make_setup(), limits=Limits(max_rows=n - 1))
@@ -105,9 +121,19 @@ def test_parquet_string_bomb_is_measured_before_it_is_expanded(tmp_path):
     n = 2000
     label = "T" * 100_000
     p = tmp_path / "radar.parquet"
-    pq.write_table(pa.table({"time": np.full(n, 100.0), "sensor": ["RA"] * n, "channel": ["psr"] * n,
-                             "range_m": np.full(n, 1000.0), "azimuth_deg": np.full(n, 10.0),
-                             "track": pa.array([label] * n).dictionary_encode()}), p)
+    pq.write_table(
+        pa.table(
+            {
+                "time": np.full(n, 100.0),
+                "sensor": ["RA"] * n,
+                "channel": ["psr"] * n,
+                "range_m": np.full(n, 1000.0),
+                "azimuth_deg": np.full(n, 10.0),
+                "track": pa.array([label] * n).dictionary_encode(),
+            }
+        ),
+        p,
+    )
     assert p.stat().st_size < 1 << 20
     with pytest.raises(LimitExceeded) as info:
         read_table(p, make_setup(), limits=Limits(max_decompressed_bytes=50 << 20))
@@ -118,8 +144,12 @@ def test_parquet_string_bomb_is_measured_before_it_is_expanded(tmp_path):
 
 def test_parquet_nested_column_is_refused_before_reading(tmp_path):
     p = tmp_path / "radar.parquet"
-    pq.write_table(pa.table({"time": [100.0], "sensor": ["RA"], "channel": ["psr"], "range_m": [[1.0, 2.0]],
-                             "azimuth_deg": [1.0]}), p)
+    pq.write_table(
+        pa.table(
+            {"time": [100.0], "sensor": ["RA"], "channel": ["psr"], "range_m": [[1.0, 2.0]], "azimuth_deg": [1.0]}
+        ),
+        p,
+    )
     with pytest.raises(RecordingError) as info:
         read_table(p, make_setup())
     assert info.value.column == "range_m" and "must hold numbers or text" in info.value.reason

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from estimator.types import AdsbReports, RadarPlots, Recording, WamReports
-from recording import (RecordingError, load_recording, load_recording_dir, write_recording, write_table)
+from recording import RecordingError, load_recording, load_recording_dir, write_recording, write_table
 from recording.errors import MAX_ERRORS, RecordingErrors
 from recording.sensors import write_sensors_json
 
@@ -23,8 +23,14 @@ from .test_tables import RADAR_HEADER, assert_tables_equal, make_adsb, make_rada
 
 def _result(path, radar=None, adsb=None, wam=None) -> AsterixResult:
     """What an ASTERIX reader returns for ``path``: the tables and an empty summary."""
-    return AsterixResult(radar=radar, adsb=adsb, wam=wam, summary=AsterixSummary(file=path.name, container="raw",
-                         size=0), diagnostics={}, fields={})
+    return AsterixResult(
+        radar=radar,
+        adsb=adsb,
+        wam=wam,
+        summary=AsterixSummary(file=path.name, container="raw", size=0),
+        diagnostics={},
+        fields={},
+    )
 
 
 def make_recording(seed: int = 0) -> Recording:
@@ -70,8 +76,12 @@ def test_mixed_formats_and_concatenation_in_the_given_order(tmp_path):
     r1, r2 = make_radar(rng, 50), make_radar(rng, 70)
     a = make_adsb(rng)
     w = make_wam(rng)
-    files = [write_table(r1, tmp_path / "r1.csv"), write_table(a, tmp_path / "a.parquet", "parquet"),
-             write_table(r2, tmp_path / "r2.csv.gz", "csv.gz"), write_table(w, tmp_path / "w.csv")]
+    files = [
+        write_table(r1, tmp_path / "r1.csv"),
+        write_table(a, tmp_path / "a.parquet", "parquet"),
+        write_table(r2, tmp_path / "r2.csv.gz", "csv.gz"),
+        write_table(w, tmp_path / "w.csv"),
+    ]
     rec = load_recording(sensors, files)
     assert_tables_equal(RadarPlots.concat([r1, r2]), rec.radar)
     assert_tables_equal(a, rec.adsb)
@@ -180,7 +190,8 @@ def test_asterix_routing_by_suffix_and_by_content(tmp_path, monkeypatch):
     assert np.array_equal(rec.radar.time[:20], radar.time)
 
     module.read_asterix_result = lambda path, setup, limits: (_ for _ in ()).throw(
-        RecordingError(path.name, "unknown category 99", offset=40))
+        RecordingError(path.name, "unknown category 99", offset=40)
+    )
     with pytest.raises(RecordingError) as info:
         load_recording(sensors, [named])
     assert (info.value.file, info.value.offset) == ("feed.ast", 40)
@@ -190,8 +201,9 @@ def test_asterix_routing_by_suffix_and_by_content(tmp_path, monkeypatch):
 def test_load_dir_picks_up_asterix_files(tmp_path, monkeypatch):
     module = types.ModuleType("recording.asterix")
     seen = []
-    module.read_asterix_result = lambda path, setup, limits: seen.append(path.name) or _result(
-        path, adsb=make_adsb(np.random.default_rng(0), 3))
+    module.read_asterix_result = lambda path, setup, limits: (
+        seen.append(path.name) or _result(path, adsb=make_adsb(np.random.default_rng(0), 3))
+    )
     monkeypatch.setitem(sys.modules, "recording.asterix", module)
     write_sensors_json(make_setup(), tmp_path / "sensors.json")
     (tmp_path / "b.raw").write_bytes(b"\x15\x00\x03")
@@ -234,10 +246,20 @@ def test_wrong_sic_of_one_radar_is_named_in_the_summary(tmp_path):
     assert markers > 0
     decoded = read_asterix_result(paths["radar.ast"], rec.setup).summary.records  # with the right SIC
     assert decoded[48] == len(rec.radar) and radar_file["records_read"] == decoded[48] + decoded[34]
-    assert adsb_file == {"file": "adsb.ast", "format": "asterix raw", "records_read": len(rec.adsb),
-                         "rows_kept": len(rec.adsb), "skipped": {}}
-    assert wam_file == {"file": "wam.csv", "format": "csv", "records_read": len(rec.wam), "rows_kept": len(rec.wam),
-                        "skipped": {}}
+    assert adsb_file == {
+        "file": "adsb.ast",
+        "format": "asterix raw",
+        "records_read": len(rec.adsb),
+        "rows_kept": len(rec.adsb),
+        "skipped": {},
+    }
+    assert wam_file == {
+        "file": "wam.csv",
+        "format": "csv",
+        "records_read": len(rec.wam),
+        "rows_kept": len(rec.wam),
+        "skipped": {},
+    }
 
     by_kind = {}
     for w in doc["warnings"]:
@@ -245,8 +267,10 @@ def test_wrong_sic_of_one_radar_is_named_in_the_summary(tmp_path):
     (silent,) = by_kind["sensor_without_data"]
     assert (silent["sensor"], silent["sensor_kind"], silent["sac"], silent["sic"]) == ("RB", "radar", 20, 9)
     assert "radar sensor 'RB', SAC/SIC 20/9 has no data in any file" in silent["message"]
-    assert f"records of SAC/SIC that no sensor claims: 20/2 ({n_rb} CAT048 and {markers} CAT034 records)" \
+    assert (
+        f"records of SAC/SIC that no sensor claims: 20/2 ({n_rb} CAT048 and {markers} CAT034 records)"
         in silent["message"]
+    )
     stray = {(w["category"], w["sac"], w["sic"]): w for w in by_kind["unmatched_sac_sic"]}
     assert set(stray) == {(48, 20, 2), (34, 20, 2)}
     assert stray[(48, 20, 2)]["records"] == n_rb and stray[(48, 20, 2)]["files"] == ["radar.ast"]
@@ -265,7 +289,8 @@ def test_summary_of_a_clean_recording_has_no_warnings_but_names_missing_channels
     loaded, summary = load_recording_dir_with_summary(tmp_path)
     assert [f.to_dict() for f in summary.files] == [
         {"file": f"{k}.csv.gz", "format": "csv.gz", "records_read": n, "rows_kept": n, "skipped": {}}
-        for k, n in sorted(rec.table_counts().items())]
+        for k, n in sorted(rec.table_counts().items())
+    ]
     assert summary.warnings == []
     # drop every PSR plot of RA and the WAM2 reports: the summary names the channel and the sensor
     keep = ~((rec.radar.sensor == "RA") & (rec.radar.channel == "psr"))
@@ -273,7 +298,9 @@ def test_summary_of_a_clean_recording_has_no_warnings_but_names_missing_channels
     write_table(rec.wam.take(rec.wam.sensor == "WAM"), tmp_path / "wam.csv.gz", "csv.gz")
     _, summary = load_recording_dir_with_summary(tmp_path)
     assert [(w["kind"], w["sensor"], w.get("channel")) for w in summary.warnings] == [
-        ("sensor_without_data", "WAM2", None), ("channel_without_data", "RA", "psr")]
+        ("sensor_without_data", "WAM2", None),
+        ("channel_without_data", "RA", "psr"),
+    ]
     assert summary.warnings[0]["message"] == "WAM sensor 'WAM2' has no data in any file"
 
 
@@ -284,10 +311,14 @@ def test_heights_and_atmosphere_round_trip_through_a_recording(tmp_path):
 
     rec = make_recording(10)
     rng = np.random.default_rng(10)
-    rec = replace(rec, setup=replace(rec.setup, atmosphere=Atmosphere(qnh_hpa=998.5, temperature_deviation_k=7.0),
-                                     geoid_undulation_m=48.25),
-                  adsb=rec.adsb.replace(geometric_height_m=rng.uniform(0, 12000, len(rec.adsb))),
-                  wam=rec.wam.replace(geometric_height_m=np.where(rng.random(len(rec.wam)) < 0.5, 900.0, np.nan)))
+    rec = replace(
+        rec,
+        setup=replace(
+            rec.setup, atmosphere=Atmosphere(qnh_hpa=998.5, temperature_deviation_k=7.0), geoid_undulation_m=48.25
+        ),
+        adsb=rec.adsb.replace(geometric_height_m=rng.uniform(0, 12000, len(rec.adsb))),
+        wam=rec.wam.replace(geometric_height_m=np.where(rng.random(len(rec.wam)) < 0.5, 900.0, np.nan)),
+    )
     for fmt in ("csv", "parquet"):
         write_recording(rec, tmp_path / fmt, fmt)
         back = load_recording_dir(tmp_path / fmt)
@@ -301,8 +332,11 @@ def test_file_names_beyond_latin_1(tmp_path, name):
     d = tmp_path / name
     d.mkdir()
     write_sensors_json(rec.setup, d / "sensors.json")
-    files = [write_table(rec.radar, d / f"{name}.csv"), write_table(rec.adsb, d / f"{name}.parquet", "parquet"),
-             write_table(rec.wam, d / f"{name}.csv.gz", "csv.gz")]
+    files = [
+        write_table(rec.radar, d / f"{name}.csv"),
+        write_table(rec.adsb, d / f"{name}.parquet", "parquet"),
+        write_table(rec.wam, d / f"{name}.csv.gz", "csv.gz"),
+    ]
     back = load_recording(d / "sensors.json", files)
     assert_recordings_equal(rec, back)
     assert_recordings_equal(rec, load_recording_dir(d))

@@ -17,9 +17,18 @@ CONTRACT_EXAMPLE = {
     "projection_center": {"lat_deg": 46.6, "lon_deg": 7.9},
     "date": "2026-12-04",
     "sensors": [
-        {"id": "RA", "kind": "radar", "lat_deg": 46.9, "lon_deg": 6.5, "alt_m": 420.0,
-         "rotation_period_s": 4.0, "channels": ["psr", "ssr"], "sac": 20, "sic": 1,
-         "noise": {"psr": {"range_m": 90, "azimuth_deg": 0.09}, "ssr": {"range_m": 60, "azimuth_deg": 0.07}}},
+        {
+            "id": "RA",
+            "kind": "radar",
+            "lat_deg": 46.9,
+            "lon_deg": 6.5,
+            "alt_m": 420.0,
+            "rotation_period_s": 4.0,
+            "channels": ["psr", "ssr"],
+            "sac": 20,
+            "sic": 1,
+            "noise": {"psr": {"range_m": 90, "azimuth_deg": 0.09}, "ssr": {"range_m": 60, "azimuth_deg": 0.07}},
+        },
         {"id": "ADSB", "kind": "adsb", "sac": 20, "sic": 200},
         {"id": "WAM", "kind": "wam", "sac": 20, "sic": 100, "cell_size_m": 20000},
     ],
@@ -54,10 +63,19 @@ def test_contract_example_parses_to_the_shared_types():
     setup = parse_sensors(json.dumps(CONTRACT_EXAMPLE))
     assert setup == SensorSetup(
         projection_center=(46.6, 7.9),
-        radars=(RadarSite(id="RA", lat_deg=46.9, lon_deg=6.5, alt_m=420.0, rotation_period_s=4.0,
-                          channels=("psr", "ssr"),
-                          noise={"psr": ChannelNoise(90.0, 0.09), "ssr": ChannelNoise(60.0, 0.07)},
-                          sac=20, sic=1),),
+        radars=(
+            RadarSite(
+                id="RA",
+                lat_deg=46.9,
+                lon_deg=6.5,
+                alt_m=420.0,
+                rotation_period_s=4.0,
+                channels=("psr", "ssr"),
+                noise={"psr": ChannelNoise(90.0, 0.09), "ssr": ChannelNoise(60.0, 0.07)},
+                sac=20,
+                sic=1,
+            ),
+        ),
         adsb=(AdsbSensor(id="ADSB", sac=20, sic=200),),
         wam=(WamSensor(id="WAM", sac=20, sic=100, cell_size_m=20000.0),),
         date="2026-12-04",
@@ -76,8 +94,17 @@ def test_bytes_with_bom_and_str_and_dict_give_the_same_setup():
 def test_defaults_projection_center_is_mean_of_radar_sites_and_cell_size_20km():
     doc = example()
     del doc["projection_center"], doc["date"]
-    doc["sensors"].append({"id": "RB", "kind": "radar", "lat_deg": 47.5, "lon_deg": 8.1, "alt_m": 0,
-                           "rotation_period_s": 12, "channels": ["modes"]})
+    doc["sensors"].append(
+        {
+            "id": "RB",
+            "kind": "radar",
+            "lat_deg": 47.5,
+            "lon_deg": 8.1,
+            "alt_m": 0,
+            "rotation_period_s": 12,
+            "channels": ["modes"],
+        }
+    )
     del doc["sensors"][2]["cell_size_m"]
     setup = parse_sensors(doc)
     assert setup.projection_center == pytest.approx(((46.9 + 47.5) / 2, (6.5 + 8.1) / 2), abs=1e-12)
@@ -88,12 +115,28 @@ def test_defaults_projection_center_is_mean_of_radar_sites_and_cell_size_20km():
 
 
 def test_default_projection_center_across_the_antimeridian():
-    doc = {"sensors": [
-        {"id": "A", "kind": "radar", "lat_deg": 10, "lon_deg": 179.0, "alt_m": 0, "rotation_period_s": 4,
-         "channels": ["psr"]},
-        {"id": "B", "kind": "radar", "lat_deg": 12, "lon_deg": -177.0, "alt_m": 0, "rotation_period_s": 4,
-         "channels": ["psr"]},
-    ]}
+    doc = {
+        "sensors": [
+            {
+                "id": "A",
+                "kind": "radar",
+                "lat_deg": 10,
+                "lon_deg": 179.0,
+                "alt_m": 0,
+                "rotation_period_s": 4,
+                "channels": ["psr"],
+            },
+            {
+                "id": "B",
+                "kind": "radar",
+                "lat_deg": 12,
+                "lon_deg": -177.0,
+                "alt_m": 0,
+                "rotation_period_s": 4,
+                "channels": ["psr"],
+            },
+        ]
+    }
     lat, lon = parse_sensors(doc).projection_center
     assert lat == pytest.approx(11.0, abs=1e-12)
     assert lon == pytest.approx(-179.0, abs=1e-12)
@@ -116,8 +159,10 @@ def test_round_trip_through_json_file(tmp_path):
 
 
 def test_wam_and_adsb_only_with_projection_center():
-    doc = {"projection_center": {"lat_deg": 0, "lon_deg": 0},
-           "sensors": [{"id": "W", "kind": "wam"}, {"id": "A", "kind": "adsb"}]}
+    doc = {
+        "projection_center": {"lat_deg": 0, "lon_deg": 0},
+        "sensors": [{"id": "W", "kind": "wam"}, {"id": "A", "kind": "adsb"}],
+    }
     setup = parse_sensors(doc)
     assert setup.projection_center == (0.0, 0.0) and setup.radars == ()
 
@@ -127,13 +172,16 @@ def test_wam_and_adsb_only_with_projection_center():
 # --------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("where, key, column", [
-    (lambda d: d, "projection_centre", "projection_centre"),
-    (lambda d: d["projection_center"], "alt_m", "projection_center.alt_m"),
-    (lambda d: d["sensors"][0], "chanels", "sensors[0].chanels"),
-    (lambda d: d["sensors"][0]["noise"]["psr"], "range", "sensors[0].noise.psr.range"),
-    (lambda d: d["sensors"][2], "cell_size", "sensors[2].cell_size"),
-])
+@pytest.mark.parametrize(
+    "where, key, column",
+    [
+        (lambda d: d, "projection_centre", "projection_centre"),
+        (lambda d: d["projection_center"], "alt_m", "projection_center.alt_m"),
+        (lambda d: d["sensors"][0], "chanels", "sensors[0].chanels"),
+        (lambda d: d["sensors"][0]["noise"]["psr"], "range", "sensors[0].noise.psr.range"),
+        (lambda d: d["sensors"][2], "cell_size", "sensors[2].cell_size"),
+    ],
+)
 def test_unknown_key_is_rejected_with_its_path(where, key, column):
     doc = example()
     where(doc)[key] = 1
@@ -170,14 +218,17 @@ def test_unknown_kind_and_missing_kind():
     assert "radar, adsb, wam" in errors[0].reason and '"mlat"' in errors[0].reason
 
 
-@pytest.mark.parametrize("path, value, column", [
-    (("sensors", 0, "lat_deg"), "46.9", "sensors[0].lat_deg"),
-    (("sensors", 0, "sac"), True, "sensors[0].sac"),
-    (("sensors", 0, "sac"), 20.0, "sensors[0].sac"),
-    (("sensors", 0, "channels"), "psr", "sensors[0].channels"),
-    (("sensors", 0, "alt_m"), None, "sensors[0].alt_m"),
-    (("sensors", 0, "id"), 7, "sensors[0].id"),
-])
+@pytest.mark.parametrize(
+    "path, value, column",
+    [
+        (("sensors", 0, "lat_deg"), "46.9", "sensors[0].lat_deg"),
+        (("sensors", 0, "sac"), True, "sensors[0].sac"),
+        (("sensors", 0, "sac"), 20.0, "sensors[0].sac"),
+        (("sensors", 0, "channels"), "psr", "sensors[0].channels"),
+        (("sensors", 0, "alt_m"), None, "sensors[0].alt_m"),
+        (("sensors", 0, "id"), 7, "sensors[0].id"),
+    ],
+)
 def test_wrong_types_are_rejected_not_coerced(path, value, column):
     doc = example()
     target = doc
@@ -221,10 +272,19 @@ def test_top_level_must_be_an_object_with_sensors():
 # --------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("key, value", [
-    ("lat_deg", 90.5), ("lat_deg", -91), ("lon_deg", 180.01), ("lon_deg", -181),
-    ("rotation_period_s", 0), ("rotation_period_s", -4.0), ("sac", 256), ("sic", -1),
-])
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("lat_deg", 90.5),
+        ("lat_deg", -91),
+        ("lon_deg", 180.01),
+        ("lon_deg", -181),
+        ("rotation_period_s", 0),
+        ("rotation_period_s", -4.0),
+        ("sac", 256),
+        ("sic", -1),
+    ],
+)
 def test_radar_value_ranges(key, value):
     doc = example()
     doc["sensors"][0][key] = value
@@ -248,11 +308,14 @@ def test_rotation_period_is_required_for_radars():
     assert err.column == "sensors[0].rotation_period_s" and err.reason == "required key is missing"
 
 
-@pytest.mark.parametrize("channels, column, text", [
-    ([], "sensors[0].channels", "at least 1"),
-    (["psr", "mode-s"], "sensors[0].channels[1]", "'psr', 'ssr' or 'modes'"),
-    (["psr", "ssr", "psr"], "sensors[0].channels[2]", "listed twice"),
-])
+@pytest.mark.parametrize(
+    "channels, column, text",
+    [
+        ([], "sensors[0].channels", "at least 1"),
+        (["psr", "mode-s"], "sensors[0].channels[1]", "'psr', 'ssr' or 'modes'"),
+        (["psr", "ssr", "psr"], "sensors[0].channels[2]", "listed twice"),
+    ],
+)
 def test_channels_rules(channels, column, text):
     doc = example()
     doc["sensors"][0]["channels"] = channels
@@ -335,8 +398,7 @@ def test_many_problems_are_reported_together_in_path_order():
         parse_sensors(doc)
     err = info.value
     assert err.total == 4
-    assert [e.column for e in err.errors] == ["sensors[0].lat_deg", "sensors[1].sac", "sensors[2].cell_size_m",
-                                              "date"]
+    assert [e.column for e in err.errors] == ["sensors[0].lat_deg", "sensors[1].sac", "sensors[2].cell_size_m", "date"]
     details = err.to_details()
     json.dumps(details)
     assert details["error_count"] == 4 and len(details["errors"]) == 4
@@ -364,15 +426,20 @@ def test_error_message_format():
     err = RecordingError("radar.csv", "361.2 is outside [0, 360)", row=17, line=18, column="azimuth_deg")
     assert str(err) == "radar.csv, row 17 (line 18), column azimuth_deg: 361.2 is outside [0, 360)"
     assert isinstance(err, ValueError)
-    assert err.to_details() == {"file": "radar.csv", "row": 17, "line": 18, "column": "azimuth_deg",
-                                "offset": None, "reason": "361.2 is outside [0, 360)"}
+    assert err.to_details() == {
+        "file": "radar.csv",
+        "row": 17,
+        "line": 18,
+        "column": "azimuth_deg",
+        "offset": None,
+        "reason": "361.2 is outside [0, 360)",
+    }
     assert str(RecordingError("x.ast", "bad block", offset=1234)) == "x.ast, offset 1234: bad block"
 
 
 def test_write_refuses_an_invalid_setup(tmp_path):
     setup = parse_sensors(example())
-    bad = SensorSetup(projection_center=setup.projection_center, radars=setup.radars,
-                      adsb=(AdsbSensor(id="RA"),))
+    bad = SensorSetup(projection_center=setup.projection_center, radars=setup.radars, adsb=(AdsbSensor(id="RA"),))
     with pytest.raises(RecordingError) as info:
         write_sensors_json(bad, tmp_path / "sensors.json")
     assert info.value.column == "sensors[1].id" and not (tmp_path / "sensors.json").exists()
@@ -403,16 +470,19 @@ def test_atmosphere_and_geoid_round_trip(tmp_path):
     assert parse_sensors(doc).atmosphere == Atmosphere(qnh_hpa=990.0, temperature_deviation_k=0.0)
 
 
-@pytest.mark.parametrize("key, value, column", [
-    ("geoid_undulation_m", 120.5, "geoid_undulation_m"),
-    ("geoid_undulation_m", -121, "geoid_undulation_m"),
-    ("geoid_undulation_m", "12", "geoid_undulation_m"),
-    ("atmosphere", {"qnh_hpa": 899.9}, "atmosphere.qnh_hpa"),
-    ("atmosphere", {"qnh_hpa": 1100.1}, "atmosphere.qnh_hpa"),
-    ("atmosphere", {"temperature_deviation_k": 60.5}, "atmosphere.temperature_deviation_k"),
-    ("atmosphere", {"temperature_deviation_k": -61}, "atmosphere.temperature_deviation_k"),
-    ("atmosphere", {"qnh": 1000}, "atmosphere.qnh"),
-])
+@pytest.mark.parametrize(
+    "key, value, column",
+    [
+        ("geoid_undulation_m", 120.5, "geoid_undulation_m"),
+        ("geoid_undulation_m", -121, "geoid_undulation_m"),
+        ("geoid_undulation_m", "12", "geoid_undulation_m"),
+        ("atmosphere", {"qnh_hpa": 899.9}, "atmosphere.qnh_hpa"),
+        ("atmosphere", {"qnh_hpa": 1100.1}, "atmosphere.qnh_hpa"),
+        ("atmosphere", {"temperature_deviation_k": 60.5}, "atmosphere.temperature_deviation_k"),
+        ("atmosphere", {"temperature_deviation_k": -61}, "atmosphere.temperature_deviation_k"),
+        ("atmosphere", {"qnh": 1000}, "atmosphere.qnh"),
+    ],
+)
 def test_atmosphere_and_geoid_ranges(key, value, column):
     doc = example()
     doc[key] = value
@@ -420,7 +490,10 @@ def test_atmosphere_and_geoid_ranges(key, value, column):
     assert err.column == column
     if column == "atmosphere.qnh":
         assert "did you mean 'qnh_hpa'?" in err.reason
-    for boundary in ({"qnh_hpa": 900, "temperature_deviation_k": -60}, {"qnh_hpa": 1100, "temperature_deviation_k": 60}):
+    for boundary in (
+        {"qnh_hpa": 900, "temperature_deviation_k": -60},
+        {"qnh_hpa": 1100, "temperature_deviation_k": 60},
+    ):
         ok = example()
         ok["atmosphere"], ok["geoid_undulation_m"] = boundary, (120 if boundary["qnh_hpa"] > 1000 else -120)
         parse_sensors(ok)

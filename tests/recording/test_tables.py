@@ -11,8 +11,16 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from estimator.types import (AdsbReports, AdsbSensor, ChannelNoise, RadarPlots, RadarSite, SensorSetup,
-                             WamReports, WamSensor)
+from estimator.types import (
+    AdsbReports,
+    AdsbSensor,
+    ChannelNoise,
+    RadarPlots,
+    RadarSite,
+    SensorSetup,
+    WamReports,
+    WamSensor,
+)
 from recording import RecordingError, read_table, write_table
 from recording.errors import MAX_ERRORS, RecordingErrors
 from recording.tables import sniff_format
@@ -34,10 +42,27 @@ def make_setup(date: str | None = None) -> SensorSetup:
     return SensorSetup(
         projection_center=(46.6, 7.9),
         radars=(
-            RadarSite(id="RA", lat_deg=46.9, lon_deg=6.5, alt_m=420.0, rotation_period_s=4.0,
-                      channels=("psr", "ssr"), noise={"psr": ChannelNoise(90.0, 0.09)}, sac=20, sic=1),
-            RadarSite(id="RB", lat_deg=47.4, lon_deg=8.5, alt_m=510.0, rotation_period_s=12.0,
-                      channels=("ssr", "modes"), sac=20, sic=2),
+            RadarSite(
+                id="RA",
+                lat_deg=46.9,
+                lon_deg=6.5,
+                alt_m=420.0,
+                rotation_period_s=4.0,
+                channels=("psr", "ssr"),
+                noise={"psr": ChannelNoise(90.0, 0.09)},
+                sac=20,
+                sic=1,
+            ),
+            RadarSite(
+                id="RB",
+                lat_deg=47.4,
+                lon_deg=8.5,
+                alt_m=510.0,
+                rotation_period_s=12.0,
+                channels=("ssr", "modes"),
+                sac=20,
+                sic=2,
+            ),
         ),
         adsb=(AdsbSensor(id="ADSB", sac=20, sic=200),),
         wam=(WamSensor(id="WAM", sac=20, sic=100), WamSensor(id="WAM2", cell_size_m=10_000.0)),
@@ -60,12 +85,20 @@ def _floats(rng, n, lo, hi, p_missing=0.0):
 def make_radar(rng, n=200, tracks=("", "T1", "T2", "0042")) -> RadarPlots:
     time = np.sort(1.7e9 + rng.uniform(0.0, 3600.0, n))
     sensor = np.array(["RA", "RB"])[rng.integers(0, 2, n)]
-    channel = np.where(sensor == "RA", np.array(["psr", "ssr"])[rng.integers(0, 2, n)],
-                       np.array(["ssr", "modes"])[rng.integers(0, 2, n)])
+    channel = np.where(
+        sensor == "RA",
+        np.array(["psr", "ssr"])[rng.integers(0, 2, n)],
+        np.array(["ssr", "modes"])[rng.integers(0, 2, n)],
+    )
     plots = RadarPlots(
-        time=time, sensor=sensor, channel=channel, range_m=_floats(rng, n, 0.0, 250_000.0),
-        azimuth_deg=_floats(rng, n, 0.0, 360.0), flight_level=_floats(rng, n, -15.0, 1000.0, 0.3),
-        mode3a=_codes(rng, n, "{:04o}", 4096), address=_codes(rng, n, "{:06X}", 1 << 24),
+        time=time,
+        sensor=sensor,
+        channel=channel,
+        range_m=_floats(rng, n, 0.0, 250_000.0),
+        azimuth_deg=_floats(rng, n, 0.0, 360.0),
+        flight_level=_floats(rng, n, -15.0, 1000.0, 0.3),
+        mode3a=_codes(rng, n, "{:04o}", 4096),
+        address=_codes(rng, n, "{:06X}", 1 << 24),
         track=np.array(tracks)[rng.integers(0, len(tracks), n)],
     )
     # boundary values and floats that need all 17 significant digits
@@ -80,9 +113,13 @@ def make_adsb(rng, n=150) -> AdsbReports:
     nacp = rng.integers(0, 12, n).astype(float)
     nacp[rng.random(n) < 0.2] = np.nan
     r = AdsbReports(
-        time=np.sort(1.7e9 + rng.uniform(0.0, 3600.0, n)), sensor=np.full(n, "ADSB"),
-        address=_codes(rng, n, "{:06X}", 1 << 24, p_missing=0.0), lat_deg=_floats(rng, n, -90.0, 90.0),
-        lon_deg=_floats(rng, n, -180.0, 180.0), flight_level=_floats(rng, n, 0.0, 450.0, 0.1), nacp=nacp,
+        time=np.sort(1.7e9 + rng.uniform(0.0, 3600.0, n)),
+        sensor=np.full(n, "ADSB"),
+        address=_codes(rng, n, "{:06X}", 1 << 24, p_missing=0.0),
+        lat_deg=_floats(rng, n, -90.0, 90.0),
+        lon_deg=_floats(rng, n, -180.0, 180.0),
+        flight_level=_floats(rng, n, 0.0, 450.0, 0.1),
+        nacp=nacp,
         track=np.array(["", "A7"])[rng.integers(0, 2, n)],
     )
     r.lat_deg[:2] = [-90.0, 90.0]
@@ -92,10 +129,14 @@ def make_adsb(rng, n=150) -> AdsbReports:
 
 def make_wam(rng, n=150) -> WamReports:
     return WamReports(
-        time=np.sort(1.7e9 + rng.uniform(0.0, 3600.0, n)), sensor=np.array(["WAM", "WAM2"])[rng.integers(0, 2, n)],
-        address=_codes(rng, n, "{:06X}", 1 << 24), mode3a=_codes(rng, n, "{:04o}", 4096),
-        lat_deg=_floats(rng, n, 45.0, 48.0), lon_deg=_floats(rng, n, 6.0, 10.0),
-        flight_level=_floats(rng, n, 0.0, 450.0, 0.2), track=np.full(n, ""),
+        time=np.sort(1.7e9 + rng.uniform(0.0, 3600.0, n)),
+        sensor=np.array(["WAM", "WAM2"])[rng.integers(0, 2, n)],
+        address=_codes(rng, n, "{:06X}", 1 << 24),
+        mode3a=_codes(rng, n, "{:04o}", 4096),
+        lat_deg=_floats(rng, n, 45.0, 48.0),
+        lon_deg=_floats(rng, n, 6.0, 10.0),
+        flight_level=_floats(rng, n, 0.0, 450.0, 0.2),
+        track=np.full(n, ""),
     )
 
 
@@ -162,15 +203,21 @@ def test_extra_columns_are_written(tmp_path):
     corrected = table.range_m - 12.5
     flag = np.where(np.arange(20) % 2 == 0, "ok", "")
     for fmt in FORMATS:
-        path = write_table(table, tmp_path / f"c.{fmt}", fmt, extra_columns={"range_m_corrected": corrected,
-                                                                         "flag": flag})
+        path = write_table(
+            table, tmp_path / f"c.{fmt}", fmt, extra_columns={"range_m_corrected": corrected, "flag": flag}
+        )
         if fmt == "parquet":
             got = pq.read_table(path)
         else:
             import pyarrow.csv as pv
+
             src = pa.CompressedInputStream(pa.OSFile(str(path)), "gzip") if fmt == "csv.gz" else str(path)
-            got = pv.read_csv(src, convert_options=pv.ConvertOptions(
-                column_types={"range_m_corrected": pa.float64(), "flag": pa.string()}, strings_can_be_null=True))
+            got = pv.read_csv(
+                src,
+                convert_options=pv.ConvertOptions(
+                    column_types={"range_m_corrected": pa.float64(), "flag": pa.string()}, strings_can_be_null=True
+                ),
+            )
         assert got.column_names[-2:] == ["range_m_corrected", "flag"]
         assert np.array_equal(got["range_m_corrected"].to_numpy(), corrected)
         assert got["flag"].to_pylist() == [v or None for v in flag]
@@ -259,8 +306,17 @@ GOOD = "100,RA,psr,1000,10,,,,\n"
 
 
 def _radar_row(**cells) -> str:
-    row = dict(time="101", sensor="RA", channel="ssr", range_m="2000", azimuth_deg="20", flight_level="300",
-               mode3a="1234", address="3C6586", track="")
+    row = dict(
+        time="101",
+        sensor="RA",
+        channel="ssr",
+        range_m="2000",
+        azimuth_deg="20",
+        flight_level="300",
+        mode3a="1234",
+        address="3C6586",
+        track="",
+    )
     row.update(cells)
     return ",".join(row[c] for c in RADAR_HEADER.strip().split(",")) + "\n"
 
@@ -282,8 +338,11 @@ RADAR_CASES = [
     (dict(sensor="ra"), "sensor", "not in sensors.json"),
     (dict(sensor="ADSB"), "sensor", "sensor 'ADSB' is an ADS-B sensor, but this is a radar table"),
     (dict(sensor="WAM"), "sensor", "is a WAM sensor"),
-    (dict(channel="modes"), "channel", "channel 'modes' is not a channel of radar 'RA' in sensors.json "
-                                       "(its channels: psr, ssr)"),
+    (
+        dict(channel="modes"),
+        "channel",
+        "channel 'modes' is not a channel of radar 'RA' in sensors.json (its channels: psr, ssr)",
+    ),
     (dict(channel="mode-s"), "channel", "channel 'mode-s' is not one of psr, ssr, modes"),
     (dict(azimuth_deg="360"), "azimuth_deg", "360.0 is outside [0, 360)"),
     (dict(azimuth_deg="361.2"), "azimuth_deg", "361.2 is outside [0, 360)"),
@@ -318,13 +377,15 @@ def test_radar_row_error_names_row_line_and_column(tmp_path, cells, column, text
 
 
 def test_valid_values_at_the_limits_are_accepted(tmp_path):
-    rows = [GOOD,
-            _radar_row(time="96", azimuth_deg="359.9999999", flight_level="-15", range_m="1e-3", mode3a="0000",
-                       address="abcdef"),  # 4 s back = one rotation period: allowed
-            _radar_row(time="97", sensor=" RB ", channel="MODES", flight_level="1000", mode3a="7777",
-                       address="  "),
-            _radar_row(time="85", sensor="RB", channel="Ssr"),  # RB turns in 12 s
-            _radar_row(time=" 1.5e2 ", azimuth_deg="+.5", flight_level="")]
+    rows = [
+        GOOD,
+        _radar_row(
+            time="96", azimuth_deg="359.9999999", flight_level="-15", range_m="1e-3", mode3a="0000", address="abcdef"
+        ),  # 4 s back = one rotation period: allowed
+        _radar_row(time="97", sensor=" RB ", channel="MODES", flight_level="1000", mode3a="7777", address="  "),
+        _radar_row(time="85", sensor="RB", channel="Ssr"),  # RB turns in 12 s
+        _radar_row(time=" 1.5e2 ", azimuth_deg="+.5", flight_level=""),
+    ]
     t = read_table(_write(tmp_path, RADAR_HEADER + "".join(rows)), make_setup())
     assert t.address.tolist() == ["", "ABCDEF", "", "3C6586", "3C6586"]
     assert t.sensor.tolist() == ["RA", "RA", "RB", "RB", "RA"]
@@ -335,9 +396,15 @@ def test_valid_values_at_the_limits_are_accepted(tmp_path):
 
 
 def test_time_order_is_checked_per_sensor_against_the_latest_earlier_row(tmp_path):
-    rows = [_radar_row(time="100"), _radar_row(time="200", sensor="RB", channel="modes"),
-            _radar_row(time="103"), _radar_row(time="101"), _radar_row(time="98.9"),
-            _radar_row(time="190", sensor="RB", channel="ssr"), _radar_row(time="187.9", sensor="RB")]
+    rows = [
+        _radar_row(time="100"),
+        _radar_row(time="200", sensor="RB", channel="modes"),
+        _radar_row(time="103"),
+        _radar_row(time="101"),
+        _radar_row(time="98.9"),
+        _radar_row(time="190", sensor="RB", channel="ssr"),
+        _radar_row(time="187.9", sensor="RB"),
+    ]
     errors = _all(_write(tmp_path, RADAR_HEADER + "".join(rows)))
     assert [(e.row, e.column) for e in errors] == [(5, "time"), (7, "time")]
     assert "4.1 s earlier than row 3 of sensor 'RA' (time 103.0)" in errors[0].reason
@@ -424,8 +491,7 @@ def test_many_errors_keep_the_first_twenty_by_row_and_count_all(tmp_path):
     err = info.value
     assert err.total == 36 and len(err.errors) == MAX_ERRORS
     keys = [(e.row, e.column) for e in err.errors]
-    assert keys[:5] == [(1, "azimuth_deg"), (2, "azimuth_deg"), (3, "azimuth_deg"), (4, "sensor"),
-                        (4, "azimuth_deg")]
+    assert keys[:5] == [(1, "azimuth_deg"), (2, "azimuth_deg"), (3, "azimuth_deg"), (4, "sensor"), (4, "azimuth_deg")]
     assert keys == sorted(keys, key=lambda k: (k[0], RADAR_HEADER.split(",").index(k[1])))
     assert all(e.line == e.row + 1 for e in err.errors)
     assert str(err).startswith("36 problems in radar.csv (first 20 shown):\n  radar.csv, row 1 (line 2)")
@@ -469,12 +535,17 @@ def test_adsb_and_wam_kind_from_sensors_and_columns(tmp_path):
 
 
 def test_table_mixing_adsb_and_wam_is_rejected(tmp_path):
-    p = _write(tmp_path, "time,sensor,address,lat_deg,lon_deg\n1,RX,ABCDEF,1,1\n2,WAM,ABCDEF,1,1\n"
-               "3,ADSB,ABCDEF,1,1\n4,RA,ABCDEF,1,1\n", "mixed.csv")
+    p = _write(
+        tmp_path,
+        "time,sensor,address,lat_deg,lon_deg\n1,RX,ABCDEF,1,1\n2,WAM,ABCDEF,1,1\n3,ADSB,ABCDEF,1,1\n4,RA,ABCDEF,1,1\n",
+        "mixed.csv",
+    )
     errors = _all(p)
     assert [(e.row, e.column) for e in errors] == [(1, "sensor"), (3, "sensor"), (4, "sensor")]
-    assert "sensor 'ADSB' is an ADS-B sensor, but this is a WAM table (row 2 names WAM sensor 'WAM'); ADS-B " \
-           "and WAM reports go in separate files" == errors[1].reason
+    assert (
+        "sensor 'ADSB' is an ADS-B sensor, but this is a WAM table (row 2 names WAM sensor 'WAM'); ADS-B "
+        "and WAM reports go in separate files" == errors[1].reason
+    )
     assert "is a radar sensor" in errors[2].reason
     err = _one(_write(tmp_path, ADSB_HEADER + "1,WAM,ABCDEF,1,1,,,\n", "n.csv"))
     assert "(it has a nacp column)" in err.reason
@@ -499,8 +570,9 @@ ADSB_CASES = [
 
 @pytest.mark.parametrize("cells, column, text", ADSB_CASES, ids=[c for _, c, _ in ADSB_CASES])
 def test_adsb_row_errors(tmp_path, cells, column, text):
-    row = dict(time="100", sensor="ADSB", address="ABCDEF", lat_deg="46", lon_deg="7", flight_level="300",
-               nacp="8", track="")
+    row = dict(
+        time="100", sensor="ADSB", address="ABCDEF", lat_deg="46", lon_deg="7", flight_level="300", nacp="8", track=""
+    )
     good = ",".join(row.values()) + "\n"
     row.update(cells)
     bad = ",".join(row[c] for c in ADSB_HEADER.strip().split(",")) + "\n"
@@ -510,11 +582,11 @@ def test_adsb_row_errors(tmp_path, cells, column, text):
 
 
 def test_adsb_time_within_one_second_is_fine_and_wam_address_optional(tmp_path):
-    t = read_table(_write(tmp_path, ADSB_HEADER + "100,ADSB,ABCDEF,46,7,,,\n99.0,ADSB,ABCDEF,46,7,,,\n",
-                          "a.csv"), make_setup())
+    t = read_table(
+        _write(tmp_path, ADSB_HEADER + "100,ADSB,ABCDEF,46,7,,,\n99.0,ADSB,ABCDEF,46,7,,,\n", "a.csv"), make_setup()
+    )
     assert t.time.tolist() == [100.0, 99.0]
-    t = read_table(_write(tmp_path, WAM_HEADER + "100,WAM,,,46,7,,\n99.5,WAM,,7000,46,7,,\n", "w.csv"),
-                   make_setup())
+    t = read_table(_write(tmp_path, WAM_HEADER + "100,WAM,,,46,7,,\n99.5,WAM,,7000,46,7,,\n", "w.csv"), make_setup())
     assert t.address.tolist() == ["", ""] and t.mode3a.tolist() == ["", "7000"]
     err = _one(_write(tmp_path, WAM_HEADER + "100,WAM,,,46,7,,\n98,WAM,,,46,7,,\n", "w2.csv"))
     assert (err.row, err.column) == (2, "time") and "at most 1 s" in err.reason
@@ -536,8 +608,10 @@ def test_wam_missing_required_column(tmp_path):
 
 def test_parquet_errors_name_rows_without_lines(tmp_path):
     table = make_radar(np.random.default_rng(2), n=10)
-    bad = table.replace(azimuth_deg=np.where(np.arange(10) == 6, 400.0, table.azimuth_deg),
-                        time=np.where(np.arange(10) == 3, np.nan, table.time))
+    bad = table.replace(
+        azimuth_deg=np.where(np.arange(10) == 6, 400.0, table.azimuth_deg),
+        time=np.where(np.arange(10) == 3, np.nan, table.time),
+    )
     p = write_table(bad, tmp_path / "radar.parquet", "parquet")
     errors = _all(p)
     assert [(e.row, e.line, e.column) for e in errors] == [(4, None, "time"), (7, None, "azimuth_deg")]
@@ -546,14 +620,16 @@ def test_parquet_errors_name_rows_without_lines(tmp_path):
 
 def test_parquet_with_other_column_types(tmp_path):
     n = 4
-    tbl = pa.table({
-        "time": pa.array([1, 2, 3, 4], pa.int64()),
-        "sensor": pa.array(["RA"] * n).dictionary_encode(),
-        "channel": pa.array(["psr", "ssr", "psr", "ssr"], pa.large_string()),
-        "range_m": pa.array([1.0, 2.0, 3.0, 4.0], pa.float32()),
-        "azimuth_deg": pa.array(["1.5", "2", None, "3"]),
-        "track": pa.array([7, None, 7, 8], pa.int32()),
-    })
+    tbl = pa.table(
+        {
+            "time": pa.array([1, 2, 3, 4], pa.int64()),
+            "sensor": pa.array(["RA"] * n).dictionary_encode(),
+            "channel": pa.array(["psr", "ssr", "psr", "ssr"], pa.large_string()),
+            "range_m": pa.array([1.0, 2.0, 3.0, 4.0], pa.float32()),
+            "azimuth_deg": pa.array(["1.5", "2", None, "3"]),
+            "track": pa.array([7, None, 7, 8], pa.int32()),
+        }
+    )
     p = tmp_path / "r.parquet"
     pq.write_table(tbl, p)
     errors = _all(p)
@@ -582,20 +658,27 @@ def test_times_must_lie_within_two_days_of_the_sensors_json_date(tmp_path):
     rows = "".join(f"{t!r},ADSB,ABCDEF,46,7,,,\n" for t in ok + bad)
     errors = _all(_write(tmp_path, ADSB_HEADER + rows, "a.csv"), setup)
     assert [(e.row, e.column) for e in errors] == [(3, "time"), (4, "time"), (5, "time"), (6, "time")]
-    assert all("outside [2026-12-02, 2026-12-07) UTC: the sensors.json date 2026-12-04 +- 2 days" in e.reason
-               for e in errors), errors[0].reason
+    assert all(
+        "outside [2026-12-02, 2026-12-07) UTC: the sensors.json date 2026-12-04 +- 2 days" in e.reason for e in errors
+    ), errors[0].reason
     assert errors[2].reason.startswith("1e+300 is outside")
     # implausible times are not also reported as going back in time against each other
     assert not any("earlier than" in e.reason for e in errors)
-    t = read_table(_write(tmp_path, ADSB_HEADER + "".join(f"{x!r},ADSB,ABCDEF,46,7,,,\n" for x in ok), "b.csv"),
-                   setup)
+    t = read_table(_write(tmp_path, ADSB_HEADER + "".join(f"{x!r},ADSB,ABCDEF,46,7,,,\n" for x in ok), "b.csv"), setup)
     assert t.time.tolist() == ok
 
 
 def test_huge_values_in_parquet_are_rejected_like_in_csv(tmp_path):
     n = 4
-    tbl = pa.table({"time": [100.0, 1e300, 101.0, np.inf], "sensor": ["RA"] * n, "channel": ["ssr"] * n,
-                    "range_m": [1e12, 1000.0, 1e308, 1000.0], "azimuth_deg": [1.0] * n})
+    tbl = pa.table(
+        {
+            "time": [100.0, 1e300, 101.0, np.inf],
+            "sensor": ["RA"] * n,
+            "channel": ["ssr"] * n,
+            "range_m": [1e12, 1000.0, 1e308, 1000.0],
+            "azimuth_deg": [1.0] * n,
+        }
+    )
     p = tmp_path / "radar.parquet"
     pq.write_table(tbl, p)
     errors = _all(p)

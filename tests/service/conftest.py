@@ -164,8 +164,7 @@ def full_dir(full_sim, tmp_path_factory) -> Path:
 
 def recording_files(directory: Path) -> tuple[Path, list[Path]]:
     """``(sensors.json, [measurement files])`` of a recording directory."""
-    files = sorted(p for p in directory.iterdir()
-                   if p.is_file() and p.name not in ("sensors.json", "truth.json"))
+    files = sorted(p for p in directory.iterdir() if p.is_file() and p.name not in ("sensors.json", "truth.json"))
     return directory / "sensors.json", files
 
 
@@ -183,14 +182,16 @@ def multipart(sensors: Path, files: list[Path]) -> list:
 def service_env(data_dir: Path, **settings: str) -> dict[str, str]:
     """Environment of a service process: its own data directory and queue, fast recovery timings."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("ATCBIAS_")}
-    env.update({
-        "ATCBIAS_DATA_DIR": str(data_dir),
-        "ATCBIAS_QUEUE": f"atcbias-test-{SESSION_TAG}-{uuid.uuid4().hex[:6]}",
-        "ATCBIAS_HEARTBEAT_INTERVAL_S": "0.5",
-        "ATCBIAS_STALE_AFTER_S": "4",
-        "ATCBIAS_SWEEP_INTERVAL_S": "1",
-        "ATCBIAS_LOG_LEVEL": "info",
-    })
+    env.update(
+        {
+            "ATCBIAS_DATA_DIR": str(data_dir),
+            "ATCBIAS_QUEUE": f"atcbias-test-{SESSION_TAG}-{uuid.uuid4().hex[:6]}",
+            "ATCBIAS_HEARTBEAT_INTERVAL_S": "0.5",
+            "ATCBIAS_STALE_AFTER_S": "4",
+            "ATCBIAS_SWEEP_INTERVAL_S": "1",
+            "ATCBIAS_LOG_LEVEL": "info",
+        }
+    )
     env.update({f"ATCBIAS_{k.upper()}": str(v) for k, v in settings.items()})
     return env
 
@@ -201,8 +202,7 @@ class Proc:
     def __init__(self, args: list[str], env: dict[str, str], log: Path) -> None:
         self.log = log
         self._fh = open(log, "ab")
-        self.popen = subprocess.Popen(args, env=env, stdout=self._fh, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+        self.popen = subprocess.Popen(args, env=env, stdout=self._fh, stderr=subprocess.STDOUT, start_new_session=True)
 
     @property
     def pid(self) -> int:
@@ -316,8 +316,14 @@ def make_service(tmp_path) -> Iterator:
         svc.close()
 
 
-def wait_job(client: httpx.Client, job_id: str, *, until=lambda j: j["status"] in ("succeeded", "failed", "cancelled"),
-             timeout: float = 120.0, service: Service | None = None) -> dict:
+def wait_job(
+    client: httpx.Client,
+    job_id: str,
+    *,
+    until=lambda j: j["status"] in ("succeeded", "failed", "cancelled"),
+    timeout: float = 120.0,
+    service: Service | None = None,
+) -> dict:
     deadline = time.monotonic() + timeout
     while True:
         job = client.get(f"/jobs/{job_id}").raise_for_status().json()

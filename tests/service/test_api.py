@@ -82,9 +82,19 @@ def test_healthz_and_openapi(client):
     assert r.status_code == 200, r.text
     assert r.json()["database"] == "ok" and r.json()["broker"] == "ok"
     doc = client.get("/openapi.json").json()
-    for path in ("/recordings", "/recordings/{recording_id}", "/jobs", "/jobs/{job_id}", "/jobs/{job_id}/cancel",
-                 "/jobs/{job_id}/report", "/jobs/{job_id}/sensors", "/jobs/{job_id}/targets", "/jobs/{job_id}/cells",
-                 "/jobs/{job_id}/corrected/{table}", "/healthz"):
+    for path in (
+        "/recordings",
+        "/recordings/{recording_id}",
+        "/jobs",
+        "/jobs/{job_id}",
+        "/jobs/{job_id}/cancel",
+        "/jobs/{job_id}/report",
+        "/jobs/{job_id}/sensors",
+        "/jobs/{job_id}/targets",
+        "/jobs/{job_id}/cells",
+        "/jobs/{job_id}/corrected/{table}",
+        "/healthz",
+    ):
         assert path in doc["paths"], path
     upload_body = doc["paths"]["/recordings"]["post"]["requestBody"]["content"]["multipart/form-data"]
     assert set(upload_body["schema"]["required"]) == {"sensors", "files"}
@@ -183,8 +193,10 @@ def _bad_radar_csv(small_dir: Path, row: int, column: str, value: str) -> bytes:
 def test_bad_cell_names_file_row_column(client, settings, small_dir):
     key = new_key(settings)
     bad = _bad_radar_csv(small_dir, 5, "range_m", "fast")
-    parts = [("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
-             ("files", ("radar.csv", bad, "text/csv"))]
+    parts = [
+        ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
+        ("files", ("radar.csv", bad, "text/csv")),
+    ]
     err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 422, "invalid_recording")
     d = err["details"]
     assert d["file"] == "radar.csv" and d["column"] == "range_m" and d["row"] == 5, d
@@ -206,8 +218,10 @@ def test_bad_sensors_json(client, settings, small_dir):
     key = new_key(settings)
     sensors = json.loads((small_dir / "sensors.json").read_text())
     sensors["sensors"][0]["rotation_periode_s"] = 4.0  # a typo must not be dropped silently
-    parts = [("sensors", ("sensors.json", json.dumps(sensors).encode(), "application/json")),
-             ("files", ("radar.csv", (small_dir / "radar.csv").read_bytes(), "text/csv"))]
+    parts = [
+        ("sensors", ("sensors.json", json.dumps(sensors).encode(), "application/json")),
+        ("files", ("radar.csv", (small_dir / "radar.csv").read_bytes(), "text/csv")),
+    ]
     err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 422, "invalid_recording")
     assert err["details"]["file"] == "sensors.json" and "rotation_periode_s" in err["message"], err
     _assert_nothing_stored(settings)
@@ -219,12 +233,14 @@ def test_malformed_form(client, settings, small_dir, case):
     sensors = ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")
     radar = ("radar.csv", (small_dir / "radar.csv").read_bytes(), "text/csv")
     data = None
-    parts = {"no_sensors": [("files", radar)],
-             "no_files": [("sensors", sensors)],
-             "two_sensors": [("sensors", sensors), ("sensors", sensors), ("files", radar)],
-             "duplicate": [("sensors", sensors), ("files", radar), ("files", radar)],
-             "extra_field": [("sensors", sensors), ("files", radar), ("notes", ("n.txt", b"x", "text/plain"))],
-             "not_a_file": [("sensors", sensors), ("files", radar)]}[case]
+    parts = {
+        "no_sensors": [("files", radar)],
+        "no_files": [("sensors", sensors)],
+        "two_sensors": [("sensors", sensors), ("sensors", sensors), ("files", radar)],
+        "duplicate": [("sensors", sensors), ("files", radar), ("files", radar)],
+        "extra_field": [("sensors", sensors), ("files", radar), ("notes", ("n.txt", b"x", "text/plain"))],
+        "not_a_file": [("sensors", sensors), ("files", radar)],
+    }[case]
     if case == "not_a_file":
         data = {"files": "radar.csv"}
     r = client.post("/recordings", files=parts, data=data, headers=auth(key))
@@ -234,8 +250,9 @@ def test_malformed_form(client, settings, small_dir, case):
 
 def test_not_multipart_is_415(client, settings, small_dir):
     key = new_key(settings)
-    r = client.post("/recordings", content=(small_dir / "radar.csv").read_bytes(),
-                    headers={**auth(key), "Content-Type": "text/csv"})
+    r = client.post(
+        "/recordings", content=(small_dir / "radar.csv").read_bytes(), headers={**auth(key), "Content-Type": "text/csv"}
+    )
     assert_error(r, 415, "unsupported_media_type")
     _assert_nothing_stored(settings)
 
@@ -252,16 +269,21 @@ def test_upload_beyond_the_limit_is_413(tmp_path, small_dir):
         def chunks():
             body = io.BytesIO()
             boundary = "b0undary"
-            body.write(f"--{boundary}\r\nContent-Disposition: form-data; name=\"files\"; filename=\"radar.csv\"\r\n"
-                       "Content-Type: text/csv\r\n\r\n".encode())
+            body.write(
+                f'--{boundary}\r\nContent-Disposition: form-data; name="files"; filename="radar.csv"\r\n'
+                "Content-Type: text/csv\r\n\r\n".encode()
+            )
             body.write((small_dir / "radar.csv").read_bytes())
             body.write(f"\r\n--{boundary}--\r\n".encode())
             data = body.getvalue()
             for i in range(0, len(data), 4096):
-                yield data[i:i + 4096]
+                yield data[i : i + 4096]
 
-        r = c.post("/recordings", content=chunks(),
-                   headers={**auth(key), "Content-Type": "multipart/form-data; boundary=b0undary"})
+        r = c.post(
+            "/recordings",
+            content=chunks(),
+            headers={**auth(key), "Content-Type": "multipart/form-data; boundary=b0undary"},
+        )
         assert_error(r, 413, "upload_too_large")
     _assert_nothing_stored(settings)
 
@@ -277,8 +299,17 @@ def test_jobs_create_get_list_cancel(client, settings, small_dir):
     assert r.status_code == 202, r.text
     job = r.json()
     assert r.headers["Location"] == f"/jobs/{job['id']}"
-    assert {"id", "recording_id", "status", "stage", "progress", "error", "created_at", "started_at",
-            "finished_at"} <= set(job)
+    assert {
+        "id",
+        "recording_id",
+        "status",
+        "stage",
+        "progress",
+        "error",
+        "created_at",
+        "started_at",
+        "finished_at",
+    } <= set(job)
     assert job["status"] == "queued" and job["progress"] == 0.0 and job["error"] is None
     assert job["options"]["iterations"] == 2 and job["chunks"] == settings.chunks
     assert client.get(f"/jobs/{job['id']}", headers=auth(key)).json() == job
@@ -286,8 +317,10 @@ def test_jobs_create_get_list_cancel(client, settings, small_dir):
     second = client.post("/jobs", json={"recording_id": rec["id"]}, headers=auth(key)).json()
     listed = client.get("/jobs", headers=auth(key)).json()
     assert [j["id"] for j in listed] == [second["id"], job["id"]]
-    assert [j["id"] for j in client.get("/jobs", params={"status": "queued", "limit": 1, "offset": 1},
-                                        headers=auth(key)).json()] == [job["id"]]
+    assert [
+        j["id"]
+        for j in client.get("/jobs", params={"status": "queued", "limit": 1, "offset": 1}, headers=auth(key)).json()
+    ] == [job["id"]]
 
     for path in ("/report", "/sensors", "/targets", "/cells", "/corrected/radar"):
         err = assert_error(client.get(f"/jobs/{job['id']}{path}", headers=auth(key)), 409, "job_not_finished")
@@ -303,15 +336,23 @@ def test_jobs_create_get_list_cancel(client, settings, small_dir):
     assert_error(client.post("/jobs/nope/cancel", headers=auth(key)), 404, "not_found")
 
 
-@pytest.mark.parametrize("options,fragment", [({"iteratons": 3}, "unknown option"),
-                                              ({"iterations": 0}, "iterations"),
-                                              ({"mode": "fast"}, "mode"),
-                                              ({"iterations": "three"}, "iterations")])
+@pytest.mark.parametrize(
+    "options,fragment",
+    [
+        ({"iteratons": 3}, "unknown option"),
+        ({"iterations": 0}, "iterations"),
+        ({"mode": "fast"}, "mode"),
+        ({"iterations": "three"}, "iterations"),
+    ],
+)
 def test_invalid_options_are_422(client, settings, small_dir, options, fragment):
     key = new_key(settings)
     rec = upload(client, key, small_dir).json()
-    err = assert_error(client.post("/jobs", json={"recording_id": rec["id"], "options": options}, headers=auth(key)),
-                       422, "invalid_options")
+    err = assert_error(
+        client.post("/jobs", json={"recording_id": rec["id"], "options": options}, headers=auth(key)),
+        422,
+        "invalid_options",
+    )
     assert fragment in err["message"]
     with session_scope(settings.effective_database_url) as s:
         assert s.scalar(select(func.count()).select_from(Job)) == 0
@@ -320,8 +361,11 @@ def test_invalid_options_are_422(client, settings, small_dir, options, fragment)
 def test_request_validation_and_unknown_routes_use_the_error_shape(client, settings):
     key = new_key(settings)
     assert_error(client.post("/jobs", json={"recording": "x"}, headers=auth(key)), 422, "invalid_request")
-    assert_error(client.post("/jobs", content=b"{not json", headers={**auth(key), "Content-Type": "application/json"}),
-                 422, "invalid_request")
+    assert_error(
+        client.post("/jobs", content=b"{not json", headers={**auth(key), "Content-Type": "application/json"}),
+        422,
+        "invalid_request",
+    )
     assert_error(client.get("/recordings", params={"limit": 0}, headers=auth(key)), 422, "invalid_request")
     assert_error(client.get("/jobs/x/corrected/radars", headers=auth(key)), 422, "invalid_request")
     assert_error(client.get("/nowhere", headers=auth(key)), 404, "not_found")

@@ -68,8 +68,9 @@ def test_estimate_json_is_the_report_alone_on_stdout(small_report, small_dir):
     dash = run("estimate", str(small_dir), "--out", "-")
     assert dash.exit_code == 0
     again = json.loads(dash.stdout)
-    assert [s["range_bias_m"]["estimate"] for s in again["sensors"]] == \
-        [s["range_bias_m"]["estimate"] for s in report["sensors"]]
+    assert [s["range_bias_m"]["estimate"] for s in again["sensors"]] == [
+        s["range_bias_m"]["estimate"] for s in report["sensors"]
+    ]
 
 
 def test_estimate_says_where_the_report_went(small_dir, tmp_path):
@@ -91,18 +92,51 @@ def test_table_truth_columns_and_time_reference(small_report, small_dir):
 
 
 def test_table_shows_adsb_as_the_reference_and_wam_terms():
-    term = {"estimate": 0.0123, "sigma": 0.002, "ci95": [0.008, 0.016], "crlb_sigma": 0.0015, "observable": True,
-            "reference": False}
+    term = {
+        "estimate": 0.0123,
+        "sigma": 0.002,
+        "ci95": [0.008, 0.016],
+        "crlb_sigma": 0.0015,
+        "observable": True,
+        "reference": False,
+    }
     reference = {**term, "estimate": 0.0, "sigma": 0.0, "ci95": [0.0, 0.0], "crlb_sigma": 0.0, "reference": True}
-    report = {"sensors": [{"sensor": "ADSB", "channel": "adsb", "plots": 10, "targets": 2, "plots_used": 9,
-                           "time_bias_s": reference, "noise_scale": 1.1},
-                          {"sensor": "WAM", "channel": "wam", "plots": 20, "targets": 2, "plots_used": 18,
-                           "time_bias_s": term, "noise_m": 21.5}],
-              "targets": [{"target": "T1", "adsb_time_bias_s": {**term, "estimate": 0.3}}],
-              "cells": [{"sensor": "WAM", "cell": [0, 1], "center_lat_deg": 1.0, "center_lon_deg": 2.0, "plots": 5,
-                         "x_bias_m": {**term, "estimate": 4.0}, "y_bias_m": {**term, "estimate": -2.0}}],
-              "diagnostics": {"time_reference": "fleet-mean ADS-B latency = 0 (GPS time)"},
-              "recording": {"span_utc": ["2026-12-04T08:00:00Z", "2026-12-04T09:00:00Z"]}}
+    report = {
+        "sensors": [
+            {
+                "sensor": "ADSB",
+                "channel": "adsb",
+                "plots": 10,
+                "targets": 2,
+                "plots_used": 9,
+                "time_bias_s": reference,
+                "noise_scale": 1.1,
+            },
+            {
+                "sensor": "WAM",
+                "channel": "wam",
+                "plots": 20,
+                "targets": 2,
+                "plots_used": 18,
+                "time_bias_s": term,
+                "noise_m": 21.5,
+            },
+        ],
+        "targets": [{"target": "T1", "adsb_time_bias_s": {**term, "estimate": 0.3}}],
+        "cells": [
+            {
+                "sensor": "WAM",
+                "cell": [0, 1],
+                "center_lat_deg": 1.0,
+                "center_lon_deg": 2.0,
+                "plots": 5,
+                "x_bias_m": {**term, "estimate": 4.0},
+                "y_bias_m": {**term, "estimate": -2.0},
+            }
+        ],
+        "diagnostics": {"time_reference": "fleet-mean ADS-B latency = 0 (GPS time)"},
+        "recording": {"span_utc": ["2026-12-04T08:00:00Z", "2026-12-04T09:00:00Z"]},
+    }
     text = format_bias_table(report)
     adsb = next(line for line in text.splitlines() if line.startswith("ADSB-adsb"))
     wam = next(line for line in text.splitlines() if line.startswith("WAM-wam"))
@@ -135,9 +169,14 @@ def test_a_recording_without_radar_is_a_clear_user_error(full_dir, tmp_path):
     assert "Range noise" not in r.stdout
 
 
-@pytest.mark.parametrize("options,fragment", [("{not json", "not valid JSON"),
-                                              ('{"iteratons": 3}', "unknown option(s): iteratons"),
-                                              ('{"iterations": 0}', "iterations")])
+@pytest.mark.parametrize(
+    "options,fragment",
+    [
+        ("{not json", "not valid JSON"),
+        ('{"iteratons": 3}', "unknown option(s): iteratons"),
+        ('{"iterations": 0}', "iterations"),
+    ],
+)
 def test_bad_options_are_a_clear_user_error(small_dir, options, fragment):
     r = run("estimate", str(small_dir), "--options", options)
     assert r.exit_code == 2

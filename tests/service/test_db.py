@@ -30,11 +30,18 @@ def small_report(full_sim) -> dict:
 
 def make_recording(session, key_id: str, **kw) -> RecordingRow:
     rid = kw.pop("recording_id", None) or access.new_id()
-    return access.create_recording(session, recording_id=rid, api_key_id=key_id, storage_prefix=f"recordings/{rid}",
-                                   sensors_key=f"recordings/{rid}/sensors.json",
-                                   file_keys=[{"name": "radar.csv", "key": f"recordings/{rid}/files/radar.csv",
-                                               "bytes": 10}],
-                                   sensors=["RA", "RB"], tables={"radar": 10}, total_bytes=20, **kw)
+    return access.create_recording(
+        session,
+        recording_id=rid,
+        api_key_id=key_id,
+        storage_prefix=f"recordings/{rid}",
+        sensors_key=f"recordings/{rid}/sensors.json",
+        file_keys=[{"name": "radar.csv", "key": f"recordings/{rid}/files/radar.csv", "bytes": 10}],
+        sensors=["RA", "RB"],
+        tables={"radar": 10},
+        total_bytes=20,
+        **kw,
+    )
 
 
 @pytest.fixture
@@ -74,11 +81,16 @@ def test_dropping_the_row_counts_keeps_them_in_tables_and_the_downgrade_restores
     url = f"sqlite:///{tmp_path / 'm.sqlite'}"
     upgrade(url, "0001")
     with get_engine(url).begin() as conn:
-        conn.execute(text("INSERT INTO api_keys (id, name, secret_hash, created_at) "
-                          "VALUES ('k', 'k', 'h', '2026-01-01')"))
-        conn.execute(text("INSERT INTO recordings (id, api_key_id, created_at, storage_prefix, sensors_key, file_keys, "
-                          "sensors, tables, radar_rows, adsb_rows, wam_rows, total_bytes) VALUES ('r', 'k', "
-                          "'2026-01-01', 'p', 'p/s', '[]', '[]', '{\"radar\": 7, \"wam\": 3}', 7, 0, 3, 1)"))
+        conn.execute(
+            text("INSERT INTO api_keys (id, name, secret_hash, created_at) VALUES ('k', 'k', 'h', '2026-01-01')")
+        )
+        conn.execute(
+            text(
+                "INSERT INTO recordings (id, api_key_id, created_at, storage_prefix, sensors_key, file_keys, "
+                "sensors, tables, radar_rows, adsb_rows, wam_rows, total_bytes) VALUES ('r', 'k', "
+                "'2026-01-01', 'p', 'p/s', '[]', '[]', '{\"radar\": 7, \"wam\": 3}', 7, 0, 3, 1)"
+            )
+        )
     upgrade(url)
     with get_engine(url).connect() as conn:
         assert conn.execute(text("SELECT tables FROM recordings")).scalar_one() == '{"radar": 7, "wam": 3}'
@@ -171,8 +183,11 @@ def test_artifacts_are_written_once(db_session, job):
     assert access.get_artifact(db_session, job_id=job.id, iteration=0, chunk=STATE_CHUNK) == b"state"
     access.clear_artifact_data(db_session, job_id=job.id)
     assert access.get_parts(db_session, job_id=job.id, iteration=0) == {}
-    assert [(a.chunk, a.worker) for a in access.list_artifacts(db_session, job_id=job.id)] == \
-        [(STATE_CHUNK, "a"), (0, "b"), (1, "a")]
+    assert [(a.chunk, a.worker) for a in access.list_artifacts(db_session, job_id=job.id)] == [
+        (STATE_CHUNK, "a"),
+        (0, "b"),
+        (1, "a"),
+    ]
 
 
 def test_stale_jobs_are_claimed_once(db_session, job):
@@ -206,15 +221,21 @@ def test_the_report_answers_plain_sql_on_postgresql(pg_url, small_report):
         rec = make_recording(session, key.id)
         job = access.create_job(session, api_key_id=key.id, recording_id=rec.id, options={}, chunks=1)
         access.store_report(session, job_id=job.id, report=small_report)
-        rows = conn.execute(text(
-            "SELECT s->>'sensor', s->>'channel', (s->'range_bias_m'->>'estimate')::float "
-            "FROM job_reports, json_array_elements(report->'sensors') AS s "
-            "WHERE job_id = :job AND s->'range_bias_m' IS NOT NULL"),
-            {"job": job.id}).all()
+        rows = conn.execute(
+            text(
+                "SELECT s->>'sensor', s->>'channel', (s->'range_bias_m'->>'estimate')::float "
+                "FROM job_reports, json_array_elements(report->'sensors') AS s "
+                "WHERE job_id = :job AND s->'range_bias_m' IS NOT NULL"
+            ),
+            {"job": job.id},
+        ).all()
         session.close()
         outer.rollback()
-    want = [(r["sensor"], r["channel"], r["range_bias_m"]["estimate"]) for r in small_report["sensors"]
-            if "range_bias_m" in r]
+    want = [
+        (r["sensor"], r["channel"], r["range_bias_m"]["estimate"])
+        for r in small_report["sensors"]
+        if "range_bias_m" in r
+    ]
     assert sorted(rows) == sorted(want) and want
 
 
@@ -224,7 +245,12 @@ def test_deleting_a_recording_removes_its_jobs_and_results(db_session, job, key,
     assert access.delete_recording(db_session, recording_id=job.recording_id, api_key_id=key.id) == [job.id]
     db_session.flush()
     for model in (Job, JobArtifact, JobReport):
-        assert db_session.scalar(select(func.count()).select_from(model).where(model.job_id == job.id
-                                                                              if model is not Job
-                                                                              else Job.id == job.id)) == 0
+        assert (
+            db_session.scalar(
+                select(func.count())
+                .select_from(model)
+                .where(model.job_id == job.id if model is not Job else Job.id == job.id)
+            )
+            == 0
+        )
     assert access.delete_recording(db_session, recording_id=job.recording_id, api_key_id=key.id) is None

@@ -69,7 +69,7 @@ def image_sources() -> list[tuple[Path, str]]:
         *sources, dest = shlex.split(args)
         if not dest.startswith(IMAGE_SOURCE):
             continue
-        below = dest[len(IMAGE_SOURCE):].strip("/")
+        below = dest[len(IMAGE_SOURCE) :].strip("/")
         for src in sources:
             target = f"{below}/{Path(src).name}" if dest.endswith("/") or len(sources) > 1 else below
             copies.append((ROOT / src, target.strip("/")))
@@ -98,8 +98,9 @@ def _run(args: list[str], **kw: Any) -> subprocess.CompletedProcess[str]:
 def clean_env(**extra: str) -> dict[str, str]:
     """The environment without the checkout on the path and without any ATCBIAS_* setting of the caller."""
     env = {k: v for k, v in os.environ.items() if not k.startswith(("ATCBIAS_", "PYTHON", "VIRTUAL_ENV"))}
-    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "").split(os.pathsep)
-                                  if not p.startswith(str(ROOT)) and ".venv" not in p)
+    env["PATH"] = os.pathsep.join(
+        p for p in env.get("PATH", "").split(os.pathsep) if not p.startswith(str(ROOT)) and ".venv" not in p
+    )
     env.update(extra)
     return env
 
@@ -114,8 +115,11 @@ def deploy_venv(tmp_path_factory) -> Path:
         shutil.rmtree(venv, ignore_errors=True)
         venv.parent.mkdir(exist_ok=True)
         _run([sys.executable, "-m", "venv", str(venv)], timeout=300)
-        _run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "-r", str(ROOT / "requirements.lock")],
-             timeout=1800, env=clean_env())
+        _run(
+            [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "-r", str(ROOT / "requirements.lock")],
+            timeout=1800,
+            env=clean_env(),
+        )
         done.touch()
     src = tmp_path_factory.mktemp("image") / "src"
     src.mkdir()
@@ -126,8 +130,11 @@ def deploy_venv(tmp_path_factory) -> Path:
         else:
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(path, dest)
-    _run([str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-deps", "--force-reinstall", str(src)],
-         timeout=600, env=clean_env())
+    _run(
+        [str(venv / "bin" / "python"), "-m", "pip", "install", "-q", "--no-deps", "--force-reinstall", str(src)],
+        timeout=600,
+        env=clean_env(),
+    )
     return venv / "bin"
 
 
@@ -189,15 +196,29 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
     redis_url, queue = deploy_redis
     run_dir = tmp_path / "run"  # outside the repository: only the installed product is importable
     run_dir.mkdir()
-    env = clean_env(ATCBIAS_DATABASE_URL=fresh_pg_database, ATCBIAS_BROKER_URL=redis_url,
-                    ATCBIAS_RESULT_BACKEND=redis_url, ATCBIAS_DATA_DIR=str(tmp_path / "data"),
-                    ATCBIAS_STORAGE_URL=str(tmp_path / "storage"), ATCBIAS_QUEUE=queue, ATCBIAS_CHUNKS="4",
-                    ATCBIAS_AUTO_MIGRATE="false", ATCBIAS_LOG_LEVEL="info")
+    env = clean_env(
+        ATCBIAS_DATABASE_URL=fresh_pg_database,
+        ATCBIAS_BROKER_URL=redis_url,
+        ATCBIAS_RESULT_BACKEND=redis_url,
+        ATCBIAS_DATA_DIR=str(tmp_path / "data"),
+        ATCBIAS_STORAGE_URL=str(tmp_path / "storage"),
+        ATCBIAS_QUEUE=queue,
+        ATCBIAS_CHUNKS="4",
+        ATCBIAS_AUTO_MIGRATE="false",
+        ATCBIAS_LOG_LEVEL="info",
+    )
     atcbias = str(deploy_venv / "atcbias")
 
-    where = _run([str(deploy_venv / "python"), "-c", "import api, atcbias, cli, estimator, migrations, worker; "
-                  "print('\\n'.join(m.__file__ for m in (api, atcbias, cli, estimator, migrations, worker)))"],
-                 cwd=run_dir, env=env).stdout.split()
+    where = _run(
+        [
+            str(deploy_venv / "python"),
+            "-c",
+            "import api, atcbias, cli, estimator, migrations, worker; "
+            "print('\\n'.join(m.__file__ for m in (api, atcbias, cli, estimator, migrations, worker)))",
+        ],
+        cwd=run_dir,
+        env=env,
+    ).stdout.split()
     site = str(deploy_venv.parent / "lib")
     assert all(path.startswith(site) for path in where), where
 
@@ -205,9 +226,11 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
     key = _run([atcbias, "keys", "create", "deploy"], cwd=run_dir, env=env, timeout=120).stdout.splitlines()[-1]
 
     port = free_port()
-    procs = [Proc([atcbias, "api", "--port", str(port)], env, tmp_path / "api.log"),
-             Proc([atcbias, "worker"], env, tmp_path / "worker1.log"),
-             Proc([atcbias, "worker"], env, tmp_path / "worker2.log")]
+    procs = [
+        Proc([atcbias, "api", "--port", str(port)], env, tmp_path / "api.log"),
+        Proc([atcbias, "worker"], env, tmp_path / "worker1.log"),
+        Proc([atcbias, "worker"], env, tmp_path / "worker2.log"),
+    ]
     base = f"http://127.0.0.1:{port}"
     try:
         try:
@@ -215,8 +238,11 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
         except RuntimeError as exc:
             raise AssertionError(f"{exc}\n{procs[0].tail()}") from exc
         health = httpx.get(f"{base}/healthz", timeout=10).json()
-        assert {k: health[k] for k in ("database", "broker", "storage")} == {"database": "ok", "broker": "ok",
-                                                                            "storage": "ok"}
+        assert {k: health[k] for k in ("database", "broker", "storage")} == {
+            "database": "ok",
+            "broker": "ok",
+            "storage": "ok",
+        }
         assert health["workers"] == "idle" and health["oldest_queued_s"] is None  # no job yet
         with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}, timeout=120) as client:
             r = client.post("/recordings", files=multipart(*recording_files(small_dir)))

@@ -27,6 +27,7 @@ BACKENDS = ["embedded", pytest.param("production", marks=pytest.mark.service)]
 @pytest.fixture(params=BACKENDS)
 def deployment(request, make_service):
     """``make(**settings)`` of a deployment on the parametrised backend."""
+
     def make(**settings):
         if request.param == "production":
             pg, redis = request.getfixturevalue("pg_url"), request.getfixturevalue("redis_url")
@@ -50,8 +51,9 @@ def start_job(client, recording_id: str, options: dict | None = None) -> dict:
 
 
 def direct_estimate(sim, options: dict, chunks: int) -> dict:
-    return json_safe(estimator.estimate(sim.recording, estimator.EstimationOptions.from_dict(options),
-                                        n_chunks=chunks).to_json())
+    return json_safe(
+        estimator.estimate(sim.recording, estimator.EstimationOptions.from_dict(options), n_chunks=chunks).to_json()
+    )
 
 
 def assert_results_once(svc, job_id: str, report: dict) -> None:
@@ -66,8 +68,11 @@ def assert_results_once(svc, job_id: str, report: dict) -> None:
 def chunk_workers(svc, job_id: str) -> dict[str, int]:
     """Track-pass chunks stored per worker."""
     with svc.db() as s:
-        rows = s.execute(select(JobArtifact.worker, func.count()).where(
-            JobArtifact.job_id == job_id, JobArtifact.chunk != STATE_CHUNK).group_by(JobArtifact.worker))
+        rows = s.execute(
+            select(JobArtifact.worker, func.count())
+            .where(JobArtifact.job_id == job_id, JobArtifact.chunk != STATE_CHUNK)
+            .group_by(JobArtifact.worker)
+        )
         return {w: n for w, n in rows}
 
 
@@ -83,9 +88,12 @@ def test_upload_job_report(deployment, full_dir, full_sim):
         assert rec["tables"] == full_sim.recording.table_counts()
         job = start_job(c, rec["id"], {"iterations": 2})
         seen = []
-        done = wait_job(c, job["id"], service=svc,
-                        until=lambda j: seen.append((j["iteration"], j["progress"]))
-                        or j["status"] in ("succeeded", "failed"))
+        done = wait_job(
+            c,
+            job["id"],
+            service=svc,
+            until=lambda j: seen.append((j["iteration"], j["progress"])) or j["status"] in ("succeeded", "failed"),
+        )
         assert done["status"] == "succeeded", (done, svc.logs())
         assert done["progress"] == 1.0 and done["error"] is None and done["started_at"] and done["finished_at"]
         assert done["iteration"] >= 2 and seen == sorted(seen)  # iterations and progress only go forward
@@ -109,8 +117,11 @@ def test_upload_job_report(deployment, full_dir, full_sim):
         cells = list(csv.DictReader(io.StringIO(c.get(f"/jobs/{job['id']}/cells?format=csv").text)))
         assert [(int(x["cell_x"]), int(x["cell_y"])) for x in cells] == [tuple(x["cell"]) for x in report["cells"]]
         assert float(cells[0]["x_bias_m"]) == report["cells"][0]["x_bias_m"]["estimate"]
-        for table, extra in (("radar", {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"}),
-                             ("adsb", {"time_corrected"}), ("wam", {"lat_deg_corrected", "lon_deg_corrected"})):
+        for table, extra in (
+            ("radar", {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"}),
+            ("adsb", {"time_corrected"}),
+            ("wam", {"lat_deg_corrected", "lon_deg_corrected"}),
+        ):
             r = c.get(f"/jobs/{job['id']}/corrected/{table}")
             assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv"), (table, r.text[:300])
             corrected = list(csv.DictReader(io.StringIO(r.text)))
@@ -132,8 +143,9 @@ def test_two_workers_share_one_jobs_chunks(deployment, small_dir):
         report = c.get(f"/jobs/{job['id']}/report").json()
     per_worker = chunk_workers(svc, job["id"])
     assert len(per_worker) == 2, per_worker  # both worker processes computed chunks of this one job
-    assert sum(per_worker.values()) == 3 * len(estimator.track_chunks(
-        estimator.prepare(estimator_recording(small_dir), {"iterations": 3}), 8))
+    assert sum(per_worker.values()) == 3 * len(
+        estimator.track_chunks(estimator.prepare(estimator_recording(small_dir), {"iterations": 3}), 8)
+    )
     assert_results_once(svc, job["id"], report)
 
 
@@ -152,8 +164,13 @@ def test_worker_killed_mid_job_is_recovered(deployment, small_dir, small_sim):
     with svc.client(svc.key()) as c:
         rec = upload(c, small_dir)
         job = start_job(c, rec["id"], options)
-        mid = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 3 or j["status"] != "queued" and
-                       j["status"] != "running", timeout=120, service=svc)
+        mid = wait_job(
+            c,
+            job["id"],
+            until=lambda j: j["iteration"] >= 3 or j["status"] != "queued" and j["status"] != "running",
+            timeout=120,
+            service=svc,
+        )
         first.kill()  # SIGKILL, main process and pool together
         assert mid["status"] == "running", mid
         killed = c.get(f"/jobs/{job['id']}").json()

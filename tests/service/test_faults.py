@@ -72,8 +72,11 @@ def assert_no_leftovers(svc, job_ids: list[str]) -> None:
     for job_id in job_ids:
         assert not (storage / job_id / "work").exists()
     with svc.db() as s:
-        blobs = s.scalar(sql_select(func.count()).select_from(JobArtifact).where(
-            JobArtifact.job_id.in_(job_ids), JobArtifact.data.is_not(None)))
+        blobs = s.scalar(
+            sql_select(func.count())
+            .select_from(JobArtifact)
+            .where(JobArtifact.job_id.in_(job_ids), JobArtifact.data.is_not(None))
+        )
     assert blobs == 0, "artifact blobs of finished jobs must be cleared"
 
 
@@ -83,8 +86,11 @@ def assert_succeeded_once(svc, client, job_id: str, iterations: int) -> dict:
     report = client.get(f"/jobs/{job_id}/report").json()
     assert_results_once(svc, job_id, report)
     with svc.db() as s:
-        states = s.scalar(sql_select(func.count()).select_from(JobArtifact).where(
-            JobArtifact.job_id == job_id, JobArtifact.chunk == STATE_CHUNK))
+        states = s.scalar(
+            sql_select(func.count())
+            .select_from(JobArtifact)
+            .where(JobArtifact.job_id == job_id, JobArtifact.chunk == STATE_CHUNK)
+        )
     assert states <= iterations + 1  # one stored state per fused iteration: no iteration was fused twice
     return done
 
@@ -105,8 +111,12 @@ def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record
         rec = upload(c, small_dir)
         # 1. the pool process running the job's tasks
         job = start_job(c, rec["id"], {"iterations": 10})
-        at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] != "running" and
-                      j["status"] != "queued", service=svc)
+        at = wait_job(
+            c,
+            job["id"],
+            until=lambda j: j["iteration"] >= 2 or j["status"] != "running" and j["status"] != "queued",
+            service=svc,
+        )
         worker = wait_until(lambda: children(serve.pid), 10, "the worker process")
         (worker_pid,) = worker
         pool = wait_until(lambda: children(worker_pid), 10, "the pool process")
@@ -120,8 +130,12 @@ def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record
         assert new_worker and new_worker != worker, "the supervisor restarted the worker"
         # 2. the worker process itself
         second = start_job(c, rec["id"], {"iterations": 10})
-        at = wait_job(c, second["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
-                      service=svc)
+        at = wait_job(
+            c,
+            second["id"],
+            until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+            service=svc,
+        )
         (worker_pid,) = children(serve.pid)
         t0 = time.monotonic()
         os.kill(worker_pid, signal.SIGKILL)
@@ -199,9 +213,23 @@ class RedisServer:
     def start(self) -> None:
         import redis
 
-        self.proc = subprocess.Popen([self.binary, "--bind", "127.0.0.1", "--port", str(self.port), "--save", "",
-                                      "--appendonly", "no", "--dir", str(self.tmp)],
-                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.proc = subprocess.Popen(
+            [
+                self.binary,
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(self.port),
+                "--save",
+                "",
+                "--appendonly",
+                "no",
+                "--dir",
+                str(self.tmp),
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         client = redis.Redis.from_url(self.url, socket_connect_timeout=1)
 
         def pong() -> bool:
@@ -242,8 +270,9 @@ def test_redis_restart_mid_job(request, make_service, own_redis, small_dir, reco
     with svc.client(svc.key()) as c:
         rec = upload(c, small_dir)
         job = start_job(c, rec["id"], {"iterations": 8})
-        at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
-                      service=svc)
+        at = wait_job(
+            c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"), service=svc
+        )
         own_redis.kill()
         t0 = time.monotonic()
         r = c.post("/jobs", json={"recording_id": rec["id"]})
@@ -258,8 +287,12 @@ def test_redis_restart_mid_job(request, make_service, own_redis, small_dir, reco
         later = start_job(c, rec["id"], {"iterations": 2})
         assert_succeeded_once(svc, c, later["id"], 2)
         with svc.db() as s:
-            assert access.count_active_jobs(s, api_key_id=access.get_job(s, job_id=later["id"],
-                                                                           api_key_id=None).api_key_id) == 0
+            assert (
+                access.count_active_jobs(
+                    s, api_key_id=access.get_job(s, job_id=later["id"], api_key_id=None).api_key_id
+                )
+                == 0
+            )
     assert_no_leftovers(svc, [job["id"], later["id"]])
 
 
@@ -346,15 +379,24 @@ def test_postgresql_outage_mid_job(request, make_service, small_dir, record_prop
     relay = TcpRelay(pg.port or 5432)
     relay.up()
     try:
-        svc = production(request, make_service, chunks="4", database_url=pg.set(port=relay.port).render_as_string(
-            hide_password=False), task_retry_backoff_s="1")
+        svc = production(
+            request,
+            make_service,
+            chunks="4",
+            database_url=pg.set(port=relay.port).render_as_string(hide_password=False),
+            task_retry_backoff_s="1",
+        )
         svc.api()
         svc.worker()
         with svc.client(svc.key()) as c:
             rec = upload(c, small_dir)
             job = start_job(c, rec["id"], {"iterations": 8})
-            at = wait_job(c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
-                          service=svc)
+            at = wait_job(
+                c,
+                job["id"],
+                until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+                service=svc,
+            )
             relay.down()
             t0 = time.monotonic()
             for path in (f"/jobs/{job['id']}", "/recordings", "/jobs"):
@@ -440,8 +482,9 @@ def test_disk_full_on_upload_and_on_a_job(tmp_path, small_dir):
         assert not scratch.exists() or not any(scratch.iterdir())
 
         rt.storage.full = False  # space again: a later job runs
-        later = c.post("/jobs", json={"recording_id": rec["id"], "options": {"iterations": 1}},
-                       headers=auth(key)).json()
+        later = c.post(
+            "/jobs", json={"recording_id": rec["id"], "options": {"iterations": 1}}, headers=auth(key)
+        ).json()
         jobs.run_inline(rt, later["id"])
         assert c.get(f"/jobs/{later['id']}", headers=auth(key)).json()["status"] == "succeeded"
         assert c.get(f"/jobs/{later['id']}/corrected/radar", headers=auth(key)).status_code == 200
@@ -471,8 +514,17 @@ def _jobs(rt, n: int, *, silent_s: float, worker: str | None = None) -> list[str
     with rt.session() as s:
         key = access.create_api_key(s, name="k")[0]
         rid = access.new_id()
-        access.create_recording(s, recording_id=rid, api_key_id=key.id, storage_prefix=f"recordings/{rid}",
-                                sensors_key="x", file_keys=[], sensors=[], tables={}, total_bytes=0)
+        access.create_recording(
+            s,
+            recording_id=rid,
+            api_key_id=key.id,
+            storage_prefix=f"recordings/{rid}",
+            sensors_key="x",
+            file_keys=[],
+            sensors=[],
+            tables={},
+            total_bytes=0,
+        )
         ids = []
         for _ in range(n):
             job = access.create_job(s, api_key_id=key.id, recording_id=rid, options={}, chunks=1)

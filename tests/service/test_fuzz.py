@@ -41,8 +41,9 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
         job = client.post("/jobs", json={"recording_id": rec["id"]}, headers=auth(key)).json()
         known = {"recording_id": rec["id"], "job_id": job["id"], "sensor": "RA"}
         schema = schemathesis.openapi.from_asgi("/openapi.json", app)
-        operations = sorted((result.ok() for result in schema.get_all_operations()),
-                            key=lambda op: op.method.upper() == "DELETE")  # the known recording goes last
+        operations = sorted(
+            (result.ok() for result in schema.get_all_operations()), key=lambda op: op.method.upper() == "DELETE"
+        )  # the known recording goes last
         assert len(operations) >= 12, [op.label for op in operations]
         statuses: Counter[int] = Counter()
         server_errors: list[str] = []
@@ -50,8 +51,14 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
         probes = 0
 
         def run(op, mode) -> None:
-            @settings(max_examples=EXAMPLES, derandomize=True, deadline=None, database=None,
-                      phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+            @settings(
+                max_examples=EXAMPLES,
+                derandomize=True,
+                deadline=None,
+                database=None,
+                phases=[Phase.explicit, Phase.generate],
+                suppress_health_check=list(HealthCheck),
+            )
             @given(case=op.as_strategy(generation_mode=mode), use_known=st.booleans())
             def probe(case, use_known) -> None:
                 nonlocal probes
@@ -65,8 +72,9 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
                 probes += 1
                 statuses[response.status_code] += 1
                 if response.status_code >= 500:
-                    server_errors.append(f"{op.label} -> {response.status_code}: {case.as_curl_command()}\n"
-                                         f"{response.text[:500]}")
+                    server_errors.append(
+                        f"{op.label} -> {response.status_code}: {case.as_curl_command()}\n{response.text[:500]}"
+                    )
 
             try:
                 probe()
@@ -78,7 +86,9 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
             for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
                 if time.monotonic() < deadline:
                     run(op, mode)
-    print(f"\nfuzz: {probes} requests over {len(operations)} operations, statuses {dict(sorted(statuses.items()))}; "
-          f"nothing invalid to generate for {unsatisfiable}")
+    print(
+        f"\nfuzz: {probes} requests over {len(operations)} operations, statuses {dict(sorted(statuses.items()))}; "
+        f"nothing invalid to generate for {unsatisfiable}"
+    )
     assert probes >= 5 * len(operations)
     assert server_errors == [], "\n\n".join(server_errors[:5])

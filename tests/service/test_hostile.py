@@ -54,8 +54,17 @@ def job_count(settings) -> int:
 # Request bodies and query parameters
 
 
-@pytest.mark.parametrize("raw", ['{"gate": NaN}', '{"gate": Infinity}', '{"gate": -Infinity}', '{"gate": 1e400}',
-                                 '{"iterations": 1e400}', '{"nested": {"deep": [1, NaN]}}'])
+@pytest.mark.parametrize(
+    "raw",
+    [
+        '{"gate": NaN}',
+        '{"gate": Infinity}',
+        '{"gate": -Infinity}',
+        '{"gate": 1e400}',
+        '{"iterations": 1e400}',
+        '{"nested": {"deep": [1, NaN]}}',
+    ],
+)
 def test_non_finite_option_values_are_422_with_an_encodable_body(client, settings, small_dir, raw):
     key = new_key(settings)
     rec = upload(client, key, small_dir).json()
@@ -82,15 +91,16 @@ def test_huge_integers_and_deep_nesting_are_422(client, settings):
 
 
 def test_error_details_are_always_encodable():
-    details = json_safe_details({"a": float("nan"), "b": [float("inf"), -float("inf")], "c": 10 ** 400,
-                                 "d": "x" * 10_000, "e": {"f": object()}})
+    details = json_safe_details(
+        {"a": float("nan"), "b": [float("inf"), -float("inf")], "c": 10**400, "d": "x" * 10_000, "e": {"f": object()}}
+    )
     text = json.dumps(details, allow_nan=False)
     assert details["a"] == "nan" and details["b"] == ["inf", "-inf"]
     assert "digits" in details["c"] and len(details["d"]) < 1000 and len(text) < 2000
 
 
 @pytest.mark.parametrize("path", ["/recordings", "/jobs"])
-@pytest.mark.parametrize("offset,status", [(2 ** 63, 422), (2 ** 64, 422), (10 ** 30, 422), (1_000_000_000, 200)])
+@pytest.mark.parametrize("offset,status", [(2**63, 422), (2**64, 422), (10**30, 422), (1_000_000_000, 200)])
 def test_offsets_are_bounded(client, settings, path, offset, status):
     key = new_key(settings)
     r = client.get(path, params={"offset": offset}, headers=auth(key))
@@ -114,15 +124,20 @@ def closed_port() -> int:
 
 def test_every_keyed_call_is_503_while_the_database_is_down(tmp_path, small_dir):
     port = closed_port()
-    settings = make_settings(tmp_path, database_url=f"postgresql+psycopg://nobody@127.0.0.1:{port}/gone",
-                             auto_migrate=False)
+    settings = make_settings(
+        tmp_path, database_url=f"postgresql+psycopg://nobody@127.0.0.1:{port}/gone", auto_migrate=False
+    )
     key = "atc_" + "0" * 32 + "_secret"
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
-        calls = [c.get("/recordings", headers=auth(key)), c.get("/jobs", headers=auth(key)),
-                 c.get("/jobs/abc", headers=auth(key)), c.get("/jobs/abc/report", headers=auth(key)),
-                 c.post("/jobs", json={"recording_id": "x"}, headers=auth(key)),
-                 c.delete("/recordings/abc", headers=auth(key)),
-                 c.post("/recordings", files=multipart(*recording_files(small_dir)), headers=auth(key))]
+        calls = [
+            c.get("/recordings", headers=auth(key)),
+            c.get("/jobs", headers=auth(key)),
+            c.get("/jobs/abc", headers=auth(key)),
+            c.get("/jobs/abc/report", headers=auth(key)),
+            c.post("/jobs", json={"recording_id": "x"}, headers=auth(key)),
+            c.delete("/recordings/abc", headers=auth(key)),
+            c.post("/recordings", files=multipart(*recording_files(small_dir)), headers=auth(key)),
+        ]
         for r in calls:
             assert_error(r, 503, "database_unavailable")
             assert r.headers["Retry-After"]
@@ -137,8 +152,13 @@ def test_healthz_gives_status_words_only(tmp_path):
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         r = c.get("/healthz")
     err = assert_error(r, 503, "service_unavailable")
-    assert err["details"] == {"database": "ok", "broker": "down", "storage": "ok", "workers": "idle",
-                              "oldest_queued_s": None}
+    assert err["details"] == {
+        "database": "ok",
+        "broker": "down",
+        "storage": "ok",
+        "workers": "idle",
+        "oldest_queued_s": None,
+    }
     assert "127.0.0.1" not in r.text and ":9" not in r.text and "Error" not in r.text
 
 
@@ -169,21 +189,31 @@ def test_healthz_reports_workers_and_the_oldest_queued_job(tmp_path, small_dir):
 
 def _raw_upload(sensors: bytes, radar: bytes, disposition: bytes) -> tuple[bytes, str]:
     boundary = "rawb0undary"
-    body = (f"--{boundary}\r\nContent-Disposition: form-data; name=\"sensors\"; filename=\"sensors.json\"\r\n"
-            "Content-Type: application/json\r\n\r\n").encode() + sensors + b"\r\n"
+    body = (
+        (
+            f'--{boundary}\r\nContent-Disposition: form-data; name="sensors"; filename="sensors.json"\r\n'
+            "Content-Type: application/json\r\n\r\n"
+        ).encode()
+        + sensors
+        + b"\r\n"
+    )
     body += f"--{boundary}\r\n".encode() + b"Content-Disposition: " + disposition + b"\r\n"
     body += b"Content-Type: text/csv\r\n\r\n" + radar + f"\r\n--{boundary}--\r\n".encode()
     return body, f"multipart/form-data; boundary={boundary}"
 
 
-@pytest.mark.parametrize("disposition", [
-    'form-data; name="files"; filename="Łódź.csv"'.encode(),  # raw UTF-8, as browsers and httpx send it
-    b"form-data; name=\"files\"; filename=\"lodz.csv\"; filename*=UTF-8''%C5%81%C3%B3d%C5%BA.csv",  # RFC 5987
-])
+@pytest.mark.parametrize(
+    "disposition",
+    [
+        'form-data; name="files"; filename="Łódź.csv"'.encode(),  # raw UTF-8, as browsers and httpx send it
+        b'form-data; name="files"; filename="lodz.csv"; filename*=UTF-8\'\'%C5%81%C3%B3d%C5%BA.csv',  # RFC 5987
+    ],
+)
 def test_non_latin1_file_names(client, settings, small_dir, disposition):
     key = new_key(settings)
-    body, ctype = _raw_upload((small_dir / "sensors.json").read_bytes(), (small_dir / "radar.csv").read_bytes(),
-                              disposition)
+    body, ctype = _raw_upload(
+        (small_dir / "sensors.json").read_bytes(), (small_dir / "radar.csv").read_bytes(), disposition
+    )
     r = client.post("/recordings", content=body, headers={**auth(key), "Content-Type": ctype})
     assert r.status_code == 201, r.text
     assert [f["name"] for f in r.json()["files"]] == ["Łódź.csv"]
@@ -192,8 +222,10 @@ def test_non_latin1_file_names(client, settings, small_dir, disposition):
 
 def test_httpx_upload_with_a_polish_name(client, settings, small_dir):
     key = new_key(settings)
-    parts = [("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
-             ("files", ("Łódź.csv", (small_dir / "radar.csv").read_bytes(), "text/csv"))]
+    parts = [
+        ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
+        ("files", ("Łódź.csv", (small_dir / "radar.csv").read_bytes(), "text/csv")),
+    ]
     r = client.post("/recordings", files=parts, headers=auth(key))
     assert r.status_code == 201, r.text
     assert r.json()["files"][0]["name"] == "Łódź.csv"
@@ -205,8 +237,11 @@ def test_extended_filename_parsing():
     assert extended_filename('form-data; name="f"; filename="a.csv"') is None
     from api.errors import ApiError
 
-    for bad in ("form-data; filename*=%C5.csv", "form-data; filename*=UTF-8''%C5.csv",
-                "form-data; filename*=nonsense-charset''a.csv"):
+    for bad in (
+        "form-data; filename*=%C5.csv",
+        "form-data; filename*=UTF-8''%C5.csv",
+        "form-data; filename*=nonsense-charset''a.csv",
+    ):
         with pytest.raises(ApiError):
             extended_filename(bad)
 
@@ -235,13 +270,13 @@ def test_precheck_memory_is_bounded_on_a_1_gb_expansion(tmp_path):
         from api.errors import ApiError
 
         with pytest.raises(ApiError) as exc:
-            measure_file(bomb, "radar.csv.gz", max_bytes=900 << 20, max_rows=10 ** 9)
+            measure_file(bomb, "radar.csv.gz", max_bytes=900 << 20, max_rows=10**9)
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
     assert exc.value.status == 413 and exc.value.details["file"] == "radar.csv.gz"
     assert peak < 24 << 20, f"{peak / 2**20:.1f} MiB while inflating 1 GiB"
-    m = measure_file(bomb, "radar.csv.gz", max_bytes=2 << 30, max_rows=10 ** 9)
+    m = measure_file(bomb, "radar.csv.gz", max_bytes=2 << 30, max_rows=10**9)
     assert m.bytes == 1 << 30
 
 
@@ -251,8 +286,10 @@ def test_gzip_bomb_upload_is_413_naming_file_and_limit(tmp_path, small_dir):
     bomb = gzip_bomb(tmp_path / "radar.csv.gz", 1 << 30, header)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         key = new_key(settings)
-        parts = [("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
-                 ("files", ("radar.csv.gz", bomb.read_bytes(), "application/gzip"))]
+        parts = [
+            ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
+            ("files", ("radar.csv.gz", bomb.read_bytes(), "application/gzip")),
+        ]
         t0 = time.monotonic()
         err = assert_error(c.post("/recordings", files=parts, headers=auth(key)), 413, "upload_too_large")
         assert time.monotonic() - t0 < 30
@@ -268,13 +305,19 @@ def test_row_and_upload_total_limits(tmp_path, small_dir):
     settings = make_settings(tmp_path, max_rows_per_file=rows - 10, max_upload_decompressed_bytes=len(radar) * 3 // 4)
     with TestClient(create_app(settings), raise_server_exceptions=False) as c:
         key = new_key(settings)
-        err = assert_error(c.post("/recordings", files=[sensors, ("files", ("radar.csv", radar, "text/csv"))],
-                                  headers=auth(key)), 413, "upload_too_large")
+        err = assert_error(
+            c.post("/recordings", files=[sensors, ("files", ("radar.csv", radar, "text/csv"))], headers=auth(key)),
+            413,
+            "upload_too_large",
+        )
         assert err["details"]["limit"] == "ATCBIAS_MAX_ROWS_PER_FILE"
         lines = radar.split(b"\n")
-        first, second = b"\n".join(lines[: rows // 2]) + b"\n", b"\n".join(lines[:1] + lines[rows // 2:])
-        two = [sensors, ("files", ("a.csv", first, "text/csv")),
-               ("files", ("b.csv.gz", gzip.compress(second), "application/gzip"))]
+        first, second = b"\n".join(lines[: rows // 2]) + b"\n", b"\n".join(lines[:1] + lines[rows // 2 :])
+        two = [
+            sensors,
+            ("files", ("a.csv", first, "text/csv")),
+            ("files", ("b.csv.gz", gzip.compress(second), "application/gzip")),
+        ]
         err = assert_error(c.post("/recordings", files=two, headers=auth(key)), 413, "upload_too_large")
         assert err["details"]["limit"] == "ATCBIAS_MAX_UPLOAD_DECOMPRESSED_BYTES" and "the upload" in err["message"]
     _assert_nothing_stored(settings)
@@ -295,8 +338,10 @@ def test_a_parse_beyond_the_memory_limit_is_413_and_the_api_does_not_grow(tmp_pa
     settings = make_settings(tmp_path, validation_max_memory_bytes=700 << 20)
     with TestClient(create_app(settings), raise_server_exceptions=False) as client:
         key = new_key(settings)
-        parts = [("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
-                 ("files", ("radar.csv.gz", path.read_bytes(), "application/gzip"))]
+        parts = [
+            ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
+            ("files", ("radar.csv.gz", path.read_bytes(), "application/gzip")),
+        ]
         before = rss_kb()
         err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 413, "upload_too_large")
         grew = rss_kb() - before
@@ -366,7 +411,7 @@ def test_stale_staging_folders_are_swept_at_start_up(tmp_path):
 def test_safe_cell():
     from atcbias.csv_safety import safe_cell
 
-    for cell in ("=1+2", "+A1", "-A1", "@SUM(A1)", "\tx", "\rx", "=HYPERLINK(\"http://x\")", "-1+2", "+"):
+    for cell in ("=1+2", "+A1", "-A1", "@SUM(A1)", "\tx", "\rx", '=HYPERLINK("http://x")', "-1+2", "+"):
         assert safe_cell(cell) == "'" + cell
     for cell in ("T012", "-12.5", "+3", "1e-3", "-inf", "", "'=1+2", "a=b", "4CA1F2"):
         assert safe_cell(cell) == cell
@@ -381,15 +426,25 @@ def test_neutraliser_gives_the_same_bytes_however_the_stream_is_cut():
 
     from atcbias.csv_safety import CsvNeutraliser, neutralise_records
 
-    rows = [["track", "range_m", "note"], ["=1+2", "-12.5", "plain"], ["T1", "3", 'multi\nline "=x"'],
-            ["@x", "+1", "-y"], ["ok", "-0.5", "\t tab"]]
+    rows = [
+        ["track", "range_m", "note"],
+        ["=1+2", "-12.5", "plain"],
+        ["T1", "3", 'multi\nline "=x"'],
+        ["@x", "+1", "-y"],
+        ["ok", "-0.5", "\t tab"],
+    ]
     buf = io.StringIO()
     csv.writer(buf, lineterminator="\n").writerows(rows)
     data = buf.getvalue().encode()
     whole = neutralise_records(data)
     got = list(csv.reader(io.StringIO(whole.decode(), newline="")))
-    assert got == [["track", "range_m", "note"], ["'=1+2", "-12.5", "plain"], ["T1", "3", 'multi\nline "=x"'],
-                   ["'@x", "+1", "'-y"], ["ok", "-0.5", "'\t tab"]]
+    assert got == [
+        ["track", "range_m", "note"],
+        ["'=1+2", "-12.5", "plain"],
+        ["T1", "3", 'multi\nline "=x"'],
+        ["'@x", "+1", "'-y"],
+        ["ok", "-0.5", "'\t tab"],
+    ]
 
     @settings(max_examples=200, deadline=None, derandomize=True)
     @given(st.lists(st.integers(min_value=0, max_value=len(data)), max_size=8))
@@ -431,8 +486,9 @@ def test_result_and_corrected_csv_downloads_are_neutralised(settings, client, sm
     rec = upload(client, key, rec_dir).json()
     job = client.post("/jobs", json={"recording_id": rec["id"], "options": {"iterations": 1}}, headers=auth(key)).json()
     jobs.clear_caches()
-    jobs.run_inline(Runtime(settings=settings, storage=LocalStorage(settings.data_path / "storage"),
-                            worker="test"), job["id"])
+    jobs.run_inline(
+        Runtime(settings=settings, storage=LocalStorage(settings.data_path / "storage"), worker="test"), job["id"]
+    )
     assert client.get(f"/jobs/{job['id']}", headers=auth(key)).json()["status"] == "succeeded"
     targets = client.get(f"/jobs/{job['id']}/targets", headers=auth(key)).json()
     assert hostile in [t["target"] for t in targets]  # JSON: the label as it is

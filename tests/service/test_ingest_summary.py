@@ -29,8 +29,8 @@ def wrong_sic(tmp_path_factory):
 
 def _warned(ingest: dict) -> str:
     text = json.dumps(ingest["warnings"])
-    assert "RB" in text, text                     # the sensor of sensors.json without data
-    assert "12" in text, text                     # the SAC/SIC found in the data without a sensor
+    assert "RB" in text, text  # the sensor of sensors.json without data
+    assert "12" in text, text  # the SAC/SIC found in the data without a sensor
     return text
 
 
@@ -56,8 +56,7 @@ def test_cli_reports_the_dropped_radar(wrong_sic, tmp_path):
     from cli.main import app
 
     out = tmp_path / "r.json"
-    result = CliRunner().invoke(app, ["estimate", str(wrong_sic), "--out", str(out), "--options",
-                                      '{"iterations": 2}'])
+    result = CliRunner().invoke(app, ["estimate", str(wrong_sic), "--out", str(out), "--options", '{"iterations": 2}'])
     assert result.exit_code == 0, result.output
     assert "RB" in result.output
     _warned(json.loads(out.read_text())["ingest"])

@@ -28,9 +28,15 @@ def late_unlabelled(tmp_path_factory):
 
     scenario = simulator.preset("small")
     radars = tuple(
-        replace(r, channels=tuple(replace(ch, time_bias_s=LATE_CHANNEL_S) if (r.id, ch.channel) == ("RB", "ssr")
-                                  else ch for ch in r.channels))
-        for r in scenario.radars)
+        replace(
+            r,
+            channels=tuple(
+                replace(ch, time_bias_s=LATE_CHANNEL_S) if (r.id, ch.channel) == ("RB", "ssr") else ch
+                for ch in r.channels
+            ),
+        )
+        for r in scenario.radars
+    )
     result = simulator.simulate(replace(scenario, radars=radars), 11, labels=False)
     out = tmp_path_factory.mktemp("late_unlabelled")
     write_simulation(result, out, "csv")

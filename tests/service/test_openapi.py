@@ -72,8 +72,9 @@ def finish_job(settings: Settings, storage, job_id: str, outcome) -> None:
     keys: dict[str, Any] = {"corrected": {}}
     with tempfile.TemporaryDirectory() as tmp:
         for table, columns in (outcome.corrected or {}).items():
-            path = write_table(getattr(outcome.recording, table), Path(tmp) / f"{table}.csv", fmt="csv",
-                               extra_columns=columns)
+            path = write_table(
+                getattr(outcome.recording, table), Path(tmp) / f"{table}.csv", fmt="csv", extra_columns=columns
+            )
             key = f"jobs/{job_id}/corrected/{table}.csv"
             storage.put_file(key, path, move=True)
             keys["corrected"][table] = key
@@ -116,11 +117,13 @@ class Checked:
         schema = content[ctype].get("schema")
         if ctype == "application/json" and schema:
             try:
-                jsonschema.validate(r.json(), {**schema, "components": self.doc["components"]},
-                                    cls=jsonschema.Draft202012Validator)
+                jsonschema.validate(
+                    r.json(), {**schema, "components": self.doc["components"]}, cls=jsonschema.Draft202012Validator
+                )
             except jsonschema.ValidationError as exc:
-                raise AssertionError(f"{where}: body does not match the documented schema: {exc.message} at "
-                                     f"{list(exc.absolute_path)}") from None
+                raise AssertionError(
+                    f"{where}: body does not match the documented schema: {exc.message} at {list(exc.absolute_path)}"
+                ) from None
         if r.status_code >= 400:
             body = r.json()
             assert set(body["error"]) == {"code", "message", "details"}, body
@@ -137,12 +140,21 @@ def service(tmp_path_factory, full_dir, outcome):
         key = new_key(settings)
         sensors, files = recording_files(full_dir)
         rec = api("post", "/recordings", files=multipart(sensors, files), headers=auth(key)).json()
-        job = api("post", "/jobs", json={"recording_id": rec["id"], "options": {"mode": "joint"}},
-                  headers=auth(key)).json()
+        job = api(
+            "post", "/jobs", json={"recording_id": rec["id"], "options": {"mode": "joint"}}, headers=auth(key)
+        ).json()
         finish_job(settings, app.state.storage, job["id"], outcome)
         queued = api("post", "/jobs", json={"recording_id": rec["id"]}, headers=auth(key)).json()
-        yield {"api": api, "key": key, "settings": settings, "recording": rec, "job": job, "queued": queued,
-               "full_dir": full_dir, "app": app}
+        yield {
+            "api": api,
+            "key": key,
+            "settings": settings,
+            "recording": rec,
+            "job": job,
+            "queued": queued,
+            "full_dir": full_dir,
+            "app": app,
+        }
 
 
 # --------------------------------------------------------------------------------------------------
@@ -171,8 +183,10 @@ def test_every_response_matches_its_documented_schema(service):
     with session_scope(settings.effective_database_url) as s:
         access.revoke_api_key(s, key_id=revoked.split("_")[1])
     assert api("get", "/recordings", headers=auth(revoked)).status_code == 403
-    assert api("post", "/recordings", files=[("sensors", ("sensors.json", sensors.read_bytes()))],
-               headers=h).status_code == 400
+    assert (
+        api("post", "/recordings", files=[("sensors", ("sensors.json", sensors.read_bytes()))], headers=h).status_code
+        == 400
+    )
     assert api("post", "/recordings", content=b"x", headers={**h, "Content-Type": "text/csv"}).status_code == 415
     bad = [("sensors", ("sensors.json", sensors.read_bytes())), ("files", ("radar.csv", b"time,sensor\n1,RA\n"))]
     assert api("post", "/recordings", files=bad, headers=h).status_code == 422
@@ -189,8 +203,12 @@ def test_every_response_matches_its_documented_schema(service):
     err = api("post", "/jobs", json={"recording_id": other["id"]}, headers=h)
     assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_recording"
     assert err.json()["error"]["details"]["missing"] == ["radar"] and "no radar plots" in err.json()["error"]["message"]
-    err = api("post", "/jobs", content=b'{"recording_id": "%s", "options": {"transponder_delay_sigma_m": NaN}}'
-              % rec["id"].encode(), headers={**h, "Content-Type": "application/json"})
+    err = api(
+        "post",
+        "/jobs",
+        content=b'{"recording_id": "%s", "options": {"transponder_delay_sigma_m": NaN}}' % rec["id"].encode(),
+        headers={**h, "Content-Type": "application/json"},
+    )
     # refused by the strict JSON reader before the options model (api/guards.py), naming where
     assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_request", err.text
     assert err.json()["error"]["details"]["errors"][0]["location"] == "body.options.transponder_delay_sigma_m"
@@ -214,8 +232,9 @@ def test_every_response_matches_its_documented_schema(service):
         assert api("get", f"/jobs/nope/{section}", headers=h).status_code == 404
     for table in ("radar", "adsb", "wam"):
         for fmt in ("csv", "parquet"):
-            assert api("get", f"/jobs/{job['id']}/corrected/{table}", params={"format": fmt},
-                       headers=h).status_code == 200
+            assert (
+                api("get", f"/jobs/{job['id']}/corrected/{table}", params={"format": fmt}, headers=h).status_code == 200
+            )
     assert api("get", f"/jobs/{job['id']}/corrected/radars", headers=h).status_code == 422
     assert api("get", f"/jobs/{queued['id']}/corrected/radar", headers=h).status_code == 409
     assert api("get", "/jobs/nope/corrected/radar", headers=h).status_code == 404
@@ -236,8 +255,14 @@ def test_every_response_matches_its_documented_schema(service):
     operations = {(m, p) for p, item in api.doc["paths"].items() for m in item if m in METHODS}
     exercised = {(m, p) for m, p, _ in api.seen}
     assert operations == exercised, operations ^ exercised
-    documented_errors = {(m, p, int(s)) for p, item in api.doc["paths"].items() for m, op in item.items()
-                         if m in METHODS for s in op["responses"] if int(s) >= 400}
+    documented_errors = {
+        (m, p, int(s))
+        for p, item in api.doc["paths"].items()
+        for m, op in item.items()
+        if m in METHODS
+        for s in op["responses"]
+        if int(s) >= 400
+    }
     missing = {e for e in documented_errors - api.seen if e[2] not in (413, 429, 503)}
     assert not missing, f"documented but not exercised: {sorted(missing)}"  # 413/429/503: test_api.py
 
@@ -245,8 +270,10 @@ def test_every_response_matches_its_documented_schema(service):
 def test_document_security_error_model_and_route_table(service):
     doc = service["api"].doc
     assert doc["components"]["securitySchemes"]["bearerAuth"] == {
-        "type": "http", "scheme": "bearer", "description": doc["components"]["securitySchemes"]["bearerAuth"][
-            "description"]}
+        "type": "http",
+        "scheme": "bearer",
+        "description": doc["components"]["securitySchemes"]["bearerAuth"]["description"],
+    }
     assert "HTTPValidationError" not in doc["components"]["schemas"]
     error = doc["components"]["schemas"]["ErrorResponse"]
     assert error["required"] == ["error"]
@@ -258,7 +285,8 @@ def test_document_security_error_model_and_route_table(service):
             for status, response in op["responses"].items():
                 if int(status) >= 400:
                     assert response["content"]["application/json"]["schema"] == {
-                        "$ref": "#/components/schemas/ErrorResponse"}, (method, path, status)
+                        "$ref": "#/components/schemas/ErrorResponse"
+                    }, (method, path, status)
     assert routes == set(ROUTE_ERRORS), routes ^ set(ROUTE_ERRORS)
     for (method, path), statuses in ROUTE_ERRORS.items():
         for status, codes in statuses.items():
@@ -308,10 +336,16 @@ def test_option_ranges_match_the_estimator(name):
     assert any(_accepted_by_api(name, v) for v in probes) and not all(_accepted_by_api(name, v) for v in probes)
 
 
-@pytest.mark.parametrize("options,fragment", [({"iterations": 2.5}, "iterations"), ({"iterations": True}, "iterations"),
-                                              ({"min_segment_duration_s": math.inf}, "finite"),
-                                              ({"min_segment_duration_s": "60"}, "number"),
-                                              ({"mode": "fast", "kinematic": "plane"}, "unknown option(s): kinematic")])
+@pytest.mark.parametrize(
+    "options,fragment",
+    [
+        ({"iterations": 2.5}, "iterations"),
+        ({"iterations": True}, "iterations"),
+        ({"min_segment_duration_s": math.inf}, "finite"),
+        ({"min_segment_duration_s": "60"}, "number"),
+        ({"mode": "fast", "kinematic": "plane"}, "unknown option(s): kinematic"),
+    ],
+)
 def test_invalid_options_are_named(options, fragment):
     with pytest.raises(OptionsError) as info:
         validate_options(options)
@@ -338,9 +372,20 @@ def _undeclared(value: Any, model, where: str) -> list[str]:
 
 def test_estimator_report_validates_and_every_field_is_declared(outcome):
     report = json.loads(json.dumps(outcome.report.to_json(), default=float))
-    job = {"id": "j", "recording_id": "r", "status": "succeeded", "stage": None, "progress": 1.0, "error": None,
-           "created_at": "2026-12-04T08:00:00Z", "started_at": None, "finished_at": None, "options": {},
-           "iteration": 3, "chunks": 1}
+    job = {
+        "id": "j",
+        "recording_id": "r",
+        "status": "succeeded",
+        "stage": None,
+        "progress": 1.0,
+        "error": None,
+        "created_at": "2026-12-04T08:00:00Z",
+        "started_at": None,
+        "finished_at": None,
+        "options": {},
+        "iteration": 3,
+        "chunks": 1,
+    }
     ReportOut.model_validate({"job": job, **report})
     undeclared = [k for k in report if k not in ReportOut.model_fields]
     for section, model in REPORT_SECTIONS.items():
@@ -374,8 +419,11 @@ def test_docs_pages_load_their_assets_from_the_api(service):
 def test_metrics_count_jobs_uploads_requests_and_stages(service):
     api = service["api"]
     text = api.client.get("/metrics").text
-    values = {line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1]) for line in text.splitlines()
-              if line and not line.startswith("#")}
+    values = {
+        line.rsplit(" ", 1)[0]: float(line.rsplit(" ", 1)[1])
+        for line in text.splitlines()
+        if line and not line.startswith("#")
+    }
     assert values['atcbias_jobs{status="succeeded"}'] >= 1
     assert values["atcbias_queue_depth"] == values['atcbias_jobs{status="queued"}'] >= 1
     assert values["atcbias_upload_bytes_total"] > sum(p.stat().st_size for p in recording_files(service["full_dir"])[1])
@@ -398,13 +446,15 @@ def test_parquet_downloads_have_the_csv_columns_and_keep_codes_as_text(service):
     client, job, h = service["api"].client, service["job"], auth(service["key"])
     for section in REPORT_SECTIONS:
         csv_text = client.get(f"/jobs/{job['id']}/{section}", params={"format": "csv"}, headers=h).text
-        table = pq.read_table(io.BytesIO(client.get(f"/jobs/{job['id']}/{section}", params={"format": "parquet"},
-                                                    headers=h).content))
+        table = pq.read_table(
+            io.BytesIO(client.get(f"/jobs/{job['id']}/{section}", params={"format": "parquet"}, headers=h).content)
+        )
         assert table.column_names == csv_text.splitlines()[0].split(",")
         assert table.num_rows == len(csv_text.splitlines()) - 1
     csv_text = client.get(f"/jobs/{job['id']}/corrected/radar", headers=h).text
-    table = pq.read_table(io.BytesIO(client.get(f"/jobs/{job['id']}/corrected/radar", params={"format": "parquet"},
-                                                headers=h).content))
+    table = pq.read_table(
+        io.BytesIO(client.get(f"/jobs/{job['id']}/corrected/radar", params={"format": "parquet"}, headers=h).content)
+    )
     assert table.num_rows == len(csv_text.splitlines()) - 1
     assert table.column_names == csv_text.splitlines()[0].split(",")
     assert str(table.schema.field("mode3a").type) == "string" and str(table.schema.field("range_m").type) == "double"

@@ -41,8 +41,21 @@ def test_cli_writes_the_page_and_renders_a_saved_report(small_dir, tmp_path):
 
     runner = CliRunner()
     out, page, figures = tmp_path / "r.json", tmp_path / "r.html", tmp_path / "f.json"
-    result = runner.invoke(app, ["estimate", str(small_dir), "--out", str(out), "--html", str(page),
-                                 "--figures", str(figures), "--options", '{"iterations": 2}'])
+    result = runner.invoke(
+        app,
+        [
+            "estimate",
+            str(small_dir),
+            "--out",
+            str(out),
+            "--html",
+            str(page),
+            "--figures",
+            str(figures),
+            "--options",
+            '{"iterations": 2}',
+        ],
+    )
     assert result.exit_code == 0, result.output
     assert page.exists() and json.loads(figures.read_text())
     again = tmp_path / "again.html"

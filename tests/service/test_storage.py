@@ -31,7 +31,7 @@ def test_write_read_delete(storage, tmp_path):
     payload = os.urandom(3 * 1024 * 1024 + 17)
     with storage.writer("recordings/r1/files/radar.csv") as fh:
         for i in range(0, len(payload), 1 << 20):
-            fh.write(payload[i:i + (1 << 20)])
+            fh.write(payload[i : i + (1 << 20)])
     assert storage.exists("recordings/r1/files/radar.csv")
     assert storage.size("recordings/r1/files/radar.csv") == len(payload)
     pieces = list(storage.read_chunks("recordings/r1/files/radar.csv", 1 << 20))
@@ -75,8 +75,16 @@ def test_open_storage_from_settings(tmp_path):
     local = open_storage(Settings(_env_file=None, data_dir=tmp_path))
     assert isinstance(local, LocalStorage) and local.root == (tmp_path / "storage").resolve()
     assert open_storage(Settings(_env_file=None, storage_url=f"file://{tmp_path}/x")).root == Path(f"{tmp_path}/x")
-    s3 = open_storage(Settings(_env_file=None, storage_url="s3://bucket/some/prefix/", s3_region="eu-west-1",
-                               s3_endpoint_url="http://127.0.0.1:9000", s3_access_key_id="a", s3_secret_access_key="b"))
+    s3 = open_storage(
+        Settings(
+            _env_file=None,
+            storage_url="s3://bucket/some/prefix/",
+            s3_region="eu-west-1",
+            s3_endpoint_url="http://127.0.0.1:9000",
+            s3_access_key_id="a",
+            s3_secret_access_key="b",
+        )
+    )
     assert isinstance(s3, S3Storage) and (s3.bucket, s3.prefix) == ("bucket", "some/prefix")
     assert s3.client.meta.endpoint_url == "http://127.0.0.1:9000"
     with pytest.raises(ValueError):

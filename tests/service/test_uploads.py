@@ -23,8 +23,10 @@ def body_pieces(files: list[tuple[str, str, int]]):
     generated on the fly (never whole in memory). Yields ``(bytes, {filename: sha256})`` once at the end."""
     digests = {}
     for field, name, size in files:
-        yield (f"--{BOUNDARY}\r\nContent-Disposition: form-data; name=\"{field}\"; filename=\"{name}\"\r\n"
-               "Content-Type: application/octet-stream\r\n\r\n").encode()
+        yield (
+            f'--{BOUNDARY}\r\nContent-Disposition: form-data; name="{field}"; filename="{name}"\r\n'
+            "Content-Type: application/octet-stream\r\n\r\n"
+        ).encode()
         h = hashlib.sha256()
         block = hashlib.sha256(name.encode()).digest() * (PIECE // 32)
         sent = 0
@@ -59,8 +61,11 @@ def test_large_upload_streams_to_disk_with_bounded_memory(tmp_path):
     files = [("sensors", "sensors.json", 2000), ("files", "radar.csv", size), ("files", "adsb.csv.gz", size // 3)]
     tracemalloc.start()
     try:
-        staged = asyncio.run(receive_upload(make_request(body_pieces(files)), staging=tmp_path, max_bytes=1 << 31,
-                                            chunk_bytes=1024 * 1024))
+        staged = asyncio.run(
+            receive_upload(
+                make_request(body_pieces(files)), staging=tmp_path, max_bytes=1 << 31, chunk_bytes=1024 * 1024
+            )
+        )
         _, peak = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
@@ -82,8 +87,9 @@ def test_limit_cuts_off_a_streaming_body(tmp_path):
             yield p
 
     with pytest.raises(ApiError) as exc:
-        asyncio.run(receive_upload(make_request(counting()), staging=tmp_path, max_bytes=1024 * 1024,
-                                   chunk_bytes=256 * 1024))
+        asyncio.run(
+            receive_upload(make_request(counting()), staging=tmp_path, max_bytes=1024 * 1024, chunk_bytes=256 * 1024)
+        )
     assert exc.value.code is ErrorCode.upload_too_large
     assert sum(seen) < 2 * 1024 * 1024  # stopped reading soon after the limit, not at the end of the body
 
@@ -94,8 +100,11 @@ def test_declared_length_beyond_the_limit_is_refused_before_reading(tmp_path):
         yield b""
 
     with pytest.raises(ApiError) as exc:
-        asyncio.run(receive_upload(make_request(never(), content_length=10_000), staging=tmp_path, max_bytes=9_999,
-                                   chunk_bytes=1024))
+        asyncio.run(
+            receive_upload(
+                make_request(never(), content_length=10_000), staging=tmp_path, max_bytes=9_999, chunk_bytes=1024
+            )
+        )
     assert exc.value.code is ErrorCode.upload_too_large
 
 
@@ -106,9 +115,16 @@ def test_truncated_body_is_refused(tmp_path):
     assert exc.value.code is ErrorCode.invalid_upload
 
 
-@pytest.mark.parametrize("name,safe", [("radar.csv", "radar.csv"), ("C:\\data\\radar 1.csv", "radar_1.csv"),
-                                       ("../../etc/passwd", "passwd"), ("..hidden.csv", "hidden.csv"),
-                                       ("réseau.parquet", "r_seau.parquet")])
+@pytest.mark.parametrize(
+    "name,safe",
+    [
+        ("radar.csv", "radar.csv"),
+        ("C:\\data\\radar 1.csv", "radar_1.csv"),
+        ("../../etc/passwd", "passwd"),
+        ("..hidden.csv", "hidden.csv"),
+        ("réseau.parquet", "r_seau.parquet"),
+    ],
+)
 def test_safe_names(name, safe):
     assert safe_name(name) == safe
 

@@ -44,9 +44,17 @@ def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str
         file_keys.append({"name": f.name, "key": f"{prefix}/files/{f.name}", "bytes": f.stat().st_size})
     with rt.session() as s:
         key = access.create_api_key(s, name="steps")[0]
-        access.create_recording(s, recording_id=rid, api_key_id=key.id, storage_prefix=prefix,
-                                sensors_key=f"{prefix}/sensors.json", file_keys=file_keys, sensors=["RA", "RB"],
-                                tables={"radar": 1}, total_bytes=1)
+        access.create_recording(
+            s,
+            recording_id=rid,
+            api_key_id=key.id,
+            storage_prefix=prefix,
+            sensors_key=f"{prefix}/sensors.json",
+            file_keys=file_keys,
+            sensors=["RA", "RB"],
+            tables={"radar": 1},
+            total_bytes=1,
+        )
         return access.create_job(s, api_key_id=key.id, recording_id=rid, options=options, chunks=chunks).id
 
 
@@ -95,21 +103,25 @@ def test_chunked_run_reproduces_the_one_process_estimate(rt, small_dir, small_si
     with rt.session() as s:
         report = access.get_report(s, job_id=job_id)
         artifacts = access.list_artifacts(s, job_id=job_id)
-    want = jobs.json_safe(estimator.estimate(small_sim.recording, estimator.EstimationOptions.from_dict(OPTIONS),
-                                             n_chunks=CHUNKS).to_json())
+    want = jobs.json_safe(
+        estimator.estimate(
+            small_sim.recording, estimator.EstimationOptions.from_dict(OPTIONS), n_chunks=CHUNKS
+        ).to_json()
+    )
     for section in ("sensors", "targets", "cells"):
         assert_same_report(report[section], want[section])
     # one state per iteration (0..2) and CHUNKS parts per fused iteration; blobs dropped at the end
     n = len(estimator.track_chunks(estimator.prepare(small_sim.recording, OPTIONS), CHUNKS))
     assert sorted((a.iteration, a.chunk) for a in artifacts) == sorted(
-        [(i, STATE_CHUNK) for i in range(3)] + [(i, k) for i in range(2) for k in range(n)])
+        [(i, STATE_CHUNK) for i in range(3)] + [(i, k) for i in range(2) for k in range(n)]
+    )
     assert all(a.data is None and a.worker == "test-worker" for a in artifacts)
     # corrected table: the recording's rows and columns plus the corrected ones
     path = rt.storage.local_path(job.result_keys["corrected"]["radar"], rt.cache_dir)
     table = pacsv.read_csv(path)
     assert table.num_rows == len(small_sim.recording.radar)
     assert {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"} <= set(table.column_names)
-    assert table.column_names[:len(small_sim.recording.radar.columns())] == list(small_sim.recording.radar.columns())
+    assert table.column_names[: len(small_sim.recording.radar.columns())] == list(small_sim.recording.radar.columns())
 
 
 def test_steps_are_idempotent(rt, small_dir):
