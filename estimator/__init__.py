@@ -56,6 +56,21 @@ from estimator.types import (
     WamSensor,
 )
 
+_PIPELINE_NAMES = (
+    "estimate",
+    "run",
+    "correct",
+    "prepare",
+    "initial_state",
+    "track_chunks",
+    "track_pass",
+    "fuse",
+    "finish",
+    "conclude",
+    "Outcome",
+)
+"""Names loaded from :mod:`estimator.pipeline` on first use."""
+
 __all__ = [
     "EstimationOptions",
     "EstimationReport",
@@ -72,34 +87,12 @@ __all__ = [
     "RadarPlots",
     "AdsbReports",
     "WamReports",
-    "estimate",
-    "run",
-    "correct",
-    "prepare",
-    "initial_state",
-    "track_chunks",
-    "track_pass",
-    "fuse",
-    "finish",
-    "conclude",
-    "Outcome",
+    *_PIPELINE_NAMES,
 ]
 
 
 def __getattr__(name):  # lazy: keeps ``import estimator`` cheap for the API process
-    if name in (
-        "estimate",
-        "run",
-        "correct",
-        "prepare",
-        "initial_state",
-        "track_chunks",
-        "track_pass",
-        "fuse",
-        "finish",
-        "conclude",
-        "Outcome",
-    ):
+    if name in _PIPELINE_NAMES:
         from estimator import pipeline
 
         return getattr(pipeline, name)
