@@ -486,13 +486,16 @@ def test_access_log_and_json_log_lines(service, caplog):
     assert line["level"] == "info" and line["logger"] == "atcbias.access" and line["status"] == 404
     assert line["path"] == "/jobs/nope" and line["duration_ms"] >= 0 and line["time"].endswith("+00:00")
     root = logging.getLogger()
+    others = logging.StreamHandler(io.StringIO())
+    root.addHandler(others)
     before = list(root.handlers)
     try:
         handler = configure_logging("info", "json")
         again = configure_logging("info", "json")
         assert handler not in root.handlers and again in root.handlers  # replaced, not added twice
-        assert all(h in root.handlers for h in before)  # others' handlers untouched
+        assert others in root.handlers  # others' handlers untouched
+        assert sum(getattr(h, "_atcbias", False) for h in root.handlers) == 1
     finally:
         for h in list(root.handlers):
-            if h not in before:
+            if h not in before or h is others:
                 root.removeHandler(h)
