@@ -104,7 +104,17 @@ class JobOut(BaseModel):
     recording_id: str
     status: JobStatus
     stage: str | None = Field(description="stage running or next (preparing, radar_track, adsb_wam, report, ...)")
-    progress: float = Field(ge=0.0, le=1.0)
+    step: str | None = Field(
+        default=None,
+        description="what the stage is doing now, e.g. 'association: local_tracks' or 'radar pass 2 of 3' (null "
+        "between steps and once the job has ended)",
+    )
+    progress: float = Field(
+        ge=0.0,
+        le=1.0,
+        description="fraction of the whole run done, never decreasing: preparation 0-0.25, the estimator's "
+        "passes 0.25-0.95, report and corrected tables 0.95-1",
+    )
     error: JobError | None = Field(description="why a failed job failed; null otherwise")
     created_at: datetime
     started_at: datetime | None
@@ -129,6 +139,7 @@ class JobOut(BaseModel):
             recording_id=job.recording_id,
             status=job.status,
             stage=job.stage,
+            step=job.step,
             progress=min(max(job.progress, 0.0), 1.0),
             error=JobError(**job.error) if job.error else None,
             created_at=job.created_at,

@@ -4,7 +4,8 @@ Public entry points
 -------------------
 ``estimate(recording, options=None, progress=None) -> EstimationReport``
     The whole staged estimation of a :class:`~estimator.types.Recording`.
-    ``progress(stage: str, fraction: float)`` is called as stages advance.
+    ``progress(stage: str, fraction: float, step: str)`` is called as stages and their steps advance
+    (``fraction`` of the whole run, :data:`estimator.pipeline.ProgressFn`).
 
 ``run(recording, options=None, progress=None, n_chunks=1, corrected=True) -> Outcome``
     The same, plus the recording as associated and its corrected columns (``Outcome.report``,
@@ -67,6 +68,7 @@ _PIPELINE_NAMES = (
     "fuse",
     "finish",
     "conclude",
+    "pass_step",
     "Outcome",
 )
 """Names loaded from :mod:`estimator.pipeline` on first use."""

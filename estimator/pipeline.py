@@ -44,7 +44,28 @@ from estimator.track_stage import RESIDUAL_COLUMNS, RS, TrackPart, chi2_dof
 from estimator.track_stage import track_pass as _track_pass
 from estimator.types import RadarTerm, Recording
 
-ProgressFn = Callable[[str, float], None]
+ProgressFn = Callable[[str, float, str], None]
+"""``progress(stage, fraction, step)``: the stage running (``preparing``, ``radar_track``, ``adsb_wam``,
+``report``, ``figures``, ``correcting``), the fraction of the whole estimation done (0–1, never decreasing:
+:data:`PREPARING_SHARE`, then the passes, then :data:`CONCLUDING_SHARE`) and what the stage is doing now
+(e.g. ``association: local_tracks``; empty when the stage has no steps)."""
+
+PREPARING_SHARE = 0.25
+"""Share of the preparation (association, first estimate, re-association, projection, segmentation) in a
+job's progress: measured on the ``full`` scenario, unlabelled, the preparation takes about a quarter of the
+run."""
+
+CONCLUDING_SHARE = 0.05
+"""Share of the report, figure data and correction at the end."""
+
+
+def pass_progress(fraction: float) -> float:
+    """The estimation's progress at ``fraction`` (0–1) of its Gauss–Newton passes."""
+    return PREPARING_SHARE + (1.0 - PREPARING_SHARE - CONCLUDING_SHARE) * min(max(float(fraction), 0.0), 1.0)
+
+
+PREPARING_STEPS = {"association": 0.25, "first_estimate": 0.3, "reassociation": 0.25, "segmentation": 0.2}
+"""Shares of the preparation's steps (``full``, unlabelled: 1.1 s, 1.3 s, 1.1 s, 0.8 s of 4.4 s)."""
 
 MIN_NOISE_PLOTS = 30
 """Fewest residuals of a channel for its noise to be re-estimated."""
@@ -57,35 +78,64 @@ def has_unlabelled_rows(recording: Recording) -> bool:
     )
 
 
-def associated(recording: Recording):
+def associated(recording: Recording, progress: Callable[[str, float], None] | None = None):
     """``(recording with every associable row labelled, association report or None)``.
 
-    Rows without ``track`` are associated (:func:`estimator.association.associate`); a recording whose rows
-    all carry labels is returned as it is. Deterministic, so every worker gets the same labels."""
+    Rows without ``track`` are associated (:func:`estimator.association.associate`, which tells
+    ``progress(step, fraction)`` how far it is); a recording whose rows all carry labels is returned as it
+    is. Deterministic, so every worker gets the same labels."""
     if not has_unlabelled_rows(recording):
         return recording, None
     from estimator.association import associate
 
-    result = associate(recording)
+    result = associate(recording, progress=progress)
     return result.recording, result.report
 
 
-def prepare(recording: Recording, options: EstimationOptions | dict | None = None) -> Problem:
+def _preparing_progress(progress: ProgressFn | None, steps: list[str]) -> Callable[[str], Callable[[str, float], None]]:
+    """``tell(step)(detail, fraction_of_step)`` reports ``("preparing", overall fraction, "step: detail")``."""
+    weights = np.array([PREPARING_STEPS[name] for name in steps])
+    start = dict(zip(steps, np.r_[0.0, np.cumsum(weights)[:-1]] / weights.sum()))
+    share = dict(zip(steps, weights / weights.sum()))
+
+    def tell(step: str) -> Callable[[str, float], None]:
+        def report(detail: str, fraction: float) -> None:
+            if progress is not None:
+                done = start[step] + share[step] * min(max(float(fraction), 0.0), 1.0)
+                progress("preparing", PREPARING_SHARE * done, f"{step.replace('_', ' ')}: {detail}")
+
+        return report
+
+    return tell
+
+
+def prepare(
+    recording: Recording, options: EstimationOptions | dict | None = None, progress: ProgressFn | None = None
+) -> Problem:
     """The estimation problem of ``recording``; unlabelled rows are associated first (``problem.recording``
-    is then the associated recording, ``problem.association`` its report)."""
+    is then the associated recording, ``problem.association`` its report).
+
+    ``progress`` is told ``("preparing", fraction, step)`` after each step (:data:`PREPARING_STEPS`, the
+    association's own steps within them), with ``fraction`` in ``[0, PREPARING_SHARE]``."""
     if not isinstance(options, EstimationOptions):
         options = EstimationOptions.from_dict(options)
-    labelled, report = associated(recording) if options.associate else (recording, None)
+    unlabelled = options.associate and has_unlabelled_rows(recording)
+    steps = [name for name in PREPARING_STEPS if unlabelled or name == "segmentation"]
+    if not options.reassociate:
+        steps = [name for name in steps if name not in ("first_estimate", "reassociation")]
+    tell = _preparing_progress(progress, steps)
+    labelled, report = associated(recording, progress=tell("association")) if unlabelled else (recording, None)
     changes = None
     if report is not None and options.reassociate:
-        labelled, report, changes = _reassociated(recording, labelled, report, options)
+        labelled, report, changes = _reassociated(recording, labelled, report, options, tell)
     problem = _prepare(labelled, options)
+    tell("segmentation")("projection and segmentation", 1.0)
     problem.association = report
     problem.reassociation_changes = changes
     return problem
 
 
-def _reassociated(recording: Recording, labelled: Recording, report, options: EstimationOptions):
+def _reassociated(recording: Recording, labelled: Recording, report, options: EstimationOptions, tell):
     """Association re-run on data corrected by a first radar estimate (two Gauss–Newton passes).
 
     The radar time biases and range/azimuth biases of that estimate steer the second association
@@ -97,7 +147,8 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
     x = np.zeros(quick.index.size)
     velocity, position = quick.segment_velocity, quick.segment_position
     tracks = np.arange(quick.index.n_tracks)
-    for _ in range(2):
+    for k in range(2):
+        tell("first_estimate")(f"radar pass {k + 1} of 2", k / 2)
         part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
         x = fuse_radar(quick, x, [part]).x
         velocity, position = velocity.copy(), position.copy()
@@ -109,7 +160,10 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
         key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
         for c, key in enumerate(quick.channels)
     }
-    second = associate(recording, time_offsets=time_offsets, position_offsets=position_offsets)
+    tell("first_estimate")("radar pass 2 of 2", 1.0)
+    second = associate(
+        recording, time_offsets=time_offsets, position_offsets=position_offsets, progress=tell("reassociation")
+    )
     changed = sum(
         _assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
         for t in ("radar", "adsb", "wam")
@@ -144,7 +198,15 @@ def initial_state(problem: Problem) -> State:
         noise=problem.prior_noise.copy(),
         segment_velocity=problem.segment_velocity.copy(),
         segment_position=problem.segment_position.copy(),
+        progress=PREPARING_SHARE,
     )
+
+
+def pass_step(problem: Problem, state: State) -> str:
+    """What the next pass of ``state`` is, for progress reports (``radar pass 2 of 3``)."""
+    if state.stage == "adsb_wam":
+        return f"ADS-B/WAM pass {state.adsb_wam_iteration + 1} of {ADSB_WAM_ITERATIONS}"
+    return f"radar pass {state.iteration + 1} of {problem.options.iterations}"
 
 
 def track_chunks(problem: Problem, n_chunks: int) -> list[np.ndarray]:
@@ -272,7 +334,7 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
         segment_velocity=velocity,
         segment_position=position,
         stage="report" if done else "adsb_wam",
-        progress=min(1.0, 0.9 + 0.1 * it / ADSB_WAM_ITERATIONS),
+        progress=pass_progress(0.9 + 0.1 * it / ADSB_WAM_ITERATIONS),
         timings=timings,
         history=history,
     )
@@ -313,7 +375,7 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
         }
     ]
     stage = "report" if done else ("adsb_wam" if staged_adsb_wam else "radar_track")
-    progress = (
+    progress = pass_progress(
         it
         / problem.options.iterations
         * (0.9 if problem.adsb_wam is not None and problem.options.mode == "staged" else 1.0)
@@ -368,18 +430,19 @@ def conclude(
 ) -> Outcome:
     """The end of every estimation (CLI, workers, benchmarks): report, then the corrected columns of the
     recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``."""
-    report_progress = progress or (lambda stage, fraction: None)
-    report_progress("report", 1.0)
+    report_progress = progress or (lambda stage, fraction, step: None)
+    end = 1.0 - CONCLUDING_SHARE
+    report_progress("report", end, "")
     report = finish(problem, state)
     figure_data = None
     if figures:
         from estimator.figures import figure_data as make_figures
 
-        report_progress("figures", 1.0)
+        report_progress("figures", end + 0.2 * CONCLUDING_SHARE, "")
         figure_data = make_figures(problem, state, report)
     columns = None
     if corrected:
-        report_progress("correcting", 1.0)
+        report_progress("correcting", end + 0.4 * CONCLUDING_SHARE, "")
         columns = correct(problem.recording, report)
     return Outcome(
         report=report,
@@ -400,14 +463,14 @@ def run(
 ) -> Outcome:
     """The whole staged estimation of ``recording`` in one process: the chunked form of the module
     docstring, chunk by chunk."""
-    report_progress = progress or (lambda stage, fraction: None)
+    report_progress = progress or (lambda stage, fraction, step: None)
     t0 = _time.perf_counter()
-    report_progress("preparing", 0.0)
-    problem = prepare(recording, options)
+    report_progress("preparing", 0.0, "")
+    problem = prepare(recording, options, progress=progress)
     t_prep = _time.perf_counter() - t0
     state = initial_state(problem)
     while not state.done:
-        report_progress(state.stage, state.progress)
+        report_progress(state.stage, state.progress, pass_step(problem, state))
         t1 = _time.perf_counter()
         parts = [track_pass(problem, state, chunk) for chunk in track_chunks(problem, n_chunks)]
         dt = _time.perf_counter() - t1

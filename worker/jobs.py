@@ -104,12 +104,13 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     return recording_io.load_recording(sensors, files, **loader_kwargs(rt.settings))
 
 
-def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
+def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False) -> tuple[Any, Any, int]:
     """``(recording, problem, chunks)`` of a job (cached per process).
 
-    Loads the recording and runs ``estimator.prepare(recording, options)`` (projection, heights,
-    segmentation: the serial part of a job) once per process and job; the result is deterministic, so
-    every worker derives the same problem from the stored recording."""
+    Loads the recording and runs ``estimator.prepare(recording, options)`` (association, projection,
+    heights, segmentation: the serial part of a job) once per process and job; the result is deterministic,
+    so every worker derives the same problem from the stored recording. With ``report_progress`` (the job's
+    own preparation, not a worker catching up) the job's stage, step and progress follow the preparation."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is not None:
@@ -121,8 +122,11 @@ def problem_for(rt: Runtime, job_id: str) -> tuple[Any, Any, int]:
         if job is None:
             raise LookupError(f"job {job_id} is gone")
         recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
+    if report_progress:
+        _touch(rt, job_id, stage="preparing", step="reading the recording")
     rec = load_recording(rt, recording_id=recording_id)
-    problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options))
+    progress = _progress_of(rt, job_id) if report_progress else None
+    problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options), progress=progress)
     value = (rec, problem, chunks)
     _remember(_PROBLEMS, job_id, value, 2)
     return value
@@ -215,9 +219,20 @@ def heartbeat(rt: Runtime, job_id: str) -> Iterator[dict[str, bool]]:
         thread.join()
 
 
-def _touch(rt: Runtime, job_id: str, *, stage: str | None = None, progress: float | None = None) -> bool:
+def _touch(
+    rt: Runtime, job_id: str, *, stage: str | None = None, progress: float | None = None, step: str | None = None
+) -> bool:
     with rt.session() as s:
-        return access.touch_job(s, job_id=job_id, worker=rt.worker, stage=stage, progress=progress)
+        return access.touch_job(s, job_id=job_id, worker=rt.worker, stage=stage, progress=progress, step=step)
+
+
+def _progress_of(rt: Runtime, job_id: str) -> Any:
+    """An :data:`estimator.pipeline.ProgressFn` that writes stage, step and progress to the job's row."""
+
+    def progress(stage: str, fraction: float, step: str) -> None:
+        _touch(rt, job_id, stage=stage, progress=fraction, step=step)
+
+    return progress
 
 
 def _after_state(rt: Runtime, job_id: str, iteration: int, state: Any, problem: Any, chunks: int) -> Next:
@@ -261,7 +276,7 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
         job.dispatches += 1
         iteration = job.iteration
     with heartbeat(rt, job_id) as hb:
-        _rec, problem, chunks = problem_for(rt, job_id)
+        _rec, problem, chunks = problem_for(rt, job_id, report_progress=iteration == 0)
         try:
             state = state_for(rt, job_id, iteration)
         except LookupError:
@@ -275,7 +290,7 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
                     s, job_id=job_id, iteration=0, chunk=STATE_CHUNK, data=artifacts.dumps(state), worker=rt.worker
                 )
             _remember(_STATES, (job_id, 0), state, 4)
-    _touch(rt, job_id, stage=state.stage, progress=state.progress)
+    _touch(rt, job_id, stage=state.stage, progress=state.progress, step=estimator.pass_step(problem, state))
     return _after_state(rt, job_id, iteration, state, problem, chunks)
 
 
@@ -308,7 +323,14 @@ def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
             worker=rt.worker,
             seconds=seconds,
         )
-        access.touch_job(s, job_id=job_id, worker=rt.worker, stage=state.stage, progress=state.progress)
+        access.touch_job(
+            s,
+            job_id=job_id,
+            worker=rt.worker,
+            stage=state.stage,
+            progress=state.progress,
+            step=estimator.pass_step(problem, state),
+        )
     return wrote
 
 
@@ -361,6 +383,7 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
         access.put_artifact(s, job_id=job_id, iteration=iteration + 1, chunk=STATE_CHUNK, data=blob, worker=rt.worker)
         job.iteration = iteration + 1
         job.stage = new_state.stage
+        job.step = None if new_state.done else estimator.pass_step(problem, new_state)
         job.progress = max(job.progress, min(float(new_state.progress), 1.0))
         job.heartbeat_at, job.worker = access.utcnow(), rt.worker
     _remember(_STATES, (job_id, iteration + 1), new_state, 4)
@@ -385,9 +408,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     with heartbeat(rt, job_id) as hb:
         rec, problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
-        outcome = estimator.conclude(
-            problem, state, figures=True, progress=lambda stage, fraction: _touch(rt, job_id, stage=stage)
-        )
+        outcome = estimator.conclude(problem, state, figures=True, progress=_progress_of(rt, job_id))
         report_json = json_safe(outcome.report.to_json())
         report_json["ingest"] = recording_ingest(rt, job_id)
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
@@ -410,6 +431,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                 path = neutralise_csv_file(path)
                 rt.storage.put_file(key, path, move=True)
                 keys["corrected"][table] = key
+                _touch(rt, job_id, step=f"corrected {table} table stored")
         if not hb["active"]:
             rt.storage.delete_prefix(f"jobs/{job_id}")
             return False
@@ -421,7 +443,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         else:
             access.store_report(s, job_id=job_id, report=report_json)
             access.transition_job(
-                job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys, worker=rt.worker
+                job, to=JobStatus.succeeded, stage=None, step=None, progress=1.0, result_keys=keys, worker=rt.worker
             )
             access.clear_artifact_data(s, job_id=job_id)
             log.info(

@@ -256,13 +256,23 @@ def fail_job(session: Session, *, job_id: str, code: ErrorCode, message: str) ->
 
 
 def touch_job(
-    session: Session, *, job_id: str, worker: str, stage: str | None = None, progress: float | None = None
+    session: Session,
+    *,
+    job_id: str,
+    worker: str,
+    stage: str | None = None,
+    progress: float | None = None,
+    step: str | None = None,
 ) -> bool:
-    """Stamp the heartbeat of an active job (and its stage/progress; progress never goes backwards).
-    Returns False when the job is no longer active (cancelled, failed, gone)."""
+    """Stamp the heartbeat of an active job (and its stage, step and progress; progress never goes backwards;
+    a new stage without a step clears the step). Returns False when the job is no longer active (cancelled,
+    failed, gone)."""
     values: dict[str, Any] = {"heartbeat_at": utcnow(), "worker": worker}
     if stage is not None:
         values["stage"] = stage
+        values["step"] = (step or None) and step[:200]
+    elif step is not None:
+        values["step"] = step[:200] or None
     if progress is not None:
         p = min(max(float(progress), 0.0), 1.0)
         larger = func.max if _dialect(session) == "sqlite" else func.greatest  # SQLite's two-argument max

@@ -130,6 +130,8 @@ class Job(Base):
     api_key_id: Mapped[str] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True)
     status: Mapped[JobStatus] = mapped_column(default=JobStatus.queued)
     stage: Mapped[str | None] = mapped_column(String(100), default=None)
+    step: Mapped[str | None] = mapped_column(String(200), default=None)
+    """What the stage is doing now (``association: local_tracks``, ``radar pass 2 of 3``); None between steps."""
     progress: Mapped[float] = mapped_column(Float, default=0.0)
     error: Mapped[dict[str, Any] | None] = mapped_column(default=None)
     """``{"code", "message"}`` of a failed job."""

@@ -88,8 +88,8 @@ def estimate_command(
     if problem:
         raise fail(problem)
 
-    def progress(stage: str, fraction: float) -> None:
-        info(f"  {stage:<14}{100 * min(max(fraction, 0.0), 1.0):5.0f}%")
+    def progress(stage: str, fraction: float, step: str) -> None:
+        info(f"  {stage:<14}{100 * min(max(fraction, 0.0), 1.0):5.0f}%  {step}".rstrip())
 
     try:  # the one composition of the stages that the workers run too (estimator.pipeline)
         outcome = estimator.run(

@@ -421,16 +421,16 @@ def upload_recording(client: httpx.Client, files: list[Path], sensors: Path) -> 
 def follow_job(
     client: httpx.Client, job_id: str, echo: Callable[[str], object], timeout: float = 1800.0, interval: float = 0.5
 ) -> dict[str, Any]:
-    """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/progress change."""
+    """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/step/progress change."""
     deadline = time.monotonic() + timeout
     seen = None
     while True:
         job = client.get(f"/jobs/{job_id}").raise_for_status().json()
-        now = (job["status"], job["stage"], round(job["progress"], 2), job["iteration"])
+        now = (job["status"], job["stage"], job.get("step"), round(job["progress"], 2), job["iteration"])
         if now != seen:
             echo(
                 f"  {job['status']:<10} stage={job['stage'] or '-':<12} iteration={job['iteration']} "
-                f"progress={100 * job['progress']:5.1f}%"
+                f"progress={100 * job['progress']:5.1f}%" + (f"  {job['step']}" if job.get("step") else "")
             )
             seen = now
         if JobStatus(job["status"]).terminal:

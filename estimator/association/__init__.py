@@ -75,11 +75,19 @@ from estimator.association import (
     trajectory,
     tracks,
 )
-from estimator.association.driver import associate
+from estimator.association.driver import STEP_SHARES, associate
 from estimator.association.options import AssociationOptions
 from estimator.association.report import REASONS, AssociationReport, AssociationResult, ChannelAssociation
 from estimator.numba_cache import stamp_kernel_caches
 
 stamp_kernel_caches((clusters, driver, gates, grid, kalman, links, options, report, rows, swaps, trajectory, tracks))
 
-__all__ = ["AssociationOptions", "AssociationResult", "AssociationReport", "ChannelAssociation", "REASONS", "associate"]
+__all__ = [
+    "AssociationOptions",
+    "AssociationResult",
+    "AssociationReport",
+    "ChannelAssociation",
+    "REASONS",
+    "STEP_SHARES",
+    "associate",
+]

@@ -19,6 +19,7 @@ Seconds per step are in ``AssociationReport.timings``.
 from __future__ import annotations
 
 import time as _time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -52,7 +53,24 @@ from estimator.association.rows import KIND_PSR, channel_arrays, collect_rows
 from estimator.association.tracks import strands_from_ids, track_ids
 from estimator.types import Recording
 
-__all__ = ["associate"]
+__all__ = ["STEP_SHARES", "associate"]
+
+STEP_SHARES = {
+    "project": 0.28,
+    "local_tracks": 0.52,
+    "link_tests": 0.12,
+    "addresses": 0.002,
+    "codes_to_aircraft": 0.002,
+    "modeac_aircraft": 0.002,
+    "continuity": 0.004,
+    "plot_gates": 0.06,
+    "output": 0.01,
+}
+"""Share of each step in the association's time (measured on the ``full`` scenario, seed 1, unlabelled: 1.1 s
+in all on a 2-core machine, compiled kernels cached); it only scales the progress reported."""
+
+STEP_DONE = dict(zip(STEP_SHARES, np.cumsum(list(STEP_SHARES.values())) / sum(STEP_SHARES.values())))
+"""Fraction of the association done after each step."""
 
 
 def associate(
@@ -61,6 +79,7 @@ def associate(
     time_offsets: dict[tuple[str, str], float] | None = None,
     *,
     position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> AssociationResult:
     """Group the unlabelled rows of ``recording`` into aircraft (:mod:`estimator.association` for the method).
 
@@ -73,6 +92,9 @@ def associate(
     for every associated row (rows labelled in the input keep their label; new aircraft get ``A0001``,
     ``A0002``, ... in order of first appearance, skipping labels already used), the per-row status and
     the report.
+
+    ``progress(step, fraction)`` is called after each step with the step's name and the fraction of the
+    association done (:data:`STEP_SHARES`).
     """
     options = options or AssociationOptions()
     if not isinstance(options, AssociationOptions):
@@ -85,6 +107,8 @@ def associate(
         now = _time.perf_counter()
         timings[name] = round(now - clock, 4)
         clock = now
+        if progress is not None:
+            progress(name, STEP_DONE[name])
 
     rows = collect_rows(recording, options, time_offsets, position_offsets)
     cha = channel_arrays(rows)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 import estimator
 from simulator import simulate
@@ -42,3 +43,44 @@ def test_reassociation_on_corrected_data_recovers_a_late_radar():
     d_true = truth[("RB", "ssr")] + 3.0 - truth[("RA", "ssr")]
     sig = np.hypot(_time_bias(report, "RB", "ssr").sigma, _time_bias(report, "RA", "ssr").sigma)
     assert abs(d_est - d_true) < 4 * sig
+
+
+def test_progress_runs_through_every_step_and_never_goes_back():
+    """``run`` tells every step of the preparation (both associations, the first estimate, segmentation), then
+    the passes, then the end; the fraction of the whole run never decreases and ends at 1 - CONCLUDING_SHARE
+    before the corrected columns, within the documented shares."""
+    from estimator.association import STEP_SHARES
+    from estimator.pipeline import CONCLUDING_SHARE, PREPARING_SHARE
+
+    calls: list[tuple[str, float, str]] = []
+    outcome = estimator.run(
+        simulate("small", 4, labels=False).recording,
+        {"iterations": 2},
+        progress=lambda stage, fraction, step: calls.append((stage, fraction, step)),
+    )
+    fractions = [f for _, f, _ in calls]
+    assert fractions == sorted(fractions) and 0.0 <= fractions[0] and fractions[-1] <= 1.0
+    preparing = [(f, step) for stage, f, step in calls if stage == "preparing"]
+    steps = [step for _, step in preparing]
+    for part in ("association", "reassociation"):
+        assert [f"{part}: {name}" for name in STEP_SHARES] == [s for s in steps if s.startswith(part + ":")]
+    assert "first estimate: radar pass 2 of 2" in steps and steps[-1] == "segmentation: projection and segmentation"
+    assert max(f for f, _ in preparing) == pytest.approx(PREPARING_SHARE)
+    passes = [(stage, f, step) for stage, f, step in calls if stage in ("radar_track", "adsb_wam")]
+    assert [step for _, _, step in passes] == ["radar pass 1 of 2", "radar pass 2 of 2"]
+    assert passes[0][1] == pytest.approx(PREPARING_SHARE)
+    assert [stage for stage, _, _ in calls[-2:]] == ["report", "correcting"]
+    assert calls[-1][1] == pytest.approx(1.0 - CONCLUDING_SHARE + 0.4 * CONCLUDING_SHARE)
+    assert outcome.corrected is not None
+
+
+def test_progress_of_a_labelled_recording_has_no_association_steps():
+    calls: list[tuple[str, float, str]] = []
+    estimator.run(
+        simulate("small", 4).recording,
+        {"iterations": 1},
+        progress=lambda stage, fraction, step: calls.append((stage, fraction, step)),
+        corrected=False,
+    )
+    preparing = [step for stage, _, step in calls if stage == "preparing"]
+    assert preparing == ["", "segmentation: projection and segmentation"]

@@ -55,7 +55,7 @@ def job(db_session, key) -> Job:
     return access.create_job(db_session, api_key_id=key.id, recording_id=rec.id, options={"iterations": 2}, chunks=3)
 
 
-HEAD = "0003"
+HEAD = "0004"
 
 
 def test_migrations_match_the_models(db_url):
@@ -171,6 +171,23 @@ def test_touch_keeps_progress_monotone_and_stops_for_inactive_jobs(db_session, j
     assert row.progress == pytest.approx(0.5) and row.stage == "radar_track" and row.worker == "w"
     access.fail_job(db_session, job_id=job.id, code=ErrorCode.worker_error, message="m")
     assert not access.touch_job(db_session, job_id=job.id, worker="w", progress=0.9)
+
+
+def test_touch_sets_the_step_and_a_new_stage_clears_it(db_session, job):
+    def row():
+        db_session.expire_all()
+        return access.get_job(db_session, job_id=job.id, api_key_id=None)
+
+    access.touch_job(db_session, job_id=job.id, worker="w", stage="preparing", step="association: project")
+    assert (row().stage, row().step) == ("preparing", "association: project")
+    access.touch_job(db_session, job_id=job.id, worker="w", step="association: local_tracks")
+    assert (row().stage, row().step) == ("preparing", "association: local_tracks")
+    access.touch_job(db_session, job_id=job.id, worker="w", progress=0.3)  # heartbeat-like touch keeps it
+    assert row().step == "association: local_tracks"
+    access.touch_job(db_session, job_id=job.id, worker="w", stage="report")
+    assert (row().stage, row().step) == ("report", None)
+    access.touch_job(db_session, job_id=job.id, worker="w", step="x" * 500)
+    assert row().step == "x" * 200  # the column's width
 
 
 def test_artifacts_are_written_once(db_session, job):

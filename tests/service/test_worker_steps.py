@@ -9,10 +9,11 @@ from pathlib import Path
 
 import pyarrow.csv as pacsv
 import pytest
+from sqlalchemy import select
 
 import estimator
 from atcbias.db import access
-from atcbias.db.models import STATE_CHUNK
+from atcbias.db.models import STATE_CHUNK, Job
 from atcbias.enums import JobStatus
 from atcbias.settings import Settings
 from atcbias.storage import LocalStorage, StorageError
@@ -231,3 +232,52 @@ def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, mon
     # what stays of a finished job: the corrected table and the HTML report's figure data
     kept = sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file())
     assert kept == ["figures.json", "radar.csv"]
+
+
+@pytest.fixture(scope="module")
+def unlabelled_dir(tmp_path_factory) -> Path:
+    import simulator
+    from simulator.cli import write_simulation
+
+    out = tmp_path_factory.mktemp("small_unlabelled")
+    write_simulation(simulator.simulate("small", 7, labels=False), out, "csv")
+    return out
+
+
+def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, monkeypatch):
+    """While the first worker prepares an unlabelled recording the job's row says which step runs (both
+    associations, the first estimate, segmentation) and its progress moves from 0 to PREPARING_SHARE; the
+    passes then carry their number, and the finished job has no step left."""
+    from estimator.pipeline import PREPARING_SHARE
+
+    job_id = new_job(rt, unlabelled_dir)
+    seen: list[tuple[str | None, str | None, float]] = []
+    touch = access.touch_job
+
+    def spy(session, **kw):
+        wrote = touch(session, **kw)
+        row = session.execute(select(Job.stage, Job.step, Job.progress).where(Job.id == job_id)).one()
+        seen.append(tuple(row))
+        return wrote
+
+    monkeypatch.setattr(access, "touch_job", spy)
+    step = jobs.advance(rt, job_id, None)
+    preparing = [(st, p) for stage, st, p in seen if stage == "preparing"]
+    steps = [st for st, _ in preparing]
+    assert steps[0] == "reading the recording" and "association: local_tracks" in steps
+    assert "reassociation: plot_gates" in steps and steps[-1] == "segmentation: projection and segmentation"
+    progress = [p for _, p in preparing]
+    assert progress == sorted(progress) and 0.0 < progress[1] < PREPARING_SHARE
+    assert progress[-1] == pytest.approx(PREPARING_SHARE)
+    job = get_job(rt, job_id)
+    assert job.stage == "radar_track" and job.step == "radar pass 1 of 2"
+    assert job.progress == pytest.approx(PREPARING_SHARE)
+    for k in step.chunks:
+        jobs.run_chunk(rt, job_id, step.iteration, k)
+    step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    job = get_job(rt, job_id)
+    assert job.step == "radar pass 2 of 2" and job.progress > PREPARING_SHARE
+    monkeypatch.setattr(access, "touch_job", touch)
+    assert finish_job(rt, job_id, step)
+    job = get_job(rt, job_id)
+    assert job.status == "succeeded" and job.stage is None and job.step is None and job.progress == 1.0
