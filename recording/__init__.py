@@ -12,7 +12,7 @@ from .ingest import FileIngest, IngestSummary
 from .load import load_recording, load_recording_dir, load_recording_dir_with_summary, load_recording_with_summary
 from .sensors import load_sensors, parse_sensors, sensors_to_json, write_sensors_json
 from .tables import read_table
-from .writers import write_recording, write_table
+from .writers import parquet_to_csv, write_recording, write_table
 
 __all__ = [
     "DEFAULT_LIMITS",
@@ -27,6 +27,7 @@ __all__ = [
     "load_recording_dir_with_summary",
     "load_recording_with_summary",
     "load_sensors",
+    "parquet_to_csv",
     "parse_sensors",
     "read_table",
     "sensors_to_json",

@@ -22,7 +22,7 @@ from estimator.types import Recording
 from .sensors import SENSORS_FILENAME, write_sensors_json
 from .tables import NUMERIC_COLUMNS, OPTIONAL_COLUMNS, TABLE_COLUMNS, Table, table_kind_of
 
-__all__ = ["write_table", "write_recording", "FORMAT_SUFFIX"]
+__all__ = ["write_table", "write_recording", "parquet_to_csv", "FORMAT_SUFFIX"]
 
 Format = Literal["csv", "csv.gz", "parquet"]
 FORMAT_SUFFIX: dict[str, str] = {"csv": ".csv", "csv.gz": ".csv.gz", "parquet": ".parquet"}
@@ -83,31 +83,55 @@ def write_table(
     if fmt not in FORMAT_SUFFIX:
         raise ValueError(f"fmt must be one of {', '.join(FORMAT_SUFFIX)}, got {fmt!r}")
     tbl = _arrow_table(table, extra_columns)
-    header = (",".join(tbl.column_names) + "\n").encode()
     path.parent.mkdir(parents=True, exist_ok=True)
     if fmt == "parquet":
         pq.write_table(tbl, path)
         return path
+    _write_csv(tbl.column_names, lambda: tbl.to_batches(), path, gzipped=fmt == "csv.gz")
+    return path
+
+
+def parquet_to_csv(source: str | Path, path: str | Path, batch_rows: int = 65536) -> Path:
+    """The Parquet table at ``source`` as CSV at ``path``, written exactly as :func:`write_table` writes it,
+    ``batch_rows`` rows at a time (memory bounded by a batch, whatever the table's length). Returns ``path``."""
+    path = Path(path)
+    with pq.ParquetFile(source) as pf:
+        names = pf.schema_arrow.names
+        _write_csv(names, lambda: pf.iter_batches(batch_size=batch_rows), path, gzipped=False)
+    return path
+
+
+def _write_csv(names: list[str], batches, path: Path, gzipped: bool) -> None:
+    """Header line, then the record batches that ``batches()`` yields (called again for a second attempt)."""
+    header = (",".join(names) + "\n").encode()
     for quoting in ("none", "needed"):
         # "none": plain cells, possible when no value holds a comma, quote or line break (the common case);
         # "needed" quotes every text cell and is used only when some value requires it
         options = pv.WriteOptions(include_header=False, quoting_style=quoting)
         try:
             with open(path, "wb") as raw:
-                if fmt == "csv.gz":
+                if gzipped:
                     # level 1: about 5x faster than the default level 6 for files ~13 % larger
                     with gzip.GzipFile(fileobj=raw, mode="wb", compresslevel=GZIP_LEVEL, mtime=0) as gz:
-                        gz.write(header)
-                        pv.write_csv(tbl, gz, write_options=options)
+                        _write_batches(gz, header, batches(), options)
                 else:
-                    raw.write(header)
-                    pv.write_csv(tbl, raw, write_options=options)
+                    _write_batches(raw, header, batches(), options)
         except pa.ArrowInvalid:
             if quoting == "needed":
                 raise
             continue
         break
-    return path
+
+
+def _write_batches(sink, header: bytes, batches, options: pv.WriteOptions) -> None:
+    sink.write(header)
+    writer = None
+    for batch in batches:
+        if writer is None:
+            writer = pv.CSVWriter(sink, batch.schema, write_options=options)
+        writer.write_batch(batch)
+    if writer is not None:
+        writer.close()
 
 
 def write_recording(recording: Recording, directory: str | Path, fmt: Format = "csv") -> list[Path]:

@@ -38,7 +38,6 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from atcbias.csv_safety import neutralise_csv_file
 from atcbias.db import access
 from atcbias.db.models import STATE_CHUNK
 from atcbias.enums import ErrorCode, JobStatus
@@ -426,9 +425,11 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                 rows = getattr(rec, table)
                 if columns is None or rows is None or not len(rows):
                     continue
-                key = f"jobs/{job_id}/corrected/{table}.csv"
-                path = write_table(rows, Path(tmp) / f"{table}.csv", fmt="csv", extra_columns=columns)
-                path = neutralise_csv_file(path)
+                # Parquet: 3.4 M radar rows in 5-6 s and 71 MB against 25-28 s and 430 MB as CSV (measured, 2-core
+                # machine under load); the API makes the CSV on the
+                # first request for it (api.routes.results.corrected_in)
+                key = f"jobs/{job_id}/corrected/{table}.parquet"
+                path = write_table(rows, Path(tmp) / f"{table}.parquet", fmt="parquet", extra_columns=columns)
                 rt.storage.put_file(key, path, move=True)
                 keys["corrected"][table] = key
                 _touch(rt, job_id, step=f"corrected {table} table stored")

@@ -191,33 +191,48 @@ for _section, _what in (("sensors", "per virtual sensor"), ("targets", "per airc
     )
 
 
-def corrected_parquet(storage: StorageBackend, csv_key: str, scratch: Path) -> str:
-    """The storage key of the Parquet form of the corrected CSV at ``csv_key``, converted (streaming, block by
-    block) and stored next to it on first request."""
+def corrected_in(storage: StorageBackend, stored_key: str, fmt: TableFormat, scratch: Path) -> str:
+    """The storage key of the corrected table stored at ``stored_key`` in ``fmt``: the stored file itself, or
+    its conversion, made block by block on the first request and stored next to it.
+
+    Workers store Parquet; CSV is made from it as :func:`recording.write_table` writes CSV, with formula-like
+    cells neutralised (:mod:`atcbias.csv_safety`). Jobs finished before Parquet was the stored form have
+    a stored CSV, from which the Parquet is made."""
+    suffix = ".csv" if fmt == "csv" else ".parquet"
+    if stored_key.endswith(suffix):
+        return stored_key
+    key = stored_key.rsplit(".", 1)[0] + suffix
+    if storage.exists(key):
+        return key
+    scratch.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        source = storage.local_path(stored_key, Path(tmp))
+        out = Path(tmp) / f"table{suffix}"
+        if fmt == "csv":
+            from atcbias.csv_safety import neutralise_csv_file
+            from recording import parquet_to_csv
+
+            neutralise_csv_file(parquet_to_csv(source, out))
+        else:
+            _csv_to_parquet(source, out)
+        storage.put_file(key, out, move=True)
+    return key
+
+
+def _csv_to_parquet(source: Path, out: Path) -> None:
     import pyarrow as pa
     import pyarrow.csv as pacsv
     import pyarrow.parquet as pq
 
     from recording.tables import STRING_COLUMNS
 
-    key = csv_key.rsplit(".", 1)[0] + ".parquet"
-    if storage.exists(key):
-        return key
-    scratch.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-        source = storage.local_path(csv_key, Path(tmp))
-        with open(source, encoding="utf-8") as fh:
-            header = next(csv.reader([fh.readline()]))
-        types = {c: (pa.string() if c in STRING_COLUMNS else pa.float64()) for c in header}
-        reader = pacsv.open_csv(
-            source, convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=True)
-        )
-        out = Path(tmp) / "table.parquet"
-        with pq.ParquetWriter(out, reader.schema) as writer:
-            for batch in reader:
-                writer.write_batch(batch)
-        storage.put_file(key, out, move=True)
-    return key
+    with open(source, encoding="utf-8") as fh:
+        header = next(csv.reader([fh.readline()]))
+    types = {c: (pa.string() if c in STRING_COLUMNS else pa.float64()) for c in header}
+    reader = pacsv.open_csv(source, convert_options=pacsv.ConvertOptions(column_types=types, strings_can_be_null=True))
+    with pq.ParquetWriter(out, reader.schema) as writer:
+        for batch in reader:
+            writer.write_batch(batch)
 
 
 @router.get(
@@ -240,13 +255,8 @@ def get_corrected(
     session.commit()  # no transaction stays open while the file streams
     if stored is None:
         raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table", {"table": table})
-    if format == "parquet":
-        parquet_key = corrected_parquet(storage, stored, settings.data_path / "tmp")
-        return StreamingResponse(
-            storage.read_chunks(parquet_key),
-            media_type=PARQUET,
-            headers=_attachment(f"{job.id}-{table}-corrected.parquet"),
-        )
+    found = corrected_in(storage, stored, format, settings.data_path / "tmp")
+    name = f"{job.id}-{table}-corrected.{format}"
     return StreamingResponse(
-        storage.read_chunks(stored), media_type=CSV, headers=_attachment(f"{job.id}-{table}-corrected.csv")
+        storage.read_chunks(found), media_type=PARQUET if format == "parquet" else CSV, headers=_attachment(name)
     )

@@ -21,7 +21,7 @@ from estimator.types import (
     WamReports,
     WamSensor,
 )
-from recording import RecordingError, read_table, write_table
+from recording import RecordingError, parquet_to_csv, read_table, write_table
 from recording.errors import MAX_ERRORS, RecordingErrors
 from recording.tables import sniff_format
 
@@ -232,6 +232,22 @@ def test_extra_columns_are_written(tmp_path):
     adsb = make_adsb(np.random.default_rng(5), n=20)  # no heights: the optional column is not written, but
     with pytest.raises(ValueError, match="has the name of a adsb table column"):  # its name stays taken
         write_table(adsb, tmp_path / "x.csv", extra_columns={"geometric_height_m": adsb.lat_deg})
+
+
+@pytest.mark.parametrize("batch_rows", [1, 7, 65536])
+@pytest.mark.parametrize("tracks", [("T1", "T2", ""), ("a,b", 'say "hi"', "")])
+def test_parquet_to_csv_writes_what_write_table_writes(tmp_path, batch_rows, tracks):
+    """Corrected tables are stored as Parquet and served as CSV converted batch by batch: the bytes equal the
+    CSV written directly, with and without cells that need quotes, whatever the batch size."""
+    table = make_radar(np.random.default_rng(9), n=40, tracks=tracks)
+    extra = {"range_m_corrected": table.range_m - 3.25, "note": np.where(np.arange(40) % 3 == 0, "x", "")}
+    direct = write_table(table, tmp_path / "direct.csv", "csv", extra_columns=extra)
+    stored = write_table(table, tmp_path / "stored.parquet", "parquet", extra_columns=extra)
+    converted = parquet_to_csv(stored, tmp_path / "converted.csv", batch_rows=batch_rows)
+    assert converted.read_bytes() == direct.read_bytes()
+    empty = table.take(np.zeros(0, dtype=int))
+    converted = parquet_to_csv(write_table(empty, tmp_path / "e.parquet", "parquet"), tmp_path / "e.csv")
+    assert converted.read_bytes() == write_table(empty, tmp_path / "e_direct.csv", "csv").read_bytes()
 
 
 # --------------------------------------------------------------------------------------------

@@ -7,7 +7,7 @@ import shutil
 from datetime import timedelta
 from pathlib import Path
 
-import pyarrow.csv as pacsv
+import pyarrow.parquet as pq
 import pytest
 from sqlalchemy import select
 
@@ -117,9 +117,10 @@ def test_chunked_run_reproduces_the_one_process_estimate(rt, small_dir, small_si
         [(i, STATE_CHUNK) for i in range(3)] + [(i, k) for i in range(2) for k in range(n)]
     )
     assert all(a.data is None and a.worker == "test-worker" for a in artifacts)
-    # corrected table: the recording's rows and columns plus the corrected ones
-    path = rt.storage.local_path(job.result_keys["corrected"]["radar"], rt.cache_dir)
-    table = pacsv.read_csv(path)
+    # corrected table, stored as Parquet: the recording's rows and columns plus the corrected ones
+    key = job.result_keys["corrected"]["radar"]
+    assert key.endswith(".parquet")
+    table = pq.read_table(rt.storage.local_path(key, rt.cache_dir))
     assert table.num_rows == len(small_sim.recording.radar)
     assert {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"} <= set(table.column_names)
     assert table.column_names[: len(small_sim.recording.radar.columns())] == list(small_sim.recording.radar.columns())
@@ -231,7 +232,7 @@ def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, mon
     assert get_job(rt, job_id).status is JobStatus.succeeded
     # what stays of a finished job: the corrected table and the HTML report's figure data
     kept = sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file())
-    assert kept == ["figures.json", "radar.csv"]
+    assert kept == ["figures.json", "radar.parquet"]
 
 
 @pytest.fixture(scope="module")
