@@ -333,3 +333,14 @@ def wait_job(
             logs = service.logs() if service else ""
             raise AssertionError(f"job {job_id} still {job['status']} after {timeout:.0f} s: {job}\n{logs}")
         time.sleep(0.2)
+
+
+def migration_head() -> str:
+    """The newest revision of migrations/versions (what ``atcbias db upgrade`` must reach)."""
+    from alembic.script import ScriptDirectory
+
+    from atcbias.db.migrate import alembic_config
+
+    head = ScriptDirectory.from_config(alembic_config("sqlite://")).get_current_head()
+    assert head is not None
+    return head

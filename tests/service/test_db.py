@@ -17,6 +17,7 @@ from atcbias.db.engine import get_engine
 from atcbias.db.migrate import current_revision, downgrade, upgrade
 from atcbias.db.models import STATE_CHUNK, Base, Job, JobArtifact, JobReport, RecordingRow, utcnow
 from atcbias.enums import ErrorCode, JobStatus
+from tests.service.conftest import migration_head
 from worker.jobs import json_safe
 
 
@@ -55,11 +56,11 @@ def job(db_session, key) -> Job:
     return access.create_job(db_session, api_key_id=key.id, recording_id=rec.id, options={"iterations": 2}, chunks=3)
 
 
-HEAD = "0004"
+HEAD = "0004"  # the newest migration; tests/service/conftest.migration_head reads the same from the scripts
 
 
 def test_migrations_match_the_models(db_url):
-    assert current_revision(db_url) == HEAD
+    assert current_revision(db_url) == HEAD == migration_head()
     with get_engine(db_url).connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn, opts={"compare_type": True}), Base.metadata)
     assert diff == []

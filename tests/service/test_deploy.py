@@ -31,7 +31,7 @@ import yaml
 from typer.testing import CliRunner
 
 from atcbias.settings import Settings
-from tests.service.conftest import PG_ADMIN_URL, Proc, multipart, recording_files, wait_job
+from tests.service.conftest import PG_ADMIN_URL, Proc, migration_head, multipart, recording_files, wait_job
 
 ROOT = Path(__file__).resolve().parents[2]
 DEPLOY_REDIS_URL = os.environ.get("ATCBIAS_TEST_DEPLOY_REDIS_URL", "redis://127.0.0.1:6379/13")
@@ -222,7 +222,7 @@ def test_installed_product_serves_a_job(deploy_venv, fresh_pg_database, deploy_r
     site = str(deploy_venv.parent / "lib")
     assert all(path.startswith(site) for path in where), where
 
-    assert "revision 0003" in _run([atcbias, "db", "upgrade"], cwd=run_dir, env=env, timeout=300).stdout
+    assert f"revision {migration_head()}" in _run([atcbias, "db", "upgrade"], cwd=run_dir, env=env, timeout=300).stdout
     key = _run([atcbias, "keys", "create", "deploy"], cwd=run_dir, env=env, timeout=120).stdout.splitlines()[-1]
 
     port = free_port()
