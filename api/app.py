@@ -28,7 +28,7 @@ from api.logs import configure_logging
 from api.metrics import Metrics, RequestObserver, render
 from api.openapi import build_openapi
 from api.queue import make_client
-from api.routes import health, jobs, recordings, results
+from api.routes import health, history, jobs, recordings, results
 from atcbias.db.engine import session_factory
 from atcbias.enums import ErrorCode
 from atcbias.settings import Settings, get_settings
@@ -44,7 +44,8 @@ EXPOSED_HEADERS = ["Location", "X-Total-Count", "Link", "Retry-After", "Content-
 DESCRIPTION = """Estimation and correction of ATC surveillance sensor biases.
 
 Upload a recording (`POST /recordings`), start a job (`POST /jobs`), follow it (`GET /jobs/{id}`) and read the
-bias tables (`GET /jobs/{id}/report`, `/sensors`, `/targets`, `/cells`, `/corrected/{table}`).
+bias tables (`GET /jobs/{id}/report`, `/sensors`, `/targets`, `/cells`, `/corrected/{table}`); a sensor's biases
+across recordings, with change alerts: `GET /sensors/{sensor}/history` (and `history.html`).
 Every request except `/healthz` and `/metrics` needs `Authorization: Bearer <api key>`
 (`atcbias keys create NAME`; *Authorize* above). Errors: `{"error": {"code", "message", "details"}}`.
 The meaning of every field, the formats and the error codes: the project's `docs/` folder."""
@@ -153,7 +154,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics = Metrics(app.state.sessions)
     install_error_handler(app)
     install_guards(app)
-    for module in (recordings, jobs, results, health):
+    for module in (recordings, jobs, results, history, health):
         app.include_router(module.router)
     if settings.metrics_enabled:
         _add_metrics(app, metrics)

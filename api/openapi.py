@@ -53,6 +53,8 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
     ("get", "/jobs/{job_id}/targets"): _RESULTS,
     ("get", "/jobs/{job_id}/cells"): _RESULTS,
     ("get", "/jobs/{job_id}/corrected/{table}"): _RESULTS,
+    ("get", "/sensors/{sensor}/history"): {**_AUTH, 404: ["not_found"], **_QUERY},
+    ("get", "/sensors/{sensor}/history.html"): {**_AUTH, 404: ["not_found"], **_QUERY},
     ("get", "/healthz"): {503: ["service_unavailable"]},
     ("get", "/metrics"): {503: ["service_unavailable"]},
 }
@@ -63,7 +65,7 @@ STATUS_TEXT = {
     400: "Malformed request (multipart form)",
     401: "No API key, or an unknown one",
     403: "The API key was revoked",
-    404: "No such recording or job for this API key (or no such table)",
+    404: "No such recording or job for this API key (or no such table, or no estimates of that sensor)",
     409: "The job has no results (not finished, failed or cancelled)",
     413: "The upload exceeds the size limit",
     415: "The upload is not multipart/form-data",

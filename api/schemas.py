@@ -325,6 +325,131 @@ class RecordingSummary(BaseModel):
     tables: dict[str, int] = Field(description="rows per table")
 
 
+# --------------------------------------------------------------------------------------------------
+# Bias history across recordings and the change test (atcbias.history)
+# --------------------------------------------------------------------------------------------------
+
+
+class ChangeTest(BaseModel):
+    """The change test between consecutive recordings of a sensor (docs/api.md, sensor history)."""
+
+    statistic: str = Field(description="z = (x_b − x_a) / sqrt(σ_a² + σ_b²) of consecutive recordings a, b")
+    threshold_z: float = Field(description="alert when |z| exceeds this (3)")
+    p_value: str = Field(description="how p_value is computed: two-sided, 2·norm.sf(|z|)")
+    false_alarm_rate: float = Field(
+        description="P(|z| > threshold_z) for a Gaussian z: alerts per comparison when nothing changed (0.0027)"
+    )
+
+
+class EstimateRef(BaseModel):
+    """One side of a comparison: the estimate of one job."""
+
+    job_id: str
+    recording_id: str
+    recording_start_utc: datetime = Field(description="first time stamp of the job's recording, UTC")
+    estimate: Num = Field(description="the term's estimate, in the unit of the term")
+    sigma: Num = Field(description="its 1-sigma (the report's sigma)")
+
+
+class ChangeAlert(BaseModel):
+    """A comparison of one term between two consecutive recordings of a sensor; an alert when ``alert``."""
+
+    sensor: str = Field(description="sensor id of sensors.json")
+    channel: str = Field(description="radar channel (psr, ssr, modes), or adsb / wam")
+    term: str = Field(description="term name (range_bias_m, azimuth_bias_deg, ...)")
+    unit: str | None = Field(default=None, description="unit of the term (the report's units)")
+    previous: EstimateRef = Field(description="the earlier recording's estimate")
+    current: EstimateRef = Field(description="the later recording's estimate")
+    delta: float = Field(description="current − previous estimate")
+    combined_sigma: float = Field(description="sqrt(σ_previous² + σ_current²)")
+    z: float = Field(description="delta / combined_sigma")
+    p_value: float = Field(description="two-sided p-value of z under no change: 2·norm.sf(|z|)")
+    alert: bool = Field(description="|z| > threshold_z")
+
+
+class TermChange(BaseModel):
+    """The comparison of a term with the same term of the previous recording."""
+
+    previous_job_id: str
+    delta: float
+    combined_sigma: float
+    z: float
+    p_value: float
+    alert: bool
+
+
+class HistoryTerm(BaseModel):
+    term: str = Field(description="term name of the report (range_bias_m, azimuth_bias_deg, ...)")
+    unit: str | None = Field(default=None, description="unit of the term (the report's units)")
+    estimate: Num = Field(description="the estimate")
+    sigma: Num = Field(description="1-sigma of the estimate (the report's sigma_definition)")
+    observable: bool = Field(description="false: the data could not determine the term (not compared)")
+    reference: bool = Field(description="true: fixed by convention (not compared)")
+    change: TermChange | None = Field(
+        default=None,
+        description="comparison with the previous recording; null for the first point or when "
+        "either side is unobservable, a reference, or the site changed",
+    )
+
+
+class HistoryChannel(BaseModel):
+    channel: str = Field(description="radar channel (psr, ssr, modes), or adsb / wam")
+    terms: list[HistoryTerm]
+
+
+class Site(BaseModel):
+    lat_deg: Num
+    lon_deg: Num
+    alt_m: Num
+
+
+class HistoryPoint(BaseModel):
+    """What one succeeded job estimated for the sensor."""
+
+    job_id: str
+    recording_id: str
+    job_finished_at: datetime | None = Field(description="when the job finished")
+    recording_start_utc: datetime = Field(description="first time stamp of the recording (recording.span_utc)")
+    recording_end_utc: datetime = Field(description="last time stamp of the recording")
+    site: Site | None = Field(description="the sensor's site in that recording's sensors.json")
+    channels: list[HistoryChannel]
+
+
+class SensorHistoryOut(BaseModel):
+    """``GET /sensors/{sensor}/history``: the sensor's points in this key's succeeded jobs, by recording start."""
+
+    sensor: str
+    test: ChangeTest
+    total: int = Field(description="points matching the filters (also in X-Total-Count)")
+    points: list[HistoryPoint] = Field(description="this page of points, ordered by recording start")
+    alerts: list[ChangeAlert] = Field(description="alerts whose later point is on this page")
+
+
+class RecordingRef(BaseModel):
+    job_id: str
+    recording_id: str
+    recording_start_utc: datetime
+    recording_end_utc: datetime
+
+
+class ChangeSensor(BaseModel):
+    sensor: str
+    previous: RecordingRef | None = Field(
+        description="the latest earlier (by recording start) succeeded job of this key with this sensor; null: none"
+    )
+    compared: int = Field(description="terms compared")
+    alerts: int = Field(description="of which alerts")
+    history: str = Field(description="the sensor's history route")
+
+
+class ChangeAlerts(BaseModel):
+    """The report's ``change_alerts`` block (written by the worker when the job finishes)."""
+
+    test: ChangeTest
+    sensors: list[ChangeSensor] = Field(description="per sensor of the job: what it was compared with")
+    alerts: list[ChangeAlert] = Field(description="the terms that moved beyond the test's threshold")
+
+
 class ReportOut(BaseModel):
     """The full report of a succeeded job."""
 
@@ -351,6 +476,12 @@ class ReportOut(BaseModel):
         default_factory=dict,
         description="mode, iterations and their history, "
         "stage timings, plot/segment/aircraft counts, time reference, association",
+    )
+    change_alerts: ChangeAlerts | None = Field(
+        default=None,
+        description="terms that moved since the previous recording of the same sensor and key by more than "
+        "their combined uncertainty allows (|Δ| > 3·sqrt(σ₁²+σ₂²)); written when the job finished (absent in "
+        "reports of older versions)",
     )
 
 

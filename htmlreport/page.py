@@ -31,11 +31,12 @@ from __future__ import annotations
 import json
 from html import escape
 
-from htmlreport import diagnostics, maps, residuals, sensors, summary, targets
+from htmlreport import changes, diagnostics, maps, residuals, sensors, summary, targets
 
 SECTIONS = (
     ("summary", "Summary", summary.render),
     ("sensors", "Sensor biases", sensors.render),
+    ("changes", "Changes", changes.render),
     ("residuals", "Residuals", residuals.render),
     ("map", "Map", maps.render),
     ("targets", "Targets", targets.render),

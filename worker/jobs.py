@@ -375,6 +375,34 @@ def recording_ingest(rt: Runtime, job_id: str) -> dict[str, Any] | None:
         return dict(row.ingest) if row is not None and row.ingest else None
 
 
+def change_alerts(session: Any, job: Any, report_json: dict[str, Any]) -> dict[str, Any] | None:
+    """The report's ``change_alerts`` block (:func:`atcbias.history.change_alerts_block`): the job's terms
+    compared with the latest earlier (by recording start) succeeded job of the same key that has the same
+    sensor. Read in the transaction that finishes the job; None (and a warning) if it cannot be formed, so
+    that the estimate is never lost to it."""
+    from atcbias import history
+
+    try:
+        now = access.utcnow().isoformat().replace("+00:00", "Z")
+        current = history.sensor_points(
+            job_id=job.id,
+            recording_id=job.recording_id,
+            finished_at=now,
+            recording=report_json.get("recording"),
+            sensors=report_json.get("sensors"),
+            units=report_json.get("units"),
+        )
+        with session.begin_nested():  # a failed read must not abort the transaction that stores the results
+            reports = access.finished_reports(session, api_key_id=job.api_key_id, exclude_job_id=job.id)
+        earlier = history.points_by_sensor(reports)
+        return history.change_alerts_block(job_id=job.id, current=current, earlier=earlier)
+    except Exception:
+        log.warning(
+            "job %s: the change alerts could not be formed; the report goes without them", job.id, exc_info=True
+        )
+        return None
+
+
 def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     """Final report and corrected tables of a job whose state ``iteration`` is done; writes the results and
     moves the job to ``succeeded`` in one transaction under the row lock. Returns True if this call did."""
@@ -419,6 +447,9 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         if job is None or job.status is not JobStatus.running or job.iteration != iteration:
             done = job is not None and job.status is JobStatus.succeeded
         else:
+            alerts = change_alerts(s, job, report_json)
+            if alerts is not None:
+                report_json["change_alerts"] = alerts
             access.store_report(s, job_id=job_id, report=report_json)
             access.transition_job(
                 job, to=JobStatus.succeeded, stage=None, progress=1.0, result_keys=keys, worker=rt.worker

@@ -36,6 +36,9 @@ _TABLE_CONTENT = {
     PARQUET: {"schema": {"type": "string", "format": "binary"}},
 }
 
+HTML_CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
+"""Content-Security-Policy of the self-contained HTML pages: nothing may be fetched, inline style and script only."""
+
 NOT_FINISHED = {
     JobStatus.queued: "it has not started yet",
     JobStatus.running: "it is still running",
@@ -159,10 +162,7 @@ def get_report_html(job_id: str, key: CurrentKeyDep, session: SessionDep, storag
         figures = json.loads(b"".join(storage.read_chunks(figures_key)).decode("utf-8"))
     return HTMLResponse(
         render_report(body, figures),
-        headers={
-            "Content-Security-Policy": "default-src 'none'; "
-            "img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
-        },
+        headers={"Content-Security-Policy": HTML_CSP},
     )
 
 

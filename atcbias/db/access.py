@@ -469,3 +469,46 @@ def store_report(session: Session, *, job_id: str, report: dict[str, Any]) -> No
 
 def get_report(session: Session, *, job_id: str) -> dict[str, Any] | None:
     return session.scalar(select(JobReport.report).where(JobReport.job_id == job_id))
+
+
+@dataclass(frozen=True)
+class FinishedReport:
+    """The parts of a succeeded job's report that the bias history needs (:mod:`atcbias.history`)."""
+
+    job_id: str
+    recording_id: str
+    finished_at: datetime | None
+    recording: dict[str, Any] | None
+    sensors: list[dict[str, Any]]
+    units: dict[str, str] | None
+
+
+def finished_reports(session: Session, *, api_key_id: str, exclude_job_id: str | None = None) -> list[FinishedReport]:
+    """The recording, sensors and units blocks of every succeeded job of the key (not its targets, cells or
+    diagnostics: only those blocks are read from the stored JSON), oldest finished first."""
+    stmt = (
+        select(
+            Job.id,
+            Job.recording_id,
+            Job.finished_at,
+            JobReport.report["recording"],
+            JobReport.report["sensors"],
+            JobReport.report["units"],
+        )
+        .join(JobReport, JobReport.job_id == Job.id)
+        .where(Job.api_key_id == api_key_id, Job.status == JobStatus.succeeded)
+        .order_by(Job.finished_at, Job.id)
+    )
+    if exclude_job_id is not None:
+        stmt = stmt.where(Job.id != exclude_job_id)
+    return [
+        FinishedReport(
+            job_id=r[0],
+            recording_id=r[1],
+            finished_at=r[2],
+            recording=r[3] if isinstance(r[3], dict) else None,
+            sensors=list(r[4]) if isinstance(r[4], list) else [],
+            units=r[5] if isinstance(r[5], dict) else None,
+        )
+        for r in session.execute(stmt)
+    ]

@@ -10,7 +10,7 @@ import pytest
 
 from tests.htmlreport.conftest import need_chromium
 
-SECTIONS = ("summary", "sensors", "residuals", "map", "targets", "diagnostics")
+SECTIONS = ("summary", "sensors", "changes", "residuals", "map", "targets", "diagnostics")
 SIZES = ((1920, 1080), (1366, 768))
 
 

@@ -17,7 +17,7 @@ from htmlreport.common import ICAO_DELAY_TOLERANCE_M, TERMS, Z95
 from htmlreport.png import decode_rgba
 from tests.htmlreport.conftest import Tree, plot, scale_of, tables
 
-SECTIONS = ("summary", "sensors", "residuals", "map", "targets", "diagnostics")
+SECTIONS = ("summary", "sensors", "changes", "residuals", "map", "targets", "diagnostics")
 PX = 0.011  # pixel coordinates are written to 0.01 px
 
 

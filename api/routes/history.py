@@ -1,0 +1,261 @@
+"""Bias history of a sensor across the key's recordings: ``GET /sensors/{sensor}/history`` (JSON, or CSV with
+``?format=csv`` / ``Accept: text/csv``) and ``GET /sensors/{sensor}/history.html`` (one self-contained page).
+
+The points are the sensor's rows in the key's succeeded jobs, ordered by recording start; each term carries
+its comparison with the previous recording and the alerts of the change test (:mod:`atcbias.history`:
+``|Δ| > 3·sqrt(σ₁² + σ₂²)``, two-sided p-value ``2·norm.sf(|z|)``). Comparisons are made over the sensor's
+whole series, then filtered: a point's comparison is the same on every page and with every filter.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import HTMLResponse, JSONResponse
+from sqlalchemy.orm import Session
+
+from api.deps import CurrentKeyDep, SessionDep
+from api.errors import ApiError
+from api.pagination import MAX_LIMIT, PageDep
+from api.routes.results import CSV, HTML_CSP
+from api.schemas import SensorHistoryOut
+from atcbias import history
+from atcbias.csv_safety import safe_cell
+from atcbias.db import access
+from atcbias.db.models import ApiKey
+from atcbias.enums import ErrorCode
+
+router = APIRouter(tags=["history"])
+
+ChannelQ = Annotated[str | None, Query(max_length=16, description="only this channel (psr, ssr, modes, adsb, wam)")]
+TermQ = Annotated[str | None, Query(max_length=64, description="only this term (range_bias_m, azimuth_bias_deg, ...)")]
+FromQ = Annotated[
+    datetime | None,
+    Query(alias="from", description="only recordings starting at or after this time (ISO 8601; UTC if no zone)"),
+]
+ToQ = Annotated[
+    datetime | None, Query(alias="to", description="only recordings starting at or before this time (ISO 8601)")
+]
+HistoryFormatQ = Annotated[
+    Literal["json", "csv"] | None, Query(description="json (default) or csv; Accept: text/csv also selects CSV")
+]
+
+CSV_COLUMNS = (
+    "job_id",
+    "recording_id",
+    "recording_start_utc",
+    "recording_end_utc",
+    "sensor",
+    "site_lat_deg",
+    "site_lon_deg",
+    "site_alt_m",
+    "channel",
+    "term",
+    "unit",
+    "estimate",
+    "sigma",
+    "ci95_low",
+    "ci95_high",
+    "observable",
+    "reference",
+    "previous_job_id",
+    "delta",
+    "combined_sigma",
+    "z",
+    "p_value",
+    "alert",
+)
+"""One CSV row per point, channel and term; the last six columns: the comparison with the previous recording."""
+Z95 = 1.959963984540054
+
+
+def _utc(t: datetime | None) -> datetime | None:
+    if t is None:
+        return None
+    return t.replace(tzinfo=UTC) if t.tzinfo is None else t.astimezone(UTC)
+
+
+def sensor_history(
+    session: Session,
+    key: ApiKey,
+    sensor: str,
+    *,
+    channel: str | None,
+    term: str | None,
+    start: datetime | None,
+    end: datetime | None,
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The sensor's points (filtered; each term with its ``change``) and every alert among them; 404 when no
+    succeeded job of the key has the sensor."""
+    reports = access.finished_reports(session, api_key_id=key.id)
+    session.commit()
+    points = history.points_by_sensor(reports).get(sensor)
+    if not points:
+        raise ApiError(
+            ErrorCode.not_found,
+            f"no succeeded job of this API key has estimates of sensor {sensor!r}",
+            {"sensor": sensor},
+        )
+    changes = history.series_changes(sensor, points)
+    by_term = {(c["current"]["job_id"], c["channel"], c["term"]): c for c in changes}
+    start, end = _utc(start), _utc(end)
+    out = []
+    for p in points:
+        t0 = history.parse_utc(p["recording_start_utc"])
+        if (start is not None and t0 < start) or (end is not None and t0 > end):
+            continue
+        channels = []
+        for ch in p["channels"]:
+            if channel is not None and ch["channel"] != channel:
+                continue
+            terms = []
+            for t in ch["terms"]:
+                if term is not None and t["term"] != term:
+                    continue
+                c = by_term.get((p["job_id"], ch["channel"], t["term"]))
+                change = None
+                if c is not None:
+                    change = {k: c[k] for k in ("delta", "combined_sigma", "z", "p_value", "alert")}
+                    change["previous_job_id"] = c["previous"]["job_id"]
+                terms.append({**t, "change": change})
+            if terms:
+                channels.append({"channel": ch["channel"], "terms": terms})
+        if channels:
+            out.append({**p, "channels": channels})
+    alerts = [
+        c
+        for c in changes
+        if c["alert"] and (channel is None or c["channel"] == channel) and (term is None or c["term"] == term)
+    ]
+    return out, alerts
+
+
+def _on_page(alerts: list[dict[str, Any]], points: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    jobs = {p["job_id"] for p in points}
+    return [a for a in alerts if a["current"]["job_id"] in jobs]
+
+
+def history_csv(sensor: str, points: list[dict[str, Any]]) -> str:
+    """The points as CSV (:data:`CSV_COLUMNS`), every text cell neutralised against formula injection."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    for p in points:
+        site = p.get("site") or {}
+        for ch in p["channels"]:
+            for t in ch["terms"]:
+                c = t.get("change") or {}
+                e, s = t.get("estimate"), t.get("sigma")
+                band = (e - Z95 * s, e + Z95 * s) if e is not None and s is not None else (None, None)
+                row = [
+                    p["job_id"],
+                    p["recording_id"],
+                    p["recording_start_utc"],
+                    p["recording_end_utc"],
+                    sensor,
+                    site.get("lat_deg"),
+                    site.get("lon_deg"),
+                    site.get("alt_m"),
+                    ch["channel"],
+                    t["term"],
+                    t.get("unit"),
+                    e,
+                    s,
+                    *band,
+                    t["observable"],
+                    t["reference"],
+                    c.get("previous_job_id"),
+                    c.get("delta"),
+                    c.get("combined_sigma"),
+                    c.get("z"),
+                    c.get("p_value"),
+                    c.get("alert"),
+                ]
+                writer.writerow(["" if v is None else safe_cell(str(v)) for v in row])
+    return buf.getvalue()
+
+
+def _wants_csv(request: Request, format: str | None) -> bool:
+    if format is not None:
+        return format == "csv"
+    accept = request.headers.get("accept", "").lower()
+    return "text/csv" in accept and "application/json" not in accept
+
+
+@router.get(
+    "/sensors/{sensor}/history",
+    response_model=SensorHistoryOut,
+    responses={200: {"content": {"text/csv": {"schema": {"type": "string"}}}}},
+    summary="Bias history of a sensor across this key's recordings, with change alerts (JSON or CSV)",
+)
+def get_history(
+    sensor: str,
+    request: Request,
+    key: CurrentKeyDep,
+    session: SessionDep,
+    page: PageDep,
+    channel: ChannelQ = None,
+    term: TermQ = None,
+    start: FromQ = None,
+    end: ToQ = None,
+    format: HistoryFormatQ = None,
+) -> Response:
+    """Every term of the sensor in the key's succeeded jobs, one point per job, ordered by recording start
+    (paginated with ``limit``/``offset``); each term's ``change`` compares it with the previous recording, and
+    ``alerts`` lists the comparisons of this page's points with ``|z| > 3`` (docs/api.md)."""
+    points, alerts = sensor_history(session, key, sensor, channel=channel, term=term, start=start, end=end)
+    shown = points[page.offset : page.offset + page.limit]
+    headers: dict[str, str] = {}
+    scratch = Response()
+    page.headers(scratch, request, total=len(points))
+    headers.update({k: v for k, v in scratch.headers.items() if k.lower() in ("x-total-count", "link")})
+    if _wants_csv(request, format):
+        headers["Content-Disposition"] = 'attachment; filename="sensor-history.csv"'
+        return Response(history_csv(sensor, shown), media_type=CSV, headers=headers)
+    body = SensorHistoryOut.model_validate(
+        {
+            "sensor": sensor,
+            "test": history.TEST,
+            "total": len(points),
+            "points": shown,
+            "alerts": _on_page(alerts, shown),
+        }
+    )
+    return JSONResponse(body.model_dump(mode="json"), headers=headers)
+
+
+@router.get(
+    "/sensors/{sensor}/history.html",
+    response_class=HTMLResponse,
+    responses={200: {"content": {"text/html": {"schema": {"type": "string"}}}}},
+    summary="The bias history of a sensor as one self-contained HTML page (charts with 95 % bands, alerts)",
+)
+def get_history_html(
+    sensor: str,
+    key: CurrentKeyDep,
+    session: SessionDep,
+    channel: ChannelQ = None,
+    term: TermQ = None,
+    start: FromQ = None,
+    end: ToQ = None,
+) -> HTMLResponse:
+    """The points of ``GET /sensors/{sensor}/history`` (the latest 500 when there are more) drawn per channel
+    and term: estimates with their 95 % bands, alerts marked, the numbers in a table beside each chart."""
+    from htmlreport import render_history
+
+    points, alerts = sensor_history(session, key, sensor, channel=channel, term=term, start=start, end=end)
+    shown = points[-MAX_LIMIT:]
+    page = render_history(
+        {
+            "sensor": sensor,
+            "test": history.TEST,
+            "total": len(points),
+            "points": shown,
+            "alerts": _on_page(alerts, shown),
+        }
+    )
+    return HTMLResponse(page, headers={"Content-Security-Policy": HTML_CSP})
