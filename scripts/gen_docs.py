@@ -140,6 +140,11 @@ def report_fields_section() -> str:
         schemas.TargetRow,
         schemas.CellRow,
         schemas.Term,
+        schemas.ChangeAlerts,
+        schemas.ChangeSensor,
+        schemas.ChangeAlert,
+        schemas.EstimateRef,
+        schemas.ChangeTest,
     ):
         doc = " ".join((model.__doc__ or "").split()).replace("``", "`")
         out.append(f"#### `{model.__name__}`\n\n" + (f"{doc}\n\n" if doc else ""))

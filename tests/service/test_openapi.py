@@ -239,8 +239,20 @@ def test_every_response_matches_its_documented_schema(service):
     assert api("get", f"/jobs/{queued['id']}/corrected/radar", headers=h).status_code == 409
     assert api("get", "/jobs/nope/corrected/radar", headers=h).status_code == 404
 
+    # history of a sensor across recordings (one succeeded job here: one point, no comparison)
+    hist = api("get", "/sensors/RA/history", headers=h).json()
+    assert [p["job_id"] for p in hist["points"]] == [job["id"]] and hist["alerts"] == []
+    csv_page = api("get", "/sensors/RA/history", params={"format": "csv"}, headers=h)
+    assert csv_page.status_code == 200 and csv_page.text.startswith("job_id,")
+    assert api("get", "/sensors/RA/history", params={"limit": 0}, headers=h).status_code == 422
+    assert api("get", "/sensors/nope/history", headers=h).status_code == 404
+    page = api("get", "/sensors/RA/history.html", headers=h)
+    assert page.status_code == 200 and "<svg" in page.text
+    assert api("get", "/sensors/RA/history.html", params={"from": "yesterday"}, headers=h).status_code == 422
+    assert api("get", "/sensors/nope/history.html", headers=h).status_code == 404
+
     # every route that needs a key: without one 401, with a revoked one 403
-    ids = {"recording_id": rec["id"], "job_id": job["id"], "table": "radar"}
+    ids = {"recording_id": rec["id"], "job_id": job["id"], "table": "radar", "sensor": "RA"}
     for template, item in api.doc["paths"].items():
         for method in (m for m in item if m in METHODS and template not in ANONYMOUS):
             url = template.format(**ids)
