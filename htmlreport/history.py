@@ -55,7 +55,7 @@ def _band(t: dict) -> tuple[float | None, float | None]:
 
 
 def _xticks(times: list[float]) -> tuple[list[float], list[str]]:
-    """At most 5 ticks at recording starts, labelled by day (or day and time when the span is short)."""
+    """At most 5 ticks at recording starts, labelled by day (with the time when the span is short)."""
     uniq = sorted(set(times))
     if len(uniq) > 5:
         step = (len(uniq) - 1) / 4
@@ -76,7 +76,7 @@ def term_chart(sensor: str, channel: str, name: str, seq: list[tuple[dict, dict]
     ylo, yhi = svg.padded(min(vals), max(vals)) if vals else (-1.0, 1.0)
     t0, t1 = (min(times), max(times)) if times else (0.0, 1.0)
     pad = (t1 - t0) * 0.06 if t1 > t0 else 43200.0
-    width, height = 360.0, 230.0
+    width, height = 360.0, 250.0
     p = svg.Panel(
         0,
         0,
@@ -86,7 +86,7 @@ def term_chart(sensor: str, channel: str, name: str, seq: list[tuple[dict, dict]
         (ylo, yhi),
         title=f"{channel} · {label} ({unit})",
         key=f"{sensor}/{channel}:{name}",
-        margin=(22, 10, 40, 58),
+        margin=(22, 14, 62, 58),
     )
     if ylo < 0.0 < yhi:
         y0 = svg.px(p.sy(0.0))
@@ -131,7 +131,7 @@ def term_chart(sensor: str, channel: str, name: str, seq: list[tuple[dict, dict]
         out.append("</g>")
         p.add("".join(out))
     ticks, labels = _xticks(times)
-    body = p.render(xticks=ticks, xtick_labels=labels)
+    body = p.render(xticks=ticks, xtick_labels=labels, rotate=True)
     return svg.svg(
         width, height, body, f"{sensor} {channel} {label} across recordings", key=f"history:{channel}:{name}"
     )
@@ -202,7 +202,9 @@ def render_history(history_json: dict) -> str:
         "recording: z = Δ / √(σ₁² + σ₂²); a red ring marks |z| &gt; 3 (two-sided p &lt; 0.0027). Grey points: "
         "not observable in that recording (not compared)."
     )
-    parts = [section("history-summary", "Summary", table("history:summary", ["", ""], summary_rows, cls="kv"), intro)]
+    parts = [
+        section("history-summary", "Summary", table("history:summary", ["", "value"], summary_rows, cls="kv"), intro)
+    ]
     if alerts:
         body = table("history:alerts", ALERT_HEADER, alert_rows(alerts), sortable=True)
     else:

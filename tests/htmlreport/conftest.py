@@ -165,3 +165,68 @@ def scale_of(attr: str):
     if len(parts) > 4 and parts[4] == "log":
         return lambda v: p0 + (math.log10(v) - math.log10(v0)) * (p1 - p0) / (math.log10(v1) - math.log10(v0))
     return lambda v: p0 + (v - v0) * (p1 - p0) / (v1 - v0)
+
+
+def synthetic_history(n: int = 6, step_at: int = 3, step: float = 0.05, seed: int = 5) -> dict:
+    """The JSON of ``GET /sensors/RB/history`` built by :mod:`atcbias.history` from ``n`` synthetic reports one
+    day apart (RB: ssr with two terms, modes with one unobservable term), with ``step`` added to the ssr
+    azimuth bias from recording ``step_at`` on (its sigma 0.005°, so the step is ≈ 7 σ_Δ)."""
+    import numpy as np
+
+    from atcbias import history
+
+    rng = np.random.default_rng(seed)
+    points = []
+    for i in range(n):
+        az = 0.12 + (step if i >= step_at else 0.0) + 0.005 * rng.standard_normal()
+        sensors = [
+            {
+                "sensor": "RB",
+                "channel": "ssr",
+                "azimuth_bias_deg": {"estimate": az, "sigma": 0.005, "observable": True},
+                "range_bias_m": {"estimate": 60 + 3 * rng.standard_normal(), "sigma": 3.0, "observable": True},
+            },
+            {"sensor": "RB", "channel": "modes", "range_gain": {"estimate": 1e-5, "sigma": 1e-4, "observable": False}},
+        ]
+        recording = {
+            "span_utc": [f"2026-12-{4 + i:02d}T08:00:00Z", f"2026-12-{4 + i:02d}T09:30:00Z"],
+            "sensors": [{"id": "RB", "lat_deg": 41.1, "lon_deg": -4.6, "alt_m": 1200.0}],
+        }
+        points.append(
+            history.sensor_points(
+                job_id=f"job{i}",
+                recording_id=f"rec{i}",
+                finished_at=None,
+                recording=recording,
+                sensors=sensors,
+                units={"azimuth_bias_deg": "deg", "range_bias_m": "m", "range_gain": "1"},
+            )["RB"]
+        )
+    changes = history.series_changes("RB", points)
+    by = {(c["current"]["job_id"], c["channel"], c["term"]): c for c in changes}
+    for p in points:
+        for ch in p["channels"]:
+            for t in ch["terms"]:
+                c = by.get((p["job_id"], ch["channel"], t["term"]))
+                t["change"] = (
+                    None
+                    if c is None
+                    else {
+                        **{k: c[k] for k in ("delta", "combined_sigma", "z", "p_value", "alert")},
+                        "previous_job_id": c["previous"]["job_id"],
+                    }
+                )
+    alerts = [c for c in changes if c["alert"]]
+    return {"sensor": "RB", "test": history.TEST, "total": n, "points": points, "alerts": alerts}
+
+
+@pytest.fixture(scope="session")
+def history_json() -> dict:
+    return synthetic_history()
+
+
+@pytest.fixture(scope="session")
+def history_page(history_json) -> str:
+    from htmlreport import render_history
+
+    return render_history(history_json)

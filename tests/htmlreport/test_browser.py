@@ -138,3 +138,24 @@ def test_json_only_page_opens_cleanly(browser, page_json_only, tmp_path):
     assert problems(browser) == []
     ids = browser.evaluate("Array.from(document.querySelectorAll('section')).map(function(s){return s.id;})")
     assert ids == list(SECTIONS)
+
+
+def test_history_page_in_the_browser(browser, history_page, tmp_path):
+    """The sensor history page: nothing fetched but the file, no console error, every chart laid out within
+    a laptop-size window, the alert's ring drawn."""
+    path = tmp_path / "history.html"
+    path.write_text(history_page, encoding="utf-8")
+    open_page(browser, path, 1366, 768)
+    urls = [e["params"]["request"]["url"] for e in browser.events if e["method"] == "Network.requestWillBeSent"]
+    assert urls == [path.as_uri()]
+    assert problems(browser) == []
+    charts = browser.evaluate(
+        "Array.from(document.querySelectorAll('svg.chart')).map(function(s){"
+        "var r=s.getBoundingClientRect();return [r.width, r.height, r.right];})"
+    )
+    assert len(charts) == 3 and all(w > 0 and h > 0 and r <= 1367 for w, h, r in charts)
+    rings = browser.evaluate(
+        "Array.from(document.querySelectorAll('circle.alert-ring')).map(function(c){"
+        "var r=c.getBoundingClientRect();return [r.width, c.parentNode.getAttribute('data-job')];})"
+    )
+    assert [(w > 10, job) for w, job in rings] == [(True, "job3")]

@@ -12,10 +12,10 @@ import re
 
 import pytest
 
-from htmlreport import render_report
+from htmlreport import render_history, render_report
 from htmlreport.common import ICAO_DELAY_TOLERANCE_M, TERMS, Z95
 from htmlreport.png import decode_rgba
-from tests.htmlreport.conftest import Tree, plot, scale_of, tables
+from tests.htmlreport.conftest import Tree, plot, scale_of, synthetic_history, tables
 
 SECTIONS = ("summary", "sensors", "changes", "residuals", "map", "targets", "diagnostics")
 PX = 0.011  # pixel coordinates are written to 0.01 px
@@ -337,3 +337,86 @@ def test_command_line_writes_the_page(report, figures, tmp_path, capsys):
     assert main([str(tmp_path / "list.json"), "-o", str(tmp_path / "x.html")]) == 2
     assert "list.json: not a JSON object" in capsys.readouterr().err
     assert not (tmp_path / "x.html").exists()
+
+
+# --------------------------------------------------------------------------------------------------
+# The bias history page of a sensor
+# --------------------------------------------------------------------------------------------------
+
+
+def test_history_page_draws_every_point_with_its_band(history_page, history_json):
+
+    assert not re.search(r"https?://", history_page)
+    tree = Tree(history_page)
+    ids = [e.attrs["data-section"] for e in tree.root.find_all(lambda e: "data-section" in e.attrs)]
+    assert ids == ["history-summary", "history-alerts", "history-terms"]
+    want = {
+        (p["job_id"], f"RB/{ch['channel']}:{t['term']}"): t
+        for p in history_json["points"]
+        for ch in p["channels"]
+        for t in ch["terms"]
+    }
+    marks = tree.root.by_class("mark")
+    assert {(m.attrs["data-job"], m.attrs["data-key"]) for m in marks} == set(want)
+    for m in marks:
+        t = want[(m.attrs["data-job"], m.attrs["data-key"])]
+        panel = m.ancestor(lambda e: "panel" in (e.attrs.get("class") or ""))
+        sy = scale_of(panel.attrs["data-y-scale"])
+        scale = float(m.attrs["data-scale"])
+        assert float(m.attrs["data-value"]) == t["estimate"]
+        assert float(m.attrs["data-hi"]) == pytest.approx(t["estimate"] + Z95 * t["sigma"], rel=1e-12)
+        dot = m.find_all(lambda e: e.tag == "circle")[0]
+        assert float(dot.attrs["cy"]) == pytest.approx(sy(t["estimate"] * scale), abs=PX)
+        assert ("unobs" in dot.attrs["class"]) is (not t["observable"])
+    rings = tree.root.by_class("alert-ring")
+    assert [r.parent.attrs["data-job"] for r in rings] == ["job3"]
+    assert len(history_json["alerts"]) == 1 and history_json["alerts"][0]["p_value"] < 0.01
+    rows = tables(tree)["history:RB/ssr:azimuth_bias_deg"]
+    assert [r[9].all_text() for r in rows] == ["–", "no", "no", "ALERT", "no", "no"]
+    # one point, and a history without alerts, still render
+    one = synthetic_history(n=1)
+    assert "No term moved beyond the threshold" in render_history(one) and one["alerts"] == []
+    assert tables(Tree(render_history(one)))["history:RB/ssr:azimuth_bias_deg"][0][9].all_text() == "–"
+
+
+def test_report_changes_section_states_what_was_compared(report):
+    from atcbias import history
+
+    none = Tree(render_report(report)).root.find_all(lambda e: e.attrs.get("data-changes") == "absent")
+    assert none  # a report without the block (CLI, older versions) says so
+    block = history.change_alerts_block(job_id="j", current={}, earlier={})
+    first = {
+        **report,
+        "change_alerts": {
+            **block,
+            "sensors": [
+                {"sensor": "RA", "previous": None, "compared": 0, "alerts": 0, "history": "/sensors/RA/history"}
+            ],
+        },
+    }
+    assert Tree(render_report(first)).root.find_all(lambda e: e.attrs.get("data-changes") == "first")
+    alert = synthetic_history()["alerts"][0]
+    moved = {
+        **report,
+        "change_alerts": {
+            **block,
+            "alerts": [alert],
+            "sensors": [
+                {
+                    "sensor": "RB",
+                    "previous": {
+                        "job_id": "job2",
+                        "recording_id": "rec2",
+                        "recording_start_utc": "2026-12-06T08:00:00Z",
+                        "recording_end_utc": "2026-12-06T09:30:00Z",
+                    },
+                    "compared": 2,
+                    "alerts": 1,
+                    "history": "/sensors/RB/history",
+                }
+            ],
+        },
+    }
+    rows = tables(Tree(render_report(moved)))["changes:alerts"]
+    assert len(rows) == 1 and float(rows[0][8].attrs["data-value"]) == alert["z"]
+    assert float(rows[0][6].attrs["data-value"]) == alert["delta"]
