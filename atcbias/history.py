@@ -140,9 +140,8 @@ def point_order(point: Point) -> tuple[datetime, datetime, str]:
 
 def compare_terms(previous: dict[str, Any], current: dict[str, Any]) -> dict[str, float] | None:
     """``{delta, combined_sigma, z, p_value, alert}`` of two terms (module docstring), or None when they cannot be
-    compared (either unobservable or a reference, a sigma or estimate missing, both sigmas zero)."""
-    from scipy.stats import norm
-
+    compared (either unobservable or a reference, a sigma or estimate missing, both sigmas zero). The p-value
+    ``2·norm.sf(|z|)`` is computed as ``erfc(|z|/√2)`` (the same function, without scipy's per-call cost)."""
     for t in (previous, current):
         if not t.get("observable", True) or t.get("reference"):
             return None
@@ -159,7 +158,7 @@ def compare_terms(previous: dict[str, Any], current: dict[str, Any]) -> dict[str
         "delta": delta,
         "combined_sigma": combined,
         "z": z,
-        "p_value": float(2.0 * norm.sf(abs(z))),
+        "p_value": math.erfc(abs(z) / math.sqrt(2.0)),
         "alert": abs(z) > Z_ALERT,
     }
 

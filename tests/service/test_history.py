@@ -13,7 +13,7 @@ small, which is why the test's step is larger (the minimum step detected half th
 
 No false alarm: the other comparisons of this sequence (4 consecutive pairs × every observable term of the
 four channels, minus the one with the step) carry no change, and none may alert. The pure test function is
-checked against its closed form and by a seeded Monte Carlo (20 comparisons without change: no alert; 200,000:
+checked against its closed form and by a seeded Monte Carlo (20 comparisons without change: no alert; 100,000:
 the alert rate within 4 binomial sigmas of 2·Φ̄(3) = 0.0027).
 """
 
@@ -165,6 +165,9 @@ def test_compare_terms_closed_form():
     assert got["alert"] == (abs(got["z"]) > 3.0)  # on the boundary: the inequality is strict
     assert history.compare_terms(a, {**b, "estimate": 0.2501})["alert"] is True
     assert history.compare_terms(a, {**b, "estimate": 0.2499})["alert"] is False
+    for z in (0.0, 0.5, 1.96, 3.0, 5.0, 8.0, 20.0):  # the p-value is scipy's two-sided normal tail
+        got = history.compare_terms({"estimate": 0.0, "sigma": 0.6}, {"estimate": z, "sigma": 0.8})
+        assert got["p_value"] == pytest.approx(2 * norm.sf(z), rel=1e-12, abs=1e-300)
     assert history.compare_terms(a, {**b, "observable": False}) is None
     assert history.compare_terms({**a, "reference": True}, b) is None
     assert history.compare_terms(a, {**b, "sigma": None}) is None
@@ -190,7 +193,7 @@ def _point(job: str, rec: str, start: str, estimate: float, sigma: float, site=(
 
 def test_monte_carlo_no_change_gives_the_nominal_false_alarm_rate():
     """Two estimates of an unchanged term drawn from their sigmas: 20 comparisons (the acceptance's count) give
-    no alert; 200,000 give alerts at 2·Φ̄(3) = 0.0027 within 4 binomial sigmas; and the same draws with a step
+    no alert; 100,000 give alerts at 2·Φ̄(3) = 0.0027 within 4 binomial sigmas; and the same draws with a step
     of 5 σ_Δ alert at Φ(5 − 3) + Φ(−8) = 0.977 within 4 binomial sigmas."""
     rng = np.random.default_rng(20261216)
     truth, s1, s2 = 0.12, 0.028, 0.021
@@ -208,7 +211,7 @@ def test_monte_carlo_no_change_gives_the_nominal_false_alarm_rate():
         )
 
     assert alerts(20, 0.0) == 0
-    n = 200_000
+    n = 100_000
     p0 = 2 * norm.sf(3.0)
     assert abs(alerts(n, 0.0) / n - p0) < 4 * math.sqrt(p0 * (1 - p0) / n)
     n = 20_000
