@@ -355,6 +355,7 @@ class ChangeAlert(BaseModel):
     """A comparison of one term between two consecutive recordings of a sensor; an alert when ``alert``."""
 
     sensor: str = Field(description="sensor id of sensors.json")
+    job_id: str = Field(description="the job of the later recording (current.job_id)")
     channel: str = Field(description="radar channel (psr, ssr, modes), or adsb / wam")
     term: str = Field(description="term name (range_bias_m, azimuth_bias_deg, ...)")
     unit: str | None = Field(default=None, description="unit of the term (the report's units)")
@@ -365,36 +366,31 @@ class ChangeAlert(BaseModel):
     z: float = Field(description="delta / combined_sigma")
     p_value: float = Field(description="two-sided p-value of z under no change: 2·norm.sf(|z|)")
     alert: bool = Field(description="|z| > threshold_z")
+    change: float = Field(description="the same as delta (the service contract's name)")
+    sigma: float = Field(description="the same as combined_sigma (the service contract's name)")
 
 
 class TermChange(BaseModel):
     """The comparison of a term with the same term of the previous recording."""
 
-    previous_job_id: str
-    delta: float
-    combined_sigma: float
-    z: float
-    p_value: float
-    alert: bool
+    previous_job_id: str = Field(description="the job of the previous recording")
+    delta: float = Field(description="this estimate − the previous one")
+    combined_sigma: float = Field(description="sqrt(σ_previous² + σ²)")
+    z: float = Field(description="delta / combined_sigma")
+    p_value: float = Field(description="2·norm.sf(|z|)")
+    alert: bool = Field(description="|z| > 3")
 
 
-class HistoryTerm(BaseModel):
-    term: str = Field(description="term name of the report (range_bias_m, azimuth_bias_deg, ...)")
+class HistoryTerm(Term):
+    """A term of the report (estimate, sigma, ci95, crlb_sigma, observable, reference), with its unit and its
+    comparison with the previous recording."""
+
     unit: str | None = Field(default=None, description="unit of the term (the report's units)")
-    estimate: Num = Field(description="the estimate")
-    sigma: Num = Field(description="1-sigma of the estimate (the report's sigma_definition)")
-    observable: bool = Field(description="false: the data could not determine the term (not compared)")
-    reference: bool = Field(description="true: fixed by convention (not compared)")
     change: TermChange | None = Field(
         default=None,
         description="comparison with the previous recording; null for the first point or when "
-        "either side is unobservable, a reference, or the site changed",
+        "either side is unobservable or a reference, or the site changed",
     )
-
-
-class HistoryChannel(BaseModel):
-    channel: str = Field(description="radar channel (psr, ssr, modes), or adsb / wam")
-    terms: list[HistoryTerm]
 
 
 class Site(BaseModel):
@@ -404,24 +400,37 @@ class Site(BaseModel):
 
 
 class HistoryPoint(BaseModel):
-    """What one succeeded job estimated for the sensor."""
+    """One channel of the sensor as one succeeded job estimated it; every term of the report's sensor row
+    (the radar terms below, ``time_bias_s`` of ADS-B / WAM rows) as a :class:`HistoryTerm`."""
+
+    model_config = _OPEN
 
     job_id: str
     recording_id: str
     job_finished_at: datetime | None = Field(description="when the job finished")
-    recording_start_utc: datetime = Field(description="first time stamp of the recording (recording.span_utc)")
-    recording_end_utc: datetime = Field(description="last time stamp of the recording")
+    span: tuple[datetime, datetime] = Field(description="first and last time stamp of the recording, UTC")
+    recording_start_utc: datetime = Field(description="span[0] (the report's recording.span_utc[0])")
+    recording_end_utc: datetime = Field(description="span[1]")
     site: Site | None = Field(description="the sensor's site in that recording's sensors.json")
-    channels: list[HistoryChannel]
+    channel: str = Field(description="radar channel (psr, ssr, modes), or adsb / wam")
+    range_bias_m: HistoryTerm | None = None
+    range_gain: HistoryTerm | None = None
+    azimuth_bias_deg: HistoryTerm | None = None
+    eccentricity_sin_deg: HistoryTerm | None = None
+    eccentricity_cos_deg: HistoryTerm | None = None
+    time_bias_s: HistoryTerm | None = None
 
 
 class SensorHistoryOut(BaseModel):
-    """``GET /sensors/{sensor}/history``: the sensor's points in this key's succeeded jobs, by recording start."""
+    """``GET /sensors/{sensor}/history``: the sensor's channels in this key's succeeded jobs, by recording
+    start."""
 
     sensor: str
     test: ChangeTest
     total: int = Field(description="points matching the filters (also in X-Total-Count)")
-    points: list[HistoryPoint] = Field(description="this page of points, ordered by recording start")
+    points: list[HistoryPoint] = Field(
+        description="this page of points (one per job and channel), oldest recording first"
+    )
     alerts: list[ChangeAlert] = Field(description="alerts whose later point is on this page")
 
 

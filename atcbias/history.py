@@ -41,6 +41,7 @@ __all__ = [
     "parse_utc",
     "point_order",
     "points_by_sensor",
+    "history_rows",
     "sensor_points",
     "series_changes",
 ]
@@ -114,12 +115,17 @@ def sensor_points(
         terms = []
         for name, t in row.items():
             if isinstance(t, dict) and "estimate" in t:
+                ci = t.get("ci95")
                 terms.append(
                     {
                         "term": name,
                         "unit": units.get(name),
                         "estimate": _finite(t.get("estimate")),
                         "sigma": _finite(t.get("sigma")),
+                        "ci95": [_finite(ci[0]), _finite(ci[1])]
+                        if isinstance(ci, (list, tuple)) and len(ci) == 2
+                        else [None, None],
+                        "crlb_sigma": _finite(t.get("crlb_sigma")),
                         "observable": t.get("observable", True) is not False,
                         "reference": bool(t.get("reference", False)),
                     }
@@ -175,8 +181,10 @@ def _ref(point: Point, term: dict[str, Any]) -> dict[str, Any]:
 
 def series_changes(sensor: str, points: Iterable[Point]) -> list[dict[str, Any]]:
     """Every comparison of consecutive points of ``sensor`` (module docstring), in the order of the later
-    point: ``{sensor, channel, term, unit, previous: {job_id, recording_id, recording_start_utc, estimate,
-    sigma}, current: {...}, delta, combined_sigma, z, p_value, alert}``. Alerts are those with ``alert`` true."""
+    point: ``{sensor, job_id, channel, term, unit, previous: {job_id, recording_id, recording_start_utc,
+    estimate, sigma}, current: {...}, delta, combined_sigma, z, p_value, alert, change, sigma}`` (``job_id``:
+    the later point's job; ``change`` and ``sigma``: ``delta`` and ``combined_sigma`` again, under the names of
+    the service contract). Alerts are those with ``alert`` true."""
     ordered = sorted(points, key=point_order)
     series: dict[tuple[str, str], list[tuple[Point, dict[str, Any]]]] = {}
     for p in ordered:
@@ -201,12 +209,15 @@ def series_changes(sensor: str, points: Iterable[Point]) -> list[dict[str, Any]]
                     index[id(pb)],
                     {
                         "sensor": sensor,
+                        "job_id": pb["job_id"],
                         "channel": channel,
                         "term": name,
                         "unit": tb.get("unit"),
                         "previous": _ref(pa, ta),
                         "current": _ref(pb, tb),
                         **result,
+                        "change": result["delta"],
+                        "sigma": result["combined_sigma"],
                     },
                 )
             )
@@ -267,3 +278,38 @@ def points_by_sensor(reports: Iterable[Any]) -> dict[str, list[Point]]:
     for points in out.values():
         points.sort(key=point_order)
     return out
+
+
+def history_rows(points: Iterable[Point], changes: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The rows of ``GET /sensors/{sensor}/history``: one per point and channel, in the points' order::
+
+        {"job_id", "recording_id", "job_finished_at", "span": [start, end], "recording_start_utc",
+         "recording_end_utc", "site", "channel",
+         "<term>": {"estimate", "sigma", "ci95", "crlb_sigma", "observable", "reference", "unit",
+                    "change": {"previous_job_id", "delta", "combined_sigma", "z", "p_value", "alert"} | null}, ...}
+
+    ``change`` is the term's comparison with the previous recording (from ``changes``, the output of
+    :func:`series_changes` over the same points)."""
+    by_term = {(c["current"]["job_id"], c["channel"], c["term"]): c for c in changes}
+    rows = []
+    for p in points:
+        for ch in p["channels"]:
+            row: dict[str, Any] = {
+                "job_id": p["job_id"],
+                "recording_id": p["recording_id"],
+                "job_finished_at": p.get("job_finished_at"),
+                "span": [p["recording_start_utc"], p["recording_end_utc"]],
+                "recording_start_utc": p["recording_start_utc"],
+                "recording_end_utc": p["recording_end_utc"],
+                "site": p.get("site"),
+                "channel": ch["channel"],
+            }
+            for t in ch["terms"]:
+                c = by_term.get((p["job_id"], ch["channel"], t["term"]))
+                change = None
+                if c is not None:
+                    change = {"previous_job_id": c["previous"]["job_id"]}
+                    change.update({k: c[k] for k in ("delta", "combined_sigma", "z", "p_value", "alert")})
+                row[t["term"]] = {k: v for k, v in t.items() if k != "term"} | {"change": change}
+            rows.append(row)
+    return rows

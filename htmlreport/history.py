@@ -1,12 +1,12 @@
 """The bias history page of one sensor (``GET /sensors/{sensor}/history.html``): one self-contained HTML file.
 
-Input: the JSON of ``GET /sensors/{sensor}/history`` (``sensor``, ``test``, ``total``, ``points`` with every
-term's ``change``, ``alerts``). Per channel and term one small multiple: the estimate of each recording
-(x = recording start, UTC) with its 95 % band ``estimate ∓ 1.96 σ`` as an error bar, unobservable estimates
-greyed, and the points whose comparison with the previous recording alerted (``|z| > 3``) ringed in red;
-beside it the table of the numbers drawn. Every mark carries its numbers (``data-value``, ``data-lo``,
-``data-hi``, ``data-time``, ``data-job``, ``data-alert``) in report units, like the report page. Pure: no I/O,
-no URL in the page.
+Input: the JSON of ``GET /sensors/{sensor}/history`` (``sensor``, ``test``, ``total``, ``points``: one per job
+and channel with every term and its ``change``, ``alerts``). Per channel and term one small multiple: the
+estimate of each recording (x = recording start, UTC) with its 95 % band (``ci95``: ``estimate ∓ 1.96 σ``) as
+an error bar, unobservable estimates greyed, and the points whose comparison with the previous recording
+alerted (``|z| > 3``) ringed in red; beside it the table of the numbers drawn. Every mark carries its numbers
+(``data-value``, ``data-lo``, ``data-hi``, ``data-time``, ``data-job``, ``data-alert``) in report units, like
+the report page. Pure: no I/O, no URL in the page.
 """
 
 from __future__ import annotations
@@ -17,7 +17,19 @@ from html import escape
 
 from htmlreport import svg
 from htmlreport.changes import ALERT_HEADER, alert_rows
-from htmlreport.common import SENSOR_TERMS, TERMS, Z95, Cell, cell, digits_for, figure, finite, section, table
+from htmlreport.common import (
+    SENSOR_TERMS,
+    TERMS,
+    Cell,
+    band,
+    cell,
+    digits_for,
+    figure,
+    finite,
+    is_term,
+    section,
+    table,
+)
 from htmlreport.page import CSS, JS
 from htmlreport.summary import _second
 
@@ -34,13 +46,13 @@ def _time(text: str) -> float:
 
 
 def _series(points: list[dict]) -> dict[tuple[str, str], list[tuple[dict, dict]]]:
-    """``(channel, term)`` → ``[(point, term), ...]`` in the points' order (recording start); channels in
-    order of first appearance, the radar terms in their paper order."""
+    """``(channel, term)`` → ``[(point, term), ...]`` in the points' order (recording start; a point is one job
+    and channel); channels in order of first appearance, the radar terms in their paper order."""
     found: dict[tuple[str, str], list[tuple[dict, dict]]] = {}
     for p in points:
-        for ch in p.get("channels") or []:
-            for t in ch.get("terms") or []:
-                found.setdefault((str(ch.get("channel")), str(t.get("term"))), []).append((p, t))
+        for name, t in p.items():
+            if is_term(t):
+                found.setdefault((str(p.get("channel")), name), []).append((p, t))
     channels = list(dict.fromkeys(c for c, _ in found))
     rank = {n: i for i, n in enumerate(SENSOR_TERMS)}
     keys = sorted(found, key=lambda k: (channels.index(k[0]), rank.get(k[1], len(rank)), k[1]))
@@ -48,10 +60,11 @@ def _series(points: list[dict]) -> dict[tuple[str, str], list[tuple[dict, dict]]
 
 
 def _band(t: dict) -> tuple[float | None, float | None]:
-    e, s = finite(t.get("estimate")), finite(t.get("sigma"))
-    if e is None or s is None:
+    """The term's 95 % band: its ``ci95``, else estimate ∓ 1.96 sigma (None, None without a sigma)."""
+    if finite(t.get("estimate")) is None:
         return None, None
-    return e - Z95 * s, e + Z95 * s
+    lo, hi = band(t)
+    return finite(lo), finite(hi)
 
 
 def _xticks(times: list[float]) -> tuple[list[float], list[str]]:
@@ -182,14 +195,16 @@ def render_history(history_json: dict) -> str:
     alerts = list(history_json.get("alerts") or [])
     test = history_json.get("test") or {}
     total = history_json.get("total", len(points))
+    recordings = len({p.get("job_id") for p in points})
     title = f"Bias history of sensor {sensor}"
     span = (
         f"{_second(points[0]['recording_start_utc'])} – {_second(points[-1]['recording_end_utc'])}" if points else "–"
     )
     summary_rows = [
         [Cell("Sensor"), Cell(sensor)],
-        [Cell("Recordings shown"), cell(len(points))],
-        [Cell("Recordings in the history"), cell(total)],
+        [Cell("Recordings shown"), cell(recordings)],
+        [Cell("Points shown (job × channel)"), cell(len(points))],
+        [Cell("Points in the history"), cell(total)],
         [Cell("Span (UTC)"), Cell(span, cls="mono")],
         [Cell("Alerts"), cell(len(alerts))],
         [Cell("Test"), Cell(str(test.get("statistic", "")))],
@@ -216,13 +231,13 @@ def render_history(history_json: dict) -> str:
     parts.append(
         section("history-terms", "Terms across recordings", "".join(charts) or '<p class="muted">No points.</p>')
     )
-    meta = json.dumps({"sensor": sensor, "points": len(points), "alerts": len(alerts)})
+    meta = json.dumps({"sensor": sensor, "points": len(points), "recordings": recordings, "alerts": len(alerts)})
     return (
         "<!DOCTYPE html>\n"
         f'<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, '
         f'initial-scale=1"><title>{escape(title)}</title><style>{CSS}{HISTORY_CSS}</style></head>'
         f'<body data-history="{escape(meta, quote=True)}"><header class="top"><h1>{escape(title)}</h1>'
-        f'<div class="muted">atc-bias-estimator · {len(points)} recording(s)</div></header>'
+        f'<div class="muted">atc-bias-estimator · {recordings} recording(s)</div></header>'
         f"<main>{''.join(parts)}</main>"
         f"<footer>Self-contained page: no network access needed.</footer><script>{JS}</script></body></html>\n"
     )

@@ -44,34 +44,6 @@ HistoryFormatQ = Annotated[
     Literal["json", "csv"] | None, Query(description="json (default) or csv; Accept: text/csv also selects CSV")
 ]
 
-CSV_COLUMNS = (
-    "job_id",
-    "recording_id",
-    "recording_start_utc",
-    "recording_end_utc",
-    "sensor",
-    "site_lat_deg",
-    "site_lon_deg",
-    "site_alt_m",
-    "channel",
-    "term",
-    "unit",
-    "estimate",
-    "sigma",
-    "ci95_low",
-    "ci95_high",
-    "observable",
-    "reference",
-    "previous_job_id",
-    "delta",
-    "combined_sigma",
-    "z",
-    "p_value",
-    "alert",
-)
-"""One CSV row per point, channel and term; the last six columns: the comparison with the previous recording."""
-Z95 = 1.959963984540054
-
 
 def _utc(t: datetime | None) -> datetime | None:
     if t is None:
@@ -89,8 +61,8 @@ def sensor_history(
     start: datetime | None,
     end: datetime | None,
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
-    """The sensor's points (filtered; each term with its ``change``) and every alert among them; 404 when no
-    succeeded job of the key has the sensor."""
+    """The sensor's history rows (:func:`atcbias.history.history_rows`: one per job and channel, each term with
+    its ``change``), filtered, and the alerts among them; 404 when no succeeded job of the key has the sensor."""
     reports = access.finished_reports(session, api_key_id=key.id)
     session.commit()
     points = history.points_by_sensor(reports).get(sensor)
@@ -101,81 +73,95 @@ def sensor_history(
             {"sensor": sensor},
         )
     changes = history.series_changes(sensor, points)
-    by_term = {(c["current"]["job_id"], c["channel"], c["term"]): c for c in changes}
     start, end = _utc(start), _utc(end)
-    out = []
-    for p in points:
-        t0 = history.parse_utc(p["recording_start_utc"])
+    rows = []
+    for row in history.history_rows(points, changes):
+        t0 = history.parse_utc(row["recording_start_utc"])
         if (start is not None and t0 < start) or (end is not None and t0 > end):
             continue
-        channels = []
-        for ch in p["channels"]:
-            if channel is not None and ch["channel"] != channel:
+        if channel is not None and row["channel"] != channel:
+            continue
+        if term is not None:
+            if term not in row:
                 continue
-            terms = []
-            for t in ch["terms"]:
-                if term is not None and t["term"] != term:
-                    continue
-                c = by_term.get((p["job_id"], ch["channel"], t["term"]))
-                change = None
-                if c is not None:
-                    change = {k: c[k] for k in ("delta", "combined_sigma", "z", "p_value", "alert")}
-                    change["previous_job_id"] = c["previous"]["job_id"]
-                terms.append({**t, "change": change})
-            if terms:
-                channels.append({"channel": ch["channel"], "terms": terms})
-        if channels:
-            out.append({**p, "channels": channels})
+            row = {k: v for k, v in row.items() if not _is_term(v) or k == term}
+        rows.append(row)
     alerts = [
         c
         for c in changes
         if c["alert"] and (channel is None or c["channel"] == channel) and (term is None or c["term"] == term)
     ]
-    return out, alerts
+    return rows, alerts
 
 
-def _on_page(alerts: list[dict[str, Any]], points: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    jobs = {p["job_id"] for p in points}
-    return [a for a in alerts if a["current"]["job_id"] in jobs]
+def _is_term(v: Any) -> bool:
+    return isinstance(v, dict) and "estimate" in v
 
 
-def history_csv(sensor: str, points: list[dict[str, Any]]) -> str:
-    """The points as CSV (:data:`CSV_COLUMNS`), every text cell neutralised against formula injection."""
+def _on_page(alerts: list[dict[str, Any]], rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The alerts whose later point (job and channel) is one of ``rows``."""
+    shown = {(r["job_id"], r["channel"]) for r in rows}
+    return [a for a in alerts if (a["job_id"], a["channel"]) in shown]
+
+
+TERM_COLUMNS = ("", "_unit", "_sigma", "_ci95_low", "_ci95_high", "_crlb_sigma", "_observable", "_reference")
+CHANGE_COLUMNS = ("previous_job_id", "delta", "combined_sigma", "z", "p_value", "alert")
+
+
+def flat_history(sensor: str, row: dict[str, Any]) -> dict[str, Any]:
+    """One CSV row of a history row: the columns of the job sensor downloads (a term ``t`` becomes ``t,
+    t_unit, t_sigma, t_ci95_low, t_ci95_high, t_crlb_sigma, t_observable, t_reference``) and its comparison
+    ``t_change_previous_job_id, t_change_delta, t_change_combined_sigma, t_change_z, t_change_p_value,
+    t_change_alert``."""
+    site = row.get("site") or {}
+    out: dict[str, Any] = {
+        "job_id": row["job_id"],
+        "recording_id": row["recording_id"],
+        "recording_start_utc": row["recording_start_utc"],
+        "recording_end_utc": row["recording_end_utc"],
+        "sensor": sensor,
+        "site_lat_deg": site.get("lat_deg"),
+        "site_lon_deg": site.get("lon_deg"),
+        "site_alt_m": site.get("alt_m"),
+        "channel": row["channel"],
+    }
+    for name, t in row.items():
+        if not _is_term(t):
+            continue
+        ci = t.get("ci95") or [None, None]
+        values = (
+            t.get("estimate"),
+            t.get("unit"),
+            t.get("sigma"),
+            ci[0],
+            ci[1],
+            t.get("crlb_sigma"),
+            t.get("observable"),
+            t.get("reference"),
+        )
+        out.update({f"{name}{suffix}": v for suffix, v in zip(TERM_COLUMNS, values, strict=True)})
+        change = t.get("change") or {}
+        out.update({f"{name}_change_{k}": change.get(k) for k in CHANGE_COLUMNS})
+    return out
+
+
+def history_csv(sensor: str, rows: list[dict[str, Any]]) -> str:
+    """The rows as CSV (:func:`flat_history`; columns in order of first appearance), every text cell
+    neutralised against formula injection (:func:`atcbias.csv_safety.safe_cell`)."""
+    flat = [flat_history(sensor, r) for r in rows]
+    columns: dict[str, None] = dict.fromkeys(
+        flat_history(
+            sensor,
+            {"job_id": "", "recording_id": "", "recording_start_utc": "", "recording_end_utc": "", "channel": ""},
+        )
+    )
+    for r in flat:
+        columns.update(dict.fromkeys(r))
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(CSV_COLUMNS)
-    for p in points:
-        site = p.get("site") or {}
-        for ch in p["channels"]:
-            for t in ch["terms"]:
-                c = t.get("change") or {}
-                e, s = t.get("estimate"), t.get("sigma")
-                band = (e - Z95 * s, e + Z95 * s) if e is not None and s is not None else (None, None)
-                row = [
-                    p["job_id"],
-                    p["recording_id"],
-                    p["recording_start_utc"],
-                    p["recording_end_utc"],
-                    sensor,
-                    site.get("lat_deg"),
-                    site.get("lon_deg"),
-                    site.get("alt_m"),
-                    ch["channel"],
-                    t["term"],
-                    t.get("unit"),
-                    e,
-                    s,
-                    *band,
-                    t["observable"],
-                    t["reference"],
-                    c.get("previous_job_id"),
-                    c.get("delta"),
-                    c.get("combined_sigma"),
-                    c.get("z"),
-                    c.get("p_value"),
-                    c.get("alert"),
-                ]
-                writer.writerow(["" if v is None else safe_cell(str(v)) for v in row])
+    writer.writerow(list(columns))
+    for r in flat:
+        writer.writerow(["" if r.get(c) is None else safe_cell(str(r[c])) for c in columns])
     return buf.getvalue()
 
 
@@ -204,9 +190,9 @@ def get_history(
     end: ToQ = None,
     format: HistoryFormatQ = None,
 ) -> Response:
-    """Every term of the sensor in the key's succeeded jobs, one point per job, ordered by recording start
-    (paginated with ``limit``/``offset``); each term's ``change`` compares it with the previous recording, and
-    ``alerts`` lists the comparisons of this page's points with ``|z| > 3`` (docs/api.md)."""
+    """Every term of the sensor in the key's succeeded jobs, one point per job and channel, oldest recording
+    first (paginated with ``limit``/``offset``); each term's ``change`` compares it with the previous
+    recording, and ``alerts`` lists the comparisons of this page's points with ``|z| > 3`` (docs/api.md)."""
     points, alerts = sensor_history(session, key, sensor, channel=channel, term=term, start=start, end=end)
     shown = points[page.offset : page.offset + page.limit]
     headers: dict[str, str] = {}
@@ -225,7 +211,7 @@ def get_history(
             "alerts": _on_page(alerts, shown),
         }
     )
-    return JSONResponse(body.model_dump(mode="json"), headers=headers)
+    return JSONResponse(body.model_dump(mode="json", exclude_unset=True), headers=headers)
 
 
 @router.get(

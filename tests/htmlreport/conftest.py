@@ -203,21 +203,9 @@ def synthetic_history(n: int = 6, step_at: int = 3, step: float = 0.05, seed: in
             )["RB"]
         )
     changes = history.series_changes("RB", points)
-    by = {(c["current"]["job_id"], c["channel"], c["term"]): c for c in changes}
-    for p in points:
-        for ch in p["channels"]:
-            for t in ch["terms"]:
-                c = by.get((p["job_id"], ch["channel"], t["term"]))
-                t["change"] = (
-                    None
-                    if c is None
-                    else {
-                        **{k: c[k] for k in ("delta", "combined_sigma", "z", "p_value", "alert")},
-                        "previous_job_id": c["previous"]["job_id"],
-                    }
-                )
     alerts = [c for c in changes if c["alert"]]
-    return {"sensor": "RB", "test": history.TEST, "total": n, "points": points, "alerts": alerts}
+    rows = history.history_rows(points, changes)
+    return {"sensor": "RB", "test": history.TEST, "total": len(rows), "points": rows, "alerts": alerts}
 
 
 @pytest.fixture(scope="session")

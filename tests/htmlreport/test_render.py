@@ -351,10 +351,10 @@ def test_history_page_draws_every_point_with_its_band(history_page, history_json
     ids = [e.attrs["data-section"] for e in tree.root.find_all(lambda e: "data-section" in e.attrs)]
     assert ids == ["history-summary", "history-alerts", "history-terms"]
     want = {
-        (p["job_id"], f"RB/{ch['channel']}:{t['term']}"): t
+        (p["job_id"], f"RB/{p['channel']}:{name}"): t
         for p in history_json["points"]
-        for ch in p["channels"]
-        for t in ch["terms"]
+        for name, t in p.items()
+        if isinstance(t, dict) and "estimate" in t
     }
     marks = tree.root.by_class("mark")
     assert {(m.attrs["data-job"], m.attrs["data-key"]) for m in marks} == set(want)

@@ -144,8 +144,17 @@ def deployment(request, recording_dirs, tmp_path_factory):
         }
 
 
-def _terms(point: dict) -> dict[tuple[str, str], dict]:
-    return {(ch["channel"], t["term"]): t for ch in point["channels"] for t in ch["terms"]}
+def _is_term(v) -> bool:
+    return isinstance(v, dict) and "estimate" in v
+
+
+def _terms(rows: list[dict]) -> dict[tuple[str, str, str], dict]:
+    """``(job_id, channel, term)`` → term of the history rows."""
+    return {(r["job_id"], r["channel"], k): v for r in rows for k, v in r.items() if _is_term(v)}
+
+
+def _jobs(rows: list[dict]) -> list[str]:
+    return list(dict.fromkeys(r["job_id"] for r in rows))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -246,18 +255,24 @@ def test_step_change_is_detected_and_nothing_else_alerts(deployment):
     c, h, job_ids = deployment["client"], deployment["auth"], deployment["jobs"]
     r = c.get("/sensors/RB/history", headers=h)
     assert r.status_code == 200, r.text
-    body = SensorHistoryOut.model_validate(r.json()).model_dump(mode="json")
-    assert r.headers["X-Total-Count"] == "5" and body["total"] == 5
-    assert [p["job_id"] for p in body["points"]] == job_ids  # by recording start, not by finish
-    starts = [history.parse_utc(p["recording_start_utc"]) for p in body["points"]]
+    SensorHistoryOut.model_validate(r.json())
+    body = r.json()
+    assert r.headers["X-Total-Count"] == "10" and body["total"] == 10  # 5 jobs × RB's ssr and modes
+    assert [(p["job_id"], p["channel"]) for p in body["points"]] == [(j, c) for j in job_ids for c in ("ssr", "modes")]
+    starts = [history.parse_utc(p["span"][0]) for p in body["points"][::2]]  # by recording start, not by finish
     assert all(b - a > timedelta(hours=23) for a, b in zip(starts, starts[1:], strict=False))
+    assert all(p["span"] == [p["recording_start_utc"], p["recording_end_utc"]] for p in body["points"])
+    assert set(body["points"][0]) >= {"job_id", "recording_id", "span", "channel", "azimuth_bias_deg", "site"}
     assert [a["current"]["job_id"] for a in body["alerts"]] == [job_ids[STEP_FROM]]
     alert = body["alerts"][0]
     assert (alert["sensor"], alert["channel"], alert["term"]) == ("RB", "ssr", "azimuth_bias_deg")
     assert alert["previous"]["job_id"] == job_ids[STEP_FROM - 1] and alert["unit"] == "deg"
     assert alert["p_value"] < 0.01 and alert["z"] > 3.0
+    assert alert["job_id"] == job_ids[STEP_FROM]  # the contract's names: change = delta, sigma = combined
+    assert (alert["change"], alert["sigma"]) == (alert["delta"], alert["combined_sigma"])
     # the numbers are those of the two points
-    before, after = (_terms(body["points"][i])[("ssr", "azimuth_bias_deg")] for i in (STEP_FROM - 1, STEP_FROM))
+    terms = _terms(body["points"])
+    before, after = (terms[(job_ids[i], "ssr", "azimuth_bias_deg")] for i in (STEP_FROM - 1, STEP_FROM))
     assert alert["delta"] == pytest.approx(after["estimate"] - before["estimate"], rel=1e-12)
     assert alert["combined_sigma"] == pytest.approx(math.hypot(before["sigma"], after["sigma"]), rel=1e-12)
     assert alert["p_value"] == pytest.approx(2 * norm.sf(abs(alert["z"])), rel=1e-9)
@@ -268,15 +283,14 @@ def test_step_change_is_detected_and_nothing_else_alerts(deployment):
     compared = 0
     for sensor in ("RA", "RB"):
         points = c.get(f"/sensors/{sensor}/history", headers=h).json()["points"]
-        for p in points[1:]:
-            for (channel, name), t in _terms(p).items():
-                if t["change"] is None:
-                    assert not t["observable"] or t["reference"], (sensor, channel, name)
-                    continue
-                if (sensor, channel, name, p["job_id"]) == ("RB", "ssr", "azimuth_bias_deg", job_ids[STEP_FROM]):
-                    continue
-                compared += 1
-                assert not t["change"]["alert"], (sensor, channel, name, t["change"])
+        for (job, channel, name), t in _terms(points).items():
+            if t["change"] is None:
+                assert job == job_ids[0] or not t["observable"] or t["reference"], (sensor, channel, name)
+                continue
+            if (sensor, channel, name, job) == ("RB", "ssr", "azimuth_bias_deg", job_ids[STEP_FROM]):
+                continue
+            compared += 1
+            assert not t["change"]["alert"], (sensor, channel, name, t["change"])
     assert compared >= 70, compared  # 4 pairs × 4 channels × (5–6 observable terms) − 1
 
 
@@ -318,52 +332,60 @@ def test_filters_pagination_and_csv(deployment):
     c, h, job_ids = deployment["client"], deployment["auth"], deployment["jobs"]
     q = {"channel": "ssr", "term": "azimuth_bias_deg"}
     body = c.get("/sensors/RB/history", params=q, headers=h).json()
-    assert all(list(_terms(p)) == [("ssr", "azimuth_bias_deg")] for p in body["points"]) and body["total"] == 5
-    assert len(body["alerts"]) == 1
+    assert {(ch, t) for _, ch, t in _terms(body["points"])} == {("ssr", "azimuth_bias_deg")}
+    assert body["total"] == 5 and _jobs(body["points"]) == job_ids and len(body["alerts"]) == 1
     assert c.get("/sensors/RB/history", params={"channel": "psr"}, headers=h).json()["total"] == 0  # RB has none
-    r = c.get("/sensors/RB/history", params={"limit": 2, "offset": 2}, headers=h)
-    assert [p["job_id"] for p in r.json()["points"]] == job_ids[2:4]
+    assert c.get("/sensors/RB/history", params={"term": "nothing"}, headers=h).json()["points"] == []
+    r = c.get("/sensors/RB/history", params={"channel": "ssr", "limit": 2, "offset": 2}, headers=h)
+    assert _jobs(r.json()["points"]) == job_ids[2:4]
     assert r.headers["X-Total-Count"] == "5" and 'rel="next"' in r.headers["Link"] and "offset=4" in r.headers["Link"]
-    assert [a["current"]["job_id"] for a in r.json()["alerts"]] == [job_ids[STEP_FROM]]  # its later point is here
-    r = c.get("/sensors/RB/history", params={"limit": 2, "offset": 0}, headers=h)
-    assert r.json()["alerts"] == []
+    assert [a["job_id"] for a in r.json()["alerts"]] == [job_ids[STEP_FROM]]  # its later point is on this page
+    assert c.get("/sensors/RB/history", params={"channel": "ssr", "limit": 2}, headers=h).json()["alerts"] == []
     full = c.get("/sensors/RB/history", headers=h).json()
-    t2, t3 = full["points"][2]["recording_start_utc"], full["points"][3]["recording_start_utc"]
+    t2, t3 = full["points"][4]["span"][0], full["points"][6]["span"][0]
     window = c.get("/sensors/RB/history", params={"from": t2, "to": t3}, headers=h).json()
-    assert [p["job_id"] for p in window["points"]] == job_ids[2:4]
+    assert _jobs(window["points"]) == job_ids[2:4]
     naive = t2.replace("Z", "")  # a time without zone is UTC
-    assert c.get("/sensors/RB/history", params={"from": naive}, headers=h).json()["total"] == 3
+    assert c.get("/sensors/RB/history", params={"from": naive}, headers=h).json()["total"] == 6
     assert c.get("/sensors/RB/history", params={"limit": 0}, headers=h).status_code == 422
     assert c.get("/sensors/RB/history", params={"format": "xml"}, headers=h).status_code == 422
-    # CSV: by ?format=csv or Accept: text/csv; one row per point, channel and term; the JSON's numbers
+    # CSV: by ?format=csv or Accept: text/csv; one row per point (job and channel), a term t as the columns
+    # t, t_unit, t_sigma, t_ci95_low, ... and t_change_*; the JSON's numbers
     for kw in ({"params": {"format": "csv"}, "headers": h}, {"headers": {**h, "Accept": "text/csv"}}):
         r = c.get("/sensors/RB/history", **kw)
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv"), r.text[:200]
-        assert r.headers["X-Total-Count"] == "5" and "attachment" in r.headers["Content-Disposition"]
+        assert r.headers["X-Total-Count"] == "10" and "attachment" in r.headers["Content-Disposition"]
         rows = list(csv.DictReader(io.StringIO(r.text)))
-        want = [(p, ch["channel"], t) for p in full["points"] for ch in p["channels"] for t in ch["terms"]]
-        assert len(rows) == len(want)
-        for row, (p, channel, t) in zip(rows, want, strict=True):
-            assert (row["job_id"], row["sensor"], row["channel"], row["term"]) == (
-                p["job_id"],
-                "RB",
-                channel,
-                t["term"],
-            )
-            assert float(row["estimate"]) == t["estimate"] and float(row["sigma"]) == t["sigma"]
-            assert history.parse_utc(row["recording_start_utc"]) == history.parse_utc(p["recording_start_utc"])
-            assert row["alert"] == ("" if t["change"] is None else str(t["change"]["alert"]))
-        assert sum(row["alert"] == "True" for row in rows) == 1
+        assert len(rows) == len(full["points"])
+        for row, p in zip(rows, full["points"], strict=True):
+            assert (row["job_id"], row["sensor"], row["channel"]) == (p["job_id"], "RB", p["channel"])
+            assert history.parse_utc(row["recording_start_utc"]) == history.parse_utc(p["span"][0])
+            for name, t in p.items():
+                if not _is_term(t):
+                    continue
+                assert float(row[name]) == t["estimate"] and float(row[f"{name}_sigma"]) == t["sigma"]
+                assert float(row[f"{name}_ci95_low"]) == t["ci95"][0] and row[f"{name}_unit"] == t["unit"]
+                assert row[f"{name}_change_alert"] == ("" if t["change"] is None else str(t["change"]["alert"]))
+                if t["change"] is not None:
+                    assert float(row[f"{name}_change_z"]) == t["change"]["z"]
+        alerts = [
+            (row["job_id"], row["channel"], k)
+            for row in rows
+            for k, v in row.items()
+            if k.endswith("_change_alert") and v == "True"
+        ]
+        assert alerts == [(job_ids[STEP_FROM], "ssr", "azimuth_bias_deg_change_alert")]
 
 
 def test_csv_cells_cannot_be_formulas():
     from api.routes.history import history_csv
 
     point = _point('=HYPERLINK("x")', "r1", "2026-12-01T08:00:00Z", -0.1, 0.01)
-    point["channels"][0]["terms"][0].update(reference=False, change=None, unit="deg")
-    rows = list(csv.DictReader(io.StringIO(history_csv("@SUM(A1)", [point]))))
+    point["channels"][0]["terms"][0].update(reference=False, unit="deg")
+    rows = list(csv.DictReader(io.StringIO(history_csv("@SUM(A1)", history.history_rows([point], [])))))
     assert rows[0]["sensor"] == "'@SUM(A1)" and rows[0]["job_id"].startswith("'=")
-    assert rows[0]["estimate"] == "-0.1"  # numbers stay numbers
+    assert rows[0]["azimuth_bias_deg"] == "-0.1"  # numbers stay numbers
+    assert history_csv("RB", []).startswith("job_id,recording_id,")  # no rows: the header still
 
 
 def test_tenancy_and_unknown_sensor(deployment):
@@ -388,16 +410,14 @@ def test_history_page_renders_the_series(deployment):
     full = c.get("/sensors/RB/history", headers=h).json()
     tree = Tree(html)
     marks = tree.root.by_class("mark")
-    want = {
-        (p["job_id"], ch["channel"], t["term"]): t for p in full["points"] for ch in p["channels"] for t in ch["terms"]
-    }
+    want = _terms(full["points"])
     seen = set()
     for m in marks:
         channel, name = m.attrs["data-key"].split("/", 1)[1].split(":")
         t = want[(m.attrs["data-job"], channel, name)]
         seen.add((m.attrs["data-job"], channel, name))
         assert float(m.attrs["data-value"]) == t["estimate"]
-        assert float(m.attrs["data-lo"]) == pytest.approx(t["estimate"] - 1.959963984540054 * t["sigma"], rel=1e-12)
+        assert float(m.attrs["data-lo"]) == t["ci95"][0] and float(m.attrs["data-hi"]) == t["ci95"][1]
         assert m.attrs["data-alert"] == ("1" if (t["change"] or {}).get("alert") else "0")
     assert seen == set(want)
     rings = tree.root.by_class("alert-ring")

@@ -241,7 +241,8 @@ def test_every_response_matches_its_documented_schema(service):
 
     # history of a sensor across recordings (one succeeded job here: one point, no comparison)
     hist = api("get", "/sensors/RA/history", headers=h).json()
-    assert [p["job_id"] for p in hist["points"]] == [job["id"]] and hist["alerts"] == []
+    assert {p["job_id"] for p in hist["points"]} == {job["id"]} and hist["alerts"] == []
+    assert [p["channel"] for p in hist["points"]] == ["psr", "ssr"]
     csv_page = api("get", "/sensors/RA/history", params={"format": "csv"}, headers=h)
     assert csv_page.status_code == 200 and csv_page.text.startswith("job_id,")
     assert api("get", "/sensors/RA/history", params={"limit": 0}, headers=h).status_code == 422
