@@ -195,7 +195,7 @@ def get_history(
     recording, and ``alerts`` lists the comparisons of this page's points with ``|z| > 3`` (docs/api.md)."""
     points, alerts = sensor_history(session, key, sensor, channel=channel, term=term, start=start, end=end)
     shown = points[page.offset : page.offset + page.limit]
-    headers: dict[str, str] = {}
+    headers = {"Vary": "Accept"}  # JSON or CSV by the Accept header
     scratch = Response()
     page.headers(scratch, request, total=len(points))
     headers.update({k: v for k, v in scratch.headers.items() if k.lower() in ("x-total-count", "link")})

@@ -355,6 +355,7 @@ def test_filters_pagination_and_csv(deployment):
         r = c.get("/sensors/RB/history", **kw)
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/csv"), r.text[:200]
         assert r.headers["X-Total-Count"] == "10" and "attachment" in r.headers["Content-Disposition"]
+        assert "Accept" in [v.strip() for v in r.headers["Vary"].split(",")]
         rows = list(csv.DictReader(io.StringIO(r.text)))
         assert len(rows) == len(full["points"])
         for row, p in zip(rows, full["points"], strict=True):
