@@ -227,7 +227,11 @@ class StereographicPlane:
         self._k = np.tan(0.5 * chi0 + np.pi / 4) / (np.tan(0.5 * phi0 + np.pi / 4) ** self._c * srat0)
 
     def __reduce__(self):
-        return (type(self), (self.lat0_deg, self.lon0_deg))
+        return (type(self), self.artifact_args())
+
+    def artifact_args(self) -> tuple[float, float]:
+        """The constructor's arguments: what rebuilds this plane (used by the workers' artifacts)."""
+        return (self.lat0_deg, self.lon0_deg)
 
     def __repr__(self) -> str:
         return f"StereographicPlane({self.lat0_deg!r}, {self.lon0_deg!r})"
@@ -318,7 +322,11 @@ class RadarGeometry:
         """Newton iterations used by the last elevation solve (diagnostic)."""
 
     def __reduce__(self):
-        return (type(self), (self.lat_deg, self.lon_deg, self.alt_m, self.plane))
+        return (type(self), self.artifact_args())
+
+    def artifact_args(self) -> tuple[float, float, float, StereographicPlane]:
+        """The constructor's arguments: what rebuilds this geometry (used by the workers' artifacts)."""
+        return (self.lat_deg, self.lon_deg, self.alt_m, self.plane)
 
     def __repr__(self) -> str:
         return f"RadarGeometry({self.lat_deg!r}, {self.lon_deg!r}, {self.alt_m!r}, {self.plane!r})"

@@ -120,8 +120,8 @@ class Problem:
     declared_noise: np.ndarray  # (C, 2) the sensors.json (or default) noise
     noise_triplets: np.ndarray  # (C,) plot triplets behind the initial noise
     tracks: np.ndarray  # (T,) labels
-    track_address: np.ndarray  # (T,)
-    track_mode3a: np.ndarray  # (T,)
+    track_address: np.ndarray  # (T,) str
+    track_mode3a: np.ndarray  # (T,) str
     index: ParameterIndex
     # plots used
     row: np.ndarray  # (n,) row in recording.radar
@@ -342,8 +342,8 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
 
     bounds = np.searchsorted(track_all, np.arange(T + 1))  # rows are sorted by track here
     address_r, mode3a_r = plots.address[rows], plots.mode3a[rows]
-    track_address = np.array([_most_common(address_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=object)
-    track_mode3a = np.array([_most_common(mode3a_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=object)
+    track_address = np.array([_most_common(address_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=str)
+    track_mode3a = np.array([_most_common(mode3a_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=str)
 
     reports = _adsb_wam_reports(recording, plane, tracks, segment_track, segment_u, time_u)
     index = ParameterIndex(C, T)

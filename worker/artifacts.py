@@ -18,10 +18,14 @@ list / tuple                    ``{"t": "list" | "tuple", "v": [...]}``
 dict                            ``{"t": "dict", "k": [key trees], "v": [value trees]}``
 enum member                     ``{"t": "enum", "type": "module:qualname", "v": value}``
 dataclass instance              ``{"t": "dataclass", "type": "module:qualname", "f": {field: tree}}``
+constructible instance          ``{"t": "constructed", "type": "module:qualname", "args": [trees]}``: a class
+                                that defines ``artifact_args()``, the plain-data arguments that rebuild it
+                                (``estimator.geodesy.StereographicPlane``, ``RadarGeometry``)
 ==============================  ===================================================================
 
-Reading resolves ``type`` only to dataclasses and enums of the allowed modules (``estimator`` and below)
-and builds them from their fields: nothing else is imported or called. An archive of another ``format`` or
+Reading resolves ``type`` only to dataclasses, enums and constructible classes of the allowed modules
+(``estimator`` and below) and builds them from their fields or arguments: nothing else is imported or
+called. An archive of another ``format`` or
 ``version``, damaged data, a type outside the allowed modules or a field the type does not have raise
 :class:`ArtifactFormatError` (the worker then recomputes the artifact instead of misreading it).
 """
@@ -35,11 +39,12 @@ import io
 import json
 import math
 import zipfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["FORMAT", "VERSION", "ArtifactFormatError", "dumps", "loads"]
+__all__ = ["FORMAT", "VERSION", "ArtifactFormatError", "dump_file", "dumps", "load_file", "loads"]
 
 FORMAT = "atcbias-artifact"
 VERSION = 1
@@ -53,6 +58,10 @@ class ArtifactFormatError(ValueError):
 
 def _type_name(tp: type) -> str:
     return f"{tp.__module__}:{tp.__qualname__}"
+
+
+def _constructible(tp: type) -> bool:
+    return callable(getattr(tp, "artifact_args", None))
 
 
 def _allowed(module: str) -> bool:
@@ -89,6 +98,12 @@ class _Writer:
                 "type": _type_name(type(value)),
                 "f": {f.name: self.tree(getattr(value, f.name)) for f in dataclasses.fields(value)},
             }
+        if _constructible(type(value)) and _allowed(type(value).__module__):
+            return {
+                "t": "constructed",
+                "type": _type_name(type(value)),
+                "args": [self.tree(a) for a in value.artifact_args()],
+            }
         if isinstance(value, (list, tuple)):
             return {"t": "list" if isinstance(value, list) else "tuple", "v": [self.tree(v) for v in value]}
         if isinstance(value, dict):
@@ -98,15 +113,27 @@ class _Writer:
 
 def dumps(value: Any) -> bytes:
     """The artifact bytes of ``value`` (see the module docstring for what it may contain)."""
+    buf = io.BytesIO()
+    _save(buf, value)
+    return buf.getvalue()
+
+
+def dump_file(value: Any, path: str | Path) -> Path:
+    """Write the artifact of ``value`` to the file at ``path`` (member by member); returns ``path``."""
+    path = Path(path)
+    with open(path, "wb") as fh:
+        _save(fh, value)
+    return path
+
+
+def _save(sink: Any, value: Any) -> None:
     writer = _Writer()
     header = {"format": FORMAT, "version": VERSION, "value": writer.tree(value)}
-    buf = io.BytesIO()
     members: dict[str, Any] = {
         "header": np.frombuffer(json.dumps(header, allow_nan=False).encode(), dtype=np.uint8),
         **writer.arrays,
     }
-    np.savez(buf, **members)
-    return buf.getvalue()
+    np.savez(sink, **members)
 
 
 def _resolve(name: Any) -> type:
@@ -121,8 +148,10 @@ def _resolve(name: Any) -> type:
             obj = getattr(obj, part)
     except (ImportError, AttributeError) as exc:
         raise ArtifactFormatError(f"type {name} does not exist in this version") from exc
-    if not isinstance(obj, type) or not (dataclasses.is_dataclass(obj) or issubclass(obj, enum.Enum)):
-        raise ArtifactFormatError(f"{name} is neither a dataclass nor an enum")
+    if not isinstance(obj, type) or not (
+        dataclasses.is_dataclass(obj) or issubclass(obj, enum.Enum) or _constructible(obj)
+    ):
+        raise ArtifactFormatError(f"{name} is neither a dataclass, an enum nor a constructible class")
     return obj
 
 
@@ -167,6 +196,14 @@ class _Reader:
                 raise ArtifactFormatError(str(exc)) from exc
         if kind == "dataclass":
             return self.dataclass(tree)
+        if kind == "constructed":
+            tp = _resolve(tree.get("type"))
+            if not _constructible(tp) or not isinstance(tree.get("args"), list):
+                raise ArtifactFormatError(f"{tree.get('type')} is not a constructible class")
+            try:
+                return tp(*[self.value(a) for a in tree["args"]])
+            except (TypeError, ValueError) as exc:
+                raise ArtifactFormatError(f"{tree.get('type')}: {exc}") from exc
         raise ArtifactFormatError(f"unknown value kind {kind!r}")
 
     def dataclass(self, tree: dict[str, Any]) -> Any:
@@ -194,8 +231,18 @@ class _Reader:
 
 def loads(data: bytes, expected: type | None = None) -> Any:
     """The value of artifact bytes ``data`` (optionally checked to be an ``expected`` instance)."""
+    return _load(io.BytesIO(data), expected)
+
+
+def load_file(path: str | Path, expected: type | None = None) -> Any:
+    """The value of the artifact in the file at ``path``, read member by member (no copy of the whole file
+    in memory)."""
+    return _load(Path(path), expected)
+
+
+def _load(source: io.BytesIO | Path, expected: type | None) -> Any:
     try:
-        archive = np.load(io.BytesIO(data), allow_pickle=False)
+        archive = np.load(source, allow_pickle=False)
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
         raise ArtifactFormatError(f"not an {FORMAT} archive ({type(exc).__name__}: {exc})") from exc
     if not isinstance(archive, np.lib.npyio.NpzFile):

@@ -8,11 +8,12 @@ A job runs the estimator's chunked form (``estimator/__init__.py``)::
     finish   : outcome = conclude(problem, state_i)  (report + corrected tables)        -> results, succeeded
 
 Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
-worker on any host can run any step. The prepared problem is a deterministic function of the recording and
-the options (``estimator.prepare``): every worker process prepares it once per job and keeps it in memory
-(on the ``paper`` preset about 0.7 s, plus reading the recording), so nothing but plain data travels between
-workers. States and track-pass parts are stored as :mod:`worker.artifacts` (NumPy archives read without
-pickle, versioned); one of another format is recomputed, never misread.
+worker on any host can run any step. The prepared problem (``estimator.prepare``: association, projection,
+segmentation) is made once, by the job's first step, and stored in storage (:func:`problem_for`); the other
+worker processes load it from there and keep it in memory. It is a deterministic function of the recording and
+the options, so a worker that cannot read it prepares it again and gets the same. The problem, the states and
+the track-pass parts are stored as :mod:`worker.artifacts` (NumPy archives read without pickle, versioned): only
+plain data travels between workers, and an artifact of another format is recomputed, never misread.
 Artifacts ``(job, iteration, chunk)`` are written insert-or-ignore, so a step run twice (a redelivered message,
 a recovery dispatch) computes the same bytes and changes nothing. State changes of the job row happen in short
 transactions holding its row lock and are guarded by the state machine and ``jobs.iteration``; the results of a
@@ -41,6 +42,7 @@ import numpy as np
 from atcbias.db import access
 from atcbias.db.models import STATE_CHUNK
 from atcbias.enums import ErrorCode, JobStatus
+from atcbias.storage import StorageError
 from worker import artifacts
 from worker.artifacts import ArtifactFormatError
 from worker.runtime import Runtime
@@ -69,7 +71,7 @@ class Next:
 # --------------------------------------------------------------------------------------------------
 
 _LOCK = threading.Lock()
-_PROBLEMS: OrderedDict[str, tuple[Any, Any, int]] = OrderedDict()  # job -> (recording, problem, chunks)
+_PROBLEMS: OrderedDict[str, tuple[Any, int]] = OrderedDict()  # job -> (problem, chunks)
 _STATES: OrderedDict[tuple[str, int], Any] = OrderedDict()
 
 
@@ -103,32 +105,71 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     return recording_io.load_recording(sensors, files, **loader_kwargs(rt.settings))
 
 
-def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False) -> tuple[Any, Any, int]:
-    """``(recording, problem, chunks)`` of a job (cached per process).
+def problem_key(job_id: str) -> str:
+    """Storage key of a job's prepared problem (:func:`problem_for`); the folder goes when the job ends."""
+    return f"jobs/{job_id}/prepared/problem.npz"
 
-    Loads the recording and runs ``estimator.prepare(recording, options)`` (association, projection,
-    heights, segmentation: the serial part of a job) once per process and job; the result is deterministic,
-    so every worker derives the same problem from the stored recording. With ``report_progress`` (the job's
-    own preparation, not a worker catching up) the job's stage, step and progress follow the preparation."""
+
+def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False) -> tuple[Any, int]:
+    """``(problem, chunks)`` of a job (cached per process), the problem being ``estimator.prepare(recording,
+    options)``: association, projection, heights, segmentation, the serial part of a job.
+
+    The job's own preparation (``report_progress``: the first step of the job, its stage, step and progress
+    following the preparation) stores the problem in storage as an artifact (:mod:`worker.artifacts`: plain
+    arrays, no code); every other worker process of the job loads it from there instead of preparing it again
+    (on a day of traffic: seconds instead of minutes, the minutes that made a second worker useless). The
+    problem is deterministic, so a worker that finds none, or one it cannot read, prepares it itself from the
+    stored recording and gets the same."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is not None:
         return hit
-    import estimator
-
     with rt.session() as s:
         job = access.get_job(s, job_id=job_id, api_key_id=None)
         if job is None:
             raise LookupError(f"job {job_id} is gone")
         recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
+    problem = None if report_progress else _stored_problem(rt, job_id)
+    if problem is None:
+        problem = _prepared_problem(rt, job_id, recording_id, options, report_progress)
+    value = (problem, chunks)
+    _remember(_PROBLEMS, job_id, value, 2)
+    return value
+
+
+def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
+    from estimator.problem import Problem
+
+    key = problem_key(job_id)
+    if not rt.storage.exists(key):
+        return None
+    try:
+        path = rt.storage.local_path(key, rt.cache_dir / "prepared")
+        return artifacts.load_file(path, Problem)
+    except (ArtifactFormatError, StorageError) as exc:
+        log.warning("job %s: the stored problem is unusable (%s); preparing it here", job_id, exc)
+        return None
+
+
+def _prepared_problem(rt: Runtime, job_id: str, recording_id: str, options: dict, report_progress: bool) -> Any:
+    import estimator
+
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="reading the recording")
     rec = load_recording(rt, recording_id=recording_id)
     progress = _progress_of(rt, job_id) if report_progress else None
     problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options), progress=progress)
-    value = (rec, problem, chunks)
-    _remember(_PROBLEMS, job_id, value, 2)
-    return value
+    key = problem_key(job_id)
+    if not rt.storage.exists(key):
+        if report_progress:
+            _touch(rt, job_id, stage="preparing", step="storing the prepared problem for the other workers")
+        scratch = rt.settings.data_path / "tmp"
+        scratch.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+            rt.storage.put_file(key, artifacts.dump_file(problem, Path(tmp) / "problem.npz"), move=True)
+        if report_progress and not _touch(rt, job_id):  # cancelled meanwhile
+            rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
+    return problem
 
 
 def state_for(rt: Runtime, job_id: str, iteration: int) -> Any:
@@ -163,7 +204,7 @@ def recompute_state(rt: Runtime, job_id: str, iteration: int) -> Any:
     (the estimator is deterministic: the same as the one a worker stored)."""
     import estimator
 
-    _rec, problem, chunks = problem_for(rt, job_id)
+    problem, chunks = problem_for(rt, job_id)
     state = estimator.initial_state(problem)
     for _ in range(iteration):
         descriptors = estimator.track_chunks(problem, chunks)
@@ -275,7 +316,7 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
         job.dispatches += 1
         iteration = job.iteration
     with heartbeat(rt, job_id) as hb:
-        _rec, problem, chunks = problem_for(rt, job_id, report_progress=iteration == 0)
+        problem, chunks = problem_for(rt, job_id, report_progress=iteration == 0)
         try:
             state = state_for(rt, job_id, iteration)
         except LookupError:
@@ -304,7 +345,7 @@ def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
     import estimator
 
     with heartbeat(rt, job_id) as hb:
-        _rec, problem, chunks = problem_for(rt, job_id)
+        problem, chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
         descriptors = estimator.track_chunks(problem, chunks)
         t0 = time.perf_counter()
@@ -341,7 +382,7 @@ def fuse_iteration(rt: Runtime, job_id: str, iteration: int) -> Next | None:
     import estimator
 
     with heartbeat(rt, job_id) as hb:
-        _rec, problem, chunks = problem_for(rt, job_id)
+        problem, chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
         descriptors = estimator.track_chunks(problem, chunks)
         with rt.session() as s:
@@ -433,7 +474,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
     import estimator
 
     with heartbeat(rt, job_id) as hb:
-        rec, problem, _chunks = problem_for(rt, job_id)
+        problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
         outcome = estimator.conclude(problem, state, figures=True, progress=_progress_of(rt, job_id))
         report_json = json_safe(outcome.report.to_json())
@@ -487,6 +528,10 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
             )
             finished_here = done = True
     if finished_here:
+        try:
+            rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
+        except Exception:  # the job has succeeded; the file goes with the recording
+            log.warning("job %s: removing its prepared problem failed", job_id, exc_info=True)
         return True
     if not done:  # cancelled or failed meanwhile: its files go
         rt.storage.delete_prefix(f"jobs/{job_id}")

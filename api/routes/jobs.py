@@ -8,7 +8,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 
-from api.deps import CeleryDep, CurrentKeyDep, JobDep, SessionDep, SettingsDep
+from api.deps import CeleryDep, CurrentKeyDep, JobDep, SessionDep, SettingsDep, StorageDep
 from api.errors import ApiError, not_found
 from api.options import OptionsError, validate_options
 from api.pagination import PageDep
@@ -119,9 +119,14 @@ def list_jobs(
     response_model=JobOut,
     summary="Cancel a job (idempotent; a finished job is returned unchanged)",
 )
-def cancel_job(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JobOut:
+def cancel_job(job_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> JobOut:
     job = access.cancel_job(session, job_id=job_id, api_key_id=key.id)
     if job is None:
         raise not_found("job", job_id)
     session.commit()
+    if job.status is JobStatus.cancelled:
+        try:  # the problem its workers prepared (the worker that finds the job cancelled removes the rest)
+            storage.delete_prefix(f"jobs/{job.id}/prepared")
+        except Exception:  # the cancel stands; the files go with the recording
+            log.warning("job %s: removing its prepared problem failed", job.id, exc_info=True)
     return JobOut.of(job)

@@ -558,6 +558,31 @@ def test_states_and_parts_round_trip_exactly(small_state_and_part):
     assert_same_tree(artifacts.loads(artifacts.dumps(odd)), odd)
 
 
+def test_a_prepared_problem_round_trips_through_a_file(small_state_and_part, tmp_path):
+    """The prepared problem (geodesy objects rebuilt from their constructor arguments) round-trips exactly, and
+    a track pass on the loaded problem gives the same part."""
+    import dataclasses
+
+    import estimator
+    from estimator.problem import Problem
+    from worker import artifacts
+
+    problem, state, part, _ = small_state_and_part
+    loaded = artifacts.load_file(artifacts.dump_file(problem, tmp_path / "p.npz"), Problem)
+    assert loaded.plane.artifact_args() == problem.plane.artifact_args()
+    assert [g.artifact_args()[:3] for g in loaded.geometries] == [g.artifact_args()[:3] for g in problem.geometries]
+    assert_same_tree(
+        {f.name: getattr(loaded, f.name) for f in dataclasses.fields(Problem) if f.name not in ("plane", "geometries")},
+        {
+            f.name: getattr(problem, f.name)
+            for f in dataclasses.fields(Problem)
+            if f.name not in ("plane", "geometries")
+        },
+    )
+    chunk = estimator.track_chunks(problem, 1)[0]
+    assert_same_tree(estimator.track_pass(loaded, state, chunk), estimator.track_pass(problem, state, chunk))
+
+
 def test_foreign_or_old_artifacts_are_refused(small_state_and_part):
     import io
     import pickle
@@ -582,6 +607,15 @@ def test_foreign_or_old_artifacts_are_refused(small_state_and_part):
         "format": with_header({**good, "format": "something-else"}),
         "foreign type": with_header({**good, "value": {"t": "dataclass", "type": "os:system", "f": {}}}),
         "not a dataclass": with_header({**good, "value": {"t": "dataclass", "type": "estimator:prepare", "f": {}}}),
+        "not constructible": with_header(
+            {**good, "value": {"t": "constructed", "type": "estimator.pipeline:Outcome", "args": []}}
+        ),
+        "foreign constructible": with_header(
+            {**good, "value": {"t": "constructed", "type": "subprocess:Popen", "args": ["true"]}}
+        ),
+        "bad arguments": with_header(
+            {**good, "value": {"t": "constructed", "type": "estimator.geodesy:StereographicPlane", "args": [95.0, 0]}}
+        ),
         "unknown field": with_header({**good, "value": {**good["value"], "f": {**good["value"]["f"], "evil": 1}}}),
         "missing array": with_header(good),
     }

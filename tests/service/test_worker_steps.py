@@ -204,9 +204,12 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     assert job.status is JobStatus.failed
 
 
-def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, monkeypatch):
-    """Every worker process prepares the job's problem once from the stored recording (deterministic) and keeps it
-    in memory: nothing of it goes to storage, and only plain-data artifacts (no pickles) go to the database."""
+def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabelled_dir, monkeypatch):
+    """The job's first step prepares the problem (association included) and stores it as a plain-data artifact;
+    another worker process loads it instead of preparing again, and the job's report equals the one-process
+    estimate to 1e-9. Only plain-data artifacts (no pickles) go to the database and storage; the stored
+    problem goes when the job ends."""
+    from estimator.problem import Problem
     from estimator.state import State
     from estimator.track_stage import TrackPart
     from worker import artifacts
@@ -214,25 +217,51 @@ def test_the_problem_is_prepared_per_process_and_never_stored(rt, small_dir, mon
     calls = []
     real_prepare = estimator.prepare
     monkeypatch.setattr(estimator, "prepare", lambda *a, **kw: calls.append(1) or real_prepare(*a, **kw))
-    job_id = new_job(rt, small_dir)
+    job_id = new_job(rt, unlabelled_dir)
     nxt = jobs.advance(rt, job_id, None)
     assert len(calls) == 1
-    assert not (rt.storage.root / "jobs" / job_id).exists()
+    stored = rt.storage.root / jobs.problem_key(job_id)
+    assert isinstance(artifacts.load_file(stored, Problem), Problem)
     jobs.clear_caches()  # another worker process
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
-    assert len(calls) == 2  # prepared again there, once
+    assert len(calls) == 1  # loaded there, not prepared again
     with rt.session() as s:
         rows = access.list_artifacts(s, job_id=job_id)
         blobs = {(a.iteration, a.chunk): a.data for a in rows}
     assert set(blobs) == {(0, STATE_CHUNK), *((0, k) for k in nxt.chunks)}
     assert isinstance(artifacts.loads(blobs[0, STATE_CHUNK]), State)
     assert all(isinstance(artifacts.loads(blobs[0, k]), TrackPart) for k in nxt.chunks)
+    jobs.clear_caches()  # the fuse and the finish on yet other workers
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
+    assert len(calls) == 1
     assert get_job(rt, job_id).status is JobStatus.succeeded
+    import recording
+
+    want = jobs.json_safe(
+        estimator.estimate(
+            recording.load_recording(*recording_files(unlabelled_dir)),
+            estimator.EstimationOptions.from_dict(OPTIONS),
+            n_chunks=CHUNKS,
+        ).to_json()
+    )
+    for section in ("sensors", "targets", "cells"):
+        assert_same_report(stored_report(rt, job_id)[section], want[section])
     # what stays of a finished job: the corrected table and the HTML report's figure data
     kept = sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file())
     assert kept == ["figures.json", "radar.parquet"]
+
+
+def test_a_damaged_stored_problem_is_prepared_again(rt, small_dir, monkeypatch):
+    calls = []
+    real_prepare = estimator.prepare
+    monkeypatch.setattr(estimator, "prepare", lambda *a, **kw: calls.append(1) or real_prepare(*a, **kw))
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    (rt.storage.root / jobs.problem_key(job_id)).write_bytes(b"PK\x03\x04 not an archive")
+    jobs.clear_caches()
+    assert all(jobs.run_chunk(rt, job_id, 0, k) for k in nxt.chunks)
+    assert len(calls) == 2  # the worker that could not read it prepared it itself
 
 
 @pytest.fixture(scope="module")
@@ -264,9 +293,13 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
     monkeypatch.setattr(access, "touch_job", spy)
     step = jobs.advance(rt, job_id, None)
     preparing = [(st, p) for stage, st, p in seen if stage == "preparing"]
-    steps = [st for st, _ in preparing]
+    steps = [st for k, (st, _) in enumerate(preparing) if k == 0 or st != preparing[k - 1][0]]  # as a poller sees
     assert steps[0] == "reading the recording" and "association: local_tracks" in steps
-    assert "reassociation: plot_gates" in steps and steps[-1] == "segmentation: projection and segmentation"
+    assert "reassociation: plot_gates" in steps
+    assert steps[-2:] == [
+        "segmentation: projection and segmentation",
+        "storing the prepared problem for the other workers",
+    ]
     progress = [p for _, p in preparing]
     assert progress == sorted(progress) and 0.0 < progress[1] < PREPARING_SHARE
     assert progress[-1] == pytest.approx(PREPARING_SHARE)
