@@ -1,10 +1,11 @@
-"""Service benchmark: upload throughput and end-to-end job time of the paper scenario, one and two workers.
+"""Service benchmark: upload throughput and end-to-end job time of a simulated recording, one and two workers.
 
-``python bench/bench_service.py [--repeat N] [--chunks N] [--production]`` starts ``atcbias api`` and the worker
-processes in a temporary data directory (embedded default: SQLite, SQL broker transport, local storage; with
-``--production``: PostgreSQL and Redis from ``ATCBIAS_BENCH_POSTGRES_URL`` / ``ATCBIAS_BENCH_REDIS_URL``), uploads
-the paper scenario over HTTP ``--repeat`` times and runs one job per repetition, and prints the medians side by
-side. The machine's 2 cores bound what two workers can gain.
+``python bench/bench_service.py [--repeat N] [--chunks N] [--production] [--preset paper|full|...]
+[--unlabelled] [--aircraft N]`` starts ``atcbias api`` and the worker processes in a temporary data directory
+(embedded default: SQLite, SQL broker transport, local storage; with ``--production``: PostgreSQL and Redis from
+``ATCBIAS_BENCH_POSTGRES_URL`` / ``ATCBIAS_BENCH_REDIS_URL``), uploads the recording (default the paper
+scenario) over HTTP ``--repeat`` times and runs one job per repetition, and prints the medians side by side.
+The machine's 2 cores bound what two workers can gain.
 """
 
 from __future__ import annotations
@@ -112,7 +113,11 @@ def main(argv: list[str] | None = None) -> None:
         "--aircraft",
         type=int,
         default=61,
-        help="fleet size of the paper scenario (61 is the paper's; larger jobs show what workers add)",
+        help="fleet size of the scenario (61 is the paper's; larger jobs show what workers add)",
+    )
+    parser.add_argument("--preset", default="paper", help="simulator preset (paper, full, ...)")
+    parser.add_argument(
+        "--unlabelled", action="store_true", help="rows without track labels: the job associates them first"
     )
     args = parser.parse_args(argv)
 
@@ -123,15 +128,15 @@ def main(argv: list[str] | None = None) -> None:
         tmp = Path(tmp_name)
         import dataclasses
 
-        scenario = simulator.preset("paper")
+        scenario = simulator.preset(args.preset)
         if args.aircraft != scenario.fleet.n_aircraft:
             scenario = dataclasses.replace(
                 scenario, fleet=dataclasses.replace(scenario.fleet, n_aircraft=args.aircraft)
             )
-        sim = simulator.simulate(scenario, 1)
-        rec_dir = tmp / "paper"
+        sim = simulator.simulate(scenario, 1, labels=not args.unlabelled)
+        rec_dir = tmp / args.preset
         write_simulation(sim, rec_dir, "csv")
-        print(f"paper scenario: {sim.summary()}")
+        print(f"{args.preset} scenario: {sim.summary()}")
         rows = []
         for workers in (1, 2):
             with _backend(args.production) as (extra, backend):
