@@ -325,6 +325,43 @@ class RecordingSummary(BaseModel):
     tables: dict[str, int] = Field(description="rows per table")
 
 
+class AtmosphereParameter(BaseModel):
+    """One parameter of the height model: its value and, where estimated, its sigma and observability."""
+
+    model_config = _OPEN
+
+    estimate: float | None = Field(description="value used by the height model")
+    sigma: float | None = Field(description="1-sigma where estimated from ADS-B/WAM geometric heights, else null")
+    observable: bool | None = Field(
+        description="where estimated: whether the data determine it (posterior variance below 1% of the prior)"
+    )
+    source: str = Field(
+        description="adsb_wam (estimated), sensors.json, isa (nothing given: ISA, geoid 0) or ignored "
+        "(atmosphere option ignore)"
+    )
+
+
+class AtmosphereBlock(BaseModel):
+    """How flight levels became heights above the ellipsoid (option `atmosphere`): the height model and the day."""
+
+    model_config = _OPEN
+
+    mode: str = Field(description="the atmosphere option: auto, estimate, fixed or ignore")
+    used: str = Field(description="what was done: estimate, fixed or ignore (what auto became)")
+    model: str = Field(
+        description="convention (height = FL × 30.48 m) or physical (ISA with QNH, temperature deviation, geoid)"
+    )
+    qnh_hpa: AtmosphereParameter = Field(description="sea-level pressure QNH, hPa")
+    temperature_deviation_k: AtmosphereParameter = Field(description="temperature deviation from ISA, K")
+    geoid_undulation_m: AtmosphereParameter = Field(description="geoid height above the WGS-84 ellipsoid, m")
+    reports: int | None = Field(default=None, description="ADS-B/WAM reports with both heights used (estimate)")
+    aircraft: int | None = Field(default=None, description="aircraft among them (estimate)")
+    residual_scale_m: dict[str, float | None] | None = Field(
+        default=None, description="robust scale of GNSS height − model height per kind (adsb, wam), m (estimate)"
+    )
+    outliers: int | None = Field(default=None, description="reports beyond the robust threshold (estimate)")
+
+
 class ReportOut(BaseModel):
     """The full report of a succeeded job."""
 
@@ -336,6 +373,9 @@ class ReportOut(BaseModel):
     options: OptionsField | None = Field(default=None, description="the estimation options in force")
     recording: RecordingSummary | None = Field(
         default=None, description="the recording as the estimator saw it: time span, sensors, rows per table"
+    )
+    atmosphere: AtmosphereBlock | None = Field(
+        default=None, description="the height model of flight levels and the day's atmosphere (estimated or given)"
     )
     units: dict[str, str] | None = Field(default=None, description="unit of every term name")
     sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")

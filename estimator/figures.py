@@ -282,12 +282,15 @@ def _outside_plots(problem: Problem):
     ok = track < problem.tracks.size
     ok[ok] &= problem.tracks[track[ok]] == rec.track[lab][ok]
     lab, track = lab[ok], track[ok]
-    from estimator.geodesy import flight_level_to_height_m
+    from estimator.atmosphere import flight_level_heights
+    from estimator.heights import CONVENTION
 
     xy = np.full((lab.size, 2), np.nan)
     radars = {r: i for i, r in enumerate(problem.radars)}
     sensor = rec.sensor[lab]
-    h = flight_level_to_height_m(rec.flight_level[lab])
+    h = flight_level_heights(
+        problem.atmosphere.model if problem.atmosphere is not None else CONVENTION, rec.flight_level[lab]
+    )
     for rid, r in radars.items():
         m = sensor == rid
         if m.any():

@@ -163,7 +163,10 @@ def wrap_deg(a) -> np.ndarray:
 
 
 def flight_level_to_height_m(fl) -> np.ndarray:
-    """Flight level (100 ft) -> height in metres, ``fl * 30.48`` (ISA; taken as height above the ellipsoid)."""
+    """Flight level (100 ft) -> height in metres, ``fl * 30.48`` (ISA; taken as height above the ellipsoid).
+
+    The convention only: the estimator turns flight levels into heights through the height model of the
+    ``atmosphere`` option (:func:`estimator.atmosphere.flight_level_heights`)."""
     return np.atleast_1d(np.asarray(fl, dtype=np.float64)) * METRES_PER_FL
 
 

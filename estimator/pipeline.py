@@ -32,7 +32,9 @@ from typing import Callable
 import numpy as np
 import scipy.stats
 
+from estimator.atmosphere import AtmosphereSolution, height_model
 from estimator.correction import correct
+from estimator.heights import CONVENTION, HeightModel
 from estimator.options import EstimationOptions
 from estimator.problem import Problem
 from estimator.problem import prepare as _prepare
@@ -57,35 +59,40 @@ def has_unlabelled_rows(recording: Recording) -> bool:
     )
 
 
-def associated(recording: Recording):
+def associated(recording: Recording, height_model: HeightModel = CONVENTION):
     """``(recording with every associable row labelled, association report or None)``.
 
-    Rows without ``track`` are associated (:func:`estimator.association.associate`); a recording whose rows
-    all carry labels is returned as it is. Deterministic, so every worker gets the same labels."""
+    Rows without ``track`` are associated (:func:`estimator.association.associate`, Mode C heights through
+    ``height_model``); a recording whose rows all carry labels is returned as it is. Deterministic, so every
+    worker gets the same labels."""
     if not has_unlabelled_rows(recording):
         return recording, None
     from estimator.association import associate
 
-    result = associate(recording)
+    result = associate(recording, height_model=height_model)
     return result.recording, result.report
 
 
 def prepare(recording: Recording, options: EstimationOptions | dict | None = None) -> Problem:
-    """The estimation problem of ``recording``; unlabelled rows are associated first (``problem.recording``
+    """The estimation problem of ``recording``; the height model first (:func:`estimator.atmosphere.
+    height_model`: it needs no association), then unlabelled rows are associated (``problem.recording``
     is then the associated recording, ``problem.association`` its report)."""
     if not isinstance(options, EstimationOptions):
         options = EstimationOptions.from_dict(options)
-    labelled, report = associated(recording) if options.associate else (recording, None)
+    atmosphere = height_model(recording, options.atmosphere)
+    labelled, report = associated(recording, atmosphere.model) if options.associate else (recording, None)
     changes = None
     if report is not None and options.reassociate:
-        labelled, report, changes = _reassociated(recording, labelled, report, options)
-    problem = _prepare(labelled, options)
+        labelled, report, changes = _reassociated(recording, labelled, report, options, atmosphere)
+    problem = _prepare(labelled, options, atmosphere)
     problem.association = report
     problem.reassociation_changes = changes
     return problem
 
 
-def _reassociated(recording: Recording, labelled: Recording, report, options: EstimationOptions):
+def _reassociated(
+    recording: Recording, labelled: Recording, report, options: EstimationOptions, atmosphere: AtmosphereSolution
+):
     """Association re-run on data corrected by a first radar estimate (two Gauss–Newton passes).
 
     The radar time biases and range/azimuth biases of that estimate steer the second association
@@ -93,7 +100,7 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
     the second association is used when it changes anything."""
     from estimator.association import associate
 
-    quick = _prepare(labelled, replace(options, mode="staged"))
+    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
     x = np.zeros(quick.index.size)
     velocity, position = quick.segment_velocity, quick.segment_position
     tracks = np.arange(quick.index.n_tracks)
@@ -109,7 +116,9 @@ def _reassociated(recording: Recording, labelled: Recording, report, options: Es
         key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
         for c, key in enumerate(quick.channels)
     }
-    second = associate(recording, time_offsets=time_offsets, position_offsets=position_offsets)
+    second = associate(
+        recording, time_offsets=time_offsets, position_offsets=position_offsets, height_model=atmosphere.model
+    )
     changed = sum(
         _assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
         for t in ("radar", "adsb", "wam")
@@ -278,12 +287,58 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     )
 
 
+def atmosphere_sensitivity(problem: Problem, state: State, result: FusionResult) -> np.ndarray | None:
+    """(P, k) M = S L: response of the final radar-phase estimate to a 1-sigma change of each estimated
+    atmosphere direction (L Lᵀ = Σθ, the height model's covariance), or None when nothing is estimated.
+
+    By finite differences of the final pass rather than analytically: every plot's height moves by
+    ∂h/∂θ · L (the analytic gradient of :mod:`estimator.heights`, so the perturbation is exact to first
+    order), the same track pass (plots re-projected, segment kinematics re-fitted, same weights and
+    rejections) and sensor/target fusion run from the same estimate, and the change of the solution is
+    the column. This reuses the one composition of the stages, so the projection's ∂(x,y)/∂h, the segment
+    elimination, the delays and the constraints all enter exactly as they do in the estimate; one extra
+    pass per estimated parameter (≤ 3) is the cost. The problem is linear in these small height changes
+    (a 1-sigma change moves plots by metres), so one-sided differences are accurate."""
+    sol = problem.atmosphere
+    if sol is None or not sol.estimated or problem.n_plots == 0:
+        return None
+    w, V = np.linalg.eigh(sol.covariance)
+    L = V * np.sqrt(np.maximum(w, 0.0))
+    D = sol.gradient(problem.pressure_altitude_m) @ L  # (n, k) height change of each plot, metres
+    chunk = np.arange(problem.index.n_tracks)
+    cols = []
+    for k in range(D.shape[1]):
+        moved = replace(problem, height_m=problem.height_m + D[:, k])
+        x_k = fuse_radar(moved, state.x, [track_pass(moved, state, chunk)]).x
+        cols.append(x_k - result.x)
+    return np.column_stack(cols)
+
+
+def with_atmosphere_uncertainty(result: FusionResult, M: np.ndarray | None) -> FusionResult:
+    """The fusion result with the height model's uncertainty added (first-order propagation
+    Σβ += S Σθ Sᵀ = M Mᵀ, M of :func:`atmosphere_sensitivity`) to the sigmas, the channel-term covariance
+    and the bound (the bound of the problem with the atmosphere as an estimated nuisance)."""
+    if M is None:
+        return result
+    add = np.einsum("ik,ik->i", M, M)
+    nt = result.theta_cov.shape[0]
+    crlb = None if result.crlb is None else np.sqrt(result.crlb**2 + add)
+    return replace(
+        result,
+        sigma=np.sqrt(result.sigma**2 + add),
+        theta_cov=result.theta_cov + M[:nt] @ M[:nt].T,
+        crlb=crlb,
+    )
+
+
 def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
     """Sensor and target stages on the parts of one pass, noise update, convergence bookkeeping."""
     if state.phase == "adsb_wam":
         return _fuse_adsb_wam(problem, state, parts)
     t0 = _time.perf_counter()
     result: FusionResult = fuse_radar(problem, state.x, parts)
+    if state.iteration + 1 >= problem.options.iterations:
+        result = with_atmosphere_uncertainty(result, atmosphere_sensitivity(problem, state, result))
     velocity, position = segment_kinematics(state, parts)
     residual_sums = np.zeros((problem.index.n_channels, len(RESIDUAL_COLUMNS)))
     for part in parts:

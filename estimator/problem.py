@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator import geodesy
+from estimator.atmosphere import AtmosphereSolution, height_model, pressure_altitude_heights
+from estimator.heights import METRES_PER_FL
 from estimator.nacp import nacp_sigma_m
 from estimator.options import EstimationOptions
 from estimator.segmentation import SegmentationOptions, segment_tracks
@@ -131,7 +133,8 @@ class Problem:
     time: np.ndarray  # (n,) stamp as recorded
     range_m: np.ndarray
     azimuth_deg: np.ndarray
-    height_m: np.ndarray
+    height_m: np.ndarray  # (n,) height above the ellipsoid through the height model
+    pressure_altitude_m: np.ndarray  # (n,) FL · 30.48 m (primary plots: their aircraft's, interpolated)
     # segments
     segment_track: np.ndarray  # (S,)
     segment_tref: np.ndarray  # (S,) reference time of the kinematic state
@@ -145,6 +148,7 @@ class Problem:
     excluded: dict[str, np.ndarray] = field(default_factory=dict)  # reason -> (C,) counts
     adsb_wam: AdsbWamReports | None = None  # ADS-B and WAM reports (None without either)
     association: object | None = None  # AssociationReport when unlabelled rows were associated
+    atmosphere: AtmosphereSolution | None = None  # the height model and what is known of the day
     reassociation_changes: int | None = None  # rows whose assignment the re-association on corrected data changed
 
     @property
@@ -157,7 +161,8 @@ def _channel_list(recording: Recording) -> tuple[tuple[str, str], ...]:
 
 
 def _psr_heights(track: np.ndarray, time: np.ndarray, height: np.ndarray, is_secondary: np.ndarray) -> np.ndarray:
-    """Heights for primary plots from the same aircraft's secondary plots (linear in time).
+    """Pressure altitudes for primary plots from the same aircraft's secondary plots (linear in time; the
+    height model maps them to heights afterwards, so primary and secondary plots share one model).
 
     Shapes (n,), plots sorted by (track, time). Plots of aircraft without any secondary height get nan.
     """
@@ -222,12 +227,15 @@ def second_difference_noise(
     return out, counts
 
 
-def prepare(recording: Recording, options: EstimationOptions | None = None) -> Problem:
+def prepare(
+    recording: Recording, options: EstimationOptions | None = None, atmosphere: AtmosphereSolution | None = None
+) -> Problem:
     """Index, project and segment the radar plots of ``recording``.
 
     Steps: map plots to virtual sensors (channels) and aircraft (``track`` labels; unlabelled plots are
-    left out and counted), heights from flight level (primary plots take the height of their aircraft's
-    secondary plots, estimation note 5), projection on the system plane with the prior noise, and
+    left out and counted), heights from flight level through the height model of the ``atmosphere``
+    option (:mod:`estimator.atmosphere`; ``atmosphere`` given: that solution; primary plots take the pressure
+    altitude of their aircraft's secondary plots, estimation note 5), projection on the system plane with the prior noise, and
     constant-velocity segmentation; plots outside a usable segment are left out and counted.
     """
     options = options or EstimationOptions()
@@ -281,12 +289,16 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     rows, track_all, time_all = rows[order], track_all[order], time_all[order]
     channel_r = channel_all[rows]
     is_secondary = channel_mode[channel_r] != MODE_NONE
-    height = geodesy.flight_level_to_height_m(plots.flight_level[rows])
-    height = np.where(is_secondary, height, np.nan)
-    height = _psr_heights(track_all, time_all, height, is_secondary)
-    ok = np.isfinite(height)
+    if atmosphere is None:
+        atmosphere = height_model(recording, options.atmosphere)
+    pressure_alt = plots.flight_level[rows] * METRES_PER_FL
+    pressure_alt = np.where(is_secondary, pressure_alt, np.nan)
+    pressure_alt = _psr_heights(track_all, time_all, pressure_alt, is_secondary)
+    ok = np.isfinite(pressure_alt)
     excluded["no_height"] += np.bincount(channel_r[~ok], minlength=C)
-    rows, track_all, time_all, channel_r, height = rows[ok], track_all[ok], time_all[ok], channel_r[ok], height[ok]
+    rows, track_all, time_all, channel_r = rows[ok], track_all[ok], time_all[ok], channel_r[ok]
+    pressure_alt = pressure_alt[ok]
+    height = pressure_altitude_heights(atmosphere.model, pressure_alt)
 
     rng_m = plots.range_m[rows]
     az = plots.azimuth_deg[rows]
@@ -318,10 +330,10 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
     # renumber segments compactly, sort plots by (track, segment, time)
     seg_ids, segment_u = np.unique(segment_all[used], return_inverse=True)
     rows_u, track_u, time_u, ch_u, h_u = rows[used], track_all[used], time_all[used], channel_r[used], height[used]
-    xy_u = xy[used]
+    xy_u, hp_u = xy[used], pressure_alt[used]
     order = np.lexsort((time_u, segment_u, track_u))
-    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u = (
-        a[order] for a in (rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u)
+    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u, hp_u = (
+        a[order] for a in (rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u, hp_u)
     )
     S = seg_ids.shape[0]
     seg_velocity = np.asarray(seg.velocity, dtype=np.float64)[seg_ids]
@@ -374,6 +386,7 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
         range_m=plots.range_m[rows_u],
         azimuth_deg=plots.azimuth_deg[rows_u],
         height_m=h_u,
+        pressure_altitude_m=hp_u,
         segment_track=segment_track,
         segment_tref=segment_tref,
         segment_velocity=seg_velocity,
@@ -384,6 +397,7 @@ def prepare(recording: Recording, options: EstimationOptions | None = None) -> P
         channel_plots=channel_plots,
         excluded=excluded,
         adsb_wam=reports,
+        atmosphere=atmosphere,
     )
 
 

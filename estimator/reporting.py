@@ -310,12 +310,48 @@ def accuracy_block(sums: np.ndarray | None, c: int) -> dict | None:
     return out
 
 
+def atmosphere_block(problem: Problem) -> dict | None:
+    """The height model and the day (:mod:`estimator.atmosphere`): ``mode`` (the option), ``used`` (what
+    ``auto`` became), ``model`` (``convention``: height = FL · 30.48 m; ``physical``: ISA with QNH, ΔT and
+    the geoid undulation), then per parameter ``qnh_hpa``, ``temperature_deviation_k``,
+    ``geoid_undulation_m``: ``estimate``, ``sigma`` and ``observable`` (null where not estimated), ``source``
+    (``adsb_wam`` estimated, ``sensors.json``, ``isa`` default, ``ignored``); with an estimate also the
+    reports and aircraft used, the robust residual scale of GNSS − model height per kind and the outliers."""
+    sol = problem.atmosphere
+    if sol is None:
+        return None
+    from estimator.atmosphere import PARAMETERS
+
+    out: dict = {"mode": sol.mode, "used": sol.used, "model": "physical" if sol.model.physical else "convention"}
+    for k, name in enumerate(PARAMETERS):
+        estimated = name in sol.estimated
+        sig = sol.sigma(name)
+        out[name] = {
+            "estimate": _finite_or_none(sol.values[k]),
+            "sigma": None if sig is None else _finite_or_none(sig),
+            "observable": bool(sol.observable[sol.estimated.index(name)]) if estimated else None,
+            "source": sol.source.get(name, "isa"),
+        }
+    if sol.estimated:
+        out["reports"] = sol.reports
+        out["aircraft"] = sol.aircraft
+        out["residual_scale_m"] = {"adsb": _finite_or_none(sol.scale_m[0]), "wam": _finite_or_none(sol.scale_m[1])}
+        out["outliers"] = sol.outliers
+    return out
+
+
+def _finite_or_none(v) -> float | None:
+    v = float(v)
+    return v if np.isfinite(v) else None
+
+
 def header(problem: Problem) -> dict:
     return {
         "schema_version": SCHEMA_VERSION,
         "software": {"name": "atc-bias-estimator", "version": software_version()},
         "options": problem.options.to_dict(),
         "recording": recording_block(problem),
+        "atmosphere": atmosphere_block(problem),
         "units": UNITS,
         "sigma_definition": SIGMA_DEFINITION,
     }

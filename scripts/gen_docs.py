@@ -132,6 +132,8 @@ def report_fields_section() -> str:
     for model in (
         schemas.ReportOut,
         schemas.RecordingSummary,
+        schemas.AtmosphereBlock,
+        schemas.AtmosphereParameter,
         schemas.SensorRow,
         schemas.Noise,
         schemas.Accuracy,

@@ -122,6 +122,7 @@ def simulate(
     channel_seeds = s_plots.spawn(2 * n_channels)
     s_script, s_assoc, s_adsb, s_wam, s_clutter = ss.spawn(5)
     s_vertical, s_speed, s_day = ss.spawn(3)
+    (s_heights,) = ss.spawn(1)
 
     # ---------------------------------------------------------------- fleet: random, then scripted
     fc = sc.fleet
@@ -339,6 +340,7 @@ def simulate(
     truth_labels = {"radar": radar_labels}
 
     # ---------------------------------------------------------------- ADS-B reports
+    r_heights = s_heights.spawn(2)
     adsb_table = adsb_ideal = adsb_truth = None
     adsb_bias = np.full(n, np.nan)
     adsb_nacp = np.zeros(n, dtype=np.int64)
@@ -353,6 +355,11 @@ def simulate(
         lat, lon = geo.plane_to_geodetic(sc.projection_center, xr, yr)
         ac = adsb_ideal.target
         m = ac.size
+        adsb_heights = None
+        if sc.geometric_heights:
+            adsb_heights = _adsb_geometric_heights(
+                sc.geometric_height, equipped, ac, adsb_ideal.height_m, np.random.default_rng(r_heights[0]), noise
+            )
         adsb_table = AdsbReports(
             time=sc.start_time_s + adsb_ideal.stamp_rel,
             sensor=np.full(m, adsb_cfg.id),
@@ -362,6 +369,7 @@ def simulate(
             flight_level=rad.quantise_flight_level(adsb_ideal.flight_level, "modes"),
             nacp=adsb_nacp[ac].astype(np.float64),
             track=label_arr[ac],
+            geometric_height_m=adsb_heights,
         )
         truth_labels["adsb"] = label_arr[ac]
         adsb_truth = AdsbTruth(
@@ -400,6 +408,13 @@ def simulate(
             lon_deg=lon,
             flight_level=fl_w,
             track=label_arr[ac],
+            geometric_height_m=(
+                _wam_geometric_heights(
+                    sc.geometric_height, wam_ideal.height_m, np.random.default_rng(r_heights[1]), noise
+                )
+                if sc.geometric_heights
+                else None
+            ),
         )
         truth_labels["wam"] = label_arr[ac]
         cells = cell_truths(wam_cfg, sc.projection_center, wam_ideal)
@@ -495,6 +510,26 @@ def simulate(
         truth_labels=truth_labels,
         labelled=bool(labels),
     )
+
+
+def _adsb_geometric_heights(cfg, equipped: np.ndarray, target: np.ndarray, height_m: np.ndarray, rng, noise: bool):
+    """GNSS heights (m above the ellipsoid) of ADS-B reports of aircraft ``target`` (m,) at true heights (m,):
+    a share ``cfg.adsb_fraction`` of the ``equipped`` aircraft report one (per-aircraft offset + white noise,
+    :class:`simulator.scenario.GeometricHeightConfig`), the others nan."""
+    n_with = int(round(cfg.adsb_fraction * equipped.size))
+    reporting = rng.permutation(equipped)[:n_with]
+    offset = {int(j): float(v) for j, v in zip(reporting, rng.normal(0.0, cfg.adsb_aircraft_sigma_m, n_with))}
+    white = rng.standard_normal(target.size)
+    has = np.isin(target, reporting)
+    off = np.array([offset.get(int(j), 0.0) for j in target])
+    h = height_m + ((off + cfg.adsb_sigma_m * white) if noise else 0.0)
+    return np.where(has, h, np.nan)
+
+
+def _wam_geometric_heights(cfg, height_m: np.ndarray, rng, noise: bool):
+    """WAM geometric heights: true height plus white noise ``cfg.wam_sigma_m`` (m,)."""
+    white = rng.standard_normal(height_m.size)
+    return height_m + (cfg.wam_sigma_m * white if noise else 0.0)
 
 
 def _flights(

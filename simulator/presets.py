@@ -25,7 +25,9 @@ one Mode A/C) whose positions pass the crossing point :data:`CROSSING_DT_S` apar
 Every preset flies geodesic legs with climbs, descents and speed changes (:class:`FleetConfig` defaults) on the
 standard day. ``paper_day`` and ``full_day``: ``paper`` and ``full`` on a random day drawn from the seed
 (``Scenario.random_day``: QNH 985–1040 hPa, ΔT −15…+20 K, geoid undulation 20–55 m,
-:func:`simulator.atmosphere.random_day`); the same traffic and sensors as their base presets with the same seed.
+:func:`simulator.atmosphere.random_day`), their ADS-B and WAM reports carrying ``geometric_height_m``
+(``Scenario.geometric_heights``, :class:`simulator.scenario.GeometricHeightConfig`); the same traffic and
+sensors as their base presets with the same seed.
 For another fixed day: ``dataclasses.replace(preset("paper"), atmosphere=Atmosphere(...))``; for the former
 plane trajectories: ``dataclasses.replace(preset(name), legs="plane")``.
 """
@@ -431,11 +433,11 @@ def small_full() -> Scenario:
 
 
 def paper_day() -> Scenario:
-    return dataclasses.replace(paper(), name="paper_day", random_day=True)
+    return dataclasses.replace(paper(), name="paper_day", random_day=True, geometric_heights=True)
 
 
 def full_day() -> Scenario:
-    return dataclasses.replace(full(), name="full_day", random_day=True)
+    return dataclasses.replace(full(), name="full_day", random_day=True, geometric_heights=True)
 
 
 PRESETS = {

@@ -33,7 +33,7 @@ exactly zero; without ADS-B by the mean over the radar channels (WAM included in
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -208,6 +208,8 @@ class Scenario:
     legs: str = "geodesic"  # "geodesic" | "plane" (module docstring)
     atmosphere: Atmosphere = Atmosphere()
     random_day: bool = False  # draw the atmosphere from the seed (simulator.atmosphere.random_day)
+    geometric_heights: bool = False  # ADS-B and WAM reports carry geometric_height_m (GeometricHeightConfig)
+    geometric_height: "GeometricHeightConfig" = field(default_factory=lambda: GeometricHeightConfig())
 
     def __post_init__(self) -> None:
         if self.legs not in ("geodesic", "plane"):
@@ -239,6 +241,29 @@ class Scenario:
     def channels(self) -> list[tuple[str, str]]:
         """(sensor, channel) of every radar channel, in configuration order."""
         return [(r.id, c.channel) for r in self.radars for c in r.channels]
+
+
+@dataclass(frozen=True)
+class GeometricHeightConfig:
+    """Geometric heights (above the WGS-84 ellipsoid) of ADS-B (CAT021 I140) and WAM (CAT020 I105) reports,
+    when ``Scenario.geometric_heights``.
+
+    ADS-B: a share ``adsb_fraction`` of the equipped aircraft (rounded, drawn per seed) reports its GNSS
+    height, the true height plus a per-aircraft offset ~ N(0, ``adsb_aircraft_sigma_m``²) (slow GNSS vertical
+    error over a flight) plus white noise ~ N(0, ``adsb_sigma_m``²) per report (total ≈ 10 m); the others
+    report none. WAM: every report, true height plus white noise ~ N(0, ``wam_sigma_m``²).
+    """
+
+    adsb_fraction: float = 0.9
+    adsb_sigma_m: float = 9.0
+    adsb_aircraft_sigma_m: float = 4.0
+    wam_sigma_m: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.adsb_fraction <= 1.0:
+            raise ValueError("geometric_height: adsb_fraction must be in [0, 1]")
+        if min(self.adsb_sigma_m, self.adsb_aircraft_sigma_m, self.wam_sigma_m) < 0:
+            raise ValueError("geometric_height: sigmas must be >= 0")
 
 
 NACP_BOUND_95_M: dict[int, float] = {7: 185.2, 8: 92.6, 9: 30.0, 10: 10.0, 11: 3.0}

@@ -50,6 +50,7 @@ from estimator.association.report import (
 )
 from estimator.association.rows import KIND_PSR, channel_arrays, collect_rows
 from estimator.association.tracks import strands_from_ids, track_ids
+from estimator.heights import CONVENTION, HeightModel
 from estimator.types import Recording
 
 __all__ = ["associate"]
@@ -61,6 +62,7 @@ def associate(
     time_offsets: dict[tuple[str, str], float] | None = None,
     *,
     position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None,
+    height_model: HeightModel = CONVENTION,
 ) -> AssociationResult:
     """Group the unlabelled rows of ``recording`` into aircraft (:mod:`estimator.association` for the method).
 
@@ -68,6 +70,7 @@ def associate(
     channel ``psr``/``ssr``/``modes`` for radars, ``adsb``/``wam`` for those sensors (e.g. the estimated
     radar time biases); ``position_offsets``: ``(range_bias_m, azimuth_bias_deg)`` subtracted from a radar
     channel's plots. Both only steer the association; the returned tables keep the input values.
+    ``height_model``: how Mode C flight levels become heights (:mod:`estimator.atmosphere`).
 
     Returns an :class:`~estimator.association.report.AssociationResult`: the tables with ``track`` filled
     for every associated row (rows labelled in the input keep their label; new aircraft get ``A0001``,
@@ -86,7 +89,7 @@ def associate(
         timings[name] = round(now - clock, 4)
         clock = now
 
-    rows = collect_rows(recording, options, time_offsets, position_offsets)
+    rows = collect_rows(recording, options, time_offsets, position_offsets, height_model)
     cha = channel_arrays(rows)
     lap("project")
     n = rows.n

@@ -9,7 +9,7 @@ Rows (:class:`Rows`, every array of shape (n,), n = rows of all tables, table af
 
 * stamps ``t = time - time_offsets[(sensor, channel)]``;
 * radar: range and azimuth less ``position_offsets``, placed on the plane by
-  :meth:`estimator.geodesy.RadarGeometry.to_plane` at the Mode C height ``h = FL * 30.48``. A plot
+  :meth:`estimator.geodesy.RadarGeometry.to_plane` at the Mode C height ``h`` of the height model (``FL * 30.48`` by default). A plot
   without a usable height (PSR, no Mode C, or ``r <= |h - h_s|``) is placed at the nominal height
   ``hnom = h_s + clip(nominal_height_m - h_s, -0.6 r, 0.6 r)`` (``needs_h``; the plot gates move it to the
   candidate's height). Noise: with ``g`` the ground distance to the site, ``e`` the radial unit vector
@@ -34,6 +34,8 @@ from typing import NamedTuple
 import numpy as np
 
 from estimator import geodesy
+from estimator.atmosphere import flight_level_heights
+from estimator.heights import CONVENTION, HeightModel
 from estimator.association.options import AssociationOptions
 from estimator.nacp import nacp_sigma_m
 from estimator.types import Recording
@@ -202,10 +204,15 @@ def _check_offsets(name: str, offsets: dict | None, known: set[tuple[str, str]])
 
 
 def collect_rows(
-    recording: Recording, options: AssociationOptions, time_offsets: dict | None, position_offsets: dict | None
+    recording: Recording,
+    options: AssociationOptions,
+    time_offsets: dict | None,
+    position_offsets: dict | None,
+    height_model: HeightModel = CONVENTION,
 ) -> Rows:
     """Every row of ``recording`` on the plane (module docstring), stamps and radar plots corrected by the
-    offsets (keyed ``(sensor, channel)``; :class:`ValueError` for unknown keys, sensors or bad strings)."""
+    offsets (keyed ``(sensor, channel)``; :class:`ValueError` for unknown keys, sensors or bad strings).
+    Mode C heights through ``height_model`` (:func:`estimator.atmosphere.flight_level_heights`)."""
     setup = recording.setup
     plane = geodesy.StereographicPlane(*setup.projection_center)
     k_sig = 1.0 / options.bias_bound_sigmas
@@ -293,7 +300,7 @@ def collect_rows(
         code = _parse_digits(tbl.mode3a, 8, 4, tname, "mode3a") if tname != "adsb" else np.full(n, -1, np.int64)
         x = np.full(n, np.nan)
         y = np.full(n, np.nan)
-        h = geodesy.flight_level_to_height_m(tbl.flight_level)
+        h = flight_level_heights(height_model, tbl.flight_level)
         cov = np.zeros((n, 3))
         ux = np.zeros(n)
         uy = np.zeros(n)

@@ -1,0 +1,299 @@
+"""The day's atmosphere of a recording: which height model the estimator uses, and its estimate.
+
+The ``atmosphere`` option (:class:`estimator.options.EstimationOptions`) chooses the height model
+(:class:`estimator.heights.HeightModel`) that turns every flight level into height above the ellipsoid:
+
+- ``ignore``: the convention h = H_p = FL · 30.48 m (ISA, geoid 0) — the estimator's historical model;
+- ``fixed``: the atmosphere and geoid undulation of ``sensors.json`` through the physical chain of
+  :mod:`estimator.heights`; the convention when ``sensors.json`` gives neither (ISA, geoid 0);
+- ``estimate``: θ = (ΔT, Q[, N]) estimated from the ADS-B and WAM reports that carry both a barometric
+  flight level and ``geometric_height_m`` (below); N only when ``sensors.json`` gives no geoid undulation;
+- ``auto``: ``estimate`` when at least :data:`MIN_REPORTS` such reports of :data:`MIN_AIRCRAFT` aircraft
+  exist and ``sensors.json`` gives no atmosphere, otherwise ``fixed``.
+
+Estimation. Each report i with pressure altitude H_p,i and GNSS height g_i gives the residual::
+
+    r_i(θ) = g_i − h(H_p,i; ΔT, Q) − N          (h of :func:`estimator.heights.ellipsoidal_height_and_gradient`)
+
+Gauss–Newton on Σ w_i r_i² + Σ_k θ_k² / σ_k,prior² (priors about ISA, N about 0) with the analytic
+Jacobian J_i = −(∂h/∂ΔT, ∂h/∂Q, 1); iteratively reweighted: w_i = ψ(r_i / s_k) / (r_i / s_k) / s_k² with
+Huber's ψ (c = :data:`HUBER_C`) and s_k = 1.4826 · MAD of the residuals of the report's kind (ADS-B or WAM:
+their vertical noise is estimated from the data, never assumed). Covariance: the cluster-robust sandwich
+A⁻¹ (Σ_a g_a g_aᵀ · G/(G−1) + Λ_prior) A⁻¹ with A = JᵀWJ + Λ_prior and g_a = Σ_{i∈a} J_iᵀ w_i r_i summed
+per aircraft a (G aircraft): GNSS height errors are correlated along a flight, so reports are not
+independent; the model-based A⁻¹ is used instead when it is the larger or when G < :data:`MIN_AIRCRAFT`.
+
+Observability: in the troposphere ∂h/∂ΔT and ∂h/∂Q are both affine in H_p, so a constant N is a
+combination of them (:mod:`estimator.heights`); only reports above the day's tropopause separate the three.
+A parameter is reported observable when the data cut its prior variance at least
+1/:data:`OBSERVABLE_VARIANCE_RATIO`-fold.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.heights import (
+    CONVENTION,
+    METRES_PER_FL,
+    P0_HPA,
+    HeightModel,
+    ellipsoidal_height_and_gradient,
+)
+from estimator.types import ISA, Recording
+
+ATMOSPHERE_MODES = ("auto", "estimate", "fixed", "ignore")
+PARAMETERS = ("temperature_deviation_k", "qnh_hpa", "geoid_undulation_m")
+"""Slots of θ, in order."""
+PRIOR_SIGMA = np.array([15.0, 25.0, 40.0])
+"""Prior 1-sigma of (ΔT [K], Q [hPa], N [m]) about ISA and N = 0 (wide: the data decide)."""
+MIN_REPORTS = 200
+"""Fewest ADS-B/WAM reports with both heights for ``auto`` to estimate the atmosphere."""
+MIN_AIRCRAFT = 5
+"""Fewest aircraft among them (and the fewest for the cluster-robust covariance)."""
+HUBER_C = 2.5
+"""Huber threshold in units of the robust residual scale."""
+ITERATIONS = 12
+OBSERVABLE_VARIANCE_RATIO = 0.01
+MIN_SCALE_M = 1.0
+"""Floor of the robust residual scale (quantised heights of a noiseless simulation)."""
+
+
+@dataclass(frozen=True)
+class HeightSamples:
+    """Reports with both heights. Shapes (m,): pressure altitude H_p (m), GNSS height g (m), kind 0 ADS-B /
+    1 WAM, aircraft cluster index."""
+
+    pressure_altitude_m: np.ndarray
+    geometric_height_m: np.ndarray
+    kind: np.ndarray
+    aircraft: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.kind.shape[0])
+
+    @property
+    def n_aircraft(self) -> int:
+        return int(np.unique(self.aircraft).size)
+
+
+@dataclass(frozen=True)
+class AtmosphereSolution:
+    """What is known of the day after :func:`height_model`.
+
+    ``mode``: the option as requested; ``used``: ``estimate`` | ``fixed`` | ``ignore`` (what ``auto``
+    became); ``model``: the height model every flight level goes through; ``estimated``: names of the
+    estimated parameters (slots of ``covariance``); ``values`` (3,) (ΔT, Q, N) of the model; ``covariance``
+    (k,k) of the estimated ones; ``observable`` (k,); ``reports``/``aircraft``: samples used;
+    ``scale_m`` robust residual scale per kind (ADS-B, WAM; nan where none); ``source`` per parameter.
+    """
+
+    mode: str
+    used: str
+    model: HeightModel
+    values: np.ndarray
+    estimated: tuple[str, ...] = ()
+    covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    observable: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    reports: int = 0
+    aircraft: int = 0
+    scale_m: tuple[float, float] = (float("nan"), float("nan"))
+    outliers: int = 0
+    source: dict[str, str] = field(default_factory=dict)
+
+    def sigma(self, name: str) -> float | None:
+        if name not in self.estimated:
+            return None
+        k = self.estimated.index(name)
+        return float(np.sqrt(max(self.covariance[k, k], 0.0)))
+
+    def gradient(self, pressure_altitude_m: np.ndarray) -> np.ndarray:
+        """(n, k) ∂h/∂θ of the estimated parameters at pressure altitudes (n,) (zero columns none)."""
+        hp = np.atleast_1d(np.asarray(pressure_altitude_m, dtype=np.float64))
+        if not self.estimated:
+            return np.zeros((hp.shape[0], 0))
+        _, g = ellipsoidal_height_and_gradient(hp, self.model.qnh_hpa, self.model.temperature_deviation_k, 0.0)
+        full = np.column_stack([g[:, 0], g[:, 1], np.ones(hp.shape[0])])
+        return full[:, [PARAMETERS.index(p) for p in self.estimated]]
+
+
+def setup_gives_atmosphere(recording: Recording) -> bool:
+    """sensors.json carries a non-standard ``atmosphere`` (an ISA one is not written, so cannot be told)."""
+    return recording.setup.atmosphere != ISA
+
+
+def setup_gives_geoid(recording: Recording) -> bool:
+    return recording.setup.geoid_undulation_m != 0.0
+
+
+def height_samples(recording: Recording) -> HeightSamples:
+    """ADS-B and WAM rows with finite flight level and ``geometric_height_m``; aircraft by (kind, address),
+    else the ``track`` label, else the row itself."""
+    hp, g, kind, keys = [], [], [], []
+    for k, tbl in enumerate((recording.adsb, recording.wam)):
+        if tbl is None or len(tbl) == 0:
+            continue
+        ok = np.isfinite(tbl.flight_level) & np.isfinite(tbl.geometric_height_m)
+        if not ok.any():
+            continue
+        rows = np.flatnonzero(ok)
+        hp.append(tbl.flight_level[rows] * METRES_PER_FL)
+        g.append(tbl.geometric_height_m[rows])
+        kind.append(np.full(rows.size, k))
+        addr = tbl.address[rows].astype(str)
+        lab = tbl.track[rows].astype(str)
+        own = np.char.add("row", rows.astype(str))
+        keys.append(np.char.add(f"{k}:", np.where(addr != "", np.char.add("a", addr), np.where(lab != "", lab, own))))
+    if not hp:
+        z = np.zeros(0)
+        return HeightSamples(z, z, np.zeros(0, np.int64), np.zeros(0, np.int64))
+    _, aircraft = np.unique(np.concatenate(keys), return_inverse=True)
+    return HeightSamples(
+        np.concatenate(hp), np.concatenate(g), np.concatenate(kind).astype(np.int64), aircraft.reshape(-1)
+    )
+
+
+def _residuals(s: HeightSamples, theta: np.ndarray, names: tuple[str, ...], n_fixed: float):
+    """r (m,) and J (m,k) = ∂r/∂θ of the estimated slots ``names``; θ (3,) = (ΔT, Q, N)."""
+    h, g = ellipsoidal_height_and_gradient(s.pressure_altitude_m, theta[1], theta[0], 0.0)
+    n_val = theta[2] if "geoid_undulation_m" in names else n_fixed
+    r = s.geometric_height_m - h - n_val
+    full = -np.column_stack([g[:, 0], g[:, 1], np.ones(s.n)])
+    return r, full[:, [PARAMETERS.index(p) for p in names]]
+
+
+def estimate_atmosphere(samples: HeightSamples, geoid_undulation_m: float | None = None):
+    """Robust Gauss–Newton estimate of (ΔT, Q[, N]) (module docstring).
+
+    ``geoid_undulation_m``: N known (then not estimated) or None. Returns (θ (3,), names, covariance (k,k),
+    observable (k,), scale per kind (2,), outliers)."""
+    names = ("temperature_deviation_k", "qnh_hpa") + (() if geoid_undulation_m is not None else ("geoid_undulation_m",))
+    slots = [PARAMETERS.index(p) for p in names]
+    theta = np.array([0.0, P0_HPA, 0.0 if geoid_undulation_m is None else float(geoid_undulation_m)])
+    prior_mean = theta.copy()
+    lam_p = np.diag(PRIOR_SIGMA[slots] ** -2.0)
+    n_fixed = 0.0 if geoid_undulation_m is None else float(geoid_undulation_m)
+    scale = np.full(2, np.nan)
+    w = np.zeros(samples.n)
+    for _ in range(ITERATIONS):
+        r, J = _residuals(samples, theta, names, n_fixed)
+        for k in (0, 1):
+            m = samples.kind == k
+            if m.any():
+                mad = np.median(np.abs(r[m] - np.median(r[m])))
+                scale[k] = max(1.4826 * mad, MIN_SCALE_M)
+        s = scale[samples.kind]
+        u = np.abs(r) / s
+        w = np.where(u <= HUBER_C, 1.0, HUBER_C / np.maximum(u, 1e-12)) / s**2
+        A = J.T @ (w[:, None] * J) + lam_p
+        b = -(J.T @ (w * r)) - lam_p @ (theta[slots] - prior_mean[slots])
+        step = np.linalg.solve(A, b)
+        theta[slots] += step
+        if np.all(np.abs(step) < 1e-6 * PRIOR_SIGMA[slots]):
+            break
+    r, J = _residuals(samples, theta, names, n_fixed)
+    A = J.T @ (w[:, None] * J) + lam_p
+    A_inv = np.linalg.inv(A)
+    cov = A_inv
+    G = samples.n_aircraft
+    if G >= MIN_AIRCRAFT:
+        gi = J * (w * r)[:, None]
+        ga = np.zeros((G, len(names)))
+        np.add.at(ga, samples.aircraft, gi)
+        B = ga.T @ ga * (G / (G - 1.0)) + lam_p
+        sandwich = A_inv @ B @ A_inv
+        if np.trace(sandwich @ lam_p) > np.trace(A_inv @ lam_p):
+            cov = sandwich
+    cov = 0.5 * (cov + cov.T)
+    observable = np.diag(cov) < OBSERVABLE_VARIANCE_RATIO * PRIOR_SIGMA[slots] ** 2
+    outliers = int(np.sum(np.abs(r) > HUBER_C * scale[samples.kind]))
+    return theta, names, cov, observable, scale, outliers
+
+
+def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution:
+    """The height model of ``recording`` under the ``atmosphere`` option ``mode`` (module docstring)."""
+    if mode not in ATMOSPHERE_MODES:
+        raise ValueError(f"atmosphere must be one of {', '.join(ATMOSPHERE_MODES)}, not {mode!r}")
+    setup = recording.setup
+    given_atm, given_geoid = setup_gives_atmosphere(recording), setup_gives_geoid(recording)
+    values = np.array([setup.atmosphere.temperature_deviation_k, setup.atmosphere.qnh_hpa, setup.geoid_undulation_m])
+    if mode == "ignore":
+        return AtmosphereSolution(
+            mode=mode,
+            used="ignore",
+            model=HeightModel(source="ignored"),
+            values=np.array([0.0, P0_HPA, 0.0]),
+            source={p: "ignored" for p in PARAMETERS},
+        )
+    samples = height_samples(recording) if mode in ("auto", "estimate") else None
+    enough = samples is not None and samples.n >= MIN_REPORTS and samples.n_aircraft >= MIN_AIRCRAFT
+    if mode == "estimate" and (samples is None or samples.n < 3):
+        raise ValueError(
+            "atmosphere 'estimate' needs ADS-B or WAM reports with both flight_level and geometric_height_m; "
+            "the recording has none"
+        )
+    if mode == "estimate" or (mode == "auto" and enough and not given_atm):
+        assert samples is not None
+        theta, names, cov, observable, scale, outliers = estimate_atmosphere(
+            samples, setup.geoid_undulation_m if given_geoid else None
+        )
+        model = HeightModel(
+            physical=True,
+            qnh_hpa=float(theta[1]),
+            temperature_deviation_k=float(theta[0]),
+            geoid_undulation_m=float(theta[2]),
+            source="adsb_wam",
+        )
+        source = {p: ("adsb_wam" if p in names else "sensors.json") for p in PARAMETERS}
+        return AtmosphereSolution(
+            mode=mode,
+            used="estimate",
+            model=model,
+            values=theta,
+            estimated=names,
+            covariance=cov,
+            observable=observable,
+            reports=samples.n,
+            aircraft=samples.n_aircraft,
+            scale_m=(float(scale[0]), float(scale[1])),
+            outliers=outliers,
+            source=source,
+        )
+    if not (given_atm or given_geoid):
+        return AtmosphereSolution(
+            mode=mode, used="fixed", model=CONVENTION, values=values, source={p: "isa" for p in PARAMETERS}
+        )
+    model = HeightModel(
+        physical=True,
+        qnh_hpa=float(values[1]),
+        temperature_deviation_k=float(values[0]),
+        geoid_undulation_m=float(values[2]),
+        source="sensors.json",
+    )
+    source = {
+        "temperature_deviation_k": "sensors.json" if given_atm else "isa",
+        "qnh_hpa": "sensors.json" if given_atm else "isa",
+        "geoid_undulation_m": "sensors.json" if given_geoid else "isa",
+    }
+    return AtmosphereSolution(mode=mode, used="fixed", model=model, values=values, source=source)
+
+
+def pressure_altitude_heights(model: HeightModel, pressure_altitude_m) -> np.ndarray:
+    """Height above the ellipsoid (m) of pressure altitudes (any shape, nan stays nan) through ``model``:
+    the one conversion every part of the estimator uses (the convention returns H_p itself)."""
+    hp = np.asarray(pressure_altitude_m, dtype=np.float64)
+    if not model.physical:
+        return hp
+    out = np.full(hp.shape, np.nan)
+    ok = np.isfinite(hp)
+    if ok.any():
+        out[ok] = model.heights(hp[ok])[0]
+    return out
+
+
+def flight_level_heights(model: HeightModel, flight_level) -> np.ndarray:
+    """:func:`pressure_altitude_heights` of flight levels (FL · 30.48 m)."""
+    return pressure_altitude_heights(model, np.asarray(flight_level, dtype=np.float64) * METRES_PER_FL)
