@@ -357,7 +357,10 @@ class AtmosphereBlock(BaseModel):
     reports: int | None = Field(default=None, description="ADS-B/WAM reports with both heights used (estimate)")
     aircraft: int | None = Field(default=None, description="aircraft among them (estimate)")
     residual_scale_m: dict[str, float | None] | None = Field(
-        default=None, description="robust scale of GNSS height − model height per kind (adsb, wam), m (estimate)"
+        default=None, description="robust white scale of GNSS height − model height per kind (adsb, wam), m (estimate)"
+    )
+    aircraft_offset_sigma_m: dict[str, float | None] | None = Field(
+        default=None, description="sigma of a per-aircraft constant offset of those heights per kind, m (estimate)"
     )
     outliers: int | None = Field(default=None, description="reports beyond the robust threshold (estimate)")
 

@@ -14,6 +14,7 @@ ADS-B time biases): RMS error, RMS error / mean CRLB sigma, RMS of normalised er
 
     python -m bench.montecarlo_heights --preset paper_day --seeds 20
     python -m bench.montecarlo_heights --preset full_day --seeds 10 --ignore-seeds 3 --json out.json
+    python -m bench.montecarlo_heights --preset full --seeds 10 --ignore-seeds 0   # the standard-day baseline
 """
 
 from __future__ import annotations
@@ -134,7 +135,7 @@ def format_result(res: dict) -> str:
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--preset", default="paper_day", choices=("paper_day", "full_day"))
+    ap.add_argument("--preset", default="paper_day", choices=("paper_day", "full_day", "paper", "full"))
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument(
@@ -145,7 +146,7 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--json", default=None, help="write the statistics here (updated after every seed)")
     args = ap.parse_args(argv)
-    option = args.option or ("fixed" if args.preset == "paper_day" else "auto")
+    option = args.option or ("fixed" if args.preset.startswith("paper") else "auto")
     res = run(
         args.preset,
         range(args.first_seed, args.first_seed + args.seeds),

@@ -9,24 +9,31 @@ The ``atmosphere`` option (:class:`estimator.options.EstimationOptions`) chooses
 - ``estimate``: θ = (ΔT, Q[, N]) estimated from the ADS-B and WAM reports that carry both a barometric
   flight level and ``geometric_height_m`` (below); N only when ``sensors.json`` gives no geoid undulation;
 - ``auto``: ``estimate`` when at least :data:`MIN_REPORTS` such reports of :data:`MIN_AIRCRAFT` aircraft
-  exist and ``sensors.json`` gives no atmosphere, otherwise ``fixed``.
+  exist below the ISA tropopause and ``sensors.json`` gives no atmosphere, otherwise ``fixed``.
 
 Estimation. Each report i with pressure altitude H_p,i and GNSS height g_i gives the residual::
 
     r_i(θ) = g_i − h(H_p,i; ΔT, Q) − N          (h of :func:`estimator.heights.ellipsoidal_height_and_gradient`)
 
-Gauss–Newton on Σ w_i r_i² + Σ_k θ_k² / σ_k,prior² (priors about ISA, N about 0) with the analytic
-Jacobian J_i = −(∂h/∂ΔT, ∂h/∂Q, 1); iteratively reweighted: w_i = ψ(r_i / s_k) / (r_i / s_k) / s_k² with
-Huber's ψ (c = :data:`HUBER_C`) and s_k = 1.4826 · MAD of the residuals of the report's kind (ADS-B or WAM:
-their vertical noise is estimated from the data, never assumed). Covariance: the cluster-robust sandwich
-A⁻¹ (Σ_a g_a g_aᵀ · G/(G−1) + Λ_prior) A⁻¹ with A = JᵀWJ + Λ_prior and g_a = Σ_{i∈a} J_iᵀ w_i r_i summed
-per aircraft a (G aircraft): GNSS height errors are correlated along a flight, so reports are not
-independent; the model-based A⁻¹ is used instead when it is the larger or when G < :data:`MIN_AIRCRAFT`.
+Gauss–Newton on rᵀ W r + Σ_k θ_k² / σ_k,prior² (priors about ISA, N about 0) with the analytic Jacobian
+J_i = −(∂h/∂ΔT, ∂h/∂Q, 1). The noise model is estimated from the residuals, never assumed: per kind
+(ADS-B, WAM) a white sigma s_k (1.4826 · MAD about the aircraft's median residual) and a per-aircraft offset
+sigma τ_k (the spread of the aircraft medians beyond what s_k explains) — GNSS height errors are correlated
+along a flight, so a constant offset per aircraft is a random effect, not independent noise. Hence W is
+block-diagonal per aircraft, W_a = (D_a⁻¹ + τ² 11ᵀ)⁻¹ (Sherman–Morrison), D_a = diag(ψ(u)/u / s_k²) with
+Huber's ψ (c = :data:`HUBER_C`) of the residual about the aircraft's median (robust to outliers).
+Covariance: (JᵀWJ + Λ_prior)⁻¹ · max(1, rᵀWr / dof). The random effect matters: the direction that only
+the few aircraft above the tropopause inform (below) is worth a handful of offsets, not thousands of reports.
 
-Observability: in the troposphere ∂h/∂ΔT and ∂h/∂Q are both affine in H_p, so a constant N is a
-combination of them (:mod:`estimator.heights`); only reports above the day's tropopause separate the three.
-A parameter is reported observable when the data cut its prior variance at least
-1/:data:`OBSERVABLE_VARIANCE_RATIO`-fold.
+Observability. In the troposphere ∂h/∂ΔT and ∂h/∂Q are both affine in H_p, so a constant N is exactly a
+combination of them (:mod:`estimator.heights`): reports below the tropopause determine the heights, ΔT
+and the combination Q·(8.4 m/hPa) + N, never Q and N apart. Only the kink of the model's tropopause would
+separate them, and that kink is the least trustworthy part of a uniform-ΔT atmosphere (the real tropopause
+lies anywhere between 8 and 17 km): reports above the day's tropopause less :data:`TROPOPAUSE_MARGIN_M` are
+left out of the fit, so N comes from its prior (or sensors.json) and Q's sigma carries that (≈ σ_N / 8.4
+hPa), while heights and ΔT stay determined. The heights of the levels above the tropopause follow the model
+with the propagated uncertainty of θ. A parameter is reported observable when the data cut its prior
+variance at least 1/:data:`OBSERVABLE_VARIANCE_RATIO`-fold.
 """
 
 from __future__ import annotations
@@ -37,6 +44,14 @@ import numpy as np
 
 from estimator.heights import (
     CONVENTION,
+    G0,
+    H11_M,
+    LAPSE_K_PER_M,
+    N_EXP,
+    P11_HPA,
+    R_AIR,
+    T0_K,
+    T11_K,
     METRES_PER_FL,
     P0_HPA,
     HeightModel,
@@ -57,6 +72,10 @@ HUBER_C = 2.5
 """Huber threshold in units of the robust residual scale."""
 ITERATIONS = 12
 OBSERVABLE_VARIANCE_RATIO = 0.01
+OFFSET_SIGMA_M = 5.0
+"""Typical per-flight offset of GNSS (or WAM) heights (m): the prior value of the per-aircraft offset sigma."""
+OFFSET_PSEUDO_AIRCRAFT = 5.0
+"""Weight of :data:`OFFSET_SIGMA_M` in the per-aircraft offset sigma, in aircraft."""
 MIN_SCALE_M = 1.0
 """Floor of the robust residual scale (quantised heights of a noiseless simulation)."""
 
@@ -88,7 +107,8 @@ class AtmosphereSolution:
     became); ``model``: the height model every flight level goes through; ``estimated``: names of the
     estimated parameters (slots of ``covariance``); ``values`` (3,) (ΔT, Q, N) of the model; ``covariance``
     (k,k) of the estimated ones; ``observable`` (k,); ``reports``/``aircraft``: samples used;
-    ``scale_m`` robust residual scale per kind (ADS-B, WAM; nan where none); ``source`` per parameter.
+    ``scale_m`` robust white residual scale per kind (ADS-B, WAM; nan where none), ``aircraft_sigma_m`` the
+    per-aircraft offset sigma per kind; ``source`` per parameter.
     """
 
     mode: str
@@ -101,6 +121,7 @@ class AtmosphereSolution:
     reports: int = 0
     aircraft: int = 0
     scale_m: tuple[float, float] = (float("nan"), float("nan"))
+    aircraft_sigma_m: tuple[float, float] = (0.0, 0.0)
     outliers: int = 0
     source: dict[str, str] = field(default_factory=dict)
 
@@ -165,52 +186,113 @@ def _residuals(s: HeightSamples, theta: np.ndarray, names: tuple[str, ...], n_fi
     return r, full[:, [PARAMETERS.index(p) for p in names]]
 
 
+def _below(samples: HeightSamples, cut_m: float) -> HeightSamples:
+    """The samples with pressure altitude below ``cut_m``, aircraft renumbered compactly."""
+    keep = samples.pressure_altitude_m < cut_m
+    _, aircraft = np.unique(samples.aircraft[keep], return_inverse=True)
+    return HeightSamples(
+        samples.pressure_altitude_m[keep],
+        samples.geometric_height_m[keep],
+        samples.kind[keep],
+        aircraft.reshape(-1),
+    )
+
+
+def _noise_scales(r: np.ndarray, samples: HeightSamples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robust noise model of the residuals r (m,): per kind k, white sigma s_k = 1.4826 · MAD of the residual
+    about its aircraft's median, and the per-aircraft offset sigma τ_k² = max(0, (1.4826 · MAD of the
+    aircraft medians)² − median of s_k² / n_a), shrunk towards :data:`OFFSET_SIGMA_M` as if that value had
+    been seen on :data:`OFFSET_PSEUDO_AIRCRAFT` aircraft (a few aircraft cannot tell it). Returns (s (2,), τ (2,), aircraft median (G,))."""
+    G = int(samples.aircraft.max()) + 1 if samples.n else 0
+    med = np.zeros(G)
+    order = np.argsort(samples.aircraft, kind="stable")
+    bounds = np.searchsorted(samples.aircraft[order], np.arange(G + 1))
+    for a in range(G):
+        med[a] = np.median(r[order[bounds[a] : bounds[a + 1]]])
+    counts = np.diff(bounds)
+    s, tau = np.full(2, np.nan), np.zeros(2)
+    for k in (0, 1):
+        m = samples.kind == k
+        if not m.any():
+            continue
+        within = r[m] - med[samples.aircraft[m]]
+        s[k] = max(1.4826 * np.median(np.abs(within)), MIN_SCALE_M)
+        ak = np.unique(samples.aircraft[m])
+        t2 = 0.0
+        if ak.size >= 3:
+            spread = 1.4826 * np.median(np.abs(med[ak] - np.median(med[ak])))
+            t2 = max(spread**2 - np.median(s[k] ** 2 / counts[ak]), 0.0)
+        g = ak.size if ak.size >= 3 else 0
+        tau[k] = np.sqrt((g * t2 + OFFSET_PSEUDO_AIRCRAFT * OFFSET_SIGMA_M**2) / (g + OFFSET_PSEUDO_AIRCRAFT))
+    return s, tau, med
+
+
+def _normal_equations(samples: HeightSamples, J: np.ndarray, r: np.ndarray, d: np.ndarray, tau_i: np.ndarray):
+    """JᵀWJ (k,k), JᵀWr (k,), rᵀWr with W block-diagonal per aircraft: W_a = (D_a⁻¹ + τ_a² 11ᵀ)⁻¹ =
+    D_a − c_a (D_a 1)(D_a 1)ᵀ, c_a = τ_a² / (1 + τ_a² Σ_i d_i) (Sherman–Morrison), D = diag(d)."""
+    G = int(samples.aircraft.max()) + 1
+    a = samples.aircraft
+    sd = np.bincount(a, weights=d, minlength=G)
+    tau2 = np.zeros(G)
+    np.maximum.at(tau2, a, tau_i**2)
+    c = tau2 / (1.0 + tau2 * sd)
+    dJ = np.zeros((G, J.shape[1]))
+    np.add.at(dJ, a, d[:, None] * J)
+    dr = np.bincount(a, weights=d * r, minlength=G)
+    JWJ = J.T @ (d[:, None] * J) - (dJ * c[:, None]).T @ dJ
+    JWr = J.T @ (d * r) - (dJ * c[:, None]).T @ dr
+    rWr = float(np.sum(d * r * r) - np.sum(c * dr * dr))
+    return JWJ, JWr, rWr
+
+
+TROPOPAUSE_MARGIN_M = 300.0
+"""Reports within this much pressure altitude below the day's tropopause (and all above it) are left out."""
+
+
+def tropopause_pressure_altitude_m(qnh_hpa: float, temperature_deviation_k: float) -> float:
+    """Pressure altitude (m) of the day's tropopause: the ISA pressure altitude of
+    p_day(H₁₁) = Q ((T₁₁ + ΔT) / (T₀ + ΔT))ⁿ (:mod:`estimator.heights`)."""
+    p = qnh_hpa * ((T11_K + temperature_deviation_k) / (T0_K + temperature_deviation_k)) ** N_EXP
+    if p >= P11_HPA:
+        return float(T0_K / LAPSE_K_PER_M * (1.0 - (p / P0_HPA) ** (1.0 / N_EXP)))
+    return float(H11_M + R_AIR * T11_K / G0 * np.log(P11_HPA / p))
+
+
 def estimate_atmosphere(samples: HeightSamples, geoid_undulation_m: float | None = None):
     """Robust Gauss–Newton estimate of (ΔT, Q[, N]) (module docstring).
 
     ``geoid_undulation_m``: N known (then not estimated) or None. Returns (θ (3,), names, covariance (k,k),
-    observable (k,), scale per kind (2,), outliers)."""
+    observable (k,), white noise scale per kind (2,), outliers)."""
     names = ("temperature_deviation_k", "qnh_hpa") + (() if geoid_undulation_m is not None else ("geoid_undulation_m",))
     slots = [PARAMETERS.index(p) for p in names]
     theta = np.array([0.0, P0_HPA, 0.0 if geoid_undulation_m is None else float(geoid_undulation_m)])
     prior_mean = theta.copy()
     lam_p = np.diag(PRIOR_SIGMA[slots] ** -2.0)
     n_fixed = 0.0 if geoid_undulation_m is None else float(geoid_undulation_m)
-    scale = np.full(2, np.nan)
-    w = np.zeros(samples.n)
+    everything = samples
     for _ in range(ITERATIONS):
+        cut = tropopause_pressure_altitude_m(theta[1], theta[0]) - TROPOPAUSE_MARGIN_M
+        samples = _below(everything, cut)
         r, J = _residuals(samples, theta, names, n_fixed)
-        for k in (0, 1):
-            m = samples.kind == k
-            if m.any():
-                mad = np.median(np.abs(r[m] - np.median(r[m])))
-                scale[k] = max(1.4826 * mad, MIN_SCALE_M)
+        scale, tau, med = _noise_scales(r, samples)
         s = scale[samples.kind]
-        u = np.abs(r) / s
-        w = np.where(u <= HUBER_C, 1.0, HUBER_C / np.maximum(u, 1e-12)) / s**2
-        A = J.T @ (w[:, None] * J) + lam_p
-        b = -(J.T @ (w * r)) - lam_p @ (theta[slots] - prior_mean[slots])
+        u = np.abs(r - med[samples.aircraft]) / s
+        d = np.where(u <= HUBER_C, 1.0, HUBER_C / np.maximum(u, 1e-12)) / s**2
+        JWJ, JWr, _ = _normal_equations(samples, J, r, d, tau[samples.kind])
+        A = JWJ + lam_p
+        b = -JWr - lam_p @ (theta[slots] - prior_mean[slots])
         step = np.linalg.solve(A, b)
         theta[slots] += step
         if np.all(np.abs(step) < 1e-6 * PRIOR_SIGMA[slots]):
             break
     r, J = _residuals(samples, theta, names, n_fixed)
-    A = J.T @ (w[:, None] * J) + lam_p
-    A_inv = np.linalg.inv(A)
-    cov = A_inv
-    G = samples.n_aircraft
-    if G >= MIN_AIRCRAFT:
-        gi = J * (w * r)[:, None]
-        ga = np.zeros((G, len(names)))
-        np.add.at(ga, samples.aircraft, gi)
-        B = ga.T @ ga * (G / (G - 1.0)) + lam_p
-        sandwich = A_inv @ B @ A_inv
-        if np.trace(sandwich @ lam_p) > np.trace(A_inv @ lam_p):
-            cov = sandwich
-    cov = 0.5 * (cov + cov.T)
+    JWJ, _, rWr = _normal_equations(samples, J, r, d, tau[samples.kind])
+    cov = np.linalg.inv(JWJ + lam_p)
+    dof = max(samples.n - len(names), 1)
+    cov = 0.5 * (cov + cov.T) * max(1.0, rWr / dof)
     observable = np.diag(cov) < OBSERVABLE_VARIANCE_RATIO * PRIOR_SIGMA[slots] ** 2
-    outliers = int(np.sum(np.abs(r) > HUBER_C * scale[samples.kind]))
-    return theta, names, cov, observable, scale, outliers
+    outliers = int(np.sum(np.abs(r - med[samples.aircraft]) > HUBER_C * scale[samples.kind]))
+    return theta, names, cov, observable, scale, outliers, tau, samples
 
 
 def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution:
@@ -229,15 +311,17 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
             source={p: "ignored" for p in PARAMETERS},
         )
     samples = height_samples(recording) if mode in ("auto", "estimate") else None
-    enough = samples is not None and samples.n >= MIN_REPORTS and samples.n_aircraft >= MIN_AIRCRAFT
-    if mode == "estimate" and (samples is None or samples.n < 3):
+    if samples is not None:
+        samples_isa = _below(samples, tropopause_pressure_altitude_m(P0_HPA, 0.0) - TROPOPAUSE_MARGIN_M)
+    enough = samples is not None and samples_isa.n >= MIN_REPORTS and samples_isa.n_aircraft >= MIN_AIRCRAFT
+    if mode == "estimate" and (samples is None or samples_isa.n < 3):
         raise ValueError(
-            "atmosphere 'estimate' needs ADS-B or WAM reports with both flight_level and geometric_height_m; "
-            "the recording has none"
+            "atmosphere 'estimate' needs ADS-B or WAM reports with both flight_level and geometric_height_m "
+            "below the tropopause; the recording has none"
         )
     if mode == "estimate" or (mode == "auto" and enough and not given_atm):
         assert samples is not None
-        theta, names, cov, observable, scale, outliers = estimate_atmosphere(
+        theta, names, cov, observable, scale, outliers, tau, used = estimate_atmosphere(
             samples, setup.geoid_undulation_m if given_geoid else None
         )
         model = HeightModel(
@@ -256,10 +340,11 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
             estimated=names,
             covariance=cov,
             observable=observable,
-            reports=samples.n,
-            aircraft=samples.n_aircraft,
+            reports=used.n,
+            aircraft=used.n_aircraft,
             scale_m=(float(scale[0]), float(scale[1])),
             outliers=outliers,
+            aircraft_sigma_m=(float(tau[0]), float(tau[1])),
             source=source,
         )
     if not (given_atm or given_geoid):

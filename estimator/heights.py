@@ -43,8 +43,8 @@ Degeneracy (why N is not estimated): in the troposphere ∂H/∂Q ∝ x = 1 − 
 affine in H_p, so a constant offset of N is reproduced exactly by a change of Q together with a change of
 ΔT (δQ ≈ δN / 8.4 m/hPa, δΔT ≈ 0.0065 K/m · δN); only the kink at the tropopause separates them. The
 geoid undulation is geography, not weather (a geoid model such as EGM2008 gives it): it is taken from
-``sensors.json`` (0 when absent; then the estimated Q and ΔT are *effective* values that absorb it, and the
-heights, which are what the radar geometry needs, stay right).
+``sensors.json``; when absent, :mod:`estimator.atmosphere` keeps it at its prior (0 ± 40 m) and reports Q
+with the sigma that leaves it (the heights, which are what the radar geometry needs, stay right).
 
 Conventions. :data:`CONVENTION` (no atmosphere known, not estimated): h = H_p, the recording contract's
 reading of flight level × 30.48 m as height above the ellipsoid (the estimator's historical model).

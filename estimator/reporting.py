@@ -316,7 +316,8 @@ def atmosphere_block(problem: Problem) -> dict | None:
     the geoid undulation), then per parameter ``qnh_hpa``, ``temperature_deviation_k``,
     ``geoid_undulation_m``: ``estimate``, ``sigma`` and ``observable`` (null where not estimated), ``source``
     (``adsb_wam`` estimated, ``sensors.json``, ``isa`` default, ``ignored``); with an estimate also the
-    reports and aircraft used, the robust residual scale of GNSS − model height per kind and the outliers."""
+    reports and aircraft used, the robust white scale of GNSS − model height and the per-aircraft offset
+    sigma per kind, and the outliers."""
     sol = problem.atmosphere
     if sol is None:
         return None
@@ -336,6 +337,10 @@ def atmosphere_block(problem: Problem) -> dict | None:
         out["reports"] = sol.reports
         out["aircraft"] = sol.aircraft
         out["residual_scale_m"] = {"adsb": _finite_or_none(sol.scale_m[0]), "wam": _finite_or_none(sol.scale_m[1])}
+        out["aircraft_offset_sigma_m"] = {
+            "adsb": _finite_or_none(sol.aircraft_sigma_m[0]),
+            "wam": _finite_or_none(sol.aircraft_sigma_m[1]),
+        }
         out["outliers"] = sol.outliers
     return out
 

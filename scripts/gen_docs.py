@@ -195,7 +195,9 @@ def columns_section() -> str:
                 f"`{kind}`",
                 ", ".join(f"`{c}`" for c in REQUIRED_COLUMNS[kind]),
                 ", ".join(
-                    f"`{c}`" for c in (*TABLE_COLUMNS[kind], *OPTIONAL_COLUMNS[kind]) if c not in REQUIRED_COLUMNS[kind]
+                    f"`{c}`"
+                    for c in dict.fromkeys((*TABLE_COLUMNS[kind], *OPTIONAL_COLUMNS[kind]))
+                    if c not in REQUIRED_COLUMNS[kind]
                 ),
             ]
             for kind in TABLE_COLUMNS
