@@ -65,6 +65,20 @@ def _header(report: dict[str, Any]) -> list[str]:
     ref = (report.get("diagnostics") or {}).get("time_reference")
     if ref:
         lines.append(f"Time reference: {ref} (time biases are relative to it)")
+    atm = report.get("atmosphere") or {}
+    if atm.get("model") == "physical":
+        parts = []
+        for key, label, unit in (
+            ("temperature_deviation_k", "dT", "K"),
+            ("qnh_hpa", "QNH", "hPa"),
+            ("geoid_undulation_m", "geoid", "m"),
+        ):
+            p = atm.get(key) or {}
+            if p.get("estimate") is None:
+                continue
+            sig = f" ± {p['sigma']:.2g}" if p.get("sigma") is not None else ""
+            parts.append(f"{label} {p['estimate']:.2f}{sig} {unit} ({p.get('source')})")
+        lines.append(f"Heights: {atm.get('used')} atmosphere, " + ", ".join(parts))
     return lines
 
 

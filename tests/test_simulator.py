@@ -1612,5 +1612,27 @@ def test_random_day_is_drawn_from_the_seed_and_recorded():
     assert 20.0 <= day.geoid_undulation_m <= 55.0
     # the day does not change the traffic drawn from the same seed
     assert [t.legs for t in a.truth.targets] == [t.legs for t in simulate("small", 2, noise=False).truth.targets]
-    assert preset("paper_day") == dataclasses.replace(preset("paper"), name="paper_day", random_day=True)
-    assert preset("full_day") == dataclasses.replace(preset("full"), name="full_day", random_day=True)
+    assert preset("paper_day") == dataclasses.replace(
+        preset("paper"), name="paper_day", random_day=True, geometric_heights=True
+    )
+    assert preset("full_day") == dataclasses.replace(
+        preset("full"), name="full_day", random_day=True, geometric_heights=True
+    )
+
+
+def test_geometric_heights_leave_every_other_draw_alone():
+    """ADS-B/WAM geometric heights come from their own random stream: the tables are otherwise the same."""
+    base = simulate("small_full", 4)
+    with_h = simulate(dataclasses.replace(preset("small_full"), geometric_heights=True), 4)
+    assert np.isnan(base.recording.adsb.geometric_height_m).all()
+    for name in ("radar", "adsb", "wam"):
+        a, b = getattr(base.recording, name), getattr(with_h.recording, name)
+        for col in a.columns():
+            if col != "geometric_height_m":
+                np.testing.assert_array_equal(getattr(a, col), getattr(b, col), err_msg=f"{name}.{col}")
+    # the standard day: GNSS height = FL · 30.48 m of the true level + noise
+    adsb, ideal = with_h.recording.adsb, with_h.adsb_ideal
+    ok = np.isfinite(adsb.geometric_height_m)
+    assert ok.any()
+    np.testing.assert_allclose(ideal.height_m[ok], ideal.flight_level[ok] * 30.48, atol=1e-9)
+    assert np.std(adsb.geometric_height_m[ok] - ideal.height_m[ok]) < 15.0

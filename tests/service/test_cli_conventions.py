@@ -207,3 +207,23 @@ def test_exit_codes_are_documented():
     doc = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text()
     for code, meaning in EXIT_CODES.items():
         assert f"| {code} | {meaning} |" in doc
+
+
+def test_table_names_the_height_model_when_it_is_not_the_convention():
+    base = {"sensors": [], "targets": [], "cells": [], "diagnostics": {}}
+    param = {"estimate": 1020.5, "sigma": 4.8, "observable": False, "source": "adsb_wam"}
+    physical = {
+        **base,
+        "atmosphere": {
+            "mode": "auto",
+            "used": "estimate",
+            "model": "physical",
+            "qnh_hpa": param,
+            "temperature_deviation_k": {**param, "estimate": 12.25, "sigma": 0.25, "observable": True},
+            "geoid_undulation_m": {**param, "estimate": 0.0, "sigma": 40.0},
+        },
+    }
+    text = format_bias_table(physical)
+    assert "Heights: estimate atmosphere, dT 12.25 ± 0.25 K (adsb_wam), QNH 1020.50 ± 4.8 hPa" in text
+    convention = {**base, "atmosphere": {**physical["atmosphere"], "model": "convention"}}
+    assert "Heights:" not in format_bias_table(convention)
