@@ -3,6 +3,11 @@
 The recording is unlabelled and one radar channel is stamped 2 s late, so that the association, the first
 radar estimate and the re-association on corrected data (``estimator.pipeline.prepare``) all matter: a
 front end that skipped any of them would give other labels and other numbers.
+
+The service runs the job in one track chunk, as the CLI does, so that both do the same arithmetic in the
+same order and agree to 1e-9; that several chunks give the one-process estimate is tested in
+``test_worker_steps`` (the same chunking on both sides: summing the chunks' information in another order
+moves a term by ~1e-9 of its value, far below its sigma).
 """
 
 from __future__ import annotations
@@ -63,7 +68,7 @@ def test_cli_and_service_give_the_same_report(make_service, late_unlabelled, tmp
     # mean radar time bias = 0: RB/ssr stands out from the others by about LATE_CHANNEL_S
     assert rb_ssr["time_bias_s"]["estimate"] - min(others) > 0.8 * LATE_CHANNEL_S
 
-    svc = make_service(chunks="3")
+    svc = make_service(chunks="1")
     svc.serve()
     with svc.client(svc.key()) as c:
         sensors, files = recording_files(late_unlabelled)
