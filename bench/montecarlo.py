@@ -6,7 +6,11 @@ RMS error / CRLB sigma, the RMS of normalised errors (≈ 1 when sigmas are hone
 of the 95% band.
 
     python -m bench.montecarlo --preset paper --seeds 20
-    python -m bench.montecarlo --preset paper --seeds 4 --noise-scale 0.2     # systematic errors show at low noise
+    python -m bench.montecarlo --preset paper --seeds 4 --noise-scale 0.2
+
+At a reduced noise scale the same seed draws the same standard-normal noise, scaled: the normalised errors
+(est − true)/σ repeat those of full noise unless a systematic error adds to them. ``python -m bench.systematic``
+separates the two parts.
 """
 
 from __future__ import annotations
@@ -60,14 +64,15 @@ class TermStats:
         }
 
 
-def scaled_noise(preset: str, noise_scale: float):
-    """The preset's scenario with every radar channel's range/azimuth noise (true and declared) scaled."""
+def scaled_noise(preset, noise_scale: float):
+    """The preset's scenario (``preset``: a preset name or a :class:`simulator.Scenario`) with every radar
+    channel's range/azimuth noise (true and declared) scaled."""
     from dataclasses import replace
 
     from estimator.types import ChannelNoise
     from simulator import preset as make_preset
 
-    sc = make_preset(preset)
+    sc = make_preset(preset) if isinstance(preset, str) else preset
     if noise_scale == 1.0:
         return sc
 
