@@ -15,7 +15,10 @@ s = 1 and at s_low, separate them::
 β is the systematic part in units of the term's reported sigma at low noise: "no systematic error left"
 means |β| well below 1 for every term. b also collects whatever else differs between the two runs (a segment
 cut or rejected at one noise level and not at the other, an association decision), so it bounds the model
-error from above.
+error from above. It also holds every random error that does not scale with the plot noise: for the range
+bias and gain of secondary channels the transponder delays (the same draw at every scale; their fleet mean
+is a floor of those sigmas, estimation note 3), so there β ≈ 1 is expected and is not a model error. The
+time biases, azimuth terms and eccentricities have no such floor.
 
 Why not "no |z| beyond 3 at low noise": z_i(s_low) = (s_low a_i + b_i) / σ_i(s_low) ≈ z_i(1) + β_i, since
 σ_i scales with s. With β small, the z of a term at one fifth of the noise is the z of the same seed at full

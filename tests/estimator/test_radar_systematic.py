@@ -8,9 +8,10 @@ draw, beyond 3 in 14 % of honest 56-term samples.
 
 Seeds 0–7 of ``paper`` (7 channels: 56 time biases), measured: max |β| 0.58, RMS β 0.23; max |z| at ×0.2
 3.33 (R1-psr, seed 1), at ×1 3.12 for the same term — the same draw (|z(×0.2) − z(×1)| ≤ 0.46 for every
-term). The measure sees what does not scale: at ×0.05 the Mode C quantisation (100 ft SSR, 25 ft Mode S,
-a constant height error per aircraft and level, hence a ground-range error ≈ Δh·h/ρ) gives max |β| 1.51,
-RMS 0.53 (0.68 / 0.31 with the quantisation switched off in the simulator) — ≈ 0.15 σ at ×0.2.
+term). Seeds 8–15 (not asserted): max |β| 0.41, RMS 0.21, max |z| 2.84 at ×0.2 and 2.82 at ×1. The measure
+sees what does not scale: at ×0.05 the Mode C quantisation (100 ft SSR, 25 ft Mode S, a constant height
+error per aircraft and level, hence a ground-range error ≈ Δh·h/ρ) gives max |β| 1.51, RMS 0.53 (0.68 / 0.31
+with the quantisation switched off in the simulator) — ≈ 0.15 σ at ×0.2.
 Thresholds: |β| ≤ 1 for every time-bias term, RMS β ≤ 0.4, |z(×0.2) − z(×1)| ≤ 1.
 """
 
