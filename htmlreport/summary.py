@@ -49,6 +49,44 @@ def ingest_warnings(report: dict) -> list:
     return out
 
 
+ATMOSPHERE_PARAMETERS = (
+    ("qnh_hpa", "QNH", "hPa", 2),
+    ("temperature_deviation_k", "temperature deviation from ISA", "K", 2),
+    ("geoid_undulation_m", "geoid undulation", "m", 1),
+)
+
+
+def atmosphere_table(report: dict) -> str:
+    """How flight levels became heights (the report's ``atmosphere`` block): the model, and each parameter of
+    the day with its estimate, sigma, observability and source."""
+    block = report.get("atmosphere")
+    if not isinstance(block, dict):
+        return '<p class="muted">Heights: the height model is not in this report.</p>'
+    model = block.get("model")
+    used = block.get("used") or block.get("mode")
+    caption = (
+        f"Heights: flight level · 30.48 m (option {used})"
+        if model == "convention"
+        else f"Heights: ISA with the day's QNH, temperature and geoid (option {used})"
+    )
+    rows = []
+    for key, label, unit, digits in ATMOSPHERE_PARAMETERS:
+        p = block.get(key)
+        if not isinstance(p, dict):
+            continue
+        observable = p.get("observable")
+        rows.append(
+            [
+                Cell(f"{label} ({unit})", key),
+                cell(p.get("estimate"), digits),
+                cell(p.get("sigma"), digits),
+                Cell("–" if observable is None else "yes" if observable else "no"),
+                Cell(str(p.get("source", ""))),
+            ]
+        )
+    return table("atmosphere", ["parameter", "value", "σ", "observable", "source"], rows, caption=caption)
+
+
 def render(report: dict, figures: dict | None) -> str:
     rec = recording_info(report, figures)
     diag = report.get("diagnostics") or {}
@@ -150,7 +188,8 @@ def render(report: dict, figures: dict | None) -> str:
         extra += kv_table("units", units, caption="Units of the report's terms")
     if report.get("sigma_definition"):
         extra += f'<p class="note">{escape(str(report["sigma_definition"]))}</p>'
-    body = f'<div class="cols"><div>{overview}</div><div>{opts}</div></div>{stable}{warn}{extra}'
+    heights = atmosphere_table(report)
+    body = f'<div class="cols"><div>{overview}</div><div>{opts}{heights}</div></div>{stable}{warn}{extra}'
     return section("summary", "Summary", body, fmt_intro(report))
 
 

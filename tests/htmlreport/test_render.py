@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import math
 import re
+from html import unescape
 
 import pytest
 
@@ -420,3 +421,39 @@ def test_report_changes_section_states_what_was_compared(report):
     rows = tables(Tree(render_report(moved)))["changes:alerts"]
     assert len(rows) == 1 and float(rows[0][8].attrs["data-value"]) == alert["z"]
     assert float(rows[0][6].attrs["data-value"]) == alert["delta"]
+
+
+def test_heights_table_matches_the_atmosphere_block(report):
+    """The summary's heights table shows the report's ``atmosphere`` block: the convention on a standard day
+    (``small_full``), and an estimated day's values, sigmas, observability and sources."""
+    tabs = tables(Tree(render_report(report, None)))
+    block = report["atmosphere"]
+    assert block["model"] == "convention"
+    rows = {r[0].attrs["data-value"]: r for r in tabs["atmosphere"]}
+    assert set(rows) == {"qnh_hpa", "temperature_deviation_k", "geoid_undulation_m"}
+    for key, row in rows.items():
+        assert float(row[1].attrs["data-value"]) == block[key]["estimate"]
+        assert row[4].all_text() == block[key]["source"]
+    day = {
+        **block,
+        "mode": "auto",
+        "used": "estimate",
+        "model": "physical",
+        "qnh_hpa": {"estimate": 1021.5, "sigma": 4.7, "observable": False, "source": "adsb_wam"},
+        "temperature_deviation_k": {"estimate": 7.25, "sigma": 0.25, "observable": True, "source": "adsb_wam"},
+        "geoid_undulation_m": {"estimate": 0.0, "sigma": 40.0, "observable": None, "source": "isa"},
+    }
+    page = render_report({**report, "atmosphere": day}, None)
+    assert "ISA with the day's QNH, temperature and geoid (option estimate)" in unescape(page)
+    rows = {r[0].attrs["data-value"]: r for r in tables(Tree(page))["atmosphere"]}
+    for key, want in day.items():
+        if isinstance(want, dict):
+            row = rows[key]
+            assert (float(row[1].attrs["data-value"]), float(row[2].attrs["data-value"])) == (
+                want["estimate"],
+                want["sigma"],
+            )
+            assert row[3].all_text() == {True: "yes", False: "no", None: "–"}[want["observable"]]
+    assert "the height model is not in this report" in render_report(
+        {k: v for k, v in report.items() if k != "atmosphere"}, None
+    )
