@@ -362,7 +362,17 @@ class EstimateRef(BaseModel):
     sigma: Num = Field(description="its 1-sigma (the report's sigma)")
 
 
-class ChangeAlert(BaseModel):
+class Comparison(BaseModel):
+    """The change test of one term between two consecutive recordings (docs/report.md, change alerts)."""
+
+    delta: float = Field(description="the later estimate − the earlier one")
+    combined_sigma: float = Field(description="sqrt(σ_earlier² + σ_later²)")
+    z: float = Field(description="delta / combined_sigma")
+    p_value: float = Field(description="two-sided p-value of z under no change: 2·norm.sf(|z|)")
+    alert: bool = Field(description="|z| > threshold_z (3)")
+
+
+class ChangeAlert(Comparison):
     """A comparison of one term between two consecutive recordings of a sensor; an alert when ``alert``."""
 
     sensor: str = Field(description="sensor id of sensors.json")
@@ -372,24 +382,14 @@ class ChangeAlert(BaseModel):
     unit: str | None = Field(default=None, description="unit of the term (the report's units)")
     previous: EstimateRef = Field(description="the earlier recording's estimate")
     current: EstimateRef = Field(description="the later recording's estimate")
-    delta: float = Field(description="current − previous estimate")
-    combined_sigma: float = Field(description="sqrt(σ_previous² + σ_current²)")
-    z: float = Field(description="delta / combined_sigma")
-    p_value: float = Field(description="two-sided p-value of z under no change: 2·norm.sf(|z|)")
-    alert: bool = Field(description="|z| > threshold_z")
     change: float = Field(description="the same as delta (the service contract's name)")
     sigma: float = Field(description="the same as combined_sigma (the service contract's name)")
 
 
-class TermChange(BaseModel):
+class TermChange(Comparison):
     """The comparison of a term with the same term of the previous recording."""
 
     previous_job_id: str = Field(description="the job of the previous recording")
-    delta: float = Field(description="this estimate − the previous one")
-    combined_sigma: float = Field(description="sqrt(σ_previous² + σ²)")
-    z: float = Field(description="delta / combined_sigma")
-    p_value: float = Field(description="2·norm.sf(|z|)")
-    alert: bool = Field(description="|z| > 3")
 
 
 class HistoryTerm(Term):

@@ -39,7 +39,7 @@ from atcbias.db import access
 from atcbias.settings import Settings
 from atcbias.storage import open_storage
 from tests.htmlreport.conftest import Tree, tables
-from tests.service.conftest import recording_files
+from tests.service.test_worker_steps import store_recording
 from worker import jobs
 from worker.runtime import Runtime
 
@@ -87,30 +87,6 @@ def recording_dirs(tmp_path_factory) -> list[Path]:
         write_simulation(sim, d, "csv")
         out.append(d)
     return out
-
-
-def store_recording(rt: Runtime, key_id: str, directory: Path) -> str:
-    sensors, files = recording_files(directory)
-    rid = access.new_id()
-    prefix = f"recordings/{rid}"
-    rt.storage.put_file(f"{prefix}/sensors.json", sensors)
-    file_keys = []
-    for f in files:
-        rt.storage.put_file(f"{prefix}/files/{f.name}", f)
-        file_keys.append({"name": f.name, "key": f"{prefix}/files/{f.name}", "bytes": f.stat().st_size})
-    with rt.session() as s:
-        access.create_recording(
-            s,
-            recording_id=rid,
-            api_key_id=key_id,
-            storage_prefix=prefix,
-            sensors_key=f"{prefix}/sensors.json",
-            file_keys=file_keys,
-            sensors=["RA", "RB"],
-            tables={"radar": 1},
-            total_bytes=1,
-        )
-    return rid
 
 
 @pytest.fixture(scope="module", params=["sqlite", pytest.param("postgresql", marks=pytest.mark.service)])

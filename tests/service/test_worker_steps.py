@@ -33,8 +33,8 @@ def rt(db_url, tmp_path) -> Runtime:
     return Runtime(settings=settings, storage=LocalStorage(tmp_path / "storage"), worker="test-worker")
 
 
-def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str:
-    """Store the recording in ``directory`` (as the API does) and create a queued job on it."""
+def store_recording(rt: Runtime, key_id: str, directory: Path) -> str:
+    """Store the recording in ``directory`` for key ``key_id`` as the API does; returns its id."""
     sensors, files = recording_files(directory)
     rid = access.new_id()
     prefix = f"recordings/{rid}"
@@ -44,11 +44,10 @@ def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str
         rt.storage.put_file(f"{prefix}/files/{f.name}", f)
         file_keys.append({"name": f.name, "key": f"{prefix}/files/{f.name}", "bytes": f.stat().st_size})
     with rt.session() as s:
-        key = access.create_api_key(s, name="steps")[0]
         access.create_recording(
             s,
             recording_id=rid,
-            api_key_id=key.id,
+            api_key_id=key_id,
             storage_prefix=prefix,
             sensors_key=f"{prefix}/sensors.json",
             file_keys=file_keys,
@@ -56,7 +55,16 @@ def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str
             tables={"radar": 1},
             total_bytes=1,
         )
-        return access.create_job(s, api_key_id=key.id, recording_id=rid, options=options, chunks=chunks).id
+    return rid
+
+
+def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str:
+    """Store the recording in ``directory`` (as the API does) and create a queued job on it."""
+    with rt.session() as s:
+        key_id = access.create_api_key(s, name="steps")[0].id
+    rid = store_recording(rt, key_id, directory)
+    with rt.session() as s:
+        return access.create_job(s, api_key_id=key_id, recording_id=rid, options=options, chunks=chunks).id
 
 
 def get_job(rt: Runtime, job_id: str):
