@@ -71,7 +71,7 @@ def run(workers: int, rec_dir: Path, repeat: int, chunks: int, extra: dict[str, 
     procs = [_start(["api", "--port", str(port)], env, data / "api.log")]
     procs += [_start(["worker"], env, data / f"worker-{i}.log") for i in range(workers)]
     sensors = rec_dir / "sensors.json"
-    files = sorted(p for p in rec_dir.iterdir() if p.name not in ("sensors.json", "truth.json"))
+    files = sorted(p for p in rec_dir.iterdir() if p.is_file() and p.name not in ("sensors.json", "truth.json"))
     size_mb = sum(p.stat().st_size for p in [sensors, *files]) / 1e6
     uploads, jobs = [], []
     try:
