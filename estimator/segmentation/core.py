@@ -33,9 +33,11 @@ Algorithm (per aircraft, plots in time order)
    not used (``TOO_FEW_PLOTS``); parts too short are ``TOO_SHORT`` if consistent with CV, else ``MANOEUVRE``
    (``_part_reason``). A segment's velocity is the information-weighted mean of its channels' CV velocities.
 
-The parts of a gap-free interval are kept as a doubly linked list of atoms (arrays ``a_lo, a_hi`` (index
-range), ``a_st`` (status ``_ST_*``), ``a_c2, a_df`` ((S2) over channels with >= 3 plots), ``a_cost, a_mst``
-(merge cost with the successor and the union's status), ``a_nxt, a_prv``, ``a_tested`` (ends tested)).
+The parts of a gap-free interval are kept as a doubly linked list of atoms (``_Parts``: arrays ``lo, hi``
+(index range), ``st`` (status ``_ST_*``), ``c2, df`` ((S2) over channels with >= 3 plots), ``cost, mst``
+(merge cost with the successor and the union's status), ``nxt, prv``, ``tested`` (ends tested)). The
+kernels take the sorted plots, the fixed settings and one aircraft's fit work arrays as the bundles
+``Plots``, ``Settings`` and ``LineFits`` of :mod:`estimator.segmentation.lines`, built once here.
 
 Cost: sorting is O(n log n); per gap-free interval the kink profile is computed once (O(n) with a window of
 bounded size) and the binary segmentation re-evaluates only the candidates near the ends of each part, so
@@ -50,13 +52,22 @@ first plot.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba as nb
 import numpy as np
 from scipy import stats
 
 from estimator.segmentation.kinks import kink_profile, kink_split
-from estimator.segmentation.lines import chi2_threshold, fit_stats, mean_velocity, passes_cv
+from estimator.segmentation.lines import (
+    Plots,
+    Settings,
+    chi2_threshold,
+    fit_stats,
+    mean_velocity,
+    new_line_fits,
+    passes_cv,
+)
 from estimator.segmentation.onset import end_tests
 
 __all__ = [
@@ -223,38 +234,30 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
     table = stats.chi2.isf(alpha, np.arange(1, max_dof + 1)).astype(np.float64)
     z_alpha = float(stats.norm.isf(alpha))
 
-    seg_s, reason_s, s_track, s_t0, s_t1, s_vel, s_vcov, s_chi2, s_dof, s_n, n_seg = _segment_core(
-        t_rel,
-        x_rel,
-        y_rel,
-        wxx,
-        wxy,
-        wyy,
-        lch,
-        starts,
-        ends,
-        n_ch_track.astype(np.int64),
-        alpha,
-        float(options.min_duration_s),
-        int(options.min_plots),
-        float(options.max_gap_s),
-        float(options.onset_window_s),
-        table,
-        z_alpha,
+    plots = Plots(t_rel, x_rel, y_rel, wxx, wxy, wyy, lch)
+    settings = Settings(
+        alpha=alpha,
+        min_dur=float(options.min_duration_s),
+        min_plots=int(options.min_plots),
+        max_gap=float(options.max_gap_s),
+        window=float(options.onset_window_s),
+        table=table,
+        z_alpha=z_alpha,
     )
+    found, n_seg = _segment_core(plots, settings, starts, ends, n_ch_track.astype(np.int64))
 
     # segments in order of (track, time); ids unique across tracks
-    s_track, s_t0, s_t1 = s_track[:n_seg], s_t0[:n_seg], s_t1[:n_seg]
+    s_track, s_t0, s_t1 = found.track[:n_seg], found.t0[:n_seg], found.t1[:n_seg]
     seg_order = np.lexsort((s_t0, s_track))
     new_id = np.empty(n_seg + 1, dtype=np.int64)
     new_id[seg_order] = np.arange(n_seg)
     new_id[n_seg] = -1
-    seg_s = new_id[np.where(seg_s >= 0, seg_s, n_seg)]
+    seg_s = new_id[np.where(found.seg >= 0, found.seg, n_seg)]
 
     segment = np.empty(n, dtype=np.int64)
     reason = np.empty(n, dtype=np.int8)
     segment[order] = seg_s
-    reason[order] = reason_s
+    reason[order] = found.reason
     trk = s_track[seg_order]
     base = t_s[starts][trk]  # first time of the segment's track
     return SegmentLabels(
@@ -262,11 +265,11 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
         reason=reason,
         t_start=base + s_t0[seg_order],
         t_end=base + s_t1[seg_order],
-        velocity=s_vel[:n_seg][seg_order],
-        velocity_cov=s_vcov[:n_seg][seg_order],
-        chi2=s_chi2[:n_seg][seg_order],
-        dof=s_dof[:n_seg][seg_order],
-        n_plots=s_n[:n_seg][seg_order],
+        velocity=found.vel[:n_seg][seg_order],
+        velocity_cov=found.vcov[:n_seg][seg_order],
+        chi2=found.chi2[:n_seg][seg_order],
+        dof=found.dof[:n_seg][seg_order],
+        n_plots=found.n_plots[:n_seg][seg_order],
         track=tr_s[starts][trk],
     )
 
@@ -331,44 +334,67 @@ def _empty_labels() -> SegmentLabels:
 # ----------------------------------------------------------------------------------------------------------
 
 
+class _Parts(NamedTuple):
+    """The parts of one gap-free interval, a doubly linked list of atoms (cap,) in time order: index range
+    ``lo, hi``, status ``st`` (``_ST_*``), (S2) over the channels with >= 3 plots ``c2, df``, merge cost with
+    the successor ``cost`` and the union's status ``mst`` (:func:`_set_cost`), links ``nxt, prv`` (-1: none)
+    and ``tested`` (ends tested by (S4)). :func:`_split_atoms` fills only ``lo, hi, st``."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    st: np.ndarray
+    c2: np.ndarray
+    df: np.ndarray
+    cost: np.ndarray
+    mst: np.ndarray
+    nxt: np.ndarray
+    prv: np.ndarray
+    tested: np.ndarray
+
+
+class _Found(NamedTuple):
+    """What :func:`_segment_core` finds. Per plot (n,): ``seg`` segment id (-1 outside segments, ids in order
+    of discovery) and ``reason`` code (int8). Per segment (rows sized ``n // min_plots + 1``, the first
+    ``n_seg`` used): ``track`` index, first/last used time ``t0, t1``, velocity ``vel`` (2,) and its
+    covariance ``vcov`` (2, 2), statistic (S2) ``chi2`` and ``dof``, and ``n_plots``."""
+
+    seg: np.ndarray
+    reason: np.ndarray
+    track: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    vel: np.ndarray
+    vcov: np.ndarray
+    chi2: np.ndarray
+    dof: np.ndarray
+    n_plots: np.ndarray
+
+
 @nb.njit(cache=True)
-def _split_atoms(
-    t,
-    x,
-    y,
-    wxx,
-    wxy,
-    wyy,
-    lch,
-    lo0,
-    hi0,
-    C,
-    min_plots,
-    min_dur,
-    table,
-    z_alpha,
-    use_all,
-    theta,
-    ainv,
-    ok,
-    cnt,
-    chi2c,
-    rx,
-    ry,
-    contrib,
-    kuse,
-    a_lo,
-    a_hi,
-    a_st,
-    n_atoms,
-    g0,
-    g1,
-    gk,
-    gk_ok,
-):
+def _new_parts(cap):
+    """Empty :class:`_Parts` of ``cap`` atoms."""
+    return _Parts(
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.int64),
+        np.empty(cap, dtype=np.bool_),
+    )
+
+
+@nb.njit(cache=True)
+def _split_atoms(plots, settings, fits, lo0, hi0, g0, g1, gk, gk_ok, out, n_atoms):
     """Binary segmentation (steps 2-3) of [lo0, hi0) within the gap-free interval [g0, g1); appends the pieces,
-    in time order, to a_lo/a_hi/a_st. ``gk`` caches the kink profile of [g0, g1), computed on first use
-    (``gk_ok[0]``)."""
+    in time order, to ``out.lo/hi/st`` (:class:`_Parts`) from index ``n_atoms`` and returns the new count.
+    ``gk`` (n,) caches the kink profile of [g0, g1), computed on first use (``gk_ok[0]``)."""
+    t = plots.t
+    min_dur = settings.min_dur
+    C = fits.ok.shape[0]
     cap = 2 * (hi0 - lo0) + 4
     st_lo = np.empty(cap, dtype=np.int64)
     st_hi = np.empty(cap, dtype=np.int64)
@@ -381,52 +407,30 @@ def _split_atoms(
         hi = st_hi[sp]
         if hi <= lo:
             continue
-        chi2, dof, nc, chi2k, dofk, tref = fit_stats(
-            t,
-            x,
-            y,
-            wxx,
-            wxy,
-            wyy,
-            lch,
-            lo,
-            hi,
-            C,
-            min_plots,
-            use_all,
-            theta,
-            ainv,
-            ok,
-            cnt,
-            chi2c,
-            rx,
-            ry,
-            contrib,
-            kuse,
-        )
+        chi2, dof, nc, chi2k, dofk, tref = fit_stats(plots, settings, fits, lo, hi)
         if t[hi - 1] - t[lo] < min_dur or nc == 0:
             # too short or too few plots for a segment: split on while it fails, so that its CV parts can
             # still be merged with neighbouring pieces (step 2 of the merge below)
-            if dofk == 0 or passes_cv(chi2k, dofk, table, z_alpha):
+            if dofk == 0 or passes_cv(chi2k, dofk, settings):
                 st = _ST_SHORT_CV if t[hi - 1] - t[lo] < min_dur else _ST_FEW
             elif hi - lo < _MIN_SPLIT_PLOTS:
                 st = _ST_SHORT_MAN
             else:
                 st = _ST_SPLIT
-        elif passes_cv(chi2, dof, table, z_alpha):
+        elif passes_cv(chi2, dof, settings):
             st = _ST_PASS
         else:
             st = _ST_SPLIT
         if st != _ST_SPLIT:
-            a_lo[n_atoms] = lo
-            a_hi[n_atoms] = hi
-            a_st[n_atoms] = st
+            out.lo[n_atoms] = lo
+            out.hi[n_atoms] = hi
+            out.st[n_atoms] = st
             n_atoms += 1
             continue
         if not gk_ok[0]:
-            kink_profile(t, x, y, wxx, wxy, wyy, lch, g0, g1, C, 0.5 * min_dur, gk)
+            kink_profile(plots, g0, g1, C, 0.5 * min_dur, gk)
             gk_ok[0] = True
-        ks = kink_split(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, 0.5 * min_dur, gk)
+        ks = kink_split(plots, lo, hi, g0, g1, C, 0.5 * min_dur, gk)
         if ks < lo or ks >= hi - 1:
             ks = (lo + hi) // 2 - 1  # no usable kink: halve
             if ks < lo:
@@ -442,62 +446,53 @@ def _split_atoms(
 
 
 @nb.njit(cache=True)
-def _merge_cost(
-    t,
-    x,
-    y,
-    wxx,
-    wxy,
-    wyy,
-    lch,
-    lo,
-    mid,
-    hi,
-    C,
-    min_plots,
-    min_dur,
-    table,
-    z_alpha,
-    use_all,
-    theta,
-    ainv,
-    ok,
-    cnt,
-    chi2c,
-    rx,
-    ry,
-    contrib,
-    kuse,
-    chi2k_a,
-    dofk_a,
-    chi2k_b,
-    dofk_b,
-):
-    """Cost of merging the adjacent pieces [lo, mid) and [mid, hi): ``d / thr(ddof)`` for the increment
-    ``d = T(union) - T(a) - T(b)`` of (S2) over channels with >= 3 plots (chi2(ddof) if both pieces lie on the
-    same CV lines); 1e300 when the increment or the union fails its test. Also returns the union's status."""
-    chi2, dof, nc, chi2k, dofk, tref = fit_stats(
-        t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
-    )
-    ddof = dofk - dofk_a - dofk_b
+def _fit_part(plots, settings, fits, parts, i):
+    """(S2) over the channels with >= 3 plots of atom ``i`` into ``parts.c2[i]``, ``parts.df[i]``."""
+    res = fit_stats(plots, settings, fits, parts.lo[i], parts.hi[i])
+    parts.c2[i] = res[3]
+    parts.df[i] = res[4]
+
+
+@nb.njit(cache=True)
+def _merge_cost(plots, settings, fits, parts, i, j):
+    """Cost of merging the adjacent atoms ``i`` = [lo, mid) and ``j`` = [mid, hi): ``d / thr(ddof)`` for the
+    increment ``d = T(union) - T(a) - T(b)`` of (S2) over channels with >= 3 plots (chi2(ddof) if both pieces
+    lie on the same CV lines); 1e300 when the increment or the union fails its test. Also returns the union's
+    status."""
+    lo = parts.lo[i]
+    hi = parts.hi[j]
+    chi2, dof, nc, chi2k, dofk, tref = fit_stats(plots, settings, fits, lo, hi)
+    ddof = dofk - parts.df[i] - parts.df[j]
     if ddof <= 0:
         return 1e300, _ST_SHORT_MAN
-    d = chi2k - chi2k_a - chi2k_b
-    thr = chi2_threshold(ddof, table, z_alpha)
+    d = chi2k - parts.c2[i] - parts.c2[j]
+    thr = chi2_threshold(ddof, settings)
     if d > thr:
         return 1e300, _ST_SHORT_MAN
     if nc > 0:
-        if not passes_cv(chi2, dof, table, z_alpha):
+        if not passes_cv(chi2, dof, settings):
             return 1e300, _ST_SHORT_MAN
-    elif not passes_cv(chi2k, dofk, table, z_alpha):
+    elif not passes_cv(chi2k, dofk, settings):
         return 1e300, _ST_SHORT_MAN
-    if t[hi - 1] - t[lo] < min_dur:
+    t = plots.t
+    if t[hi - 1] - t[lo] < settings.min_dur:
         st = _ST_SHORT_CV
     elif nc == 0:
         st = _ST_FEW
     else:
         st = _ST_PASS
     return max(d, 0.0) / thr, st
+
+
+@nb.njit(cache=True)
+def _set_cost(plots, settings, fits, parts, i):
+    """Merge cost of atom ``i`` with its successor (1e300 if not mergeable) into ``parts.cost[i]``, and the
+    union's status into ``parts.mst[i]``."""
+    parts.cost[i] = 1e300
+    j = parts.nxt[i]
+    if j < 0 or parts.st[i] == _ST_SHORT_MAN or parts.st[j] == _ST_SHORT_MAN:
+        return
+    parts.cost[i], parts.mst[i] = _merge_cost(plots, settings, fits, parts, i, j)
 
 
 @nb.njit(cache=True)
@@ -515,100 +510,215 @@ def _part_reason(t, lo, hi, st, min_dur):
 
 
 @nb.njit(cache=True)
-def _set_cost(
-    t,
-    x,
-    y,
-    wxx,
-    wxy,
-    wyy,
-    lch,
-    i,
-    C,
-    min_plots,
-    min_dur,
-    table,
-    z_alpha,
-    use_all,
-    theta,
-    ainv,
-    ok,
-    cnt,
-    chi2c,
-    rx,
-    ry,
-    contrib,
-    kuse,
-    a_lo,
-    a_hi,
-    a_st,
-    a_c2,
-    a_df,
-    a_nxt,
-    a_cost,
-    a_mst,
-):
-    """Merge cost of atom ``i`` with its successor (1e300 if not mergeable)."""
-    a_cost[i] = 1e300
-    j = a_nxt[i]
-    if j < 0 or a_st[i] == _ST_SHORT_MAN or a_st[j] == _ST_SHORT_MAN:
-        return
-    a_cost[i], a_mst[i] = _merge_cost(
-        t,
-        x,
-        y,
-        wxx,
-        wxy,
-        wyy,
-        lch,
-        a_lo[i],
-        a_hi[i],
-        a_hi[j],
-        C,
-        min_plots,
-        min_dur,
-        table,
-        z_alpha,
-        use_all,
-        theta,
-        ainv,
-        ok,
-        cnt,
-        chi2c,
-        rx,
-        ry,
-        contrib,
-        kuse,
-        a_c2[i],
-        a_df[i],
-        a_c2[j],
-        a_df[j],
-    )
+def _merge_parts(plots, settings, fits, parts, head):
+    """Step 4: merge adjacent consistent atoms of the list from ``head``, most consistent pair (lowest cost
+    below 1) first, until no pair is mergeable. This repairs splits that fell inside a straight leg."""
+    a_cost = parts.cost
+    a_nxt = parts.nxt
+    while True:
+        best = 1.0
+        bi = -1
+        i = head
+        while i >= 0:
+            if a_cost[i] < best:
+                best = a_cost[i]
+                bi = i
+            i = a_nxt[i]
+        if bi < 0:
+            break
+        j = a_nxt[bi]
+        parts.hi[bi] = parts.hi[j]
+        parts.st[bi] = parts.mst[bi]
+        parts.tested[bi] = False
+        a_nxt[bi] = a_nxt[j]
+        if a_nxt[j] >= 0:
+            parts.prv[a_nxt[j]] = bi
+        _fit_part(plots, settings, fits, parts, bi)
+        for i in (parts.prv[bi], bi):
+            if i >= 0:
+                _set_cost(plots, settings, fits, parts, i)
 
 
 @nb.njit(cache=True)
-def _segment_core(
-    t, x, y, wxx, wxy, wyy, lch, starts, ends, n_ch, alpha, min_dur, min_plots, max_gap, window, table, z_alpha
-):
-    """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted plots (n,) with ``n_ch[tr]``
-    channels (``lch`` renumbered 0..C-1 per aircraft); ``table`` holds the chi-square quantiles of (S2).
+def _trim_ends(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf, head, n_alloc):
+    """Step 5 over the atoms of the gap-free interval [g0, g1) from ``head``: the onset tests (S4) at the ends
+    of every untested segment; trimmed ends become manoeuvre atoms, the shortened segment is tested (and
+    split) again (in ``buf``, :class:`_Parts` of the track's size), and the costs around the replacement are
+    renewed. Returns the new ``head``, the atoms allocated ``n_alloc`` and whether anything changed."""
+    a_lo = parts.lo
+    a_hi = parts.hi
+    a_st = parts.st
+    a_nxt = parts.nxt
+    a_prv = parts.prv
+    a_tested = parts.tested
+    b_lo = buf.lo
+    b_hi = buf.hi
+    b_st = buf.st
+    cap = a_lo.shape[0]
+    changed = False
+    i = head
+    while i >= 0:
+        nxt = a_nxt[i]
+        if a_st[i] != _ST_PASS or a_tested[i] or settings.window <= 0.0:
+            a_tested[i] = True
+            i = nxt
+            continue
+        a_tested[i] = True
+        lo = a_lo[i]
+        hi = a_hi[i]
+        new_lo, new_hi = end_tests(plots, settings, fits, lo, hi, g0, g1)
+        if new_lo == lo and new_hi == hi:
+            i = nxt
+            continue
+        if n_alloc + (new_hi - new_lo) + 2 > cap:
+            i = nxt  # no room for more pieces (not reached in practice): keep the segment
+            continue
+        changed = True
+        # replacement atoms for [lo, hi): [lo, new_lo) manoeuvre, re-split middle, [new_hi, hi)
+        Q = 0
+        if new_lo > lo:
+            b_lo[Q] = lo
+            b_hi[Q] = new_lo
+            b_st[Q] = _ST_SHORT_MAN
+            Q += 1
+        if new_hi > new_lo:
+            Q = _split_atoms(plots, settings, fits, new_lo, new_hi, g0, g1, gk, gk_ok, buf, Q)
+        if hi > new_hi and new_hi >= new_lo:
+            b_lo[Q] = max(new_hi, lo)
+            b_hi[Q] = hi
+            b_st[Q] = _ST_SHORT_MAN
+            Q += 1
+        prv = a_prv[i]
+        last = prv
+        for q in range(Q):
+            k = i if q == 0 else n_alloc
+            if q > 0:
+                n_alloc += 1
+            a_lo[k] = b_lo[q]
+            a_hi[k] = b_hi[q]
+            a_st[k] = b_st[q]
+            a_tested[k] = True  # the new ends are the tested ones
+            _fit_part(plots, settings, fits, parts, k)
+            a_prv[k] = last
+            if last >= 0:
+                a_nxt[last] = k
+            else:
+                head = k
+            last = k
+        a_nxt[last] = nxt
+        if nxt >= 0:
+            a_prv[nxt] = last
+        k = i
+        if prv >= 0:
+            k = prv
+        while k >= 0 and k != nxt:
+            _set_cost(plots, settings, fits, parts, k)
+            k = a_nxt[k]
+        i = nxt
+    return head, n_alloc, changed
 
-    Returns per plot ``seg`` (n,) (-1 outside segments, ids in order of discovery) and ``reason`` (n,), per
-    segment (the first ``n_seg`` rows of arrays sized ``n // min_plots + 1``) the track, first/last time,
-    velocity (2,) and its covariance (2, 2), statistic (S2), dof and number of plots, and ``n_seg``.
+
+@nb.njit(cache=True)
+def _label_parts(plots, settings, fits, parts, head, tr, found, n_seg):
+    """Step 6 for the atoms from ``head`` of aircraft ``tr``: reason codes of every plot, and the atoms that
+    pass (and last ``min_duration_s`` over their contributing channels) as segments ``n_seg, n_seg + 1, ...``
+    into ``found`` (:class:`_Found`). Returns the new segment count."""
+    t = plots.t
+    lch = plots.lch
+    min_dur = settings.min_dur
+    seg = found.seg
+    reason = found.reason
+    contrib = fits.contrib
+    i = head
+    while i >= 0:
+        lo = parts.lo[i]
+        hi = parts.hi[i]
+        st = parts.st[i]
+        i = parts.nxt[i]
+        if st != _ST_PASS:
+            code = _part_reason(t, lo, hi, st, min_dur)
+            for kk in range(lo, hi):
+                reason[kk] = code
+            continue
+        chi2, dof, nc, chi2k, dofk, tref = fit_stats(plots, settings, fits, lo, hi)
+        t_first = 1e300
+        t_last = -1e300
+        for kk in range(lo, hi):
+            if contrib[lch[kk]]:
+                t_first = min(t_first, t[kk])
+                t_last = max(t_last, t[kk])
+        if t_last - t_first < min_dur:
+            for kk in range(lo, hi):
+                reason[kk] = TOO_SHORT
+            continue
+        sid = n_seg
+        n_seg += 1
+        npl = 0
+        for kk in range(lo, hi):
+            if contrib[lch[kk]]:
+                seg[kk] = sid
+                reason[kk] = IN_SEGMENT
+                npl += 1
+            else:
+                reason[kk] = TOO_FEW_PLOTS
+        mean_velocity(fits, contrib, found.vel[sid], found.vcov[sid])
+        found.track[sid] = tr
+        found.t0[sid] = t_first
+        found.t1[sid] = t_last
+        found.chi2[sid] = chi2
+        found.dof[sid] = dof
+        found.n_plots[sid] = npl
+    return n_seg
+
+
+@nb.njit(cache=True)
+def _segment_interval(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf):
+    """Steps 2-5 for the gap-free interval [g0, g1): binary segmentation into the atoms of ``parts``
+    (:class:`_Parts`, a doubly linked list in time order), then rounds of merge (step 4) and end tests
+    (step 5) until nothing changes (at most ``_MAX_ROUNDS``). Returns the list's head."""
+    gk_ok[0] = False
+    P = _split_atoms(plots, settings, fits, g0, g1, g0, g1, gk, gk_ok, parts, 0)
+    n_alloc = P
+    head = 0
+    for i in range(P):
+        parts.nxt[i] = i + 1 if i + 1 < P else -1
+        parts.prv[i] = i - 1
+        parts.tested[i] = False
+        _fit_part(plots, settings, fits, parts, i)
+    for i in range(P):
+        _set_cost(plots, settings, fits, parts, i)
+    for _round in range(_MAX_ROUNDS):
+        _merge_parts(plots, settings, fits, parts, head)
+        head, n_alloc, changed = _trim_ends(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf, head, n_alloc)
+        if not changed:
+            break
+    return head
+
+
+@nb.njit(cache=True)
+def _segment_core(plots, settings, starts, ends, n_ch):
+    """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted ``plots`` (n,) (:class:`Plots`,
+    ``lch`` renumbered 0..C-1 per aircraft) with ``n_ch[tr]`` channels, tested with ``settings``
+    (:class:`Settings`). Returns :class:`_Found` and the number of segments ``n_seg``.
     """
+    t = plots.t
     n = t.shape[0]
-    seg = -np.ones(n, dtype=np.int64)
-    reason = np.zeros(n, dtype=np.int8)
-    max_seg = n // min_plots + 1
-    s_track = np.zeros(max_seg, dtype=np.int64)
-    s_t0 = np.zeros(max_seg)
-    s_t1 = np.zeros(max_seg)
-    s_vel = np.zeros((max_seg, 2))
-    s_vcov = np.zeros((max_seg, 2, 2))
-    s_chi2 = np.zeros(max_seg)
-    s_dof = np.zeros(max_seg, dtype=np.int64)
-    s_n = np.zeros(max_seg, dtype=np.int64)
+    max_seg = n // settings.min_plots + 1
+    found = _Found(
+        -np.ones(n, dtype=np.int64),
+        np.zeros(n, dtype=np.int8),
+        np.zeros(max_seg, dtype=np.int64),
+        np.zeros(max_seg),
+        np.zeros(max_seg),
+        np.zeros((max_seg, 2)),
+        np.zeros((max_seg, 2, 2)),
+        np.zeros(max_seg),
+        np.zeros(max_seg, dtype=np.int64),
+        np.zeros(max_seg, dtype=np.int64),
+    )
+    reason = found.reason
+    max_gap = settings.max_gap
+    min_dur = settings.min_dur
     n_seg = 0
     rx = np.zeros(n)
     ry = np.zeros(n)
@@ -617,33 +727,13 @@ def _segment_core(
     for tr in range(starts.shape[0]):
         lo_t = starts[tr]
         hi_t = ends[tr]
-        C = n_ch[tr]
-        theta = np.zeros((C, 4))
-        ainv = np.zeros((C, 4, 4))
-        ok = np.zeros(C, dtype=np.bool_)
-        cnt = np.zeros(C, dtype=np.int64)
-        chi2c = np.zeros(C)
-        use_all = np.ones(C, dtype=np.bool_)
-        contrib = np.zeros(C, dtype=np.bool_)
-        kuse = np.zeros(C, dtype=np.bool_)
+        fits = new_line_fits(n_ch[tr], rx, ry)
         m_tr = hi_t - lo_t
-        cap = 3 * m_tr + 4  # atoms ever created: a partition refined by trims and re-splits
-        a_lo = np.empty(cap, dtype=np.int64)
-        a_hi = np.empty(cap, dtype=np.int64)
-        a_st = np.empty(cap, dtype=np.int64)
-        a_c2 = np.empty(cap)
-        a_df = np.empty(cap, dtype=np.int64)
-        a_cost = np.empty(cap)
-        a_mst = np.empty(cap, dtype=np.int64)
-        a_nxt = np.empty(cap, dtype=np.int64)
-        a_prv = np.empty(cap, dtype=np.int64)
-        a_tested = np.empty(cap, dtype=np.bool_)
-        b_lo = np.empty(m_tr, dtype=np.int64)
-        b_hi = np.empty(m_tr, dtype=np.int64)
-        b_st = np.empty(m_tr, dtype=np.int64)
+        parts = _new_parts(3 * m_tr + 4)  # atoms ever created: a partition refined by trims and re-splits
+        buf = _new_parts(m_tr)  # replacement atoms of one trimmed segment
         g0 = lo_t
         while g0 < hi_t:
-            # gap-free interval [g0, g1)
+            # 1. gap-free interval [g0, g1)
             g1 = g0 + 1
             while g1 < hi_t and t[g1] - t[g1 - 1] <= max_gap:
                 g1 += 1
@@ -651,430 +741,8 @@ def _segment_core(
                 code = GAP if (g0 > lo_t or g1 < hi_t) else TOO_SHORT
                 for kk in range(g0, g1):
                     reason[kk] = code
-                g0 = g1
-                continue
-            # 1. binary segmentation into pieces (a doubly linked list of atoms, in time order)
-            gk_ok[0] = False
-            P = _split_atoms(
-                t,
-                x,
-                y,
-                wxx,
-                wxy,
-                wyy,
-                lch,
-                g0,
-                g1,
-                C,
-                min_plots,
-                min_dur,
-                table,
-                z_alpha,
-                use_all,
-                theta,
-                ainv,
-                ok,
-                cnt,
-                chi2c,
-                rx,
-                ry,
-                contrib,
-                kuse,
-                a_lo,
-                a_hi,
-                a_st,
-                0,
-                g0,
-                g1,
-                gk,
-                gk_ok,
-            )
-            n_alloc = P
-            head = 0
-            for i in range(P):
-                a_nxt[i] = i + 1 if i + 1 < P else -1
-                a_prv[i] = i - 1
-                a_tested[i] = False
-                res = fit_stats(
-                    t,
-                    x,
-                    y,
-                    wxx,
-                    wxy,
-                    wyy,
-                    lch,
-                    a_lo[i],
-                    a_hi[i],
-                    C,
-                    min_plots,
-                    use_all,
-                    theta,
-                    ainv,
-                    ok,
-                    cnt,
-                    chi2c,
-                    rx,
-                    ry,
-                    contrib,
-                    kuse,
-                )
-                a_c2[i] = res[3]
-                a_df[i] = res[4]
-            for i in range(P):
-                _set_cost(
-                    t,
-                    x,
-                    y,
-                    wxx,
-                    wxy,
-                    wyy,
-                    lch,
-                    i,
-                    C,
-                    min_plots,
-                    min_dur,
-                    table,
-                    z_alpha,
-                    use_all,
-                    theta,
-                    ainv,
-                    ok,
-                    cnt,
-                    chi2c,
-                    rx,
-                    ry,
-                    contrib,
-                    kuse,
-                    a_lo,
-                    a_hi,
-                    a_st,
-                    a_c2,
-                    a_df,
-                    a_nxt,
-                    a_cost,
-                    a_mst,
-                )
-            for _round in range(_MAX_ROUNDS):
-                # 2. merge adjacent consistent pieces, most consistent pair first (repairs splits that fell
-                #    inside a straight leg)
-                while True:
-                    best = 1.0
-                    bi = -1
-                    i = head
-                    while i >= 0:
-                        if a_cost[i] < best:
-                            best = a_cost[i]
-                            bi = i
-                        i = a_nxt[i]
-                    if bi < 0:
-                        break
-                    j = a_nxt[bi]
-                    a_hi[bi] = a_hi[j]
-                    a_st[bi] = a_mst[bi]
-                    a_tested[bi] = False
-                    a_nxt[bi] = a_nxt[j]
-                    if a_nxt[j] >= 0:
-                        a_prv[a_nxt[j]] = bi
-                    res = fit_stats(
-                        t,
-                        x,
-                        y,
-                        wxx,
-                        wxy,
-                        wyy,
-                        lch,
-                        a_lo[bi],
-                        a_hi[bi],
-                        C,
-                        min_plots,
-                        use_all,
-                        theta,
-                        ainv,
-                        ok,
-                        cnt,
-                        chi2c,
-                        rx,
-                        ry,
-                        contrib,
-                        kuse,
-                    )
-                    a_c2[bi] = res[3]
-                    a_df[bi] = res[4]
-                    for i in (a_prv[bi], bi):
-                        if i >= 0:
-                            _set_cost(
-                                t,
-                                x,
-                                y,
-                                wxx,
-                                wxy,
-                                wyy,
-                                lch,
-                                i,
-                                C,
-                                min_plots,
-                                min_dur,
-                                table,
-                                z_alpha,
-                                use_all,
-                                theta,
-                                ainv,
-                                ok,
-                                cnt,
-                                chi2c,
-                                rx,
-                                ry,
-                                contrib,
-                                kuse,
-                                a_lo,
-                                a_hi,
-                                a_st,
-                                a_c2,
-                                a_df,
-                                a_nxt,
-                                a_cost,
-                                a_mst,
-                            )
-                # 3. onset tests (S4) at the ends of every untested segment; trimmed ends become manoeuvre
-                #    pieces, the shortened segment is tested (and split) again
-                changed = False
-                i = head
-                while i >= 0:
-                    nxt = a_nxt[i]
-                    if a_st[i] != _ST_PASS or a_tested[i] or window <= 0.0:
-                        a_tested[i] = True
-                        i = nxt
-                        continue
-                    a_tested[i] = True
-                    lo = a_lo[i]
-                    hi = a_hi[i]
-                    new_lo, new_hi = end_tests(
-                        t,
-                        x,
-                        y,
-                        wxx,
-                        wxy,
-                        wyy,
-                        lch,
-                        lo,
-                        hi,
-                        g0,
-                        g1,
-                        C,
-                        min_plots,
-                        alpha,
-                        window,
-                        use_all,
-                        theta,
-                        ainv,
-                        ok,
-                        cnt,
-                        chi2c,
-                        rx,
-                        ry,
-                        contrib,
-                        kuse,
-                    )
-                    if new_lo == lo and new_hi == hi:
-                        i = nxt
-                        continue
-                    if n_alloc + (new_hi - new_lo) + 2 > cap:
-                        i = nxt  # no room for more pieces (not reached in practice): keep the segment
-                        continue
-                    changed = True
-                    # replacement atoms for [lo, hi): [lo, new_lo) manoeuvre, re-split middle, [new_hi, hi)
-                    Q = 0
-                    if new_lo > lo:
-                        b_lo[Q] = lo
-                        b_hi[Q] = new_lo
-                        b_st[Q] = _ST_SHORT_MAN
-                        Q += 1
-                    if new_hi > new_lo:
-                        Q = _split_atoms(
-                            t,
-                            x,
-                            y,
-                            wxx,
-                            wxy,
-                            wyy,
-                            lch,
-                            new_lo,
-                            new_hi,
-                            C,
-                            min_plots,
-                            min_dur,
-                            table,
-                            z_alpha,
-                            use_all,
-                            theta,
-                            ainv,
-                            ok,
-                            cnt,
-                            chi2c,
-                            rx,
-                            ry,
-                            contrib,
-                            kuse,
-                            b_lo,
-                            b_hi,
-                            b_st,
-                            Q,
-                            g0,
-                            g1,
-                            gk,
-                            gk_ok,
-                        )
-                    if hi > new_hi and new_hi >= new_lo:
-                        b_lo[Q] = max(new_hi, lo)
-                        b_hi[Q] = hi
-                        b_st[Q] = _ST_SHORT_MAN
-                        Q += 1
-                    prv = a_prv[i]
-                    last = prv
-                    for q in range(Q):
-                        k = i if q == 0 else n_alloc
-                        if q > 0:
-                            n_alloc += 1
-                        a_lo[k] = b_lo[q]
-                        a_hi[k] = b_hi[q]
-                        a_st[k] = b_st[q]
-                        a_tested[k] = True  # the new ends are the tested ones
-                        res = fit_stats(
-                            t,
-                            x,
-                            y,
-                            wxx,
-                            wxy,
-                            wyy,
-                            lch,
-                            b_lo[q],
-                            b_hi[q],
-                            C,
-                            min_plots,
-                            use_all,
-                            theta,
-                            ainv,
-                            ok,
-                            cnt,
-                            chi2c,
-                            rx,
-                            ry,
-                            contrib,
-                            kuse,
-                        )
-                        a_c2[k] = res[3]
-                        a_df[k] = res[4]
-                        a_prv[k] = last
-                        if last >= 0:
-                            a_nxt[last] = k
-                        else:
-                            head = k
-                        last = k
-                    a_nxt[last] = nxt
-                    if nxt >= 0:
-                        a_prv[nxt] = last
-                    k = i
-                    if prv >= 0:
-                        k = prv
-                    while k >= 0 and k != nxt:
-                        _set_cost(
-                            t,
-                            x,
-                            y,
-                            wxx,
-                            wxy,
-                            wyy,
-                            lch,
-                            k,
-                            C,
-                            min_plots,
-                            min_dur,
-                            table,
-                            z_alpha,
-                            use_all,
-                            theta,
-                            ainv,
-                            ok,
-                            cnt,
-                            chi2c,
-                            rx,
-                            ry,
-                            contrib,
-                            kuse,
-                            a_lo,
-                            a_hi,
-                            a_st,
-                            a_c2,
-                            a_df,
-                            a_nxt,
-                            a_cost,
-                            a_mst,
-                        )
-                        k = a_nxt[k]
-                    i = nxt
-                if not changed:
-                    break
-            # 4. labels and accepted segments
-            i = head
-            while i >= 0:
-                lo = a_lo[i]
-                hi = a_hi[i]
-                st = a_st[i]
-                i = a_nxt[i]
-                if st != _ST_PASS:
-                    code = _part_reason(t, lo, hi, st, min_dur)
-                    for kk in range(lo, hi):
-                        reason[kk] = code
-                    continue
-                chi2, dof, nc, chi2k, dofk, tref = fit_stats(
-                    t,
-                    x,
-                    y,
-                    wxx,
-                    wxy,
-                    wyy,
-                    lch,
-                    lo,
-                    hi,
-                    C,
-                    min_plots,
-                    use_all,
-                    theta,
-                    ainv,
-                    ok,
-                    cnt,
-                    chi2c,
-                    rx,
-                    ry,
-                    contrib,
-                    kuse,
-                )
-                t_first = 1e300
-                t_last = -1e300
-                for kk in range(lo, hi):
-                    if contrib[lch[kk]]:
-                        t_first = min(t_first, t[kk])
-                        t_last = max(t_last, t[kk])
-                if t_last - t_first < min_dur:
-                    for kk in range(lo, hi):
-                        reason[kk] = TOO_SHORT
-                    continue
-                sid = n_seg
-                n_seg += 1
-                npl = 0
-                for kk in range(lo, hi):
-                    if contrib[lch[kk]]:
-                        seg[kk] = sid
-                        reason[kk] = IN_SEGMENT
-                        npl += 1
-                    else:
-                        reason[kk] = TOO_FEW_PLOTS
-                mean_velocity(C, contrib, theta, ainv, s_vel[sid], s_vcov[sid])
-                s_track[sid] = tr
-                s_t0[sid] = t_first
-                s_t1[sid] = t_last
-                s_chi2[sid] = chi2
-                s_dof[sid] = dof
-                s_n[sid] = npl
+            else:
+                head = _segment_interval(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf)
+                n_seg = _label_parts(plots, settings, fits, parts, head, tr, found, n_seg)
             g0 = g1
-    return seg, reason, s_track, s_t0, s_t1, s_vel, s_vcov, s_chi2, s_dof, s_n, n_seg
+    return found, n_seg

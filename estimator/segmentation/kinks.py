@@ -19,8 +19,8 @@ compromise between several manoeuvres. :func:`kink_profile` evaluates ``G`` once
 of a gap-free interval, O(n) for windows of bounded size; :func:`kink_split` reuses that profile inside a part
 and evaluates again only the candidates whose window reaches beyond the part (clipped to it).
 
-Arrays: per plot (n,) ``t``, ``x``, ``y``, ``wxx, wxy, wyy`` (``W_k``), ``lch`` (channel 0..C-1 within the
-aircraft); ``gk`` (n,) the profile.
+Arrays: the plots (n,) as :class:`~estimator.segmentation.lines.Plots` (``t``, ``x``, ``y``, ``W_k``, channel
+``lch`` 0..C-1 within the aircraft); ``gk`` (n,) the profile.
 """
 
 from __future__ import annotations
@@ -28,15 +28,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from estimator.segmentation.lines import (
-    add_cv_plot,
-    add_regressor,
-    add_schur,
-    cv_normal_matrix,
-    glr2,
-    inv4,
-    line_solution,
-)
+from estimator.segmentation.lines import add_cv_plot, add_regressor, add_schur, glr2, solve_line
 
 __all__ = ["kink_glr", "kink_profile", "kink_split"]
 
@@ -61,8 +53,13 @@ def _kink_scratch(C):
 def kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp, theta, AB):
     """Kink GLR ``G(s)`` of (S3) at ``s = t[k]`` over the window plots [w0, w1): per-channel lines fitted in
     the window (channels with < 3 plots there left out), times referred to ``s`` and positions to plot ``k``.
-    ``A`` ... ``AB`` are work arrays (see ``_kink_scratch``). Returns -1 when the kink is not determined
-    (e.g. no plots on one side)."""
+    ``t`` ... ``lch`` are the fields of :class:`~estimator.segmentation.lines.Plots`, ``A`` ... ``AB`` work
+    arrays for C channels (see ``_kink_scratch``). Returns -1 when the kink is not determined (e.g. no plots
+    on one side).
+
+    The one kernel evaluated per candidate takes the arrays themselves, unpacked once per interval by
+    :func:`kink_profile` / :func:`kink_split`: taking them out of a bundle here would cost a reference
+    count per array and candidate (measured: the kink profile 1.75 times slower)."""
     s = t[k]
     for c in range(C):
         nc[c] = 0
@@ -100,10 +97,8 @@ def kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp,
     for c in range(C):
         if nc[c] < 3:
             continue
-        cv_normal_matrix(A, c, tmp)
-        if not inv4(tmp, ainv, c):
+        if not solve_line(A, bv, c, tmp, ainv, theta):
             return -1.0
-        line_solution(ainv, bv, c, theta)
         q00, q01, q11 = add_schur(ainv, B, c, AB, q00, q01, q11)
         for i in range(4):
             m0 -= B[c, i, 0] * theta[c, i]
@@ -112,9 +107,10 @@ def kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp,
 
 
 @nb.njit(cache=True)
-def kink_profile(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, half_window, out):
+def kink_profile(plots, lo, hi, C, half_window, out):
     """``out[k]`` = kink GLR (S3) at ``t[k]`` over the plots of [lo, hi) within ``half_window`` of it, for
-    every k in [lo, hi - 1) whose successor has a later time (-1 elsewhere)."""
+    every k in [lo, hi - 1) whose successor has a later time (-1 elsewhere); ``C`` channels."""
+    t, x, y, wxx, wxy, wyy, lch = plots
     A, bv, B, nc, ainv, tmp, theta, AB = _kink_scratch(C)
     w0 = lo
     w1 = lo
@@ -130,13 +126,14 @@ def kink_profile(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, half_window, out):
 
 
 @nb.njit(cache=True)
-def kink_split(t, x, y, wxx, wxy, wyy, lch, lo, hi, g0, g1, C, half_window, gk):
+def kink_split(plots, lo, hi, g0, g1, C, half_window, gk):
     """Index k of the split [lo, k] | [k+1, hi) at the strongest local velocity change (the maximum of (S3)).
 
     ``gk`` is the kink profile of the gap-free interval [g0, g1) (:func:`kink_profile`): a candidate whose
     window holds no plot outside [lo, hi) keeps that value; the few near the ends of [lo, hi) are evaluated
     again with their windows clipped to [lo, hi). Returns -1 if no candidate is usable.
     """
+    t, x, y, wxx, wxy, wyy, lch = plots
     A, bv, B, nc, ainv, tmp, theta, AB = _kink_scratch(C)
     best = -1.0
     best_k = -1

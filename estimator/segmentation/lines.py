@@ -15,9 +15,18 @@ its own line, which absorbs the channel's constant position offset and a slow li
 
 :func:`add_cv_plot` adds one plot to ``A_c`` (its upper triangle only) and ``b_c``; :func:`cv_normal_matrix`
 completes the symmetric (4, 4) matrix; :func:`inv4` inverts it by 2x2 blocks and :func:`line_solution` gives
-``theta_c``. :func:`fit_lines` does this for every channel of an interval and keeps ``theta`` (C, 4), ``A_c^-1``
-(C, 4, 4) and the residuals. Per-channel arrays are indexed by the channel inside the helpers (no array views
-in the loops, which would cost a reference count each).
+``theta_c`` (:func:`solve_line` chains the three). :func:`fit_lines` does this for every channel of an interval
+and keeps ``theta`` (C, 4), ``A_c^-1`` (C, 4, 4) and the residuals in :class:`LineFits`. Per-channel arrays are
+indexed by the channel inside the helpers (no array views in the loops, which would cost a reference count
+each).
+
+Kernel arguments
+----------------
+The compiled kernels of the package take three bundles (numba reads ``typing.NamedTuple`` of arrays and
+scalars), built once by :func:`estimator.segmentation.core.segment_tracks`: :class:`Plots` (the sorted
+plots, per plot (n,)), :class:`Settings` (the fixed settings of the tests) and :class:`LineFits` (the work
+arrays of one aircraft's fits, per channel (C,)). The kernels unpack the arrays they loop over into locals
+first.
 
 Chi-square statistic (S2)
 -------------------------
@@ -51,16 +60,23 @@ are compiled with numba; the accumulators keep the order of the floating-point s
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
 __all__ = [
+    "Plots",
+    "Settings",
+    "LineFits",
+    "new_line_fits",
     "chi2_threshold",
     "passes_cv",
     "inv4",
     "add_cv_plot",
     "cv_normal_matrix",
     "line_solution",
+    "solve_line",
     "line_residual",
     "nis",
     "fit_lines",
@@ -73,24 +89,96 @@ __all__ = [
 
 
 # ----------------------------------------------------------------------------------------------------------
+# Kernel arguments
+# ----------------------------------------------------------------------------------------------------------
+
+
+class Plots(NamedTuple):
+    """The plots of all aircraft sorted by (aircraft, time), each (n,): time ``t`` (s) and position ``x, y``
+    (m), both referred to the aircraft's first plot; the weight ``W_k = R_k^-1 = [[wxx, wxy], [wxy, wyy]]``
+    (m^-2); ``lch`` (int64) the channel, renumbered 0..C-1 within the aircraft."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    wxx: np.ndarray
+    wxy: np.ndarray
+    wyy: np.ndarray
+    lch: np.ndarray
+
+
+class Settings(NamedTuple):
+    """The fixed settings of the tests (:class:`~estimator.segmentation.core.SegmentationOptions`):
+    false-alarm probability ``alpha``, ``min_dur`` = ``min_duration_s``, ``min_plots``, ``max_gap`` =
+    ``max_gap_s``, ``window`` = ``onset_window_s``; ``table`` (D,) the upper ``alpha`` quantiles of chi2(dof)
+    for dof 1..D and ``z_alpha`` that of the standard normal (:func:`chi2_threshold`)."""
+
+    alpha: float
+    min_dur: float
+    min_plots: int
+    max_gap: float
+    window: float
+    table: np.ndarray
+    z_alpha: float
+
+
+class LineFits(NamedTuple):
+    """Work arrays of the per-channel fits (S1) of one aircraft with C channels, as :func:`fit_lines` and
+    :func:`fit_stats` leave them: ``theta`` (C, 4) = (px, py, vx, vy), ``ainv`` (C, 4, 4) = A_c^-1, ``ok``
+    (C,) fit defined, ``cnt`` (C,) plots, ``chi2c`` (C,) sum r^T W r, ``rx, ry`` (n,) residuals of the used
+    plots; ``contrib`` (C,) channels with >= min_plots plots and ``kuse`` (C,) with >= 3 (set by
+    :func:`fit_stats`); ``use_all`` (C,) all True."""
+
+    theta: np.ndarray
+    ainv: np.ndarray
+    ok: np.ndarray
+    cnt: np.ndarray
+    chi2c: np.ndarray
+    rx: np.ndarray
+    ry: np.ndarray
+    contrib: np.ndarray
+    kuse: np.ndarray
+    use_all: np.ndarray
+
+
+@nb.njit(cache=True)
+def new_line_fits(C, rx, ry):
+    """:class:`LineFits` for ``C`` channels, sharing the residual arrays ``rx, ry`` (n,)."""
+    return LineFits(
+        np.zeros((C, 4)),
+        np.zeros((C, 4, 4)),
+        np.zeros(C, dtype=np.bool_),
+        np.zeros(C, dtype=np.int64),
+        np.zeros(C),
+        rx,
+        ry,
+        np.zeros(C, dtype=np.bool_),
+        np.zeros(C, dtype=np.bool_),
+        np.ones(C, dtype=np.bool_),
+    )
+
+
+# ----------------------------------------------------------------------------------------------------------
 # Thresholds of (S2)
 # ----------------------------------------------------------------------------------------------------------
 
 
 @nb.njit(cache=True)
-def chi2_threshold(dof, table, z_alpha):
+def chi2_threshold(dof, settings):
     """Upper ``significance`` quantile of chi2(dof): ``table[dof - 1]`` (exact, (D,)) up to ``D = table.size``,
-    Wilson-Hilferty beyond it, ``dof (1 - h + z_alpha sqrt(h))^3`` with ``h = 2 / (9 dof)``."""
+    Wilson-Hilferty beyond it, ``dof (1 - h + z_alpha sqrt(h))^3`` with ``h = 2 / (9 dof)`` (``table`` and
+    ``z_alpha`` of :class:`Settings`)."""
+    table = settings.table
     if dof <= table.shape[0]:
         return table[dof - 1]
     h = 2.0 / (9.0 * dof)
-    return dof * (1.0 - h + z_alpha * np.sqrt(h)) ** 3
+    return dof * (1.0 - h + settings.z_alpha * np.sqrt(h)) ** 3
 
 
 @nb.njit(cache=True)
-def passes_cv(chi2, dof, table, z_alpha):
+def passes_cv(chi2, dof, settings):
     """True when the statistic (S2) ``chi2`` with ``dof > 0`` degrees of freedom passes the test."""
-    return dof > 0 and chi2 <= chi2_threshold(dof, table, z_alpha)
+    return dof > 0 and chi2 <= chi2_threshold(dof, settings)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -201,6 +289,18 @@ def line_solution(ainv, bv, c, theta):
 
 
 @nb.njit(cache=True)
+def solve_line(A, bv, c, tmp, ainv, theta):
+    """Solve the normal equations (S1) of channel ``c`` accumulated by :func:`add_cv_plot` in ``A[c]``,
+    ``bv[c]``: ``ainv[c] = A_c^-1``, ``theta[c] = A_c^-1 b_c`` (``tmp`` (4, 4) scratch for ``A_c``). False,
+    with ``ainv[c]`` and ``theta[c]`` untouched, when ``A_c`` is (near) singular (:func:`inv4`)."""
+    cv_normal_matrix(A, c, tmp)
+    if not inv4(tmp, ainv, c):
+        return False
+    line_solution(ainv, bv, c, theta)
+    return True
+
+
+@nb.njit(cache=True)
 def line_residual(t, x, y, k, c, tref, xref, yref, theta):
     """Residual ``r_k = z_k - H_k theta_c`` (2 floats) of plot ``k`` from the line ``theta[c]`` of (S1)
     (``theta`` (C, 4) at ``tref``, positions relative to ``xref, yref``)."""
@@ -222,14 +322,23 @@ def nis(wxx, wxy, wyy, k, r0, r1):
 
 
 @nb.njit(cache=True)
-def fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use, tref, xref, yref, theta, ainv, ok, cnt, chi2c, rx, ry):
-    """Per-channel weighted LS of (S1) over plots [lo, hi) of channels with ``use[c]``.
+def fit_lines(plots, fits, lo, hi, use, tref, xref, yref):
+    """Per-channel weighted LS of (S1) over plots [lo, hi) (:class:`Plots`) of channels with ``use[c]``.
 
-    Per plot (n,): ``t``, ``x``, ``y``, weights ``wxx, wxy, wyy``, channel ``lch`` in 0..C-1. Fills ``theta``
-    (C, 4) = (px, py, vx, vy) at ``tref`` (positions relative to ``xref, yref``), ``ainv`` (C, 4, 4) =
-    A_c^-1, ``ok`` (C,) (fit defined: >= 2 plots and A_c invertible), ``cnt`` (C,) plots, ``chi2c`` (C,)
-    sum r^T W r, and residuals ``rx, ry`` (n,) of every used plot.
+    Fills, in ``fits`` (:class:`LineFits`, C channels), ``theta`` (C, 4) = (px, py, vx, vy) at ``tref``
+    (positions relative to ``xref, yref``), ``ainv`` (C, 4, 4) = A_c^-1, ``ok`` (C,) (fit defined: >= 2 plots
+    and A_c invertible), ``cnt`` (C,) plots, ``chi2c`` (C,) sum r^T W r, and residuals ``rx, ry`` (n,) of
+    every used plot.
     """
+    t, x, y, wxx, wxy, wyy, lch = plots
+    theta = fits.theta
+    ainv = fits.ainv
+    ok = fits.ok
+    cnt = fits.cnt
+    chi2c = fits.chi2c
+    rx = fits.rx
+    ry = fits.ry
+    C = ok.shape[0]
     A = np.zeros((C, 4, 4))
     bv = np.zeros((C, 4))
     for c in range(C):
@@ -246,10 +355,7 @@ def fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use, tref, xref, yref, the
     for c in range(C):
         if not use[c] or cnt[c] < 2:
             continue
-        cv_normal_matrix(A, c, tmp)
-        if inv4(tmp, ainv, c):
-            ok[c] = True
-            line_solution(ainv, bv, c, theta)
+        ok[c] = solve_line(A, bv, c, tmp, ainv, theta)
     for k in range(lo, hi):
         c = lch[k]
         if not use[c] or not ok[c]:
@@ -261,24 +367,29 @@ def fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use, tref, xref, yref, the
 
 
 @nb.njit(cache=True)
-def fit_stats(
-    t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
-):
+def fit_stats(plots, settings, fits, lo, hi):
     """Fit (S1) on [lo, hi) (all channels, times referred to the middle, positions to plot ``lo``) and the
     sums of (S2).
 
-    Returns (chi2, dof, n_contrib) over channels with >= min_plots plots (``contrib`` (C,)) and (chi2k, dofk)
-    over channels with >= 3 plots (``kuse`` (C,)), and the reference time; the fit is left in ``theta``,
-    ``ainv``, ``ok``, ``cnt``, ``chi2c``, ``rx``, ``ry`` as by :func:`fit_lines`.
+    Returns (chi2, dof, n_contrib) over channels with >= ``settings.min_plots`` plots (``fits.contrib`` (C,))
+    and (chi2k, dofk) over channels with >= 3 plots (``fits.kuse`` (C,)), and the reference time; the fit is
+    left in ``fits`` as by :func:`fit_lines`.
     """
+    t = plots.t
     tref = 0.5 * (t[lo] + t[hi - 1])
-    fit_lines(t, x, y, wxx, wxy, wyy, lch, lo, hi, C, use_all, tref, x[lo], y[lo], theta, ainv, ok, cnt, chi2c, rx, ry)
+    fit_lines(plots, fits, lo, hi, fits.use_all, tref, plots.x[lo], plots.y[lo])
+    ok = fits.ok
+    cnt = fits.cnt
+    chi2c = fits.chi2c
+    contrib = fits.contrib
+    kuse = fits.kuse
+    min_plots = settings.min_plots
     chi2 = 0.0
     dof = 0
     nc = 0
     chi2k = 0.0
     dofk = 0
-    for c in range(C):
+    for c in range(ok.shape[0]):
         contrib[c] = ok[c] and cnt[c] >= min_plots
         kuse[c] = ok[c] and cnt[c] >= 3
         if contrib[c]:
@@ -292,16 +403,18 @@ def fit_stats(
 
 
 @nb.njit(cache=True)
-def mean_velocity(C, use, theta, ainv, vel, vcov):
-    """Information-weighted mean of the per-channel velocities of (S1) over channels with ``use[c]``:
-    ``P_c = ainv[c, 2:4, 2:4]``, ``vcov = (sum_c P_c^-1)^-1`` (2, 2), ``vel = vcov sum_c P_c^-1 theta[c, 2:4]``
-    (2,)."""
+def mean_velocity(fits, use, vel, vcov):
+    """Information-weighted mean of the per-channel velocities of (S1) (``theta``, ``ainv`` of ``fits``) over
+    channels with ``use[c]``: ``P_c = ainv[c, 2:4, 2:4]``, ``vcov = (sum_c P_c^-1)^-1`` (2, 2),
+    ``vel = vcov sum_c P_c^-1 theta[c, 2:4]`` (2,)."""
+    theta = fits.theta
+    ainv = fits.ainv
     i00 = 0.0
     i01 = 0.0
     i11 = 0.0
     j0 = 0.0
     j1 = 0.0
-    for c in range(C):
+    for c in range(use.shape[0]):
         if not use[c]:
             continue
         p00 = ainv[c, 2, 2]

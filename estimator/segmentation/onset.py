@@ -20,9 +20,10 @@ last plot beyond it; the maximum over the ``N`` usable ones is compared with the
 cut at the earliest onset whose GLR is within ``_ONSET_PROFILE`` (1) of the maximum (a profile-likelihood
 bound: the first, nearly invisible seconds of a turn are left out rather than kept).
 
-Arrays: per plot (n,) ``t``, ``x``, ``y``, ``wxx, wxy, wyy`` (``W_k``), ``lch`` (channel 0..C-1); the fit
-work arrays ``theta`` (C, 4), ``ainv`` (C, 4, 4), ``ok``, ``cnt``, ``chi2c``, ``contrib``, ``kuse`` (C,),
-``rx, ry`` (n,) as in :func:`estimator.segmentation.lines.fit_lines`.
+Arrays: the plots (n,) as :class:`~estimator.segmentation.lines.Plots` (``t``, ``x``, ``y``, ``W_k``, channel
+``lch`` 0..C-1), the settings as :class:`~estimator.segmentation.lines.Settings` and the fit work arrays
+(``theta`` (C, 4), ``ainv`` (C, 4, 4), ``ok``, ``cnt``, ``chi2c``, ``contrib``, ``kuse`` (C,), ``rx, ry``
+(n,)) as :class:`~estimator.segmentation.lines.LineFits`.
 """
 
 from __future__ import annotations
@@ -46,21 +47,23 @@ def _onset_threshold(p):
 
 
 @nb.njit(cache=True)
-def onset_search(
-    t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, direction, t_edge, window, theta, ainv, ok, cnt, chi2c, rx, ry
-):
+def onset_search(plots, fits, dlo, dhi, use, direction, t_edge, window):
     """Onset test (S4) for the end of a segment at ``t_edge`` (direction +1: later end, -1: earlier end).
 
-    Domain [dlo, dhi): the segment plus the plots beyond the tested end (see ``_beyond``), channels with
-    ``use[c]``. Candidate onsets ``u0`` lie on a grid of ``_ONSET_STEP`` seconds from ``window`` seconds
+    Domain [dlo, dhi) of ``plots``: the segment plus the plots beyond the tested end (see ``_beyond``),
+    channels with ``use[c]``; the lines (S1) are fitted into ``fits`` (:class:`LineFits`). Candidate onsets ``u0`` lie on a grid of ``_ONSET_STEP`` seconds from ``window`` seconds
     inside the segment to the last plot beyond it. Returns (onset estimate, max GLR ~ chi2(2) for a fixed
     onset, number of usable candidates); the estimate is the earliest onset (deepest into the segment) whose
     GLR is within ``_ONSET_PROFILE`` of the maximum (a profile-likelihood bound, so that the first, nearly
     invisible seconds of a manoeuvre are left out rather than kept).
     """
-    fit_lines(
-        t, x, y, wxx, wxy, wyy, lch, dlo, dhi, C, use, t_edge, x[dlo], y[dlo], theta, ainv, ok, cnt, chi2c, rx, ry
-    )
+    t, x, y, wxx, wxy, wyy, lch = plots
+    fit_lines(plots, fits, dlo, dhi, use, t_edge, x[dlo], y[dlo])
+    ainv = fits.ainv
+    ok = fits.ok
+    rx = fits.rx
+    ry = fits.ry
+    C = ok.shape[0]
     # window plots: u = direction*(t - t_edge) >= -window
     if direction > 0:
         w0 = dhi
@@ -145,12 +148,14 @@ def onset_search(
 
 
 @nb.njit(cache=True)
-def _beyond(t, x, y, wxx, wxy, wyy, lch, k0, k_stop, step, t_limit, use, theta, tref, xref, yref):
+def _beyond(plots, k0, k_stop, step, t_limit, use, theta, tref, xref, yref):
     """Plots beyond a segment end for the onset test (S4): from ``k0`` in direction ``step`` while within
     ``t_limit`` and before ``k_stop``, up to and including the first plot (of a ``use`` channel) whose residual
-    from the segment's own line of its channel exceeds ``_BEYOND_NIS`` (r^T W r). Farther plots carry no more
+    from the segment's own line ``theta`` (C, 4) of its channel (at ``tref``, positions relative to ``xref,
+    yref``) exceeds ``_BEYOND_NIS`` (r^T W r). Farther plots carry no more
     information on the onset and would bend the quadratic model (S4) away from the true path. Returns the
     exclusive end index in direction ``step``."""
+    t, x, y, wxx, wxy, wyy, lch = plots
     k = k0
     while k != k_stop and step * (t[k] - t_limit) <= 0.0:
         c = lch[k]
@@ -164,79 +169,30 @@ def _beyond(t, x, y, wxx, wxy, wyy, lch, k0, k_stop, step, t_limit, use, theta, 
 
 
 @nb.njit(cache=True)
-def end_tests(
-    t,
-    x,
-    y,
-    wxx,
-    wxy,
-    wyy,
-    lch,
-    lo,
-    hi,
-    g0,
-    g1,
-    C,
-    min_plots,
-    alpha,
-    window,
-    use_all,
-    theta,
-    ainv,
-    ok,
-    cnt,
-    chi2c,
-    rx,
-    ry,
-    contrib,
-    kuse,
-):
+def end_tests(plots, settings, fits, lo, hi, g0, g1):
     """Onset tests (S4) at the later then the earlier end of the segment [lo, hi) (inside the gap-free
-    interval [g0, g1)), each at false-alarm probability ``alpha`` (Bonferroni over its candidates); returns
-    the kept range [new_lo, new_hi)."""
+    interval [g0, g1)), each at false-alarm probability ``settings.alpha`` (Bonferroni over its candidates)
+    and looking ``settings.window`` seconds into and beyond the segment; returns the kept range
+    [new_lo, new_hi)."""
+    t, x, y = plots.t, plots.x, plots.y
+    alpha = settings.alpha
+    window = settings.window
+    contrib = fits.contrib
     new_lo = lo
     new_hi = hi
-    tref = fit_stats(
-        t, x, y, wxx, wxy, wyy, lch, lo, hi, C, min_plots, use_all, theta, ainv, ok, cnt, chi2c, rx, ry, contrib, kuse
-    )[5]
+    tref = fit_stats(plots, settings, fits, lo, hi)[5]
     t_e = t[hi - 1]
-    dhi = _beyond(t, x, y, wxx, wxy, wyy, lch, hi, g1, 1, t_e + window, contrib, theta, tref, x[lo], y[lo])
-    t_on, g, n_cand = onset_search(
-        t, x, y, wxx, wxy, wyy, lch, lo, dhi, C, contrib, 1, t_e, window, theta, ainv, ok, cnt, chi2c, rx, ry
-    )
+    dhi = _beyond(plots, hi, g1, 1, t_e + window, contrib, fits.theta, tref, x[lo], y[lo])
+    t_on, g, n_cand = onset_search(plots, fits, lo, dhi, contrib, 1, t_e, window)
     if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on < t_e:
         while new_hi > lo and t[new_hi - 1] > t_on:
             new_hi -= 1
     if new_hi - lo < 2:
         return lo, new_hi
     t_s = t[lo]
-    tref = fit_stats(
-        t,
-        x,
-        y,
-        wxx,
-        wxy,
-        wyy,
-        lch,
-        lo,
-        new_hi,
-        C,
-        min_plots,
-        use_all,
-        theta,
-        ainv,
-        ok,
-        cnt,
-        chi2c,
-        rx,
-        ry,
-        contrib,
-        kuse,
-    )[5]
-    dlo = _beyond(t, x, y, wxx, wxy, wyy, lch, lo - 1, g0 - 1, -1, t_s - window, contrib, theta, tref, x[lo], y[lo]) + 1
-    t_on, g, n_cand = onset_search(
-        t, x, y, wxx, wxy, wyy, lch, dlo, new_hi, C, contrib, -1, t_s, window, theta, ainv, ok, cnt, chi2c, rx, ry
-    )
+    tref = fit_stats(plots, settings, fits, lo, new_hi)[5]
+    dlo = _beyond(plots, lo - 1, g0 - 1, -1, t_s - window, contrib, fits.theta, tref, x[lo], y[lo]) + 1
+    t_on, g, n_cand = onset_search(plots, fits, dlo, new_hi, contrib, -1, t_s, window)
     if n_cand > 0 and g > _onset_threshold(alpha / n_cand) and t_on > t_s:
         while new_lo < new_hi and t[new_lo] < t_on:
             new_lo += 1
