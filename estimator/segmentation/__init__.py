@@ -47,18 +47,7 @@ from estimator.segmentation.core import (
     segment_tracks,
 )
 
-__all__ = [
-    "SegmentationOptions",
-    "SegmentLabels",
-    "segment_track",
-    "segment_tracks",
-    "IN_SEGMENT",
-    "MANOEUVRE",
-    "TOO_SHORT",
-    "TOO_FEW_PLOTS",
-    "GAP",
-    "REASON_NAMES",
-]
+__all__ = core.__all__  # the package's public names are those of its driver
 
 
 stamp_kernel_caches((lines, kinks, onset, core))

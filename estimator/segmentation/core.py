@@ -545,15 +545,8 @@ def _trim_ends(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf, head, n_all
     of every untested segment; trimmed ends become manoeuvre atoms, the shortened segment is tested (and
     split) again (in ``buf``, :class:`_Parts` of the track's size), and the costs around the replacement are
     renewed. Returns the new ``head``, the atoms allocated ``n_alloc`` and whether anything changed."""
-    a_lo = parts.lo
-    a_hi = parts.hi
-    a_st = parts.st
-    a_nxt = parts.nxt
-    a_prv = parts.prv
-    a_tested = parts.tested
-    b_lo = buf.lo
-    b_hi = buf.hi
-    b_st = buf.st
+    a_lo, a_hi, a_st, a_nxt, a_prv, a_tested = parts.lo, parts.hi, parts.st, parts.nxt, parts.prv, parts.tested
+    b_lo, b_hi, b_st = buf.lo, buf.hi, buf.st
     cap = a_lo.shape[0]
     changed = False
     i = head
@@ -623,11 +616,9 @@ def _label_parts(plots, settings, fits, parts, head, tr, found, n_seg):
     """Step 6 for the atoms from ``head`` of aircraft ``tr``: reason codes of every plot, and the atoms that
     pass (and last ``min_duration_s`` over their contributing channels) as segments ``n_seg, n_seg + 1, ...``
     into ``found`` (:class:`_Found`). Returns the new segment count."""
-    t = plots.t
-    lch = plots.lch
+    t, lch = plots.t, plots.lch
     min_dur = settings.min_dur
-    seg = found.seg
-    reason = found.reason
+    seg, reason = found.seg, found.reason
     contrib = fits.contrib
     i = head
     while i >= 0:

@@ -28,7 +28,15 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from estimator.segmentation.lines import add_cv_plot, add_regressor, add_schur, glr2, solve_line
+from estimator.segmentation.lines import (
+    add_cv_plot,
+    add_regressor,
+    add_schur,
+    cv_normal_matrix,
+    glr2,
+    inv4,
+    line_solution,
+)
 
 __all__ = ["kink_glr", "kink_profile", "kink_split"]
 
@@ -97,8 +105,10 @@ def kink_glr(t, x, y, wxx, wxy, wyy, lch, k, w0, w1, C, A, bv, B, nc, ainv, tmp,
     for c in range(C):
         if nc[c] < 3:
             continue
-        if not solve_line(A, bv, c, tmp, ainv, theta):
+        cv_normal_matrix(A, c, tmp)
+        if not inv4(tmp, ainv, c):
             return -1.0
+        line_solution(ainv, bv, c, theta)
         q00, q01, q11 = add_schur(ainv, B, c, AB, q00, q01, q11)
         for i in range(4):
             m0 -= B[c, i, 0] * theta[c, i]

@@ -15,10 +15,11 @@ its own line, which absorbs the channel's constant position offset and a slow li
 
 :func:`add_cv_plot` adds one plot to ``A_c`` (its upper triangle only) and ``b_c``; :func:`cv_normal_matrix`
 completes the symmetric (4, 4) matrix; :func:`inv4` inverts it by 2x2 blocks and :func:`line_solution` gives
-``theta_c`` (:func:`solve_line` chains the three). :func:`fit_lines` does this for every channel of an interval
-and keeps ``theta`` (C, 4), ``A_c^-1`` (C, 4, 4) and the residuals in :class:`LineFits`. Per-channel arrays are
-indexed by the channel inside the helpers (no array views in the loops, which would cost a reference count
-each).
+``theta_c``. The three are called one by one in :func:`fit_lines` and in the kink test: one function chaining
+them cost a compiled call per channel and fit (measured: the segmentation 10-15 % slower). :func:`fit_lines`
+does this for every channel of an interval and keeps ``theta`` (C, 4), ``A_c^-1`` (C, 4, 4) and the residuals
+in :class:`LineFits`. Per-channel arrays are indexed by the channel inside the helpers (no array views in the
+loops, which would cost a reference count each).
 
 Kernel arguments
 ----------------
@@ -26,7 +27,8 @@ The compiled kernels of the package take three bundles (numba reads ``typing.Nam
 scalars), built once by :func:`estimator.segmentation.core.segment_tracks`: :class:`Plots` (the sorted
 plots, per plot (n,)), :class:`Settings` (the fixed settings of the tests) and :class:`LineFits` (the work
 arrays of one aircraft's fits, per channel (C,)). The kernels unpack the arrays they loop over into locals
-first.
+first; each array taken out of a bundle costs a reference count per call, so the one kernel called per plot
+candidate, :func:`estimator.segmentation.kinks.kink_glr`, takes the arrays themselves.
 
 Chi-square statistic (S2)
 -------------------------
@@ -76,7 +78,6 @@ __all__ = [
     "add_cv_plot",
     "cv_normal_matrix",
     "line_solution",
-    "solve_line",
     "line_residual",
     "nis",
     "fit_lines",
@@ -289,18 +290,6 @@ def line_solution(ainv, bv, c, theta):
 
 
 @nb.njit(cache=True)
-def solve_line(A, bv, c, tmp, ainv, theta):
-    """Solve the normal equations (S1) of channel ``c`` accumulated by :func:`add_cv_plot` in ``A[c]``,
-    ``bv[c]``: ``ainv[c] = A_c^-1``, ``theta[c] = A_c^-1 b_c`` (``tmp`` (4, 4) scratch for ``A_c``). False,
-    with ``ainv[c]`` and ``theta[c]`` untouched, when ``A_c`` is (near) singular (:func:`inv4`)."""
-    cv_normal_matrix(A, c, tmp)
-    if not inv4(tmp, ainv, c):
-        return False
-    line_solution(ainv, bv, c, theta)
-    return True
-
-
-@nb.njit(cache=True)
 def line_residual(t, x, y, k, c, tref, xref, yref, theta):
     """Residual ``r_k = z_k - H_k theta_c`` (2 floats) of plot ``k`` from the line ``theta[c]`` of (S1)
     (``theta`` (C, 4) at ``tref``, positions relative to ``xref, yref``)."""
@@ -331,13 +320,7 @@ def fit_lines(plots, fits, lo, hi, use, tref, xref, yref):
     every used plot.
     """
     t, x, y, wxx, wxy, wyy, lch = plots
-    theta = fits.theta
-    ainv = fits.ainv
-    ok = fits.ok
-    cnt = fits.cnt
-    chi2c = fits.chi2c
-    rx = fits.rx
-    ry = fits.ry
+    theta, ainv, ok, cnt, chi2c, rx, ry = fits.theta, fits.ainv, fits.ok, fits.cnt, fits.chi2c, fits.rx, fits.ry
     C = ok.shape[0]
     A = np.zeros((C, 4, 4))
     bv = np.zeros((C, 4))
@@ -355,7 +338,10 @@ def fit_lines(plots, fits, lo, hi, use, tref, xref, yref):
     for c in range(C):
         if not use[c] or cnt[c] < 2:
             continue
-        ok[c] = solve_line(A, bv, c, tmp, ainv, theta)
+        cv_normal_matrix(A, c, tmp)
+        if inv4(tmp, ainv, c):
+            ok[c] = True
+            line_solution(ainv, bv, c, theta)
     for k in range(lo, hi):
         c = lch[k]
         if not use[c] or not ok[c]:
@@ -378,11 +364,7 @@ def fit_stats(plots, settings, fits, lo, hi):
     t = plots.t
     tref = 0.5 * (t[lo] + t[hi - 1])
     fit_lines(plots, fits, lo, hi, fits.use_all, tref, plots.x[lo], plots.y[lo])
-    ok = fits.ok
-    cnt = fits.cnt
-    chi2c = fits.chi2c
-    contrib = fits.contrib
-    kuse = fits.kuse
+    ok, cnt, chi2c, contrib, kuse = fits.ok, fits.cnt, fits.chi2c, fits.contrib, fits.kuse
     min_plots = settings.min_plots
     chi2 = 0.0
     dof = 0
