@@ -51,11 +51,13 @@ def onset_search(plots, fits, dlo, dhi, use, direction, t_edge, window):
     """Onset test (S4) for the end of a segment at ``t_edge`` (direction +1: later end, -1: earlier end).
 
     Domain [dlo, dhi) of ``plots``: the segment plus the plots beyond the tested end (see ``_beyond``),
-    channels with ``use[c]``; the lines (S1) are fitted into ``fits`` (:class:`LineFits`). Candidate onsets ``u0`` lie on a grid of ``_ONSET_STEP`` seconds from ``window`` seconds
-    inside the segment to the last plot beyond it. Returns (onset estimate, max GLR ~ chi2(2) for a fixed
-    onset, number of usable candidates); the estimate is the earliest onset (deepest into the segment) whose
-    GLR is within ``_ONSET_PROFILE`` of the maximum (a profile-likelihood bound, so that the first, nearly
-    invisible seconds of a manoeuvre are left out rather than kept).
+    channels with ``use[c]``; the lines (S1) are fitted into ``fits``
+    (:class:`~estimator.segmentation.lines.LineFits`). Candidate onsets ``u0`` lie on a grid of
+    ``_ONSET_STEP`` seconds from ``window`` seconds inside the segment to the last plot beyond it. Returns
+    (onset estimate, max GLR ~ chi2(2) for a fixed onset, number of usable candidates); the estimate is the
+    earliest onset (deepest into the segment) whose GLR is within ``_ONSET_PROFILE`` of the maximum (a
+    profile-likelihood bound, so that the first, nearly invisible seconds of a manoeuvre are left out rather
+    than kept).
     """
     t, x, y, wxx, wxy, wyy, lch = plots
     fit_lines(plots, fits, dlo, dhi, use, t_edge, x[dlo], y[dlo])
