@@ -323,3 +323,58 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
     assert finish_job(rt, job_id, step)
     job = get_job(rt, job_id)
     assert job.status == "succeeded" and job.stage is None and job.step is None and job.progress == 1.0
+
+
+def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, monkeypatch):
+    """Two hosts (own data directories and caches, the same database and S3 bucket, moto's in-process S3): the
+    first prepares the job and stores the problem in the bucket, the second loads it from there for its chunks
+    and finishes the job; the report equals the one-process estimate to 1e-9."""
+    import os
+
+    import boto3
+    from moto import mock_aws
+
+    import recording
+    from atcbias.storage import S3Storage
+
+    os.environ.setdefault("AWS_ACCESS_KEY_ID", "testing")
+    os.environ.setdefault("AWS_SECRET_ACCESS_KEY", "testing")
+    with mock_aws():
+        client = boto3.client("s3", region_name="us-east-1")
+        client.create_bucket(Bucket="atc")
+
+        def host(name: str) -> Runtime:
+            settings = Settings(_env_file=None, data_dir=tmp_path / name, database_url=db_url)
+            return Runtime(settings=settings, storage=S3Storage("atc", "shared", client), worker=f"{name}:1")
+
+        a, b = host("host-a"), host("host-b")
+        calls = []
+        real_prepare = estimator.prepare
+        monkeypatch.setattr(estimator, "prepare", lambda *args, **kw: calls.append(1) or real_prepare(*args, **kw))
+        jobs.clear_caches()
+        job_id = new_job(a, unlabelled_dir)
+        step = jobs.advance(a, job_id, None)
+        assert a.storage.exists(jobs.problem_key(job_id))
+        jobs.clear_caches()  # host b has nothing of host a in memory, and no file of it on disk
+        assert not (tmp_path / "host-b").exists()
+        while step.kind != "finish":
+            for k in step.chunks:
+                assert jobs.run_chunk(b, job_id, step.iteration, k)
+            step = jobs.fuse_iteration(b, job_id, step.iteration)
+        assert jobs.finish(b, job_id, step.iteration)
+        assert len(calls) == 1  # host b loaded the problem from the bucket
+        with b.session() as s:
+            job = access.get_job(s, job_id=job_id, api_key_id=None)
+            workers = {art.worker for art in access.list_artifacts(s, job_id=job_id)}
+        assert job.status == "succeeded" and workers == {"host-a:1", "host-b:1"}
+        assert not a.storage.exists(jobs.problem_key(job_id))  # gone with the job's end
+        want = jobs.json_safe(
+            estimator.estimate(
+                recording.load_recording(*recording_files(unlabelled_dir)),
+                estimator.EstimationOptions.from_dict(OPTIONS),
+                n_chunks=CHUNKS,
+            ).to_json()
+        )
+        got = stored_report(b, job_id)
+        for section in ("sensors", "targets", "cells"):
+            assert_same_report(got[section], want[section])
