@@ -143,9 +143,14 @@ def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
     key = problem_key(job_id)
     if not rt.storage.exists(key):
         return None
+    cache = rt.cache_dir / "prepared"
     try:
-        path = rt.storage.local_path(key, rt.cache_dir / "prepared")
-        return artifacts.load_file(path, Problem)
+        path = rt.storage.local_path(key, cache)
+        try:
+            return artifacts.load_file(path, Problem)
+        finally:
+            if cache in path.parents:  # a downloaded copy (S3), not the stored object itself
+                path.unlink(missing_ok=True)
     except (ArtifactFormatError, StorageError) as exc:
         log.warning("job %s: the stored problem is unusable (%s); preparing it here", job_id, exc)
         return None

@@ -363,6 +363,7 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
             step = jobs.fuse_iteration(b, job_id, step.iteration)
         assert jobs.finish(b, job_id, step.iteration)
         assert len(calls) == 1  # host b loaded the problem from the bucket
+        assert not list((tmp_path / "host-b").rglob("problem.npz"))  # and kept no copy of it on its disk
         with b.session() as s:
             job = access.get_job(s, job_id=job_id, api_key_id=None)
             workers = {art.worker for art in access.list_artifacts(s, job_id=job_id)}
