@@ -1,5 +1,5 @@
-"""The HTML report of a day of traffic: its weight and how fast Chromium opens it (issue: the report a person
-looks at; acceptance < 15 MB and < 3 s for a day of 2,000 flights).
+"""The HTML report of a day of traffic: its weight and how fast Chromium opens it (the target for a day of
+2,000 flights: under 15 MB, open in under 3 s).
 
 ``python -m bench.bench_report_day [--flights 2000] [--hours 24] [--seed 1] [--keep DIR]`` builds a day from
 the ``full`` scenario (radars, ADS-B, WAM) repeated until it holds ``--flights`` flights, the copies' starts

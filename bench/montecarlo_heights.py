@@ -1,4 +1,4 @@
-"""Monte Carlo of heights as they are (issue "Heights as they are"): the estimator on non-standard days.
+"""Monte Carlo of heights as they are: the estimator on non-standard days (atmosphere and geoid).
 
 Two cases, each estimated twice on the same simulated data, with the ``atmosphere`` option as set and with
 ``atmosphere="ignore"`` (height = FL · 30.48 m, the former model) for comparison:
