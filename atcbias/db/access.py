@@ -270,9 +270,8 @@ def touch_job(
     values: dict[str, Any] = {"heartbeat_at": utcnow(), "worker": worker}
     if stage is not None:
         values["stage"] = stage
-        values["step"] = (step or None) and step[:200]
-    elif step is not None:
-        values["step"] = step[:200] or None
+    if stage is not None or step is not None:
+        values["step"] = step[:200] if step else None
     if progress is not None:
         p = min(max(float(progress), 0.0), 1.0)
         larger = func.max if _dialect(session) == "sqlite" else func.greatest  # SQLite's two-argument max

@@ -86,6 +86,27 @@ def stored_report(rt: Runtime, job_id: str) -> dict | None:
         return access.get_report(s, job_id=job_id)
 
 
+def one_process_report(rec) -> dict:
+    """The JSON report of the one-process estimate of ``rec`` with the jobs' options and chunks."""
+    options = estimator.EstimationOptions.from_dict(OPTIONS)
+    return jobs.json_safe(estimator.estimate(rec, options, n_chunks=CHUNKS).to_json())
+
+
+def assert_same_results(got: dict, want: dict) -> None:
+    """The sensor, target and cell rows of two reports agree (:func:`assert_same_report`)."""
+    for section in ("sensors", "targets", "cells"):
+        assert_same_report(got[section], want[section])
+
+
+@pytest.fixture
+def prepare_calls(monkeypatch) -> list[int]:
+    """One entry per call of ``estimator.prepare`` (each a preparation of a job's problem)."""
+    calls: list[int] = []
+    real_prepare = estimator.prepare
+    monkeypatch.setattr(estimator, "prepare", lambda *args, **kw: calls.append(1) or real_prepare(*args, **kw))
+    return calls
+
+
 def assert_same_report(got: dict, want: dict) -> None:
     """Equal structure; numbers equal to 1e-9 relative (the same arithmetic in the same order)."""
     assert type(got) is type(want)
@@ -112,13 +133,7 @@ def test_chunked_run_reproduces_the_one_process_estimate(rt, small_dir, small_si
     with rt.session() as s:
         report = access.get_report(s, job_id=job_id)
         artifacts = access.list_artifacts(s, job_id=job_id)
-    want = jobs.json_safe(
-        estimator.estimate(
-            small_sim.recording, estimator.EstimationOptions.from_dict(OPTIONS), n_chunks=CHUNKS
-        ).to_json()
-    )
-    for section in ("sensors", "targets", "cells"):
-        assert_same_report(report[section], want[section])
+    assert_same_results(report, one_process_report(small_sim.recording))
     # one state per iteration (0..2) and CHUNKS parts per fused iteration; blobs dropped at the end
     n = len(estimator.track_chunks(estimator.prepare(small_sim.recording, OPTIONS), CHUNKS))
     assert sorted((a.iteration, a.chunk) for a in artifacts) == sorted(
@@ -212,7 +227,7 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     assert job.status is JobStatus.failed
 
 
-def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabelled_dir, monkeypatch):
+def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabelled_dir, prepare_calls):
     """The job's first step prepares the problem (association included) and stores it as a plain-data artifact;
     another worker process loads it instead of preparing again, and the job's report equals the one-process
     estimate to 1e-9. Only plain-data artifacts (no pickles) go to the database and storage; the stored
@@ -222,18 +237,15 @@ def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabe
     from estimator.track_stage import TrackPart
     from worker import artifacts
 
-    calls = []
-    real_prepare = estimator.prepare
-    monkeypatch.setattr(estimator, "prepare", lambda *a, **kw: calls.append(1) or real_prepare(*a, **kw))
     job_id = new_job(rt, unlabelled_dir)
     nxt = jobs.advance(rt, job_id, None)
-    assert len(calls) == 1
+    assert len(prepare_calls) == 1
     stored = rt.storage.root / jobs.problem_key(job_id)
     assert isinstance(artifacts.load_file(stored, Problem), Problem)
     jobs.clear_caches()  # another worker process
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
-    assert len(calls) == 1  # loaded there, not prepared again
+    assert len(prepare_calls) == 1  # loaded there, not prepared again
     with rt.session() as s:
         rows = access.list_artifacts(s, job_id=job_id)
         blobs = {(a.iteration, a.chunk): a.data for a in rows}
@@ -242,34 +254,24 @@ def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabe
     assert all(isinstance(artifacts.loads(blobs[0, k]), TrackPart) for k in nxt.chunks)
     jobs.clear_caches()  # the fuse and the finish on yet other workers
     assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
-    assert len(calls) == 1
+    assert len(prepare_calls) == 1
     assert get_job(rt, job_id).status is JobStatus.succeeded
     import recording
 
-    want = jobs.json_safe(
-        estimator.estimate(
-            recording.load_recording(*recording_files(unlabelled_dir)),
-            estimator.EstimationOptions.from_dict(OPTIONS),
-            n_chunks=CHUNKS,
-        ).to_json()
-    )
-    for section in ("sensors", "targets", "cells"):
-        assert_same_report(stored_report(rt, job_id)[section], want[section])
+    want = one_process_report(recording.load_recording(*recording_files(unlabelled_dir)))
+    assert_same_results(stored_report(rt, job_id), want)
     # what stays of a finished job: the corrected table and the HTML report's figure data
     kept = sorted(p.name for p in (rt.storage.root / "jobs" / job_id).rglob("*") if p.is_file())
     assert kept == ["figures.json", "radar.parquet"]
 
 
-def test_a_damaged_stored_problem_is_prepared_again(rt, small_dir, monkeypatch):
-    calls = []
-    real_prepare = estimator.prepare
-    monkeypatch.setattr(estimator, "prepare", lambda *a, **kw: calls.append(1) or real_prepare(*a, **kw))
+def test_a_damaged_stored_problem_is_prepared_again(rt, small_dir, prepare_calls):
     job_id = new_job(rt, small_dir)
     nxt = jobs.advance(rt, job_id, None)
     (rt.storage.root / jobs.problem_key(job_id)).write_bytes(b"PK\x03\x04 not an archive")
     jobs.clear_caches()
     assert all(jobs.run_chunk(rt, job_id, 0, k) for k in nxt.chunks)
-    assert len(calls) == 2  # the worker that could not read it prepared it itself
+    assert len(prepare_calls) == 2  # the worker that could not read it prepared it itself
 
 
 @pytest.fixture(scope="module")
@@ -325,7 +327,7 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
     assert job.status == "succeeded" and job.stage is None and job.step is None and job.progress == 1.0
 
 
-def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, monkeypatch):
+def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, prepare_calls):
     """Two hosts (own data directories and caches, the same database and S3 bucket, moto's in-process S3): the
     first prepares the job and stores the problem in the bucket, the second loads it from there for its chunks
     and finishes the job; the report equals the one-process estimate to 1e-9."""
@@ -348,9 +350,6 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
             return Runtime(settings=settings, storage=S3Storage("atc", "shared", client), worker=f"{name}:1")
 
         a, b = host("host-a"), host("host-b")
-        calls = []
-        real_prepare = estimator.prepare
-        monkeypatch.setattr(estimator, "prepare", lambda *args, **kw: calls.append(1) or real_prepare(*args, **kw))
         jobs.clear_caches()
         job_id = new_job(a, unlabelled_dir)
         step = jobs.advance(a, job_id, None)
@@ -362,20 +361,12 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
                 assert jobs.run_chunk(b, job_id, step.iteration, k)
             step = jobs.fuse_iteration(b, job_id, step.iteration)
         assert jobs.finish(b, job_id, step.iteration)
-        assert len(calls) == 1  # host b loaded the problem from the bucket
+        assert len(prepare_calls) == 1  # host b loaded the problem from the bucket
         assert not list((tmp_path / "host-b").rglob("problem.npz"))  # and kept no copy of it on its disk
         with b.session() as s:
             job = access.get_job(s, job_id=job_id, api_key_id=None)
             workers = {art.worker for art in access.list_artifacts(s, job_id=job_id)}
         assert job.status == "succeeded" and workers == {"host-a:1", "host-b:1"}
         assert not a.storage.exists(jobs.problem_key(job_id))  # gone with the job's end
-        want = jobs.json_safe(
-            estimator.estimate(
-                recording.load_recording(*recording_files(unlabelled_dir)),
-                estimator.EstimationOptions.from_dict(OPTIONS),
-                n_chunks=CHUNKS,
-            ).to_json()
-        )
-        got = stored_report(b, job_id)
-        for section in ("sensors", "targets", "cells"):
-            assert_same_report(got[section], want[section])
+        want = one_process_report(recording.load_recording(*recording_files(unlabelled_dir)))
+        assert_same_results(stored_report(b, job_id), want)
