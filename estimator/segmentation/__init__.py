@@ -43,6 +43,7 @@ from estimator.segmentation.core import (
     TOO_SHORT,
     SegmentationOptions,
     SegmentLabels,
+    resegment_tracks,
     segment_track,
     segment_tracks,
 )
