@@ -30,16 +30,14 @@ Where the model is used
 -----------------------
 - Track stage, ADS-B/WAM stages, re-projection, correction and CRLB: through
   :mod:`estimator.measurement_models` (the offsets of every segment at the current estimate).
-- Segmentation (:func:`estimator.problem.prepare`): the tests (S2)–(S4) fit lines of the plane, so the
-  plots are segmented twice — the second time less the geodesic offsets of their first-pass segment
-  (:func:`straightened_plots`), so a geodesic leg is tested as the straight line it is. A leg that the
-  first pass splits because of its bow stays split (the pieces' chords meet at an angle); that needs plot
-  noise well below the bow and is not seen on the paper scenario even at 1/20 of its noise (452 → 449
-  segments, seeds 0–1).
-- Association (:mod:`estimator.association`) does not fit lines: its trajectories are Kalman smoothers with
-  white-acceleration process noise. A geodesic's plane image turns with curvature κ ≈ r/(2R²) ≈ 2·10⁻⁹ /m
-  at r = 150 km, an apparent lateral acceleration v²κ ≈ 10⁻⁴ m/s² at 250 m/s, which moves a 30 s
-  extrapolation by 5 cm: nothing to model there.
+- Segmentation keeps the plane lines of its tests (S2)–(S4), measured harmless: each channel's line absorbs
+  the linear part of the bow, and segmenting again on the plots less their first-pass segment's offsets
+  (a tried variant) left the paper scenario's segments unchanged at its noise (seeds 0–2) and changed
+  452 → 449 at 1/20 of it (seeds 0–1), for 1–5 % more time on the ``full`` scenario.
+- Association does not fit lines: its trajectories are Kalman smoothers with white-acceleration process
+  noise (:mod:`estimator.association.kalman`). A geodesic's plane image turns with curvature
+  κ ≈ r/(2R²) ≈ 2·10⁻⁹ /m at r = 150 km, an apparent lateral acceleration v²κ ≈ 10⁻⁴ m/s² at 250 m/s,
+  which moves a 30 s extrapolation by 5 cm.
 """
 
 from __future__ import annotations
@@ -125,52 +123,3 @@ def geodesic_offsets(
     ``position``/``velocity`` (S,2) at ``t_ref`` (S,), spanning [``t_start``, ``t_end``] (S,)."""
     a, b = segment_ends(position, velocity, t_ref, t_start, t_end)
     return offsets_at(geodesic_offset_nodes(plane, a, b), segment, time, t_start, t_end)
-
-
-def pooled_segment_lines(
-    segment: np.ndarray, time: np.ndarray, xy: np.ndarray, n_segments: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unweighted least-squares CV line of every segment through all its plots, channels pooled.
-
-    ``segment`` (n,) segment index (−1: none), ``time`` (n,), ``xy`` (n,2). Returns ``t_ref`` (S,) (mean
-    time), ``position`` (S,2) at ``t_ref`` and ``velocity`` (S,2): p + v (t − t_ref) minimises
-    Σ |xy_k − p − v τ_k|². The channels' biases shift this line by tens of metres, which moves the geodesic
-    offsets it is used for by millimetres (module docstring). Segments without plots get zeros.
-    """
-    use = segment >= 0
-    s, t, z = segment[use], time[use], xy[use]
-    n = np.bincount(s, minlength=n_segments).astype(np.float64)
-    safe = np.maximum(n, 1.0)
-    t_ref = np.bincount(s, weights=t, minlength=n_segments) / safe
-    tau = t - t_ref[s]
-    stt = np.bincount(s, weights=tau * tau, minlength=n_segments)
-    position = np.column_stack([np.bincount(s, weights=z[:, d], minlength=n_segments) / safe for d in (0, 1)])
-    stz = np.column_stack([np.bincount(s, weights=tau * z[:, d], minlength=n_segments) for d in (0, 1)])
-    velocity = np.where(stt[:, None] > 0.0, stz / np.where(stt > 0.0, stt, 1.0)[:, None], 0.0)
-    return t_ref, position, velocity
-
-
-def straightened_plots(
-    plane: StereographicPlane,
-    segment: np.ndarray,
-    time: np.ndarray,
-    xy: np.ndarray,
-    t_start: np.ndarray,
-    t_end: np.ndarray,
-) -> np.ndarray:
-    """(n,2) plots with the geodesic offset of their segment removed, xy − δ (δ = 0 outside segments).
-
-    On a geodesic leg flown at constant ground speed the result lies on a constant-velocity line of the
-    plane (up to the noise), so a test built for plane lines — the segmentation's (S2)–(S4) — sees the leg as
-    straight. The offsets are those of :func:`geodesic_offsets` for the pooled line of
-    :func:`pooled_segment_lines` over each segment's span [``t_start``, ``t_end``] (S,).
-    """
-    S = t_start.shape[0]
-    out = xy.copy()
-    use = segment >= 0
-    if S == 0 or not use.any():
-        return out
-    t_ref, position, velocity = pooled_segment_lines(segment, time, xy, S)
-    delta = geodesic_offsets(plane, position, velocity, t_ref, t_start, t_end, segment[use], time[use])
-    out[use] -= delta
-    return out

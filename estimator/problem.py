@@ -13,12 +13,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from estimator import geodesy
-from estimator.kinematics import straightened_plots
 from estimator.atmosphere import AtmosphereSolution, height_model, pressure_altitude_heights
 from estimator.heights import METRES_PER_FL
 from estimator.nacp import nacp_sigma_m
 from estimator.options import EstimationOptions
-from estimator.segmentation import SegmentationOptions, SegmentLabels, resegment_tracks, segment_tracks
+from estimator.segmentation import SegmentationOptions, segment_tracks
 from estimator.types import RADAR_TERMS, Recording, SECONDARY_CHANNELS
 
 N_TERMS = len(RADAR_TERMS)
@@ -228,38 +227,6 @@ def second_difference_noise(
     return out, counts
 
 
-RESEGMENT_BOW_CHI2 = 1.0
-"""An aircraft is segmented again on its straightened plots when the geodesic offsets of its first-pass
-segments weigh more than this, Σ δᵀ R⁻¹ δ over its plots (:func:`_geodesic_segments`)."""
-
-
-def _geodesic_segments(
-    plane: geodesy.StereographicPlane,
-    first: SegmentLabels,
-    track: np.ndarray,
-    time: np.ndarray,
-    xy: np.ndarray,
-    cov: np.ndarray,
-    channel: np.ndarray,
-    seg_opts: SegmentationOptions,
-) -> SegmentLabels:
-    """Segments tested as geodesics (estimation note 11, :mod:`estimator.kinematics`).
-
-    The tests (S2)–(S4) of the segmentation fit lines of the plane. Each plot less the geodesic offset δ of
-    its first-pass segment lies on such a line when the leg is a geodesic flown at constant ground speed,
-    so an aircraft is segmented again on those straightened plots — when it matters: moving the plots by δ
-    changes any statistic (S2) of the aircraft by at most q + 2√q·N(0,1), q = Σ δᵀ R⁻¹ δ over its plots,
-    so aircraft with q ≤ :data:`RESEGMENT_BOW_CHI2` keep their segments (at the paper scenario's noise
-    about two thirds of them: bows ≤ 9 m against plot sigmas of tens of metres).
-    """
-    straight = straightened_plots(plane, np.asarray(first.segment), time, xy, first.t_start, first.t_end)
-    d = xy - straight
-    q = np.einsum("ni,nij,nj->n", d, np.linalg.inv(cov), d)
-    per_track = np.bincount(track, weights=q)
-    redo = per_track[track] > RESEGMENT_BOW_CHI2
-    return resegment_tracks(first, track, time, straight, cov, channel, redo, seg_opts)
-
-
 def prepare(
     recording: Recording, options: EstimationOptions | None = None, atmosphere: AtmosphereSolution | None = None
 ) -> Problem:
@@ -269,9 +236,7 @@ def prepare(
     left out and counted), heights from flight level through the height model of the ``atmosphere``
     option (:mod:`estimator.atmosphere`; ``atmosphere`` given: that solution; primary plots take the pressure
     altitude of their aircraft's secondary plots, estimation note 5), projection on the system plane with the prior noise, and
-    constant-velocity segmentation (with ``kinematics="geodesic"`` twice, the second time on the plots less
-    their segment's geodesic offset: :mod:`estimator.kinematics`); plots outside a usable segment are left
-    out and counted.
+    constant-velocity segmentation; plots outside a usable segment are left out and counted.
     """
     options = options or EstimationOptions()
     setup = recording.setup
@@ -358,8 +323,6 @@ def prepare(
         max_gap_s=max(3.0 * max_period, 20.0),
     )
     seg = segment_tracks(track_all, time_all, xy, cov, channel_r, seg_opts)
-    if options.kinematics == "geodesic":
-        seg = _geodesic_segments(plane, seg, track_all, time_all, xy, cov, channel_r, seg_opts)
     segment_all = np.asarray(seg.segment, dtype=np.int64)
     used = segment_all >= 0
     excluded["outside_segment"] += np.bincount(channel_r[~used], minlength=C)

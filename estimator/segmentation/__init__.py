@@ -43,7 +43,6 @@ from estimator.segmentation.core import (
     TOO_SHORT,
     SegmentationOptions,
     SegmentLabels,
-    resegment_tracks,
     segment_track,
     segment_tracks,
 )

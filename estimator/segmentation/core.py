@@ -75,7 +75,6 @@ __all__ = [
     "SegmentLabels",
     "segment_track",
     "segment_tracks",
-    "resegment_tracks",
     "IN_SEGMENT",
     "MANOEUVRE",
     "TOO_SHORT",
@@ -312,38 +311,6 @@ def _validate(track_index, t, xy, cov, channel):
         if bad.any():
             raise ValueError(f"cov row {int(np.flatnonzero(bad)[0])} is not positive definite")
     return track_index.astype(np.int64), t, xy, cov, channel.astype(np.int64)
-
-
-def resegment_tracks(
-    labels: SegmentLabels, track_index, t, xy, cov, channel, redo, options: SegmentationOptions | None = None
-) -> SegmentLabels:
-    """``labels`` with the aircraft that have a row in ``redo`` (n,) bool segmented again on ``xy``.
-
-    The arrays are those ``labels`` came from (same rows, same order), except ``xy``, the positions to use
-    for the aircraft segmented again (the others keep their segments). Segments are renumbered in order of
-    track then time, as :func:`segment_tracks` numbers them.
-    """
-    track_index = np.asarray(track_index)
-    again = np.unique(track_index[np.asarray(redo, dtype=bool)])
-    rows = np.isin(track_index, again)
-    if not rows.any():
-        return labels
-    second = segment_tracks(track_index[rows], t[rows], xy[rows], cov[rows], channel[rows], options)
-    keep = ~np.isin(labels.track, again)
-    fields = ("t_start", "t_end", "velocity", "velocity_cov", "chi2", "dof", "n_plots", "track")
-    joined = {f: np.concatenate([getattr(labels, f)[keep], getattr(second, f)]) for f in fields}
-    order = np.lexsort((joined["t_start"], joined["track"]))
-    new_id = np.empty(order.size, dtype=np.int64)
-    new_id[order] = np.arange(order.size)
-    first_id = np.full(labels.n_segments, -1, dtype=np.int64)
-    first_id[keep] = new_id[: int(keep.sum())]
-    second_id = new_id[int(keep.sum()) :]
-    old = np.asarray(labels.segment)
-    segment = np.where(old >= 0, first_id[np.maximum(old, 0)], -1)
-    segment[rows] = np.where(second.segment >= 0, second_id[np.maximum(second.segment, 0)], -1)
-    reason = np.asarray(labels.reason).copy()
-    reason[rows] = second.reason
-    return SegmentLabels(segment=segment, reason=reason, **{f: v[order] for f, v in joined.items()})
 
 
 def _empty_labels() -> SegmentLabels:

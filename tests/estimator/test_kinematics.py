@@ -11,8 +11,7 @@ import scipy.stats
 
 from estimator.geodesy import StereographicPlane
 from estimator.goodness_of_fit import curvature_chi2, serial_correlation_z
-from estimator.kinematics import geodesic_offsets, straightened_plots
-from estimator.segmentation import segment_track
+from estimator.kinematics import geodesic_offsets
 
 CENTRE = (46.6, 7.9)
 GEOD = pyproj.Geod(ellps="WGS84")
@@ -113,29 +112,3 @@ def test_curvature_test_is_chi_square_on_lines_and_sees_a_bow_and_an_acceleratio
         r, tau = _cv_residuals(t, rng.standard_normal((n, 2)) * sigma + extra, sigma)
         assert float(np.sum(r**2)) / sigma**2 / (2 * n - 4) < 1.3
         assert curvature_chi2(np.zeros(n, dtype=np.int64), tau, r, W, 1)[0] > scipy.stats.chi2.isf(1e-3, 2)
-
-
-def test_straightened_geodesic_leg_is_tested_by_the_segmentation_as_the_plane_line_with_the_same_noise():
-    """A 200 km geodesic leg 200 km from the tangent point bows ≈ 12 m on the plane. With the same noise
-    draw (10 m) added to it and to the plane line through the same ends, the segmentation statistic (S2) of
-    the raw geodesic plots exceeds the line's by the bow's share; after ``straightened_plots`` (geodesic
-    offsets of the first-pass segment removed) it equals the line's, to what the millimetre offsets leave."""
-    plane = StereographicPlane(*CENTRE)
-    n, duration, sigma = 401, 800.0, 10.0
-    truth = _leg(plane, (-100_000.0, 200_000.0), 90.0, 200_000.0, n)
-    t = np.linspace(0.0, duration, n)
-    line = truth[0] + (t / duration)[:, None] * (truth[-1] - truth[0])
-    noise = np.random.default_rng(11).normal(0.0, sigma, size=(n, 2))
-    cov = np.broadcast_to(np.eye(2) * sigma**2, (n, 2, 2)).copy()
-    channel = np.zeros(n, dtype=np.int64)
-
-    on_line = segment_track(t, line + noise, cov, channel)
-    raw = segment_track(t, truth + noise, cov, channel)
-    assert on_line.n_segments == raw.n_segments == 1  # the bow alone does not split at this noise
-    straight = straightened_plots(plane, np.asarray(raw.segment), t, truth + noise, raw.t_start, raw.t_end)
-    again = segment_track(t, straight, cov, channel)
-    assert again.n_segments == 1
-    bow_share = raw.chi2[0] - on_line.chi2[0]
-    assert bow_share > 50.0  # the raw statistic carries the bow (72 here)
-    assert abs(again.chi2[0] - on_line.chi2[0]) < 0.05  # straightened: the line's statistic (4e-4 here)
-    assert np.max(np.linalg.norm(straight - noise - line, axis=1)) < 0.01  # on the chord to 1 cm (0.3 mm)

@@ -39,7 +39,6 @@ from estimator.segmentation import (
     TOO_SHORT,
     SegmentationOptions,
     SegmentLabels,
-    resegment_tracks,
     segment_track,
     segment_tracks,
 )
@@ -558,30 +557,6 @@ def test_segment_tracks_equals_per_track_calls(turning):
         np.testing.assert_allclose(res.t_start[ids] - EPOCH, one.t_start, atol=1e-6)
         np.testing.assert_allclose(res.velocity[ids], one.velocity, rtol=1e-7, atol=1e-7)
     assert np.unique(res.segment[res.segment >= 0]).size == res.n_segments
-
-
-def test_resegmenting_some_tracks_equals_segmenting_all_of_them_on_the_new_positions(turning):
-    """resegment_tracks on a subset of aircraft (new positions for them only) gives the labels, numbering
-    and segment arrays of one segment_tracks call on the new positions; an empty subset changes nothing."""
-    tracks, cat, res = turning
-    args = (cat["track"], cat["t"] + EPOCH)
-    assert (
-        resegment_tracks(res, *args, cat["xy"] + FAR, cat["cov"], cat["channel"], np.zeros(cat["t"].size, bool)) is res
-    )
-    redo = np.isin(cat["track"], [100 + 7 * i for i in (0, 3, 4, 41, 79)])
-    moved = cat["xy"] + FAR
-    # the subset flies each of its plots 40 m further north-east: its labels may move, the others' not
-    moved[redo] += 40.0 * np.sin(cat["t"][redo] / 90.0)[:, None]
-    expected = segment_tracks(*args, moved, cat["cov"], cat["channel"])
-    got = resegment_tracks(res, *args, moved, cat["cov"], cat["channel"], redo)
-    assert got.n_segments == expected.n_segments
-    np.testing.assert_array_equal(got.segment, expected.segment)
-    np.testing.assert_array_equal(got.reason, expected.reason)
-    for name in ("t_start", "t_end", "velocity", "chi2", "dof", "n_plots", "track"):
-        np.testing.assert_allclose(getattr(got, name), getattr(expected, name), rtol=1e-12, atol=1e-9, err_msg=name)
-    assert not np.array_equal(expected.segment[redo], res.segment[redo]) or not np.allclose(
-        expected.chi2, res.chi2
-    )  # the new positions did change the subset's segments
 
 
 def test_translation_invariance_large_coordinates():
