@@ -468,6 +468,25 @@ class RadarGeometry:
         rng, az, _ = self.geodetic_to_polar(lat, lon, h_m)
         return rng, az
 
+    @property
+    def site_xy(self) -> np.ndarray:
+        """The site's position on the system plane, ``(2,)`` metres."""
+        return self.plane.to_plane(np.array([self.lat_deg]), np.array([self.lon_deg]))[0]
+
+    def polar_and_jacobian(self, xy, h_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Range, azimuth (deg) and ``G_R`` (:meth:`jacobian`) of the target at plane ``xy`` ``(n, 2)``, height ``(n,)``.
+
+        The inverse of :meth:`project` without an elevation solve (the geodetic point is known): what the
+        stages need to linearise a plot at a *predicted* position rather than at the noisy measurement
+        (:func:`estimator.measurement_models.plot_model`). Returns ``(range_m (n,), azimuth_deg (n,), J (n, 2, 2))``.
+        """
+        xy = _points(xy, 2, "xy")
+        h = np.asarray(h_m, dtype=np.float64).reshape(-1)
+        lat, lon = self.plane.to_geodetic(xy)
+        rng, az, el = self.geodetic_to_polar(lat, lon, h)
+        J = self._jacobian_from(rng, az * _DEG, h, el * _DEG, np.asarray(lat) * _DEG, np.asarray(lon) * _DEG)
+        return rng, az, J
+
     def jacobian(self, range_m, azimuth_deg, h_m) -> np.ndarray:
         """``G_R`` of eq. (2): ``d(x, y) / d(R [m], theta [deg])`` at fixed height, shape ``(n, 2, 2)``.
 
@@ -606,6 +625,26 @@ def track_bias_jacobian(J, range_m, azimuth_deg, velocity) -> np.ndarray:
     Hb[:, :, 1:5] = H[:, :, 2:6]
     Hb[:, :, 5] = -v
     return Hb
+
+
+def unbiased_conversion(xy, site_xy, sigma_azimuth_deg) -> np.ndarray:
+    """Plots ``xy`` ``(n, 2)`` converted from polar, less the mean offset their azimuth noise gives them.
+
+    A plot at ground distance g and azimuth θ + n, n ~ N(0, σ²) (radians), lies on the circle of radius g
+    about the site: E[sin(θ + n)] = e^{−σ²/2} sin θ, and the same for the cosine, so on average the
+    converted plot sits e^{−σ²/2} of the way from the site to the aircraft — radially short by
+    g (1 − e^{−σ²/2}) ≈ g σ²/2 (0.1 m at 100 km for 0.08°). The estimator would read that as a range gain
+    of −σ²/2, a bias whose ratio to the gain's sigma grows as √N. The unbiased converted plot
+    (Lerro & Bar-Shalom's multiplicative correction) is::
+
+        x_u = s + e^{σ²/2} (x − s)          (s = ``site_xy`` (2,) or (n, 2), the site on the plane)
+
+    (the plane is conformal, so its circles about the site are the range circles to a relative 1e-3 of the
+    correction's size over 300 km). ``sigma_azimuth_deg`` scalar or ``(n,)``.
+    """
+    xy = _points(xy, 2, "xy")
+    sa = np.radians(np.broadcast_to(np.asarray(sigma_azimuth_deg, dtype=np.float64), xy.shape[:1]))
+    return xy + np.expm1(0.5 * sa * sa)[:, None] * (xy - np.asarray(site_xy, dtype=np.float64))
 
 
 def measurement_covariance(J, sigma_range_m, sigma_azimuth_deg) -> np.ndarray:

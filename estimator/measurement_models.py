@@ -58,6 +58,21 @@ def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.nda
     return xy, J
 
 
+def predicted_polar(problem: Problem, sel: np.ndarray, xy: np.ndarray):
+    """Range, azimuth and Jacobian (n,) (n,) (n,2,2) of plots ``sel`` seen at plane positions ``xy`` (n,2)
+    (the aircraft's predicted positions) from their radars, at the plots' heights."""
+    rng = np.empty(sel.shape[0])
+    az = np.empty(sel.shape[0])
+    J = np.empty((sel.shape[0], 2, 2))
+    radar = problem.channel_radar[problem.channel[sel]]
+    h = problem.height_m[sel]
+    for r, geom in enumerate(problem.geometries):
+        m = radar == r
+        if m.any():
+            rng[m], az[m], J[m] = geom.polar_and_jacobian(xy[m], h[m])
+    return rng, az, J
+
+
 def geodesic_offset(
     problem: Problem,
     segment_position: np.ndarray | None,
@@ -92,19 +107,38 @@ def plot_model(
 ):
     """The linearised measurement model of plots ``sel`` at the estimate ``x``.
 
-    Returns z (n,2) corrected plots on the plane (eq. 2) less the geodesic offset of their segment when
+    Returns z (n,2) corrected plots on the plane (eq. 2; unbiased for the azimuth noise,
+    :func:`estimator.geodesy.unbiased_conversion`) less the geodesic offset of their segment when
     ``segment_position`` (S,2) is given (so that z follows the CV line of the plane), R (n,2,2) their
     covariance (G_R diag(σ²) G_Rᵀ),
     H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
     J (n,2,2) = ∂(x,y)/∂(range, azimuth).
+
+    Linearisation point. With ``segment_position`` (every pass after the first) J, R and H are evaluated
+    where the aircraft is predicted to be — its segment's CV estimate at the corrected time plus the
+    geodesic offset, p̂ = p_s + v_s (t − t_ref) + δ, seen from the radar as (R̂, θ̂) — and not at the plot.
+    At the plot they would depend on the plot's own noise n (cross-range sigma ∝ measured range, ellipse
+    orientation and the regressors R, sin θ, cos θ of eq. 18 at the measured azimuth), so the weights
+    correlate with the residuals and Σ Hᵀ W r picks up a term of order σ² per plot: an estimation bias
+    whose ratio to the sigma grows as √N (the converted-measurement bias of radar tracking; measured:
+    mean normalised error of the paper scenario's range gains +0.63 at the plot, +0.11 at the
+    prediction, seeds 10–19). The first pass, without a track estimate yet,
+    linearises at the plot.
     """
     rng, az, t = corrected_measurements(problem, x, sel)
     z, J = project_plots(problem, sel, rng, az)
     ch = problem.channel[sel]
-    H = geodesy.track_bias_jacobian(J, rng, az, segment_velocity[problem.segment[sel]])
+    sites = np.array([geom.site_xy for geom in problem.geometries]).reshape(-1, 2)
+    z = geodesy.unbiased_conversion(z, sites[problem.channel_radar[ch]], noise[ch, 1])
+    seg = problem.segment[sel]
+    velocity = segment_velocity[seg]
+    delta = geodesic_offset(problem, segment_position, segment_velocity, seg, t)
+    if segment_position is not None:
+        predicted = segment_position[seg] + velocity * (t - problem.segment_tref[seg])[:, None] + delta
+        rng, az, J = predicted_polar(problem, sel, predicted)
+    H = geodesy.track_bias_jacobian(J, rng, az, velocity)
     R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
-    z = z - geodesic_offset(problem, segment_position, segment_velocity, problem.segment[sel], t)
-    return z, R, H, t, J
+    return z - delta, R, H, t, J
 
 
 def report_model(

@@ -21,6 +21,7 @@ from estimator.geodesy import (
     measurement_covariance,
     radar_bias_jacobian,
     track_bias_jacobian,
+    unbiased_conversion,
     wrap_deg,
 )
 from estimator.types import RADAR_TERMS
@@ -277,6 +278,39 @@ def test_plane_polar_round_trip(radar):
     lat, lon = radar.plane.to_geodetic(xy)
     r3, az3, _ = enu_reference(SITE, lat, lon, h)
     np.testing.assert_allclose(r3, r, rtol=0, atol=1e-6)
+
+
+def test_polar_and_jacobian_at_a_plane_position_invert_project(radar):
+    """From a plane position and height: the range, azimuth and G_R of :meth:`project` at the polar point
+    that projects there (no elevation solve), and the site on the plane at range zero."""
+    r, az, h = random_polar(57, 5000)
+    xy, J = radar.project(r, az, h)
+    r2, az2, J2 = radar.polar_and_jacobian(xy, h)
+    np.testing.assert_allclose(r2, r, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(wrap_deg(az2 - az), 0.0, atol=1e-9)
+    np.testing.assert_allclose(J2, J, rtol=1e-9, atol=1e-9 * np.abs(J).max())
+    lat, lon = radar.plane.to_geodetic(radar.site_xy[None])
+    np.testing.assert_allclose([lat[0], lon[0]], [radar.lat_deg, radar.lon_deg], atol=1e-9)
+
+
+@pytest.mark.parametrize("r0, az0", [(1.0e5, 40.0), (2.5e5, 200.0)])
+def test_unbiased_conversion_removes_the_mean_offset_of_azimuth_noise(radar, r0, az0):
+    """Monte Carlo against the noise-free projection: plots with azimuth noise sit radially short by
+    g (1 − e^{−σ²/2}) on average (15 m at 100 km for σ = 1°); the unbiased conversion leaves < 2 % of it."""
+    h, sigma, n = 9000.0, 1.0, 200_000
+    truth = radar.to_plane(np.array([r0]), np.array([az0]), np.array([h]))[0]
+    az = az0 + np.random.default_rng(5).normal(0.0, sigma, n)
+    xy = radar.to_plane(np.full(n, r0), az, np.full(n, h))
+    radial = (truth - radar.site_xy) / np.linalg.norm(truth - radar.site_xy)
+    expected = np.linalg.norm(truth - radar.site_xy) * np.expm1(-0.5 * np.radians(sigma) ** 2)
+    raw = (xy.mean(axis=0) - truth) @ radial
+    fixed = (unbiased_conversion(xy, radar.site_xy, sigma).mean(axis=0) - truth) @ radial
+    assert raw == pytest.approx(expected, rel=0.02)  # the offset is there, and of the closed-form size
+    assert abs(fixed) < 0.02 * abs(expected)
+    # σ = 0 changes nothing; per-row sigmas and sites broadcast
+    np.testing.assert_array_equal(unbiased_conversion(xy[:5], radar.site_xy, 0.0), xy[:5])
+    per_row = unbiased_conversion(xy[:5], np.tile(radar.site_xy, (5, 1)), np.full(5, sigma))
+    np.testing.assert_allclose(per_row, unbiased_conversion(xy[:5], radar.site_xy, sigma), rtol=1e-15)
 
 
 def test_vertical_and_short_ranges(radar):

@@ -10,6 +10,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -35,6 +37,26 @@ def _plot_model(problem, state, sel):
     """Per-plot z (n,2), R (n,2,2), H (n,2,6), corrected times — as the track pass computes them."""
     z, R, H, t, _ = plot_model(problem, state.x, state.noise, state.segment_velocity, sel, state.segment_position)
     return z, R, H, t
+
+
+def test_weights_and_jacobians_come_from_the_prediction_not_from_the_plot(small):
+    """With a track estimate, R and H of a plot are those of its predicted position: moving the plot's
+    measured azimuth and range (its noise) leaves them unchanged and moves z alone. Without one (the first
+    pass) they follow the plot."""
+    sim, problem = small
+    state = initial_state(problem)
+    sel = np.arange(min(problem.n_plots, 400))
+    moved = dataclasses.replace(problem, azimuth_deg=problem.azimuth_deg + 0.2, range_m=problem.range_m + 150.0)
+    args = (state.x, state.noise, state.segment_velocity, sel)
+    z0, R0, H0, _, _ = plot_model(problem, *args, state.segment_position)
+    z1, R1, H1, _, _ = plot_model(moved, *args, state.segment_position)
+    np.testing.assert_array_equal(R1, R0)
+    np.testing.assert_array_equal(H1, H0)
+    assert np.min(np.linalg.norm(z1 - z0, axis=1)) > 100.0
+    _, R2, H2, _, _ = plot_model(problem, *args, None)
+    _, R3, H3, _, _ = plot_model(moved, *args, None)
+    assert np.max(np.abs(R3 - R2)) > 1e-3 * np.max(np.abs(R2))
+    assert np.max(np.abs(H3[:, :, :5] - H2[:, :, :5])) > 1e-3 * np.max(np.abs(H2[:, :, :5]))
 
 
 def test_track_pass_equals_coupled_kalman_filter(small):
