@@ -1,16 +1,17 @@
 """Monte Carlo acceptance of the radar estimator on the paper scenario (Table 1), on the simulator's WGS-84
 geodesic legs with climbs, descents and speed changes (what the estimator must not assume).
 
-Thresholds (the product's acceptance), on the 20 seeds 0–19 the acceptance names: RMS error / CRLB sigma at
-most 1.2 per term class; RMS range-bias error at most 3 m and azimuth-bias error at most 0.0015°; normalised
-errors of honest sigmas (RMS of (est − true)/σ below 1.2); the NEES of the channel terms inside its 95 %
-chi-square interval; estimated noise within 5 % of the truth.
+Thresholds (the product's acceptance): every term class's 95 % band holds in 93–97 % of the cases (whole
+percent); RMS error / CRLB sigma at most 1.2 per term class; RMS range-bias error at most 3 m and
+azimuth-bias error at most 0.0015°; normalised errors of honest sigmas (RMS of (est − true)/σ below 1.2,
+and below 1.1 per class); the NEES of the channel terms inside its 95 % chi-square interval; estimated
+noise within 5 % of the truth.
 
-Coverage — every term class's 95 % band holds in 93–97 % of the cases (whole percent) — is checked on 60
-seeds (0–59, of which the first 20 are the set above). On 20 seeds a class has 140 terms: the count of an
-honest band is Binomial(140, 0.95), sd 1.8 %, and lands outside 93–97 % with probability 0.17 per class —
-about two chances in three that one of the seven classes does. On 60 seeds (420 terms, sd 1.06 %) that
-chance is 0.02 per class, so the check fails for sigmas off by a few percent, not for the draw.
+The acceptance asks for at least 20 seeds; the test runs 100 (seeds 0–99, the first 20 included). On 20
+seeds a class has 140 terms: the count inside an honest band is Binomial(140, 0.95), sd 1.8 %, and falls
+outside 93–97 % with probability 0.17 per class — 0.73 that one of the seven classes does, whatever the
+estimator. On 100 seeds (700 terms, sd 0.8 %) that is 0.0026 per class and 0.018 for any: the check then
+fails for sigmas off by a few percent, not for the draw.
 
 At one fifth of the noise (systematic errors do not hide there), the plane model's misfit of geodesic legs
 is seen by the goodness-of-fit test and the geodesic model's is not.
@@ -25,38 +26,25 @@ from bench.montecarlo import format_summary, run_montecarlo, scaled_noise
 
 
 @pytest.mark.slow
-def test_paper_scenario_twenty_seeds():
-    result = run_montecarlo("paper", range(20))
+def test_paper_scenario_hundred_seeds():
+    result = run_montecarlo("paper", range(100))
     print(format_summary(result))
     terms = result["per_term"]
     rb = terms["range_bias_m"]
-    assert rb["n"] == 20 * 7
+    assert rb["n"] == 100 * 7
     assert rb["rms_error"] <= 3.0
     assert terms["azimuth_bias_deg"]["rms_error"] <= 0.0015
     for name, s in terms.items():
+        assert 93 <= round(100 * s["coverage95"]) <= 97, name  # the acceptance is stated in whole percent
         assert s["rms_over_crlb"] <= 1.2, name
-        assert s["rms_normalised"] < 1.2, name
-    assert result["transponder_delays"]["rms_normalised"] < 1.2
+        assert s["rms_normalised"] < 1.1, name
+    delays = result["transponder_delays"]
+    assert 93 <= round(100 * delays["coverage95"]) <= 97 and delays["rms_normalised"] < 1.2
     low, high = result["nees"]["interval95"]
     assert low <= result["nees"]["mean"] <= high
     for key, (r, a) in result["noise_ratio"].items():  # estimated noise within 5% of the truth
         assert abs(r - 1) < 0.05 and abs(a - 1) < 0.05, key
     assert np.isfinite(result["median_estimate_s"])
-
-
-@pytest.mark.slow
-def test_paper_scenario_band_coverage_sixty_seeds():
-    """The 95 % bands hold in 93–97 % (whole percent) per term class and for the transponder delays, and
-    the NEES is inside its interval, on 60 seeds (module docstring: why 60)."""
-    result = run_montecarlo("paper", range(60))
-    print(format_summary(result))
-    for name, s in result["per_term"].items():
-        assert s["n"] == 60 * 7
-        assert 93 <= round(100 * s["coverage95"]) <= 97, name  # the acceptance is stated in whole percent
-        assert s["rms_normalised"] < 1.1, name
-    assert 93 <= round(100 * result["transponder_delays"]["coverage95"]) <= 97
-    low, high = result["nees"]["interval95"]
-    assert low <= result["nees"]["mean"] <= high
 
 
 def _rejected(scenario, seed, options, centre_shift_deg=0.0):
