@@ -487,6 +487,27 @@ class RadarGeometry:
         J = self._jacobian_from(rng, az * _DEG, h, el * _DEG, np.asarray(lat) * _DEG, np.asarray(lon) * _DEG)
         return rng, az, J
 
+    def project_and_linearise_at(self, range_m, azimuth_deg, h_m, predicted_xy):
+        """:meth:`to_plane` of the plots, and :meth:`polar_and_jacobian` at ``predicted_xy`` ``(n, 2)``.
+
+        Returns ``(xy (n, 2), range_m (n,), azimuth_deg (n,), J (n, 2, 2))``: the plots on the plane, and
+        range, azimuth and ``G_R`` of the predicted positions (same heights). The predicted geodetic point
+        is the plot's plus the inverse of the plane's derivative applied to the plane offset
+        (``predicted_xy − xy``, a residual of metres to a kilometre): no second map inversion, and a
+        position error of |d|²/R (0.2 m for 1 km), a 1e-6 relative change of ``J``.
+        """
+        r, th, h, el, lat, lon = self._solve(range_m, azimuth_deg, h_m)
+        xy = self.plane.to_plane(lat / _DEG, lon / _DEG)
+        d = _points(predicted_xy, 2, "predicted_xy") - xy
+        dlon0 = wrap_deg(lon / _DEG - self.plane.lon0_deg) * _DEG
+        x_lat, x_lon, y_lat, y_lon = self.plane._derivative(lat, dlon0)
+        det = x_lat * y_lon - x_lon * y_lat
+        lat_p = lat + (y_lon * d[:, 0] - x_lon * d[:, 1]) / det
+        lon_p = lon + (x_lat * d[:, 1] - y_lat * d[:, 0]) / det
+        rng, az, el_p = self.geodetic_to_polar(lat_p / _DEG, lon_p / _DEG, h)
+        J = self._jacobian_from(rng, az * _DEG, h, el_p * _DEG, lat_p, lon_p)
+        return xy, rng, az, J
+
     def jacobian(self, range_m, azimuth_deg, h_m) -> np.ndarray:
         """``G_R`` of eq. (2): ``d(x, y) / d(R [m], theta [deg])`` at fixed height, shape ``(n, 2, 2)``.
 

@@ -58,19 +58,18 @@ def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.nda
     return xy, J
 
 
-def predicted_polar(problem: Problem, sel: np.ndarray, xy: np.ndarray):
-    """Range, azimuth and Jacobian (n,) (n,) (n,2,2) of plots ``sel`` seen at plane positions ``xy`` (n,2)
-    (the aircraft's predicted positions) from their radars, at the plots' heights."""
-    rng = np.empty(sel.shape[0])
-    az = np.empty(sel.shape[0])
-    J = np.empty((sel.shape[0], 2, 2))
+def project_at_prediction(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray, predicted: np.ndarray):
+    """Plane positions (n,2) of plots ``sel`` (corrected ``rng``, ``az``), and the range, azimuth and
+    Jacobian (n,) (n,) (n,2,2) of the aircraft's ``predicted`` positions (n,2) seen from their radars."""
+    n = sel.shape[0]
+    xy, rng_p, az_p, J = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2, 2))
     radar = problem.channel_radar[problem.channel[sel]]
     h = problem.height_m[sel]
     for r, geom in enumerate(problem.geometries):
         m = radar == r
         if m.any():
-            rng[m], az[m], J[m] = geom.polar_and_jacobian(xy[m], h[m])
-    return rng, az, J
+            xy[m], rng_p[m], az_p[m], J[m] = geom.project_and_linearise_at(rng[m], az[m], h[m], predicted[m])
+    return xy, rng_p, az_p, J
 
 
 def geodesic_offset(
@@ -126,16 +125,17 @@ def plot_model(
     linearises at the plot.
     """
     rng, az, t = corrected_measurements(problem, x, sel)
-    z, J = project_plots(problem, sel, rng, az)
     ch = problem.channel[sel]
-    sites = np.array([geom.site_xy for geom in problem.geometries]).reshape(-1, 2)
-    z = geodesy.unbiased_conversion(z, sites[problem.channel_radar[ch]], noise[ch, 1])
     seg = problem.segment[sel]
     velocity = segment_velocity[seg]
     delta = geodesic_offset(problem, segment_position, segment_velocity, seg, t)
-    if segment_position is not None:
+    if segment_position is None:
+        z, J = project_plots(problem, sel, rng, az)
+    else:
         predicted = segment_position[seg] + velocity * (t - problem.segment_tref[seg])[:, None] + delta
-        rng, az, J = predicted_polar(problem, sel, predicted)
+        z, rng, az, J = project_at_prediction(problem, sel, rng, az, predicted)
+    sites = np.array([geom.site_xy for geom in problem.geometries]).reshape(-1, 2)
+    z = geodesy.unbiased_conversion(z, sites[problem.channel_radar[ch]], noise[ch, 1])
     H = geodesy.track_bias_jacobian(J, rng, az, velocity)
     R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
     return z - delta, R, H, t, J

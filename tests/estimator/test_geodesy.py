@@ -293,6 +293,21 @@ def test_polar_and_jacobian_at_a_plane_position_invert_project(radar):
     np.testing.assert_allclose([lat[0], lon[0]], [radar.lat_deg, radar.lon_deg], atol=1e-9)
 
 
+def test_linearising_at_a_predicted_position_matches_the_exact_inverse(radar):
+    """project_and_linearise_at: the plots' plane positions as project gives them, and range, azimuth and
+    G_R at predicted positions up to 300 m (σ) away as the exact inverse gives them, to the second-order
+    size of the offset (|d|²/R)."""
+    r, az, h = random_polar(58, 5000)
+    xy, _ = radar.project(r, az, h)
+    predicted = xy + np.random.default_rng(59).normal(0.0, 300.0, xy.shape)
+    xy2, r2, az2, J2 = radar.project_and_linearise_at(r, az, h, predicted)
+    r3, az3, J3 = radar.polar_and_jacobian(predicted, h)
+    np.testing.assert_array_equal(xy2, xy)
+    assert np.max(np.abs(r2 - r3)) < 0.2
+    assert np.max(np.abs(wrap_deg(az2 - az3))) < 3e-4
+    assert np.max(np.abs(J2 - J3).max(axis=(1, 2)) / np.abs(J3).max(axis=(1, 2))) < 1e-5
+
+
 @pytest.mark.parametrize("r0, az0", [(1.0e5, 40.0), (2.5e5, 200.0)])
 def test_unbiased_conversion_removes_the_mean_offset_of_azimuth_noise(radar, r0, az0):
     """Monte Carlo against the noise-free projection: plots with azimuth noise sit radially short by

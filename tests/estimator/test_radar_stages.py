@@ -41,7 +41,7 @@ def _plot_model(problem, state, sel):
 
 def test_weights_and_jacobians_come_from_the_prediction_not_from_the_plot(small):
     """With a track estimate, R and H of a plot are those of its predicted position: moving the plot's
-    measured azimuth and range (its noise) leaves them unchanged and moves z alone. Without one (the first
+    measured azimuth and range (its noise) by 0.2° and 150 m leaves them unchanged and moves z alone. Without one (the first
     pass) they follow the plot."""
     sim, problem = small
     state = initial_state(problem)
@@ -50,8 +50,9 @@ def test_weights_and_jacobians_come_from_the_prediction_not_from_the_plot(small)
     args = (state.x, state.noise, state.segment_velocity, sel)
     z0, R0, H0, _, _ = plot_model(problem, *args, state.segment_position)
     z1, R1, H1, _, _ = plot_model(moved, *args, state.segment_position)
-    np.testing.assert_array_equal(R1, R0)
-    np.testing.assert_array_equal(H1, H0)
+    # equal up to the second-order error of reaching the prediction from the plot (|d|²/R, 1e-6 relative)
+    np.testing.assert_allclose(R1, R0, rtol=1e-5, atol=1e-5 * np.abs(R0).max())
+    assert np.max(np.abs(H1 - H0) / np.abs(H0).max(axis=(0, 1))) < 1e-5  # per column of eq. 18
     assert np.min(np.linalg.norm(z1 - z0, axis=1)) > 100.0
     _, R2, H2, _, _ = plot_model(problem, *args, None)
     _, R3, H3, _, _ = plot_model(moved, *args, None)
