@@ -28,7 +28,7 @@ Everything is vectorised over rows; pyproj ``Transformer`` objects are built onc
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import pyproj
@@ -468,7 +468,7 @@ class RadarGeometry:
         rng, az, _ = self.geodetic_to_polar(lat, lon, h_m)
         return rng, az
 
-    @property
+    @cached_property
     def site_xy(self) -> np.ndarray:
         """The site's position on the system plane, ``(2,)`` metres."""
         return self.plane.to_plane(np.array([self.lat_deg]), np.array([self.lon_deg]))[0]
@@ -504,9 +504,13 @@ class RadarGeometry:
         det = x_lat * y_lon - x_lon * y_lat
         lat_p = lat + (y_lon * d[:, 0] - x_lon * d[:, 1]) / det
         lon_p = lon + (x_lat * d[:, 1] - y_lat * d[:, 0]) / det
-        rng, az, el_p = self.geodetic_to_polar(lat_p / _DEG, lon_p / _DEG, h)
-        J = self._jacobian_from(rng, az * _DEG, h, el_p * _DEG, lat_p, lon_p)
-        return xy, rng, az, J
+        # polar of the predicted point: the site's ENU frame on the closed-form ECEF position
+        e, n, u = ((np.column_stack(_ecef_closed_form(lat_p, lon_p, h)) - self._site) @ self._enu.T).T
+        rng = np.sqrt(e * e + n * n + u * u)
+        az = np.mod(np.arctan2(e, n), 2.0 * np.pi)
+        el_p = np.arctan2(u, np.hypot(e, n))
+        J = self._jacobian_from(rng, az, h, el_p, lat_p, lon_p)
+        return xy, rng, np.where(az / _DEG >= 360.0, 0.0, az / _DEG), J
 
     def jacobian(self, range_m, azimuth_deg, h_m) -> np.ndarray:
         """``G_R`` of eq. (2): ``d(x, y) / d(R [m], theta [deg])`` at fixed height, shape ``(n, 2, 2)``.

@@ -73,11 +73,13 @@ def curvature_chi2(segment: np.ndarray, tau: np.ndarray, r: np.ndarray, W: np.nd
         return out
     scale = np.maximum(np.abs(tau).max(), 1.0)
     t = tau / scale  # conditioning: τ in units of the longest half-span
-    M = np.zeros((5, n_segments, 2, 2))
-    for j in range(5):
-        for a in range(2):
-            for b in range(2):
-                M[j, :, a, b] = np.bincount(segment, weights=t**j * W[:, a, b], minlength=n_segments)
+    M = np.empty((5, n_segments, 2, 2))
+    t_j = np.ones_like(t)
+    for j in range(5):  # W is symmetric: three moments per power of τ
+        for a, b in ((0, 0), (0, 1), (1, 1)):
+            M[j, :, a, b] = np.bincount(segment, weights=t_j * W[:, a, b], minlength=n_segments)
+        M[j, :, 1, 0] = M[j, :, 0, 1]
+        t_j = t_j * t
     Wr = np.einsum("nab,nb->na", W, r)
     g = np.column_stack([np.bincount(segment, weights=t**2 * Wr[:, a], minlength=n_segments) for a in (0, 1)])
     A = np.block([[M[0], M[1]], [M[1], M[2]]])  # (S,4,4)

@@ -91,6 +91,17 @@ class TrackPart:
     )
 
 
+def _inverse_jacobians(J: np.ndarray) -> np.ndarray:
+    """(n,2,2) inverses of the plane Jacobians J (n,2,2) = ∂(x,y)/∂(range, azimuth), in closed form."""
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    out = np.empty_like(J)
+    out[:, 0, 0] = J[:, 1, 1] / det
+    out[:, 1, 1] = J[:, 0, 0] / det
+    out[:, 0, 1] = -J[:, 0, 1] / det
+    out[:, 1, 0] = -J[:, 1, 0] / det
+    return out
+
+
 def track_pass(
     problem: Problem,
     x: np.ndarray,
@@ -205,7 +216,7 @@ def track_pass(
     gof_z = serial_correlation_z(pos_all[:n_radar], r, W_all[:n_radar], seg_ids.size)
     curvature = curvature_chi2(pos_all[:n_radar], dt[:n_radar], r, W_all[:n_radar], seg_ids.size)
     # radar residuals in range/azimuth; leverage of the kinematic fit: Cov(r) = R − A P Aᵀ
-    Jinv = np.linalg.inv(J)
+    Jinv = _inverse_jacobians(J)
     d_polar = (Jinv @ r[:, :, None])[:, :, 0]
     lev_polar = Jinv @ APA @ np.transpose(Jinv, (0, 2, 1))
     residual_sums[:, RS["sum_dr2"]] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
