@@ -382,12 +382,20 @@ def _dialect(session: Session) -> str:
     return session.get_bind().dialect.name
 
 
+def _blob_for_job(session: Session, *, job_id: str, data: bytes) -> bytes | None:
+    """``data``, or None when the job has finished (cancelled, failed or succeeded while the part was being
+    computed): its artifacts' blobs were dropped then and must stay dropped. Locks the job row, as
+    :func:`cancel_job` does, so a cancel and a write cannot interleave (``BEGIN IMMEDIATE`` on SQLite)."""
+    job = lock_job(session, job_id=job_id)
+    return None if job is not None and job.status.terminal else data
+
+
 def replace_artifact(session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes) -> None:
     """Overwrite the blob of a stored artifact (one written in a format this version cannot read, recomputed)."""
     session.execute(
         update(JobArtifact)
         .where(JobArtifact.job_id == job_id, JobArtifact.iteration == iteration, JobArtifact.chunk == chunk)
-        .values(data=data, nbytes=len(data))
+        .values(data=_blob_for_job(session, job_id=job_id, data=data), nbytes=len(data))
     )
 
 
@@ -395,12 +403,13 @@ def put_artifact(
     session: Session, *, job_id: str, iteration: int, chunk: int, data: bytes, worker: str, seconds: float = 0.0
 ) -> bool:
     """Store an artifact once: a second write of the same ``(job, iteration, chunk)`` is ignored (the
-    estimator is deterministic, so both writers computed the same bytes). Returns True if this call wrote it."""
+    estimator is deterministic, so both writers computed the same bytes). Returns True if this call wrote it.
+    The row of a part that finishes after its job did keeps no blob (:func:`_blob_for_job`)."""
     values = dict(
         job_id=job_id,
         iteration=int(iteration),
         chunk=int(chunk),
-        data=data,
+        data=_blob_for_job(session, job_id=job_id, data=data),
         nbytes=len(data),
         worker=worker,
         seconds=float(seconds),

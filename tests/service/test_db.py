@@ -257,6 +257,19 @@ def test_the_report_answers_plain_sql_on_postgresql(pg_url, small_report):
     assert sorted(rows) == sorted(want) and want
 
 
+def test_a_part_finishing_after_its_job_was_cancelled_keeps_no_blob(db_session, job, key):
+    """The race of a running chunk and a cancel: whichever commits first, the cancelled job holds no blob
+    (cancel drops the stored ones; a part written afterwards is recorded without its data)."""
+    assert access.put_artifact(db_session, job_id=job.id, iteration=0, chunk=0, data=b"before", worker="a")
+    access.cancel_job(db_session, job_id=job.id, api_key_id=key.id)
+    assert access.put_artifact(db_session, job_id=job.id, iteration=0, chunk=1, data=b"after", worker="b")
+    access.replace_artifact(db_session, job_id=job.id, iteration=0, chunk=0, data=b"recomputed")
+    db_session.expire_all()
+    rows = access.list_artifacts(db_session, job_id=job.id)
+    assert [(a.chunk, a.worker, a.data) for a in rows] == [(0, "a", None), (1, "b", None)]
+    assert access.get_parts(db_session, job_id=job.id, iteration=0) == {}
+
+
 def test_deleting_a_recording_removes_its_jobs_and_results(db_session, job, key, small_report):
     access.put_artifact(db_session, job_id=job.id, iteration=0, chunk=0, data=b"x", worker="w")
     access.store_report(db_session, job_id=job.id, report=small_report)
