@@ -342,9 +342,11 @@ class RadarGeometry:
         ``d = ENU(p_target - p_site)``; ``R = |d|``, ``theta = atan2(d_E, d_N)`` in ``[0, 360)``,
         ``el = atan2(d_U, hypot(d_E, d_N))``.
         """
-        p = geodetic_to_ecef(lat_deg, lon_deg, h_m) - self._site
-        d = p @ self._enu.T
-        e, nn, u = d[:, 0], d[:, 1], d[:, 2]
+        return self._polar_of_ecef(geodetic_to_ecef(lat_deg, lon_deg, h_m))
+
+    def _polar_of_ecef(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ECEF targets ``(n, 3)`` -> ``(range_m, azimuth_deg in [0, 360), elevation_deg)`` from this site."""
+        e, nn, u = ((p - self._site) @ self._enu.T).T
         rng = np.sqrt(e * e + nn * nn + u * u)
         az = np.mod(np.arctan2(e, nn) / _DEG, 360.0)
         az = np.where(az >= 360.0, 0.0, az)
@@ -473,25 +475,14 @@ class RadarGeometry:
         """The site's position on the system plane, ``(2,)`` metres."""
         return self.plane.to_plane(np.array([self.lat_deg]), np.array([self.lon_deg]))[0]
 
-    def polar_and_jacobian(self, xy, h_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Range, azimuth (deg) and ``G_R`` (:meth:`jacobian`) of the target at plane ``xy`` ``(n, 2)``, height ``(n,)``.
-
-        The inverse of :meth:`project` without an elevation solve (the geodetic point is known): what the
-        stages need to linearise a plot at a *predicted* position rather than at the noisy measurement
-        (:func:`estimator.measurement_models.plot_model`). Returns ``(range_m (n,), azimuth_deg (n,), J (n, 2, 2))``.
-        """
-        xy = _points(xy, 2, "xy")
-        h = np.asarray(h_m, dtype=np.float64).reshape(-1)
-        lat, lon = self.plane.to_geodetic(xy)
-        rng, az, el = self.geodetic_to_polar(lat, lon, h)
-        J = self._jacobian_from(rng, az * _DEG, h, el * _DEG, np.asarray(lat) * _DEG, np.asarray(lon) * _DEG)
-        return rng, az, J
-
     def project_and_linearise_at(self, range_m, azimuth_deg, h_m, predicted_xy):
-        """:meth:`to_plane` of the plots, and :meth:`polar_and_jacobian` at ``predicted_xy`` ``(n, 2)``.
+        """:meth:`to_plane` of the plots, and range, azimuth and :meth:`jacobian` at ``predicted_xy`` ``(n, 2)``.
 
-        Returns ``(xy (n, 2), range_m (n,), azimuth_deg (n,), J (n, 2, 2))``: the plots on the plane, and
-        range, azimuth and ``G_R`` of the predicted positions (same heights). The predicted geodetic point
+        What the stages need to linearise a plot at the aircraft's *predicted* position rather than at the
+        noisy measurement (:func:`estimator.measurement_models.plot_model`). Returns ``(xy (n, 2), range_m
+        (n,), azimuth_deg (n,), J (n, 2, 2))``: the plots on the plane, and range, azimuth and ``G_R`` of
+        the predicted positions (same heights), as :meth:`plane_to_polar` and :meth:`jacobian` would give
+        them to the second order of the offset. The predicted geodetic point
         is the plot's plus the inverse of the plane's derivative applied to the plane offset
         (``predicted_xy − xy``, a residual of metres to a kilometre): no second map inversion, and a
         position error of |d|²/R (0.2 m for 1 km), a 1e-6 relative change of ``J``.
@@ -504,13 +495,9 @@ class RadarGeometry:
         det = x_lat * y_lon - x_lon * y_lat
         lat_p = lat + (y_lon * d[:, 0] - x_lon * d[:, 1]) / det
         lon_p = lon + (x_lat * d[:, 1] - y_lat * d[:, 0]) / det
-        # polar of the predicted point: the site's ENU frame on the closed-form ECEF position
-        e, n, u = ((np.column_stack(_ecef_closed_form(lat_p, lon_p, h)) - self._site) @ self._enu.T).T
-        rng = np.sqrt(e * e + n * n + u * u)
-        az = np.mod(np.arctan2(e, n), 2.0 * np.pi)
-        el_p = np.arctan2(u, np.hypot(e, n))
-        J = self._jacobian_from(rng, az, h, el_p, lat_p, lon_p)
-        return xy, rng, np.where(az / _DEG >= 360.0, 0.0, az / _DEG), J
+        rng, az, el_p = self._polar_of_ecef(np.column_stack(_ecef_closed_form(lat_p, lon_p, h)))
+        J = self._jacobian_from(rng, az * _DEG, h, el_p * _DEG, lat_p, lon_p)
+        return xy, rng, az, J
 
     def jacobian(self, range_m, azimuth_deg, h_m) -> np.ndarray:
         """``G_R`` of eq. (2): ``d(x, y) / d(R [m], theta [deg])`` at fixed height, shape ``(n, 2, 2)``.

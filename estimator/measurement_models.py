@@ -45,31 +45,25 @@ def corrected_measurements(problem: Problem, x: np.ndarray, sel: np.ndarray):
     return rng, np.mod(a, 360.0), t
 
 
-def project_plots(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray):
-    """Plane positions (n,2) and Jacobians d(x,y)/d(range, azimuth) (n,2,2) of plots ``sel``."""
-    xy = np.empty((rng.shape[0], 2))
-    J = np.empty((rng.shape[0], 2, 2))
-    radar = problem.channel_radar[problem.channel[sel]]
-    h = problem.height_m[sel]
-    for r, geom in enumerate(problem.geometries):
-        m = radar == r
-        if m.any():
-            xy[m], J[m] = geom.project(rng[m], az[m], h[m])
-    return xy, J
-
-
-def project_at_prediction(problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray, predicted: np.ndarray):
-    """Plane positions (n,2) of plots ``sel`` (corrected ``rng``, ``az``), and the range, azimuth and
-    Jacobian (n,) (n,) (n,2,2) of the aircraft's ``predicted`` positions (n,2) seen from their radars."""
+def project_plots(
+    problem: Problem, sel: np.ndarray, rng: np.ndarray, az: np.ndarray, predicted: np.ndarray | None = None
+):
+    """Plane positions (n,2) of plots ``sel`` (corrected ``rng``, ``az`` (n,)), and the range, azimuth and
+    Jacobian d(x,y)/d(range, azimuth) (n,) (n,) (n,2,2) where they are linearised: at the plots, or at the
+    aircraft's ``predicted`` positions (n,2) seen from the plots' radars when given."""
     n = sel.shape[0]
-    xy, rng_p, az_p, J = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty((n, 2, 2))
+    xy, rng_l, az_l, J = np.empty((n, 2)), rng.copy(), az.copy(), np.empty((n, 2, 2))
     radar = problem.channel_radar[problem.channel[sel]]
     h = problem.height_m[sel]
     for r, geom in enumerate(problem.geometries):
         m = radar == r
-        if m.any():
-            xy[m], rng_p[m], az_p[m], J[m] = geom.project_and_linearise_at(rng[m], az[m], h[m], predicted[m])
-    return xy, rng_p, az_p, J
+        if not m.any():
+            continue
+        if predicted is None:
+            xy[m], J[m] = geom.project(rng[m], az[m], h[m])
+        else:
+            xy[m], rng_l[m], az_l[m], J[m] = geom.project_and_linearise_at(rng[m], az[m], h[m], predicted[m])
+    return xy, rng_l, az_l, J
 
 
 def geodesic_offset(
@@ -129,11 +123,10 @@ def plot_model(
     seg = problem.segment[sel]
     velocity = segment_velocity[seg]
     delta = geodesic_offset(problem, segment_position, segment_velocity, seg, t)
-    if segment_position is None:
-        z, J = project_plots(problem, sel, rng, az)
-    else:
+    predicted = None
+    if segment_position is not None:
         predicted = segment_position[seg] + velocity * (t - problem.segment_tref[seg])[:, None] + delta
-        z, rng, az, J = project_at_prediction(problem, sel, rng, az, predicted)
+    z, rng, az, J = project_plots(problem, sel, rng, az, predicted)
     sites = np.array([geom.site_xy for geom in problem.geometries]).reshape(-1, 2)
     z = geodesy.unbiased_conversion(z, sites[problem.channel_radar[ch]], noise[ch, 1])
     H = geodesy.track_bias_jacobian(J, rng, az, velocity)

@@ -280,15 +280,7 @@ def test_plane_polar_round_trip(radar):
     np.testing.assert_allclose(r3, r, rtol=0, atol=1e-6)
 
 
-def test_polar_and_jacobian_at_a_plane_position_invert_project(radar):
-    """From a plane position and height: the range, azimuth and G_R of :meth:`project` at the polar point
-    that projects there (no elevation solve), and the site on the plane at range zero."""
-    r, az, h = random_polar(57, 5000)
-    xy, J = radar.project(r, az, h)
-    r2, az2, J2 = radar.polar_and_jacobian(xy, h)
-    np.testing.assert_allclose(r2, r, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(wrap_deg(az2 - az), 0.0, atol=1e-9)
-    np.testing.assert_allclose(J2, J, rtol=1e-9, atol=1e-9 * np.abs(J).max())
+def test_site_on_the_plane(radar):
     lat, lon = radar.plane.to_geodetic(radar.site_xy[None])
     np.testing.assert_allclose([lat[0], lon[0]], [radar.lat_deg, radar.lon_deg], atol=1e-9)
 
@@ -301,7 +293,8 @@ def test_linearising_at_a_predicted_position_matches_the_exact_inverse(radar):
     xy, _ = radar.project(r, az, h)
     predicted = xy + np.random.default_rng(59).normal(0.0, 300.0, xy.shape)
     xy2, r2, az2, J2 = radar.project_and_linearise_at(r, az, h, predicted)
-    r3, az3, J3 = radar.polar_and_jacobian(predicted, h)
+    r3, az3 = radar.plane_to_polar(predicted, h)  # the exact inverse through pyproj, and G_R there
+    J3 = radar.jacobian(r3, az3, h)
     np.testing.assert_array_equal(xy2, xy)
     assert np.max(np.abs(r2 - r3)) < 0.2
     assert np.max(np.abs(wrap_deg(az2 - az3))) < 3e-4
