@@ -12,15 +12,8 @@ Decoding runs on a numba walker over the record structure derived from libasteri
 libasterix.
 """
 
-from recording.asterix.decode import (
-    AsterixResult,
-    AsterixSummary,
-    RotationStats,
-    SkippedBlock,
-    decode_asterix,
-    read_asterix,
-    read_asterix_result,
-)
+from recording.asterix.decode import decode_asterix, read_asterix, read_asterix_result
+from recording.asterix.summary import AsterixResult, AsterixSummary, RotationStats, SkippedBlock
 from recording.asterix.encode import write_asterix
 
 ASTERIX_SUFFIXES = (".ast", ".asterix", ".raw", ".bin", ".pcap", ".pcapng")

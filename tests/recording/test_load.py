@@ -16,7 +16,7 @@ from recording import RecordingError, load_recording, load_recording_dir, write_
 from recording.errors import MAX_ERRORS, RecordingErrors
 from recording.sensors import write_sensors_json
 
-from recording.asterix.decode import AsterixResult, AsterixSummary
+from recording.asterix.summary import AsterixResult, AsterixSummary
 
 from .test_tables import RADAR_HEADER, assert_tables_equal, make_adsb, make_radar, make_setup, make_wam
 
