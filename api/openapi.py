@@ -39,6 +39,7 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
     ("delete", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
     ("post", "/jobs"): {
         **_AUTH,
+        400: ["bad_request"],
         404: ["not_found"],
         422: ["invalid_options", "invalid_recording", "invalid_request"],
         429: ["too_many_active_jobs"],
@@ -62,7 +63,7 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
 code has that status in :data:`api.errors.HTTP_STATUS`, and that no route answers an undocumented status)."""
 
 STATUS_TEXT = {
-    400: "Malformed request (multipart form)",
+    400: "Malformed request: a body that cannot be parsed (bytes that are not UTF-8 JSON) or a broken multipart form",
     401: "No API key, or an unknown one",
     403: "The API key was revoked",
     404: "No such recording or job for this API key (or no such table, or no estimates of that sensor)",

@@ -14,7 +14,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, WithJsonSchema
+from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, WithJsonSchema, model_serializer
 
 from atcbias.db.models import Job, RecordingRow
 from atcbias.enums import ErrorCode, JobStatus
@@ -54,6 +54,48 @@ class StoredFile(BaseModel):
     bytes: int = Field(description="size in bytes")
 
 
+class FileIngestOut(BaseModel):
+    """What one uploaded measurement file gave."""
+
+    file: str = Field(description="the file name")
+    format: str = Field(description="csv | csv.gz | parquet | asterix raw | asterix pcap | asterix pcapng (+ gzip)")
+    records_read: int = Field(description="table rows, or decoded ASTERIX records of every category")
+    rows_kept: int = Field(description="rows in the recording's tables")
+    skipped: dict[str, int] = Field(
+        default_factory=dict, description="what was dropped, by reason: a count of the data blocks, records or packets"
+    )
+
+
+class IngestWarning(BaseModel):
+    """Something that loaded without error but loses or misplaces data (docs/recording.md lists the kinds)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: Literal["sensor_without_data", "channel_without_data", "unmatched_sac_sic", "channel_not_configured"]
+    message: str = Field(description="the warning as a sentence, with what to change in sensors.json")
+    sensor: str | None = Field(default=None, description="the sensor concerned (not for unmatched_sac_sic)")
+    sensor_kind: str | None = Field(default=None, description="radar | adsb | wam (sensor_without_data)")
+    channel: str | None = Field(default=None, description="psr | ssr | modes (channel warnings)")
+    sac: int | None = Field(default=None, description="SAC of the sensor or of the unmatched records")
+    sic: int | None = Field(default=None, description="SIC of the sensor or of the unmatched records")
+    category: int | None = Field(default=None, description="ASTERIX category of the unmatched records")
+    records: int | None = Field(default=None, description="records dropped (unmatched_sac_sic)")
+    files: list[str] | None = Field(default=None, description="files holding them (unmatched_sac_sic)")
+    plots: int | None = Field(default=None, description="plots kept on an unlisted channel (channel_not_configured)")
+
+    @model_serializer(mode="wrap")
+    def _only_the_fields_of_its_kind(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        """A warning carries the fields of its kind only, as the ingest summary wrote it (no nulls added)."""
+        return {k: v for k, v in handler(self).items() if v is not None}
+
+
+class IngestOut(BaseModel):
+    """The ingest summary of an upload: per file what was read, kept and skipped, and the warnings."""
+
+    files: list[FileIngestOut]
+    warnings: list[IngestWarning]
+
+
 class RecordingOut(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -63,10 +105,9 @@ class RecordingOut(BaseModel):
     created_at: datetime
     files: list[StoredFile] = Field(default_factory=list, description="the uploaded measurement files")
     bytes: int = Field(description="size of the upload (all files)")
-    ingest: dict[str, Any] | None = Field(
+    ingest: IngestOut | None = Field(
         default=None,
-        description="what each file gave: per file "
-        "{file, format, records_read, rows_kept, skipped: {reason: count}}, and "
+        description="what each file gave (records read, rows kept, skipped by reason), and "
         "warnings (sensors without data, SAC/SIC in the data without a sensor)",
     )
 
@@ -510,6 +551,41 @@ class AtmosphereBlock(BaseModel):
     outliers: int | None = Field(default=None, description="reports beyond the robust threshold (estimate)")
 
 
+class PassRecord(BaseModel):
+    """One Gauss-Newton pass (``iteration``, ``max_step_sigma``, ``chi2_per_dof``) or one staged ADS-B/WAM pass
+    (``stage: adsb_wam``, ``adsb_wam_noise``)."""
+
+    model_config = _OPEN
+
+    iteration: int
+    stage: str | None = Field(default=None, description="adsb_wam for the staged ADS-B/WAM pass, else absent")
+    max_step_sigma: float | None = Field(default=None, description="largest parameter step in units of its sigma")
+    chi2_per_dof: float | None = Field(default=None, description="weighted residual sum over its degrees of freedom")
+    adsb_wam_noise: list[float] | None = Field(default=None, description="noise sigmas re-estimated in the pass")
+
+
+class Diagnostics(BaseModel):
+    """How the estimate was reached (docs/report.md)."""
+
+    model_config = _OPEN
+
+    mode: Literal["staged", "joint"]
+    iterations: int = Field(description="Gauss-Newton passes of the radar stages")
+    history: list[PassRecord] = Field(description="one record per pass")
+    timings_s: dict[str, float] = Field(description="seconds per stage")
+    plots_used: int = Field(description="radar plots in accepted constant-velocity segments")
+    segments: int
+    segments_rejected_model_misfit: int = Field(description="segments cut by the goodness-of-fit test")
+    aircraft: int
+    kinematics: str = Field(description="geodesic | plane")
+    time_reference: str = Field(description="the convention that fixes the common time offset")
+    radar_frame_shift_s: float | None = Field(default=None, description="shift applied to every radar time bias")
+    association: dict[str, Any] | None = Field(
+        default=None, description="rows associated and left out per table and channel, with reasons"
+    )
+    reassociation_changed_rows: int | None = Field(default=None, description="rows the second association moved")
+
+
 class ReportOut(BaseModel):
     """The full report of a succeeded job."""
 
@@ -527,7 +603,7 @@ class ReportOut(BaseModel):
     )
     units: dict[str, str] | None = Field(default=None, description="unit of every term name")
     sigma_definition: str | None = Field(default=None, description="how sigma and crlb_sigma are defined")
-    ingest: dict[str, Any] | None = Field(
+    ingest: IngestOut | None = Field(
         default=None,
         description="the ingest summary of the recording's upload "
         "(as in POST /recordings): what each file gave, skips, warnings",
@@ -535,8 +611,8 @@ class ReportOut(BaseModel):
     sensors: list[SensorRow] = Field(description="one row per virtual sensor (radar channel, ADS-B, WAM)")
     targets: list[TargetRow] = Field(description="one row per aircraft")
     cells: list[CellRow] = Field(description="one row per WAM cell")
-    diagnostics: dict[str, Any] = Field(
-        default_factory=dict,
+    diagnostics: Diagnostics | None = Field(
+        default=None,
         description="mode, iterations and their history, "
         "stage timings, plot/segment/aircraft counts, time reference, association",
     )

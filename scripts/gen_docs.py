@@ -147,6 +147,11 @@ def report_fields_section() -> str:
         schemas.ChangeAlert,
         schemas.EstimateRef,
         schemas.ChangeTest,
+        schemas.Diagnostics,
+        schemas.PassRecord,
+        schemas.IngestOut,
+        schemas.FileIngestOut,
+        schemas.IngestWarning,
     ):
         doc = " ".join((model.__doc__ or "").split()).replace("``", "`")
         out.append(f"#### `{model.__name__}`\n\n" + (f"{doc}\n\n" if doc else ""))

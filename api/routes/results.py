@@ -137,7 +137,6 @@ def get_report(job_id: str, key: CurrentKeyDep, session: SessionDep) -> JSONResp
     body = {"job": JobOut.of(job).model_dump(mode="json"), **report}
     for section in REPORT_SECTIONS:
         body.setdefault(section, [])
-    body.setdefault("diagnostics", {})
     return JSONResponse(body)
 
 

@@ -39,6 +39,32 @@ def unusable(tables: dict[str, int]) -> str | None:
     )
 
 
+TRUTH_KEYS = {"sensors": ("sensor", "channel"), "targets": ("target",), "cells": ("sensor", "cell")}
+"""Lists of a truth file that the table reads, and the keys each of their entries must have."""
+
+
+def read_truth(path: Path) -> dict[str, Any]:
+    """The truth JSON at ``path`` (the simulator's ``truth.json``), checked for what the table reads; raises
+    ``ValueError`` naming the file and the first thing that is wrong."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot be read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a truth file is a JSON object, not {type(data).__name__}")
+    for name, keys in TRUTH_KEYS.items():
+        entries = data.get(name, [])
+        if not isinstance(entries, list):
+            raise ValueError(f"{path}: {name} must be a list")
+        for i, entry in enumerate(entries):
+            missing = [k for k in keys if not isinstance(entry, dict) or k not in entry]
+            if missing:
+                raise ValueError(f"{path}: {name}[{i}] has no {', '.join(missing)}")
+    return data
+
+
 def estimate_command(
     recording_dir: Path = typer.Argument(
         ..., exists=True, file_okay=False, help="directory with sensors.json and the measurement files"
@@ -77,6 +103,13 @@ def estimate_command(
         raise fail(f"--options is not valid JSON: {exc}") from None
     except OptionsError as exc:
         raise fail(f"--options: {exc.message}") from None
+    if truth is not None and not truth.is_file():
+        raise fail(f"--truth {truth}: no such file")
+    truth_path = truth or (recording_dir / "truth.json")
+    try:  # read before the estimate, so that a bad file costs no estimation time
+        truth_json: dict[str, Any] | None = read_truth(truth_path) if truth_path.is_file() else None
+    except ValueError as exc:
+        raise fail(f"truth: {exc}") from None
     try:
         rec, ingest = load_recording_dir_with_summary(recording_dir)
     except RecordingError as exc:
@@ -132,8 +165,6 @@ def estimate_command(
         html.parent.mkdir(parents=True, exist_ok=True)
         html.write_text(render_report(json.loads(json.dumps(data)), outcome.figures), encoding="utf-8")
         written.append(f"HTML report: {html}")
-    truth_path = truth or (recording_dir / "truth.json")
-    truth_json: dict[str, Any] | None = json.loads(truth_path.read_text()) if truth_path.exists() else None
     table = format_bias_table(data, truth_json)
     if machine:
         info(table)

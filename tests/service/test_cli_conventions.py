@@ -184,6 +184,27 @@ def test_bad_options_are_a_clear_user_error(small_dir, options, fragment):
     assert r.stderr.startswith("error: --options") and fragment in r.stderr
 
 
+@pytest.mark.parametrize(
+    "content,fragment",
+    [
+        (None, "no such file"),
+        ("{not json", "not valid JSON"),
+        ("[1, 2]", "a truth file is a JSON object, not list"),
+        ('{"sensors": [{"sensor": "RA"}]}', "sensors[0] has no channel"),
+        ('{"targets": 3}', "targets must be a list"),
+    ],
+)
+def test_a_missing_or_bad_truth_file_is_a_clear_user_error_before_any_estimate(small_dir, tmp_path, content, fragment):
+    truth = tmp_path / "truth.json"
+    if content is not None:
+        truth.write_text(content)
+    r = run("estimate", str(small_dir), "--truth", str(truth))
+    assert r.exit_code == 2, r.output
+    _no_traceback(r)
+    assert r.stderr.startswith("error: ") and fragment in r.stderr and str(truth) in r.stderr
+    assert "radar pass" not in r.stderr  # refused before the estimate ran
+
+
 def test_check_names_the_sac_sic_of_a_misconfigured_radar(tmp_path):
     rec = tmp_path / "ast"
     assert run("simulate", str(rec), "--preset", "small", "--format", "asterix", "--seed", "1").exit_code == 0

@@ -1,8 +1,9 @@
-"""Property-based fuzz of the HTTP API from its own OpenAPI document (schemathesis): every operation gets
-requests generated from its schema (valid ones and, in a second round, ones that break it), with a valid API
-key, against the embedded service in-process; no response may be a 5xx. Bounded: a fixed number of examples
-per operation, derandomised (the same requests every run), and a wall-clock budget of
-:data:`BUDGET_S` seconds over all operations.
+"""Property-based fuzz of the HTTP API from its own OpenAPI document (schemathesis): every operation gets requests
+generated from its schema (valid ones and, in a second round, ones that break it), with a valid API key, against the
+embedded service in-process; no response may be a 5xx, and every response must be one the document declares for the
+operation, with its content type and a body that matches the declared schema. Bounded: a fixed number of examples
+per operation, derandomised (the same requests every run), and a wall-clock budget of :data:`BUDGET_S` seconds over
+all operations.
 
 To exercise more than 404s, the key owns one recording and one queued job, and the generated path
 identifiers are replaced by those half of the time.
@@ -29,7 +30,15 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
     from hypothesis.errors import Unsatisfiable
+    from schemathesis.core.failures import FailureGroup
     from schemathesis.generation import GenerationMode
+    from schemathesis.specs.openapi.checks import (
+        content_type_conformance,
+        response_schema_conformance,
+        status_code_conformance,
+    )
+
+    conformance = [status_code_conformance, content_type_conformance, response_schema_conformance]
 
     from api.app import create_app
 
@@ -47,6 +56,7 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
         assert len(operations) >= 12, [op.label for op in operations]
         statuses: Counter[int] = Counter()
         server_errors: list[str] = []
+        nonconforming: list[str] = []
         deadline = time.monotonic() + BUDGET_S
         probes = 0
 
@@ -75,6 +85,13 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
                     server_errors.append(
                         f"{op.label} -> {response.status_code}: {case.as_curl_command()}\n{response.text[:500]}"
                     )
+                try:
+                    case.validate_response(response, checks=conformance, headers=auth(key))
+                except FailureGroup as group:
+                    nonconforming.append(
+                        f"{op.label} -> {response.status_code}: {case.as_curl_command()}\n"
+                        + "\n".join(f"{f.code} {f.title}: {f.message[:300]}" for f in group.exceptions)
+                    )
 
             try:
                 probe()
@@ -92,3 +109,7 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
     )
     assert probes >= 5 * len(operations)
     assert server_errors == [], "\n\n".join(server_errors[:5])
+    kinds = Counter(entry.split(":", 1)[0] + " " + entry.splitlines()[1].split(":", 1)[0] for entry in nonconforming)
+    assert nonconforming == [], (
+        f"{len(nonconforming)} responses do not match the document: {dict(kinds)}\n\n" + "\n\n".join(nonconforming[:5])
+    )

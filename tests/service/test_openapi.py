@@ -200,6 +200,10 @@ def test_every_response_matches_its_documented_schema(service):
     assert api("get", "/jobs/nope", headers=h).status_code == 404
     assert api("post", "/jobs", json={"recording_id": "nope"}, headers=h).status_code == 404
     assert api("post", "/jobs", json={"recording": "x"}, headers=h).status_code == 422
+    not_utf8 = api(
+        "post", "/jobs", content=b'{"recording_id": "\xff\xfe"}', headers={**h, "Content-Type": "application/json"}
+    )
+    assert not_utf8.status_code == 400 and not_utf8.json()["error"]["code"] == "bad_request", not_utf8.text
     err = api("post", "/jobs", json={"recording_id": other["id"]}, headers=h)
     assert err.status_code == 422 and err.json()["error"]["code"] == "invalid_recording"
     assert err.json()["error"]["details"]["missing"] == ["radar"] and "no radar plots" in err.json()["error"]["message"]
