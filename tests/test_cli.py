@@ -108,7 +108,7 @@ import importlib.abc, sys
 class NotInstalled(importlib.abc.MetaPathFinder):
     def find_spec(self, name, path=None, target=None):
         if name.split(".")[0] in {SERVICE_PACKAGES!r}:
-            raise ModuleNotFoundError("No module named " + repr(name) + " (no [service] extra)")
+            raise ModuleNotFoundError("No module named " + repr(name), name=name)
 sys.meta_path.insert(0, NotInstalled())
 from cli.main import app
 """
@@ -127,5 +127,19 @@ def test_the_cli_simulates_and_estimates_without_the_service_extra(tmp_path):
     sensors = json.loads((tmp_path / "rec" / "sensors.json").read_text())
     report = json.loads((tmp_path / "report.json").read_text())
     assert {s["sensor"] for s in report["sensors"]} == {s["id"] for s in sensors["sensors"]}
-    r = cli("db", "upgrade")  # the blocker works: a service command cannot run
-    assert r.returncode != 0 and "no [service] extra" in r.stderr
+    for command in (("db", "upgrade"), ("keys", "list"), ("api",), ("serve",)):  # the blocker works; said in a line
+        r = cli(*command)
+        assert r.returncode == 2, (command, r.stderr)
+        assert r.stderr.startswith("error: this command needs the [service] extra"), (command, r.stderr)
+        assert "pip install 'atc-bias-estimator[service]'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_database_that_does_not_answer_is_one_error_line(tmp_path):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "ATCBIAS_DATABASE_URL": "postgresql+psycopg://nobody@127.0.0.1:1/x"}
+    for command in (("db", "upgrade"), ("keys", "list"), ("keys", "create", "ops")):
+        r = subprocess.run(
+            [sys.executable, "-m", "cli.main", *command], cwd=tmp_path, capture_output=True, text=True, env=env
+        )
+        assert r.returncode == 1, (command, r.stderr)
+        assert r.stderr.startswith("error: the database does not answer (ATCBIAS_DATABASE_URL)"), r.stderr
+        assert "127.0.0.1" in r.stderr and "Traceback" not in r.stderr
