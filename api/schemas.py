@@ -199,28 +199,60 @@ class Noise(BaseModel):
 
 
 class ResidualStats(BaseModel):
-    mean: float = Field(description="mean residual (measured − fused reference)")
-    rms: float = Field(description="root mean square residual")
+    mean: float = Field(description="mean residual (radar plot − reference): Σe/N")
+    rms: float = Field(description="root mean square residual: sqrt(Σe²/N)")
 
 
 class ChannelAccuracy(BaseModel):
-    """Residuals of one radar channel against the fused reference trajectory (each segment fitted to all
-    sensors of the aircraft), over the plots used."""
+    """Residuals of one radar channel's plots against a reference — the fused reference trajectory (each segment
+    fitted to all sensors of the aircraft) or the aircraft's own ADS-B position (``adsb_reference``) — over the
+    plots counted."""
 
     model_config = _OPEN
 
-    plots: int = Field(description="plots counted")
+    plots: int = Field(description="plots counted (N)")
     range_m: ResidualStats = Field(description="slant range residual, metres")
     azimuth_deg: ResidualStats = Field(description="azimuth residual, degrees")
     along_track_m: ResidualStats = Field(description="position residual along the track, metres")
-    across_track_m: ResidualStats = Field(description="position residual across the track, metres")
+    across_track_m: ResidualStats = Field(
+        description="position residual across the track, metres (positive to the left of the track)"
+    )
+
+
+class AdsbAccuracy(BaseModel):
+    """Radar plots of one channel against their own aircraft's ADS-B position, interpolated to the plot's time
+    between two consecutive reports at most 5 s apart (never extrapolated), before and after correction, over
+    the same plots (docs/report.md, accuracy against ADS-B)."""
+
+    model_config = _OPEN
+
+    plots: int = Field(
+        description="plots with an ADS-B reference both before and after correction (0: no ADS-B in the "
+        "recording, or none of the channel's plots has one; then both blocks are null)"
+    )
+    before_correction: ChannelAccuracy | None = Field(
+        description="plots and ADS-B reports as recorded; null when plots is 0"
+    )
+    after_correction: ChannelAccuracy | None = Field(
+        description="plots corrected with the estimated biases, ADS-B stamps with the aircraft's estimated "
+        "ADS-B time bias; null when plots is 0"
+    )
 
 
 class Accuracy(BaseModel):
     model_config = _OPEN
 
-    before_correction: ChannelAccuracy | None = Field(description="first pass: biases not yet removed")
-    after_correction: ChannelAccuracy | None = Field(description="last pass: estimated biases removed")
+    before_correction: ChannelAccuracy | None = Field(
+        description="against the fused reference, first pass: biases not yet removed"
+    )
+    after_correction: ChannelAccuracy | None = Field(
+        description="against the fused reference, last pass: estimated biases removed"
+    )
+    adsb_reference: AdsbAccuracy | None = Field(
+        default=None,
+        description="against the aircraft's own ADS-B, before and after correction (always written by this "
+        "version; absent in reports of older versions)",
+    )
 
 
 class SensorRow(BaseModel):
@@ -259,7 +291,10 @@ class SensorRow(BaseModel):
         description="radar: χ²/dof of the channel's residuals under its "
         "noise model (≈ 1 when the model fits; sigmas are widened by sqrt of it when > 1)",
     )
-    accuracy: Accuracy | None = Field(default=None, description="radar: residuals before and after correction")
+    accuracy: Accuracy | None = Field(
+        default=None,
+        description="radar: residuals before and after correction, against the fused reference and against ADS-B",
+    )
     noise_scale: Num = Field(default=None, description="ADS-B: estimated noise as a multiple of the NACp sigma")
     fleet_spread_s: Num = Field(
         default=None,

@@ -18,11 +18,10 @@ and the residual r_k = z_k − p̂ − τ_k v̂ (plane, m) is mapped to range/az
 the plot, (dR, dθ) = J_k⁻¹ r_k (as the track stage maps its residuals). Segments rejected by the
 goodness-of-fit test are counted, not drawn.
 
-Along/across-track against ADS-B (where the recording has ADS-B): the radar plot's plane position
-(corrected with x, no geodesic offset) less the aircraft's ADS-B position interpolated linearly at the
-plot's time (ADS-B stamps corrected with that aircraft's ADS-B time bias after correction), projected
-on the unit ADS-B velocity u: along = d·u, across = u_x d_y − u_y d_x (positive to the left of the track).
-Only ADS-B pairs at most :data:`ADSB_MAX_GAP_S` apart and faster than 20 m/s are used.
+Along/across-track against ADS-B (where the recording has ADS-B): the radar plot's plane position less
+the aircraft's ADS-B position interpolated at the plot's time, on the segment's fused heading, before and
+after correction, over the same plots: :mod:`estimator.adsb_reference` (the report's
+``accuracy.adsb_reference`` comes from the same computation).
 """
 
 from __future__ import annotations
@@ -33,9 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from estimator.adsb_reference import AdsbComparison, adsb_comparison
 from estimator.information import inverse_2x2
 from estimator.measurement_models import geodesic_offset, plot_model
-from estimator.problem import MODE_NONE, REPORT_ADSB, Problem
+from estimator.problem import MODE_NONE, Problem
 from estimator.state import State
 
 FIGURES_VERSION = 1
@@ -51,8 +51,6 @@ COVERAGE_SECTORS = 72
 """Azimuth sectors of a channel's coverage outline (5° each)."""
 CHUNK_PLOTS = 300_000
 """Plots per chunk of the residual computation (bounds memory on a day of traffic)."""
-ADSB_MAX_GAP_S = 5.0
-"""Longest gap between two ADS-B reports that a radar plot's reference position is interpolated across."""
 STATUS = ("used", "rejected", "outside_segment")
 """Track vertex status: in a segment used by the estimate, in a segment rejected by the goodness-of-fit
 test, outside every constant-velocity segment."""
@@ -149,8 +147,8 @@ def _limit(*arrays: np.ndarray, floor: float) -> float:
 
 def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
     """Per radar channel: statistics, densities (or individual points) of range and azimuth residuals before
-    and after correction against range, azimuth and time; also the along/across-track figures against
-    ADS-B and the time-binned track vertices (both need the same per-plot pass)."""
+    and after correction against range, azimuth and time; also what the track vertices need from the same
+    per-plot pass (``xy`` (n,2) the plots' corrected plane positions, ``used`` (n,) bool: not rejected)."""
     x0 = np.zeros_like(state.x)
     rejected = (
         np.zeros(problem.segment_track.shape[0], dtype=bool)
@@ -159,14 +157,13 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
     )
     n = problem.n_plots
     res = {k: np.full(n, np.nan, dtype=np.float32) for k in ("dr0", "da0", "dr1", "da1")}
-    xy = {"0": np.zeros((n, 2)), "1": np.zeros((n, 2))}
-    t1 = np.zeros(n)
+    xy = np.zeros((n, 2))
     for sel in _chunks(problem):
         for key, x in (("0", x0), ("1", state.x)):
-            dr, da, xy[key][sel], t = plot_residuals(problem, x, state, sel)
+            dr, da, xy_k, _ = plot_residuals(problem, x, state, sel)
             res["dr" + key][sel], res["da" + key][sel] = dr, da
             if key == "1":
-                t1[sel] = t
+                xy[sel] = xy_k
     used = ~rejected[problem.segment]
     t_lo, t_hi = float(problem.time.min()), float(problem.time.max())
     out = []
@@ -209,60 +206,27 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
                 "after:azimuth_deg": _round(da1, 5),
             }
         out.append(entry)
-    extras = {"xy": xy["1"], "xy0": xy["0"], "t": t1, "used": used}
+    extras = {"xy": xy, "used": used}
     return out, extras
 
 
-def adsb_reference(
-    problem: Problem, state: State, xy0: np.ndarray, xy1: np.ndarray, t1: np.ndarray, used: np.ndarray
-) -> list[dict]:
-    """Per radar channel: along/across-track differences to the interpolated ADS-B position (module
-    docstring), before and after correction; empty without ADS-B. ``xy0``/``xy1`` (n,2) the plots' plane
-    positions uncorrected/corrected, ``t1`` (n,) their corrected times, ``used`` (n,) bool."""
-    rep = problem.adsb_wam
-    if rep is None or not (rep.kind == REPORT_ADSB).any():
-        return []
-    a = np.flatnonzero(rep.kind == REPORT_ADSB)
-    idx = problem.index
+def adsb_reference(problem: Problem, state: State, comparison: AdsbComparison | None = None) -> list[dict]:
+    """Per radar channel with ADS-B-matched plots: along/across-track radar − ADS-B statistics and histograms
+    before and after correction (:mod:`estimator.adsb_reference`, over the same plots in both phases);
+    empty without ADS-B. ``comparison``: :func:`~estimator.adsb_reference.adsb_comparison` when already made."""
+    if comparison is None:
+        comparison = adsb_comparison(problem, state)
     out = []
-    diffs = {}
-    for phase, xy, t_r in (("before", xy0, problem.time), ("after", xy1, t1)):
-        t_a = rep.time[a].copy()
-        if phase == "after" and idx.n_adsb:
-            t_a -= state.x[idx.adsb_time(rep.track[a])]
-        order = np.lexsort((t_a, rep.track[a]))
-        tr_a, tt_a, p_a = rep.track[a][order], t_a[order], rep.xy[a][order]
-        base = float(min(tt_a.min(), t_r.min())) - 1.0
-        span = float(max(tt_a.max(), t_r.max())) - base + 10.0
-        key_a = tr_a * span + (tt_a - base)
-        key_r = problem.track * span + (t_r - base)
-        i = np.searchsorted(key_a, key_r)
-        ok = (i > 0) & (i < key_a.size) & used
-        i = np.clip(i, 1, max(key_a.size - 1, 1))
-        lo, hi = i - 1, i
-        ok &= (tr_a[lo] == problem.track) & (tr_a[hi] == problem.track)
-        gap = tt_a[hi] - tt_a[lo]
-        ok &= (gap > 0) & (gap <= ADSB_MAX_GAP_S)
-        f = np.where(gap > 0, (t_r - tt_a[lo]) / np.where(gap > 0, gap, 1.0), 0.0)
-        ref = p_a[lo] + f[:, None] * (p_a[hi] - p_a[lo])
-        vel = (p_a[hi] - p_a[lo]) / np.where(gap > 0, gap, 1.0)[:, None]
-        speed = np.hypot(vel[:, 0], vel[:, 1])
-        ok &= speed > 20.0
-        u = vel / np.maximum(speed, 1e-9)[:, None]
-        d = xy - ref
-        along = d[:, 0] * u[:, 0] + d[:, 1] * u[:, 1]
-        across = u[:, 0] * d[:, 1] - u[:, 1] * d[:, 0]
-        diffs[phase] = (ok, along, across)
     for c, (sensor, channel) in enumerate(problem.channels):
-        m = problem.channel == c
+        m = comparison.used & (problem.channel == c)
+        if not m.any():
+            continue
         entry: dict[str, Any] = {"sensor": sensor, "channel": channel, "stats": {}, "hist": {}}
         vals = {}
-        for phase, (ok, along, across) in diffs.items():
-            mm = m & ok
-            vals[phase] = (along[mm], across[mm])
-            entry["stats"][phase] = {"along_m": _stats(along[mm]), "across_m": _stats(across[mm])}
-        if not any(v[0].size for v in vals.values()):
-            continue
+        for phase, diff in (("before", comparison.before), ("after", comparison.after)):
+            along, across = diff.along_track_m[m], diff.across_track_m[m]
+            vals[phase] = (along, across)
+            entry["stats"][phase] = {"along_m": _stats(along), "across_m": _stats(across)}
         lim = _limit(*(v for pair in vals.values() for v in pair), floor=50.0)
         entry["limit_m"] = lim
         for phase, (al, ac) in vals.items():
@@ -483,11 +447,13 @@ def recording_span(problem: Problem) -> dict:
     return {k: block[k] for k in ("span_utc", "table_spans_utc", "tables")}
 
 
-def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
+def figure_data(problem: Problem, state: State, report: Any = None, comparison: AdsbComparison | None = None) -> dict:
     """Bounded, JSON-serialisable figure data of the final ``state`` of ``problem`` (module docstring).
 
     ``report`` (the :class:`~estimator.results.EstimationReport` or its JSON) is not needed for any number
     here; when given, its channel list is checked against the problem's (a mismatched pair is an error).
+    ``comparison``: the radar − ADS-B differences (:func:`estimator.adsb_reference.adsb_comparison`) when
+    already made for the report.
     """
     if report is not None:
         data = report.to_json() if hasattr(report, "to_json") else report
@@ -502,7 +468,7 @@ def figure_data(problem: Problem, state: State, report: Any = None) -> dict:
         "recording": recording_span(problem),
         "sites": sites(problem),
         "residuals": residuals,
-        "adsb_reference": adsb_reference(problem, state, extra["xy0"], extra["xy"], extra["t"], extra["used"]),
+        "adsb_reference": adsb_reference(problem, state, comparison),
         "tracks": track_polylines(problem, extra["xy"], extra["used"]),
         "coverage": coverage(problem),
         "cells": cell_outlines(problem),

@@ -32,6 +32,7 @@ from typing import Callable
 import numpy as np
 import scipy.stats
 
+from estimator.adsb_reference import AdsbComparison, adsb_comparison
 from estimator.atmosphere import AtmosphereSolution, height_model
 from estimator.correction import correct
 from estimator.heights import CONVENTION, HeightModel
@@ -487,9 +488,10 @@ class Outcome:
     figures: dict | None = None  # bounded plot data of the HTML report (estimator.figures), when asked for
 
 
-def finish(problem: Problem, state: State) -> EstimationReport:
-    """The report of the final state (:func:`estimator.reporting.build_report`)."""
-    return build_report(problem, state)
+def finish(problem: Problem, state: State, comparison: AdsbComparison | None = None) -> EstimationReport:
+    """The report of the final state (:func:`estimator.reporting.build_report`); ``comparison``: the radar −
+    ADS-B differences when already made (:func:`estimator.adsb_reference.adsb_comparison`)."""
+    return build_report(problem, state, comparison)
 
 
 def conclude(
@@ -500,13 +502,14 @@ def conclude(
     report_progress = progress or (lambda stage, fraction, step: None)
     end = 1.0 - CONCLUDING_SHARE
     report_progress("report", end, "")
-    report = finish(problem, state)
+    comparison = adsb_comparison(problem, state)  # the report's and the figures' radar − ADS-B, made once
+    report = finish(problem, state, comparison)
     figure_data = None
     if figures:
         from estimator.figures import figure_data as make_figures
 
         report_progress("figures", end + 0.2 * CONCLUDING_SHARE, "")
-        figure_data = make_figures(problem, state, report)
+        figure_data = make_figures(problem, state, report, comparison)
     columns = None
     if corrected:
         report_progress("correcting", end + 0.4 * CONCLUDING_SHARE, "")

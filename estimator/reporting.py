@@ -12,6 +12,7 @@ from importlib import metadata
 
 import numpy as np
 
+from estimator.adsb_reference import AdsbComparison, channel_accuracy
 from estimator.problem import N_TERMS, REPORT_ADSB, Problem
 from estimator.results import CellResult, ChannelResult, EstimationReport, TargetResult, Term
 from estimator.state import State
@@ -43,9 +44,14 @@ def rejected_plots(problem: Problem, state: State) -> np.ndarray:
     return state.segment_rejected[problem.segment]
 
 
-def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) -> list[ChannelResult]:
-    """One row per radar channel: the six terms of eq. (1)/(3), noise, plot accounting, χ²/dof."""
+def radar_channel_rows(
+    problem: Problem, state: State, inflation: np.ndarray, comparison: AdsbComparison | None = None
+) -> list[ChannelResult]:
+    """One row per radar channel: the six terms of eq. (1)/(3), noise, plot accounting, χ²/dof and the
+    accuracy before and after correction against the fused reference (:func:`accuracy_block`) and against
+    ADS-B (:func:`estimator.adsb_reference.channel_accuracy` of ``comparison``, made here when None)."""
     idx = problem.index
+    adsb = channel_accuracy(problem, state, comparison)
     misfit = rejected_plots(problem, state)
     used_ch = np.bincount(problem.channel[~misfit], minlength=idx.n_channels)
     misfit_ch = np.bincount(problem.channel[misfit], minlength=idx.n_channels)
@@ -72,6 +78,7 @@ def radar_channel_rows(problem: Problem, state: State, inflation: np.ndarray) ->
                     "accuracy": {
                         "before_correction": accuracy_block(state.first_residual_sums, c),
                         "after_correction": accuracy_block(state.residual_sums, c),
+                        "adsb_reference": adsb[c],
                     },
                 },
             )
@@ -215,7 +222,8 @@ def diagnostics(problem: Problem, state: State, time_reference: str) -> dict:
 
 SCHEMA_VERSION = 2
 """Version of the report's JSON layout (1: the first contract; 2: header block, every term with the same keys,
-``reference`` terms, per-channel ``accuracy``)."""
+``reference`` terms, per-channel ``accuracy``). Fields added without changing the layout of existing ones, such
+as ``accuracy.adsb_reference``, keep the version."""
 
 UNITS = {
     "range_bias_m": "m",
@@ -362,13 +370,14 @@ def header(problem: Problem) -> dict:
     }
 
 
-def build_report(problem: Problem, state: State) -> EstimationReport:
-    """The report of the final state: channel terms and noise, targets' transponder delays and ADS-B time
-    biases, WAM time biases and cells, diagnostics."""
+def build_report(problem: Problem, state: State, comparison: AdsbComparison | None = None) -> EstimationReport:
+    """The report of the final state: channel terms, noise and accuracy, targets' transponder delays and ADS-B
+    time biases, WAM time biases and cells, diagnostics. ``comparison``: the radar − ADS-B differences
+    (:func:`estimator.adsb_reference.adsb_comparison`) when already made."""
     if state.sigma is None:
         raise ValueError("a report needs a state that has been through fuse()")
     inflation = chi2_inflation(state.residual_sums)
-    sensors = radar_channel_rows(problem, state, inflation)
+    sensors = radar_channel_rows(problem, state, inflation, comparison)
     targets = target_rows(problem, state, inflation)
     time_reference = add_adsb_rows(problem, state, sensors, targets)
     wam_sensors, cells = wam_rows(problem, state)

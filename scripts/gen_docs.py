@@ -137,6 +137,7 @@ def report_fields_section() -> str:
         schemas.SensorRow,
         schemas.Noise,
         schemas.Accuracy,
+        schemas.AdsbAccuracy,
         schemas.ChannelAccuracy,
         schemas.ResidualStats,
         schemas.TargetRow,

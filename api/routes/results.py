@@ -94,12 +94,30 @@ def flatten(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def object_paths(row: dict[str, Any], prefix: str = "") -> set[str]:
+    """The flat names (as :func:`flatten` makes them) of the objects of ``row`` that :func:`flatten` splits into
+    sub-columns (terms excluded: a term keeps a column of its own name)."""
+    out: set[str] = set()
+    for name, value in row.items():
+        if isinstance(value, dict) and "estimate" not in value:
+            out.add(prefix + name)
+            out |= object_paths(value, f"{prefix}{name}_")
+    return out
+
+
 def flat_rows(rows: list[dict[str, Any]]) -> tuple[list[str], list[dict[str, Any]]]:
-    """The columns (in order of first appearance) and the flattened rows, each with every column."""
+    """The columns (in order of first appearance) and the flattened rows, each with every column.
+
+    An object that is null in some rows and present in others (e.g. ``accuracy.adsb_reference.before_correction``
+    of a channel without ADS-B) has only the sub-columns of the rows where it is present, empty in the others:
+    no column of its own name."""
     flat = [flatten(r) for r in rows]
+    objects: set[str] = set()
+    for r in rows:
+        objects |= object_paths(r)
     columns: dict[str, None] = {}
     for r in flat:
-        columns.update(dict.fromkeys(r))
+        columns.update(dict.fromkeys(c for c in r if c not in objects))
     return list(columns), [{c: r.get(c) for c in columns} for r in flat]
 
 

@@ -11,6 +11,7 @@ recording (``joint`` mode) and its report and corrected tables are stored as the
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import logging
@@ -475,6 +476,38 @@ def test_parquet_downloads_have_the_csv_columns_and_keep_codes_as_text(service):
     first = csv_text.splitlines()[1].split(",")
     column = header.index("range_m_corrected")
     assert table.column("range_m_corrected")[0].as_py() == pytest.approx(float(first[column]))
+
+
+def test_sensor_tables_carry_the_accuracy_against_adsb(service, outcome):
+    """The sensors CSV has the accuracy blocks as flat columns, ADS-B ones included, with the report's numbers; a
+    channel without ADS-B plots has plots 0 and empty cells, and no column is named after a null block."""
+    client, job, h = service["api"].client, service["job"], auth(service["key"])
+    text = client.get(f"/jobs/{job['id']}/sensors", params={"format": "csv"}, headers=h).text
+    columns = text.splitlines()[0].split(",")
+    assert "accuracy_adsb_reference_before_correction" not in columns
+    base = "accuracy_adsb_reference"
+    wanted = [f"{base}_plots"] + [
+        f"{base}_{phase}_{key}_{stat}"
+        for phase in ("before_correction", "after_correction")
+        for key in ("range_m", "azimuth_deg", "along_track_m", "across_track_m")
+        for stat in ("mean", "rms")
+    ]
+    assert set(wanted) <= set(columns)
+    report = json.loads(json.dumps(outcome.report.to_json(), default=float))
+    cells = list(csv.DictReader(io.StringIO(text)))
+    radar = [s for s in report["sensors"] if s["channel"] in ("psr", "ssr", "modes")]
+    without = 0
+    for s in radar:
+        row = next(c for c in cells if (c["sensor"], c["channel"]) == (s["sensor"], s["channel"]))
+        block = s["accuracy"]["adsb_reference"]
+        assert int(row[f"{base}_plots"]) == block["plots"]
+        if block["plots"]:
+            after = block["after_correction"]["range_m"]["rms"]
+            assert float(row[f"{base}_after_correction_range_m_rms"]) == pytest.approx(after, rel=1e-12)
+        else:
+            without += 1
+            assert all(row[c] == "" for c in wanted[1:])
+    assert without >= 1 and without < len(radar)
 
 
 def test_cors_only_for_the_listed_origins(tmp_path):
