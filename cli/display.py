@@ -1,8 +1,9 @@
 """Text tables of a bias report (the CLI's and the demo's output).
 
 :func:`format_bias_table` prints, from the report JSON (docs/report.md): the recording's span and the time
-reference, the paper's Table 1 (range noise and range bias per radar channel), every radar term, the ADS-B and
-WAM sensor rows (the ADS-B time bias is the time reference: shown as such), summaries of the per-aircraft ADS-B
+reference, the paper's Table 1 (range noise and range bias per radar channel), every radar term, the accuracy of
+each radar channel (mean/RMS of radar plot − fused reference and − ADS-B, before and after correction), the ADS-B
+and WAM sensor rows (the ADS-B time bias is the time reference: shown as such), summaries of the per-aircraft ADS-B
 time biases, the WAM cells and the transponder delays. Columns of true values appear only with a truth
 (the simulator's ``truth.json``).
 """
@@ -130,6 +131,52 @@ def _terms_table(radar: list[dict[str, Any]], tv: dict) -> list[str]:
     return lines
 
 
+ACCURACY_COLUMNS = (
+    ("range_m", "range m", 1.0),
+    ("azimuth_deg", "az mdeg", 1e3),
+    ("along_track_m", "along m", 1.0),
+    ("across_track_m", "across m", 1.0),
+)
+"""Residuals of the accuracy table: report key, heading, factor from the report's unit."""
+
+
+def _accuracy_lines(label: str, reference: str, blocks: dict[str, Any]) -> list[str]:
+    lines = []
+    for phase in ("before_correction", "after_correction"):
+        a = blocks.get(phase)
+        if not isinstance(a, dict):
+            continue
+        cells = "".join(
+            f"{(a.get(key) or {}).get('mean', 0.0) * f:>7.1f}/{(a.get(key) or {}).get('rms', 0.0) * f:<7.1f}"
+            for key, _, f in ACCURACY_COLUMNS
+        )
+        lines.append(f"{label:<12}{reference:<7}{phase.split('_')[0]:<8}{a.get('plots', 0):>7} {cells}".rstrip())
+    return lines
+
+
+def _accuracy_table(radar: list[dict[str, Any]]) -> list[str]:
+    """Per radar channel: radar plot − fused reference and − ADS-B, mean/RMS before and after correction."""
+    rows: list[str] = []
+    for s in radar:
+        acc = s.get("accuracy")
+        if not isinstance(acc, dict):
+            continue
+        rows += _accuracy_lines(_label(s), "fused", acc)
+        adsb = acc.get("adsb_reference")
+        if isinstance(adsb, dict):
+            rows += _accuracy_lines(_label(s), "ADS-B", adsb) or [
+                f"{_label(s):<12}{'ADS-B':<7}no plot with an ADS-B reference"
+            ]
+    if not rows:
+        return []
+    head = (
+        f"{'sensor':<12}{'ref':<7}{'phase':<8}{'plots':>7} "
+        + "".join(f"{name:^15}" for _, name, _ in ACCURACY_COLUMNS).rstrip()
+    )
+    title = "Accuracy: radar plot − reference, mean/RMS (fused: the track of all sensors; ADS-B: the aircraft's own)"
+    return [title, head, *rows]
+
+
 def _adsb_wam_table(rows: list[dict[str, Any]], tv: dict) -> list[str]:
     lines = [
         "ADS-B and WAM sensors: time bias (ms) ± 1σ" + (" [true]" if tv else ""),
@@ -216,7 +263,7 @@ def format_bias_table(report: dict[str, Any], truth: dict[str, Any] | None = Non
     others = [s for s in report["sensors"] if s["channel"] not in RADAR_CHANNELS]
     blocks = [_header(report)]
     if radar:
-        blocks += [_range_table(radar, tv), _terms_table(radar, tv)]
+        blocks += [_range_table(radar, tv), _terms_table(radar, tv), _accuracy_table(radar)]
     if others:
         blocks.append(_adsb_wam_table(others, tv))
     blocks.append(_summaries(report, truth))

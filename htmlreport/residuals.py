@@ -232,6 +232,6 @@ def render(report: dict, figures: dict | None) -> str:
         "".join(blocks),
         "Residual of a plot = the plot corrected (before: not corrected) less its segment’s fitted "
         "constant-velocity track, in range and azimuth. Colour: number of plots per bin, log scale. "
-        "Along/across-track: radar plot less the aircraft’s ADS-B position at the same time "
-        "(across positive to the left).",
+        "Along/across-track: radar plot less the aircraft’s ADS-B position interpolated to the plot’s time "
+        "between reports at most 5 s apart, the same plots before and after (across positive to the left).",
     )

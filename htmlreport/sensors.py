@@ -215,22 +215,43 @@ def other_table(s: dict) -> str:
     return table(f"other:{channel_key(s)}", ["item", "value"], rows, cls="kv")
 
 
-def accuracy_table(s: dict) -> str:
-    acc = s.get("accuracy")
-    if not isinstance(acc, dict):
-        return ""
+def _accuracy_rows(reference: str, key: str, blocks: dict) -> list[list[Cell]]:
     rows = []
     for phase in ("before_correction", "after_correction"):
-        a = acc.get(phase)
+        a = blocks.get(phase)
         if not isinstance(a, dict):
             continue
         for k, v in a.items():
             if isinstance(v, dict):
-                rows.append([Cell(phase.replace("_", " ")), Cell(k), cell(v.get("mean"), 4), cell(v.get("rms"), 4)])
+                rows.append(
+                    [
+                        Cell(reference, key),
+                        Cell(phase.replace("_", " "), phase),
+                        Cell(k, k),
+                        cell(a.get("plots")),
+                        cell(v.get("mean"), 4),
+                        cell(v.get("rms"), 4),
+                    ]
+                )
+    return rows
+
+
+def accuracy_table(s: dict) -> str:
+    """The row's ``accuracy``: radar plot − fused reference and − ADS-B, before and after correction."""
+    acc = s.get("accuracy")
+    if not isinstance(acc, dict):
+        return ""
+    rows = _accuracy_rows("fused reference", "fused", acc)
+    caption = "Accuracy (from the report): radar plot − reference"
+    adsb = acc.get("adsb_reference")
+    if isinstance(adsb, dict):
+        rows += _accuracy_rows("ADS-B", "adsb_reference", adsb)
+        if not adsb.get("plots"):
+            caption += "; no plot of this channel has an ADS-B reference"
     if not rows:
         return ""
     return table(
-        f"accuracy:{channel_key(s)}", ["", "residual", "mean", "RMS"], rows, caption="Accuracy (from the report)"
+        f"accuracy:{channel_key(s)}", ["reference", "", "residual", "plots", "mean", "RMS"], rows, caption=caption
     )
 
 

@@ -231,6 +231,31 @@ def test_residual_statistics_tables(page, figures):
             assert float(r[5].attrs["data-value"]) == st["rms"]
 
 
+def test_accuracy_tables_match_the_report(page, report):
+    """Each radar channel's accuracy table: every mean and RMS against the fused reference and against ADS-B,
+    before and after correction, with its plot count; a channel without ADS-B plots says so."""
+    tabs = tables(Tree(page))
+    html = unescape(page)
+    radar = [s for s in report["sensors"] if s["channel"] in ("psr", "ssr", "modes")]
+    with_adsb = 0
+    for s in radar:
+        key = f"{s['sensor']}/{s['channel']}"
+        rows = tabs[f"accuracy:{key}"]
+        acc, adsb = s["accuracy"], s["accuracy"]["adsb_reference"]
+        expected = 2 * 4 + (2 * 4 if adsb["plots"] else 0)
+        assert len(rows) == expected, key
+        for r in rows:
+            ref, phase, name = (r[i].attrs["data-value"] for i in range(3))
+            block = (adsb if ref == "adsb_reference" else acc)[phase]
+            assert int(r[3].attrs["data-value"]) == block["plots"]
+            assert float(r[4].attrs["data-value"]) == block[name]["mean"]
+            assert float(r[5].attrs["data-value"]) == block[name]["rms"]
+        with_adsb += bool(adsb["plots"])
+    assert with_adsb >= 3
+    assert any(not s["accuracy"]["adsb_reference"]["plots"] for s in radar)
+    assert "no plot of this channel has an ADS-B reference" in html
+
+
 def test_map_places_sites_and_cells(page, figures, report):
     tree = Tree(page)
     maps = [m for m in tree.root.by_class("map") if m.tag == "g"]

@@ -91,6 +91,58 @@ def test_table_truth_columns_and_time_reference(small_report, small_dir):
     assert "true bias" in format_bias_table(report, truth)
 
 
+def _accuracy_block(plots: int, scale: float) -> dict:
+    keys = ("range_m", "azimuth_deg", "along_track_m", "across_track_m")
+    return {
+        "plots": plots,
+        **{k: {"mean": scale * (i + 1), "rms": abs(scale) * 10 * (i + 1)} for i, k in enumerate(keys)},
+    }
+
+
+def test_table_shows_the_accuracy_against_both_references(small_report):
+    """Mean/RMS before and after correction per radar channel against the fused reference and ADS-B (azimuth in
+    mdeg); a radar-only recording says that no plot has an ADS-B reference."""
+    _, report, _ = small_report
+    text = format_bias_table(report)
+    lines = text.splitlines()
+    radar = [s for s in report["sensors"] if s["channel"] in ("psr", "ssr", "modes")]
+    for s in radar:
+        label = f"{s['sensor']}-{s['channel']}"
+        after = s["accuracy"]["after_correction"]
+        line = next(x for x in lines if x.startswith(label) and " fused  after " in x)
+        assert f"{after['plots']} " in line and f"/{after['range_m']['rms']:.1f}" in line
+        assert f"/{after['azimuth_deg']['rms'] * 1e3:.1f}" in line
+        assert s["accuracy"]["adsb_reference"] == {"plots": 0, "before_correction": None, "after_correction": None}
+        assert f"{label:<12}ADS-B  no plot with an ADS-B reference" in lines
+    row = {
+        "sensor": "R1",
+        "channel": "modes",
+        "accuracy": {
+            "before_correction": _accuracy_block(900, 1.0),
+            "after_correction": _accuracy_block(900, 0.1),
+            "adsb_reference": {
+                "plots": 400,
+                "before_correction": _accuracy_block(400, 2.0),
+                "after_correction": _accuracy_block(400, -0.5),
+            },
+        },
+    }
+    text = format_bias_table({"sensors": [row], "targets": [], "cells": []})
+    before = next(x for x in text.splitlines() if x.startswith("R1-modes") and "ADS-B  before" in x)
+    after = next(x for x in text.splitlines() if x.startswith("R1-modes") and "ADS-B  after" in x)
+    assert before.split() == [
+        "R1-modes",
+        "ADS-B",
+        "before",
+        "400",
+        "2.0/20.0",
+        "4000.0/40000.0",
+        "6.0/60.0",
+        "8.0/80.0",
+    ]
+    assert after.split()[4:] == ["-0.5/5.0", "-1000.0/10000.0", "-1.5/15.0", "-2.0/20.0"]
+
+
 def test_table_shows_adsb_as_the_reference_and_wam_terms():
     term = {
         "estimate": 0.0123,
