@@ -211,8 +211,8 @@ class Term(BaseModel):
 
     estimate: Num = Field(description="the estimate")
     sigma: Num = Field(
-        description="1-sigma of the estimate (docs/report.md: sigma = crlb_sigma × "
-        "sqrt(max(1, χ²/dof)) for radar terms)"
+        description="1-sigma of the estimate (docs/report.md: sigma = σ_post × sqrt(max(1, χ²/dof)) for radar "
+        "terms, σ_post = crlb_sigma on radar-only data and in joint mode)"
     )
     ci95: tuple[Num, Num] = Field(description="95% band: estimate ∓ 1.96 sigma")
     crlb_sigma: Num = Field(

@@ -2,8 +2,10 @@
 
 For each seed: simulate the preset, estimate, and compare every channel term and transponder delay
 with its true value. Printed per term: RMS error, mean reported sigma, mean CRLB sigma, the ratio
-RMS error / CRLB sigma, the RMS of normalised errors (≈ 1 when sigmas are honest) and the coverage
-of the 95% band.
+RMS error / CRLB sigma, the ratio to the bound of the data the mode uses for the term (``rms/own``: in staged
+mode with ADS-B or WAM, radar terms other than time biases and transponder delays are estimated from the radar
+data alone, the paper's order, so their own bound is that of the radar data; :func:`radar_data_bounds`), the RMS
+of normalised errors (≈ 1 when sigmas are honest) and the coverage of the 95% band.
 
     python -m bench.montecarlo --preset paper --seeds 20
     python -m bench.montecarlo --preset paper --seeds 4 --noise-scale 0.2
@@ -41,12 +43,19 @@ class TermStats:
     sigmas: list = field(default_factory=list)
     crlbs: list = field(default_factory=list)
     observable: list = field(default_factory=list)
+    own_crlbs: list = field(default_factory=list)
 
-    def add(self, err: float, sigma: float, crlb: float | None, observable: bool) -> None:
+    def add(
+        self, err: float, sigma: float, crlb: float | None, observable: bool, own_crlb: float | None = None
+    ) -> None:
+        """``crlb``: the report's bound (all the recording's data); ``own_crlb``: the bound of the data the mode
+        uses for this term (staged radar terms: the radar data alone), the report's bound where that is all."""
         self.errors.append(err)
         self.sigmas.append(sigma)
         self.crlbs.append(np.nan if crlb is None else crlb)
         self.observable.append(observable)
+        own = crlb if own_crlb is None else own_crlb
+        self.own_crlbs.append(np.nan if own is None else own)
 
     def summary(self) -> dict:
         e = np.asarray(self.errors)
@@ -58,6 +67,7 @@ class TermStats:
             "mean_sigma": float(np.mean(s)),
             "mean_crlb": float(np.nanmean(c)),
             "rms_over_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(c)),
+            "rms_over_own_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(np.asarray(self.own_crlbs))),
             "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2))),
             "coverage95": float(np.mean(np.abs(e) <= 1.959963984540054 * s)),
             "observable_fraction": float(np.mean(self.observable)),
@@ -121,6 +131,38 @@ def estimate_with_nees(recording, options, truth: dict):
     return report, float(err[keep] @ np.linalg.pinv(Pk, rcond=1e-9, hermitian=True) @ err[keep]), dof
 
 
+def radar_data_bounds(recording, options: dict | None) -> dict[tuple[str, ...], float]:
+    """The CRLB of every radar term and transponder delay given the radar data alone, where the mode estimates
+    them from the radar data alone: staged mode on a recording with ADS-B or WAM (the paper's order, Fig. 1: radar
+    biases first, from radar measurements only, then ADS-B and WAM against the corrected radars). Keys
+    ``(sensor, channel, term)`` and ``(target, delay term)``; empty where the report's own bound is the one
+    (joint mode, or radar data only).
+
+    Time biases are left out: with ADS-B their reference is GPS time (fleet-mean ADS-B latency 0), which both
+    modes take from the ADS-B data, while the radar data alone fix them only relative to each other (mean radar
+    time bias 0), a bound of another quantity. They keep the report's bound."""
+    from dataclasses import replace
+
+    import estimator
+
+    staged = (options or {}).get("mode", "staged") == "staged"
+    if not staged or (recording.adsb is None and recording.wam is None):
+        return {}
+    report = estimator.estimate(replace(recording, adsb=None, wam=None), options)
+    out: dict[tuple[str, ...], float] = {}
+    for ch in report.sensors:
+        for name in RADAR_TERMS:
+            if name == "time_bias_s":
+                continue
+            if ch.channel in ("psr", "ssr", "modes") and ch.terms[name].crlb_sigma is not None:
+                out[(ch.sensor, ch.channel, name)] = float(ch.terms[name].crlb_sigma)
+    for tg in report.targets:
+        for name, term in tg.terms.items():
+            if name.endswith("transponder_delay_m") and term.crlb_sigma is not None:
+                out[(tg.target, name)] = float(term.crlb_sigma)
+    return out
+
+
 def run_montecarlo(
     preset: str = "paper", seeds=range(20), options: dict | None = None, verbose: bool = False, noise_scale: float = 1.0
 ) -> dict:
@@ -142,6 +184,7 @@ def run_montecarlo(
         t0 = time.perf_counter()
         report, nees_value, nees_dof = estimate_with_nees(sim.recording, options, truth)
         times.append(time.perf_counter() - t0)
+        own = radar_data_bounds(sim.recording, options)
         nees.append((nees_value, nees_dof))
         tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
         for ch in report.sensors:
@@ -154,10 +197,11 @@ def run_montecarlo(
             for name in RADAR_TERMS:
                 term = ch.terms[name]
                 err = term.estimate - true[name]
+                own_crlb = own.get((ch.sensor, ch.channel, name))
                 per_channel.setdefault((ch.sensor, ch.channel, name), TermStats()).add(
-                    err, term.sigma, term.crlb_sigma, term.observable
+                    err, term.sigma, term.crlb_sigma, term.observable, own_crlb
                 )
-                per_term.setdefault(name, TermStats()).add(err, term.sigma, term.crlb_sigma, term.observable)
+                per_term.setdefault(name, TermStats()).add(err, term.sigma, term.crlb_sigma, term.observable, own_crlb)
         tt = {t["target"]: t for t in truth["targets"]}
         for tg in report.targets:
             for name, term in tg.terms.items():
@@ -166,7 +210,9 @@ def run_montecarlo(
                 true = tt[tg.target].get(name)
                 if true is None:
                     continue
-                delays.add(term.estimate - true, term.sigma, term.crlb_sigma, term.observable)
+                delays.add(
+                    term.estimate - true, term.sigma, term.crlb_sigma, term.observable, own.get((tg.target, name))
+                )
         if verbose:
             print(f"seed {seed}: {times[-1]:.2f} s", flush=True)
     total, dof = sum(v for v, _ in nees), sum(d for _, d in nees)
@@ -196,18 +242,18 @@ def format_summary(result: dict) -> str:
         f"preset {result['preset']} (noise x{result.get('noise_scale', 1.0)}), {result['seeds']} seeds, "
         f"median estimate time "
         f"{result['median_estimate_s']:.2f} s",
-        f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms z':>7}{'cov95':>7}",
+        f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms/own':>8}{'rms z':>7}{'cov95':>7}",
     ]
     for key, s in result["per_channel"].items():
         lines.append(
             f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-            f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
         )
     lines.append("all channels per term:")
     for key, s in result["per_term"].items():
         lines.append(
             f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-            f"{s['rms_over_crlb']:9.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
         )
     nb = result.get("nees")
     if nb:
@@ -219,7 +265,8 @@ def format_summary(result: dict) -> str:
     if d:
         lines.append(
             f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
-            f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}"
+            f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_over_own_crlb']:8.2f}{d['rms_normalised']:7.2f}"
+            f"{d['coverage95']:7.2f}"
         )
     if result.get("noise_ratio"):
         lines.append(

@@ -241,10 +241,12 @@ UNITS = {
 """Unit of every reported term (also in its name)."""
 
 SIGMA_DEFINITION = (
-    "sigma: the estimator's 1-sigma, = crlb_sigma x sqrt(max(1, chi2/dof)) of the channel's "
-    "residuals for radar terms and transponder delays, and the staged ADS-B/WAM posterior with "
-    "the radar's uncertainty carried in (consider covariance) for ADS-B/WAM terms; crlb_sigma: "
-    "the Cramer-Rao bound of the joint problem of this data set (all sensors and segments)."
+    "sigma: the estimator's 1-sigma. Radar terms and transponder delays: sigma_post x sqrt(max(1, chi2/dof)) of "
+    "the channel's residuals, sigma_post the radar stage's posterior (= crlb_sigma on radar-only data and in "
+    "joint mode; in staged mode with ADS-B/WAM the radar stage uses the radar data only, so sigma may exceed "
+    "crlb_sigma beyond that factor). ADS-B/WAM terms in staged mode: their stage's posterior with the radar's "
+    "uncertainty carried in (consider covariance). crlb_sigma: the Cramer-Rao bound of the joint problem of "
+    "this data set (all sensors and segments)."
 )
 
 
