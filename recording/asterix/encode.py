@@ -23,6 +23,13 @@ channel: PSR, SSR, MDS) and I034/120 (the radar position).
 ``engine="libasterix"`` (default) builds every record with libasterix's ``create`` (~5,000 records/s);
 ``engine="fast"`` packs the same octets directly (~100,000 records/s; tested byte-identical).
 
+Memory: :class:`TableEncoder` (what :func:`write_asterix` runs per file) takes a table whole or in slices
+(:meth:`TableEncoder.add`) and keeps only the records' quantised fields as small integer arrays (about 40
+bytes a record, CAT048) and, for radar plots, each radar's north-marker phase sum; :meth:`TableEncoder.write`
+sorts the records by time (about 50 bytes a record more while it sorts: measured ~90 bytes a record in all on
+1.1 M plots) and writes the file ``chunk_records`` records at a time. Neither the file's octets nor a Python
+object per record of the whole table are ever held.
+
 Fixed fields written: I048/020 SIM/RDP/SPI/RAB 0 and no extension; I048/070 and I048/090 V = G = L = 0;
 I021/040 ATP 0 (24-bit ICAO address), ARC 0 (25 ft), no extension; I021/090 NUCr/NACv 0, NUCp/NIC 0,
 NIC-baro 0, SIL 0 (written only where ``nacp`` is known); I020/020 MS = 1 where an address is known, else
@@ -32,7 +39,9 @@ SSR = 1; I034/050 COM all 0, a PSR/SSR subfield with CHAB 1 (channel A) per conf
 from __future__ import annotations
 
 import datetime as _dt
+import re
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 
@@ -45,12 +54,19 @@ CAT020_EDITION = "1.10"
 TYP_OF_CHANNEL = {"psr": 1, "ssr": 2, "modes": 5}
 MAX_GAP_S = 43200.0
 FT_M = 0.3048
+CHUNK_RECORDS = 8192
+"""Records encoded per step of :meth:`TableEncoder.write` (bounds the Python objects alive at a time)."""
 
 
 def _midnight(setup: SensorSetup) -> float:
     if setup.date is None:
         raise ValueError("write_asterix needs setup.date: ASTERIX carries only the time of day")
-    d = _dt.date.fromisoformat(setup.date)
+    return midnight_of(setup.date)
+
+
+def midnight_of(date: str) -> float:
+    """Epoch seconds of 00:00 UTC of ``date`` (``YYYY-MM-DD``), the origin of the written times of day."""
+    d = _dt.date.fromisoformat(date)
     return float(_dt.datetime(d.year, d.month, d.day, tzinfo=_dt.timezone.utc).timestamp())
 
 
@@ -117,9 +133,11 @@ def _hex(addresses: np.ndarray, what: str) -> np.ndarray:
     return out
 
 
-def _track_numbers(track: np.ndarray) -> np.ndarray:
+def _track_numbers(track: np.ndarray, labels: dict[str, int] | None = None) -> np.ndarray:
+    """Track numbers of the labels (-1 for none): 1..4095 in order of first appearance, cycling; ``labels``
+    carries the numbering from one slice of a table to the next."""
     out = np.full(len(track), -1, np.int64)
-    labels: dict[str, int] = {}
+    labels = {} if labels is None else labels
     for i, t in enumerate(track.tolist()):
         if t:
             out[i] = labels.setdefault(t, len(labels) % 4095 + 1)
@@ -153,7 +171,9 @@ def _latlon_raw(v: np.ndarray, lsb: float, bits: int, what: str, column: str) ->
 # ---------------------------------------------------------------------------------------------
 
 
-def _cat048_rows(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[str, np.ndarray]:
+def _cat048_rows(
+    t: RadarPlots, setup: SensorSetup, midnight: float, labels: dict[str, int] | None = None
+) -> dict[str, np.ndarray]:
     what = "radar table"
     sac, sic = _sac_sic(setup, "radar", t.sensor, what)
     bad = [c for c in np.unique(t.channel).tolist() if c not in TYP_OF_CHANNEL]
@@ -183,13 +203,17 @@ def _cat048_rows(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[str
         "m3a": np.where(secondary, _octal(t.mode3a, what), -1),
         "fl": np.where(secondary, _fl_raw(t.flight_level, 14, what), -1),
         "address": np.where(secondary, _hex(t.address, what), -1),
-        "track_number": _track_numbers(t.track),
+        "track_number": _track_numbers(t.track, labels),
     }
 
 
-def _north_markers(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[str, np.ndarray]:
-    times: list[np.ndarray] = []
-    sensors: list[str] = []
+PhaseSums = dict[str, tuple[complex, float, float]]
+"""Per radar id: the sum of ``exp(2 pi i (t - azimuth / 360 * T) / T)`` over its plots, their first and last time."""
+
+
+def _phase_sums(t: RadarPlots, setup: SensorSetup) -> PhaseSums:
+    """The north-marker phase sums of the plots of ``t`` (one slice of a radar table)."""
+    out: PhaseSums = {}
     for r in setup.radars:
         m = t.sensor == r.id
         if not m.any():
@@ -197,9 +221,30 @@ def _north_markers(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[s
         T = float(r.rotation_period_s)
         if not (T > 0):
             raise ValueError(f"radar {r.id}: rotation_period_s must be positive to write north markers")
-        phase = np.angle(np.mean(np.exp(2j * np.pi * (t.time[m] - t.azimuth_deg[m] / 360.0 * T) / T)))
-        t0 = phase / (2 * np.pi) * T
-        tmin, tmax = t.time[m].min(), t.time[m].max()
+        z = np.sum(np.exp(2j * np.pi * (t.time[m] - t.azimuth_deg[m] / 360.0 * T) / T))
+        out[r.id] = (complex(z), float(t.time[m].min()), float(t.time[m].max()))
+    return out
+
+
+def _add_phase_sums(total: PhaseSums, more: PhaseSums) -> None:
+    for rid, (z, lo, hi) in more.items():
+        if rid in total:
+            z0, lo0, hi0 = total[rid]
+            z, lo, hi = z0 + z, min(lo0, lo), max(hi0, hi)
+        total[rid] = (z, lo, hi)
+
+
+def _north_markers(sums: PhaseSums, setup: SensorSetup, midnight: float) -> dict[str, np.ndarray]:
+    """CAT034 north markers of the radars with plots, phased on the circular mean of the plots' north
+    crossings (the angle of their phase sum)."""
+    times: list[np.ndarray] = []
+    sensors: list[str] = []
+    for r in setup.radars:
+        if r.id not in sums:
+            continue
+        T = float(r.rotation_period_s)
+        z, tmin, tmax = sums[r.id]
+        t0 = np.angle(z) / (2 * np.pi) * T
         k0 = np.ceil((max(tmin - T, midnight) - t0) / T)
         k1 = np.floor((tmax - t0) / T)
         nm = t0 + T * np.arange(k0, k1 + 1)
@@ -234,7 +279,9 @@ def _north_markers(t: RadarPlots, setup: SensorSetup, midnight: float) -> dict[s
     }
 
 
-def _cat021_rows(t: AdsbReports, setup: SensorSetup, midnight: float) -> dict[str, np.ndarray]:
+def _cat021_rows(
+    t: AdsbReports, setup: SensorSetup, midnight: float, labels: dict[str, int] | None = None
+) -> dict[str, np.ndarray]:
     what = "adsb table"
     sac, sic = _sac_sic(setup, "adsb", t.sensor, what)
     nacp = np.where(np.isfinite(t.nacp), np.nan_to_num(t.nacp), -1).astype(np.int64)
@@ -253,12 +300,14 @@ def _cat021_rows(t: AdsbReports, setup: SensorSetup, midnight: float) -> dict[st
         "address": _hex(t.address, what),
         "fl": _fl_raw(t.flight_level, 16, what),
         "nacp": nacp,
-        "track_number": _track_numbers(t.track),
+        "track_number": _track_numbers(t.track, labels),
         "gh": _height_raw(t.geometric_height_m, what),
     }
 
 
-def _cat020_rows(t: WamReports, setup: SensorSetup, midnight: float) -> dict[str, np.ndarray]:
+def _cat020_rows(
+    t: WamReports, setup: SensorSetup, midnight: float, labels: dict[str, int] | None = None
+) -> dict[str, np.ndarray]:
     what = "wam table"
     sac, sic = _sac_sic(setup, "wam", t.sensor, what)
     if np.any(~np.isfinite(t.lat_deg)) or np.any(~np.isfinite(t.lon_deg)):
@@ -276,7 +325,7 @@ def _cat020_rows(t: WamReports, setup: SensorSetup, midnight: float) -> dict[str
         "m3a": _octal(t.mode3a, what),
         "fl": _fl_raw(t.flight_level, 14, what),
         "ms": (address >= 0).astype(np.int64),
-        "track_number": _track_numbers(t.track),
+        "track_number": _track_numbers(t.track, labels),
         "gh": _height_raw(t.geometric_height_m, what),
     }
 
@@ -386,50 +435,66 @@ _ITEMS = {
 }
 
 
-def _blocks(parts: list[dict[str, np.ndarray]], per_block: int) -> list[tuple[int, list[tuple[int, int]]]]:
+Plan = tuple[np.ndarray, np.ndarray, np.ndarray]
+"""``(order, cat, starts)`` of :func:`_block_plan`."""
+
+
+def _block_plan(parts: list[dict[str, np.ndarray]], per_block: int) -> Plan:
     """Merge the record columns of several categories, sort by time and group into data blocks.
 
-    Returns ``(category, [(part, row), ...])`` per block: consecutive records of one category and sensor,
-    at most ``per_block`` of them."""
-    if not parts:
-        return []
-    cat = np.concatenate([p["cat"] for p in parts])
+    Returns ``(order, cat, starts)``: the records in writing order (time, then part) as indices into the parts'
+    records taken one part after the other, the positions in that order where data blocks start (each block
+    holds consecutive records of one category and sensor, at most ``per_block`` of them) and each block's
+    category. Memory: the order and keys (12 bytes a record) kept, the sorted times (16 more) while checking."""
     time = np.concatenate([p["time"] for p in parts])
-    sac = np.concatenate([p["sac"] for p in parts])
-    sic = np.concatenate([p["sic"] for p in parts])
-    which = np.concatenate([np.full(len(p["time"]), k) for k, p in enumerate(parts)])
-    local = np.concatenate([np.arange(len(p["time"])) for p in parts])
-    order = np.lexsort((which, time))
-    t_sorted = time[order]
-    if len(t_sorted) > 1 and np.max(np.diff(t_sorted)) >= MAX_GAP_S:
+    order = np.argsort(time, kind="stable")  # ties: part order, then row order
+    if len(order) > 1 and np.max(np.diff(time[order])) >= MAX_GAP_S:
         raise ValueError("consecutive records more than 12 h apart: the time of day would be ambiguous")
-    key = (cat * 65536 + sac * 256 + sic)[order]
-    out: list[tuple[int, list[tuple[int, int]]]] = []
-    start = 0
-    n = len(order)
-    while start < n:
-        stop = start + 1
-        while stop < n and stop - start < per_block and key[stop] == key[start]:
-            stop += 1
-        rows = [(int(which[order[i]]), int(local[order[i]])) for i in range(start, stop)]
-        out.append((int(cat[order[start]]), rows))
-        start = stop
+    del time
+    key = np.concatenate([_block_key(p) for p in parts])[order]
+    starts = _block_starts(key, per_block)
+    return order, (key[starts] >> 16).astype(np.int64), starts
+
+
+def _block_key(part: dict[str, np.ndarray]) -> np.ndarray:
+    """Category, SAC and SIC of each record as one int32 (records of one key may share a data block)."""
+    return (part["cat"].astype(np.int32) << 16) | (part["sac"].astype(np.int32) << 8) | part["sic"].astype(np.int32)
+
+
+def _block_starts(key: np.ndarray, per_block: int) -> np.ndarray:
+    """Start positions of the data blocks: a new block where ``key`` changes and every ``per_block`` records
+    within a run of one key."""
+    n = len(key)
+    if n == 0:
+        return np.zeros(0, np.int64)
+    run_start = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+    blocks_per_run = -(-np.diff(np.r_[run_start, n]) // per_block)
+    first_block = np.cumsum(blocks_per_run) - blocks_per_run
+    k = np.arange(int(blocks_per_run.sum())) - np.repeat(first_block, blocks_per_run)
+    return np.repeat(run_start, blocks_per_run) + per_block * k
+
+
+def _record_dicts(parts: list[dict[str, np.ndarray]], which: np.ndarray, local: np.ndarray) -> list[dict]:
+    """The records ``(which[i], local[i])`` as dicts of Python ints (every column but ``time``), in that order."""
+    out: list[dict] = [{}] * len(which)
+    for k, p in enumerate(parts):
+        pos = np.flatnonzero(which == k)
+        if not len(pos):
+            continue
+        idx = local[pos]
+        names = [name for name in p if name != "time"]
+        values = zip(*(p[name][idx].tolist() for name in names))
+        for i, row in zip(pos.tolist(), values):
+            out[i] = dict(zip(names, row))
     return out
 
 
-def _encode_libasterix(blocks, parts) -> bytes:
+def _block_libasterix(cat: int, rows: list[dict]) -> bytes:
     from recording.asterix.specs import spec_class
 
-    chunks: list[bytes] = []
-    for cat, rows in blocks:
-        make, edition = _ITEMS[cat]
-        spec = spec_class(cat, edition)
-        recs = []
-        for k, i in rows:
-            r = {name: int(col[i]) for name, col in parts[k].items() if name != "time"}
-            recs.append(spec.cv_record.create(make(r)))
-        chunks.append(spec.create(recs).unparse().to_bytes())
-    return b"".join(chunks)
+    make, edition = _ITEMS[cat]
+    spec = spec_class(cat, edition)
+    return spec.create([spec.cv_record.create(make(r)) for r in rows]).unparse().to_bytes()
 
 
 def _pack_record(cat: int, r: dict) -> bytes:
@@ -507,16 +572,131 @@ def _pack_record(cat: int, r: dict) -> bytes:
     return bytes(fspec) + b"".join(b for _, b in items)
 
 
-def _encode_fast(blocks, parts) -> bytes:
-    chunks: list[bytes] = []
-    cols = [{name: col.tolist() for name, col in p.items() if name != "time"} for p in parts]
-    for cat, rows in blocks:
-        body = b"".join(_pack_record(cat, {n: v[i] for n, v in cols[k].items()}) for k, i in rows)
-        chunks.append(bytes([cat]) + (len(body) + 3).to_bytes(2, "big") + body)
-    return b"".join(chunks)
+def _block_fast(cat: int, rows: list[dict]) -> bytes:
+    body = b"".join(_pack_record(cat, r) for r in rows)
+    return bytes([cat]) + (len(body) + 3).to_bytes(2, "big") + body
 
 
-ENGINES = {"libasterix": _encode_libasterix, "fast": _encode_fast}
+ENGINES = {"libasterix": _block_libasterix, "fast": _block_fast}
+"""Data-block encoders: ``encode(category, records) -> octets`` (records as dicts of raw values)."""
+
+
+def _write_blocks(fh: BinaryIO, parts: list[dict[str, np.ndarray]], plan: Plan, engine: str, chunk_records: int) -> int:
+    """Write the records of ``parts`` as the data blocks of ``plan`` (:func:`_block_plan`), about
+    ``chunk_records`` records at a time; returns the octets written."""
+    order, cat, starts = plan
+    ends = np.r_[starts[1:], len(order)].astype(np.int64)
+    first_row = np.cumsum([0] + [len(p["time"]) for p in parts])
+    encode = ENGINES[engine]
+    group = starts // chunk_records
+    firsts = np.flatnonzero(np.r_[True, group[1:] != group[:-1]]) if len(starts) else np.zeros(0, np.int64)
+    written = 0
+    for g0, g1 in zip(firsts.tolist(), np.r_[firsts[1:], len(starts)].astype(np.int64).tolist()):
+        lo, hi = int(starts[g0]), int(ends[g1 - 1])
+        which = np.searchsorted(first_row[1:], order[lo:hi], side="right")
+        records = _record_dicts(parts, which, order[lo:hi] - first_row[which])
+        data = b"".join(
+            encode(int(c), records[b0 - lo : b1 - lo])
+            for c, b0, b1 in zip(cat[g0:g1].tolist(), starts[g0:g1].tolist(), ends[g0:g1].tolist())
+        )
+        fh.write(data)
+        written += len(data)
+    return written
+
+
+_ROWS = {"radar": _cat048_rows, "adsb": _cat021_rows, "wam": _cat020_rows}
+_COMPACT = {
+    "cat": np.uint8,
+    "sac": np.uint8,
+    "sic": np.uint8,
+    "typ": np.int8,
+    "nacp": np.int8,
+    "ms": np.int8,
+    "m3a": np.int16,
+    "track_number": np.int16,
+    "tod": np.int32,
+    "rho": np.int32,
+    "theta": np.int32,
+    "fl": np.int32,
+    "address": np.int32,
+    "gh": np.int32,
+}
+"""Storage type of each raw record column (every raw value fits; ``time`` stays float64, others int64)."""
+_ROW = re.compile(r"\brow (\d+)")
+
+
+def _compact(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    return {name: col.astype(_COMPACT.get(name, col.dtype), copy=False) for name, col in columns.items()}
+
+
+class TableEncoder:
+    """The records of one file: a radar table (CAT048 plots, CAT034 north markers), an ADS-B table (CAT021) or a
+    WAM table (CAT020) of ``setup``'s sensors, times of day counted from ``midnight`` (epoch seconds).
+
+    :meth:`add` takes the table whole or in consecutive slices and keeps their quantised record fields;
+    :meth:`write` writes the file. A value ASTERIX cannot carry raises ``ValueError`` in :meth:`add` naming
+    the row (counted over all slices) and column; the 12-hour rule on consecutive times is checked in
+    :meth:`write` before anything is written.
+    """
+
+    def __init__(self, kind: str, setup: SensorSetup, midnight: float, *, north_markers: bool = True) -> None:
+        if kind not in _ROWS:
+            raise ValueError(f"kind must be one of {sorted(_ROWS)}, not {kind!r}")
+        self.kind = kind
+        self.setup = setup
+        self.midnight = float(midnight)
+        self.north_markers = north_markers and kind == "radar"
+        self.rows = 0
+        self._labels: dict[str, int] = {}
+        self._slices: list[dict[str, np.ndarray]] = []
+        self._sums: PhaseSums = {}
+
+    def add(self, table: RadarPlots | AdsbReports | WamReports) -> None:
+        """Quantise the rows of ``table`` (the next slice of the table) and keep them."""
+        if not len(table):
+            return
+        try:
+            columns = _ROWS[self.kind](table, self.setup, self.midnight, self._labels)
+            if self.north_markers:
+                _add_phase_sums(self._sums, _phase_sums(table, self.setup))
+        except ValueError as exc:
+            if not self.rows:
+                raise
+            offset = self.rows
+            raise ValueError(_ROW.sub(lambda m: f"row {int(m.group(1)) + offset}", str(exc))) from exc
+        self._slices.append(_compact(columns))
+        self.rows += len(table)
+
+    def parts(self) -> list[dict[str, np.ndarray]]:
+        """The record columns: the table's records and, for a radar table, its north markers."""
+        if not self._slices:
+            return []
+        if len(self._slices) > 1:  # one column at a time: only that column's slices are held twice
+            names = list(self._slices[0])
+            self._slices = [{name: np.concatenate([c.pop(name) for c in self._slices]) for name in names}]
+        parts = [self._slices[0]]
+        if self.north_markers:
+            parts.append(_north_markers(self._sums, self.setup, self.midnight))
+        return [p for p in parts if len(p["time"])]
+
+    def write(
+        self,
+        fh: BinaryIO,
+        *,
+        engine: str = "libasterix",
+        records_per_block: int = 64,
+        chunk_records: int = CHUNK_RECORDS,
+    ) -> int:
+        """Write the data blocks (records sorted by time) to ``fh``; returns the octets written."""
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {sorted(ENGINES)}, not {engine!r}")
+        if records_per_block < 1:
+            raise ValueError("records_per_block must be at least 1")
+        parts = self.parts()
+        if not parts:
+            return 0
+        plan = _block_plan(parts, records_per_block)
+        return _write_blocks(fh, parts, plan, engine, max(int(chunk_records), 1))
 
 
 def write_asterix(
@@ -533,7 +713,8 @@ def write_asterix(
     ``adsb.ast`` (CAT021 2.6), ``wam.ast`` (CAT020 1.10); only for tables present and non-empty. The
     sensors need ``sac``/``sic`` and the setup a ``date`` (write the same ``sensors.json`` beside the
     files to read them back). Returns the written paths. Raises ``ValueError`` naming the table, row and
-    column of a value that ASTERIX cannot carry (see the module docstring for ranges).
+    column of a value that ASTERIX cannot carry (see the module docstring for ranges); then no file is
+    written.
     """
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {sorted(ENGINES)}, not {engine!r}")
@@ -542,23 +723,23 @@ def write_asterix(
     setup = recording.setup
     midnight = _midnight(setup)
     out_dir = Path(directory)
+    encoders: list[tuple[str, TableEncoder]] = []
+    for kind in ("radar", "adsb", "wam"):
+        table = getattr(recording, kind)
+        if table is not None and len(table):
+            enc = TableEncoder(kind, setup, midnight, north_markers=north_markers)
+            enc.add(table)
+            encoders.append((f"{kind}.ast", enc))
+    # every file's plan (and so its 12-hour rule) before any file is written
+    plans = []
+    for name, enc in encoders:
+        parts = enc.parts()
+        plans.append((name, parts, _block_plan(parts, records_per_block)))
     out_dir.mkdir(parents=True, exist_ok=True)
-    files: list[tuple[str, list[dict[str, np.ndarray]]]] = []
-    if recording.radar is not None and len(recording.radar):
-        parts = [_cat048_rows(recording.radar, setup, midnight)]
-        if north_markers:
-            parts.append(_north_markers(recording.radar, setup, midnight))
-        files.append(("radar.ast", parts))
-    if recording.adsb is not None and len(recording.adsb):
-        files.append(("adsb.ast", [_cat021_rows(recording.adsb, setup, midnight)]))
-    if recording.wam is not None and len(recording.wam):
-        files.append(("wam.ast", [_cat020_rows(recording.wam, setup, midnight)]))
     written = []
-    for name, parts in files:
-        parts = [p for p in parts if len(p["time"])]
-        blocks = _blocks(parts, records_per_block)
-        data = ENGINES[engine](blocks, parts)
+    for name, parts, plan in plans:
         path = out_dir / name
-        path.write_bytes(data)
+        with open(path, "wb") as fh:
+            _write_blocks(fh, parts, plan, engine, CHUNK_RECORDS)
         written.append(path)
     return written
