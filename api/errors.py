@@ -46,6 +46,7 @@ HTTP_STATUS: dict[ErrorCode, int] = {
     ErrorCode.unsupported_media_type: 415,
     ErrorCode.invalid_request: 422,
     ErrorCode.invalid_options: 422,
+    ErrorCode.not_encodable: 422,
     ErrorCode.too_many_active_jobs: 429,
     ErrorCode.too_many_recordings: 429,
     ErrorCode.storage_quota_exceeded: 413,

@@ -52,7 +52,7 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
     ("get", "/jobs/{job_id}/sensors"): _RESULTS,
     ("get", "/jobs/{job_id}/targets"): _RESULTS,
     ("get", "/jobs/{job_id}/cells"): _RESULTS,
-    ("get", "/jobs/{job_id}/corrected/{table}"): _RESULTS,
+    ("get", "/jobs/{job_id}/corrected/{table}"): {**_RESULTS, 422: ["invalid_request", "not_encodable"]},
     ("get", "/sensors/{sensor}/history"): {**_AUTH, 404: ["not_found"], **_QUERY},
     ("get", "/sensors/{sensor}/history.html"): {**_AUTH, 404: ["not_found"], **_QUERY},
     ("get", "/healthz"): {503: ["service_unavailable"]},

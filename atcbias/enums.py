@@ -58,6 +58,9 @@ class ErrorCode(enum.StrEnum):
     unsupported_media_type = "unsupported_media_type"
     invalid_request = "invalid_request"
     invalid_options = "invalid_options"
+    not_encodable = "not_encodable"
+    """The requested download format cannot carry the data: a corrected table as ASTERIX with a sensor without
+    sac/sic in sensors.json or a value beyond the format's range (422; CSV and Parquet always work)."""
     too_many_active_jobs = "too_many_active_jobs"
     too_many_recordings = "too_many_recordings"
     """The key keeps ``ATCBIAS_MAX_RECORDINGS_PER_KEY`` recordings already (429)."""

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from cli.main import app
@@ -129,3 +130,88 @@ def test_the_cli_simulates_and_estimates_without_the_service_extra(tmp_path):
     assert {s["sensor"] for s in report["sensors"]} == {s["id"] for s in sensors["sensors"]}
     r = cli("db", "upgrade")  # the blocker works: a service command cannot run
     assert r.returncode != 0 and "no [service] extra" in r.stderr
+
+
+# --------------------------------------------------------------------------------------------------
+# estimate --corrected DIR --format asterix
+# --------------------------------------------------------------------------------------------------
+
+
+def test_estimate_writes_the_corrected_tables_as_asterix(tmp_path):
+    """The corrected values as ASTERIX, within half an LSB of the same run's Parquet tables (time 1/256 s,
+    range 1852/512 m, azimuth 360/2^17 deg, WAM I020/041 90/2^25 deg)."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    from recording import load_sensors
+    from recording.asterix import read_asterix_result
+
+    rec_dir = tmp_path / "rec"
+    assert runner.invoke(app, ["simulate", str(rec_dir), "--preset", "small_full", "--seed", "3"]).exit_code == 0
+    for fmt in ("asterix", "parquet"):
+        args = ["estimate", str(rec_dir), "--corrected", str(tmp_path / fmt), "--format", fmt]
+        r = runner.invoke(app, [*args, "--options", '{"iterations": 1}'])
+        assert r.exit_code == 0, r.output
+        if fmt == "asterix":
+            for kind in ("radar", "adsb", "wam"):
+                assert f"wrote corrected {kind}: {tmp_path / fmt / f'{kind}_corrected.ast'}" in r.output
+    setup = load_sensors(rec_dir / "sensors.json")
+    for kind in ("radar", "adsb", "wam"):
+        want = pq.read_table(tmp_path / "parquet" / f"{kind}_corrected.parquet")
+        order = np.argsort(want.column("time_corrected").to_numpy(), kind="stable")
+        column = {c: want.column(c).to_numpy(zero_copy_only=False)[order] for c in want.column_names}
+        result = read_asterix_result(tmp_path / "asterix" / f"{kind}_corrected.ast", setup)
+        assert result.summary.skipped_total == 0 and not result.summary.unmatched
+        got = getattr(result, kind)
+        assert len(got) == want.num_rows
+        assert np.max(np.abs(got.time - column["time_corrected"])) <= 1 / 256 + 1e-9
+        assert np.array_equal(got.sensor, column["sensor"].astype(str))
+        if kind == "radar":
+            assert np.max(np.abs(got.range_m - column["range_m_corrected"])) <= 1852 / 512 + 1e-9
+            d_az = (got.azimuth_deg - column["azimuth_deg_corrected"] + 180.0) % 360.0 - 180.0
+            assert np.max(np.abs(d_az)) <= 360 / 2**17 + 1e-12
+        if kind == "wam":
+            assert np.max(np.abs(got.lat_deg - column["lat_deg_corrected"])) <= 90 / 2**25 + 1e-12
+            assert np.max(np.abs(got.lon_deg - column["lon_deg_corrected"])) <= 90 / 2**25 + 1e-12
+
+
+def _without_rb_sac_sic(rec_dir: Path) -> None:
+    config = json.loads((rec_dir / "sensors.json").read_text())
+    rb = next(s for s in config["sensors"] if s["id"] == "RB")
+    del rb["sac"], rb["sic"]
+    (rec_dir / "sensors.json").write_text(json.dumps(config))
+
+
+def _with_a_far_plot(rec_dir: Path) -> None:
+    """One RA plot (no track label) at 480 km, 259 NM: beyond I048/040 once corrected, found after estimating."""
+    lines = (rec_dir / "radar.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    k = next(i for i, ln in enumerate(lines) if i > 10 and ln.split(",")[header.index("sensor")] == "RA")
+    cells = lines[k].split(",")
+    cells[header.index("range_m")], cells[header.index("track")] = "480000.0", ""
+    lines[k] = ",".join(cells)
+    (rec_dir / "radar.csv").write_text("\n".join(lines) + "\n")
+
+
+@pytest.mark.parametrize(
+    "spoil,fragment,estimated",
+    [
+        (_without_rb_sac_sic, ["sensor RB: no sac/sic in sensors.json"], False),
+        (_with_a_far_plot, ["sensor RA, row ", ", column range_m_corrected: ", " NM) is outside [0, 256) NM"], True),
+    ],
+    ids=["no-sac-sic", "range-beyond-256-nm"],
+)
+def test_asterix_that_cannot_be_written_is_a_clear_user_error(tmp_path, spoil, fragment, estimated):
+    rec_dir = tmp_path / "rec"
+    assert runner.invoke(app, ["simulate", str(rec_dir), "--preset", "small", "--seed", "1"]).exit_code == 0
+    spoil(rec_dir)
+    args = ["estimate", str(rec_dir), "--corrected", str(tmp_path / "c"), "--format", "asterix"]
+    r = runner.invoke(app, [*args, "--options", '{"iterations": 1}'])
+    assert r.exit_code == 2, r.output
+    error = next(line for line in r.output.splitlines() if line.startswith("error: "))
+    assert error.startswith("error: the corrected radar table cannot be written as ASTERIX: "), error
+    assert all(f in error for f in fragment), error
+    assert "csv, csv.gz or parquet" in r.output and "Traceback" not in r.output
+    assert isinstance(r.exception, SystemExit)  # typer.Exit(2), not an uncaught error
+    assert ("Range noise" in r.output) == estimated  # a missing sac/sic stops the run before any estimation
+    assert not (tmp_path / "c" / "radar_corrected.ast").exists()

@@ -1,5 +1,5 @@
-"""Results of a succeeded job: report, sensor/target/cell rows (JSON, CSV or Parquet), corrected tables (CSV or
-Parquet)."""
+"""Results of a succeeded job: report, sensor/target/cell rows (JSON, CSV or Parquet), corrected tables (CSV,
+Parquet or ASTERIX)."""
 
 from __future__ import annotations
 
@@ -26,15 +26,24 @@ router = APIRouter(tags=["results"])
 
 RowFormat = Literal["json", "csv", "parquet"]
 TableFormat = Literal["csv", "parquet"]
+CorrectedFormat = Literal["csv", "parquet", "asterix"]
 FormatQ = Annotated[RowFormat, Query(description="json (default), csv or parquet (flat columns as in CSV)")]
-TableFormatQ = Annotated[TableFormat, Query(description="csv (default) or parquet")]
+CorrectedFormatQ = Annotated[
+    CorrectedFormat,
+    Query(
+        description="csv (default), parquet, or asterix: the corrected values as ASTERIX data blocks (radar "
+        "CAT048 + CAT034 north markers, adsb CAT021, wam CAT020; needs the sensors' sac/sic in sensors.json)"
+    ),
+]
 
 PARQUET = "application/vnd.apache.parquet"
 CSV = "text/csv; charset=utf-8"
+ASTERIX = "application/octet-stream"
 _TABLE_CONTENT = {
     "text/csv": {"schema": {"type": "string"}},
     PARQUET: {"schema": {"type": "string", "format": "binary"}},
 }
+_CORRECTED_CONTENT = {**_TABLE_CONTENT, ASTERIX: {"schema": {"type": "string", "format": "binary"}}}
 
 HTML_CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'; script-src 'unsafe-inline'"
 """Content-Security-Policy of the self-contained HTML pages: nothing may be fetched, inline style and script only."""
@@ -235,11 +244,44 @@ def _csv_to_parquet(source: Path, out: Path) -> None:
             writer.write_batch(batch)
 
 
+def corrected_asterix(storage: StorageBackend, stored_key: str, table: str, sensors_key: str, scratch: Path) -> str:
+    """The storage key of the corrected table stored at ``stored_key`` as one ASTERIX file
+    (:mod:`recording.asterix.corrected`: the corrected values, quantised as the encoder documents), made on the
+    first request from the stored Parquet (itself made first from an older job's CSV) and the recording's
+    sensors.json at ``sensors_key``, then stored next to it. Memory: the encoder's ~90 bytes a record and one
+    batch of rows. Raises 422 ``not_encodable`` (nothing stored) for a table ASTERIX cannot carry."""
+    from recording import load_sensors
+    from recording.asterix.corrected import NotEncodable, ParquetSource, write_corrected_asterix
+
+    key = stored_key.rsplit(".", 1)[0] + ".ast"
+    if storage.exists(key):
+        return key
+    parquet = corrected_in(storage, stored_key, "parquet", scratch)
+    scratch.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        setup = load_sensors(storage.local_path(sensors_key, Path(tmp) / "sensors"))
+        source = ParquetSource(table, storage.local_path(parquet, Path(tmp) / "table"))
+        out = Path(tmp) / "table.ast"
+        try:
+            write_corrected_asterix(source, setup, out)
+        except NotEncodable as exc:
+            raise ApiError(ErrorCode.not_encodable, str(exc), {"format": "asterix", **exc.details()}) from None
+        storage.put_file(key, out, move=True)
+    return key
+
+
+def _sensors_key(session: Session, job: Job) -> str:
+    recording = access.get_recording(session, recording_id=job.recording_id, api_key_id=job.api_key_id)
+    if recording is None:  # deleting a recording deletes its jobs: only a race with that delete gets here
+        raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} is gone", {"job": job.id})
+    return recording.sensors_key
+
+
 @router.get(
     "/jobs/{job_id}/corrected/{table}",
     response_class=StreamingResponse,
-    responses={200: {"content": _TABLE_CONTENT}},
-    summary="The recording's rows with the biases removed (CSV, or Parquet with ?format=parquet)",
+    responses={200: {"content": _CORRECTED_CONTENT}},
+    summary="The recording's rows with the biases removed (CSV, or Parquet or ASTERIX with ?format=)",
 )
 def get_corrected(
     job_id: str,
@@ -248,15 +290,26 @@ def get_corrected(
     session: SessionDep,
     storage: StorageDep,
     settings: SettingsDep,
-    format: TableFormatQ = "csv",
+    format: CorrectedFormatQ = "csv",
 ) -> StreamingResponse:
+    """CSV and Parquet: the recording's columns and the corrected ones. ASTERIX: the corrected values in the
+    place of the measured ones (``corrected_<table>.ast``); 422 ``not_encodable`` names the sensor, column and
+    reason when ASTERIX cannot carry the table (a sensor without sac/sic, a range of 256 NM or more, ...)."""
     job = succeeded_job(job_id, key, session)
     stored = ((job.result_keys or {}).get("corrected") or {}).get(table)
-    session.commit()  # no transaction stays open while the file streams
+    sensors_key = _sensors_key(session, job) if format == "asterix" and stored is not None else None
+    session.commit()  # no transaction stays open while the file is made or streams
     if stored is None:
         raise ApiError(ErrorCode.not_found, f"the recording of job {job.id} has no {table} table", {"table": table})
-    found = corrected_in(storage, stored, format, settings.data_path / "tmp")
-    name = f"{job.id}-{table}-corrected.{format}"
+    scratch = settings.data_path / "tmp"
+    if sensors_key is not None:
+        found = corrected_asterix(storage, stored, table, sensors_key, scratch)
+        return StreamingResponse(
+            storage.read_chunks(found), media_type=ASTERIX, headers=_attachment(f"corrected_{table}.ast")
+        )
+    fmt: TableFormat = "parquet" if format == "parquet" else "csv"
+    found = corrected_in(storage, stored, fmt, scratch)
+    name = f"{job.id}-{table}-corrected.{fmt}"
     return StreamingResponse(
-        storage.read_chunks(found), media_type=PARQUET if format == "parquet" else CSV, headers=_attachment(name)
+        storage.read_chunks(found), media_type=PARQUET if fmt == "parquet" else CSV, headers=_attachment(name)
     )

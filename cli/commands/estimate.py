@@ -4,7 +4,7 @@ Output: the bias tables (:func:`cli.display.format_bias_table`) on stdout; progr
 each file gave, warnings such as a sensor without data) and where outputs went on stderr. With ``--json`` (or
 ``--out -``) stdout carries the report JSON alone and the tables go to stderr. Exit codes: :data:`cli.conventions.
 EXIT_CODES` (2 for anything the user can fix: an invalid recording or options, a recording the estimator
-cannot use).
+cannot use, corrected tables that ``--format asterix`` cannot carry).
 """
 
 from __future__ import annotations
@@ -24,6 +24,58 @@ class CorrectedFormat(enum.StrEnum):
     csv = "csv"
     csv_gz = "csv.gz"
     parquet = "parquet"
+    asterix = "asterix"
+    """The corrected values as ASTERIX (``<table>_corrected.ast``: recording.asterix.corrected)."""
+
+
+TABLE_FORMATS: dict[CorrectedFormat, Literal["csv", "csv.gz", "parquet"]] = {
+    CorrectedFormat.csv: "csv",
+    CorrectedFormat.csv_gz: "csv.gz",
+    CorrectedFormat.parquet: "parquet",
+}
+"""The formats :func:`recording.write_table` writes."""
+
+
+def check_asterix_sensors(rec: Any) -> str | None:
+    """Why the corrected tables of ``rec`` cannot be written as ASTERIX whatever the estimates (a sensor with
+    rows but without sac/sic, a rotation period beyond I034/041), or None; checked before estimating."""
+    import numpy as np
+
+    from recording.asterix.corrected import NotEncodable, check_sensors
+
+    try:
+        for table in ("radar", "adsb", "wam"):
+            rows = getattr(rec, table)
+            if rows is not None and len(rows):
+                check_sensors(rec.setup, table, np.unique(rows.sensor).tolist())
+    except NotEncodable as exc:
+        return f"{exc}; or write the corrected tables as csv, csv.gz or parquet"
+    return None
+
+
+def write_corrected(outcome: Any, directory: Path, fmt: CorrectedFormat) -> tuple[list[str], list[str]]:
+    """Write the corrected tables of ``outcome`` into ``directory`` as ``<table>_corrected.<suffix>``; returns the
+    "corrected <table>: <path>" lines and why a table could not be written as ASTERIX (the other tables are
+    written all the same)."""
+    from recording import write_table
+    from recording.asterix.corrected import NotEncodable, TableSource, write_corrected_asterix
+
+    directory.mkdir(parents=True, exist_ok=True)
+    written, errors = [], []
+    for table, columns in (outcome.corrected or {}).items():
+        rows = getattr(outcome.recording, table)
+        if fmt is CorrectedFormat.asterix:
+            try:
+                source = TableSource(table, rows, columns)
+                path = write_corrected_asterix(source, outcome.recording.setup, directory / f"{table}_corrected.ast")
+            except NotEncodable as exc:
+                errors.append(str(exc))
+                continue
+        else:
+            name = TABLE_FORMATS[fmt]
+            path = write_table(rows, directory / f"{table}_corrected.{name}", fmt=name, extra_columns=columns)
+        written.append(f"corrected {table}: {path}")
+    return written, errors
 
 
 def unusable(tables: dict[str, int]) -> str | None:
@@ -49,7 +101,10 @@ def estimate_command(
     ),
     corrected: Path | None = typer.Option(None, "--corrected", help="write the corrected tables into this directory"),
     corrected_format: CorrectedFormat = typer.Option(
-        CorrectedFormat.csv, "--format", help="format of the corrected tables"
+        CorrectedFormat.csv,
+        "--format",
+        help="format of the corrected tables (asterix: the corrected values as CAT048+CAT034, CAT021, CAT020; "
+        "needs every sensor's sac/sic in sensors.json)",
     ),
     options: str | None = typer.Option(
         None, "--options", help="estimation options as JSON, e.g. '{\"iterations\": 4}' (atcbias options lists them)"
@@ -64,7 +119,7 @@ def estimate_command(
     import estimator
     from api.options import OptionsError, validate_options
     from cli.display import format_bias_table
-    from recording import RecordingError, load_recording_dir_with_summary, write_table
+    from recording import RecordingError, load_recording_dir_with_summary
 
     machine = as_json or str(out) == "-"
 
@@ -85,6 +140,8 @@ def estimate_command(
     if described:
         info(described)
     problem = unusable(rec.table_counts())
+    if not problem and corrected is not None and corrected_format is CorrectedFormat.asterix:
+        problem = check_asterix_sensors(rec)
     if problem:
         raise fail(problem)
 
@@ -111,17 +168,10 @@ def estimate_command(
         out.parent.mkdir(parents=True, exist_ok=True)
         out.write_text(json.dumps(data, indent=2))
         written.append(f"report: {out}")
+    not_written: list[str] = []
     if corrected is not None:
-        corrected.mkdir(parents=True, exist_ok=True)
-        fmt: Literal["csv", "csv.gz", "parquet"] = corrected_format.value
-        for table, columns in (outcome.corrected or {}).items():
-            path = write_table(
-                getattr(outcome.recording, table),
-                corrected / f"{table}_corrected.{fmt}",
-                fmt=fmt,
-                extra_columns=columns,
-            )
-            written.append(f"corrected {table}: {path}")
+        lines, not_written = write_corrected(outcome, corrected, corrected_format)
+        written += lines
     if figures_out is not None:
         figures_out.parent.mkdir(parents=True, exist_ok=True)
         figures_out.write_text(json.dumps(outcome.figures))
@@ -142,6 +192,8 @@ def estimate_command(
         typer.echo(table)
     for line in written:
         info(f"wrote {line}")
+    if not_written:  # after the tables and the other outputs: the estimate is not lost
+        raise fail("; ".join(not_written) + "; write the corrected tables as csv, csv.gz or parquet instead")
 
 
 def report_command(

@@ -6,6 +6,8 @@ Public API
 - :func:`read_asterix_result` (path, setup) -> :class:`AsterixResult` (tables, summary, diagnostics)
 - :func:`decode_asterix` (data, setup, filename) -> :class:`AsterixResult`
 - :func:`write_asterix` (recording, directory) -> list of written paths (CAT048+CAT034, CAT021, CAT020)
+- :func:`recording.asterix.corrected.write_corrected_asterix` (source, setup, path): a corrected table (the
+  corrected values in the place of the measured ones) as one ASTERIX file, read in slices
 
 Decoding runs on a numba walker over the record structure derived from libasterix (the reference codec,
 ``engine="libasterix"`` decodes through it instead and gives identical results); writing goes through

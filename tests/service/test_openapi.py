@@ -231,7 +231,7 @@ def test_every_response_matches_its_documented_schema(service):
         assert api("get", f"/jobs/{queued['id']}/{section}", headers=h).status_code == 409
         assert api("get", f"/jobs/nope/{section}", headers=h).status_code == 404
     for table in ("radar", "adsb", "wam"):
-        for fmt in ("csv", "parquet"):
+        for fmt in ("csv", "parquet", "asterix"):  # asterix: made from the stored CSV (via Parquet) of an older job
             assert (
                 api("get", f"/jobs/{job['id']}/corrected/{table}", params={"format": fmt}, headers=h).status_code == 200
             )
