@@ -74,6 +74,8 @@ class ErrorCode(enum.StrEnum):
     """The storage is full or does not answer (503: try again later)."""
     internal_error = "internal_error"
     # job errors
+    worker_lost = "worker_lost"
+    """The worker process running the job died ``ATCBIAS_MAX_WORKER_LOSSES`` times (killed, out of memory)."""
     storage_error = "storage_error"
     """The recording's files could not be read from storage (missing object, unreachable store)."""
     estimation_failed = "estimation_failed"

@@ -60,7 +60,10 @@ class Settings(BaseSettings):
     stale_after_s: float = Field(default=60.0, gt=0)
     """A queued/running job whose heartbeat is older than this is taken as lost and dispatched again."""
     sweep_interval_s: float = Field(default=15.0, gt=0)
-    """How often each worker looks for lost jobs."""
+    """How often each worker looks for lost jobs and stamps its sign of life (``/healthz``)."""
+    max_worker_losses: int = Field(default=3, ge=1)
+    """A job whose worker process was seen to die this many times (``kill -9``, the OOM killer) fails with
+    ``worker_lost`` instead of being dispatched to the next one."""
     broker_visibility_timeout_s: int = Field(default=3600, gt=0)
     """Redis broker: an unacknowledged message is delivered again after this long."""
     worker_concurrency: int = Field(default=1, ge=1)

@@ -3,6 +3,8 @@
 - **A pool process of this worker died** (``kill -9``, the OOM killer): the jobs it last stamped
   (``jobs.worker = <host>:<pid>``) are dispatched again at once, without waiting for their heartbeat to
   go stale.
+- A job whose worker process died ``ATCBIAS_MAX_WORKER_LOSSES`` times fails (``worker_lost``): a recording
+  that drives every worker out of memory is not handed from one victim to the next for ever.
 - **Silent jobs**: queued/running jobs whose heartbeat is older than ``ATCBIAS_STALE_AFTER_S`` (no worker
   touched them: the worker running them was killed, or their messages were lost with it) get a resume
   message. While messages wait in the task queue *and some worker is working* (a job was stamped within
@@ -12,9 +14,11 @@
 
 Resuming is idempotent: the stored state and parts are reused and only what is missing is computed again.
 
-The same thread removes old scratch folders (``<data_dir>/tmp``, left by a worker killed while writing the
-corrected tables) and expires old task results of a database result backend once an hour (Redis expires
-them by itself; Celery's own cleanup task would need ``celery beat``)."""
+The same thread stamps the worker's sign of life (``worker_beats``, removed at a clean shutdown), by which
+``/healthz`` tells a dead or frozen worker from an idle one, and removes old scratch folders
+(``<data_dir>/tmp``, left by a worker killed while writing the corrected tables) and expires old task results of
+a database result backend once an hour (Redis expires them by itself; Celery's own cleanup task would need
+``celery beat``)."""
 
 from __future__ import annotations
 
@@ -37,6 +41,8 @@ from worker.runtime import Runtime, get_runtime
 log = logging.getLogger("atcbias.worker")
 
 CLEANUP_INTERVAL_S = 3600.0
+FORGET_WORKERS_AFTER = timedelta(days=7)
+"""Signs of life older than this (workers killed long ago) are removed in the hourly clean-up."""
 BUSY_QUEUE_FACTOR = 10.0
 _STOP = threading.Event()
 _THREAD: threading.Thread | None = None
@@ -61,10 +67,11 @@ def sweep_once(rt: Runtime, send: Callable[[str, int], None], queued_messages: i
 
 
 def redispatch_jobs_of(rt: Runtime, send: Callable[[str, int], None], dead_workers: Iterable[str]) -> list[str]:
-    """Dispatch again, now, the active jobs last stamped by processes known to be dead."""
+    """Dispatch again, now, the active jobs last stamped by processes known to be dead; a job that has lost
+    ``ATCBIAS_MAX_WORKER_LOSSES`` workers fails (``worker_lost``) instead."""
     names = sorted(set(dead_workers))
     with rt.session() as s:
-        claimed = access.claim_jobs(s, job_ids=access.active_jobs_of_workers(s, workers=names))
+        claimed = access.claim_jobs_of_dead_workers(s, workers=names, max_losses=rt.settings.max_worker_losses)
     for job_id, token in claimed:
         log.warning(
             "job %s: its worker process died (%s), dispatching it again (dispatch %d)", job_id, ", ".join(names), token
@@ -125,7 +132,13 @@ def _loop(app: Celery) -> None:
     database_backend = rt.settings.effective_result_backend.startswith("db+")
     next_cleanup = time.monotonic()
     pool = PoolWatch()
+    me = worker_name()
     while not _STOP.is_set():
+        try:
+            with rt.session() as s:
+                access.beat_worker(s, name=me)
+        except Exception:
+            log.exception("stamping this worker's sign of life failed")
         try:
             dead = pool.gone()
             if dead:
@@ -138,11 +151,18 @@ def _loop(app: Celery) -> None:
             next_cleanup = time.monotonic() + CLEANUP_INTERVAL_S
             try:
                 remove_old_scratch(rt.settings.data_path / "tmp", rt.settings.staging_max_age_s)
+                with rt.session() as s:
+                    access.prune_worker_beats(s, older_than=FORGET_WORKERS_AFTER)
                 if database_backend:
                     app.backend.cleanup()
             except Exception:
                 log.exception("expiring old task results / scratch folders failed")
         _STOP.wait(rt.settings.sweep_interval_s)
+    try:  # a clean shutdown: a stopped worker is not a dead one
+        with rt.session() as s:
+            access.forget_worker(s, name=me)
+    except Exception:
+        log.exception("removing this worker's sign of life failed")
 
 
 def start_sweeper(app: Celery) -> None:
@@ -154,5 +174,8 @@ def start_sweeper(app: Celery) -> None:
     _THREAD.start()
 
 
-def stop_sweeper() -> None:
+def stop_sweeper(timeout_s: float = 5.0) -> None:
+    """End the sweeper thread and wait (at most ``timeout_s``) for it to remove the worker's sign of life."""
     _STOP.set()
+    if _THREAD is not None and _THREAD is not threading.current_thread():
+        _THREAD.join(timeout_s)

@@ -4,13 +4,19 @@ Anonymous callers get status words only, one per dependency (``"ok"`` or ``"down
 ``"idle"``), and the age of the oldest queued job: no host, port or exception text. What went wrong is
 written to the log.
 
-Workers are judged from the job rows (every worker stamps the heartbeat of the job it works on, every
-``ATCBIAS_HEARTBEAT_INTERVAL_S``):
+Workers are judged from their signs of life (every worker's sweeper stamps ``worker_beats`` every
+``ATCBIAS_SWEEP_INTERVAL_S`` and removes its row when it stops cleanly) and from the job rows (a worker stamps
+the heartbeat of the job it works on every ``ATCBIAS_HEARTBEAT_INTERVAL_S``; dispatching a lost job again does
+not count as work):
 
-- ``ok``: active jobs, and some worker stamped one of them within ``ATCBIAS_STALE_AFTER_S``;
-- ``idle``: no queued or running job (nothing tells whether a worker is there; the next job will);
-- ``down``: active jobs, but no worker stamped any of them for ``ATCBIAS_STALE_AFTER_S`` and the oldest
-  queued job has waited that long too: no worker consumes (dead or jammed). Then the answer is 503.
+- ``down``: every worker that registered has been silent for ``ATCBIAS_STALE_AFTER_S`` (at least five sweep
+  intervals: killed or frozen);
+  or there are active jobs, no worker worked on any of them for ``ATCBIAS_STALE_AFTER_S`` and the oldest
+  queued job has waited that long too: no worker consumes (dead or jammed). Then the answer is 503;
+- ``idle``: no queued or running job (and no registered worker silent: with none registered, nothing tells
+  whether one is there; the next job will);
+- ``ok``: active jobs, and some worker worked on one of them within ``ATCBIAS_STALE_AFTER_S`` (or the oldest
+  queued job is younger than that).
 """
 
 from __future__ import annotations
@@ -45,9 +51,12 @@ def _probe(name: str, fn: Callable[[], object]) -> str:
 
 def workers_state(health: access.WorkHealth, settings: Settings) -> str:
     """``ok`` / ``idle`` / ``down`` of the workers from the job rows (module docstring)."""
+    limit = settings.stale_after_s
+    beat_limit = max(limit, 5 * settings.sweep_interval_s)  # a few missed rounds of a busy sweeper are no death
+    if health.last_worker_beat_s is not None and health.last_worker_beat_s > beat_limit:
+        return "down"
     if health.active == 0:
         return "idle"
-    limit = settings.stale_after_s
     beat_recent = health.last_heartbeat_s is not None and health.last_heartbeat_s < limit
     queue_young = health.oldest_queued_s is None or health.oldest_queued_s < limit
     return "ok" if beat_recent or queue_young else "down"
@@ -80,10 +89,12 @@ async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: Sto
             out["oldest_queued_s"] = None if oldest is None else round(oldest, 1)
             if out["workers"] == "down":
                 log.warning(
-                    "healthz: workers down: %d active jobs, last heartbeat %.0f s ago, oldest queued job %.0f s old",
+                    "healthz: workers down: %d active jobs, last job heartbeat %.0f s ago, oldest queued job %.0f s "
+                    "old, last sign of life of any worker %s s ago",
                     health[0].active,
                     health[0].last_heartbeat_s or 0.0,
                     oldest or 0.0,
+                    "never" if health[0].last_worker_beat_s is None else f"{health[0].last_worker_beat_s:.0f}",
                 )
         return out
 

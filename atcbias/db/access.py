@@ -17,7 +17,17 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.sql.dml import Insert
 
-from atcbias.db.models import STATE_CHUNK, ApiKey, Job, JobArtifact, JobReport, RecordingRow, new_id, utcnow
+from atcbias.db.models import (
+    STATE_CHUNK,
+    ApiKey,
+    Job,
+    JobArtifact,
+    JobReport,
+    RecordingRow,
+    WorkerBeat,
+    new_id,
+    utcnow,
+)
 from atcbias.enums import ACTIVE, TRANSITIONS, ErrorCode, JobStatus
 
 KEY_PREFIX = "atc"
@@ -281,20 +291,25 @@ def touch_job(
 
 
 def claim_stale_jobs(session: Session, *, stale_after: timedelta, limit: int = 20) -> list[tuple[str, int]]:
-    """Active jobs whose heartbeat is older than ``stale_after`` (their worker died or their messages were
-    lost): stamps them (so that other sweepers leave them alone), counts the dispatch and returns
-    ``[(job_id, dispatches)]``: the caller sends each a resume message carrying that count after commit."""
+    """Active jobs silent for ``stale_after`` (no heartbeat, and not dispatched again within it: their worker died
+    or their messages were lost): stamps ``dispatched_at`` (so that other sweepers leave them alone for as long),
+    counts the dispatch and returns ``[(job_id, dispatches)]``: the caller sends each a resume message carrying
+    that count after commit. The heartbeat is left alone: it says when someone last *worked* on the job."""
     cutoff = utcnow() - stale_after
     stmt = (
         select(Job)
-        .where(Job.status.in_(ACTIVE), Job.heartbeat_at < cutoff)
+        .where(
+            Job.status.in_(ACTIVE),
+            Job.heartbeat_at < cutoff,
+            (Job.dispatched_at.is_(None)) | (Job.dispatched_at < cutoff),
+        )
         .order_by(Job.heartbeat_at)
         .limit(limit)
         .with_for_update(skip_locked=True)
     )
     out = []
     for job in session.scalars(stmt):
-        job.heartbeat_at = utcnow()
+        job.dispatched_at = utcnow()
         job.dispatches += 1
         out.append((job.id, job.dispatches))
     return out
@@ -309,7 +324,9 @@ class WorkHealth:
     oldest_queued_s: float | None
     """Age of the oldest queued job (None: none queued)."""
     last_heartbeat_s: float | None
-    """Seconds since any worker last stamped an active job (None: no active job)."""
+    """Seconds since any worker last worked on (stamped) an active job (None: no active job)."""
+    last_worker_beat_s: float | None = None
+    """Seconds since the freshest sign of life of any registered worker (None: no worker registered)."""
 
 
 def work_health(session: Session) -> WorkHealth:
@@ -330,32 +347,81 @@ def work_health(session: Session) -> WorkHealth:
             value = value.replace(tzinfo=UTC)
         return max((now - value).total_seconds(), 0.0)
 
-    return WorkHealth(active=int(row[0] or 0), oldest_queued_s=age(row[1]), last_heartbeat_s=age(row[2]))
+    beat = session.scalar(select(func.max(WorkerBeat.seen_at)))
+    return WorkHealth(
+        active=int(row[0] or 0),
+        oldest_queued_s=age(row[1]),
+        last_heartbeat_s=age(row[2]),
+        last_worker_beat_s=age(beat),
+    )
 
 
-def active_jobs_of_workers(session: Session, *, workers: Sequence[str]) -> list[str]:
-    """Ids of the active jobs last stamped by one of ``workers``."""
+def claim_jobs_of_dead_workers(
+    session: Session, *, workers: Sequence[str], max_losses: int | None = None
+) -> list[tuple[str, int]]:
+    """Like :func:`claim_stale_jobs` for the active jobs last stamped by one of ``workers``, processes known to
+    be dead: each job counts one more worker loss (once per death: the dead stamp is cleared in the same
+    transaction, so another look at the same death finds nothing to claim), and a job that has now lost
+    ``max_losses`` workers is failed (``worker_lost``) instead of being dispatched to kill the next one (a
+    recording that drives every worker out of memory)."""
     if not workers:
-        return []
-    return list(session.scalars(select(Job.id).where(Job.status.in_(ACTIVE), Job.worker.in_(list(workers)))))
-
-
-def claim_jobs(session: Session, *, job_ids: Sequence[str]) -> list[tuple[str, int]]:
-    """Like :func:`claim_stale_jobs` for the given active jobs (their worker is known to be dead)."""
-    if not job_ids:
         return []
     stmt = (
         select(Job)
-        .where(Job.id.in_(list(job_ids)), Job.status.in_(ACTIVE))
+        .where(Job.worker.in_(list(workers)), Job.status.in_(ACTIVE))
         .order_by(Job.heartbeat_at)
         .with_for_update(skip_locked=True)
     )
     out = []
     for job in session.scalars(stmt):
-        job.heartbeat_at = utcnow()
+        job.worker_losses += 1
+        job.worker = None  # nobody works on it now
+        if max_losses is not None and job.worker_losses >= max_losses:
+            transition_job(
+                job,
+                to=JobStatus.failed,
+                error={
+                    "code": ErrorCode.worker_lost.value,
+                    "message": f"the worker process running this job died {job.worker_losses} times (killed, or "
+                    "out of memory: see the worker's log and the host's memory); the job was not dispatched again",
+                },
+            )
+            clear_artifact_data(session, job_id=job.id)
+            continue
+        job.dispatched_at = utcnow()
         job.dispatches += 1
         out.append((job.id, job.dispatches))
     return out
+
+
+def active_job_workers(session: Session) -> list[str]:
+    """Distinct ``worker`` names stamped on active jobs (the processes that last worked on them)."""
+    return list(session.scalars(select(Job.worker).where(Job.status.in_(ACTIVE), Job.worker.is_not(None)).distinct()))
+
+
+# --------------------------------------------------------------------------------------------------
+# Worker liveness
+# --------------------------------------------------------------------------------------------------
+
+
+def beat_worker(session: Session, *, name: str) -> None:
+    """Stamp the sign of life of worker ``name`` (``<host>:<pid>``), registering it on first call."""
+    row = session.get(WorkerBeat, name)
+    if row is None:
+        session.add(WorkerBeat(name=name))
+    else:
+        row.seen_at = utcnow()
+
+
+def forget_worker(session: Session, *, name: str) -> None:
+    """A worker that stops cleanly removes its sign of life (a stopped worker is not a dead one)."""
+    session.execute(delete(WorkerBeat).where(WorkerBeat.name == name))
+
+
+def prune_worker_beats(session: Session, *, older_than: timedelta) -> int:
+    """Forget workers silent for ``older_than`` (killed long ago); returns how many."""
+    result = session.execute(delete(WorkerBeat).where(WorkerBeat.seen_at < utcnow() - older_than))
+    return int(cast(CursorResult[Any], result).rowcount or 0)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -143,6 +143,12 @@ class Job(Base):
     """Iterations fused so far; the state of iteration ``i`` is artifact ``(job, i, -1)``."""
     dispatches: Mapped[int] = mapped_column(Integer, default=0)
     """How often the job was (re-)dispatched to the workers."""
+    dispatched_at: Mapped[datetime | None] = mapped_column(default=None)
+    """When the job was last dispatched again as lost. Kept apart from ``heartbeat_at``, which only work on the
+    job stamps: a worker that jams while its jobs are dispatched again and again stays visibly silent."""
+    worker_losses: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    """How often a process working on the job was seen to die (``kill -9``, the OOM killer); at
+    ``ATCBIAS_MAX_WORKER_LOSSES`` the job fails (``worker_lost``) instead of killing the next one."""
     worker: Mapped[str | None] = mapped_column(String(200), default=None)
     """Last worker that stamped the heartbeat."""
     created_at: Mapped[datetime] = mapped_column(default=utcnow, index=True)
@@ -178,3 +184,15 @@ class JobReport(Base):
     job_id: Mapped[str] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
     report: Mapped[dict[str, Any]] = mapped_column()
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class WorkerBeat(Base):
+    """A worker process's sign of life, stamped by its sweeper every ``ATCBIAS_SWEEP_INTERVAL_S`` and removed at
+    a clean shutdown: ``/healthz`` tells a dead or frozen worker from an idle one by it."""
+
+    __tablename__ = "worker_beats"
+
+    name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    """``<host>:<pid>`` of the worker's main process."""
+    started_at: Mapped[datetime] = mapped_column(default=utcnow)
+    seen_at: Mapped[datetime] = mapped_column(default=utcnow)

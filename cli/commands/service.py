@@ -1,15 +1,16 @@
-"""Service commands: ``atcbias serve | api | worker | demo``, ``atcbias db upgrade|current``,
-``atcbias keys create|list|revoke``.
+"""Service commands: ``atcbias serve | api | worker | demo``, ``atcbias db upgrade|current``, ``atcbias keys
+create|list|revoke``.
 
 ``atcbias serve`` is the embedded service: the API (uvicorn) and one worker on one machine, with every file
 under ``ATCBIAS_DATA_DIR`` (SQLite database, SQLAlchemy broker transport, database result backend, local
-storage) — the production code paths with other URLs. A supervisor thread (:class:`WorkerSupervisor`)
-restarts the worker when it dies, when one of its pool processes dies (the SQL transport cannot hand the
-message that process held to another one: the worker would hold its only prefetch slot for ever) or when
-it is jammed (active jobs, no heartbeat for ``ATCBIAS_JAMMED_AFTER_S``), and dispatches the jobs of the
-dead processes again at once. ``atcbias demo`` starts it, simulates the paper
-scenario, uploads it over HTTP with a fresh key, follows the job and prints the bias table with the truth.
-"""
+storage) — the production code paths with other URLs. A supervisor thread (:class:`WorkerSupervisor`) restarts
+the worker when it dies, when one of its pool processes dies (the SQL transport cannot hand the message that
+process held to another one: the worker would hold its only prefetch slot for ever) or when it is jammed (active
+jobs, no work on any for ``ATCBIAS_JAMMED_AFTER_S``: dispatching them again is no work), and dispatches the jobs
+of the dead processes again at once. A pool process that is born and killed between two of its looks is found by
+name: an active job stamped by a process of this host that no longer runs. ``atcbias demo`` starts it, simulates
+the paper scenario, uploads it over HTTP with a fresh key, follows the job and prints the bias table with the
+truth."""
 
 from __future__ import annotations
 
@@ -241,6 +242,19 @@ def _exit_on_sigterm(signum: int, _frame: FrameType | None) -> None:
     raise SystemExit(128 + signum)
 
 
+def dead_processes_of_this_host(names: list[str]) -> list[str]:
+    """Of the ``<host>:<pid>`` names, those of this host whose process no longer runs."""
+    from atcbias.procs import alive
+
+    host = socket.gethostname()
+    out = []
+    for name in names:
+        where, _, pid = name.rpartition(":")
+        if where == host and pid.isdigit() and not alive(int(pid)):
+            out.append(name)
+    return out
+
+
 class WorkerSupervisor:
     """Keeps the embedded worker alive (module docstring): checks every ``supervise_interval_s``."""
 
@@ -249,6 +263,8 @@ class WorkerSupervisor:
         self._start = start
         self.proc: subprocess.Popen | None = None
         self.pool: set[int] = set()
+        self.handled: set[str] = set()
+        """Names of dead processes whose jobs were dispatched again already."""
         self.restarts = 0
         self.started_at = 0.0
         self._stop = threading.Event()
@@ -297,13 +313,21 @@ class WorkerSupervisor:
                 [worker_name(p) for p in sorted(lost)] + [worker_name(self.proc.pid)],
                 3.0,
             )
-        up = time.monotonic() - self.started_at
-        if up > self.settings.jammed_after_s:
-            from atcbias.db import access
-            from atcbias.db.engine import session_scope
+        from atcbias.db import access
+        from atcbias.db.engine import session_scope
 
-            with session_scope(self.settings.effective_database_url) as s:
-                health = access.work_health(s)
+        with session_scope(self.settings.effective_database_url) as s:
+            stampers = access.active_job_workers(s)
+            settled = time.monotonic() - self.started_at > self.settings.jammed_after_s
+            health = access.work_health(s) if settled else None
+        gone = sorted(set(dead_processes_of_this_host(stampers)) - self.handled)
+        if gone:  # a pool process born and killed between two looks: its job names it
+            return (
+                f"process(es) {', '.join(gone)} that worked on active jobs died",
+                [*gone, worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)],
+                3.0,
+            )
+        if health is not None:
             silent = health.last_heartbeat_s
             if health.active and silent is not None and silent > self.settings.jammed_after_s:
                 return (
@@ -318,7 +342,10 @@ class WorkerSupervisor:
         found = self.problem()
         if found is None or self._stop.is_set():
             return False
+        from atcbias.procs import worker_name
+
         reason, dead, grace = found
+        dead = sorted({*dead, *(worker_name(p) for p in self.pool)})  # the restart ends the whole pool
         self.restarts += 1
         self._log.error("%s: restarting it (restart %d)", reason, self.restarts)
         assert self.proc is not None
@@ -328,6 +355,7 @@ class WorkerSupervisor:
         if self._stop.is_set():
             return False
         self.start()
+        self.handled.update(dead)
         self.redispatch(dead)
         return True
 

@@ -56,7 +56,7 @@ def job(db_session, key) -> Job:
     return access.create_job(db_session, api_key_id=key.id, recording_id=rec.id, options={"iterations": 2}, chunks=3)
 
 
-HEAD = "0004"  # the newest migration; tests/service/conftest.migration_head reads the same from the scripts
+HEAD = "0005"  # the newest migration; tests/service/conftest.migration_head reads the same from the scripts
 
 
 def test_migrations_match_the_models(db_url):

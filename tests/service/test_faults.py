@@ -151,6 +151,60 @@ def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record
     assert_no_leftovers(svc, [job["id"], second["id"], third["id"]])
 
 
+def test_embedded_pool_killed_again_and_again(make_service, small_dir, record_property):
+    """Pool processes killed again and again (the OOM killer on a recording too large for the machine): first
+    three killed as soon as they appear, often within a second of the worker's restart and before the supervisor
+    has seen them; then the process working on the job, each time it has stamped it. The service never jams:
+    the job fails with ``worker_lost`` once ``ATCBIAS_MAX_WORKER_LOSSES`` processes died on it, the next job runs
+    as usual and /healthz says the workers are there."""
+    svc = make_service(chunks="2", jammed_after_s="60", max_worker_losses="3")
+    serve = svc.serve()
+
+    def stamper(job_id: str) -> int | None:
+        with svc.db() as s:
+            job = access.get_job(s, job_id=job_id, api_key_id=None)
+        if job is None or job.worker is None or job.status.terminal:
+            return None
+        pid = int(job.worker.rpartition(":")[2])
+        return pid if any(pid in children(w) for w in children(serve.pid)) else None
+
+    with svc.client(svc.key()) as c:
+        rec = upload(c, small_dir)
+        job = start_job(c, rec["id"], {"iterations": 10})
+        wait_job(c, job["id"], until=lambda j: j["status"] == "running", service=svc)
+        killed: set[int] = set()
+        t0 = time.monotonic()
+        while len(killed) < 3 and time.monotonic() - t0 < 120:  # 1. at once, whatever they do
+            for worker_pid in children(serve.pid):
+                for pid in children(worker_pid) - killed:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.add(pid)
+            time.sleep(0.05)
+        assert len(killed) == 3, f"only {len(killed)} pool processes appeared"
+        while c.get(f"/jobs/{job['id']}").json()["status"] in ("queued", "running"):  # 2. the one at work
+            pid = wait_until(
+                lambda: stamper(job["id"]) or c.get(f"/jobs/{job['id']}").json()["status"] == "failed",
+                180,
+                "a pool process working on the job",
+            )
+            if pid is True:
+                break
+            os.kill(pid, signal.SIGKILL)
+            killed.add(pid)
+        done = wait_job(c, job["id"], timeout=300, service=svc)
+        record_property("pool kills", len(killed))
+        print(f"\n{len(killed)} pool processes killed; the job {done['status']}: {done.get('error')}")
+        assert done["status"] == "failed", done
+        assert done["error"]["code"] == "worker_lost" and "died 3 times" in done["error"]["message"], done
+        t1 = time.monotonic()
+        later = start_job(c, rec["id"], {"iterations": 2})
+        assert_succeeded_once(svc, c, later["id"], 2)
+        note(record_property, "a new job after the kills ran in", time.monotonic() - t1)
+        health = c.get("/healthz")
+        assert health.status_code == 200 and health.json()["workers"] == "idle", health.text
+    assert_no_leftovers(svc, [job["id"], later["id"]])
+
+
 # --------------------------------------------------------------------------------------------------
 # Production: a worker killed mid-chord
 
@@ -567,3 +621,93 @@ def test_jobs_of_a_dead_pool_process_are_dispatched_at_once(sweep_rt):
     sent: list[tuple[str, int]] = []
     assert sorted(redispatch_jobs_of(sweep_rt, lambda j, t: sent.append((j, t)), dead)) == sorted(mine)
     assert other[0] not in [j for j, _ in sent] and all(t == 2 for _, t in sent)  # dispatch counted once more
+
+
+def test_one_death_counts_one_loss_and_the_job_fails_at_the_limit(sweep_rt):
+    """Both the worker's own sweeper and the embedded supervisor see a pool death: it counts once; a job that
+    lost ``max_worker_losses`` workers fails with ``worker_lost`` instead of being dispatched to the next one."""
+    from worker.sweeper import redispatch_jobs_of
+
+    sent: list[tuple[str, int]] = []
+    (job_id,) = _jobs(sweep_rt, 1, silent_s=1, worker="h:1001")
+    assert redispatch_jobs_of(sweep_rt, lambda j, t: sent.append((j, t)), ["h:1001"]) == [job_id]
+    assert redispatch_jobs_of(sweep_rt, lambda j, t: sent.append((j, t)), ["h:1001"]) == []  # the same death
+    for loss, name in enumerate(["h:1002", "h:1003"], start=2):
+        with sweep_rt.session() as s:
+            access.touch_job(s, job_id=job_id, worker=name)
+        claimed = redispatch_jobs_of(sweep_rt, lambda j, t: sent.append((j, t)), [name])
+        assert claimed == ([job_id] if loss < sweep_rt.settings.max_worker_losses else [])
+    with sweep_rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        assert job is not None and job.status.value == "failed" and job.worker_losses == 3
+        assert job.error["code"] == "worker_lost" and "died 3 times" in job.error["message"]
+    assert len(sent) == 2
+
+
+def test_dispatching_a_silent_job_again_is_not_work(sweep_rt):
+    """A re-dispatch stamps ``dispatched_at``, not the heartbeat: a jammed worker whose jobs are dispatched again
+    and again stays silent to the supervisor and to /healthz, and the claim still holds other sweepers off."""
+    from datetime import timedelta
+
+    (job_id,) = _jobs(sweep_rt, 1, silent_s=400)
+    with sweep_rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        assert job is not None
+        before = job.dispatches
+    with sweep_rt.session() as s:
+        assert access.claim_stale_jobs(s, stale_after=timedelta(seconds=60)) == [(job_id, before + 1)]
+    with sweep_rt.session() as s:
+        assert access.claim_stale_jobs(s, stale_after=timedelta(seconds=60)) == []  # claimed just now
+        health = access.work_health(s)
+    assert health.last_heartbeat_s is not None and health.last_heartbeat_s >= 399
+
+
+def test_the_supervisor_finds_a_pool_process_it_never_saw_by_the_job_it_stamped(sweep_rt, monkeypatch):
+    """A pool process born and killed between two looks of the supervisor is not in its list of children, but
+    the job it worked on names it: the supervisor restarts the worker (which holds that process's message) and
+    dispatches the job again."""
+    from atcbias.procs import worker_name
+    from cli.commands.service import WorkerSupervisor, dead_processes_of_this_host
+
+    ghost = subprocess.Popen(["sleep", "60"])
+    ghost.kill()
+    ghost.wait()
+    (job_id,) = _jobs(sweep_rt, 1, silent_s=1, worker=worker_name(ghost.pid))
+    assert dead_processes_of_this_host([worker_name(ghost.pid), worker_name(os.getpid()), "elsewhere:1"]) == [
+        worker_name(ghost.pid)
+    ]
+    started: list[subprocess.Popen] = []
+
+    def start() -> subprocess.Popen:
+        started.append(subprocess.Popen(["sleep", "60"]))
+        return started[-1]
+
+    sent: list[str] = []
+    supervisor = WorkerSupervisor(sweep_rt.settings, start=start)
+    monkeypatch.setattr(supervisor, "redispatch", lambda dead: sent.extend(dead) or [])
+    try:
+        supervisor.start()
+        reason, dead, _ = supervisor.problem()
+        assert "worked on active jobs died" in reason and worker_name(ghost.pid) in dead
+        assert supervisor.check() and len(started) == 2 and worker_name(ghost.pid) in sent
+        assert supervisor.problem() is None  # handled: no second restart for the same death
+    finally:
+        for proc in started:
+            proc.kill()
+            proc.wait()
+
+
+def test_workers_state_tells_a_dead_worker_from_an_idle_one():
+    from api.routes.health import workers_state
+    from atcbias.settings import Settings
+
+    settings = Settings(_env_file=None, stale_after_s=60, sweep_interval_s=15)
+    health = access.WorkHealth
+    assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None), settings) == "idle"
+    alive = dict(last_worker_beat_s=10.0)
+    assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None, **alive), settings) == "idle"
+    assert workers_state(health(active=2, oldest_queued_s=5.0, last_heartbeat_s=3.0, **alive), settings) == "ok"
+    dead = dict(last_worker_beat_s=80.0)  # every registered worker silent beyond 5 sweeps and stale_after_s
+    assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None, **dead), settings) == "down"
+    jammed = health(active=1, oldest_queued_s=200.0, last_heartbeat_s=400.0, **alive)  # beats, but works on nothing
+    assert workers_state(jammed, settings) == "down"
