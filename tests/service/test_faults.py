@@ -3,14 +3,15 @@ case ends with the job succeeded once (or failed with a clear reason), later job
 behind (no staging folder, no scratch file, no work files, artifact blobs cleared).
 
 - the embedded service (``atcbias serve``): ``kill -9`` of the worker's pool process (what the kernel's OOM
-  killer does), then of the worker process itself;
+  killer does), then of the worker process itself; pool processes killed again and again, some before the
+  supervisor has seen them, until the job fails with ``worker_lost``;
 - production (PostgreSQL + Redis): ``kill -9`` of a worker while a chord of track chunks is in flight;
 - a Redis restart: a Redis server of the test's own (started as ``scripts/services.sh`` starts one, on a free
   port) killed and started again, its data lost;
 - a PostgreSQL outage: the service reaches PostgreSQL through a TCP relay of the test, which drops every
-  connection and refuses new ones for a while, then lets them through again. (The PostgreSQL server itself is
-  shared by every test running on the machine, so it is not restarted: for the service the relay's outage is
-  indistinguishable from a server restart);
+  connection and refuses new ones for a while, then lets them through again;
+- a PostgreSQL restart: a PostgreSQL server of the test's own (initdb in the test's folder, a free port; the
+  machine's server is never touched) killed by PID with all its backends, and started again (crash recovery);
 - a full disk: the storage layer raising ``ENOSPC``, for an upload and for a job's corrected tables.
 
 Recovery times are printed (``pytest -s``) and kept as ``record_property`` entries of the test report.
@@ -469,6 +470,152 @@ def test_postgresql_outage_mid_job(request, make_service, small_dir, record_prop
         assert_no_leftovers(svc, [job["id"], later["id"]])
     finally:
         relay.down()
+
+
+class PostgresServer:
+    """A PostgreSQL server of the test's own (initdb in the test's folder, trust auth on 127.0.0.1 and a free
+    port), so that it can be killed by PID and started again (crash recovery) without touching the machine's
+    server. PostgreSQL refuses to run as root: as root the cluster belongs to the ``postgres`` user."""
+
+    def __init__(self, tmp: Path) -> None:
+        import glob
+
+        from cli.commands.service import free_port
+
+        found = sorted(glob.glob("/usr/lib/postgresql/*/bin/pg_ctl"))
+        self.bindir = Path(found[-1]).parent if found else None
+        self.port = free_port()
+        self.data = tmp / "pgdata"
+        self.run = tmp / "pgrun"
+
+    @property
+    def url(self) -> str:
+        return f"postgresql+psycopg://postgres@127.0.0.1:{self.port}/postgres"
+
+    def _as_owner(self, *args: str) -> list[str]:
+        return ["runuser", "-u", "postgres", "--", *args] if os.geteuid() == 0 else list(args)
+
+    def init(self) -> None:
+        assert self.bindir is not None
+        for d in (self.data, self.run):
+            d.mkdir(parents=True)
+            if os.geteuid() == 0:
+                shutil.chown(d, "postgres", "postgres")
+        if os.geteuid() == 0:  # the cluster's owner must reach its folders
+            for parent in self.data.parents:
+                if parent == Path("/tmp") or parent == Path("/"):
+                    break
+                parent.chmod(parent.stat().st_mode | 0o711)
+        subprocess.run(
+            self._as_owner(str(self.bindir / "initdb"), "-D", str(self.data), "-U", "postgres", "--auth=trust"),
+            check=True,
+            capture_output=True,
+        )
+
+    def start(self) -> None:
+        import psycopg
+
+        subprocess.run(
+            self._as_owner(
+                str(self.bindir / "pg_ctl"),
+                "-D",
+                str(self.data),
+                "-l",
+                str(self.run / "log"),
+                "-o",
+                f"-p {self.port} -k {self.run} -c listen_addresses=127.0.0.1",
+                "start",
+            ),
+            check=True,
+            capture_output=True,
+        )
+
+        def answers() -> bool:
+            try:
+                psycopg.connect(
+                    f"host=127.0.0.1 port={self.port} user=postgres dbname=postgres", connect_timeout=1
+                ).close()
+                return True
+            except psycopg.OperationalError:
+                return False
+
+        wait_until(answers, 60, "the test's PostgreSQL to answer")
+
+    def kill(self) -> None:
+        """``kill -9`` of the postmaster and of every backend (as the OOM killer or a power cut would)."""
+        pid_file = self.data / "postmaster.pid"
+        if not pid_file.exists():
+            return
+        pid = int(pid_file.read_text().split()[0])
+        for child in children(pid):
+            os.kill(child, signal.SIGKILL)
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        wait_until(
+            lambda: not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text(),
+            20,
+            "the postmaster to die",
+        )
+
+    def stop(self) -> None:
+        subprocess.run(
+            self._as_owner(str(self.bindir / "pg_ctl"), "-D", str(self.data), "-m", "immediate", "stop"),
+            capture_output=True,
+        )
+
+
+@pytest.fixture
+def own_postgres(tmp_path):
+    server = PostgresServer(tmp_path)
+    if server.bindir is None:
+        if os.environ.get("CI"):
+            pytest.fail("PostgreSQL's server binaries are not installed; CI is set, so the fault tests must run")
+        pytest.skip("PostgreSQL's server binaries are not installed")
+    server.init()
+    server.start()
+    try:
+        yield server
+    finally:
+        server.stop()
+        server.kill()
+
+
+@pytest.mark.service
+def test_postgresql_killed_and_restarted_mid_job(request, make_service, own_postgres, small_dir, record_property):
+    """The database server itself killed by PID mid-job (every backend with it) and started again after 6 s
+    (crash recovery): keyed calls are 503 meanwhile, the job then finishes once and later jobs run."""
+    redis_url = request.getfixturevalue("redis_url")
+    svc = make_service(
+        chunks="4",
+        database_url=own_postgres.url,
+        broker_url=redis_url,
+        result_backend=redis_url,
+        task_retry_backoff_s="1",
+    )
+    svc.api()
+    svc.worker()
+    with svc.client(svc.key()) as c:
+        rec = upload(c, small_dir)
+        job = start_job(c, rec["id"], {"iterations": 8})
+        at = wait_job(
+            c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"), service=svc
+        )
+        own_postgres.kill()
+        t0 = time.monotonic()
+        for path in (f"/jobs/{job['id']}", "/recordings"):
+            r = c.get(path)
+            assert r.status_code == 503 and r.json()["error"]["code"] == "database_unavailable", (path, r.text)
+        assert c.get("/healthz").status_code == 503
+        time.sleep(max(0.0, 6.0 - (time.monotonic() - t0)))
+        own_postgres.start()
+        wait_until(lambda: progressed(c, job["id"], at["iteration"]), 180, "progress after the restart")
+        note(record_property, "recovery after kill -9 of PostgreSQL and a restart 6 s later", time.monotonic() - t0)
+        assert_succeeded_once(svc, c, job["id"], 8)
+        later = start_job(c, rec["id"], {"iterations": 2})
+        assert_succeeded_once(svc, c, later["id"], 2)
+    assert_no_leftovers(svc, [job["id"], later["id"]])
 
 
 # --------------------------------------------------------------------------------------------------
