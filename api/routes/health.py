@@ -5,18 +5,19 @@ Anonymous callers get status words only, one per dependency (``"ok"`` or ``"down
 written to the log.
 
 Workers are judged from their signs of life (every worker's sweeper stamps ``worker_beats`` every
-``ATCBIAS_SWEEP_INTERVAL_S`` and removes its row when it stops cleanly) and from the job rows (a worker stamps
-the heartbeat of the job it works on every ``ATCBIAS_HEARTBEAT_INTERVAL_S``; dispatching a lost job again does
-not count as work):
+``ATCBIAS_SWEEP_INTERVAL_S`` and removes its row when it stops cleanly; one counts as alive while its last stamp
+is younger than ``ATCBIAS_STALE_AFTER_S`` and five sweep intervals) and from the job rows (a worker stamps the
+heartbeat of the job it works on every ``ATCBIAS_HEARTBEAT_INTERVAL_S``; dispatching a lost job again is no
+work):
 
-- ``down``: every worker that registered has been silent for ``ATCBIAS_STALE_AFTER_S`` (at least five sweep
-  intervals: killed or frozen);
-  or there are active jobs, no worker worked on any of them for ``ATCBIAS_STALE_AFTER_S`` and the oldest
-  queued job has waited that long too: no worker consumes (dead or jammed). Then the answer is 503;
-- ``idle``: no queued or running job (and no registered worker silent: with none registered, nothing tells
-  whether one is there; the next job will);
-- ``ok``: active jobs, and some worker worked on one of them within ``ATCBIAS_STALE_AFTER_S`` (or the oldest
-  queued job is younger than that).
+- ``down`` (503): there are active jobs, no worker worked on any of them for ``ATCBIAS_STALE_AFTER_S`` and
+  the oldest queued job has waited that long too: nobody consumes (dead or jammed);
+- ``none``: no active job, and every worker that registered is silent (killed or frozen; nothing waits, so the
+  service still answers 200, but the next job would wait);
+- ``idle``: no active job, and a worker is alive (or none ever registered: nothing tells);
+- ``ok``: active jobs being worked on (or the oldest queued job is younger than ``ATCBIAS_STALE_AFTER_S``).
+
+``workers_alive`` counts the workers alive.
 """
 
 from __future__ import annotations
@@ -49,14 +50,20 @@ def _probe(name: str, fn: Callable[[], object]) -> str:
         return "down"
 
 
+def alive_window_s(settings: Settings) -> float:
+    """How recent a worker's sign of life must be for it to count as alive (a few missed rounds of a busy
+    sweeper are no death)."""
+    return max(settings.stale_after_s, 5 * settings.sweep_interval_s)
+
+
 def workers_state(health: access.WorkHealth, settings: Settings) -> str:
-    """``ok`` / ``idle`` / ``down`` of the workers from the job rows (module docstring)."""
+    """``ok`` / ``idle`` / ``none`` / ``down`` of the workers (module docstring)."""
     limit = settings.stale_after_s
-    beat_limit = max(limit, 5 * settings.sweep_interval_s)  # a few missed rounds of a busy sweeper are no death
-    if health.last_worker_beat_s is not None and health.last_worker_beat_s > beat_limit:
-        return "down"
+    registered_but_silent = health.last_worker_beat_s is not None and health.last_worker_beat_s > alive_window_s(
+        settings
+    )
     if health.active == 0:
-        return "idle"
+        return "none" if registered_but_silent else "idle"
     beat_recent = health.last_heartbeat_s is not None and health.last_heartbeat_s < limit
     queue_young = health.oldest_queued_s is None or health.oldest_queued_s < limit
     return "ok" if beat_recent or queue_young else "down"
@@ -74,7 +81,7 @@ async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: Sto
         def database() -> None:
             with sessions() as s:
                 s.execute(text("SELECT 1"))
-                health.append(access.work_health(s))
+                health.append(access.work_health(s, alive_within_s=alive_window_s(settings)))
 
         out: dict[str, Any] = {
             "database": _probe("database", database),
@@ -85,6 +92,7 @@ async def healthz(settings: SettingsDep, sessions: SessionMakerDep, storage: Sto
         out["storage"] = _probe("storage", storage.check)
         if health:
             out["workers"] = workers_state(health[0], settings)
+            out["workers_alive"] = health[0].workers_alive
             oldest = health[0].oldest_queued_s
             out["oldest_queued_s"] = None if oldest is None else round(oldest, 1)
             if out["workers"] == "down":

@@ -327,10 +327,12 @@ class WorkHealth:
     """Seconds since any worker last worked on (stamped) an active job (None: no active job)."""
     last_worker_beat_s: float | None = None
     """Seconds since the freshest sign of life of any registered worker (None: no worker registered)."""
+    workers_alive: int = 0
+    """Registered workers whose sign of life is younger than ``alive_within_s``."""
 
 
-def work_health(session: Session) -> WorkHealth:
-    """Counts and ages of the active jobs, in one query."""
+def work_health(session: Session, *, alive_within_s: float = 60.0) -> WorkHealth:
+    """Counts and ages of the active jobs (one query) and of the workers' signs of life (one more)."""
     row = session.execute(
         select(
             func.count(), func.min(case((Job.status == JobStatus.queued, Job.created_at))), func.max(Job.heartbeat_at)
@@ -347,12 +349,16 @@ def work_health(session: Session) -> WorkHealth:
             value = value.replace(tzinfo=UTC)
         return max((now - value).total_seconds(), 0.0)
 
-    beat = session.scalar(select(func.max(WorkerBeat.seen_at)))
+    cutoff = now - timedelta(seconds=alive_within_s)
+    beat, alive = session.execute(
+        select(func.max(WorkerBeat.seen_at), func.count().filter(WorkerBeat.seen_at > cutoff))
+    ).one()
     return WorkHealth(
         active=int(row[0] or 0),
         oldest_queued_s=age(row[1]),
         last_heartbeat_s=age(row[2]),
         last_worker_beat_s=age(beat),
+        workers_alive=int(alive or 0),
     )
 
 

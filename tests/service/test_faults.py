@@ -855,6 +855,8 @@ def test_workers_state_tells_a_dead_worker_from_an_idle_one():
     assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None, **alive), settings) == "idle"
     assert workers_state(health(active=2, oldest_queued_s=5.0, last_heartbeat_s=3.0, **alive), settings) == "ok"
     dead = dict(last_worker_beat_s=80.0)  # every registered worker silent beyond 5 sweeps and stale_after_s
-    assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None, **dead), settings) == "down"
+    assert workers_state(health(active=0, oldest_queued_s=None, last_heartbeat_s=None, **dead), settings) == "none"
+    waiting = health(active=1, oldest_queued_s=70.0, last_heartbeat_s=70.0, **dead)  # and a job waits in vain
+    assert workers_state(waiting, settings) == "down"
     jammed = health(active=1, oldest_queued_s=200.0, last_heartbeat_s=400.0, **alive)  # beats, but works on nothing
     assert workers_state(jammed, settings) == "down"

@@ -20,6 +20,7 @@ from api.app import create_app
 from api.errors import json_safe_details
 from api.upload_check import measure_file
 from api.uploads import extended_filename, sweep_staging
+from atcbias.db import access
 from atcbias.db.engine import session_scope
 from atcbias.db.models import Job
 from tests.service.conftest import multipart, recording_files
@@ -157,6 +158,7 @@ def test_healthz_gives_status_words_only(tmp_path):
         "broker": "down",
         "storage": "ok",
         "workers": "idle",
+        "workers_alive": 0,
         "oldest_queued_s": None,
     }
     assert "127.0.0.1" not in r.text and ":9" not in r.text and "Error" not in r.text
@@ -181,6 +183,26 @@ def test_healthz_reports_workers_and_the_oldest_queued_job(tmp_path, small_dir):
         err = assert_error(c.get("/healthz"), 503, "service_unavailable")
         assert err["details"]["workers"] == "down" and err["details"]["oldest_queued_s"] >= 119
         assert "workers" in err["message"]
+
+
+def test_healthz_tells_a_dead_worker_from_an_idle_one(tmp_path):
+    from datetime import timedelta
+
+    from atcbias.db.models import WorkerBeat, utcnow
+
+    settings = make_settings(tmp_path, stale_after_s=30, sweep_interval_s=1)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        with session_scope(settings.effective_database_url) as s:
+            access.beat_worker(s, name="host-a:101")
+        alive = c.get("/healthz")
+        assert alive.status_code == 200 and alive.json()["workers"] == "idle" and alive.json()["workers_alive"] == 1
+        with session_scope(settings.effective_database_url) as s:  # killed: its sign of life stopped a minute ago
+            s.execute(update(WorkerBeat).values(seen_at=utcnow() - timedelta(seconds=60)))
+        dead = c.get("/healthz")
+        assert dead.status_code == 200 and dead.json()["workers"] == "none" and dead.json()["workers_alive"] == 0
+        with session_scope(settings.effective_database_url) as s:  # a worker that stops cleanly unregisters
+            access.forget_worker(s, name="host-a:101")
+        assert c.get("/healthz").json()["workers"] == "idle"
 
 
 # --------------------------------------------------------------------------------------------------
