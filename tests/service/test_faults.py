@@ -59,6 +59,18 @@ def wait_until(predicate, timeout: float, what: str, interval: float = 0.1):
         time.sleep(interval)
 
 
+def job_under_way(svc, client, recording_id: str, iterations: int) -> tuple[dict, dict]:
+    """Start a job and wait until it has fused two iterations (or ended): ``(job, its state then)``."""
+    job = start_job(client, recording_id, {"iterations": iterations})
+    at = wait_job(
+        client,
+        job["id"],
+        until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
+        service=svc,
+    )
+    return job, at
+
+
 def progressed(client, job_id: str, beyond: int):
     job = client.get(f"/jobs/{job_id}").json()
     return job if job["iteration"] > beyond or job["status"] in ("succeeded", "failed") else None
@@ -111,13 +123,7 @@ def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record
     with svc.client(svc.key()) as c:
         rec = upload(c, small_dir)
         # 1. the pool process running the job's tasks
-        job = start_job(c, rec["id"], {"iterations": 10})
-        at = wait_job(
-            c,
-            job["id"],
-            until=lambda j: j["iteration"] >= 2 or j["status"] != "running" and j["status"] != "queued",
-            service=svc,
-        )
+        job, at = job_under_way(svc, c, rec["id"], 10)
         worker = wait_until(lambda: children(serve.pid), 10, "the worker process")
         (worker_pid,) = worker
         pool = wait_until(lambda: children(worker_pid), 10, "the pool process")
@@ -130,13 +136,7 @@ def test_embedded_pool_process_and_worker_killed(make_service, small_dir, record
         new_worker = children(serve.pid)
         assert new_worker and new_worker != worker, "the supervisor restarted the worker"
         # 2. the worker process itself
-        second = start_job(c, rec["id"], {"iterations": 10})
-        at = wait_job(
-            c,
-            second["id"],
-            until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
-            service=svc,
-        )
+        second, at = job_under_way(svc, c, rec["id"], 10)
         (worker_pid,) = children(serve.pid)
         t0 = time.monotonic()
         os.kill(worker_pid, signal.SIGKILL)
@@ -324,10 +324,7 @@ def test_redis_restart_mid_job(request, make_service, own_redis, small_dir, reco
     svc.worker()
     with svc.client(svc.key()) as c:
         rec = upload(c, small_dir)
-        job = start_job(c, rec["id"], {"iterations": 8})
-        at = wait_job(
-            c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"), service=svc
-        )
+        job, at = job_under_way(svc, c, rec["id"], 8)
         own_redis.kill()
         t0 = time.monotonic()
         r = c.post("/jobs", json={"recording_id": rec["id"]})
@@ -445,13 +442,7 @@ def test_postgresql_outage_mid_job(request, make_service, small_dir, record_prop
         svc.worker()
         with svc.client(svc.key()) as c:
             rec = upload(c, small_dir)
-            job = start_job(c, rec["id"], {"iterations": 8})
-            at = wait_job(
-                c,
-                job["id"],
-                until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"),
-                service=svc,
-            )
+            job, at = job_under_way(svc, c, rec["id"], 8)
             relay.down()
             t0 = time.monotonic()
             for path in (f"/jobs/{job['id']}", "/recordings", "/jobs"):
@@ -598,10 +589,7 @@ def test_postgresql_killed_and_restarted_mid_job(request, make_service, own_post
     svc.worker()
     with svc.client(svc.key()) as c:
         rec = upload(c, small_dir)
-        job = start_job(c, rec["id"], {"iterations": 8})
-        at = wait_job(
-            c, job["id"], until=lambda j: j["iteration"] >= 2 or j["status"] not in ("queued", "running"), service=svc
-        )
+        job, at = job_under_way(svc, c, rec["id"], 8)
         own_postgres.kill()
         t0 = time.monotonic()
         for path in (f"/jobs/{job['id']}", "/recordings"):
