@@ -18,7 +18,9 @@ Rules beyond the types:
 - ``projection_center`` (``lat_deg``, ``lon_deg``) defaults to the mean of the radar sites (latitudes
   averaged, longitudes averaged after unwrapping them around the first site so that sites either side of the
   antimeridian average correctly); without radars it is required.
-- ``date`` is an ISO calendar date ``YYYY-MM-DD``.
+- ``date`` is an ISO calendar date ``YYYY-MM-DD`` from :data:`DATE_RANGE` (1970-01-01 to 2099-12-31: the
+  years that measurement times may have without a date, and far from the calendar's ends, so that the date
+  +- 2 days of the time check is always a valid date).
 - hostile input: at most :data:`MAX_BYTES` (1 MiB), arrays and objects nested at most :data:`MAX_DEPTH` (32)
   deep and number literals of at most :data:`MAX_NUMBER_DIGITS` (100) characters, checked before or while
   parsing; anything else the JSON parser cannot take is a :class:`RecordingError` too, never an uncaught
@@ -310,6 +312,23 @@ def _decode(data: bytes | str | dict, filename: str) -> Any:
 
 
 _DATE_RE = re.compile(r"^\d{4}-\d{2}-\d{2}$")
+DATE_RANGE = (_dt.date(1970, 1, 1), _dt.date(2099, 12, 31))
+"""First and last accepted ``date`` (inclusive)."""
+
+
+def _date_problem(date: str) -> str | None:
+    """What is wrong with a sensors.json ``date``, or None."""
+    lo, hi = DATE_RANGE
+    between = f"between {lo.isoformat()} and {hi.isoformat()}"
+    try:
+        day = _dt.date.fromisoformat(date) if _DATE_RE.match(date) else None
+    except ValueError:
+        day = None
+    if day is None:
+        return f"must be an ISO date YYYY-MM-DD {between}, got {json.dumps(date)}"
+    if not lo <= day <= hi:
+        return f"must be a date {between} (the UTC day of the data), got {json.dumps(date)}"
+    return None
 
 
 def _mean_site(radars: list[_Radar]) -> tuple[float, float]:
@@ -345,17 +364,9 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
 
     center = top.projection_center
     date = top.date
-    if date is not None:
-        ok = bool(_DATE_RE.match(date))
-        if ok:
-            try:
-                _dt.date.fromisoformat(date)
-            except ValueError:
-                ok = False
-        if not ok:
-            errors.append(
-                RecordingError(filename, f"must be an ISO date YYYY-MM-DD, got {json.dumps(date)}", column="date")
-            )
+    problem = None if date is None else _date_problem(date)
+    if problem is not None:
+        errors.append(RecordingError(filename, problem, column="date"))
     radars = [s for s in sensors if isinstance(s, _Radar)]
     if center is None:
         if not any(isinstance(item, dict) and item.get("kind") == "radar" for item in top.sensors):

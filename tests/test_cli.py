@@ -89,6 +89,21 @@ def test_estimate_names_the_bad_file_row_and_column(tmp_path):
     assert "Range noise" not in r.output  # the run stops before any estimation
 
 
+@pytest.mark.parametrize("date", ["9999-12-31", "0001-01-01"])
+def test_a_date_at_the_end_of_the_calendar_is_a_clear_input_error(tmp_path, date):
+    """The time check's window (date +- 2 days) overflowed there: a traceback instead of the file and key."""
+    rec_dir = tmp_path / "rec"
+    assert runner.invoke(app, ["simulate", str(rec_dir), "--preset", "small", "--seed", "1"]).exit_code == 0
+    doc = json.loads((rec_dir / "sensors.json").read_text())
+    doc["date"] = date
+    (rec_dir / "sensors.json").write_text(json.dumps(doc))
+    for command in ("check", "estimate"):
+        r = runner.invoke(app, [command, str(rec_dir)])
+        assert r.exit_code == 2, (command, r.output)
+        assert "sensors.json, column date: " in r.output and "between 1970-01-01 and 2099-12-31" in r.output
+        assert date in r.output and "Traceback" not in r.output
+
+
 def _python(code: str, cwd: Path) -> subprocess.CompletedProcess[str]:
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     return subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True, text=True, timeout=600, env=env)

@@ -550,3 +550,24 @@ def test_file_size_is_capped(tmp_path):
         load_sensors(p)
     assert info.value.file == "sensors.json" and "more than 1048576 bytes" in info.value.reason
     assert "at most 1048576" in one_error(big.decode()).reason  # text is measured in UTF-8 octets
+
+
+@pytest.mark.parametrize("date", ["9999-12-29", "9999-12-31", "0001-01-01", "1969-12-31", "2100-01-01"])
+def test_date_must_lie_in_the_accepted_years(date):
+    """A date near the calendar's ends made the time check (date +- 2 days) overflow: now a plain error."""
+    doc = example()
+    doc["date"] = date
+    err = one_error(doc)
+    assert err.file == "sensors.json" and err.column == "date"
+    assert "between 1970-01-01 and 2099-12-31" in err.reason and date in err.reason
+
+
+@pytest.mark.parametrize("date", ["1970-01-01", "2099-12-31"])
+def test_the_first_and_last_accepted_dates(date, tmp_path):
+    from recording.tables import time_window
+
+    doc = example()
+    doc["date"] = date
+    setup = parse_sensors(doc)
+    lo, hi, _ = time_window(setup)
+    assert hi - lo == 5 * 86400.0

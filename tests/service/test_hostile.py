@@ -716,3 +716,27 @@ def test_queue_created_by_another_process_between_lookup_and_insert(tmp_path, mo
     with Connection(url, transport=Transport) as conn:
         row = conn.default_channel._get_or_create("q")
     assert row.name == "q" and row.id is not None
+
+
+# --------------------------------------------------------------------------------------------------
+# The parser child: a date at the calendar's end, crashes, memory, how many at once
+
+
+def _sensors_with(small_dir: Path, **changes) -> bytes:
+    doc = json.loads((small_dir / "sensors.json").read_text())
+    doc.update(changes)
+    return json.dumps(doc).encode()
+
+
+@pytest.mark.parametrize("date", ["9999-12-29", "9999-12-31", "0001-01-01"])
+def test_a_date_at_the_end_of_the_calendar_is_422_naming_sensors_json(client, settings, small_dir, date):
+    """The time check's window (date +- 2 days) overflowed there: the child crashed and the API answered 500."""
+    key = new_key(settings)
+    parts = [
+        ("sensors", ("sensors.json", _sensors_with(small_dir, date=date), "application/json")),
+        ("files", ("radar.csv", (small_dir / "radar.csv").read_bytes(), "text/csv")),
+    ]
+    err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 422, "invalid_recording")
+    assert err["details"]["file"] == "sensors.json" and err["details"]["column"] == "date", err
+    assert "between 1970-01-01 and 2099-12-31" in err["message"] and date in err["message"]
+    _assert_nothing_stored(settings)
