@@ -29,6 +29,7 @@ from api.metrics import Metrics, RequestObserver, render
 from api.openapi import build_openapi
 from api.queue import make_client
 from api.routes import health, history, jobs, recordings, results
+from api.upload_check import ParseSlots
 from atcbias.db.engine import session_factory
 from atcbias.enums import ErrorCode
 from atcbias.settings import Settings, get_settings
@@ -152,6 +153,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.storage = open_storage(settings)
     app.state.celery = make_client(settings)
     app.state.metrics = metrics = Metrics(app.state.sessions)
+    app.state.parse_slots = metrics.parse_slots = ParseSlots(settings.max_concurrent_parses)
     install_error_handler(app)
     install_guards(app)
     for module in (recordings, jobs, results, history, health):

@@ -6,6 +6,8 @@ Counted in this process (since it started):
 - ``atcbias_http_requests_total{method,route,status}`` and ``atcbias_http_request_duration_seconds{method,route}``
   (histogram); ``route`` is the path template (``/jobs/{job_id}``), so ids do not multiply the series;
 - ``atcbias_upload_bytes_total``: bytes of upload bodies received (``POST /recordings``, rejected ones too);
+- ``atcbias_upload_parses{state}``: uploads being parsed now (``running``, at most
+  ``ATCBIAS_MAX_CONCURRENT_PARSES``) and waiting for their turn (``waiting``);
 - ``atcbias_stage_duration_seconds{stage}`` (histogram): the stage timings (``diagnostics.timings_s``) of the
   jobs that succeeded since this process started, read from their reports;
 - ``atcbias_job_duration_seconds{phase,status}`` (histogram): ``phase="wait"`` from creation to start,
@@ -39,6 +41,8 @@ from atcbias.enums import JobStatus
 if TYPE_CHECKING:
     from sqlalchemy.orm import Session, sessionmaker
     from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+    from api.upload_check import ParseSlots
 
 __all__ = ["Histogram", "Metrics", "RequestObserver", "render"]
 
@@ -85,6 +89,8 @@ class Metrics:
         self.requests: dict[tuple[str, str, str], int] = {}
         self.durations: dict[tuple[str, ...], Histogram] = {}
         self.upload_bytes = 0
+        self.parse_slots: ParseSlots | None = None
+        """The API's upload parse slots (set by ``create_app``)."""
         self.stages: dict[str, Histogram] = {}
         self.jobs: dict[tuple[str, ...], Histogram] = {}
         self._reports_after = self.started
@@ -168,6 +174,13 @@ def _families(metrics: Metrics) -> Iterator[Any]:
     yield CounterMetricFamily(
         "atcbias_upload_bytes", "Bytes of upload bodies received by this process", value=metrics.upload_bytes
     )
+    if metrics.parse_slots is not None:
+        parses = GaugeMetricFamily(
+            "atcbias_upload_parses", "Uploads being parsed and waiting for a parse slot now", labels=["state"]
+        )
+        parses.add_metric(["running"], metrics.parse_slots.busy)
+        parses.add_metric(["waiting"], metrics.parse_slots.waiting)
+        yield parses
     requests = CounterMetricFamily(
         "atcbias_http_requests", "HTTP requests answered by this process", labels=["method", "route", "status"]
     )

@@ -33,6 +33,7 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
         415: ["unsupported_media_type"],
         422: ["invalid_recording", "invalid_request"],
         429: ["too_many_recordings"],
+        503: ["service_unavailable"],
     },
     ("get", "/recordings"): {**_AUTH, **_QUERY},
     ("get", "/recordings/{recording_id}"): {**_AUTH, 404: ["not_found"]},
@@ -72,7 +73,8 @@ STATUS_TEXT = {
     415: "The upload is not multipart/form-data",
     422: "Invalid parameters, body or options, an invalid recording, or a recording the estimator cannot use",
     429: "Too many queued/running jobs, or too many recordings, for this API key",
-    503: "A dependency (database, broker, storage) is not reachable, or an optional package is missing",
+    503: "A dependency (database, broker, storage) is not reachable, an optional package is missing, or every "
+    "upload parser stayed busy (try again after Retry-After)",
 }
 
 

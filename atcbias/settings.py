@@ -79,11 +79,22 @@ class Settings(BaseSettings):
     """Largest decompressed size of all measurement files of one upload together."""
     max_upload_rows: int = Field(default=400_000_000, gt=0)
     """Most rows of all measurement files of one upload together."""
-    validation_max_memory_bytes: int = Field(default=16 * 1024**3, gt=0)
+    validation_max_memory_bytes: int = Field(default=8 * 1024**3, gt=0)
     """Address-space limit of the process that parses an upload (the API process itself never parses one):
-    a file that needs more is refused with 413 instead of growing the API."""
+    an upload that needs more is refused with 413 naming the file instead of growing the API. The parser
+    takes about 1.2 GiB plus 310 octets per row (measured on CSV radar plots: 10 M rows, 4.3 GB), so the 8 GiB
+    default holds about 24 M rows: a day of a regional network (10 radars of 100 k plots an hour) or a few
+    hours of a national one; split larger recordings, or raise it where the host has the memory. The parsers
+    take at most ``max_concurrent_parses`` times this together."""
     validation_timeout_s: float = Field(default=3600.0, gt=0)
     """Longest time the parsing of one upload may take."""
+    max_concurrent_parses: int = Field(default=2, ge=1)
+    """Uploads parsed at once by one API process (each parse is a child process that may take
+    ``validation_max_memory_bytes``); later uploads wait for their turn, in order, for at most
+    ``parse_queue_timeout_s``."""
+    parse_queue_timeout_s: float = Field(default=300.0, ge=0)
+    """Longest time a received upload waits for a parse slot (no thread and no memory are held meanwhile, only
+    its staged files); beyond it the upload answers 503 ``service_unavailable`` with ``Retry-After``."""
     max_recordings_per_key: int = Field(default=1000, ge=1)
     """Recordings one API key may keep; beyond it an upload answers 429 (delete some first)."""
     max_stored_bytes_per_key: int = Field(default=200 * 1024**3, gt=0)

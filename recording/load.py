@@ -15,7 +15,7 @@ what was read, kept and skipped, and warnings (sensors without data, SAC/SIC cod
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from estimator.types import AdsbReports, RadarPlots, Recording, SensorSetup, WamReports
@@ -110,9 +110,20 @@ def load_recording(
 
 
 def load_recording_with_summary(
-    sensors_path: str | Path, measurement_paths: Sequence[str | Path], *, limits: Limits = DEFAULT_LIMITS
+    sensors_path: str | Path,
+    measurement_paths: Sequence[str | Path],
+    *,
+    limits: Limits = DEFAULT_LIMITS,
+    progress: Callable[[Path | None], None] | None = None,
 ) -> tuple[Recording, IngestSummary]:
-    """:func:`load_recording`, and the :class:`~recording.ingest.IngestSummary` of what was read and dropped."""
+    """:func:`load_recording`, and the :class:`~recording.ingest.IngestSummary` of what was read and dropped.
+
+    ``progress``, if given, is called with each file (``sensors.json`` first) before it is read, and with None
+    once every file is read (the tables of a kind are then put together): whoever runs the loader in another
+    process can name the file it was reading if it dies there.
+    """
+    report = progress or (lambda path: None)
+    report(Path(sensors_path))
     setup = load_sensors(sensors_path)
     paths = [Path(p) for p in measurement_paths]
     if not paths:
@@ -121,6 +132,7 @@ def load_recording_with_summary(
     errors: list[RecordingError] = []
     files: list[FileIngest] = []
     for p in paths:
+        report(p)
         try:
             reader = _read_asterix if is_binary_surveillance(p) else _read_table
             tables, ingest = reader(p, setup, limits)
@@ -130,6 +142,7 @@ def load_recording_with_summary(
         files.append(ingest)
         for t in tables:
             found[table_kind_of(t)].append(t)
+    report(None)
     if errors:
         raise _combine(errors)
     out: dict[str, Table | None] = {}

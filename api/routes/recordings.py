@@ -1,10 +1,11 @@
 """``/recordings``: upload (multipart, all-or-nothing), get, list, delete.
 
 An upload is staged in ``<data_dir>/staging/<random>``, measured (decompressed sizes and rows, 413 beyond
-the limits), parsed in a memory-bounded child process (:mod:`api.upload_check`) and only then moved into
-storage. Per-key quotas: ``ATCBIAS_MAX_RECORDINGS_PER_KEY`` (429) and ``ATCBIAS_MAX_STORED_BYTES_PER_KEY``
-(413). Staging folders left behind by a crash are removed at start-up and every
-``ATCBIAS_STAGING_SWEEP_INTERVAL_S`` once older than ``ATCBIAS_STAGING_MAX_AGE_S``.
+the limits), parsed in a memory-bounded child process once one of ``ATCBIAS_MAX_CONCURRENT_PARSES`` slots is
+free (:mod:`api.upload_check`) and only then moved into storage. Per-key quotas:
+``ATCBIAS_MAX_RECORDINGS_PER_KEY`` (429) and ``ATCBIAS_MAX_STORED_BYTES_PER_KEY`` (413). Staging folders left
+behind by a crash are removed at start-up and every ``ATCBIAS_STAGING_SWEEP_INTERVAL_S`` once older than
+``ATCBIAS_STAGING_MAX_AGE_S``.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from api.deps import CurrentKeyDep, RecordingDep, SessionDep, SessionMakerDep, S
 from api.errors import ApiError, not_found
 from api.pagination import PageDep
 from api.schemas import RecordingOut
-from api.upload_check import Parsed, parse_staged, precheck
+from api.upload_check import Parsed, parse_in_slot, precheck
 from api.uploads import StagedUpload, receive_upload, sweep_staging
 from atcbias.db import access
 from atcbias.db.models import new_id
@@ -106,12 +107,6 @@ def check_quota(session: Session, settings: Settings, *, api_key_id: str, adding
         )
 
 
-def _validate(staged: StagedUpload, settings: Settings) -> Parsed:
-    """Measure (413 beyond the limits), then parse in a memory-bounded child (422 naming file, row, column)."""
-    precheck(staged, settings)
-    return parse_staged(staged, settings)
-
-
 @router.post(
     "/recordings",
     status_code=201,
@@ -137,7 +132,8 @@ async def upload_recording(
         staged = await receive_upload(
             request, staging=staging, max_bytes=settings.max_upload_bytes, chunk_bytes=settings.upload_chunk_bytes
         )
-        parsed = await run_in_threadpool(_validate, staged, settings)
+        await run_in_threadpool(precheck, staged, settings)  # streaming: a few MB whatever the upload
+        parsed = await parse_in_slot(request.app.state.parse_slots, staged, settings)
         return await run_in_threadpool(_store, staged, parsed, key.id, storage, sessions, settings)
     finally:
         await run_in_threadpool(shutil.rmtree, staging, True)

@@ -345,7 +345,12 @@ def test_a_parse_beyond_the_memory_limit_is_413_and_the_api_does_not_grow(tmp_pa
         before = rss_kb()
         err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 413, "upload_too_large")
         grew = rss_kb() - before
-    assert err["details"]["limit"] == "ATCBIAS_VALIDATION_MAX_MEMORY_BYTES"
+    assert err["details"] == {
+        "file": "radar.csv.gz",
+        "limit": "ATCBIAS_VALIDATION_MAX_MEMORY_BYTES",
+        "max": 700 << 20,
+    }
+    assert err["message"].startswith("radar.csv.gz: ")
     assert grew < 100_000, f"the API process grew by {grew} kB"
     _assert_nothing_stored(settings)
 
@@ -739,4 +744,206 @@ def test_a_date_at_the_end_of_the_calendar_is_422_naming_sensors_json(client, se
     err = assert_error(client.post("/recordings", files=parts, headers=auth(key)), 422, "invalid_recording")
     assert err["details"]["file"] == "sensors.json" and err["details"]["column"] == "date", err
     assert "between 1970-01-01 and 2099-12-31" in err["message"] and date in err["message"]
+    _assert_nothing_stored(settings)
+
+
+PARSER_HOOK = '''
+"""Test hook of the upload parser child (tests/service/test_hostile.py), loaded as sitecustomize."""
+import os, signal, time
+
+mode = os.environ.get("ATCBIAS_TEST_PARSER", "")
+if mode:
+    import atcbias.limits
+    import recording.load
+
+    real = recording.load.read_table
+
+    def read_table(path, setup, **kw):
+        if mode == "raise":
+            [][1]  # IndexError, as a parser bug on odd input would raise
+        if mode == "segv":
+            os.kill(os.getpid(), signal.SIGSEGV)
+        if mode == "oom-kill":  # what the kernel's OOM killer does
+            os.kill(os.getpid(), signal.SIGKILL)
+        if mode == "alloc":
+            bytearray(4 << 30)  # MemoryError under the address-space limit
+        if mode.startswith("sleep:"):
+            _, seconds, log = mode.split(":", 2)
+            with open(log, "a") as fh:
+                fh.write(f"start {time.monotonic()}\\n")
+            time.sleep(float(seconds))
+            with open(log, "a") as fh:
+                fh.write(f"end {time.monotonic()}\\n")
+        return real(path, setup, **kw)
+
+    def loader_kwargs(settings):
+        raise ImportError("cannot import name 'Limits' (a broken installation)")
+
+    recording.load.read_table = read_table
+    if mode == "setup":
+        atcbias.limits.loader_kwargs = loader_kwargs
+'''
+
+
+@pytest.fixture
+def parser_hook(tmp_path, monkeypatch):
+    """``hook(mode)``: the parser children started from now on misbehave as ``mode`` says (``raise``, ``segv``,
+    ``setup``, ``sleep:<s>:<log>``), through a ``sitecustomize`` on their PYTHONPATH (the child is a fresh
+    ``python -m api.parse_upload`` that inherits the API's environment)."""
+    hook_dir = tmp_path / "parser-hook"
+    hook_dir.mkdir()
+    (hook_dir / "sitecustomize.py").write_text(PARSER_HOOK)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in (str(hook_dir), os.environ.get("PYTHONPATH")) if p))
+
+    def hook(mode: str) -> None:
+        monkeypatch.setenv("ATCBIAS_TEST_PARSER", mode)
+
+    return hook
+
+
+def _radar_upload(small_dir: Path, name: str = "radar.csv") -> list:
+    return [
+        ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json")),
+        ("files", (name, (small_dir / "radar.csv").read_bytes(), "text/csv")),
+    ]
+
+
+@pytest.mark.parametrize(
+    "mode,fragment",
+    [("raise", "could not be parsed: IndexError: list index out of range"), ("segv", "crashed (SIGSEGV)")],
+)
+def test_a_parser_crash_is_422_naming_the_file_and_logged(
+    client, settings, small_dir, parser_hook, caplog, mode, fragment
+):
+    parser_hook(mode)
+    key = new_key(settings)
+    with caplog.at_level("ERROR", logger="atcbias.api"):
+        r = client.post("/recordings", files=_radar_upload(small_dir, "Łódź radar.csv"), headers=auth(key))
+    err = assert_error(r, 422, "invalid_recording")
+    assert err["message"].startswith("Łódź radar.csv: the file could not be parsed: "), err
+    assert fragment in err["message"] and err["details"]["file"] == "Łódź radar.csv"
+    assert str(settings.data_path) not in r.text  # no staging path leaks
+    logged = "\n".join(rec.getMessage() for rec in caplog.records)
+    assert "Łódź radar.csv" in logged
+    if mode == "raise":
+        assert err["details"]["exception"] == "IndexError"
+        assert "Traceback" in logged and "read_table" in logged  # the traceback is in the server log
+    _assert_nothing_stored(settings)
+
+
+def test_a_parser_that_cannot_be_set_up_is_503(client, settings, small_dir, parser_hook, caplog):
+    parser_hook("setup")
+    key = new_key(settings)
+    with caplog.at_level("ERROR", logger="atcbias.api"):
+        r = client.post("/recordings", files=_radar_upload(small_dir), headers=auth(key))
+    err = assert_error(r, 503, "service_unavailable")
+    assert r.headers["Retry-After"] and "could not be set up (ImportError)" in err["message"]
+    assert "a broken installation" in caplog.text
+    _assert_nothing_stored(settings)
+
+
+@pytest.mark.parametrize("mode", ["alloc", "oom-kill"])
+def test_the_memory_limit_413_names_the_file(tmp_path, small_dir, parser_hook, mode):
+    """Python's MemoryError under the address-space limit, or the OOM killer's SIGKILL: either way the 413 names
+    the file the child was reading (the other test of the limit parses a real 300 MB CSV)."""
+    parser_hook(mode)
+    settings = make_settings(tmp_path, validation_max_memory_bytes=3 << 30)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        key = new_key(settings)
+        err = assert_error(
+            c.post("/recordings", files=_radar_upload(small_dir, "big radar.csv"), headers=auth(key)),
+            413,
+            "upload_too_large",
+        )
+    assert err["details"] == {"file": "big radar.csv", "limit": "ATCBIAS_VALIDATION_MAX_MEMORY_BYTES", "max": 3 << 30}
+    assert err["message"].startswith("big radar.csv: parsing it needs more than "), err
+    _assert_nothing_stored(settings)
+
+
+def _post_together(client, key, small_dir, n: int) -> list:
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(n) as pool:
+        futures = [
+            pool.submit(client.post, "/recordings", files=_radar_upload(small_dir), headers=auth(key)) for _ in range(n)
+        ]
+        return [f.result() for f in futures]
+
+
+@pytest.mark.parametrize("slots", [1, 2])
+def test_with_one_parse_slot_a_second_upload_waits_its_turn(tmp_path, small_dir, parser_hook, slots):
+    """Two uploads at once: with one slot the parses run one after the other (and /metrics shows one waiting),
+    with two they overlap (the control: the test client does send them at once)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    log = tmp_path / "parses.log"
+    parser_hook(f"sleep:2:{log}")
+    settings = make_settings(tmp_path, max_concurrent_parses=slots, parse_queue_timeout_s=60)
+    expected = [
+        f'atcbias_upload_parses{{state="running"}} {float(slots)}',
+        f'atcbias_upload_parses{{state="waiting"}} {float(2 - slots)}',
+    ]
+    seen = False
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        key = new_key(settings)
+        with ThreadPoolExecutor(1) as pool:
+            together = pool.submit(_post_together, c, key, small_dir, 2)
+            deadline = time.monotonic() + 10
+            while not seen and time.monotonic() < deadline and not together.done():
+                gauges = c.get("/metrics").text
+                seen = all(line in gauges for line in expected)
+                time.sleep(0.05)
+            responses = together.result()
+    assert [r.status_code for r in responses] == [201, 201], [r.text for r in responses]
+    assert seen, f"/metrics never showed {expected} while both uploads were in"
+    events = [line.split() for line in log.read_text().splitlines()]
+    order = ["start", "end", "start", "end"] if slots == 1 else ["start", "start", "end", "end"]
+    assert [e[0] for e in events] == order, events
+
+
+def test_an_upload_that_waits_too_long_for_a_parse_slot_is_503(tmp_path, small_dir, parser_hook):
+    log = tmp_path / "parses.log"
+    parser_hook(f"sleep:4:{log}")
+    settings = make_settings(tmp_path, max_concurrent_parses=1, parse_queue_timeout_s=1)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        key = new_key(settings)
+        responses = sorted(_post_together(c, key, small_dir, 2), key=lambda r: r.status_code)
+        assert c.app.state.parse_slots.busy == 0 and c.app.state.parse_slots.waiting == 0
+    assert responses[0].status_code == 201, responses[0].text
+    err = assert_error(responses[1], 503, "service_unavailable")
+    assert responses[1].headers["Retry-After"]
+    assert err["details"] == {"limit": "ATCBIAS_MAX_CONCURRENT_PARSES", "max": 1}
+    assert "ATCBIAS_PARSE_QUEUE_TIMEOUT_S" in err["message"]
+    assert log.read_text().count("start") == 1  # the refused upload never started a parser
+    assert recording_count(settings) == 1
+
+
+def recording_count(settings) -> int:
+    from atcbias.db.models import RecordingRow
+
+    with session_scope(settings.effective_database_url) as s:
+        return s.scalar(select(func.count()).select_from(RecordingRow))
+
+
+def test_the_upload_row_limit_counts_every_format(tmp_path, small_dir, small_sim):
+    """Text tables are counted by their content whatever their name (``.dat``), ASTERIX records on what the
+    parser read: ATCBIAS_MAX_UPLOAD_ROWS holds for both."""
+    from recording.asterix import write_asterix
+
+    radar = (small_dir / "radar.csv").read_bytes()
+    lines = radar.split(b"\n")
+    rows = len(lines) - 2  # header, final line break
+    half = rows // 2
+    first, second = b"\n".join(lines[: half + 1]) + b"\n", b"\n".join(lines[:1] + lines[half + 1 :])
+    ast = write_asterix(small_sim.recording, tmp_path / "ast", north_markers=False)
+    settings = make_settings(tmp_path, max_upload_rows=rows - 10)
+    sensors = ("sensors", ("sensors.json", (small_dir / "sensors.json").read_bytes(), "application/json"))
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        key = new_key(settings)
+        two = [sensors, ("files", ("a.dat", first, "text/plain")), ("files", ("b.dat", second, "text/plain"))]
+        err = assert_error(c.post("/recordings", files=two, headers=auth(key)), 413, "upload_too_large")
+        assert err["details"] == {"file": "the upload", "limit": "ATCBIAS_MAX_UPLOAD_ROWS", "max": rows - 10}
+        asterix = [sensors, *(("files", (p.name, p.read_bytes(), "application/octet-stream")) for p in ast)]
+        err = assert_error(c.post("/recordings", files=asterix, headers=auth(key)), 413, "upload_too_large")
+        assert err["details"]["limit"] == "ATCBIAS_MAX_UPLOAD_ROWS" and "the upload" in err["message"]
     _assert_nothing_stored(settings)
