@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from api.errors import ApiError, not_found
 from atcbias.db import access
-from atcbias.db.models import ApiKey, Job, RecordingRow
+from atcbias.db.models import ApiKey, Job, RecordingRow, is_id
 from atcbias.enums import ErrorCode
 from atcbias.settings import Settings
 from atcbias.storage import StorageBackend
@@ -92,16 +92,18 @@ CurrentKeyDep = Annotated[ApiKey, Depends(current_key)]
 
 
 def owned_recording(recording_id: str, key: CurrentKeyDep, session: SessionDep) -> RecordingRow:
-    """The recording ``{recording_id}`` of the path if it belongs to the caller's key; 404 otherwise."""
-    row = access.get_recording(session, recording_id=recording_id, api_key_id=key.id)
+    """The recording ``{recording_id}`` of the path if it belongs to the caller's key; 404 otherwise (also for
+    an id of another form than the service's, without a query)."""
+    row = access.get_recording(session, recording_id=recording_id, api_key_id=key.id) if is_id(recording_id) else None
     if row is None:
         raise not_found("recording", recording_id)
     return row
 
 
 def owned_job(job_id: str, key: CurrentKeyDep, session: SessionDep) -> Job:
-    """The job ``{job_id}`` of the path if it belongs to the caller's key; 404 otherwise."""
-    job = access.get_job(session, job_id=job_id, api_key_id=key.id)
+    """The job ``{job_id}`` of the path if it belongs to the caller's key; 404 otherwise (also for an id of
+    another form than the service's, without a query)."""
+    job = access.get_job(session, job_id=job_id, api_key_id=key.id) if is_id(job_id) else None
     if job is None:
         raise not_found("job", job_id)
     return job

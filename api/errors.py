@@ -7,7 +7,9 @@ routes and unexpected failures into the contract's shape::
 The body is always encodable: details are made JSON-safe (non-finite numbers as their text, long strings and
 lists cut short), so that a hostile value echoed back cannot turn a 4xx into a 500. A database that does not
 answer is 503 ``database_unavailable`` and full or unreachable storage 503 ``storage_unavailable`` (with
-``Retry-After``), never 500.
+``Retry-After``), never 500. A value the database refuses (SQLAlchemy's ``DataError``: PostgreSQL takes no NUL
+character in text, no string longer than its column) is the request's fault: 422 ``invalid_request`` — a safety
+net, since the routes check ids before any query (:func:`atcbias.db.models.is_id`).
 """
 
 from __future__ import annotations
@@ -193,6 +195,16 @@ def unavailable(exc: BaseException) -> ApiError | None:
     return None
 
 
+def refused_value(exc: sa_exc.DataError) -> ApiError:
+    """422 for a value of the request that the database refuses to take or compare."""
+    reason = str(exc.orig).strip().splitlines()[0][:200] if exc.orig is not None else type(exc).__name__
+    return ApiError(
+        ErrorCode.invalid_request,
+        f"a value of the request cannot be used by the database ({reason}); check the ids and parameters sent",
+        {"reason": reason},
+    )
+
+
 async def _handle(request: Request, exc: Exception) -> JSONResponse:
     down = None if isinstance(exc, (ApiError, StarletteHTTPException, RequestValidationError)) else unavailable(exc)
     if isinstance(exc, ApiError):
@@ -204,14 +216,18 @@ async def _handle(request: Request, exc: Exception) -> JSONResponse:
     elif down is not None:
         log.warning("%s %s: %s (%s: %s)", request.method, request.url.path, down.code.value, type(exc).__name__, exc)
         err = down
+    elif isinstance(exc, sa_exc.DataError):
+        log.warning("%s %s: the database refused a value: %s", request.method, request.url.path, exc.orig)
+        err = refused_value(exc)
     else:
         log.exception("unexpected error on %s %s", request.method, request.url.path)
         err = ApiError(ErrorCode.internal_error, f"internal error ({type(exc).__name__}); the server log has details")
     return err.response()
 
 
-_UNAVAILABLE = (*_DATABASE_DOWN, OSError, StorageError)
-"""Handled like ApiError (not as a server error that Starlette logs and re-raises): each becomes 503 or 500."""
+_UNAVAILABLE = (*_DATABASE_DOWN, sa_exc.DataError, OSError, StorageError)
+"""Handled like ApiError (not as a server error that Starlette logs and re-raises): each becomes 503, 422 or
+500."""
 
 
 def install_error_handler(app: FastAPI) -> None:

@@ -16,7 +16,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, WithJsonSchema, model_serializer
 
-from atcbias.db.models import Job, RecordingRow
+from atcbias.db.models import ID_PATTERN, Job, RecordingRow
 from atcbias.enums import ErrorCode, JobStatus
 
 OPTIONS_REF = {"allOf": [{"$ref": "#/components/schemas/EstimationOptions"}]}
@@ -127,7 +127,7 @@ class RecordingOut(BaseModel):
 class JobCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    recording_id: str = Field(description="id of a recording of this API key")
+    recording_id: str = Field(description="id of a recording of this API key (32 hex digits)", pattern=ID_PATTERN)
     options: OptionsField | None = Field(
         default=None,
         description="estimation options (all optional); "

@@ -15,7 +15,7 @@ from api.pagination import PageDep
 from api.queue import enqueue_job
 from api.schemas import JobCreate, JobOut
 from atcbias.db import access
-from atcbias.db.models import RecordingRow
+from atcbias.db.models import ID_PATTERN, RecordingRow, is_id
 from atcbias.enums import ErrorCode, JobStatus
 
 router = APIRouter(tags=["jobs"])
@@ -105,7 +105,9 @@ def list_jobs(
     session: SessionDep,
     page: PageDep,
     status: Annotated[JobStatus | None, Query(description="only jobs in this state")] = None,
-    recording_id: Annotated[str | None, Query(description="only jobs of this recording")] = None,
+    recording_id: Annotated[
+        str | None, Query(description="only jobs of this recording (a recording id)", pattern=ID_PATTERN)
+    ] = None,
 ) -> list[JobOut]:
     rows, total = access.list_jobs(
         session, api_key_id=key.id, limit=page.limit, offset=page.offset, status=status, recording_id=recording_id
@@ -120,7 +122,7 @@ def list_jobs(
     summary="Cancel a job (idempotent; a finished job is returned unchanged)",
 )
 def cancel_job(job_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> JobOut:
-    job = access.cancel_job(session, job_id=job_id, api_key_id=key.id)
+    job = access.cancel_job(session, job_id=job_id, api_key_id=key.id) if is_id(job_id) else None
     if job is None:
         raise not_found("job", job_id)
     session.commit()

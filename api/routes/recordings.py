@@ -28,7 +28,7 @@ from api.schemas import RecordingOut
 from api.upload_check import Parsed, parse_in_slot, precheck
 from api.uploads import StagedUpload, receive_upload, sweep_staging
 from atcbias.db import access
-from atcbias.db.models import new_id
+from atcbias.db.models import is_id, new_id
 from atcbias.enums import ErrorCode
 from atcbias.settings import Settings
 from atcbias.storage import StorageBackend
@@ -201,7 +201,9 @@ def list_recordings(
     summary="Delete a recording with its jobs and results",
 )
 def delete_recording(recording_id: str, key: CurrentKeyDep, session: SessionDep, storage: StorageDep) -> Response:
-    job_ids = access.delete_recording(session, recording_id=recording_id, api_key_id=key.id)
+    job_ids = None
+    if is_id(recording_id):  # another form names no recording (and PostgreSQL refuses some, e.g. a NUL)
+        job_ids = access.delete_recording(session, recording_id=recording_id, api_key_id=key.id)
     if job_ids is None:
         raise not_found("recording", recording_id)
     session.commit()

@@ -17,7 +17,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 from sqlalchemy.sql.dml import Insert
 
-from atcbias.db.models import STATE_CHUNK, ApiKey, Job, JobArtifact, JobReport, RecordingRow, new_id, utcnow
+from atcbias.db.models import STATE_CHUNK, ApiKey, Job, JobArtifact, JobReport, RecordingRow, is_id, new_id, utcnow
 from atcbias.enums import ACTIVE, TRANSITIONS, ErrorCode, JobStatus
 
 KEY_PREFIX = "atc"
@@ -68,7 +68,7 @@ def authenticate_api_key(session: Session, *, token: str) -> ApiKey | None:
     """The key row that ``token`` belongs to, or None (unknown id or wrong secret; constant-time compare).
     A revoked key is returned as is: the caller decides (403)."""
     parts = token.strip().split("_", 2)
-    if len(parts) != 3 or parts[0] != KEY_PREFIX or len(parts[1]) != 32:
+    if len(parts) != 3 or parts[0] != KEY_PREFIX or not is_id(parts[1]):
         return None
     row = session.get(ApiKey, parts[1])
     expected = row.secret_hash if row is not None else _hash_secret("")

@@ -12,6 +12,7 @@ migrations in ``migrations/``.
 
 from __future__ import annotations
 
+import re
 import uuid
 from datetime import UTC, datetime
 from typing import Any
@@ -38,6 +39,17 @@ def utcnow() -> datetime:
 def new_id() -> str:
     """A random 32-hex-digit identifier (UUID4)."""
     return uuid.uuid4().hex
+
+
+ID_PATTERN = r"^[0-9a-f]{32}$"
+"""Every id the service makes (:func:`new_id`): 32 lower-case hex digits."""
+_ID = re.compile(ID_PATTERN)
+
+
+def is_id(value: object) -> bool:
+    """True if ``value`` has the form of an id the service makes. Anything else names no row and is answered
+    without asking the database (which may refuse such text outright: PostgreSQL takes no NUL octet)."""
+    return isinstance(value, str) and _ID.match(value) is not None
 
 
 class UTCDateTime(TypeDecorator[datetime]):

@@ -1,12 +1,15 @@
 """Property-based fuzz of the HTTP API from its own OpenAPI document (schemathesis): every operation gets requests
 generated from its schema (valid ones and, in a second round, ones that break it), with a valid API key, against the
-embedded service in-process; no response may be a 5xx, and every response must be one the document declares for the
+service in-process on each database backend (SQLite, the embedded default; PostgreSQL, which refuses text that SQLite
+takes, e.g. a NUL character); no response may be a 5xx, and every response must be one the document declares for the
 operation, with its content type and a body that matches the declared schema. Bounded: a fixed number of examples
 per operation, derandomised (the same requests every run), and a wall-clock budget of :data:`BUDGET_S` seconds over
-all operations.
+all operations, per backend.
 
 To exercise more than 404s, the key owns one recording and one queued job, and the generated path
-identifiers are replaced by those half of the time.
+identifiers are replaced by those a third of the time; another third, every identifier of the request (path, the
+``recording_id`` of a query or body) gets a NUL character, which PostgreSQL refuses in text (schemathesis itself
+does not generate one in a URL).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ EXAMPLES = 25
 """Examples per operation and generation mode."""
 
 
-def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
+def test_no_generated_request_is_answered_5xx(tmp_path, small_dir, db_url):
     from hypothesis import HealthCheck, Phase, given, settings
     from hypothesis import strategies as st
     from hypothesis.errors import Unsatisfiable
@@ -42,7 +45,7 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
 
     from api.app import create_app
 
-    cfg = make_settings(tmp_path)
+    cfg = make_settings(tmp_path, database_url=db_url)
     app = create_app(cfg)
     with TestClient(app, raise_server_exceptions=False) as client:  # runs the start-up (migrations)
         key = new_key(cfg)
@@ -69,15 +72,21 @@ def test_no_generated_request_is_answered_5xx(tmp_path, small_dir):
                 phases=[Phase.explicit, Phase.generate],
                 suppress_health_check=list(HealthCheck),
             )
-            @given(case=op.as_strategy(generation_mode=mode), use_known=st.booleans())
-            def probe(case, use_known) -> None:
+            @given(case=op.as_strategy(generation_mode=mode), ids=st.sampled_from(["generated", "known", "nul"]))
+            def probe(case, ids) -> None:
                 nonlocal probes
                 if time.monotonic() > deadline:
                     return
-                if use_known and case.path_parameters:
+                if ids == "known" and case.path_parameters:
                     for name in case.path_parameters:
                         if name in known:
                             case.path_parameters[name] = known[name]
+                if ids == "nul":
+                    for name, value in (case.path_parameters or {}).items():
+                        case.path_parameters[name] = f"{value}\x00"
+                    for part in (case.query, case.body):
+                        if isinstance(part, dict) and "recording_id" in part:
+                            part["recording_id"] = f"{known['recording_id']}\x00"
                 response = case.call(headers=auth(key))
                 probes += 1
                 statuses[response.status_code] += 1

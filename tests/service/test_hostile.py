@@ -947,3 +947,59 @@ def test_the_upload_row_limit_counts_every_format(tmp_path, small_dir, small_sim
         err = assert_error(c.post("/recordings", files=asterix, headers=auth(key)), 413, "upload_too_large")
         assert err["details"]["limit"] == "ATCBIAS_MAX_UPLOAD_ROWS" and "the upload" in err["message"]
     _assert_nothing_stored(settings)
+
+
+# --------------------------------------------------------------------------------------------------
+# Ids that the service never makes (a NUL octet: PostgreSQL refuses it outright)
+
+NOT_IDS = ["a\x00b", "\x00" * 32, "0" * 31 + "\x00", "nope", "A" * 32, "0" * 33]
+
+
+@pytest.fixture
+def db_client(tmp_path, db_url):
+    """A client of the API on each database backend (the PostgreSQL one is marked ``service``)."""
+    settings = make_settings(tmp_path, database_url=db_url)
+    with TestClient(create_app(settings), raise_server_exceptions=False) as c:
+        yield c, auth(new_key(settings))
+
+
+@pytest.mark.parametrize("ident", NOT_IDS, ids=repr)
+def test_malformed_ids_are_404_in_paths_and_422_in_bodies_and_queries(db_client, ident):
+    c, h = db_client
+    quoted = ident.replace("\x00", "%00")
+    for method, path in [
+        ("GET", "/recordings/{}"),
+        ("DELETE", "/recordings/{}"),
+        ("GET", "/jobs/{}"),
+        ("POST", "/jobs/{}/cancel"),
+        ("GET", "/jobs/{}/report"),
+        ("GET", "/jobs/{}/report.html"),
+        ("GET", "/jobs/{}/targets"),
+        ("GET", "/jobs/{}/corrected/radar"),
+    ]:
+        r = c.request(method, path.format(quoted), headers=h)
+        err = assert_error(r, 404, "not_found")
+        assert list(err["details"].values()) == [ident], (method, path, err)
+    err = assert_error(c.post("/jobs", json={"recording_id": ident}, headers=h), 422, "invalid_request")
+    assert err["details"]["errors"][0]["location"] == "body.recording_id"
+    err = assert_error(c.get("/jobs", params={"recording_id": ident}, headers=h), 422, "invalid_request")
+    assert err["details"]["errors"][0]["location"] == "query.recording_id"
+    assert_error(c.post("/jobs", json={"recording_id": "0" * 32}, headers=h), 404, "not_found")
+    assert c.get("/jobs", params={"recording_id": "0" * 32}, headers=h).json() == []
+    bad_key = {"Authorization": f"Bearer atc_{'0' * 31}\x00_secret"}
+    assert_error(c.get("/recordings", headers=bad_key), 401, "invalid_api_key")
+
+
+def test_a_value_the_database_refuses_is_422_not_500(db_client, db_url, monkeypatch):
+    """The safety net behind the id checks: with them switched off, PostgreSQL's DataError on a NUL is a 422
+    (SQLite takes the NUL and finds nothing)."""
+    import api.deps
+
+    monkeypatch.setattr(api.deps, "is_id", lambda value: True)
+    c, h = db_client
+    r = c.get("/recordings/a%00b", headers=h)
+    if db_url.startswith("postgresql"):
+        err = assert_error(r, 422, "invalid_request")
+        assert "NUL" in err["message"] and "NUL" in err["details"]["reason"]
+    else:
+        assert_error(r, 404, "not_found")

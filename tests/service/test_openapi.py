@@ -199,7 +199,8 @@ def test_every_response_matches_its_documented_schema(service):
     assert api("get", "/jobs", params={"status": "bogus"}, headers=h).status_code == 422
     assert api("get", f"/jobs/{job['id']}", headers=h).json()["status"] == "succeeded"
     assert api("get", "/jobs/nope", headers=h).status_code == 404
-    assert api("post", "/jobs", json={"recording_id": "nope"}, headers=h).status_code == 404
+    assert api("post", "/jobs", json={"recording_id": "0" * 32}, headers=h).status_code == 404
+    assert api("post", "/jobs", json={"recording_id": "nope"}, headers=h).status_code == 422  # not an id at all
     assert api("post", "/jobs", json={"recording": "x"}, headers=h).status_code == 422
     not_utf8 = api(
         "post", "/jobs", content=b'{"recording_id": "\xff\xfe"}', headers={**h, "Content-Type": "application/json"}
