@@ -40,8 +40,8 @@ Probe groups (``group`` column of the table):
   naming the file, the staging folder empty afterwards;
 - ``faults``: ``kill -9`` of the embedded worker's pool process during a job (the job must still succeed,
   and a job submitted right after must succeed); then pool processes killed six times as soon as they appear
-  (the job ends succeeded, or failed with ``worker_lost``), a new job must succeed and ``/healthz`` must say
-  200 with status words.
+  (whichever worker forked them, during a job: the job ends succeeded, or failed with ``worker_lost``), a new
+  job must succeed and ``/healthz`` must say 200 with status words.
 
 Reading the output: one line per probe while it runs, then the table ``group | name | status | allowed |
 code | note``. ``status`` is the HTTP status (``0``: no answer at all, e.g. a connection reset); ``allowed`` is
@@ -61,9 +61,10 @@ Machine figures of the summary (and of ``--json``, key ``summary``):
   ``upload_s``, ``compressed_mib`` and ``expanded_mib``;
 - ``pool_kill``: ``killed_job_s`` (kill → the killed job succeeded), ``next_job_s`` (submitted right after the
   kill → succeeded); ``repeated_kills``: ``kills`` and ``workers`` (pool processes killed, and how many worker
-  processes they belonged to: a worker replaces a dead pool process itself while the supervisor restarts it,
-  so several kills may hit one worker), ``kill_span_s``, ``killed_job_outcome``, ``new_job_s`` (submitted right
-  after the last kill → succeeded), ``healthz`` (status and body afterwards).
+  processes they belonged to: a worker forks a new pool process at once when one dies, even while the
+  supervisor stops it, so several kills may hit one worker), ``kill_span_s``, ``killed_job_outcome``,
+  ``new_job_s`` (submitted right after the last kill → succeeded), ``healthz`` (status and body afterwards:
+  the workers word must be ``ok`` or ``idle``).
 
 Between probes the client reconnects after a 5xx or a missing answer: uvicorn closes the connection after an
 unexpected error, and the next probe would otherwise fail on the dead kept-alive connection.
@@ -105,7 +106,8 @@ SAMPLE_S = 0.05
 """Memory sampling interval during a bomb upload."""
 JOB_TIMEOUT_S = 300.0
 TERMINAL = ("succeeded", "failed", "cancelled")
-HEALTH_WORDS = {"ok", "down", "idle"}
+HEALTH_WORDS = {"ok", "down", "idle", "none"}
+"""The words of /healthz (``none``: no worker alive, nothing waiting)."""
 FORMULAS = ("=1+2", "@SUM(A1)", "-2+3")
 """Track labels a spreadsheet would run as formulas."""
 FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
@@ -349,6 +351,15 @@ class Service:
         ).stdout
         return out.strip().splitlines()[-1].strip()
 
+    def last_exception(self) -> str:
+        """The last ``SomeError: message`` line of the service log (what a 500 hides from the client)."""
+        time.sleep(0.2)  # let the log line land
+        for line in reversed(self.tail(400).splitlines()):
+            head = line.split(":", 1)[0]
+            if ":" in line and head.isidentifier() and head.endswith(("Error", "Exception")):
+                return line.strip()[:150]
+        return "no exception line"
+
     def tail(self, lines: int = 30) -> str:
         try:
             return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
@@ -490,6 +501,7 @@ class Prober:
         self.c = httpx.Client(base_url=self.svc.base, timeout=900)
 
     def add(self, probe: Probe) -> Probe:
+        probe.note = " ".join(probe.note.split())  # one line
         self.probes.append(probe)
         mark = "ok " if probe.allowed else "BAD"
         print(f"{mark} {probe.status:>3} {probe.group:<11} {probe.name:<48} {probe.code:<22} {probe.note}"[:230])
@@ -513,13 +525,14 @@ class Prober:
             self.add(Probe(group, name, 0, False, "no answer", f"{type(exc).__name__}: {exc}"[:200]))
             self.reconnect()
             return None
-        if r.status_code >= 500:
-            self.reconnect()
         problem = None
         if r.status_code in allowed and check is not None:
             problem = check(r)
         ok = r.status_code in allowed and problem is None and r.status_code < 500
-        note = problem or ("" if r.status_code in allowed else f"allowed {sorted(allowed)}: {error_text(r)[:150]}")
+        note = problem or ("" if r.status_code in allowed else f"allowed {sorted(allowed)}: {error_text(r)[:100]}")
+        if r.status_code >= 500:
+            self.reconnect()
+            note = f"{note}; log: {self.svc.last_exception()}"
         self.add(Probe(group, name, r.status_code, ok, error_code(r), note))
         return r
 
@@ -754,7 +767,8 @@ def probe_tenant(p: Prober, recording_id: str, job_id: str) -> None:
 
 
 def health_words(r: httpx.Response, svc: Service) -> str | None:
-    """None when a /healthz body holds status words only (and the age of the oldest queued job)."""
+    """None when a /healthz body holds status words only: ``ok``/``down``/``idle``, null, or numbers (ages,
+    counts) that are neither under a host/port/pid key nor the port or a PID of the service."""
     try:
         body = r.json()
     except ValueError:
@@ -763,10 +777,15 @@ def health_words(r: httpx.Response, svc: Service) -> str | None:
         return f"not an object: {r.text[:80]}"
     if "error" in body:
         body = (body["error"] or {}).get("details") or {}
-    odd = {k: v for k, v in body.items() if k != "oldest_queued_s" and v not in HEALTH_WORDS}
-    age = body.get("oldest_queued_s")
-    if age is not None and not isinstance(age, (int, float)):
-        odd["oldest_queued_s"] = age
+    ours = {svc.port, svc.pid, *svc.seen}
+
+    def fine(key: str, value: object) -> bool:
+        if value is None or value in HEALTH_WORDS:
+            return True
+        number = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return number and value not in ours and not any(w in key for w in ("host", "port", "pid", "addr"))
+
+    odd = {k: v for k, v in body.items() if not fine(k, v)}
     leaks = [
         w
         for w in ("127.0.0.1", "localhost", f":{svc.port}", str(svc.data), "sqlite", "Error", "Traceback")
@@ -876,7 +895,7 @@ def probe_bombs(p: Prober, bombs: list[Bomb], sensors: bytes) -> dict[str, Any]:
         if left:
             problems.append(f"staging left: {len(left)} files")
         ok = r.status_code in (413, 422) and not problems
-        note = "; ".join([*problems, memo]) if r.status_code in (413, 422) else f"{error_text(r)[:100]}; {memo}"
+        note = "; ".join([*problems, memo, error_text(r)[:90]])
         p.add(Probe("bombs", name, r.status_code, ok, error_code(r), note))
     return figures
 
@@ -934,7 +953,8 @@ def fault_pool_kill(p: Prober, recording_id: str) -> dict[str, Any]:
 
 
 def fault_repeated_kills(p: Prober, recording_id: str, kills: int = 6) -> dict[str, Any]:
-    """Pool processes killed ``kills`` times as soon as they appear; then a new job and /healthz."""
+    """Pool processes killed ``kills`` times, each as soon as it appears (those a worker forks to replace a dead
+    one as well as those of the worker the supervisor restarts), during a job; then a new job and /healthz."""
     job_id = p.start_job(recording_id, 10)
     deadline = time.monotonic() + JOB_TIMEOUT_S
     while time.monotonic() < deadline and p.c.get(f"/jobs/{job_id}", headers=p.h).json()["status"] == "queued":
@@ -968,7 +988,12 @@ def fault_repeated_kills(p: Prober, recording_id: str, kills: int = 6) -> dict[s
     ok = new["status"] == "succeeded"
     note = f"{new_s:.1f} s after the last kill"
     p.add(Probe("faults", "new job after the kills: succeeds", 200, ok, job_outcome(new), note))
-    r = p.send("faults", "/healthz after the kills", {200}, "GET", "/healthz", lambda r: health_words(r, p.svc))
+
+    def recovered(r: httpx.Response) -> str | None:
+        workers = r.json().get("workers")
+        return health_words(r, p.svc) or (None if workers in ("ok", "idle") else f"workers: {workers}")
+
+    r = p.send("faults", "/healthz after the kills", {200}, "GET", "/healthz", recovered)
     out["healthz"] = {"status": r.status_code, "body": r.json()} if r is not None else {"status": 0}
     return out
 
@@ -1023,8 +1048,9 @@ def print_summary(s: dict[str, Any]) -> None:
     if "repeated_kills" in s:
         k = s["repeated_kills"]
         print(
-            f"{k['kills']} pool processes killed in {k['kill_span_s']} s: their job {k['killed_job_outcome']}; new "
-            f"job {k['new_job_outcome']} {k['new_job_s']} s after the last kill; /healthz {k['healthz']}"
+            f"{k['kills']} pool processes of {k['workers']} workers killed in {k['kill_span_s']} s: their job "
+            f"{k['killed_job_outcome']}; new job {k['new_job_outcome']} {k['new_job_s']} s after the last kill; "
+            f"/healthz {k['healthz']}"
         )
     for line in s["failed"]:
         print(f"  FAILED {line}")
