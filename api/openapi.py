@@ -63,6 +63,17 @@ ROUTE_ERRORS: dict[tuple[str, str], dict[int, list[str]]] = {
 """Error statuses of every route and the codes each carries (tests check that every route is listed, that each
 code has that status in :data:`api.errors.HTTP_STATUS`, and that no route answers an undocumented status)."""
 
+
+def _keyed(errors: dict[int, list[str]]) -> dict[int, list[str]]:
+    """A route that reads the API key reads the database first: it may answer 503 ``database_unavailable``."""
+    if 401 not in errors:
+        return errors
+    unavailable = [code for code in errors.get(503, []) if code != "database_unavailable"]
+    return {**errors, 503: [*unavailable, "database_unavailable"]}
+
+
+ROUTE_ERRORS = {route: _keyed(errors) for route, errors in ROUTE_ERRORS.items()}
+
 STATUS_TEXT = {
     400: "Malformed request: a body that cannot be parsed (bytes that are not UTF-8 JSON) or a broken multipart form",
     401: "No API key, or an unknown one",

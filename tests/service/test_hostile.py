@@ -139,6 +139,16 @@ def test_every_keyed_call_is_503_while_the_database_is_down(tmp_path, small_dir)
             c.delete("/recordings/abc", headers=auth(key)),
             c.post("/recordings", files=multipart(*recording_files(small_dir)), headers=auth(key)),
         ]
+        from api.openapi import ROUTE_ERRORS
+
+        for (method, template), errors in ROUTE_ERRORS.items():  # every keyed route, as its document says
+            if 401 not in errors or (method, template) == ("post", "/recordings"):
+                continue
+            assert "database_unavailable" in errors[503], (method, template)
+            path = template.format(recording_id="0" * 32, job_id="1" * 32, table="radar", sensor="RA")
+            body = {"json": {"recording_id": "0" * 32}} if method == "post" else {}
+            calls.append(c.request(method.upper(), path, headers=auth(key), **body))
+        assert len(calls) >= 18
         for r in calls:
             assert_error(r, 503, "database_unavailable")
             assert r.headers["Retry-After"]
