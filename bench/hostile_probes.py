@@ -97,6 +97,9 @@ from typing import Any
 
 import httpx
 
+from atcbias.csv_safety import safe_cell
+from cli.commands.service import wait_healthy as service_wait_healthy
+
 ROOT = Path(__file__).resolve().parents[1]
 """The repository root: the working directory of every ``python -m cli.main`` started here."""
 MIB = 1024 * 1024
@@ -110,7 +113,6 @@ HEALTH_WORDS = {"ok", "down", "idle", "none"}
 """The words of /healthz (``none``: no worker alive, nothing waiting)."""
 FORMULAS = ("=1+2", "@SUM(A1)", "-2+3")
 """Track labels a spreadsheet would run as formulas."""
-FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -368,20 +370,11 @@ class Service:
 
 
 def wait_healthy(svc: Service, timeout: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout
-    last = "no answer"
-    while time.monotonic() < deadline:
-        if svc.proc.poll() is not None:
-            raise RuntimeError(f"the service exited with {svc.proc.returncode}:\n{svc.tail()}")
-        try:
-            r = httpx.get(f"{svc.base}/healthz", timeout=5)
-            if r.status_code == 200:
-                return
-            last = r.text
-        except httpx.TransportError as exc:
-            last = repr(exc)
-        time.sleep(0.3)
-    raise RuntimeError(f"the service did not become healthy within {timeout:.0f} s: {last}\n{svc.tail()}")
+    """Until ``/healthz`` answers 200 (the CLI's own wait), the service's log tail in the error otherwise."""
+    try:
+        service_wait_healthy(svc.base, svc.proc, timeout)
+    except RuntimeError as exc:
+        raise RuntimeError(f"{exc}\n{svc.tail()}") from None
 
 
 def stop_service(svc: Service) -> None:
@@ -802,18 +795,10 @@ def probe_healthz(p: Prober) -> None:
     )
 
 
-def _is_number(cell: str) -> bool:
-    try:
-        float(cell)
-    except ValueError:
-        return False
-    return True
-
-
 def neutralised(expected: tuple[str, ...]) -> Callable[[httpx.Response], str | None]:
     def check(r: httpx.Response) -> str | None:
         cells = {x for row in csv.reader(io.StringIO(r.text)) for x in row}
-        raw = sorted(x for x in cells if x.startswith(FORMULA_START) and not _is_number(x))
+        raw = sorted(x for x in cells if safe_cell(x) != x)  # the contract's formula cells, as-is
         missing = [f for f in expected if "'" + f not in cells]
         if raw or missing:
             return f"formula cells as-is: {raw[:4]}; not found neutralised: {missing}"

@@ -71,6 +71,12 @@ def job_under_way(svc, client, recording_id: str, iterations: int) -> tuple[dict
     return job, at
 
 
+def assert_database_unavailable(client, *paths: str) -> None:
+    for path in paths:
+        r = client.get(path)
+        assert r.status_code == 503 and r.json()["error"]["code"] == "database_unavailable", (path, r.text)
+
+
 def progressed(client, job_id: str, beyond: int):
     job = client.get(f"/jobs/{job_id}").json()
     return job if job["iteration"] > beyond or job["status"] in ("succeeded", "failed") else None
@@ -445,9 +451,7 @@ def test_postgresql_outage_mid_job(request, make_service, small_dir, record_prop
             job, at = job_under_way(svc, c, rec["id"], 8)
             relay.down()
             t0 = time.monotonic()
-            for path in (f"/jobs/{job['id']}", "/recordings", "/jobs"):
-                r = c.get(path)
-                assert r.status_code == 503 and r.json()["error"]["code"] == "database_unavailable", (path, r.text)
+            assert_database_unavailable(c, f"/jobs/{job['id']}", "/recordings", "/jobs")
             health = c.get("/healthz")
             assert health.status_code == 503 and health.json()["error"]["details"]["database"] == "down"
             assert str(relay.port) not in health.text
@@ -592,9 +596,7 @@ def test_postgresql_killed_and_restarted_mid_job(request, make_service, own_post
         job, at = job_under_way(svc, c, rec["id"], 8)
         own_postgres.kill()
         t0 = time.monotonic()
-        for path in (f"/jobs/{job['id']}", "/recordings"):
-            r = c.get(path)
-            assert r.status_code == 503 and r.json()["error"]["code"] == "database_unavailable", (path, r.text)
+        assert_database_unavailable(c, f"/jobs/{job['id']}", "/recordings")
         assert c.get("/healthz").status_code == 503
         time.sleep(max(0.0, 6.0 - (time.monotonic() - t0)))
         own_postgres.start()
