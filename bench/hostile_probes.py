@@ -1,5 +1,6 @@
-"""Acceptance benchmark of issue 14 ("Hostile input and faults"): hostile requests and process kills against a
-fresh embedded service, every answer held against the API contract.
+"""Acceptance benchmark of the service's hostile-input and fault handling: hostile requests and process kills
+against a fresh embedded service, every answer held against the API contract. The harness (processes, inputs,
+the service) is :mod:`bench.hostile_harness`, the fault part :mod:`bench.hostile_faults`.
 
 Run from the repository root::
 
@@ -97,347 +98,36 @@ from typing import Any
 
 import httpx
 
+from bench.hostile_harness import (
+    JOB_TIMEOUT_S,
+    TERMINAL,
+    Probe,
+    health_words,
+    alive,
+    Bomb,
+    children,
+    embedded_service,
+    make_bombs,
+    MIB,
+    PeakSampler,
+    radar_with,
+    radar_with_labels,
+    raw_multipart,
+    Service,
+    simulate,
+    vm_kib,
+)
 from atcbias.csv_safety import safe_cell
-from cli.commands.service import wait_healthy as service_wait_healthy
+from bench.hostile_faults import fault_pool_kill, fault_repeated_kills
 
-ROOT = Path(__file__).resolve().parents[1]
-"""The repository root: the working directory of every ``python -m cli.main`` started here."""
-MIB = 1024 * 1024
 FULL_BOMB = 1024 * MIB
 QUICK_BOMB = 100 * MIB
-SAMPLE_S = 0.05
-"""Memory sampling interval during a bomb upload."""
-JOB_TIMEOUT_S = 300.0
-TERMINAL = ("succeeded", "failed", "cancelled")
-HEALTH_WORDS = {"ok", "down", "idle", "none"}
-"""The words of /healthz (``none``: no worker alive, nothing waiting)."""
 FORMULAS = ("=1+2", "@SUM(A1)", "-2+3")
 """Track labels a spreadsheet would run as formulas."""
 
 
 # --------------------------------------------------------------------------------------------------
-# Processes (Linux /proc)
-
-
-def _stat(pid: int) -> tuple[str, int] | None:
-    """``(state, parent pid)`` of ``pid``, or None when it does not exist."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text.rsplit(")", 1)[1].split()
-    return fields[0], int(fields[1])
-
-
-def children(pid: int) -> list[int]:
-    """Living (not zombie) child processes of ``pid``."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            st = _stat(int(entry))
-            if st is not None and st[1] == pid and st[0] not in ("Z", "X"):
-                out.append(int(entry))
-    return out
-
-
-def descendants(pid: int) -> list[int]:
-    """Every living descendant of ``pid``, parents before their children."""
-    out, todo = [], [pid]
-    while todo:
-        for child in children(todo.pop()):
-            out.append(child)
-            todo.append(child)
-    return out
-
-
-def cmdline(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return ""
-
-
-def vm_kib(pid: int, field_name: str) -> int:
-    """``VmRSS``/``VmHWM`` of ``pid`` in KiB (0 when it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith(field_name + ":"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
-        pass
-    return 0
-
-
-def alive(pid: int) -> bool:
-    st = _stat(pid)
-    return st is not None and st[0] not in ("Z", "X")
-
-
-class PeakSampler:
-    """Samples, every :data:`SAMPLE_S`, the VmRSS of the API process and the VmHWM of its upload parser
-    children (``python -m api.parse_upload``); keeps the peaks (KiB)."""
-
-    def __init__(self, api_pid: int) -> None:
-        self.api_pid = api_pid
-        self.api_peak = vm_kib(api_pid, "VmRSS")
-        self.parser_peak = 0
-        self.parsers: set[int] = set()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
-
-    def _run(self) -> None:
-        while True:
-            self.api_peak = max(self.api_peak, vm_kib(self.api_pid, "VmRSS"))
-            for child in children(self.api_pid):
-                if "api.parse_upload" in cmdline(child):
-                    self.parsers.add(child)
-                    self.parser_peak = max(self.parser_peak, vm_kib(child, "VmHWM"))
-            if self._stop.wait(SAMPLE_S):
-                return
-
-    def __enter__(self) -> PeakSampler:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
-# --------------------------------------------------------------------------------------------------
-# Inputs: the simulated recordings and the bombs
-
-
-def simulate(out: Path, fmt: str) -> Path:
-    """``atcbias simulate out --preset small --seed 1 --format fmt``."""
-    subprocess.run(
-        [sys.executable, "-m", "cli.main", "simulate", str(out), "--preset", "small", "--seed", "1", "--format", fmt],
-        cwd=ROOT,
-        check=True,
-        capture_output=True,
-    )
-    return out
-
-
-def _deflate_repeated(path: Path, head: bytes, unit: bytes, target: int) -> int:
-    """Write ``head`` then ``unit`` repeated to ``target`` octets as one gzip stream, piece by piece; returns the
-    expanded size."""
-    comp = zlib.compressobj(9, zlib.DEFLATED, 31)
-    total = len(head)
-    with open(path, "wb") as fh:
-        fh.write(comp.compress(head))
-        while total < target:
-            fh.write(comp.compress(unit))
-            total += len(unit)
-        fh.write(comp.flush())
-    return total
-
-
-@dataclass
-class Bomb:
-    """One decompression bomb on disk and the name it is uploaded under."""
-
-    label: str
-    path: Path
-    upload_name: str
-    expanded: int
-
-
-def make_bombs(radar_csv: Path, out: Path, target: int) -> list[Bomb]:
-    """The three bombs (module docstring), each expanding to about ``target`` octets."""
-    out.mkdir(parents=True, exist_ok=True)
-    lines = radar_csv.read_bytes().splitlines(keepends=True)
-    header, block = lines[0], b"".join(lines[1:201])
-    rows_unit = block * max(1, MIB // len(block))  # whole rows, ~1 MiB
-    bombs = [
-        Bomb("rows.csv.gz", out / "rows.csv.gz", "radar.csv.gz", 0),
-        Bomb("zeros.csv.gz", out / "zeros.csv.gz", "radar.csv.gz", 0),
-        Bomb("zeros.ast.gz", out / "zeros.ast.gz", "radar.ast.gz", 0),
-    ]
-    bombs[0].expanded = _deflate_repeated(bombs[0].path, header, rows_unit, target)
-    bombs[1].expanded = _deflate_repeated(bombs[1].path, header, b"0" * MIB, target)
-    bombs[2].expanded = _deflate_repeated(bombs[2].path, b"", b"\0" * MIB, target)
-    return bombs
-
-
-def radar_with(radar: str, row: int = 5, **cells: str) -> bytes:
-    """``radar`` (CSV text) with the cells of data row ``row`` replaced."""
-    lines = radar.splitlines()
-    names = lines[0].split(",")
-    values = lines[row].split(",")
-    for name, value in cells.items():
-        values[names.index(name)] = value
-    lines[row] = ",".join(values)
-    return ("\n".join(lines) + "\n").encode()
-
-
-def radar_with_labels(radar: str, labels: tuple[str, ...]) -> tuple[bytes, dict[str, str]]:
-    """``radar`` with its first track labels renamed to ``labels``; returns the CSV and ``{old: new}``."""
-    lines = radar.splitlines()
-    col = lines[0].split(",").index("track")
-    rows = [line.split(",") for line in lines[1:]]
-    seen = sorted({r[col] for r in rows if r[col]})
-    renamed = dict(zip(seen, labels, strict=False))
-    for r in rows:
-        r[col] = renamed.get(r[col], r[col])
-    return ("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n").encode(), renamed
-
-
-def raw_multipart(sensors: bytes, data: bytes, disposition: bytes) -> tuple[bytes, str]:
-    """A multipart body written by hand (sensors.json, then one file part with ``disposition``)."""
-    boundary = "hostile-probe-boundary"
-    body = (
-        f'--{boundary}\r\nContent-Disposition: form-data; name="sensors"; filename="sensors.json"\r\n'
-        "Content-Type: application/json\r\n\r\n"
-    ).encode() + sensors
-    body += f"\r\n--{boundary}\r\n".encode() + b"Content-Disposition: " + disposition + b"\r\n"
-    body += b"Content-Type: text/csv\r\n\r\n" + data + f"\r\n--{boundary}--\r\n".encode()
-    return body, f"multipart/form-data; boundary={boundary}"
-
-
-# --------------------------------------------------------------------------------------------------
-# The service
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def service_env(data: Path) -> dict[str, str]:
-    """The caller's environment without its ``ATCBIAS_*`` settings, with the bench's data folder."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ATCBIAS_")}
-    env.update({"ATCBIAS_DATA_DIR": str(data), "ATCBIAS_LOG_LEVEL": "warning"})
-    return env
-
-
-@dataclass
-class Service:
-    """A running ``atcbias serve`` of the bench."""
-
-    proc: subprocess.Popen
-    base: str
-    port: int
-    data: Path
-    env: dict[str, str]
-    log: Path
-    seen: set[int] = field(default_factory=set)
-    """Every descendant process seen (so that none outlives the bench)."""
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def workers(self) -> list[int]:
-        """The embedded worker process(es): children of ``serve`` running ``cli.main worker``."""
-        found = [p for p in children(self.pid) if "cli.main worker" in cmdline(p)]
-        self.seen.update(found)
-        return found
-
-    def pool(self) -> list[int]:
-        """The worker's pool processes (children of the worker)."""
-        found = [p for w in self.workers() for p in children(w)]
-        self.seen.update(found)
-        return found
-
-    def key(self, name: str) -> str:
-        """``atcbias keys create name`` against the service's data folder: the key (last line)."""
-        out = subprocess.run(
-            [sys.executable, "-m", "cli.main", "keys", "create", name],
-            cwd=ROOT,
-            env=self.env,
-            check=True,
-            capture_output=True,
-            text=True,
-        ).stdout
-        return out.strip().splitlines()[-1].strip()
-
-    def last_exception(self) -> str:
-        """The last ``SomeError: message`` line of the service log (what a 500 hides from the client)."""
-        time.sleep(0.2)  # let the log line land
-        for line in reversed(self.tail(400).splitlines()):
-            head = line.split(":", 1)[0]
-            if ":" in line and head.isidentifier() and head.endswith(("Error", "Exception")):
-                return line.strip()[:150]
-        return "no exception line"
-
-    def tail(self, lines: int = 30) -> str:
-        try:
-            return "\n".join(self.log.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
-
-
-def wait_healthy(svc: Service, timeout: float = 120.0) -> None:
-    """Until ``/healthz`` answers 200 (the CLI's own wait), the service's log tail in the error otherwise."""
-    try:
-        service_wait_healthy(svc.base, svc.proc, timeout)
-    except RuntimeError as exc:
-        raise RuntimeError(f"{exc}\n{svc.tail()}") from None
-
-
-def stop_service(svc: Service) -> None:
-    """SIGTERM to ``serve`` (it stops its worker), then SIGKILL to whatever of it is left, by PID."""
-    svc.seen.update(descendants(svc.pid))
-    if svc.proc.poll() is None:
-        svc.proc.send_signal(signal.SIGTERM)
-        try:
-            svc.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            svc.proc.kill()
-            svc.proc.wait(timeout=10)
-    deadline = time.monotonic() + 10
-    left = [p for p in svc.seen if alive(p)]
-    while left and time.monotonic() < deadline:
-        time.sleep(0.2)
-        left = [p for p in left if alive(p)]
-    for pid in left:
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-
-
-@contextmanager
-def embedded_service(work: Path) -> Iterator[Service]:
-    """``atcbias serve`` on a free port with ``work/data`` as ATCBIAS_DATA_DIR, stopped on leaving."""
-    data = work / "data"
-    data.mkdir(parents=True, exist_ok=True)
-    env = service_env(data)
-    port = free_port()
-    log = work / "serve.log"
-    with open(log, "ab") as fh:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "cli.main", "serve", "--port", str(port)],
-            cwd=ROOT,
-            env=env,
-            stdout=fh,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    svc = Service(proc=proc, base=f"http://127.0.0.1:{port}", port=port, data=data, env=env, log=log)
-    try:
-        wait_healthy(svc)
-        yield svc
-    finally:
-        stop_service(svc)
-
-
-# --------------------------------------------------------------------------------------------------
 # Probes
-
-
-@dataclass
-class Probe:
-    """One request (or fault) and how its answer compares with the contract."""
-
-    group: str
-    name: str
-    status: int
-    allowed: bool
-    code: str
-    note: str = ""
 
 
 def error_code(r: httpx.Response) -> str:
@@ -759,36 +449,6 @@ def probe_tenant(p: Prober, recording_id: str, job_id: str) -> None:
     p.send("tenant", "key 1: job still there", {200}, "GET", f"/jobs/{job_id}", headers=p.h)
 
 
-def health_words(r: httpx.Response, svc: Service) -> str | None:
-    """None when a /healthz body holds status words only: ``ok``/``down``/``idle``, null, or numbers (ages,
-    counts) that are neither under a host/port/pid key nor the port or a PID of the service."""
-    try:
-        body = r.json()
-    except ValueError:
-        return f"not JSON: {r.text[:80]}"
-    if not isinstance(body, dict):
-        return f"not an object: {r.text[:80]}"
-    if "error" in body:
-        body = (body["error"] or {}).get("details") or {}
-    ours = {svc.port, svc.pid, *svc.seen}
-
-    def fine(key: str, value: object) -> bool:
-        if value is None or value in HEALTH_WORDS:
-            return True
-        number = isinstance(value, (int, float)) and not isinstance(value, bool)
-        return number and value not in ours and not any(w in key for w in ("host", "port", "pid", "addr"))
-
-    odd = {k: v for k, v in body.items() if not fine(k, v)}
-    leaks = [
-        w
-        for w in ("127.0.0.1", "localhost", f":{svc.port}", str(svc.data), "sqlite", "Error", "Traceback")
-        if w in r.text
-    ]
-    if odd or leaks:
-        return f"not status words only: {odd} leaks={leaks}"
-    return None
-
-
 def probe_healthz(p: Prober) -> None:
     p.send(
         "healthz", "anonymous /healthz: status words only", {200}, "GET", "/healthz", lambda r: health_words(r, p.svc)
@@ -883,104 +543,6 @@ def probe_bombs(p: Prober, bombs: list[Bomb], sensors: bytes) -> dict[str, Any]:
         note = "; ".join([*problems, memo, error_text(r)[:90]])
         p.add(Probe("bombs", name, r.status_code, ok, error_code(r), note))
     return figures
-
-
-def kill(pids: list[int]) -> list[int]:
-    done = []
-    for pid in pids:
-        try:
-            os.kill(pid, signal.SIGKILL)
-            done.append(pid)
-        except ProcessLookupError:
-            pass
-    return done
-
-
-def job_outcome(job: dict[str, Any]) -> str:
-    err = job.get("error") or {}
-    return f"{job['status']}/{err.get('code')}" if err else job["status"]
-
-
-def fault_pool_kill(p: Prober, recording_id: str) -> dict[str, Any]:
-    """kill -9 of the pool process during a job; a job submitted right after."""
-    job_id = p.start_job(recording_id, 10)
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        job = p.c.get(f"/jobs/{job_id}", headers=p.h).json()
-        if job["status"] in TERMINAL or (job["status"] == "running" and job["iteration"] >= 1):
-            break
-        time.sleep(0.1)
-    pool = p.svc.pool()
-    at = f"killed at {job['status']} iteration {job['iteration']}"
-    t0 = time.monotonic()
-    killed = kill(pool)
-    next_id = p.start_job(recording_id, 2)
-    if not killed:
-        p.add(Probe("faults", "pool process killed during a job", 0, False, "no pool", f"no pool process; {at}"))
-    done = {job_id: None, next_id: None}
-    jobs: dict[str, dict[str, Any]] = {}
-    while None in done.values() and time.monotonic() - t0 < JOB_TIMEOUT_S:
-        for jid in [j for j, t in done.items() if t is None]:
-            jobs[jid] = p.c.get(f"/jobs/{jid}", headers=p.h).json()
-            if jobs[jid]["status"] in TERMINAL:
-                done[jid] = time.monotonic() - t0
-        time.sleep(0.2)
-    out = {"pool_pids": killed, "at": at}
-    for label, jid in (("killed_job", job_id), ("next_job", next_id)):
-        job, seconds = jobs.get(jid, {"status": "unknown"}), done[jid]
-        ok = job["status"] == "succeeded"
-        out[f"{label}_s"] = round(seconds, 1) if seconds is not None else None
-        out[f"{label}_outcome"] = job_outcome(job)
-        wait = f"{seconds:.1f} s" if seconds is not None else f"not within {JOB_TIMEOUT_S:.0f} s"
-        name = "job whose pool process was killed" if label == "killed_job" else "job submitted right after the kill"
-        p.add(Probe("faults", f"{name}: succeeds", 200, ok, job_outcome(job), f"{wait} after the kill; {at}"))
-    return out
-
-
-def fault_repeated_kills(p: Prober, recording_id: str, kills: int = 6) -> dict[str, Any]:
-    """Pool processes killed ``kills`` times, each as soon as it appears (those a worker forks to replace a dead
-    one as well as those of the worker the supervisor restarts), during a job; then a new job and /healthz."""
-    job_id = p.start_job(recording_id, 10)
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline and p.c.get(f"/jobs/{job_id}", headers=p.h).json()["status"] == "queued":
-        time.sleep(0.1)
-    killed: list[int] = []
-    workers: set[int] = set()
-    t0 = time.monotonic()
-    while len(killed) < kills and time.monotonic() - t0 < 180:
-        for worker in p.svc.workers():
-            for pid in children(worker):
-                if pid not in killed and len(killed) < kills and kill([pid]):
-                    killed.append(pid)
-                    workers.add(worker)
-        time.sleep(0.02)
-    t_last = time.monotonic()
-    span = f"{len(killed)} pool processes of {len(workers)} worker process(es) killed in {t_last - t0:.1f} s"
-    if len(killed) < kills:
-        p.add(Probe("faults", f"bench kills {kills} pool processes", 0, False, "too few", span))
-    new_id = p.start_job(recording_id, 2)
-    new = p.wait_job(new_id)
-    new_s = time.monotonic() - t_last
-    first = p.wait_job(job_id)
-    out: dict[str, Any] = {"kills": len(killed), "workers": len(workers), "kill_span_s": round(t_last - t0, 1)}
-    out["killed_job_outcome"] = job_outcome(first)
-    out["new_job_outcome"] = job_outcome(new)
-    out["new_job_s"] = round(new_s, 1) if new["status"] == "succeeded" else None
-    err = first.get("error") or {}
-    ok = first["status"] == "succeeded" or (first["status"] == "failed" and err.get("code") == "worker_lost")
-    note = f"{span}; {err.get('message', '')}".strip("; ")[:200]
-    p.add(Probe("faults", "their job: succeeded or failed worker_lost", 200, ok, job_outcome(first), note))
-    ok = new["status"] == "succeeded"
-    note = f"{new_s:.1f} s after the last kill"
-    p.add(Probe("faults", "new job after the kills: succeeds", 200, ok, job_outcome(new), note))
-
-    def recovered(r: httpx.Response) -> str | None:
-        workers = r.json().get("workers")
-        return health_words(r, p.svc) or (None if workers in ("ok", "idle") else f"workers: {workers}")
-
-    r = p.send("faults", "/healthz after the kills", {200}, "GET", "/healthz", recovered)
-    out["healthz"] = {"status": r.status_code, "body": r.json()} if r is not None else {"status": 0}
-    return out
 
 
 # --------------------------------------------------------------------------------------------------
