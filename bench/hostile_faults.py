@@ -11,7 +11,8 @@ from typing import TYPE_CHECKING, Any
 
 import httpx
 
-from bench.hostile_harness import JOB_TIMEOUT_S, TERMINAL, Probe, children, health_words
+from atcbias.procs import children
+from bench.hostile_harness import JOB_TIMEOUT_S, TERMINAL, Probe, health_words
 
 if TYPE_CHECKING:
     from bench.hostile_probes import Prober

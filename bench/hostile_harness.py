@@ -22,6 +22,8 @@ from typing import Any
 
 import httpx
 
+from atcbias.procs import alive, children
+from cli.commands.service import free_port
 from cli.commands.service import wait_healthy as service_wait_healthy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,32 +40,11 @@ HEALTH_WORDS = {"ok", "down", "idle", "none"}
 # Processes (Linux /proc)
 
 
-def _stat(pid: int) -> tuple[str, int] | None:
-    """``(state, parent pid)`` of ``pid``, or None when it does not exist."""
-    try:
-        text = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return None
-    fields = text.rsplit(")", 1)[1].split()
-    return fields[0], int(fields[1])
-
-
-def children(pid: int) -> list[int]:
-    """Living (not zombie) child processes of ``pid``."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if entry.isdigit():
-            st = _stat(int(entry))
-            if st is not None and st[1] == pid and st[0] not in ("Z", "X"):
-                out.append(int(entry))
-    return out
-
-
 def descendants(pid: int) -> list[int]:
     """Every living descendant of ``pid``, parents before their children."""
     out, todo = [], [pid]
     while todo:
-        for child in children(todo.pop()):
+        for child in sorted(children(todo.pop())):
             out.append(child)
             todo.append(child)
     return out
@@ -85,11 +66,6 @@ def vm_kib(pid: int, field_name: str) -> int:
     except (OSError, ValueError):
         pass
     return 0
-
-
-def alive(pid: int) -> bool:
-    st = _stat(pid)
-    return st is not None and st[0] not in ("Z", "X")
 
 
 class PeakSampler:
@@ -216,12 +192,6 @@ def raw_multipart(sensors: bytes, data: bytes, disposition: bytes) -> tuple[byte
 
 # --------------------------------------------------------------------------------------------------
 # The service
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def service_env(data: Path) -> dict[str, str]:

@@ -384,16 +384,13 @@ def claim_jobs_of_dead_workers(
         job.worker_losses += 1
         job.worker = None  # nobody works on it now
         if max_losses is not None and job.worker_losses >= max_losses:
-            transition_job(
-                job,
-                to=JobStatus.failed,
-                error={
-                    "code": ErrorCode.worker_lost.value,
-                    "message": f"the worker process running this job died {job.worker_losses} times (killed, or "
-                    "out of memory: see the worker's log and the host's memory); the job was not dispatched again",
-                },
+            fail_job(
+                session,
+                job_id=job.id,
+                code=ErrorCode.worker_lost,
+                message=f"the worker process running this job died {job.worker_losses} times (killed, or out of "
+                "memory: see the worker's log and the host's memory); the job was not dispatched again",
             )
-            clear_artifact_data(session, job_id=job.id)
             continue
         job.dispatched_at = utcnow()
         job.dispatches += 1

@@ -324,7 +324,7 @@ class WorkerSupervisor:
         if gone:  # a pool process born and killed between two looks: its job names it
             return (
                 f"process(es) {', '.join(gone)} that worked on active jobs died",
-                [*gone, worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)],
+                [*gone, worker_name(self.proc.pid)],
                 3.0,
             )
         if health is not None:
@@ -332,7 +332,7 @@ class WorkerSupervisor:
             if health.active and silent is not None and silent > self.settings.jammed_after_s:
                 return (
                     f"the worker is jammed: {health.active} active jobs, none stamped for {silent:.0f} s",
-                    [worker_name(self.proc.pid), *(worker_name(p) for p in self.pool)],
+                    [worker_name(self.proc.pid)],
                     10.0,
                 )
         return None
