@@ -552,13 +552,15 @@ class AtmosphereParameter(BaseModel):
     model_config = _OPEN
 
     estimate: float | None = Field(description="value used by the height model")
-    sigma: float | None = Field(description="1-sigma where estimated from ADS-B/WAM geometric heights, else null")
+    sigma: float | None = Field(
+        description="1-sigma where estimated (from ADS-B/WAM geometric heights or the radar geometry), else null"
+    )
     observable: bool | None = Field(
         description="where estimated: whether the data determine it (posterior variance below 1% of the prior)"
     )
     source: str = Field(
-        description="adsb_wam (estimated), sensors.json, isa (nothing given: ISA, geoid 0) or ignored "
-        "(atmosphere option ignore)"
+        description="adsb_wam (estimated from geometric heights), radar (estimated from the radar geometry), "
+        "sensors.json, isa (nothing given: ISA, geoid 0) or ignored (atmosphere option ignore)"
     )
 
 
@@ -567,14 +569,18 @@ class AtmosphereBlock(BaseModel):
 
     model_config = _OPEN
 
-    mode: str = Field(description="the atmosphere option: auto, estimate, fixed or ignore")
-    used: str = Field(description="what was done: estimate, fixed or ignore (what auto became)")
+    mode: str = Field(description="the atmosphere option: auto, estimate, radar, fixed or ignore")
+    used: str = Field(
+        description="what was done: estimate (from ADS-B/WAM geometric heights), radar (from the radar geometry, "
+        "jointly with the biases), fixed or ignore (what auto or estimate became)"
+    )
     model: str = Field(
         description="convention (height = FL × 30.48 m) or physical (ISA with QNH, temperature deviation, geoid)"
     )
     qnh_hpa: AtmosphereParameter = Field(description="sea-level pressure QNH, hPa")
     temperature_deviation_k: AtmosphereParameter = Field(description="temperature deviation from ISA, K")
     geoid_undulation_m: AtmosphereParameter = Field(description="geoid height above the WGS-84 ellipsoid, m")
+    plots: int | None = Field(default=None, description="radar plots that determined the day (radar)")
     reports: int | None = Field(default=None, description="ADS-B/WAM reports with both heights used (estimate)")
     aircraft: int | None = Field(default=None, description="aircraft among them (estimate)")
     residual_scale_m: dict[str, float | None] | None = Field(
@@ -597,6 +603,10 @@ class PassRecord(BaseModel):
     max_step_sigma: float | None = Field(default=None, description="largest parameter step in units of its sigma")
     chi2_per_dof: float | None = Field(default=None, description="weighted residual sum over its degrees of freedom")
     adsb_wam_noise: list[float] | None = Field(default=None, description="noise sigmas re-estimated in the pass")
+    day: list[float] | None = Field(
+        default=None,
+        description="temperature deviation (K) and QNH (hPa) after the pass, when estimated from the radar geometry",
+    )
 
 
 class Diagnostics(BaseModel):

@@ -6,7 +6,9 @@ Two cases, each estimated twice on the same simulated data, with the ``atmospher
 - ``paper_day`` (no ADS-B): the simulator's day written into sensors.json (``atmosphere`` and
   ``geoid_undulation_m``), option ``fixed``;
 - ``full_day`` (ADS-B and WAM with ``geometric_height_m``): nothing given, option ``auto`` (it estimates
-  ΔT, QNH and the geoid undulation from the geometric heights).
+  ΔT, QNH and the geoid undulation from the geometric heights);
+- ``--option radar`` (any preset): the day estimated from the radar geometry jointly with the biases
+  (:mod:`estimator.day_from_radar`), only the geoid undulation given.
 
 Printed per term class (the six radar terms over all channels, observable transponder delays, observable
 ADS-B time biases): RMS error, RMS error / mean CRLB sigma, RMS of normalised errors and the coverage of the
@@ -15,6 +17,7 @@ ADS-B time biases): RMS error, RMS error / mean CRLB sigma, RMS of normalised er
     python -m bench.montecarlo_heights --preset paper_day --seeds 20
     python -m bench.montecarlo_heights --preset full_day --seeds 10 --ignore-seeds 3 --json out.json
     python -m bench.montecarlo_heights --preset full --seeds 10 --ignore-seeds 0   # the standard-day baseline
+    python -m bench.montecarlo_heights --preset paper_day --option radar --seeds 20 --ignore-seeds 0
 """
 
 from __future__ import annotations
@@ -32,18 +35,25 @@ from estimator.types import RADAR_TERMS
 Z95 = 1.959963984540054
 
 
-def recording_with_day(sim, give: bool):
-    """The simulated recording, with the simulator's day in sensors.json when ``give``."""
+GIVE = ("day", "geoid", "nothing")
+"""What of the simulator's day goes into sensors.json: the atmosphere and the geoid undulation, the geoid
+undulation alone (a geoid model is static and known; the weather is not), or nothing."""
+
+
+def recording_with_day(sim, give: str | bool):
+    """The simulated recording, with ``give`` (:data:`GIVE`; True: ``day``) of the simulator's day in
+    sensors.json."""
     from estimator.types import Atmosphere
 
-    if not give:
+    give = {True: "day", False: "nothing"}.get(give, give)  # type: ignore[call-overload]
+    if give == "nothing":
         return sim.recording
     a = sim.truth.atmosphere
-    setup = dataclasses.replace(
-        sim.recording.setup,
-        atmosphere=Atmosphere(qnh_hpa=a.qnh_hpa, temperature_deviation_k=a.temperature_deviation_k),
-        geoid_undulation_m=a.geoid_undulation_m,
-    )
+    setup = dataclasses.replace(sim.recording.setup, geoid_undulation_m=a.geoid_undulation_m)
+    if give == "day":
+        setup = dataclasses.replace(
+            setup, atmosphere=Atmosphere(qnh_hpa=a.qnh_hpa, temperature_deviation_k=a.temperature_deviation_k)
+        )
     return dataclasses.replace(sim.recording, setup=setup)
 
 
@@ -68,11 +78,20 @@ def collect(report, truth: dict, stats: dict[str, TermStats]) -> None:
             stats.setdefault(key, TermStats()).add(term.estimate - true, term.sigma, term.crlb_sigma, True)
 
 
-def run(preset: str, seeds, option: str, ignore_seeds: int, verbose: bool = False, out_path: str | None = None):
+def run(
+    preset: str,
+    seeds,
+    option: str,
+    ignore_seeds: int,
+    verbose: bool = False,
+    out_path: str | None = None,
+    give: str | None = None,
+):
     import estimator
     from simulator import simulate
 
-    give = preset.startswith("paper")
+    if give is None:
+        give = "geoid" if option == "radar" else ("day" if preset.startswith("paper") else "nothing")
     result: dict = {"preset": preset, "option": option, "given_in_sensors_json": give, "seeds": []}
     stats: dict[str, dict[str, TermStats]] = {option: {}, "ignore": {}}
     atm_z: list[dict] = []
@@ -112,7 +131,7 @@ def run(preset: str, seeds, option: str, ignore_seeds: int, verbose: bool = Fals
 
 
 def format_result(res: dict) -> str:
-    lines = [f"preset {res['preset']}, option {res['option']}, day in sensors.json: {res['given_in_sensors_json']}"]
+    lines = [f"preset {res['preset']}, option {res['option']}, sensors.json gives: {res['given_in_sensors_json']}"]
     for opt, terms in res["summary"].items():
         n = max((s["n"] for s in terms.values()), default=0)
         lines.append(f"atmosphere={opt} ({n} values per radar term)")
@@ -145,6 +164,12 @@ def main(argv=None) -> None:
         "--ignore-seeds", type=int, default=None, help="seeds also run with atmosphere=ignore (default all)"
     )
     ap.add_argument("--json", default=None, help="write the statistics here (updated after every seed)")
+    ap.add_argument(
+        "--give",
+        default=None,
+        choices=GIVE,
+        help="what of the day sensors.json gives (default: geoid for --option radar, day for paper, else nothing)",
+    )
     args = ap.parse_args(argv)
     option = args.option or ("fixed" if args.preset.startswith("paper") else "auto")
     res = run(
@@ -154,6 +179,7 @@ def main(argv=None) -> None:
         args.seeds if args.ignore_seeds is None else args.ignore_seeds,
         verbose=True,
         out_path=args.json,
+        give=args.give,
     )
     print(format_result(res))
 

@@ -26,6 +26,7 @@ noise — one normal draw; among n honest terms P(max |z| > 3) = 1 − 0.9973ⁿ
 the paper scenario's 7 channels), 31 % for 140 (20 seeds).
 
     python -m bench.systematic --preset paper --seeds 8 --noise-scale 0.2
+    python -m bench.systematic --preset paper_day --seeds 6 --options '{"atmosphere": "radar"}' --give geoid
 """
 
 from __future__ import annotations
@@ -74,16 +75,18 @@ class TermErrors:
         return self.error_full / self.sigma_full
 
 
-def channel_term_errors(preset, seed: int, noise_scale: float, options: dict | None = None):
+def channel_term_errors(preset, seed: int, noise_scale: float, options: dict | None = None, give: str = "nothing"):
     """(channels, errors (C, 6), sigmas (C, 6)) of the radar channel terms for one seed at ``noise_scale``
     (:func:`bench.montecarlo.scaled_noise`: true and declared range/azimuth noise scaled); ``preset`` is a
-    preset name or a :class:`simulator.Scenario`."""
+    preset name or a :class:`simulator.Scenario`; ``give``: what of the simulator's day sensors.json gives
+    (:data:`bench.montecarlo_heights.GIVE`)."""
     import estimator
     from bench.montecarlo import scaled_noise
+    from bench.montecarlo_heights import recording_with_day
     from simulator import simulate
 
     sim = simulate(scaled_noise(preset, noise_scale), seed=seed)
-    report = estimator.estimate(sim.recording, options)
+    report = estimator.estimate(recording_with_day(sim, give), options)
     truth = {(s["sensor"], s["channel"]): s for s in sim.truth.to_dict()["sensors"]}
     names, err, sig = [], [], []
     for ch in report.sensors:
@@ -97,7 +100,12 @@ def channel_term_errors(preset, seed: int, noise_scale: float, options: dict | N
 
 
 def split_errors(
-    preset="paper", seeds=range(8), noise_scale: float = 0.2, options: dict | None = None, verbose: bool = False
+    preset="paper",
+    seeds=range(8),
+    noise_scale: float = 0.2,
+    options: dict | None = None,
+    verbose: bool = False,
+    give: str = "nothing",
 ) -> TermErrors:
     """Run every seed at full noise and at ``noise_scale`` (module docstring)."""
     if not 0.0 < noise_scale < 1.0:
@@ -107,7 +115,7 @@ def split_errors(
     channels: tuple[str, ...] = ()
     for seed in seeds:
         for s in runs:
-            names, err, sig = channel_term_errors(preset, seed, s, options)
+            names, err, sig = channel_term_errors(preset, seed, s, options, give)
             if channels and names != channels:
                 raise RuntimeError(f"seed {seed}: channels {names} differ from {channels}")
             channels = names
@@ -178,6 +186,9 @@ def main(argv=None) -> None:
     ap.add_argument("--noise-scale", type=float, default=0.2)
     ap.add_argument("--options", default=None, help="estimation options as JSON")
     ap.add_argument("--json", default=None, help="also write the statistics here")
+    ap.add_argument(
+        "--give", default="nothing", choices=("day", "geoid", "nothing"), help="what of the day sensors.json gives"
+    )
     args = ap.parse_args(argv)
     t = split_errors(
         args.preset,
@@ -185,6 +196,7 @@ def main(argv=None) -> None:
         args.noise_scale,
         json.loads(args.options) if args.options else None,
         verbose=True,
+        give=args.give,
     )
     s = summary(t)
     print(format_summary(s))

@@ -8,6 +8,9 @@ The ``atmosphere`` option (:class:`estimator.options.EstimationOptions`) chooses
   :mod:`estimator.heights`; the convention when ``sensors.json`` gives neither (ISA, geoid 0);
 - ``estimate``: θ = (ΔT, Q[, N]) estimated from the ADS-B and WAM reports that carry both a barometric
   flight level and ``geometric_height_m`` (below); N only when ``sensors.json`` gives no geoid undulation;
+  without such reports, from the radar geometry (``radar``);
+- ``radar``: (ΔT, Q) estimated from the radar geometry itself, jointly with the biases
+  (:mod:`estimator.day_from_radar`), about the day of ``sensors.json`` (or ISA) as prior;
 - ``auto``: ``estimate`` when at least :data:`MIN_REPORTS` such reports of :data:`MIN_AIRCRAFT` aircraft
   exist below the ISA tropopause and ``sensors.json`` gives no atmosphere, otherwise ``fixed``.
 
@@ -59,7 +62,7 @@ from estimator.heights import (
 )
 from estimator.types import ISA, Recording
 
-ATMOSPHERE_MODES = ("auto", "estimate", "fixed", "ignore")
+ATMOSPHERE_MODES = ("auto", "estimate", "radar", "fixed", "ignore")
 PARAMETERS = ("temperature_deviation_k", "qnh_hpa", "geoid_undulation_m")
 """Slots of θ, in order."""
 PRIOR_SIGMA = np.array([15.0, 25.0, 40.0])
@@ -103,12 +106,13 @@ class HeightSamples:
 class AtmosphereSolution:
     """What is known of the day after :func:`height_model`.
 
-    ``mode``: the option as requested; ``used``: ``estimate`` | ``fixed`` | ``ignore`` (what ``auto``
-    became); ``model``: the height model every flight level goes through; ``estimated``: names of the
+    ``mode``: the option as requested; ``used``: ``estimate`` | ``radar`` | ``fixed`` | ``ignore`` (what ``auto``
+    or ``estimate`` became); ``model``: the height model every flight level goes through; ``estimated``: names of the
     estimated parameters (slots of ``covariance``); ``values`` (3,) (ΔT, Q, N) of the model; ``covariance``
     (k,k) of the estimated ones; ``observable`` (k,); ``reports``/``aircraft``: samples used;
     ``scale_m`` robust white residual scale per kind (ADS-B, WAM; nan where none), ``aircraft_sigma_m`` the
-    per-aircraft offset sigma per kind; ``source`` per parameter.
+    per-aircraft offset sigma per kind; ``source`` per parameter (``adsb_wam``, ``radar``, ``sensors.json``,
+    ``isa``, ``ignored``); ``prior`` the prior means of a radar-geometry estimate (empty otherwise).
     """
 
     mode: str
@@ -124,6 +128,7 @@ class AtmosphereSolution:
     aircraft_sigma_m: tuple[float, float] = (0.0, 0.0)
     outliers: int = 0
     source: dict[str, str] = field(default_factory=dict)
+    prior: dict[str, float] = field(default_factory=dict)
 
     def sigma(self, name: str) -> float | None:
         if name not in self.estimated:
@@ -314,11 +319,8 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
     if samples is not None:
         samples_isa = _below(samples, tropopause_pressure_altitude_m(P0_HPA, 0.0) - TROPOPAUSE_MARGIN_M)
     enough = samples is not None and samples_isa.n >= MIN_REPORTS and samples_isa.n_aircraft >= MIN_AIRCRAFT
-    if mode == "estimate" and (samples is None or samples_isa.n < 3):
-        raise ValueError(
-            "atmosphere 'estimate' needs ADS-B or WAM reports with both flight_level and geometric_height_m "
-            "below the tropopause; the recording has none"
-        )
+    if mode == "radar" or (mode == "estimate" and (samples is None or samples_isa.n < 3)):
+        return radar_reference(mode, values, given_geoid)
     if mode == "estimate" or (mode == "auto" and enough and not given_atm):
         assert samples is not None
         theta, names, cov, observable, scale, outliers, tau, used = estimate_atmosphere(
@@ -364,6 +366,35 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
         "geoid_undulation_m": "sensors.json" if given_geoid else "isa",
     }
     return AtmosphereSolution(mode=mode, used="fixed", model=model, values=values, source=source)
+
+
+def radar_reference(mode: str, values: np.ndarray, given_geoid: bool) -> AtmosphereSolution:
+    """The solution a radar-geometry estimate starts from (:mod:`estimator.day_from_radar`): the physical
+    model at the day of sensors.json (ISA where none), (ΔT, Q) estimated with the prior sigmas of
+    :data:`PRIOR_SIGMA` until the radar passes update them; N as given (0 otherwise)."""
+    model = HeightModel(
+        physical=True,
+        qnh_hpa=float(values[1]),
+        temperature_deviation_k=float(values[0]),
+        geoid_undulation_m=float(values[2]),
+        source="radar",
+    )
+    names = ("temperature_deviation_k", "qnh_hpa")
+    return AtmosphereSolution(
+        mode=mode,
+        used="radar",
+        model=model,
+        values=values.copy(),
+        estimated=names,
+        covariance=np.diag(PRIOR_SIGMA[:2] ** 2),
+        observable=np.zeros(2, dtype=bool),
+        source={
+            "temperature_deviation_k": "radar",
+            "qnh_hpa": "radar",
+            "geoid_undulation_m": "sensors.json" if given_geoid else "isa",
+        },
+        prior={"temperature_deviation_k": float(values[0]), "qnh_hpa": float(values[1])},
+    )
 
 
 def pressure_altitude_heights(model: HeightModel, pressure_altitude_m) -> np.ndarray:

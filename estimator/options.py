@@ -33,13 +33,17 @@ class EstimationOptions:
     reassociate: bool = True
     """After associating, estimate the radar biases once and associate again on corrected data (time and
     range/azimuth offsets); the second association is kept when it changes assignments."""
-    atmosphere: Literal["auto", "estimate", "fixed", "ignore"] = "auto"
+    atmosphere: Literal["auto", "estimate", "radar", "fixed", "ignore"] = "auto"
     """Height model of flight levels (:mod:`estimator.atmosphere`): ``fixed`` the atmosphere and geoid
     undulation of sensors.json (ISA and geoid 0, i.e. height = FL · 30.48 m, when absent); ``estimate``
     temperature deviation and QNH (and the geoid undulation where sensors.json gives none) from ADS-B/WAM
-    reports with ``geometric_height_m``, their uncertainty carried into the radar sigmas; ``auto``
-    ``estimate`` when enough such reports exist and sensors.json gives no atmosphere, else ``fixed``;
-    ``ignore`` height = FL · 30.48 m whatever is known (regression only)."""
+    reports with ``geometric_height_m``, their uncertainty carried into the radar sigmas, or from the radar
+    geometry when there are none; ``radar`` temperature deviation and QNH from the radar geometry, jointly
+    with the biases (:mod:`estimator.day_from_radar`; eleven extra track passes per pass); ``auto``
+    ``estimate`` when enough such reports exist and sensors.json gives no atmosphere, else ``fixed`` (so a
+    recording with neither keeps height = FL · 30.48 m: on a real day ask ``radar``, which finds the
+    temperature deviation to about 0.6 K on the paper scenario); ``ignore`` height = FL · 30.48 m whatever is
+    known (regression only)."""
 
     def __post_init__(self) -> None:
         if self.mode not in ("staged", "joint"):
@@ -52,8 +56,10 @@ class EstimationOptions:
             raise ValueError("min_segment_duration_s must be > 0")
         if self.kinematics not in ("geodesic", "plane"):
             raise ValueError(f"kinematics must be 'geodesic' or 'plane', not {self.kinematics!r}")
-        if self.atmosphere not in ("auto", "estimate", "fixed", "ignore"):
-            raise ValueError(f"atmosphere must be 'auto', 'estimate', 'fixed' or 'ignore', not {self.atmosphere!r}")
+        if self.atmosphere not in ("auto", "estimate", "radar", "fixed", "ignore"):
+            raise ValueError(
+                f"atmosphere must be 'auto', 'estimate', 'radar', 'fixed' or 'ignore', not {self.atmosphere!r}"
+            )
         if self.min_segment_plots < 3:
             raise ValueError("min_segment_plots must be >= 3")
         if not (0 <= self.gof_significance < 0.5):

@@ -35,13 +35,14 @@ import scipy.stats
 from estimator.adsb_reference import AdsbComparison, adsb_comparison
 from estimator.atmosphere import AtmosphereSolution, height_model
 from estimator.correction import correct
+from estimator.day_from_radar import day_step, estimates_from_radar, problem_at, reference_day
 from estimator.heights import CONVENTION, HeightModel
 from estimator.options import EstimationOptions
 from estimator.problem import Problem
 from estimator.problem import prepare as _prepare
 from estimator.reporting import build_report
 from estimator.results import EstimationReport
-from estimator.sensor_fusion import FusionResult, fuse_adsb_wam_staged, fuse_radar, time_columns
+from estimator.sensor_fusion import FusionResult, fuse_adsb_wam_staged, fuse_radar, prior_sigmas, time_columns
 from estimator.state import State
 from estimator.track_stage import RESIDUAL_COLUMNS, RS, TrackPart, chi2_dof
 from estimator.track_stage import track_pass as _track_pass
@@ -247,8 +248,19 @@ def _uses_adsb_wam(problem: Problem, state: State) -> bool:
     return problem.adsb_wam is not None and (problem.options.mode == "joint" or state.phase == "adsb_wam")
 
 
+def on_day(problem: Problem, state: State) -> Problem:
+    """``problem`` with the heights of the day ``state`` has estimated from the radar geometry
+    (:mod:`estimator.day_from_radar`); ``problem`` itself otherwise."""
+    return problem_at(problem, state.day, state.day_covariance)
+
+
 def track_pass(problem: Problem, state: State, chunk: np.ndarray) -> TrackPart:
     """The track-level work of one pass for the aircraft ``chunk`` (what workers run in parallel)."""
+    return _track_pass_on(on_day(problem, state), state, chunk)
+
+
+def _track_pass_on(problem: Problem, state: State, chunk: np.ndarray) -> TrackPart:
+    """:func:`track_pass` on ``problem``'s heights as they are."""
     adsb_wam_noise = state.adsb_wam_noise if _uses_adsb_wam(problem, state) else None
     return _track_pass(
         problem,
@@ -406,13 +418,45 @@ def with_atmosphere_uncertainty(result: FusionResult, M: np.ndarray | None) -> F
     )
 
 
+def profile_of_day(problem: Problem, state: State) -> tuple[float, np.ndarray]:
+    """Φ and β̂ (P,) of :mod:`estimator.day_from_radar` for ``problem``'s (trial) heights: one track pass
+    and fusion from the state's estimate give β̂, a second track pass at β̂ its fit's χ² (plots and
+    ADS-B/WAM reports), to which the parameters' prior terms are added."""
+    every = np.arange(problem.index.n_tracks)
+    fused = fuse_radar(problem, state.x, [_track_pass_on(problem, state, every)])
+    part = _track_pass_on(problem, replace(state, x=fused.x), every)
+    chi2 = float(part.residual_sums[:, RS["chi2"]].sum())
+    if part.adsb_wam_sums is not None:
+        chi2 += float(part.adsb_wam_sums[:, 0].sum())
+    a = fused.active
+    prior = prior_sigmas(problem)
+    return chi2 + float(np.sum((fused.x[a] / prior[a]) ** 2)), fused.x
+
+
+def _with_day_step(problem: Problem, state: State, result: FusionResult, final: bool):
+    """The radar fusion ``result`` moved by one joint step of the day (:func:`estimator.day_from_radar.
+    day_step`): β + B δθ, and on the final pass Cov(β) += B Σθ Bᵀ. Returns (result, day, covariance)."""
+    assert problem.atmosphere is not None
+    day = state.day if state.day is not None else reference_day(problem.atmosphere)
+    step = day_step(problem, day, lambda moved: profile_of_day(moved, state))
+    result = replace(result, x=result.x + step.sensitivity @ step.delta)
+    if final:
+        w, V = np.linalg.eigh(step.covariance)
+        result = with_atmosphere_uncertainty(result, step.sensitivity @ (V * np.sqrt(np.maximum(w, 0.0))))
+    return result, day + step.delta, step.covariance
+
+
 def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
     """Sensor and target stages on the parts of one pass, noise update, convergence bookkeeping."""
     if state.phase == "adsb_wam":
-        return _fuse_adsb_wam(problem, state, parts)
+        return _fuse_adsb_wam(on_day(problem, state), state, parts)
     t0 = _time.perf_counter()
-    result: FusionResult = fuse_radar(problem, state.x, parts)
-    if state.iteration + 1 >= problem.options.iterations:
+    final = state.iteration + 1 >= problem.options.iterations
+    result: FusionResult = fuse_radar(on_day(problem, state), state.x, parts)
+    day, day_covariance = state.day, state.day_covariance
+    if estimates_from_radar(problem):
+        result, day, day_covariance = _with_day_step(problem, state, result, final)
+    elif final:
         result = with_atmosphere_uncertainty(result, atmosphere_sensitivity(problem, state, result))
     velocity, position = segment_kinematics(state, parts)
     residual_sums = np.zeros((problem.index.n_channels, len(RESIDUAL_COLUMNS)))
@@ -441,6 +485,7 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
             "max_step_sigma": norm_step,
             "chi2_per_dof": float(residual_sums[:, RS["chi2"]].sum() / max(chi2_dof(residual_sums).sum(), 1.0)),
         }
+        | ({} if day is None else {"day": [float(v) for v in day]})
     ]
     stage = "report" if done else ("adsb_wam" if staged_adsb_wam else "radar_track")
     progress = pass_progress(
@@ -473,6 +518,8 @@ def fuse(problem: Problem, state: State, parts: list[TrackPart]) -> State:
         crlb=result.crlb,
         adsb_wam_noise=adsb_wam_noise,
         adsb_wam_sums=adsb_wam_sums,
+        day=day,
+        day_covariance=day_covariance,
     )
 
 
@@ -491,7 +538,7 @@ class Outcome:
 def finish(problem: Problem, state: State, comparison: AdsbComparison | None = None) -> EstimationReport:
     """The report of the final state (:func:`estimator.reporting.build_report`); ``comparison``: the radar −
     ADS-B differences when already made (:func:`estimator.adsb_reference.adsb_comparison`)."""
-    return build_report(problem, state, comparison)
+    return build_report(on_day(problem, state), state, comparison)
 
 
 def conclude(
@@ -500,6 +547,7 @@ def conclude(
     """The end of every estimation (CLI, workers, benchmarks): report, then the corrected columns of the
     recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``."""
     report_progress = progress or (lambda stage, fraction, step: None)
+    problem = on_day(problem, state)
     end = 1.0 - CONCLUDING_SHARE
     report_progress("report", end, "")
     comparison = adsb_comparison(problem, state)  # the report's and the figures' radar − ADS-B, made once

@@ -325,7 +325,8 @@ def atmosphere_block(problem: Problem) -> dict | None:
     ``auto`` became), ``model`` (``convention``: height = FL · 30.48 m; ``physical``: ISA with QNH, ΔT and
     the geoid undulation), then per parameter ``qnh_hpa``, ``temperature_deviation_k``,
     ``geoid_undulation_m``: ``estimate``, ``sigma`` and ``observable`` (null where not estimated), ``source``
-    (``adsb_wam`` estimated, ``sensors.json``, ``isa`` default, ``ignored``); with an estimate also the
+    (``adsb_wam`` estimated from geometric heights, ``radar`` from the radar geometry, ``sensors.json``,
+    ``isa`` default, ``ignored``); estimated from the radar geometry, the plots used; from geometric heights the
     reports and aircraft used, the robust white scale of GNSS − model height and the per-aircraft offset
     sigma per kind, and the outliers."""
     sol = problem.atmosphere
@@ -343,7 +344,9 @@ def atmosphere_block(problem: Problem) -> dict | None:
             "observable": bool(sol.observable[sol.estimated.index(name)]) if estimated else None,
             "source": sol.source.get(name, "isa"),
         }
-    if sol.estimated:
+    if sol.used == "radar":
+        out["plots"] = problem.n_plots
+    elif sol.estimated:
         out["reports"] = sol.reports
         out["aircraft"] = sol.aircraft
         out["residual_scale_m"] = {"adsb": _finite_or_none(sol.scale_m[0]), "wam": _finite_or_none(sol.scale_m[1])}

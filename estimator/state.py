@@ -48,3 +48,5 @@ class State:
     crlb: np.ndarray | None = None  # (P,) Cramér-Rao bound sigma of the joint problem
     time_shift_s: float = 0.0  # time-reference shift applied to every time bias
     adsb_wam_sums: np.ndarray | None = None  # (2,3) ADS-B / WAM Σ rᵀWr, degrees of freedom, reports
+    day: np.ndarray | None = None  # (2,) (ΔT K, QNH hPa) estimated from the radar geometry (None: not estimated)
+    day_covariance: np.ndarray | None = None  # (2,2) its covariance (estimator.day_from_radar)

@@ -136,11 +136,11 @@ def test_modes_and_their_choice(day_sims):
     assert est.estimated == ("temperature_deviation_k", "qnh_hpa")
     assert est.values[2] == sim.truth.atmosphere.geoid_undulation_m
     assert atm.height_model(given, "ignore").model == atm.HeightModel(source="ignored")
-    # no geometric heights: estimate is refused with a message naming what is missing; auto falls back
+    # no geometric heights: estimate turns to the radar geometry (tests/estimator/test_day_from_radar.py);
+    # auto falls back to the convention
     bare = dataclasses.replace(preset("small"), atmosphere=STRONG_DAY)
     rec = simulate(bare, seed=0).recording
-    with pytest.raises(ValueError, match="geometric_height_m"):
-        atm.height_model(rec, "estimate")
+    assert atm.height_model(rec, "estimate").used == "radar"
     assert atm.height_model(rec, "auto").model is atm.CONVENTION
     with pytest.raises(ValueError, match="atmosphere"):
         estimator.EstimationOptions(atmosphere="guess")

@@ -86,9 +86,9 @@ def stored_report(rt: Runtime, job_id: str) -> dict | None:
         return access.get_report(s, job_id=job_id)
 
 
-def one_process_report(rec) -> dict:
+def one_process_report(rec, options_dict: dict = OPTIONS) -> dict:
     """The JSON report of the one-process estimate of ``rec`` with the jobs' options and chunks."""
-    options = estimator.EstimationOptions.from_dict(OPTIONS)
+    options = estimator.EstimationOptions.from_dict(options_dict)
     return jobs.json_safe(estimator.estimate(rec, options, n_chunks=CHUNKS).to_json())
 
 
@@ -147,6 +147,23 @@ def test_chunked_run_reproduces_the_one_process_estimate(rt, small_dir, small_si
     assert table.num_rows == len(small_sim.recording.radar)
     assert {"range_m_corrected", "azimuth_deg_corrected", "time_corrected"} <= set(table.column_names)
     assert table.column_names[: len(small_sim.recording.radar.columns())] == list(small_sim.recording.radar.columns())
+
+
+def test_a_day_estimated_from_the_radar_geometry_travels_between_workers(rt, small_dir, small_sim):
+    """The day of ``atmosphere: radar`` lives in the stored state: chunks on any worker use its heights, and
+    the job's report is the one-process report (day, sigmas, biases) to 1e-9."""
+    options = {"iterations": 2, "atmosphere": "radar"}
+    job_id = new_job(rt, small_dir, options=options)
+    jobs.run_inline(rt, job_id)
+    assert get_job(rt, job_id).status == "succeeded"
+    report = stored_report(rt, job_id)
+    want = one_process_report(small_sim.recording, options)
+    assert_same_results(report, want)
+    assert_same_report(report["atmosphere"], want["atmosphere"])
+    assert report["atmosphere"]["used"] == "radar" and report["atmosphere"]["temperature_deviation_k"]["sigma"] > 0
+    assert [h.get("day") for h in report["diagnostics"]["history"]] == [
+        h.get("day") for h in want["diagnostics"]["history"]
+    ]
 
 
 def test_steps_are_idempotent(rt, small_dir):
