@@ -58,20 +58,34 @@ class TermStats:
         self.own_crlbs.append(np.nan if own is None else own)
 
     def summary(self) -> dict:
+        """Per class: ``rms_over_crlb`` = RMS(e) / mean(CRLB) (and of the own bound); ``rms_in_crlb`` = RMS(e_i /
+        CRLB_i), the errors in units of each term's own bound (and ``rms_in_own_crlb``). Both are 1 for an
+        efficient estimator on a class of equal bounds; on a class whose bounds differ (transponder delays and
+        ADS-B latencies of short and long flights, PSR and Mode S range biases) the first exceeds 1 even then,
+        by √(mean CRLB²) / mean CRLB, while the second stays 1: it is the efficiency figure of such a class."""
         e = np.asarray(self.errors)
         s = np.asarray(self.sigmas)
         c = np.asarray(self.crlbs)
+        own = np.asarray(self.own_crlbs)
         return {
             "n": int(e.size),
             "rms_error": float(np.sqrt(np.mean(e**2))),
             "mean_sigma": float(np.mean(s)),
             "mean_crlb": float(np.nanmean(c)),
             "rms_over_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(c)),
-            "rms_over_own_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(np.asarray(self.own_crlbs))),
+            "rms_over_own_crlb": float(np.sqrt(np.mean(e**2)) / np.nanmean(own)),
+            "rms_in_crlb": rms_in_units(e, c),
+            "rms_in_own_crlb": rms_in_units(e, own),
             "rms_normalised": float(np.sqrt(np.mean((e / s) ** 2))),
             "coverage95": float(np.mean(np.abs(e) <= 1.959963984540054 * s)),
             "observable_fraction": float(np.mean(self.observable)),
         }
+
+
+def rms_in_units(errors: np.ndarray, bounds: np.ndarray) -> float:
+    """RMS of errors (n,) in units of their own bounds (n,), over the terms with a finite positive bound."""
+    ok = np.isfinite(bounds) & (bounds > 0)
+    return float(np.sqrt(np.mean((errors[ok] / bounds[ok]) ** 2))) if ok.any() else float("nan")
 
 
 def scaled_noise(preset, noise_scale: float):
@@ -242,18 +256,21 @@ def format_summary(result: dict) -> str:
         f"preset {result['preset']} (noise x{result.get('noise_scale', 1.0)}), {result['seeds']} seeds, "
         f"median estimate time "
         f"{result['median_estimate_s']:.2f} s",
-        f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms/own':>8}{'rms z':>7}{'cov95':>7}",
+        f"{'term':<34}{'rms err':>11}{'mean σ':>11}{'crlb σ':>11}{'rms/crlb':>9}{'rms/own':>8}{'e/crlb':>7}"
+        f"{'e/own':>6}{'rms z':>7}{'cov95':>7}",
     ]
     for key, s in result["per_channel"].items():
         lines.append(
             f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_in_crlb']:7.2f}{s['rms_in_own_crlb']:6.2f}"
+            f"{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
         )
     lines.append("all channels per term:")
     for key, s in result["per_term"].items():
         lines.append(
             f"{key:<34}{s['rms_error']:11.4g}{s['mean_sigma']:11.4g}{s['mean_crlb']:11.4g}"
-            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
+            f"{s['rms_over_crlb']:9.2f}{s['rms_over_own_crlb']:8.2f}{s['rms_in_crlb']:7.2f}{s['rms_in_own_crlb']:6.2f}"
+            f"{s['rms_normalised']:7.2f}{s['coverage95']:7.2f}"
         )
     nb = result.get("nees")
     if nb:
@@ -265,8 +282,8 @@ def format_summary(result: dict) -> str:
     if d:
         lines.append(
             f"{'transponder delays (observable)':<34}{d['rms_error']:11.4g}{d['mean_sigma']:11.4g}"
-            f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_over_own_crlb']:8.2f}{d['rms_normalised']:7.2f}"
-            f"{d['coverage95']:7.2f}"
+            f"{d['mean_crlb']:11.4g}{d['rms_over_crlb']:9.2f}{d['rms_over_own_crlb']:8.2f}{d['rms_in_crlb']:7.2f}"
+            f"{d['rms_in_own_crlb']:6.2f}{d['rms_normalised']:7.2f}{d['coverage95']:7.2f}"
         )
     if result.get("noise_ratio"):
         lines.append(

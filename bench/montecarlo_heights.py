@@ -11,8 +11,9 @@ Two cases, each estimated twice on the same simulated data, with the ``atmospher
   (:mod:`estimator.day_from_radar`), only the geoid undulation given.
 
 Printed per term class (the six radar terms over all channels, observable transponder delays, observable
-ADS-B time biases): RMS error, RMS error / mean CRLB sigma, RMS of normalised errors and the coverage of the
-95 % band; and the estimated atmosphere against the day (z = error / sigma).
+ADS-B time biases): RMS error, RMS error / mean CRLB sigma, RMS of the errors in units of each term's own
+bound (:meth:`bench.montecarlo.TermStats.summary`), RMS of normalised errors and the coverage of the 95 % band;
+and the estimated atmosphere against the day (z = error / sigma).
 
     python -m bench.montecarlo_heights --preset paper_day --seeds 20
     python -m bench.montecarlo_heights --preset full_day --seeds 10 --ignore-seeds 3 --json out.json
@@ -86,13 +87,14 @@ def run(
     verbose: bool = False,
     out_path: str | None = None,
     give: str | None = None,
+    mode: str = "staged",
 ):
     import estimator
     from simulator import simulate
 
     if give is None:
         give = "geoid" if option == "radar" else ("day" if preset.startswith("paper") else "nothing")
-    result: dict = {"preset": preset, "option": option, "given_in_sensors_json": give, "seeds": []}
+    result: dict = {"preset": preset, "option": option, "mode": mode, "given_in_sensors_json": give, "seeds": []}
     stats: dict[str, dict[str, TermStats]] = {option: {}, "ignore": {}}
     atm_z: list[dict] = []
     for k, seed in enumerate(seeds):
@@ -102,7 +104,7 @@ def run(
         runs = [option] + (["ignore"] if k < ignore_seeds else [])
         for opt in runs:
             t0 = time.perf_counter()
-            rep = estimator.estimate(rec, {"atmosphere": opt})
+            rep = estimator.estimate(rec, {"atmosphere": opt, "mode": mode})
             dt = time.perf_counter() - t0
             collect(rep, truth, stats[opt])
             if opt == option:
@@ -131,14 +133,16 @@ def run(
 
 
 def format_result(res: dict) -> str:
-    lines = [f"preset {res['preset']}, option {res['option']}, sensors.json gives: {res['given_in_sensors_json']}"]
+    lines = [
+        f"preset {res['preset']}, mode {res.get('mode', 'staged')}, option {res['option']}, sensors.json gives: {res['given_in_sensors_json']}"
+    ]
     for opt, terms in res["summary"].items():
         n = max((s["n"] for s in terms.values()), default=0)
         lines.append(f"atmosphere={opt} ({n} values per radar term)")
-        lines.append(f"  {'term class':<28}{'n':>5}{'rms err':>11}{'rms/crlb':>9}{'rms z':>8}{'cov95':>7}")
+        lines.append(f"  {'term class':<28}{'n':>5}{'rms err':>11}{'rms/crlb':>9}{'e/crlb':>8}{'rms z':>8}{'cov95':>7}")
         for name, s in terms.items():
             lines.append(
-                f"  {name:<28}{s['n']:5d}{s['rms_error']:11.4g}{s['rms_over_crlb']:9.2f}"
+                f"  {name:<28}{s['n']:5d}{s['rms_error']:11.4g}{s['rms_over_crlb']:9.2f}{s['rms_in_crlb']:8.2f}"
                 f"{s['rms_normalised']:8.2f}{100 * s['coverage95']:6.1f}%"
             )
     lines.append("atmosphere (estimate - true) / sigma per seed:")
@@ -170,6 +174,7 @@ def main(argv=None) -> None:
         choices=GIVE,
         help="what of the day sensors.json gives (default: geoid for --option radar, day for paper, else nothing)",
     )
+    ap.add_argument("--mode", default="staged", choices=("staged", "joint"), help="the estimator's mode option")
     args = ap.parse_args(argv)
     option = args.option or ("fixed" if args.preset.startswith("paper") else "auto")
     res = run(
@@ -180,6 +185,7 @@ def main(argv=None) -> None:
         verbose=True,
         out_path=args.json,
         give=args.give,
+        mode=args.mode,
     )
     print(format_result(res))
 
