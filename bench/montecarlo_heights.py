@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from bench.montecarlo import TermStats
+from bench.montecarlo import TermStats, radar_data_bounds
 from estimator.types import RADAR_TERMS
 
 Z95 = 1.959963984540054
@@ -58,7 +58,10 @@ def recording_with_day(sim, give: str | bool):
     return dataclasses.replace(sim.recording, setup=setup)
 
 
-def collect(report, truth: dict, stats: dict[str, TermStats]) -> None:
+def collect(report, truth: dict, stats: dict[str, TermStats], own: dict | None = None) -> None:
+    """Errors, sigmas and bounds of the report's terms into ``stats``; ``own``: the bound of the data the mode
+    uses per term (:func:`bench.montecarlo.radar_data_bounds`), where it is not the report's."""
+    own = own or {}
     tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
     for ch in report.sensors:
         if ch.channel not in ("psr", "ssr", "modes"):
@@ -67,7 +70,11 @@ def collect(report, truth: dict, stats: dict[str, TermStats]) -> None:
         for name in RADAR_TERMS:
             term = ch.terms[name]
             stats.setdefault(name, TermStats()).add(
-                term.estimate - true[name], term.sigma, term.crlb_sigma, term.observable
+                term.estimate - true[name],
+                term.sigma,
+                term.crlb_sigma,
+                term.observable,
+                own.get((ch.sensor, ch.channel, name)),
             )
     tt = {t["target"]: t for t in truth["targets"]}
     for tg in report.targets:
@@ -76,7 +83,9 @@ def collect(report, truth: dict, stats: dict[str, TermStats]) -> None:
             if true is None or not term.observable or term.reference:
                 continue
             key = "transponder_delays" if name.endswith("transponder_delay_m") else name
-            stats.setdefault(key, TermStats()).add(term.estimate - true, term.sigma, term.crlb_sigma, True)
+            stats.setdefault(key, TermStats()).add(
+                term.estimate - true, term.sigma, term.crlb_sigma, True, own.get((tg.target, name))
+            )
 
 
 def run(
@@ -88,7 +97,12 @@ def run(
     out_path: str | None = None,
     give: str | None = None,
     mode: str = "staged",
+    own_bounds: bool = False,
 ):
+    """Estimate ``seeds`` of ``preset`` with the ``atmosphere`` option (and ``ignore`` on the first
+    ``ignore_seeds``); ``own_bounds``: also the bound of the data staged mode uses for the radar terms (an
+    estimate without ADS-B/WAM per seed; its heights are those of ``option`` without the geometric heights,
+    which moves a bound by far less than its own sampling error)."""
     import estimator
     from simulator import simulate
 
@@ -106,7 +120,8 @@ def run(
             t0 = time.perf_counter()
             rep = estimator.estimate(rec, {"atmosphere": opt, "mode": mode})
             dt = time.perf_counter() - t0
-            collect(rep, truth, stats[opt])
+            own = radar_data_bounds(rec, {"atmosphere": opt, "mode": mode}) if opt == option and own_bounds else {}
+            collect(rep, truth, stats[opt], own)
             if opt == option:
                 a = rep.header["atmosphere"]
                 day = sim.truth.atmosphere
@@ -139,10 +154,13 @@ def format_result(res: dict) -> str:
     for opt, terms in res["summary"].items():
         n = max((s["n"] for s in terms.values()), default=0)
         lines.append(f"atmosphere={opt} ({n} values per radar term)")
-        lines.append(f"  {'term class':<28}{'n':>5}{'rms err':>11}{'rms/crlb':>9}{'e/crlb':>8}{'rms z':>8}{'cov95':>7}")
+        lines.append(
+            f"  {'term class':<28}{'n':>5}{'rms err':>11}{'rms/crlb':>9}{'e/crlb':>8}{'e/own':>7}{'rms z':>8}{'cov95':>7}"
+        )
         for name, s in terms.items():
             lines.append(
                 f"  {name:<28}{s['n']:5d}{s['rms_error']:11.4g}{s['rms_over_crlb']:9.2f}{s['rms_in_crlb']:8.2f}"
+                f"{s['rms_in_own_crlb']:7.2f}"
                 f"{s['rms_normalised']:8.2f}{100 * s['coverage95']:6.1f}%"
             )
     lines.append("atmosphere (estimate - true) / sigma per seed:")
@@ -175,6 +193,9 @@ def main(argv=None) -> None:
         help="what of the day sensors.json gives (default: geoid for --option radar, day for paper, else nothing)",
     )
     ap.add_argument("--mode", default="staged", choices=("staged", "joint"), help="the estimator's mode option")
+    ap.add_argument(
+        "--own-bounds", action="store_true", help="staged: also the bound of the radar data alone (e/own column)"
+    )
     args = ap.parse_args(argv)
     option = args.option or ("fixed" if args.preset.startswith("paper") else "auto")
     res = run(
@@ -186,6 +207,7 @@ def main(argv=None) -> None:
         out_path=args.json,
         give=args.give,
         mode=args.mode,
+        own_bounds=args.own_bounds,
     )
     print(format_result(res))
 
