@@ -59,6 +59,7 @@ from estimator.heights import (
     P0_HPA,
     HeightModel,
     ellipsoidal_height_and_gradient,
+    physical_model,
 )
 from estimator.types import ISA, Recording
 
@@ -326,13 +327,7 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
         theta, names, cov, observable, scale, outliers, tau, used = estimate_atmosphere(
             samples, setup.geoid_undulation_m if given_geoid else None
         )
-        model = HeightModel(
-            physical=True,
-            qnh_hpa=float(theta[1]),
-            temperature_deviation_k=float(theta[0]),
-            geoid_undulation_m=float(theta[2]),
-            source="adsb_wam",
-        )
+        model = physical_model(theta, "adsb_wam")
         source = {p: ("adsb_wam" if p in names else "sensors.json") for p in PARAMETERS}
         return AtmosphereSolution(
             mode=mode,
@@ -353,13 +348,7 @@ def height_model(recording: Recording, mode: str = "auto") -> AtmosphereSolution
         return AtmosphereSolution(
             mode=mode, used="fixed", model=CONVENTION, values=values, source={p: "isa" for p in PARAMETERS}
         )
-    model = HeightModel(
-        physical=True,
-        qnh_hpa=float(values[1]),
-        temperature_deviation_k=float(values[0]),
-        geoid_undulation_m=float(values[2]),
-        source="sensors.json",
-    )
+    model = physical_model(values, "sensors.json")
     source = {
         "temperature_deviation_k": "sensors.json" if given_atm else "isa",
         "qnh_hpa": "sensors.json" if given_atm else "isa",
@@ -372,13 +361,7 @@ def radar_reference(mode: str, values: np.ndarray, given_geoid: bool) -> Atmosph
     """The solution a radar-geometry estimate starts from (:mod:`estimator.day_from_radar`): the physical
     model at the day of sensors.json (ISA where none), (ΔT, Q) estimated with the prior sigmas of
     :data:`PRIOR_SIGMA` until the radar passes update them; N as given (0 otherwise)."""
-    model = HeightModel(
-        physical=True,
-        qnh_hpa=float(values[1]),
-        temperature_deviation_k=float(values[0]),
-        geoid_undulation_m=float(values[2]),
-        source="radar",
-    )
+    model = physical_model(values, "radar")
     names = ("temperature_deviation_k", "qnh_hpa")
     return AtmosphereSolution(
         mode=mode,

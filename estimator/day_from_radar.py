@@ -39,7 +39,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from estimator.atmosphere import OBSERVABLE_VARIANCE_RATIO, PARAMETERS, PRIOR_SIGMA, AtmosphereSolution
-from estimator.heights import HeightModel, ellipsoidal_height_and_gradient
+from estimator.heights import ellipsoidal_height_and_gradient, physical_model
 from estimator.problem import Problem
 
 ESTIMATED = ("temperature_deviation_k", "qnh_hpa")
@@ -76,13 +76,7 @@ def solution_of_day(sol: AtmosphereSolution, day: np.ndarray, covariance: np.nda
     values = sol.values.copy()
     values[[PARAMETERS.index(p) for p in ESTIMATED]] = day
     prior = PRIOR_SIGMA[[PARAMETERS.index(p) for p in ESTIMATED]]
-    model = HeightModel(
-        physical=True,
-        qnh_hpa=float(day[1]),
-        temperature_deviation_k=float(day[0]),
-        geoid_undulation_m=sol.model.geoid_undulation_m,
-        source="radar",
-    )
+    model = physical_model((day[0], day[1], sol.model.geoid_undulation_m), "radar")
     observable = np.diag(covariance) < OBSERVABLE_VARIANCE_RATIO * prior**2
     return replace(sol, model=model, values=values, covariance=covariance, observable=observable)
 

@@ -169,5 +169,16 @@ class HeightModel:
         return ellipsoidal_height_and_gradient(hp, q, dt, self.geoid_undulation_m)
 
 
+def physical_model(values, source: str) -> HeightModel:
+    """The physical height model of the day ``values`` = (ΔT [K], Q [hPa], N [m]) (any sequence of three)."""
+    return HeightModel(
+        physical=True,
+        qnh_hpa=float(values[1]),
+        temperature_deviation_k=float(values[0]),
+        geoid_undulation_m=float(values[2]),
+        source=source,
+    )
+
+
 CONVENTION = HeightModel()
 """h = H_p: flight level × 30.48 m taken as height above the ellipsoid."""

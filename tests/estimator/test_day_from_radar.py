@@ -22,6 +22,7 @@ from estimator.day_from_radar import STEPS, day_step, heights_of_day, reference_
 from estimator.heights import ellipsoidal_height_and_gradient
 from simulator import preset, simulate
 from simulator.atmosphere import Atmosphere
+from tests.estimator.test_atmosphere import _range_z
 
 DAY = Atmosphere(qnh_hpa=1028.0, temperature_deviation_k=14.0, geoid_undulation_m=40.0)
 
@@ -71,18 +72,6 @@ def test_day_step_is_the_closed_form_of_a_linear_gaussian_problem():
         day = day + day_step(problem, day, profile).delta
     z = (day - true_day) / np.sqrt(np.diag(step.covariance))
     assert np.all(np.abs(z) < 3.0), z
-
-
-def _range_z(report, truth):
-    tv = {(s["sensor"], s["channel"]): s for s in truth["sensors"]}
-    return np.array(
-        [
-            (ch.terms["range_bias_m"].estimate - tv[(ch.sensor, ch.channel)]["range_bias_m"])
-            / ch.terms["range_bias_m"].sigma
-            for ch in report.sensors
-            if ch.channel in ("psr", "ssr", "modes")
-        ]
-    )
 
 
 def _geoid_only(recording, day: Atmosphere):
