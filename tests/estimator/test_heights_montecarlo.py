@@ -27,8 +27,8 @@ from bench.montecarlo_heights import format_result, run
 Z95 = 1.959963984540054
 
 
-def _compare(day: dict, base: dict, option: str) -> None:
-    terms, ref = day["summary"][option], base["summary"][option]
+def _compare(day: dict, base: dict, option: str, base_option: str | None = None) -> None:
+    terms, ref = day["summary"][option], base["summary"][base_option or option]
     for name in ("range_bias_m", "range_gain"):
         assert 93 <= round(100 * terms[name]["coverage95"]) <= 97, name
         assert terms[name]["rms_over_crlb"] <= 1.2, name
@@ -62,7 +62,7 @@ def test_paper_day_estimated_from_the_radar_geometry(paper_base):
     [0.61, 1.41] (widened to [0.6, 1.45]), and at most 3 of 20 outside the 95 % band (P = 0.016 if honest)."""
     day = run("paper_day", range(20), "radar", ignore_seeds=2, give="geoid")
     print(format_result(day))
-    _compare(day, paper_base, "radar")
+    _compare(day, paper_base, "radar", "fixed")
     for name in ("temperature_deviation_k", "qnh_hpa"):
         z = np.array([row[name]["z"] for row in day["seeds"]])
         assert all(row["used"] == "radar" for row in day["seeds"])
