@@ -48,6 +48,10 @@ Residuals are against the segment's fitted trajectory (the fused reference of al
 at the pass's current estimate."""
 RS = {name: i for i, name in enumerate(RESIDUAL_COLUMNS)}
 
+TRACK_PASS_ROWS = 250_000
+"""Rows (radar plots plus ADS-B/WAM reports) of one batch of :func:`track_pass`: its per-row arrays (about
+0.8 kB a row) then stay near 0.2 GB however many aircraft a pass covers."""
+
 
 def chi2_dof(residual_sums: np.ndarray) -> np.ndarray:
     """(C,) degrees of freedom of the residual χ²: 2 per plot less the kinematic fit's leverage."""
@@ -112,6 +116,7 @@ def track_pass(
     adsb_wam_noise: np.ndarray | None = None,
     segment_position: np.ndarray | None = None,
     rejected: np.ndarray | None = None,
+    max_rows: int | None = None,
 ) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
@@ -131,8 +136,140 @@ def track_pass(
 
     ``rejected`` (S,) bool: segments left out (their plots and reports do not enter), e.g. those that failed
     the goodness-of-fit test (:mod:`estimator.goodness_of_fit`).
+
+    ``max_rows``: the aircraft are taken in batches of at most about this many rows (radar plots plus the
+    ADS-B/WAM reports that join them; an aircraft is never split, so one with more rows is a batch of its
+    own) and the batches' parts merged (:func:`merge_parts`), which bounds the pass's working memory
+    (about 0.8 kB a row) whatever the number of aircraft. Every aircraft's block and segment fit is computed
+    from the same rows in the same order as in one batch, and the sums are added in the order of one batch,
+    so the part is the one-batch part to the bit (for ``tracks`` in ascending order, as :func:`estimator.
+    pipeline.track_chunks` gives them; in another order the per-channel sums may differ in the last bits);
+    only the segments' goodness-of-fit scores, solved in other batches, may differ in the last bits.
+    None: :data:`TRACK_PASS_ROWS`.
     """
     tracks = np.asarray(tracks, dtype=np.int64)
+    with_reports = adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n > 0
+    batches = _row_batches(problem, tracks, with_reports, TRACK_PASS_ROWS if max_rows is None else max_rows)
+    if batches is None:
+        return _track_pass_batch(
+            problem, x, noise, segment_velocity, tracks, kinematic_prior, adsb_wam_noise, segment_position, rejected
+        )
+    # the per-channel sums run on through the batches in the order of one batch (the same bits); the ADS-B/WAM
+    # sums are made at the end from every report's terms, in the order of the reports
+    residual_sums = np.zeros((problem.index.n_channels, len(RESIDUAL_COLUMNS)))
+    report_terms: list[tuple[np.ndarray, ...]] = []
+    parts = [
+        _track_pass_batch(
+            problem,
+            x,
+            noise,
+            segment_velocity,
+            batch,
+            kinematic_prior,
+            adsb_wam_noise,
+            segment_position,
+            rejected,
+            report_rows=rows,
+            residual_sums=residual_sums,
+            report_terms=report_terms,
+        )
+        for batch, rows in batches
+    ]
+    adsb_wam_sums = np.zeros((2, 3))
+    if report_terms:
+        rows, kind, chi, dof = (np.concatenate(t) for t in zip(*report_terms))
+        order = np.argsort(rows, kind="stable")
+        kind = kind[order]
+        adsb_wam_sums[:, 0] = np.bincount(kind, weights=chi[order], minlength=2)
+        adsb_wam_sums[:, 1] = np.bincount(kind, weights=dof[order], minlength=2)
+        adsb_wam_sums[:, 2] = np.bincount(kind, minlength=2)
+    merged = merge_parts(parts)
+    merged.residual_sums, merged.adsb_wam_sums = residual_sums, adsb_wam_sums
+    return merged
+
+
+def _row_batches(
+    problem: Problem, tracks: np.ndarray, with_reports: bool, max_rows: int
+) -> list[tuple[np.ndarray, np.ndarray | None]] | None:
+    """The aircraft ``tracks``, sorted, in consecutive batches of at most ``max_rows`` rows each (an aircraft
+    with more is a batch of its own), each with the rows of ``problem.adsb_wam`` of its aircraft (ascending;
+    None without reports); None when the aircraft fit in one batch."""
+    if tracks.size < 2:
+        return None
+    rows = np.diff(problem.track_start)[tracks]
+    report_track = problem.adsb_wam.track if with_reports and problem.adsb_wam is not None else None
+    if report_track is not None:
+        rows = rows + np.bincount(report_track[report_track >= 0], minlength=problem.index.n_tracks)[tracks]
+    if int(rows.sum()) <= max_rows:
+        return None
+    order = np.argsort(tracks, kind="stable")
+    tracks, rows = tracks[order], rows[order]
+    # greedy: a batch ends before the aircraft that would take it past max_rows
+    starts, total = [0], 0
+    for j, n in enumerate(rows.tolist()):
+        if total and total + n > max_rows:
+            starts.append(j)
+            total = 0
+        total += n
+    edges = np.r_[starts, tracks.size]
+    reports = None
+    if report_track is not None:
+        reports = np.flatnonzero(np.isin(report_track, tracks))
+        reports = reports[np.argsort(report_track[reports], kind="stable")]  # by aircraft, ascending within
+        cut = np.searchsorted(report_track[reports], tracks[edges[1:-1]])
+        report_edges = np.r_[0, cut, reports.size]
+    out = []
+    for k in range(edges.size - 1):
+        batch = tracks[edges[k] : edges[k + 1]]
+        out.append((batch, None if reports is None else np.sort(reports[report_edges[k] : report_edges[k + 1]])))
+    return out
+
+
+def merge_parts(parts: list[TrackPart]) -> TrackPart:
+    """One part of the aircraft of ``parts`` (disjoint sets of aircraft): blocks and segments side by side,
+    sums added."""
+    if len(parts) == 1:
+        return parts[0]
+
+    def joined(name: str) -> np.ndarray | None:
+        values = [getattr(p, name) for p in parts if p.segments.size]
+        if not values or any(v is None for v in values):
+            return None
+        return np.concatenate(values)
+
+    adsb_wam = [p.adsb_wam_sums for p in parts if p.adsb_wam_sums is not None]
+    return TrackPart(
+        blocks=[b for p in parts for b in p.blocks],
+        segments=np.concatenate([p.segments for p in parts]),
+        segment_velocity=np.concatenate([p.segment_velocity for p in parts]),
+        segment_position=np.concatenate([p.segment_position for p in parts]),
+        residual_sums=np.sum([p.residual_sums for p in parts], axis=0),
+        plots=sum(p.plots for p in parts),
+        adsb_wam_sums=np.sum(adsb_wam, axis=0) if adsb_wam else None,
+        segment_gof_z=joined("segment_gof_z"),
+        segment_curvature=joined("segment_curvature"),
+    )
+
+
+def _track_pass_batch(
+    problem: Problem,
+    x: np.ndarray,
+    noise: np.ndarray,
+    segment_velocity: np.ndarray,
+    tracks: np.ndarray,
+    kinematic_prior: tuple[float, float] | None,
+    adsb_wam_noise: np.ndarray | None,
+    segment_position: np.ndarray | None,
+    rejected: np.ndarray | None,
+    report_rows: np.ndarray | None = None,
+    residual_sums: np.ndarray | None = None,
+    report_terms: list[tuple[np.ndarray, ...]] | None = None,
+) -> TrackPart:
+    """:func:`track_pass` of the aircraft ``tracks`` in one batch; ``report_rows``: the rows of
+    ``problem.adsb_wam`` of these aircraft when already known (ascending). Given ``residual_sums`` (C, k), the
+    batch's per-channel sums are added to it, plot after plot; given ``report_terms``, the batch's ADS-B/WAM
+    reports' (row, kind, χ², degrees of freedom) are appended to it. The part's sums are then not the batch's."""
+    into = residual_sums
     idx = problem.index
     C = idx.n_channels
     sel = (
@@ -144,6 +281,12 @@ def track_pass(
         sel = sel[~rejected[problem.segment[sel]]]
     residual_sums = np.zeros((C, len(RESIDUAL_COLUMNS)))
     adsb_wam_sums = np.zeros((2, 3))
+
+    def put(name: str, weights: np.ndarray | None = None) -> None:
+        if into is None:
+            residual_sums[:, RS[name]] = np.bincount(ch, weights=weights, minlength=C)
+        else:  # in order, onto the sums of the batches before: what one bincount over all of them gives
+            np.add.at(into[:, RS[name]], ch, 1.0 if weights is None else weights)
     if sel.size == 0:
         return TrackPart(
             [], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), residual_sums, 0, adsb_wam_sums
@@ -161,11 +304,16 @@ def track_pass(
     n_radar = sel.size
     Q = C
     key_all, z_all, W_all, H_all, t_all, seg_all = ch, z, W, H, t, seg
-    report_rows = np.zeros(0, dtype=np.int64)
-    if adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n:
+    with_reports = adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n
+    if with_reports and report_rows is not None:
+        report_rows = report_rows[np.isin(problem.adsb_wam.segment[report_rows], seg_ids)]
+    elif with_reports:
         report_rows = np.flatnonzero(
             np.isin(problem.adsb_wam.track, tracks) & np.isin(problem.adsb_wam.segment, seg_ids)
         )
+    else:
+        report_rows = np.zeros(0, dtype=np.int64)
+    if with_reports:
         Q = C + 1 + idx.n_cells
         if report_rows.size:
             za, Wa, Ha, ta, ka = report_model(
@@ -219,13 +367,13 @@ def track_pass(
     Jinv = _inverse_jacobians(J)
     d_polar = (Jinv @ r[:, :, None])[:, :, 0]
     lev_polar = Jinv @ APA @ np.transpose(Jinv, (0, 2, 1))
-    residual_sums[:, RS["sum_dr2"]] = np.bincount(ch, weights=d_polar[:, 0] ** 2, minlength=C)
-    residual_sums[:, RS["sum_da2"]] = np.bincount(ch, weights=d_polar[:, 1] ** 2, minlength=C)
-    residual_sums[:, RS["plots"]] = np.bincount(ch, minlength=C)
-    residual_sums[:, RS["leverage_r"]] = np.bincount(ch, weights=lev_polar[:, 0, 0], minlength=C)
-    residual_sums[:, RS["leverage_a"]] = np.bincount(ch, weights=lev_polar[:, 1, 1], minlength=C)
-    residual_sums[:, RS["leverage"]] = np.bincount(ch, weights=lev_all[:n_radar], minlength=C)
-    residual_sums[:, RS["chi2"]] = np.bincount(ch, weights=chi, minlength=C)
+    put("sum_dr2", d_polar[:, 0] ** 2)
+    put("sum_da2", d_polar[:, 1] ** 2)
+    put("plots")
+    put("leverage_r", lev_polar[:, 0, 0])
+    put("leverage_a", lev_polar[:, 1, 1])
+    put("leverage", lev_all[:n_radar])
+    put("chi2", chi)
     heading = s_p[:n_radar, 2:] / np.maximum(np.linalg.norm(s_p[:n_radar, 2:], axis=1), 1e-9)[:, None]
     along = np.einsum("nd,nd->n", r, heading)
     across = heading[:, 0] * r[:, 1] - heading[:, 1] * r[:, 0]
@@ -237,8 +385,11 @@ def track_pass(
         ("sum_along2", along**2),
         ("sum_across2", across**2),
     ):
-        residual_sums[:, RS[name]] = np.bincount(ch, weights=values, minlength=C)
-    if report_rows.size:
+        put(name, values)
+    if report_rows.size and report_terms is not None:
+        kind = problem.adsb_wam.kind[report_rows]
+        report_terms.append((report_rows, kind, chi_all[n_radar:], 2.0 - lev_all[n_radar:]))
+    elif report_rows.size:
         kind = problem.adsb_wam.kind[report_rows]
         adsb_wam_sums[:, 0] = np.bincount(kind, weights=chi_all[n_radar:], minlength=2)
         adsb_wam_sums[:, 1] = np.bincount(kind, weights=2.0 - lev_all[n_radar:], minlength=2)

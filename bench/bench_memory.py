@@ -1,0 +1,138 @@
+"""Peak memory and wall time of the one-process estimate (``atcbias estimate``) on a day of traffic, this checkout
+against an earlier commit, side by side in one run.
+
+``python -m bench.bench_memory --baseline COMMIT [--flights 2000] [--hours 24] [--seed 1] [--runs 1]`` builds the
+day of :mod:`bench.bench_report_day` (the ``full`` scenario repeated to ``--flights`` flights over ``--hours``),
+writes it as Parquet, checks ``COMMIT`` out into a temporary ``git worktree`` and runs ``python -m cli.main
+estimate DAY --out report.json`` from each checkout in turn (baseline, this, baseline, this, ... ``--runs`` times
+each, after one warm-up of each on a small recording, which also fills the compiled-kernel cache of the new
+worktree). Each run's wall time and peak resident memory (the child's ``ru_maxrss``) are printed, then the
+medians, their ratios, and the worst relative difference between the two reports' numbers (timings left out).
+
+The copies of the day repeat the same noise: the numbers say nothing of accuracy, only of size and speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _estimate(checkout: Path, recording_dir: Path, out: Path) -> tuple[float, float]:
+    """``(wall seconds, peak RSS in GB)`` of ``python -m cli.main estimate`` run from ``checkout``."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cli.main", "estimate", str(recording_dir), "--out", str(out)],
+        cwd=checkout,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    assert proc.stderr is not None
+    err = proc.stderr.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise SystemExit(f"estimate from {checkout} failed ({proc.returncode}):\n{err.decode()[-2000:]}")
+    return wall, usage.ru_maxrss / 1e6  # kB -> GB
+
+
+def _numbers(value, path=""):
+    if isinstance(value, dict):
+        for k, v in value.items():
+            if "timing" not in k and "seconds" not in k:
+                yield from _numbers(v, f"{path}/{k}")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _numbers(v, f"{path}/{i}")
+    elif isinstance(value, (int, float)) and not isinstance(value, bool):
+        yield path, float(value)
+
+
+def worst_difference(a_path: Path, b_path: Path) -> tuple[float, int, int]:
+    """(worst relative difference, numbers that differ, numbers) between two reports."""
+    a = dict(_numbers(json.loads(a_path.read_text())))
+    b = dict(_numbers(json.loads(b_path.read_text())))
+    keys = a.keys() & b.keys()
+    differ = [k for k in keys if a[k] != b[k] and not (np.isnan(a[k]) and np.isnan(b[k]))]
+    worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-300) for k in differ), default=0.0)
+    if a.keys() != b.keys():
+        worst = float("inf")
+    return worst, len(differ), len(keys)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--baseline", required=True, help="commit to compare against (checked out in a worktree)")
+    parser.add_argument("--flights", type=int, default=2000)
+    parser.add_argument("--hours", type=float, default=24.0)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--runs", type=int, default=1)
+    args = parser.parse_args(argv)
+
+    import simulator
+    from bench.bench_report_day import day_recording
+    from recording import write_recording
+
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", args.baseline], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout.strip()
+    with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp_name:
+        tmp = Path(tmp_name)
+        rec, copies, span = day_recording(args.flights, args.hours, args.seed)
+        flights = len(np.unique(rec.radar.track[rec.radar.track != ""]))
+        counts = rec.table_counts()
+        day = tmp / "day"
+        write_recording(rec, day, "parquet")
+        small = tmp / "small"
+        small_rec = simulator.simulate("small_full", args.seed).recording
+        write_recording(small_rec, small, "parquet")
+        del rec, small_rec
+        print(
+            f"day: {copies} copies of full seed {args.seed}, {span / 3600:.1f} h, {flights} flights, "
+            f"{sum(counts.values()):,} rows ({', '.join(f'{k} {v:,}' for k, v in counts.items())})"
+        )
+        base = tmp / "baseline"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(base), commit], cwd=ROOT, check=True, capture_output=True
+        )
+        try:
+            checkouts = {f"baseline {commit}": base, "this checkout": ROOT}
+            for checkout in checkouts.values():  # warm-up: imports, compiled-kernel cache
+                _estimate(checkout, small, tmp / "warm.json")
+            results: dict[str, list[tuple[float, float]]] = {name: [] for name in checkouts}
+            for k in range(args.runs):
+                for i, (name, checkout) in enumerate(checkouts.items()):
+                    wall, peak = _estimate(checkout, day, tmp / f"report-{i}.json")
+                    results[name].append((wall, peak))
+                    print(f"  run {k + 1} {name:<20} wall {wall:7.1f} s   peak RSS {peak:5.2f} GB", flush=True)
+            print(f"medians of {args.runs} run(s) each, alternating (a shared 2-core machine):")
+            medians = {}
+            for name, values in results.items():
+                wall = statistics.median(v[0] for v in values)
+                peak = statistics.median(v[1] for v in values)
+                medians[name] = (wall, peak)
+                print(f"  {name:<20} wall {wall:7.1f} s   peak RSS {peak:5.2f} GB")
+            (w0, p0), (w1, p1) = medians.values()
+            print(f"  this / baseline: wall {w1 / w0:.2f}, peak RSS {p1 / p0:.2f}")
+            worst, differ, total = worst_difference(tmp / "report-1.json", tmp / "report-0.json")
+            print(f"reports: {differ} of {total} numbers differ; worst relative difference {worst:.1e}")
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True)
+
+
+if __name__ == "__main__":
+    main()
