@@ -8,6 +8,8 @@ estimate DAY --out report.json`` from each checkout in turn (baseline, this, bas
 each, after one warm-up of each on a small recording, which also fills the compiled-kernel cache of the new
 worktree). Each run's wall time and peak resident memory (the child's ``ru_maxrss``) are printed, then the
 medians, their ratios, and the worst relative difference between the two reports' numbers (timings left out).
+Then (``--worker-chunks N``, default 4; 0 skips it) one worker's track pass on the same day, chunk 0 of N, in one
+batch as before and in batches (:func:`worker_pass`).
 
 The copies of the day repeat the same noise: the numbers say nothing of accuracy, only of size and speed.
 """
@@ -22,6 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -74,6 +77,45 @@ def worst_difference(a_path: Path, b_path: Path) -> tuple[float, int, int]:
     return worst, len(differ), len(keys)
 
 
+def worker_pass(recording, chunks: int) -> None:
+    """Working memory (tracemalloc peak) and time of one worker's track pass on this day: chunk 0 of ``chunks``
+    (the service's ``ATCBIAS_CHUNKS``), radar and ADS-B/WAM phase, in one batch (as before) and in batches of
+    :data:`estimator.track_stage.TRACK_PASS_ROWS` rows, side by side in this process."""
+    import tracemalloc
+    from dataclasses import replace as replace_state
+
+    from estimator import track_stage
+    from estimator.pipeline import initial_state, prepare, track_chunks, track_pass
+
+    t0 = time.perf_counter()
+    problem = prepare(recording, None)
+    state = initial_state(problem)
+    chunk = track_chunks(problem, chunks)[0]
+    budget = track_stage.TRACK_PASS_ROWS
+    reports = int(np.isin(problem.adsb_wam.track, chunk).sum()) if problem.adsb_wam is not None else 0
+    plots = int(np.diff(problem.track_start)[chunk].sum())
+    print(
+        f"worker track pass: chunk 0 of {chunks} ({chunk.size} aircraft, {plots:,} plots, {reports:,} ADS-B/WAM "
+        f"reports; problem prepared in {time.perf_counter() - t0:.0f} s)"
+    )
+    track_pass(problem, state, chunk[:2])  # compiled kernels loaded
+    try:
+        for phase in ("radar", "adsb_wam"):
+            at = replace_state(state, phase=phase)
+            for label, rows in (("one batch (before)", 10**12), (f"batches of {budget:,} rows", budget)):
+                track_stage.TRACK_PASS_ROWS = rows
+                t = time.perf_counter()
+                track_pass(problem, at, chunk)
+                wall = time.perf_counter() - t
+                tracemalloc.start()
+                track_pass(problem, at, chunk)
+                peak = tracemalloc.get_traced_memory()[1]
+                tracemalloc.stop()
+                print(f"  {phase:<9} {label:<26} {wall:6.1f} s   working memory {peak / 1e9:5.2f} GB", flush=True)
+    finally:
+        track_stage.TRACK_PASS_ROWS = budget
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--baseline", required=True, help="commit to compare against (checked out in a worktree)")
@@ -81,6 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hours", type=float, default=24.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument(
+        "--worker-chunks", type=int, default=4, help="also measure a worker's track pass (chunk 0 of N); 0: not"
+    )
     args = parser.parse_args(argv)
 
     import simulator
@@ -93,6 +138,14 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp_name:
         tmp = Path(tmp_name)
         rec, copies, span = day_recording(args.flights, args.hours, args.seed)
+        # the copies overlap in time: a recorder writes each table in time order (what the loader checks)
+        rec = replace(
+            rec,
+            **{
+                name: getattr(rec, name).take(np.argsort(getattr(rec, name).time, kind="stable"))
+                for name in rec.table_counts()
+            },
+        )
         flights = len(np.unique(rec.radar.track[rec.radar.track != ""]))
         counts = rec.table_counts()
         day = tmp / "day"
@@ -100,7 +153,9 @@ def main(argv: list[str] | None = None) -> None:
         small = tmp / "small"
         small_rec = simulator.simulate("small_full", args.seed).recording
         write_recording(small_rec, small, "parquet")
-        del rec, small_rec
+        del small_rec
+        if not args.worker_chunks:
+            del rec
         print(
             f"day: {copies} copies of full seed {args.seed}, {span / 3600:.1f} h, {flights} flights, "
             f"{sum(counts.values()):,} rows ({', '.join(f'{k} {v:,}' for k, v in counts.items())})"
@@ -132,6 +187,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"reports: {differ} of {total} numbers differ; worst relative difference {worst:.1e}")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True)
+        if args.worker_chunks:
+            worker_pass(rec, args.worker_chunks)
 
 
 if __name__ == "__main__":

@@ -287,6 +287,7 @@ def _track_pass_batch(
             residual_sums[:, RS[name]] = np.bincount(ch, weights=weights, minlength=C)
         else:  # in order, onto the sums of the batches before: what one bincount over all of them gives
             np.add.at(into[:, RS[name]], ch, 1.0 if weights is None else weights)
+
     if sel.size == 0:
         return TrackPart(
             [], np.zeros(0, dtype=np.int64), np.zeros((0, 2)), np.zeros((0, 2)), residual_sums, 0, adsb_wam_sums
