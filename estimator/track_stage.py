@@ -49,8 +49,9 @@ at the pass's current estimate."""
 RS = {name: i for i, name in enumerate(RESIDUAL_COLUMNS)}
 
 TRACK_PASS_ROWS = 250_000
-"""Rows (radar plots plus ADS-B/WAM reports) of one batch of :func:`track_pass`: its per-row arrays (about
-0.8 kB a row) then stay near 0.2 GB however many aircraft a pass covers."""
+"""Rows (radar plots plus ADS-B/WAM reports) of one batch of :func:`track_pass`: its working memory then stays
+near 0.2 GB (radar) to 0.3 GB (with ADS-B/WAM) however many aircraft a pass covers (measured on a day of 2,015
+flights: 1.1 GB in one batch for a worker's quarter of the day). Smaller batches cost time in per-batch work."""
 
 
 def chi2_dof(residual_sums: np.ndarray) -> np.ndarray:
