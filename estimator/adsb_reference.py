@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from estimator.geodesy import RadarGeometry, unbiased_conversion
 from estimator.measurement_models import corrected_measurements
@@ -64,6 +65,39 @@ DIFFERENCES = ("range_m", "azimuth_deg", "along_track_m", "across_track_m")
 """The differences of a plot with its reference, in the order of the report's accuracy blocks."""
 
 
+@njit(cache=True)
+def _interpolate_sorted(s_time, s_x, s_y, begin, end, time, max_gap_s, ok, ref):  # pragma: no cover - compiled
+    """Per point k: bisection in [begin_k, end_k) of the reports sorted by (aircraft, time) (``s_time``, nan last,
+    never <= t, so "s <= t" holds on a prefix) for the first report after t, p; the pair (p − 1, p) brackets t
+    when both are in the range, 0 < gap <= ``max_gap_s`` and t is finite; then ``ok[k]`` and ``ref[k]`` = the
+    linear interpolation (the arithmetic of :func:`interpolate_reports`' docstring)."""
+    for k in range(time.shape[0]):
+        lo, hi, t = begin[k], end[k], time[k]
+        first = lo
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if s_time[mid] <= t:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo <= first or lo >= end[k] or not np.isfinite(t):
+            continue
+        gap = s_time[lo] - s_time[lo - 1]
+        if not (gap > 0.0 and gap <= max_gap_s):
+            continue
+        f = (t - s_time[lo - 1]) / gap
+        ok[k] = True
+        ref[k, 0] = s_x[lo - 1] + f * (s_x[lo] - s_x[lo - 1])
+        ref[k, 1] = s_y[lo - 1] + f * (s_y[lo] - s_y[lo - 1])
+
+
+def report_order(report_track: np.ndarray, report_time: np.ndarray) -> np.ndarray:
+    """(m,) the reports' indices in (aircraft, time) order, equal stamps of an aircraft in their given order (a
+    stable sort; nan stamps last): what :func:`interpolate_reports` searches, made once when several calls share
+    the same reports."""
+    return np.lexsort((report_time, report_track))
+
+
 def interpolate_reports(
     report_track: np.ndarray,
     report_time: np.ndarray,
@@ -71,6 +105,7 @@ def interpolate_reports(
     track: np.ndarray,
     time: np.ndarray,
     max_gap_s: float = ADSB_MAX_GAP_S,
+    order: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The reference a(t) of the module docstring for points (``track``, ``time``) (n,) from reports
     (``report_track``, ``report_time``) (m,), ``report_xy`` (m,2), in any order.
@@ -78,37 +113,24 @@ def interpolate_reports(
     Returns ``ok`` (n,) bool (a bracketing pair exists: s_i ≤ t < s_{i+1} of the same aircraft,
     0 < s_{i+1} − s_i ≤ ``max_gap_s``, all finite) and ``ref`` (n,2) (nan where not ``ok``).
 
-    Reports and points are merged in (aircraft, time) order, a report before a point at the same instant; a
-    point's s_i is the last report before it in that order, s_{i+1} the first after it.
+    The reports are taken in (aircraft, time) order (``order``: :func:`report_order` of these reports, made
+    here when None); a point's s_i is the last report of its aircraft with s_i ≤ t, s_{i+1} the first after it
+    (a report at the point's instant counts as before it), found by a binary search of all points at once
+    within their aircraft's reports (no sort of the points).
     """
     m, n = int(report_track.shape[0]), int(track.shape[0])
     ok = np.zeros(n, dtype=bool)
     ref = np.full((n, 2), np.nan)
     if m == 0 or n == 0:
         return ok, ref
-    keys_track = np.concatenate([report_track, track])
-    keys_time = np.concatenate([report_time, time])
-    is_point = np.concatenate([np.zeros(m, dtype=np.int8), np.ones(n, dtype=np.int8)])
-    order = np.lexsort((is_point, keys_time, keys_track))
-    is_report = order < m
-    pos = np.arange(order.size)
-    last = np.maximum.accumulate(np.where(is_report, pos, -1))
-    following = np.minimum.accumulate(np.where(is_report, pos, order.size)[::-1])[::-1]
-    at = np.flatnonzero(~is_report)
-    k = order[at] - m
-    lo_pos, hi_pos = last[at], following[at]
-    have = (lo_pos >= 0) & (hi_pos < order.size)
-    lo = order[np.clip(lo_pos, 0, order.size - 1)]
-    hi = order[np.clip(hi_pos, 0, order.size - 1)]
-    lo, hi = np.where(have, lo, 0), np.where(have, hi, 0)
-    gap = report_time[hi] - report_time[lo]
-    with np.errstate(invalid="ignore"):
-        have &= (report_track[lo] == track[k]) & (report_track[hi] == track[k])
-        have &= np.isfinite(time[k]) & (gap > 0) & (gap <= max_gap_s)
-    f = (time[k] - report_time[lo]) / np.where(have, gap, 1.0)
-    est = report_xy[lo] + f[:, None] * (report_xy[hi] - report_xy[lo])
-    ok[k[have]] = True
-    ref[k[have]] = est[have]
+    if order is None:
+        order = report_order(report_track, report_time)
+    s_track, s_time = report_track[order], np.asarray(report_time, dtype=np.float64)[order]
+    s_xy = np.asarray(report_xy, dtype=np.float64)[order]
+    begin = np.searchsorted(s_track, track, side="left")
+    end = np.searchsorted(s_track, track, side="right")
+    time = np.asarray(time, dtype=np.float64)
+    _interpolate_sorted(s_time, s_xy[:, 0].copy(), s_xy[:, 1].copy(), begin, end, time, float(max_gap_s), ok, ref)
     return ok, ref
 
 
@@ -154,6 +176,7 @@ def radar_minus_adsb(
     sigma_azimuth_deg: np.ndarray | float = 0.0,
     max_gap_s: float = ADSB_MAX_GAP_S,
     min_speed_mps: float = ADSB_MIN_SPEED_MPS,
+    order: np.ndarray | None = None,
 ) -> PlotDifferences:
     """dR, dθ, along and across (module docstring) of the plots of one radar, ``geometry``.
 
@@ -161,10 +184,11 @@ def radar_minus_adsb(
     ``velocity`` (n,2), the azimuth noise ``sigma_azimuth_deg`` (scalar or (n,)) of the unbiased conversion.
     Reports (m,): ``report_track``, ``report_time``, ``report_xy`` (m,2) on the plane of ``geometry``.
     Plots slower than ``min_speed_mps`` or without a reference (:func:`interpolate_reports`) get ``ok`` false.
+    ``order``: :func:`report_order` of the reports when already made (one radar after the other).
     """
     n = int(range_m.shape[0])
     out = PlotDifferences.empty(n)
-    ok, ref = interpolate_reports(report_track, report_time, report_xy, track, time, max_gap_s)
+    ok, ref = interpolate_reports(report_track, report_time, report_xy, track, time, max_gap_s, order)
     ok &= np.hypot(velocity[:, 0], velocity[:, 1]) > min_speed_mps
     sigma = np.broadcast_to(np.asarray(sigma_azimuth_deg, dtype=np.float64), (n,))
     rows = np.flatnonzero(ok)
@@ -217,22 +241,27 @@ def plot_differences(problem: Problem, state: State, x: np.ndarray, plots: np.nd
     radar = problem.channel_radar[problem.channel[sel]]
     velocity = state.segment_velocity[problem.segment[sel]]
     sigma = state.noise[problem.channel[sel], 1]
+    height, track = problem.height_m[sel], problem.track[sel]
+    order = report_order(track_a, time_a)  # the same reports for every radar
+    by_radar = np.argsort(radar, kind="stable")  # each radar's plots in one slice, in their order
+    bounds = np.searchsorted(radar[by_radar], np.arange(len(problem.geometries) + 1))
     for r, geom in enumerate(problem.geometries):
-        m = radar == r
-        if not m.any():
+        m = by_radar[bounds[r] : bounds[r + 1]]
+        if not m.size:
             continue
         d = radar_minus_adsb(
             geom,
             rng[m],
             az[m],
-            problem.height_m[sel][m],
+            height[m],
             t[m],
-            problem.track[sel][m],
+            track[m],
             velocity[m],
             track_a,
             time_a,
             xy_a,
             sigma[m],
+            order=order,
         )
         rows = sel[m]
         out.ok[rows] = d.ok

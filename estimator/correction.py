@@ -7,6 +7,8 @@ aircraft without an estimate keep the terms that exist (others count as 0).
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from estimator import geodesy
@@ -15,19 +17,80 @@ from estimator.results import EstimationReport
 from estimator.types import RADAR_CHANNELS, RADAR_TERMS, RadarTerm, Recording
 
 
+FEW_DISTINCT = 16
+"""Text columns with at most this many distinct values are factorised by comparisons with each value (sensor and
+channel ids), others by hashing (track labels)."""
+
+
+def factorize(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` of a 1-D array (the distinct values sorted, and each row's
+    index into them), faster for text: no sort of the n strings.
+
+    Text (numpy unicode) with at most :data:`FEW_DISTINCT` distinct values: one comparison of the column per
+    distinct value. More: a 64-bit hash of each string (its code points), the distinct hashes sorted, and a check
+    that every row equals its hash's first string (a collision falls back to ``np.unique``). Other dtypes:
+    ``np.unique``."""
+    values = np.asarray(values)
+    n = int(values.shape[0])
+    if values.dtype.kind != "U" or n == 0 or values.dtype.itemsize == 0:
+        uniq, inverse = np.unique(values, return_inverse=True)
+        return uniq, inverse.reshape(-1)
+    code = np.full(n, -1, dtype=np.int64)
+    reps: list[int] = []
+    few = np.unique(values[:4096]).size <= FEW_DISTINCT  # else many distinct values: hash at once
+    for k in range(FEW_DISTINCT if few else 0):
+        first = int(np.argmax(code < 0))
+        if code[first] >= 0:
+            break
+        code[values == values[first]] = k
+        reps.append(first)
+    else:
+        if (code < 0).any():
+            hashed, reps = _hash_codes(values)
+            if hashed is None:
+                uniq, inverse = np.unique(values, return_inverse=True)
+                return uniq, inverse.reshape(-1)
+            code = hashed
+    uniq, rank = np.unique(values[np.asarray(reps, dtype=np.int64)], return_inverse=True)
+    return uniq, rank.reshape(-1)[code]
+
+
+def _hash_codes(values: np.ndarray) -> tuple[np.ndarray | None, list[int]]:
+    """(codes (n,), first row of each code) of a unicode array by hashing, or (None, []) on a hash collision."""
+    a = np.ascontiguousarray(values)
+    units = a.view(np.uint32).reshape(a.shape[0], a.dtype.itemsize // 4)
+    h = np.zeros(a.shape[0], dtype=np.uint64)
+    for c in range(units.shape[1]):
+        h *= np.uint64(1_000_003)
+        h ^= units[:, c]
+    _, first, code = np.unique(h, return_index=True, return_inverse=True)
+    code = code.reshape(-1)
+    if not np.array_equal(a, a[first][code]):
+        return None, []
+    return code.astype(np.int64), list(first)
+
+
 def lookup(keys: np.ndarray, table: dict, default: float = 0.0) -> np.ndarray:
-    """(n,) ``table[keys[i]]`` (``default`` where absent), in O(n log n): one dictionary look-up per distinct key.
+    """(n,) ``table[keys[i]]`` (``default`` where absent): one dictionary look-up per distinct key
+    (:func:`factorize`).
 
     ``keys`` (n,) of any sortable dtype; for composite keys pass a structured or string array."""
     if keys.shape[0] == 0:
         return np.zeros(0)
-    uniq, inverse = np.unique(keys, return_inverse=True)
-    values = np.array([table.get(k.item() if hasattr(k, "item") else k, default) for k in uniq], dtype=np.float64)
-    return values[inverse.reshape(-1)]
+    uniq, inverse = factorize(keys)
+    return _values(uniq, table, default)[inverse]
 
 
-def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[str, np.ndarray]]:
+def _values(uniq: np.ndarray, table: dict, default: float = 0.0) -> np.ndarray:
+    return np.array([table.get(k.item() if hasattr(k, "item") else k, default) for k in uniq], dtype=np.float64)
+
+
+def correct(
+    recording: Recording, report: EstimationReport, progress: Callable[[str, float], None] | None = None
+) -> dict[str, dict[str, np.ndarray]]:
     """Corrected columns of every table from the report's estimates (rows in the order of ``recording``).
+    ``progress(step, fraction)`` before each table (``radar table``, ``adsb table``, ``wam table``), the fraction
+    (0–1) of the rows done.
 
     Per-aircraft terms follow the ``track`` labels as they are: pass the recording the estimation
     labelled (:attr:`estimator.pipeline.Outcome.recording`, or ``problem.recording``), whose labels the
@@ -40,27 +103,34 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
     Rows of channels or aircraft without an estimate keep the terms that exist (others count as 0).
     """
     out: dict[str, dict[str, np.ndarray]] = {}
+    tell = progress or (lambda step, fraction: None)
     plots = recording.radar
     if plots is None:
         return out
+    counts = recording.table_counts()
+    total = max(sum(counts.values()), 1)
+    tell("radar table", 0.0)
     n = len(plots)
-    channel_key = np.char.add(np.char.add(plots.sensor.astype(str), "\x1f"), plots.channel.astype(str))
+    sensors, sensor_code = factorize(plots.sensor)
+    channels, channel_code = factorize(plots.channel)
+    pair = sensor_code * len(channels) + channel_code  # each row's (sensor, channel), as one index
+    pairs = [(str(s), str(c)) for s in sensors for c in channels]
     theta = np.zeros((n, N_TERMS))
     for k, name in enumerate(RADAR_TERMS):
-        theta[:, k] = lookup(
-            channel_key,
-            {
-                f"{s.sensor}\x1f{s.channel}": s.terms[name].estimate
-                for s in report.sensors
-                if s.channel in RADAR_CHANNELS and name in s.terms
-            },
-        )
+        estimates = {
+            (s.sensor, s.channel): s.terms[name].estimate
+            for s in report.sensors
+            if s.channel in RADAR_CHANNELS and name in s.terms
+        }
+        theta[:, k] = np.array([estimates.get(key, 0.0) for key in pairs], dtype=np.float64)[pair]
     delay = np.zeros(n)
+    tracks, track_code = factorize(plots.track)
     for ch, name in (("ssr", "ssr_transponder_delay_m"), ("modes", "modes_transponder_delay_m")):
-        rows = np.flatnonzero(plots.channel == ch)
-        delay[rows] = lookup(
-            plots.track[rows], {t.target: t.terms[name].estimate for t in report.targets if name in t.terms}
-        )
+        if ch not in channels:
+            continue
+        rows = np.flatnonzero(channel_code == int(np.searchsorted(channels, ch)))
+        values = _values(tracks, {t.target: t.terms[name].estimate for t in report.targets if name in t.terms})
+        delay[rows] = values[track_code[rows]]
     rng = (plots.range_m - theta[:, RadarTerm.RANGE_BIAS] - delay) / (1.0 + theta[:, RadarTerm.RANGE_GAIN])
     a = plots.azimuth_deg - theta[:, RadarTerm.AZIMUTH_BIAS]
     for _ in range(3):
@@ -77,8 +147,10 @@ def correct(recording: Recording, report: EstimationReport) -> dict[str, dict[st
         "time_corrected": plots.time - theta[:, RadarTerm.TIME_BIAS],
     }
     if recording.adsb is not None and len(recording.adsb):
+        tell("adsb table", counts.get("radar", 0) / total)
         out["adsb"] = _corrected_adsb(recording, report)
     if recording.wam is not None and len(recording.wam):
+        tell("wam table", (counts.get("radar", 0) + counts.get("adsb", 0)) / total)
         out["wam"] = _corrected_wam(recording, report)
     return out
 
@@ -106,9 +178,26 @@ def _corrected_wam(recording: Recording, report: EstimationReport) -> dict[str, 
             time_c[rows] = tab.time[rows] - row.terms["time_bias_s"].estimate
         idx = np.flatnonzero(rows)
         cells = wam_cells(xy[idx], sensor.cell_size_m)
-        keys = np.char.add(np.char.add(cells[:, 0].astype(str), ","), cells[:, 1].astype(str))
+        keys, inverse = _distinct_cells(cells)
         mine = [c for c in report.cells if c.sensor == sensor.id and c.terms["x_bias_m"].observable]
         for axis, name in ((0, "x_bias_m"), (1, "y_bias_m")):
-            xy[idx, axis] -= lookup(keys, {f"{c.cell[0]},{c.cell[1]}": c.terms[name].estimate for c in mine})
+            table = {(int(c.cell[0]), int(c.cell[1])): c.terms[name].estimate for c in mine}
+            xy[idx, axis] -= np.array([table.get(k, 0.0) for k in keys], dtype=np.float64)[inverse]
     lat, lon = plane.to_geodetic(xy)
     return {"lat_deg_corrected": lat, "lon_deg_corrected": lon, "time_corrected": time_c}
+
+
+def _distinct_cells(cells: np.ndarray) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """The distinct cells (i, j) of ``cells`` (n,2) int and each row's index into them, through one int64 key
+    per row (``np.unique(cells, axis=0)`` sorts rows and takes seconds on a day of WAM reports)."""
+    if not cells.shape[0]:
+        return [], np.zeros(0, dtype=np.int64)
+    lo, hi = cells.min(axis=0), cells.max(axis=0)
+    width = int(hi[1]) - int(lo[1]) + 1
+    if (int(hi[0]) - int(lo[0]) + 1) * width >= 2**62:  # cannot be one key: sort the rows
+        distinct, inverse = np.unique(cells, axis=0, return_inverse=True)
+    else:
+        key = (cells[:, 0] - lo[0]) * width + (cells[:, 1] - lo[1])
+        uniq, inverse = np.unique(key, return_inverse=True)
+        distinct = np.column_stack([uniq // width + lo[0], uniq % width + lo[1]])
+    return [(int(i), int(j)) for i, j in distinct], inverse.reshape(-1)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from datetime import datetime, timezone
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -51,6 +51,8 @@ COVERAGE_SECTORS = 72
 """Azimuth sectors of a channel's coverage outline (5° each)."""
 CHUNK_PLOTS = 300_000
 """Plots per chunk of the residual computation (bounds memory on a day of traffic)."""
+RESIDUALS_SHARE = 0.9
+"""Share of the residuals in the figures' time (:func:`figure_data`'s progress)."""
 STATUS = ("used", "rejected", "outside_segment")
 """Track vertex status: in a segment used by the estimate, in a segment rejected by the goodness-of-fit
 test, outside every constant-velocity segment."""
@@ -90,17 +92,19 @@ def segment_fit_residuals(z: np.ndarray, W: np.ndarray, tau: np.ndarray, seg: np
     return z - s[seg, :2] - tau[:, None] * s[seg, 2:]
 
 
-def plot_residuals(problem: Problem, x: np.ndarray, state: State, sel: np.ndarray):
+def plot_residuals(problem: Problem, x: np.ndarray, state: State, sel: np.ndarray, positions: bool = True):
     """Range/azimuth residuals (dR m, dθ deg, each (n,)) of plots ``sel`` (whole segments) at the estimate
     ``x`` against their segments' constant-velocity fit (module docstring), the plots' plane positions
-    corrected with ``x`` (n,2) and their corrected times (n,)."""
-    z, R, _, t, J = plot_model(problem, x, state.noise, state.segment_velocity, sel, state.segment_position)
+    corrected with ``x`` (n,2; None when not ``positions``) and their corrected times (n,)."""
+    z, R, _, t, J = plot_model(
+        problem, x, state.noise, state.segment_velocity, sel, state.segment_position, bias_jacobian=False
+    )
     seg = problem.segment[sel]
     _, local = np.unique(seg, return_inverse=True)
     tau = t - problem.segment_tref[seg]
     r = segment_fit_residuals(z, inverse_2x2(R), tau, local.reshape(-1))
     d = np.linalg.solve(J, r[:, :, None])[:, :, 0]
-    xy = z + geodesic_offset(problem, state.segment_position, state.segment_velocity, seg, t)
+    xy = z + geodesic_offset(problem, state.segment_position, state.segment_velocity, seg, t) if positions else None
     return d[:, 0], d[:, 1], xy, t
 
 
@@ -145,10 +149,13 @@ def _limit(*arrays: np.ndarray, floor: float) -> float:
     return float(np.ceil(lim / 10 ** np.floor(np.log10(lim)) * 2) / 2 * 10 ** np.floor(np.log10(lim)))
 
 
-def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
+def residual_figures(
+    problem: Problem, state: State, progress: Callable[[int, int], None] | None = None
+) -> tuple[list[dict], dict]:
     """Per radar channel: statistics, densities (or individual points) of range and azimuth residuals before
     and after correction against range, azimuth and time; also what the track vertices need from the same
-    per-plot pass (``xy`` (n,2) the plots' corrected plane positions, ``used`` (n,) bool: not rejected)."""
+    per-plot pass (``xy`` (n,2) the plots' corrected plane positions, ``used`` (n,) bool: not rejected).
+    ``progress(i, n)`` before chunk i (0-based) of the n chunks of plots."""
     x0 = np.zeros_like(state.x)
     rejected = (
         np.zeros(problem.segment_track.shape[0], dtype=bool)
@@ -158,9 +165,12 @@ def residual_figures(problem: Problem, state: State) -> tuple[list[dict], dict]:
     n = problem.n_plots
     res = {k: np.full(n, np.nan, dtype=np.float32) for k in ("dr0", "da0", "dr1", "da1")}
     xy = np.zeros((n, 2))
-    for sel in _chunks(problem):
+    chunks = _chunks(problem)
+    for i, sel in enumerate(chunks):
+        if progress is not None:
+            progress(i, len(chunks))
         for key, x in (("0", x0), ("1", state.x)):
-            dr, da, xy_k, _ = plot_residuals(problem, x, state, sel)
+            dr, da, xy_k, _ = plot_residuals(problem, x, state, sel, positions=key == "1")
             res["dr" + key][sel], res["da" + key][sel] = dr, da
             if key == "1":
                 xy[sel] = xy_k
@@ -329,10 +339,12 @@ def coverage(problem: Problem) -> list[dict]:
         counts = np.bincount(sec, minlength=COVERAGE_SECTORS) * step
         r99 = np.zeros(COVERAGE_SECTORS)
         h = np.zeros(COVERAGE_SECTORS)
+        by_sector = np.argsort(sec, kind="stable")  # each sector's plots in one slice, in their order
+        rr, hh = problem.range_m[m][by_sector], problem.height_m[m][by_sector]
+        bounds = np.searchsorted(sec[by_sector], np.arange(COVERAGE_SECTORS + 1))
         for s in np.flatnonzero(counts):
-            ms = sec == s
-            r99[s] = np.quantile(problem.range_m[m][ms], 0.99)
-            h[s] = np.median(problem.height_m[m][ms])
+            r99[s] = np.quantile(rr[bounds[s] : bounds[s + 1]], 0.99)
+            h[s] = np.median(hh[bounds[s] : bounds[s + 1]])
         geom = problem.geometries[int(problem.channel_radar[c])]
         centres = (np.arange(COVERAGE_SECTORS) + 0.5) * width
         site = problem.recording.setup.radar(sensor)
@@ -447,14 +459,22 @@ def recording_span(problem: Problem) -> dict:
     return {k: block[k] for k in ("span_utc", "table_spans_utc", "tables")}
 
 
-def figure_data(problem: Problem, state: State, report: Any = None, comparison: AdsbComparison | None = None) -> dict:
+def figure_data(
+    problem: Problem,
+    state: State,
+    report: Any = None,
+    comparison: AdsbComparison | None = None,
+    progress: Callable[[str, float], None] | None = None,
+) -> dict:
     """Bounded, JSON-serialisable figure data of the final ``state`` of ``problem`` (module docstring).
 
     ``report`` (the :class:`~estimator.results.EstimationReport` or its JSON) is not needed for any number
     here; when given, its channel list is checked against the problem's (a mismatched pair is an error).
     ``comparison``: the radar − ADS-B differences (:func:`estimator.adsb_reference.adsb_comparison`) when
-    already made for the report.
+    already made for the report. ``progress(step, fraction)``: what runs now and the fraction (0–1) of the
+    figures done (the residuals, two projections of every plot, are nearly all of it).
     """
+    tell = progress or (lambda step, fraction: None)
     if report is not None:
         data = report.to_json() if hasattr(report, "to_json") else report
         radar = {
@@ -462,15 +482,23 @@ def figure_data(problem: Problem, state: State, report: Any = None, comparison: 
         }
         if radar and radar != set(problem.channels):
             raise ValueError(f"report channels {sorted(radar)} are not the problem's {sorted(problem.channels)}")
-    residuals, extra = residual_figures(problem, state)
+    residuals, extra = residual_figures(
+        problem, state, lambda i, n: tell(f"residuals: chunk {i + 1} of {n}", RESIDUALS_SHARE * i / max(n, 1))
+    )
+    tell("ADS-B reference", RESIDUALS_SHARE)
+    adsb = adsb_reference(problem, state, comparison)
+    tell("tracks", RESIDUALS_SHARE + 0.03)
+    tracks = track_polylines(problem, extra["xy"], extra["used"])
+    tell("coverage", RESIDUALS_SHARE + 0.06)
+    outline = coverage(problem)
     return {
         "figures_version": FIGURES_VERSION,
         "recording": recording_span(problem),
         "sites": sites(problem),
         "residuals": residuals,
-        "adsb_reference": adsb_reference(problem, state, comparison),
-        "tracks": track_polylines(problem, extra["xy"], extra["used"]),
-        "coverage": coverage(problem),
+        "adsb_reference": adsb,
+        "tracks": tracks,
+        "coverage": outline,
         "cells": cell_outlines(problem),
         "segments": segment_statistics(problem, state),
         "delay_modes": {

@@ -97,6 +97,7 @@ def plot_model(
     segment_velocity: np.ndarray,
     sel: np.ndarray,
     segment_position: np.ndarray | None = None,
+    bias_jacobian: bool = True,
 ):
     """The linearised measurement model of plots ``sel`` at the estimate ``x``.
 
@@ -105,7 +106,7 @@ def plot_model(
     ``segment_position`` (S,2) is given (so that z follows the CV line of the plane), R (n,2,2) their
     covariance (G_R diag(σ²) G_Rᵀ),
     H (n,2,6) the bias projection of eq. (18) with the segment velocities, t (n,) corrected times, and
-    J (n,2,2) = ∂(x,y)/∂(range, azimuth).
+    J (n,2,2) = ∂(x,y)/∂(range, azimuth). H is None when not ``bias_jacobian`` (residuals only: the figures).
 
     Linearisation point. With ``segment_position`` (every pass after the first) J, R and H are evaluated
     where the aircraft is predicted to be — its segment's CV estimate at the corrected time plus the
@@ -129,7 +130,7 @@ def plot_model(
     z, rng, az, J = project_plots(problem, sel, rng, az, predicted)
     sites = np.array([geom.site_xy for geom in problem.geometries]).reshape(-1, 2)
     z = geodesy.unbiased_conversion(z, sites[problem.channel_radar[ch]], noise[ch, 1])
-    H = geodesy.track_bias_jacobian(J, rng, az, velocity)
+    H = geodesy.track_bias_jacobian(J, rng, az, velocity) if bias_jacobian else None
     R = geodesy.measurement_covariance(J, noise[ch, 0], noise[ch, 1])
     return z - delta, R, H, t, J
 

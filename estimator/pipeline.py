@@ -541,27 +541,46 @@ def finish(problem: Problem, state: State, comparison: AdsbComparison | None = N
     return build_report(on_day(problem, state), state, comparison)
 
 
+CONCLUDING_STEPS = {"report": 0.2, "figures": 0.4, "correcting": 0.2}
+"""Shares of :data:`CONCLUDING_SHARE` in :func:`conclude` (measured on a day of traffic: the radar − ADS-B
+comparison and the figures' residuals are the long parts); what remains is the caller's (a worker storing the
+corrected tables)."""
+
+
 def conclude(
     problem: Problem, state: State, corrected: bool = True, progress: ProgressFn | None = None, figures: bool = False
 ) -> Outcome:
     """The end of every estimation (CLI, workers, benchmarks): report, then the corrected columns of the
-    recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``."""
+    recording as associated by :func:`prepare`, and the HTML report's figure data when ``figures``.
+
+    ``progress`` follows each part: stage ``report`` (steps ``ADS-B comparison``, ``bias tables``), ``figures``
+    (``residuals: chunk i of n``, ...), ``correcting`` (``radar table``, ``adsb table``, ``wam table``), the
+    fraction moving through the first 80% of :data:`CONCLUDING_SHARE`."""
     report_progress = progress or (lambda stage, fraction, step: None)
     problem = on_day(problem, state)
-    end = 1.0 - CONCLUDING_SHARE
-    report_progress("report", end, "")
+    start = {}
+    at = 1.0 - CONCLUDING_SHARE
+    for stage, share in CONCLUDING_STEPS.items():
+        start[stage] = (at, share * CONCLUDING_SHARE)
+        at += share * CONCLUDING_SHARE
+
+    def tell(stage: str) -> Callable[[str, float], None]:
+        begin, width = start[stage]
+        return lambda step, fraction: report_progress(stage, begin + width * min(max(fraction, 0.0), 1.0), step)
+
+    report_step = tell("report")
+    report_step("ADS-B comparison", 0.0)
     comparison = adsb_comparison(problem, state)  # the report's and the figures' radar − ADS-B, made once
+    report_step("bias tables", 0.9)
     report = finish(problem, state, comparison)
     figure_data = None
     if figures:
         from estimator.figures import figure_data as make_figures
 
-        report_progress("figures", end + 0.2 * CONCLUDING_SHARE, "")
-        figure_data = make_figures(problem, state, report, comparison)
+        figure_data = make_figures(problem, state, report, comparison, progress=tell("figures"))
     columns = None
     if corrected:
-        report_progress("correcting", end + 0.4 * CONCLUDING_SHARE, "")
-        columns = correct(problem.recording, report)
+        columns = correct(problem.recording, report, progress=tell("correcting"))
     return Outcome(
         report=report,
         recording=problem.recording,

@@ -487,6 +487,15 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
         corrected = outcome.corrected or {}
         keys: dict[str, Any] = {"corrected": {}, "figures": f"jobs/{job_id}/figures.json"}
+        # the estimator's part of the concluding share is done; storing moves the progress through the rest
+        from estimator.pipeline import CONCLUDING_SHARE, CONCLUDING_STEPS
+
+        stored_from = 1.0 - CONCLUDING_SHARE * (1.0 - sum(CONCLUDING_STEPS.values()))
+        counts = {
+            t: len(getattr(rec, t)) for t in TABLES if corrected.get(t) is not None and getattr(rec, t) is not None
+        }
+        total, done = max(sum(counts.values()), 1), 0
+        _touch(rt, job_id, stage="correcting", step="storing the figure data", progress=stored_from)
         with rt.storage.writer(keys["figures"]) as fh:  # the HTML report's plot data (bounded size)
             fh.write(json.dumps(json_safe(outcome.figures), allow_nan=False).encode("utf-8"))
         from recording import write_table
@@ -499,6 +508,8 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                 rows = getattr(rec, table)
                 if columns is None or rows is None or not len(rows):
                     continue
+                fraction = stored_from + (1.0 - stored_from) * 0.95 * done / total
+                _touch(rt, job_id, stage="correcting", step=f"storing the {table} table", progress=fraction)
                 # Parquet: 3.4 M radar rows in 5-6 s and 71 MB against 25-28 s and 430 MB as CSV (measured, 2-core
                 # machine under load); the API makes the CSV on the
                 # first request for it (api.routes.results.corrected_in)
@@ -506,6 +517,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
                 path = write_table(rows, Path(tmp) / f"{table}.parquet", fmt="parquet", extra_columns=columns)
                 rt.storage.put_file(key, path, move=True)
                 keys["corrected"][table] = key
+                done += counts[table]
                 _touch(rt, job_id, step=f"corrected {table} table stored")
         if not hb["active"]:
             rt.storage.delete_prefix(f"jobs/{job_id}")

@@ -50,7 +50,7 @@ def test_progress_runs_through_every_step_and_never_goes_back():
     the passes, then the end; the fraction of the whole run never decreases and ends at 1 - CONCLUDING_SHARE
     before the corrected columns, within the documented shares."""
     from estimator.association import STEP_SHARES
-    from estimator.pipeline import CONCLUDING_SHARE, PREPARING_SHARE
+    from estimator.pipeline import CONCLUDING_SHARE, CONCLUDING_STEPS, PREPARING_SHARE
 
     calls: list[tuple[str, float, str]] = []
     outcome = estimator.run(
@@ -69,8 +69,13 @@ def test_progress_runs_through_every_step_and_never_goes_back():
     passes = [(stage, f, step) for stage, f, step in calls if stage in ("radar_track", "adsb_wam")]
     assert [step for _, _, step in passes] == ["radar pass 1 of 2", "radar pass 2 of 2"]
     assert passes[0][1] == pytest.approx(PREPARING_SHARE)
-    assert [stage for stage, _, _ in calls[-2:]] == ["report", "correcting"]
-    assert calls[-1][1] == pytest.approx(1.0 - CONCLUDING_SHARE + 0.4 * CONCLUDING_SHARE)
+    assert [(stage, step) for stage, _, step in calls[-3:]] == [
+        ("report", "ADS-B comparison"),
+        ("report", "bias tables"),
+        ("correcting", "radar table"),
+    ]
+    before_correcting = CONCLUDING_STEPS["report"] + CONCLUDING_STEPS["figures"]
+    assert calls[-1][1] == pytest.approx(1.0 - CONCLUDING_SHARE + before_correcting * CONCLUDING_SHARE)
     assert outcome.corrected is not None
 
 

@@ -344,6 +344,44 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
     assert job.status == "succeeded" and job.stage is None and job.step is None and job.progress == 1.0
 
 
+def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monkeypatch):
+    """While a worker concludes a job with radar, ADS-B and WAM the job's row names each part (the ADS-B
+    comparison, the figures' residual chunks, correcting and storing each table) and its progress moves from
+    the end of the passes towards 1 without going back."""
+    from estimator.pipeline import CONCLUDING_SHARE
+
+    job_id = new_job(rt, full_dir)
+    step = jobs.advance(rt, job_id, None)
+    while step.kind != "finish":
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    seen: list[tuple[str | None, str | None, float]] = []
+    touch = access.touch_job
+
+    def spy(session, **kw):
+        wrote = touch(session, **kw)
+        row = session.execute(select(Job.stage, Job.step, Job.progress).where(Job.id == job_id)).one()
+        seen.append(tuple(row))
+        return wrote
+
+    monkeypatch.setattr(access, "touch_job", spy)
+    assert jobs.finish(rt, job_id, step.iteration)
+    steps = [(stage, st) for stage, st, _ in seen if st is not None]
+    assert steps[:2] == [("report", "ADS-B comparison"), ("report", "bias tables")]
+    assert ("figures", "residuals: chunk 1 of 1") in steps
+    for table in ("radar", "adsb", "wam"):
+        assert ("correcting", f"{table} table") in steps
+        assert ("correcting", f"storing the {table} table") in steps
+    assert steps[-1] == ("correcting", "corrected wam table stored")
+    progress = [p for _, _, p in seen]
+    assert progress == sorted(progress)
+    assert progress[0] >= 1.0 - CONCLUDING_SHARE - 1e-12 and progress[-1] < 1.0
+    job = get_job(rt, job_id)
+    assert job.status == "succeeded" and job.progress == 1.0
+    assert set(job.result_keys["corrected"]) == {"radar", "adsb", "wam"}
+
+
 def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, prepare_calls):
     """Two hosts (own data directories and caches, the same database and S3 bucket, moto's in-process S3): the
     first prepares the job and stores the problem in the bucket, the second loads it from there for its chunks
