@@ -12,7 +12,8 @@ baseline, ...), and the table puts the medians side by side with the ratio; the 
 the figure data of both are compared (largest difference).
 
 Peak memory of a part: the process's resident high-water mark (``VmHWM``) reset before the part
-(``/proc/self/clear_refs``), so each figure is that part's own peak over what the process held before it.
+(``/proc/self/clear_refs``), so each figure is that part's own peak over what the process held before it; the
+process peak is the largest resident size of the measurement process during the parts (with the day loaded).
 """
 
 from __future__ import annotations
@@ -48,11 +49,15 @@ def _hwm_reset() -> None:
         pass
 
 
-def _hwm_mb() -> float:
+def _status_mb(field: str) -> float:
     for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmHWM:"):
+        if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
+
+
+def _hwm_mb() -> float:
+    return _status_mb("VmHWM")
 
 
 def prepared_day(flights: int, hours: float, seed: int, cache: Path) -> tuple[Path, Path]:
@@ -98,7 +103,8 @@ def measure(source: Path, cache: Path, out: Path) -> None:
     state = artifacts.load_file(cache / "state.npz")
     times: dict[str, float] = {}
     peaks: dict[str, float] = {}
-    base = _hwm_mb()
+    highs: dict[str, float] = {}
+    base = _status_mb("VmRSS")
 
     def part(name, fn, *args, **kw):
         _hwm_reset()
@@ -106,7 +112,8 @@ def measure(source: Path, cache: Path, out: Path) -> None:
         t = time.perf_counter()
         value = fn(*args, **kw)
         times[name] = time.perf_counter() - t
-        peaks[name] = _hwm_mb() - before
+        highs[name] = _hwm_mb()
+        peaks[name] = highs[name] - before
         return value
 
     comparison = part("adsb_comparison", adsb_comparison, problem, state)
@@ -127,7 +134,9 @@ def measure(source: Path, cache: Path, out: Path) -> None:
                 storage.put_file(f"jobs/bench/corrected/{table}.parquet", path, move=True)
 
         part("store", store)
-    out.write_text(json.dumps({"times": times, "peaks_mb": peaks, "rss_before_mb": base}))
+    out.write_text(
+        json.dumps({"times": times, "peaks_mb": peaks, "process_mb": highs, "rss_loaded_mb": base}, sort_keys=True)
+    )
     np.savez(out.with_suffix(".npz"), **{f"{t}:{c}": v for t, cols in columns.items() for c, v in cols.items()})
     doc = {"report": json_safe(report.to_json()), "figures": json_safe(figures)}
     doc["report"].get("diagnostics", {}).pop("timings_s", None)
@@ -222,6 +231,10 @@ def main(argv: list[str] | None = None) -> None:
         total = "".join(f"{totals[n]:23.2f}s{'':10s}" for n in names)
         ratio = f"{totals[names[0]] / totals[names[1]]:10.1f}x" if len(names) == 2 else ""
         print(f"{'total':18s}" + total + ratio)
+        high = "".join(
+            f"{'':24s}{statistics.median(max(r['process_mb'].values()) for r in runs[n]):10.0f}" for n in names
+        )
+        print(f"{'process peak MB':18s}" + high)
         if len(names) == 2:
             worst, same = _differences(outs[names[0]], outs[names[1]])
             print(f"corrected columns: largest |difference| {worst:.3g}; report and figure data identical: {same}")

@@ -91,6 +91,13 @@ def _interpolate_sorted(s_time, s_x, s_y, begin, end, time, max_gap_s, ok, ref):
         ref[k, 1] = s_y[lo - 1] + f * (s_y[lo] - s_y[lo - 1])
 
 
+def _load_kernel() -> None:
+    """Compile (or load from numba's cache) the kernel of :func:`interpolate_reports` with one tiny call, before
+    a day's temporaries are allocated (measured on a day of traffic: loading it mid-way left 340 MB more
+    resident after the comparison)."""
+    interpolate_reports(np.array([0, 0]), np.array([0.0, 1.0]), np.zeros((2, 2)), np.array([0]), np.array([0.5]))
+
+
 def report_order(report_track: np.ndarray, report_time: np.ndarray) -> np.ndarray:
     """(m,) the reports' indices in (aircraft, time) order, equal stamps of an aircraft in their given order (a
     stable sort; nan stamps last): what :func:`interpolate_reports` searches, made once when several calls share
@@ -273,6 +280,7 @@ def plot_differences(problem: Problem, state: State, x: np.ndarray, plots: np.nd
 def adsb_comparison(problem: Problem, state: State) -> AdsbComparison:
     """Radar − ADS-B of the plots in segments not rejected by the goodness-of-fit test, before (x = 0) and
     after (x = the final estimate) correction; ``used`` = a reference in both (none without ADS-B)."""
+    _load_kernel()
     plots = np.ones(problem.n_plots, dtype=bool)
     if state.segment_rejected is not None:
         plots &= ~state.segment_rejected[problem.segment]
