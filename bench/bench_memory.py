@@ -53,22 +53,23 @@ def _estimate(checkout: Path, recording_dir: Path, out: Path) -> tuple[float, fl
     return wall, usage.ru_maxrss / 1e6  # kB -> GB
 
 
-def _numbers(value, path=""):
+def report_numbers(value, path=""):
+    """Every number of a report's JSON, keyed by its path (timings left out: they are wall-clock)."""
     if isinstance(value, dict):
         for k, v in value.items():
             if "timing" not in k and "seconds" not in k:
-                yield from _numbers(v, f"{path}/{k}")
+                yield from report_numbers(v, f"{path}/{k}")
     elif isinstance(value, list):
         for i, v in enumerate(value):
-            yield from _numbers(v, f"{path}/{i}")
+            yield from report_numbers(v, f"{path}/{i}")
     elif isinstance(value, (int, float)) and not isinstance(value, bool):
         yield path, float(value)
 
 
 def worst_difference(a_path: Path, b_path: Path) -> tuple[float, int, int]:
     """(worst relative difference, numbers that differ, numbers) between two reports."""
-    a = dict(_numbers(json.loads(a_path.read_text())))
-    b = dict(_numbers(json.loads(b_path.read_text())))
+    a = dict(report_numbers(json.loads(a_path.read_text())))
+    b = dict(report_numbers(json.loads(b_path.read_text())))
     keys = a.keys() & b.keys()
     differ = [k for k in keys if a[k] != b[k] and not (np.isnan(a[k]) and np.isnan(b[k]))]
     worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-300) for k in differ), default=0.0)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import estimator
+from bench.bench_memory import report_numbers
 from estimator import track_stage
 from estimator.pipeline import initial_state, prepare
 from simulator import simulate
@@ -22,19 +23,6 @@ def recording():
 @pytest.fixture(scope="module")
 def problem(recording):
     return prepare(recording, None)
-
-
-def _numbers(value, path=""):
-    """Every number of a report's JSON, keyed by its path (timings left out: they are wall-clock)."""
-    if isinstance(value, dict):
-        for k, v in value.items():
-            if "timing" not in k and "seconds" not in k:
-                yield from _numbers(v, f"{path}/{k}")
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            yield from _numbers(v, f"{path}/{i}")
-    elif isinstance(value, (int, float)) and not isinstance(value, bool):
-        yield path, float(value)
 
 
 @pytest.mark.parametrize("reports", [False, True])
@@ -96,7 +84,7 @@ def test_estimate_in_batches_is_the_estimate_in_one(recording, monkeypatch, mode
     one = estimator.run(recording, {"mode": mode}, corrected=False).report.to_json()
     monkeypatch.setattr(track_stage, "TRACK_PASS_ROWS", 3000)
     batched = estimator.run(recording, {"mode": mode}, corrected=False).report.to_json()
-    a, b = dict(_numbers(batched)), dict(_numbers(one))
+    a, b = dict(report_numbers(batched)), dict(report_numbers(one))
     assert a.keys() == b.keys()
     differ = [k for k in b if a[k] != b[k] and not (np.isnan(a[k]) and np.isnan(b[k]))]
     worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-300) for k in differ), default=0.0)

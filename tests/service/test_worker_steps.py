@@ -301,13 +301,9 @@ def unlabelled_dir(tmp_path_factory) -> Path:
     return out
 
 
-def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, monkeypatch):
-    """While the first worker prepares an unlabelled recording the job's row says which step runs (both
-    associations, the first estimate, segmentation) and its progress moves from 0 to PREPARING_SHARE; the
-    passes then carry their number, and the finished job has no step left."""
-    from estimator.pipeline import PREPARING_SHARE
-
-    job_id = new_job(rt, unlabelled_dir)
+def watch_job_row(monkeypatch, job_id: str):
+    """Record (stage, step, progress) of the job's row after every ``touch_job``; returns (the records, the
+    real ``touch_job`` to put back)."""
     seen: list[tuple[str | None, str | None, float]] = []
     touch = access.touch_job
 
@@ -318,6 +314,17 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
         return wrote
 
     monkeypatch.setattr(access, "touch_job", spy)
+    return seen, touch
+
+
+def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, monkeypatch):
+    """While the first worker prepares an unlabelled recording the job's row says which step runs (both
+    associations, the first estimate, segmentation) and its progress moves from 0 to PREPARING_SHARE; the
+    passes then carry their number, and the finished job has no step left."""
+    from estimator.pipeline import PREPARING_SHARE
+
+    job_id = new_job(rt, unlabelled_dir)
+    seen, touch = watch_job_row(monkeypatch, job_id)
     step = jobs.advance(rt, job_id, None)
     preparing = [(st, p) for stage, st, p in seen if stage == "preparing"]
     steps = [st for k, (st, _) in enumerate(preparing) if k == 0 or st != preparing[k - 1][0]]  # as a poller sees
@@ -356,16 +363,7 @@ def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monk
         for k in step.chunks:
             jobs.run_chunk(rt, job_id, step.iteration, k)
         step = jobs.fuse_iteration(rt, job_id, step.iteration)
-    seen: list[tuple[str | None, str | None, float]] = []
-    touch = access.touch_job
-
-    def spy(session, **kw):
-        wrote = touch(session, **kw)
-        row = session.execute(select(Job.stage, Job.step, Job.progress).where(Job.id == job_id)).one()
-        seen.append(tuple(row))
-        return wrote
-
-    monkeypatch.setattr(access, "touch_job", spy)
+    seen, touch = watch_job_row(monkeypatch, job_id)
     assert jobs.finish(rt, job_id, step.iteration)
     steps = [(stage, st) for stage, st, _ in seen if st is not None]
     assert steps[:2] == [("report", "ADS-B comparison"), ("report", "bias tables")]
