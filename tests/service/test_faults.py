@@ -542,12 +542,11 @@ class PostgresServer:
         if not pid_file.exists():
             return
         pid = int(pid_file.read_text().split()[0])
-        for child in children(pid):
-            os.kill(child, signal.SIGKILL)
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
+        for process in [*children(pid), pid]:
+            try:
+                os.kill(process, signal.SIGKILL)
+            except ProcessLookupError:  # a backend that ended between the listing and the kill
+                pass
         wait_until(
             lambda: not Path(f"/proc/{pid}").exists() or "Z" in Path(f"/proc/{pid}/stat").read_text(),
             20,
