@@ -572,7 +572,7 @@ def conclude(
     report_step("ADS-B comparison", 0.0)
     comparison = adsb_comparison(problem, state)  # the report's and the figures' radar − ADS-B, made once
     report_step("bias tables", 0.9)
-    report = finish(problem, state, comparison)
+    report = build_report(problem, state, comparison)  # the problem is on the day already (finish would redo it)
     figure_data = None
     if figures:
         from estimator.figures import figure_data as make_figures
