@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     import simulator
-    from bench.bench_report_day import day_recording
+    from bench.bench_report_day import write_day
     from recording import write_recording
 
     commit = subprocess.run(
@@ -138,29 +138,15 @@ def main(argv: list[str] | None = None) -> None:
     ).stdout.strip()
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp_name:
         tmp = Path(tmp_name)
-        rec, copies, span = day_recording(args.flights, args.hours, args.seed)
-        # the copies overlap in time: a recorder writes each table in time order (what the loader checks)
-        rec = replace(
-            rec,
-            **{
-                name: getattr(rec, name).take(np.argsort(getattr(rec, name).time, kind="stable"))
-                for name in rec.table_counts()
-            },
-        )
-        flights = len(np.unique(rec.radar.track[rec.radar.track != ""]))
-        counts = rec.table_counts()
         day = tmp / "day"
-        write_recording(rec, day, "parquet")
+        rec, summary = write_day(day, args.flights, args.hours, args.seed)
         small = tmp / "small"
         small_rec = simulator.simulate("small_full", args.seed).recording
         write_recording(small_rec, small, "parquet")
         del small_rec
         if not args.worker_chunks:
             del rec
-        print(
-            f"day: {copies} copies of full seed {args.seed}, {span / 3600:.1f} h, {flights} flights, "
-            f"{sum(counts.values()):,} rows ({', '.join(f'{k} {v:,}' for k, v in counts.items())})"
-        )
+        print(summary)
         base = tmp / "baseline"
         subprocess.run(
             ["git", "worktree", "add", "--detach", str(base), commit], cwd=ROOT, check=True, capture_output=True

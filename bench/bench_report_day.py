@@ -48,6 +48,29 @@ def day_recording(flights: int, hours: float, seed: int):
     return replace(rec, **out), copies, (copies - 1) * shift + t1 - t0
 
 
+def write_day(directory: Path, flights: int, hours: float, seed: int, *, unlabelled: bool = False):
+    """Write the day of :func:`day_recording` to ``directory`` as the recording contract's Parquet files (each
+    table in time order, as a recorder writes it; ``unlabelled``: every ``track`` emptied, so that a job
+    associates the rows first). Returns ``(the recording as written, a one-line summary of the day)``."""
+    from recording import write_recording
+
+    rec, copies, span = day_recording(flights, hours, seed)
+    tables = {name: getattr(rec, name) for name in rec.table_counts()}
+    n_flights = len(np.unique(rec.radar.track[rec.radar.track != ""]))
+    ordered = {}
+    for name, table in tables.items():
+        table = table.take(np.argsort(table.time, kind="stable"))
+        ordered[name] = table.replace(track=np.full(len(table), "", dtype=table.track.dtype)) if unlabelled else table
+    rec = replace(rec, **ordered)
+    write_recording(rec, directory, "parquet")
+    counts = rec.table_counts()
+    return rec, (
+        f"day: {copies} copies of full seed {seed}, {span / 3600:.1f} h, {n_flights} flights, "
+        f"{sum(counts.values()):,} rows ({', '.join(f'{k} {v:,}' for k, v in counts.items())})"
+        + (", unlabelled" if unlabelled else "")
+    )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--flights", type=int, default=2000)

@@ -447,13 +447,21 @@ def upload_recording(client: httpx.Client, files: list[Path], sensors: Path) -> 
 
 
 def follow_job(
-    client: httpx.Client, job_id: str, echo: Callable[[str], object], timeout: float = 1800.0, interval: float = 0.5
+    client: httpx.Client,
+    job_id: str,
+    echo: Callable[[str], object],
+    timeout: float = 1800.0,
+    interval: float = 0.5,
+    on_poll: Callable[[dict[str, Any]], object] | None = None,
 ) -> dict[str, Any]:
-    """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/step/progress change."""
+    """Poll GET /jobs/{id} until it ends, calling ``echo(line)`` whenever status/stage/step/progress change
+    (and ``on_poll(job)`` with every job read, if given)."""
     deadline = time.monotonic() + timeout
     seen = None
     while True:
         job = client.get(f"/jobs/{job_id}").raise_for_status().json()
+        if on_poll is not None:
+            on_poll(job)
         now = (job["status"], job["stage"], job.get("step"), round(job["progress"], 2), job["iteration"])
         if now != seen:
             echo(
