@@ -162,24 +162,7 @@ def _reassociated(
     the second association is used when it changes anything."""
     from estimator.association import associate
 
-    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
-    x = np.zeros(quick.index.size)
-    velocity, position = quick.segment_velocity, quick.segment_position
-    tracks = np.arange(quick.index.n_tracks)
-    for k in range(2):
-        tell("first_estimate")(f"radar pass {k + 1} of 2", k / 2)
-        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
-        x = fuse_radar(quick, x, [part]).x
-        velocity, position = velocity.copy(), position.copy()
-        velocity[part.segments] = part.segment_velocity
-        position[part.segments] = part.segment_position
-    theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
-    time_offsets = {key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)}
-    position_offsets = {
-        key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
-        for c, key in enumerate(quick.channels)
-    }
-    tell("first_estimate")("radar pass 2 of 2", 1.0)
+    time_offsets, position_offsets = first_estimate_offsets(labelled, options, atmosphere, tell("first_estimate"))
     second = associate(
         recording,
         time_offsets=time_offsets,
@@ -195,6 +178,39 @@ def _reassociated(
     if changed:
         return second.recording, second.report, changed
     return labelled, report, 0
+
+
+def first_estimate_offsets(
+    labelled: Recording,
+    options: EstimationOptions,
+    atmosphere: AtmosphereSolution,
+    tell: Callable[[str, float], None] | None = None,
+) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], tuple[float, float]]]:
+    """``(time_offsets, position_offsets)`` of a first radar estimate of ``labelled`` (two Gauss–Newton passes
+    of the staged radar phase): per channel ``(sensor, channel)`` the time bias (s), and the range (m) and
+    azimuth (deg) biases, which steer the re-association. Its problem is dropped on return, so that the second
+    association does not hold it."""
+    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
+    x = np.zeros(quick.index.size)
+    velocity, position = quick.segment_velocity, quick.segment_position
+    tracks = np.arange(quick.index.n_tracks)
+    for k in range(2):
+        if tell is not None:
+            tell(f"radar pass {k + 1} of 2", k / 2)
+        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
+        x = fuse_radar(quick, x, [part]).x
+        velocity, position = velocity.copy(), position.copy()
+        velocity[part.segments] = part.segment_velocity
+        position[part.segments] = part.segment_position
+    theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
+    time_offsets = {key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)}
+    position_offsets = {
+        key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
+        for c, key in enumerate(quick.channels)
+    }
+    if tell is not None:
+        tell("radar pass 2 of 2", 1.0)
+    return time_offsets, position_offsets
 
 
 def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
