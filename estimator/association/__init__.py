@@ -40,6 +40,8 @@ One module per part, each with its equations and array shapes:
 :mod:`estimator.association.report`            row statuses (:data:`REASONS`), aircraft labels, the account
 :mod:`estimator.association.options`           :class:`AssociationOptions`, every gate and tolerance
 :mod:`estimator.association.driver`            :func:`associate`: the steps in order
+:mod:`estimator.association.windows`           long recordings: time windows with overlap, associated one by
+                                               one and stitched across their borders
 =============================================  =================================================================
 
 The numba kernels read their data as a few named tuples of arrays (numba passes them as they are and
@@ -74,10 +76,12 @@ from estimator.association import (
     swaps,
     trajectory,
     tracks,
+    windows,
 )
 from estimator.association.driver import STEP_SHARES, associate
 from estimator.association.options import AssociationOptions
 from estimator.association.report import REASONS, AssociationReport, AssociationResult, ChannelAssociation
+from estimator.association.windows import Window, WindowLabels, associate_window, association_windows, stitch
 from estimator.numba_cache import stamp_kernel_caches
 
 stamp_kernel_caches((clusters, driver, gates, grid, kalman, links, options, report, rows, swaps, trajectory, tracks))
@@ -89,5 +93,10 @@ __all__ = [
     "ChannelAssociation",
     "REASONS",
     "STEP_SHARES",
+    "Window",
+    "WindowLabels",
     "associate",
+    "associate_window",
+    "association_windows",
+    "stitch",
 ]

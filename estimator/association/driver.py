@@ -13,13 +13,16 @@
    ``too_short`` for a dissolved strand, ``no_gate``), labels named and written, report
    (:mod:`estimator.association.report`).
 
-Seconds per step are in ``AssociationReport.timings``.
+Seconds per step are in ``AssociationReport.timings``. A recording spanning more than
+``AssociationOptions.window_s`` is associated in time windows with overlap and stitched
+(:mod:`estimator.association.windows`); steps 1-6 are then :func:`label_rows` on each window's rows.
 """
 
 from __future__ import annotations
 
 import time as _time
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,12 +52,12 @@ from estimator.association.report import (
     build_report,
     output_tables,
 )
-from estimator.association.rows import KIND_PSR, channel_arrays, collect_rows
+from estimator.association.rows import KIND_PSR, Rows, channel_arrays, collect_rows
 from estimator.association.tracks import strands_from_ids, track_ids
 from estimator.heights import CONVENTION, HeightModel
 from estimator.types import Recording
 
-__all__ = ["STEP_SHARES", "associate"]
+__all__ = ["STEP_SHARES", "LabelledRows", "Laps", "associate", "label_rows"]
 
 STEP_SHARES = {
     "project": 0.28,
@@ -97,22 +100,78 @@ def associate(
     the report.
 
     ``progress(step, fraction)`` is called after each step with the step's name and the fraction of the
-    association done (:data:`STEP_SHARES`).
+    association done (:data:`STEP_SHARES`); for a recording of several windows
+    (:func:`~estimator.association.windows.association_windows`) the step is ``window i of n: step``, then
+    ``stitch``.
     """
     options = options or AssociationOptions()
     if not isinstance(options, AssociationOptions):
         raise TypeError("options must be an AssociationOptions")
-    timings: dict[str, float] = {}
-    clock = _time.perf_counter()
+    from estimator.association import windows  # windows imports this module
 
-    def lap(name: str) -> None:
-        nonlocal clock
+    parts = windows.association_windows(recording, options)
+    if len(parts) > 1:
+        return windows.associate_windowed(
+            recording,
+            parts,
+            options,
+            time_offsets,
+            position_offsets=position_offsets,
+            height_model=height_model,
+            progress=progress,
+        )
+    lap = Laps(progress)
+    labelled = label_rows(recording, options, time_offsets, position_offsets, height_model, lap)
+    new_rec, status_by_table = output_tables(
+        recording, labelled.rows, labelled.row_cluster, labelled.names, labelled.status
+    )
+    report = build_report(labelled.rows, labelled.status, labelled.names, labelled.C, options)
+    lap("output")
+    report.timings = lap.timings
+    return AssociationResult(recording=new_rec, report=report, status=status_by_table)
+
+
+class Laps:
+    """Seconds per step (``timings``), measured from one call to the next; ``progress(step, fraction)`` is
+    told after each step with the fraction of the association done (:data:`STEP_DONE`)."""
+
+    def __init__(self, progress: Callable[[str, float], None] | None = None) -> None:
+        self.timings: dict[str, float] = {}
+        self.progress = progress
+        self.clock = _time.perf_counter()
+
+    def __call__(self, name: str) -> None:
         now = _time.perf_counter()
-        timings[name] = round(now - clock, 4)
-        clock = now
-        if progress is not None:
-            progress(name, STEP_DONE[name])
+        self.timings[name] = round(now - self.clock, 4)
+        self.clock = now
+        if self.progress is not None:
+            self.progress(name, STEP_DONE[name])
 
+
+@dataclass(frozen=True)
+class LabelledRows:
+    """Steps 1-6 of the driver on one recording: ``rows`` (:class:`~estimator.association.rows.Rows`, n rows),
+    ``row_cluster`` (n,) int64 aircraft index in ``0..C-1`` of every row (-1 none; rows labelled in the input
+    carry their label's aircraft when it has strands), ``status`` (n,) int8 :data:`REASONS` index,
+    ``names`` (C,) the label of each aircraft (:func:`~estimator.association.report.aircraft_names`)."""
+
+    rows: Rows
+    row_cluster: np.ndarray
+    status: np.ndarray
+    names: list[str]
+    C: int
+
+
+def label_rows(
+    recording: Recording,
+    options: AssociationOptions,
+    time_offsets: dict[tuple[str, str], float] | None,
+    position_offsets: dict[tuple[str, str], tuple[float, float]] | None,
+    height_model: HeightModel,
+    lap: Callable[[str], None],
+) -> LabelledRows:
+    """Steps 1-6 of the module docstring on ``recording`` (everything but the output tables and the report;
+    ``lap(step)`` is called after each step up to ``plot_gates``)."""
     rows = collect_rows(recording, options, time_offsets, position_offsets, height_model)
     cha = channel_arrays(rows)
     lap("project")
@@ -169,8 +228,4 @@ def associate(
     left = free & (row_cluster < 0) & (status == R_NO_GATE)
     status[left] = fallback[left]
     names = aircraft_names(rows, st, strand_cluster, row_cluster, C)
-    new_rec, status_by_table = output_tables(recording, rows, row_cluster, names, status)
-    report = build_report(rows, status, names, C, options)
-    lap("output")
-    report.timings = timings
-    return AssociationResult(recording=new_rec, report=report, status=status_by_table)
+    return LabelledRows(rows=rows, row_cluster=row_cluster, status=status, names=names, C=C)

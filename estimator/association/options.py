@@ -92,6 +92,18 @@ class AssociationOptions:
     """Cell size of the candidate search grid."""
     grid_bucket_s: float = 60.0
     """Time bucket of the candidate search grid."""
+    window_s: float = 7200.0
+    """Core length of a time window (:mod:`estimator.association.windows`): a recording spanning longer is
+    associated window by window and stitched; a shorter one in one piece, as before. Two hours: about a
+    flight's length, a twelfth of a day (twelve tasks to spread over workers), a sub-recording of ~0.3 M rows
+    per hour of a busy day's traffic, and the overlaps add only ``2 window_overlap_s / window_s`` = 25 % rows."""
+    window_overlap_s: float = 900.0
+    """Seconds of data each window reads beyond each end of its core. It must exceed what one decision of the
+    association can span: a local track bridges at most ``max(3.5 scans, max_extrapolation_s)`` (~45 s), the
+    continuity test ``continuity_gap_s`` plus a scan (~75 s), an aircraft must last ``min_aircraft_duration_s``
+    (30 s); 900 s is ten times that, so a row at a core border is associated with a quarter hour of its
+    aircraft on either side, and neighbouring windows share hundreds of rows per aircraft to stitch on.
+    At most ``window_s / 2`` (only neighbouring windows share rows)."""
 
     def __post_init__(self) -> None:
         positive = (
@@ -119,6 +131,8 @@ class AssociationOptions:
             "grid_cell_m",
             "grid_bucket_s",
             "min_aircraft_duration_s",
+            "window_s",
+            "window_overlap_s",
         )
         for name in positive:
             v = getattr(self, name)
@@ -140,6 +154,8 @@ class AssociationOptions:
             raise ValueError("association option min_aircraft_rows must be >= 2")
         if self.ambiguity_margin < 0 or self.plot_ambiguity_margin < 0 or self.track_ambiguity_margin < 0:
             raise ValueError("association ambiguity margins must be >= 0")
+        if self.window_overlap_s > self.window_s / 2:
+            raise ValueError("association option window_overlap_s must be at most window_s / 2")
         if self.max_height_m <= self.nominal_height_m:
             raise ValueError("association option max_height_m must exceed nominal_height_m")
 

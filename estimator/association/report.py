@@ -32,6 +32,7 @@ __all__ = [
     "AssociationResult",
     "aircraft_names",
     "build_report",
+    "gate_summary",
     "output_tables",
 ]
 
@@ -177,6 +178,24 @@ def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_clus
     return names
 
 
+def gate_summary(options: AssociationOptions) -> dict[str, float]:
+    """The gate thresholds and tolerances of ``options`` as the report lists them (``AssociationReport.gates``)."""
+    return {
+        "plot_and_link_chi2": options.gate,
+        "track_chi2": options.track_gate,
+        "gate_probability": options.gate_probability,
+        "noise_scale": options.noise_scale,
+        "range_bias_bound_m": options.range_bias_m,
+        "azimuth_bias_bound_deg": options.azimuth_bias_deg,
+        "time_bias_bound_s": options.time_bias_s,
+        "adsb_time_bias_bound_s": options.adsb_time_bias_s,
+        "wam_bias_bound_m": options.wam_bias_m,
+        "bias_bound_sigmas": options.bias_bound_sigmas,
+        "height_gate_m": options.height_gate_m,
+        "link_min_fraction": options.link_min_fraction,
+    }
+
+
 def build_report(
     rows: Rows, status: np.ndarray, names: list[str], C: int, options: AssociationOptions
 ) -> AssociationReport:
@@ -202,20 +221,7 @@ def build_report(
             )
         )
     labels_out = set(rows.labels) | set(names)
-    gates = {
-        "plot_and_link_chi2": options.gate,
-        "track_chi2": options.track_gate,
-        "gate_probability": options.gate_probability,
-        "noise_scale": options.noise_scale,
-        "range_bias_bound_m": options.range_bias_m,
-        "azimuth_bias_bound_deg": options.azimuth_bias_deg,
-        "time_bias_bound_s": options.time_bias_s,
-        "adsb_time_bias_bound_s": options.adsb_time_bias_s,
-        "wam_bias_bound_m": options.wam_bias_m,
-        "bias_bound_sigmas": options.bias_bound_sigmas,
-        "height_gate_m": options.height_gate_m,
-        "link_min_fraction": options.link_min_fraction,
-    }
+    gates = gate_summary(options)
     return AssociationReport(
         channels=chans,
         aircraft=len(labels_out),
