@@ -362,7 +362,7 @@ def stitch(
     present = np.zeros(labels.shape[0], dtype=bool)
     for nodes in node_of.values():
         present[nodes[nodes >= 0]] = True
-    names = np.full(labels.shape[0], "", dtype=object)
+    names = [""] * labels.shape[0]
     k = 0
     for r in np.flatnonzero(present)[np.argsort(first[present], kind="stable")].tolist():
         lab = uf.label[r]
@@ -375,7 +375,8 @@ def stitch(
             if name not in input_labels:
                 break
         names[r] = name
-    made = [str(nm) for nm in names[present].tolist()]
+    made = [names[r] for r in np.flatnonzero(present).tolist()]
+    name_of = np.array(names or [""], dtype=np.str_)
 
     out_tables = {}
     for name, tbl in tables.items():
@@ -384,7 +385,7 @@ def stitch(
         new = track.astype(f"<U{width}")
         sel = (track == "") & (node_of[name] >= 0)
         if sel.any():
-            new[sel] = names[node_of[name][sel]].astype(f"<U{width}")
+            new[sel] = name_of[node_of[name][sel]]
         out_tables[name] = tbl.replace(track=new)  # type: ignore[attr-defined]
     new_rec = Recording(setup=recording.setup, **out_tables)  # type: ignore[arg-type]
 

@@ -1,0 +1,258 @@
+"""Association in time windows with overlap, stitched across the borders (estimator.association.windows).
+
+- a recording shorter than one window is one window and associated exactly as without windows; one window
+  through associate_window and stitch gives the same result too;
+- a multi-hour unlabelled recording in half-hour windows: rows whose aircraft differs from the whole
+  association (matched as pipeline._assignment_changes does) <= 0.5 % (measured: 0 of 643,590 rows), the
+  same aircraft with the same rows each, every aircraft crossing a border under one label, every row
+  counted once in the report;
+- the bias estimates of the two labellings agree within 0.01 sigma (small_full in 300 s windows; the full
+  scenario in 1800 s windows is marked slow);
+- the stitching rules on hand-made windows: mutual majority, a conflict joins only the best pair, two
+  input labels are never joined;
+- WindowLabels round trip through np.savez / np.load(allow_pickle=False).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import json
+
+import numpy as np
+import pytest
+
+import estimator
+from estimator.association import (
+    REASONS,
+    AssociationOptions,
+    Window,
+    WindowLabels,
+    associate,
+    associate_window,
+    association_windows,
+    stitch,
+)
+from estimator.association.report import R_ASSOCIATED, R_NO_GATE
+from estimator.association.windows import window_channels
+from estimator.pipeline import _assignment_changes
+from simulator import simulate
+
+TABLES = ("radar", "adsb", "wam")
+WHOLE = AssociationOptions(window_s=1e9)
+
+
+def _tables(rec):
+    return [t for t in TABLES if getattr(rec, t) is not None]
+
+
+def _same_result(a, b) -> None:
+    """Identical tracks, statuses and reports (timings left out)."""
+    for t in _tables(a.recording):
+        ta, tb = getattr(a.recording, t).track, getattr(b.recording, t).track
+        assert ta.dtype == tb.dtype and np.array_equal(ta, tb), t
+        assert a.status[t].dtype == b.status[t].dtype and np.array_equal(a.status[t], b.status[t]), t
+    ja, jb = a.report.to_json(), b.report.to_json()
+    ja.pop("timings")
+    jb.pop("timings")
+    assert json.dumps(ja, sort_keys=True) == json.dumps(jb, sort_keys=True)
+
+
+def _changed(a, b) -> tuple[int, int]:
+    """(rows whose aircraft differs between the two results, rows)."""
+    changed = sum(
+        _assignment_changes(getattr(a.recording, t).track, getattr(b.recording, t).track) for t in _tables(a.recording)
+    )
+    return changed, sum(len(getattr(a.recording, t)) for t in _tables(a.recording))
+
+
+def _assert_every_row_counted(result) -> None:
+    rep = result.report
+    for t in _tables(result.recording):
+        tot = rep.table(t)
+        assert tot["rows"] == len(getattr(result.recording, t)) == result.status[t].size
+        assert tot["rows"] == tot["labelled"] + tot["associated"] + sum(tot["left_out"].values()), t
+        counts = np.bincount(result.status[t], minlength=len(REASONS))
+        assert tot["associated"] == counts[R_ASSOCIATED]
+    for c in rep.channels:
+        assert c.rows == c.labelled + c.associated + sum(c.left_out.values())
+
+
+def test_a_short_recording_is_one_window_and_associated_as_before():
+    rec = simulate("small_full", 2, labels=False).recording
+    assert len(association_windows(rec)) == 1
+    default = associate(rec)
+    _same_result(default, associate(rec, WHOLE))
+    # the one window through associate_window and stitch: the same result again
+    (window,) = association_windows(rec)
+    _same_result(default, stitch(rec, [associate_window(rec, window)]))
+    _assert_every_row_counted(default)
+
+
+@pytest.fixture(scope="module")
+def hours5():
+    """~200 flights over 5 h (copies of the full scenario with their own addresses), unlabelled; the
+    whole association and one in 1800 s windows (10 windows, 9 borders)."""
+    from bench.bench_association import replicate
+
+    rec, truth, _ = replicate("full", 1, 200, 5.0)
+    options = AssociationOptions(window_s=1800.0, window_overlap_s=900.0)
+    return rec, associate(rec, WHOLE), associate(rec, options), association_windows(rec, options)
+
+
+def test_windows_of_a_multi_hour_recording_give_the_whole_association(hours5):
+    rec, whole, windowed, windows = hours5
+    assert len(windows) == 10
+    changed, rows = _changed(whole, windowed)
+    assert changed <= 0.005 * rows, (changed, rows)
+    assert windowed.report.aircraft == whole.report.aircraft == windowed.report.new_aircraft
+
+    def rows_per_aircraft(result):
+        tr = np.concatenate([getattr(result.recording, t).track for t in _tables(rec)])
+        return np.sort(np.unique(tr[tr != ""], return_counts=True)[1])
+
+    assert np.array_equal(rows_per_aircraft(whole), rows_per_aircraft(windowed))
+    # every aircraft of the whole association that crosses a border has one label in the windowed one
+    time = np.concatenate([getattr(rec, t).time for t in _tables(rec)])
+    a = np.concatenate([getattr(whole.recording, t).track for t in _tables(rec)])
+    b = np.concatenate([getattr(windowed.recording, t).track for t in _tables(rec)])
+    borders = np.array([w.start for w in windows[1:]])
+    crossing = 0
+    for label in np.unique(a[a != ""]):
+        sel = a == label
+        t0, t1 = time[sel].min(), time[sel].max()
+        if not ((borders > t0) & (borders < t1)).any():
+            continue
+        crossing += 1
+        labels, counts = np.unique(b[sel], return_counts=True)
+        assert labels.size == 1 and labels[0] != "", (label, dict(zip(labels.tolist(), counts.tolist())))
+    assert crossing >= 50
+    _assert_every_row_counted(windowed)
+    assert set(windowed.report.timings) >= {"project", "local_tracks", "plot_gates", "output", "stitch"}
+
+
+def _bias_differences(whole, windowed) -> float:
+    """Largest |estimate difference| / sigma over every sensor term (radar channels, ADS-B, WAM) and WAM cell
+    term of the estimates of the two labellings (terms fixed by a convention, sigma 0, must be equal)."""
+    opts = {"associate": False, "reassociate": False}
+    ra = estimator.estimate(whole.recording, opts)
+    rb = estimator.estimate(windowed.recording, opts)
+    pairs = []
+    for s in ra.sensors:
+        other = rb.channel(s.sensor, s.channel)
+        pairs += [(term, other.terms[name]) for name, term in s.terms.items()]
+    cells = {(c.sensor, c.cell): c for c in rb.cells}
+    assert len(cells) == len(ra.cells)
+    for c in ra.cells:
+        pairs += [(term, cells[(c.sensor, c.cell)].terms[name]) for name, term in c.terms.items()]
+    worst = 0.0
+    for a, b in pairs:
+        if a.sigma > 0:
+            worst = max(worst, abs(b.estimate - a.estimate) / a.sigma)
+        else:
+            assert abs(b.estimate - a.estimate) <= 1e-9
+    return worst
+
+
+def test_bias_estimates_of_windowed_and_whole_labels_agree():
+    rec = simulate("small_full", 3, labels=False).recording
+    options = AssociationOptions(window_s=300.0, window_overlap_s=150.0)
+    assert len(association_windows(rec, options)) == 3
+    whole, windowed = associate(rec, WHOLE), associate(rec, options)
+    assert _bias_differences(whole, windowed) <= 0.01
+
+
+@pytest.mark.slow
+def test_bias_estimates_of_the_full_scenario_in_windows_agree():
+    rec = simulate("full", 1, labels=False).recording
+    options = AssociationOptions(window_s=1800.0, window_overlap_s=900.0)
+    assert len(association_windows(rec, options)) == 3
+    whole, windowed = associate(rec, WHOLE), associate(rec, options)
+    changed, rows = _changed(whole, windowed)
+    assert changed <= 0.005 * rows
+    assert _bias_differences(whole, windowed) <= 0.01
+
+
+def _hand_made(labels0=("", ""), labels1=("", "")):
+    """Twenty radar rows at t = 0..19 s; window 0 core [0, 10) reads [0, 15), window 1 core [10, 20) reads
+    [5, 20). Window 0 holds all its rows in aircraft 0; window 1 holds rows 5-10 in aircraft 0 (6 shared
+    rows) and rows 11-19 in aircraft 1 (4 shared)."""
+    sim = simulate("small", 1, labels=False)
+    radar = sim.recording.radar.take(np.arange(20))
+    radar = radar.replace(time=np.arange(20, dtype=np.float64), track=np.full(20, "", dtype="<U1"))
+    rec = dataclasses.replace(sim.recording, radar=radar)
+    w0, w1 = Window(0, 0.0, 10.0, 0.0, 15.0), Window(1, 10.0, 20.0, 5.0, 20.0)
+
+    def part(window, rows, aircraft, labels):
+        rows = np.asarray(rows, dtype=np.int64)
+        return WindowLabels(
+            window=window,
+            rows={"radar": rows},
+            aircraft={"radar": np.asarray(aircraft, dtype=np.int64)},
+            status={"radar": np.full(rows.size, R_ASSOCIATED, dtype=np.int8)},
+            core={"radar": (rows >= window.start) & (rows < window.end)},
+            channel={"radar": np.zeros(rows.size, dtype=np.int16)},
+            aircraft_label=np.array(labels, dtype=np.str_),
+            timings={"project": 1.0},
+        )
+
+    p0 = part(w0, range(15), [0] * 15, labels0)
+    p1 = part(w1, range(5, 20), [0] * 6 + [1] * 9, labels1)
+    return rec, p0, p1
+
+
+def test_stitching_joins_mutual_majorities_only():
+    rec, p0, p1 = _hand_made()
+    res = stitch(rec, [p1, p0])
+    track = res.recording.radar.track
+    # window 0's aircraft and window 1's aircraft 0 are one (mutual best, 6 shared rows); window 1's aircraft
+    # 1 shares 4 rows with window 0's aircraft, whose best is another: the conflict leaves it apart
+    assert track.tolist() == ["A0001"] * 11 + ["A0002"] * 9
+    assert res.report.aircraft == res.report.new_aircraft == 2
+    assert res.report.timings["project"] == 2.0 and "stitch" in res.report.timings
+    (c,) = res.report.channels  # the hand-made rows are all of channel 0 of window_channels
+    assert (c.table, c.sensor, c.channel) == window_channels(rec.setup)[0] and c.rows == c.associated == 20
+    # two input labels are never joined; an input label is kept and given to the rows of its aircraft
+    rec, p0, p1 = _hand_made(labels0=("X", ""), labels1=("Y", ""))
+    track = stitch(rec, [p0, p1]).recording.radar.track
+    assert track.tolist() == ["X"] * 10 + ["Y"] + ["A0001"] * 9
+    # a part's row in no core, or in two: refused
+    rec, p0, p1 = _hand_made()
+    p1.core["radar"][:] = True
+    with pytest.raises(ValueError, match="window cores"):
+        stitch(rec, [p0, p1])
+
+
+def test_unassociated_rows_keep_their_status_of_the_core_window():
+    rec, p0, p1 = _hand_made()
+    p1.aircraft["radar"][-3:] = -1
+    p1.status["radar"][-3:] = R_NO_GATE
+    res = stitch(rec, [p0, p1])
+    assert res.recording.radar.track[-3:].tolist() == ["", "", ""]
+    assert res.status["radar"][-3:].tolist() == [R_NO_GATE] * 3
+    _assert_every_row_counted(res)
+
+
+def test_window_labels_round_trip_through_a_numpy_archive_without_pickle(hours5):
+    rec, _, windowed, windows = hours5
+    options = AssociationOptions(window_s=1800.0, window_overlap_s=900.0)
+    parts = []
+    for w in windows[:3]:
+        part = associate_window(rec, w, options)
+        buf = io.BytesIO()
+        np.savez(buf, **part.to_arrays())
+        buf.seek(0)
+        with np.load(buf, allow_pickle=False) as archive:
+            back = WindowLabels.from_arrays(archive)
+        assert back.window == part.window and back.timings == part.timings
+        assert np.array_equal(back.aircraft_label, part.aircraft_label)
+        for name in ("rows", "aircraft", "status", "core", "channel"):
+            a, b = getattr(part, name), getattr(back, name)
+            assert a.keys() == b.keys()
+            for t in a:
+                assert a[t].dtype == b[t].dtype and np.array_equal(a[t], b[t]), (name, t)
+        parts.append(back)
+    assert parts[0].rows["radar"].size > 0 and parts[0].n_aircraft > 0
+    # the round-tripped parts of every window stitch to the same result as associate
+    parts += [associate_window(rec, w, options) for w in windows[3:]]
+    _same_result(windowed, stitch(rec, parts, options))
