@@ -35,6 +35,7 @@ BOUNDS: dict[str, dict[str, float]] = {
     "min_segment_plots": {"ge": 3},
     "segment_significance": {"gt": 0, "lt": 0.5},
     "gof_significance": {"ge": 0, "lt": 0.5},
+    "association_window_s": {"ge": 1800},
 }
 """Allowed range of the numeric options (pydantic ``ge``/``gt``/``le``/``lt``), as
 ``EstimationOptions.__post_init__`` enforces them."""

@@ -33,6 +33,11 @@ class EstimationOptions:
     reassociate: bool = True
     """After associating, estimate the radar biases once and associate again on corrected data (time and
     range/azimuth offsets); the second association is kept when it changes assignments."""
+    association_window_s: float = 7200.0
+    """Length of the time windows the association works in (s): a recording spanning longer is associated
+    window by window, each window with 900 s of its neighbours' data, and the windows' aircraft are joined
+    across the borders (:mod:`estimator.association.windows`); the workers associate the windows in
+    parallel. At least 1800 s. A shorter recording is associated in one piece."""
     atmosphere: Literal["auto", "estimate", "radar", "fixed", "ignore"] = "auto"
     """Height model of flight levels (:mod:`estimator.atmosphere`): ``fixed`` the atmosphere and geoid
     undulation of sensors.json (ISA and geoid 0, i.e. height = FL · 30.48 m, when absent); ``estimate``
@@ -60,6 +65,8 @@ class EstimationOptions:
             raise ValueError(
                 f"atmosphere must be 'auto', 'estimate', 'radar', 'fixed' or 'ignore', not {self.atmosphere!r}"
             )
+        if not (1800.0 <= self.association_window_s < float("inf")):
+            raise ValueError("association_window_s must be a number of seconds >= 1800")
         if self.min_segment_plots < 3:
             raise ValueError("min_segment_plots must be >= 3")
         if not (0 <= self.gof_significance < 0.5):

@@ -2,7 +2,7 @@
 
 Chunked form — what :func:`run` does in one process and the workers do as Celery steps::
 
-    problem = prepare(recording, options)        # association (+ re-association), projection, segmentation
+    problem = prepare(recording, options)        # estimator.preparation: association rounds, projection, segmentation
     state = initial_state(problem)
     while not state.done:
         parts = [track_pass(problem, state, chunk) for chunk in track_chunks(problem, n_chunks)]
@@ -39,7 +39,8 @@ from estimator.day_from_radar import day_step, estimates_from_radar, problem_at,
 from estimator.heights import CONVENTION, HeightModel
 from estimator.options import EstimationOptions
 from estimator.problem import Problem
-from estimator.problem import prepare as _prepare
+from estimator.preparation import PREPARING_SHARE, PREPARING_STEPS, associated, has_unlabelled_rows, prepare
+from estimator.preparation import assignment_changes as _assignment_changes
 from estimator.reporting import build_report
 from estimator.results import EstimationReport
 from estimator.sensor_fusion import FusionResult, fuse_adsb_wam_staged, fuse_radar, prior_sigmas, time_columns
@@ -54,11 +55,6 @@ ProgressFn = Callable[[str, float, str], None]
 :data:`PREPARING_SHARE`, then the passes, then :data:`CONCLUDING_SHARE`) and what the stage is doing now
 (e.g. ``association: local_tracks``; empty when the stage has no steps)."""
 
-PREPARING_SHARE = 0.25
-"""Share of the preparation (association, first estimate, re-association, projection, segmentation) in a
-job's progress: measured on the ``full`` scenario, unlabelled, the preparation takes about a quarter of the
-run."""
-
 CONCLUDING_SHARE = 0.05
 """Share of the report, figure data and correction at the end."""
 
@@ -68,166 +64,8 @@ def pass_progress(fraction: float) -> float:
     return PREPARING_SHARE + (1.0 - PREPARING_SHARE - CONCLUDING_SHARE) * min(max(float(fraction), 0.0), 1.0)
 
 
-PREPARING_STEPS = {"association": 0.25, "first_estimate": 0.3, "reassociation": 0.25, "segmentation": 0.2}
-"""Shares of the preparation's steps (``full``, unlabelled: 1.1 s, 1.3 s, 1.1 s, 0.8 s of 4.4 s)."""
-
 MIN_NOISE_PLOTS = 30
 """Fewest residuals of a channel for its noise to be re-estimated."""
-
-
-def has_unlabelled_rows(recording: Recording) -> bool:
-    return any(
-        t is not None and len(t) and bool((t.track == "").any())
-        for t in (recording.radar, recording.adsb, recording.wam)
-    )
-
-
-def associated(
-    recording: Recording,
-    height_model: HeightModel = CONVENTION,
-    progress: Callable[[str, float], None] | None = None,
-):
-    """``(recording with every associable row labelled, association report or None)``.
-
-    Rows without ``track`` are associated (:func:`estimator.association.associate`, Mode C heights through
-    ``height_model``, telling ``progress(step, fraction)`` how far it is); a recording whose rows all carry
-    labels is returned as it is. Deterministic, so every worker gets the same labels."""
-    if not has_unlabelled_rows(recording):
-        return recording, None
-    from estimator.association import associate
-
-    result = associate(recording, height_model=height_model, progress=progress)
-    return result.recording, result.report
-
-
-def _preparing_progress(progress: ProgressFn | None, steps: list[str]) -> Callable[[str], Callable[[str, float], None]]:
-    """``tell(step)(detail, fraction_of_step)`` reports ``("preparing", overall fraction, "step: detail")``."""
-    weights = np.array([PREPARING_STEPS[name] for name in steps])
-    start = dict(zip(steps, np.r_[0.0, np.cumsum(weights)[:-1]] / weights.sum()))
-    share = dict(zip(steps, weights / weights.sum()))
-
-    def tell(step: str) -> Callable[[str, float], None]:
-        def report(detail: str, fraction: float) -> None:
-            if progress is not None:
-                done = start[step] + share[step] * min(max(float(fraction), 0.0), 1.0)
-                progress("preparing", PREPARING_SHARE * done, f"{step.replace('_', ' ')}: {detail}")
-
-        return report
-
-    return tell
-
-
-def prepare(
-    recording: Recording, options: EstimationOptions | dict | None = None, progress: ProgressFn | None = None
-) -> Problem:
-    """The estimation problem of ``recording``; the height model first (:func:`estimator.atmosphere.
-    height_model`: it needs no association), then unlabelled rows are associated (``problem.recording``
-    is then the associated recording, ``problem.association`` its report).
-
-    ``progress`` is told ``("preparing", fraction, step)`` after each step (:data:`PREPARING_STEPS`, the
-    association's own steps within them), with ``fraction`` in ``[0, PREPARING_SHARE]``."""
-    if not isinstance(options, EstimationOptions):
-        options = EstimationOptions.from_dict(options)
-    unlabelled = options.associate and has_unlabelled_rows(recording)
-    steps = [name for name in PREPARING_STEPS if unlabelled or name == "segmentation"]
-    if not options.reassociate:
-        steps = [name for name in steps if name not in ("first_estimate", "reassociation")]
-    tell = _preparing_progress(progress, steps)
-    atmosphere = height_model(recording, options.atmosphere)
-    labelled, report = (
-        associated(recording, atmosphere.model, progress=tell("association")) if unlabelled else (recording, None)
-    )
-    changes = None
-    if report is not None and options.reassociate:
-        labelled, report, changes = _reassociated(recording, labelled, report, options, atmosphere, tell)
-    problem = _prepare(labelled, options, atmosphere)
-    tell("segmentation")("projection and segmentation", 1.0)
-    problem.association = report
-    problem.reassociation_changes = changes
-    return problem
-
-
-def _reassociated(
-    recording: Recording,
-    labelled: Recording,
-    report,
-    options: EstimationOptions,
-    atmosphere: AtmosphereSolution,
-    tell,
-):
-    """Association re-run on data corrected by a first radar estimate (two Gauss–Newton passes).
-
-    The radar time biases and range/azimuth biases of that estimate steer the second association
-    (``time_offsets``, ``position_offsets``). Returns (recording, report, rows whose assignment changed);
-    the second association is used when it changes anything."""
-    from estimator.association import associate
-
-    time_offsets, position_offsets = first_estimate_offsets(labelled, options, atmosphere, tell("first_estimate"))
-    second = associate(
-        recording,
-        time_offsets=time_offsets,
-        position_offsets=position_offsets,
-        height_model=atmosphere.model,
-        progress=tell("reassociation"),
-    )
-    changed = sum(
-        _assignment_changes(getattr(labelled, t).track, getattr(second.recording, t).track)
-        for t in ("radar", "adsb", "wam")
-        if getattr(labelled, t) is not None
-    )
-    if changed:
-        return second.recording, second.report, changed
-    return labelled, report, 0
-
-
-def first_estimate_offsets(
-    labelled: Recording,
-    options: EstimationOptions,
-    atmosphere: AtmosphereSolution,
-    tell: Callable[[str, float], None] | None = None,
-) -> tuple[dict[tuple[str, str], float], dict[tuple[str, str], tuple[float, float]]]:
-    """``(time_offsets, position_offsets)`` of a first radar estimate of ``labelled`` (two Gauss–Newton passes
-    of the staged radar phase): per channel ``(sensor, channel)`` the time bias (s), and the range (m) and
-    azimuth (deg) biases, which steer the re-association. Its problem is dropped on return, so that the second
-    association does not hold it."""
-    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
-    x = np.zeros(quick.index.size)
-    velocity, position = quick.segment_velocity, quick.segment_position
-    tracks = np.arange(quick.index.n_tracks)
-    for k in range(2):
-        if tell is not None:
-            tell(f"radar pass {k + 1} of 2", k / 2)
-        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
-        x = fuse_radar(quick, x, [part]).x
-        velocity, position = velocity.copy(), position.copy()
-        velocity[part.segments] = part.segment_velocity
-        position[part.segments] = part.segment_position
-    theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
-    time_offsets = {key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)}
-    position_offsets = {
-        key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
-        for c, key in enumerate(quick.channels)
-    }
-    if tell is not None:
-        tell("radar pass 2 of 2", 1.0)
-    return time_offsets, position_offsets
-
-
-def _assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
-    """Rows whose aircraft differs between two labellings of the same rows (labels are arbitrary names:
-    each first-pass aircraft is matched to the second-pass label most of its rows carry)."""
-    both = (first != "") & (second != "")
-    changed = int(np.sum((first != "") != (second != "")))
-    if both.any():
-        pairs, counts = np.unique(
-            np.char.add(np.char.add(first[both].astype(str), "\x1f"), second[both].astype(str)), return_counts=True
-        )
-        owner = np.array([p.split("\x1f")[0] for p in pairs])
-        best = {}
-        for o, c in zip(owner, counts):
-            best[o] = max(best.get(o, 0), int(c))
-        changed += int(both.sum()) - sum(best.values())
-    return changed
 
 
 def initial_state(problem: Problem) -> State:

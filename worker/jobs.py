@@ -57,12 +57,15 @@ TABLES = ("radar", "adsb", "wam")
 
 @dataclass(frozen=True)
 class Next:
-    """What to dispatch after a step: the missing track chunks of an iteration, its fuse, or the finish."""
+    """What to dispatch after a step: the missing association windows of a preparation round or the round's
+    serial step (:mod:`worker.preparation`), the missing track chunks of an iteration, its fuse, or the finish."""
 
-    kind: Literal["iterate", "fuse", "finish"]
+    kind: Literal["associate", "prepare", "iterate", "fuse", "finish"]
     job_id: str
     iteration: int
     chunks: tuple[int, ...] = ()
+    round: int = 0
+    """Association round of ``associate`` (its windows are ``chunks``) and ``prepare`` (:mod:`worker.preparation`)."""
 
 
 # --------------------------------------------------------------------------------------------------
@@ -84,9 +87,12 @@ def _remember(cache: OrderedDict, key: Any, value: Any, size: int) -> None:
 
 
 def clear_caches() -> None:
+    from worker import preparation
+
     with _LOCK:
         _PROBLEMS.clear()
         _STATES.clear()
+    preparation.clear_cache()
 
 
 def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
@@ -158,23 +164,28 @@ def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
 
 def _prepared_problem(rt: Runtime, job_id: str, recording_id: str, options: dict, report_progress: bool) -> Any:
     import estimator
+    from worker.preparation import recording_of
 
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="reading the recording")
-    rec = load_recording(rt, recording_id=recording_id)
+    rec = recording_of(rt, recording_id)
     progress = _progress_of(rt, job_id) if report_progress else None
     problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options), progress=progress)
-    key = problem_key(job_id)
-    if not rt.storage.exists(key):
-        if report_progress:
-            _touch(rt, job_id, stage="preparing", step="storing the prepared problem for the other workers")
-        scratch = rt.settings.data_path / "tmp"
-        scratch.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-            rt.storage.put_file(key, artifacts.dump_file(problem, Path(tmp) / "problem.npz"), move=True)
-        if report_progress and not _touch(rt, job_id):  # cancelled meanwhile
-            rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
+    if not rt.storage.exists(problem_key(job_id)):
+        store_problem(rt, job_id, problem, report_progress=report_progress)
     return problem
+
+
+def store_problem(rt: Runtime, job_id: str, problem: Any, *, report_progress: bool = True) -> None:
+    """Store a job's prepared problem for the other workers (:func:`problem_for` loads it)."""
+    if report_progress:
+        _touch(rt, job_id, stage="preparing", step="storing the prepared problem for the other workers")
+    scratch = rt.settings.data_path / "tmp"
+    scratch.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        rt.storage.put_file(problem_key(job_id), artifacts.dump_file(problem, Path(tmp) / "problem.npz"), move=True)
+    if report_progress and not _touch(rt, job_id):  # cancelled meanwhile
+        rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
 
 
 def state_for(rt: Runtime, job_id: str, iteration: int) -> Any:
@@ -304,9 +315,9 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
     ``token`` is the job's ``dispatches`` count when the message was sent. A queued job starts on any message;
     a running job is resumed only by the latest dispatch (``token == jobs.dispatches``), so that duplicate
     messages do not run the same iteration twice. Either way the count is bumped (the message is consumed).
+    A job at iteration 0 without a stored problem is prepared first: here in one step, or spread over the
+    workers (:mod:`worker.preparation`) when its recording has several association windows.
     """
-    import estimator
-
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
         if job is None or job.status.terminal:
@@ -320,8 +331,24 @@ def advance(rt: Runtime, job_id: str, token: int | None) -> Next | None:
             log.info("job %s: resuming at iteration %d (dispatch %d)", job_id, job.iteration, token)
         job.dispatches += 1
         iteration = job.iteration
+    if iteration == 0 and not rt.storage.exists(problem_key(job_id)):
+        from worker import preparation
+
+        spread = preparation.pending(rt, job_id)  # a recording of several association windows
+        if spread is not None:
+            return spread
+        with heartbeat(rt, job_id):
+            problem_for(rt, job_id, report_progress=True)  # one step: this worker prepares it
+    return start_passes(rt, job_id, iteration)
+
+
+def start_passes(rt: Runtime, job_id: str, iteration: int = 0) -> Next | None:
+    """Go on with the passes of a job whose problem is prepared: its state ``iteration`` (state 0 made and
+    stored when missing), then what follows it."""
+    import estimator
+
     with heartbeat(rt, job_id) as hb:
-        problem, chunks = problem_for(rt, job_id, report_progress=iteration == 0)
+        problem, chunks = problem_for(rt, job_id)
         try:
             state = state_for(rt, job_id, iteration)
         except LookupError:
@@ -574,9 +601,17 @@ def run_inline(rt: Runtime, job_id: str) -> None:
     with rt.session() as s:
         job = access.get_job(s, job_id=job_id, api_key_id=None)
         token = job.dispatches if job is not None else None
+    from worker import preparation
+
     nxt = advance(rt, job_id, token)
     while nxt is not None:
-        if nxt.kind == "iterate":
+        if nxt.kind == "associate":
+            for k in nxt.chunks:
+                preparation.associate_window(rt, job_id, nxt.round, k)
+            nxt = preparation.prepare_round(rt, job_id, nxt.round)
+        elif nxt.kind == "prepare":
+            nxt = preparation.prepare_round(rt, job_id, nxt.round)
+        elif nxt.kind == "iterate":
             for k in nxt.chunks:
                 run_chunk(rt, job_id, nxt.iteration, k)
             nxt = fuse_iteration(rt, job_id, nxt.iteration)

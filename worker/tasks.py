@@ -2,6 +2,9 @@
 
 Per iteration a chord: a group of ``atcbias.track_pass`` tasks (one per track chunk, spread over all workers)
 whose callback ``atcbias.fuse`` stores the next state and dispatches the next iteration or ``atcbias.finish``.
+A recording of several association windows is prepared the same way first: per association round a chord of
+``atcbias.associate_window`` tasks whose callback ``atcbias.prepare_round`` runs the round's serial step
+(:mod:`worker.preparation`).
 
 Failures: transient ones (database, broker, storage connection) are retried with exponential backoff
 (``ATCBIAS_TASK_MAX_RETRIES``, ``ATCBIAS_TASK_RETRY_BACKOFF_S``); anything else, or a transient failure after
@@ -23,7 +26,7 @@ from celery import Task, chord
 from atcbias.enums import ErrorCode
 from atcbias.settings import TASK_ADVANCE_JOB
 from atcbias.storage import StorageError
-from worker import jobs
+from worker import jobs, preparation
 from worker.app import app
 from worker.runtime import get_runtime
 
@@ -102,7 +105,12 @@ def dispatch(nxt: jobs.Next | None) -> None:
     """Send the tasks of the next step."""
     if nxt is None:
         return
-    if nxt.kind == "iterate":
+    if nxt.kind == "associate":
+        windows = [associate_window.si(nxt.job_id, nxt.round, k) for k in nxt.chunks]
+        chord(windows, prepare_round.si(nxt.job_id, nxt.round)).apply_async(max_retries=CHORD_UNLOCK_MAX_RETRIES)
+    elif nxt.kind == "prepare":
+        prepare_round.delay(nxt.job_id, nxt.round)
+    elif nxt.kind == "iterate":
         header = [track_pass.si(nxt.job_id, nxt.iteration, k) for k in nxt.chunks]
         chord(header, fuse.si(nxt.job_id, nxt.iteration)).apply_async(max_retries=CHORD_UNLOCK_MAX_RETRIES)
     elif nxt.kind == "fuse":
@@ -115,6 +123,18 @@ def dispatch(nxt: jobs.Next | None) -> None:
 def advance_job(self: Task, job_id: str, token: int | None = None) -> None:
     """Start a queued job / resume a lost one (sent by the API and by the sweep)."""
     dispatch(_run(self, job_id, lambda: jobs.advance(get_runtime(), job_id, token)))
+
+
+@app.task(name="atcbias.associate_window", bind=True)
+def associate_window(self: Task, job_id: str, round_: int, window: int) -> bool:
+    """One association window of one preparation round."""
+    return bool(_run(self, job_id, lambda: preparation.associate_window(get_runtime(), job_id, round_, window)))
+
+
+@app.task(name="atcbias.prepare_round", bind=True, ignore_result=True)
+def prepare_round(self: Task, job_id: str, round_: int) -> None:
+    """The serial step of a preparation round, then its next round or the first pass."""
+    dispatch(_run(self, job_id, lambda: preparation.prepare_round(get_runtime(), job_id, round_)))
 
 
 @app.task(name="atcbias.track_pass", bind=True)

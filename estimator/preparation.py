@@ -1,0 +1,364 @@
+"""The preparation of an estimation problem (paper Fig. 1, before the first pass), in rounds that workers spread.
+
+::
+
+    atmosphere = height_model(recording, options.atmosphere)
+    windows    = association_windows(recording, options)             # [] when no row needs associating
+    parts      = [associate_part(recording, options, atmosphere, w) for w in windows]            # in parallel
+    first      = first_round(recording, options, atmosphere, parts)  # stitched labels + first radar estimate
+    parts2     = [associate_part(recording, options, atmosphere, w, first.offsets) for w in windows]  # parallel
+    labels     = second_round(recording, first, parts2)               # re-associated labels (kept if changed)
+    problem    = problem_of(labels, options, atmosphere)              # projection, heights, segmentation
+
+:func:`prepare` runs these rounds in one process (the CLI, and the workers for a recording of one window);
+the workers run each :func:`associate_part` as its own task and the rounds' serial steps once all its parts
+are in (:mod:`worker.jobs`), so the two are the same composition and give the same problem. A recording of
+one window (shorter than ``association_window_s``) is associated in one piece, as
+:func:`estimator.association.associate` does.
+
+The first estimate (two Gauss–Newton passes of the staged radar phase on the first labels) gives per radar
+channel its time bias and range/azimuth biases (:class:`Offsets`), which steer the re-association; the
+second labels are kept when they change any assignment (:func:`assignment_changes`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from estimator.association.options import AssociationOptions
+from estimator.association.report import AssociationReport
+from estimator.association.windows import Window, WindowLabels
+from estimator.atmosphere import AtmosphereSolution, height_model
+from estimator.heights import CONVENTION, HeightModel
+from estimator.options import EstimationOptions
+from estimator.problem import Problem
+from estimator.problem import prepare as _prepare
+from estimator.sensor_fusion import fuse_radar
+from estimator.track_stage import track_pass as _track_pass
+from estimator.types import RadarTerm, Recording
+
+ProgressFn = Callable[[str, float, str], None]
+
+PREPARING_SHARE = 0.25
+"""Share of the preparation (association, first estimate, re-association, projection, segmentation) in a
+job's progress: measured on the ``full`` scenario, unlabelled, the preparation takes about a quarter of the
+run."""
+
+PREPARING_STEPS = {"association": 0.25, "first_estimate": 0.3, "reassociation": 0.25, "segmentation": 0.2}
+"""Shares of the preparation's steps (``full``, unlabelled: 1.1 s, 1.3 s, 1.1 s, 0.8 s of 4.4 s)."""
+
+Tell = Callable[[str], Callable[[str, float], None]]
+"""``tell(step)(detail, fraction_of_step)``: progress of one of :data:`PREPARING_STEPS`."""
+
+
+def has_unlabelled_rows(recording: Recording) -> bool:
+    return any(
+        t is not None and len(t) and bool((t.track == "").any())
+        for t in (recording.radar, recording.adsb, recording.wam)
+    )
+
+
+def association_options(options: EstimationOptions) -> AssociationOptions:
+    """The association's gates (defaults) with the windows of ``options.association_window_s``."""
+    return AssociationOptions(window_s=options.association_window_s)
+
+
+def associated(
+    recording: Recording,
+    height_model: HeightModel = CONVENTION,
+    progress: Callable[[str, float], None] | None = None,
+    options: AssociationOptions | None = None,
+):
+    """``(recording with every associable row labelled, association report or None)``.
+
+    Rows without ``track`` are associated (:func:`estimator.association.associate`, Mode C heights through
+    ``height_model``, telling ``progress(step, fraction)`` how far it is); a recording whose rows all carry
+    labels is returned as it is. Deterministic, so every worker gets the same labels."""
+    if not has_unlabelled_rows(recording):
+        return recording, None
+    from estimator.association import associate
+
+    result = associate(recording, options, height_model=height_model, progress=progress)
+    return result.recording, result.report
+
+
+def preparing_progress(progress: ProgressFn | None, options: EstimationOptions, unlabelled: bool) -> Tell:
+    """``tell(step)(detail, fraction_of_step)`` reports ``("preparing", overall fraction, "step: detail")``
+    to ``progress``, the steps being those of :data:`PREPARING_STEPS` that this preparation runs."""
+    steps = [name for name in PREPARING_STEPS if unlabelled or name == "segmentation"]
+    if not options.reassociate:
+        steps = [name for name in steps if name not in ("first_estimate", "reassociation")]
+    weights = np.array([PREPARING_STEPS[name] for name in steps])
+    start = dict(zip(steps, np.r_[0.0, np.cumsum(weights)[:-1]] / weights.sum()))
+    share = dict(zip(steps, weights / weights.sum()))
+
+    def tell(step: str) -> Callable[[str, float], None]:
+        def report(detail: str, fraction: float) -> None:
+            if progress is not None and step in start:
+                done = start[step] + share[step] * min(max(float(fraction), 0.0), 1.0)
+                progress("preparing", PREPARING_SHARE * done, f"{step.replace('_', ' ')}: {detail}")
+
+        return report
+
+    return tell
+
+
+# --------------------------------------------------------------------------------------------------
+# The rounds
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Offsets:
+    """What the first estimate tells the re-association, per radar channel ``(sensor, channel)``: the time
+    bias ``time`` (s) and ``position`` = (range bias m, azimuth bias deg), subtracted from its plots."""
+
+    time: dict[tuple[str, str], float]
+    position: dict[tuple[str, str], tuple[float, float]]
+
+    def to_json(self) -> str:
+        return json.dumps([[s, c, self.time[(s, c)], *self.position[(s, c)]] for s, c in self.time], allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Offsets":
+        rows = json.loads(text)
+        return cls(
+            time={(str(s), str(c)): float(t) for s, c, t, _, _ in rows},
+            position={(str(s), str(c)): (float(r), float(a)) for s, c, _, r, a in rows},
+        )
+
+
+@dataclass(frozen=True)
+class Labels:
+    """Labels of a round: ``recording`` with ``track`` filled, the association ``report``, the ``offsets``
+    of the first estimate (first round with re-association next; else None) and ``changes``, the rows whose
+    assignment the re-association changed (second round; None before)."""
+
+    recording: Recording
+    report: AssociationReport | None
+    offsets: Offsets | None = None
+    changes: int | None = None
+
+
+def association_windows(recording: Recording, options: EstimationOptions) -> list[Window]:
+    """The windows of the association rounds (:func:`estimator.association.windows.association_windows`);
+    ``[]`` when no row needs associating (``options.associate`` off, or every row labelled)."""
+    if not (options.associate and has_unlabelled_rows(recording)):
+        return []
+    from estimator.association.windows import association_windows as windows_of
+
+    return windows_of(recording, association_options(options))
+
+
+def associate_part(
+    recording: Recording,
+    options: EstimationOptions,
+    atmosphere: AtmosphereSolution,
+    window: Window,
+    offsets: Offsets | None = None,
+    progress: Callable[[str, float], None] | None = None,
+) -> WindowLabels:
+    """The association of one window (:func:`estimator.association.windows.associate_window`), steered by
+    the first estimate's ``offsets`` in the second round."""
+    from estimator.association.windows import associate_window
+
+    return associate_window(
+        recording,
+        window,
+        association_options(options),
+        offsets.time if offsets is not None else None,
+        position_offsets=offsets.position if offsets is not None else None,
+        height_model=atmosphere.model,
+        progress=progress,
+    )
+
+
+def stitched(recording: Recording, options: EstimationOptions, parts: list[WindowLabels]):
+    """The association result of all windows' ``parts`` (:func:`estimator.association.windows.stitch`)."""
+    from estimator.association.windows import stitch
+
+    return stitch(recording, parts, association_options(options))
+
+
+def first_round(
+    recording: Recording,
+    options: EstimationOptions,
+    atmosphere: AtmosphereSolution,
+    parts: list[WindowLabels],
+    tell: Tell | None = None,
+) -> Labels:
+    """The first labels (``parts`` stitched) and, when ``options.reassociate``, the offsets of the first
+    estimate on them (:func:`first_estimate_offsets`)."""
+    first = stitched(recording, options, parts)
+    offsets = None
+    if options.reassociate:
+        offsets = first_estimate_offsets(
+            first.recording, options, atmosphere, tell("first_estimate") if tell is not None else None
+        )
+    return Labels(first.recording, first.report, offsets)
+
+
+def second_round(recording: Recording, options: EstimationOptions, first: Labels, parts: list[WindowLabels]) -> Labels:
+    """The re-associated labels (``parts`` stitched) when they change any assignment of ``first``'s, else
+    ``first``'s; ``changes`` the rows whose aircraft changed."""
+    second = stitched(recording, options, parts)
+    return compared(first, second.recording, second.report)
+
+
+def compared(first: Labels, recording: Recording, report: AssociationReport) -> Labels:
+    """The second association (``recording``, ``report``) against the first: kept when it changes anything."""
+    changed = sum(
+        assignment_changes(getattr(first.recording, t).track, getattr(recording, t).track)
+        for t in ("radar", "adsb", "wam")
+        if getattr(first.recording, t) is not None
+    )
+    if changed:
+        return Labels(recording, report, first.offsets, changed)
+    return Labels(first.recording, first.report, first.offsets, 0)
+
+
+def problem_of(labels: Labels, options: EstimationOptions, atmosphere: AtmosphereSolution) -> Problem:
+    """The problem of the labelled recording (:func:`estimator.problem.prepare`), with its association's
+    report and re-association count."""
+    problem = _prepare(labels.recording, options, atmosphere)
+    problem.association = labels.report
+    problem.reassociation_changes = labels.changes
+    return problem
+
+
+def prepare(
+    recording: Recording, options: EstimationOptions | dict | None = None, progress: ProgressFn | None = None
+) -> Problem:
+    """The estimation problem of ``recording``; the height model first (:func:`estimator.atmosphere.
+    height_model`: it needs no association), then unlabelled rows are associated (``problem.recording``
+    is then the associated recording, ``problem.association`` its report), in the rounds of the module
+    docstring.
+
+    ``progress`` is told ``("preparing", fraction, step)`` after each step (:data:`PREPARING_STEPS`, the
+    association's own steps within them), with ``fraction`` in ``[0, PREPARING_SHARE]``."""
+    if not isinstance(options, EstimationOptions):
+        options = EstimationOptions.from_dict(options)
+    windows = association_windows(recording, options)
+    tell = preparing_progress(progress, options, bool(windows))
+    atmosphere = height_model(recording, options.atmosphere)
+    if len(windows) > 1:
+        labels = _windowed_rounds(recording, options, atmosphere, windows, tell)
+    elif windows:
+        labels = _rounds(recording, options, atmosphere, tell)
+    else:
+        labels = Labels(recording, None)
+    problem = problem_of(labels, options, atmosphere)
+    tell("segmentation")("projection and segmentation", 1.0)
+    return problem
+
+
+def _windowed_rounds(
+    recording: Recording, options: EstimationOptions, atmosphere: AtmosphereSolution, windows: list[Window], tell: Tell
+) -> Labels:
+    """Both rounds, window by window in this process (what the workers spread)."""
+
+    def parts_of(step: str, offsets: Offsets | None) -> list[WindowLabels]:
+        out = []
+        for w in windows:
+            out.append(associate_part(recording, options, atmosphere, w, offsets))
+            tell(step)(f"window {w.index + 1} of {len(windows)}", (w.index + 1) / len(windows))
+        return out
+
+    first = first_round(recording, options, atmosphere, parts_of("association", None), tell)
+    if first.offsets is None:
+        return first
+    return second_round(recording, options, first, parts_of("reassociation", first.offsets))
+
+
+def _rounds(recording: Recording, options: EstimationOptions, atmosphere: AtmosphereSolution, tell: Tell) -> Labels:
+    """Both rounds on a recording of one window: the association in one piece, as before windows."""
+    association = association_options(options)
+    labelled, report = associated(recording, atmosphere.model, progress=tell("association"), options=association)
+    if not options.reassociate:
+        return Labels(labelled, report)
+    first = Labels(labelled, report, first_estimate_offsets(labelled, options, atmosphere, tell("first_estimate")))
+    from estimator.association import associate
+
+    offsets = first.offsets
+    assert offsets is not None
+    second = associate(
+        recording,
+        association,
+        offsets.time,
+        position_offsets=offsets.position,
+        height_model=atmosphere.model,
+        progress=tell("reassociation"),
+    )
+    return compared(first, second.recording, second.report)
+
+
+def first_estimate_offsets(
+    labelled: Recording,
+    options: EstimationOptions,
+    atmosphere: AtmosphereSolution,
+    tell: Callable[[str, float], None] | None = None,
+) -> Offsets:
+    """The :class:`Offsets` of a first radar estimate of ``labelled`` (two Gauss–Newton passes of the staged
+    radar phase). Its problem is dropped on return, so that the second association does not hold it."""
+    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
+    x = np.zeros(quick.index.size)
+    velocity, position = quick.segment_velocity, quick.segment_position
+    tracks = np.arange(quick.index.n_tracks)
+    for k in range(2):
+        if tell is not None:
+            tell(f"radar pass {k + 1} of 2", k / 2)
+        part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
+        x = fuse_radar(quick, x, [part]).x
+        velocity, position = velocity.copy(), position.copy()
+        velocity[part.segments] = part.segment_velocity
+        position[part.segments] = part.segment_position
+    theta = x[: quick.index.n_channels * len(RadarTerm)].reshape(-1, len(RadarTerm))
+    if tell is not None:
+        tell("radar pass 2 of 2", 1.0)
+    return Offsets(
+        time={key: float(theta[c, RadarTerm.TIME_BIAS]) for c, key in enumerate(quick.channels)},
+        position={
+            key: (float(theta[c, RadarTerm.RANGE_BIAS]), float(theta[c, RadarTerm.AZIMUTH_BIAS]))
+            for c, key in enumerate(quick.channels)
+        },
+    )
+
+
+def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
+    """Rows whose aircraft differs between two labellings of the same rows (labels are arbitrary names:
+    each first-pass aircraft is matched to the second-pass label most of its rows carry)."""
+    both = (first != "") & (second != "")
+    changed = int(np.sum((first != "") != (second != "")))
+    if both.any():
+        pairs, counts = np.unique(
+            np.char.add(np.char.add(first[both].astype(str), "\x1f"), second[both].astype(str)), return_counts=True
+        )
+        owner = np.array([p.split("\x1f")[0] for p in pairs])
+        best: dict[str, int] = {}
+        for o, c in zip(owner, counts):
+            best[o] = max(best.get(o, 0), int(c))
+        changed += int(both.sum()) - sum(best.values())
+    return changed
+
+
+__all__ = [
+    "PREPARING_SHARE",
+    "PREPARING_STEPS",
+    "Labels",
+    "Offsets",
+    "associate_part",
+    "associated",
+    "association_options",
+    "association_windows",
+    "assignment_changes",
+    "first_estimate_offsets",
+    "first_round",
+    "has_unlabelled_rows",
+    "prepare",
+    "problem_of",
+    "second_round",
+]

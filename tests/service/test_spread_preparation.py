@@ -1,0 +1,147 @@
+"""The preparation of a recording of several association windows spread over workers (``worker.preparation``):
+window by window on SQLite and PostgreSQL, the steps called directly as workers on other hosts would, and through
+two real Celery worker processes. The report equals the one-process estimate (``estimator.estimate``, which runs
+the same rounds in one process) to 1e-9."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import estimator
+from estimator.association.windows import WindowLabels
+from estimator.preparation import PREPARING_SHARE
+from tests.service.conftest import recording_files, wait_job
+from tests.service.test_end_to_end import deployment, start_job, upload  # noqa: F401  (fixture)
+from tests.service.test_worker_steps import (
+    assert_same_results,
+    finish_job,
+    get_job,
+    new_job,
+    one_process_report,
+    rt,  # noqa: F401  (fixture)
+    stored_report,
+)
+from worker import jobs, preparation
+
+WINDOW_S = 1800.0
+OPTIONS = {"iterations": 2, "association_window_s": WINDOW_S}
+
+
+@pytest.fixture(scope="module")
+def long_dir(tmp_path_factory) -> Path:
+    """An unlabelled recording of the paper's radars over 1.5 h, 16 aircraft: three association windows."""
+    import simulator
+    from simulator.cli import write_simulation
+
+    scenario = simulator.preset("paper")
+    scenario = dataclasses.replace(scenario, fleet=dataclasses.replace(scenario.fleet, n_aircraft=16))
+    out = tmp_path_factory.mktemp("long_unlabelled")
+    write_simulation(simulator.simulate(scenario, 3, labels=False), out, "csv")
+    return out
+
+
+def long_recording(directory: Path):
+    import recording
+
+    return recording.load_recording(*recording_files(directory))
+
+
+def test_the_recording_has_several_windows(long_dir):
+    rec = long_recording(long_dir)
+    options = estimator.EstimationOptions.from_dict(OPTIONS)
+    from estimator.preparation import association_windows
+
+    assert len(association_windows(rec, options)) == 3
+    assert (
+        association_windows(rec, estimator.EstimationOptions())
+        and len(association_windows(rec, estimator.EstimationOptions())) == 1
+    )  # the default 2 h windows hold it whole
+
+
+def test_windows_are_associated_by_other_workers_and_the_report_is_the_one_process_one(rt, long_dir):  # noqa: F811
+    job_id = new_job(rt, long_dir, options=OPTIONS)
+    step = jobs.advance(rt, job_id, None)
+    assert (step.kind, step.round, step.chunks) == ("associate", 1, (0, 1, 2))
+    assert get_job(rt, job_id).stage == "preparing"
+    for round_ in (1, 2):
+        for k in step.chunks:
+            jobs.clear_caches()  # each window on a worker of its own
+            assert preparation.associate_window(rt, job_id, round_, k)
+            assert not preparation.associate_window(rt, job_id, round_, k)  # run twice: stored once
+        # the labels travel as a plain NumPy archive
+        blob = b"".join(rt.storage.read_chunks(preparation.window_key(job_id, round_, 0)))
+        with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
+            assert WindowLabels.from_arrays(archive).window.index == 0
+        jobs.clear_caches()
+        step = preparation.prepare_round(rt, job_id, round_)
+        if round_ == 1:
+            assert (step.kind, step.round, step.chunks) == ("associate", 2, (0, 1, 2))
+            assert rt.storage.exists(preparation.offsets_key(job_id))
+    assert step.kind == "iterate" and step.iteration == 0
+    assert rt.storage.exists(jobs.problem_key(job_id))
+    job = get_job(rt, job_id)
+    assert job.stage == "radar_track" and job.progress >= PREPARING_SHARE - 1e-12
+    jobs.clear_caches()
+    assert finish_job(rt, job_id, step)
+    report, want = stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS)
+    assert_same_results(report, want)
+    got_assoc, want_assoc = (dict(r["diagnostics"]["association"]) for r in (report, want))
+    assert got_assoc.pop("timings", None) is not None and want_assoc.pop("timings", None) is not None
+    assert got_assoc == want_assoc  # the same rows associated, the same aircraft, the same reasons
+    changes = report["diagnostics"]["reassociation_changed_rows"]
+    assert changes == want["diagnostics"]["reassociation_changed_rows"]
+    assert not list((rt.storage.root / "jobs" / job_id).rglob("window-*.npz"))  # gone with the job's end
+
+
+def test_a_lost_window_is_associated_by_the_round_and_a_resumed_job_goes_on(rt, long_dir):  # noqa: F811
+    job_id = new_job(rt, long_dir, options=OPTIONS)
+    step = jobs.advance(rt, job_id, None)
+    assert preparation.associate_window(rt, job_id, 1, 0)  # windows 1 and 2: their tasks are lost
+    token = get_job(rt, job_id).dispatches
+    jobs.clear_caches()
+    resumed = jobs.advance(rt, job_id, token)  # the sweep's resume message
+    assert (resumed.kind, resumed.round, resumed.chunks) == ("associate", 1, (1, 2))
+    step = preparation.prepare_round(rt, job_id, 1)  # associates the two missing windows itself
+    assert all(rt.storage.exists(preparation.window_key(job_id, 1, k)) for k in range(3))
+    assert step.kind == "associate" and step.round == 2
+    token = get_job(rt, job_id).dispatches
+    assert jobs.advance(rt, job_id, token).kind == "associate"  # round 2 still to do
+    step = preparation.prepare_round(rt, job_id, 2)
+    assert step.kind == "iterate"
+    assert finish_job(rt, job_id, step)
+    assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))
+
+
+def test_a_cancelled_job_stores_no_window(rt, long_dir):  # noqa: F811
+    from atcbias.db import access
+
+    job_id = new_job(rt, long_dir, options=OPTIONS)
+    jobs.advance(rt, job_id, None)
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        access.cancel_job(s, job_id=job_id, api_key_id=job.api_key_id)
+    assert not preparation.associate_window(rt, job_id, 1, 0)
+    assert preparation.prepare_round(rt, job_id, 1) is None
+    assert not rt.storage.exists(preparation.window_key(job_id, 1, 0))
+
+
+def test_two_celery_workers_share_the_windows(deployment, long_dir):  # noqa: F811
+    svc = deployment(chunks="4")
+    svc.api()
+    svc.worker("worker-a")
+    svc.worker("worker-b")
+    with svc.client(svc.key()) as c:
+        rec = upload(c, long_dir)
+        job = start_job(c, rec["id"], OPTIONS)
+        done = wait_job(c, job["id"], service=svc, timeout=300)
+        assert done["status"] == "succeeded", (done, svc.logs())
+        report = c.get(f"/jobs/{job['id']}/report").json()
+    windows = re.findall(rf"job {job['id']}: window (\d) of round (\d) associated", svc.logs())
+    assert set(windows) == {(str(k), str(r)) for r in (1, 2) for k in range(3)}
+    assert_same_results(report, one_process_report(long_recording(long_dir), OPTIONS))
