@@ -256,3 +256,22 @@ def test_window_labels_round_trip_through_a_numpy_archive_without_pickle(hours5)
     # the round-tripped parts of every window stitch to the same result as associate
     parts += [associate_window(rec, w, options) for w in windows[3:]]
     _same_result(windowed, stitch(rec, parts, options))
+
+
+def test_windows_cover_the_recording_and_progress_runs_through_them():
+    rec = simulate("small_full", 2, labels=False).recording
+    options = AssociationOptions(window_s=300.0, window_overlap_s=150.0)
+    windows = association_windows(rec, options)
+    assert [w.index for w in windows] == [0, 1, 2]
+    for a, b in zip(windows, windows[1:]):
+        assert a.end == b.start and b.lo == b.start - 150.0 and a.hi == a.end + 150.0
+    t = np.concatenate([getattr(rec, name).time for name in _tables(rec)])
+    assert windows[0].start == t.min() and windows[-1].end > t.max()
+    calls: list[tuple[str, float]] = []
+    associate(rec, options, progress=lambda step, fraction: calls.append((step, fraction)))
+    steps = [s for s, _ in calls]
+    assert steps[0] == "window 1 of 3: project" and steps[-2] == "window 3 of 3: output" and steps[-1] == "stitch"
+    fractions = [f for _, f in calls]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    with pytest.raises(ValueError, match="window_overlap_s"):
+        AssociationOptions(window_s=600.0, window_overlap_s=301.0)
