@@ -2,7 +2,8 @@
 
 Radar pipeline and track-bias stage against the Kalman filters, ASTERIX decoding, table reading.
 The longer ones run on their own: ``python -m bench.montecarlo``, ``python -m bench.montecarlo_full``,
-``python -m bench.bench_association``, ``python bench/bench_service.py``,
+``python -m bench.bench_association``, ``python -m bench.bench_association_windows``,
+``python bench/bench_service.py``,
 ``python -m bench.bench_memory --baseline COMMIT``.
 """
 

@@ -94,9 +94,11 @@ class AssociationOptions:
     """Time bucket of the candidate search grid."""
     window_s: float = 7200.0
     """Core length of a time window (:mod:`estimator.association.windows`): a recording spanning longer is
-    associated window by window and stitched; a shorter one in one piece, as before. Two hours: about a
-    flight's length, a twelfth of a day (twelve tasks to spread over workers), a sub-recording of ~0.3 M rows
-    per hour of a busy day's traffic, and the overlaps add only ``2 window_overlap_s / window_s`` = 25 % rows."""
+    associated window by window and stitched; a shorter one in one piece, exactly as before. Two hours: longer
+    than the simulator's scenarios (1.5 h, which stay one window) and than most flights, twelve windows a day
+    to spread over workers, the overlaps add ``2 window_overlap_s / window_s`` = 25 % rows; on the benchmark
+    day (2,015 flights, 6.65 M rows) a window reads ~0.7 M rows and the association's peak falls from 3.4 to
+    1.6 GB (``python -m bench.bench_association_windows``)."""
     window_overlap_s: float = 900.0
     """Seconds of data each window reads beyond each end of its core. It must exceed what one decision of the
     association can span: a local track bridges at most ``max(3.5 scans, max_extrapolation_s)`` (~45 s), the
