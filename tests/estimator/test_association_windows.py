@@ -275,3 +275,29 @@ def test_windows_cover_the_recording_and_progress_runs_through_them():
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
     with pytest.raises(ValueError, match="window_overlap_s"):
         AssociationOptions(window_s=600.0, window_overlap_s=301.0)
+
+
+def test_input_labels_are_kept_across_windows():
+    """Half the aircraft keep their input labels (all their rows), the others' rows are blanked: the windowed
+    association keeps every input label on its rows, gives the blanked rows the labels of the whole
+    association's aircraft (matched) and never a new name to a labelled aircraft."""
+    sim = simulate("small_full", 1)
+    rec = sim.recording
+    labels = np.unique(np.concatenate([getattr(rec, t).track for t in _tables(rec)]))
+    keep = set(labels[labels != ""][::2].tolist())
+    blank = {}
+    for t in _tables(rec):
+        tr = getattr(rec, t).track
+        blank[t] = getattr(rec, t).replace(track=np.where(np.isin(tr, list(keep)), tr, ""))
+    rec = dataclasses.replace(rec, **blank)
+    options = AssociationOptions(window_s=300.0, window_overlap_s=150.0)
+    whole, windowed = associate(rec, WHOLE), associate(rec, options)
+    for t in _tables(rec):
+        given = getattr(rec, t).track
+        assert np.array_equal(getattr(windowed.recording, t).track[given != ""], given[given != ""])
+        assert (windowed.status[t][given != ""] == REASONS.index("labelled")).all()
+    changed, rows = _changed(whole, windowed)
+    assert changed <= 0.005 * rows
+    assert windowed.report.aircraft == whole.report.aircraft
+    assert windowed.report.new_aircraft == whole.report.new_aircraft == windowed.report.aircraft - len(keep)
+    _assert_every_row_counted(windowed)
