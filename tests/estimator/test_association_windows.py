@@ -256,3 +256,48 @@ def test_window_labels_round_trip_through_a_numpy_archive_without_pickle(hours5)
     # the round-tripped parts of every window stitch to the same result as associate
     parts += [associate_window(rec, w, options) for w in windows[3:]]
     _same_result(windowed, stitch(rec, parts, options))
+
+
+def test_windows_cover_the_recording_and_progress_runs_through_them():
+    rec = simulate("small_full", 2, labels=False).recording
+    options = AssociationOptions(window_s=300.0, window_overlap_s=150.0)
+    windows = association_windows(rec, options)
+    assert [w.index for w in windows] == [0, 1, 2]
+    for a, b in zip(windows, windows[1:]):
+        assert a.end == b.start and b.lo == b.start - 150.0 and a.hi == a.end + 150.0
+    t = np.concatenate([getattr(rec, name).time for name in _tables(rec)])
+    assert windows[0].start == t.min() and windows[-1].end > t.max()
+    calls: list[tuple[str, float]] = []
+    associate(rec, options, progress=lambda step, fraction: calls.append((step, fraction)))
+    steps = [s for s, _ in calls]
+    assert steps[0] == "window 1 of 3: project" and steps[-2] == "window 3 of 3: output" and steps[-1] == "stitch"
+    fractions = [f for _, f in calls]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    with pytest.raises(ValueError, match="window_overlap_s"):
+        AssociationOptions(window_s=600.0, window_overlap_s=301.0)
+
+
+def test_input_labels_are_kept_across_windows():
+    """Half the aircraft keep their input labels (all their rows), the others' rows are blanked: the windowed
+    association keeps every input label on its rows, gives the blanked rows the labels of the whole
+    association's aircraft (matched) and never a new name to a labelled aircraft."""
+    sim = simulate("small_full", 1)
+    rec = sim.recording
+    labels = np.unique(np.concatenate([getattr(rec, t).track for t in _tables(rec)]))
+    keep = set(labels[labels != ""][::2].tolist())
+    blank = {}
+    for t in _tables(rec):
+        tr = getattr(rec, t).track
+        blank[t] = getattr(rec, t).replace(track=np.where(np.isin(tr, list(keep)), tr, ""))
+    rec = dataclasses.replace(rec, **blank)
+    options = AssociationOptions(window_s=300.0, window_overlap_s=150.0)
+    whole, windowed = associate(rec, WHOLE), associate(rec, options)
+    for t in _tables(rec):
+        given = getattr(rec, t).track
+        assert np.array_equal(getattr(windowed.recording, t).track[given != ""], given[given != ""])
+        assert (windowed.status[t][given != ""] == REASONS.index("labelled")).all()
+    changed, rows = _changed(whole, windowed)
+    assert changed <= 0.005 * rows
+    assert windowed.report.aircraft == whole.report.aircraft
+    assert windowed.report.new_aircraft == whole.report.new_aircraft == windowed.report.aircraft - len(keep)
+    _assert_every_row_counted(windowed)
