@@ -162,20 +162,21 @@ def aircraft_names(rows: Rows, st: Strands, strand_cluster: np.ndarray, row_clus
     first = np.full(C, np.inf)
     sel = row_cluster >= 0
     np.minimum.at(first, row_cluster[sel], rows.t[sel])
-    used = set(rows.labels)
+    fresh = new_names(set(rows.labels))
     names = [""] * C
-    k = 0
     for c in np.argsort(first, kind="stable").tolist():
-        if c_lab[c] >= 0:
-            names[c] = rows.labels[c_lab[c]]
-            continue
-        while True:
-            k += 1
-            name = f"A{k:04d}"
-            if name not in used:
-                break
-        names[c] = name
+        names[c] = rows.labels[c_lab[c]] if c_lab[c] >= 0 else next(fresh)
     return names
+
+
+def new_names(used: set[str]):
+    """``A0001``, ``A0002``, ... in order, skipping the labels in ``used`` (names of aircraft made here)."""
+    k = 0
+    while True:
+        k += 1
+        name = f"A{k:04d}"
+        if name not in used:
+            yield name
 
 
 def gate_summary(options: AssociationOptions) -> dict[str, float]:

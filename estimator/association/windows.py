@@ -60,6 +60,7 @@ from estimator.association.report import (
     AssociationResult,
     ChannelAssociation,
     gate_summary,
+    new_names,
 )
 from estimator.association.rows import TABLES
 from estimator.heights import CONVENTION, HeightModel
@@ -363,18 +364,9 @@ def stitch(
     for nodes in node_of.values():
         present[nodes[nodes >= 0]] = True
     names = [""] * labels.shape[0]
-    k = 0
+    fresh = new_names(input_labels)
     for r in np.flatnonzero(present)[np.argsort(first[present], kind="stable")].tolist():
-        lab = uf.label[r]
-        if lab:
-            names[r] = lab
-            continue
-        while True:
-            k += 1
-            name = f"A{k:04d}"
-            if name not in input_labels:
-                break
-        names[r] = name
+        names[r] = uf.label[r] or next(fresh)
     made = [names[r] for r in np.flatnonzero(present).tolist()]
     name_of = np.array(names or [""], dtype=np.str_)
 
