@@ -145,3 +145,16 @@ def test_two_celery_workers_share_the_windows(deployment, long_dir):  # noqa: F8
     windows = re.findall(rf"job {job['id']}: window (\d) of round (\d) associated", svc.logs())
     assert set(windows) == {(str(k), str(r)) for r in (1, 2) for k in range(3)}
     assert_same_results(report, one_process_report(long_recording(long_dir), OPTIONS))
+
+
+def test_without_reassociation_the_first_round_ends_the_preparation(rt, long_dir):  # noqa: F811
+    options = {**OPTIONS, "reassociate": False}
+    job_id = new_job(rt, long_dir, options=options)
+    step = jobs.advance(rt, job_id, None)
+    assert (step.kind, step.round) == ("associate", 1)
+    for k in step.chunks:
+        assert preparation.associate_window(rt, job_id, 1, k)
+    step = preparation.prepare_round(rt, job_id, 1)
+    assert step.kind == "iterate" and not rt.storage.exists(preparation.offsets_key(job_id))
+    assert finish_job(rt, job_id, step)
+    assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), options))
