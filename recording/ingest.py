@@ -26,9 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from estimator.types import RADAR_CHANNELS, Recording
+from estimator.types import RADAR_CHANNELS, Recording, SensorSetup
 
-__all__ = ["FileIngest", "IngestSummary", "summarise"]
+__all__ = ["FileIngest", "IngestSummary", "summarise", "summarise_seen"]
 
 KIND_OF_CATEGORY = {48: "radar", 34: "radar", 21: "adsb", 20: "wam"}
 _KIND_NAME = {"radar": "radar", "adsb": "ADS-B", "wam": "WAM"}
@@ -116,17 +116,6 @@ def table_file(name: str, fmt: str, rows: int) -> FileIngest:
 
 def summarise(recording: Recording, files: list[FileIngest]) -> IngestSummary:
     """The warnings of a loaded recording (module docstring)."""
-    setup = recording.setup
-    warnings: list[dict[str, Any]] = []
-
-    unmatched: dict[tuple[int, int, int], dict[str, Any]] = {}
-    for f in files:
-        for key, n in f.unmatched.items():
-            u = unmatched.setdefault(key, {"records": 0, "files": []})
-            u["records"] += int(n)
-            if f.file not in u["files"]:
-                u["files"].append(f.file)
-
     present: dict[str, set[str]] = {}
     channels: dict[str, set[str]] = {}
     for kind in ("radar", "adsb", "wam"):
@@ -137,6 +126,23 @@ def summarise(recording: Recording, files: list[FileIngest]) -> IngestSummary:
         chs, ci = np.unique(recording.radar.channel, return_inverse=True)
         for code in np.unique(si * len(chs) + ci).tolist():
             channels.setdefault(str(sids[code // len(chs)]), set()).add(str(chs[code % len(chs)]))
+    return summarise_seen(recording.setup, present, channels, files)
+
+
+def summarise_seen(
+    setup: SensorSetup, present: dict[str, set[str]], channels: dict[str, set[str]], files: list[FileIngest]
+) -> IngestSummary:
+    """The warnings of a recording read chunk by chunk, from what it held: ``present`` (table kind -> the
+    sensors with rows) and ``channels`` (radar -> the channels with rows)."""
+    warnings: list[dict[str, Any]] = []
+
+    unmatched: dict[tuple[int, int, int], dict[str, Any]] = {}
+    for f in files:
+        for key, n in f.unmatched.items():
+            u = unmatched.setdefault(key, {"records": 0, "files": []})
+            u["records"] += int(n)
+            if f.file not in u["files"]:
+                u["files"].append(f.file)
 
     for kind, sensors in (("radar", setup.radars), ("adsb", setup.adsb), ("wam", setup.wam)):
         for s in sensors:

@@ -16,22 +16,26 @@ what was read, kept and skipped, and warnings (sensors without data, SAC/SIC cod
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from estimator.types import AdsbReports, RadarPlots, Recording, SensorSetup, WamReports
 
 from .errors import MAX_ERRORS, RecordingError, RecordingErrors
-from .ingest import FileIngest, IngestSummary, asterix_file, summarise, table_file
+from .ingest import FileIngest, IngestSummary, asterix_file, summarise, summarise_seen, table_file
 from .limits import DEFAULT_LIMITS, Limits
 from .sensors import SENSORS_FILENAME, load_sensors
-from .tablefiles import read_head
-from .tables import TABLE_TYPES, Table, read_table, sniff_format, table_kind_of
+from .stored import TableParts
+from .tablefiles import DEFAULT_CHUNK_ROWS, read_head
+from .tables import TABLE_COLUMNS, TABLE_TYPES, Table, read_table, sniff_format, stream_table, table_kind_of
 
 __all__ = [
     "load_recording",
     "load_recording_dir",
     "load_recording_with_summary",
     "load_recording_dir_with_summary",
+    "ingest_recording",
+    "Ingested",
     "ASTERIX_SUFFIXES",
     "TABLE_SUFFIXES",
     "is_binary_surveillance",
@@ -75,10 +79,15 @@ def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[
 _TABLE_FORMAT = {"parquet": "parquet", "gzip": "csv.gz", "text": "csv"}
 
 
-def _read_table(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[Table], FileIngest]:
-    table = read_table(path, setup, limits=limits)
-    fmt = _TABLE_FORMAT.get(sniff_format(read_head(path)), "table")
-    return [table], table_file(path.name, fmt, len(table))
+def _table_format(path: Path) -> str:
+    return _TABLE_FORMAT.get(sniff_format(read_head(path)), "table")
+
+
+def _read_table(
+    path: Path, setup: SensorSetup, limits: Limits, chunk_rows: int = DEFAULT_CHUNK_ROWS
+) -> tuple[list[Table], FileIngest]:
+    table = read_table(path, setup, limits=limits, chunk_rows=chunk_rows)
+    return [table], table_file(path.name, _table_format(path), len(table))
 
 
 def _combine(errors: list[RecordingError]) -> RecordingError:
@@ -115,12 +124,14 @@ def load_recording_with_summary(
     *,
     limits: Limits = DEFAULT_LIMITS,
     progress: Callable[[Path | None], None] | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> tuple[Recording, IngestSummary]:
     """:func:`load_recording`, and the :class:`~recording.ingest.IngestSummary` of what was read and dropped.
 
     ``progress``, if given, is called with each file (``sensors.json`` first) before it is read, and with None
     once every file is read (the tables of a kind are then put together): whoever runs the loader in another
-    process can name the file it was reading if it dies there.
+    process can name the file it was reading if it dies there. Tables are read ``chunk_rows`` rows at a time
+    (:func:`recording.tables.stream_table`); the recording is the same whatever ``chunk_rows``.
     """
     report = progress or (lambda path: None)
     report(Path(sensors_path))
@@ -134,8 +145,10 @@ def load_recording_with_summary(
     for p in paths:
         report(p)
         try:
-            reader = _read_asterix if is_binary_surveillance(p) else _read_table
-            tables, ingest = reader(p, setup, limits)
+            if is_binary_surveillance(p):
+                tables, ingest = _read_asterix(p, setup, limits)
+            else:
+                tables, ingest = _read_table(p, setup, limits, chunk_rows)
         except RecordingError as exc:
             errors.append(exc)
             continue
@@ -155,6 +168,88 @@ def load_recording_with_summary(
             out[kind] = TABLE_TYPES[kind].concat(tables)
     recording = Recording(setup=setup, **out)
     return recording, summarise(recording, files)
+
+
+@dataclass
+class Ingested:
+    """What :func:`ingest_recording` read and wrote."""
+
+    setup: SensorSetup
+    tables: dict[str, int]
+    """Rows per table kind with rows (as :meth:`~estimator.types.Recording.table_counts`)."""
+    summary: IngestSummary
+    parts: TableParts
+    """The stored parts (:mod:`recording.stored`) and their manifest in ``parts.directory``."""
+
+
+def ingest_recording(
+    sensors_path: str | Path,
+    measurement_paths: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    limits: Limits = DEFAULT_LIMITS,
+    progress: Callable[[Path | None], None] | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> Ingested:
+    """:func:`load_recording_with_summary` that writes the checked tables to ``out_dir`` in the stored form of
+    :mod:`recording.stored` instead of returning them, ``chunk_rows`` rows at a time: the memory it takes is that
+    of a chunk, not of the recording (CSV, CSV.gz and Parquet; an ASTERIX file is decoded whole, then written in
+    chunks). The same checks, errors (raised, naming file, row in the file and column; nothing is written then
+    but what is left in ``out_dir``) and ingest summary; :func:`recording.stored.read_stored` of the parts gives
+    the recording :func:`load_recording` gives.
+    """
+    if chunk_rows < 1:
+        raise ValueError(f"chunk_rows must be a positive integer, got {chunk_rows!r}")
+    report = progress or (lambda path: None)
+    report(Path(sensors_path))
+    setup = load_sensors(sensors_path)
+    paths = [Path(p) for p in measurement_paths]
+    if not paths:
+        raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
+    parts = TableParts(out_dir)
+    errors: list[RecordingError] = []
+    files: list[FileIngest] = []
+    for p in paths:
+        report(p)
+        parts.begin(p.name)
+        try:
+            if is_binary_surveillance(p):
+                tables, ingest = _read_asterix(p, setup, limits)
+                for t in tables:
+                    kind = table_kind_of(t)
+                    cols = {c: getattr(t, c) for c in TABLE_COLUMNS[kind]}
+                    for start in range(0, max(len(t), 1), chunk_rows):
+                        parts.emit(kind, {c: v[start : start + chunk_rows] for c, v in cols.items()})
+                    del cols
+                del tables
+            else:
+                rows = [0]
+
+                def emit(kind: str, cols: dict, rows: list[int] = rows) -> None:
+                    if not errors:  # once a file failed, the others are only checked
+                        parts.emit(kind, cols)
+                    rows[0] += len(cols["time"])
+
+                def restart(rows: list[int] = rows) -> None:
+                    parts.restart()
+                    rows[0] = 0
+
+                stream_table(p, setup, emit, limits=limits, chunk_rows=chunk_rows, restart=restart)
+                ingest = table_file(p.name, _table_format(p), rows[0])
+        except RecordingError as exc:
+            parts.drop()
+            errors.append(exc)
+            continue
+        except BaseException:
+            parts.drop()
+            raise
+        parts.end()
+        files.append(ingest)
+    report(None)
+    if errors:
+        raise _combine(errors)
+    parts.write_manifest()
+    return Ingested(setup, parts.counts(), summarise_seen(setup, parts.sensors, parts.channels, files), parts)
 
 
 def load_recording_dir(directory: str | Path, *, limits: Limits = DEFAULT_LIMITS) -> Recording:

@@ -52,6 +52,10 @@ geometric_height_m      [-1,000, 30,000] m                           height abov
                                                                      FL 1000
 ======================  ===========================================  ==================================================
 
+The file is read and checked in chunks of rows (:func:`stream_table`, ``chunk_rows``), so that its memory is
+that of a chunk; what spans the file (the table kind, the time order within a sensor, the errors kept and
+counted) is carried from chunk to chunk, and errors name the row in the whole file.
+
 Everything is vectorised: pyarrow parses the file with explicit column types, numpy checks whole columns,
 string checks run on the distinct values only. Python loops run per distinct value, per sensor, or to format
 the first few errors.
@@ -62,7 +66,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -75,7 +79,15 @@ from estimator.types import RADAR_CHANNELS, AdsbReports, RadarPlots, SensorSetup
 
 from .errors import MAX_ERRORS, RecordingError, RecordingErrors
 from .limits import DEFAULT_LIMITS, Limits
-from .tablefiles import Raw, read_csv_raw, read_head, read_parquet_raw, sniff_format
+from .tablefiles import (
+    DEFAULT_CHUNK_ROWS,
+    NotNumbers,
+    Raw,
+    read_csv_raw,
+    read_head,
+    read_parquet_raw,
+    sniff_format,
+)
 
 __all__ = [
     "TableKind",
@@ -88,6 +100,8 @@ __all__ = [
     "PLAUSIBLE",
     "time_window",
     "read_table",
+    "stream_table",
+    "open_raw",
     "sniff_format",
     "table_kind_of",
 ]
@@ -161,7 +175,6 @@ class _Errors:
 
     file: str
     columns: list[str]
-    header: list[RecordingError] = field(default_factory=list)
     checks: list[_Check] = field(default_factory=list)
 
     def add(self, mask_or_rows: np.ndarray, column: str, reason: Callable[[int], str]) -> None:
@@ -172,35 +185,20 @@ class _Errors:
             self.checks.append(_Check(np.sort(rows), column, reason))
 
     def __bool__(self) -> bool:
-        return bool(self.header or self.checks)
+        return bool(self.checks)
 
     def total(self) -> int:
-        return len(self.header) + sum(c.rows.size for c in self.checks)
+        return sum(c.rows.size for c in self.checks)
 
-    def raise_if_any(self, line_of: Callable[[np.ndarray], np.ndarray | None]) -> None:
-        if not self:
-            return
+    def first(self, count: int) -> list[tuple[int, str, str]]:
+        """The first ``count`` problems by (row, column order): ``(row, column, reason)``."""
         order = {c: i for i, c in enumerate(self.columns)}
         cand = []
         for k, c in enumerate(self.checks):
-            for r in c.rows[:MAX_ERRORS]:
+            for r in c.rows[:count]:
                 cand.append((int(r), order.get(c.column, len(order)), k))
         cand.sort()
-        cand = cand[: max(0, MAX_ERRORS - len(self.header))]
-        rows = np.array([r for r, _, _ in cand], dtype=np.int64)
-        lines = line_of(rows) if rows.size else None
-        errors = list(self.header)
-        for j, (r, _, k) in enumerate(cand):
-            c = self.checks[k]
-            errors.append(
-                RecordingError(
-                    self.file, c.reason(r), row=r + 1, line=None if lines is None else int(lines[j]), column=c.column
-                )
-            )
-        total = self.total()
-        if total == 1:
-            raise errors[0]
-        raise RecordingErrors(errors, total=total)
+        return [(r, self.checks[k].column, self.checks[k].reason(r)) for r, _, k in cand[:count]]
 
 
 def _fmt(x: float) -> str:
@@ -403,15 +401,30 @@ def _to_strings(col: pa.ChunkedArray, name: str, column: str, *, allow_integers:
 # Reading
 # --------------------------------------------------------------------------------------------
 
+Emit = Callable[[str, dict[str, np.ndarray]], None]
+"""Receives the checked rows of a table chunk by chunk: ``(kind, columns)``, the columns of the table kind
+(:data:`TABLE_COLUMNS`) as numpy arrays (``nan`` / ``""`` where missing), in file order."""
 
-def read_table(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT_LIMITS) -> Table:
+
+def read_table(
+    path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT_LIMITS, chunk_rows: int = DEFAULT_CHUNK_ROWS
+) -> Table:
     """Read and check one measurement table (CSV, CSV.gz or Parquet, detected by content).
 
     Returns the table of the kind given by its columns (module docstring). Raises :class:`RecordingError`
     or :class:`RecordingErrors` naming the file (base name), row, line and column of each problem, and
     :class:`~recording.errors.LimitExceeded` for a file past ``limits`` (:mod:`recording.limits`; checked while
-    the file is read, see :mod:`recording.tablefiles`).
+    the file is read, see :mod:`recording.tablefiles`). The file is read and checked ``chunk_rows`` rows at a
+    time (:func:`stream_table`); the table is the same whatever ``chunk_rows``.
     """
+    parts: list[dict[str, np.ndarray]] = []
+    kind = stream_table(path, setup, lambda kind, cols: parts.append(cols), limits=limits, chunk_rows=chunk_rows)
+    cols = parts[0] if len(parts) == 1 else {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    return TABLE_TYPES[kind](**cols)
+
+
+def open_raw(path: str | Path, *, limits: Limits = DEFAULT_LIMITS, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> Raw:
+    """The file at ``path`` opened for reading by chunks, its header checked (names, known columns)."""
     path = Path(path)
     name = path.name
     try:
@@ -427,244 +440,349 @@ def read_table(path: str | Path, setup: SensorSetup, *, limits: Limits = DEFAULT
         _check_columns_known(names, name, line)
 
     if fmt == "parquet":
-        raw = read_parquet_raw(path, name, limits, check_names)
-    elif fmt in ("gzip", "text"):
-        raw = read_csv_raw(path, fmt == "gzip", name, limits, check_names, NUMERIC_COLUMNS)
-    elif fmt == "empty":
+        return read_parquet_raw(path, name, limits, check_names, chunk_rows)
+    if fmt in ("gzip", "text"):
+        return read_csv_raw(path, fmt == "gzip", name, limits, check_names, NUMERIC_COLUMNS, chunk_rows)
+    if fmt == "empty":
         raise RecordingError(name, "the file is empty; expected a header row and data rows")
-    else:
-        raise RecordingError(
-            name, "not a CSV, CSV.gz or Parquet file (binary content that is neither gzip nor Parquet)"
-        )
-    return _build(raw, setup, name)
+    raise RecordingError(name, "not a CSV, CSV.gz or Parquet file (binary content that is neither gzip nor Parquet)")
 
 
-def _build(raw: Raw, setup: SensorSetup, name: str) -> Table:
-    names = raw.names
-    tbl = raw.table
-    n = tbl.num_rows
-    kinds_by_id = _sensor_kinds(setup)
-    family = _header_family(names)
-    errs = _Errors(name, names)
+def stream_table(
+    path: str | Path,
+    setup: SensorSetup,
+    emit: Emit,
+    *,
+    limits: Limits = DEFAULT_LIMITS,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    restart: Callable[[], None] | None = None,
+) -> TableKind:
+    """Read and check one measurement table ``chunk_rows`` rows at a time and hand its rows to ``emit``, chunk
+    by chunk; returns the table kind.
 
-    sensor = _to_strings(tbl["sensor"], name, "sensor") if "sensor" in names else None
-    sensor_kind_u = (
-        np.array([kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5") if sensor is not None else None
-    )
+    The checks are those of :func:`read_table` (the module docstring), with whatever spans the whole file (the
+    table kind, the time order within each sensor, the errors kept and counted) carried from chunk to chunk:
+    the errors name the row in the whole file. Once a problem is found nothing more is emitted, and the
+    problems of the whole file are raised at its end; the caller drops what it was given. ``restart`` (if
+    given) is called when the file must be read again from its start (a CSV cell that is no number: the file
+    is then read as text); whatever was emitted before is to be dropped.
+    """
+    if chunk_rows < 1:
+        raise ValueError(f"chunk_rows must be a positive integer, got {chunk_rows!r}")
+    path = Path(path)
+    raw = open_raw(path, limits=limits, chunk_rows=chunk_rows)
+    try:
+        return _TableCheck(raw, setup, path.name).run(False, emit)
+    except NotNumbers:
+        if restart is not None:
+            restart()
+        return _TableCheck(raw, setup, path.name).run(True, emit)
 
-    # --- decide the table kind
-    decided_by = ""
-    label: str | None = None  # "a radar", "an ADS-B or WAM", ... for messages about missing columns
-    if family == "radar":
-        kind = "radar"
-        decided_by = ""
-    elif "nacp" in names:
-        kind, decided_by = "adsb", "it has a nacp column"
-    elif "mode3a" in names:
-        kind, decided_by = "wam", "it has a mode3a column"
-    elif "sensor" not in names:
-        # undecidable without sensors: report the columns required of both kinds (wam's are a subset of adsb's)
-        kind, decided_by, label = "wam", "", "an ADS-B or WAM"
-    else:
-        kind = None
-        if n:
-            row_kind = np.append(sensor_kind_u, "")[sensor.codes]
-            hit = np.flatnonzero((row_kind == "adsb") | (row_kind == "wam"))
-            if hit.size:
-                r = int(hit[0])
-                kind = str(row_kind[r])
-                decided_by = f"row {r + 1} names {_KIND_NAME[kind]} sensor {_q(sensor.uniq[sensor.codes[r]])}"
-        if kind is None:
-            have = [k for k in ("adsb", "wam") if getattr(setup, k)]
-            if len(have) == 1:
-                other = "wam" if have[0] == "adsb" else "adsb"
-                kind = have[0]
-                decided_by = f"sensors.json has {_KIND_NAME[kind]} but no {_KIND_NAME[other]} sensors"
+
+class _TableCheck:
+    """The checks of one file, chunk after chunk (:func:`stream_table`)."""
+
+    def __init__(self, raw: Raw, setup: SensorSetup, name: str) -> None:
+        self.raw, self.setup, self.name = raw, setup, name
+        self.names = raw.names
+        self.kinds_by_id = _sensor_kinds(setup)
+        self.family = _header_family(self.names)
+        self.kept: list[tuple[int, str, str]] = []  # (0-based row in the file, column, reason)
+        self.total = 0
+        self.runmax: dict[str, tuple[float, int]] = {}  # sensor -> (latest time so far, first row with it)
+        self.t_lo, self.t_hi, self.window = time_window(setup)
+        self.kind: str = ""
+        self.decided_by = ""
+
+    # --- the table kind, from the header or the first row that names an ADS-B or WAM sensor
+    def _first_latlon_row(self, sensor: _Str, offset: int) -> tuple[int, str, str] | None:
+        if not len(sensor.codes):
+            return None
+        kinds_u = np.array([self.kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5")
+        row_kind = np.append(kinds_u, "")[sensor.codes]
+        hit = np.flatnonzero((row_kind == "adsb") | (row_kind == "wam"))
+        if not hit.size:
+            return None
+        r = int(hit[0])
+        return offset + r, str(row_kind[r]), str(sensor.uniq[sensor.codes[r]])
+
+    def _decide_kind(self, first: pa.Table, more: bool, text: bool) -> None:
+        names, setup, name = self.names, self.setup, self.name
+        label: str | None = None
+        if self.family == "radar":
+            kind = "radar"
+        elif "nacp" in names:
+            kind, self.decided_by = "adsb", "it has a nacp column"
+        elif "mode3a" in names:
+            kind, self.decided_by = "wam", "it has a mode3a column"
+        elif "sensor" not in names:
+            # undecidable without sensors: report the columns required of both kinds (wam's are a subset of adsb's)
+            kind, label = "wam", "an ADS-B or WAM"
+        else:
+            sensor = _to_strings(first["sensor"], name, "sensor")
+            named = sensor.uniq[:10].tolist()
+            hit = self._first_latlon_row(sensor, 0)
+            if hit is None and more:  # look further into the file (read again)
+                offset = first.num_rows
+                chunks = self.raw.chunks(text=text)
+                next(chunks)
+                for chunk in chunks:
+                    sensor = _to_strings(chunk["sensor"], name, "sensor")
+                    hit = self._first_latlon_row(sensor, offset)
+                    if hit is not None:
+                        break
+                    named += [s for s in sensor.uniq.tolist() if s not in named][: 10 - len(named)]
+                    offset += chunk.num_rows
+            if hit is not None:
+                r, kind, sid = hit
+                self.decided_by = f"row {r + 1} names {_KIND_NAME[kind]} sensor {_q(sid)}"
             else:
-                named = ", ".join(repr(str(v)) for v in sensor.uniq[:10]) or "none"
-                raise RecordingError(
+                have = [k for k in ("adsb", "wam") if getattr(setup, k)]
+                if len(have) == 1:
+                    other = "wam" if have[0] == "adsb" else "adsb"
+                    kind = have[0]
+                    self.decided_by = f"sensors.json has {_KIND_NAME[kind]} but no {_KIND_NAME[other]} sensors"
+                else:
+                    raise RecordingError(
+                        name,
+                        "cannot tell whether this is an ADS-B or a WAM table: no row names a known ADS-B or WAM "
+                        f"sensor (sensors named: {', '.join(repr(str(v)) for v in named) or 'none'}; add a nacp column for ADS-B or a mode3a column for WAM)",
+                        line=self.raw.header_line,
+                    )
+        self.kind = kind
+        label = label or _A_KIND[kind]
+        missing_cols = [c for c in REQUIRED_COLUMNS[kind] if c not in names]
+        if missing_cols:
+            header_errors = [
+                RecordingError(
                     name,
-                    "cannot tell whether this is an ADS-B or a WAM table: no row names a known ADS-B or WAM "
-                    f"sensor (sensors named: {named}; add a nacp column for ADS-B or a mode3a column for WAM)",
-                    line=raw.header_line,
+                    f"required column {c!r} of {label} table is missing; the required "
+                    f"columns are {', '.join(REQUIRED_COLUMNS[kind])}",
+                    line=self.raw.header_line,
+                    column=c,
                 )
+                for c in missing_cols
+            ]
+            raise header_errors[0] if len(header_errors) == 1 else RecordingErrors(header_errors)
 
-    label = label or _A_KIND[kind]
-    missing_cols = [c for c in REQUIRED_COLUMNS[kind] if c not in names]
-    if missing_cols:
-        header_errors = [
-            RecordingError(
-                name,
-                f"required column {c!r} of {label} table is missing; the required "
-                f"columns are {', '.join(REQUIRED_COLUMNS[kind])}",
-                line=raw.header_line,
-                column=c,
-            )
-            for c in missing_cols
+    def run(self, text: bool, emit: Emit) -> TableKind:
+        chunks = self.raw.chunks(text=text)
+        offset = 0
+        chunk = next(chunks)
+        upcoming: pa.Table | None = next(chunks, None)
+        self._decide_kind(chunk, upcoming is not None, text)
+        while True:
+            cols = self._check(chunk, offset)
+            if cols is not None and not self.total:
+                emit(self.kind, cols)
+            offset += chunk.num_rows
+            if upcoming is None:
+                break
+            chunk, upcoming = upcoming, next(chunks, None)
+        self._raise_if_any()
+        return self.kind  # type: ignore[return-value]
+
+    def _raise_if_any(self) -> None:
+        if not self.total:
+            return
+        rows = np.array([r for r, _, _ in self.kept], dtype=np.int64)
+        lines = self.raw.line_of(rows) if rows.size else None
+        errors = [
+            RecordingError(self.name, reason, row=r + 1, line=None if lines is None else int(lines[j]), column=c)
+            for j, (r, c, reason) in enumerate(self.kept)
         ]
-        raise header_errors[0] if len(header_errors) == 1 else RecordingErrors(header_errors)
-    assert sensor is not None and sensor_kind_u is not None
+        if self.total == 1:
+            raise errors[0]
+        raise RecordingErrors(errors, total=self.total)
 
-    # --- convert columns
-    nums: dict[str, _Num] = {}
-    strs: dict[str, _Str] = {"sensor": sensor}
-    for c in names:
-        if c in NUMERIC_COLUMNS:
-            nums[c] = _to_numeric(tbl[c], name, c)
-        elif c != "sensor":
-            strs[c] = _to_strings(tbl[c], name, c, allow_integers=(c == "track"))
+    def _check(self, tbl: pa.Table, offset: int) -> dict[str, np.ndarray] | None:
+        """The checks of one chunk (rows ``offset`` on of the file); its columns, None if it has problems."""
+        names, setup, name, kind = self.names, self.setup, self.name, self.kind
+        kinds_by_id = self.kinds_by_id
+        n = tbl.num_rows
+        errs = _Errors(name, names)
+        sensor = _to_strings(tbl["sensor"], name, "sensor")
+        sensor_kind_u = np.array([kinds_by_id.get(s, "") for s in sensor.uniq.tolist()], dtype="<U5")
+        decided_by = self.decided_by
 
-    required = set(REQUIRED_COLUMNS[kind])
-    for c, v in nums.items():
-        if c in required:
-            errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
-        errs.add(v.bad_text, c, lambda i, v=v: f"{v.text(i)!r} is not a number")
-        errs.add(
-            v.nonfinite,
-            c,
-            lambda i, v=v: f"{v.text(i)} is not a finite number (a missing value is an empty cell, in Parquet a null)",
-        )
-    for c, v in strs.items():
-        if c in required:
-            if c == "address" and kind == "adsb":
-                errs.add(v.missing, c, lambda i: "empty cell; every ADS-B report needs its 24-bit ICAO address")
-            else:
+        # --- convert columns
+        nums: dict[str, _Num] = {}
+        strs: dict[str, _Str] = {"sensor": sensor}
+        for c in names:
+            if c in NUMERIC_COLUMNS:
+                nums[c] = _to_numeric(tbl[c], name, c)
+            elif c != "sensor":
+                strs[c] = _to_strings(tbl[c], name, c, allow_integers=(c == "track"))
+
+        required = set(REQUIRED_COLUMNS[kind])
+        for c, v in nums.items():
+            if c in required:
                 errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
+            errs.add(v.bad_text, c, lambda i, v=v: f"{v.text(i)!r} is not a number")
+            errs.add(
+                v.nonfinite,
+                c,
+                lambda i, v=v: (
+                    f"{v.text(i)} is not a finite number (a missing value is an empty cell, in Parquet a null)"
+                ),
+            )
+        for c, v in strs.items():
+            if c in required:
+                if c == "address" and kind == "adsb":
+                    errs.add(v.missing, c, lambda i: "empty cell; every ADS-B report needs its 24-bit ICAO address")
+                else:
+                    errs.add(v.missing, c, lambda i, c=c: f"empty cell; {c} is required")
 
-    # --- sensors
-    known_ids = ", ".join(setup.sensor_ids)
-    unknown_u = sensor_kind_u == ""
-    errs.add(
-        sensor.rows_where(unknown_u),
-        "sensor",
-        lambda i: f"sensor {_q(sensor.column()[i])} is not in sensors.json (its sensors: {known_ids})",
-    )
-    wrong_u = (sensor_kind_u != kind) & ~unknown_u
-
-    def wrong_kind(i: int) -> str:
-        sid = str(sensor.column()[i])
-        return (
-            f"sensor {sid!r} is {_A_KIND[kinds_by_id[sid]]} sensor, but this is {_A_KIND[kind]} table"
-            + (f" ({decided_by})" if decided_by else "")
-            + ("; ADS-B and WAM reports go in separate files" if kind != "radar" else "")
-        )
-
-    errs.add(sensor.rows_where(wrong_u), "sensor", wrong_kind)
-    good_sensor_u = sensor_kind_u == kind
-
-    # --- channel
-    if kind == "radar":
-        ch = strs["channel"]
-        if ch.uniq.size:
-            ch.set_uniq(np.char.lower(ch.uniq))
-        invalid_u = ~np.isin(ch.uniq, RADAR_CHANNELS)
+        # --- sensors
+        known_ids = ", ".join(setup.sensor_ids)
+        unknown_u = sensor_kind_u == ""
         errs.add(
-            ch.rows_where(invalid_u),
-            "channel",
-            lambda i: f"channel {_q(ch.column()[i])} is not one of {', '.join(RADAR_CHANNELS)}",
+            sensor.rows_where(unknown_u),
+            "sensor",
+            lambda i: f"sensor {_q(sensor.column()[i])} is not in sensors.json (its sensors: {known_ids})",
         )
-        # allowed[sensor_u, channel_u]
-        allowed = np.zeros((sensor.uniq.size + 1, ch.uniq.size + 1), dtype=bool)
-        allowed[-1, :] = True
-        allowed[:, -1] = True
-        for k, sid in enumerate(sensor.uniq):
-            if good_sensor_u[k]:
-                allowed[k, :-1] = np.isin(ch.uniq, setup.radar(str(sid)).channels) | invalid_u
-            else:
-                allowed[k, :] = True
-        not_allowed = ~allowed[sensor.codes, ch.codes]
+        wrong_u = (sensor_kind_u != kind) & ~unknown_u
 
-        def not_a_channel(i: int) -> str:
+        def wrong_kind(i: int) -> str:
             sid = str(sensor.column()[i])
             return (
-                f"channel {_q(ch.column()[i])} is not a channel of radar {sid!r} in sensors.json (its channels: "
-                f"{', '.join(setup.radar(sid).channels)})"
+                f"sensor {sid!r} is {_A_KIND[kinds_by_id[sid]]} sensor, but this is {_A_KIND[kind]} table"
+                + (f" ({decided_by})" if decided_by else "")
+                + ("; ADS-B and WAM reports go in separate files" if kind != "radar" else "")
             )
 
-        errs.add(not_allowed, "channel", not_a_channel)
+        errs.add(sensor.rows_where(wrong_u), "sensor", wrong_kind)
+        good_sensor_u = sensor_kind_u == kind
 
-    # --- ranges of numeric values
-    def out_of(column: str, bad: Callable[[np.ndarray], np.ndarray], text: str) -> None:
-        if column in nums:
-            v = nums[column].values
-            with np.errstate(invalid="ignore"):
-                mask = bad(v) & np.isfinite(v)
-            errs.add(mask, column, lambda i: f"{_fmt(v[i])} {text}")
+        # --- channel
+        if kind == "radar":
+            ch = strs["channel"]
+            if ch.uniq.size:
+                ch.set_uniq(np.char.lower(ch.uniq))
+            invalid_u = ~np.isin(ch.uniq, RADAR_CHANNELS)
+            errs.add(
+                ch.rows_where(invalid_u),
+                "channel",
+                lambda i: f"channel {_q(ch.column()[i])} is not one of {', '.join(RADAR_CHANNELS)}",
+            )
+            # allowed[sensor_u, channel_u]
+            allowed = np.zeros((sensor.uniq.size + 1, ch.uniq.size + 1), dtype=bool)
+            allowed[-1, :] = True
+            allowed[:, -1] = True
+            for k, sid in enumerate(sensor.uniq):
+                if good_sensor_u[k]:
+                    allowed[k, :-1] = np.isin(ch.uniq, setup.radar(str(sid)).channels) | invalid_u
+                else:
+                    allowed[k, :] = True
+            not_allowed = ~allowed[sensor.codes, ch.codes]
 
-    out_of("azimuth_deg", lambda v: (v < 0.0) | (v >= 360.0), "is outside [0, 360)")
-    out_of("range_m", lambda v: v <= 0.0, "is not positive; a slant range is > 0")
-    out_of(
-        "range_m",
-        lambda v: v > RANGE_M_MAX,
-        f"is beyond {RANGE_M_MAX / 1000:.0f} km; a slant range in metres is at most a few hundred km",
-    )
-    out_of("lat_deg", lambda v: (v < -90.0) | (v > 90.0), "is outside [-90, 90]")
-    out_of("lon_deg", lambda v: (v < -180.0) | (v > 180.0), "is outside [-180, 180]")
-    lo, hi = FLIGHT_LEVEL_RANGE
-    out_of("flight_level", lambda v: (v < lo) | (v > hi), f"is outside [{lo:g}, {hi:g}] (flight levels, 100 ft)")
-    out_of(
-        "nacp",
-        lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
-        f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}",
-    )
-    lo, hi = GEOMETRIC_HEIGHT_RANGE_M
-    out_of(
-        "geometric_height_m",
-        lambda v: (v < lo) | (v > hi),
-        f"is outside [{lo:g}, {hi:g}] (metres above the WGS-84 ellipsoid)",
-    )
-    t_lo, t_hi, window = time_window(setup)
-    out_of("time", lambda v: (v < t_lo) | (v >= t_hi), f"is outside {window}")
+            def not_a_channel(i: int) -> str:
+                sid = str(sensor.column()[i])
+                return (
+                    f"channel {_q(ch.column()[i])} is not a channel of radar {sid!r} in sensors.json (its channels: "
+                    f"{', '.join(setup.radar(sid).channels)})"
+                )
 
-    # --- codes
-    if "mode3a" in strs:
-        m = strs["mode3a"]
-        bad_u = np.array([_MODE3A_RE.fullmatch(s) is None for s in m.uniq.tolist()], dtype=bool)
-        errs.add(
-            m.rows_where(bad_u), "mode3a", lambda i: f"{_q(m.column()[i])} is not a Mode 3/A code (4 octal digits)"
+            errs.add(not_allowed, "channel", not_a_channel)
+
+        # --- ranges of numeric values
+        def out_of(column: str, bad: Callable[[np.ndarray], np.ndarray], text: str) -> None:
+            if column in nums:
+                v = nums[column].values
+                with np.errstate(invalid="ignore"):
+                    mask = bad(v) & np.isfinite(v)
+                errs.add(mask, column, lambda i: f"{_fmt(v[i])} {text}")
+
+        out_of("azimuth_deg", lambda v: (v < 0.0) | (v >= 360.0), "is outside [0, 360)")
+        out_of("range_m", lambda v: v <= 0.0, "is not positive; a slant range is > 0")
+        out_of(
+            "range_m",
+            lambda v: v > RANGE_M_MAX,
+            f"is beyond {RANGE_M_MAX / 1000:.0f} km; a slant range in metres is at most a few hundred km",
         )
-    if "address" in strs:
-        a = strs["address"]
-        if a.uniq.size:
-            a.set_uniq(np.char.upper(a.uniq))
-        bad_u = np.array([_ADDRESS_RE.fullmatch(s) is None for s in a.uniq.tolist()], dtype=bool)
-        errs.add(
-            a.rows_where(bad_u),
-            "address",
-            lambda i: f"{_q(a.column()[i])} is not an ICAO 24-bit address (6 hex digits)",
+        out_of("lat_deg", lambda v: (v < -90.0) | (v > 90.0), "is outside [-90, 90]")
+        out_of("lon_deg", lambda v: (v < -180.0) | (v > 180.0), "is outside [-180, 180]")
+        lo, hi = FLIGHT_LEVEL_RANGE
+        out_of("flight_level", lambda v: (v < lo) | (v > hi), f"is outside [{lo:g}, {hi:g}] (flight levels, 100 ft)")
+        out_of(
+            "nacp",
+            lambda v: (v < NACP_RANGE[0]) | (v > NACP_RANGE[1]) | (v != np.round(v)),
+            f"is not an integer {NACP_RANGE[0]}..{NACP_RANGE[1]}",
         )
+        lo, hi = GEOMETRIC_HEIGHT_RANGE_M
+        out_of(
+            "geometric_height_m",
+            lambda v: (v < lo) | (v > hi),
+            f"is outside [{lo:g}, {hi:g}] (metres above the WGS-84 ellipsoid)",
+        )
+        t_lo, t_hi = self.t_lo, self.t_hi
+        out_of("time", lambda v: (v < t_lo) | (v >= t_hi), f"is outside {self.window}")
 
-    # --- time order within each sensor (file order)
-    t = nums["time"].values
-    with np.errstate(invalid="ignore"):
-        t_ok = (t >= t_lo) & (t < t_hi)  # implausible times are reported above, not compared with others
-    for k, sid in enumerate(sensor.uniq.tolist()):
-        if not good_sensor_u[k]:
-            continue
-        rows = np.flatnonzero((sensor.codes == k) & t_ok)
-        if rows.size < 2:
-            continue
-        ts = t[rows]
-        runmax = np.maximum.accumulate(ts)
-        tol = setup.radar(sid).rotation_period_s if kind == "radar" else TIME_TOLERANCE_NON_RADAR_S
-        back = np.flatnonzero(runmax - ts > tol)
-        if back.size:
-            errs.add(rows[back], "time", _time_reason(rows, ts, runmax, sid, tol, kind))
+        # --- codes
+        if "mode3a" in strs:
+            m = strs["mode3a"]
+            bad_u = np.array([_MODE3A_RE.fullmatch(s) is None for s in m.uniq.tolist()], dtype=bool)
+            errs.add(
+                m.rows_where(bad_u), "mode3a", lambda i: f"{_q(m.column()[i])} is not a Mode 3/A code (4 octal digits)"
+            )
+        if "address" in strs:
+            a = strs["address"]
+            if a.uniq.size:
+                a.set_uniq(np.char.upper(a.uniq))
+            bad_u = np.array([_ADDRESS_RE.fullmatch(s) is None for s in a.uniq.tolist()], dtype=bool)
+            errs.add(
+                a.rows_where(bad_u),
+                "address",
+                lambda i: f"{_q(a.column()[i])} is not an ICAO 24-bit address (6 hex digits)",
+            )
 
-    errs.raise_if_any(raw.line_of)
+        # --- time order within each sensor (file order), carried over from the chunks before
+        t = nums["time"].values
+        with np.errstate(invalid="ignore"):
+            t_ok = (t >= t_lo) & (t < t_hi)  # implausible times are reported above, not compared with others
+        for k, sid in enumerate(sensor.uniq.tolist()):
+            if not good_sensor_u[k]:
+                continue
+            rows = np.flatnonzero((sensor.codes == k) & t_ok)
+            carried = self.runmax.get(sid)
+            if not rows.size:
+                continue
+            # the latest time of the chunks before stands first, as row -1 - offset + its row in the file
+            ts = t[rows] if carried is None else np.concatenate([[carried[0]], t[rows]])
+            at = rows if carried is None else np.concatenate([[carried[1] - offset], rows])
+            runmax = np.maximum.accumulate(ts)
+            last = int(np.argmax(ts == runmax[-1]))
+            self.runmax[sid] = (float(runmax[-1]), int(at[last]) + offset)
+            if ts.size < 2:
+                continue
+            tol = setup.radar(sid).rotation_period_s if kind == "radar" else TIME_TOLERANCE_NON_RADAR_S
+            back = np.flatnonzero(runmax - ts > tol)
+            if back.size:
+                errs.add(at[back], "time", _time_reason(at, ts, runmax, sid, tol, kind, offset))
 
-    # --- build
-    out: dict[str, np.ndarray] = {}
-    for c in TABLE_COLUMNS[kind]:
-        if c in nums:
-            out[c] = nums[c].values
-        elif c in strs:
-            out[c] = strs[c].column()
-        elif c in NUMERIC_COLUMNS:
-            out[c] = np.full(n, np.nan)
-        else:
-            out[c] = np.full(n, "", dtype="<U1")
-    return TABLE_TYPES[kind](**out)
+        self._keep(errs, offset)
+        if errs:
+            return None
+
+        # --- build
+        out: dict[str, np.ndarray] = {}
+        for c in TABLE_COLUMNS[kind]:
+            if c in nums:
+                out[c] = nums[c].values
+            elif c in strs:
+                out[c] = strs[c].column()
+            elif c in NUMERIC_COLUMNS:
+                out[c] = np.full(n, np.nan)
+            else:
+                out[c] = np.full(n, "", dtype="<U1")
+        return out
+
+    def _keep(self, errs: _Errors, offset: int) -> None:
+        """Count the problems of a chunk and keep the first of the file (MAX_ERRORS by row, column order)."""
+        self.total += errs.total()
+        room = MAX_ERRORS - len(self.kept)
+        if room > 0 and errs:
+            self.kept += [(r + offset, c, reason) for r, c, reason in errs.first(room)]
 
 
 def time_window(setup: SensorSetup) -> tuple[float, float, str]:
@@ -695,13 +813,13 @@ def time_window(setup: SensorSetup) -> tuple[float, float, str]:
 
 
 def _time_reason(
-    rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float, kind: str
+    rows: np.ndarray, ts: np.ndarray, runmax: np.ndarray, sid: str, tol: float, kind: str, offset: int = 0
 ) -> Callable[[int], str]:
     what = "one rotation period" if kind == "radar" else "1 s"
 
     def reason(i: int) -> str:
         j = int(np.searchsorted(rows, i))
-        earlier = int(rows[int(np.argmax(ts[: j + 1] == runmax[j]))])
+        earlier = int(rows[int(np.argmax(ts[: j + 1] == runmax[j]))]) + offset
         return (
             f"time {_fmt(ts[j])} is {runmax[j] - ts[j]:.6g} s earlier than row {earlier + 1} of sensor {sid!r} "
             f"(time {_fmt(runmax[j])}); within one sensor, rows may go back in time by at most {what} "

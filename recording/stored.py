@@ -1,0 +1,188 @@
+"""The stored form of a checked recording: its tables as Parquet, written chunk by chunk while the upload is read.
+
+The upload parser (``api/parse_upload.py``, through :func:`recording.load.ingest_recording`) writes what it
+has checked, one chunk at a time, to one Parquet file per measurement file and table kind (a *part*; a row
+group per chunk), so that its memory is that of a chunk, not of the recording. A part holds every column of
+its table kind (:data:`recording.tables.TABLE_COLUMNS`; numbers as float64, text as strings, a missing value
+as a null), the values as the parser returns them (text stripped, channels lower case, addresses upper case).
+The parts are listed in order in a manifest (:data:`MANIFEST`)::
+
+    {"format": "atcbias-tables/1", "parts": [{"kind": "radar", "file": "000-radar.parquet", "rows": 123,
+     "source": "radar.csv"}, ...]}
+
+:func:`read_stored` puts the parts back together into the tables :func:`recording.load_recording` gives for
+the original files (the parts of a kind concatenated in order, as the files of a kind are); the values are
+not checked again (they were checked when written), so that the rows of one kind from several files need
+not be in time order across the files.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from estimator.types import Recording, SensorSetup
+
+from .tables import NUMERIC_COLUMNS, TABLE_COLUMNS, TABLE_TYPES
+
+__all__ = ["FORMAT", "MANIFEST", "TableParts", "read_stored", "read_manifest"]
+
+FORMAT = "atcbias-tables/1"
+MANIFEST = "manifest.json"
+
+
+def part_schema(kind: str) -> pa.Schema:
+    """Columns of a stored part of table kind ``kind``."""
+    return pa.schema([(c, pa.float64() if c in NUMERIC_COLUMNS else pa.string()) for c in TABLE_COLUMNS[kind]])
+
+
+def _arrow(kind: str, cols: dict[str, np.ndarray]) -> pa.Table:
+    arrays = []
+    for c in TABLE_COLUMNS[kind]:
+        v = np.asarray(cols[c])
+        if c in NUMERIC_COLUMNS:
+            v = v.astype(np.float64, copy=False)
+            missing = np.isnan(v)
+            arrays.append(pa.array(v, type=pa.float64(), mask=missing if missing.any() else None))
+        else:
+            v = v.astype(str, copy=False)
+            missing = v == ""
+            arrays.append(pa.array(v, type=pa.string(), mask=missing if missing.any() else None))
+    return pa.Table.from_arrays(arrays, schema=part_schema(kind))
+
+
+class TableParts:
+    """Writes the parts of one recording into ``directory`` (created), a row group per chunk.
+
+    Per measurement file: :meth:`begin`, then :meth:`emit` per chunk (the ``emit`` of
+    :func:`recording.tables.stream_table`; a file may give several kinds, e.g. ASTERIX), :meth:`restart` to drop
+    what the file gave so far, :meth:`end` (keep) or :meth:`drop` (a file with problems); :meth:`write_manifest`
+    once all are read.
+    """
+
+    def __init__(self, directory: str | Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.parts: list[dict[str, Any]] = []
+        self._open: dict[str, tuple[pq.ParquetWriter, dict[str, Any]]] = {}
+        self._source = ""
+        self.sensors: dict[str, set[str]] = {k: set() for k in TABLE_TYPES}
+        """Sensors with rows, per table kind (of the files kept)."""
+        self.channels: dict[str, set[str]] = {}
+        """Radar -> channels with rows (of the files kept)."""
+        self._seen: dict[str, set[str]] = {}
+        self._seen_channels: dict[str, set[str]] = {}
+
+    def begin(self, source: str) -> None:
+        self._source = source
+        self._seen = {k: set() for k in TABLE_TYPES}
+        self._seen_channels = {}
+
+    def emit(self, kind: str, cols: dict[str, np.ndarray]) -> None:
+        if kind not in self._open:
+            file = f"{len(self.parts) + len(self._open):03d}-{kind}.parquet"
+            info: dict[str, Any] = {"kind": kind, "file": file, "rows": 0, "source": self._source}
+            writer = pq.ParquetWriter(self.directory / file, part_schema(kind))
+            self._open[kind] = (writer, info)
+        writer, info = self._open[kind]
+        table = _arrow(kind, cols)
+        writer.write_table(table, row_group_size=max(table.num_rows, 1))
+        info["rows"] += table.num_rows
+        sensor = np.asarray(cols["sensor"])
+        if sensor.size:
+            self._seen[kind].update(np.unique(sensor).tolist())
+            if kind == "radar":
+                sids, si = np.unique(sensor, return_inverse=True)
+                chs, ci = np.unique(np.asarray(cols["channel"]), return_inverse=True)
+                for code in np.unique(si * len(chs) + ci).tolist():
+                    self._seen_channels.setdefault(str(sids[code // len(chs)]), set()).add(str(chs[code % len(chs)]))
+
+    def _close(self, keep: bool) -> None:
+        for writer, info in self._open.values():
+            writer.close()
+            if keep:
+                self.parts.append(info)
+            else:
+                (self.directory / info["file"]).unlink(missing_ok=True)
+        self._open = {}
+
+    def restart(self) -> None:
+        """Drop what the current file gave so far (it is read again from its start)."""
+        self._close(keep=False)
+        self.begin(self._source)
+
+    def end(self) -> None:
+        self._close(keep=True)
+        for kind, ids in self._seen.items():
+            self.sensors[kind] |= ids
+        for sid, chs in self._seen_channels.items():
+            self.channels.setdefault(sid, set()).update(chs)
+
+    def drop(self) -> None:
+        self._close(keep=False)
+
+    def counts(self) -> dict[str, int]:
+        """Rows per table kind with rows (as :meth:`estimator.types.Recording.table_counts`)."""
+        out: dict[str, int] = {}
+        for kind in TABLE_TYPES:
+            n = sum(p["rows"] for p in self.parts if p["kind"] == kind)
+            if n:
+                out[kind] = n
+        return out
+
+    def write_manifest(self) -> Path:
+        path = self.directory / MANIFEST
+        path.write_text(json.dumps({"format": FORMAT, "parts": self.parts}, indent=1))
+        return path
+
+
+def read_manifest(path: str | Path) -> list[dict[str, Any]]:
+    """The parts listed in a manifest (:data:`MANIFEST`); ValueError for another format."""
+    doc = json.loads(Path(path).read_text())
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a manifest of stored tables ({FORMAT})")
+    return list(doc["parts"])
+
+
+def _column(col: pa.ChunkedArray, numeric: bool) -> np.ndarray:
+    if numeric:
+        if col.null_count:
+            col = pa.compute.fill_null(col, np.nan)
+        return np.ascontiguousarray(col.to_numpy(), dtype=np.float64)
+    out = []
+    for chunk in col.chunks:
+        if pa.types.is_dictionary(chunk.type):
+            values = chunk.dictionary.to_pylist()
+            vals = np.asarray(values + [""], dtype=str) if values else np.array([""], dtype="<U1")
+            idx = np.asarray(pa.compute.fill_null(chunk.indices, -1).to_numpy(zero_copy_only=False), dtype=np.int64)
+            out.append(vals[idx])
+        else:
+            out.append(np.asarray(pa.compute.fill_null(chunk, "").to_pylist(), dtype=str))
+    if not out:
+        return np.zeros(0, dtype="<U1")
+    return out[0] if len(out) == 1 else np.concatenate(out)
+
+
+def read_part(path: str | Path, kind: str) -> Any:
+    """One stored part as its table type (RadarPlots, AdsbReports or WamReports)."""
+    texts = [c for c in TABLE_COLUMNS[kind] if c not in NUMERIC_COLUMNS]
+    table = pq.read_table(path, read_dictionary=texts)
+    return TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
+
+
+def read_stored(setup: SensorSetup, parts: list[tuple[str, Path]]) -> Recording:
+    """The recording of ``setup`` and the stored parts ``(kind, path)``, in order (module docstring)."""
+    found: dict[str, list[Any]] = {k: [] for k in TABLE_TYPES}
+    for kind, path in parts:
+        if kind not in TABLE_TYPES:
+            raise ValueError(f"{path}: unknown table kind {kind!r}")
+        found[kind].append(read_part(path, kind))
+    out: dict[str, Any] = {}
+    for kind, tables in found.items():
+        out[kind] = None if not tables else tables[0] if len(tables) == 1 else TABLE_TYPES[kind].concat(tables)
+    return Recording(setup=setup, **out)
