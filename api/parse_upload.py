@@ -3,13 +3,17 @@ upload expands to in memory is never the API process's memory: the API starts it
 limit (``ATCBIAS_VALIDATION_MAX_MEMORY_BYTES``) and reads its standard output, one JSON object a line.
 
 Input (standard input, JSON): ``{"sensors": path, "files": [path, ...], "settings": {ATCBIAS settings},
-"max_memory_bytes": n}``; the address-space limit is set first thing, before the parser is imported.
+"max_memory_bytes": n, "out_dir": path}``; the address-space limit is set first thing, before the parser is
+imported. With ``out_dir``, the tables are read, checked and written there chunk by chunk
+(``recording.ingest_recording``, ``ATCBIAS_INGEST_CHUNK_ROWS`` rows at a time) in the stored form of
+:mod:`recording.stored`, so that this process's memory is that of a chunk rather than of the recording.
 
 Output: a line ``{"parsing": path}`` before each file is read (``sensors.json`` first) and ``{"parsing":
 null}`` once all are read, so that the API can name the file even when this process is killed (the kernel's
 OOM killer) or crashes in native code; then the result, one of
 
-- ``{"ok": {"sensors": [...], "tables": {...}, "ingest": {...} | null}}``;
+- ``{"ok": {"sensors": [...], "tables": {...}, "ingest": {...} | null, "stored": {"dir", "parts"}}}`` (``stored``
+  only with ``out_dir``: the parts written, in order, and their ``manifest.json`` in ``dir``);
 - ``{"recording_error": {"message", "details", "code"}}`` (the parser's :class:`recording.RecordingError`);
 - ``{"memory_error": {"message", "file"}}`` (Python's MemoryError under the address-space limit);
 - ``{"crash": {"type", "message", "traceback", "file", "started"}}``: any other exception, with the file being
@@ -80,7 +84,25 @@ def _parse(request: dict[str, Any], progress: _Progress) -> dict[str, Any]:
     kwargs = loader_kwargs(settings)
     summary = None
     with_summary = getattr(recording, "load_recording_with_summary", None)
+    ingest_into = request.get("out_dir")
     try:
+        if ingest_into and hasattr(recording, "ingest_recording"):
+            done = recording.ingest_recording(
+                request["sensors"],
+                request["files"],
+                ingest_into,
+                progress=progress,
+                chunk_rows=settings.ingest_chunk_rows,
+                **kwargs,
+            )
+            return {
+                "ok": {
+                    "sensors": list(done.setup.sensor_ids),
+                    "tables": done.tables,
+                    "ingest": done.summary.to_dict(),
+                    "stored": {"dir": str(ingest_into), "parts": done.parts.parts},
+                }
+            }
         if with_summary is not None:
             if "progress" in inspect.signature(with_summary).parameters:
                 kwargs["progress"] = progress

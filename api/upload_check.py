@@ -9,8 +9,9 @@ upload expands to.
    gzip bomb is refused after reading its first few hundred MB of expansion, in a few MB of memory. ASTERIX
    records are counted by the parser (per file, within its ``recording.Limits``); the rows of every format
    together are checked against ``ATCBIAS_MAX_UPLOAD_ROWS`` again on what the parser read.
-2. :func:`parse_staged` runs the contract parser (``recording.load_recording``, given ``recording.Limits``
-   when it takes them) in a child process (:mod:`api.parse_upload`) under an address-space limit
+2. :func:`parse_staged` runs the contract parser (``recording.ingest_recording``, given ``recording.Limits``;
+   it writes the checked tables ``ATCBIAS_INGEST_CHUNK_ROWS`` rows at a time into the staging folder in the
+   stored form of ``recording.stored``) in a child process (:mod:`api.parse_upload`) under an address-space limit
    (``ATCBIAS_VALIDATION_MAX_MEMORY_BYTES``): a file that needs more memory is refused with 413 naming the
    file, and the API process does not grow by what the recording takes in memory. At most
    ``ATCBIAS_MAX_CONCURRENT_PARSES`` children run at once (:class:`ParseSlots`); an upload waits for its turn
@@ -69,6 +70,8 @@ class Parsed:
     sensors: list[str]
     tables: dict[str, int]
     ingest: dict[str, Any] | None = field(default=None)
+    stored: Path | None = field(default=None)
+    """The folder of the checked tables in their stored form (``recording.stored``: parts and manifest)."""
 
 
 def _too_large(file: str, what: str, limit: int, setting: str) -> ApiError:
@@ -325,8 +328,10 @@ def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
         "settings": {
             "max_decompressed_bytes": settings.max_decompressed_bytes,
             "max_rows_per_file": settings.max_rows_per_file,
+            "ingest_chunk_rows": settings.ingest_chunk_rows,
         },
         "max_memory_bytes": settings.validation_max_memory_bytes,
+        "out_dir": str(staged.tables_dir),
     }
     try:
         proc = subprocess.run(
@@ -362,7 +367,13 @@ def parse_staged(staged: StagedUpload, settings: Settings) -> Parsed:
         code = ErrorCode.upload_too_large if err.get("code") == "limit_exceeded" else ErrorCode.invalid_recording
         raise ApiError(code, rename_paths(err["message"], names), rename_paths(err.get("details") or {}, names))
     ok = out["ok"]
-    parsed = Parsed(sensors=list(ok["sensors"]), tables=dict(ok["tables"]), ingest=ok.get("ingest"))
+    stored = ok.get("stored")
+    parsed = Parsed(
+        sensors=list(ok["sensors"]),
+        tables=dict(ok["tables"]),
+        ingest=ok.get("ingest"),
+        stored=Path(stored["dir"]) if isinstance(stored, dict) and stored.get("dir") else None,
+    )
     rows = sum(int(n or 0) for n in parsed.tables.values())
     if rows > settings.max_upload_rows:
         raise _too_large("the upload", "rows", settings.max_upload_rows, "ATCBIAS_MAX_UPLOAD_ROWS")

@@ -54,6 +54,13 @@ class StagedUpload:
     sensors: StagedFile
     files: list[StagedFile]
     total_bytes: int
+    staging: Path | None = None
+
+    @property
+    def tables_dir(self) -> Path:
+        """Where the upload parser writes the checked tables (next to the staged files)."""
+        root = self.staging if self.staging is not None else self.sensors.path.parent.parent
+        return root / "tables"
 
     def display_names(self) -> dict[str, str]:
         """Staged path -> the client's file name (to name files in errors as the user knows them)."""
@@ -255,7 +262,12 @@ async def receive_upload(request: Request, *, staging: Path, max_bytes: int, chu
         raise ApiError(ErrorCode.invalid_upload, f"send exactly one 'sensors' file (sensors.json), got {len(sensors)}")
     if not files:
         raise ApiError(ErrorCode.invalid_upload, "send one or more measurement files as 'files'")
-    return StagedUpload(sensors=sensors[0], files=files, total_bytes=sum(p.bytes for p in files) + sensors[0].bytes)
+    return StagedUpload(
+        sensors=sensors[0],
+        files=files,
+        total_bytes=sum(p.bytes for p in files) + sensors[0].bytes,
+        staging=staging,
+    )
 
 
 def rename_paths(value: Any, names: dict[str, str]) -> Any:

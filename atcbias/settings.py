@@ -84,11 +84,14 @@ class Settings(BaseSettings):
     """Most rows of all measurement files of one upload together."""
     validation_max_memory_bytes: int = Field(default=8 * 1024**3, gt=0)
     """Address-space limit of the process that parses an upload (the API process itself never parses one):
-    an upload that needs more is refused with 413 naming the file instead of growing the API. The parser
-    takes about 1.2 GiB plus 310 octets per row (measured on CSV radar plots: 10 M rows, 4.3 GB), so the 8 GiB
-    default holds about 24 M rows: a day of a regional network (10 radars of 100 k plots an hour) or a few
-    hours of a national one; split larger recordings, or raise it where the host has the memory. The parsers
-    take at most ``max_concurrent_parses`` times this together."""
+    an upload that needs more is refused with 413 naming the file instead of growing the API. CSV and Parquet
+    tables are read, checked and stored ``ingest_chunk_rows`` rows at a time, so their memory is that of a
+    chunk whatever the file's length; an ASTERIX file is decoded whole (about 1.2 GiB plus 310 octets per
+    record). The parsers take at most ``max_concurrent_parses`` times this together."""
+    ingest_chunk_rows: int = Field(default=250_000, gt=0)
+    """Rows of a CSV or Parquet table that the upload parser reads, checks and stores at a time (a row group
+    of the stored Parquet tables): the parser's memory grows with it (about 310 octets a row), not with the
+    file. Errors name the row in the whole file whatever its value."""
     validation_timeout_s: float = Field(default=3600.0, gt=0)
     """Longest time the parsing of one upload may take."""
     max_concurrent_parses: int = Field(default=2, ge=1)

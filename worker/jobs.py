@@ -90,8 +90,10 @@ def clear_caches() -> None:
 
 
 def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
-    """Read a stored recording through the contract parser (``recording.load_recording``, within the
-    settings' per-file limits when the parser takes them)."""
+    """Read a stored recording: the checked tables the upload parser stored (``<prefix>/tables/``,
+    ``recording.stored``) where they are, else (a recording stored before them) the uploaded files through the
+    contract parser (``recording.load_recording``, within the settings' per-file limits when the parser takes
+    them). Both give the same recording."""
     import recording as recording_io
     from atcbias.limits import loader_kwargs
 
@@ -99,9 +101,15 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
         row = access.get_recording(s, recording_id=recording_id, api_key_id=None)
         if row is None:
             raise LookupError(f"recording {recording_id} is gone")
-        sensors_key, file_keys = row.sensors_key, list(row.file_keys)
-    sensors = rt.storage.local_path(sensors_key, rt.cache_dir / recording_id)
-    files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in file_keys]
+        sensors_key, file_keys, prefix = row.sensors_key, list(row.file_keys), row.storage_prefix
+    cache = rt.cache_dir / recording_id
+    sensors = rt.storage.local_path(sensors_key, cache)
+    manifest_key = f"{prefix}/tables/manifest.json"
+    if hasattr(recording_io, "read_stored") and rt.storage.exists(manifest_key):
+        parts = recording_io.read_manifest(rt.storage.local_path(manifest_key, cache))
+        paths = [(p["kind"], rt.storage.local_path(f"{prefix}/tables/{p['file']}", cache)) for p in parts]
+        return recording_io.read_stored(recording_io.load_sensors(sensors), paths)
+    files = [rt.storage.local_path(f["key"], cache) for f in file_keys]
     return recording_io.load_recording(sensors, files, **loader_kwargs(rt.settings))
 
 

@@ -2,7 +2,8 @@
 
 An upload is staged in ``<data_dir>/staging/<random>``, measured (decompressed sizes and rows, 413 beyond
 the limits), parsed in a memory-bounded child process once one of ``ATCBIAS_MAX_CONCURRENT_PARSES`` slots is
-free (:mod:`api.upload_check`) and only then moved into storage. Per-key quotas:
+free (:mod:`api.upload_check`) and only then moved into storage, with the checked tables the parser wrote
+(``recordings/<id>/tables/``, :mod:`recording.stored`). Per-key quotas:
 ``ATCBIAS_MAX_RECORDINGS_PER_KEY`` (429) and ``ATCBIAS_MAX_STORED_BYTES_PER_KEY`` (413). Staging folders left
 behind by a crash are removed at start-up and every ``ATCBIAS_STAGING_SWEEP_INTERVAL_S`` once older than
 ``ATCBIAS_STAGING_MAX_AGE_S``.
@@ -160,6 +161,7 @@ def _store(
             key = f"{prefix}/files/{f.path.name}"
             storage.put_file(key, f.path, move=True)
             file_keys.append({"name": f.name, "key": key, "bytes": f.bytes})
+        _store_tables(storage, prefix, rec)
         with sessions() as session, session.begin():
             row = access.create_recording(
                 session,
@@ -178,6 +180,24 @@ def _store(
         storage.delete_prefix(prefix)
         raise
     return out
+
+
+TABLES_FOLDER = "tables"
+"""Folder of a stored recording (below its prefix) with its checked tables (``recording.stored``)."""
+
+
+def _store_tables(storage: StorageBackend, prefix: str, rec: Parsed) -> None:
+    """Move the checked tables the parser wrote (parts, then their manifest: a recording has its stored tables
+    only once the manifest is there) below ``prefix/tables/``; the workers read these instead of parsing the
+    uploaded files again."""
+    if rec.stored is None:
+        return
+    from recording.stored import MANIFEST, read_manifest
+
+    manifest = rec.stored / MANIFEST
+    for part in read_manifest(manifest):
+        storage.put_file(f"{prefix}/{TABLES_FOLDER}/{part['file']}", rec.stored / part["file"], move=True)
+    storage.put_file(f"{prefix}/{TABLES_FOLDER}/{MANIFEST}", manifest, move=True)
 
 
 @router.get("/recordings/{recording_id}", response_model=RecordingOut)
