@@ -86,8 +86,8 @@ class Settings(BaseSettings):
     """Address-space limit of the process that parses an upload (the API process itself never parses one):
     an upload that needs more is refused with 413 naming the file instead of growing the API. CSV and Parquet
     tables are read, checked and stored ``ingest_chunk_rows`` rows at a time, so their memory is that of a
-    chunk whatever the file's length; an ASTERIX file is decoded whole (about 1.2 GiB plus 310 octets per
-    record). The parsers take at most ``max_concurrent_parses`` times this together."""
+    chunk whatever the file's length; an ASTERIX file is still decoded whole, so its memory grows with the
+    file. The parsers take at most ``max_concurrent_parses`` times this together."""
     ingest_chunk_rows: int = Field(default=250_000, gt=0)
     """Rows of a CSV or Parquet table that the upload parser reads, checks and stores at a time (a row group
     of the stored Parquet tables): the parser's memory grows with it (about 310 octets a row), not with the

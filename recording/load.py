@@ -194,8 +194,8 @@ def ingest_recording(
     """:func:`load_recording_with_summary` that writes the checked tables to ``out_dir`` in the stored form of
     :mod:`recording.stored` instead of returning them, ``chunk_rows`` rows at a time: the memory it takes is that
     of a chunk, not of the recording (CSV, CSV.gz and Parquet; an ASTERIX file is decoded whole, then written in
-    chunks). The same checks, errors (raised, naming file, row in the file and column; nothing is written then
-    but what is left in ``out_dir``) and ingest summary; :func:`recording.stored.read_stored` of the parts gives
+    chunks). The same checks, errors (raised, naming file, row in the file and column; no part is left in
+    ``out_dir`` then) and ingest summary; :func:`recording.stored.read_stored` of the parts gives
     the recording :func:`load_recording` gives.
     """
     if chunk_rows < 1:
@@ -247,6 +247,7 @@ def ingest_recording(
         files.append(ingest)
     report(None)
     if errors:
+        parts.clear()
         raise _combine(errors)
     parts.write_manifest()
     return Ingested(setup, parts.counts(), summarise_seen(setup, parts.sensors, parts.channels, files), parts)

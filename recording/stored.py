@@ -62,7 +62,7 @@ class TableParts:
     Per measurement file: :meth:`begin`, then :meth:`emit` per chunk (the ``emit`` of
     :func:`recording.tables.stream_table`; a file may give several kinds, e.g. ASTERIX), :meth:`restart` to drop
     what the file gave so far, :meth:`end` (keep) or :meth:`drop` (a file with problems); :meth:`write_manifest`
-    once all are read.
+    once all are read, or :meth:`clear` if some file had problems.
     """
 
     def __init__(self, directory: str | Path) -> None:
@@ -125,6 +125,13 @@ class TableParts:
 
     def drop(self) -> None:
         self._close(keep=False)
+
+    def clear(self) -> None:
+        """Remove every part written (the recording has problems)."""
+        self._close(keep=False)
+        for part in self.parts:
+            (self.directory / part["file"]).unlink(missing_ok=True)
+        self.parts = []
 
     def counts(self) -> dict[str, int]:
         """Rows per table kind with rows (as :meth:`estimator.types.Recording.table_counts`)."""
