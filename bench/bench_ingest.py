@@ -12,7 +12,7 @@ given ``out_dir``: it reads, checks and writes the stored tables ``--chunk-rows`
 baseline's reads and checks each file whole and stores nothing (the API moved the uploaded files).
 
 Printed per run and as medians: wall time, ingest MB/s (octets of the uploaded files per second) and rows/s,
-and the child's peak resident memory (``ru_maxrss``); the rows and ingest summary of both must agree.
+and the child's peak resident memory (its ``ru_maxrss``, the child started by a small launcher process); the rows and ingest summary of both must agree.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ import subprocess
 import sys
 import shutil
 import tempfile
-import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -35,44 +34,61 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _parse(checkout: Path, request: dict) -> tuple[float, float, dict]:
+LAUNCHER = r"""
+import json, os, subprocess, sys, time
+for line in sys.stdin:
+    job = json.loads(line)
+    t0 = time.perf_counter()
+    with open(job["stdin"], "rb") as i, open(job["stdout"], "wb") as o, open(job["stderr"], "wb") as e:
+        proc = subprocess.Popen(job["args"], cwd=job["cwd"], env=job["env"], stdin=i, stdout=o, stderr=e)
+        _, status, usage = os.wait4(proc.pid, 0)
+    print(json.dumps({"wall": time.perf_counter() - t0, "maxrss_kb": usage.ru_maxrss,
+                      "rc": os.waitstatus_to_exitcode(status)}), flush=True)
+"""
+"""Starts the parser children: a small process started before the day is built, because Linux keeps a
+process's peak RSS across fork and exec (a child of the bench process would report at least the bench's own
+size)."""
+
+
+class Launcher:
+    def __init__(self) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-c", LAUNCHER], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+
+    def run(self, args: list[str], cwd: Path, env: dict[str, str], stdin: Path, stdout: Path, stderr: Path) -> dict:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        job = {"args": args, "cwd": str(cwd), "env": env, "stdin": str(stdin), "stdout": str(stdout)}
+        self.proc.stdin.write(json.dumps({**job, "stderr": str(stderr)}) + "\n")
+        self.proc.stdin.flush()
+        return json.loads(self.proc.stdout.readline())
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _parse(launcher: Launcher, checkout: Path, request: dict, tmp: Path) -> tuple[float, float, dict]:
     """``(wall seconds, peak RSS in GB, result)`` of ``python -m api.parse_upload`` run from ``checkout``."""
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(checkout)
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(
+    (tmp / "request.json").write_text(json.dumps(request))
+    done = launcher.run(
         [sys.executable, "-m", "api.parse_upload"],
-        cwd=checkout,
-        env=env,
-        stdin=subprocess.PIPE,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        checkout,
+        env,
+        tmp / "request.json",
+        tmp / "child.out",
+        tmp / "child.err",
     )
-    assert proc.stdin is not None and proc.stdout is not None and proc.stderr is not None
-    data = json.dumps(request).encode()
-    errors: list[bytes] = []
-
-    def feed() -> None:
-        assert proc.stdin is not None
-        proc.stdin.write(data)
-        proc.stdin.close()
-
-    threads = [
-        threading.Thread(target=feed),
-        threading.Thread(target=lambda: errors.append(proc.stderr.read())),  # type: ignore[union-attr]
-    ]
-    for t in threads:
-        t.start()
-    out = proc.stdout.read()
-    for t in threads:
-        t.join()
-    _, _status, usage = os.wait4(proc.pid, 0)  # the child's own peak, not that of every child so far
-    wall = time.perf_counter() - t0
-    lines = [json.loads(x) for x in out.decode().splitlines() if x.startswith("{")]
+    out = (tmp / "child.out").read_text()
+    lines = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
     results = [x for x in lines if "parsing" not in x]
     if not results or "ok" not in results[-1]:
-        raise SystemExit(f"the parser of {checkout} failed:\n{results[-1:]}\n{b''.join(errors).decode()[-2000:]}")
-    return wall, usage.ru_maxrss / 1e6, results[-1]["ok"]  # kB -> GB
+        err = (tmp / "child.err").read_text()[-2000:]
+        raise SystemExit(f"the parser of {checkout} failed ({done['rc']}):\n{results[-1:]}\n{err}")
+    return done["wall"], done["maxrss_kb"] / 1e6, results[-1]["ok"]  # kB -> GB
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -85,6 +101,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--chunk-rows", type=int, default=250_000)
     args = parser.parse_args(argv)
 
+    launcher = Launcher()  # before anything big is in this process
+    try:
+        _main(args, launcher)
+    finally:
+        launcher.close()
+
+
+def _main(args: argparse.Namespace, launcher: Launcher) -> None:
     from bench.bench_report_day import day_recording
     from recording import write_recording
 
@@ -135,7 +159,7 @@ def main(argv: list[str] | None = None) -> None:
 
             for checkout in checkouts.values():  # warm-up: imports, caches
                 for fmt, (sensors, files) in small.items():
-                    _parse(checkout, request(checkout, sensors, files, tmp / "warm" / fmt))
+                    _parse(launcher, checkout, request(checkout, sensors, files, tmp / "warm" / fmt), tmp)
             summary: dict[str, list[tuple[str, float, float, float, float]]] = {}
             for fmt, (sensors, files) in days.items():
                 octets = sum(f.stat().st_size for f in files)
@@ -144,7 +168,7 @@ def main(argv: list[str] | None = None) -> None:
                 for k in range(args.runs):
                     for name, checkout in checkouts.items():
                         out = tmp / "out" / f"{fmt}-{k}"
-                        wall, peak, ok = _parse(checkout, request(checkout, sensors, files, out))
+                        wall, peak, ok = _parse(launcher, checkout, request(checkout, sensors, files, out), tmp)
                         results[name].append((wall, peak))
                         seen[name] = {"tables": ok["tables"], "ingest": ok["ingest"]}
                         print(

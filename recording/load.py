@@ -228,13 +228,13 @@ def ingest_recording(
                 def emit(kind: str, cols: dict, rows: list[int] = rows) -> None:
                     if not errors:  # once a file failed, the others are only checked
                         parts.emit(kind, cols)
-                    rows[0] += len(cols["time"])
+                    rows[0] += len(cols["time"])  # numbers are always numpy arrays
 
                 def restart(rows: list[int] = rows) -> None:
                     parts.restart()
                     rows[0] = 0
 
-                stream_table(p, setup, emit, limits=limits, chunk_rows=chunk_rows, restart=restart)
+                stream_table(p, setup, emit, limits=limits, chunk_rows=chunk_rows, restart=restart, arrow_text=True)
                 ingest = table_file(p.name, _table_format(p), rows[0])
         except RecordingError as exc:
             parts.drop()

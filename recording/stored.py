@@ -41,9 +41,12 @@ def part_schema(kind: str) -> pa.Schema:
     return pa.schema([(c, pa.float64() if c in NUMERIC_COLUMNS else pa.string()) for c in TABLE_COLUMNS[kind]])
 
 
-def _arrow(kind: str, cols: dict[str, np.ndarray]) -> pa.Table:
+def _arrow(kind: str, cols: dict[str, Any]) -> pa.Table:
     arrays = []
     for c in TABLE_COLUMNS[kind]:
+        if isinstance(cols[c], pa.Array):  # text as a dictionary array (stream_table's arrow_text)
+            arrays.append(cols[c].cast(pa.string()))
+            continue
         v = np.asarray(cols[c])
         if c in NUMERIC_COLUMNS:
             v = v.astype(np.float64, copy=False)
@@ -54,6 +57,21 @@ def _arrow(kind: str, cols: dict[str, np.ndarray]) -> pa.Table:
             missing = v == ""
             arrays.append(pa.array(v, type=pa.string(), mask=missing if missing.any() else None))
     return pa.Table.from_arrays(arrays, schema=part_schema(kind))
+
+
+def _distinct(col: Any) -> tuple[list[str], np.ndarray]:
+    """Distinct values of a text column (numpy or pyarrow dictionary array) and each row's index among them."""
+    if isinstance(col, pa.DictionaryArray):
+        values = col.dictionary.to_pylist()
+        codes = np.asarray(pa.compute.fill_null(col.indices, len(values)).to_numpy(zero_copy_only=False), np.int64)
+        used = np.unique(codes)
+        names = [values[i] if i < len(values) else "" for i in used.tolist()]
+        # the same text may stand twice in a dictionary (e.g. 'PSR' and 'psr' both made 'psr')
+        distinct = sorted(set(names))
+        remap = np.array([distinct.index(x) for x in names], dtype=np.int64)
+        return distinct, remap[np.searchsorted(used, codes)]
+    u, inverse = np.unique(np.asarray(col), return_inverse=True)
+    return [str(x) for x in u.tolist()], inverse
 
 
 class TableParts:
@@ -93,14 +111,14 @@ class TableParts:
         table = _arrow(kind, cols)
         writer.write_table(table, row_group_size=max(table.num_rows, 1))
         info["rows"] += table.num_rows
-        sensor = np.asarray(cols["sensor"])
-        if sensor.size:
-            self._seen[kind].update(np.unique(sensor).tolist())
-            if kind == "radar":
-                sids, si = np.unique(sensor, return_inverse=True)
-                chs, ci = np.unique(np.asarray(cols["channel"]), return_inverse=True)
-                for code in np.unique(si * len(chs) + ci).tolist():
-                    self._seen_channels.setdefault(str(sids[code // len(chs)]), set()).add(str(chs[code % len(chs)]))
+        if not table.num_rows:
+            return
+        sids, si = _distinct(cols["sensor"])
+        self._seen[kind].update(sids)
+        if kind == "radar":
+            chs, ci = _distinct(cols["channel"])
+            for code in np.unique(si * len(chs) + ci).tolist():
+                self._seen_channels.setdefault(sids[code // len(chs)], set()).add(chs[code % len(chs)])
 
     def _close(self, keep: bool) -> None:
         for writer, info in self._open.values():

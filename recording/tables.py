@@ -350,6 +350,14 @@ class _Str:
         return ext[self.codes]
 
 
+def _dictionary(v: _Str) -> pa.DictionaryArray:
+    """The column of ``v`` as a pyarrow dictionary array of its distinct values, null where missing."""
+    missing = v.codes < 0
+    indices = pa.array(v.codes.astype(np.int32), mask=missing if missing.any() else None)
+    values = pa.array(v.uniq.tolist() if v.uniq.size else [], type=pa.string())
+    return pa.DictionaryArray.from_arrays(indices, values)
+
+
 def _to_numeric(col: pa.ChunkedArray, name: str, column: str) -> _Num:
     n = len(col)
     t = col.type
@@ -456,9 +464,11 @@ def stream_table(
     limits: Limits = DEFAULT_LIMITS,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     restart: Callable[[], None] | None = None,
+    arrow_text: bool = False,
 ) -> TableKind:
     """Read and check one measurement table ``chunk_rows`` rows at a time and hand its rows to ``emit``, chunk
-    by chunk; returns the table kind.
+    by chunk; returns the table kind. With ``arrow_text`` the text columns are given as pyarrow dictionary
+    arrays (null where missing) instead of numpy arrays: no numpy text column is made (what storing needs).
 
     The checks are those of :func:`read_table` (the module docstring), with whatever spans the whole file (the
     table kind, the time order within each sensor, the errors kept and counted) carried from chunk to chunk:
@@ -472,18 +482,18 @@ def stream_table(
     path = Path(path)
     raw = open_raw(path, limits=limits, chunk_rows=chunk_rows)
     try:
-        return _TableCheck(raw, setup, path.name).run(False, emit)
+        return _TableCheck(raw, setup, path.name, arrow_text).run(False, emit)
     except NotNumbers:
         if restart is not None:
             restart()
-        return _TableCheck(raw, setup, path.name).run(True, emit)
+        return _TableCheck(raw, setup, path.name, arrow_text).run(True, emit)
 
 
 class _TableCheck:
     """The checks of one file, chunk after chunk (:func:`stream_table`)."""
 
-    def __init__(self, raw: Raw, setup: SensorSetup, name: str) -> None:
-        self.raw, self.setup, self.name = raw, setup, name
+    def __init__(self, raw: Raw, setup: SensorSetup, name: str, arrow_text: bool = False) -> None:
+        self.raw, self.setup, self.name, self.arrow_text = raw, setup, name, arrow_text
         self.names = raw.names
         self.kinds_by_id = _sensor_kinds(setup)
         self.family = _header_family(self.names)
@@ -769,6 +779,8 @@ class _TableCheck:
         for c in TABLE_COLUMNS[kind]:
             if c in nums:
                 out[c] = nums[c].values
+            elif c in strs and self.arrow_text:
+                out[c] = _dictionary(strs[c])  # type: ignore[assignment]
             elif c in strs:
                 out[c] = strs[c].column()
             elif c in NUMERIC_COLUMNS:

@@ -789,8 +789,13 @@ if mode:
     import recording.load
 
     real = recording.load.read_table
+    real_stream = recording.load.stream_table
 
-    def read_table(path, setup, **kw):
+    def stream_table(path, setup, emit, **kw):  # how the upload parser reads a table (in chunks)
+        read_table(path, setup, hook_only=True)
+        return real_stream(path, setup, emit, **kw)
+
+    def read_table(path, setup, hook_only=False, **kw):
         if mode == "raise":
             [][1]  # IndexError, as a parser bug on odd input would raise
         if mode == "segv":
@@ -806,12 +811,15 @@ if mode:
             time.sleep(float(seconds))
             with open(log, "a") as fh:
                 fh.write(f"end {time.monotonic()}\\n")
+        if hook_only:
+            return None
         return real(path, setup, **kw)
 
     def loader_kwargs(settings):
         raise ImportError("cannot import name 'Limits' (a broken installation)")
 
     recording.load.read_table = read_table
+    recording.load.stream_table = stream_table
     if mode == "setup":
         atcbias.limits.loader_kwargs = loader_kwargs
 '''
