@@ -106,6 +106,9 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     sensors = rt.storage.local_path(sensors_key, cache)
     manifest_key = f"{prefix}/tables/manifest.json"
     if hasattr(recording_io, "read_stored") and rt.storage.exists(manifest_key):
+        for f in file_keys:  # the recording as stored is whole: a lost uploaded file is damage, not ignored
+            if not rt.storage.exists(f["key"]):
+                raise StorageError(f"no object {f['key']!r} in {rt.storage.url}")
         parts = recording_io.read_manifest(rt.storage.local_path(manifest_key, cache))
         paths = [(p["kind"], rt.storage.local_path(f"{prefix}/tables/{p['file']}", cache)) for p in parts]
         return recording_io.read_stored(recording_io.load_sensors(sensors), paths)
