@@ -118,6 +118,22 @@ def load_recording(
     return load_recording_with_summary(sensors_path, measurement_paths, limits=limits)[0]
 
 
+def _opened(
+    sensors_path: str | Path,
+    measurement_paths: Sequence[str | Path],
+    progress: Callable[[Path | None], None] | None,
+) -> tuple[Callable[[Path | None], None], SensorSetup, list[Path]]:
+    """``(progress or a no-op, the sensor setup, the measurement paths)``: ``sensors.json`` reported and read
+    first; no measurement file is an error."""
+    report = progress or (lambda path: None)
+    report(Path(sensors_path))
+    setup = load_sensors(sensors_path)
+    paths = [Path(p) for p in measurement_paths]
+    if not paths:
+        raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
+    return report, setup, paths
+
+
 def load_recording_with_summary(
     sensors_path: str | Path,
     measurement_paths: Sequence[str | Path],
@@ -133,12 +149,7 @@ def load_recording_with_summary(
     process can name the file it was reading if it dies there. Tables are read ``chunk_rows`` rows at a time
     (:func:`recording.tables.stream_table`); the recording is the same whatever ``chunk_rows``.
     """
-    report = progress or (lambda path: None)
-    report(Path(sensors_path))
-    setup = load_sensors(sensors_path)
-    paths = [Path(p) for p in measurement_paths]
-    if not paths:
-        raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
+    report, setup, paths = _opened(sensors_path, measurement_paths, progress)
     found: dict[str, list[Table]] = {k: [] for k in TABLE_TYPES}
     errors: list[RecordingError] = []
     files: list[FileIngest] = []
@@ -200,12 +211,7 @@ def ingest_recording(
     """
     if chunk_rows < 1:
         raise ValueError(f"chunk_rows must be a positive integer, got {chunk_rows!r}")
-    report = progress or (lambda path: None)
-    report(Path(sensors_path))
-    setup = load_sensors(sensors_path)
-    paths = [Path(p) for p in measurement_paths]
-    if not paths:
-        raise RecordingError("", "no measurement files: a recording needs at least one radar, ADS-B or WAM file")
+    report, setup, paths = _opened(sensors_path, measurement_paths, progress)
     parts = TableParts(out_dir)
     errors: list[RecordingError] = []
     files: list[FileIngest] = []

@@ -111,7 +111,7 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     cache = rt.cache_dir / recording_id
     sensors = rt.storage.local_path(sensors_key, cache)
     manifest_key = f"{prefix}/tables/manifest.json"
-    if hasattr(recording_io, "read_stored") and rt.storage.exists(manifest_key):
+    if rt.storage.exists(manifest_key):
         for f in file_keys:  # the recording as stored is whole: a lost uploaded file is damage, not ignored
             if not rt.storage.exists(f["key"]):
                 raise StorageError(f"no object {f['key']!r} in {rt.storage.url}")
