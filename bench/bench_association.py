@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 
+from bench.bench_report_day import copy_addresses
 from estimator.association import associate
 from estimator.types import Recording
 
@@ -36,31 +37,14 @@ def replicate(preset: str, seed: int, aircraft: int, hours: float):
     span = max(hours * 3600.0 - duration, 0.0)
     shifts = np.arange(k) * (span / max(k - 1, 1))
     rec = sim.recording
-    addresses = sorted(
-        {
-            a
-            for t in ("radar", "adsb", "wam")
-            if getattr(rec, t) is not None
-            for a in np.unique(getattr(rec, t).address).tolist()
-            if a
-        }
-    )
-    index = {a: i for i, a in enumerate(addresses)}
-    if k * len(addresses) > 0xEFFFFF:
-        raise ValueError("too many copies for unique 24-bit addresses")
+    address_of = copy_addresses([rec.radar, rec.adsb, rec.wam])
 
     def copies(tbl, labels):
         if tbl is None:
             return None, None
         parts, labs = [], []
-        ua, inv = np.unique(tbl.address, return_inverse=True)
-        addr_idx = np.array([index.get(a, -1) for a in ua.tolist()], dtype=np.int64)[inv]
         for i, sh in enumerate(shifts):
-            table = np.array(
-                [f"{0x100000 + i * len(addresses) + j:06X}" for j in range(len(addresses))] or [""], dtype="<U6"
-            )
-            new_addr = np.where(addr_idx >= 0, table[np.maximum(addr_idx, 0)], "")
-            parts.append(tbl.replace(time=tbl.time + sh, address=new_addr.astype("<U6")))
+            parts.append(tbl.replace(time=tbl.time + sh, address=address_of(tbl, i)))
             labs.append(np.where(labels != "", np.char.add(f"{i}:", labels), ""))
         return type(tbl).concat(parts), np.concatenate(labs)
 

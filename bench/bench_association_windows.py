@@ -10,10 +10,9 @@ itself) and at the end (``ru_maxrss``), aircraft; then the rows whose aircraft d
 (:func:`estimator.pipeline._assignment_changes`) and each run's purity/completeness against the copies' true
 labels (:func:`bench.bench_association._scores`).
 
-``--load replicate`` takes :func:`bench.bench_association.replicate`'s copies instead, each with its own ICAO
-addresses. The day's copies keep the scenario's ICAO addresses, so one address flies in several copies, hours apart or at once;
-an aircraft of one copy and the same address in a later copy can be joined by the address rule (a gap that can
-be flown) when both are in one association, which windows of ``--window-s`` make rarer.
+``--load replicate`` takes :func:`bench.bench_association.replicate`'s copies instead (the simulator's own
+unlabelled recording, copied). In both, each copy flies its own ICAO addresses
+(:func:`bench.bench_report_day.copy_addresses`).
 """
 
 from __future__ import annotations
@@ -38,8 +37,7 @@ TABLES = ("radar", "adsb", "wam")
 
 def unlabelled_day(flights: int, hours: float, seed: int, load: str = "day"):
     """``(recording without labels, true labels per table)`` of :func:`bench.bench_report_day.day_recording`
-    (``load="day"``) or of :func:`bench.bench_association.replicate` (``"replicate"``: each copy its own
-    ICAO addresses)."""
+    (``load="day"``) or of :func:`bench.bench_association.replicate` (``"replicate"``)."""
     if load == "replicate":
         from bench.bench_association import replicate
 
@@ -111,8 +109,7 @@ def main(argv: list[str] | None = None) -> None:
         "--load",
         choices=("day", "replicate"),
         default="day",
-        help="day: bench_report_day's day (addresses repeat in "
-        "every copy); replicate: bench_association's copies, each with its own addresses",
+        help="day: bench_report_day's day, its labels blanked; replicate: bench_association's copies",
     )
     ap.add_argument("--child", choices=("whole", "windowed"), default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)

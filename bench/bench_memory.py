@@ -1,13 +1,14 @@
 """Peak memory and wall time of the one-process estimate (``atcbias estimate``) on a day of traffic, this checkout
 against an earlier commit, side by side in one run.
 
-``python -m bench.bench_memory --baseline COMMIT [--flights 2000] [--hours 24] [--seed 1] [--runs 1]`` builds the
-day of :mod:`bench.bench_report_day` (the ``full`` scenario repeated to ``--flights`` flights over ``--hours``),
-writes it as Parquet, checks ``COMMIT`` out into a temporary ``git worktree`` and runs ``python -m cli.main
+``python -m bench.bench_memory --baseline COMMIT [--flights 2000] [--hours 24] [--seed 1] [--runs 1]
+[--unlabelled]`` builds the day of :mod:`bench.bench_report_day` (the ``full`` scenario repeated to ``--flights``
+flights over ``--hours``; ``--unlabelled``: without track labels, so that the estimate associates it), writes it as Parquet, checks ``COMMIT`` out into a temporary ``git worktree`` and runs ``python -m cli.main
 estimate DAY --out report.json`` from each checkout in turn (baseline, this, baseline, this, ... ``--runs`` times
 each, after one warm-up of each on a small recording, which also fills the compiled-kernel cache of the new
 worktree). Each run's wall time and peak resident memory (the child's ``ru_maxrss``) are printed, then the
-medians, their ratios, and the worst relative difference between the two reports' numbers (timings left out).
+medians, their ratios, the worst relative difference between the two reports' numbers (timings left out) and
+the worst difference of a bias term in its sigma.
 Then (``--worker-chunks N``, default 4; 0 skips it) one worker's track pass on the same day, chunk 0 of N, in one
 batch as before and in batches (:func:`worker_pass`).
 
@@ -78,6 +79,38 @@ def worst_difference(a_path: Path, b_path: Path) -> tuple[float, int, int]:
     return worst, len(differ), len(keys)
 
 
+def worst_sigma_difference(a_path: Path, b_path: Path) -> tuple[float, str]:
+    """``(worst |a − b| / σ_b, where)`` over the bias terms of two reports (every ``estimate`` with a
+    ``sigma`` of ``sensors``, ``targets`` and ``cells``, matched by path)."""
+
+    def terms(report: dict) -> dict[str, tuple[float, float]]:
+        out = {}
+        for block in ("sensors", "targets", "cells"):
+            for path, value in _with_sigma(report.get(block) or [], f"/{block}"):
+                out[path] = value
+        return out
+
+    a, b = terms(json.loads(a_path.read_text())), terms(json.loads(b_path.read_text()))
+    worst, where = 0.0, ""
+    for key in a.keys() & b.keys():
+        (ea, _), (eb, sb) = a[key], b[key]
+        if sb > 0 and abs(ea - eb) / sb > worst:
+            worst, where = abs(ea - eb) / sb, key
+    return worst, where
+
+
+def _with_sigma(value, path):
+    if isinstance(value, dict):
+        if isinstance(value.get("estimate"), (int, float)) and isinstance(value.get("sigma"), (int, float)):
+            yield path, (float(value["estimate"]), float(value["sigma"]))
+        for k, v in value.items():
+            yield from _with_sigma(v, f"{path}/{k}")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            key = v.get("sensor", "") + "/" + v.get("channel", "") if isinstance(v, dict) and "sensor" in v else i
+            yield from _with_sigma(v, f"{path}/{key}")
+
+
 def worker_pass(recording, chunks: int) -> None:
     """Working memory (tracemalloc peak) and time of one worker's track pass on this day: chunk 0 of ``chunks``
     (the service's ``ATCBIAS_CHUNKS``), radar and ADS-B/WAM phase, in one batch (as before) and in batches of
@@ -124,6 +157,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hours", type=float, default=24.0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--runs", type=int, default=1)
+    parser.add_argument("--unlabelled", action="store_true", help="the day without track labels (associated first)")
     parser.add_argument(
         "--worker-chunks", type=int, default=4, help="also measure a worker's track pass (chunk 0 of N); 0: not"
     )
@@ -139,7 +173,7 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-memory-") as tmp_name:
         tmp = Path(tmp_name)
         day = tmp / "day"
-        rec, summary = write_day(day, args.flights, args.hours, args.seed)
+        rec, summary = write_day(day, args.flights, args.hours, args.seed, unlabelled=args.unlabelled)
         small = tmp / "small"
         small_rec = simulator.simulate("small_full", args.seed).recording
         write_recording(small_rec, small, "parquet")
@@ -172,6 +206,8 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  this / baseline: wall {w1 / w0:.2f}, peak RSS {p1 / p0:.2f}")
             worst, differ, total = worst_difference(tmp / "report-1.json", tmp / "report-0.json")
             print(f"reports: {differ} of {total} numbers differ; worst relative difference {worst:.1e}")
+            sigmas, where = worst_sigma_difference(tmp / "report-1.json", tmp / "report-0.json")
+            print(f"bias terms: worst difference {sigmas:.2g} sigma ({where or 'none'})")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True)
         if args.worker_chunks:

@@ -19,20 +19,42 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 
+def copy_addresses(tables) -> Callable[[Any, int], np.ndarray]:
+    """``address_of(table, k)``: the ICAO address of every row of ``table`` in copy ``k`` of ``tables`` (the
+    tables of one recording, copied), each copy its own 24-bit addresses (``0x100000 + k·A + j`` for the
+    recording's ``j``-th of ``A`` addresses; no address stays none), so that copies flying at the same time
+    are as many aircraft to an association as they are flights."""
+    addresses = sorted({a for t in tables if t is not None for a in np.unique(t.address).tolist() if a})
+    index = {a: j for j, a in enumerate(addresses)}
+
+    def address_of(table, k: int) -> np.ndarray:
+        if (k + 1) * len(addresses) > 0xEFFFFF:
+            raise ValueError("too many copies for distinct 24-bit addresses")
+        names = np.array([f"{0x100000 + k * len(addresses) + j:06X}" for j in range(len(addresses))] or [""])
+        ua, inv = np.unique(table.address, return_inverse=True)
+        j = np.array([index.get(a, -1) for a in ua.tolist()], dtype=np.int64)[inv]
+        return np.where(j >= 0, names[np.maximum(j, 0)], "").astype("<U6")
+
+    return address_of
+
+
 def day_recording(flights: int, hours: float, seed: int):
-    """Copies of the ``full`` scenario's recording (seed ``seed``), tracks relabelled, enough for ``flights``
-    flights, their starts spread evenly so that the last copy ends ``hours`` after the first begins.
-    Returns ``(recording, copies, span_s)``."""
+    """Copies of the ``full`` scenario's recording (seed ``seed``), tracks relabelled and each copy its own
+    addresses (:func:`copy_addresses`), enough for ``flights`` flights, their starts spread evenly so that the
+    last copy ends ``hours`` after the first begins. Returns ``(recording, copies, span_s)``."""
     import simulator
 
     rec = simulator.simulate("full", seed).recording
     tables = {name: getattr(rec, name) for name in ("radar", "adsb", "wam") if getattr(rec, name) is not None}
+    address_of = copy_addresses(tables.values())
     per_copy = len(np.unique(rec.radar.track[rec.radar.track != ""]))
     copies = max(1, -(-flights // per_copy))
     t0 = min(float(t.time.min()) for t in tables.values())
@@ -43,7 +65,7 @@ def day_recording(flights: int, hours: float, seed: int):
         parts = []
         for k in range(copies):
             labels = np.where(table.track != "", np.char.add(table.track, f"-{k:02d}"), "")
-            parts.append(table.replace(time=table.time + k * shift, track=labels))
+            parts.append(table.replace(time=table.time + k * shift, track=labels, address=address_of(table, k)))
         out[name] = type(table).concat(parts)
     return replace(rec, **out), copies, (copies - 1) * shift + t1 - t0
 

@@ -32,7 +32,9 @@ class EstimationOptions:
     :mod:`estimator.kinematics`) or ``plane`` (a straight line of the system plane; regression tests only)."""
     reassociate: bool = True
     """After associating, estimate the radar biases once and associate again on corrected data (time and
-    range/azimuth offsets); the second association is kept when it changes assignments."""
+    range/azimuth offsets); the second association is kept when it changes assignments. That first estimate
+    is made on the radar plots of at most about 500,000 plots' worth of whole aircraft spread over the
+    recording (every aircraft of a smaller recording)."""
     association_window_s: float = 7200.0
     """Length of the time windows the association works in (s): a recording spanning longer is associated
     window by window, each window with 900 s of its neighbours' data, and the windows' aircraft are joined

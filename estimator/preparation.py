@@ -16,9 +16,10 @@ are in (:mod:`worker.jobs`), so the two are the same composition and give the sa
 one window (shorter than ``association_window_s``) is associated in one piece, as
 :func:`estimator.association.associate` does.
 
-The first estimate (two Gauss–Newton passes of the staged radar phase on the first labels) gives per radar
-channel its time bias and range/azimuth biases (:class:`Offsets`), which steer the re-association; the
-second labels are kept when they change any assignment (:func:`assignment_changes`).
+The first estimate (two Gauss–Newton passes of the staged radar phase on the first labels, on the radar plots
+of a sample of whole aircraft: :func:`first_estimate_sample`) gives per radar channel its time bias and
+range/azimuth biases (:class:`Offsets`), which steer the re-association; the second labels are kept when they
+change any assignment (:func:`assignment_changes`).
 """
 
 from __future__ import annotations
@@ -296,21 +297,81 @@ def _rounds(recording: Recording, options: EstimationOptions, atmosphere: Atmosp
     return compared(first, second.recording, second.report)
 
 
+FIRST_ESTIMATE_PLOTS = 500_000
+"""At most about this many radar plots enter the first estimate (:func:`first_estimate_sample`).
+
+The first estimate only steers the re-association, whose gates are hundreds of metres and seconds wide; on a
+sample of 500,000 plots its biases are within a few metres and milliseconds of the whole recording's (measured
+on a day of 2,015 flights: see README), while it costs a fraction of the whole's projection, segmentation and
+two passes. Recordings of fewer plots (every scenario of the paper's size) enter whole, as before."""
+
+FIRST_ESTIMATE_CHANNEL_PLOTS = 20_000
+"""Each radar channel keeps at least this many of its plots in the first estimate's sample (all, if fewer)."""
+
+
+def first_estimate_sample(
+    labelled: Recording,
+    max_plots: int = FIRST_ESTIMATE_PLOTS,
+    channel_plots: int = FIRST_ESTIMATE_CHANNEL_PLOTS,
+) -> Recording:
+    """The recording the first estimate is made on: the labelled radar plots of a sample of whole aircraft,
+    without the ADS-B and WAM reports (the staged radar phase does not use them, paper Fig. 1).
+
+    With ``n`` labelled plots over ``T`` aircraft (ordered by their first plot) and ``n > max_plots``, every
+    ``m``-th aircraft is taken, ``m = ⌈n / max_plots⌉``, so that the sample spreads over the whole recording;
+    then a channel left with fewer than ``min(n_c, channel_plots)`` of its ``n_c`` plots gets its further
+    aircraft, in order, until it has them. ``n ≤ max_plots``: every aircraft. Deterministic (labels and times
+    only). Shapes: the radar table's rows, a subset in their order."""
+    from estimator.types import Recording
+
+    radar = labelled.radar
+    assert radar is not None
+    rows = np.flatnonzero(radar.track != "")
+    if rows.size > max_plots:
+        names, aircraft = np.unique(radar.track[rows], return_inverse=True)
+        first = np.full(names.size, np.inf)
+        np.minimum.at(first, aircraft, radar.time[rows])
+        rank = np.empty(names.size, dtype=np.int64)
+        rank[np.argsort(first, kind="stable")] = np.arange(names.size)  # aircraft by first appearance
+        channels, channel = np.unique(
+            np.char.add(np.char.add(radar.sensor[rows].astype(str), "\x1f"), radar.channel[rows].astype(str)),
+            return_inverse=True,
+        )
+        counts = np.bincount(rank[aircraft] * channels.size + channel, minlength=names.size * channels.size)
+        counts = counts.reshape(names.size, channels.size)  # (aircraft by first appearance, channel)
+        kept = np.arange(names.size) % int(np.ceil(rows.size / max_plots)) == 0  # by first appearance
+        for c in range(channels.size):
+            need = min(int(counts[:, c].sum()), channel_plots) - int(counts[kept, c].sum())
+            if need > 0:
+                candidates = np.flatnonzero(~kept & (counts[:, c] > 0))
+                taken = np.searchsorted(np.cumsum(counts[candidates, c]), need) + 1
+                kept[candidates[:taken]] = True
+        rows = rows[kept[rank[aircraft]]]
+    return Recording(setup=labelled.setup, radar=radar.take(rows))
+
+
 def first_estimate_offsets(
     labelled: Recording,
     options: EstimationOptions,
     atmosphere: AtmosphereSolution,
     tell: Callable[[str, float], None] | None = None,
+    max_plots: int = FIRST_ESTIMATE_PLOTS,
+    channel_plots: int = FIRST_ESTIMATE_CHANNEL_PLOTS,
 ) -> Offsets:
     """The :class:`Offsets` of a first radar estimate of ``labelled`` (two Gauss–Newton passes of the staged
-    radar phase). Its problem is dropped on return, so that the second association does not hold it."""
-    quick = _prepare(labelled, replace(options, mode="staged"), atmosphere)
+    radar phase) on :func:`first_estimate_sample`'s plots (``max_plots``, ``channel_plots``). Its problem is
+    dropped on return, so that the second association does not hold it."""
+    if tell is not None:
+        tell("projection and segmentation", 0.0)
+    sample = first_estimate_sample(labelled, max_plots, channel_plots)
+    quick = _prepare(sample, replace(options, mode="staged"), atmosphere)
+    del sample
     x = np.zeros(quick.index.size)
     velocity, position = quick.segment_velocity, quick.segment_position
     tracks = np.arange(quick.index.n_tracks)
     for k in range(2):
         if tell is not None:
-            tell(f"radar pass {k + 1} of 2", k / 2)
+            tell(f"radar pass {k + 1} of 2", (k + 1) / 3)
         part = _track_pass(quick, x, quick.prior_noise, velocity, tracks, segment_position=position)
         x = fuse_radar(quick, x, [part]).x
         velocity, position = velocity.copy(), position.copy()
@@ -346,6 +407,8 @@ def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
 
 
 __all__ = [
+    "FIRST_ESTIMATE_CHANNEL_PLOTS",
+    "FIRST_ESTIMATE_PLOTS",
     "PREPARING_SHARE",
     "PREPARING_STEPS",
     "Labels",
@@ -356,6 +419,7 @@ __all__ = [
     "association_windows",
     "assignment_changes",
     "first_estimate_offsets",
+    "first_estimate_sample",
     "first_round",
     "has_unlabelled_rows",
     "prepare",
