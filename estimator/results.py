@@ -38,10 +38,38 @@ class Term:
         out["reference"] = bool(self.reference)
         return out
 
+    @classmethod
+    def from_json(cls, value: dict[str, Any]) -> Term:
+        """The term of its :meth:`to_json` form (a null number, not finite when written, reads as NaN)."""
+        crlb = value.get("crlb_sigma")
+        return cls(
+            estimate=_number(value["estimate"]),
+            sigma=_number(value["sigma"]),
+            crlb_sigma=None if crlb is None else float(crlb),
+            observable=bool(value.get("observable", True)),
+            reference=bool(value.get("reference", False)),
+        )
+
 
 def _finite(v: float) -> float | None:
     v = float(v)
     return v if math.isfinite(v) else None
+
+
+def _number(v: float | None) -> float:
+    return math.nan if v is None else float(v)
+
+
+def _is_term(value: Any) -> bool:
+    return isinstance(value, dict) and {"estimate", "sigma", "ci95"} <= value.keys()
+
+
+def _terms_and_rest(value: dict[str, Any], fixed: tuple[str, ...]) -> tuple[dict[str, Term], dict[str, Any]]:
+    """The terms of a row's JSON form (every value shaped as :meth:`Term.to_json`) and its other keys but
+    ``fixed``, in their order."""
+    terms = {k: Term.from_json(v) for k, v in value.items() if _is_term(v)}
+    rest = {k: v for k, v in value.items() if k not in fixed and k not in terms}
+    return terms, rest
 
 
 @dataclass
@@ -70,6 +98,20 @@ class ChannelResult:
         out.update(self.extra)
         return out
 
+    @classmethod
+    def from_json(cls, value: dict[str, Any]) -> ChannelResult:
+        terms, extra = _terms_and_rest(value, ("sensor", "channel", "plots", "targets", "noise"))
+        noise = value.get("noise")
+        return cls(
+            sensor=value["sensor"],
+            channel=value["channel"],
+            plots=int(value["plots"]),
+            targets=int(value["targets"]),
+            terms=terms,
+            noise=None if noise is None else {k: _number(v) for k, v in noise.items()},
+            extra=extra,
+        )
+
 
 @dataclass
 class TargetResult:
@@ -89,6 +131,17 @@ class TargetResult:
             out[name] = term.to_json()
         out.update(self.extra)
         return out
+
+    @classmethod
+    def from_json(cls, value: dict[str, Any]) -> TargetResult:
+        terms, extra = _terms_and_rest(value, ("target", "address", "mode3a"))
+        return cls(
+            target=value["target"],
+            address=value.get("address") or "",
+            mode3a=value.get("mode3a") or "",
+            terms=terms,
+            extra=extra,
+        )
 
 
 @dataclass
@@ -114,6 +167,18 @@ class CellResult:
             out[name] = term.to_json()
         return out
 
+    @classmethod
+    def from_json(cls, value: dict[str, Any]) -> CellResult:
+        terms, _ = _terms_and_rest(value, ())
+        return cls(
+            sensor=value["sensor"],
+            cell=(int(value["cell"][0]), int(value["cell"][1])),
+            center_lat_deg=float(value["center_lat_deg"]),
+            center_lon_deg=float(value["center_lon_deg"]),
+            plots=int(value["plots"]),
+            terms=terms,
+        )
+
 
 @dataclass
 class EstimationReport:
@@ -133,6 +198,20 @@ class EstimationReport:
             "cells": [c.to_json() for c in self.cells],
             "diagnostics": self.diagnostics,
         }
+
+    @classmethod
+    def from_json(cls, value: dict[str, Any]) -> EstimationReport:
+        """The report of its :meth:`to_json` form (as stored, e.g. between the workers of a job's conclusion):
+        every term's numbers as they were written (JSON keeps a float to the bit; a null reads as NaN).
+        Keys beyond the report's own (``ingest``, ``change_alerts``) are left out."""
+        own = ("sensors", "targets", "cells", "diagnostics", "ingest", "change_alerts")
+        return cls(
+            sensors=[ChannelResult.from_json(v) for v in value.get("sensors", [])],
+            targets=[TargetResult.from_json(v) for v in value.get("targets", [])],
+            cells=[CellResult.from_json(v) for v in value.get("cells", [])],
+            diagnostics=dict(value.get("diagnostics", {})),
+            header={k: v for k, v in value.items() if k not in own},
+        )
 
     def channel(self, sensor: str, channel: str) -> ChannelResult:
         for s in self.sensors:

@@ -43,6 +43,7 @@ log = logging.getLogger("atcbias.worker")
 
 _LOCK = threading.Lock()
 _RECORDINGS: OrderedDict[str, Any] = OrderedDict()  # recording id -> Recording (the last one read)
+_HEIGHTS: OrderedDict[tuple[str, str], Any] = OrderedDict()  # (recording id, atmosphere option) -> its solution
 
 
 def window_key(job_id: str, round_: int, k: int) -> str:
@@ -64,26 +65,45 @@ def recording_of(rt: Runtime, recording_id: str) -> Recording:
     rec = jobs.load_recording(rt, recording_id=recording_id)
     with _LOCK:
         _RECORDINGS.clear()
+        _HEIGHTS.clear()
         _RECORDINGS[recording_id] = rec
     return rec
+
+
+def height_model_of(recording_id: str, rec: Recording, atmosphere: str) -> Any:
+    """The height model of a stored recording (:func:`estimator.atmosphere.height_model`: a deterministic
+    function of the recording and the ``atmosphere`` option, kept with the recording in this process, so
+    that a worker's windows of one job compute it once)."""
+    from estimator.atmosphere import height_model
+
+    key = (recording_id, atmosphere)
+    with _LOCK:
+        hit = _HEIGHTS.get(key)
+    if hit is not None:
+        return hit
+    solution = height_model(rec, atmosphere)
+    with _LOCK:
+        if recording_id in _RECORDINGS:
+            _HEIGHTS[key] = solution
+    return solution
 
 
 def clear_cache() -> None:
     with _LOCK:
         _RECORDINGS.clear()
+        _HEIGHTS.clear()
 
 
 def _job_inputs(rt: Runtime, job_id: str) -> tuple[Recording, EstimationOptions, Any]:
     """``(recording, options, atmosphere)`` of a job."""
     import estimator
-    from estimator.atmosphere import height_model
 
     job = jobs._active(rt, job_id)
     if job is None:
         raise LookupError(f"job {job_id} is no longer active")
     rec = recording_of(rt, job.recording_id)
     options = estimator.EstimationOptions.from_dict(dict(job.options))
-    return rec, options, height_model(rec, options.atmosphere)
+    return rec, options, height_model_of(job.recording_id, rec, options.atmosphere)
 
 
 def _windows(rec: Recording, options: EstimationOptions) -> list:

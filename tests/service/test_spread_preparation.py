@@ -158,3 +158,30 @@ def test_without_reassociation_the_first_round_ends_the_preparation(rt, long_dir
     assert step.kind == "iterate" and not rt.storage.exists(preparation.offsets_key(job_id))
     assert finish_job(rt, job_id, step)
     assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), options))
+
+
+def test_a_worker_computes_the_height_model_once_for_all_its_windows(rt, long_dir, monkeypatch):  # noqa: F811
+    """The height model is a function of the recording and the ``atmosphere`` option: a worker that runs
+    every window of both rounds and both serial steps computes it once, and again after its cache is gone."""
+    import estimator.atmosphere
+
+    calls = []
+    height_model = estimator.atmosphere.height_model
+    monkeypatch.setattr(
+        estimator.atmosphere, "height_model", lambda *args, **kw: calls.append(args[1:]) or height_model(*args, **kw)
+    )
+    jobs.clear_caches()
+    job_id = new_job(rt, long_dir, options=OPTIONS)
+    step = jobs.advance(rt, job_id, None)
+    for round_ in (1, 2):
+        for k in step.chunks:
+            assert preparation.associate_window(rt, job_id, round_, k)
+        step = preparation.prepare_round(rt, job_id, round_)
+    assert step.kind == "iterate"
+    assert calls == [("auto",)]
+    jobs.clear_caches()
+    preparation.pending(rt, job_id)
+    assert calls == [("auto",)]  # the problem is stored: nothing left to prepare
+    other = new_job(rt, long_dir, options=OPTIONS)
+    jobs.advance(rt, other, None)
+    assert calls == [("auto",), ("auto",)]  # a worker whose cache is gone computes it again
