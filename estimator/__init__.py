@@ -68,6 +68,7 @@ _PIPELINE_NAMES = (
     "fuse",
     "finish",
     "conclude",
+    "corrected_table",
     "pass_step",
     "Outcome",
 )

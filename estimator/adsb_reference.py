@@ -221,6 +221,12 @@ class AdsbComparison:
     before: PlotDifferences
     after: PlotDifferences
 
+    @classmethod
+    def none(cls, n: int) -> AdsbComparison:
+        """The comparison of ``n`` plots none of which has a reference (a report made for its estimates alone:
+        every channel's ADS-B accuracy block is then ``{plots: 0, None, None}``)."""
+        return cls(np.zeros(n, dtype=bool), PlotDifferences.empty(n), PlotDifferences.empty(n))
+
 
 def adsb_reports(problem: Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The problem's ADS-B reports as (aircraft (m,), time (m,), plane position (m,2)), the stamps corrected

@@ -86,11 +86,15 @@ def _values(uniq: np.ndarray, table: dict, default: float = 0.0) -> np.ndarray:
 
 
 def correct(
-    recording: Recording, report: EstimationReport, progress: Callable[[str, float], None] | None = None
+    recording: Recording,
+    report: EstimationReport,
+    progress: Callable[[str, float], None] | None = None,
+    tables: tuple[str, ...] = ("radar", "adsb", "wam"),
 ) -> dict[str, dict[str, np.ndarray]]:
-    """Corrected columns of every table from the report's estimates (rows in the order of ``recording``).
-    ``progress(step, fraction)`` before each table (``radar table``, ``adsb table``, ``wam table``), the fraction
-    (0–1) of the rows done.
+    """Corrected columns of every table of ``tables`` from the report's estimates (rows in the order of
+    ``recording``; a table is corrected on its own, so one table's columns are the same whichever others are
+    asked for). ``progress(step, fraction)`` before each table (``radar table``, ``adsb table``, ``wam
+    table``), the fraction (0–1) of the rows done.
 
     Per-aircraft terms follow the ``track`` labels as they are: pass the recording the estimation
     labelled (:attr:`estimator.pipeline.Outcome.recording`, or ``problem.recording``), whose labels the
@@ -104,12 +108,26 @@ def correct(
     """
     out: dict[str, dict[str, np.ndarray]] = {}
     tell = progress or (lambda step, fraction: None)
-    plots = recording.radar
-    if plots is None:
+    if recording.radar is None:
         return out
     counts = recording.table_counts()
     total = max(sum(counts.values()), 1)
-    tell("radar table", 0.0)
+    if "radar" in tables:
+        tell("radar table", 0.0)
+        out["radar"] = _corrected_radar(recording, report)
+    if "adsb" in tables and recording.adsb is not None and len(recording.adsb):
+        tell("adsb table", counts.get("radar", 0) / total)
+        out["adsb"] = _corrected_adsb(recording, report)
+    if "wam" in tables and recording.wam is not None and len(recording.wam):
+        tell("wam table", (counts.get("radar", 0) + counts.get("adsb", 0)) / total)
+        out["wam"] = _corrected_wam(recording, report)
+    return out
+
+
+def _corrected_radar(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:
+    """Range, azimuth and time of every radar plot less its channel's terms and its aircraft's delay."""
+    plots = recording.radar
+    assert plots is not None
     n = len(plots)
     sensors, sensor_code = factorize(plots.sensor)
     channels, channel_code = factorize(plots.channel)
@@ -141,18 +159,11 @@ def correct(
             - theta[:, RadarTerm.ECCENTRICITY_SIN] * np.sin(ar)
             - theta[:, RadarTerm.ECCENTRICITY_COS] * np.cos(ar)
         )
-    out["radar"] = {
+    return {
         "range_m_corrected": rng,
         "azimuth_deg_corrected": np.mod(a, 360.0),
         "time_corrected": plots.time - theta[:, RadarTerm.TIME_BIAS],
     }
-    if recording.adsb is not None and len(recording.adsb):
-        tell("adsb table", counts.get("radar", 0) / total)
-        out["adsb"] = _corrected_adsb(recording, report)
-    if recording.wam is not None and len(recording.wam):
-        tell("wam table", (counts.get("radar", 0) + counts.get("adsb", 0)) / total)
-        out["wam"] = _corrected_wam(recording, report)
-    return out
 
 
 def _corrected_adsb(recording: Recording, report: EstimationReport) -> dict[str, np.ndarray]:

@@ -395,6 +395,19 @@ def finish(problem: Problem, state: State, comparison: AdsbComparison | None = N
     return build_report(on_day(problem, state), state, comparison)
 
 
+def corrected_table(problem: Problem, state: State, table: str) -> dict[str, np.ndarray] | None:
+    """The corrected columns of one table (``radar``, ``adsb``, ``wam``) of ``problem.recording`` at the final
+    ``state``, made on its own (a worker's part of a job's conclusion spread over workers): the columns
+    :func:`conclude` gives for that table, to the bit, from a report of the same terms (its accuracy against
+    ADS-B, which no correction reads, left out). None when the recording has no rows in that table."""
+    problem = on_day(problem, state)
+    rows = getattr(problem.recording, table)
+    if rows is None or not len(rows):
+        return None
+    report = build_report(problem, state, AdsbComparison.none(problem.n_plots))
+    return correct(problem.recording, report, tables=(table,))[table]
+
+
 CONCLUDING_STEPS = {"report": 0.2, "figures": 0.4, "correcting": 0.2}
 """Shares of :data:`CONCLUDING_SHARE` in :func:`conclude` (measured on a day of traffic: the radar − ADS-B
 comparison and the figures' residuals are the long parts); what remains is the caller's (a worker storing the
@@ -491,6 +504,7 @@ __all__ = [
     "fuse",
     "finish",
     "conclude",
+    "corrected_table",
     "run",
     "estimate",
     "correct",

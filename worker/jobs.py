@@ -5,7 +5,8 @@ A job runs the estimator's chunked form (``estimator/__init__.py``)::
     advance  : queued -> running; problem = prepare(recording, options); state_0 = initial_state(problem)
     run_chunk: part_(i,k) = track_pass(problem, state_i, track_chunks(problem, n)[k])     (k = 0..n-1, in parallel)
     fuse     : state_(i+1) = fuse(problem, state_i, [part_(i,0) .. part_(i,n-1)])          (once all parts are in)
-    finish   : outcome = conclude(problem, state_i)  (report + corrected tables)        -> results, succeeded
+    conclude : report = conclude(problem, state_i); corrected_table(problem, state_i, t)  (parts, in parallel)
+    finish   : results, succeeded                           (once all parts are in: worker.conclusion)
 
 Each step reads what it needs from the database (job row, artifacts) and storage (the recording files), so any
 worker on any host can run any step. The prepared problem (``estimator.prepare``: association, projection,
@@ -24,7 +25,6 @@ Each step returns what has to happen next (:class:`Next`); the caller (a task, o
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import tempfile
@@ -58,9 +58,10 @@ TABLES = ("radar", "adsb", "wam")
 @dataclass(frozen=True)
 class Next:
     """What to dispatch after a step: the missing association windows of a preparation round or the round's
-    serial step (:mod:`worker.preparation`), the missing track chunks of an iteration, its fuse, or the finish."""
+    serial step (:mod:`worker.preparation`), the missing track chunks of an iteration, its fuse, the missing
+    parts of the conclusion (:mod:`worker.conclusion`; ``chunks``: their indices), or the finish."""
 
-    kind: Literal["associate", "prepare", "iterate", "fuse", "finish"]
+    kind: Literal["associate", "prepare", "iterate", "fuse", "conclude", "finish"]
     job_id: str
     iteration: int
     chunks: tuple[int, ...] = ()
@@ -303,9 +304,13 @@ def _progress_of(rt: Runtime, job_id: str) -> Any:
 
 
 def _after_state(rt: Runtime, job_id: str, iteration: int, state: Any, problem: Any, chunks: int) -> Next:
-    """What follows a stored state: finish when the estimator is done, else the chunks still missing."""
+    """What follows a stored state: when the estimator is done the parts of its conclusion still missing
+    (:mod:`worker.conclusion`), or the finish; else the chunks still missing."""
     if state.done:
-        return Next("finish", job_id, iteration)
+        from worker import conclusion
+
+        parts = conclusion.missing(rt, job_id, problem)
+        return Next("conclude", job_id, iteration, parts) if parts else Next("finish", job_id, iteration)
     import estimator
 
     n = len(estimator.track_chunks(problem, chunks))
@@ -510,56 +515,26 @@ def change_alerts(session: Any, job: Any, report_json: dict[str, Any]) -> dict[s
 
 
 def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
-    """Final report and corrected tables of a job whose state ``iteration`` is done; writes the results and
-    moves the job to ``succeeded`` in one transaction under the row lock. Returns True if this call did."""
-    if _active(rt, job_id, iteration) is None:
-        return False
-    import estimator
+    """Results of a job whose state ``iteration`` is done: the parts of its conclusion (:mod:`worker.conclusion`:
+    the report, the corrected tables), each made here when no worker has stored it; then the report and the
+    result keys are written and the job moves to ``succeeded`` in one transaction under the row lock. Returns
+    True if this call did."""
+    from worker import conclusion
 
+    if _active(rt, job_id, iteration) is None:
+        _drop_stopped(rt, job_id)
+        return False
     with heartbeat(rt, job_id) as hb:
         problem, _chunks = problem_for(rt, job_id)
         state = state_for(rt, job_id, iteration)
-        outcome = estimator.conclude(problem, state, figures=True, progress=_progress_of(rt, job_id))
-        report_json = json_safe(outcome.report.to_json())
-        report_json["ingest"] = recording_ingest(rt, job_id)
-        rec = outcome.recording  # as associated by prepare: rows carry the labels the estimates refer to
-        corrected = outcome.corrected or {}
-        keys: dict[str, Any] = {"corrected": {}, "figures": f"jobs/{job_id}/figures.json"}
-        # the estimator's part of the concluding share is done; storing moves the progress through the rest
-        from estimator.pipeline import CONCLUDING_SHARE, CONCLUDING_STEPS
-
-        stored_from = 1.0 - CONCLUDING_SHARE * (1.0 - sum(CONCLUDING_STEPS.values()))
-        counts = {
-            t: len(getattr(rec, t)) for t in TABLES if corrected.get(t) is not None and getattr(rec, t) is not None
-        }
-        total, done = max(sum(counts.values()), 1), 0
-        _touch(rt, job_id, stage="correcting", step="storing the figure data", progress=stored_from)
-        with rt.storage.writer(keys["figures"]) as fh:  # the HTML report's plot data (bounded size)
-            fh.write(json.dumps(json_safe(outcome.figures), allow_nan=False).encode("utf-8"))
-        from recording import write_table
-
-        scratch = rt.settings.data_path / "tmp"
-        scratch.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-            for table in TABLES:
-                columns = corrected.get(table)
-                rows = getattr(rec, table)
-                if columns is None or rows is None or not len(rows):
-                    continue
-                fraction = stored_from + (1.0 - stored_from) * 0.95 * done / total
-                _touch(rt, job_id, stage="correcting", step=f"storing the {table} table", progress=fraction)
-                # Parquet: 3.4 M radar rows in 5-6 s and 71 MB against 25-28 s and 430 MB as CSV (measured, 2-core
-                # machine under load); the API makes the CSV on the
-                # first request for it (api.routes.results.corrected_in)
-                key = f"jobs/{job_id}/corrected/{table}.parquet"
-                path = write_table(rows, Path(tmp) / f"{table}.parquet", fmt="parquet", extra_columns=columns)
-                rt.storage.put_file(key, path, move=True)
-                keys["corrected"][table] = key
-                done += counts[table]
-                _touch(rt, job_id, step=f"corrected {table} table stored")
+        for k in conclusion.missing(rt, job_id, problem):
+            conclusion.make_part(rt, job_id, k, problem, state, hb)
         if not hb["active"]:
             rt.storage.delete_prefix(f"jobs/{job_id}")
             return False
+        report_json = conclusion.stored_report(rt, job_id)
+        report_json["ingest"] = recording_ingest(rt, job_id)
+        keys = conclusion.result_keys(job_id, problem)
     finished_here = False
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)
@@ -584,13 +559,23 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
             finished_here = done = True
     if finished_here:
         try:
-            rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
-        except Exception:  # the job has succeeded; the file goes with the recording
+            for folder in ("prepared", "concluded"):
+                rt.storage.delete_prefix(f"jobs/{job_id}/{folder}")
+        except Exception:  # the job has succeeded; the files go with the recording
             log.warning("job %s: removing its prepared problem failed", job_id, exc_info=True)
         return True
     if not done:  # cancelled or failed meanwhile: its files go
         rt.storage.delete_prefix(f"jobs/{job_id}")
     return False
+
+
+def _drop_stopped(rt: Runtime, job_id: str) -> None:
+    """Remove what the parts of a cancelled or failed job's conclusion stored before it stopped."""
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        stopped = job is not None and job.status in (JobStatus.cancelled, JobStatus.failed)
+    if stopped:
+        rt.storage.delete_prefix(f"jobs/{job_id}")
 
 
 def fail(rt: Runtime, job_id: str, *, code: ErrorCode, message: str) -> None:
@@ -628,6 +613,13 @@ def run_inline(rt: Runtime, job_id: str) -> None:
             nxt = fuse_iteration(rt, job_id, nxt.iteration)
         elif nxt.kind == "fuse":
             nxt = fuse_iteration(rt, job_id, nxt.iteration)
+        elif nxt.kind == "conclude":
+            from worker import conclusion
+
+            for k in nxt.chunks:
+                conclusion.conclude_part(rt, job_id, nxt.iteration, k)
+            finish(rt, job_id, nxt.iteration)
+            nxt = None
         else:
             finish(rt, job_id, nxt.iteration)
             nxt = None

@@ -4,7 +4,8 @@ Per iteration a chord: a group of ``atcbias.track_pass`` tasks (one per track ch
 whose callback ``atcbias.fuse`` stores the next state and dispatches the next iteration or ``atcbias.finish``.
 A recording of several association windows is prepared the same way first: per association round a chord of
 ``atcbias.associate_window`` tasks whose callback ``atcbias.prepare_round`` runs the round's serial step
-(:mod:`worker.preparation`).
+(:mod:`worker.preparation`). The conclusion, after the last fuse, is a chord too: ``atcbias.conclude_part`` tasks
+(the report, each corrected table: :mod:`worker.conclusion`) whose callback ``atcbias.finish`` stores the results.
 
 Failures: transient ones (database, broker, storage connection) are retried with exponential backoff
 (``ATCBIAS_TASK_MAX_RETRIES``, ``ATCBIAS_TASK_RETRY_BACKOFF_S``); anything else, or a transient failure after
@@ -26,7 +27,7 @@ from celery import Task, chord
 from atcbias.enums import ErrorCode
 from atcbias.settings import TASK_ADVANCE_JOB
 from atcbias.storage import StorageError
-from worker import jobs, preparation
+from worker import conclusion, jobs, preparation
 from worker.app import app
 from worker.runtime import get_runtime
 
@@ -115,6 +116,9 @@ def dispatch(nxt: jobs.Next | None) -> None:
         chord(header, fuse.si(nxt.job_id, nxt.iteration)).apply_async(max_retries=CHORD_UNLOCK_MAX_RETRIES)
     elif nxt.kind == "fuse":
         fuse.delay(nxt.job_id, nxt.iteration)
+    elif nxt.kind == "conclude":
+        parts = [conclude_part.si(nxt.job_id, nxt.iteration, k) for k in nxt.chunks]
+        chord(parts, finish.si(nxt.job_id, nxt.iteration)).apply_async(max_retries=CHORD_UNLOCK_MAX_RETRIES)
     else:
         finish.delay(nxt.job_id, nxt.iteration)
 
@@ -147,6 +151,12 @@ def track_pass(self: Task, job_id: str, iteration: int, chunk: int) -> bool:
 def fuse(self: Task, job_id: str, iteration: int) -> None:
     """Fuse an iteration's parts, then dispatch the next iteration or the finish."""
     dispatch(_run(self, job_id, lambda: jobs.fuse_iteration(get_runtime(), job_id, iteration)))
+
+
+@app.task(name="atcbias.conclude_part", bind=True)
+def conclude_part(self: Task, job_id: str, iteration: int, part: int) -> bool:
+    """One part of a job's conclusion: its report, or one corrected table."""
+    return bool(_run(self, job_id, lambda: conclusion.conclude_part(get_runtime(), job_id, iteration, part)))
 
 
 @app.task(name="atcbias.finish", bind=True, ignore_result=True)

@@ -144,6 +144,8 @@ def test_two_celery_workers_share_the_windows(deployment, long_dir):  # noqa: F8
         report = c.get(f"/jobs/{job['id']}/report").json()
     windows = re.findall(rf"job {job['id']}: window (\d) of round (\d) associated", svc.logs())
     assert set(windows) == {(str(k), str(r)) for r in (1, 2) for k in range(3)}
+    parts = re.findall(rf"job {job['id']}: conclusion part (\w+) made", svc.logs())
+    assert sorted(parts) == ["radar", "report"]  # the conclusion's parts, each a task of the workers
     assert_same_results(report, one_process_report(long_recording(long_dir), OPTIONS))
 
 

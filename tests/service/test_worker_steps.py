@@ -74,7 +74,7 @@ def get_job(rt: Runtime, job_id: str):
 
 def finish_job(rt: Runtime, job_id: str, step) -> bool:
     """Run the chunk and fuse steps from ``step`` on, then finish; returns what ``finish`` returned."""
-    while step.kind != "finish":
+    while step.kind not in ("conclude", "finish"):
         for k in step.chunks:
             jobs.run_chunk(rt, job_id, step.iteration, k)
         step = jobs.fuse_iteration(rt, job_id, step.iteration)
@@ -182,7 +182,7 @@ def test_steps_are_idempotent(rt, small_dir):
     for k in first.chunks:
         jobs.run_chunk(rt, job_id, 1, k)
     last = jobs.fuse_iteration(rt, job_id, 1)
-    assert last.kind == "finish" and last.iteration == 2
+    assert (last.kind, last.iteration, last.chunks) == ("conclude", 2, (0, 1))  # the report, the radar table
     assert jobs.finish(rt, job_id, 2)
     once = stored_report(rt, job_id)
     assert once is not None and once["sensors"]
@@ -359,7 +359,7 @@ def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monk
 
     job_id = new_job(rt, full_dir)
     step = jobs.advance(rt, job_id, None)
-    while step.kind != "finish":
+    while step.kind not in ("conclude", "finish"):
         for k in step.chunks:
             jobs.run_chunk(rt, job_id, step.iteration, k)
         step = jobs.fuse_iteration(rt, job_id, step.iteration)
@@ -409,7 +409,7 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
         assert a.storage.exists(jobs.problem_key(job_id))
         jobs.clear_caches()  # host b has nothing of host a in memory, and no file of it on disk
         assert not (tmp_path / "host-b").exists()
-        while step.kind != "finish":
+        while step.kind not in ("conclude", "finish"):
             for k in step.chunks:
                 assert jobs.run_chunk(b, job_id, step.iteration, k)
             step = jobs.fuse_iteration(b, job_id, step.iteration)

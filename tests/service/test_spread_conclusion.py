@@ -1,0 +1,100 @@
+"""The conclusion of a job spread over workers (``worker.conclusion``): its report and each corrected table a
+part of its own on any worker, then the finish; on SQLite and PostgreSQL, the steps called directly as workers
+on other hosts would. The report equals the one-process estimate to 1e-9 and the corrected tables equal its
+corrected columns to the bit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow.parquet as pq
+
+import estimator
+import recording
+from atcbias.db import access
+from tests.service.conftest import recording_files
+from tests.service.test_worker_steps import (
+    OPTIONS,
+    assert_same_results,
+    get_job,
+    new_job,
+    rt,  # noqa: F401  (fixture)
+    stored_report,
+)
+from worker import conclusion, jobs
+
+
+def to_conclusion(rt, job_id):  # noqa: F811
+    """Run the job's preparation and passes; returns the step that follows the last fuse."""
+    step = jobs.advance(rt, job_id, None)
+    while step.kind not in ("conclude", "finish"):
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+    return step
+
+
+def one_process(directory):
+    rec = recording.load_recording(*recording_files(directory))
+    outcome = estimator.run(rec, OPTIONS, n_chunks=3)
+    return rec, outcome
+
+
+def assert_corrected_as_one_process(rt, job_id, outcome):  # noqa: F811
+    job = get_job(rt, job_id)
+    assert set(job.result_keys["corrected"]) == set(outcome.corrected)
+    for table, columns in outcome.corrected.items():
+        stored = pq.read_table(rt.storage.local_path(job.result_keys["corrected"][table], rt.cache_dir))
+        assert stored.num_rows == len(getattr(outcome.recording, table))
+        for name, values in columns.items():
+            assert np.array_equal(stored.column(name).to_numpy(), values, equal_nan=True), (table, name)
+
+
+def test_parts_on_other_workers_conclude_as_one_process(rt, full_dir):  # noqa: F811
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    assert (step.kind, step.chunks) == ("conclude", (0, 1, 2, 3))  # the report, radar, ADS-B, WAM
+    for k in reversed(step.chunks):  # in any order, each on a worker of its own
+        jobs.clear_caches()
+        assert conclusion.conclude_part(rt, job_id, step.iteration, k)
+        assert not conclusion.conclude_part(rt, job_id, step.iteration, k)  # run twice: stored once
+    assert get_job(rt, job_id).status == "running"  # the parts alone do not finish the job
+    assert conclusion.stored_report(rt, job_id)["sensors"]
+    jobs.clear_caches()
+    assert jobs.finish(rt, job_id, step.iteration)
+    assert not jobs.finish(rt, job_id, step.iteration)
+    _, outcome = one_process(full_dir)
+    report = stored_report(rt, job_id)
+    assert_same_results(report, jobs.json_safe(outcome.report.to_json()))
+    assert "ingest" in report  # the finish adds what only the service knows (none stored by this test)
+    assert_corrected_as_one_process(rt, job_id, outcome)
+    assert rt.storage.exists(conclusion.figures_key(job_id))
+    assert not rt.storage.exists(conclusion.report_key(job_id))  # the part went with the job's end
+
+
+def test_a_lost_part_is_made_by_the_finish_and_a_resumed_job_concludes(rt, full_dir):  # noqa: F811
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    assert conclusion.conclude_part(rt, job_id, step.iteration, 2)  # the others' tasks are lost
+    token = get_job(rt, job_id).dispatches
+    jobs.clear_caches()
+    resumed = jobs.advance(rt, job_id, token)  # the sweep's resume message
+    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 3))
+    assert jobs.finish(rt, job_id, step.iteration)  # makes the three missing parts itself
+    _, outcome = one_process(full_dir)
+    assert_same_results(stored_report(rt, job_id), jobs.json_safe(outcome.report.to_json()))
+    assert_corrected_as_one_process(rt, job_id, outcome)
+
+
+def test_a_cancelled_job_keeps_no_part(rt, full_dir):  # noqa: F811
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    assert conclusion.conclude_part(rt, job_id, step.iteration, 1)
+    assert rt.storage.exists(conclusion.table_key(job_id, "radar"))
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        access.cancel_job(s, job_id=job_id, api_key_id=job.api_key_id)
+    assert not conclusion.conclude_part(rt, job_id, step.iteration, 0)
+    assert not jobs.finish(rt, job_id, step.iteration)  # the chord's callback still runs: it clears up
+    assert not rt.storage.exists(conclusion.table_key(job_id, "radar"))
+    assert not rt.storage.exists(conclusion.report_key(job_id))
+    assert get_job(rt, job_id).status == "cancelled"

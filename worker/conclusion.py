@@ -1,0 +1,138 @@
+"""The conclusion of a job spread over workers: its report and each corrected table a part of its own.
+
+Once the last pass is fused (the state is done) a job's conclusion is not one step of one worker but parts that
+any worker runs, in parallel, then the finish that stores the results::
+
+    conclude_part(job, i, 0)    report + the HTML report's figure data -> concluded/report.json, figures.json
+    conclude_part(job, i, k)    corrected table k (radar, adsb, wam)   -> corrected/<table>.parquet
+    finish(job, i)              the results and ``succeeded``, in one transaction (:func:`worker.jobs.finish`)
+
+The report part is :func:`estimator.conclude` without the corrected columns; a table part is
+:func:`estimator.corrected_table`, the same columns to the bit. A part is written once (a task run twice finds it
+stored and stops), as plain data (JSON, Parquet); the finish makes a part that is missing (its task lost)
+itself, as the fuse does with a missing track part, so a job whose parts never ran concludes in its finish
+alone, as before the parts. The report travels as its JSON form and is read back with
+:meth:`estimator.results.EstimationReport.from_json` where needed.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from worker import jobs
+from worker.runtime import Runtime
+
+log = logging.getLogger("atcbias.worker")
+
+PARTS = ("report", "radar", "adsb", "wam")
+"""The parts of a job's conclusion, by index: the report, then one per corrected table."""
+
+
+def report_key(job_id: str) -> str:
+    """Storage key of the report part (the report's JSON, before the finish adds ingest and change alerts)."""
+    return f"jobs/{job_id}/concluded/report.json"
+
+
+def figures_key(job_id: str) -> str:
+    """Storage key of the HTML report's figure data (kept with the results)."""
+    return f"jobs/{job_id}/figures.json"
+
+
+def table_key(job_id: str, table: str) -> str:
+    """Storage key of a corrected table (kept with the results)."""
+    return f"jobs/{job_id}/corrected/{table}.parquet"
+
+
+def part_key(job_id: str, k: int) -> str:
+    return report_key(job_id) if k == 0 else table_key(job_id, PARTS[k])
+
+
+def parts_of(problem: Any) -> tuple[int, ...]:
+    """The parts of a job's conclusion: the report, and each table of the recording that has rows."""
+    rec = problem.recording
+    return (0,) + tuple(k for k, t in enumerate(PARTS) if k and getattr(rec, t) is not None and len(getattr(rec, t)))
+
+
+def missing(rt: Runtime, job_id: str, problem: Any) -> tuple[int, ...]:
+    """The parts not stored yet."""
+    return tuple(k for k in parts_of(problem) if not rt.storage.exists(part_key(job_id, k)))
+
+
+def conclude_part(rt: Runtime, job_id: str, iteration: int, k: int) -> bool:
+    """Make part ``k`` of the conclusion of a job whose state ``iteration`` is done, and store it. Returns True
+    if this call stored it (False: stored already, or the job is no longer active at that iteration)."""
+    if jobs._active(rt, job_id, iteration) is None or rt.storage.exists(part_key(job_id, k)):
+        return False
+    with jobs.heartbeat(rt, job_id) as hb:
+        problem, _ = jobs.problem_for(rt, job_id)
+        state = jobs.state_for(rt, job_id, iteration)
+        return make_part(rt, job_id, k, problem, state, hb)
+
+
+def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: dict[str, bool]) -> bool:
+    """Part ``k`` of the conclusion at the final ``state``, stored unless the job stopped meanwhile (``hb``:
+    the caller's :func:`worker.jobs.heartbeat`)."""
+    import estimator
+
+    t0 = time.perf_counter()
+    if k == 0:
+        outcome = estimator.conclude(
+            problem, state, corrected=False, figures=True, progress=jobs._progress_of(rt, job_id)
+        )
+        report = json.dumps(jobs.json_safe(outcome.report.to_json()), allow_nan=False).encode("utf-8")
+        figures = json.dumps(jobs.json_safe(outcome.figures), allow_nan=False).encode("utf-8")
+        if not hb["active"] or rt.storage.exists(report_key(job_id)):
+            return False
+        jobs._touch(rt, job_id, stage="correcting", step="storing the figure data")
+        with rt.storage.writer(figures_key(job_id)) as fh:  # the HTML report's plot data (bounded size)
+            fh.write(figures)
+        with rt.storage.writer(report_key(job_id)) as fh:  # last: the part's mark of being done
+            fh.write(report)
+    else:
+        table = PARTS[k]
+        jobs._touch(rt, job_id, stage="correcting", step=f"{table} table")
+        columns = estimator.corrected_table(problem, state, table)
+        if columns is None or not hb["active"] or rt.storage.exists(table_key(job_id, table)):
+            return False
+        jobs._touch(rt, job_id, stage="correcting", step=f"storing the {table} table")
+        from recording import write_table
+
+        scratch = rt.settings.data_path / "tmp"
+        scratch.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+            # Parquet: 3.4 M radar rows in 5-6 s and 71 MB against 25-28 s and 430 MB as CSV (measured, 2-core
+            # machine under load); the API makes the CSV on the first request for it
+            # (api.routes.results.corrected_in)
+            rows = getattr(problem.recording, table)  # as associated: rows carry the labels the estimates refer to
+            path = write_table(rows, Path(tmp) / f"{table}.parquet", fmt="parquet", extra_columns=columns)
+            rt.storage.put_file(table_key(job_id, table), path, move=True)
+        jobs._touch(rt, job_id, step=f"corrected {table} table stored")
+    _advance_progress(rt, job_id, problem)
+    log.info("job %s: conclusion part %s made in %.1f s", job_id, PARTS[k], time.perf_counter() - t0)
+    return True
+
+
+def _advance_progress(rt: Runtime, job_id: str, problem: Any) -> None:
+    """Progress by the parts stored: from the end of the estimator's concluding steps towards 1."""
+    from estimator.pipeline import CONCLUDING_SHARE, CONCLUDING_STEPS
+
+    stored_from = 1.0 - CONCLUDING_SHARE * (1.0 - sum(CONCLUDING_STEPS.values()))
+    parts = parts_of(problem)
+    done = len(parts) - len(missing(rt, job_id, problem))
+    jobs._touch(rt, job_id, progress=stored_from + (1.0 - stored_from) * 0.95 * done / len(parts))
+
+
+def stored_report(rt: Runtime, job_id: str) -> dict[str, Any]:
+    """The report part as stored (its JSON)."""
+    return json.loads(b"".join(rt.storage.read_chunks(report_key(job_id))).decode("utf-8"))
+
+
+def result_keys(job_id: str, problem: Any) -> dict[str, Any]:
+    """The storage keys of a concluded job's results: its corrected tables and figure data."""
+    tables = [PARTS[k] for k in parts_of(problem) if k]
+    return {"corrected": {t: table_key(job_id, t) for t in tables}, "figures": figures_key(job_id)}
