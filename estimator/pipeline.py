@@ -9,6 +9,9 @@ Chunked form — what :func:`run` does in one process and the workers do as Cele
         state = fuse(problem, state, parts)       # sensor + target stages, noise update
     outcome = conclude(problem, state)           # report, labelled recording, corrected columns
 
+The workers conclude in parts, in parallel: ``conclude(problem, state, corrected=False, figures=True)`` and, per
+table, ``corrected_table(problem, state, table)``, which gives the columns of ``conclude`` to the bit.
+
 Passes of the radar phase (Gauss–Newton, each followed by correction and re-projection):
 
 1. track stage (3.2; :mod:`estimator.track_stage`): per aircraft, batch track bias information on

@@ -14,6 +14,7 @@ import numpy as np
 
 from estimator import geodesy
 from estimator.atmosphere import AtmosphereSolution, height_model, pressure_altitude_heights
+from estimator.encoding import distinct_cells, factorize
 from estimator.heights import METRES_PER_FL
 from estimator.nacp import nacp_sigma_m
 from estimator.options import EstimationOptions
@@ -262,16 +263,17 @@ def prepare(
     )
     C = len(channels)
 
-    # channel index of every row
-    keys = np.char.add(np.char.add(plots.sensor.astype(str), "\x1f"), plots.channel.astype(str))
-    uniq, inv = np.unique(keys, return_inverse=True)
-    map_u = np.empty(len(uniq), dtype=np.int64)
-    for i, k in enumerate(uniq):
-        s, ch = str(k).split("\x1f")
+    # channel index of every row: the (sensor, channel) pairs by their codes (no sort of the rows' strings)
+    sensor_u, sensor_code = factorize(plots.sensor)
+    channel_u, channel_code = factorize(plots.channel)
+    pairs, inv = np.unique(sensor_code * len(channel_u) + channel_code, return_inverse=True)
+    map_u = np.empty(len(pairs), dtype=np.int64)
+    for i, pair in enumerate(pairs.tolist()):
+        s, ch = str(sensor_u[pair // len(channel_u)]), str(channel_u[pair % len(channel_u)])
         if (s, ch) not in ch_lookup:
             raise ValueError(f"radar plots name sensor {s!r} channel {ch!r}, which sensors.json does not declare")
         map_u[i] = ch_lookup[(s, ch)]
-    channel_all = map_u[inv]
+    channel_all = map_u[inv.reshape(-1)]
     channel_plots = np.bincount(channel_all, minlength=C)
     excluded = {r: np.zeros(C, dtype=np.int64) for r in EXCLUSION_REASONS}
 
@@ -283,7 +285,7 @@ def prepare(
             f"none of the {len(plots)} radar plots carries a track label: the recording must be "
             "associated first (rows without `track` need measurement-to-aircraft association)"
         )
-    tracks, track_all = np.unique(plots.track[rows], return_inverse=True)
+    tracks, track_all = factorize(plots.track[rows])
     time_all = plots.time[rows]
     order = np.lexsort((time_all, track_all))
     rows, track_all, time_all = rows[order], track_all[order], time_all[order]
@@ -468,8 +470,9 @@ def _adsb_wam_reports(
     def track_index(labels: np.ndarray) -> np.ndarray:
         if tracks.shape[0] == 0:
             return np.full(labels.shape[0], -1)
-        pos = np.minimum(np.searchsorted(tracks, labels), tracks.shape[0] - 1)
-        return np.where((tracks[pos] == labels) & (labels != ""), pos, -1)
+        uniq, code = factorize(labels)  # each distinct label looked up once
+        pos = np.minimum(np.searchsorted(tracks, uniq), tracks.shape[0] - 1)
+        return np.where((tracks[pos] == uniq) & (uniq != ""), pos, -1)[code]
 
     parts = []
     adsb_counts, wam_counts = {}, {}
@@ -492,7 +495,7 @@ def _adsb_wam_reports(
             )
         )
         adsb_counts = {s.id: int((adsb.sensor == s.id).sum()) for s in recording.setup.adsb}
-        adsb_labels = np.unique(adsb.track[adsb.track != ""])
+        adsb_labels = factorize(adsb.track[adsb.track != ""])[0]
     cell_sensor = np.zeros(0, np.int64)
     cell_ij = np.zeros((0, 2), np.int64)
     cell_reports = np.zeros(0, np.int64)
@@ -509,9 +512,11 @@ def _adsb_wam_reports(
             if rows.size == 0:
                 continue
             ij = wam_cells(xy[rows], sensor.cell_size_m)
-            keys, inv, cnt = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
+            distinct, inv = distinct_cells(ij)  # np.unique(ij, axis=0)'s cells and codes, without its row sort
+            keys = np.array(distinct, dtype=np.int64).reshape(-1, 2)
+            cnt = np.bincount(inv, minlength=keys.shape[0])
             wam_idx[rows] = w
-            cell[rows] = offset + inv.reshape(-1)
+            cell[rows] = offset + inv
             offset += keys.shape[0]
             sensors.append(np.full(keys.shape[0], w))
             ijs.append(keys)

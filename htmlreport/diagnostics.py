@@ -45,6 +45,12 @@ def association(diag: dict) -> str:
     )
     if a.get("gates"):
         out += kv_table("association-gates", a["gates"], caption="Gates")
+    if isinstance(a.get("windows"), dict):
+        out += kv_table(
+            "association-windows",
+            a["windows"],
+            caption="Association in time windows: joins across the borders, overlap rows whose windows disagree",
+        )
     return out
 
 

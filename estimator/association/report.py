@@ -96,6 +96,13 @@ class AssociationReport:
     """Gate thresholds used (chi-square values, tolerances)."""
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds per step."""
+    windows: dict[str, float | int] | None = None
+    """The stitching of an association in time windows (:func:`estimator.association.windows.stitch`, more
+    than one window): ``windows``, ``window_s``, ``overlap_s``; ``joins`` (pairs of neighbouring windows'
+    aircraft joined), ``joins_refused`` (mutual majorities of two different input labels, kept apart);
+    ``overlap_rows`` (rows of the overlaps in an aircraft in both windows) and ``overlap_rows_apart`` (of
+    those, rows whose two aircraft were not joined: where the windows disagree at their borders). None for an
+    association in one piece."""
 
     def table(self, name: str) -> dict[str, Any]:
         """Totals of one table: ``rows``, ``labelled``, ``associated`` and ``left_out`` by reason."""
@@ -126,6 +133,7 @@ class AssociationReport:
             "new_aircraft": self.new_aircraft,
             "gates": dict(self.gates),
             "timings": dict(self.timings),
+            "windows": None if self.windows is None else dict(self.windows),
         }
 
     def summary(self) -> str:

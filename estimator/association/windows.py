@@ -35,7 +35,8 @@ Aircraft made here are named ``A0001``, ... in order of their first core row's i
 labels, as :func:`~estimator.association.report.aircraft_names` does. The report's per-channel counts are
 summed over core rows (``rows = labelled + associated + sum(left_out)`` per channel and table), ``aircraft``
 and ``new_aircraft`` are those of the stitched tables and ``timings`` the windows' seconds per step summed
-(plus ``stitch``).
+(plus ``stitch``); ``windows`` accounts for the stitching: joins made and refused, and the overlap rows whose two
+windows' aircraft stayed apart (where the windows disagree at their borders).
 
 Memory: one window's sub-recording and its association at a time; the whole recording is only read for its
 stamps (one boolean mask per table and window) and written once, at the end, as the output tables.
@@ -322,10 +323,22 @@ def stitch(
     for node, lab in enumerate(labels.tolist()):
         if lab:
             uf.union(by_label.setdefault(lab, node), node)
+    joins = refused = 0
+    shared = []
     for k in range(len(parts) - 1):
-        for a, b, _n in _mutual_best(_shared_pairs(parts[k], parts[k + 1])).tolist():
-            uf.union(int(offset[k] + a), int(offset[k + 1] + b))
+        pairs = _shared_pairs(parts[k], parts[k + 1])
+        shared.append((k, pairs))
+        for a, b, _n in _mutual_best(pairs).tolist():
+            if uf.union(int(offset[k] + a), int(offset[k + 1] + b)):
+                joins += 1
+            else:
+                refused += 1
     root = np.array([uf.find(i) for i in range(labels.shape[0])], dtype=np.int64)
+    overlap = apart = 0
+    for k, pairs in shared:  # rows of the overlaps whose two aircraft ended apart, by any rule
+        together = root[offset[k] + pairs[:, 0]] == root[offset[k + 1] + pairs[:, 1]]
+        overlap += int(pairs[:, 2].sum())
+        apart += int(pairs[~together, 2].sum())
 
     tables = _tables(recording)
     node_of: dict[str, np.ndarray] = {}
@@ -388,6 +401,16 @@ def stitch(
             timings[step] = round(timings.get(step, 0.0) + sec, 4)
     timings["stitch"] = round(_time.perf_counter() - clock, 4)
     report.timings = timings
+    if len(parts) > 1:
+        report.windows = {
+            "windows": len(parts),
+            "window_s": float(options.window_s),
+            "overlap_s": float(options.window_overlap_s),
+            "joins": joins,
+            "joins_refused": refused,
+            "overlap_rows": overlap,
+            "overlap_rows_apart": apart,
+        }
     return AssociationResult(recording=new_rec, report=report, status=status_of)
 
 

@@ -128,6 +128,11 @@ def test_windows_of_a_multi_hour_recording_give_the_whole_association(hours5):
         assert labels.size == 1 and labels[0] != "", (label, dict(zip(labels.tolist(), counts.tolist())))
     assert crossing >= 50
     _assert_every_row_counted(windowed)
+    # the stitching's account: at least one join per crossing aircraft and border, few rows apart
+    account = windowed.report.windows
+    assert account["windows"] == 10 and whole.report.windows is None
+    assert account["joins"] >= crossing and account["joins_refused"] == 0
+    assert 0 <= account["overlap_rows_apart"] <= 0.01 * account["overlap_rows"]
     assert set(windowed.report.timings) >= {"project", "local_tracks", "plot_gates", "output", "stitch"}
 
 
@@ -210,12 +215,18 @@ def test_stitching_joins_mutual_majorities_only():
     assert track.tolist() == ["A0001"] * 11 + ["A0002"] * 9
     assert res.report.aircraft == res.report.new_aircraft == 2
     assert res.report.timings["project"] == 2.0 and "stitch" in res.report.timings
+    # the account of the stitching: one join; of the 10 overlap rows, the 4 of the aircraft left apart
+    windows = res.report.to_json()["windows"]
+    assert windows["windows"] == 2 and windows["joins"] == 1 and windows["joins_refused"] == 0
+    assert (windows["overlap_rows"], windows["overlap_rows_apart"]) == (10, 4)
     (c,) = res.report.channels  # the hand-made rows are all of channel 0 of window_channels
     assert (c.table, c.sensor, c.channel) == window_channels(rec.setup)[0] and c.rows == c.associated == 20
     # two input labels are never joined; an input label is kept and given to the rows of its aircraft
     rec, p0, p1 = _hand_made(labels0=("X", ""), labels1=("Y", ""))
-    track = stitch(rec, [p0, p1]).recording.radar.track
-    assert track.tolist() == ["X"] * 10 + ["Y"] + ["A0001"] * 9
+    res = stitch(rec, [p0, p1])
+    assert res.recording.radar.track.tolist() == ["X"] * 10 + ["Y"] + ["A0001"] * 9
+    windows = res.report.windows
+    assert (windows["joins"], windows["joins_refused"], windows["overlap_rows_apart"]) == (0, 1, 10)
     # a part's row in no core, or in two: refused
     rec, p0, p1 = _hand_made()
     p1.core["radar"][:] = True

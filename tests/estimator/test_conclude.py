@@ -12,7 +12,8 @@ import pytest
 
 import estimator
 from estimator import adsb_reference, figures, pipeline
-from estimator.correction import correct, factorize
+from estimator.correction import correct
+from estimator.encoding import factorize
 from estimator.geodesy import StereographicPlane
 from estimator.problem import N_TERMS, wam_cells
 from estimator.types import RADAR_CHANNELS, RADAR_TERMS, RadarTerm

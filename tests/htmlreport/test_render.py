@@ -482,3 +482,24 @@ def test_heights_table_matches_the_atmosphere_block(report):
     assert "the height model is not in this report" in render_report(
         {k: v for k, v in report.items() if k != "atmosphere"}, None
     )
+
+
+def test_the_association_in_windows_is_accounted_for(report):
+    """A report whose association ran in time windows shows their stitching's account, key by key."""
+    windows = {
+        "windows": 12,
+        "window_s": 7200.0,
+        "overlap_s": 900.0,
+        "joins": 2310,
+        "joins_refused": 1,
+        "overlap_rows": 801234,
+        "overlap_rows_apart": 37,
+    }
+    association = {"channels": [], "aircraft": 2016, "new_aircraft": 2016, "gates": {}, "windows": windows}
+    html = render_report(dict(report, diagnostics=dict(report["diagnostics"], association=association)))
+    rows = tables(Tree(html))["association-windows"]
+    assert {r[0].all_text(): float(r[1].attrs["data-value"]) for r in rows} == windows
+    plain = render_report(
+        dict(report, diagnostics=dict(report["diagnostics"], association={**association, "windows": None}))
+    )
+    assert "association-windows" not in tables(Tree(plain))
