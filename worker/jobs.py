@@ -150,6 +150,9 @@ def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False) -> t
     problem = None if report_progress else _stored_problem(rt, job_id)
     if problem is None:
         problem = _prepared_problem(rt, job_id, recording_id, options, report_progress)
+    from worker import preparation
+
+    preparation.clear_cache()  # the problem holds the recording as associated: the stored one is not needed now
     value = (problem, chunks)
     _remember(_PROBLEMS, job_id, value, 2)
     return value
