@@ -199,14 +199,15 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     t0 = _time.perf_counter()
     x_radar_frame = state.x.copy()
     x_radar_frame[time_columns(problem)] += state.time_shift_s  # undo the previous shift
-    result = fuse_adsb_wam_staged(problem, x_radar_frame, parts, state.theta_cov, state.radar_sigma)
+    it = state.adsb_wam_iteration + 1
+    done = it >= ADSB_WAM_ITERATIONS
+    # the joint bound only for the report, after the last pass (the states between keep the radar phase's)
+    result = fuse_adsb_wam_staged(problem, x_radar_frame, parts, state.theta_cov, state.radar_sigma, joint_bound=done)
     adsb_wam_noise, adsb_wam_sums = _updated_adsb_wam_noise(state.adsb_wam_noise, parts)
     velocity, position = segment_kinematics(state, parts)
     nr = problem.index.radar_size
     observable = result.observable.copy()
     observable[:nr] = state.radar_observable[:nr]
-    it = state.adsb_wam_iteration + 1
-    done = it >= ADSB_WAM_ITERATIONS
     timings = dict(state.timings)
     timings["adsb_wam"] = timings.get("adsb_wam", 0.0) + _time.perf_counter() - t0
     history = state.history + [{"stage": "adsb_wam", "iteration": it, "adsb_wam_noise": adsb_wam_noise.tolist()}]
@@ -214,7 +215,7 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
         state,
         x=result.x,
         sigma=result.sigma,
-        crlb=result.crlb,
+        crlb=result.crlb if result.crlb is not None else state.crlb,
         observable=observable,
         active=result.active | state.active,
         adsb_wam_noise=adsb_wam_noise,

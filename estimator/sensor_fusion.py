@@ -237,7 +237,12 @@ def _enough_cell_reports(problem: Problem) -> np.ndarray:
 
 
 def fuse_adsb_wam_staged(
-    problem: Problem, x: np.ndarray, parts: list[TrackPart], theta_cov: np.ndarray, radar_sigma: np.ndarray
+    problem: Problem,
+    x: np.ndarray,
+    parts: list[TrackPart],
+    theta_cov: np.ndarray,
+    radar_sigma: np.ndarray,
+    joint_bound: bool = True,
 ) -> FusionResult:
     """ADS-B/WAM sensor and target stages with the radar biases fixed (paper 3.5–3.9, staged mode).
 
@@ -247,7 +252,9 @@ def fuse_adsb_wam_staged(
     Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ, Cov(a, r) = S P_r (P_r: θ block, delays' marginal variances).
     Then the time reference of the contract: every time bias is shifted by μ, the mean latency of the
     ADS-B aircraft, with Var(x_i − μ) = Var(x_i) − 2 Cov(x_i, μ) + Var(μ).
-    ``crlb`` is the bound of the joint problem (all sensors at once), for comparison.
+    ``crlb`` is the bound of the joint problem (all sensors at once), for comparison; ``joint_bound`` False
+    leaves it out (None): a dense solve of every active parameter (seconds on a day of 2,000 aircraft), which
+    only the report of the last pass reads.
     """
     idx = problem.index
     Lam_d, eta_d = assemble_information(idx.size, parts)
@@ -289,14 +296,15 @@ def fuse_adsb_wam_staged(
         x_new[tcols] -= shift_s
     sigma = np.sqrt(np.maximum(var, 0.0))
     sigma[~active] = psig[~active]
-    # the joint bound, for comparison with what the staged estimator achieves
-    a = np.flatnonzero(active)
-    C = constraint_matrix(problem, active)[:, a]
-    _, P_joint = constrained_gaussian(
-        Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C, np.zeros(C.shape[0])
-    )
-    crlb = psig.copy()
-    crlb[a] = np.sqrt(np.maximum(np.diag(P_joint), 0.0))
+    crlb = None
+    if joint_bound:  # the joint bound, for comparison with what the staged estimator achieves
+        a = np.flatnonzero(active)
+        C = constraint_matrix(problem, active)[:, a]
+        _, P_joint = constrained_gaussian(
+            Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C, np.zeros(C.shape[0])
+        )
+        crlb = psig.copy()
+        crlb[a] = np.sqrt(np.maximum(np.diag(P_joint), 0.0))
     observable = np.zeros(idx.size, dtype=bool)
     prior_var = psig[aux_a] ** 2
     observable[aux_a] = np.diag(cov_aa) < observability_ratio(problem)[aux_a] * prior_var

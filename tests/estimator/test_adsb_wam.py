@@ -124,3 +124,31 @@ def test_full_scenario_ten_seeds():
             assert abs(v["mean_range_m"]) < 5.0 and abs(v["mean_azimuth_deg"]) < 0.005, (mode, key)
     for name in ("range_bias_m", "azimuth_bias_deg"):
         assert res["joint"]["radar"][name]["rms_over_crlb"] <= res["staged"]["radar"][name]["rms_over_crlb"] + 0.05
+
+
+def test_the_joint_bound_is_left_out_of_the_passes_before_the_last():
+    """The staged ADS-B/WAM fuse without its joint bound gives the same estimate and sigmas and no bound; the
+    run's final state carries the bound of its last pass, the same as a fuse asked for it."""
+    from estimator.sensor_fusion import fuse_adsb_wam_staged, time_columns
+
+    problem = estimator.prepare(simulate("small_full", 5).recording, {"iterations": 2})
+    state = estimator.initial_state(problem)
+    while state.phase != "adsb_wam":
+        state = estimator.fuse(
+            problem, state, [estimator.track_pass(problem, state, c) for c in estimator.track_chunks(problem, 1)]
+        )
+    parts = [estimator.track_pass(problem, state, c) for c in estimator.track_chunks(problem, 1)]
+    args = (problem, state.x, parts, state.theta_cov, state.radar_sigma)
+    with_bound, without = fuse_adsb_wam_staged(*args), fuse_adsb_wam_staged(*args, joint_bound=False)
+    assert without.crlb is None and with_bound.crlb is not None
+    assert np.array_equal(with_bound.x, without.x) and np.array_equal(with_bound.sigma, without.sigma)
+    # through the passes: the state before the last keeps the radar phase's bound, the last has the joint one
+    between = estimator.fuse(problem, state, parts)
+    assert not between.done and np.array_equal(between.crlb, state.crlb)
+    while not state.done:
+        last_parts = [estimator.track_pass(problem, state, c) for c in estimator.track_chunks(problem, 1)]
+        before, state = state, estimator.fuse(problem, state, last_parts)
+    x = before.x.copy()
+    x[time_columns(problem)] += before.time_shift_s  # the fuse works in the radar frame
+    joint = fuse_adsb_wam_staged(problem, x, last_parts, before.theta_cov, before.radar_sigma).crlb
+    assert state.crlb is not None and np.array_equal(state.crlb, joint)
