@@ -201,9 +201,10 @@ class EstimationReport:
 
     @classmethod
     def from_json(cls, value: dict[str, Any]) -> EstimationReport:
-        """The report of its :meth:`to_json` form (as stored, e.g. between the workers of a job's conclusion):
-        every term's numbers as they were written (JSON keeps a float to the bit; a null reads as NaN).
-        Keys beyond the report's own (``ingest``, ``change_alerts``) are left out."""
+        """The report of its :meth:`to_json` form, e.g. a report the CLI or the service wrote, read back to apply
+        its corrections to a recording (``correct(recording, EstimationReport.from_json(json.load(f)))``):
+        every term's numbers as they were written (JSON keeps a float to the bit; a null reads as NaN). Keys
+        beyond the report's own (``ingest``, ``change_alerts``) are left out."""
         own = ("sensors", "targets", "cells", "diagnostics", "ingest", "change_alerts")
         return cls(
             sensors=[ChannelResult.from_json(v) for v in value.get("sensors", [])],

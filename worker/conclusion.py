@@ -11,8 +11,7 @@ The report part is :func:`estimator.conclude` without the corrected columns; a t
 :func:`estimator.corrected_table`, the same columns to the bit. A part is written once (a task run twice finds it
 stored and stops), as plain data (JSON, Parquet); the finish makes a part that is missing (its task lost)
 itself, as the fuse does with a missing track part, so a job whose parts never ran concludes in its finish
-alone, as before the parts. The report travels as its JSON form and is read back with
-:meth:`estimator.results.EstimationReport.from_json` where needed.
+alone, as before the parts. The report travels as its JSON form, which the finish stores as the job's result.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""The report read back from its JSON form (:meth:`estimator.results.EstimationReport.from_json`), as the
-workers of a job's conclusion exchange it: the same report, and the same corrected columns to the bit."""
+"""The report read back from its JSON form (:meth:`estimator.results.EstimationReport.from_json`), as a user
+reads a stored report to correct a recording with it: the same report, and the same corrected columns to the
+bit."""
 
 from __future__ import annotations
 
