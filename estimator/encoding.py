@@ -45,6 +45,19 @@ def factorize(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return uniq, rank.reshape(-1)[code]
 
 
+def factorize_pairs(first: np.ndarray, second: np.ndarray) -> tuple[list[tuple[str, str]], np.ndarray]:
+    """The distinct row pairs ``(first[i], second[i])`` of two text columns of one table, sorted by ``first`` then
+    ``second``, and each row's index into them (e.g. a radar plot's (sensor, channel)): each column coded by
+    :func:`factorize`, then one integer per row, so that no string of the rows is joined or sorted. Shapes:
+    (n,), (n,) -> list of k pairs, (n,) int64."""
+    first_u, first_code = factorize(first)
+    second_u, second_code = factorize(second)
+    width = max(len(second_u), 1)
+    pairs, inverse = np.unique(first_code * width + second_code, return_inverse=True)
+    names = [(str(first_u[p // width]), str(second_u[p % width])) for p in pairs.tolist()]
+    return names, inverse.reshape(-1)
+
+
 def _hash_codes(values: np.ndarray) -> tuple[np.ndarray | None, list[int]]:
     """(codes (n,), first row of each code) of a unicode array by hashing, or (None, []) on a hash collision."""
     a = np.ascontiguousarray(values)

@@ -34,6 +34,7 @@ from estimator.association.options import AssociationOptions
 from estimator.association.report import AssociationReport
 from estimator.association.windows import Window, WindowLabels
 from estimator.atmosphere import AtmosphereSolution, height_model
+from estimator.encoding import factorize, factorize_pairs
 from estimator.heights import CONVENTION, HeightModel
 from estimator.options import EstimationOptions
 from estimator.problem import Problem
@@ -328,19 +329,16 @@ def first_estimate_sample(
     assert radar is not None
     rows = np.flatnonzero(radar.track != "")
     if rows.size > max_plots:
-        names, aircraft = np.unique(radar.track[rows], return_inverse=True)
+        names, aircraft = factorize(radar.track[rows])
         first = np.full(names.size, np.inf)
         np.minimum.at(first, aircraft, radar.time[rows])
         rank = np.empty(names.size, dtype=np.int64)
         rank[np.argsort(first, kind="stable")] = np.arange(names.size)  # aircraft by first appearance
-        channels, channel = np.unique(
-            np.char.add(np.char.add(radar.sensor[rows].astype(str), "\x1f"), radar.channel[rows].astype(str)),
-            return_inverse=True,
-        )
-        counts = np.bincount(rank[aircraft] * channels.size + channel, minlength=names.size * channels.size)
-        counts = counts.reshape(names.size, channels.size)  # (aircraft by first appearance, channel)
+        pairs, channel = factorize_pairs(radar.sensor[rows], radar.channel[rows])  # each plot's (sensor, channel)
+        counts = np.bincount(rank[aircraft] * len(pairs) + channel, minlength=names.size * len(pairs))
+        counts = counts.reshape(names.size, len(pairs))  # (aircraft by first appearance, channel)
         kept = np.arange(names.size) % int(np.ceil(rows.size / max_plots)) == 0  # by first appearance
-        for c in range(channels.size):
+        for c in range(len(pairs)):
             need = min(int(counts[:, c].sum()), channel_plots) - int(counts[kept, c].sum())
             if need > 0:
                 candidates = np.flatnonzero(~kept & (counts[:, c] > 0))

@@ -14,7 +14,7 @@ import numpy as np
 
 from estimator import geodesy
 from estimator.atmosphere import AtmosphereSolution, height_model, pressure_altitude_heights
-from estimator.encoding import distinct_cells, factorize
+from estimator.encoding import distinct_cells, factorize, factorize_pairs
 from estimator.heights import METRES_PER_FL
 from estimator.nacp import nacp_sigma_m
 from estimator.options import EstimationOptions
@@ -263,17 +263,14 @@ def prepare(
     )
     C = len(channels)
 
-    # channel index of every row: the (sensor, channel) pairs by their codes (no sort of the rows' strings)
-    sensor_u, sensor_code = factorize(plots.sensor)
-    channel_u, channel_code = factorize(plots.channel)
-    pairs, inv = np.unique(sensor_code * len(channel_u) + channel_code, return_inverse=True)
+    # channel index of every row, through the distinct (sensor, channel) pairs
+    pairs, inv = factorize_pairs(plots.sensor, plots.channel)
     map_u = np.empty(len(pairs), dtype=np.int64)
-    for i, pair in enumerate(pairs.tolist()):
-        s, ch = str(sensor_u[pair // len(channel_u)]), str(channel_u[pair % len(channel_u)])
+    for i, (s, ch) in enumerate(pairs):
         if (s, ch) not in ch_lookup:
             raise ValueError(f"radar plots name sensor {s!r} channel {ch!r}, which sensors.json does not declare")
         map_u[i] = ch_lookup[(s, ch)]
-    channel_all = map_u[inv.reshape(-1)]
+    channel_all = map_u[inv]
     channel_plots = np.bincount(channel_all, minlength=C)
     excluded = {r: np.zeros(C, dtype=np.int64) for r in EXCLUSION_REASONS}
 

@@ -18,9 +18,7 @@ from __future__ import annotations
 
 import json
 import logging
-import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 from worker import jobs
@@ -101,14 +99,12 @@ def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: di
         jobs._touch(rt, job_id, stage="correcting", step=f"storing the {table} table")
         from recording import write_table
 
-        scratch = rt.settings.data_path / "tmp"
-        scratch.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=scratch) as tmp:
+        with jobs.scratch(rt) as tmp:
             # Parquet: 3.4 M radar rows in 5-6 s and 71 MB against 25-28 s and 430 MB as CSV (measured, 2-core
             # machine under load); the API makes the CSV on the first request for it
             # (api.routes.results.corrected_in)
             rows = getattr(problem.recording, table)  # as associated: rows carry the labels the estimates refer to
-            path = write_table(rows, Path(tmp) / f"{table}.parquet", fmt="parquet", extra_columns=columns)
+            path = write_table(rows, tmp / f"{table}.parquet", fmt="parquet", extra_columns=columns)
             rt.storage.put_file(table_key(job_id, table), path, move=True)
         jobs._touch(rt, job_id, step=f"corrected {table} table stored")
     _advance_progress(rt, job_id, problem)

@@ -52,8 +52,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("atcbias.worker")
 
-TABLES = ("radar", "adsb", "wam")
-
 
 @dataclass(frozen=True)
 class Next:
@@ -191,14 +189,22 @@ def _prepared_problem(rt: Runtime, job_id: str, recording_id: str, options: dict
     return problem
 
 
+@contextmanager
+def scratch(rt: Runtime) -> Iterator[Path]:
+    """A temporary folder of this worker's data directory (``<data_dir>/tmp``), for files written before they
+    are moved into storage; removed on exit."""
+    root = rt.settings.data_path / "tmp"
+    root.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=root) as tmp:
+        yield Path(tmp)
+
+
 def store_problem(rt: Runtime, job_id: str, problem: Any, *, report_progress: bool = True) -> None:
     """Store a job's prepared problem for the other workers (:func:`problem_for` loads it)."""
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="storing the prepared problem for the other workers")
-    scratch = rt.settings.data_path / "tmp"
-    scratch.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=scratch) as tmp:
-        rt.storage.put_file(problem_key(job_id), artifacts.dump_file(problem, Path(tmp) / "problem.npz"), move=True)
+    with scratch(rt) as tmp:
+        rt.storage.put_file(problem_key(job_id), artifacts.dump_file(problem, tmp / "problem.npz"), move=True)
     if report_progress and not _touch(rt, job_id):  # cancelled meanwhile
         rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
 
@@ -621,8 +627,7 @@ def run_inline(rt: Runtime, job_id: str) -> None:
 
             for k in nxt.chunks:
                 conclusion.conclude_part(rt, job_id, nxt.iteration, k)
-            finish(rt, job_id, nxt.iteration)
-            nxt = None
+            nxt = Next("finish", job_id, nxt.iteration)
         else:
             finish(rt, job_id, nxt.iteration)
             nxt = None

@@ -27,3 +27,18 @@ def test_assign_to_segments_matches_brute_force():
             ref[i] = c[np.argmax(start[c])]
     assert (ref >= 0).sum() > 15000 and (ref < 0).sum() > 1000
     np.testing.assert_array_equal(got, ref)
+
+
+def test_a_plot_of_an_undeclared_channel_is_named():
+    """Plots naming a (sensor, channel) pair that sensors.json does not declare are refused by name."""
+    import pytest
+
+    from estimator.problem import prepare
+    from simulator import simulate
+
+    rec = simulate("small", 1).recording
+    channel = rec.radar.channel.astype("<U8").copy()
+    channel[np.flatnonzero(rec.radar.sensor == "RA")[:3]] = "modes"
+    assert "modes" not in rec.setup.radar("RA").channels
+    with pytest.raises(ValueError, match="sensor 'RA' channel 'modes', which sensors.json does not declare"):
+        prepare(rec.__class__(setup=rec.setup, radar=rec.radar.replace(channel=channel)))
