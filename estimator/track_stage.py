@@ -75,8 +75,12 @@ class TrackBlock:
     info: np.ndarray  # (p, p)
     vector: np.ndarray  # (p,)
     channels: np.ndarray  # (m,) channels of the aircraft, the order of the β blocks
-    beta_info: np.ndarray  # (6m, 6m) track bias information about β (paper 3.2 state, no prior)
-    beta_vector: np.ndarray  # (6m,)
+    beta_info: np.ndarray | None = None
+    """(6m, 6m) track bias information about β (paper 3.2 state, no prior); only when :func:`track_pass` is
+    asked for it (``track_biases``): the stages read ``info``/``vector`` alone, and β's information is three
+    quarters of a part's bytes (a day's ADS-B/WAM part: 23 MB with it, 6 MB without)."""
+    beta_vector: np.ndarray | None = None
+    """(6m,) the information vector of ``beta_info`` (with it)."""
 
 
 @dataclass
@@ -89,11 +93,9 @@ class TrackPart:
     segment_position: np.ndarray  # (S_chunk, 2) fitted position at the segment's reference time
     residual_sums: np.ndarray  # (C, len(RESIDUAL_COLUMNS)) per-channel residual statistics
     plots: int
-    adsb_wam_sums: np.ndarray | None = None
+    adsb_wam_sums: np.ndarray | None = None  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
     segment_gof_z: np.ndarray | None = None  # (S_chunk,) serial-correlation score of the radar residuals
-    segment_curvature: np.ndarray | None = (
-        None  # (S_chunk,) quadratic-term χ²₂ of the radar residuals  # (2, 3): ADS-B / WAM rows: Σ rᵀWr, degrees of freedom, reports
-    )
+    segment_curvature: np.ndarray | None = None  # (S_chunk,) quadratic-term χ²₂ of the radar residuals
 
 
 def _inverse_jacobians(J: np.ndarray) -> np.ndarray:
@@ -118,6 +120,7 @@ def track_pass(
     segment_position: np.ndarray | None = None,
     rejected: np.ndarray | None = None,
     max_rows: int | None = None,
+    track_biases: bool = False,
 ) -> TrackPart:
     """One Gauss–Newton pass of the track bias stage over the aircraft ``tracks``.
 
@@ -147,13 +150,26 @@ def track_pass(
     pipeline.track_chunks` gives them; in another order the per-channel sums may differ in the last bits);
     only the segments' goodness-of-fit scores, solved in other batches, may differ in the last bits.
     None: :data:`TRACK_PASS_ROWS`.
+
+    ``track_biases``: each block also carries the aircraft's own track bias information about β before its
+    mapping to the joint parameters (``TrackBlock.beta_info``, ``beta_vector``: the paper's 3.2 track state),
+    which the stages do not read.
     """
     tracks = np.asarray(tracks, dtype=np.int64)
     with_reports = adsb_wam_noise is not None and problem.adsb_wam is not None and problem.adsb_wam.n > 0
     batches = _row_batches(problem, tracks, with_reports, TRACK_PASS_ROWS if max_rows is None else max_rows)
     if batches is None:
         return _track_pass_batch(
-            problem, x, noise, segment_velocity, tracks, kinematic_prior, adsb_wam_noise, segment_position, rejected
+            problem,
+            x,
+            noise,
+            segment_velocity,
+            tracks,
+            kinematic_prior,
+            adsb_wam_noise,
+            segment_position,
+            rejected,
+            track_biases=track_biases,
         )
     # the per-channel sums run on through the batches in the order of one batch (the same bits); the ADS-B/WAM
     # sums are made at the end from every report's terms, in the order of the reports
@@ -173,6 +189,7 @@ def track_pass(
             report_rows=rows,
             residual_sums=residual_sums,
             report_terms=report_terms,
+            track_biases=track_biases,
         )
         for batch, rows in batches
     ]
@@ -265,6 +282,7 @@ def _track_pass_batch(
     report_rows: np.ndarray | None = None,
     residual_sums: np.ndarray | None = None,
     report_terms: list[tuple[np.ndarray, ...]] | None = None,
+    track_biases: bool = False,
 ) -> TrackPart:
     """:func:`track_pass` of the aircraft ``tracks`` in one batch; ``report_rows``: the rows of
     ``problem.adsb_wam`` of these aircraft when already known (ascending). Given ``residual_sums`` (C, k), the
@@ -352,7 +370,7 @@ def _track_pass_batch(
     for o, track in enumerate(owners):
         keys = pair_key[pair_owner == o]
         k = N_TERMS * keys.size
-        blocks.append(_track_block(problem, int(track), keys, Lam[o, :k, :k], eta[o, :k]))
+        blocks.append(_track_block(problem, int(track), keys, Lam[o, :k, :k], eta[o, :k], track_biases))
 
     # residuals at the current estimate (bias corrections zero)
     pos_all = np.searchsorted(seg_ids, seg_all)
@@ -434,13 +452,16 @@ def _segment_prior(
     return info, info @ m
 
 
-def _track_block(problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray) -> TrackBlock:
+def _track_block(
+    problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray, track_biases: bool = False
+) -> TrackBlock:
     """Map an aircraft's track bias information (6 columns per slot ``keys``) to the joint parameters.
 
     Slot keys: a radar channel c < C (β_c = θ_c + e₀·d_{j,mode(c)}: the range column of a secondary
     channel measures range bias plus the aircraft's delay for that reply mode, paper 3.2); C: the
     aircraft's ADS-B time bias (column 5); C+1+k: WAM cell k (columns 0, 1: ΔX, ΔY; column 5: the WAM
-    sensor's time bias). With the 0/1 mapping matrix A (6m × p) the joint information is Aᵀ Λ A, Aᵀ η.
+    sensor's time bias). With the 0/1 mapping matrix A (6m × p) the joint information is Aᵀ Λ A, Aᵀ η;
+    Λ (6m, 6m) and η (6m,) themselves only with ``track_biases`` (copies, not views of the batch's arrays).
     """
     idx = problem.index
     C = idx.n_channels
@@ -472,6 +493,6 @@ def _track_block(problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray,
         info=0.5 * (info + info.T),
         vector=A.T @ eb,
         channels=np.asarray(keys, dtype=np.int64),
-        beta_info=Lb,
-        beta_vector=eb,
+        beta_info=Lb.copy() if track_biases else None,
+        beta_vector=eb.copy() if track_biases else None,
     )

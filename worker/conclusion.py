@@ -68,7 +68,8 @@ def conclude_part(rt: Runtime, job_id: str, iteration: int, k: int) -> bool:
     with jobs.heartbeat(rt, job_id) as hb:
         problem, _ = jobs.problem_for(rt, job_id)
         state = jobs.state_for(rt, job_id, iteration)
-        return make_part(rt, job_id, k, problem, state, hb)
+        with rt.parallel_step():
+            return make_part(rt, job_id, k, problem, state, hb)
 
 
 def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: dict[str, bool]) -> bool:

@@ -406,7 +406,8 @@ def run_chunk(rt: Runtime, job_id: str, iteration: int, chunk: int) -> bool:
         state = state_for(rt, job_id, iteration)
         descriptors = estimator.track_chunks(problem, chunks)
         t0 = time.perf_counter()
-        part = estimator.track_pass(problem, state, descriptors[chunk])
+        with rt.parallel_step():
+            part = estimator.track_pass(problem, state, descriptors[chunk])
         seconds = time.perf_counter() - t0
         if not hb["active"]:
             return False

@@ -189,7 +189,8 @@ def associate_window(rt: Runtime, job_id: str, round_: int, k: int) -> bool:
         windows = _windows(rec, options)
         offsets = _offsets(rt, job_id) if round_ == 2 else None
         t0 = time.perf_counter()
-        labels = associate_part(rec, options, atmosphere, windows[k], offsets)
+        with rt.parallel_step():
+            labels = associate_part(rec, options, atmosphere, windows[k], offsets)
         if not hb["active"]:
             return False
         wrote = _store_window(rt, job_id, round_, labels)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from contextlib import AbstractContextManager
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +25,17 @@ class Runtime:
     def session(self) -> AbstractContextManager[Session]:
         """One short transaction (committed at the end of the block, rolled back on error)."""
         return session_scope(self.settings.effective_database_url)
+
+    def parallel_step(self) -> AbstractContextManager[object]:
+        """The block of a step that runs beside others (track chunk, association window, conclusion part):
+        the linear-algebra libraries limited to ``settings.parallel_step_threads`` threads in it, so that
+        workers side by side on one host do not oversubscribe its cores (threadpoolctl: at run time, for the
+        libraries numpy and scipy loaded)."""
+        if not self.settings.parallel_step_threads:
+            return nullcontext()
+        from threadpoolctl import threadpool_limits
+
+        return threadpool_limits(limits=self.settings.parallel_step_threads)
 
     @property
     def cache_dir(self) -> Path:

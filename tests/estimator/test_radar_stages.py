@@ -99,6 +99,7 @@ def test_track_pass_equals_coupled_kalman_filter(small):
         np.array([best]),
         kinematic_prior=(sigma_pos, sigma_vel),
         segment_position=state.segment_position,
+        track_biases=True,
     )
     (blk,) = part.blocks
     prior_info = np.diag(np.tile(PRIOR_SIGMA**-2, blk.channels.size))

@@ -42,6 +42,7 @@ def test_batches_give_the_part_of_one_batch(problem, reports, order):
         adsb_wam_noise=state.adsb_wam_noise if reports else None,
         segment_position=state.segment_position,
         rejected=rejected,
+        track_biases=True,
     )
     one = track_stage.track_pass(*args, **kwargs, max_rows=ONE_BATCH)
     rows = problem.n_plots + (problem.adsb_wam.n if reports else 0)
@@ -89,3 +90,23 @@ def test_estimate_in_batches_is_the_estimate_in_one(recording, monkeypatch, mode
     differ = [k for k in b if a[k] != b[k] and not (np.isnan(a[k]) and np.isnan(b[k]))]
     worst = max((abs(a[k] - b[k]) / max(abs(b[k]), 1e-300) for k in differ), default=0.0)
     assert worst <= 1e-9, (worst, differ[:5])  # measured: no number differs at all
+
+
+def test_track_biases_only_on_request(problem):
+    """The blocks carry the aircraft's own β information only when asked; their joint information is the same
+    to the bit either way, and the part without it is smaller (what travels between workers)."""
+    state = initial_state(problem)
+    tracks = np.arange(problem.index.n_tracks)
+    args = (problem, state.x, state.noise, state.segment_velocity, tracks)
+    kwargs = dict(adsb_wam_noise=state.adsb_wam_noise, segment_position=state.segment_position)
+    lean = track_stage.track_pass(*args, **kwargs)
+    full = track_stage.track_pass(*args, **kwargs, track_biases=True)
+    assert all(b.beta_info is None and b.beta_vector is None for b in lean.blocks)
+    for a, b in zip(lean.blocks, full.blocks, strict=True):
+        assert b.beta_info.shape == (6 * b.channels.size, 6 * b.channels.size)
+        assert np.array_equal(a.info, b.info) and np.array_equal(a.vector, b.vector)
+
+    def block_bytes(part):
+        return sum(v.nbytes for b in part.blocks for v in vars(b).values() if isinstance(v, np.ndarray))
+
+    assert block_bytes(lean) < 0.6 * block_bytes(full)
