@@ -18,6 +18,11 @@ list / tuple                    ``{"t": "list" | "tuple", "v": [...]}``
 dict                            ``{"t": "dict", "k": [key trees], "v": [value trees]}``
 enum member                     ``{"t": "enum", "type": "module:qualname", "v": value}``
 dataclass instance              ``{"t": "dataclass", "type": "module:qualname", "f": {field: tree}}``
+list / tuple of ≥ 2 instances   ``{"t": "records", "type": "module:qualname", "c": "list" | "tuple", "n": n,
+of one dataclass whose fields   "f": {field: column}}``, a column being ``{"a": i, "s": j}`` (member ``a<i>``:
+are arrays (one dtype and ndim  the n arrays raveled end to end; member ``a<j>``: their shapes, (n, ndim)
+per field) or plain values      int64) or ``{"v": [trees]}``: one member per field instead of per item (a track
+                                part's 265 aircraft blocks: 4 members, not 1,060, read in a fraction of the time)
 constructible instance          ``{"t": "constructed", "type": "module:qualname", "args": [trees]}``: a class
                                 that defines ``artifact_args()``, the plain-data arguments that rebuild it
                                 (``estimator.geodesy.StereographicPlane``, ``RadarGeometry``)
@@ -47,7 +52,7 @@ import numpy as np
 __all__ = ["FORMAT", "VERSION", "ArtifactFormatError", "dump_file", "dumps", "load_file", "loads"]
 
 FORMAT = "atcbias-artifact"
-VERSION = 1
+VERSION = 2
 ALLOWED_MODULES = ("estimator",)
 """Packages whose dataclasses and enums an artifact may hold."""
 
@@ -105,10 +110,44 @@ class _Writer:
                 "args": [self.tree(a) for a in value.artifact_args()],
             }
         if isinstance(value, (list, tuple)):
+            records = self.records(value)
+            if records is not None:
+                return records
             return {"t": "list" if isinstance(value, list) else "tuple", "v": [self.tree(v) for v in value]}
         if isinstance(value, dict):
             return {"t": "dict", "k": [self.tree(k) for k in value], "v": [self.tree(v) for v in value.values()]}
         raise TypeError(f"cannot store a {type(value).__module__}.{type(value).__qualname__} in an artifact")
+
+    def records(self, items: list | tuple) -> dict[str, Any] | None:
+        """The column tree of a list/tuple of instances of one dataclass (module docstring), or None when the
+        items are not such (fewer than two, mixed types, a field of arrays of several dtypes or ranks, a field
+        holding something else than arrays or plain values)."""
+        if len(items) < 2:
+            return None
+        tp = type(items[0])
+        if not dataclasses.is_dataclass(tp) or any(type(v) is not tp for v in items):
+            return None
+        columns: dict[str, Any] = {}
+        for f in dataclasses.fields(tp):
+            values = [getattr(v, f.name) for v in items]
+            if all(isinstance(v, np.ndarray) for v in values):
+                first = values[0]
+                if first.dtype.hasobject or any(v.dtype != first.dtype or v.ndim != first.ndim for v in values):
+                    return None
+                shapes = np.array([v.shape for v in values], dtype=np.int64).reshape(len(values), first.ndim)
+                data = np.concatenate([v.ravel() for v in values])
+                columns[f.name] = {"a": self.array(data), "s": self.array(shapes)}
+            elif all(v is None or isinstance(v, (bool, int, float, str)) for v in values):
+                columns[f.name] = {"v": [self.tree(v) for v in values]}
+            else:
+                return None
+        return {
+            "t": "records",
+            "type": _type_name(tp),
+            "c": "list" if isinstance(items, list) else "tuple",
+            "n": len(items),
+            "f": columns,
+        }
 
 
 def dumps(value: Any) -> bytes:
@@ -196,6 +235,8 @@ class _Reader:
                 raise ArtifactFormatError(str(exc)) from exc
         if kind == "dataclass":
             return self.dataclass(tree)
+        if kind == "records":
+            return self.records(tree)
         if kind == "constructed":
             tp = _resolve(tree.get("type"))
             if not _constructible(tp) or not isinstance(tree.get("args"), list):
@@ -206,18 +247,20 @@ class _Reader:
                 raise ArtifactFormatError(f"{tree.get('type')}: {exc}") from exc
         raise ArtifactFormatError(f"unknown value kind {kind!r}")
 
-    def dataclass(self, tree: dict[str, Any]) -> Any:
+    def dataclass(self, tree: dict[str, Any], values: dict[str, Any] | None = None) -> Any:
+        """The dataclass of ``tree`` from its stored fields, or (``values``: a record's) from values read."""
         tp = _resolve(tree.get("type"))
         if not dataclasses.is_dataclass(tp):
             raise ArtifactFormatError(f"{tree.get('type')} is not a dataclass")
-        stored = tree.get("f")
+        stored = tree.get("f") if values is None else values
         if not isinstance(stored, dict):
             raise ArtifactFormatError(f"{tree.get('type')}: no fields")
         fields = {f.name: f for f in dataclasses.fields(tp)}
         unknown = sorted(set(stored) - set(fields))
         if unknown:
             raise ArtifactFormatError(f"{tree.get('type')} has no fields {unknown} in this version")
-        values = {name: self.value(v) for name, v in stored.items()}
+        if values is None:
+            values = {name: self.value(v) for name, v in stored.items()}
         init = {k: v for k, v in values.items() if fields[k].init}
         try:
             obj = tp(**init)
@@ -227,6 +270,42 @@ class _Reader:
             if not fields[k].init:
                 object.__setattr__(obj, k, v)
         return obj
+
+    def records(self, tree: dict[str, Any]) -> list | tuple:
+        """The items of a ``records`` tree: each a dataclass built from its fields, an array field a view of
+        its column."""
+        n, columns = tree.get("n"), tree.get("f")
+        if not isinstance(n, int) or n < 0 or not isinstance(columns, dict):
+            raise ArtifactFormatError(f"invalid records of {tree.get('type')}")
+        fields: dict[str, list[Any]] = {}
+        for name, column in columns.items():
+            if not isinstance(column, dict):
+                raise ArtifactFormatError(f"invalid column {name!r} of {tree.get('type')}")
+            if "v" in column:
+                values = column["v"]
+                if not isinstance(values, list) or len(values) != n:
+                    raise ArtifactFormatError(f"column {name!r} of {tree.get('type')} is not of {n} values")
+                fields[name] = [self.value(v) for v in values]
+                continue
+            data, shapes = self.array(column.get("a")), self.array(column.get("s"))
+            if data.ndim != 1 or shapes.ndim != 2 or shapes.shape[0] != n or shapes.dtype.kind != "i":
+                raise ArtifactFormatError(f"column {name!r} of {tree.get('type')} has invalid shapes")
+            if (shapes < 0).any():
+                raise ArtifactFormatError(f"column {name!r} of {tree.get('type')} has negative extents")
+            sizes = np.prod(shapes, axis=1, dtype=np.int64)
+            ends = np.cumsum(sizes)
+            if n and int(ends[-1]) != data.size:
+                raise ArtifactFormatError(f"column {name!r} of {tree.get('type')}: sizes do not add up")
+            starts = ends - sizes
+            fields[name] = [
+                data[a:b].reshape(tuple(shape))
+                for a, b, shape in zip(starts.tolist(), ends.tolist(), shapes.tolist(), strict=True)
+            ]
+        items = [
+            self.dataclass({"type": tree.get("type"), "f": {}}, {name: fields[name][i] for name in fields})
+            for i in range(n)
+        ]
+        return items if tree.get("c") == "list" else tuple(items)
 
 
 def loads(data: bytes, expected: type | None = None) -> Any:

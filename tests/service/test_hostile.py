@@ -5,6 +5,7 @@ nothing stored for a refused upload, memory bounded whatever an upload expands t
 from __future__ import annotations
 
 import gzip
+import io
 import json
 import os
 import time
@@ -595,6 +596,68 @@ def test_states_and_parts_round_trip_exactly(small_state_and_part):
     assert_same_tree(artifacts.loads(artifacts.dumps(odd)), odd)
 
 
+def test_lists_of_one_dataclass_are_stored_by_column():
+    """A list of instances of one dataclass is stored one member per field (its arrays end to end, their shapes
+    beside), and reads back item by item exactly; a list that is not of one dataclass, or whose arrays differ in
+    dtype or rank, is stored item by item and reads back the same."""
+    import dataclasses
+
+    import numpy as np
+
+    from estimator.track_stage import TrackBlock
+    from worker import artifacts
+    from worker.artifacts import ArtifactFormatError
+
+    rng = np.random.default_rng(4)
+
+    def block(j: int, p: int, m: int, with_beta: bool) -> TrackBlock:
+        return TrackBlock(
+            track=j,
+            index=rng.integers(0, 100, p),
+            info=rng.normal(size=(p, p)),
+            vector=rng.normal(size=p),
+            channels=np.arange(m),
+            beta_info=rng.normal(size=(6 * m, 6 * m)) if with_beta else None,
+            beta_vector=rng.normal(size=6 * m) if with_beta else None,
+        )
+
+    blocks = [block(j, p, m, False) for j, (p, m) in enumerate([(7, 1), (0, 0), (12, 3), (1, 1)])]
+    columnar = [block(j, 5, 2, True) for j in range(3)]
+    mixed = [blocks[0], block(9, 3, 1, True)]  # beta None in one item, an array in the other: item by item
+    odd_dtype = [blocks[0], dataclasses.replace(blocks[1], vector=np.zeros(0, dtype=np.float32))]
+    for value in (blocks, tuple(blocks), columnar, mixed, odd_dtype, blocks[:1], []):
+        blob = artifacts.dumps(value)
+        assert_same_tree(artifacts.loads(blob), value)
+    members = np.load(io.BytesIO(artifacts.dumps(blocks))).files
+    assert len(members) == 1 + 2 * 4  # header; data and shapes of index, info, vector, channels
+    header = json.loads(np.load(io.BytesIO(artifacts.dumps(blocks)))["header"].tobytes())
+    assert header["value"]["t"] == "records" and header["value"]["n"] == 4
+    assert json.loads(np.load(io.BytesIO(artifacts.dumps(mixed)))["header"].tobytes())["value"]["t"] == "list"
+
+    def tampered(change) -> bytes:
+        arrays = dict(np.load(io.BytesIO(artifacts.dumps(blocks))))
+        head = json.loads(arrays.pop("header").tobytes())
+        change(head["value"], arrays)
+        buf = io.BytesIO()
+        np.savez(buf, header=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8), **arrays)
+        return buf.getvalue()
+
+    def short_data(v, arrays):
+        key = f"a{v['f']['info']['a']}"
+        arrays[key] = arrays[key][:-1]
+
+    def negative_shape(v, arrays):
+        key = f"a{v['f']['info']['s']}"
+        arrays[key] = -arrays[key]
+
+    def wrong_count(v, arrays):
+        v["n"] = 5
+
+    for change in (short_data, negative_shape, wrong_count):
+        with pytest.raises(ArtifactFormatError):
+            artifacts.loads(tampered(change))
+
+
 def test_a_prepared_problem_round_trips_through_a_file(small_state_and_part, tmp_path):
     """The prepared problem (geodesy objects rebuilt from their constructor arguments) round-trips exactly, and
     a track pass on the loaded problem gives the same part."""
@@ -640,7 +703,8 @@ def test_foreign_or_old_artifacts_are_refused(small_state_and_part):
     cases = {
         "pickle": pickle.dumps(state),
         "garbage": b"\x00" * 100,
-        "version": with_header({**good, "version": 2}),
+        "newer version": with_header({**good, "version": artifacts.VERSION + 1}),
+        "older version": with_header({**good, "version": artifacts.VERSION - 1}),
         "format": with_header({**good, "format": "something-else"}),
         "foreign type": with_header({**good, "value": {"t": "dataclass", "type": "os:system", "f": {}}}),
         "not a dataclass": with_header({**good, "value": {"t": "dataclass", "type": "estimator:prepare", "f": {}}}),
