@@ -71,11 +71,9 @@ class Settings(BaseSettings):
     worker_pool: str = "prefork"
     parallel_step_threads: int = Field(default=1, ge=0)
     """Threads of the linear-algebra libraries (BLAS, LAPACK) in a step that runs beside others on the
-    workers (a track chunk, an association window, a conclusion part); 0 leaves the libraries' own count
-    (every core). The serial steps (fuse, the preparation's serial rounds, finish) always have every core.
-    Measured on a 2-core machine, a day's ADS-B/WAM pass (8 chunks): 11.7 s alone with 2 threads or 1, but 17.5 s
-    with 2 threads when two workers run chunks side by side, 11.7 s with 1 (the libraries' threads spin
-    against each other)."""
+    workers (a track chunk, an association window, a conclusion part), so that workers side by side on one
+    host do not oversubscribe it; 0 leaves the libraries' own count (every core). The serial steps (a fuse,
+    the preparation's serial rounds, the finish) keep every core."""
     auto_migrate: bool = True
     """Apply database migrations when the API starts."""
     log_level: str = "info"
