@@ -423,3 +423,35 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
         assert not a.storage.exists(jobs.problem_key(job_id))  # gone with the job's end
         want = one_process_report(recording.load_recording(*recording_files(unlabelled_dir)))
         assert_same_results(stored_report(b, job_id), want)
+
+
+def test_track_chunks_run_at_the_parallel_step_threads_and_the_fuse_at_every_core(rt, small_dir, monkeypatch):
+    """A chunk task's track pass runs with the linear-algebra libraries at ``parallel_step_threads`` threads; the
+    fuse (serial: it computes the parts it misses itself) keeps the libraries' own count."""
+    import numpy as np
+    import scipy.linalg  # noqa: F401  (its own BLAS loaded, as the estimator loads it)
+    from threadpoolctl import threadpool_info
+
+    def blas_threads() -> set[int]:
+        np.dot(np.ones((2, 2)), np.ones((2, 2)))
+        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+    own = blas_threads()
+    assert len(own) == 1, own
+    limit = 2 if own == {1} else 1  # a count different from the libraries' own
+    rt.settings.parallel_step_threads = limit
+    seen: list[set[int]] = []
+    pass_of = estimator.track_pass
+
+    def recording_pass(*args, **kwargs):
+        seen.append(blas_threads())
+        return pass_of(*args, **kwargs)
+
+    monkeypatch.setattr(estimator, "track_pass", recording_pass)
+    job_id = new_job(rt, small_dir)
+    assert jobs.advance(rt, job_id, 0).kind == "iterate"
+    assert jobs.run_chunk(rt, job_id, 0, 0)
+    assert seen == [{limit}]
+    seen.clear()
+    jobs.fuse_iteration(rt, job_id, 0)  # the other chunks are missing: the fuse computes them
+    assert seen and all(threads == own for threads in seen)
