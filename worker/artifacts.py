@@ -21,8 +21,8 @@ dataclass instance              ``{"t": "dataclass", "type": "module:qualname", 
 list / tuple of ≥ 2 instances   ``{"t": "records", "type": "module:qualname", "c": "list" | "tuple", "n": n,
 of one dataclass whose fields   "f": {field: column}}``, a column being ``{"a": i, "s": j}`` (member ``a<i>``:
 are arrays (one dtype and ndim  the n arrays raveled end to end; member ``a<j>``: their shapes, (n, ndim)
-per field) or plain values      int64) or ``{"v": [trees]}``: one member per field instead of per item (a track
-                                part's 265 aircraft blocks: 4 members, not 1,060, read in a fraction of the time)
+per field) or plain values      int64) or ``{"v": [trees]}``: two members per array field instead of one per
+                                item (a track part's 265 aircraft blocks: 8 members, not 1,060; read ×12 faster)
 constructible instance          ``{"t": "constructed", "type": "module:qualname", "args": [trees]}``: a class
                                 that defines ``artifact_args()``, the plain-data arguments that rebuild it
                                 (``estimator.geodesy.StereographicPlane``, ``RadarGeometry``)
