@@ -168,6 +168,15 @@ def recording_files(directory: Path) -> tuple[Path, list[Path]]:
     return directory / "sensors.json", files
 
 
+def blas_threads() -> set[int]:
+    """The thread counts of the BLAS libraries this process has loaded (numpy's, and scipy's once loaded)."""
+    import numpy as np
+    from threadpoolctl import threadpool_info
+
+    np.dot(np.ones((2, 2)), np.ones((2, 2)))  # numpy's BLAS loaded
+    return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
+
+
 def multipart(sensors: Path, files: list[Path]) -> list:
     parts = [("sensors", (sensors.name, sensors.read_bytes(), "application/json"))]
     parts += [("files", (p.name, p.read_bytes(), "text/csv")) for p in files]

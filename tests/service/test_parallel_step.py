@@ -3,17 +3,11 @@ threads, and the limit ends with the step."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
 
 from atcbias.settings import Settings
+from tests.service.conftest import blas_threads
 from worker.runtime import Runtime
-
-
-def blas_threads() -> list[int]:
-    np.dot(np.ones((2, 2)), np.ones((2, 2)))  # numpy's BLAS loaded
-    return [lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"]
 
 
 @pytest.mark.parametrize("threads", [1, 2])
@@ -22,7 +16,7 @@ def test_a_parallel_step_has_the_set_threads(threads):
     assert before, "numpy's BLAS is not seen by threadpoolctl"
     rt = Runtime(settings=Settings(parallel_step_threads=threads), storage=None)  # type: ignore[arg-type]
     with rt.parallel_step():
-        assert blas_threads() == [threads] * len(before)
+        assert blas_threads() == {threads}
     assert blas_threads() == before
 
 

@@ -17,7 +17,7 @@ from atcbias.db.models import STATE_CHUNK, Job
 from atcbias.enums import JobStatus
 from atcbias.settings import Settings
 from atcbias.storage import LocalStorage, StorageError
-from tests.service.conftest import recording_files
+from tests.service.conftest import blas_threads, recording_files
 from worker import jobs
 from worker.runtime import Runtime
 from worker.tasks import error_code
@@ -428,13 +428,7 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
 def test_track_chunks_run_at_the_parallel_step_threads_and_the_fuse_at_every_core(rt, small_dir, monkeypatch):
     """A chunk task's track pass runs with the linear-algebra libraries at ``parallel_step_threads`` threads; the
     fuse (serial: it computes the parts it misses itself) keeps the libraries' own count."""
-    import numpy as np
     import scipy.linalg  # noqa: F401  (its own BLAS loaded, as the estimator loads it)
-    from threadpoolctl import threadpool_info
-
-    def blas_threads() -> set[int]:
-        np.dot(np.ones((2, 2)), np.ones((2, 2)))
-        return {lib["num_threads"] for lib in threadpool_info() if lib["user_api"] == "blas"}
 
     own = blas_threads()
     assert len(own) == 1, own
