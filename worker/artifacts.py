@@ -247,45 +247,31 @@ class _Reader:
                 raise ArtifactFormatError(f"{tree.get('type')}: {exc}") from exc
         raise ArtifactFormatError(f"unknown value kind {kind!r}")
 
-    def dataclass(self, tree: dict[str, Any], values: dict[str, Any] | None = None) -> Any:
-        """The dataclass of ``tree`` from its stored fields, or (``values``: a record's) from values read."""
-        tp = _resolve(tree.get("type"))
-        if not dataclasses.is_dataclass(tp):
-            raise ArtifactFormatError(f"{tree.get('type')} is not a dataclass")
-        stored = tree.get("f") if values is None else values
+    def dataclass(self, tree: dict[str, Any]) -> Any:
+        tp, fields = _dataclass_fields(tree.get("type"))
+        stored = tree.get("f")
         if not isinstance(stored, dict):
             raise ArtifactFormatError(f"{tree.get('type')}: no fields")
-        fields = {f.name: f for f in dataclasses.fields(tp)}
-        unknown = sorted(set(stored) - set(fields))
-        if unknown:
-            raise ArtifactFormatError(f"{tree.get('type')} has no fields {unknown} in this version")
-        if values is None:
-            values = {name: self.value(v) for name, v in stored.items()}
-        init = {k: v for k, v in values.items() if fields[k].init}
-        try:
-            obj = tp(**init)
-        except TypeError as exc:  # a required field this artifact lacks
-            raise ArtifactFormatError(f"{tree.get('type')}: {exc}") from exc
-        for k, v in values.items():
-            if not fields[k].init:
-                object.__setattr__(obj, k, v)
-        return obj
+        _check_names(tree.get("type"), stored, fields)
+        return _build(tp, tree.get("type"), fields, {name: self.value(v) for name, v in stored.items()})
 
     def records(self, tree: dict[str, Any]) -> list | tuple:
         """The items of a ``records`` tree: each a dataclass built from its fields, an array field a view of
         its column."""
+        tp, fields = _dataclass_fields(tree.get("type"))
         n, columns = tree.get("n"), tree.get("f")
         if not isinstance(n, int) or n < 0 or not isinstance(columns, dict):
             raise ArtifactFormatError(f"invalid records of {tree.get('type')}")
-        fields: dict[str, list[Any]] = {}
+        _check_names(tree.get("type"), columns, fields)
+        values: dict[str, list[Any]] = {}
         for name, column in columns.items():
             if not isinstance(column, dict):
                 raise ArtifactFormatError(f"invalid column {name!r} of {tree.get('type')}")
             if "v" in column:
-                values = column["v"]
-                if not isinstance(values, list) or len(values) != n:
+                stored = column["v"]
+                if not isinstance(stored, list) or len(stored) != n:
                     raise ArtifactFormatError(f"column {name!r} of {tree.get('type')} is not of {n} values")
-                fields[name] = [self.value(v) for v in values]
+                values[name] = [self.value(v) for v in stored]
                 continue
             data, shapes = self.array(column.get("a")), self.array(column.get("s"))
             if data.ndim != 1 or shapes.ndim != 2 or shapes.shape[0] != n or shapes.dtype.kind != "i":
@@ -297,15 +283,39 @@ class _Reader:
             if n and int(ends[-1]) != data.size:
                 raise ArtifactFormatError(f"column {name!r} of {tree.get('type')}: sizes do not add up")
             starts = ends - sizes
-            fields[name] = [
+            values[name] = [
                 data[a:b].reshape(tuple(shape))
                 for a, b, shape in zip(starts.tolist(), ends.tolist(), shapes.tolist(), strict=True)
             ]
-        items = [
-            self.dataclass({"type": tree.get("type"), "f": {}}, {name: fields[name][i] for name in fields})
-            for i in range(n)
-        ]
+        items = [_build(tp, tree.get("type"), fields, {k: v[i] for k, v in values.items()}) for i in range(n)]
         return items if tree.get("c") == "list" else tuple(items)
+
+
+def _dataclass_fields(name: Any) -> tuple[type, dict[str, dataclasses.Field]]:
+    """The dataclass an artifact names (:func:`_resolve`) and its fields by name."""
+    tp = _resolve(name)
+    if not dataclasses.is_dataclass(tp):
+        raise ArtifactFormatError(f"{name} is not a dataclass")
+    return tp, {f.name: f for f in dataclasses.fields(tp)}
+
+
+def _check_names(name: Any, stored: dict[str, Any], fields: dict[str, dataclasses.Field]) -> None:
+    unknown = sorted(set(stored) - set(fields))
+    if unknown:
+        raise ArtifactFormatError(f"{name} has no fields {unknown} in this version")
+
+
+def _build(tp: type, name: Any, fields: dict[str, dataclasses.Field], values: dict[str, Any]) -> Any:
+    """An instance of dataclass ``tp`` from its field values (those not set by ``__init__`` set after it)."""
+    init = {k: v for k, v in values.items() if fields[k].init}
+    try:
+        obj = tp(**init)
+    except TypeError as exc:  # a required field this artifact lacks
+        raise ArtifactFormatError(f"{name}: {exc}") from exc
+    for k, v in values.items():
+        if not fields[k].init:
+            object.__setattr__(obj, k, v)
+    return obj
 
 
 def loads(data: bytes, expected: type | None = None) -> Any:
