@@ -26,6 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
+
+from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
 
 from estimator.problem import MODE_NONE, N_TERMS, Problem
 from estimator.track_stage import TrackPart
@@ -51,17 +54,6 @@ class FusionResult:
     prior_sigma: np.ndarray  # (P,)
     crlb: np.ndarray | None = None  # (P,) sigma of the joint problem's Cramér-Rao bound
     shift_s: float = 0.0  # time-reference shift applied to every time bias
-
-
-def assemble_information(size: int, parts: list[TrackPart]) -> tuple[np.ndarray, np.ndarray]:
-    """Sum of the aircraft's information blocks: Λ (P,P), η (P,)."""
-    Lam = np.zeros((size, size))
-    eta = np.zeros(size)
-    for part in parts:
-        for blk in part.blocks:
-            Lam[np.ix_(blk.index, blk.index)] += blk.info
-            eta[blk.index] += blk.vector
-    return Lam, eta
 
 
 PRIOR_TIME_SIGMA_S = 10.0
@@ -157,8 +149,9 @@ def constrained_gaussian(Lam: np.ndarray, eta: np.ndarray, C: np.ndarray, c0: np
     return delta, 0.5 * (P + P.T)
 
 
-def _data_determined(P_post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray, ratio: np.ndarray) -> np.ndarray:
-    """Which parameters the data determine: posterior variance < ratio × constrained prior variance.
+def _data_determined(post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray, ratio: np.ndarray) -> np.ndarray:
+    """Which parameters the data determine: posterior variance ``post`` (p,) < ratio × constrained prior
+    variance.
 
     ``ratio`` (p,): :data:`OBSERVABLE_VARIANCE_RATIO_WIDE` for channel terms, whose priors are wide
     on purpose, :data:`OBSERVABLE_VARIANCE_RATIO_DELAY` for transponder delays.
@@ -172,7 +165,6 @@ def _data_determined(P_post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray,
     if C.shape[0]:
         PC = P0[:, None] * C.T
         v0 = P0 - np.einsum("ij,jk,ik->i", PC, np.linalg.inv(C @ PC), PC)
-    post = np.diag(P_post)
     return (v0 > 1e-12 * P0) & (post < ratio * v0)
 
 
@@ -181,29 +173,29 @@ def fuse_radar(problem: Problem, x: np.ndarray, parts: list[TrackPart]) -> Fusio
 
     The track information is about corrections δ to the current estimate ``x``; the priors N(0, σ²)
     apply to x + δ, hence ``η − Λ_prior x``. Parameters without data (delays of reply modes an
-    aircraft never used) are left out of the solve and keep their prior.
+    aircraft never used) are left out of the solve and keep their prior. The solve and the marginal
+    variances go through the arrowhead form of the information (:mod:`estimator.arrowhead`): the aircraft's
+    own terms are eliminated aircraft by aircraft, so nothing of size P × P is formed.
     """
     idx = problem.index
-    Lam_d, eta_d = assemble_information(idx.size, parts)
     psig = prior_sigmas(problem)
     active = active_parameters(idx.size, parts)
     a = np.flatnonzero(active)
-    Lam = Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2)
-    eta = eta_d[a] - x[a] / psig[a] ** 2
+    Lam_d, eta_d = sparse_information(idx.size, parts, a)
+    arrow = ArrowheadInformation.factor(_with_prior(Lam_d, psig[a]), *owners(idx, a))
+    eta = eta_d - x[a] / psig[a] ** 2
     C_full = constraint_matrix(problem, active)
-    C = C_full[:, a]
-    c0 = -C_full @ x
-    delta_a, P_a = constrained_gaussian(Lam, eta, C, c0)
+    nt = N_TERMS * idx.n_channels
+    ta = a[a < nt]
+    delta_a, var_a, theta_a = constrained_solution(arrow, eta, C_full[:, a], -C_full @ x, np.arange(ta.size))
     step = np.zeros(idx.size)
     step[a] = delta_a
     sigma = psig.copy()
-    sigma[a] = np.sqrt(np.maximum(np.diag(P_a), 0.0))
-    nt = N_TERMS * idx.n_channels
+    sigma[a] = np.sqrt(np.maximum(var_a, 0.0))
     theta_cov = np.diag(psig[:nt] ** 2)
-    ta = a[a < nt]
-    theta_cov[np.ix_(ta, ta)] = P_a[: ta.size, : ta.size]
+    theta_cov[np.ix_(ta, ta)] = theta_a
     observable = np.zeros(idx.size, dtype=bool)
-    observable[a] = _data_determined(P_a, psig[a], C, observability_ratio(problem)[a])
+    observable[a] = _data_determined(var_a, psig[a], C_full[:, a], observability_ratio(problem)[a])
     observable &= _enough_cell_reports(problem)
     return FusionResult(
         x=x + step,
@@ -215,6 +207,11 @@ def fuse_radar(problem: Problem, x: np.ndarray, parts: list[TrackPart]) -> Fusio
         prior_sigma=psig,
         crlb=sigma.copy(),
     )
+
+
+def _with_prior(Lam: scipy.sparse.csr_array, prior_sigma: np.ndarray) -> scipy.sparse.csr_array:
+    """Λ + diag(σ⁻²): the data's information plus the zero-mean priors."""
+    return scipy.sparse.csr_array(Lam + scipy.sparse.diags_array(prior_sigma**-2.0))
 
 
 def observability_ratio(problem: Problem) -> np.ndarray:
@@ -250,64 +247,63 @@ def fuse_adsb_wam_staged(
     the radar-corrected data: δ_a = Λ_aa⁻¹ (η_a − Λ_prior x_a). The radar estimate r is not revisited,
     but its uncertainty is carried over (consider covariance): with S = −Λ_aa⁻¹ Λ_ar,
     Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ, Cov(a, r) = S P_r (P_r: θ block, delays' marginal variances).
-    Then the time reference of the contract: every time bias is shifted by μ, the mean latency of the
-    ADS-B aircraft, with Var(x_i − μ) = Var(x_i) − 2 Cov(x_i, μ) + Var(μ).
+    With P_r = R Rᵀ and M = Λ_ar R (a × r, sparse), diag Cov(a) = diag Λ_aa⁻¹ + diag(Λ_aa⁻¹ M Mᵀ Λ_aa⁻¹),
+    both from the arrowhead form of Λ_aa (:mod:`estimator.arrowhead`); nothing of size P × P is formed.
+    Then the time reference of the contract: every time bias is shifted by μ = wᵀx, the mean latency of the
+    ADS-B aircraft (w = 1/n on their columns), with Var(x_i − μ) = Var(x_i) − 2 Cov(x_i, μ) + Var(μ):
+    Cov(a, μ) = Cov(a) w and Cov(r, μ) = −R Mᵀ Λ_aa⁻¹ w.
     ``crlb`` is the bound of the joint problem (all sensors at once), for comparison; ``joint_bound`` False
-    leaves it out (None): a dense solve of every active parameter (seconds on a day of 2,000 aircraft), which
-    only the report of the last pass reads.
+    leaves it out (None): only the report of the last pass reads it.
     """
     idx = problem.index
-    Lam_d, eta_d = assemble_information(idx.size, parts)
     psig = prior_sigmas(problem)
     active = active_parameters(idx.size, parts)
+    act = np.flatnonzero(active)
     nr = idx.radar_size
-    aux_a = np.flatnonzero(active[nr:]) + nr
-    rad_a = np.flatnonzero(active[:nr])
-    L_aa = Lam_d[np.ix_(aux_a, aux_a)] + np.diag(psig[aux_a] ** -2)
-    e_a = eta_d[aux_a] - x[aux_a] / psig[aux_a] ** 2
-    cho = scipy.linalg.cho_factor(L_aa, lower=True)
-    delta = scipy.linalg.cho_solve(cho, e_a)
-    Pinv = scipy.linalg.cho_solve(cho, np.eye(aux_a.size))
-    S = -Pinv @ Lam_d[np.ix_(aux_a, rad_a)]
-    nt = N_TERMS * idx.n_channels
-    P_r = np.diag(radar_sigma[rad_a] ** 2)
-    th = rad_a < nt
-    P_r[np.ix_(th, th)] = theta_cov[np.ix_(rad_a[th], rad_a[th])]
-    cov_aa = Pinv + S @ P_r @ S.T
-    cov_ar = S @ P_r
+    Lam_d, eta_d = sparse_information(idx.size, parts, act)
+    rad_p = np.flatnonzero(act < nr)  # positions in the active order; the radar parameters come first
+    aux_p = np.flatnonzero(act >= nr)
+    rad_a, aux_a = act[rad_p], act[aux_p]
+    arrow = ArrowheadInformation.factor(_with_prior(Lam_d[aux_p][:, aux_p], psig[aux_a]), *owners(idx, aux_a))
+    delta = arrow.solve(eta_d[aux_p] - x[aux_a] / psig[aux_a] ** 2)
+    R = _radar_root(radar_sigma, theta_cov, rad_a, N_TERMS * idx.n_channels)
+    M = scipy.sparse.csr_array(Lam_d[aux_p][:, rad_p] @ R)
+    var_aux = arrow.inverse_diagonal() + arrow.quadratic_diagonal(M)
     x_new = x.copy()
     x_new[aux_a] += delta
     var = radar_sigma**2
-    var[aux_a] = np.diag(cov_aa)
+    var[aux_a] = var_aux
     adsb = adsb_columns(problem, active)
     shift_s = 0.0
     if adsb.size:
-        ia = np.searchsorted(aux_a, adsb)
+        w = np.zeros(aux_a.size)
+        w[np.searchsorted(aux_a, adsb)] = 1.0 / adsb.size
+        y = arrow.solve(w)
+        MTy = M.T @ y
+        cov_aux_mu = y + arrow.solve(M @ MTy)
+        cov_rad_mu = -(R @ MTy)
         shift_s = float(x_new[adsb].mean())
-        var_mu = float(cov_aa[np.ix_(ia, ia)].mean())
+        var_mu = float(w @ cov_aux_mu)
         tcols = time_columns(problem)
         tcols = tcols[active[tcols]]
         for i in tcols:
             if i >= nr:
-                cov_i_mu = float(cov_aa[np.searchsorted(aux_a, i), ia].mean())
+                cov_i_mu = float(cov_aux_mu[np.searchsorted(aux_a, i)])
             else:
-                cov_i_mu = float(cov_ar[ia, np.searchsorted(rad_a, i)].mean())
+                cov_i_mu = float(cov_rad_mu[np.searchsorted(rad_a, i)])
             var[i] = var[i] - 2.0 * cov_i_mu + var_mu
         x_new[tcols] -= shift_s
     sigma = np.sqrt(np.maximum(var, 0.0))
     sigma[~active] = psig[~active]
     crlb = None
     if joint_bound:  # the joint bound, for comparison with what the staged estimator achieves
-        a = np.flatnonzero(active)
-        C = constraint_matrix(problem, active)[:, a]
-        _, P_joint = constrained_gaussian(
-            Lam_d[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C, np.zeros(C.shape[0])
-        )
+        joint = ArrowheadInformation.factor(_with_prior(Lam_d, psig[act]), *owners(idx, act))
+        C = constraint_matrix(problem, active)[:, act]
+        _, var_joint, _ = constrained_solution(joint, np.zeros(act.size), C, np.zeros(C.shape[0]), np.arange(0))
         crlb = psig.copy()
-        crlb[a] = np.sqrt(np.maximum(np.diag(P_joint), 0.0))
+        crlb[act] = np.sqrt(np.maximum(var_joint, 0.0))
     observable = np.zeros(idx.size, dtype=bool)
-    prior_var = psig[aux_a] ** 2
-    observable[aux_a] = np.diag(cov_aa) < observability_ratio(problem)[aux_a] * prior_var
+    observable[aux_a] = var_aux < observability_ratio(problem)[aux_a] * psig[aux_a] ** 2
     observable[:nr] = False  # filled from the radar stage by the caller
     observable &= _enough_cell_reports(problem)
     step = np.zeros(idx.size)
@@ -325,12 +321,26 @@ def fuse_adsb_wam_staged(
     )
 
 
+def _radar_root(
+    radar_sigma: np.ndarray, theta_cov: np.ndarray, rad_a: np.ndarray, n_theta: int
+) -> scipy.sparse.csr_array:
+    """R (r,r) with R Rᵀ = P_r, the radar estimate's covariance on the active radar parameters ``rad_a``:
+    the channel terms' block of ``theta_cov`` (positive semi-definite: the time reference makes it singular,
+    so R = V √λ from its eigen-decomposition) and the delays' marginal variances ``radar_sigma²``."""
+    th = rad_a < n_theta
+    lam, V = np.linalg.eigh(theta_cov[np.ix_(rad_a[th], rad_a[th])])
+    R_theta = V * np.sqrt(np.maximum(lam, 0.0))
+    return scipy.sparse.csr_array(
+        scipy.sparse.block_diag([scipy.sparse.csr_array(R_theta), scipy.sparse.diags_array(radar_sigma[rad_a[~th]])])
+    )
+
+
 __all__ = [
     "FusionResult",
     "fuse_radar",
     "fuse_adsb_wam_staged",
     "time_columns",
-    "assemble_information",
+    "sparse_information",
     "constrained_gaussian",
     "constraint_matrix",
     "prior_sigmas",
