@@ -18,6 +18,10 @@ the radar channels' time biases is zero (only differences of time biases are obs
 The joint information at the final estimate is the Fisher information of the whole batch problem
 (all segments and biases; segment kinematics eliminated by Schur complement), so its constrained
 inverse is the Cramér-Rao bound of this data set (note 9).
+
+The information is held sparse and solved through its arrowhead structure (:mod:`estimator.arrowhead`):
+each aircraft's own terms (its delays, its ADS-B time bias) are eliminated aircraft by aircraft onto the
+shared sensor terms, so the memory grows with the number of aircraft, not with its square.
 """
 
 from __future__ import annotations
@@ -25,7 +29,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.sparse
 
 from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
@@ -130,23 +133,6 @@ def constraint_matrix(problem: Problem, active: np.ndarray) -> np.ndarray:
             r[cols] = 1.0 / cols.size
             rows.append(r)
     return np.array(rows).reshape(len(rows), idx.size)
-
-
-def constrained_gaussian(Lam: np.ndarray, eta: np.ndarray, C: np.ndarray, c0: np.ndarray):
-    """Maximiser and covariance of the Gaussian with information (Λ, η) subject to ``C δ = c0``.
-
-    δ = P η − P Cᵀ (C P Cᵀ)⁻¹ (C P η − c0),  P_c = P − P Cᵀ (C P Cᵀ)⁻¹ C P,  P = Λ⁻¹.
-    Shapes: Λ (p,p) positive definite, η (p,), C (q,p), c0 (q,).
-    """
-    cho = scipy.linalg.cho_factor(Lam, lower=True, check_finite=False)
-    P = scipy.linalg.cho_solve(cho, np.eye(Lam.shape[0]), check_finite=False)
-    delta = P @ eta
-    if C.shape[0]:
-        PC = P @ C.T
-        S = C @ PC
-        delta = delta - PC @ np.linalg.solve(S, C @ delta - c0)
-        P = P - PC @ np.linalg.solve(S, PC.T)
-    return delta, 0.5 * (P + P.T)
 
 
 def _data_determined(post: np.ndarray, prior_sigma: np.ndarray, C: np.ndarray, ratio: np.ndarray) -> np.ndarray:
@@ -341,7 +327,6 @@ __all__ = [
     "fuse_adsb_wam_staged",
     "time_columns",
     "sparse_information",
-    "constrained_gaussian",
     "constraint_matrix",
     "prior_sigmas",
     "MODE_NONE",
