@@ -23,6 +23,7 @@ P × P array.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -96,10 +97,6 @@ class ArrowheadInformation:
     d_inv: np.ndarray
     W: scipy.sparse.csr_array
     schur: tuple[np.ndarray, bool] | None
-
-    @property
-    def width(self) -> int:
-        return int(self.d_inv.shape[1])
 
     @classmethod
     def factor(cls, Lam: scipy.sparse.csr_array, owner: np.ndarray, slot: np.ndarray) -> ArrowheadInformation:
@@ -178,7 +175,7 @@ class ArrowheadInformation:
     def inverse_diagonal(self) -> np.ndarray:
         """(n,) diag Λ⁻¹: diag Σ⁻¹ on the shared terms, diag D⁻¹ + rowsum(W ∘ WΣ⁻¹) on the own terms."""
         cov = self.shared_covariance()
-        do = np.einsum("tii->ti", self.d_inv).reshape(-1) + _rowsum_product(self.W, lambda rows: rows @ cov)
+        do = np.einsum("tii->ti", self.d_inv).reshape(-1) + _rowsum_product(self.W, lambda rows, _: rows @ cov)
         return self._join(np.diag(cov)[:, None], do[:, None])[:, 0]
 
     def quadratic_diagonal(self, M: scipy.sparse.csr_array) -> np.ndarray:
@@ -203,7 +200,7 @@ class ArrowheadInformation:
         def rows_term(rows: scipy.sparse.csr_array, sl: slice) -> np.ndarray:
             return rows @ K - 2.0 * (Z[sl] @ Yg.T)
 
-        do = do + _rowsum_product(self.W, rows_term, with_slice=True)
+        do = do + _rowsum_product(self.W, rows_term)
         return self._join(np.sum(Yg * Yg, axis=1)[:, None], do[:, None])[:, 0]
 
 
@@ -215,8 +212,11 @@ def _block_diagonal(blocks: np.ndarray) -> scipy.sparse.csr_array:
     return scipy.sparse.csr_array(scipy.sparse.bsr_array((blocks, np.arange(T), np.arange(T + 1))))
 
 
-def _rowsum_product(W: scipy.sparse.csr_array, dense_rows, with_slice: bool = False) -> np.ndarray:
-    """(L,) rowsum(W ∘ X) with X = dense_rows(W[rows]) computed for chunks of rows (bounded scratch)."""
+def _rowsum_product(
+    W: scipy.sparse.csr_array, dense_rows: Callable[[scipy.sparse.csr_array, slice], np.ndarray]
+) -> np.ndarray:
+    """(L,) rowsum(W ∘ X), the rows of X (L,G) made ``dense_rows(W[rows], rows)`` a chunk of rows at a time
+    (scratch of at most :data:`ROW_CHUNK_ELEMENTS`)."""
     L, G = W.shape
     out = np.zeros(L)
     if L == 0 or G == 0:
@@ -225,7 +225,7 @@ def _rowsum_product(W: scipy.sparse.csr_array, dense_rows, with_slice: bool = Fa
     for start in range(0, L, step):
         sl = slice(start, min(L, start + step))
         rows = W[sl]
-        X = dense_rows(rows, sl) if with_slice else dense_rows(rows)
+        X = dense_rows(rows, sl)
         out[sl] = np.asarray(rows.multiply(X).sum(axis=1)).reshape(-1)
     return out
 
