@@ -3,13 +3,15 @@ on it against the dense formulas they replace."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.sparse
 
 import estimator
 from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
-from estimator.problem import N_TERMS
+from estimator.problem import N_TERMS, ParameterIndex
 from estimator.sensor_fusion import (
     active_parameters,
     constraint_matrix,
@@ -131,10 +133,16 @@ def _dense_constrained(Lam, eta, C, c0):
     return delta - PC @ np.linalg.solve(S, C @ delta - c0), P - PC @ np.linalg.solve(S, PC.T)
 
 
-@pytest.fixture(scope="module")
-def adsb_wam_pass():
-    """small_full at its first ADS-B/WAM pass: problem, state and the pass's track parts."""
-    problem = estimator.prepare(simulate("small_full", 5).recording, {"iterations": 2})
+@pytest.fixture(scope="module", params=["adsb and wam", "adsb only", "wam only"])
+def adsb_wam_pass(request):
+    """small_full at its first ADS-B/WAM pass: problem, state and the pass's track parts. Without WAM the
+    ADS-B/WAM stage has no shared terms; without ADS-B it has no aircraft's own terms."""
+    recording = simulate("small_full", 5).recording
+    if request.param == "adsb only":
+        recording = replace(recording, wam=None)
+    elif request.param == "wam only":
+        recording = replace(recording, adsb=None)
+    problem = estimator.prepare(recording, {"iterations": 2})
     state = estimator.initial_state(problem)
     radar_parts = None
     while state.phase != "adsb_wam":
@@ -189,15 +197,17 @@ def test_staged_adsb_wam_fusion_equals_the_dense_consider_covariance(adsb_wam_pa
     var = state.radar_sigma**2
     var[aux] = np.diag(cov_aa)
     ia = np.searchsorted(aux, adsb_columns(problem, active))
-    var_mu = cov_aa[np.ix_(ia, ia)].mean()
     x_ref = x.copy()
     x_ref[aux] += delta
-    shift = x_ref[aux[ia]].mean()
-    tcols = time_columns(problem)
-    for i in tcols[active[tcols]]:
-        c = cov_aa[np.searchsorted(aux, i), ia].mean() if i >= nr else cov_ar[ia, np.searchsorted(rad, i)].mean()
-        var[i] += var_mu - 2.0 * c
-    x_ref[tcols[active[tcols]]] -= shift
+    shift = 0.0
+    if ia.size:  # the time reference: the mean ADS-B latency
+        var_mu = cov_aa[np.ix_(ia, ia)].mean()
+        shift = x_ref[aux[ia]].mean()
+        tcols = time_columns(problem)
+        for i in tcols[active[tcols]]:
+            c = cov_aa[np.searchsorted(aux, i), ia].mean() if i >= nr else cov_ar[ia, np.searchsorted(rad, i)].mean()
+            var[i] += var_mu - 2.0 * c
+        x_ref[tcols[active[tcols]]] -= shift
     sig = np.sqrt(np.diag(cov_aa)).max()
     np.testing.assert_allclose(result.x[aux], x_ref[aux], rtol=0, atol=1e-9 * sig)
     assert result.shift_s == pytest.approx(shift, abs=1e-9 * sig)
@@ -218,8 +228,8 @@ def test_sparse_information_keeps_only_the_selection(adsb_wam_pass):
     np.testing.assert_allclose(e, eta[sel], rtol=1e-12, atol=1e-12)
 
 
-def test_owners_follow_the_parameter_layout(adsb_wam_pass):
-    idx = adsb_wam_pass[0].index
+def test_owners_follow_the_parameter_layout():
+    idx = ParameterIndex(n_channels=3, n_tracks=5, n_adsb=5, n_cells=4, n_wam=2)
     t = np.arange(idx.n_tracks)
     params = np.concatenate(
         [idx.delay(t, 0), idx.delay(t, 1), idx.adsb_time(t), idx.theta(0), [idx.cell(0, 1), idx.wam_time(0)]]
