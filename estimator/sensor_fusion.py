@@ -32,7 +32,6 @@ import numpy as np
 import scipy.sparse
 
 from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
-
 from estimator.problem import MODE_NONE, N_TERMS, Problem
 from estimator.track_stage import TrackPart
 from estimator.types import RadarTerm
@@ -250,10 +249,11 @@ def fuse_adsb_wam_staged(
     rad_p = np.flatnonzero(act < nr)  # positions in the active order; the radar parameters come first
     aux_p = np.flatnonzero(act >= nr)
     rad_a, aux_a = act[rad_p], act[aux_p]
-    arrow = ArrowheadInformation.factor(_with_prior(Lam_d[aux_p][:, aux_p], psig[aux_a]), *owners(idx, aux_a))
+    aux_rows = Lam_d[aux_p]
+    arrow = ArrowheadInformation.factor(_with_prior(aux_rows[:, aux_p], psig[aux_a]), *owners(idx, aux_a))
     delta = arrow.solve(eta_d[aux_p] - x[aux_a] / psig[aux_a] ** 2)
     R = _radar_root(radar_sigma, theta_cov, rad_a, N_TERMS * idx.n_channels)
-    M = scipy.sparse.csr_array(Lam_d[aux_p][:, rad_p] @ R)
+    M = scipy.sparse.csr_array(aux_rows[:, rad_p] @ R)
     var_aux = arrow.inverse_diagonal() + arrow.quadratic_diagonal(M)
     x_new = x.copy()
     x_new[aux_a] += delta
