@@ -357,8 +357,9 @@ def test_row_and_upload_total_limits(tmp_path, small_dir):
 
 
 def test_a_parse_beyond_the_memory_limit_is_413_and_the_api_does_not_grow(tmp_path, small_dir):
-    """A valid-looking 300 MB CSV (2 MB gzip): the child parser runs out of its 700 MB and the upload is refused;
-    the API process itself holds none of it."""
+    """A valid-looking 300 MB CSV (2 MB gzip) read in one chunk of rows: the child parser runs out of its 700 MB
+    and the upload is refused; the API process itself holds none of it. (In chunks of the default 250,000 rows
+    only the list of its row errors grows, which ends near the limit on one machine and beyond it on another.)"""
     lines = (small_dir / "radar.csv").read_bytes().splitlines(keepends=True)
     block = b"".join(lines[1:201]) * 128
     c = zlib.compressobj(6, zlib.DEFLATED, 31)
@@ -368,7 +369,7 @@ def test_a_parse_beyond_the_memory_limit_is_413_and_the_api_does_not_grow(tmp_pa
         for _ in range((300 << 20) // len(block)):
             fh.write(c.compress(block))
         fh.write(c.flush())
-    settings = make_settings(tmp_path, validation_max_memory_bytes=700 << 20)
+    settings = make_settings(tmp_path, validation_max_memory_bytes=700 << 20, ingest_chunk_rows=10_000_000)
     with TestClient(create_app(settings), raise_server_exceptions=False) as client:
         key = new_key(settings)
         parts = [
