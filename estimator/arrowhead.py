@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.linalg
@@ -115,7 +116,8 @@ class ArrowheadInformation:
         L = T * w
         Lam = scipy.sparse.csr_array(Lam)
         A = Lam[shared][:, shared].toarray()
-        oo = scipy.sparse.coo_array(Lam[own][:, own])
+        own_rows = Lam[own]
+        oo = scipy.sparse.coo_array(own_rows[:, own])
         r, c = flat[own[oo.row]], flat[own[oo.col]]
         if np.any(r // max(w, 1) != c // max(w, 1)):
             raise ValueError("the own terms of two aircraft are coupled: the information is not an arrowhead")
@@ -126,7 +128,7 @@ class ArrowheadInformation:
         tt, ss = np.nonzero(~used)
         D[tt, ss, ss] = 1.0
         d_inv = np.linalg.inv(D) if T else D
-        og = scipy.sparse.coo_array(Lam[own][:, shared])
+        og = scipy.sparse.coo_array(own_rows[:, shared])
         B = scipy.sparse.csr_array((og.data, (flat[own[og.row]], og.col)), shape=(L, shared.size))
         W = scipy.sparse.csr_array(_block_diagonal(d_inv) @ B)
         schur = None
@@ -168,13 +170,18 @@ class ArrowheadInformation:
         xo = self._d_solve(bo) - self.W @ xg
         return self._join(xg, xo).reshape(np.shape(b))
 
-    def shared_covariance(self) -> np.ndarray:
-        """Σ⁻¹ (G,G): the block of Λ⁻¹ on the shared terms, in ``shared`` order."""
+    @cached_property
+    def _shared_inverse(self) -> np.ndarray:
         return self._schur_solve(np.eye(self.shared.size))
+
+    def shared_covariance(self) -> np.ndarray:
+        """Σ⁻¹ (G,G): the block of Λ⁻¹ on the shared terms, in ``shared`` order (computed once, a copy each
+        call)."""
+        return self._shared_inverse.copy()
 
     def inverse_diagonal(self) -> np.ndarray:
         """(n,) diag Λ⁻¹: diag Σ⁻¹ on the shared terms, diag D⁻¹ + rowsum(W ∘ WΣ⁻¹) on the own terms."""
-        cov = self.shared_covariance()
+        cov = self._shared_inverse
         do = np.einsum("tii->ti", self.d_inv).reshape(-1) + _rowsum_product(self.W, lambda rows, _: rows @ cov)
         return self._join(np.diag(cov)[:, None], do[:, None])[:, 0]
 
@@ -244,7 +251,7 @@ def constrained_solution(
     at = np.searchsorted(arrow.shared, block)
     if block.size and not np.array_equal(arrow.shared[np.minimum(at, arrow.shared.size - 1)], block):
         raise ValueError("the covariance block must be of shared terms")
-    cov = arrow.shared_covariance()[np.ix_(at, at)]
+    cov = arrow._shared_inverse[np.ix_(at, at)]
     if C.shape[0]:
         PC = arrow.solve(C.T).reshape(arrow.n, C.shape[0])
         S = C @ PC
