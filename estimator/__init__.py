@@ -69,6 +69,10 @@ _PIPELINE_NAMES = (
     "finish",
     "conclude",
     "corrected_table",
+    "concluded_report",
+    "figure_residual_spans",
+    "figure_residuals",
+    "concluded_figures",
     "pass_step",
     "Outcome",
 )

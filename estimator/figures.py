@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from datetime import datetime, timezone
+from collections.abc import Mapping, Sequence
 from typing import Any, Callable
 
 import numpy as np
@@ -50,7 +51,10 @@ TRACK_POINTS = 20_000
 COVERAGE_SECTORS = 72
 """Azimuth sectors of a channel's coverage outline (5° each)."""
 CHUNK_PLOTS = 300_000
-"""Plots per chunk of the residual computation (bounds memory on a day of traffic)."""
+"""Plots per chunk of the residual computation (bounds memory on a day of traffic; workers make the chunks in
+parallel)."""
+RESIDUAL_ARRAYS = ("dr0", "da0", "dr1", "da1", "xy")
+"""The arrays of one chunk of the residual pass (:func:`chunk_residuals`)."""
 RESIDUALS_SHARE = 0.9
 """Share of the residuals in the figures' time (:func:`figure_data`'s progress)."""
 STATUS = ("used", "rejected", "outside_segment")
@@ -108,8 +112,9 @@ def plot_residuals(problem: Problem, x: np.ndarray, state: State, sel: np.ndarra
     return d[:, 0], d[:, 1], xy, t
 
 
-def _chunks(problem: Problem) -> list[np.ndarray]:
-    """Plot index ranges of whole aircraft, about :data:`CHUNK_PLOTS` plots each."""
+def residual_chunks(problem: Problem) -> list[tuple[int, int]]:
+    """Plot ranges ``(start, stop)`` of whole aircraft, about :data:`CHUNK_PLOTS` plots each, in order: the
+    chunks of the residual pass (:func:`chunk_residuals`), which workers may make in parallel."""
     ts = problem.track_start
     out, a = [], 0
     T = ts.shape[0] - 1
@@ -117,8 +122,22 @@ def _chunks(problem: Problem) -> list[np.ndarray]:
         b = int(np.searchsorted(ts, ts[a] + CHUNK_PLOTS, side="right")) - 1
         b = max(b, a + 1)
         b = min(b, T)
-        out.append(np.arange(ts[a], ts[b]))
+        out.append((int(ts[a]), int(ts[b])))
         a = b
+    return out
+
+
+def chunk_residuals(problem: Problem, state: State, span: tuple[int, int]) -> dict[str, np.ndarray]:
+    """The residual pass over plots ``span = (start, stop)`` (one of :func:`residual_chunks`): ``dr0``, ``da0``
+    (before: x = 0) and ``dr1``, ``da1`` (after: x = x̂), range m and azimuth deg, each (n,) float32, and ``xy``
+    (n,2) float64 the plots' plane positions corrected with x̂ (:func:`plot_residuals`)."""
+    sel = np.arange(span[0], span[1])
+    out: dict[str, np.ndarray] = {}
+    for key, x in (("0", np.zeros_like(state.x)), ("1", state.x)):
+        dr, da, xy, _ = plot_residuals(problem, x, state, sel, positions=key == "1")
+        out["dr" + key], out["da" + key] = dr.astype(np.float32), da.astype(np.float32)
+        if xy is not None:
+            out["xy"] = np.asarray(xy, dtype=np.float64)
     return out
 
 
@@ -150,13 +169,16 @@ def _limit(*arrays: np.ndarray, floor: float) -> float:
 
 
 def residual_figures(
-    problem: Problem, state: State, progress: Callable[[int, int], None] | None = None
+    problem: Problem,
+    state: State,
+    progress: Callable[[int, int], None] | None = None,
+    chunks: Sequence[Mapping[str, np.ndarray]] | None = None,
 ) -> tuple[list[dict], dict]:
     """Per radar channel: statistics, densities (or individual points) of range and azimuth residuals before
     and after correction against range, azimuth and time; also what the track vertices need from the same
     per-plot pass (``xy`` (n,2) the plots' corrected plane positions, ``used`` (n,) bool: not rejected).
-    ``progress(i, n)`` before chunk i (0-based) of the n chunks of plots."""
-    x0 = np.zeros_like(state.x)
+    ``chunks``: :func:`chunk_residuals` of every span of :func:`residual_chunks`, in order, when made already
+    (by workers); otherwise they are made here, ``progress(i, n)`` before chunk i (0-based) of the n."""
     rejected = (
         np.zeros(problem.segment_track.shape[0], dtype=bool)
         if state.segment_rejected is None
@@ -165,15 +187,18 @@ def residual_figures(
     n = problem.n_plots
     res = {k: np.full(n, np.nan, dtype=np.float32) for k in ("dr0", "da0", "dr1", "da1")}
     xy = np.zeros((n, 2))
-    chunks = _chunks(problem)
-    for i, sel in enumerate(chunks):
-        if progress is not None:
-            progress(i, len(chunks))
-        for key, x in (("0", x0), ("1", state.x)):
-            dr, da, xy_k, _ = plot_residuals(problem, x, state, sel, positions=key == "1")
-            res["dr" + key][sel], res["da" + key][sel] = dr, da
-            if key == "1":
-                xy[sel] = xy_k
+    spans = residual_chunks(problem)
+    if chunks is not None and len(chunks) != len(spans):
+        raise ValueError(f"{len(chunks)} chunks of residuals given for the problem's {len(spans)}")
+    for i, (a, b) in enumerate(spans):
+        if chunks is None and progress is not None:
+            progress(i, len(spans))
+        part = chunk_residuals(problem, state, (a, b)) if chunks is None else chunks[i]
+        if any(np.shape(part[k])[0] != b - a for k in RESIDUAL_ARRAYS):
+            raise ValueError(f"chunk {i} of residuals is not of plots {a}..{b}")
+        for k in ("dr0", "da0", "dr1", "da1"):
+            res[k][a:b] = part[k]
+        xy[a:b] = part["xy"]
     used = ~rejected[problem.segment]
     t_lo, t_hi = float(problem.time.min()), float(problem.time.max())
     out = []
@@ -465,6 +490,8 @@ def figure_data(
     report: Any = None,
     comparison: AdsbComparison | None = None,
     progress: Callable[[str, float], None] | None = None,
+    residuals: Sequence[Mapping[str, np.ndarray]] | None = None,
+    adsb: list[dict] | None = None,
 ) -> dict:
     """Bounded, JSON-serialisable figure data of the final ``state`` of ``problem`` (module docstring).
 
@@ -473,6 +500,10 @@ def figure_data(
     ``comparison``: the radar − ADS-B differences (:func:`estimator.adsb_reference.adsb_comparison`) when
     already made for the report. ``progress(step, fraction)``: what runs now and the fraction (0–1) of the
     figures done (the residuals, two projections of every plot, are nearly all of it).
+
+    What workers make in parallel beforehand, the same numbers to the bit: ``residuals`` the
+    :func:`chunk_residuals` of every span of :func:`residual_chunks` in order, ``adsb`` the
+    :func:`adsb_reference` section (then ``comparison`` is not needed).
     """
     tell = progress or (lambda step, fraction: None)
     if report is not None:
@@ -482,11 +513,15 @@ def figure_data(
         }
         if radar and radar != set(problem.channels):
             raise ValueError(f"report channels {sorted(radar)} are not the problem's {sorted(problem.channels)}")
-    residuals, extra = residual_figures(
-        problem, state, lambda i, n: tell(f"residuals: chunk {i + 1} of {n}", RESIDUALS_SHARE * i / max(n, 1))
+    residual_entries, extra = residual_figures(
+        problem,
+        state,
+        lambda i, n: tell(f"residuals: chunk {i + 1} of {n}", RESIDUALS_SHARE * i / max(n, 1)),
+        residuals,
     )
     tell("ADS-B reference", RESIDUALS_SHARE)
-    adsb = adsb_reference(problem, state, comparison)
+    if adsb is None:
+        adsb = adsb_reference(problem, state, comparison)
     tell("tracks", RESIDUALS_SHARE + 0.03)
     tracks = track_polylines(problem, extra["xy"], extra["used"])
     tell("coverage", RESIDUALS_SHARE + 0.06)
@@ -495,7 +530,7 @@ def figure_data(
         "figures_version": FIGURES_VERSION,
         "recording": recording_span(problem),
         "sites": sites(problem),
-        "residuals": residuals,
+        "residuals": residual_entries,
         "adsb_reference": adsb,
         "tracks": tracks,
         "coverage": outline,

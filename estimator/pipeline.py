@@ -412,6 +412,72 @@ def corrected_table(problem: Problem, state: State, table: str) -> dict[str, np.
     return correct(problem.recording, report, tables=(table,))[table]
 
 
+def concluded_report(
+    problem: Problem,
+    state: State,
+    progress: Callable[[str, float], None] | None = None,
+    figures: bool = True,
+) -> tuple[EstimationReport, list[dict] | None]:
+    """The report of the final ``state`` and, when ``figures``, the figure data's radar − ADS-B section
+    (:func:`estimator.figures.adsb_reference`): the two users of the radar − ADS-B comparison, which is made
+    once for both (a worker's report part of a job's conclusion; :func:`conclude` in one process).
+    ``problem`` is taken on the day of ``state`` here (:func:`on_day`)."""
+    return _report_on_day(on_day(problem, state), state, progress, figures)
+
+
+def _report_on_day(
+    problem: Problem, state: State, progress: Callable[[str, float], None] | None, figures: bool
+) -> tuple[EstimationReport, list[dict] | None]:
+    """:func:`concluded_report` of a ``problem`` on the day of ``state`` already."""
+    step = progress or (lambda step, fraction: None)
+    step("ADS-B comparison", 0.0)
+    comparison = adsb_comparison(problem, state)
+    step("bias tables", 0.9)
+    report = build_report(problem, state, comparison)
+    adsb = None
+    if figures:
+        from estimator.figures import adsb_reference
+
+        adsb = adsb_reference(problem, state, comparison)
+    return report, adsb
+
+
+def figure_residual_spans(problem: Problem) -> list[tuple[int, int]]:
+    """The plot ranges of the figure data's residual pass (:func:`estimator.figures.residual_chunks`), which
+    workers make in parallel (:func:`figure_residuals`)."""
+    from estimator.figures import residual_chunks
+
+    return residual_chunks(problem)
+
+
+def figure_residuals(problem: Problem, state: State, chunk: int) -> dict[str, np.ndarray]:
+    """Chunk ``chunk`` of the figure data's residual pass at the final ``state`` (a worker's part of a job's
+    conclusion): the arrays of :func:`estimator.figures.chunk_residuals`, to the bit those :func:`conclude`
+    makes."""
+    from estimator.figures import chunk_residuals
+
+    problem = on_day(problem, state)
+    return chunk_residuals(problem, state, figure_residual_spans(problem)[chunk])
+
+
+def concluded_figures(
+    problem: Problem,
+    state: State,
+    report: EstimationReport | dict | None,
+    *,
+    adsb: list[dict] | None,
+    residuals: list | None = None,
+    progress: Callable[[str, float], None] | None = None,
+) -> dict:
+    """The HTML report's figure data of the final ``state`` (:func:`estimator.figures.figure_data`) from the
+    radar − ADS-B section of :func:`concluded_report` and, when made by workers, the residual chunks of
+    :func:`figure_residuals` (in order); the residuals are made here when ``residuals`` is None. ``problem``
+    is taken on the day of ``state`` here (:func:`on_day`)."""
+    from estimator.figures import figure_data
+
+    return figure_data(on_day(problem, state), state, report, progress=progress, residuals=residuals, adsb=adsb)
+
+
 CONCLUDING_STEPS = {"report": 0.2, "figures": 0.4, "correcting": 0.2}
 """Shares of :data:`CONCLUDING_SHARE` in :func:`conclude` (measured on a day of traffic: the radar − ADS-B
 comparison and the figures' residuals are the long parts); what remains is the caller's (a worker storing the
@@ -440,15 +506,12 @@ def conclude(
         return lambda step, fraction: report_progress(stage, begin + width * min(max(fraction, 0.0), 1.0), step)
 
     report_step = tell("report")
-    report_step("ADS-B comparison", 0.0)
-    comparison = adsb_comparison(problem, state)  # the report's and the figures' radar − ADS-B, made once
-    report_step("bias tables", 0.9)
-    report = build_report(problem, state, comparison)  # the problem is on the day already (finish would redo it)
+    report, adsb = _report_on_day(problem, state, report_step, figures)  # the problem is on the day already
     figure_data = None
     if figures:
         from estimator.figures import figure_data as make_figures
 
-        figure_data = make_figures(problem, state, report, comparison, progress=tell("figures"))
+        figure_data = make_figures(problem, state, report, adsb=adsb, progress=tell("figures"))
     columns = None
     if corrected:
         columns = correct(problem.recording, report, progress=tell("correcting"))

@@ -1,25 +1,33 @@
-"""The conclusion of a job spread over workers: its report and each corrected table a part of its own.
+"""The conclusion of a job spread over workers: its report, each corrected table and each chunk of the figure
+data's residual pass a part of its own.
 
 Once the last pass is fused (the state is done) a job's conclusion is not one step of one worker but parts that
 any worker runs, in parallel, then the finish that stores the results::
 
-    conclude_part(job, i, 0)    report + the HTML report's figure data -> concluded/report.json, figures.json
-    conclude_part(job, i, k)    corrected table k (radar, adsb, wam)   -> corrected/<table>.parquet
-    finish(job, i)              the results and ``succeeded``, in one transaction (:func:`worker.jobs.finish`)
+    conclude_part(job, i, 0)     report + the figures' radar − ADS-B section -> concluded/report.json, adsb.json
+    conclude_part(job, i, k)     corrected table k (1 radar, 2 adsb, 3 wam)  -> corrected/<table>.parquet
+    conclude_part(job, i, 4 + j) chunk j of the figures' residual pass       -> concluded/residuals/<j>.npz
+    finish(job, i)               the figure data from the parts -> figures.json; the results and ``succeeded``,
+                                 in one transaction (:func:`worker.jobs.finish`)
 
-The report part is :func:`estimator.conclude` without the corrected columns; a table part is
-:func:`estimator.corrected_table`, the same columns to the bit. A part is written once (a task run twice finds it
-stored and stops), as plain data (JSON, Parquet); the finish makes a part that is missing (its task lost)
-itself, as the fuse does with a missing track part, so a job whose parts never ran concludes in its finish
-alone, as before the parts. The report travels as its JSON form, which the finish stores as the job's result.
+The report part is :func:`estimator.concluded_report`, a table part :func:`estimator.corrected_table`, a
+residual part :func:`estimator.figure_residuals` and the finish's figure data :func:`estimator.concluded_figures`:
+the report, the columns and the figure data of :func:`estimator.conclude` in one process, to the bit. A part is
+written once (a task run twice finds it stored and stops), as plain data (JSON, Parquet, ``.npz`` read without
+pickles); the finish makes a part that is missing (its task lost) itself, as the fuse does with a missing track
+part, so a job whose parts never ran concludes in its finish alone. The report travels as its JSON form, which the
+finish stores as the job's result.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import time
 from typing import Any
+
+import numpy as np
 
 from worker import jobs
 from worker.runtime import Runtime
@@ -27,12 +35,25 @@ from worker.runtime import Runtime
 log = logging.getLogger("atcbias.worker")
 
 PARTS = ("report", "radar", "adsb", "wam")
-"""The parts of a job's conclusion, by index: the report, then one per corrected table."""
+"""The parts of a job's conclusion, by index: the report, then one per corrected table; from
+:data:`RESIDUALS` on, the chunks of the figure data's residual pass."""
+RESIDUALS = len(PARTS)
+"""Index of the first residual part (chunk j of the residual pass is part ``RESIDUALS + j``)."""
 
 
 def report_key(job_id: str) -> str:
     """Storage key of the report part (the report's JSON, before the finish adds ingest and change alerts)."""
     return f"jobs/{job_id}/concluded/report.json"
+
+
+def adsb_figures_key(job_id: str) -> str:
+    """Storage key of the figure data's radar − ADS-B section, made with the report part."""
+    return f"jobs/{job_id}/concluded/adsb.json"
+
+
+def residuals_key(job_id: str, j: int) -> str:
+    """Storage key of chunk ``j`` of the figure data's residual pass."""
+    return f"jobs/{job_id}/concluded/residuals/{j}.npz"
 
 
 def figures_key(job_id: str) -> str:
@@ -46,13 +67,20 @@ def table_key(job_id: str, table: str) -> str:
 
 
 def part_key(job_id: str, k: int) -> str:
+    if k >= RESIDUALS:
+        return residuals_key(job_id, k - RESIDUALS)
     return report_key(job_id) if k == 0 else table_key(job_id, PARTS[k])
 
 
 def parts_of(problem: Any) -> tuple[int, ...]:
-    """The parts of a job's conclusion: the report, and each table of the recording that has rows."""
+    """The parts of a job's conclusion: the report, each table of the recording that has rows, and each chunk
+    of the figure data's residual pass."""
+    import estimator
+
     rec = problem.recording
-    return (0,) + tuple(k for k, t in enumerate(PARTS) if k and getattr(rec, t) is not None and len(getattr(rec, t)))
+    tables = tuple(k for k, t in enumerate(PARTS) if k and getattr(rec, t) is not None and len(getattr(rec, t)))
+    chunks = len(estimator.figure_residual_spans(problem))
+    return (0,) + tables + tuple(range(RESIDUALS, RESIDUALS + chunks))
 
 
 def missing(rt: Runtime, job_id: str, problem: Any) -> tuple[int, ...]:
@@ -79,18 +107,27 @@ def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: di
 
     t0 = time.perf_counter()
     if k == 0:
-        outcome = estimator.conclude(
-            problem, state, corrected=False, figures=True, progress=jobs._progress_of(rt, job_id)
+        report_, adsb = estimator.concluded_report(
+            problem, state, lambda step, fraction: jobs._touch(rt, job_id, stage="report", step=step)
         )
-        report = json.dumps(jobs.json_safe(outcome.report.to_json()), allow_nan=False).encode("utf-8")
-        figures = json.dumps(jobs.json_safe(outcome.figures), allow_nan=False).encode("utf-8")
+        report = json.dumps(jobs.json_safe(report_.to_json()), allow_nan=False).encode("utf-8")
+        section = json.dumps(jobs.json_safe(adsb), allow_nan=False).encode("utf-8")
         if not hb["active"] or rt.storage.exists(report_key(job_id)):
             return False
-        jobs._touch(rt, job_id, stage="correcting", step="storing the figure data")
-        with rt.storage.writer(figures_key(job_id)) as fh:  # the HTML report's plot data (bounded size)
-            fh.write(figures)
+        with rt.storage.writer(adsb_figures_key(job_id)) as fh:
+            fh.write(section)
         with rt.storage.writer(report_key(job_id)) as fh:  # last: the part's mark of being done
             fh.write(report)
+    elif k >= RESIDUALS:
+        chunks = len(estimator.figure_residual_spans(problem))
+        jobs._touch(rt, job_id, stage="figures", step=f"residuals: chunk {k - RESIDUALS + 1} of {chunks}")
+        arrays = estimator.figure_residuals(problem, state, k - RESIDUALS)
+        if not hb["active"] or rt.storage.exists(part_key(job_id, k)):
+            return False
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        with rt.storage.writer(part_key(job_id, k)) as fh:
+            fh.write(buffer.getvalue())
     else:
         table = PARTS[k]
         jobs._touch(rt, job_id, stage="correcting", step=f"{table} table")
@@ -109,7 +146,8 @@ def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: di
             rt.storage.put_file(table_key(job_id, table), path, move=True)
         jobs._touch(rt, job_id, step=f"corrected {table} table stored")
     _advance_progress(rt, job_id, problem)
-    log.info("job %s: conclusion part %s made in %.1f s", job_id, PARTS[k], time.perf_counter() - t0)
+    name = PARTS[k] if k < RESIDUALS else f"residuals {k - RESIDUALS}"
+    log.info("job %s: conclusion part %s made in %.1f s", job_id, name, time.perf_counter() - t0)
     return True
 
 
@@ -123,6 +161,25 @@ def _advance_progress(rt: Runtime, job_id: str, problem: Any) -> None:
     jobs._touch(rt, job_id, progress=stored_from + (1.0 - stored_from) * 0.95 * done / len(parts))
 
 
+def store_figures(rt: Runtime, job_id: str, problem: Any, state: Any, report: dict[str, Any]) -> None:
+    """The HTML report's figure data from the stored parts (:func:`estimator.concluded_figures`), stored at
+    :func:`figures_key`; every part must be stored (the finish makes the missing ones first)."""
+    import estimator
+
+    jobs._touch(rt, job_id, stage="figures", step="figure data from the parts")
+    adsb = json.loads(b"".join(rt.storage.read_chunks(adsb_figures_key(job_id))).decode("utf-8"))
+    chunks = []
+    for j in range(len(estimator.figure_residual_spans(problem))):
+        blob = b"".join(rt.storage.read_chunks(residuals_key(job_id, j)))
+        with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
+            chunks.append({name: archive[name] for name in archive.files})
+    figures = estimator.concluded_figures(problem, state, report, adsb=adsb, residuals=chunks)
+    del chunks
+    blob = json.dumps(jobs.json_safe(figures), allow_nan=False).encode("utf-8")
+    with rt.storage.writer(figures_key(job_id)) as fh:  # the HTML report's plot data (bounded size)
+        fh.write(blob)
+
+
 def stored_report(rt: Runtime, job_id: str) -> dict[str, Any]:
     """The report part as stored (its JSON)."""
     return json.loads(b"".join(rt.storage.read_chunks(report_key(job_id))).decode("utf-8"))
@@ -130,5 +187,5 @@ def stored_report(rt: Runtime, job_id: str) -> dict[str, Any]:
 
 def result_keys(job_id: str, problem: Any) -> dict[str, Any]:
     """The storage keys of a concluded job's results: its corrected tables and figure data."""
-    tables = [PARTS[k] for k in parts_of(problem) if k]
+    tables = [PARTS[k] for k in parts_of(problem) if 0 < k < RESIDUALS]
     return {"corrected": {t: table_key(job_id, t) for t in tables}, "figures": figures_key(job_id)}

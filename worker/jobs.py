@@ -543,6 +543,10 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
             rt.storage.delete_prefix(f"jobs/{job_id}")
             return False
         report_json = conclusion.stored_report(rt, job_id)
+        conclusion.store_figures(rt, job_id, problem, state, report_json)
+        if not hb["active"]:
+            rt.storage.delete_prefix(f"jobs/{job_id}")
+            return False
         report_json["ingest"] = recording_ingest(rt, job_id)
         keys = conclusion.result_keys(job_id, problem)
     finished_here = False

@@ -1,9 +1,12 @@
-"""The conclusion of a job spread over workers (``worker.conclusion``): its report and each corrected table a
-part of its own on any worker, then the finish; on SQLite and PostgreSQL, the steps called directly as workers
-on other hosts would. The report equals the one-process estimate to 1e-9 and the corrected tables equal its
-corrected columns to the bit."""
+"""The conclusion of a job spread over workers (``worker.conclusion``): its report, each corrected table and
+each chunk of the figure data's residual pass a part of its own on any worker, then the finish; on SQLite and
+PostgreSQL, the steps called directly as workers on other hosts would. The report equals the one-process
+estimate to 1e-9, the corrected tables equal its corrected columns and the figure data its figure data to the
+bit."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -52,7 +55,8 @@ def assert_corrected_as_one_process(rt, job_id, outcome):  # noqa: F811
 def test_parts_on_other_workers_conclude_as_one_process(rt, full_dir):  # noqa: F811
     job_id = new_job(rt, full_dir)
     step = to_conclusion(rt, job_id)
-    assert (step.kind, step.chunks) == ("conclude", (0, 1, 2, 3))  # the report, radar, ADS-B, WAM
+    # the report, radar, ADS-B, WAM, the residual pass in one chunk (fewer plots than a chunk's)
+    assert (step.kind, step.chunks) == ("conclude", (0, 1, 2, 3, conclusion.RESIDUALS))
     for k in reversed(step.chunks):  # in any order, each on a worker of its own
         jobs.clear_caches()
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
@@ -78,8 +82,8 @@ def test_a_lost_part_is_made_by_the_finish_and_a_resumed_job_concludes(rt, full_
     token = get_job(rt, job_id).dispatches
     jobs.clear_caches()
     resumed = jobs.advance(rt, job_id, token)  # the sweep's resume message
-    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 3))
-    assert jobs.finish(rt, job_id, step.iteration)  # makes the three missing parts itself
+    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 3, 4))
+    assert jobs.finish(rt, job_id, step.iteration)  # makes the four missing parts itself
     _, outcome = one_process(full_dir)
     assert_same_results(stored_report(rt, job_id), jobs.json_safe(outcome.report.to_json()))
     assert_corrected_as_one_process(rt, job_id, outcome)
@@ -98,3 +102,25 @@ def test_a_cancelled_job_keeps_no_part(rt, full_dir):  # noqa: F811
     assert not rt.storage.exists(conclusion.table_key(job_id, "radar"))
     assert not rt.storage.exists(conclusion.report_key(job_id))
     assert get_job(rt, job_id).status == "cancelled"
+
+
+def test_the_residual_chunks_on_other_workers_give_the_one_process_figure_data(rt, full_dir, monkeypatch):  # noqa: F811
+    import estimator.figures
+
+    monkeypatch.setattr(estimator.figures, "CHUNK_PLOTS", 1500)  # several chunks of whole aircraft
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    residuals = [k for k in step.chunks if k >= conclusion.RESIDUALS]
+    assert len(residuals) >= 3 and residuals == list(range(conclusion.RESIDUALS, conclusion.RESIDUALS + len(residuals)))
+    for k in reversed(step.chunks):
+        jobs.clear_caches()
+        assert conclusion.conclude_part(rt, job_id, step.iteration, k)
+    jobs.clear_caches()
+    assert jobs.finish(rt, job_id, step.iteration)
+    key = get_job(rt, job_id).result_keys["figures"]
+    stored = json.loads(b"".join(rt.storage.read_chunks(key)).decode("utf-8"))
+    rec = recording.load_recording(*recording_files(full_dir))
+    outcome = estimator.run(rec, OPTIONS, n_chunks=3, corrected=False, figures=True)
+    assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))  # the same numbers, to the bit
+    assert sum(e["plots"] for e in stored["residuals"]) > 3 * 1500
+    assert not rt.storage.exists(conclusion.residuals_key(job_id, 0))  # the parts went with the job's end

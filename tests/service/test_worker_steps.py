@@ -182,7 +182,8 @@ def test_steps_are_idempotent(rt, small_dir):
     for k in first.chunks:
         jobs.run_chunk(rt, job_id, 1, k)
     last = jobs.fuse_iteration(rt, job_id, 1)
-    assert (last.kind, last.iteration, last.chunks) == ("conclude", 2, (0, 1))  # the report, the radar table
+    # the report, the radar table, the figures' residual pass in one chunk
+    assert (last.kind, last.iteration, last.chunks) == ("conclude", 2, (0, 1, 4))
     assert jobs.finish(rt, job_id, 2)
     once = stored_report(rt, job_id)
     assert once is not None and once["sensors"]
@@ -353,8 +354,8 @@ def test_the_job_row_follows_the_preparation_step_by_step(rt, unlabelled_dir, mo
 
 def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monkeypatch):
     """While a worker concludes a job with radar, ADS-B and WAM the job's row names each part (the ADS-B
-    comparison, the figures' residual chunks, correcting and storing each table) and its progress moves from
-    the end of the passes towards 1 without going back."""
+    comparison, the figures' residual chunks, correcting and storing each table, the figure data from the
+    parts) and its progress moves from the end of the passes towards 1 without going back."""
     from estimator.pipeline import CONCLUDING_SHARE
 
     job_id = new_job(rt, full_dir)
@@ -371,7 +372,8 @@ def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monk
     for table in ("radar", "adsb", "wam"):
         assert ("correcting", f"{table} table") in steps
         assert ("correcting", f"storing the {table} table") in steps
-    assert steps[-1] == ("correcting", "corrected wam table stored")
+    assert ("correcting", "corrected wam table stored") in steps
+    assert steps[-1] == ("figures", "figure data from the parts")
     progress = [p for _, _, p in seen]
     assert progress == sorted(progress)
     assert progress[0] >= 1.0 - CONCLUDING_SHARE - 1e-12 and progress[-1] < 1.0
