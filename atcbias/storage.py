@@ -103,6 +103,9 @@ class LocalStorage:
         path = self._path(prefix)
         if not path.exists():
             return 0
+        if path.is_file():  # a whole key, as S3 deletes it by its prefix
+            path.unlink()
+            return 1
         n = sum(1 for p in path.rglob("*") if p.is_file())
         shutil.rmtree(path)
         return n

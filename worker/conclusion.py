@@ -167,7 +167,10 @@ def store_figures(rt: Runtime, job_id: str, problem: Any, state: Any, report: di
     import estimator
 
     jobs._touch(rt, job_id, stage="figures", step="figure data from the parts")
-    adsb = json.loads(b"".join(rt.storage.read_chunks(adsb_figures_key(job_id))).decode("utf-8"))
+    if rt.storage.exists(adsb_figures_key(job_id)):
+        adsb = json.loads(b"".join(rt.storage.read_chunks(adsb_figures_key(job_id))).decode("utf-8"))
+    else:  # a report part stored by a worker of a version without the section: the comparison made again
+        adsb = estimator.concluded_report(problem, state)[1]
     chunks = []
     for j in range(len(estimator.figure_residual_spans(problem))):
         blob = b"".join(rt.storage.read_chunks(residuals_key(job_id, j)))

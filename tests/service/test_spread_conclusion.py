@@ -124,3 +124,21 @@ def test_the_residual_chunks_on_other_workers_give_the_one_process_figure_data(r
     assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))  # the same numbers, to the bit
     assert sum(e["plots"] for e in stored["residuals"]) > 3 * 1500
     assert not rt.storage.exists(conclusion.residuals_key(job_id, 0))  # the parts went with the job's end
+
+
+def test_a_report_part_without_the_figure_section_still_gives_the_figure_data(rt, full_dir):  # noqa: F811
+    """A report part stored without the figures' radar − ADS-B section (by a worker of an earlier version): the
+    finish makes the section again, and the figure data is the one-process figure data."""
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    for k in step.chunks:
+        assert conclusion.conclude_part(rt, job_id, step.iteration, k)
+    assert rt.storage.delete_prefix(conclusion.adsb_figures_key(job_id)) == 1
+    jobs.clear_caches()
+    assert jobs.finish(rt, job_id, step.iteration)
+    key = get_job(rt, job_id).result_keys["figures"]
+    stored = json.loads(b"".join(rt.storage.read_chunks(key)).decode("utf-8"))
+    rec = recording.load_recording(*recording_files(full_dir))
+    outcome = estimator.run(rec, OPTIONS, n_chunks=3, corrected=False, figures=True)
+    assert stored["adsb_reference"]  # the scenario has ADS-B: the section is not empty
+    assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))
