@@ -52,6 +52,16 @@ def assert_corrected_as_one_process(rt, job_id, outcome):  # noqa: F811
             assert np.array_equal(stored.column(name).to_numpy(), values, equal_nan=True), (table, name)
 
 
+def assert_figures_as_one_process(rt, job_id, directory) -> dict:  # noqa: F811
+    """The job's stored figure data is the one-process figure data, to the bit; returns it."""
+    key = get_job(rt, job_id).result_keys["figures"]
+    stored = json.loads(b"".join(rt.storage.read_chunks(key)).decode("utf-8"))
+    rec = recording.load_recording(*recording_files(directory))
+    outcome = estimator.run(rec, OPTIONS, n_chunks=3, corrected=False, figures=True)
+    assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))
+    return stored
+
+
 def test_parts_on_other_workers_conclude_as_one_process(rt, full_dir):  # noqa: F811
     job_id = new_job(rt, full_dir)
     step = to_conclusion(rt, job_id)
@@ -117,11 +127,7 @@ def test_the_residual_chunks_on_other_workers_give_the_one_process_figure_data(r
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
     jobs.clear_caches()
     assert jobs.finish(rt, job_id, step.iteration)
-    key = get_job(rt, job_id).result_keys["figures"]
-    stored = json.loads(b"".join(rt.storage.read_chunks(key)).decode("utf-8"))
-    rec = recording.load_recording(*recording_files(full_dir))
-    outcome = estimator.run(rec, OPTIONS, n_chunks=3, corrected=False, figures=True)
-    assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))  # the same numbers, to the bit
+    stored = assert_figures_as_one_process(rt, job_id, full_dir)
     assert sum(e["plots"] for e in stored["residuals"]) > 3 * 1500
     assert not rt.storage.exists(conclusion.residuals_key(job_id, 0))  # the parts went with the job's end
 
@@ -136,9 +142,5 @@ def test_a_report_part_without_the_figure_section_still_gives_the_figure_data(rt
     assert rt.storage.delete_prefix(conclusion.adsb_figures_key(job_id)) == 1
     jobs.clear_caches()
     assert jobs.finish(rt, job_id, step.iteration)
-    key = get_job(rt, job_id).result_keys["figures"]
-    stored = json.loads(b"".join(rt.storage.read_chunks(key)).decode("utf-8"))
-    rec = recording.load_recording(*recording_files(full_dir))
-    outcome = estimator.run(rec, OPTIONS, n_chunks=3, corrected=False, figures=True)
+    stored = assert_figures_as_one_process(rt, job_id, full_dir)
     assert stored["adsb_reference"]  # the scenario has ADS-B: the section is not empty
-    assert stored == json.loads(json.dumps(jobs.json_safe(outcome.figures)))
