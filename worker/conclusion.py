@@ -13,23 +13,21 @@ any worker runs, in parallel, then the finish that stores the results::
 The report part is :func:`estimator.concluded_report`, a table part :func:`estimator.corrected_table`, a
 residual part :func:`estimator.figure_residuals` and the finish's figure data :func:`estimator.concluded_figures`:
 the report, the columns and the figure data of :func:`estimator.conclude` in one process, to the bit. A part is
-written once (a task run twice finds it stored and stops), as plain data (JSON, Parquet, ``.npz`` read without
-pickles); the finish makes a part that is missing (its task lost) itself, as the fuse does with a missing track
-part, so a job whose parts never ran concludes in its finish alone. The report travels as its JSON form, which the
-finish stores as the job's result.
+written once (a task run twice finds it stored and stops), as plain data (JSON, Parquet, a residual chunk as a
+:mod:`worker.artifacts` archive); the finish makes a part that is missing (its task lost) or unreadable itself,
+as the fuse does with a track part, so a job whose parts never ran concludes in its finish alone. The report
+travels as its JSON form, which the finish stores as the job's result.
 """
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import time
 from typing import Any
 
-import numpy as np
-
-from worker import jobs
+from worker import artifacts, jobs
+from worker.artifacts import ArtifactFormatError
 from worker.runtime import Runtime
 
 log = logging.getLogger("atcbias.worker")
@@ -124,10 +122,8 @@ def make_part(rt: Runtime, job_id: str, k: int, problem: Any, state: Any, hb: di
         arrays = estimator.figure_residuals(problem, state, k - RESIDUALS)
         if not hb["active"] or rt.storage.exists(part_key(job_id, k)):
             return False
-        buffer = io.BytesIO()
-        np.savez(buffer, **arrays)
         with rt.storage.writer(part_key(job_id, k)) as fh:
-            fh.write(buffer.getvalue())
+            fh.write(artifacts.dumps(arrays))
     else:
         table = PARTS[k]
         jobs._touch(rt, job_id, stage="correcting", step=f"{table} table")
@@ -173,9 +169,11 @@ def store_figures(rt: Runtime, job_id: str, problem: Any, state: Any, report: di
         adsb = estimator.concluded_report(problem, state)[1]
     chunks = []
     for j in range(len(estimator.figure_residual_spans(problem))):
-        blob = b"".join(rt.storage.read_chunks(residuals_key(job_id, j)))
-        with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
-            chunks.append({name: archive[name] for name in archive.files})
+        try:
+            chunks.append(artifacts.loads(b"".join(rt.storage.read_chunks(residuals_key(job_id, j))), dict))
+        except ArtifactFormatError as exc:
+            log.warning("job %s: residual chunk %d is unreadable (%s); recomputing it", job_id, j, exc)
+            chunks.append(estimator.figure_residuals(problem, state, j))
     figures = estimator.concluded_figures(problem, state, report, adsb=adsb, residuals=chunks)
     del chunks
     blob = json.dumps(jobs.json_safe(figures), allow_nan=False).encode("utf-8")

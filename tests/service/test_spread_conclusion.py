@@ -133,13 +133,16 @@ def test_the_residual_chunks_on_other_workers_give_the_one_process_figure_data(r
 
 
 def test_a_report_part_without_the_figure_section_still_gives_the_figure_data(rt, full_dir):  # noqa: F811
-    """A report part stored without the figures' radar − ADS-B section (by a worker of an earlier version): the
-    finish makes the section again, and the figure data is the one-process figure data."""
+    """A report part stored without the figures' radar − ADS-B section (by a worker of an earlier version) and a
+    residual chunk that cannot be read: the finish makes both again, and the figure data is the one-process
+    figure data."""
     job_id = new_job(rt, full_dir)
     step = to_conclusion(rt, job_id)
     for k in step.chunks:
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
     assert rt.storage.delete_prefix(conclusion.adsb_figures_key(job_id)) == 1
+    with rt.storage.writer(conclusion.residuals_key(job_id, 0)) as fh:
+        fh.write(b"not an archive")
     jobs.clear_caches()
     assert jobs.finish(rt, job_id, step.iteration)
     stored = assert_figures_as_one_process(rt, job_id, full_dir)
