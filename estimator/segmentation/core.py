@@ -51,6 +51,7 @@ first plot.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -185,11 +186,15 @@ def segment_track(t, xy, cov, channel, options: SegmentationOptions | None = Non
     return segment_tracks(np.zeros(t.shape[0], dtype=np.int64), t, xy, cov, channel, options)
 
 
-def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOptions | None = None) -> SegmentLabels:
+def segment_tracks(
+    track_index, t, xy, cov, channel, options: SegmentationOptions | None = None, *, threads: int | None = None
+) -> SegmentLabels:
     """Constant-velocity segments of many aircraft at once; segment ids are unique across tracks.
 
     ``track_index`` (n,) int aircraft label; the other arrays as in :func:`segment_track`. Plots may come in
-    any order. Cost O(n log n).
+    any order. Cost O(n log n). Aircraft are independent, so above ``PLOTS_PER_THREAD`` plots the compiled
+    core runs on groups of whole aircraft in ``threads`` threads at once (default numba's thread count,
+    ``NUMBA_NUM_THREADS``; the core releases the GIL); the result is the same to the bit for any count.
     """
     options = options or SegmentationOptions()
     track_index, t, xy, cov, channel = _validate(track_index, t, xy, cov, channel)
@@ -244,7 +249,7 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
         table=table,
         z_alpha=z_alpha,
     )
-    found, n_seg = _segment_core(plots, settings, starts, ends, n_ch_track.astype(np.int64))
+    found, n_seg = _segment_groups(plots, settings, starts, ends, n_ch_track.astype(np.int64), threads)
 
     # segments in order of (track, time); ids unique across tracks
     s_track, s_t0, s_t1 = found.track[:n_seg], found.t0[:n_seg], found.t1[:n_seg]
@@ -272,6 +277,41 @@ def segment_tracks(track_index, t, xy, cov, channel, options: SegmentationOption
         n_plots=found.n_plots[:n_seg][seg_order],
         track=tr_s[starts][trk],
     )
+
+
+PLOTS_PER_THREAD = 200_000
+"""Fewest plots per thread of :func:`segment_tracks`' compiled core (below it one thread does the work)."""
+
+
+def _segment_groups(plots: Plots, settings: Settings, starts, ends, n_ch, threads: int | None):
+    """:func:`_segment_core` on groups of whole aircraft in threads, its outputs joined as one call's: the
+    plots' segment ids offset by the segments of the groups before, the segments' track indices by their
+    aircraft. Groups are contiguous runs of aircraft of about equal plot counts."""
+    n = plots.t.shape[0]
+    threads = nb.get_num_threads() if threads is None else int(threads)
+    k = max(1, min(threads, n // PLOTS_PER_THREAD, starts.shape[0]))
+    if k == 1:
+        return _segment_core(plots, settings, starts, ends, n_ch)
+    cuts = np.unique(np.searchsorted(ends, np.linspace(0, n, k + 1)[1:-1], side="left") + 1)
+    edges = np.concatenate(([0], cuts[cuts < starts.shape[0]], [starts.shape[0]]))
+
+    def run(g: int):
+        a, b = int(edges[g]), int(edges[g + 1])
+        lo, hi = int(starts[a]), int(ends[b - 1])
+        part = Plots(*(f[lo:hi] for f in plots))
+        return _segment_core(part, settings, starts[a:b] - lo, ends[a:b] - lo, n_ch[a:b])
+
+    with ThreadPoolExecutor(max_workers=len(edges) - 1) as pool:
+        results = list(pool.map(run, range(len(edges) - 1)))
+    seg, per_segment, n_seg = [], [], 0
+    for g, (found, m) in enumerate(results):
+        seg.append(np.where(found.seg >= 0, found.seg + n_seg, -1))
+        per_segment.append([f[:m] for f in found[2:]])
+        per_segment[-1][0] = per_segment[-1][0] + edges[g]  # track index
+        n_seg += m
+    joined = [np.concatenate(cols) for cols in zip(*per_segment)]
+    reason = np.concatenate([found.reason for found, _ in results])
+    return _Found(np.concatenate(seg), reason, *joined), n_seg
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -686,7 +726,7 @@ def _segment_interval(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf):
     return head
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)
 def _segment_core(plots, settings, starts, ends, n_ch):
     """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted ``plots`` (n,) (:class:`Plots`,
     ``lch`` renumbered 0..C-1 per aircraft) with ``n_ch[tr]`` channels, tested with ``settings``

@@ -559,6 +559,22 @@ def test_segment_tracks_equals_per_track_calls(turning):
     assert np.unique(res.segment[res.segment >= 0]).size == res.n_segments
 
 
+@pytest.mark.parametrize("threads", [2, 3, 7])
+def test_segment_tracks_in_threads_is_one_thread_to_the_bit(turning, monkeypatch, threads):
+    """The compiled core on groups of whole aircraft in threads (a small ``PLOTS_PER_THREAD`` so that the
+    fixture's tracks split into ``threads`` groups) gives every output array of one thread, to the bit."""
+    import estimator.segmentation.core as core
+
+    _, cat, one = turning
+    monkeypatch.setattr(core, "PLOTS_PER_THREAD", cat["t"].size // threads)
+    many = segment_tracks(
+        cat["track"], cat["t"] + EPOCH, cat["xy"] + FAR, cat["cov"], cat["channel"], threads=threads
+    )
+    assert one.n_segments > 3 * threads
+    for name in SegmentLabels.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(many, name), getattr(one, name), err_msg=name)
+
+
 def test_translation_invariance_large_coordinates():
     """Epoch times and far-off coordinates give the same result as small ones (no cancellation)."""
     rng = np.random.default_rng(9)
