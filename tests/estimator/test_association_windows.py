@@ -312,3 +312,35 @@ def test_input_labels_are_kept_across_windows():
     assert windowed.report.aircraft == whole.report.aircraft
     assert windowed.report.new_aircraft == whole.report.new_aircraft == windowed.report.aircraft - len(keep)
     _assert_every_row_counted(windowed)
+
+
+def _changes_by_counting(first: np.ndarray, second: np.ndarray) -> int:
+    """The count of :func:`assignment_changes` by direct tallies of the label pairs (the reference)."""
+    from collections import Counter
+
+    one_side = sum((a != "") != (b != "") for a, b in zip(first, second))
+    pairs = Counter((a, b) for a, b in zip(first, second) if a != "" and b != "")
+    best: dict[str, int] = {}
+    for (a, _), n in pairs.items():
+        best[a] = max(best.get(a, 0), n)
+    return one_side + sum(pairs.values()) - sum(best.values())
+
+
+def test_assignment_changes_count_rows_that_changed_aircraft():
+    from estimator.preparation import assignment_changes
+
+    rng = np.random.default_rng(11)
+    first = np.array([f"A{k:03d}" for k in rng.integers(0, 300, 20_000)])
+    renamed = np.char.add("second-", first)  # the same aircraft under other names: nothing changed
+    assert assignment_changes(first, renamed) == 0
+    moved = renamed.copy()
+    rows = np.flatnonzero(first == first[0])[:5]
+    moved[rows] = renamed[first != first[0]][0]  # five rows of one aircraft given to another
+    assert assignment_changes(first, moved) == 5
+    noisy = moved.copy()
+    noisy[rng.choice(noisy.size, 700, replace=False)] = ""  # rows left unassociated the second time
+    first_gaps = first.copy()
+    first_gaps[rng.choice(first.size, 300, replace=False)] = ""
+    shuffled = np.where(rng.random(first.size) < 0.02, rng.permutation(noisy), noisy)
+    for a, b in ((first, noisy), (first_gaps, shuffled), (shuffled, first_gaps)):
+        assert assignment_changes(a, b) == _changes_by_counting(a, b)
