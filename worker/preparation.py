@@ -12,7 +12,8 @@ traffic has twelve) the preparation is not one step of one worker but the rounds
 then the passes go on as for any job (:mod:`worker.jobs`). Without re-association the first round ends the
 preparation. A recording of one window is prepared in one step by the job's first worker, as before.
 
-Everything a round leaves is plain data in storage (NumPy archives read without pickle, JSON), under the job's
+Everything a round leaves is plain data in storage (:mod:`worker.artifacts` archives, read without pickle and
+checked for their format and damage; JSON), under the job's
 ``prepared/`` folder, which goes when the job ends; a window's labels are written once (a task run twice finds
 them and stops). :func:`pending` tells, from what storage holds, where a job's preparation stands, so a job
 resumed by the sweep goes on from there; ``prepare_round`` computes a window that is missing (its task lost)
@@ -22,16 +23,14 @@ so the problem equals the one-process one.
 
 from __future__ import annotations
 
-import io
 import logging
 import threading
 import time
 from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
-from worker import jobs
+from worker import artifacts, jobs
+from worker.artifacts import ArtifactFormatError
 from worker.runtime import Runtime
 
 if TYPE_CHECKING:
@@ -149,11 +148,8 @@ def _store_window(rt: Runtime, job_id: str, round_: int, labels: WindowLabels) -
     key = window_key(job_id, round_, labels.window.index)
     if rt.storage.exists(key):
         return False
-    buffer = io.BytesIO()
-    arrays: dict[str, Any] = labels.to_arrays()
-    np.savez(buffer, **arrays)
     with rt.storage.writer(key) as fh:
-        fh.write(buffer.getvalue())
+        fh.write(artifacts.dumps(labels))
     return True
 
 
@@ -164,11 +160,14 @@ def _stored_window(rt: Runtime, job_id: str, round_: int, k: int) -> WindowLabel
     if not rt.storage.exists(key):
         return None
     try:
-        with np.load(io.BytesIO(b"".join(rt.storage.read_chunks(key))), allow_pickle=False) as archive:
-            return WindowLabels.from_arrays(archive)
-    except (ValueError, KeyError, OSError) as exc:
+        labels = artifacts.loads(b"".join(rt.storage.read_chunks(key)), WindowLabels)
+    except ArtifactFormatError as exc:
         log.warning("job %s: window %d of round %d is unreadable (%s); associating it again", job_id, k, round_, exc)
         return None
+    if labels.window.index != k:
+        log.warning("job %s: window %d of round %d holds another window; associating it again", job_id, k, round_)
+        return None
+    return labels
 
 
 def _tell(rt: Runtime, job_id: str, options: EstimationOptions) -> Any:
@@ -258,6 +257,7 @@ def _parts(
         if labels is None:
             log.warning("job %s: window %d of round %d missing; associating it here", job_id, w.index, round_)
             labels = associate_part(rec, options, atmosphere, w, offsets)
+            rt.storage.delete_prefix(window_key(job_id, round_, w.index))  # an unreadable one is replaced
             _store_window(rt, job_id, round_, labels)
         parts.append(labels)
     return parts

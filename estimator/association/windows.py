@@ -7,8 +7,8 @@ windows' labels are put together (:func:`stitch`). A recording shorter than one 
 :func:`estimator.association.associate` runs exactly as without windows.
 
 The three functions are the API of a fan-out: each :func:`associate_window` may run as its own task on
-another host, return its :class:`WindowLabels` as a NumPy archive (:meth:`WindowLabels.to_arrays`, no pickle)
-and one task :func:`stitch` them. Stable names and fields:
+another host and return its :class:`WindowLabels` (plain arrays, no object dtype: the service stores them as
+its artifacts, without pickle), and one task :func:`stitch` them. Stable names and fields:
 
 * ``Window(index, start, end, lo, hi)``: core ``[start, end)`` (s, the input's ``time`` stamps), rows read
   ``[lo, hi)``; window 0 also reads (and its core holds) the rows without a finite time;
@@ -81,9 +81,6 @@ __all__ = [
 MIN_SHARED_ROWS = 3
 """Fewest overlap rows two local aircraft of neighbouring windows must share to be joined."""
 
-_FIELDS = ("rows", "aircraft", "status", "core", "channel")
-_DTYPES = {"rows": np.int64, "aircraft": np.int64, "status": np.int8, "core": np.bool_, "channel": np.int16}
-
 
 @dataclass(frozen=True)
 class Window:
@@ -113,37 +110,6 @@ class WindowLabels:
     def n_aircraft(self) -> int:
         """Local aircraft (A)."""
         return int(self.aircraft_label.shape[0])
-
-    def to_arrays(self) -> dict[str, np.ndarray]:
-        """Named arrays for ``np.savez`` (no object arrays): ``window`` float64 (5,) ``[index, start, end, lo,
-        hi]``, ``<table>.<field>`` per table and field, ``aircraft_label`` (A,) ``<U``, ``timing_names`` (k,)
-        ``<U`` and ``timing_seconds`` (k,) float64."""
-        w = self.window
-        out: dict[str, np.ndarray] = {"window": np.array([w.index, w.start, w.end, w.lo, w.hi], dtype=np.float64)}
-        for name in _FIELDS:
-            for table, arr in getattr(self, name).items():
-                out[f"{table}.{name}"] = np.asarray(arr, dtype=_DTYPES[name])
-        out["aircraft_label"] = np.asarray(self.aircraft_label, dtype=np.str_).reshape(-1)
-        if out["aircraft_label"].dtype.itemsize == 0:
-            out["aircraft_label"] = out["aircraft_label"].astype("<U1")
-        out["timing_names"] = np.array(list(self.timings), dtype="<U32").reshape(-1)
-        out["timing_seconds"] = np.array(list(self.timings.values()), dtype=np.float64)
-        return out
-
-    @classmethod
-    def from_arrays(cls, arrays) -> "WindowLabels":
-        """The inverse of :meth:`to_arrays` (a dict or an ``np.load`` archive)."""
-        w = np.asarray(arrays["window"], dtype=np.float64)
-        out = cls(window=Window(int(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4])))
-        for key in arrays.keys() if hasattr(arrays, "keys") else arrays:
-            table, _, name = key.partition(".")
-            if name in _FIELDS:
-                getattr(out, name)[table] = np.asarray(arrays[key], dtype=_DTYPES[name])
-        out.aircraft_label = np.asarray(arrays["aircraft_label"], dtype=np.str_)
-        out.timings = {
-            str(k): float(v) for k, v in zip(arrays["timing_names"].tolist(), arrays["timing_seconds"].tolist())
-        }
-        return out
 
 
 def window_channels(setup: SensorSetup) -> list[tuple[str, str, str]]:

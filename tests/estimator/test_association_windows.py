@@ -10,13 +10,12 @@
   scenario in 1800 s windows is marked slow);
 - the stitching rules on hand-made windows: mutual majority, a conflict joins only the best pair, two
   input labels are never joined;
-- WindowLabels round trip through np.savez / np.load(allow_pickle=False).
+- WindowLabels are plain arrays (no object dtype), and windows associated separately stitch to the whole run.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 
 import numpy as np
@@ -244,28 +243,17 @@ def test_unassociated_rows_keep_their_status_of_the_core_window():
     _assert_every_row_counted(res)
 
 
-def test_window_labels_round_trip_through_a_numpy_archive_without_pickle(hours5):
+def test_window_labels_are_plain_arrays_and_stitch_from_separate_runs(hours5):
+    """What a window task hands on is plain data (no object arrays: workers store it without pickle), and
+    windows associated each on their own stitch to the whole run's result."""
     rec, _, windowed, windows = hours5
     options = AssociationOptions(window_s=1800.0, window_overlap_s=900.0)
-    parts = []
-    for w in windows[:3]:
-        part = associate_window(rec, w, options)
-        buf = io.BytesIO()
-        np.savez(buf, **part.to_arrays())
-        buf.seek(0)
-        with np.load(buf, allow_pickle=False) as archive:
-            back = WindowLabels.from_arrays(archive)
-        assert back.window == part.window and back.timings == part.timings
-        assert np.array_equal(back.aircraft_label, part.aircraft_label)
+    parts = [associate_window(rec, w, options) for w in windows]
+    for part in parts:
+        assert part.aircraft_label.dtype.kind == "U"
         for name in ("rows", "aircraft", "status", "core", "channel"):
-            a, b = getattr(part, name), getattr(back, name)
-            assert a.keys() == b.keys()
-            for t in a:
-                assert a[t].dtype == b[t].dtype and np.array_equal(a[t], b[t]), (name, t)
-        parts.append(back)
+            assert all(not a.dtype.hasobject for a in getattr(part, name).values()), name
     assert parts[0].rows["radar"].size > 0 and parts[0].n_aircraft > 0
-    # the round-tripped parts of every window stitch to the same result as associate
-    parts += [associate_window(rec, w, options) for w in windows[3:]]
     _same_result(windowed, stitch(rec, parts, options))
 
 

@@ -567,9 +567,7 @@ def test_segment_tracks_in_threads_is_one_thread_to_the_bit(turning, monkeypatch
 
     _, cat, one = turning
     monkeypatch.setattr(core, "PLOTS_PER_THREAD", cat["t"].size // threads)
-    many = segment_tracks(
-        cat["track"], cat["t"] + EPOCH, cat["xy"] + FAR, cat["cov"], cat["channel"], threads=threads
-    )
+    many = segment_tracks(cat["track"], cat["t"] + EPOCH, cat["xy"] + FAR, cat["cov"], cat["channel"], threads=threads)
     assert one.n_segments > 3 * threads
     for name in SegmentLabels.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(many, name), getattr(one, name), err_msg=name)

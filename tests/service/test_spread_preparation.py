@@ -27,7 +27,7 @@ from tests.service.test_worker_steps import (
     rt,  # noqa: F401  (fixture)
     stored_report,
 )
-from worker import jobs, preparation
+from worker import artifacts, jobs, preparation
 
 WINDOW_S = 1800.0
 OPTIONS = {"iterations": 2, "association_window_s": WINDOW_S}
@@ -74,10 +74,11 @@ def test_windows_are_associated_by_other_workers_and_the_report_is_the_one_proce
             jobs.clear_caches()  # each window on a worker of its own
             assert preparation.associate_window(rt, job_id, round_, k)
             assert not preparation.associate_window(rt, job_id, round_, k)  # run twice: stored once
-        # the labels travel as a plain NumPy archive
+        # the labels travel as a worker.artifacts archive (npz, read without pickle)
         blob = b"".join(rt.storage.read_chunks(preparation.window_key(job_id, round_, 0)))
         with np.load(io.BytesIO(blob), allow_pickle=False) as archive:
-            assert WindowLabels.from_arrays(archive).window.index == 0
+            assert "header" in archive.files
+        assert artifacts.loads(blob, WindowLabels).window.index == 0
         jobs.clear_caches()
         step = preparation.prepare_round(rt, job_id, round_)
         if round_ == 1:
@@ -114,6 +115,33 @@ def test_a_lost_window_is_associated_by_the_round_and_a_resumed_job_goes_on(rt, 
     assert jobs.advance(rt, job_id, token).kind == "associate"  # round 2 still to do
     step = preparation.prepare_round(rt, job_id, 2)
     assert step.kind == "iterate"
+    assert finish_job(rt, job_id, step)
+    assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))
+
+
+@pytest.mark.parametrize("damage", [b"not an archive", "bare npz"])
+def test_an_unreadable_window_is_associated_again_by_the_round(rt, long_dir, damage):  # noqa: F811
+    """A stored window that is not an artifact of this version (damaged, or the bare ``np.savez`` of an earlier
+    worker version) is associated again by the round's serial step; the report is the one-process one."""
+    job_id = new_job(rt, long_dir, options=OPTIONS)
+    step = jobs.advance(rt, job_id, None)
+    for k in step.chunks:
+        assert preparation.associate_window(rt, job_id, 1, k)
+    key = preparation.window_key(job_id, 1, 1)
+    if damage == "bare npz":
+        buffer = io.BytesIO()
+        np.savez(buffer, window=np.array([1.0, 0.0, 1.0, 0.0, 1.0]))
+        damage = buffer.getvalue()
+    rt.storage.delete_prefix(key)
+    with rt.storage.writer(key) as fh:
+        fh.write(damage)
+    assert preparation._stored_window(rt, job_id, 1, 1) is None
+    step = preparation.prepare_round(rt, job_id, 1)
+    assert step.kind == "associate" and step.round == 2
+    assert artifacts.loads(b"".join(rt.storage.read_chunks(key)), WindowLabels).window.index == 1  # stored again
+    for k in step.chunks:
+        assert preparation.associate_window(rt, job_id, 2, k)
+    step = preparation.prepare_round(rt, job_id, 2)
     assert finish_job(rt, job_id, step)
     assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))
 
