@@ -392,20 +392,19 @@ def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
     each first-pass aircraft is matched to the second-pass label most of its rows carry).
 
     With ``n_ab`` the rows labelled ``a`` first and ``b`` second (both labelled), the count is the rows
-    labelled in one labelling only plus ``Σ_a (Σ_b n_ab − max_b n_ab)``. The labels are coded by
-    :func:`estimator.encoding.factorize` and each pair by one integer, so no string of the rows is joined or
+    labelled in one labelling only plus ``Σ_a (Σ_b n_ab − max_b n_ab)``. The label pairs are coded by
+    :func:`estimator.encoding.factorize_pairs` (one integer per row), so no string of the rows is joined or
     sorted. Shapes: (n,), (n,) text."""
     first, second = np.asarray(first), np.asarray(second)
     labelled_first, labelled_second = first != "", second != ""
     both = labelled_first & labelled_second
     changed = int(np.sum(labelled_first != labelled_second))
     if both.any():
-        _, a = factorize(first[both])
-        names_b, b = factorize(second[both])
-        pairs, counts = np.unique(a * max(len(names_b), 1) + b, return_counts=True)
-        owner = pairs // max(len(names_b), 1)
+        pairs, pair = factorize_pairs(first[both], second[both])
+        counts = np.bincount(pair, minlength=len(pairs))
+        _, owner = np.unique([a for a, _ in pairs], return_inverse=True)  # each pair's first-pass aircraft
         best = np.zeros(int(owner.max()) + 1, dtype=np.int64)
-        np.maximum.at(best, owner, counts)
+        np.maximum.at(best, owner.reshape(-1), counts)
         changed += int(both.sum()) - int(best.sum())
     return changed
 
