@@ -160,14 +160,10 @@ def _stored_window(rt: Runtime, job_id: str, round_: int, k: int) -> WindowLabel
     if not rt.storage.exists(key):
         return None
     try:
-        labels = artifacts.loads(b"".join(rt.storage.read_chunks(key)), WindowLabels)
+        return artifacts.loads(b"".join(rt.storage.read_chunks(key)), WindowLabels)
     except ArtifactFormatError as exc:
         log.warning("job %s: window %d of round %d is unreadable (%s); associating it again", job_id, k, round_, exc)
         return None
-    if labels.window.index != k:
-        log.warning("job %s: window %d of round %d holds another window; associating it again", job_id, k, round_)
-        return None
-    return labels
 
 
 def _tell(rt: Runtime, job_id: str, options: EstimationOptions) -> Any:
