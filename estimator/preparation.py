@@ -389,23 +389,18 @@ def first_estimate_offsets(
 
 def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
     """Rows whose aircraft differs between two labellings of the same rows (labels are arbitrary names:
-    each first-pass aircraft is matched to the second-pass label most of its rows carry).
-
-    With ``n_ab`` the rows labelled ``a`` first and ``b`` second (both labelled), the count is the rows
-    labelled in one labelling only plus ``Σ_a (Σ_b n_ab − max_b n_ab)``. The label pairs are coded by
-    :func:`estimator.encoding.factorize_pairs` (one integer per row), so no string of the rows is joined or
-    sorted. Shapes: (n,), (n,) text."""
-    first, second = np.asarray(first), np.asarray(second)
-    labelled_first, labelled_second = first != "", second != ""
-    both = labelled_first & labelled_second
-    changed = int(np.sum(labelled_first != labelled_second))
+    each first-pass aircraft is matched to the second-pass label most of its rows carry)."""
+    both = (first != "") & (second != "")
+    changed = int(np.sum((first != "") != (second != "")))
     if both.any():
-        pairs, pair = factorize_pairs(first[both], second[both])
-        counts = np.bincount(pair, minlength=len(pairs))
-        _, owner = np.unique([a for a, _ in pairs], return_inverse=True)  # each pair's first-pass aircraft
-        best = np.zeros(int(owner.max()) + 1, dtype=np.int64)
-        np.maximum.at(best, owner.reshape(-1), counts)
-        changed += int(both.sum()) - int(best.sum())
+        pairs, counts = np.unique(
+            np.char.add(np.char.add(first[both].astype(str), "\x1f"), second[both].astype(str)), return_counts=True
+        )
+        owner = np.array([p.split("\x1f")[0] for p in pairs])
+        best: dict[str, int] = {}
+        for o, c in zip(owner, counts):
+            best[o] = max(best.get(o, 0), int(c))
+        changed += int(both.sum()) - sum(best.values())
     return changed
 
 
