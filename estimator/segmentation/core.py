@@ -290,8 +290,10 @@ def _segment_groups(plots: Plots, settings: Settings, starts, ends, n_ch, thread
     n = plots.t.shape[0]
     threads = nb.get_num_threads() if threads is None else int(threads)
     k = max(1, min(threads, n // PLOTS_PER_THREAD, starts.shape[0]))
+    seg = np.empty(n, dtype=np.int64)
+    reason = np.empty(n, dtype=np.int8)
     if k == 1:
-        return _segment_core(plots, settings, starts, ends, n_ch)
+        return _segment_core(plots, settings, starts, ends, n_ch, seg, reason)
     cuts = np.unique(np.searchsorted(ends, np.linspace(0, n, k + 1)[1:-1], side="left") + 1)
     edges = np.concatenate(([0], cuts[cuts < starts.shape[0]], [starts.shape[0]]))
 
@@ -299,19 +301,20 @@ def _segment_groups(plots: Plots, settings: Settings, starts, ends, n_ch, thread
         a, b = int(edges[g]), int(edges[g + 1])
         lo, hi = int(starts[a]), int(ends[b - 1])
         part = Plots(*(f[lo:hi] for f in plots))
-        return _segment_core(part, settings, starts[a:b] - lo, ends[a:b] - lo, n_ch[a:b])
+        found, m = _segment_core(part, settings, starts[a:b] - lo, ends[a:b] - lo, n_ch[a:b], seg[lo:hi], reason[lo:hi])
+        return lo, found[2:], m  # the per-plot outputs are already in place
 
     with ThreadPoolExecutor(max_workers=len(edges) - 1) as pool:
         results = list(pool.map(run, range(len(edges) - 1)))
-    seg, per_segment, n_seg = [], [], 0
-    for g, (found, m) in enumerate(results):
-        seg.append(np.where(found.seg >= 0, found.seg + n_seg, -1))
-        per_segment.append([f[:m] for f in found[2:]])
+    per_segment, n_seg = [], 0
+    for g, (lo, per_seg, m) in enumerate(results):
+        hi = int(ends[edges[g + 1] - 1])
+        np.add(seg[lo:hi], n_seg, out=seg[lo:hi], where=seg[lo:hi] >= 0)
+        per_segment.append([f[:m] for f in per_seg])
         per_segment[-1][0] = per_segment[-1][0] + edges[g]  # track index
         n_seg += m
     joined = [np.concatenate(cols) for cols in zip(*per_segment)]
-    reason = np.concatenate([found.reason for found, _ in results])
-    return _Found(np.concatenate(seg), reason, *joined), n_seg
+    return _Found(seg, reason, *joined), n_seg
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -727,17 +730,21 @@ def _segment_interval(plots, settings, fits, g0, g1, gk, gk_ok, parts, buf):
 
 
 @nb.njit(cache=True, nogil=True)
-def _segment_core(plots, settings, starts, ends, n_ch):
+def _segment_core(plots, settings, starts, ends, n_ch, seg, reason):
     """Steps 1-6 for every aircraft ``[starts[tr], ends[tr])`` of the sorted ``plots`` (n,) (:class:`Plots`,
     ``lch`` renumbered 0..C-1 per aircraft) with ``n_ch[tr]`` channels, tested with ``settings``
-    (:class:`Settings`). Returns :class:`_Found` and the number of segments ``n_seg``.
+    (:class:`Settings`). The plots' segment ids and reasons are written into ``seg`` (n,) int64 and ``reason``
+    (n,) int8 (views of the caller's arrays, so that groups in threads fill one array). Returns
+    :class:`_Found` (holding those two) and the number of segments ``n_seg``.
     """
     t = plots.t
     n = t.shape[0]
     max_seg = n // settings.min_plots + 1
+    seg[:] = -1
+    reason[:] = 0
     found = _Found(
-        -np.ones(n, dtype=np.int64),
-        np.zeros(n, dtype=np.int8),
+        seg,
+        reason,
         np.zeros(max_seg, dtype=np.int64),
         np.zeros(max_seg),
         np.zeros(max_seg),
