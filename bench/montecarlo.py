@@ -146,15 +146,15 @@ def estimate_with_nees(recording, options, truth: dict):
 
 
 def radar_data_bounds(recording, options: dict | None) -> dict[tuple[str, ...], float]:
-    """The CRLB of every radar term and transponder delay given the radar data alone, where the mode estimates
-    them from the radar data alone: staged mode on a recording with ADS-B or WAM (the paper's order, Fig. 1: radar
-    biases first, from radar measurements only, then ADS-B and WAM against the corrected radars). Keys
-    ``(sensor, channel, term)`` and ``(target, delay term)``; empty where the report's own bound is the one
-    (joint mode, or radar data only).
+    """The CRLB of every radar channel term given the radar data alone, where the mode estimates them from the
+    radar data alone: staged mode on a recording with ADS-B or WAM (the paper's order, Fig. 1: radar biases
+    first, from radar measurements only, then ADS-B and WAM against the corrected radars). Keys
+    ``(sensor, channel, term)``; empty where the report's own bound is the one (joint mode, or radar data only).
 
     Time biases are left out: with ADS-B their reference is GPS time (fleet-mean ADS-B latency 0), which both
     modes take from the ADS-B data, while the radar data alone fix them only relative to each other (mean radar
-    time bias 0), a bound of another quantity. They keep the report's bound."""
+    time bias 0), a bound of another quantity. They keep the report's bound. So do the transponder delays, which
+    the staged ADS-B/WAM stage takes again on all of each aircraft's data."""
     from dataclasses import replace
 
     import estimator
@@ -170,10 +170,6 @@ def radar_data_bounds(recording, options: dict | None) -> dict[tuple[str, ...], 
                 continue
             if ch.channel in ("psr", "ssr", "modes") and ch.terms[name].crlb_sigma is not None:
                 out[(ch.sensor, ch.channel, name)] = float(ch.terms[name].crlb_sigma)
-    for tg in report.targets:
-        for name, term in tg.terms.items():
-            if name.endswith("transponder_delay_m") and term.crlb_sigma is not None:
-                out[(tg.target, name)] = float(term.crlb_sigma)
     return out
 
 

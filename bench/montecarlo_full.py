@@ -151,6 +151,7 @@ def run(preset: str = "full", seeds=range(10), modes=("staged", "joint"), verbos
             "wam_time": {
                 "n": int(wz.size),
                 "max_abs_z": float(np.max(np.abs(wz))),
+                "rms_normalised": float(np.sqrt(np.mean(wz**2))),
                 "coverage95": float(np.mean(np.abs(wz) <= Z95)),
             },
             "radar": radar,
@@ -180,7 +181,9 @@ def format_result(res: dict) -> str:
             f"  WAM cells: {c['n']} cell-runs, RMS error {c['rms_error_m']:.2f} m, RMS z "
             f"{c['rms_normalised']:.2f}, 95% coverage {c['coverage95']:.2f}"
         )
-        lines.append(f"  WAM time bias: max |z| {w['max_abs_z']:.2f}, 95% coverage {w['coverage95']:.2f}")
+        lines.append(
+            f"  WAM time bias: max |z| {w['max_abs_z']:.2f}, RMS z {w['rms_normalised']:.2f}, 95% coverage {w['coverage95']:.2f}"
+        )
         for name, s in r["radar"].items():
             lines.append(
                 f"  radar {name:<22} RMS error {s['rms_error']:.4g}  RMS/CRLB {s['rms_over_crlb']:.2f}"

@@ -237,6 +237,49 @@ def _rowsum_product(
     return out
 
 
+@dataclass(frozen=True)
+class ConstrainedInverse:
+    """P_c = P − P Cᵀ (C P Cᵀ)⁻¹ C P (n,n), P = Λ⁻¹ through ``arrow``: the covariance of the Gaussian (Λ, η)
+    subject to q linear constraints C δ = c0 (C (q,n), q small), applied without forming P or P_c.
+
+    With E = P Cᵀ (C P Cᵀ)⁻¹ (n,q): P_c b = P b − E (Cᵀ)ᵀP b, and for M (n,k)
+    diag(P_c M Mᵀ P_c) = diag(P M Mᵀ P) − 2 rowsum(E ∘ P M Fᵀ) + rowsum(E F Fᵀ ∘ E),  F = (P Cᵀ)ᵀ M (q,k).
+    """
+
+    arrow: ArrowheadInformation
+    PC: np.ndarray  # (n,q) P Cᵀ
+    E: np.ndarray  # (n,q) P Cᵀ (C P Cᵀ)⁻¹
+
+    @classmethod
+    def of(cls, arrow: ArrowheadInformation, C: np.ndarray) -> ConstrainedInverse:
+        PC = arrow.solve(C.T).reshape(arrow.n, C.shape[0])
+        E = np.linalg.solve(C @ PC, PC.T).T if C.shape[0] else PC
+        return cls(arrow=arrow, PC=PC, E=E)
+
+    def solution(self, eta: np.ndarray, C: np.ndarray, c0: np.ndarray) -> np.ndarray:
+        """δ (n,) = P η − E (C P η − c0), the maximiser subject to C δ = c0."""
+        delta = self.arrow.solve(eta)
+        return delta - self.E @ (C @ delta - c0) if C.shape[0] else delta
+
+    def apply(self, b: np.ndarray) -> np.ndarray:
+        """P_c b for b (n,) or (n,k)."""
+        return self.arrow.solve(b) - self.E @ (self.PC.T @ b)
+
+    def diagonal(self) -> np.ndarray:
+        """(n,) diag P_c."""
+        return self.arrow.inverse_diagonal() - np.einsum("iq,iq->i", self.E, self.PC)
+
+    def quadratic_diagonal(self, M: scipy.sparse.csr_array) -> np.ndarray:
+        """(n,) diag(P_c M Mᵀ P_c) for M (n,k) sparse."""
+        M = scipy.sparse.csr_array(M)
+        out = self.arrow.quadratic_diagonal(M)
+        if self.E.shape[1] == 0:
+            return out
+        F = np.asarray((M.T @ self.PC).T)  # (q,k)
+        PMFt = self.arrow.solve(np.asarray(M @ F.T)).reshape(self.arrow.n, -1)  # (n,q) P M Fᵀ
+        return out - 2.0 * np.einsum("iq,iq->i", self.E, PMFt) + np.einsum("iq,iq->i", self.E @ (F @ F.T), self.E)
+
+
 def constrained_solution(
     arrow: ArrowheadInformation, eta: np.ndarray, C: np.ndarray, c0: np.ndarray, block: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -263,6 +306,7 @@ def constrained_solution(
 
 __all__ = [
     "ArrowheadInformation",
+    "ConstrainedInverse",
     "constrained_solution",
     "owners",
     "sparse_information",

@@ -22,8 +22,9 @@ Passes of the radar phase (Gauss–Newton, each followed by correction and re-pr
    into the next pass's weights.
 
 In ``staged`` mode the ``adsb_wam`` phase follows: ADS-B and WAM track stages (3.5, 3.8) on the
-bias-corrected radar data and their sensor stages (3.6, 3.9; :func:`~estimator.sensor_fusion.
-fuse_adsb_wam_staged`); in ``joint`` mode every sensor is in the radar phase's passes.
+bias-corrected radar data and their sensor stages (3.6, 3.9), with the aircraft's transponder delays (3.4)
+taken again on all of its data (:func:`~estimator.sensor_fusion.fuse_adsb_wam_staged`); in ``joint`` mode
+every sensor is in the radar phase's passes.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from estimator.correction import correct
 from estimator.day_from_radar import day_step, estimates_from_radar, problem_at, reference_day
 from estimator.heights import CONVENTION, HeightModel
 from estimator.options import EstimationOptions
-from estimator.problem import Problem
+from estimator.problem import N_TERMS, Problem
 from estimator.preparation import PREPARING_SHARE, PREPARING_STEPS, associated, has_unlabelled_rows, prepare
 from estimator.preparation import assignment_changes as _assignment_changes
 from estimator.reporting import build_report
@@ -205,9 +206,10 @@ def _fuse_adsb_wam(problem: Problem, state: State, parts: list[TrackPart]) -> St
     result = fuse_adsb_wam_staged(problem, x_radar_frame, parts, state.theta_cov, state.radar_sigma, joint_bound=done)
     adsb_wam_noise, adsb_wam_sums = _updated_adsb_wam_noise(state.adsb_wam_noise, parts)
     velocity, position = segment_kinematics(state, parts)
-    nr = problem.index.radar_size
+    nt, nr = N_TERMS * problem.index.n_channels, problem.index.radar_size
     observable = result.observable.copy()
-    observable[:nr] = state.radar_observable[:nr]
+    observable[:nt] = state.radar_observable[:nt]  # the channel terms are the radar stage's
+    observable[nt:nr] |= state.radar_observable[nt:nr]  # the delays' data only grew
     timings = dict(state.timings)
     timings["adsb_wam"] = timings.get("adsb_wam", 0.0) + _time.perf_counter() - t0
     history = state.history + [{"stage": "adsb_wam", "iteration": it, "adsb_wam_noise": adsb_wam_noise.tolist()}]

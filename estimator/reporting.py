@@ -244,8 +244,10 @@ SIGMA_DEFINITION = (
     "sigma: the estimator's 1-sigma. Radar terms and transponder delays: sigma_post x sqrt(max(1, chi2/dof)) of "
     "the channel's residuals, sigma_post the radar stage's posterior (= crlb_sigma on radar-only data and in "
     "joint mode; in staged mode with ADS-B/WAM the radar stage uses the radar data only, so sigma may exceed "
-    "crlb_sigma beyond that factor). ADS-B/WAM terms in staged mode: their stage's posterior with the radar's "
-    "uncertainty carried in (consider covariance). crlb_sigma: the Cramer-Rao bound of the joint problem of "
+    "crlb_sigma beyond that factor). ADS-B/WAM terms, and transponder delays, in staged mode with ADS-B/WAM: "
+    "the ADS-B/WAM stage's posterior on all of the aircraft's data with the radar channel terms' uncertainty "
+    "carried in (consider covariance); delays widened as above. crlb_sigma: the Cramer-Rao bound of the joint "
+    "problem of "
     "this data set (all sensors and segments)."
 )
 

@@ -22,6 +22,11 @@ inverse is the Cramér-Rao bound of this data set (note 9).
 The information is held sparse and solved through its arrowhead structure (:mod:`estimator.arrowhead`):
 each aircraft's own terms (its delays, its ADS-B time bias) are eliminated aircraft by aircraft onto the
 shared sensor terms, so the memory grows with the number of aircraft, not with its square.
+
+In staged mode the ADS-B/WAM stage (:func:`fuse_adsb_wam_staged`) holds the radar channel terms and solves
+every aircraft's own terms again, the delays among them: the target stage (3.4) on all of the aircraft's
+data, where the paper's uses its radar plots alone. On 30 seeds of the ``full`` scenario that takes the
+delays' RMS error from 1.23 to 1.00 of the joint bound (``python -m bench.montecarlo --preset full``).
 """
 
 from __future__ import annotations
@@ -31,7 +36,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 
-from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
+from estimator.arrowhead import (
+    ArrowheadInformation,
+    ConstrainedInverse,
+    constrained_solution,
+    owners,
+    sparse_information,
+)
 from estimator.problem import MODE_NONE, N_TERMS, Problem
 from estimator.track_stage import TrackPart
 from estimator.types import RadarTerm
@@ -226,17 +237,22 @@ def fuse_adsb_wam_staged(
     radar_sigma: np.ndarray,
     joint_bound: bool = True,
 ) -> FusionResult:
-    """ADS-B/WAM sensor and target stages with the radar biases fixed (paper 3.5–3.9, staged mode).
+    """ADS-B/WAM sensor and target stages with the radar channel biases fixed (paper 3.4–3.9, staged mode).
 
-    One Gauss–Newton step of the ADS-B/WAM parameters a (ADS-B time biases, WAM cells, WAM time biases) on
-    the radar-corrected data: δ_a = Λ_aa⁻¹ (η_a − Λ_prior x_a). The radar estimate r is not revisited,
-    but its uncertainty is carried over (consider covariance): with S = −Λ_aa⁻¹ Λ_ar,
-    Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ, Cov(a, r) = S P_r (P_r: θ block, delays' marginal variances).
-    With P_r = R Rᵀ and M = Λ_ar R (a × r, sparse), diag Cov(a) = diag Λ_aa⁻¹ + diag(Λ_aa⁻¹ M Mᵀ Λ_aa⁻¹),
-    both from the arrowhead form of Λ_aa (:mod:`estimator.arrowhead`); nothing of size P × P is formed.
+    One Gauss–Newton step of the free parameters f — every aircraft's own terms (its two transponder delays,
+    its ADS-B time bias) and the WAM terms (cells, WAM time biases) — on the radar-corrected data, under the
+    delay conventions C_d f = c0 (fleet-mean delay of each reply mode zero):
+    δ_f = P_c (η_f − Λ_prior x_f) + E c0 with P_c = P − P C_dᵀ (C_d P C_dᵀ)⁻¹ C_d P, P = Λ_ff⁻¹
+    (:class:`estimator.arrowhead.ConstrainedInverse`). The delays are the paper's target stage (3.4) taken
+    again with the aircraft's ADS-B and WAM reports beside its radar plots: those fix the aircraft's position,
+    which the radar plots alone share with the delay. The channel terms θ are not revisited, but their
+    uncertainty is carried over (consider covariance): with S = −P_c Λ_fθ,
+    Cov(f) = P_c + S P_θ Sᵀ, Cov(f, θ) = S P_θ (P_θ: ``theta_cov``'s block).
+    With P_θ = R Rᵀ and M = Λ_fθ R (f × θ, sparse), diag Cov(f) = diag P_c + diag(P_c M Mᵀ P_c), through the
+    arrowhead form of Λ_ff (:mod:`estimator.arrowhead`); nothing of size P × P is formed.
     Then the time reference of the contract: every time bias is shifted by μ = wᵀx, the mean latency of the
     ADS-B aircraft (w = 1/n on their columns), with Var(x_i − μ) = Var(x_i) − 2 Cov(x_i, μ) + Var(μ):
-    Cov(a, μ) = Cov(a) w and Cov(r, μ) = −R Mᵀ Λ_aa⁻¹ w.
+    Cov(f, μ) = Cov(f) w and Cov(θ, μ) = −R Mᵀ P_c w.
     ``crlb`` is the bound of the joint problem (all sensors at once), for comparison; ``joint_bound`` False
     leaves it out (None): only the report of the last pass reads it.
     """
@@ -244,17 +260,21 @@ def fuse_adsb_wam_staged(
     psig = prior_sigmas(problem)
     active = active_parameters(idx.size, parts)
     act = np.flatnonzero(active)
-    nr = idx.radar_size
+    nt = N_TERMS * idx.n_channels
     Lam_d, eta_d = sparse_information(idx.size, parts, act)
-    rad_p = np.flatnonzero(act < nr)  # positions in the active order; the radar parameters come first
-    aux_p = np.flatnonzero(act >= nr)
+    rad_p = np.flatnonzero(act < nt)  # positions in the active order; the channel terms come first
+    aux_p = np.flatnonzero(act >= nt)
     rad_a, aux_a = act[rad_p], act[aux_p]
     aux_rows = Lam_d[aux_p]
     arrow = ArrowheadInformation.factor(_with_prior(aux_rows[:, aux_p], psig[aux_a]), *owners(idx, aux_a))
-    delta = arrow.solve(eta_d[aux_p] - x[aux_a] / psig[aux_a] ** 2)
-    R = _radar_root(radar_sigma, theta_cov, rad_a, N_TERMS * idx.n_channels)
+    C_full = constraint_matrix(problem, active)
+    C = C_full[np.flatnonzero(np.abs(C_full[:, nt : idx.radar_size]).sum(axis=1) > 0)]  # the delay conventions
+    C_a = C[:, aux_a]
+    pc = ConstrainedInverse.of(arrow, C_a)
+    delta = pc.solution(eta_d[aux_p] - x[aux_a] / psig[aux_a] ** 2, C_a, -C @ x)
+    R = _radar_root(theta_cov, rad_a)
     M = scipy.sparse.csr_array(aux_rows[:, rad_p] @ R)
-    var_aux = arrow.inverse_diagonal() + arrow.quadratic_diagonal(M)
+    var_aux = pc.diagonal() + pc.quadratic_diagonal(M)
     x_new = x.copy()
     x_new[aux_a] += delta
     var = radar_sigma**2
@@ -264,16 +284,16 @@ def fuse_adsb_wam_staged(
     if adsb.size:
         w = np.zeros(aux_a.size)
         w[np.searchsorted(aux_a, adsb)] = 1.0 / adsb.size
-        y = arrow.solve(w)
+        y = pc.apply(w)
         MTy = M.T @ y
-        cov_aux_mu = y + arrow.solve(M @ MTy)
+        cov_aux_mu = y + pc.apply(M @ MTy)
         cov_rad_mu = -(R @ MTy)
         shift_s = float(x_new[adsb].mean())
         var_mu = float(w @ cov_aux_mu)
         tcols = time_columns(problem)
         tcols = tcols[active[tcols]]
         for i in tcols:
-            if i >= nr:
+            if i >= nt:
                 cov_i_mu = float(cov_aux_mu[np.searchsorted(aux_a, i)])
             else:
                 cov_i_mu = float(cov_rad_mu[np.searchsorted(rad_a, i)])
@@ -284,13 +304,19 @@ def fuse_adsb_wam_staged(
     crlb = None
     if joint_bound:  # the joint bound, for comparison with what the staged estimator achieves
         joint = ArrowheadInformation.factor(_with_prior(Lam_d, psig[act]), *owners(idx, act))
-        C = constraint_matrix(problem, active)[:, act]
-        _, var_joint, _ = constrained_solution(joint, np.zeros(act.size), C, np.zeros(C.shape[0]), np.arange(0))
+        _, var_joint, _ = constrained_solution(
+            joint, np.zeros(act.size), C_full[:, act], np.zeros(C_full.shape[0]), np.arange(0)
+        )
         crlb = psig.copy()
         crlb[act] = np.sqrt(np.maximum(var_joint, 0.0))
     observable = np.zeros(idx.size, dtype=bool)
-    observable[aux_a] = var_aux < observability_ratio(problem)[aux_a] * psig[aux_a] ** 2
-    observable[:nr] = False  # filled from the radar stage by the caller
+    ratio = observability_ratio(problem)
+    delays = aux_a < idx.radar_size
+    observable[aux_a[delays]] = _data_determined(
+        var_aux[delays], psig[aux_a[delays]], C_a[:, delays], ratio[aux_a[delays]]
+    )
+    observable[aux_a[~delays]] = var_aux[~delays] < ratio[aux_a[~delays]] * psig[aux_a[~delays]] ** 2
+    observable[:nt] = False  # filled from the radar stage by the caller
     observable &= _enough_cell_reports(problem)
     step = np.zeros(idx.size)
     step[aux_a] = delta
@@ -307,18 +333,12 @@ def fuse_adsb_wam_staged(
     )
 
 
-def _radar_root(
-    radar_sigma: np.ndarray, theta_cov: np.ndarray, rad_a: np.ndarray, n_theta: int
-) -> scipy.sparse.csr_array:
-    """R (r,r) with R Rᵀ = P_r, the radar estimate's covariance on the active radar parameters ``rad_a``:
-    the channel terms' block of ``theta_cov`` (positive semi-definite: the time reference makes it singular,
-    so R = V √λ from its eigen-decomposition) and the delays' marginal variances ``radar_sigma²``."""
-    th = rad_a < n_theta
-    lam, V = np.linalg.eigh(theta_cov[np.ix_(rad_a[th], rad_a[th])])
-    R_theta = V * np.sqrt(np.maximum(lam, 0.0))
-    return scipy.sparse.csr_array(
-        scipy.sparse.block_diag([scipy.sparse.csr_array(R_theta), scipy.sparse.diags_array(radar_sigma[rad_a[~th]])])
-    )
+def _radar_root(theta_cov: np.ndarray, rad_a: np.ndarray) -> scipy.sparse.csr_array:
+    """R (r,r) with R Rᵀ = P_θ, the radar estimate's covariance on the active channel terms ``rad_a``: the
+    block of ``theta_cov`` (positive semi-definite: the time reference makes it singular, so R = V √λ from its
+    eigen-decomposition)."""
+    lam, V = np.linalg.eigh(theta_cov[np.ix_(rad_a, rad_a)])
+    return scipy.sparse.csr_array(V * np.sqrt(np.maximum(lam, 0.0)))
 
 
 __all__ = [

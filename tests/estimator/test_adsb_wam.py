@@ -119,7 +119,10 @@ def test_full_scenario_ten_seeds():
     for mode, r in res.items():
         assert r["adsb"]["rms_error_s"] < 0.05 and r["adsb"]["coverage95"] >= 0.90, mode
         assert r["cells"]["rms_error_m"] < 8.0, mode
-        assert r["wam_time"]["coverage95"] >= 0.9, mode
+        w = r["wam_time"]  # one WAM time bias per seed: 10 draws
+        assert w["n"] == 10, mode
+        assert round(w["n"] * (1.0 - w["coverage95"])) <= 2, mode  # an honest band misses ≥ 3 of 10 w.p. 0.012
+        assert 0.46 <= w["rms_normalised"] <= 1.59, mode  # 99 % interval of √(χ²₁₀/10)
         for key, v in r["residuals"].items():
             assert abs(v["mean_range_m"]) < 5.0 and abs(v["mean_azimuth_deg"]) < 0.005, (mode, key)
     for name in ("range_bias_m", "azimuth_bias_deg"):
@@ -152,3 +155,26 @@ def test_the_joint_bound_is_left_out_of_the_passes_before_the_last():
     x[time_columns(problem)] += before.time_shift_s  # the fuse works in the radar frame
     joint = fuse_adsb_wam_staged(problem, x, last_parts, before.theta_cov, before.radar_sigma).crlb
     assert state.crlb is not None and np.array_equal(state.crlb, joint)
+
+
+@pytest.mark.slow
+def test_staged_transponder_delays_reach_the_joint_bound_on_the_full_scenario():
+    """Staged mode takes each aircraft's delays again in the ADS-B/WAM stage, on its radar plots and ADS-B/WAM
+    reports together, the channel terms held with their uncertainty carried in: on 10 seeds of ``full`` (960
+    observable delays) their errors are at the joint bound (RMS of e/CRLB; 1.23 when the delays were the radar
+    stage's, 1.00 now on 30 seeds), their bands honest (RMS z, 95 % coverage: Binomial(960, 0.95) has sd
+    0.7 %, so an honest band leaves 93–97 % with probability 0.004), and the channel terms' NEES inside its
+    interval."""
+    from bench.montecarlo import format_summary, run_montecarlo
+
+    result = run_montecarlo("full", range(10))
+    print(format_summary(result))
+    delays = result["transponder_delays"]
+    assert delays["n"] >= 900
+    assert delays["rms_in_crlb"] <= 1.1
+    assert 0.9 <= delays["rms_normalised"] <= 1.1
+    assert 93 <= round(100 * delays["coverage95"]) <= 97
+    low, high = result["nees"]["interval95"]
+    assert low <= result["nees"]["mean"] <= high
+    for name, s in result["per_term"].items():
+        assert s["rms_normalised"] < 1.15 and s["coverage95"] >= 0.9, name

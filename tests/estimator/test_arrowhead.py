@@ -10,7 +10,13 @@ import pytest
 import scipy.sparse
 
 import estimator
-from estimator.arrowhead import ArrowheadInformation, constrained_solution, owners, sparse_information
+from estimator.arrowhead import (
+    ArrowheadInformation,
+    ConstrainedInverse,
+    constrained_solution,
+    owners,
+    sparse_information,
+)
 from estimator.problem import N_TERMS, ParameterIndex
 from estimator.sensor_fusion import (
     active_parameters,
@@ -104,6 +110,28 @@ def test_constrained_solution_equals_the_closed_form():
         )
 
 
+@pytest.mark.parametrize("q", [0, 2])
+def test_constrained_inverse_equals_the_closed_form(q):
+    """P_c b, diag P_c and diag(P_c M Mᵀ P_c) with P_c = P − PCᵀ(CPCᵀ)⁻¹CP, and the constrained maximiser."""
+    rng = np.random.default_rng(17 + q)
+    J, owner, slot = _random_arrowhead(rng)
+    n = J.shape[0]
+    C, c0, eta = rng.normal(size=(q, n)), rng.normal(size=q), rng.normal(size=n)
+    pc = ConstrainedInverse.of(ArrowheadInformation.factor(scipy.sparse.csr_array(J), owner, slot), C)
+    P = np.linalg.inv(J)
+    PC = P @ C.T
+    Pc = P - PC @ np.linalg.solve(C @ PC, PC.T) if q else P
+    M = scipy.sparse.random(n, 30, density=0.2, random_state=4, format="csr")
+    Md, b = M.toarray(), rng.normal(size=(n, 3))
+    scale = np.abs(P).max()
+    np.testing.assert_allclose(pc.apply(b), Pc @ b, rtol=0, atol=1e-10 * scale * np.abs(b).max() * n)
+    np.testing.assert_allclose(pc.diagonal(), np.diag(Pc), rtol=1e-9)
+    np.testing.assert_allclose(pc.quadratic_diagonal(M), np.diag(Pc @ Md @ Md.T @ Pc), rtol=1e-8)
+    delta = pc.solution(eta, C, c0)
+    np.testing.assert_allclose(delta, constrained_solution(pc.arrow, eta, C, c0, np.arange(0))[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(C @ delta, c0, atol=1e-12)
+
+
 def test_coupled_aircraft_are_refused():
     rng = np.random.default_rng(1)
     J, owner, slot = _random_arrowhead(rng, drop=())
@@ -173,8 +201,9 @@ def test_radar_fusion_equals_the_dense_constrained_gaussian(adsb_wam_pass):
 
 
 def test_staged_adsb_wam_fusion_equals_the_dense_consider_covariance(adsb_wam_pass):
-    """δ_a = Λ_aa⁻¹ e_a, Cov(a) = Λ_aa⁻¹ + S P_r Sᵀ with S = −Λ_aa⁻¹Λ_ar, the time reference shifted to the mean
-    ADS-B latency, and the joint bound, all formed densely here."""
+    """Free terms f (the aircraft's delays and ADS-B time biases, the WAM terms) under the delay conventions
+    C_d: δ_f = P_c e_f + E c0, Cov(f) = P_c + S P_θ Sᵀ with S = −P_c Λ_fθ, the channel terms θ held; the time
+    reference shifted to the mean ADS-B latency; and the joint bound; all formed densely here."""
     problem, _, _, state, parts = adsb_wam_pass
     from estimator.sensor_fusion import adsb_columns, time_columns
 
@@ -185,36 +214,41 @@ def test_staged_adsb_wam_fusion_equals_the_dense_consider_covariance(adsb_wam_pa
     active = active_parameters(idx.size, parts)
     psig = prior_sigmas(problem)
     Lam, eta = _dense(idx.size, parts)
-    nr = idx.radar_size
-    aux, rad = np.flatnonzero(active[nr:]) + nr, np.flatnonzero(active[:nr])
-    Pinv = np.linalg.inv(Lam[np.ix_(aux, aux)] + np.diag(psig[aux] ** -2))
-    delta = Pinv @ (eta[aux] - x[aux] / psig[aux] ** 2)
-    S = -Pinv @ Lam[np.ix_(aux, rad)]
-    P_r = np.diag(state.radar_sigma[rad] ** 2)
-    th = rad < N_TERMS * idx.n_channels
-    P_r[np.ix_(th, th)] = state.theta_cov[np.ix_(rad[th], rad[th])]
-    cov_aa, cov_ar = Pinv + S @ P_r @ S.T, S @ P_r
+    nt, nr = N_TERMS * idx.n_channels, idx.radar_size
+    aux, rad = np.flatnonzero(active[nt:]) + nt, np.flatnonzero(active[:nt])
+    C_all = constraint_matrix(problem, active)
+    C = C_all[[i for i in range(C_all.shape[0]) if np.any(C_all[i, nt:nr])]]  # the fleet-mean delays
+    assert C.shape[0] >= 1 and not np.any(C[:, :nt]) and not np.any(C[:, nr:])
+    delta, Pc = _dense_constrained(
+        Lam[np.ix_(aux, aux)] + np.diag(psig[aux] ** -2), eta[aux] - x[aux] / psig[aux] ** 2, C[:, aux], -C @ x
+    )
+    S = -Pc @ Lam[np.ix_(aux, rad)]
+    P_r = state.theta_cov[np.ix_(rad, rad)]
+    cov_aa, cov_ar = Pc + S @ P_r @ S.T, S @ P_r
     var = state.radar_sigma**2
     var[aux] = np.diag(cov_aa)
     ia = np.searchsorted(aux, adsb_columns(problem, active))
     x_ref = x.copy()
     x_ref[aux] += delta
+    np.testing.assert_allclose(C @ x_ref, 0.0, atol=1e-9)  # the delay conventions hold after the step
     shift = 0.0
     if ia.size:  # the time reference: the mean ADS-B latency
         var_mu = cov_aa[np.ix_(ia, ia)].mean()
         shift = x_ref[aux[ia]].mean()
         tcols = time_columns(problem)
         for i in tcols[active[tcols]]:
-            c = cov_aa[np.searchsorted(aux, i), ia].mean() if i >= nr else cov_ar[ia, np.searchsorted(rad, i)].mean()
+            c = cov_aa[np.searchsorted(aux, i), ia].mean() if i >= nt else cov_ar[ia, np.searchsorted(rad, i)].mean()
             var[i] += var_mu - 2.0 * c
         x_ref[tcols[active[tcols]]] -= shift
     sig = np.sqrt(np.diag(cov_aa)).max()
     np.testing.assert_allclose(result.x[aux], x_ref[aux], rtol=0, atol=1e-9 * sig)
+    np.testing.assert_allclose(result.x[rad], x[rad] - np.where(np.isin(rad, time_columns(problem)), shift, 0.0))
     assert result.shift_s == pytest.approx(shift, abs=1e-9 * sig)
     np.testing.assert_allclose(result.sigma[active], np.sqrt(var[active]), rtol=FUSION_RTOL)
     a = np.flatnonzero(active)
-    C = constraint_matrix(problem, active)[:, a]
-    _, P_joint = _dense_constrained(Lam[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C, np.zeros(len(C)))
+    _, P_joint = _dense_constrained(
+        Lam[np.ix_(a, a)] + np.diag(psig[a] ** -2), np.zeros(a.size), C_all[:, a], np.zeros(len(C_all))
+    )
     np.testing.assert_allclose(result.crlb[a], np.sqrt(np.diag(P_joint)), rtol=FUSION_RTOL)
 
 
