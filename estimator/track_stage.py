@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 from estimator.goodness_of_fit import curvature_chi2, serial_correlation_z
@@ -452,6 +453,23 @@ def _segment_prior(
     return info, info @ m
 
 
+@nb.njit(cache=True)
+def _mapped_information(Lb, eb, rows, cols, p):
+    """Aᵀ Λ A (p,p) and Aᵀ η (p,) for the 0/1 mapping A (6m × p) with ones at (``rows[e]``, ``cols[e]``).
+
+    Summed entry by entry in a fixed order rather than through BLAS: a product of this size (6m reaches a few
+    hundred rows with WAM cells) is split over threads there, and its rounding then depends on the thread
+    count, so a track chunk on a worker limited to one thread would not give the one-process numbers to the
+    bit. Measured on 190 entries, p = 120: 74 µs against 217 µs for ``A.T @ Lb @ A``."""
+    info = np.zeros((p, p))
+    vec = np.zeros(p)
+    for i in range(rows.size):
+        vec[cols[i]] += eb[rows[i]]
+        for j in range(rows.size):
+            info[cols[i], cols[j]] += Lb[rows[i], rows[j]]
+    return info, vec
+
+
 def _track_block(
     problem: Problem, track: int, keys: np.ndarray, Lb: np.ndarray, eb: np.ndarray, track_biases: bool = False
 ) -> TrackBlock:
@@ -483,15 +501,14 @@ def _track_block(
                 (base + RadarTerm.TIME_BIAS, int(idx.wam_time(problem.adsb_wam.cell_sensor[k]))),
             ]
     index = np.array(sorted({gidx for _, gidx in entries}), dtype=np.int64)
-    A = np.zeros((Lb.shape[0], index.size))
-    for row, gidx in entries:
-        A[row, np.searchsorted(index, gidx)] = 1.0
-    info = A.T @ Lb @ A
+    rows = np.array([row for row, _ in entries], dtype=np.int64)
+    cols = np.searchsorted(index, np.array([gidx for _, gidx in entries], dtype=np.int64))
+    info, vector = _mapped_information(Lb, eb, rows, cols, index.size)
     return TrackBlock(
         track=track,
         index=index,
         info=0.5 * (info + info.T),
-        vector=A.T @ eb,
+        vector=vector,
         channels=np.asarray(keys, dtype=np.int64),
         beta_info=Lb.copy() if track_biases else None,
         beta_vector=eb.copy() if track_biases else None,
