@@ -289,19 +289,12 @@ def constrained_solution(
     Shapes: η (n,), C (q,n), c0 (q,), ``block`` (b,) positions of shared terms. Returns δ (n,), diag P_c (n,)
     and P_c[block, block] (b,b).
     """
-    delta = arrow.solve(eta)
-    var = arrow.inverse_diagonal()
     at = np.searchsorted(arrow.shared, block)
     if block.size and not np.array_equal(arrow.shared[np.minimum(at, arrow.shared.size - 1)], block):
         raise ValueError("the covariance block must be of shared terms")
-    cov = arrow._shared_inverse[np.ix_(at, at)]
-    if C.shape[0]:
-        PC = arrow.solve(C.T).reshape(arrow.n, C.shape[0])
-        S = C @ PC
-        delta = delta - PC @ np.linalg.solve(S, C @ delta - c0)
-        var = var - np.einsum("iq,iq->i", PC @ np.linalg.inv(S), PC)
-        cov = cov - PC[block] @ np.linalg.solve(S, PC[block].T)
-    return delta, var, 0.5 * (cov + cov.T)
+    pc = ConstrainedInverse.of(arrow, C)
+    cov = arrow._shared_inverse[np.ix_(at, at)] - pc.E[block] @ pc.PC[block].T
+    return pc.solution(eta, C, c0), pc.diagonal(), 0.5 * (cov + cov.T)
 
 
 __all__ = [
