@@ -91,8 +91,9 @@ class Settings(BaseSettings):
     """Address-space limit of the process that parses an upload (the API process itself never parses one):
     an upload that needs more is refused with 413 naming the file instead of growing the API. CSV and Parquet
     tables are read, checked and stored ``ingest_chunk_rows`` rows at a time, so their memory is that of a
-    chunk whatever the file's length; an ASTERIX file is still decoded whole, so its memory grows with the
-    file. The parsers take at most ``max_concurrent_parses`` times this together."""
+    chunk whatever the file's length; an ASTERIX file is decoded 8 MiB of data blocks at a time, so its memory
+    is that of such a group plus about 2.3 × the file's size (a day's radar file, 69 MB with 3.5 M plots: 0.88 GB
+    peak, 2.1 GB when it was decoded whole). The parsers take at most ``max_concurrent_parses`` times this together."""
     ingest_chunk_rows: int = Field(default=250_000, gt=0)
     """Rows of a CSV or Parquet table that the upload parser reads, checks and stores at a time (a row group
     of the stored Parquet tables): the parser's memory grows with it (about 310 octets a row), not with the

@@ -15,6 +15,7 @@ what was read, kept and skipped, and warnings (sensors without data, SAC/SIC cod
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,9 +58,9 @@ def is_binary_surveillance(path: Path) -> bool:
     return sniff_format(head) == "binary"
 
 
-def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[Table], FileIngest]:
+def _asterix_reader(path: Path):  # noqa: ANN202 (the recording.asterix module)
     try:
-        from recording.asterix import read_asterix_result
+        reader = importlib.import_module("recording.asterix")
     except ImportError as exc:
         if exc.name != "recording.asterix":  # a problem inside the reader itself is not the user's
             raise
@@ -68,7 +69,17 @@ def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[
             "ASTERIX input is not available in this installation (the ASTERIX reader "
             "is missing); upload CSV, CSV.gz or Parquet tables instead",
         ) from None
-    result = read_asterix_result(path, setup, limits=limits)
+    return reader
+
+
+def _stream_asterix(path: Path, setup: SensorSetup, limits: Limits, emit: Callable[[Table], None]) -> FileIngest:
+    """An ASTERIX file's tables handed to ``emit`` group of data blocks by group (``recording.asterix.
+    stream_asterix``: the memory of a group, not of the file); its :class:`FileIngest`."""
+    return asterix_file(_asterix_reader(path).stream_asterix(path, setup, emit, limits=limits))
+
+
+def _read_asterix(path: Path, setup: SensorSetup, limits: Limits) -> tuple[list[Table], FileIngest]:
+    result = _asterix_reader(path).read_asterix_result(path, setup, limits=limits)
     tables = result.tables()
     for t in tables:
         if not isinstance(t, (RadarPlots, AdsbReports, WamReports)):
@@ -204,8 +215,8 @@ def ingest_recording(
 ) -> Ingested:
     """:func:`load_recording_with_summary` that writes the checked tables to ``out_dir`` in the stored form of
     :mod:`recording.stored` instead of returning them, ``chunk_rows`` rows at a time: the memory it takes is that
-    of a chunk, not of the recording (CSV, CSV.gz and Parquet; an ASTERIX file is decoded whole, then written in
-    chunks). The same checks, errors (raised, naming file, row in the file and column; no part is left in
+    of a chunk, not of the recording (CSV, CSV.gz and Parquet; an ASTERIX file is decoded group of data blocks by
+    group, :func:`recording.asterix.stream_asterix`, each group's tables written in chunks). The same checks, errors (raised, naming file, row in the file and column; no part is left in
     ``out_dir`` then) and ingest summary; :func:`recording.stored.read_stored` of the parts gives
     the recording :func:`load_recording` gives.
     """
@@ -220,14 +231,14 @@ def ingest_recording(
         parts.begin(p.name)
         try:
             if is_binary_surveillance(p):
-                tables, ingest = _read_asterix(p, setup, limits)
-                for t in tables:
+
+                def emit_table(t: Table) -> None:
                     kind = table_kind_of(t)
                     cols = {c: getattr(t, c) for c in TABLE_COLUMNS[kind]}
-                    for start in range(0, max(len(t), 1), chunk_rows):
+                    for start in range(0, len(t), chunk_rows):
                         parts.emit(kind, {c: v[start : start + chunk_rows] for c, v in cols.items()})
-                    del cols
-                del tables
+
+                ingest = _stream_asterix(p, setup, limits, emit_table)
             else:
                 rows = [0]
 

@@ -14,7 +14,14 @@ Pipeline of :func:`decode_asterix`:
    than 43,200 s (midnight roll-over; a late record from before midnight steps back for itself only);
 5. sensors: the (SAC, SIC) of I0xx/010 name the ``sensors.json`` sensor of the category's kind
    (CAT048/034 radars, CAT021 ADS-B, CAT020 WAM); unmatched records are counted and dropped;
-6. tables with the contract's columns; everything dropped is counted in :class:`AsterixSummary`.
+6. tables with the contract's columns (:mod:`.tables`); everything dropped is counted in :class:`AsterixSummary`.
+
+Steps 3-6 run on groups of consecutive data blocks (:func:`stream_asterix`, :data:`GROUP_OCTETS` at a time; the
+upload parser's way) or on the whole file at once (:func:`decode_asterix`, :func:`read_asterix_result`, which
+also keep every record's fields and diagnostics), with the same result: what spans the file is carried from
+group to group (the day count of step 4, the capture clock's offset as a median over every record, the CAT034
+rotation statistics) or decided on the whole file first (the CAT021 edition, scored over every group: with
+several groups CAT021 is decoded once more for it), and the summary's counts add up.
 
 Heights: ADS-B ``geometric_height_m`` from I021/140 and WAM ``geometric_height_m`` from I020/105 (both
 6.25 ft, above the WGS-84 ellipsoid; converted with 1 ft = 0.3048 m), empty where the item is absent.
@@ -29,6 +36,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import io
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,16 +46,10 @@ from estimator.types import AdsbReports, RadarPlots, SensorSetup, WamReports
 from recording.asterix import walker
 from recording.asterix.capture import DEFAULT_DEDUP_WINDOW_S, Segments
 from recording.asterix.stream import GZIP_MAGIC, Loaded, load_gzip, load_plain
-from recording.asterix.extract import EXTRACTORS, FIELDS, FT_M, NM_M
+from recording.asterix.extract import EXTRACTORS, FIELDS
 from recording.asterix.specs import EDITIONS, layout
-from recording.asterix.summary import (
-    MAX_LISTED_SKIPS,
-    AsterixResult,
-    AsterixSummary,
-    RotationStats,
-    SkippedBlock,
-    Skips,
-)
+from recording.asterix.summary import AsterixResult, AsterixSummary, Skips
+from recording.asterix.tables import adsb_table, matcher, radar_table, rotation_stats, wam_table
 from recording.errors import RecordingError
 from recording.limits import DEFAULT_LIMITS, Limits
 from recording.tablefiles import bytes_exceeded, rows_exceeded
@@ -56,9 +58,6 @@ HANDLED_CATEGORIES = (20, 21, 34, 48)
 
 DAY_S = 86400.0
 ROLLOVER_S = 43200.0
-
-CHANNEL_OF_TYP = np.array(["", "psr", "ssr", "ssr", "modes", "modes", "modes", "modes"])
-MODE3A_STRINGS = np.array([f"{c:04o}" for c in range(4096)])
 
 
 # ------------------------------------------------------------------------------------------------
@@ -128,42 +127,6 @@ def _midnight(date: str, filename: str) -> float:
     return float(_dt.datetime(d.year, d.month, d.day, tzinfo=_dt.timezone.utc).timestamp())
 
 
-def _matcher(setup: SensorSetup, kind: str) -> dict[int, str]:
-    sensors = {"radar": setup.radars, "adsb": setup.adsb, "wam": setup.wam}[kind]
-    return {(s.sac << 8) | s.sic: s.id for s in sensors if s.sac is not None and s.sic is not None}
-
-
-def _match(fields: dict[str, np.ndarray], table: dict[int, str], ids: list[str]) -> np.ndarray:
-    """Index into ``ids`` of each record's sensor, -1 where SAC/SIC is absent or unknown."""
-    key = np.where(fields["sac"] >= 0, (fields["sac"] << 8) | np.maximum(fields["sic"], 0), -1)
-    out = np.full(key.shape[0], -1, np.int64)
-    for code, sid in table.items():
-        out[key == code] = ids.index(sid)
-    return out
-
-
-def _height_m(gh_ft: np.ndarray) -> np.ndarray:
-    """Geometric height in metres; the raw value 0x7FFF (I021/140: "greater than 150,000 ft") is no
-    measurement and is left empty."""
-    return np.where(gh_ft == 0x7FFF * 6.25, np.nan, gh_ft * FT_M)
-
-
-def _hex_addresses(addr: np.ndarray) -> np.ndarray:
-    out = np.full(addr.shape[0], "", dtype="<U6")
-    have = addr >= 0
-    if have.any():
-        uniq, inv = np.unique(addr[have], return_inverse=True)
-        out[have] = np.array([f"{a:06X}" for a in uniq.tolist()], dtype="<U6")[inv]
-    return out
-
-
-def _codes(code: np.ndarray, usable: np.ndarray) -> np.ndarray:
-    out = np.full(code.shape[0], "", dtype="<U4")
-    m = usable & (code >= 0)
-    out[m] = MODE3A_STRINGS[code[m]]
-    return out
-
-
 def decode_asterix(
     data: bytes,
     setup: SensorSetup,
@@ -218,18 +181,24 @@ def _check_options(engine: str, editions: dict[int, str] | None) -> None:
                 raise ValueError(f"CAT{c:03d} edition {e} is not a parsing edition; use one of {EDITIONS[c]}")
 
 
-def _decode_loaded(
-    loaded: Loaded,
-    setup: SensorSetup,
-    filename: str,
-    editions: dict[int, str] | None,
-    engine: str,
-    wam_reference: dict[str, tuple[float, float]] | None,
-    limits: Limits,
-) -> AsterixResult:
-    eds = {c: EDITIONS[c][0] for c in EDITIONS}
-    eds.update(editions or {})
-    fixed21 = editions is not None and 21 in editions
+GROUP_OCTETS = 1 << 23
+"""Octets of data blocks decoded at a time by :func:`stream_asterix` (8 MiB: about 400,000 CAT048 plots); the
+decoder's memory is that of one group (its records' fields and tables), plus the file's kept data blocks."""
+
+
+@dataclass
+class _Framed:
+    """A file split into data blocks: ``bs``/``be`` (block start/end in ``buf``, in stream order), ``cats``."""
+
+    seg: Segments
+    summary: AsterixSummary
+    skips: Skips
+    bs: np.ndarray
+    be: np.ndarray
+    cats: np.ndarray
+
+
+def _framed(loaded: Loaded, filename: str, limits: Limits) -> _Framed:
     seg = loaded.seg
     summary = AsterixSummary(
         file=filename,
@@ -272,60 +241,182 @@ def _decode_loaded(
             be[k] - bs[k],
             f"category {c} is not decoded (only {', '.join(map(str, HANDLED_CATEGORIES))})",
         )
+    return _Framed(seg, summary, skips, bs, be, cats)
 
+
+def _block_groups(fr: _Framed, group_octets: int | None) -> list[tuple[int, int]]:
+    """Consecutive block ranges ``[k0, k1)`` of about ``group_octets`` octets each (None: one group). Blocks
+    out of stream order (none that the framers make) keep the file in one group, whose records the time
+    resolution sorts by position."""
+    n = len(fr.bs)
+    if group_octets is None or n < 2 or not bool(np.all(np.diff(fr.bs) > 0)):
+        return [(0, n)]
+    cum = np.cumsum(fr.be - fr.bs)
+    cuts = np.searchsorted(cum, np.arange(group_octets, int(cum[-1]), group_octets), side="right")
+    edges = np.unique(np.r_[0, cuts, n])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _category_blocks(fr: _Framed, group: tuple[int, int], cat: int) -> np.ndarray:
+    k0, k1 = group
+    return k0 + np.flatnonzero(fr.cats[k0:k1] == cat)
+
+
+def _editions(
+    fr: _Framed,
+    setup: SensorSetup,
+    editions: dict[int, str] | None,
+    decode,
+    groups: list[tuple[int, int]],
+    kept: dict[tuple[int, int], _Decoded],
+) -> dict[int, str]:
+    """The parsing edition of each category: the given or default one, and for CAT021 (unless given) the
+    candidate of :data:`.specs.EDITIONS` whose records are the most plausible over the whole file
+    (:func:`_plausibility`, summed over the groups: the same choice as on the file at once). With one group
+    the chosen candidate's records are kept in ``kept`` for the decoding; with several, CAT021 is decoded once
+    more to choose."""
+    eds = {c: EDITIONS[c][0] for c in EDITIONS}
+    eds.update(editions or {})
+    if (editions is not None and 21 in editions) or not (fr.cats == 21).any():
+        return eds
+    perfect = (int(np.count_nonzero(fr.cats == 21)), 0)
+    best_score: tuple[int, int] = (-1, -1)
+    for ed in EDITIONS[21]:
+        score, records = (0, 0), 0
+        for g, group in enumerate(groups):
+            sel = _category_blocks(fr, group, 21)
+            if not len(sel):
+                continue
+            d = decode(fr.seg.buf, fr.bs[sel], fr.be[sel], 21, ed)
+            blocks, valid = _plausibility(d, setup)
+            score, records = (score[0] + blocks, score[1] + valid), records + len(d.rec_pos)
+            if len(groups) == 1:
+                candidate = d
+        if score > best_score:
+            best_score, eds[21] = score, ed
+            if len(groups) == 1:
+                kept[(21, 0)] = candidate
+        if score == (perfect[0], 2 * records):
+            break  # every block decodes and every record is plausible: no better candidate
+    return eds
+
+
+@dataclass
+class _Clock:
+    """What the time resolution carries from one group to the next (:func:`_resolve_times`)."""
+
+    last_tod: float | None = None  # the last record's time of day, in stream order
+    day: int = 0  # its day count
+    timed: bool = False  # some record had a time of day
+    captured: bool = False  # ... and a capture time (captures without sensors.json date)
+    offsets: list[np.ndarray] = field(default_factory=list)  # capture − decoded time, finite ones
+
+
+def _decoded_groups(
+    fr: _Framed,
+    setup: SensorSetup,
+    filename: str,
+    editions: dict[int, str] | None,
+    engine: str,
+    wam_reference: dict[str, tuple[float, float]] | None,
+    limits: Limits,
+    group_octets: int | None,
+) -> Iterator[tuple[list[RadarPlots | AdsbReports | WamReports], dict, dict[int, dict[str, np.ndarray]]]]:
+    """Decode the file group of blocks by group (:func:`_block_groups`), in stream order: per group its tables
+    (radar, ADS-B, WAM: those of categories present), their diagnostics and the decoded fields. The summary
+    (``fr.summary``) adds up the groups; once the last group is given it is complete (skips listed, rotation
+    statistics of CAT034, the capture clock's offset)."""
     decode = ENGINES[engine]
-    decoded: dict[int, _Decoded] = {}
-    for cat in HANDLED_CATEGORIES:
-        sel = np.flatnonzero(cats == cat)
-        if not len(sel):
-            continue
-        candidates = (eds[cat],) if (cat != 21 or fixed21) else EDITIONS[21]
-        best: _Decoded | None = None
-        best_score: tuple[int, int] = (-1, -1)
-        for ed in candidates:
-            d = decode(buf, bs[sel], be[sel], cat, ed)
-            score = _plausibility(d, setup) if len(candidates) > 1 else (0, 0)
-            if score > best_score:
-                best, best_score, eds[cat] = d, score, ed
-            if score == (len(sel), 2 * len(d.rec_pos)):
-                break  # every block decodes and every record is plausible: no better candidate
-        assert best is not None
-        decoded[cat] = best
-        summary.editions[cat] = eds[cat]
-        ok = best.blk_status == 0
-        summary.blocks_decoded[cat] = int(np.count_nonzero(ok))
-        summary.records[cat] = int(len(best.rec_pos))
-        if sum(summary.records.values()) > limits.max_rows:
-            raise rows_exceeded(filename, limits, "records")
-        for code in np.unique(best.blk_status[~ok]).tolist():
-            k = np.flatnonzero(best.blk_status == code)
-            b = sel[k]
-            skips.add(
-                seg.file_offset(bs[b]),
-                cat,
-                be[b] - bs[b],
-                f"CAT{cat:03d} {eds[cat]}: {best.reasons[int(code)]}",
-                seg.file_offset(best.blk_err_pos[k]),
-            )
+    groups = _block_groups(fr, group_octets)
+    kept: dict[tuple[int, int], _Decoded] = {}
+    eds = _editions(fr, setup, editions, decode, groups, kept)
+    summary, skips, seg = fr.summary, fr.skips, fr.seg
+    clock = _Clock()
+    service: list[dict[str, np.ndarray]] = []
+    for g, group in enumerate(groups):
+        decoded: dict[int, _Decoded] = {}
+        for cat in HANDLED_CATEGORIES:
+            sel = _category_blocks(fr, group, cat)
+            if not len(sel):
+                continue
+            d = kept.pop((cat, g), None) or decode(seg.buf, fr.bs[sel], fr.be[sel], cat, eds[cat])
+            decoded[cat] = d
+            summary.editions[cat] = eds[cat]
+            ok = d.blk_status == 0
+            summary.blocks_decoded[cat] = summary.blocks_decoded.get(cat, 0) + int(np.count_nonzero(ok))
+            summary.records[cat] = summary.records.get(cat, 0) + int(len(d.rec_pos))
+            if sum(summary.records.values()) > limits.max_rows:
+                raise rows_exceeded(filename, limits, "records")
+            for code in np.unique(d.blk_status[~ok]).tolist():
+                k = np.flatnonzero(d.blk_status == code)
+                b = sel[k]
+                skips.add(
+                    seg.file_offset(fr.bs[b]),
+                    cat,
+                    fr.be[b] - fr.bs[b],
+                    f"CAT{cat:03d} {eds[cat]}: {d.reasons[int(code)]}",
+                    seg.file_offset(d.blk_err_pos[k]),
+                )
+        _resolve_times(decoded, seg, setup, filename, summary, clock, last=g == len(groups) - 1)
+        for d in decoded.values():
+            d.fields["file_offset"] = np.asarray(seg.file_offset(d.rec_pos), dtype=np.int64)
+        diagnostics: dict[str, dict[str, np.ndarray]] = {}
+        tables: list[RadarPlots | AdsbReports | WamReports] = []
+        if 48 in decoded:
+            tables.append(radar_table(decoded[48].fields, setup, summary, diagnostics))
+        if 21 in decoded:
+            tables.append(adsb_table(decoded[21].fields, setup, summary, diagnostics))
+        if 20 in decoded:
+            tables.append(wam_table(decoded[20].fields, setup, summary, diagnostics, wam_reference or {}))
+        if 34 in decoded:
+            service.append(decoded[34].fields)
+        yield tables, diagnostics, {c: d.fields for c, d in decoded.items()}
+    if service:
+        rotation_stats(_joined(service), setup, summary)
     summary.set_skipped(skips)
+    if clock.offsets:
+        summary.capture_clock_offset_s = float(np.median(np.concatenate(clock.offsets)))
 
-    _resolve_times(decoded, seg, setup, filename, summary)
-    for cat, d in decoded.items():
-        d.fields["file_offset"] = np.asarray(seg.file_offset(d.rec_pos), dtype=np.int64)
 
-    diagnostics: dict[str, dict[str, np.ndarray]] = {}
-    radar = _radar_table(decoded.get(48), setup, summary, diagnostics)
-    adsb = _adsb_table(decoded.get(21), setup, summary, diagnostics)
-    wam = _wam_table(decoded.get(20), setup, summary, diagnostics, wam_reference or {})
-    if 34 in decoded:
-        _rotation(decoded[34].fields, setup, summary)
+_KIND = {RadarPlots: "radar", AdsbReports: "adsb", WamReports: "wam"}
+
+
+def _joined(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def _decode_loaded(
+    loaded: Loaded,
+    setup: SensorSetup,
+    filename: str,
+    editions: dict[int, str] | None,
+    engine: str,
+    wam_reference: dict[str, tuple[float, float]] | None,
+    limits: Limits,
+    group_octets: int | None = None,
+) -> AsterixResult:
+    """The whole file's :class:`AsterixResult`: the groups of :func:`_decoded_groups` (one by default) joined."""
+    fr = _framed(loaded, filename, limits)
+    found: dict[str, list] = {"radar": [], "adsb": [], "wam": []}
+    diagnostics: dict[str, list[dict[str, np.ndarray]]] = {}
+    fields: dict[int, list[dict[str, np.ndarray]]] = {}
+    for tables, diag, decoded in _decoded_groups(
+        fr, setup, filename, editions, engine, wam_reference, limits, group_octets
+    ):
+        for t in tables:
+            found[_KIND[type(t)]].append(t)
+        for kind, d in diag.items():
+            diagnostics.setdefault(kind, []).append(d)
+        for cat, f in decoded.items():
+            fields.setdefault(cat, []).append(f)
+    joined = {k: None if not ts else ts[0] if len(ts) == 1 else type(ts[0]).concat(ts) for k, ts in found.items()}
     return AsterixResult(
-        radar=radar,
-        adsb=adsb,
-        wam=wam,
-        summary=summary,
-        diagnostics=diagnostics,
-        fields={c: d.fields for c, d in decoded.items()},
+        radar=joined["radar"],
+        adsb=joined["adsb"],
+        wam=joined["wam"],
+        summary=fr.summary,
+        diagnostics={k: _joined(v) for k, v in diagnostics.items()},
+        fields={c: _joined(v) for c, v in sorted(fields.items())},
     )
 
 
@@ -334,7 +425,7 @@ def _plausibility(d: _Decoded, setup: SensorSetup) -> tuple[int, int]:
     with a time of day in [0, 86400) s). Data of another edition often still splits into records, but
     their SAC/SIC and times are then garbage."""
     f = d.fields
-    codes = np.array(list(_matcher(setup, "adsb")), dtype=np.int64)
+    codes = np.array(list(matcher(setup, "adsb")), dtype=np.int64)
     key = np.where(f["sac"] >= 0, (f["sac"] << 8) | np.maximum(f["sic"], 0), -1)
     tod = _record_tod(21, f)
     valid = np.count_nonzero(np.isin(key, codes)) + np.count_nonzero((tod >= 0) & (tod < DAY_S))
@@ -351,23 +442,39 @@ def _record_tod(cat: int, f: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def _resolve_times(
-    decoded: dict[int, _Decoded], seg: Segments, setup: SensorSetup, filename: str, summary: AsterixSummary
+    decoded: dict[int, _Decoded],
+    seg: Segments,
+    setup: SensorSetup,
+    filename: str,
+    summary: AsterixSummary,
+    clock: _Clock,
+    last: bool = True,
 ) -> None:
-    """Add ``time`` (UTC epoch seconds, nan without time of day) to every category's fields."""
-    if not decoded:
-        return
+    """Add ``time`` (UTC epoch seconds, nan without time of day) to every category's fields of one group;
+    ``clock`` carries the stream order's time of day and day count from the group before, so that the
+    groups of a file get the times the whole file would (module docstring, step 4)."""
     parts = [(cat, _record_tod(cat, d.fields), d.rec_pos) for cat, d in decoded.items()]
-    pos = np.concatenate([p for _, _, p in parts])
-    tod = np.concatenate([t for _, t, _ in parts])
-    order = np.argsort(pos, kind="stable")
-    have = order[~np.isnan(tod[order])]
-    time_all = np.full(pos.shape[0], np.nan)
+    if parts:
+        pos = np.concatenate([p for _, _, p in parts])
+        tod = np.concatenate([t for _, t, _ in parts])
+        order = np.argsort(pos, kind="stable")
+        have = order[~np.isnan(tod[order])]
+        time_all = np.full(pos.shape[0], np.nan)
+    else:
+        have = np.zeros(0, np.int64)
     if len(have):
+        clock.timed = True
         seq = tod[have]
-        step = np.diff(seq)
+        if clock.last_tod is None:
+            step = np.diff(seq)
+            start = [clock.day]
+        else:
+            step = np.diff(seq, prepend=clock.last_tod)
+            start = []
         jumps = np.where(step < -ROLLOVER_S, 1, np.where(step > ROLLOVER_S, -1, 0))
-        day = np.concatenate([[0], np.cumsum(jumps)])
-        summary.day_rollovers = int(np.count_nonzero(jumps > 0) - np.count_nonzero(jumps < 0))
+        day = np.concatenate([start, clock.day + np.cumsum(jumps)]).astype(np.int64)
+        clock.last_tod, clock.day = float(seq[-1]), int(day[-1])
+        summary.day_rollovers += int(np.count_nonzero(jumps > 0) - np.count_nonzero(jumps < 0))
         cap = np.full(pos.shape[0], np.nan)
         if seg.container != "raw" and len(seg.seg_start):
             segi = np.searchsorted(seg.seg_start, pos, side="right") - 1
@@ -375,255 +482,26 @@ def _resolve_times(
         if setup.date is not None:
             time_all[have] = _midnight(setup.date, filename) + seq + DAY_S * day
         elif np.isfinite(cap[have]).any():
+            clock.captured = True
             c = cap[have]
             ok = np.isfinite(c)
             t = np.full(seq.shape[0], np.nan)
             t[ok] = seq[ok] + DAY_S * np.round((c[ok] - seq[ok]) / DAY_S)
             time_all[have] = t
-        else:
-            raise RecordingError(
-                filename,
-                "sensors.json has no 'date': ASTERIX carries only the time of day, "
-                "so the UTC day of the recording is needed",
-                column="date",
-            )
         dt = cap[have] - time_all[have]
         if np.isfinite(dt).any():
-            summary.capture_clock_offset_s = float(np.nanmedian(dt))
+            clock.offsets.append(dt[np.isfinite(dt)])
+    if last and setup.date is None and clock.timed and not clock.captured:
+        raise RecordingError(
+            filename,
+            "sensors.json has no 'date': ASTERIX carries only the time of day, "
+            "so the UTC day of the recording is needed",
+            column="date",
+        )
     start = 0
     for cat, t, _p in parts:
         decoded[cat].fields["time"] = time_all[start : start + len(t)]
         start += len(t)
-
-
-def _common(f: dict[str, np.ndarray], cat: int, kind: str, setup: SensorSetup, summary: AsterixSummary):
-    table = _matcher(setup, kind)
-    ids = sorted(set(table.values()))
-    sidx = _match(f, table, ids)
-    unmatched = sidx < 0
-    if unmatched.any():
-        key = np.where(f["sac"] >= 0, f["sac"] * 256 + f["sic"], -1)[unmatched]
-        uniq, counts = np.unique(key, return_counts=True)
-        for k, n in zip(uniq.tolist(), counts.tolist()):
-            sac, sic = (k >> 8, k & 0xFF) if k >= 0 else (-1, -1)
-            summary.unmatched[(cat, sac, sic)] = summary.unmatched.get((cat, sac, sic), 0) + n
-    no_time = np.isnan(f["time"])
-    summary.drop(f"CAT{cat:03d}: no time of day", np.count_nonzero(no_time & ~unmatched))
-    keep = ~unmatched & ~no_time
-    sim = keep & (f["sim"] == 1)
-    summary.drop(f"CAT{cat:03d}: simulated target (SIM)", np.count_nonzero(sim))
-    tst = keep & ~sim & (f["tst"] == 1)
-    summary.drop(f"CAT{cat:03d}: test target (TST)", np.count_nonzero(tst))
-    keep &= ~sim & ~tst
-    return keep, sidx, np.array(ids if ids else [""])
-
-
-def _diag(f: dict[str, np.ndarray], idx: np.ndarray, names: tuple[str, ...]) -> dict[str, np.ndarray]:
-    return {n: f[n][idx] for n in ("file_offset", "sac", "sic", "track_number", *names)}
-
-
-def _radar_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary, diag: dict) -> RadarPlots | None:
-    if d is None:
-        return None
-    f = d.fields
-    keep, sidx, ids = _common(f, 48, "radar", setup, summary)
-    typ0 = keep & (f["typ"] <= 0)
-    summary.drop("CAT048: TYP 0, no detection (track-only report)", np.count_nonzero(typ0))
-    keep &= ~typ0
-    nopos = keep & np.isnan(f["rho_nm"])
-    summary.drop("CAT048: no I048/040 measured position", np.count_nonzero(nopos))
-    keep &= ~nopos
-    idx = np.flatnonzero(keep)
-    channel = CHANNEL_OF_TYP[f["typ"][idx]]
-    secondary = channel != "psr"
-    fl = np.where(secondary & (f["fl_g"][idx] != 1), f["fl"][idx], np.nan)
-    summary.drop(
-        "CAT048: garbled flight level left empty (kept the plot)", np.count_nonzero(secondary & (f["fl_g"][idx] == 1))
-    )
-    summary.drop(
-        "CAT048: garbled Mode 3/A code left empty (kept the plot)", np.count_nonzero(secondary & (f["m3a_g"][idx] == 1))
-    )
-    sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
-    table = RadarPlots(
-        time=f["time"][idx],
-        sensor=sensor.astype(str),
-        channel=channel.astype(str),
-        range_m=f["rho_nm"][idx] * NM_M,
-        azimuth_deg=f["theta_deg"][idx],
-        flight_level=fl,
-        mode3a=_codes(f["m3a"][idx], secondary & (f["m3a_g"][idx] != 1)),
-        address=_hex_addresses(np.where(secondary, f["address"][idx], -1)),
-        track=np.full(len(idx), "", dtype="<U1"),
-    )
-    diag["radar"] = _diag(f, idx, ("typ", "rab", "spi", "m3a_v", "m3a_l", "fl_v"))
-    summary.rows["radar"] = len(table)
-    configured = {r.id: set(r.channels) for r in setup.radars}
-    ch_code = np.searchsorted(np.array(["modes", "psr", "ssr"]), channel)
-    combos, counts = np.unique(sidx[idx] * 3 + ch_code, return_counts=True)
-    for code, n in zip(combos.tolist(), counts.tolist()):
-        s, ch = str(ids[code // 3]), ("modes", "psr", "ssr")[code % 3]
-        summary.channels[(s, ch)] = int(n)
-        if ch not in configured.get(s, set()):
-            summary.unconfigured_channels[(s, ch)] = int(n)
-    return table
-
-
-def _adsb_table(d: _Decoded | None, setup: SensorSetup, summary: AsterixSummary, diag: dict) -> AdsbReports | None:
-    if d is None:
-        return None
-    f = d.fields
-    keep, sidx, ids = _common(f, 21, "adsb", setup, summary)
-    lat = np.where(np.isnan(f["lat_hr_deg"]), f["lat_deg"], f["lat_hr_deg"])
-    lon = np.where(np.isnan(f["lon_hr_deg"]), f["lon_deg"], f["lon_hr_deg"])
-    nopos = keep & np.isnan(lat)
-    summary.drop("CAT021: no I021/130 or I021/131 position", np.count_nonzero(nopos))
-    keep &= ~nopos
-    idx = np.flatnonzero(keep)
-    src = np.select(
-        [~np.isnan(f["t_position"][idx]), ~np.isnan(f["t_reception"][idx]), ~np.isnan(f["t_transmission"][idx])],
-        [0, 1, 2],
-        3,
-    )
-    names = (
-        "I021/071 time of applicability",
-        "I021/073 time of reception",
-        "I021/077 time of transmission",
-        "I021/030 time of day",
-    )
-    summary.adsb_time_source = {names[k]: int(n) for k, n in zip(*np.unique(src, return_counts=True))}
-    nacp = f["nacp"][idx].astype(np.float64)
-    nacp[nacp < 0] = np.nan
-    sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
-    table = AdsbReports(
-        time=f["time"][idx],
-        sensor=sensor.astype(str),
-        address=_hex_addresses(f["address"][idx]),
-        lat_deg=lat[idx],
-        lon_deg=lon[idx],
-        flight_level=f["fl"][idx],
-        nacp=nacp,
-        track=np.full(len(idx), "", dtype="<U1"),
-        geometric_height_m=_height_m(f["gh_ft"][idx]),
-    )
-    diag["adsb"] = _diag(f, idx, ("atp", "nic", "pa"))
-    diag["adsb"]["time_source"] = src
-    summary.rows["adsb"] = len(table)
-    return table
-
-
-def _wam_table(
-    d: _Decoded | None,
-    setup: SensorSetup,
-    summary: AsterixSummary,
-    diag: dict,
-    reference: dict[str, tuple[float, float]],
-) -> WamReports | None:
-    if d is None:
-        return None
-    f = d.fields
-    keep, sidx, ids = _common(f, 20, "wam", setup, summary)
-    lat = f["lat_deg"].copy()
-    lon = f["lon_deg"].copy()
-    cart = keep & np.isnan(lat) & ~np.isnan(f["x_m"])
-    if cart.any():
-        from pyproj import Transformer
-
-        for k, sid in enumerate(ids.tolist()):
-            m = cart & (sidx == k)
-            if m.any() and sid in reference:
-                rlat, rlon = reference[sid]
-                tr = Transformer.from_crs(
-                    f"+proj=sterea +lat_0={rlat} +lon_0={rlon} +k_0=1 +x_0=0 +y_0=0 +ellps=WGS84 +units=m",
-                    "EPSG:4326",
-                    always_xy=True,
-                )
-                lon[m], lat[m] = tr.transform(f["x_m"][m], f["y_m"][m])
-    nopos = keep & np.isnan(lat)
-    summary.drop(
-        "CAT020: no I020/041 position (and no I020/042 with a known WAM reference point)", np.count_nonzero(nopos)
-    )
-    keep &= ~nopos
-    idx = np.flatnonzero(keep)
-    sensor = ids[sidx[idx]] if len(idx) else np.zeros(0, dtype="<U1")
-    table = WamReports(
-        time=f["time"][idx],
-        sensor=sensor.astype(str),
-        address=_hex_addresses(f["address"][idx]),
-        mode3a=_codes(f["m3a"][idx], f["m3a_g"][idx] != 1),
-        lat_deg=lat[idx],
-        lon_deg=lon[idx],
-        flight_level=np.where(f["fl_g"][idx] != 1, f["fl"][idx], np.nan),
-        track=np.full(len(idx), "", dtype="<U1"),
-        geometric_height_m=_height_m(f["gh_ft"][idx]),
-    )
-    diag["wam"] = _diag(f, idx, ("ssr", "ms"))
-    summary.rows["wam"] = len(table)
-    return table
-
-
-def _rotation(f: dict[str, np.ndarray], setup: SensorSetup, summary: AsterixSummary) -> None:
-    table = _matcher(setup, "radar")
-    key = np.where(f["sac"] >= 0, f["sac"] * 256 + np.maximum(f["sic"], 0), -1)
-    for k in np.unique(key).tolist():
-        m = key == k
-        sac, sic = (k >> 8, k & 0xFF) if k >= 0 else (-1, -1)
-        sid = table.get(k)
-        if sid is None:
-            summary.unmatched[(34, sac, sic)] = summary.unmatched.get((34, sac, sic), 0) + int(np.count_nonzero(m))
-        t = f["time"][m]
-        typ = f["msg_type"][m]
-        nm = np.sort(t[(typ == 1) & ~np.isnan(t)])
-        dt = np.diff(nm)
-        med = float(np.median(dt)) if len(dt) else float("nan")
-        good = dt[(dt > 0.5 * med) & (dt < 1.5 * med)] if len(dt) else dt
-        sc = (typ == 2) & ~np.isnan(t) & ~np.isnan(f["sector_deg"][m])
-        order = np.argsort(t[sc], kind="stable")
-        ts, az = t[sc][order], f["sector_deg"][m][sc][order]
-        d_az = np.mod(np.diff(az), 360.0)
-        d_t = np.diff(ts)
-        ok = (d_az > 0) & (d_t > 0)
-        sdt = d_t[ok] * 360.0 / d_az[ok]
-        cfg = f["cfg_psr"][m] >= 0
-        channels = None
-        nogo = None
-        if cfg.any():
-            j = np.flatnonzero(cfg)[-1]
-            names = [n for n, c in (("psr", "cfg_psr"), ("ssr", "cfg_ssr"), ("modes", "cfg_mds")) if f[c][m][j] == 1]
-            channels = tuple(names)
-            nogo = None if f["cfg_nogo"][m][j] < 0 else bool(f["cfg_nogo"][m][j])
-        pos = None
-        have_pos = ~np.isnan(f["lat_deg"][m])
-        if have_pos.any():
-            j = np.flatnonzero(have_pos)[-1]
-            pos = (float(f["lat_deg"][m][j]), float(f["lon_deg"][m][j]), float(f["height_m"][m][j]))
-        coll = None
-        have_coll = ~np.isnan(f["coll_range_nm"][m])
-        if have_coll.any():
-            j = np.flatnonzero(have_coll)[-1]
-            coll = (float(f["coll_range_nm"][m][j] * NM_M), float(f["coll_azimuth_deg"][m][j]))
-        declared = f["rotation_s"][m]
-        configured = float("nan")
-        if sid is not None:
-            configured = float(setup.radar(sid).rotation_period_s)
-        summary.rotation[sid if sid is not None else f"SAC/SIC {sac}/{sic}"] = RotationStats(
-            sensor=sid,
-            sac=sac,
-            sic=sic,
-            north_markers=int(len(nm)),
-            sector_crossings=int(np.count_nonzero(sc)),
-            period_s=med,
-            period_std_s=float(np.std(good)) if len(good) > 1 else float("nan"),
-            period_min_s=float(good.min()) if len(good) else float("nan"),
-            period_max_s=float(good.max()) if len(good) else float("nan"),
-            missed_markers=int(np.count_nonzero(dt >= 1.5 * med)) if len(dt) else 0,
-            sector_period_s=float(np.median(sdt)) if len(sdt) else float("nan"),
-            declared_period_s=float(np.nanmedian(declared)) if np.isfinite(declared).any() else float("nan"),
-            configured_period_s=configured,
-            channels=channels,
-            nogo=nogo,
-            position=pos,
-            collimation=coll,
-        )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -656,33 +534,83 @@ def read_asterix_result(
     """Like :func:`read_asterix` but returns the whole :class:`AsterixResult` (summary, diagnostics).
 
     A gzip file is decompressed as a stream, never whole (:mod:`.stream`); an uncompressed one larger than
-    ``limits.max_decompressed_bytes`` is refused before it is read.
+    ``limits.max_decompressed_bytes`` is refused before it is read. The records are decoded at once (their
+    memory grows with the file; :func:`stream_asterix` decodes them group by group).
     """
     _check_options(engine, editions)
     p = Path(path)
+    result = _decode_loaded(
+        _load_file(p, limits, dedup_window_s), setup, p.name, editions, engine, wam_reference, limits
+    )
+    _check_decoded(result.summary, p.name)
+    return result
+
+
+def stream_asterix(
+    path: str | Path,
+    setup: SensorSetup,
+    emit: Callable[[RadarPlots | AdsbReports | WamReports], None],
+    *,
+    limits: Limits = DEFAULT_LIMITS,
+    editions: dict[int, str] | None = None,
+    dedup_window_s: float = DEFAULT_DEDUP_WINDOW_S,
+    engine: str = "fast",
+    wam_reference: dict[str, tuple[float, float]] | None = None,
+    group_octets: int | None = None,
+) -> AsterixSummary:
+    """:func:`read_asterix_result` group by group: the data blocks are decoded ``group_octets`` octets at a time
+    (:data:`GROUP_OCTETS`), in stream order, and each group's non-empty tables handed to ``emit`` (radar, then
+    ADS-B, then WAM) before the next group is decoded (None: :data:`GROUP_OCTETS`); returns the file's summary. The tables of a kind, joined
+    in the order given, are those of :func:`read_asterix_result` (the same rows, values and summary: the time
+    of day's roll-overs and the CAT021 edition are resolved over the whole file), but only one group's records
+    are held at a time, besides the file's kept data blocks (the size of the file, or of its decoded categories
+    for a gzip file or a capture). No diagnostics or decoded fields are kept.
+
+    The errors are :func:`read_asterix_result`'s, raised once the file is read (``emit`` may have been given
+    tables by then: the caller drops them).
+    """
+    _check_options(engine, editions)
+    group_octets = GROUP_OCTETS if group_octets is None else group_octets
+    if group_octets < 1:
+        raise ValueError(f"group_octets must be a positive integer, got {group_octets!r}")
+    p = Path(path)
+    fr = _framed(_load_file(p, limits, dedup_window_s), p.name, limits)
+    for tables, _diag, _fields in _decoded_groups(
+        fr, setup, p.name, editions, engine, wam_reference, limits, group_octets
+    ):
+        del _diag, _fields
+        for t in tables:
+            if len(t):
+                emit(t)
+        del tables
+    _check_decoded(fr.summary, p.name)
+    return fr.summary
+
+
+def _load_file(p: Path, limits: Limits, dedup_window_s: float) -> Loaded:
     try:
         with open(p, "rb") as f:
             if f.read(2) == GZIP_MAGIC:
                 f.seek(0)
-                loaded = load_gzip(f, p.stat().st_size, p.name, limits, dedup_window_s, HANDLED_CATEGORIES)
-            else:
-                if p.stat().st_size > limits.max_decompressed_bytes:
-                    raise bytes_exceeded(p.name, limits, "the file has")
-                f.seek(0)
-                loaded = load_plain(f.read(), p.name, limits, dedup_window_s)
+                return load_gzip(f, p.stat().st_size, p.name, limits, dedup_window_s, HANDLED_CATEGORIES)
+            if p.stat().st_size > limits.max_decompressed_bytes:
+                raise bytes_exceeded(p.name, limits, "the file has")
+            f.seek(0)
+            return load_plain(f.read(), p.name, limits, dedup_window_s)
     except FileNotFoundError:
         raise RecordingError(p.name, "file not found") from None
     except IsADirectoryError:
         raise RecordingError(p.name, "is a directory, not an ASTERIX file") from None
-    result = _decode_loaded(loaded, setup, p.name, editions, engine, wam_reference, limits)
-    s = result.summary
+
+
+def _check_decoded(s: AsterixSummary, name: str) -> None:
+    """Raise :class:`RecordingError` for a file whose records name no sensor, or with no record at all."""
     if any(s.records.values()) and not any(s.rows.values()) and s.unmatched:
         names = "; ".join(f"CAT{c:03d} SAC/SIC {a}/{b} ({n} records)" for (c, a, b), n in sorted(s.unmatched.items()))
         raise RecordingError(
-            p.name, f"no decoded record names a sensor of sensors.json by its sac/sic: {names}", column="sac/sic"
+            name, f"no decoded record names a sensor of sensors.json by its sac/sic: {names}", column="sac/sic"
         )
-    if not any(result.summary.records.values()):
-        s = result.summary
+    if not any(s.records.values()):
         if s.skipped:
             first = s.skipped[0]
             reason = (
@@ -699,5 +627,4 @@ def read_asterix_result(
         else:
             reason = "no ASTERIX data block found (empty file)"
             offset = None
-        raise RecordingError(p.name, reason, offset=offset)
-    return result
+        raise RecordingError(name, reason, offset=offset)
