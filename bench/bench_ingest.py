@@ -2,14 +2,17 @@
 chunked, side by side in one run.
 
 ``python -m bench.bench_ingest --baseline COMMIT [--flights 2000] [--hours 24] [--seed 1] [--runs 3]
-[--chunk-rows 250000]`` builds the day of :mod:`bench.bench_report_day` (each table in time order, as
+[--chunk-rows 250000] [--formats parquet,csv,asterix] [--baseline-stores]`` builds the day of :mod:`bench.bench_report_day` (each table in time order, as
 :mod:`bench.bench_memory` does), writes it as the recording contract's files twice, Parquet and CSV
 (``sensors.json``, ``radar``, ``adsb``, ``wam``), checks ``COMMIT`` (the parser before tables were read in
 chunks: each file whole) out into a temporary ``git worktree`` and runs the parser child of each checkout on
 each format in turn (baseline, this, baseline, this, ... ``--runs`` times each, after one warm-up of each),
 as the API runs it (JSON request on standard input, no address-space limit here). This checkout's child is
 given ``out_dir``: it reads, checks and writes the stored tables ``--chunk-rows`` rows at a time; the
-baseline's reads and checks each file whole and stores nothing (the API moved the uploaded files).
+baseline's reads and checks each file whole and stores nothing (the API moved the uploaded files). With
+``--baseline-stores`` the baseline is given ``out_dir`` too (a baseline that already stores its tables: e.g. one
+that decoded ASTERIX whole before writing it in chunks). ``asterix`` among ``--formats`` writes the day as
+ASTERIX too (``radar.ast`` with CAT048 and CAT034, ``adsb.ast`` CAT021, ``wam.ast`` CAT020).
 
 Printed per run and as medians: wall time, ingest MB/s (octets of the uploaded files per second) and rows/s,
 and the child's peak resident memory (its ``ru_maxrss``, the child started by a small launcher process); the rows and ingest summary of both must agree.
@@ -91,6 +94,18 @@ def _parse(launcher: Launcher, checkout: Path, request: dict, tmp: Path) -> tupl
     return done["wall"], done["maxrss_kb"] / 1e6, results[-1]["ok"]  # kB -> GB
 
 
+def _written(rec, directory: Path, fmt: str) -> tuple[Path, list[Path]]:
+    """``(sensors.json, measurement files)`` of ``rec`` written as ``fmt`` (parquet, csv or asterix)."""
+    from recording import write_recording, write_sensors_json
+    from recording.asterix import write_asterix
+
+    if fmt != "asterix":
+        paths = write_recording(rec, directory, fmt)
+        return paths[0], paths[1:]
+    files = write_asterix(rec, directory, engine="fast")
+    return write_sensors_json(rec.setup, directory / "sensors.json"), files
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--baseline", required=True, help="commit to compare against (checked out in a worktree)")
@@ -99,7 +114,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--chunk-rows", type=int, default=250_000)
+    parser.add_argument("--formats", default="parquet,csv", help="of parquet, csv, asterix; comma-separated")
+    parser.add_argument("--baseline-stores", action="store_true", help="the baseline writes its stored tables too")
     args = parser.parse_args(argv)
+    args.formats = [f for f in args.formats.split(",") if f]
+    if not args.formats or set(args.formats) - {"parquet", "csv", "asterix"}:
+        parser.error("--formats: parquet, csv and/or asterix")
 
     launcher = Launcher()  # before anything big is in this process
     try:
@@ -110,7 +130,6 @@ def main(argv: list[str] | None = None) -> None:
 
 def _main(args: argparse.Namespace, launcher: Launcher) -> None:
     from bench.bench_report_day import day_recording
-    from recording import write_recording
 
     commit = subprocess.run(
         ["git", "rev-parse", "--short", args.baseline], cwd=ROOT, check=True, capture_output=True, text=True
@@ -127,15 +146,9 @@ def _main(args: argparse.Namespace, launcher: Launcher) -> None:
         )
         counts = rec.table_counts()
         rows = sum(counts.values())
-        days = {}
-        for fmt in ("parquet", "csv"):
-            paths = write_recording(rec, tmp / fmt, fmt)  # type: ignore[arg-type]
-            days[fmt] = (paths[0], paths[1:])
-        small = {}
-        for fmt in ("parquet", "csv"):
-            small_rec = replace(rec, **{k: getattr(rec, k).take(np.arange(1000)) for k in counts})
-            paths = write_recording(small_rec, tmp / f"small-{fmt}", fmt)  # type: ignore[arg-type]
-            small[fmt] = (paths[0], paths[1:])
+        days = {fmt: _written(rec, tmp / fmt, fmt) for fmt in args.formats}
+        small_rec = replace(rec, **{k: getattr(rec, k).take(np.arange(1000)) for k in counts})
+        small = {fmt: _written(small_rec, tmp / f"small-{fmt}", fmt) for fmt in args.formats}
         del rec
         print(
             f"day: {copies} copies of full seed {args.seed}, {span / 3600:.1f} h, {rows:,} rows "
@@ -148,11 +161,12 @@ def _main(args: argparse.Namespace, launcher: Launcher) -> None:
             ["git", "worktree", "add", "--detach", str(base), commit], cwd=ROOT, check=True, capture_output=True
         )
         try:
-            checkouts = {f"whole file ({commit})": base, f"chunked ({args.chunk_rows:,} rows)": ROOT}
+            first = f"baseline ({commit})" if args.baseline_stores else f"whole file ({commit})"
+            checkouts = {first: base, f"chunked ({args.chunk_rows:,} rows)": ROOT}
 
             def request(checkout: Path, sensors: Path, files: list[Path], out: Path) -> dict:
                 req = {"sensors": str(sensors), "files": [str(f) for f in files], "settings": {}}
-                if checkout == ROOT:
+                if checkout == ROOT or args.baseline_stores:
                     req["settings"] = {"ingest_chunk_rows": args.chunk_rows}
                     req["out_dir"] = str(out)
                 return req
@@ -193,7 +207,7 @@ def _main(args: argparse.Namespace, launcher: Launcher) -> None:
                         f"peak RSS {peak:5.2f} GB"
                     )
                 (_, w0, _, _, p0), (_, w1, _, _, p1) = lines
-                print(f"  {fmt:<8} chunked / whole: wall {w1 / w0:.2f}, peak RSS {p1 / p0:.2f}")
+                print(f"  {fmt:<8} this / baseline: wall {w1 / w0:.2f}, peak RSS {p1 / p0:.2f}")
             print("  (chunked includes writing the stored Parquet tables; the ingest summaries agree)")
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(base)], cwd=ROOT, capture_output=True)
