@@ -39,20 +39,25 @@ log = logging.getLogger("atcbias.api")
 
 @asynccontextmanager
 async def staging_sweeper(app: FastAPI) -> AsyncIterator[None]:
-    """Remove stale staging folders at start-up, then every ``staging_sweep_interval_s`` in the background."""
+    """Remove stale staging folders at start-up (before the first request is served), then every
+    ``staging_sweep_interval_s`` in the background."""
     settings: Settings = app.state.settings
     root = settings.data_path / "staging"
 
+    async def sweep() -> None:
+        try:
+            removed = await run_in_threadpool(sweep_staging, root, settings.staging_max_age_s)
+            if removed:
+                log.warning("removed %d staging folders left by interrupted uploads", removed)
+        except Exception:
+            log.exception("sweeping the staging folders failed")
+
     async def sweep_forever() -> None:
         while True:
-            try:
-                removed = await run_in_threadpool(sweep_staging, root, settings.staging_max_age_s)
-                if removed:
-                    log.warning("removed %d staging folders left by interrupted uploads", removed)
-            except Exception:
-                log.exception("sweeping the staging folders failed")
             await asyncio.sleep(settings.staging_sweep_interval_s)
+            await sweep()
 
+    await sweep()
     task = asyncio.create_task(sweep_forever())
     try:
         yield
