@@ -111,7 +111,7 @@ class Problem:
     per-segment arrays (S,); per-track arrays (T,); per-channel arrays (C,).
     """
 
-    recording: Recording
+    recording: Recording  # as associated (None in the passes of a service job: the worker stores it apart)
     options: EstimationOptions
     plane: geodesy.StereographicPlane
     radars: tuple[str, ...]  # radar ids, index r

@@ -92,7 +92,7 @@ def conclude_part(rt: Runtime, job_id: str, iteration: int, k: int) -> bool:
     if jobs._active(rt, job_id, iteration) is None or rt.storage.exists(part_key(job_id, k)):
         return False
     with jobs.heartbeat(rt, job_id) as hb:
-        problem, _ = jobs.problem_for(rt, job_id)
+        problem, _ = jobs.problem_for(rt, job_id, recording=True)
         state = jobs.state_for(rt, job_id, iteration)
         with rt.parallel_step():
             return make_part(rt, job_id, k, problem, state, hb)

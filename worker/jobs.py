@@ -33,7 +33,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -73,7 +73,8 @@ class Next:
 # --------------------------------------------------------------------------------------------------
 
 _LOCK = threading.Lock()
-_PROBLEMS: OrderedDict[str, tuple[Any, int]] = OrderedDict()  # job -> (problem, chunks)
+_PROBLEMS: OrderedDict[str, tuple[Any, int]] = OrderedDict()  # job -> (problem without its recording, chunks)
+_ASSOCIATED: OrderedDict[str, Any] = OrderedDict()  # job -> the recording as associated (the conclusion's)
 _STATES: OrderedDict[tuple[str, int], Any] = OrderedDict()
 
 
@@ -90,6 +91,7 @@ def clear_caches() -> None:
 
     with _LOCK:
         _PROBLEMS.clear()
+        _ASSOCIATED.clear()
         _STATES.clear()
     preparation.clear_cache()
 
@@ -122,69 +124,117 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
 
 
 def problem_key(job_id: str) -> str:
-    """Storage key of a job's prepared problem (:func:`problem_for`); the folder goes when the job ends."""
+    """Storage key of a job's prepared problem without its recording (:func:`problem_for`); the folder goes
+    when the job ends."""
     return f"jobs/{job_id}/prepared/problem.npz"
 
 
-def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False) -> tuple[Any, int]:
+def associated_key(job_id: str) -> str:
+    """Storage key of the recording of a job's prepared problem (as associated: the labels its aircraft are)."""
+    return f"jobs/{job_id}/prepared/recording.npz"
+
+
+def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False, recording: bool = False) -> tuple[Any, int]:
     """``(problem, chunks)`` of a job (cached per process), the problem being ``estimator.prepare(recording,
     options)``: association, projection, heights, segmentation, the serial part of a job.
 
     The job's own preparation (``report_progress``: the first step of the job, its stage, step and progress
-    following the preparation) stores the problem in storage as an artifact (:mod:`worker.artifacts`: plain
-    arrays, no code); every other worker process of the job loads it from there instead of preparing it again
-    (on a day of traffic: seconds instead of minutes, the minutes that made a second worker useless). The
-    problem is deterministic, so a worker that finds none, or one it cannot read, prepares it itself from the
-    stored recording and gets the same."""
+    following the preparation) stores the problem in storage as two artifacts (:mod:`worker.artifacts`: plain
+    arrays, no code): the problem without its recording (:func:`problem_key`), which is all that the passes
+    read, and the recording as associated (:func:`associated_key`), which only the conclusion reads (the report's
+    recording block, the figures' plots outside the segments, the corrected tables). Every other worker process
+    of the job loads them from there instead of preparing the problem again (on a day of traffic: seconds
+    instead of minutes, the minutes that made a second worker useless); a process that runs only passes never
+    loads the recording (on that day 0.6 of the 1.2 GB the problem was with it). ``recording``: the problem
+    with its recording (``problem.recording`` None otherwise). The problem is deterministic, so a worker that
+    finds an artifact missing, or one it cannot read, prepares the problem itself from the stored recording and
+    gets the same."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
-    if hit is not None:
+    if hit is None:
+        hit = _loaded_problem(rt, job_id, report_progress)
+    if not recording:
         return hit
-    with rt.session() as s:
-        job = access.get_job(s, job_id=job_id, api_key_id=None)
-        if job is None:
-            raise LookupError(f"job {job_id} is gone")
-        recording_id, options, chunks = job.recording_id, dict(job.options), job.chunks
+    with _LOCK:
+        associated = _ASSOCIATED.get(job_id)
+    if associated is None:
+        associated = _stored_recording(rt, job_id)
+        if associated is None:
+            associated = _job_problem(rt, job_id, False).recording
+        _remember(_ASSOCIATED, job_id, associated, 1)
+    problem, chunks = hit
+    return replace(problem, recording=associated), chunks
+
+
+def _loaded_problem(rt: Runtime, job_id: str, report_progress: bool) -> tuple[Any, int]:
     problem = None if report_progress else _stored_problem(rt, job_id)
     if problem is None:
-        problem = _prepared_problem(rt, job_id, recording_id, options, report_progress)
+        problem = _job_problem(rt, job_id, report_progress)
+    if problem.recording is not None:  # prepared here, or stored whole by a worker of an earlier version
+        problem = replace(problem, recording=None)
     from worker import preparation
 
-    preparation.clear_cache()  # the problem holds the recording as associated: the stored one is not needed now
-    value = (problem, chunks)
+    preparation.clear_cache()  # the stored recording is not needed now
+    value = (problem, _job_chunks(rt, job_id))
     _remember(_PROBLEMS, job_id, value, 2)
     return value
 
 
-def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
-    from estimator.problem import Problem
+def _job_chunks(rt: Runtime, job_id: str) -> int:
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        if job is None:
+            raise LookupError(f"job {job_id} is gone")
+        return int(job.chunks)
 
-    key = problem_key(job_id)
+
+def _stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str) -> Any | None:
     if not rt.storage.exists(key):
         return None
     cache = rt.cache_dir / "prepared"
     try:
         path = rt.storage.local_path(key, cache)
         try:
-            return artifacts.load_file(path, Problem)
+            return artifacts.load_file(path, kind)
         finally:
             if cache in path.parents:  # a downloaded copy (S3), not the stored object itself
                 path.unlink(missing_ok=True)
     except (ArtifactFormatError, StorageError) as exc:
-        log.warning("job %s: the stored problem is unusable (%s); preparing it here", job_id, exc)
+        log.warning("job %s: the stored %s is unusable (%s); preparing it here", job_id, what, exc)
         return None
 
 
-def _prepared_problem(rt: Runtime, job_id: str, recording_id: str, options: dict, report_progress: bool) -> Any:
+def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
+    from estimator.problem import Problem
+
+    problem = _stored_artifact(rt, job_id, problem_key(job_id), Problem, "problem")
+    if problem is not None and problem.recording is not None:  # stored whole by a worker of an earlier version
+        _remember(_ASSOCIATED, job_id, problem.recording, 1)
+    return problem
+
+
+def _stored_recording(rt: Runtime, job_id: str) -> Any | None:
+    from estimator.types import Recording
+
+    return _stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem")
+
+
+def _job_problem(rt: Runtime, job_id: str, report_progress: bool) -> Any:
+    """The job's problem prepared in this process (with its recording), stored where it is missing."""
     import estimator
     from worker.preparation import recording_of
 
+    with rt.session() as s:
+        job = access.get_job(s, job_id=job_id, api_key_id=None)
+        if job is None:
+            raise LookupError(f"job {job_id} is gone")
+        recording_id, options = job.recording_id, dict(job.options)
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="reading the recording")
     rec = recording_of(rt, recording_id)
     progress = _progress_of(rt, job_id) if report_progress else None
     problem = estimator.prepare(rec, estimator.EstimationOptions.from_dict(options), progress=progress)
-    if not rt.storage.exists(problem_key(job_id)):
+    if not (rt.storage.exists(problem_key(job_id)) and rt.storage.exists(associated_key(job_id))):
         store_problem(rt, job_id, problem, report_progress=report_progress)
     return problem
 
@@ -200,11 +250,17 @@ def scratch(rt: Runtime) -> Iterator[Path]:
 
 
 def store_problem(rt: Runtime, job_id: str, problem: Any, *, report_progress: bool = True) -> None:
-    """Store a job's prepared problem for the other workers (:func:`problem_for` loads it)."""
+    """Store a job's prepared problem for the other workers (:func:`problem_for` loads it): its recording, then
+    the problem without it (whose presence marks the preparation done); what is stored already is kept."""
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="storing the prepared problem for the other workers")
     with scratch(rt) as tmp:
-        rt.storage.put_file(problem_key(job_id), artifacts.dump_file(problem, tmp / "problem.npz"), move=True)
+        if not rt.storage.exists(associated_key(job_id)):
+            path = artifacts.dump_file(problem.recording, tmp / "recording.npz")
+            rt.storage.put_file(associated_key(job_id), path, move=True)
+        if not rt.storage.exists(problem_key(job_id)):
+            path = artifacts.dump_file(replace(problem, recording=None), tmp / "problem.npz")
+            rt.storage.put_file(problem_key(job_id), path, move=True)
     if report_progress and not _touch(rt, job_id):  # cancelled meanwhile
         rt.storage.delete_prefix(f"jobs/{job_id}/prepared")
 
@@ -318,6 +374,7 @@ def _after_state(rt: Runtime, job_id: str, iteration: int, state: Any, problem: 
     if state.done:
         from worker import conclusion
 
+        problem, _ = problem_for(rt, job_id, recording=True)  # the conclusion's parts follow the tables
         parts = conclusion.missing(rt, job_id, problem)
         return Next("conclude", job_id, iteration, parts) if parts else Next("finish", job_id, iteration)
     import estimator
@@ -535,7 +592,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         _drop_stopped(rt, job_id)
         return False
     with heartbeat(rt, job_id) as hb:
-        problem, _chunks = problem_for(rt, job_id)
+        problem, _chunks = problem_for(rt, job_id, recording=True)
         state = state_for(rt, job_id, iteration)
         for k in conclusion.missing(rt, job_id, problem):
             conclusion.make_part(rt, job_id, k, problem, state, hb)

@@ -57,8 +57,8 @@ def offsets_key(job_id: str) -> str:
 
 def recording_of(rt: Runtime, recording_id: str) -> Recording:
     """The stored recording (the last one read is kept in this process: a worker runs several windows; it is
-    let go once the process holds a job's problem, :func:`worker.jobs.problem_for`, which carries the recording
-    as associated)."""
+    let go once the process holds a job's problem, :func:`worker.jobs.problem_for`; the conclusion reads the
+    recording as associated, which the preparation stored beside the problem)."""
     with _LOCK:
         hit = _RECORDINGS.get(recording_id)
     if hit is not None:

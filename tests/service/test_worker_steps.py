@@ -245,7 +245,7 @@ def test_a_recording_lost_from_storage_fails_with_a_reason(rt, small_dir):
     assert job.status is JobStatus.failed
 
 
-def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabelled_dir, prepare_calls):
+def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabelled_dir, prepare_calls, monkeypatch):
     """The job's first step prepares the problem (association included) and stores it as a plain-data artifact;
     another worker process loads it instead of preparing again, and the job's report equals the one-process
     estimate to 1e-9. Only plain-data artifacts (no pickles) go to the database and storage; the stored
@@ -253,17 +253,25 @@ def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabe
     from estimator.problem import Problem
     from estimator.state import State
     from estimator.track_stage import TrackPart
+    from estimator.types import Recording
     from worker import artifacts
 
     job_id = new_job(rt, unlabelled_dir)
     nxt = jobs.advance(rt, job_id, None)
     assert len(prepare_calls) == 1
-    stored = rt.storage.root / jobs.problem_key(job_id)
-    assert isinstance(artifacts.load_file(stored, Problem), Problem)
+    stored = artifacts.load_file(rt.storage.root / jobs.problem_key(job_id), Problem)
+    assert isinstance(stored, Problem) and stored.recording is None  # stored apart: the passes do not read it
+    associated = artifacts.load_file(rt.storage.root / jobs.associated_key(job_id), Recording)
+    assert (associated.radar.track != "").any()  # as associated: the rows carry the aircraft labels
     jobs.clear_caches()  # another worker process
+    loaded = []
+    real_load = artifacts.load_file
+    monkeypatch.setattr(artifacts, "load_file", lambda path, kind: loaded.append(kind) or real_load(path, kind))
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
     assert len(prepare_calls) == 1  # loaded there, not prepared again
+    assert loaded == [Problem]  # and a process that only runs passes never loads the recording
+    monkeypatch.setattr(artifacts, "load_file", real_load)
     with rt.session() as s:
         rows = access.list_artifacts(s, job_id=job_id)
         blobs = {(a.iteration, a.chunk): a.data for a in rows}
@@ -290,6 +298,51 @@ def test_a_damaged_stored_problem_is_prepared_again(rt, small_dir, prepare_calls
     jobs.clear_caches()
     assert all(jobs.run_chunk(rt, job_id, 0, k) for k in nxt.chunks)
     assert len(prepare_calls) == 2  # the worker that could not read it prepared it itself
+
+
+def test_a_lost_or_damaged_stored_recording_is_prepared_again_for_the_conclusion(rt, small_dir, prepare_calls):
+    """The passes never read the problem's recording; the conclusion that cannot read it prepares the problem
+    again (deterministic) and gets the report of the one-process run."""
+    import recording
+
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    (rt.storage.root / jobs.associated_key(job_id)).write_bytes(b"PK\x03\x04 not an archive")
+    jobs.clear_caches()
+    assert all(jobs.run_chunk(rt, job_id, 0, k) for k in nxt.chunks)
+    assert len(prepare_calls) == 1  # the passes did not need it
+    jobs.clear_caches()
+    assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
+    assert len(prepare_calls) == 2  # the conclusion prepared it again
+    want = one_process_report(recording.load_recording(*recording_files(small_dir)))
+    assert_same_results(stored_report(rt, job_id), want)
+
+
+def test_a_problem_stored_whole_by_an_earlier_version_is_used_as_it_is(rt, small_dir, prepare_calls):
+    """A job in flight during an upgrade: its problem was stored with its recording, and no recording beside
+    it. The workers of this version take both from it instead of preparing again."""
+    import dataclasses
+
+    import recording
+    from estimator.problem import Problem
+    from estimator.types import Recording
+    from worker import artifacts
+
+    job_id = new_job(rt, small_dir)
+    nxt = jobs.advance(rt, job_id, None)
+    root = rt.storage.root
+    problem = artifacts.load_file(root / jobs.problem_key(job_id), Problem)
+    associated = artifacts.load_file(root / jobs.associated_key(job_id), Recording)
+    whole = dataclasses.replace(problem, recording=associated)
+    (root / jobs.associated_key(job_id)).unlink()
+    artifacts.dump_file(whole, root / jobs.problem_key(job_id))
+    jobs.clear_caches()
+    assert all(jobs.run_chunk(rt, job_id, 0, k) for k in nxt.chunks)
+    jobs.clear_caches()
+    assert finish_job(rt, job_id, jobs.fuse_iteration(rt, job_id, 0))
+    assert len(prepare_calls) == 1
+    want = one_process_report(recording.load_recording(*recording_files(small_dir)))
+    assert_same_results(stored_report(rt, job_id), want)
 
 
 @pytest.fixture(scope="module")
