@@ -398,21 +398,7 @@ def test_cat021_edition_is_detected(tmp_path):
     setup = demo_setup()
     for ed, lsb in (("0.26", 180 / 2**25), ("0.23", 180 / 2**23)):
         spec = spec_class(21, ed)
-        recs = []
-        for k in range(30):
-            recs.append(
-                spec.cv_record.create(
-                    {
-                        "010": (("SAC", 20), ("SIC", 200)),
-                        "040": 0,
-                        "030": (3600 + k) * 128,
-                        "130": (("LAT", int(round(47.0 / lsb))), ("LON", int(round(8.0 / lsb)) + k)),
-                        "080": 0x4B1234,
-                        "145": 1400,
-                        "090": 0x0007,
-                    }
-                )
-            )
+        recs = cat021_records(spec, lsb)
         data = b"".join(spec.create(recs[i : i + 10]).unparse().to_bytes() for i in range(0, 30, 10))
         res = decode_asterix(data, setup, "a.ast")
         assert res.summary.editions == {21: ed}
@@ -424,6 +410,25 @@ def test_cat021_edition_is_detected(tmp_path):
         assert np.isnan(res.adsb.nacp).all() and (res.diagnostics["adsb"]["pa"] == 7).all()
         forced = decode_asterix(data, setup, "a.ast", editions={21: "2.7"})
         assert forced.summary.editions == {21: "2.7"}
+
+
+def cat021_records(spec, lsb: float, n: int = 30) -> list:
+    """``n`` CAT021 reports of one aircraft (SAC/SIC 20/200, one a second from 01:00, FL 350) in the old
+    edition ``spec`` whose position LSB is ``lsb`` degrees."""
+    return [
+        spec.cv_record.create(
+            {
+                "010": (("SAC", 20), ("SIC", 200)),
+                "040": 0,
+                "030": (3600 + k) * 128,
+                "130": (("LAT", int(round(47.0 / lsb))), ("LON", int(round(8.0 / lsb)) + k)),
+                "080": 0x4B1234,
+                "145": 1400,
+                "090": 0x0007,
+            }
+        )
+        for k in range(n)
+    ]
 
 
 # ------------------------------------------------------------------------------------------------

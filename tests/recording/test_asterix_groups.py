@@ -15,7 +15,7 @@ import pytest
 from estimator.types import Recording
 from recording.asterix import decode, read_asterix_result, stream_asterix, write_asterix
 from recording.errors import RecordingError
-from tests.recording.test_asterix_decode import MIDNIGHT, _datagrams, _plots, _recording
+from tests.recording.test_asterix_decode import MIDNIGHT, _datagrams, _plots, _recording, cat021_records
 from tests.recording.test_asterix_stream import _blocks, _damaged_raw
 from tests.recording.test_asterix_support import demo_setup, make_pcap, udp_ipv4_frame
 
@@ -130,20 +130,7 @@ def test_the_cat021_edition_is_chosen_over_the_whole_file(tmp_path):
 
     setup = demo_setup()
     spec, lsb = spec_class(21, "0.26"), 180 / 2**25
-    recs = [
-        spec.cv_record.create(
-            {
-                "010": (("SAC", 20), ("SIC", 200)),
-                "040": 0,
-                "030": (3600 + k) * 128,
-                "130": (("LAT", int(round(47.0 / lsb))), ("LON", int(round(8.0 / lsb)) + k)),
-                "080": 0x4B1234,
-                "145": 1400,
-                "090": 0x0007,
-            }
-        )
-        for k in range(30)
-    ]
+    recs = cat021_records(spec, lsb)
     path = tmp_path / "a.ast"
     path.write_bytes(b"".join(spec.create([r]).unparse().to_bytes() for r in recs))
     _assert_like_the_whole_file(path, setup, 1)
