@@ -53,6 +53,7 @@ from recording.asterix.tables import adsb_table, matcher, radar_table, rotation_
 from recording.errors import RecordingError
 from recording.limits import DEFAULT_LIMITS, Limits
 from recording.tablefiles import bytes_exceeded, rows_exceeded
+from recording.tables import table_kind_of
 
 HANDLED_CATEGORIES = (20, 21, 34, 48)
 
@@ -378,9 +379,6 @@ def _decoded_groups(
         summary.capture_clock_offset_s = float(np.median(np.concatenate(clock.offsets)))
 
 
-_KIND = {RadarPlots: "radar", AdsbReports: "adsb", WamReports: "wam"}
-
-
 def _joined(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return parts[0] if len(parts) == 1 else {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -393,18 +391,15 @@ def _decode_loaded(
     engine: str,
     wam_reference: dict[str, tuple[float, float]] | None,
     limits: Limits,
-    group_octets: int | None = None,
 ) -> AsterixResult:
-    """The whole file's :class:`AsterixResult`: the groups of :func:`_decoded_groups` (one by default) joined."""
+    """The whole file's :class:`AsterixResult`, decoded at once (:func:`_decoded_groups` with one group)."""
     fr = _framed(loaded, filename, limits)
     found: dict[str, list] = {"radar": [], "adsb": [], "wam": []}
     diagnostics: dict[str, list[dict[str, np.ndarray]]] = {}
     fields: dict[int, list[dict[str, np.ndarray]]] = {}
-    for tables, diag, decoded in _decoded_groups(
-        fr, setup, filename, editions, engine, wam_reference, limits, group_octets
-    ):
+    for tables, diag, decoded in _decoded_groups(fr, setup, filename, editions, engine, wam_reference, limits, None):
         for t in tables:
-            found[_KIND[type(t)]].append(t)
+            found[table_kind_of(t)].append(t)
         for kind, d in diag.items():
             diagnostics.setdefault(kind, []).append(d)
         for cat, f in decoded.items():
