@@ -145,10 +145,10 @@ def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False, reco
     recording block, the figures' plots outside the segments, the corrected tables). Every other worker process
     of the job loads them from there instead of preparing the problem again (on a day of traffic: seconds
     instead of minutes, the minutes that made a second worker useless); a process that runs only passes never
-    loads the recording (on that day 0.6 of the 1.2 GB the problem was with it). ``recording``: the problem
-    with its recording (``problem.recording`` None otherwise). The problem is deterministic, so a worker that
-    finds an artifact missing, or one it cannot read, prepares the problem itself from the stored recording and
-    gets the same."""
+    loads the recording (on a day of 3.5 M plots 0.82 of the 1.26 GB the problem was with it). ``recording``:
+    the problem with its recording (``problem.recording`` None otherwise). The problem is deterministic, so a
+    worker that finds an artifact missing, or one it cannot read, prepares the problem itself from the stored
+    recording and gets the same."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is None:
@@ -175,17 +175,18 @@ def _loaded_problem(rt: Runtime, job_id: str, report_progress: bool) -> tuple[An
     from worker import preparation
 
     preparation.clear_cache()  # the stored recording is not needed now
-    value = (problem, _job_chunks(rt, job_id))
+    value = (problem, _job_fields(rt, job_id)[2])
     _remember(_PROBLEMS, job_id, value, 2)
     return value
 
 
-def _job_chunks(rt: Runtime, job_id: str) -> int:
+def _job_fields(rt: Runtime, job_id: str) -> tuple[str, dict, int]:
+    """``(recording id, options, chunks)`` of a job; LookupError when it is gone."""
     with rt.session() as s:
         job = access.get_job(s, job_id=job_id, api_key_id=None)
         if job is None:
             raise LookupError(f"job {job_id} is gone")
-        return int(job.chunks)
+        return job.recording_id, dict(job.options), int(job.chunks)
 
 
 def _stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str) -> Any | None:
@@ -224,11 +225,7 @@ def _job_problem(rt: Runtime, job_id: str, report_progress: bool) -> Any:
     import estimator
     from worker.preparation import recording_of
 
-    with rt.session() as s:
-        job = access.get_job(s, job_id=job_id, api_key_id=None)
-        if job is None:
-            raise LookupError(f"job {job_id} is gone")
-        recording_id, options = job.recording_id, dict(job.options)
+    recording_id, options, _ = _job_fields(rt, job_id)
     if report_progress:
         _touch(rt, job_id, stage="preparing", step="reading the recording")
     rec = recording_of(rt, recording_id)
