@@ -2,8 +2,9 @@
 
 ::
 
-    atmosphere = height_model(recording, options.atmosphere)
-    windows    = association_windows(recording, options)             # [] when no row needs associating
+    plan       = plan_of(recording, options)                          # what the rounds need of the whole
+    atmosphere = plan.atmosphere                                      # height_model(recording, options.atmosphere)
+    windows    = plan.windows                                         # [] when no row needs associating
     parts      = [associate_part(recording, options, atmosphere, w) for w in windows]            # in parallel
     first      = first_round(recording, options, atmosphere, parts)  # stitched labels + first radar estimate
     parts2     = [associate_part(recording, options, atmosphere, w, first.offsets) for w in windows]  # parallel
@@ -12,7 +13,9 @@
 
 :func:`prepare` runs these rounds in one process (the CLI, and the workers for a recording of one window);
 the workers run each :func:`associate_part` as its own task and the rounds' serial steps once all its parts
-are in (:mod:`worker.jobs`), so the two are the same composition and give the same problem. A recording of
+are in (:mod:`worker.jobs`), so the two are the same composition and give the same problem. A task that
+has read only its window's rows (:func:`recording.read_stored_window`) associates them with
+:func:`associate_rows`, the same association on rows it need not take from the whole recording. A recording of
 one window (shorter than ``association_window_s``) is associated in one piece, as
 :func:`estimator.association.associate` does.
 
@@ -146,6 +149,22 @@ class Labels:
     changes: int | None = None
 
 
+@dataclass(frozen=True)
+class Plan:
+    """What the rounds need of the whole recording before any window is associated: the association
+    ``windows`` (:func:`association_windows`; ``[]`` when no row needs associating) and the height model
+    ``atmosphere`` (:func:`estimator.atmosphere.height_model` of the ``atmosphere`` option). Plain data, so a
+    worker that made it can store it for the window tasks, which then need only their own rows."""
+
+    windows: list[Window]
+    atmosphere: AtmosphereSolution
+
+
+def plan_of(recording: Recording, options: EstimationOptions) -> Plan:
+    """The :class:`Plan` of ``recording`` under ``options``."""
+    return Plan(association_windows(recording, options), height_model(recording, options.atmosphere))
+
+
 def association_windows(recording: Recording, options: EstimationOptions) -> list[Window]:
     """The windows of the association rounds (:func:`estimator.association.windows.association_windows`);
     ``[]`` when no row needs associating (``options.associate`` off, or every row labelled)."""
@@ -176,6 +195,31 @@ def associate_part(
         position_offsets=offsets.position if offsets is not None else None,
         height_model=atmosphere.model,
         progress=progress,
+    )
+
+
+def associate_rows(
+    part: Recording,
+    rows: dict[str, np.ndarray],
+    options: EstimationOptions,
+    atmosphere: AtmosphereSolution,
+    window: Window,
+    offsets: Offsets | None = None,
+) -> WindowLabels:
+    """:func:`associate_part` of a window whose rows are read already: ``part`` holds the rows ``window``
+    reads of each table and ``rows[table]`` (m,) int64 their indices into the whole table
+    (:func:`estimator.association.windows.associate_window_part`); the same labels as
+    :func:`associate_part` on the whole recording."""
+    from estimator.association.windows import associate_window_part
+
+    return associate_window_part(
+        part,
+        rows,
+        window,
+        association_options(options),
+        offsets.time if offsets is not None else None,
+        position_offsets=offsets.position if offsets is not None else None,
+        height_model=atmosphere.model,
     )
 
 
@@ -244,9 +288,9 @@ def prepare(
     association's own steps within them), with ``fraction`` in ``[0, PREPARING_SHARE]``."""
     if not isinstance(options, EstimationOptions):
         options = EstimationOptions.from_dict(options)
-    windows = association_windows(recording, options)
+    plan = plan_of(recording, options)
+    windows, atmosphere = plan.windows, plan.atmosphere
     tell = preparing_progress(progress, options, bool(windows))
-    atmosphere = height_model(recording, options.atmosphere)
     if len(windows) > 1:
         labels = _windowed_rounds(recording, options, atmosphere, windows, tell)
     elif windows:

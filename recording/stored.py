@@ -14,6 +14,11 @@ The parts are listed in order in a manifest (:data:`MANIFEST`)::
 the original files (the parts of a kind concatenated in order, as the files of a kind are); the values are
 not checked again (they were checked when written), so that the rows of one kind from several files need
 not be in time order across the files.
+
+:func:`read_stored_window` reads only the rows of a time interval (an association window's), with their
+indices into the tables :func:`read_stored` gives: a row group whose ``time`` statistics lie outside the
+interval is not read at all, and of the others only the rows inside are kept, so that its memory is that of
+the interval, not of the recording.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from estimator.types import Recording, SensorSetup
 
 from .tables import NUMERIC_COLUMNS, TABLE_COLUMNS, TABLE_TYPES
 
-__all__ = ["FORMAT", "MANIFEST", "TableParts", "read_stored", "read_manifest"]
+__all__ = ["FORMAT", "MANIFEST", "TableParts", "read_stored", "read_stored_window", "read_manifest"]
 
 FORMAT = "atcbias-tables/1"
 MANIFEST = "manifest.json"
@@ -195,8 +200,7 @@ def _column(col: pa.ChunkedArray, numeric: bool) -> np.ndarray:
 
 def read_part(path: str | Path, kind: str) -> Any:
     """One stored part as its table type (RadarPlots, AdsbReports or WamReports)."""
-    texts = [c for c in TABLE_COLUMNS[kind] if c not in NUMERIC_COLUMNS]
-    table = pq.read_table(path, read_dictionary=texts)
+    table = pq.read_table(path, read_dictionary=_texts(kind))
     return TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
 
 
@@ -211,3 +215,71 @@ def read_stored(setup: SensorSetup, parts: list[tuple[str, Path]]) -> Recording:
     for kind, tables in found.items():
         out[kind] = None if not tables else tables[0] if len(tables) == 1 else TABLE_TYPES[kind].concat(tables)
     return Recording(setup=setup, **out)
+
+
+def _texts(kind: str) -> list[str]:
+    return [c for c in TABLE_COLUMNS[kind] if c not in NUMERIC_COLUMNS]
+
+
+def _group_may_hold(meta: Any, time_column: int, lo: float, hi: float, nonfinite: bool) -> bool:
+    """False when row group ``meta``'s ``time`` statistics show no stamp in ``[lo, hi)`` (and, with
+    ``nonfinite``, no missing stamp); True when they do or are absent."""
+    stats = meta.column(time_column).statistics
+    if stats is None or not stats.has_min_max:
+        return True
+    if nonfinite and (stats.null_count is None or stats.null_count > 0):
+        return True
+    lo_t, hi_t = float(stats.min), float(stats.max)
+    if nonfinite and not (np.isfinite(lo_t) and np.isfinite(hi_t)):
+        return True
+    return hi_t >= lo and lo_t < hi
+
+
+def read_stored_window(
+    setup: SensorSetup, parts: list[tuple[str, Path]], lo: float, hi: float, *, nonfinite: bool = False
+) -> tuple[Recording, dict[str, np.ndarray]]:
+    """``(recording, rows)``: the rows of the stored parts ``(kind, path)`` whose ``time`` is in ``[lo, hi)``
+    (with ``nonfinite``, also those without a finite time), and per table kind with parts ``rows[kind]``
+    (m,) int64, ascending, their indices into :func:`read_stored`'s table of that kind, whose rows
+    ``rows[kind]`` the returned table equals value for value (a kind with parts and no row in the interval
+    gives a table of 0 rows; a kind without parts gives None and no entry)."""
+    found: dict[str, list[Any]] = {k: [] for k in TABLE_TYPES}
+    rows: dict[str, list[np.ndarray]] = {}
+    start = dict.fromkeys(TABLE_TYPES, 0)  # rows of a kind in the parts before this one
+    for kind, path in parts:
+        if kind not in TABLE_TYPES:
+            raise ValueError(f"{path}: unknown table kind {kind!r}")
+        rows.setdefault(kind, [])
+        pf = pq.ParquetFile(path, read_dictionary=_texts(kind))
+        time_column = pf.schema_arrow.get_field_index("time")
+        offset = start[kind]
+        for g in range(pf.metadata.num_row_groups):
+            meta = pf.metadata.row_group(g)
+            n = meta.num_rows
+            if n and _group_may_hold(meta, time_column, lo, hi, nonfinite):
+                t = _column(pf.read_row_group(g, columns=["time"])["time"], True)
+                sel = (t >= lo) & (t < hi)
+                if nonfinite:
+                    sel |= ~np.isfinite(t)
+                local = np.flatnonzero(sel)
+                if local.size:
+                    table = pf.read_row_group(g).take(pa.array(local))
+                    found[kind].append(
+                        TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
+                    )
+                    rows[kind].append(offset + local.astype(np.int64))
+            offset += n
+        start[kind] = offset
+    out: dict[str, Any] = {}
+    index: dict[str, np.ndarray] = {}
+    for kind in TABLE_TYPES:
+        if kind not in rows:
+            out[kind] = None
+            continue
+        tables = found[kind]
+        if not tables:
+            empty = {c: np.zeros(0, np.float64 if c in NUMERIC_COLUMNS else "<U1") for c in TABLE_COLUMNS[kind]}
+            tables = [TABLE_TYPES[kind](**empty)]
+        out[kind] = tables[0] if len(tables) == 1 else TABLE_TYPES[kind].concat(tables)
+        index[kind] = np.concatenate(rows[kind]) if rows[kind] else np.zeros(0, np.int64)
+    return Recording(setup=setup, **out), index

@@ -104,6 +104,30 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     import recording as recording_io
     from atcbias.limits import loader_kwargs
 
+    stored = _stored_tables(rt, recording_id)
+    if stored[1] is not None:
+        return recording_io.read_stored(stored[0], stored[1])
+    files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in stored[2]]
+    return recording_io.load_recording(stored[3], files, **loader_kwargs(rt.settings))
+
+
+def load_window(rt: Runtime, *, recording_id: str, window: Any) -> tuple[Recording, dict[str, Any]] | None:
+    """``(part, rows)``: only the rows of a stored recording that association window ``window`` reads
+    (``recording.read_stored_window``: its ``[lo, hi)``, window 0 also the rows without a finite time) and their
+    indices into the whole tables; None for a recording stored before its checked tables were (read it whole)."""
+    import recording as recording_io
+
+    setup, parts, _, _ = _stored_tables(rt, recording_id)
+    if parts is None:
+        return None
+    return recording_io.read_stored_window(setup, parts, window.lo, window.hi, nonfinite=window.index == 0)
+
+
+def _stored_tables(rt: Runtime, recording_id: str) -> tuple[Any, list[tuple[str, Path]] | None, list[dict], Path]:
+    """``(setup, parts, uploaded files, sensors.json)`` of a stored recording, ``parts`` the local paths
+    ``(kind, path)`` of its checked tables, None when it has none (stored before them)."""
+    import recording as recording_io
+
     with rt.session() as s:
         row = access.get_recording(s, recording_id=recording_id, api_key_id=None)
         if row is None:
@@ -112,15 +136,14 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     cache = rt.cache_dir / recording_id
     sensors = rt.storage.local_path(sensors_key, cache)
     manifest_key = f"{prefix}/tables/manifest.json"
-    if rt.storage.exists(manifest_key):
-        for f in file_keys:  # the recording as stored is whole: a lost uploaded file is damage, not ignored
-            if not rt.storage.exists(f["key"]):
-                raise StorageError(f"no object {f['key']!r} in {rt.storage.url}")
-        parts = recording_io.read_manifest(rt.storage.local_path(manifest_key, cache))
-        paths = [(p["kind"], rt.storage.local_path(f"{prefix}/tables/{p['file']}", cache)) for p in parts]
-        return recording_io.read_stored(recording_io.load_sensors(sensors), paths)
-    files = [rt.storage.local_path(f["key"], cache) for f in file_keys]
-    return recording_io.load_recording(sensors, files, **loader_kwargs(rt.settings))
+    if not rt.storage.exists(manifest_key):
+        return None, None, file_keys, sensors
+    for f in file_keys:  # the recording as stored is whole: a lost uploaded file is damage, not ignored
+        if not rt.storage.exists(f["key"]):
+            raise StorageError(f"no object {f['key']!r} in {rt.storage.url}")
+    parts = recording_io.read_manifest(rt.storage.local_path(manifest_key, cache))
+    paths = [(p["kind"], rt.storage.local_path(f"{prefix}/tables/{p['file']}", cache)) for p in parts]
+    return recording_io.load_sensors(sensors), paths, file_keys, sensors
 
 
 def problem_key(job_id: str) -> str:

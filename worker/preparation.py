@@ -4,6 +4,7 @@ For a recording of several association windows (:func:`estimator.preparation.ass
 traffic has twelve) the preparation is not one step of one worker but the rounds of
 :mod:`estimator.preparation`, each window of a round a task of its own on any worker::
 
+    pending(job)                the plan: windows, height model     -> prepared/plan.npz
     associate(job, round 1, k)  for every window k     (parallel)   -> prepared/round-1/window-k.npz
     prepare_round(job, 1)       first labels + first radar estimate -> prepared/offsets.json
     associate(job, round 2, k)  for every window k     (parallel)   -> prepared/round-2/window-k.npz
@@ -11,6 +12,11 @@ traffic has twelve) the preparation is not one step of one worker but the rounds
 
 then the passes go on as for any job (:mod:`worker.jobs`). Without re-association the first round ends the
 preparation. A recording of one window is prepared in one step by the job's first worker, as before.
+
+A window's task reads only the rows its window reads (:func:`worker.jobs.load_window`: the stored tables'
+row groups of its time interval) and the stored plan (:class:`estimator.preparation.Plan`, made once from
+the whole recording by the step that first needs it), so its memory is that of its window, whatever the
+recording's length; only the rounds' serial steps read the whole recording.
 
 Everything a round leaves is plain data in storage (:mod:`worker.artifacts` archives, read without pickle and
 checked for their format and damage; JSON), under the job's
@@ -36,13 +42,13 @@ from worker.runtime import Runtime
 if TYPE_CHECKING:
     from estimator.association.windows import WindowLabels
     from estimator.options import EstimationOptions
+    from estimator.preparation import Plan
     from estimator.types import Recording
 
 log = logging.getLogger("atcbias.worker")
 
 _LOCK = threading.Lock()
 _RECORDINGS: OrderedDict[str, Any] = OrderedDict()  # recording id -> Recording (the last one read)
-_HEIGHTS: OrderedDict[tuple[str, str], Any] = OrderedDict()  # (recording id, atmosphere option) -> its solution
 
 
 def window_key(job_id: str, round_: int, k: int) -> str:
@@ -55,10 +61,15 @@ def offsets_key(job_id: str) -> str:
     return f"jobs/{job_id}/prepared/offsets.json"
 
 
+def plan_key(job_id: str) -> str:
+    """Storage key of the job's :class:`estimator.preparation.Plan` (windows and height model)."""
+    return f"jobs/{job_id}/prepared/plan.npz"
+
+
 def recording_of(rt: Runtime, recording_id: str) -> Recording:
-    """The stored recording (the last one read is kept in this process: a worker runs several windows; it is
-    let go once the process holds a job's problem, :func:`worker.jobs.problem_for`; the conclusion reads the
-    recording as associated, which the preparation stored beside the problem)."""
+    """The stored recording, whole (the last one read is kept in this process: a worker runs the serial
+    rounds; it is let go once the process holds a job's problem, :func:`worker.jobs.problem_for`; the
+    conclusion reads the recording as associated, which the preparation stored beside the problem)."""
     with _LOCK:
         hit = _RECORDINGS.get(recording_id)
     if hit is not None:
@@ -66,51 +77,55 @@ def recording_of(rt: Runtime, recording_id: str) -> Recording:
     rec = jobs.load_recording(rt, recording_id=recording_id)
     with _LOCK:
         _RECORDINGS.clear()
-        _HEIGHTS.clear()
         _RECORDINGS[recording_id] = rec
     return rec
-
-
-def height_model_of(recording_id: str, rec: Recording, atmosphere: str) -> Any:
-    """The height model of a stored recording (:func:`estimator.atmosphere.height_model`: a deterministic
-    function of the recording and the ``atmosphere`` option, kept with the recording in this process, so
-    that a worker's windows of one job compute it once)."""
-    from estimator.atmosphere import height_model
-
-    key = (recording_id, atmosphere)
-    with _LOCK:
-        hit = _HEIGHTS.get(key)
-    if hit is not None:
-        return hit
-    solution = height_model(rec, atmosphere)
-    with _LOCK:
-        if recording_id in _RECORDINGS:
-            _HEIGHTS[key] = solution
-    return solution
 
 
 def clear_cache() -> None:
     with _LOCK:
         _RECORDINGS.clear()
-        _HEIGHTS.clear()
 
 
-def _job_inputs(rt: Runtime, job_id: str) -> tuple[Recording, EstimationOptions, Any]:
-    """``(recording, options, atmosphere)`` of a job."""
+def _job_options(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions]:
+    """``(recording id, options)`` of an active job."""
     import estimator
 
     job = jobs._active(rt, job_id)
     if job is None:
         raise LookupError(f"job {job_id} is no longer active")
-    rec = recording_of(rt, job.recording_id)
-    options = estimator.EstimationOptions.from_dict(dict(job.options))
-    return rec, options, height_model_of(job.recording_id, rec, options.atmosphere)
+    return job.recording_id, estimator.EstimationOptions.from_dict(dict(job.options))
 
 
-def _windows(rec: Recording, options: EstimationOptions) -> list:
-    from estimator.preparation import association_windows
+def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
+    """``(recording id, options, plan)`` of an active job: the stored plan, else the plan of the whole
+    recording (:func:`estimator.preparation.plan_of`, deterministic), stored. The recording read for it is
+    not kept unless this process held it already (the windows' tasks do not need it)."""
+    from estimator.preparation import Plan, plan_of
 
-    return association_windows(rec, options)
+    recording_id, options = _job_options(rt, job_id)
+    plan = _stored(rt, job_id, plan_key(job_id), Plan, "plan")
+    if plan is None:
+        with _LOCK:
+            rec = _RECORDINGS.get(recording_id)
+        if rec is None:
+            rec = jobs.load_recording(rt, recording_id=recording_id)
+        plan = plan_of(rec, options)
+        del rec
+        if not rt.storage.exists(plan_key(job_id)):
+            with rt.storage.writer(plan_key(job_id)) as fh:
+                fh.write(artifacts.dumps(plan))
+    return recording_id, options, plan
+
+
+def _stored(rt: Runtime, job_id: str, key: str, kind: type, what: str) -> Any | None:
+    if not rt.storage.exists(key):
+        return None
+    try:
+        return artifacts.loads(b"".join(rt.storage.read_chunks(key)), kind)
+    except ArtifactFormatError as exc:
+        log.warning("job %s: the stored %s is unreadable (%s); making it again", job_id, what, exc)
+        rt.storage.delete_prefix(key)
+        return None
 
 
 def pending(rt: Runtime, job_id: str) -> jobs.Next | None:
@@ -119,8 +134,8 @@ def pending(rt: Runtime, job_id: str) -> jobs.Next | None:
     first worker prepares it in one step) or its problem is stored already."""
     if rt.storage.exists(jobs.problem_key(job_id)):
         return None
-    rec, options, _ = _job_inputs(rt, job_id)
-    windows = _windows(rec, options)
+    _, options, plan = plan_for(rt, job_id)
+    windows = plan.windows
     if len(windows) <= 1:
         return None
     missing = _missing(rt, job_id, 1, len(windows))
@@ -156,14 +171,7 @@ def _store_window(rt: Runtime, job_id: str, round_: int, labels: WindowLabels) -
 def _stored_window(rt: Runtime, job_id: str, round_: int, k: int) -> WindowLabels | None:
     from estimator.association.windows import WindowLabels
 
-    key = window_key(job_id, round_, k)
-    if not rt.storage.exists(key):
-        return None
-    try:
-        return artifacts.loads(b"".join(rt.storage.read_chunks(key)), WindowLabels)
-    except ArtifactFormatError as exc:
-        log.warning("job %s: window %d of round %d is unreadable (%s); associating it again", job_id, k, round_, exc)
-        return None
+    return _stored(rt, job_id, window_key(job_id, round_, k), WindowLabels, f"labels of window {k} of round {round_}")
 
 
 def _tell(rt: Runtime, job_id: str, options: EstimationOptions) -> Any:
@@ -177,15 +185,20 @@ def associate_window(rt: Runtime, job_id: str, round_: int, k: int) -> bool:
     stored them (False: already stored, or the job is no longer preparing)."""
     if jobs._active(rt, job_id, 0) is None or rt.storage.exists(window_key(job_id, round_, k)):
         return False
-    from estimator.preparation import associate_part
+    from estimator.preparation import associate_part, associate_rows
 
     with jobs.heartbeat(rt, job_id) as hb:
-        rec, options, atmosphere = _job_inputs(rt, job_id)
-        windows = _windows(rec, options)
+        recording_id, options, plan = plan_for(rt, job_id)
+        windows, atmosphere = plan.windows, plan.atmosphere
         offsets = _offsets(rt, job_id) if round_ == 2 else None
         t0 = time.perf_counter()
+        read = jobs.load_window(rt, recording_id=recording_id, window=windows[k])
         with rt.parallel_step():
-            labels = associate_part(rec, options, atmosphere, windows[k], offsets)
+            if read is not None:
+                labels = associate_rows(read[0], read[1], options, atmosphere, windows[k], offsets)
+            else:  # a recording stored before its checked tables: read whole
+                labels = associate_part(recording_of(rt, recording_id), options, atmosphere, windows[k], offsets)
+        del read
         if not hb["active"]:
             return False
         wrote = _store_window(rt, job_id, round_, labels)
@@ -206,8 +219,8 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
     from estimator import preparation
 
     with jobs.heartbeat(rt, job_id) as hb:
-        rec, options, atmosphere = _job_inputs(rt, job_id)
-        windows = _windows(rec, options)
+        recording_id, options, plan = plan_for(rt, job_id)
+        rec, windows, atmosphere = recording_of(rt, recording_id), plan.windows, plan.atmosphere
         tell = _tell(rt, job_id, options)
         parts = _parts(rt, job_id, 1, rec, options, atmosphere, windows, None)
         if round_ == 1:

@@ -73,6 +73,8 @@ __all__ = [
     "WindowLabels",
     "association_windows",
     "associate_window",
+    "associate_window_part",
+    "window_rows",
     "stitch",
     "window_channels",
     "associate_windowed",
@@ -167,6 +169,15 @@ def _in_core(t: np.ndarray, window: Window) -> np.ndarray:
     return sel
 
 
+def window_rows(recording: Recording, window: Window) -> dict[str, np.ndarray]:
+    """Per table with rows, the int64 indices (m,), ascending, of the rows ``window`` reads (its
+    ``[lo, hi)``; window 0 also the rows without a finite time)."""
+    return {
+        name: np.flatnonzero(_read(np.asarray(tbl.time, dtype=np.float64), window)).astype(np.int64)  # type: ignore[attr-defined]
+        for name, tbl in _tables(recording).items()
+    }
+
+
 def associate_window(
     recording: Recording,
     window: Window,
@@ -178,18 +189,43 @@ def associate_window(
     progress: Callable[[str, float], None] | None = None,
 ) -> WindowLabels:
     """The association of the rows ``recording`` has in ``[window.lo, window.hi)`` alone (the driver's steps on
-    that sub-recording; the arguments as for :func:`estimator.association.associate`), as plain arrays."""
+    that sub-recording; the arguments as for :func:`estimator.association.associate`), as plain arrays:
+    :func:`associate_window_part` on the rows of :func:`window_rows`."""
+    index = window_rows(recording, window)
+    sub = {name: getattr(recording, name).take(rows) for name, rows in index.items()}
+    return associate_window_part(
+        Recording(setup=recording.setup, **sub),
+        index,
+        window,
+        options,
+        time_offsets,
+        position_offsets=position_offsets,
+        height_model=height_model,
+        progress=progress,
+    )
+
+
+def associate_window_part(
+    part: Recording,
+    index: dict[str, np.ndarray],
+    window: Window,
+    options: AssociationOptions | None = None,
+    time_offsets: dict[tuple[str, str], float] | None = None,
+    *,
+    position_offsets: dict[tuple[str, str], tuple[float, float]] | None = None,
+    height_model: HeightModel = CONVENTION,
+    progress: Callable[[str, float], None] | None = None,
+) -> WindowLabels:
+    """:func:`associate_window` of a window whose rows are read already: ``part`` holds exactly the rows
+    ``window`` reads of each table, in the table's order, and ``index[table]`` (m,) their indices into the
+    whole table (:func:`window_rows`), so a worker may read only its window's rows from storage."""
     options = options or AssociationOptions()
-    index: dict[str, np.ndarray] = {}
-    sub: dict[str, object] = {}
-    for name, tbl in _tables(recording).items():
-        t = np.asarray(tbl.time, dtype=np.float64)  # type: ignore[attr-defined]
-        index[name] = np.flatnonzero(_read(t, window)).astype(np.int64)
-        sub[name] = tbl.take(index[name])  # type: ignore[attr-defined]
+    sub = _tables(part)
+    if set(index) != set(sub) or any(len(sub[n]) != len(index[n]) for n in index):  # type: ignore[arg-type]
+        raise ValueError("associate_window_part: the part's tables and the row indices do not match")
     out = WindowLabels(window=window)
     if not any(len(i) for i in index.values()):
         return out
-    part = Recording(setup=recording.setup, **sub)  # type: ignore[arg-type]
     lap = Laps(progress)
     lab = label_rows(part, options, time_offsets, position_offsets, height_model, lap)
     rows = lab.rows

@@ -33,7 +33,7 @@ from estimator.association import (
     stitch,
 )
 from estimator.association.report import R_ASSOCIATED, R_NO_GATE
-from estimator.association.windows import window_channels
+from estimator.association.windows import associate_window_part, window_channels, window_rows
 from estimator.pipeline import _assignment_changes
 from simulator import simulate
 
@@ -255,6 +255,30 @@ def test_window_labels_are_plain_arrays_and_stitch_from_separate_runs(hours5):
             assert all(not a.dtype.hasobject for a in getattr(part, name).values()), name
     assert parts[0].rows["radar"].size > 0 and parts[0].n_aircraft > 0
     _same_result(windowed, stitch(rec, parts, options))
+
+
+def _widened(table):
+    """The table with its text columns in a wider unicode dtype (as rows read from storage may come)."""
+    return table.replace(**{c: v.astype("<U40") for c in table.columns() if (v := getattr(table, c)).dtype.kind == "U"})
+
+
+def test_a_window_read_apart_gives_the_labels_of_the_whole_recordings_window(hours5):
+    """associate_window_part on a window's rows read on their own (their indices into the whole tables given)
+    equals associate_window on the whole recording, array for array; rows and indices that do not match are
+    refused."""
+    rec, _, _, windows = hours5
+    options = AssociationOptions(window_s=1800.0, window_overlap_s=900.0)
+    for w in (windows[0], windows[4], windows[-1]):
+        index = window_rows(rec, w)
+        part = estimator.Recording(setup=rec.setup, **{t: _widened(getattr(rec, t).take(i)) for t, i in index.items()})
+        got, want = associate_window_part(part, index, w, options), associate_window(rec, w, options)
+        assert got.window == want.window and np.array_equal(got.aircraft_label, want.aircraft_label)
+        for name in ("rows", "aircraft", "status", "core", "channel"):
+            a, b = getattr(got, name), getattr(want, name)
+            assert a.keys() == b.keys() and all(np.array_equal(a[t], b[t]) for t in a), name
+    bad = dict(index, radar=index["radar"][1:])
+    with pytest.raises(ValueError, match="do not match"):
+        associate_window_part(part, bad, windows[-1], options)
 
 
 def test_windows_cover_the_recording_and_progress_runs_through_them():

@@ -190,28 +190,58 @@ def test_without_reassociation_the_first_round_ends_the_preparation(rt, long_dir
     assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), options))
 
 
-def test_a_worker_computes_the_height_model_once_for_all_its_windows(rt, long_dir, monkeypatch):  # noqa: F811
-    """The height model is a function of the recording and the ``atmosphere`` option: a worker that runs
-    every window of both rounds and both serial steps computes it once, and again after its cache is gone."""
-    import estimator.atmosphere
+def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir, monkeypatch):  # noqa: F811
+    """The job's first step makes the plan (windows, height model) from the whole recording and stores it; each
+    window's task, on a worker of its own, reads the plan and only its window's rows, never the whole
+    recording; the serial rounds read the recording whole. The report is the one-process one."""
+    import estimator.preparation
+    import recording
 
-    calls = []
-    height_model = estimator.atmosphere.height_model
+    plans, wholes, windows = [], [], []
+    plan_of, load_recording = estimator.preparation.plan_of, jobs.load_recording
+    read_window = recording.read_stored_window
+    monkeypatch.setattr(estimator.preparation, "plan_of", lambda *a, **kw: plans.append(1) or plan_of(*a, **kw))
+    monkeypatch.setattr(jobs, "load_recording", lambda *a, **kw: wholes.append(1) or load_recording(*a, **kw))
     monkeypatch.setattr(
-        estimator.atmosphere, "height_model", lambda *args, **kw: calls.append(args[1:]) or height_model(*args, **kw)
+        recording, "read_stored_window", lambda *a, **kw: windows.append(a[2:4]) or read_window(*a, **kw)
     )
-    jobs.clear_caches()
     job_id = new_job(rt, long_dir, options=OPTIONS)
+    step = jobs.advance(rt, job_id, None)
+    assert (len(plans), len(wholes)) == (1, 1) and rt.storage.exists(preparation.plan_key(job_id))
+    for round_ in (1, 2):
+        for k in step.chunks:
+            jobs.clear_caches()  # each window on a worker of its own
+            assert preparation.associate_window(rt, job_id, round_, k)
+        assert (len(plans), len(wholes)) == (1, round_)  # the windows: the stored plan and their own rows
+        jobs.clear_caches()
+        step = preparation.prepare_round(rt, job_id, round_)
+        assert (len(plans), len(wholes)) == (1, round_ + 1)  # the serial round read the recording
+    plan = artifacts.loads(b"".join(rt.storage.read_chunks(preparation.plan_key(job_id))), estimator.preparation.Plan)
+    assert windows == [(w.lo, w.hi) for w in plan.windows] * 2
+    assert plan.atmosphere.used == one_process_atmosphere(long_dir)
+    # an unreadable plan is made again
+    with rt.storage.writer(preparation.plan_key(job_id)) as fh:
+        fh.write(b"damaged")
+    jobs.clear_caches()
+    assert preparation.plan_for(rt, job_id)[2].windows == plan.windows and len(plans) == 2
+    assert step.kind == "iterate"
+    assert finish_job(rt, job_id, step)
+    assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))
+
+
+def one_process_atmosphere(directory: Path) -> str:
+    from estimator.atmosphere import height_model
+
+    return height_model(long_recording(directory), estimator.EstimationOptions.from_dict(OPTIONS).atmosphere).used
+
+
+def test_a_recording_stored_before_its_tables_is_read_whole_by_the_windows(rt, long_dir):  # noqa: F811
+    job_id = new_job(rt, long_dir, options=OPTIONS, tables=False)
     step = jobs.advance(rt, job_id, None)
     for round_ in (1, 2):
         for k in step.chunks:
+            jobs.clear_caches()
             assert preparation.associate_window(rt, job_id, round_, k)
         step = preparation.prepare_round(rt, job_id, round_)
-    assert step.kind == "iterate"
-    assert calls == [("auto",)]
-    jobs.clear_caches()
-    preparation.pending(rt, job_id)
-    assert calls == [("auto",)]  # the problem is stored: nothing left to prepare
-    other = new_job(rt, long_dir, options=OPTIONS)
-    jobs.advance(rt, other, None)
-    assert calls == [("auto",), ("auto",)]  # a worker whose cache is gone computes it again
+    assert finish_job(rt, job_id, step)
+    assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))

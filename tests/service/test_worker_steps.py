@@ -33,8 +33,14 @@ def rt(db_url, tmp_path) -> Runtime:
     return Runtime(settings=settings, storage=LocalStorage(tmp_path / "storage"), worker="test-worker")
 
 
-def store_recording(rt: Runtime, key_id: str, directory: Path) -> str:
-    """Store the recording in ``directory`` for key ``key_id`` as the API does; returns its id."""
+def store_recording(rt: Runtime, key_id: str, directory: Path, *, tables: bool = True) -> str:
+    """Store the recording in ``directory`` for key ``key_id`` as the API does (the uploaded files and, with
+    ``tables``, the checked tables of ``recording.ingest_recording`` under ``<prefix>/tables/``; without,
+    a recording as an earlier version stored it); returns its id."""
+    import tempfile
+
+    import recording
+
     sensors, files = recording_files(directory)
     rid = access.new_id()
     prefix = f"recordings/{rid}"
@@ -43,6 +49,11 @@ def store_recording(rt: Runtime, key_id: str, directory: Path) -> str:
     for f in files:
         rt.storage.put_file(f"{prefix}/files/{f.name}", f)
         file_keys.append({"name": f.name, "key": f"{prefix}/files/{f.name}", "bytes": f.stat().st_size})
+    if tables:
+        with tempfile.TemporaryDirectory() as tmp:
+            recording.ingest_recording(sensors, files, Path(tmp), chunk_rows=2_000)  # row groups of 2,000 rows
+            for part in sorted(Path(tmp).iterdir()):
+                rt.storage.put_file(f"{prefix}/tables/{part.name}", part)
     with rt.session() as s:
         access.create_recording(
             s,
@@ -58,11 +69,12 @@ def store_recording(rt: Runtime, key_id: str, directory: Path) -> str:
     return rid
 
 
-def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS) -> str:
-    """Store the recording in ``directory`` (as the API does) and create a queued job on it."""
+def new_job(rt: Runtime, directory: Path, options=OPTIONS, chunks=CHUNKS, *, tables: bool = True) -> str:
+    """Store the recording in ``directory`` (as the API does; ``tables``: :func:`store_recording`) and create a
+    queued job on it."""
     with rt.session() as s:
         key_id = access.create_api_key(s, name="steps")[0].id
-    rid = store_recording(rt, key_id, directory)
+    rid = store_recording(rt, key_id, directory, tables=tables)
     with rt.session() as s:
         return access.create_job(s, api_key_id=key_id, recording_id=rid, options=options, chunks=chunks).id
 
