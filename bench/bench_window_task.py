@@ -2,7 +2,8 @@
 
 ``python -m bench.bench_window_task [--flights 2000] [--days 1,3] [--seed 1] [--runs 3] [--window K]``
 builds, per entry of ``--days``, ``days × flights`` flights over ``days × 24`` h (:func:`bench.bench_report_day.
-write_day`: copies of the ``full`` scenario, unlabelled, each table in time order), stores them as the upload
+write_day`: copies of the ``full`` scenario, unlabelled, each table in time order; beyond one day without the
+``date`` of ``sensors.json``, which bounds the stamps to its day ± 2 days), stores them as the upload
 parser does (:func:`recording.ingest_recording`: Parquet parts, a row group per 250,000 rows) and makes the
 job's plan once (:func:`estimator.preparation.plan_of`, written as a :mod:`worker.artifacts` archive, as the
 worker stores it). Then a fresh child process runs window ``K`` (default: the middle one) of the first
@@ -22,6 +23,7 @@ process) and the rows it read; both ways must give the same labels (a digest of 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
@@ -98,6 +100,8 @@ def _store(directory: Path, flights: int, days: int, seed: int) -> tuple[str, in
     files = directory / "files"
     _, summary = write_day(files, flights * days, 24.0 * days, seed, unlabelled=True)
     sensors = files / "sensors.json"
+    if days > 1:  # a date in sensors.json bounds the stamps to its day +- 2 days; tables need none
+        recording.write_sensors_json(dataclasses.replace(recording.load_sensors(sensors), date=None), sensors)
     measured = sorted(p for p in files.iterdir() if p.name != "sensors.json")
     recording.ingest_recording(sensors, measured, directory / "tables")
     shutil.copy(sensors, directory / "sensors.json")
