@@ -433,21 +433,18 @@ def first_estimate_offsets(
 
 def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
     """Rows whose aircraft differs between two labellings of the same rows (labels are arbitrary names:
-    each first-pass aircraft is matched to the second-pass label most of its rows carry).
-
-    With ``a_i``, ``b_i`` the codes (:func:`~estimator.encoding.factorize`) of row ``i``'s labels among the rows
-    labelled in both and ``n_ab`` the rows of each pair, the count is the rows labelled in only one labelling
-    plus ``Σ_a (Σ_b n_ab − max_b n_ab)``; no string of the rows is joined or sorted. Shapes: (n,), (n,)."""
+    each first-pass aircraft is matched to the second-pass label most of its rows carry)."""
     both = (first != "") & (second != "")
     changed = int(np.sum((first != "") != (second != "")))
     if both.any():
-        _, a = factorize(first[both])
-        _, b = factorize(second[both])
-        width = int(b.max()) + 1
-        pair, counts = np.unique(a * width + b, return_counts=True)
-        best = np.zeros(int(a.max()) + 1, dtype=np.int64)
-        np.maximum.at(best, pair // width, counts)
-        changed += int(both.sum()) - int(best.sum())
+        pairs, counts = np.unique(
+            np.char.add(np.char.add(first[both].astype(str), "\x1f"), second[both].astype(str)), return_counts=True
+        )
+        owner = np.array([p.split("\x1f")[0] for p in pairs])
+        best: dict[str, int] = {}
+        for o, c in zip(owner, counts):
+            best[o] = max(best.get(o, 0), int(c))
+        changed += int(both.sum()) - sum(best.values())
     return changed
 
 
