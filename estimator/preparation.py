@@ -184,18 +184,11 @@ def associate_part(
     progress: Callable[[str, float], None] | None = None,
 ) -> WindowLabels:
     """The association of one window (:func:`estimator.association.windows.associate_window`), steered by
-    the first estimate's ``offsets`` in the second round."""
-    from estimator.association.windows import associate_window
+    the first estimate's ``offsets`` in the second round: :func:`associate_rows` on the window's rows."""
+    from estimator.association.windows import window_part
 
-    return associate_window(
-        recording,
-        window,
-        association_options(options),
-        offsets.time if offsets is not None else None,
-        position_offsets=offsets.position if offsets is not None else None,
-        height_model=atmosphere.model,
-        progress=progress,
-    )
+    part, rows = window_part(recording, window)
+    return associate_rows(part, rows, options, atmosphere, window, offsets, progress)
 
 
 def associate_rows(
@@ -205,11 +198,12 @@ def associate_rows(
     atmosphere: AtmosphereSolution,
     window: Window,
     offsets: Offsets | None = None,
+    progress: Callable[[str, float], None] | None = None,
 ) -> WindowLabels:
     """:func:`associate_part` of a window whose rows are read already: ``part`` holds the rows ``window``
     reads of each table and ``rows[table]`` (m,) int64 their indices into the whole table
-    (:func:`estimator.association.windows.associate_window_part`); the same labels as
-    :func:`associate_part` on the whole recording."""
+    (:func:`estimator.association.windows.associate_window_part`; a worker reads them from storage with
+    :func:`recording.read_stored_window`); the same labels as :func:`associate_part` on the whole recording."""
     from estimator.association.windows import associate_window_part
 
     return associate_window_part(
@@ -220,6 +214,7 @@ def associate_rows(
         offsets.time if offsets is not None else None,
         position_offsets=offsets.position if offsets is not None else None,
         height_model=atmosphere.model,
+        progress=progress,
     )
 
 
@@ -455,7 +450,9 @@ __all__ = [
     "PREPARING_STEPS",
     "Labels",
     "Offsets",
+    "Plan",
     "associate_part",
+    "associate_rows",
     "associated",
     "association_options",
     "association_windows",
@@ -464,6 +461,7 @@ __all__ = [
     "first_estimate_sample",
     "first_round",
     "has_unlabelled_rows",
+    "plan_of",
     "prepare",
     "problem_of",
     "second_round",

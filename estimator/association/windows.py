@@ -74,6 +74,7 @@ __all__ = [
     "association_windows",
     "associate_window",
     "associate_window_part",
+    "window_part",
     "window_rows",
     "stitch",
     "window_channels",
@@ -178,6 +179,13 @@ def window_rows(recording: Recording, window: Window) -> dict[str, np.ndarray]:
     }
 
 
+def window_part(recording: Recording, window: Window) -> tuple[Recording, dict[str, np.ndarray]]:
+    """``(part, index)``: the sub-recording of the rows ``window`` reads and their :func:`window_rows`."""
+    index = window_rows(recording, window)
+    sub = {name: getattr(recording, name).take(rows) for name, rows in index.items()}
+    return Recording(setup=recording.setup, **sub), index
+
+
 def associate_window(
     recording: Recording,
     window: Window,
@@ -191,10 +199,9 @@ def associate_window(
     """The association of the rows ``recording`` has in ``[window.lo, window.hi)`` alone (the driver's steps on
     that sub-recording; the arguments as for :func:`estimator.association.associate`), as plain arrays:
     :func:`associate_window_part` on the rows of :func:`window_rows`."""
-    index = window_rows(recording, window)
-    sub = {name: getattr(recording, name).take(rows) for name, rows in index.items()}
+    part, index = window_part(recording, window)
     return associate_window_part(
-        Recording(setup=recording.setup, **sub),
+        part,
         index,
         window,
         options,
