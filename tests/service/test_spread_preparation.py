@@ -245,3 +245,48 @@ def test_a_recording_stored_before_its_tables_is_read_whole_by_the_windows(rt, l
         step = preparation.prepare_round(rt, job_id, round_)
     assert finish_job(rt, job_id, step)
     assert_same_results(stored_report(rt, job_id), one_process_report(long_recording(long_dir), OPTIONS))
+
+
+def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir, monkeypatch):
+    """Two hosts (own data directories and caches; the database and moto's in-process S3 bucket shared): host a
+    makes the plan and associates window 0 of each round, host b the others and every serial round; no window
+    reads the recording whole and the report equals the one-process one."""
+    import os
+
+    import boto3
+    from moto import mock_aws
+
+    from atcbias.settings import Settings
+    from atcbias.storage import S3Storage
+    from worker.runtime import Runtime
+
+    os.environ.setdefault("AWS_ACCESS_KEY_ID", "testing")
+    os.environ.setdefault("AWS_SECRET_ACCESS_KEY", "testing")
+    with mock_aws():
+        client = boto3.client("s3", region_name="us-east-1")
+        client.create_bucket(Bucket="atc")
+
+        def host(name: str) -> Runtime:
+            settings = Settings(_env_file=None, data_dir=tmp_path / name, database_url=db_url)
+            return Runtime(settings=settings, storage=S3Storage("atc", "shared", client), worker=f"{name}:1")
+
+        a, b = host("host-a"), host("host-b")
+        jobs.clear_caches()
+        job_id = new_job(a, long_dir, options=OPTIONS)
+        step = jobs.advance(a, job_id, None)
+        assert (step.kind, step.chunks) == ("associate", (0, 1, 2))
+        wholes: list[str] = []
+        load_recording = jobs.load_recording
+        counted = lambda rt, **kw: wholes.append(rt.worker) or load_recording(rt, **kw)  # noqa: E731
+        monkeypatch.setattr(jobs, "load_recording", counted)
+        for round_ in (1, 2):
+            for k in step.chunks:
+                jobs.clear_caches()  # nothing of the other host in memory
+                assert preparation.associate_window(a if k == 0 else b, job_id, round_, k)
+            assert wholes == ["host-b:1"] * (round_ - 1)  # the windows read only their rows
+            jobs.clear_caches()
+            step = preparation.prepare_round(b, job_id, round_)
+        assert wholes == ["host-b:1", "host-b:1"] and step.kind == "iterate"
+        jobs.clear_caches()
+        assert finish_job(b, job_id, step)
+    assert_same_results(stored_report(b, job_id), one_process_report(long_recording(long_dir), OPTIONS))
