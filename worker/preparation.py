@@ -74,7 +74,10 @@ def recording_of(rt: Runtime, recording_id: str) -> Recording:
         hit = _RECORDINGS.get(recording_id)
     if hit is not None:
         return hit
-    rec = jobs.load_recording(rt, recording_id=recording_id)
+    return _remember(recording_id, jobs.load_recording(rt, recording_id=recording_id))
+
+
+def _remember(recording_id: str, rec: Recording) -> Recording:
     with _LOCK:
         _RECORDINGS.clear()
         _RECORDINGS[recording_id] = rec
@@ -99,7 +102,8 @@ def _job_options(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions]:
 def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
     """``(recording id, options, plan)`` of an active job: the stored plan, else the plan of the whole
     recording (:func:`estimator.preparation.plan_of`, deterministic), stored. The recording read for it is
-    not kept unless this process held it already (the windows' tasks do not need it)."""
+    kept in this process only for a recording of one window, which this process prepares next in one step
+    (the windows' tasks do not need it)."""
     from estimator.preparation import Plan, plan_of
 
     recording_id, options = _job_options(rt, job_id)
@@ -109,7 +113,11 @@ def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
             rec = _RECORDINGS.get(recording_id)
         if rec is None:
             rec = jobs.load_recording(rt, recording_id=recording_id)
-        plan = plan_of(rec, options)
+            plan = plan_of(rec, options)
+            if len(plan.windows) <= 1:
+                _remember(recording_id, rec)
+        else:
+            plan = plan_of(rec, options)
         del rec
         if not rt.storage.exists(plan_key(job_id)):
             with rt.storage.writer(plan_key(job_id)) as fh:

@@ -290,3 +290,15 @@ def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir
         jobs.clear_caches()
         assert finish_job(b, job_id, step)
     assert_same_results(stored_report(b, job_id), one_process_report(long_recording(long_dir), OPTIONS))
+
+
+def test_a_recording_of_one_window_is_read_once_by_the_worker_that_prepares_it(rt, long_dir, monkeypatch):  # noqa: F811
+    """With the default 2 h windows the recording is one window: the job's first worker makes the plan and
+    prepares the problem in one step from one read of the recording."""
+    wholes: list[int] = []
+    load_recording = jobs.load_recording
+    monkeypatch.setattr(jobs, "load_recording", lambda *a, **kw: wholes.append(1) or load_recording(*a, **kw))
+    job_id = new_job(rt, long_dir, options={"iterations": 2})
+    step = jobs.advance(rt, job_id, None)
+    assert step.kind == "iterate" and rt.storage.exists(jobs.problem_key(job_id))
+    assert len(wholes) == 1
