@@ -25,6 +25,7 @@ from tests.service.test_worker_steps import (
     new_job,
     one_process_report,
     rt,  # noqa: F401  (fixture)
+    s3_hosts,
     stored_report,
 )
 from worker import artifacts, jobs, preparation
@@ -251,26 +252,7 @@ def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir
     """Two hosts (own data directories and caches; the database and moto's in-process S3 bucket shared): host a
     makes the plan and associates window 0 of each round, host b the others and every serial round; no window
     reads the recording whole and the report equals the one-process one."""
-    import os
-
-    import boto3
-    from moto import mock_aws
-
-    from atcbias.settings import Settings
-    from atcbias.storage import S3Storage
-    from worker.runtime import Runtime
-
-    os.environ.setdefault("AWS_ACCESS_KEY_ID", "testing")
-    os.environ.setdefault("AWS_SECRET_ACCESS_KEY", "testing")
-    with mock_aws():
-        client = boto3.client("s3", region_name="us-east-1")
-        client.create_bucket(Bucket="atc")
-
-        def host(name: str) -> Runtime:
-            settings = Settings(_env_file=None, data_dir=tmp_path / name, database_url=db_url)
-            return Runtime(settings=settings, storage=S3Storage("atc", "shared", client), worker=f"{name}:1")
-
-        a, b = host("host-a"), host("host-b")
+    with s3_hosts(db_url, tmp_path) as (a, b):
         jobs.clear_caches()
         job_id = new_job(a, long_dir, options=OPTIONS)
         step = jobs.advance(a, job_id, None)

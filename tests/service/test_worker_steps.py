@@ -3,7 +3,10 @@ reproduces the one-process estimate, every step is idempotent, cancel stops the 
 
 from __future__ import annotations
 
+import os
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import timedelta
 from pathlib import Path
 
@@ -447,16 +450,13 @@ def test_the_job_row_follows_the_concluding_step_part_by_part(rt, full_dir, monk
     assert set(job.result_keys["corrected"]) == {"radar", "adsb", "wam"}
 
 
-def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, prepare_calls):
-    """Two hosts (own data directories and caches, the same database and S3 bucket, moto's in-process S3): the
-    first prepares the job and stores the problem in the bucket, the second loads it from there for its chunks
-    and finishes the job; the report equals the one-process estimate to 1e-9."""
-    import os
-
+@contextmanager
+def s3_hosts(db_url: str, tmp_path: Path) -> Iterator[tuple[Runtime, Runtime]]:
+    """Two hosts ``host-a`` and ``host-b``: their own data directories and caches under ``tmp_path``, the
+    database ``db_url`` and one bucket of moto's in-process S3 shared."""
     import boto3
     from moto import mock_aws
 
-    import recording
     from atcbias.storage import S3Storage
 
     os.environ.setdefault("AWS_ACCESS_KEY_ID", "testing")
@@ -469,7 +469,16 @@ def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, u
             settings = Settings(_env_file=None, data_dir=tmp_path / name, database_url=db_url)
             return Runtime(settings=settings, storage=S3Storage("atc", "shared", client), worker=f"{name}:1")
 
-        a, b = host("host-a"), host("host-b")
+        yield host("host-a"), host("host-b")
+
+
+def test_workers_on_two_hosts_share_only_the_database_and_s3(db_url, tmp_path, unlabelled_dir, prepare_calls):
+    """Two hosts (own data directories and caches, the same database and S3 bucket, moto's in-process S3): the
+    first prepares the job and stores the problem in the bucket, the second loads it from there for its chunks
+    and finishes the job; the report equals the one-process estimate to 1e-9."""
+    import recording
+
+    with s3_hosts(db_url, tmp_path) as (a, b):
         jobs.clear_caches()
         job_id = new_job(a, unlabelled_dir)
         step = jobs.advance(a, job_id, None)
