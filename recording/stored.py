@@ -200,7 +200,11 @@ def _column(col: pa.ChunkedArray, numeric: bool) -> np.ndarray:
 
 def read_part(path: str | Path, kind: str) -> Any:
     """One stored part as its table type (RadarPlots, AdsbReports or WamReports)."""
-    table = pq.read_table(path, read_dictionary=_texts(kind))
+    return _table_of(kind, pq.read_table(path, read_dictionary=_texts(kind)))
+
+
+def _table_of(kind: str, table: pa.Table) -> Any:
+    """The stored Arrow ``table`` of kind ``kind`` as its table type (numbers float64, text numpy unicode)."""
     return TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
 
 
@@ -263,10 +267,7 @@ def read_stored_window(
                     sel |= ~np.isfinite(t)
                 local = np.flatnonzero(sel)
                 if local.size:
-                    table = pf.read_row_group(g).take(pa.array(local))
-                    found[kind].append(
-                        TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
-                    )
+                    found[kind].append(_table_of(kind, pf.read_row_group(g).take(pa.array(local))))
                     rows[kind].append(offset + local.astype(np.int64))
             offset += n
         start[kind] = offset

@@ -35,7 +35,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -105,10 +105,10 @@ def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
     from atcbias.limits import loader_kwargs
 
     stored = _stored_tables(rt, recording_id)
-    if stored[1] is not None:
-        return recording_io.read_stored(stored[0], stored[1])
-    files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in stored[2]]
-    return recording_io.load_recording(stored[3], files, **loader_kwargs(rt.settings))
+    if stored.parts is not None:
+        return recording_io.read_stored(stored.setup, stored.parts)
+    files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in stored.files]
+    return recording_io.load_recording(stored.sensors, files, **loader_kwargs(rt.settings))
 
 
 def load_window(rt: Runtime, *, recording_id: str, window: Any) -> tuple[Recording, dict[str, Any]] | None:
@@ -117,15 +117,26 @@ def load_window(rt: Runtime, *, recording_id: str, window: Any) -> tuple[Recordi
     indices into the whole tables; None for a recording stored before its checked tables were (read it whole)."""
     import recording as recording_io
 
-    setup, parts, _, _ = _stored_tables(rt, recording_id)
-    if parts is None:
+    stored = _stored_tables(rt, recording_id)
+    if stored.parts is None:
         return None
-    return recording_io.read_stored_window(setup, parts, window.lo, window.hi, nonfinite=window.index == 0)
+    lo, hi, nonfinite = window.lo, window.hi, window.index == 0
+    return recording_io.read_stored_window(stored.setup, stored.parts, lo, hi, nonfinite=nonfinite)
 
 
-def _stored_tables(rt: Runtime, recording_id: str) -> tuple[Any, list[tuple[str, Path]] | None, list[dict], Path]:
-    """``(setup, parts, uploaded files, sensors.json)`` of a stored recording, ``parts`` the local paths
-    ``(kind, path)`` of its checked tables, None when it has none (stored before them)."""
+class _StoredTables(NamedTuple):
+    """What a stored recording is read from: ``setup`` (None without ``parts``), ``parts`` the local paths
+    ``(kind, path)`` of its checked tables (None when it has none: stored before them), ``files`` its uploaded
+    files' keys and ``sensors`` the local path of its sensors.json."""
+
+    setup: Any
+    parts: list[tuple[str, Path]] | None
+    files: list[dict]
+    sensors: Path
+
+
+def _stored_tables(rt: Runtime, recording_id: str) -> _StoredTables:
+    """The :class:`_StoredTables` of a stored recording; LookupError when it is gone."""
     import recording as recording_io
 
     with rt.session() as s:
@@ -137,13 +148,13 @@ def _stored_tables(rt: Runtime, recording_id: str) -> tuple[Any, list[tuple[str,
     sensors = rt.storage.local_path(sensors_key, cache)
     manifest_key = f"{prefix}/tables/manifest.json"
     if not rt.storage.exists(manifest_key):
-        return None, None, file_keys, sensors
+        return _StoredTables(None, None, file_keys, sensors)
     for f in file_keys:  # the recording as stored is whole: a lost uploaded file is damage, not ignored
         if not rt.storage.exists(f["key"]):
             raise StorageError(f"no object {f['key']!r} in {rt.storage.url}")
     parts = recording_io.read_manifest(rt.storage.local_path(manifest_key, cache))
     paths = [(p["kind"], rt.storage.local_path(f"{prefix}/tables/{p['file']}", cache)) for p in parts]
-    return recording_io.load_sensors(sensors), paths, file_keys, sensors
+    return _StoredTables(recording_io.load_sensors(sensors), paths, file_keys, sensors)
 
 
 def problem_key(job_id: str) -> str:

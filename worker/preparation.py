@@ -111,13 +111,12 @@ def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
     if plan is None:
         with _LOCK:
             rec = _RECORDINGS.get(recording_id)
+        read_here = rec is None
         if rec is None:
             rec = jobs.load_recording(rt, recording_id=recording_id)
-            plan = plan_of(rec, options)
-            if len(plan.windows) <= 1:
-                _remember(recording_id, rec)
-        else:
-            plan = plan_of(rec, options)
+        plan = plan_of(rec, options)
+        if read_here and len(plan.windows) <= 1:
+            _remember(recording_id, rec)
         del rec
         if not rt.storage.exists(plan_key(job_id)):
             with rt.storage.writer(plan_key(job_id)) as fh:
