@@ -9,6 +9,7 @@ rebuild it from the recording alone.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -228,52 +229,59 @@ def second_difference_noise(
     return out, counts
 
 
-def prepare(
-    recording: Recording, options: EstimationOptions | None = None, atmosphere: AtmosphereSolution | None = None
-) -> Problem:
-    """Index, project and segment the radar plots of ``recording``.
+class _Plots(NamedTuple):
+    """The labelled radar plots with a height, sorted by (track, time): ``rows`` (n,) into the radar table,
+    ``track`` (n,) index into ``tracks`` (T,) labels, ``time``, ``channel``, ``pressure_altitude`` (m; primary
+    plots their aircraft's, :func:`_psr_heights`) and ``height`` (m above the ellipsoid, the height model's)."""
 
-    Steps: map plots to virtual sensors (channels) and aircraft (``track`` labels; unlabelled plots are
-    left out and counted), heights from flight level through the height model of the ``atmosphere``
-    option (:mod:`estimator.atmosphere`; ``atmosphere`` given: that solution; primary plots take the pressure
-    altitude of their aircraft's secondary plots, estimation note 5), projection on the system plane with the prior noise, and
-    constant-velocity segmentation; plots outside a usable segment are left out and counted.
-    """
-    options = options or EstimationOptions()
-    setup = recording.setup
-    plots = recording.radar
-    if plots is None or len(plots) == 0:
-        raise ValueError("the recording has no radar plots")
-    plane = geodesy.StereographicPlane(*setup.projection_center)
-    radars = tuple(r.id for r in setup.radars)
-    geometries = tuple(geodesy.RadarGeometry(r.lat_deg, r.lon_deg, r.alt_m, plane) for r in setup.radars)
-    channels = _channel_list(recording)
-    ch_lookup = {key: c for c, key in enumerate(channels)}
-    radar_lookup = {rid: i for i, rid in enumerate(radars)}
+    tracks: np.ndarray
+    rows: np.ndarray
+    track: np.ndarray
+    time: np.ndarray
+    channel: np.ndarray
+    pressure_altitude: np.ndarray
+    height: np.ndarray
+
+
+def _channel_tables(setup, channels: tuple[tuple[str, str], ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per channel (C,) its radar index, its reply mode (``MODE_*``) and (C, 2) its declared noise."""
+    radar_lookup = {r.id: i for i, r in enumerate(setup.radars)}
     channel_radar = np.array([radar_lookup[s] for s, _ in channels], dtype=np.int64)
     channel_mode = np.array(
         [SECONDARY_CHANNELS.index(ch) if ch in SECONDARY_CHANNELS else MODE_NONE for _, ch in channels], dtype=np.int64
     )
-    prior_noise = np.array(
+    declared = np.array(
         [
             [setup.radar(s).channel_noise(ch).range_m, setup.radar(s).channel_noise(ch).azimuth_deg]
             for s, ch in channels
         ],
         dtype=np.float64,
     )
-    C = len(channels)
+    return channel_radar, channel_mode, declared
 
-    # channel index of every row, through the distinct (sensor, channel) pairs
+
+def _plot_channels(plots, channels: tuple[tuple[str, str], ...]) -> np.ndarray:
+    """Channel index (N,) of every radar plot, through the distinct (sensor, channel) pairs."""
+    ch_lookup = {key: c for c, key in enumerate(channels)}
     pairs, inv = factorize_pairs(plots.sensor, plots.channel)
     map_u = np.empty(len(pairs), dtype=np.int64)
     for i, (s, ch) in enumerate(pairs):
         if (s, ch) not in ch_lookup:
             raise ValueError(f"radar plots name sensor {s!r} channel {ch!r}, which sensors.json does not declare")
         map_u[i] = ch_lookup[(s, ch)]
-    channel_all = map_u[inv]
-    channel_plots = np.bincount(channel_all, minlength=C)
-    excluded = {r: np.zeros(C, dtype=np.int64) for r in EXCLUSION_REASONS}
+    return map_u[inv]
 
+
+def _plots_with_height(
+    plots,
+    channel_all: np.ndarray,
+    channel_mode: np.ndarray,
+    atmosphere: AtmosphereSolution,
+    excluded: dict[str, np.ndarray],
+) -> _Plots:
+    """The labelled plots that have a height (:class:`_Plots`); the others counted in ``excluded`` per
+    channel (``unlabelled``, ``no_height``)."""
+    C = channel_mode.shape[0]
     labelled = plots.track != ""
     excluded["unlabelled"] += np.bincount(channel_all[~labelled], minlength=C)
     rows = np.flatnonzero(labelled)
@@ -288,32 +296,38 @@ def prepare(
     rows, track_all, time_all = rows[order], track_all[order], time_all[order]
     channel_r = channel_all[rows]
     is_secondary = channel_mode[channel_r] != MODE_NONE
-    if atmosphere is None:
-        atmosphere = height_model(recording, options.atmosphere)
     pressure_alt = plots.flight_level[rows] * METRES_PER_FL
     pressure_alt = np.where(is_secondary, pressure_alt, np.nan)
     pressure_alt = _psr_heights(track_all, time_all, pressure_alt, is_secondary)
     ok = np.isfinite(pressure_alt)
     excluded["no_height"] += np.bincount(channel_r[~ok], minlength=C)
-    rows, track_all, time_all, channel_r = rows[ok], track_all[ok], time_all[ok], channel_r[ok]
     pressure_alt = pressure_alt[ok]
     height = pressure_altitude_heights(atmosphere.model, pressure_alt)
+    return _Plots(tracks, rows[ok], track_all[ok], time_all[ok], channel_r[ok], pressure_alt, height)
 
-    rng_m = plots.range_m[rows]
-    az = plots.azimuth_deg[rows]
-    xy = np.empty((rows.shape[0], 2))
-    J_all = np.empty((rows.shape[0], 2, 2))
-    radar_r = channel_radar[channel_r]
+
+def _projected(
+    plots, used: _Plots, channel_radar: np.ndarray, geometries: tuple[geodesy.RadarGeometry, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Plane positions (n, 2) of the plots ``used`` and the Jacobians (n, 2, 2) of (range, azimuth) → plane
+    (:meth:`geodesy.RadarGeometry.project`, each radar's plots through its own geometry)."""
+    rng_m = plots.range_m[used.rows]
+    az = plots.azimuth_deg[used.rows]
+    xy = np.empty((used.rows.shape[0], 2))
+    J_all = np.empty((used.rows.shape[0], 2, 2))
+    radar_r = channel_radar[used.channel]
     for r, geom in enumerate(geometries):
         sel = radar_r == r
         if sel.any():
-            xy[sel], J_all[sel] = geom.project(rng_m[sel], az[sel], height[sel])
-    periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
-    initial_noise, noise_triplets = second_difference_noise(
-        track_all, channel_r, time_all, xy, J_all, periods, prior_noise
-    )
-    cov = geodesy.measurement_covariance(J_all, initial_noise[channel_r, 0], initial_noise[channel_r, 1])
+            xy[sel], J_all[sel] = geom.project(rng_m[sel], az[sel], used.height[sel])
+    return xy, J_all
 
+
+def _segmented(used: _Plots, xy: np.ndarray, J_all: np.ndarray, noise: np.ndarray, setup, options: EstimationOptions):
+    """Constant-velocity segmentation (:func:`estimator.segmentation.segment_tracks`) of the plots ``used``
+    at plane positions ``xy`` (n, 2), their covariance that of the per-channel ``noise`` (C, 2) through the
+    Jacobians ``J_all`` (n, 2, 2)."""
+    cov = geodesy.measurement_covariance(J_all, noise[used.channel, 0], noise[used.channel, 1])
     max_period = max((r.rotation_period_s for r in setup.radars), default=4.0)
     seg_opts = SegmentationOptions(
         significance=options.segment_significance,
@@ -321,21 +335,69 @@ def prepare(
         min_plots=options.min_segment_plots,
         max_gap_s=max(3.0 * max_period, 20.0),
     )
-    seg = segment_tracks(track_all, time_all, xy, cov, channel_r, seg_opts)
+    return segment_tracks(used.track, used.time, xy, cov, used.channel, seg_opts)
+
+
+def prepare(
+    recording: Recording, options: EstimationOptions | None = None, atmosphere: AtmosphereSolution | None = None
+) -> Problem:
+    """Index, project and segment the radar plots of ``recording``.
+
+    Steps: map plots to virtual sensors (channels) and aircraft (``track`` labels; unlabelled plots are
+    left out and counted), heights from flight level through the height model of the ``atmosphere``
+    option (:mod:`estimator.atmosphere`; ``atmosphere`` given: that solution; primary plots take the pressure
+    altitude of their aircraft's secondary plots, estimation note 5), projection on the system plane with the prior noise, and
+    constant-velocity segmentation; plots outside a usable segment are left out and counted.
+
+    Each step's temporaries (the projection's Jacobians, the covariances) are let go before the next, and
+    the ADS-B and WAM reports are mapped once the plots' per-step arrays are gone: the recording is what a
+    preparation holds most of, and its peak is the plots' arrays of one step beside it.
+    """
+    options = options or EstimationOptions()
+    setup = recording.setup
+    plots = recording.radar
+    if plots is None or len(plots) == 0:
+        raise ValueError("the recording has no radar plots")
+    plane = geodesy.StereographicPlane(*setup.projection_center)
+    radars = tuple(r.id for r in setup.radars)
+    geometries = tuple(geodesy.RadarGeometry(r.lat_deg, r.lon_deg, r.alt_m, plane) for r in setup.radars)
+    channels = _channel_list(recording)
+    channel_radar, channel_mode, prior_noise = _channel_tables(setup, channels)
+    C = len(channels)
+
+    channel_all = _plot_channels(plots, channels)
+    channel_plots = np.bincount(channel_all, minlength=C)
+    excluded = {r: np.zeros(C, dtype=np.int64) for r in EXCLUSION_REASONS}
+    if atmosphere is None:
+        atmosphere = height_model(recording, options.atmosphere)
+    used = _plots_with_height(plots, channel_all, channel_mode, atmosphere, excluded)
+    del channel_all
+    tracks = used.tracks
+
+    xy, J_all = _projected(plots, used, channel_radar, geometries)
+    periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
+    initial_noise, noise_triplets = second_difference_noise(
+        used.track, used.channel, used.time, xy, J_all, periods, prior_noise
+    )
+    seg = _segmented(used, xy, J_all, initial_noise, setup, options)
+    del J_all
     segment_all = np.asarray(seg.segment, dtype=np.int64)
-    used = segment_all >= 0
-    excluded["outside_segment"] += np.bincount(channel_r[~used], minlength=C)
+    inside = segment_all >= 0
+    excluded["outside_segment"] += np.bincount(used.channel[~inside], minlength=C)
 
     # renumber segments compactly, sort plots by (track, segment, time)
-    seg_ids, segment_u = np.unique(segment_all[used], return_inverse=True)
-    rows_u, track_u, time_u, ch_u, h_u = rows[used], track_all[used], time_all[used], channel_r[used], height[used]
-    xy_u, hp_u = xy[used], pressure_alt[used]
-    order = np.lexsort((time_u, segment_u, track_u))
-    rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u, hp_u = (
-        a[order] for a in (rows_u, track_u, time_u, ch_u, h_u, segment_u, xy_u, hp_u)
-    )
+    seg_ids, segment_u = np.unique(segment_all[inside], return_inverse=True)
+    kept = np.flatnonzero(inside)
+    del segment_all, inside
+    order = np.lexsort((used.time[kept], segment_u, used.track[kept]))
+    kept, segment_u = kept[order], segment_u[order]
+    del order
+    rows_u, track_u, time_u, ch_u = used.rows[kept], used.track[kept], used.time[kept], used.channel[kept]
+    h_u, hp_u, xy_u = used.height[kept], used.pressure_altitude[kept], xy[kept]
+    del kept, xy
     S = seg_ids.shape[0]
     seg_velocity = np.asarray(seg.velocity, dtype=np.float64)[seg_ids]
+    del seg
     segment_track = np.zeros(S, dtype=np.int64)
     segment_track[segment_u] = track_u
     counts = np.bincount(segment_u, minlength=S)
@@ -344,6 +406,7 @@ def prepare(
         np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S) for k in (0, 1)])
         / np.maximum(counts, 1)[:, None]
     )
+    del xy_u
     segment_start = np.full(S, np.inf)
     segment_end = np.full(S, -np.inf)
     np.minimum.at(segment_start, segment_u, time_u)
@@ -351,10 +414,11 @@ def prepare(
     T = tracks.shape[0]
     track_start = np.searchsorted(track_u, np.arange(T + 1))
 
-    bounds = np.searchsorted(track_all, np.arange(T + 1))  # rows are sorted by track here
-    address_r, mode3a_r = plots.address[rows], plots.mode3a[rows]
+    bounds = np.searchsorted(used.track, np.arange(T + 1))  # rows are sorted by track here
+    address_r, mode3a_r = plots.address[used.rows], plots.mode3a[used.rows]
     track_address = np.array([_most_common(address_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=str)
     track_mode3a = np.array([_most_common(mode3a_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=str)
+    del address_r, mode3a_r, used
 
     reports = _adsb_wam_reports(recording, plane, tracks, segment_track, segment_u, time_u)
     index = ParameterIndex(C, T)
@@ -471,6 +535,13 @@ def _adsb_wam_reports(
         pos = np.minimum(np.searchsorted(tracks, uniq), tracks.shape[0] - 1)
         return np.where((tracks[pos] == uniq) & (uniq != ""), pos, -1)[code]
 
+    def in_segments(kind: int, tr: np.ndarray, t: np.ndarray, *columns: np.ndarray) -> tuple[np.ndarray, ...]:
+        # a table's reports inside a segment (assign_to_segments maps each report on its own, so a table at a
+        # time gives what all at once would): (kind, row, track, segment, time, xy, sigma, cell, wam)
+        seg = assign_to_segments(segment_track, segment, time, tr, t)
+        keep = np.flatnonzero(seg >= 0)
+        return (np.full(keep.size, kind, np.int64), keep, tr[keep], seg[keep], t[keep], *(c[keep] for c in columns))
+
     parts = []
     adsb_counts, wam_counts = {}, {}
     adsb_labels = np.zeros(0, dtype="<U1")
@@ -479,18 +550,8 @@ def _adsb_wam_reports(
         sigma = np.where(np.isfinite(sigma), sigma, DEFAULT_ADSB_SIGMA_M)
         tr = track_index(adsb.track)
         xy = plane.to_plane(adsb.lat_deg, adsb.lon_deg)
-        parts.append(
-            (
-                np.full(len(adsb), REPORT_ADSB, np.int64),
-                np.arange(len(adsb)),
-                tr,
-                adsb.time,
-                xy,
-                sigma,
-                np.full(len(adsb), -1),
-                np.full(len(adsb), -1),
-            )
-        )
+        parts.append(in_segments(REPORT_ADSB, tr, adsb.time, xy, sigma, np.full(len(adsb), -1), np.full(len(adsb), -1)))
+        del xy, sigma, tr
         adsb_counts = {s.id: int((adsb.sensor == s.id).sum()) for s in recording.setup.adsb}
         adsb_labels = factorize(adsb.track[adsb.track != ""])[0]
     cell_sensor = np.zeros(0, np.int64)
@@ -523,31 +584,19 @@ def _adsb_wam_reports(
             cell_sensor, cell_ij = np.concatenate(sensors), np.concatenate(ijs)
             cell_reports, cell_size = np.concatenate(reps), np.concatenate(sizes)
         tr = track_index(wam.track)
-        parts.append(
-            (
-                np.full(len(wam), REPORT_WAM, np.int64),
-                np.arange(len(wam)),
-                tr,
-                wam.time,
-                xy,
-                np.full(len(wam), DEFAULT_WAM_SIGMA_M),
-                cell,
-                wam_idx,
-            )
-        )
-    kind, row, tr, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(8))
-    seg = assign_to_segments(segment_track, segment, time, tr, t)
-    keep = seg >= 0
+        parts.append(in_segments(REPORT_WAM, tr, wam.time, xy, np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
+        del xy, cell, wam_idx, tr
+    kind, row, tr, seg, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(9))
     return AdsbWamReports(
-        kind=kind[keep],
-        row=row[keep],
-        track=tr[keep],
-        segment=seg[keep],
-        time=t[keep],
-        xy=xy[keep],
-        sigma=sigma[keep],
-        cell=cell[keep],
-        wam=wam_i[keep],
+        kind=kind,
+        row=row,
+        track=tr,
+        segment=seg,
+        time=t,
+        xy=xy,
+        sigma=sigma,
+        cell=cell,
+        wam=wam_i,
         cell_sensor=cell_sensor,
         cell_ij=cell_ij,
         cell_reports=cell_reports,
