@@ -70,20 +70,35 @@ def part_key(job_id: str, k: int) -> str:
     return report_key(job_id) if k == 0 else table_key(job_id, PARTS[k])
 
 
-def parts_of(problem: Any) -> tuple[int, ...]:
-    """The parts of a job's conclusion: the report, each table of the recording that has rows, and each chunk
-    of the figure data's residual pass."""
+def parts_of(problem: Any, tables: tuple[str, ...]) -> tuple[int, ...]:
+    """The parts of a job's conclusion: the report, each of the recording's ``tables`` that has rows
+    (:func:`tables_of`), and each chunk of the figure data's residual pass."""
     import estimator
 
-    rec = problem.recording
-    tables = tuple(k for k, t in enumerate(PARTS) if k and getattr(rec, t) is not None and len(getattr(rec, t)))
     chunks = len(estimator.figure_residual_spans(problem))
-    return (0,) + tables + tuple(range(RESIDUALS, RESIDUALS + chunks))
+    return (
+        (0,) + tuple(k for k, t in enumerate(PARTS) if k and t in tables) + tuple(range(RESIDUALS, RESIDUALS + chunks))
+    )
+
+
+def tables_of(rt: Runtime, job_id: str, problem: Any) -> tuple[str, ...]:
+    """The tables of a job's recording that have rows: those of ``problem.recording`` when the problem holds
+    it, else those of the stored tables' manifest (:func:`worker.jobs.stored_table_rows`: a step that holds
+    only the problem, the last fuse, need not load the recording to know them), else (a recording stored
+    before its checked tables) those of the recording as associated."""
+    rec = problem.recording
+    if rec is None:
+        rows = jobs.stored_table_rows(rt, recording_id=jobs._job_fields(rt, job_id)[0])
+        if rows is not None:
+            return tuple(t for t in PARTS[1:] if rows.get(t, 0) > 0)
+        rec = jobs.problem_for(rt, job_id, recording=True)[0].recording
+    return tuple(t for t in PARTS[1:] if getattr(rec, t) is not None and len(getattr(rec, t)))
 
 
 def missing(rt: Runtime, job_id: str, problem: Any) -> tuple[int, ...]:
     """The parts not stored yet."""
-    return tuple(k for k in parts_of(problem) if not rt.storage.exists(part_key(job_id, k)))
+    parts = parts_of(problem, tables_of(rt, job_id, problem))
+    return tuple(k for k in parts if not rt.storage.exists(part_key(job_id, k)))
 
 
 def conclude_part(rt: Runtime, job_id: str, iteration: int, k: int) -> bool:
@@ -152,7 +167,7 @@ def _advance_progress(rt: Runtime, job_id: str, problem: Any) -> None:
     from estimator.pipeline import CONCLUDING_SHARE, CONCLUDING_STEPS
 
     stored_from = 1.0 - CONCLUDING_SHARE * (1.0 - sum(CONCLUDING_STEPS.values()))
-    parts = parts_of(problem)
+    parts = parts_of(problem, tables_of(rt, job_id, problem))
     done = len(parts) - len(missing(rt, job_id, problem))
     jobs._touch(rt, job_id, progress=stored_from + (1.0 - stored_from) * 0.95 * done / len(parts))
 
@@ -186,7 +201,7 @@ def stored_report(rt: Runtime, job_id: str) -> dict[str, Any]:
     return json.loads(b"".join(rt.storage.read_chunks(report_key(job_id))).decode("utf-8"))
 
 
-def result_keys(job_id: str, problem: Any) -> dict[str, Any]:
+def result_keys(rt: Runtime, job_id: str, problem: Any) -> dict[str, Any]:
     """The storage keys of a concluded job's results: its corrected tables and figure data."""
-    tables = [PARTS[k] for k in parts_of(problem) if 0 < k < RESIDUALS]
+    tables = tables_of(rt, job_id, problem)
     return {"corrected": {t: table_key(job_id, t) for t in tables}, "figures": figures_key(job_id)}

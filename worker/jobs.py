@@ -124,6 +124,25 @@ def load_window(rt: Runtime, *, recording_id: str, window: Any) -> tuple[Recordi
     return recording_io.read_stored_window(stored.setup, stored.parts, lo, hi, nonfinite=nonfinite)
 
 
+def stored_table_rows(rt: Runtime, *, recording_id: str) -> dict[str, int] | None:
+    """Rows per table kind of a stored recording's checked tables, from their manifest alone (no table is
+    read or fetched); None for a recording stored before its checked tables."""
+    import recording as recording_io
+
+    with rt.session() as s:
+        row = access.get_recording(s, recording_id=recording_id, api_key_id=None)
+        if row is None:
+            raise LookupError(f"recording {recording_id} is gone")
+        prefix = row.storage_prefix
+    manifest_key = f"{prefix}/tables/manifest.json"
+    if not rt.storage.exists(manifest_key):
+        return None
+    rows: dict[str, int] = {}
+    for p in recording_io.read_manifest(rt.storage.local_path(manifest_key, rt.cache_dir / recording_id)):
+        rows[p["kind"]] = rows.get(p["kind"], 0) + int(p["rows"])
+    return rows
+
+
 class _StoredTables(NamedTuple):
     """What a stored recording is read from: ``setup`` (None without ``parts``), ``parts`` the local paths
     ``(kind, path)`` of its checked tables (None when it has none: stored before them), ``files`` its uploaded
@@ -223,7 +242,10 @@ def _job_fields(rt: Runtime, job_id: str) -> tuple[str, dict, int]:
         return job.recording_id, dict(job.options), int(job.chunks)
 
 
-def _stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str) -> Any | None:
+def stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str, *, drop: bool = False) -> Any | None:
+    """The :mod:`worker.artifacts` archive of type ``kind`` stored at ``key``, or None when it is missing or
+    unusable (damaged, of another format, unreadable from storage: logged, naming ``what``; with ``drop``
+    it is deleted too, so that the caller's write-once store puts the one it makes again in its place)."""
     if not rt.storage.exists(key):
         return None
     cache = rt.cache_dir / "prepared"
@@ -235,14 +257,16 @@ def _stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str) 
             if cache in path.parents:  # a downloaded copy (S3), not the stored object itself
                 path.unlink(missing_ok=True)
     except (ArtifactFormatError, StorageError) as exc:
-        log.warning("job %s: the stored %s is unusable (%s); preparing it here", job_id, what, exc)
+        log.warning("job %s: the stored %s is unusable (%s); making it here", job_id, what, exc)
+        if drop:
+            rt.storage.delete_prefix(key)
         return None
 
 
 def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
     from estimator.problem import Problem
 
-    problem = _stored_artifact(rt, job_id, problem_key(job_id), Problem, "problem")
+    problem = stored_artifact(rt, job_id, problem_key(job_id), Problem, "problem")
     if problem is not None and problem.recording is not None:  # stored whole by a worker of an earlier version
         _remember(_ASSOCIATED, job_id, problem.recording, 1)
     return problem
@@ -251,7 +275,7 @@ def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
 def _stored_recording(rt: Runtime, job_id: str) -> Any | None:
     from estimator.types import Recording
 
-    return _stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem")
+    return stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem")
 
 
 def _job_problem(rt: Runtime, job_id: str, report_progress: bool) -> Any:
@@ -405,8 +429,7 @@ def _after_state(rt: Runtime, job_id: str, iteration: int, state: Any, problem: 
     if state.done:
         from worker import conclusion
 
-        problem, _ = problem_for(rt, job_id, recording=True)  # the conclusion's parts follow the tables
-        parts = conclusion.missing(rt, job_id, problem)
+        parts = conclusion.missing(rt, job_id, problem)  # the tables from their manifest: no recording read
         return Next("conclude", job_id, iteration, parts) if parts else Next("finish", job_id, iteration)
     import estimator
 
@@ -636,7 +659,7 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
             rt.storage.delete_prefix(f"jobs/{job_id}")
             return False
         report_json["ingest"] = recording_ingest(rt, job_id)
-        keys = conclusion.result_keys(job_id, problem)
+        keys = conclusion.result_keys(rt, job_id, problem)
     finished_here = False
     with rt.session() as s:
         job = access.lock_job(s, job_id=job_id)

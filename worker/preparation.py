@@ -36,7 +36,6 @@ from collections import OrderedDict
 from typing import TYPE_CHECKING, Any
 
 from worker import artifacts, jobs
-from worker.artifacts import ArtifactFormatError
 from worker.runtime import Runtime
 
 if TYPE_CHECKING:
@@ -107,7 +106,7 @@ def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
     from estimator.preparation import Plan, plan_of
 
     recording_id, options = _job_options(rt, job_id)
-    plan = _stored(rt, job_id, plan_key(job_id), Plan, "plan")
+    plan = jobs.stored_artifact(rt, job_id, plan_key(job_id), Plan, "plan", drop=True)
     if plan is None:
         with _LOCK:
             rec = _RECORDINGS.get(recording_id)
@@ -122,17 +121,6 @@ def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
             with rt.storage.writer(plan_key(job_id)) as fh:
                 fh.write(artifacts.dumps(plan))
     return recording_id, options, plan
-
-
-def _stored(rt: Runtime, job_id: str, key: str, kind: type, what: str) -> Any | None:
-    if not rt.storage.exists(key):
-        return None
-    try:
-        return artifacts.loads(b"".join(rt.storage.read_chunks(key)), kind)
-    except ArtifactFormatError as exc:
-        log.warning("job %s: the stored %s is unreadable (%s); making it again", job_id, what, exc)
-        rt.storage.delete_prefix(key)
-        return None
 
 
 def pending(rt: Runtime, job_id: str) -> jobs.Next | None:
@@ -178,7 +166,8 @@ def _store_window(rt: Runtime, job_id: str, round_: int, labels: WindowLabels) -
 def _stored_window(rt: Runtime, job_id: str, round_: int, k: int) -> WindowLabels | None:
     from estimator.association.windows import WindowLabels
 
-    return _stored(rt, job_id, window_key(job_id, round_, k), WindowLabels, f"labels of window {k} of round {round_}")
+    key, what = window_key(job_id, round_, k), f"labels of window {k} of round {round_}"
+    return jobs.stored_artifact(rt, job_id, key, WindowLabels, what, drop=True)
 
 
 def _tell(rt: Runtime, job_id: str, options: EstimationOptions) -> Any:

@@ -306,6 +306,44 @@ def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabe
     assert kept == ["figures.json", "radar.parquet"]
 
 
+@pytest.mark.parametrize("tables", [True, False], ids=["stored-tables", "earlier-storage"])
+def test_the_last_fuse_names_the_conclusions_parts_without_loading_the_recording(
+    rt, full_dir, prepare_calls, monkeypatch, tables
+):
+    """Every fuse runs on the problem alone, the last one included: it names the conclusion's parts (the
+    report, each table with rows, the residual chunks) from the stored tables' manifest, not from the
+    recording (0.8 GB on a day). A recording stored before its checked tables has no manifest: the recording
+    as associated tells them then. Either way the parts are those of the recording's tables."""
+    import recording
+    from estimator.problem import Problem
+    from estimator.types import Recording
+    from worker import artifacts, conclusion
+
+    job_id = new_job(rt, full_dir, tables=tables)
+    step = jobs.advance(rt, job_id, None)
+    loaded: list[type] = []
+    real_load = artifacts.load_file
+    monkeypatch.setattr(artifacts, "load_file", lambda path, kind: loaded.append(kind) or real_load(path, kind))
+    while step.kind not in ("conclude", "finish"):
+        for k in step.chunks:
+            jobs.run_chunk(rt, job_id, step.iteration, k)
+        jobs.clear_caches()  # each fuse on a fresh worker process
+        loaded.clear()
+        step = jobs.fuse_iteration(rt, job_id, step.iteration)
+        assert Problem in loaded
+        assert (Recording in loaded) is (not tables and step.kind == "conclude")
+    assert step.kind == "conclude"
+    rec = recording.load_recording(*recording_files(full_dir))
+    assert all(len(getattr(rec, t)) for t in ("radar", "adsb", "wam"))  # every table has rows
+    problem = jobs.problem_for(rt, job_id)[0]
+    residuals = len(estimator.figure_residual_spans(problem))
+    assert step.chunks == (0, 1, 2, 3, *range(conclusion.RESIDUALS, conclusion.RESIDUALS + residuals))
+    monkeypatch.setattr(artifacts, "load_file", real_load)
+    assert jobs.finish(rt, job_id, step.iteration)
+    assert len(prepare_calls) == 1
+    assert set(get_job(rt, job_id).result_keys["corrected"]) == {"radar", "adsb", "wam"}
+
+
 def test_a_damaged_stored_problem_is_prepared_again(rt, small_dir, prepare_calls):
     job_id = new_job(rt, small_dir)
     nxt = jobs.advance(rt, job_id, None)
