@@ -24,6 +24,7 @@ the interval, not of the recording.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -198,27 +199,73 @@ def _column(col: pa.ChunkedArray, numeric: bool) -> np.ndarray:
     return out[0] if len(out) == 1 else np.concatenate(out)
 
 
-def read_part(path: str | Path, kind: str) -> Any:
-    """One stored part as its table type (RadarPlots, AdsbReports or WamReports)."""
-    return _table_of(kind, pq.read_table(path, read_dictionary=_texts(kind)))
+def read_part(path: str | Path, kind: str, columns: list[str] | None = None) -> Any:
+    """One stored part as its table type (RadarPlots, AdsbReports or WamReports); ``columns``: only those
+    are read, the others are missing (:func:`read_stored`)."""
+    texts = [c for c in _texts(kind) if columns is None or c in columns]
+    return _table_of(kind, pq.read_table(path, columns=columns, read_dictionary=texts), columns)
 
 
-def _table_of(kind: str, table: pa.Table) -> Any:
-    """The stored Arrow ``table`` of kind ``kind`` as its table type (numbers float64, text numpy unicode)."""
-    return TABLE_TYPES[kind](**{c: _column(table[c], c in NUMERIC_COLUMNS) for c in TABLE_COLUMNS[kind]})
+def _table_of(kind: str, table: pa.Table, columns: list[str] | None = None) -> Any:
+    """The stored Arrow ``table`` of kind ``kind`` as its table type (numbers float64, text numpy unicode);
+    with ``columns``, the table holds only those and the others are :func:`_missing`."""
+    n = table.num_rows
+    return TABLE_TYPES[kind](
+        **{
+            c: _column(table[c], c in NUMERIC_COLUMNS) if columns is None or c in columns else _missing(c, n)
+            for c in TABLE_COLUMNS[kind]
+        }
+    )
 
 
-def read_stored(setup: SensorSetup, parts: list[tuple[str, Path]]) -> Recording:
-    """The recording of ``setup`` and the stored parts ``(kind, path)``, in order (module docstring)."""
+def _missing(column: str, n: int) -> np.ndarray:
+    """A column of ``n`` missing values (nan, or "" for text) that takes no memory: a read-only broadcast
+    of one value, so that a step which writes to it fails instead of using it."""
+    return np.broadcast_to(np.array(np.nan if column in NUMERIC_COLUMNS else ""), (n,))
+
+
+def _checked_columns(columns: Mapping[str, Iterable[str]] | None, kind: str) -> list[str] | None:
+    if columns is None or kind not in columns:
+        return None
+    wanted = list(dict.fromkeys(columns[kind]))
+    unknown = [c for c in wanted if c not in TABLE_COLUMNS[kind]]
+    if unknown:
+        raise ValueError(f"the {kind} table has no column {unknown[0]!r}")
+    return wanted
+
+
+def read_stored(
+    setup: SensorSetup, parts: list[tuple[str, Path]], *, columns: Mapping[str, Iterable[str]] | None = None
+) -> Recording:
+    """The recording of ``setup`` and the stored parts ``(kind, path)``, in order (module docstring).
+
+    ``columns`` (per table kind, the columns to read; a kind it does not name: every column) reads only those:
+    the others are missing values (nan, "") in arrays that take no memory, as if the files had not carried
+    them, for a step that needs a few columns of a long recording (the plan of a job's preparation: the stamps,
+    the labels and the ADS-B/WAM heights)."""
     found: dict[str, list[Any]] = {k: [] for k in TABLE_TYPES}
     for kind, path in parts:
         if kind not in TABLE_TYPES:
             raise ValueError(f"{path}: unknown table kind {kind!r}")
-        found[kind].append(read_part(path, kind))
+        found[kind].append(read_part(path, kind, _checked_columns(columns, kind)))
     out: dict[str, Any] = {}
     for kind, tables in found.items():
-        out[kind] = None if not tables else tables[0] if len(tables) == 1 else TABLE_TYPES[kind].concat(tables)
+        out[kind] = None if not tables else tables[0] if len(tables) == 1 else _joined(kind, tables, columns)
     return Recording(setup=setup, **out)
+
+
+def _joined(kind: str, tables: list[Any], columns: Mapping[str, Iterable[str]] | None) -> Any:
+    """The parts' tables of one kind in order; the columns not read stay missing without taking memory."""
+    wanted = _checked_columns(columns, kind)
+    if wanted is None:
+        return TABLE_TYPES[kind].concat(tables)
+    n = sum(len(t) for t in tables)
+    return TABLE_TYPES[kind](
+        **{
+            c: np.concatenate([getattr(t, c) for t in tables]) if c in wanted else _missing(c, n)
+            for c in TABLE_COLUMNS[kind]
+        }
+    )
 
 
 def _texts(kind: str) -> list[str]:

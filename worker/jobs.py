@@ -96,17 +96,18 @@ def clear_caches() -> None:
     preparation.clear_cache()
 
 
-def load_recording(rt: Runtime, *, recording_id: str) -> Recording:
+def load_recording(rt: Runtime, *, recording_id: str, columns: dict[str, Any] | None = None) -> Recording:
     """Read a stored recording: the checked tables the upload parser stored (``<prefix>/tables/``,
     ``recording.stored``) where they are, else (a recording stored before them) the uploaded files through the
     contract parser (``recording.load_recording``, within the settings' per-file limits when the parser takes
-    them). Both give the same recording."""
+    them). Both give the same recording. ``columns`` (per table kind): of the checked tables only those are
+    read, the others missing (``recording.read_stored``); a recording stored before them is read whole."""
     import recording as recording_io
     from atcbias.limits import loader_kwargs
 
     stored = _stored_tables(rt, recording_id)
     if stored.parts is not None:
-        return recording_io.read_stored(stored.setup, stored.parts)
+        return recording_io.read_stored(stored.setup, stored.parts, columns=columns)
     files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in stored.files]
     return recording_io.load_recording(stored.sensors, files, **loader_kwargs(rt.settings))
 

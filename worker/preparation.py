@@ -14,9 +14,10 @@ then the passes go on as for any job (:mod:`worker.jobs`). Without re-associatio
 preparation. A recording of one window is prepared in one step by the job's first worker, as before.
 
 A window's task reads only the rows its window reads (:func:`worker.jobs.load_window`: the stored tables'
-row groups of its time interval) and the stored plan (:class:`estimator.preparation.Plan`, made once from
-the whole recording by the step that first needs it), so its memory is that of its window, whatever the
-recording's length; only the rounds' serial steps read the whole recording.
+row groups of its time interval) and the stored plan (:class:`estimator.preparation.Plan`, made once by the
+step that first needs it from the few columns it reads, :data:`estimator.preparation.PLAN_COLUMNS`), so its
+memory is that of its window, whatever the recording's length; only the rounds' serial steps read the whole
+recording.
 
 Everything a round leaves is plain data in storage (:mod:`worker.artifacts` archives, read without pickle and
 checked for their format and damage; JSON), under the job's
@@ -99,23 +100,19 @@ def _job_options(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions]:
 
 
 def plan_for(rt: Runtime, job_id: str) -> tuple[str, EstimationOptions, Plan]:
-    """``(recording id, options, plan)`` of an active job: the stored plan, else the plan of the whole
-    recording (:func:`estimator.preparation.plan_of`, deterministic), stored. The recording read for it is
-    kept in this process only for a recording of one window, which this process prepares next in one step
-    (the windows' tasks do not need it)."""
-    from estimator.preparation import Plan, plan_of
+    """``(recording id, options, plan)`` of an active job: the stored plan, else the plan of the recording
+    (:func:`estimator.preparation.plan_of`, deterministic) made from its :data:`~estimator.preparation.
+    PLAN_COLUMNS` alone (or from the recording this process holds whole already), stored."""
+    from estimator.preparation import PLAN_COLUMNS, Plan, plan_of
 
     recording_id, options = _job_options(rt, job_id)
     plan = jobs.stored_artifact(rt, job_id, plan_key(job_id), Plan, "plan", drop=True)
     if plan is None:
         with _LOCK:
             rec = _RECORDINGS.get(recording_id)
-        read_here = rec is None
         if rec is None:
-            rec = jobs.load_recording(rt, recording_id=recording_id)
+            rec = jobs.load_recording(rt, recording_id=recording_id, columns=PLAN_COLUMNS)
         plan = plan_of(rec, options)
-        if read_here and len(plan.windows) <= 1:
-            _remember(recording_id, rec)
         del rec
         if not rt.storage.exists(plan_key(job_id)):
             with rt.storage.writer(plan_key(job_id)) as fh:

@@ -356,3 +356,59 @@ def test_assignment_changes_count_rows_that_changed_aircraft():
     shuffled = np.where(rng.random(first.size) < 0.02, rng.permutation(noisy), noisy)
     for a, b in ((first, noisy), (first_gaps, shuffled), (shuffled, first_gaps)):
         assert assignment_changes(a, b) == _changes_by_counting(a, b)
+
+
+def _same_fields(a, b) -> None:
+    """Equal dataclasses, arrays element for element (nan equal to nan)."""
+    assert type(a) is type(b)
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(x):
+            _same_fields(x, y)
+        elif isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert x == y, f.name
+
+
+def _only(rec, columns: dict[str, tuple[str, ...]]):
+    """``rec`` with only ``columns`` of each table; the others missing (nan, "")."""
+
+    def blank(value: np.ndarray) -> np.ndarray:
+        return np.full(value.shape, np.nan) if value.dtype.kind == "f" else np.full(value.shape, "")
+
+    tables = {t: getattr(rec, t) for t in TABLES}
+    return dataclasses.replace(
+        rec,
+        **{
+            t: tbl.replace(**{c: blank(getattr(tbl, c)) for c in tbl.columns() if c not in columns[t]})
+            for t, tbl in tables.items()
+        },
+    )
+
+
+def test_the_plan_of_its_columns_alone_is_the_plan_of_the_whole_recording():
+    """``estimator.preparation.PLAN_COLUMNS`` are all that ``plan_of`` reads: a recording holding only them
+    (every other column missing, as a worker's column read gives it) has the plan of the whole recording,
+    its windows and its height model (estimated from the ADS-B/WAM geometric heights here) alike."""
+    from estimator.preparation import PLAN_COLUMNS, plan_of
+    from simulator import preset
+
+    sc = dataclasses.replace(preset("small_full"), random_day=True, geometric_heights=True)
+    rec = simulate(sc, seed=2).recording
+    tables = {}
+    for t in TABLES:  # unlabelled, and a second copy 40 min later: two 30 min windows
+        tbl = getattr(rec, t).replace(track=np.full(len(getattr(rec, t)), "", dtype="<U8"))
+        tables[t] = type(tbl).concat([tbl, tbl.replace(time=tbl.time + 2400.0)])
+    whole = dataclasses.replace(rec, **tables)
+
+    held = _only(whole, PLAN_COLUMNS)
+    options = estimator.EstimationOptions.from_dict({"association_window_s": 1800.0})
+    want, got = plan_of(whole, options), plan_of(held, options)
+    assert len(want.windows) == 2 and want.atmosphere.used == "estimate"
+    assert got.windows == want.windows
+    _same_fields(got.atmosphere, want.atmosphere)
+    # the check sees a column the plan needs: without the geometric heights there is no day to estimate
+    short = {t: tuple(c for c in PLAN_COLUMNS[t] if c != "geometric_height_m") for t in TABLES}
+    blind = _only(whole, short)
+    assert plan_of(blind, options).atmosphere.used != "estimate"

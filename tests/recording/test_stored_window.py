@@ -113,3 +113,32 @@ def test_row_groups_outside_the_interval_are_not_read(stored, monkeypatch):
     read_stored_window(setup, parts, 1.7e9 + 600.0, 1.7e9 + 1100.0)
     whole_reads = [c for c in calls if c[1] is None]
     assert 0 < len(whole_reads) < groups / 2, (len(whole_reads), groups)
+
+
+def test_a_column_read_holds_the_columns_asked_and_the_rest_missing_without_memory(stored):
+    """``read_stored(..., columns=)``: the columns asked equal the whole read's, value for value, across the
+    parts of a kind; every other column reads as missing (nan, "") in a read-only array of no memory; a kind
+    not named is read whole; a column a table does not have is refused."""
+    from recording.tables import NUMERIC_COLUMNS, TABLE_COLUMNS
+
+    setup, parts = stored
+    whole = read_stored(setup, parts)
+    asked = {"radar": ("time", "track", "flight_level")}
+    got = read_stored(setup, parts, columns=asked)
+    assert_tables_equal(whole.adsb, got.adsb)  # not named: whole
+    assert len(got.radar) == len(whole.radar) == 5_500  # two parts joined
+    for c in TABLE_COLUMNS["radar"]:
+        value, want = getattr(got.radar, c), getattr(whole.radar, c)
+        if c in asked["radar"]:
+            np.testing.assert_array_equal(value, want)
+            assert value.flags.writeable
+        else:
+            assert value.strides == (0,) and not value.flags.writeable  # one value broadcast: no memory
+            assert np.isnan(value).all() if c in NUMERIC_COLUMNS else (value == "").all()
+            with pytest.raises(ValueError):
+                value[0] = value[0]
+    single = read_stored(setup, [p for p in parts if p[0] == "adsb"], columns={"adsb": ["time"]})
+    np.testing.assert_array_equal(single.adsb.time, whole.adsb.time)
+    assert single.adsb.address.strides == (0,)
+    with pytest.raises(ValueError, match="no column 'range_m'"):
+        read_stored(setup, parts, columns={"adsb": ["time", "range_m"]})

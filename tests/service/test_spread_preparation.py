@@ -192,31 +192,38 @@ def test_without_reassociation_the_first_round_ends_the_preparation(rt, long_dir
 
 
 def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir, monkeypatch):  # noqa: F811
-    """The job's first step makes the plan (windows, height model) from the whole recording and stores it; each
-    window's task, on a worker of its own, reads the plan and only its window's rows, never the whole
-    recording; the serial rounds read the recording whole. The report is the one-process one."""
+    """The job's first step makes the plan (windows, height model) from the plan's columns of the recording
+    alone and stores it; each window's task, on a worker of its own, reads the plan and only its window's rows,
+    never the whole recording; the serial rounds read the recording whole. The report is the one-process one."""
     import estimator.preparation
     import recording
 
-    plans, wholes, windows = [], [], []
+    plans, wholes, windows, column_reads = [], [], [], []
     plan_of, load_recording = estimator.preparation.plan_of, jobs.load_recording
     read_window = recording.read_stored_window
+
+    def counted_load(*a, **kw):
+        (wholes if kw.get("columns") is None else column_reads).append(kw.get("columns"))
+        return load_recording(*a, **kw)
+
     monkeypatch.setattr(estimator.preparation, "plan_of", lambda *a, **kw: plans.append(1) or plan_of(*a, **kw))
-    monkeypatch.setattr(jobs, "load_recording", lambda *a, **kw: wholes.append(1) or load_recording(*a, **kw))
+    monkeypatch.setattr(jobs, "load_recording", counted_load)
     monkeypatch.setattr(
         recording, "read_stored_window", lambda *a, **kw: windows.append(a[2:4]) or read_window(*a, **kw)
     )
     job_id = new_job(rt, long_dir, options=OPTIONS)
     step = jobs.advance(rt, job_id, None)
-    assert (len(plans), len(wholes)) == (1, 1) and rt.storage.exists(preparation.plan_key(job_id))
+    assert (len(plans), len(wholes)) == (1, 0) and rt.storage.exists(preparation.plan_key(job_id))
+    assert column_reads == [estimator.preparation.PLAN_COLUMNS]  # the plan: its columns only
     for round_ in (1, 2):
         for k in step.chunks:
             jobs.clear_caches()  # each window on a worker of its own
             assert preparation.associate_window(rt, job_id, round_, k)
-        assert (len(plans), len(wholes)) == (1, round_)  # the windows: the stored plan and their own rows
+        assert (len(plans), len(wholes)) == (1, round_ - 1)  # the windows: the stored plan and their own rows
         jobs.clear_caches()
         step = preparation.prepare_round(rt, job_id, round_)
-        assert (len(plans), len(wholes)) == (1, round_ + 1)  # the serial round read the recording
+        assert (len(plans), len(wholes)) == (1, round_)  # the serial round read the recording
+    assert len(column_reads) == 1
     plan = artifacts.loads(b"".join(rt.storage.read_chunks(preparation.plan_key(job_id))), estimator.preparation.Plan)
     assert windows == [(w.lo, w.hi) for w in plan.windows] * 2
     assert plan.atmosphere.used == one_process_atmosphere(long_dir)
@@ -259,7 +266,7 @@ def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir
         assert (step.kind, step.chunks) == ("associate", (0, 1, 2))
         wholes: list[str] = []
         load_recording = jobs.load_recording
-        counted = lambda rt, **kw: wholes.append(rt.worker) or load_recording(rt, **kw)  # noqa: E731
+        counted = lambda rt, **kw: (kw.get("columns") is None and wholes.append(rt.worker)) or load_recording(rt, **kw)  # noqa: E731
         monkeypatch.setattr(jobs, "load_recording", counted)
         for round_ in (1, 2):
             for k in step.chunks:
@@ -275,12 +282,16 @@ def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir
 
 
 def test_a_recording_of_one_window_is_read_once_by_the_worker_that_prepares_it(rt, long_dir, monkeypatch):  # noqa: F811
-    """With the default 2 h windows the recording is one window: the job's first worker makes the plan and
-    prepares the problem in one step from one read of the recording."""
-    wholes: list[int] = []
+    """With the default 2 h windows the recording is one window: the job's first worker makes the plan (from
+    the plan's columns) and prepares the problem in one step from one whole read of the recording."""
+    reads: list[object] = []
     load_recording = jobs.load_recording
-    monkeypatch.setattr(jobs, "load_recording", lambda *a, **kw: wholes.append(1) or load_recording(*a, **kw))
+    monkeypatch.setattr(
+        jobs, "load_recording", lambda *a, **kw: reads.append(kw.get("columns")) or load_recording(*a, **kw)
+    )
     job_id = new_job(rt, long_dir, options={"iterations": 2})
     step = jobs.advance(rt, job_id, None)
     assert step.kind == "iterate" and rt.storage.exists(jobs.problem_key(job_id))
-    assert len(wholes) == 1
+    from estimator.preparation import PLAN_COLUMNS
+
+    assert reads == [PLAN_COLUMNS, None]
