@@ -44,7 +44,7 @@ from estimator.problem import Problem
 from estimator.problem import prepare as _prepare
 from estimator.sensor_fusion import fuse_radar
 from estimator.track_stage import track_pass as _track_pass
-from estimator.types import RadarTerm, Recording
+from estimator.types import RadarPlots, RadarTerm, Recording
 
 ProgressFn = Callable[[str, float, str], None]
 
@@ -172,6 +172,20 @@ others missing) equals the plan of the whole recording; a worker reads only them
 rows, a process that reads them and makes the plan peaks at 0.80 GB, against 1.35 GB reading every column)."""
 
 
+FIRST_ROUND_COLUMNS: dict[str, tuple[str, ...]] = {
+    "radar": ("time", "track", "sensor", "channel"),
+    "adsb": ("time", "track"),
+    "wam": ("time", "track"),
+}
+"""The columns of each table that the first round's serial step reads before its first estimate: the windows'
+labels stitch on the stamps and labels (:func:`estimator.association.windows.stitch`) and the first estimate's
+aircraft are chosen by their labels, stamps and channels (:func:`first_estimate_rows`); only those plots are
+then read whole (``radar_rows`` of :func:`first_round`)."""
+
+RadarRows = Callable[[np.ndarray], RadarPlots]
+"""``radar_rows(rows)``: the rows (m,) ascending of a recording's radar table, every column."""
+
+
 def plan_of(recording: Recording, options: EstimationOptions) -> Plan:
     """The :class:`Plan` of ``recording`` under ``options`` (of its :data:`PLAN_COLUMNS` alone)."""
     return Plan(association_windows(recording, options), height_model(recording, options.atmosphere))
@@ -243,14 +257,21 @@ def first_round(
     atmosphere: AtmosphereSolution,
     parts: list[WindowLabels],
     tell: Tell | None = None,
+    radar_rows: RadarRows | None = None,
 ) -> Labels:
     """The first labels (``parts`` stitched) and, when ``options.reassociate``, the offsets of the first
-    estimate on them (:func:`first_estimate_offsets`)."""
+    estimate on them (:func:`first_estimate_offsets`). With re-association next, ``recording`` may hold only
+    :data:`FIRST_ROUND_COLUMNS` and ``radar_rows`` give the first estimate's plots whole (the labels are then
+    of those columns alone: the second round labels the recording again)."""
     first = stitched(recording, options, parts)
     offsets = None
     if options.reassociate:
         offsets = first_estimate_offsets(
-            first.recording, options, atmosphere, tell("first_estimate") if tell is not None else None
+            first.recording,
+            options,
+            atmosphere,
+            tell("first_estimate") if tell is not None else None,
+            radar_rows=radar_rows,
         )
     return Labels(first.recording, first.report, offsets)
 
@@ -361,21 +382,20 @@ FIRST_ESTIMATE_CHANNEL_PLOTS = 20_000
 """Each radar channel keeps at least this many of its plots in the first estimate's sample (all, if fewer)."""
 
 
-def first_estimate_sample(
+def first_estimate_rows(
     labelled: Recording,
     max_plots: int = FIRST_ESTIMATE_PLOTS,
     channel_plots: int = FIRST_ESTIMATE_CHANNEL_PLOTS,
-) -> Recording:
-    """The recording the first estimate is made on: the labelled radar plots of a sample of whole aircraft,
-    without the ADS-B and WAM reports (the staged radar phase does not use them, paper Fig. 1).
+) -> np.ndarray:
+    """The rows (m,) ascending of ``labelled.radar`` that the first estimate is made on: the labelled radar
+    plots of a sample of whole aircraft (chosen by their ``track``, ``time``, ``sensor`` and ``channel`` alone:
+    :data:`FIRST_ROUND_COLUMNS`).
 
     With ``n`` labelled plots over ``T`` aircraft (ordered by their first plot) and ``n > max_plots``, every
     ``m``-th aircraft is taken, ``m = ⌈n / max_plots⌉``, so that the sample spreads over the whole recording;
     then a channel left with fewer than ``min(n_c, channel_plots)`` of its ``n_c`` plots gets its further
     aircraft, in order, until it has them. ``n ≤ max_plots``: every aircraft. Deterministic (labels and times
-    only). Shapes: the radar table's rows, a subset in their order."""
-    from estimator.types import Recording
-
+    only)."""
     radar = labelled.radar
     assert radar is not None
     rows = np.flatnonzero(radar.track != "")
@@ -396,7 +416,24 @@ def first_estimate_sample(
                 taken = np.searchsorted(np.cumsum(counts[candidates, c]), need) + 1
                 kept[candidates[:taken]] = True
         rows = rows[kept[rank[aircraft]]]
-    return Recording(setup=labelled.setup, radar=radar.take(rows))
+    return rows
+
+
+def first_estimate_sample(
+    labelled: Recording,
+    max_plots: int = FIRST_ESTIMATE_PLOTS,
+    channel_plots: int = FIRST_ESTIMATE_CHANNEL_PLOTS,
+    radar_rows: RadarRows | None = None,
+) -> Recording:
+    """The recording the first estimate is made on: the radar plots :func:`first_estimate_rows` names, with
+    their labels, without the ADS-B and WAM reports (the staged radar phase does not use them, paper Fig. 1).
+    ``radar_rows(rows)``: those rows of the radar table with every column, for a ``labelled`` that holds only
+    :data:`FIRST_ROUND_COLUMNS` (a worker reads them from storage); default ``labelled.radar.take``."""
+    radar = labelled.radar
+    assert radar is not None
+    rows = first_estimate_rows(labelled, max_plots, channel_plots)
+    plots = radar.take(rows) if radar_rows is None else radar_rows(rows).replace(track=radar.track[rows])
+    return Recording(setup=labelled.setup, radar=plots)
 
 
 def first_estimate_offsets(
@@ -406,13 +443,14 @@ def first_estimate_offsets(
     tell: Callable[[str, float], None] | None = None,
     max_plots: int = FIRST_ESTIMATE_PLOTS,
     channel_plots: int = FIRST_ESTIMATE_CHANNEL_PLOTS,
+    radar_rows: RadarRows | None = None,
 ) -> Offsets:
     """The :class:`Offsets` of a first radar estimate of ``labelled`` (two Gauss–Newton passes of the staged
-    radar phase) on :func:`first_estimate_sample`'s plots (``max_plots``, ``channel_plots``). Its problem is
-    dropped on return, so that the second association does not hold it."""
+    radar phase) on :func:`first_estimate_sample`'s plots (``max_plots``, ``channel_plots``, ``radar_rows``).
+    Its problem is dropped on return, so that the second association does not hold it."""
     if tell is not None:
         tell("projection and segmentation", 0.0)
-    sample = first_estimate_sample(labelled, max_plots, channel_plots)
+    sample = first_estimate_sample(labelled, max_plots, channel_plots, radar_rows)
     quick = _prepare(sample, replace(options, mode="staged"), atmosphere)
     del sample
     x = np.zeros(quick.index.size)
@@ -457,10 +495,12 @@ def assignment_changes(first: np.ndarray, second: np.ndarray) -> int:
 
 __all__ = [
     "FIRST_ESTIMATE_CHANNEL_PLOTS",
+    "FIRST_ROUND_COLUMNS",
     "FIRST_ESTIMATE_PLOTS",
     "PLAN_COLUMNS",
     "PREPARING_SHARE",
     "PREPARING_STEPS",
+    "RadarRows",
     "Labels",
     "Offsets",
     "Plan",
@@ -471,6 +511,7 @@ __all__ = [
     "association_windows",
     "assignment_changes",
     "first_estimate_offsets",
+    "first_estimate_rows",
     "first_estimate_sample",
     "first_round",
     "has_unlabelled_rows",

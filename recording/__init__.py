@@ -18,7 +18,7 @@ from .load import (
     load_recording_with_summary,
 )
 from .sensors import load_sensors, parse_sensors, sensors_to_json, write_sensors_json
-from .stored import read_manifest, read_stored, read_stored_window
+from .stored import read_manifest, read_stored, read_stored_rows, read_stored_window
 from .tables import read_table
 from .writers import parquet_to_csv, write_recording, write_table
 
@@ -41,6 +41,7 @@ __all__ = [
     "parse_sensors",
     "read_manifest",
     "read_stored",
+    "read_stored_rows",
     "read_stored_window",
     "read_table",
     "sensors_to_json",

@@ -24,7 +24,7 @@ the interval, not of the recording.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +36,7 @@ from estimator.types import Recording, SensorSetup
 
 from .tables import NUMERIC_COLUMNS, TABLE_COLUMNS, TABLE_TYPES
 
-__all__ = ["FORMAT", "MANIFEST", "TableParts", "read_stored", "read_stored_window", "read_manifest"]
+__all__ = ["FORMAT", "MANIFEST", "TableParts", "read_manifest", "read_stored", "read_stored_rows", "read_stored_window"]
 
 FORMAT = "atcbias-tables/1"
 MANIFEST = "manifest.json"
@@ -294,6 +294,51 @@ def read_stored_window(
     (m,) int64, ascending, their indices into :func:`read_stored`'s table of that kind, whose rows
     ``rows[kind]`` the returned table equals value for value (a kind with parts and no row in the interval
     gives a table of 0 rows; a kind without parts gives None and no entry)."""
+
+    def in_interval(kind: str, pf: Any, g: int, offset: int) -> np.ndarray:
+        if not _group_may_hold(pf.metadata.row_group(g), pf.schema_arrow.get_field_index("time"), lo, hi, nonfinite):
+            return np.zeros(0, np.int64)
+        t = _column(pf.read_row_group(g, columns=["time"])["time"], True)
+        sel = (t >= lo) & (t < hi)
+        if nonfinite:
+            sel |= ~np.isfinite(t)
+        return np.flatnonzero(sel)
+
+    return _selected(setup, parts, in_interval)
+
+
+def read_stored_rows(setup: SensorSetup, parts: list[tuple[str, Path]], rows: Mapping[str, np.ndarray]) -> Recording:
+    """The rows ``rows[kind]`` ((m,) ascending indices into :func:`read_stored`'s table of that kind) of the
+    stored parts ``(kind, path)``, every column, equal value for value to those rows of the whole read; a row
+    group holding none of them is not read. A kind ``rows`` does not name gives a table of 0 rows (None
+    without parts). IndexError for an index outside its table."""
+    wanted = {k: np.asarray(v, dtype=np.int64) for k, v in rows.items()}
+    for kind, idx in wanted.items():
+        if idx.size and (np.any(np.diff(idx) <= 0) or idx[0] < 0):
+            raise ValueError(f"rows of the {kind} table must be ascending and distinct")
+
+    def named(kind: str, pf: Any, g: int, offset: int) -> np.ndarray:
+        idx = wanted.get(kind)
+        if idx is None:
+            return np.zeros(0, np.int64)
+        n = pf.metadata.row_group(g).num_rows
+        a, b = np.searchsorted(idx, [offset, offset + n])
+        return idx[a:b] - offset
+
+    out, index = _selected(setup, parts, named)
+    for kind, idx in wanted.items():
+        got = index.get(kind, np.zeros(0, np.int64))
+        if got.size != idx.size:
+            raise IndexError(f"the {kind} table has no row {int(np.setdiff1d(idx, got)[0])}")
+    return out
+
+
+def _selected(
+    setup: SensorSetup, parts: list[tuple[str, Path]], select: Callable[[str, Any, int, int], np.ndarray]
+) -> tuple[Recording, dict[str, np.ndarray]]:
+    """``(recording, rows)`` of the rows ``select(kind, parquet_file, row_group, offset)`` chooses, as local
+    indices (ascending) into that row group, whose first row is row ``offset`` of the kind's whole table; a
+    group it chooses nothing of is not read beyond what ``select`` reads itself."""
     found: dict[str, list[Any]] = {k: [] for k in TABLE_TYPES}
     rows: dict[str, list[np.ndarray]] = {}
     start = dict.fromkeys(TABLE_TYPES, 0)  # rows of a kind in the parts before this one
@@ -302,20 +347,13 @@ def read_stored_window(
             raise ValueError(f"{path}: unknown table kind {kind!r}")
         rows.setdefault(kind, [])
         pf = pq.ParquetFile(path, read_dictionary=_texts(kind))
-        time_column = pf.schema_arrow.get_field_index("time")
         offset = start[kind]
         for g in range(pf.metadata.num_row_groups):
-            meta = pf.metadata.row_group(g)
-            n = meta.num_rows
-            if n and _group_may_hold(meta, time_column, lo, hi, nonfinite):
-                t = _column(pf.read_row_group(g, columns=["time"])["time"], True)
-                sel = (t >= lo) & (t < hi)
-                if nonfinite:
-                    sel |= ~np.isfinite(t)
-                local = np.flatnonzero(sel)
-                if local.size:
-                    found[kind].append(_table_of(kind, pf.read_row_group(g).take(pa.array(local))))
-                    rows[kind].append(offset + local.astype(np.int64))
+            n = pf.metadata.row_group(g).num_rows
+            local = select(kind, pf, g, offset) if n else np.zeros(0, np.int64)
+            if local.size:
+                found[kind].append(_table_of(kind, pf.read_row_group(g).take(pa.array(local))))
+                rows[kind].append(offset + local.astype(np.int64))
             offset += n
         start[kind] = offset
     out: dict[str, Any] = {}

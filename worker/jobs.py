@@ -144,6 +144,18 @@ def stored_table_rows(rt: Runtime, *, recording_id: str) -> dict[str, int] | Non
     return rows
 
 
+def load_rows(rt: Runtime, *, recording_id: str, rows: dict[str, Any]) -> Recording:
+    """The rows ``rows[kind]`` (ascending indices into the whole tables) of a stored recording's checked
+    tables, every column (``recording.read_stored_rows``: row groups holding none of them are not read);
+    LookupError for a recording stored before its checked tables (read it whole)."""
+    import recording as recording_io
+
+    stored = _stored_tables(rt, recording_id)
+    if stored.parts is None:
+        raise LookupError(f"recording {recording_id} has no checked tables")
+    return recording_io.read_stored_rows(stored.setup, stored.parts, rows)
+
+
 class _StoredTables(NamedTuple):
     """What a stored recording is read from: ``setup`` (None without ``parts``), ``parts`` the local paths
     ``(kind, path)`` of its checked tables (None when it has none: stored before them), ``files`` its uploaded

@@ -16,8 +16,9 @@ preparation. A recording of one window is prepared in one step by the job's firs
 A window's task reads only the rows its window reads (:func:`worker.jobs.load_window`: the stored tables'
 row groups of its time interval) and the stored plan (:class:`estimator.preparation.Plan`, made once by the
 step that first needs it from the few columns it reads, :data:`estimator.preparation.PLAN_COLUMNS`), so its
-memory is that of its window, whatever the recording's length; only the rounds' serial steps read the whole
-recording.
+memory is that of its window, whatever the recording's length. The first round's serial step reads the
+recording's stamps, labels and channels (:data:`estimator.preparation.FIRST_ROUND_COLUMNS`) and the first
+estimate's plots whole; only the step that makes the problem reads the whole recording.
 
 Everything a round leaves is plain data in storage (:mod:`worker.artifacts` archives, read without pickle and
 checked for their format and damage; JSON), under the job's
@@ -178,20 +179,13 @@ def associate_window(rt: Runtime, job_id: str, round_: int, k: int) -> bool:
     stored them (False: already stored, or the job is no longer preparing)."""
     if jobs._active(rt, job_id, 0) is None or rt.storage.exists(window_key(job_id, round_, k)):
         return False
-    from estimator.preparation import associate_part, associate_rows
-
     with jobs.heartbeat(rt, job_id) as hb:
         recording_id, options, plan = plan_for(rt, job_id)
-        windows, atmosphere = plan.windows, plan.atmosphere
+        windows = plan.windows
         offsets = _offsets(rt, job_id) if round_ == 2 else None
         t0 = time.perf_counter()
-        read = jobs.load_window(rt, recording_id=recording_id, window=windows[k])
         with rt.parallel_step():
-            if read is not None:
-                labels = associate_rows(read[0], read[1], options, atmosphere, windows[k], offsets)
-            else:  # a recording stored before its checked tables: read whole
-                labels = associate_part(recording_of(rt, recording_id), options, atmosphere, windows[k], offsets)
-        del read
+            labels = _window_labels(rt, recording_id, options, plan, windows[k], offsets)
         if not hb["active"]:
             return False
         wrote = _store_window(rt, job_id, round_, labels)
@@ -202,9 +196,26 @@ def associate_window(rt: Runtime, job_id: str, round_: int, k: int) -> bool:
     return wrote
 
 
+def _window_labels(
+    rt: Runtime, recording_id: str, options: EstimationOptions, plan: Plan, window: Any, offsets: Any
+) -> WindowLabels:
+    """The labels of one window from its rows alone (:func:`worker.jobs.load_window`), or from the whole
+    recording when it was stored before its checked tables."""
+    from estimator.preparation import associate_part, associate_rows
+
+    read = jobs.load_window(rt, recording_id=recording_id, window=window)
+    if read is None:
+        return associate_part(recording_of(rt, recording_id), options, plan.atmosphere, window, offsets)
+    return associate_rows(read[0], read[1], options, plan.atmosphere, window, offsets)
+
+
 def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
     """The serial step after the windows of round ``round_`` (1: stitch and the first estimate; 2, or 1
-    without re-association: stitch, the problem stored, state 0); what follows it."""
+    without re-association: stitch, the problem stored, state 0); what follows it.
+
+    Round 1 followed by re-association reads of the recording only :data:`estimator.preparation.
+    FIRST_ROUND_COLUMNS` and then the first estimate's plots whole (:func:`worker.jobs.load_rows`); the step
+    that makes the problem reads the recording whole."""
     if jobs._active(rt, job_id, 0) is None:
         return None
     if rt.storage.exists(jobs.problem_key(job_id)):
@@ -213,24 +224,29 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
 
     with jobs.heartbeat(rt, job_id) as hb:
         recording_id, options, plan = plan_for(rt, job_id)
-        rec, windows, atmosphere = recording_of(rt, recording_id), plan.windows, plan.atmosphere
+        atmosphere = plan.atmosphere
         tell = _tell(rt, job_id, options)
-        parts = _parts(rt, job_id, 1, rec, options, atmosphere, windows, None)
+        parts = _parts(rt, job_id, 1, recording_id, options, plan, None)
+        if round_ == 1 and options.reassociate:
+            rec, radar_rows = _first_round_input(rt, recording_id)
+            first = preparation.first_round(rec, options, atmosphere, parts, tell, radar_rows=radar_rows)
+            del rec, parts
+            assert first.offsets is not None
+            if not hb["active"]:
+                return None
+            with rt.storage.writer(offsets_key(job_id)) as fh:
+                fh.write(first.offsets.to_json().encode("utf-8"))
+            return pending(rt, job_id)  # the windows of round 2
+        rec = recording_of(rt, recording_id)
         if round_ == 1:
-            first = preparation.first_round(rec, options, atmosphere, parts, tell)
-            if first.offsets is not None:
-                if not hb["active"]:
-                    return None
-                with rt.storage.writer(offsets_key(job_id)) as fh:
-                    fh.write(first.offsets.to_json().encode("utf-8"))
-                return pending(rt, job_id)  # the windows of round 2
-            labels = first
+            labels = preparation.first_round(rec, options, atmosphere, parts, tell)
         else:
             stitched = preparation.stitched(rec, options, parts)
             first = preparation.Labels(stitched.recording, stitched.report, _offsets(rt, job_id))
             del stitched, parts
-            second = _parts(rt, job_id, 2, rec, options, atmosphere, windows, first.offsets)
+            second = _parts(rt, job_id, 2, recording_id, options, plan, first.offsets)
             labels = preparation.second_round(rec, options, first, second)
+        del rec
         tell("segmentation")("projection and segmentation", 0.0)
         problem = preparation.problem_of(labels, options, atmosphere)
         tell("segmentation")("projection and segmentation", 1.0)
@@ -240,25 +256,39 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
     return jobs.start_passes(rt, job_id)
 
 
+def _first_round_input(rt: Runtime, recording_id: str) -> tuple[Recording, Any]:
+    """``(recording, radar_rows)`` for round 1's first estimate: the recording this process holds whole, or its
+    :data:`~estimator.preparation.FIRST_ROUND_COLUMNS` read from the checked tables with a reader of whole
+    radar rows (a recording stored before them: read whole, no reader)."""
+    from estimator.preparation import FIRST_ROUND_COLUMNS
+
+    with _LOCK:
+        held = _RECORDINGS.get(recording_id)
+    if held is not None or jobs.stored_table_rows(rt, recording_id=recording_id) is None:
+        return recording_of(rt, recording_id), None
+
+    def radar_rows(rows: Any) -> Any:
+        return jobs.load_rows(rt, recording_id=recording_id, rows={"radar": rows}).radar
+
+    return jobs.load_recording(rt, recording_id=recording_id, columns=FIRST_ROUND_COLUMNS), radar_rows
+
+
 def _parts(
     rt: Runtime,
     job_id: str,
     round_: int,
-    rec: Recording,
+    recording_id: str,
     options: EstimationOptions,
-    atmosphere: Any,
-    windows: list,
+    plan: Plan,
     offsets: Any,
 ) -> list[WindowLabels]:
     """The stored labels of every window of a round; a missing or unreadable one is associated here."""
-    from estimator.preparation import associate_part
-
     parts = []
-    for w in windows:
+    for w in plan.windows:
         labels = _stored_window(rt, job_id, round_, w.index)
         if labels is None:
             log.warning("job %s: window %d of round %d missing; associating it here", job_id, w.index, round_)
-            labels = associate_part(rec, options, atmosphere, w, offsets)
+            labels = _window_labels(rt, recording_id, options, plan, w, offsets)
             rt.storage.delete_prefix(window_key(job_id, round_, w.index))  # an unreadable one is replaced
             _store_window(rt, job_id, round_, labels)
         parts.append(labels)

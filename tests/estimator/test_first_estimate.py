@@ -95,3 +95,48 @@ def test_offsets_on_a_sample_steer_as_the_whole_recording_does(labelled):
         error = np.array([offsets.time[k] - true[k]["time_bias_s"] for k in keys])
         assert np.abs(error - error.mean()).max() < tolerance
         assert max(abs(offsets.position[k][1] - true[k]["azimuth_bias_deg"]) for k in keys) < 0.01
+
+
+def test_the_first_round_on_its_columns_alone_gives_the_whole_recordings_offsets():
+    """``first_round`` on a recording holding only ``FIRST_ROUND_COLUMNS`` (the others missing, as a worker's
+    column read gives it), its sample's plots read whole through ``radar_rows``, gives the offsets of the
+    whole recording to the bit (its sample is every plot: the recording is within the budget), and the labels
+    of the whole; the rows asked for are the sample's, ascending. Without ``radar_rows`` the missing columns
+    would enter the estimate."""
+    from estimator.association.windows import associate_window, association_windows
+    from estimator.preparation import FIRST_ROUND_COLUMNS, first_estimate_rows, first_round
+
+    sim = simulate("small_full", 4, labels=False)
+    rec = sim.recording
+    options = EstimationOptions()
+    atmosphere = height_model(rec, options.atmosphere)
+    windows = association_windows(rec, association_options(options))
+    parts = [associate_window(rec, w, association_options(options), height_model=atmosphere.model) for w in windows]
+
+    def blank(value: np.ndarray) -> np.ndarray:
+        return np.full(value.shape, np.nan) if value.dtype.kind == "f" else np.full(value.shape, "")
+
+    held = dataclasses.replace(
+        rec,
+        **{
+            t: getattr(rec, t).replace(
+                **{c: blank(getattr(getattr(rec, t), c)) for c in getattr(rec, t).columns() if c not in cols}
+            )
+            for t, cols in FIRST_ROUND_COLUMNS.items()
+        },
+    )
+    asked: list[np.ndarray] = []
+
+    def radar_rows(rows: np.ndarray):
+        asked.append(rows)
+        return rec.radar.take(rows)
+
+    want = first_round(rec, options, atmosphere, parts)
+    got = first_round(held, options, atmosphere, parts, radar_rows=radar_rows)
+    assert got.offsets == want.offsets and got.offsets is not None
+    assert len(asked) == 1 and np.all(np.diff(asked[0]) > 0)
+    np.testing.assert_array_equal(asked[0], first_estimate_rows(want.recording))
+    for t in FIRST_ROUND_COLUMNS:
+        np.testing.assert_array_equal(getattr(got.recording, t).track, getattr(want.recording, t).track)
+    blind = first_estimate_offsets(got.recording, options, atmosphere)  # no reader: ranges and azimuths missing
+    assert blind != want.offsets

@@ -142,3 +142,25 @@ def test_a_column_read_holds_the_columns_asked_and_the_rest_missing_without_memo
     assert single.adsb.address.strides == (0,)
     with pytest.raises(ValueError, match="no column 'range_m'"):
         read_stored(setup, parts, columns={"adsb": ["time", "range_m"]})
+
+
+def test_rows_read_by_index_are_the_whole_reads_rows(stored):
+    """``read_stored_rows``: the rows named (across both radar parts, the ADS-B part's first and last) equal
+    the whole read's, every column; a kind not named gives 0 rows; indices not ascending, or past the end,
+    are refused."""
+    from recording import read_stored_rows
+
+    setup, parts = stored
+    whole = read_stored(setup, parts)
+    rng = np.random.default_rng(3)
+    radar_rows = np.sort(rng.choice(len(whole.radar), size=900, replace=False))
+    adsb_rows = np.array([0, len(whole.adsb) - 1])
+    got = read_stored_rows(setup, parts, {"radar": radar_rows, "adsb": adsb_rows})
+    assert_tables_equal(whole.radar.take(radar_rows), got.radar)
+    assert_tables_equal(whole.adsb.take(adsb_rows), got.adsb)
+    assert got.wam is None
+    assert len(read_stored_rows(setup, parts, {"radar": radar_rows[:3]}).adsb) == 0
+    with pytest.raises(ValueError, match="ascending"):
+        read_stored_rows(setup, parts, {"radar": radar_rows[::-1]})
+    with pytest.raises(IndexError, match=f"no row {len(whole.radar)}"):
+        read_stored_rows(setup, parts, {"radar": np.array([5, len(whole.radar)])})

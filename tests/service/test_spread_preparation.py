@@ -194,7 +194,8 @@ def test_without_reassociation_the_first_round_ends_the_preparation(rt, long_dir
 def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir, monkeypatch):  # noqa: F811
     """The job's first step makes the plan (windows, height model) from the plan's columns of the recording
     alone and stores it; each window's task, on a worker of its own, reads the plan and only its window's rows,
-    never the whole recording; the serial rounds read the recording whole. The report is the one-process one."""
+    never the whole recording; the first round's serial step reads the first round's columns and then the
+    first estimate's plots whole, the second's the whole recording. The report is the one-process one."""
     import estimator.preparation
     import recording
 
@@ -206,8 +207,11 @@ def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir
         (wholes if kw.get("columns") is None else column_reads).append(kw.get("columns"))
         return load_recording(*a, **kw)
 
+    row_reads: list[dict] = []
+    load_rows = jobs.load_rows
     monkeypatch.setattr(estimator.preparation, "plan_of", lambda *a, **kw: plans.append(1) or plan_of(*a, **kw))
     monkeypatch.setattr(jobs, "load_recording", counted_load)
+    monkeypatch.setattr(jobs, "load_rows", lambda *a, **kw: row_reads.append(kw["rows"]) or load_rows(*a, **kw))
     monkeypatch.setattr(
         recording, "read_stored_window", lambda *a, **kw: windows.append(a[2:4]) or read_window(*a, **kw)
     )
@@ -219,11 +223,15 @@ def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir
         for k in step.chunks:
             jobs.clear_caches()  # each window on a worker of its own
             assert preparation.associate_window(rt, job_id, round_, k)
-        assert (len(plans), len(wholes)) == (1, round_ - 1)  # the windows: the stored plan and their own rows
+        assert (len(plans), len(wholes)) == (1, 0)  # the windows: the stored plan and their own rows
         jobs.clear_caches()
         step = preparation.prepare_round(rt, job_id, round_)
-        assert (len(plans), len(wholes)) == (1, round_)  # the serial round read the recording
-    assert len(column_reads) == 1
+        assert (len(plans), len(wholes)) == (1, round_ - 1)  # round 2 read the recording whole, round 1 did not
+    assert column_reads == [estimator.preparation.PLAN_COLUMNS, estimator.preparation.FIRST_ROUND_COLUMNS]
+    assert len(row_reads) == 1 and set(row_reads[0]) == {"radar"}  # the first estimate's plots, whole
+    sample = row_reads[0]["radar"]  # within the budget: every labelled plot
+    assert 0.9 * len(long_recording(long_dir).radar) < len(sample) <= len(long_recording(long_dir).radar)
+    assert np.all(np.diff(sample) > 0)
     plan = artifacts.loads(b"".join(rt.storage.read_chunks(preparation.plan_key(job_id))), estimator.preparation.Plan)
     assert windows == [(w.lo, w.hi) for w in plan.windows] * 2
     assert plan.atmosphere.used == one_process_atmosphere(long_dir)
@@ -272,10 +280,10 @@ def test_windows_on_two_hosts_read_their_rows_from_s3(db_url, tmp_path, long_dir
             for k in step.chunks:
                 jobs.clear_caches()  # nothing of the other host in memory
                 assert preparation.associate_window(a if k == 0 else b, job_id, round_, k)
-            assert wholes == ["host-b:1"] * (round_ - 1)  # the windows read only their rows
+            assert wholes == []  # the windows read only their rows, the first round its columns
             jobs.clear_caches()
             step = preparation.prepare_round(b, job_id, round_)
-        assert wholes == ["host-b:1", "host-b:1"] and step.kind == "iterate"
+        assert wholes == ["host-b:1"] and step.kind == "iterate"
         jobs.clear_caches()
         assert finish_job(b, job_id, step)
     assert_same_results(stored_report(b, job_id), one_process_report(long_recording(long_dir), OPTIONS))
