@@ -168,8 +168,9 @@ PLAN_COLUMNS: dict[str, tuple[str, ...]] = {
 """The columns of each table that :func:`plan_of` reads: the stamps (the windows), the labels (whether any row
 needs associating; an aircraft's height samples) and the ADS-B/WAM pressure and geometric heights with the
 addresses (:func:`estimator.atmosphere.height_samples`). A plan made of a recording holding only these (the
-others missing) equals the plan of the whole recording; a worker reads only them for it (on a day of 6.65 M
-rows, a process that reads them and makes the plan peaks at 0.80 GB, against 1.35 GB reading every column)."""
+others missing) equals the plan of the whole recording; a worker reads only them for it (on the unlabelled day
+of 6.65 M rows a process that reads them and makes the plan peaks at 0.64 GB, against 1.19 GB reading every
+column: ``python -m bench.bench_serial_steps``)."""
 
 
 FIRST_ROUND_COLUMNS: dict[str, tuple[str, ...]] = {
