@@ -122,8 +122,9 @@ class SensorSetup:
     radars: tuple[RadarSite, ...] = ()
     adsb: tuple[AdsbSensor, ...] = ()
     wam: tuple[WamSensor, ...] = ()
-    date: str | None = None  # "YYYY-MM-DD", UTC day for time-of-day formats
+    date: str | None = None  # "YYYY-MM-DD", UTC day for time-of-day formats (the first day of the data)
     atmosphere: Atmosphere = field(default=ISA, kw_only=True)
+    days: int = field(default=1, kw_only=True)  # UTC days from ``date`` the data spans (the time check's window)
     geoid_undulation_m: float = field(default=0.0, kw_only=True)
 
     def radar(self, sensor_id: str) -> RadarSite:

@@ -21,6 +21,9 @@ Rules beyond the types:
 - ``date`` is an ISO calendar date ``YYYY-MM-DD`` from :data:`DATE_RANGE` (1970-01-01 to 2099-12-31: the
   years that measurement times may have without a date, and far from the calendar's ends, so that the date
   +- 2 days of the time check is always a valid date).
+- ``days`` (the UTC days from ``date`` that the data spans, default 1) is an integer in 1..:data:`MAX_DAYS`,
+  given only with ``date``: the table files' time check spans them (a week of tables beside raw ASTERIX is
+  one recording; ASTERIX times count from ``date`` on whatever ``days``).
 - hostile input: at most :data:`MAX_BYTES` (1 MiB), arrays and objects nested at most :data:`MAX_DEPTH` (32)
   deep and number literals of at most :data:`MAX_NUMBER_DIGITS` (100) characters, checked before or while
   parsing; anything else the JSON parser cannot take is a :class:`RecordingError` too, never an uncaught
@@ -107,9 +110,14 @@ class _Atmosphere(_Strict):
     temperature_deviation_k: float = Field(default=ISA.temperature_deviation_k, ge=-60.0, le=60.0)
 
 
+MAX_DAYS = 31
+"""Most UTC days a recording's ``days`` may span."""
+
+
 class _File(_Strict):
     projection_center: _Center | None = None
     date: str | None = None
+    days: int | None = Field(default=None, ge=1, le=MAX_DAYS)
     geoid_undulation_m: float = Field(default=0.0, ge=-120.0, le=120.0)
     atmosphere: _Atmosphere | None = None
     sensors: list[Any] = Field(min_length=1)
@@ -367,6 +375,8 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
     problem = None if date is None else _date_problem(date)
     if problem is not None:
         errors.append(RecordingError(filename, problem, column="date"))
+    if top.days is not None and date is None:
+        errors.append(RecordingError(filename, "needs `date`, the first of the UTC days the data spans", column="days"))
     radars = [s for s in sensors if isinstance(s, _Radar)]
     if center is None:
         if not any(isinstance(item, dict) and item.get("kind") == "radar" for item in top.sensors):
@@ -409,6 +419,7 @@ def parse_sensors(data: bytes | str | dict, filename: str = SENSORS_FILENAME) ->
             if isinstance(s, _Wam)
         ),
         date=date,
+        days=top.days or 1,
         atmosphere=(
             Atmosphere(
                 qnh_hpa=float(top.atmosphere.qnh_hpa),
@@ -592,6 +603,8 @@ def sensors_to_json(setup: SensorSetup) -> dict:
     }
     if setup.date is not None:
         doc["date"] = setup.date
+        if setup.days != 1:
+            doc["days"] = setup.days
     if setup.geoid_undulation_m != 0.0:
         doc["geoid_undulation_m"] = _num(setup.geoid_undulation_m)
     if setup.atmosphere != ISA:

@@ -36,9 +36,9 @@ file or hostile input, and it would otherwise reach the estimator as an enormous
 column                  accepted                                     why
 ======================  ===========================================  ==================================================
 time                    finite; with a ``date`` in sensors.json      UTC seconds since the epoch; a recording covers
-                        within [midnight of that day - 2 d,          about a day, and the margin takes time zones,
-                        midnight + 3 d), else within                 sensor clock errors and recordings running past
-                        [1970-01-01, 2100-01-01)                     midnight
+                        within [midnight of that day - 2 d,          ``days`` days (default 1) from ``date``, and the
+                        midnight + ``days`` d + 2 d), else within    margin takes time zones, sensor clock errors and
+                        [1970-01-01, 2100-01-01)                     recordings running past midnight
 range_m                 (0, 3,000,000] m                             slant range; the radio horizon of an aircraft at
                                                                      FL 1000 is about 700 km
 azimuth_deg             [0, 360)                                     degrees clockwise from north
@@ -132,8 +132,8 @@ GEOMETRIC_HEIGHT_RANGE_M = (-1000.0, 30_000.0)
 TIME_RANGE_NO_DATE_S = (0.0, 4_102_444_800.0)  # [1970-01-01, 2100-01-01) UTC
 DATE_MARGIN_S = 2 * 86400.0
 PLAUSIBLE: dict[str, str] = {
-    "time": "finite; [midnight of the sensors.json date - 2 d, midnight + 3 d), without a date "
-    "[1970-01-01, 2100-01-01)",
+    "time": "finite; [midnight of the sensors.json date - 2 d, midnight + days + 2 d) (days: 1 unless "
+    "sensors.json gives them), without a date [1970-01-01, 2100-01-01)",
     "range_m": f"(0, {RANGE_M_MAX:.0f}] m",
     "azimuth_deg": "[0, 360)",
     "flight_level": f"[{FLIGHT_LEVEL_RANGE[0]:g}, {FLIGHT_LEVEL_RANGE[1]:g}]",
@@ -816,12 +816,9 @@ def time_window(setup: SensorSetup) -> tuple[float, float, str]:
         )
     d = dt.date.fromisoformat(setup.date)
     midnight = dt.datetime(d.year, d.month, d.day, tzinfo=dt.timezone.utc).timestamp()
-    lo, hi = midnight - DATE_MARGIN_S, midnight + 86400.0 + DATE_MARGIN_S
-    return (
-        lo,
-        hi,
-        (f"[{iso(lo)}, {iso(hi)}) UTC: the sensors.json date {setup.date} +- 2 days (UTC seconds since 1970-01-01)"),
-    )
+    lo, hi = midnight - DATE_MARGIN_S, midnight + 86400.0 * setup.days + DATE_MARGIN_S
+    span = f"date {setup.date}" if setup.days == 1 else f"date {setup.date} and the {setup.days} days from it"
+    return (lo, hi, f"[{iso(lo)}, {iso(hi)}) UTC: the sensors.json {span} +- 2 days (UTC seconds since 1970-01-01)")
 
 
 def _time_reason(

@@ -595,3 +595,34 @@ def test_gzip_compressed_files(written, tmp_path):
     res = decode_asterix(z[: len(z) // 2], rec.setup, "cut.ast.gz")
     assert 0 < sum(res.summary.records.values()) < sum(ref.summary.records.values())
     assert any("gzip stream truncated" in r for _, r in res.summary.capture_problems)
+
+
+def test_a_week_of_raw_asterix_and_tables_is_one_recording_with_days(tmp_path):
+    """Raw ASTERIX over five days (a plot every 20 min, the roll-over followed each midnight) gives its times
+    from ``date`` on, whatever ``days``; a table file beside it (ADS-B as CSV, absolute stamps) is checked
+    against ``date`` - 2 d to ``date`` + ``days`` + 2 d: with ``"days": 5`` the five days are one recording,
+    with the date alone the table's stamps past the third day fail, each named with its file, row and column."""
+    from dataclasses import replace
+
+    from recording import RecordingErrors, load_recording, write_table
+    from recording.sensors import write_sensors_json
+    from tests.recording.test_tables import make_adsb
+
+    setup = replace(demo_setup(), date="2026-12-04")
+    times = MIDNIGHT + 600.0 + np.arange(0.0, 5 * 86400.0, 1200.0)
+    radar = write_asterix(Recording(setup=setup, radar=_plots(times)), tmp_path, north_markers=False)[0]
+    adsb = make_adsb(np.random.default_rng(2), n=len(times)).replace(time=times + 7.0)
+    table = write_table(adsb, tmp_path / "adsb.csv", "csv")
+    week = write_sensors_json(replace(setup, days=5), tmp_path / "week" / "sensors.json")
+    rec = load_recording(week, [radar, table])
+    np.testing.assert_allclose(rec.radar.time, times, atol=1 / 256)
+    np.testing.assert_array_equal(rec.adsb.time, times + 7.0)
+    day = write_sensors_json(setup, tmp_path / "day" / "sensors.json")
+    np.testing.assert_allclose(load_recording(day, [radar]).radar.time, times, atol=1 / 256)
+    with pytest.raises(RecordingErrors) as info:
+        load_recording(day, [radar, table])
+    errors = info.value.errors
+    first_late = int(np.argmax(times + 7.0 >= MIDNIGHT + 3 * 86400.0))  # rows are counted from 1
+    assert first_late > 0 and [e.row for e in errors] == list(range(first_late + 1, first_late + 1 + len(errors)))
+    assert all(e.file == "adsb.csv" and e.column == "time" for e in errors)
+    assert "the sensors.json date 2026-12-04 +- 2 days" in errors[0].reason

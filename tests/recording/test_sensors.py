@@ -571,3 +571,39 @@ def test_the_first_and_last_accepted_dates(date, tmp_path):
     setup = parse_sensors(doc)
     lo, hi, _ = time_window(setup)
     assert hi - lo == 5 * 86400.0
+
+
+def test_days_widen_the_time_check_to_the_days_the_data_spans(tmp_path):
+    """``days`` (with ``date``): the time window runs from ``date`` - 2 d to ``date`` + ``days`` + 2 d, so a week
+    of traffic is one recording; it round-trips through ``write_sensors_json`` (1, the default, is not
+    written)."""
+    from recording.tables import time_window
+
+    doc = example()
+    doc["date"] = "2026-12-04"
+    one = parse_sensors(doc)
+    doc["days"] = 7
+    week = parse_sensors(doc)
+    assert (one.days, week.days) == (1, 7)
+    lo1, hi1, _ = time_window(one)
+    lo7, hi7, text = time_window(week)
+    assert lo7 == lo1 and hi7 - hi1 == 6 * 86400.0 and hi7 - lo7 == 11 * 86400.0
+    assert "[2026-12-02, 2026-12-13) UTC: the sensors.json date 2026-12-04 and the 7 days from it +- 2 days" in text
+    assert parse_sensors(json.loads(write_sensors_json(week, tmp_path / "s.json").read_text())) == week
+    assert "days" not in json.loads(write_sensors_json(one, tmp_path / "t.json").read_text())
+
+
+@pytest.mark.parametrize("days", [0, 32, -1, 1.5, True, "7"])
+def test_days_must_be_a_whole_number_of_days_from_1_to_31(days):
+    doc = example()
+    doc["date"] = "2026-12-04"
+    doc["days"] = days
+    assert one_error(doc).column == "days"
+
+
+def test_days_need_a_date():
+    doc = example()
+    doc.pop("date", None)
+    doc["days"] = 3
+    err = one_error(doc)
+    assert err.column == "days" and "needs `date`" in err.reason

@@ -737,3 +737,20 @@ def test_geometric_height_range(tmp_path):
     assert "-1000.5 is outside [-1000, 30000] (metres above the WGS-84 ellipsoid)" == errors[0].reason
     err = _one(_write(tmp_path, RADAR_HEADER.strip() + ",geometric_height_m\n" + GOOD.strip() + ",1\n"))
     assert err.column == "geometric_height_m" and "unknown column" in err.reason
+
+
+def test_a_week_of_stamps_is_accepted_with_days_in_sensors_json(tmp_path):
+    """With ``"days": 7`` the stamps of the sixth day pass the time check that a one-day ``date`` refuses, and
+    the check still ends 2 days past the last day."""
+    import dataclasses
+
+    setup = dataclasses.replace(make_setup(date="2026-12-04"), days=7)
+    midnight = 1796342400.0  # 2026-12-04T00:00:00Z
+    ok = [midnight + 5.5 * 86400, midnight + 9 * 86400 - 1e-3]
+    bad = [midnight + 9 * 86400]
+    rows = "".join(f"{t!r},ADSB,ABCDEF,46,7,,,\n" for t in ok + bad)
+    errors = _all(_write(tmp_path, ADSB_HEADER + rows, "a.csv"), setup)
+    assert [(e.row, e.column) for e in errors] == [(3, "time")]
+    assert "outside [2026-12-02, 2026-12-13) UTC" in errors[0].reason
+    one_day = _all(_write(tmp_path, ADSB_HEADER + rows, "b.csv"), make_setup(date="2026-12-04"))
+    assert [e.row for e in one_day] == [1, 2, 3]
