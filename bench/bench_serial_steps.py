@@ -24,14 +24,11 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
 STEPS = ("plan", "round1")
 WAYS = ("whole", "columns")
 
@@ -95,15 +92,10 @@ def _prepare(stored: Path) -> None:
 
 
 def _run(launcher, step: str, way: str, stored: Path, tmp: Path) -> dict:
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(ROOT)
-    (tmp / "empty").write_text("")
-    command = [sys.executable, "-m", "bench.bench_serial_steps", "--child", f"{step}:{way}", "--stored", str(stored)]
-    done = launcher.run(command, ROOT, env, tmp / "empty", tmp / "child.out", tmp / "child.err")
-    lines = [x for x in (tmp / "child.out").read_text().splitlines() if x.startswith("{")]
-    if done["rc"] != 0 or not lines:
-        raise SystemExit(f"the {step} {way} child failed ({done['rc']}):\n{(tmp / 'child.err').read_text()[-2000:]}")
-    return {**json.loads(lines[-1]), "wall_s": done["wall"], "peak_gb": done["maxrss_kb"] / 1e6}
+    from bench.bench_window_task import child_result
+
+    args = ["--child", f"{step}:{way}", "--stored", str(stored)]
+    return child_result(launcher, "bench.bench_serial_steps", args, tmp, f"{step} {way}")
 
 
 def main(argv: list[str] | None = None) -> None:

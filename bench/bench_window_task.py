@@ -121,22 +121,24 @@ def _store(directory: Path, flights: int, days: int, seed: int) -> tuple[str, in
     return f"{summary}; stored {size:.0f} MB", len(plan.windows)
 
 
-def _run(launcher, way: str, stored: Path, k: int, tmp: Path) -> dict:
-    env = {k_: v for k_, v in os.environ.items() if k_ != "PYTHONPATH"}
+def child_result(launcher, module: str, args: list[str], tmp: Path, what: str) -> dict:
+    """Run ``python -m module args`` from this checkout in a fresh process (``launcher``, files in ``tmp``):
+    the last JSON line it printed, with its ``wall_s`` and peak resident memory ``peak_gb``."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(ROOT)
     (tmp / "empty").write_text("")
     done = launcher.run(
-        [sys.executable, "-m", "bench.bench_window_task", "--child", way, "--stored", str(stored), "--window", str(k)],
-        ROOT,
-        env,
-        tmp / "empty",
-        tmp / "child.out",
-        tmp / "child.err",
+        [sys.executable, "-m", module, *args], ROOT, env, tmp / "empty", tmp / "child.out", tmp / "child.err"
     )
     lines = [x for x in (tmp / "child.out").read_text().splitlines() if x.startswith("{")]
     if done["rc"] != 0 or not lines:
-        raise SystemExit(f"the {way} child failed ({done['rc']}):\n{(tmp / 'child.err').read_text()[-2000:]}")
+        raise SystemExit(f"the {what} child failed ({done['rc']}):\n{(tmp / 'child.err').read_text()[-2000:]}")
     return {**json.loads(lines[-1]), "wall_s": done["wall"], "peak_gb": done["maxrss_kb"] / 1e6}
+
+
+def _run(launcher, way: str, stored: Path, k: int, tmp: Path) -> dict:
+    args = ["--child", way, "--stored", str(stored), "--window", str(k)]
+    return child_result(launcher, "bench.bench_window_task", args, tmp, way)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -243,20 +243,21 @@ def read_stored(
     the others are missing values (nan, "") in arrays that take no memory, as if the files had not carried
     them, for a step that needs a few columns of a long recording (the plan of a job's preparation: the stamps,
     the labels and the ADS-B/WAM heights)."""
+    wanted = {kind: _checked_columns(columns, kind) for kind in TABLE_TYPES}
     found: dict[str, list[Any]] = {k: [] for k in TABLE_TYPES}
     for kind, path in parts:
         if kind not in TABLE_TYPES:
             raise ValueError(f"{path}: unknown table kind {kind!r}")
-        found[kind].append(read_part(path, kind, _checked_columns(columns, kind)))
+        found[kind].append(read_part(path, kind, wanted[kind]))
     out: dict[str, Any] = {}
     for kind, tables in found.items():
-        out[kind] = None if not tables else tables[0] if len(tables) == 1 else _joined(kind, tables, columns)
+        out[kind] = None if not tables else tables[0] if len(tables) == 1 else _joined(kind, tables, wanted[kind])
     return Recording(setup=setup, **out)
 
 
-def _joined(kind: str, tables: list[Any], columns: Mapping[str, Iterable[str]] | None) -> Any:
-    """The parts' tables of one kind in order; the columns not read stay missing without taking memory."""
-    wanted = _checked_columns(columns, kind)
+def _joined(kind: str, tables: list[Any], wanted: list[str] | None) -> Any:
+    """The parts' tables of one kind in order; the columns not ``wanted`` (None: all are) stay missing without
+    taking memory."""
     if wanted is None:
         return TABLE_TYPES[kind].concat(tables)
     n = sum(len(t) for t in tables)
