@@ -204,11 +204,21 @@ def second_difference_noise(
     N(0, 6 diag(σ_R², σ_θ²)) up to the slow change of J. Turns contaminate a minority of triplets, so
     σ = 1.4826 · MAD(J⁻¹d) / √6 per coordinate (robust). Shapes: plots (n,) sorted by (track, time),
     ``period``/``fallback`` per channel (C,), (C,2). Channels with fewer than MIN_NOISE_TRIPLETS triplets
-    keep ``fallback``. Returns (noise (C,2), triplets (C,)).
+    keep ``fallback``. Returns (noise (C,2), triplets (C,)): :func:`noise_of_second_differences` of
+    :func:`second_differences`.
     """
-    C = fallback.shape[0]
-    out = fallback.copy()
-    counts = np.zeros(C, dtype=np.int64)
+    return noise_of_second_differences(*second_differences(track, channel, time, xy, J, period), fallback)
+
+
+def second_differences(
+    track: np.ndarray, channel: np.ndarray, time: np.ndarray, xy: np.ndarray, J: np.ndarray, period: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The equally spaced triplets of :func:`second_difference_noise`: their channel (m,) and u = J⁻¹d (m, 2)
+    of the middle plot, in (track, channel, time) order.
+
+    A triplet lies within one aircraft, so the triplets of aircraft taken apart, joined in the aircraft's
+    order, are those of all at once, to the bit (:func:`prepare` takes them chunk by chunk).
+    """
     order = np.lexsort((time, channel, track))
     tr, ch, t, z, Jo = track[order], channel[order], time[order], xy[order], J[order]
     same = (tr[2:] == tr[:-2]) & (ch[2:] == ch[:-2]) & (tr[1:-1] == tr[:-2]) & (ch[1:-1] == ch[:-2])
@@ -216,12 +226,23 @@ def second_difference_noise(
     c = ch[1:-1]
     ok = same & (d1 > 0) & (np.abs(d2 - d1) < 0.1 * d1) & (d1 < 1.5 * period[c])
     if not ok.any():
-        return out, counts
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
     dd = (z[2:] - 2 * z[1:-1] + z[:-2])[ok]
     u = np.linalg.solve(Jo[1:-1][ok], dd[:, :, None])[:, :, 0]
-    c = c[ok]
+    return np.asarray(c[ok], dtype=np.int64), u
+
+
+def noise_of_second_differences(
+    channel: np.ndarray, u: np.ndarray, fallback: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """σ = 1.4826 · MAD(u) / √6 per channel and coordinate of the triplets (``channel`` (m,), ``u`` (m, 2)) of
+    :func:`second_differences`; channels of fewer than MIN_NOISE_TRIPLETS keep ``fallback`` (C, 2). The
+    median does not depend on the triplets' order. Returns (noise (C, 2), triplets (C,))."""
+    C = fallback.shape[0]
+    out = fallback.copy()
+    counts = np.zeros(C, dtype=np.int64)
     for k in range(C):
-        m = c == k
+        m = channel == k
         counts[k] = int(m.sum())
         if counts[k] >= MIN_NOISE_TRIPLETS:
             v = u[m]
@@ -338,8 +359,131 @@ def _segmented(used: _Plots, xy: np.ndarray, J_all: np.ndarray, noise: np.ndarra
     return segment_tracks(used.track, used.time, xy, cov, used.channel, seg_opts)
 
 
+PLOTS_PER_CHUNK = 500_000
+"""Most plots of one aircraft chunk of :func:`prepare`'s projection and segmentation (an aircraft is never
+split): their temporaries (the Jacobians, the covariances, the segmentation's arrays) are a chunk's, not the
+recording's. Chunks of 500,000 plots keep the segmentation's threads busy (``PLOTS_PER_THREAD`` each)."""
+
+
+def aircraft_chunks(track: np.ndarray, plots_per_chunk: int = PLOTS_PER_CHUNK) -> list[tuple[int, int]]:
+    """Plot ranges [a, b) of whole aircraft of ``track`` (n,) sorted, in order and covering [0, n): each of at
+    most ``plots_per_chunk`` plots, unless one aircraft alone has more (it is then a chunk of its own); one
+    empty range when there is no plot."""
+    n = int(track.shape[0])
+    if n == 0:
+        return [(0, 0)]
+    bounds = np.r_[np.flatnonzero(np.r_[True, track[1:] != track[:-1]]), n]
+    spans: list[tuple[int, int]] = []
+    a = 0
+    while a < n:
+        b = int(bounds[np.searchsorted(bounds, a + plots_per_chunk, side="right") - 1])
+        if b <= a:  # one aircraft of more plots than a chunk holds
+            b = int(bounds[np.searchsorted(bounds, a, side="right")])
+        spans.append((a, b))
+        a = b
+    return spans
+
+
+def _part(used: _Plots, a: int, b: int) -> _Plots:
+    """The plots [a, b) of ``used`` (views; whole aircraft when the range is one of :func:`aircraft_chunks`)."""
+    return _Plots(used.tracks, *(column[a:b] for column in used[1:]))
+
+
+class _Segments(NamedTuple):
+    """The plots of one aircraft chunk inside a constant-velocity segment, sorted by (track, segment, time):
+    per plot (n_c,) ``rows`` into the radar table, ``track`` (global index), ``time``, ``channel``, ``height``,
+    ``pressure_altitude`` and ``segment`` (numbered 0 … S_c − 1 in the chunk, in (track, time) order); per
+    segment (S_c,) its ``segment_track``, ``segment_tref`` (mean stamp), ``segment_velocity`` (S_c, 2, the
+    segmentation's), ``segment_position`` (S_c, 2, mean plane position), ``segment_start`` and ``segment_end``
+    (first and last stamp)."""
+
+    rows: np.ndarray
+    track: np.ndarray
+    time: np.ndarray
+    channel: np.ndarray
+    height: np.ndarray
+    pressure_altitude: np.ndarray
+    segment: np.ndarray
+    segment_track: np.ndarray
+    segment_tref: np.ndarray
+    segment_velocity: np.ndarray
+    segment_position: np.ndarray
+    segment_start: np.ndarray
+    segment_end: np.ndarray
+
+
+def _segments(
+    part: _Plots,
+    xy: np.ndarray,
+    J_all: np.ndarray,
+    noise: np.ndarray,
+    setup,
+    options: EstimationOptions,
+    excluded: dict[str, np.ndarray],
+) -> _Segments:
+    """The :class:`_Segments` of the plots ``part`` of whole aircraft at plane positions ``xy`` (n_c, 2) with
+    Jacobians ``J_all`` (n_c, 2, 2) under the per-channel ``noise`` (C, 2); plots outside a segment are counted
+    in ``excluded["outside_segment"]``. Segments are numbered in (track, time) order
+    (:func:`estimator.segmentation.segment_tracks`), so the chunks' segments, offset and joined in the chunks'
+    order, are those of all aircraft at once."""
+    seg = _segmented(part, xy, J_all, noise, setup, options)
+    segment_all = np.asarray(seg.segment, dtype=np.int64)
+    inside = segment_all >= 0
+    excluded["outside_segment"] += np.bincount(part.channel[~inside], minlength=noise.shape[0])
+    seg_ids, segment_u = np.unique(segment_all[inside], return_inverse=True)  # compact numbering
+    kept = np.flatnonzero(inside)
+    del segment_all, inside
+    order = np.lexsort((part.time[kept], segment_u, part.track[kept]))
+    kept, segment_u = kept[order], segment_u[order]
+    del order
+    track_u, time_u, xy_u = part.track[kept], part.time[kept], xy[kept]
+    S = seg_ids.shape[0]
+    segment_track = np.zeros(S, dtype=np.int64)
+    segment_track[segment_u] = track_u
+    counts = np.maximum(np.bincount(segment_u, minlength=S), 1)
+    segment_start = np.full(S, np.inf)
+    segment_end = np.full(S, -np.inf)
+    np.minimum.at(segment_start, segment_u, time_u)
+    np.maximum.at(segment_end, segment_u, time_u)
+    return _Segments(
+        rows=part.rows[kept],
+        track=track_u,
+        time=time_u,
+        channel=part.channel[kept],
+        height=part.height[kept],
+        pressure_altitude=part.pressure_altitude[kept],
+        segment=segment_u,
+        segment_track=segment_track,
+        segment_tref=np.bincount(segment_u, weights=time_u, minlength=S) / counts,
+        segment_velocity=np.asarray(seg.velocity, dtype=np.float64)[seg_ids],
+        segment_position=np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S) for k in (0, 1)])
+        / counts[:, None],
+        segment_start=segment_start,
+        segment_end=segment_end,
+    )
+
+
+def _joined(pieces: list[_Segments]) -> _Segments:
+    """The chunks' :class:`_Segments` as one, segments numbered on across chunks; each column is joined then
+    its chunks let go, so the join holds one column twice at most."""
+    offsets = np.cumsum([0] + [p.segment_track.shape[0] for p in pieces[:-1]])
+    columns = {name: [getattr(p, name) for p in pieces] for name in _Segments._fields}
+    columns["segment"] = [s + o for s, o in zip(columns["segment"], offsets)]
+    pieces.clear()
+    out = {}
+    for name in _Segments._fields:
+        parts = columns.pop(name)
+        out[name] = np.concatenate(parts) if len(parts) != 1 else parts[0]
+        del parts
+    return _Segments(**out)
+
+
 def prepare(
-    recording: Recording, options: EstimationOptions | None = None, atmosphere: AtmosphereSolution | None = None
+    recording: Recording,
+    options: EstimationOptions | None = None,
+    atmosphere: AtmosphereSolution | None = None,
+    *,
+    plots_per_chunk: int = PLOTS_PER_CHUNK,
 ) -> Problem:
     """Index, project and segment the radar plots of ``recording``.
 
@@ -349,9 +493,13 @@ def prepare(
     altitude of their aircraft's secondary plots, estimation note 5), projection on the system plane with the prior noise, and
     constant-velocity segmentation; plots outside a usable segment are left out and counted.
 
-    Each step's temporaries (the projection's Jacobians, the covariances) are let go before the next, and
-    the ADS-B and WAM reports are mapped once the plots' per-step arrays are gone: the recording is what a
-    preparation holds most of, and its peak is the plots' arrays of one step beside it.
+    The projection and the segmentation run per chunk of whole aircraft (:func:`aircraft_chunks`, at most
+    ``plots_per_chunk`` plots): first each chunk's projection and second differences (the initial noise is a
+    median over every chunk's, :func:`noise_of_second_differences`), then each chunk's segments under that
+    noise, its Jacobians let go as it is done. Aircraft are independent in both, so the problem is the same to
+    the bit for any chunk size; what a preparation holds beyond the recording and the problem is the
+    projection of the plots (n, 2) and (n, 2, 2) and one chunk's temporaries. The ADS-B and WAM reports are
+    mapped once the chunks are joined.
     """
     options = options or EstimationOptions()
     setup = recording.setup
@@ -373,46 +521,30 @@ def prepare(
     used = _plots_with_height(plots, channel_all, channel_mode, atmosphere, excluded)
     del channel_all
     tracks = used.tracks
-
-    xy, J_all = _projected(plots, used, channel_radar, geometries)
-    periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
-    initial_noise, noise_triplets = second_difference_noise(
-        used.track, used.channel, used.time, xy, J_all, periods, prior_noise
-    )
-    seg = _segmented(used, xy, J_all, initial_noise, setup, options)
-    del J_all
-    segment_all = np.asarray(seg.segment, dtype=np.int64)
-    inside = segment_all >= 0
-    excluded["outside_segment"] += np.bincount(used.channel[~inside], minlength=C)
-
-    # renumber segments compactly, sort plots by (track, segment, time)
-    seg_ids, segment_u = np.unique(segment_all[inside], return_inverse=True)
-    kept = np.flatnonzero(inside)
-    del segment_all, inside
-    order = np.lexsort((used.time[kept], segment_u, used.track[kept]))
-    kept, segment_u = kept[order], segment_u[order]
-    del order
-    rows_u, track_u, time_u, ch_u = used.rows[kept], used.track[kept], used.time[kept], used.channel[kept]
-    h_u, hp_u, xy_u = used.height[kept], used.pressure_altitude[kept], xy[kept]
-    del kept, xy
-    S = seg_ids.shape[0]
-    seg_velocity = np.asarray(seg.velocity, dtype=np.float64)[seg_ids]
-    del seg
-    segment_track = np.zeros(S, dtype=np.int64)
-    segment_track[segment_u] = track_u
-    counts = np.bincount(segment_u, minlength=S)
-    segment_tref = np.bincount(segment_u, weights=time_u, minlength=S) / np.maximum(counts, 1)
-    segment_position = (
-        np.column_stack([np.bincount(segment_u, weights=xy_u[:, k], minlength=S) for k in (0, 1)])
-        / np.maximum(counts, 1)[:, None]
-    )
-    del xy_u
-    segment_start = np.full(S, np.inf)
-    segment_end = np.full(S, -np.inf)
-    np.minimum.at(segment_start, segment_u, time_u)
-    np.maximum.at(segment_end, segment_u, time_u)
     T = tracks.shape[0]
-    track_start = np.searchsorted(track_u, np.arange(T + 1))
+
+    spans = aircraft_chunks(used.track, plots_per_chunk)
+    periods = np.array([setup.radar(sensor).rotation_period_s for sensor, _ in channels])
+    projected: list[tuple[np.ndarray, np.ndarray] | None] = []
+    triplets = []
+    for a, b in spans:
+        part = _part(used, a, b)
+        xy, J_all = _projected(plots, part, channel_radar, geometries)
+        triplets.append(second_differences(part.track, part.channel, part.time, xy, J_all, periods))
+        projected.append((xy, J_all))
+    del part, xy, J_all  # the part's views would hold the plots' columns whole
+    initial_noise, noise_triplets = noise_of_second_differences(
+        np.concatenate([c for c, _ in triplets]), np.concatenate([u for _, u in triplets]), prior_noise
+    )
+    del triplets
+    pieces = []
+    for i, (a, b) in enumerate(spans):
+        xy, J_all = projected[i]  # type: ignore[misc]
+        projected[i] = None
+        pieces.append(_segments(_part(used, a, b), xy, J_all, initial_noise, setup, options, excluded))
+        del xy, J_all
+    segs = _joined(pieces)
+    track_start = np.searchsorted(segs.track, np.arange(T + 1))
 
     bounds = np.searchsorted(used.track, np.arange(T + 1))  # rows are sorted by track here
     address_r, mode3a_r = plots.address[used.rows], plots.mode3a[used.rows]
@@ -420,7 +552,7 @@ def prepare(
     track_mode3a = np.array([_most_common(mode3a_r[bounds[j] : bounds[j + 1]]) for j in range(T)], dtype=str)
     del address_r, mode3a_r, used
 
-    reports = _adsb_wam_reports(recording, plane, tracks, segment_track, segment_u, time_u)
+    reports = _adsb_wam_reports(recording, plane, tracks, segs.segment_track, segs.segment, segs.time)
     index = ParameterIndex(C, T)
     if reports is not None:
         n_adsb = T if (reports.kind == REPORT_ADSB).any() else 0
@@ -441,21 +573,21 @@ def prepare(
         track_address=track_address,
         track_mode3a=track_mode3a,
         index=index,
-        row=rows_u,
-        track=track_u,
-        channel=ch_u,
-        segment=segment_u,
-        time=time_u,
-        range_m=plots.range_m[rows_u],
-        azimuth_deg=plots.azimuth_deg[rows_u],
-        height_m=h_u,
-        pressure_altitude_m=hp_u,
-        segment_track=segment_track,
-        segment_tref=segment_tref,
-        segment_velocity=seg_velocity,
-        segment_position=segment_position,
-        segment_start=segment_start,
-        segment_end=segment_end,
+        row=segs.rows,
+        track=segs.track,
+        channel=segs.channel,
+        segment=segs.segment,
+        time=segs.time,
+        range_m=plots.range_m[segs.rows],
+        azimuth_deg=plots.azimuth_deg[segs.rows],
+        height_m=segs.height,
+        pressure_altitude_m=segs.pressure_altitude,
+        segment_track=segs.segment_track,
+        segment_tref=segs.segment_tref,
+        segment_velocity=segs.segment_velocity,
+        segment_position=segs.segment_position,
+        segment_start=segs.segment_start,
+        segment_end=segs.segment_end,
         track_start=track_start,
         channel_plots=channel_plots,
         excluded=excluded,
@@ -586,7 +718,13 @@ def _adsb_wam_reports(
         tr = track_index(wam.track)
         parts.append(in_segments(REPORT_WAM, tr, wam.time, xy, np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
         del xy, cell, wam_idx, tr
-    kind, row, tr, seg, t, xy, sigma, cell, wam_i = (np.concatenate([p[i] for p in parts]) for i in range(9))
+    columns = [list(column) for column in zip(*parts)]  # per column its tables' parts, each joined then let go
+    del parts
+    joined = []
+    for column in columns:
+        joined.append(np.concatenate(column))
+        column.clear()
+    kind, row, tr, seg, t, xy, sigma, cell, wam_i = joined
     return AdsbWamReports(
         kind=kind,
         row=row,
