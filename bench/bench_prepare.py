@@ -1,12 +1,14 @@
 """The preparation of the problem (:func:`estimator.problem.prepare`) on a day of traffic in chunks of whole
 aircraft against all aircraft at once, side by side.
 
-``python -m bench.bench_prepare [--flights 2000] [--days 1] [--seed 1] [--runs 3] [--chunks 0,500000]`` stores
+``python -m bench.bench_prepare [--flights 2000] [--days 1] [--seed 1] [--runs 3] [--chunks 0,500000]
+[--baseline COMMIT]`` stores
 the labelled day of :func:`bench.bench_report_day.write_day` (copies of the ``full`` scenario over
 ``days × 24`` h) as the upload parser stores it, then runs, in a fresh child process per run and alternated
 (after one warm-up of each), the read of the stored tables (:func:`recording.read_stored`) and
 ``prepare(recording, plots_per_chunk=N)`` for each ``N`` of ``--chunks`` (0: every aircraft in one chunk, the
-preparation as it was before it ran per chunk).
+preparation as it was before it ran per chunk) and, with ``--baseline``, ``prepare(recording)`` of ``COMMIT``
+checked out in a temporary ``git worktree`` (this file run as a script there, on that checkout's packages).
 
 Printed per run and as medians: the read's and the preparation's seconds in the child, its wall time and peak
 resident memory (``ru_maxrss``), and a digest of every array of the problem: every chunk size must give the
@@ -19,11 +21,16 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import os
 import resource
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ONE_CHUNK = 1 << 62
 """``plots_per_chunk`` of every aircraft in one chunk (``--chunks 0``)."""
@@ -72,7 +79,10 @@ def child(stored: Path, plots_per_chunk: int) -> None:
     t0 = time.perf_counter()
     rec = recording.read_stored(setup, parts)
     t1 = time.perf_counter()
-    problem = prepare(rec, estimator.EstimationOptions(), plots_per_chunk=plots_per_chunk or ONE_CHUNK)
+    if plots_per_chunk < 0:  # a baseline checkout's own prepare
+        problem = prepare(rec, estimator.EstimationOptions())
+    else:
+        problem = prepare(rec, estimator.EstimationOptions(), plots_per_chunk=plots_per_chunk or ONE_CHUNK)
     t2 = time.perf_counter()
     print(
         json.dumps(
@@ -107,6 +117,29 @@ def _store(directory: Path, flights: int, days: int, seed: int) -> str:
     return summary
 
 
+def _label(n: int) -> str:
+    return "baseline" if n < 0 else "all" if n == 0 else str(n)
+
+
+def _baseline_result(launcher, base: Path, child_args: list[str], tmp: Path) -> dict:
+    """:func:`child` run as a script from the baseline checkout ``base``, on its packages."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env["PYTHONPATH"] = str(base)
+    (tmp / "empty").write_text("")
+    done = launcher.run(
+        [sys.executable, str(Path(__file__).resolve()), *child_args],
+        base,
+        env,
+        tmp / "empty",
+        tmp / "b.out",
+        tmp / "b.err",
+    )
+    lines = [x for x in (tmp / "b.out").read_text().splitlines() if x.startswith("{")]
+    if done["rc"] != 0 or not lines:
+        raise SystemExit(f"the baseline child failed ({done['rc']}):\n{(tmp / 'b.err').read_text()[-2000:]}")
+    return {**json.loads(lines[-1]), "wall_s": done["wall"], "peak_gb": done["maxrss_kb"] / 1e6}
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--flights", type=int, default=2000, help="flights per day")
@@ -114,6 +147,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--chunks", default="0,500000", help="plots per chunk, comma-separated (0: one chunk)")
+    parser.add_argument("--baseline", default=None, help="also run prepare of this commit")
     parser.add_argument("--child", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--stored", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -123,26 +157,27 @@ def main(argv: list[str] | None = None) -> None:
     from bench.bench_ingest import Launcher
     from bench.bench_window_task import child_result
 
-    sizes = [int(c) for c in args.chunks.split(",") if c]
+    sizes = ([-1] if args.baseline else []) + [int(c) for c in args.chunks.split(",") if c]
     launcher = Launcher()  # before anything big is in this process
     try:
         with tempfile.TemporaryDirectory(prefix="bench-prepare-") as tmp_name:
             tmp = Path(tmp_name)
+            if args.baseline:
+                base = tmp / "baseline"
+                subprocess.run(["git", "worktree", "add", "--detach", str(base), args.baseline], cwd=ROOT, check=True)
             print(_store(tmp / "stored", args.flights, args.days, args.seed), flush=True)
             results: dict[int, list[dict]] = {n: [] for n in sizes}
             for run in range(args.runs + 1):
                 for n in sizes:
-                    r = child_result(
-                        launcher,
-                        "bench.bench_prepare",
-                        ["--child", str(n), "--stored", str(tmp / "stored")],
-                        tmp,
-                        f"prepare with {n} plots per chunk",
-                    )
+                    child_args = ["--child", str(n), "--stored", str(tmp / "stored")]
+                    if n < 0:
+                        r = _baseline_result(launcher, base, child_args, tmp)
+                    else:
+                        r = child_result(launcher, "bench.bench_prepare", child_args, tmp, f"prepare, chunks of {n}")
                     if run:  # the first of each: a warm-up (compiled kernels loaded from the cache)
                         results[n].append(r)
                         print(
-                            f"  chunk {n or 'all':>7} run {run}: read {r['read_s']:6.2f} s, prepare {r['prepare_s']:6.2f} s,"
+                            f"  chunk {_label(n):>8} run {run}: read {r['read_s']:6.2f} s, prepare {r['prepare_s']:6.2f} s,"
                             f" wall {r['wall_s']:6.2f} s, peak {r['peak_gb']:.2f} GB, {r['plots']:,} plots,"
                             f" problem {r['digest']}",
                             flush=True,
@@ -150,7 +185,7 @@ def main(argv: list[str] | None = None) -> None:
             fields = ("read_s", "prepare_s", "wall_s", "peak_gb")
             med = {n: {f: statistics.median(r[f] for r in rs) for f in fields} for n, rs in results.items()}
             first = sizes[0]
-            print(f"  medians of {args.runs}: " + "  ".join(f"{n or 'all':>14}" for n in sizes))
+            print(f"  medians of {args.runs}: " + "  ".join(f"{_label(n):>14}" for n in sizes))
             for f, unit in (("read_s", "s"), ("prepare_s", "s"), ("wall_s", "s"), ("peak_gb", "GB")):
                 cells = [
                     f"{med[n][f]:8.2f} {unit:2s}" + (f" x{med[n][f] / med[first][f]:.2f}" if n != first else "      ")
@@ -165,7 +200,11 @@ def main(argv: list[str] | None = None) -> None:
                 raise SystemExit(1)
     finally:
         launcher.close()
+        if args.baseline:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "baseline")], cwd=ROOT, check=False)
 
 
 if __name__ == "__main__":
+    if str(Path.cwd()) not in sys.path:  # run as a script from a baseline checkout: its packages
+        sys.path.insert(0, str(Path.cwd()))
     main()
