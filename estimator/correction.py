@@ -56,11 +56,9 @@ def correct(
     """
     out: dict[str, dict[str, np.ndarray]] = {}
     tell = progress or (lambda step, fraction: None)
-    if recording.radar is None:
-        return out
     counts = recording.table_counts()
     total = max(sum(counts.values()), 1)
-    if "radar" in tables:
+    if "radar" in tables and recording.radar is not None:
         tell("radar table", 0.0)
         out["radar"] = _corrected_radar(recording, report)
     if "adsb" in tables and recording.adsb is not None and len(recording.adsb):

@@ -318,18 +318,27 @@ def _build(tp: type, name: Any, fields: dict[str, dataclasses.Field], values: di
     return obj
 
 
-def loads(data: bytes, expected: type | None = None) -> Any:
-    """The value of artifact bytes ``data`` (optionally checked to be an ``expected`` instance)."""
-    return _load(io.BytesIO(data), expected)
+def loads(data: bytes, expected: type | None = None, *, omit: tuple[str, ...] = ()) -> Any:
+    """The value of artifact bytes ``data`` (optionally checked to be an ``expected`` instance; ``omit`` as in
+    :func:`load_file`)."""
+    return _load(io.BytesIO(data), expected, omit)
 
 
-def load_file(path: str | Path, expected: type | None = None) -> Any:
+def load_file(path: str | Path, expected: type | None = None, *, omit: tuple[str, ...] = ()) -> Any:
     """The value of the artifact in the file at ``path``, read member by member (no copy of the whole file
-    in memory)."""
-    return _load(Path(path), expected)
+    in memory). ``omit``: fields of the value (a dataclass) that are not read at all, their members left in
+    the archive: they are None (a job's recording as associated, one table of it read: the others None)."""
+    return _load(Path(path), expected, omit)
 
 
-def _load(source: io.BytesIO | Path, expected: type | None) -> Any:
+def _omitted(tree: Any, omit: tuple[str, ...]) -> Any:
+    """The value ``tree`` with the dataclass fields ``omit`` as None (not read)."""
+    if not omit or not isinstance(tree, dict) or tree.get("t") != "dataclass" or not isinstance(tree.get("f"), dict):
+        return tree
+    return {**tree, "f": {k: (None if k in omit else v) for k, v in tree["f"].items()}}
+
+
+def _load(source: io.BytesIO | Path, expected: type | None, omit: tuple[str, ...] = ()) -> Any:
     try:
         archive = np.load(source, allow_pickle=False)
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
@@ -350,7 +359,7 @@ def _load(source: io.BytesIO | Path, expected: type | None) -> Any:
                 f"artifact format version {header.get('version')!r}; this version reads {VERSION} only"
             )
         try:
-            value = _Reader(archive).value(header.get("value"))
+            value = _Reader(archive).value(_omitted(header.get("value"), omit))
         except (ValueError, OSError, zipfile.BadZipFile) as exc:
             if isinstance(exc, ArtifactFormatError):
                 raise

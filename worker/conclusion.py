@@ -82,17 +82,24 @@ def parts_of(problem: Any, tables: tuple[str, ...]) -> tuple[int, ...]:
 
 
 def tables_of(rt: Runtime, job_id: str, problem: Any) -> tuple[str, ...]:
-    """The tables of a job's recording that have rows: those of ``problem.recording`` when the problem holds
-    it, else those of the stored tables' manifest (:func:`worker.jobs.stored_table_rows`: a step that holds
-    only the problem, the last fuse, need not load the recording to know them), else (a recording stored
-    before its checked tables) those of the recording as associated."""
-    rec = problem.recording
-    if rec is None:
-        rows = jobs.stored_table_rows(rt, recording_id=jobs._job_fields(rt, job_id)[0])
-        if rows is not None:
-            return tuple(t for t in PARTS[1:] if rows.get(t, 0) > 0)
-        rec = jobs.problem_for(rt, job_id, recording=True)[0].recording
+    """The tables of a job's recording that have rows: those of the stored tables' manifest
+    (:func:`worker.jobs.stored_table_rows`: a step that holds only the problem, the last fuse, or one table of
+    the recording, a table part, need not load the recording to know them), else (a recording stored before
+    its checked tables) those of the whole recording as associated."""
+    rows = jobs.stored_table_rows(rt, recording_id=jobs._job_fields(rt, job_id)[0])
+    if rows is not None:
+        return tuple(t for t in PARTS[1:] if rows.get(t, 0) > 0)
+    rec = jobs.problem_for(rt, job_id, recording=True)[0].recording
     return tuple(t for t in PARTS[1:] if getattr(rec, t) is not None and len(getattr(rec, t)))
+
+
+def tables_read(k: int) -> tuple[str, ...]:
+    """The tables of the recording as associated that part ``k`` reads: a corrected table its own, a residual
+    chunk the radar plots (those outside the segments), the report every table (its recording block spans
+    them all)."""
+    if k >= RESIDUALS:
+        return ("radar",)
+    return (PARTS[k],) if k else jobs.TABLES
 
 
 def missing(rt: Runtime, job_id: str, problem: Any) -> tuple[int, ...]:
@@ -107,7 +114,7 @@ def conclude_part(rt: Runtime, job_id: str, iteration: int, k: int) -> bool:
     if jobs._active(rt, job_id, iteration) is None or rt.storage.exists(part_key(job_id, k)):
         return False
     with jobs.heartbeat(rt, job_id) as hb:
-        problem, _ = jobs.problem_for(rt, job_id, recording=True)
+        problem, _ = jobs.problem_for(rt, job_id, recording=True, tables=tables_read(k))
         state = jobs.state_for(rt, job_id, iteration)
         with rt.parallel_step():
             return make_part(rt, job_id, k, problem, state, hb)

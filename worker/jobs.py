@@ -72,9 +72,13 @@ class Next:
 # storage and the database, so a cache miss only costs time).
 # --------------------------------------------------------------------------------------------------
 
+TABLES = ("radar", "adsb", "wam")
+"""The tables of a recording."""
+
 _LOCK = threading.Lock()
 _PROBLEMS: OrderedDict[str, tuple[Any, int]] = OrderedDict()  # job -> (problem without its recording, chunks)
-_ASSOCIATED: OrderedDict[str, Any] = OrderedDict()  # job -> the recording as associated (the conclusion's)
+_ASSOCIATED: OrderedDict[str, tuple[tuple[str, ...], Any]] = OrderedDict()  # job -> (the tables read, the
+# recording as associated with those tables: the conclusion's)
 _STATES: OrderedDict[tuple[str, int], Any] = OrderedDict()
 
 
@@ -200,7 +204,14 @@ def associated_key(job_id: str) -> str:
     return f"jobs/{job_id}/prepared/recording.npz"
 
 
-def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False, recording: bool = False) -> tuple[Any, int]:
+def problem_for(
+    rt: Runtime,
+    job_id: str,
+    *,
+    report_progress: bool = False,
+    recording: bool = False,
+    tables: tuple[str, ...] = TABLES,
+) -> tuple[Any, int]:
     """``(problem, chunks)`` of a job (cached per process), the problem being ``estimator.prepare(recording,
     options)``: association, projection, heights, segmentation, the serial part of a job.
 
@@ -212,9 +223,11 @@ def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False, reco
     of the job loads them from there instead of preparing the problem again (on a day of traffic: seconds
     instead of minutes, the minutes that made a second worker useless); a process that runs only passes never
     loads the recording (on a day of 3.5 M plots 0.82 of the 1.26 GB the problem was with it). ``recording``:
-    the problem with its recording (``problem.recording`` None otherwise). The problem is deterministic, so a
-    worker that finds an artifact missing, or one it cannot read, prepares the problem itself from the stored
-    recording and gets the same."""
+    the problem with its recording (``problem.recording`` None otherwise), of which only the ``tables`` are
+    read when it is loaded from storage (a conclusion part that corrects one table, or makes the figures'
+    residuals of the radar plots, reads that table alone: the others are None, unless this process holds them
+    already). The problem is deterministic, so a worker that finds an artifact missing, or one it cannot read,
+    prepares the problem itself from the stored recording and gets the same."""
     with _LOCK:
         hit = _PROBLEMS.get(job_id)
     if hit is None:
@@ -222,14 +235,16 @@ def problem_for(rt: Runtime, job_id: str, *, report_progress: bool = False, reco
     if not recording:
         return hit
     with _LOCK:
-        associated = _ASSOCIATED.get(job_id)
-    if associated is None:
-        associated = _stored_recording(rt, job_id)
+        held = _ASSOCIATED.get(job_id)
+    if held is None or not set(tables) <= set(held[0]):
+        associated = _stored_recording(rt, job_id, tables)
+        read = tables
         if associated is None:
-            associated = _job_problem(rt, job_id, False).recording
-        _remember(_ASSOCIATED, job_id, associated, 1)
+            associated, read = _job_problem(rt, job_id, False).recording, TABLES
+        held = (read, associated)
+        _remember(_ASSOCIATED, job_id, held, 1)
     problem, chunks = hit
-    return replace(problem, recording=associated), chunks
+    return replace(problem, recording=held[1]), chunks
 
 
 def _loaded_problem(rt: Runtime, job_id: str, report_progress: bool) -> tuple[Any, int]:
@@ -255,17 +270,20 @@ def _job_fields(rt: Runtime, job_id: str) -> tuple[str, dict, int]:
         return job.recording_id, dict(job.options), int(job.chunks)
 
 
-def stored_artifact(rt: Runtime, job_id: str, key: str, kind: type, what: str, *, drop: bool = False) -> Any | None:
-    """The :mod:`worker.artifacts` archive of type ``kind`` stored at ``key``, or None when it is missing or
-    unusable (damaged, of another format, unreadable from storage: logged, naming ``what``; with ``drop``
-    it is deleted too, so that the caller's write-once store puts the one it makes again in its place)."""
+def stored_artifact(
+    rt: Runtime, job_id: str, key: str, kind: type, what: str, *, drop: bool = False, omit: tuple[str, ...] = ()
+) -> Any | None:
+    """The :mod:`worker.artifacts` archive of type ``kind`` stored at ``key`` (its fields ``omit`` not read:
+    None), or None when it is missing or unusable (damaged, of another format, unreadable from storage: logged,
+    naming ``what``; with ``drop`` it is deleted too, so that the caller's write-once store puts the one it
+    makes again in its place)."""
     if not rt.storage.exists(key):
         return None
     cache = rt.cache_dir / "prepared"
     try:
         path = rt.storage.local_path(key, cache)
         try:
-            return artifacts.load_file(path, kind)
+            return artifacts.load_file(path, kind, omit=omit)
         finally:
             if cache in path.parents:  # a downloaded copy (S3), not the stored object itself
                 path.unlink(missing_ok=True)
@@ -281,14 +299,16 @@ def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
 
     problem = stored_artifact(rt, job_id, problem_key(job_id), Problem, "problem")
     if problem is not None and problem.recording is not None:  # stored whole by a worker of an earlier version
-        _remember(_ASSOCIATED, job_id, problem.recording, 1)
+        _remember(_ASSOCIATED, job_id, (TABLES, problem.recording), 1)
     return problem
 
 
-def _stored_recording(rt: Runtime, job_id: str) -> Any | None:
+def _stored_recording(rt: Runtime, job_id: str, tables: tuple[str, ...] = TABLES) -> Any | None:
+    """The stored recording as associated, its ``tables`` alone read (the others None)."""
     from estimator.types import Recording
 
-    return stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem")
+    omit = tuple(t for t in TABLES if t not in tables)
+    return stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem", omit=omit)
 
 
 def _job_problem(rt: Runtime, job_id: str, report_progress: bool) -> Any:

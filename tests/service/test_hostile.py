@@ -597,6 +597,44 @@ def test_states_and_parts_round_trip_exactly(small_state_and_part):
     assert_same_tree(artifacts.loads(artifacts.dumps(odd)), odd)
 
 
+def test_fields_omitted_from_a_read_are_none_and_their_members_are_not_read(monkeypatch):
+    """``omit``: the value's fields named are None and not one of their members is read from the archive (a
+    conclusion part reading one table of a job's recording); the others read back exactly."""
+    import numpy as np
+
+    from estimator.types import Recording
+    from simulator import simulate
+    from worker import artifacts
+
+    rec = simulate("small_full", 2).recording
+    blob = artifacts.dumps(rec)
+    header = json.loads(np.load(io.BytesIO(blob))["header"].tobytes())
+
+    def members(tree) -> set[str]:
+        if isinstance(tree, dict):
+            found = {f"a{tree['a']}"} if tree.get("t") in ("array", "scalar") else set()
+            return found.union(*(members(v) for v in tree.values()))
+        if isinstance(tree, list):
+            return set().union(*(members(v) for v in tree))
+        return set()
+
+    omitted = members(header["value"]["f"]["adsb"]) | members(header["value"]["f"]["wam"])
+    assert len(omitted) >= 16
+    read: list[str] = []
+    real_getitem = np.lib.npyio.NpzFile.__getitem__
+    monkeypatch.setattr(
+        np.lib.npyio.NpzFile, "__getitem__", lambda self, key: read.append(key) or real_getitem(self, key)
+    )
+    part = artifacts.loads(blob, Recording, omit=("adsb", "wam"))
+    assert part.adsb is None and part.wam is None
+    assert_same_tree(part.radar, rec.radar)
+    assert_same_tree(part.setup, rec.setup)
+    assert read and not set(read) & omitted
+    read.clear()
+    assert_same_tree(artifacts.loads(blob, Recording), rec)
+    assert omitted <= set(read)
+
+
 def test_lists_of_one_dataclass_are_stored_by_column():
     """A list of instances of one dataclass is stored one member per field (its arrays end to end, their shapes
     beside), and reads back item by item exactly; a list that is not of one dataclass, or whose arrays differ in

@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 import estimator
 import recording
@@ -147,3 +148,41 @@ def test_a_report_part_without_the_figure_section_still_gives_the_figure_data(rt
     assert jobs.finish(rt, job_id, step.iteration)
     stored = assert_figures_as_one_process(rt, job_id, full_dir)
     assert stored["adsb_reference"]  # the scenario has ADS-B: the section is not empty
+
+
+@pytest.mark.parametrize("tables", [True, False], ids=["stored-tables", "earlier-storage"])
+def test_each_part_reads_only_the_tables_of_the_recording_it_needs(rt, full_dir, monkeypatch, tables):  # noqa: F811
+    """A corrected table's part reads that table of the recording as associated and a residual chunk the radar
+    plots, each on a worker of its own (the others are not read: on a labelled day 0.86 GB whole, the
+    ADS-B table 0.22 GB); the report part reads every table (its recording block spans them all). A recording stored
+    before its checked tables names its tables from the recording as associated, read whole then. Either way
+    the results are the one-process run's."""
+    from estimator.types import Recording
+    from worker import artifacts
+
+    job_id = new_job(rt, full_dir, tables=tables)
+    step = to_conclusion(rt, job_id)
+    read: list[tuple[str, ...]] = []
+    real_load = artifacts.load_file
+
+    def load_file(path, kind=None, *, omit=()):
+        value = real_load(path, kind, omit=omit)
+        if kind is Recording:
+            read.append(tuple(t for t in jobs.TABLES if getattr(value, t) is not None))
+            assert read[-1] == tuple(t for t in jobs.TABLES if t not in omit)
+        return value
+
+    monkeypatch.setattr(artifacts, "load_file", load_file)
+    for k in step.chunks:
+        jobs.clear_caches()  # each part on a fresh worker process
+        read.clear()
+        assert conclusion.conclude_part(rt, job_id, step.iteration, k)
+        wanted = conclusion.tables_read(k)
+        assert wanted == (("radar", "adsb", "wam") if k == 0 else ("radar",) if k >= 4 else (conclusion.PARTS[k],))
+        assert read[0] == wanted
+        assert read[1:] == ([] if tables or k == 0 else [jobs.TABLES])  # earlier storage: its tables told
+    jobs.clear_caches()
+    assert jobs.finish(rt, job_id, step.iteration)
+    _, outcome = one_process(full_dir)
+    assert_corrected_as_one_process(rt, job_id, outcome)
+    assert_figures_as_one_process(rt, job_id, full_dir)

@@ -281,7 +281,9 @@ def test_the_problem_is_prepared_once_and_loaded_by_the_other_workers(rt, unlabe
     jobs.clear_caches()  # another worker process
     loaded = []
     real_load = artifacts.load_file
-    monkeypatch.setattr(artifacts, "load_file", lambda path, kind: loaded.append(kind) or real_load(path, kind))
+    monkeypatch.setattr(
+        artifacts, "load_file", lambda path, kind, **kw: loaded.append(kind) or real_load(path, kind, **kw)
+    )
     for k in nxt.chunks:
         assert jobs.run_chunk(rt, job_id, 0, k)
     assert len(prepare_calls) == 1  # loaded there, not prepared again
@@ -323,7 +325,9 @@ def test_the_last_fuse_names_the_conclusions_parts_without_loading_the_recording
     step = jobs.advance(rt, job_id, None)
     loaded: list[type] = []
     real_load = artifacts.load_file
-    monkeypatch.setattr(artifacts, "load_file", lambda path, kind: loaded.append(kind) or real_load(path, kind))
+    monkeypatch.setattr(
+        artifacts, "load_file", lambda path, kind, **kw: loaded.append(kind) or real_load(path, kind, **kw)
+    )
     while step.kind not in ("conclude", "finish"):
         for k in step.chunks:
             jobs.run_chunk(rt, job_id, step.iteration, k)
