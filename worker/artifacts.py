@@ -32,7 +32,8 @@ Reading resolves ``type`` only to dataclasses, enums and constructible classes o
 (``estimator`` and below) and builds them from their fields or arguments: nothing else is imported or
 called. An archive of another ``format`` or
 ``version``, damaged data, a type outside the allowed modules or a field the type does not have raise
-:class:`ArtifactFormatError` (the worker then recomputes the artifact instead of misreading it).
+:class:`ArtifactFormatError` (the worker then recomputes the artifact instead of misreading it). A reader may
+leave fields of the value out (``omit``): their members are not read at all (one table of a recording).
 """
 
 from __future__ import annotations
