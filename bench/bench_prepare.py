@@ -21,7 +21,6 @@ import argparse
 import dataclasses
 import hashlib
 import json
-import os
 import resource
 import statistics
 import subprocess
@@ -121,25 +120,6 @@ def _label(n: int) -> str:
     return "baseline" if n < 0 else "all" if n == 0 else str(n)
 
 
-def _baseline_result(launcher, base: Path, child_args: list[str], tmp: Path) -> dict:
-    """:func:`child` run as a script from the baseline checkout ``base``, on its packages."""
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(base)
-    (tmp / "empty").write_text("")
-    done = launcher.run(
-        [sys.executable, str(Path(__file__).resolve()), *child_args],
-        base,
-        env,
-        tmp / "empty",
-        tmp / "b.out",
-        tmp / "b.err",
-    )
-    lines = [x for x in (tmp / "b.out").read_text().splitlines() if x.startswith("{")]
-    if done["rc"] != 0 or not lines:
-        raise SystemExit(f"the baseline child failed ({done['rc']}):\n{(tmp / 'b.err').read_text()[-2000:]}")
-    return {**json.loads(lines[-1]), "wall_s": done["wall"], "peak_gb": done["maxrss_kb"] / 1e6}
-
-
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--flights", type=int, default=2000, help="flights per day")
@@ -170,10 +150,9 @@ def main(argv: list[str] | None = None) -> None:
             for run in range(args.runs + 1):
                 for n in sizes:
                     child_args = ["--child", str(n), "--stored", str(tmp / "stored")]
-                    if n < 0:
-                        r = _baseline_result(launcher, base, child_args, tmp)
-                    else:
-                        r = child_result(launcher, "bench.bench_prepare", child_args, tmp, f"prepare, chunks of {n}")
+                    what = "the baseline's prepare" if n < 0 else f"prepare, chunks of {n}"
+                    checkout = base if n < 0 else None
+                    r = child_result(launcher, "bench.bench_prepare", child_args, tmp, what, checkout=checkout)
                     if run:  # the first of each: a warm-up (compiled kernels loaded from the cache)
                         results[n].append(r)
                         print(

@@ -121,14 +121,18 @@ def _store(directory: Path, flights: int, days: int, seed: int) -> tuple[str, in
     return f"{summary}; stored {size:.0f} MB", len(plan.windows)
 
 
-def child_result(launcher, module: str, args: list[str], tmp: Path, what: str) -> dict:
+def child_result(launcher, module: str, args: list[str], tmp: Path, what: str, *, checkout: Path | None = None) -> dict:
     """Run ``python -m module args`` from this checkout in a fresh process (``launcher``, files in ``tmp``):
-    the last JSON line it printed, with its ``wall_s`` and peak resident memory ``peak_gb``."""
+    the last JSON line it printed, with its ``wall_s`` and peak resident memory ``peak_gb``. ``checkout``:
+    this checkout's file of ``module`` run as a script from that other checkout instead, on its packages (a
+    baseline commit's)."""
+    where = checkout or ROOT
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    env["PYTHONPATH"] = str(ROOT)
+    env["PYTHONPATH"] = str(where)
+    command = ["-m", module] if checkout is None else [str(ROOT.joinpath(*module.split(".")).with_suffix(".py"))]
     (tmp / "empty").write_text("")
     done = launcher.run(
-        [sys.executable, "-m", module, *args], ROOT, env, tmp / "empty", tmp / "child.out", tmp / "child.err"
+        [sys.executable, *command, *args], where, env, tmp / "empty", tmp / "child.out", tmp / "child.err"
     )
     lines = [x for x in (tmp / "child.out").read_text().splitlines() if x.startswith("{")]
     if done["rc"] != 0 or not lines:
