@@ -467,15 +467,21 @@ def _joined(pieces: list[_Segments]) -> _Segments:
     """The chunks' :class:`_Segments` as one, segments numbered on across chunks; each column is joined then
     its chunks let go, so the join holds one column twice at most."""
     offsets = np.cumsum([0] + [p.segment_track.shape[0] for p in pieces[:-1]])
-    columns = {name: [getattr(p, name) for p in pieces] for name in _Segments._fields}
-    columns["segment"] = [s + o for s, o in zip(columns["segment"], offsets)]
+    columns = [list(column) for column in zip(*pieces)]
     pieces.clear()
-    out = {}
-    for name in _Segments._fields:
-        parts = columns.pop(name)
-        out[name] = np.concatenate(parts) if len(parts) != 1 else parts[0]
-        del parts
-    return _Segments(**out)
+    segment = _Segments._fields.index("segment")
+    columns[segment] = [s + o for s, o in zip(columns[segment], offsets)]
+    return _Segments(*_concatenated(columns))
+
+
+def _concatenated(columns: list[list[np.ndarray]]) -> list[np.ndarray]:
+    """Each column's parts joined in order (one part: itself), each column's parts let go once it is joined,
+    so that the join holds one column twice at most (the caller holds no other reference to the parts)."""
+    joined = []
+    for column in columns:
+        joined.append(np.concatenate(column) if len(column) != 1 else column[0])
+        column.clear()
+    return joined
 
 
 def prepare(
@@ -718,13 +724,9 @@ def _adsb_wam_reports(
         tr = track_index(wam.track)
         parts.append(in_segments(REPORT_WAM, tr, wam.time, xy, np.full(len(wam), DEFAULT_WAM_SIGMA_M), cell, wam_idx))
         del xy, cell, wam_idx, tr
-    columns = [list(column) for column in zip(*parts)]  # per column its tables' parts, each joined then let go
+    columns = [list(column) for column in zip(*parts)]  # per column its tables' parts
     del parts
-    joined = []
-    for column in columns:
-        joined.append(np.concatenate(column))
-        column.clear()
-    kind, row, tr, seg, t, xy, sigma, cell, wam_i = joined
+    kind, row, tr, seg, t, xy, sigma, cell, wam_i = _concatenated(columns)
     return AdsbWamReports(
         kind=kind,
         row=row,

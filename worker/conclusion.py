@@ -32,7 +32,7 @@ from worker.runtime import Runtime
 
 log = logging.getLogger("atcbias.worker")
 
-PARTS = ("report", "radar", "adsb", "wam")
+PARTS = ("report", *jobs.TABLES)
 """The parts of a job's conclusion, by index: the report, then one per corrected table; from
 :data:`RESIDUALS` on, the chunks of the figure data's residual pass."""
 RESIDUALS = len(PARTS)
@@ -175,7 +175,7 @@ def _advance_progress(rt: Runtime, job_id: str, problem: Any) -> None:
 
     stored_from = 1.0 - CONCLUDING_SHARE * (1.0 - sum(CONCLUDING_STEPS.values()))
     parts = parts_of(problem, tables_of(rt, job_id, problem))
-    done = len(parts) - len(missing(rt, job_id, problem))
+    done = sum(rt.storage.exists(part_key(job_id, k)) for k in parts)
     jobs._touch(rt, job_id, progress=stored_from + (1.0 - stored_from) * 0.95 * done / len(parts))
 
 
