@@ -1,4 +1,4 @@
-"""The preparation's plan and first-round serial step, the recording read whole against only the columns they
+"""The preparation's plan and its rounds' serial steps, the recording read whole against only the columns they
 need, side by side.
 
 ``python -m bench.bench_serial_steps [--flights 2000] [--days 1] [--seed 1] [--runs 3]`` stores, per entry of
@@ -13,10 +13,16 @@ fresh child process ``--runs`` times each way, alternated, after one warm-up of 
 * ``round1`` (the first round's serial step, :func:`worker.preparation.prepare_round`): ``whole`` reads every
   column then :func:`estimator.preparation.first_round`, as before; ``columns`` reads only
   :data:`estimator.preparation.FIRST_ROUND_COLUMNS` and then the first estimate's plots whole
-  (:func:`recording.read_stored_rows`, the ``radar_rows`` of ``first_round``).
+  (:func:`recording.read_stored_rows`, the ``radar_rows`` of ``first_round``);
+* ``round2`` (the second round's serial step, which makes the problem): ``whole`` reads every column, stitches
+  both rounds' windows on it and makes the problem (:func:`estimator.preparation.problem_of`) with the first
+  round's labels and the second round's windows still held, as before; ``columns`` stitches both rounds on
+  :data:`estimator.preparation.STITCH_COLUMNS` alone, lets the windows' labels and the first round's go, then
+  reads the recording whole and puts the labels on it (:func:`estimator.preparation.with_tracks`).
 
 Printed per run and as medians: the step's seconds in the child (read included), its wall time and peak
-resident memory (``ru_maxrss``); both ways must give the same plan and the same first-estimate offsets.
+resident memory (``ru_maxrss``); both ways must give the same plan, the same first-estimate offsets and the
+same problem (every array, :func:`bench.bench_prepare.problem_digest`, and the labels of every row).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import tempfile
 import time
 from pathlib import Path
 
-STEPS = ("plan", "round1")
+STEPS = ("plan", "round1", "round2")
 WAYS = ("whole", "columns")
 
 
@@ -53,6 +59,12 @@ def child(step: str, way: str, stored: Path) -> None:
 
     setup, parts = _stored_parts(stored)
     options = estimator.EstimationOptions()
+    if step == "round2":
+        t0 = time.perf_counter()
+        text = _round2(stored, way)
+        seconds = time.perf_counter() - t0
+        print(json.dumps({"step_s": seconds, "digest": hashlib.sha256(text.encode()).hexdigest()[:16]}), flush=True)
+        return
     columns = None if way == "whole" else PLAN_COLUMNS if step == "plan" else FIRST_ROUND_COLUMNS
     if step == "round1":
         plan = artifacts.load_file(stored / "plan.npz", Plan)
@@ -75,11 +87,58 @@ def child(step: str, way: str, stored: Path) -> None:
     print(json.dumps({"step_s": seconds, "digest": hashlib.sha256(text.encode()).hexdigest()[:16]}), flush=True)
 
 
-def _prepare(stored: Path) -> None:
-    """The first round's window labels, stored beside the recording and its plan."""
+def _round2(stored: Path, way: str) -> str:
+    """The second round's serial step on the stored recording, ``way`` (module docstring); the problem's digest
+    and the labels' (the text hashed)."""
     import estimator
     import recording
-    from estimator.preparation import Plan, associate_rows
+    from bench.bench_prepare import problem_digest
+    from estimator import preparation
+    from estimator.association.windows import WindowLabels
+    from worker import artifacts
+
+    setup, parts = _stored_parts(stored)
+    options = estimator.EstimationOptions()
+    plan = artifacts.load_file(stored / "plan.npz", preparation.Plan)
+    offsets = preparation.Offsets.from_json((stored / "offsets.json").read_text())
+
+    def windows(round_: int) -> list:
+        name = "window" if round_ == 1 else "window2"
+        return [artifacts.load_file(stored / f"{name}-{w.index:04d}.npz", WindowLabels) for w in plan.windows]
+
+    if way == "whole":  # as the step was: the whole recording, the windows' and the first round's labels held
+        rec = recording.read_stored(setup, parts)
+        first_parts = windows(1)
+        stitched = preparation.stitched(rec, options, first_parts)
+        first = preparation.Labels(stitched.recording, stitched.report, offsets)
+        del stitched, first_parts
+        second = windows(2)
+        labels = preparation.second_round(rec, options, first, second)
+        problem = preparation.problem_of(labels, options, plan.atmosphere)
+        del first, second
+    else:
+        columns = recording.read_stored(setup, parts, columns=preparation.STITCH_COLUMNS)
+        first_parts = windows(1)
+        stitched = preparation.stitched(columns, options, first_parts)
+        first = preparation.Labels(stitched.recording, stitched.report, offsets)
+        del stitched, first_parts
+        second = windows(2)
+        labels = preparation.second_round(columns, options, first, second)
+        del first, second, columns
+        labels = preparation.with_tracks(labels, recording.read_stored(setup, parts))
+        problem = preparation.problem_of(labels, options, plan.atmosphere)
+    h = hashlib.sha256(problem_digest(problem).encode())
+    for t in ("radar", "adsb", "wam"):
+        h.update(getattr(labels.recording, t).track.tobytes())
+    return h.hexdigest()
+
+
+def _prepare(stored: Path) -> None:
+    """Both rounds' window labels and the first estimate's offsets, stored beside the recording and its plan."""
+    import estimator
+    import recording
+    from estimator.association.windows import WindowLabels
+    from estimator.preparation import Plan, associate_rows, first_round
     from worker import artifacts
 
     setup, parts = _stored_parts(stored)
@@ -89,6 +148,14 @@ def _prepare(stored: Path) -> None:
         part, rows = recording.read_stored_window(setup, parts, w.lo, w.hi, nonfinite=w.index == 0)
         labels = associate_rows(part, rows, options, plan.atmosphere, w)
         artifacts.dump_file(labels, stored / f"window-{w.index:04d}.npz")
+    windows = [artifacts.load_file(stored / f"window-{w.index:04d}.npz", WindowLabels) for w in plan.windows]
+    offsets = first_round(recording.read_stored(setup, parts), options, plan.atmosphere, windows).offsets
+    (stored / "offsets.json").write_text(offsets.to_json())
+    del windows
+    for w in plan.windows:
+        part, rows = recording.read_stored_window(setup, parts, w.lo, w.hi, nonfinite=w.index == 0)
+        labels = associate_rows(part, rows, options, plan.atmosphere, w, offsets)
+        artifacts.dump_file(labels, stored / f"window2-{w.index:04d}.npz")
 
 
 def _run(launcher, step: str, way: str, stored: Path, tmp: Path) -> dict:

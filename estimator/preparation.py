@@ -186,6 +186,14 @@ then read whole (``radar_rows`` of :func:`first_round`)."""
 RadarRows = Callable[[np.ndarray], RadarPlots]
 """``radar_rows(rows)``: the rows (m,) ascending of a recording's radar table, every column."""
 
+STITCH_COLUMNS: dict[str, tuple[str, ...]] = {t: ("time", "track") for t in ("radar", "adsb", "wam")}
+"""The columns of each table that the rounds' stitches and their comparison read: the windows' labels are joined
+by the rows they share, the new aircraft named in the order of their first stamp and the input labels kept
+(:func:`estimator.association.windows.stitch`), and the two rounds compared by their labels
+(:func:`compared`). Labels made on a recording holding only these (the others missing) are those of the whole
+recording; :func:`with_tracks` puts them on it. The workers' last serial step stitches on these alone and reads
+the recording whole only after the windows' labels are let go (:mod:`worker.preparation`)."""
+
 
 def plan_of(recording: Recording, options: EstimationOptions) -> Plan:
     """The :class:`Plan` of ``recording`` under ``options`` (of its :data:`PLAN_COLUMNS` alone)."""
@@ -294,6 +302,23 @@ def compared(first: Labels, recording: Recording, report: AssociationReport) -> 
     if changed:
         return Labels(recording, report, first.offsets, changed)
     return Labels(first.recording, first.report, first.offsets, 0)
+
+
+def with_tracks(labels: Labels, recording: Recording) -> Labels:
+    """``labels`` on ``recording``: its tables with the ``track`` column of ``labels.recording``'s (labels made
+    on a recording of the same rows holding only :data:`STITCH_COLUMNS`), every other column ``recording``'s.
+    The tables share their arrays with ``recording`` (nothing is copied); a table present in one and not the
+    other, or of another length, is a ValueError (not the same recording)."""
+    tables = {}
+    for t in ("radar", "adsb", "wam"):
+        table, labelled = getattr(recording, t), getattr(labels.recording, t)
+        if table is None and labelled is None:
+            continue
+        if table is None or labelled is None or len(table) != len(labelled):
+            n = [None if x is None else len(x) for x in (labelled, table)]
+            raise ValueError(f"the {t} table: labels of {n[0]} rows for a table of {n[1]}")
+        tables[t] = table.replace(track=labelled.track)
+    return replace(labels, recording=replace(recording, **tables))
 
 
 def problem_of(labels: Labels, options: EstimationOptions, atmosphere: AtmosphereSolution) -> Problem:

@@ -71,14 +71,22 @@ def part_key(job_id: str, k: int) -> str:
 
 
 def parts_of(problem: Any, tables: tuple[str, ...]) -> tuple[int, ...]:
-    """The parts of a job's conclusion: the report, each of the recording's ``tables`` that has rows
-    (:func:`tables_of`), and each chunk of the figure data's residual pass."""
+    """The parts of a job's conclusion, in the order they are handed to the workers: the report, the corrected
+    radar table, each chunk of the figure data's residual pass, then the other corrected tables of the
+    recording's ``tables`` that have rows (:func:`tables_of`).
+
+    The order is that of the tables each part reads (:func:`tables_read`): a worker holds the tables it read
+    last and reads again only when a part needs one it does not hold. The report reads every table, the radar
+    table and the residual chunks the radar plots alone, so the worker that takes the radar table after the
+    report's worker has taken the report goes on with the residual chunks without a read, and the ADS-B and WAM
+    tables come last, when the report's worker, which holds them, is free again. (Handed out in index order, a
+    second worker read the radar plots, the ADS-B reports, the WAM reports and the radar plots again.)"""
     import estimator
 
-    chunks = len(estimator.figure_residual_spans(problem))
-    return (
-        (0,) + tuple(k for k, t in enumerate(PARTS) if k and t in tables) + tuple(range(RESIDUALS, RESIDUALS + chunks))
-    )
+    chunks = tuple(range(RESIDUALS, RESIDUALS + len(estimator.figure_residual_spans(problem))))
+    radar = tuple(k for k, t in enumerate(PARTS) if k and t == "radar" and t in tables)
+    others = tuple(k for k, t in enumerate(PARTS) if k and t != "radar" and t in tables)
+    return (0, *radar, *chunks, *others)
 
 
 def tables_of(rt: Runtime, job_id: str, problem: Any) -> tuple[str, ...]:

@@ -18,7 +18,9 @@ row groups of its time interval) and the stored plan (:class:`estimator.preparat
 step that first needs it from the few columns it reads, :data:`estimator.preparation.PLAN_COLUMNS`), so its
 memory is that of its window, whatever the recording's length. The first round's serial step reads the
 recording's stamps, labels and channels (:data:`estimator.preparation.FIRST_ROUND_COLUMNS`) and the first
-estimate's plots whole; only the step that makes the problem reads the whole recording.
+estimate's plots whole; only the step that makes the problem reads the whole recording, after it has stitched
+both rounds on the stamps and labels alone (:data:`estimator.preparation.STITCH_COLUMNS`) and let the windows'
+labels go.
 
 Everything a round leaves is plain data in storage (:mod:`worker.artifacts` archives, read without pickle and
 checked for their format and damage; JSON), under the job's
@@ -214,8 +216,11 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
     without re-association: stitch, the problem stored, state 0); what follows it.
 
     Round 1 followed by re-association reads of the recording only :data:`estimator.preparation.
-    FIRST_ROUND_COLUMNS` and then the first estimate's plots whole (:func:`worker.jobs.load_rows`); the step
-    that makes the problem reads the recording whole."""
+    FIRST_ROUND_COLUMNS` and then the first estimate's plots whole (:func:`worker.jobs.load_rows`). The step
+    that makes the problem stitches the windows' labels on :data:`estimator.preparation.STITCH_COLUMNS` alone,
+    lets the windows' labels and those columns go, and only then reads the recording whole and puts the labels
+    on it (:func:`estimator.preparation.with_tracks`): the whole recording is never held beside the windows'
+    labels or a round's other labels."""
     if jobs._active(rt, job_id, 0) is None:
         return None
     if rt.storage.exists(jobs.problem_key(job_id)):
@@ -237,16 +242,19 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
             with rt.storage.writer(offsets_key(job_id)) as fh:
                 fh.write(first.offsets.to_json().encode("utf-8"))
             return pending(rt, job_id)  # the windows of round 2
-        rec = recording_of(rt, recording_id)
+        columns, _ = _columns_of(rt, recording_id, preparation.STITCH_COLUMNS)
         if round_ == 1:
-            labels = preparation.first_round(rec, options, atmosphere, parts, tell)
+            labels = preparation.first_round(columns, options, atmosphere, parts, tell)
+            del parts
         else:
-            stitched = preparation.stitched(rec, options, parts)
+            stitched = preparation.stitched(columns, options, parts)
             first = preparation.Labels(stitched.recording, stitched.report, _offsets(rt, job_id))
             del stitched, parts
             second = _parts(rt, job_id, 2, recording_id, options, plan, first.offsets)
-            labels = preparation.second_round(rec, options, first, second)
-        del rec
+            labels = preparation.second_round(columns, options, first, second)
+            del first, second
+        del columns  # the windows' labels and the stitches' columns are let go before the recording is read
+        labels = preparation.with_tracks(labels, recording_of(rt, recording_id))
         tell("segmentation")("projection and segmentation", 0.0)
         problem = preparation.problem_of(labels, options, atmosphere)
         tell("segmentation")("projection and segmentation", 1.0)
@@ -256,21 +264,31 @@ def prepare_round(rt: Runtime, job_id: str, round_: int) -> jobs.Next | None:
     return jobs.start_passes(rt, job_id)
 
 
+def _columns_of(rt: Runtime, recording_id: str, columns: dict[str, tuple[str, ...]]) -> tuple[Recording, bool]:
+    """``(recording, whole)``: the recording this process holds whole, else only its ``columns`` read from the
+    checked tables (the others missing: :func:`worker.jobs.load_recording`; ``whole`` False), else (a
+    recording stored before them) the recording read whole."""
+    with _LOCK:
+        held = _RECORDINGS.get(recording_id)
+    if held is not None or jobs.stored_table_rows(rt, recording_id=recording_id) is None:
+        return recording_of(rt, recording_id), True
+    return jobs.load_recording(rt, recording_id=recording_id, columns=columns), False
+
+
 def _first_round_input(rt: Runtime, recording_id: str) -> tuple[Recording, Any]:
     """``(recording, radar_rows)`` for round 1's first estimate: the recording this process holds whole, or its
     :data:`~estimator.preparation.FIRST_ROUND_COLUMNS` read from the checked tables with a reader of whole
     radar rows (a recording stored before them: read whole, no reader)."""
     from estimator.preparation import FIRST_ROUND_COLUMNS
 
-    with _LOCK:
-        held = _RECORDINGS.get(recording_id)
-    if held is not None or jobs.stored_table_rows(rt, recording_id=recording_id) is None:
-        return recording_of(rt, recording_id), None
+    rec, whole = _columns_of(rt, recording_id, FIRST_ROUND_COLUMNS)
+    if whole:
+        return rec, None
 
     def radar_rows(rows: Any) -> Any:
         return jobs.load_rows(rt, recording_id=recording_id, rows={"radar": rows}).radar
 
-    return jobs.load_recording(rt, recording_id=recording_id, columns=FIRST_ROUND_COLUMNS), radar_rows
+    return rec, radar_rows
 
 
 def _parts(

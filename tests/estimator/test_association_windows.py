@@ -412,3 +412,56 @@ def test_the_plan_of_its_columns_alone_is_the_plan_of_the_whole_recording():
     short = {t: tuple(c for c in PLAN_COLUMNS[t] if c != "geometric_height_m") for t in TABLES}
     blind = _only(whole, short)
     assert plan_of(blind, options).atmosphere.used != "estimate"
+
+
+def test_both_rounds_stitched_on_their_columns_alone_label_the_whole_recording_as_it_is():
+    """``estimator.preparation.STITCH_COLUMNS`` are all that the rounds' stitches and their comparison read:
+    both rounds stitched on a recording holding only them (every other column missing, as a worker's column
+    read gives it), then put on the whole recording (``with_tracks``), give the labels, report and changed
+    rows of the rounds run on the whole recording, to the bit; labels of other rows are refused."""
+    from estimator.preparation import STITCH_COLUMNS, Labels, Offsets, associate_part, plan_of
+    from estimator.preparation import second_round, stitched, with_tracks
+    from simulator import preset
+
+    rec = simulate(preset("small_full"), seed=4).recording
+    tables = {}
+    for t in TABLES:  # unlabelled, and a second copy 40 min later: two 30 min windows
+        tbl = getattr(rec, t).replace(track=np.full(len(getattr(rec, t)), "", dtype="<U8"))
+        tables[t] = type(tbl).concat([tbl, tbl.replace(time=tbl.time + 2400.0)])
+    whole = dataclasses.replace(rec, **tables)
+    options = estimator.EstimationOptions.from_dict({"association_window_s": 1800.0})
+    plan = plan_of(whole, options)
+    assert len(plan.windows) == 2
+    channels = [(s, c) for table, s, c in window_channels(rec.setup) if table == "radar"]
+    offsets = Offsets(  # what a first estimate hands on: a time bias and range/azimuth biases per channel
+        time={k: 3.0 * (i % 3 - 1) for i, k in enumerate(channels)},
+        position={k: (2500.0 * (i % 2), 1.5 * (i % 3 - 1)) for i, k in enumerate(channels)},
+    )
+    parts1 = [associate_part(whole, options, plan.atmosphere, w) for w in plan.windows]
+    parts2 = [associate_part(whole, options, plan.atmosphere, w, offsets) for w in plan.windows]
+
+    def rounds(recording):
+        first = stitched(recording, options, parts1)
+        return second_round(recording, options, Labels(first.recording, first.report, offsets), parts2)
+
+    want = rounds(whole)
+    held = _only(whole, STITCH_COLUMNS)
+    got = with_tracks(rounds(held), whole)
+    assert want.changes and want.changes == got.changes  # the rounds differ: the comparison is exercised
+    for t in TABLES:
+        assert (getattr(want.recording, t).track != "").mean() > 0.3  # labels to carry over
+        _same_fields(getattr(got.recording, t), getattr(want.recording, t))
+    assert got.recording.radar.range_m is whole.radar.range_m  # the whole recording's columns, not copies
+
+    def account(labels: Labels) -> str:
+        doc = labels.report.to_json()
+        doc.pop("timings")  # seconds of this run
+        return json.dumps(doc, sort_keys=True)
+
+    assert account(got) == account(want)
+    # the labels of a recording whose rows are not these are refused
+    shorter = dataclasses.replace(whole, radar=whole.radar.take(np.arange(len(whole.radar) - 1)))
+    with pytest.raises(ValueError, match="radar table"):
+        with_tracks(got, shorter)
+    with pytest.raises(ValueError, match="adsb table"):
+        with_tracks(got, dataclasses.replace(whole, adsb=None))

@@ -66,8 +66,8 @@ def assert_figures_as_one_process(rt, job_id, directory) -> dict:  # noqa: F811
 def test_parts_on_other_workers_conclude_as_one_process(rt, full_dir):  # noqa: F811
     job_id = new_job(rt, full_dir)
     step = to_conclusion(rt, job_id)
-    # the report, radar, ADS-B, WAM, the residual pass in one chunk (fewer plots than a chunk's)
-    assert (step.kind, step.chunks) == ("conclude", (0, 1, 2, 3, conclusion.RESIDUALS))
+    # the report, radar, the residual pass in one chunk (fewer plots than a chunk's), ADS-B, WAM
+    assert (step.kind, step.chunks) == ("conclude", (0, 1, conclusion.RESIDUALS, 2, 3))
     for k in reversed(step.chunks):  # in any order, each on a worker of its own
         jobs.clear_caches()
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
@@ -93,7 +93,7 @@ def test_a_lost_part_is_made_by_the_finish_and_a_resumed_job_concludes(rt, full_
     token = get_job(rt, job_id).dispatches
     jobs.clear_caches()
     resumed = jobs.advance(rt, job_id, token)  # the sweep's resume message
-    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 3, 4))
+    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 4, 3))
     assert jobs.finish(rt, job_id, step.iteration)  # makes the four missing parts itself
     _, outcome = one_process(full_dir)
     assert_same_results(stored_report(rt, job_id), jobs.json_safe(outcome.report.to_json()))
@@ -186,3 +186,39 @@ def test_each_part_reads_only_the_tables_of_the_recording_it_needs(rt, full_dir,
     _, outcome = one_process(full_dir)
     assert_corrected_as_one_process(rt, job_id, outcome)
     assert_figures_as_one_process(rt, job_id, full_dir)
+
+
+def test_a_worker_taking_the_parts_after_the_report_in_their_order_reads_each_table_once(rt, full_dir, monkeypatch):  # noqa: F811
+    """The parts are handed out so that the tables a worker holds serve its next part: while one worker makes
+    the report, a second that takes every other part in the order handed out reads the radar plots once (the
+    radar table, then the residual chunks), then the ADS-B and the WAM reports; the report's worker, holding
+    every table, reads nothing more for any part. In index order the second worker read the radar plots twice."""
+    from estimator.types import Recording
+    from worker import artifacts
+
+    job_id = new_job(rt, full_dir)
+    step = to_conclusion(rt, job_id)
+    read: list[tuple[str, ...]] = []
+    real_load = artifacts.load_file
+
+    def load_file(path, kind=None, *, omit=()):
+        if kind is Recording:
+            read.append(tuple(t for t in jobs.TABLES if t not in omit))
+        return real_load(path, kind, omit=omit)
+
+    monkeypatch.setattr(artifacts, "load_file", load_file)
+
+    def reads_of(parts: tuple[int, ...]) -> list[tuple[str, ...]]:
+        jobs.clear_caches()  # a fresh worker process running these parts one after the other
+        read.clear()
+        for k in parts:
+            jobs.problem_for(rt, job_id, recording=True, tables=conclusion.tables_read(k))
+        return list(read)
+
+    assert step.chunks[0] == 0
+    assert reads_of(step.chunks[1:]) == [("radar",), ("adsb",), ("wam",)]
+    assert reads_of(tuple(sorted(step.chunks[1:]))) == [("radar",), ("adsb",), ("wam",), ("radar",)]
+    assert reads_of(step.chunks) == [("radar", "adsb", "wam")]  # the report's worker: one read serves all
+    for k in step.chunks:
+        assert conclusion.conclude_part(rt, job_id, step.iteration, k)  # on the report's worker
+    assert read == [("radar", "adsb", "wam")]

@@ -195,7 +195,8 @@ def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir
     """The job's first step makes the plan (windows, height model) from the plan's columns of the recording
     alone and stores it; each window's task, on a worker of its own, reads the plan and only its window's rows,
     never the whole recording; the first round's serial step reads the first round's columns and then the
-    first estimate's plots whole, the second's the whole recording. The report is the one-process one."""
+    first estimate's plots whole, the second's stitches on the stamps and labels and then reads the whole
+    recording. The report is the one-process one."""
     import estimator.preparation
     import recording
 
@@ -227,7 +228,11 @@ def test_the_plan_is_made_once_and_the_windows_read_only_their_rows(rt, long_dir
         jobs.clear_caches()
         step = preparation.prepare_round(rt, job_id, round_)
         assert (len(plans), len(wholes)) == (1, round_ - 1)  # round 2 read the recording whole, round 1 did not
-    assert column_reads == [estimator.preparation.PLAN_COLUMNS, estimator.preparation.FIRST_ROUND_COLUMNS]
+    assert column_reads == [
+        estimator.preparation.PLAN_COLUMNS,
+        estimator.preparation.FIRST_ROUND_COLUMNS,
+        estimator.preparation.STITCH_COLUMNS,  # round 2 stitches on the stamps and labels, then reads it whole
+    ]
     assert len(row_reads) == 1 and set(row_reads[0]) == {"radar"}  # the first estimate's plots, whole
     sample = row_reads[0]["radar"]  # within the budget: every labelled plot
     assert 0.9 * len(long_recording(long_dir).radar) < len(sample) <= len(long_recording(long_dir).radar)
