@@ -71,22 +71,14 @@ def part_key(job_id: str, k: int) -> str:
 
 
 def parts_of(problem: Any, tables: tuple[str, ...]) -> tuple[int, ...]:
-    """The parts of a job's conclusion, in the order they are handed to the workers: the report, the corrected
-    radar table, each chunk of the figure data's residual pass, then the other corrected tables of the
-    recording's ``tables`` that have rows (:func:`tables_of`).
-
-    The order is that of the tables each part reads (:func:`tables_read`): a worker holds the tables it read
-    last and reads again only when a part needs one it does not hold. The report reads every table, the radar
-    table and the residual chunks the radar plots alone, so the worker that takes the radar table after the
-    report's worker has taken the report goes on with the residual chunks without a read, and the ADS-B and WAM
-    tables come last, when the report's worker, which holds them, is free again. (Handed out in index order, a
-    second worker read the radar plots, the ADS-B reports, the WAM reports and the radar plots again.)"""
+    """The parts of a job's conclusion: the report, each of the recording's ``tables`` that has rows
+    (:func:`tables_of`), and each chunk of the figure data's residual pass."""
     import estimator
 
-    chunks = tuple(range(RESIDUALS, RESIDUALS + len(estimator.figure_residual_spans(problem))))
-    radar = tuple(k for k, t in enumerate(PARTS) if k and t == "radar" and t in tables)
-    others = tuple(k for k, t in enumerate(PARTS) if k and t != "radar" and t in tables)
-    return (0, *radar, *chunks, *others)
+    chunks = len(estimator.figure_residual_spans(problem))
+    return (
+        (0,) + tuple(k for k, t in enumerate(PARTS) if k and t in tables) + tuple(range(RESIDUALS, RESIDUALS + chunks))
+    )
 
 
 def tables_of(rt: Runtime, job_id: str, problem: Any) -> tuple[str, ...]:
@@ -101,13 +93,33 @@ def tables_of(rt: Runtime, job_id: str, problem: Any) -> tuple[str, ...]:
     return tuple(t for t in PARTS[1:] if getattr(rec, t) is not None and len(getattr(rec, t)))
 
 
-def tables_read(k: int) -> tuple[str, ...]:
-    """The tables of the recording as associated that part ``k`` reads: a corrected table its own, a residual
-    chunk the radar plots (those outside the segments), the report every table (its recording block spans
-    them all)."""
+def tables_read(k: int) -> jobs.Reading:
+    """What part ``k`` reads of the recording as associated (:data:`worker.jobs.Reading`): a corrected table
+    its own table whole; the report the stamps of every table alone (its recording block is their spans and
+    row counts, its sensors the setup's), read from the checked tables; a residual chunk nothing (its plots are
+    the problem's)."""
     if k >= RESIDUALS:
-        return ("radar",)
-    return (PARTS[k],) if k else jobs.TABLES
+        return {}
+    return {PARTS[k]: None} if k else {t: ("time",) for t in jobs.TABLES}
+
+
+FIGURES_READ: jobs.Reading = {"radar": None, "adsb": ("time",), "wam": ("time",)}
+"""What the figure data made from the parts (:func:`store_figures`, in the finish) reads of the recording as
+associated: the stamps of every table (the recording's span) and the radar plots whole (the tracks' polylines
+draw the labelled plots outside every segment too)."""
+
+
+def reading_of(readings: list[jobs.Reading]) -> jobs.Reading:
+    """One :data:`worker.jobs.Reading` holding all of ``readings``."""
+    out: jobs.Reading = {}
+    for reading in readings:
+        for table, columns in reading.items():
+            held = out.get(table, ())
+            if held is None or columns is None:
+                out[table] = None
+            else:
+                out[table] = tuple(dict.fromkeys((*held, *columns)))
+    return out
 
 
 def missing(rt: Runtime, job_id: str, problem: Any) -> tuple[int, ...]:

@@ -75,10 +75,16 @@ class Next:
 TABLES = ("radar", "adsb", "wam")
 """The tables of a recording."""
 
+Reading = dict[str, tuple[str, ...] | None]
+"""What a step reads of a job's recording as associated, per table kind: every column (None) or only those
+columns (never ``track``); a kind it does not name is not read (None in the recording). The columns other
+than the labels are the checked tables' own (the association changes only ``track``), so a step that needs
+no label reads them from the checked tables alone (:func:`problem_for`)."""
+
 _LOCK = threading.Lock()
 _PROBLEMS: OrderedDict[str, tuple[Any, int]] = OrderedDict()  # job -> (problem without its recording, chunks)
-_ASSOCIATED: OrderedDict[str, tuple[tuple[str, ...], Any]] = OrderedDict()  # job -> (the tables read, the
-# recording as associated with those tables: the conclusion's)
+_ASSOCIATED: OrderedDict[str, tuple[Reading, Any]] = OrderedDict()  # job -> (what was read, the recording as
+# associated holding it: the conclusion's)
 _STATES: OrderedDict[tuple[str, int], Any] = OrderedDict()
 
 
@@ -100,18 +106,26 @@ def clear_caches() -> None:
     preparation.clear_cache()
 
 
-def load_recording(rt: Runtime, *, recording_id: str, columns: dict[str, Any] | None = None) -> Recording:
+def load_recording(
+    rt: Runtime,
+    *,
+    recording_id: str,
+    columns: dict[str, Any] | None = None,
+    tables: tuple[str, ...] | None = None,
+) -> Recording:
     """Read a stored recording: the checked tables the upload parser stored (``<prefix>/tables/``,
     ``recording.stored``) where they are, else (a recording stored before them) the uploaded files through the
     contract parser (``recording.load_recording``, within the settings' per-file limits when the parser takes
     them). Both give the same recording. ``columns`` (per table kind): of the checked tables only those are
-    read, the others missing (``recording.read_stored``); a recording stored before them is read whole."""
+    read, the others missing (``recording.read_stored``); ``tables``: of the checked tables only those kinds
+    are read, the others None. A recording stored before them is read whole."""
     import recording as recording_io
     from atcbias.limits import loader_kwargs
 
     stored = _stored_tables(rt, recording_id)
     if stored.parts is not None:
-        return recording_io.read_stored(stored.setup, stored.parts, columns=columns)
+        parts = stored.parts if tables is None else [(k, p) for k, p in stored.parts if k in tables]
+        return recording_io.read_stored(stored.setup, parts, columns=columns)
     files = [rt.storage.local_path(f["key"], rt.cache_dir / recording_id) for f in stored.files]
     return recording_io.load_recording(stored.sensors, files, **loader_kwargs(rt.settings))
 
@@ -210,7 +224,7 @@ def problem_for(
     *,
     report_progress: bool = False,
     recording: bool = False,
-    tables: tuple[str, ...] = TABLES,
+    tables: tuple[str, ...] | Reading = TABLES,
 ) -> tuple[Any, int]:
     """``(problem, chunks)`` of a job (cached per process), the problem being ``estimator.prepare(recording,
     options)``: association, projection, heights, segmentation, the serial part of a job.
@@ -224,8 +238,9 @@ def problem_for(
     instead of minutes, the minutes that made a second worker useless); a process that runs only passes never
     loads the recording (on a day of 3.5 M plots 0.82 of the 1.26 GB the problem was with it). ``recording``:
     the problem with its recording (``problem.recording`` None otherwise), of which only the ``tables`` are
-    read when it is loaded from storage (a conclusion part that corrects one table, or makes the figures'
-    residuals of the radar plots, reads that table alone: the others are None, unless this process holds them
+    read when it is loaded from storage: the kinds named (a tuple: every column of each) or a :data:`Reading`
+    (a conclusion part that corrects one table reads that table alone; the report only the stamps of each
+    table, read from the checked tables; the others are None or missing, unless this process holds them
     already). The problem is deterministic, so a worker that finds an artifact missing, or one it cannot read,
     prepares the problem itself from the stored recording and gets the same."""
     with _LOCK:
@@ -234,17 +249,28 @@ def problem_for(
         hit = _loaded_problem(rt, job_id, report_progress)
     if not recording:
         return hit
+    need: Reading = {t: None for t in tables} if isinstance(tables, tuple) else dict(tables)
     with _LOCK:
         held = _ASSOCIATED.get(job_id)
-    if held is None or not set(tables) <= set(held[0]):
-        associated = _stored_recording(rt, job_id, tables)
-        read = tables
+    if held is None or not covers(held[0], need):
+        associated, read = _stored_recording(rt, job_id, need)
         if associated is None:
-            associated, read = _job_problem(rt, job_id, False).recording, TABLES
+            associated, read = _job_problem(rt, job_id, False).recording, {t: None for t in TABLES}
         held = (read, associated)
         _remember(_ASSOCIATED, job_id, held, 1)
     problem, chunks = hit
     return replace(problem, recording=held[1]), chunks
+
+
+def covers(held: Reading, need: Reading) -> bool:
+    """Whether a recording read as ``held`` holds all that ``need`` reads."""
+    for table, columns in need.items():
+        if table not in held:
+            return False
+        have = held[table]
+        if have is not None and (columns is None or not set(columns) <= set(have)):
+            return False
+    return True
 
 
 def _loaded_problem(rt: Runtime, job_id: str, report_progress: bool) -> tuple[Any, int]:
@@ -299,16 +325,33 @@ def _stored_problem(rt: Runtime, job_id: str) -> Any | None:
 
     problem = stored_artifact(rt, job_id, problem_key(job_id), Problem, "problem")
     if problem is not None and problem.recording is not None:  # stored whole by a worker of an earlier version
-        _remember(_ASSOCIATED, job_id, (TABLES, problem.recording), 1)
+        _remember(_ASSOCIATED, job_id, ({t: None for t in TABLES}, problem.recording), 1)
     return problem
 
 
-def _stored_recording(rt: Runtime, job_id: str, tables: tuple[str, ...] = TABLES) -> Any | None:
-    """The stored recording as associated, its ``tables`` alone read (the others None)."""
+def _stored_recording(rt: Runtime, job_id: str, need: Reading) -> tuple[Any | None, Reading]:
+    """``(recording, read)``: the stored recording as associated read as ``need`` (:data:`Reading`), and what
+    was read: the tables read whole from its artifact (:func:`associated_key`, the others' members not read),
+    the tables of a few columns from the checked tables (a recording stored before them: read whole from the
+    artifact); None when the artifact is needed and unusable."""
     from estimator.types import Recording
 
-    omit = tuple(t for t in TABLES if t not in tables)
-    return stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem", omit=omit)
+    whole = tuple(t for t in TABLES if t in need and need[t] is None)
+    columns: Reading = {t: c for t, c in need.items() if c is not None}
+    if any("track" in (c or ()) for c in columns.values()):
+        raise ValueError("the labels are read with every column of their table")
+    recording_id = _job_fields(rt, job_id)[0]
+    if stored_table_rows(rt, recording_id=recording_id) is None:  # stored before its checked tables
+        whole, columns = tuple(t for t in TABLES if t in need), {}
+    elif not whole:  # no label needed: the checked tables alone (with no table named, their setup)
+        return load_recording(rt, recording_id=recording_id, columns=columns, tables=tuple(columns)), columns
+    read: Reading = {**{t: None for t in whole}, **columns}
+    omit = tuple(t for t in TABLES if t not in whole)
+    rec = stored_artifact(rt, job_id, associated_key(job_id), Recording, "recording of the problem", omit=omit)
+    if rec is None or not columns:
+        return rec, read
+    few = load_recording(rt, recording_id=recording_id, columns=columns, tables=tuple(columns))
+    return replace(rec, **{t: getattr(few, t) for t in columns}), read
 
 
 def _job_problem(rt: Runtime, job_id: str, report_progress: bool) -> Any:
@@ -679,9 +722,11 @@ def finish(rt: Runtime, job_id: str, iteration: int) -> bool:
         _drop_stopped(rt, job_id)
         return False
     with heartbeat(rt, job_id) as hb:
-        problem, _chunks = problem_for(rt, job_id, recording=True)
+        missing = conclusion.missing(rt, job_id, problem_for(rt, job_id)[0])
+        need = conclusion.reading_of([conclusion.FIGURES_READ, *(conclusion.tables_read(k) for k in missing)])
+        problem, _chunks = problem_for(rt, job_id, recording=True, tables=need)
         state = state_for(rt, job_id, iteration)
-        for k in conclusion.missing(rt, job_id, problem):
+        for k in missing:
             conclusion.make_part(rt, job_id, k, problem, state, hb)
         if not hb["active"]:
             rt.storage.delete_prefix(f"jobs/{job_id}")

@@ -66,8 +66,8 @@ def assert_figures_as_one_process(rt, job_id, directory) -> dict:  # noqa: F811
 def test_parts_on_other_workers_conclude_as_one_process(rt, full_dir):  # noqa: F811
     job_id = new_job(rt, full_dir)
     step = to_conclusion(rt, job_id)
-    # the report, radar, the residual pass in one chunk (fewer plots than a chunk's), ADS-B, WAM
-    assert (step.kind, step.chunks) == ("conclude", (0, 1, conclusion.RESIDUALS, 2, 3))
+    # the report, radar, ADS-B, WAM, the residual pass in one chunk (fewer plots than a chunk's)
+    assert (step.kind, step.chunks) == ("conclude", (0, 1, 2, 3, conclusion.RESIDUALS))
     for k in reversed(step.chunks):  # in any order, each on a worker of its own
         jobs.clear_caches()
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
@@ -93,7 +93,7 @@ def test_a_lost_part_is_made_by_the_finish_and_a_resumed_job_concludes(rt, full_
     token = get_job(rt, job_id).dispatches
     jobs.clear_caches()
     resumed = jobs.advance(rt, job_id, token)  # the sweep's resume message
-    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 4, 3))
+    assert (resumed.kind, resumed.iteration, resumed.chunks) == ("conclude", step.iteration, (0, 1, 3, 4))
     assert jobs.finish(rt, job_id, step.iteration)  # makes the four missing parts itself
     _, outcome = one_process(full_dir)
     assert_same_results(stored_report(rt, job_id), jobs.json_safe(outcome.report.to_json()))
@@ -151,74 +151,62 @@ def test_a_report_part_without_the_figure_section_still_gives_the_figure_data(rt
 
 
 @pytest.mark.parametrize("tables", [True, False], ids=["stored-tables", "earlier-storage"])
-def test_each_part_reads_only_the_tables_of_the_recording_it_needs(rt, full_dir, monkeypatch, tables):  # noqa: F811
-    """A corrected table's part reads that table of the recording as associated and a residual chunk the radar
-    plots, each on a worker of its own (the others are not read: on a labelled day 0.86 GB whole, the
-    ADS-B table 0.22 GB); the report part reads every table (its recording block spans them all). A recording stored
-    before its checked tables names its tables from the recording as associated, read whole then. Either way
-    the results are the one-process run's."""
+def test_each_part_reads_only_what_it_needs_of_the_recording(rt, full_dir, monkeypatch, tables):  # noqa: F811
+    """Each part on a worker of its own reads of the recording as associated only what it needs: a corrected
+    table's part that table (the others are not read: on a labelled day 0.86 GB whole, the ADS-B table
+    0.22 GB); the report part the stamps of every table alone, from the checked tables (its recording block is
+    their spans and counts; on the day 53 MB); a residual chunk nothing. The finish then reads the radar table
+    whole (the tracks' polylines) and the other tables' stamps. A recording stored before its checked tables
+    names its tables from the recording as associated, read whole then, and its parts read whole tables. Either
+    way the results are the one-process run's."""
     from estimator.types import Recording
     from worker import artifacts
 
     job_id = new_job(rt, full_dir, tables=tables)
     step = to_conclusion(rt, job_id)
-    read: list[tuple[str, ...]] = []
-    real_load = artifacts.load_file
+    whole: list[tuple[str, ...]] = []  # the tables read whole from the recording as associated
+    few: list[tuple[dict, tuple]] = []  # the columns read from the checked tables
+    real_load, real_columns = artifacts.load_file, jobs.load_recording
 
     def load_file(path, kind=None, *, omit=()):
         value = real_load(path, kind, omit=omit)
         if kind is Recording:
-            read.append(tuple(t for t in jobs.TABLES if getattr(value, t) is not None))
-            assert read[-1] == tuple(t for t in jobs.TABLES if t not in omit)
+            whole.append(tuple(t for t in jobs.TABLES if getattr(value, t) is not None))
+            assert whole[-1] == tuple(t for t in jobs.TABLES if t not in omit)
+        return value
+
+    def load_recording(*a, **kw):
+        value = real_columns(*a, **kw)
+        if kw.get("columns") is not None:
+            few.append((kw["columns"], kw.get("tables")))
+            for t, columns in kw["columns"].items():  # only those columns hold values: the others take no memory
+                table = getattr(value, t)
+                held = [c for c in table.columns() if getattr(table, c).strides != (0,)]
+                assert held == list(columns), (t, held)
         return value
 
     monkeypatch.setattr(artifacts, "load_file", load_file)
+    monkeypatch.setattr(jobs, "load_recording", load_recording)
+    stamps = {t: ("time",) for t in jobs.TABLES}
     for k in step.chunks:
         jobs.clear_caches()  # each part on a fresh worker process
-        read.clear()
+        whole.clear()
+        few.clear()
         assert conclusion.conclude_part(rt, job_id, step.iteration, k)
-        wanted = conclusion.tables_read(k)
-        assert wanted == (("radar", "adsb", "wam") if k == 0 else ("radar",) if k >= 4 else (conclusion.PARTS[k],))
-        assert read[0] == wanted
-        assert read[1:] == ([] if tables or k == 0 else [jobs.TABLES])  # earlier storage: its tables told
+        assert conclusion.tables_read(k) == (stamps if k == 0 else {} if k >= 4 else {conclusion.PARTS[k]: None})
+        if tables:
+            assert whole == ([(conclusion.PARTS[k],)] if 0 < k < 4 else [])
+            assert few == ([(stamps, jobs.TABLES)] if k == 0 else [({}, ())] if k >= 4 else [])
+        else:  # the tables named from a whole read after the part, unless the part read them all
+            read = jobs.TABLES if k == 0 else (conclusion.PARTS[k],) if k < 4 else ()
+            assert whole == [read] + ([] if k == 0 else [jobs.TABLES]) and few == []
     jobs.clear_caches()
+    whole.clear()
+    few.clear()
     assert jobs.finish(rt, job_id, step.iteration)
+    if tables:
+        assert whole == [("radar",)] and few == [({"adsb": ("time",), "wam": ("time",)}, ("adsb", "wam"))]
     _, outcome = one_process(full_dir)
     assert_corrected_as_one_process(rt, job_id, outcome)
     assert_figures_as_one_process(rt, job_id, full_dir)
-
-
-def test_a_worker_taking_the_parts_after_the_report_in_their_order_reads_each_table_once(rt, full_dir, monkeypatch):  # noqa: F811
-    """The parts are handed out so that the tables a worker holds serve its next part: while one worker makes
-    the report, a second that takes every other part in the order handed out reads the radar plots once (the
-    radar table, then the residual chunks), then the ADS-B and the WAM reports; the report's worker, holding
-    every table, reads nothing more for any part. In index order the second worker read the radar plots twice."""
-    from estimator.types import Recording
-    from worker import artifacts
-
-    job_id = new_job(rt, full_dir)
-    step = to_conclusion(rt, job_id)
-    read: list[tuple[str, ...]] = []
-    real_load = artifacts.load_file
-
-    def load_file(path, kind=None, *, omit=()):
-        if kind is Recording:
-            read.append(tuple(t for t in jobs.TABLES if t not in omit))
-        return real_load(path, kind, omit=omit)
-
-    monkeypatch.setattr(artifacts, "load_file", load_file)
-
-    def reads_of(parts: tuple[int, ...]) -> list[tuple[str, ...]]:
-        jobs.clear_caches()  # a fresh worker process running these parts one after the other
-        read.clear()
-        for k in parts:
-            jobs.problem_for(rt, job_id, recording=True, tables=conclusion.tables_read(k))
-        return list(read)
-
-    assert step.chunks[0] == 0
-    assert reads_of(step.chunks[1:]) == [("radar",), ("adsb",), ("wam",)]
-    assert reads_of(tuple(sorted(step.chunks[1:]))) == [("radar",), ("adsb",), ("wam",), ("radar",)]
-    assert reads_of(step.chunks) == [("radar", "adsb", "wam")]  # the report's worker: one read serves all
-    for k in step.chunks:
-        assert conclusion.conclude_part(rt, job_id, step.iteration, k)  # on the report's worker
-    assert read == [("radar", "adsb", "wam")]
+    assert_same_results(stored_report(rt, job_id), jobs.json_safe(outcome.report.to_json()))

@@ -341,7 +341,7 @@ def test_the_last_fuse_names_the_conclusions_parts_without_loading_the_recording
     assert all(len(getattr(rec, t)) for t in ("radar", "adsb", "wam"))  # every table has rows
     problem = jobs.problem_for(rt, job_id)[0]
     residuals = len(estimator.figure_residual_spans(problem))
-    assert step.chunks == (0, 1, *range(conclusion.RESIDUALS, conclusion.RESIDUALS + residuals), 2, 3)
+    assert step.chunks == (0, 1, 2, 3, *range(conclusion.RESIDUALS, conclusion.RESIDUALS + residuals))
     monkeypatch.setattr(artifacts, "load_file", real_load)
     assert jobs.finish(rt, job_id, step.iteration)
     assert len(prepare_calls) == 1
