@@ -14,7 +14,9 @@ Per stage: seconds from the first poll that shows the job in a stage to the firs
 polled every 0.2 s). Peak memory: the largest ``VmHWM`` (peak resident set) of any process of the API's tree (the
 upload parser included) and of each worker's tree (its pool processes included), sampled every 0.5 s. ``--cli``:
 ``atcbias estimate`` on the same files, its wall time and peak RSS. The machine's 2 cores bound what two workers
-can gain.
+can gain. ``--logs DIR``: the workers log at level info and their logs are kept in ``DIR``; printed per
+deployment, the tasks that raised a worker process's peak memory (each task logs its seconds and its process's
+peak: :mod:`worker.tasks`), the largest last.
 """
 
 from __future__ import annotations
@@ -151,12 +153,13 @@ def run(
     tmp: Path,
     warm_dir: Path | None = None,
     timeout: float = 3600.0,
+    logs: Path | None = None,
 ) -> dict:
     """One deployment with ``workers`` worker processes: upload MB/s, job seconds, seconds per stage (medians over
     ``repeat``) and peak memory per process. Each worker first runs a job on ``warm_dir`` (default the recording
     itself): every worker process compiles/loads the estimator once."""
     data = tmp / f"data-{workers}w-{uuid.uuid4().hex[:6]}"
-    env = _env(data, {"ATCBIAS_CHUNKS": str(chunks), **extra})
+    env = _env(data, {"ATCBIAS_CHUNKS": str(chunks), **extra, **({"ATCBIAS_LOG_LEVEL": "info"} if logs else {})})
     port = free_port()
     base = f"http://127.0.0.1:{port}"
     key = _create_key(env)
@@ -189,6 +192,14 @@ def run(
     finally:
         for p in reversed(procs):
             _stop(p)
+        if logs is not None:
+            logs.mkdir(parents=True, exist_ok=True)
+            for i in range(workers):
+                kept = logs / f"{workers}w-worker-{i + 1}.log"
+                kept.write_bytes((data / f"worker-{i}.log").read_bytes())
+                print(f"  worker {i + 1} of {workers}: the tasks that raised its peak memory ({kept})")
+                for raised in peak_raises(kept.read_text(errors="replace"))[-6:]:
+                    print(f"    {raised}")
     names = list(dict.fromkeys(name for seconds in stages for name in seconds))
     return {
         "workers": workers,
@@ -199,6 +210,13 @@ def run(
         "stages": {name: statistics.median(s.get(name, 0.0) for s in stages) for name in names},
         "peak_gb": dict(peaks),
     }
+
+
+def peak_raises(log_text: str) -> list[str]:
+    """The task lines of a worker's log (:mod:`worker.tasks`) that raised its process's peak memory, in the
+    order of their peaks."""
+    lines = [ln.split("job ", 1)[-1] for ln in log_text.splitlines() if "(raised from" in ln]
+    return sorted(lines, key=lambda ln: float(ln.split("process peak memory ")[1].split(" GB")[0]))
 
 
 def run_cli(rec_dir: Path, tmp: Path) -> tuple[float, float]:
@@ -236,6 +254,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--hours", type=float, default=24.0, help="span of the --day recording")
     parser.add_argument("--workers", default="1,2", help="worker counts to compare, comma-separated")
     parser.add_argument("--cli", action="store_true", help="also time atcbias estimate on the same files")
+    parser.add_argument("--logs", type=Path, default=None, help="keep the workers' info-level logs here")
     args = parser.parse_args(argv)
 
     import simulator
@@ -267,7 +286,7 @@ def main(argv: list[str] | None = None) -> None:
         rows = []
         for workers in (int(w) for w in args.workers.split(",")):
             with _backend(args.production) as (extra, backend):
-                rows.append(run(workers, rec_dir, args.repeat, args.chunks, extra, tmp, warm_dir))
+                rows.append(run(workers, rec_dir, args.repeat, args.chunks, extra, tmp, warm_dir, logs=args.logs))
             print(f"  {workers} worker(s): job {rows[-1]['job_s']:.1f} s", flush=True)
         cli = run_cli(rec_dir, tmp) if args.cli else None
     print(f"backend: {backend}; {args.chunks} chunks per iteration; medians of {args.repeat} runs")

@@ -252,7 +252,7 @@ def problem_for(
     need: Reading = {t: None for t in tables} if isinstance(tables, tuple) else dict(tables)
     with _LOCK:
         held = _ASSOCIATED.get(job_id)
-    if held is None or not covers(held[0], need):
+    if held is None or not _covers(held[0], need):
         associated, read = _stored_recording(rt, job_id, need)
         if associated is None:
             associated, read = _job_problem(rt, job_id, False).recording, {t: None for t in TABLES}
@@ -262,7 +262,7 @@ def problem_for(
     return replace(problem, recording=held[1]), chunks
 
 
-def covers(held: Reading, need: Reading) -> bool:
+def _covers(held: Reading, need: Reading) -> bool:
     """Whether a recording read as ``held`` holds all that ``need`` reads."""
     for table, columns in need.items():
         if table not in held:

@@ -11,12 +11,17 @@ Failures: transient ones (database, broker, storage connection) are retried with
 (``ATCBIAS_TASK_MAX_RETRIES``, ``ATCBIAS_TASK_RETRY_BACKOFF_S``); anything else, or a transient failure after
 the last retry, fails the job with ``error = {code, message}``. Every step is idempotent, so a message
 delivered twice (late acknowledgement, redelivery after a lost worker) changes nothing.
+
+Each task logs (level info) its seconds and the peak resident memory of its process so far, saying when the
+task raised it: the steps that set a worker's memory can be read from its log (``ATCBIAS_LOG_LEVEL=info``).
 """
 
 from __future__ import annotations
 
 import errno
 import logging
+import resource
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -77,11 +82,29 @@ def failure_message(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
+def peak_rss_gb() -> float:
+    """Peak resident memory of this process so far, GB (``ru_maxrss``, kB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+
+
 def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
-    """Run one step; retry transient failures with backoff, record permanent ones in the job."""
+    """Run one step; retry transient failures with backoff, record permanent ones in the job. Logs the step's
+    seconds and the process's peak resident memory (module docstring)."""
     rt = get_runtime()
+    t0, before = time.perf_counter(), peak_rss_gb()
     try:
-        return step()
+        result = step()
+        after = peak_rss_gb()
+        log.info(
+            "job %s: %s%s in %.1f s; process peak memory %.2f GB%s",
+            job_id,
+            task.name,
+            "".join(f" {a}" for a in task.request.args[1:]) if task.request.args else "",
+            time.perf_counter() - t0,
+            after,
+            f" (raised from {before:.2f} GB)" if after > before + 0.005 else "",
+        )
+        return result
     except TRANSIENT as exc:
         retries = task.request.retries
         if retries < rt.settings.task_max_retries:
