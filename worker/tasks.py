@@ -102,7 +102,7 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
             "".join(f" {a}" for a in task.request.args[1:]) if task.request.args else "",
             time.perf_counter() - t0,
             after,
-            f" (raised from {before:.2f} GB)" if after > before + 0.005 else "",
+            f" (raised from {before:.2f} GB)" if after >= before + 0.01 else "",
         )
         return result
     except TRANSIENT as exc:
