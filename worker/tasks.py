@@ -87,11 +87,20 @@ def peak_rss_gb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
+def resident_gb() -> float:
+    """Resident memory of this process now, GB (``/proc/self/statm``; 0 where there is none)."""
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[1]) * resource.getpagesize() / 1e9
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
     """Run one step; retry transient failures with backoff, record permanent ones in the job. Logs the step's
     seconds and the process's peak resident memory (module docstring)."""
     rt = get_runtime()
-    t0, before = time.perf_counter(), peak_rss_gb()
+    t0, before, start = time.perf_counter(), peak_rss_gb(), resident_gb()
     try:
         result = step()
         after = peak_rss_gb()
@@ -102,7 +111,7 @@ def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
             "".join(f" {a}" for a in task.request.args[1:]) if task.request.args else "",
             time.perf_counter() - t0,
             after,
-            f" (raised from {before:.2f} GB)" if after >= before + 0.01 else "",
+            f" (raised from {before:.2f} GB; {start:.2f} GB resident at the start)" if after >= before + 0.01 else "",
         )
         return result
     except TRANSIENT as exc:

@@ -35,7 +35,7 @@ def test_a_task_logs_its_seconds_and_its_process_peak_memory_and_when_it_raised_
     first, second = lines
     peak = float(out.stdout.split("peak ")[-1])
     assert first.startswith("job job-1: atcbias.track_pass 2 5 in ")
-    assert f"process peak memory {peak:.2f} GB (raised from " in first
+    assert f"process peak memory {peak:.2f} GB (raised from " in first and " GB resident at the start)" in first
     before = float(first.split("raised from ")[1].split(" GB")[0])
     assert 0.25 <= peak - before < 0.5  # the 0.32 GB the task held (the first 2 digits logged)
     assert second.endswith(f"process peak memory {peak:.2f} GB")  # the second task did not raise it
