@@ -106,25 +106,22 @@ def _round2(stored: Path, way: str) -> str:
         name = "window" if round_ == 1 else "window2"
         return [artifacts.load_file(stored / f"{name}-{w.index:04d}.npz", WindowLabels) for w in plan.windows]
 
-    if way == "whole":  # as the step was: the whole recording, the windows' and the first round's labels held
-        rec = recording.read_stored(setup, parts)
+    def rounds(rec) -> tuple:
+        """Both rounds stitched on ``rec``: the labels, and the first round's labels and the second's windows."""
         first_parts = windows(1)
         stitched = preparation.stitched(rec, options, first_parts)
         first = preparation.Labels(stitched.recording, stitched.report, offsets)
         del stitched, first_parts
         second = windows(2)
-        labels = preparation.second_round(rec, options, first, second)
+        return preparation.second_round(rec, options, first, second), (first, second)
+
+    if way == "whole":  # as the step was: the whole recording, the windows' and the first round's labels held
+        labels, held = rounds(recording.read_stored(setup, parts))
         problem = preparation.problem_of(labels, options, plan.atmosphere)
-        del first, second
+        del held
     else:
-        columns = recording.read_stored(setup, parts, columns=preparation.STITCH_COLUMNS)
-        first_parts = windows(1)
-        stitched = preparation.stitched(columns, options, first_parts)
-        first = preparation.Labels(stitched.recording, stitched.report, offsets)
-        del stitched, first_parts
-        second = windows(2)
-        labels = preparation.second_round(columns, options, first, second)
-        del first, second, columns
+        labels, held = rounds(recording.read_stored(setup, parts, columns=preparation.STITCH_COLUMNS))
+        del held
         labels = preparation.with_tracks(labels, recording.read_stored(setup, parts))
         problem = preparation.problem_of(labels, options, plan.atmosphere)
     h = hashlib.sha256(problem_digest(problem).encode())
