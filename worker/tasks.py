@@ -83,7 +83,16 @@ def failure_message(exc: BaseException) -> str:
 
 
 def peak_rss_gb() -> float:
-    """Peak resident memory of this process so far, GB (``ru_maxrss``, kB on Linux)."""
+    """Peak resident memory of this process so far, GB: ``VmHWM`` of ``/proc/self/status`` (the high-water
+    mark of its own memory: after ``exec`` it starts afresh, where ``ru_maxrss`` carries the size of the
+    process that started it), else ``ru_maxrss`` (kB)."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1e6
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
 
 
