@@ -1,4 +1,4 @@
-"""Processes of this host as /proc shows them (Linux): children of a process, whether one still runs.
+"""Processes of this host as /proc shows them (Linux): children of a process, whether one still runs, its memory.
 
 Used to notice at once that a worker's pool process or a whole worker died (the OOM killer's ``kill -9``)
 instead of waiting for its jobs' heartbeats to go stale. Elsewhere than Linux both answer conservatively
@@ -48,3 +48,15 @@ def children(pid: int) -> set[int]:
             if stat is not None and stat[1] == pid and stat[0] not in ("Z", "X"):
                 out.add(int(entry.name))
     return out
+
+
+def vm_kib(pid: int, field_name: str) -> int:
+    """A memory figure of ``pid``'s ``/proc/<pid>/status`` in KiB: ``VmRSS`` (resident now), ``VmHWM`` (its
+    high-water mark); 0 when the process is gone or there is no ``/proc``."""
+    try:
+        for line in (PROC / str(pid) / "status").read_text().splitlines():
+            if line.startswith(field_name + ":"):
+                return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0

@@ -38,7 +38,7 @@ from pathlib import Path
 import httpx
 
 from atcbias.enums import JobStatus
-from atcbias.procs import children
+from atcbias.procs import children, vm_kib
 from cli.commands.service import _stop, follow_job, free_port, upload_recording, wait_healthy
 
 
@@ -89,13 +89,7 @@ def _tree(pid: int) -> set[int]:
 
 def _hwm_gb(pid: int) -> float:
     """Peak resident set (``VmHWM``) of ``pid`` in GB, 0 if it has ended."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
-                return int(line.split()[1]) / 1e6
-    except OSError:
-        pass
-    return 0.0
+    return vm_kib(pid, "VmHWM") / 1e6
 
 
 @contextmanager

@@ -22,7 +22,7 @@ from typing import Any
 
 import httpx
 
-from atcbias.procs import alive, children
+from atcbias.procs import alive, children, vm_kib
 from cli.commands.service import free_port
 from cli.commands.service import wait_healthy as service_wait_healthy
 
@@ -55,17 +55,6 @@ def cmdline(pid: int) -> str:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return ""
-
-
-def vm_kib(pid: int, field_name: str) -> int:
-    """``VmRSS``/``VmHWM`` of ``pid`` in KiB (0 when it is gone)."""
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith(field_name + ":"):
-                return int(line.split()[1])
-    except (OSError, ValueError):
-        pass
-    return 0
 
 
 class PeakSampler:

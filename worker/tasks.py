@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import resource
 import time
 from collections.abc import Callable
@@ -30,6 +31,7 @@ import sqlalchemy.exc
 from celery import Task, chord
 
 from atcbias.enums import ErrorCode
+from atcbias.procs import vm_kib
 from atcbias.settings import TASK_ADVANCE_JOB
 from atcbias.storage import StorageError
 from worker import conclusion, jobs, preparation
@@ -83,26 +85,15 @@ def failure_message(exc: BaseException) -> str:
 
 
 def peak_rss_gb() -> float:
-    """Peak resident memory of this process so far, GB: ``VmHWM`` of ``/proc/self/status`` (the high-water
-    mark of its own memory: after ``exec`` it starts afresh, where ``ru_maxrss`` carries the size of the
-    process that started it), else ``ru_maxrss`` (kB)."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) / 1e6
-    except (OSError, ValueError, IndexError):
-        pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    """Peak resident memory of this process so far, GB: its ``VmHWM`` (:func:`atcbias.procs.vm_kib`, the
+    high-water mark of its own memory: after ``exec`` it starts afresh, where ``ru_maxrss`` carries the size of
+    the process that started it), else ``ru_maxrss`` (kB; no ``/proc``)."""
+    return (vm_kib(os.getpid(), "VmHWM") or resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) / 1e6
 
 
 def resident_gb() -> float:
-    """Resident memory of this process now, GB (``/proc/self/statm``; 0 where there is none)."""
-    try:
-        with open("/proc/self/statm") as fh:
-            return int(fh.read().split()[1]) * resource.getpagesize() / 1e9
-    except (OSError, ValueError, IndexError):
-        return 0.0
+    """Resident memory of this process now, GB (its ``VmRSS``; 0 where there is no ``/proc``)."""
+    return vm_kib(os.getpid(), "VmRSS") / 1e6
 
 
 def _run(task: Any, job_id: str, step: Callable[[], Any]) -> Any:
